@@ -1,0 +1,336 @@
+"""Sequential composition of behaviours: the "prepares" graph and backchaining
+(SCIENCE.md "Domains, goals and the composite controller").
+
+Everything here lives in feature space (eta [J/kg], phi [m], kappa [m/s]) as computed by
+pipeline.features.features: eta = g (z - z_g) + zdot^2 / 2 of the ball centre relative to
+the goal point, phi the horizontal distance to the goal point, kappa the horizontal speed.
+
+* A ``Box`` is a set {lo <= feature < hi} per feature. Domains are open upper-bounded boxes
+  (lower bounds -inf), the only kind pipeline.features.choose_mode can evaluate. Goal sets
+  are small boxes around the point a behaviour converges to (``Box.around``).
+* Behaviour 1 *prepares* behaviour 2 when its goal lies inside the other's domain,
+  G_1 subset D_2 (``prepares``; self-loops are not edges of the graph).
+* ``backchain`` orders behaviours breadth-first from those whose goal is the task goal:
+  layer 0 = the task-goal behaviours, layer k+1 = the not yet ordered behaviours that
+  prepare an ordered one. Inside one layer a behaviour whose domain strictly contains the
+  domain of another of the same layer comes after it (narrow domains first, otherwise a
+  general behaviour would claim the whole cell of a specific one), ties in input order.
+* Behaviours that backchaining never reaches are an error of the composition:
+  ``backchain`` raises ``CompositionError`` naming each of them and why it prepares none
+  of the ordered ones; ``backchain_partial`` returns (ordered, unreached) instead, and
+  ``composite_order`` appends the unreached ones (narrow first) so that a controller can
+  still run a broken composition (e.g. to study bad thresholds in simulation).
+* The cell of a behaviour is its domain minus the domains of the behaviours before it in
+  priority order, i.e. "the first box in priority order that contains the state wins"
+  (``cell_of``), which is exactly what ``priority_table`` + features.choose_mode evaluate.
+
+Pure computation, no file I/O.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+from typing import Iterable, Sequence
+
+import numpy as np
+
+from .errors import DppError, ThresholdsError
+from .features import CATCH, JUGGLE, PALM
+from .params import Deployment, Physics, Thresholds
+
+FEATURES = ("eta", "phi", "kappa")
+UNITS = ("J/kg", "m", "m/s")
+
+#: Half-widths (eta [J/kg], phi [m], kappa [m/s]) of the tiny box that represents a point goal.
+GOAL_TOL = (0.01, 0.001, 0.001)
+
+
+class CompositionError(DppError):
+    """A set of behaviours does not compose: unreachable behaviour, no task goal, bad table."""
+
+
+def _num(x: float, what: str) -> float:
+    if isinstance(x, bool) or not isinstance(x, (int, float)) or math.isnan(x):
+        raise CompositionError(f"{what}: expected a number (inf allowed), got {x!r}")
+    return float(x)
+
+
+@dataclass(frozen=True)
+class Box:
+    """Axis-aligned box in feature space: lo <= feature < hi for each feature.
+
+    Upper bounds (strict) eta_jpkg [J/kg], phi_m [m], kappa_mps [m/s]; math.inf means
+    unconstrained. Lower bounds (closed) default to -inf; domains must keep them at -inf
+    (choose_mode evaluates upper bounds only), goal boxes use them. ``labels`` names the
+    upper bounds in messages, e.g. ("K4", "K2", "K3"); "" for none.
+    """
+
+    eta_jpkg: float = math.inf
+    phi_m: float = math.inf
+    kappa_mps: float = math.inf
+    eta_min_jpkg: float = -math.inf
+    phi_min_m: float = -math.inf
+    kappa_min_mps: float = -math.inf
+    labels: tuple[str, str, str] = ("", "", "")
+
+    def __post_init__(self) -> None:
+        for name in ("eta_jpkg", "phi_m", "kappa_mps", "eta_min_jpkg", "phi_min_m", "kappa_min_mps"):
+            object.__setattr__(self, name, _num(getattr(self, name), f"Box.{name}"))
+        if len(self.labels) != 3 or not all(isinstance(s, str) for s in self.labels):
+            raise CompositionError(f"Box.labels: expected 3 strings, got {self.labels!r}")
+        object.__setattr__(self, "labels", tuple(self.labels))
+
+    @classmethod
+    def around(cls, eta_jpkg: float, phi_m: float, kappa_mps: float,
+               tol: Sequence[float] = GOAL_TOL) -> "Box":
+        """Tiny box [v - tol, v + tol) around the point goal (eta [J/kg], phi [m], kappa [m/s])."""
+        c = (eta_jpkg, phi_m, kappa_mps)
+        if len(tol) != 3 or any(not (t > 0 and math.isfinite(t)) for t in tol):
+            raise CompositionError(f"goal tolerance: expected 3 finite positive numbers, got {tuple(tol)!r}")
+        for v, f in zip(c, FEATURES):
+            if not math.isfinite(_num(v, f"goal {f}")):
+                raise CompositionError(f"goal {f}: expected a finite number, got {v!r}")
+        return cls(c[0] + tol[0], c[1] + tol[1], c[2] + tol[2], c[0] - tol[0], c[1] - tol[1], c[2] - tol[2])
+
+    def upper(self) -> tuple[float, float, float]:
+        """Strict upper bounds (eta [J/kg], phi [m], kappa [m/s])."""
+        return (self.eta_jpkg, self.phi_m, self.kappa_mps)
+
+    def lower(self) -> tuple[float, float, float]:
+        """Closed lower bounds (eta [J/kg], phi [m], kappa [m/s])."""
+        return (self.eta_min_jpkg, self.phi_min_m, self.kappa_min_mps)
+
+    def is_empty(self) -> bool:
+        """True when some lower bound is not below its upper bound (the set is empty)."""
+        return any(lo >= hi for lo, hi in zip(self.lower(), self.upper()))
+
+    def is_everything(self) -> bool:
+        """True when no feature is constrained."""
+        return all(h == math.inf for h in self.upper()) and all(lo == -math.inf for lo in self.lower())
+
+    def contains(self, eta: float, phi: float, kappa: float) -> bool:
+        """Point membership: lo <= x < hi for (eta [J/kg], phi [m], kappa [m/s])."""
+        return (self.eta_min_jpkg <= eta < self.eta_jpkg and self.phi_min_m <= phi < self.phi_m
+                and self.kappa_min_mps <= kappa < self.kappa_mps)
+
+    def contains_box(self, other: "Box") -> bool:
+        """Set inclusion other subset self (an empty box is inside every box)."""
+        if other.is_empty():
+            return True
+        return (all(o >= s for o, s in zip(other.lower(), self.lower()))
+                and all(o <= s for o, s in zip(other.upper(), self.upper())))
+
+
+@dataclass(frozen=True)
+class Behaviour:
+    """One constituent controller: its mode id (pipeline.features), domain D and goal set G
+    (both Boxes in feature space); ``is_task_goal`` when G is the task goal itself."""
+
+    name: str
+    mode_id: int
+    domain: Box
+    goal: Box
+    is_task_goal: bool = False
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not self.name:
+            raise CompositionError(f"Behaviour.name: expected a non-empty string, got {self.name!r}")
+        if isinstance(self.mode_id, bool) or not isinstance(self.mode_id, (int, np.integer)):
+            raise CompositionError(f"behaviour {self.name!r}: mode_id must be an int, got {self.mode_id!r}")
+        object.__setattr__(self, "mode_id", int(self.mode_id))
+        if not isinstance(self.domain, Box) or not isinstance(self.goal, Box):
+            raise CompositionError(f"behaviour {self.name!r}: domain and goal must be Box instances")
+
+
+def _check_names(behaviours: Sequence[Behaviour]) -> None:
+    seen: set[str] = set()
+    for b in behaviours:
+        if not isinstance(b, Behaviour):
+            raise CompositionError(f"expected Behaviour instances, got {b!r}")
+        if b.name in seen:
+            raise CompositionError(f"behaviour name {b.name!r} appears twice; names must be unique")
+        seen.add(b.name)
+
+
+def prepares(b1: Behaviour, b2: Behaviour) -> bool:
+    """True when b1 prepares b2: the goal of b1 lies inside the domain of b2 (G_1 subset D_2)."""
+    return b2.domain.contains_box(b1.goal)
+
+
+def prepares_graph(behaviours: Sequence[Behaviour]) -> dict[str, list[str]]:
+    """name -> names of the other behaviours it prepares (input order; no self-loops)."""
+    _check_names(behaviours)
+    return {b.name: [c.name for c in behaviours if c is not b and prepares(b, c)] for b in behaviours}
+
+
+def _narrow_first(layer: list[Behaviour]) -> list[Behaviour]:
+    """Stable order of one layer: a behaviour whose domain strictly contains k others of the
+    layer goes after those (key = k, a linear extension of strict inclusion)."""
+    def k(b: Behaviour) -> int:
+        return sum(1 for c in layer if c is not b and b.domain.contains_box(c.domain)
+                   and not c.domain.contains_box(b.domain))
+    return sorted(layer, key=k)
+
+
+def backchain_partial(behaviours: Sequence[Behaviour]) -> tuple[list[Behaviour], list[Behaviour]]:
+    """Breadth-first backchaining (module docstring); returns (priority order, unreached)."""
+    behaviours = list(behaviours)
+    _check_names(behaviours)
+    layer = _narrow_first([b for b in behaviours if b.is_task_goal])
+    ordered: list[Behaviour] = []
+    seen: set[str] = set()
+    while layer:
+        ordered.extend(layer)
+        seen.update(b.name for b in layer)
+        layer = _narrow_first([b for b in behaviours if b.name not in seen
+                               and any(prepares(b, c) for c in ordered)])
+    unreached = [b for b in behaviours if b.name not in seen]
+    return ordered, unreached
+
+
+def backchain(behaviours: Sequence[Behaviour]) -> list[Behaviour]:
+    """Priority order by backchaining; raises CompositionError when no behaviour has the task
+    goal or some behaviour is never reached (naming it and why)."""
+    behaviours = list(behaviours)
+    ordered, unreached = backchain_partial(behaviours)
+    if not ordered:
+        raise CompositionError(
+            f"no behaviour has the task goal (is_task_goal); behaviours: {', '.join(b.name for b in behaviours)}")
+    if unreached:
+        why = "; ".join(f"{b.name}: {_why_prepares_none(b, ordered)}" for b in unreached)
+        raise CompositionError(f"backchaining never reaches {', '.join(b.name for b in unreached)} ({why})")
+    return ordered
+
+
+def composite_order(behaviours: Sequence[Behaviour]) -> list[Behaviour]:
+    """The backchained order followed by the unreached behaviours (narrow domains first).
+
+    Equals ``backchain`` when the composition holds; with a broken chain it is the priority
+    order a controller still runs (check the links with ``check_chain``)."""
+    ordered, unreached = backchain_partial(behaviours)
+    return ordered + _narrow_first(unreached)
+
+
+def cell_of(order: Sequence[Behaviour], eta: float, phi: float, kappa: float) -> Behaviour | None:
+    """Behaviour whose cell (domain minus the domains before it) contains the features
+    (eta [J/kg], phi [m], kappa [m/s]); None when no domain does. Reference (pure Python)
+    for priority_table + features.choose_mode."""
+    for b in order:
+        if b.domain.contains(eta, phi, kappa):
+            return b
+    return None
+
+
+def priority_table(order: Sequence[Behaviour]) -> tuple[np.ndarray, np.ndarray]:
+    """(bounds float64 (n, 3) of the domains' strict upper bounds on (eta [J/kg], phi [m],
+    kappa [m/s]), modes int64 (n,)) in priority order, for features.choose_mode."""
+    order = list(order)
+    _check_names(order)
+    if not order:
+        raise CompositionError("priority_table: empty priority order")
+    for b in order:
+        if any(lo != -math.inf for lo in b.domain.lower()):
+            raise CompositionError(
+                f"priority_table: domain of {b.name!r} has a finite lower bound {b.domain.lower()!r}; "
+                "choose_mode evaluates upper bounds only")
+    bounds = np.ascontiguousarray([b.domain.upper() for b in order], dtype=np.float64).reshape(len(order), 3)
+    modes = np.ascontiguousarray([b.mode_id for b in order], dtype=np.int64)
+    return bounds, modes
+
+
+def _fmt(v: float) -> str:
+    return repr(float(v)) if math.isfinite(v) else str(v)
+
+
+def _why_not_inside(goal: Box, domain: Box) -> str:
+    """Reasons why goal is not a subset of domain, one clause per violated bound."""
+    out = []
+    for i, f in enumerate(FEATURES):
+        g_hi, d_hi = goal.upper()[i], domain.upper()[i]
+        if g_hi > d_hi:
+            lab = f"{domain.labels[i]}=" if domain.labels[i] else ""
+            out.append(f"goal {f} up to {g_hi:.4g} {UNITS[i]} not below {lab}{_fmt(d_hi)}")
+        g_lo, d_lo = goal.lower()[i], domain.lower()[i]
+        if g_lo < d_lo:
+            out.append(f"goal {f} from {g_lo:.4g} {UNITS[i]} below the domain's lower bound {_fmt(d_lo)}")
+    return ", ".join(out) if out else "goal set is inside the domain"
+
+
+def _why_prepares_none(b: Behaviour, targets: Iterable[Behaviour]) -> str:
+    parts = [f"{'does not prepare' if i == 0 else 'nor'} {c.name}: {_why_not_inside(b.goal, c.domain)}"
+             for i, c in enumerate(targets)]
+    return "; ".join(parts) if parts else "there is nothing before it to prepare"
+
+
+def check_chain(order: Sequence[Behaviour]) -> list[str]:
+    """Broken links of a priority order; empty when the composition holds.
+
+    The first behaviour must have the task goal; every later one must have the task goal or
+    prepare at least one behaviour before it. A message for a broken behaviour names the
+    nearest earlier behaviour first, e.g. "juggle does not prepare catch: goal eta up to
+    8.054 J/kg not below K4=7.0 (nor palm: ...)". Also reported: duplicate names and
+    domains that leave part of feature space to no behaviour (choose_mode would return HOLD).
+    """
+    order = list(order)
+    if not order:
+        return ["empty priority order: no behaviour at all"]
+    try:
+        _check_names(order)
+    except CompositionError as exc:
+        return [str(exc)]
+    problems: list[str] = []
+    if not order[0].is_task_goal:
+        problems.append(f"{order[0].name} is first in priority but its goal is not the task goal")
+    for i in range(1, len(order)):
+        b = order[i]
+        if b.is_task_goal or any(prepares(b, order[j]) for j in range(i)):
+            continue
+        earlier = order[i - 1::-1]
+        first = f"{b.name} does not prepare {earlier[0].name}: {_why_not_inside(b.goal, earlier[0].domain)}"
+        rest = [f"{c.name}: {_why_not_inside(b.goal, c.domain)}" for c in earlier[1:]]
+        problems.append(first + (f" (nor {'; nor '.join(rest)})" if rest else ""))
+    if not any(all(h == math.inf for h in b.domain.upper()) for b in order):
+        problems.append("no behaviour has a domain unconstrained from above: large features fall in no "
+                        "cell and choose_mode returns HOLD")
+    return problems
+
+
+def validate_thresholds(th: Thresholds) -> Thresholds:
+    """Return th if K1..K4 are finite positive numbers (not bool), else raise ThresholdsError."""
+    if not isinstance(th, Thresholds):
+        raise ThresholdsError(f"expected a pipeline.params.Thresholds, got {type(th).__name__}")
+    for key, val in th._asdict().items():
+        if isinstance(val, bool) or not isinstance(val, (int, float)):
+            raise ThresholdsError(f"threshold {key!r}: expected a finite positive number, got {val!r} "
+                                  f"({type(val).__name__})")
+        if not (math.isfinite(val) and val > 0):
+            raise ThresholdsError(f"threshold {key!r}: expected a finite positive number, got {val!r}")
+    return th
+
+
+def default_behaviours(thresholds: Thresholds, dep: Deployment = Deployment(),
+                       phys: Physics = Physics(), goal_tol: Sequence[float] = GOAL_TOL) -> list[Behaviour]:
+    """Palm, catch and juggle with the SCIENCE.md domains and the goals their mirror laws
+    converge to, in feature coordinates (ball centre relative to the goal point).
+
+    D_P = {eta < K1}; D_C = {phi < K2, kappa < K3, eta < K4}; D_J = everything.
+    The mirror laws regulate the energy of the ball's lowest point above the impact plane
+    z = 0 (pipeline.mirror), so the ball centre peaks r above the set-point apex:
+    G_J: eta = g (juggle_apex + r - z_g), G_C: eta = g (catch_apex + r - z_g) (catch is the
+    juggle law with a low set point: it leaves the ball bouncing ~0.10 m high, which palm
+    must then contain; hence SCIENCE.md's condition K1 > g x 0.10), G_P (task goal): ball at
+    rest on the blade at the goal point, eta = g (r - z_g); phi = kappa = 0 for all three.
+    Each point goal is a box of half-widths goal_tol (eta [J/kg], phi [m], kappa [m/s]).
+    """
+    validate_thresholds(thresholds)
+    g, r, zg = phys.gravity_mps2, phys.ball_radius_m, dep.goal_z_m
+    k = thresholds
+    palm = Behaviour("palm", PALM, Box(k.k1_jpkg, labels=("K1", "", "")),
+                     Box.around(g * (r - zg), 0.0, 0.0, goal_tol), is_task_goal=True)
+    catch = Behaviour("catch", CATCH, Box(k.k4_jpkg, k.k2_m, k.k3_mps, labels=("K4", "K2", "K3")),
+                      Box.around(g * (dep.catch_apex_m + r - zg), 0.0, 0.0, goal_tol))
+    juggle = Behaviour("juggle", JUGGLE, Box(),
+                       Box.around(g * (dep.juggle_apex_m + r - zg), 0.0, 0.0, goal_tol))
+    return [palm, catch, juggle]
