@@ -1,0 +1,1 @@
+"""dpp.pipeline: the domain model and offline stages. Pure computation, no file I/O."""

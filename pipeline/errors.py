@@ -1,0 +1,22 @@
+"""The one error root of dpp. Every error the project raises on purpose derives from
+DppError and carries the offending values in its message."""
+
+
+class DppError(Exception):
+    """Root of all dpp errors."""
+
+
+class ConfigError(DppError):
+    """A configuration value (TOML file, command flag) is unknown, mistyped or out of range."""
+
+
+class ThresholdsError(DppError):
+    """A thresholds file is malformed: wrong version, unknown/missing key, bad value."""
+
+
+class StateError(DppError):
+    """A ball-state estimate is unusable (NaN or infinite components)."""
+
+
+class RecordingError(DppError):
+    """A recording cannot be written or read as the dpp recording contract requires."""

@@ -1,0 +1,78 @@
+"""Mirror laws juggle, catch and palm (SCIENCE.md "Mirror laws") and their exact time
+derivative along the flight model (chain rule dM/db . bdot, never differencing).
+
+``mirror_reference(mode, b, dep, phys)`` maps a ball-state estimate b (6,) [m, m/s] to the
+joint reference q_r (3,) [rad] and its rate qd_r (3,) [rad/s]. ``dep`` is a
+pipeline.params.Deployment, ``phys`` a pipeline.params.Physics.
+Ball in arm-like coordinates: rho_b = |(x, y)|, phi_b = atan2(y, x),
+theta_b = atan2(z - r, rho_b) (the ball's lowest point, so that the blade line reaches the
+ball surface at theta_b = 0, the impact plane z = 0).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from .features import CATCH, JUGGLE, PALM
+
+
+@njit(cache=True)
+def wrap_angle(x: float) -> float:
+    """Angle wrapped to (-pi, pi]."""
+    return math.atan2(math.sin(x), math.cos(x))
+
+
+@njit(cache=True)
+def kappa_gain(eta: float, apex_m: float, kappa1: float, alpha: float, g: float, kmin: float, kmax: float):
+    """Vertical gain kappa(eta) = kappa0 + kappa1 (eta_bar - eta), clipped; returns (kappa, clipped)."""
+    k0 = (1.0 - alpha) / (1.0 + alpha)
+    k = k0 + kappa1 * (g * apex_m - eta)
+    if k < kmin:
+        return kmin, True
+    if k > kmax:
+        return kmax, True
+    return k, False
+
+
+@njit(cache=True)
+def mirror_reference(mode: int, b, dep, phys):
+    """Joint reference (q_r, qd_r) of behaviour ``mode`` for ball estimate b."""
+    g, r = phys.gravity_mps2, phys.ball_radius_m
+    x, y, z, vx, vy, vz = b[0], b[1], b[2], b[3], b[4], b[5]
+    rho = max(math.hypot(x, y), 1e-6)
+    phib = math.atan2(y, x)
+    rhod = (x * vx + y * vy) / rho
+    phid = (x * vy - y * vx) / (rho * rho)
+    rho_goal = math.hypot(dep.goal_x_m, dep.goal_y_m)
+    phi_goal = math.atan2(dep.goal_y_m, dep.goal_x_m)
+    dphi = wrap_angle(phib - phi_goal)
+    if mode == PALM:
+        kp, kd = dep.palm_kp_radpm, dep.palm_kd_radspm
+    elif mode == CATCH:
+        kp, kd = dep.catch_kp_radpm, dep.catch_kd_radspm
+    else:
+        kp, kd = dep.juggle_kp_radpm, dep.juggle_kd_radspm
+    rhodd = rho * phid * phid  # flight: no horizontal acceleration
+    # radial (shoulder) and lateral (roll) regulation; lateral error as arc length rho*dphi
+    th = kp * (rho - rho_goal) + kd * rhod
+    thd = kp * rhod + kd * rhodd
+    ps = kp * rho * dphi + kd * rho * phid
+    psd = kp * (rhod * dphi + rho * phid) - kd * rhod * phid
+    if mode != PALM:
+        zr = z - r
+        thb = math.atan2(zr, rho)
+        thbd = (vz * rho - zr * rhod) / (rho * rho + zr * zr)
+        eta = g * zr + 0.5 * vz * vz
+        if mode == CATCH:
+            apex, k1 = dep.catch_apex_m, dep.catch_kappa1_kgpj
+        else:
+            apex, k1 = dep.juggle_apex_m, dep.juggle_kappa1_kgpj
+        kap, _clipped = kappa_gain(eta, apex, k1, phys.restitution, g, dep.kappa_min, dep.kappa_max)
+        th += -kap * thb
+        thd += -kap * thbd  # eta is constant along the flight model
+    q = np.array([phib, th, ps])
+    qd = np.array([phid, thd, psd])
+    return q, qd

@@ -1,0 +1,254 @@
+"""The online observer: a linear ballistic Kalman filter on triangulated positions, with
+impact resets from the microphone and a blade-contact constraint (SCIENCE.md "Sensing").
+
+The filter keeps its posterior (x_f (6,), P_f (6,6)) at the filter time t_f [s]; the
+estimate at any later time t is the flight-model prediction from t_f (closed form), so
+the mirror law can run at the servo rate on a continuous predicted state without
+propagating a covariance every tick. A measurement captured at t_k and delivered later
+(latency) is applied at t_k: the posterior moves to t_k and the prediction carries it to
+"now". A microphone event at t_m, when the predicted ball is near the blade, replaces the
+estimate by the predicted post-impact state (restitution model) and inflates the velocity
+variance; events far from the blade are rejected as false alarms.
+
+While the estimate says the ball rests on the blade (``contact``), prediction is
+constant-velocity in the blade plane instead of ballistic.
+
+State lives in a numpy record (``OBSERVER_DTYPE``) so the compiled simulator can carry it.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from .physics import flight, on_blade, restitute
+from .robot import angular_velocity, blade_axes, cross, dot3
+
+OBSERVER_DTYPE = np.dtype([
+    ("x", "f8", (6,)),      # posterior mean at t_f: position [m], velocity [m/s]
+    ("P", "f8", (6, 6)),    # posterior covariance at t_f
+    ("t_f", "f8"),          # time of the mean x [s]
+    ("t_P", "f8"),          # time of the covariance P [s] (<= t_f; propagated lazily)
+    ("tracking", "i8"),     # 1 while a track exists
+    ("valid", "i8"),        # 1 when the estimate is good enough to drive the controller
+    ("contact", "i8"),      # 1 while the estimate rests on the blade
+    ("misses", "i8"),       # consecutive frames without a stereo detection
+    ("n_updates", "i8"),
+])
+
+
+def new_observer():
+    """A fresh observer record (no track)."""
+    ob = np.zeros(1, dtype=OBSERVER_DTYPE)
+    return ob
+
+
+@njit(cache=True)
+def predict(ob, t: float, g: float):
+    """Estimate (6,) at time t >= t_f [s] by the flight (or in-contact) model."""
+    dt = t - ob.t_f
+    p = ob.x[:3].copy()
+    v = ob.x[3:].copy()
+    if ob.contact == 1:
+        return np.concatenate((p + v * dt, v))
+    p2, v2 = flight(p, v, dt, g)
+    return np.concatenate((p2, v2))
+
+
+@njit(cache=True)
+def _propagate_cov(P, dt: float, accel_sigma: float):
+    """Covariance after dt [s] of ballistic motion with white acceleration noise
+    accel_sigma [m/s^2]: F P F^T + Q with F = [[I, dt I], [0, I]] (explicit, no BLAS)."""
+    out = np.empty((6, 6))
+    for i in range(6):
+        for j in range(6):
+            v = P[i, j]
+            if i < 3:
+                v += dt * P[i + 3, j]
+            if j < 3:
+                v += dt * P[i, j + 3]
+                if i < 3:
+                    v += dt * dt * P[i + 3, j + 3]
+            out[i, j] = v
+    q = accel_sigma * accel_sigma
+    for i in range(3):
+        out[i, i] += q * dt ** 4 / 4.0
+        out[i, i + 3] += q * dt ** 3 / 2.0
+        out[i + 3, i] += q * dt ** 3 / 2.0
+        out[i + 3, i + 3] += q * dt * dt
+    return out
+
+
+@njit(cache=True)
+def _inv3(S):
+    """Inverse of a 3x3 matrix by cofactors."""
+    a, b, c = S[0, 0], S[0, 1], S[0, 2]
+    d, e, f = S[1, 0], S[1, 1], S[1, 2]
+    g, h, k = S[2, 0], S[2, 1], S[2, 2]
+    A = e * k - f * h
+    B = -(d * k - f * g)
+    C = d * h - e * g
+    det = a * A + b * B + c * C
+    out = np.empty((3, 3))
+    out[0, 0] = A / det
+    out[0, 1] = -(b * k - c * h) / det
+    out[0, 2] = (b * f - c * e) / det
+    out[1, 0] = B / det
+    out[1, 1] = (a * k - c * g) / det
+    out[1, 2] = -(a * f - c * d) / det
+    out[2, 0] = C / det
+    out[2, 1] = -(a * h - b * g) / det
+    out[2, 2] = (a * e - b * d) / det
+    return out
+
+
+@njit(cache=True)
+def start_track(ob, t: float, X, meas_sigma: float, vel_sigma0: float):
+    """Start a track at time t [s] from a triangulated position X (3,) [m], velocity unknown."""
+    ob.x[:3] = X
+    ob.x[3:] = 0.0
+    ob.P[:, :] = 0.0
+    for i in range(3):
+        ob.P[i, i] = meas_sigma * meas_sigma
+        ob.P[i + 3, i + 3] = vel_sigma0 * vel_sigma0
+    ob.t_f = t
+    ob.t_P = t
+    ob.tracking = 1
+    ob.valid = 0
+    ob.contact = 0
+    ob.misses = 0
+    ob.n_updates = 1
+
+
+@njit(cache=True)
+def update_position(ob, t_k: float, X, meas_sigma: float, accel_sigma: float, g: float,
+                    valid_vel_sigma: float) -> bool:
+    """Kalman update with the position X (3,) [m] measured at t_k [s]. In flight, a
+    measurement older than the filter time (it predates an impact reset) is discarded:
+    returns False."""
+    back = 0.0
+    if t_k < ob.t_f:
+        if ob.contact == 0:
+            return False
+        # resting on the blade: the mean was moved to t_f by the contact constraint; carry the
+        # measurement over with the in-plane constant-velocity model
+        back = ob.t_f - t_k
+        xk = ob.x.copy()
+        xk[:3] -= xk[3:] * back
+    else:
+        xk = predict(ob, t_k, g)
+    Pk = _propagate_cov(ob.P, max(t_k - ob.t_P, 0.0), accel_sigma)
+    S = Pk[:3, :3].copy()
+    r2 = meas_sigma * meas_sigma
+    for i in range(3):
+        S[i, i] += r2
+    Si = _inv3(S)
+    K = np.zeros((6, 3))
+    for i in range(6):
+        for j in range(3):
+            acc = 0.0
+            for m in range(3):
+                acc += Pk[i, m] * Si[m, j]
+            K[i, j] = acc
+    innov = X - xk[:3]
+    for i in range(6):
+        ob.x[i] = xk[i] + K[i, 0] * innov[0] + K[i, 1] * innov[1] + K[i, 2] * innov[2]
+    for i in range(6):
+        for j in range(6):
+            ob.P[i, j] = Pk[i, j] - (K[i, 0] * Pk[0, j] + K[i, 1] * Pk[1, j] + K[i, 2] * Pk[2, j])
+    ob.t_P = t_k
+    if back > 0.0:
+        ob.x[:3] += ob.x[3:] * back
+    else:
+        ob.t_f = t_k
+    ob.misses = 0
+    ob.n_updates += 1
+    vs = math.sqrt(max(ob.P[3, 3], ob.P[4, 4], ob.P[5, 5]))
+    ob.valid = 1 if (vs < valid_vel_sigma and ob.n_updates >= 3) else 0
+    return True
+
+
+@njit(cache=True)
+def impact_reset(ob, t_m: float, q, qd, g: float, r: float, alpha: float, rest_speed: float,
+                 gate_m: float, s_min: float, s_max: float, half_width: float,
+                 vel_sigma: float, accel_sigma: float) -> bool:
+    """Microphone impact at t_m [s] with the paddle at (q, qd): if the predicted ball is
+    within gate_m of the blade, jump to the predicted post-impact state. Returns accepted."""
+    if ob.tracking == 0 or t_m < ob.t_f:
+        return False
+    b = predict(ob, t_m, g)
+    p = b[:3].copy()
+    v = b[3:].copy()
+    a, lat, n = blade_axes(q[0], q[1], q[2])
+    gap = dot3(n, p) - r
+    if abs(gap) > gate_m or not on_blade(p, a, lat, s_min, s_max, half_width):
+        return False
+    if gap < 0.0:
+        p = p - gap * n
+    w = angular_velocity(q[0], q[1], q[2], qd[0], qd[1], qd[2])
+    u = cross(w, p - r * n)
+    vn = dot3(v - u, n)
+    if vn < 0.0:
+        if -vn < rest_speed:
+            v = v - vn * n
+            ob.contact = 1
+        else:
+            v = restitute(v, u, n, alpha)
+            ob.contact = 0
+    ob.P[:, :] = _propagate_cov(ob.P, t_m - ob.t_P, accel_sigma)
+    ob.t_P = t_m
+    for i in range(3, 6):
+        ob.P[i, i] += vel_sigma * vel_sigma
+    ob.x[:3] = p
+    ob.x[3:] = v
+    ob.t_f = t_m
+    return True
+
+
+@njit(cache=True)
+def blade_constraint(ob, t: float, q, qd, g: float, r: float, alpha: float, contact_speed: float,
+                     s_min: float, s_max: float, half_width: float, accel_sigma: float) -> None:
+    """Keep the estimate out of the blade at time t [s]: a predicted ball that has passed
+    through the blade surface is put back on it. Slow relative normal motion (< contact_speed)
+    means resting contact; faster means an impact the microphone missed (restitution)."""
+    if ob.tracking == 0:
+        return
+    b = predict(ob, t, g)
+    p = b[:3].copy()
+    v = b[3:].copy()
+    a, lat, n = blade_axes(q[0], q[1], q[2])
+    gap = dot3(n, p) - r
+    if ob.contact == 1:
+        if not on_blade(p, a, lat, s_min, s_max, half_width) or gap > 0.01:
+            # left the blade: back to ballistic prediction from here
+            ob.x[:3] = p
+            ob.x[3:] = v
+            ob.t_f = t
+            ob.contact = 0
+            return
+    elif gap >= 0.0 or gap < -0.05 or not on_blade(p, a, lat, s_min, s_max, half_width):
+        return
+    w = angular_velocity(q[0], q[1], q[2], qd[0], qd[1], qd[2])
+    u = cross(w, p - r * n)
+    vn = dot3(v - u, n)
+    p = p - gap * n
+    if vn < 0.0 and -vn >= contact_speed and ob.contact == 0:
+        v = restitute(v, u, n, alpha)
+    else:
+        v = v - vn * n
+        ob.contact = 1
+    ob.x[:3] = p
+    ob.x[3:] = v
+    ob.t_f = t
+
+
+@njit(cache=True)
+def variances(ob, t: float, accel_sigma: float):
+    """Diagonal of the covariance (6,) propagated to t [s]."""
+    P = _propagate_cov(ob.P, t - ob.t_P, accel_sigma)
+    out = np.empty(6)
+    for i in range(6):
+        out[i] = P[i, i]
+    return out

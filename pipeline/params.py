@@ -1,0 +1,264 @@
+"""Every parameter of the simulated rig, grouped, with units in the field names.
+
+Each group is an immutable ``typing.NamedTuple`` of floats so that the compiled
+simulator core (numba) can take it as an argument unchanged. ``SimConfig`` bundles the
+groups; ``config_from_toml`` / ``config_from_dict`` override defaults from a TOML file and
+refuse unknown keys, wrong types and out-of-range values with a message that names the
+key, the value and what is allowed. Values marked (est.) in SCIENCE.md are defaults
+here, never constants in code.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from typing import Any, NamedTuple
+
+from .errors import ConfigError
+
+
+class Physics(NamedTuple):
+    gravity_mps2: float = 9.81
+    restitution: float = 0.7
+    ball_radius_m: float = 0.02
+    rest_speed_mps: float = 0.05  # relative normal speed below which an impact becomes contact
+    rolling_factor: float = 5.0 / 7.0  # solid ball
+    floor_z_m: float = -0.8
+
+
+class Robot(NamedTuple):
+    blade_s_min_m: float = 0.35
+    blade_s_max_m: float = 1.0
+    blade_half_width_m: float = 0.1
+    phi_max_rad: float = math.pi / 2
+    theta_max_rad: float = math.pi / 4
+    psi_max_rad: float = math.pi / 6
+    joint_speed_max_radps: float = 10.0
+    servo_bandwidth_hz: float = 25.0
+    servo_dt_s: float = 0.001
+    follow_through_tau_s: float = 0.03  # decay of the jump-absorbing offset of the reference
+
+
+class Deployment(NamedTuple):
+    """Set points and gains of the three mirror laws (a "deployment")."""
+
+    goal_x_m: float = 0.6
+    goal_y_m: float = 0.0
+    goal_z_m: float = 0.0
+    juggle_apex_m: float = 0.8
+    juggle_kappa1_kgpj: float = 0.05
+    juggle_kp_radpm: float = 0.08
+    juggle_kd_radspm: float = 0.06
+    catch_apex_m: float = 0.10
+    catch_kappa1_kgpj: float = 0.3
+    catch_kp_radpm: float = 0.10
+    catch_kd_radspm: float = 0.07
+    palm_kp_radpm: float = 0.35
+    palm_kd_radspm: float = 0.25
+    kappa_min: float = -0.33
+    kappa_max: float = 1.0
+
+
+class Thresholds(NamedTuple):
+    """Domain thresholds K1-K4 (SCIENCE.md), hand-tuned defaults."""
+
+    k1_jpkg: float = 1.5
+    k2_m: float = 0.06
+    k3_mps: float = 0.25
+    k4_jpkg: float = 9.0
+
+
+class Cameras(NamedTuple):
+    """Two pinhole cameras above and outside the workspace, looking down at it."""
+
+    width_px: float = 320.0
+    height_px: float = 240.0
+    rate_hz: float = 60.0
+    focal_px: float = 180.0  # wide enough that the whole flight region is seen by both cameras
+    baseline_m: float = 1.5
+    distance_m: float = 2.0  # from the workspace centre, along the line of sight
+    pitch_deg: float = 35.0  # looking down
+    k1_distortion: float = -0.05  # radial distortion (plumb_bob k1)
+    black_level_dn: float = 4.0
+    read_noise_dn: float = 0.6
+    ball_peak_dn: float = 230.0
+    hot_pixel_fraction: float = 0.0005
+    centroid_jitter_px: float = 0.5  # unmodelled effects (blur, shutter) on the centroid
+    drop_prob: float = 0.01
+    latency_s: float = 1.0 / 60.0
+
+
+class Microphone(NamedTuple):
+    jitter_s: float = 0.001
+    miss_prob: float = 0.02
+    false_alarm_rate_hz: float = 0.1
+
+
+class Observer(NamedTuple):
+    window_half_px: float = 12.0
+    threshold_dn: float = 40.0
+    meas_sigma_m: float = 0.004
+    accel_sigma_mps2: float = 0.3
+    impact_vel_sigma_mps: float = 0.05
+    lost_after_frames: float = 6.0
+
+
+class Throw(NamedTuple):
+    """Distribution of the initial ball state (relative to the goal)."""
+
+    radius_m: float = 0.15
+    height_min_m: float = 0.3
+    height_max_m: float = 1.2
+    hspeed_max_mps: float = 0.3
+    vz_min_mps: float = -1.0
+    vz_max_mps: float = 0.5
+
+
+class Episode(NamedTuple):
+    timeout_s: float = 30.0
+    success_radius_m: float = 0.03
+    success_speed_mps: float = 0.02
+    success_hold_s: float = 1.0
+    gap_s: float = 0.5  # idle time between episodes in one recording
+
+
+class Pokes(NamedTuple):
+    rate_hz: float = 0.0
+    speed_mps: float = 0.6
+    elevation_min_deg: float = 20.0
+    elevation_max_deg: float = 70.0
+
+
+THROW_PRESETS = {
+    "default": Throw(),
+    "wide": Throw(radius_m=0.30, hspeed_max_mps=0.6),
+}
+
+# (low, high) allowed closed ranges per group and field; fields not listed must be finite.
+_RANGES: dict[str, dict[str, tuple[float, float]]] = {
+    "physics": {"gravity_mps2": (0.1, 100), "restitution": (0.0, 1.0), "ball_radius_m": (0.001, 0.2),
+                "rest_speed_mps": (0.0, 1.0), "rolling_factor": (0.0, 1.0), "floor_z_m": (-10, 0)},
+    "robot": {"blade_s_min_m": (0.0, 5), "blade_s_max_m": (0.01, 5), "blade_half_width_m": (0.005, 1),
+              "phi_max_rad": (0.0, math.pi), "theta_max_rad": (0.0, 1.5), "psi_max_rad": (0.0, 1.5),
+              "joint_speed_max_radps": (0.01, 1000), "servo_bandwidth_hz": (0.1, 1000),
+              "servo_dt_s": (1e-5, 0.01), "follow_through_tau_s": (1e-4, 1.0)},
+    "cameras": {"width_px": (32, 4096), "height_px": (32, 4096), "rate_hz": (1, 1000), "focal_px": (10, 10000),
+                "baseline_m": (0.01, 20), "distance_m": (0.1, 50), "pitch_deg": (0, 90),
+                "k1_distortion": (-1, 1), "black_level_dn": (0, 255), "read_noise_dn": (0, 50),
+                "ball_peak_dn": (1, 255), "hot_pixel_fraction": (0, 0.1), "centroid_jitter_px": (0, 10),
+                "drop_prob": (0, 1), "latency_s": (0, 1)},
+    "microphone": {"jitter_s": (0, 0.1), "miss_prob": (0, 1), "false_alarm_rate_hz": (0, 100)},
+    "observer": {"window_half_px": (2, 200), "threshold_dn": (1, 254), "meas_sigma_m": (1e-5, 1),
+                 "accel_sigma_mps2": (0, 100), "impact_vel_sigma_mps": (0, 10), "lost_after_frames": (1, 1000)},
+    "throw": {"radius_m": (0, 1), "height_min_m": (0.0, 5), "height_max_m": (0.0, 5), "hspeed_max_mps": (0, 10),
+              "vz_min_mps": (-10, 10), "vz_max_mps": (-10, 10)},
+    "episode": {"timeout_s": (0.1, 3600), "success_radius_m": (0, 1), "success_speed_mps": (0, 1),
+                "success_hold_s": (0, 60), "gap_s": (0, 60)},
+    "pokes": {"rate_hz": (0, 100), "speed_mps": (0, 10), "elevation_min_deg": (-90, 90),
+              "elevation_max_deg": (-90, 90)},
+    "deployment": {"juggle_apex_m": (0.01, 5), "catch_apex_m": (0.0, 5), "kappa_min": (-1, 0), "kappa_max": (0, 5)},
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class SimConfig:
+    """All parameters of one simulated rig. Groups are NamedTuples of floats."""
+
+    physics: Physics = Physics()
+    robot: Robot = Robot()
+    deployment: Deployment = Deployment()
+    cameras: Cameras = Cameras()
+    microphone: Microphone = Microphone()
+    observer: Observer = Observer()
+    throw: Throw = Throw()
+    episode: Episode = Episode()
+    pokes: Pokes = Pokes()
+    throw_preset: str = "default"
+    frames: bool = True
+    frame_encoding: str = "raw"  # raw | png | jpeg
+    jpeg_quality: int = 90
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain nested dict (TOML/JSON-ready) of every parameter."""
+        out: dict[str, Any] = {}
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            out[f.name] = dict(v._asdict()) if hasattr(v, "_asdict") else v
+        return out
+
+
+_GROUPS = {f.name: f.type for f in dataclasses.fields(SimConfig)}
+_SCALARS = {"throw_preset": (str, tuple(THROW_PRESETS)), "frames": (bool, None),
+            "frame_encoding": (str, ("raw", "png", "jpeg")), "jpeg_quality": (int, (1, 100))}
+
+
+def _check_group(name: str, cls: type, values: dict[str, Any], base: Any) -> Any:
+    if not isinstance(values, dict):
+        raise ConfigError(f"config section [{name}]: expected a table of keys, got {values!r}")
+    fields = cls._fields
+    for key, val in values.items():
+        where = f"{name}.{key}"
+        if key not in fields:
+            raise ConfigError(f"config key {where!r} is unknown; allowed keys in [{name}]: {', '.join(fields)}")
+        if isinstance(val, bool) or not isinstance(val, (int, float)):
+            raise ConfigError(f"config key {where!r}: expected a number, got {val!r} ({type(val).__name__})")
+        if not math.isfinite(val):
+            raise ConfigError(f"config key {where!r}: expected a finite number, got {val!r}")
+        lo, hi = _RANGES.get(name, {}).get(key, (-math.inf, math.inf))
+        if not lo <= val <= hi:
+            raise ConfigError(f"config key {where!r}: value {val!r} out of range, allowed [{lo}, {hi}]")
+    return base._replace(**{k: float(v) for k, v in values.items()})
+
+
+def config_from_dict(data: dict[str, Any], base: SimConfig | None = None) -> SimConfig:
+    """Override ``base`` (default config) with the nested dict ``data``; validate everything."""
+    cfg = base or SimConfig()
+    changes: dict[str, Any] = {}
+    preset = data.get("throw_preset", cfg.throw_preset)
+    for key, val in data.items():
+        if key in _SCALARS:
+            typ, allowed = _SCALARS[key]
+            if type(val) is not typ:
+                raise ConfigError(f"config key {key!r}: expected {typ.__name__}, got {val!r} ({type(val).__name__})")
+            if typ is str and val not in allowed:
+                raise ConfigError(f"config key {key!r}: value {val!r} not allowed; one of {', '.join(allowed)}")
+            if typ is int and not allowed[0] <= val <= allowed[1]:
+                raise ConfigError(f"config key {key!r}: value {val!r} out of range, allowed {list(allowed)}")
+            changes[key] = val
+        elif key in _GROUPS:
+            base_group = THROW_PRESETS[preset] if key == "throw" else getattr(cfg, key)
+            changes[key] = _check_group(key, _GROUPS[key], val, base_group)
+        else:
+            raise ConfigError(f"config key {key!r} is unknown; allowed: {', '.join([*_GROUPS, *_SCALARS])}")
+    if "throw" not in changes and preset != cfg.throw_preset:
+        changes["throw"] = THROW_PRESETS[preset]
+    out = dataclasses.replace(cfg, **changes)
+    validate_config(out)
+    return out
+
+
+def config_from_toml(text: str, source: str = "<config>") -> SimConfig:
+    """Parse TOML text into a validated SimConfig; ``source`` names the file in errors."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{source}: not valid TOML: {exc}") from None
+    try:
+        return config_from_dict(data)
+    except ConfigError as exc:
+        raise ConfigError(f"{source}: {exc}") from None
+
+
+def validate_config(cfg: SimConfig) -> None:
+    """Cross-field checks that single-key ranges cannot express."""
+    r, t = cfg.robot, cfg.throw
+    if r.blade_s_min_m >= r.blade_s_max_m:
+        raise ConfigError(f"robot.blade_s_min_m ({r.blade_s_min_m}) must be below robot.blade_s_max_m ({r.blade_s_max_m})")
+    if t.height_min_m > t.height_max_m:
+        raise ConfigError(f"throw.height_min_m ({t.height_min_m}) must not exceed throw.height_max_m ({t.height_max_m})")
+    if t.vz_min_mps > t.vz_max_mps:
+        raise ConfigError(f"throw.vz_min_mps ({t.vz_min_mps}) must not exceed throw.vz_max_mps ({t.vz_max_mps})")
+    p = cfg.pokes
+    if p.elevation_min_deg > p.elevation_max_deg:
+        raise ConfigError(f"pokes.elevation_min_deg ({p.elevation_min_deg}) must not exceed pokes.elevation_max_deg")

@@ -1,0 +1,133 @@
+"""Ball flight, restitution impacts against the moving finite blade, resting contact.
+
+SCIENCE.md "Ball flight and impacts". Units: metres, seconds, m/s. The servo of each
+joint is a critically damped second-order follower of a reference that moves linearly
+within one servo tick; its motion inside the tick is therefore known in closed form
+(``servo_state``), and impacts are found as exact roots of the ball-plane distance along
+that motion (``find_impact``), never by stepping past them.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from .robot import angular_velocity, blade_axes, blade_normal, cross, dot3
+
+
+@njit(cache=True)
+def flight(p, v, dt: float, g: float):
+    """Closed-form ballistic flight F^dt: position [m] and velocity [m/s] after dt [s]."""
+    p2 = p + v * dt
+    p2[2] -= 0.5 * g * dt * dt
+    v2 = v.copy()
+    v2[2] -= g * dt
+    return p2, v2
+
+
+@njit(cache=True)
+def restitute(v, u, n, alpha: float):
+    """Post-impact ball velocity: v+.n = u.n - alpha (v-.n - u.n); tangential part unchanged."""
+    vn = dot3(v - u, n)
+    return v - (1.0 + alpha) * vn * n
+
+
+@njit(cache=True)
+def servo_state(q0: float, qd0: float, qr: float, qdr: float, w: float, tau: float):
+    """Joint angle and rate after tau [s] of a critically damped follower (bandwidth w [rad/s])
+    of the reference qr + qdr * tau, starting from (q0, qd0). Exact (the error e = q - q_ref
+    obeys e'' = -w^2 e - 2 w e')."""
+    e0 = q0 - qr
+    ed0 = qd0 - qdr
+    b = ed0 + w * e0
+    ex = math.exp(-w * tau)
+    e = (e0 + b * tau) * ex
+    ed = (b - w * (e0 + b * tau)) * ex
+    return qr + qdr * tau + e, qdr + ed
+
+
+@njit(cache=True)
+def servo_joints(q0, qd0, qr, qdr, w: float, tau: float):
+    """servo_state for the three joints; returns (q (3,), qd (3,))."""
+    q = np.empty(3)
+    qd = np.empty(3)
+    for j in range(3):
+        q[j], qd[j] = servo_state(q0[j], qd0[j], qr[j], qdr[j], w, tau)
+    return q, qd
+
+
+@njit(cache=True)
+def _gap(p0, v0, tau: float, g: float, q0, qd0, qr, qdr, w: float, r: float):
+    """Signed distance [m] of the ball surface from the blade plane at tau into the tick."""
+    p, _ = flight(p0, v0, tau, g)
+    q, _ = servo_joints(q0, qd0, qr, qdr, w, tau)
+    n = blade_normal(q[0], q[1], q[2])
+    return dot3(n, p) - r
+
+
+@njit(cache=True)
+def on_blade(p, a, lat, s_min: float, s_max: float, half_width: float) -> bool:
+    """True when the projection of p onto the blade plane lies inside the blade rectangle."""
+    s = dot3(a, p)
+    wl = dot3(lat, p)
+    return s_min <= s <= s_max and abs(wl) <= half_width
+
+
+@njit(cache=True)
+def find_impact(p0, v0, dt: float, g: float, q0, qd0, qr, qdr, w: float, r: float,
+                s_min: float, s_max: float, half_width: float):
+    """First time tau in (0, dt] [s] at which the falling ball surface meets the moving blade
+    inside its rectangle, or -1.0. The ball must start on the +n side (gap >= -1e-9)."""
+    d0 = _gap(p0, v0, 0.0, g, q0, qd0, qr, qdr, w, r)
+    d1 = _gap(p0, v0, dt, g, q0, qd0, qr, qdr, w, r)
+    if d0 < -1e-9 or d1 > 0.0:
+        return -1.0
+    lo, hi = 0.0, dt
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        if _gap(p0, v0, mid, g, q0, qd0, qr, qdr, w, r) > 0.0:
+            lo = mid
+        else:
+            hi = mid
+        if hi - lo < 1e-12:
+            break
+    tau = hi
+    p, _ = flight(p0, v0, tau, g)
+    q, _ = servo_joints(q0, qd0, qr, qdr, w, tau)
+    a, lat, _n = blade_axes(q[0], q[1], q[2])
+    if not on_blade(p, a, lat, s_min, s_max, half_width):
+        return -1.0
+    return tau
+
+
+@njit(cache=True)
+def contact_step(p, v, q0, qd0, q1, qd1, dt: float, g: float, r: float, c_roll: float):
+    """Advance a ball in resting contact with the blade over one tick [s].
+
+    The ball rolls without slipping: its tangential acceleration is (1 - c) of the blade
+    point's tangential acceleration plus c times gravity's (c = 5/7 for a solid ball; on a
+    static blade tilted by delta this is c g sin(delta) downhill); its normal motion follows
+    the blade. Returns (p, v, separated): separated is True when the blade would have to
+    pull the ball (normal force < 0), in which case p, v are the state at separation."""
+    _a0, _l0, n0 = blade_axes(q0[0], q0[1], q0[2])
+    w0 = angular_velocity(q0[0], q0[1], q0[2], qd0[0], qd0[1], qd0[2])
+    w1 = angular_velocity(q1[0], q1[1], q1[2], qd1[0], qd1[1], qd1[2])
+    ps = p - r * n0  # contact point on the blade
+    wdot = (w1 - w0) / dt
+    acc_s = cross(wdot, ps) + cross(w0, cross(w0, ps))
+    gvec = np.array([0.0, 0.0, -g])
+    normal_force = dot3(acc_s, n0) - dot3(gvec, n0)
+    if normal_force < 0.0:
+        return p.copy(), v.copy(), True
+    tang_s = acc_s - dot3(acc_s, n0) * n0
+    tang_g = gvec - dot3(gvec, n0) * n0
+    acc = (1.0 - c_roll) * tang_s + c_roll * tang_g + dot3(acc_s, n0) * n0
+    v2 = v + acc * dt
+    p2 = p + v2 * dt
+    _a1, _l1, n1 = blade_axes(q1[0], q1[1], q1[2])
+    p2 = p2 - (dot3(n1, p2) - r) * n1
+    us = cross(w1, p2 - r * n1)
+    v2 = v2 - (dot3(n1, v2) - dot3(n1, us)) * n1
+    return p2, v2, False

@@ -1,0 +1,623 @@
+"""The simulated rig: one episode = one throw, run by a compiled 1 kHz servo loop.
+
+Physics (``physics``), the task (throw distribution, outcomes) and the loop are kept
+apart in the dm_control manner: ``Episode`` holds the state and the log buffers, the
+compiled ``_advance`` runs ticks until a stop time, the episode ends or a log buffer is
+full, and ``EpisodeRunner.segments()`` yields ``Segment`` objects (plain arrays, times in
+seconds since the episode start) for the recorder to stream to disk, so memory stays
+bounded whatever the episode length.
+
+Per tick (dt = robot.servo_dt_s): deliver due camera measurements and microphone events
+to the observer, apply pokes, let the controller pick the behaviour from the observer's
+predicted estimate (never the truth) and compute the mirror-law reference, smooth it with
+the follow-through generator, then advance servo and ball exactly over the tick (impact
+roots on the moving blade, restitution, resting contact). Camera frames are captured at
+rate_hz exactly on their own time grid: rendered (or, without frames, the blob simulated
+from the projected centroid), searched by the window manager around the predicted
+image position, triangulated and delivered after the camera latency.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Iterator
+
+import numpy as np
+from numba import njit
+
+from . import camera as cam
+from .features import HOLD, PALM, choose_mode, features
+from .mirror import mirror_reference
+from .observer import (OBSERVER_DTYPE, blade_constraint, impact_reset, predict, start_track,
+                       update_position, variances)
+from .params import SimConfig
+from .physics import contact_step, find_impact, flight, on_blade, restitute, servo_joints
+from .robot import angular_velocity, blade_axes, cross, dot3
+
+OUTCOMES = ("none", "success", "dropped", "out_of_reach", "timeout")
+NONE, SUCCESS, DROPPED, OUT_OF_REACH, TIMEOUT = range(5)
+
+STATE_DTYPE = np.dtype([
+    ("t", "f8"),               # time since episode start [s]
+    ("tick", "i8"),
+    ("p", "f8", (3,)), ("v", "f8", (3,)),   # true ball [m], [m/s]
+    ("contact", "i8"),         # true ball in resting contact
+    ("q", "f8", (3,)), ("qd", "f8", (3,)),  # measured joints [rad], [rad/s]
+    ("qr", "f8", (3,)), ("qdr", "f8", (3,)),  # commanded reference
+    ("off", "f8", (3,)),       # follow-through offset [rad]
+    ("m_prev", "f8", (3,)), ("md_prev", "f8", (3,)), ("have_m", "i8"),
+    ("mode", "i8"),
+    ("frame_k", "i8"),         # index of the next frame to capture
+    ("pend_t", "f8", (8,)), ("pend_X", "f8", (8, 3)), ("pend_ok", "i8", (8,)), ("n_pend", "i8"),
+    ("mic_t", "f8", (16,)), ("mic_deliver", "f8", (16,)), ("n_mic", "i8"),
+    ("next_poke", "f8"), ("next_false", "f8"),
+    ("hold_start", "f8"),
+    ("outcome", "i8"), ("t_end", "f8"), ("time_to_rest", "f8"),
+    ("win", "f8", (2, 2)),     # last window centre per camera [px]
+])
+
+# log buffer column layouts (rows = samples)
+TRUTH_COLS = 8      # t, x, y, z, vx, vy, vz, contact
+OBS_COLS = 14       # t, x..vz, var6, valid
+MODE_COLS = 6       # t, mode, eta, phi, kappa, switched
+BLOB_COLS = 8       # t, u, v, mass, found, win_u, win_v, win_half
+JOINT_COLS = 13     # t, qr3, q3, qdr3, qd3
+TIMP_COLS = 7       # t, x, y, z, vn_rel, kind, amplitude
+MIC_COLS = 2        # t, amplitude
+POKE_COLS = 4       # t, dvx, dvy, dvz
+PADDLE_COLS = 4     # t, phi, theta, psi
+FRAME_COLS = 2      # t, dropped flags packed (bit0 left dropped, bit1 right dropped)
+
+CAP_SAMPLES = 128   # rows per 60 Hz channel per segment
+CAP_MODES = 4096
+CAP_JOINTS = 512
+CAP_EVENTS = 256
+SEGMENT_S = 1.0
+JOINT_EVERY = 5     # joints logged every 5 servo ticks (200 Hz at 1 kHz)
+MIC_LATENCY_S = 0.002
+PADDLE_RATE_NO_FRAMES_HZ = 10.0
+
+C_TRUTH, C_OBS, C_MODE, C_BLOB0, C_BLOB1, C_JOINT, C_TIMP, C_MIC, C_POKE, C_PADDLE, C_FRAME = range(11)
+
+
+@dataclasses.dataclass
+class Segment:
+    """Samples produced by one call of the loop; times in seconds since the episode start."""
+
+    truth: np.ndarray
+    observer: np.ndarray
+    modes: np.ndarray
+    blobs: tuple[np.ndarray, np.ndarray]
+    joints: np.ndarray
+    truth_impacts: np.ndarray
+    mic: np.ndarray
+    pokes: np.ndarray
+    paddle: np.ndarray
+    frame_times: np.ndarray
+    frame_dropped: np.ndarray      # (n, 2) bool
+    frames: np.ndarray | None      # (n, 2, H, W) uint8 view into the runner's buffer
+
+
+@dataclasses.dataclass(frozen=True)
+class EpisodeResult:
+    episode: int
+    outcome: str
+    duration_s: float
+    time_to_rest_s: float
+    initial_state: np.ndarray
+    n_impacts: int
+    n_switches: int
+
+
+def draw_throw(cfg: SimConfig, rng: np.random.Generator) -> np.ndarray:
+    """Initial ball state (6,) [m, m/s] from the throw distribution around the goal."""
+    th, dep = cfg.throw, cfg.deployment
+    ang = rng.uniform(0.0, 2 * math.pi)
+    rad = th.radius_m * math.sqrt(rng.uniform())
+    h = rng.uniform(th.height_min_m, th.height_max_m)
+    vang = rng.uniform(0.0, 2 * math.pi)
+    vh = rng.uniform(0.0, th.hspeed_max_mps)
+    vz = rng.uniform(th.vz_min_mps, th.vz_max_mps)
+    return np.array([dep.goal_x_m + rad * math.cos(ang), dep.goal_y_m + rad * math.sin(ang), h,
+                     vh * math.cos(vang), vh * math.sin(vang), vz])
+
+
+class EpisodeRunner:
+    """Runs one episode and yields its segments.
+
+    ``initial`` overrides the thrown state (scenario tests); ``perfect_sensing`` feeds the
+    controller the true state (physics tests); ``poke_times`` adds scheduled pokes
+    (times [s], velocity changes [m/s]) to the random ones."""
+
+    def __init__(self, cfg: SimConfig, calib: "cam.StereoCalibration", bounds: np.ndarray,
+                 modes: np.ndarray, rng: np.random.Generator, episode: int = 0,
+                 initial: np.ndarray | None = None, perfect_sensing: bool = False,
+                 poke_schedule: np.ndarray | None = None, hot_pixels=None):
+        self.cfg, self.calib, self.rng, self.episode = cfg, calib, rng, episode
+        self.bounds = np.ascontiguousarray(bounds, dtype=np.float64)
+        self.modes = np.ascontiguousarray(modes, dtype=np.int64)
+        self.initial = draw_throw(cfg, rng) if initial is None else np.asarray(initial, float).copy()
+        self.perfect = perfect_sensing
+        self.poke_schedule = (np.zeros((0, 4)) if poke_schedule is None
+                              else np.asarray(poke_schedule, dtype=np.float64).reshape(-1, 4))
+        self.st = np.zeros(1, dtype=STATE_DTYPE)
+        self.ob = np.zeros(1, dtype=OBSERVER_DTYPE)
+        s = self.st.view(np.recarray)[0]
+        s.p[:] = self.initial[:3]
+        s.v[:] = self.initial[3:]
+        phi_goal = math.atan2(cfg.deployment.goal_y_m, cfg.deployment.goal_x_m)
+        s.q[:] = (phi_goal, 0.0, 0.0)
+        s.qr[:] = s.q
+        s.mode = HOLD
+        s.hold_start = -1.0
+        s.time_to_rest = math.nan
+        s.next_poke = self._exp(cfg.pokes.rate_hz)
+        s.next_false = self._exp(cfg.microphone.false_alarm_rate_hz)
+        s.win[:, :] = -1.0
+        c = cfg.cameras
+        self.frames_on = bool(cfg.frames)
+        H, W = int(c.height_px), int(c.width_px)
+        self.frame_buf = np.zeros((CAP_SAMPLES, 2, H, W), dtype=np.uint8) if self.frames_on else \
+            np.zeros((1, 2, 1, 1), dtype=np.uint8)
+        if hot_pixels is None:
+            hot_pixels = [cam.make_hot_pixels(rng, W, H, c.hot_pixel_fraction) for _ in range(2)]
+        self.hot = hot_pixels
+        n_hot = max(len(hot_pixels[0][0]), len(hot_pixels[1][0]), 1)
+        self.hot_idx = np.full((2, n_hot), -1, dtype=np.int64)
+        self.hot_val = np.zeros((2, n_hot), dtype=np.uint8)
+        for i in range(2):
+            k = len(hot_pixels[i][0])
+            self.hot_idx[i, :k] = hot_pixels[i][0]
+            self.hot_val[i, :k] = hot_pixels[i][1]
+        self.bufs = (np.zeros((CAP_SAMPLES, TRUTH_COLS)), np.zeros((CAP_SAMPLES, OBS_COLS)),
+                     np.zeros((CAP_MODES, MODE_COLS)), np.zeros((CAP_SAMPLES, BLOB_COLS)),
+                     np.zeros((CAP_SAMPLES, BLOB_COLS)), np.zeros((CAP_JOINTS, JOINT_COLS)),
+                     np.zeros((CAP_EVENTS, TIMP_COLS)), np.zeros((CAP_EVENTS, MIC_COLS)),
+                     np.zeros((CAP_EVENTS, POKE_COLS)), np.zeros((CAP_SAMPLES, PADDLE_COLS)),
+                     np.zeros((CAP_SAMPLES, FRAME_COLS)))
+        self.counts = np.zeros(11, dtype=np.int64)
+        self.n_impacts = 0
+        self.n_switches = 0
+        self.cal = tuple(np.array(a, dtype=np.float64, order="C", copy=True)
+                         for a in (calib.K, calib.D, calib.R, calib.t, calib.centers))
+
+    def _exp(self, rate: float) -> float:
+        return self.rng.exponential(1.0 / rate) if rate > 0 else math.inf
+
+    @property
+    def done(self) -> bool:
+        return int(self.st["outcome"][0]) != NONE
+
+    def segments(self, segment_s: float = SEGMENT_S) -> Iterator[Segment]:
+        """Run the episode to its end, yielding the samples of each stretch of segment_s [s]."""
+        cfg = self.cfg
+        while not self.done:
+            t_stop = (math.floor(self.st["t"][0] / segment_s + 1e-9) + 1) * segment_s
+            self.counts[:] = 0
+            _advance(self.st, self.ob, t_stop, cfg.physics, cfg.robot, cfg.deployment, cfg.cameras,
+                     cfg.microphone, cfg.observer, cfg.episode, cfg.pokes, self.bounds, self.modes,
+                     *self.cal, self.hot_idx, self.hot_val, self.rng, self.frames_on,
+                     self.perfect, self.poke_schedule, self.frame_buf, self.counts, *self.bufs)
+            seg = self._segment()
+            self.n_impacts += int(np.sum(seg.truth_impacts[:, 5] == 0))
+            self.n_switches += int(np.sum(seg.modes[:, 5] > 0))
+            yield seg
+
+    def _segment(self) -> Segment:
+        b, n = self.bufs, self.counts
+        nf = int(n[C_FRAME])
+        flags = b[C_FRAME][:nf, 1].astype(np.int64)
+        return Segment(
+            truth=b[C_TRUTH][: n[C_TRUTH]].copy(), observer=b[C_OBS][: n[C_OBS]].copy(),
+            modes=b[C_MODE][: n[C_MODE]].copy(),
+            blobs=(b[C_BLOB0][: n[C_BLOB0]].copy(), b[C_BLOB1][: n[C_BLOB1]].copy()),
+            joints=b[C_JOINT][: n[C_JOINT]].copy(), truth_impacts=b[C_TIMP][: n[C_TIMP]].copy(),
+            mic=b[C_MIC][: n[C_MIC]].copy(), pokes=b[C_POKE][: n[C_POKE]].copy(),
+            paddle=b[C_PADDLE][: n[C_PADDLE]].copy(), frame_times=b[C_FRAME][:nf, 0].copy(),
+            frame_dropped=np.stack([(flags & 1) > 0, (flags & 2) > 0], axis=1),
+            frames=self.frame_buf[:nf] if self.frames_on else None)
+
+    def result(self) -> EpisodeResult:
+        s = self.st.view(np.recarray)[0]
+        return EpisodeResult(self.episode, OUTCOMES[int(s.outcome)], float(s.t_end),
+                             float(s.time_to_rest), self.initial.copy(), self.n_impacts, self.n_switches)
+
+
+@njit(cache=True)
+def _push(buf, counts, ch):
+    """Row index for a new sample in channel ch, or -1 when the buffer is full."""
+    i = counts[ch]
+    if i >= buf.shape[0]:
+        return -1
+    counts[ch] = i + 1
+    return i
+
+
+@njit(cache=True)
+def _room(counts, bufs_caps):
+    for ch in range(counts.shape[0]):
+        if counts[ch] >= bufs_caps[ch] - 4:
+            return False
+    return True
+
+
+@njit(cache=True)
+def _ball_at(s, tau: float, g: float):
+    """True ball state tau [s] after the tick start (flight, or constant velocity in contact)."""
+    if s.contact == 1:
+        return s.p + s.v * tau, s.v.copy()
+    return flight(s.p, s.v, tau, g)
+
+
+@njit(cache=True)
+def _capture(s, ob, tk: float, tau: float, phys, robot, cams, obsp, K, D, R, T, C, hot_idx, hot_val,
+             rng, frames_on: bool, perfect: bool, frame_buf, counts, truth_buf, blob0, blob1,
+             paddle_buf, frame_meta):
+    """Capture the stereo frame pair at time tk (= tick start + tau): truth log, render or
+    simulate blobs, window search around the predicted position, queue the measurement."""
+    g, r = phys.gravity_mps2, phys.ball_radius_m
+    p, v = _ball_at(s, tau, g)
+    q, _qd = servo_joints(s.q, s.qd, s.qr, s.qdr, 2.0 * math.pi * robot.servo_bandwidth_hz, tau)
+    i = _push(truth_buf, counts, C_TRUTH)
+    truth_buf[i, 0] = tk
+    truth_buf[i, 1:4] = p
+    truth_buf[i, 4:7] = v
+    truth_buf[i, 7] = s.contact
+    j = _push(paddle_buf, counts, C_PADDLE)
+    paddle_buf[j, 0] = tk
+    paddle_buf[j, 1:4] = q
+    a, lat, n = blade_axes(q[0], q[1], q[2])
+    fi = _push(frame_meta, counts, C_FRAME) if frames_on else 0
+    if frames_on:
+        frame_meta[fi, 0] = tk
+        frame_meta[fi, 1] = 0.0
+    pred_ok = ob.tracking == 1
+    bp = predict(ob, tk, g) if pred_ok else np.zeros(6)
+    found = np.zeros(2, dtype=np.int64)
+    uv = np.zeros((2, 2))
+    dropped_flags = 0
+    for c in range(2):
+        blob = blob0 if c == 0 else blob1
+        u, vv, depth = cam.project_point(K[c], D[c], R[c], T[c], p)
+        occluded = cam.blade_occludes(C[c], p, a, lat, n, robot.blade_s_min_m, robot.blade_s_max_m,
+                                      robot.blade_half_width_m)
+        dropped = rng.random() < cams.drop_prob
+        ju = u + cams.centroid_jitter_px * rng.standard_normal()
+        jv = vv + cams.centroid_jitter_px * rng.standard_normal()
+        if dropped:
+            dropped_flags |= (1 << c)
+        wu, wv, half = -1.0, -1.0, obsp.window_half_px
+        fu, fv, mass, ok = math.nan, math.nan, 0.0, False
+        if pred_ok:
+            pu, pv, _pd = cam.project_point(K[c], D[c], R[c], T[c], bp[:3])
+            wu, wv = pu, pv
+        if frames_on:
+            img = frame_buf[fi, c]
+            rad_px = cam.ball_radius_px(K[c], depth, r)
+            vis = (not occluded) and depth > 0.0
+            cam.render_frame(img, ju, jv, rad_px, vis, cams, hot_idx[c], hot_val[c], rng)
+            if not dropped:
+                if pred_ok:
+                    ok, fu, fv, mass = cam.window_centroid(img, wu, wv, int(half), obsp.threshold_dn)
+                else:
+                    ok, fu, fv = cam.full_search(img, obsp.threshold_dn, 3)
+                    mass = 0.0
+        else:
+            inside = 0.0 <= ju < cams.width_px and 0.0 <= jv < cams.height_px
+            near = (not pred_ok) or (abs(ju - wu) <= half and abs(jv - wv) <= half)
+            if (not dropped) and (not occluded) and depth > 0.0 and inside and near:
+                ok, fu, fv, mass = True, ju, jv, 1.0
+        k = _push(blob, counts, C_BLOB0 + c)
+        blob[k, 0] = tk
+        blob[k, 1] = fu
+        blob[k, 2] = fv
+        blob[k, 3] = mass
+        blob[k, 4] = 1.0 if ok else 0.0
+        blob[k, 5] = wu
+        blob[k, 6] = wv
+        blob[k, 7] = half
+        found[c] = 1 if ok else 0
+        uv[c, 0], uv[c, 1] = fu, fv
+    if frames_on:
+        frame_meta[fi, 1] = dropped_flags
+    # queue the measurement for delivery after the latency
+    m = s.n_pend
+    if m < 8:
+        s.pend_t[m] = tk
+        s.pend_ok[m] = 0
+        if perfect:
+            s.pend_X[m] = p
+            s.pend_ok[m] = 1
+        elif found[0] == 1 and found[1] == 1:
+            x0, y0 = cam.undistort_normalized(K[0], D[0], uv[0, 0], uv[0, 1])
+            x1, y1 = cam.undistort_normalized(K[1], D[1], uv[1, 0], uv[1, 1])
+            s.pend_X[m] = cam.triangulate(R[0], T[0], R[1], T[1], x0, y0, x1, y1)
+            s.pend_ok[m] = 1
+        s.n_pend = m + 1
+
+
+@njit(cache=True)
+def _deliver(s, ob, t: float, latency: float, phys, obsp, counts, obs_buf):
+    """Apply measurements whose latency [s] has elapsed by time t [s]; log the posterior."""
+    g = phys.gravity_mps2
+    i = 0
+    while i < s.n_pend:
+        tk = s.pend_t[i]
+        if tk + latency > t + 1e-12:
+            break
+        if s.pend_ok[i] == 1:
+            X = s.pend_X[i].copy()
+            if ob.tracking == 0:
+                start_track(ob, tk, X, obsp.meas_sigma_m, 2.0)
+            else:
+                update_position(ob, tk, X, obsp.meas_sigma_m, obsp.accel_sigma_mps2, g, 0.15)
+        else:
+            ob.misses += 1
+            if ob.misses >= obsp.lost_after_frames:
+                ob.tracking = 0
+                ob.valid = 0
+        if ob.tracking == 1:
+            k = _push(obs_buf, counts, C_OBS)
+            if k >= 0:
+                b = predict(ob, tk, g)
+                obs_buf[k, 0] = tk
+                obs_buf[k, 1:7] = b
+                obs_buf[k, 7:13] = variances(ob, tk, obsp.accel_sigma_mps2)
+                obs_buf[k, 13] = ob.valid
+        i += 1
+    # drop delivered entries
+    if i > 0:
+        for j in range(i, s.n_pend):
+            s.pend_t[j - i] = s.pend_t[j]
+            s.pend_X[j - i] = s.pend_X[j]
+            s.pend_ok[j - i] = s.pend_ok[j]
+        s.n_pend -= i
+
+
+@njit(cache=True)
+def _advance(st, obr, t_stop, phys, robot, dep, cams, mic, obsp, ep, pokes, bounds, modes,
+             K, D, R, T, C, hot_idx, hot_val, rng, frames_on, perfect, poke_schedule,
+             frame_buf, counts, truth_buf, obs_buf, mode_buf, blob0, blob1, joint_buf, timp_buf,
+             mic_buf, poke_buf, paddle_buf, frame_meta):
+    """Run servo ticks until t_stop [s], the end of the episode, or a full log buffer."""
+    s = st[0]
+    ob = obr[0]
+    g, r, alpha = phys.gravity_mps2, phys.ball_radius_m, phys.restitution
+    dt = robot.servo_dt_s
+    wn = 2.0 * math.pi * robot.servo_bandwidth_hz
+    smin, smax, hw = robot.blade_s_min_m, robot.blade_s_max_m, robot.blade_half_width_m
+    lim = np.array([robot.phi_max_rad, robot.theta_max_rad, robot.psi_max_rad])
+    vmax = robot.joint_speed_max_radps
+    frame_dt = 1.0 / cams.rate_hz
+    paddle_every = 1.0 / PADDLE_RATE_NO_FRAMES_HZ
+    decay = math.exp(-dt / robot.follow_through_tau_s)
+    caps = np.array([truth_buf.shape[0], obs_buf.shape[0], mode_buf.shape[0], blob0.shape[0],
+                     blob1.shape[0], joint_buf.shape[0], timp_buf.shape[0], mic_buf.shape[0],
+                     poke_buf.shape[0], paddle_buf.shape[0], frame_meta.shape[0]])
+    while s.t < t_stop - 1e-9 and s.outcome == 0:
+        if not _room(counts, caps):
+            break
+        t = s.t
+        # 1. sensing events due at the start of this tick
+        _deliver(s, ob, t, cams.latency_s, phys, obsp, counts, obs_buf)
+        k = 0
+        while k < s.n_mic:
+            if s.mic_deliver[k] <= t + 1e-12:
+                if not perfect:
+                    impact_reset(ob, s.mic_t[k], s.q, s.qd, g, r, alpha, phys.rest_speed_mps, 0.03,
+                                 smin, smax, hw, obsp.impact_vel_sigma_mps, obsp.accel_sigma_mps2)
+                for j in range(k + 1, s.n_mic):
+                    s.mic_t[j - 1] = s.mic_t[j]
+                    s.mic_deliver[j - 1] = s.mic_deliver[j]
+                s.n_mic -= 1
+            else:
+                k += 1
+        if t >= s.next_false:
+            ma = _push(mic_buf, counts, C_MIC)
+            mic_buf[ma, 0] = t
+            mic_buf[ma, 1] = 0.1 + 0.4 * rng.random()
+            if s.n_mic < 16:
+                s.mic_t[s.n_mic] = t
+                s.mic_deliver[s.n_mic] = t + MIC_LATENCY_S
+                s.n_mic += 1
+            s.next_false = t + (rng.exponential(1.0 / mic.false_alarm_rate_hz)
+                                if mic.false_alarm_rate_hz > 0 else math.inf)
+        # 2. pokes (random and scheduled)
+        poke = False
+        dv = np.zeros(3)
+        if t >= s.next_poke:
+            ang = rng.uniform(0.0, 2.0 * math.pi)
+            el = math.radians(rng.uniform(pokes.elevation_min_deg, pokes.elevation_max_deg))
+            dv[:] = (pokes.speed_mps * math.cos(el) * math.cos(ang),
+                     pokes.speed_mps * math.cos(el) * math.sin(ang), pokes.speed_mps * math.sin(el))
+            poke = True
+            s.next_poke = t + rng.exponential(1.0 / pokes.rate_hz)
+        for pi in range(poke_schedule.shape[0]):
+            if t - dt < poke_schedule[pi, 0] <= t + 1e-12:
+                dv[:] = poke_schedule[pi, 1:4]
+                poke = True
+        if poke:
+            s.v[:] = s.v + dv
+            if s.contact == 1:
+                _a, _l, n = blade_axes(s.q[0], s.q[1], s.q[2])
+                if dot3(dv, n) > 0.0:
+                    s.contact = 0
+            pk = _push(poke_buf, counts, C_POKE)
+            poke_buf[pk, 0] = t
+            poke_buf[pk, 1:4] = dv
+        # 3. controller on the observer's prediction (the truth only with perfect sensing)
+        if perfect:
+            est = np.concatenate((s.p, s.v))
+            usable = True
+        else:
+            blade_constraint(ob, t, s.q, s.qd, g, r, alpha, 0.3, smin, smax, hw, obsp.accel_sigma_mps2)
+            usable = ob.valid == 1
+            est = predict(ob, t, g) if usable else np.zeros(6)
+        if usable:
+            eta, ph, ka = features(est, dep.goal_x_m, dep.goal_y_m, dep.goal_z_m, g)
+            mode = choose_mode(eta, ph, ka, bounds, modes)
+        else:
+            eta, ph, ka = math.nan, math.nan, math.nan
+            mode = HOLD
+        if mode != HOLD:
+            m, md = mirror_reference(mode, est, dep, phys)
+            if s.have_m == 1:
+                # follow-through: absorb the jump of the mirror output, let it decay
+                for j in range(3):
+                    s.off[j] = s.off[j] * decay + (s.m_prev[j] + s.md_prev[j] * dt - m[j])
+            else:
+                s.off[:] = s.qr - m
+                s.have_m = 1
+            s.m_prev[:] = m
+            s.md_prev[:] = md
+            qr = m + s.off
+            qdr = md - s.off / robot.follow_through_tau_s
+        else:
+            s.have_m = 0
+            qr = s.qr.copy()
+            qdr = np.zeros(3)
+        for j in range(3):
+            qdr[j] = min(max(qdr[j], -vmax), vmax)
+            qr[j] = min(max(qr[j], -lim[j]), lim[j])
+        switched = mode != s.mode
+        s.mode = mode
+        if switched or s.tick % 17 == 0:
+            mi = _push(mode_buf, counts, C_MODE)
+            mode_buf[mi, 0] = t
+            mode_buf[mi, 1] = mode
+            mode_buf[mi, 2] = eta
+            mode_buf[mi, 3] = ph
+            mode_buf[mi, 4] = ka
+            mode_buf[mi, 5] = 1.0 if switched else 0.0
+        s.qr[:] = qr
+        s.qdr[:] = qdr
+        # 4. frames captured inside this tick, on their exact grid
+        while s.frame_k * frame_dt < t + dt - 1e-12:
+            tk = s.frame_k * frame_dt
+            tau = max(tk - t, 0.0)
+            _capture(s, ob, tk, tau, phys, robot, cams, obsp, K, D, R, T, C, hot_idx, hot_val, rng,
+                     frames_on, perfect, frame_buf, counts, truth_buf, blob0, blob1, paddle_buf, frame_meta)
+            s.frame_k += 1
+        if not frames_on and (s.tick % int(round(paddle_every / dt)) == 0):
+            pj = _push(paddle_buf, counts, C_PADDLE)
+            if pj >= 0:
+                paddle_buf[pj, 0] = t
+                paddle_buf[pj, 1:4] = s.q
+        # 5. physics over the tick: ball against the moving blade, servo
+        rem = dt
+        t0 = 0.0
+        q0 = s.q.copy()
+        qd0 = s.qd.copy()
+        guard = 0
+        while rem > 1e-12 and guard < 4:
+            guard += 1
+            qa, qda = servo_joints(q0, qd0, qr, qdr, wn, t0)
+            if s.contact == 0:
+                tau = find_impact(s.p, s.v, rem, g, qa, qda, qr + qdr * t0, qdr, wn, r, smin, smax, hw)
+                if tau < 0.0:
+                    s.p[:], s.v[:] = flight(s.p, s.v, rem, g)
+                    break
+                s.p[:], s.v[:] = flight(s.p, s.v, tau, g)
+                qi, qdi = servo_joints(qa, qda, qr + qdr * t0, qdr, wn, tau)
+                a, lat, n = blade_axes(qi[0], qi[1], qi[2])
+                u = cross(angular_velocity(qi[0], qi[1], qi[2], qdi[0], qdi[1], qdi[2]), s.p - r * n)
+                vn = dot3(s.v - u, n)
+                ti = _push(timp_buf, counts, C_TIMP)
+                timp_buf[ti, 0] = t + t0 + tau
+                timp_buf[ti, 1:4] = s.p
+                timp_buf[ti, 4] = vn
+                if -vn < phys.rest_speed_mps:
+                    s.v[:] = s.v - vn * n
+                    s.contact = 1
+                    timp_buf[ti, 5] = 1.0
+                    timp_buf[ti, 6] = 0.0
+                else:
+                    s.v[:] = restitute(s.v, u, n, alpha)
+                    timp_buf[ti, 5] = 0.0
+                    amp = min(1.0, -vn / 5.0)
+                    timp_buf[ti, 6] = amp
+                    if rng.random() >= mic.miss_prob:
+                        tm = t + t0 + tau + mic.jitter_s * rng.standard_normal()
+                        ma = _push(mic_buf, counts, C_MIC)
+                        mic_buf[ma, 0] = tm
+                        mic_buf[ma, 1] = amp * (1.0 + 0.1 * rng.standard_normal())
+                        if s.n_mic < 16:
+                            s.mic_t[s.n_mic] = tm
+                            s.mic_deliver[s.n_mic] = t + t0 + tau + MIC_LATENCY_S
+                            s.n_mic += 1
+                t0 += tau
+                rem -= tau
+            else:
+                q1, qd1 = servo_joints(qa, qda, qr + qdr * t0, qdr, wn, rem)
+                p2, v2, sep = contact_step(s.p, s.v, qa, qda, q1, qd1, rem, g, r, phys.rolling_factor)
+                a1, l1, _n1 = blade_axes(q1[0], q1[1], q1[2])
+                if sep or not on_blade(p2, a1, l1, smin, smax, hw):
+                    s.contact = 0
+                    ti = _push(timp_buf, counts, C_TIMP)
+                    timp_buf[ti, 0] = t + t0
+                    timp_buf[ti, 1:4] = s.p
+                    timp_buf[ti, 4] = 0.0
+                    timp_buf[ti, 5] = 2.0
+                    timp_buf[ti, 6] = 0.0
+                    s.p[:], s.v[:] = flight(s.p, s.v, rem, g)
+                else:
+                    s.p[:] = p2
+                    s.v[:] = v2
+                break
+        qn, qdn = servo_joints(q0, qd0, qr, qdr, wn, dt)
+        for j in range(3):
+            qdn[j] = min(max(qdn[j], -vmax), vmax)
+            if qn[j] > lim[j]:
+                qn[j] = lim[j]
+                qdn[j] = min(qdn[j], 0.0)
+            elif qn[j] < -lim[j]:
+                qn[j] = -lim[j]
+                qdn[j] = max(qdn[j], 0.0)
+        s.q[:] = qn
+        s.qd[:] = qdn
+        s.tick += 1
+        s.t = s.tick * dt
+        if s.tick % JOINT_EVERY == 0:
+            ji = _push(joint_buf, counts, C_JOINT)
+            joint_buf[ji, 0] = s.t
+            joint_buf[ji, 1:4] = qr
+            joint_buf[ji, 4:7] = s.q
+            joint_buf[ji, 7:10] = qdr
+            joint_buf[ji, 10:13] = s.qd
+        _check_outcome(s, phys, robot, dep, ep)
+    return 0
+
+
+@njit(cache=True)
+def _check_outcome(s, phys, robot, dep, ep):
+    """Success, dropped, out of reach or timeout (SCIENCE.md "Episodes and outcomes")."""
+    t = s.t
+    r = phys.ball_radius_m
+    x, y, z = s.p[0], s.p[1], s.p[2]
+    rho = math.hypot(x, y)
+    if s.contact == 1:
+        err = math.hypot(x - dep.goal_x_m, y - dep.goal_y_m)
+        speed = math.sqrt(s.v[0] ** 2 + s.v[1] ** 2 + s.v[2] ** 2)
+        if err < ep.success_radius_m and speed < ep.success_speed_mps:
+            if s.hold_start < 0.0:
+                s.hold_start = t
+            elif t - s.hold_start >= ep.success_hold_s - 1e-9:
+                s.outcome = SUCCESS
+                s.t_end = t
+                s.time_to_rest = s.hold_start
+                return
+        else:
+            s.hold_start = -1.0
+    else:
+        s.hold_start = -1.0
+    if z <= phys.floor_z_m + r:
+        s.outcome = DROPPED
+    elif s.contact == 0 and s.v[2] < 0.0 and z < r and z > r - 0.05 and (
+            rho < robot.blade_s_min_m - r or rho > robot.blade_s_max_m + r
+            or abs(math.atan2(y, x)) > robot.phi_max_rad):
+        s.outcome = OUT_OF_REACH
+    elif t >= ep.timeout_s - 1e-9:
+        s.outcome = TIMEOUT
+    if s.outcome != NONE:
+        s.t_end = t
