@@ -209,10 +209,14 @@ def impact_reset(ob, t_m: float, q, qd, g: float, r: float, alpha: float, rest_s
 
 @njit(cache=True)
 def blade_constraint(ob, t: float, q, qd, g: float, r: float, alpha: float, contact_speed: float,
-                     s_min: float, s_max: float, half_width: float, accel_sigma: float) -> None:
+                     exit_gap: float, s_min: float, s_max: float, half_width: float,
+                     c_roll: float) -> None:
     """Keep the estimate out of the blade at time t [s]: a predicted ball that has passed
     through the blade surface is put back on it. Slow relative normal motion (< contact_speed)
-    means resting contact; faster means an impact the microphone missed (restitution)."""
+    means resting contact; faster means an impact the microphone missed (restitution).
+    In contact the estimate is held on the blade surface, rolling with the acceleration
+    c_roll * (gravity along the blade), until it is measured more than exit_gap [m] above
+    it or off the blade."""
     if ob.tracking == 0:
         return
     b = predict(ob, t, g)
@@ -220,21 +224,28 @@ def blade_constraint(ob, t: float, q, qd, g: float, r: float, alpha: float, cont
     v = b[3:].copy()
     a, lat, n = blade_axes(q[0], q[1], q[2])
     gap = dot3(n, p) - r
+    inside = on_blade(p, a, lat, s_min, s_max, half_width)
     if ob.contact == 1:
-        if not on_blade(p, a, lat, s_min, s_max, half_width) or gap > 0.01:
-            # left the blade: back to ballistic prediction from here
+        if not inside or gap > exit_gap:
+            # measured well above the blade, or off it: back to ballistic prediction
             ob.x[:3] = p
             ob.x[3:] = v
             ob.t_f = t
             ob.contact = 0
             return
-    elif gap >= 0.0 or gap < -0.05 or not on_blade(p, a, lat, s_min, s_max, half_width):
+    elif gap >= 0.0 or gap < -0.05 or not inside:
         return
+    if ob.contact == 1:
+        dt = t - ob.t_f
+        gt = np.array([0.0, 0.0, -g])
+        gt = c_roll * (gt - dot3(gt, n) * n)
+        v = v + gt * dt
+        p = p + 0.5 * gt * dt * dt
     w = angular_velocity(q[0], q[1], q[2], qd[0], qd[1], qd[2])
     u = cross(w, p - r * n)
     vn = dot3(v - u, n)
     p = p - gap * n
-    if vn < 0.0 and -vn >= contact_speed and ob.contact == 0:
+    if ob.contact == 0 and vn < 0.0 and -vn >= contact_speed:
         v = restitute(v, u, n, alpha)
     else:
         v = v - vn * n

@@ -56,6 +56,7 @@ class Deployment(NamedTuple):
     catch_kd_radspm: float = 0.07
     palm_kp_radpm: float = 0.35
     palm_kd_radspm: float = 0.25
+    palm_follow_through_tau_s: float = 0.15  # palm is a slow regulator: smooth its reference more
     kappa_min: float = -0.33
     kappa_max: float = 1.0
 
@@ -98,8 +99,10 @@ class Microphone(NamedTuple):
 class Observer(NamedTuple):
     window_half_px: float = 12.0
     threshold_dn: float = 40.0
-    meas_sigma_m: float = 0.004
+    meas_sigma_m: float = 0.012  # triangulated position noise (0.5 px at f = 180 px)
     accel_sigma_mps2: float = 0.3
+    contact_accel_sigma_mps2: float = 0.3  # while the estimate rests on the blade
+    contact_exit_gap_m: float = 0.03
     impact_vel_sigma_mps: float = 0.05
     lost_after_frames: float = 6.0
 
@@ -150,14 +153,15 @@ _RANGES: dict[str, dict[str, tuple[float, float]]] = {
                 "drop_prob": (0, 1), "latency_s": (0, 1)},
     "microphone": {"jitter_s": (0, 0.1), "miss_prob": (0, 1), "false_alarm_rate_hz": (0, 100)},
     "observer": {"window_half_px": (2, 200), "threshold_dn": (1, 254), "meas_sigma_m": (1e-5, 1),
-                 "accel_sigma_mps2": (0, 100), "impact_vel_sigma_mps": (0, 10), "lost_after_frames": (1, 1000)},
+                 "accel_sigma_mps2": (0, 100), "contact_accel_sigma_mps2": (0, 100),
+                 "contact_exit_gap_m": (0, 1), "impact_vel_sigma_mps": (0, 10), "lost_after_frames": (1, 1000)},
     "throw": {"radius_m": (0, 1), "height_min_m": (0.0, 5), "height_max_m": (0.0, 5), "hspeed_max_mps": (0, 10),
               "vz_min_mps": (-10, 10), "vz_max_mps": (-10, 10)},
     "episode": {"timeout_s": (0.1, 3600), "success_radius_m": (0, 1), "success_speed_mps": (0, 1),
                 "success_hold_s": (0, 60), "gap_s": (0, 60)},
     "pokes": {"rate_hz": (0, 100), "speed_mps": (0, 10), "elevation_min_deg": (-90, 90),
               "elevation_max_deg": (-90, 90)},
-    "deployment": {"juggle_apex_m": (0.01, 5), "catch_apex_m": (0.0, 5), "kappa_min": (-1, 0), "kappa_max": (0, 5)},
+    "deployment": {"palm_follow_through_tau_s": (1e-4, 5.0), "juggle_apex_m": (0.01, 5), "catch_apex_m": (0.0, 5), "kappa_min": (-1, 0), "kappa_max": (0, 5)},
 }
 
 

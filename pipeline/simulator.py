@@ -351,7 +351,8 @@ def _deliver(s, ob, t: float, latency: float, phys, obsp, counts, obs_buf):
             if ob.tracking == 0:
                 start_track(ob, tk, X, obsp.meas_sigma_m, 2.0)
             else:
-                update_position(ob, tk, X, obsp.meas_sigma_m, obsp.accel_sigma_mps2, g, 0.15)
+                update_position(ob, tk, X, obsp.meas_sigma_m,
+                                obsp.contact_accel_sigma_mps2 if ob.contact == 1 else obsp.accel_sigma_mps2, g, 0.15)
         else:
             ob.misses += 1
             if ob.misses >= obsp.lost_after_frames:
@@ -391,7 +392,8 @@ def _advance(st, obr, t_stop, phys, robot, dep, cams, mic, obsp, ep, pokes, boun
     vmax = robot.joint_speed_max_radps
     frame_dt = 1.0 / cams.rate_hz
     paddle_every = 1.0 / PADDLE_RATE_NO_FRAMES_HZ
-    decay = math.exp(-dt / robot.follow_through_tau_s)
+    decay_fast = math.exp(-dt / robot.follow_through_tau_s)
+    decay_palm = math.exp(-dt / dep.palm_follow_through_tau_s)
     caps = np.array([truth_buf.shape[0], obs_buf.shape[0], mode_buf.shape[0], blob0.shape[0],
                      blob1.shape[0], joint_buf.shape[0], timp_buf.shape[0], mic_buf.shape[0],
                      poke_buf.shape[0], paddle_buf.shape[0], frame_meta.shape[0]])
@@ -451,7 +453,8 @@ def _advance(st, obr, t_stop, phys, robot, dep, cams, mic, obsp, ep, pokes, boun
             est = np.concatenate((s.p, s.v))
             usable = True
         else:
-            blade_constraint(ob, t, s.q, s.qd, g, r, alpha, 0.3, smin, smax, hw, obsp.accel_sigma_mps2)
+            blade_constraint(ob, t, s.q, s.qd, g, r, alpha, 0.3, obsp.contact_exit_gap_m, smin, smax, hw,
+                             phys.rolling_factor)
             usable = ob.valid == 1
             est = predict(ob, t, g) if usable else np.zeros(6)
         if usable:
@@ -462,6 +465,8 @@ def _advance(st, obr, t_stop, phys, robot, dep, cams, mic, obsp, ep, pokes, boun
             mode = HOLD
         if mode != HOLD:
             m, md = mirror_reference(mode, est, dep, phys)
+            tau_f = dep.palm_follow_through_tau_s if mode == PALM else robot.follow_through_tau_s
+            decay = decay_palm if mode == PALM else decay_fast
             if s.have_m == 1:
                 # follow-through: absorb the jump of the mirror output, let it decay
                 for j in range(3):
@@ -472,7 +477,7 @@ def _advance(st, obr, t_stop, phys, robot, dep, cams, mic, obsp, ep, pokes, boun
             s.m_prev[:] = m
             s.md_prev[:] = md
             qr = m + s.off
-            qdr = md - s.off / robot.follow_through_tau_s
+            qdr = md - s.off / tau_f
         else:
             s.have_m = 0
             qr = s.qr.copy()
@@ -598,7 +603,10 @@ def _check_outcome(s, phys, robot, dep, ep):
     rho = math.hypot(x, y)
     if s.contact == 1:
         err = math.hypot(x - dep.goal_x_m, y - dep.goal_y_m)
-        speed = math.sqrt(s.v[0] ** 2 + s.v[1] ** 2 + s.v[2] ** 2)
+        _a, _l, n = blade_axes(s.q[0], s.q[1], s.q[2])
+        u = cross(angular_velocity(s.q[0], s.q[1], s.q[2], s.qd[0], s.qd[1], s.qd[2]), s.p - r * n)
+        rel = s.v - u
+        speed = math.sqrt(rel[0] ** 2 + rel[1] ** 2 + rel[2] ** 2)  # resting ON the paddle
         if err < ep.success_radius_m and speed < ep.success_speed_mps:
             if s.hold_start < 0.0:
                 s.hold_start = t
