@@ -1,0 +1,141 @@
+"""The channel names of the dpp recording contract: the single place they are spelled.
+
+Every topic of a dpp MCAP recording, its schema and how it is written:
+
+- ``batch``: columnar project messages (``dpp.*Batch``), one message per channel holding
+  all samples of about one second of log time;
+- ``event``: project messages, one per event;
+- ``foxglove``: Foxglove well-known schemas, one message per frame/calibration/pose.
+
+``CHANNELS`` maps topic -> ``ChannelSpec(schema_name, kind, required)``; ``required``
+says whether every dpp recording has the channel (the ``/truth/*`` channels exist in
+simulator runs only). Image channels carry ``foxglove.RawImage`` or
+``foxglove.CompressedImage`` depending on the run's frame encoding; their spec names the
+raw schema and ``IMAGE_SCHEMAS`` lists both.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+from pipeline.errors import RecordingError
+
+SCHEMA_VERSION = "1"
+"""Version of the recording contract (channels, schemas, metadata records)."""
+
+CAMERAS = ("left", "right")
+"""Camera names; the optical frame of camera ``c`` is ``camera_<c>``."""
+
+KIND_BATCH = "batch"
+KIND_EVENT = "event"
+KIND_FOXGLOVE = "foxglove"
+
+RAW_IMAGE = "foxglove.RawImage"
+COMPRESSED_IMAGE = "foxglove.CompressedImage"
+CAMERA_CALIBRATION = "foxglove.CameraCalibration"
+FRAME_TRANSFORM = "foxglove.FrameTransform"
+IMAGE_SCHEMAS = (RAW_IMAGE, COMPRESSED_IMAGE)
+
+BALL_STATE_BATCH = "dpp.BallStateBatch"
+MODE_BATCH = "dpp.ModeBatch"
+BLOB_BATCH = "dpp.BlobBatch"
+JOINT_BATCH = "dpp.JointBatch"
+IMPACT = "dpp.Impact"
+POKE = "dpp.Poke"
+EPISODE_MARKER = "dpp.EpisodeMarker"
+
+# Topics.
+LEFT_IMAGE = "/camera/left/image"
+RIGHT_IMAGE = "/camera/right/image"
+LEFT_CALIBRATION = "/camera/left/calibration"
+RIGHT_CALIBRATION = "/camera/right/calibration"
+LEFT_BLOBS = "/camera/left/blobs"
+RIGHT_BLOBS = "/camera/right/blobs"
+OBSERVER_STATE = "/observer/state"
+CONTROLLER_MODE = "/controller/mode"
+MIC_IMPACTS = "/mic/impacts"
+ROBOT_JOINTS = "/robot/joints"
+ROBOT_PADDLE = "/robot/paddle"
+EPISODE = "/episode"
+TRUTH_STATE = "/truth/state"
+TRUTH_IMPACTS = "/truth/impacts"
+TRUTH_POKES = "/truth/pokes"
+
+PADDLE_PARENT_FRAME = "world"
+PADDLE_CHILD_FRAME = "paddle"
+
+
+class ChannelSpec(NamedTuple):
+    schema_name: str
+    kind: str
+    required: bool
+
+
+CHANNELS: dict[str, ChannelSpec] = {
+    LEFT_IMAGE: ChannelSpec(RAW_IMAGE, KIND_FOXGLOVE, True),
+    RIGHT_IMAGE: ChannelSpec(RAW_IMAGE, KIND_FOXGLOVE, True),
+    LEFT_CALIBRATION: ChannelSpec(CAMERA_CALIBRATION, KIND_FOXGLOVE, True),
+    RIGHT_CALIBRATION: ChannelSpec(CAMERA_CALIBRATION, KIND_FOXGLOVE, True),
+    LEFT_BLOBS: ChannelSpec(BLOB_BATCH, KIND_BATCH, True),
+    RIGHT_BLOBS: ChannelSpec(BLOB_BATCH, KIND_BATCH, True),
+    OBSERVER_STATE: ChannelSpec(BALL_STATE_BATCH, KIND_BATCH, True),
+    CONTROLLER_MODE: ChannelSpec(MODE_BATCH, KIND_BATCH, True),
+    MIC_IMPACTS: ChannelSpec(IMPACT, KIND_EVENT, True),
+    ROBOT_JOINTS: ChannelSpec(JOINT_BATCH, KIND_BATCH, True),
+    ROBOT_PADDLE: ChannelSpec(FRAME_TRANSFORM, KIND_FOXGLOVE, True),
+    EPISODE: ChannelSpec(EPISODE_MARKER, KIND_EVENT, True),
+    TRUTH_STATE: ChannelSpec(BALL_STATE_BATCH, KIND_BATCH, False),
+    TRUTH_IMPACTS: ChannelSpec(IMPACT, KIND_EVENT, False),
+    TRUTH_POKES: ChannelSpec(POKE, KIND_EVENT, False),
+}
+
+REQUIRED_TOPICS = tuple(t for t, s in CHANNELS.items() if s.required)
+TRUTH_TOPICS = tuple(t for t, s in CHANNELS.items() if not s.required)
+BATCH_TOPICS = tuple(t for t, s in CHANNELS.items() if s.kind == KIND_BATCH)
+BALL_STATE_TOPICS = (OBSERVER_STATE, TRUTH_STATE)
+IMPACT_TOPICS = (MIC_IMPACTS, TRUTH_IMPACTS)
+
+# Metadata record names.
+METADATA_RUN = "dpp.run"
+METADATA_COUNTS = "dpp.counts"
+
+# Enumerations carried as uint32 fields.
+MODE_NAMES = ("juggle", "catch", "palm", "hold")  # hold: no valid estimate, safe hold
+OUTCOME_NAMES = ("none", "success", "dropped", "out_of_reach", "timeout")
+IMPACT_KIND_NAMES = ("impact", "contact_begins", "contact_ends")
+EPISODE_MARKER_START = 0
+EPISODE_MARKER_END = 1
+
+
+def image_topic(camera: str) -> str:
+    """Topic of the frames of ``camera`` ("left" or "right")."""
+    return f"/camera/{_camera(camera)}/image"
+
+
+def calibration_topic(camera: str) -> str:
+    """Topic of the calibration of ``camera``."""
+    return f"/camera/{_camera(camera)}/calibration"
+
+
+def blobs_topic(camera: str) -> str:
+    """Topic of the blob detections of ``camera``."""
+    return f"/camera/{_camera(camera)}/blobs"
+
+
+def camera_frame_id(camera: str) -> str:
+    """Foxglove frame id of the optical frame of ``camera``: ``camera_left`` / ``camera_right``."""
+    return f"camera_{_camera(camera)}"
+
+
+def allowed_schemas(topic: str) -> tuple[str, ...]:
+    """Schema names a dpp recording may carry on ``topic`` (both image schemas for images)."""
+    spec = CHANNELS[topic]
+    if spec.schema_name == RAW_IMAGE:
+        return IMAGE_SCHEMAS
+    return (spec.schema_name,)
+
+
+def _camera(camera: str) -> str:
+    if camera not in CAMERAS:
+        raise RecordingError(f"unknown camera {camera!r}: expected one of {CAMERAS}")
+    return camera
