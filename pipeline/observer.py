@@ -24,7 +24,7 @@ import numpy as np
 from numba import njit
 
 from .physics import flight, on_blade, restitute
-from .robot import angular_velocity, blade_axes, cross, dot3
+from .robot import angular_velocity, blade_axes, blade_normal_xyz, cross, dot3
 
 OBSERVER_DTYPE = np.dtype([
     ("x", "f8", (6,)),      # posterior mean at t_f: position [m], velocity [m/s]
@@ -219,6 +219,13 @@ def blade_constraint(ob, t: float, q, qd, g: float, r: float, alpha: float, cont
     it or off the blade."""
     if ob.tracking == 0:
         return
+    if ob.contact == 0:
+        # cheap test first (no allocation): is the predicted ball above the blade plane?
+        dt = t - ob.t_f
+        nx, ny, nz = blade_normal_xyz(q[0], q[1], q[2])
+        pz = ob.x[2] + ob.x[5] * dt - 0.5 * g * dt * dt
+        if nx * (ob.x[0] + ob.x[3] * dt) + ny * (ob.x[1] + ob.x[4] * dt) + nz * pz - r >= 0.0:
+            return
     b = predict(ob, t, g)
     p = b[:3].copy()
     v = b[3:].copy()

@@ -180,7 +180,7 @@ class SimConfig:
     pokes: Pokes = Pokes()
     throw_preset: str = "default"
     frames: bool = True
-    frame_encoding: str = "raw"  # raw | png | jpeg
+    frame_encoding: str = "jpeg"  # raw | png | jpeg; jpeg q90 meets both the size and the decode-speed goal
     jpeg_quality: int = 90
 
     def to_dict(self) -> dict[str, Any]:
@@ -192,7 +192,7 @@ class SimConfig:
         return out
 
 
-_GROUPS = {f.name: f.type for f in dataclasses.fields(SimConfig)}
+_GROUPS = {f.name: type(f.default) for f in dataclasses.fields(SimConfig) if hasattr(f.default, "_fields")}
 _SCALARS = {"throw_preset": (str, tuple(THROW_PRESETS)), "frames": (bool, None),
             "frame_encoding": (str, ("raw", "png", "jpeg")), "jpeg_quality": (int, (1, 100))}
 

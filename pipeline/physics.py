@@ -14,7 +14,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .robot import angular_velocity, blade_axes, blade_normal, cross, dot3
+from .robot import angular_velocity, blade_axes, blade_normal, blade_normal_xyz, cross, dot3
 
 
 @njit(cache=True)
@@ -73,6 +73,19 @@ def on_blade(p, a, lat, s_min: float, s_max: float, half_width: float) -> bool:
     s = dot3(a, p)
     wl = dot3(lat, p)
     return s_min <= s <= s_max and abs(wl) <= half_width
+
+
+@njit(cache=True)
+def gap_bound(p, v, q, qd, dt: float, g: float, r: float, s_max: float):
+    """(gap [m], bound [m]): the ball surface's distance from the blade plane now, and an
+    upper bound on how much it can shrink within dt [s] (ball speed plus the fastest blade
+    point within reach). gap > bound proves that no impact can happen within dt."""
+    nx, ny, nz = blade_normal_xyz(q[0], q[1], q[2])
+    gap = nx * p[0] + ny * p[1] + nz * p[2] - r
+    reach = math.sqrt(p[0] * p[0] + p[1] * p[1] + p[2] * p[2]) + s_max
+    speed = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]) + g * dt
+    wmax = abs(qd[0]) + abs(qd[1]) + abs(qd[2])
+    return gap, (speed + wmax * reach) * dt + 1e-6
 
 
 @njit(cache=True)

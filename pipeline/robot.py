@@ -34,10 +34,17 @@ def blade_axes(phi: float, theta: float, psi: float):
 @njit(cache=True)
 def blade_normal(phi: float, theta: float, psi: float):
     """Blade normal n (3,) only; cheaper than blade_axes."""
+    nx, ny, nz = blade_normal_xyz(phi, theta, psi)
+    return np.array([nx, ny, nz])
+
+
+@njit(cache=True)
+def blade_normal_xyz(phi: float, theta: float, psi: float):
+    """Blade normal as three floats (no allocation), for hot loops."""
     cph, sph = math.cos(phi), math.sin(phi)
     cth, sth = math.cos(theta), math.sin(theta)
     cps, sps = math.cos(psi), math.sin(psi)
-    return np.array([-cps * sth * cph + sps * sph, -cps * sth * sph - sps * cph, cps * cth])
+    return -cps * sth * cph + sps * sph, -cps * sth * sph - sps * cph, cps * cth
 
 
 @njit(cache=True)
@@ -73,11 +80,12 @@ def point_velocity(q, qd, p):
 
 @njit(cache=True)
 def blade_quaternion(phi: float, theta: float, psi: float):
-    """Quaternion (x, y, z, w) of the rotation whose columns are (a, l, n): paddle frame in world."""
+    """Quaternion (x, y, z, w) of the paddle frame in the world: x along the arm a, z along
+    the blade normal n, y = n x a (= -l), a right-handed frame."""
     a, lat, n = blade_axes(phi, theta, psi)
-    m00, m01, m02 = a[0], lat[0], n[0]
-    m10, m11, m12 = a[1], lat[1], n[1]
-    m20, m21, m22 = a[2], lat[2], n[2]
+    m00, m01, m02 = a[0], -lat[0], n[0]
+    m10, m11, m12 = a[1], -lat[1], n[1]
+    m20, m21, m22 = a[2], -lat[2], n[2]
     tr = m00 + m11 + m22
     if tr > 0.0:
         s = math.sqrt(tr + 1.0) * 2.0

@@ -32,8 +32,8 @@ from .mirror import mirror_reference
 from .observer import (OBSERVER_DTYPE, blade_constraint, impact_reset, predict, start_track,
                        update_position, variances)
 from .params import SimConfig
-from .physics import contact_step, find_impact, flight, on_blade, restitute, servo_joints
-from .robot import angular_velocity, blade_axes, cross, dot3
+from .physics import contact_step, find_impact, flight, gap_bound, on_blade, restitute, servo_joints
+from .robot import angular_velocity, blade_axes, blade_normal_xyz, cross, dot3
 
 OUTCOMES = ("none", "success", "dropped", "out_of_reach", "timeout")
 NONE, SUCCESS, DROPPED, OUT_OF_REACH, TIMEOUT = range(5)
@@ -264,9 +264,10 @@ def _capture(s, ob, tk: float, tau: float, phys, robot, cams, obsp, K, D, R, T, 
     truth_buf[i, 1:4] = p
     truth_buf[i, 4:7] = v
     truth_buf[i, 7] = s.contact
-    j = _push(paddle_buf, counts, C_PADDLE)
-    paddle_buf[j, 0] = tk
-    paddle_buf[j, 1:4] = q
+    if frames_on:  # the paddle pose goes with the frames; 10 Hz without them
+        j = _push(paddle_buf, counts, C_PADDLE)
+        paddle_buf[j, 0] = tk
+        paddle_buf[j, 1:4] = q
     a, lat, n = blade_axes(q[0], q[1], q[2])
     fi = _push(frame_meta, counts, C_FRAME) if frames_on else 0
     if frames_on:
@@ -427,27 +428,32 @@ def _advance(st, obr, t_stop, phys, robot, dep, cams, mic, obsp, ep, pokes, boun
                                 if mic.false_alarm_rate_hz > 0 else math.inf)
         # 2. pokes (random and scheduled)
         poke = False
-        dv = np.zeros(3)
+        dvx, dvy, dvz = 0.0, 0.0, 0.0
         if t >= s.next_poke:
             ang = rng.uniform(0.0, 2.0 * math.pi)
             el = math.radians(rng.uniform(pokes.elevation_min_deg, pokes.elevation_max_deg))
-            dv[:] = (pokes.speed_mps * math.cos(el) * math.cos(ang),
-                     pokes.speed_mps * math.cos(el) * math.sin(ang), pokes.speed_mps * math.sin(el))
+            dvx = pokes.speed_mps * math.cos(el) * math.cos(ang)
+            dvy = pokes.speed_mps * math.cos(el) * math.sin(ang)
+            dvz = pokes.speed_mps * math.sin(el)
             poke = True
             s.next_poke = t + rng.exponential(1.0 / pokes.rate_hz)
         for pi in range(poke_schedule.shape[0]):
             if t - dt < poke_schedule[pi, 0] <= t + 1e-12:
-                dv[:] = poke_schedule[pi, 1:4]
+                dvx, dvy, dvz = poke_schedule[pi, 1], poke_schedule[pi, 2], poke_schedule[pi, 3]
                 poke = True
         if poke:
-            s.v[:] = s.v + dv
+            s.v[0] += dvx
+            s.v[1] += dvy
+            s.v[2] += dvz
             if s.contact == 1:
-                _a, _l, n = blade_axes(s.q[0], s.q[1], s.q[2])
-                if dot3(dv, n) > 0.0:
+                nx, ny, nz = blade_normal_xyz(s.q[0], s.q[1], s.q[2])
+                if dvx * nx + dvy * ny + dvz * nz > 0.0:
                     s.contact = 0
             pk = _push(poke_buf, counts, C_POKE)
             poke_buf[pk, 0] = t
-            poke_buf[pk, 1:4] = dv
+            poke_buf[pk, 1] = dvx
+            poke_buf[pk, 2] = dvy
+            poke_buf[pk, 3] = dvz
         # 3. controller on the observer's prediction (the truth only with perfect sensing)
         if perfect:
             est = np.concatenate((s.p, s.v))
@@ -517,8 +523,15 @@ def _advance(st, obr, t_stop, phys, robot, dep, cams, mic, obsp, ep, pokes, boun
         guard = 0
         while rem > 1e-12 and guard < 4:
             guard += 1
-            qa, qda = servo_joints(q0, qd0, qr, qdr, wn, t0)
+            if t0 == 0.0:
+                qa, qda = q0, qd0
+            else:
+                qa, qda = servo_joints(q0, qd0, qr, qdr, wn, t0)
             if s.contact == 0:
+                gap, bound = gap_bound(s.p, s.v, qa, qda, rem, g, r, smax)
+                if gap > bound or gap < -0.05:
+                    s.p[:], s.v[:] = flight(s.p, s.v, rem, g)
+                    break
                 tau = find_impact(s.p, s.v, rem, g, qa, qda, qr + qdr * t0, qdr, wn, r, smin, smax, hw)
                 if tau < 0.0:
                     s.p[:], s.v[:] = flight(s.p, s.v, rem, g)

@@ -1,0 +1,144 @@
+"""The ``dpp`` command line. Each command parses its flags, calls one function, prints
+where its outputs went, and maps errors to exit codes: 0 success, 1 a run-time failure
+(the message names the file and the problem), 2 a usage or configuration error."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+from pipeline.errors import ConfigError, DppError
+
+HAND_TUNED = Path(__file__).resolve().parent.parent / "fixtures" / "thresholds_hand_tuned.json"
+
+
+def _progress(total: int, quiet: bool, desc: str):
+    """A tqdm bar on a terminal; silent when not a TTY or with --quiet."""
+    from tqdm import tqdm
+
+    disable = quiet or not sys.stderr.isatty()
+    return tqdm(total=total, desc=desc, unit="ep", disable=disable, file=sys.stderr)
+
+
+def _load_config(path: str | None, frames: bool, pokes: float | None):
+    from pipeline.params import SimConfig, config_from_toml
+    import dataclasses
+
+    cfg = SimConfig()
+    if path:
+        p = Path(path)
+        try:
+            text = p.read_text(encoding="utf-8")
+        except OSError as exc:
+            raise ConfigError(f"{p}: cannot read the config file ({exc.strerror})") from None
+        cfg = config_from_toml(text, source=str(p))
+    if not frames:
+        cfg = dataclasses.replace(cfg, frames=False)
+    if pokes is not None:
+        if not (math.isfinite(pokes) and 0 <= pokes <= 100):
+            raise ConfigError(f"--pokes: expected a rate in [0, 100] per second, got {pokes}")
+        cfg = dataclasses.replace(cfg, pokes=cfg.pokes._replace(rate_hz=float(pokes)))
+    return cfg
+
+
+def _read_text(path: Path, what: str) -> str:
+    try:
+        return path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read the {what} ({exc.strerror})") from None
+
+
+def cmd_simulate(args) -> int:
+    from ingest.simulate import simulate_batch
+
+    cfg = _load_config(args.config, not args.no_frames, args.pokes)
+    th_path = Path(args.thresholds) if args.thresholds else HAND_TUNED
+    th_text = _read_text(th_path, "thresholds file")
+    bar = _progress(args.episodes, args.quiet or args.json, "simulate")
+    try:
+        summary = simulate_batch(args.out, args.episodes, args.seed, cfg, th_text, workers=args.workers,
+                                 per_file=args.per_file, progress=bar.update)
+    finally:
+        bar.close()
+    d = summary.to_dict()
+    if args.json:
+        print(json.dumps(d, allow_nan=True))
+        return 0
+    lo, hi = d["success_interval"]
+    print(f"simulated {d['episodes']} episodes ({d['simulated_s']:.1f} s simulated in {d['wall_s']:.1f} s wall, "
+          f"throws '{d['throw_preset']}', frames {'on' if d['frames'] else 'off'})")
+    for name, n in d["outcomes"].items():
+        print(f"  {name:<13} {n}")
+    print(f"success rate {d['success_rate']:.3f} (95 % interval {lo:.3f}-{hi:.3f}); "
+          f"median time to rest {d['median_time_to_rest_s']:.2f} s")
+    print(f"recordings: {len(d['files'])} file(s) in {d['out_dir']}  (inspect one: dpp info FILE)")
+    return 0
+
+
+def cmd_info(args) -> int:
+    from ingest.reader import format_info, info_dict, read_info
+
+    info = read_info(args.file)
+    if args.json:
+        print(json.dumps(info_dict(info), allow_nan=True))
+    else:
+        print(format_info(info))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="dpp", description="Dynamical pick-and-place toolkit: simulate the paddle "
+                                "rig, record MCAP, and inspect recordings.")
+    from dpp import __version__
+    p.add_argument("--version", action="version", version=f"dpp {__version__}")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    s = sub.add_parser("simulate", help="simulate random throws and record them as MCAP files",
+                       description="Simulate episodes (one random throw each) of the paddle rig under the "
+                       "live controller and record them as MCAP files in --out. Prints outcomes, the success "
+                       "rate with its 95 %% Wilson interval and the median time to rest.")
+    s.add_argument("--episodes", type=int, required=True, help="number of episodes (throws)")
+    s.add_argument("--seed", type=int, required=True, help="batch seed; episode i uses rng([seed, i])")
+    s.add_argument("--out", required=True, help="output folder (must not already hold recordings)")
+    s.add_argument("--config", help="TOML file overriding simulator parameters (see README)")
+    s.add_argument("--thresholds", help="thresholds JSON for the controller (default: the hand-tuned "
+                   "fixtures/thresholds_hand_tuned.json)")
+    s.add_argument("--pokes", type=float, help="random pokes per second (default 0: none)")
+    s.add_argument("--no-frames", action="store_true", help="skip pixels: blobs are simulated from the "
+                   "projected centroids (fast sweeps)")
+    s.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
+    s.add_argument("--per-file", type=int, default=10, help="episodes per recording file (default 10)")
+    s.add_argument("--json", action="store_true", help="print one JSON object instead of the summary")
+    s.add_argument("--quiet", action="store_true", help="no progress bar")
+    s.set_defaults(func=cmd_simulate)
+
+    i = sub.add_parser("info", help="describe one recording",
+                       description="Channels, schemas, message and sample counts, duration, metadata and the "
+                       "episodes with their outcomes of one MCAP recording.")
+    i.add_argument("file", help="an MCAP recording")
+    i.add_argument("--json", action="store_true", help="print one JSON object")
+    i.set_defaults(func=cmd_info)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except ConfigError as exc:
+        print(f"dpp {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except DppError as exc:
+        print(f"dpp {args.command}: error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"dpp {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,260 @@
+"""``dpp simulate``: run batches of simulated episodes and record them as MCAP files.
+
+The simulator (pipeline.simulator) produces plain arrays; this module owns the files.
+Episodes are grouped ``episodes_per_file`` to a recording named
+``sim-s<seed>-e<first episode>.mcap``; each file is written under a ``.partial`` name and
+renamed when complete, so a crashed run never leaves a half file that looks finished.
+Every episode draws from its own generator ``default_rng([seed, episode])``, and the
+fixed hot-pixel pattern of the two cameras from ``default_rng([seed, 2**32 - 1])``, so
+the files are bit-identical whatever the number of workers or the file grouping order.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import dataclasses
+import json
+import math
+import multiprocessing
+import os
+import time
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from dpp import __version__
+from pipeline import camera as cam
+from pipeline.composition import composite_order, default_behaviours, priority_table
+from pipeline.controller import load_thresholds
+from pipeline.errors import ConfigError
+from pipeline.params import SimConfig, Thresholds
+from pipeline.robot import blade_quaternions
+from pipeline.simulator import EpisodeResult, EpisodeRunner, Segment
+from pipeline.stats import wilson_interval
+
+from . import channels as ch
+from .recorder import Recorder, RunMetadata
+
+HOT_PIXEL_STREAM = 2**32 - 1
+
+
+@dataclasses.dataclass(frozen=True)
+class SimJob:
+    """One recording to produce: episodes [first, first + count) of a seeded batch."""
+
+    path: str
+    seed: int
+    first: int
+    count: int
+    config_json: str
+    thresholds_text: str
+
+
+@dataclasses.dataclass(frozen=True)
+class SimSummary:
+    """What a batch produced (the fields of ``dpp simulate --json``)."""
+
+    out_dir: str
+    files: list[str]
+    episodes: int
+    outcomes: dict[str, int]
+    success_rate: float
+    success_interval: list[float]
+    median_time_to_rest_s: float
+    simulated_s: float
+    wall_s: float
+    throw_preset: str
+    frames: bool
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def config_json(cfg: SimConfig) -> str:
+    """Stable JSON text of a SimConfig (stored in the run metadata)."""
+    return json.dumps(cfg.to_dict(), sort_keys=True)
+
+
+def config_from_json(text: str) -> SimConfig:
+    """Inverse of ``config_json``."""
+    from pipeline.params import config_from_dict
+
+    return config_from_dict(json.loads(text))
+
+
+def control_table(th: Thresholds, cfg: SimConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Priority table (bounds, modes) of the backchained composition for thresholds th."""
+    order = composite_order(default_behaviours(th, cfg.deployment, cfg.physics))
+    return priority_table(order)
+
+
+def hot_pixels(cfg: SimConfig, seed: int):
+    """The fixed hot-pixel pattern (idx, values) of both cameras for a batch seed."""
+    rng = np.random.default_rng([seed, HOT_PIXEL_STREAM])
+    c = cfg.cameras
+    return [cam.make_hot_pixels(rng, int(c.width_px), int(c.height_px), c.hot_pixel_fraction) for _ in range(2)]
+
+
+def plan_jobs(out_dir: Path, episodes: int, seed: int, per_file: int, cfg: SimConfig,
+              thresholds_text: str) -> list[SimJob]:
+    """The recordings of a batch, refusing a folder that already holds recordings."""
+    if episodes < 1:
+        raise ConfigError(f"--episodes: expected at least 1, got {episodes}")
+    if per_file < 1:
+        raise ConfigError(f"--per-file: expected at least 1, got {per_file}")
+    if seed < 0 or seed >= 2**32 - 1:
+        raise ConfigError(f"--seed: expected an integer in [0, 2**32 - 1), got {seed}")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    existing = sorted(p.name for p in out_dir.glob("*.mcap"))
+    if existing:
+        raise ConfigError(f"{out_dir}: already holds {len(existing)} recording(s) (e.g. {existing[0]}); "
+                          "refusing to overwrite: choose an empty --out folder")
+    cj = config_json(cfg)
+    jobs = []
+    for first in range(0, episodes, per_file):
+        name = f"sim-s{seed}-e{first:06d}.mcap"
+        jobs.append(SimJob(str(out_dir / name), seed, first, min(per_file, episodes - first), cj, thresholds_text))
+    return jobs
+
+
+def run_job(job: SimJob, on_episode: Callable[[EpisodeResult], None] | None = None) -> list[dict]:
+    """Simulate and record one file; returns the episodes' results as dicts."""
+    cfg = config_from_json(job.config_json)
+    th, version, _sha = load_thresholds(job.thresholds_text)
+    bounds, modes = control_table(th, cfg)
+    calib = cam.default_stereo(cfg.cameras)
+    hot = hot_pixels(cfg, job.seed)
+    meta = RunMetadata(source="sim", software_version=__version__, seed=str(job.seed),
+                       config_json=job.config_json, thresholds_json=job.thresholds_text,
+                       frame_encoding=cfg.frame_encoding if cfg.frames else "raw",
+                       created_by=f"dpp simulate (episodes {job.first}..{job.first + job.count - 1})")
+    partial = job.path + ".partial"
+    if os.path.exists(partial):
+        os.remove(partial)
+    calibration = {name: calib.foxglove_fields(i) for i, name in enumerate(calib.names)}
+    results = []
+    rec = Recorder.open(partial, meta, calibration, frame_encoding=meta.frame_encoding,
+                        jpeg_quality=cfg.jpeg_quality)
+    try:
+        t0_ns = 0
+        for ep in range(job.first, job.first + job.count):
+            rng = np.random.default_rng([job.seed, ep])
+            runner = EpisodeRunner(cfg, calib, bounds, modes, rng, episode=ep, hot_pixels=hot)
+            init = runner.initial
+            rec.episode_start(ep, t0_ns, seed=job.seed, pos_m=init[:3], vel_mps=init[3:])
+            for seg in runner.segments():
+                write_segment(rec, ep, t0_ns, seg, th, version)
+            res = runner.result()
+            end_ns = t0_ns + int(round(res.duration_s * 1e9))
+            rec.episode_end(ep, end_ns, res.outcome, res.time_to_rest_s)
+            results.append(_result_dict(res))
+            if on_episode is not None:
+                on_episode(res)
+            t0_ns = end_ns + int(round(cfg.episode.gap_s * 1e9))
+    finally:
+        rec.close()
+    os.replace(partial, job.path)
+    return results
+
+
+def _ns(t0_ns: int, t_s: np.ndarray) -> np.ndarray:
+    return t0_ns + np.round(np.asarray(t_s) * 1e9).astype(np.int64)
+
+
+def write_segment(rec: Recorder, ep: int, t0_ns: int, seg: Segment, th: Thresholds, version: str) -> None:
+    """Stream one simulator segment into the recording (times offset by t0_ns)."""
+    tr = seg.truth
+    if len(tr):
+        rec.add_ball_states(ch.TRUTH_STATE, ep, _ns(t0_ns, tr[:, 0]), tr[:, 1:4], tr[:, 4:7],
+                            np.zeros((len(tr), 6)), np.ones(len(tr), bool), tr[:, 7] > 0)
+    ob = seg.observer
+    if len(ob):
+        rec.add_ball_states(ch.OBSERVER_STATE, ep, _ns(t0_ns, ob[:, 0]), ob[:, 1:4], ob[:, 4:7],
+                            ob[:, 7:13], ob[:, 13] > 0, np.zeros(len(ob), bool))
+    md = seg.modes
+    if len(md):
+        rec.add_modes(ep, _ns(t0_ns, md[:, 0]), md[:, 1].astype(np.int64), md[:, 2], md[:, 3], md[:, 4],
+                      md[:, 5] > 0, thresholds_version=version, k1_jpkg=th.k1_jpkg, k2_m=th.k2_m,
+                      k3_mps=th.k3_mps, k4_jpkg=th.k4_jpkg)
+    for c, name in enumerate(ch.CAMERAS):
+        b = seg.blobs[c]
+        if len(b):
+            rec.add_blobs(name, ep, _ns(t0_ns, b[:, 0]), b[:, 1:3], b[:, 3], b[:, 4] > 0, b[:, 5:7], b[:, 7])
+    j = seg.joints
+    if len(j):
+        rec.add_joints(ep, _ns(t0_ns, j[:, 0]), j[:, 1:4], j[:, 4:7], j[:, 7:10], j[:, 10:13])
+    ti = seg.truth_impacts
+    if len(ti):
+        rec.add_impacts(ch.TRUTH_IMPACTS, ep, _ns(t0_ns, ti[:, 0]), ti[:, 6], pos_m=ti[:, 1:4],
+                        vn_rel_mps=ti[:, 4], kind=ti[:, 5].astype(np.int64))
+    mic = seg.mic
+    if len(mic):
+        order = np.argsort(mic[:, 0], kind="stable")
+        t = np.maximum(mic[order, 0], 0.0)
+        rec.add_impacts(ch.MIC_IMPACTS, ep, _ns(t0_ns, t), np.clip(mic[order, 1], 0.0, None))
+    for p in seg.pokes:
+        rec.poke(ep, int(_ns(t0_ns, p[0])), p[1:4])
+    pad = seg.paddle
+    if len(pad):
+        rec.add_paddle_poses(_ns(t0_ns, pad[:, 0]), blade_quaternions(pad[:, 1:4]))
+    if seg.frames is not None:
+        times = _ns(t0_ns, seg.frame_times)
+        for i in range(len(times)):
+            for c, name in enumerate(ch.CAMERAS):
+                if not seg.frame_dropped[i, c]:
+                    rec.write_frame(name, int(times[i]), seg.frames[i, c])
+
+
+def _result_dict(res: EpisodeResult) -> dict:
+    return {"episode": res.episode, "outcome": res.outcome, "duration_s": res.duration_s,
+            "time_to_rest_s": res.time_to_rest_s, "n_impacts": res.n_impacts, "n_switches": res.n_switches}
+
+
+def _run_job_worker(job: SimJob) -> list[dict]:
+    return run_job(job)
+
+
+def simulate_batch(out_dir: str | os.PathLike, episodes: int, seed: int, cfg: SimConfig,
+                   thresholds_text: str, *, workers: int = 1, per_file: int = 10,
+                   progress: Callable[[int], None] | None = None) -> SimSummary:
+    """Simulate ``episodes`` episodes into ``out_dir``; ``progress(n)`` is called with the
+    number of newly finished episodes."""
+    load_thresholds(thresholds_text)  # fail early, before any file is made
+    jobs = plan_jobs(Path(out_dir), episodes, seed, per_file, cfg, thresholds_text)
+    t_start = time.perf_counter()
+    results: list[dict] = []
+    if workers <= 1:
+        for job in jobs:
+            results += run_job(job, (lambda _r: progress(1)) if progress else None)
+    else:
+        ctx = multiprocessing.get_context("spawn")
+        with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+            futures = {pool.submit(_run_job_worker, job): job for job in jobs}
+            for fut in cf.as_completed(futures):
+                out = fut.result()
+                results += out
+                if progress:
+                    progress(len(out))
+    wall = time.perf_counter() - t_start
+    return summarize(str(out_dir), [j.path for j in jobs], results, wall, cfg)
+
+
+def summarize(out_dir: str, files: list[str], results: list[dict], wall_s: float, cfg: SimConfig) -> SimSummary:
+    """Outcome counts, success rate with its 95 % Wilson interval, median time to rest."""
+    results = sorted(results, key=lambda r: r["episode"])
+    outcomes = {name: 0 for name in ("success", "dropped", "out_of_reach", "timeout")}
+    for r in results:
+        outcomes[r["outcome"]] = outcomes.get(r["outcome"], 0) + 1
+    n = len(results)
+    k = outcomes["success"]
+    lo, hi = wilson_interval(k, n)
+    rests = [r["time_to_rest_s"] for r in results if r["outcome"] == "success"]
+    return SimSummary(out_dir=out_dir, files=files, episodes=n, outcomes=outcomes,
+                      success_rate=k / n if n else math.nan, success_interval=[lo, hi],
+                      median_time_to_rest_s=float(np.median(rests)) if rests else math.nan,
+                      simulated_s=float(sum(r["duration_s"] for r in results)), wall_s=wall_s,
+                      throw_preset=cfg.throw_preset, frames=cfg.frames)
+
+
+__all__ = ["SimJob", "SimSummary", "simulate_batch", "run_job", "write_segment", "control_table"]
