@@ -40,6 +40,15 @@ def kappa_gain(eta: float, apex_m: float, kappa1: float, alpha: float, g: float,
 @njit(cache=True)
 def mirror_reference(mode: int, b, dep, phys):
     """Joint reference (q_r, qd_r) of behaviour ``mode`` for ball estimate b."""
+    q = np.empty(3)
+    qd = np.empty(3)
+    mirror_reference_into(mode, b, dep, phys, q, qd)
+    return q, qd
+
+
+@njit(cache=True)
+def mirror_reference_into(mode: int, b, dep, phys, q, qd) -> None:
+    """mirror_reference writing q_r into q (3,) and qd_r into qd (3,) (no allocation)."""
     g, r = phys.gravity_mps2, phys.ball_radius_m
     x, y, z, vx, vy, vz = b[0], b[1], b[2], b[3], b[4], b[5]
     rho = max(math.hypot(x, y), 1e-6)
@@ -73,6 +82,5 @@ def mirror_reference(mode: int, b, dep, phys):
         kap, _clipped = kappa_gain(eta, apex, k1, phys.restitution, g, dep.kappa_min, dep.kappa_max)
         th += -kap * thb
         thd += -kap * thbd  # eta is constant along the flight model
-    q = np.array([phib, th, ps])
-    qd = np.array([phid, thd, psd])
-    return q, qd
+    q[0], q[1], q[2] = phib, th, ps
+    qd[0], qd[1], qd[2] = phid, thd, psd

@@ -24,7 +24,8 @@ import numpy as np
 from numba import njit
 
 from .physics import flight, on_blade, restitute
-from .robot import angular_velocity, blade_axes, blade_normal_xyz, cross, dot3
+from .robot import (angular_velocity, angular_velocity_into, blade_axes, blade_frame_into, blade_normal_xyz,
+                    cross, dot3, point_velocity_into)
 
 OBSERVER_DTYPE = np.dtype([
     ("x", "f8", (6,)),      # posterior mean at t_f: position [m], velocity [m/s]
@@ -55,6 +56,18 @@ def predict(ob, t: float, g: float):
         return np.concatenate((p + v * dt, v))
     p2, v2 = flight(p, v, dt, g)
     return np.concatenate((p2, v2))
+
+
+@njit(cache=True)
+def predict_into(ob, t: float, g: float, out) -> None:
+    """predict() writing into out (6,) (no allocation)."""
+    dt = t - ob.t_f
+    for i in range(3):
+        out[i] = ob.x[i] + ob.x[i + 3] * dt
+        out[i + 3] = ob.x[i + 3]
+    if ob.contact == 0:
+        out[2] -= 0.5 * g * dt * dt
+        out[5] -= g * dt
 
 
 @njit(cache=True)
@@ -210,52 +223,63 @@ def impact_reset(ob, t_m: float, q, qd, g: float, r: float, alpha: float, rest_s
 @njit(cache=True)
 def blade_constraint(ob, t: float, q, qd, g: float, r: float, alpha: float, contact_speed: float,
                      exit_gap: float, s_min: float, s_max: float, half_width: float,
-                     c_roll: float) -> None:
+                     c_roll: float, W) -> None:
     """Keep the estimate out of the blade at time t [s]: a predicted ball that has passed
     through the blade surface is put back on it. Slow relative normal motion (< contact_speed)
     means resting contact; faster means an impact the microphone missed (restitution).
     In contact the estimate is held on the blade surface, rolling with the acceleration
     c_roll * (gravity along the blade), until it is measured more than exit_gap [m] above
-    it or off the blade."""
+    it or off the blade. W: (>= 6, 3) scratch array."""
     if ob.tracking == 0:
         return
     if ob.contact == 0:
-        # cheap test first (no allocation): is the predicted ball above the blade plane?
+        # cheap test first: is the predicted ball above the blade plane?
         dt = t - ob.t_f
         nx, ny, nz = blade_normal_xyz(q[0], q[1], q[2])
         pz = ob.x[2] + ob.x[5] * dt - 0.5 * g * dt * dt
         if nx * (ob.x[0] + ob.x[3] * dt) + ny * (ob.x[1] + ob.x[4] * dt) + nz * pz - r >= 0.0:
             return
-    b = predict(ob, t, g)
-    p = b[:3].copy()
-    v = b[3:].copy()
-    a, lat, n = blade_axes(q[0], q[1], q[2])
+    p, v, w, u = W[0], W[1], W[2], W[3]
+    F = W[4:7]
+    dt = t - ob.t_f
+    for i in range(3):
+        p[i] = ob.x[i] + ob.x[i + 3] * dt
+        v[i] = ob.x[i + 3]
+    if ob.contact == 0:
+        p[2] -= 0.5 * g * dt * dt
+        v[2] -= g * dt
+    blade_frame_into(q[0], q[1], q[2], F)
+    n = F[2]
     gap = dot3(n, p) - r
-    inside = on_blade(p, a, lat, s_min, s_max, half_width)
+    inside = on_blade(p, F[0], F[1], s_min, s_max, half_width)
     if ob.contact == 1:
         if not inside or gap > exit_gap:
-            # measured well above the blade, or off it: back to ballistic prediction
+            # measured well above the blade, or off it: back to ballistic prediction from here
             ob.x[:3] = p
             ob.x[3:] = v
             ob.t_f = t
             ob.contact = 0
             return
+        # roll: c_roll times gravity along the blade
+        gn = -g * n[2]
+        for i in range(3):
+            gt = c_roll * ((-g if i == 2 else 0.0) - gn * n[i])
+            v[i] += gt * dt
+            p[i] += 0.5 * gt * dt * dt
+        gap = dot3(n, p) - r
     elif gap >= 0.0 or gap < -0.05 or not inside:
         return
-    if ob.contact == 1:
-        dt = t - ob.t_f
-        gt = np.array([0.0, 0.0, -g])
-        gt = c_roll * (gt - dot3(gt, n) * n)
-        v = v + gt * dt
-        p = p + 0.5 * gt * dt * dt
-    w = angular_velocity(q[0], q[1], q[2], qd[0], qd[1], qd[2])
-    u = cross(w, p - r * n)
-    vn = dot3(v - u, n)
-    p = p - gap * n
+    angular_velocity_into(q, qd, w)
+    point_velocity_into(w, p, r, n, u)
+    vn = dot3(v, n) - dot3(u, n)
+    for i in range(3):
+        p[i] -= gap * n[i]
     if ob.contact == 0 and vn < 0.0 and -vn >= contact_speed:
-        v = restitute(v, u, n, alpha)
+        for i in range(3):
+            v[i] -= (1.0 + alpha) * vn * n[i]
     else:
-        v = v - vn * n
+        for i in range(3):
+            v[i] -= vn * n[i]
         ob.contact = 1
     ob.x[:3] = p
     ob.x[3:] = v

@@ -14,7 +14,8 @@ import math
 import numpy as np
 from numba import njit
 
-from .robot import angular_velocity, blade_axes, blade_normal, blade_normal_xyz, cross, dot3
+from .robot import (angular_velocity, angular_velocity_into, blade_axes, blade_frame_into, blade_normal,
+                    blade_normal_xyz, cross, dot3, point_velocity_into)
 
 
 @njit(cache=True)
@@ -25,6 +26,15 @@ def flight(p, v, dt: float, g: float):
     v2 = v.copy()
     v2[2] -= g * dt
     return p2, v2
+
+
+@njit(cache=True)
+def flight_inplace(p, v, dt: float, g: float) -> None:
+    """Ballistic flight of (p, v) over dt [s], in place."""
+    p[0] += v[0] * dt
+    p[1] += v[1] * dt
+    p[2] += v[2] * dt - 0.5 * g * dt * dt
+    v[2] -= g * dt
 
 
 @njit(cache=True)
@@ -56,6 +66,13 @@ def servo_joints(q0, qd0, qr, qdr, w: float, tau: float):
     for j in range(3):
         q[j], qd[j] = servo_state(q0[j], qd0[j], qr[j], qdr[j], w, tau)
     return q, qd
+
+
+@njit(cache=True)
+def servo_into(q0, qd0, qr, qdr, w: float, tau: float, q, qd) -> None:
+    """servo_joints writing into q, qd (3,); the reference is qr + qdr * tau."""
+    for j in range(3):
+        q[j], qd[j] = servo_state(q0[j], qd0[j], qr[j], qdr[j], w, tau)
 
 
 @njit(cache=True)
@@ -116,31 +133,50 @@ def find_impact(p0, v0, dt: float, g: float, q0, qd0, qr, qdr, w: float, r: floa
 
 
 @njit(cache=True)
-def contact_step(p, v, q0, qd0, q1, qd1, dt: float, g: float, r: float, c_roll: float):
-    """Advance a ball in resting contact with the blade over one tick [s].
+def contact_step(p, v, q0, qd0, q1, qd1, dt: float, g: float, r: float, c_roll: float, W):
+    """Advance a ball in resting contact with the blade over one tick [s], in place.
 
     The ball rolls without slipping: its tangential acceleration is (1 - c) of the blade
     point's tangential acceleration plus c times gravity's (c = 5/7 for a solid ball; on a
     static blade tilted by delta this is c g sin(delta) downhill); its normal motion follows
-    the blade. Returns (p, v, separated): separated is True when the blade would have to
-    pull the ball (normal force < 0), in which case p, v are the state at separation."""
-    _a0, _l0, n0 = blade_axes(q0[0], q0[1], q0[2])
-    w0 = angular_velocity(q0[0], q0[1], q0[2], qd0[0], qd0[1], qd0[2])
-    w1 = angular_velocity(q1[0], q1[1], q1[2], qd1[0], qd1[1], qd1[2])
-    ps = p - r * n0  # contact point on the blade
-    wdot = (w1 - w0) / dt
-    acc_s = cross(wdot, ps) + cross(w0, cross(w0, ps))
-    gvec = np.array([0.0, 0.0, -g])
-    normal_force = dot3(acc_s, n0) - dot3(gvec, n0)
+    the blade. W is a (>= 8, 3) scratch array. Returns True when the blade would have to pull
+    the ball (normal force < 0): the ball separates and (p, v) are left unchanged."""
+    F0 = W[0:3]
+    w0, w1, acc = W[3], W[4], W[5]
+    blade_frame_into(q0[0], q0[1], q0[2], F0)
+    n0 = F0[2]
+    angular_velocity_into(q0, qd0, w0)
+    angular_velocity_into(q1, qd1, w1)
+    ps = W[6]
+    for i in range(3):
+        ps[i] = p[i] - r * n0[i]
+    # blade point acceleration: (dw/dt) x ps + w0 x (w0 x ps)
+    ax, ay, az = (w1[0] - w0[0]) / dt, (w1[1] - w0[1]) / dt, (w1[2] - w0[2]) / dt
+    cx = w0[1] * ps[2] - w0[2] * ps[1]
+    cy = w0[2] * ps[0] - w0[0] * ps[2]
+    cz = w0[0] * ps[1] - w0[1] * ps[0]
+    acc[0] = ay * ps[2] - az * ps[1] + w0[1] * cz - w0[2] * cy
+    acc[1] = az * ps[0] - ax * ps[2] + w0[2] * cx - w0[0] * cz
+    acc[2] = ax * ps[1] - ay * ps[0] + w0[0] * cy - w0[1] * cx
+    an = dot3(acc, n0)
+    normal_force = an + g * n0[2]
     if normal_force < 0.0:
-        return p.copy(), v.copy(), True
-    tang_s = acc_s - dot3(acc_s, n0) * n0
-    tang_g = gvec - dot3(gvec, n0) * n0
-    acc = (1.0 - c_roll) * tang_s + c_roll * tang_g + dot3(acc_s, n0) * n0
-    v2 = v + acc * dt
-    p2 = p + v2 * dt
-    _a1, _l1, n1 = blade_axes(q1[0], q1[1], q1[2])
-    p2 = p2 - (dot3(n1, p2) - r) * n1
-    us = cross(w1, p2 - r * n1)
-    v2 = v2 - (dot3(n1, v2) - dot3(n1, us)) * n1
-    return p2, v2, False
+        return True
+    gn = -g * n0[2]
+    for i in range(3):
+        tang_s = acc[i] - an * n0[i]
+        tang_g = (-g if i == 2 else 0.0) - gn * n0[i]
+        v[i] += ((1.0 - c_roll) * tang_s + c_roll * tang_g + an * n0[i]) * dt
+        p[i] += v[i] * dt
+    F1 = W[0:3]
+    blade_frame_into(q1[0], q1[1], q1[2], F1)
+    n1 = F1[2]
+    gap = dot3(n1, p) - r
+    for i in range(3):
+        p[i] -= gap * n1[i]
+    us = W[7]
+    point_velocity_into(w1, p, r, n1, us)
+    vn = dot3(n1, v) - dot3(n1, us)
+    for i in range(3):
+        v[i] -= vn * n1[i]
+    return False

@@ -106,3 +106,36 @@ def blade_quaternions(q: np.ndarray) -> np.ndarray:
     for i in range(len(q)):
         out[i] = blade_quaternion(q[i, 0], q[i, 1], q[i, 2])
     return out
+
+
+# --- allocation-free forms for the simulator's 1 kHz loop (write into caller's arrays) ---
+
+@njit(cache=True)
+def blade_frame_into(phi: float, theta: float, psi: float, F) -> None:
+    """Fill F (3, 3) with the rows a, l, n of the blade frame (see blade_axes)."""
+    cph, sph = math.cos(phi), math.sin(phi)
+    cth, sth = math.cos(theta), math.sin(theta)
+    cps, sps = math.cos(psi), math.sin(psi)
+    F[0, 0], F[0, 1], F[0, 2] = cth * cph, cth * sph, sth
+    n0x, n0y, n0z = -sth * cph, -sth * sph, cth
+    F[2, 0], F[2, 1], F[2, 2] = cps * n0x + sps * sph, cps * n0y - sps * cph, cps * n0z
+    F[1, 0], F[1, 1], F[1, 2] = cps * sph - sps * n0x, -cps * cph - sps * n0y, -sps * n0z
+
+
+@njit(cache=True)
+def angular_velocity_into(q, qd, w) -> None:
+    """Fill w (3,) with the blade angular velocity [rad/s] (see angular_velocity)."""
+    cph, sph = math.cos(q[0]), math.sin(q[0])
+    cth, sth = math.cos(q[1]), math.sin(q[1])
+    w[0] = qd[1] * sph + qd[2] * cth * cph
+    w[1] = -qd[1] * cph + qd[2] * cth * sph
+    w[2] = qd[0] + qd[2] * sth
+
+
+@njit(cache=True)
+def point_velocity_into(w, p, r: float, n, u) -> None:
+    """u = w x (p - r n): velocity of the blade point under a ball centre p [m]."""
+    cx, cy, cz = p[0] - r * n[0], p[1] - r * n[1], p[2] - r * n[2]
+    u[0] = w[1] * cz - w[2] * cy
+    u[1] = w[2] * cx - w[0] * cz
+    u[2] = w[0] * cy - w[1] * cx

@@ -28,12 +28,14 @@ from numba import njit
 
 from . import camera as cam
 from .features import HOLD, PALM, choose_mode, features
-from .mirror import mirror_reference
-from .observer import (OBSERVER_DTYPE, blade_constraint, impact_reset, predict, start_track,
+from .mirror import mirror_reference_into
+from .observer import (OBSERVER_DTYPE, blade_constraint, impact_reset, predict, predict_into, start_track,
                        update_position, variances)
 from .params import SimConfig
-from .physics import contact_step, find_impact, flight, gap_bound, on_blade, restitute, servo_joints
-from .robot import angular_velocity, blade_axes, blade_normal_xyz, cross, dot3
+from .physics import (contact_step, find_impact, flight, flight_inplace, gap_bound, on_blade, servo_into,
+                      servo_joints)
+from .robot import (angular_velocity_into, blade_axes, blade_frame_into, blade_normal_xyz, dot3,
+                    point_velocity_into)
 
 OUTCOMES = ("none", "success", "dropped", "out_of_reach", "timeout")
 NONE, SUCCESS, DROPPED, OUT_OF_REACH, TIMEOUT = range(5)
@@ -395,6 +397,11 @@ def _advance(st, obr, t_stop, phys, robot, dep, cams, mic, obsp, ep, pokes, boun
     paddle_every = 1.0 / PADDLE_RATE_NO_FRAMES_HZ
     decay_fast = math.exp(-dt / robot.follow_through_tau_s)
     decay_palm = math.exp(-dt / dep.palm_follow_through_tau_s)
+    W = np.zeros((16, 3))      # scratch rows for the allocation-free kernels
+    Q = np.zeros((12, 3))      # joint-space scratch
+    est = np.zeros(6)
+    m, md, qr, qdr = Q[0], Q[1], Q[2], Q[3]
+    q0, qd0, qa, qda, qi, qdi, q1, qd1 = Q[4], Q[5], Q[6], Q[7], Q[8], Q[9], Q[10], Q[11]
     caps = np.array([truth_buf.shape[0], obs_buf.shape[0], mode_buf.shape[0], blob0.shape[0],
                      blob1.shape[0], joint_buf.shape[0], timp_buf.shape[0], mic_buf.shape[0],
                      poke_buf.shape[0], paddle_buf.shape[0], frame_meta.shape[0]])
@@ -456,13 +463,15 @@ def _advance(st, obr, t_stop, phys, robot, dep, cams, mic, obsp, ep, pokes, boun
             poke_buf[pk, 3] = dvz
         # 3. controller on the observer's prediction (the truth only with perfect sensing)
         if perfect:
-            est = np.concatenate((s.p, s.v))
+            est[:3] = s.p
+            est[3:] = s.v
             usable = True
         else:
             blade_constraint(ob, t, s.q, s.qd, g, r, alpha, 0.3, obsp.contact_exit_gap_m, smin, smax, hw,
-                             phys.rolling_factor)
+                             phys.rolling_factor, W)
             usable = ob.valid == 1
-            est = predict(ob, t, g) if usable else np.zeros(6)
+            if usable:
+                predict_into(ob, t, g, est)
         if usable:
             eta, ph, ka = features(est, dep.goal_x_m, dep.goal_y_m, dep.goal_z_m, g)
             mode = choose_mode(eta, ph, ka, bounds, modes)
@@ -470,24 +479,25 @@ def _advance(st, obr, t_stop, phys, robot, dep, cams, mic, obsp, ep, pokes, boun
             eta, ph, ka = math.nan, math.nan, math.nan
             mode = HOLD
         if mode != HOLD:
-            m, md = mirror_reference(mode, est, dep, phys)
+            mirror_reference_into(mode, est, dep, phys, m, md)
             tau_f = dep.palm_follow_through_tau_s if mode == PALM else robot.follow_through_tau_s
             decay = decay_palm if mode == PALM else decay_fast
-            if s.have_m == 1:
-                # follow-through: absorb the jump of the mirror output, let it decay
-                for j in range(3):
+            for j in range(3):
+                if s.have_m == 1:
+                    # follow-through: absorb the jump of the mirror output, let it decay
                     s.off[j] = s.off[j] * decay + (s.m_prev[j] + s.md_prev[j] * dt - m[j])
-            else:
-                s.off[:] = s.qr - m
-                s.have_m = 1
-            s.m_prev[:] = m
-            s.md_prev[:] = md
-            qr = m + s.off
-            qdr = md - s.off / tau_f
+                else:
+                    s.off[j] = s.qr[j] - m[j]
+                s.m_prev[j] = m[j]
+                s.md_prev[j] = md[j]
+                qr[j] = m[j] + s.off[j]
+                qdr[j] = md[j] - s.off[j] / tau_f
+            s.have_m = 1
         else:
             s.have_m = 0
-            qr = s.qr.copy()
-            qdr = np.zeros(3)
+            for j in range(3):
+                qr[j] = s.qr[j]
+                qdr[j] = 0.0
         for j in range(3):
             qdr[j] = min(max(qdr[j], -vmax), vmax)
             qr[j] = min(max(qr[j], -lim[j]), lim[j])
@@ -518,40 +528,48 @@ def _advance(st, obr, t_stop, phys, robot, dep, cams, mic, obsp, ep, pokes, boun
         # 5. physics over the tick: ball against the moving blade, servo
         rem = dt
         t0 = 0.0
-        q0 = s.q.copy()
-        qd0 = s.qd.copy()
+        q0[:] = s.q
+        qd0[:] = s.qd
+        qa[:] = s.q
+        qda[:] = s.qd
         guard = 0
+        F = W[8:11]
+        wv, u = W[11], W[12]
         while rem > 1e-12 and guard < 4:
             guard += 1
-            if t0 == 0.0:
-                qa, qda = q0, qd0
-            else:
-                qa, qda = servo_joints(q0, qd0, qr, qdr, wn, t0)
+            if t0 > 0.0:
+                servo_into(q0, qd0, qr, qdr, wn, t0, qa, qda)
             if s.contact == 0:
                 gap, bound = gap_bound(s.p, s.v, qa, qda, rem, g, r, smax)
                 if gap > bound or gap < -0.05:
-                    s.p[:], s.v[:] = flight(s.p, s.v, rem, g)
+                    flight_inplace(s.p, s.v, rem, g)
                     break
-                tau = find_impact(s.p, s.v, rem, g, qa, qda, qr + qdr * t0, qdr, wn, r, smin, smax, hw)
+                for j in range(3):
+                    qi[j] = qr[j] + qdr[j] * t0  # the reference at the start of this sub-step
+                tau = find_impact(s.p, s.v, rem, g, qa, qda, qi, qdr, wn, r, smin, smax, hw)
                 if tau < 0.0:
-                    s.p[:], s.v[:] = flight(s.p, s.v, rem, g)
+                    flight_inplace(s.p, s.v, rem, g)
                     break
-                s.p[:], s.v[:] = flight(s.p, s.v, tau, g)
-                qi, qdi = servo_joints(qa, qda, qr + qdr * t0, qdr, wn, tau)
-                a, lat, n = blade_axes(qi[0], qi[1], qi[2])
-                u = cross(angular_velocity(qi[0], qi[1], qi[2], qdi[0], qdi[1], qdi[2]), s.p - r * n)
-                vn = dot3(s.v - u, n)
+                flight_inplace(s.p, s.v, tau, g)
+                servo_into(qa, qda, qi, qdr, wn, tau, qi, qdi)
+                blade_frame_into(qi[0], qi[1], qi[2], F)
+                n = F[2]
+                angular_velocity_into(qi, qdi, wv)
+                point_velocity_into(wv, s.p, r, n, u)
+                vn = dot3(s.v, n) - dot3(u, n)
                 ti = _push(timp_buf, counts, C_TIMP)
                 timp_buf[ti, 0] = t + t0 + tau
                 timp_buf[ti, 1:4] = s.p
                 timp_buf[ti, 4] = vn
                 if -vn < phys.rest_speed_mps:
-                    s.v[:] = s.v - vn * n
+                    for j in range(3):
+                        s.v[j] -= vn * n[j]
                     s.contact = 1
                     timp_buf[ti, 5] = 1.0
                     timp_buf[ti, 6] = 0.0
                 else:
-                    s.v[:] = restitute(s.v, u, n, alpha)
+                    for j in range(3):
+                        s.v[j] -= (1.0 + alpha) * vn * n[j]
                     timp_buf[ti, 5] = 0.0
                     amp = min(1.0, -vn / 5.0)
                     timp_buf[ti, 6] = amp
@@ -567,10 +585,13 @@ def _advance(st, obr, t_stop, phys, robot, dep, cams, mic, obsp, ep, pokes, boun
                 t0 += tau
                 rem -= tau
             else:
-                q1, qd1 = servo_joints(qa, qda, qr + qdr * t0, qdr, wn, rem)
-                p2, v2, sep = contact_step(s.p, s.v, qa, qda, q1, qd1, rem, g, r, phys.rolling_factor)
-                a1, l1, _n1 = blade_axes(q1[0], q1[1], q1[2])
-                if sep or not on_blade(p2, a1, l1, smin, smax, hw):
+                for j in range(3):
+                    qi[j] = qr[j] + qdr[j] * t0
+                servo_into(qa, qda, qi, qdr, wn, rem, q1, qd1)
+                sep = contact_step(s.p, s.v, qa, qda, q1, qd1, rem, g, r, phys.rolling_factor, W)
+                if not sep:
+                    blade_frame_into(q1[0], q1[1], q1[2], F)
+                if sep or not on_blade(s.p, F[0], F[1], smin, smax, hw):
                     s.contact = 0
                     ti = _push(timp_buf, counts, C_TIMP)
                     timp_buf[ti, 0] = t + t0
@@ -578,22 +599,18 @@ def _advance(st, obr, t_stop, phys, robot, dep, cams, mic, obsp, ep, pokes, boun
                     timp_buf[ti, 4] = 0.0
                     timp_buf[ti, 5] = 2.0
                     timp_buf[ti, 6] = 0.0
-                    s.p[:], s.v[:] = flight(s.p, s.v, rem, g)
-                else:
-                    s.p[:] = p2
-                    s.v[:] = v2
+                    if sep:
+                        flight_inplace(s.p, s.v, rem, g)
                 break
-        qn, qdn = servo_joints(q0, qd0, qr, qdr, wn, dt)
+        servo_into(q0, qd0, qr, qdr, wn, dt, s.q, s.qd)
         for j in range(3):
-            qdn[j] = min(max(qdn[j], -vmax), vmax)
-            if qn[j] > lim[j]:
-                qn[j] = lim[j]
-                qdn[j] = min(qdn[j], 0.0)
-            elif qn[j] < -lim[j]:
-                qn[j] = -lim[j]
-                qdn[j] = max(qdn[j], 0.0)
-        s.q[:] = qn
-        s.qd[:] = qdn
+            s.qd[j] = min(max(s.qd[j], -vmax), vmax)
+            if s.q[j] > lim[j]:
+                s.q[j] = lim[j]
+                s.qd[j] = min(s.qd[j], 0.0)
+            elif s.q[j] < -lim[j]:
+                s.q[j] = -lim[j]
+                s.qd[j] = max(s.qd[j], 0.0)
         s.tick += 1
         s.t = s.tick * dt
         if s.tick % JOINT_EVERY == 0:
@@ -603,12 +620,12 @@ def _advance(st, obr, t_stop, phys, robot, dep, cams, mic, obsp, ep, pokes, boun
             joint_buf[ji, 4:7] = s.q
             joint_buf[ji, 7:10] = qdr
             joint_buf[ji, 10:13] = s.qd
-        _check_outcome(s, phys, robot, dep, ep)
+        _check_outcome(s, phys, robot, dep, ep, W)
     return 0
 
 
 @njit(cache=True)
-def _check_outcome(s, phys, robot, dep, ep):
+def _check_outcome(s, phys, robot, dep, ep, W):
     """Success, dropped, out of reach or timeout (SCIENCE.md "Episodes and outcomes")."""
     t = s.t
     r = phys.ball_radius_m
@@ -616,10 +633,12 @@ def _check_outcome(s, phys, robot, dep, ep):
     rho = math.hypot(x, y)
     if s.contact == 1:
         err = math.hypot(x - dep.goal_x_m, y - dep.goal_y_m)
-        _a, _l, n = blade_axes(s.q[0], s.q[1], s.q[2])
-        u = cross(angular_velocity(s.q[0], s.q[1], s.q[2], s.qd[0], s.qd[1], s.qd[2]), s.p - r * n)
-        rel = s.v - u
-        speed = math.sqrt(rel[0] ** 2 + rel[1] ** 2 + rel[2] ** 2)  # resting ON the paddle
+        F = W[13:16]
+        blade_frame_into(s.q[0], s.q[1], s.q[2], F)
+        w, u = W[11], W[12]
+        angular_velocity_into(s.q, s.qd, w)
+        point_velocity_into(w, s.p, r, F[2], u)
+        speed = math.sqrt((s.v[0] - u[0]) ** 2 + (s.v[1] - u[1]) ** 2 + (s.v[2] - u[2]) ** 2)  # ON the paddle
         if err < ep.success_radius_m and speed < ep.success_speed_mps:
             if s.hold_start < 0.0:
                 s.hold_start = t
