@@ -55,8 +55,15 @@ def cmd_simulate(args) -> int:
     from ingest.simulate import simulate_batch
 
     cfg = _load_config(args.config, not args.no_frames, args.pokes)
+    from pipeline.controller import load_thresholds
+    from pipeline.errors import ThresholdsError
+
     th_path = Path(args.thresholds) if args.thresholds else HAND_TUNED
     th_text = _read_text(th_path, "thresholds file")
+    try:
+        load_thresholds(th_path)  # validates, naming the file in any error
+    except ThresholdsError as exc:
+        raise ConfigError(str(exc)) from None
     bar = _progress(args.episodes, args.quiet or args.json, "simulate")
     try:
         summary = simulate_batch(args.out, args.episodes, args.seed, cfg, th_text, workers=args.workers,

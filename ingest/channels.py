@@ -98,6 +98,7 @@ IMPACT_TOPICS = (MIC_IMPACTS, TRUTH_IMPACTS)
 # Metadata record names.
 METADATA_RUN = "dpp.run"
 METADATA_COUNTS = "dpp.counts"
+METADATA_CALIBRATION = "dpp.calibration"  # {"stereo_json": StereoCalibration.to_dict() as JSON}
 
 # Enumerations carried as uint32 fields.
 MODE_NAMES = ("juggle", "catch", "palm", "hold")  # hold: no valid estimate, safe hold

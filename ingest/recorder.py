@@ -303,6 +303,7 @@ class Recorder:
         flush_s: float = 1.0,
         chunk_size: int = 1 << 20,
         jpeg_quality: int = 95,
+        extra_metadata: dict[str, dict[str, str]] | None = None,
     ) -> Recorder:
         """Create the MCAP file at ``path`` (refused if it exists) and start a session.
 
@@ -311,7 +312,10 @@ class Recorder:
         ``write_calibration``), written at the log time of the first data added.
         ``compression``: "zstd", "lz4" or "none". ``frame_encoding``: how frames are
         stored: "raw" (foxglove.RawImage mono8), "png" or "jpeg" (foxglove.CompressedImage,
-        JPEG at ``jpeg_quality``). ``batch_s`` (s of log time): length of a batch window;
+        JPEG at ``jpeg_quality``). ``extra_metadata``: further MCAP metadata records
+        (name -> str -> str), e.g. "dpp.calibration" with the cameras' intrinsics AND
+        extrinsics, which foxglove.CameraCalibration cannot carry. ``batch_s`` (s of log
+        time): length of a batch window;
         ``flush_s`` (s): chunk flush period; ``chunk_size`` (bytes): a chunk is also
         closed when it grows past this.
         """
@@ -377,6 +381,11 @@ class Recorder:
         self._closed = False
         self._writer.start(profile="", library=RECORDER_LIBRARY)
         self._writer.add_metadata(ch.METADATA_RUN, metadata.to_dict())
+        for name, record in (extra_metadata or {}).items():
+            if not (isinstance(name, str) and isinstance(record, dict)
+                    and all(isinstance(k, str) and isinstance(v, str) for k, v in record.items())):
+                raise RecordingError(f"{path}: extra metadata {name!r}: expected a str -> str mapping")
+            self._writer.add_metadata(name, record)
         self._writer.flush()
         return self
 

@@ -105,7 +105,12 @@ def plan_jobs(out_dir: Path, episodes: int, seed: int, per_file: int, cfg: SimCo
         raise ConfigError(f"--per-file: expected at least 1, got {per_file}")
     if seed < 0 or seed >= 2**32 - 1:
         raise ConfigError(f"--seed: expected an integer in [0, 2**32 - 1), got {seed}")
-    out_dir.mkdir(parents=True, exist_ok=True)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise ConfigError(f"--out {out_dir}: expected a folder, got an existing file")
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(f"--out {out_dir}: cannot create the folder ({exc.strerror})") from None
     existing = sorted(p.name for p in out_dir.glob("*.mcap"))
     if existing:
         raise ConfigError(f"{out_dir}: already holds {len(existing)} recording(s) (e.g. {existing[0]}); "
@@ -135,7 +140,9 @@ def run_job(job: SimJob, on_episode: Callable[[EpisodeResult], None] | None = No
     calibration = {name: calib.foxglove_fields(i) for i, name in enumerate(calib.names)}
     results = []
     rec = Recorder.open(partial, meta, calibration, frame_encoding=meta.frame_encoding,
-                        jpeg_quality=cfg.jpeg_quality)
+                        jpeg_quality=cfg.jpeg_quality,
+                        extra_metadata={ch.METADATA_CALIBRATION: {"stereo_json": json.dumps(calib.to_dict(),
+                                                                                            sort_keys=True)}})
     try:
         t0_ns = 0
         for ep in range(job.first, job.first + job.count):
