@@ -513,15 +513,10 @@ class Recorder:
             _timestamp(msg, t)
             self._event(topic, t, ch.RAW_IMAGE, msg.SerializeToString())
             return
-        import cv2  # only needed for compressed frames
+        from .frames import encode_frame
 
-        if self.frame_encoding == "png":
-            ok, buf = cv2.imencode(".png", a)
-        else:
-            ok, buf = cv2.imencode(".jpg", a, [cv2.IMWRITE_JPEG_QUALITY, self._jpeg_quality])
-        if not ok:
-            raise RecordingError(f"{topic}: OpenCV failed to encode a {a.shape} frame as {self.frame_encoding}")
-        msg = CompressedImage(frame_id=frame_id, data=buf.tobytes(), format=self.frame_encoding)
+        data = encode_frame(a, self.frame_encoding, self._jpeg_quality)
+        msg = CompressedImage(frame_id=frame_id, data=data, format=self.frame_encoding)
         _timestamp(msg, t)
         self._event(topic, t, ch.COMPRESSED_IMAGE, msg.SerializeToString())
 

@@ -97,10 +97,12 @@ def hot_pixels(cfg: SimConfig, seed: int):
 
 
 def plan_jobs(out_dir: Path, episodes: int, seed: int, per_file: int, cfg: SimConfig,
-              thresholds_text: str) -> list[SimJob]:
+              thresholds_text: str, workers: int = 1) -> list[SimJob]:
     """The recordings of a batch, refusing a folder that already holds recordings."""
     if episodes < 1:
         raise ConfigError(f"--episodes: expected at least 1, got {episodes}")
+    if workers < 1:
+        raise ConfigError(f"--workers: expected at least 1, got {workers}")
     if per_file < 1:
         raise ConfigError(f"--per-file: expected at least 1, got {per_file}")
     if seed < 0 or seed >= 2**32 - 1:
@@ -228,7 +230,7 @@ def simulate_batch(out_dir: str | os.PathLike, episodes: int, seed: int, cfg: Si
     """Simulate ``episodes`` episodes into ``out_dir``; ``progress(n)`` is called with the
     number of newly finished episodes."""
     load_thresholds(thresholds_text)  # fail early, before any file is made
-    jobs = plan_jobs(Path(out_dir), episodes, seed, per_file, cfg, thresholds_text)
+    jobs = plan_jobs(Path(out_dir), episodes, seed, per_file, cfg, thresholds_text, workers)
     t_start = time.perf_counter()
     results: list[dict] = []
     if workers <= 1:

@@ -37,7 +37,12 @@ OBSERVER_DTYPE = np.dtype([
     ("contact", "i8"),      # 1 while the estimate rests on the blade
     ("misses", "i8"),       # consecutive frames without a stereo detection
     ("n_updates", "i8"),
+    ("n_resets", "i8"),     # measurements that failed the innovation gate
 ])
+
+INNOVATION_GATE = 16.3   # chi-square, 3 dof, 99.9 %: beyond it the flight model broke
+REINIT_VEL_SIGMA = 1.0   # m/s added to the velocity std when the gate fails
+REINIT_LAG_S = 1.0 / 60.0  # ... as if the unmodelled jump happened one frame earlier
 
 
 def new_observer():
@@ -153,11 +158,32 @@ def update_position(ob, t_k: float, X, meas_sigma: float, accel_sigma: float, g:
     else:
         xk = predict(ob, t_k, g)
     Pk = _propagate_cov(ob.P, max(t_k - ob.t_P, 0.0), accel_sigma)
-    S = Pk[:3, :3].copy()
+    innov = X - xk[:3]
     r2 = meas_sigma * meas_sigma
+    S = Pk[:3, :3].copy()
     for i in range(3):
         S[i, i] += r2
     Si = _inv3(S)
+    d2 = 0.0
+    for i in range(3):
+        for j in range(3):
+            d2 += innov[i] * Si[i, j] * innov[j]
+    if d2 > INNOVATION_GATE:
+        # the model broke (an impact the microphone missed or a false reset): the velocity
+        # is not to be trusted any more; widen it and let this measurement pull harder
+        # (a velocity jump of REINIT_VEL_SIGMA one frame ago: F D F^T with D on the velocity)
+        sv2 = REINIT_VEL_SIGMA * REINIT_VEL_SIGMA
+        lag = REINIT_LAG_S
+        for i in range(3):
+            Pk[i, i] += sv2 * lag * lag
+            Pk[i, i + 3] += sv2 * lag
+            Pk[i + 3, i] += sv2 * lag
+            Pk[i + 3, i + 3] += sv2
+        S = Pk[:3, :3].copy()
+        for i in range(3):
+            S[i, i] += r2
+        Si = _inv3(S)
+        ob.n_resets += 1
     K = np.zeros((6, 3))
     for i in range(6):
         for j in range(3):
@@ -165,7 +191,6 @@ def update_position(ob, t_k: float, X, meas_sigma: float, accel_sigma: float, g:
             for m in range(3):
                 acc += Pk[i, m] * Si[m, j]
             K[i, j] = acc
-    innov = X - xk[:3]
     for i in range(6):
         ob.x[i] = xk[i] + K[i, 0] * innov[0] + K[i, 1] * innov[1] + K[i, 2] * innov[2]
     for i in range(6):
@@ -203,6 +228,10 @@ def impact_reset(ob, t_m: float, q, qd, g: float, r: float, alpha: float, rest_s
     w = angular_velocity(q[0], q[1], q[2], qd[0], qd[1], qd[2])
     u = cross(w, p - r * n)
     vn = dot3(v - u, n)
+    # a real impact happens at the predicted contact: the gap must close within the
+    # microphone's timing error (a few ms) plus the estimate's position error
+    if gap > 0.005 + max(-vn, 0.0) * 0.005:
+        return False
     if vn < 0.0:
         if -vn < rest_speed:
             v = v - vn * n

@@ -165,6 +165,9 @@ _RANGES: dict[str, dict[str, tuple[float, float]]] = {
 }
 
 
+_INTEGRAL = {"cameras": ("width_px", "height_px"), "observer": ("window_half_px", "lost_after_frames")}
+
+
 @dataclasses.dataclass(frozen=True)
 class SimConfig:
     """All parameters of one simulated rig. Groups are NamedTuples of floats."""
@@ -212,6 +215,8 @@ def _check_group(name: str, cls: type, values: dict[str, Any], base: Any) -> Any
         lo, hi = _RANGES.get(name, {}).get(key, (-math.inf, math.inf))
         if not lo <= val <= hi:
             raise ConfigError(f"config key {where!r}: value {val!r} out of range, allowed [{lo}, {hi}]")
+        if key in _INTEGRAL.get(name, ()) and isinstance(val, float) and not val.is_integer():
+            raise ConfigError(f"config key {where!r}: expected a whole number, got {val!r}")
     return base._replace(**{k: float(v) for k, v in values.items()})
 
 
@@ -219,8 +224,12 @@ def config_from_dict(data: dict[str, Any], base: SimConfig | None = None) -> Sim
     """Override ``base`` (default config) with the nested dict ``data``; validate everything."""
     cfg = base or SimConfig()
     changes: dict[str, Any] = {}
-    preset = data.get("throw_preset", cfg.throw_preset)
-    for key, val in data.items():
+    if not isinstance(data, dict):
+        raise ConfigError(f"config: expected a table of sections, got {data!r}")
+    # scalar keys first, so that throw_preset is validated before the [throw] section uses it
+    items = sorted(data.items(), key=lambda kv: kv[0] not in _SCALARS)
+    preset = cfg.throw_preset
+    for key, val in items:
         if key in _SCALARS:
             typ, allowed = _SCALARS[key]
             if type(val) is not typ:
@@ -230,6 +239,8 @@ def config_from_dict(data: dict[str, Any], base: SimConfig | None = None) -> Sim
             if typ is int and not allowed[0] <= val <= allowed[1]:
                 raise ConfigError(f"config key {key!r}: value {val!r} out of range, allowed {list(allowed)}")
             changes[key] = val
+            if key == "throw_preset":
+                preset = val
         elif key in _GROUPS:
             base_group = THROW_PRESETS[preset] if key == "throw" else getattr(cfg, key)
             changes[key] = _check_group(key, _GROUPS[key], val, base_group)
@@ -265,4 +276,5 @@ def validate_config(cfg: SimConfig) -> None:
         raise ConfigError(f"throw.vz_min_mps ({t.vz_min_mps}) must not exceed throw.vz_max_mps ({t.vz_max_mps})")
     p = cfg.pokes
     if p.elevation_min_deg > p.elevation_max_deg:
-        raise ConfigError(f"pokes.elevation_min_deg ({p.elevation_min_deg}) must not exceed pokes.elevation_max_deg")
+        raise ConfigError(f"pokes.elevation_min_deg ({p.elevation_min_deg}) must not exceed "
+                          f"pokes.elevation_max_deg ({p.elevation_max_deg})")
