@@ -55,6 +55,10 @@ def cmd_simulate(args) -> int:
     from ingest.simulate import simulate_batch
 
     cfg = _load_config(args.config, not args.no_frames, args.pokes)
+    if args.probe:
+        from pipeline.params import with_probe
+
+        cfg = with_probe(cfg, args.probe)
     from pipeline.controller import load_thresholds
     from pipeline.errors import ThresholdsError
 
@@ -75,7 +79,8 @@ def cmd_simulate(args) -> int:
         print(json.dumps(d, allow_nan=True))
         return 0
     lo, hi = d["success_interval"]
-    print(f"simulated {d['episodes']} episodes ({d['simulated_s']:.1f} s simulated in {d['wall_s']:.1f} s wall, "
+    kind = f"probe episodes of {d['probe']}" if d["probe"] else "episodes"
+    print(f"simulated {d['episodes']} {kind} ({d['simulated_s']:.1f} s simulated in {d['wall_s']:.1f} s wall, "
           f"throws '{d['throw_preset']}', frames {'on' if d['frames'] else 'off'})")
     for name, n in d["outcomes"].items():
         print(f"  {name:<13} {n}")
@@ -116,6 +121,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--pokes", type=float, help="random pokes per second (default 0: none)")
     s.add_argument("--no-frames", action="store_true", help="skip pixels: blobs are simulated from the "
                    "projected centroids (fast sweeps)")
+    s.add_argument("--probe", choices=("palm", "catch", "juggle"), help="probe experiment: start each episode "
+                   "from a state drawn widely over (eta, phi, kappa) and run only this behaviour (the [probe] "
+                   "config section sets the ranges and the episode length)")
     s.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
     s.add_argument("--per-file", type=int, default=10, help="episodes per recording file (default 10)")
     s.add_argument("--json", action="store_true", help="print one JSON object instead of the summary")

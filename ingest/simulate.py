@@ -66,6 +66,7 @@ class SimSummary:
     wall_s: float
     throw_preset: str
     frames: bool
+    probe: str
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -84,8 +85,12 @@ def config_from_json(text: str) -> SimConfig:
 
 
 def control_table(th: Thresholds, cfg: SimConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Priority table (bounds, modes) of the backchained composition for thresholds th."""
+    """Priority table (bounds, modes) of the backchained composition for thresholds th;
+    for probe runs a one-row table that runs the probed behaviour everywhere."""
     order = composite_order(default_behaviours(th, cfg.deployment, cfg.physics))
+    if cfg.probe_behaviour:
+        mode = next(b.mode_id for b in order if b.name == cfg.probe_behaviour)
+        return np.array([[np.inf, np.inf, np.inf]]), np.array([mode], dtype=np.int64)
     return priority_table(order)
 
 
@@ -120,7 +125,8 @@ def plan_jobs(out_dir: Path, episodes: int, seed: int, per_file: int, cfg: SimCo
     cj = config_json(cfg)
     jobs = []
     for first in range(0, episodes, per_file):
-        name = f"sim-s{seed}-e{first:06d}.mcap"
+        kind = f"probe-{cfg.probe_behaviour}" if cfg.probe_behaviour else "sim"
+        name = f"{kind}-s{seed}-e{first:06d}.mcap"
         jobs.append(SimJob(str(out_dir / name), seed, first, min(per_file, episodes - first), cj, thresholds_text))
     return jobs
 
@@ -135,7 +141,8 @@ def run_job(job: SimJob, on_episode: Callable[[EpisodeResult], None] | None = No
     meta = RunMetadata(source="sim", software_version=__version__, seed=str(job.seed),
                        config_json=job.config_json, thresholds_json=job.thresholds_text,
                        frame_encoding=cfg.frame_encoding if cfg.frames else "raw",
-                       created_by=f"dpp simulate (episodes {job.first}..{job.first + job.count - 1})")
+                       created_by=f"dpp simulate{' --probe ' + cfg.probe_behaviour if cfg.probe_behaviour else ''}"
+                                  f" (episodes {job.first}..{job.first + job.count - 1})")
     partial = job.path + ".partial"
     if os.path.exists(partial):
         os.remove(partial)
@@ -263,7 +270,7 @@ def summarize(out_dir: str, files: list[str], results: list[dict], wall_s: float
                       success_rate=k / n if n else math.nan, success_interval=[lo, hi],
                       median_time_to_rest_s=float(np.median(rests)) if rests else math.nan,
                       simulated_s=float(sum(r["duration_s"] for r in results)), wall_s=wall_s,
-                      throw_preset=cfg.throw_preset, frames=cfg.frames)
+                      throw_preset=cfg.throw_preset, frames=cfg.frames, probe=cfg.probe_behaviour)
 
 
 __all__ = ["SimJob", "SimSummary", "simulate_batch", "run_job", "write_segment", "control_table"]

@@ -133,6 +133,23 @@ class Pokes(NamedTuple):
     elevation_max_deg: float = 70.0
 
 
+class Probe(NamedTuple):
+    """Start-state distribution of probe episodes (``dpp simulate --probe B``): features
+    drawn uniformly over [0, max] around the goal, one behaviour run alone for timeout_s."""
+
+    eta_max_jpkg: float = 12.0
+    phi_max_m: float = 0.2
+    kappa_max_mps: float = 0.6
+    timeout_s: float = 8.0
+
+
+PROBE_BEHAVIOURS = ("palm", "catch", "juggle")
+PROBE_PRESETS = {
+    "palm": Probe(eta_max_jpkg=4.0, phi_max_m=0.12, kappa_max_mps=0.4, timeout_s=8.0),
+    "catch": Probe(eta_max_jpkg=14.0, phi_max_m=0.15, kappa_max_mps=0.5, timeout_s=6.0),
+    "juggle": Probe(eta_max_jpkg=20.0, phi_max_m=0.3, kappa_max_mps=0.6, timeout_s=8.0),
+}
+
 THROW_PRESETS = {
     "default": Throw(),
     "wide": Throw(radius_m=0.30, hspeed_max_mps=0.6),
@@ -161,6 +178,8 @@ _RANGES: dict[str, dict[str, tuple[float, float]]] = {
                 "success_hold_s": (0, 60), "gap_s": (0, 60)},
     "pokes": {"rate_hz": (0, 100), "speed_mps": (0, 10), "elevation_min_deg": (-90, 90),
               "elevation_max_deg": (-90, 90)},
+    "probe": {"eta_max_jpkg": (0.0, 100), "phi_max_m": (0.0, 1.0), "kappa_max_mps": (0.0, 5.0),
+              "timeout_s": (0.1, 600)},
     "deployment": {"palm_follow_through_tau_s": (1e-4, 5.0), "juggle_apex_m": (0.01, 5), "catch_apex_m": (0.0, 5), "kappa_min": (-1, 0), "kappa_max": (0, 5)},
 }
 
@@ -181,6 +200,8 @@ class SimConfig:
     throw: Throw = Throw()
     episode: Episode = Episode()
     pokes: Pokes = Pokes()
+    probe: Probe = Probe()
+    probe_behaviour: str = ""  # "" (ordinary throws) or palm | catch | juggle
     throw_preset: str = "default"
     frames: bool = True
     frame_encoding: str = "jpeg"  # raw | png | jpeg; jpeg q90 meets both the size and the decode-speed goal
@@ -196,7 +217,8 @@ class SimConfig:
 
 
 _GROUPS = {f.name: type(f.default) for f in dataclasses.fields(SimConfig) if hasattr(f.default, "_fields")}
-_SCALARS = {"throw_preset": (str, tuple(THROW_PRESETS)), "frames": (bool, None),
+_SCALARS = {"throw_preset": (str, tuple(THROW_PRESETS)), "probe_behaviour": (str, ("",) + PROBE_BEHAVIOURS),
+            "frames": (bool, None),
             "frame_encoding": (str, ("raw", "png", "jpeg")), "jpeg_quality": (int, (1, 100))}
 
 
@@ -229,6 +251,7 @@ def config_from_dict(data: dict[str, Any], base: SimConfig | None = None) -> Sim
     # scalar keys first, so that throw_preset is validated before the [throw] section uses it
     items = sorted(data.items(), key=lambda kv: kv[0] not in _SCALARS)
     preset = cfg.throw_preset
+    probe_b = cfg.probe_behaviour
     for key, val in items:
         if key in _SCALARS:
             typ, allowed = _SCALARS[key]
@@ -241,13 +264,22 @@ def config_from_dict(data: dict[str, Any], base: SimConfig | None = None) -> Sim
             changes[key] = val
             if key == "throw_preset":
                 preset = val
+            if key == "probe_behaviour":
+                probe_b = val
         elif key in _GROUPS:
-            base_group = THROW_PRESETS[preset] if key == "throw" else getattr(cfg, key)
+            if key == "throw":
+                base_group = THROW_PRESETS[preset]
+            elif key == "probe" and probe_b:
+                base_group = PROBE_PRESETS[probe_b]
+            else:
+                base_group = getattr(cfg, key)
             changes[key] = _check_group(key, _GROUPS[key], val, base_group)
         else:
             raise ConfigError(f"config key {key!r} is unknown; allowed: {', '.join([*_GROUPS, *_SCALARS])}")
     if "throw" not in changes and preset != cfg.throw_preset:
         changes["throw"] = THROW_PRESETS[preset]
+    if "probe" not in changes and probe_b and probe_b != cfg.probe_behaviour:
+        changes["probe"] = PROBE_PRESETS[probe_b]
     out = dataclasses.replace(cfg, **changes)
     validate_config(out)
     return out
@@ -263,6 +295,13 @@ def config_from_toml(text: str, source: str = "<config>") -> SimConfig:
         return config_from_dict(data)
     except ConfigError as exc:
         raise ConfigError(f"{source}: {exc}") from None
+
+
+def with_probe(cfg: SimConfig, behaviour: str) -> SimConfig:
+    """cfg set up for probe episodes of ``behaviour`` (its preset start distribution)."""
+    if behaviour not in PROBE_BEHAVIOURS:
+        raise ConfigError(f"--probe: expected one of {', '.join(PROBE_BEHAVIOURS)}, got {behaviour!r}")
+    return dataclasses.replace(cfg, probe_behaviour=behaviour, probe=PROBE_PRESETS[behaviour])
 
 
 def validate_config(cfg: SimConfig) -> None:

@@ -112,6 +112,29 @@ class EpisodeResult:
     n_switches: int
 
 
+def draw_probe(cfg: SimConfig, rng: np.random.Generator) -> tuple[np.ndarray, bool]:
+    """Start state (6,) [m, m/s] and contact flag of a probe episode: features (eta, phi,
+    kappa) uniform over [0, max] of cfg.probe, relative to the goal. A state with too little
+    energy to be off the blade starts resting on it (the level blade at the goal)."""
+    pr, dep, g = cfg.probe, cfg.deployment, cfg.physics.gravity_mps2
+    r = cfg.physics.ball_radius_m
+    eta = rng.uniform(0.0, pr.eta_max_jpkg)
+    phi = pr.phi_max_m * math.sqrt(rng.uniform())
+    kappa = rng.uniform(0.0, pr.kappa_max_mps)
+    a, b = rng.uniform(0.0, 2 * math.pi), rng.uniform(0.0, 2 * math.pi)
+    x, y = dep.goal_x_m + phi * math.cos(a), dep.goal_y_m + phi * math.sin(a)
+    vx, vy = kappa * math.cos(b), kappa * math.sin(b)
+    z_rest = dep.goal_z_m + r
+    e_rest = g * r
+    if eta <= e_rest:
+        return np.array([x, y, z_rest, vx, vy, 0.0]), True
+    # split the energy between height and vertical speed (either sign)
+    h = rng.uniform(r, (eta - 0.0) / g) if eta / g > r else r
+    vz2 = max(2.0 * (eta - g * h), 0.0)
+    vz = math.sqrt(vz2) * (1.0 if rng.uniform() < 0.3 else -1.0)
+    return np.array([x, y, dep.goal_z_m + h, vx, vy, vz]), False
+
+
 def draw_throw(cfg: SimConfig, rng: np.random.Generator) -> np.ndarray:
     """Initial ball state (6,) [m, m/s] from the throw distribution around the goal."""
     th, dep = cfg.throw, cfg.deployment
@@ -139,7 +162,16 @@ class EpisodeRunner:
         self.cfg, self.calib, self.rng, self.episode = cfg, calib, rng, episode
         self.bounds = np.ascontiguousarray(bounds, dtype=np.float64)
         self.modes = np.ascontiguousarray(modes, dtype=np.int64)
-        self.initial = draw_throw(cfg, rng) if initial is None else np.asarray(initial, float).copy()
+        start_contact = False
+        if initial is not None:
+            self.initial = np.asarray(initial, float).copy()
+        elif cfg.probe_behaviour:
+            self.initial, start_contact = draw_probe(cfg, rng)
+            cfg = dataclasses.replace(cfg, episode=cfg.episode._replace(
+                timeout_s=min(cfg.episode.timeout_s, cfg.probe.timeout_s)))
+            self.cfg = cfg
+        else:
+            self.initial = draw_throw(cfg, rng)
         self.perfect = perfect_sensing
         self.poke_schedule = (np.zeros((0, 4)) if poke_schedule is None
                               else np.asarray(poke_schedule, dtype=np.float64).reshape(-1, 4))
@@ -148,6 +180,7 @@ class EpisodeRunner:
         s = self.st.view(np.recarray)[0]
         s.p[:] = self.initial[:3]
         s.v[:] = self.initial[3:]
+        s.contact = 1 if start_contact else 0
         phi_goal = math.atan2(cfg.deployment.goal_y_m, cfg.deployment.goal_x_m)
         s.q[:] = (phi_goal, 0.0, 0.0)
         s.qr[:] = s.q
