@@ -53,7 +53,7 @@ STATE_DTYPE = np.dtype([
     ("frame_k", "i8"),         # index of the next frame to capture
     ("pend_t", "f8", (8,)), ("pend_X", "f8", (8, 3)), ("pend_ok", "i8", (8,)), ("n_pend", "i8"),
     ("mic_t", "f8", (16,)), ("mic_deliver", "f8", (16,)), ("n_mic", "i8"),
-    ("next_poke", "f8"), ("next_false", "f8"),
+    ("next_poke", "f8"), ("next_false", "f8"), ("poke_i", "i8"),
     ("hold_start", "f8"),
     ("outcome", "i8"), ("t_end", "f8"), ("time_to_rest", "f8"),
     ("win", "f8", (2, 2)),     # last window centre per camera [px]
@@ -173,8 +173,9 @@ class EpisodeRunner:
         else:
             self.initial = draw_throw(cfg, rng)
         self.perfect = perfect_sensing
-        self.poke_schedule = (np.zeros((0, 4)) if poke_schedule is None
-                              else np.asarray(poke_schedule, dtype=np.float64).reshape(-1, 4))
+        sched = (np.zeros((0, 4)) if poke_schedule is None
+                 else np.asarray(poke_schedule, dtype=np.float64).reshape(-1, 4))
+        self.poke_schedule = np.ascontiguousarray(sched[np.argsort(sched[:, 0], kind="stable")])
         self.st = np.zeros(1, dtype=STATE_DTYPE)
         self.ob = np.zeros(1, dtype=OBSERVER_DTYPE)
         s = self.st.view(np.recarray)[0]
@@ -477,10 +478,11 @@ def _advance(st, obr, t_stop, phys, robot, dep, cams, mic, obsp, ep, pokes, boun
             dvz = pokes.speed_mps * math.sin(el)
             poke = True
             s.next_poke = t + rng.exponential(1.0 / pokes.rate_hz)
-        for pi in range(poke_schedule.shape[0]):
-            if t - dt < poke_schedule[pi, 0] <= t + 1e-12:
-                dvx, dvy, dvz = poke_schedule[pi, 1], poke_schedule[pi, 2], poke_schedule[pi, 3]
-                poke = True
+        if s.poke_i < poke_schedule.shape[0] and poke_schedule[s.poke_i, 0] <= t + 1e-9:
+            pi = s.poke_i
+            dvx, dvy, dvz = poke_schedule[pi, 1], poke_schedule[pi, 2], poke_schedule[pi, 3]
+            poke = True
+            s.poke_i += 1
         if poke:
             s.v[0] += dvx
             s.v[1] += dvy
