@@ -8,10 +8,13 @@ Every topic of a dpp MCAP recording, its schema and how it is written:
 - ``foxglove``: Foxglove well-known schemas, one message per frame/calibration/pose.
 
 ``CHANNELS`` maps topic -> ``ChannelSpec(schema_name, kind, required)``; ``required``
-says whether every dpp recording has the channel (the ``/truth/*`` channels exist in
-simulator runs only). Image channels carry ``foxglove.RawImage`` or
-``foxglove.CompressedImage`` depending on the run's frame encoding; their spec names the
-raw schema and ``IMAGE_SCHEMAS`` lists both.
+says whether every dpp recording has the channel: the episode markers, controller
+modes, observer states, joints, microphone impacts, both blob channels and both
+calibrations. Not required: the camera images (recordings made with ``--no-frames``
+have none), the paddle pose, and the ``/truth/*`` channels (simulator runs only).
+Image channels carry ``foxglove.RawImage`` or ``foxglove.CompressedImage`` depending on
+the run's frame encoding; their spec names the raw schema and ``IMAGE_SCHEMAS`` lists
+both.
 """
 
 from __future__ import annotations
@@ -72,8 +75,8 @@ class ChannelSpec(NamedTuple):
 
 
 CHANNELS: dict[str, ChannelSpec] = {
-    LEFT_IMAGE: ChannelSpec(RAW_IMAGE, KIND_FOXGLOVE, True),
-    RIGHT_IMAGE: ChannelSpec(RAW_IMAGE, KIND_FOXGLOVE, True),
+    LEFT_IMAGE: ChannelSpec(RAW_IMAGE, KIND_FOXGLOVE, False),  # absent from --no-frames recordings
+    RIGHT_IMAGE: ChannelSpec(RAW_IMAGE, KIND_FOXGLOVE, False),
     LEFT_CALIBRATION: ChannelSpec(CAMERA_CALIBRATION, KIND_FOXGLOVE, True),
     RIGHT_CALIBRATION: ChannelSpec(CAMERA_CALIBRATION, KIND_FOXGLOVE, True),
     LEFT_BLOBS: ChannelSpec(BLOB_BATCH, KIND_BATCH, True),
@@ -82,7 +85,7 @@ CHANNELS: dict[str, ChannelSpec] = {
     CONTROLLER_MODE: ChannelSpec(MODE_BATCH, KIND_BATCH, True),
     MIC_IMPACTS: ChannelSpec(IMPACT, KIND_EVENT, True),
     ROBOT_JOINTS: ChannelSpec(JOINT_BATCH, KIND_BATCH, True),
-    ROBOT_PADDLE: ChannelSpec(FRAME_TRANSFORM, KIND_FOXGLOVE, True),
+    ROBOT_PADDLE: ChannelSpec(FRAME_TRANSFORM, KIND_FOXGLOVE, False),
     EPISODE: ChannelSpec(EPISODE_MARKER, KIND_EVENT, True),
     TRUTH_STATE: ChannelSpec(BALL_STATE_BATCH, KIND_BATCH, False),
     TRUTH_IMPACTS: ChannelSpec(IMPACT, KIND_EVENT, False),
@@ -90,7 +93,7 @@ CHANNELS: dict[str, ChannelSpec] = {
 }
 
 REQUIRED_TOPICS = tuple(t for t, s in CHANNELS.items() if s.required)
-TRUTH_TOPICS = tuple(t for t, s in CHANNELS.items() if not s.required)
+TRUTH_TOPICS = (TRUTH_STATE, TRUTH_IMPACTS, TRUTH_POKES)
 BATCH_TOPICS = tuple(t for t, s in CHANNELS.items() if s.kind == KIND_BATCH)
 BALL_STATE_TOPICS = (OBSERVER_STATE, TRUTH_STATE)
 IMPACT_TOPICS = (MIC_IMPACTS, TRUTH_IMPACTS)

@@ -1,0 +1,129 @@
+"""The dataset contract: table names, their Arrow schemas and the dataset schema version.
+
+A dpp dataset (made by ``dpp ingest``, read with ``ingest.dataset.Dataset``) holds one
+folder of Parquet files per table. Every table has ``run_id`` (first 16 hex digits of
+the SHA-256 of the recording's bytes) and, except ``runs`` and ``calibrations``,
+``episode`` (the recording's episode number, -1 for data outside any episode). Sample
+times ``t_ns`` are int64 nanoseconds since the recording start (the log time of the
+recording's first message, kept in ``runs.start_log_time_ns``; 0 for simulator runs, so
+there ``t_ns`` equals the recorded log time). Column names carry their units:
+``_ns`` ns, ``_s`` s, ``_m`` m, ``_mps`` m/s, ``_m2`` m^2, ``_m2ps2`` (m/s)^2, ``_rad``
+rad, ``_radps`` rad/s, ``_px`` pixels, ``_jpkg`` J/kg, ``_bytes`` bytes; quaternions and
+amplitudes are dimensionless. Every Parquet file carries the key-value metadata
+``dpp.table`` and ``dpp.schema_version`` (``SCHEMA_VERSION``).
+"""
+
+from __future__ import annotations
+
+import pyarrow as pa
+
+SCHEMA_VERSION = "1"
+"""Version of the dataset contract (tables, columns, layout)."""
+
+_S = pa.string()
+_I64 = pa.int64()
+_F64 = pa.float64()
+_F32 = pa.float32()
+_B = pa.bool_()
+_I8 = pa.int8()
+_LIST = pa.list_(pa.float64())
+
+_STATE = [
+    ("run_id", _S), ("episode", _I64), ("t_ns", _I64),
+    ("x_m", _F64), ("y_m", _F64), ("z_m", _F64),
+    ("vx_mps", _F64), ("vy_mps", _F64), ("vz_mps", _F64),
+    ("var_x_m2", _F32), ("var_y_m2", _F32), ("var_z_m2", _F32),
+    ("var_vx_m2ps2", _F32), ("var_vy_m2ps2", _F32), ("var_vz_m2ps2", _F32),
+    ("valid", _B), ("contact", _B),
+    ("finite", _B),
+]
+
+_COLUMNS: dict[str, list[tuple[str, pa.DataType]]] = {
+    # one row per recording
+    "runs": [
+        ("run_id", _S), ("path", _S), ("size_bytes", _I64), ("sha256", _S), ("status", _S), ("complete", _B),
+        ("source", _S), ("seed", _S), ("software_version", _S), ("schema_version", _S), ("frame_encoding", _S),
+        ("thresholds_sha256", _S), ("config_json", _S), ("thresholds_json", _S), ("created_by", _S),
+        ("calibration_json", _S), ("metadata_json", _S),
+        ("start_log_time_ns", _I64), ("duration_s", _F64), ("n_episodes", _I64), ("n_messages", _I64),
+    ],
+    # one row per episode (from its start and end markers and the counts of its samples)
+    "episodes": [
+        ("run_id", _S), ("episode", _I64), ("seed", pa.uint64()),
+        ("start_t_ns", _I64), ("end_t_ns", _I64), ("duration_s", _F64),
+        ("outcome", _S), ("outcome_code", _I8), ("time_to_rest_s", _F64), ("complete", _B),
+        ("x0_m", _F64), ("y0_m", _F64), ("z0_m", _F64), ("vx0_mps", _F64), ("vy0_mps", _F64), ("vz0_mps", _F64),
+        ("n_observer", _I64), ("n_modes", _I64), ("n_switches", _I64), ("n_joints", _I64),
+        ("n_mic_impacts", _I64), ("n_truth_impacts", _I64), ("n_pokes", _I64),
+        ("n_frames_left", _I64), ("n_frames_right", _I64),
+    ],
+    "observer": _STATE,
+    "truth": _STATE,
+    "modes": [
+        ("run_id", _S), ("episode", _I64), ("t_ns", _I64),
+        ("mode", _I8), ("eta_jpkg", _F64), ("phi_m", _F64), ("kappa_mps", _F64), ("switched", _B),
+        ("thresholds_version", _S), ("k1_jpkg", _F64), ("k2_m", _F64), ("k3_mps", _F64), ("k4_jpkg", _F64),
+    ],
+    "blobs": [
+        ("run_id", _S), ("episode", _I64), ("camera", _S), ("t_ns", _I64),
+        ("u_px", _F32), ("v_px", _F32), ("mass", _F32), ("found", _B),
+        ("window_u_px", _F32), ("window_v_px", _F32), ("window_half_px", _F32),
+    ],
+    "joints": [
+        ("run_id", _S), ("episode", _I64), ("t_ns", _I64),
+        ("phi_ref_rad", _F64), ("theta_ref_rad", _F64), ("psi_ref_rad", _F64),
+        ("phi_rad", _F64), ("theta_rad", _F64), ("psi_rad", _F64),
+        ("phi_ref_radps", _F64), ("theta_ref_radps", _F64), ("psi_ref_radps", _F64),
+        ("phi_radps", _F64), ("theta_radps", _F64), ("psi_radps", _F64),
+    ],
+    # microphone impacts: detection time and peak amplitude (full scale 1)
+    "impacts": [("run_id", _S), ("episode", _I64), ("t_ns", _I64), ("amplitude", _F64)],
+    # simulator impacts: impulse per mass (m/s), ball position, normal speed relative to the
+    # paddle, kind 0 impact / 1 contact begins / 2 contact ends
+    "truth_impacts": [
+        ("run_id", _S), ("episode", _I64), ("t_ns", _I64), ("impulse_mps", _F64),
+        ("x_m", _F64), ("y_m", _F64), ("z_m", _F64), ("vn_rel_mps", _F64), ("kind", _I8),
+    ],
+    "pokes": [("run_id", _S), ("episode", _I64), ("t_ns", _I64),
+              ("dvx_mps", _F64), ("dvy_mps", _F64), ("dvz_mps", _F64)],
+    # paddle pose world -> paddle: translation (m) and rotation quaternion (x, y, z, w)
+    "paddle": [("run_id", _S), ("episode", _I64), ("t_ns", _I64),
+               ("tx_m", _F64), ("ty_m", _F64), ("tz_m", _F64),
+               ("qx", _F64), ("qy", _F64), ("qz", _F64), ("qw", _F64)],
+    # frame index: where each frame's message payload lives in the recording. chunk_offset:
+    # file offset of the chunk record (-1: the message is outside any chunk);
+    # message_offset: offset of the payload in the decompressed chunk (or in the file);
+    # size_bytes: payload size. frame_index counts the camera's frames from 0.
+    "frames": [
+        ("run_id", _S), ("episode", _I64), ("camera", _S), ("t_ns", _I64), ("frame_index", _I64),
+        ("encoding", _S), ("chunk_offset", _I64), ("message_offset", _I64), ("size_bytes", _I64),
+    ],
+    # camera calibrations (foxglove.CameraCalibration): K 3x3, R 3x3, P 3x4 row-major (px)
+    "calibrations": [
+        ("run_id", _S), ("camera", _S), ("t_ns", _I64), ("frame_id", _S), ("width_px", _I64), ("height_px", _I64),
+        ("distortion_model", _S), ("D", _LIST), ("K_px", _LIST), ("R", _LIST), ("P_px", _LIST),
+    ],
+}
+
+TABLES: tuple[str, ...] = tuple(_COLUMNS)
+"""Names of the tables ``dpp ingest`` writes."""
+
+SIM_ONLY = ("truth", "truth_impacts", "pokes")
+"""Tables with rows only for simulator runs."""
+
+
+def schema(table: str) -> pa.Schema:
+    """Arrow schema of ``table`` with its dpp key-value metadata."""
+    try:
+        cols = _COLUMNS[table]
+    except KeyError:
+        raise KeyError(f"unknown dpp table {table!r}; tables are {', '.join(TABLES)}") from None
+    return pa.schema(cols, metadata={"dpp.table": table, "dpp.schema_version": SCHEMA_VERSION})
+
+
+def columns(table: str) -> tuple[str, ...]:
+    """Column names of ``table`` in order."""
+    return tuple(name for name, _ in _COLUMNS[table])
+
+
+__all__ = ["SCHEMA_VERSION", "SIM_ONLY", "TABLES", "columns", "schema"]
