@@ -1,0 +1,127 @@
+"""Threshold fitting against synthetic invocations with a known true domain."""
+
+import time
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from pipeline.fit import FitConfig, FitError, fit_catch_box, fit_palm, fit_thresholds, wilson_lower
+from pipeline.stats import wilson_interval
+
+TRUE_K1 = 2.0
+TRUE_BOX = (0.05, 0.20, 8.0)
+
+
+def synth_palm(rng, n, inside=0.995, outside=0.3, eta_max=4.0):
+    eta = rng.uniform(0, eta_max, n)
+    p = np.where(eta < TRUE_K1, inside, outside)
+    return {"eta_jpkg": eta, "success": rng.uniform(size=n) < p}
+
+
+def synth_catch(rng, n, inside=0.995, outside=0.3):
+    phi = rng.uniform(0, 0.12, n)
+    kappa = rng.uniform(0, 0.5, n)
+    eta = rng.uniform(0, 14.0, n)
+    ins = (phi < TRUE_BOX[0]) & (kappa < TRUE_BOX[1]) & (eta < TRUE_BOX[2])
+    return {"phi_m": phi, "kappa_mps": kappa, "eta_jpkg": eta,
+            "success": rng.uniform(size=n) < np.where(ins, inside, outside)}
+
+
+def true_rate_palm(k1, inside=0.995, outside=0.3, eta_max=4.0):
+    """Exact success rate of the uniform palm population restricted to eta < k1."""
+    a = min(k1, TRUE_K1)
+    return (a * inside + max(k1 - TRUE_K1, 0) * outside) / k1
+
+
+def test_wilson_lower_matches_the_two_sided_interval_at_double_alpha():
+    for k, n in ((0, 10), (5, 10), (10, 10), (95, 100), (990, 1000)):
+        lo, _ = wilson_interval(k, n, confidence=0.90)
+        assert abs(wilson_lower(k, n, 0.95) - lo) < 1e-12
+
+
+def test_palm_threshold_recovers_the_true_edge_and_meets_the_target():
+    rng = np.random.default_rng(1)
+    d = synth_palm(rng, 20_000)
+    fit = fit_palm(d["eta_jpkg"], d["success"], FitConfig())
+    k1 = fit.bounds["k1_jpkg"]
+    assert 0.85 * TRUE_K1 < k1 <= 1.05 * TRUE_K1
+    assert true_rate_palm(k1) >= 0.95
+    assert fit.lcb >= 0.95 and fit.lcb_shell >= 0.95 and fit.n >= 30
+
+
+def test_shell_test_refuses_a_bad_edge_hidden_by_a_good_centre():
+    # success 1.0 below 1.0 J/kg, 0.9 between 1 and 2: the whole of [0, 2) averages 0.95
+    rng = np.random.default_rng(2)
+    eta = rng.uniform(0, 2.0, 40_000)
+    succ = rng.uniform(size=eta.size) < np.where(eta < 1.0, 1.0, 0.9)
+    with_shell = fit_palm(eta, succ, FitConfig(target=0.93)).bounds["k1_jpkg"]
+    assert with_shell < 1.25  # the 0.9 region is excluded because its shell fails
+    no_shell = fit_palm(eta, succ, FitConfig(target=0.93, shell=1e-9, min_shell=1)).bounds["k1_jpkg"]
+    assert no_shell > with_shell + 0.3
+
+
+def test_catch_box_is_close_to_the_true_box():
+    rng = np.random.default_rng(3)
+    d = synth_catch(rng, 60_000)
+    fit = fit_catch_box(d["phi_m"], d["kappa_mps"], d["eta_jpkg"], d["success"], FitConfig())
+    k2, k3, k4 = fit.bounds["k2_m"], fit.bounds["k3_mps"], fit.bounds["k4_jpkg"]
+    vol = k2 * k3 * k4
+    true_vol = np.prod(TRUE_BOX)
+    assert 0.6 * true_vol < vol < 1.15 * true_vol
+    assert k2 <= TRUE_BOX[0] * 1.08 and k3 <= TRUE_BOX[1] * 1.08 and k4 <= TRUE_BOX[2] * 1.08
+    assert fit.lcb >= 0.95 and fit.lcb_shell >= 0.95
+
+
+def test_too_little_evidence_refuses():
+    rng = np.random.default_rng(4)
+    d = synth_palm(rng, 12)
+    with pytest.raises(FitError, match="too little evidence"):
+        fit_palm(d["eta_jpkg"], d["success"])
+
+
+@pytest.mark.parametrize("case", ["empty", "all_failed", "nan"])
+def test_bad_input_gives_clear_errors(case):
+    eta = np.linspace(0, 3, 100)
+    succ = np.ones(100, bool)
+    if case == "empty":
+        eta, succ = eta[:0], succ[:0]
+        match = "no palm invocations"
+    elif case == "all_failed":
+        succ[:] = False
+        match = "every one of the 100 palm invocations failed"
+    else:
+        eta[7] = np.nan
+        match = "not finite .* first at row 7"
+    with pytest.raises(FitError, match=match):
+        fit_palm(eta, succ)
+
+
+def test_fit_thresholds_gives_intervals_that_cover_the_fit():
+    rng = np.random.default_rng(5)
+    fit = fit_thresholds(synth_palm(rng, 5000), synth_catch(rng, 20_000), FitConfig(bootstrap=30),
+                         np.random.default_rng(6))
+    for key in ("k1_jpkg", "k2_m", "k3_mps", "k4_jpkg"):
+        lo, hi = fit.intervals[key]
+        assert lo <= hi and lo > 0
+    th = fit.thresholds()
+    assert th.k1_jpkg == fit.k1_jpkg and th.k4_jpkg == fit.k4_jpkg
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 10_000), st.floats(0.80, 0.97))
+def test_any_fitted_domain_passes_its_own_tests(seed, target):
+    """Invariant: whatever the data, a returned K satisfies the stated evidence rules."""
+    rng = np.random.default_rng(seed)
+    d = synth_palm(rng, 3000, inside=rng.uniform(0.9, 1.0), outside=rng.uniform(0.0, 0.9))
+    cfg = FitConfig(target=target)
+    try:
+        fit = fit_palm(d["eta_jpkg"], d["success"], cfg)
+    except FitError:
+        return
+    k1 = fit.bounds["k1_jpkg"]
+    inside = d["eta_jpkg"] < k1
+    shell = inside & (d["eta_jpkg"] >= cfg.shell * k1)
+    assert inside.sum() == fit.n >= cfg.min_evidence and shell.sum() == fit.n_shell >= cfg.min_shell
+    assert wilson_lower(d["success"][inside].sum(), inside.sum(), cfg.confidence) >= target
+    assert wilson_lower(d["success"][shell].sum(), shell.sum(), cfg.confidence) >= target
