@@ -38,6 +38,7 @@ class Robot(NamedTuple):
     servo_bandwidth_hz: float = 25.0
     servo_dt_s: float = 0.001
     follow_through_tau_s: float = 0.03  # decay of the jump-absorbing offset of the reference
+    follow_through_rate_max_radps: float = 3.0  # fastest fade of that offset
 
 
 class Deployment(NamedTuple):
@@ -162,7 +163,8 @@ _RANGES: dict[str, dict[str, tuple[float, float]]] = {
     "robot": {"blade_s_min_m": (0.0, 5), "blade_s_max_m": (0.01, 5), "blade_half_width_m": (0.005, 1),
               "phi_max_rad": (0.0, math.pi), "theta_max_rad": (0.0, 1.5), "psi_max_rad": (0.0, 1.5),
               "joint_speed_max_radps": (0.01, 1000), "servo_bandwidth_hz": (0.1, 1000),
-              "servo_dt_s": (1e-5, 0.01), "follow_through_tau_s": (1e-4, 1.0)},
+              "servo_dt_s": (1e-5, 0.01), "follow_through_tau_s": (1e-4, 1.0),
+              "follow_through_rate_max_radps": (0.01, 1000)},
     "cameras": {"width_px": (32, 4096), "height_px": (32, 4096), "rate_hz": (1, 1000), "focal_px": (10, 10000),
                 "baseline_m": (0.01, 20), "distance_m": (0.1, 50), "pitch_deg": (0, 90),
                 "k1_distortion": (-1, 1), "black_level_dn": (0, 255), "read_noise_dn": (0, 50),

@@ -429,8 +429,7 @@ def _advance(st, obr, t_stop, phys, robot, dep, cams, mic, obsp, ep, pokes, boun
     vmax = robot.joint_speed_max_radps
     frame_dt = 1.0 / cams.rate_hz
     paddle_every = 1.0 / PADDLE_RATE_NO_FRAMES_HZ
-    decay_fast = math.exp(-dt / robot.follow_through_tau_s)
-    decay_palm = math.exp(-dt / dep.palm_follow_through_tau_s)
+    ft_rate = robot.follow_through_rate_max_radps
     W = np.zeros((16, 3))      # scratch rows for the allocation-free kernels
     Q = np.zeros((12, 3))      # joint-space scratch
     est = np.zeros(6)
@@ -516,17 +515,20 @@ def _advance(st, obr, t_stop, phys, robot, dep, cams, mic, obsp, ep, pokes, boun
         if mode != HOLD:
             mirror_reference_into(mode, est, dep, phys, m, md)
             tau_f = dep.palm_follow_through_tau_s if mode == PALM else robot.follow_through_tau_s
-            decay = decay_palm if mode == PALM else decay_fast
             for j in range(3):
                 if s.have_m == 1:
-                    # follow-through: absorb the jump of the mirror output, let it decay
-                    s.off[j] = s.off[j] * decay + (s.m_prev[j] + s.md_prev[j] * dt - m[j])
+                    # follow-through: absorb what the mirror output did beyond its own smooth
+                    # motion (trapezoidal prediction, so curvature is not taken for a jump)
+                    s.off[j] += s.m_prev[j] + 0.5 * (s.md_prev[j] + md[j]) * dt - m[j]
                 else:
                     s.off[j] = s.qr[j] - m[j]
+                # ... and let the offset fade at a bounded rate (no jerk after a hold)
+                corr = min(max(s.off[j] / tau_f, -ft_rate), ft_rate)
+                s.off[j] -= corr * dt
                 s.m_prev[j] = m[j]
                 s.md_prev[j] = md[j]
                 qr[j] = m[j] + s.off[j]
-                qdr[j] = md[j] - s.off[j] / tau_f
+                qdr[j] = md[j] - corr
             s.have_m = 1
         else:
             s.have_m = 0
