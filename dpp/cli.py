@@ -90,6 +90,43 @@ def cmd_simulate(args) -> int:
     return 0
 
 
+def cmd_evaluate(args) -> int:
+    from ingest.evaluate import evaluate
+
+    cfg = _load_config(args.config, not args.no_frames, args.pokes)
+    for p in (args.thresholds, args.vs):
+        from pipeline.controller import load_thresholds
+        from pipeline.errors import ThresholdsError
+
+        try:
+            load_thresholds(Path(p))
+        except ThresholdsError as exc:
+            raise ConfigError(str(exc)) from None
+    bar = _progress(2 * args.episodes, args.quiet or args.json, "evaluate")
+    try:
+        res = evaluate(args.thresholds, args.vs, args.out, args.episodes, args.seed, cfg, workers=args.workers,
+                       per_file=args.per_file, progress=bar.update)
+    finally:
+        bar.close()
+    if args.json:
+        print(json.dumps(res, allow_nan=True))
+        return 0
+    print(f"closed loop: {res['episodes']} paired throws (seed {res['seed']}, pokes {res['pokes_rate_hz']}/s, "
+          f"throws '{res['throw_preset']}', frames {'on' if res['frames'] else 'off'})")
+    print(f"  {'':3s}{'success rate':>14s}{'95 % interval':>18s}{'median rest s':>15s}{'switches/ep':>13s}  thresholds")
+    for k in ("A", "B"):
+        a = res[k]
+        lo, hi = a["success_interval"]
+        print(f"  {k:3s}{a['success_rate']:14.3f}{lo:9.3f}-{hi:.3f}{a['median_time_to_rest_s']:15.2f}"
+              f"{a['switches_per_episode']:13.1f}  {a['thresholds']}")
+    p = res["paired"]
+    print(f"  paired: A alone succeeded {p['a_only_success']}, B alone {p['b_only_success']} "
+          f"(exact McNemar p = {p['mcnemar_p']:.3g}); both {p['both_success']}, median rest A-B "
+          f"{p['median_rest_diff_s']:+.2f} s (sign test p = {p['sign_test_p']:.3g})")
+    print(f"evaluation: {res['path']}; recordings in {res['A']['recordings']} and {res['B']['recordings']}")
+    return 0
+
+
 def cmd_info(args) -> int:
     from ingest.reader import format_info, info_dict, read_info
 
@@ -129,6 +166,25 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", action="store_true", help="print one JSON object instead of the summary")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_simulate)
+
+    e = sub.add_parser("evaluate", help="closed loop: the same throws under two thresholds files",
+                       description="Simulate the same seeded random throws under --thresholds (A) and --vs (B), "
+                       "record both into --out/A and --out/B, and compare: success rates with 95 %% intervals, "
+                       "time to rest, switches per episode, exact McNemar test of the paired outcomes and a "
+                       "sign test of the paired times to rest. Writes --out/evaluation.json.")
+    e.add_argument("--thresholds", required=True, help="thresholds JSON of arm A (e.g. a fitted file)")
+    e.add_argument("--vs", required=True, help="thresholds JSON of arm B (e.g. the hand-tuned file)")
+    e.add_argument("--episodes", type=int, required=True, help="paired throws")
+    e.add_argument("--seed", type=int, default=0, help="seed of the throws (default 0)")
+    e.add_argument("--out", required=True, help="output folder (must not already hold recordings)")
+    e.add_argument("--pokes", type=float, help="random pokes per second (default 0)")
+    e.add_argument("--config", help="TOML file overriding simulator parameters")
+    e.add_argument("--no-frames", action="store_true", help="skip pixels (blobs from projected centroids)")
+    e.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
+    e.add_argument("--per-file", type=int, default=10, help="episodes per recording file (default 10)")
+    e.add_argument("--json", action="store_true", help="print one JSON object")
+    e.add_argument("--quiet", action="store_true", help="no progress bar")
+    e.set_defaults(func=cmd_evaluate)
 
     i = sub.add_parser("info", help="describe one recording",
                        description="Channels, schemas, message and sample counts, duration, metadata and the "

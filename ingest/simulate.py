@@ -67,9 +67,13 @@ class SimSummary:
     throw_preset: str
     frames: bool
     probe: str
+    results: list[dict] = dataclasses.field(default_factory=list)  # per episode, sorted
 
     def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
+        """The JSON summary (without the per-episode results)."""
+        d = dataclasses.asdict(self)
+        d.pop("results")
+        return d
 
 
 def config_json(cfg: SimConfig) -> str:
@@ -270,7 +274,8 @@ def summarize(out_dir: str, files: list[str], results: list[dict], wall_s: float
                       success_rate=k / n if n else math.nan, success_interval=[lo, hi],
                       median_time_to_rest_s=float(np.median(rests)) if rests else math.nan,
                       simulated_s=float(sum(r["duration_s"] for r in results)), wall_s=wall_s,
-                      throw_preset=cfg.throw_preset, frames=cfg.frames, probe=cfg.probe_behaviour)
+                      throw_preset=cfg.throw_preset, frames=cfg.frames, probe=cfg.probe_behaviour,
+                      results=results)
 
 
 __all__ = ["SimJob", "SimSummary", "simulate_batch", "run_job", "write_segment", "control_table"]

@@ -1,0 +1,86 @@
+"""``dpp evaluate``: the closed loop. Runs the same seeded random throws under two
+thresholds files and compares the deployments episode by episode.
+
+Episode i of both arms draws its throw from ``default_rng([seed, i])``, so the two arms
+see identical throws (and identical pokes schedules up to where the controllers' actions
+make the runs diverge). The comparison is paired: an exact McNemar test on the episodes
+where exactly one arm succeeded, and an exact sign test on the time to rest of the
+episodes both arms brought to rest.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from pipeline.params import SimConfig
+from pipeline.stats import mcnemar_exact, sign_test, wilson_interval
+
+from .simulate import SimSummary, simulate_batch
+
+
+@dataclasses.dataclass(frozen=True)
+class Arm:
+    name: str
+    thresholds_path: str
+    summary: SimSummary
+    episodes: list[dict]
+
+
+def compare(a: list[dict], b: list[dict]) -> dict:
+    """Paired comparison of two arms' episode results (same episode numbers)."""
+    ia = {r["episode"]: r for r in a}
+    ib = {r["episode"]: r for r in b}
+    common = sorted(set(ia) & set(ib))
+    sa = np.array([ia[e]["outcome"] == "success" for e in common])
+    sb = np.array([ib[e]["outcome"] == "success" for e in common])
+    a_only, b_only = int(np.sum(sa & ~sb)), int(np.sum(~sa & sb))
+    both = [e for e, x, y in zip(common, sa, sb) if x and y]
+    diffs = [ia[e]["time_to_rest_s"] - ib[e]["time_to_rest_s"] for e in both]
+    return {"paired_episodes": len(common), "a_only_success": a_only, "b_only_success": b_only,
+            "mcnemar_p": mcnemar_exact(a_only, b_only),
+            "both_success": len(both), "median_rest_diff_s": float(np.median(diffs)) if diffs else float("nan"),
+            "sign_test_p": sign_test(diffs)}
+
+
+def _arm_stats(arm: Arm) -> dict:
+    s = arm.summary
+    rests = [r["time_to_rest_s"] for r in arm.episodes if r["outcome"] == "success"]
+    n_sw = [r.get("n_switches", 0) for r in arm.episodes]
+    return {"name": arm.name, "thresholds": arm.thresholds_path, "episodes": s.episodes, "outcomes": s.outcomes,
+            "success_rate": s.success_rate, "success_interval": s.success_interval,
+            "median_time_to_rest_s": s.median_time_to_rest_s,
+            "time_to_rest_quartiles_s": [float(np.quantile(rests, q)) for q in (0.25, 0.75)] if rests else [],
+            "switches_per_episode": float(np.mean(n_sw)) if n_sw else float("nan"),
+            "recordings": s.out_dir}
+
+
+def evaluate(a_path: str | os.PathLike, b_path: str | os.PathLike, out_dir: str | os.PathLike, episodes: int,
+             seed: int, cfg: SimConfig, *, workers: int = 1, per_file: int = 10,
+             progress: Callable[[int], None] | None = None) -> dict:
+    """Simulate both arms into out_dir/A and out_dir/B and write out_dir/evaluation.json."""
+    out = Path(out_dir)
+    arms = []
+    for name, path in (("A", a_path), ("B", b_path)):
+        text = Path(path).read_text(encoding="utf-8")
+        summary = simulate_batch(out / name, episodes, seed, cfg, text, workers=workers, per_file=per_file,
+                                 progress=progress)
+        arms.append(Arm(name, str(path), summary, summary_episodes(summary)))
+    result = {"seed": seed, "episodes": episodes, "pokes_rate_hz": cfg.pokes.rate_hz, "frames": cfg.frames,
+              "throw_preset": cfg.throw_preset, "A": _arm_stats(arms[0]), "B": _arm_stats(arms[1]),
+              "paired": compare(arms[0].episodes, arms[1].episodes)}
+    tmp = out / "evaluation.json.partial"
+    tmp.write_text(json.dumps(result, indent=2, sort_keys=True, allow_nan=True))
+    os.replace(tmp, out / "evaluation.json")
+    result["path"] = str(out / "evaluation.json")
+    return result
+
+
+def summary_episodes(summary: SimSummary) -> list[dict]:
+    """Per-episode results of a finished batch (kept by simulate_batch)."""
+    return list(summary.results)
