@@ -138,6 +138,36 @@ def cmd_info(args) -> int:
     return 0
 
 
+def cmd_ingest(args) -> int:
+    from tqdm import tqdm
+
+    from ingest.ingest import expand_inputs, ingest
+
+    total = len(expand_inputs(args.paths)[0])
+    if args.num_shards:
+        total = len(range(args.shard_index or 0, total, args.num_shards))
+    bar = tqdm(total=total, desc="ingest", unit="file", file=sys.stderr,
+               disable=args.quiet or args.json or not sys.stderr.isatty())
+    try:
+        summary = ingest(args.paths, args.out, workers=args.workers, executor=args.executor,
+                         ray_address=args.ray_address, shard_index=args.shard_index, num_shards=args.num_shards,
+                         progress=bar.update)
+    finally:
+        bar.close()
+    if args.json:
+        print(json.dumps(summary.to_dict(), allow_nan=True))
+        return summary.exit_code
+    for line in summary.lines():
+        print(f"dpp ingest: {line}", file=sys.stderr)
+    s = summary
+    print(f"ingested {s.ingested}, partial {s.partial}, skipped {s.skipped}, failed {len(s.failed)} of {s.files} "
+          f"file(s): {s.messages} messages, {s.simulated_s:.1f} s of recordings in {s.wall_s:.1f} s "
+          f"({s.workers} worker(s), {s.executor})")
+    print(f"dataset: {s.dataset}  (tables: python -c \"from ingest.dataset import Dataset; "
+          f"print(Dataset('{args.out}').runs())\")")
+    return summary.exit_code
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="dpp", description="Dynamical pick-and-place toolkit: simulate the paddle "
                                 "rig, record MCAP, and inspect recordings.")
@@ -192,6 +222,27 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("file", help="an MCAP recording")
     i.add_argument("--json", action="store_true", help="print one JSON object")
     i.set_defaults(func=cmd_info)
+
+    g = sub.add_parser("ingest", help="ingest MCAP recordings into the Parquet dataset",
+                       description="Read MCAP recordings (files, folders searched recursively for *.mcap, or "
+                       "globs) into the Parquet dataset --out: one table folder per kind of sample (runs, "
+                       "episodes, observer, modes, impacts, blobs, joints, paddle, frames index, calibrations; "
+                       "truth, truth_impacts, pokes for simulator runs) and a manifest of every input. "
+                       "Idempotent: files already ingested are skipped by content hash. Exit status 0 when "
+                       "every file was fine, 1 when any file had an error, 2 for usage errors.")
+    g.add_argument("paths", nargs="+", metavar="PATH", help="recordings: files, folders or glob patterns")
+    g.add_argument("--out", required=True, help="dataset folder (created if missing)")
+    g.add_argument("--workers", type=int, default=1, help="parallel worker processes (default 1)")
+    g.add_argument("--executor", choices=("local", "ray"), default="local",
+                   help="local process pool (default) or Ray")
+    g.add_argument("--ray-address", help="Ray cluster address (default: a local Ray with --workers CPUs, "
+                   "or RAY_ADDRESS)")
+    g.add_argument("--shard-index", type=int, help="this job's shard of the sorted file list (0-based)")
+    g.add_argument("--num-shards", type=int, help="number of shards (array job size)")
+    g.add_argument("--json", action="store_true", help="print one JSON object (files, ingested, skipped, "
+                   "partial, failed: [{path, error}], ...)")
+    g.add_argument("--quiet", action="store_true", help="no progress bar")
+    g.set_defaults(func=cmd_ingest)
     return p
 
 

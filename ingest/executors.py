@@ -1,0 +1,131 @@
+"""Executors for per-file tasks: in-process, a local process pool, or Ray.
+
+Each executor runs ``fn(item)`` for every item and yields ``(index, result)`` as tasks
+finish (any order), keeping at most ``window`` tasks in flight so that a list of a
+million inputs never becomes a million pending futures. ``fn`` must be a module-level
+function and items and results picklable (paths and dicts, never file contents).
+
+- ``InlineExecutor``: runs in the calling process (one worker, no start-up cost).
+- ``LocalExecutor(workers)``: ``concurrent.futures.ProcessPoolExecutor`` with the spawn
+  start method (no inherited state: the same task code path as Ray).
+- ``RayExecutor(workers, address)``: the same function as a Ray remote task.
+  ``address=None`` starts a local Ray with ``num_cpus=workers`` unless RAY_ADDRESS names
+  a cluster; otherwise ``ray.init(address=...)`` joins that cluster (the nodes need dpp
+  installed and the inputs and dataset on a shared file system).
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import multiprocessing
+import os
+from typing import Any, Callable, Iterator, Sequence
+
+from pipeline.errors import ConfigError
+
+EXECUTORS = ("local", "ray")
+
+
+class InlineExecutor:
+    workers = 1
+
+    def run(self, fn: Callable[[Any], Any], items: Sequence[Any]) -> Iterator[tuple[int, Any]]:
+        for i, item in enumerate(items):
+            yield i, fn(item)
+
+    def close(self) -> None:
+        pass
+
+
+class LocalExecutor:
+    def __init__(self, workers: int, window: int | None = None) -> None:
+        self.workers = workers
+        self.window = window or 4 * workers
+        self._pool = cf.ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+
+    def run(self, fn: Callable[[Any], Any], items: Sequence[Any]) -> Iterator[tuple[int, Any]]:
+        pending: dict[cf.Future, int] = {}
+        it = iter(enumerate(items))
+        done_all = False
+        while True:
+            while not done_all and len(pending) < self.window:
+                try:
+                    i, item = next(it)
+                except StopIteration:
+                    done_all = True
+                    break
+                pending[self._pool.submit(fn, item)] = i
+            if not pending:
+                return
+            finished, _ = cf.wait(pending, return_when=cf.FIRST_COMPLETED)
+            for fut in finished:
+                i = pending.pop(fut)
+                yield i, fut.result()
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)
+
+
+class RayExecutor:
+    def __init__(self, workers: int, address: str | None = None, window: int | None = None) -> None:
+        try:
+            import ray
+        except ImportError:
+            raise ConfigError("--executor ray: Ray is not installed (pip install 'dpp[ray]', or make setup)") from None
+        self._ray = ray
+        self.workers = workers
+        self.window = window or 4 * workers
+        self._owns = False
+        if not ray.is_initialized():
+            kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False,
+                                      "configure_logging": False}
+            if address or os.environ.get("RAY_ADDRESS"):
+                ray.init(address=address or os.environ["RAY_ADDRESS"], **kwargs)
+            else:
+                # a private local instance; the project folder on the workers' import path
+                root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+                env = {"env_vars": {"PYTHONPATH": os.pathsep.join(
+                    p for p in (root, os.environ.get("PYTHONPATH", "")) if p)}}
+                ray.init(num_cpus=workers, runtime_env=env, **kwargs)
+            self._owns = True
+
+    def run(self, fn: Callable[[Any], Any], items: Sequence[Any]) -> Iterator[tuple[int, Any]]:
+        ray = self._ray
+        remote = ray.remote(num_cpus=1, max_retries=0)(fn)
+        pending: dict[Any, int] = {}
+        it = iter(enumerate(items))
+        done_all = False
+        while True:
+            while not done_all and len(pending) < self.window:
+                try:
+                    i, item = next(it)
+                except StopIteration:
+                    done_all = True
+                    break
+                pending[remote.remote(item)] = i
+            if not pending:
+                return
+            ready, _ = ray.wait(list(pending), num_returns=1)
+            for ref in ready:
+                i = pending.pop(ref)
+                yield i, ray.get(ref)
+
+    def close(self) -> None:
+        if self._owns:
+            self._ray.shutdown()
+
+
+def make_executor(kind: str, workers: int, address: str | None = None):
+    """The executor for ``--executor kind`` with ``workers`` workers (ConfigError if unknown)."""
+    if kind not in EXECUTORS:
+        raise ConfigError(f"--executor: expected one of {', '.join(EXECUTORS)}, got {kind!r}")
+    if workers < 1:
+        raise ConfigError(f"--workers: expected at least 1, got {workers}")
+    if kind == "ray":
+        return RayExecutor(workers, address)
+    if address:
+        raise ConfigError("--ray-address is only used with --executor ray")
+    return InlineExecutor() if workers == 1 else LocalExecutor(workers)
+
+
+__all__ = ["EXECUTORS", "InlineExecutor", "LocalExecutor", "RayExecutor", "make_executor"]

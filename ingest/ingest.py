@@ -1,0 +1,532 @@
+"""``dpp ingest``: MCAP recordings -> the Parquet dataset (batch, incremental, atomic).
+
+``ingest(paths, out, ...)`` expands the inputs (files, folders searched recursively for
+``*.mcap``, globs), sorts them, keeps this shard's share (``shard_index::num_shards``),
+and runs one task per file (``ingest_task``: one streaming pass, see ingest.extract) on
+an executor (in-process for one worker, a spawn process pool, or Ray). The driver
+commits the results **in the sorted input order**, so the dataset does not depend on
+which worker finished first:
+
+1. a file whose path, size and mtime match its latest manifest entry is hashed again;
+   the same hash means skipped ("already ingested"): nothing is written at all;
+2. content already ingested under another name (same run_id) is skipped as a duplicate
+   (a manifest entry records it); its temporary files are deleted;
+3. otherwise the run's temporary Parquet files are fsynced, its manifest entry is
+   appended and fsynced (**the commit point**), then each file is renamed to
+   ``<table>/<run_id>.parquet``; a run that replaces another at the same path (a changed
+   file) has the old run's files removed after the commit;
+4. a failed file gets a manifest entry with its errors (unless the same content failed
+   the same way before) and no rows.
+
+At start the driver rolls forward renames interrupted by a kill (committed entry,
+temporary file still there), removes files of runs no longer referenced and temporary
+files of dead processes on this host, and at the end it rewrites
+``manifest/manifest.parquet``. A kill -9 at any moment therefore leaves only whole
+files, and no file of an uncommitted run under a visible name; re-running completes
+the job.
+
+Errors: bad inputs never stop the batch; each problem is one line naming the file
+(``IngestSummary.lines()``). Usage errors (no inputs, bad flags) raise ConfigError.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import glob
+import hashlib
+import json
+import os
+import queue
+import resource
+import threading
+import time
+import traceback
+import uuid
+from typing import Any, Callable
+
+from dpp import __version__
+from ingest import channels as ch
+from ingest import manifest as mf
+from ingest import tables as tb
+from ingest.executors import make_executor
+from ingest.extract import extract
+from pipeline.errors import ConfigError, DppError
+
+DATASET_FILE = "dataset.json"
+
+
+class IngestError(DppError):
+    """The dataset folder cannot be used (not a dpp dataset, unsupported version, I/O)."""
+
+
+# ---------------------------------------------------------------------------------------
+# inputs
+
+
+def expand_inputs(paths: list[str]) -> tuple[list[str], list[str]]:
+    """(sorted absolute paths of the recordings named by ``paths``, inputs that matched
+    nothing). Folders are searched recursively for ``*.mcap`` (hidden folders skipped);
+    other paths may be files of any name or glob patterns."""
+    found: set[str] = set()
+    missing: list[str] = []
+
+    def add_dir(d: str) -> None:
+        for dirpath, dirnames, filenames in os.walk(d):
+            dirnames[:] = sorted(n for n in dirnames if not n.startswith("."))
+            for name in filenames:
+                if name.lower().endswith(".mcap") and not name.startswith("."):
+                    found.add(os.path.realpath(os.path.join(dirpath, name)))
+
+    for p in paths:
+        if os.path.isdir(p):
+            add_dir(p)
+        elif os.path.lexists(p):
+            found.add(os.path.realpath(p))
+        elif glob.has_magic(p):
+            matches = glob.glob(p, recursive=True)
+            if not matches:
+                missing.append(p)
+            for m in matches:
+                if os.path.isdir(m):
+                    add_dir(m)
+                else:
+                    found.add(os.path.realpath(m))
+        else:
+            missing.append(p)
+    return sorted(found), missing
+
+
+def shard(files: list[str], shard_index: int | None, num_shards: int | None) -> list[str]:
+    """This shard's files: every ``num_shards``-th file of the sorted list from ``shard_index``."""
+    if shard_index is None and num_shards is None:
+        return files
+    if shard_index is None or num_shards is None:
+        raise ConfigError("--shard-index and --num-shards go together")
+    if num_shards < 1 or not 0 <= shard_index < num_shards:
+        raise ConfigError(f"--shard-index/--num-shards: expected 0 <= index < shards, got {shard_index}/{num_shards}")
+    return files[shard_index::num_shards]
+
+
+# ---------------------------------------------------------------------------------------
+# the dataset folder
+
+
+def open_dataset(out: str) -> str:
+    """Create (or check) the dataset folder ``out``; returns its absolute path."""
+    root = os.path.abspath(out)
+    info_path = os.path.join(root, DATASET_FILE)
+    if os.path.exists(info_path):
+        try:
+            with open(info_path, encoding="utf-8") as f:
+                info = json.load(f)
+        except (OSError, ValueError) as exc:
+            raise IngestError(f"{info_path}: unreadable dataset description ({exc})") from None
+        version = str(info.get("schema_version"))
+        if info.get("format") != "dpp-dataset" or version != tb.SCHEMA_VERSION:
+            raise IngestError(f"{root}: dataset schema version {version!r} of format {info.get('format')!r}; "
+                              f"this dpp writes version {tb.SCHEMA_VERSION}")
+        return root
+    if os.path.isdir(root) and any(not n.startswith(".") for n in os.listdir(root)):
+        raise ConfigError(f"--out {out}: the folder exists, is not empty and is not a dpp dataset "
+                          f"(no {DATASET_FILE}); choose a new or empty folder")
+    if os.path.exists(root) and not os.path.isdir(root):
+        raise ConfigError(f"--out {out}: exists and is not a folder")
+    os.makedirs(root, exist_ok=True)
+    info = {"format": "dpp-dataset", "schema_version": tb.SCHEMA_VERSION, "tables": list(tb.TABLES),
+            "created_by": f"dpp ingest {__version__}", "recording_schema_version": ch.SCHEMA_VERSION}
+    _atomic_write(info_path, (json.dumps(info, indent=2, sort_keys=True) + "\n").encode())
+    return root
+
+
+def _atomic_write(path: str, data: bytes) -> None:
+    tmp = f"{os.path.dirname(path)}/.{os.path.basename(path)}.{mf.host_token()}-{os.getpid()}-{uuid.uuid4().hex[:8]}.tmp"
+    with open(tmp, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def _fsync(path: str) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _remove(path: str) -> None:
+    try:
+        os.remove(path)
+    except FileNotFoundError:
+        pass
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def recover(root: str, state: mf.ManifestState) -> dict[str, int]:
+    """Bring the folder in line with the manifest after a kill: roll forward renames of
+    committed runs, forget runs whose files are lost (their inputs get re-ingested),
+    remove files of runs no longer referenced and temporary files of dead processes of
+    this host. Returns counts of what was done."""
+    done = {"rolled_forward": 0, "lost_runs": 0, "removed_files": 0, "removed_temps": 0}
+    lost = []
+    for run_id in sorted(state.active):
+        e = state.ingest_entry[run_id]
+        temps = e.get("temps") or {}
+        for table, rel in (e.get("files") or {}).items():
+            final = os.path.join(root, rel)
+            if os.path.exists(final):
+                continue
+            tmp = temps.get(table)
+            if tmp and os.path.exists(os.path.join(root, tmp)):
+                os.replace(os.path.join(root, tmp), final)
+                done["rolled_forward"] += 1
+            else:
+                lost.append(run_id)
+                break
+    for run_id in lost:
+        done["lost_runs"] += 1
+        state.ingest_entry.pop(run_id, None)
+        for p in [p for p, e in state.latest.items() if e.get("run_id") == run_id]:
+            del state.latest[p]
+    state.recompute()
+    for run_id, e in list(state.ingest_entry.items()):
+        if run_id in state.active:
+            continue
+        for rel in (e.get("files") or {}).values():
+            p = os.path.join(root, rel)
+            if os.path.exists(p):
+                os.remove(p)
+                done["removed_files"] += 1
+    me = mf.host_token()
+    for table in tb.TABLES:
+        folder = os.path.join(root, table)
+        if not os.path.isdir(folder):
+            continue
+        for name in os.listdir(folder):
+            if not (name.startswith(".") and name.endswith(".tmp")):
+                continue
+            parts = name.split(".")  # .<table>.<host>-<pid>-<random>.parquet.tmp
+            token = parts[2].rsplit("-", 2) if len(parts) == 5 else []
+            if len(token) == 3 and token[0] == me and token[1].isdigit() and not _pid_alive(int(token[1])):
+                os.remove(os.path.join(folder, name))
+                done["removed_temps"] += 1
+    return done
+
+
+# ---------------------------------------------------------------------------------------
+# the per-file task (runs in a worker)
+
+
+def _peak_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: KiB
+
+
+def _sha256(path: str) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while True:
+            b = f.read(1 << 22)
+            if not b:
+                return h.hexdigest()
+            h.update(b)
+
+
+def ingest_task(spec: dict) -> dict:
+    """Process one input: ``spec`` = {"path", "dataset", "prior": latest manifest entry or
+    None}. Returns a result dict ("kind": "cached" when the file is unchanged since its
+    prior entry, else "extracted" with the fields of ingest.extract.Extraction). Never
+    raises for a bad file."""
+    t_start = time.perf_counter()
+    path, root, prior = spec["path"], spec["dataset"], spec.get("prior")
+    token = f"{mf.host_token()}-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+    try:
+        try:
+            st = os.stat(path)
+        except OSError as exc:
+            return {"kind": "extracted", "path": path, "status": "failed", "errors": [f"cannot read the file "
+                    f"({exc.strerror})"], "size_bytes": 0, "mtime_ns": 0, "wall_s": 0.0, "peak_rss_mb": _peak_rss_mb()}
+        if (prior and prior.get("sha256") and prior.get("size_bytes") == st.st_size
+                and prior.get("mtime_ns") == st.st_mtime_ns and prior.get("dpp_version") == __version__):
+            sha = _sha256(path)
+            if sha == prior["sha256"]:
+                return {"kind": "cached", "path": path, "sha256": sha, "run_id": prior.get("run_id"),
+                        "status": prior.get("status"), "errors": list(prior.get("errors") or []),
+                        "size_bytes": st.st_size, "mtime_ns": st.st_mtime_ns,
+                        "wall_s": time.perf_counter() - t_start, "peak_rss_mb": _peak_rss_mb()}
+        res = extract(path, root, token).to_dict()
+    except Exception as exc:  # a bug, or an I/O error of the dataset folder: never stop the batch
+        last = traceback.extract_tb(exc.__traceback__)[-1]
+        res = {"path": path, "status": "failed", "size_bytes": 0, "mtime_ns": 0, "files": {},
+               "errors": [f"internal error {type(exc).__name__}: {exc} ({os.path.basename(last.filename)}:"
+                          f"{last.lineno})"]}
+    res["kind"] = "extracted"
+    res["wall_s"] = time.perf_counter() - t_start
+    res["peak_rss_mb"] = _peak_rss_mb()
+    return res
+
+
+# ---------------------------------------------------------------------------------------
+# summary
+
+
+@dataclasses.dataclass
+class IngestSummary:
+    """What one ``dpp ingest`` did (``to_dict`` is the --json object)."""
+
+    dataset: str
+    session: str
+    files: int = 0
+    ingested: int = 0
+    skipped: int = 0
+    partial: int = 0
+    failed: list[dict] = dataclasses.field(default_factory=list)  # {path, error, status}: every input with an error
+    partials: list[dict] = dataclasses.field(default_factory=list)  # {path, messages_kept, reason}
+    warnings: list[dict] = dataclasses.field(default_factory=list)  # {path, warning}
+    inputs: list[dict] = dataclasses.field(default_factory=list)
+    messages: int = 0
+    simulated_s: float = 0.0
+    wall_s: float = 0.0
+    workers: int = 1
+    executor: str = "local"
+    peak_worker_rss_mb: float = 0.0
+    recovered: dict[str, int] = dataclasses.field(default_factory=dict)
+    shard: str | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @property
+    def exit_code(self) -> int:
+        return 1 if self.failed else 0
+
+    def lines(self) -> list[str]:
+        """One line per problem: ``<path>: error: ...``, ``<path>: partial: ...``, ``<path>: warning: ...``."""
+        out = []
+        for rec in self.inputs:
+            for e in rec.get("errors") or []:
+                out.append(f"{rec['path']}: error: {e}")
+            if rec["status"] == "partial" and not rec.get("errors"):
+                out.append(f"{rec['path']}: partial: {rec.get('stopped') or 'salvaged'}; kept "
+                           f"{rec.get('messages_kept', 0)} messages up to the last complete chunk")
+            for w in rec.get("warnings") or []:
+                out.append(f"{rec['path']}: warning: {w}")
+        return out
+
+
+# ---------------------------------------------------------------------------------------
+# committing (driver side)
+
+
+class _Committer:
+    """Applies task results to the dataset in input order (see the module docstring)."""
+
+    def __init__(self, root: str, state: mf.ManifestState, log: mf.LogWriter, summary: IngestSummary) -> None:
+        self.root = root
+        self.state = state
+        self.log = log
+        self.summary = summary
+
+    def _entry(self, res: dict, status: str, **extra) -> dict:
+        keys = ("path", "size_bytes", "mtime_ns", "sha256", "run_id", "complete", "messages_kept", "simulated_s",
+                "channels", "rows", "errors", "warnings", "recording_schema_version", "stopped")
+        e = {k: res.get(k) for k in keys}
+        e["status"] = status
+        e["errors"] = list(res.get("errors") or [])
+        e["warnings"] = list(res.get("warnings") or [])
+        e["dpp_version"] = __version__
+        e["dataset_schema_version"] = tb.SCHEMA_VERSION
+        e["duplicate_of"] = None
+        e["files"] = {}
+        e["temps"] = {}
+        e.update(extra)
+        return e
+
+    def _discard(self, res: dict) -> None:
+        for rel in (res.get("files") or {}).values():
+            _remove(os.path.join(self.root, rel))
+
+    def _drop_inactive(self, run_ids: set[str]) -> None:
+        for run_id in run_ids:
+            if run_id and run_id not in self.state.active:
+                e = self.state.ingest_entry.get(run_id)
+                for rel in ((e or {}).get("files") or {}).values():
+                    _remove(os.path.join(self.root, rel))
+
+    def commit(self, res: dict) -> dict:
+        """Apply one result; returns the input's summary record."""
+        state, path = self.state, res["path"]
+        prior = state.latest.get(path)
+        before = {prior.get("run_id")} if prior else set()
+        rec = {"path": path, "run_id": res.get("run_id"), "errors": list(res.get("errors") or []),
+               "warnings": [] if res["kind"] == "cached" else list(res.get("warnings") or []),
+               "messages_kept": res.get("messages_kept", 0), "simulated_s": res.get("simulated_s", 0.0),
+               "rows": res.get("rows") or {}, "stopped": res.get("stopped"), "duplicate_of": None,
+               "wall_s": res.get("wall_s", 0.0), "peak_rss_mb": res.get("peak_rss_mb", 0.0)}
+        if res["kind"] == "cached":
+            rec["status"] = "failed" if res["status"] == "failed" else "skipped"
+            rec["reason"] = "already ingested" if rec["status"] == "skipped" else "unchanged since it failed"
+            rec["messages_kept"] = 0
+            return rec
+        status = res["status"]
+        run_id = res.get("run_id")
+        if status == "failed":
+            self._discard(res)
+            rec["status"] = "failed"
+            same = (prior is not None and prior.get("status") == "failed" and prior.get("sha256") == res.get("sha256")
+                    and prior.get("errors") == rec["errors"] and prior.get("size_bytes") == res.get("size_bytes")
+                    and prior.get("mtime_ns") == res.get("mtime_ns"))
+            if not same:
+                state.add(self.log.append(self._entry(res, "failed")))
+                self._drop_inactive(before)
+            return rec
+        if run_id in state.active:
+            holder = state.ingest_entry[run_id]
+            self._discard(res)
+            rec["status"] = "skipped"
+            rec["messages_kept"] = 0
+            rec["rows"] = {}
+            if holder["path"] == path:
+                rec["reason"] = "already ingested"
+            else:
+                rec["reason"] = f"duplicate of {holder['path']}"
+                rec["duplicate_of"] = holder["path"]
+            unchanged = (prior is not None and prior.get("run_id") == run_id
+                         and prior.get("status") in mf.ACTIVE_STATUSES
+                         and prior.get("mtime_ns") == res.get("mtime_ns")
+                         and prior.get("size_bytes") == res.get("size_bytes"))
+            if not unchanged:
+                entry = self._entry(res, "skipped", duplicate_of=rec["duplicate_of"])
+                entry["rows"] = {}
+                entry["errors"] = []
+                state.add(self.log.append(entry))
+                self._drop_inactive(before)
+            rec["errors"] = []
+            rec["warnings"] = []
+            return rec
+        temps = dict(res.get("files") or {})
+        files = {table: f"{table}/{run_id}.parquet" for table in temps}
+        for rel in temps.values():
+            _fsync(os.path.join(self.root, rel))
+        entry = self._entry(res, status, files=files, temps=temps)
+        state.add(self.log.append(entry))  # the commit point
+        for table, rel in temps.items():
+            os.replace(os.path.join(self.root, rel), os.path.join(self.root, files[table]))
+        self._drop_inactive(before - {run_id})
+        rec["status"] = status
+        return rec
+
+
+# ---------------------------------------------------------------------------------------
+# the batch
+
+
+def ingest(paths: list[str], out: str, *, workers: int = 1, executor: str = "local", ray_address: str | None = None,
+           shard_index: int | None = None, num_shards: int | None = None,
+           progress: Callable[[int], None] | None = None) -> IngestSummary:
+    """Ingest the recordings named by ``paths`` into the dataset folder ``out``; see the
+    module docstring. ``progress(n)`` is called as inputs finish. Raises ConfigError for
+    usage errors; problems of single files are reported in the summary, never raised."""
+    t_start = time.perf_counter()
+    if not paths:
+        raise ConfigError("no input paths given")
+    files, missing = expand_inputs(paths)
+    mine = shard(files, shard_index, num_shards)
+    if not files and not missing:
+        raise ConfigError(f"no MCAP recordings found in {', '.join(paths)}")
+    root = open_dataset(out)
+    shard_tag = "" if num_shards is None else f"-s{shard_index}of{num_shards}"
+    session = mf.new_session(shard_tag)
+    summary = IngestSummary(dataset=root, session=session, workers=workers, executor=executor,
+                            shard=None if num_shards is None else f"{shard_index}/{num_shards}")
+    state = mf.load_state(root)
+    summary.recovered = recover(root, state)
+    log = mf.LogWriter(root, session)
+    committer = _Committer(root, state, log, summary)
+    records: list[dict] = [{"path": p, "status": "failed", "errors": ["no such file or directory"],
+                            "warnings": [], "messages_kept": 0} for p in missing]
+    specs = [{"path": p, "dataset": root, "prior": _prior(state.latest.get(p))} for p in mine]
+
+    # results are committed in input order by a committer thread (its fsyncs overlap the work)
+    work: queue.Queue = queue.Queue()
+    failure: list[BaseException] = []
+    committed: list[dict | None] = [None] * len(specs)
+
+    def commit_loop() -> None:
+        while True:
+            item = work.get()
+            if item is None:
+                return
+            i, res = item
+            try:
+                if not failure:
+                    committed[i] = committer.commit(res)
+            except BaseException as exc:  # an I/O error of the dataset folder: stop the batch
+                failure.append(exc)
+            if progress is not None:
+                progress(1)
+
+    thread = threading.Thread(target=commit_loop, name="dpp-ingest-commit", daemon=True)
+    thread.start()
+    ex = make_executor(executor, workers, ray_address)
+    try:
+        buffered: dict[int, dict] = {}
+        next_i = 0
+        for i, res in ex.run(ingest_task, specs):
+            buffered[i] = res
+            while next_i in buffered:
+                work.put((next_i, buffered.pop(next_i)))
+                next_i += 1
+            if failure:
+                break
+    finally:
+        work.put(None)
+        thread.join()
+        ex.close()
+        log.close()
+    if failure:
+        raise IngestError(f"{root}: cannot write the dataset ({failure[0]})") from failure[0]
+    records += [r for r in committed if r is not None]
+    if log.wrote:
+        mf.consolidate(root)
+    records.sort(key=lambda r: r["path"])
+    summary.inputs = records
+    summary.files = len(records)
+    for r in records:
+        st = r["status"]
+        if st == "ingested":
+            summary.ingested += 1
+        elif st == "skipped":
+            summary.skipped += 1
+        elif st == "partial":
+            summary.partial += 1
+            summary.partials.append({"path": r["path"], "messages_kept": r.get("messages_kept", 0),
+                                     "reason": r.get("stopped")})
+        if r.get("errors"):
+            summary.failed.append({"path": r["path"], "error": "; ".join(r["errors"]), "status": st})
+        for w in r.get("warnings") or []:
+            summary.warnings.append({"path": r["path"], "warning": w})
+        if st in ("ingested", "partial"):
+            summary.messages += int(r.get("messages_kept") or 0)
+            summary.simulated_s += float(r.get("simulated_s") or 0.0)
+        summary.peak_worker_rss_mb = max(summary.peak_worker_rss_mb, float(r.get("peak_rss_mb") or 0.0))
+    summary.wall_s = time.perf_counter() - t_start
+    return summary
+
+
+def _prior(entry: dict | None) -> dict | None:
+    if entry is None:
+        return None
+    return {k: entry.get(k) for k in ("sha256", "size_bytes", "mtime_ns", "status", "run_id", "errors", "dpp_version")}
+
+
+__all__ = ["IngestError", "IngestSummary", "expand_inputs", "ingest", "ingest_task", "open_dataset", "recover", "shard"]
