@@ -1,8 +1,8 @@
 """Invocations of behaviours and their outcomes, the evidence for fitting K1-K4.
 
 An invocation is a maximal interval of one behaviour (juggle, catch or palm) in the mode
-trace of an episode (hold intervals, when the observer had no valid estimate, separate
-invocations and are not themselves invocations). It is labelled from the ball states
+trace of an episode. A hold (the observer had no valid estimate, the paddle held still)
+pauses the running behaviour without ending it; a leading hold is no invocation. It is labelled from the ball states
 (re-estimated ``states`` when available, else the online observer, else truth):
 
 * palm succeeds when the ball reaches the task goal during it (the episode's success,
@@ -56,6 +56,18 @@ def _intervals(t: np.ndarray, mode: np.ndarray, t_end: int) -> list[tuple[int, i
     return out
 
 
+def _fill_holds(mode: np.ndarray) -> np.ndarray:
+    """Replace each HOLD by the last behaviour before it (leading holds stay HOLD)."""
+    out = mode.copy()
+    last = HOLD
+    for i in range(len(out)):
+        if out[i] == HOLD:
+            out[i] = last
+        else:
+            last = out[i]
+    return out
+
+
 def label_invocations(modes: pd.DataFrame, states: pd.DataFrame, episodes: pd.DataFrame,
                       thresholds: Thresholds, dep: Deployment = Deployment(), phys: Physics = Physics(),
                       cfg: LabelConfig = LabelConfig()) -> pd.DataFrame:
@@ -92,11 +104,18 @@ def label_invocations(modes: pd.DataFrame, states: pd.DataFrame, episodes: pd.Da
         in_palm_goal = (eta < th.k1_jpkg) & (phi < cfg.near_goal_m)
         in_catch = (phi < th.k2_m) & (kappa < th.k3_mps) & (eta < th.k4_jpkg)
         m = m.sort_values("t_ns")
+        mt = m["t_ns"].to_numpy(np.int64)
+        mm = m["mode"].to_numpy(np.int64)
+        # a hold (no valid estimate) pauses the behaviour that was running; it does not end
+        # it: carry the last behaviour over holds and drop the leading hold
+        mm = _fill_holds(mm)
+        keep = mm != HOLD
+        mt, mm = mt[keep], mm[keep]
         t_end = int(ep["end_t_ns"])
         rest_ns = (int(ep["start_t_ns"]) + int(round(float(ep["time_to_rest_s"]) * 1e9))
                    if ep["outcome"] == "success" and np.isfinite(ep["time_to_rest_s"]) else None)
-        for mode, t0, t1, nxt in _intervals(m["t_ns"].to_numpy(np.int64), m["mode"].to_numpy(np.int64), t_end):
-            if mode == HOLD or (t1 - t0) < cfg.min_duration_s * 1e9:
+        for mode, t0, t1, nxt in _intervals(mt, mm, t_end):
+            if (t1 - t0) < cfg.min_duration_s * 1e9:
                 continue
             i0 = int(np.searchsorted(ts, t0, side="left"))
             # states up to one sample past the end: the switch is decided between samples

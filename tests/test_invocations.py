@@ -74,11 +74,11 @@ def test_probe_catch_invocations_are_whole_episodes():
     modes, states, episodes = simulate_tables(with_probe(SimConfig(frames=False), "catch"), 8, 5)
     inv = label_invocations(modes, states, episodes, Thresholds())
     assert set(inv.behaviour) == {"catch"}
-    # one invocation per episode, split only where the observer lost the ball (hold)
-    for ep, g in inv.groupby("episode"):
-        holds = modes[(modes.episode == ep)]["mode"].to_numpy()
-        n_hold_runs = int(np.sum(np.diff((holds == 3).astype(int)) == 1)) + int(holds[0] == 3)
-        assert len(g) <= n_hold_runs + 1
+    # one invocation per episode: holds pause the behaviour, they do not split it
+    assert inv.groupby("episode").size().max() == 1
+    first_t = modes[modes["mode"] != 3].groupby("episode").t_ns.min()
+    for _, row in inv.iterrows():
+        assert row.start_t_ns == first_t[row.episode]
     ev = evidence(inv, "catch")
     assert set(ev) == {"eta_jpkg", "phi_m", "kappa_mps", "success"} and len(ev["success"]) == len(inv)
 
