@@ -136,14 +136,22 @@ def fit_palm(eta: np.ndarray, success: np.ndarray, cfg: FitConfig = FitConfig())
 
 
 def _why_not(name, n, lcb, n_sh, lcb_sh, cfg) -> str:
-    n_max = int(np.max(n)) if np.size(n) else 0
+    n, lcb, n_sh, lcb_sh = (np.asarray(v) for v in (n, lcb, n_sh, lcb_sh))
+    n_max = int(np.max(n)) if n.size else 0
     if n_max < cfg.min_evidence:
         return (f"too little evidence for the {name} domain: {n_max} invocations, at least "
                 f"{cfg.min_evidence} needed")
-    enough = np.asarray(n) >= cfg.min_evidence
-    best = float(np.max(np.where(enough, lcb, 0.0)))
-    return (f"no {name} domain reaches the target: best lower bound {best:.3f} < target {cfg.target} "
-            f"(confidence {cfg.confidence}; shell needs >= {cfg.min_shell} invocations at the same bound)")
+    enough = n >= cfg.min_evidence
+    inner_ok = enough & (lcb >= cfg.target)
+    if not inner_ok.any():
+        best = float(np.max(np.where(enough, lcb, 0.0)))
+        return (f"no {name} domain reaches the target: best lower bound {best:.3f} < target {cfg.target} "
+                f"(confidence {cfg.confidence}, >= {cfg.min_evidence} invocations)")
+    shell_n = int(np.max(np.where(inner_ok, n_sh, 0)))
+    shell_best = float(np.max(np.where(inner_ok & (n_sh >= cfg.min_shell), lcb_sh, 0.0)))
+    return (f"the {name} domains that reach the target fail in their outer shell: best shell lower bound "
+            f"{shell_best:.3f} < {cfg.target} (shell = outside {cfg.shell} of the bounds; at most {shell_n} "
+            f"invocations there, {cfg.min_shell} needed): probe more states near the edge")
 
 
 def _geometric_grid(x: np.ndarray, size: int, shell: float) -> tuple[np.ndarray, int]:
