@@ -24,6 +24,7 @@ import numpy as np
 from numba import njit
 
 from .errors import RecordingError
+from .robot import blade_axes  # noqa: F401  (re-exported: the one blade convention)
 from .params import Cameras
 
 #: Where both cameras are aimed (m, world frame): the centre of the ball-flight region
@@ -349,25 +350,6 @@ def ball_radius_px(K, depth, r_m):
 # --------------------------------------------------------------------------------------
 # Paddle occlusion (njit)
 # --------------------------------------------------------------------------------------
-
-
-@njit(cache=True)
-def blade_axes(phi, theta, psi):
-    """Blade axes for joint angles (phi, theta, psi) in rad -> (a, l, n), unit vectors (3,).
-
-    a = arm direction, l = in-plane lateral direction, n = blade normal (ball side),
-    following the project's convention: n0 = (-sin th cos ph, -sin th sin ph, cos th),
-    tt = (sin ph, -cos ph, 0), n = cos ps n0 + sin ps tt, l = cos ps tt - sin ps n0.
-    """
-    cph, sph = math.cos(phi), math.sin(phi)
-    cth, sth = math.cos(theta), math.sin(theta)
-    cps, sps = math.cos(psi), math.sin(psi)
-    a = np.array([cth * cph, cth * sph, sth])
-    n0 = np.array([-sth * cph, -sth * sph, cth])
-    tt = np.array([sph, -cph, 0.0])
-    n = cps * n0 + sps * tt
-    lat = cps * tt - sps * n0
-    return a, lat, n
 
 
 @njit(cache=True)
