@@ -1,0 +1,665 @@
+"""dpp ingest and ingest.dataset: simulator -> MCAP -> Parquet dataset, value by value.
+
+Simulated batches (mostly --no-frames, one small JPEG and one raw frames recording) are
+ingested and compared field by field with ingest.reader.iter_decoded and with the
+simulator's own Segment arrays; every kind of bad input gives its one-line error while
+the rest of the batch is ingested; re-runs write nothing; a changed file replaces its
+run; shards merge; the Ray executor gives the same dataset as the local one; a kill -9
+in the middle of an ingest followed by a re-run gives the complete dataset.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import pathlib
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pandas as pd
+import pyarrow.dataset as pads
+import pyarrow.parquet as pq
+import pytest
+from mcap.writer import Writer as McapWriter
+
+from dpp.cli import main as dpp_main
+from ingest import channels as ch
+from ingest import extract as ex
+from ingest import tables as tb
+from ingest.dataset import Dataset, DatasetError
+from ingest.frames import decode_frame
+from ingest.ingest import ingest
+from ingest.reader import iter_decoded
+from ingest.recorder import Recorder, RunMetadata
+from ingest.scan import ChunkUnit, McapScan
+from ingest.simulate import config_from_json, control_table, hot_pixels, simulate_batch
+from pipeline import camera as cam
+from pipeline.controller import load_thresholds
+from pipeline.params import SimConfig
+from pipeline.simulator import EpisodeRunner
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+THRESHOLDS = (ROOT / "fixtures" / "thresholds_hand_tuned.json").read_text()
+MS = 1_000_000
+SEED = 11
+
+
+def _sim(out: pathlib.Path, episodes: int, seed: int, per_file: int, **cfg_changes) -> list[str]:
+    cfg = dataclasses.replace(SimConfig(), **cfg_changes)
+    summary = simulate_batch(out, episodes, seed, cfg, THRESHOLDS, per_file=per_file)
+    return summary.files
+
+
+@pytest.fixture(scope="session")
+def nf_files(tmp_path_factory) -> list[str]:
+    """Three --no-frames recordings of two episodes each, with pokes (truth tables filled)."""
+    out = tmp_path_factory.mktemp("nf")
+    cfg = SimConfig()
+    return _sim(out, 6, SEED, 2, frames=False, pokes=cfg.pokes._replace(rate_hz=0.7))
+
+
+@pytest.fixture(scope="session")
+def frames_files(tmp_path_factory) -> dict[str, str]:
+    """One single-episode recording with JPEG frames (the default) and one with raw frames."""
+    out = {}
+    for enc in ("jpeg", "raw"):
+        d = tmp_path_factory.mktemp(f"frames_{enc}")
+        out[enc] = _sim(d, 1, 5, 1, frame_encoding=enc)[0]
+    return out
+
+
+@pytest.fixture(scope="session")
+def dataset(tmp_path_factory, nf_files, frames_files) -> Dataset:
+    out = tmp_path_factory.mktemp("ds") / "dataset"
+    summary = ingest(nf_files + list(frames_files.values()), str(out))
+    assert summary.exit_code == 0, summary.failed
+    assert summary.ingested == len(nf_files) + 2
+    return Dataset(out)
+
+
+def _run_of(ds: Dataset, path: str) -> str:
+    runs = ds.runs()
+    return runs.loc[runs.path == os.path.realpath(path), "run_id"].item()
+
+
+def _snapshot(folder: pathlib.Path) -> dict[str, tuple[int, int]]:
+    return {str(p.relative_to(folder)): (p.stat().st_mtime_ns, p.stat().st_size)
+            for p in sorted(folder.rglob("*"))}
+
+
+def _tables(ds: Dataset) -> dict[str, pd.DataFrame]:
+    out = {}
+    for t in tb.TABLES:
+        df = ds.load(t)
+        if t == "runs":
+            df = df.drop(columns=["path"])
+        keys = [c for c in ("run_id", "episode", "camera", "t_ns", "frame_index") if c in df.columns]
+        out[t] = df.sort_values(keys, kind="stable").reset_index(drop=True)
+    return out
+
+
+def _assert_same_tables(a: Dataset, b: Dataset) -> None:
+    ta, tb_ = _tables(a), _tables(b)
+    for t in tb.TABLES:
+        pd.testing.assert_frame_equal(ta[t], tb_[t], check_exact=True, obj=t)
+
+
+# ---------------------------------------------------------------------------------------
+# sim -> MCAP -> dataset, field by field
+
+
+def _expected_from_reader(path: str) -> dict[str, dict[str, np.ndarray]]:
+    """Per-table (and per-camera for blobs/frames) columns straight from iter_decoded."""
+    exp: dict[str, dict[str, list]] = {}
+
+    def add(key, **cols):
+        d = exp.setdefault(key, {})
+        for k, v in cols.items():
+            d.setdefault(k, []).append(np.atleast_1d(v))
+
+    for m in iter_decoded(path):
+        if m.topic in (ch.OBSERVER_STATE, ch.TRUTH_STATE):
+            c = m.data
+            n = c["t_ns"].size
+            add("observer" if m.topic == ch.OBSERVER_STATE else "truth", episode=np.full(n, m.scalars["episode"]),
+                t_ns=c["t_ns"], x_m=c["x_m"], y_m=c["y_m"], z_m=c["z_m"], vx_mps=c["vx_mps"],
+                vy_mps=c["vy_mps"], vz_mps=c["vz_mps"], var_x_m2=c["var_diag"][:, 0],
+                var_vz_m2ps2=c["var_diag"][:, 5], valid=c["valid"], contact=c["contact"])
+        elif m.topic == ch.CONTROLLER_MODE:
+            c = m.data
+            n = c["t_ns"].size
+            add("modes", episode=np.full(n, m.scalars["episode"]), t_ns=c["t_ns"], mode=c["mode"],
+                eta_jpkg=c["eta_jpkg"], phi_m=c["phi_m"], kappa_mps=c["kappa_mps"], switched=c["switched"],
+                k2_m=np.full(n, m.scalars["k2_m"]), thresholds_version=np.full(n, m.scalars["thresholds_version"]))
+        elif m.topic in (ch.LEFT_BLOBS, ch.RIGHT_BLOBS):
+            c = m.data
+            add(("blobs", m.scalars["camera"]), episode=np.full(c["t_ns"].size, m.scalars["episode"]),
+                **{k: c[k] for k in ("t_ns", "u_px", "v_px", "mass", "found", "window_u_px", "window_v_px",
+                                     "window_half_px")})
+        elif m.topic == ch.ROBOT_JOINTS:
+            add("joints", episode=np.full(m.data["t_ns"].size, m.scalars["episode"]),
+                **{k: m.data[k] for k in tb.columns("joints")[2:]})
+        elif m.topic == ch.MIC_IMPACTS:
+            add("impacts", episode=m.scalars["episode"], t_ns=m.scalars["t_ns"], amplitude=m.scalars["amplitude"])
+        elif m.topic == ch.TRUTH_IMPACTS:
+            s = m.scalars
+            add("truth_impacts", episode=s["episode"], t_ns=s["t_ns"], impulse_mps=s["amplitude"], x_m=s["x_m"],
+                vn_rel_mps=s["vn_rel_mps"], kind=s["kind"])
+        elif m.topic == ch.TRUTH_POKES:
+            s = m.scalars
+            add("pokes", episode=s["episode"], t_ns=s["t_ns"], dvx_mps=s["dvx_mps"], dvz_mps=s["dvz_mps"])
+        elif m.topic == ch.ROBOT_PADDLE:
+            add("paddle", t_ns=m.log_time_ns, qx=m.data.rotation.x, qw=m.data.rotation.w,
+                tx_m=m.data.translation.x)
+        elif m.topic in (ch.LEFT_IMAGE, ch.RIGHT_IMAGE):
+            add(("frames", m.topic.split("/")[2]), t_ns=m.log_time_ns)
+        elif m.topic in (ch.LEFT_CALIBRATION, ch.RIGHT_CALIBRATION):
+            k = np.empty(1, dtype=object)
+            k[0] = list(m.data.K)
+            add(("calibrations", m.topic.split("/")[2]), K_px=k, width_px=m.data.width)
+    return {k: {c: np.concatenate(v) for c, v in d.items()} for k, d in exp.items()}
+
+
+def _same(a: np.ndarray, b: np.ndarray) -> bool:
+    a, b = np.asarray(a), np.asarray(b)
+    if a.dtype.kind == "f" or b.dtype.kind == "f":
+        return a.shape == b.shape and np.array_equal(a.astype(np.float64), b.astype(np.float64), equal_nan=True)
+    if a.dtype == object or b.dtype == object:
+        return a.shape == b.shape and all(list(x) == list(y) for x, y in zip(a, b))
+    return a.shape == b.shape and np.array_equal(a, b)
+
+
+@pytest.mark.parametrize("which", ["nf0", "nf2", "jpeg", "raw"])
+def test_dataset_equals_reader_field_by_field(dataset, nf_files, frames_files, which):
+    path = {"nf0": nf_files[0], "nf2": nf_files[2], "jpeg": frames_files["jpeg"], "raw": frames_files["raw"]}[which]
+    run = _run_of(dataset, path)
+    assert dataset.runs().set_index("run_id").loc[run, "start_log_time_ns"] == 0  # sim: t_ns == log time
+    exp = _expected_from_reader(path)
+    checked = 0
+    for key, cols in exp.items():
+        table, camera = (key, None) if isinstance(key, str) else key
+        df = dataset.load(table, runs=run)
+        if camera is not None:
+            df = df[df.camera == camera]
+        assert len(df) == len(next(iter(cols.values()))), (key, len(df))
+        for col, want in cols.items():
+            got = df[col].to_numpy()
+            assert _same(got, want), (key, col)
+            checked += 1
+        assert (df.run_id == run).all()
+    assert checked > 60
+    assert ("frames", "left") in exp if which in ("jpeg", "raw") else ("frames", "left") not in exp
+    if which == "nf0":
+        assert len(exp["pokes"]["t_ns"]) > 0  # pokes were simulated and ingested
+    # the episodes table matches the markers; counts match the sample tables
+    eps = dataset.episodes(runs=run)
+    obs = dataset.load("observer", runs=run)
+    for _, e in eps.iterrows():
+        assert e.n_observer == (obs.episode == e.episode).sum()
+        assert e.complete and e.outcome in ch.OUTCOME_NAMES
+        assert e.start_t_ns <= obs[obs.episode == e.episode].t_ns.min()
+    assert dataset.load("observer", runs=run).finite.all()
+
+
+def _segments(path: str, episode: int):
+    """Re-run the simulator for ``episode`` exactly as ingest.simulate.run_job does."""
+    from ingest.reader import read_info
+
+    info = read_info(path)
+    meta = info.metadata[ch.METADATA_RUN]
+    cfg = config_from_json(meta["config_json"])
+    th, version, _ = load_thresholds(meta["thresholds_json"])
+    bounds, modes = control_table(th, cfg)
+    calib = cam.default_stereo(cfg.cameras)
+    seed = int(meta["seed"])
+    runner = EpisodeRunner(cfg, calib, bounds, modes, np.random.default_rng([seed, episode]), episode=episode,
+                           hot_pixels=hot_pixels(cfg, seed))
+    segs = {"observer": [], "truth": [], "modes": [], "joints": [], "left": [], "right": [], "mic": []}
+    for seg in runner.segments():
+        for name in ("observer", "truth", "modes", "joints"):
+            a = getattr(seg, name)
+            if len(a):
+                segs[name].append(np.array(a, copy=True))
+        for c, name in enumerate(ch.CAMERAS):
+            if len(seg.blobs[c]):
+                segs[name].append(np.array(seg.blobs[c], copy=True))
+        if len(seg.mic):
+            segs["mic"].append(np.array(seg.mic, copy=True))
+    return {k: np.concatenate(v) for k, v in segs.items() if v}, runner.result()
+
+
+def _ns(t_s):
+    return np.round(np.asarray(t_s) * 1e9).astype(np.int64)
+
+
+def test_dataset_equals_simulator_segments(dataset, nf_files):
+    path = nf_files[1]  # episodes 2 and 3: episode 2 starts the file at t0 = 0
+    run = _run_of(dataset, path)
+    segs, result = _segments(path, 2)
+    ob = dataset.load("observer", runs=run, episodes=2)
+    o = segs["observer"]
+    assert np.array_equal(ob.t_ns, _ns(o[:, 0]))
+    for j, col in enumerate(("x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps")):
+        assert np.array_equal(ob[col], o[:, 1 + j]), col
+    for j, col in enumerate(("var_x_m2", "var_y_m2", "var_z_m2", "var_vx_m2ps2", "var_vy_m2ps2", "var_vz_m2ps2")):
+        assert np.array_equal(ob[col], o[:, 7 + j].astype(np.float32)), col
+    assert np.array_equal(ob.valid, o[:, 13] > 0)
+    tr = dataset.load("truth", runs=run, episodes=2)
+    t = segs["truth"]
+    assert np.array_equal(tr.t_ns, _ns(t[:, 0])) and np.array_equal(tr.z_m, t[:, 3])
+    assert np.array_equal(tr.vx_mps, t[:, 4]) and np.array_equal(tr.contact, t[:, 7] > 0)
+    md = dataset.load("modes", runs=run, episodes=2)
+    m = segs["modes"]
+    assert np.array_equal(md.t_ns, _ns(m[:, 0])) and np.array_equal(md["mode"], m[:, 1].astype(np.int8))
+    assert np.array_equal(md.eta_jpkg, m[:, 2], equal_nan=True)
+    assert np.array_equal(md.kappa_mps, m[:, 4], equal_nan=True)
+    assert np.array_equal(md.switched, m[:, 5] > 0)
+    jt = dataset.load("joints", runs=run, episodes=2)
+    j = segs["joints"]
+    assert np.array_equal(jt.t_ns, _ns(j[:, 0]))
+    for k, col in enumerate(tb.columns("joints")[3:]):
+        assert np.array_equal(jt[col], j[:, 1 + k]), col
+    bl = dataset.load("blobs", runs=run, episodes=2)
+    for name in ch.CAMERAS:
+        b, s = bl[bl.camera == name], segs[name]
+        assert np.array_equal(b.t_ns, _ns(s[:, 0]))
+        assert np.array_equal(b.u_px, s[:, 1].astype(np.float32), equal_nan=True)
+        assert np.array_equal(b.found, s[:, 4] > 0) and np.array_equal(b.window_half_px, s[:, 7].astype(np.float32))
+    mic = dataset.load("impacts", runs=run, episodes=2)
+    s = segs["mic"][np.argsort(segs["mic"][:, 0], kind="stable")]
+    assert np.array_equal(mic.t_ns, _ns(np.maximum(s[:, 0], 0.0)))
+    assert np.array_equal(mic.amplitude, np.clip(s[:, 1], 0.0, None))
+    e = dataset.episodes(runs=run).set_index("episode").loc[2]
+    assert e.outcome == result.outcome and e.end_t_ns == int(round(result.duration_s * 1e9))
+    assert e.n_switches == result.n_switches
+    assert np.allclose([e.x0_m, e.y0_m, e.z0_m, e.vx0_mps, e.vy0_mps, e.vz0_mps], result.initial_state, rtol=0, atol=0)
+
+
+# ---------------------------------------------------------------------------------------
+# dataset API
+
+
+def test_dataset_api_filters_frames_and_derived(dataset, frames_files, nf_files, tmp_path):
+    ds = dataset
+    assert ds.run_ids == list(ds.runs().run_id)  # ordered by recording path
+    run = _run_of(ds, nf_files[0])
+    obs = ds.load("observer", runs=run, episodes=[1], t_range=(None, 3_000 * MS), columns=["episode", "t_ns"])
+    assert list(obs.columns) == ["episode", "t_ns"] and (obs.episode == 1).all() and (obs.t_ns < 3_000 * MS).all()
+    full = ds.load("observer", runs=run)
+    assert len(obs) == ((full.episode == 1) & (full.t_ns < 3_000 * MS)).sum() > 0
+    pairs = ds.load("modes", episodes=[(run, 0), (_run_of(ds, nf_files[2]), 5)], as_="arrow")
+    assert set(pairs.column("episode").to_pylist()) == {0, 5}
+    empty = ds.load("pokes", runs=_run_of(ds, frames_files["raw"]))
+    assert list(empty.columns) == list(tb.columns("pokes")) and len(empty) == 0
+    with pytest.raises(DatasetError, match="unknown run"):
+        ds.load("observer", runs="0123456789abcdef")
+    with pytest.raises(DatasetError, match="unknown table 'nope'"):
+        ds.load("nope")
+    # frames: lazily from the recording, equal to decoding the message ourselves
+    for enc, path in frames_files.items():
+        run = _run_of(ds, path)
+        ref = [m for m in iter_decoded(path, [ch.RIGHT_IMAGE])]
+        idx = ds.frame_index(run, "right")
+        assert list(idx.t_ns) == [m.log_time_ns for m in ref] and set(idx.encoding) == {enc}
+        for k in (0, len(ref) // 2, len(ref) - 1):
+            m = ref[k]
+            want = (decode_frame(m.data.data, "raw", m.data.width, m.data.height) if enc == "raw"
+                    else decode_frame(m.data.data, m.data.format, 320, 240))
+            assert np.array_equal(ds.read_frame(run, "right", t_ns=m.log_time_ns), want)
+            assert np.array_equal(ds.read_frame(run, "right", index=k), want)
+        frames = list(ds.iter_frames(run, "right", t_range=(ref[3].log_time_ns, ref[9].log_time_ns)))
+        assert [t for t, _ in frames] == [m.log_time_ns for m in ref[3:9]]
+        assert frames[0][1].shape == (240, 320) and frames[0][1].dtype == np.uint8
+        with pytest.raises(DatasetError, match="no frame at t_ns 1"):
+            ds.read_frame(run, "right", t_ns=1)
+        assert ds.calibration(run, "left")["width_px"] == 320
+    # derived tables: atomic write with provenance, loadable by run
+    copy = Dataset(ds.path)
+    est = ds.load("observer", runs=run, columns=["run_id", "episode", "t_ns", "x_m"])
+    p = copy.write_derived("test_estimates", est, {"inputs": {"runs": [run]}, "parameters": {"window": 5}}, part=run)
+    assert os.path.basename(p) == f"{run}.parquet" and not any(n.startswith(".") for n in os.listdir(os.path.dirname(p)))
+    back = copy.load("test_estimates", runs=run)
+    pd.testing.assert_frame_equal(back, est)
+    prov = copy.provenance("test_estimates", run)
+    assert prov["parameters"] == {"window": 5} and prov["dpp_version"] and prov["rows"] == len(est)
+    assert "test_estimates" in copy.tables()
+    with pytest.raises(DatasetError, match="provenance"):
+        copy.write_derived("test_estimates", est, {"inputs": {}})
+    with pytest.raises(DatasetError, match="ingest table"):
+        copy.write_derived("observer", est, {"inputs": {}, "parameters": {}})
+    shutil.rmtree(os.path.join(ds.path, "derived"))
+    # readable without dpp: pyarrow.dataset on the table folders, schema metadata present
+    t = pads.dataset(os.path.join(ds.path, "observer"), format="parquet").to_table()
+    assert t.num_rows == len(ds.load("observer"))
+    meta = pq.read_schema(ds.files("joints")[0]).metadata
+    assert meta[b"dpp.schema_version"] == tb.SCHEMA_VERSION.encode() and meta[b"dpp.table"] == b"joints"
+    man = pd.read_parquet(os.path.join(ds.path, "manifest", "manifest.parquet"))
+    assert set(man.status) == {"ingested"} and len(man) == len(ds.run_ids)
+    chans = json.loads(man.channels_json[0])
+    assert all(c["messages"] == c["declared_messages"] for c in chans.values())
+    assert all(c["samples"] == c["declared_samples"] for c in chans.values() if c["declared_samples"] is not None)
+
+
+def test_small_row_groups_give_the_same_tables(dataset, nf_files, frames_files, tmp_path, monkeypatch):
+    """Flushing row groups early (long recordings) changes nothing but the file layout."""
+    monkeypatch.setattr(ex, "FLUSH_ROWS", 97)
+    out = tmp_path / "ds"
+    s = ingest(nf_files + list(frames_files.values()), str(out))
+    assert s.exit_code == 0
+    small = Dataset(out)
+    _assert_same_tables(small, dataset)
+    assert min(pq.ParquetFile(p).num_row_groups for p in small.files("joints")) >= 3
+
+
+# ---------------------------------------------------------------------------------------
+# bad input
+
+
+def _calibration() -> dict:
+    return {"width": 320, "height": 240, "K": [300.0, 0, 160, 0, 300.0, 120, 0, 0, 1],
+            "P": [300.0, 0, 160, 0, 0, 300.0, 120, 0, 0, 0, 1, 0]}
+
+
+def synth(path, *, seconds: float = 4.0, seed: int = 0, nan: bool = False, backwards: bool = False,
+          garbage: bool = False, schema_version: str = ch.SCHEMA_VERSION, compression: str = "zstd",
+          close: bool = True):
+    """A small dpp recording made with the Recorder (no simulation): one episode, 60 Hz
+    states/modes/blobs, 200 Hz joints, three microphone impacts. ``nan``: two observer
+    samples with NaN/inf; ``backwards``: microphone impacts out of time order;
+    ``garbage``: one undecodable /observer/state message at 2 s. Returns the open
+    recorder if ``close`` is False."""
+    rng = np.random.default_rng(seed)
+    meta = RunMetadata(source="rig", seed=str(seed), schema_version=schema_version, created_by="tests/test_ingest.py")
+    rec = Recorder.open(path, meta, {c: _calibration() for c in ch.CAMERAS}, compression=compression)
+    rec.episode_start(0, 0, seed=seed, pos_m=[0.5, 0.0, 1.0], vel_mps=[0.0, 0.0, 0.0])
+    mic = [(0.5, 0.5), (2.5, 2.5), (2.5, 1.5)] if backwards else [(0.5, 0.5), (1.5, 1.5), (2.5, 2.5)]  # (written at, t) s
+    slab = 250 * MS
+    for a in range(0, int(seconds * 1000) * MS, slab):
+        t = np.arange(a, a + slab, 16_666_667, dtype=np.int64)
+        t = t[t % 16_666_667 == 0] if a == 0 else t
+        n = t.size
+        pos = rng.normal(size=(n, 3))
+        if nan and a == slab:
+            pos[1, 0] = np.nan
+            pos[2, 2] = np.inf
+        rec.add_ball_states(ch.OBSERVER_STATE, 0, t, pos, rng.normal(size=(n, 3)), np.abs(rng.normal(size=(n, 6))),
+                            np.ones(n, bool), np.zeros(n, bool))
+        rec.add_modes(0, t, rng.integers(0, 3, n), rng.normal(size=n), rng.normal(size=n), rng.normal(size=n),
+                      thresholds_version="test", k1_jpkg=1.0, k2_m=0.1, k3_mps=1.0, k4_jpkg=2.0)
+        for c in ch.CAMERAS:
+            rec.add_blobs(c, 0, t, rng.normal(size=(n, 2)), np.ones(n), np.ones(n, bool), rng.normal(size=(n, 2)),
+                          np.full(n, 12.0))
+        tj = np.arange(a, a + slab, 5 * MS, dtype=np.int64)
+        q = rng.normal(size=(tj.size, 3))
+        rec.add_joints(0, tj, q, q, q, q)
+        for at, tm in mic:
+            if a <= at * 1e9 < a + slab:
+                rec.impact(ch.MIC_IMPACTS, 0, int(tm * 1e9), 0.5)
+        if garbage and a == 2000 * MS:
+            # a CRC-valid but undecodable batch (a packed field longer than the message)
+            rec._write(ch.OBSERVER_STATE, ch.BALL_STATE_BATCH, a, b"\x12\x7f\x00\x01", 1)
+    if not close:
+        return rec
+    rec.episode_end(0, int(seconds * 1e9), "success", 1.0)
+    rec.close()
+    return None
+
+
+def _chunk_offsets(path) -> list[int]:
+    with open(path, "rb") as f:
+        return [u.offset for u in McapScan(f, os.path.getsize(path)) if isinstance(u, ChunkUnit)]
+
+
+@pytest.fixture(scope="session")
+def bad_batch(tmp_path_factory, nf_files) -> dict[str, pathlib.Path]:
+    d = tmp_path_factory.mktemp("bad")
+    files = {}
+
+    def name(key, fname):
+        files[key] = d / fname
+        return files[key]
+
+    shutil.copy(nf_files[0], name("good", "a_good.mcap"))
+    shutil.copy(nf_files[0], name("copy", "b_same_content.mcap"))  # the same file under another name
+    name("text", "c_notes.mcap").write_text("these are notes, not a recording\n")
+    name("empty", "d_empty.mcap").write_bytes(b"")
+    data = pathlib.Path(nf_files[1]).read_bytes()
+    name("cut", "e_truncated.mcap").write_bytes(data[: int(len(data) * 0.6)])
+    rec = synth(name("open", "f_unfinished.mcap"), seed=1, close=False)
+    shutil.copy(files["open"], d / "f_copy")  # the writer "crashes" here: no summary, no footer
+    rec.close()
+    os.replace(d / "f_copy", files["open"])
+    crc = name("crc", "g_crc.mcap")
+    synth(crc, seed=2, compression="none")
+    raw = bytearray(crc.read_bytes())
+    third = _chunk_offsets(crc)[2]
+    raw[third + 200] ^= 0x5A  # inside the third chunk's records
+    crc.write_bytes(bytes(raw))
+    with open(name("foreign", "h_foreign.mcap"), "wb") as f:
+        w = McapWriter(f)
+        w.start()
+        sid = w.register_schema(name="Point", encoding="jsonschema", data=b"{}")
+        cid = w.register_channel(topic="/points", message_encoding="json", schema_id=sid)
+        for i in range(10):
+            w.add_message(cid, log_time=i * MS, data=b'{"x": 1}', publish_time=i * MS)
+        w.finish()
+    synth(name("version", "i_version.mcap"), seed=3, schema_version="99")
+    synth(name("garbage", "j_undecodable.mcap"), seed=4, garbage=True)
+    synth(name("nan", "k_nan.mcap"), seed=5, nan=True)
+    synth(name("backwards", "l_backwards.mcap"), seed=6, backwards=True)
+    return files
+
+
+EXPECTED = {  # input -> (status, error pattern or None, warning pattern or None)
+    "good": ("ingested", None, None),
+    "copy": ("skipped", None, None),
+    "text": ("failed", "not an MCAP file", None),
+    "empty": ("failed", r"empty file \(0 bytes\)", None),
+    "cut": ("partial", None, None),
+    "open": ("partial", None, None),
+    "crc": ("partial", r"chunk CRC mismatch .*kept the \d+ messages before it", None),
+    "foreign": ("failed", r"not a dpp recording: no dpp.run metadata record; missing required channels "
+                r"/camera/left/calibration.*/episode", None),
+    "version": ("failed", r"unknown schema version '99' in the dpp.run metadata", None),
+    "garbage": ("partial", r"undecodable dpp.BallStateBatch message on /observer/state at log time 2000000000 ns",
+                None),
+    "nan": ("ingested", None, r"/observer/state: 2 samples with NaN/inf state values \(kept, flagged finite=False\)"),
+    "backwards": ("ingested", None, r"/mic/impacts: time goes backwards 1 time\(s\) \(first: t_ns 1500000000 "
+                  r"after 2500000000\)"),
+}
+
+
+def test_bad_inputs_each_give_their_error_and_the_rest_is_ingested(bad_batch, tmp_path, capsys, nf_files):
+    out = tmp_path / "ds"
+    folder = str(bad_batch["good"].parent)
+    rc = dpp_main(["ingest", folder, "--out", str(out)])
+    err = capsys.readouterr().err
+    assert rc == 1
+    lines = [ln for ln in err.splitlines() if ln.startswith("dpp ingest: ")]
+    rc = dpp_main(["ingest", folder, "--out", str(tmp_path / "ds2"), "--json"])
+    summary = json.loads(capsys.readouterr().out)
+    assert rc == 1
+    assert summary["files"] == len(EXPECTED)
+    by_path = {r["path"]: r for r in summary["inputs"]}
+    failed = {f["path"]: f["error"] for f in summary["failed"]}
+    import re
+
+    for key, (status, error, warning) in EXPECTED.items():
+        path = str(bad_batch[key].resolve())
+        rec = by_path[path]
+        assert rec["status"] == status, (key, rec)
+        if error is None:
+            assert path not in failed, (key, failed.get(path))
+        else:
+            assert re.search(error, failed[path]), (key, failed[path])
+            mine = [ln for ln in lines if ln.startswith(f"dpp ingest: {path}: error: ")]
+            assert len(mine) == 1 and re.search(error, mine[0]), (key, mine)  # one line naming the file
+        if warning is not None:
+            assert any(re.search(warning, w["warning"]) for w in summary["warnings"] if w["path"] == path), key
+    assert summary["ingested"] == 3 and summary["skipped"] == 1 and summary["partial"] == 4
+    assert by_path[str(bad_batch["copy"].resolve())]["duplicate_of"] == str(bad_batch["good"].resolve())
+    assert {p["path"] for p in summary["partials"]} == {str(bad_batch[k].resolve()) for k in ("cut", "open", "crc",
+                                                                                                "garbage")}
+    partial_lines = [ln for ln in lines if ": partial: " in ln]
+    assert len(partial_lines) == 2 and all("kept" in ln for ln in partial_lines)  # cut and unfinished
+    # what was kept from damaged files is an exact prefix of what the intact data holds
+    ds = Dataset(out)
+    assert len(ds.run_ids) == 1 + 4 + 2  # good (its copy shares the run), 4 partial, nan, backwards
+    full = ds.load("joints", runs=_run_of(ds, str(bad_batch["good"])))
+    cut = ds.load("joints", runs=_run_of(ds, str(bad_batch["cut"])))
+    ref = _expected_from_reader(nf_files[1])["joints"]
+    assert 0 < len(cut) < len(ref["t_ns"]) and np.array_equal(cut.t_ns, ref["t_ns"][: len(cut)])
+    assert len(full) > 0
+    nan_run = _run_of(ds, str(bad_batch["nan"]))
+    obs = ds.load("observer", runs=nan_run)
+    assert (~obs.finite).sum() == 2 and np.isnan(obs.x_m).sum() == 1
+    for key in ("crc", "garbage", "open"):
+        kept = ds.load("observer", runs=_run_of(ds, str(bad_batch[key])))
+        assert len(kept) > 0 and np.all(np.diff(kept.t_ns) > 0), key
+    garbage = ds.load("observer", runs=_run_of(ds, str(bad_batch["garbage"])))
+    assert garbage.t_ns.max() < 2000 * MS  # the prefix before the undecodable chunk
+    entry = ds.manifest().set_index("path").loc[str(bad_batch["version"].resolve())]
+    assert entry.status == "failed" and "unknown schema version" in entry.error
+
+
+def test_rerun_is_idempotent_and_a_changed_file_replaces_its_run(bad_batch, nf_files, tmp_path, capsys):
+    inputs = tmp_path / "in"
+    inputs.mkdir()
+    for k in ("good", "copy", "text", "cut"):
+        shutil.copy(bad_batch[k], inputs / bad_batch[k].name)
+    out = tmp_path / "ds"
+    assert dpp_main(["ingest", str(inputs), "--out", str(out), "--quiet"]) == 1
+    before = _snapshot(out)
+    capsys.readouterr()
+    rc = dpp_main(["ingest", str(inputs), "--out", str(out), "--json"])
+    s = json.loads(capsys.readouterr().out)
+    assert rc == 1 and s["ingested"] == 0 and s["skipped"] == 3 and len(s["failed"]) == 1
+    assert _snapshot(out) == before  # nothing written, not even the manifest
+    # the same content under a new name, touched files: skipped, only the manifest learns
+    shutil.copy(bad_batch["good"], inputs / "z_third_name.mcap")
+    assert dpp_main(["ingest", str(inputs), "--out", str(out), "--quiet"]) == 1
+    after = _snapshot(out)
+    changed = {k for k in after if before.get(k) != after[k] and (out / k).is_file()}
+    assert changed and all(k.startswith("manifest/") for k in changed), changed  # no table file rewritten
+    # a changed file at the same path replaces its run's rows
+    ds = Dataset(out)
+    old = _run_of(ds, str(inputs / "e_truncated.mcap"))
+    shutil.copy(nf_files[2], inputs / "e_truncated.mcap")
+    assert dpp_main(["ingest", str(inputs), "--out", str(out), "--quiet"]) == 1  # the text file still fails
+    ds = Dataset(out)
+    new = _run_of(ds, str(inputs / "e_truncated.mcap"))
+    assert new != old and old not in ds.run_ids
+    assert not any(old in p.name for p in out.rglob("*.parquet"))
+    assert ds.runs().set_index("run_id").loc[new, "status"] == "ingested"
+    assert len(ds.load("observer", runs=new)) == len(_expected_from_reader(nf_files[2])["observer"]["t_ns"])
+    # the file that failed now holds a recording: ingested, the failure is history
+    shutil.copy(nf_files[1], inputs / "c_notes.mcap")
+    assert dpp_main(["ingest", str(inputs), "--out", str(out), "--quiet"]) == 0
+
+
+def test_cli_usage_errors_exit_2(tmp_path, capsys, nf_files):
+    (tmp_path / "empty").mkdir()
+    assert dpp_main(["ingest", str(tmp_path / "empty"), "--out", str(tmp_path / "ds")]) == 2
+    assert "no MCAP recordings found" in capsys.readouterr().err
+    assert dpp_main(["ingest", nf_files[0], "--out", str(tmp_path / "ds"), "--shard-index", "2",
+                     "--num-shards", "2"]) == 2
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "x.txt").write_text("x")
+    assert dpp_main(["ingest", nf_files[0], "--out", str(tmp_path / "other")]) == 2
+    assert "not a dpp dataset" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:
+        dpp_main(["ingest", "--out", str(tmp_path / "ds")])
+    assert exc.value.code == 2
+    # a path that does not exist is a failed input, not a usage error
+    assert dpp_main(["ingest", nf_files[0], str(tmp_path / "missing.mcap"), "--out", str(tmp_path / "ds3")]) == 1
+    assert "missing.mcap: error: no such file or directory" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------------------------------
+# executors, shards, crashes
+
+
+def test_shards_merge_into_one_dataset(dataset, nf_files, frames_files, tmp_path):
+    inputs = nf_files + list(frames_files.values())
+    out = tmp_path / "ds"
+    for i in range(3):
+        s = ingest(inputs, str(out), shard_index=i, num_shards=3)
+        assert s.exit_code == 0 and s.files == len(sorted(map(os.path.realpath, inputs))[i::3])
+    merged = Dataset(out)
+    _assert_same_tables(merged, dataset)
+    assert len(merged.manifest()) == len(inputs)
+    logs = [n for n in os.listdir(out / "manifest") if n.endswith(".jsonl")]
+    assert len(logs) == 3 and all("-s" in n and "of3" in n for n in logs)
+    man = pd.read_parquet(out / "manifest" / "manifest.parquet")
+    assert len(man) == len(inputs)  # the last shard's consolidation holds every shard's entries
+
+
+def test_ray_executor_gives_the_same_dataset(dataset, nf_files, frames_files, tmp_path):
+    pytest.importorskip("ray")
+    out = tmp_path / "ds_ray"
+    s = ingest(nf_files + list(frames_files.values()), str(out), workers=2, executor="ray")
+    assert s.exit_code == 0 and s.ingested == len(nf_files) + 2
+    _assert_same_tables(Dataset(out), dataset)
+    local = ingest(nf_files + list(frames_files.values()), str(tmp_path / "ds_local"), workers=2)
+    assert local.exit_code == 0
+    _assert_same_tables(Dataset(tmp_path / "ds_local"), dataset)
+
+
+@pytest.fixture(scope="session")
+def many_files(tmp_path_factory) -> list[str]:
+    out = tmp_path_factory.mktemp("many")
+    return _sim(out, 16, 23, 1, frames=False)
+
+
+def _visible_files_are_whole(out: pathlib.Path) -> None:
+    for t in tb.TABLES:
+        folder = out / t
+        if folder.is_dir():
+            pads.dataset(str(folder), format="parquet").to_table()  # every visible file reads completely
+
+
+def test_kill_9_mid_ingest_then_rerun_completes(many_files, tmp_path):
+    ref_out = tmp_path / "ref"
+    assert ingest(many_files, str(ref_out)).exit_code == 0
+    ref = Dataset(ref_out)
+    inputs = tmp_path / "in"
+    inputs.mkdir()
+    for p in many_files:
+        os.symlink(p, inputs / os.path.basename(p))
+    env = dict(os.environ, NUMBA_CACHE_DIR=os.environ.get("NUMBA_CACHE_DIR", str(ROOT / ".cache" / "numba")))
+    killed_mid = False
+    for attempt in range(3):
+        out = tmp_path / f"ds{attempt}"
+        proc = subprocess.Popen([sys.executable, "-m", "dpp.cli", "ingest", str(inputs), "--out", str(out),
+                                 "--quiet", "--workers", "2"], cwd=ROOT, env=env, start_new_session=True,
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        t_end = time.time() + 60
+        logs = []
+        while time.time() < t_end and proc.poll() is None:  # wait for a few commits, then kill
+            logs = list((out / "manifest").glob("log-*.jsonl")) if (out / "manifest").is_dir() else []
+            if logs and logs[0].read_bytes().count(b"\n") >= 2 + attempt:
+                break
+            time.sleep(0.005)
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+        committed = logs[0].read_bytes().count(b"\n") if logs else 0
+        killed_mid = killed_mid or 0 < committed < len(many_files)
+        _visible_files_are_whole(out)
+        if (out / "dataset.json").exists():
+            partial = Dataset(out)
+            assert set(partial.run_ids) <= set(ref.run_ids)
+            for run in partial.run_ids:  # committed runs are complete
+                pd.testing.assert_frame_equal(partial.load("joints", runs=run), ref.load("joints", runs=run))
+        s = ingest([str(inputs)], str(out))
+        assert s.exit_code == 0 and s.ingested + s.skipped == len(many_files)
+        again = Dataset(out)
+        _assert_same_tables(again, ref)
+        leftovers = [p for p in out.rglob("*.tmp")]
+        assert not leftovers, leftovers
+    assert killed_mid
