@@ -26,7 +26,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from ingest.evaluate import evaluate  # noqa: E402
-from ingest.probefit import brute_force_box, probe_invocations  # noqa: E402
+from ingest.probefit import brute_force_box, in_box, probe_invocations  # noqa: E402
 from pipeline.controller import dump_thresholds  # noqa: E402
 from pipeline.fit import FitConfig, fit_catch_box, fit_palm  # noqa: E402
 from pipeline.params import PROBE_PRESETS, SimConfig, Thresholds  # noqa: E402
@@ -61,25 +61,30 @@ def main() -> None:
           f"(lcb {fp.lcb_shell:.3f}); catch evidence {fc.successes}/{fc.n} (lcb {fc.lcb:.3f}), shell "
           f"{fc.successes_shell}/{fc.n_shell} (lcb {fc.lcb_shell:.3f})")
 
-    # 2. fresh probes inside the fitted domains
-    n_fresh = int(400 * q)
+    # 2. fresh probes inside the fitted domains: drawn from the domain, kept when the
+    # invocation (which starts once the observer has locked on, ~0.1 s later) starts inside
+    n_fresh = int(500 * q)
     pp = PROBE_PRESETS["palm"]._replace(eta_max_jpkg=k1)
     fresh_p = probe_invocations("palm", n_fresh, 3, fitted, base, pp)
+    fresh_p = fresh_p[fresh_p.eta_jpkg < k1]
     pc = PROBE_PRESETS["catch"]._replace(eta_max_jpkg=fitted.k4_jpkg, phi_max_m=fitted.k2_m,
                                          kappa_max_mps=fitted.k3_mps)
     fresh_c = probe_invocations("catch", n_fresh, 4, fitted, base, pc)
+    fresh_c = fresh_c[in_box(fresh_c, fitted.k2_m, fitted.k3_mps, fitted.k4_jpkg)]
     print(f"true success inside the fitted palm domain (fresh probes): {rate(fresh_p)}   target 0.95")
     print(f"true success inside the fitted catch box (fresh probes):   {rate(fresh_c)}   target 0.95")
 
     # 3. brute-force largest valid catch box on an independent large sample
     big = probe_invocations("catch", int(4000 * q), 5, th_k1, base)
-    bf = brute_force_box(big, 0.95)
-    if bf is None:
-        print("brute force: no valid box in the sample")
-    else:
-        ratio = fitted.k2_m * fitted.k3_mps * fitted.k4_jpkg / (bf[0] * bf[1] * bf[2])
-        print(f"brute-force largest valid catch box (rate >= 0.95 over {len(big)} invocations): K2 {bf[0]:.4f}, "
-              f"K3 {bf[1]:.3f}, K4 {bf[2]:.2f}; fitted/brute-force volume {ratio:.2f} (goal >= 0.80)")
+    vol = fitted.k2_m * fitted.k3_mps * fitted.k4_jpkg
+    for label, sh in (("inside and in its shell (the fit's rule)", cfg_fit.shell), ("inside only", None)):
+        bf = brute_force_box(big, 0.95, shell=sh)
+        if bf is None:
+            print(f"brute force ({label}): no valid box in the sample")
+            continue
+        print(f"brute-force largest catch box with rate >= 0.95 {label}, over {len(big)} invocations: "
+              f"K2 {bf[0]:.4f}, K3 {bf[1]:.3f}, K4 {bf[2]:.2f}; fitted/brute-force volume "
+              f"{vol / (bf[0] * bf[1] * bf[2]):.2f} (goal >= 0.80)")
 
     # 4. closed loop with pokes
     n_eval = int(500 * q)

@@ -69,9 +69,13 @@ def in_box(inv: pd.DataFrame, k2: float, k3: float, k4: float) -> np.ndarray:
     return ((inv.phi_m < k2) & (inv.kappa_mps < k3) & (inv.eta_jpkg < k4)).to_numpy()
 
 
-def brute_force_box(inv: pd.DataFrame, target: float, grid: int = 16, min_n: int = 40):
-    """Largest-volume box (K2, K3, K4) over a grid whose empirical success rate among the
-    invocations started inside it reaches ``target`` (min_n of them at least)."""
+def brute_force_box(inv: pd.DataFrame, target: float, grid: int = 16, min_n: int = 40, shell: float | None = None,
+                    min_shell: int = 10):
+    """Largest-volume box (K2, K3, K4) over a quantile grid whose empirical success rate
+    among the invocations started inside it reaches ``target`` (min_n of them at least);
+    with ``shell`` also in its outer shell (the box minus the box scaled by ``shell``,
+    min_shell invocations at least) — the fit's own validity rule, measured on a large
+    sample instead of bounded below."""
     qs = np.linspace(0.1, 1.0, grid)
     best, best_vol = None, -1.0
     g2 = np.quantile(inv.phi_m, qs) * 1.0001
@@ -85,6 +89,11 @@ def brute_force_box(inv: pd.DataFrame, target: float, grid: int = 16, min_n: int
             for k4 in g4:
                 m = m23 & (eta < k4)
                 n = int(m.sum())
-                if n >= min_n and ok[m].mean() >= target and k2 * k3 * k4 > best_vol:
-                    best, best_vol = (float(k2), float(k3), float(k4)), k2 * k3 * k4
+                if n < min_n or ok[m].mean() < target or k2 * k3 * k4 <= best_vol:
+                    continue
+                if shell is not None:
+                    sh = m & ~((phi < shell * k2) & (kap < shell * k3) & (eta < shell * k4))
+                    if int(sh.sum()) < min_shell or ok[sh].mean() < target:
+                        continue
+                best, best_vol = (float(k2), float(k3), float(k4)), k2 * k3 * k4
     return best

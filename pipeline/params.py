@@ -147,7 +147,7 @@ class Probe(NamedTuple):
 PROBE_BEHAVIOURS = ("palm", "catch", "juggle")
 PROBE_PRESETS = {
     "palm": Probe(eta_max_jpkg=10.0, phi_max_m=0.12, kappa_max_mps=0.4, timeout_s=8.0),
-    "catch": Probe(eta_max_jpkg=14.0, phi_max_m=0.15, kappa_max_mps=0.5, timeout_s=6.0),
+    "catch": Probe(eta_max_jpkg=14.0, phi_max_m=0.10, kappa_max_mps=0.8, timeout_s=6.0),
     "juggle": Probe(eta_max_jpkg=20.0, phi_max_m=0.3, kappa_max_mps=0.6, timeout_s=8.0),
 }
 
