@@ -831,7 +831,7 @@ class _Extractor:
             except ValueError:
                 raise _Contract(f"reconciliation: {ch.METADATA_COUNTS} holds a non-integer count") from None
         declared_msgs: dict[str, int] | None = None
-        if self.stats is not None and res.complete:
+        if self.stats is not None and res.complete and self.summary_crc_ok:  # a damaged summary is not evidence
             declared_msgs = {}
             for cid, n in self.stats.channel_message_counts.items():
                 topic = self.topic_of.get(cid, f"channel id {cid}")

@@ -368,15 +368,16 @@ def _calibration() -> dict:
 
 def synth(path, *, seconds: float = 4.0, seed: int = 0, nan: bool = False, backwards: bool = False,
           garbage: bool = False, schema_version: str = ch.SCHEMA_VERSION, compression: str = "zstd",
-          close: bool = True):
+          close: bool = True, frames: bool = False, chunk_size: int = 1 << 20):
     """A small dpp recording made with the Recorder (no simulation): one episode, 60 Hz
     states/modes/blobs, 200 Hz joints, three microphone impacts. ``nan``: two observer
     samples with NaN/inf; ``backwards``: microphone impacts out of time order;
-    ``garbage``: one undecodable /observer/state message at 2 s. Returns the open
-    recorder if ``close`` is False."""
+    ``garbage``: one undecodable /observer/state message at 2 s; ``frames``: 64x48 raw
+    frames at 15 Hz on both cameras. Returns the open recorder if ``close`` is False."""
     rng = np.random.default_rng(seed)
     meta = RunMetadata(source="rig", seed=str(seed), schema_version=schema_version, created_by="tests/test_ingest.py")
-    rec = Recorder.open(path, meta, {c: _calibration() for c in ch.CAMERAS}, compression=compression)
+    rec = Recorder.open(path, meta, {c: _calibration() for c in ch.CAMERAS}, compression=compression,
+                        chunk_size=chunk_size)
     rec.episode_start(0, 0, seed=seed, pos_m=[0.5, 0.0, 1.0], vel_mps=[0.0, 0.0, 0.0])
     mic = [(0.5, 0.5), (2.5, 2.5), (2.5, 1.5)] if backwards else [(0.5, 0.5), (1.5, 1.5), (2.5, 2.5)]  # (written at, t) s
     slab = 250 * MS
@@ -398,6 +399,10 @@ def synth(path, *, seconds: float = 4.0, seed: int = 0, nan: bool = False, backw
         tj = np.arange(a, a + slab, 5 * MS, dtype=np.int64)
         q = rng.normal(size=(tj.size, 3))
         rec.add_joints(0, tj, q, q, q, q)
+        if frames:
+            for tf in t[::4]:
+                for c in ch.CAMERAS:
+                    rec.write_frame(c, int(tf), rng.integers(0, 255, (48, 64), dtype=np.uint8))
         for at, tm in mic:
             if a <= at * 1e9 < a + slab:
                 rec.impact(ch.MIC_IMPACTS, 0, int(tm * 1e9), 0.5)
@@ -663,3 +668,68 @@ def test_kill_9_mid_ingest_then_rerun_completes(many_files, tmp_path):
         leftovers = [p for p in out.rglob("*.tmp")]
         assert not leftovers, leftovers
     assert killed_mid
+
+
+# ---------------------------------------------------------------------------------------
+# damaged files: never a crash or a hang, and what is kept is a prefix
+
+
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+_PREFIX_TABLES = {  # table -> the column that tells channels apart (None: one channel)
+    "observer": None, "modes": None, "joints": None, "impacts": None, "paddle": None,
+    "blobs": "camera", "frames": "camera", "calibrations": "camera",
+}
+
+
+@pytest.fixture(scope="module")
+def fuzz_base(tmp_path_factory):
+    d = tmp_path_factory.mktemp("fuzz")
+    path = d / "base.mcap"
+    synth(path, seconds=3.0, seed=9, frames=True, chunk_size=24 << 10)  # many small chunks
+    s = ingest([str(path)], str(d / "ds"))
+    assert s.exit_code == 0 and s.ingested == 1
+    ds = Dataset(d / "ds")
+    truth = {t: ds.load(t).drop(columns=["run_id"]) for t in _PREFIX_TABLES}
+    return path.read_bytes(), truth
+
+
+@settings(max_examples=70, deadline=10_000, derandomize=True,
+          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+@given(data=st.data())
+def test_cut_and_flipped_files_keep_a_prefix(fuzz_base, tmp_path_factory, data):
+    raw, truth = fuzz_base
+    cut = data.draw(st.one_of(st.just(len(raw)), st.integers(0, len(raw))), label="cut")
+    flips = data.draw(st.lists(st.tuples(st.integers(0, max(len(raw) - 1, 0)), st.integers(1, 255)), max_size=3),
+                      label="flips")
+    b = bytearray(raw[:cut])
+    for off, mask in flips:
+        if off < len(b):
+            b[off] ^= mask
+    d = tmp_path_factory.mktemp("case")
+    path = d / "case.mcap"
+    path.write_bytes(bytes(b))
+    t0 = time.perf_counter()
+    s = ingest([str(path)], str(d / "ds"))  # must not raise
+    assert time.perf_counter() - t0 < 10
+    assert s.files == 1
+    rec = s.inputs[0]
+    assert rec["status"] in ("ingested", "partial", "failed")
+    if not flips and cut == len(raw):
+        assert rec["status"] == "ingested" and not rec["errors"]
+    ds = Dataset(d / "ds")
+    if rec["status"] == "failed":
+        assert not ds.run_ids and rec["errors"]
+        return
+    assert len(ds.run_ids) == 1
+    for table, key in _PREFIX_TABLES.items():
+        got = ds.load(table).drop(columns=["run_id"])
+        want = truth[table]
+        groups = [(None, got, want)] if key is None else [
+            (k, got[got[key] == k], want[want[key] == k]) for k in sorted(set(want[key]) | set(got[key]))]
+        for k, g, w in groups:
+            n = len(g)
+            assert n <= len(w), (table, k)
+            pd.testing.assert_frame_equal(g.reset_index(drop=True), w.iloc[:n].reset_index(drop=True),
+                                          check_exact=True, obj=f"{table} {k}")
