@@ -127,6 +127,36 @@ def cmd_evaluate(args) -> int:
     return 0
 
 
+def cmd_fit(args) -> int:
+    from ingest.fitstage import fit_dataset
+    from pipeline.fit import FitConfig, FitError
+
+    try:
+        cfg = FitConfig(target=args.target, confidence=args.confidence, bootstrap=args.bootstrap)
+    except FitError as exc:
+        raise ConfigError(str(exc)) from None
+    res = fit_dataset(args.dataset, args.out, cfg, near_goal_m=args.near_goal)
+    if args.json:
+        print(json.dumps(res, allow_nan=True))
+        return 0
+    th, iv, ev = res["thresholds"], res["intervals"], res["evidence"]
+    units = {"k1_jpkg": "J/kg", "k2_m": "m", "k3_mps": "m/s", "k4_jpkg": "J/kg"}
+    print(f"fitted from {ev['runs']} runs (states from {ev['states_from']}; target {ev['target']}, "
+          f"confidence {ev['confidence']}):")
+    for k, v in th.items():
+        lo, hi = iv.get(k, [float("nan")] * 2)
+        print(f"  {k.split('_')[0].upper()} = {v:.4g} {units[k]}  (bootstrap 95 % {lo:.4g}-{hi:.4g})")
+    for b in ("palm", "catch"):
+        e = ev[b]
+        print(f"  {b}: {e['successes']}/{e['inside']} inside (lower bound {e['lower_bound']:.3f}), "
+              f"{e['shell_successes']}/{e['shell']} in the shell ({e['shell_lower_bound']:.3f}), "
+              f"{e['invocations']} invocations in all")
+    for problem in res["chain_problems"]:
+        print(f"  broken prepares link: {problem}")
+    print(f"thresholds: {res['path']}  (the invocations are in the dataset's derived table 'invocations')")
+    return 1 if res["chain_problems"] else 0
+
+
 def cmd_info(args) -> int:
     from ingest.reader import format_info, info_dict, read_info
 
@@ -166,6 +196,55 @@ def cmd_ingest(args) -> int:
     print(f"dataset: {s.dataset}  (tables: python -c \"from ingest.dataset import Dataset; "
           f"print(Dataset('{args.out}').runs())\")")
     return summary.exit_code
+
+
+def cmd_report(args) -> int:
+    from reports.html import build_report
+    from reports.source import open_source
+
+    src = open_source(args.dataset)
+    res = build_report(src, args.out, runs=args.runs, compare=args.compare or (), fit=args.fit,
+                       max_traces=args.traces, max_table_rows=args.max_rows, title=args.title)
+    if args.json:
+        print(json.dumps(res.to_dict(), allow_nan=True))
+        return 0
+    print(f"report of {res.n_episodes} episodes: {len(res.figures)} figures in {len(res.sections)} sections "
+          f"({res.size_bytes / 1e6:.1f} MB with its assets) in {res.build_s:.1f} s")
+    for note in res.notes:
+        print(f"  note: {note}")
+    print(f"report: {res.index}  (open it in a browser; it works offline)")
+    return 0
+
+
+def cmd_view(args) -> int:
+    import os
+
+    from reports.rerun_export import export_rrd, load_run_from_file, load_run_from_source
+    from reports.source import DatasetSource, is_dataset
+
+    ds = None
+    if args.dataset:
+        if not is_dataset(args.dataset):
+            raise ConfigError(f"--dataset {args.dataset}: not a dpp dataset (no dataset.json)")
+        ds = DatasetSource(args.dataset)
+    if os.path.isfile(args.run):
+        data = load_run_from_file(args.run, ds)
+    elif ds is not None:
+        data = load_run_from_source(ds, args.run)
+    else:
+        raise ConfigError(f"{args.run}: no such file; to view a run of a dataset give its run id and "
+                          "--dataset DATASET")
+    res = export_rrd(data, args.out, episodes=args.episodes, frames=not args.no_frames, spawn=args.spawn)
+    if args.json:
+        print(json.dumps(res.to_dict(), allow_nan=True))
+        return 0
+    n_rows = sum(res.rows.values())
+    frames = ", ".join(f"{k} {v}" for k, v in res.frames.items()) or "none"
+    print(f"run {res.run_id}, episodes {', '.join(map(str, res.episodes)) or 'none'}: {n_rows} rows on "
+          f"{len(res.rows)} entities, frames {frames}; {res.size_bytes / 1e6:.1f} MB in {res.seconds:.1f} s")
+    print(f"  time selection: {res.focus_reason}")
+    print(f"recording: {res.path}  (open it: .venv/bin/rerun {res.path})")
+    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -216,6 +295,23 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--quiet", action="store_true", help="no progress bar")
     e.set_defaults(func=cmd_evaluate)
 
+    f = sub.add_parser("fit", help="fit K1-K4 from a dataset into a thresholds file",
+                       description="Label every invocation of a behaviour in the dataset (probe and ordinary "
+                       "runs) and fit K1 (largest palm domain) and the catch box (K2, K3, K4) of largest volume "
+                       "whose invocations succeed with a one-sided Wilson lower bound >= --target at "
+                       "--confidence, inside the domain and in its outer shell. Refuses with too little "
+                       "evidence. Writes --out (loaded unchanged by the live controller) with intervals, "
+                       "evidence, the dataset hash and the dpp version; exit 1 when the prepares chain breaks.")
+    f.add_argument("dataset", help="a dataset made by dpp ingest")
+    f.add_argument("--out", required=True, help="thresholds JSON to write")
+    f.add_argument("--target", type=float, default=0.95, help="required success rate (default 0.95)")
+    f.add_argument("--confidence", type=float, default=0.95, help="confidence of the lower bound (default 0.95)")
+    f.add_argument("--near-goal", type=float, default=0.05, help="catch must bring the ball within this many "
+                   "metres of the goal (default 0.05)")
+    f.add_argument("--bootstrap", type=int, default=100, help="resamples for the K intervals (default 100)")
+    f.add_argument("--json", action="store_true", help="print one JSON object")
+    f.set_defaults(func=cmd_fit)
+
     i = sub.add_parser("info", help="describe one recording",
                        description="Channels, schemas, message and sample counts, duration, metadata and the "
                        "episodes with their outcomes of one MCAP recording.")
@@ -243,6 +339,38 @@ def build_parser() -> argparse.ArgumentParser:
                    "partial, failed: [{path, error}], ...)")
     g.add_argument("--quiet", action="store_true", help="no progress bar")
     g.set_defaults(func=cmd_ingest)
+
+    r = sub.add_parser("report", help="HTML statistics report of a dataset",
+                       description="Write a static HTML report (OUT/index.html, assets beside it, no network "
+                       "needed) of a dataset or of MCAP recordings: overview with the success rate and its 95 %% "
+                       "interval, per-episode traces (ball height and modes, impacts), mode switches and the relabel "
+                       "audit, observer and re-estimation error against truth, threshold fits with the prepares "
+                       "graph, and the comparison of deployments. Sections whose tables are missing say so.")
+    r.add_argument("dataset", nargs="+", help="a dataset made by dpp ingest (or MCAP files/folders, read directly)")
+    r.add_argument("--out", required=True, help="output folder (index.html, summary.json, assets/)")
+    r.add_argument("--runs", nargs="+", help="only these runs (run ids or unique prefixes)")
+    r.add_argument("--compare", nargs="+", help="closed-loop results to compare (dpp evaluate's evaluation.json, "
+                   "or dpp simulate --json summaries)")
+    r.add_argument("--fit", help="a fitted thresholds file (dpp fit) for the threshold-fit section")
+    r.add_argument("--traces", type=int, default=8, help="episodes drawn in full (default 8)")
+    r.add_argument("--max-rows", type=int, default=1000, help="rows of the per-episode table (default 1000)")
+    r.add_argument("--title", help="page title")
+    r.add_argument("--json", action="store_true", help="print one JSON object")
+    r.set_defaults(func=cmd_report)
+
+    v = sub.add_parser("view", help="Rerun recording (.rrd) of one run",
+                       description="Write a Rerun recording of one run: ball trajectories (online, re-estimated, "
+                       "truth), paddle pose, impacts, both cameras, mode and features on one timeline, with a "
+                       "default blueprint laid out for auditing a switch. RUN_OR_FILE is an MCAP recording or a run "
+                       "id (prefix) of --dataset.")
+    v.add_argument("run", metavar="RUN_OR_FILE", help="an MCAP file, or a run id of --dataset")
+    v.add_argument("--out", required=True, help="the .rrd file to write")
+    v.add_argument("--dataset", help="dataset to take the run (and its re-estimated states, relabel) from")
+    v.add_argument("--episodes", type=int, nargs="+", help="only these episodes")
+    v.add_argument("--no-frames", action="store_true", help="leave the camera frames out")
+    v.add_argument("--spawn", action="store_true", help="open the Rerun viewer on the file")
+    v.add_argument("--json", action="store_true", help="print one JSON object")
+    v.set_defaults(func=cmd_view)
     return p
 
 
