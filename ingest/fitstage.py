@@ -1,0 +1,133 @@
+"""``dpp fit``: K1-K4 from a dataset, written as a thresholds file the live controller loads.
+
+Reads the dataset through ingest.dataset only: the online mode trace (``modes``), the ball
+states (the re-estimated ``states`` table when ``dpp estimate`` has run, else the online
+``observer`` estimates, valid rows only; truth is never used, a rig has none) and the
+``episodes``. Labels the invocations (pipeline.invocations) — first palm, whose fit gives
+K1; then catch, whose success ("reached the palm domain near the goal") uses that K1 —
+writes them as the derived table ``invocations``, fits (pipeline.fit), checks the
+prepares chain (pipeline.composition) and writes ``thresholds.json`` atomically. With too
+little evidence, no probe data for a behaviour, all invocations failed or non-finite
+features it refuses with a clear error and writes no thresholds file.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from dpp import __version__
+from pipeline.composition import check_chain, composite_order, default_behaviours
+from pipeline.controller import dump_thresholds
+from pipeline.fit import FitConfig, FitError, fit_catch_box, fit_palm
+from pipeline.invocations import LabelConfig, label_invocations
+from pipeline.params import Deployment, Physics, Thresholds
+
+from .dataset import Dataset
+
+STATE_COLS = ["run_id", "episode", "t_ns", "x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps"]
+
+
+def dataset_sha256(ds: Dataset) -> str:
+    """Content hash of a dataset: its runs' recording hashes, sorted."""
+    runs = ds.runs(columns=["run_id", "sha256"])
+    text = "\n".join(f"{r}:{s}" for r, s in sorted(zip(runs.run_id, runs.sha256)))
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _states(ds: Dataset) -> tuple[pd.DataFrame, str]:
+    if "states" in ds.derived_tables():
+        st = ds.load("states")
+        return st[[c for c in STATE_COLS if c in st.columns]], "states"
+    ob = ds.load("observer", columns=STATE_COLS + ["valid", "finite"])
+    ob = ob[ob["valid"] & ob["finite"]]
+    return ob[STATE_COLS], "observer"
+
+
+def fit_dataset(path: str | os.PathLike, out: str | os.PathLike, cfg: FitConfig = FitConfig(),
+                near_goal_m: float = 0.05, seed: int = 0) -> dict:
+    """Fit thresholds from the dataset at ``path`` into the file ``out``; returns a summary."""
+    ds = Dataset(path)
+    if not ds.run_ids:
+        raise FitError(f"{ds.path}: the dataset holds no runs; ingest recordings first (dpp ingest)")
+    dep, phys = Deployment(), Physics()
+    modes = ds.load("modes", columns=["run_id", "episode", "t_ns", "mode"])
+    episodes = ds.episodes()
+    states, source = _states(ds)
+    if len(states) == 0:
+        raise FitError(f"{ds.path}: no usable ball states (table {source} is empty)")
+    label = LabelConfig(near_goal_m=near_goal_m)
+    base = Thresholds()
+    inv0 = label_invocations(modes, states, episodes, base, dep, phys, label)
+    palm = inv0[inv0.behaviour == "palm"]
+    if len(palm) == 0:
+        raise FitError(f"{ds.path}: no palm invocations: record palm probes (dpp simulate --probe palm) "
+                       "or ordinary runs that reach the palm behaviour")
+    fp = fit_palm(palm.eta_jpkg.to_numpy(), palm.success.to_numpy(), cfg)
+    k1 = fp.bounds["k1_jpkg"]
+    inv = label_invocations(modes, states, episodes, base._replace(k1_jpkg=k1), dep, phys, label)
+    catch = inv[inv.behaviour == "catch"]
+    if len(catch) == 0:
+        raise FitError(f"{ds.path}: no catch invocations: record catch probes (dpp simulate --probe catch)")
+    fc = fit_catch_box(catch.phi_m.to_numpy(), catch.kappa_mps.to_numpy(), catch.eta_jpkg.to_numpy(),
+                       catch.success.to_numpy(), cfg)
+    th = Thresholds(k1, fc.bounds["k2_m"], fc.bounds["k3_mps"], fc.bounds["k4_jpkg"])
+    intervals = _bootstrap(palm, catch, cfg, np.random.default_rng(seed))
+    chain = check_chain(composite_order(default_behaviours(th, dep, phys)))
+    digest = dataset_sha256(ds)
+    evidence = {
+        "states_from": source,
+        "palm": {"invocations": int(len(palm)), "inside": fp.n, "successes": fp.successes,
+                 "lower_bound": fp.lcb, "shell": fp.n_shell, "shell_successes": fp.successes_shell,
+                 "shell_lower_bound": fp.lcb_shell},
+        "catch": {"invocations": int(len(catch)), "inside": fc.n, "successes": fc.successes,
+                  "lower_bound": fc.lcb, "shell": fc.n_shell, "shell_successes": fc.successes_shell,
+                  "shell_lower_bound": fc.lcb_shell},
+        "target": cfg.target, "confidence": cfg.confidence, "shell_fraction": cfg.shell,
+        "runs": len(ds.run_ids), "prepares_chain_problems": chain,
+    }
+    text = dump_thresholds(th, {"intervals": intervals, "evidence": evidence, "dataset_sha256": digest,
+                                "dpp_version": __version__,
+                                "note": f"fitted by dpp fit from {len(ds.run_ids)} runs"})
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(out.name + ".partial")
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, out)
+    ds.write_derived("invocations", inv.assign(fitted_k1_jpkg=k1),
+                     {"inputs": {"tables": ["modes", "episodes", source], "dataset_sha256": digest},
+                      "parameters": {"near_goal_m": near_goal_m, "k1_for_catch_labels": k1}})
+    return {"thresholds": th._asdict(), "intervals": intervals, "evidence": evidence, "path": str(out),
+            "dataset_sha256": digest, "chain_problems": chain}
+
+
+def _bootstrap(palm: pd.DataFrame, catch: pd.DataFrame, cfg: FitConfig, rng: np.random.Generator) -> dict:
+    """95 % percentile intervals of the K's over bootstrap resamples of the invocations."""
+    out: dict[str, list[float]] = {}
+    vals: dict[str, list[float]] = {"k1_jpkg": [], "k2_m": [], "k3_mps": [], "k4_jpkg": []}
+    pe, ps = palm.eta_jpkg.to_numpy(), palm.success.to_numpy()
+    cf = [catch[c].to_numpy() for c in ("phi_m", "kappa_mps", "eta_jpkg", "success")]
+    for _ in range(cfg.bootstrap):
+        i = rng.integers(0, len(pe), len(pe))
+        j = rng.integers(0, len(cf[0]), len(cf[0]))
+        try:
+            vals["k1_jpkg"].append(fit_palm(pe[i], ps[i], cfg).bounds["k1_jpkg"])
+        except FitError:
+            pass
+        try:
+            for k, v in fit_catch_box(*(c[j] for c in cf), cfg).bounds.items():
+                vals[k].append(v)
+        except FitError:
+            pass
+    for k, v in vals.items():
+        if v:
+            out[k] = [float(np.quantile(v, 0.025)), float(np.quantile(v, 0.975))]
+    return out
+
+
+__all__ = ["fit_dataset", "dataset_sha256"]
