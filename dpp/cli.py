@@ -135,7 +135,8 @@ def cmd_fit(args) -> int:
         cfg = FitConfig(target=args.target, confidence=args.confidence, bootstrap=args.bootstrap)
     except FitError as exc:
         raise ConfigError(str(exc)) from None
-    res = fit_dataset(args.dataset, args.out, cfg, near_goal_m=args.near_goal)
+    res = fit_dataset(args.dataset, args.out, cfg, near_goal_m=args.near_goal,
+                      allow_broken_chain=args.allow_broken_chain)
     if args.json:
         print(json.dumps(res, allow_nan=True))
         return 0
@@ -300,8 +301,9 @@ def build_parser() -> argparse.ArgumentParser:
                        "runs) and fit K1 (largest palm domain) and the catch box (K2, K3, K4) of largest volume "
                        "whose invocations succeed with a one-sided Wilson lower bound >= --target at "
                        "--confidence, inside the domain and in its outer shell. Refuses with too little "
-                       "evidence. Writes --out (loaded unchanged by the live controller) with intervals, "
-                       "evidence, the dataset hash and the dpp version; exit 1 when the prepares chain breaks.")
+                       "evidence, and refuses thresholds that break the prepares chain (see --allow-broken-chain). "
+                       "Writes --out (loaded unchanged by the live controller) with intervals, evidence, the "
+                       "dataset hash and the dpp version.")
     f.add_argument("dataset", help="a dataset made by dpp ingest")
     f.add_argument("--out", required=True, help="thresholds JSON to write")
     f.add_argument("--target", type=float, default=0.95, help="required success rate (default 0.95)")
@@ -309,6 +311,8 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--near-goal", type=float, default=0.05, help="catch must bring the ball within this many "
                    "metres of the goal (default 0.05)")
     f.add_argument("--bootstrap", type=int, default=100, help="resamples for the K intervals (default 100)")
+    f.add_argument("--allow-broken-chain", action="store_true", help="write thresholds even when they break the "
+                   "prepares chain (refused by default; exit status 1)")
     f.add_argument("--json", action="store_true", help="print one JSON object")
     f.set_defaults(func=cmd_fit)
 

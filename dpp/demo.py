@@ -4,7 +4,10 @@ Runs every stage that exists on a small default batch and ends by printing where
 outputs are and how to look at them. The demo owns its output folder: a previous demo's
 outputs there (recognised by the marker file) are replaced.
 
-Stages so far: simulate (with frames, the hand-tuned thresholds) and info.
+Stages: simulate throws with frames under the hand-tuned thresholds, describe one
+recording, run palm and catch probe experiments, ingest everything into one dataset,
+re-estimate and relabel (when those stages exist), fit K1-K4, and evaluate the fit
+against the hand-tuned thresholds in the closed loop with pokes.
 """
 
 from __future__ import annotations
@@ -28,23 +31,56 @@ def _prepare(out: Path) -> None:
     (out / MARKER).write_text("made by dpp.demo; replaced by the next demo run\n")
 
 
-def run(out: Path, episodes: int, workers: int, seed: int) -> int:
+def _stage(title: str, argv: list[str], ok=(0,)) -> int:
+    print(f"\n== {title}\n   dpp {' '.join(argv)}", flush=True)
+    rc = dpp_main(argv)
+    if rc not in ok:
+        raise SystemExit(f"demo: stage '{title}' failed with exit status {rc}")
+    return rc
+
+
+def _has_command(name: str) -> bool:
+    from dpp.cli import build_parser
+
+    sub = next(a for a in build_parser()._actions if a.dest == "command")
+    return name in sub.choices
+
+
+def run(out: Path, episodes: int, workers: int, seed: int, probes: int) -> int:
     _prepare(out)
-    rec = out / "recordings"
-    print(f"== simulate {episodes} episodes (frames on, hand-tuned thresholds, seed {seed})", flush=True)
-    rc = dpp_main(["simulate", "--episodes", str(episodes), "--seed", str(seed), "--out", str(rec),
-                   "--workers", str(workers), "--per-file", "5"])
-    if rc:
-        return rc
+    rec, probe_dir, ds = out / "recordings", out / "probes", out / "dataset"
+    w = ["--workers", str(workers)]
+    _stage(f"simulate {episodes} throws (frames on, hand-tuned thresholds, seed {seed})",
+           ["simulate", "--episodes", str(episodes), "--seed", str(seed), "--out", str(rec), "--per-file", "5", *w])
     first = sorted(rec.glob("*.mcap"))[0]
-    print(f"\n== info {first.name}", flush=True)
-    rc = dpp_main(["info", str(first)])
-    if rc:
-        return rc
+    _stage(f"info {first.name}", ["info", str(first)])
+    n_palm, n_catch = int(probes * 0.35), probes - int(probes * 0.35)
+    for b, n in (("palm", n_palm), ("catch", n_catch)):
+        _stage(f"probe experiments: {n} {b} episodes (no frames)",
+               ["simulate", "--probe", b, "--episodes", str(n), "--seed", str(seed + 1), "--out", str(probe_dir / b),
+                "--no-frames", "--per-file", "50", *w])
+    _stage("ingest the throws and the probes into one dataset", ["ingest", str(rec), str(probe_dir), "--out", str(ds), *w])
+    if _has_command("estimate"):
+        _stage("re-estimate ball states from the frames", ["estimate", str(ds), *w])
+    if _has_command("relabel"):
+        _stage("relabel the controller's mode switches", ["relabel", str(ds)])
+    fitted = out / "thresholds.json"
+    fit_rc = _stage("fit K1-K4 from the dataset", ["fit", str(ds), "--out", str(fitted)], ok=(0, 1))
+    if fit_rc:
+        # the fit refused (reason above); write the chain-breaking fit anyway to show what it would do
+        _stage("fit again, keeping the refused thresholds to evaluate them",
+               ["fit", str(ds), "--out", str(fitted), "--allow-broken-chain"], ok=(0, 1))
+    hand = Path(__file__).resolve().parent.parent / "fixtures" / "thresholds_hand_tuned.json"
+    _stage("closed loop: fitted vs hand-tuned on the same throws, with pokes",
+           ["evaluate", "--thresholds", str(fitted), "--vs", str(hand), "--episodes", str(4 * episodes),
+            "--pokes", "0.2", "--seed", str(seed + 2), "--out", str(out / "evaluation"), "--no-frames", *w])
     print("\n== outputs")
-    print(f"  recordings (MCAP): {rec}")
-    print(f"  look at one:       .venv/bin/dpp info {first}")
-    print(f"  view in Rerun:     .venv/bin/rerun {first}")
+    print(f"  recordings (MCAP):   {rec}  and probes in {probe_dir}")
+    print(f"  look at one:         .venv/bin/dpp info {first}")
+    print(f"  view in Rerun:       .venv/bin/rerun {first}")
+    print(f"  dataset (Parquet):   {ds}   (pandas/pyarrow/DuckDB read it; or ingest.dataset.Dataset)")
+    print(f"  fitted thresholds:   {fitted}")
+    print(f"  closed-loop result:  {out / 'evaluation' / 'evaluation.json'}")
     return 0
 
 
@@ -54,8 +90,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--episodes", type=int, default=20, help="episodes to simulate (default 20)")
     p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
     p.add_argument("--seed", type=int, default=2026, help="batch seed (default 2026)")
+    p.add_argument("--probes", type=int, default=2000, help="probe episodes for the fit (default 2000)")
     a = p.parse_args(argv)
-    return run(Path(a.out), a.episodes, a.workers, a.seed)
+    return run(Path(a.out), a.episodes, a.workers, a.seed, a.probes)
 
 
 if __name__ == "__main__":

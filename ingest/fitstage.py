@@ -5,8 +5,10 @@ states (the re-estimated ``states`` table when ``dpp estimate`` has run, else th
 ``observer`` estimates, valid rows only; truth is never used, a rig has none) and the
 ``episodes``. Labels the invocations (pipeline.invocations) — first palm, whose fit gives
 K1; then catch, whose success ("reached the palm domain near the goal") uses that K1 —
-writes them as the derived table ``invocations``, fits (pipeline.fit), checks the
-prepares chain (pipeline.composition) and writes ``thresholds.json`` atomically. With too
+writes them as the derived table ``invocations``, fits (pipeline.fit: among the valid
+catch boxes the largest one that keeps juggle's goal inside it, so that the prepares chain
+holds; the unconstrained largest one, with the broken link reported, when none does),
+checks the prepares chain (pipeline.composition) and writes ``thresholds.json`` atomically. With too
 little evidence, no probe data for a behaviour, all invocations failed or non-finite
 features it refuses with a clear error and writes no thresholds file.
 """
@@ -50,8 +52,11 @@ def _states(ds: Dataset) -> tuple[pd.DataFrame, str]:
 
 
 def fit_dataset(path: str | os.PathLike, out: str | os.PathLike, cfg: FitConfig = FitConfig(),
-                near_goal_m: float = 0.05, seed: int = 0) -> dict:
-    """Fit thresholds from the dataset at ``path`` into the file ``out``; returns a summary."""
+                near_goal_m: float = 0.05, seed: int = 0, allow_broken_chain: bool = False) -> dict:
+    """Fit thresholds from the dataset at ``path`` into the file ``out``; returns a summary.
+
+    Thresholds that break the prepares chain (juggle would never hand the ball on) are
+    refused with FitError naming the broken link, unless ``allow_broken_chain``."""
     ds = Dataset(path)
     if not ds.run_ids:
         raise FitError(f"{ds.path}: the dataset holds no runs; ingest recordings first (dpp ingest)")
@@ -74,11 +79,24 @@ def fit_dataset(path: str | os.PathLike, out: str | os.PathLike, cfg: FitConfig 
     catch = inv[inv.behaviour == "catch"]
     if len(catch) == 0:
         raise FitError(f"{ds.path}: no catch invocations: record catch probes (dpp simulate --probe catch)")
-    fc = fit_catch_box(catch.phi_m.to_numpy(), catch.kappa_mps.to_numpy(), catch.eta_jpkg.to_numpy(),
-                       catch.success.to_numpy(), cfg)
+    cols = (catch.phi_m.to_numpy(), catch.kappa_mps.to_numpy(), catch.eta_jpkg.to_numpy(), catch.success.to_numpy())
+    # prefer the largest valid box that keeps the chain (juggle's goal inside the catch box);
+    # when none exists, fit without it and report the broken link
+    juggle_goal = next(b for b in default_behaviours(base, dep, phys) if b.name == "juggle").goal
+    chain_kept = True
+    try:
+        fc = fit_catch_box(*cols, cfg, min_bounds=(0.0, 0.0, juggle_goal.eta_jpkg))
+    except FitError:
+        fc = fit_catch_box(*cols, cfg)
+        chain_kept = False
     th = Thresholds(k1, fc.bounds["k2_m"], fc.bounds["k3_mps"], fc.bounds["k4_jpkg"])
     intervals = _bootstrap(palm, catch, cfg, np.random.default_rng(seed))
     chain = check_chain(composite_order(default_behaviours(th, dep, phys)))
+    if chain and not allow_broken_chain:
+        raise FitError(f"the fitted thresholds K1={th.k1_jpkg:.4g} K2={th.k2_m:.4g} K3={th.k3_mps:.4g} "
+                       f"K4={th.k4_jpkg:.4g} break the prepares chain: {'; '.join(chain)}. No valid catch box "
+                       f"contains juggle's goal; deploying them would leave the ball juggling. Probe more "
+                       f"(catch states near eta {juggle_goal.eta_jpkg:.2f} J/kg) or pass --allow-broken-chain")
     digest = dataset_sha256(ds)
     evidence = {
         "states_from": source,
@@ -89,7 +107,7 @@ def fit_dataset(path: str | os.PathLike, out: str | os.PathLike, cfg: FitConfig 
                   "lower_bound": fc.lcb, "shell": fc.n_shell, "shell_successes": fc.successes_shell,
                   "shell_lower_bound": fc.lcb_shell},
         "target": cfg.target, "confidence": cfg.confidence, "shell_fraction": cfg.shell,
-        "runs": len(ds.run_ids), "prepares_chain_problems": chain,
+        "runs": len(ds.run_ids), "prepares_chain_problems": chain, "catch_box_constrained_by_chain": chain_kept,
     }
     text = dump_thresholds(th, {"intervals": intervals, "evidence": evidence, "dataset_sha256": digest,
                                 "dpp_version": __version__,

@@ -165,13 +165,17 @@ def _geometric_grid(x: np.ndarray, size: int, shell: float) -> tuple[np.ndarray,
     m = max(1, int(round(math.log(1.0 / shell) / math.log(rho))))
     rho = (1.0 / shell) ** (1.0 / m)  # make the shell exactly m steps
     n = int(math.ceil(math.log(hi / lo) / math.log(rho))) + 1
-    return lo * rho ** np.arange(n), m
+    grid = lo * rho ** np.arange(n)
+    # never bound beyond the data: past its largest value a feature has no evidence
+    return grid[grid <= hi], m
 
 
 def fit_catch_box(phi: np.ndarray, kappa: np.ndarray, eta: np.ndarray, success: np.ndarray,
-                  cfg: FitConfig = FitConfig()) -> DomainFit:
+                  cfg: FitConfig = FitConfig(), min_bounds: tuple[float, float, float] = (0.0, 0.0, 0.0)
+                  ) -> DomainFit:
     """Largest-volume catch box (K2 [m], K3 [m/s], K4 [J/kg]) passing the target inside and
-    in its shell."""
+    in its shell. ``min_bounds``: the box must exceed these (K2, K3, K4), e.g. K4 above the
+    energy of juggle's goal so that juggle keeps preparing catch."""
     cols = {"phi_m": np.asarray(phi, float), "kappa_mps": np.asarray(kappa, float),
             "eta_jpkg": np.asarray(eta, float)}
     success = np.asarray(success, dtype=bool)
@@ -204,6 +208,12 @@ def fit_catch_box(phi: np.ndarray, kappa: np.ndarray, eta: np.ndarray, success: 
     ok = (C >= cfg.min_evidence) & (n_sh >= cfg.min_shell) & (lcb >= cfg.target) & (lcb_sh >= cfg.target)
     if not ok.any():
         raise FitError(_why_not("catch", C.ravel(), lcb.ravel(), n_sh.ravel(), lcb_sh.ravel(), cfg))
+    above = ((grids[0] > min_bounds[0])[:, None, None] & (grids[1] > min_bounds[1])[None, :, None]
+             & (grids[2] > min_bounds[2])[None, None, :])
+    if not (ok & above).any():
+        raise FitError(f"no valid catch box exceeds the required bounds K2 > {min_bounds[0]:.4g} m, "
+                       f"K3 > {min_bounds[1]:.4g} m/s, K4 > {min_bounds[2]:.4g} J/kg")
+    ok = ok & above
     vol = grids[0][:, None, None] * grids[1][None, :, None] * grids[2][None, None, :]
     best = np.unravel_index(int(np.argmax(np.where(ok, vol, -1.0))), vol.shape)
     i, j, k = (int(v) for v in best)
