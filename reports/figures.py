@@ -34,7 +34,7 @@ def num(x: Any, digits: int = 4) -> Any:
     """Round for JSON; NaN/inf become None (JSON null, a gap in plotly)."""
     if x is None:
         return None
-    if isinstance(x, (list, tuple, np.ndarray)):
+    if isinstance(x, (list, tuple, np.ndarray)) or np.ndim(x) > 0:
         a = np.asarray(x, dtype=float)
         r = np.round(a, digits)
         return [None if not math.isfinite(v) else (int(v) if digits == 0 else float(v)) for v in r.tolist()]
@@ -174,7 +174,8 @@ def heatmap(matrix: Sequence[Sequence[int]], xlabels: Sequence[str], ylabels: Se
     txt = [[str(int(v)) for v in row] for row in z]
     return {"data": [{"type": "heatmap", "z": z.tolist(), "x": [text(s) for s in xlabels],
                       "y": [text(s) for s in ylabels], "text": txt, "texttemplate": "%{text}",
-                      "colorscale": "Blues", "showscale": False,
+                      "colorscale": [[0, "#ffffff"], [1, "#6baed6"]], "showscale": False,
+                      "textfont": {"color": "#111111"}, "xgap": 1, "ygap": 1,
                       "hovertemplate": f"{text(ytitle)} %{{y}} -> {text(xtitle)} %{{x}}: %{{z}}<extra></extra>"}],
             "layout": _layout(xaxis=_axis(xtitle), yaxis=_axis(ytitle, autorange="reversed"))}
 

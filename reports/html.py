@@ -218,6 +218,11 @@ def _deployment_of(config_json: str):
         return Deployment(), Physics()
 
 
+def _deployment_key(config_json: str) -> str:
+    dep, phys = _deployment_of(config_json)
+    return json.dumps([list(dep), list(phys)])
+
+
 def choose_trace_episodes(episodes: pd.DataFrame, spurious: pd.DataFrame | None, k: int
                           ) -> list[tuple[str, int, str]]:
     """Up to k (run_id, episode, why) to draw in full: the most spurious switches, the most
@@ -317,7 +322,48 @@ def _overview_section(src: Source, runs_df: pd.DataFrame, ep: pd.DataFrame, fig:
                         + "</div>")
         if len(pr) > len(shown):
             s.blocks.append(f'<p class="note">First {len(shown)} of {len(pr)} runs listed.</p>')
+        s.blocks.append(_run_details(runs_df, max_runs=20))
     return s
+
+
+def _pre(text: str, limit: int = 6000) -> str:
+    t = text if len(text) <= limit else text[:limit] + f"\n… ({len(text) - limit:,} more characters)"
+    return f"<pre>{esc(t)}</pre>"
+
+
+def _pretty(text: Any) -> str:
+    try:
+        return json.dumps(json.loads(str(text)), indent=1, sort_keys=True)
+    except (ValueError, TypeError):
+        return str(text)
+
+
+def _run_details(runs_df: pd.DataFrame, max_runs: int) -> str:
+    """Per run, its recorded metadata (every string escaped): the audit trail of a run."""
+    out = ["<h3>Run metadata</h3>"]
+    for _, r in runs_df.head(max_runs).iterrows():
+        items = [(k, str(r.get(k, ""))) for k in ("path", "source", "seed", "software_version", "schema_version",
+                                                    "frame_encoding", "thresholds_sha256", "created_by", "status")]
+        body = [kv_html(items)]
+        body.append("<h4>configuration</h4>" + _pre(_pretty(r.get("config_json", ""))))
+        if str(r.get("thresholds_json", "")):
+            body.append("<h4>thresholds file in force</h4>" + _pre(_pretty(r.get("thresholds_json", ""))))
+        try:
+            md = json.loads(str(r.get("metadata_json", "") or "{}"))
+        except ValueError:
+            md = {}
+        if isinstance(md, dict):
+            for name, rec in md.items():
+                if name in ("dpp.run", "dpp.calibration"):
+                    continue  # shown above / used for the cameras
+                if isinstance(rec, dict):
+                    body.append(f"<h4>metadata record {esc(name)}</h4>"
+                                + kv_html([(str(k), str(v)[:2000]) for k, v in rec.items()]))
+        out.append(f'<details class="run"><summary>run {esc(r["run_id"])}: {esc(r.get("path", ""))}</summary>'
+                   + "".join(body) + "</details>")
+    if len(runs_df) > max_runs:
+        out.append(f'<p class="note">Metadata of the first {max_runs} of {len(runs_df)} runs shown.</p>')
+    return "".join(out)
 
 
 def _traces_section(src: Source, run_ids, ep: pd.DataFrame, audit: T.RelabelAudit | None, fig: _Figs,
@@ -546,7 +592,7 @@ def _graph_svg(behaviours, graph: dict[str, list[str]], order: list[str], title:
     backchaining last (juggle) to the task goal (palm), an arrow b -> c when b prepares c."""
     names = list(reversed(order)) + [b.name for b in behaviours if b.name not in order]
     by = {b.name: b for b in behaviours}
-    w, h, bw, bh = 220, 200, 170, 64
+    w, h, bw, bh = 300, 210, 220, 78
     width = w * len(names) + 40
     pos = {n: (20 + i * w + (w - bw) / 2, 90) for i, n in enumerate(names)}
     parts = [f'<svg class="graph" role="img" viewBox="0 0 {width} {h}" width="{width}" height="{h}" '
@@ -578,13 +624,15 @@ def _graph_svg(behaviours, graph: dict[str, list[str]], order: list[str], title:
             if math.isfinite(v):
                 dom.append(f"{feat} < {lab + '=' if lab else ''}{v:.3g}")
         dom_txt = ", ".join(dom) if dom else "everything"
+        lines = [dom_txt] if len(dom_txt) <= 30 else [", ".join(dom[:2]) + ",", ", ".join(dom[2:])]
         prio = order.index(n) + 1 if n in order else None
         fill = "#e8f4e8" if b.is_task_goal else ("#fdecea" if prio is None else "#eef3fb")
         parts.append(f'<g><rect x="{x}" y="{y}" width="{bw}" height="{bh}" rx="8" fill="{fill}" stroke="#333"/>'
                      f'<text x="{x + bw / 2}" y="{y + 22}" text-anchor="middle" font-weight="bold">{esc(n)}'
                      f'{esc(f" (priority {prio})" if prio else " (unreached)")}</text>'
-                     f'<text x="{x + bw / 2}" y="{y + 44}" text-anchor="middle" font-size="11">D: {esc(dom_txt)}'
-                     f"</text></g>")
+                     + "".join(f'<text x="{x + bw / 2}" y="{y + 44 + 15 * k}" text-anchor="middle" font-size="11">'
+                               f'{"D: " if k == 0 else ""}{esc(line)}</text>' for k, line in enumerate(lines))
+                     + "</g>")
     parts.append("</svg>")
     return "".join(parts)
 
@@ -637,11 +685,11 @@ def _fits_section(src: Source, runs, runs_df: pd.DataFrame, fig: _Figs, fit_doc:
     # thresholds in force
     in_force = []
     if len(runs_df):
-        for (text, cfg), g in runs_df.groupby([runs_df["thresholds_json"].astype(str),
-                                               runs_df["config_json"].astype(str)], sort=False):
+        dep_key = runs_df["config_json"].astype(str).map(_deployment_key)
+        for (text, _dk), g in runs_df.groupby([runs_df["thresholds_json"].astype(str), dep_key], sort=False):
             th = _thresholds_of(text)
             if th is not None:
-                in_force.append((th, cfg, len(g), str(g["thresholds_sha256"].iloc[0])[:12]))
+                in_force.append((th, str(g["config_json"].iloc[0]), len(g), str(g["thresholds_sha256"].iloc[0])[:12]))
     rows = [{"thresholds": f"in force ({n} run(s), sha256 {sha})", **th} for th, _, n, sha in in_force]
     fitted = _thresholds_of(json.dumps(fit_doc)) if fit_doc is not None else None
     if fit_doc is not None and fitted is None:
@@ -700,7 +748,10 @@ def _fits_section(src: Source, runs, runs_df: pd.DataFrame, fig: _Figs, fit_doc:
         notes.append(msg)
     elif chosen is not None:
         summ = T.invocation_summary(inv)
-        s.blocks.append("<h3>Invocations</h3>" + table_html(summ, formats={"success_rate": pct}))
+        s.blocks.append("<h3>Invocations</h3>" + table_html(summ, formats={"success_rate": pct, "interval_lo": pct,
+                                                                           "interval_hi": pct},
+                                                            headers={"interval_lo": "95 % interval from",
+                                                                     "interval_hi": "to"}))
         curves = T.fit_curves(inv, chosen)
         summary["fit_curves"] = {k: {"chosen": c["chosen"], "invocations": c["invocations"]} for k, c in curves.items()}
         if curves:

@@ -318,14 +318,16 @@ def relabel_audit(relabel: pd.DataFrame, tolerance_s: float = 0.05) -> RelabelAu
     if n > 1:
         change[1:] = (a[1:] != a[:-1]) & ~first[1:]
     gid = np.cumsum(first) - 1
+    starts = np.flatnonzero(first)
+    ends = np.r_[starts[1:], n]
     spurious = np.zeros(n, bool)
     tol = int(round(tolerance_s * 1e9))
     for i in np.flatnonzero(change):
-        lo = np.searchsorted(t, t[i] - tol, "left")
-        hi = np.searchsorted(t, t[i] + tol, "right")
-        sl = slice(max(lo, i - 10_000), hi)
-        same = gid[sl] == gid[i]
-        if not np.any(b[sl][same] == a[i]):
+        g0, g1 = starts[gid[i]], ends[gid[i]]
+        tg = t[g0:g1]  # sorted within the episode
+        lo = g0 + np.searchsorted(tg, t[i] - tol, "left")
+        hi = g0 + np.searchsorted(tg, t[i] + tol, "right")
+        if not np.any(b[lo:hi] == a[i]):
             spurious[i] = True
     keys = r.loc[first, KEYS].reset_index(drop=True)
     keys["online_switches"] = np.bincount(gid, weights=change.astype(float)).astype(np.int64)
