@@ -115,6 +115,17 @@ class RayExecutor:
             self._ray.shutdown()
 
 
+def warm_up(delay_s: float = 0.3) -> int:
+    """A task that imports the ingest code and waits ``delay_s`` seconds: run one per
+    worker to start a pool before timing it. Returns the worker's pid."""
+    import time
+
+    import ingest.extract  # noqa: F401  (the import is the point)
+
+    time.sleep(delay_s)
+    return os.getpid()
+
+
 def make_executor(kind: str, workers: int, address: str | None = None):
     """The executor for ``--executor kind`` with ``workers`` workers (ConfigError if unknown)."""
     if kind not in EXECUTORS:
@@ -128,4 +139,4 @@ def make_executor(kind: str, workers: int, address: str | None = None):
     return InlineExecutor() if workers == 1 else LocalExecutor(workers)
 
 
-__all__ = ["EXECUTORS", "InlineExecutor", "LocalExecutor", "RayExecutor", "make_executor"]
+__all__ = ["EXECUTORS", "InlineExecutor", "LocalExecutor", "RayExecutor", "make_executor", "warm_up"]

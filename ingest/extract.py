@@ -22,6 +22,7 @@ errors and warnings (one line each, without the file name).
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import math
 import os
@@ -34,10 +35,12 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+from google.protobuf.descriptor import FieldDescriptor
 
 from ingest import channels as ch
 from ingest import tables as tb
 from ingest import wire
+from ingest.proto import dpp_pb2
 from ingest.recorder import RunMetadata
 from ingest.scan import (AttachmentRec, ChannelRec, ChunkUnit, DataEnd, FooterRec, Header, McapScan, MessageUnit,
                          MetadataRec, ScanError, SchemaRec, StatisticsRec)
@@ -80,6 +83,142 @@ _BATCH_COLUMNS = {
     ch.BLOB_BATCH: ("t_ns",) + _BLOB_COLS,
     ch.JOINT_BATCH: ("t_ns",) + _JOINT_COLS,
 }
+
+
+class _Layout:
+    """Single-byte keys of a dpp message's fields, for ``_fast_decode``."""
+
+    def __init__(self, msg_name: str) -> None:
+        desc = dpp_pb2.DESCRIPTOR.message_types_by_name[msg_name.removeprefix("dpp.")]
+        T = FieldDescriptor
+        self.by_key: dict[int, tuple[str, int]] = {}
+        self.defaults: dict[str, Any] = {}
+        self.empty: dict[str, np.dtype] = {}
+        packed = {T.TYPE_DOUBLE: _P_F8, T.TYPE_FLOAT: _P_F4, T.TYPE_FIXED64: _P_I8, T.TYPE_BOOL: _P_BOOL,
+                  T.TYPE_UINT32: _P_U32}
+        scalar = {T.TYPE_UINT32: (_S_VARINT, 0), T.TYPE_UINT64: (_S_VARINT, 0), T.TYPE_BOOL: (_S_BOOL, False),
+                  T.TYPE_DOUBLE: (_S_F8, 0.0), T.TYPE_FLOAT: (_S_F4, 0.0), T.TYPE_FIXED64: (_S_FIXED64, 0),
+                  T.TYPE_STRING: (_S_STRING, "")}
+        wire_type = {_S_VARINT: 0, _S_BOOL: 0, _S_F8: 1, _S_FIXED64: 1, _S_F4: 5, _S_STRING: 2}
+        for fd in desc.fields:
+            if fd.number >= 16:
+                raise RecordingError(f"{desc.full_name}.{fd.name}: field number >= 16 (two-byte keys)")
+            if fd.is_repeated:
+                kind = packed[fd.type]
+                self.by_key[fd.number << 3 | 2] = (fd.name, kind)
+                self.empty[fd.name] = np.dtype(_P_DTYPES[kind])
+            else:
+                kind, default = scalar[fd.type]
+                self.by_key[fd.number << 3 | wire_type[kind]] = (fd.name, kind)
+                self.defaults[fd.name] = default
+
+
+_P_F8, _P_F4, _P_I8, _P_BOOL, _P_U32 = -1, -2, -3, -4, -5
+_P_DTYPES = {_P_F8: np.float64, _P_F4: np.float32, _P_I8: np.int64, _P_BOOL: np.bool_, _P_U32: np.uint32}
+_P_SIZE = {_P_F8: 8, _P_F4: 4, _P_I8: 8, _P_BOOL: 1, _P_U32: 1}
+_P_READ = {_P_F8: "<f8", _P_F4: "<f4", _P_I8: "<i8", _P_BOOL: np.uint8, _P_U32: np.uint8}
+_S_VARINT, _S_BOOL, _S_F8, _S_F4, _S_FIXED64, _S_STRING = 1, 2, 3, 4, 5, 6
+_unpack_d = struct.Struct("<d").unpack_from
+_unpack_f = struct.Struct("<f").unpack_from
+_unpack_q = struct.Struct("<Q").unpack_from
+_LAYOUTS: dict[str, _Layout] = {}
+
+
+def _fast_decode(msg_name: str, data: bytes):
+    """(scalars, columns) exactly as ``ingest.wire.decode_batch`` returns them (columns as
+    read-only arrays over ``data``), for the canonical encoding the recorder writes: each
+    field once, one-byte keys, packed columns, one-byte uint32 values. Returns None for
+    anything else; the caller then uses wire.decode_batch, which handles every encoding."""
+    layout = _LAYOUTS.get(msg_name)
+    if layout is None:
+        layout = _LAYOUTS[msg_name] = _Layout(msg_name)
+    by_key = layout.by_key
+    scalars = dict(layout.defaults)
+    cols: dict[str, np.ndarray] = {}
+    pos = 0
+    end = len(data)
+    while pos < end:
+        f = by_key.get(data[pos])
+        if f is None:
+            return None
+        name, kind = f
+        pos += 1
+        if kind < 0 or kind == _S_STRING:
+            if pos >= end:
+                return None
+            n = data[pos]
+            pos += 1
+            if n >= 0x80:
+                n &= 0x7F
+                shift = 7
+                while True:
+                    if pos >= end or shift > 28:
+                        return None
+                    b = data[pos]
+                    pos += 1
+                    n |= (b & 0x7F) << shift
+                    if b < 0x80:
+                        break
+                    shift += 7
+            stop = pos + n
+            if stop > end:
+                return None
+            if kind == _S_STRING:
+                try:
+                    scalars[name] = data[pos:stop].decode("utf-8")
+                except UnicodeDecodeError:
+                    return None
+            else:
+                size = _P_SIZE[kind]
+                if n % size or name in cols:
+                    return None
+                arr = np.frombuffer(data, _P_READ[kind], n // size, pos)
+                if kind == _P_BOOL:
+                    arr = arr != 0
+                elif kind == _P_U32:
+                    if n and arr.max() >= 0x80:
+                        return None
+                    arr = arr.astype(np.uint32)
+                cols[name] = arr
+            pos = stop
+        elif kind == _S_F8:
+            if pos + 8 > end:
+                return None
+            scalars[name] = _unpack_d(data, pos)[0]
+            pos += 8
+        elif kind == _S_FIXED64:
+            if pos + 8 > end:
+                return None
+            scalars[name] = _unpack_q(data, pos)[0]
+            pos += 8
+        elif kind == _S_F4:
+            if pos + 4 > end:
+                return None
+            scalars[name] = _unpack_f(data, pos)[0]
+            pos += 4
+        else:  # varints: uint32, uint64, bool
+            v = 0
+            shift = 0
+            while True:
+                if pos >= end or shift > 63:
+                    return None
+                b = data[pos]
+                pos += 1
+                v |= (b & 0x7F) << shift
+                if b < 0x80:
+                    break
+                shift += 7
+            if kind == _S_BOOL:
+                scalars[name] = v != 0
+            else:
+                scalars[name] = v & (0xFFFFFFFF if name in _U32_SCALARS else 0xFFFFFFFFFFFFFFFF)
+    for name, dt in layout.empty.items():
+        if name not in cols:
+            cols[name] = np.zeros(0, dt)
+    return scalars, cols
+
+
+_U32_SCALARS = {"episode", "kind", "outcome"}  # the uint32 scalars of dpp.proto (seed is uint64)
 
 
 class _Undecodable(Exception):
@@ -146,6 +285,7 @@ class _Extractor:
         self.token = token
         self.res = Extraction(path=path, size_bytes=size, mtime_ns=mtime_ns)
         self.scan: McapScan | None = None
+        self._early_sha: str | None = None
         self.schemas: dict[int, SchemaRec] = {}
         self.channels: dict[int, tuple] = {}  # id -> (topic, schema_name, kind)
         self.topic_of: dict[int, str] = {}
@@ -161,6 +301,8 @@ class _Extractor:
         self.episodes: dict[int, dict[str, Any]] = {}
         self.ep_counts: dict[int, np.ndarray] = {}
         self.frame_index = [0, 0]
+        self.encoding_codes: dict[str, int] = {}
+        self.frame_tails: dict[int, tuple[bytes, str]] = {}
         self.last_t: dict[str, int] = {}
         self.backwards: dict[str, list] = {}  # topic -> [count, first (t_prev, t) pair]
         self.nonfinite: dict[str, int] = {}
@@ -221,7 +363,8 @@ class _Extractor:
         topic, schema_name, kind, _cam = info
         if kind <= K_EPISODE:
             try:
-                scalars, cols = wire.decode_batch(schema_name, data)
+                fast = _fast_decode(schema_name, data)
+                scalars, cols = fast if fast is not None else wire.decode_batch(schema_name, data)
             except RecordingError as exc:
                 raise _Undecodable(f"undecodable {schema_name} message on {topic} at log time {log_time} ns: {exc}") from None
             if kind <= K_JOINT:
@@ -368,18 +511,13 @@ class _Extractor:
             t = log_time - (t0 or 0)
             self._check_order(topic, t)
             e = self.current_episode
-            if kind == K_FRAME:  # a frame outside any chunk (those in chunks go through _frames)
-                cam = _CAMERA_OF[topic]
-                idx = self.frame_index[cam]
-                self.frame_index[cam] = idx + 1
-                enc = "raw" if scalars == ch.RAW_IMAGE else _compressed_format(buf, buf_offset, size)
-                row = (e, cam, t, idx, enc, chunk_offset, data_offset, size)
-                table = self.tables["frames"]
-                if e >= 0:
-                    self._count(e, C_FRAMES_LEFT + cam, 1)
-            elif kind == K_PADDLE:
-                row = (e, t) + scalars
-                table = self.tables["paddle"]
+            if kind == K_FRAME:  # a frame outside any chunk: message_offset is its file offset
+                raise AssertionError("frames outside chunks go through _frames")
+            elif kind == K_PADDLE:  # a pose outside any chunk
+                self.msg_count[topic] -= 1
+                self.samples[topic] -= 1
+                self._paddles([(0, log_time, 0, 0)], np.array([e], np.int64), np.array([scalars], np.float64))
+                return
             elif kind == K_CALIB:
                 msg = scalars
                 row = (_CAMERA_OF[topic], t, msg.frame_id, msg.width, msg.height, msg.distortion_model,
@@ -419,12 +557,19 @@ class _Extractor:
     # -- writing ------------------------------------------------------------------------------
 
     def _run_id(self) -> str:
-        return self.scan.ensure_hash()[:RUN_ID_HEX]
+        """The run_id, needed for rows flushed before the pass ends (long recordings): then
+        the file is hashed separately (a second read), and checked against the pass's hash."""
+        if self.res.sha256 is not None:
+            return self.res.sha256[:RUN_ID_HEX]
+        if self._early_sha is None:
+            self._early_sha = _file_sha256(self.path)
+        return self._early_sha[:RUN_ID_HEX]
 
     def _open(self, table: _Rows) -> None:
         table.rel, table.path = self._temp(table.name)
         table.writer = pq.ParquetWriter(table.path, table.schema, compression="zstd",
-                                        use_dictionary=_dictionary_columns(table.schema))
+                                        use_dictionary=_dictionary_columns(table.schema),
+                                        use_byte_stream_split=_split_columns(table.schema))
 
     def _flush(self, table: _Rows) -> None:
         if not table.pieces:
@@ -463,12 +608,21 @@ class _Extractor:
             else:
                 arrays = [run, ep, col("t_ns")] + [col(c) for c in _JOINT_COLS]
             return pa.Table.from_arrays(arrays, schema=table.schema)
-        cols = list(zip(*pieces))
+        def cat(key):
+            return np.concatenate([p[key] for p in pieces])
+        if name == "paddle":
+            pose = cat("pose")
+            arrays = [run, cat("episode"), cat("t_ns")] + [pose[:, j] for j in range(7)]
+            return pa.Table.from_arrays(arrays, schema=table.schema)
         if name == "frames":
-            e, cam, t, idx, enc, co, mo, size = cols
-            camera = pc.take(pa.array(list(ch.CAMERAS), pa.string()), pa.array(np.asarray(cam, np.int32)))
-            arrays = [run, _fit(e), camera, _fit(t), _fit(idx), pa.array(enc, pa.string()), _fit(co), _fit(mo), _fit(size)]
-        elif name == "calibrations":
+            camera = pc.take(pa.array(list(ch.CAMERAS), pa.string()), pa.array(cat("camera")))
+            names = pa.array(sorted(self.encoding_codes, key=self.encoding_codes.get), pa.string())
+            encoding = pc.take(names, pa.array(cat("encoding")))
+            arrays = [run, cat("episode"), camera, cat("t_ns"), cat("frame_index"), encoding, cat("chunk_offset"),
+                      cat("message_offset"), cat("size_bytes")]
+            return pa.Table.from_arrays(arrays, schema=table.schema)
+        cols = list(zip(*pieces))
+        if name == "calibrations":
             cam, t, fid, w, h, dm, d, k, r, p = cols
             camera = pc.take(pa.array(list(ch.CAMERAS), pa.string()), pa.array(np.asarray(cam, np.int32)))
             arrays = [run, camera, _fit(t), pa.array(fid, pa.string()), _fit(w), _fit(h), pa.array(dm, pa.string()),
@@ -541,8 +695,9 @@ class _Extractor:
     def _write_whole(self, name: str, arrow: pa.Table) -> None:
         rel, path = self._temp(name)
         self.res.files[name] = rel
-        pq.write_table(arrow, path, compression="zstd", use_dictionary=_dictionary_columns(arrow.schema))
-        _fsync_path(path)
+        pq.write_table(arrow, path, compression="zstd", use_dictionary=_dictionary_columns(arrow.schema),
+                       use_byte_stream_split=_split_columns(arrow.schema))
+        # (fsynced by the committer, together with the other files of the run)
         self.res.rows[name] = arrow.num_rows
 
     def _finish_tables(self) -> None:
@@ -558,7 +713,7 @@ class _Extractor:
             self._flush(table)
             table.writer.close()
             table.writer = None
-            _fsync_path(table.path)
+            # (fsynced by the committer)
             self.res.files[table.name] = table.rel
             self.res.rows[table.name] = table.written
         episodes = self._episodes_table()
@@ -605,6 +760,12 @@ class _Extractor:
                     elif t is MetadataRec:
                         self._metadata(unit)
                     elif t is MessageUnit:
+                        info = self.channels.get(unit.channel_id)
+                        if info is not None and info[2] == K_FRAME:
+                            self._frames(-1, [(unit.channel_id, unit.log_time_ns, 0, len(unit.data))],
+                                         np.array([self.current_episode], np.int64), unit.data)
+                            self.tables["frames"].pieces[-1]["message_offset"][:] = unit.offset
+                            continue
                         try:
                             item = self._decode(unit.channel_id, unit.log_time_ns, unit.data, f"file byte {unit.offset}")
                         except _Undecodable as exc:
@@ -632,6 +793,8 @@ class _Extractor:
             scan.drain()
             res.sha256 = scan.sha256_hex()
             res.run_id = res.sha256[:RUN_ID_HEX]
+            if self._early_sha is not None and self._early_sha != res.sha256:
+                raise _Contract("the file changed while it was being ingested (its hash differs between two reads)")
             self._conclude(stop, undecodable)
         except _Contract as exc:
             self._fail(str(exc))
@@ -645,8 +808,9 @@ class _Extractor:
         Returns an error line if a message does not decode (nothing of the chunk is kept)."""
         data = unit.data
         decoded = []
-        frames = []  # (camera, log_time, payload offset, size, episode, schema name, topic)
-        paddles = []  # (episode, log_time, values)
+        frames = []  # (channel id, log_time, payload offset, size) of frames: indexed, not decoded
+        paddles = []  # the same for paddle poses: parsed together
+        marks = [(0, 0, self.current_episode)]  # (frames, paddles, episode) where the open episode changes
         new_channels = []
         channels = self.channels
         episode = self.current_episode  # provisional: markers are applied in phase 2
@@ -654,18 +818,16 @@ class _Extractor:
         try:
             for rec in unit.records:
                 if type(rec) is tuple:
+                    info = channels.get(rec[0])
+                    if info is not None:
+                        kind = info[2]
+                        if kind == K_FRAME:
+                            frames.append(rec)
+                            continue
+                        if kind == K_PADDLE:
+                            paddles.append(rec)
+                            continue
                     cid, log_time, off, size = rec
-                    info = channels.get(cid)
-                    if info is not None and info[2] == K_FRAME:  # payload not decoded: indexed only
-                        frames.append((info[3], log_time, off, size, episode, info[1], info[0]))
-                        if self.t0 is None:
-                            self._time(log_time)
-                        continue
-                    if info is not None and info[2] == K_PADDLE:
-                        paddles.append((episode, log_time, self._decode(cid, log_time, data[off:off + size], "")[2]))
-                        if self.t0 is None:
-                            self._time(log_time)
-                        continue
                     item = self._decode(cid, log_time, data[off:off + size], f"chunk at byte {unit.offset}")
                     if item[0] == K_EPISODE:
                         sc = item[2]
@@ -673,84 +835,154 @@ class _Extractor:
                             episode = int(sc["episode"])
                         elif sc["kind"] == ch.EPISODE_MARKER_END and episode == int(sc["episode"]):
                             episode = -1
-                    decoded.append((item, off, size, episode))
+                        marks.append((len(frames), len(paddles), episode))
+                    decoded.append((item, off, size))
                 elif type(rec) is SchemaRec:
                     self._register_schema(rec)
                 else:
                     if rec.id not in channels:
                         new_channels.append(rec.id)
                     self._register_channel(rec)
+            poses = self._parse_paddles(paddles, data) if paddles else None
         except _Undecodable as exc:
             for cid in new_channels:
                 channels.pop(cid, None)
-            if t0_was_unset:
-                self.t0 = self.t_min = self.t_max = None
             return f"{exc} (chunk at byte {unit.offset})"
+        if t0_was_unset and unit.records:  # the recording starts with this chunk's first message
+            first = next((r for r in unit.records if type(r) is tuple), None)
+            if first is not None:
+                self._time(first[1])
         offset = unit.offset
         accept = self._accept
-        for item, off, size, _ep in decoded:
+        for item, off, size in decoded:
             accept(item, offset, off, size, data, off)
         if frames:
-            self._frames(offset, frames, data)
+            self._frames(offset, frames, _episodes(marks, 0, len(frames)), data)
         if paddles:
-            self._paddles(paddles)
+            self._paddles(paddles, _episodes(marks, 1, len(paddles)), poses)
         return None
 
-    def _paddles(self, paddles: list) -> None:
-        """Accept the paddle poses of one chunk."""
+    def _parse_paddles(self, recs: list, data) -> np.ndarray:
+        """(n, 7) translation (m) and rotation (x, y, z, w) of paddle-pose payloads; the
+        recorder's exact layout is parsed in one vectorised pass, anything else by protobuf."""
+        arr = np.array(recs, dtype=np.int64)
+        offs, sizes = arr[:, 2], arr[:, 3]
+        n = len(recs)
+        out = np.zeros((n, 7))
+        buf = np.frombuffer(data, np.uint8)
+        q = offs + sizes - 38  # the rotation field: 0x2a 36, then 4 tagged doubles
+        f = q - len(_PADDLE_FRAMES)
+        ok = f - offs >= 2
+        sel = np.flatnonzero(ok)
+        if sel.size:
+            qs, fs, os_ = q[sel], f[sel], offs[sel]
+            tail = buf[qs[:, None] + np.arange(38)]
+            good = (tail[:, :3] == (0x2A, 36, 0x09)).all(axis=1) & (tail[:, 11] == 0x11) & (tail[:, 20] == 0x19) \
+                & (tail[:, 29] == 0x21)
+            good &= (buf[os_] == 0x0A) & (buf[os_ + 1] == fs - os_ - 2)
+            good &= (buf[fs[:, None] + np.arange(len(_PADDLE_FRAMES))] == _PADDLE_FRAMES_U8).all(axis=1)
+            for j, start in enumerate((3, 12, 21, 30)):
+                out[sel, 3 + j] = np.ascontiguousarray(tail[:, start:start + 8]).view("<f8")[:, 0]
+            ok[sel] = good
+        for i in np.flatnonzero(~ok).tolist():
+            cid, log_time, off, size = recs[i]
+            out[i] = self._decode(cid, log_time, data[off:off + size], "")[2]
+        return out
+
+    def _paddles(self, recs: list, eps: np.ndarray, poses: np.ndarray) -> None:
+        """Accept the paddle poses of one chunk (``poses`` from ``_parse_paddles``)."""
         table = self.tables["paddle"]
-        t0 = self.t0 or 0
+        times = np.fromiter((r[1] for r in recs), np.int64, len(recs))
+        if self.t0 is None:
+            self._time(int(times[0]))
+        t0 = self.t0
+        self._time(int(times.min()))
+        self._time(int(times.max()))
         topic = ch.ROBOT_PADDLE
-        times = np.fromiter((p[1] for p in paddles), np.int64, len(paddles)) - t0
-        self._time(int(times.min()) + t0)
-        self._time(int(times.max()) + t0)
-        k = len(paddles)
+        k = len(recs)
         self.msg_count[topic] = self.msg_count.get(topic, 0) + k
         self.samples[topic] = self.samples.get(topic, 0) + k
-        self._check_order(topic, times)
-        table.pieces.extend([(e, t - t0) + v for e, t, v in paddles])
+        t = times - t0
+        self._check_order(topic, t)
+        table.pieces.append({"episode": eps, "t_ns": t, "pose": poses})
         table.n += k
         if table.n >= FLUSH_ROWS:
             self._flush(table)
 
-    def _frames(self, chunk_offset: int, frames: list, data) -> None:
-        """Index the frames of one chunk (vectorised per camera)."""
+    def _frames(self, chunk_offset: int, frames: list, eps: np.ndarray, data) -> None:
+        """Index the frames of one chunk (vectorised per channel): ``frames`` holds
+        (channel id, log time, payload offset, size), ``eps`` the open episode of each."""
         table = self.tables["frames"]
-        t0 = self.t0 or 0
-        times = np.fromiter((f[1] for f in frames), np.int64, len(frames))
+        arr = np.array(frames, dtype=np.int64)
+        cids, times, offs, sizes = arr.T
+        if self.t0 is None:
+            self._time(int(times[0]))
+        t0 = self.t0
+        n = len(frames)
         self._time(int(times.min()))
         self._time(int(times.max()))
-        cams = np.fromiter((f[0] for f in frames), np.int64, len(frames))
-        for cam in (0, 1):
-            sel = cams == cam
-            k = int(np.count_nonzero(sel))
-            if k:
-                topic = ch.image_topic(ch.CAMERAS[cam])
-                self.msg_count[topic] = self.msg_count.get(topic, 0) + k
-                self.samples[topic] = self.samples.get(topic, 0) + k
-                self._check_order(topic, times[sel] - t0)
-        rows = table.pieces
-        index = self.frame_index
-        raw = ch.RAW_IMAGE
-        counts: dict[tuple[int, int], int] = {}
-        last = None
-        for cam, log_time, off, size, e, schema_name, _topic in frames:
-            idx = index[cam]
-            index[cam] = idx + 1
-            enc = "raw" if schema_name == raw else _compressed_format(data, off, size)
-            rows.append((e, cam, log_time - t0, idx, enc, chunk_offset, off, size))
-            key = (e, cam)
-            if key == last:
-                counts[key] += 1
-            else:
-                counts[key] = counts.get(key, 0) + 1
-                last = key
-        for (e, cam), k in counts.items():
+        t = times - t0
+        cam = np.empty(n, np.int32)
+        enc = np.empty(n, np.int32)
+        index = np.empty(n, np.int64)
+        for cid in np.unique(cids).tolist():
+            topic, schema_name, _kind, camera = self.channels[cid]
+            sel = np.flatnonzero(cids == cid)
+            k = sel.size
+            self.msg_count[topic] = self.msg_count.get(topic, 0) + k
+            self.samples[topic] = self.samples.get(topic, 0) + k
+            self._check_order(topic, t[sel])
+            cam[sel] = camera
+            index[sel] = np.arange(self.frame_index[camera], self.frame_index[camera] + k)
+            self.frame_index[camera] += k
+            if schema_name == ch.RAW_IMAGE:
+                enc[sel] = self._encoding_code("raw")
+                continue
+            # the usual case: every payload ends with the channel's known tail (format, frame id)
+            rest = sel
+            known = self.frame_tails.get(cid)
+            if known is not None:
+                tail, fmt = known
+                ends = offs[sel] + sizes[sel]
+                ok = sizes[sel] > len(tail)
+                if ok.all():
+                    buf = np.frombuffer(data, np.uint8)
+                    got = buf[ends[:, None] - len(tail) + np.arange(len(tail))]
+                    ok = (got == np.frombuffer(tail, np.uint8)).all(axis=1)
+                enc[sel[ok]] = self._encoding_code(fmt)
+                rest = sel[~ok]
+            for i in rest.tolist():
+                enc[i] = self._encoding_code(self._frame_format(cid, data, int(offs[i]), int(sizes[i])))
+        for e, c in zip(*np.unique(np.stack([eps, cam]), axis=1)):
             if e >= 0:
-                self._count(e, C_FRAMES_LEFT + cam, k)
-        table.n += len(frames)
+                self._count(int(e), C_FRAMES_LEFT + int(c), int(np.count_nonzero((eps == e) & (cam == c))))
+        table.pieces.append({"episode": eps, "camera": cam, "t_ns": t, "frame_index": index, "encoding": enc,
+                             "chunk_offset": np.full(n, chunk_offset, np.int64), "message_offset": offs,
+                             "size_bytes": sizes})
+        table.n += n
         if table.n >= FLUSH_ROWS:
             self._flush(table)
+
+    def _encoding_code(self, name: str) -> int:
+        code = self.encoding_codes.get(name)
+        if code is None:
+            code = self.encoding_codes[name] = len(self.encoding_codes)
+        return code
+
+    def _frame_format(self, cid: int, data, off: int, size: int) -> str:
+        """The format of a foxglove.CompressedImage payload; the channel's last seen tail
+        (format field and frame id, which end the message as protobuf writes it) is
+        compared first, so the usual frame costs one slice comparison."""
+        known = self.frame_tails.get(cid)
+        end = off + size
+        if known is not None:
+            tail, fmt = known
+            if size > len(tail) and data[end - len(tail):end] == tail:
+                return fmt
+        fmt, tail_start = _format_field(data, off, size)
+        if tail_start is not None:
+            self.frame_tails[cid] = (bytes(data[tail_start:end]), fmt)
+        return fmt
 
     def _fail(self, error: str) -> None:
         self.discard()
@@ -896,44 +1128,21 @@ _COUNT_NAMES = {C_OBSERVER: "n_observer", C_MODES: "n_modes", C_SWITCHES: "n_swi
 _COUNT_NAMES = [(slot, name) for slot, name in sorted(_COUNT_NAMES.items())]
 
 
-_FORMATS = {b"jpeg": "jpeg", b"png": "png"}
-
-
-def _compressed_format(data, offset: int, size: int) -> str:
-    """The ``format`` field (3) of a serialized foxglove.CompressedImage at data[offset:offset+size]."""
-    # fast path, the field order protobuf writes: timestamp (1), data (2), format (3)
-    end = offset + size
-    try:
-        if data[offset] == 0x0A and data[offset + 1] < 0x80:
-            p = offset + 2 + data[offset + 1]
-            if data[p] == 0x12:
-                n, shift, p = 0, 0, p + 1
-                while True:
-                    b = data[p]
-                    p += 1
-                    n |= (b & 0x7F) << shift
-                    if b < 0x80:
-                        break
-                    shift += 7
-                p += n
-                if p + 2 <= end and data[p] == 0x1A and data[p + 1] < 0x80:
-                    fmt = _FORMATS.get(bytes(data[p + 2:p + 2 + data[p + 1]]))
-                    if fmt is not None and p + 2 + data[p + 1] <= end:
-                        return fmt
-    except IndexError:
-        pass
-    return _format_field(data, offset, size)
-
-
-def _format_field(data, offset: int, size: int) -> str:
+def _format_field(data, offset: int, size: int) -> tuple[str, int | None]:
+    """(the ``format`` field (3) of the foxglove.CompressedImage at data[offset:offset+size]
+    or "unknown", the offset where the message's tail starts when only the format and
+    frame_id (4) fields follow the image data, else None)."""
     p, end = offset, offset + size
+    fmt, tail = "unknown", None
     try:
         while p < end:
+            start = p
             key = data[p]
             p += 1
-            if key & 0x80:  # multi-byte key: not one of ours
-                return "unknown"
+            if key & 0x80:  # multi-byte key: not a CompressedImage field
+                return fmt, None
             wt = key & 7
+            number = key >> 3
             if wt == 2:
                 n = 0
                 shift = 0
@@ -944,28 +1153,43 @@ def _format_field(data, offset: int, size: int) -> str:
                     if b < 0x80:
                         break
                     shift += 7
-                if key >> 3 == 3:
-                    return bytes(data[p:p + n]).decode("ascii", "replace")
+                if number == 3:
+                    fmt = bytes(data[p:p + n]).decode("ascii", "replace")
+                    tail = start
+                elif number != 4:
+                    tail = None
                 p += n
             elif wt == 0:
                 while data[p] & 0x80:
                     p += 1
                 p += 1
+                tail = None
             elif wt == 1:
                 p += 8
+                tail = None
             elif wt == 5:
                 p += 4
+                tail = None
             else:
-                return "unknown"
+                return fmt, None
     except IndexError:
-        return "unknown"
-    return "unknown"
+        return fmt, None
+    return fmt, (tail if p == end else None)
+
+
+def _episodes(marks: list, which: int, n: int) -> np.ndarray:
+    """Episode of each of ``n`` items from the (frames, paddles, episode) change marks."""
+    out = np.empty(n, np.int64)
+    for (start, ep), nxt in zip([(m[which], m[2]) for m in marks], [m[which] for m in marks[1:]] + [n]):
+        out[start:nxt] = ep
+    return out
 
 
 _PADDLE_TAIL = struct.Struct("<BBBdBdBdBd")  # rotation field: 0x2a 36, then x, y, z, w tagged doubles
 _PADDLE_FRAMES = (b"\x12" + bytes((len(ch.PADDLE_PARENT_FRAME),)) + ch.PADDLE_PARENT_FRAME.encode()
                   + b"\x1a" + bytes((len(ch.PADDLE_CHILD_FRAME),)) + ch.PADDLE_CHILD_FRAME.encode()
                   + b"\x22\x00")
+_PADDLE_FRAMES_U8 = np.frombuffer(_PADDLE_FRAMES, np.uint8)
 
 
 def _paddle_fast(data: bytes) -> tuple | None:
@@ -981,6 +1205,22 @@ def _paddle_fast(data: bytes) -> tuple | None:
     if t1 != 0x09 or t2 != 0x11 or t3 != 0x19 or t4 != 0x21 or data[f:q] != _PADDLE_FRAMES:
         return None
     return (0.0, 0.0, 0.0, x, y, z, w)
+
+
+def _file_sha256(path: str) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while True:
+            b = f.read(1 << 22)
+            if not b:
+                return h.hexdigest()
+            h.update(b)
+
+
+def _split_columns(schema: pa.Schema) -> list[str]:
+    """Float columns, written with the BYTE_STREAM_SPLIT encoding (smaller and faster to
+    read than plain for measured values)."""
+    return [f.name for f in schema if f.type in (pa.float64(), pa.float32())]
 
 
 def _dictionary_columns(schema: pa.Schema) -> list[str]:

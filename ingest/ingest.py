@@ -31,6 +31,7 @@ Errors: bad inputs never stop the batch; each problem is one line naming the fil
 
 from __future__ import annotations
 
+import concurrent.futures as cf
 import dataclasses
 import glob
 import hashlib
@@ -336,11 +337,14 @@ class IngestSummary:
 class _Committer:
     """Applies task results to the dataset in input order (see the module docstring)."""
 
-    def __init__(self, root: str, state: mf.ManifestState, log: mf.LogWriter, summary: IngestSummary) -> None:
+    def __init__(self, root: str, state: mf.ManifestState, log: mf.LogWriter) -> None:
         self.root = root
         self.state = state
         self.log = log
-        self.summary = summary
+        self.pool = cf.ThreadPoolExecutor(max_workers=16, thread_name_prefix="dpp-fsync")  # fsyncs overlap
+
+    def close(self) -> None:
+        self.pool.shutdown(wait=True)
 
     def _entry(self, res: dict, status: str, **extra) -> dict:
         keys = ("path", "size_bytes", "mtime_ns", "sha256", "run_id", "complete", "messages_kept", "simulated_s",
@@ -368,11 +372,41 @@ class _Committer:
                 for rel in ((e or {}).get("files") or {}).values():
                     _remove(os.path.join(self.root, rel))
 
-    def commit(self, res: dict) -> dict:
-        """Apply one result; returns the input's summary record."""
+    def commit_group(self, results: list[dict]) -> list[dict]:
+        """Apply results (in input order) as one group commit: decide each in order, fsync
+        every new run's temporary files in parallel, append all entries with one write
+        and one fsync (the commit point), then rename the files into place and remove the
+        files of runs that are no longer referenced. Returns the inputs' summary records."""
+        entries: list[dict] = []
+        renames: list[tuple[str, str]] = []
+        to_sync: list[str] = []
+        maybe_inactive: set[str] = set()
+        records = []
+        for res in results:
+            rec, entry, new_files, before = self._decide(res)
+            records.append(rec)
+            if entry is not None:
+                entries.append(entry)
+                self.state.add(entry)
+                maybe_inactive |= before
+            for tmp, final in new_files:
+                to_sync.append(tmp)
+                renames.append((tmp, final))
+        if to_sync:
+            list(self.pool.map(_fsync, to_sync))
+        if entries:
+            self.log.write(entries)  # the commit point of every run in the group
+        for tmp, final in renames:
+            os.replace(tmp, final)
+        self._drop_inactive(maybe_inactive)
+        return records
+
+    def _decide(self, res: dict) -> tuple[dict, dict | None, list[tuple[str, str]], set[str]]:
+        """(summary record, manifest entry to append or None, (temp, final) renames, run_ids
+        that may lose their last reference) for one result."""
         state, path = self.state, res["path"]
         prior = state.latest.get(path)
-        before = {prior.get("run_id")} if prior else set()
+        before = {prior.get("run_id")} if prior and prior.get("run_id") else set()
         rec = {"path": path, "run_id": res.get("run_id"), "errors": list(res.get("errors") or []),
                "warnings": [] if res["kind"] == "cached" else list(res.get("warnings") or []),
                "messages_kept": res.get("messages_kept", 0), "simulated_s": res.get("simulated_s", 0.0),
@@ -382,7 +416,7 @@ class _Committer:
             rec["status"] = "failed" if res["status"] == "failed" else "skipped"
             rec["reason"] = "already ingested" if rec["status"] == "skipped" else "unchanged since it failed"
             rec["messages_kept"] = 0
-            return rec
+            return rec, None, [], set()
         status = res["status"]
         run_id = res.get("run_id")
         if status == "failed":
@@ -391,16 +425,13 @@ class _Committer:
             same = (prior is not None and prior.get("status") == "failed" and prior.get("sha256") == res.get("sha256")
                     and prior.get("errors") == rec["errors"] and prior.get("size_bytes") == res.get("size_bytes")
                     and prior.get("mtime_ns") == res.get("mtime_ns"))
-            if not same:
-                state.add(self.log.append(self._entry(res, "failed")))
-                self._drop_inactive(before)
-            return rec
+            if same:
+                return rec, None, [], set()
+            return rec, self.log.stamp(self._entry(res, "failed")), [], before
         if run_id in state.active:
             holder = state.ingest_entry[run_id]
             self._discard(res)
-            rec["status"] = "skipped"
-            rec["messages_kept"] = 0
-            rec["rows"] = {}
+            rec.update(status="skipped", messages_kept=0, rows={}, errors=[], warnings=[])
             if holder["path"] == path:
                 rec["reason"] = "already ingested"
             else:
@@ -410,38 +441,33 @@ class _Committer:
                          and prior.get("status") in mf.ACTIVE_STATUSES
                          and prior.get("mtime_ns") == res.get("mtime_ns")
                          and prior.get("size_bytes") == res.get("size_bytes"))
-            if not unchanged:
-                entry = self._entry(res, "skipped", duplicate_of=rec["duplicate_of"])
-                entry["rows"] = {}
-                entry["errors"] = []
-                state.add(self.log.append(entry))
-                self._drop_inactive(before)
-            rec["errors"] = []
-            rec["warnings"] = []
-            return rec
+            if unchanged:
+                return rec, None, [], set()
+            entry = self._entry(res, "skipped", duplicate_of=rec["duplicate_of"])
+            entry["rows"] = {}
+            entry["errors"] = []
+            entry["warnings"] = []
+            return rec, self.log.stamp(entry), [], before
         temps = dict(res.get("files") or {})
         files = {table: f"{table}/{run_id}.parquet" for table in temps}
-        for rel in temps.values():
-            _fsync(os.path.join(self.root, rel))
-        entry = self._entry(res, status, files=files, temps=temps)
-        state.add(self.log.append(entry))  # the commit point
-        for table, rel in temps.items():
-            os.replace(os.path.join(self.root, rel), os.path.join(self.root, files[table]))
-        self._drop_inactive(before - {run_id})
+        entry = self.log.stamp(self._entry(res, status, files=files, temps=temps))
         rec["status"] = status
-        return rec
+        renames = [(os.path.join(self.root, temps[t]), os.path.join(self.root, files[t])) for t in temps]
+        return rec, entry, renames, before - {run_id}
 
 
 # ---------------------------------------------------------------------------------------
 # the batch
 
 
-def ingest(paths: list[str], out: str, *, workers: int = 1, executor: str = "local", ray_address: str | None = None,
+def ingest(paths: list[str], out: str, *, workers: int = 1, executor: Any = "local", ray_address: str | None = None,
            shard_index: int | None = None, num_shards: int | None = None,
            progress: Callable[[int], None] | None = None) -> IngestSummary:
     """Ingest the recordings named by ``paths`` into the dataset folder ``out``; see the
     module docstring. ``progress(n)`` is called as inputs finish. Raises ConfigError for
-    usage errors; problems of single files are reported in the summary, never raised."""
+    usage errors; problems of single files are reported in the summary, never raised.
+    ``executor`` may also be an executor object (ingest.executors), which is then used
+    as is and not closed (benchmarks keep a warm pool across runs)."""
     t_start = time.perf_counter()
     if not paths:
         raise ConfigError("no input paths given")
@@ -452,12 +478,16 @@ def ingest(paths: list[str], out: str, *, workers: int = 1, executor: str = "loc
     root = open_dataset(out)
     shard_tag = "" if num_shards is None else f"-s{shard_index}of{num_shards}"
     session = mf.new_session(shard_tag)
-    summary = IngestSummary(dataset=root, session=session, workers=workers, executor=executor,
+    own_executor = isinstance(executor, str)
+    if not own_executor:
+        workers = executor.workers
+    summary = IngestSummary(dataset=root, session=session, workers=workers,
+                            executor=executor if own_executor else type(executor).__name__,
                             shard=None if num_shards is None else f"{shard_index}/{num_shards}")
     state = mf.load_state(root)
     summary.recovered = recover(root, state)
     log = mf.LogWriter(root, session)
-    committer = _Committer(root, state, log, summary)
+    committer = _Committer(root, state, log)
     records: list[dict] = [{"path": p, "status": "failed", "errors": ["no such file or directory"],
                             "warnings": [], "messages_kept": 0} for p in missing]
     specs = [{"path": p, "dataset": root, "prior": _prior(state.latest.get(p))} for p in mine]
@@ -468,22 +498,31 @@ def ingest(paths: list[str], out: str, *, workers: int = 1, executor: str = "loc
     committed: list[dict | None] = [None] * len(specs)
 
     def commit_loop() -> None:
-        while True:
-            item = work.get()
-            if item is None:
-                return
-            i, res = item
+        stop = False
+        while not stop:
+            group = [work.get()]
+            while len(group) < 64:  # whatever else is ready joins the group commit
+                try:
+                    group.append(work.get_nowait())
+                except queue.Empty:
+                    break
+            if group[-1] is None:
+                stop = True
+                group.pop()
+            if not group:
+                continue
             try:
                 if not failure:
-                    committed[i] = committer.commit(res)
+                    for (i, _res), rec in zip(group, committer.commit_group([res for _i, res in group])):
+                        committed[i] = rec
             except BaseException as exc:  # an I/O error of the dataset folder: stop the batch
                 failure.append(exc)
             if progress is not None:
-                progress(1)
+                progress(len(group))
 
     thread = threading.Thread(target=commit_loop, name="dpp-ingest-commit", daemon=True)
     thread.start()
-    ex = make_executor(executor, workers, ray_address)
+    ex = make_executor(executor, workers, ray_address) if own_executor else executor
     try:
         buffered: dict[int, dict] = {}
         next_i = 0
@@ -497,7 +536,9 @@ def ingest(paths: list[str], out: str, *, workers: int = 1, executor: str = "loc
     finally:
         work.put(None)
         thread.join()
-        ex.close()
+        committer.close()
+        if own_executor:
+            ex.close()
         log.close()
     if failure:
         raise IngestError(f"{root}: cannot write the dataset ({failure[0]})") from failure[0]

@@ -205,23 +205,34 @@ class LogWriter:
         self.seq = 0
         self.wrote = False  # at least one entry was appended
 
-    def append(self, entry: dict) -> dict:
-        """Stamp ``entry`` (session, seq, commit time) and append it durably; returns it."""
+    def stamp(self, entry: dict) -> dict:
+        """A copy of ``entry`` with this session's name, the next sequence number and the
+        commit time (unix ns); ``write`` it to commit it."""
         entry = dict(entry)
         entry["session"] = self.session
         entry["seq"] = self.seq
         entry["committed_unix_ns"] = time.time_ns()
         self.seq += 1
-        line = (json.dumps(entry, sort_keys=True, allow_nan=True) + "\n").encode("utf-8")
+        return entry
+
+    def write(self, entries: list[dict]) -> None:
+        """Append stamped entries with one write and one fsync (a group commit)."""
+        data = b"".join((json.dumps(e, sort_keys=True, allow_nan=True) + "\n").encode("utf-8") for e in entries)
         if self._fd is None:
             os.makedirs(os.path.dirname(self.path), exist_ok=True)
             self._fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
             _fsync_dir(os.path.dirname(self.path))
-        written = os.write(self._fd, line)
-        if written != len(line):
-            raise OSError(f"{self.path}: short write ({written} of {len(line)} bytes)")
+        view = memoryview(data)
+        while view:
+            n = os.write(self._fd, view)
+            view = view[n:]
         os.fsync(self._fd)
         self.wrote = True
+
+    def append(self, entry: dict) -> dict:
+        """Stamp ``entry`` and append it durably; returns the stamped entry."""
+        entry = self.stamp(entry)
+        self.write([entry])
         return entry
 
     def close(self) -> None:

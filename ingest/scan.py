@@ -35,7 +35,9 @@ The SHA-256 of the whole file is computed on the way (``sha256_hex()``, availabl
 from __future__ import annotations
 
 import hashlib
+import queue
 import struct
+import threading
 import zlib
 from typing import Any, Iterator, NamedTuple
 
@@ -58,6 +60,7 @@ _SUMMARY_OPS = {OP_SCHEMA, OP_CHANNEL, OP_CHUNK_INDEX, OP_ATTACHMENT_INDEX, OP_S
 _U8 = struct.Struct("<B")
 _OPLEN = struct.Struct("<BQ")
 _MSG = struct.Struct("<HIQQ")
+_FULL_MSG = struct.Struct("<BQHIQQ")  # a message record's header and fields: 31 bytes
 _CHUNK_HEAD = struct.Struct("<QQQII")
 _U16 = struct.Struct("<H")
 _U32 = struct.Struct("<I")
@@ -452,9 +455,17 @@ class McapScan:
         n = len(data)
         p = 0
         oplen = _OPLEN.unpack_from
-        msg = _MSG.unpack_from
+        full = _FULL_MSG.unpack_from
+        last = n - _FULL_MSG.size
         try:
             while p < n:
+                if p <= last:  # room for a whole message header: read it with the record header
+                    op, ln, cid, _seq, log_time, _pub = full(data, p)
+                    e = p + 9 + ln
+                    if op == OP_MESSAGE and ln >= 22 and e <= n:
+                        append((cid, log_time, p + 31, ln - 22))
+                        p = e
+                        continue
                 if p + 9 > n:
                     raise _Malformed("record header runs past the chunk")
                 op, ln = oplen(data, p)
@@ -465,7 +476,7 @@ class McapScan:
                 if op == OP_MESSAGE:
                     if ln < 22:
                         raise _Malformed(f"message record of {ln} bytes (< 22)")
-                    cid, _seq, log_time, _pub = msg(data, q)
+                    cid, _seq, log_time, _pub = _MSG.unpack_from(data, q)
                     append((cid, log_time, q + 22, ln - 22))
                 elif op == OP_SCHEMA:
                     append(_schema(data, q, e))
@@ -477,6 +488,64 @@ class McapScan:
         except _Malformed as exc:
             raise ScanError("corrupt", start, f"malformed chunk content at chunk byte {p}: {exc}") from None
         return records
+
+
+class Prefetch:
+    """Iterate a McapScan in a background thread, ``depth`` units ahead.
+
+    Reading, hashing, CRCs and decompression release the GIL, so they overlap with the
+    consumer's decoding. A ScanError reaches the consumer after the units before it,
+    exactly where the plain iteration would raise it. Call ``close()`` (idempotent) before
+    touching the scanner's file again; at most ``depth`` units are held in memory."""
+
+    _END = object()
+
+    def __init__(self, scan: McapScan, depth: int = 4) -> None:
+        self._queue: queue.Queue = queue.Queue(maxsize=depth)
+        self._stop = threading.Event()
+        self._scan = scan
+        self._thread = threading.Thread(target=self._run, name="dpp-mcap-scan", daemon=True)
+        self._thread.start()
+
+    def _put(self, item) -> bool:
+        while not self._stop.is_set():
+            try:
+                self._queue.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def _run(self) -> None:
+        try:
+            for unit in self._scan:
+                if not self._put(unit):
+                    return
+            self._put(self._END)
+        except BaseException as exc:  # handed to the consumer
+            self._put(_Raised(exc))
+
+    def __iter__(self) -> Iterator[Any]:
+        while True:
+            item = self._queue.get()
+            if item is self._END:
+                return
+            if type(item) is _Raised:
+                raise item.exc
+            yield item
+
+    def close(self) -> None:
+        self._stop.set()
+        while self._thread.is_alive():
+            try:
+                self._queue.get(timeout=0.05)
+            except queue.Empty:
+                pass
+        self._thread.join()
+
+
+class _Raised(NamedTuple):
+    exc: BaseException
 
 
 def read_chunk_data(f, chunk_offset: int, size_limit: int = MAX_CHUNK_BYTES) -> bytes:
@@ -502,5 +571,5 @@ def read_chunk_data(f, chunk_offset: int, size_limit: int = MAX_CHUNK_BYTES) -> 
 
 __all__ = [
     "AttachmentRec", "ChannelRec", "ChunkUnit", "DataEnd", "FooterRec", "Header", "McapScan", "MessageUnit",
-    "MetadataRec", "SchemaRec", "ScanError", "StatisticsRec", "read_chunk_data", "MAX_CHUNK_BYTES",
+    "MetadataRec", "Prefetch", "SchemaRec", "ScanError", "StatisticsRec", "read_chunk_data", "MAX_CHUNK_BYTES",
 ]
