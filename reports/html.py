@@ -1,8 +1,8 @@
 """The static HTML statistics report (``dpp report``).
 
 ``build_report(source, out_dir, ...)`` writes ``out_dir/index.html``, ``out_dir/summary.json``
-(the headline numbers, machine-readable) and, once, ``out_dir/assets/`` (plotly.min.js
-from the plotly wheel, report.js, report.css). The page needs no network: every script
+(the headline numbers, machine-readable) and, once, ``out_dir/assets/`` (plotly.js's
+official cartesian bundle, report.js, report.css; see reports/assets/README.md). The page needs no network: every script
 and style is a file beside it, and a Content-Security-Policy forbids everything else
 (no inline script runs, nothing is fetched).
 
@@ -29,7 +29,6 @@ import math
 import os
 import shutil
 import time
-from importlib import resources
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
@@ -43,7 +42,8 @@ from . import figures as F
 from . import tables as T
 from .source import Source
 
-ASSETS = ("plotly.min.js", "report.js", "report.css")
+PLOTLY_JS = "plotly-cartesian.min.js"
+ASSETS = (PLOTLY_JS, "report.js", "report.css")
 CSP = ("default-src 'none'; script-src 'self'; style-src 'self' 'unsafe-inline'; img-src 'self' data:; "
        "font-src 'self'; connect-src 'none'; form-action 'none'; base-uri 'none'")
 
@@ -812,18 +812,6 @@ def _asset_dir() -> Path:
     return Path(__file__).resolve().parent / "assets"
 
 
-def _plotly_js() -> Path:
-    try:
-        p = resources.files("plotly") / "package_data" / "plotly.min.js"
-        path = Path(str(p))
-    except (ModuleNotFoundError, TypeError):
-        raise ConfigError("the plotly package is not installed (pip install plotly): the report needs its "
-                          "plotly.min.js") from None
-    if not path.exists():
-        raise ConfigError(f"{path}: plotly.min.js is missing from the plotly package")
-    return path
-
-
 def _same(a: Path, b: Path) -> bool:
     if not b.exists() or a.stat().st_size != b.stat().st_size:
         return False
@@ -837,7 +825,7 @@ def write_assets(out_dir: Path) -> list[str]:
     d.mkdir(parents=True, exist_ok=True)
     written = []
     for name in ASSETS:
-        src = _plotly_js() if name == "plotly.min.js" else _asset_dir() / name
+        src = _asset_dir() / name
         dst = d / name
         if not _same(src, dst):
             tmp = dst.with_name(dst.name + ".tmp")
@@ -879,7 +867,7 @@ def _render(title: str, subtitle: str, sections: list[Section], manifest: dict[s
         f'<nav id="toc"><h2>Contents</h2><ol>{"".join(toc)}</ol></nav><main>'
         + "".join(body)
         + f'</main><script type="application/json" id="report-manifest">{json_for_script(manifest)}</script>'
-        '<script src="assets/plotly.min.js"></script><script src="assets/report.js"></script></body></html>\n'
+        f'<script src="assets/{PLOTLY_JS}"></script><script src="assets/report.js"></script></body></html>\n'
     )
 
 

@@ -175,12 +175,12 @@ def test_full_report_has_every_section_and_figure(data, tmp_path):
     srcs = re.findall(r'(?:src|href)="([^"#]+)"', page)
     assert srcs and all(not re.match(r"^[a-z]+:", s) for s in srcs), srcs
     assert "Content-Security-Policy" in page
-    for a in ("plotly.min.js", "report.js", "report.css"):
+    for a in ("plotly-cartesian.min.js", "report.js", "report.css"):
         assert (tmp_path / "rep" / "assets" / a).stat().st_size > 0
     # assets are written once: a second build into the same folder leaves them untouched
-    before = (tmp_path / "rep" / "assets" / "plotly.min.js").stat().st_mtime_ns
+    before = (tmp_path / "rep" / "assets" / "plotly-cartesian.min.js").stat().st_mtime_ns
     build_report(open_source(data["ds"]), tmp_path / "rep")
-    assert (tmp_path / "rep" / "assets" / "plotly.min.js").stat().st_mtime_ns == before
+    assert (tmp_path / "rep" / "assets" / "plotly-cartesian.min.js").stat().st_mtime_ns == before
 
 
 def test_missing_tables_leave_sections_out_with_a_note(data, tmp_path):
@@ -228,7 +228,7 @@ def test_untrusted_strings_are_escaped_in_the_page(data, tmp_path):
     assert not [t for t, _ in tags if t == "img"]
     assert not [(t, a) for t, attrs in tags for a, _ in attrs if a.lower().startswith("on")]
     scripts = [dict(attrs) for t, attrs in tags if t == "script"]
-    assert all(sc.get("src") in ("assets/plotly.min.js", "assets/report.js") or sc.get("type") == "application/json"
+    assert all(sc.get("src") in ("assets/plotly-cartesian.min.js", "assets/report.js") or sc.get("type") == "application/json"
                for sc in scripts), scripts
     # the JSON blocks decode back to the untrusted strings (shown as text by plotly)
     blocks = re.findall(r'<script type="application/json" id="[^"]+">(.*?)</script>', page, flags=re.S)

@@ -70,7 +70,7 @@ def test_report_opens_offline_with_every_section_and_figure(browser, reports):
         assert p.errors == [] and [m for m in p.console if m[0] in ("error", "warning")] == []
         base = Path(r.out_dir).resolve().as_uri()
         assert p.requests and all(u.startswith(base + "/") for u in p.requests), p.requests
-        assert sorted(u.rsplit("/", 1)[1] for u in p.requests) == ["index.html", "plotly.min.js", "report.css",
+        assert sorted(u.rsplit("/", 1)[1] for u in p.requests) == ["index.html", "plotly-cartesian.min.js", "report.css",
                                                                  "report.js"]
         assert p.failed == []
         manifest = json.loads(pg.inner_text("#report-manifest"))
@@ -108,12 +108,12 @@ def test_script_in_metadata_and_names_does_not_run(browser, reports):
         assert p.dialogs == [] and p.errors == []
         assert [m for m in p.console if m[0] == "error"] == []
         # nothing was fetched, in particular not the image "x" of the injected <img src=x>
-        assert sorted(u.rsplit("/", 1)[1] for u in p.requests) == ["index.html", "plotly.min.js", "report.css",
+        assert sorted(u.rsplit("/", 1)[1] for u in p.requests) == ["index.html", "plotly-cartesian.min.js", "report.css",
                                                                  "report.js"]
         assert pg.locator("img").count() == 0
         n_scripts = pg.evaluate("document.scripts.length")
         ours = pg.evaluate("Array.from(document.scripts).filter(s => s.type === 'application/json' || "
-                           "/assets\\/(plotly\\.min|report)\\.js$/.test(s.src)).length")
+                           "/assets\\/(plotly-cartesian\\.min|report)\\.js$/.test(s.src)).length")
         assert n_scripts == ours
         # the strings are shown, as text
         pg.evaluate("document.querySelectorAll('details').forEach(d => d.open = true)")

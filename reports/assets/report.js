@@ -53,7 +53,7 @@
       try {
         spec = JSON.parse(document.getElementById(el.getAttribute("data-fig")).textContent);
       } catch (e) { settle(el, false, "bad figure data"); cb(); return; }
-      if (typeof window.Plotly === "undefined") { settle(el, false, "assets/plotly.min.js is missing"); cb(); return; }
+      if (typeof window.Plotly === "undefined") { settle(el, false, "assets/plotly-cartesian.min.js is missing"); cb(); return; }
       var p;
       try { p = window.Plotly.newPlot(el, spec.data, spec.layout, CONFIG); }
       catch (e) { settle(el, false, String(e)); cb(); return; }
