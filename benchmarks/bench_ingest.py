@@ -26,6 +26,7 @@ import argparse
 import dataclasses
 import os
 import pathlib
+import resource
 import shutil
 import statistics
 import sys
@@ -59,14 +60,20 @@ def recordings(folder: pathlib.Path, episodes: int, per_file: int, seed: int) ->
     return sorted(str(p) for p in folder.glob("*.mcap"))
 
 
-def bare_read(files: list[str]) -> tuple[float, int]:
-    t = time.perf_counter()
+def _cpu_s() -> float:
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
+def bare_read(files: list[str]) -> tuple[float, int, float]:
+    """(wall s, messages, CPU s) of the time-ordered read of every file."""
+    t, c = time.perf_counter(), _cpu_s()
     n = 0
     for p in files:
         with open(p, "rb") as f:
             for _ in make_reader(f).iter_messages():
                 n += 1
-    return time.perf_counter() - t, n
+    return time.perf_counter() - t, n, _cpu_s() - c
 
 
 def timed_ingest(files: list[str], executor) -> tuple[float, object]:
@@ -98,16 +105,21 @@ def main() -> None:
     inline = InlineExecutor()
     timed_ingest(files[:1], inline)  # warm this process (imports, page cache)
     bare_read(files)
-    t_bare, t1, t2 = [], [], []
+    t_bare, t1, t2, c_bare, c1, c2 = [], [], [], [], [], []
     s1 = s2 = None
     n_msg = 0
+    load = os.getloadavg()[0]
     for _ in range(a.repeat):
-        dt, n_msg = bare_read(files)
+        dt, n_msg, cpu = bare_read(files)
         t_bare.append(dt)
+        c_bare.append(cpu)
         dt, s1 = timed_ingest(files, inline)
         t1.append(dt)
+        c1.append(s1.task_cpu_s)
         dt, s2 = timed_ingest(files, pool)
         t2.append(dt)
+        c2.append(s2.task_cpu_s)
+    load = (load + os.getloadavg()[0]) / 2
     pool.close()
     t = time.perf_counter()
     out = tempfile.mkdtemp(prefix="bench_ingest_ds_")
@@ -125,6 +137,12 @@ def main() -> None:
           f"{cold_wall:.2f} s end to end")
     print(f"ingest / bare read on one worker: {mb / m1:.2f}x (goal >= 0.8); per-run min/max 1 worker "
           f"{min(t1):.2f}/{max(t1):.2f} s, bare {min(t_bare):.2f}/{max(t_bare):.2f} s")
+    cb, cc1, cc2 = statistics.median(c_bare), statistics.median(c1), statistics.median(c2)
+    print(f"CPU per file (load-independent): bare read {cb / len(files) * 1e3:.0f} ms, ingest task "
+          f"{cc1 / len(files) * 1e3:.0f} ms in-process, {cc2 / len(files) * 1e3:.0f} ms in the pool -> CPU ratio "
+          f"{cb / cc1:.2f} (the wall-clock ratio on an idle machine)")
+    print(f"machine load average during the runs: {load:.1f} on {os.cpu_count()} CPUs (other jobs slow the "
+          f"2-worker figure most)")
     print(f"peak RSS per worker, this batch: {s2.peak_worker_rss_mb:.0f} MB (2-worker pool), "
           f"{cold.peak_worker_rss_mb:.0f} MB (cold pool)")
 

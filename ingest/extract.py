@@ -1247,7 +1247,7 @@ def extract(path: str, out_dir: str, token: str) -> Extraction:
         return Extraction(path=path, size_bytes=0, mtime_ns=0, errors=[f"cannot read the file ({exc.strerror})"])
     ex = _Extractor(path, out_dir, token, st.st_size, st.st_mtime_ns)
     try:
-        f = open(path, "rb", buffering=1 << 20)
+        f = open(path, "rb", buffering=1 << 16)  # large records bypass the buffer: one copy
     except OSError as exc:
         ex.res.errors.append(f"cannot open the file ({exc.strerror})")
         return ex.res

@@ -234,6 +234,11 @@ def recover(root: str, state: mf.ManifestState) -> dict[str, int]:
 # the per-file task (runs in a worker)
 
 
+def _cpu_s() -> float:
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
 def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: KiB
 
@@ -254,6 +259,7 @@ def ingest_task(spec: dict) -> dict:
     prior entry, else "extracted" with the fields of ingest.extract.Extraction). Never
     raises for a bad file."""
     t_start = time.perf_counter()
+    cpu_start = _cpu_s()
     path, root, prior = spec["path"], spec["dataset"], spec.get("prior")
     token = f"{mf.host_token()}-{os.getpid()}-{uuid.uuid4().hex[:8]}"
     try:
@@ -278,6 +284,7 @@ def ingest_task(spec: dict) -> dict:
                           f"{last.lineno})"]}
     res["kind"] = "extracted"
     res["wall_s"] = time.perf_counter() - t_start
+    res["cpu_s"] = _cpu_s() - cpu_start
     res["peak_rss_mb"] = _peak_rss_mb()
     return res
 
@@ -306,6 +313,7 @@ class IngestSummary:
     workers: int = 1
     executor: str = "local"
     peak_worker_rss_mb: float = 0.0
+    task_cpu_s: float = 0.0  # CPU seconds of the per-file tasks (their process, all threads)
     recovered: dict[str, int] = dataclasses.field(default_factory=dict)
     shard: str | None = None
 
@@ -411,7 +419,8 @@ class _Committer:
                "warnings": [] if res["kind"] == "cached" else list(res.get("warnings") or []),
                "messages_kept": res.get("messages_kept", 0), "simulated_s": res.get("simulated_s", 0.0),
                "rows": res.get("rows") or {}, "stopped": res.get("stopped"), "duplicate_of": None,
-               "wall_s": res.get("wall_s", 0.0), "peak_rss_mb": res.get("peak_rss_mb", 0.0)}
+               "wall_s": res.get("wall_s", 0.0), "cpu_s": res.get("cpu_s", 0.0),
+               "peak_rss_mb": res.get("peak_rss_mb", 0.0)}
         if res["kind"] == "cached":
             rec["status"] = "failed" if res["status"] == "failed" else "skipped"
             rec["reason"] = "already ingested" if rec["status"] == "skipped" else "unchanged since it failed"
@@ -566,6 +575,7 @@ def ingest(paths: list[str], out: str, *, workers: int = 1, executor: Any = "loc
             summary.messages += int(r.get("messages_kept") or 0)
             summary.simulated_s += float(r.get("simulated_s") or 0.0)
         summary.peak_worker_rss_mb = max(summary.peak_worker_rss_mb, float(r.get("peak_rss_mb") or 0.0))
+        summary.task_cpu_s += float(r.get("cpu_s") or 0.0)
     summary.wall_s = time.perf_counter() - t_start
     return summary
 

@@ -29,15 +29,14 @@ file ``offset`` (bytes) where it was found. Units already yielded stay valid: a
 consumer that treats each unit atomically keeps an exact prefix of the recording.
 
 The SHA-256 of the whole file is computed on the way (``sha256_hex()``, available once
-``drain()`` has read whatever the iteration left unread).
+``drain()`` has read whatever the iteration left unread). Units are produced as the file
+is read, so memory holds one chunk at a time.
 """
 
 from __future__ import annotations
 
 import hashlib
-import queue
 import struct
-import threading
 import zlib
 from typing import Any, Iterator, NamedTuple
 
@@ -205,7 +204,7 @@ class McapScan:
         self._crc = 0  # running CRC of the data section
         self._validate = validate_crcs
         self._zstd = zstandard.ZstdDecompressor()
-        self._hashed_all = False  # ensure_hash() read ahead: no more sha updates while scanning
+        self._hashed_all = False  # drain() reached the end: the hash is complete
         self.finished = False  # the footer and trailing magic were read
         self.ends_with_magic = self._peek_tail()
 
@@ -242,27 +241,10 @@ class McapScan:
             self.pos += len(b)
         self._hashed_all = True
 
-    def ensure_hash(self) -> str:
-        """Hex SHA-256 of the whole file, now: reads ahead from the current position to
-        the end (hashing only), seeks back and goes on scanning without hashing again.
-        Costs a second read of the rest of the file; only needed before the end of the
-        scan (e.g. to name output that must be written before the scan ends)."""
-        if not self._hashed_all:
-            here = self._f.tell()
-            while True:
-                b = self._f.read(1 << 22)
-                if not b:
-                    break
-                self._sha.update(b)
-            self._f.seek(here)
-            self._hashed_all = True
-        return self._sha.hexdigest()
-
     def sha256_hex(self) -> str:
-        """Hex SHA-256 of the whole file once the scan has ended and ``drain()`` was
-        called (or after ``ensure_hash()``)."""
+        """Hex SHA-256 of the whole file, once the scan has ended and ``drain()`` was called."""
         if not self._hashed_all:
-            raise RuntimeError("sha256_hex() before drain() or ensure_hash()")
+            raise RuntimeError("sha256_hex() before drain()")
         return self._sha.hexdigest()
 
     def _truncated_or_corrupt(self, where: int, what: str) -> ScanError:
@@ -490,64 +472,6 @@ class McapScan:
         return records
 
 
-class Prefetch:
-    """Iterate a McapScan in a background thread, ``depth`` units ahead.
-
-    Reading, hashing, CRCs and decompression release the GIL, so they overlap with the
-    consumer's decoding. A ScanError reaches the consumer after the units before it,
-    exactly where the plain iteration would raise it. Call ``close()`` (idempotent) before
-    touching the scanner's file again; at most ``depth`` units are held in memory."""
-
-    _END = object()
-
-    def __init__(self, scan: McapScan, depth: int = 4) -> None:
-        self._queue: queue.Queue = queue.Queue(maxsize=depth)
-        self._stop = threading.Event()
-        self._scan = scan
-        self._thread = threading.Thread(target=self._run, name="dpp-mcap-scan", daemon=True)
-        self._thread.start()
-
-    def _put(self, item) -> bool:
-        while not self._stop.is_set():
-            try:
-                self._queue.put(item, timeout=0.1)
-                return True
-            except queue.Full:
-                continue
-        return False
-
-    def _run(self) -> None:
-        try:
-            for unit in self._scan:
-                if not self._put(unit):
-                    return
-            self._put(self._END)
-        except BaseException as exc:  # handed to the consumer
-            self._put(_Raised(exc))
-
-    def __iter__(self) -> Iterator[Any]:
-        while True:
-            item = self._queue.get()
-            if item is self._END:
-                return
-            if type(item) is _Raised:
-                raise item.exc
-            yield item
-
-    def close(self) -> None:
-        self._stop.set()
-        while self._thread.is_alive():
-            try:
-                self._queue.get(timeout=0.05)
-            except queue.Empty:
-                pass
-        self._thread.join()
-
-
-class _Raised(NamedTuple):
-    exc: BaseException
-
-
 def read_chunk_data(f, chunk_offset: int, size_limit: int = MAX_CHUNK_BYTES) -> bytes:
     """Decompressed content of the chunk record at file offset ``chunk_offset`` (bytes) of
     an open binary file, CRC-checked; used to read frames lazily. Raises ScanError."""
@@ -571,5 +495,5 @@ def read_chunk_data(f, chunk_offset: int, size_limit: int = MAX_CHUNK_BYTES) -> 
 
 __all__ = [
     "AttachmentRec", "ChannelRec", "ChunkUnit", "DataEnd", "FooterRec", "Header", "McapScan", "MessageUnit",
-    "MetadataRec", "Prefetch", "SchemaRec", "ScanError", "StatisticsRec", "read_chunk_data", "MAX_CHUNK_BYTES",
+    "MetadataRec", "SchemaRec", "ScanError", "StatisticsRec", "read_chunk_data", "MAX_CHUNK_BYTES",
 ]

@@ -733,3 +733,59 @@ def test_cut_and_flipped_files_keep_a_prefix(fuzz_base, tmp_path_factory, data):
             assert n <= len(w), (table, k)
             pd.testing.assert_frame_equal(g.reset_index(drop=True), w.iloc[:n].reset_index(drop=True),
                                           check_exact=True, obj=f"{table} {k}")
+
+
+# ---------------------------------------------------------------------------------------
+# the canonical-encoding fast path decodes exactly like ingest.wire
+
+
+def _wire_items(path: str):
+    with open(path, "rb") as f:
+        schemas, chans = {}, {}
+        for u in McapScan(f, os.path.getsize(path)):
+            if not isinstance(u, ChunkUnit):
+                continue
+            for r in u.records:
+                if type(r) is tuple:
+                    name = chans[r[0]]
+                    if name.startswith("dpp."):
+                        yield name, u.data[r[2]:r[2] + r[3]]
+                elif hasattr(r, "encoding") and not hasattr(r, "topic"):
+                    schemas[r.id] = r.name
+                else:
+                    chans[r.id] = schemas[r.schema_id]
+
+
+def _same_decoding(a, b) -> bool:
+    (sa, ca), (sb, cb) = a, b
+    if sa.keys() != sb.keys() or ca.keys() != cb.keys():
+        return False
+    for k in sa:
+        x, y = sa[k], sb[k]
+        if not (x == y or (isinstance(x, float) and math.isnan(x) and math.isnan(y))) or type(x) is not type(y):
+            return False
+    return all(ca[k].dtype == cb[k].dtype and np.array_equal(ca[k], cb[k], equal_nan=ca[k].dtype.kind == "f")
+               for k in ca)
+
+
+def test_fast_decoding_equals_wire(nf_files, frames_files):
+    from ingest import wire
+
+    n = 0
+    for path in nf_files[:1] + [frames_files["raw"]]:
+        for name, data in _wire_items(path):
+            fast = ex._fast_decode(name, data)
+            assert fast is not None and _same_decoding(fast, wire.decode_batch(name, data)), name
+            n += 1
+    assert n > 100
+    # anything but the canonical layout falls back to wire.decode_batch
+    t = np.arange(3, dtype=np.uint64)
+    unpacked = b"".join(b"\x11" + int(v).to_bytes(8, "little") for v in t)  # JointBatch.t_ns unpacked
+    assert ex._fast_decode(ch.JOINT_BATCH, unpacked) is None
+    cols = wire.decode_batch(ch.JOINT_BATCH, unpacked)[1]
+    assert np.array_equal(cols["t_ns"], t.astype(np.int64))
+    twice = wire.encode_batch(ch.JOINT_BATCH, {}, {"t_ns": t}) * 2  # a repeated field occurring twice
+    assert ex._fast_decode(ch.JOINT_BATCH, twice) is None
+    big_mode = wire.encode_batch(ch.MODE_BATCH, {}, {"t_ns": t, "mode": np.array([1, 200, 3])})  # 2-byte varint
+    assert ex._fast_decode(ch.MODE_BATCH, big_mode) is None
+    assert ex._fast_decode(ch.MODE_BATCH, b"\x1a\x05\x01") is None  # runs past the end
