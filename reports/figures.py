@@ -152,7 +152,8 @@ def episode_trace(z_lines: dict[str, tuple[np.ndarray, np.ndarray]], mode_lines:
         data.append({"type": "scatter", "mode": "lines", "name": text(name), "x": num(np.asarray(t) - t0_s, 3),
                      "y": num(mm + (0.06 * i), 2), "line": {"shape": "hv", "color": color, "dash": dash,
                                                             "width": 1.5},
-                     "yaxis": "y2", "customdata": [MODE_NAMES[int(v)] if 0 <= v < 4 else "?" for v in mm],
+                     "yaxis": "y2", "customdata": [MODE_NAMES[int(v)] if np.isfinite(v) and 0 <= v < 4 else "none"
+                                                   for v in mm],
                      "hovertemplate": "t %{x:.3f} s: %{customdata}<extra>" + text(name) + "</extra>"})
     lay = _layout(
         xaxis=_axis("time since episode start (s)", anchor="y2"),

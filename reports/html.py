@@ -427,7 +427,9 @@ def _traces_section(src: Source, run_ids, ep: pd.DataFrame, audit: T.RelabelAudi
         if rl is not None:
             col = T.pick(rl, T.RELABEL_COLS)
             if col:
-                t, mm = _decimate(rl["t_ns"].to_numpy(np.int64) / 1e9, rl[col].to_numpy(float), max_points=5000)
+                mm = rl[col].to_numpy(float)
+                mm[mm < 0] = np.nan  # no re-estimated state
+                t, mm = _decimate(rl["t_ns"].to_numpy(np.int64) / 1e9, mm, max_points=5000)
                 m_lines["relabelled mode"] = (t, mm)
         im = rows(data["impacts"], key)
         if im is not None:
@@ -509,8 +511,8 @@ def _switch_section(src: Source, runs, fig: _Figs, summary: dict[str, Any], audi
     s.blocks.append(kv_html([
         ("samples compared", audit.n_samples), ("online and relabelled mode agree", pct(audit.agreement, 2)),
         ("online switches", audit.n_online_switches),
-        ("spurious switches", f"{audit.n_spurious} (no relabelled switch to the same mode within "
-                              f"±{audit.tolerance_s * 1000:.0f} ms)"),
+        ("spurious switches", f"{audit.n_spurious} (online switches between behaviours that the re-estimated "
+                              "states do not support near the switch)"),
         ("columns used", ", ".join(f"{k}={v}" for k, v in audit.columns.items()))]))
     if len(audit.by_cause):
         s.blocks.append(fig("Disagreements by cause", F.bars(audit.by_cause["cause"], audit.by_cause["samples"],
@@ -519,10 +521,10 @@ def _switch_section(src: Source, runs, fig: _Figs, summary: dict[str, Any], audi
                             "Samples where the online mode differs from the mode the switching rule gives on the "
                             "re-estimated states, by the cause the relabel stage assigned.", 320))
         s.blocks.append(table_html(audit.by_cause, formats={"share": pct}))
-    s.blocks.append(fig("Online against relabelled mode", F.heatmap(audit.confusion, MODE_NAMES, MODE_NAMES,
-                                                                    "relabelled mode", "online mode"),
-                        "Samples by online mode (rows) and relabelled mode (columns); off-diagonal cells are "
-                        "disagreements.", 340))
+    s.blocks.append(fig("Online against relabelled mode", F.heatmap(audit.confusion, list(MODE_NAMES) + ["none"],
+                                                                    MODE_NAMES, "relabelled mode", "online mode"),
+                        "Samples by online mode (rows) and relabelled mode (columns; none: no re-estimated state); "
+                        "off-diagonal cells are where the two differ.", 340))
     s.blocks.append(fig("Spurious switches per episode", F.integer_bar(audit.spurious_hist,
                                                                        "spurious switches in the episode",
                                                                        color="#d62728"),

@@ -160,29 +160,27 @@ def _episode_filter(df: pd.DataFrame | None, episodes: Sequence[int] | None) -> 
     return out if len(out) else None
 
 
-def _focus(data: RunData, episodes: Sequence[int] | None) -> tuple[tuple[float, float] | None, str]:
+def _audit(data: RunData, episodes: Sequence[int] | None) -> T.RelabelAudit | None:
     rel = _episode_filter(data.t("relabel"), episodes)
-    if rel is not None:
-        try:
-            audit = T.relabel_audit(rel)
-        except KeyError:
-            audit = None
-        if audit is not None and audit.n_spurious:
-            on = T.pick(rel, T.ONLINE_COLS)
-            r = rel.sort_values(["episode", "t_ns"])
-            a = r[on].to_numpy(np.int64)
-            t = r["t_ns"].to_numpy(np.int64)
-            e = r["episode"].to_numpy()
-            off = T.pick(rel, T.RELABEL_COLS)
-            b = r[off].to_numpy(np.int64)
-            tol = int(audit.tolerance_s * 1e9)
-            for i in range(1, len(a)):
-                if a[i] != a[i - 1] and e[i] == e[i - 1]:
-                    w = (np.abs(t - t[i]) <= tol) & (e == e[i])
-                    if not np.any(b[w] == a[i]):
-                        c = t[i] / 1e9
-                        return (c - 1.0, c + 1.0), (f"first spurious switch, {MODE_NAMES[a[i - 1]]} -> "
-                                                    f"{MODE_NAMES[a[i]]} at t = {c:.3f} s (episode {e[i]})")
+    if rel is None:
+        return None
+    try:
+        return T.relabel_audit(rel)
+    except KeyError:
+        return None
+
+
+def _mode_name(m: int) -> str:
+    return MODE_NAMES[m] if 0 <= m < len(MODE_NAMES) else str(m)
+
+
+def _focus(data: RunData, episodes: Sequence[int] | None, audit: T.RelabelAudit | None
+           ) -> tuple[tuple[float, float] | None, str]:
+    if audit is not None and len(audit.spurious_at):
+        r = audit.spurious_at.iloc[0]
+        c = float(r["t_ns"]) / 1e9
+        return (c - 1.0, c + 1.0), (f"first spurious switch, {_mode_name(int(r['from_mode']))} -> "
+                                    f"{_mode_name(int(r['to_mode']))} at t = {c:.3f} s (episode {int(r['episode'])})")
     md = _episode_filter(data.t("modes"), episodes)
     if md is not None:
         sw = md[md["switched"].astype(bool)] if "switched" in md else md.iloc[0:0]
@@ -245,7 +243,8 @@ def export_rrd(data: RunData, out: str | os.PathLike, *, episodes: Sequence[int]
     stereo = _stereo(str(data.run.get("calibration_json", "")))
 
     rec = rr.RecordingStream(application_id, recording_id=f"dpp-{rid}")
-    focus, why = _focus(data, episodes)
+    audit = _audit(data, episodes)
+    focus, why = _focus(data, episodes, audit)
     cams_present = [c for c in CAMERAS if c in stereo]
     bp = _blueprint(focus, cams_present, tab["relabel"] is not None)
     tmp = out + ".partial"
@@ -348,7 +347,9 @@ def export_rrd(data: RunData, out: str | os.PathLike, *, episodes: Sequence[int]
         col = T.pick(rl, T.RELABEL_COLS)
         t = _secs(rl["t_ns"].to_numpy())
         if col:
-            send("/plots/mode/relabelled", t, rr.Scalars.columns(scalars=rl[col].to_numpy(float)))
+            m = rl[col].to_numpy(float)
+            ok = m >= 0  # -1: no re-estimated state
+            send("/plots/mode/relabelled", t[ok], rr.Scalars.columns(scalars=m[ok]))
         for feat, names in (("eta", ("eta_jpkg_relabelled", "eta_relabelled_jpkg", "eta_jpkg")),
                             ("phi", ("phi_m_relabelled", "phi_relabelled_m", "phi_m")),
                             ("kappa", ("kappa_mps_relabelled", "kappa_relabelled_mps", "kappa_mps"))):
@@ -393,8 +394,8 @@ def export_rrd(data: RunData, out: str | os.PathLike, *, episodes: Sequence[int]
         for i in range(1, len(mode)):
             if mode[i] != mode[i - 1] and epi[i] == epi[i - 1]:
                 ev_t.append(tt[i] / 1e9)
-                ev_text.append(f"episode {epi[i]}: switch {MODE_NAMES[mode[i - 1]] if mode[i - 1] < 4 else mode[i - 1]}"
-                               f" -> {MODE_NAMES[mode[i]] if mode[i] < 4 else mode[i]} (eta {eta[i]:.3f} J/kg, "
+                ev_text.append(f"episode {epi[i]}: switch {_mode_name(int(mode[i - 1]))}"
+                               f" -> {_mode_name(int(mode[i]))} (eta {eta[i]:.3f} J/kg, "
                                f"phi {phi[i]:.3f} m, kappa {kap[i]:.3f} m/s)")
                 ev_level.append("INFO")
     if eps_df is not None:
@@ -409,10 +410,12 @@ def export_rrd(data: RunData, out: str | os.PathLike, *, episodes: Sequence[int]
                 ev_text.append(f"episode {int(e['episode'])} ends: {e['outcome']}"
                                + (f" (time to rest {float(ttr):.2f} s)" if pd.notna(ttr) else ""))
                 ev_level.append("INFO" if str(e["outcome"]) == "success" else "WARN")
-    if focus is not None and why.startswith("first spurious"):
-        ev_t.append((focus[0] + focus[1]) / 2)
-        ev_text.append(why)
-        ev_level.append("WARN")
+    if audit is not None:
+        for _, r in audit.spurious_at.iterrows():
+            ev_t.append(float(r["t_ns"]) / 1e9)
+            ev_text.append(f"episode {int(r['episode'])}: spurious switch {_mode_name(int(r['from_mode']))} -> "
+                           f"{_mode_name(int(r['to_mode']))} (the re-estimated states do not support it)")
+            ev_level.append("WARN")
     if ev_t:
         order = np.argsort(ev_t, kind="stable")
         send("/events", np.asarray(ev_t)[order], rr.TextLog.columns(text=[ev_text[i] for i in order],

@@ -251,8 +251,11 @@ def mode_segments(t_ns: np.ndarray, mode: np.ndarray) -> list[tuple[float, float
 # --------------------------------------------------------------------------------------
 # relabel audit
 
-ONLINE_COLS = ("mode_online", "online_mode", "online", "mode")
-RELABEL_COLS = ("mode_relabelled", "relabelled_mode", "mode_relabel", "relabel_mode", "relabelled", "mode_offline")
+ONLINE_COLS = ("online_mode", "mode_online", "online", "mode")
+RELABEL_COLS = ("relabel_mode", "mode_relabelled", "relabelled_mode", "mode_relabel", "relabelled", "mode_offline")
+SPURIOUS_COLS = ("spurious",)
+SWITCH_COLS = ("online_switch",)
+NO_MODE = -1  # relabelled mode where there is no re-estimated state
 AGREE_COLS = ("agree", "agreement", "agrees")
 CAUSE_COLS = ("cause", "disagreement_cause", "reason")
 
@@ -268,7 +271,7 @@ def pick(df: pd.DataFrame, names: Sequence[str]) -> str | None:
 class RelabelAudit:
     n_samples: int
     agreement: float
-    confusion: list[list[int]]  # [online][relabelled]
+    confusion: list[list[int]]  # [online][relabelled]; last column: no re-estimated state
     by_cause: pd.DataFrame  # cause, samples, share of disagreements, time (s)
     spurious_per_episode: pd.DataFrame  # run_id, episode, online_switches, spurious_switches
     spurious_hist: dict[str, list]
@@ -276,24 +279,29 @@ class RelabelAudit:
     n_spurious: int
     tolerance_s: float
     columns: dict[str, str]
+    spurious_at: pd.DataFrame  # run_id, episode, t_ns, from_mode, to_mode of each spurious switch
 
 
-def relabel_audit(relabel: pd.DataFrame, tolerance_s: float = 0.05) -> RelabelAudit:
+def relabel_audit(relabel: pd.DataFrame, tolerance_s: float = 2.0 / 60.0 + 0.001) -> RelabelAudit:
     """Agreement of the online and relabelled modes, disagreements by cause, and per episode
-    the spurious switches: online switches to a mode that the relabelled trace does not
-    take within ``tolerance_s`` of the switch (the re-estimated states do not support it)."""
+    the spurious switches. The relabel stage's own columns are used when present (``agree``:
+    the online mode is supported by the re-estimate; ``spurious`` per online switch, see
+    pipeline/relabel.py); otherwise agree is online == relabelled and a spurious switch is an
+    online switch between behaviours (not to or from hold) to a mode that the relabelled
+    trace does not take within ``tolerance_s``. Relabelled mode -1: no re-estimated state."""
     on, off = pick(relabel, ONLINE_COLS), pick(relabel, RELABEL_COLS)
     if on is None or off is None:
         raise KeyError(f"relabel table: expected an online and a relabelled mode column, got {list(relabel.columns)}")
     ag, cause = pick(relabel, AGREE_COLS), pick(relabel, CAUSE_COLS)
+    sp_col, sw_col = pick(relabel, SPURIOUS_COLS), pick(relabel, SWITCH_COLS)
     r = _sorted(relabel)
     n = len(r)
     a = r[on].to_numpy(np.int64)
     b = r[off].to_numpy(np.int64)
     agree = r[ag].to_numpy(bool) if ag else (a == b)
     k = len(MODE_NAMES)
-    C = np.zeros((k, k), np.int64)
-    np.add.at(C, (np.clip(a, 0, k - 1), np.clip(b, 0, k - 1)), 1)
+    C = np.zeros((k, k + 1), np.int64)
+    np.add.at(C, (np.clip(a, 0, k - 1), np.where(b < 0, k, np.clip(b, 0, k - 1))), 1)
     t = r["t_ns"].to_numpy(np.int64)
     first = _group_starts(r)
     dt = np.zeros(n)
@@ -301,7 +309,7 @@ def relabel_audit(relabel: pd.DataFrame, tolerance_s: float = 0.05) -> RelabelAu
         dt[:-1] = np.where(first[1:], 0, (t[1:] - t[:-1]) / 1e9)
     dis = ~agree
     if cause:
-        cs = r[cause].astype(str).where(r[cause].notna(), "unknown").to_numpy()
+        cs = r[cause].astype(str).where(r[cause].notna() & (r[cause].astype(str) != ""), "unattributed").to_numpy()
     else:
         cs = np.full(n, "unattributed", dtype=object)
     rows = []
@@ -313,29 +321,42 @@ def relabel_audit(relabel: pd.DataFrame, tolerance_s: float = 0.05) -> RelabelAu
             rows.append({"cause": str(c), "samples": int(row.samples), "share": row.samples / dis.sum(),
                          "time_s": float(row.time_s)})
     by_cause = pd.DataFrame(rows, columns=["cause", "samples", "share", "time_s"])
-    # spurious switches
-    change = np.zeros(n, bool)
-    if n > 1:
-        change[1:] = (a[1:] != a[:-1]) & ~first[1:]
     gid = np.cumsum(first) - 1
-    starts = np.flatnonzero(first)
-    ends = np.r_[starts[1:], n]
-    spurious = np.zeros(n, bool)
-    tol = int(round(tolerance_s * 1e9))
-    for i in np.flatnonzero(change):
-        g0, g1 = starts[gid[i]], ends[gid[i]]
-        tg = t[g0:g1]  # sorted within the episode
-        lo = g0 + np.searchsorted(tg, t[i] - tol, "left")
-        hi = g0 + np.searchsorted(tg, t[i] + tol, "right")
-        if not np.any(b[lo:hi] == a[i]):
-            spurious[i] = True
+    if sw_col:
+        change = r[sw_col].to_numpy(bool) & ~first
+    else:
+        change = np.zeros(n, bool)
+        if n > 1:
+            change[1:] = (a[1:] != a[:-1]) & ~first[1:]
+    if sp_col:
+        spurious = r[sp_col].to_numpy(bool)
+    else:
+        starts = np.flatnonzero(first)
+        ends = np.r_[starts[1:], n]
+        spurious = np.zeros(n, bool)
+        tol = int(round(tolerance_s * 1e9))
+        hold = MODE_NAMES.index("hold")
+        for i in np.flatnonzero(change):
+            if a[i] == hold or a[i - 1] == hold:
+                continue
+            g0, g1 = starts[gid[i]], ends[gid[i]]
+            tg = t[g0:g1]  # sorted within the episode
+            lo = g0 + np.searchsorted(tg, t[i] - tol, "left")
+            hi = g0 + np.searchsorted(tg, t[i] + tol, "right")
+            if not np.any(b[lo:hi] == a[i]):
+                spurious[i] = True
     keys = r.loc[first, KEYS].reset_index(drop=True)
-    keys["online_switches"] = np.bincount(gid, weights=change.astype(float)).astype(np.int64)
-    keys["spurious_switches"] = np.bincount(gid, weights=spurious.astype(float)).astype(np.int64)
-    cols = {"online": on, "relabelled": off, "agree": ag or "(online == relabelled)", "cause": cause or "(none)"}
+    keys["online_switches"] = np.bincount(gid, weights=change.astype(float), minlength=len(keys)).astype(np.int64)
+    keys["spurious_switches"] = np.bincount(gid, weights=spurious.astype(float), minlength=len(keys)).astype(np.int64)
+    cols = {"online": on, "relabelled": off, "agree": ag or "(online == relabelled)", "cause": cause or "(none)",
+            "spurious": sp_col or f"(computed, ±{tolerance_s * 1000:.0f} ms)"}
+    idx = np.flatnonzero(spurious)
+    at = r.loc[idx, ["run_id", "episode", "t_ns"]].reset_index(drop=True)
+    at["from_mode"] = a[np.maximum(idx - 1, 0)]
+    at["to_mode"] = a[idx]
     return RelabelAudit(n, float(agree.mean()) if n else math.nan, C.tolist(), by_cause, keys,
                         integer_histogram(keys["spurious_switches"].to_numpy()), int(change.sum()),
-                        int(spurious.sum()), tolerance_s, cols)
+                        int(spurious.sum()), tolerance_s, cols, at)
 
 
 # --------------------------------------------------------------------------------------

@@ -52,30 +52,43 @@ def add_derived(ds_path: Path) -> None:
     st["epoch"] = 0
     st["epoch_kind"] = "flight"
     ds.write_derived("states", st, {"inputs": {"tables": ["truth"]}, "parameters": {"noise": "test"}})
-    modes = ds.load("modes")
-    rel = modes[["run_id", "episode", "t_ns", "mode", "eta_jpkg", "phi_m", "kappa_mps"]].copy()
-    rel = rel.rename(columns={"mode": "mode_online"})
-    relab = rel["mode_online"].to_numpy().copy()
-    # disagreements: the first two samples after every third online switch (latency), and a
-    # held-back switch in episode 0 of the first run (a spurious online switch)
-    sw = np.flatnonzero(modes["switched"].to_numpy(bool))
-    cause = np.array([""] * len(rel), dtype=object)
+    modes = ds.load("modes").sort_values(["run_id", "episode", "t_ns"], kind="stable").reset_index(drop=True)
+    # a relabel table with the columns of pipeline/relabel.py: the online modes with
+    # injected disagreements: the first two samples after every third online switch
+    # (latency), and in each run one switch between behaviours held back for 10 samples
+    # (a spurious online switch, observer error)
+    online = modes["mode"].to_numpy(np.int64)
+    relab = online.copy()
+    cause = np.array([""] * len(modes), dtype=object)
+    ep_ = modes["episode"].to_numpy()
+    run_ = modes["run_id"].to_numpy()
+    sw = np.flatnonzero(np.r_[False, (online[1:] != online[:-1]) & (ep_[1:] == ep_[:-1]) & (run_[1:] == run_[:-1])])
     for k, i in enumerate(sw):
-        if k % 3 == 0 and i >= 1:
+        if k % 3 == 0:
             for j in (i, i + 1):
-                if j < len(relab) and modes["episode"].iloc[j] == modes["episode"].iloc[i]:
-                    relab[j] = modes["mode"].iloc[i - 1]
-                    cause[j] = "latency"
-    first = modes["run_id"].iloc[0]
-    m0 = np.flatnonzero((modes["run_id"] == first).to_numpy() & (modes["episode"] == 0).to_numpy()
-                        & modes["switched"].to_numpy(bool))
-    if len(m0) >= 2:
-        a, b = m0[0], m0[1]
-        relab[a:b] = modes["mode"].iloc[a - 1] if a else relab[a]
-        cause[a:b] = "observer error"
-    rel["mode_relabelled"] = relab.astype(np.int8)
-    rel["agree"] = rel["mode_online"].to_numpy() == relab
-    rel["cause"] = np.where(rel["agree"], None, cause)
+                if j < len(relab) and ep_[j] == ep_[i] and run_[j] == run_[i]:
+                    relab[j], cause[j] = online[i - 1], "latency"
+    for rid in dict.fromkeys(run_):
+        cand = [i for i in sw if run_[i] == rid and online[i] != 3 and online[i - 1] != 3]
+        if cand:
+            i = cand[0]
+            j = i
+            while j < min(i + 10, len(relab)) and ep_[j] == ep_[i] and online[j] == online[i]:
+                relab[j], cause[j] = online[i - 1], "observer_error"
+                j += 1
+    rel = pd.DataFrame({"run_id": run_, "episode": ep_, "t_ns": modes["t_ns"].to_numpy(), "online_mode": online,
+                        "relabel_mode": relab, "agree": online == relab, "cause": cause.astype(str),
+                        "eta_online_jpkg": modes["eta_jpkg"], "phi_online_m": modes["phi_m"],
+                        "kappa_online_mps": modes["kappa_mps"], "eta_jpkg": modes["eta_jpkg"],
+                        "phi_m": modes["phi_m"], "kappa_mps": modes["kappa_mps"]})
+    from reports.tables import relabel_audit
+
+    audit = relabel_audit(rel)  # the spurious switches by the report's own rule
+    rel["online_switch"] = False
+    rel.loc[sw, "online_switch"] = True
+    sp = rel.merge(audit.spurious_at[["run_id", "episode", "t_ns"]].assign(spurious=True), how="left",
+                   on=["run_id", "episode", "t_ns"])["spurious"]
+    rel["spurious"] = sp.notna().to_numpy()
     ds.write_derived("relabel", rel, {"inputs": {"tables": ["modes", "states"]}, "parameters": {}})
     eps = ds.episodes()
     inv = label_invocations(modes, st, eps, Thresholds())

@@ -83,7 +83,10 @@ def test_view_of_a_dataset_run_has_every_stream(runs, tmp_path):
         b = ds.load("blobs", runs=rid)
         assert rows[f"/world/cameras/{cam}/blobs"] == int(((b.camera == cam) & b.found).sum())
     switches = int(sum((g["mode"].diff().fillna(0) != 0).sum() for _, g in modes.groupby("episode")))
-    assert rows["/events"] == switches + 2 * len(ep) + (1 if res.focus_reason.startswith("first spurious") else 0)
+    from reports.tables import relabel_audit
+
+    n_spurious = relabel_audit(ds.load("relabel", runs=rid)).n_spurious
+    assert rows["/events"] == switches + 2 * len(ep) + n_spurious
     assert res.focus is not None and res.focus_reason.startswith("first spurious switch")
     assert res.rows == {k: v for k, v in rows.items()}
 
