@@ -2,7 +2,8 @@
 
 Each executor runs ``fn(item)`` for every item and yields ``(index, result)`` as tasks
 finish (any order), keeping at most ``window`` tasks in flight so that a list of a
-million inputs never becomes a million pending futures. ``fn`` must be a module-level
+million inputs never becomes a million pending futures. When a task's process dies
+(a crash, out of memory) the result is the exception instead. ``fn`` must be a module-level
 function and items and results picklable (paths and dicts, never file contents).
 
 - ``InlineExecutor``: runs in the calling process (one worker, no start-up cost).
@@ -60,7 +61,8 @@ class LocalExecutor:
             finished, _ = cf.wait(pending, return_when=cf.FIRST_COMPLETED)
             for fut in finished:
                 i = pending.pop(fut)
-                yield i, fut.result()
+                exc = fut.exception()
+                yield i, (fut.result() if exc is None else exc)
 
     def close(self) -> None:
         self._pool.shutdown(wait=True, cancel_futures=True)
@@ -108,7 +110,10 @@ class RayExecutor:
             ready, _ = ray.wait(list(pending), num_returns=1)
             for ref in ready:
                 i = pending.pop(ref)
-                yield i, ray.get(ref)
+                try:
+                    yield i, ray.get(ref)
+                except Exception as exc:  # the task's worker died (e.g. out of memory)
+                    yield i, exc
 
     def close(self) -> None:
         if self._owns:
@@ -120,7 +125,12 @@ def warm_up(delay_s: float = 0.3) -> int:
     worker to start a pool before timing it. Returns the worker's pid."""
     import time
 
-    import ingest.extract  # noqa: F401  (the import is the point)
+    import numpy as np
+    import pyarrow as pa
+
+    import ingest.extract  # noqa: F401  (the imports are the point)
+
+    pa.array(np.zeros(1))  # pyarrow imports pandas on its first conversion from numpy
 
     time.sleep(delay_s)
     return os.getpid()

@@ -536,6 +536,9 @@ def ingest(paths: list[str], out: str, *, workers: int = 1, executor: Any = "loc
         buffered: dict[int, dict] = {}
         next_i = 0
         for i, res in ex.run(ingest_task, specs):
+            if isinstance(res, BaseException):  # the worker process died on this file
+                res = {"kind": "extracted", "path": specs[i]["path"], "status": "failed", "files": {},
+                       "errors": [f"the worker processing this file died ({type(res).__name__}: {res})"]}
             buffered[i] = res
             while next_i in buffered:
                 work.put((next_i, buffered.pop(next_i)))
