@@ -1176,20 +1176,45 @@ def _fit_with_knots(tr: _Track, members, knots):
     return (t_ref, theta, cov), wts[:len(mem)], True
 
 
+def _hop_arc(tr: _Track, sm: "_ContactSmoother", t0: float, t1: float):
+    """Fit of the hop from the blade at t0 to the blade at t1 [s]: (fit, weights, ok,
+    members, chi2 of the frames' blade distances about the arc, chi2 about the blade)."""
+    mem = [int(k) for k in tr.V if t0 < tr.t[k] < t1]
+    k0, k1 = sm.knot(t0), sm.knot(t1)
+    knots = [(t0, k0[0], k0[1]), (t1, k1[0], k1[1])]
+    fit, wts, ok = _fit_with_knots(tr, mem, knots)
+    c_arc = c_blade = 0.0
+    if mem and ok:
+        mm = np.asarray(mem, dtype=np.int64)
+        h = np.array([_gap_along(fit[1], fit[0], tr.t[k], tr.g, tr.r, tr.tj, tr.q, tr.qd)[0] for k in mm])
+        gk, sk = tr.gap[mm], tr.sig_n[mm]
+        c_arc = float(np.sum(((gk - h) / sk) ** 2))
+        c_blade = float(np.sum((gk / sk) ** 2))
+    return fit, wts, ok, mem, c_arc, c_blade, knots
+
+
 def _split_hops(tr: _Track, epochs, bnds, spans, used):
     """Replace each contact epoch that follows a landing by its hops and its rest.
 
-    The microphone events inside the contact epoch within the settling time after the
-    landing, 1.5 * 2 alpha |v_n| / (g (1 - alpha)) + 50 ms for a landing at relative
-    normal speed v_n (the sum of the decaying bounce times), are hops: between two of them
-    the ball flies from the blade to the blade. Each hop is a flight epoch fitted to its
-    frames and to two knots on the blade at its ends (in-plane position from the contact
-    smoother, normal position r above the blade within ``knot_sigma_m``). A hop whose
-    frames lie on the blade better than on its arc ends the hops: that event and the later
-    ones are hops too small to resolve (``KIND_HOP`` points inside the contact epoch).
+    Candidates: the microphone events inside the contact epoch within the settling time
+    after the landing, 1.5 * 2 alpha |v_n| / (g (1 - alpha)) + 50 ms for a landing at
+    relative normal speed v_n (the sum of the decaying bounce times), and the epoch's end
+    when that is a heard impact. Between two hops the ball flies from the blade to the
+    blade: each hop is a flight epoch fitted to its frames and to two knots on the blade
+    at its ends (in-plane position from the contact smoother, normal position r above the
+    blade within ``knot_sigma_m``). Taken in time order, a candidate is
+    * dropped (its microphone event rejected) when one arc over it fits the frames'
+      distances from the blade better by ``hop_evidence_chi2`` than two arcs split at it;
+    * the end of the hops when the frames of its arc lie on the blade better by
+      ``hop_evidence_chi2`` than on the arc: the ball rests. The later candidates within
+      1.5 alpha / (1 - alpha) times the last hop's duration (the remaining bounce times)
+      are hops too small to resolve (``KIND_HOP`` points inside the contact epoch), the
+      rest are rejected.
     Returns (epochs, boundaries between consecutive epochs, spans, point hops)."""
     p = tr.p
     mic = tr.t_mic
+    alpha = p.restitution
+    ratio = alpha / max(1.0 - alpha, 0.05)
     out_e, out_b, out_s, points = [], [], [], []
     for i, e in enumerate(epochs):
         a, b = spans[i]
@@ -1205,69 +1230,82 @@ def _split_hops(tr: _Track, epochs, bnds, spans, used):
         if len(region) < 3:
             region = list(e["members"])
         sm = _ContactSmoother(tr, region, a, b)
-        hops = []
+        cands = []
         if i > 0 and epochs[i - 1]["kind"] == EPOCH_FLIGHT:
             vn, _n = _relative_normal_speed(tr, epochs[i - 1]["fit"], a)
-            alpha = p.restitution
-            settle = 1.5 * 2.0 * alpha * abs(vn) / (p.gravity_mps2 * max(1.0 - alpha, 0.05)) + 0.05
-            hops = [im for im in range(len(mic)) if not used[im] and a < mic[im] < min(b, a + settle)]
-        # a contact epoch that ends at a heard impact (not a quiet take-off) ended in flight:
-        # its last hop reaches that impact
-        ends_in_impact = i < len(epochs) - 1 and bnds[i][2] == KIND_IMPACT and bnds[i][3] >= 0 \
-            and i > 0 and epochs[i - 1]["kind"] == EPOCH_FLIGHT
-        if ends_in_impact:
-            hops = hops + [-1]
-        t_prev = a
-        n_arcs = 0
-        closed = False
-        for ih, im in enumerate(hops):
+            settle = 1.5 * 2.0 * ratio * abs(vn) / p.gravity_mps2 + 0.05
+            cands = [im for im in range(len(mic)) if not used[im] and a < mic[im] < min(b, a + settle)]
+            # a contact epoch that ends at a heard impact (not a quiet take-off) ended in
+            # flight: its last hop reaches that impact
+            if i < len(epochs) - 1 and bnds[i][2] == KIND_IMPACT and bnds[i][3] >= 0:
+                cands.append(-1)
+        hop_t = [a]        # accepted hop times (the landing first)
+        hop_m = [-2]       # their microphone events (-2 the landing, -1 the epoch's end)
+        arcs = []          # (fit, wts, ok, members, c_arc, c_blade, knots) per accepted hop
+        rest_from = None
+        for ih, im in enumerate(cands):
             th = float(mic[im]) if im >= 0 else float(b)
-            mem = [int(k) for k in tr.V if t_prev < tr.t[k] < th]
-            k0, k1 = sm.knot(t_prev), sm.knot(th)
-            knots = [(t_prev, k0[0], k0[1]), (th, k1[0], k1[1])]
-            fit, wts, ok = _fit_with_knots(tr, mem, knots)
-            on_blade = not ok
-            if mem and ok:
-                mm = np.asarray(mem, dtype=np.int64)
-                h = np.array([_gap_along(fit[1], fit[0], tr.t[k], tr.g, tr.r, tr.tj, tr.q, tr.qd)[0] for k in mm])
-                gk, sk = tr.gap[mm], tr.sig_n[mm]
-                on_blade = np.sum((gk / sk) ** 2) + p.hop_evidence_chi2 < np.sum(((gk - h) / sk) ** 2)
-            if on_blade:
-                for jm in hops[ih:]:
-                    if jm >= 0:
-                        used[jm] = True
-                        points.append([float(mic[jm]), p.mic_sigma_s, KIND_HOP, jm, -1, -1])
+            arc = _hop_arc(tr, sm, hop_t[-1], th)
+            if not arc[2] or arc[5] + p.hop_evidence_chi2 < arc[4]:
+                rest_from = ih
                 break
+            if len(arcs) >= 1 and hop_m[-1] >= 0:
+                merged = _hop_arc(tr, sm, hop_t[-2], th)
+                if merged[2] and merged[4] + p.hop_evidence_chi2 < arcs[-1][4] + arc[4]:
+                    # one arc over the previous candidate explains the frames better
+                    hop_t.pop()
+                    hop_m.pop()
+                    arcs[-1] = merged
+                    hop_t.append(th)
+                    hop_m.append(im)
+                    continue
+            arcs.append(arc)
+            hop_t.append(th)
+            hop_m.append(im)
+        if rest_from is not None:
+            t_last = hop_t[-1]
+            dur = (hop_t[-1] - hop_t[-2]) if len(hop_t) >= 2 else 0.0
+            if dur <= 0.0 and i > 0 and epochs[i - 1]["kind"] == EPOCH_FLIGHT:
+                vn, _n = _relative_normal_speed(tr, epochs[i - 1]["fit"], a)
+                dur = 2.0 * alpha * abs(vn) / p.gravity_mps2
+            limit = t_last + 1.5 * ratio * dur + 0.01
+            for jm in cands[rest_from:]:
+                if jm >= 0 and mic[jm] <= limit:
+                    used[jm] = True
+                    points.append([float(mic[jm]), p.mic_sigma_s, KIND_HOP, jm, -1, -1])
+        closed = len(hop_m) > 1 and hop_m[-1] == -1
+        n_arcs = len(arcs)
+        for k_arc, arc in enumerate(arcs):
+            fit, wts, ok, mem, _c1, _c2, knots = arc
+            t0, t1 = hop_t[k_arc], hop_t[k_arc + 1]
             inplane = []
             for kt, kp, kw in knots:
                 nk = _frame_at(tr.tj, tr.q, tr.qd, kt)[2]
                 inplane.append((kt, kp, kw - np.outer(nk, nk) / p.knot_sigma_m ** 2))
             out_e.append({"kind": EPOCH_FLIGHT, "members": mem, "fit": fit, "weights": wts, "ok": ok,
                           "hop": True, "knots": inplane})
-            out_s.append((t_prev, th))
-            n_arcs += 1
-            t_prev = th
-            if im < 0:
-                closed = True  # the arc reaches the impact that ends the region
-                break
-            used[im] = True
-            out_b.append([th, p.mic_sigma_s, KIND_IMPACT, im, len(out_e) - 1, len(out_e)])
+            out_s.append((t0, t1))
+            im = hop_m[k_arc + 1]
+            if im >= 0:
+                used[im] = True
+                out_b.append([t1, p.mic_sigma_s, KIND_IMPACT, im, len(out_e) - 1, len(out_e)])
+        if n_arcs:
+            # the landing that began the region was a bounce
+            out_b[-n_arcs if closed else -1 - n_arcs][2] = KIND_IMPACT
         if closed:
-            out_b[-n_arcs][2] = KIND_IMPACT
             for pt in points:
                 if pt[4] == -1:
                     pt[4] = pt[5] = len(out_e) - 1
             continue
         if n_arcs:
-            # the landing that began the region was a bounce; the last hop begins the rest
-            out_b[-1 - n_arcs][2] = KIND_IMPACT
-            out_b[-1][2] = KIND_CONTACT_BEGINS
+            out_b[-1][2] = KIND_CONTACT_BEGINS  # the last hop begins the rest
         ci = len(out_e)
         for pt in points:
             if pt[4] == -1:
                 pt[4] = pt[5] = ci
-        out_e.append({"kind": EPOCH_CONTACT, "members": [k for k in region if tr.t[k] >= t_prev], "smoother": sm})
-        out_s.append((t_prev, b))
+        out_e.append({"kind": EPOCH_CONTACT, "members": [k for k in region if tr.t[k] >= hop_t[-1]],
+                      "smoother": sm})
+        out_s.append((hop_t[-1], b))
     return out_e, out_b, out_s, points
 
 
@@ -1717,3 +1755,128 @@ def _chain_solve(t, X, W, pe, pw, t_ref, theta0, bt, bl, br, bmic, bsig_mic, bbl
     for j in range(nb):
         bsig[j] = math.sqrt(max(Hi[6 * m + j, 6 * m + j], 0.0))
     return theta, covs, bt, bsig, ok
+
+
+# --------------------------------------------------------------------------------------
+# Reading the states table back: the re-estimated state at any time
+# --------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class EpochSpans:
+    """Time spans of the epochs of a states table (ns): epoch ids, kinds (EPOCH_*),
+    start and end times, the sigma [s] of the event at each start and end (0 at the ends
+    of the data), and the state (6,) just after each start event (NaN without one), which
+    carries an epoch too short to hold a frame."""
+
+    epoch: np.ndarray
+    kind: np.ndarray
+    start_ns: np.ndarray
+    end_ns: np.ndarray
+    start_sigma_s: np.ndarray
+    end_sigma_s: np.ndarray
+    start_state: np.ndarray
+
+
+def epoch_spans(states: pd.DataFrame, impacts: pd.DataFrame) -> EpochSpans:
+    """Spans of the epochs of one episode's ``states`` table; an epoch starts at the event
+    (row of ``impacts``, not rejected) whose epoch_after is it and ends at the one whose
+    epoch_before is it, else at its first / last row. Epochs without rows (a hop shorter
+    than a frame period) are known from the impacts alone."""
+    ep = states["epoch"].to_numpy()
+    t = states["t_ns"].to_numpy()
+    kinds = states["epoch_kind"].to_numpy()
+    ev = impacts[(~impacts["rejected"]) & (impacts["epoch_before"] != impacts["epoch_after"])] if len(impacts) \
+        else impacts
+    ids = set(int(e) for e in ep[ep >= 0])
+    if len(ev):
+        ids |= set(int(e) for e in ev["epoch_before"]) | set(int(e) for e in ev["epoch_after"])
+    ids = np.array(sorted(e for e in ids if e >= 0), dtype=np.int64)
+    m = len(ids)
+    start = np.zeros(m, dtype=np.int64)
+    end = np.zeros(m, dtype=np.int64)
+    kind = np.full(m, EPOCH_FLIGHT, dtype=np.int64)
+    for i, e in enumerate(ids):
+        sel = ep == e
+        if sel.any():
+            start[i], end[i] = t[sel].min(), t[sel].max()
+            kind[i] = EPOCH_FLIGHT if kinds[sel][0] == "flight" else EPOCH_CONTACT
+    s_sig = np.zeros(m)
+    e_sig = np.zeros(m)
+    s_state = np.full((m, 6), np.nan)
+    pos = {int(e): i for i, e in enumerate(ids)}
+    if len(ev):
+        cols = ["x_m", "y_m", "z_m", "vx_after_mps", "vy_after_mps", "vz_after_mps"]
+        A = ev[cols].to_numpy(dtype=np.float64)
+        for r, (tb, sg, eb, ea) in enumerate(zip(ev["t_ns"].to_numpy(), ev["sigma_s"].to_numpy(),
+                                                 ev["epoch_before"].to_numpy(), ev["epoch_after"].to_numpy())):
+            if int(ea) in pos:
+                start[pos[int(ea)]] = tb
+                s_sig[pos[int(ea)]] = sg
+                s_state[pos[int(ea)]] = A[r]
+            if int(eb) in pos:
+                end[pos[int(eb)]] = tb
+                e_sig[pos[int(eb)]] = sg
+    return EpochSpans(ids, kind, start, end, s_sig, e_sig, s_state)
+
+
+def states_at(states: pd.DataFrame, spans: EpochSpans, t_ns: np.ndarray, gravity_mps2: float,
+              epoch: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Re-estimated states at arbitrary times t_ns (n,) from one episode's states table.
+
+    In a flight epoch the state is the ballistic propagation (gravity_mps2 [m/s^2]) of
+    the epoch's nearest row (exact: the rows are the fit), or of its start state when it
+    has no row; in a contact epoch it is interpolated linearly between the bracketing
+    rows. The epoch is the one whose span contains t, or ``epoch`` (n,) when given (-1:
+    none). Returns (state (n, 6) m and m/s, variances (n, 6), epoch (n,)); NaN and -1
+    outside every epoch (variances 0 for a state carried from its start event)."""
+    t_ns = np.asarray(t_ns, dtype=np.int64)
+    n = len(t_ns)
+    out = np.full((n, 6), np.nan)
+    var = np.full((n, 6), np.nan)
+    if epoch is None:
+        epoch = np.full(n, -1, dtype=np.int64)
+        for e, a, b in zip(spans.epoch, spans.start_ns, spans.end_ns):
+            epoch[(t_ns >= a) & (t_ns <= b) & (epoch < 0)] = e
+    epoch = np.asarray(epoch, dtype=np.int64)
+    cols = ["x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps"]
+    vcols = ["var_x_m2", "var_y_m2", "var_z_m2", "var_vx_m2ps2", "var_vy_m2ps2", "var_vz_m2ps2"]
+    S = states[cols].to_numpy(dtype=np.float64)
+    Vv = states[vcols].to_numpy(dtype=np.float64)
+    T = states["t_ns"].to_numpy()
+    E = states["epoch"].to_numpy()
+    where = {int(e): i for i, e in enumerate(spans.epoch)}
+    g = gravity_mps2
+    for e in np.unique(epoch[epoch >= 0]):
+        q = np.flatnonzero(epoch == e)
+        rows = np.flatnonzero(E == e)
+        tq = t_ns[q]
+        i_e = where.get(int(e), -1)
+        if len(rows) == 0:
+            if i_e < 0 or not np.all(np.isfinite(spans.start_state[i_e])):
+                continue
+            s0 = spans.start_state[i_e]
+            dt = (tq - spans.start_ns[i_e]).astype(np.float64) * 1e-9
+            out[q, :3] = s0[:3] + s0[3:] * dt[:, None]
+            out[q, 2] -= 0.5 * g * dt ** 2
+            out[q, 3:] = s0[3:]
+            out[q, 5] -= g * dt
+            var[q] = 0.0
+            continue
+        tr_ = T[rows]
+        if i_e < 0 or spans.kind[i_e] == EPOCH_FLIGHT:
+            j = np.clip(np.searchsorted(tr_, tq), 0, len(rows) - 1)
+            jm = np.clip(j - 1, 0, len(rows) - 1)
+            near = np.where(np.abs(tr_[jm] - tq) < np.abs(tr_[j] - tq), jm, j)
+            k = rows[near]
+            dt = (tq - T[k]).astype(np.float64) * 1e-9
+            out[q, :3] = S[k, :3] + S[k, 3:] * dt[:, None]
+            out[q, 2] -= 0.5 * g * dt ** 2
+            out[q, 3:] = S[k, 3:]
+            out[q, 5] -= g * dt
+            var[q] = Vv[k]
+        else:
+            for c in range(6):
+                out[q, c] = np.interp(tq, tr_, S[rows, c])
+                var[q, c] = np.interp(tq, tr_, Vv[rows, c])
+    return out, var, epoch

@@ -1,0 +1,361 @@
+"""Offline relabelling of mode switches (DESIGN.md stage 4).
+
+Replays the switching rule of the composite controller (``pipeline.features.choose_mode``
+over the backchained priority table of ``pipeline.composition``, the very code the live
+controller runs) on the re-estimated ball states of ``pipeline.reestimate`` and compares
+it, sample by sample, with the modes the controller chose online. Pure computation:
+DataFrames and frozen dataclasses in and out, no files, nothing random.
+
+Units: features eta [J/kg], phi [m], kappa [m/s]; times ``t_ns`` int64 ns.
+
+Definitions (one row per sample of the episode's ``modes`` table, time t):
+
+* online mode / features: the ``modes`` row (the mode the controller ran, from the
+  observer's estimate; mode 3 = hold when the observer had no valid estimate).
+* re-estimated state at t: ``reestimate.states_at`` (ballistic within a flight epoch,
+  interpolated within a contact epoch). Its feature uncertainty is the box
+  f +- max(n_sigma * sigma_f, floor_f) with sigma_f propagated from the state variances:
+  sigma_eta^2 = g^2 var_z + vz^2 var_vz, sigma_phi^2 = (dx^2 var_x + dy^2 var_y) / phi^2,
+  sigma_kappa^2 = (vx^2 var_vx + vy^2 var_vy) / kappa^2. When t lies within
+  n_sigma * sigma_t + time_floor_s of an epoch boundary (an impact whose time is known to
+  sigma_t), the states on both sides of it count.
+* relabelled mode: the rule applied to the re-estimated point features (-1 where there
+  is no re-estimated state).
+* support: the set of modes the rule gives anywhere in the uncertainty box (both sides
+  of a nearby boundary); computed exactly (box domains: the rule is constant between
+  thresholds, so the box's corners and each threshold crossing inside it are enough).
+* agree: the online mode is in the support, i.e. the re-estimate cannot refute the
+  online choice. ``exact`` is the stricter online == relabelled.
+* cause of a disagreement, the first that applies:
+  - ``no_estimate``: no re-estimated state at t (before the first or after the last
+    usable detection);
+  - ``observer_invalid``: the online mode is hold (the observer had no valid estimate);
+  - ``latency``: the online mode is in the support at another sample within
+    +- ``latency_s`` (default two frames) of t: the re-estimated rule makes the same
+    switch, earlier or later;
+  - ``observer_error``: the online features lie outside the re-estimated features'
+    edge box f +- edge_f (edge_f = ``edge_eta_jpkg``, ``edge_phi_m``,
+    ``edge_kappa_mps``, about the online observer's ordinary error): the observer was
+    far off;
+  - ``threshold_edge``: the online features are within the edge box yet on the other
+    side of a threshold: a state on a threshold's edge, where an ordinary estimation
+    error flips the decision;
+  - ``thresholds_differ``: only with explicitly given thresholds, when the online mode
+    is what the recorded thresholds give for the online features but the given ones do
+    not;
+  - ``unexplained``: none of these (does not happen when the online modes are the rule
+    of the recorded features).
+* spurious switch: an online switch to a behaviour (juggle, catch or palm) that is in
+  the support at no sample within +- ``latency_s`` of it. Switches to or from hold are
+  counted apart.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from numba import njit
+
+from . import reestimate as rx
+from .composition import composite_order, default_behaviours, priority_table
+from .errors import DppError
+from .features import HOLD, choose_mode, choose_modes
+from .params import Deployment, Physics, Thresholds
+
+CAUSES = ("", "no_estimate", "observer_invalid", "latency", "observer_error", "threshold_edge",
+          "thresholds_differ", "unexplained")
+
+RELABEL_COLUMNS = ("t_ns", "online_mode", "relabel_mode", "agree", "exact", "ambiguous", "cause",
+                   "online_switch", "spurious",
+                   "eta_online_jpkg", "phi_online_m", "kappa_online_mps",
+                   "eta_jpkg", "phi_m", "kappa_mps", "sigma_eta_jpkg", "sigma_phi_m", "sigma_kappa_mps",
+                   "support", "k1_jpkg", "k2_m", "k3_mps", "k4_jpkg")
+
+
+class RelabelError(DppError):
+    """An episode cannot be relabelled: missing columns, no modes, bad thresholds."""
+
+
+@dataclasses.dataclass(frozen=True)
+class RelabelParams:
+    """Tolerances of the relabelling (see the module docstring for their use).
+
+    n_sigma: width of the re-estimate's uncertainty box in standard deviations;
+    eta_floor_jpkg, phi_floor_m, kappa_floor_mps: its smallest half widths; time_floor_s:
+    smallest half width of the time window around a boundary; latency_s: how far apart
+    an online and a re-estimated switch may be and still be the same switch;
+    edge_eta_jpkg, edge_phi_m, edge_kappa_mps: half widths of the edge box (about the
+    online observer's ordinary feature error); extrapolate_s: how far before the first
+    or after the last re-estimated state a sample still gets the nearest epoch's state."""
+
+    n_sigma: float = 4.0
+    eta_floor_jpkg: float = 0.05
+    phi_floor_m: float = 0.002
+    kappa_floor_mps: float = 0.01
+    time_floor_s: float = 0.002
+    latency_s: float = 2.0 / 60.0 + 0.001
+    edge_eta_jpkg: float = 0.5
+    edge_phi_m: float = 0.02
+    edge_kappa_mps: float = 0.08
+    extrapolate_s: float = 1.0 / 60.0 + 0.001
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class EpisodeRelabel:
+    """Result of ``relabel_episode``: the per-sample table (RELABEL_COLUMNS) and the
+    episode summary (counts: samples, agree, exact, disagreements per cause, online
+    switches, spurious switches, switches to or from hold, relabelled switches)."""
+
+    table: pd.DataFrame
+    summary: dict[str, Any]
+
+
+@njit(cache=True)
+def _support_mask(lo, hi, bounds, modes):
+    """Bit mask (bit m for mode m) of the modes choose_mode gives inside the boxes
+    [lo, hi] (n, 3) of features; 0 where a box has NaN."""
+    n = lo.shape[0]
+    out = np.zeros(n, dtype=np.int64)
+    cand = np.empty((3, 2 + 2 * bounds.shape[0]))
+    cnt = np.zeros(3, dtype=np.int64)
+    for i in range(n):
+        bad = False
+        for a in range(3):
+            if not (math.isfinite(lo[i, a]) and math.isfinite(hi[i, a])):
+                bad = True
+        if bad:
+            continue
+        for a in range(3):
+            c = 0
+            cand[a, c] = lo[i, a]
+            c += 1
+            cand[a, c] = hi[i, a]
+            c += 1
+            for b in range(bounds.shape[0]):
+                k = bounds[b, a]
+                if math.isfinite(k) and lo[i, a] <= k <= hi[i, a]:
+                    cand[a, c] = k
+                    c += 1
+                    below = np.nextafter(k, -np.inf)
+                    if below >= lo[i, a]:
+                        cand[a, c] = below
+                        c += 1
+            cnt[a] = c
+        mask = 0
+        for x in range(cnt[0]):
+            for y in range(cnt[1]):
+                for z in range(cnt[2]):
+                    m = choose_mode(cand[0, x], cand[1, y], cand[2, z], bounds, modes)
+                    mask |= 1 << m
+        out[i] = mask
+    return out
+
+
+def _features(S: np.ndarray, V: np.ndarray, goal: tuple[float, float, float], g: float):
+    """Point features (n, 3) and their standard deviations (n, 3) of states S with
+    variances V (n, 6)."""
+    dx, dy = S[:, 0] - goal[0], S[:, 1] - goal[1]
+    eta = g * (S[:, 2] - goal[2]) + 0.5 * S[:, 5] ** 2
+    phi = np.hypot(dx, dy)
+    kappa = np.hypot(S[:, 3], S[:, 4])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        s_eta = np.sqrt(g * g * V[:, 2] + S[:, 5] ** 2 * V[:, 5])
+        s_phi = np.sqrt((dx ** 2 * V[:, 0] + dy ** 2 * V[:, 1]) / np.maximum(phi ** 2, 1e-12))
+        s_kap = np.sqrt((S[:, 3] ** 2 * V[:, 3] + S[:, 4] ** 2 * V[:, 4]) / np.maximum(kappa ** 2, 1e-12))
+    return np.stack([eta, phi, kappa], axis=1), np.stack([s_eta, s_phi, s_kap], axis=1)
+
+
+class _Tables:
+    """Priority tables per thresholds (cached)."""
+
+    def __init__(self, dep: Deployment, phys: Physics):
+        self.dep, self.phys = dep, phys
+        self.cache: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+
+    def get(self, k: tuple[float, float, float, float]):
+        if k not in self.cache:
+            th = Thresholds(*[float(x) for x in k])
+            self.cache[k] = priority_table(composite_order(default_behaviours(th, self.dep, self.phys)))
+        return self.cache[k]
+
+
+def _masks(F_lo, F_hi, keys, tables: _Tables):
+    out = np.zeros(len(F_lo), dtype=np.int64)
+    for k in set(keys):
+        sel = np.array([kk == k for kk in keys])
+        b, m = tables.get(k)
+        out[sel] = _support_mask(np.ascontiguousarray(F_lo[sel]), np.ascontiguousarray(F_hi[sel]), b, m)
+    return out
+
+
+def _modes_of(F, keys, tables: _Tables):
+    out = np.full(len(F), -1, dtype=np.int64)
+    ok = np.all(np.isfinite(F), axis=1)
+    for k in set(keys):
+        sel = np.array([kk == k for kk in keys]) & ok
+        if sel.any():
+            b, m = tables.get(k)
+            out[sel] = choose_modes(np.ascontiguousarray(F[sel]), b, m)
+    return out
+
+
+REQUIRED_MODES_COLUMNS = ("t_ns", "mode", "eta_jpkg", "phi_m", "kappa_mps", "switched",
+                          "k1_jpkg", "k2_m", "k3_mps", "k4_jpkg")
+
+
+def relabel_episode(modes: pd.DataFrame, states: pd.DataFrame, impacts: pd.DataFrame,
+                    deployment: Deployment = Deployment(), physics: Physics = Physics(),
+                    thresholds: Thresholds | None = None,
+                    params: RelabelParams = RelabelParams()) -> EpisodeRelabel:
+    """Relabel one episode.
+
+    modes: the episode's ``modes`` table (REQUIRED_MODES_COLUMNS: the online mode and
+    features per sample and the thresholds k1..k4 in force); states, impacts: the
+    episode's ``states`` and ``impacts_reestimated`` tables from
+    ``reestimate.reestimate_episode``; deployment: the goal point and set points (the
+    behaviours' goals fix the backchained order); physics: gravity and ball radius;
+    thresholds: replay with these instead of the recorded ones. Raises RelabelError
+    when a column is missing or there are no mode samples."""
+    for name, df, cols in (("modes", modes, REQUIRED_MODES_COLUMNS),
+                           ("states", states, rx.STATES_COLUMNS),
+                           ("impacts_reestimated", impacts, rx.IMPACTS_COLUMNS)):
+        missing = [c for c in cols if c not in df.columns]
+        if missing:
+            raise RelabelError(f"{name} table: missing column(s) {', '.join(missing)}")
+    if len(modes) == 0:
+        raise RelabelError("modes table: no samples to relabel")
+    p = params
+    g = physics.gravity_mps2
+    goal = (deployment.goal_x_m, deployment.goal_y_m, deployment.goal_z_m)
+    modes = modes.sort_values("t_ns", kind="stable").reset_index(drop=True)
+    t = modes["t_ns"].to_numpy(dtype=np.int64)
+    n = len(t)
+    rec_keys = list(zip(*(modes[c].to_numpy(dtype=np.float64) for c in ("k1_jpkg", "k2_m", "k3_mps", "k4_jpkg"))))
+    if thresholds is not None:
+        from .composition import validate_thresholds
+        validate_thresholds(thresholds)
+        keys = [tuple(float(x) for x in thresholds)] * n
+    else:
+        keys = rec_keys
+    tables = _Tables(deployment, physics)
+    online = modes["mode"].to_numpy(dtype=np.int64)
+    F_on = modes[["eta_jpkg", "phi_m", "kappa_mps"]].to_numpy(dtype=np.float64)
+
+    # the re-estimated states and their support
+    if len(states) and (states["epoch"] >= 0).any():
+        spans = rx.epoch_spans(states, impacts)
+        # samples just outside the first or last epoch (within extrapolate_s) belong to it
+        ext = int(round(p.extrapolate_s * 1e9))
+        first, last = int(np.argmin(spans.start_ns)), int(np.argmax(spans.end_ns))
+        ep0 = np.full(n, -1, dtype=np.int64)
+        for e, a, b in zip(spans.epoch, spans.start_ns, spans.end_ns):
+            ep0[(t >= a) & (t <= b) & (ep0 < 0)] = e
+        ep0[(ep0 < 0) & (t < spans.start_ns[first]) & (t >= spans.start_ns[first] - ext)] = spans.epoch[first]
+        ep0[(ep0 < 0) & (t > spans.end_ns[last]) & (t <= spans.end_ns[last] + ext)] = spans.epoch[last]
+        S, V, ep = rx.states_at(states, spans, t, g, epoch=ep0)
+    else:
+        spans = None
+        S, V, ep = np.full((n, 6), np.nan), np.full((n, 6), np.nan), np.full(n, -1, dtype=np.int64)
+    F, sF = _features(S, V, goal, g)
+    floors = np.array([p.eta_floor_jpkg, p.phi_floor_m, p.kappa_floor_mps])
+    half = np.maximum(p.n_sigma * np.nan_to_num(sF, nan=0.0), floors)
+    mask = _masks(F - half, F + half, keys, tables)
+    if spans is not None:
+        # near a boundary the state of the other side counts too
+        for i_e in range(len(spans.epoch)):
+            for tb, sg, other in ((spans.start_ns[i_e], spans.start_sigma_s[i_e], i_e - 1),
+                                  (spans.end_ns[i_e], spans.end_sigma_s[i_e], i_e + 1)):
+                if other < 0 or other >= len(spans.epoch) or not sg > 0:
+                    continue
+                w = p.n_sigma * sg + p.time_floor_s
+                sel = np.flatnonzero((np.abs(t - tb) * 1e-9 <= w) & (ep == spans.epoch[i_e]))
+                if len(sel) == 0:
+                    continue
+                S2, V2, _ = rx.states_at(states, spans, t[sel], g,
+                                         epoch=np.full(len(sel), spans.epoch[other], dtype=np.int64))
+                F2, sF2 = _features(S2, V2, goal, g)
+                h2 = np.maximum(p.n_sigma * np.nan_to_num(sF2, nan=0.0), floors)
+                mask[sel] |= _masks(F2 - h2, F2 + h2, [keys[k] for k in sel], tables)
+    relabel = _modes_of(F, keys, tables)
+    has_est = np.all(np.isfinite(F), axis=1)
+    agree = has_est & (((mask >> np.clip(online, 0, 62)) & 1) == 1) & (online != HOLD)
+    exact = relabel == online
+
+    # latency: the online mode in the support at a sample within +- latency_s
+    L = int(round(p.latency_s * 1e9))
+    lo_i = np.searchsorted(t, t - L, side="left")
+    hi_i = np.searchsorted(t, t + L, side="right")
+    in_window = np.zeros(n, dtype=bool)
+    for i in np.flatnonzero(~agree & has_est & (online != HOLD)):
+        bits = 0
+        for j in range(lo_i[i], hi_i[i]):
+            bits |= int(mask[j])
+        in_window[i] = (bits >> int(online[i])) & 1 == 1
+
+    # edge box around the re-estimated features
+    edge = np.array([p.edge_eta_jpkg, p.edge_phi_m, p.edge_kappa_mps])
+    inside_edge = np.all(np.abs(F_on - F) <= edge, axis=1)
+    rec_modes = _modes_of(F_on, rec_keys, tables)
+    cause = np.full(n, "", dtype=object)
+    for i in np.flatnonzero(~agree):
+        if not has_est[i]:
+            c = "no_estimate"
+        elif online[i] == HOLD:
+            c = "observer_invalid"
+        elif in_window[i]:
+            c = "latency"
+        elif thresholds is not None and rec_modes[i] == online[i] and \
+                _modes_of(F_on[i:i + 1], keys[i:i + 1], tables)[0] != online[i]:
+            c = "thresholds_differ"
+        elif not inside_edge[i]:
+            c = "observer_error"
+        elif rec_modes[i] == online[i]:
+            c = "threshold_edge"
+        else:
+            c = "unexplained"
+        cause[i] = c
+
+    # online switches and whether the re-estimate supports them
+    switched = modes["switched"].to_numpy(dtype=bool).copy()
+    prev = np.concatenate([[HOLD], online[:-1]])
+    switched |= online != prev
+    switched[0] = False
+    spurious = np.zeros(n, dtype=bool)
+    n_hold_switches = 0
+    for i in np.flatnonzero(switched):
+        if online[i] == HOLD or prev[i] == HOLD:
+            n_hold_switches += 1
+            continue
+        bits = 0
+        for j in range(lo_i[i], hi_i[i]):
+            bits |= int(mask[j])
+        spurious[i] = (bits >> int(online[i])) & 1 == 0
+    rel_valid = relabel >= 0
+    rel_switches = int(np.sum((relabel[1:] != relabel[:-1]) & rel_valid[1:] & rel_valid[:-1]))
+
+    keys_arr = np.array(keys, dtype=np.float64).reshape(n, 4)
+    table = pd.DataFrame({
+        "t_ns": t, "online_mode": online, "relabel_mode": relabel, "agree": agree, "exact": exact,
+        "ambiguous": np.array([bin(int(m)).count("1") > 1 for m in mask]), "cause": cause.astype(str),
+        "online_switch": switched, "spurious": spurious,
+        "eta_online_jpkg": F_on[:, 0], "phi_online_m": F_on[:, 1], "kappa_online_mps": F_on[:, 2],
+        "eta_jpkg": F[:, 0], "phi_m": F[:, 1], "kappa_mps": F[:, 2],
+        "sigma_eta_jpkg": sF[:, 0], "sigma_phi_m": sF[:, 1], "sigma_kappa_mps": sF[:, 2],
+        "support": mask, "k1_jpkg": keys_arr[:, 0], "k2_m": keys_arr[:, 1], "k3_mps": keys_arr[:, 2],
+        "k4_jpkg": keys_arr[:, 3],
+    })
+    summary: dict[str, Any] = {
+        "samples": n, "agree": int(agree.sum()), "exact": int(exact.sum()),
+        "online_switches": int(switched.sum()), "spurious_switches": int(spurious.sum()),
+        "hold_switches": n_hold_switches, "relabel_switches": rel_switches,
+    }
+    for c in CAUSES[1:]:
+        summary[f"cause_{c}"] = int(np.sum(cause == c))
+    return EpisodeRelabel(table, summary)
+
+
+__all__ = ["CAUSES", "RELABEL_COLUMNS", "RelabelError", "RelabelParams", "EpisodeRelabel", "relabel_episode"]

@@ -1,0 +1,384 @@
+"""Offline re-estimation (pipeline.reestimate) against the simulator's truth.
+
+Episodes come straight from ``EpisodeRunner`` segments (no recording, no dataset): the
+frames go through the default JPEG q90 encoding and back before the whole-frame search,
+frames the camera dropped are missing, the blob channel stands in for the detections of
+a run without frames. Fixed seeds; the statistics are over 16 episodes of the default
+throw distribution (and 24 with the harsher microphone), so each threshold below has a
+margin over the value measured (quoted in each test).
+
+Accuracy is measured at the observer's sample times (the frame times at which the
+online observer had a track), so both estimators are compared on the same frames.
+"After an impact": frames 2..100 ms after a true impact (kind impact); the first 2 ms are
+judged apart (see test_accuracy_against_truth_beats_the_observer).
+A *resolvable* impact is a true impact whose neighbouring true events (impacts, contact
+transitions, the episode's start and end) are all at least 100 ms away: the flights on
+both of its sides last six frames or more. Smaller bounces (the settling hops before
+the ball rests) are found from the microphone alone, and reported as such.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from ingest.frames import decode_frame, encode_frame
+from ingest.simulate import control_table, hot_pixels
+from pipeline import camera as cam
+from pipeline import reestimate as rx
+from pipeline.params import SimConfig, Thresholds, config_from_dict
+from pipeline.simulator import EpisodeRunner
+
+SEED = 11
+CFG = SimConfig()
+HARSH = config_from_dict({"microphone": {"miss_prob": 0.05, "false_alarm_rate_hz": 0.5}})
+
+
+@dataclasses.dataclass
+class SimEpisode:
+    """One simulated episode as plain arrays (times in s since its start)."""
+
+    cfg: SimConfig
+    calib: cam.StereoCalibration
+    truth: np.ndarray          # t, x, y, z, vx, vy, vz, contact at the frame times
+    observer: np.ndarray       # t, x..vz, var6, valid
+    modes: np.ndarray          # t, mode, eta, phi, kappa, switched
+    joints: np.ndarray         # t, qr3, q3, qdr3, qd3
+    truth_impacts: np.ndarray  # t, x, y, z, vn_rel, kind, amp
+    mic: np.ndarray            # t, amplitude
+    blobs: tuple[np.ndarray, np.ndarray]
+    detections: np.ndarray | None   # (n, 2, 3): found, u, v from the JPEG frames
+    dropped: np.ndarray        # (n, 2)
+    duration_s: float
+
+
+def _detect_jpeg(frames: np.ndarray, cfg: SimConfig) -> np.ndarray:
+    """Whole-frame search on the JPEG-encoded and decoded frames (n, 2, H, W)."""
+    n, _, h, w = frames.shape
+    out = np.zeros((n, 2, 3))
+    dec = np.empty((n, h, w), dtype=np.uint8)
+    for c in range(2):
+        for i in range(n):
+            dec[i] = decode_frame(encode_frame(frames[i, c], "jpeg", cfg.jpeg_quality), "jpeg", w, h)
+        ok, u, v = rx.detect_frames(dec, cfg.observer.threshold_dn, 3)
+        out[:, c, 0], out[:, c, 1], out[:, c, 2] = ok, u, v
+    return out
+
+
+@functools.lru_cache(maxsize=None)
+def simulate(episode: int, cfg: SimConfig = CFG, perfect: bool = False, seed: int = SEED,
+             poke_time_s: float | None = None) -> SimEpisode:
+    """Simulate one episode of the default batch layout (``default_rng([seed, episode])``)."""
+    calib = cam.default_stereo(cfg.cameras)
+    bounds, modes = control_table(Thresholds(), cfg)
+    rng = np.random.default_rng([seed, episode])
+    pokes = None if poke_time_s is None else np.array([[poke_time_s, 0.5, -0.3, 0.4]])
+    runner = EpisodeRunner(cfg, calib, bounds, modes, rng, episode=episode, hot_pixels=hot_pixels(cfg, seed),
+                           perfect_sensing=perfect, poke_schedule=pokes)
+    parts: dict[str, list] = {k: [] for k in ("truth", "observer", "modes", "joints", "truth_impacts", "mic",
+                                              "frame_dropped", "b0", "b1", "det")}
+    for seg in runner.segments():
+        for k in ("truth", "observer", "modes", "joints", "truth_impacts", "mic", "frame_dropped"):
+            parts[k].append(getattr(seg, k))
+        parts["b0"].append(seg.blobs[0])
+        parts["b1"].append(seg.blobs[1])
+        if seg.frames is not None:
+            parts["det"].append(_detect_jpeg(seg.frames, cfg))
+    cat = {k: np.concatenate(v) if v else None for k, v in parts.items()}
+    return SimEpisode(cfg, calib, cat["truth"], cat["observer"], cat["modes"], cat["joints"], cat["truth_impacts"],
+                      cat["mic"], (cat["b0"], cat["b1"]), cat["det"], cat["frame_dropped"],
+                      runner.result().duration_s)
+
+
+def ns(t_s) -> np.ndarray:
+    return np.round(np.asarray(t_s) * 1e9).astype(np.int64)
+
+
+def estimate_inputs(ep: SimEpisode, use_blobs: bool = False) -> dict:
+    """Keyword arguments of reestimate_episode for a simulated episode."""
+    if use_blobs or ep.detections is None:
+        found = np.stack([ep.blobs[0][:, 4] > 0, ep.blobs[1][:, 4] > 0], axis=1)
+        uv = np.stack([ep.blobs[0][:, 1:3], ep.blobs[1][:, 1:3]], axis=1)
+    else:
+        found = (ep.detections[:, :, 0] > 0) & ~ep.dropped
+        uv = ep.detections[:, :, 1:3]
+    j = ep.joints
+    return dict(t_ns=ns(ep.truth[:, 0]), found=found, uv=uv, calib=ep.calib, joints_t_ns=ns(j[:, 0]),
+                q_rad=j[:, 4:7], qd_radps=j[:, 10:13], mic_t_ns=ns(ep.mic[:, 0]),
+                params=rx.EstimateParams.from_config(ep.cfg))
+
+
+@functools.lru_cache(maxsize=None)
+def estimate(episode: int, cfg: SimConfig = CFG, perfect: bool = False, use_blobs: bool = False,
+             poke_time_s: float | None = None) -> rx.EpisodeEstimate:
+    ep = simulate(episode, cfg, perfect, poke_time_s=poke_time_s)
+    return rx.reestimate_episode(**estimate_inputs(ep, use_blobs))
+
+
+def errors(ep: SimEpisode, est: rx.EpisodeEstimate):
+    """Position and velocity errors [m, m/s] of the re-estimate and of the observer at the
+    observer's sample times, the time since the last true impact there [s] (inf before
+    the first), the velocity jump of that impact [m/s], and the fraction of the samples
+    with a re-estimated state."""
+    T, ob = ep.truth, ep.observer
+    idx = np.searchsorted(T[:, 0], ob[:, 0] - 1e-9)
+    E = est.states[["x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps"]].to_numpy()[idx]
+    ok = np.isfinite(E[:, 0])
+    imp = ep.truth_impacts[ep.truth_impacts[:, 5] == 0]
+    t = T[idx, 0]
+    since = np.full(len(t), np.inf)
+    jump = np.zeros(len(t))
+    if len(imp):
+        j = np.searchsorted(imp[:, 0], t, side="right") - 1
+        has = j >= 0
+        since[has] = t[has] - imp[j[has], 0]
+        jump[has] = (1.0 + CFG.physics.restitution) * np.abs(imp[j[has], 4])
+    pe = np.linalg.norm(E[:, :3] - T[idx, 1:4], axis=1)
+    ve = np.linalg.norm(E[:, 3:] - T[idx, 4:7], axis=1)
+    ope = np.linalg.norm(ob[:, 1:4] - T[idx, 1:4], axis=1)
+    ove = np.linalg.norm(ob[:, 4:7] - T[idx, 4:7], axis=1)
+    return pe[ok], ve[ok], ope[ok], ove[ok], since[ok], jump[ok], ok.mean()
+
+
+def rms(x: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.square(x))))
+
+
+def accuracy(episodes, cfg=CFG, use_blobs=False) -> dict[str, float]:
+    """RMSE ratios re-estimate / observer: overall, in the window 2..100 ms after a true
+    impact, and in 0..100 ms; and, for the samples 0..2 ms after an impact, the
+    fractions with the velocity on the wrong side of the impact (error above half the
+    jump) for both estimators."""
+    parts = [errors(simulate(e, cfg), estimate(e, cfg, use_blobs=use_blobs)) for e in episodes]
+    pe, ve, ope, ove, since, jump = (np.concatenate([p[i] for p in parts]) for i in range(6))
+    after = (since >= 0.002) & (since < 0.1)
+    after0 = since < 0.1
+    close = since < 0.002
+    return {"pos": rms(pe) / rms(ope), "vel": rms(ve) / rms(ove),
+            "pos_after": rms(pe[after]) / rms(ope[after]), "vel_after": rms(ve[after]) / rms(ove[after]),
+            "pos_after0": rms(pe[after0]) / rms(ope[after0]), "vel_after0": rms(ve[after0]) / rms(ove[after0]),
+            "flips": float(np.mean(ve[close] > 0.5 * jump[close])) if close.any() else 0.0,
+            "obs_flips": float(np.mean(ove[close] > 0.5 * jump[close])) if close.any() else 0.0,
+            "n_close": int(close.sum()),
+            "coverage": float(np.mean([p[6] for p in parts])), "n_after": int(after.sum())}
+
+
+def impact_matches(episodes, cfg=CFG):
+    """(time error [s] of the nearest re-estimated impact, resolvable, relative normal
+    speed) for every true impact of the episodes."""
+    out = []
+    for e in episodes:
+        ep, est = simulate(e, cfg), estimate(e, cfg)
+        imp = est.impacts[~est.impacts["rejected"]]
+        te = imp["t_ns"].to_numpy() * 1e-9
+        ti = ep.truth_impacts
+        events = np.sort(np.concatenate([ti[:, 0], [0.0, ep.duration_s]]))
+        for t, vn in ti[ti[:, 5] == 0][:, [0, 4]]:
+            err = float(te[np.argmin(np.abs(te - t))] - t) if len(te) else np.inf
+            i = int(np.searchsorted(events, t))
+            resolvable = min(t - events[i - 1], events[i + 1] - t) >= 0.1 if 0 < i < len(events) - 1 else False
+            out.append((err, resolvable, vn))
+    return np.array(out, dtype=float).reshape(-1, 3)
+
+
+EPISODES = tuple(range(16))
+
+
+# ---------------------------------------------------------------------------------------
+# detection
+
+
+def _frame_with_ball(u, v, visible, rng, hot):
+    c = CFG.cameras
+    img = np.zeros((int(c.height_px), int(c.width_px)), dtype=np.uint8)
+    cam.render_frame(img, u, v, 1.8, visible, c, hot[0], hot[1], rng)
+    return img
+
+
+def test_whole_frame_search_finds_the_ball_and_never_a_hot_pixel():
+    """Raw and JPEG q90 frames with 5x the default hot pixels: the ball within 0.3 px of
+    where it was drawn (1 px when a hot pixel touches the disc: it joins the centroid);
+    no ball drawn -> nothing found (hot pixels are isolated)."""
+    rng = np.random.default_rng(3)
+    c = CFG.cameras
+    hot = cam.make_hot_pixels(rng, int(c.width_px), int(c.height_px), 5 * c.hot_pixel_fraction)
+    frames, truth = [], []
+    for k in range(200):
+        u, v = rng.uniform(10, 310), rng.uniform(10, 230)
+        frames.append(_frame_with_ball(u, v, k % 4 != 0, rng, hot))
+        truth.append((u, v, k % 4 != 0))
+    for enc in ("raw", "jpeg"):
+        dec = np.array([decode_frame(encode_frame(f, enc), enc, f.shape[1], f.shape[0]) for f in frames])
+        found, u, v = rx.detect_frames(dec, CFG.observer.threshold_dn, 3)
+        vis = np.array([t[2] for t in truth])
+        assert (found == vis).all()
+        err = np.hypot(u - [t[0] for t in truth], v - [t[1] for t in truth])[vis]
+        assert np.median(err) < 0.15 and np.mean(err < 0.3) > 0.97 and err.max() < 1.0, (enc, np.sort(err)[-5:])
+
+
+def test_triangulation_and_information_matrix():
+    """Projected points triangulate back exactly; the information matrix predicts the
+    scatter of points triangulated from centroids with 0.5 px noise (within 15 %)."""
+    calib = cam.default_stereo(CFG.cameras)
+    rng = np.random.default_rng(4)
+    X = np.array([0.62, 0.05, 0.4])
+    uv = np.array([[cam.project_point(calib.K[c], calib.D[c], calib.R[c], calib.t[c], X)[:2] for c in range(2)]])
+    m = rx.triangulate_detections(np.zeros(1), np.ones((1, 2), bool), uv, calib, rx.EstimateParams())
+    assert m.ok[0] and np.allclose(m.X[0], X, atol=1e-9) and m.reproj_px[0] < 1e-6
+    noisy = uv + 0.5 * rng.standard_normal((4000, 2, 2))
+    mm = rx.triangulate_detections(np.zeros(4000), np.ones((4000, 2), bool), noisy, calib, rx.EstimateParams())
+    cov = np.cov((mm.X - X).T)
+    pred = np.linalg.inv(m.W[0])
+    assert np.allclose(np.sqrt(np.diag(cov)), np.sqrt(np.diag(pred)), rtol=0.15)
+
+
+# ---------------------------------------------------------------------------------------
+# accuracy against the truth
+
+
+def test_accuracy_against_truth_beats_the_observer():
+    """16 default episodes, frames (JPEG q90): position RMSE <= 1/2 and velocity RMSE <= 1/3
+    of the online observer's, overall and 2..100 ms after impacts (measured: 0.33 / 0.16
+    overall, 0.42 / 0.17 after impacts).
+
+    The first 2 ms after an impact are apart: a frame that close to an impact is on one
+    side of it or the other by less than the impact-time error (~0.35 ms RMS), so either
+    estimator then gets the velocity of the other side, a 4-8 m/s error that dominates any
+    RMSE (0..100 ms: position 0.42, velocity 0.61 here). There the re-estimate takes the
+    wrong side at most 30 % of the time (measured 3 of 23 samples; the observer 4)."""
+    a = accuracy(EPISODES)
+    assert a["coverage"] > 0.99
+    assert a["n_after"] > 300
+    assert a["pos"] <= 0.5 and a["vel"] <= 1 / 3, a
+    assert a["pos_after"] <= 0.5 and a["vel_after"] <= 1 / 3, a
+    assert a["pos_after0"] <= 0.5, a
+    assert a["flips"] <= 0.3, a
+
+
+def test_accuracy_from_the_blob_channel():
+    """A run without frames: the window manager's blobs are the detections; same bounds
+    (measured: 0.31 / 0.20 overall, 0.33 / 0.19 2..100 ms after impacts)."""
+    cfg = dataclasses.replace(CFG, frames=False)
+    a = accuracy(EPISODES, cfg, use_blobs=True)
+    assert a["pos"] <= 0.5 and a["vel"] <= 1 / 3, a
+    assert a["pos_after"] <= 0.5 and a["vel_after"] <= 1 / 3, a
+    assert a["flips"] <= 0.35, a
+
+
+def test_impacts_found_and_timed_with_a_poor_microphone():
+    """5 % microphone misses and 0.5 false alarms per second, 24 episodes: at least 99 % of
+    the resolvable true impacts found (a re-estimated impact within 10 ms), at least 97 %
+    of them within 2 ms of the truth and the RMS error under 1 ms (measured: ~99.5 %, ~98.8 %,
+    ~0.7 ms); every true impact of relative normal speed above 1 m/s found; at least 80 %
+    of the false alarms rejected (the rest fall among the settling hops, where a hop of a
+    few millimetres cannot be told from none)."""
+    eps = tuple(range(24))
+    m = impact_matches(eps, HARSH)
+    err, res, vn = m[:, 0], m[:, 1] > 0, m[:, 2]
+    found = np.abs(err) < 0.01
+    assert res.sum() > 80
+    assert found[res].mean() >= 0.99, found[res].mean()
+    assert (np.abs(err[res & found]) <= 0.002).mean() >= 0.97
+    assert rms(err[res & found]) < 0.001
+    assert found[vn < -1.0].all()
+    n_fa = n_rejected = 0
+    for e in eps:
+        ep, est = simulate(e, HARSH), estimate(e, HARSH)
+        ti = ep.truth_impacts[:, 0]
+        for tm in ep.mic[:, 0]:
+            if len(ti) and np.min(np.abs(ti - tm)) <= 0.005:
+                continue
+            n_fa += 1
+            row = est.impacts[est.impacts["mic_t_ns"] == ns(tm)]
+            n_rejected += int(len(row) == 1 and bool(row["rejected"].iloc[0]))
+    assert n_fa > 30
+    assert n_rejected / n_fa >= 0.8, (n_rejected, n_fa)
+
+
+def test_impact_rows_carry_velocities_before_and_after():
+    """Each confirmed bounce reverses the ball's normal velocity relative to the blade,
+    with a rebound close to the restitution law (|v_n+| ~ alpha |v_n-| within 0.15 m/s
+    plus 20 %) for the fast ones."""
+    est = estimate(1)
+    imp = est.impacts
+    fast = imp[(imp["kind"] == "impact") & (imp["vn_before_mps"] < -2.0)]
+    assert len(fast) >= 2
+    assert (fast["vn_after_mps"] > 0).all()
+    rebound = fast["vn_after_mps"].to_numpy()
+    expect = -CFG.physics.restitution * fast["vn_before_mps"].to_numpy()
+    assert np.all(np.abs(rebound - expect) <= 0.15 + 0.2 * expect)
+    assert set(imp["source"]) <= {rx.SOURCE_MIC_CONFIRMED, rx.SOURCE_TRACK_FOUND, rx.SOURCE_MIC_REJECTED}
+    assert (imp["rejected"] == (imp["source"] == rx.SOURCE_MIC_REJECTED)).all()
+
+
+def test_a_poke_is_a_break_found_from_the_track():
+    """A scheduled poke in flight (no microphone event, far from the blade) ends a flight
+    epoch: a track_found break within 10 ms of it, and the states stay accurate."""
+    ep = simulate(2, poke_time_s=0.15)
+    est = estimate(2, poke_time_s=0.15)
+    brk = est.impacts[(est.impacts["kind"] == "break")]
+    assert len(brk) >= 1
+    assert np.min(np.abs(brk["t_ns"].to_numpy() * 1e-9 - 0.15)) < 0.01
+    pe, ve, ope, ove, _since, _jump, _cov = errors(ep, est)
+    assert rms(pe) < 0.5 * rms(ope) and rms(ve) < rms(ove) / 3
+
+
+def test_states_table_layout():
+    est = estimate(0)
+    st = est.states
+    ep = simulate(0)
+    assert tuple(st.columns) == rx.STATES_COLUMNS
+    assert len(st) == len(ep.truth) and (np.diff(st["t_ns"]) > 0).all()
+    assert set(st["epoch_kind"]) <= {"flight", "contact", "none"}
+    assert ((st["epoch"] >= 0) == (st["epoch_kind"] != "none")).all()
+    assert (st["n_cameras"] == st["found_left"].astype(int) + st["found_right"].astype(int)).all()
+    assert (st.loc[st["epoch"] >= 0, ["var_x_m2", "var_vz_m2ps2"]] >= 0).all().all()
+    assert tuple(est.impacts.columns) == rx.IMPACTS_COLUMNS
+    # both kinds occur in an episode that ends at rest
+    assert {"flight", "contact"} <= set(st["epoch_kind"])
+
+
+def test_states_at_reproduces_the_rows():
+    """states_at at the frame times returns the rows and their epochs."""
+    est = estimate(0)
+    st = est.states
+    spans = rx.epoch_spans(st, est.impacts)
+    S, _V, e = rx.states_at(st, spans, st["t_ns"].to_numpy(), CFG.physics.gravity_mps2)
+    ok = st["epoch"].to_numpy() >= 0
+    assert np.allclose(S[ok], st[["x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps"]].to_numpy()[ok], atol=1e-9)
+    assert (e[ok] == st["epoch"].to_numpy()[ok]).all()
+
+
+def test_deterministic():
+    a = rx.reestimate_episode(**estimate_inputs(simulate(3)))
+    b = rx.reestimate_episode(**estimate_inputs(simulate(3)))
+    pd.testing.assert_frame_equal(a.states, b.states)
+    pd.testing.assert_frame_equal(a.impacts, b.impacts)
+
+
+# ---------------------------------------------------------------------------------------
+# bad input
+
+
+def test_bad_inputs_raise_a_clear_error():
+    kw = estimate_inputs(simulate(0))
+    none_found = dict(kw, found=np.zeros_like(kw["found"]))
+    with pytest.raises(rx.EstimateError, match="usable stereo detection"):
+        rx.reestimate_episode(**none_found)
+    with pytest.raises(rx.EstimateError, match="no frame times"):
+        rx.reestimate_episode(**dict(kw, t_ns=np.zeros(0, np.int64), found=np.zeros((0, 2), bool),
+                                     uv=np.zeros((0, 2, 2))))
+    with pytest.raises(rx.EstimateError, match="calibration"):
+        rx.reestimate_episode(**dict(kw, calib=None))
+    with pytest.raises(rx.EstimateError, match="paddle pose"):
+        rx.reestimate_episode(**dict(kw, joints_t_ns=np.zeros(0, np.int64), q_rad=np.zeros((0, 3)),
+                                     qd_radps=np.zeros((0, 3))))
+    with pytest.raises(rx.EstimateError, match="strictly increasing"):
+        rx.reestimate_episode(**dict(kw, t_ns=kw["t_ns"][::-1].copy()))
+    with pytest.raises(rx.EstimateError, match="found"):
+        rx.reestimate_episode(**dict(kw, found=kw["found"][:, :1]))
+    assert issubclass(rx.EstimateError, rx.DppError)

@@ -1,0 +1,190 @@
+"""Relabelling (pipeline.relabel) on simulated episodes re-estimated by pipeline.reestimate.
+
+Episodes come from the helpers of tests/test_reestimate.py (EpisodeRunner segments,
+JPEG q90 frames, fixed seeds). With a perfect observer (``perfect_sensing=True``: the
+controller decides on the true state) the relabel must agree everywhere; with the default
+noisy observer every disagreement must carry a cause; relabelling twice changes nothing.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from pipeline import relabel as rl
+from pipeline.composition import composite_order, default_behaviours, priority_table
+from pipeline.features import choose_mode
+from pipeline.params import Thresholds
+
+from test_reestimate import CFG, estimate, ns, simulate
+
+EPISODES = tuple(range(12))
+
+
+def modes_table(ep, th: Thresholds = Thresholds()) -> pd.DataFrame:
+    """The episode's online modes as the dataset's ``modes`` table (thresholds in force)."""
+    m = ep.modes
+    return pd.DataFrame({"t_ns": ns(m[:, 0]), "mode": m[:, 1].astype(np.int64), "eta_jpkg": m[:, 2],
+                         "phi_m": m[:, 3], "kappa_mps": m[:, 4], "switched": m[:, 5] > 0,
+                         "k1_jpkg": th.k1_jpkg, "k2_m": th.k2_m, "k3_mps": th.k3_mps, "k4_jpkg": th.k4_jpkg})
+
+
+def relabel(episode: int, perfect: bool = False, thresholds: Thresholds | None = None) -> rl.EpisodeRelabel:
+    ep = simulate(episode, CFG, perfect)
+    est = estimate(episode, CFG, perfect)
+    return rl.relabel_episode(modes_table(ep), est.states, est.impacts, CFG.deployment, CFG.physics, thresholds)
+
+
+def test_perfect_observer_agrees_everywhere():
+    """12 episodes where the controller decided on the true state: every sample agrees
+    (the online mode is in the re-estimate's support), no spurious switch, every online
+    switch matched by a relabelled one; the strict point-estimate mode differs only on
+    ambiguous samples (a feature within its uncertainty of a threshold, or a sample
+    within the impact-time uncertainty of an impact)."""
+    n = n_exact = 0
+    for e in EPISODES:
+        r = relabel(e, perfect=True)
+        t = r.table
+        assert t["agree"].all(), t[~t["agree"]]
+        assert (t["cause"] == "").all()
+        assert r.summary["spurious_switches"] == 0
+        assert (t.loc[~t["exact"], "ambiguous"]).all()
+        assert r.summary["online_switches"] > 0
+        n += len(t)
+        n_exact += int(t["exact"].sum())
+    assert n > 2000 and n_exact / n > 0.98
+
+
+def test_noisy_observer_every_disagreement_has_a_cause():
+    """Default noisy observer: disagreements exist, each has one of the defined causes
+    (never "unexplained"), the hold samples are observer_invalid, and the counts add up."""
+    total = {}
+    for e in EPISODES:
+        r = relabel(e)
+        t = r.table
+        dis = t[~t["agree"]]
+        assert (t.loc[t["agree"], "cause"] == "").all()
+        assert dis["cause"].isin(["no_estimate", "observer_invalid", "latency", "observer_error",
+                                  "threshold_edge"]).all(), dis["cause"].value_counts()
+        assert (dis.loc[dis["online_mode"] == 3, "cause"].isin(["observer_invalid", "no_estimate"])).all()
+        s = r.summary
+        assert sum(s[f"cause_{c}"] for c in rl.CAUSES[1:]) == s["samples"] - s["agree"]
+        assert s["spurious_switches"] == int(t["spurious"].sum()) <= s["online_switches"]
+        for k, v in s.items():
+            total[k] = total.get(k, 0) + v
+    assert total["samples"] > total["agree"] > 0.9 * total["samples"]
+    assert total["cause_observer_invalid"] > 0
+    assert total["cause_latency"] + total["cause_observer_error"] + total["cause_threshold_edge"] > 0
+
+
+def test_cause_definitions_hold_on_every_row():
+    """The causes follow their definitions: observer_error rows have online features off
+    the re-estimated ones by more than the edge box in some feature, threshold_edge rows
+    within it; latency rows have the online mode in the support within the latency
+    window; observer_invalid rows are hold."""
+    p = rl.RelabelParams()
+    edge = np.array([p.edge_eta_jpkg, p.edge_phi_m, p.edge_kappa_mps])
+    for e in EPISODES[:6]:
+        t = relabel(e).table
+        on = t[["eta_online_jpkg", "phi_online_m", "kappa_online_mps"]].to_numpy()
+        re = t[["eta_jpkg", "phi_m", "kappa_mps"]].to_numpy()
+        far = np.any(np.abs(on - re) > edge, axis=1)
+        c = t["cause"].to_numpy()
+        assert far[c == "observer_error"].all()
+        assert not far[c == "threshold_edge"].any()
+        assert (t.loc[c == "observer_invalid", "online_mode"] == 3).all()
+        tt = t["t_ns"].to_numpy()
+        L = int(round(p.latency_s * 1e9))
+        for i in np.flatnonzero(c == "latency"):
+            near = np.abs(tt - tt[i]) <= L
+            bits = int(np.bitwise_or.reduce(t["support"].to_numpy()[near]))
+            assert (bits >> int(t["online_mode"].iloc[i])) & 1
+
+
+def test_relabelling_twice_changes_nothing():
+    for e in (0, 5):
+        a, b = relabel(e), relabel(e)
+        pd.testing.assert_frame_equal(a.table, b.table)
+        assert a.summary == b.summary
+
+
+def test_given_thresholds():
+    """Replaying with the recorded thresholds given explicitly is the same as without;
+    with other thresholds the samples decided differently are thresholds_differ (or
+    agree where the re-estimate supports the online mode anyway)."""
+    a = relabel(4)
+    b = relabel(4, thresholds=Thresholds())
+    pd.testing.assert_frame_equal(a.table, b.table)
+    c = relabel(4, thresholds=Thresholds(k1_jpkg=0.5, k2_m=0.02, k3_mps=0.1, k4_jpkg=8.0))
+    assert (c.table["k1_jpkg"] == 0.5).all()
+    assert c.summary["cause_thresholds_differ"] > 0
+    assert not (c.table["cause"] == "unexplained").any()
+
+
+def test_spurious_switch_of_an_observer_misprediction():
+    """A scripted misprediction: the online mode jumps to juggle for 100 ms in the middle
+    of a palm stretch that the re-estimate supports: one spurious switch (to juggle), the
+    switch back to palm is supported, the juggle samples disagree with cause
+    observer_error."""
+    ep = simulate(0, CFG, True)
+    est = estimate(0, CFG, True)
+    m = modes_table(ep)
+    palm = np.flatnonzero(m["mode"].to_numpy() == 2)
+    assert len(palm) > 40
+    i0 = palm[len(palm) // 2]
+    t0 = m["t_ns"].iloc[i0]
+    sel = (m["t_ns"] >= t0) & (m["t_ns"] < t0 + 100_000_000)
+    m.loc[sel, "mode"] = 0
+    m.loc[sel, "eta_jpkg"] = 12.0
+    m.loc[sel.idxmax(), "switched"] = True
+    back = int(np.flatnonzero(sel.to_numpy())[-1]) + 1
+    m.loc[back, "switched"] = True
+    r = rl.relabel_episode(m, est.states, est.impacts, CFG.deployment, CFG.physics)
+    t = r.table
+    assert r.summary["spurious_switches"] == 1
+    assert bool(t["spurious"].iloc[int(sel.idxmax())])
+    assert not bool(t["spurious"].iloc[back])
+    assert (t.loc[sel, "cause"] == "observer_error").all()
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.tuples(*[st.floats(-2, 15) for _ in range(2)]), st.tuples(*[st.floats(0, 0.2) for _ in range(2)]),
+       st.tuples(*[st.floats(0, 0.6) for _ in range(2)]))
+def test_support_mask_is_exact(eta, phi, kappa):
+    """The support of a feature box equals the set of modes found on a fine grid over it
+    plus its threshold crossings (brute force)."""
+    bounds, modes = priority_table(composite_order(default_behaviours(Thresholds(), CFG.deployment, CFG.physics)))
+    lo = np.array([[min(eta), min(phi), min(kappa)]])
+    hi = np.array([[max(eta), max(phi), max(kappa)]])
+    mask = int(rl._support_mask(lo, hi, bounds, modes)[0])
+    axes = []
+    for a in range(3):
+        vals = list(np.linspace(lo[0, a], hi[0, a], 7))
+        for k in bounds[:, a]:
+            if math.isfinite(k) and lo[0, a] <= k <= hi[0, a]:
+                vals += [k, np.nextafter(k, -np.inf)]
+        axes.append([v for v in vals if lo[0, a] <= v <= hi[0, a]])
+    brute = 0
+    for x, y, z in itertools.product(*axes):
+        brute |= 1 << choose_mode(x, y, z, bounds, modes)
+    assert mask == brute
+
+
+def test_bad_tables_raise():
+    ep, est = simulate(0), estimate(0)
+    m = modes_table(ep)
+    with pytest.raises(rl.RelabelError, match="k1_jpkg"):
+        rl.relabel_episode(m.drop(columns=["k1_jpkg"]), est.states, est.impacts)
+    with pytest.raises(rl.RelabelError, match="no samples"):
+        rl.relabel_episode(m.iloc[:0], est.states, est.impacts)
+    with pytest.raises(rl.RelabelError, match="states"):
+        rl.relabel_episode(m, est.states.drop(columns=["epoch"]), est.impacts)
+    from pipeline.errors import ThresholdsError
+    with pytest.raises(ThresholdsError):
+        rl.relabel_episode(m, est.states, est.impacts, thresholds=Thresholds(k1_jpkg=-1.0))
