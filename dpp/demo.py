@@ -7,7 +7,8 @@ outputs there (recognised by the marker file) are replaced.
 Stages: simulate throws with frames under the hand-tuned thresholds, describe one
 recording, run palm and catch probe experiments, ingest everything into one dataset,
 re-estimate and relabel (when those stages exist), fit K1-K4, and evaluate the fit
-against the hand-tuned thresholds in the closed loop with pokes.
+against the hand-tuned thresholds in the closed loop with pokes; end with the HTML report
+of the dataset and a Rerun recording of the first throw recording.
 """
 
 from __future__ import annotations
@@ -74,6 +75,13 @@ def run(out: Path, episodes: int, workers: int, seed: int, probes: int) -> int:
     _stage("closed loop: fitted vs hand-tuned on the same throws, with pokes",
            ["evaluate", "--thresholds", str(fitted), "--vs", str(hand), "--episodes", str(4 * episodes),
             "--pokes", "0.2", "--seed", str(seed + 2), "--out", str(out / "evaluation"), "--no-frames", *w])
+    report, view = out / "report", out / "view" / f"{first.stem}.rrd"
+    _stage("HTML statistics report of the dataset",
+           ["report", str(ds), "--out", str(report), "--fit", str(fitted), "--compare",
+            str(out / "evaluation" / "evaluation.json")])
+    view.parent.mkdir(parents=True, exist_ok=True)
+    _stage(f"Rerun recording of {first.name} (with its re-estimated states and relabel when present)",
+           ["view", str(first), "--dataset", str(ds), "--out", str(view)])
     print("\n== outputs")
     print(f"  recordings (MCAP):   {rec}  and probes in {probe_dir}")
     print(f"  look at one:         .venv/bin/dpp info {first}")
@@ -81,6 +89,8 @@ def run(out: Path, episodes: int, workers: int, seed: int, probes: int) -> int:
     print(f"  dataset (Parquet):   {ds}   (pandas/pyarrow/DuckDB read it; or ingest.dataset.Dataset)")
     print(f"  fitted thresholds:   {fitted}")
     print(f"  closed-loop result:  {out / 'evaluation' / 'evaluation.json'}")
+    print(f"  HTML report:         {report / 'index.html'}  (open it in a browser; works offline)")
+    print(f"  Rerun recording:     {view}  (open it: .venv/bin/rerun {view})")
     return 0
 
 

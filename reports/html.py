@@ -281,13 +281,17 @@ def _decimate(t: np.ndarray, *ys: np.ndarray, max_points: int = 2500):
 def _overview_section(src: Source, runs_df: pd.DataFrame, ep: pd.DataFrame, fig: _Figs,
                       summary: dict[str, Any]) -> Section:
     s = Section("overview", "Overview")
-    ov = T.overview(runs_df, ep)
+    primary, what = T.primary_runs(runs_df)
+    ov = T.overview(runs_df, ep, primary)
     lo, hi = ov.success_interval
     tt = ov.time_to_rest
-    summary["overview"] = {"runs": ov.n_runs, "episodes": ov.n_episodes, "sources": ov.sources,
+    summary["overview"] = {"of": what, "runs": ov.n_runs, "episodes": ov.n_episodes, "sources": ov.sources,
                            "outcomes": ov.outcomes, "success_rate": ov.success_rate, "success_interval": [lo, hi],
                            "time_to_rest_s": tt, "recorded_s": ov.duration_s}
     src_txt = ", ".join(f"{v} {k}" for k, v in ov.sources.items()) or "–"
+    if what != "all runs":
+        s.blocks.append(f"<p>The numbers and the first two figures are of the {esc(what)}: "
+                        f"{ov.n_runs} of {len(runs_df)} runs; every run is in the tables below.</p>")
     items = [("runs (recordings)", ov.n_runs), ("episodes", ov.n_episodes),
              ("complete episodes", ov.n_complete), ("source", src_txt),
              ("recorded time", f"{ov.duration_s:,.1f} s"),
@@ -298,6 +302,15 @@ def _overview_section(src: Source, runs_df: pd.DataFrame, ep: pd.DataFrame, fig:
     items += [(f"outcome: {k}", f"{v}  ({pct(v / ov.n_episodes if ov.n_episodes else math.nan)})")
               for k, v in ov.outcomes.items()]
     s.blocks.append(kv_html(items))
+    if len(ov.by_kind) > 1:
+        bk = ov.by_kind.copy()
+        bk["success_rate"] = [f"{pct(r)} [{pct(a)}, {pct(b)}]" for r, a, b in
+                              zip(bk["success_rate"], bk["interval_lo"], bk["interval_hi"])]
+        s.blocks.append("<h3>By kind of run</h3><p>Probe experiments start one behaviour from states drawn widely "
+                        "over the features, so their outcomes are not those of ordinary throws.</p>"
+                        + table_html(bk.drop(columns=["interval_lo", "interval_hi"]),
+                                     headers={"success_rate": "success rate [95 %]"}))
+        summary["overview"]["by_kind"] = ov.by_kind.to_dict("records")
     s.blocks.append(fig("Outcomes", F.outcomes_bar(ov.outcomes),
                         "Number of episodes by outcome: success (ball brought to rest on the paddle at the goal), "
                         "dropped, out of reach, timeout.", 300))
@@ -307,10 +320,10 @@ def _overview_section(src: Source, runs_df: pd.DataFrame, ep: pd.DataFrame, fig:
     if ov.n_runs > 1:
         pr = ov.per_run
         s.blocks.append(fig("Success rate per run", F.rate_with_interval(
-            [str(r)[:12] for r in pr["run_id"]], pr["success_rate"], pr["interval_lo"], pr["interval_hi"],
-            "run", pr["episodes"], ov.success_rate),
-            "Success rate of each run (recording) with its 95 % Wilson interval; the dotted line is the rate "
-            "over all runs. A run far from the line deserves a look at its metadata below.", 320))
+            [f"{str(r)[:12]} ({k})" for r, k in zip(pr["run_id"], pr["kind"])], pr["success_rate"],
+            pr["interval_lo"], pr["interval_hi"], "run", pr["episodes"], ov.success_rate),
+            f"Success rate of each run (recording) with its 95 % Wilson interval; the dotted line is the rate "
+            f"over the {what}. A run far from the line deserves a look at its metadata below.", 320))
     s.blocks.append("<h3>Runs</h3>")
     pr = ov.per_run.copy()
     if len(pr):
@@ -322,7 +335,8 @@ def _overview_section(src: Source, runs_df: pd.DataFrame, ep: pd.DataFrame, fig:
                         + "</div>")
         if len(pr) > len(shown):
             s.blocks.append(f'<p class="note">First {len(shown)} of {len(pr)} runs listed.</p>')
-        s.blocks.append(_run_details(runs_df, max_runs=20))
+        order = runs_df.assign(_p=~runs_df["run_id"].isin(primary)).sort_values("_p", kind="stable")
+        s.blocks.append(_run_details(order.drop(columns="_p"), max_runs=20))
     return s
 
 
@@ -371,11 +385,14 @@ def _traces_section(src: Source, run_ids, ep: pd.DataFrame, audit: T.RelabelAudi
                     ) -> tuple[Section, list[tuple[str, int, str]]]:
     s = Section("traces", "Episode traces")
     spurious = audit.spurious_per_episode if audit is not None else None
-    chosen = choose_trace_episodes(ep, spurious, max_traces)
+    runs_df = src.table("runs", runs=run_ids) if run_ids is not None else src.table("runs")
+    primary, what = T.primary_runs(runs_df)
+    chosen = choose_trace_episodes(ep[ep["run_id"].isin(primary)], spurious, max_traces)
     s.blocks.append(
         f"<p>Ball height against time with the controller's mode beneath, as in the paper's Figure 1, for "
-        f"{len(chosen)} of {len(ep):,} episodes chosen by rule (the reason is in each caption); the other "
-        f"episodes are summarised in the table below and in the statistics of the other sections.</p>")
+        f"{len(chosen)} of {len(ep):,} episodes chosen by rule among the {esc(what)} (the reason is in each "
+        f"caption); the other episodes are summarised in the table below and in the statistics of the other "
+        f"sections.</p>")
     keys = [(r, e) for r, e, _ in chosen]
     rsel = sorted({r for r, _ in keys})
     want = {
@@ -458,14 +475,15 @@ def _traces_section(src: Source, run_ids, ep: pd.DataFrame, audit: T.RelabelAudi
     extra = None
     if spurious is not None:
         extra = spurious[["run_id", "episode", "spurious_switches"]]
-    tab, total = T.episode_table(ep, extra, max_rows)
+    kinds = {r: T.run_kind(c, so) for r, c, so in zip(runs_df["run_id"], runs_df["config_json"], runs_df["source"])}
+    tab, total = T.episode_table(ep.assign(kind=ep["run_id"].map(kinds)), extra, max_rows)
     s.blocks.append("<h3>All episodes</h3>")
     s.blocks.append('<p><label>Filter rows: <input id="episode-filter" type="search" '
                     'placeholder="run id, outcome, ..." autocomplete="off"></label></p>')
     s.blocks.append('<div class="scroll tall">' + table_html(tab, table_id="episode-table") + "</div>")
     if total > len(tab):
-        msg = (f"The table lists {len(tab):,} of {total:,} episodes (failures first, then in run order); "
-               "the dataset holds them all.")
+        msg = (f"The table lists {len(tab):,} of {total:,} episodes (ordinary runs before probes, failures "
+               "first, then in run order); the dataset holds them all.")
         s.blocks.append(f'<p class="note">{esc(msg)}</p>')
         notes.append(msg)
     return s, chosen

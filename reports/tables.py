@@ -91,6 +91,20 @@ class Overview:
     duration_s: float
     per_run: pd.DataFrame
     time_to_rest_hist: dict[str, list[float]] = field(default_factory=dict)
+    by_kind: pd.DataFrame = field(default_factory=pd.DataFrame)
+
+
+def run_kind(config_json: Any, source: Any = "sim") -> str:
+    """'throws' for ordinary runs, 'probe <behaviour>' for probe experiments (from the run's
+    configuration), 'rig' prefix for rig runs."""
+    import json
+
+    try:
+        b = (json.loads(str(config_json or "{}")) or {}).get("probe_behaviour") or ""
+    except (ValueError, AttributeError):
+        b = ""
+    kind = f"probe {b}" if b else "throws"
+    return kind if str(source) != "rig" else f"rig {kind}"
 
 
 def _outcome_order(values: Iterable[str]) -> list[str]:
@@ -99,9 +113,24 @@ def _outcome_order(values: Iterable[str]) -> list[str]:
     return known + sorted(present - set(known))
 
 
-def overview(runs: pd.DataFrame, episodes: pd.DataFrame) -> Overview:
-    """Runs, episodes, sources, outcomes, success rate (95 % Wilson) and time to rest."""
-    ep = episodes
+def primary_runs(runs: pd.DataFrame) -> tuple[list[str], str]:
+    """The runs whose outcomes the headline numbers describe: the ordinary throws when there
+    are any (probe experiments are reported apart), else every run; and a label for them."""
+    if not len(runs):
+        return [], "all runs"
+    kinds = [run_kind(c, s) for c, s in zip(runs.get("config_json", [""] * len(runs)), runs["source"])]
+    ordinary = [r for r, k in zip(runs["run_id"], kinds) if "probe" not in k]
+    if ordinary and len(ordinary) < len(runs):
+        return list(ordinary), "ordinary throws (probe experiments apart)"
+    return list(runs["run_id"]), "all runs"
+
+
+def overview(runs: pd.DataFrame, episodes: pd.DataFrame, primary: Sequence[str] | None = None) -> Overview:
+    """Runs, episodes, sources, outcomes, success rate (95 % Wilson) and time to rest; the
+    headline numbers over the episodes of the ``primary`` runs (default all), the per-run
+    and per-kind tables over all."""
+    all_ep = episodes
+    ep = episodes if primary is None else episodes[episodes["run_id"].isin(list(primary))]
     n = len(ep)
     outcomes_s = ep["outcome"].astype(str) if n else pd.Series([], dtype=str)
     counts = outcomes_s.value_counts()
@@ -115,7 +144,7 @@ def overview(runs: pd.DataFrame, episodes: pd.DataFrame) -> Overview:
     src = runs["source"].astype(str).value_counts() if len(runs) else pd.Series([], dtype=int)
     # per run
     rows = []
-    ep_by_run = {rid: g for rid, g in ep.groupby("run_id", sort=False)} if n else {}
+    ep_by_run = {rid: g for rid, g in all_ep.groupby("run_id", sort=False)} if len(all_ep) else {}
     for _, r in runs.iterrows():
         g = ep_by_run.get(r["run_id"])
         ne = 0 if g is None else len(g)
@@ -125,6 +154,7 @@ def overview(runs: pd.DataFrame, episodes: pd.DataFrame) -> Overview:
         if g is not None and ks:
             med = float(np.nanmedian(g.loc[g["outcome"].astype(str) == "success", "time_to_rest_s"].to_numpy(float)))
         rows.append({"run_id": r["run_id"], "path": r.get("path", ""), "source": r.get("source", ""),
+                     "kind": run_kind(r.get("config_json", ""), r.get("source", "")),
                      "episodes": ne, "successes": ks, "success_rate": ks / ne if ne else math.nan,
                      "interval_lo": lo, "interval_hi": hi, "median_time_to_rest_s": med,
                      "duration_s": _f(r.get("duration_s")), "status": r.get("status", ""),
@@ -132,29 +162,44 @@ def overview(runs: pd.DataFrame, episodes: pd.DataFrame) -> Overview:
                      "software_version": r.get("software_version", ""), "created_by": r.get("created_by", ""),
                      "thresholds_sha256": str(r.get("thresholds_sha256", ""))[:12]})
     per_run = pd.DataFrame(rows)
+    kinds = []
+    if len(per_run):
+        for kind, g in per_run.groupby("kind", sort=True):
+            ne, ks = int(g["episodes"].sum()), int(g["successes"].sum())
+            lo, hi = wilson_interval(ks, ne)
+            sel = (all_ep["run_id"].isin(set(g["run_id"])) & (all_ep["outcome"].astype(str) == "success")
+                   if len(all_ep) else pd.Series([], dtype=bool))
+            med = (float(np.nanmedian(all_ep.loc[sel, "time_to_rest_s"].to_numpy(float)))
+                   if len(all_ep) and sel.any() else math.nan)
+            kinds.append({"kind": kind, "runs": len(g), "episodes": ne, "successes": ks,
+                          "success_rate": ks / ne if ne else math.nan, "interval_lo": lo, "interval_hi": hi,
+                          "median_time_to_rest_s": med})
     complete = int(ep["complete"].astype(bool).sum()) if n and "complete" in ep else n
+    runs = runs if primary is None else runs[runs["run_id"].isin(list(primary))]
     return Overview(
         n_runs=len(runs), n_episodes=n, n_complete=complete,
         sources={str(s): int(c) for s, c in src.items()}, outcomes=outcomes, successes=k,
         success_rate=k / n if n else math.nan, success_interval=wilson_interval(k, n),
         time_to_rest=tstats, duration_s=float(np.nansum(runs["duration_s"].to_numpy(float))) if len(runs) else 0.0,
-        per_run=per_run, time_to_rest_hist=histogram(ttr, lo=0.0),
+        per_run=per_run, time_to_rest_hist=histogram(ttr, lo=0.0), by_kind=pd.DataFrame(kinds),
     )
 
 
 def episode_table(episodes: pd.DataFrame, extra: pd.DataFrame | None = None, max_rows: int = 1000
                   ) -> tuple[pd.DataFrame, int]:
-    """(per-episode table, number of episodes in all) capped at ``max_rows`` rows: the
-    failures first (they are what an audit looks at), then in (run, episode) order."""
-    cols = ["run_id", "episode", "outcome", "duration_s", "time_to_rest_s", "n_switches", "n_mic_impacts",
+    """(per-episode table, number of episodes in all) capped at ``max_rows`` rows: ordinary
+    runs before probe runs (column ``kind`` when given), failures first (they are what an
+    audit looks at), then in (run, episode) order."""
+    cols = ["run_id", "kind", "episode", "outcome", "duration_s", "time_to_rest_s", "n_switches", "n_mic_impacts",
             "n_truth_impacts", "n_pokes"]
     df = episodes[[c for c in cols if c in episodes]].copy()
     if extra is not None and len(extra):
         df = df.merge(extra, on=KEYS, how="left")
     df["_fail"] = df["outcome"].astype(str) != "success"
-    df = df.sort_values(["_fail", "run_id", "episode"], ascending=[False, True, True], kind="stable")
+    df["_probe"] = df["kind"].astype(str).str.contains("probe") if "kind" in df else False
+    df = df.sort_values(["_probe", "_fail", "run_id", "episode"], ascending=[True, False, True, True], kind="stable")
     total = len(df)
-    return df.drop(columns="_fail").head(max_rows).reset_index(drop=True), total
+    return df.drop(columns=["_fail", "_probe"]).head(max_rows).reset_index(drop=True), total
 
 
 # --------------------------------------------------------------------------------------
