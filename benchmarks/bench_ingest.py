@@ -140,7 +140,8 @@ def main() -> None:
     cb, cc1, cc2 = statistics.median(c_bare), statistics.median(c1), statistics.median(c2)
     print(f"CPU per file (load-independent): bare read {cb / len(files) * 1e3:.0f} ms, ingest task "
           f"{cc1 / len(files) * 1e3:.0f} ms in-process, {cc2 / len(files) * 1e3:.0f} ms in the pool -> CPU ratio "
-          f"{cb / cc1:.2f} (the wall-clock ratio on an idle machine)")
+          f"{cb / cc1:.2f} (hashing and CRCs run in a helper thread, so one worker uses a little more "
+          f"than one CPU)")
     print(f"machine load average during the runs: {load:.1f} on {os.cpu_count()} CPUs (other jobs slow the "
           f"2-worker figure most)")
     print(f"peak RSS per worker, this batch: {s2.peak_worker_rss_mb:.0f} MB (2-worker pool), "

@@ -800,6 +800,7 @@ class _Extractor:
             self._fail(str(exc))
         except BaseException:
             self.discard()
+            scan.close()
             raise
         return res
 

@@ -36,7 +36,9 @@ is read, so memory holds one chunk at a time.
 from __future__ import annotations
 
 import hashlib
+import queue
 import struct
+import threading
 import zlib
 from typing import Any, Iterator, NamedTuple
 
@@ -193,20 +195,73 @@ def _channel(buf, pos: int, end: int) -> ChannelRec:
     return ChannelRec(cid, sid, topic, enc, meta)
 
 
+class _Hasher:
+    """SHA-256 of every byte fed and CRC32 of the bytes fed with ``crc=True``, computed in
+    a helper thread (hashlib and zlib release the GIL, so this overlaps the parsing). At
+    most ``depth`` records wait in its queue."""
+
+    def __init__(self, depth: int = 32) -> None:
+        self._queue: queue.Queue = queue.Queue(maxsize=depth)
+        self._sha = hashlib.sha256()
+        self._crc = 0
+        self._hex: str | None = None
+        self._thread = threading.Thread(target=self._run, name="dpp-scan-hash", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        update, crc32 = self._sha.update, zlib.crc32
+        crc = 0
+        get = self._queue.get
+        while True:
+            item = get()
+            if item is None:
+                break
+            if type(item) is list:  # a request for the CRC so far
+                item.append(crc)
+                item[0].set()
+                continue
+            head, head_crc, body, body_crc = item
+            update(head)
+            if head_crc:
+                crc = crc32(head, crc)
+            if body:
+                update(body)
+                if body_crc:
+                    crc = crc32(body, crc)
+        self._crc = crc
+
+    def feed(self, head: bytes, head_crc: bool, body: bytes = b"", body_crc: bool = False) -> None:
+        self._queue.put((head, head_crc, body, body_crc))
+
+    def crc(self) -> int:
+        """The CRC32 of every crc=True byte fed so far (waits for the thread)."""
+        request = [threading.Event()]
+        self._queue.put(request)
+        request[0].wait()
+        return request[1]
+
+    def finish(self) -> str:
+        """Stop the thread; returns the hex SHA-256 (idempotent)."""
+        if self._hex is None:
+            self._queue.put(None)
+            self._thread.join()
+            self._hex = self._sha.hexdigest()
+        return self._hex
+
+
 class McapScan:
-    """Iterate the units of an open binary file of ``size`` bytes (see the module docstring)."""
+    """Iterate the units of an open binary file of ``size`` bytes (see the module docstring).
+    Call ``drain()`` when done (it also stops the hashing thread)."""
 
     def __init__(self, f, size: int, *, validate_crcs: bool = True) -> None:
         self._f = f
         self.size = size
         self.pos = 0  # bytes consumed
-        self._sha = hashlib.sha256()
-        self._crc = 0  # running CRC of the data section
         self._validate = validate_crcs
         self._zstd = zstandard.ZstdDecompressor()
-        self._hashed_all = False  # drain() reached the end: the hash is complete
         self.finished = False  # the footer and trailing magic were read
         self.ends_with_magic = self._peek_tail()
+        self._hasher = _Hasher()  # SHA-256 of the file, CRC of the data section
 
     # -- reading ----------------------------------------------------------------------
 
@@ -219,33 +274,41 @@ class McapScan:
         self._f.seek(here)
         return tail == MAGIC
 
-    def _read(self, n: int, crc: bool) -> bytes:
+    def _read(self, n: int) -> bytes:
+        """Exactly ``n`` bytes (not yet hashed: the caller feeds them to the hasher)."""
         b = self._f.read(n)
-        if not self._hashed_all:
-            self._sha.update(b)
-        if crc:
-            self._crc = zlib.crc32(b, self._crc)
         self.pos += len(b)
         if len(b) < n:
+            self._hasher.feed(b, False)
             raise ScanError("truncated", self.pos, f"the file ends inside a record ({n - len(b)} bytes missing)")
         return b
 
+    def _body(self, head: bytes, length: int, head_crc: bool, body_crc: bool) -> bytes:
+        """Read a record's body and feed header and body to the hasher."""
+        body = self._f.read(length)
+        self.pos += len(body)
+        self._hasher.feed(head, head_crc, body, body_crc)
+        if len(body) < length:
+            raise ScanError("truncated", self.pos, f"the file ends inside a record ({length - len(body)} bytes missing)")
+        return body
+
     def drain(self) -> None:
-        """Read (and hash) whatever is left of the file."""
+        """Read (and hash) whatever is left of the file and finish the hash."""
         while True:
             b = self._f.read(1 << 22)
             if not b:
                 break
-            if not self._hashed_all:
-                self._sha.update(b)
+            self._hasher.feed(b, False)
             self.pos += len(b)
-        self._hashed_all = True
+        self._hasher.finish()
+
+    def close(self) -> None:
+        """Stop the hashing thread without reading further (after an unexpected error)."""
+        self._hasher.finish()
 
     def sha256_hex(self) -> str:
         """Hex SHA-256 of the whole file, once the scan has ended and ``drain()`` was called."""
-        if not self._hashed_all:
-            raise RuntimeError("sha256_hex() before drain()")
-        return self._sha.hexdigest()
+        return self._hasher.finish()
 
     def _truncated_or_corrupt(self, where: int, what: str) -> ScanError:
         # A record that does not fit in the file is what a cut-off file looks like; if the
@@ -260,8 +323,7 @@ class McapScan:
         if self.size == 0:
             raise ScanError("corrupt", 0, "empty file (0 bytes)")
         head = self._f.read(len(MAGIC))
-        self._sha.update(head)
-        self._crc = zlib.crc32(head)
+        self._hasher.feed(head, True)
         self.pos = len(head)
         if head != MAGIC:
             if MAGIC.startswith(head):
@@ -270,20 +332,22 @@ class McapScan:
         in_data = True
         summary_start = None
         summary_crc = 0
+        hasher = self._hasher
         while True:
             start = self.pos
-            crc_before = self._crc
             if start + 9 > self.size:
                 if start == self.size:
                     raise self._truncated_or_corrupt(start, "the file ends before its footer (the writer did not finish)")
                 raise self._truncated_or_corrupt(start, "the file ends inside a record header")
-            head = self._read(9, in_data)
+            head = self._read(9)
             op, length = _OPLEN.unpack(head)
             if length > MAX_RECORD_BYTES or start + 9 + length > self.size:
+                hasher.feed(head, False)
                 raise self._truncated_or_corrupt(start, f"record (opcode 0x{op:02x}) of {length} bytes runs past the end of the file")
             if in_data:
                 if op == OP_DATA_END:
-                    body = self._read(length, False)
+                    crc_before = hasher.crc() if self._validate else 0
+                    body = self._body(head, length, False, False)
                     if length < 4:
                         raise ScanError("corrupt", start, "data-end record too short")
                     (want,) = _U32.unpack_from(body, 0)
@@ -293,8 +357,8 @@ class McapScan:
                     summary_crc = 0
                     yield DataEnd(ok)
                     continue
+                body = self._body(head, length, True, True)
                 if op == OP_HEADER:
-                    body = self._read(length, True)
                     if start != len(MAGIC):
                         raise ScanError("corrupt", start, "a second header record")
                     try:
@@ -309,13 +373,10 @@ class McapScan:
                 if op not in _DATA_OPS:
                     raise ScanError("corrupt", start, f"unexpected record opcode 0x{op:02x} in the data section")
                 if op == OP_CHUNK:
-                    body = self._read(length, True)
                     yield self._chunk(start, body)
                     continue
                 if op == OP_MESSAGE_INDEX:
-                    self._read(length, True)  # indexes are not needed for a full pass
-                    continue
-                body = self._read(length, True)
+                    continue  # indexes are not needed for a full pass
                 try:
                     if op == OP_MESSAGE:
                         if length < 22:
@@ -338,16 +399,15 @@ class McapScan:
                     raise ScanError("corrupt", start, f"malformed record (opcode 0x{op:02x}): {exc}") from None
                 continue
             # summary section
+            body = self._body(head, length, False, False)
             if op == OP_FOOTER:
-                body = self._read(length, False)
                 if length < 20:
                     raise ScanError("corrupt", start, "footer record too short")
                 _ss, _sos, want = _FOOTER.unpack_from(body, 0)
                 summary_crc = zlib.crc32(head + body[:16], summary_crc)
                 ok = (not self._validate) or want == 0 or want == summary_crc
                 tail = self._f.read(len(MAGIC))
-                if not self._hashed_all:
-                    self._sha.update(tail)
+                hasher.feed(tail, False)
                 self.pos += len(tail)
                 if tail != MAGIC:
                     raise ScanError("corrupt", self.pos, "the footer is not followed by the MCAP magic")
@@ -356,7 +416,6 @@ class McapScan:
                 return
             if op not in _SUMMARY_OPS:
                 raise ScanError("corrupt", start, f"unexpected record opcode 0x{op:02x} in the summary section")
-            body = self._read(length, False)
             summary_crc = zlib.crc32(body, zlib.crc32(head, summary_crc))
             if op == OP_STATISTICS:
                 try:
