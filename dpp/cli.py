@@ -248,6 +248,61 @@ def cmd_view(args) -> int:
     return 0
 
 
+def _stage_progress(total: int, quiet: bool, desc: str):
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit="run", file=sys.stderr, disable=quiet or not sys.stderr.isatty())
+
+
+def _print_stage(name: str, s, as_json: bool) -> int:
+    if as_json:
+        print(json.dumps(s.to_dict(), allow_nan=True))
+        return s.exit_code
+    for line in s.lines():
+        print(f"dpp {name}: {line}", file=sys.stderr)
+    rate = f", {s.simulated_s / s.wall_s:.0f} s of recordings per s" if s.wall_s > 0 and s.simulated_s > 0 else ""
+    print(f"{name}: {s.done} run(s) done, {s.skipped} skipped (up to date), {len(s.failed)} failed of {s.runs}; "
+          f"{s.episodes} episode(s), {s.frames} frame(s) searched in {s.wall_s:.1f} s{rate} "
+          f"({s.workers} worker(s), {s.executor})")
+    return s.exit_code
+
+
+def cmd_estimate(args) -> int:
+    from ingest.dataset import Dataset
+    from ingest.stages import estimate_dataset
+
+    n = len(args.runs) if args.runs else len(Dataset(args.dataset).run_ids)
+    bar = _stage_progress(n, args.quiet or args.json, "estimate")
+    try:
+        s = estimate_dataset(args.dataset, args.runs, workers=args.workers, executor=args.executor,
+                             ray_address=args.ray_address, force=args.force, progress=bar.update)
+    finally:
+        bar.close()
+    code = _print_stage("estimate", s, args.json)
+    if not args.json:
+        print(f"tables: states, impacts_reestimated in {args.dataset}/derived  (python -c \"from ingest.dataset "
+              f"import Dataset; print(Dataset('{args.dataset}').load('states'))\")")
+    return code
+
+
+def cmd_relabel(args) -> int:
+    from ingest.dataset import Dataset
+    from ingest.stages import relabel_dataset
+
+    n = len(args.runs) if args.runs else len(Dataset(args.dataset).run_ids)
+    bar = _stage_progress(n, args.quiet or args.json, "relabel")
+    try:
+        s = relabel_dataset(args.dataset, args.runs, thresholds_path=args.thresholds, workers=args.workers,
+                            executor=args.executor, ray_address=args.ray_address, force=args.force,
+                            progress=bar.update)
+    finally:
+        bar.close()
+    code = _print_stage("relabel", s, args.json)
+    if not args.json:
+        print(f"tables: relabel, relabel_episodes in {args.dataset}/derived")
+    return code
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="dpp", description="Dynamical pick-and-place toolkit: simulate the paddle "
                                 "rig, record MCAP, and inspect recordings.")
@@ -375,6 +430,37 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--spawn", action="store_true", help="open the Rerun viewer on the file")
     v.add_argument("--json", action="store_true", help="print one JSON object")
     v.set_defaults(func=cmd_view)
+
+    for name, fn, helptext, desc in (
+            ("estimate", cmd_estimate, "re-estimate the ball states of a dataset's runs offline",
+             "Find the ball again in every frame of both cameras (a whole-frame search, raw, PNG or JPEG "
+             "frames; the blob channel for runs recorded without frames), triangulate with the recorded "
+             "calibration, cut the track into flight and contact epochs at impacts (microphone events "
+             "confirmed or rejected by the kinematics, impacts the microphone missed found from the track), "
+             "fit each flight with the ballistic model (robust least squares with known gravity) and smooth "
+             "contact epochs on the blade. Writes the derived tables states (one row per frame time) and "
+             "impacts_reestimated, one part per run, with their provenance. Runs already up to date are "
+             "skipped. A bad run gets one error line; the others are processed (exit status 1)."),
+            ("relabel", cmd_relabel, "replay the switching rule on the re-estimated states",
+             "Recompute eta, phi, kappa from the states table, replay the switching rule with the thresholds "
+             "in force (recorded per mode sample) or --thresholds FILE, and write the derived tables relabel "
+             "(one row per mode sample: online and relabelled mode, features, agreement and the cause of each "
+             "disagreement: latency, observer_error, threshold_edge, observer_invalid, no_estimate) and "
+             "relabel_episodes (per episode: agreement, causes, online and spurious switches).")):
+        x = sub.add_parser(name, help=helptext, description=desc)
+        x.add_argument("dataset", help="a dataset made by dpp ingest")
+        x.add_argument("--runs", nargs="+", help="only these runs (run ids or unique prefixes)")
+        if name == "relabel":
+            x.add_argument("--thresholds", help="replay with this thresholds file instead of the recorded thresholds")
+        x.add_argument("--workers", type=int, default=1, help="parallel worker processes (default 1)")
+        x.add_argument("--executor", choices=("local", "ray"), default="local",
+                       help="local process pool (default) or Ray")
+        x.add_argument("--ray-address", help="Ray cluster address (default: a local Ray, or RAY_ADDRESS)")
+        x.add_argument("--force", action="store_true", help="recompute runs that are up to date")
+        x.add_argument("--json", action="store_true", help="print one JSON object (runs, done, skipped, "
+                       "failed: [{run_id, error}], episode_errors, episodes, frames, simulated_s, wall_s, results)")
+        x.add_argument("--quiet", action="store_true", help="no progress bar")
+        x.set_defaults(func=fn)
     return p
 
 

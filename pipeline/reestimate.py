@@ -1033,39 +1033,31 @@ def _match_mic(tr: _Track, bnds):
 
 
 @njit(cache=True)
-def _rolling_integrals(tq, tj, q, qd, g, c_roll, t_lo, t_hi):
-    """Double integrals of the rolling acceleration along the blade axes.
+def _rolling_grid(tj, q, qd, g, c_roll, t_lo, t_hi):
+    """First and second integrals of the rolling acceleration along the blade axes on a
+    2 ms grid over [t_lo, t_hi] [s].
 
     The in-plane acceleration of a ball rolling on a tilted blade is c_roll times the
     component of gravity along the blade: a_s = -c g a_z, a_w = -c g l_z. Returns
-    (n, 4): A1_s, A2_s, A1_w, A2_w at the times tq (first and second integrals from t_lo,
-    trapezoid on a 2 ms grid over [t_lo, t_hi])."""
+    (grid (m,), I (m, 4) = A1_s, A2_s, A1_w, A2_w), integrals from t_lo by the trapezoid
+    rule."""
     h = 0.002
     m = max(int(math.ceil((t_hi - t_lo) / h)), 1) + 1
     grid = np.empty(m)
     acc = np.empty((m, 2))
     for i in range(m):
-        tt = t_lo + (t_hi - t_lo) * i / (m - 1) if m > 1 else t_lo
+        tt = t_lo + (t_hi - t_lo) * i / (m - 1)
         grid[i] = tt
         a, lat, _n, _w = _frame_at(tj, q, qd, tt)
         acc[i, 0] = -c_roll * g * a[2]
         acc[i, 1] = -c_roll * g * lat[2]
-    I1 = np.zeros((m, 2))
-    I2 = np.zeros((m, 2))
+    out = np.zeros((m, 4))
     for i in range(1, m):
         dt = grid[i] - grid[i - 1]
         for c in range(2):
-            I1[i, c] = I1[i - 1, c] + 0.5 * dt * (acc[i, c] + acc[i - 1, c])
-            I2[i, c] = I2[i - 1, c] + 0.5 * dt * (I1[i, c] + I1[i - 1, c])
-    out = np.empty((tq.shape[0], 4))
-    for k in range(tq.shape[0]):
-        x = min(max(tq[k], t_lo), t_hi)
-        j = min(max(np.searchsorted(grid, x) - 1, 0), m - 2) if m > 1 else 0
-        f = (x - grid[j]) / (grid[j + 1] - grid[j]) if m > 1 else 0.0
-        for c in range(2):
-            out[k, 2 * c] = I1[j, c] + f * (I1[min(j + 1, m - 1), c] - I1[j, c])
-            out[k, 2 * c + 1] = I2[j, c] + f * (I2[min(j + 1, m - 1), c] - I2[j, c])
-    return out
+            out[i, 2 * c] = out[i - 1, 2 * c] + 0.5 * dt * (acc[i, c] + acc[i - 1, c])
+            out[i, 2 * c + 1] = out[i - 1, 2 * c + 1] + 0.5 * dt * (out[i, 2 * c] + out[i - 1, 2 * c])
+    return grid, out
 
 
 class _ContactSmoother:
@@ -1100,9 +1092,14 @@ class _ContactSmoother:
         self.rob = rob
 
     def _integrals(self, tq):
-        tr = self.tr
-        return _rolling_integrals(np.ascontiguousarray(tq, dtype=np.float64), tr.tj, tr.q, tr.qd, tr.g,
-                                  tr.p.rolling_factor, self.t_lo, self.t_hi)
+        """(n, 4): A1_s, A2_s, A1_w, A2_w of the rolling acceleration at the times tq [s]
+        (interpolated on the 2 ms grid, clamped to the region)."""
+        if not hasattr(self, "_grid"):
+            tr = self.tr
+            self._grid = _rolling_grid(tr.tj, tr.q, tr.qd, tr.g, tr.p.rolling_factor, self.t_lo, self.t_hi)
+        grid, I = self._grid
+        x = np.clip(np.asarray(tq, dtype=np.float64), grid[0], grid[-1])
+        return np.stack([np.interp(x, grid, I[:, c]) for c in range(4)], axis=1)
 
     def blade_coords(self, tq):
         """(n, 8): s, s', w, w' [m, m/s] and their variances at the times tq [s]."""

@@ -382,3 +382,184 @@ def test_bad_inputs_raise_a_clear_error():
     with pytest.raises(rx.EstimateError, match="found"):
         rx.reestimate_episode(**dict(kw, found=kw["found"][:, :1]))
     assert issubclass(rx.EstimateError, rx.DppError)
+
+
+# ---------------------------------------------------------------------------------------
+# the stage wrappers: dpp estimate / dpp relabel on a dataset
+
+
+def record(path, variant: str, episodes: int = 2, seed: int = 21) -> None:
+    """Write a simulated recording like ``dpp simulate``, with a defect by ``variant``:
+    "good" (JPEG frames), "blobs" (no frames), "empty" (no frames, and blobs that never
+    found the ball), "no_stereo" (no dpp.calibration metadata: no extrinsics), "bad_frames"
+    (JPEG payloads that do not decode). (A recording without a camera's calibration channel,
+    or without image and blob channels, is refused by dpp ingest already.)"""
+    import json
+
+    from dpp import __version__
+    from ingest import channels as ch
+    from ingest.recorder import Recorder, RunMetadata
+    from ingest.simulate import config_json, write_segment
+    from pipeline.controller import load_thresholds
+    from dpp.cli import HAND_TUNED
+
+    cfg = dataclasses.replace(CFG, frames=variant not in ("blobs", "empty"))
+    text = HAND_TUNED.read_text()
+    th, version, _sha = load_thresholds(text)
+    bounds, modes = control_table(th, cfg)
+    calib = cam.default_stereo(cfg.cameras)
+    meta = RunMetadata(source="sim", software_version=__version__, seed=str(seed), config_json=config_json(cfg),
+                       thresholds_json=text, frame_encoding="jpeg" if cfg.frames else "raw", created_by="test")
+    cal = {name: calib.foxglove_fields(i) for i, name in enumerate(calib.names)}
+    extra = {} if variant == "no_stereo" else {
+        ch.METADATA_CALIBRATION: {"stereo_json": json.dumps(calib.to_dict(), sort_keys=True)}}
+    rec = Recorder.open(str(path), meta, cal, frame_encoding=meta.frame_encoding, jpeg_quality=90,
+                        extra_metadata=extra)
+    t0 = 0
+    hot = hot_pixels(cfg, seed)
+    try:
+        for e in range(episodes):
+            runner = EpisodeRunner(cfg, calib, bounds, modes, np.random.default_rng([seed, e]), episode=e,
+                                   hot_pixels=hot)
+            rec.episode_start(e, t0, seed=seed, pos_m=runner.initial[:3], vel_mps=runner.initial[3:])
+            for seg in runner.segments():
+                if variant == "empty":
+                    blobs = tuple(b.copy() for b in seg.blobs)
+                    for b in blobs:
+                        b[:, 4] = 0.0
+                        b[:, 1:3] = np.nan
+                    seg = dataclasses.replace(seg, blobs=blobs)
+                if variant == "bad_frames":
+                    times = ns(seg.frame_times) + t0
+                    for i in range(len(times)):
+                        for name in ch.CAMERAS:
+                            rec.write_frame(name, int(times[i]), b"\xff\xd8 not a jpeg image", "jpeg")
+                    seg = dataclasses.replace(seg, frames=None)
+                write_segment(rec, e, t0, seg, th, version)
+            res = runner.result()
+            end = t0 + int(round(res.duration_s * 1e9))
+            rec.episode_end(e, end, res.outcome, res.time_to_rest_s)
+            t0 = end + int(round(cfg.episode.gap_s * 1e9))
+    finally:
+        rec.close()
+
+
+VARIANTS = ("good", "blobs", "empty", "no_stereo", "bad_frames")
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    """A dataset with one recording per variant; returns (path, {variant: run_id})."""
+    from ingest.dataset import Dataset
+    from ingest.ingest import ingest
+
+    root = tmp_path_factory.mktemp("stages")
+    (root / "runs").mkdir()
+    for v in VARIANTS:
+        record(root / "runs" / f"{v}.mcap", v)
+    summary = ingest([str(root / "runs")], str(root / "ds"))
+    assert not summary.failed, summary.failed
+    ds = Dataset(root / "ds")
+    runs = ds.runs(columns=["run_id", "path"])
+    ids = {v: runs[runs["path"].str.endswith(f"{v}.mcap")]["run_id"].iloc[0] for v in VARIANTS}
+    return str(root / "ds"), ids
+
+
+def _mtimes(path) -> dict:
+    import os
+
+    out = {}
+    for dirpath, _d, files in os.walk(os.path.join(path, "derived")):
+        for f in files:
+            out[os.path.join(dirpath, f)] = os.stat(os.path.join(dirpath, f)).st_mtime_ns
+    return out
+
+
+def test_estimate_stage_processes_good_runs_and_names_bad_ones(dataset):
+    """dpp estimate on the dataset: the good runs (frames, blobs) give states and impacts
+    close to the truth; each bad run gets one clear error naming it; exit code 1.
+    A second run changes nothing (every good run skipped, no file touched); --force
+    recomputes the same content."""
+    from ingest.dataset import Dataset
+    from ingest.stages import estimate_dataset
+
+    path, ids = dataset
+    s = estimate_dataset(path)
+    assert s.exit_code == 1
+    failed = {f["run_id"]: f["error"] for f in s.failed}
+    assert set(failed) == {ids[v] for v in ("empty", "no_stereo", "bad_frames")}
+    assert "no episode could be re-estimated" in failed[ids["empty"]]
+    assert "usable stereo detection" in failed[ids["empty"]]
+    assert "no stereo calibration" in failed[ids["no_stereo"]]
+    assert "does not decode" in failed[ids["bad_frames"]] and ids["bad_frames"] in failed[ids["bad_frames"]]
+    assert s.done == 2 and s.frames > 0
+    ds = Dataset(path)
+    st = ds.load("states")
+    assert set(st["run_id"]) == {ids["good"], ids["blobs"]}
+    truth = ds.load("truth", runs=[ids["good"], ids["blobs"]], columns=["run_id", "t_ns", "x_m", "y_m", "z_m"])
+    m = st.merge(truth, on=["run_id", "t_ns"], suffixes=("", "_true"))
+    err = np.linalg.norm(m[["x_m", "y_m", "z_m"]].to_numpy() - m[["x_m_true", "y_m_true", "z_m_true"]].to_numpy(),
+                         axis=1)
+    assert len(m) > 0.95 * len(st) and rms(err[np.isfinite(err)]) < 0.006
+    prov = ds.provenance("states", ids["good"])
+    assert prov["inputs"]["detections"] == "frames" and ds.provenance("states", ids["blobs"])["inputs"][
+        "detections"] == "blobs"
+    assert prov["parameters"]["gravity_mps2"] == CFG.physics.gravity_mps2
+    before = _mtimes(path)
+    again = estimate_dataset(path)
+    assert again.skipped == 2 and again.done == 0 and _mtimes(path) == before
+    forced = estimate_dataset(path, [ids["good"]], force=True)
+    assert forced.done == 1
+    pd.testing.assert_frame_equal(Dataset(path).load("states"), st)
+
+
+def test_relabel_stage_and_cli(dataset, capsys, tmp_path):
+    """dpp relabel after dpp estimate: relabel and relabel_episodes for the runs with
+    states, an error for those without; twice: skipped; --thresholds recomputes with the
+    given thresholds. The CLI maps failures to exit code 1 and prints one line per bad run."""
+    import json
+
+    from dpp.cli import main
+    from ingest.dataset import Dataset
+    from ingest.stages import estimate_dataset, relabel_dataset
+
+    path, ids = dataset
+    estimate_dataset(path)
+    s = relabel_dataset(path)
+    assert s.done == 2 and s.exit_code == 1
+    assert all("run dpp estimate first" in f["error"] for f in s.failed)
+    ds = Dataset(path)
+    rel = ds.load("relabel")
+    assert set(rel["run_id"]) == {ids["good"], ids["blobs"]}
+    assert (rel.loc[~rel["agree"], "cause"] != "").all() and (rel.loc[rel["agree"], "cause"] == "").all()
+    eps = ds.load("relabel_episodes")
+    assert len(eps) == 4 and (eps["samples"] > 0).all()
+    assert int(eps["spurious_switches"].sum()) == int(rel["spurious"].sum())
+    before = _mtimes(path)
+    assert relabel_dataset(path).skipped == 2 and _mtimes(path) == before
+    th = tmp_path / "th.json"
+    th.write_text(json.dumps({"format": "dpp.thresholds", "version": 1, "thresholds": {
+        "k1_jpkg": 1.2, "k2_m": 0.05, "k3_mps": 0.2, "k4_jpkg": 9.5}}))
+    capsys.readouterr()
+    rc = main(["relabel", path, "--thresholds", str(th), "--runs", ids["good"][:8], "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert rc == 0 and out["done"] == 1
+    assert (Dataset(path).load("relabel", runs=ids["good"])["k1_jpkg"] == 1.2).all()
+    rc = main(["estimate", path])
+    err = capsys.readouterr().err
+    assert rc == 1
+    for v in ("empty", "no_stereo", "bad_frames"):
+        assert f"run {ids[v]}: error:" in err
+    assert main(["relabel", path, "--runs", "nosuchrun"]) == 2
+
+
+def test_estimate_with_two_workers_is_the_same(dataset):
+    from ingest.dataset import Dataset
+    from ingest.stages import estimate_dataset
+
+    path, ids = dataset
+    estimate_dataset(path)
+    one = Dataset(path).load("states")
+    s = estimate_dataset(path, [ids["good"], ids["blobs"]], workers=2, force=True)
+    assert s.done == 2 and s.workers == 2
+    pd.testing.assert_frame_equal(Dataset(path).load("states"), one)
