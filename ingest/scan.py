@@ -28,9 +28,10 @@ crashed writer leaves) or "corrupt" (a CRC mismatch or a malformed record), with
 file ``offset`` (bytes) where it was found. Units already yielded stay valid: a
 consumer that treats each unit atomically keeps an exact prefix of the recording.
 
-The SHA-256 of the whole file is computed on the way (``sha256_hex()``, available once
-``drain()`` has read whatever the iteration left unread). Units are produced as the file
-is read, so memory holds one chunk at a time.
+The SHA-256 of the whole file and the data-section CRC are computed on the way, in a
+helper thread that is handed every record as it is read (hashlib and zlib release the
+GIL); ``sha256_hex()`` is available once ``drain()`` has read whatever the iteration left
+unread. Units are produced as the file is read, so memory holds a few records at a time.
 """
 
 from __future__ import annotations
@@ -200,8 +201,12 @@ class _Hasher:
     a helper thread (hashlib and zlib release the GIL, so this overlaps the parsing). At
     most ``depth`` records wait in its queue."""
 
-    def __init__(self, depth: int = 32) -> None:
+    BATCH_BYTES = 2 << 20  # bytes handed over at a time: few thread switches, a short wait at the end
+
+    def __init__(self, depth: int = 8) -> None:
         self._queue: queue.Queue = queue.Queue(maxsize=depth)
+        self._batch: list = []
+        self._batch_bytes = 0
         self._sha = hashlib.sha256()
         self._crc = 0
         self._hex: str | None = None
@@ -216,33 +221,44 @@ class _Hasher:
             item = get()
             if item is None:
                 break
-            if type(item) is list:  # a request for the CRC so far
-                item.append(crc)
-                item[0].set()
+            if type(item) is threading.Event:  # a request for the CRC so far
+                self._crc = crc
+                item.set()
                 continue
-            head, head_crc, body, body_crc = item
-            update(head)
-            if head_crc:
-                crc = crc32(head, crc)
-            if body:
-                update(body)
-                if body_crc:
-                    crc = crc32(body, crc)
+            for head, head_crc, body, body_crc in item:
+                update(head)
+                if head_crc:
+                    crc = crc32(head, crc)
+                if body:
+                    update(body)
+                    if body_crc:
+                        crc = crc32(body, crc)
         self._crc = crc
 
     def feed(self, head: bytes, head_crc: bool, body: bytes = b"", body_crc: bool = False) -> None:
-        self._queue.put((head, head_crc, body, body_crc))
+        self._batch.append((head, head_crc, body, body_crc))
+        self._batch_bytes += len(body) + len(head)
+        if self._batch_bytes >= self.BATCH_BYTES:
+            self._flush()
+
+    def _flush(self) -> None:
+        if self._batch:
+            self._queue.put(self._batch)
+            self._batch = []
+            self._batch_bytes = 0
 
     def crc(self) -> int:
         """The CRC32 of every crc=True byte fed so far (waits for the thread)."""
-        request = [threading.Event()]
-        self._queue.put(request)
-        request[0].wait()
-        return request[1]
+        self._flush()
+        done = threading.Event()
+        self._queue.put(done)
+        done.wait()
+        return self._crc
 
     def finish(self) -> str:
         """Stop the thread; returns the hex SHA-256 (idempotent)."""
         if self._hex is None:
+            self._flush()
             self._queue.put(None)
             self._thread.join()
             self._hex = self._sha.hexdigest()
