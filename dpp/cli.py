@@ -244,6 +244,8 @@ def cmd_view(args) -> int:
     print(f"run {res.run_id}, episodes {', '.join(map(str, res.episodes)) or 'none'}: {n_rows} rows on "
           f"{len(res.rows)} entities, frames {frames}; {res.size_bytes / 1e6:.1f} MB in {res.seconds:.1f} s")
     print(f"  time selection: {res.focus_reason}")
+    for note in res.notes:
+        print(f"  note: {note}")
     print(f"recording: {res.path}  (open it: .venv/bin/rerun {res.path})")
     return 0
 

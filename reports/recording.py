@@ -88,7 +88,6 @@ def recording_tables(path: str | os.PathLike, *, run_id: str | None = None) -> d
     states: dict[str, list[pd.DataFrame]] = {"observer": [], "truth": []}
     modes, joints, blobs, impacts, timpacts, pokes, paddle, calib = [], [], [], [], [], [], [], []
     markers: list[dict[str, Any]] = []
-    frame_counts: dict[str, dict[int, int]] = {c: {} for c in ch.CAMERAS}
     frame_times: dict[str, list[int]] = {c: [] for c in ch.CAMERAS}
     skip = {ch.LEFT_IMAGE, ch.RIGHT_IMAGE}
     topics = [c.topic for c in info.channels if c.topic not in skip]

@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import os
 import time
 from typing import Any, Sequence
@@ -77,6 +76,7 @@ class ExportResult:
     size_bytes: int
     focus: tuple[float, float] | None
     focus_reason: str
+    notes: list[str] = dataclasses.field(default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -249,6 +249,33 @@ def export_rrd(data: RunData, out: str | os.PathLike, *, episodes: Sequence[int]
     bp = _blueprint(focus, cams_present, tab["relabel"] is not None)
     tmp = out + ".partial"
     rec.save(tmp, default_blueprint=bp)
+    try:
+        rows, nframes, notes = _write(rec, data, tab, eps_df, chosen, episodes, frames, rob, dep, stereo,
+                                      cams_present, audit, focus, why)
+        rec.flush()
+        rec.disconnect()
+        os.replace(tmp, out)
+    except BaseException:
+        rec.disconnect()
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
+    if spawn:
+        import subprocess
+        import sys
+
+        exe = os.path.join(os.path.dirname(sys.executable), "rerun")
+        subprocess.Popen([exe if os.path.exists(exe) else "rerun", out], start_new_session=True)
+    return ExportResult(out, rid, chosen, rows, {k: v for k, v in nframes.items() if v}, time.perf_counter() - t_start,
+                        os.path.getsize(out), focus, why, notes)
+
+
+def _write(rec, data: RunData, tab: dict, eps_df, chosen: list[int], episodes, frames: bool, rob, dep, stereo,
+           cams_present: list[str], audit, focus, why) -> tuple[dict[str, int], dict[str, int], list[str]]:
+    """Log everything of the run into ``rec`` (see the module docstring)."""
+    import rerun as rr
+
+    notes: list[str] = []
     rows: dict[str, int] = {}
 
     styled: set[str] = set()
@@ -481,17 +508,9 @@ def export_rrd(data: RunData, out: str | os.PathLike, *, episodes: Sequence[int]
                 flush(fr.camera)
         for cam in CAMERAS:
             flush(cam)
-    rec.flush()
-    rec.disconnect()
-    os.replace(tmp, out)
-    if spawn:
-        import subprocess
-        import sys
-
-        exe = os.path.join(os.path.dirname(sys.executable), "rerun")
-        subprocess.Popen([exe if os.path.exists(exe) else "rerun", out], start_new_session=True)
-    return ExportResult(out, rid, chosen, rows, {k: v for k, v in nframes.items() if v}, time.perf_counter() - t_start,
-                        os.path.getsize(out), focus, why)
+    elif frames and not (data.recording_path and os.path.exists(data.recording_path)):
+        notes.append(f"no frames: the recording {data.recording_path or '(unknown)'} is not there")
+    return rows, nframes, notes
 
 
 __all__ = ["ExportResult", "RunData", "ViewError", "export_rrd", "load_run_from_file", "load_run_from_source"]

@@ -108,8 +108,7 @@ class DatasetSource(Source):
             cols = [c for c in columns if c in have]
         eps = list(episodes) if episodes is not None else None
         if eps is not None and not eps:
-            df = self.ds.load(name, columns=cols)
-            return df.iloc[0:0]
+            return pd.DataFrame(columns=cols if cols is not None else self.columns(name))
         if runs is not None:
             runs = [r for r in runs if r in set(self.ds.run_ids)]
             if "run_id" not in self.columns(name):

@@ -21,7 +21,7 @@
      responsive; a figure scrolled into view jumps the queue. */
   function drawAll() {
     var nodes = Array.prototype.slice.call(document.querySelectorAll("div.plot[data-fig]"));
-    var queue = [], drawn = 0, failed = 0, busy = false, firstDone = false;
+    var queue = [], drawn = 0, failed = 0, firstDone = false;
     var firstScreen = [];
     var h = window.innerHeight || 1000;
     nodes.forEach(function (el) {
@@ -61,8 +61,7 @@
     }
     function next() {
       while (queue.length && queue[0].getAttribute("data-started")) { queue.shift(); }
-      if (!queue.length) { busy = false; if (drawn + failed === nodes.length) { done(); } return; }
-      busy = true;
+      if (!queue.length) { if (drawn + failed === nodes.length) { done(); } return; }
       draw(queue.shift(), function () { setTimeout(next, 0); });
     }
     if ("IntersectionObserver" in window) {
