@@ -329,9 +329,37 @@ def _typed_impacts(im: pd.DataFrame) -> pd.DataFrame:
     return im.astype({k: v for k, v in types.items() if k in im.columns})
 
 
-def _run_tasks(fn: Callable[[dict], dict], tasks: list[dict], workers: int, executor: str,
+def warm_up(_item: Any = None) -> int:
+    """Load the compiled kernels of the stage in this process (a small synthetic episode:
+    a ball thrown over a level paddle and its stereo detections); returns the pid. Run one
+    per worker before timing a pool."""
+    calib = StereoCalibration.from_dict(_default_calibration())
+    t = np.arange(40) / 60.0
+    p = np.stack([0.6 + 0.1 * t, 0.01 * t, 0.6 + 1.0 * t - 4.905 * t ** 2], axis=1)
+    from pipeline.camera import project_point
+
+    uv = np.array([[project_point(calib.K[c], calib.D[c], calib.R[c], calib.t[c], x)[:2] for c in range(2)]
+                   for x in p])
+    joints_t = np.arange(0, 0.7, 0.005)
+    rx.reestimate_episode(np.round(t * 1e9).astype(np.int64), np.ones((len(t), 2), bool), uv, calib,
+                          np.round(joints_t * 1e9).astype(np.int64), np.zeros((len(joints_t), 3)),
+                          np.zeros((len(joints_t), 3)), np.zeros(0, np.int64))
+    rx.detect_frames(np.zeros((1, 8, 8), np.uint8), 40.0, 3)
+    return os.getpid()
+
+
+def _default_calibration() -> dict:
+    from pipeline.camera import default_stereo
+
+    return default_stereo(SimConfig().cameras).to_dict()
+
+
+def _run_tasks(fn: Callable[[dict], dict], tasks: list[dict], workers: int, executor: Any,
                ray_address: str | None, progress: Callable[[int], None] | None) -> list[dict]:
-    ex = make_executor(executor, workers, ray_address)
+    """Run the tasks on ``executor`` ("local", "ray", or an executor object of
+    ingest.executors, which is then left open for its owner)."""
+    owned = isinstance(executor, str)
+    ex = make_executor(executor, workers, ray_address) if owned else executor
     results: list[dict | None] = [None] * len(tasks)
     try:
         for i, r in ex.run(fn, tasks):
@@ -343,13 +371,15 @@ def _run_tasks(fn: Callable[[dict], dict], tasks: list[dict], workers: int, exec
             if progress:
                 progress(1)
     finally:
-        ex.close()
+        if owned:
+            ex.close()
     return [r for r in results if r is not None]
 
 
 def _summary(stage: str, ds: Dataset, results: list[dict], wall_s: float, workers: int,
              executor: str) -> StageSummary:
-    s = StageSummary(stage, ds.path, runs=len(results), workers=workers, executor=executor, wall_s=wall_s)
+    s = StageSummary(stage, ds.path, runs=len(results), workers=workers,
+                     executor=executor if isinstance(executor, str) else type(executor).__name__, wall_s=wall_s)
     for r in results:
         s.results.append(r)
         if r["status"] == "ok":
@@ -366,10 +396,15 @@ def _summary(stage: str, ds: Dataset, results: list[dict], wall_s: float, worker
 
 
 def estimate_dataset(path: str | os.PathLike, runs: list[str] | None = None, *, workers: int = 1,
-                     executor: str = "local", ray_address: str | None = None, force: bool = False,
+                     executor: Any = "local", ray_address: str | None = None, force: bool = False,
                      progress: Callable[[int], None] | None = None) -> StageSummary:
-    """``dpp estimate``: re-estimate the runs (default: all) of the dataset at ``path``."""
+    """``dpp estimate``: re-estimate the runs (default: all) of the dataset at ``path``.
+
+    executor: "local" (in-process for one worker, else a spawn process pool), "ray", or
+    an executor object (ingest.executors) to reuse a pool that is already started."""
     ds = Dataset(path)
+    if not isinstance(executor, str):
+        workers = executor.workers
     chosen = _select_runs(ds, runs)
     tasks = [{"dataset": ds.path, "run_id": r, "force": force} for r in chosen]
     t0 = time.perf_counter()
@@ -436,6 +471,8 @@ def relabel_run(task: dict) -> dict:
         ds.write_derived("relabel", tab, prov, part=run_id)
         ds.write_derived("relabel_episodes", pd.DataFrame(summaries), prov, part=run_id)
         res["episodes"] = len(tables)
+        dur = ds.episodes(runs=run_id, columns=["episode", "duration_s"])
+        res["simulated_s"] = float(dur[dur["episode"].isin([s_["episode"] for s_ in summaries])]["duration_s"].sum())
         res["status"] = "ok"
     except (DppError, OSError) as exc:
         res["error"] = str(exc) if isinstance(exc, DppError) else f"run {run_id}: {exc}"
@@ -445,10 +482,13 @@ def relabel_run(task: dict) -> dict:
 
 
 def relabel_dataset(path: str | os.PathLike, runs: list[str] | None = None, *, thresholds_path: str | None = None,
-                    workers: int = 1, executor: str = "local", ray_address: str | None = None, force: bool = False,
+                    workers: int = 1, executor: Any = "local", ray_address: str | None = None, force: bool = False,
                     progress: Callable[[int], None] | None = None) -> StageSummary:
-    """``dpp relabel``: relabel the runs (default: all that have re-estimated states)."""
+    """``dpp relabel``: relabel the runs (default: all that have re-estimated states);
+    executor as for ``estimate_dataset``."""
     ds = Dataset(path)
+    if not isinstance(executor, str):
+        workers = executor.workers
     text = None
     if thresholds_path:
         from pathlib import Path
@@ -464,4 +504,5 @@ def relabel_dataset(path: str | os.PathLike, runs: list[str] | None = None, *, t
     return _summary("relabel", ds, results, time.perf_counter() - t0, workers, executor)
 
 
-__all__ = ["StageError", "StageSummary", "estimate_dataset", "estimate_run", "relabel_dataset", "relabel_run"]
+__all__ = ["StageError", "StageSummary", "estimate_dataset", "estimate_run", "relabel_dataset", "relabel_run",
+           "warm_up"]

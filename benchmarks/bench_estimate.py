@@ -1,0 +1,214 @@
+"""Re-estimation benchmark: detection speed per frame encoding, accuracy against the truth,
+impacts, relabel agreement, and the whole ``dpp estimate`` stage with 1 and 2 workers.
+
+Prints figures only (no asserts). Run: .venv/bin/python benchmarks/bench_estimate.py
+[--quick] [--episodes N]. Speeds are medians of repeated runs on ONE core unless said.
+
+1. detection + triangulation: frames (one camera image each) per second, decoding the
+   payload (raw / PNG / JPEG q90 as recorded), the whole-frame search and, per stereo
+   pair, undistortion and triangulation; goal >= 3,000 frames/s with the default JPEG.
+2. accuracy on simulated episodes (default throws, frames through JPEG q90): RMSE of the
+   re-estimated position and velocity over the online observer's, overall, 2..100 ms
+   after impacts and 0..100 ms (the first 2 ms hold the frames whose side of the impact
+   neither estimator can know), in contact; the same from the blob channel.
+3. impacts with 5 % microphone misses and 0.5 false alarms per second: found, timing,
+   false alarms rejected.
+4. relabel: agreement with a perfect observer and with the default one, causes.
+5. the stage: ``estimate_dataset`` on a freshly ingested dataset (frames, JPEG), simulated
+   seconds per wall second with 1 and 2 workers (spawn processes), and the speed-up.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tests"))
+os.environ.setdefault("NUMBA_CACHE_DIR", str(ROOT / ".cache" / "numba"))
+
+import test_reestimate as T  # noqa: E402  (the simulated-episode helpers of the tests)
+from ingest.frames import decode_frame, encode_frame  # noqa: E402
+from pipeline import camera as cam  # noqa: E402
+from pipeline import reestimate as rx  # noqa: E402
+from pipeline.params import SimConfig  # noqa: E402
+
+HAND_TUNED = ROOT / "fixtures" / "thresholds_hand_tuned.json"
+
+
+def detection_speed(repeats: int) -> dict[str, float]:
+    """Frames per second of decode + whole-frame search + (per pair) triangulation."""
+    cfg = SimConfig()
+    calib = cam.default_stereo(cfg.cameras)
+    from ingest.simulate import control_table, hot_pixels
+    from pipeline.params import Thresholds
+    from pipeline.simulator import EpisodeRunner
+
+    b, m = control_table(Thresholds(), cfg)
+    run = EpisodeRunner(cfg, calib, b, m, np.random.default_rng([5, 0]), hot_pixels=hot_pixels(cfg, 5))
+    frames = np.concatenate([s.frames.copy() for s in run.segments()])[:300]
+    n, _, h, w = frames.shape
+    params = rx.EstimateParams.from_config(cfg)
+    out = {}
+    for enc in ("raw", "png", "jpeg"):
+        payloads = [[encode_frame(frames[i, c], enc, 90) for c in range(2)] for i in range(n)]
+        buf = np.empty((2, n, h, w), dtype=np.uint8)
+
+        def once() -> float:
+            t0 = time.perf_counter()
+            for i in range(n):
+                for c in range(2):
+                    buf[c, i] = decode_frame(payloads[i][c], enc, w, h)
+            found = np.zeros((n, 2), bool)
+            uv = np.zeros((n, 2, 2))
+            for c in range(2):
+                f, u, v = rx.detect_frames(buf[c], params.threshold_dn, params.min_pixels)
+                found[:, c], uv[:, c, 0], uv[:, c, 1] = f, u, v
+            rx.triangulate_detections(np.zeros(n), found, uv, calib, params)
+            return 2 * n / (time.perf_counter() - t0)
+
+        once()
+        out[enc] = float(np.median([once() for _ in range(repeats)]))
+    # the search alone (already decoded frames)
+    t0 = time.perf_counter()
+    for _ in range(repeats):
+        for c in range(2):
+            rx.detect_frames(np.ascontiguousarray(frames[:, c]), params.threshold_dn, params.min_pixels)
+    out["search_only_us"] = (time.perf_counter() - t0) / (repeats * 2 * n) * 1e6
+    return out
+
+
+def accuracy(n: int) -> None:
+    eps = tuple(range(n))
+    for name, cfg, blobs in (("frames (JPEG q90)", T.CFG, False),
+                             ("blob channel (no frames)", dataclasses.replace(T.CFG, frames=False), True)):
+        a = T.accuracy(eps, cfg, use_blobs=blobs)
+        print(f"  {name}, {n} episodes: position / velocity RMSE over the observer's: overall "
+              f"{a['pos']:.2f} / {a['vel']:.2f}; 2..100 ms after impacts {a['pos_after']:.2f} / {a['vel_after']:.2f}; "
+              f"0..100 ms {a['pos_after0']:.2f} / {a['vel_after0']:.2f}; samples 0..2 ms after an impact with the "
+              f"velocity of the wrong side: {a['flips']:.0%} (observer {a['obs_flips']:.0%}) of {a['n_close']}")
+    # absolute figures and contact
+    pe, ve, ope, ove, con = [], [], [], [], []
+    for e in eps:
+        ep, est = T.simulate(e), T.estimate(e)
+        p = T.errors(ep, est)
+        pe.append(p[0]), ve.append(p[1]), ope.append(p[2]), ove.append(p[3])
+        idx = np.searchsorted(ep.truth[:, 0], ep.observer[:, 0] - 1e-9)
+        ok = np.isfinite(est.states["x_m"].to_numpy()[idx])
+        con.append(ep.truth[idx, 7][ok] > 0)
+    pe, ve, ope, ove, con = map(np.concatenate, (pe, ve, ope, ove, con))
+    print(f"  absolute (frames): position {T.rms(pe) * 1e3:.1f} mm (observer {T.rms(ope) * 1e3:.1f}), velocity "
+          f"{T.rms(ve) * 1e3:.0f} mm/s (observer {T.rms(ove) * 1e3:.0f}); in contact: {T.rms(pe[con]) * 1e3:.1f} mm, "
+          f"{T.rms(ve[con]) * 1e3:.0f} mm/s (observer {T.rms(ope[con]) * 1e3:.1f} mm, {T.rms(ove[con]) * 1e3:.0f} mm/s)")
+
+
+def impacts(n: int) -> None:
+    eps = tuple(range(n))
+    m = T.impact_matches(eps, T.HARSH)
+    err, res, vn = m[:, 0], m[:, 1] > 0, m[:, 2]
+    found = np.abs(err) < 0.01
+    ok = res & found
+    print(f"  {len(m)} true impacts in {n} episodes (5 % mic misses, 0.5 false alarms/s): resolvable {res.sum()}, "
+          f"found {found[res].mean():.1%}; timing of the resolvable: {(np.abs(err[ok]) <= 0.002).mean():.1%} within "
+          f"2 ms, RMS {T.rms(err[ok]) * 1e3:.2f} ms, 95th percentile {np.percentile(np.abs(err[ok]), 95) * 1e3:.2f} ms")
+    print(f"  all impacts found (settling hops included): {found.mean():.1%}; |v_n| > 1 m/s: "
+          f"{found[vn < -1].mean():.1%} of {(vn < -1).sum()}, within 2 ms {(np.abs(err[(vn < -1) & found]) <= 0.002).mean():.1%}")
+    n_fa = n_rej = 0
+    for e in eps:
+        ep, est = T.simulate(e, T.HARSH), T.estimate(e, T.HARSH)
+        ti = ep.truth_impacts[:, 0]
+        for tm in ep.mic[:, 0]:
+            if len(ti) and np.min(np.abs(ti - tm)) <= 0.005:
+                continue
+            n_fa += 1
+            row = est.impacts[est.impacts["mic_t_ns"] == T.ns(tm)]
+            n_rej += int(len(row) == 1 and bool(row["rejected"].iloc[0]))
+    print(f"  false alarms rejected: {n_rej} of {n_fa} ({n_rej / max(n_fa, 1):.0%})")
+
+
+def relabel(n: int) -> None:
+    import test_relabel as R
+
+    for perfect in (True, False):
+        tot: dict[str, int] = {}
+        for e in range(n):
+            s = R.relabel(e, perfect=perfect).summary
+            for k, v in s.items():
+                tot[k] = tot.get(k, 0) + v
+        causes = ", ".join(f"{k[6:]} {v}" for k, v in tot.items() if k.startswith("cause_") and v)
+        print(f"  {'perfect' if perfect else 'default'} observer, {n} episodes: {tot['agree']} of {tot['samples']} "
+              f"samples agree ({tot['agree'] / tot['samples']:.2%}; strict point mode {tot['exact'] / tot['samples']:.2%}); "
+              f"online switches {tot['online_switches']} (to/from hold {tot['hold_switches']}), spurious "
+              f"{tot['spurious_switches']}; causes: {causes or 'none'}")
+
+
+def stage(episodes: int) -> None:
+    """Whole-stage speed on a fresh dataset of ``episodes`` throws with frames."""
+    from ingest.dataset import Dataset
+    from ingest.ingest import ingest
+    from ingest.simulate import simulate_batch
+    from ingest.stages import estimate_dataset, relabel_dataset
+
+    with tempfile.TemporaryDirectory() as tmp:
+        rec = Path(tmp) / "runs"
+        simulate_batch(rec, episodes, 9, SimConfig(), HAND_TUNED.read_text(), workers=2, per_file=max(episodes // 4, 1))
+        ingest([str(rec)], str(Path(tmp) / "ds"), workers=2)
+        ds = str(Path(tmp) / "ds")
+        estimate_dataset(ds, Dataset(ds).run_ids[:1], force=True)  # warm-up (JIT cache load)
+        from ingest.executors import LocalExecutor
+        from ingest.stages import warm_up
+
+        rates = {}
+        s = estimate_dataset(ds, force=True)
+        rates[1] = (s.simulated_s / s.wall_s, s.frames / s.wall_s, s.simulated_s, s.wall_s, s.runs)
+        pool = LocalExecutor(2)
+        try:
+            t0 = time.perf_counter()
+            list(pool.run(warm_up, [None, None]))
+            start_s = time.perf_counter() - t0
+            s = estimate_dataset(ds, executor=pool, force=True)
+            rates[2] = (s.simulated_s / s.wall_s, s.frames / s.wall_s, s.simulated_s, s.wall_s, s.runs)
+        finally:
+            pool.close()
+        r = relabel_dataset(ds, force=True)
+        for w, (rate, fps, sim, wall, runs) in rates.items():
+            print(f"  dpp estimate, {w} worker(s): {sim:.0f} s of recordings ({runs} runs, JPEG frames) in {wall:.1f} s "
+                  f"= {rate:.1f} simulated s per wall s ({fps:.0f} frames/s)")
+        print(f"  speed-up 1 -> 2 workers: {rates[2][0] / rates[1][0]:.2f}x on {os.cpu_count()} cores (pool started and "
+              f"warmed beforehand: {start_s:.1f} s, paid once per dpp estimate); dpp relabel: "
+              f"{r.simulated_s / max(r.wall_s, 1e-9):.0f} s of recordings per s")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="fewer episodes and repeats")
+    ap.add_argument("--episodes", type=int, default=0, help="episodes of the accuracy figures (default 40, quick 12)")
+    a = ap.parse_args()
+    n = a.episodes or (12 if a.quick else 40)
+    print(f"os.cpu_count() = {os.cpu_count()}")
+    print("1. detection + triangulation, one core (frames = single-camera images):")
+    d = detection_speed(3 if a.quick else 7)
+    for enc in ("raw", "png", "jpeg"):
+        print(f"  {enc:4s}: {d[enc]:7.0f} frames/s  ({d[enc] / 120:.0f}x real time for 60 Hz stereo)"
+              + ("   goal >= 3,000 (default encoding)" if enc == "jpeg" else ""))
+    print(f"  whole-frame search alone: {d['search_only_us']:.0f} us per frame")
+    print("2. accuracy against the truth:")
+    accuracy(n)
+    print("3. impacts:")
+    impacts(max(n, 24))
+    print("4. relabel:")
+    relabel(min(n, 20))
+    print("5. the stage:")
+    stage(8 if a.quick else 16)
+
+
+if __name__ == "__main__":
+    main()
