@@ -405,7 +405,11 @@ class _Committer:
         if entries:
             self.log.write(entries)  # the commit point of every run in the group
         for tmp, final in renames:
-            os.replace(tmp, final)
+            try:
+                os.replace(tmp, final)
+            except FileNotFoundError:  # a concurrent session's recovery rolled it forward already
+                if not os.path.exists(final):
+                    raise
         self._drop_inactive(maybe_inactive)
         return records
 
