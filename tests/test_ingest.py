@@ -458,6 +458,10 @@ def bad_batch(tmp_path_factory, nf_files) -> dict[str, pathlib.Path]:
     synth(name("garbage", "j_undecodable.mcap"), seed=4, garbage=True)
     synth(name("nan", "k_nan.mcap"), seed=5, nan=True)
     synth(name("backwards", "l_backwards.mcap"), seed=6, backwards=True)
+    rec = synth(name("counts", "m_counts.mcap"), seed=7, close=False)
+    rec._samples[ch.OBSERVER_STATE] += 1  # dpp.counts will claim one sample more than was written
+    rec.episode_end(0, 4_000 * MS, "success", 1.0)
+    rec.close()
     return files
 
 
@@ -477,6 +481,7 @@ EXPECTED = {  # input -> (status, error pattern or None, warning pattern or None
     "nan": ("ingested", None, r"/observer/state: 2 samples with NaN/inf state values \(kept, flagged finite=False\)"),
     "backwards": ("ingested", None, r"/mic/impacts: time goes backwards 1 time\(s\) \(first: t_ns 1500000000 "
                   r"after 2500000000\)"),
+    "counts": ("failed", r"reconciliation failed: /observer/state (\d+) samples read, dpp.counts says \d+", None),
 }
 
 
