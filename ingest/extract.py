@@ -21,6 +21,7 @@ errors and warnings (one line each, without the file name).
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import hashlib
 import json
@@ -47,6 +48,7 @@ from ingest.scan import (AttachmentRec, ChannelRec, ChunkUnit, DataEnd, FooterRe
 from pipeline.errors import RecordingError
 
 FLUSH_ROWS = 131072  # rows per table buffered before a row group is written
+_WRITERS = concurrent.futures.ThreadPoolExecutor(max_workers=2, thread_name_prefix="dpp-parquet")
 RUN_ID_HEX = 16  # run_id = first 16 hex digits of the file's SHA-256
 
 # handler kinds
@@ -300,6 +302,7 @@ class _Extractor:
         self.current_episode = -1
         self.episodes: dict[int, dict[str, Any]] = {}
         self.ep_counts: dict[int, np.ndarray] = {}
+        self.pending_writes: list = []  # futures of Parquet writes on the writer threads
         self.frame_index = [0, 0]
         self.encoding_codes: dict[str, int] = {}
         self.frame_tails: dict[int, tuple[bytes, str]] = {}
@@ -693,14 +696,27 @@ class _Extractor:
         return rel, os.path.join(self.out_dir, rel)
 
     def _write_whole(self, name: str, arrow: pa.Table) -> None:
+        """Write a whole table (one row group) to its temporary file, on the writer threads
+        (Parquet encoding releases the GIL, so it overlaps building the next table); the
+        committer fsyncs it with the run's other files."""
         rel, path = self._temp(name)
         self.res.files[name] = rel
-        pq.write_table(arrow, path, compression="zstd", use_dictionary=_dictionary_columns(arrow.schema),
-                       use_byte_stream_split=_split_columns(arrow.schema))
-        # (fsynced by the committer, together with the other files of the run)
         self.res.rows[name] = arrow.num_rows
+        self.pending_writes.append(_WRITERS.submit(
+            pq.write_table, arrow, path, compression="zstd", use_dictionary=_dictionary_columns(arrow.schema),
+            use_byte_stream_split=_split_columns(arrow.schema)))
 
     def _finish_tables(self) -> None:
+        try:
+            self._finish_all()
+        finally:
+            for fut in self.pending_writes:  # every write ends before the files are used or removed
+                fut.exception()
+        for fut in self.pending_writes:
+            fut.result()  # raises the first write error
+        self.pending_writes = []
+
+    def _finish_all(self) -> None:
         for table in self.tables.values():
             if table.writer is None:  # everything still in memory: one write, one row group
                 if table.pieces:
