@@ -19,7 +19,7 @@ from typing import Callable
 import numpy as np
 
 from pipeline.params import SimConfig
-from pipeline.stats import mcnemar_exact, sign_test, wilson_interval
+from pipeline.stats import mcnemar_exact, sign_test
 
 from .simulate import SimSummary, simulate_batch
 

@@ -16,7 +16,6 @@ features it refuses with a clear error and writes no thresholds file.
 from __future__ import annotations
 
 import hashlib
-import json
 import os
 from pathlib import Path
 

@@ -30,7 +30,6 @@ Pure computation, no file I/O.
 from __future__ import annotations
 
 import math
-from collections import deque
 from dataclasses import dataclass
 from typing import Iterable, Sequence
 

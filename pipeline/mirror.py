@@ -16,7 +16,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .features import CATCH, JUGGLE, PALM
+from .features import CATCH, PALM
 
 
 @njit(cache=True)

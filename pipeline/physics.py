@@ -14,8 +14,8 @@ import math
 import numpy as np
 from numba import njit
 
-from .robot import (angular_velocity, angular_velocity_into, blade_axes, blade_frame_into, blade_normal,
-                    blade_normal_xyz, cross, dot3, point_velocity_into)
+from .robot import (angular_velocity_into, blade_axes, blade_frame_into, blade_normal,
+                    blade_normal_xyz, dot3, point_velocity_into)
 
 
 @njit(cache=True)

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from pipeline.composition import (Behaviour, Box, CompositionError, backchain, backchain_partial,
                                   cell_of, check_chain, composite_order, default_behaviours,
-                                  prepares, prepares_graph, priority_table)
+                                  prepares_graph, priority_table)
 from pipeline.errors import ThresholdsError
 from pipeline.features import CATCH, JUGGLE, PALM, choose_mode
 from pipeline.params import Deployment, Physics, Thresholds

@@ -1,6 +1,5 @@
 """Threshold fitting against synthetic invocations with a known true domain."""
 
-import time
 
 import numpy as np
 import pytest

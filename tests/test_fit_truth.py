@@ -1,7 +1,6 @@
 """Ground truth of the fit on the simulator: fresh probes inside the fitted domains
 succeed at the target rate (the benchmark bench_fit_truth.py runs the full-size check)."""
 
-import numpy as np
 
 from ingest.probefit import in_box, probe_invocations
 from pipeline.fit import FitConfig, fit_catch_box, fit_palm

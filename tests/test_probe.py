@@ -1,6 +1,5 @@
 """Probe experiments: `dpp simulate --probe B` starts from wide feature states and runs B alone."""
 
-import dataclasses
 import json
 import math
 

@@ -132,7 +132,7 @@ def test_same_seed_same_bytes_no_frames(tmp_path, capsys):
 
 def test_same_seed_same_bytes_with_frames(tmp_path, capsys):
     d1 = simulate(capsys, tmp_path / "a", seed=21)
-    d2 = simulate(capsys, tmp_path / "b", seed=21)
+    simulate(capsys, tmp_path / "b", seed=21)
     assert d1["frames"] is True
     a, b = files_of(tmp_path / "a"), files_of(tmp_path / "b")
     assert a == b
