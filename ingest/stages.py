@@ -439,6 +439,14 @@ def relabel_run(task: dict) -> dict:
         except DatasetError:
             raise StageError(f"run {run_id}: no re-estimated states (run dpp estimate first)") from None
         params = rl.RelabelParams()
+        rule = None
+        if cfg.probe_behaviour:
+            # a probe run ran one behaviour everywhere: that is the rule to replay
+            from ingest.simulate import control_table
+            from pipeline.params import Thresholds
+
+            rule = control_table(Thresholds(), cfg)
+            cfg_note += f"; probe run: {cfg.probe_behaviour} everywhere"
         inputs = {"run_id": run_id, "recording_sha256": row["sha256"],
                   "states": _digest({k: st_prov.get(k) for k in ("inputs", "parameters", "created_unix_ns")}),
                   "tables": ["modes", "states", "impacts_reestimated"]}
@@ -457,7 +465,7 @@ def relabel_run(task: dict) -> dict:
             s = states[states["episode"] == ep].drop(columns=["run_id", "episode"]).reset_index(drop=True)
             im = impacts[impacts["episode"] == ep].drop(columns=["run_id", "episode"]).reset_index(drop=True)
             try:
-                r = rl.relabel_episode(m, s, im, cfg.deployment, cfg.physics, thresholds, params)
+                r = rl.relabel_episode(m, s, im, cfg.deployment, cfg.physics, thresholds, params, rule)
             except rl.RelabelError as exc:
                 res["episode_errors"].append({"run_id": run_id, "episode": ep, "error": str(exc)})
                 continue

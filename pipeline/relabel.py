@@ -170,13 +170,16 @@ def _features(S: np.ndarray, V: np.ndarray, goal: tuple[float, float, float], g:
 
 
 class _Tables:
-    """Priority tables per thresholds (cached)."""
+    """Priority tables per thresholds (cached), or one fixed table."""
 
-    def __init__(self, dep: Deployment, phys: Physics):
+    def __init__(self, dep: Deployment, phys: Physics, rule=None):
         self.dep, self.phys = dep, phys
+        self.rule = rule
         self.cache: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
 
     def get(self, k: tuple[float, float, float, float]):
+        if self.rule is not None:
+            return self.rule
         if k not in self.cache:
             th = Thresholds(*[float(x) for x in k])
             self.cache[k] = priority_table(composite_order(default_behaviours(th, self.dep, self.phys)))
@@ -210,7 +213,8 @@ REQUIRED_MODES_COLUMNS = ("t_ns", "mode", "eta_jpkg", "phi_m", "kappa_mps", "swi
 def relabel_episode(modes: pd.DataFrame, states: pd.DataFrame, impacts: pd.DataFrame,
                     deployment: Deployment = Deployment(), physics: Physics = Physics(),
                     thresholds: Thresholds | None = None,
-                    params: RelabelParams = RelabelParams()) -> EpisodeRelabel:
+                    params: RelabelParams = RelabelParams(),
+                    rule: tuple[np.ndarray, np.ndarray] | None = None) -> EpisodeRelabel:
     """Relabel one episode.
 
     modes: the episode's ``modes`` table (REQUIRED_MODES_COLUMNS: the online mode and
@@ -218,8 +222,10 @@ def relabel_episode(modes: pd.DataFrame, states: pd.DataFrame, impacts: pd.DataF
     episode's ``states`` and ``impacts_reestimated`` tables from
     ``reestimate.reestimate_episode``; deployment: the goal point and set points (the
     behaviours' goals fix the backchained order); physics: gravity and ball radius;
-    thresholds: replay with these instead of the recorded ones. Raises RelabelError
-    when a column is missing or there are no mode samples."""
+    thresholds: replay with these instead of the recorded ones; rule: a fixed priority
+    table (bounds (n, 3), modes (n,)) that replaces the backchained one for every sample,
+    e.g. the single behaviour of a probe run. Raises RelabelError when a column is missing
+    or there are no mode samples."""
     for name, df, cols in (("modes", modes, REQUIRED_MODES_COLUMNS),
                            ("states", states, rx.STATES_COLUMNS),
                            ("impacts_reestimated", impacts, rx.IMPACTS_COLUMNS)):
@@ -241,7 +247,10 @@ def relabel_episode(modes: pd.DataFrame, states: pd.DataFrame, impacts: pd.DataF
         keys = [tuple(float(x) for x in thresholds)] * n
     else:
         keys = rec_keys
-    tables = _Tables(deployment, physics)
+    if rule is not None:
+        rule = (np.ascontiguousarray(rule[0], dtype=np.float64).reshape(-1, 3),
+                np.ascontiguousarray(rule[1], dtype=np.int64).reshape(-1))
+    tables = _Tables(deployment, physics, rule)
     online = modes["mode"].to_numpy(dtype=np.int64)
     F_on = modes[["eta_jpkg", "phi_m", "kappa_mps"]].to_numpy(dtype=np.float64)
 
