@@ -25,26 +25,33 @@ Method (SCIENCE.md "Ball flight and impacts"):
      the blade rectangle) and the next points do not continue the fit;
    * at a microphone event with the fitted ball within ``mic_gate_m`` of the blade,
      when the next points do not continue the fit;
-   * at a break found from the track alone (a pole, a missed impact the fit did not
+   * at a break found from the track alone (a poke, a missed impact the fit did not
      foresee): two successive points off the fit. A single point off the fit whose
      successors agree is an outlier.
-   Flights shorter than ``min_flight_frames`` frames close to the blade, and the runs of
-   points on the blade between flights, form contact epochs: the ball rests, rolls or
-   hops lower than the measurement noise can resolve.
-3. Fits. Each flight epoch is fitted by weighted least squares with known gravity,
-   iteratively reweighted (Tukey biweight on the Mahalanobis distance, ``tukey_c``)
-   so outlier detections lose their weight. Each contact epoch is smoothed in the
-   blade plane: the measured points expressed in blade coordinates (arm distance s,
-   lateral w) are fitted by a robust local quadratic in time (half window
+   Flights shorter than ``min_flight_frames`` frames or lying mostly on the blade, and
+   the runs of points on the blade between flights, form contact epochs: the ball rests,
+   rolls or hops lower than the measurement noise can resolve.
+3. First fits. Each flight epoch is fitted by weighted least squares with known gravity,
+   iteratively reweighted (Tukey biweight on the Mahalanobis distance, ``tukey_c``) so
+   outlier detections lose their weight; the events between epochs are timed by the
+   blade roots of the fits on both sides and the microphone (``_match_mic``: an event and
+   a microphone event within ``mic_match_s`` are one impact); frames are reassigned to
+   the epochs by those times until nothing moves.
+4. Hops (``_split_hops``). After a landing, the microphone events within the settling
+   time of the decaying bounces are hops from the blade to the blade, kept where the
+   frames do not contradict them (``hop_evidence_chi2``); each becomes a flight epoch.
+5. Joint fits (``_solve_chains``). Every run of consecutive flights is fitted together
+   with the times of the events between and around them: flights meet at their impacts,
+   the ball is on the blade at each impact (not at a break), a heard impact's time is
+   pinned within ``mic_sigma_s``; Gauss-Newton over the fits and the times, Tukey
+   reweighting of the frames.
+6. Contact epochs are smoothed in the blade plane (``_ContactSmoother``): the points in
+   blade coordinates (arm distance s, lateral w), minus the double integral of the
+   rolling acceleration, are fitted by a robust local quadratic in time (half window
    ``contact_window_s``); the state is s a + w l + r n on the measured blade, its
    velocity s' a + w' l + omega x p.
-4. Impacts. The time of each impact between two flights is the inverse-variance mean of
-   the blade roots of the fits before and after it and of the microphone time when
-   one was heard within ``mic_match_s``; its variance comes from the fits' covariances.
-   Microphone events are ``mic_confirmed`` (an impact of the track within
-   ``mic_match_s``, or a hop inside a contact epoch with the ball on the blade),
-   otherwise ``mic_rejected``; impacts of the track without a microphone event are
-   ``track_found``.
+7. Microphone events are ``mic_confirmed`` (an impact of the track, a hop) or
+   ``mic_rejected``; impacts of the track without one are ``track_found``.
 """
 
 from __future__ import annotations
@@ -92,7 +99,12 @@ class EstimateParams:
     from the blade the fitted ball may be at a microphone event that is tested as an
     impact; ``mic_match_s`` how close a microphone event must be to an impact of the
     track to confirm it; ``mic_sigma_s`` the microphone's timing noise;
-    ``contact_window_s`` the half window of the contact smoother.
+    ``contact_window_s`` the half window of the contact smoother; ``rolling_factor`` the
+    rolling acceleration over gravity along the blade (5/7, a solid ball);
+    ``knot_sigma_m`` how far from the blade surface the ball may be at an impact (and the
+    continuity tolerance of the joint fits); ``hop_evidence_chi2`` how much better (in
+    chi^2 of the frames' distances from the blade) the alternative must fit to drop a
+    heard hop or to end the hops.
     """
 
     gravity_mps2: float = 9.81
@@ -692,21 +704,6 @@ class Epoch:
     t_ref_s: float = math.nan
     theta: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
     cov: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 0)))
-
-
-@dataclasses.dataclass(frozen=True)
-class Boundary:
-    """An event between two epochs (or a microphone-confirmed hop inside a contact epoch).
-
-    t_s: refined time [s]; sigma_s: its standard deviation; kind: KIND_*; mic_index: the
-    matched microphone event (-1 none); before, after: epoch indices (-1 none)."""
-
-    t_s: float
-    sigma_s: float
-    kind: int
-    mic_index: int
-    before: int
-    after: int
 
 
 class _Track:
