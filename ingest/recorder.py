@@ -386,6 +386,11 @@ class Recorder:
                     and all(isinstance(k, str) and isinstance(v, str) for k, v in record.items())):
                 raise RecordingError(f"{path}: extra metadata {name!r}: expected a str -> str mapping")
             self._writer.add_metadata(name, record)
+        # every channel a dpp recording requires exists from the start, so that a complete
+        # recording with no message on one of them (no impact heard, say) is still valid
+        for topic in ch.REQUIRED_TOPICS:
+            self._channel(topic, ch.CHANNELS[topic].schema_name)
+            self._samples.setdefault(topic, 0)
         self._writer.flush()
         return self
 
