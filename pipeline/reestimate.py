@@ -104,7 +104,9 @@ class EstimateParams:
     ``knot_sigma_m`` how far from the blade surface the ball may be at an impact (and the
     continuity tolerance of the joint fits); ``hop_evidence_chi2`` how much better (in
     chi^2 of the frames' distances from the blade) the alternative must fit to drop a
-    heard hop or to end the hops.
+    heard hop or to end the hops; ``edge_extrapolate_s`` how far the first and last
+    epochs extend beyond their first and last usable frame (to frames seen by one camera
+    only).
     """
 
     gravity_mps2: float = 9.81
@@ -131,6 +133,7 @@ class EstimateParams:
     contact_window_s: float = 0.3
     knot_sigma_m: float = 0.001
     hop_evidence_chi2: float = 9.0
+    edge_extrapolate_s: float = 0.05
 
     @classmethod
     def from_config(cls, cfg: Any, **overrides: Any) -> "EstimateParams":
@@ -959,11 +962,17 @@ def _fit_epochs(tr: _Track, epochs, spans=None):
 
 
 def _spans(tr: _Track, epochs, bnds):
-    """Time span [start, end] [s] of each epoch: from the event before it to the event after it
-    (its first / last frame at the ends of the episode)."""
+    """Time span [start, end] [s] of each epoch: from the event before it to the event after it;
+    at the ends of the episode from its first / last frame, extended by up to
+    ``edge_extrapolate_s`` to the frames without a usable stereo pair beyond them."""
     t = tr.t
-    return [((bnds[i - 1][0] if i > 0 else t[e["members"][0]]),
-             (bnds[i][0] if i < len(epochs) - 1 else t[e["members"][-1]])) for i, e in enumerate(epochs)]
+    ext = tr.p.edge_extrapolate_s
+    out = []
+    for i, e in enumerate(epochs):
+        a = bnds[i - 1][0] if i > 0 else max(t[e["members"][0]] - ext, t[0])
+        b = bnds[i][0] if i < len(epochs) - 1 else min(t[e["members"][-1]] + ext, t[-1])
+        out.append((a, b))
+    return out
 
 
 def _boundaries(tr: _Track, epochs):
