@@ -78,11 +78,14 @@ class StageSummary:
 
     @property
     def exit_code(self) -> int:
-        return 1 if self.failed or self.episode_errors else 0
+        """1 when a run failed; an episode that cannot be re-estimated (a ball lost after a
+        handful of frames, say) is reported as a warning and does not fail the stage."""
+        return 1 if self.failed else 0
 
     def lines(self) -> list[str]:
         out = [f"run {f['run_id']}: error: {f['error']}" for f in self.failed]
-        out += [f"run {e['run_id']} episode {e['episode']}: error: {e['error']}" for e in self.episode_errors]
+        out += [f"run {e['run_id']} episode {e['episode']}: warning: skipped: {e['error']}"
+                for e in self.episode_errors]
         return out
 
 

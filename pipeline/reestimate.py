@@ -975,6 +975,9 @@ def _spans(tr: _Track, epochs, bnds):
     return out
 
 
+MIN_EVENT_SIGMA_S = 1e-4
+
+
 def _boundaries(tr: _Track, epochs):
     """Times of the events between consecutive epochs and the spans of the epochs."""
     t = tr.t
@@ -1002,7 +1005,9 @@ def _boundaries(tr: _Track, epochs):
                 th, sg = 0.5 * (t_lastA + t_firstB), (t_firstB - t_lastA) / math.sqrt(12.0)
             else:
                 sg = _root_sigma(tr, B["fit"], th)
-        out.append([float(th), float(sg), kind, -1, i, i + 1])
+        # two epochs that meet at one frame give a zero-width bracket: never claim more
+        # precision than a tenth of a millisecond
+        out.append([float(th), max(float(sg), MIN_EVENT_SIGMA_S), kind, -1, i, i + 1])
     spans = []
     for i, e in enumerate(epochs):
         a = out[i - 1][0] if i > 0 else t[e["members"][0]]
