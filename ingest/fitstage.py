@@ -25,7 +25,7 @@ import pandas as pd
 from dpp import __version__
 from pipeline.composition import check_chain, composite_order, default_behaviours
 from pipeline.controller import dump_thresholds
-from pipeline.fit import FitConfig, FitError, fit_catch_box, fit_palm
+from pipeline.fit import FitConfig, FitError, bootstrap_intervals, fit_catch_box, fit_palm
 from pipeline.invocations import LabelConfig, label_invocations
 from pipeline.params import Deployment, Physics, Thresholds
 
@@ -89,7 +89,10 @@ def fit_dataset(path: str | os.PathLike, out: str | os.PathLike, cfg: FitConfig 
         fc = fit_catch_box(*cols, cfg)
         chain_kept = False
     th = Thresholds(k1, fc.bounds["k2_m"], fc.bounds["k3_mps"], fc.bounds["k4_jpkg"])
-    intervals = _bootstrap(palm, catch, cfg, np.random.default_rng(seed))
+    intervals = bootstrap_intervals(
+        {"eta_jpkg": palm.eta_jpkg.to_numpy(), "success": palm.success.to_numpy()},
+        {k: catch[k].to_numpy() for k in ("phi_m", "kappa_mps", "eta_jpkg", "success")}, cfg,
+        np.random.default_rng(seed), (0.0, 0.0, juggle_goal.eta_jpkg) if chain_kept else (0.0, 0.0, 0.0))
     chain = check_chain(composite_order(default_behaviours(th, dep, phys)))
     if chain and not allow_broken_chain:
         raise FitError(f"the fitted thresholds K1={th.k1_jpkg:.4g} K2={th.k2_m:.4g} K3={th.k3_mps:.4g} "
@@ -121,30 +124,6 @@ def fit_dataset(path: str | os.PathLike, out: str | os.PathLike, cfg: FitConfig 
                       "parameters": {"near_goal_m": near_goal_m, "k1_for_catch_labels": k1}})
     return {"thresholds": th._asdict(), "intervals": intervals, "evidence": evidence, "path": str(out),
             "dataset_sha256": digest, "chain_problems": chain}
-
-
-def _bootstrap(palm: pd.DataFrame, catch: pd.DataFrame, cfg: FitConfig, rng: np.random.Generator) -> dict:
-    """95 % percentile intervals of the K's over bootstrap resamples of the invocations."""
-    out: dict[str, list[float]] = {}
-    vals: dict[str, list[float]] = {"k1_jpkg": [], "k2_m": [], "k3_mps": [], "k4_jpkg": []}
-    pe, ps = palm.eta_jpkg.to_numpy(), palm.success.to_numpy()
-    cf = [catch[c].to_numpy() for c in ("phi_m", "kappa_mps", "eta_jpkg", "success")]
-    for _ in range(cfg.bootstrap):
-        i = rng.integers(0, len(pe), len(pe))
-        j = rng.integers(0, len(cf[0]), len(cf[0]))
-        try:
-            vals["k1_jpkg"].append(fit_palm(pe[i], ps[i], cfg).bounds["k1_jpkg"])
-        except FitError:
-            pass
-        try:
-            for k, v in fit_catch_box(*(c[j] for c in cf), cfg).bounds.items():
-                vals[k].append(v)
-        except FitError:
-            pass
-    for k, v in vals.items():
-        if v:
-            out[k] = [float(np.quantile(v, 0.025)), float(np.quantile(v, 0.975))]
-    return out
 
 
 __all__ = ["fit_dataset", "dataset_sha256"]

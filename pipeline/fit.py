@@ -228,28 +228,29 @@ def fit_thresholds(palm: dict[str, np.ndarray], catch: dict[str, np.ndarray], cf
     {phi_m, kappa_mps, eta_jpkg, success}; intervals by ``cfg.bootstrap`` resamples."""
     p = fit_palm(palm["eta_jpkg"], palm["success"], cfg)
     c = fit_catch_box(catch["phi_m"], catch["kappa_mps"], catch["eta_jpkg"], catch["success"], cfg)
-    intervals: dict[str, list[float]] = {}
-    if cfg.bootstrap > 0:
-        rng = rng if rng is not None else np.random.default_rng(0)
-        samples: dict[str, list[float]] = {k: [] for k in ("k1_jpkg", "k2_m", "k3_mps", "k4_jpkg")}
-        np_, nc = len(palm["success"]), len(catch["success"])
-        for _ in range(cfg.bootstrap):
-            ip = rng.integers(0, np_, np_)
-            ic = rng.integers(0, nc, nc)
-            try:
-                bp = fit_palm(np.asarray(palm["eta_jpkg"])[ip], np.asarray(palm["success"])[ip], cfg)
-                samples["k1_jpkg"].append(bp.bounds["k1_jpkg"])
-            except FitError:
-                pass
-            try:
-                bc = fit_catch_box(*(np.asarray(catch[k])[ic] for k in ("phi_m", "kappa_mps", "eta_jpkg", "success")),
-                                   cfg)
-                for key, v in bc.bounds.items():
-                    samples[key].append(v)
-            except FitError:
-                pass
-        for key, vals in samples.items():
-            if vals:
-                intervals[key] = [float(np.quantile(vals, 0.025)), float(np.quantile(vals, 0.975))]
+    intervals = bootstrap_intervals(palm, catch, cfg, rng if rng is not None else np.random.default_rng(0))
     return ThresholdFit(p.bounds["k1_jpkg"], c.bounds["k2_m"], c.bounds["k3_mps"], c.bounds["k4_jpkg"], p, c,
                         intervals, cfg)
+
+
+def bootstrap_intervals(palm: dict[str, np.ndarray], catch: dict[str, np.ndarray], cfg: FitConfig,
+                        rng: np.random.Generator, min_bounds: tuple[float, float, float] = (0.0, 0.0, 0.0)
+                        ) -> dict[str, list[float]]:
+    """95 % percentile intervals of K1-K4 over ``cfg.bootstrap`` refits on resampled
+    invocations (resamples where a fit fails are left out)."""
+    samples: dict[str, list[float]] = {k: [] for k in ("k1_jpkg", "k2_m", "k3_mps", "k4_jpkg")}
+    pe, ps = np.asarray(palm["eta_jpkg"]), np.asarray(palm["success"])
+    cols = [np.asarray(catch[k]) for k in ("phi_m", "kappa_mps", "eta_jpkg", "success")]
+    for _ in range(cfg.bootstrap):
+        ip = rng.integers(0, len(pe), len(pe))
+        ic = rng.integers(0, len(cols[0]), len(cols[0]))
+        try:
+            samples["k1_jpkg"].append(fit_palm(pe[ip], ps[ip], cfg).bounds["k1_jpkg"])
+        except FitError:
+            pass
+        try:
+            for key, v in fit_catch_box(*(c[ic] for c in cols), cfg, min_bounds).bounds.items():
+                samples[key].append(v)
+        except FitError:
+            pass
+    return {k: [float(np.quantile(v, 0.025)), float(np.quantile(v, 0.975))] for k, v in samples.items() if v}

@@ -23,6 +23,7 @@ import math
 import numpy as np
 from numba import njit
 
+from .linalg import inv3
 from .physics import flight, on_blade, restitute
 from .robot import (angular_velocity, angular_velocity_into, blade_axes, blade_frame_into, blade_normal_xyz,
                     cross, dot3, point_velocity_into)
@@ -100,29 +101,6 @@ def _propagate_cov(P, dt: float, accel_sigma: float):
 
 
 @njit(cache=True)
-def _inv3(S):
-    """Inverse of a 3x3 matrix by cofactors."""
-    a, b, c = S[0, 0], S[0, 1], S[0, 2]
-    d, e, f = S[1, 0], S[1, 1], S[1, 2]
-    g, h, k = S[2, 0], S[2, 1], S[2, 2]
-    A = e * k - f * h
-    B = -(d * k - f * g)
-    C = d * h - e * g
-    det = a * A + b * B + c * C
-    out = np.empty((3, 3))
-    out[0, 0] = A / det
-    out[0, 1] = -(b * k - c * h) / det
-    out[0, 2] = (b * f - c * e) / det
-    out[1, 0] = B / det
-    out[1, 1] = (a * k - c * g) / det
-    out[1, 2] = -(a * f - c * d) / det
-    out[2, 0] = C / det
-    out[2, 1] = -(a * h - b * g) / det
-    out[2, 2] = (a * e - b * d) / det
-    return out
-
-
-@njit(cache=True)
 def start_track(ob, t: float, X, meas_sigma: float, vel_sigma0: float):
     """Start a track at time t [s] from a triangulated position X (3,) [m], velocity unknown."""
     ob.x[:3] = X
@@ -163,7 +141,7 @@ def update_position(ob, t_k: float, X, meas_sigma: float, accel_sigma: float, g:
     S = Pk[:3, :3].copy()
     for i in range(3):
         S[i, i] += r2
-    Si = _inv3(S)
+    Si = inv3(S)
     d2 = 0.0
     for i in range(3):
         for j in range(3):
@@ -182,7 +160,7 @@ def update_position(ob, t_k: float, X, meas_sigma: float, accel_sigma: float, g:
         S = Pk[:3, :3].copy()
         for i in range(3):
             S[i, i] += r2
-        Si = _inv3(S)
+        Si = inv3(S)
         ob.n_resets += 1
     K = np.zeros((6, 3))
     for i in range(6):

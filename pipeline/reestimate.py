@@ -66,6 +66,7 @@ from numba import njit
 
 from . import camera as cam
 from .errors import DppError
+from .linalg import inv3
 from .robot import angular_velocity, blade_axes
 
 EPOCH_FLIGHT, EPOCH_CONTACT, EPOCH_NONE = 0, 1, -1
@@ -196,31 +197,6 @@ def _spd_inv(N):
             out[j, i] = acc
     return out, True
 
-
-@njit(cache=True)
-def _inv3(S):
-    """Inverse of a 3x3 matrix by cofactors (NaN when singular)."""
-    a, b, c = S[0, 0], S[0, 1], S[0, 2]
-    d, e, f = S[1, 0], S[1, 1], S[1, 2]
-    g, h, k = S[2, 0], S[2, 1], S[2, 2]
-    A = e * k - f * h
-    B = -(d * k - f * g)
-    C = d * h - e * g
-    det = a * A + b * B + c * C
-    out = np.empty((3, 3))
-    if det == 0.0:
-        out[:, :] = np.nan
-        return out
-    out[0, 0] = A / det
-    out[0, 1] = -(b * k - c * h) / det
-    out[0, 2] = (b * f - c * e) / det
-    out[1, 0] = B / det
-    out[1, 1] = (a * k - c * g) / det
-    out[1, 2] = -(a * f - c * d) / det
-    out[2, 0] = C / det
-    out[2, 1] = -(a * h - b * g) / det
-    out[2, 2] = (a * e - b * d) / det
-    return out
 
 
 # --------------------------------------------------------------------------------------
@@ -536,11 +512,11 @@ def _d2_pred(theta, cov, t_ref, tk, Xk, Wk, g):
     prediction's own uncertainty (innovation covariance W^-1 + A cov A^T)."""
     p, _v = _ballistic(theta, t_ref, tk, g)
     tau = tk - t_ref
-    S = _inv3(Wk)
+    S = inv3(Wk)
     for a in range(3):
         for c in range(3):
             S[a, c] += cov[a, c] + tau * (cov[a, c + 3] + cov[a + 3, c]) + tau * tau * cov[a + 3, c + 3]
-    Si = _inv3(S)
+    Si = inv3(S)
     r = np.empty(3)
     for a in range(3):
         r[a] = Xk[a] - p[a]
