@@ -171,7 +171,9 @@ def chromium() -> str:
         return exe
     import fcntl
 
-    with open("/tmp/dpp-chromium-install.lock", "w") as lock:
+    import tempfile
+
+    with open(os.path.join(tempfile.gettempdir(), "dpp-chromium-install.lock"), "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         if os.path.exists("/usr/bin/chromium"):
             return "/usr/bin/chromium"
