@@ -307,7 +307,10 @@ def cmd_relabel(args) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="dpp", description="Dynamical pick-and-place toolkit: simulate the paddle "
-                                "rig, record MCAP, and inspect recordings.")
+                                "rig and record MCAP (simulate, info), ingest recordings into a Parquet dataset "
+                                "(ingest), re-estimate and relabel offline (estimate, relabel), fit the thresholds "
+                                "K1-K4 (fit), close the loop (evaluate) and report (report, view). Exit status: 0 "
+                                "success, 1 a run-time failure, 2 a usage or configuration error.")
     from dpp import __version__
     p.add_argument("--version", action="version", version=f"dpp {__version__}")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
