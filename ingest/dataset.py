@@ -31,7 +31,6 @@ import json
 import os
 import re
 import time
-import uuid
 from typing import Any, Iterable, Iterator, Sequence
 
 import numpy as np
@@ -433,21 +432,7 @@ class Dataset:
         table = table.replace_schema_metadata(meta)
         folder = os.path.join(self.path, DERIVED_DIR, name)
         os.makedirs(folder, exist_ok=True)
-        final = os.path.join(folder, f"{part}.parquet")
-        tmp = os.path.join(folder, f".{part}.{mf.host_token()}-{os.getpid()}-{uuid.uuid4().hex[:8]}.parquet.tmp")
-        try:
-            pq.write_table(table, tmp, compression="zstd")
-            fd = os.open(tmp, os.O_RDONLY)
-            try:
-                os.fsync(fd)
-            finally:
-                os.close(fd)
-            os.replace(tmp, final)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.remove(tmp)
-            raise
-        return final
+        return mf.write_parquet_atomic(table, os.path.join(folder, f"{part}.parquet"))
 
     def provenance(self, name: str, part: str | None = None) -> dict[str, Any] | dict[str, dict[str, Any]]:
         """The provenance of a derived table: of one part, or {part: provenance} of all."""

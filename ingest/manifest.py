@@ -277,6 +277,26 @@ def entries_table(entries: Iterable[dict]) -> pa.Table:
     return pa.Table.from_pylist(rows, schema=MANIFEST_SCHEMA)
 
 
+def write_parquet_atomic(table: pa.Table, final: str) -> str:
+    """Write ``table`` (zstd) to a hidden temporary name beside ``final``, fsync it and
+    rename it over ``final``: readers see the old file or the new one, never a part."""
+    folder, name = os.path.split(final)
+    tmp = os.path.join(folder, f".{name}.{host_token()}-{os.getpid()}-{uuid.uuid4().hex[:8]}.tmp")
+    try:
+        pq.write_table(table, tmp, compression="zstd")
+        fd = os.open(tmp, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        os.replace(tmp, final)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
+    return final
+
+
 def consolidate(root: str) -> str:
     """Rewrite ``manifest/manifest.parquet`` from every log (atomically, under an flock
     so two sessions ending together do not interleave); returns its path."""
@@ -290,15 +310,7 @@ def consolidate(root: str) -> str:
             meta = dict(table.schema.metadata or {})
             meta[b"dpp.log_offsets"] = json.dumps(offsets, sort_keys=True).encode()
             table = table.replace_schema_metadata(meta)
-            final = os.path.join(mdir, CONSOLIDATED)
-            tmp = os.path.join(mdir, f".{CONSOLIDATED}.{host_token()}-{os.getpid()}-{uuid.uuid4().hex[:8]}.tmp")
-            pq.write_table(table, tmp, compression="zstd")
-            fd = os.open(tmp, os.O_RDONLY)
-            try:
-                os.fsync(fd)
-            finally:
-                os.close(fd)
-            os.replace(tmp, final)
+            final = write_parquet_atomic(table, os.path.join(mdir, CONSOLIDATED))
             _fsync_dir(mdir)
             return final
         finally:
