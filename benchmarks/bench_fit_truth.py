@@ -25,7 +25,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from ingest.evaluate import evaluate  # noqa: E402
-from ingest.probefit import brute_force_box, in_box, probe_invocations  # noqa: E402
+from pipeline.probefit import brute_force_box, in_box, probe_invocations  # noqa: E402
 from pipeline.controller import dump_thresholds  # noqa: E402
 from pipeline.fit import FitConfig, fit_catch_box, fit_palm  # noqa: E402
 from pipeline.params import PROBE_PRESETS, SimConfig, Thresholds  # noqa: E402

@@ -23,7 +23,6 @@ Usage: python benchmarks/bench_ingest.py [--files 8] [--repeat 5] [--long-episod
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import os
 import pathlib
 import resource

@@ -369,7 +369,6 @@ class McapScan:
                     (want,) = _U32.unpack_from(body, 0)
                     ok = (not self._validate) or want == 0 or want == crc_before
                     in_data = False
-                    summary_start = self.pos
                     summary_crc = 0
                     yield DataEnd(ok)
                     continue

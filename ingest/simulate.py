@@ -25,19 +25,15 @@ import numpy as np
 
 from dpp import __version__
 from pipeline import camera as cam
-from pipeline.composition import composite_order, default_behaviours, priority_table
 from pipeline.controller import load_thresholds
 from pipeline.errors import ConfigError
 from pipeline.params import SimConfig, Thresholds
 from pipeline.robot import blade_quaternions
-from pipeline.simulator import EpisodeResult, EpisodeRunner, Segment
+from pipeline.simulator import EpisodeResult, EpisodeRunner, Segment, control_table, hot_pixels
 from pipeline.stats import wilson_interval
 
 from . import channels as ch
 from .recorder import Recorder, RunMetadata
-
-HOT_PIXEL_STREAM = 2**32 - 1
-
 
 @dataclasses.dataclass(frozen=True)
 class SimJob:
@@ -86,23 +82,6 @@ def config_from_json(text: str) -> SimConfig:
     from pipeline.params import config_from_dict
 
     return config_from_dict(json.loads(text))
-
-
-def control_table(th: Thresholds, cfg: SimConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Priority table (bounds, modes) of the backchained composition for thresholds th;
-    for probe runs a one-row table that runs the probed behaviour everywhere."""
-    order = composite_order(default_behaviours(th, cfg.deployment, cfg.physics))
-    if cfg.probe_behaviour:
-        mode = next(b.mode_id for b in order if b.name == cfg.probe_behaviour)
-        return np.array([[np.inf, np.inf, np.inf]]), np.array([mode], dtype=np.int64)
-    return priority_table(order)
-
-
-def hot_pixels(cfg: SimConfig, seed: int):
-    """The fixed hot-pixel pattern (idx, values) of both cameras for a batch seed."""
-    rng = np.random.default_rng([seed, HOT_PIXEL_STREAM])
-    c = cfg.cameras
-    return [cam.make_hot_pixels(rng, int(c.width_px), int(c.height_px), c.hot_pixel_fraction) for _ in range(2)]
 
 
 def plan_jobs(out_dir: Path, episodes: int, seed: int, per_file: int, cfg: SimConfig,

@@ -31,13 +31,15 @@ from .features import HOLD, PALM, choose_mode, features
 from .mirror import mirror_reference_into
 from .observer import (OBSERVER_DTYPE, blade_constraint, impact_reset, predict, predict_into, start_track,
                        update_position, variances)
-from .params import SimConfig
+from .composition import composite_order, default_behaviours, priority_table
+from .params import SimConfig, Thresholds
 from .physics import (contact_step, find_impact, flight, flight_inplace, gap_bound, on_blade, servo_into,
                       servo_joints)
 from .robot import (angular_velocity_into, blade_axes, blade_frame_into, blade_normal_xyz, dot3,
                     point_velocity_into)
 
 OUTCOMES = ("none", "success", "dropped", "out_of_reach", "timeout")
+HOT_PIXEL_STREAM = 2**32 - 1  # generator stream of a batch's fixed hot-pixel pattern
 NONE, SUCCESS, DROPPED, OUT_OF_REACH, TIMEOUT = range(5)
 
 STATE_DTYPE = np.dtype([
@@ -110,6 +112,23 @@ class EpisodeResult:
     initial_state: np.ndarray
     n_impacts: int
     n_switches: int
+
+
+def control_table(th: Thresholds, cfg: SimConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Priority table (bounds, modes) of the backchained composition for thresholds th;
+    for probe runs a one-row table that runs the probed behaviour everywhere."""
+    order = composite_order(default_behaviours(th, cfg.deployment, cfg.physics))
+    if cfg.probe_behaviour:
+        mode = next(b.mode_id for b in order if b.name == cfg.probe_behaviour)
+        return np.array([[np.inf, np.inf, np.inf]]), np.array([mode], dtype=np.int64)
+    return priority_table(order)
+
+
+def hot_pixels(cfg: SimConfig, seed: int):
+    """The fixed hot-pixel pattern (idx, values) of both cameras for a batch seed."""
+    rng = np.random.default_rng([seed, HOT_PIXEL_STREAM])
+    c = cfg.cameras
+    return [cam.make_hot_pixels(rng, int(c.width_px), int(c.height_px), c.hot_pixel_fraction) for _ in range(2)]
 
 
 def draw_probe(cfg: SimConfig, rng: np.random.Generator) -> tuple[np.ndarray, bool]:

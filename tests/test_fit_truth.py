@@ -2,7 +2,7 @@
 succeed at the target rate (the benchmark bench_fit_truth.py runs the full-size check)."""
 
 
-from ingest.probefit import in_box, probe_invocations
+from pipeline.probefit import in_box, probe_invocations
 from pipeline.fit import FitConfig, fit_catch_box, fit_palm
 from pipeline.params import PROBE_PRESETS, SimConfig, Thresholds
 from pipeline.stats import wilson_interval

@@ -5,7 +5,7 @@ simulator's truth (the ideal states); ``fresh_success`` measures the true succes
 a domain by fresh probes started uniformly inside it; ``brute_force_box`` finds the
 largest catch box whose empirical success rate over a large probe sample reaches the
 target. The benchmark and the tests of the fit use them; ``dpp fit`` itself works on a
-dataset of recordings.
+dataset of recordings. Pure computation: no file is read or written.
 """
 
 from __future__ import annotations
@@ -15,12 +15,10 @@ import dataclasses
 import numpy as np
 import pandas as pd
 
-from pipeline import camera as cam
-from pipeline.invocations import LabelConfig, label_invocations
-from pipeline.params import Probe, SimConfig, Thresholds, with_probe
-from pipeline.simulator import EpisodeRunner
-
-from .simulate import control_table, hot_pixels
+from . import camera as cam
+from .invocations import LabelConfig, label_invocations
+from .params import Probe, SimConfig, Thresholds, with_probe
+from .simulator import EpisodeRunner, control_table, hot_pixels
 
 STATE_COLS = ("x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps")
 
