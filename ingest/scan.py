@@ -346,7 +346,6 @@ class McapScan:
                 raise ScanError("truncated", 0, f"the file ends inside the MCAP magic ({len(head)} bytes)")
             raise ScanError("corrupt", 0, "not an MCAP file (no MCAP magic at the start)")
         in_data = True
-        summary_start = None
         summary_crc = 0
         hasher = self._hasher
         while True:
