@@ -53,8 +53,8 @@ class Deployment(NamedTuple):
     juggle_kd_radspm: float = 0.06
     catch_apex_m: float = 0.10
     catch_kappa1_kgpj: float = 0.3
-    catch_kp_radpm: float = 0.10
-    catch_kd_radspm: float = 0.07
+    catch_kp_radpm: float = 0.30  # 30 % of the one-bounce gain g/(4 v^2) at the 0.1 m apex
+    catch_kd_radspm: float = 0.20  # 60 % of 1/(2 v) at the 0.1 m apex
     palm_kp_radpm: float = 0.35
     palm_kd_radspm: float = 0.25
     palm_follow_through_tau_s: float = 0.15  # palm is a slow regulator: smooth its reference more

@@ -658,6 +658,15 @@ def test_kill_9_mid_ingest_then_rerun_completes(many_files, tmp_path):
             time.sleep(0.005)
         os.killpg(proc.pid, signal.SIGKILL)
         proc.wait()
+        # the killed workers may not be reaped yet: wait until the whole process group is
+        # gone, as after a real crash, before the re-run judges their temporary files
+        deadline = time.time() + 20
+        while time.time() < deadline:
+            try:
+                os.killpg(proc.pid, 0)
+            except ProcessLookupError:
+                break
+            time.sleep(0.02)
         committed = logs[0].read_bytes().count(b"\n") if logs else 0
         killed_mid = killed_mid or 0 < committed < len(many_files)
         _visible_files_are_whole(out)
