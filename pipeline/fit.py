@@ -11,7 +11,8 @@ fit follows scikit-learn's split of configuration (``FitConfig``) from fitted st
   edge hides behind a good centre.
 * (K2, K3, K4) is the catch box {phi < K2, kappa < K3, eta < K4} of largest volume whose
   catch invocations pass the same two tests; the shell is the box minus the box shrunk by
-  ``shell`` in every feature. Candidate bounds lie on geometric grids, so the shrunken box
+  ``shell`` in every feature, and each of its three faces (the outer slab of one feature)
+  must pass on its own too. Candidate bounds lie on geometric grids, so the shrunken box
   is again a grid box and every box is counted from one 3-D cumulative histogram.
 * With too little evidence (fewer than ``min_evidence`` invocations in a domain or
   ``min_shell`` in its shell) no threshold is returned: ``FitError`` says what is missing.
@@ -206,6 +207,18 @@ def fit_catch_box(phi: np.ndarray, kappa: np.ndarray, eta: np.ndarray, success: 
     lcb = wilson_lower(K, C, cfg.confidence)
     lcb_sh = wilson_lower(k_sh, n_sh, cfg.confidence)
     ok = (C >= cfg.min_evidence) & (n_sh >= cfg.min_shell) & (lcb >= cfg.target) & (lcb_sh >= cfg.target)
+    # ... and each face of the shell on its own (the outer slab of one feature), so that a
+    # bound pushed into a thinly sampled tail of one feature cannot ride on the others
+    for ax, mm in enumerate(m):
+        sl_c = np.zeros_like(C)
+        sl_k = np.zeros_like(K)
+        src = [slice(None)] * 3
+        dst = [slice(None)] * 3
+        src[ax], dst[ax] = slice(None, -mm), slice(mm, None)
+        sl_c[tuple(dst)] = C[tuple(src)]
+        sl_k[tuple(dst)] = K[tuple(src)]
+        n_face, k_face = C - sl_c, K - sl_k
+        ok &= (n_face >= cfg.min_shell) & (wilson_lower(k_face, n_face, cfg.confidence) >= cfg.target)
     if not ok.any():
         raise FitError(_why_not("catch", C.ravel(), lcb.ravel(), n_sh.ravel(), lcb_sh.ravel(), cfg))
     above = ((grids[0] > min_bounds[0])[:, None, None] & (grids[1] > min_bounds[1])[None, :, None]

@@ -71,9 +71,9 @@ def brute_force_box(inv: pd.DataFrame, target: float, grid: int = 16, min_n: int
                     min_shell: int = 10):
     """Largest-volume box (K2, K3, K4) over a quantile grid whose empirical success rate
     among the invocations started inside it reaches ``target`` (min_n of them at least);
-    with ``shell`` also in its outer shell (the box minus the box scaled by ``shell``,
-    min_shell invocations at least) — the fit's own validity rule, measured on a large
-    sample instead of bounded below."""
+    with ``shell`` also in its outer shell (the box minus the box scaled by ``shell``) and
+    in each face of it (min_shell invocations at least) — the fit's own validity rule,
+    measured on a large sample instead of bounded below."""
     qs = np.linspace(0.1, 1.0, grid)
     best, best_vol = None, -1.0
     g2 = np.quantile(inv.phi_m, qs) * 1.0001
@@ -91,7 +91,8 @@ def brute_force_box(inv: pd.DataFrame, target: float, grid: int = 16, min_n: int
                     continue
                 if shell is not None:
                     sh = m & ~((phi < shell * k2) & (kap < shell * k3) & (eta < shell * k4))
-                    if int(sh.sum()) < min_shell or ok[sh].mean() < target:
+                    faces = (m & (phi >= shell * k2), m & (kap >= shell * k3), m & (eta >= shell * k4))
+                    if any(int(f.sum()) < min_shell or ok[f].mean() < target for f in (sh, *faces)):
                         continue
                 best, best_vol = (float(k2), float(k3), float(k4)), k2 * k3 * k4
     return best
