@@ -288,6 +288,11 @@ def estimate_run(task: dict) -> dict:
             except rx.EstimateError as exc:
                 res["episode_errors"].append({"run_id": run_id, "episode": int(ep), "error": str(exc)})
                 continue
+            except (ArithmeticError, IndexError, ValueError) as exc:  # a defect on odd data: say so, go on
+                res["episode_errors"].append({"run_id": run_id, "episode": int(ep),
+                                              "error": f"internal error of the re-estimation "
+                                                       f"({type(exc).__name__}: {exc}); please report it"})
+                continue
             for df, acc in ((est.states, states), (est.impacts, impacts)):
                 df = df.copy()
                 df.insert(0, "episode", np.int64(ep))

@@ -945,8 +945,9 @@ def _spans(tr: _Track, epochs, bnds):
     ext = tr.p.edge_extrapolate_s
     out = []
     for i, e in enumerate(epochs):
-        a = bnds[i - 1][0] if i > 0 else max(t[e["members"][0]] - ext, t[0])
-        b = bnds[i][0] if i < len(epochs) - 1 else min(t[e["members"][-1]] + ext, t[-1])
+        mem = e["members"]  # a hop heard by the microphone only may hold no frame
+        a = bnds[i - 1][0] if i > 0 else (max(t[mem[0]] - ext, t[0]) if len(mem) else t[0])
+        b = bnds[i][0] if i < len(epochs) - 1 else (min(t[mem[-1]] + ext, t[-1]) if len(mem) else t[-1])
         out.append((a, b))
     return out
 
