@@ -66,19 +66,29 @@ def run(out: Path, episodes: int, workers: int, seed: int, probes: int) -> int:
     if _has_command("relabel"):
         _stage("relabel the controller's mode switches", ["relabel", str(ds)])
     fitted = out / "thresholds.json"
-    fit_rc = _stage("fit K1-K4 from the dataset", ["fit", str(ds), "--out", str(fitted)], ok=(0, 1))
+    fit_rc = _stage("fit K1-K4 from the dataset (target 0.95)", ["fit", str(ds), "--out", str(fitted)], ok=(0, 1))
+    target = "0.95"
     if fit_rc:
-        # the fit refused (reason above); write the chain-breaking fit anyway to show what it would do
-        _stage("fit again, keeping the refused thresholds to evaluate them",
-               ["fit", str(ds), "--out", str(fitted), "--allow-broken-chain"], ok=(0, 1))
+        # refused (reason above): a small demo batch may not support 0.95; show the lower target
+        target = "0.90"
+        fit_rc = _stage("fit again at target 0.90 (the demo's probe batch is small)",
+                        ["fit", str(ds), "--out", str(fitted), "--target", target], ok=(0, 1))
+    if fit_rc:
+        fit_rc = _stage("fit again, keeping thresholds that break the chain, to evaluate them",
+                        ["fit", str(ds), "--out", str(fitted), "--target", target, "--allow-broken-chain"],
+                        ok=(0, 1))
     hand = Path(__file__).resolve().parent.parent / "fixtures" / "thresholds_hand_tuned.json"
-    _stage("closed loop: fitted vs hand-tuned on the same throws, with pokes",
-           ["evaluate", "--thresholds", str(fitted), "--vs", str(hand), "--episodes", str(4 * episodes),
-            "--pokes", "0.2", "--seed", str(seed + 2), "--out", str(out / "evaluation"), "--no-frames", *w])
+    if fitted.exists():
+        _stage("closed loop: fitted vs hand-tuned on the same throws, with pokes",
+               ["evaluate", "--thresholds", str(fitted), "--vs", str(hand), "--episodes", str(4 * episodes),
+                "--pokes", "0.2", "--seed", str(seed + 2), "--out", str(out / "evaluation"), "--no-frames", *w])
+    else:
+        print("   (no thresholds could be fitted from this batch: the closed loop is skipped)")
     report, view = out / "report", out / "view" / f"{first.stem}.rrd"
-    _stage("HTML statistics report of the dataset",
-           ["report", str(ds), "--out", str(report), "--fit", str(fitted), "--compare",
-            str(out / "evaluation" / "evaluation.json")])
+    extra = ["--fit", str(fitted)] if fitted.exists() else []
+    evaluation = out / "evaluation" / "evaluation.json"
+    extra += ["--compare", str(evaluation)] if evaluation.exists() else []
+    _stage("HTML statistics report of the dataset", ["report", str(ds), "--out", str(report), *extra])
     view.parent.mkdir(parents=True, exist_ok=True)
     _stage(f"Rerun recording of {first.name} (with its re-estimated states and relabel when present)",
            ["view", str(first), "--dataset", str(ds), "--out", str(view)])

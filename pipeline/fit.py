@@ -207,6 +207,7 @@ def fit_catch_box(phi: np.ndarray, kappa: np.ndarray, eta: np.ndarray, success: 
     lcb = wilson_lower(K, C, cfg.confidence)
     lcb_sh = wilson_lower(k_sh, n_sh, cfg.confidence)
     ok = (C >= cfg.min_evidence) & (n_sh >= cfg.min_shell) & (lcb >= cfg.target) & (lcb_sh >= cfg.target)
+    shell_ok = ok.copy()
     # ... and each face of the shell on its own (the outer slab of one feature), so that a
     # bound pushed into a thinly sampled tail of one feature cannot ride on the others
     for ax, mm in enumerate(m):
@@ -220,6 +221,11 @@ def fit_catch_box(phi: np.ndarray, kappa: np.ndarray, eta: np.ndarray, success: 
         n_face, k_face = C - sl_c, K - sl_k
         ok &= (n_face >= cfg.min_shell) & (wilson_lower(k_face, n_face, cfg.confidence) >= cfg.target)
     if not ok.any():
+        if shell_ok.any():
+            raise FitError("the catch boxes that reach the target inside and in their shell as a whole fail in "
+                           f"one face of it (the outer {1 - cfg.shell:.0%} slab of phi, kappa or eta: fewer than "
+                           f"{cfg.min_shell} invocations there or a lower bound below {cfg.target}): probe more "
+                           "states near the edge, or lower --target")
         raise FitError(_why_not("catch", C.ravel(), lcb.ravel(), n_sh.ravel(), lcb_sh.ravel(), cfg))
     above = ((grids[0] > min_bounds[0])[:, None, None] & (grids[1] > min_bounds[1])[None, :, None]
              & (grids[2] > min_bounds[2])[None, None, :])
