@@ -6,9 +6,10 @@ outputs there (recognised by the marker file) are replaced.
 
 Stages: simulate throws with frames under the hand-tuned thresholds, describe one
 recording, run palm and catch probe experiments, ingest everything into one dataset,
-re-estimate and relabel (when those stages exist), fit K1-K4, and evaluate the fit
-against the hand-tuned thresholds in the closed loop with pokes; end with the HTML report
-of the dataset and a Rerun recording of the first throw recording.
+re-estimate and relabel, fit K1-K4 (at target 0.95, or at 0.90 when the small batch
+cannot support 0.95: the fit says why), evaluate the fit against the hand-tuned
+thresholds in the closed loop with pokes; end with the HTML report of the dataset and a
+Rerun recording of the first throw recording.
 """
 
 from __future__ import annotations
