@@ -305,6 +305,18 @@ def cmd_relabel(args) -> int:
     return code
 
 
+def _simulator_flags(p: argparse.ArgumentParser) -> None:
+    """The flags simulate and evaluate share: configuration, pokes, frames, workers, output."""
+    p.add_argument("--config", help="TOML file overriding simulator parameters (see README)")
+    p.add_argument("--pokes", type=float, help="random pokes per second (default 0: none)")
+    p.add_argument("--no-frames", action="store_true", help="skip pixels: blobs are simulated from the "
+                   "projected centroids (fast sweeps)")
+    p.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
+    p.add_argument("--per-file", type=int, default=10, help="episodes per recording file (default 10)")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of the summary")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="dpp", description="Dynamical pick-and-place toolkit: simulate the paddle "
                                 "rig and record MCAP (simulate, info), ingest recordings into a Parquet dataset "
@@ -322,19 +334,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--episodes", type=int, required=True, help="number of episodes (throws)")
     s.add_argument("--seed", type=int, required=True, help="batch seed; episode i uses rng([seed, i])")
     s.add_argument("--out", required=True, help="output folder (must not already hold recordings)")
-    s.add_argument("--config", help="TOML file overriding simulator parameters (see README)")
     s.add_argument("--thresholds", help="thresholds JSON for the controller (default: the hand-tuned "
                    "fixtures/thresholds_hand_tuned.json)")
-    s.add_argument("--pokes", type=float, help="random pokes per second (default 0: none)")
-    s.add_argument("--no-frames", action="store_true", help="skip pixels: blobs are simulated from the "
-                   "projected centroids (fast sweeps)")
     s.add_argument("--probe", choices=("palm", "catch", "juggle"), help="probe experiment: start each episode "
                    "from a state drawn widely over (eta, phi, kappa) and run only this behaviour (the [probe] "
                    "config section sets the ranges and the episode length)")
-    s.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
-    s.add_argument("--per-file", type=int, default=10, help="episodes per recording file (default 10)")
-    s.add_argument("--json", action="store_true", help="print one JSON object instead of the summary")
-    s.add_argument("--quiet", action="store_true", help="no progress bar")
+    _simulator_flags(s)
     s.set_defaults(func=cmd_simulate)
 
     e = sub.add_parser("evaluate", help="closed loop: the same throws under two thresholds files",
@@ -347,13 +352,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--episodes", type=int, required=True, help="paired throws")
     e.add_argument("--seed", type=int, default=0, help="seed of the throws (default 0)")
     e.add_argument("--out", required=True, help="output folder (must not already hold recordings)")
-    e.add_argument("--pokes", type=float, help="random pokes per second (default 0)")
-    e.add_argument("--config", help="TOML file overriding simulator parameters")
-    e.add_argument("--no-frames", action="store_true", help="skip pixels (blobs from projected centroids)")
-    e.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
-    e.add_argument("--per-file", type=int, default=10, help="episodes per recording file (default 10)")
-    e.add_argument("--json", action="store_true", help="print one JSON object")
-    e.add_argument("--quiet", action="store_true", help="no progress bar")
+    _simulator_flags(e)
     e.set_defaults(func=cmd_evaluate)
 
     f = sub.add_parser("fit", help="fit K1-K4 from a dataset into a thresholds file",

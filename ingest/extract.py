@@ -565,7 +565,7 @@ class _Extractor:
         if self.res.sha256 is not None:
             return self.res.sha256[:RUN_ID_HEX]
         if self._early_sha is None:
-            self._early_sha = _file_sha256(self.path)
+            self._early_sha = file_sha256(self.path)
         return self._early_sha[:RUN_ID_HEX]
 
     def _open(self, table: _Rows) -> None:
@@ -1224,7 +1224,8 @@ def _paddle_fast(data: bytes) -> tuple | None:
     return (0.0, 0.0, 0.0, x, y, z, w)
 
 
-def _file_sha256(path: str) -> str:
+def file_sha256(path: str) -> str:
+    """Hex SHA-256 of a file's bytes, read in 4 MiB blocks."""
     h = hashlib.sha256()
     with open(path, "rb") as f:
         while True:

@@ -34,7 +34,6 @@ from __future__ import annotations
 import concurrent.futures as cf
 import dataclasses
 import glob
-import hashlib
 import json
 import os
 import queue
@@ -50,7 +49,7 @@ from ingest import channels as ch
 from ingest import manifest as mf
 from ingest import tables as tb
 from ingest.executors import make_executor
-from ingest.extract import extract
+from ingest.extract import extract, file_sha256
 from pipeline.errors import ConfigError, DppError
 
 DATASET_FILE = "dataset.json"
@@ -243,16 +242,6 @@ def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: KiB
 
 
-def _sha256(path: str) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        while True:
-            b = f.read(1 << 22)
-            if not b:
-                return h.hexdigest()
-            h.update(b)
-
-
 def ingest_task(spec: dict) -> dict:
     """Process one input: ``spec`` = {"path", "dataset", "prior": latest manifest entry or
     None}. Returns a result dict ("kind": "cached" when the file is unchanged since its
@@ -270,7 +259,7 @@ def ingest_task(spec: dict) -> dict:
                     f"({exc.strerror})"], "size_bytes": 0, "mtime_ns": 0, "wall_s": 0.0, "peak_rss_mb": _peak_rss_mb()}
         if (prior and prior.get("sha256") and prior.get("size_bytes") == st.st_size
                 and prior.get("mtime_ns") == st.st_mtime_ns and prior.get("dpp_version") == __version__):
-            sha = _sha256(path)
+            sha = file_sha256(path)
             if sha == prior["sha256"]:
                 return {"kind": "cached", "path": path, "sha256": sha, "run_id": prior.get("run_id"),
                         "status": prior.get("status"), "errors": list(prior.get("errors") or []),
