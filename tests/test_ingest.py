@@ -726,7 +726,7 @@ def test_cut_and_flipped_files_keep_a_prefix(fuzz_base, tmp_path_factory, data):
     path.write_bytes(bytes(b))
     t0 = time.perf_counter()
     s = ingest([str(path)], str(d / "ds"))  # must not raise
-    assert time.perf_counter() - t0 < 10
+    assert time.perf_counter() - t0 < 60  # a hang guard, not a speed goal (loaded machines)
     assert s.files == 1
     rec = s.inputs[0]
     assert rec["status"] in ("ingested", "partial", "failed")

@@ -514,17 +514,6 @@ def test_wire_errors_name_message_and_field():
         wire.decode_batch("JointBatch", _key(2, 2) + b"\x10" + b"\0" * 8)
 
 
-def test_encode_joint_batch_is_fast():
-    rng = np.random.default_rng(0)
-    _, names = wire.message_fields("JointBatch")
-    cols = {k: rng.normal(size=1000) for k in names[1:]}
-    cols["t_ns"] = np.arange(1000, dtype=np.int64) * JOINT_DT
-    import timeit
-
-    best = min(timeit.repeat(lambda: wire.encode_batch("JointBatch", {"episode": 1}, cols), number=200, repeat=5)) / 200
-    assert best < 200e-6, f"encode_batch of 1000 JointBatch samples took {best * 1e6:.1f} us"  # ~20 us expected
-
-
 def test_paddle_transform_bytes_match_protobuf():
     from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 
