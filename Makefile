@@ -3,7 +3,8 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
-export NUMBA_CACHE_DIR := $(CURDIR)/.cache/numba
+# numba keeps its compiled kernels beside the sources (__pycache__/*.nbi, *.nbc), the same
+# cache for make targets and for .venv/bin/dpp; setup warms it (dpp warmup)
 
 .PHONY: setup demo test bench clean
 
@@ -13,6 +14,7 @@ $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[dev,ray]'
+	$(BIN)/python -m dpp.warm
 	touch $(STAMP)
 
 demo: setup
@@ -26,3 +28,4 @@ bench: setup
 
 clean:
 	rm -rf $(VENV) .cache demo-out
+	find pipeline ingest reports dpp -name '*.nb[ic]' -delete

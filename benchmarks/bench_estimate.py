@@ -33,7 +33,6 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
-os.environ.setdefault("NUMBA_CACHE_DIR", str(ROOT / ".cache" / "numba"))
 
 import test_reestimate as T  # noqa: E402  (the simulated-episode helpers of the tests)
 from ingest.frames import decode_frame, encode_frame  # noqa: E402

@@ -75,7 +75,6 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=1000)
     ap.add_argument("--keep", help="work folder to keep (and reuse: simulation and ingest are skipped when done)")
     a = ap.parse_args()
-    os.environ.setdefault("NUMBA_CACHE_DIR", str(ROOT / ".cache" / "numba"))
     work = Path(a.keep) if a.keep else Path(tempfile.mkdtemp(prefix="dpp-bench-report-"))
     work.mkdir(parents=True, exist_ok=True)
     try:

@@ -5,28 +5,74 @@ where its outputs went, and maps errors to exit codes: 0 success, 1 a run-time f
 from __future__ import annotations
 
 import argparse
-import json
+import difflib
 import math
 import sys
 from pathlib import Path
+from typing import NoReturn
 
 from pipeline.errors import ConfigError, DppError
 
-HAND_TUNED = Path(__file__).resolve().parent.parent / "fixtures" / "thresholds_hand_tuned.json"
+
+class DppParser(argparse.ArgumentParser):
+    """argparse without abbreviated flags (``--episode`` is not ``--episodes``), and with
+    close-match suggestions for a mistyped subcommand, choice or flag."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("allow_abbrev", False)
+        super().__init__(*args, **kwargs)
+
+    def _check_value(self, action, value):
+        if action.choices is not None and value not in action.choices:
+            choices = [str(c) for c in action.choices]
+            close = difflib.get_close_matches(str(value), choices, n=1)
+            hint = f"did you mean {close[0]!r}? " if close else ""
+            raise argparse.ArgumentError(action, f"invalid choice: {value!r} ({hint}choose from {', '.join(choices)})")
+        super()._check_value(action, value)
+
+    def parse_known_args(self, args=None, namespace=None):
+        self._seen = list(sys.argv[1:] if args is None else args)
+        return super().parse_known_args(args, namespace)
+
+    def error(self, message: str) -> NoReturn:
+        """Exit with this (sub)command's usage and the message, adding the flags closest
+        to any unknown flag given (also when another error, e.g. a missing required flag,
+        is the one argparse reports)."""
+        if not any(isinstance(a, argparse._SubParsersAction) for a in self._actions):
+            flags = [o for a in self._actions for o in a.option_strings]
+            hints = []
+            for x in getattr(self, "_seen", []):
+                name = x.split("=", 1)[0]
+                if name.startswith("--") and name not in flags:
+                    close = difflib.get_close_matches(name, flags, n=1, cutoff=0.6)
+                    if close and f"{name}: did you mean {close[0]}?" not in hints:
+                        hints.append(f"{name}: did you mean {close[0]}?")
+            if hints:
+                message += "; " + "; ".join(hints)
+        super().error(message)
 
 
-def _progress(total: int, quiet: bool, desc: str):
-    """A tqdm bar on a terminal; silent when not a TTY or with --quiet."""
-    from tqdm import tqdm
+def _print_json(obj) -> None:
+    """One strict JSON object on stdout (NaN and infinities as null)."""
+    from ingest.strictjson import dumps
 
-    disable = quiet or not sys.stderr.isatty()
-    return tqdm(total=total, desc=desc, unit="ep", disable=disable, file=sys.stderr)
+    print(dumps(obj))
+
+
+def _progress(total: int, quiet: bool, desc: str, unit: str = "ep"):
+    """A tqdm bar on a terminal (redrawn while it waits, e.g. for a first-run compile);
+    silent when not a TTY or with --quiet."""
+    from dpp.firstrun import progress_bar
+
+    return progress_bar(total, desc, unit, disable=quiet or not sys.stderr.isatty())
 
 
 def _load_config(path: str | None, frames: bool, pokes: float | None):
     from pipeline.params import SimConfig, config_from_toml
     import dataclasses
 
+    if pokes is not None and not (math.isfinite(pokes) and 0 <= pokes <= 100):
+        raise ConfigError(f"--pokes: expected a rate in [0, 100] per second, got {pokes}")
     cfg = SimConfig()
     if path:
         p = Path(path)
@@ -38,8 +84,6 @@ def _load_config(path: str | None, frames: bool, pokes: float | None):
     if not frames:
         cfg = dataclasses.replace(cfg, frames=False)
     if pokes is not None:
-        if not (math.isfinite(pokes) and 0 <= pokes <= 100):
-            raise ConfigError(f"--pokes: expected a rate in [0, 100] per second, got {pokes}")
         cfg = dataclasses.replace(cfg, pokes=cfg.pokes._replace(rate_hz=float(pokes)))
     return cfg
 
@@ -52,8 +96,9 @@ def _read_text(path: Path, what: str) -> str:
 
 
 def cmd_simulate(args) -> int:
-    from ingest.simulate import simulate_batch
+    from ingest.simulate import check_batch_args, simulate_batch
 
+    check_batch_args(args.episodes, args.seed, args.workers, args.per_file)  # arguments before files
     cfg = _load_config(args.config, not args.no_frames, args.pokes)
     if args.probe:
         from pipeline.params import with_probe
@@ -62,21 +107,26 @@ def cmd_simulate(args) -> int:
     from pipeline.controller import load_thresholds
     from pipeline.errors import ThresholdsError
 
-    th_path = Path(args.thresholds) if args.thresholds else HAND_TUNED
-    th_text = _read_text(th_path, "thresholds file")
+    if args.thresholds:
+        th_path = Path(args.thresholds)
+        th_text = _read_text(th_path, "thresholds file")
+    else:  # the hand-tuned file shipped in the package
+        from dpp.resources import HAND_TUNED, default_text
+
+        th_path, th_text = None, default_text(HAND_TUNED)
     try:
-        load_thresholds(th_path)  # validates, naming the file in any error
+        load_thresholds(th_path or th_text)  # validates, naming the file in any error
     except ThresholdsError as exc:
         raise ConfigError(str(exc)) from None
     bar = _progress(args.episodes, args.quiet or args.json, "simulate")
     try:
         summary = simulate_batch(args.out, args.episodes, args.seed, cfg, th_text, workers=args.workers,
-                                 per_file=args.per_file, progress=bar.update)
+                                 per_file=args.per_file, progress=bar.update, resume=args.resume)
     finally:
         bar.close()
     d = summary.to_dict()
     if args.json:
-        print(json.dumps(d, allow_nan=True))
+        _print_json(d)
         return 0
     lo, hi = d["success_interval"]
     kind = f"probe episodes of {d['probe']}" if d["probe"] else "episodes"
@@ -86,13 +136,16 @@ def cmd_simulate(args) -> int:
         print(f"  {name:<13} {n}")
     print(f"success rate {d['success_rate']:.3f} (95 % interval {lo:.3f}-{hi:.3f}); "
           f"median time to rest {d['median_time_to_rest_s']:.2f} s")
-    print(f"recordings: {len(d['files'])} file(s) in {d['out_dir']}  (inspect one: dpp info FILE)")
+    kept = f" ({d['resumed_files']} kept from the interrupted run)" if d.get("resumed_files") else ""
+    print(f"recordings: {len(d['files'])} file(s){kept} in {d['out_dir']}  (inspect one: dpp info FILE)")
     return 0
 
 
 def cmd_evaluate(args) -> int:
     from ingest.evaluate import evaluate
+    from ingest.simulate import check_batch_args
 
+    check_batch_args(args.episodes, args.seed, args.workers, args.per_file)  # arguments before files
     cfg = _load_config(args.config, not args.no_frames, args.pokes)
     for p in (args.thresholds, args.vs):
         from pipeline.controller import load_thresholds
@@ -109,7 +162,7 @@ def cmd_evaluate(args) -> int:
     finally:
         bar.close()
     if args.json:
-        print(json.dumps(res, allow_nan=True))
+        _print_json(res)
         return 0
     print(f"closed loop: {res['episodes']} paired throws (seed {res['seed']}, pokes {res['pokes_rate_hz']}/s, "
           f"throws '{res['throw_preset']}', frames {'on' if res['frames'] else 'off'})")
@@ -138,7 +191,7 @@ def cmd_fit(args) -> int:
     res = fit_dataset(args.dataset, args.out, cfg, near_goal_m=args.near_goal,
                       allow_broken_chain=args.allow_broken_chain)
     if args.json:
-        print(json.dumps(res, allow_nan=True))
+        _print_json(res)
         return 0
     th, iv, ev = res["thresholds"], res["intervals"], res["evidence"]
     units = {"k1_jpkg": "J/kg", "k2_m": "m", "k3_mps": "m/s", "k4_jpkg": "J/kg"}
@@ -163,22 +216,19 @@ def cmd_info(args) -> int:
 
     info = read_info(args.file)
     if args.json:
-        print(json.dumps(info_dict(info), allow_nan=True))
+        _print_json(info_dict(info))
     else:
         print(format_info(info))
     return 0
 
 
 def cmd_ingest(args) -> int:
-    from tqdm import tqdm
-
     from ingest.ingest import expand_inputs, ingest
 
     total = len(expand_inputs(args.paths)[0])
     if args.num_shards:
         total = len(range(args.shard_index or 0, total, args.num_shards))
-    bar = tqdm(total=total, desc="ingest", unit="file", file=sys.stderr,
-               disable=args.quiet or args.json or not sys.stderr.isatty())
+    bar = _progress(total, args.quiet or args.json, "ingest", "file")
     try:
         summary = ingest(args.paths, args.out, workers=args.workers, executor=args.executor,
                          ray_address=args.ray_address, shard_index=args.shard_index, num_shards=args.num_shards,
@@ -186,7 +236,7 @@ def cmd_ingest(args) -> int:
     finally:
         bar.close()
     if args.json:
-        print(json.dumps(summary.to_dict(), allow_nan=True))
+        _print_json(summary.to_dict())
         return summary.exit_code
     for line in summary.lines():
         print(f"dpp ingest: {line}", file=sys.stderr)
@@ -194,8 +244,8 @@ def cmd_ingest(args) -> int:
     print(f"ingested {s.ingested}, partial {s.partial}, skipped {s.skipped}, failed {len(s.failed)} of {s.files} "
           f"file(s): {s.messages} messages, {s.simulated_s:.1f} s of recordings in {s.wall_s:.1f} s "
           f"({s.workers} worker(s), {s.executor})")
-    print(f"dataset: {s.dataset}  (tables: python -c \"from ingest.dataset import Dataset; "
-          f"print(Dataset('{args.out}').runs())\")")
+    print(f"dataset: {s.dataset}  (Parquet tables {s.dataset}/<table>/*.parquet; in Python: "
+          f"ingest.dataset.Dataset({str(s.dataset)!r}))")
     return summary.exit_code
 
 
@@ -207,7 +257,7 @@ def cmd_report(args) -> int:
     res = build_report(src, args.out, runs=args.runs, compare=args.compare or (), fit=args.fit,
                        max_traces=args.traces, max_table_rows=args.max_rows, title=args.title)
     if args.json:
-        print(json.dumps(res.to_dict(), allow_nan=True))
+        _print_json(res.to_dict())
         return 0
     print(f"report of {res.n_episodes} episodes: {len(res.figures)} figures in {len(res.sections)} sections "
           f"({res.size_bytes / 1e6:.1f} MB with its assets) in {res.build_s:.1f} s")
@@ -237,7 +287,7 @@ def cmd_view(args) -> int:
                           "--dataset DATASET")
     res = export_rrd(data, args.out, episodes=args.episodes, frames=not args.no_frames, spawn=args.spawn)
     if args.json:
-        print(json.dumps(res.to_dict(), allow_nan=True))
+        _print_json(res.to_dict())
         return 0
     n_rows = sum(res.rows.values())
     frames = ", ".join(f"{k} {v}" for k, v in res.frames.items()) or "none"
@@ -246,23 +296,29 @@ def cmd_view(args) -> int:
     print(f"  time selection: {res.focus_reason}")
     for note in res.notes:
         print(f"  note: {note}")
-    print(f"recording: {res.path}  (open it: .venv/bin/rerun {res.path})")
+    print(f"recording: {res.path}  (open it with the Rerun viewer: rerun {res.path}, or dpp view --spawn)")
     return 0
 
 
 def _stage_progress(total: int, quiet: bool, desc: str):
-    from tqdm import tqdm
-
-    return tqdm(total=total, desc=desc, unit="run", file=sys.stderr, disable=quiet or not sys.stderr.isatty())
+    return _progress(total, quiet, desc, "run")
 
 
 def _print_stage(name: str, s, as_json: bool) -> int:
     if as_json:
-        print(json.dumps(s.to_dict(), allow_nan=True))
+        _print_json(s.to_dict())
         return s.exit_code
     for line in s.lines():
         print(f"dpp {name}: {line}", file=sys.stderr)
-    rate = f", {s.simulated_s / s.wall_s:.0f} s of recordings per s" if s.wall_s > 0 and s.simulated_s > 0 else ""
+    rate = ""
+    if s.wall_s > 0 and s.simulated_s > 0:
+        r = s.simulated_s / s.wall_s
+        rate = f", {r:,.0f} s of recordings per s" if r >= 10 else f", {r:.2g} s of recordings per s"
+        from dpp.firstrun import watch
+
+        w = watch()
+        if w is not None and w.seconds >= 1:
+            rate += f" ({w.seconds:.0f} s of it compiling, first run only)"
     print(f"{name}: {s.done} run(s) done, {s.skipped} skipped (up to date), {len(s.failed)} failed of {s.runs}; "
           f"{s.episodes} episode(s), {s.frames} frame(s) searched in {s.wall_s:.1f} s{rate} "
           f"({s.workers} worker(s), {s.executor})")
@@ -282,8 +338,8 @@ def cmd_estimate(args) -> int:
         bar.close()
     code = _print_stage("estimate", s, args.json)
     if not args.json:
-        print(f"tables: states, impacts_reestimated in {args.dataset}/derived  (python -c \"from ingest.dataset "
-              f"import Dataset; print(Dataset('{args.dataset}').load('states'))\")")
+        print(f"tables: states, impacts_reestimated in {args.dataset}/derived  (in Python: "
+              f"ingest.dataset.Dataset({args.dataset!r}).load('states'))")
     return code
 
 
@@ -305,6 +361,15 @@ def cmd_relabel(args) -> int:
     return code
 
 
+def cmd_warmup(args) -> int:
+    from dpp.warm import warm
+
+    res = warm(quiet=args.quiet or args.json)
+    if args.json:
+        _print_json(res)
+    return 0
+
+
 def _simulator_flags(p: argparse.ArgumentParser) -> None:
     """The flags simulate and evaluate share: configuration, pokes, frames, workers, output."""
     p.add_argument("--config", help="TOML file overriding simulator parameters (see README)")
@@ -318,10 +383,11 @@ def _simulator_flags(p: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="dpp", description="Dynamical pick-and-place toolkit: simulate the paddle "
+    p = DppParser(prog="dpp", description="Dynamical pick-and-place toolkit: simulate the paddle "
                                 "rig and record MCAP (simulate, info), ingest recordings into a Parquet dataset "
                                 "(ingest), re-estimate and relabel offline (estimate, relabel), fit the thresholds "
-                                "K1-K4 (fit), close the loop (evaluate) and report (report, view). Exit status: 0 "
+                                "K1-K4 (fit), close the loop (evaluate) and report (report, view); warmup compiles "
+                                "the numba kernels once after installing. Exit status: 0 "
                                 "success, 1 a run-time failure, 2 a usage or configuration error.")
     from dpp import __version__
     p.add_argument("--version", action="version", version=f"dpp {__version__}")
@@ -330,12 +396,15 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("simulate", help="simulate random throws and record them as MCAP files",
                        description="Simulate episodes (one random throw each) of the paddle rig under the "
                        "live controller and record them as MCAP files in --out. Prints outcomes, the success "
-                       "rate with its 95 %% Wilson interval and the median time to rest.")
+                       "rate with its 95 % Wilson interval and the median time to rest.")
     s.add_argument("--episodes", type=int, required=True, help="number of episodes (throws)")
     s.add_argument("--seed", type=int, required=True, help="batch seed; episode i uses rng([seed, i])")
-    s.add_argument("--out", required=True, help="output folder (must not already hold recordings)")
+    s.add_argument("--out", required=True, help="output folder (must not already hold recordings, "
+                   "except with --resume)")
+    s.add_argument("--resume", action="store_true", help="finish an interrupted run into the same --out with the "
+                   "same arguments: its complete recordings are kept, the missing ones are simulated")
     s.add_argument("--thresholds", help="thresholds JSON for the controller (default: the hand-tuned "
-                   "fixtures/thresholds_hand_tuned.json)")
+                   "thresholds shipped with dpp, dpp/defaults/thresholds_hand_tuned.json)")
     s.add_argument("--probe", choices=("palm", "catch", "juggle"), help="probe experiment: start each episode "
                    "from a state drawn widely over (eta, phi, kappa) and run only this behaviour (the [probe] "
                    "config section sets the ranges and the episode length)")
@@ -344,7 +413,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     e = sub.add_parser("evaluate", help="closed loop: the same throws under two thresholds files",
                        description="Simulate the same seeded random throws under --thresholds (A) and --vs (B), "
-                       "record both into --out/A and --out/B, and compare: success rates with 95 %% intervals, "
+                       "record both into --out/A and --out/B, and compare: success rates with 95 % intervals, "
                        "time to rest, switches per episode, exact McNemar test of the paired outcomes and a "
                        "sign test of the paired times to rest. Writes --out/evaluation.json.")
     e.add_argument("--thresholds", required=True, help="thresholds JSON of arm A (e.g. a fitted file)")
@@ -405,7 +474,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("report", help="HTML statistics report of a dataset",
                        description="Write a static HTML report (OUT/index.html, assets beside it, no network "
-                       "needed) of a dataset or of MCAP recordings: overview with the success rate and its 95 %% "
+                       "needed) of a dataset or of MCAP recordings: overview with the success rate and its 95 % "
                        "interval, per-episode traces (ball height and modes, impacts), mode switches and the relabel "
                        "audit, observer and re-estimation error against truth, threshold fits with the prepares "
                        "graph, and the comparison of deployments. Sections whose tables are missing say so.")
@@ -465,12 +534,31 @@ def build_parser() -> argparse.ArgumentParser:
                        "failed: [{run_id, error}], episode_errors, episodes, frames, simulated_s, wall_s, results)")
         x.add_argument("--quiet", action="store_true", help="no progress bar")
         x.set_defaults(func=fn)
+
+    w = sub.add_parser("warmup", help="compile and cache the numba kernels (first run after installing)",
+                       description="Compile every numba kernel the commands use and cache it (beside the installed "
+                       "sources, or in the per-user cache folder when they are read-only, or in NUMBA_CACHE_DIR), by "
+                       "running the stages on a tiny batch in a temporary folder. Without it the first command "
+                       "compiles what it needs (it says so). make setup runs it.")
+    w.add_argument("--json", action="store_true", help="print one JSON object (kernels_compiled, compile_s, wall_s)")
+    w.add_argument("--quiet", action="store_true", help="print nothing")
+    w.set_defaults(func=cmd_warmup)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, extras = parser.parse_known_args(argv)
+    if extras:  # the subcommand's usage and the flags closest to the unknown ones
+        sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+        sub.choices[args.command].error(f"unrecognized arguments: {' '.join(extras)}")
+    if sys.stderr.isatty() and not (getattr(args, "quiet", False) or getattr(args, "json", False)):
+        import os
+
+        from dpp import firstrun
+
+        firstrun.install()  # "compiling, first run only" on a cold numba cache
+        os.environ[firstrun.ENV] = "1"  # and in worker processes
     try:
         return int(args.func(args) or 0)
     except ConfigError as exc:

@@ -20,6 +20,7 @@ import sys
 from pathlib import Path
 
 from dpp.cli import main as dpp_main
+from dpp.resources import HAND_TUNED, default_path
 
 MARKER = ".dpp-demo"
 
@@ -78,11 +79,11 @@ def run(out: Path, episodes: int, workers: int, seed: int, probes: int) -> int:
         fit_rc = _stage("fit again, keeping thresholds that break the chain, to evaluate them",
                         ["fit", str(ds), "--out", str(fitted), "--target", target, "--allow-broken-chain"],
                         ok=(0, 1))
-    hand = Path(__file__).resolve().parent.parent / "fixtures" / "thresholds_hand_tuned.json"
     if fitted.exists():
-        _stage("closed loop: fitted vs hand-tuned on the same throws, with pokes",
-               ["evaluate", "--thresholds", str(fitted), "--vs", str(hand), "--episodes", str(4 * episodes),
-                "--pokes", "0.2", "--seed", str(seed + 2), "--out", str(out / "evaluation"), "--no-frames", *w])
+        with default_path(HAND_TUNED) as hand:
+            _stage("closed loop: fitted vs hand-tuned on the same throws, with pokes",
+                   ["evaluate", "--thresholds", str(fitted), "--vs", str(hand), "--episodes", str(4 * episodes),
+                    "--pokes", "0.2", "--seed", str(seed + 2), "--out", str(out / "evaluation"), "--no-frames", *w])
     else:
         print("   (no thresholds could be fitted from this batch: the closed loop is skipped)")
     report, view = out / "report", out / "view" / f"{first.stem}.rrd"
@@ -95,18 +96,18 @@ def run(out: Path, episodes: int, workers: int, seed: int, probes: int) -> int:
            ["view", str(first), "--dataset", str(ds), "--out", str(view)])
     print("\n== outputs")
     print(f"  recordings (MCAP):   {rec}  and probes in {probe_dir}")
-    print(f"  look at one:         .venv/bin/dpp info {first}")
-    print(f"  view in Rerun:       .venv/bin/rerun {first}")
+    print(f"  look at one:         dpp info {first}")
+    print(f"  view in Rerun:       rerun {first}")
     print(f"  dataset (Parquet):   {ds}   (pandas/pyarrow/DuckDB read it; or ingest.dataset.Dataset)")
     print(f"  fitted thresholds:   {fitted}")
     print(f"  closed-loop result:  {out / 'evaluation' / 'evaluation.json'}")
     print(f"  HTML report:         {report / 'index.html'}  (open it in a browser; works offline)")
-    print(f"  Rerun recording:     {view}  (open it: .venv/bin/rerun {view})")
+    print(f"  Rerun recording:     {view}  (open it: rerun {view})")
     return 0
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m dpp.demo", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="python -m dpp.demo", description=__doc__.splitlines()[0], allow_abbrev=False)
     p.add_argument("--out", default="demo-out", help="output folder (default demo-out)")
     p.add_argument("--episodes", type=int, default=20, help="episodes to simulate (default 20)")
     p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")

@@ -11,7 +11,6 @@ episodes both arms brought to rest.
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 from pathlib import Path
 from typing import Callable
@@ -21,6 +20,7 @@ import numpy as np
 from pipeline.params import SimConfig
 from pipeline.stats import mcnemar_exact, sign_test
 
+from . import strictjson
 from .simulate import SimSummary, simulate_batch
 
 
@@ -75,7 +75,7 @@ def evaluate(a_path: str | os.PathLike, b_path: str | os.PathLike, out_dir: str 
               "throw_preset": cfg.throw_preset, "A": _arm_stats(arms[0]), "B": _arm_stats(arms[1]),
               "paired": compare(arms[0].episodes, arms[1].episodes)}
     tmp = out / "evaluation.json.partial"
-    tmp.write_text(json.dumps(result, indent=2, sort_keys=True, allow_nan=True))
+    tmp.write_text(strictjson.dumps(result, indent=2, sort_keys=True))
     os.replace(tmp, out / "evaluation.json")
     result["path"] = str(out / "evaluation.json")
     return result

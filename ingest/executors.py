@@ -42,7 +42,10 @@ class LocalExecutor:
     def __init__(self, workers: int, window: int | None = None) -> None:
         self.workers = workers
         self.window = window or 4 * workers
-        self._pool = cf.ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+        from dpp.firstrun import worker_init  # announces a first-run compile in the workers too
+
+        self._pool = cf.ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
+                                            initializer=worker_init)
 
     def run(self, fn: Callable[[Any], Any], items: Sequence[Any]) -> Iterator[tuple[int, Any]]:
         pending: dict[cf.Future, int] = {}

@@ -477,10 +477,19 @@ def ingest(paths: list[str], out: str, *, workers: int = 1, executor: Any = "loc
     mine = shard(files, shard_index, num_shards)
     if not files and not missing:
         raise ConfigError(f"no MCAP recordings found in {', '.join(paths)}")
-    root = open_dataset(out)
+    if not files:  # a failed command creates no dataset
+        raise IngestError(f"{', '.join(missing)}: no such file or directory (nothing to ingest)")
+    own_executor = isinstance(executor, str)
+    # the executor first (an unusable one, e.g. Ray not installed, is refused before the dataset is made)
+    ex = make_executor(executor, workers, ray_address) if own_executor else executor
+    try:
+        root = open_dataset(out)
+    except BaseException:
+        if own_executor:
+            ex.close()
+        raise
     shard_tag = "" if num_shards is None else f"-s{shard_index}of{num_shards}"
     session = mf.new_session(shard_tag)
-    own_executor = isinstance(executor, str)
     if not own_executor:
         workers = executor.workers
     summary = IngestSummary(dataset=root, session=session, workers=workers,
@@ -524,7 +533,6 @@ def ingest(paths: list[str], out: str, *, workers: int = 1, executor: Any = "loc
 
     thread = threading.Thread(target=commit_loop, name="dpp-ingest-commit", daemon=True)
     thread.start()
-    ex = make_executor(executor, workers, ray_address) if own_executor else executor
     try:
         buffered: dict[int, dict] = {}
         next_i = 0

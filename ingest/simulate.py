@@ -7,6 +7,12 @@ renamed when complete, so a crashed run never leaves a half file that looks fini
 Every episode draws from its own generator ``default_rng([seed, episode])``, and the
 fixed hot-pixel pattern of the two cameras from ``default_rng([seed, 2**32 - 1])``, so
 the files are bit-identical whatever the number of workers or the file grouping order.
+
+``resume=True`` finishes an interrupted batch: the planned recordings already complete
+in the folder (renamed from ``.partial``, and recorded with the same seed, episodes,
+configuration and thresholds) are kept and their episodes' results read back from them;
+``.partial`` leftovers are removed and only the missing recordings are simulated, so the
+folder ends byte-identical to an uninterrupted run.
 """
 
 from __future__ import annotations
@@ -26,7 +32,7 @@ import numpy as np
 from dpp import __version__
 from pipeline import camera as cam
 from pipeline.controller import load_thresholds
-from pipeline.errors import ConfigError
+from pipeline.errors import ConfigError, DppError
 from pipeline.params import SimConfig, Thresholds
 from pipeline.robot import blade_quaternions
 from pipeline.simulator import EpisodeResult, EpisodeRunner, Segment, control_table, hot_pixels
@@ -63,6 +69,7 @@ class SimSummary:
     throw_preset: str
     frames: bool
     probe: str
+    resumed_files: int = 0  # recordings kept from an interrupted run (--resume)
     results: list[dict] = dataclasses.field(default_factory=list)  # per episode, sorted
 
     def to_dict(self) -> dict:
@@ -84,9 +91,8 @@ def config_from_json(text: str) -> SimConfig:
     return config_from_dict(json.loads(text))
 
 
-def plan_jobs(out_dir: Path, episodes: int, seed: int, per_file: int, cfg: SimConfig,
-              thresholds_text: str, workers: int = 1) -> list[SimJob]:
-    """The recordings of a batch, refusing a folder that already holds recordings."""
+def check_batch_args(episodes: int, seed: int, workers: int, per_file: int) -> None:
+    """ConfigError naming the flag when a batch argument is out of range."""
     if episodes < 1:
         raise ConfigError(f"--episodes: expected at least 1, got {episodes}")
     if workers < 1:
@@ -95,23 +101,78 @@ def plan_jobs(out_dir: Path, episodes: int, seed: int, per_file: int, cfg: SimCo
         raise ConfigError(f"--per-file: expected at least 1, got {per_file}")
     if seed < 0 or seed >= 2**32 - 1:
         raise ConfigError(f"--seed: expected an integer in [0, 2**32 - 1), got {seed}")
+
+
+def plan_jobs(out_dir: Path, episodes: int, seed: int, per_file: int, cfg: SimConfig,
+              thresholds_text: str, workers: int = 1, resume: bool = False) -> list[SimJob]:
+    """The recordings of a batch, refusing a folder that already holds recordings (with
+    ``resume``: recordings that are not part of this batch)."""
+    check_batch_args(episodes, seed, workers, per_file)
     if out_dir.exists() and not out_dir.is_dir():
         raise ConfigError(f"--out {out_dir}: expected a folder, got an existing file")
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise ConfigError(f"--out {out_dir}: cannot create the folder ({exc.strerror})") from None
-    existing = sorted(p.name for p in out_dir.glob("*.mcap"))
-    if existing:
-        raise ConfigError(f"{out_dir}: already holds {len(existing)} recording(s) (e.g. {existing[0]}); "
-                          "refusing to overwrite: choose an empty --out folder")
     cj = config_json(cfg)
     jobs = []
     for first in range(0, episodes, per_file):
         kind = f"probe-{cfg.probe_behaviour}" if cfg.probe_behaviour else "sim"
         name = f"{kind}-s{seed}-e{first:06d}.mcap"
         jobs.append(SimJob(str(out_dir / name), seed, first, min(per_file, episodes - first), cj, thresholds_text))
+    existing = sorted(p.name for p in out_dir.glob("*.mcap"))
+    if existing and not resume:
+        raise ConfigError(f"{out_dir}: already holds {len(existing)} recording(s) (e.g. {existing[0]}); "
+                          "refusing to overwrite: choose an empty --out folder (or --resume an interrupted "
+                          "run with the same arguments)")
+    planned = {os.path.basename(j.path) for j in jobs}
+    foreign = [n for n in existing if n not in planned]
+    if foreign:
+        raise ConfigError(f"{out_dir}: --resume: {len(foreign)} recording(s) are not part of this batch "
+                          f"(e.g. {foreign[0]}: other --episodes, --per-file, --seed or --probe?); "
+                          "resume with the arguments of the interrupted run, or choose an empty --out folder")
     return jobs
+
+
+def _metadata(job: SimJob, cfg: SimConfig) -> RunMetadata:
+    return RunMetadata(source="sim", software_version=__version__, seed=str(job.seed),
+                       config_json=job.config_json, thresholds_json=job.thresholds_text,
+                       frame_encoding=cfg.frame_encoding if cfg.frames else "raw",
+                       created_by=f"dpp simulate{' --probe ' + cfg.probe_behaviour if cfg.probe_behaviour else ''}"
+                                  f" (episodes {job.first}..{job.first + job.count - 1})")
+
+
+def completed_results(job: SimJob) -> list[dict]:
+    """The episodes' results of a recording a previous run completed for ``job``;
+    ConfigError when it was recorded with other arguments or cannot be read."""
+    from .reader import iter_decoded, read_info
+
+    try:
+        info = read_info(job.path)
+    except DppError as exc:
+        raise ConfigError(f"--resume: {exc}; remove it to simulate it again") from None
+    want = dataclasses.asdict(_metadata(job, config_from_json(job.config_json)))
+    have = info.metadata.get(ch.METADATA_RUN, {})
+    for key in ("software_version", "seed", "config_json", "thresholds_json", "frame_encoding", "created_by"):
+        if have.get(key) != want[key]:
+            raise ConfigError(f"--resume: {job.path} was recorded with another {key.replace('_json', '')} "
+                              f"(metadata dpp.run.{key} differs from this run's); resume with the arguments "
+                              "of the interrupted run, or choose an empty --out folder")
+    eps = {e.episode: e for e in info.episodes}
+    if not info.complete or sorted(eps) != list(range(job.first, job.first + job.count)) \
+            or any(e.outcome is None or e.start_t_ns is None for e in eps.values()):
+        raise ConfigError(f"--resume: {job.path} does not hold episodes {job.first}..{job.first + job.count - 1} "
+                          "complete; remove it to simulate it again")
+    impacts = dict.fromkeys(eps, 0)
+    switches = dict.fromkeys(eps, 0)
+    for m in iter_decoded(job.path, [ch.TRUTH_IMPACTS, ch.CONTROLLER_MODE], log_time_order=False):
+        if m.topic == ch.CONTROLLER_MODE:
+            switches[m.scalars["episode"]] += int(np.count_nonzero(m.data["switched"]))
+        elif m.scalars["kind"] == 0:
+            impacts[m.scalars["episode"]] += 1
+    return [{"episode": k, "outcome": e.outcome, "duration_s": (e.end_t_ns - e.start_t_ns) / 1e9,
+             "time_to_rest_s": e.time_to_rest_s, "n_impacts": impacts[k], "n_switches": switches[k]}
+            for k, e in sorted(eps.items())]
 
 
 def run_job(job: SimJob, on_episode: Callable[[EpisodeResult], None] | None = None) -> list[dict]:
@@ -121,11 +182,7 @@ def run_job(job: SimJob, on_episode: Callable[[EpisodeResult], None] | None = No
     bounds, modes = control_table(th, cfg)
     calib = cam.default_stereo(cfg.cameras)
     hot = hot_pixels(cfg, job.seed)
-    meta = RunMetadata(source="sim", software_version=__version__, seed=str(job.seed),
-                       config_json=job.config_json, thresholds_json=job.thresholds_text,
-                       frame_encoding=cfg.frame_encoding if cfg.frames else "raw",
-                       created_by=f"dpp simulate{' --probe ' + cfg.probe_behaviour if cfg.probe_behaviour else ''}"
-                                  f" (episodes {job.first}..{job.first + job.count - 1})")
+    meta = _metadata(job, cfg)
     partial = job.path + ".partial"
     if os.path.exists(partial):
         os.remove(partial)
@@ -216,19 +273,31 @@ def _run_job_worker(job: SimJob) -> list[dict]:
 
 def simulate_batch(out_dir: str | os.PathLike, episodes: int, seed: int, cfg: SimConfig,
                    thresholds_text: str, *, workers: int = 1, per_file: int = 10,
-                   progress: Callable[[int], None] | None = None) -> SimSummary:
+                   progress: Callable[[int], None] | None = None, resume: bool = False) -> SimSummary:
     """Simulate ``episodes`` episodes into ``out_dir``; ``progress(n)`` is called with the
-    number of newly finished episodes."""
+    number of newly finished episodes. ``resume``: keep the complete recordings of an
+    interrupted run of the same batch and simulate only the missing ones."""
     load_thresholds(thresholds_text)  # fail early, before any file is made
-    jobs = plan_jobs(Path(out_dir), episodes, seed, per_file, cfg, thresholds_text, workers)
+    all_jobs = plan_jobs(Path(out_dir), episodes, seed, per_file, cfg, thresholds_text, workers, resume)
     t_start = time.perf_counter()
     results: list[dict] = []
+    jobs = []
+    for job in all_jobs:
+        if resume and os.path.exists(job.path):
+            kept = completed_results(job)
+            results += kept
+            if progress:
+                progress(len(kept))
+        else:
+            jobs.append(job)
     if workers <= 1:
         for job in jobs:
             results += run_job(job, (lambda _r: progress(1)) if progress else None)
     else:
         ctx = multiprocessing.get_context("spawn")
-        with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+        from dpp.firstrun import worker_init  # announces a first-run compile in the workers too
+
+        with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=worker_init) as pool:
             futures = {pool.submit(_run_job_worker, job): job for job in jobs}
             for fut in cf.as_completed(futures):
                 out = fut.result()
@@ -236,7 +305,8 @@ def simulate_batch(out_dir: str | os.PathLike, episodes: int, seed: int, cfg: Si
                 if progress:
                     progress(len(out))
     wall = time.perf_counter() - t_start
-    return summarize(str(out_dir), [j.path for j in jobs], results, wall, cfg)
+    summary = summarize(str(out_dir), [j.path for j in all_jobs], results, wall, cfg)
+    return dataclasses.replace(summary, resumed_files=len(all_jobs) - len(jobs))
 
 
 def summarize(out_dir: str, files: list[str], results: list[dict], wall_s: float, cfg: SimConfig) -> SimSummary:
@@ -257,4 +327,4 @@ def summarize(out_dir: str, files: list[str], results: list[dict], wall_s: float
                       results=results)
 
 
-__all__ = ["SimJob", "SimSummary", "simulate_batch", "run_job", "write_segment", "control_table"]
+__all__ = ["SimJob", "SimSummary", "check_batch_args", "completed_results", "simulate_batch", "run_job", "write_segment", "control_table"]

@@ -27,8 +27,8 @@ import html
 import json
 import math
 import os
-import shutil
 import time
+from importlib import resources
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
@@ -36,6 +36,7 @@ import numpy as np
 import pandas as pd
 
 from ingest.channels import MODE_NAMES
+from ingest.strictjson import jsonable
 from pipeline.errors import ConfigError, DppError
 
 from . import figures as F
@@ -55,23 +56,9 @@ def esc(x: Any) -> str:
 def json_for_script(obj: Any) -> str:
     """JSON text that is safe inside <script type="application/json">: no '<', '>', '&'
     (written as \\u escapes, which JSON.parse turns back), NaN as null."""
-    s = json.dumps(_clean(obj), separators=(",", ":"), allow_nan=False, ensure_ascii=False)
+    s = json.dumps(jsonable(obj), separators=(",", ":"), allow_nan=False, ensure_ascii=False)
     return (s.replace("&", "\\u0026").replace("<", "\\u003c").replace(">", "\\u003e")
             .replace("\u2028", "\\u2028").replace("\u2029", "\\u2029"))
-
-
-def _clean(x: Any) -> Any:
-    if isinstance(x, float):
-        return x if math.isfinite(x) else None
-    if isinstance(x, dict):
-        return {str(k): _clean(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_clean(v) for v in x]
-    if isinstance(x, np.generic):
-        return _clean(x.item())
-    if isinstance(x, np.ndarray):
-        return _clean(x.tolist())
-    return x
 
 
 def fmt(x: Any, digits: int = 3) -> str:
@@ -828,15 +815,9 @@ def _compare_section(compare: Sequence[tuple[str, Any]], fig: _Figs, summary: di
 # page
 
 
-def _asset_dir() -> Path:
-    return Path(__file__).resolve().parent / "assets"
-
-
-def _same(a: Path, b: Path) -> bool:
-    if not b.exists() or a.stat().st_size != b.stat().st_size:
-        return False
-    h = lambda p: hashlib.sha256(p.read_bytes()).digest()  # noqa: E731
-    return h(a) == h(b)
+def _asset(name: str):
+    """A packaged asset (reports/assets, found with importlib.resources in a wheel too)."""
+    return resources.files("reports.assets").joinpath(name)
 
 
 def write_assets(out_dir: Path) -> list[str]:
@@ -845,11 +826,12 @@ def write_assets(out_dir: Path) -> list[str]:
     d.mkdir(parents=True, exist_ok=True)
     written = []
     for name in ASSETS:
-        src = _asset_dir() / name
+        data = _asset(name).read_bytes()
         dst = d / name
-        if not _same(src, dst):
+        if not (dst.is_file() and dst.stat().st_size == len(data)
+                and hashlib.sha256(dst.read_bytes()).digest() == hashlib.sha256(data).digest()):
             tmp = dst.with_name(dst.name + ".tmp")
-            shutil.copyfile(src, tmp)
+            tmp.write_bytes(data)
             os.replace(tmp, dst)
             written.append(name)
     return written
@@ -1007,7 +989,7 @@ def build_report(source: Source, out_dir: str | os.PathLike, *, runs: Sequence[s
     summary["notes"] = notes
     summary["sections"] = manifest
     stmp = out / ".summary.json.tmp"
-    stmp.write_text(json.dumps(_clean(summary), indent=1, allow_nan=False, default=str), encoding="utf-8")
+    stmp.write_text(json.dumps(jsonable(summary), indent=1, allow_nan=False, default=str), encoding="utf-8")
     os.replace(stmp, out / "summary.json")
     size = sum(p.stat().st_size for p in [index, out / "summary.json"] + [out / "assets" / a for a in ASSETS])
     return ReportResult(str(index), str(out), size, index.stat().st_size, [s.id for s in sections], missing, figs,

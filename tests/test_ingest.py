@@ -642,7 +642,7 @@ def test_kill_9_mid_ingest_then_rerun_completes(many_files, tmp_path):
     inputs.mkdir()
     for p in many_files:
         os.symlink(p, inputs / os.path.basename(p))
-    env = dict(os.environ, NUMBA_CACHE_DIR=os.environ.get("NUMBA_CACHE_DIR", str(ROOT / ".cache" / "numba")))
+    env = dict(os.environ)  # the same numba cache as this process (see dpp.firstrun)
     killed_mid = False
     for attempt in range(3):
         out = tmp_path / f"ds{attempt}"

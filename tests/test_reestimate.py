@@ -401,10 +401,10 @@ def record(path, variant: str, episodes: int = 2, seed: int = 21) -> None:
     from ingest.recorder import Recorder, RunMetadata
     from ingest.simulate import config_json, write_segment
     from pipeline.controller import load_thresholds
-    from dpp.cli import HAND_TUNED
+    from dpp.resources import HAND_TUNED, default_text
 
     cfg = dataclasses.replace(CFG, frames=variant not in ("blobs", "empty"))
-    text = HAND_TUNED.read_text()
+    text = default_text(HAND_TUNED)
     th, version, _sha = load_thresholds(text)
     bounds, modes = control_table(th, cfg)
     calib = cam.default_stereo(cfg.cameras)

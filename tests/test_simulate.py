@@ -19,7 +19,8 @@ import pytest
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
-from dpp.cli import HAND_TUNED, main
+from dpp.cli import main
+from dpp.resources import HAND_TUNED, default_text
 from ingest import channels as ch
 from ingest.reader import iter_decoded, read_info
 from ingest.proto import dpp_pb2
@@ -252,7 +253,7 @@ def test_bad_counts_are_usage_errors(flag, value, tmp_path, capsys):
 
 
 def _thresholds_without_k3(tmp_path) -> pathlib.Path:
-    doc = json.loads(HAND_TUNED.read_text())
+    doc = json.loads(default_text(HAND_TUNED))
     del doc["thresholds"]["k3_mps"]
     path = tmp_path / "th_no_k3.json"
     path.write_text(json.dumps(doc))
@@ -289,7 +290,7 @@ def test_valid_overrides_take_effect(tmp_path, capsys):
     cfg = tmp_path / "wide.toml"
     cfg.write_text('throw_preset = "wide"\n\n[throw]\nradius_m = 0.05\n\n[episode]\ntimeout_s = 4.0\n')
     th = tmp_path / "th.json"
-    doc = json.loads(HAND_TUNED.read_text())
+    doc = json.loads(default_text(HAND_TUNED))
     doc["thresholds"]["k2_m"] = 0.07
     th.write_text(json.dumps(doc))
     d = simulate(capsys, tmp_path / "o", "--no-frames", "--config", str(cfg), "--thresholds", str(th),
