@@ -145,17 +145,17 @@ def install(announce: bool = True, stream=None, prefix: str = "dpp") -> CompileW
     if _WATCH is None:
         from numba.core import event
 
-        watch = CompileWatch(stream, announce, prefix)
-
         class _Listener(event.Listener):
             def on_start(self, ev) -> None:
-                watch.on_start(ev)
+                if _WATCH is not None:
+                    _WATCH.on_start(ev)
 
             def on_end(self, ev) -> None:
-                watch.on_end(ev)
+                if _WATCH is not None:
+                    _WATCH.on_end(ev)
 
+        _WATCH = CompileWatch(stream, announce, prefix)
         event.register("numba:compile", _Listener())
-        _WATCH = watch
     return _WATCH
 
 

@@ -172,8 +172,8 @@ def _names(d: Path) -> list[str]:
 def test_resume_after_sigkill_is_byte_identical(tmp_path, capsys):
     args = ["--episodes", "8", "--seed", "11", "--per-file", "1", "--quiet"]
     ref, cut = tmp_path / "ref", tmp_path / "cut"
-    assert main(["simulate", *args, "--out", str(ref)]) == 0
-    capsys.readouterr()
+    assert main(["simulate", *args, "--out", str(ref), "--json"]) == 0
+    full = strict_loads(capsys.readouterr().out)
     proc = subprocess.Popen([sys.executable, "-m", "dpp.cli", "simulate", *args, "--out", str(cut)],
                             cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     deadline = time.monotonic() + 300
@@ -209,8 +209,6 @@ def test_resume_after_sigkill_is_byte_identical(tmp_path, capsys):
     for name, mtime in kept.items():  # the complete files were kept, not rewritten
         assert (cut / name).stat().st_mtime_ns == mtime
     # the summary counts the kept files' episodes as the uninterrupted run does
-    assert main(["simulate", *args, "--out", str(tmp_path / "ref2"), "--json"]) == 0
-    full = strict_loads(capsys.readouterr().out)
     for k in ("outcomes", "success_rate", "success_interval", "median_time_to_rest_s"):
         assert res[k] == full[k], k
     assert res["simulated_s"] == pytest.approx(full["simulated_s"], abs=1e-6)
@@ -230,3 +228,35 @@ def test_resume_refuses_a_file_recorded_with_other_thresholds(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "sim-s1-e000000.mcap was recorded with another thresholds" in err
     assert not (out / "sim-s1-e000001.mcap").exists()
+
+
+def test_compile_notice_on_a_cold_kernel_and_silence_on_a_cached_one():
+    """The numba compile event of one of dpp's functions prints the notice once and marks
+    an attached bar; a function of another package is ignored."""
+    import io
+
+    import numba
+
+    from dpp import firstrun
+
+    w = firstrun.install(announce=False)  # the process-wide listener (idempotent)
+    stream = io.StringIO()
+    watch = firstrun.CompileWatch(stream, announce=True)
+    saved = firstrun._WATCH
+    firstrun._WATCH = watch  # route this test's events to a watch of our own
+    try:
+        def double(x):
+            return 2 * x
+
+        double.__module__ = "pipeline._test_firstrun"
+        other = numba.njit(lambda x: x + 1)
+        bar = firstrun.progress_bar(3, "test", "ep", disable=True)
+        watch._bars.append(bar)
+        assert numba.njit(double)(21) == 42
+        assert other(1) == 2
+        bar.close()
+    finally:
+        firstrun._WATCH = saved
+    assert watch.compiled == 1 and watch.seconds > 0
+    assert stream.getvalue().count("first run only") == 1
+    assert w is firstrun.install()
