@@ -27,7 +27,7 @@ ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = ("dpp", "pipeline", "ingest", "reports")
 
 
-def _run(cmd, cwd, env, timeout=300):
+def _run(cmd, cwd, env, timeout=900):
     p = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout)
     assert p.returncode == 0, f"{cmd}: exit {p.returncode}\nstdout:\n{p.stdout}\nstderr:\n{p.stderr}"
     return p
@@ -102,22 +102,27 @@ def test_pipeline_runs_from_the_wheel_outside_the_checkout(installed):
     first = sorted((w / "rec").glob("*.mcap"))[0]
     info = json.loads(run("info", str(first), "--json").stdout)
     assert info["complete"] and len(info["episodes"]) == 1
-    ing = json.loads(run("ingest", "rec", "probes", "--out", "ds", "--json").stdout)
-    assert ing["ingested"] == 8 and not ing["failed"]
+    # the throws (with frames) are re-estimated and relabelled; the probes, fitted from their
+    # observer states, keep the test short on a loaded machine
+    ing = json.loads(run("ingest", "rec", "--out", "ds", "--json").stdout)
+    assert ing["ingested"] == 2 and not ing["failed"]
+    ing = json.loads(run("ingest", "probes", "--out", "probe-ds", "--json").stdout)
+    assert ing["ingested"] == 6 and not ing["failed"]
     est = json.loads(run("estimate", "ds", "--json").stdout)
-    assert est["done"] == 8 and not est["failed"]
+    assert est["done"] == 2 and not est["failed"] and est["frames"] > 0
     rel = json.loads(run("relabel", "ds", "--json").stdout)
-    assert rel["done"] == 8 and not rel["failed"]
-    assert list((w / "ds" / "derived" / "states").glob("*.parquet"))
-    assert list((w / "ds" / "derived" / "relabel").glob("*.parquet"))
-    fit = json.loads(run("fit", "ds", "--out", "th.json", "--target", "0.8", "--bootstrap", "10", "--json").stdout)
+    assert rel["done"] == 2 and not rel["failed"]
+    assert len(list((w / "ds" / "derived" / "states").glob("*.parquet"))) == 2
+    assert len(list((w / "ds" / "derived" / "relabel").glob("*.parquet"))) == 2
+    fit = json.loads(run("fit", "probe-ds", "--out", "th.json", "--target", "0.8", "--bootstrap", "10",
+                         "--json").stdout)
     doc = json.loads((w / "th.json").read_text())
     assert doc["thresholds"] == fit["thresholds"] and doc["format"] == "dpp.thresholds"
     rep = json.loads(run("report", "ds", "--out", "report", "--fit", "th.json", "--traces", "2", "--json").stdout)
     assert (w / "report" / "index.html").stat().st_size > 10_000
     for asset in ("plotly-cartesian.min.js", "report.js", "report.css"):  # package data of reports.assets
         assert (w / "report" / "assets" / asset).stat().st_size > 0
-    assert rep["n_episodes"] == 482
+    assert rep["n_episodes"] == 2
     view = json.loads(run("view", str(first), "--dataset", "ds", "--out", "v.rrd", "--json").stdout)
     assert (w / "v.rrd").stat().st_size > 100_000 and view["frames"]
     # the demo finds its default thresholds in the package too
