@@ -215,6 +215,9 @@ def cmd_info(args) -> int:
     from ingest.reader import format_info, info_dict, read_info
 
     info = read_info(args.file)
+    warning = info.warning()
+    if warning:
+        print(f"dpp info: warning: {info.path}: {warning}", file=sys.stderr)
     if args.json:
         _print_json(info_dict(info))
     else:
@@ -249,22 +252,31 @@ def cmd_ingest(args) -> int:
     return summary.exit_code
 
 
+def _print_problems(command: str, problems) -> None:
+    """The one-line messages of inputs that were salvaged or refused (read as ingest reads them)."""
+    for line in problems:
+        print(f"dpp {command}: {line}", file=sys.stderr)
+
+
 def cmd_report(args) -> int:
     from reports.html import build_report
     from reports.source import open_source
 
-    src = open_source(args.dataset)
-    res = build_report(src, args.out, runs=args.runs, compare=args.compare or (), fit=args.fit,
-                       max_traces=args.traces, max_table_rows=args.max_rows, title=args.title)
+    with open_source(args.dataset) as src:
+        _print_problems("report", src.problems)
+        res = build_report(src, args.out, runs=args.runs, compare=args.compare or (), fit=args.fit,
+                           max_traces=args.traces, max_table_rows=args.max_rows, title=args.title)
+        failed = src.failed
+    code = 1 if failed else 0
     if args.json:
         _print_json(res.to_dict())
-        return 0
+        return code
     print(f"report of {res.n_episodes} episodes: {len(res.figures)} figures in {len(res.sections)} sections "
           f"({res.size_bytes / 1e6:.1f} MB with its assets) in {res.build_s:.1f} s")
     for note in res.notes:
         print(f"  note: {note}")
     print(f"report: {res.index}  (open it in a browser; it works offline)")
-    return 0
+    return code
 
 
 def cmd_view(args) -> int:
@@ -285,7 +297,12 @@ def cmd_view(args) -> int:
     else:
         raise ConfigError(f"{args.run}: no such file; to view a run of a dataset give its run id and "
                           "--dataset DATASET")
-    res = export_rrd(data, args.out, episodes=args.episodes, frames=not args.no_frames, spawn=args.spawn)
+    _print_problems("view", data.problems)
+    try:
+        res = export_rrd(data, args.out, episodes=args.episodes, frames=not args.no_frames, spawn=args.spawn)
+    finally:
+        if data.owner is not None:
+            data.owner.close()
     if args.json:
         _print_json(res.to_dict())
         return 0

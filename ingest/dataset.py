@@ -363,6 +363,23 @@ class Dataset:
         """Yield (t_ns, image) for every frame of ``camera`` of ``run_id`` in order
         (optionally within the half-open ``t_range`` in ns); each chunk of the recording
         is read and decompressed once."""
+        for t, payload, encoding, where in self._iter_payloads(run_id, camera, t_range):
+            yield t, self._decode(run_id, camera, payload, encoding, where)
+
+    def iter_frame_messages(self, run_id: str, camera: str, *,
+                            t_range: tuple[int | None, int | None] | None = None) -> Iterator[tuple[int, Any]]:
+        """Yield (t_ns, message) for every frame of ``camera`` of ``run_id`` in order, the
+        message as recorded (a foxglove ``CompressedImage`` or ``RawImage``, pixels not
+        decoded): what a viewer that decodes images itself needs. Chunks are read, CRC-checked
+        and decompressed once each."""
+        for t, payload, encoding, where in self._iter_payloads(run_id, camera, t_range):
+            try:
+                msg = (RawImage if encoding == "raw" else CompressedImage).FromString(payload)
+            except Exception as exc:  # protobuf DecodeError
+                raise DatasetError(f"{where}: cannot parse the image message ({exc})") from None
+            yield t, msg
+
+    def _iter_payloads(self, run_id: str, camera: str, t_range) -> Iterator[tuple[int, bytes, str, str]]:
         idx = self._frames_of(run_id, camera)
         sel = np.ones(idx["t_ns"].size, bool)
         if t_range is not None:
@@ -378,8 +395,8 @@ class Dataset:
             for i in rows:
                 payload = self._payload(path, f, int(idx["chunk_offset"][i]), int(idx["message_offset"][i]),
                                         int(idx["size_bytes"][i]))
-                yield int(idx["t_ns"][i]), self._decode(run_id, camera, payload, str(idx["encoding"][i]),
-                                                        f"{path} {camera} frame {int(idx['frame_index'][i])}")
+                yield (int(idx["t_ns"][i]), payload, str(idx["encoding"][i]),
+                       f"{path} {camera} frame {int(idx['frame_index'][i])}")
 
     # -- derived tables ---------------------------------------------------------------------
 

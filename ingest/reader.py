@@ -1,9 +1,9 @@
 """Reading dpp MCAP recordings: a summary (``read_info``) and decoded messages (``iter_decoded``).
 
-``read_info`` uses the MCAP summary (statistics, channel and metadata indexes) and the
-"dpp.counts" record when the file is complete; a file whose writer never finished (a
-crash) has no footer, and is then scanned from the start up to its last complete
-record, which is how its content is salvaged (``RecordingInfo.complete`` is False).
+``read_info`` reads the file once with the scanner ``dpp ingest`` uses (ingest.scan),
+verifying every CRC and record; a file cut off by a crash or damaged is described up to
+its last good chunk, with what was lost (``RecordingInfo.damaged``, ``truncated``,
+``lost``); it never raises for a damaged file, only for one that is not MCAP.
 
 ``iter_decoded`` yields ``DecodedMessage(topic, log_time_ns, scalars, data)``:
 
@@ -29,11 +29,12 @@ from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
 from mcap.exceptions import EndOfFile, McapError
 from mcap.reader import NonSeekingReader, make_reader
-from mcap.records import Channel, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
+from mcap.records import Channel, Message, Schema
 
 from ingest import channels as ch
 from ingest import wire
+from ingest.scan import (ChannelRec, ChunkUnit, DataEnd, FooterRec, McapScan, MessageUnit, MetadataRec, ScanError,
+                         SchemaRec, StatisticsRec)
 from pipeline.errors import RecordingError
 
 FOXGLOVE_CLASSES = {
@@ -87,9 +88,14 @@ class EpisodeInfo(NamedTuple):
 class RecordingInfo:
     """What a recording holds. Times in ns of log time, ``duration_s`` in s, sizes in bytes.
 
-    ``complete``: the file has its footer and summary (False: salvaged by scanning, its
-    content ends at the last complete chunk). ``metadata``: MCAP metadata records,
-    name -> {key: value} ("dpp.run", "dpp.counts", ...).
+    ``complete``: read to its footer with every CRC and record verified and the counts
+    matching the file's statistics. ``damaged``: the first CRC or structure error,
+    {"offset": file offset in bytes (None for a count mismatch), "reason": ...}, else None;
+    ``truncated``: where a file cut off by a crash ends ({"offset", "reason"}), else None;
+    ``lost``: one line naming what was not read (None when nothing was lost). The counts,
+    times and episodes are those of the chunks before the first problem. ``metadata``:
+    MCAP metadata records, name -> {key: value} ("dpp.run", "dpp.counts", ...).
+    ``sha256``: of the whole file (its first 16 hex digits are the dataset's run_id).
     """
 
     path: str
@@ -102,6 +108,25 @@ class RecordingInfo:
     duration_s: float
     metadata: dict[str, dict[str, str]]
     episodes: list[EpisodeInfo]
+    damaged: dict[str, Any] | None = None
+    truncated: dict[str, Any] | None = None
+    lost: str | None = None
+    sha256: str = ""
+    problems: list[str] = dataclasses.field(default_factory=list)
+
+    @property
+    def run_id(self) -> str:
+        """The run_id ``dpp ingest`` gives this file (first 16 hex digits of its SHA-256)."""
+        return self.sha256[:16]
+
+    def warning(self) -> str | None:
+        """One line saying what is wrong and what was lost, or None for a sound file."""
+        if self.damaged is not None:
+            at = f" at byte {self.damaged['offset']}" if self.damaged["offset"] is not None else ""
+            return f"damaged{at}: {self.damaged['reason']}; {self.lost}"
+        if self.truncated is not None:
+            return f"incomplete (the writer did not finish: {self.truncated['reason']}); {self.lost}"
+        return None
 
     @property
     def message_count(self) -> int:
@@ -251,144 +276,205 @@ def _episodes(markers: list[dict[str, Any]]) -> list[EpisodeInfo]:
     return [EpisodeInfo(k, v["start"], v["end"], v["outcome"], v["ttr"]) for k, v in sorted(table.items())]
 
 
-def _counts_from_metadata(metadata: dict[str, dict[str, str]], path: str) -> dict[str, int] | None:
+def _counts_from_metadata(metadata: dict[str, dict[str, str]]) -> dict[str, int] | None:
     counts = metadata.get(ch.METADATA_COUNTS)
     if counts is None:
         return None
     try:
         return {k: int(v) for k, v in counts.items()}
     except ValueError:
-        raise RecordingError(f"{path}: metadata {ch.METADATA_COUNTS} holds a non-integer count: {counts}") from None
+        return None
 
 
-def _info_from_summary(path: str, f, summary) -> RecordingInfo:
-    reader = make_reader(f)
-    metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
-    samples = _counts_from_metadata(metadata, path)
-    stats = summary.statistics
-    msg_counts = dict(stats.channel_message_counts) if stats is not None else {}
-    chans = []
-    for cid, channel in sorted(summary.channels.items()):
-        schema = summary.schemas.get(channel.schema_id)
-        schema_name = schema.name if schema is not None else ""
-        _check_schema(path, channel.topic, schema_name)
-        n_msg = int(msg_counts.get(cid, 0))
-        chans.append([channel.topic, schema_name, n_msg, None])
-    if samples is None:  # not written by the dpp recorder: count by decoding
-        counted: dict[str, int] = {}
-        for schema, channel, message in reader.iter_messages(log_time_order=False):
-            name = schema.name if schema is not None else ""
-            counted[channel.topic] = counted.get(channel.topic, 0) + _sample_count(name, message.data, path, channel.topic)
-        samples = counted
-    for c in chans:
-        c[3] = samples.get(c[0], 0) if c[1] != "" else c[2]
-    markers = []
-    if any(c[0] == ch.EPISODE for c in chans):
-        for schema, channel, message in reader.iter_messages(topics=[ch.EPISODE], log_time_order=True):
-            markers.append(_decode(path, ch.EPISODE, ch.EPISODE_MARKER, message.data)[0])
-    start = end = None
-    if stats is not None and stats.message_count:
-        start, end = int(stats.message_start_time), int(stats.message_end_time)
-    return RecordingInfo(
-        path=path,
-        size_bytes=os.path.getsize(path),
-        complete=True,
-        channels=[ChannelInfo(*c) for c in chans],
-        schemas=sorted({s.name for s in summary.schemas.values()}),
-        start_time_ns=start,
-        end_time_ns=end,
-        duration_s=0.0 if start is None else (end - start) / 1e9,
-        metadata=metadata,
-        episodes=_episodes(markers),
-    )
+class _Scanned:
+    """What ``read_info``'s pass has accepted so far (a chunk is accepted whole or not at all)."""
 
+    def __init__(self, path: str) -> None:
+        self.path = path
+        self.schemas: dict[int, SchemaRec] = {}
+        self.channels: dict[int, tuple[str, str]] = {}  # id -> (topic, schema name)
+        self.metadata: dict[str, dict[str, str]] = {}
+        self.messages: dict[int, int] = {}
+        self.samples: dict[int, int] = {}
+        self.markers: list[dict[str, Any]] = []
+        self.start: int | None = None
+        self.end: int | None = None
+        self.contract: list[str] = []  # channels whose schema breaks the dpp contract
 
-def _info_by_scan(path: str, f) -> tuple[RecordingInfo, bool]:
-    """Scan the file record by record; returns (info, reached the footer)."""
-    schemas: dict[int, Schema] = {}
-    channels: dict[int, Channel] = {}
-    metadata: dict[str, dict[str, str]] = {}
-    msg_counts: dict[int, int] = {}
-    samples: dict[int, int] = {}
-    markers = []
-    start = end = None
-    footer = False
-    try:
-        for record in StreamReader(f, validate_crcs=False).records:
-            if isinstance(record, Message):
-                cid = record.channel_id
-                channel = channels.get(cid)
-                if channel is None:
-                    raise RecordingError(f"{path}: message on channel id {cid} before its channel record")
-                schema = schemas.get(channel.schema_id)
-                name = schema.name if schema is not None else ""
-                msg_counts[cid] = msg_counts.get(cid, 0) + 1
-                samples[cid] = samples.get(cid, 0) + _sample_count(name, record.data, path, channel.topic)
-                if channel.topic == ch.EPISODE:
-                    markers.append(_decode(path, ch.EPISODE, name, record.data)[0])
-                t = record.log_time
-                start = t if start is None else min(start, t)
-                end = t if end is None else max(end, t)
-            elif isinstance(record, Schema):
-                schemas[record.id] = record
-            elif isinstance(record, Channel):
-                if record.id not in channels:
-                    schema = schemas.get(record.schema_id)
-                    _check_schema(path, record.topic, schema.name if schema is not None else "")
-                channels[record.id] = record
-            elif isinstance(record, Metadata):
-                metadata[record.name] = dict(record.metadata)
-        footer = True
-    except _TRUNCATED:
-        footer = False
-    chans = []
-    for cid, channel in sorted(channels.items()):
-        schema = schemas.get(channel.schema_id)
-        chans.append(ChannelInfo(channel.topic, schema.name if schema else "", msg_counts.get(cid, 0),
-                                 samples.get(cid, 0)))
-    info = RecordingInfo(
-        path=path,
-        size_bytes=os.path.getsize(path),
-        complete=footer,
-        channels=chans,
-        schemas=sorted({s.name for s in schemas.values()}),
-        start_time_ns=start,
-        end_time_ns=end,
-        duration_s=0.0 if start is None else (end - start) / 1e9,
-        metadata=metadata,
-        episodes=_episodes(markers),
-    )
-    return info, footer
+    def schema(self, rec: SchemaRec) -> None:
+        self.schemas[rec.id] = rec
+
+    def channel(self, rec: ChannelRec) -> None:
+        if rec.id in self.channels:
+            return
+        schema = self.schemas.get(rec.schema_id)
+        name = schema.name if schema is not None else ""
+        if rec.topic in ch.CHANNELS and name not in ch.allowed_schemas(rec.topic):
+            self.contract.append(f"{rec.topic} has schema {name!r}, the dpp contract expects "
+                                 f"{' or '.join(ch.allowed_schemas(rec.topic))}")
+        self.channels[rec.id] = (rec.topic, name)
+
+    def decode(self, cid: int, log_time: int, data) -> tuple:
+        """(channel id, log time, samples, episode marker or None); raises RecordingError."""
+        info = self.channels.get(cid)
+        if info is None:
+            raise RecordingError(f"a message on channel id {cid} before its channel record")
+        topic, name = info
+        marker = None
+        if topic == ch.EPISODE:
+            marker = _decode(self.path, topic, name, data)[0]
+            n = 1
+        else:
+            n = _sample_count(name, data, self.path, topic)
+        return cid, log_time, n, marker
+
+    def accept(self, items: list[tuple]) -> None:
+        for cid, t, n, marker in items:
+            self.messages[cid] = self.messages.get(cid, 0) + 1
+            self.samples[cid] = self.samples.get(cid, 0) + n
+            if marker is not None:
+                self.markers.append(marker)
+            self.start = t if self.start is None else min(self.start, t)
+            self.end = t if self.end is None else max(self.end, t)
+
+    @property
+    def message_count(self) -> int:
+        return sum(self.messages.values())
 
 
 def read_info(path: str | os.PathLike) -> RecordingInfo:
     """Summarize a recording: channels with message and sample counts, schemas, time
-    range, metadata records and episodes (with outcome names). Uses the MCAP summary
-    when present; otherwise (a crashed writer) scans up to the last complete record and
-    reports ``complete=False``. Raises RecordingError if the file is not MCAP or a
-    channel has an unexpected schema."""
+    range, metadata records and episodes (with outcome names).
+
+    The file is read once, front to back, by the scanner ``dpp ingest`` uses
+    (``ingest.scan.McapScan``): every chunk is decompressed and its CRC checked, as are
+    the data-section and summary CRCs and every record's structure. A chunk counts only
+    when all of its messages decode, so a damaged file is described up to its last good
+    chunk: ``damaged`` gives the first CRC or structure error (offset and reason),
+    ``truncated`` where a file cut off by a crash ends, ``lost`` one line naming what was
+    not read; ``problems`` lists dpp channels with an unexpected schema. Raises
+    RecordingError only when the file cannot be opened or is not MCAP (no MCAP magic)."""
     path = os.fspath(path)
     try:
-        f = open(path, "rb")
+        f = open(path, "rb", buffering=1 << 16)
     except OSError as exc:
         raise RecordingError(f"{path}: cannot open the recording ({exc.strerror})") from None
     with f:
+        size = os.fstat(f.fileno()).st_size
+        scan = McapScan(f, size)
+        acc = _Scanned(path)
+        damaged = truncated = None
+        data_ended = footer = False
+        stop_offset: int | None = None
+        stats: StatisticsRec | None = None
         try:
-            reader = make_reader(f)
-        except McapError as exc:
-            raise RecordingError(f"{path}: not an MCAP file ({exc})") from None
-        summary = _summary(reader, f)
-        if summary is not None:
-            try:
-                return _info_from_summary(path, f, summary)
-            except McapError as exc:
-                raise RecordingError(f"{path}: damaged recording ({type(exc).__name__}: {exc})") from None
-        f.seek(0)
-        try:
-            info, _ = _info_by_scan(path, f)
-        except McapError as exc:
-            raise RecordingError(f"{path}: damaged recording ({type(exc).__name__}: {exc})") from None
-        return info
+            for unit in scan:
+                t = type(unit)
+                if t is ChunkUnit:
+                    items = []
+                    try:
+                        for rec in unit.records:
+                            if type(rec) is tuple:
+                                cid, log_time, off, n = rec
+                                items.append(acc.decode(cid, log_time, unit.data[off:off + n]))
+                            elif type(rec) is SchemaRec:
+                                acc.schema(rec)
+                            else:
+                                acc.channel(rec)
+                    except RecordingError as exc:
+                        damaged = {"offset": unit.offset, "reason": f"a message of the chunk does not decode "
+                                   f"({str(exc).removeprefix(path + ' ')})"}
+                        stop_offset = unit.offset
+                        break
+                    acc.accept(items)
+                elif t is MessageUnit:
+                    try:
+                        acc.accept([acc.decode(unit.channel_id, unit.log_time_ns, unit.data)])
+                    except RecordingError as exc:
+                        damaged = {"offset": unit.offset, "reason": f"a message does not decode "
+                                   f"({str(exc).removeprefix(path + ' ')})"}
+                        stop_offset = unit.offset
+                        break
+                elif t is SchemaRec:
+                    acc.schema(unit)
+                elif t is ChannelRec:
+                    acc.channel(unit)
+                elif t is MetadataRec:
+                    acc.metadata[unit.name] = dict(unit.metadata)
+                elif t is DataEnd:
+                    data_ended = True
+                    if not unit.crc_ok:
+                        damaged = {"offset": unit.offset, "reason": "data section CRC mismatch (every chunk's own "
+                                   "CRC matched: a record outside the chunks is damaged)"}
+                elif t is StatisticsRec:
+                    stats = unit
+                elif t is FooterRec:
+                    footer = True
+                    if not unit.summary_crc_ok and damaged is None:
+                        damaged = {"offset": unit.offset, "reason": "summary section CRC mismatch"}
+        except ScanError as exc:
+            if exc.offset == 0:  # empty, shorter than the magic, or no MCAP magic: nothing to describe
+                scan.close()
+                raise RecordingError(f"{path}: {exc.reason}") from None
+            problem = {"offset": exc.offset, "reason": exc.reason}
+            if exc.kind == "truncated":
+                truncated = problem
+            elif damaged is None:
+                damaged = problem
+            if not data_ended:
+                stop_offset = exc.offset
+        scan.drain()
+        sha = scan.sha256_hex()
+    if footer and damaged is None and stats is not None:
+        mismatch = _check_counts(acc, stats)
+        if mismatch:
+            damaged = {"offset": None, "reason": mismatch}
+    if stop_offset is not None:
+        lost = (f"read up to byte {stop_offset} of {size}: kept {acc.message_count} messages"
+                + (f" ({(acc.end - acc.start) / 1e9:.3f} s of log time)" if acc.start is not None else "")
+                + f"; the last {size - stop_offset} bytes ({100.0 * (size - stop_offset) / max(size, 1):.1f} %) "
+                "and every message in them are lost")
+    elif damaged is not None or truncated is not None:
+        lost = f"every message kept ({acc.message_count}); only the {'summary' if data_ended else 'index'} is affected"
+    else:
+        lost = None
+    chans = [ChannelInfo(topic, name, acc.messages.get(cid, 0), acc.samples.get(cid, 0))
+             for cid, (topic, name) in sorted(acc.channels.items())]
+    return RecordingInfo(
+        path=path,
+        size_bytes=size,
+        complete=footer and damaged is None and truncated is None,
+        channels=chans,
+        schemas=sorted({s.name for s in acc.schemas.values()}),
+        start_time_ns=acc.start,
+        end_time_ns=acc.end,
+        duration_s=0.0 if acc.start is None else (acc.end - acc.start) / 1e9,
+        metadata=acc.metadata,
+        episodes=_episodes(acc.markers),
+        damaged=damaged,
+        truncated=truncated,
+        lost=lost,
+        sha256=sha,
+        problems=acc.contract,
+    )
+
+
+def _check_counts(acc: _Scanned, stats: StatisticsRec) -> str | None:
+    """A disagreement between what was read and what the file declares (its statistics
+    record and the "dpp.counts" metadata), or None."""
+    problems = []
+    for cid, n in sorted(stats.channel_message_counts.items()):
+        got = acc.messages.get(cid, 0)
+        if got != n:
+            topic = acc.channels.get(cid, (f"channel id {cid}", ""))[0]
+            problems.append(f"{topic}: {got} messages read, the statistics record counts {n}")
+    declared = _counts_from_metadata(acc.metadata)
+    if declared is not None:
+        by_topic = {topic: acc.samples.get(cid, 0) for cid, (topic, _n) in acc.channels.items()}
+        for topic, n in sorted(declared.items()):
+            if topic in ch.CHANNELS and by_topic.get(topic, 0) != n:
+                problems.append(f"{topic}: {by_topic.get(topic, 0)} samples read, {ch.METADATA_COUNTS} says {n}")
+    return "; ".join(problems[:3]) if problems else None
 
 
 def info_dict(info: RecordingInfo) -> dict[str, Any]:
@@ -402,7 +488,13 @@ def info_dict(info: RecordingInfo) -> dict[str, Any]:
     return {
         "path": info.path,
         "size_bytes": info.size_bytes,
+        "sha256": info.sha256,
+        "run_id": info.run_id,
         "complete": info.complete,
+        "damaged": info.damaged,
+        "truncated": info.truncated,
+        "lost": info.lost,
+        "problems": list(info.problems),
         "start_time_ns": info.start_time_ns,
         "end_time_ns": info.end_time_ns,
         "duration_s": info.duration_s,
@@ -418,8 +510,17 @@ def format_info(info: RecordingInfo, max_episodes: int = 50) -> str:
     """A readable multi-line summary: header, channel table, episode table."""
     lines = [
         f"recording  {info.path}",
-        f"size       {info.size_bytes / 1e6:.3f} MB, {'complete' if info.complete else 'INCOMPLETE (salvaged up to the last complete chunk)'}",
+        f"size       {info.size_bytes / 1e6:.3f} MB, run_id {info.run_id}, " + (
+            "complete (every CRC verified)" if info.complete else
+            f"DAMAGED at byte {info.damaged['offset']}" if info.damaged is not None and info.damaged["offset"] is not None
+            else "DAMAGED" if info.damaged is not None else "INCOMPLETE (salvaged up to the last complete chunk)"),
     ]
+    if info.damaged is not None:
+        lines.append(f"damaged    {info.damaged['reason']}")
+    if info.lost:
+        lines.append(f"lost       {info.lost}")
+    for p in info.problems:
+        lines.append(f"contract   {p}")
     if info.start_time_ns is not None:
         lines.append(
             f"time       {info.start_time_ns / 1e9:.3f} s .. {info.end_time_ns / 1e9:.3f} s  (duration {info.duration_s:.3f} s)"

@@ -15,9 +15,9 @@ per top-level unit of the data section, in file order:
 - ``MessageUnit(offset, channel_id, log_time_ns, data)``: a message outside any chunk
   (``offset``: file offset of its payload);
 - ``MetadataRec(name, metadata)``; ``AttachmentRec(name, size)``;
-- ``DataEnd(crc_ok)`` when the data section ends (``crc_ok``: its CRC matched, or the
-  file carries none); then, from the summary section, ``StatisticsRec(channel_message_counts,
-  message_count)``; finally ``FooterRec(summary_crc_ok)``.
+- ``DataEnd(crc_ok, offset)`` when the data section ends (``crc_ok``: its CRC matched, or
+  the file carries none); then, from the summary section, ``StatisticsRec(channel_message_counts,
+  message_count)``; finally ``FooterRec(summary_crc_ok, offset)`` (offsets: of the record).
 
 Everything the file holds is checked before it is yielded: record lengths against the
 file size, chunk CRCs (over the decompressed bytes), the data-section CRC and the
@@ -128,6 +128,7 @@ class AttachmentRec(NamedTuple):
 
 class DataEnd(NamedTuple):
     crc_ok: bool
+    offset: int = -1  # file offset (bytes) of the data-end record
 
 
 class StatisticsRec(NamedTuple):
@@ -137,6 +138,7 @@ class StatisticsRec(NamedTuple):
 
 class FooterRec(NamedTuple):
     summary_crc_ok: bool
+    offset: int = -1  # file offset (bytes) of the footer record
 
 
 class _Malformed(Exception):
@@ -369,7 +371,7 @@ class McapScan:
                     ok = (not self._validate) or want == 0 or want == crc_before
                     in_data = False
                     summary_crc = 0
-                    yield DataEnd(ok)
+                    yield DataEnd(ok, start)
                     continue
                 body = self._body(head, length, True, True)
                 if op == OP_HEADER:
@@ -426,7 +428,7 @@ class McapScan:
                 if tail != MAGIC:
                     raise ScanError("corrupt", self.pos, "the footer is not followed by the MCAP magic")
                 self.finished = True
-                yield FooterRec(ok)
+                yield FooterRec(ok, start)
                 return
             if op not in _SUMMARY_OPS:
                 raise ScanError("corrupt", start, f"unexpected record opcode 0x{op:02x} in the summary section")

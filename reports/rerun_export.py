@@ -1,9 +1,11 @@
 """A Rerun recording (.rrd) of one run, for frame-by-frame auditing (``dpp view``).
 
-``load_run(...)`` gathers the tables of one run, from the dataset (with the derived
-tables ``states``, ``relabel``, ``impacts_reestimated`` when present) or straight from an
-MCAP file; ``export_rrd(run, out)`` writes them with ``send_columns`` (bulk, one call per
-entity and component set) on one timeline ``t`` (seconds since the recording start):
+``load_run_from_source`` / ``load_run_from_file`` gather the tables of one run, from the
+dataset (with the derived tables ``states``, ``relabel``, ``impacts_reestimated`` when
+present) or from an MCAP file read through a temporary dataset (frames are always read
+through a dataset's frame index: one CRC-checked chunk at a time); ``export_rrd(run,
+out)`` writes them with ``send_columns`` (bulk, one call per entity and component set) on
+one timeline ``t`` (seconds since the recording start):
 
   /world                       3-D scene, z up (metres)
   /world/ball/online           online observer estimate (valid samples)
@@ -58,7 +60,10 @@ class ViewError(DppError):
 class RunData:
     run: dict[str, Any]
     tables: dict[str, pd.DataFrame]
-    recording_path: str  # the MCAP file (frames are read from it)
+    recording_path: str  # the MCAP file (as the runs table names it)
+    dataset: Any = None  # the ingest.dataset.Dataset whose frame index reads the frames (None: no frames)
+    problems: list[str] = dataclasses.field(default_factory=list)  # one line per salvaged/refused input
+    owner: Any = None  # keeps a temporary dataset (reports.source.RecordingsSource) alive
 
     def t(self, name: str) -> pd.DataFrame | None:
         df = self.tables.get(name)
@@ -100,17 +105,21 @@ def load_run_from_source(source, run: str) -> RunData:
     for name in _NEEDED:
         if source.has(name):
             tabs[name] = source.table(name, runs=[rid])
-    return RunData(row, tabs, str(row.get("path", "")))
+    return RunData(row, tabs, str(row.get("path", "")), dataset=getattr(source, "ds", None),
+                   problems=list(getattr(source, "problems", ())))
 
 
 def load_run_from_file(path: str, dataset=None) -> RunData:
-    """A run straight from its MCAP file; with ``dataset`` (a Source), the derived tables of
-    the same recording (matched by content hash) are added."""
-    from .recording import recording_tables
+    """A run straight from its MCAP file, read through a temporary dataset made by ingest's
+    own code (``reports.source.RecordingsSource``: a damaged file is salvaged or refused as
+    ``dpp ingest`` does it, raising RecordingError); with ``dataset`` (a Source), the
+    derived tables of the same recording (matched by content hash) are added."""
+    from .source import RecordingsSource
 
-    tabs = recording_tables(path)
-    row = tabs["runs"].iloc[0].to_dict()
-    data = RunData(row, {k: v for k, v in tabs.items() if k in _NEEDED}, os.fspath(path))
+    src = RecordingsSource([os.fspath(path)], label=os.path.basename(os.fspath(path)), path=os.fspath(path))
+    data = load_run_from_source(src, src.ds.run_ids[0])
+    data.owner = src
+    row = data.run
     if dataset is not None:
         rid = str(row["run_id"])
         runs = dataset.table("runs")
@@ -466,14 +475,11 @@ def _write(rec, data: RunData, tab: dict, eps_df, chosen: list[int], episodes, f
                      rr.Points2D.columns(positions=uv, radii=np.full(len(b), 3.0, np.float32),
                                          colors=np.tile(np.array([255, 215, 0], np.uint8), (len(b), 1))))
     nframes = {c: 0 for c in CAMERAS}
-    if frames and data.recording_path and os.path.exists(data.recording_path):
-        from .recording import iter_frames
-
+    if frames and data.dataset is not None:
         span = None
         if episodes is not None and eps_df is not None:
             sel = eps_df[eps_df["episode"].isin(chosen)]
-            span = (int(sel["start_t_ns"].min()), int(sel["end_t_ns"].max()))
-        t0 = int(data.run.get("start_log_time_ns") or 0)
+            span = (int(sel["start_t_ns"].min()), int(sel["end_t_ns"].max()) + 1)
         buf: dict[str, dict[str, list]] = {c: {"t": [], "blob": [], "media": [], "fmt": []} for c in CAMERAS}
 
         def flush(cam: str) -> None:
@@ -493,23 +499,30 @@ def _write(rec, data: RunData, tab: dict, eps_df, chosen: list[int], episodes, f
             for v in bb.values():
                 v.clear()
 
-        for fr in iter_frames(data.recording_path, start_log_time_ns=t0, t_range_ns=span):
-            bb = buf[fr.camera]
-            bb["t"].append(fr.t_ns / 1e9)
-            bb["blob"].append(np.frombuffer(fr.data, np.uint8))
-            bb["media"].append(fr.media_type)
-            if fr.media_type == "raw":
-                cm = {"mono8": "L", "rgb8": "RGB", "bgr8": "BGR", "rgba8": "RGBA"}.get(fr.encoding, "L")
-                bb["fmt"].append(rr.components.ImageFormat(width=fr.width, height=fr.height, color_model=cm,
-                                                           channel_datatype="U8"))
-            else:
-                bb["fmt"].append(None)
-            if len(bb["t"]) >= 512:
-                flush(fr.camera)
-        for cam in CAMERAS:
-            flush(cam)
-    elif frames and not (data.recording_path and os.path.exists(data.recording_path)):
-        notes.append(f"no frames: the recording {data.recording_path or '(unknown)'} is not there")
+        from ingest.dataset import DatasetError
+
+        rid = str(data.run["run_id"])
+        try:
+            for cam in CAMERAS:
+                bb = buf[cam]
+                for t_ns, m in data.dataset.iter_frame_messages(rid, cam, t_range=span):
+                    bb["t"].append(t_ns / 1e9)
+                    bb["blob"].append(np.frombuffer(m.data, np.uint8))
+                    if hasattr(m, "format"):  # CompressedImage
+                        bb["media"].append("image/png" if "png" in m.format.lower() else "image/jpeg")
+                        bb["fmt"].append(None)
+                    else:
+                        bb["media"].append("raw")
+                        cm = {"mono8": "L", "rgb8": "RGB", "bgr8": "BGR", "rgba8": "RGBA"}.get(m.encoding, "L")
+                        bb["fmt"].append(rr.components.ImageFormat(width=m.width, height=m.height, color_model=cm,
+                                                                   channel_datatype="U8"))
+                    if len(bb["t"]) >= 512:
+                        flush(cam)
+                flush(cam)
+        except DatasetError as exc:
+            notes.append(f"no frames: {exc}")
+    elif frames:
+        notes.append(f"no frames: no dataset indexes the frames of the recording {data.recording_path or '(unknown)'}")
     return rows, nframes, notes
 
 

@@ -5,8 +5,13 @@ DataFrame or None when the table does not exist. Two kinds:
 
 * ``DatasetSource``: a dpp dataset through ``ingest.dataset.Dataset`` (the normal case,
   with the derived tables of the offline stages);
-* ``MemorySource``: tables already in memory, e.g. recordings read straight from their
-  MCAP files by ``reports.recording`` (``open_source`` on files or folders of ``.mcap``).
+* ``RecordingsSource``: MCAP files and folders given directly (``open_source`` on them):
+  they are ingested by ``dpp ingest``'s own code into a temporary dataset, removed by
+  ``close()`` (or when the object is collected), so a damaged recording is salvaged or
+  refused exactly as ``dpp ingest`` does it (``problems`` holds its one-line messages);
+* ``MemorySource``: tables already in memory.
+
+Every source is a context manager (``with open_source(paths) as src: ...``).
 """
 
 from __future__ import annotations
@@ -18,7 +23,7 @@ from typing import Iterable, Sequence
 import pandas as pd
 
 from ingest import tables as tb
-from pipeline.errors import ConfigError
+from pipeline.errors import ConfigError, RecordingError
 
 
 class Source:
@@ -40,6 +45,18 @@ class Source:
     def columns(self, name: str) -> list[str]:
         df = self.table(name)
         return [] if df is None else list(df.columns)
+
+    problems: Sequence[str] = ()  # one line per input that was salvaged or refused ("PATH: error: ...")
+    failed: int = 0  # inputs refused
+
+    def close(self) -> None:
+        """Release what the source holds (a temporary dataset)."""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
 
 class MemorySource(Source):
@@ -118,6 +135,56 @@ class DatasetSource(Source):
         return df
 
 
+class RecordingsSource(DatasetSource):
+    """MCAP recordings read through a temporary dataset made by ``ingest.ingest.ingest``
+    (one worker, quiet). ``problems``: the ingest's one line per salvaged or refused file;
+    ``failed``: how many were refused. Raises RecordingError when no file could be read
+    (the message is ingest's, naming each file)."""
+
+    def __init__(self, files: Sequence[str], label: str, path: str = "") -> None:
+        import tempfile
+
+        from ingest.ingest import ingest
+
+        self._tmp = tempfile.TemporaryDirectory(prefix="dpp-recordings-")
+        try:
+            summary = ingest(list(files), os.path.join(self._tmp.name, "dataset"))
+        except BaseException:
+            self._tmp.cleanup()
+            raise
+        self.problems = _problem_lines(summary)
+        self.failed = len([r for r in summary.inputs if r["status"] == "failed"])
+        if summary.ingested + summary.partial == 0:
+            self._tmp.cleanup()
+            raise RecordingError("; ".join(f"{f['path']}: {f['error']}" for f in summary.failed)
+                                 or f"{label}: no recording could be read")
+        super().__init__(os.path.join(self._tmp.name, "dataset"))
+        self.label = label
+        self.kind = "recordings"
+        self.path = path
+
+    def close(self) -> None:
+        self._tmp.cleanup()
+
+
+def _problem_lines(summary) -> list[str]:
+    """One line per input that was refused ("PATH: error: ...") or salvaged ("PATH: warning:
+    salvaged ...: what was lost"), and ingest's warnings, from an ingest summary."""
+    out = []
+    for rec in summary.inputs:
+        errors = "; ".join(rec.get("errors") or [])
+        if rec["status"] == "failed":
+            out.append(f"{rec['path']}: error: {errors}")
+        elif rec["status"] == "partial":
+            why = errors or f"{rec.get('stopped') or 'salvaged'}; kept {rec.get('messages_kept', 0)} messages"
+            out.append(f"{rec['path']}: warning: salvaged up to its last good chunk: {why}")
+        elif errors:
+            out.append(f"{rec['path']}: warning: {errors}")
+        for w in rec.get("warnings") or []:
+            out.append(f"{rec['path']}: warning: {w}")
+    return out
+
+
 def _mcap_files(paths: Sequence[str]) -> list[str]:
     files: list[str] = []
     for p in paths:
@@ -151,11 +218,8 @@ def open_source(paths: str | Sequence[str]) -> Source:
     files = _mcap_files(paths)
     if not files:
         raise ConfigError(f"{', '.join(paths)}: neither a dpp dataset (no dataset.json) nor MCAP recordings")
-    from .recording import concat_tables, recording_tables
-
-    parts = [recording_tables(f) for f in files]
     label = os.path.basename(paths[0].rstrip(os.sep)) if len(paths) == 1 else f"{len(files)} recordings"
-    return MemorySource(concat_tables(parts), label=label, path=paths[0] if len(paths) == 1 else "")
+    return RecordingsSource(files, label=label, path=paths[0] if len(paths) == 1 else "")
 
 
-__all__ = ["DatasetSource", "MemorySource", "Source", "is_dataset", "open_source"]
+__all__ = ["DatasetSource", "MemorySource", "RecordingsSource", "Source", "is_dataset", "open_source"]

@@ -12,7 +12,6 @@ import pytest
 from dpp.cli import main
 from reports import tables as T
 from reports.html import build_report, json_for_script
-from reports.recording import recording_tables
 from reports.source import MemorySource, open_source
 from test_report_data import XSS, make_dataset, make_xss_recording
 
@@ -193,8 +192,8 @@ def test_missing_tables_leave_sections_out_with_a_note(data, tmp_path):
     assert "No invocations table" in text and "No deployments to compare" in text
     assert "No re-estimated states (table states)" in text
     # a rig-like source (no truth) leaves the error section out
-    tabs = recording_tables(sorted(Path(data["nf"]).glob("*.mcap"))[0])
-    tabs.pop("truth")
+    with open_source([str(sorted(Path(data["nf"]).glob("*.mcap"))[0])]) as one:
+        tabs = {n: one.table(n) for n in one.names() if n != "truth"}
     tabs["runs"]["source"] = "rig"
     r2 = build_report(MemorySource(tabs, "rig"), tmp_path / "rig")
     assert "errors" in r2.missing_sections

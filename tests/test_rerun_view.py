@@ -109,11 +109,16 @@ def test_view_straight_from_a_raw_frames_file_and_one_episode(runs, tmp_path):
     assert rows1["/world/ball/truth"] == len(ds.load("truth", runs=res1.run_id, episodes=[1]))
     assert rows1["/world/ball/reestimated"] == len(ds.load("states", runs=res1.run_id, episodes=[1]))
     # a recording that moved away: everything but the frames, and a note saying so
-    from reports.rerun_export import RunData
+    import shutil
 
-    d = load_run_from_file(str(jpeg))
-    gone = export_rrd(RunData(d.run, d.tables, str(tmp_path / "moved.mcap")), tmp_path / "gone.rrd")
-    assert gone.frames == {} and "moved.mcap is not there" in gone.notes[0] and gone.rows["/world/paddle"] > 0
+    moved = tmp_path / "moved" / "run.mcap"
+    moved.parent.mkdir()
+    shutil.copyfile(jpeg, moved)
+    d = load_run_from_file(str(moved))
+    moved.unlink()
+    gone = export_rrd(d, tmp_path / "gone.rrd")
+    assert gone.frames == {} and "cannot open its recording" in gone.notes[0] and gone.rows["/world/paddle"] > 0
+    d.owner.close()
 
 
 def test_cli_view(runs, tmp_path, capsys):
