@@ -1,5 +1,9 @@
 """Latency of the live controller step and of the bare numba calls under it.
 
+Controller.step is the thin wrapper over pipeline.controller.control_step, the compiled
+step the simulator's loop calls (hold rule, switching rule, mirror law, follow-through,
+clipping); the calls come at 1 kHz times with a 20 ms old estimate, as on the rig.
+
 Script, no asserts: prints median and p99 [us] per call over N calls with realistic
 varying ball estimates (ballistic flights around the goal point, mixed modes, small
 estimate noise), after a warm-up that triggers JIT compilation / cache loading.
@@ -19,7 +23,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), os.p
 
 import numpy as np  # noqa: E402
 
-from pipeline.controller import Controller, control_kernel  # noqa: E402
+from pipeline.controller import Controller, control_step  # noqa: E402
 from pipeline.features import choose_mode, features  # noqa: E402
 from pipeline.mirror import mirror_reference  # noqa: E402
 from pipeline.params import Deployment, Physics, Thresholds  # noqa: E402
@@ -74,14 +78,22 @@ def main() -> None:
     rows = [states[i] for i in range(n)]  # (6,) C-contiguous float64 views
     dep, phys = Deployment(), Physics()
     ctrl = Controller(Thresholds(), dep, phys)
-    bounds, modes, limits, feat = ctrl.bounds, ctrl.modes, ctrl.limits, np.zeros(3)
+    law = ctrl.law
+    bounds, modes = law.rule.bounds, law.rule.modes
     gx, gy, gz, g = dep.goal_x_m, dep.goal_y_m, dep.goal_z_m, phys.gravity_mps2
+    kstate = law.new_state()
+    clock = {"t": 0}
 
     def step(b):
-        return ctrl.step(1.0, 0.99, b)
+        clock["t"] += 1
+        t = clock["t"] * 0.001
+        return ctrl.step(t, t - 0.02, b)
 
     def kernel(b):
-        return control_kernel(b, dep, phys, bounds, modes, limits, feat, False)
+        clock["t"] += 1
+        t_ns = clock["t"] * 1_000_000
+        return control_step(kstate, t_ns, t_ns - 20_000_000, b, True, law.deployment, law.physics, law.robot,
+                            bounds, modes, law.limits, law.max_age_ns)
 
     def feats(b):
         return features(b, gx, gy, gz, g)
@@ -92,7 +104,7 @@ def main() -> None:
     def mirror(b):
         return mirror_reference(1, b, dep, phys)
 
-    cases = [("Controller.step", step), ("control_kernel (njit, one call)", kernel),
+    cases = [("Controller.step", step), ("control_step (njit, one call)", kernel),
              ("features (njit)", feats), ("choose_mode (njit)", choose), ("mirror_reference (njit)", mirror)]
     for _, fn in cases:  # warm-up: compile or load the numba cache, settle caches
         timed(fn, rows[:2000])

@@ -47,12 +47,11 @@ def detection_speed(repeats: int) -> dict[str, float]:
     """Frames per second of decode + whole-frame search + (per pair) triangulation."""
     cfg = SimConfig()
     calib = cam.default_stereo(cfg.cameras)
-    from ingest.simulate import control_table, hot_pixels
+    from ingest.simulate import hot_pixels
     from pipeline.params import Thresholds
     from pipeline.simulator import EpisodeRunner
 
-    b, m = control_table(Thresholds(), cfg)
-    run = EpisodeRunner(cfg, calib, b, m, np.random.default_rng([5, 0]), hot_pixels=hot_pixels(cfg, 5))
+    run = EpisodeRunner(cfg, calib, Thresholds(), np.random.default_rng([5, 0]), hot_pixels=hot_pixels(cfg, 5))
     frames = np.concatenate([s.frames.copy() for s in run.segments()])[:300]
     n, _, h, w = frames.shape
     params = rx.EstimateParams.from_config(cfg)

@@ -22,7 +22,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from ingest.simulate import control_table, hot_pixels, simulate_batch  # noqa: E402
+from ingest.simulate import hot_pixels, simulate_batch  # noqa: E402
 from pipeline import camera as cam  # noqa: E402
 from pipeline.params import SimConfig, Thresholds  # noqa: E402
 from pipeline.simulator import EpisodeRunner  # noqa: E402
@@ -32,14 +32,13 @@ HAND_TUNED = (ROOT / "fixtures" / "thresholds_hand_tuned.json").read_text()
 
 def core_speed(cfg: SimConfig, episodes: int, repeats: int) -> float:
     """Simulated s per wall s of the compiled loop alone (no recording)."""
-    bounds, modes = control_table(Thresholds(), cfg)
     calib = cam.default_stereo(cfg.cameras)
     hot = hot_pixels(cfg, 0)
 
     def once(first: int) -> float:
         sim, t0 = 0.0, time.perf_counter()
         for ep in range(first, first + episodes):
-            run = EpisodeRunner(cfg, calib, bounds, modes, np.random.default_rng([0, ep]), hot_pixels=hot)
+            run = EpisodeRunner(cfg, calib, Thresholds(), np.random.default_rng([0, ep]), hot_pixels=hot)
             for _ in run.segments():
                 pass
             sim += run.result().duration_s

@@ -88,11 +88,23 @@ def _load_config(path: str | None, frames: bool, pokes: float | None):
     return cfg
 
 
-def _read_text(path: Path, what: str) -> str:
+def _read_thresholds(cfg, path: Path | None, text: str | None = None, name: str = ""):
+    """The thresholds file at ``path`` (or the packaged ``text`` called ``name``), read and
+    parsed once for the whole command (a bad file is a usage error); a warning on stderr for
+    every broken link of the prepares chain (the simulated controller still runs that order;
+    probe runs use one behaviour and no chain)."""
+    from ingest.thresholds import ThresholdsFile, read_thresholds
+    from pipeline.composition import switching_rule
+    from pipeline.errors import ThresholdsError
+
     try:
-        return path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read the {what} ({exc.strerror})") from None
+        doc = read_thresholds(path) if path is not None else ThresholdsFile.from_text(text, name)
+    except ThresholdsError as exc:
+        raise ConfigError(str(exc)) from None
+    if not cfg.probe_behaviour:
+        for problem in switching_rule(doc.thresholds, cfg.deployment, cfg.physics).problems:
+            print(f"warning: {path or name}: thresholds break the prepares chain: {problem}", file=sys.stderr)
+    return doc
 
 
 def cmd_simulate(args) -> int:
@@ -104,23 +116,15 @@ def cmd_simulate(args) -> int:
         from pipeline.params import with_probe
 
         cfg = with_probe(cfg, args.probe)
-    from pipeline.controller import load_thresholds
-    from pipeline.errors import ThresholdsError
-
     if args.thresholds:
-        th_path = Path(args.thresholds)
-        th_text = _read_text(th_path, "thresholds file")
+        doc = _read_thresholds(cfg, Path(args.thresholds))
     else:  # the hand-tuned file shipped in the package
         from dpp.resources import HAND_TUNED, default_text
 
-        th_path, th_text = None, default_text(HAND_TUNED)
-    try:
-        load_thresholds(th_path or th_text)  # validates, naming the file in any error
-    except ThresholdsError as exc:
-        raise ConfigError(str(exc)) from None
+        doc = _read_thresholds(cfg, None, default_text(HAND_TUNED), HAND_TUNED)
     bar = _progress(args.episodes, args.quiet or args.json, "simulate")
     try:
-        summary = simulate_batch(args.out, args.episodes, args.seed, cfg, th_text, workers=args.workers,
+        summary = simulate_batch(args.out, args.episodes, args.seed, cfg, doc, workers=args.workers,
                                  per_file=args.per_file, progress=bar.update, resume=args.resume)
     finally:
         bar.close()
@@ -147,17 +151,10 @@ def cmd_evaluate(args) -> int:
 
     check_batch_args(args.episodes, args.seed, args.workers, args.per_file)  # arguments before files
     cfg = _load_config(args.config, not args.no_frames, args.pokes)
-    for p in (args.thresholds, args.vs):
-        from pipeline.controller import load_thresholds
-        from pipeline.errors import ThresholdsError
-
-        try:
-            load_thresholds(Path(p))
-        except ThresholdsError as exc:
-            raise ConfigError(str(exc)) from None
+    docs = [_read_thresholds(cfg, Path(p)) for p in (args.thresholds, args.vs)]
     bar = _progress(2 * args.episodes, args.quiet or args.json, "evaluate")
     try:
-        res = evaluate(args.thresholds, args.vs, args.out, args.episodes, args.seed, cfg, workers=args.workers,
+        res = evaluate(docs[0], docs[1], args.out, args.episodes, args.seed, cfg, workers=args.workers,
                        per_file=args.per_file, progress=bar.update)
     finally:
         bar.close()

@@ -11,7 +11,10 @@ Every topic of a dpp MCAP recording, its schema and how it is written:
 says whether every dpp recording has the channel: the episode markers, controller
 modes, observer states, joints, microphone impacts, both blob channels and both
 calibrations. Not required: the camera images (recordings made with ``--no-frames``
-have none), the paddle pose, and the ``/truth/*`` channels (simulator runs only).
+have none), the paddle pose, the control step's input at every servo tick
+(``/controller/input``: simulator recordings since it was added hold it; rig code should
+record it, as it is what lets a run replay through the live controller), and the
+``/truth/*`` channels (simulator runs only).
 Image channels carry ``foxglove.RawImage`` or ``foxglove.CompressedImage`` depending on
 the run's frame encoding; their spec names the raw schema and ``IMAGE_SCHEMAS`` lists
 both.
@@ -41,6 +44,7 @@ IMAGE_SCHEMAS = (RAW_IMAGE, COMPRESSED_IMAGE)
 
 BALL_STATE_BATCH = "dpp.BallStateBatch"
 MODE_BATCH = "dpp.ModeBatch"
+CONTROL_INPUT_BATCH = "dpp.ControlInputBatch"
 BLOB_BATCH = "dpp.BlobBatch"
 JOINT_BATCH = "dpp.JointBatch"
 IMPACT = "dpp.Impact"
@@ -56,6 +60,7 @@ LEFT_BLOBS = "/camera/left/blobs"
 RIGHT_BLOBS = "/camera/right/blobs"
 OBSERVER_STATE = "/observer/state"
 CONTROLLER_MODE = "/controller/mode"
+CONTROL_INPUT = "/controller/input"
 MIC_IMPACTS = "/mic/impacts"
 ROBOT_JOINTS = "/robot/joints"
 ROBOT_PADDLE = "/robot/paddle"
@@ -83,6 +88,7 @@ CHANNELS: dict[str, ChannelSpec] = {
     RIGHT_BLOBS: ChannelSpec(BLOB_BATCH, KIND_BATCH, True),
     OBSERVER_STATE: ChannelSpec(BALL_STATE_BATCH, KIND_BATCH, True),
     CONTROLLER_MODE: ChannelSpec(MODE_BATCH, KIND_BATCH, True),
+    CONTROL_INPUT: ChannelSpec(CONTROL_INPUT_BATCH, KIND_BATCH, False),
     MIC_IMPACTS: ChannelSpec(IMPACT, KIND_EVENT, True),
     ROBOT_JOINTS: ChannelSpec(JOINT_BATCH, KIND_BATCH, True),
     ROBOT_PADDLE: ChannelSpec(FRAME_TRANSFORM, KIND_FOXGLOVE, False),

@@ -22,6 +22,7 @@ from pipeline.stats import mcnemar_exact, sign_test
 
 from . import strictjson
 from .simulate import SimSummary, simulate_batch
+from .thresholds import ThresholdsFile, read_thresholds
 
 
 @dataclasses.dataclass(frozen=True)
@@ -60,17 +61,18 @@ def _arm_stats(arm: Arm) -> dict:
             "recordings": s.out_dir}
 
 
-def evaluate(a_path: str | os.PathLike, b_path: str | os.PathLike, out_dir: str | os.PathLike, episodes: int,
-             seed: int, cfg: SimConfig, *, workers: int = 1, per_file: int = 10,
-             progress: Callable[[int], None] | None = None) -> dict:
-    """Simulate both arms into out_dir/A and out_dir/B and write out_dir/evaluation.json."""
+def evaluate(a: str | os.PathLike | ThresholdsFile, b: str | os.PathLike | ThresholdsFile,
+             out_dir: str | os.PathLike, episodes: int, seed: int, cfg: SimConfig, *, workers: int = 1,
+             per_file: int = 10, progress: Callable[[int], None] | None = None) -> dict:
+    """Simulate both arms (thresholds files: paths, or ThresholdsFile already read) into
+    out_dir/A and out_dir/B and write out_dir/evaluation.json."""
     out = Path(out_dir)
+    docs = [x if isinstance(x, ThresholdsFile) else read_thresholds(x) for x in (a, b)]
     arms = []
-    for name, path in (("A", a_path), ("B", b_path)):
-        text = Path(path).read_text(encoding="utf-8")
-        summary = simulate_batch(out / name, episodes, seed, cfg, text, workers=workers, per_file=per_file,
+    for name, doc in zip(("A", "B"), docs):
+        summary = simulate_batch(out / name, episodes, seed, cfg, doc, workers=workers, per_file=per_file,
                                  progress=progress)
-        arms.append(Arm(name, str(path), summary, summary_episodes(summary)))
+        arms.append(Arm(name, doc.path, summary, summary_episodes(summary)))
     result = {"seed": seed, "episodes": episodes, "pokes_rate_hz": cfg.pokes.rate_hz, "frames": cfg.frames,
               "throw_preset": cfg.throw_preset, "A": _arm_stats(arms[0]), "B": _arm_stats(arms[1]),
               "paired": compare(arms[0].episodes, arms[1].episodes)}

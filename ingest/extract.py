@@ -52,10 +52,10 @@ _WRITERS = concurrent.futures.ThreadPoolExecutor(max_workers=2, thread_name_pref
 RUN_ID_HEX = 16  # run_id = first 16 hex digits of the file's SHA-256
 
 # handler kinds
-K_STATE, K_MODE, K_BLOB, K_JOINT, K_IMPACT, K_TRUTH_IMPACT, K_POKE, K_EPISODE, K_FRAME, K_PADDLE, K_CALIB, K_OTHER = range(12)
+K_STATE, K_MODE, K_BLOB, K_CONTROL, K_JOINT, K_IMPACT, K_TRUTH_IMPACT, K_POKE, K_EPISODE, K_FRAME, K_PADDLE, K_CALIB, K_OTHER = range(13)
 
 _TOPIC_KIND = {
-    ch.OBSERVER_STATE: K_STATE, ch.TRUTH_STATE: K_STATE, ch.CONTROLLER_MODE: K_MODE,
+    ch.OBSERVER_STATE: K_STATE, ch.TRUTH_STATE: K_STATE, ch.CONTROLLER_MODE: K_MODE, ch.CONTROL_INPUT: K_CONTROL,
     ch.LEFT_BLOBS: K_BLOB, ch.RIGHT_BLOBS: K_BLOB, ch.ROBOT_JOINTS: K_JOINT,
     ch.MIC_IMPACTS: K_IMPACT, ch.TRUTH_IMPACTS: K_TRUTH_IMPACT, ch.TRUTH_POKES: K_POKE, ch.EPISODE: K_EPISODE,
     ch.LEFT_IMAGE: K_FRAME, ch.RIGHT_IMAGE: K_FRAME, ch.ROBOT_PADDLE: K_PADDLE,
@@ -63,6 +63,7 @@ _TOPIC_KIND = {
 }
 TOPIC_TABLE = {
     ch.OBSERVER_STATE: "observer", ch.TRUTH_STATE: "truth", ch.CONTROLLER_MODE: "modes",
+    ch.CONTROL_INPUT: "control_inputs",
     ch.LEFT_BLOBS: "blobs", ch.RIGHT_BLOBS: "blobs", ch.ROBOT_JOINTS: "joints",
     ch.MIC_IMPACTS: "impacts", ch.TRUTH_IMPACTS: "truth_impacts", ch.TRUTH_POKES: "pokes",
     ch.EPISODE: "episodes", ch.LEFT_IMAGE: "frames", ch.RIGHT_IMAGE: "frames", ch.ROBOT_PADDLE: "paddle",
@@ -84,6 +85,7 @@ _BATCH_COLUMNS = {
     ch.MODE_BATCH: ("t_ns",) + _MODE_COLS,
     ch.BLOB_BATCH: ("t_ns",) + _BLOB_COLS,
     ch.JOINT_BATCH: ("t_ns",) + _JOINT_COLS,
+    ch.CONTROL_INPUT_BATCH: tb.columns("control_inputs")[2:],
 }
 
 
@@ -480,6 +482,11 @@ class _Extractor:
             elif kind == K_BLOB:
                 cols["_camera"] = _CAMERA_OF[topic]
                 table = self.tables["blobs"]
+            elif kind == K_CONTROL:
+                est = cols["estimate_t_ns"]
+                if t0:
+                    cols["estimate_t_ns"] = est - t0
+                table = self.tables["control_inputs"]
             else:
                 table = self.tables["joints"]
                 self._count(e, C_JOINTS, n)
@@ -590,7 +597,7 @@ class _Extractor:
         n = table.n
         run = _const_string(self._run_id(), n)
         pieces = table.pieces
-        if name in ("observer", "truth", "modes", "blobs", "joints"):
+        if name in ("observer", "truth", "modes", "blobs", "joints", "control_inputs"):
             ep = np.concatenate([np.full(k, e, np.int64) for e, k, _ in pieces])
             def col(key, pcs=pieces):
                 return np.concatenate([c[key] for _, _, c in pcs]) if len(pcs) > 1 else pcs[0][2][key]
@@ -608,6 +615,8 @@ class _Extractor:
                 cams = np.concatenate([np.full(k, c["_camera"], np.int32) for _, k, c in pieces])
                 camera = pc.take(pa.array(list(ch.CAMERAS), pa.string()), pa.array(cams))
                 arrays = [run, ep, camera, col("t_ns")] + [col(c) for c in _BLOB_COLS]
+            elif name == "control_inputs":
+                arrays = [run, ep] + [col(c) for c in tb.columns("control_inputs")[2:]]
             else:
                 arrays = [run, ep, col("t_ns")] + [col(c) for c in _JOINT_COLS]
             return pa.Table.from_arrays(arrays, schema=table.schema)

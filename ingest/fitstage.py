@@ -23,7 +23,7 @@ import numpy as np
 import pandas as pd
 
 from dpp import __version__
-from pipeline.composition import check_chain, composite_order, default_behaviours
+from pipeline.composition import default_behaviours, switching_rule
 from pipeline.controller import dump_thresholds
 from pipeline.fit import FitConfig, FitError, bootstrap_intervals, fit_catch_box, fit_palm
 from pipeline.invocations import LabelConfig, label_invocations
@@ -93,7 +93,7 @@ def fit_dataset(path: str | os.PathLike, out: str | os.PathLike, cfg: FitConfig 
         {"eta_jpkg": palm.eta_jpkg.to_numpy(), "success": palm.success.to_numpy()},
         {k: catch[k].to_numpy() for k in ("phi_m", "kappa_mps", "eta_jpkg", "success")}, cfg,
         np.random.default_rng(seed), (0.0, 0.0, juggle_goal.eta_jpkg) if chain_kept else (0.0, 0.0, 0.0))
-    chain = check_chain(composite_order(default_behaviours(th, dep, phys)))
+    chain = list(switching_rule(th, dep, phys).problems)
     if chain and not allow_broken_chain:
         raise FitError(f"the fitted thresholds K1={th.k1_jpkg:.4g} K2={th.k2_m:.4g} K3={th.k3_mps:.4g} "
                        f"K4={th.k4_jpkg:.4g} break the prepares chain: {'; '.join(chain)}. No valid catch box "

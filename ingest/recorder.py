@@ -685,6 +685,38 @@ class Recorder:
                 cols[joint + suffix] = a[:, j]
         self._add(topic, (e,), t, cols)
 
+    def add_control_inputs(
+        self,
+        episode: int,
+        t_ns: np.ndarray,
+        estimate_t_ns: np.ndarray,
+        state: np.ndarray,
+        valid: np.ndarray,
+    ) -> None:
+        """Add n control-step inputs to /controller/input (one per servo tick).
+
+        ``t_ns`` (n,) int ns: time of each control step, non-decreasing; ``estimate_t_ns``
+        (n,) int ns: time of the newest measurement in the estimate; ``state`` (n,6): the
+        ball estimate for the step time, x, y, z (m) and vx, vy, vz (m/s); ``valid`` (n,)
+        bool: the observer's validity flag.
+        """
+        topic = ch.CONTROL_INPUT
+        e = _episode(episode, topic)
+        t = _t_array(t_ns, topic)
+        n = t.size
+        est_t = np.asarray(estimate_t_ns)
+        if est_t.shape != (n,) or est_t.dtype.kind not in "iu":
+            raise RecordingError(f"{topic}: expected estimate_t_ns as (n,)={n} integer ns, got shape {est_t.shape} "
+                                 f"dtype {est_t.dtype}")
+        est_t = est_t.astype(np.int64)
+        if n and est_t.min() < 0:
+            raise RecordingError(f"{topic}: expected estimate_t_ns >= 0, got {est_t.min()}")
+        b = _col(state, n, 6, np.float64, topic, "state")
+        cols = {"t_ns": t, "estimate_t_ns": est_t,
+                "x_m": b[:, 0], "y_m": b[:, 1], "z_m": b[:, 2], "vx_mps": b[:, 3], "vy_mps": b[:, 4], "vz_mps": b[:, 5],
+                "valid": _col(valid, n, None, bool, topic, "valid")}
+        self._add(topic, (e,), t, cols)
+
     # -- batch channels (one sample) -------------------------------------------------------
 
     def ball_state(self, topic: str, episode: int, t_ns: int, pos_m, vel_mps, var_diag, valid: bool, contact: bool) -> None:

@@ -31,15 +31,15 @@ import numpy as np
 
 from dpp import __version__
 from pipeline import camera as cam
-from pipeline.controller import load_thresholds
 from pipeline.errors import ConfigError, DppError
 from pipeline.params import SimConfig, Thresholds
 from pipeline.robot import blade_quaternions
-from pipeline.simulator import EpisodeResult, EpisodeRunner, Segment, control_table, hot_pixels
+from pipeline.simulator import EpisodeResult, EpisodeRunner, Segment, hot_pixels, sim_control_law
 from pipeline.stats import wilson_interval
 
 from . import channels as ch
 from .recorder import Recorder, RunMetadata
+from .thresholds import ThresholdsFile
 
 @dataclasses.dataclass(frozen=True)
 class SimJob:
@@ -50,7 +50,7 @@ class SimJob:
     first: int
     count: int
     config_json: str
-    thresholds_text: str
+    thresholds: ThresholdsFile  # parsed once by the command; its text goes into the recording
 
 
 @dataclasses.dataclass(frozen=True)
@@ -104,7 +104,7 @@ def check_batch_args(episodes: int, seed: int, workers: int, per_file: int) -> N
 
 
 def plan_jobs(out_dir: Path, episodes: int, seed: int, per_file: int, cfg: SimConfig,
-              thresholds_text: str, workers: int = 1, resume: bool = False) -> list[SimJob]:
+              thresholds: ThresholdsFile, workers: int = 1, resume: bool = False) -> list[SimJob]:
     """The recordings of a batch, refusing a folder that already holds recordings (with
     ``resume``: recordings that are not part of this batch)."""
     check_batch_args(episodes, seed, workers, per_file)
@@ -119,7 +119,7 @@ def plan_jobs(out_dir: Path, episodes: int, seed: int, per_file: int, cfg: SimCo
     for first in range(0, episodes, per_file):
         kind = f"probe-{cfg.probe_behaviour}" if cfg.probe_behaviour else "sim"
         name = f"{kind}-s{seed}-e{first:06d}.mcap"
-        jobs.append(SimJob(str(out_dir / name), seed, first, min(per_file, episodes - first), cj, thresholds_text))
+        jobs.append(SimJob(str(out_dir / name), seed, first, min(per_file, episodes - first), cj, thresholds))
     existing = sorted(p.name for p in out_dir.glob("*.mcap"))
     if existing and not resume:
         raise ConfigError(f"{out_dir}: already holds {len(existing)} recording(s) (e.g. {existing[0]}); "
@@ -136,7 +136,8 @@ def plan_jobs(out_dir: Path, episodes: int, seed: int, per_file: int, cfg: SimCo
 
 def _metadata(job: SimJob, cfg: SimConfig) -> RunMetadata:
     return RunMetadata(source="sim", software_version=__version__, seed=str(job.seed),
-                       config_json=job.config_json, thresholds_json=job.thresholds_text,
+                       config_json=job.config_json, thresholds_json=job.thresholds.text,
+                       thresholds_sha256=job.thresholds.sha256,
                        frame_encoding=cfg.frame_encoding if cfg.frames else "raw",
                        created_by=f"dpp simulate{' --probe ' + cfg.probe_behaviour if cfg.probe_behaviour else ''}"
                                   f" (episodes {job.first}..{job.first + job.count - 1})")
@@ -178,8 +179,8 @@ def completed_results(job: SimJob) -> list[dict]:
 def run_job(job: SimJob, on_episode: Callable[[EpisodeResult], None] | None = None) -> list[dict]:
     """Simulate and record one file; returns the episodes' results as dicts."""
     cfg = config_from_json(job.config_json)
-    th, version, _sha = load_thresholds(job.thresholds_text)
-    bounds, modes = control_table(th, cfg)
+    th, version = job.thresholds.thresholds, job.thresholds.version
+    law = sim_control_law(th, cfg)
     calib = cam.default_stereo(cfg.cameras)
     hot = hot_pixels(cfg, job.seed)
     meta = _metadata(job, cfg)
@@ -196,7 +197,7 @@ def run_job(job: SimJob, on_episode: Callable[[EpisodeResult], None] | None = No
         t0_ns = 0
         for ep in range(job.first, job.first + job.count):
             rng = np.random.default_rng([job.seed, ep])
-            runner = EpisodeRunner(cfg, calib, bounds, modes, rng, episode=ep, hot_pixels=hot)
+            runner = EpisodeRunner(cfg, calib, law, rng, episode=ep, hot_pixels=hot)
             init = runner.initial
             rec.episode_start(ep, t0_ns, seed=job.seed, pos_m=init[:3], vel_mps=init[3:])
             for seg in runner.segments():
@@ -237,6 +238,10 @@ def write_segment(rec: Recorder, ep: int, t0_ns: int, seg: Segment, th: Threshol
         b = seg.blobs[c]
         if len(b):
             rec.add_blobs(name, ep, _ns(t0_ns, b[:, 0]), b[:, 1:3], b[:, 3], b[:, 4] > 0, b[:, 5:7], b[:, 7])
+    c = seg.control
+    if len(c):
+        rec.add_control_inputs(ep, t0_ns + c[:, 0].astype(np.int64), t0_ns + c[:, 1].astype(np.int64), c[:, 2:8],
+                               c[:, 8] > 0)
     j = seg.joints
     if len(j):
         rec.add_joints(ep, _ns(t0_ns, j[:, 0]), j[:, 1:4], j[:, 4:7], j[:, 7:10], j[:, 10:13])
@@ -272,13 +277,14 @@ def _run_job_worker(job: SimJob) -> list[dict]:
 
 
 def simulate_batch(out_dir: str | os.PathLike, episodes: int, seed: int, cfg: SimConfig,
-                   thresholds_text: str, *, workers: int = 1, per_file: int = 10,
+                   thresholds: ThresholdsFile | str, *, workers: int = 1, per_file: int = 10,
                    progress: Callable[[int], None] | None = None, resume: bool = False) -> SimSummary:
     """Simulate ``episodes`` episodes into ``out_dir``; ``progress(n)`` is called with the
     number of newly finished episodes. ``resume``: keep the complete recordings of an
     interrupted run of the same batch and simulate only the missing ones."""
-    load_thresholds(thresholds_text)  # fail early, before any file is made
-    all_jobs = plan_jobs(Path(out_dir), episodes, seed, per_file, cfg, thresholds_text, workers, resume)
+    if not isinstance(thresholds, ThresholdsFile):
+        thresholds = ThresholdsFile.from_text(thresholds)  # fail early, before any file is made
+    all_jobs = plan_jobs(Path(out_dir), episodes, seed, per_file, cfg, thresholds, workers, resume)
     t_start = time.perf_counter()
     results: list[dict] = []
     jobs = []
@@ -327,4 +333,4 @@ def summarize(out_dir: str, files: list[str], results: list[dict], wall_s: float
                       results=results)
 
 
-__all__ = ["SimJob", "SimSummary", "check_batch_args", "completed_results", "simulate_batch", "run_job", "write_segment", "control_table"]
+__all__ = ["SimJob", "SimSummary", "check_batch_args", "completed_results", "simulate_batch", "run_job", "write_segment", "sim_control_law"]

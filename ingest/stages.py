@@ -425,7 +425,7 @@ def estimate_dataset(path: str | os.PathLike, runs: list[str] | None = None, *, 
 
 
 def relabel_run(task: dict) -> dict:
-    """Relabel one run (task: dataset, run_id, force, thresholds_text or None)."""
+    """Relabel one run (task: dataset, run_id, force, thresholds (K1..K4 list) or None, thresholds_sha256)."""
     t_start = time.perf_counter()
     run_id = task["run_id"]
     res: dict[str, Any] = {"run_id": run_id, "status": "failed", "error": "", "episodes": 0, "frames": 0,
@@ -436,10 +436,10 @@ def relabel_run(task: dict) -> dict:
         cfg, cfg_note = _config(row)
         thresholds = None
         th_sha = "recorded"
-        if task.get("thresholds_text"):
-            from pipeline.controller import load_thresholds
+        if task.get("thresholds") is not None:
+            from pipeline.params import Thresholds
 
-            thresholds, _v, th_sha = load_thresholds(task["thresholds_text"])
+            thresholds, th_sha = Thresholds(*task["thresholds"]), task["thresholds_sha256"]
         if "states" not in ds.derived_tables():
             raise StageError(f"run {run_id}: no re-estimated states (run dpp estimate first)")
         try:
@@ -450,10 +450,10 @@ def relabel_run(task: dict) -> dict:
         rule = None
         if cfg.probe_behaviour:
             # a probe run ran one behaviour everywhere: that is the rule to replay
-            from ingest.simulate import control_table
+            from pipeline.composition import switching_rule
             from pipeline.params import Thresholds
 
-            rule = control_table(Thresholds(), cfg)
+            rule = switching_rule(Thresholds(), cfg.deployment, cfg.physics, cfg.probe_behaviour)
             cfg_note += f"; probe run: {cfg.probe_behaviour} everywhere"
         inputs = {"run_id": run_id, "recording_sha256": row["sha256"],
                   "states": _digest({k: st_prov.get(k) for k in ("inputs", "parameters", "created_unix_ns")}),
@@ -505,16 +505,15 @@ def relabel_dataset(path: str | os.PathLike, runs: list[str] | None = None, *, t
     ds = Dataset(path)
     if not isinstance(executor, str):
         workers = executor.workers
-    text = None
+    th, sha = None, None
     if thresholds_path:
-        from pathlib import Path
+        from .thresholds import read_thresholds
 
-        from pipeline.controller import load_thresholds
-
-        load_thresholds(Path(thresholds_path))  # a bad file is a usage error, before any run
-        text = Path(thresholds_path).read_text(encoding="utf-8")
+        doc = read_thresholds(thresholds_path)  # read and parsed once; a bad file is a usage error
+        th, sha = list(doc.thresholds), doc.sha256
     chosen = _select_runs(ds, runs)
-    tasks = [{"dataset": ds.path, "run_id": r, "force": force, "thresholds_text": text} for r in chosen]
+    tasks = [{"dataset": ds.path, "run_id": r, "force": force, "thresholds": th, "thresholds_sha256": sha}
+             for r in chosen]
     t0 = time.perf_counter()
     results = _run_tasks(relabel_run, tasks, workers, executor, ray_address, progress)
     return _summary("relabel", ds, results, time.perf_counter() - t0, workers, executor)

@@ -64,6 +64,13 @@ _COLUMNS: dict[str, list[tuple[str, pa.DataType]]] = {
         ("mode", _I8), ("eta_jpkg", _F64), ("phi_m", _F64), ("kappa_mps", _F64), ("switched", _B),
         ("thresholds_version", _S), ("k1_jpkg", _F64), ("k2_m", _F64), ("k3_mps", _F64), ("k4_jpkg", _F64),
     ],
+    # the control step's input at every servo tick: step time, time of the newest measurement in
+    # the estimate, the estimate for the step time, the observer's validity flag
+    "control_inputs": [
+        ("run_id", _S), ("episode", _I64), ("t_ns", _I64), ("estimate_t_ns", _I64),
+        ("x_m", _F64), ("y_m", _F64), ("z_m", _F64), ("vx_mps", _F64), ("vy_mps", _F64), ("vz_mps", _F64),
+        ("valid", _B),
+    ],
     "blobs": [
         ("run_id", _S), ("episode", _I64), ("camera", _S), ("t_ns", _I64),
         ("u_px", _F32), ("v_px", _F32), ("mass", _F32), ("found", _B),

@@ -23,6 +23,11 @@ the goal point, phi the horizontal distance to the goal point, kappa the horizon
 * The cell of a behaviour is its domain minus the domains of the behaviours before it in
   priority order, i.e. "the first box in priority order that contains the state wins"
   (``cell_of``), which is exactly what ``priority_table`` + features.choose_mode evaluate.
+* ``switching_rule(thresholds, deployment, physics, probe)`` is THE switching rule of the
+  palm/catch/juggle deployment, built in this one place for the simulator's loop, the live
+  controller, offline relabelling and the threshold fit: the composite order, its priority
+  table for choose_mode and the broken prepares links (``SwitchingRule``). A probe rule
+  runs one behaviour everywhere (a one-row table), as probe experiments do.
 
 Pure computation, no file I/O.
 """
@@ -333,3 +338,50 @@ def default_behaviours(thresholds: Thresholds, dep: Deployment = Deployment(),
     juggle = Behaviour("juggle", JUGGLE, Box(),
                        Box.around(g * (dep.juggle_apex_m + r - zg), 0.0, 0.0, goal_tol))
     return [palm, catch, juggle]
+
+
+@dataclass(frozen=True, eq=False)
+class SwitchingRule:
+    """The switching rule of one set of thresholds (build it with ``switching_rule``).
+
+    thresholds: K1..K4 it was built from; order: the behaviours in priority order
+    (``composite_order``); bounds float64 (n, 3) and modes int64 (n,): the read-only
+    priority table that features.choose_mode evaluates; problems: the broken prepares links
+    (``check_chain`` of the order; empty when the composition holds; always empty for a
+    probe rule, which composes nothing); probe: "" or the behaviour a probe rule runs
+    everywhere."""
+
+    thresholds: Thresholds
+    order: tuple[Behaviour, ...]
+    bounds: np.ndarray
+    modes: np.ndarray
+    problems: tuple[str, ...]
+    probe: str = ""
+
+    def mode(self, eta_jpkg: float, phi_m: float, kappa_mps: float) -> int:
+        """Mode id the rule gives for features (eta [J/kg], phi [m], kappa [m/s])."""
+        from .features import choose_mode
+
+        return int(choose_mode(float(eta_jpkg), float(phi_m), float(kappa_mps), self.bounds, self.modes))
+
+
+def switching_rule(thresholds: Thresholds, dep: Deployment = Deployment(), phys: Physics = Physics(),
+                   probe: str = "") -> SwitchingRule:
+    """The switching rule of thresholds K1..K4 for the palm/catch/juggle deployment ``dep``
+    (``default_behaviours``, ordered by ``composite_order``). With ``probe`` (palm, catch or
+    juggle) the rule runs that behaviour everywhere (a one-row table with no bounds).
+    Raises ThresholdsError for bad thresholds, CompositionError for an unknown probe."""
+    order = tuple(composite_order(default_behaviours(thresholds, dep, phys)))
+    if probe:
+        b = next((b for b in order if b.name == probe), None)
+        if b is None:
+            raise CompositionError(f"probe behaviour {probe!r}: expected one of {', '.join(x.name for x in order)}")
+        bounds = np.array([[math.inf, math.inf, math.inf]])
+        modes = np.array([b.mode_id], dtype=np.int64)
+        problems: tuple[str, ...] = ()
+    else:
+        bounds, modes = priority_table(order)
+        problems = tuple(check_chain(order))
+    bounds.flags.writeable = False
+    modes.flags.writeable = False
+    return SwitchingRule(thresholds, order, bounds, modes, problems, probe)

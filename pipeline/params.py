@@ -60,6 +60,9 @@ class Deployment(NamedTuple):
     palm_follow_through_tau_s: float = 0.15  # palm is a slow regulator: smooth its reference more
     kappa_min: float = -0.33
     kappa_max: float = 1.0
+    # oldest estimate the controller acts on (age = now - newest measurement in it); older is a
+    # safe hold. Six frames at 60 Hz: the observer's own track-loss horizon (lost_after_frames)
+    max_estimate_age_s: float = 0.1
 
 
 class Thresholds(NamedTuple):
@@ -182,7 +185,8 @@ _RANGES: dict[str, dict[str, tuple[float, float]]] = {
               "elevation_max_deg": (-90, 90)},
     "probe": {"eta_max_jpkg": (0.0, 100), "phi_max_m": (0.0, 1.0), "kappa_max_mps": (0.0, 5.0),
               "timeout_s": (0.1, 600)},
-    "deployment": {"palm_follow_through_tau_s": (1e-4, 5.0), "juggle_apex_m": (0.01, 5), "catch_apex_m": (0.0, 5), "kappa_min": (-1, 0), "kappa_max": (0, 5)},
+    "deployment": {"palm_follow_through_tau_s": (1e-4, 5.0), "juggle_apex_m": (0.01, 5), "catch_apex_m": (0.0, 5), "kappa_min": (-1, 0), "kappa_max": (0, 5),
+                   "max_estimate_age_s": (0.0, 10.0)},
 }
 
 

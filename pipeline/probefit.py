@@ -18,19 +18,19 @@ import pandas as pd
 from . import camera as cam
 from .invocations import LabelConfig, label_invocations
 from .params import Probe, SimConfig, Thresholds, with_probe
-from .simulator import EpisodeRunner, control_table, hot_pixels
+from .simulator import EpisodeRunner, hot_pixels, sim_control_law
 
 STATE_COLS = ("x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps")
 
 
 def run_tables(cfg: SimConfig, episodes: range, seed: int, th: Thresholds = Thresholds()):
     """(modes, states from truth, episodes) DataFrames of in-memory simulated episodes."""
-    bounds, modes = control_table(th, cfg)
+    law = sim_control_law(th, cfg)
     calib = cam.default_stereo(cfg.cameras)
     hot = hot_pixels(cfg, seed)
     M, S, E = [], [], []
     for ep in episodes:
-        run = EpisodeRunner(cfg, calib, bounds, modes, np.random.default_rng([seed, ep]), episode=ep, hot_pixels=hot)
+        run = EpisodeRunner(cfg, calib, law, np.random.default_rng([seed, ep]), episode=ep, hot_pixels=hot)
         md, tr = [], []
         for seg in run.segments():
             md.append(seg.modes[:, :2])

@@ -61,7 +61,7 @@ import pandas as pd
 from numba import njit
 
 from . import reestimate as rx
-from .composition import composite_order, default_behaviours, priority_table
+from .composition import SwitchingRule, switching_rule
 from .errors import DppError
 from .features import HOLD, choose_mode, choose_modes
 from .params import Deployment, Physics, Thresholds
@@ -182,7 +182,8 @@ class _Tables:
             return self.rule
         if k not in self.cache:
             th = Thresholds(*[float(x) for x in k])
-            self.cache[k] = priority_table(composite_order(default_behaviours(th, self.dep, self.phys)))
+            rule = switching_rule(th, self.dep, self.phys)
+            self.cache[k] = (rule.bounds, rule.modes)
         return self.cache[k]
 
 
@@ -214,7 +215,7 @@ def relabel_episode(modes: pd.DataFrame, states: pd.DataFrame, impacts: pd.DataF
                     deployment: Deployment = Deployment(), physics: Physics = Physics(),
                     thresholds: Thresholds | None = None,
                     params: RelabelParams = RelabelParams(),
-                    rule: tuple[np.ndarray, np.ndarray] | None = None) -> EpisodeRelabel:
+                    rule: SwitchingRule | None = None) -> EpisodeRelabel:
     """Relabel one episode.
 
     modes: the episode's ``modes`` table (REQUIRED_MODES_COLUMNS: the online mode and
@@ -222,9 +223,9 @@ def relabel_episode(modes: pd.DataFrame, states: pd.DataFrame, impacts: pd.DataF
     episode's ``states`` and ``impacts_reestimated`` tables from
     ``reestimate.reestimate_episode``; deployment: the goal point and set points (the
     behaviours' goals fix the backchained order); physics: gravity and ball radius;
-    thresholds: replay with these instead of the recorded ones; rule: a fixed priority
-    table (bounds (n, 3), modes (n,)) that replaces the backchained one for every sample,
-    e.g. the single behaviour of a probe run. Raises RelabelError when a column is missing
+    thresholds: replay with these instead of the recorded ones; rule: a fixed switching
+    rule (composition.switching_rule) that replaces the recorded thresholds' rule for every
+    sample, e.g. the single behaviour of a probe run. Raises RelabelError when a column is missing
     or there are no mode samples."""
     for name, df, cols in (("modes", modes, REQUIRED_MODES_COLUMNS),
                            ("states", states, rx.STATES_COLUMNS),
@@ -247,10 +248,9 @@ def relabel_episode(modes: pd.DataFrame, states: pd.DataFrame, impacts: pd.DataF
         keys = [tuple(float(x) for x in thresholds)] * n
     else:
         keys = rec_keys
-    if rule is not None:
-        rule = (np.ascontiguousarray(rule[0], dtype=np.float64).reshape(-1, 3),
-                np.ascontiguousarray(rule[1], dtype=np.int64).reshape(-1))
-    tables = _Tables(deployment, physics, rule)
+    if rule is not None and not isinstance(rule, SwitchingRule):
+        raise RelabelError(f"rule: expected a composition.SwitchingRule, got {type(rule).__name__}")
+    tables = _Tables(deployment, physics, None if rule is None else (rule.bounds, rule.modes))
     online = modes["mode"].to_numpy(dtype=np.int64)
     F_on = modes[["eta_jpkg", "phi_m", "kappa_mps"]].to_numpy(dtype=np.float64)
 

@@ -8,10 +8,12 @@ seconds since the episode start) for the recorder to stream to disk, so memory s
 bounded whatever the episode length.
 
 Per tick (dt = robot.servo_dt_s): deliver due camera measurements and microphone events
-to the observer, apply pokes, let the controller pick the behaviour from the observer's
-predicted estimate (never the truth) and compute the mirror-law reference, smooth it with
-the follow-through generator, then advance servo and ball exactly over the tick (impact
-roots on the moving blade, restitution, resting contact). Camera frames are captured at
+to the observer, apply pokes, run the live controller's own control step
+(pipeline.controller.control_step: hold rule, switching rule, mirror law, follow-through,
+clipping) on the observer's predicted estimate (never the truth), log what it was given
+(the control-input channel, so that a recording replays through Controller.step), then
+advance servo and ball exactly over the tick (impact roots on the moving blade,
+restitution, resting contact). Camera frames are captured at
 rate_hz exactly on their own time grid: rendered (or, without frames, the blob simulated
 from the projected centroid), searched by the window manager around the predicted
 image position, triangulated and delivered after the camera latency.
@@ -27,11 +29,10 @@ import numpy as np
 from numba import njit
 
 from . import camera as cam
-from .features import HOLD, PALM, choose_mode, features
-from .mirror import mirror_reference_into
+from .controller import ControlLaw, control_law, control_step
+from .features import HOLD
 from .observer import (OBSERVER_DTYPE, blade_constraint, impact_reset, predict, predict_into, start_track,
                        update_position, variances)
-from .composition import composite_order, default_behaviours, priority_table
 from .params import SimConfig, Thresholds
 from .physics import (contact_step, find_impact, flight, flight_inplace, gap_bound, on_blade, servo_into,
                       servo_joints)
@@ -49,8 +50,6 @@ STATE_DTYPE = np.dtype([
     ("contact", "i8"),         # true ball in resting contact
     ("q", "f8", (3,)), ("qd", "f8", (3,)),  # measured joints [rad], [rad/s]
     ("qr", "f8", (3,)), ("qdr", "f8", (3,)),  # commanded reference
-    ("off", "f8", (3,)),       # follow-through offset [rad]
-    ("m_prev", "f8", (3,)), ("md_prev", "f8", (3,)), ("have_m", "i8"),
     ("mode", "i8"),
     ("frame_k", "i8"),         # index of the next frame to capture
     ("pend_t", "f8", (8,)), ("pend_X", "f8", (8, 3)), ("pend_ok", "i8", (8,)), ("n_pend", "i8"),
@@ -72,17 +71,19 @@ MIC_COLS = 2        # t, amplitude
 POKE_COLS = 4       # t, dvx, dvy, dvz
 PADDLE_COLS = 4     # t, phi, theta, psi
 FRAME_COLS = 2      # t, dropped flags packed (bit0 left dropped, bit1 right dropped)
+CTRL_COLS = 9       # t_ns, estimate_t_ns, x..vz of the estimate, valid: the control step's input
 
 CAP_SAMPLES = 128   # rows per 60 Hz channel per segment
 CAP_MODES = 4096
 CAP_JOINTS = 512
 CAP_EVENTS = 256
+CAP_CONTROL = 1100  # one row per servo tick: a 1 s segment at 1 kHz
 SEGMENT_S = 1.0
 JOINT_EVERY = 5     # joints logged every 5 servo ticks (200 Hz at 1 kHz)
 MIC_LATENCY_S = 0.002
 PADDLE_RATE_NO_FRAMES_HZ = 10.0
 
-C_TRUTH, C_OBS, C_MODE, C_BLOB0, C_BLOB1, C_JOINT, C_TIMP, C_MIC, C_POKE, C_PADDLE, C_FRAME = range(11)
+C_TRUTH, C_OBS, C_MODE, C_BLOB0, C_BLOB1, C_JOINT, C_TIMP, C_MIC, C_POKE, C_PADDLE, C_FRAME, C_CTRL = range(12)
 
 
 @dataclasses.dataclass
@@ -101,6 +102,7 @@ class Segment:
     frame_times: np.ndarray
     frame_dropped: np.ndarray      # (n, 2) bool
     frames: np.ndarray | None      # (n, 2, H, W) uint8 view into the runner's buffer
+    control: np.ndarray            # (n, CTRL_COLS): the control step's input at every servo tick
 
 
 @dataclasses.dataclass(frozen=True)
@@ -114,14 +116,11 @@ class EpisodeResult:
     n_switches: int
 
 
-def control_table(th: Thresholds, cfg: SimConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Priority table (bounds, modes) of the backchained composition for thresholds th;
-    for probe runs a one-row table that runs the probed behaviour everywhere."""
-    order = composite_order(default_behaviours(th, cfg.deployment, cfg.physics))
-    if cfg.probe_behaviour:
-        mode = next(b.mode_id for b in order if b.name == cfg.probe_behaviour)
-        return np.array([[np.inf, np.inf, np.inf]]), np.array([mode], dtype=np.int64)
-    return priority_table(order)
+def sim_control_law(th: Thresholds, cfg: SimConfig) -> ControlLaw:
+    """The control law the simulated rig deploys: thresholds th (as load_thresholds returns
+    them) with the configuration's deployment, physics and robot; for probe runs the rule
+    runs the probed behaviour everywhere."""
+    return control_law(th, cfg.deployment, cfg.physics, cfg.robot, probe=cfg.probe_behaviour)
 
 
 def hot_pixels(cfg: SimConfig, seed: int):
@@ -170,17 +169,21 @@ def draw_throw(cfg: SimConfig, rng: np.random.Generator) -> np.ndarray:
 class EpisodeRunner:
     """Runs one episode and yields its segments.
 
-    ``initial`` overrides the thrown state (scenario tests); ``perfect_sensing`` feeds the
-    controller the true state (physics tests); ``poke_times`` adds scheduled pokes
-    (times [s], velocity changes [m/s]) to the random ones."""
+    ``control``: the thresholds (pipeline.params.Thresholds, as load_thresholds returns
+    them; the law is then ``sim_control_law``) or a ready ControlLaw (e.g. one behaviour
+    everywhere: ``control_law(..., probe="juggle")``). ``initial`` overrides the thrown state (scenario tests);
+    ``perfect_sensing`` feeds the controller the true state (physics tests);
+    ``poke_schedule`` adds scheduled pokes (times [s], velocity changes [m/s]) to the
+    random ones."""
 
-    def __init__(self, cfg: SimConfig, calib: "cam.StereoCalibration", bounds: np.ndarray,
-                 modes: np.ndarray, rng: np.random.Generator, episode: int = 0,
+    def __init__(self, cfg: SimConfig, calib: "cam.StereoCalibration", control: "Thresholds | ControlLaw",
+                 rng: np.random.Generator, episode: int = 0,
                  initial: np.ndarray | None = None, perfect_sensing: bool = False,
                  poke_schedule: np.ndarray | None = None, hot_pixels=None):
         self.cfg, self.calib, self.rng, self.episode = cfg, calib, rng, episode
-        self.bounds = np.ascontiguousarray(bounds, dtype=np.float64)
-        self.modes = np.ascontiguousarray(modes, dtype=np.int64)
+        law = control if isinstance(control, ControlLaw) else sim_control_law(control, cfg)
+        self.law = law
+        self.ctl = law.new_state()
         start_contact = False
         if initial is not None:
             self.initial = np.asarray(initial, float).copy()
@@ -201,8 +204,7 @@ class EpisodeRunner:
         s.p[:] = self.initial[:3]
         s.v[:] = self.initial[3:]
         s.contact = 1 if start_contact else 0
-        phi_goal = math.atan2(cfg.deployment.goal_y_m, cfg.deployment.goal_x_m)
-        s.q[:] = (phi_goal, 0.0, 0.0)
+        s.q[:] = law.home_q_rad
         s.qr[:] = s.q
         s.mode = HOLD
         s.hold_start = -1.0
@@ -230,8 +232,8 @@ class EpisodeRunner:
                      np.zeros((CAP_SAMPLES, BLOB_COLS)), np.zeros((CAP_JOINTS, JOINT_COLS)),
                      np.zeros((CAP_EVENTS, TIMP_COLS)), np.zeros((CAP_EVENTS, MIC_COLS)),
                      np.zeros((CAP_EVENTS, POKE_COLS)), np.zeros((CAP_SAMPLES, PADDLE_COLS)),
-                     np.zeros((CAP_SAMPLES, FRAME_COLS)))
-        self.counts = np.zeros(11, dtype=np.int64)
+                     np.zeros((CAP_SAMPLES, FRAME_COLS)), np.zeros((CAP_CONTROL, CTRL_COLS)))
+        self.counts = np.zeros(12, dtype=np.int64)
         self.n_impacts = 0
         self.n_switches = 0
         self.cal = tuple(np.array(a, dtype=np.float64, order="C", copy=True)
@@ -250,9 +252,10 @@ class EpisodeRunner:
         while not self.done:
             t_stop = (math.floor(self.st["t"][0] / segment_s + 1e-9) + 1) * segment_s
             self.counts[:] = 0
-            _advance(self.st, self.ob, t_stop, cfg.physics, cfg.robot, cfg.deployment, cfg.cameras,
-                     cfg.microphone, cfg.observer, cfg.episode, cfg.pokes, self.bounds, self.modes,
-                     *self.cal, self.hot_idx, self.hot_val, self.rng, self.frames_on,
+            law = self.law
+            _advance(self.st, self.ob, t_stop, law.physics, law.robot, law.deployment, cfg.cameras,
+                     cfg.microphone, cfg.observer, cfg.episode, cfg.pokes, self.ctl, law.rule.bounds,
+                     law.rule.modes, law.limits, law.max_age_ns, *self.cal, self.hot_idx, self.hot_val, self.rng, self.frames_on,
                      self.perfect, self.poke_schedule, self.frame_buf, self.counts, *self.bufs)
             seg = self._segment()
             self.n_impacts += int(np.sum(seg.truth_impacts[:, 5] == 0))
@@ -271,7 +274,8 @@ class EpisodeRunner:
             mic=b[C_MIC][: n[C_MIC]].copy(), pokes=b[C_POKE][: n[C_POKE]].copy(),
             paddle=b[C_PADDLE][: n[C_PADDLE]].copy(), frame_times=b[C_FRAME][:nf, 0].copy(),
             frame_dropped=np.stack([(flags & 1) > 0, (flags & 2) > 0], axis=1),
-            frames=self.frame_buf[:nf] if self.frames_on else None)
+            frames=self.frame_buf[:nf] if self.frames_on else None,
+            control=b[C_CTRL][: n[C_CTRL]].copy())
 
     def result(self) -> EpisodeResult:
         s = self.st.view(np.recarray)[0]
@@ -433,13 +437,14 @@ def _deliver(s, ob, t: float, latency: float, phys, obsp, counts, obs_buf):
 
 
 @njit(cache=True)
-def _advance(st, obr, t_stop, phys, robot, dep, cams, mic, obsp, ep, pokes, bounds, modes,
-             K, D, R, T, C, hot_idx, hot_val, rng, frames_on, perfect, poke_schedule,
+def _advance(st, obr, t_stop, phys, robot, dep, cams, mic, obsp, ep, pokes, ctl, bounds, modes, limits,
+             max_age_ns, K, D, R, T, C, hot_idx, hot_val, rng, frames_on, perfect, poke_schedule,
              frame_buf, counts, truth_buf, obs_buf, mode_buf, blob0, blob1, joint_buf, timp_buf,
-             mic_buf, poke_buf, paddle_buf, frame_meta):
+             mic_buf, poke_buf, paddle_buf, frame_meta, ctrl_buf):
     """Run servo ticks until t_stop [s], the end of the episode, or a full log buffer."""
     s = st[0]
     ob = obr[0]
+    cs = ctl[0]
     g, r, alpha = phys.gravity_mps2, phys.ball_radius_m, phys.restitution
     dt = robot.servo_dt_s
     wn = 2.0 * math.pi * robot.servo_bandwidth_hz
@@ -448,15 +453,14 @@ def _advance(st, obr, t_stop, phys, robot, dep, cams, mic, obsp, ep, pokes, boun
     vmax = robot.joint_speed_max_radps
     frame_dt = 1.0 / cams.rate_hz
     paddle_every = 1.0 / PADDLE_RATE_NO_FRAMES_HZ
-    ft_rate = robot.follow_through_rate_max_radps
     W = np.zeros((16, 3))      # scratch rows for the allocation-free kernels
     Q = np.zeros((12, 3))      # joint-space scratch
     est = np.zeros(6)
-    m, md, qr, qdr = Q[0], Q[1], Q[2], Q[3]
+    qr, qdr = Q[2], Q[3]
     q0, qd0, qa, qda, qi, qdi, q1, qd1 = Q[4], Q[5], Q[6], Q[7], Q[8], Q[9], Q[10], Q[11]
     caps = np.array([truth_buf.shape[0], obs_buf.shape[0], mode_buf.shape[0], blob0.shape[0],
                      blob1.shape[0], joint_buf.shape[0], timp_buf.shape[0], mic_buf.shape[0],
-                     poke_buf.shape[0], paddle_buf.shape[0], frame_meta.shape[0]])
+                     poke_buf.shape[0], paddle_buf.shape[0], frame_meta.shape[0], ctrl_buf.shape[0]])
     while s.t < t_stop - 1e-9 and s.outcome == 0:
         if not _room(counts, caps):
             break
@@ -514,58 +518,42 @@ def _advance(st, obr, t_stop, phys, robot, dep, cams, mic, obsp, ep, pokes, boun
             poke_buf[pk, 1] = dvx
             poke_buf[pk, 2] = dvy
             poke_buf[pk, 3] = dvz
-        # 3. controller on the observer's prediction (the truth only with perfect sensing)
+        # 3. the control step (the live controller's, pipeline.controller.control_step) on the
+        #    observer's prediction (the truth only with perfect sensing); its input is logged
         if perfect:
             est[:3] = s.p
             est[3:] = s.v
-            usable = True
+            valid = True
+            est_t = t
         else:
             blade_constraint(ob, t, s.q, s.qd, g, r, alpha, 0.3, obsp.contact_exit_gap_m, smin, smax, hw,
                              phys.rolling_factor, W)
-            usable = ob.valid == 1
-            if usable:
-                predict_into(ob, t, g, est)
-        if usable:
-            eta, ph, ka = features(est, dep.goal_x_m, dep.goal_y_m, dep.goal_z_m, g)
-            mode = choose_mode(eta, ph, ka, bounds, modes)
-        else:
-            eta, ph, ka = math.nan, math.nan, math.nan
-            mode = HOLD
-        if mode != HOLD:
-            mirror_reference_into(mode, est, dep, phys, m, md)
-            tau_f = dep.palm_follow_through_tau_s if mode == PALM else robot.follow_through_tau_s
-            for j in range(3):
-                if s.have_m == 1:
-                    # follow-through: absorb what the mirror output did beyond its own smooth
-                    # motion (trapezoidal prediction, so curvature is not taken for a jump)
-                    s.off[j] += s.m_prev[j] + 0.5 * (s.md_prev[j] + md[j]) * dt - m[j]
-                else:
-                    s.off[j] = s.qr[j] - m[j]
-                # ... and let the offset fade at a bounded rate (no jerk after a hold)
-                corr = min(max(s.off[j] / tau_f, -ft_rate), ft_rate)
-                s.off[j] -= corr * dt
-                s.m_prev[j] = m[j]
-                s.md_prev[j] = md[j]
-                qr[j] = m[j] + s.off[j]
-                qdr[j] = md[j] - corr
-            s.have_m = 1
-        else:
-            s.have_m = 0
-            for j in range(3):
-                qr[j] = s.qr[j]
-                qdr[j] = 0.0
+            predict_into(ob, t, g, est)
+            valid = ob.valid == 1
+            # newest measurement (or microphone reset) in the estimate; a microphone time
+            # jittered past the delivery is not information from the future
+            est_t = min(ob.t_P, t)
+        t_ns = round(t * 1e9)
+        e_ns = round(est_t * 1e9)
+        control_step(ctl, t_ns, e_ns, est, valid, dep, phys, robot, bounds, modes, limits, max_age_ns)
+        ci = _push(ctrl_buf, counts, C_CTRL)
+        ctrl_buf[ci, 0] = t_ns
+        ctrl_buf[ci, 1] = e_ns
+        ctrl_buf[ci, 2:8] = est
+        ctrl_buf[ci, 8] = 1.0 if valid else 0.0
+        mode = cs.mode
         for j in range(3):
-            qdr[j] = min(max(qdr[j], -vmax), vmax)
-            qr[j] = min(max(qr[j], -lim[j]), lim[j])
+            qr[j] = cs.qr[j]
+            qdr[j] = cs.qdr[j]
         switched = mode != s.mode
         s.mode = mode
         if switched or s.tick % 17 == 0:
             mi = _push(mode_buf, counts, C_MODE)
             mode_buf[mi, 0] = t
             mode_buf[mi, 1] = mode
-            mode_buf[mi, 2] = eta
-            mode_buf[mi, 3] = ph
-            mode_buf[mi, 4] = ka
+            mode_buf[mi, 2] = cs.feat[0]
+            mode_buf[mi, 3] = cs.feat[1]
+            mode_buf[mi, 4] = cs.feat[2]
             mode_buf[mi, 5] = 1.0 if switched else 0.0
         s.qr[:] = qr
         s.qdr[:] = qdr

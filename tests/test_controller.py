@@ -1,4 +1,5 @@
-"""Live controller: thresholds file, mode choice vs the offline rule, safety, memorylessness."""
+"""Live controller: thresholds file, the control step (mode choice vs the offline rule, hold
+rule, follow-through, clipping), Controller as a wrapper of it."""
 
 from __future__ import annotations
 
@@ -11,9 +12,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from ingest.thresholds import read_thresholds
 from pipeline.composition import CompositionError
-from pipeline.controller import (ControlOutput, Controller, clip_reference, dump_thresholds,
-                                 load_thresholds, read_thresholds_file)
+from pipeline.controller import (ControlOutput, Controller, clip_reference, control_law, control_step,
+                                 dump_thresholds, load_thresholds)
 from pipeline.errors import DppError, StateError, ThresholdsError
 from pipeline.features import CATCH, HOLD, JUGGLE, MODE_NAMES, PALM, features
 from pipeline.mirror import mirror_reference
@@ -54,10 +56,15 @@ _DROP = object()
 # ---------------------------------------------------------------- thresholds file
 
 def test_fixture_equals_defaults():
-    th, version, sha = load_thresholds(FIXTURE)
+    doc_ = read_thresholds(FIXTURE)
+    th, version, sha = doc_.thresholds, doc_.version, doc_.sha256
     assert th == Thresholds() and version == "1" and len(sha) == 64
-    text = read_thresholds_file(FIXTURE)
-    assert load_thresholds(text) == (th, version, sha)
+    assert load_thresholds(doc_.text) == (th, version, sha) and doc_.path == str(FIXTURE)
+
+
+def test_pipeline_reads_no_file():
+    with pytest.raises(ThresholdsError, match="ingest.thresholds.read_thresholds"):
+        load_thresholds(FIXTURE)
 
 
 def test_dump_is_stable_and_round_trips():
@@ -113,19 +120,19 @@ def test_file_errors_name_the_file(tmp_path):
     p = tmp_path / "bad.json"
     p.write_text(doc(th_k2_m="x"))
     with pytest.raises(ThresholdsError, match=r"bad\.json: key 'thresholds\.k2_m'"):
-        load_thresholds(p)
+        read_thresholds(p)
     with pytest.raises(ThresholdsError, match="missing.json"):
-        load_thresholds(tmp_path / "missing.json")
+        read_thresholds(tmp_path / "missing.json")
     p.write_bytes(b"\xff\xfe{}")
-    with pytest.raises(ThresholdsError, match="UTF-8"):
-        load_thresholds(p)
+    with pytest.raises(ThresholdsError, match="bad.json: not UTF-8"):
+        read_thresholds(p)
 
 
 def test_sha256_is_of_the_file_bytes(tmp_path):
     import hashlib
     p = tmp_path / "t.json"
     p.write_bytes(doc().encode().replace(b", ", b",\r\n"))
-    assert load_thresholds(p)[2] == hashlib.sha256(p.read_bytes()).hexdigest()
+    assert read_thresholds(p).sha256 == hashlib.sha256(p.read_bytes()).hexdigest()
 
 
 # ---------------------------------------------------------------- controller
@@ -137,20 +144,58 @@ state = st.tuples(coord, coord, st.floats(-0.5, 2.5), speed, speed, speed).map(l
 near_goal = st.tuples(st.floats(0.5, 0.7), st.floats(-0.1, 0.1), st.floats(0.0, 1.2), st.floats(-0.4, 0.4),
                       st.floats(-0.4, 0.4), st.floats(-4.0, 4.0)).map(lambda t: np.array(t))
 states = st.one_of(state, near_goal)
+HOME = np.array([0.0, 0.0, 0.0])  # atan2(goal y 0, goal x 0.6)
 
 
-def test_output_type_and_mirror_reference():
+def flight(b0: np.ndarray, t: float, g: float = 9.81) -> np.ndarray:
+    b = b0.copy()
+    b[:3] += b0[3:] * t
+    b[2] -= 0.5 * g * t * t
+    b[5] -= g * t
+    return b
+
+
+def test_output_type_first_step_starts_from_home():
+    c = Controller(Thresholds())
     b = np.array([0.62, 0.01, 0.5, 0.05, 0.0, -1.0])
-    out = CTRL.step(1.0, 0.99, b)
+    out = c.step(1.0, 0.99, b)
     assert isinstance(out, ControlOutput) and out.mode == CATCH and out.mode_name == "catch" and not out.hold
-    q, qd = mirror_reference(CATCH, b, Deployment(), Physics())
-    np.testing.assert_array_equal(out.q_ref_rad, q)
-    np.testing.assert_array_equal(out.qd_ref_radps, qd)
     eta, phi, kappa = features(b, 0.6, 0.0, 0.0, 9.81)
     assert (out.eta_jpkg, out.phi_m, out.kappa_mps) == (eta, phi, kappa)
+    # the follow-through generator starts from the last commanded reference (home): no jump
+    np.testing.assert_array_equal(out.q_ref_rad, HOME)
+    q, qd = mirror_reference(CATCH, b, Deployment(), Physics())
+    np.testing.assert_array_equal(out.qd_ref_radps, qd - np.clip((HOME - q) / Robot().follow_through_tau_s, -3, 3))
     assert not out.q_ref_rad.flags.writeable
     with pytest.raises(Exception):
         out.mode = 0
+
+
+def test_follow_through_converges_to_the_mirror_law():
+    """At 1 kHz on a ballistic estimate the reference fades onto the mirror reference."""
+    c = Controller(Thresholds())
+    b0 = np.array([0.62, 0.01, 1.0, 0.05, 0.0, 0.5])
+    prev = None
+    for k in range(400):
+        t = k * 0.001
+        b = flight(b0, t)
+        out = c.step(t, max(t - 0.02, 0.0), b)
+        assert out.mode == JUGGLE
+        if prev is not None:  # continuous: at most rate limit x dt per step (+ the mirror's own motion)
+            assert np.all(np.abs(out.q_ref_rad - prev) < 0.02)
+        prev = out.q_ref_rad
+    q, qd = mirror_reference(JUGGLE, b, Deployment(), Physics())
+    np.testing.assert_allclose(out.q_ref_rad, q, atol=1e-4)
+    np.testing.assert_allclose(out.qd_ref_radps, qd, atol=1e-2)
+
+
+def test_a_long_step_fades_the_offset_without_overshoot():
+    c = Controller(Thresholds())
+    b = np.array([0.62, 0.01, 0.5, 0.05, 0.0, -1.0])
+    c.step(0.0, 0.0, b)
+    out = c.step(1.0, 1.0, b)  # 1 s later: the offset (<= 3 rad/s x 1 s) is gone, not reversed
+    q, _qd = mirror_reference(CATCH, b, Deployment(), Physics())
+    assert np.all(np.abs(out.q_ref_rad - q) <= np.abs(HOME - q) + 1e-12)
 
 
 @settings(max_examples=400, deadline=None)
@@ -163,17 +208,18 @@ def test_controller_mode_equals_offline_rule(b, th):
     assert out.mode_name == MODE_NAMES[out.mode]
 
 
-@settings(max_examples=300, deadline=None)
-@given(b=states)
-def test_reference_within_limits(b):
+@settings(max_examples=200, deadline=None)
+@given(history=st.lists(states, min_size=1, max_size=20))
+def test_reference_within_limits(history):
     r = Robot()
-    out = CTRL.step(0.0, 0.0, b)
     lim = np.array([r.phi_max_rad, r.theta_max_rad, r.psi_max_rad])
-    assert np.all(np.abs(out.q_ref_rad) <= lim)
-    assert np.all(np.abs(out.qd_ref_radps) <= r.joint_speed_max_radps)
-    q, qd = mirror_reference(out.mode, b, Deployment(), Physics())
-    inside = np.abs(q) < lim
-    np.testing.assert_array_equal(out.q_ref_rad[inside], q[inside])
+    c = Controller(Thresholds())
+    for k, b in enumerate(history):
+        out = c.step(k * 0.01, k * 0.01, b)
+        q, qd = out.q_ref_rad, out.qd_ref_radps
+        assert np.all(np.abs(q) <= lim) and np.all(np.abs(qd) <= r.joint_speed_max_radps)
+        # the one clipping rule: at a limit the rate does not push further out
+        assert not np.any((q == lim) & (qd > 0)) and not np.any((q == -lim) & (qd < 0))
 
 
 def test_clip_reference_zeroes_outward_rate_at_limit():
@@ -184,20 +230,46 @@ def test_clip_reference_zeroes_outward_rate_at_limit():
 
 
 @settings(max_examples=150, deadline=None)
-@given(history=st.lists(st.tuples(states, st.floats(0.0, 0.2)), max_size=12), b=states)
-def test_memoryless(history, b):
-    """Same inputs give the same output whatever came before (stale steps included)."""
+@given(history=st.lists(st.tuples(states, st.floats(0.0, 0.2), st.booleans()), max_size=12), b=states)
+def test_mode_is_memoryless_and_reset_forgets(history, b):
+    """The mode, features and hold flag depend on the current input only; after reset() the
+    whole output equals a fresh controller's."""
     used = Controller(Thresholds())
     t = 0.0
-    for s, age in history:
+    for s_, age, valid in history:
         t += 0.01
-        used.step(t, t - age, s)
+        used.step(t, t - age, s_, valid)
     fresh = Controller(Thresholds())
     a, f = used.step(5.0, 4.99, b), fresh.step(5.0, 4.99, b)
     assert (a.mode, a.mode_name, a.hold) == (f.mode, f.mode_name, f.hold)
+    assert (a.eta_jpkg, a.phi_m, a.kappa_mps) == (f.eta_jpkg, f.phi_m, f.kappa_mps)
+    used.reset()
+    fresh.reset()
+    a, f = used.step(6.0, 5.99, b), fresh.step(6.0, 5.99, b)
     np.testing.assert_array_equal(a.q_ref_rad, f.q_ref_rad)
     np.testing.assert_array_equal(a.qd_ref_radps, f.qd_ref_radps)
-    assert (a.eta_jpkg, a.phi_m, a.kappa_mps) == (f.eta_jpkg, f.phi_m, f.kappa_mps)
+
+
+def test_wrapper_equals_the_compiled_step():
+    """Controller.step is control_step on a state it owns: same law, same inputs, same bits."""
+    rng = np.random.default_rng(3)
+    law = control_law(Thresholds(), Deployment(), Physics(), Robot())
+    st_ = law.new_state()
+    c = Controller.of(law)
+    t_ns = 0
+    for k in range(300):
+        t_ns += int(rng.integers(500_000, 1_500_000))
+        est_ns = t_ns - int(rng.integers(0, 130_000_000))
+        b = np.array([0.6, 0.0, 0.3, 0.0, 0.0, 0.0]) + rng.normal(0, [0.05, 0.05, 0.3, 0.2, 0.2, 2.0])
+        valid = bool(rng.random() > 0.05)
+        out = c.step_ns(t_ns, max(est_ns, 0), b, valid)
+        assert control_step(st_, t_ns, max(est_ns, 0), b, valid, law.deployment, law.physics, law.robot,
+                            law.rule.bounds, law.rule.modes, law.limits, law.max_age_ns) == 0
+        s0 = st_[0]
+        assert out.mode == s0["mode"] and out.hold == bool(s0["hold"])
+        np.testing.assert_array_equal(out.q_ref_rad, s0["qr"])
+        np.testing.assert_array_equal(out.qd_ref_radps, s0["qdr"])
+    assert c.step(t_ns / 1e9 + 0.001, t_ns / 1e9, b).mode == c.step_ns(t_ns + 1_000_000, t_ns, b).mode
 
 
 @pytest.mark.parametrize("i, name", list(enumerate(["x", "y", "z", "xdot", "ydot", "zdot"])))
@@ -205,10 +277,13 @@ def test_memoryless(history, b):
 def test_nonfinite_state_names_component(i, name, bad):
     b = np.array([0.6, 0.0, 0.4, 0.0, 0.0, -1.0])
     b[i] = bad
+    before = CTRL.state.copy()
     with pytest.raises(StateError, match=rf"component {name} is not finite: {bad!r}"):
         CTRL.step(0.0, 0.0, b)
     with pytest.raises(StateError, match=name):
         CTRL.step(1.0, 0.0, b)  # also when the estimate is stale
+    assert CTRL.state.tobytes() == before.tobytes()  # a refused input changes nothing
+    assert CTRL.step(2.0, 2.0, b, valid=False).hold  # an invalid estimate is not looked at
 
 
 def test_state_shape_and_list_input():
@@ -218,24 +293,38 @@ def test_state_shape_and_list_input():
     assert CTRL.step(0.0, 0.0, b).mode == CTRL.step(0.0, 0.0, np.array(b)).mode
 
 
-def test_stale_estimate_holds_last_reference():
+def test_stale_or_invalid_estimate_holds_last_reference():
     c = Controller(Thresholds(), max_age_s=0.0625)
     b = np.array([0.65, 0.02, 0.6, 0.1, 0.0, -1.0])
-    first = c.step(0.0, 0.0, np.array([0.6, 0.0, 0.5, 0.0, 0.0, 0.0]))
-    # no commanded reference yet on a fresh controller -> zeros
+    # no commanded reference yet on a fresh controller -> the home reference
     h0 = Controller(Thresholds()).step(1.0, 0.0, b)
     assert h0.hold and h0.mode == HOLD and h0.mode_name == "hold"
-    np.testing.assert_array_equal(h0.q_ref_rad, 0.0)
-    live = c.step(1.0, 0.96, b)
+    np.testing.assert_array_equal(h0.q_ref_rad, HOME)
+    np.testing.assert_array_equal(h0.qd_ref_radps, 0.0)
+    for k in range(50):
+        live = c.step(0.9 + k * 0.002, 0.89 + k * 0.002, b)
     assert not live.hold and live.mode != HOLD
     h = c.step(1.2, 0.96, b)
-    assert h.hold and h.mode == HOLD
+    assert h.hold and h.mode == HOLD and math.isfinite(h.eta_jpkg)  # stale: features of the estimate
     np.testing.assert_array_equal(h.q_ref_rad, live.q_ref_rad)
     np.testing.assert_array_equal(h.qd_ref_radps, 0.0)
-    assert not np.array_equal(first.q_ref_rad, live.q_ref_rad)
-    assert c.step(1.0625, 1.0, b).mode == live.mode  # exactly max_age_s old (exact in binary) is not stale
+    assert not np.array_equal(HOME, live.q_ref_rad)
+    inv = c.step(1.3, 1.3, b, valid=False)
+    assert inv.hold and math.isnan(inv.eta_jpkg)  # invalid: nothing evaluated
+    np.testing.assert_array_equal(inv.q_ref_rad, live.q_ref_rad)
+    assert c.step(1.5625, 1.5, b).mode == live.mode  # exactly max_age_s old (exact in ns) is not stale
+    assert c.step(1.5625, 1.499999999, b).hold     # one ns more is
     c.reset()
-    np.testing.assert_array_equal(c.step(3.0, 0.0, b).q_ref_rad, 0.0)
+    np.testing.assert_array_equal(c.step(3.0, 0.0, b).q_ref_rad, HOME)
+
+
+def test_default_max_age_is_the_deployments():
+    assert Controller(Thresholds()).max_age_s == Deployment().max_estimate_age_s
+    dep = Deployment()._replace(max_estimate_age_s=0.2)
+    assert Controller(Thresholds(), dep).max_age_s == 0.2
+    b = np.array([0.65, 0.02, 0.6, 0.1, 0.0, -1.0])
+    assert not Controller(Thresholds(), dep).step(1.0, 0.85, b).hold
+    assert Controller(Thresholds()).step(1.0, 0.85, b).hold
 
 
 def test_future_or_nonfinite_times_rejected():

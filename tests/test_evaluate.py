@@ -51,3 +51,20 @@ def test_bad_thresholds_file_is_refused_before_simulating(tmp_path, capsys):
     rc = main(["evaluate", "--thresholds", str(bad), "--vs", HAND, "--episodes", "2", "--out", str(tmp_path / "o")])
     assert rc == 2
     assert "k2_m" in capsys.readouterr().err and not (tmp_path / "o").exists()
+
+
+def test_simulate_and_evaluate_warn_on_a_broken_prepares_chain(tmp_path, capsys):
+    broken = tmp_path / "k4low.json"
+    broken.write_text(dump_thresholds(Thresholds(k4_jpkg=7.0)))  # juggle's goal (eta ~8) is outside catch
+    cfg = tmp_path / "short.toml"
+    cfg.write_text("[episode]\ntimeout_s = 1.0\n")
+    rc = main(["simulate", "--thresholds", str(broken), "--episodes", "1", "--out", str(tmp_path / "s"),
+               "--no-frames", "--quiet", "--json", "--config", str(cfg)])
+    err = capsys.readouterr().err
+    assert rc == 0
+    assert "warning: " + str(broken) in err and "juggle does not prepare catch" in err and "K4=7.0" in err
+    rc = main(["evaluate", "--thresholds", HAND, "--vs", str(broken), "--episodes", "1", "--out",
+               str(tmp_path / "e"), "--no-frames", "--quiet", "--json", "--config", str(cfg)])
+    err = capsys.readouterr().err
+    assert rc == 0 and err.count("juggle does not prepare catch") == 1 and str(broken) in err
+    assert HAND not in err  # the hand-tuned thresholds compose: no warning for them

@@ -7,7 +7,8 @@ import pytest
 
 from dpp.cli import main
 from ingest.dataset import Dataset
-from pipeline.controller import Controller, load_thresholds
+from ingest.thresholds import read_thresholds
+from pipeline.controller import Controller
 
 
 def _run(argv):
@@ -30,7 +31,7 @@ def test_fit_writes_a_file_the_controller_loads(probe_dataset, capsys):
     rc = main(["fit", str(probe_dataset / "ds"), "--out", str(out), "--target", "0.8", "--json", "--bootstrap", "20"])
     assert rc == 0
     res = json.loads(capsys.readouterr().out)
-    th, _version, _sha = load_thresholds(Path(out))
+    th = read_thresholds(Path(out)).thresholds
     assert th._asdict() == res["thresholds"]
     Controller(th)  # loads unchanged
     doc = json.loads(out.read_text())

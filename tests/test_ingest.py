@@ -38,7 +38,7 @@ from ingest.ingest import ingest
 from ingest.reader import iter_decoded
 from ingest.recorder import Recorder, RunMetadata
 from ingest.scan import ChunkUnit, McapScan
-from ingest.simulate import config_from_json, control_table, hot_pixels, simulate_batch
+from ingest.simulate import config_from_json, hot_pixels, simulate_batch
 from pipeline import camera as cam
 from pipeline.controller import load_thresholds
 from pipeline.params import SimConfig
@@ -215,10 +215,9 @@ def _segments(path: str, episode: int):
     meta = info.metadata[ch.METADATA_RUN]
     cfg = config_from_json(meta["config_json"])
     th, version, _ = load_thresholds(meta["thresholds_json"])
-    bounds, modes = control_table(th, cfg)
     calib = cam.default_stereo(cfg.cameras)
     seed = int(meta["seed"])
-    runner = EpisodeRunner(cfg, calib, bounds, modes, np.random.default_rng([seed, episode]), episode=episode,
+    runner = EpisodeRunner(cfg, calib, th, np.random.default_rng([seed, episode]), episode=episode,
                            hot_pixels=hot_pixels(cfg, seed))
     segs = {"observer": [], "truth": [], "modes": [], "joints": [], "left": [], "right": [], "mic": []}
     for seg in runner.segments():

@@ -4,7 +4,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from ingest.simulate import control_table, hot_pixels
+from ingest.simulate import hot_pixels
 from pipeline import camera as cam
 from pipeline.invocations import COLUMNS, InvocationError, evidence, label_invocations
 from pipeline.params import SimConfig, Thresholds, with_probe
@@ -13,12 +13,11 @@ from pipeline.simulator import EpisodeRunner
 
 def simulate_tables(cfg, episodes, seed):
     th = Thresholds()
-    bounds, modes = control_table(th, cfg)
     calib = cam.default_stereo(cfg.cameras)
     hot = hot_pixels(cfg, seed)
     M, S, E = [], [], []
     for ep in range(episodes):
-        run = EpisodeRunner(cfg, calib, bounds, modes, np.random.default_rng([seed, ep]), episode=ep, hot_pixels=hot)
+        run = EpisodeRunner(cfg, calib, th, np.random.default_rng([seed, ep]), episode=ep, hot_pixels=hot)
         segs = list(run.segments())
         md = np.concatenate([s.modes for s in segs])
         tr = np.concatenate([s.truth for s in segs])

@@ -18,9 +18,9 @@ from hypothesis import strategies as st
 
 from pipeline import physics, robot
 from pipeline.camera import default_stereo
-from pipeline.features import JUGGLE
+from pipeline.controller import control_law
 from pipeline.mirror import kappa_gain
-from pipeline.params import Physics, Robot, SimConfig, config_from_dict
+from pipeline.params import Physics, Robot, SimConfig, Thresholds, config_from_dict
 from pipeline.simulator import EpisodeRunner
 
 PH = Physics()
@@ -259,8 +259,9 @@ def sim_config(**groups) -> SimConfig:
 
 def run_juggle(cfg: SimConfig, initial, seed: int = 0, perfect: bool = True):
     """Juggle-only episode (one-row priority table); returns (runner, truth, impacts)."""
-    runner = EpisodeRunner(cfg, default_stereo(cfg.cameras), np.array([[np.inf, np.inf, np.inf]]),
-                           np.array([JUGGLE]), np.random.default_rng(seed), initial=np.asarray(initial, float),
+    law = control_law(Thresholds(), cfg.deployment, cfg.physics, cfg.robot, probe="juggle")
+    runner = EpisodeRunner(cfg, default_stereo(cfg.cameras), law, np.random.default_rng(seed),
+                           initial=np.asarray(initial, float),
                            perfect_sensing=perfect)
     truth, imps = [], []
     for seg in runner.segments():

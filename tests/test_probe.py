@@ -8,7 +8,7 @@ import pytest
 
 from dpp.cli import main
 from ingest.reader import iter_decoded, read_info
-from ingest.simulate import control_table
+from pipeline.simulator import sim_control_law
 from pipeline.features import CATCH, JUGGLE, PALM, features
 from pipeline.params import PROBE_PRESETS, SimConfig, Thresholds, config_from_dict, with_probe
 from pipeline.simulator import draw_probe
@@ -33,13 +33,14 @@ def test_probe_start_states_cover_the_configured_feature_box(behaviour):
     assert f[:, 1].max() > 0.8 * pr.phi_max_m and f[:, 2].max() > 0.8 * pr.kappa_max_mps
 
 
-def test_probe_control_table_runs_one_behaviour_everywhere():
+def test_probe_control_law_runs_one_behaviour_everywhere():
     th = Thresholds()
     for name, mode in (("palm", PALM), ("catch", CATCH), ("juggle", JUGGLE)):
-        bounds, modes = control_table(th, with_probe(SimConfig(), name))
-        assert bounds.shape == (1, 3) and np.all(np.isinf(bounds)) and list(modes) == [mode]
-    bounds, modes = control_table(th, SimConfig())
-    assert list(modes) == [PALM, CATCH, JUGGLE]
+        rule = sim_control_law(th, with_probe(SimConfig(), name)).rule
+        assert rule.bounds.shape == (1, 3) and np.all(np.isinf(rule.bounds)) and list(rule.modes) == [mode]
+        assert rule.probe == name and rule.problems == ()
+    rule = sim_control_law(th, SimConfig()).rule
+    assert list(rule.modes) == [PALM, CATCH, JUGGLE] and rule.probe == ""
 
 
 def test_probe_preset_and_toml_override():

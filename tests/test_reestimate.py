@@ -27,7 +27,7 @@ import pandas as pd
 import pytest
 
 from ingest.frames import decode_frame, encode_frame
-from ingest.simulate import control_table, hot_pixels
+from ingest.simulate import hot_pixels
 from pipeline import camera as cam
 from pipeline import reestimate as rx
 from pipeline.params import SimConfig, Thresholds, config_from_dict
@@ -74,10 +74,9 @@ def simulate(episode: int, cfg: SimConfig = CFG, perfect: bool = False, seed: in
              poke_time_s: float | None = None) -> SimEpisode:
     """Simulate one episode of the default batch layout (``default_rng([seed, episode])``)."""
     calib = cam.default_stereo(cfg.cameras)
-    bounds, modes = control_table(Thresholds(), cfg)
     rng = np.random.default_rng([seed, episode])
     pokes = None if poke_time_s is None else np.array([[poke_time_s, 0.5, -0.3, 0.4]])
-    runner = EpisodeRunner(cfg, calib, bounds, modes, rng, episode=episode, hot_pixels=hot_pixels(cfg, seed),
+    runner = EpisodeRunner(cfg, calib, Thresholds(), rng, episode=episode, hot_pixels=hot_pixels(cfg, seed),
                            perfect_sensing=perfect, poke_schedule=pokes)
     parts: dict[str, list] = {k: [] for k in ("truth", "observer", "modes", "joints", "truth_impacts", "mic",
                                               "frame_dropped", "b0", "b1", "det")}
@@ -406,7 +405,6 @@ def record(path, variant: str, episodes: int = 2, seed: int = 21) -> None:
     cfg = dataclasses.replace(CFG, frames=variant not in ("blobs", "empty"))
     text = default_text(HAND_TUNED)
     th, version, _sha = load_thresholds(text)
-    bounds, modes = control_table(th, cfg)
     calib = cam.default_stereo(cfg.cameras)
     meta = RunMetadata(source="sim", software_version=__version__, seed=str(seed), config_json=config_json(cfg),
                        thresholds_json=text, frame_encoding="jpeg" if cfg.frames else "raw", created_by="test")
@@ -419,7 +417,7 @@ def record(path, variant: str, episodes: int = 2, seed: int = 21) -> None:
     hot = hot_pixels(cfg, seed)
     try:
         for e in range(episodes):
-            runner = EpisodeRunner(cfg, calib, bounds, modes, np.random.default_rng([seed, e]), episode=e,
+            runner = EpisodeRunner(cfg, calib, th, np.random.default_rng([seed, e]), episode=e,
                                    hot_pixels=hot)
             rec.episode_start(e, t0, seed=seed, pos_m=runner.initial[:3], vel_mps=runner.initial[3:])
             for seg in runner.segments():

@@ -16,14 +16,13 @@ import numpy as np
 import pytest
 
 from pipeline.camera import default_stereo
-from pipeline.composition import backchain, default_behaviours, priority_table
 from pipeline.features import CATCH, HOLD, JUGGLE, PALM
+from pipeline.controller import control_law
 from pipeline.params import SimConfig, Thresholds, config_from_dict
 from pipeline.simulator import EpisodeRunner
 
 CFG = config_from_dict({"frames": False})
 CALIB = default_stereo(CFG.cameras)
-BOUNDS, MODES = priority_table(backchain(default_behaviours(Thresholds(), CFG.deployment, CFG.physics)))
 GX, GY = CFG.deployment.goal_x_m, CFG.deployment.goal_y_m
 SEEDS = (0, 1, 2, 3, 4)
 
@@ -46,9 +45,9 @@ class Run:
         return float(self.modes[m, 0][0]) if m.any() else math.inf
 
 
-def run(initial, seed: int, pokes=None, cfg: SimConfig = CFG, bounds=BOUNDS, modes=MODES,
+def run(initial, seed: int, pokes=None, cfg: SimConfig = CFG, control=Thresholds(),
         perfect: bool = False) -> Run:
-    runner = EpisodeRunner(cfg, CALIB, bounds, modes, np.random.default_rng(seed),
+    runner = EpisodeRunner(cfg, CALIB, control, np.random.default_rng(seed),
                            initial=np.asarray(initial, float), perfect_sensing=perfect,
                            poke_schedule=None if pokes is None else np.asarray(pokes, float))
     segs = list(runner.segments())
@@ -130,7 +129,7 @@ def test_scheduled_poke_is_applied_exactly_once(t_poke):
     cfg = config_from_dict({"frames": False, "episode": {"timeout_s": t_poke + 0.05}})
     dv = (0.1, -0.05, 0.0)
     r = run((GX, GY, 1.0, 0.0, 0.0, 40.0), 0, pokes=[[t_poke, *dv]], cfg=cfg,
-            bounds=np.array([[np.inf, np.inf, np.inf]]), modes=np.array([JUGGLE]), perfect=True)
+            control=control_law(Thresholds(), CFG.deployment, CFG.physics, CFG.robot, probe="juggle"), perfect=True)
     assert len(r.pokes) == 1, r.pokes
     np.testing.assert_allclose(r.truth[-1, 4:6], dv[:2], atol=1e-12)
 
