@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from pipeline.composition import (Behaviour, Box, CompositionError, backchain, backchain_partial,
                                   cell_of, check_chain, composite_order, default_behaviours,
-                                  prepares_graph, priority_table)
+                                  prepares_graph, priority_table, switching_rule)
 from pipeline.errors import ThresholdsError
 from pipeline.features import CATCH, JUGGLE, PALM, choose_mode
 from pipeline.params import Deployment, Physics, Thresholds
@@ -147,6 +147,24 @@ def test_broken_link_k4_reported():
 def test_broken_link_k1_reported():
     problems = check_chain(composite_order(default_behaviours(Thresholds(k1_jpkg=0.9))))
     assert len(problems) == 1 and problems[0].startswith("catch does not prepare palm") and "K1=0.9" in problems[0]
+
+
+def test_switching_rule_is_the_one_table_and_its_problems():
+    th = Thresholds(k4_jpkg=7.0)
+    rule = switching_rule(th)
+    bounds, modes = priority_table(composite_order(default_behaviours(th)))
+    np.testing.assert_array_equal(rule.bounds, bounds)
+    np.testing.assert_array_equal(rule.modes, modes)
+    assert rule.problems == tuple(check_chain(composite_order(default_behaviours(th))))
+    assert len(rule.problems) == 1 and rule.thresholds == th and rule.probe == ""
+    assert not rule.bounds.flags.writeable and not rule.modes.flags.writeable
+    assert rule.mode(8.0, 0.0, 0.0) == JUGGLE and rule.mode(5.0, 0.01, 0.01) == CATCH and rule.mode(1.0, 1, 1) == PALM
+    assert switching_rule(Thresholds()).problems == ()
+    probe = switching_rule(Thresholds(), probe="catch")
+    assert list(probe.modes) == [CATCH] and np.all(np.isinf(probe.bounds)) and probe.problems == ()
+    assert probe.mode(100.0, 5.0, 5.0) == CATCH
+    with pytest.raises(CompositionError, match="toss"):
+        switching_rule(Thresholds(), probe="toss")
 
 
 def test_default_behaviours_validates_thresholds():

@@ -58,8 +58,8 @@ def test_simulate_and_evaluate_warn_on_a_broken_prepares_chain(tmp_path, capsys)
     broken.write_text(dump_thresholds(Thresholds(k4_jpkg=7.0)))  # juggle's goal (eta ~8) is outside catch
     cfg = tmp_path / "short.toml"
     cfg.write_text("[episode]\ntimeout_s = 1.0\n")
-    rc = main(["simulate", "--thresholds", str(broken), "--episodes", "1", "--out", str(tmp_path / "s"),
-               "--no-frames", "--quiet", "--json", "--config", str(cfg)])
+    rc = main(["simulate", "--thresholds", str(broken), "--episodes", "1", "--seed", "1",
+               "--out", str(tmp_path / "s"), "--no-frames", "--quiet", "--json", "--config", str(cfg)])
     err = capsys.readouterr().err
     assert rc == 0
     assert "warning: " + str(broken) in err and "juggle does not prepare catch" in err and "K4=7.0" in err

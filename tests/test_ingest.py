@@ -137,6 +137,9 @@ def _expected_from_reader(path: str) -> dict[str, dict[str, np.ndarray]]:
             add("modes", episode=np.full(n, m.scalars["episode"]), t_ns=c["t_ns"], mode=c["mode"],
                 eta_jpkg=c["eta_jpkg"], phi_m=c["phi_m"], kappa_mps=c["kappa_mps"], switched=c["switched"],
                 k2_m=np.full(n, m.scalars["k2_m"]), thresholds_version=np.full(n, m.scalars["thresholds_version"]))
+        elif m.topic == ch.CONTROL_INPUT:
+            add("control_inputs", episode=np.full(m.data["t_ns"].size, m.scalars["episode"]),
+                **{k: m.data[k] for k in tb.columns("control_inputs")[2:]})
         elif m.topic in (ch.LEFT_BLOBS, ch.RIGHT_BLOBS):
             c = m.data
             add(("blobs", m.scalars["camera"]), episode=np.full(c["t_ns"].size, m.scalars["episode"]),
@@ -197,6 +200,7 @@ def test_dataset_equals_reader_field_by_field(dataset, nf_files, frames_files, w
     assert ("frames", "left") in exp if which in ("jpeg", "raw") else ("frames", "left") not in exp
     if which == "nf0":
         assert len(exp["pokes"]["t_ns"]) > 0  # pokes were simulated and ingested
+    assert len(exp["control_inputs"]["t_ns"]) > 1000  # the control step's input, every servo tick
     # the episodes table matches the markers; counts match the sample tables
     eps = dataset.episodes(runs=run)
     obs = dataset.load("observer", runs=run)

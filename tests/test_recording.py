@@ -51,6 +51,7 @@ BATCH_SCALARS = {
     ch.MODE_BATCH: ("episode", "thresholds_version", "k1_jpkg", "k2_m", "k3_mps", "k4_jpkg"),
     ch.BLOB_BATCH: ("episode", "camera"),
     ch.JOINT_BATCH: ("episode",),
+    ch.CONTROL_INPUT_BATCH: ("episode",),
 }
 
 
@@ -205,6 +206,14 @@ def write_session(path, frame_encoding: str = "raw", seed: int = 0, **open_optio
                     for j, joint in enumerate(("phi", "theta", "psi")):
                         cols[joint + suffix] = q[k, :, j]
                 exp.add_batch(ch.ROBOT_JOINTS, {"episode": episode}, cols)
+                # control-step inputs (at the joint times here), bulk
+                est_t = np.maximum(tj - 20 * MS, 0)
+                b6 = rng.normal(size=(tj.size, 6))
+                cvalid = rng.random(tj.size) < 0.95
+                rec.add_control_inputs(episode, tj, est_t, b6, cvalid)
+                exp.add_batch(ch.CONTROL_INPUT, {"episode": episode}, dict(
+                    t_ns=tj, estimate_t_ns=est_t, x_m=b6[:, 0], y_m=b6[:, 1], z_m=b6[:, 2], vx_mps=b6[:, 3],
+                    vy_mps=b6[:, 4], vz_mps=b6[:, 5], valid=cvalid))
                 # frames at 15 Hz, both cameras
                 for i in range(n):
                     if (t[i] - start) // OBS_DT % FRAME_EVERY:
