@@ -177,19 +177,41 @@ def cmd_evaluate(args) -> int:
     return 0
 
 
+FIT_RANGES = {"target": (0.0, 1.0, "a number strictly between 0 and 1"),
+              "confidence": (0.5, 1.0, "a number strictly between 0.5 and 1"),
+              "near_goal": (0.0, 1.0, "a distance in metres in (0, 1]"),
+              "bootstrap": (40, 100_000, "an integer from 40 to 100000 (a 95 % percentile interval needs "
+                                         "at least 40 resamples)"),
+              "seed": (0, 2**63 - 1, "an integer >= 0")}
+
+
+def _check_fit_args(args) -> None:
+    for name, (lo, hi, what) in FIT_RANGES.items():
+        v = getattr(args, name)
+        if isinstance(lo, int):
+            ok = lo <= v <= hi
+        elif name == "near_goal":
+            ok = math.isfinite(v) and lo < v <= hi
+        else:
+            ok = math.isfinite(v) and lo < v < hi
+        if not ok:
+            raise ConfigError(f"--{name.replace('_', '-')}: expected {what}, got {v}")
+
+
 def cmd_fit(args) -> int:
     from ingest.fitstage import fit_dataset
     from pipeline.fit import FitConfig, FitError
 
+    _check_fit_args(args)
     try:
         cfg = FitConfig(target=args.target, confidence=args.confidence, bootstrap=args.bootstrap)
     except FitError as exc:
         raise ConfigError(str(exc)) from None
-    res = fit_dataset(args.dataset, args.out, cfg, near_goal_m=args.near_goal,
+    res = fit_dataset(args.dataset, args.out, cfg, near_goal_m=args.near_goal, seed=args.seed,
                       allow_broken_chain=args.allow_broken_chain)
     if args.json:
         _print_json(res)
-        return 0
+        return 1 if res["chain_problems"] else 0
     th, iv, ev = res["thresholds"], res["intervals"], res["evidence"]
     units = {"k1_jpkg": "J/kg", "k2_m": "m", "k3_mps": "m/s", "k4_jpkg": "J/kg"}
     print(f"fitted from {ev['runs']} runs (states from {ev['states_from']}; target {ev['target']}, "
@@ -200,10 +222,18 @@ def cmd_fit(args) -> int:
     for b in ("palm", "catch"):
         e = ev[b]
         print(f"  {b}: {e['successes']}/{e['inside']} inside (lower bound {e['lower_bound']:.3f}), "
-              f"{e['shell_successes']}/{e['shell']} in the shell ({e['shell_lower_bound']:.3f}), "
-              f"{e['invocations']} invocations in all")
-    for problem in res["chain_problems"]:
-        print(f"  broken prepares link: {problem}")
+              f"{e['shell_successes']}/{e['shell']} in the shell ({e['shell_lower_bound']:.3f}); "
+              f"{e['evidence']} of {e['invocations']} invocations are evidence ({e['starts_in_target']} started "
+              f"inside their target, {e['no_state_at_start']} without a state at the start; "
+              f"{e['ends_in_loss']} ended with the ball lost)")
+    lost = ev["lockon_losses"]
+    print(f"  lost during the observer's lock-on (before any behaviour ran): {sum(lost.values())}"
+          + (f" ({', '.join(f'{k}: {v}' for k, v in lost.items())})" if lost else ""))
+    print(f"  route to the task goal: {res['route']}")
+    for line in res["chain"]:
+        print(f"  chain: {line}")
+    for note in res["notes"]:
+        print(f"  note: {note}")
     print(f"thresholds: {res['path']}  (the invocations are in the dataset's derived table 'invocations')")
     return 1 if res["chain_problems"] else 0
 
@@ -440,19 +470,26 @@ def build_parser() -> argparse.ArgumentParser:
 
     f = sub.add_parser("fit", help="fit K1-K4 from a dataset into a thresholds file",
                        description="Label every invocation of a behaviour in the dataset (probe and ordinary "
-                       "runs) and fit K1 (largest palm domain) and the catch box (K2, K3, K4) of largest volume "
-                       "whose invocations succeed with a one-sided Wilson lower bound >= --target at "
-                       "--confidence, inside the domain and in its outer shell. Refuses with too little "
-                       "evidence, and refuses thresholds that break the prepares chain (see --allow-broken-chain). "
-                       "Writes --out (loaded unchanged by the live controller) with intervals, evidence, the "
-                       "dataset hash and the dpp version.")
+                       "runs, whatever their duration; a ball lost during the observer's lock-on is counted apart, "
+                       "and invocations that start inside their target are not evidence) and fit K1 (largest palm "
+                       "domain) and the catch box (K2, K3, K4) of largest volume whose invocations succeed with a "
+                       "one-sided Wilson lower bound >= --target at --confidence, inside the domain, in its outer "
+                       "shell and in each face of it. K1 and the box are chosen together: juggle hands the ball "
+                       "to palm directly (bypassing catch) only when palm's evidence at juggle's goal energy "
+                       "supports it; the output gives every prepares edge and says which behaviour is bypassed "
+                       "or unreachable. Refuses with too little evidence, and refuses thresholds that break the "
+                       "prepares chain (see --allow-broken-chain). Writes --out (loaded unchanged by the live "
+                       "controller) with intervals, evidence, the chain, the dataset hash and the dpp version.")
     f.add_argument("dataset", help="a dataset made by dpp ingest")
     f.add_argument("--out", required=True, help="thresholds JSON to write")
-    f.add_argument("--target", type=float, default=0.95, help="required success rate (default 0.95)")
-    f.add_argument("--confidence", type=float, default=0.95, help="confidence of the lower bound (default 0.95)")
+    f.add_argument("--target", type=float, default=0.95, help="required success rate, in (0, 1) (default 0.95)")
+    f.add_argument("--confidence", type=float, default=0.95, help="confidence of the lower bound, in (0.5, 1) "
+                   "(default 0.95)")
     f.add_argument("--near-goal", type=float, default=0.05, help="catch must bring the ball within this many "
-                   "metres of the goal (default 0.05)")
-    f.add_argument("--bootstrap", type=int, default=100, help="resamples for the K intervals (default 100)")
+                   "metres of the goal, in (0, 1] (default 0.05)")
+    f.add_argument("--bootstrap", type=int, default=100, help="resamples for the K intervals, 40-100000 "
+                   "(default 100)")
+    f.add_argument("--seed", type=int, default=0, help="seed of the bootstrap resampling, >= 0 (default 0)")
     f.add_argument("--allow-broken-chain", action="store_true", help="write thresholds even when they break the "
                    "prepares chain (refused by default; exit status 1)")
     f.add_argument("--json", action="store_true", help="print one JSON object")

@@ -1,9 +1,9 @@
 """Fitting the domain thresholds K1-K4 from labelled invocations (SCIENCE.md "Domains").
 
 An invocation is one maximal interval in one behaviour, described by the features of the
-state it started from (eta [J/kg], phi [m], kappa [m/s]) and whether it succeeded. The
-fit follows scikit-learn's split of configuration (``FitConfig``) from fitted state
-(``ThresholdFit``):
+state it started from (eta [J/kg], phi [m], kappa [m/s]) and whether it succeeded
+(pipeline.invocations). Configuration (``FitConfig``) is kept apart from the fitted
+deployment (``ThresholdFit``):
 
 * K1 is the largest palm threshold such that palm invocations started with eta < K1
   succeed with a one-sided lower confidence bound (Wilson) at or above ``target`` — over
@@ -13,10 +13,20 @@ fit follows scikit-learn's split of configuration (``FitConfig``) from fitted st
   catch invocations pass the same two tests; the shell is the box minus the box shrunk by
   ``shell`` in every feature, and each of its three faces (the outer slab of one feature)
   must pass on its own too. Candidate bounds lie on geometric grids, so the shrunken box
-  is again a grid box and every box is counted from one 3-D cumulative histogram.
+  is again a grid box and every box is counted from one 3-D cumulative histogram; a coarse
+  grid over the data, then finer grids around the best box.
+* The chain is fitted, not assumed (``fit_from_evidence``): catch succeeds by reaching the
+  palm domain, so its labels depend on K1, and K1 decides whether juggle's goal lies in
+  the palm domain (juggle then hands the ball to palm and catch is bypassed). A bypass is
+  taken only when palm's own evidence around juggle's goal energy passes the target;
+  otherwise K1 stays below juggle's goal and the catch box must contain it. The fitted
+  composition's edges, handovers, bypassed and unreachable behaviours are reported
+  (pipeline.composition.chain_report).
 * With too little evidence (fewer than ``min_evidence`` invocations in a domain or
   ``min_shell`` in its shell) no threshold is returned: ``FitError`` says what is missing.
 * Intervals of the K's come from refitting on bootstrap resamples (explicit Generator).
+
+``fit_deployment`` runs it all on a dataset's tables; pure computation, no file I/O.
 """
 
 from __future__ import annotations
@@ -25,9 +35,15 @@ import dataclasses
 import math
 from statistics import NormalDist
 
-import numpy as np
+from typing import Callable, Mapping
 
+import numpy as np
+import pandas as pd
+
+from .composition import ChainReport, chain_report, switching_rule
 from .errors import DppError
+from .invocations import LabelConfig, evidence, label_invocations, lockon_losses
+from .params import Deployment, Physics, Thresholds
 
 
 class FitError(DppError):
@@ -41,7 +57,9 @@ class FitConfig:
     shell: float = 0.8            # outer shell = domain minus domain scaled by this
     min_evidence: int = 30        # invocations required inside a domain
     min_shell: int = 10           # ... and inside its shell
-    grid: int = 48                # candidate bounds per feature (catch box)
+    grid: int = 48                # candidate bounds per feature (catch box, coarse search)
+    refine_steps: int = 8         # fine search: steps per shell factor around the best coarse box
+    refine_rounds: int = 3        # fine search: at most this many re-centred rounds (0: none)
     bootstrap: int = 100          # resamples for the K intervals (0: none)
 
     def __post_init__(self) -> None:
@@ -49,9 +67,11 @@ class FitConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and lo < v < hi):
                 raise FitError(f"fit {name}: expected a number in ({lo}, {hi}), got {v!r}")
-        for name in ("min_evidence", "min_shell", "grid"):
-            if int(getattr(self, name)) < 1:
-                raise FitError(f"fit {name}: expected a positive integer, got {getattr(self, name)!r}")
+        for name, lo in (("min_evidence", 1), ("min_shell", 1), ("grid", 4), ("refine_steps", 1),
+                         ("refine_rounds", 0), ("bootstrap", 0)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
+                raise FitError(f"fit {name}: expected an integer >= {lo}, got {v!r}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -65,23 +85,6 @@ class DomainFit:
     n_shell: int
     successes_shell: int
     lcb_shell: float
-
-
-@dataclasses.dataclass(frozen=True)
-class ThresholdFit:
-    k1_jpkg: float
-    k2_m: float
-    k3_mps: float
-    k4_jpkg: float
-    palm: DomainFit
-    catch: DomainFit
-    intervals: dict[str, list[float]]
-    config: FitConfig
-
-    def thresholds(self):
-        from .params import Thresholds
-
-        return Thresholds(self.k1_jpkg, self.k2_m, self.k3_mps, self.k4_jpkg)
 
 
 def wilson_lower(k: np.ndarray, n: np.ndarray, confidence: float) -> np.ndarray:
@@ -111,8 +114,10 @@ def _check_inputs(name: str, cols: dict[str, np.ndarray], success: np.ndarray) -
         raise FitError(f"every one of the {len(success)} {name} invocations failed: no domain can be fitted")
 
 
-def fit_palm(eta: np.ndarray, success: np.ndarray, cfg: FitConfig = FitConfig()) -> DomainFit:
-    """Largest K1 [J/kg] whose palm domain {eta < K1} and its shell pass the target."""
+def fit_palm(eta: np.ndarray, success: np.ndarray, cfg: FitConfig = FitConfig(),
+             max_bound: float = math.inf) -> DomainFit:
+    """Largest K1 [J/kg] <= ``max_bound`` whose palm domain {eta < K1} and its shell pass
+    the target."""
     eta = np.asarray(eta, dtype=float)
     success = np.asarray(success, dtype=bool)
     _check_inputs("palm", {"eta_jpkg": eta}, success)
@@ -131,6 +136,10 @@ def fit_palm(eta: np.ndarray, success: np.ndarray, cfg: FitConfig = FitConfig())
     ok = (n >= cfg.min_evidence) & (n_sh >= cfg.min_shell) & (lcb >= cfg.target) & (lcb_sh >= cfg.target)
     if not ok.any():
         raise FitError(_why_not("palm", n, lcb, n_sh, lcb_sh, cfg))
+    if not (ok & (cand <= max_bound)).any():
+        raise FitError(f"no valid palm domain has K1 <= {max_bound:.4g} J/kg (the smallest valid K1 is "
+                       f"{float(cand[np.flatnonzero(ok)[0]]):.4g} J/kg)")
+    ok &= cand <= max_bound
     i = int(np.flatnonzero(ok)[-1])
     return DomainFit({"k1_jpkg": float(cand[i])}, int(n[i]), int(k[i]), float(lcb[i]), int(n_sh[i]),
                      int(k_sh[i]), float(lcb_sh[i]))
@@ -171,28 +180,19 @@ def _geometric_grid(x: np.ndarray, size: int, shell: float) -> tuple[np.ndarray,
     return grid[grid <= hi], m
 
 
-def fit_catch_box(phi: np.ndarray, kappa: np.ndarray, eta: np.ndarray, success: np.ndarray,
-                  cfg: FitConfig = FitConfig(), min_bounds: tuple[float, float, float] = (0.0, 0.0, 0.0)
-                  ) -> DomainFit:
-    """Largest-volume catch box (K2 [m], K3 [m/s], K4 [J/kg]) passing the target inside and
-    in its shell. ``min_bounds``: the box must exceed these (K2, K3, K4), e.g. K4 above the
-    energy of juggle's goal so that juggle keeps preparing catch."""
-    cols = {"phi_m": np.asarray(phi, float), "kappa_mps": np.asarray(kappa, float),
-            "eta_jpkg": np.asarray(eta, float)}
-    success = np.asarray(success, dtype=bool)
-    _check_inputs("catch", cols, success)
-    grids, idx, m = [], [], []
-    for key in ("phi_m", "kappa_mps", "eta_jpkg"):
-        g, mm = _geometric_grid(cols[key], cfg.grid, cfg.shell)
-        grids.append(g)
-        m.append(mm)
-        # bin b: the point is inside every box whose bound index i >= b  (x < g[i])
-        idx.append(np.searchsorted(g, cols[key], side="right"))
+def _grid_boxes(cols: list[np.ndarray], success: np.ndarray, grids: list[np.ndarray], m: list[int],
+                cfg: FitConfig, local: bool) -> dict[str, np.ndarray]:
+    """Counts and tests of every box whose bounds lie on ``grids`` (one increasing grid per
+    feature, the shell factor exactly ``m`` steps of each): ``C``/``K`` invocations and
+    successes inside, the same in the shell, the lower bounds and the masks ``ok`` (inside,
+    shell and each face pass) and ``shell_ok`` (inside and shell pass). A point below a
+    grid's first value is inside every box. With ``local`` a box whose shrunken box falls
+    below the grid (index < m) is not evaluated (its shell is unknown)."""
+    idx = [np.searchsorted(g, x, side="right") for g, x in zip(grids, cols)]
     shape = tuple(len(g) + 1 for g in grids)
     flat = np.ravel_multi_index(tuple(np.minimum(b, s - 1) for b, s in zip(idx, shape)), shape)
-    H = np.bincount(flat, minlength=int(np.prod(shape))).reshape(shape)
-    S = np.bincount(flat, weights=success.astype(float), minlength=int(np.prod(shape))).reshape(shape)
-    C, K = H, S
+    C = np.bincount(flat, minlength=int(np.prod(shape))).reshape(shape)
+    K = np.bincount(flat, weights=success.astype(float), minlength=int(np.prod(shape))).reshape(shape)
     for ax in range(3):
         C = np.cumsum(C, axis=ax)
         K = np.cumsum(K, axis=ax)
@@ -204,9 +204,13 @@ def fit_catch_box(phi: np.ndarray, kappa: np.ndarray, eta: np.ndarray, success: 
     inner_c[m0:, m1:, m2:] = C[:-m0, :-m1, :-m2]
     inner_k[m0:, m1:, m2:] = K[:-m0, :-m1, :-m2]
     n_sh, k_sh = C - inner_c, K - inner_k
-    lcb = wilson_lower(K, C, cfg.confidence)
-    lcb_sh = wilson_lower(k_sh, n_sh, cfg.confidence)
-    ok = (C >= cfg.min_evidence) & (n_sh >= cfg.min_shell) & (lcb >= cfg.target) & (lcb_sh >= cfg.target)
+    z = NormalDist().inv_cdf(cfg.confidence)
+    ok = ((C >= cfg.min_evidence) & (n_sh >= cfg.min_shell) & _passes(K, C, cfg.target, z)
+          & _passes(k_sh, n_sh, cfg.target, z))
+    if local:
+        ok[:m0] = False
+        ok[:, :m1] = False
+        ok[:, :, :m2] = False
     shell_ok = ok.copy()
     # ... and each face of the shell on its own (the outer slab of one feature), so that a
     # bound pushed into a thinly sampled tail of one feature cannot ride on the others
@@ -219,44 +223,271 @@ def fit_catch_box(phi: np.ndarray, kappa: np.ndarray, eta: np.ndarray, success: 
         sl_c[tuple(dst)] = C[tuple(src)]
         sl_k[tuple(dst)] = K[tuple(src)]
         n_face, k_face = C - sl_c, K - sl_k
-        ok &= (n_face >= cfg.min_shell) & (wilson_lower(k_face, n_face, cfg.confidence) >= cfg.target)
-    if not ok.any():
-        if shell_ok.any():
-            raise FitError("the catch boxes that reach the target inside and in their shell as a whole fail in "
-                           f"one face of it (the outer {1 - cfg.shell:.0%} slab of phi, kappa or eta: fewer than "
-                           f"{cfg.min_shell} invocations there or a lower bound below {cfg.target}): probe more "
-                           "states near the edge, or lower --target")
-        raise FitError(_why_not("catch", C.ravel(), lcb.ravel(), n_sh.ravel(), lcb_sh.ravel(), cfg))
+        ok &= (n_face >= cfg.min_shell) & _passes(k_face, n_face, cfg.target, z)
+    return {"C": C, "K": K, "n_sh": n_sh, "k_sh": k_sh, "ok": ok, "shell_ok": shell_ok}
+
+
+def _passes(k: np.ndarray, n: np.ndarray, target: float, z: float) -> np.ndarray:
+    """wilson_lower(k, n) >= target without the square root: the Wilson interval inverts the
+    score test, so its lower bound is >= t exactly when k >= t n and (k - t n)^2 >= z^2 t (1 - t) n."""
+    d = k - target * n
+    return (n > 0) & (d >= 0) & (d * d >= z * z * target * (1 - target) * n)
+
+
+def _best_box(ev: dict[str, np.ndarray], grids: list[np.ndarray], min_bounds) -> tuple[int, int, int] | None:
+    """Indices of the valid grid box of largest volume above ``min_bounds``; None if none."""
     above = ((grids[0] > min_bounds[0])[:, None, None] & (grids[1] > min_bounds[1])[None, :, None]
              & (grids[2] > min_bounds[2])[None, None, :])
-    if not (ok & above).any():
-        raise FitError(f"no valid catch box exceeds the required bounds K2 > {min_bounds[0]:.4g} m, "
-                       f"K3 > {min_bounds[1]:.4g} m/s, K4 > {min_bounds[2]:.4g} J/kg")
-    ok = ok & above
+    ok = ev["ok"] & above
+    if not ok.any():
+        return None
     vol = grids[0][:, None, None] * grids[1][None, :, None] * grids[2][None, None, :]
     best = np.unravel_index(int(np.argmax(np.where(ok, vol, -1.0))), vol.shape)
-    i, j, k = (int(v) for v in best)
-    return DomainFit({"k2_m": float(grids[0][i]), "k3_mps": float(grids[1][j]), "k4_jpkg": float(grids[2][k])},
-                     int(C[best]), int(K[best]), float(lcb[best]), int(n_sh[best]), int(k_sh[best]),
-                     float(lcb_sh[best]))
+    return tuple(int(v) for v in best)
 
 
-def fit_thresholds(palm: dict[str, np.ndarray], catch: dict[str, np.ndarray], cfg: FitConfig = FitConfig(),
-                   rng: np.random.Generator | None = None) -> ThresholdFit:
-    """Fit K1 from palm invocations {eta_jpkg, success} and K2-K4 from catch invocations
-    {phi_m, kappa_mps, eta_jpkg, success}; intervals by ``cfg.bootstrap`` resamples."""
-    p = fit_palm(palm["eta_jpkg"], palm["success"], cfg)
-    c = fit_catch_box(catch["phi_m"], catch["kappa_mps"], catch["eta_jpkg"], catch["success"], cfg)
-    intervals = bootstrap_intervals(palm, catch, cfg, rng if rng is not None else np.random.default_rng(0))
-    return ThresholdFit(p.bounds["k1_jpkg"], c.bounds["k2_m"], c.bounds["k3_mps"], c.bounds["k4_jpkg"], p, c,
-                        intervals, cfg)
+def _local_grid(bound: float, hi: float, shell: float, steps: int, down: float, up: float) -> np.ndarray:
+    """Geometric grid through ``bound`` with the shell factor exactly ``steps`` steps, from
+    ``down * shell * bound`` (room for the shrunken boxes) to min(up * bound, hi)."""
+    rho = (1.0 / shell) ** (1.0 / steps)
+    lo_k = int(math.floor(math.log(down * shell) / math.log(rho)))
+    hi_k = int(math.ceil(math.log(up) / math.log(rho)))
+    g = bound * rho ** np.arange(lo_k, hi_k + 1)
+    return g[(g <= hi) | np.isclose(g, bound)]
 
 
-def bootstrap_intervals(palm: dict[str, np.ndarray], catch: dict[str, np.ndarray], cfg: FitConfig,
-                        rng: np.random.Generator, min_bounds: tuple[float, float, float] = (0.0, 0.0, 0.0)
-                        ) -> dict[str, list[float]]:
+def fit_catch_box(phi: np.ndarray, kappa: np.ndarray, eta: np.ndarray, success: np.ndarray,
+                  cfg: FitConfig = FitConfig(), min_bounds: tuple[float, float, float] = (0.0, 0.0, 0.0)
+                  ) -> DomainFit:
+    """Largest-volume catch box (K2 [m], K3 [m/s], K4 [J/kg]) passing the target inside, in
+    its shell and in each face of the shell. ``min_bounds``: the box must exceed these (K2,
+    K3, K4), e.g. K4 above the energy of juggle's goal so that juggle keeps preparing catch.
+
+    The search is coarse to fine: every box of a geometric grid over the data (``cfg.grid``
+    bounds per feature), then, around the best box so far, every box of a finer grid
+    (``cfg.refine_steps`` steps per shell factor, bounds from 0.75 to 1.35 times the best),
+    repeated while the best box grows (at most ``cfg.refine_rounds`` times)."""
+    cols = {"phi_m": np.asarray(phi, float), "kappa_mps": np.asarray(kappa, float),
+            "eta_jpkg": np.asarray(eta, float)}
+    success = np.asarray(success, dtype=bool)
+    _check_inputs("catch", cols, success)
+    x = list(cols.values())
+    grids, m = [], []
+    for v in x:
+        g, mm = _geometric_grid(v, cfg.grid, cfg.shell)
+        grids.append(g)
+        m.append(mm)
+    ev = _grid_boxes(x, success, grids, m, cfg, local=False)
+    best = _best_box(ev, grids, min_bounds)
+    if best is None:
+        if not ev["ok"].any():
+            if ev["shell_ok"].any():
+                raise FitError("the catch boxes that reach the target inside and in their shell as a whole fail in "
+                               f"one face of it (the outer {1 - cfg.shell:.0%} slab of phi, kappa or eta: fewer than "
+                               f"{cfg.min_shell} invocations there or a lower bound below {cfg.target}): probe more "
+                               "states near the edge, or lower --target")
+            raise FitError(_why_not("catch", ev["C"].ravel(), wilson_lower(ev["K"], ev["C"], cfg.confidence).ravel(),
+                                    ev["n_sh"].ravel(), wilson_lower(ev["k_sh"], ev["n_sh"], cfg.confidence).ravel(),
+                                    cfg))
+        raise FitError(f"no valid catch box exceeds the required bounds K2 > {min_bounds[0]:.4g} m, "
+                       f"K3 > {min_bounds[1]:.4g} m/s, K4 > {min_bounds[2]:.4g} J/kg")
+    bounds = [float(g[i]) for g, i in zip(grids, best)]
+    stats = {k: ev[k][best] for k in ("C", "K", "n_sh", "k_sh")}
+    his = [float(np.max(v)) * (1 + 1e-9) + 1e-12 for v in x]
+    for _ in range(cfg.refine_rounds):
+        lg = [_local_grid(b, hi, cfg.shell, cfg.refine_steps, 0.75, 1.35) for b, hi in zip(bounds, his)]
+        lev = _grid_boxes(x, success, lg, [cfg.refine_steps] * 3, cfg, local=True)
+        lb = _best_box(lev, lg, min_bounds)
+        if lb is None:
+            break
+        new = [float(g[i]) for g, i in zip(lg, lb)]
+        if np.prod(new) <= np.prod(bounds) * (1 + 1e-9):
+            break
+        bounds = new
+        stats = {k: lev[k][lb] for k in ("C", "K", "n_sh", "k_sh")}
+    n, k, n_sh, k_sh = (int(stats[c]) for c in ("C", "K", "n_sh", "k_sh"))
+    return DomainFit({"k2_m": bounds[0], "k3_mps": bounds[1], "k4_jpkg": bounds[2]}, n, k,
+                     float(wilson_lower(k, n, cfg.confidence)), n_sh, k_sh, float(wilson_lower(k_sh, n_sh, cfg.confidence)))
+
+
+@dataclasses.dataclass(frozen=True)
+class BypassEvidence:
+    """Palm's evidence at juggle's goal: the palm invocations started with eta in
+    [eta_from, eta_to) (the shell below K1 around juggle's goal energy), whether they pass
+    the target (then juggle may hand the ball to palm directly, bypassing catch)."""
+
+    eta_from_jpkg: float
+    eta_to_jpkg: float
+    n: int
+    successes: int
+    lcb: float
+    supported: bool
+
+
+#: Routes of a fitted deployment from juggle to the task goal.
+ROUTE_CATCH, ROUTE_BYPASS = "juggle -> catch -> palm", "juggle -> palm"
+
+
+@dataclasses.dataclass(frozen=True)
+class ThresholdFit:
+    """A fitted deployment: the thresholds, the evidence of each domain, the bootstrap
+    intervals, the route from juggle to the task goal (``ROUTE_CATCH`` or ``ROUTE_BYPASS``),
+    palm's evidence at juggle's goal, the chain of the fitted composition
+    (composition.ChainReport), whether the catch box keeps juggle's goal inside it, the
+    evidence counts per behaviour, the balls lost during the observer's lock-on (per kind
+    of run), the labelled invocations (catch labelled with the fitted K1) and plain notes."""
+
+    thresholds: Thresholds
+    palm: DomainFit
+    catch: DomainFit
+    intervals: dict[str, list[float]]
+    route: str
+    bypass: BypassEvidence | None
+    chain: ChainReport
+    catch_box_keeps_juggle_goal: bool
+    config: FitConfig
+    counts: dict[str, dict[str, int]] = dataclasses.field(default_factory=dict)
+    lockon_losses: dict[str, int] = dataclasses.field(default_factory=dict)
+    invocations: pd.DataFrame | None = None
+    notes: tuple[str, ...] = ()
+
+    def evidence_summary(self) -> dict:
+        """JSON-able summary of the evidence (what the thresholds file keeps)."""
+        def dom(d: DomainFit, counts: dict[str, int]) -> dict:
+            return {**counts, "inside": d.n, "successes": d.successes, "lower_bound": d.lcb, "shell": d.n_shell,
+                    "shell_successes": d.successes_shell, "shell_lower_bound": d.lcb_shell}
+        c = self.config
+        return {"palm": dom(self.palm, self.counts.get("palm", {})), "catch": dom(self.catch, self.counts.get("catch", {})),
+                "juggle": dict(self.counts.get("juggle", {})),
+                "lockon_losses": dict(self.lockon_losses),
+                "target": c.target, "confidence": c.confidence, "shell_fraction": c.shell,
+                "route": self.route, "bypass_evidence": dataclasses.asdict(self.bypass) if self.bypass else None,
+                "catch_box_constrained_by_chain": self.catch_box_keeps_juggle_goal,
+                "prepares_edges": [list(e) for e in self.chain.edges], "handovers": dict(self.chain.handovers),
+                "bypassed": list(self.chain.bypassed), "unreachable": dict(self.chain.unreachable),
+                "prepares_chain_problems": list(self.chain.problems), "chain": self.chain.sentences(),
+                "notes": list(self.notes)}
+
+
+def _bypass_evidence(eta: np.ndarray, success: np.ndarray, goal_eta: float, k1: float,
+                     cfg: FitConfig) -> BypassEvidence:
+    lo = cfg.shell * goal_eta
+    sel = (eta >= lo) & (eta < k1)
+    n, k = int(sel.sum()), int(success[sel].sum())
+    lcb = float(wilson_lower(k, n, cfg.confidence))
+    return BypassEvidence(float(lo), float(k1), n, k, lcb, n >= cfg.min_shell and lcb >= cfg.target)
+
+
+def fit_from_evidence(palm: Mapping[str, np.ndarray], catch_for: Callable[[float], Mapping[str, np.ndarray]],
+                      cfg: FitConfig = FitConfig(), rng: np.random.Generator | None = None,
+                      dep: Deployment = Deployment(), phys: Physics = Physics()) -> ThresholdFit:
+    """K1 and the catch box chosen together (module docstring): palm evidence {eta_jpkg,
+    success}; ``catch_for(k1)`` gives the catch evidence {phi_m, kappa_mps, eta_jpkg, success}
+    labelled with that K1 (catch succeeds by reaching the palm domain).
+
+    The largest valid K1 is taken when it keeps juggle's goal outside the palm domain (the
+    route goes through catch, whose box must then contain juggle's goal), or when it puts
+    that goal inside and palm's evidence at juggle's goal energy passes the target (the
+    route bypasses catch: juggle hands the ball to palm directly, said in the notes).
+    Otherwise K1 is the largest valid one below juggle's goal. When no valid catch box
+    contains juggle's goal, the largest box is returned and the chain report says what is
+    broken."""
+    rng = rng if rng is not None else np.random.default_rng(0)
+    pe, ps = np.asarray(palm["eta_jpkg"], float), np.asarray(palm["success"], bool)
+    behs = {b.name: b for b in switching_rule(Thresholds(), dep, phys).order}
+    gj = behs["juggle"].goal
+    fp = fit_palm(pe, ps, cfg)
+    notes: list[str] = []
+    bypass = None
+    route = ROUTE_CATCH
+    max_k1 = math.inf
+    if fp.bounds["k1_jpkg"] > gj.eta_min_jpkg:
+        bypass = _bypass_evidence(pe, ps, gj.eta_min_jpkg, fp.bounds["k1_jpkg"], cfg)
+        ev = (f"palm invocations started with eta in [{bypass.eta_from_jpkg:.3g}, {bypass.eta_to_jpkg:.3g}) J/kg: "
+              f"{bypass.successes}/{bypass.n}, lower bound {bypass.lcb:.3f} (target {cfg.target})")
+        if bypass.supported and fp.bounds["k1_jpkg"] >= gj.eta_jpkg:
+            route = ROUTE_BYPASS
+            notes.append(f"the largest valid K1 ({fp.bounds['k1_jpkg']:.4g} J/kg) puts juggle's goal (eta "
+                         f"{gj.eta_min_jpkg:.3g}-{gj.eta_jpkg:.3g} J/kg) inside the palm domain, and palm's evidence "
+                         f"there supports it ({ev}): juggle hands the ball to palm directly and catch is bypassed")
+        else:
+            max_k1 = gj.eta_min_jpkg
+            notes.append(f"the largest valid K1 ({fp.bounds['k1_jpkg']:.4g} J/kg) would put juggle's goal inside the "
+                         f"palm domain, but palm's evidence there does not support bypassing catch ({ev}): K1 is "
+                         f"kept below juggle's goal, {max_k1:.4g} J/kg")
+            fp = fit_palm(pe, ps, cfg, max_bound=max_k1)
+    k1 = fp.bounds["k1_jpkg"]
+    catch = catch_for(k1)
+    cols = [np.asarray(catch[k], float) for k in ("phi_m", "kappa_mps", "eta_jpkg")] + [np.asarray(catch["success"], bool)]
+    min_bounds = (gj.phi_m, gj.kappa_mps, gj.eta_jpkg) if route == ROUTE_CATCH else (0.0, 0.0, 0.0)
+    kept = route == ROUTE_CATCH
+    try:
+        fc = fit_catch_box(*cols, cfg, min_bounds=min_bounds)
+    except FitError as exc:
+        if route != ROUTE_CATCH:
+            raise
+        fc = fit_catch_box(*cols, cfg)
+        kept = False
+        notes.append(f"no valid catch box contains juggle's goal ({exc}); the largest valid box does not")
+    th = Thresholds(k1, fc.bounds["k2_m"], fc.bounds["k3_mps"], fc.bounds["k4_jpkg"])
+    intervals = bootstrap_intervals({"eta_jpkg": pe, "success": ps},
+                                    dict(zip(("phi_m", "kappa_mps", "eta_jpkg", "success"), cols)), cfg, rng,
+                                    min_bounds if kept else (0.0, 0.0, 0.0), max_k1)
+    # the chain of the rule the controller will run (composition.switching_rule, the one rule)
+    chain = chain_report(switching_rule(th, dep, phys).order)
+    return ThresholdFit(th, fp, fc, intervals, route, bypass, chain, kept, cfg, notes=tuple(notes))
+
+
+def fit_deployment(modes: pd.DataFrame, states: pd.DataFrame, episodes: pd.DataFrame,
+                   cfg: FitConfig = FitConfig(), label: LabelConfig = LabelConfig(),
+                   dep: Deployment = Deployment(), phys: Physics = Physics(),
+                   rng: np.random.Generator | None = None,
+                   run_kinds: Mapping[str, str] | None = None) -> ThresholdFit:
+    """The whole fit from a dataset's tables (pipeline.invocations.label_invocations for
+    their columns): label the invocations, fit K1 and the catch box together
+    (``fit_from_evidence``), with the evidence counts and the lock-on losses per kind of run
+    (``run_kinds``: run_id -> e.g. "probe palm", "ordinary"; default "all")."""
+    base = Thresholds()
+    inv0 = label_invocations(modes, states, episodes, base, dep, phys, label)
+    pal = evidence(inv0, "palm")
+    if pal.invocations == 0:
+        raise FitError("no palm invocations: record palm probes (dpp simulate --probe palm) or ordinary runs "
+                       "that reach the palm behaviour")
+    labelled: dict[float, pd.DataFrame] = {}
+
+    def catch_for(k1: float) -> dict[str, np.ndarray]:
+        inv = label_invocations(modes, states, episodes, base._replace(k1_jpkg=k1), dep, phys, label)
+        labelled[k1] = inv
+        ev = evidence(inv, "catch")
+        if ev.invocations == 0:
+            raise FitError("no catch invocations: record catch probes (dpp simulate --probe catch)")
+        return ev.columns()
+
+    fit = fit_from_evidence(pal.columns(), catch_for, cfg, rng, dep, phys)
+    inv = labelled[fit.thresholds.k1_jpkg]
+    counts = {b: evidence(inv, b).counts() for b in ("palm", "catch", "juggle")}
+    lock = lockon_losses(inv)
+    kinds = lock["run_id"].map(dict(run_kinds)).fillna("other") if run_kinds is not None else \
+        pd.Series("all", index=lock.index)
+    lost = {str(k): int(v) for k, v in kinds.value_counts().sort_index().items()}
+    notes = list(fit.notes)
+    for b in ("palm", "catch"):
+        c = counts[b]
+        if c["starts_in_target"] or c["no_state_at_start"]:
+            notes.append(f"{b}: {c['starts_in_target']} invocations started inside their target and "
+                         f"{c['no_state_at_start']} had no state near their start; neither is evidence")
+    if lost:
+        notes.append(f"{sum(lost.values())} balls were lost during the observer's lock-on, before any behaviour ran "
+                     f"({', '.join(f'{k}: {v}' for k, v in lost.items())}); they are not failures of a behaviour")
+    return dataclasses.replace(fit, counts=counts, lockon_losses=lost, invocations=inv, notes=tuple(notes))
+
+
+def bootstrap_intervals(palm: Mapping[str, np.ndarray], catch: Mapping[str, np.ndarray], cfg: FitConfig,
+                        rng: np.random.Generator, min_bounds: tuple[float, float, float] = (0.0, 0.0, 0.0),
+                        max_k1: float = math.inf) -> dict[str, list[float]]:
     """95 % percentile intervals of K1-K4 over ``cfg.bootstrap`` refits on resampled
-    invocations (resamples where a fit fails are left out)."""
+    invocations (resamples where a fit fails are left out; the catch labels stay those of
+    the fitted K1)."""
     samples: dict[str, list[float]] = {k: [] for k in ("k1_jpkg", "k2_m", "k3_mps", "k4_jpkg")}
     pe, ps = np.asarray(palm["eta_jpkg"]), np.asarray(palm["success"])
     cols = [np.asarray(catch[k]) for k in ("phi_m", "kappa_mps", "eta_jpkg", "success")]
@@ -264,7 +495,7 @@ def bootstrap_intervals(palm: dict[str, np.ndarray], catch: dict[str, np.ndarray
         ip = rng.integers(0, len(pe), len(pe))
         ic = rng.integers(0, len(cols[0]), len(cols[0]))
         try:
-            samples["k1_jpkg"].append(fit_palm(pe[ip], ps[ip], cfg).bounds["k1_jpkg"])
+            samples["k1_jpkg"].append(fit_palm(pe[ip], ps[ip], cfg, max_k1).bounds["k1_jpkg"])
         except FitError:
             pass
         try:

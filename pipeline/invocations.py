@@ -2,18 +2,40 @@
 
 An invocation is a maximal interval of one behaviour (juggle, catch or palm) in the mode
 trace of an episode. A hold (the observer had no valid estimate, the paddle held still)
-pauses the running behaviour without ending it; a leading hold is no invocation. It is labelled from the ball states
-(re-estimated ``states`` when available, else the online observer, else truth):
+pauses the running behaviour without ending it. Every invocation counts, however short,
+in probe and ordinary episodes alike (no survivorship: an invocation that ends in the loss
+of the ball is a failure whatever its duration).
+
+The leading hold of an episode is the observer locking on; no behaviour runs during it.
+A ball lost then (the episode ends dropped or out of reach before any behaviour ran) is
+one row of its own, behaviour ``hold`` (``LOCKON``): the observer's failure, never a
+behaviour's. This is also how probe episodes give the observer its lock-on time: a probe's
+behaviour is scored from the state at the start of its first invocation, i.e. once the
+observer has locked on, not from the drawn start state.
+
+Labels, from the ball states (re-estimated ``states`` when available, else the online
+observer, else truth):
 
 * palm succeeds when the ball reaches the task goal during it (the episode's success,
   whose rest began inside the interval);
-* catch succeeds when, during it and before any loss, the state reaches the palm domain
-  near the goal: eta < K1 and phi < near_goal_m;
-* juggle succeeds when the state reaches the catch domain (phi < K2, kappa < K3, eta < K4).
+* catch succeeds when, during it, the state reaches the palm domain near the goal
+  (eta < K1 and phi < near_goal_m) and the invocation does not end in a loss;
+* juggle succeeds when the state reaches the catch domain (phi < K2, kappa < K3, eta < K4)
+  and the invocation does not end in a loss.
 
-Its start state is the first state sample at or after its start; its outcome looks at the
-states up to the first sample after its end (the switch is decided between samples). Pure computation on
-pandas tables with the dataset's column names (ingest/tables.py).
+An invocation whose start state already lies inside its target (the rest region for palm,
+the palm domain near the goal for catch, the catch box for juggle) is flagged
+``starts_in_target``: it says nothing about the behaviour's ability to get there, and the
+fit counts it apart. ``ends_in_loss`` marks the last invocation of an episode that ended
+dropped or out of reach.
+
+Its start state is the first state sample in [start, end]; when there is none (a switch
+decided between two samples, or a ball lost at once) the last sample before the start,
+at most ``max_start_gap_s`` earlier; ``start_dt_s`` says how far (negative: before). With
+no state near it the features are NaN and the fit counts the row apart. Its outcome looks
+at the states up to the first sample after its end (the switch is decided between
+samples). Pure computation on pandas tables with the dataset's column names
+(ingest/tables.py).
 """
 
 from __future__ import annotations
@@ -23,12 +45,18 @@ import dataclasses
 import numpy as np
 import pandas as pd
 
-from .errors import DppError
+from .errors import ConfigError, DppError
 from .features import CATCH, HOLD, JUGGLE, MODE_NAMES, PALM, features_table
 from .params import Deployment, Physics, Thresholds
 
 COLUMNS = ("run_id", "episode", "behaviour", "mode", "start_t_ns", "end_t_ns", "duration_s",
-           "eta_jpkg", "phi_m", "kappa_mps", "success", "end_reason", "n_states")
+           "eta_jpkg", "phi_m", "kappa_mps", "success", "end_reason", "n_states", "ends_in_loss",
+           "starts_in_target", "start_dt_s")
+
+#: Episode outcomes that lose the ball.
+LOSS_OUTCOMES = ("dropped", "out_of_reach")
+#: Behaviour name of the rows that count a ball lost during the leading hold (lock-on).
+LOCKON = MODE_NAMES[HOLD]
 
 
 class InvocationError(DppError):
@@ -37,8 +65,18 @@ class InvocationError(DppError):
 
 @dataclasses.dataclass(frozen=True)
 class LabelConfig:
-    near_goal_m: float = 0.05     # catch must bring the ball this close to the goal (horizontally)
-    min_duration_s: float = 0.0   # shorter invocations are dropped
+    near_goal_m: float = 0.05       # catch must bring the ball this close to the goal (horizontally)
+    max_start_gap_s: float = 0.1    # start state: at most this long before the start when none is inside
+    rest_radius_m: float = 0.03     # palm "starts in its target": within this of the goal ...
+    rest_speed_mps: float = 0.02    # ... this slow horizontally, and at rest height (eta within rest_eta_jpkg)
+    rest_eta_jpkg: float = 0.05
+
+    def __post_init__(self) -> None:
+        for name, hi in (("near_goal_m", 1.0), ("max_start_gap_s", 10.0), ("rest_radius_m", 1.0),
+                         ("rest_speed_mps", 10.0), ("rest_eta_jpkg", 10.0)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0 < v <= hi):
+                raise ConfigError(f"invocation labels: {name} expected a number in (0, {hi}], got {v!r}")
 
 
 def _intervals(t: np.ndarray, mode: np.ndarray, t_end: int) -> list[tuple[int, int, int, int]]:
@@ -71,10 +109,13 @@ def _fill_holds(mode: np.ndarray) -> np.ndarray:
 def label_invocations(modes: pd.DataFrame, states: pd.DataFrame, episodes: pd.DataFrame,
                       thresholds: Thresholds, dep: Deployment = Deployment(), phys: Physics = Physics(),
                       cfg: LabelConfig = LabelConfig()) -> pd.DataFrame:
-    """One row per invocation (columns ``COLUMNS``) from the tables of a dataset.
+    """One row per invocation (columns ``COLUMNS``) from the tables of a dataset, plus one
+    ``LOCKON`` row per episode whose ball was lost before any behaviour ran.
 
     modes: run_id, episode, t_ns, mode. states: run_id, episode, t_ns, x_m..vz_mps.
-    episodes: run_id, episode, end_t_ns, outcome, start_t_ns, time_to_rest_s."""
+    episodes: run_id, episode, end_t_ns, outcome, start_t_ns, time_to_rest_s.
+    Episodes without mode samples are skipped (nothing ran); an episode without any finite
+    state still gives its invocations, with NaN features."""
     for name, df, need in (("modes", modes, ("run_id", "episode", "t_ns", "mode")),
                            ("states", states, ("run_id", "episode", "t_ns", "x_m", "y_m", "z_m",
                                                "vx_mps", "vy_mps", "vz_mps")),
@@ -85,61 +126,126 @@ def label_invocations(modes: pd.DataFrame, states: pd.DataFrame, episodes: pd.Da
             raise InvocationError(f"table {name}: missing column(s) {', '.join(missing)}; has {list(df.columns)}")
     g = phys.gravity_mps2
     th = thresholds
+    rest_eta = g * (phys.ball_radius_m - dep.goal_z_m) + cfg.rest_eta_jpkg
+    gap_ns = int(round(cfg.max_start_gap_s * 1e9))
     rows = []
     st_groups = {k: v for k, v in states.groupby(["run_id", "episode"], sort=False)}
     ep_index = episodes.set_index(["run_id", "episode"])
+    empty = np.zeros((0, 6))
     for key, m in modes.groupby(["run_id", "episode"], sort=True):
-        if key not in ep_index.index or key not in st_groups:
+        if key not in ep_index.index:
             continue
         ep = ep_index.loc[key]
-        st = st_groups[key].sort_values("t_ns")
-        ts = st["t_ns"].to_numpy(np.int64)
-        b = st[["x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps"]].to_numpy(np.float64)
+        st = st_groups[key].sort_values("t_ns") if key in st_groups else None
+        ts = st["t_ns"].to_numpy(np.int64) if st is not None else np.zeros(0, np.int64)
+        b = st[["x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps"]].to_numpy(np.float64) if st is not None else empty
         finite = np.all(np.isfinite(b), axis=1)
         ts, b = ts[finite], b[finite]
-        if len(ts) == 0:
-            continue
         f = features_table(np.ascontiguousarray(b), dep.goal_x_m, dep.goal_y_m, dep.goal_z_m, g)
         eta, phi, kappa = f[:, 0], f[:, 1], f[:, 2]
-        in_palm_goal = (eta < th.k1_jpkg) & (phi < cfg.near_goal_m)
-        in_catch = (phi < th.k2_m) & (kappa < th.k3_mps) & (eta < th.k4_jpkg)
+        targets = {PALM: (phi < cfg.rest_radius_m) & (kappa < cfg.rest_speed_mps) & (eta < rest_eta),
+                   CATCH: (eta < th.k1_jpkg) & (phi < cfg.near_goal_m),
+                   JUGGLE: (phi < th.k2_m) & (kappa < th.k3_mps) & (eta < th.k4_jpkg)}
         m = m.sort_values("t_ns")
         mt = m["t_ns"].to_numpy(np.int64)
         mm = m["mode"].to_numpy(np.int64)
         # a hold (no valid estimate) pauses the behaviour that was running; it does not end
-        # it: carry the last behaviour over holds and drop the leading hold
+        # it: carry the last behaviour over holds; the leading hold is the observer's lock-on
         mm = _fill_holds(mm)
         keep = mm != HOLD
-        mt, mm = mt[keep], mm[keep]
         t_end = int(ep["end_t_ns"])
+        outcome = str(ep["outcome"])
+        lost = outcome in LOSS_OUTCOMES
+        if not keep.any():
+            if lost:  # the ball was lost before any behaviour ran: the observer's failure
+                i0 = 0 if len(ts) else -1
+                rows.append((key[0], int(key[1]), LOCKON, HOLD, int(mt[0]), t_end, (t_end - int(mt[0])) / 1e9,
+                             *(_at(v, i0) for v in (eta, phi, kappa)), False,
+                             f"lost during the leading hold, observer lock-on ({outcome})", len(ts), True, False,
+                             (int(ts[0]) - int(mt[0])) / 1e9 if len(ts) else np.nan))
+            continue
+        mt, mm = mt[keep], mm[keep]
         rest_ns = (int(ep["start_t_ns"]) + int(round(float(ep["time_to_rest_s"]) * 1e9))
-                   if ep["outcome"] == "success" and np.isfinite(ep["time_to_rest_s"]) else None)
-        for mode, t0, t1, nxt in _intervals(mt, mm, t_end):
-            if (t1 - t0) < cfg.min_duration_s * 1e9:
-                continue
+                   if outcome == "success" and np.isfinite(ep["time_to_rest_s"]) else None)
+        spans = _intervals(mt, mm, t_end)
+        for n_inv, (mode, t0, t1, nxt) in enumerate(spans):
+            last = n_inv == len(spans) - 1
+            in_loss = bool(last and lost)
             i0 = int(np.searchsorted(ts, t0, side="left"))
             # states up to one sample past the end: the switch is decided between samples
             i1 = min(int(np.searchsorted(ts, t1, side="right")) + 1, len(ts))
-            if i0 >= len(ts) or i0 >= i1:
-                continue
+            if i0 >= len(ts) or ts[i0] > t1:
+                # no sample inside: the last one before the start, when close enough
+                i0 = i0 - 1 if i0 > 0 and t0 - ts[i0 - 1] <= gap_ns else -1
+            if i0 >= 0:
+                i1 = max(i1, i0 + 1)
+                reached = bool(targets[mode][i0:i1].any())
+                starts_in = bool(targets[mode][i0])
+                dt = (int(ts[i0]) - t0) / 1e9
+            else:
+                reached, starts_in, dt = False, False, np.nan
             if mode == PALM:
                 ok = rest_ns is not None and t0 <= rest_ns <= t1
-            elif mode == CATCH:
-                ok = bool(in_palm_goal[i0:i1].any())
             else:
-                ok = bool(in_catch[i0:i1].any())
-            reason = f"switch to {MODE_NAMES[nxt]}" if nxt >= 0 else f"episode end ({ep['outcome']})"
+                ok = reached and not in_loss
+            reason = f"switch to {MODE_NAMES[nxt]}" if nxt >= 0 else f"episode end ({outcome})"
             rows.append((key[0], int(key[1]), MODE_NAMES[mode], mode, t0, t1, (t1 - t0) / 1e9,
-                         float(eta[i0]), float(phi[i0]), float(kappa[i0]), ok, reason, i1 - i0))
+                         *(_at(v, i0) for v in (eta, phi, kappa)), ok, reason,
+                         max(i1 - i0, 0) if i0 >= 0 else 0, in_loss, starts_in, dt))
     out = pd.DataFrame(rows, columns=list(COLUMNS))
     return out.astype({"episode": "int64", "mode": "int64", "start_t_ns": "int64", "end_t_ns": "int64",
-                       "success": "bool", "n_states": "int64"})
+                       "eta_jpkg": "float64", "phi_m": "float64", "kappa_mps": "float64",
+                       "success": "bool", "n_states": "int64", "ends_in_loss": "bool",
+                       "starts_in_target": "bool", "start_dt_s": "float64"})
 
 
-def evidence(invocations: pd.DataFrame, behaviour: str) -> dict[str, np.ndarray]:
-    """The columns the fit needs for one behaviour: eta_jpkg, phi_m, kappa_mps, success."""
+def _at(v: np.ndarray, i: int) -> float:
+    return float(v[i]) if 0 <= i < len(v) else float("nan")
+
+
+def lockon_losses(invocations: pd.DataFrame) -> pd.DataFrame:
+    """The rows that count balls lost during the observer's lock-on (no behaviour ran)."""
+    return invocations[invocations["behaviour"] == LOCKON]
+
+
+@dataclasses.dataclass(frozen=True)
+class Evidence:
+    """The invocations of one behaviour that are evidence for its domain, and the counts of
+    those set apart: started inside the target, no state near the start (NaN features)."""
+
+    behaviour: str
+    eta_jpkg: np.ndarray
+    phi_m: np.ndarray
+    kappa_mps: np.ndarray
+    success: np.ndarray
+    invocations: int          # all invocations of the behaviour
+    starts_in_target: int     # set apart: started already inside the target
+    no_state: int             # set apart: no state near the start
+    ends_in_loss: int         # of the evidence: ended with the ball lost (all failures)
+
+    def columns(self) -> dict[str, np.ndarray]:
+        return {"eta_jpkg": self.eta_jpkg, "phi_m": self.phi_m, "kappa_mps": self.kappa_mps, "success": self.success}
+
+    def counts(self) -> dict[str, int]:
+        return {"invocations": self.invocations, "evidence": int(len(self.success)),
+                "starts_in_target": self.starts_in_target, "no_state_at_start": self.no_state,
+                "ends_in_loss": self.ends_in_loss}
+
+
+def evidence(invocations: pd.DataFrame, behaviour: str) -> Evidence:
+    """The evidence of one behaviour: its invocations that did not start inside their target
+    and have a start state (the others are counted, not used)."""
     sel = invocations[invocations["behaviour"] == behaviour]
-    return {k: sel[k].to_numpy() for k in ("eta_jpkg", "phi_m", "kappa_mps", "success")}
+    feats = sel[["eta_jpkg", "phi_m", "kappa_mps"]].to_numpy(float)
+    has_state = np.all(np.isfinite(feats), axis=1)
+    inside = sel["starts_in_target"].to_numpy(bool) if "starts_in_target" in sel else np.zeros(len(sel), bool)
+    use = has_state & ~inside
+    ev = sel[use]
+    loss = ev["ends_in_loss"].to_numpy(bool) if "ends_in_loss" in ev else np.zeros(len(ev), bool)
+    return Evidence(behaviour, *(ev[k].to_numpy(float) for k in ("eta_jpkg", "phi_m", "kappa_mps")),
+                    ev["success"].to_numpy(bool), int(len(sel)), int((has_state & inside).sum()),
+                    int((~has_state).sum()), int(loss.sum()))
 
 
-__all__ = ["label_invocations", "evidence", "LabelConfig", "InvocationError", "COLUMNS", "JUGGLE", "CATCH", "PALM"]
+__all__ = ["label_invocations", "evidence", "lockon_losses", "Evidence", "LabelConfig", "InvocationError", "COLUMNS",
+           "LOCKON", "LOSS_OUTCOMES", "JUGGLE", "CATCH", "PALM"]

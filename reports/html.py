@@ -594,9 +594,12 @@ def _errors_section(src: Source, runs, runs_df: pd.DataFrame, fig: _Figs, summar
     return s
 
 
-def _graph_svg(behaviours, graph: dict[str, list[str]], order: list[str], title: str) -> str:
+def _graph_svg(behaviours, graph: dict[str, list[str]], order: list[str], title: str,
+               status: dict[str, str] | None = None) -> str:
     """The prepares graph as inline SVG: behaviours left to right from the first reached by
-    backchaining last (juggle) to the task goal (palm), an arrow b -> c when b prepares c."""
+    backchaining last (juggle) to the task goal (palm), an arrow b -> c when b prepares c;
+    ``status`` marks behaviours ("bypassed", "unreachable") in their box."""
+    status = status or {}
     names = list(reversed(order)) + [b.name for b in behaviours if b.name not in order]
     by = {b.name: b for b in behaviours}
     w, h, bw, bh = 300, 210, 220, 78
@@ -633,10 +636,11 @@ def _graph_svg(behaviours, graph: dict[str, list[str]], order: list[str], title:
         dom_txt = ", ".join(dom) if dom else "everything"
         lines = [dom_txt] if len(dom_txt) <= 30 else [", ".join(dom[:2]) + ",", ", ".join(dom[2:])]
         prio = order.index(n) + 1 if n in order else None
-        fill = "#e8f4e8" if b.is_task_goal else ("#fdecea" if prio is None else "#eef3fb")
+        fill = "#e8f4e8" if b.is_task_goal else ("#fdecea" if prio is None or n in status else "#eef3fb")
+        tag = f" ({status[n]})" if n in status else (f" (priority {prio})" if prio else " (unreached)")
         parts.append(f'<g><rect x="{x}" y="{y}" width="{bw}" height="{bh}" rx="8" fill="{fill}" stroke="#333"/>'
                      f'<text x="{x + bw / 2}" y="{y + 22}" text-anchor="middle" font-weight="bold">{esc(n)}'
-                     f'{esc(f" (priority {prio})" if prio else " (unreached)")}</text>'
+                     f'{esc(tag)}</text>'
                      + "".join(f'<text x="{x + bw / 2}" y="{y + 44 + 15 * k}" text-anchor="middle" font-size="11">'
                                f'{"D: " if k == 0 else ""}{esc(line)}</text>' for k, line in enumerate(lines))
                      + "</g>")
@@ -645,8 +649,7 @@ def _graph_svg(behaviours, graph: dict[str, list[str]], order: list[str], title:
 
 
 def _prepares_block(th: dict[str, float], config_json: str, title: str) -> tuple[str, list[str]]:
-    from pipeline.composition import backchain_partial, check_chain, composite_order, default_behaviours, \
-        prepares_graph
+    from pipeline.composition import backchain_partial, chain_report, default_behaviours, prepares_graph
     from pipeline.params import Thresholds
 
     dep, phys = _deployment_of(config_json)
@@ -656,18 +659,22 @@ def _prepares_block(th: dict[str, float], config_json: str, title: str) -> tuple
         return f'<p class="note">{esc(title)}: cannot build the composition ({esc(exc)})</p>', [str(exc)]
     graph = prepares_graph(behs)
     ordered, _unreached = backchain_partial(behs)
-    problems = check_chain(composite_order(behs))
-    svg = _graph_svg(behs, graph, [b.name for b in ordered], title)
+    chain = chain_report(behs)
+    status = {**{n: "bypassed" for n in chain.bypassed}, **{n: "unreachable" for n in chain.unreachable}}
+    svg = _graph_svg(behs, graph, [b.name for b in ordered], title, status)
     edges = "; ".join(f"{a} prepares {', '.join(t)}" for a, t in graph.items() if t) or "no edges"
+    hand = "; ".join(f"{a} hands the ball to {b}" for a, b in chain.handovers.items() if b) or "no handover"
     txt = (f'<figure class="svg"><div class="svgwrap">{svg}</div><figcaption><b>{esc(title)}.</b> '
            f"The prepares graph of palm, catch and juggle with these thresholds: an arrow b → c when the goal of b "
            f"lies inside the domain of c ({esc(edges)}). Priority comes from backchaining from the task goal "
-           f"(palm).")
-    if problems:
-        txt += " <span class=bad>Broken: " + esc("; ".join(problems)) + "</span>"
+           f"(palm); at each goal the first behaviour in priority whose domain contains it runs ({esc(hand)}).")
+    warn = [line for line in chain.sentences()
+            if any(line.startswith(f"{n} is ") for n in status)] + list(chain.problems)
+    if warn:
+        txt += " <span class=bad>" + esc(". ".join(w[0].upper() + w[1:] for w in warn)) + ".</span>"
     else:
-        txt += " The chain holds."
-    return txt + "</figcaption></figure>", problems
+        txt += " The chain holds: every behaviour hands the ball to the next one down to the task goal."
+    return txt + "</figcaption></figure>", warn
 
 
 def _flatten(d: Any, prefix: str = "") -> list[tuple[str, Any]]:

@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from pipeline.fit import FitConfig, FitError, fit_catch_box, fit_palm, fit_thresholds, wilson_lower
+from pipeline.fit import (ROUTE_BYPASS, ROUTE_CATCH, FitConfig, FitError, fit_catch_box, fit_from_evidence, fit_palm,
+                          wilson_lower)
 from pipeline.stats import wilson_interval
 
 TRUE_K1 = 2.0
@@ -96,15 +97,99 @@ def test_bad_input_gives_clear_errors(case):
         fit_palm(eta, succ)
 
 
-def test_fit_thresholds_gives_intervals_that_cover_the_fit():
+def _box_rule_holds(d, bounds, cfg):
+    """The fit's validity rule, counted directly: inside, shell and each face."""
+    k2, k3, k4 = bounds["k2_m"], bounds["k3_mps"], bounds["k4_jpkg"]
+    phi, kap, eta, ok = d["phi_m"], d["kappa_mps"], d["eta_jpkg"], d["success"]
+    inside = (phi < k2) & (kap < k3) & (eta < k4)
+    sh = cfg.shell
+    shell = inside & ~((phi < sh * k2) & (kap < sh * k3) & (eta < sh * k4))
+    faces = [inside & (phi >= sh * k2), inside & (kap >= sh * k3), inside & (eta >= sh * k4)]
+    for mask, need in ((inside, cfg.min_evidence), (shell, cfg.min_shell), *((f, cfg.min_shell) for f in faces)):
+        # the grid's bounds are exact up to rounding: allow a hair of slack in the counts
+        if mask.sum() < need or wilson_lower(ok[mask].sum(), mask.sum(), cfg.confidence) < cfg.target - 1e-9:
+            return False
+    return True
+
+
+def test_fine_search_grows_the_box_and_keeps_the_rule():
+    rng = np.random.default_rng(7)
+    d = synth_catch(rng, 20_000)
+    cfg = FitConfig()
+    coarse = fit_catch_box(d["phi_m"], d["kappa_mps"], d["eta_jpkg"], d["success"],
+                           FitConfig(refine_rounds=0)).bounds
+    fine = fit_catch_box(d["phi_m"], d["kappa_mps"], d["eta_jpkg"], d["success"], cfg).bounds
+    assert np.prod(list(fine.values())) >= np.prod(list(coarse.values()))
+    assert _box_rule_holds(d, fine, cfg) and _box_rule_holds(d, coarse, cfg)
+    # nearer the true box than the coarse grid's 12 % steps allow
+    assert np.prod(list(fine.values())) > 0.8 * np.prod(TRUE_BOX)
+
+
+def test_palm_max_bound_caps_k1():
+    rng = np.random.default_rng(8)
+    d = synth_palm(rng, 20_000)
+    k1 = fit_palm(d["eta_jpkg"], d["success"]).bounds["k1_jpkg"]
+    capped = fit_palm(d["eta_jpkg"], d["success"], max_bound=1.5).bounds["k1_jpkg"]
+    assert capped <= 1.5 < k1
+    with pytest.raises(FitError, match="no valid palm domain has K1 <= 0.01"):
+        fit_palm(d["eta_jpkg"], d["success"], max_bound=0.01)
+
+
+def _catch_with_box(rng, n, box):
+    phi, kappa, eta = rng.uniform(0, 0.15, n), rng.uniform(0, 0.5, n), rng.uniform(0, 14.0, n)
+    ins = (phi < box[0]) & (kappa < box[1]) & (eta < box[2])
+    return {"phi_m": phi, "kappa_mps": kappa, "eta_jpkg": eta, "success": rng.uniform(size=n) < np.where(ins, 0.995, 0.3)}
+
+
+def _palm_steps(rng, n, edges, rates, eta_max):
+    eta = rng.uniform(0, eta_max, n)
+    p = np.select([eta < e for e in edges], rates, default=0.2)
+    return {"eta_jpkg": eta, "success": rng.uniform(size=n) < p}
+
+
+def test_chain_through_catch_when_palm_ends_below_juggles_goal():
     rng = np.random.default_rng(5)
-    fit = fit_thresholds(synth_palm(rng, 5000), synth_catch(rng, 20_000), FitConfig(bootstrap=30),
-                         np.random.default_rng(6))
+    palm = _palm_steps(rng, 5000, [2.0], [0.995], 4.0)
+    catch = _catch_with_box(rng, 20_000, (0.06, 0.25, 11.0))
+    fit = fit_from_evidence(palm, lambda k1: catch, FitConfig(bootstrap=30), np.random.default_rng(6))
+    assert fit.route == ROUTE_CATCH and fit.bypass is None and fit.catch_box_keeps_juggle_goal
+    assert fit.chain.holds and fit.chain.handovers == {"palm": None, "catch": "palm", "juggle": "catch"}
+    assert fit.thresholds.k4_jpkg > 8.05
     for key in ("k1_jpkg", "k2_m", "k3_mps", "k4_jpkg"):
         lo, hi = fit.intervals[key]
-        assert lo <= hi and lo > 0
-    th = fit.thresholds()
-    assert th.k1_jpkg == fit.k1_jpkg and th.k4_jpkg == fit.k4_jpkg
+        assert 0 < lo <= hi
+
+
+def test_bypass_only_when_palm_evidence_at_juggles_goal_supports_it():
+    rng = np.random.default_rng(9)
+    catch = _catch_with_box(rng, 20_000, (0.06, 0.25, 11.0))
+    cfg = FitConfig(bootstrap=0)
+    # palm succeeds up to 10 J/kg: juggle's goal (8.04 J/kg) inside, and well supported
+    strong = _palm_steps(rng, 20_000, [10.0], [0.995], 12.0)
+    fit = fit_from_evidence(strong, lambda k1: catch, cfg)
+    assert fit.route == ROUTE_BYPASS and fit.bypass.supported and fit.thresholds.k1_jpkg > 8.05
+    assert fit.chain.handovers["juggle"] == "palm" and fit.chain.bypassed == ("catch",)
+    assert any("catch is bypassed" in s for s in fit.chain.sentences())
+    assert any("bypassed" in n for n in fit.notes)
+    # palm fails often just below juggle's goal (6.4-8 J/kg) and is good on either side: the
+    # domain up to 10 J/kg passes as a whole and in its shell (8-10), but palm's evidence at
+    # juggle's goal energy does not, so the bypass is refused and K1 stays below that region
+    weak = _palm_steps(rng, 20_000, [6.4, 8.0, 10.0], [1.0, 0.8, 1.0], 12.0)
+    cfg = FitConfig(bootstrap=0, target=0.93)
+    assert fit_palm(weak["eta_jpkg"], weak["success"], cfg).bounds["k1_jpkg"] > 9.5
+    fit = fit_from_evidence(weak, lambda k1: catch, cfg)
+    assert fit.route == ROUTE_CATCH and fit.bypass is not None and not fit.bypass.supported
+    assert fit.thresholds.k1_jpkg < 7.0 and fit.chain.handovers["juggle"] == "catch" and fit.chain.holds
+    assert any("does not support bypassing catch" in n for n in fit.notes)
+
+
+def test_broken_chain_is_reported_not_hidden():
+    rng = np.random.default_rng(10)
+    palm = _palm_steps(rng, 5000, [2.0], [0.995], 4.0)
+    catch = _catch_with_box(rng, 20_000, TRUE_BOX)  # K4 near 8 J/kg: juggle's goal is outside every valid box
+    fit = fit_from_evidence(palm, lambda k1: catch, FitConfig(bootstrap=0))
+    assert not fit.catch_box_keeps_juggle_goal and fit.chain.problems
+    assert "juggle does not prepare catch" in fit.chain.problems[0]
 
 
 @settings(max_examples=25, deadline=None)

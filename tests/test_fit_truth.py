@@ -1,10 +1,13 @@
-"""Ground truth of the fit on the simulator: fresh probes inside the fitted domains
-succeed at the target rate (the benchmark bench_fit_truth.py runs the full-size check)."""
+"""Ground truth of the fit on the simulator: fresh probes whose TRUE state, when the
+behaviour first runs, lies inside the fitted domains succeed at the target rate (scored by
+pipeline.probefit.truth_check, independent of the fit's labelling); the benchmark
+bench_fit_truth.py runs the full-size check."""
 
+import pandas as pd
 
-from pipeline.probefit import in_box, probe_invocations
-from pipeline.fit import FitConfig, fit_catch_box, fit_palm
-from pipeline.params import PROBE_PRESETS, SimConfig, Thresholds
+from pipeline.fit import FitConfig, fit_deployment
+from pipeline.params import PROBE_PRESETS, SimConfig
+from pipeline.probefit import probe_tables, truth_check
 from pipeline.stats import wilson_interval
 
 TARGET = 0.9
@@ -12,23 +15,21 @@ TARGET = 0.9
 
 def test_fitted_domains_hold_their_target_on_fresh_probes():
     base = SimConfig(frames=False)
-    cfg = FitConfig(target=TARGET, bootstrap=0)
-    palm = probe_invocations("palm", 260, 31, Thresholds(), base)
-    k1 = fit_palm(palm.eta_jpkg, palm.success, cfg).bounds["k1_jpkg"]
-    th = Thresholds()._replace(k1_jpkg=k1)
-    catch = probe_invocations("catch", 420, 32, th, base)
-    box = fit_catch_box(catch.phi_m, catch.kappa_mps, catch.eta_jpkg, catch.success, cfg).bounds
-    th = th._replace(**box)
-    # fresh probes drawn inside each fitted domain; kept when the invocation starts inside
-    fresh_p = probe_invocations("palm", 200, 33, th, base, PROBE_PRESETS["palm"]._replace(eta_max_jpkg=k1))
-    fresh_p = fresh_p[fresh_p.eta_jpkg < k1]
+    tables = [probe_tables("palm", 260, 31, base), probe_tables("catch", 420, 32, base)]
+    modes, states, episodes = (pd.concat(t, ignore_index=True) for t in zip(*tables))
+    fit = fit_deployment(modes, states, episodes, FitConfig(target=TARGET, bootstrap=0))
+    th = fit.thresholds
+    assert not fit.chain.problems
+    # every probe episode is accounted for: one invocation, or a ball lost during the lock-on
+    inv = fit.invocations
+    assert len(inv) == len(episodes) and sum(fit.lockon_losses.values()) == (inv.behaviour == "hold").sum()
+    # fresh probes drawn inside each fitted domain (other seeds)
+    pp = PROBE_PRESETS["palm"]._replace(eta_max_jpkg=th.k1_jpkg)
     pc = PROBE_PRESETS["catch"]._replace(eta_max_jpkg=th.k4_jpkg, phi_max_m=th.k2_m, kappa_max_mps=th.k3_mps)
-    fresh_c = probe_invocations("catch", 200, 34, th, base, pc)
-    fresh_c = fresh_c[in_box(fresh_c, th.k2_m, th.k3_mps, th.k4_jpkg)]
-    for inv in (fresh_p, fresh_c):
-        k, n = int(inv.success.sum()), len(inv)
-        assert n >= 60
+    for b, probe, seed in (("palm", pp, 33), ("catch", pc, 34)):
+        tc = truth_check(b, *probe_tables(b, 200, seed, base, probe), th)
+        assert tc.n >= 60 and tc.n + tc.outside + tc.lockon_losses + tc.in_target + tc.never_ran == 200
         # the true rate is at or above the target: the fresh sample is not significantly below it
-        _lo, hi = wilson_interval(k, n, confidence=0.95)
-        assert hi >= TARGET, (k, n)
-        assert k / n >= TARGET - 0.05
+        _lo, hi = wilson_interval(tc.successes, tc.n, confidence=0.95)
+        assert hi >= TARGET, tc
+        assert tc.rate >= TARGET - 0.05, tc

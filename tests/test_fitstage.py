@@ -28,7 +28,7 @@ def probe_dataset(tmp_path_factory):
 
 def test_fit_writes_a_file_the_controller_loads(probe_dataset, capsys):
     out = probe_dataset / "th.json"
-    rc = main(["fit", str(probe_dataset / "ds"), "--out", str(out), "--target", "0.8", "--json", "--bootstrap", "20"])
+    rc = main(["fit", str(probe_dataset / "ds"), "--out", str(out), "--target", "0.8", "--json", "--bootstrap", "40"])
     assert rc == 0
     res = json.loads(capsys.readouterr().out)
     th = read_thresholds(Path(out)).thresholds
@@ -44,12 +44,26 @@ def test_fit_writes_a_file_the_controller_loads(probe_dataset, capsys):
     assert set(doc["intervals"]) <= {"k1_jpkg", "k2_m", "k3_mps", "k4_jpkg"}
     for k, (lo, hi) in doc["intervals"].items():
         assert lo <= hi
-    # the chain holds (juggle's apex inside the catch box or palm domain; catch's goal in palm)
+    # no broken link; the chain is reported edge by edge, with the route to the task goal
     assert ev["prepares_chain_problems"] == []
-    # the labelled invocations are a derived table with provenance
+    assert ["catch", "palm"] in ev["prepares_edges"] and res["route"] == ev["route"]
+    juggle_to = ev["handovers"]["juggle"]
+    assert (res["route"], juggle_to) in (("juggle -> catch -> palm", "catch"), ("juggle -> palm", "palm"))
+    if juggle_to == "palm":
+        assert ev["bypassed"] == ["catch"] and ev["bypass_evidence"]["supported"]
+        assert any("bypassed" in line for line in res["chain"])
+    # the labelled invocations are a derived table with provenance; every probe episode has a
+    # row (its one invocation, or the ball lost during the lock-on), whatever its duration
     ds = Dataset(probe_dataset / "ds")
     inv = ds.load("invocations")
-    assert set(inv.behaviour) == {"palm", "catch"} and len(inv) == ev["palm"]["invocations"] + ev["catch"]["invocations"]
+    assert set(inv.behaviour) <= {"palm", "catch", "hold"}
+    assert len(inv) == ev["palm"]["invocations"] + ev["catch"]["invocations"] + sum(ev["lockon_losses"].values())
+    assert len(inv) == len(ds.episodes()) and inv.groupby(["run_id", "episode"]).size().max() == 1
+    assert set(ev["lockon_losses"]) <= {"probe palm", "probe catch"}
+    assert not inv[inv.ends_in_loss & (inv.behaviour != "hold")].success.any()
+    for b in ("palm", "catch"):
+        e = ev[b]
+        assert e["evidence"] == e["invocations"] - e["starts_in_target"] - e["no_state_at_start"]
     assert ds.provenance("invocations", "all")["parameters"]["k1_for_catch_labels"] == th.k1_jpkg
 
 
@@ -77,6 +91,14 @@ def test_fit_refuses_an_empty_dataset(tmp_path, capsys):
     assert "no runs" in err or "not a dpp dataset" in err
 
 
-def test_fit_bad_target_is_a_usage_error(probe_dataset, capsys):
-    rc = main(["fit", str(probe_dataset / "ds"), "--out", str(probe_dataset / "x.json"), "--target", "1.5"])
-    assert rc == 2 and "target" in capsys.readouterr().err
+@pytest.mark.parametrize("flag,value,allowed", [
+    ("--target", "1.5", "strictly between 0 and 1"), ("--target", "nan", "strictly between 0 and 1"),
+    ("--confidence", "0.3", "strictly between 0.5 and 1"), ("--confidence", "inf", "strictly between 0.5 and 1"),
+    ("--near-goal", "-1", "(0, 1]"), ("--near-goal", "nan", "(0, 1]"), ("--near-goal", "0", "(0, 1]"),
+    ("--bootstrap", "-1", "from 40 to 100000"), ("--bootstrap", "0", "from 40 to 100000"),
+    ("--seed", "-1", ">= 0")])
+def test_fit_bad_option_is_a_usage_error_naming_the_range(probe_dataset, capsys, flag, value, allowed):
+    out = probe_dataset / "x.json"
+    rc = main(["fit", str(probe_dataset / "ds"), "--out", str(out), flag, value])
+    err = capsys.readouterr().err
+    assert rc == 2 and flag in err and allowed in err and not out.exists()
