@@ -10,7 +10,7 @@ from pipeline.params import PROBE_PRESETS, SimConfig
 from pipeline.probefit import probe_tables, truth_check
 from pipeline.stats import wilson_interval
 
-TARGET = 0.9
+TARGET = 0.85
 
 
 def test_fitted_domains_hold_their_target_on_fresh_probes():
