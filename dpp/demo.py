@@ -6,10 +6,10 @@ outputs there (recognised by the marker file) are replaced.
 
 Stages: simulate throws with frames under the hand-tuned thresholds, describe one
 recording, run palm and catch probe experiments, ingest everything into one dataset,
-re-estimate and relabel, fit K1-K4 (at target 0.95, or at 0.90 when the small batch
-cannot support 0.95: the fit says why), evaluate the fit against the hand-tuned
-thresholds in the closed loop with pokes; end with the HTML report of the dataset and a
-Rerun recording of the first throw recording.
+re-estimate and relabel, fit K1-K4 (at target 0.95, or at 0.90 when the batch cannot
+support 0.95: the fit says why, with the evidence of the box that failed), evaluate
+the fit against the hand-tuned thresholds in the closed loop with pokes; end with the
+HTML report of the dataset and a Rerun recording of the first throw recording.
 """
 
 from __future__ import annotations
@@ -71,9 +71,11 @@ def run(out: Path, episodes: int, workers: int, seed: int, probes: int) -> int:
     fit_rc = _stage("fit K1-K4 from the dataset (target 0.95)", ["fit", str(ds), "--out", str(fitted)], ok=(0, 1))
     target = "0.95"
     if fit_rc:
-        # refused (reason above): a small demo batch may not support 0.95; show the lower target
+        # refused: the reason, with the evidence of the largest box that failed, is printed above
         target = "0.90"
-        fit_rc = _stage("fit again at target 0.90 (the demo's probe batch is small)",
+        print(f"   the fit at target 0.95 was refused: its reason and the evidence (successes/invocations and "
+              f"lower bounds) of the largest box that failed are printed above; fitting at {target} instead")
+        fit_rc = _stage(f"fit again at target {target}",
                         ["fit", str(ds), "--out", str(fitted), "--target", target], ok=(0, 1))
     if fit_rc:
         fit_rc = _stage("fit again, keeping thresholds that break the chain, to evaluate them",

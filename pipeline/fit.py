@@ -256,6 +256,18 @@ def _local_grid(bound: float, hi: float, shell: float, steps: int, down: float, 
     return g[(g <= hi) | np.isclose(g, bound)]
 
 
+def _box_counts(x: list[np.ndarray], success: np.ndarray, bounds, cfg: FitConfig) -> str:
+    """The evidence of one box in words: inside, shell and each face (successes/invocations
+    and the lower bound), counted directly."""
+    inside = (x[0] < bounds[0]) & (x[1] < bounds[1]) & (x[2] < bounds[2])
+    shrunk = inside & (x[0] < cfg.shell * bounds[0]) & (x[1] < cfg.shell * bounds[1]) & (x[2] < cfg.shell * bounds[2])
+    parts = [("inside", inside), ("shell", inside & ~shrunk)]
+    parts += [(f"{name} face", inside & (v >= cfg.shell * b)) for name, v, b in zip(("phi", "kappa", "eta"), x, bounds)]
+    words = [f"{name} {int(success[m].sum())}/{int(m.sum())} (lower bound "
+             f"{float(wilson_lower(success[m].sum(), m.sum(), cfg.confidence)):.3f})" for name, m in parts]
+    return (f"K2 {bounds[0]:.4g} m, K3 {bounds[1]:.4g} m/s, K4 {bounds[2]:.4g} J/kg: " + ", ".join(words))
+
+
 def fit_catch_box(phi: np.ndarray, kappa: np.ndarray, eta: np.ndarray, success: np.ndarray,
                   cfg: FitConfig = FitConfig(), min_bounds: tuple[float, float, float] = (0.0, 0.0, 0.0)
                   ) -> DomainFit:
@@ -282,10 +294,13 @@ def fit_catch_box(phi: np.ndarray, kappa: np.ndarray, eta: np.ndarray, success: 
     if best is None:
         if not ev["ok"].any():
             if ev["shell_ok"].any():
+                vol = grids[0][:, None, None] * grids[1][None, :, None] * grids[2][None, None, :]
+                cand = np.unravel_index(int(np.argmax(np.where(ev["shell_ok"], vol, -1.0))), vol.shape)
                 raise FitError("the catch boxes that reach the target inside and in their shell as a whole fail in "
                                f"one face of it (the outer {1 - cfg.shell:.0%} slab of phi, kappa or eta: fewer than "
-                               f"{cfg.min_shell} invocations there or a lower bound below {cfg.target}): probe more "
-                               "states near the edge, or lower --target")
+                               f"{cfg.min_shell} invocations there or a lower bound below {cfg.target}); the largest "
+                               f"of them: {_box_counts(x, success, [g[i] for g, i in zip(grids, cand)], cfg)}. "
+                               "Probe more states near the edge, or lower --target")
             raise FitError(_why_not("catch", ev["C"].ravel(), wilson_lower(ev["K"], ev["C"], cfg.confidence).ravel(),
                                     ev["n_sh"].ravel(), wilson_lower(ev["k_sh"], ev["n_sh"], cfg.confidence).ravel(),
                                     cfg))
