@@ -180,8 +180,8 @@ def cmd_evaluate(args) -> int:
 FIT_RANGES = {"target": (0.0, 1.0, "a number strictly between 0 and 1"),
               "confidence": (0.5, 1.0, "a number strictly between 0.5 and 1"),
               "near_goal": (0.0, 1.0, "a distance in metres in (0, 1]"),
-              "bootstrap": (40, 100_000, "an integer from 40 to 100000 (a 95 % percentile interval needs "
-                                         "at least 40 resamples)"),
+              "bootstrap": (10, 100_000, "an integer from 10 to 100000 (fewer resamples give no usable 95 % "
+                                         "interval)"),
               "seed": (0, 2**63 - 1, "an integer >= 0")}
 
 
@@ -487,7 +487,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "(default 0.95)")
     f.add_argument("--near-goal", type=float, default=0.05, help="catch must bring the ball within this many "
                    "metres of the goal, in (0, 1] (default 0.05)")
-    f.add_argument("--bootstrap", type=int, default=100, help="resamples for the K intervals, 40-100000 "
+    f.add_argument("--bootstrap", type=int, default=100, help="resamples for the K intervals, 10-100000 "
                    "(default 100)")
     f.add_argument("--seed", type=int, default=0, help="seed of the bootstrap resampling, >= 0 (default 0)")
     f.add_argument("--allow-broken-chain", action="store_true", help="write thresholds even when they break the "

@@ -95,7 +95,7 @@ def test_fit_refuses_an_empty_dataset(tmp_path, capsys):
     ("--target", "1.5", "strictly between 0 and 1"), ("--target", "nan", "strictly between 0 and 1"),
     ("--confidence", "0.3", "strictly between 0.5 and 1"), ("--confidence", "inf", "strictly between 0.5 and 1"),
     ("--near-goal", "-1", "(0, 1]"), ("--near-goal", "nan", "(0, 1]"), ("--near-goal", "0", "(0, 1]"),
-    ("--bootstrap", "-1", "from 40 to 100000"), ("--bootstrap", "0", "from 40 to 100000"),
+    ("--bootstrap", "-1", "from 10 to 100000"), ("--bootstrap", "0", "from 10 to 100000"),
     ("--seed", "-1", ">= 0")])
 def test_fit_bad_option_is_a_usage_error_naming_the_range(probe_dataset, capsys, flag, value, allowed):
     out = probe_dataset / "x.json"
