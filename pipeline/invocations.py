@@ -129,16 +129,23 @@ def label_invocations(modes: pd.DataFrame, states: pd.DataFrame, episodes: pd.Da
     rest_eta = g * (phys.ball_radius_m - dep.goal_z_m) + cfg.rest_eta_jpkg
     gap_ns = int(round(cfg.max_start_gap_s * 1e9))
     rows = []
-    st_groups = {k: v for k, v in states.groupby(["run_id", "episode"], sort=False)}
-    ep_index = episodes.set_index(["run_id", "episode"])
-    empty = np.zeros((0, 6))
-    for key, m in modes.groupby(["run_id", "episode"], sort=True):
-        if key not in ep_index.index:
+    # one pass over each table: row positions per episode, columns as numpy arrays
+    st_pos = states.groupby(["run_id", "episode"], sort=False).indices if len(states) else {}
+    st_t = states["t_ns"].to_numpy(np.int64)
+    st_b = states[["x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps"]].to_numpy(np.float64)
+    md_t = modes["t_ns"].to_numpy(np.int64)
+    md_m = modes["mode"].to_numpy(np.int64)
+    eps = {(r, int(e)): (int(s0), int(s1), str(o), float(tr)) for r, e, s0, s1, o, tr in zip(
+        episodes["run_id"], episodes["episode"], episodes["start_t_ns"], episodes["end_t_ns"], episodes["outcome"],
+        episodes["time_to_rest_s"])}
+    for key, mpos in sorted(modes.groupby(["run_id", "episode"], sort=False).indices.items()):
+        key = (key[0], int(key[1]))
+        if key not in eps:
             continue
-        ep = ep_index.loc[key]
-        st = st_groups[key].sort_values("t_ns") if key in st_groups else None
-        ts = st["t_ns"].to_numpy(np.int64) if st is not None else np.zeros(0, np.int64)
-        b = st[["x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps"]].to_numpy(np.float64) if st is not None else empty
+        ep_start, t_end, outcome, time_to_rest = eps[key]
+        pos = st_pos.get(key, np.zeros(0, np.int64))
+        order = np.argsort(st_t[pos], kind="stable")
+        ts, b = st_t[pos][order], st_b[pos][order]
         finite = np.all(np.isfinite(b), axis=1)
         ts, b = ts[finite], b[finite]
         f = features_table(np.ascontiguousarray(b), dep.goal_x_m, dep.goal_y_m, dep.goal_z_m, g)
@@ -146,15 +153,12 @@ def label_invocations(modes: pd.DataFrame, states: pd.DataFrame, episodes: pd.Da
         targets = {PALM: (phi < cfg.rest_radius_m) & (kappa < cfg.rest_speed_mps) & (eta < rest_eta),
                    CATCH: (eta < th.k1_jpkg) & (phi < cfg.near_goal_m),
                    JUGGLE: (phi < th.k2_m) & (kappa < th.k3_mps) & (eta < th.k4_jpkg)}
-        m = m.sort_values("t_ns")
-        mt = m["t_ns"].to_numpy(np.int64)
-        mm = m["mode"].to_numpy(np.int64)
+        morder = np.argsort(md_t[mpos], kind="stable")
+        mt, mm = md_t[mpos][morder], md_m[mpos][morder]
         # a hold (no valid estimate) pauses the behaviour that was running; it does not end
         # it: carry the last behaviour over holds; the leading hold is the observer's lock-on
         mm = _fill_holds(mm)
         keep = mm != HOLD
-        t_end = int(ep["end_t_ns"])
-        outcome = str(ep["outcome"])
         lost = outcome in LOSS_OUTCOMES
         if not keep.any():
             if lost:  # the ball was lost before any behaviour ran: the observer's failure
@@ -165,8 +169,8 @@ def label_invocations(modes: pd.DataFrame, states: pd.DataFrame, episodes: pd.Da
                              (int(ts[0]) - int(mt[0])) / 1e9 if len(ts) else np.nan))
             continue
         mt, mm = mt[keep], mm[keep]
-        rest_ns = (int(ep["start_t_ns"]) + int(round(float(ep["time_to_rest_s"]) * 1e9))
-                   if outcome == "success" and np.isfinite(ep["time_to_rest_s"]) else None)
+        rest_ns = (ep_start + int(round(time_to_rest * 1e9))
+                   if outcome == "success" and np.isfinite(time_to_rest) else None)
         spans = _intervals(mt, mm, t_end)
         for n_inv, (mode, t0, t1, nxt) in enumerate(spans):
             last = n_inv == len(spans) - 1
