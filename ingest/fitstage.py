@@ -27,6 +27,7 @@ from pipeline.controller import dump_thresholds
 from pipeline.fit import FitConfig, FitError, fit_deployment
 from pipeline.invocations import LabelConfig
 from pipeline.params import Deployment, Physics
+from pipeline.support import supported_states
 
 from .dataset import Dataset
 
@@ -41,9 +42,8 @@ def dataset_sha256(ds: Dataset) -> str:
 
 
 def _states(ds: Dataset) -> tuple[pd.DataFrame, str]:
-    # TODO(i10a): once states carry a support column, keep the supported rows only here
     if "states" in ds.derived_tables():
-        st = ds.load("states")
+        st = supported_states(ds.load("states"))  # measured or bridged, never extrapolated
         return st[[c for c in STATE_COLS if c in st.columns]], "states"
     ob = ds.load("observer", columns=STATE_COLS + ["valid", "finite"])
     ob = ob[ob["valid"] & ob["finite"]]

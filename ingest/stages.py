@@ -34,6 +34,7 @@ from typing import Any, Callable
 
 import numpy as np
 import pandas as pd
+import pyarrow as pa
 
 from pipeline import reestimate as rx
 from pipeline import relabel as rl
@@ -41,11 +42,12 @@ from pipeline.camera import StereoCalibration
 from pipeline.errors import ConfigError, DppError
 from pipeline.params import SimConfig
 
+from . import tables as tb
 from .dataset import Dataset, DatasetError
 from .executors import make_executor
 
-ESTIMATE_VERSION = "1"
-RELABEL_VERSION = "1"
+ESTIMATE_VERSION = "2"  # 2: the support of every state (pipeline.support)
+RELABEL_VERSION = "2"  # 2: supported states only
 BATCH = 256  # frames decoded before one call of the whole-frame search
 CAMERAS = ("left", "right")
 
@@ -325,10 +327,10 @@ def _empty(cols: list[str]) -> pd.DataFrame:
                                       else np.float64) for c in cols})
 
 
-def _typed_states(st: pd.DataFrame) -> pd.DataFrame:
-    types = {"run_id": str, "episode": np.int64, "t_ns": np.int64, "epoch": np.int64, "epoch_kind": str,
-             "outlier": bool, "found_left": bool, "found_right": bool, "n_cameras": np.int64}
-    return st.astype({k: v for k, v in types.items() if k in st.columns})
+def _typed_states(st: pd.DataFrame) -> pa.Table:
+    """The states rows as an Arrow table of the registered schema (ingest.tables)."""
+    schema = tb.derived_schema("states")
+    return pa.Table.from_pandas(st[list(schema.names)], schema=schema, preserve_index=False)
 
 
 def _typed_impacts(im: pd.DataFrame) -> pd.DataFrame:

@@ -112,6 +112,21 @@ _COLUMNS: dict[str, list[tuple[str, pa.DataType]]] = {
     ],
 }
 
+# derived tables written by the offline stages (``Dataset.write_derived``), one part per run
+_DERIVED_COLUMNS: dict[str, list[tuple[str, pa.DataType]]] = {
+    # re-estimated ball states (pipeline.reestimate.STATES_COLUMNS), one row per frame time;
+    # support: measured / bridged / extrapolated / none (pipeline.support), support_gap_s the
+    # time to the nearest measurement the state rests on
+    "states": [
+        ("run_id", _S), ("episode", _I64), ("t_ns", _I64),
+        ("x_m", _F64), ("y_m", _F64), ("z_m", _F64), ("vx_mps", _F64), ("vy_mps", _F64), ("vz_mps", _F64),
+        ("var_x_m2", _F64), ("var_y_m2", _F64), ("var_z_m2", _F64),
+        ("var_vx_m2ps2", _F64), ("var_vy_m2ps2", _F64), ("var_vz_m2ps2", _F64),
+        ("epoch", _I64), ("epoch_kind", _S), ("support", _S), ("support_gap_s", _F64),
+        ("residual_m", _F64), ("outlier", _B), ("found_left", _B), ("found_right", _B), ("n_cameras", _I64),
+    ],
+}
+
 TABLES: tuple[str, ...] = tuple(_COLUMNS)
 """Names of the tables ``dpp ingest`` writes."""
 
@@ -133,4 +148,19 @@ def columns(table: str) -> tuple[str, ...]:
     return tuple(name for name, _ in _COLUMNS[table])
 
 
-__all__ = ["SCHEMA_VERSION", "SIM_ONLY", "TABLES", "columns", "schema"]
+DERIVED: tuple[str, ...] = tuple(_DERIVED_COLUMNS)
+"""Names of the derived tables with a registered schema."""
+
+
+def derived_schema(table: str) -> pa.Schema:
+    """Arrow schema of the derived table ``table`` (without the provenance metadata, which
+    ``Dataset.write_derived`` adds)."""
+    try:
+        cols = _DERIVED_COLUMNS[table]
+    except KeyError:
+        raise KeyError(f"no registered schema for derived table {table!r}; registered: "
+                       f"{', '.join(DERIVED)}") from None
+    return pa.schema(cols, metadata={"dpp.table": table, "dpp.schema_version": SCHEMA_VERSION})
+
+
+__all__ = ["DERIVED", "SCHEMA_VERSION", "SIM_ONLY", "TABLES", "columns", "derived_schema", "schema"]

@@ -65,6 +65,7 @@ import pandas as pd
 from numba import njit
 
 from . import camera as cam
+from . import support as sup
 from .errors import DppError
 from .linalg import inv3
 from .robot import angular_velocity, blade_axes
@@ -107,7 +108,8 @@ class EstimateParams:
     chi^2 of the frames' distances from the blade) the alternative must fit to drop a
     heard hop or to end the hops; ``edge_extrapolate_s`` how far the first and last
     epochs extend beyond their first and last usable frame (to frames seen by one camera
-    only).
+    only); ``support_measured_s`` / ``support_bridge_s`` how far from a used measurement a
+    state is still measured / bridged (``pipeline.support``).
     """
 
     gravity_mps2: float = 9.81
@@ -135,6 +137,8 @@ class EstimateParams:
     knot_sigma_m: float = 0.001
     hop_evidence_chi2: float = 9.0
     edge_extrapolate_s: float = 0.05
+    support_measured_s: float = 1.5 / 60.0
+    support_bridge_s: float = 0.1
 
     @classmethod
     def from_config(cls, cfg: Any, **overrides: Any) -> "EstimateParams":
@@ -1391,7 +1395,8 @@ def _solve_chains(tr: _Track, epochs, bnds, spans):
 
 STATES_COLUMNS = ("t_ns", "x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps",
                   "var_x_m2", "var_y_m2", "var_z_m2", "var_vx_m2ps2", "var_vy_m2ps2", "var_vz_m2ps2",
-                  "epoch", "epoch_kind", "residual_m", "outlier", "found_left", "found_right", "n_cameras")
+                  "epoch", "epoch_kind", "support", "support_gap_s", "residual_m", "outlier", "found_left",
+                  "found_right", "n_cameras")
 IMPACTS_COLUMNS = ("t_ns", "sigma_s", "source", "kind", "rejected", "mic_t_ns", "epoch_before", "epoch_after",
                    "x_m", "y_m", "z_m", "vx_before_mps", "vy_before_mps", "vz_before_mps",
                    "vx_after_mps", "vy_after_mps", "vz_after_mps", "vn_before_mps", "vn_after_mps")
@@ -1460,6 +1465,8 @@ def reestimate_episode(t_ns: np.ndarray, found: np.ndarray, uv: np.ndarray, cali
                             "(at least 4 needed)")
     tj = np.ascontiguousarray((joints_t_ns - t0).astype(np.float64) * 1e-9)
     t_mic = np.sort((_check_1d("microphone times", mic_t_ns, np.int64) - t0).astype(np.float64) * 1e-9)
+    from .leadflight import lead_flight  # (it builds on this module's kernels)
+
     tr = _Track(meas, tj, q_rad, qd_radps, t_mic, params)
     pieces, leftovers = _segment(tr)
     epochs = _assemble(tr, pieces, leftovers)
@@ -1472,6 +1479,7 @@ def reestimate_episode(t_ns: np.ndarray, found: np.ndarray, uv: np.ndarray, cali
         spans = _spans(tr, epochs, bnds)
         if not _fit_epochs(tr, epochs, spans):
             break
+    epochs, bnds, spans = lead_flight(tr, epochs, bnds, spans, used)
     epochs, bnds, spans, points = _split_hops(tr, epochs, bnds, spans, used)
     for _ in range(3):
         _solve_chains(tr, epochs, bnds, spans)
@@ -1531,6 +1539,8 @@ def _tables(tr: _Track, epochs, bnds, spans, used, t_ns, t0) -> EpisodeEstimate:
         for k in sel:
             if tr.m.ok[k] and w_of.get(int(k), 0.0) < 0.5:
                 outlier[k] = True
+    used_t = [t[f.members[f.weights >= sup.USED_WEIGHT]] for f in frozen]
+    support, gap = sup.classify(t, ep_id, used_t, tr.p.support_measured_s, tr.p.support_bridge_s, outlier)
     resid = np.linalg.norm(tr.X - st[:, :3], axis=1)
     resid[~tr.m.ok] = np.nan
     found = tr.m.found
@@ -1541,7 +1551,7 @@ def _tables(tr: _Track, epochs, bnds, spans, used, t_ns, t0) -> EpisodeEstimate:
         "var_x_m2": var[:, 0], "var_y_m2": var[:, 1], "var_z_m2": var[:, 2],
         "var_vx_m2ps2": var[:, 3], "var_vy_m2ps2": var[:, 4], "var_vz_m2ps2": var[:, 5],
         "epoch": ep_id, "epoch_kind": names[np.where(kind == EPOCH_NONE, 2, kind)],
-        "residual_m": resid, "outlier": outlier,
+        "support": support, "support_gap_s": gap, "residual_m": resid, "outlier": outlier,
         "found_left": found[:, 0], "found_right": found[:, 1],
         "n_cameras": found.sum(axis=1).astype(np.int64),
     })

@@ -28,7 +28,7 @@ Definitions (one row per sample of the episode's ``modes`` table, time t):
   online choice. ``exact`` is the stricter online == relabelled.
 * cause of a disagreement, the first that applies:
   - ``no_estimate``: no re-estimated state at t (before the first or after the last
-    usable detection);
+    usable detection, or only an extrapolated one);
   - ``observer_invalid``: the online mode is hold (the observer had no valid estimate);
   - ``latency``: the online mode is in the support at another sample within
     +- ``latency_s`` (default two frames) of t: the re-estimated rule makes the same
@@ -65,6 +65,7 @@ from .composition import SwitchingRule, switching_rule
 from .errors import DppError
 from .features import HOLD, choose_mode, choose_modes
 from .params import Deployment, Physics, Thresholds
+from .support import supported_states
 
 CAUSES = ("", "no_estimate", "observer_invalid", "latency", "observer_error", "threshold_edge",
           "thresholds_differ", "unexplained")
@@ -90,7 +91,9 @@ class RelabelParams:
     an online and a re-estimated switch may be and still be the same switch;
     edge_eta_jpkg, edge_phi_m, edge_kappa_mps: half widths of the edge box (about the
     online observer's ordinary feature error); extrapolate_s: how far before the first
-    or after the last re-estimated state a sample still gets the nearest epoch's state."""
+    or after the last re-estimated state a sample still gets the nearest epoch's state;
+    extrapolated: use the states the re-estimate marks extrapolated too (by default only
+    the measured and bridged ones, ``pipeline.support``)."""
 
     n_sigma: float = 4.0
     eta_floor_jpkg: float = 0.05
@@ -102,6 +105,7 @@ class RelabelParams:
     edge_phi_m: float = 0.02
     edge_kappa_mps: float = 0.08
     extrapolate_s: float = 1.0 / 60.0 + 0.001
+    extrapolated: bool = False
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -236,6 +240,11 @@ def relabel_episode(modes: pd.DataFrame, states: pd.DataFrame, impacts: pd.DataF
     if len(modes) == 0:
         raise RelabelError("modes table: no samples to relabel")
     p = params
+    kept = supported_states(states, p.extrapolated).reset_index(drop=True)
+    gone = set(states["epoch"]) - set(kept["epoch"])  # epochs none of whose states is supported
+    if gone and len(impacts):
+        impacts = impacts[~impacts["epoch_after"].isin(gone)]  # nor carried from their start event
+    states = kept
     g = physics.gravity_mps2
     goal = (deployment.goal_x_m, deployment.goal_y_m, deployment.goal_z_m)
     modes = modes.sort_values("t_ns", kind="stable").reset_index(drop=True)
@@ -266,6 +275,13 @@ def relabel_episode(modes: pd.DataFrame, states: pd.DataFrame, impacts: pd.DataF
         ep0[(ep0 < 0) & (t < spans.start_ns[first]) & (t >= spans.start_ns[first] - ext)] = spans.epoch[first]
         ep0[(ep0 < 0) & (t > spans.end_ns[last]) & (t <= spans.end_ns[last] + ext)] = spans.epoch[last]
         S, V, ep = rx.states_at(states, spans, t, g, epoch=ep0)
+        # a sample further than extrapolate_s from every used state has none (the fit is
+        # not carried across states the re-estimate marks unsupported)
+        tk = np.sort(states["t_ns"].to_numpy(dtype=np.int64))
+        j = np.clip(np.searchsorted(tk, t), 1, max(len(tk) - 1, 1))
+        near = np.minimum(np.abs(t - tk[j - 1]), np.abs(tk[np.minimum(j, len(tk) - 1)] - t))
+        far = near > ext
+        S[far], V[far], ep[far] = np.nan, np.nan, -1
     else:
         spans = None
         S, V, ep = np.full((n, 6), np.nan), np.full((n, 6), np.nan), np.full(n, -1, dtype=np.int64)

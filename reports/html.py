@@ -38,6 +38,7 @@ import pandas as pd
 from ingest.channels import MODE_NAMES
 from ingest.strictjson import jsonable
 from pipeline.errors import ConfigError, DppError
+from pipeline.support import supported_mask
 
 from . import figures as F
 from . import tables as T
@@ -385,7 +386,8 @@ def _traces_section(src: Source, run_ids, ep: pd.DataFrame, audit: T.RelabelAudi
     want = {
         "observer": ["run_id", "episode", "t_ns", "z_m", "valid"],
         "truth": ["run_id", "episode", "t_ns", "z_m"],
-        "states": ["run_id", "episode", "t_ns", "z_m"],
+        "states": ["run_id", "episode", "t_ns", "z_m"] + (["support"] if src.has("states") and
+                                                          "support" in src.columns("states") else []),
         "modes": ["run_id", "episode", "t_ns", "mode"],
         "impacts": ["run_id", "episode", "t_ns"],
         "truth_impacts": ["run_id", "episode", "t_ns", "z_m", "kind"],
@@ -421,7 +423,10 @@ def _traces_section(src: Source, run_ids, ep: pd.DataFrame, audit: T.RelabelAudi
             z_lines["truth"] = (t, zz)
         st = rows(data["states"], key)
         if st is not None:
-            t, zz = _decimate(st["t_ns"].to_numpy(np.int64) / 1e9, st["z_m"].to_numpy(float))
+            zz = st["z_m"].to_numpy(float).copy()
+            if "support" in st:
+                zz[~supported_mask(st)] = np.nan  # extrapolated states are not drawn
+            t, zz = _decimate(st["t_ns"].to_numpy(np.int64) / 1e9, zz)
             z_lines["re-estimated"] = (t, zz)
         md = rows(data["modes"], key)
         if md is not None:
@@ -555,21 +560,29 @@ def _errors_section(src: Source, runs, runs_df: pd.DataFrame, fig: _Figs, summar
     est = {"online observer": src.table("observer", runs=sim, columns=cols + ["valid"])}
     has_states = src.has("states")
     if has_states:
-        est["re-estimated"] = src.table("states", runs=sim, columns=cols)
+        st_cols = cols + [c for c in ("epoch_kind", "support") if c in src.columns("states")]
+        est["re-estimated"] = src.table("states", runs=sim, columns=st_cols)
     imp = _load(src, "truth_impacts", sim, ["run_id", "episode", "t_ns", "kind"])
     source = "true impacts"
     if imp is not None and len(imp):
         imp = imp[imp["kind"].astype(int) == 0]
     else:
         imp, source = _load(src, "impacts", sim, ["run_id", "episode", "t_ns"]), "microphone impacts"
-    es = T.estimate_errors(truth, est, imp, source)
+    kinds = {str(r): T.run_kind(c, so) for r, c, so in zip(runs_df["run_id"], runs_df["config_json"],
+                                                            runs_df["source"])}
+    es = T.estimate_errors(truth, est, imp, source, run_kinds=kinds)
     if not len(es.summary):
         s.available = False
         s.note = "No estimate sample could be aligned with the truth."
         return s
     summary["errors"] = es.summary.to_dict("records")
+    summary["errors_breakdown"] = es.breakdown.to_dict("records")
+    n_common = int(es.summary["samples"].iloc[0])
+    owns = "; ".join(f"{esc(k)}: {v:,} usable rows" for k, v in es.own_samples.items())
     s.blocks.append(f"<p>Errors of the ball state against the simulator's truth (interpolated at each estimate's "
-                    f"time) over {es.n_runs} simulated run(s); invalid estimates are left out. "
+                    f"time) over {es.n_runs} simulated run(s), on the same {n_common:,} samples for every "
+                    f"estimator: the frame times where each has a usable state ({owns}; usable: a valid observer "
+                    f"estimate, a re-estimated state measured or bridged, not extrapolated). "
                     f"'After impact' is within {int(T.AFTER_IMPACT_S * 1000)} ms after an impact "
                     f"({esc(es.impact_source)}).</p>")
     if not has_states:
@@ -581,7 +594,16 @@ def _errors_section(src: Source, runs, runs_df: pd.DataFrame, fig: _Figs, summar
                                headers={"pos_rmse_m": "position RMSE (mm)", "vel_rmse_mps": "velocity RMSE (mm/s)",
                                         "pos_rmse_after_impact_m": "position RMSE after impact (mm)",
                                         "vel_rmse_after_impact_mps": "velocity RMSE after impact (mm/s)",
-                                        "pos_p95_m": "position p95 (mm)", "vel_p95_mps": "velocity p95 (mm/s)"}))
+                                        "pos_p95_m": "position p95 (mm)", "vel_p95_mps": "velocity p95 (mm/s)",
+                                        "samples": "common samples", "own_samples": "usable rows of its own"}))
+    if len(es.breakdown):
+        s.blocks.append("<p>The same figures by kind of run and by epoch kind (the re-estimate's flight or "
+                        "contact epoch at the sample; none: outside its epochs).</p>")
+        s.blocks.append(table_html(es.breakdown, formats={c: (lambda v: fmt(v * 1000, 2))
+                                                          for c in es.breakdown.columns if c.endswith(("_m", "_mps"))},
+                                   headers={"pos_rmse_m": "position RMSE (mm)", "vel_rmse_mps": "velocity RMSE (mm/s)",
+                                            "pos_rmse_after_impact_m": "position RMSE after impact (mm)",
+                                            "vel_rmse_after_impact_mps": "velocity RMSE after impact (mm/s)"}))
     s.blocks.append(fig("Error against time since impact", F.error_curves(es.curve_edges_s, es.curve),
                         "Root-mean-square position (solid) and velocity (dotted, right axis) error against the time "
                         "since the last impact, in 10 ms bins: the online observer needs a few frames to recover "

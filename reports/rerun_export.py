@@ -42,6 +42,7 @@ import pandas as pd
 
 from ingest.channels import CAMERAS, MODE_NAMES
 from pipeline.errors import ConfigError, DppError
+from pipeline.support import supported_mask
 
 from . import tables as T
 
@@ -342,11 +343,13 @@ def _write(rec, data: RunData, tab: dict, eps_df, chosen: list[int], episodes, f
         ok = np.isfinite(xyz).all(axis=1)
         if "valid" in df:
             ok &= df["valid"].to_numpy(bool)
+        if key == "states" and "support" in df:
+            ok &= supported_mask(df)  # extrapolated states are not shown as the ball
         t = _secs(df["t_ns"].to_numpy())
         send(f"/world/ball/{name}", t[ok], rr.Points3D.columns(positions=xyz[ok], radii=np.full(int(ok.sum()), radius,
                                                                                               np.float32),
                                                            colors=np.tile(np.array(color, np.uint8), (int(ok.sum()), 1))))
-        z = df["z_m"].to_numpy(float)
+        z = np.where(ok, df["z_m"].to_numpy(float), np.nan) if key == "states" else df["z_m"].to_numpy(float)
         send(f"/plots/height/{name}", t[np.isfinite(z)], rr.Scalars.columns(scalars=z[np.isfinite(z)]))
 
     # paddle pose from the measured joints

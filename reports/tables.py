@@ -19,6 +19,7 @@ import pandas as pd
 
 from ingest.channels import MODE_NAMES, OUTCOME_NAMES
 from pipeline.stats import wilson_interval
+from pipeline.support import supported_mask
 
 KEYS = ["run_id", "episode"]
 STATE = ("x_m", "y_m", "z_m")
@@ -411,12 +412,14 @@ def relabel_audit(relabel: pd.DataFrame, tolerance_s: float = 2.0 / 60.0 + 0.001
 @dataclass
 class ErrorStats:
     estimators: list[str]
-    summary: pd.DataFrame  # estimator, samples, RMSE pos/vel overall and after impacts, p95
+    summary: pd.DataFrame  # estimator, samples (the common ones), own_samples, RMSE pos/vel overall and after impacts, p95
     curve_edges_s: list[float]  # bins of time since the last impact
     curve: dict[str, dict[str, list[float]]]  # estimator -> {"pos": rmse per bin, "vel": ...}
     ecdf: dict[str, dict[str, list[float]]]  # estimator -> {"pos_m": quantile values, "p": probabilities}
     n_runs: int
     impact_source: str
+    breakdown: pd.DataFrame = field(default_factory=pd.DataFrame)  # by, group, estimator, samples, RMSEs
+    own_samples: dict[str, int] = field(default_factory=dict)  # estimator -> usable rows of its own
 
 
 def _align_truth(est: pd.DataFrame, truth: pd.DataFrame) -> pd.DataFrame:
@@ -465,37 +468,78 @@ def _since_impact(df: pd.DataFrame, impacts: pd.DataFrame) -> np.ndarray:
     return out
 
 
+def _usable(est: pd.DataFrame) -> pd.DataFrame:
+    """The rows of an estimator's table that count: valid (observer), measured or bridged
+    (re-estimated states, ``pipeline.support``), finite."""
+    e = est
+    if "valid" in e.columns:
+        e = e[e["valid"].astype(bool)]
+    if "support" in e.columns:
+        e = e[supported_mask(e)]
+    return e[np.isfinite(e[list(STATE + VEL)].to_numpy(float)).all(axis=1)]
+
+
+def _rmse(x: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(x * x))) if x.size else math.nan
+
+
 def estimate_errors(truth: pd.DataFrame, estimates: dict[str, pd.DataFrame], impacts: pd.DataFrame | None,
-                    impact_source: str = "truth impacts", bin_s: float = 0.01, max_s: float = 0.5
-                    ) -> ErrorStats:
+                    impact_source: str = "truth impacts", bin_s: float = 0.01, max_s: float = 0.5,
+                    run_kinds: dict[str, str] | None = None) -> ErrorStats:
     """Position and velocity error of each estimator (name -> states table) against the
-    truth: RMSE overall and within 100 ms after impacts, the error against the time since
-    the last impact (RMSE per ``bin_s`` bin), and quantiles of the position error."""
+    truth interpolated at its times, on the same samples for all: the (run, episode, time)
+    keys where every estimator has a usable row (``_usable``). RMSE overall and within
+    100 ms after impacts, the error against the time since the last impact (RMSE per
+    ``bin_s`` bin), quantiles of the errors, and a breakdown of the RMSEs by kind of run
+    (``run_kinds``: run_id -> label, e.g. ``run_kind``) and by epoch kind (the
+    ``epoch_kind`` of the estimator that has one: the re-estimate's flight / contact)."""
     edges = np.arange(0.0, max_s + bin_s / 2, bin_s)
-    summary, curve, ecdf = [], {}, {}
+    summary, curve, ecdf, rows = [], {}, {}, []
     probs = np.linspace(0, 1, 101)
-    for name, est in estimates.items():
-        if est is None or not len(est):
-            continue
-        e = est
-        if "valid" in e.columns:
-            e = e[e["valid"].astype(bool)]
-        e = e[np.isfinite(e[list(STATE + VEL)].to_numpy(float)).all(axis=1)]
-        al = _align_truth(e, truth)
+    key_cols = KEYS + ["t_ns"]
+    usable = {name: _usable(est) for name, est in estimates.items() if est is not None and len(est)}
+    usable = {name: e for name, e in usable.items() if len(e)}
+    own = {name: int(len(e)) for name, e in usable.items()}
+    common = None
+    for e in usable.values():
+        k = e[key_cols].drop_duplicates()
+        common = k if common is None else common.merge(k, on=key_cols)
+    n_runs = int(truth["run_id"].nunique()) if len(truth) else 0
+    if common is None or not len(common):
+        return ErrorStats([], pd.DataFrame(summary), [float(x) for x in edges], curve, ecdf, n_runs, impact_source,
+                          pd.DataFrame(rows), own)
+    common = common.sort_values(key_cols, kind="stable").reset_index(drop=True)
+    labels = common[key_cols].copy()
+    labels["run kind"] = [run_kinds.get(str(r), "other") for r in labels["run_id"]] if run_kinds else "all runs"
+    for e in usable.values():
+        if "epoch_kind" in e.columns:
+            labels = labels.merge(e[key_cols + ["epoch_kind"]].drop_duplicates(key_cols), on=key_cols, how="left")
+            labels = labels.rename(columns={"epoch_kind": "epoch kind"})
+            break
+    for name, e in usable.items():
+        al = _align_truth(common.merge(e.drop_duplicates(key_cols), on=key_cols, how="left"), truth)
         if not len(al):
             continue
+        lab = al[key_cols].merge(labels, on=key_cols, how="left")
         dp = np.sqrt(sum((al[c] - al["true_" + c]) ** 2 for c in STATE)).to_numpy()
         dv = np.sqrt(sum((al[c] - al["true_" + c]) ** 2 for c in VEL)).to_numpy()
         since = _since_impact(al, impacts)
         after = since <= AFTER_IMPACT_S
-
-        def rmse(x: np.ndarray) -> float:
-            return float(np.sqrt(np.mean(x * x))) if x.size else math.nan
-
-        summary.append({"estimator": name, "samples": int(len(al)), "runs": int(al["run_id"].nunique()),
-                        "pos_rmse_m": rmse(dp), "vel_rmse_mps": rmse(dv),
-                        "pos_rmse_after_impact_m": rmse(dp[after]), "vel_rmse_after_impact_mps": rmse(dv[after]),
+        summary.append({"estimator": name, "samples": int(len(al)), "own_samples": own[name],
+                        "runs": int(al["run_id"].nunique()),
+                        "pos_rmse_m": _rmse(dp), "vel_rmse_mps": _rmse(dv),
+                        "pos_rmse_after_impact_m": _rmse(dp[after]), "vel_rmse_after_impact_mps": _rmse(dv[after]),
                         "pos_p95_m": float(np.quantile(dp, 0.95)), "vel_p95_mps": float(np.quantile(dv, 0.95))})
+        for by in ("run kind", "epoch kind"):
+            if by not in lab.columns:
+                continue
+            g = lab[by].fillna("none").astype(str).to_numpy()
+            for val in sorted(set(g)):
+                sel = g == val
+                rows.append({"by": by, "group": val, "estimator": name, "samples": int(sel.sum()),
+                             "pos_rmse_m": _rmse(dp[sel]), "vel_rmse_mps": _rmse(dv[sel]),
+                             "pos_rmse_after_impact_m": _rmse(dp[sel & after]),
+                             "vel_rmse_after_impact_mps": _rmse(dv[sel & after])})
         b = np.digitize(since, edges) - 1
         ok = (b >= 0) & (b < len(edges) - 1)
         cnt = np.bincount(b[ok], minlength=len(edges) - 1)
@@ -506,9 +550,8 @@ def estimate_errors(truth: pd.DataFrame, estimates: dict[str, pd.DataFrame], imp
                            "n": [int(c) for c in cnt]}
         ecdf[name] = {"pos_m": [float(v) for v in np.quantile(dp, probs)],
                       "vel_mps": [float(v) for v in np.quantile(dv, probs)], "p": [float(p) for p in probs]}
-    n_runs = int(truth["run_id"].nunique()) if len(truth) else 0
-    return ErrorStats([s["estimator"] for s in summary], pd.DataFrame(summary), [float(x) for x in edges], curve,
-                      ecdf, n_runs, impact_source)
+    return ErrorStats([s_["estimator"] for s_ in summary], pd.DataFrame(summary), [float(x) for x in edges], curve,
+                      ecdf, n_runs, impact_source, pd.DataFrame(rows), own)
 
 
 # --------------------------------------------------------------------------------------

@@ -1,0 +1,97 @@
+"""The flight before an episode's first resolvable epoch (part of ``pipeline.reestimate``).
+
+A probe episode often starts a few frames above the blade: its first flight ends in an
+impact after one to eight frames, too few for a flight epoch of its own (a seed needs four
+consistent points, a resolvable flight ``min_flight_frames``). Left alone, those frames
+are dropped and the first epoch (the arc after the impact) is carried backwards through
+the blade, and the microphone event of the impact is rejected for want of an event to
+match.
+
+``lead_flight`` looks at the first flight epoch's fit run backwards: if it reaches the
+moving blade after the episode's first usable frame, the ball left the blade there (it
+cannot have flown through it), so an impact at that time starts the epoch. The usable
+frames before it form a short flight epoch; its first fit uses those frames and one knot,
+the impact point of the next arc (several frames or one). The joint fit
+(``reestimate._solve_chains``) then makes the two flights meet on the blade at the impact,
+pinned by the microphone event when one was heard within ``mic_match_s``: one frame
+before the impact is then enough to fix the short flight.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import reestimate as rx
+
+KNOT_SIGMA_M = 0.005  # the impact point of the next arc, as a pseudo-measurement of the first fit
+
+
+def lead_flight(tr, epochs: list, bnds: list, spans: list, used: np.ndarray):
+    """Epochs, boundaries and spans with the short first flight prepended when the first
+    epoch is a flight that must have left the blade after the first usable frame (in
+    place for ``used``, the microphone events matched so far). Unchanged otherwise.
+
+    The impact is at a microphone event heard while the first epoch's fit (its used
+    frames only) is within ``mic_gate_m`` of the blade, before its second used frame (a
+    frame a few ms before an impact lies on the next arc too); without one, at the
+    latest time that fit, run backwards, meets the blade there. A microphone event
+    without such a root counts only when some frame before it is off the fit, or when
+    the fit is on the blade (within the contact tolerance) at its time."""
+    if not epochs or epochs[0]["kind"] != rx.EPOCH_FLIGHT or not epochs[0].get("ok", False) or not len(tr.V):
+        return epochs, bnds, spans
+    t, p, first = tr.t, tr.p, epochs[0]
+    own = [int(k) for k in first["members"]]
+    w = np.asarray(first.get("weights", np.ones(len(own))), dtype=np.float64)
+    good = sorted(k for k, wk in zip(own, w) if wk >= 0.5)
+    t0 = float(t[tr.V[0]])
+    if len(good) < 3:
+        return epochs, bnds, spans
+    fit = tr.fit(good, robust=True)
+    if not fit[4]:
+        return epochs, bnds, spans
+    t_hi = float(t[good[1]])
+    root = tr.root(fit, t0, t_hi, -1)
+    mic = tr.t_mic
+    cands = []
+    for j in np.flatnonzero((mic > t0) & (mic < t_hi) & ~used):
+        gp, inside = tr.fitted_gap(fit, float(mic[j]))
+        if inside and abs(gp) < p.mic_gate_m:
+            cands.append(int(j))
+    im = -1
+    if cands:
+        im = min(cands, key=lambda j: abs(mic[j] - root)) if root >= 0.0 else cands[-1]
+        t_imp, sigma = float(mic[im]), p.mic_sigma_s
+    elif root >= 0.0:
+        t_imp, sigma = root, rx._root_sigma(tr, fit, root)
+    else:
+        return epochs, bnds, spans
+    lead = [int(k) for k in tr.V if t[k] < t_imp]
+    if not lead:
+        return epochs, bnds, spans
+    if root < 0.0 and set(lead) <= set(good):
+        # a sound heard while the frames before it fly on the same arc: an impact only
+        # when the arc is on the blade then (the frames lie a few ms before it)
+        gp, _inside = tr.fitted_gap(fit, t_imp)
+        if abs(gp) > p.contact_gap_margin_m + p.contact_gap_sigmas * float(np.nanmedian(tr.sig_n[good])):
+            return epochs, bnds, spans
+    if im >= 0:
+        used[im] = True
+    p_imp, _v = rx._ballistic(fit[1], fit[0], t_imp, tr.g)
+    knot = (t_imp, p_imp, np.eye(3) / KNOT_SIGMA_M ** 2)
+    lfit, lw, ok = rx._fit_with_knots(tr, lead, [knot])
+    if not ok:
+        return epochs, bnds, spans
+    new_e = {"kind": rx.EPOCH_FLIGHT, "members": lead, "fit": lfit, "weights": lw, "ok": True,
+             "end_kind": rx.KIND_IMPACT}
+    rest = [k for k in own if t[k] >= t_imp]
+    t_ref, theta, cov, wts, fine = tr.fit(rest, robust=True)
+    if fine:
+        first.update(members=rest, fit=(t_ref, theta, cov), weights=wts)
+    shifted = [[b[0], b[1], b[2], b[3], b[4] + 1, b[5] + 1] for b in bnds]
+    new_b = [float(t_imp), max(float(sigma), rx.MIN_EVENT_SIGMA_S), rx.KIND_IMPACT, im, 0, 1]
+    a0 = max(float(t[lead[0]]) - p.edge_extrapolate_s, float(t[0]))
+    new_spans = [(a0, float(t_imp)), (float(t_imp), spans[0][1])] + list(spans[1:])
+    return [new_e] + list(epochs), [new_b] + shifted, new_spans
+
+
+__all__ = ["lead_flight"]
