@@ -8,9 +8,12 @@ Prints figures only (no asserts). Run: .venv/bin/python benchmarks/bench_estimat
    payload (raw / PNG / JPEG q90 as recorded), the whole-frame search and, per stereo
    pair, undistortion and triangulation; goal >= 3,000 frames/s with the default JPEG.
 2. accuracy on simulated episodes (default throws, frames through JPEG q90): RMSE of the
-   re-estimated position and velocity over the online observer's, overall, 2..100 ms
-   after impacts and 0..100 ms (the first 2 ms hold the frames whose side of the impact
-   neither estimator can know), in contact; the same from the blob channel.
+   re-estimated position and velocity over the online observer's on the same samples
+   (observer valid, state supported), overall, 2..100 ms after impacts and 0..100 ms, in
+   contact; the same from the blob channel. 2b: 200 probe episodes and 40 ordinary throws
+   (blob channel, fresh seed): support of every states row, the worst supported one
+   (goal: none beyond 5 cm), first impacts found incl. short first flights (goal >= 95 %),
+   the same-sample ratios per kind of run (goals <= 1/2 position, <= 1/3 velocity).
 3. impacts with 5 % microphone misses and 0.5 false alarms per second: found, timing,
    false alarms rejected.
 4. relabel: agreement with a perfect observer and with the default one, causes.
@@ -108,6 +111,34 @@ def accuracy(n: int) -> None:
           f"{T.rms(ve[con]) * 1e3:.0f} mm/s (observer {T.rms(ope[con]) * 1e3:.1f} mm, {T.rms(ove[con]) * 1e3:.0f} mm/s)")
 
 
+def support_batch(n_probe: int, n_ordinary: int, seed: int) -> None:
+    """Probe episodes (half palm, half catch) and ordinary throws, blob channel, fresh seed:
+    how every states row is supported, the worst supported one, the first impacts (short
+    first flights apart) and the RMSE ratios on the same samples, each with its goal."""
+    import test_support as S
+
+    batch = [("palm", e) for e in range(n_probe // 2)] + [("catch", e) for e in range(n_probe - n_probe // 2)] + \
+        [("ordinary", e) for e in range(n_ordinary)]
+    t0 = time.perf_counter()
+    f = S.batch_figures(batch, seed)
+    n = sum(f["rows"].values())
+    print(f"  {n_probe} probe episodes (palm, catch) + {n_ordinary} ordinary, blob channel, seed {seed} "
+          f"({time.perf_counter() - t0:.0f} s; {f['skipped']} episodes could not be re-estimated)")
+    print("  states rows: " + ", ".join(f"{k} {v:,} ({v / max(n, 1):.2%}; {f['over_5cm'][k]} > 5 cm)"
+                                        for k, v in f["rows"].items()))
+    bad = f["over_5cm"]["measured"] + f["over_5cm"]["bridged"]
+    print(f"  supported rows more than 5 cm from the truth: {bad} (goal 0); worst {f['worst_supported_m'] * 100:.1f} cm")
+    (ks, ns), (kl, nl) = f["first_short"], f["first_long"]
+    rj = f["first_short_mic_rejected"][0]
+    print(f"  first impacts found: {(ks + kl) / max(ns + nl, 1):.1%} of {ns + nl} (goal >= 95 %); first flight < 150 ms "
+          f"{ks / max(ns, 1):.1%} of {ns} (its microphone event rejected in {rj / max(ns, 1):.0%}), "
+          f">= 150 ms {kl / max(nl, 1):.1%} of {nl}")
+    for g, r in f["ratios"].items():
+        print(f"  RMSE re-estimate / observer, same samples, {g:12s} ({r['n']:,} samples): position {r['pos']:.2f} "
+              f"(goal <= 0.50), velocity {r['vel']:.2f} (goal <= 0.33); 0..100 ms after impacts ({r['n_after']:,}): "
+              f"{r['pos_after']:.2f} / {r['vel_after']:.2f}")
+
+
 def impacts(n: int) -> None:
     eps = tuple(range(n))
     m = T.impact_matches(eps, T.HARSH)
@@ -200,6 +231,8 @@ def main() -> None:
     print(f"  whole-frame search alone: {d['search_only_us']:.0f} us per frame")
     print("2. accuracy against the truth:")
     accuracy(n)
+    print("2b. support of the states, first impacts, same-sample ratios (probes and ordinary runs):")
+    support_batch(40 if a.quick else 200, 10 if a.quick else 40, 303)
     print("3. impacts:")
     impacts(max(n, 24))
     print("4. relabel:")

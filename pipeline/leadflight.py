@@ -37,7 +37,11 @@ def lead_flight(tr, epochs: list, bnds: list, spans: list, used: np.ndarray):
     latest time that fit, run backwards, meets the blade there. A microphone event
     without such a root counts only when some frame before it is off the fit, or when
     the fit is on the blade (within the contact tolerance) at its time."""
-    if not epochs or epochs[0]["kind"] != rx.EPOCH_FLIGHT or not epochs[0].get("ok", False) or not len(tr.V):
+    if not epochs or not len(tr.V):
+        return epochs, bnds, spans
+    if epochs[0]["kind"] == rx.EPOCH_CONTACT:
+        return _before_contact(tr, epochs, bnds, spans, used)
+    if not epochs[0].get("ok", False):
         return epochs, bnds, spans
     t, p, first = tr.t, tr.p, epochs[0]
     own = [int(k) for k in first["members"]]
@@ -92,6 +96,45 @@ def lead_flight(tr, epochs: list, bnds: list, spans: list, used: np.ndarray):
     a0 = max(float(t[lead[0]]) - p.edge_extrapolate_s, float(t[0]))
     new_spans = [(a0, float(t_imp)), (float(t_imp), spans[0][1])] + list(spans[1:])
     return [new_e] + list(epochs), [new_b] + shifted, new_spans
+
+
+def _before_contact(tr, epochs: list, bnds: list, spans: list, used: np.ndarray):
+    """A first epoch of contact that begins with a drop onto the blade: the frames before
+    its first microphone event (with a frame before it) form a flight into that impact
+    when they fit an arc ending on the blade there better, by ``hop_evidence_chi2``, than
+    they lie on the blade (the test of a hop, ``reestimate._split_hops``); the contact
+    epoch then starts at the impact, and its hops are found as after any landing."""
+    t, p, first = tr.t, tr.p, epochs[0]
+    a, b = spans[0]
+    mic = tr.t_mic
+    js = [int(j) for j in np.flatnonzero((mic > t[tr.V[0]]) & (mic < b) & ~used)]
+    if not js:
+        return epochs, bnds, spans
+    j = js[0]
+    t_imp = float(mic[j])
+    lead = [int(k) for k in tr.V if t[k] < t_imp]
+    region = [int(k) for k in first["members"] if t[k] >= t_imp]
+    if not lead or len(region) < 3:
+        return epochs, bnds, spans
+    sm = rx._ContactSmoother(tr, region, t_imp, b)
+    kp, kw = sm.knot(t_imp)
+    lfit, lw, ok = rx._fit_with_knots(tr, lead, [(t_imp, kp, kw)])
+    if not ok:
+        return epochs, bnds, spans
+    mm = np.asarray(lead, dtype=np.int64)
+    h = np.array([rx._gap_along(lfit[1], lfit[0], t[k], tr.g, tr.r, tr.tj, tr.q, tr.qd)[0] for k in mm])
+    gk, sk = tr.gap[mm], tr.sig_n[mm]
+    c_arc, c_blade = float(np.sum(((gk - h) / sk) ** 2)), float(np.sum((gk / sk) ** 2))
+    if not c_arc + p.hop_evidence_chi2 < c_blade:
+        return epochs, bnds, spans
+    used[j] = True
+    new_e = {"kind": rx.EPOCH_FLIGHT, "members": lead, "fit": lfit, "weights": lw, "ok": True,
+             "end_kind": rx.KIND_CONTACT_BEGINS}
+    first["members"] = region
+    shifted = [[x[0], x[1], x[2], x[3], x[4] + 1, x[5] + 1] for x in bnds]
+    new_b = [t_imp, p.mic_sigma_s, rx.KIND_CONTACT_BEGINS, j, 0, 1]
+    a0 = max(float(t[lead[0]]) - p.edge_extrapolate_s, float(t[0]))
+    return [new_e] + list(epochs), [new_b] + shifted, [(a0, t_imp), (t_imp, b)] + list(spans[1:])
 
 
 __all__ = ["lead_flight"]

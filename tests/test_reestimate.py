@@ -7,8 +7,9 @@ a run without frames. Fixed seeds; the statistics are over 16 episodes of the de
 throw distribution (and 24 with the harsher microphone), so each threshold below has a
 margin over the value measured (quoted in each test).
 
-Accuracy is measured at the observer's sample times (the frame times at which the
-online observer had a track), so both estimators are compared on the same frames.
+Accuracy is measured on the same samples for both estimators: the frame times at which
+the online observer had a valid estimate and the re-estimate a supported (measured or
+bridged, ``pipeline.support``) state.
 "After an impact": frames 2..100 ms after a true impact (kind impact); the first 2 ms are
 judged apart (see test_accuracy_against_truth_beats_the_observer).
 A *resolvable* impact is a true impact whose neighbouring true events (impacts, contact
@@ -32,6 +33,7 @@ from pipeline import camera as cam
 from pipeline import reestimate as rx
 from pipeline.params import SimConfig, Thresholds, config_from_dict
 from pipeline.simulator import EpisodeRunner
+from pipeline.support import supported_mask
 
 SEED = 11
 CFG = SimConfig()
@@ -119,28 +121,31 @@ def estimate(episode: int, cfg: SimConfig = CFG, perfect: bool = False, use_blob
 
 
 def errors(ep: SimEpisode, est: rx.EpisodeEstimate):
-    """Position and velocity errors [m, m/s] of the re-estimate and of the observer at the
-    observer's sample times, the time since the last true impact there [s] (inf before
-    the first), the velocity jump of that impact [m/s], and the fraction of the samples
-    with a re-estimated state."""
+    """Position and velocity errors [m, m/s] of the re-estimate and of the observer on the
+    same samples: the observer's valid sample times where the re-estimate has a supported
+    (measured or bridged) state; the time since the last true impact there [s] (inf
+    before the first), the velocity jump of that impact [m/s], and the fraction of the
+    observer's valid samples with a supported re-estimated state."""
     T, ob = ep.truth, ep.observer
     idx = np.searchsorted(T[:, 0], ob[:, 0] - 1e-9)
     E = est.states[["x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps"]].to_numpy()[idx]
-    ok = np.isfinite(E[:, 0])
+    has = np.isfinite(E[:, 0]) & supported_mask(est.states)[idx]
+    valid = ob[:, 13] > 0
+    ok = has & valid
     imp = ep.truth_impacts[ep.truth_impacts[:, 5] == 0]
     t = T[idx, 0]
     since = np.full(len(t), np.inf)
     jump = np.zeros(len(t))
     if len(imp):
         j = np.searchsorted(imp[:, 0], t, side="right") - 1
-        has = j >= 0
-        since[has] = t[has] - imp[j[has], 0]
-        jump[has] = (1.0 + CFG.physics.restitution) * np.abs(imp[j[has], 4])
+        seen = j >= 0
+        since[seen] = t[seen] - imp[j[seen], 0]
+        jump[seen] = (1.0 + CFG.physics.restitution) * np.abs(imp[j[seen], 4])
     pe = np.linalg.norm(E[:, :3] - T[idx, 1:4], axis=1)
     ve = np.linalg.norm(E[:, 3:] - T[idx, 4:7], axis=1)
     ope = np.linalg.norm(ob[:, 1:4] - T[idx, 1:4], axis=1)
     ove = np.linalg.norm(ob[:, 4:7] - T[idx, 4:7], axis=1)
-    return pe[ok], ve[ok], ope[ok], ove[ok], since[ok], jump[ok], ok.mean()
+    return pe[ok], ve[ok], ope[ok], ove[ok], since[ok], jump[ok], has[valid].mean() if valid.any() else 1.0
 
 
 def rms(x: np.ndarray) -> float:
