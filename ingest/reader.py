@@ -186,8 +186,12 @@ def _check_schema(path: str, topic: str, schema_name: str) -> None:
         )
 
 
+_BATCH_SCHEMAS = frozenset(spec.schema_name for spec in ch.CHANNELS.values() if spec.kind == ch.KIND_BATCH)
+
+
 def _sample_count(schema_name: str, data: bytes, path: str, topic: str) -> int:
-    if schema_name in (ch.BALL_STATE_BATCH, ch.MODE_BATCH, ch.BLOB_BATCH, ch.JOINT_BATCH):
+    """Samples in one message: the t_ns column of every dpp batch schema, else 1."""
+    if schema_name in _BATCH_SCHEMAS:
         return int(_decode(path, topic, schema_name, data)[1]["t_ns"].size)
     return 1
 
