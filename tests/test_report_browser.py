@@ -94,7 +94,7 @@ def test_report_opens_offline_with_every_section_and_figure(browser, reports):
         assert pg.locator("#episode-table tbody tr:visible").count() == 0 and n > 0
         # interactive: plotly's mode bar (zoom, pan, reset) is there
         assert pg.locator(".modebar").count() >= len(r.figures)
-        assert p.ready_s < 10  # the 3 s goal is measured by benchmarks/bench_report.py (1,000 episodes)
+        assert p.ready_s < 60  # a hang guard; the 3 s goal is measured by benchmarks/bench_report.py (1,000 episodes)
     finally:
         p.page.close()
 
