@@ -40,7 +40,10 @@ def lead_flight(tr, epochs: list, bnds: list, spans: list, used: np.ndarray):
     if not epochs or not len(tr.V):
         return epochs, bnds, spans
     if epochs[0]["kind"] == rx.EPOCH_CONTACT:
-        return _before_contact(tr, epochs, bnds, spans, used)
+        dissolved = _contact_on_next_arc(tr, epochs, bnds, spans, used)
+        if dissolved is None:
+            return _before_contact(tr, epochs, bnds, spans, used)
+        epochs, bnds, spans = dissolved
     if not epochs[0].get("ok", False):
         return epochs, bnds, spans
     t, p, first = tr.t, tr.p, epochs[0]
@@ -96,6 +99,38 @@ def lead_flight(tr, epochs: list, bnds: list, spans: list, used: np.ndarray):
     a0 = max(float(t[lead[0]]) - p.edge_extrapolate_s, float(t[0]))
     new_spans = [(a0, float(t_imp)), (float(t_imp), spans[0][1])] + list(spans[1:])
     return [new_e] + list(epochs), [new_b] + shifted, new_spans
+
+
+def _contact_on_next_arc(tr, epochs: list, bnds: list, spans: list, used: np.ndarray):
+    """A first contact epoch that is mostly the start of the next flight: the blade
+    tolerance of a contact point (``contact_gap_sigmas`` normal sigmas plus a margin, a few
+    cm with blob noise) also takes the first frames of the arc just after an impact. The
+    trailing members that lie on the next flight's arc (within ``gate_chi2``) move to that
+    flight; when fewer than three points on the blade are left, the contact epoch was not
+    one (``_assemble`` needs three) and is dissolved: its other frames are free again, so
+    the first epoch is the flight and ``lead_flight`` looks for the short flight before it.
+    Returns the new (epochs, bnds, spans), or None when the contact epoch stays (in place
+    for ``used``: a microphone event matched to the dissolved boundary is free again)."""
+    if len(epochs) < 2 or epochs[1]["kind"] != rx.EPOCH_FLIGHT or not epochs[1].get("ok", False):
+        return None
+    contact, flight = epochs[0], epochs[1]
+    members = sorted(int(k) for k in contact["members"])
+    keep = len(members)
+    while keep > 0 and tr.d2(flight["fit"], members[keep - 1]) < tr.p.gate_chi2:
+        keep -= 1
+    moved, left = members[keep:], members[:keep]
+    if not moved or sum(bool(tr.on[k]) for k in left) >= 3:
+        return None
+    t_ref, theta, cov, wts, fine = tr.fit(moved + [int(k) for k in flight["members"]], robust=True)
+    if not fine:
+        return None
+    new_flight = dict(flight, members=moved + [int(k) for k in flight["members"]], fit=(t_ref, theta, cov),
+                      weights=wts)
+    first_b = bnds[0]
+    if first_b[3] >= 0:
+        used[int(first_b[3])] = False
+    shifted = [[b[0], b[1], b[2], b[3], b[4] - 1, b[5] - 1] for b in bnds[1:]]
+    return [new_flight] + list(epochs[2:]), shifted, [(spans[0][0], spans[1][1])] + list(spans[2:])
 
 
 def _before_contact(tr, epochs: list, bnds: list, spans: list, used: np.ndarray):

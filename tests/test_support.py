@@ -137,7 +137,7 @@ def test_supported_states_are_within_5_cm_of_the_truth():
     """14 palm + 14 catch probes and 6 ordinary throws (blob channel): no measured or
     bridged state more than 5 cm from the truth at its time; the rows whose fits run
     beyond the measurements are marked extrapolated and hold the errors above 5 cm
-    (measured: the worst supported row 4.9 cm, 26 of 41 extrapolated rows above 5 cm);
+    (measured: the worst supported row 3.4 cm, 25 of 40 extrapolated rows above 5 cm);
     extrapolated rows are < 1 % of the rows. The rows' own invariants: measured rows
     within 25 ms of a used measurement, none exactly where there is no epoch."""
     for kind, e in BATCH[:6]:
@@ -163,7 +163,10 @@ def test_first_impacts_of_short_first_flights_are_found():
     is then confirmed rather than rejected (measured on this batch: short first flights
     13 of 16, longer ones 14 of 14; the issue's goal, >= 95 % of the short ones too, is
     not met: two of the misses are hops of a few millimetres by a ball that started at
-    rest on the blade, which the frames cannot resolve)."""
+    rest on the blade, which the frames cannot resolve). Microphone events of those first
+    impacts rejected: 3 of 16 (the two hops, and an impact 9 ms after the start with one
+    frame before it); a short contact epoch that was the start of the next arc no longer
+    takes the impact's event (``leadflight._contact_on_next_arc``: 4 of 16 before)."""
     f = _figures()
     (ks, ns), (kl, nl) = f["first_short"], f["first_long"]
     assert ns >= 6 and nl >= 6
