@@ -575,9 +575,13 @@ def fit_curves(invocations: pd.DataFrame, thresholds: dict[str, float], points: 
     """Success rate of the invocations inside the domain against each threshold, the others
     held at their chosen values: for K1 the palm domain {eta < K}; for K2, K3, K4 the catch
     box with that one bound varied. Each curve: threshold values, n, rate, Wilson band,
-    and the success rate of the outer shell (the invocations within 20 % below K)."""
+    and the success rate of the outer shell (the invocations within 20 % below K).
+    The invocations are the fit's evidence (``pipeline.invocations.evidence``): those that
+    started already inside their target say nothing of the behaviour and are left out."""
     out: dict[str, dict[str, list[float]]] = {}
     inv = invocations
+    if "starts_in_target" in inv:
+        inv = inv[~inv["starts_in_target"].to_numpy(bool)]
     for key in THRESHOLD_KEYS:
         beh, feat, unit, label = THRESHOLD_FEATURE[key]
         d = inv[inv["behaviour"].astype(str) == beh]

@@ -112,6 +112,13 @@ def test_fit_curves_rate_band_and_shell():
     sh = np.asarray(c["shell_rate"], float)
     assert np.nanmin(sh[x > 3]) < 0.4  # the shell of a too-large domain is bad even if the whole is not
     assert c["chosen"] == 2.0 and c["label"] == "K1"
+    # invocations that start inside their target are not evidence: failing ones added there
+    # change nothing
+    extra = pd.DataFrame({"behaviour": "palm", "eta_jpkg": rng.uniform(0, 1.5, 500), "phi_m": 0.0,
+                          "kappa_mps": 0.0, "success": False, "starts_in_target": True})
+    both = pd.concat([inv.assign(starts_in_target=False), extra], ignore_index=True)
+    c2 = T.fit_curves(both, {"k1_jpkg": 2.0})["k1_jpkg"]
+    assert c2["n"] == c["n"] and c2["rate"] == c["rate"]
 
 
 def test_deployments_from_evaluate_and_simulate_results():
