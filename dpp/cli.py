@@ -405,6 +405,35 @@ def cmd_relabel(args) -> int:
     return code
 
 
+def cmd_export_ros2(args) -> int:
+    import os
+
+    from ingest.ros2 import export_ros2
+
+    src = args.run
+    if not os.path.isfile(src):
+        if not args.dataset:
+            raise ConfigError(f"{src}: no such file; to export a run of a dataset give its run id and "
+                              "--dataset DATASET")
+        from ingest.dataset import Dataset
+        from ingest.stages import _select_runs
+
+        ds = Dataset(args.dataset)
+        run_id = _select_runs(ds, [src])[0]
+        src = ds._run_entry(run_id)["path"]
+    res = export_ros2(src, args.out, images=args.images, base_time_ns=args.base_time_ns,
+                      compression=args.compression)
+    if args.json:
+        _print_json(res)
+        return 0
+    n = sum(res["messages"].values())
+    print(f"exported {n} ROS 2 messages on {len(res['messages'])} topics ({res['duration_s']:.1f} s, images "
+          f"{res['images']}) from {res['source']}")
+    print(f"bag: {res['path']}  (ingest it back with: dpp ingest --map MAP.toml {res['path']} --out DATASET; "
+          "the example map fixtures/ros2_map.toml names its topics)")
+    return 0
+
+
 def cmd_warmup(args) -> int:
     from dpp.warm import warm
 
@@ -585,6 +614,29 @@ def build_parser() -> argparse.ArgumentParser:
                        "failed: [{run_id, error}], episode_errors, episodes, frames, simulated_s, wall_s, results)")
         x.add_argument("--quiet", action="store_true", help="no progress bar")
         x.set_defaults(func=fn)
+
+    x = sub.add_parser("export", help="write a dpp recording in another format (ros2: a rosbag2 bag)",
+                       description="Export one dpp recording. 'dpp export ros2 RUN_OR_FILE --out BAG_DIR' writes a "
+                       "rosbag2 bag (metadata.yaml + one MCAP file, profile ros2, CDR): sensor_msgs/Image (mono8) or "
+                       "CompressedImage and CameraInfo per camera, sensor_msgs/JointState (measured on /joint_states, "
+                       "reference on /dpp/joint_reference), tf2_msgs/TFMessage (camera extrinsics on /tf_static, the "
+                       "paddle on /tf), and the dpp channels as dpp_msgs messages (observer, modes, control inputs, "
+                       "blobs, microphone, episodes, truth) whose .msg definitions ship with dpp (ingest/ros2msg).")
+    xs = x.add_subparsers(dest="format", required=True, metavar="FORMAT")
+    xr = xs.add_parser("ros2", help="a rosbag2 bag (MCAP storage)",
+                       description="Write RUN_OR_FILE (a dpp MCAP recording, or a run id of --dataset) as the "
+                       "rosbag2 bag folder --out (refused if it exists).")
+    xr.add_argument("run", metavar="RUN_OR_FILE", help="a dpp MCAP recording, or a run id of --dataset")
+    xr.add_argument("--out", required=True, help="the bag folder to create")
+    xr.add_argument("--dataset", help="dataset to look the run id up in")
+    xr.add_argument("--images", choices=("raw", "compressed"), default="raw",
+                    help="raw: sensor_msgs/Image mono8 (default); compressed: sensor_msgs/CompressedImage with the "
+                    "recording's JPEG/PNG bytes")
+    xr.add_argument("--base-time-ns", type=int, default=0, help="added to every stamp and log time (e.g. a Unix "
+                    "time in ns; default 0)")
+    xr.add_argument("--compression", choices=("none", "zstd"), default="none", help="MCAP chunk compression")
+    xr.add_argument("--json", action="store_true", help="print one JSON object")
+    xr.set_defaults(func=cmd_export_ros2)
 
     w = sub.add_parser("warmup", help="compile and cache the numba kernels (first run after installing)",
                        description="Compile every numba kernel the commands use and cache it (beside the installed "
