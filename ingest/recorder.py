@@ -202,6 +202,15 @@ def _t_array(t_ns: Any, what: str) -> np.ndarray:
     return t
 
 
+def _int_array(value: Any, n: int, what: str, name: str, unit: str = "integers") -> np.ndarray:
+    """``value`` checked to be an (n,) array of integers (any int/uint dtype), returned as
+    given (callers convert); ``unit`` names what the integers are in the error."""
+    a = value if type(value) is np.ndarray else np.asarray(value)
+    if a.shape != (n,) or a.dtype.kind not in "iu":
+        raise RecordingError(f"{what}: expected {name} as (n,)={n} {unit}, got shape {a.shape} dtype {a.dtype}")
+    return a
+
+
 def _col(value: Any, n: int, width: int | None, dtype: Any, what: str, name: str) -> np.ndarray:
     """A copy of ``value`` as a (n,) or (n, width) array of ``dtype`` (bool or a numeric type)."""
     a = value if type(value) is np.ndarray else np.asarray(value)
@@ -591,9 +600,7 @@ class Recorder:
         e = _episode(episode, topic)
         t = _t_array(t_ns, topic)
         n = t.size
-        m = np.asarray(mode)
-        if m.shape != (n,) or m.dtype.kind not in "iu":
-            raise RecordingError(f"{topic}: expected mode as (n,)={n} integers, got shape {m.shape} dtype {m.dtype}")
+        m = _int_array(mode, n, topic, "mode")
         if n and (m.min() < 0 or m.max() >= len(ch.MODE_NAMES)):
             raise RecordingError(f"{topic}: expected mode in 0..{len(ch.MODE_NAMES) - 1} {ch.MODE_NAMES}, got range [{m.min()}, {m.max()}]")
         m = m.astype(np.uint32)
@@ -704,11 +711,7 @@ class Recorder:
         e = _episode(episode, topic)
         t = _t_array(t_ns, topic)
         n = t.size
-        est_t = np.asarray(estimate_t_ns)
-        if est_t.shape != (n,) or est_t.dtype.kind not in "iu":
-            raise RecordingError(f"{topic}: expected estimate_t_ns as (n,)={n} integer ns, got shape {est_t.shape} "
-                                 f"dtype {est_t.dtype}")
-        est_t = est_t.astype(np.int64)
+        est_t = _int_array(estimate_t_ns, n, topic, "estimate_t_ns", "integer ns").astype(np.int64)
         if n and est_t.min() < 0:
             raise RecordingError(f"{topic}: expected estimate_t_ns >= 0, got {est_t.min()}")
         b = _col(state, n, 6, np.float64, topic, "state")

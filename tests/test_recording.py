@@ -814,6 +814,16 @@ def test_recorder_rejects_bad_input_with_named_fields(tmp_path):
     with pytest.raises(RecordingError, match=rf"/controller/mode.*mode in 0\.\.{bad_mode - 1}.*\[0, {bad_mode}\]"):
         rec.add_modes(0, t, np.array([0, 1, bad_mode]), np.zeros(3), np.zeros(3), np.zeros(3),
                       thresholds_version="v", k1_jpkg=1, k2_m=1, k3_mps=1, k4_jpkg=1)
+    # mode and estimate_t_ns share one integer-array check (shape and dtype in the message)
+    with pytest.raises(RecordingError, match=r"/controller/mode: expected mode as \(n,\)=3 integers, got shape "
+                                             r"\(3,\) dtype float64"):
+        rec.add_modes(0, t, np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3),
+                      thresholds_version="v", k1_jpkg=1, k2_m=1, k3_mps=1, k4_jpkg=1)
+    with pytest.raises(RecordingError, match=r"/controller/input: expected estimate_t_ns as \(n,\)=3 integer ns, "
+                                             r"got shape \(2,\) dtype int64"):
+        rec.add_control_inputs(0, t, np.array([0, 1]), np.zeros((3, 6)), np.ones(3, bool))
+    with pytest.raises(RecordingError, match=r"/controller/input: expected estimate_t_ns >= 0, got -1"):
+        rec.add_control_inputs(0, t, np.array([0, -1, 2]), np.zeros((3, 6)), np.ones(3, bool))
     with pytest.raises(RecordingError, match=r"/episode: cannot end episode 4: it never started"):
         rec.episode_end(4, 10, "success")
     rec.episode_start(4, 10, seed=1, pos_m=[0, 0, 0], vel_mps=[0, 0, 0])
