@@ -271,7 +271,11 @@ def cmd_ingest(args) -> int:
     for line in summary.lines():
         print(f"dpp ingest: {line}", file=sys.stderr)
     s = summary
-    print(f"ingested {s.ingested}, partial {s.partial}, skipped {s.skipped}, failed {len(s.failed)} of {s.files} "
+    for r in s.relocations:
+        print(f"dpp ingest: {r['path']}: relocated: run {r['run_id']} moved from {r['relocated_from']} "
+              "(path updated)", file=sys.stderr)
+    print(f"ingested {s.ingested}, partial {s.partial}, skipped {s.skipped}, "
+          + (f"relocated {s.relocated}, " if s.relocated else "") + f"failed {len(s.failed)} of {s.files} "
           f"file(s): {s.messages} messages, {s.simulated_s:.1f} s of recordings in {s.wall_s:.1f} s "
           f"({s.workers} worker(s), {s.executor})")
     print(f"dataset: {s.dataset}  (Parquet tables {s.dataset}/<table>/*.parquet; in Python: "
@@ -536,7 +540,10 @@ def build_parser() -> argparse.ArgumentParser:
                        "globs) into the Parquet dataset --out: one table folder per kind of sample (runs, "
                        "episodes, observer, modes, impacts, blobs, joints, paddle, frames index, calibrations; "
                        "truth, truth_impacts, pokes for simulator runs) and a manifest of every input. "
-                       "Idempotent: files already ingested are skipped by content hash. Exit status 0 when "
+                       "Idempotent: files already ingested are skipped by content hash. Recording paths are "
+                       "kept relative to the dataset, so a dataset moved together with its recordings still "
+                       "reads its frames; ingesting recordings already in the dataset from a new place "
+                       "relocates their runs (path updated, nothing re-extracted). Exit status 0 when "
                        "every file was fine, 1 when any file had an error, 2 for usage errors.")
     g.add_argument("paths", nargs="+", metavar="PATH", help="recordings: files, folders or glob patterns")
     g.add_argument("--out", required=True, help="dataset folder (created if missing)")

@@ -278,17 +278,28 @@ class Dataset:
             raise DatasetError(f"{self.path}: run {run_id} has no calibration for camera {camera!r}")
         return {k: v[0] for k, v in t.slice(0, 1).to_pydict().items()}
 
+    def recording_path(self, run_id: str) -> str:
+        """Where the recording of ``run_id`` is now: its path relative to the dataset folder
+        (the dataset and its recordings moved together), else its absolute path as ingested
+        (the dataset moved alone). Raises DatasetError naming the places looked at."""
+        return self._recording(run_id)
+
     def _recording(self, run_id: str) -> str:
         e = self._run_entry(run_id)
-        path = e["path"]
-        try:
-            size = os.path.getsize(path)
-        except OSError as exc:
-            raise DatasetError(f"run {run_id}: cannot open its recording {path} ({exc.strerror})") from None
-        if size != e.get("size_bytes"):
-            raise DatasetError(f"run {run_id}: the recording {path} changed since it was ingested "
-                               f"({size} bytes, ingested {e.get('size_bytes')}); re-run dpp ingest")
-        return path
+        path, tried = mf.locate(e, self.path)
+        if path is not None:
+            return path
+        notes = []
+        for p in tried:
+            try:
+                notes.append(f"{p} has {os.path.getsize(p)} bytes, ingested {e.get('size_bytes')}")
+            except OSError as exc:
+                notes.append(f"{p}: {exc.strerror}")
+        changed = any("bytes, ingested" in n for n in notes)
+        hint = ("the recording changed since it was ingested; re-run dpp ingest on it" if changed else
+                f"if the recordings moved, run dpp ingest FOLDER --out {self.path} on their new place to "
+                "update the paths")
+        raise DatasetError(f"run {run_id}: cannot open its recording ({'; '.join(notes)}); {hint}")
 
     def _payload(self, path: str, f, chunk_offset: int, message_offset: int, size: int) -> bytes:
         if chunk_offset < 0:

@@ -39,6 +39,7 @@ from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 from google.protobuf.descriptor import FieldDescriptor
 
 from ingest import channels as ch
+from ingest import manifest as mf
 from ingest import tables as tb
 from ingest import wire
 from ingest.proto import dpp_pb2
@@ -683,7 +684,8 @@ class _Extractor:
         calib = self.metadata.get(ch.METADATA_CALIBRATION, {}).get("stereo_json", "")
         others = {k: v for k, v in self.metadata.items() if k != ch.METADATA_COUNTS}
         row = {
-            "run_id": self.res.run_id, "path": self.path, "size_bytes": self.res.size_bytes,
+            "run_id": self.res.run_id, "path": self.path, "rel_path": mf.relative_path(self.path, self.out_dir),
+            "size_bytes": self.res.size_bytes,
             "sha256": self.res.sha256, "status": self.res.status, "complete": self.res.complete,
             "source": run.get("source", ""), "seed": run.get("seed", ""),
             "software_version": run.get("software_version", ""), "schema_version": run.get("schema_version", ""),

@@ -7,10 +7,20 @@ an executor (in-process for one worker, a spawn process pool, or Ray). The drive
 commits the results **in the sorted input order**, so the dataset does not depend on
 which worker finished first:
 
-1. a file whose path, size and mtime match its latest manifest entry is hashed again;
-   the same hash means skipped ("already ingested"): nothing is written at all;
+1. a file whose key (its path relative to the dataset, see ingest.manifest), size and
+   mtime match its latest manifest entry is hashed again; the same hash means skipped
+   ("already ingested"): nothing is written at all, unless the file is now at another
+   absolute path (the dataset and its recordings moved together): then the run is
+   *relocated* (below);
 2. content already ingested under another name (same run_id) is skipped as a duplicate
-   (a manifest entry records it); its temporary files are deleted;
+   (a manifest entry records it; its temporary files are deleted), unless the run's
+   recording is no longer where the dataset says (or is this very file under another
+   name): then the run is **relocated** to this path: a new entry for this input takes
+   over the run's rows (its ``runs`` row rewritten with the new path, atomically like any
+   file of a run), the old place gets an entry with status "relocated", and the summary
+   lists the input as relocated. A file whose size matches a run whose recording is
+   missing is hashed before any extraction, so relocating a moved folder costs a hash
+   per file;
 3. otherwise the run's temporary Parquet files are fsynced, its manifest entry is
    appended and fsynced (**the commit point**), then each file is renamed to
    ``<table>/<run_id>.parquet``; a run that replaces another at the same path (a changed
@@ -32,6 +42,7 @@ Errors: bad inputs never stop the batch; each problem is one line naming the fil
 from __future__ import annotations
 
 import concurrent.futures as cf
+import copy
 import dataclasses
 import glob
 import json
@@ -44,12 +55,15 @@ import traceback
 import uuid
 from typing import Any, Callable
 
+import pyarrow as pa
+import pyarrow.parquet as pq
+
 from dpp import __version__
 from ingest import channels as ch
 from ingest import manifest as mf
 from ingest import tables as tb
 from ingest.executors import make_executor
-from ingest.extract import extract, file_sha256
+from ingest.extract import RUN_ID_HEX, extract, file_sha256
 from pipeline.errors import ConfigError, DppError
 
 DATASET_FILE = "dataset.json"
@@ -190,20 +204,20 @@ def recover(root: str, state: mf.ManifestState) -> dict[str, int]:
         temps = e.get("temps") or {}
         for table, rel in (e.get("files") or {}).items():
             final = os.path.join(root, rel)
-            if os.path.exists(final):
-                continue
             tmp = temps.get(table)
+            # a committed entry's temporary file that still exists was never renamed (a
+            # relocation rewrites the runs file of a run whose final file exists already)
             if tmp and os.path.exists(os.path.join(root, tmp)):
                 os.replace(os.path.join(root, tmp), final)
                 done["rolled_forward"] += 1
-            else:
+            elif not os.path.exists(final):
                 lost.append(run_id)
                 break
     for run_id in lost:
         done["lost_runs"] += 1
         state.ingest_entry.pop(run_id, None)
-        for p in [p for p, e in state.latest.items() if e.get("run_id") == run_id]:
-            del state.latest[p]
+        for key in [k for k, e in state.latest.items() if e.get("run_id") == run_id]:
+            del state.latest[key]
     state.recompute()
     for run_id, e in list(state.ingest_entry.items()):
         if run_id in state.active:
@@ -265,6 +279,13 @@ def ingest_task(spec: dict) -> dict:
                         "status": prior.get("status"), "errors": list(prior.get("errors") or []),
                         "size_bytes": st.st_size, "mtime_ns": st.st_mtime_ns,
                         "wall_s": time.perf_counter() - t_start, "peak_rss_mb": _peak_rss_mb()}
+        if spec.get("moved"):  # the size of a run whose recording is missing: hash before extracting
+            sha = file_sha256(path)
+            if sha in spec["moved"]:
+                return {"kind": "moved", "path": path, "sha256": sha, "run_id": sha[:RUN_ID_HEX],
+                        "status": "ingested", "errors": [], "size_bytes": st.st_size, "mtime_ns": st.st_mtime_ns,
+                        "wall_s": time.perf_counter() - t_start, "cpu_s": _cpu_s() - cpu_start,
+                        "peak_rss_mb": _peak_rss_mb()}
         res = extract(path, root, token).to_dict()
     except Exception as exc:  # a bug, or an I/O error of the dataset folder: never stop the batch
         last = traceback.extract_tb(exc.__traceback__)[-1]
@@ -291,10 +312,12 @@ class IngestSummary:
     files: int = 0
     ingested: int = 0
     skipped: int = 0
+    relocated: int = 0  # runs whose recording moved here (path updated, no rows rewritten but the runs row)
     partial: int = 0
     failed: list[dict] = dataclasses.field(default_factory=list)  # {path, error, status}: every input with an error
     partials: list[dict] = dataclasses.field(default_factory=list)  # {path, messages_kept, reason}
     warnings: list[dict] = dataclasses.field(default_factory=list)  # {path, warning}
+    relocations: list[dict] = dataclasses.field(default_factory=list)  # {path, run_id, relocated_from}
     inputs: list[dict] = dataclasses.field(default_factory=list)
     messages: int = 0
     simulated_s: float = 0.0
@@ -347,6 +370,7 @@ class _Committer:
         keys = ("path", "size_bytes", "mtime_ns", "sha256", "run_id", "complete", "messages_kept", "simulated_s",
                 "channels", "rows", "errors", "warnings", "recording_schema_version", "stopped")
         e = {k: res.get(k) for k in keys}
+        e["rel_path"] = mf.relative_path(res["path"], self.root) if res.get("path") else None
         e["status"] = status
         e["errors"] = list(res.get("errors") or [])
         e["warnings"] = list(res.get("warnings") or [])
@@ -369,6 +393,64 @@ class _Committer:
                 for rel in ((e or {}).get("files") or {}).values():
                     _remove(os.path.join(self.root, rel))
 
+    def _moved_here(self, holder: dict, path: str) -> bool:
+        """Whether the run of ``holder`` should move to ``path``: its recording is not where
+        its key says (moved, deleted) or is this very file under another name."""
+        if not mf.at_key(holder, self.root):
+            return True
+        try:
+            return os.path.samefile(mf.key_location(holder, self.root), path)
+        except OSError:
+            return False
+
+    def _relocate(self, res: dict, rec: dict, holder: dict, key: str
+                  ) -> tuple[dict, dict | None, list[tuple[str, str]], set[str]]:
+        """Move the run of ``holder`` to the input ``res`` (same content, new place): a new
+        entry with the holder's rows and this path; the runs row rewritten (from this
+        extraction's files when there are any, else the run's runs file with the new path
+        and rel_path); the old place, when it is another input, marked "relocated"."""
+        path, run_id = res["path"], holder["run_id"]
+        if res.get("files"):  # a fresh extraction of the same content: its files replace the run's
+            temps = dict(res["files"])
+            entry = self._entry(res, res["status"], files={t: f"{t}/{run_id}.parquet" for t in temps}, temps=temps)
+        else:
+            entry = copy.deepcopy(holder)
+            for k in ("session", "seq", "committed_unix_ns", "duplicate_of"):
+                entry.pop(k, None)
+            entry.update(path=path, rel_path=mf.relative_path(path, self.root), size_bytes=res["size_bytes"],
+                         mtime_ns=res["mtime_ns"], dpp_version=__version__, dataset_schema_version=tb.SCHEMA_VERSION)
+            temps = entry["temps"] = {"runs": self._rewrite_runs(holder, path, entry["rel_path"])}
+        entry["relocated_from"] = holder["path"]
+        entries = [self.log.stamp(entry)]
+        if mf.entry_key(holder) != key:
+            old = self.state.latest.get(mf.entry_key(holder))
+            if old is not None and old.get("run_id") == run_id and old.get("status") in mf.ACTIVE_STATUSES:
+                gone = {k: holder.get(k) for k in ("path", "rel_path", "size_bytes", "mtime_ns", "sha256", "run_id")}
+                gone.update(status="relocated", relocated_to=path, files={}, temps={}, rows={}, errors=[],
+                            warnings=[], duplicate_of=None, dpp_version=__version__,
+                            dataset_schema_version=tb.SCHEMA_VERSION)
+                entries.append(self.log.stamp(gone))
+        rec.update(status="relocated", relocated_from=holder["path"], reason=f"moved from {holder['path']}",
+                   messages_kept=0, rows={}, errors=[], warnings=[])
+        renames = [(os.path.join(self.root, temps[t]), os.path.join(self.root, entry["files"][t])) for t in temps]
+        return rec, entries, renames, set()
+
+    def _rewrite_runs(self, holder: dict, path: str, rel_path: str | None) -> str:
+        """A temporary copy of the run's runs file with the new path; returns it relative to
+        the dataset (the committer fsyncs it and renames it after the commit point)."""
+        final = os.path.join(self.root, holder["files"]["runs"])
+        tmp_old = (holder.get("temps") or {}).get("runs")
+        if not os.path.exists(final) and tmp_old and os.path.exists(os.path.join(self.root, tmp_old)):
+            final = os.path.join(self.root, tmp_old)  # committed, not yet renamed
+        table = pq.read_table(final, schema=tb.schema("runs"))
+        for name, value in (("path", path), ("rel_path", rel_path)):
+            i = table.schema.get_field_index(name)
+            table = table.set_column(i, table.schema.field(i), pa.array([value] * table.num_rows, pa.string()))
+        rel = f"runs/.runs.{mf.host_token()}-{os.getpid()}-{uuid.uuid4().hex[:8]}.parquet.tmp"
+        pq.write_table(table.replace_schema_metadata(tb.schema("runs").metadata), os.path.join(self.root, rel),
+                       compression="zstd")
+        return rel
+
     def commit_group(self, results: list[dict]) -> list[dict]:
         """Apply results (in input order) as one group commit: decide each in order, fsync
         every new run's temporary files in parallel, append all entries with one write
@@ -382,10 +464,10 @@ class _Committer:
         for res in results:
             rec, entry, new_files, before = self._decide(res)
             records.append(rec)
-            if entry is not None:
-                entries.append(entry)
-                self.state.add(entry)
-                maybe_inactive |= before
+            for e in ([] if entry is None else entry if isinstance(entry, list) else [entry]):
+                entries.append(e)
+                self.state.add(e)
+            maybe_inactive |= before
             for tmp, final in new_files:
                 to_sync.append(tmp)
                 renames.append((tmp, final))
@@ -406,7 +488,8 @@ class _Committer:
         """(summary record, manifest entry to append or None, (temp, final) renames, run_ids
         that may lose their last reference) for one result."""
         state, path = self.state, res["path"]
-        prior = state.latest.get(path)
+        key = mf.input_key(path, self.root)
+        prior = state.latest.get(key)
         before = {prior.get("run_id")} if prior and prior.get("run_id") else set()
         rec = {"path": path, "run_id": res.get("run_id"), "errors": list(res.get("errors") or []),
                "warnings": [] if res["kind"] == "cached" else list(res.get("warnings") or []),
@@ -418,9 +501,28 @@ class _Committer:
             rec["status"] = "failed" if res["status"] == "failed" else "skipped"
             rec["reason"] = "already ingested" if rec["status"] == "skipped" else "unchanged since it failed"
             rec["messages_kept"] = 0
+            holder = state.ingest_entry.get(res.get("run_id"))
+            if (rec["status"] == "skipped" and prior.get("path") != path and holder is not None
+                    and mf.entry_key(holder) == key):  # the dataset and its recordings moved together
+                return self._relocate(res, rec, holder, key)
             return rec, None, [], set()
         status = res["status"]
         run_id = res.get("run_id")
+        if res["kind"] == "moved":
+            holder = state.ingest_entry.get(run_id)
+            if holder is None or run_id not in state.active:
+                rec.update(status="failed", errors=[f"run {run_id} left the dataset while this file was being "
+                                                    "checked; run dpp ingest again"])
+                return rec, None, [], set()
+            if self._moved_here(holder, path):
+                return self._relocate(res, rec, holder, key)
+            # another copy took the run over earlier in this session: a duplicate of it
+            rec.update(status="skipped", reason=f"duplicate of {holder['path']}", duplicate_of=holder["path"],
+                       messages_kept=0)
+            entry = self._entry({**holder, **{k: res[k] for k in ("path", "size_bytes", "mtime_ns")}}, "skipped",
+                                duplicate_of=holder["path"])
+            entry.update(rows={}, errors=[], warnings=[], channels=None)
+            return rec, self.log.stamp(entry), [], before
         if status == "failed":
             self._discard(res)
             rec["status"] = "failed"
@@ -432,9 +534,11 @@ class _Committer:
             return rec, self.log.stamp(self._entry(res, "failed")), [], before
         if run_id in state.active:
             holder = state.ingest_entry[run_id]
+            if (holder["path"] != path if mf.entry_key(holder) == key else self._moved_here(holder, path)):
+                return self._relocate(res, rec, holder, key)
             self._discard(res)
             rec.update(status="skipped", messages_kept=0, rows={}, errors=[], warnings=[])
-            if holder["path"] == path:
+            if mf.entry_key(holder) == key:
                 rec["reason"] = "already ingested"
             else:
                 rec["reason"] = f"duplicate of {holder['path']}"
@@ -501,7 +605,8 @@ def ingest(paths: list[str], out: str, *, workers: int = 1, executor: Any = "loc
     committer = _Committer(root, state, log)
     records: list[dict] = [{"path": p, "status": "failed", "errors": ["no such file or directory"],
                             "warnings": [], "messages_kept": 0} for p in missing]
-    specs = [{"path": p, "dataset": root, "prior": _prior(state.latest.get(p))} for p in mine]
+    specs = [{"path": p, "dataset": root, "prior": _prior(state.latest.get(mf.input_key(p, root)))} for p in mine]
+    _mark_moved(specs, state, root)
 
     # results are committed in input order by a committer thread (its fsyncs overlap the work)
     work: queue.Queue = queue.Queue()
@@ -567,6 +672,10 @@ def ingest(paths: list[str], out: str, *, workers: int = 1, executor: Any = "loc
             summary.ingested += 1
         elif st == "skipped":
             summary.skipped += 1
+        elif st == "relocated":
+            summary.relocated += 1
+            summary.relocations.append({"path": r["path"], "run_id": r.get("run_id"),
+                                        "relocated_from": r.get("relocated_from")})
         elif st == "partial":
             summary.partial += 1
             summary.partials.append({"path": r["path"], "messages_kept": r.get("messages_kept", 0),
@@ -582,6 +691,29 @@ def ingest(paths: list[str], out: str, *, workers: int = 1, executor: Any = "loc
         summary.task_cpu_s += float(r.get("cpu_s") or 0.0)
     summary.wall_s = time.perf_counter() - t_start
     return summary
+
+
+def _mark_moved(specs: list[dict], state: mf.ManifestState, root: str) -> None:
+    """Give every new input (no prior entry) whose size is that of a run whose recording is
+    not where the dataset says the hashes of those runs (``spec["moved"]``): its task hashes
+    it first and, when it is one of them, returns at once (a relocation, no extraction)."""
+    new = [s for s in specs if s["prior"] is None]
+    if not new or not state.active:
+        return
+    missing: dict[int, list[str]] = {}
+    for run_id in state.active:
+        e = state.ingest_entry[run_id]
+        if e.get("sha256") and not mf.at_key(e, root):
+            missing.setdefault(e.get("size_bytes"), []).append(e["sha256"])
+    if not missing:
+        return
+    for spec in new:
+        try:
+            size = os.path.getsize(spec["path"])
+        except OSError:
+            continue
+        if size in missing:
+            spec["moved"] = sorted(missing[size])
 
 
 def _prior(entry: dict | None) -> dict | None:

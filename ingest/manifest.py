@@ -16,19 +16,26 @@ an interrupted rename is rolled forward), and readers (``ingest.dataset.Dataset`
 expose exactly the runs that the latest entries reference. A log line cut short by a
 kill (no trailing newline) is ignored.
 
-An entry (dict): ``path`` (absolute, as ingested), ``size_bytes``, ``mtime_ns``,
+An entry (dict): ``path`` (absolute, as ingested), ``rel_path`` (the same file relative to
+the dataset folder, '/'-separated, or None when no relative path exists: see
+``relative_path``), ``size_bytes``, ``mtime_ns``,
 ``sha256``, ``run_id``, ``status`` ("ingested", "partial", "skipped" or "failed"),
 ``duplicate_of`` (for "skipped": the path that holds the same content), ``complete``,
 ``messages_kept``, ``simulated_s`` (s of log time), ``channels`` (topic -> schema,
 messages, samples, declared_messages, declared_samples, table), ``rows`` (table -> rows),
 ``files``, ``temps``, ``errors``, ``warnings`` (one line each), ``stopped`` (why a partial
 file ended), ``dpp_version``, ``recording_schema_version``, ``dataset_schema_version``,
-``session``, ``seq``, ``committed_unix_ns``.
+``session``, ``seq``, ``committed_unix_ns``; an entry that moved a run to a new place has
+``relocated_from`` (the old path), and the old place gets an entry with status "relocated"
+and ``relocated_to``.
 
-The state (``ManifestState``): the latest entry of every path; a run is *active* when the
-latest entry of some path references it with status ingested, partial or skipped; its
-rows are those written by its ingesting entry (the last ingested/partial entry with that
-run_id). Shard manifests merge by construction: the state is computed over all logs.
+The state (``ManifestState``): the latest entry of every input, an input being named by its
+*key* (``entry_key``: ``rel_path`` when there is one, else ``path``), so that a dataset moved
+together with its recordings still knows them; a run is *active* when the latest entry of
+some input references it with status ingested, partial or skipped; its rows are those
+written by its ingesting entry (the last ingested/partial entry with that run_id). Shard
+manifests merge by construction: the state is computed over all logs. ``locate`` finds an
+entry's recording (relative path first, then the absolute path as ingested).
 """
 
 from __future__ import annotations
@@ -52,7 +59,7 @@ ACTIVE_STATUSES = ("ingested", "partial", "skipped")
 DATA_STATUSES = ("ingested", "partial")
 
 _FLAT = [
-    ("path", pa.string()), ("status", pa.string()), ("run_id", pa.string()), ("sha256", pa.string()),
+    ("path", pa.string()), ("rel_path", pa.string()), ("status", pa.string()), ("run_id", pa.string()), ("sha256", pa.string()),
     ("size_bytes", pa.int64()), ("mtime_ns", pa.int64()), ("complete", pa.bool_()),
     ("messages_kept", pa.int64()), ("simulated_s", pa.float64()), ("duplicate_of", pa.string()),
     ("error", pa.string()), ("errors", pa.list_(pa.string())), ("warnings", pa.list_(pa.string())),
@@ -74,6 +81,67 @@ def new_session(shard: str = "") -> str:
     return f"{stamp}-{host_token()}-{os.getpid()}{shard}-{uuid.uuid4().hex[:6]}"
 
 
+def relative_path(path: str, root: str) -> str | None:
+    """``path`` relative to the dataset folder ``root`` ('/'-separated, both resolved through
+    symbolic links), or None when no relative path exists: another drive, or the two share
+    no folder but the filesystem root (a relative path through the root would break as soon
+    as either moves, so the absolute path is kept)."""
+    a, r = os.path.realpath(path), os.path.realpath(root)
+    try:
+        common = os.path.commonpath([a, r])
+        rel = os.path.relpath(a, r)
+    except ValueError:  # different drives (Windows)
+        return None
+    if os.path.dirname(common) == common:  # only the filesystem root in common
+        return None
+    return rel.replace(os.sep, "/")
+
+
+def entry_key(e: dict) -> str:
+    """The name of an entry's input in the state: its ``rel_path``, else its ``path``."""
+    return e.get("rel_path") or e["path"]
+
+
+def input_key(path: str, root: str) -> str:
+    """The key an input at ``path`` (absolute) has in the dataset at ``root``."""
+    return relative_path(path, root) or path
+
+
+def key_location(e: dict, root: str) -> str:
+    """The file an entry's key names in the dataset at ``root`` (its current place)."""
+    rel = e.get("rel_path")
+    if rel:
+        return os.path.normpath(os.path.join(os.path.realpath(root), *rel.split("/")))
+    return e["path"]
+
+
+def _holds(path: str, size: Any) -> bool:
+    try:
+        return os.path.getsize(path) == size
+    except OSError:
+        return False
+
+
+def locate(e: dict, root: str) -> tuple[str | None, list[str]]:
+    """(the recording of entry ``e`` of the dataset at ``root``, or None; the places looked
+    at). The relative path is tried first (the dataset and its recordings moved together),
+    then the absolute path as ingested (the dataset moved alone); a place holds the
+    recording when a file of the ingested size is there."""
+    tried = []
+    for p in (key_location(e, root), e["path"]):
+        if p in tried:
+            continue
+        tried.append(p)
+        if _holds(p, e.get("size_bytes")):
+            return p, tried
+    return None, tried
+
+
+def at_key(e: dict, root: str) -> bool:
+    """Whether the recording of ``e`` is where its key says (the key is not stale)."""
+    return _holds(key_location(e, root), e.get("size_bytes"))
+
+
 def _entry_key(e: dict) -> tuple:
     return (e.get("committed_unix_ns", 0), e.get("session", ""), e.get("seq", 0))
 
@@ -83,7 +151,7 @@ class ManifestState:
     """Entries in commit order and what they imply (see the module docstring)."""
 
     entries: list[dict]
-    latest: dict[str, dict]  # path -> latest entry
+    latest: dict[str, dict]  # entry_key -> latest entry
     ingest_entry: dict[str, dict]  # run_id -> the entry whose files hold its rows
     active: set[str]  # run_ids visible in the dataset
     refs: dict[str, int] = dataclasses.field(default_factory=dict)  # run_id -> latest entries referencing it
@@ -94,7 +162,7 @@ class ManifestState:
         latest: dict[str, dict] = {}
         ingest_entry: dict[str, dict] = {}
         for e in ordered:
-            latest[e["path"]] = e
+            latest[entry_key(e)] = e
             if e.get("status") in DATA_STATUSES and e.get("run_id"):
                 ingest_entry[e["run_id"]] = e
         state = cls(ordered, latest, ingest_entry, set())
@@ -123,10 +191,11 @@ class ManifestState:
     def add(self, entry: dict) -> None:
         """Apply a newly committed entry (O(1))."""
         self.entries.append(entry)
-        old = self.latest.get(entry["path"])
+        key = entry_key(entry)
+        old = self.latest.get(key)
         if entry.get("status") in DATA_STATUSES and entry.get("run_id"):
             self.ingest_entry[entry["run_id"]] = entry
-        self.latest[entry["path"]] = entry
+        self.latest[key] = entry
         if old is not None and old.get("status") in ACTIVE_STATUSES and old.get("run_id"):
             self._ref(old["run_id"], -1)
         if entry.get("status") in ACTIVE_STATUSES and entry.get("run_id"):
@@ -257,7 +326,7 @@ def _fsync_dir(path: str) -> None:
 def _flat_row(e: dict) -> dict[str, Any]:
     errors = list(e.get("errors") or [])
     return {
-        "path": e.get("path"), "status": e.get("status"), "run_id": e.get("run_id"), "sha256": e.get("sha256"),
+        "path": e.get("path"), "rel_path": e.get("rel_path"), "status": e.get("status"), "run_id": e.get("run_id"), "sha256": e.get("sha256"),
         "size_bytes": e.get("size_bytes"), "mtime_ns": e.get("mtime_ns"), "complete": e.get("complete"),
         "messages_kept": e.get("messages_kept"), "simulated_s": e.get("simulated_s"),
         "duplicate_of": e.get("duplicate_of"), "error": errors[0] if errors else None, "errors": errors,
@@ -318,9 +387,10 @@ def consolidate(root: str) -> str:
 
 
 def latest_table(state: ManifestState) -> pa.Table:
-    """The latest entry of every input path, sorted by path (MANIFEST_SCHEMA)."""
-    return entries_table([state.latest[p] for p in sorted(state.latest)])
+    """The latest entry of every input, sorted by path (MANIFEST_SCHEMA)."""
+    return entries_table(sorted(state.latest.values(), key=lambda e: (e["path"], entry_key(e))))
 
 
-__all__ = ["ManifestState", "LogWriter", "MANIFEST_DIR", "MANIFEST_SCHEMA", "consolidate", "entries_table",
-           "latest_table", "load_entries", "load_state", "new_session", "host_token"]
+__all__ = ["ManifestState", "LogWriter", "MANIFEST_DIR", "MANIFEST_SCHEMA", "at_key", "consolidate", "entries_table",
+           "entry_key", "input_key", "key_location", "latest_table", "load_entries", "load_state", "locate",
+           "new_session", "host_token", "relative_path"]

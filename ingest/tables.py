@@ -40,8 +40,11 @@ _STATE = [
 
 _COLUMNS: dict[str, list[tuple[str, pa.DataType]]] = {
     # one row per recording
+    # path: the recording's absolute path when it was last ingested or relocated; rel_path: the
+    # same file relative to the dataset folder ('/'-separated; null when none exists: another
+    # drive, or nothing but the filesystem root in common), tried first when reading frames
     "runs": [
-        ("run_id", _S), ("path", _S), ("size_bytes", _I64), ("sha256", _S), ("status", _S), ("complete", _B),
+        ("run_id", _S), ("path", _S), ("rel_path", _S), ("size_bytes", _I64), ("sha256", _S), ("status", _S), ("complete", _B),
         ("source", _S), ("seed", _S), ("software_version", _S), ("schema_version", _S), ("frame_encoding", _S),
         ("thresholds_sha256", _S), ("config_json", _S), ("thresholds_json", _S), ("created_by", _S),
         ("calibration_json", _S), ("metadata_json", _S),

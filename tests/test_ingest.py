@@ -98,7 +98,7 @@ def _tables(ds: Dataset) -> dict[str, pd.DataFrame]:
     for t in tb.TABLES:
         df = ds.load(t)
         if t == "runs":
-            df = df.drop(columns=["path"])
+            df = df.drop(columns=["path", "rel_path"])  # where the dataset and recordings are
         keys = [c for c in ("run_id", "episode", "camera", "t_ns", "frame_index") if c in df.columns]
         out[t] = df.sort_values(keys, kind="stable").reset_index(drop=True)
     return out
