@@ -205,6 +205,7 @@ class Dataset:
             if runs is not None or pairs is not None:
                 if "run_id" not in schema.names:
                     raise DatasetError(f"derived table {table!r} has no run_id column: cannot select runs")
+                paths = self._parts_of(paths, self._check_runs(runs))
         names = schema.names
         expr = filter
         def conj(e):
@@ -411,6 +412,18 @@ class Dataset:
 
     # -- derived tables ---------------------------------------------------------------------
 
+    def _parts_of(self, paths: list[str], runs: list[str]) -> list[str]:
+        """The part files that may hold rows of ``runs``: a part named after a run of the
+        dataset holds only that run's rows (``write_derived`` checks it), so the parts of
+        other runs are not opened; parts with other names (e.g. "all") may hold any run."""
+        chosen, known = set(runs), set(self._state.active)
+        keep = []
+        for p in paths:
+            part = os.path.basename(p)[:-len(".parquet")]
+            if part in chosen or part not in known:
+                keep.append(p)
+        return keep
+
     def _derived_files(self, name: str) -> tuple[pa.Schema, list[str]]:
         if not _NAME.match(name):
             raise DatasetError(f"{self.path}: unknown table {name!r}")
@@ -446,6 +459,11 @@ class Dataset:
                 table = pa.Table.from_pandas(table, preserve_index=False)
             except Exception as exc:
                 raise DatasetError(f"write_derived: expected a pyarrow Table or pandas DataFrame ({exc})") from None
+        if str(part) in self._state.active and "run_id" in table.schema.names and table.num_rows:
+            ids = pc.unique(table.column("run_id").cast(pa.string())).to_pylist()
+            if ids != [str(part)]:
+                raise DatasetError(f"write_derived: part {part!r} is named after a run, so its rows must all have "
+                                   f"run_id {part!r}; got run_id(s) {', '.join(map(str, ids[:5]))}")
         prov = dict(provenance)
         prov.update({"dpp_version": __version__, "dataset_schema_version": tb.SCHEMA_VERSION, "table": name,
                      "part": str(part), "rows": table.num_rows, "created_unix_ns": time.time_ns()})
@@ -465,6 +483,9 @@ class Dataset:
     def provenance(self, name: str, part: str | None = None) -> dict[str, Any] | dict[str, dict[str, Any]]:
         """The provenance of a derived table: of one part, or {part: provenance} of all."""
         _schema, paths = self._derived_files(name)
+        if part is not None:
+            own = [p for p in paths if os.path.basename(p) == f"{part}.parquet"]
+            paths = own or paths  # (not found: the error below lists the parts)
         out = {}
         for p in paths:
             meta = pq.read_schema(p).metadata or {}

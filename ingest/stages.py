@@ -426,6 +426,15 @@ def estimate_dataset(path: str | os.PathLike, runs: list[str] | None = None, *, 
 # dpp relabel
 
 
+def _by_episode(df: pd.DataFrame) -> dict[int, pd.DataFrame]:
+    """The rows of each episode of ``df`` (without run_id and episode, index reset), the
+    positions grouped once rather than one mask per episode."""
+    if not len(df):
+        return {}
+    body = df.drop(columns=[c for c in ("run_id", "episode") if c in df.columns])
+    return {int(k): body.iloc[v].reset_index(drop=True) for k, v in df.groupby("episode", sort=True).indices.items()}
+
+
 def relabel_run(task: dict) -> dict:
     """Relabel one run (task: dataset, run_id, force, thresholds (K1..K4 list) or None, thresholds_sha256)."""
     t_start = time.perf_counter()
@@ -470,10 +479,10 @@ def relabel_run(task: dict) -> dict:
         impacts = ds.load("impacts_reestimated", runs=run_id)
         modes = ds.load("modes", runs=run_id)
         tables, summaries = [], []
-        for ep in sorted(set(int(e) for e in modes["episode"]) & set(int(e) for e in states["episode"])):
-            m = modes[modes["episode"] == ep]
-            s = states[states["episode"] == ep].drop(columns=["run_id", "episode"]).reset_index(drop=True)
-            im = impacts[impacts["episode"] == ep].drop(columns=["run_id", "episode"]).reset_index(drop=True)
+        m_by, s_by, i_by = (_by_episode(df) for df in (modes, states, impacts))
+        no_impacts = impacts.drop(columns=["run_id", "episode"]).iloc[:0]
+        for ep in sorted(set(m_by) & set(s_by)):
+            m, s, im = m_by[ep], s_by[ep], i_by.get(ep, no_impacts)
             try:
                 r = rl.relabel_episode(m, s, im, cfg.deployment, cfg.physics, thresholds, params, rule)
             except rl.RelabelError as exc:

@@ -1815,9 +1815,32 @@ def epoch_spans(states: pd.DataFrame, impacts: pd.DataFrame) -> EpochSpans:
     return EpochSpans(ids, kind, start, end, s_sig, e_sig, s_state)
 
 
-def states_at(states: pd.DataFrame, spans: EpochSpans, t_ns: np.ndarray, gravity_mps2: float,
+STATE_COLUMNS = ("x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps")
+VARIANCE_COLUMNS = ("var_x_m2", "var_y_m2", "var_z_m2", "var_vx_m2ps2", "var_vy_m2ps2", "var_vz_m2ps2")
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class StateArrays:
+    """The columns of one episode's ``states`` table that ``states_at`` reads, as arrays
+    (taken once, so that repeated queries do not go through pandas): t_ns (n,), epoch
+    (n,), S (n, 6) the state (m, m/s), V (n, 6) its variances."""
+
+    t_ns: np.ndarray
+    epoch: np.ndarray
+    S: np.ndarray
+    V: np.ndarray
+
+    @classmethod
+    def of(cls, states: pd.DataFrame) -> "StateArrays":
+        return cls(states["t_ns"].to_numpy(dtype=np.int64), states["epoch"].to_numpy(dtype=np.int64),
+                   states[list(STATE_COLUMNS)].to_numpy(dtype=np.float64),
+                   states[list(VARIANCE_COLUMNS)].to_numpy(dtype=np.float64))
+
+
+def states_at(states: "pd.DataFrame | StateArrays", spans: EpochSpans, t_ns: np.ndarray, gravity_mps2: float,
               epoch: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Re-estimated states at arbitrary times t_ns (n,) from one episode's states table.
+    """Re-estimated states at arbitrary times t_ns (n,) from one episode's states table
+    (or its ``StateArrays``).
 
     In a flight epoch the state is the ballistic propagation (gravity_mps2 [m/s^2]) of
     the epoch's nearest row (exact: the rows are the fit), or of its start state when it
@@ -1834,12 +1857,8 @@ def states_at(states: pd.DataFrame, spans: EpochSpans, t_ns: np.ndarray, gravity
         for e, a, b in zip(spans.epoch, spans.start_ns, spans.end_ns):
             epoch[(t_ns >= a) & (t_ns <= b) & (epoch < 0)] = e
     epoch = np.asarray(epoch, dtype=np.int64)
-    cols = ["x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps"]
-    vcols = ["var_x_m2", "var_y_m2", "var_z_m2", "var_vx_m2ps2", "var_vy_m2ps2", "var_vz_m2ps2"]
-    S = states[cols].to_numpy(dtype=np.float64)
-    Vv = states[vcols].to_numpy(dtype=np.float64)
-    T = states["t_ns"].to_numpy()
-    E = states["epoch"].to_numpy()
+    arr = states if isinstance(states, StateArrays) else StateArrays.of(states)
+    S, Vv, T, E = arr.S, arr.V, arr.t_ns, arr.epoch
     where = {int(e): i for i, e in enumerate(spans.epoch)}
     g = gravity_mps2
     for e in np.unique(epoch[epoch >= 0]):

@@ -191,24 +191,50 @@ class _Tables:
         return self.cache[k]
 
 
-def _masks(F_lo, F_hi, keys, tables: _Tables):
+def _key_groups(keys: np.ndarray) -> list[tuple[tuple[float, ...], np.ndarray]]:
+    """The distinct thresholds rows of ``keys`` (n, 4) and the samples of each."""
+    if len(keys) == 0:
+        return []
+    uniq, inv = np.unique(keys, axis=0, return_inverse=True)
+    inv = inv.reshape(-1)
+    if len(uniq) == 1:
+        return [(tuple(float(x) for x in uniq[0]), np.arange(len(keys)))]
+    return [(tuple(float(x) for x in u), np.flatnonzero(inv == i)) for i, u in enumerate(uniq)]
+
+
+def _masks(F_lo, F_hi, keys: np.ndarray, tables: _Tables):
     out = np.zeros(len(F_lo), dtype=np.int64)
-    for k in set(keys):
-        sel = np.array([kk == k for kk in keys])
+    for k, sel in _key_groups(keys):
         b, m = tables.get(k)
         out[sel] = _support_mask(np.ascontiguousarray(F_lo[sel]), np.ascontiguousarray(F_hi[sel]), b, m)
     return out
 
 
-def _modes_of(F, keys, tables: _Tables):
+def _modes_of(F, keys: np.ndarray, tables: _Tables):
     out = np.full(len(F), -1, dtype=np.int64)
     ok = np.all(np.isfinite(F), axis=1)
-    for k in set(keys):
-        sel = np.array([kk == k for kk in keys]) & ok
-        if sel.any():
+    for k, sel in _key_groups(keys):
+        sel = sel[ok[sel]]
+        if len(sel):
             b, m = tables.get(k)
             out[sel] = choose_modes(np.ascontiguousarray(F[sel]), b, m)
     return out
+
+
+def _window_bits(mask: np.ndarray, lo_i: np.ndarray, hi_i: np.ndarray) -> np.ndarray:
+    """The OR of ``mask`` over the samples lo_i[i] .. hi_i[i] - 1 of each sample i (one
+    cumulative count per bit)."""
+    out = np.zeros(len(mask), dtype=np.int64)
+    top = int(mask.max()).bit_length() if len(mask) else 0
+    for b in range(top):
+        c = np.concatenate([[0], np.cumsum((mask >> b) & 1)])
+        out |= ((c[hi_i] - c[lo_i]) > 0).astype(np.int64) << b
+    return out
+
+
+def _popcount(mask: np.ndarray) -> np.ndarray:
+    top = int(mask.max()).bit_length() if len(mask) else 0
+    return sum(((mask >> b) & 1) for b in range(top)) if top else np.zeros(len(mask), dtype=np.int64)
 
 
 REQUIRED_MODES_COLUMNS = ("t_ns", "mode", "eta_jpkg", "phi_m", "kappa_mps", "switched",
@@ -250,11 +276,11 @@ def relabel_episode(modes: pd.DataFrame, states: pd.DataFrame, impacts: pd.DataF
     modes = modes.sort_values("t_ns", kind="stable").reset_index(drop=True)
     t = modes["t_ns"].to_numpy(dtype=np.int64)
     n = len(t)
-    rec_keys = list(zip(*(modes[c].to_numpy(dtype=np.float64) for c in ("k1_jpkg", "k2_m", "k3_mps", "k4_jpkg"))))
+    rec_keys = modes[["k1_jpkg", "k2_m", "k3_mps", "k4_jpkg"]].to_numpy(dtype=np.float64)
     if thresholds is not None:
         from .composition import validate_thresholds
         validate_thresholds(thresholds)
-        keys = [tuple(float(x) for x in thresholds)] * n
+        keys = np.tile(np.array([float(x) for x in thresholds], dtype=np.float64), (n, 1))
     else:
         keys = rec_keys
     if rule is not None and not isinstance(rule, SwitchingRule):
@@ -266,6 +292,7 @@ def relabel_episode(modes: pd.DataFrame, states: pd.DataFrame, impacts: pd.DataF
     # the re-estimated states and their support
     if len(states) and (states["epoch"] >= 0).any():
         spans = rx.epoch_spans(states, impacts)
+        arrays = rx.StateArrays.of(states)
         # samples just outside the first or last epoch (within extrapolate_s) belong to it
         ext = int(round(p.extrapolate_s * 1e9))
         first, last = int(np.argmin(spans.start_ns)), int(np.argmax(spans.end_ns))
@@ -274,10 +301,10 @@ def relabel_episode(modes: pd.DataFrame, states: pd.DataFrame, impacts: pd.DataF
             ep0[(t >= a) & (t <= b) & (ep0 < 0)] = e
         ep0[(ep0 < 0) & (t < spans.start_ns[first]) & (t >= spans.start_ns[first] - ext)] = spans.epoch[first]
         ep0[(ep0 < 0) & (t > spans.end_ns[last]) & (t <= spans.end_ns[last] + ext)] = spans.epoch[last]
-        S, V, ep = rx.states_at(states, spans, t, g, epoch=ep0)
+        S, V, ep = rx.states_at(arrays, spans, t, g, epoch=ep0)
         # a sample further than extrapolate_s from every used state has none (the fit is
         # not carried across states the re-estimate marks unsupported)
-        tk = np.sort(states["t_ns"].to_numpy(dtype=np.int64))
+        tk = np.sort(arrays.t_ns)
         j = np.clip(np.searchsorted(tk, t), 1, max(len(tk) - 1, 1))
         near = np.minimum(np.abs(t - tk[j - 1]), np.abs(tk[np.minimum(j, len(tk) - 1)] - t))
         far = near > ext
@@ -290,7 +317,8 @@ def relabel_episode(modes: pd.DataFrame, states: pd.DataFrame, impacts: pd.DataF
     half = np.maximum(p.n_sigma * np.nan_to_num(sF, nan=0.0), floors)
     mask = _masks(F - half, F + half, keys, tables)
     if spans is not None:
-        # near a boundary the state of the other side counts too
+        # near a boundary the state of the other side counts too (one query for all of them)
+        sels, others = [], []
         for i_e in range(len(spans.epoch)):
             for tb, sg, other in ((spans.start_ns[i_e], spans.start_sigma_s[i_e], i_e - 1),
                                   (spans.end_ns[i_e], spans.end_sigma_s[i_e], i_e + 1)):
@@ -298,13 +326,15 @@ def relabel_episode(modes: pd.DataFrame, states: pd.DataFrame, impacts: pd.DataF
                     continue
                 w = p.n_sigma * sg + p.time_floor_s
                 sel = np.flatnonzero((np.abs(t - tb) * 1e-9 <= w) & (ep == spans.epoch[i_e]))
-                if len(sel) == 0:
-                    continue
-                S2, V2, _ = rx.states_at(states, spans, t[sel], g,
-                                         epoch=np.full(len(sel), spans.epoch[other], dtype=np.int64))
-                F2, sF2 = _features(S2, V2, goal, g)
-                h2 = np.maximum(p.n_sigma * np.nan_to_num(sF2, nan=0.0), floors)
-                mask[sel] |= _masks(F2 - h2, F2 + h2, [keys[k] for k in sel], tables)
+                if len(sel):
+                    sels.append(sel)
+                    others.append(np.full(len(sel), spans.epoch[other], dtype=np.int64))
+        if sels:
+            sel, other_ep = np.concatenate(sels), np.concatenate(others)
+            S2, V2, _ = rx.states_at(arrays, spans, t[sel], g, epoch=other_ep)
+            F2, sF2 = _features(S2, V2, goal, g)
+            h2 = np.maximum(p.n_sigma * np.nan_to_num(sF2, nan=0.0), floors)
+            np.bitwise_or.at(mask, sel, _masks(F2 - h2, F2 + h2, keys[sel], tables))
     relabel = _modes_of(F, keys, tables)
     has_est = np.all(np.isfinite(F), axis=1)
     agree = has_est & (((mask >> np.clip(online, 0, 62)) & 1) == 1) & (online != HOLD)
@@ -314,58 +344,36 @@ def relabel_episode(modes: pd.DataFrame, states: pd.DataFrame, impacts: pd.DataF
     L = int(round(p.latency_s * 1e9))
     lo_i = np.searchsorted(t, t - L, side="left")
     hi_i = np.searchsorted(t, t + L, side="right")
-    in_window = np.zeros(n, dtype=bool)
-    for i in np.flatnonzero(~agree & has_est & (online != HOLD)):
-        bits = 0
-        for j in range(lo_i[i], hi_i[i]):
-            bits |= int(mask[j])
-        in_window[i] = (bits >> int(online[i])) & 1 == 1
+    window = _window_bits(mask, lo_i, hi_i)
+    in_window = ((window >> np.clip(online, 0, 62)) & 1 == 1) & ~agree & has_est & (online != HOLD)
 
     # edge box around the re-estimated features
     edge = np.array([p.edge_eta_jpkg, p.edge_phi_m, p.edge_kappa_mps])
     inside_edge = np.all(np.abs(F_on - F) <= edge, axis=1)
     rec_modes = _modes_of(F_on, rec_keys, tables)
-    cause = np.full(n, "", dtype=object)
-    for i in np.flatnonzero(~agree):
-        if not has_est[i]:
-            c = "no_estimate"
-        elif online[i] == HOLD:
-            c = "observer_invalid"
-        elif in_window[i]:
-            c = "latency"
-        elif thresholds is not None and rec_modes[i] == online[i] and \
-                _modes_of(F_on[i:i + 1], keys[i:i + 1], tables)[0] != online[i]:
-            c = "thresholds_differ"
-        elif not inside_edge[i]:
-            c = "observer_error"
-        elif rec_modes[i] == online[i]:
-            c = "threshold_edge"
-        else:
-            c = "unexplained"
-        cause[i] = c
+    given_modes = _modes_of(F_on, keys, tables) if thresholds is not None else rec_modes
+    cause = np.select(
+        [agree, ~has_est, online == HOLD, in_window,
+         (thresholds is not None) & (rec_modes == online) & (given_modes != online),
+         ~inside_edge, rec_modes == online],
+        ["", "no_estimate", "observer_invalid", "latency", "thresholds_differ", "observer_error", "threshold_edge"],
+        default="unexplained").astype(object)
 
     # online switches and whether the re-estimate supports them
     switched = modes["switched"].to_numpy(dtype=bool).copy()
     prev = np.concatenate([[HOLD], online[:-1]])
     switched |= online != prev
     switched[0] = False
-    spurious = np.zeros(n, dtype=bool)
-    n_hold_switches = 0
-    for i in np.flatnonzero(switched):
-        if online[i] == HOLD or prev[i] == HOLD:
-            n_hold_switches += 1
-            continue
-        bits = 0
-        for j in range(lo_i[i], hi_i[i]):
-            bits |= int(mask[j])
-        spurious[i] = (bits >> int(online[i])) & 1 == 0
+    to_hold = switched & ((online == HOLD) | (prev == HOLD))
+    n_hold_switches = int(to_hold.sum())
+    spurious = switched & ~to_hold & ((window >> np.clip(online, 0, 62)) & 1 == 0)
     rel_valid = relabel >= 0
     rel_switches = int(np.sum((relabel[1:] != relabel[:-1]) & rel_valid[1:] & rel_valid[:-1]))
 
-    keys_arr = np.array(keys, dtype=np.float64).reshape(n, 4)
+    keys_arr = keys
     table = pd.DataFrame({
         "t_ns": t, "online_mode": online, "relabel_mode": relabel, "agree": agree, "exact": exact,
-        "ambiguous": np.array([bin(int(m)).count("1") > 1 for m in mask]), "cause": cause.astype(str),
+        "ambiguous": _popcount(mask) > 1, "cause": cause.astype(str),
         "online_switch": switched, "spurious": spurious,
         "eta_online_jpkg": F_on[:, 0], "phi_online_m": F_on[:, 1], "kappa_online_mps": F_on[:, 2],
         "eta_jpkg": F[:, 0], "phi_m": F[:, 1], "kappa_mps": F[:, 2],

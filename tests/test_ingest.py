@@ -332,6 +332,16 @@ def test_dataset_api_filters_frames_and_derived(dataset, frames_files, nf_files,
     prov = copy.provenance("test_estimates", run)
     assert prov["parameters"] == {"window": 5} and prov["dpp_version"] and prov["rows"] == len(est)
     assert "test_estimates" in copy.tables()
+    # a part named after a run holds that run's rows only, so loading one run opens only its
+    # own part and parts not named after a run (here "extra", rows of this run too)
+    others = [r for r in copy.run_ids if r != run]
+    assert others
+    with pytest.raises(DatasetError, match="must all have run_id"):
+        copy.write_derived("test_estimates", est, {"inputs": {}, "parameters": {}}, part=others[0])
+    copy.write_derived("test_estimates", est.iloc[:3], {"inputs": {}, "parameters": {}}, part="extra")
+    both = copy.load("test_estimates", runs=run)
+    assert len(both) == len(est) + 3 and set(both["run_id"]) == {run}
+    os.remove(os.path.join(os.path.dirname(p), "extra.parquet"))
     with pytest.raises(DatasetError, match="provenance"):
         copy.write_derived("test_estimates", est, {"inputs": {}})
     with pytest.raises(DatasetError, match="ingest table"):
