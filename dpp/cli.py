@@ -125,7 +125,8 @@ def cmd_simulate(args) -> int:
     bar = _progress(args.episodes, args.quiet or args.json, "simulate")
     try:
         summary = simulate_batch(args.out, args.episodes, args.seed, cfg, doc, workers=args.workers,
-                                 per_file=args.per_file, progress=bar.update, resume=args.resume)
+                                 per_file=args.per_file, progress=bar.update, resume=args.resume,
+                                 executor=args.executor, ray_address=args.ray_address)
     finally:
         bar.close()
     d = summary.to_dict()
@@ -155,7 +156,8 @@ def cmd_evaluate(args) -> int:
     bar = _progress(2 * args.episodes, args.quiet or args.json, "evaluate")
     try:
         res = evaluate(docs[0], docs[1], args.out, args.episodes, args.seed, cfg, workers=args.workers,
-                       per_file=args.per_file, progress=bar.update)
+                       per_file=args.per_file, progress=bar.update, executor=args.executor,
+                       ray_address=args.ray_address)
     finally:
         bar.close()
     if args.json:
@@ -447,6 +449,14 @@ def cmd_warmup(args) -> int:
     return 0
 
 
+def _executor_flags(p: argparse.ArgumentParser) -> None:
+    """--executor and --ray-address, the same for every command that runs tasks in parallel."""
+    p.add_argument("--executor", choices=("local", "ray"), default="local",
+                   help="local process pool (default) or Ray")
+    p.add_argument("--ray-address", help="Ray cluster address (default: a local Ray with --workers CPUs, "
+                   "or RAY_ADDRESS; the nodes need dpp installed and the folders on a shared file system)")
+
+
 def _simulator_flags(p: argparse.ArgumentParser) -> None:
     """The flags simulate and evaluate share: configuration, pokes, frames, workers, output."""
     p.add_argument("--config", help="TOML file overriding simulator parameters (see README)")
@@ -454,6 +464,7 @@ def _simulator_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-frames", action="store_true", help="skip pixels: blobs are simulated from the "
                    "projected centroids (fast sweeps)")
     p.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
+    _executor_flags(p)
     p.add_argument("--per-file", type=int, default=10, help="episodes per recording file (default 10)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of the summary")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -548,10 +559,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("paths", nargs="+", metavar="PATH", help="recordings: files, folders or glob patterns")
     g.add_argument("--out", required=True, help="dataset folder (created if missing)")
     g.add_argument("--workers", type=int, default=1, help="parallel worker processes (default 1)")
-    g.add_argument("--executor", choices=("local", "ray"), default="local",
-                   help="local process pool (default) or Ray")
-    g.add_argument("--ray-address", help="Ray cluster address (default: a local Ray with --workers CPUs, "
-                   "or RAY_ADDRESS)")
+    _executor_flags(g)
     g.add_argument("--shard-index", type=int, help="this job's shard of the sorted file list (0-based)")
     g.add_argument("--num-shards", type=int, help="number of shards (array job size)")
     g.add_argument("--json", action="store_true", help="print one JSON object (files, ingested, skipped, "
@@ -613,9 +621,7 @@ def build_parser() -> argparse.ArgumentParser:
         if name == "relabel":
             x.add_argument("--thresholds", help="replay with this thresholds file instead of the recorded thresholds")
         x.add_argument("--workers", type=int, default=1, help="parallel worker processes (default 1)")
-        x.add_argument("--executor", choices=("local", "ray"), default="local",
-                       help="local process pool (default) or Ray")
-        x.add_argument("--ray-address", help="Ray cluster address (default: a local Ray, or RAY_ADDRESS)")
+        _executor_flags(x)
         x.add_argument("--force", action="store_true", help="recompute runs that are up to date")
         x.add_argument("--json", action="store_true", help="print one JSON object (runs, done, skipped, "
                        "failed: [{run_id, error}], episode_errors, episodes, frames, simulated_s, wall_s, results)")

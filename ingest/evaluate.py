@@ -13,7 +13,7 @@ from __future__ import annotations
 import dataclasses
 import os
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 
@@ -21,6 +21,7 @@ from pipeline.params import SimConfig
 from pipeline.stats import mcnemar_exact, sign_test
 
 from . import strictjson
+from .executors import make_executor
 from .simulate import SimSummary, simulate_batch
 from .thresholds import ThresholdsFile, read_thresholds
 
@@ -63,16 +64,24 @@ def _arm_stats(arm: Arm) -> dict:
 
 def evaluate(a: str | os.PathLike | ThresholdsFile, b: str | os.PathLike | ThresholdsFile,
              out_dir: str | os.PathLike, episodes: int, seed: int, cfg: SimConfig, *, workers: int = 1,
-             per_file: int = 10, progress: Callable[[int], None] | None = None) -> dict:
+             per_file: int = 10, progress: Callable[[int], None] | None = None, executor: Any = "local",
+             ray_address: str | None = None) -> dict:
     """Simulate both arms (thresholds files: paths, or ThresholdsFile already read) into
-    out_dir/A and out_dir/B and write out_dir/evaluation.json."""
+    out_dir/A and out_dir/B and write out_dir/evaluation.json. executor, ray_address: as
+    for ``simulate.simulate_batch`` (one pool or Ray instance serves both arms)."""
     out = Path(out_dir)
     docs = [x if isinstance(x, ThresholdsFile) else read_thresholds(x) for x in (a, b)]
     arms = []
-    for name, doc in zip(("A", "B"), docs):
-        summary = simulate_batch(out / name, episodes, seed, cfg, doc, workers=workers, per_file=per_file,
-                                 progress=progress)
-        arms.append(Arm(name, doc.path, summary, summary_episodes(summary)))
+    owned = isinstance(executor, str) and (executor != "local" or workers > 1)
+    ex = make_executor(executor, workers, ray_address) if owned else executor
+    try:
+        for name, doc in zip(("A", "B"), docs):
+            summary = simulate_batch(out / name, episodes, seed, cfg, doc, workers=workers, per_file=per_file,
+                                     progress=progress, executor=ex)
+            arms.append(Arm(name, doc.path, summary, summary_episodes(summary)))
+    finally:
+        if owned:
+            ex.close()
     result = {"seed": seed, "episodes": episodes, "pokes_rate_hz": cfg.pokes.rate_hz, "frames": cfg.frames,
               "throw_preset": cfg.throw_preset, "A": _arm_stats(arms[0]), "B": _arm_stats(arms[1]),
               "paired": compare(arms[0].episodes, arms[1].episodes)}

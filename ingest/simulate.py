@@ -17,15 +17,13 @@ folder ends byte-identical to an uninterrupted run.
 
 from __future__ import annotations
 
-import concurrent.futures as cf
 import dataclasses
 import json
 import math
-import multiprocessing
 import os
 import time
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 
@@ -38,6 +36,7 @@ from pipeline.simulator import EpisodeResult, EpisodeRunner, Segment, hot_pixels
 from pipeline.stats import wilson_interval
 
 from . import channels as ch
+from .executors import make_executor
 from .recorder import Recorder, RunMetadata
 from .thresholds import ThresholdsFile
 
@@ -278,10 +277,17 @@ def _run_job_worker(job: SimJob) -> list[dict]:
 
 def simulate_batch(out_dir: str | os.PathLike, episodes: int, seed: int, cfg: SimConfig,
                    thresholds: ThresholdsFile | str, *, workers: int = 1, per_file: int = 10,
-                   progress: Callable[[int], None] | None = None, resume: bool = False) -> SimSummary:
+                   progress: Callable[[int], None] | None = None, resume: bool = False,
+                   executor: Any = "local", ray_address: str | None = None) -> SimSummary:
     """Simulate ``episodes`` episodes into ``out_dir``; ``progress(n)`` is called with the
     number of newly finished episodes. ``resume``: keep the complete recordings of an
-    interrupted run of the same batch and simulate only the missing ones."""
+    interrupted run of the same batch and simulate only the missing ones.
+
+    executor: "local" (in-process for one worker, else a spawn process pool), "ray" (a
+    local Ray, or the cluster at ``ray_address`` / RAY_ADDRESS: every node then needs dpp
+    and a shared ``out_dir``), or an executor object of ``ingest.executors``. Each file is
+    one task whose content depends only on the batch arguments, so the recordings are
+    byte-identical whichever executor ran them."""
     if not isinstance(thresholds, ThresholdsFile):
         thresholds = ThresholdsFile.from_text(thresholds)  # fail early, before any file is made
     all_jobs = plan_jobs(Path(out_dir), episodes, seed, per_file, cfg, thresholds, workers, resume)
@@ -296,20 +302,22 @@ def simulate_batch(out_dir: str | os.PathLike, episodes: int, seed: int, cfg: Si
                 progress(len(kept))
         else:
             jobs.append(job)
-    if workers <= 1:
-        for job in jobs:
+    if isinstance(executor, str) and executor == "local" and workers <= 1:
+        for job in jobs:  # in this process, with progress per episode
             results += run_job(job, (lambda _r: progress(1)) if progress else None)
-    else:
-        ctx = multiprocessing.get_context("spawn")
-        from dpp.firstrun import worker_init  # announces a first-run compile in the workers too
-
-        with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=worker_init) as pool:
-            futures = {pool.submit(_run_job_worker, job): job for job in jobs}
-            for fut in cf.as_completed(futures):
-                out = fut.result()
+    elif jobs:
+        owned = isinstance(executor, str)
+        ex = make_executor(executor, workers, ray_address) if owned else executor
+        try:
+            for _i, out in ex.run(_run_job_worker, jobs):
+                if isinstance(out, BaseException):
+                    raise out  # as the task raised it (a worker that died: the pool's error)
                 results += out
                 if progress:
                     progress(len(out))
+        finally:
+            if owned:
+                ex.close()
     wall = time.perf_counter() - t_start
     summary = summarize(str(out_dir), [j.path for j in all_jobs], results, wall, cfg)
     return dataclasses.replace(summary, resumed_files=len(all_jobs) - len(jobs))

@@ -30,6 +30,11 @@ def test_same_thresholds_give_identical_arms_and_a_broken_file_loses(tmp_path, c
     fa = sorted((tmp_path / "same" / "A").glob("*.mcap"))
     fb = sorted((tmp_path / "same" / "B").glob("*.mcap"))
     assert [p.read_bytes() for p in fa] == [p.read_bytes() for p in fb]
+    # one pool of two workers serves both arms; the recordings do not change
+    rc = main(["evaluate", "--thresholds", HAND, "--vs", HAND, "--episodes", "6", "--seed", "3", "--workers", "2",
+               "--out", str(tmp_path / "pool"), "--no-frames", "--json", "--quiet"])
+    assert rc == 0 and json.loads(capsys.readouterr().out)["paired"] == r["paired"]
+    assert [p.read_bytes() for p in sorted((tmp_path / "pool" / "A").glob("*.mcap"))] == [p.read_bytes() for p in fa]
     # domains too small to ever be entered: the ball is juggled until the timeout
     bad = tmp_path / "bad.json"
     bad.write_text(dump_thresholds(Thresholds(k1_jpkg=1e-3, k2_m=1e-4, k3_mps=1e-4)))

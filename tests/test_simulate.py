@@ -163,6 +163,18 @@ def test_workers_and_grouping_do_not_change_bytes(tmp_path, capsys):
     assert [e.end_t_ns - e.start_t_ns for e in joined] == [e.end_t_ns - e.start_t_ns for e in split]
 
 
+def test_ray_executor_gives_the_same_bytes(tmp_path, capsys):
+    """A sweep run as Ray tasks (a local Ray here; a cluster with --ray-address) writes the
+    same recordings, byte for byte, as the local pool."""
+    pytest.importorskip("ray")
+    simulate(capsys, tmp_path / "local", "--no-frames", "--workers", "2", "--per-file", "1", episodes=3, seed=12)
+    d = simulate(capsys, tmp_path / "ray", "--no-frames", "--workers", "2", "--per-file", "1", "--executor", "ray",
+                 episodes=3, seed=12)
+    local, ray = files_of(tmp_path / "local"), files_of(tmp_path / "ray")
+    assert len(local) == 3 and local == ray
+    assert sum(d["outcomes"].values()) == 3
+
+
 # ---------------------------------------------------------------------------------------
 # 3. a used output folder is refused
 
@@ -503,7 +515,7 @@ def test_help_mentions_every_flag(capsys):
     sim = _help(capsys, "simulate")
     flags = set(re.findall(r"(?<![\w-])--[a-z][a-z-]*", sim))
     want = {"--episodes", "--seed", "--out", "--config", "--thresholds", "--pokes", "--no-frames", "--workers",
-            "--json", "--per-file", "--quiet"}
+            "--json", "--per-file", "--quiet", "--executor", "--ray-address"}
     assert want <= flags, want - flags
     info = _help(capsys, "info")
     assert "--json" in info and "file" in info
