@@ -257,14 +257,22 @@ def cmd_info(args) -> int:
 def cmd_ingest(args) -> int:
     from ingest.ingest import expand_inputs, ingest
 
-    total = len(expand_inputs(args.paths)[0])
+    topic_map = None
+    if args.map:
+        from ingest.topicmap import load_map, with_run_files
+
+        topic_map = with_run_files(load_map(args.map), args.config, args.thresholds)
+    elif args.config or args.thresholds:
+        raise ConfigError("--config and --thresholds describe a ROS 2 rig's run and go with --map "
+                          "(a dpp recording carries its own)")
+    total = len(expand_inputs(args.paths, (".mcap", ".db3") if topic_map else (".mcap",))[0])
     if args.num_shards:
         total = len(range(args.shard_index or 0, total, args.num_shards))
     bar = _progress(total, args.quiet or args.json, "ingest", "file")
     try:
         summary = ingest(args.paths, args.out, workers=args.workers, executor=args.executor,
                          ray_address=args.ray_address, shard_index=args.shard_index, num_shards=args.num_shards,
-                         progress=bar.update)
+                         progress=bar.update, topic_map=topic_map)
     finally:
         bar.close()
     if args.json:
@@ -562,6 +570,12 @@ def build_parser() -> argparse.ArgumentParser:
     _executor_flags(g)
     g.add_argument("--shard-index", type=int, help="this job's shard of the sorted file list (0-based)")
     g.add_argument("--num-shards", type=int, help="number of shards (array job size)")
+    g.add_argument("--map", metavar="MAP.toml", help="the inputs are ROS 2 bags (rosbag2 MCAP files or bag "
+                   "folders): read them with this topic map (README, 'ROS 2 bags'; example fixtures/ros2_map.toml)")
+    g.add_argument("--config", help="with --map: the rig's configuration (simulator-format TOML), instead of the "
+                   "map's run.config")
+    g.add_argument("--thresholds", help="with --map: the thresholds file the rig ran, instead of the map's "
+                   "run.thresholds")
     g.add_argument("--json", action="store_true", help="print one JSON object (files, ingested, skipped, "
                    "partial, failed: [{path, error}], ...)")
     g.add_argument("--quiet", action="store_true", help="no progress bar")

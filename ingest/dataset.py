@@ -319,6 +319,10 @@ class Dataset:
 
     def _decode(self, run_id: str, camera: str, payload: bytes, encoding: str, where: str) -> np.ndarray:
         try:
+            if encoding.startswith("ros2:"):  # a frame of a ROS 2 bag (dpp ingest --map): CDR Image/CompressedImage
+                from ingest.ros2 import decode_image_cdr
+
+                return decode_image_cdr(payload, encoding)
             if encoding == "raw":
                 msg = RawImage.FromString(payload)
                 if msg.encoding != "mono8" or msg.step != msg.width:
@@ -385,6 +389,11 @@ class Dataset:
         decoded): what a viewer that decodes images itself needs. Chunks are read, CRC-checked
         and decompressed once each."""
         for t, payload, encoding, where in self._iter_payloads(run_id, camera, t_range):
+            if encoding.startswith("ros2:"):  # a ROS 2 frame: decoded to grey and handed over as a mono8 RawImage
+                img = self._decode(run_id, camera, payload, encoding, where)
+                h, w = img.shape
+                yield t, RawImage(width=w, height=h, encoding="mono8", step=w, data=img.tobytes())
+                continue
             try:
                 msg = (RawImage if encoding == "raw" else CompressedImage).FromString(payload)
             except Exception as exc:  # protobuf DecodeError

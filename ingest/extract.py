@@ -254,6 +254,7 @@ class Extraction:
     warnings: list[str] = dataclasses.field(default_factory=list)
     recording_schema_version: str | None = None
     stopped: str | None = None  # why the pass stopped early (truncation or damage), else None
+    map_sha256: str | None = None  # ROS 2 bags (dpp ingest --map): the topic map's hash, part of the run_id
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -318,6 +319,7 @@ class _Extractor:
         self.data_crc_ok = True
         self.summary_crc_ok = True
         self.footer = False
+        self.profile = ""
 
     # -- channel bookkeeping ----------------------------------------------------------------
 
@@ -814,7 +816,7 @@ class _Extractor:
                     elif t is AttachmentRec:
                         self.attachments += 1
                     elif t is Header:
-                        pass
+                        self.profile = unit.profile
             except ScanError as exc:
                 stop = exc
             scan.drain()
@@ -1056,6 +1058,9 @@ class _Extractor:
             raise _Contract(damaged if damaged is not None else
                             f"{res.stopped.removeprefix('truncated: ')}: no complete chunk to keep")
         seen = set(self.topic_of.values())
+        if ch.METADATA_RUN not in self.metadata and self.profile == "ros2":
+            raise _Contract("a ROS 2 bag (MCAP profile 'ros2'), not a dpp recording: ingest it with a topic map, "
+                            "dpp ingest --map MAP.toml (README, 'ROS 2 bags'; example fixtures/ros2_map.toml)")
         if ch.METADATA_RUN not in self.metadata:
             missing = [t for t in REQUIRED_DPP_TOPICS if t not in seen]
             what = f"missing required channels {', '.join(missing)}" if missing else "it has the dpp channels"

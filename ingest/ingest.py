@@ -77,10 +77,12 @@ class IngestError(DppError):
 # inputs
 
 
-def expand_inputs(paths: list[str]) -> tuple[list[str], list[str]]:
+def expand_inputs(paths: list[str], extensions: tuple[str, ...] = (".mcap",)) -> tuple[list[str], list[str]]:
     """(sorted absolute paths of the recordings named by ``paths``, inputs that matched
-    nothing). Folders are searched recursively for ``*.mcap`` (hidden folders skipped);
-    other paths may be files of any name or glob patterns."""
+    nothing). Folders are searched recursively for files ending in ``extensions``
+    (``*.mcap``; with a topic map also ``*.db3``, to be refused by name; hidden folders
+    skipped), so a rosbag2 bag folder gives its MCAP files; other paths may be files of any
+    name or glob patterns."""
     found: set[str] = set()
     missing: list[str] = []
 
@@ -88,7 +90,7 @@ def expand_inputs(paths: list[str]) -> tuple[list[str], list[str]]:
         for dirpath, dirnames, filenames in os.walk(d):
             dirnames[:] = sorted(n for n in dirnames if not n.startswith("."))
             for name in filenames:
-                if name.lower().endswith(".mcap") and not name.startswith("."):
+                if name.lower().endswith(extensions) and not name.startswith("."):
                     found.add(os.path.realpath(os.path.join(dirpath, name)))
 
     for p in paths:
@@ -264,6 +266,8 @@ def ingest_task(spec: dict) -> dict:
     t_start = time.perf_counter()
     cpu_start = _cpu_s()
     path, root, prior = spec["path"], spec["dataset"], spec.get("prior")
+    topic_map = spec.get("map")
+    map_sha = topic_map.sha256 if topic_map is not None else None
     token = f"{mf.host_token()}-{os.getpid()}-{uuid.uuid4().hex[:8]}"
     try:
         try:
@@ -272,21 +276,29 @@ def ingest_task(spec: dict) -> dict:
             return {"kind": "extracted", "path": path, "status": "failed", "errors": [f"cannot read the file "
                     f"({exc.strerror})"], "size_bytes": 0, "mtime_ns": 0, "wall_s": 0.0, "peak_rss_mb": _peak_rss_mb()}
         if (prior and prior.get("sha256") and prior.get("size_bytes") == st.st_size
-                and prior.get("mtime_ns") == st.st_mtime_ns and prior.get("dpp_version") == __version__):
+                and prior.get("mtime_ns") == st.st_mtime_ns and prior.get("dpp_version") == __version__
+                and prior.get("map_sha256") == map_sha):
             sha = file_sha256(path)
             if sha == prior["sha256"]:
                 return {"kind": "cached", "path": path, "sha256": sha, "run_id": prior.get("run_id"),
                         "status": prior.get("status"), "errors": list(prior.get("errors") or []),
                         "size_bytes": st.st_size, "mtime_ns": st.st_mtime_ns,
                         "wall_s": time.perf_counter() - t_start, "peak_rss_mb": _peak_rss_mb()}
-        if spec.get("moved"):  # the size of a run whose recording is missing: hash before extracting
+        if spec.get("moved") and topic_map is None:  # the size of a run whose recording is missing: hash first
             sha = file_sha256(path)
             if sha in spec["moved"]:
                 return {"kind": "moved", "path": path, "sha256": sha, "run_id": sha[:RUN_ID_HEX],
                         "status": "ingested", "errors": [], "size_bytes": st.st_size, "mtime_ns": st.st_mtime_ns,
                         "wall_s": time.perf_counter() - t_start, "cpu_s": _cpu_s() - cpu_start,
                         "peak_rss_mb": _peak_rss_mb()}
-        res = extract(path, root, token).to_dict()
+        if topic_map is not None:
+            from ingest.ros2ingest import extract_ros2
+
+            ext = extract_ros2(path, root, token, topic_map)
+            ext.map_sha256 = map_sha
+            res = ext.to_dict()
+        else:
+            res = extract(path, root, token).to_dict()
     except Exception as exc:  # a bug, or an I/O error of the dataset folder: never stop the batch
         last = traceback.extract_tb(exc.__traceback__)[-1]
         res = {"path": path, "status": "failed", "size_bytes": 0, "mtime_ns": 0, "files": {},
@@ -368,7 +380,7 @@ class _Committer:
 
     def _entry(self, res: dict, status: str, **extra) -> dict:
         keys = ("path", "size_bytes", "mtime_ns", "sha256", "run_id", "complete", "messages_kept", "simulated_s",
-                "channels", "rows", "errors", "warnings", "recording_schema_version", "stopped")
+                "channels", "rows", "errors", "warnings", "recording_schema_version", "stopped", "map_sha256")
         e = {k: res.get(k) for k in keys}
         e["rel_path"] = mf.relative_path(res["path"], self.root) if res.get("path") else None
         e["status"] = status
@@ -568,16 +580,19 @@ class _Committer:
 
 def ingest(paths: list[str], out: str, *, workers: int = 1, executor: Any = "local", ray_address: str | None = None,
            shard_index: int | None = None, num_shards: int | None = None,
-           progress: Callable[[int], None] | None = None) -> IngestSummary:
+           progress: Callable[[int], None] | None = None, topic_map: Any = None) -> IngestSummary:
     """Ingest the recordings named by ``paths`` into the dataset folder ``out``; see the
     module docstring. ``progress(n)`` is called as inputs finish. Raises ConfigError for
     usage errors; problems of single files are reported in the summary, never raised.
     ``executor`` may also be an executor object (ingest.executors), which is then used
-    as is and not closed (benchmarks keep a warm pool across runs)."""
+    as is and not closed (benchmarks keep a warm pool across runs). ``topic_map``: an
+    ``ingest.topicmap.TopicMap``: the inputs are ROS 2 bags (MCAP files, bag folders) read
+    with it (ingest.ros2ingest) into the same tables; the map's hash joins the run_id and
+    the manifest entry, so a changed map re-ingests the bags."""
     t_start = time.perf_counter()
     if not paths:
         raise ConfigError("no input paths given")
-    files, missing = expand_inputs(paths)
+    files, missing = expand_inputs(paths, (".mcap", ".db3") if topic_map is not None else (".mcap",))
     mine = shard(files, shard_index, num_shards)
     if not files and not missing:
         raise ConfigError(f"no MCAP recordings found in {', '.join(paths)}")
@@ -605,8 +620,10 @@ def ingest(paths: list[str], out: str, *, workers: int = 1, executor: Any = "loc
     committer = _Committer(root, state, log)
     records: list[dict] = [{"path": p, "status": "failed", "errors": ["no such file or directory"],
                             "warnings": [], "messages_kept": 0} for p in missing]
-    specs = [{"path": p, "dataset": root, "prior": _prior(state.latest.get(mf.input_key(p, root)))} for p in mine]
-    _mark_moved(specs, state, root)
+    specs = [{"path": p, "dataset": root, "prior": _prior(state.latest.get(mf.input_key(p, root))), "map": topic_map}
+             for p in mine]
+    if topic_map is None:  # a ROS 2 run's id is not its file's hash: relocation by hash is for dpp recordings
+        _mark_moved(specs, state, root)
 
     # results are committed in input order by a committer thread (its fsyncs overlap the work)
     work: queue.Queue = queue.Queue()
@@ -719,7 +736,8 @@ def _mark_moved(specs: list[dict], state: mf.ManifestState, root: str) -> None:
 def _prior(entry: dict | None) -> dict | None:
     if entry is None:
         return None
-    return {k: entry.get(k) for k in ("sha256", "size_bytes", "mtime_ns", "status", "run_id", "errors", "dpp_version")}
+    return {k: entry.get(k) for k in ("sha256", "size_bytes", "mtime_ns", "status", "run_id", "errors", "dpp_version",
+                                      "map_sha256")}
 
 
 __all__ = ["IngestError", "IngestSummary", "expand_inputs", "ingest", "ingest_task", "open_dataset", "recover", "shard"]

@@ -102,9 +102,18 @@ def msg_definition(name: str) -> str:
     return resources.files("ingest.ros2msg").joinpath(f"{name}.msg").read_text(encoding="utf-8")
 
 
+def typestore(fresh: bool = False):
+    """The rosbags typestore: ROS 2 Humble's standard messages plus dpp_msgs (one shared
+    instance; ``fresh=True``: a new one, for registering a bag's own types)."""
+    return _build_typestore() if fresh else _shared_typestore()
+
+
 @lru_cache(maxsize=1)
-def typestore():
-    """The rosbags typestore: ROS 2 Humble's standard messages plus dpp_msgs."""
+def _shared_typestore():
+    return _build_typestore()
+
+
+def _build_typestore():
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
     ts = get_typestore(Stores.ROS2_HUMBLE)
@@ -262,6 +271,10 @@ def export_ros2(recording: str | os.PathLike, out_dir: str | os.PathLike, *, ima
             writer.set_custom_data(CUSTOM_CALIBRATION, stereo_json)
         writer.open()
         conns: dict[str, Any] = {}
+        for topic, msgtype in EXPORT_TOPICS.items():  # every topic, also those without messages (no pokes)
+            if topic == "/tf_static" and stereo is None:
+                continue
+            conns[topic] = writer.add_connection(topic, msgtype, typestore=ts)
         heap: list = []
         seq = [0]
 
@@ -430,3 +443,44 @@ def _export_message(m, b: _Builders, put, images: str, sizes: dict, decode_frame
 
 __all__ = ["EXPORT_TOPICS", "JOINT_NAMES", "export_ros2", "image_topic", "msg_definition", "quaternion_to_rotation",
            "rotation_to_quaternion", "typestore"]
+
+
+def decode_image_cdr(payload: bytes | memoryview, encoding: str) -> np.ndarray:
+    """A (height, width) uint8 grey image from the CDR bytes of a sensor_msgs/Image or
+    CompressedImage (``encoding``: the frames table's ``ros2:Image:<enc>`` or
+    ``ros2:CompressedImage:<format>``). mono8/8UC1 are taken as they are (row padding
+    dropped), bgr8/rgb8/bgra8/rgba8 converted to grey (OpenCV's weights), mono16/16UC1
+    scaled by 1/256; compressed images are decoded as grey. RecordingError otherwise."""
+    import cv2
+
+    ts = typestore()
+    kind = encoding.split(":")[1] if encoding.count(":") >= 2 else ""
+    if kind == "Image":
+        msg = ts.deserialize_cdr(payload, T_IMAGE)
+        w, h, step, enc = int(msg.width), int(msg.height), int(msg.step), msg.encoding
+        data = np.asarray(msg.data, np.uint8)
+        channels = {"mono8": 1, "8UC1": 1, "bgr8": 3, "rgb8": 3, "bgra8": 4, "rgba8": 4, "mono16": 2, "16UC1": 2}
+        c = channels.get(enc)
+        if c is None:
+            raise RecordingError(f"image encoding {enc!r} is not supported; supported: {', '.join(channels)}")
+        if w < 1 or h < 1 or step < w * c or data.size < step * h:
+            raise RecordingError(f"sensor_msgs/Image {w}x{h} {enc} with step {step}: {data.size} bytes of data, "
+                                 f"expected {step * h}")
+        rows = data[:step * h].reshape(h, step)[:, :w * c]
+        if c == 1:
+            return np.ascontiguousarray(rows)
+        if c == 2:
+            dt = np.dtype(">u2" if msg.is_bigendian else "<u2")
+            return (np.ascontiguousarray(rows).view(dt).reshape(h, w) >> 8).astype(np.uint8)
+        img = np.ascontiguousarray(rows).reshape(h, w, c)
+        code = {"bgr8": cv2.COLOR_BGR2GRAY, "rgb8": cv2.COLOR_RGB2GRAY, "bgra8": cv2.COLOR_BGRA2GRAY,
+                "rgba8": cv2.COLOR_RGBA2GRAY}[enc]
+        return cv2.cvtColor(img, code)
+    if kind == "CompressedImage":
+        msg = ts.deserialize_cdr(payload, T_COMPRESSED)
+        buf = np.asarray(msg.data, np.uint8)
+        img = cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE) if buf.size else None
+        if img is None:
+            raise RecordingError(f"sensor_msgs/CompressedImage format {msg.format!r}: {buf.size} bytes do not decode")
+        return img
+    raise RecordingError(f"frame encoding {encoding!r} is not a ROS 2 image encoding")

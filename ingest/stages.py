@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import math
 import json
 import os
 import time
@@ -88,6 +89,7 @@ class StageSummary:
         out = [f"run {f['run_id']}: error: {f['error']}" for f in self.failed]
         out += [f"run {e['run_id']} episode {e['episode']}: warning: skipped: {e['error']}"
                 for e in self.episode_errors]
+        out += [f"run {r['run_id']}: note: {r['note']}" for r in self.results if r.get("note")]
         return out
 
 
@@ -478,6 +480,10 @@ def relabel_run(task: dict) -> dict:
         states = ds.load("states", runs=run_id)
         impacts = ds.load("impacts_reestimated", runs=run_id)
         modes = ds.load("modes", runs=run_id)
+        rule_only = len(modes) == 0
+        if rule_only:  # no online modes (a ROS 2 rig without a mode topic): the rule's choice only
+            modes, note = _rule_only_modes(states, thresholds, row)
+            res["note"] = note
         tables, summaries = [], []
         m_by, s_by, i_by = (_by_episode(df) for df in (modes, states, impacts))
         no_impacts = impacts.drop(columns=["run_id", "episode"]).iloc[:0]
@@ -489,15 +495,23 @@ def relabel_run(task: dict) -> dict:
                 res["episode_errors"].append({"run_id": run_id, "episode": ep, "error": str(exc)})
                 continue
             t = r.table
+            summary = r.summary
+            if rule_only:
+                t, summary = _without_online(t, summary)
             t.insert(0, "episode", np.int64(ep))
             t.insert(0, "run_id", run_id)
             tables.append(t)
-            summaries.append({"run_id": run_id, "episode": ep, **r.summary})
+            summaries.append({"run_id": run_id, "episode": ep, **summary})
         prov = {"inputs": inputs, "parameters": parameters}
         tab = pd.concat(tables, ignore_index=True) if tables else _empty(["run_id", "episode", *rl.RELABEL_COLUMNS])
         ds.write_derived("relabel", tab, prov, part=run_id)
         ds.write_derived("relabel_episodes", pd.DataFrame(summaries), prov, part=run_id)
         res["episodes"] = len(tables)
+        if rule_only and tables:
+            chosen = pd.concat(tables)["relabel_mode"].to_numpy()
+            names = ("juggle", "catch", "palm")
+            counts = ", ".join(f"{n} {int(np.count_nonzero(chosen == i))}" for i, n in enumerate(names))
+            res["note"] += f"; the rule chooses: {counts}, none {int(np.count_nonzero(chosen < 0))} of {chosen.size} states"
         dur = ds.episodes(runs=run_id, columns=["episode", "duration_s"])
         res["simulated_s"] = float(dur[dur["episode"].isin([s_["episode"] for s_ in summaries])]["duration_s"].sum())
         res["status"] = "ok"
@@ -506,6 +520,50 @@ def relabel_run(task: dict) -> dict:
     finally:
         res["wall_s"] = time.perf_counter() - t_start
     return res
+
+
+def _rule_only_modes(states: pd.DataFrame, thresholds, row: dict) -> tuple[pd.DataFrame, str]:
+    """Mode samples to replay the rule at, for a run without online modes: one per state
+    time, online mode HOLD and no online features, the thresholds given (--thresholds),
+    else the run's recorded thresholds file, else the hand-tuned defaults."""
+    from pipeline.features import HOLD
+    from pipeline.params import Thresholds
+
+    if thresholds is not None:
+        th, where = thresholds, "--thresholds"
+    elif row.get("thresholds_json"):
+        from pipeline.controller import load_thresholds
+
+        try:
+            th = load_thresholds(row["thresholds_json"])[0]
+        except DppError as exc:
+            raise StageError(f"run {row['run_id']}: its recorded thresholds are unusable ({exc})") from None
+        where = "the run's thresholds file"
+    else:
+        th, where = Thresholds(), "the hand-tuned defaults (no thresholds recorded; give --thresholds)"
+    n = len(states)
+    modes = pd.DataFrame({"episode": states["episode"].to_numpy(np.int64), "t_ns": states["t_ns"].to_numpy(np.int64),
+                          "mode": np.full(n, HOLD, np.int64), "eta_jpkg": np.full(n, np.nan),
+                          "phi_m": np.full(n, np.nan), "kappa_mps": np.full(n, np.nan), "switched": np.zeros(n, bool),
+                          "thresholds_version": "", "k1_jpkg": th.k1_jpkg, "k2_m": th.k2_m, "k3_mps": th.k3_mps,
+                          "k4_jpkg": th.k4_jpkg})
+    note = (f"no online modes (the recording has no controller mode channel): relabel gives the switching rule's "
+            f"choice at every re-estimated state with {where}; agreement, causes and switches are not available")
+    return modes, note
+
+
+def _without_online(t: pd.DataFrame, summary: dict) -> tuple[pd.DataFrame, dict]:
+    """A rule-only relabel: the columns and counts that compare with the online mode blanked."""
+    t = t.copy()
+    t["online_mode"] = -1
+    t["agree"] = False
+    t["exact"] = False
+    t["cause"] = "no_online_mode"
+    t["online_switch"] = False
+    t["spurious"] = False
+    summary = {k: (v if k in ("samples", "relabel_switches") else math.nan) for k, v in summary.items()}
+    summary["online_modes"] = False
+    return t, summary
 
 
 def relabel_dataset(path: str | os.PathLike, runs: list[str] | None = None, *, thresholds_path: str | None = None,

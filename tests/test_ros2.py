@@ -102,3 +102,107 @@ def test_export_refuses_an_existing_folder_and_a_non_dpp_file(sim_run, exported,
     with pytest.raises(RecordingError, match="not a dpp recording"):
         export_ros2(bag_mcap, tmp_path / "again")
     assert not (tmp_path / "again").exists()
+
+
+# ---------------------------------------------------------------------------------------
+# round trip: simulate -> export ros2 -> ingest --map -> estimate, relabel, fit
+
+
+from ingest import tables as tb  # noqa: E402
+from ingest.dataset import Dataset  # noqa: E402
+from ingest.ingest import ingest  # noqa: E402
+from ingest.stages import estimate_dataset, relabel_dataset  # noqa: E402
+from ingest.topicmap import load_map, parse_map  # noqa: E402
+
+MAP = ROOT / "fixtures" / "ros2_map.toml"
+_WHERE = ("encoding", "chunk_offset", "message_offset", "size_bytes")  # where a frame lives: differs by design
+_RUN_DIFFER = ("run_id", "path", "rel_path", "size_bytes", "sha256", "frame_encoding", "created_by", "metadata_json", "n_messages")
+
+
+def _sorted(df):
+    keys = [c for c in ("episode", "camera", "t_ns") if c in df.columns]
+    return df.sort_values(keys, kind="stable").reset_index(drop=True) if keys else df.reset_index(drop=True)
+
+
+def _position_error(ds: Dataset, truth: "pd.DataFrame") -> float:
+    """Median 3-D distance (m) between the measured re-estimated states and the truth at the same times."""
+    st = ds.load("states")
+    st = st[st["support"] == "measured"]
+    m = st.merge(truth, on=["episode", "t_ns"], suffixes=("", "_true"))
+    assert len(m) > 0.8 * len(st), "re-estimated states without a truth sample at their time"
+    d = np.sqrt((m["x_m"] - m["x_m_true"]) ** 2 + (m["y_m"] - m["y_m_true"]) ** 2 + (m["z_m"] - m["z_m_true"]) ** 2)
+    return float(np.median(d))
+
+
+@pytest.fixture(scope="module")
+def both(sim_run, exported, tmp_path_factory):
+    """The native dataset of the recording and the dataset of its exported bag, each estimated and relabelled."""
+    root = tmp_path_factory.mktemp("ros2_ds")
+    native, ros = root / "native", root / "ros"
+    assert ingest([sim_run], str(native)).exit_code == 0
+    s = ingest([exported], str(ros), topic_map=load_map(MAP))
+    assert s.exit_code == 0 and s.ingested == 1, s.lines()
+    for d in (native, ros):
+        assert estimate_dataset(d).exit_code == 0
+        assert relabel_dataset(d).exit_code == 0
+    return Dataset(native), Dataset(ros)
+
+
+def test_round_trip_tables_equal_the_native_path(both):
+    import pandas as pd
+
+    native, ros = both
+    for table in tb.TABLES:
+        a, b = native.load(table), ros.load(table)
+        assert len(a) == len(b), table
+        if table == "runs":
+            same = [c for c in a.columns if c not in _RUN_DIFFER]
+            pd.testing.assert_frame_equal(a[same], b[same])
+            continue
+        drop = ["run_id"] + (list(_WHERE) if table == "frames" else [])
+        pd.testing.assert_frame_equal(_sorted(a.drop(columns=drop)), _sorted(b.drop(columns=drop)), obj=table)
+    # frames decode to the same pixels
+    ra, rb = native.run_ids[0], ros.run_ids[0]
+    for cam in ("left", "right"):
+        n = 0
+        for (t1, i1), (t2, i2) in zip(native.iter_frames(ra, cam), ros.iter_frames(rb, cam)):
+            assert t1 == t2 and np.array_equal(i1, i2)
+            n += 1
+        assert n == len(native.frame_index(ra, cam))
+    # the derived tables of estimate and relabel too
+    for table in ("states", "impacts_reestimated", "relabel", "relabel_episodes"):
+        a, b = native.load(table).drop(columns=["run_id"]), ros.load(table).drop(columns=["run_id"])
+        pd.testing.assert_frame_equal(a.reset_index(drop=True), b.reset_index(drop=True), obj=table)
+
+
+def test_round_trip_estimate_accuracy_and_fit_evidence(both):
+    """Accuracy against the truth within 5 % of the native run's; the fit's evidence (the
+    labelled invocations) identical; dpp fit gives the same result on both."""
+    from ingest.fitstage import fit_dataset
+    from pipeline.fit import FitConfig, FitError
+    from pipeline.invocations import label_invocations
+    from pipeline.params import Thresholds
+
+    native, ros = both
+    truth = native.load("truth", columns=["episode", "t_ns", "x_m", "y_m", "z_m"])
+    e_native, e_ros = _position_error(native, truth), _position_error(ros, truth)
+    assert e_native < 0.02
+    assert abs(e_ros - e_native) <= 0.05 * e_native
+    inv = []
+    for ds in (native, ros):
+        modes = ds.load("modes", columns=["run_id", "episode", "t_ns", "mode"]).assign(run_id="r")
+        states = ds.load("states").assign(run_id="r")
+        eps = ds.episodes().assign(run_id="r")
+        inv.append(label_invocations(modes, states, eps, Thresholds()))
+    assert len(inv[0]) > 0
+    import pandas as pd
+
+    pd.testing.assert_frame_equal(inv[0], inv[1])
+    outcome = []
+    for ds in (native, ros):
+        try:
+            res = fit_dataset(ds.path, pathlib.Path(ds.path) / "th.json", FitConfig(target=0.5, bootstrap=10))
+            outcome.append(("fitted", res["thresholds"], res["evidence"]["palm"]))
+        except FitError as exc:
+            outcome.append(("refused", str(exc).replace(ds.path, "DS")))
+    assert outcome[0] == outcome[1]
