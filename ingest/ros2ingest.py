@@ -10,8 +10,9 @@ a dpp recording. The caller (``ingest.ingest``) commits them as it commits any r
 
 Time. Each topic's time is its messages' header stamps or log times (``[time]`` of the
 map) plus its clock offset; ``t_ns`` counts from the earliest such time of the file
-(``runs.start_log_time_ns``). Stamps that go backwards on a topic are kept in arrival
-order, warned and counted (like a dpp recording's). Frames are indexed with their own
+(``runs.start_log_time_ns``). Stamps that go backwards on a topic in arrival order are
+warned and counted (like a dpp recording's), and every table's rows are sorted by time
+(frame_index counts a camera's frames in time order). Frames are indexed with their own
 stamps (no fixed rate is assumed: dropped frames and a variable rate need nothing).
 
 Episodes come from a dpp_msgs/EpisodeMarker topic, from the gaps of one topic, or from a
@@ -462,8 +463,8 @@ class _Ros2Extractor:
         res.status = "ingested" if res.complete else "partial"
         self._write_tables()
         for topic, (n, (prev, t)) in sorted(self.backwards.items()):
-            res.warnings.append(f"{topic}: time goes backwards {n} time(s) (first: {t} ns after {prev} ns); rows "
-                                "kept in arrival order")
+            res.warnings.append(f"{topic}: time goes backwards {n} time(s) in arrival order (first: {t} ns after "
+                                f"{prev} ns); its rows are sorted by time")
         for topic, n in sorted(self.other.items()):
             res.warnings.append(f"{topic}: {n} messages on a topic the map does not name (counted, not ingested)")
         for topic in sorted(self.topics_seen):
@@ -568,6 +569,10 @@ class _Ros2Extractor:
                 res.warnings.append("run.from_bag: the bag has no dpp.run custom data (not written by dpp export "
                                     "ros2); source, configuration and thresholds come from the map")
         stereo = self._stereo(custom)
+        # a bag's messages are in arrival (log time) order; the rows go in time order
+        for role, rows in self.rows.items():
+            rows.sort(key=(lambda r: r[1]) if role == "blobs" else (lambda r: r[0]))
+        self.frames.sort(key=lambda r: r[1])
         times = [self.log_min] if self.log_min is not None else []
         for role, rows in self.rows.items():
             if rows:
