@@ -93,15 +93,27 @@ def on_blade(p, a, lat, s_min: float, s_max: float, half_width: float) -> bool:
 
 
 @njit(cache=True)
-def gap_bound(p, v, q, qd, dt: float, g: float, r: float, s_max: float):
+def servo_accel_bound(q, qd, qr, qdr, w: float) -> float:
+    """Upper bound [rad/s^2] on the sum over joints of |joint acceleration| within one tick
+    (w tau <= 1) of the servo_state follower from (q, qd) towards qr + qdr tau: the error
+    e obeys e'' = -w^2 e - 2 w e', so |e''(tau)| <= 4 w^2 |e0| + 3 w |e0'|."""
+    acc = 0.0
+    for j in range(3):
+        acc += 4.0 * w * w * abs(q[j] - qr[j]) + 3.0 * w * abs(qd[j] - qdr[j])
+    return acc
+
+
+@njit(cache=True)
+def gap_bound(p, v, q, qd, dt: float, g: float, r: float, s_max: float, acc: float = 0.0):
     """(gap [m], bound [m]): the ball surface's distance from the blade plane now, and an
     upper bound on how much it can shrink within dt [s] (ball speed plus the fastest blade
-    point within reach). gap > bound proves that no impact can happen within dt."""
+    point within reach, the joint rates growing by at most acc [rad/s^2] summed over the
+    joints, see servo_accel_bound). gap > bound proves that no impact can happen within dt."""
     nx, ny, nz = blade_normal_xyz(q[0], q[1], q[2])
     gap = nx * p[0] + ny * p[1] + nz * p[2] - r
     reach = math.sqrt(p[0] * p[0] + p[1] * p[1] + p[2] * p[2]) + s_max
     speed = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]) + g * dt
-    wmax = abs(qd[0]) + abs(qd[1]) + abs(qd[2])
+    wmax = abs(qd[0]) + abs(qd[1]) + abs(qd[2]) + acc * dt
     return gap, (speed + wmax * reach) * dt + 1e-6
 
 

@@ -17,6 +17,13 @@ restitution, resting contact). Camera frames are captured at
 rate_hz exactly on their own time grid: rendered (or, without frames, the blob simulated
 from the projected centroid), searched by the window manager around the predicted
 image position, triangulated and delivered after the camera latency.
+
+Event-exact sampling: the physics of a tick writes every piece of the ball's motion into a
+small log (start of the tick, each impact, contact start or end, the end of the tick), and
+the samples taken inside the tick (frames, blobs, truth, the paddle pose) are computed
+from it afterwards, so a frame 0.3 ms after an impact shows the ball leaving the blade,
+not the pre-impact flight carried through it. Microphone events carry the impact time,
+joints and the rest of the logs are taken at tick boundaries.
 """
 
 from __future__ import annotations
@@ -34,8 +41,8 @@ from .features import HOLD
 from .observer import (OBSERVER_DTYPE, blade_constraint, impact_reset, predict, predict_into, start_track,
                        update_position, variances)
 from .params import SimConfig, Thresholds
-from .physics import (contact_step, find_impact, flight, flight_inplace, gap_bound, on_blade, servo_into,
-                      servo_joints)
+from .physics import (contact_step, find_impact, flight_inplace, gap_bound, on_blade, servo_accel_bound,
+                      servo_into)
 from .robot import (angular_velocity_into, blade_axes, blade_frame_into, blade_normal_xyz, dot3,
                     point_velocity_into)
 
@@ -61,7 +68,7 @@ STATE_DTYPE = np.dtype([
 ])
 
 # log buffer column layouts (rows = samples)
-TRUTH_COLS = 8      # t, x, y, z, vx, vy, vz, contact
+TRUTH_COLS = 11     # t, x, y, z, vx, vy, vz, contact, q (3,): the joints at the same time (not recorded)
 OBS_COLS = 14       # t, x..vz, var6, valid
 MODE_COLS = 6       # t, mode, eta, phi, kappa, switched
 BLOB_COLS = 8       # t, u, v, mass, found, win_u, win_v, win_half
@@ -301,28 +308,73 @@ def _room(counts, bufs_caps):
     return True
 
 
-@njit(cache=True)
-def _ball_at(s, tau: float, g: float):
-    """True ball state tau [s] after the tick start (flight, or constant velocity in contact)."""
-    if s.contact == 1:
-        return s.p + s.v * tau, s.v.copy()
-    return flight(s.p, s.v, tau, g)
+# per-tick motion log: rows (tau [s] since the tick start, p (3,), v (3,), motion, contact):
+# each row starts a piece of the tick's motion; motion 0 = ballistic flight from (p, v),
+# 1 = resting contact, interpolated to the next row and kept on the blade surface. The last
+# row is the state at the end of the tick (its motion unused).
+TICK_ROWS = 8
+TR_TAU, TR_P, TR_V, TR_MOTION, TR_CONTACT = 0, 1, 4, 7, 8
 
 
 @njit(cache=True)
-def _capture(s, ob, tk: float, tau: float, phys, robot, cams, obsp, K, D, R, T, C, hot_idx, hot_val,
-             rng, frames_on: bool, perfect: bool, frame_buf, counts, truth_buf, blob0, blob1,
+def _tick_row(rows, n: int, tau: float, p, v, motion: int, contact: int) -> int:
+    """Append a row to the tick's motion log; returns the new row count."""
+    if n >= rows.shape[0]:
+        n = rows.shape[0] - 1
+    rows[n, TR_TAU] = tau
+    for j in range(3):
+        rows[n, TR_P + j] = p[j]
+        rows[n, TR_V + j] = v[j]
+    rows[n, TR_MOTION] = motion
+    rows[n, TR_CONTACT] = contact
+    return n + 1
+
+
+@njit(cache=True)
+def _ball_in_tick(rows, n: int, tau: float, q, g: float, r: float, p, v) -> int:
+    """True ball state at tau [s] after the tick start from the tick's motion log rows[:n]
+    (every event up to tau applied: impacts, contact starts and ends, pokes). q (3,): the
+    joints at tau (a contact state is put on the blade surface there). Writes p, v (3,);
+    returns the contact flag."""
+    i = 0
+    while i + 2 < n and rows[i + 1, TR_TAU] <= tau:
+        i += 1
+    dt = tau - rows[i, TR_TAU]
+    if rows[i, TR_MOTION] == 0 or i + 1 >= n:
+        for j in range(3):
+            p[j] = rows[i, TR_P + j] + rows[i, TR_V + j] * dt
+            v[j] = rows[i, TR_V + j]
+        if rows[i, TR_MOTION] == 0:
+            p[2] -= 0.5 * g * dt * dt
+            v[2] -= g * dt
+        return int(rows[i, TR_CONTACT])
+    span = rows[i + 1, TR_TAU] - rows[i, TR_TAU]
+    w = dt / span if span > 0.0 else 1.0
+    for j in range(3):
+        p[j] = (1.0 - w) * rows[i, TR_P + j] + w * rows[i + 1, TR_P + j]
+        v[j] = (1.0 - w) * rows[i, TR_V + j] + w * rows[i + 1, TR_V + j]
+    nx, ny, nz = blade_normal_xyz(q[0], q[1], q[2])
+    gap = nx * p[0] + ny * p[1] + nz * p[2] - r
+    p[0] -= gap * nx
+    p[1] -= gap * ny
+    p[2] -= gap * nz
+    return int(rows[i, TR_CONTACT])
+
+
+@njit(cache=True)
+def _capture(s, ob, tk: float, p, v, contact: int, q, phys, robot, cams, obsp, K, D, R, T, C, hot_idx,
+             hot_val, rng, frames_on: bool, perfect: bool, frame_buf, counts, truth_buf, blob0, blob1,
              paddle_buf, frame_meta):
-    """Capture the stereo frame pair at time tk (= tick start + tau): truth log, render or
-    simulate blobs, window search around the predicted position, queue the measurement."""
+    """Capture the stereo frame pair at time tk [s], the true ball (p, v, contact) and the
+    joints q at that time given: truth log, render or simulate blobs, window search around
+    the predicted position, queue the measurement."""
     g, r = phys.gravity_mps2, phys.ball_radius_m
-    p, v = _ball_at(s, tau, g)
-    q, _qd = servo_joints(s.q, s.qd, s.qr, s.qdr, 2.0 * math.pi * robot.servo_bandwidth_hz, tau)
     i = _push(truth_buf, counts, C_TRUTH)
     truth_buf[i, 0] = tk
     truth_buf[i, 1:4] = p
     truth_buf[i, 4:7] = v
-    truth_buf[i, 7] = s.contact
+    truth_buf[i, 7] = contact
+    truth_buf[i, 8:11] = q
     if frames_on:  # the paddle pose goes with the frames; 10 Hz without them
         j = _push(paddle_buf, counts, C_PADDLE)
         paddle_buf[j, 0] = tk
@@ -456,6 +508,8 @@ def _advance(st, obr, t_stop, phys, robot, dep, cams, mic, obsp, ep, pokes, ctl,
     W = np.zeros((16, 3))      # scratch rows for the allocation-free kernels
     Q = np.zeros((12, 3))      # joint-space scratch
     est = np.zeros(6)
+    rows = np.zeros((TICK_ROWS, 9))   # the tick's motion log (TR_* columns)
+    ps, vs, qs, qds = np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3)
     qr, qdr = Q[2], Q[3]
     q0, qd0, qa, qda, qi, qdi, q1, qd1 = Q[4], Q[5], Q[6], Q[7], Q[8], Q[9], Q[10], Q[11]
     caps = np.array([truth_buf.shape[0], obs_buf.shape[0], mode_buf.shape[0], blob0.shape[0],
@@ -557,19 +611,14 @@ def _advance(st, obr, t_stop, phys, robot, dep, cams, mic, obsp, ep, pokes, ctl,
             mode_buf[mi, 5] = 1.0 if switched else 0.0
         s.qr[:] = qr
         s.qdr[:] = qdr
-        # 4. frames captured inside this tick, on their exact grid
-        while s.frame_k * frame_dt < t + dt - 1e-12:
-            tk = s.frame_k * frame_dt
-            tau = max(tk - t, 0.0)
-            _capture(s, ob, tk, tau, phys, robot, cams, obsp, K, D, R, T, C, hot_idx, hot_val, rng,
-                     frames_on, perfect, frame_buf, counts, truth_buf, blob0, blob1, paddle_buf, frame_meta)
-            s.frame_k += 1
         if not frames_on and (s.tick % int(round(paddle_every / dt)) == 0):
             pj = _push(paddle_buf, counts, C_PADDLE)
             if pj >= 0:
                 paddle_buf[pj, 0] = t
                 paddle_buf[pj, 1:4] = s.q
-        # 5. physics over the tick: ball against the moving blade, servo
+        # 4. physics over the tick: ball against the moving blade, servo; every piece of the
+        # ball's motion goes into the tick's motion log for the samples taken inside the tick
+        n_rows = 0
         rem = dt
         t0 = 0.0
         q0[:] = s.q
@@ -583,16 +632,20 @@ def _advance(st, obr, t_stop, phys, robot, dep, cams, mic, obsp, ep, pokes, ctl,
             guard += 1
             if t0 > 0.0:
                 servo_into(q0, qd0, qr, qdr, wn, t0, qa, qda)
+            n_rows = _tick_row(rows, n_rows, t0, s.p, s.v, s.contact, s.contact)
             if s.contact == 0:
-                gap, bound = gap_bound(s.p, s.v, qa, qda, rem, g, r, smax)
-                if gap > bound or gap < -0.05:
-                    flight_inplace(s.p, s.v, rem, g)
-                    break
                 for j in range(3):
                     qi[j] = qr[j] + qdr[j] * t0  # the reference at the start of this sub-step
+                gap, bound = gap_bound(s.p, s.v, qa, qda, rem, g, r, smax,
+                                       servo_accel_bound(qa, qda, qi, qdr, wn))
+                if gap > bound or gap < -0.05:
+                    flight_inplace(s.p, s.v, rem, g)
+                    rem = 0.0
+                    break
                 tau = find_impact(s.p, s.v, rem, g, qa, qda, qi, qdr, wn, r, smin, smax, hw)
                 if tau < 0.0:
                     flight_inplace(s.p, s.v, rem, g)
+                    rem = 0.0
                     break
                 flight_inplace(s.p, s.v, tau, g)
                 servo_into(qa, qda, qi, qdr, wn, tau, qi, qdi)
@@ -638,14 +691,30 @@ def _advance(st, obr, t_stop, phys, robot, dep, cams, mic, obsp, ep, pokes, ctl,
                 if sep or not on_blade(s.p, F[0], F[1], smin, smax, hw):
                     s.contact = 0
                     ti = _push(timp_buf, counts, C_TIMP)
-                    timp_buf[ti, 0] = t + t0
+                    # separation: flight from the sub-step start; off the blade edge: the ball
+                    # rolled to the end of the sub-step and flies from there
+                    timp_buf[ti, 0] = t + t0 if sep else t + t0 + rem
+                    if sep:
+                        rows[n_rows - 1, TR_MOTION] = 0
+                        rows[n_rows - 1, TR_CONTACT] = 0
                     timp_buf[ti, 1:4] = s.p
                     timp_buf[ti, 4] = 0.0
                     timp_buf[ti, 5] = 2.0
                     timp_buf[ti, 6] = 0.0
                     if sep:
                         flight_inplace(s.p, s.v, rem, g)
+                rem = 0.0
                 break
+        n_rows = _tick_row(rows, n_rows, dt - rem, s.p, s.v, 0, s.contact)
+        # 5. frames captured inside this tick, on their exact grid, from the state at their time
+        while s.frame_k * frame_dt < t + dt - 1e-12:
+            tk = s.frame_k * frame_dt
+            tau = max(tk - t, 0.0)
+            servo_into(q0, qd0, qr, qdr, wn, tau, qs, qds)
+            c_k = _ball_in_tick(rows, n_rows, tau, qs, g, r, ps, vs)
+            _capture(s, ob, tk, ps, vs, c_k, qs, phys, robot, cams, obsp, K, D, R, T, C, hot_idx, hot_val, rng,
+                     frames_on, perfect, frame_buf, counts, truth_buf, blob0, blob1, paddle_buf, frame_meta)
+            s.frame_k += 1
         servo_into(q0, qd0, qr, qdr, wn, dt, s.q, s.qd)
         for j in range(3):
             s.qd[j] = min(max(s.qd[j], -vmax), vmax)

@@ -250,6 +250,35 @@ def test_gap_bound_is_a_valid_bound():
     assert n_hits > 20
 
 
+
+def test_gap_bound_covers_a_servo_accelerating_within_the_tick():
+    """The same with a 25 Hz servo that lags its reference: the joint rates grow inside the
+    tick, and the bound with servo_accel_bound still covers every impact found (the bound
+    of the rates at the tick start alone does not: the ball then tunnelled through a blade
+    accelerating towards it, seen in catch probes)."""
+    rng = np.random.default_rng(12)
+    w = 2 * math.pi * 25.0
+    n_hits, n_missed_without = 0, 0
+    for _ in range(4000):
+        q = rng.uniform([-0.5, -0.6, -0.4], [0.5, 0.6, 0.4])
+        qd = rng.uniform(-0.2, 0.2, 3)
+        qr = q + rng.uniform(-0.15, 0.15, 3)
+        qdr = rng.uniform(-2, 2, 3)
+        a, lat, n = robot.blade_axes(*q)
+        p = rng.uniform(0.4, 0.95) * a + rng.uniform(-0.09, 0.09) * lat + (R + rng.uniform(0, 0.003)) * n
+        v = rng.uniform(-0.2, 0.2, 3)
+        dt = 0.001
+        acc = physics.servo_accel_bound(q, qd, qr, qdr, w)
+        gap, bound = physics.gap_bound(p, v, q, qd, dt, G, R, RB.blade_s_max_m, acc)
+        _g0, bound0 = physics.gap_bound(p, v, q, qd, dt, G, R, RB.blade_s_max_m)
+        tau = physics.find_impact(p, v, dt, G, q, qd, qr, qdr, w, R,
+                                  RB.blade_s_min_m, RB.blade_s_max_m, RB.blade_half_width_m)
+        if tau > 0:
+            n_hits += 1
+            assert gap <= bound
+            n_missed_without += gap > bound0
+    assert n_hits > 20 and n_missed_without > 0, (n_hits, n_missed_without)
+
 # ------------------------------------------------------------------ simulator helpers
 
 def sim_config(**groups) -> SimConfig:
