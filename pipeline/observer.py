@@ -13,6 +13,22 @@ variance; events far from the blade are rejected as false alarms.
 While the estimate says the ball rests on the blade (``contact``), prediction is
 constant-velocity in the blade plane instead of ballistic.
 
+Impacts are revisable until the next measurement confirms them: the record keeps the flight
+posterior from just before the last impact (microphone or blade constraint) with the
+paddle state at its time. A measurement of that flight which arrives after the impact
+(the camera latency is a frame, the microphone's 2 ms) updates the kept flight and the
+impact is applied again from it, instead of being thrown away; a microphone event close
+to a blade-constraint impact replaces it (the constraint fires when the prediction
+crosses the blade, which is early when the estimate lags; the microphone gives the
+time). Only data already received is used: the observer stays causal.
+
+``valid`` says the track can drive the controller: set once the velocity has converged
+after a track start (sigma < valid_vel_sigma after three updates), cleared only when the
+track is lost or restarted. A measurement that fails the innovation gate inflates the
+velocity variance (the filter then follows the measurements faster) but does not clear
+``valid``: a short variance spike is no reason to freeze the paddle (the hold rule is the
+controller's: no valid track, or an estimate older than its age limit).
+
 State lives in a numpy record (``OBSERVER_DTYPE``) so the compiled simulator can carry it.
 """
 
@@ -39,7 +55,22 @@ OBSERVER_DTYPE = np.dtype([
     ("misses", "i8"),       # consecutive frames without a stereo detection
     ("n_updates", "i8"),
     ("n_resets", "i8"),     # measurements that failed the innovation gate
+    ("t_meas", "f8"),       # capture time of the newest measurement applied [s]
+    # the last impact applied to the estimate (microphone or blade constraint), kept until
+    # the first measurement after it, so that a measurement of the flight before it that
+    # arrives late, or a microphone event after a constraint impact, can revise it
+    ("imp_kind", "i8"),     # 0 none (or already confirmed by a later measurement), IMPACT_MIC, IMPACT_BLADE
+    ("imp_t", "f8"),        # its time [s]
+    ("imp_q", "f8", (3,)), ("imp_qd", "f8", (3,)),  # the paddle joints at that time [rad], [rad/s]
+    ("imp_par", "f8", (5,)),  # r [m], alpha, contact speed [m/s], velocity sigma [m/s], accel sigma [m/s^2]
+    ("pre_x", "f8", (6,)), ("pre_P", "f8", (6, 6)),  # the flight posterior just before it
+    ("pre_t_f", "f8"), ("pre_t_P", "f8"),
+    ("n_impacts", "i8"),    # impacts applied (microphone and blade constraint)
+    ("n_revised", "i8"),    # ... revised by a late measurement or a microphone event
 ])
+
+IMPACT_MIC, IMPACT_BLADE = 1, 2
+MIC_REPLACES_S = 0.03    # a microphone event this close to a blade-constraint impact replaces it
 
 INNOVATION_GATE = 16.3   # chi-square, 3 dof, 99.9 %: beyond it the flight model broke
 REINIT_VEL_SIGMA = 1.0   # m/s added to the velocity std when the gate fails
@@ -116,14 +147,36 @@ def start_track(ob, t: float, X, meas_sigma: float, vel_sigma0: float):
     ob.contact = 0
     ob.misses = 0
     ob.n_updates = 1
+    ob.t_meas = t
+    ob.imp_kind = 0
 
 
 @njit(cache=True)
 def update_position(ob, t_k: float, X, meas_sigma: float, accel_sigma: float, g: float,
                     valid_vel_sigma: float) -> bool:
-    """Kalman update with the position X (3,) [m] measured at t_k [s]. In flight, a
-    measurement older than the filter time (it predates an impact reset) is discarded:
-    returns False."""
+    """Kalman update with the position X (3,) [m] measured at t_k [s]. A measurement
+    older than the filter time that belongs to the flight before the last impact (it was
+    captured before the impact and delivered after it) updates that flight and the impact
+    is applied again; otherwise, in flight, a measurement older than the filter time is
+    discarded: returns False."""
+    if t_k < ob.t_f and ob.imp_kind != 0 and ob.pre_t_f <= t_k < ob.imp_t:
+        _restore_pre(ob)
+        _kalman(ob, t_k, X, meas_sigma, accel_sigma, g, valid_vel_sigma)
+        _reapply(ob, g)
+        ob.n_revised += 1
+        return True
+    if t_k < ob.t_f and ob.contact == 0:
+        return False
+    ok = _kalman(ob, t_k, X, meas_sigma, accel_sigma, g, valid_vel_sigma)
+    if ok and ob.imp_kind != 0 and t_k >= ob.imp_t:
+        ob.imp_kind = 0  # a measurement after the impact: it is part of the track now
+    return ok
+
+
+@njit(cache=True)
+def _kalman(ob, t_k: float, X, meas_sigma: float, accel_sigma: float, g: float,
+            valid_vel_sigma: float) -> bool:
+    """The Kalman update of update_position at t_k [s] (t_k >= t_f, or in contact)."""
     back = 0.0
     if t_k < ob.t_f:
         if ob.contact == 0:
@@ -181,18 +234,119 @@ def update_position(ob, t_k: float, X, meas_sigma: float, accel_sigma: float, g:
         ob.t_f = t_k
     ob.misses = 0
     ob.n_updates += 1
-    vs = math.sqrt(max(ob.P[3, 3], ob.P[4, 4], ob.P[5, 5]))
-    ob.valid = 1 if (vs < valid_vel_sigma and ob.n_updates >= 3) else 0
+    ob.t_meas = max(ob.t_meas, t_k)
+    if ob.valid == 0:
+        vs = math.sqrt(max(ob.P[3, 3], ob.P[4, 4], ob.P[5, 5]))
+        ob.valid = 1 if (vs < valid_vel_sigma and ob.n_updates >= 3) else 0
     return True
+
+
+@njit(cache=True)
+def _save_pre(ob, t_i: float, q, qd, kind: int, r: float, alpha: float, contact_speed: float,
+              vel_sigma: float, accel_sigma: float) -> None:
+    """Keep the flight posterior before an impact at t_i [s] and what re-applying it needs."""
+    ob.pre_x[:] = ob.x
+    ob.pre_P[:, :] = ob.P
+    ob.pre_t_f = ob.t_f
+    ob.pre_t_P = ob.t_P
+    ob.imp_kind = kind
+    ob.imp_t = t_i
+    for i in range(3):
+        ob.imp_q[i] = q[i]
+        ob.imp_qd[i] = qd[i]
+    ob.imp_par[0] = r
+    ob.imp_par[1] = alpha
+    ob.imp_par[2] = contact_speed
+    ob.imp_par[3] = vel_sigma
+    ob.imp_par[4] = accel_sigma
+
+
+@njit(cache=True)
+def _restore_pre(ob) -> None:
+    ob.x[:] = ob.pre_x
+    ob.P[:, :] = ob.pre_P
+    ob.t_f = ob.pre_t_f
+    ob.t_P = ob.pre_t_P
+    ob.contact = 0
+
+
+@njit(cache=True)
+def _bounce(ob, t_i: float, q, qd, g: float, r: float, alpha: float, contact_speed: float,
+            vel_sigma: float, accel_sigma: float) -> None:
+    """Move the estimate to an impact at t_i [s] with the paddle at (q, qd): the predicted
+    ball put on the blade surface, restitution when it approaches the blade faster than
+    contact_speed [m/s], resting contact otherwise; velocity variance + vel_sigma^2 (none
+    and the covariance left as it is for vel_sigma = 0)."""
+    b = predict(ob, t_i, g)
+    p = b[:3].copy()
+    v = b[3:].copy()
+    _a, _lat, n = blade_axes(q[0], q[1], q[2])
+    gap = dot3(n, p) - r
+    if gap < 0.0:
+        p = p - gap * n
+    w = angular_velocity(q[0], q[1], q[2], qd[0], qd[1], qd[2])
+    u = cross(w, p - r * n)
+    vn = dot3(v - u, n)
+    if vn < 0.0 and -vn >= contact_speed:
+        v = restitute(v, u, n, alpha)
+        ob.contact = 0
+    else:
+        v = v - vn * n
+        ob.contact = 1
+    if vel_sigma > 0.0:
+        ob.P[:, :] = _propagate_cov(ob.P, t_i - ob.t_P, accel_sigma)
+        ob.t_P = t_i
+        for i in range(3, 6):
+            ob.P[i, i] += vel_sigma * vel_sigma
+    ob.x[:3] = p
+    ob.x[3:] = v
+    ob.t_f = t_i
+
+
+@njit(cache=True)
+def _reapply(ob, g: float) -> None:
+    """Apply the kept impact again to the (revised) flight posterior."""
+    par = ob.imp_par
+    _bounce(ob, ob.imp_t, ob.imp_q, ob.imp_qd, g, par[0], par[1], par[2], par[3], par[4])
 
 
 @njit(cache=True)
 def impact_reset(ob, t_m: float, q, qd, g: float, r: float, alpha: float, rest_speed: float,
                  gate_m: float, s_min: float, s_max: float, half_width: float,
                  vel_sigma: float, accel_sigma: float) -> bool:
-    """Microphone impact at t_m [s] with the paddle at (q, qd): if the predicted ball is
-    within gate_m of the blade, jump to the predicted post-impact state. Returns accepted."""
-    if ob.tracking == 0 or t_m < ob.t_f:
+    """Microphone impact at t_m [s] with the paddle at (q, qd) AT t_m: if the predicted ball
+    is within gate_m of the blade, jump to the predicted post-impact state. A blade-
+    constraint impact within MIC_REPLACES_S of t_m that no measurement has confirmed yet
+    is undone first (the microphone times the impact). Returns accepted."""
+    if ob.tracking == 0:
+        return False
+    if ob.imp_kind == IMPACT_BLADE and abs(t_m - ob.imp_t) < MIC_REPLACES_S and t_m >= ob.pre_t_f:
+        keep_x, keep_P = ob.x.copy(), ob.P.copy()
+        keep_t_f, keep_t_P, keep_c = ob.t_f, ob.t_P, ob.contact
+        keep_t, keep_q, keep_qd, keep_par = ob.imp_t, ob.imp_q.copy(), ob.imp_qd.copy(), ob.imp_par.copy()
+        _restore_pre(ob)
+        ob.imp_kind = 0
+        if _mic_impact(ob, t_m, q, qd, g, r, alpha, rest_speed, gate_m, s_min, s_max, half_width,
+                       vel_sigma, accel_sigma):
+            ob.n_revised += 1
+            return True
+        # not plausible from the flight before it: keep the constraint impact (the record
+        # holds that flight again, unchanged by the failed attempt)
+        _save_pre(ob, keep_t, keep_q, keep_qd, IMPACT_BLADE, keep_par[0], keep_par[1], keep_par[2],
+                  keep_par[3], keep_par[4])
+        ob.x[:] = keep_x
+        ob.P[:, :] = keep_P
+        ob.t_f, ob.t_P, ob.contact = keep_t_f, keep_t_P, keep_c
+        return False
+    return _mic_impact(ob, t_m, q, qd, g, r, alpha, rest_speed, gate_m, s_min, s_max, half_width,
+                       vel_sigma, accel_sigma)
+
+
+@njit(cache=True)
+def _mic_impact(ob, t_m: float, q, qd, g: float, r: float, alpha: float, rest_speed: float,
+                gate_m: float, s_min: float, s_max: float, half_width: float,
+                vel_sigma: float, accel_sigma: float) -> bool:
+    if t_m < ob.t_f:
         return False
     b = predict(ob, t_m, g)
     p = b[:3].copy()
@@ -210,20 +364,22 @@ def impact_reset(ob, t_m: float, q, qd, g: float, r: float, alpha: float, rest_s
     # microphone's timing error (a few ms) plus the estimate's position error
     if gap > 0.005 + max(-vn, 0.0) * 0.005:
         return False
-    if vn < 0.0:
-        if -vn < rest_speed:
-            v = v - vn * n
-            ob.contact = 1
-        else:
-            v = restitute(v, u, n, alpha)
-            ob.contact = 0
-    ob.P[:, :] = _propagate_cov(ob.P, t_m - ob.t_P, accel_sigma)
-    ob.t_P = t_m
-    for i in range(3, 6):
-        ob.P[i, i] += vel_sigma * vel_sigma
-    ob.x[:3] = p
-    ob.x[3:] = v
-    ob.t_f = t_m
+    if vn >= 0.0:
+        # moving away from the blade: nothing to bounce (keep the estimate, widen its velocity)
+        ob.P[:, :] = _propagate_cov(ob.P, t_m - ob.t_P, accel_sigma)
+        ob.t_P = t_m
+        for i in range(3, 6):
+            ob.P[i, i] += vel_sigma * vel_sigma
+        ob.x[:3] = p
+        ob.x[3:] = v
+        ob.t_f = t_m
+        return True
+    if ob.contact == 0:
+        _save_pre(ob, t_m, q, qd, IMPACT_MIC, r, alpha, rest_speed, vel_sigma, accel_sigma)
+    else:
+        ob.imp_kind = 0  # from resting contact: nothing to revise
+    _bounce(ob, t_m, q, qd, g, r, alpha, rest_speed, vel_sigma, accel_sigma)
+    ob.n_impacts += 1
     return True
 
 
@@ -276,18 +432,19 @@ def blade_constraint(ob, t: float, q, qd, g: float, r: float, alpha: float, cont
         gap = dot3(n, p) - r
     elif gap >= 0.0 or gap < -0.05 or not inside:
         return
+    else:
+        # the predicted flight crossed the blade: an impact (one the microphone missed, or
+        # will report in a moment) or a landing, revisable like a microphone reset
+        _save_pre(ob, t, q, qd, IMPACT_BLADE, r, alpha, contact_speed, 0.0, 0.0)
+        _bounce(ob, t, q, qd, g, r, alpha, contact_speed, 0.0, 0.0)
+        ob.n_impacts += 1
+        return
     angular_velocity_into(q, qd, w)
     point_velocity_into(w, p, r, n, u)
     vn = dot3(v, n) - dot3(u, n)
     for i in range(3):
         p[i] -= gap * n[i]
-    if ob.contact == 0 and vn < 0.0 and -vn >= contact_speed:
-        for i in range(3):
-            v[i] -= (1.0 + alpha) * vn * n[i]
-    else:
-        for i in range(3):
-            v[i] -= vn * n[i]
-        ob.contact = 1
+        v[i] -= vn * n[i]
     ob.x[:3] = p
     ob.x[3:] = v
     ob.t_f = t

@@ -42,7 +42,7 @@ from .observer import (OBSERVER_DTYPE, blade_constraint, impact_reset, predict, 
                        update_position, variances)
 from .params import SimConfig, Thresholds
 from .physics import (contact_step, find_impact, flight_inplace, gap_bound, on_blade, servo_accel_bound,
-                      servo_into)
+                      servo_into, servo_state)
 from .robot import (angular_velocity_into, blade_axes, blade_frame_into, blade_normal_xyz, dot3,
                     point_velocity_into)
 
@@ -50,6 +50,7 @@ OUTCOMES = ("none", "success", "dropped", "out_of_reach", "timeout")
 HOT_PIXEL_STREAM = 2**32 - 1  # generator stream of a batch's fixed hot-pixel pattern
 NONE, SUCCESS, DROPPED, OUT_OF_REACH, TIMEOUT = range(5)
 
+JOINT_HISTORY = 32  # servo ticks of joint motion kept for the microphone (>> its 2 ms latency)
 STATE_DTYPE = np.dtype([
     ("t", "f8"),               # time since episode start [s]
     ("tick", "i8"),
@@ -65,6 +66,7 @@ STATE_DTYPE = np.dtype([
     ("hold_start", "f8"),
     ("outcome", "i8"), ("t_end", "f8"), ("time_to_rest", "f8"),
     ("win", "f8", (2, 2)),     # last window centre per camera [px]
+    ("joint_hist", "f8", (JOINT_HISTORY, 13)),  # ring of the last ticks' servo motion (_remember_tick)
 ])
 
 # log buffer column layouts (rows = samples)
@@ -362,6 +364,34 @@ def _ball_in_tick(rows, n: int, tau: float, q, g: float, r: float, p, v) -> int:
 
 
 @njit(cache=True)
+def _remember_tick(hist, tick: int, t: float, q0, qd0, qr, qdr) -> None:
+    """Keep the servo motion of a tick (start time t [s], joints and reference) in the ring."""
+    row = hist[tick % hist.shape[0]]
+    row[0] = t
+    row[1:4] = q0
+    row[4:7] = qd0
+    row[7:10] = qr
+    row[10:13] = qdr
+
+
+@njit(cache=True)
+def _joints_at(hist, tick_now: int, t_m: float, dt: float, wn: float, q, qd) -> None:
+    """Joints (q, qd) at time t_m [s] from the servo motion of the tick holding it (the
+    newest finished tick for a time not yet reached, the oldest kept one for an older time;
+    q, qd left as they are before the first tick)."""
+    k = int(math.floor(t_m / dt + 1e-9))
+    newest = tick_now - 1
+    oldest = max(tick_now - hist.shape[0], 0)
+    if newest < 0:
+        return
+    k = min(max(k, oldest), newest)
+    row = hist[k % hist.shape[0]]
+    tau = max(t_m - row[0], 0.0)
+    for j in range(3):
+        q[j], qd[j] = servo_state(row[1 + j], row[4 + j], row[7 + j], row[10 + j], wn, tau)
+
+
+@njit(cache=True)
 def _capture(s, ob, tk: float, p, v, contact: int, q, phys, robot, cams, obsp, K, D, R, T, C, hot_idx,
              hot_val, rng, frames_on: bool, perfect: bool, frame_buf, counts, truth_buf, blob0, blob1,
              paddle_buf, frame_meta):
@@ -510,6 +540,8 @@ def _advance(st, obr, t_stop, phys, robot, dep, cams, mic, obsp, ep, pokes, ctl,
     est = np.zeros(6)
     rows = np.zeros((TICK_ROWS, 9))   # the tick's motion log (TR_* columns)
     ps, vs, qs, qds = np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3)
+    hist = s.joint_hist
+    qm, qdm = np.zeros(3), np.zeros(3)
     qr, qdr = Q[2], Q[3]
     q0, qd0, qa, qda, qi, qdi, q1, qd1 = Q[4], Q[5], Q[6], Q[7], Q[8], Q[9], Q[10], Q[11]
     caps = np.array([truth_buf.shape[0], obs_buf.shape[0], mode_buf.shape[0], blob0.shape[0],
@@ -525,7 +557,11 @@ def _advance(st, obr, t_stop, phys, robot, dep, cams, mic, obsp, ep, pokes, ctl,
         while k < s.n_mic:
             if s.mic_deliver[k] <= t + 1e-12:
                 if not perfect:
-                    impact_reset(ob, s.mic_t[k], s.q, s.qd, g, r, alpha, phys.rest_speed_mps, 0.03,
+                    # the paddle as it was at the microphone's impact time (the joint history)
+                    qm[:] = s.q
+                    qdm[:] = s.qd
+                    _joints_at(hist, s.tick, s.mic_t[k], dt, wn, qm, qdm)
+                    impact_reset(ob, s.mic_t[k], qm, qdm, g, r, alpha, phys.rest_speed_mps, 0.03,
                                  smin, smax, hw, obsp.impact_vel_sigma_mps, obsp.accel_sigma_mps2)
                 for j in range(k + 1, s.n_mic):
                     s.mic_t[j - 1] = s.mic_t[j]
@@ -623,6 +659,7 @@ def _advance(st, obr, t_stop, phys, robot, dep, cams, mic, obsp, ep, pokes, ctl,
         t0 = 0.0
         q0[:] = s.q
         qd0[:] = s.qd
+        _remember_tick(hist, s.tick, t, q0, qd0, qr, qdr)
         qa[:] = s.q
         qda[:] = s.qd
         guard = 0
