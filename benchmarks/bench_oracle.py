@@ -34,7 +34,7 @@ from pipeline import camera as cam  # noqa: E402
 from pipeline.controller import load_thresholds  # noqa: E402
 from pipeline.features import HOLD  # noqa: E402
 from pipeline.params import SimConfig, config_from_dict, with_probe  # noqa: E402
-from pipeline.simulator import EpisodeRunner, control_table, hot_pixels  # noqa: E402
+from pipeline.simulator import EpisodeRunner, hot_pixels  # noqa: E402
 from pipeline.stats import wilson_interval  # noqa: E402
 
 HAND_TUNED = (ROOT / "fixtures" / "thresholds_hand_tuned.json").read_text()
@@ -48,12 +48,11 @@ def _episodes(cfg_dict: dict, probe: str, seed: int, first: int, count: int) -> 
     if probe:
         cfg = with_probe(cfg, probe)
     th, _v, _h = load_thresholds(HAND_TUNED)
-    bounds, modes = control_table(th, cfg)
     calib = cam.default_stereo(cfg.cameras)
     hot = hot_pixels(cfg, seed)
     out = {"n": 0, "success": 0, "sim_s": 0.0, "holds": 0, "held_s": 0.0, "sq": 0.0, "n_v": 0, "n_imp": 0}
     for ep in range(first, first + count):
-        run = EpisodeRunner(cfg, calib, bounds, modes, np.random.default_rng([seed, ep]), episode=ep,
+        run = EpisodeRunner(cfg, calib, th, np.random.default_rng([seed, ep]), episode=ep,
                             hot_pixels=hot)
         segs = list(run.segments())
         res = run.result()
@@ -103,14 +102,13 @@ def batch(cfg: SimConfig, probe: str, seed: int, episodes: int, workers: int) ->
 
 def loop_speed(cfg: SimConfig, episodes: int, repeats: int) -> float:
     th, _v, _h = load_thresholds(HAND_TUNED)
-    bounds, modes = control_table(th, cfg)
     calib = cam.default_stereo(cfg.cameras)
     hot = hot_pixels(cfg, 0)
 
     def once(first: int) -> float:
         sim, t0 = 0.0, time.perf_counter()
         for ep in range(first, first + episodes):
-            run = EpisodeRunner(cfg, calib, bounds, modes, np.random.default_rng([0, ep]), hot_pixels=hot)
+            run = EpisodeRunner(cfg, calib, th, np.random.default_rng([0, ep]), hot_pixels=hot)
             for _ in run.segments():
                 pass
             sim += run.result().duration_s

@@ -15,7 +15,7 @@ import pytest
 
 from pipeline.camera import default_stereo, project_point
 from pipeline.params import config_from_dict, with_probe
-from pipeline.simulator import EpisodeRunner, control_table
+from pipeline.simulator import EpisodeRunner
 from pipeline.params import Thresholds
 
 BASE = {"frames": False, "cameras": {"centroid_jitter_px": 0.0}}
@@ -23,11 +23,10 @@ G = 9.81
 
 
 def run_batch(cfg, seed: int, episodes: int):
-    bounds, modes = control_table(Thresholds(), cfg)
     calib = default_stereo(cfg.cameras)
     out = []
     for ep in range(episodes):
-        run = EpisodeRunner(cfg, calib, bounds, modes, np.random.default_rng([seed, ep]), episode=ep)
+        run = EpisodeRunner(cfg, calib, Thresholds(), np.random.default_rng([seed, ep]), episode=ep)
         segs = list(run.segments())
         cat = lambda name: np.concatenate([getattr(s, name) for s in segs])  # noqa: E731
         out.append(dict(truth=cat("truth"), impacts=cat("truth_impacts"), pokes=cat("pokes"),
@@ -151,10 +150,9 @@ def test_rendered_centroid_follows_the_truth_after_impacts():
     cfg = dataclasses_replace_timeout(with_probe(config_from_dict({"cameras": {"centroid_jitter_px": 0.0}}),
                                                  "catch"), 2.5)
     errs = []
-    bounds, modes = control_table(Thresholds(), cfg)
     calib = default_stereo(cfg.cameras)
     for ep in range(6):
-        run = EpisodeRunner(cfg, calib, bounds, modes, np.random.default_rng([93, ep]), episode=ep)
+        run = EpisodeRunner(cfg, calib, Thresholds(), np.random.default_rng([93, ep]), episode=ep)
         segs = list(run.segments())
         tr = np.concatenate([s.truth for s in segs])
         after = after_impacts(tr, np.concatenate([s.truth_impacts for s in segs]), 0.002, kinds=(0,))
