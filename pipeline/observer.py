@@ -24,10 +24,16 @@ time). Only data already received is used: the observer stays causal.
 
 ``valid`` says the track can drive the controller: set once the velocity has converged
 after a track start (sigma < valid_vel_sigma after three updates), cleared only when the
-track is lost or restarted. A measurement that fails the innovation gate inflates the
-velocity variance (the filter then follows the measurements faster) but does not clear
-``valid``: a short variance spike is no reason to freeze the paddle (the hold rule is the
-controller's: no valid track, or an estimate older than its age limit).
+track is lost or restarted. A measurement that fails the innovation gate is held back
+until the next one: if that one agrees with the prediction, the held one was a lone
+outlier and is dropped; if it fails too, the model broke, both are applied and the
+velocity variance is inflated (the filter then follows the measurements faster). Neither
+clears ``valid``: a short variance spike is no reason to freeze the paddle (the hold rule
+is the controller's: no valid track, or an estimate older than its age limit). Since the
+paddle is no longer frozen while the estimate is unsure, a single outlier must not be
+allowed to throw the estimate: with the variance widened on it, one 3.5-sigma
+triangulation error (12 mm per axis) turned a ball resting in the palm into one falling at
+1.3 m/s, the controller switched to juggle and flung the ball off the palm.
 
 State lives in a numpy record (``OBSERVER_DTYPE``) so the compiled simulator can carry it.
 """
@@ -67,6 +73,13 @@ OBSERVER_DTYPE = np.dtype([
     ("pre_t_f", "f8"), ("pre_t_P", "f8"),
     ("n_impacts", "i8"),    # impacts applied (microphone and blade constraint)
     ("n_revised", "i8"),    # ... revised by a late measurement or a microphone event
+    # a measurement that failed the innovation gate, held back until the next one says
+    # whether it was an outlier (the next one passes: dropped) or the model broke (it fails
+    # too: both applied, the velocity widened)
+    ("gate_t", "f8"), ("gate_X", "f8", (3,)),
+    ("gate_held", "i8"),    # 1 while one is held
+    ("gate_imp", "i8"),     # n_impacts when it was held (an impact since then makes it stale)
+    ("n_outliers", "i8"),   # measurements dropped as single outliers
 ])
 
 IMPACT_MIC, IMPACT_BLADE = 1, 2
@@ -149,6 +162,7 @@ def start_track(ob, t: float, X, meas_sigma: float, vel_sigma0: float):
     ob.n_updates = 1
     ob.t_meas = t
     ob.imp_kind = 0
+    ob.gate_held = 0
 
 
 @njit(cache=True)
@@ -176,33 +190,91 @@ def update_position(ob, t_k: float, X, meas_sigma: float, accel_sigma: float, g:
 @njit(cache=True)
 def _kalman(ob, t_k: float, X, meas_sigma: float, accel_sigma: float, g: float,
             valid_vel_sigma: float) -> bool:
-    """The Kalman update of update_position at t_k [s] (t_k >= t_f, or in contact)."""
+    """The Kalman update of update_position at t_k [s] (t_k >= t_f, or in contact), with
+    the innovation gate: a measurement off the prediction (chi-square above
+    INNOVATION_GATE) is held back, not applied (returns False), and the next one decides.
+    If it passes the gate, the held one was a lone outlier (dropped: the tails of the
+    triangulation noise, 12 mm per axis, fail the gate about once in a thousand frames, and
+    widening the velocity on one of them threw the estimate of a resting ball to ~1 m/s
+    and the paddle with it). If it fails too, the model broke (an impact the microphone
+    missed, a poke): the held one is applied with the velocity widened, then the new one.
+    A held measurement goes stale when an impact is applied after it."""
+    d2 = _gate_d2(ob, t_k, X, meas_sigma, accel_sigma, g)
+    if d2 < 0.0:
+        return False
+    if d2 <= INNOVATION_GATE:
+        if ob.gate_held == 1:
+            ob.n_outliers += 1
+        ob.gate_held = 0
+        _apply(ob, t_k, X, meas_sigma, accel_sigma, g, valid_vel_sigma, False)
+        return True
+    if ob.gate_held == 1 and ob.gate_imp == ob.n_impacts and ob.gate_t < t_k:
+        ob.gate_held = 0
+        if _gate_d2(ob, ob.gate_t, ob.gate_X, meas_sigma, accel_sigma, g) >= 0.0:
+            _apply(ob, ob.gate_t, ob.gate_X.copy(), meas_sigma, accel_sigma, g, valid_vel_sigma, True)
+        d2 = _gate_d2(ob, t_k, X, meas_sigma, accel_sigma, g)
+        if d2 < 0.0:
+            return False
+        _apply(ob, t_k, X, meas_sigma, accel_sigma, g, valid_vel_sigma, d2 > INNOVATION_GATE)
+        return True
+    if ob.gate_held == 1:
+        ob.n_outliers += 1   # the one held before is superseded (stale or out of order)
+    ob.gate_held = 1
+    ob.gate_t = t_k
+    ob.gate_X[:] = X
+    ob.gate_imp = ob.n_impacts
+    return False
+
+
+@njit(cache=True)
+def _prior(ob, t_k: float, g: float, accel_sigma: float):
+    """(ok, predicted state (6,), covariance (6, 6), back [s]) for a measurement at t_k [s].
+    In contact the mean sits at t_f (the contact constraint moves it), so an older
+    measurement is carried over by the in-plane constant-velocity model (back > 0); in
+    flight an older one cannot be used (ok False)."""
     back = 0.0
     if t_k < ob.t_f:
         if ob.contact == 0:
-            return False
-        # resting on the blade: the mean was moved to t_f by the contact constraint; carry the
-        # measurement over with the in-plane constant-velocity model
+            return False, ob.x.copy(), ob.P.copy(), 0.0
         back = ob.t_f - t_k
         xk = ob.x.copy()
         xk[:3] -= xk[3:] * back
     else:
         xk = predict(ob, t_k, g)
     Pk = _propagate_cov(ob.P, max(t_k - ob.t_P, 0.0), accel_sigma)
+    return True, xk, Pk, back
+
+
+@njit(cache=True)
+def _gate_d2(ob, t_k: float, X, meas_sigma: float, accel_sigma: float, g: float) -> float:
+    """Squared Mahalanobis distance of the measurement X at t_k [s] from the prediction
+    (-1 when it cannot be used, see _prior)."""
+    ok, xk, Pk, _back = _prior(ob, t_k, g, accel_sigma)
+    if not ok:
+        return -1.0
     innov = X - xk[:3]
-    r2 = meas_sigma * meas_sigma
     S = Pk[:3, :3].copy()
     for i in range(3):
-        S[i, i] += r2
+        S[i, i] += meas_sigma * meas_sigma
     Si = inv3(S)
     d2 = 0.0
     for i in range(3):
         for j in range(3):
             d2 += innov[i] * Si[i, j] * innov[j]
-    if d2 > INNOVATION_GATE:
-        # the model broke (an impact the microphone missed or a false reset): the velocity
-        # is not to be trusted any more; widen it and let this measurement pull harder
-        # (a velocity jump of REINIT_VEL_SIGMA one frame ago: F D F^T with D on the velocity)
+    return d2
+
+
+@njit(cache=True)
+def _apply(ob, t_k: float, X, meas_sigma: float, accel_sigma: float, g: float,
+           valid_vel_sigma: float, widen: bool) -> None:
+    """Apply the measurement X at t_k [s] (usable: _prior ok). widen: the model broke (an
+    impact the microphone missed or a false reset): the velocity is not to be trusted any
+    more; widen it and let this measurement pull harder (a velocity jump of
+    REINIT_VEL_SIGMA one frame ago: F D F^T with D on the velocity)."""
+    _ok, xk, Pk, back = _prior(ob, t_k, g, accel_sigma)
+    innov = X - xk[:3]
+    r2 = meas_sigma * meas_sigma
+    if widen:
         sv2 = REINIT_VEL_SIGMA * REINIT_VEL_SIGMA
         lag = REINIT_LAG_S
         for i in range(3):
@@ -210,11 +282,11 @@ def _kalman(ob, t_k: float, X, meas_sigma: float, accel_sigma: float, g: float,
             Pk[i, i + 3] += sv2 * lag
             Pk[i + 3, i] += sv2 * lag
             Pk[i + 3, i + 3] += sv2
-        S = Pk[:3, :3].copy()
-        for i in range(3):
-            S[i, i] += r2
-        Si = inv3(S)
         ob.n_resets += 1
+    S = Pk[:3, :3].copy()
+    for i in range(3):
+        S[i, i] += r2
+    Si = inv3(S)
     K = np.zeros((6, 3))
     for i in range(6):
         for j in range(3):
@@ -238,7 +310,6 @@ def _kalman(ob, t_k: float, X, meas_sigma: float, accel_sigma: float, g: float,
     if ob.valid == 0:
         vs = math.sqrt(max(ob.P[3, 3], ob.P[4, 4], ob.P[5, 5]))
         ob.valid = 1 if (vs < valid_vel_sigma and ob.n_updates >= 3) else 0
-    return True
 
 
 @njit(cache=True)

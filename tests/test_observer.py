@@ -64,17 +64,41 @@ def test_valid_only_after_the_velocity_converged_then_until_the_track_is_lost():
     assert ob.t_meas == (k - 1) * FRAME
 
 
-def test_a_gate_failure_inflates_the_velocity_but_keeps_the_track_valid():
-    """A measurement 10 cm off the prediction fails the innovation gate: the velocity
-    variance jumps (the filter follows the measurements faster) but valid stays 1 (the
-    paddle is not frozen by a variance spike)."""
+def test_a_lone_measurement_off_the_prediction_is_dropped():
+    """One measurement 10 cm off the prediction fails the innovation gate and is held
+    back; the next one agrees with the prediction, so the held one was an outlier: dropped,
+    the estimate and its covariance exactly as if it had never come, valid stays 1."""
+    arr = tracked(12)
+    ref = tracked(12)
+    ob, rb = arr[0], ref[0]
+    t = 12 * FRAME
+    p, _v = truth(t)
+    assert not obs.update_position(ob, t, p + np.array([0.0, 0.0, 0.10]), SIG, ACC, G, 0.15)
+    assert ob.gate_held == 1 and ob.valid == 1
+    t2 = 13 * FRAME
+    assert obs.update_position(ob, t2, truth(t2)[0], SIG, ACC, G, 0.15)
+    obs.update_position(rb, t2, truth(t2)[0], SIG, ACC, G, 0.15)
+    assert ob.n_resets == 0 and ob.n_outliers == 1 and ob.gate_held == 0
+    assert np.array_equal(ob.x, rb.x) and np.array_equal(ob.P, rb.P)
+
+
+def test_two_measurements_off_the_prediction_widen_the_velocity_but_keep_the_track_valid():
+    """Two measurements in a row 10 cm off the prediction: the model broke; both are
+    applied, the first with the velocity variance widened (the filter follows the
+    measurements faster), and valid stays 1 (the paddle is not frozen by a variance
+    spike)."""
     arr = tracked(12)
     ob = arr[0]
     assert ob.valid == 1 and ob.n_resets == 0
+    off = np.array([0.0, 0.0, 0.10])
     t = 12 * FRAME
-    p, _v = truth(t)
-    obs.update_position(ob, t, p + np.array([0.0, 0.0, 0.10]), SIG, ACC, G, 0.15)
-    assert ob.n_resets == 1
+    obs.update_position(ob, t, truth(t)[0] + off, SIG, ACC, G, 0.15)
+    assert ob.n_resets == 0
+    t2 = 13 * FRAME
+    assert obs.update_position(ob, t2, truth(t2)[0] + off, SIG, ACC, G, 0.15)
+    assert ob.n_resets >= 1 and ob.n_outliers == 0
+    assert ob.t_f == t2 and ob.t_meas == t2
+    assert abs(obs.predict(ob, t2, G)[2] - (truth(t2)[0][2] + 0.10)) < 0.03  # it follows the new level
     assert math.sqrt(ob.P[5, 5]) > 0.15
     assert ob.valid == 1
 
