@@ -71,12 +71,20 @@ def _rms(x) -> float:
     return float(np.sqrt(np.mean(x * x))) if x.size else float("nan")
 
 
+def _first_flight_start(truth_impacts: np.ndarray, t1: float) -> float:
+    """Start [s] of the flight that ends at the first impact t1: the episode start, or the
+    last take-off (contact ends) before t1 when the ball started at rest on the blade."""
+    off = truth_impacts[(truth_impacts[:, 5] == 2) & (truth_impacts[:, 0] < t1), 0]
+    return float(off[-1]) if len(off) else 0.0
+
+
 def batch_figures(batch, seed: int = SEED) -> dict:
     """Figures of the re-estimate against the truth over ``batch`` [(kind, episode)]:
     rows per support kind and the worst position error of the supported ones; the first
     true impact of each episode (kind impact) found (a re-estimated event within 10 ms;
     an episode that cannot be re-estimated counts as not found) for first flights shorter
-    and longer than 150 ms, and how many of their microphone events were rejected; RMSE
+    and longer than 150 ms (from the start, or from the take-off of a ball that started at
+    rest on the blade, ``_first_flight_start``), and how many of their microphone events were rejected; RMSE
     ratios re-estimate / observer on the same samples (the observer valid, the state
     supported) overall and 0..100 ms after a true impact, per group (all, ordinary,
     probes, probe <behaviour>)."""
@@ -90,11 +98,12 @@ def batch_figures(batch, seed: int = SEED) -> dict:
         ep, est = episode(kind, e, seed)
         imp = ep.truth_impacts[ep.truth_impacts[:, 5] == 0]
         t1 = imp[0, 0] if len(imp) else None
+        short = t1 is not None and t1 - _first_flight_start(ep.truth_impacts, t1) < 0.15
         if est is None:
             skipped += 1
             if t1 is not None:
-                first[t1 < 0.15].append(False)
-                rejected[t1 < 0.15].append(False)
+                first[short].append(False)
+                rejected[short].append(False)
             continue
         st = est.states
         err = np.linalg.norm(st[COLS[:3]].to_numpy() - ep.truth[:, 1:4], axis=1)
@@ -107,9 +116,9 @@ def batch_figures(batch, seed: int = SEED) -> dict:
         if t1 is not None:
             ev = est.impacts[~est.impacts["rejected"]]
             rj = est.impacts[est.impacts["rejected"]]
-            first[t1 < 0.15].append(bool(len(ev)) and float(np.min(np.abs(ev["t_ns"].to_numpy() * 1e-9 - t1))) < 0.01)
-            rejected[t1 < 0.15].append(bool(len(rj)) and
-                                       float(np.min(np.abs(rj["mic_t_ns"].to_numpy() * 1e-9 - t1))) < 0.01)
+            first[short].append(bool(len(ev)) and float(np.min(np.abs(ev["t_ns"].to_numpy() * 1e-9 - t1))) < 0.01)
+            rejected[short].append(bool(len(rj)) and
+                                   float(np.min(np.abs(rj["mic_t_ns"].to_numpy() * 1e-9 - t1))) < 0.01)
         pe, ve, ope, ove, since, _jump, _cov = TR.errors(ep, est)
         groups = ["all", "ordinary" if kind == "ordinary" else "probes"] + ([] if kind == "ordinary" else
                                                                              [f"probe {kind}"])
@@ -137,7 +146,11 @@ def test_supported_states_are_within_5_cm_of_the_truth():
     """14 palm + 14 catch probes and 6 ordinary throws (blob channel): no measured or
     bridged state more than 5 cm from the truth at its time; the rows whose fits run
     beyond the measurements are marked extrapolated and hold the errors above 5 cm
-    (measured: the worst supported row 3.4 cm, 25 of 40 extrapolated rows above 5 cm);
+    (measured: the worst supported row 4.97 cm, 1 of 10 extrapolated rows above 5 cm; the
+    margin is nil since event-exact sampling (3.4 cm before): the worst rows are catch
+    probe 3 at 4.80-4.92 s, where the blade hits the ball three times within 42 ms (4.797,
+    4.832, 4.839 s), which the re-estimate fits as one impact, and its flight after them
+    is 4-5 cm off);
     extrapolated rows are < 1 % of the rows. The rows' own invariants: measured rows
     within 25 ms of a used measurement, none exactly where there is no epoch."""
     for kind, e in BATCH[:6]:
@@ -159,11 +172,14 @@ def test_supported_states_are_within_5_cm_of_the_truth():
 
 def test_first_impacts_of_short_first_flights_are_found():
     """The first true impact of each probe episode is found (a re-estimated event within
-    10 ms), also when it comes less than 150 ms after the start, and its microphone event
+    10 ms), also when the first flight lasts less than 150 ms, and its microphone event
     is then confirmed rather than rejected (measured on this batch: short first flights
     13 of 16, longer ones 14 of 14; the issue's goal, >= 95 % of the short ones too, is
     not met: two of the misses are hops of a few millimetres by a ball that started at
-    rest on the blade, which the frames cannot resolve). Microphone events of those first
+    rest on the blade, which the frames cannot resolve). A flight of a ball that started
+    at rest begins at its take-off: catch episode 11 takes off at 0.117 s and lands at
+    0.167 s (0.150 s before event-exact sampling), a 50 ms flight, short although its
+    impact is more than 150 ms after the start. Microphone events of those first
     impacts rejected: 3 of 16 (the two hops, and an impact 9 ms after the start with one
     frame before it); a short contact epoch that was the start of the next arc no longer
     takes the impact's event (``leadflight._contact_on_next_arc``: 4 of 16 before)."""
