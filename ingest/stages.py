@@ -42,6 +42,7 @@ from pipeline import relabel as rl
 from pipeline.camera import StereoCalibration
 from pipeline.errors import ConfigError, DppError
 from pipeline.params import SimConfig
+from pipeline.support import supported_mask
 
 from . import tables as tb
 from .dataset import Dataset, DatasetError
@@ -428,13 +429,11 @@ def estimate_dataset(path: str | os.PathLike, runs: list[str] | None = None, *, 
 # dpp relabel
 
 
-def _by_episode(df: pd.DataFrame) -> dict[int, pd.DataFrame]:
-    """The rows of each episode of ``df`` (without run_id and episode, index reset), the
-    positions grouped once rather than one mask per episode."""
+def _positions_by_episode(df: pd.DataFrame) -> dict[int, np.ndarray]:
+    """The row positions of each episode of ``df``, grouped once."""
     if not len(df):
         return {}
-    body = df.drop(columns=[c for c in ("run_id", "episode") if c in df.columns])
-    return {int(k): body.iloc[v].reset_index(drop=True) for k, v in df.groupby("episode", sort=True).indices.items()}
+    return {int(k): v for k, v in df.groupby("episode", sort=True).indices.items()}
 
 
 def relabel_run(task: dict) -> dict:
@@ -485,15 +484,22 @@ def relabel_run(task: dict) -> dict:
             modes, note = _rule_only_modes(states, thresholds, row)
             res["note"] = note
         tables, summaries = [], []
-        m_by, s_by, i_by = (_by_episode(df) for df in (modes, states, impacts))
-        no_impacts = impacts.drop(columns=["run_id", "episode"]).iloc[:0]
+        # the columns are taken once per run and sliced per episode (no pandas per episode)
+        rl.check_tables(modes, states, impacts)
+        M, S, E = rl.ModeSamples.of(modes), rx.StateArrays.of(states), rx.EventArrays.of(impacts)
+        supported = supported_mask(states, params.extrapolated)
+        m_by, s_by, i_by = (_positions_by_episode(df) for df in (modes, states, impacts))
+        none = np.zeros(0, dtype=np.int64)
         for ep in sorted(set(m_by) & set(s_by)):
-            m, s, im = m_by[ep], s_by[ep], i_by.get(ep, no_impacts)
+            rows = s_by[ep]
             try:
-                r = rl.relabel_episode(m, s, im, cfg.deployment, cfg.physics, thresholds, params, rule)
+                cols, summary = rl.relabel_arrays(M.take(m_by[ep]), S.take(rows), supported[rows],
+                                                  E.take(i_by.get(ep, none)), cfg.deployment, cfg.physics,
+                                                  thresholds, params, rule)
             except rl.RelabelError as exc:
                 res["episode_errors"].append({"run_id": run_id, "episode": ep, "error": str(exc)})
                 continue
+            r = rl.EpisodeRelabel(pd.DataFrame(cols), summary)
             t = r.table
             summary = r.summary
             if rule_only:

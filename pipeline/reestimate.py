@@ -1773,45 +1773,42 @@ class EpochSpans:
     start_state: np.ndarray
 
 
-def epoch_spans(states: pd.DataFrame, impacts: pd.DataFrame) -> EpochSpans:
-    """Spans of the epochs of one episode's ``states`` table; an epoch starts at the event
-    (row of ``impacts``, not rejected) whose epoch_after is it and ends at the one whose
-    epoch_before is it, else at its first / last row. Epochs without rows (a hop shorter
-    than a frame period) are known from the impacts alone."""
-    ep = states["epoch"].to_numpy()
-    t = states["t_ns"].to_numpy()
-    kinds = states["epoch_kind"].to_numpy()
-    ev = impacts[(~impacts["rejected"]) & (impacts["epoch_before"] != impacts["epoch_after"])] if len(impacts) \
-        else impacts
-    ids = set(int(e) for e in ep[ep >= 0])
-    if len(ev):
-        ids |= set(int(e) for e in ev["epoch_before"]) | set(int(e) for e in ev["epoch_after"])
-    ids = np.array(sorted(e for e in ids if e >= 0), dtype=np.int64)
+def epoch_spans(states: "pd.DataFrame | StateArrays", impacts: "pd.DataFrame | EventArrays") -> EpochSpans:
+    """Spans of the epochs of one episode's ``states`` table (or its ``StateArrays``); an
+    epoch starts at the event (row of ``impacts``, or its ``EventArrays``, not rejected)
+    whose epoch_after is it and ends at the one whose epoch_before is it, else at its first
+    / last row. Epochs without rows (a hop shorter than a frame period) are known from the
+    impacts alone."""
+    st = states if isinstance(states, StateArrays) else StateArrays.of(states)
+    im = impacts if isinstance(impacts, EventArrays) else EventArrays.of(impacts)
+    ep, t = st.epoch, st.t_ns
+    use = ~im.rejected & (im.epoch_before != im.epoch_after)
+    ev_t, ev_sig, ev_b, ev_a, ev_s = (x[use] for x in (im.t_ns, im.sigma_s, im.epoch_before, im.epoch_after,
+                                                         im.after_state))
+    ids = np.unique(np.concatenate([ep, ev_b, ev_a]))
+    ids = ids[ids >= 0].astype(np.int64)
     m = len(ids)
     start = np.zeros(m, dtype=np.int64)
     end = np.zeros(m, dtype=np.int64)
     kind = np.full(m, EPOCH_FLIGHT, dtype=np.int64)
-    for i, e in enumerate(ids):
-        sel = ep == e
-        if sel.any():
-            start[i], end[i] = t[sel].min(), t[sel].max()
-            kind[i] = EPOCH_FLIGHT if kinds[sel][0] == "flight" else EPOCH_CONTACT
+    if len(ep):
+        order = np.argsort(ep, kind="stable")
+        e_sorted = ep[order]
+        lo, hi = np.searchsorted(e_sorted, ids, side="left"), np.searchsorted(e_sorted, ids, side="right")
+        for i in np.flatnonzero(hi > lo):
+            rows = order[lo[i]:hi[i]]
+            start[i], end[i] = t[rows].min(), t[rows].max()
+            kind[i] = EPOCH_FLIGHT if st.flight[rows[0]] else EPOCH_CONTACT
     s_sig = np.zeros(m)
     e_sig = np.zeros(m)
     s_state = np.full((m, 6), np.nan)
     pos = {int(e): i for i, e in enumerate(ids)}
-    if len(ev):
-        cols = ["x_m", "y_m", "z_m", "vx_after_mps", "vy_after_mps", "vz_after_mps"]
-        A = ev[cols].to_numpy(dtype=np.float64)
-        for r, (tb, sg, eb, ea) in enumerate(zip(ev["t_ns"].to_numpy(), ev["sigma_s"].to_numpy(),
-                                                 ev["epoch_before"].to_numpy(), ev["epoch_after"].to_numpy())):
-            if int(ea) in pos:
-                start[pos[int(ea)]] = tb
-                s_sig[pos[int(ea)]] = sg
-                s_state[pos[int(ea)]] = A[r]
-            if int(eb) in pos:
-                end[pos[int(eb)]] = tb
-                e_sig[pos[int(eb)]] = sg
+    for r in range(len(ev_t)):
+        ia, ib = pos.get(int(ev_a[r]), -1), pos.get(int(ev_b[r]), -1)
+        if ia >= 0:
+            start[ia], s_sig[ia], s_state[ia] = ev_t[r], ev_sig[r], ev_s[r]
+        if ib >= 0:
+            end[ib], e_sig[ib] = ev_t[r], ev_sig[r]
     return EpochSpans(ids, kind, start, end, s_sig, e_sig, s_state)
 
 
@@ -1821,20 +1818,52 @@ VARIANCE_COLUMNS = ("var_x_m2", "var_y_m2", "var_z_m2", "var_vx_m2ps2", "var_vy_
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class StateArrays:
-    """The columns of one episode's ``states`` table that ``states_at`` reads, as arrays
-    (taken once, so that repeated queries do not go through pandas): t_ns (n,), epoch
-    (n,), S (n, 6) the state (m, m/s), V (n, 6) its variances."""
+    """The columns of one episode's ``states`` table that ``states_at`` and
+    ``epoch_spans`` read, as arrays (taken once, so that repeated queries do not go
+    through pandas): t_ns (n,), epoch (n,), flight (n,) bool (epoch_kind is flight), S (n,
+    6) the state (m, m/s), V (n, 6) its variances. ``take`` gives a subset of the rows."""
 
     t_ns: np.ndarray
     epoch: np.ndarray
+    flight: np.ndarray
     S: np.ndarray
     V: np.ndarray
 
     @classmethod
     def of(cls, states: pd.DataFrame) -> "StateArrays":
         return cls(states["t_ns"].to_numpy(dtype=np.int64), states["epoch"].to_numpy(dtype=np.int64),
+                   (states["epoch_kind"] == EPOCH_KIND_NAMES[EPOCH_FLIGHT]).to_numpy(dtype=bool),
                    states[list(STATE_COLUMNS)].to_numpy(dtype=np.float64),
                    states[list(VARIANCE_COLUMNS)].to_numpy(dtype=np.float64))
+
+    def take(self, rows) -> "StateArrays":
+        return StateArrays(self.t_ns[rows], self.epoch[rows], self.flight[rows], self.S[rows], self.V[rows])
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class EventArrays:
+    """The columns of one episode's ``impacts_reestimated`` table that ``epoch_spans``
+    reads: t_ns, sigma_s, rejected, epoch_before, epoch_after (n,) and the state just
+    after each event, after_state (n, 6) (its point and velocity after)."""
+
+    t_ns: np.ndarray
+    sigma_s: np.ndarray
+    rejected: np.ndarray
+    epoch_before: np.ndarray
+    epoch_after: np.ndarray
+    after_state: np.ndarray
+
+    @classmethod
+    def of(cls, impacts: pd.DataFrame) -> "EventArrays":
+        cols = ["x_m", "y_m", "z_m", "vx_after_mps", "vy_after_mps", "vz_after_mps"]
+        return cls(impacts["t_ns"].to_numpy(dtype=np.int64), impacts["sigma_s"].to_numpy(dtype=np.float64),
+                   impacts["rejected"].to_numpy(dtype=bool), impacts["epoch_before"].to_numpy(dtype=np.int64),
+                   impacts["epoch_after"].to_numpy(dtype=np.int64),
+                   impacts[cols].to_numpy(dtype=np.float64).reshape(len(impacts), 6))
+
+    def take(self, rows) -> "EventArrays":
+        return EventArrays(self.t_ns[rows], self.sigma_s[rows], self.rejected[rows], self.epoch_before[rows],
+                           self.epoch_after[rows], self.after_state[rows])
 
 
 def states_at(states: "pd.DataFrame | StateArrays", spans: EpochSpans, t_ns: np.ndarray, gravity_mps2: float,

@@ -65,7 +65,7 @@ from .composition import SwitchingRule, switching_rule
 from .errors import DppError
 from .features import HOLD, choose_mode, choose_modes
 from .params import Deployment, Physics, Thresholds
-from .support import supported_states
+from .support import supported_mask
 
 CAUSES = ("", "no_estimate", "observer_invalid", "latency", "observer_error", "threshold_edge",
           "thresholds_differ", "unexplained")
@@ -195,6 +195,8 @@ def _key_groups(keys: np.ndarray) -> list[tuple[tuple[float, ...], np.ndarray]]:
     """The distinct thresholds rows of ``keys`` (n, 4) and the samples of each."""
     if len(keys) == 0:
         return []
+    if np.all(keys == keys[0]):  # the usual case: one thresholds file for the whole episode
+        return [(tuple(float(x) for x in keys[0]), np.arange(len(keys)))]
     uniq, inv = np.unique(keys, axis=0, return_inverse=True)
     inv = inv.reshape(-1)
     if len(uniq) == 1:
@@ -241,6 +243,41 @@ REQUIRED_MODES_COLUMNS = ("t_ns", "mode", "eta_jpkg", "phi_m", "kappa_mps", "swi
                           "k1_jpkg", "k2_m", "k3_mps", "k4_jpkg")
 
 
+@dataclasses.dataclass(frozen=True, eq=False)
+class ModeSamples:
+    """The columns of one episode's ``modes`` table that relabelling reads (it puts them in
+    time order): t_ns (n,), mode (n,), features (n, 3) eta, phi, kappa online, switched (n,) and keys
+    (n, 4) the thresholds K1..K4 in force."""
+
+    t_ns: np.ndarray
+    mode: np.ndarray
+    features: np.ndarray
+    switched: np.ndarray
+    keys: np.ndarray
+
+    @classmethod
+    def of(cls, modes: pd.DataFrame) -> "ModeSamples":
+        m = cls(modes["t_ns"].to_numpy(dtype=np.int64), modes["mode"].to_numpy(dtype=np.int64),
+                modes[["eta_jpkg", "phi_m", "kappa_mps"]].to_numpy(dtype=np.float64),
+                modes["switched"].to_numpy(dtype=bool),
+                modes[["k1_jpkg", "k2_m", "k3_mps", "k4_jpkg"]].to_numpy(dtype=np.float64))
+        return m
+
+    def take(self, rows) -> "ModeSamples":
+        return ModeSamples(self.t_ns[rows], self.mode[rows], self.features[rows], self.switched[rows],
+                           self.keys[rows])
+
+
+def check_tables(modes: pd.DataFrame, states: pd.DataFrame, impacts: pd.DataFrame) -> None:
+    """RelabelError naming the table and the columns it lacks."""
+    for name, df, cols in (("modes", modes, REQUIRED_MODES_COLUMNS),
+                           ("states", states, rx.STATES_COLUMNS),
+                           ("impacts_reestimated", impacts, rx.IMPACTS_COLUMNS)):
+        missing = [c for c in cols if c not in df.columns]
+        if missing:
+            raise RelabelError(f"{name} table: missing column(s) {', '.join(missing)}")
+
+
 def relabel_episode(modes: pd.DataFrame, states: pd.DataFrame, impacts: pd.DataFrame,
                     deployment: Deployment = Deployment(), physics: Physics = Physics(),
                     thresholds: Thresholds | None = None,
@@ -256,27 +293,37 @@ def relabel_episode(modes: pd.DataFrame, states: pd.DataFrame, impacts: pd.DataF
     thresholds: replay with these instead of the recorded ones; rule: a fixed switching
     rule (composition.switching_rule) that replaces the recorded thresholds' rule for every
     sample, e.g. the single behaviour of a probe run. Raises RelabelError when a column is missing
-    or there are no mode samples."""
-    for name, df, cols in (("modes", modes, REQUIRED_MODES_COLUMNS),
-                           ("states", states, rx.STATES_COLUMNS),
-                           ("impacts_reestimated", impacts, rx.IMPACTS_COLUMNS)):
-        missing = [c for c in cols if c not in df.columns]
-        if missing:
-            raise RelabelError(f"{name} table: missing column(s) {', '.join(missing)}")
-    if len(modes) == 0:
+    or there are no mode samples. (``relabel_arrays`` is the same on arrays taken once per
+    run.)"""
+    check_tables(modes, states, impacts)
+    supported = supported_mask(states, params.extrapolated)
+    columns, summary = relabel_arrays(ModeSamples.of(modes), rx.StateArrays.of(states), supported,
+                                      rx.EventArrays.of(impacts), deployment, physics, thresholds, params, rule)
+    return EpisodeRelabel(pd.DataFrame(columns), summary)
+
+
+def relabel_arrays(modes: ModeSamples, states: rx.StateArrays, supported: np.ndarray, impacts: rx.EventArrays,
+                   deployment: Deployment = Deployment(), physics: Physics = Physics(),
+                   thresholds: Thresholds | None = None, params: RelabelParams = RelabelParams(),
+                   rule: SwitchingRule | None = None) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """``relabel_episode`` on arrays: the mode samples, every state row with the mask of
+    the supported ones (``support.supported_mask``) and the events of one episode.
+    Returns the columns of the per-sample table (RELABEL_COLUMNS) and the summary."""
+    if len(modes.t_ns) == 0:
         raise RelabelError("modes table: no samples to relabel")
     p = params
-    kept = supported_states(states, p.extrapolated).reset_index(drop=True)
-    gone = set(states["epoch"]) - set(kept["epoch"])  # epochs none of whose states is supported
-    if gone and len(impacts):
-        impacts = impacts[~impacts["epoch_after"].isin(gone)]  # nor carried from their start event
+    if np.any(np.diff(modes.t_ns) < 0):
+        modes = modes.take(np.argsort(modes.t_ns, kind="stable"))
+    kept = states.take(np.flatnonzero(supported))
+    gone = np.setdiff1d(states.epoch, kept.epoch)  # epochs none of whose states is supported
+    if len(gone) and len(impacts.t_ns):
+        impacts = impacts.take(np.flatnonzero(~np.isin(impacts.epoch_after, gone)))  # nor carried from their start
     states = kept
     g = physics.gravity_mps2
     goal = (deployment.goal_x_m, deployment.goal_y_m, deployment.goal_z_m)
-    modes = modes.sort_values("t_ns", kind="stable").reset_index(drop=True)
-    t = modes["t_ns"].to_numpy(dtype=np.int64)
+    t = modes.t_ns
     n = len(t)
-    rec_keys = modes[["k1_jpkg", "k2_m", "k3_mps", "k4_jpkg"]].to_numpy(dtype=np.float64)
+    rec_keys = modes.keys
     if thresholds is not None:
         from .composition import validate_thresholds
         validate_thresholds(thresholds)
@@ -286,13 +333,13 @@ def relabel_episode(modes: pd.DataFrame, states: pd.DataFrame, impacts: pd.DataF
     if rule is not None and not isinstance(rule, SwitchingRule):
         raise RelabelError(f"rule: expected a composition.SwitchingRule, got {type(rule).__name__}")
     tables = _Tables(deployment, physics, None if rule is None else (rule.bounds, rule.modes))
-    online = modes["mode"].to_numpy(dtype=np.int64)
-    F_on = modes[["eta_jpkg", "phi_m", "kappa_mps"]].to_numpy(dtype=np.float64)
+    online = modes.mode
+    F_on = modes.features
 
     # the re-estimated states and their support
-    if len(states) and (states["epoch"] >= 0).any():
+    if len(states.t_ns) and (states.epoch >= 0).any():
         spans = rx.epoch_spans(states, impacts)
-        arrays = rx.StateArrays.of(states)
+        arrays = states
         # samples just outside the first or last epoch (within extrapolate_s) belong to it
         ext = int(round(p.extrapolate_s * 1e9))
         first, last = int(np.argmin(spans.start_ns)), int(np.argmax(spans.end_ns))
@@ -360,7 +407,7 @@ def relabel_episode(modes: pd.DataFrame, states: pd.DataFrame, impacts: pd.DataF
         default="unexplained").astype(object)
 
     # online switches and whether the re-estimate supports them
-    switched = modes["switched"].to_numpy(dtype=bool).copy()
+    switched = modes.switched.copy()
     prev = np.concatenate([[HOLD], online[:-1]])
     switched |= online != prev
     switched[0] = False
@@ -370,17 +417,16 @@ def relabel_episode(modes: pd.DataFrame, states: pd.DataFrame, impacts: pd.DataF
     rel_valid = relabel >= 0
     rel_switches = int(np.sum((relabel[1:] != relabel[:-1]) & rel_valid[1:] & rel_valid[:-1]))
 
-    keys_arr = keys
-    table = pd.DataFrame({
+    columns = {
         "t_ns": t, "online_mode": online, "relabel_mode": relabel, "agree": agree, "exact": exact,
         "ambiguous": _popcount(mask) > 1, "cause": cause.astype(str),
         "online_switch": switched, "spurious": spurious,
         "eta_online_jpkg": F_on[:, 0], "phi_online_m": F_on[:, 1], "kappa_online_mps": F_on[:, 2],
         "eta_jpkg": F[:, 0], "phi_m": F[:, 1], "kappa_mps": F[:, 2],
         "sigma_eta_jpkg": sF[:, 0], "sigma_phi_m": sF[:, 1], "sigma_kappa_mps": sF[:, 2],
-        "support": mask, "k1_jpkg": keys_arr[:, 0], "k2_m": keys_arr[:, 1], "k3_mps": keys_arr[:, 2],
-        "k4_jpkg": keys_arr[:, 3],
-    })
+        "support": mask, "k1_jpkg": keys[:, 0], "k2_m": keys[:, 1], "k3_mps": keys[:, 2],
+        "k4_jpkg": keys[:, 3],
+    }
     summary: dict[str, Any] = {
         "samples": n, "agree": int(agree.sum()), "exact": int(exact.sum()),
         "online_switches": int(switched.sum()), "spurious_switches": int(spurious.sum()),
@@ -388,7 +434,8 @@ def relabel_episode(modes: pd.DataFrame, states: pd.DataFrame, impacts: pd.DataF
     }
     for c in CAUSES[1:]:
         summary[f"cause_{c}"] = int(np.sum(cause == c))
-    return EpisodeRelabel(table, summary)
+    return columns, summary
 
 
-__all__ = ["CAUSES", "RELABEL_COLUMNS", "RelabelError", "RelabelParams", "EpisodeRelabel", "relabel_episode"]
+__all__ = ["CAUSES", "RELABEL_COLUMNS", "RelabelError", "RelabelParams", "EpisodeRelabel", "ModeSamples", "check_tables",
+           "relabel_arrays", "relabel_episode"]
