@@ -620,9 +620,10 @@ def _advance(st, obr, t_stop, phys, robot, dep, cams, mic, obsp, ep, pokes, ctl,
                              phys.rolling_factor, W)
             predict_into(ob, t, g, est)
             valid = ob.valid == 1
-            # newest measurement (or microphone reset) in the estimate; a microphone time
-            # jittered past the delivery is not information from the future
-            est_t = min(ob.t_P, t)
+            # the estimate's age is that of its newest measurement (the observer's t_meas,
+            # capture time of the newest frame applied; microphone resets and outliers held
+            # back do not renew it); never after t
+            est_t = min(ob.t_meas, t)
         t_ns = round(t * 1e9)
         e_ns = round(est_t * 1e9)
         control_step(ctl, t_ns, e_ns, est, valid, dep, phys, robot, bounds, modes, limits, max_age_ns)
