@@ -557,8 +557,10 @@ def build_parser() -> argparse.ArgumentParser:
     g = sub.add_parser("ingest", help="ingest MCAP recordings into the Parquet dataset",
                        description="Read MCAP recordings (files, folders searched recursively for *.mcap, or "
                        "globs) into the Parquet dataset --out: one table folder per kind of sample (runs, "
-                       "episodes, observer, modes, impacts, blobs, joints, paddle, frames index, calibrations; "
-                       "truth, truth_impacts, pokes for simulator runs) and a manifest of every input. "
+                       "episodes, observer, modes, impacts, blobs, joints, paddle, frames index, calibrations, "
+                       "camera_transforms; truth, truth_impacts, pokes for simulator runs; every table folder "
+                       "exists, empty ones too) and a manifest of every input; dataset.json lists each table's "
+                       "columns with dtype and unit. "
                        "Idempotent: files already ingested are skipped by content hash. Recording paths are "
                        "kept relative to the dataset, so a dataset moved together with its recordings still "
                        "reads its frames; ingesting recordings already in the dataset from a new place "

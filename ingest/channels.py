@@ -13,8 +13,17 @@ modes, observer states, joints, microphone impacts, both blob channels and both
 calibrations. Not required: the camera images (recordings made with ``--no-frames``
 have none), the paddle pose, the control step's input at every servo tick
 (``/controller/input``: simulator recordings since it was added hold it; rig code should
-record it, as it is what lets a run replay through the live controller), and the
-``/truth/*`` channels (simulator runs only).
+record it, as it is what lets a run replay through the live controller), the cameras'
+static poses (``/camera/<c>/transform``, below: recordings made before they were added
+have none) and the ``/truth/*`` channels (simulator runs only).
+
+Camera transforms: one ``foxglove.FrameTransform`` per camera at the start of the
+recording (the log time of its first data, next to the calibrations), parent frame
+``world`` (``WORLD_FRAME``), child frame ``camera_<c>`` (the optical frame of the
+camera's calibration and images: x right, y down, z along the view), translation the
+camera centre in the world (m) and rotation the camera's axes in the world, so that
+Foxglove's 3D panel (which reads FrameTransform messages on any topic) places both
+cameras and their images. The transform is static: the rig's cameras do not move.
 Image channels carry ``foxglove.RawImage`` or ``foxglove.CompressedImage`` depending on
 the run's frame encoding; their spec names the raw schema and ``IMAGE_SCHEMAS`` lists
 both.
@@ -56,6 +65,8 @@ LEFT_IMAGE = "/camera/left/image"
 RIGHT_IMAGE = "/camera/right/image"
 LEFT_CALIBRATION = "/camera/left/calibration"
 RIGHT_CALIBRATION = "/camera/right/calibration"
+LEFT_TRANSFORM = "/camera/left/transform"
+RIGHT_TRANSFORM = "/camera/right/transform"
 LEFT_BLOBS = "/camera/left/blobs"
 RIGHT_BLOBS = "/camera/right/blobs"
 OBSERVER_STATE = "/observer/state"
@@ -69,7 +80,10 @@ TRUTH_STATE = "/truth/state"
 TRUTH_IMPACTS = "/truth/impacts"
 TRUTH_POKES = "/truth/pokes"
 
-PADDLE_PARENT_FRAME = "world"
+WORLD_FRAME = "world"
+"""The world frame (origin at the robot shoulder, z up, metres), parent of the paddle and
+camera transforms."""
+PADDLE_PARENT_FRAME = WORLD_FRAME
 PADDLE_CHILD_FRAME = "paddle"
 
 
@@ -84,6 +98,8 @@ CHANNELS: dict[str, ChannelSpec] = {
     RIGHT_IMAGE: ChannelSpec(RAW_IMAGE, KIND_FOXGLOVE, False),
     LEFT_CALIBRATION: ChannelSpec(CAMERA_CALIBRATION, KIND_FOXGLOVE, True),
     RIGHT_CALIBRATION: ChannelSpec(CAMERA_CALIBRATION, KIND_FOXGLOVE, True),
+    LEFT_TRANSFORM: ChannelSpec(FRAME_TRANSFORM, KIND_FOXGLOVE, False),  # absent from older recordings
+    RIGHT_TRANSFORM: ChannelSpec(FRAME_TRANSFORM, KIND_FOXGLOVE, False),
     LEFT_BLOBS: ChannelSpec(BLOB_BATCH, KIND_BATCH, True),
     RIGHT_BLOBS: ChannelSpec(BLOB_BATCH, KIND_BATCH, True),
     OBSERVER_STATE: ChannelSpec(BALL_STATE_BATCH, KIND_BATCH, True),
@@ -125,6 +141,11 @@ def image_topic(camera: str) -> str:
 def calibration_topic(camera: str) -> str:
     """Topic of the calibration of ``camera``."""
     return f"/camera/{_camera(camera)}/calibration"
+
+
+def transform_topic(camera: str) -> str:
+    """Topic of the static world -> camera_<camera> transform."""
+    return f"/camera/{_camera(camera)}/transform"
 
 
 def blobs_topic(camera: str) -> str:

@@ -54,6 +54,7 @@ RUN_ID_HEX = 16  # run_id = first 16 hex digits of the file's SHA-256
 
 # handler kinds
 K_STATE, K_MODE, K_BLOB, K_CONTROL, K_JOINT, K_IMPACT, K_TRUTH_IMPACT, K_POKE, K_EPISODE, K_FRAME, K_PADDLE, K_CALIB, K_OTHER = range(13)
+K_CAMERA_TF = 13
 
 _TOPIC_KIND = {
     ch.OBSERVER_STATE: K_STATE, ch.TRUTH_STATE: K_STATE, ch.CONTROLLER_MODE: K_MODE, ch.CONTROL_INPUT: K_CONTROL,
@@ -61,6 +62,7 @@ _TOPIC_KIND = {
     ch.MIC_IMPACTS: K_IMPACT, ch.TRUTH_IMPACTS: K_TRUTH_IMPACT, ch.TRUTH_POKES: K_POKE, ch.EPISODE: K_EPISODE,
     ch.LEFT_IMAGE: K_FRAME, ch.RIGHT_IMAGE: K_FRAME, ch.ROBOT_PADDLE: K_PADDLE,
     ch.LEFT_CALIBRATION: K_CALIB, ch.RIGHT_CALIBRATION: K_CALIB,
+    ch.LEFT_TRANSFORM: K_CAMERA_TF, ch.RIGHT_TRANSFORM: K_CAMERA_TF,
 }
 TOPIC_TABLE = {
     ch.OBSERVER_STATE: "observer", ch.TRUTH_STATE: "truth", ch.CONTROLLER_MODE: "modes",
@@ -69,9 +71,10 @@ TOPIC_TABLE = {
     ch.MIC_IMPACTS: "impacts", ch.TRUTH_IMPACTS: "truth_impacts", ch.TRUTH_POKES: "pokes",
     ch.EPISODE: "episodes", ch.LEFT_IMAGE: "frames", ch.RIGHT_IMAGE: "frames", ch.ROBOT_PADDLE: "paddle",
     ch.LEFT_CALIBRATION: "calibrations", ch.RIGHT_CALIBRATION: "calibrations",
+    ch.LEFT_TRANSFORM: "camera_transforms", ch.RIGHT_TRANSFORM: "camera_transforms",
 }
 _CAMERA_OF = {ch.LEFT_BLOBS: 0, ch.RIGHT_BLOBS: 1, ch.LEFT_IMAGE: 0, ch.RIGHT_IMAGE: 1,
-              ch.LEFT_CALIBRATION: 0, ch.RIGHT_CALIBRATION: 1}
+              ch.LEFT_CALIBRATION: 0, ch.RIGHT_CALIBRATION: 1, ch.LEFT_TRANSFORM: 0, ch.RIGHT_TRANSFORM: 1}
 
 REQUIRED_DPP_TOPICS = ch.REQUIRED_TOPICS
 """Topics every complete dpp recording has (ingest.channels.REQUIRED_TOPICS)."""
@@ -399,6 +402,13 @@ class _Extractor:
                 t, r = msg.translation, msg.rotation
                 values = (t.x, t.y, t.z, r.x, r.y, r.z, r.w)
             return (kind, topic, values, None, log_time)
+        if kind == K_CAMERA_TF:
+            try:
+                msg = FrameTransform.FromString(data)
+            except Exception as exc:
+                raise _Undecodable(f"undecodable {schema_name} message on {topic} at log time {log_time} ns "
+                                   f"({exc})") from None
+            return (kind, topic, msg, None, log_time)
         if kind == K_CALIB:
             try:
                 msg = CameraCalibration.FromString(data)
@@ -536,6 +546,12 @@ class _Extractor:
                 row = (_CAMERA_OF[topic], t, msg.frame_id, msg.width, msg.height, msg.distortion_model,
                        list(msg.D), list(msg.K), list(msg.R), list(msg.P))
                 table = self.tables["calibrations"]
+            elif kind == K_CAMERA_TF:
+                msg = scalars
+                tr, q = msg.translation, msg.rotation
+                row = (_CAMERA_OF[topic], t, msg.parent_frame_id, msg.child_frame_id, tr.x, tr.y, tr.z,
+                       q.x, q.y, q.z, q.w)
+                table = self.tables["camera_transforms"]
             else:
                 self.other[topic] = self.other.get(topic, 0) + 1
                 return
@@ -637,6 +653,12 @@ class _Extractor:
                       cat("message_offset"), cat("size_bytes")]
             return pa.Table.from_arrays(arrays, schema=table.schema)
         cols = list(zip(*pieces))
+        if name == "camera_transforms":
+            cam, t, parent, child, *values = cols
+            camera = pc.take(pa.array(list(ch.CAMERAS), pa.string()), pa.array(np.asarray(cam, np.int32)))
+            arrays = [run, camera, _fit(t), pa.array(parent, pa.string()), pa.array(child, pa.string())] + \
+                     [np.asarray(v, np.float64) for v in values]
+            return pa.Table.from_arrays(arrays, schema=table.schema)
         if name == "calibrations":
             cam, t, fid, w, h, dm, d, k, r, p = cols
             camera = pc.take(pa.array(list(ch.CAMERAS), pa.string()), pa.array(np.asarray(cam, np.int32)))

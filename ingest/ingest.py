@@ -138,9 +138,10 @@ def open_dataset(out: str) -> str:
         except (OSError, ValueError) as exc:
             raise IngestError(f"{info_path}: unreadable dataset description ({exc})") from None
         version = str(info.get("schema_version"))
-        if info.get("format") != "dpp-dataset" or version != tb.SCHEMA_VERSION:
+        if not isinstance(info, dict) or info.get("format") != "dpp-dataset" or version != tb.SCHEMA_VERSION:
             raise IngestError(f"{root}: dataset schema version {version!r} of format {info.get('format')!r}; "
                               f"this dpp writes version {tb.SCHEMA_VERSION}")
+        _write_contract(root, info)  # a dataset made by an older dpp gets the current description
         return root
     if os.path.isdir(root) and any(not n.startswith(".") for n in os.listdir(root)):
         raise ConfigError(f"--out {out}: the folder exists, is not empty and is not a dpp dataset "
@@ -148,10 +149,49 @@ def open_dataset(out: str) -> str:
     if os.path.exists(root) and not os.path.isdir(root):
         raise ConfigError(f"--out {out}: exists and is not a folder")
     os.makedirs(root, exist_ok=True)
-    info = {"format": "dpp-dataset", "schema_version": tb.SCHEMA_VERSION, "tables": list(tb.TABLES),
-            "created_by": f"dpp ingest {__version__}", "recording_schema_version": ch.SCHEMA_VERSION}
-    _atomic_write(info_path, (json.dumps(info, indent=2, sort_keys=True) + "\n").encode())
+    _write_contract(root, None)
     return root
+
+
+EMPTY_FILE = "empty.parquet"
+"""In every table folder: no rows, the table's schema (so ``<table>/*.parquet`` always names
+at least one file, and an empty table reads as zero rows with its columns)."""
+
+
+def dataset_description(created_by: str | None = None) -> dict[str, Any]:
+    """The content of ``dataset.json``: format and versions, the tables, where their files
+    are, each table's columns with dtype and unit (ingest.tables.describe), the channels each
+    table comes from, and the unit suffixes."""
+    from ingest.extract import TOPIC_TABLE
+
+    topics: dict[str, list[str]] = {}
+    for topic, table in TOPIC_TABLE.items():
+        topics.setdefault(table, []).append(topic)
+    return {
+        "format": "dpp-dataset", "schema_version": tb.SCHEMA_VERSION, "recording_schema_version": ch.SCHEMA_VERSION,
+        "created_by": created_by or f"dpp ingest {__version__}",
+        "tables": list(tb.TABLES),
+        "files": "<table>/*.parquet: one file per run, named <run_id>.parquet, and " + EMPTY_FILE
+                 + " (no rows, the table's schema); derived tables in derived/<table>/*.parquet",
+        "columns": {t: tb.describe(t) for t in tb.TABLES},
+        "topics": {t: sorted(topics.get(t, [])) for t in tb.TABLES},
+        "units": dict(tb.UNITS),
+        "time": "t_ns: int64 ns since the recording start (runs.start_log_time_ns, the log time of its first "
+                "message)",
+    }
+
+
+def _write_contract(root: str, info: dict | None) -> None:
+    """Write dataset.json (atomically, only when its content changes) and the empty file of
+    every table folder that lacks one: idempotent, so a re-run writes nothing."""
+    want = dataset_description(None if info is None else info.get("created_by"))
+    if info != want:
+        _atomic_write(os.path.join(root, DATASET_FILE), (json.dumps(want, indent=2, sort_keys=True) + "\n").encode())
+    for table in tb.TABLES:
+        path = os.path.join(root, table, EMPTY_FILE)
+        if not os.path.exists(path):
+            os.makedirs(os.path.dirname(path), exist_ok=True)
+            mf.write_parquet_atomic(tb.schema(table).empty_table(), path)
 
 
 def _atomic_write(path: str, data: bytes) -> None:

@@ -306,6 +306,7 @@ class Recorder:
         metadata: RunMetadata,
         calibration: dict[str, dict] | None = None,
         *,
+        camera_poses: dict[str, tuple] | None = None,
         compression: str = "zstd",
         frame_encoding: str = "raw",
         batch_s: float = 1.0,
@@ -319,6 +320,9 @@ class Recorder:
         ``metadata``: written at once as the "dpp.run" record. ``calibration``: camera
         name ("left"/"right") -> foxglove.CameraCalibration fields (see
         ``write_calibration``), written at the log time of the first data added.
+        ``camera_poses``: camera name -> (translation_m (3,), quaternion_xyzw (4,)), the
+        static world -> camera_<name> transform (see ``write_camera_transform``), written
+        with the calibrations.
         ``compression``: "zstd", "lz4" or "none". ``frame_encoding``: how frames are
         stored: "raw" (foxglove.RawImage mono8), "png" or "jpeg" (foxglove.CompressedImage,
         JPEG at ``jpeg_quality``). ``extra_metadata``: further MCAP metadata records
@@ -347,7 +351,14 @@ class Recorder:
         pending = []
         for camera, fields in (calibration or {}).items():
             ch.calibration_topic(camera)  # validates the camera name
-            pending.append((camera, cls._calibration_message(camera, 0, fields)))
+            pending.append((ch.calibration_topic(camera), ch.CAMERA_CALIBRATION,
+                            cls._calibration_message(camera, 0, fields)))
+        for camera, pose in (camera_poses or {}).items():
+            ch.transform_topic(camera)
+            if not (isinstance(pose, (tuple, list)) and len(pose) == 2):
+                raise RecordingError(f"camera pose of {camera!r}: expected (translation_m, quaternion_xyzw), "
+                                     f"got {pose!r}")
+            pending.append((ch.transform_topic(camera), ch.FRAME_TRANSFORM, cls._camera_transform(camera, 0, *pose)))
         metadata = dataclasses.replace(metadata, frame_encoding=frame_encoding)
 
         try:
@@ -483,6 +494,32 @@ class Recorder:
         t = _t_scalar(t_ns, topic)
         msg = self._calibration_message(camera, t, fields)
         self._event(topic, t, ch.CAMERA_CALIBRATION, msg.SerializeToString())
+
+    @staticmethod
+    def _camera_transform(camera: str, t_ns: int, translation_m, quaternion_xyzw) -> FrameTransform:
+        what = f"{ch.transform_topic(camera)}"
+        tx, ty, tz = _vec(translation_m, 3, what, "translation_m")
+        x, y, z, w = _vec(quaternion_xyzw, 4, what, "quaternion_xyzw")
+        if not all(math.isfinite(v) for v in (tx, ty, tz)):
+            raise RecordingError(f"{what}: expected a finite translation_m, got {(tx, ty, tz)}")
+        norm = math.sqrt(x * x + y * y + z * z + w * w)
+        if not abs(norm - 1.0) < 1e-5:
+            raise RecordingError(f"{what}: expected a unit quaternion (x, y, z, w), got norm {norm!r}")
+        msg = FrameTransform(parent_frame_id=ch.WORLD_FRAME, child_frame_id=ch.camera_frame_id(camera))
+        msg.translation.x, msg.translation.y, msg.translation.z = tx, ty, tz
+        msg.rotation.x, msg.rotation.y, msg.rotation.z, msg.rotation.w = x, y, z, w
+        _timestamp(msg, t_ns)
+        return msg
+
+    def write_camera_transform(self, camera: str, t_ns: int, translation_m, quaternion_xyzw) -> None:
+        """Write the static pose of ``camera`` at ``t_ns`` (ns) as foxglove.FrameTransform
+        world -> camera_<camera> on /camera/<camera>/transform: ``translation_m`` (3,) the
+        camera centre in the world (m), ``quaternion_xyzw`` the unit quaternion of the
+        camera's axes in the world (x right, y down, z along the view)."""
+        topic = ch.transform_topic(camera)
+        t = _t_scalar(t_ns, topic)
+        msg = self._camera_transform(camera, t, translation_m, quaternion_xyzw)
+        self._event(topic, t, ch.FRAME_TRANSFORM, msg.SerializeToString())
 
     def write_frame(self, camera: str, t_ns: int, image: np.ndarray | bytes, encoding: str | None = None) -> None:
         """Write one camera frame at ``t_ns`` (ns).
@@ -898,10 +935,11 @@ class Recorder:
         self._write(topic, schema_name, t_ns, data, 1)
 
     def _write_pending_calibration(self, t_ns: int) -> None:
+        """The calibrations and camera transforms given to ``open``, at the first data's time."""
         pending, self._pending_calibration = self._pending_calibration, []
-        for camera, msg in pending:
+        for topic, schema_name, msg in pending:
             _timestamp(msg, t_ns)
-            self._write(ch.calibration_topic(camera), ch.CAMERA_CALIBRATION, t_ns, msg.SerializeToString(), 1)
+            self._write(topic, schema_name, t_ns, msg.SerializeToString(), 1)
 
     def _advance(self, t_ns: int) -> None:
         """Move the recorder's log-time clock to ``t_ns``; on crossing a flush boundary

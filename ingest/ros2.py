@@ -357,6 +357,8 @@ def _export_message(m, b: _Builders, put, images: str, sizes: dict, decode_frame
                                     data=np.frombuffer(data, np.uint8))
             put(image_topic(cam, True), T_COMPRESSED, m.log_time_ns, out)
         return
+    if topic in (ch.LEFT_TRANSFORM, ch.RIGHT_TRANSFORM):
+        return  # the same static poses are written once on /tf_static (from dpp.calibration)
     if topic == ch.ROBOT_PADDLE:
         r = m.data.rotation
         tr = m.data.translation

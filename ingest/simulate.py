@@ -188,7 +188,8 @@ def run_job(job: SimJob, on_episode: Callable[[EpisodeResult], None] | None = No
         os.remove(partial)
     calibration = {name: calib.foxglove_fields(i) for i, name in enumerate(calib.names)}
     results = []
-    rec = Recorder.open(partial, meta, calibration, frame_encoding=meta.frame_encoding,
+    poses = {name: calib.camera_pose(i) for i, name in enumerate(calib.names)}
+    rec = Recorder.open(partial, meta, calibration, camera_poses=poses, frame_encoding=meta.frame_encoding,
                         jpeg_quality=cfg.jpeg_quality,
                         extra_metadata={ch.METADATA_CALIBRATION: {"stereo_json": json.dumps(calib.to_dict(),
                                                                                             sort_keys=True)}})

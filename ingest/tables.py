@@ -6,11 +6,12 @@ the SHA-256 of the recording's bytes) and, except ``runs`` and ``calibrations``,
 ``episode`` (the recording's episode number, -1 for data outside any episode). Sample
 times ``t_ns`` are int64 nanoseconds since the recording start (the log time of the
 recording's first message, kept in ``runs.start_log_time_ns``; 0 for simulator runs, so
-there ``t_ns`` equals the recorded log time). Column names carry their units:
-``_ns`` ns, ``_s`` s, ``_m`` m, ``_mps`` m/s, ``_m2`` m^2, ``_m2ps2`` (m/s)^2, ``_rad``
-rad, ``_radps`` rad/s, ``_px`` pixels, ``_jpkg`` J/kg, ``_bytes`` bytes; quaternions and
-amplitudes are dimensionless. Every Parquet file carries the key-value metadata
-``dpp.table`` and ``dpp.schema_version`` (``SCHEMA_VERSION``).
+there ``t_ns`` equals the recorded log time). Column names carry their units: the name
+suffixes of ``UNITS``; the few columns without a suffix are in ``COLUMN_UNITS``
+(``column_unit`` gives any column's unit, "1" for dimensionless, None for text, flags and
+identifiers). ``describe()`` is the machine-readable form written to ``dataset.json``.
+Every Parquet file carries the key-value metadata ``dpp.table`` and ``dpp.schema_version``
+(``SCHEMA_VERSION``).
 """
 
 from __future__ import annotations
@@ -108,6 +109,14 @@ _COLUMNS: dict[str, list[tuple[str, pa.DataType]]] = {
         ("run_id", _S), ("episode", _I64), ("camera", _S), ("t_ns", _I64), ("frame_index", _I64),
         ("encoding", _S), ("chunk_offset", _I64), ("message_offset", _I64), ("size_bytes", _I64),
     ],
+    # static camera poses (foxglove.FrameTransform on /camera/<c>/transform, see ingest.channels):
+    # parent frame "world", child camera_<c>; translation the camera centre (m), rotation the
+    # camera's axes in the world as a quaternion (x, y, z, w). No rows for recordings made
+    # before these channels existed (the extrinsics are then in runs.calibration_json only)
+    "camera_transforms": [
+        ("run_id", _S), ("camera", _S), ("t_ns", _I64), ("parent_frame_id", _S), ("child_frame_id", _S),
+        ("tx_m", _F64), ("ty_m", _F64), ("tz_m", _F64), ("qx", _F64), ("qy", _F64), ("qz", _F64), ("qw", _F64),
+    ],
     # camera calibrations (foxglove.CameraCalibration): K 3x3, R 3x3, P 3x4 row-major (px)
     "calibrations": [
         ("run_id", _S), ("camera", _S), ("t_ns", _I64), ("frame_id", _S), ("width_px", _I64), ("height_px", _I64),
@@ -130,6 +139,40 @@ _DERIVED_COLUMNS: dict[str, list[tuple[str, pa.DataType]]] = {
     ],
 }
 
+UNITS: dict[str, str] = {
+    "_ns": "ns", "_s": "s", "_m": "m", "_mps": "m/s", "_m2": "m^2", "_m2ps2": "(m/s)^2", "_rad": "rad",
+    "_radps": "rad/s", "_px": "px", "_jpkg": "J/kg", "_bytes": "bytes",
+}
+"""Column-name suffix -> unit: the one place the units of the dataset are spelled."""
+
+DIMENSIONLESS = "1"
+COUNT = "count"
+COLUMN_UNITS: dict[str, str] = {
+    "qx": DIMENSIONLESS, "qy": DIMENSIONLESS, "qz": DIMENSIONLESS, "qw": DIMENSIONLESS,  # unit quaternion
+    "amplitude": DIMENSIONLESS,  # microphone peak, full scale 1
+    "D": DIMENSIONLESS, "R": DIMENSIONLESS,  # distortion coefficients, rectification rotation
+    "mass": "DN",  # blob zeroth moment: sum of grey levels above the background
+    "chunk_offset": "bytes", "message_offset": "bytes",  # places in the recording
+    "frame_index": COUNT, "n_episodes": COUNT, "n_messages": COUNT,
+}
+"""Units of the columns whose name has no unit suffix (``n_*`` columns are counts)."""
+
+
+def column_unit(name: str, dtype: pa.DataType | None = None) -> str | None:
+    """The unit of a column named ``name``: from ``COLUMN_UNITS``, then ``n_*`` counts, then
+    the longest matching suffix of ``UNITS``; None for text, flags and identifiers."""
+    if name in COLUMN_UNITS:
+        return COLUMN_UNITS[name]
+    if dtype is not None and (pa.types.is_string(dtype) or pa.types.is_boolean(dtype)):
+        return None
+    if name.startswith("n_"):
+        return COUNT
+    for suffix in sorted(UNITS, key=len, reverse=True):
+        if name.endswith(suffix):
+            return UNITS[suffix]
+    return None
+
+
 TABLES: tuple[str, ...] = tuple(_COLUMNS)
 """Names of the tables ``dpp ingest`` writes."""
 
@@ -151,6 +194,15 @@ def columns(table: str) -> tuple[str, ...]:
     return tuple(name for name, _ in _COLUMNS[table])
 
 
+def describe(table: str) -> list[dict[str, str | None]]:
+    """The columns of an ingest or registered derived ``table``: [{"name", "dtype" (Arrow
+    type as text), "unit"}], in order."""
+    cols = _COLUMNS.get(table) or _DERIVED_COLUMNS.get(table)
+    if cols is None:
+        raise KeyError(f"unknown dpp table {table!r}; tables are {', '.join(TABLES + DERIVED)}")
+    return [{"name": name, "dtype": str(dtype), "unit": column_unit(name, dtype)} for name, dtype in cols]
+
+
 DERIVED: tuple[str, ...] = tuple(_DERIVED_COLUMNS)
 """Names of the derived tables with a registered schema."""
 
@@ -166,4 +218,5 @@ def derived_schema(table: str) -> pa.Schema:
     return pa.schema(cols, metadata={"dpp.table": table, "dpp.schema_version": SCHEMA_VERSION})
 
 
-__all__ = ["DERIVED", "SCHEMA_VERSION", "SIM_ONLY", "TABLES", "columns", "derived_schema", "schema"]
+__all__ = ["COLUMN_UNITS", "DERIVED", "SCHEMA_VERSION", "SIM_ONLY", "TABLES", "UNITS", "column_unit", "columns",
+           "derived_schema", "describe", "schema"]

@@ -123,6 +123,12 @@ class StereoCalibration:
             "frame_id": f"camera_{self.names[i]}",
         }
 
+    def camera_pose(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """Pose of camera ``i``'s optical frame in the world: (translation (3,) m, the camera
+        centre; rotation as a unit quaternion (x, y, z, w) of ``R[i].T``, the camera's axes
+        in world coordinates), i.e. the world -> camera_<name> transform viewers expect."""
+        return np.array(self.centers[i], dtype=np.float64), rotation_quaternion(self.R[i].T)
+
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-ready dict (lists of floats) that ``from_dict`` reads back exactly."""
         return {
@@ -149,6 +155,35 @@ class StereoCalibration:
         if unknown:
             raise RecordingError(f"stereo calibration: unknown key(s) {', '.join(map(str, unknown))}")
         return cls(**{f: data[f] for f in fields})
+
+
+def rotation_quaternion(R: np.ndarray) -> np.ndarray:
+    """Unit quaternion (x, y, z, w) of the 3x3 rotation matrix ``R``, w >= 0: from the
+    largest of the four squared components (4w^2 = 1 + tr R, 4x^2 = 1 + R00 - R11 - R22,
+    ...) for accuracy, the others from the off-diagonal sums and differences."""
+    R = np.asarray(R, dtype=np.float64)
+    if R.shape != (3, 3) or not np.all(np.isfinite(R)):
+        raise RecordingError(f"rotation_quaternion: expected a finite 3x3 matrix, got shape {R.shape}")
+    sq = np.array([1 + R[0, 0] - R[1, 1] - R[2, 2], 1 - R[0, 0] + R[1, 1] - R[2, 2],
+                   1 - R[0, 0] - R[1, 1] + R[2, 2], 1 + R[0, 0] + R[1, 1] + R[2, 2]])  # 4x^2, 4y^2, 4z^2, 4w^2
+    k = int(np.argmax(sq))
+    q = np.empty(4)
+    big = 0.5 * np.sqrt(sq[k])
+    q[k] = big
+    f = 0.25 / big
+    sums = {(0, 1): R[0, 1] + R[1, 0], (0, 2): R[0, 2] + R[2, 0], (1, 2): R[1, 2] + R[2, 1]}
+    diffs = {0: R[2, 1] - R[1, 2], 1: R[0, 2] - R[2, 0], 2: R[1, 0] - R[0, 1]}  # 4 w x, 4 w y, 4 w z
+    for j in range(4):
+        if j == k:
+            continue
+        if k == 3:
+            q[j] = diffs[j] * f
+        elif j == 3:
+            q[j] = diffs[k] * f
+        else:
+            q[j] = sums[(min(j, k), max(j, k))] * f
+    q /= np.linalg.norm(q)
+    return -q if q[3] < 0 else q
 
 
 def _look_at_rotation(center: np.ndarray, target: np.ndarray) -> np.ndarray:

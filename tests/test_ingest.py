@@ -162,6 +162,10 @@ def _expected_from_reader(path: str) -> dict[str, dict[str, np.ndarray]]:
                 tx_m=m.data.translation.x)
         elif m.topic in (ch.LEFT_IMAGE, ch.RIGHT_IMAGE):
             add(("frames", m.topic.split("/")[2]), t_ns=m.log_time_ns)
+        elif m.topic in (ch.LEFT_TRANSFORM, ch.RIGHT_TRANSFORM):
+            tr, q = m.data.translation, m.data.rotation
+            add(("camera_transforms", m.topic.split("/")[2]), t_ns=m.log_time_ns, tx_m=tr.x, ty_m=tr.y, tz_m=tr.z,
+                qx=q.x, qy=q.y, qz=q.z, qw=q.w)
         elif m.topic in (ch.LEFT_CALIBRATION, ch.RIGHT_CALIBRATION):
             k = np.empty(1, dtype=object)
             k[0] = list(m.data.K)
@@ -201,6 +205,7 @@ def test_dataset_equals_reader_field_by_field(dataset, nf_files, frames_files, w
     if which == "nf0":
         assert len(exp["pokes"]["t_ns"]) > 0  # pokes were simulated and ingested
     assert len(exp["control_inputs"]["t_ns"]) > 1000  # the control step's input, every servo tick
+    assert len(exp[("camera_transforms", "right")]["t_ns"]) == 1  # each camera's static pose, once
     # the episodes table matches the markers; counts match the sample tables
     eps = dataset.episodes(runs=run)
     obs = dataset.load("observer", runs=run)

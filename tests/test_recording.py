@@ -92,6 +92,9 @@ class Expected:
         self.frames: dict[str, list[tuple[int, np.ndarray]]] = {"left": [], "right": []}
         self.paddle: list[tuple[int, np.ndarray]] = []
         self.calibration = {c: calibration(c) for c in ch.CAMERAS}
+        # static world -> camera poses: translation (m), unit quaternion (x, y, z, w)
+        self.camera_poses = {"left": ([1.5, -0.5, 1.2], [0.5, -0.5, 0.5, -0.5]),
+                             "right": ([1.5, 0.5, 1.25], [0.0, 0.6, 0.0, 0.8])}
 
     def add_batch(self, topic: str, scalars: dict, cols: dict) -> None:
         n = len(cols["t_ns"])
@@ -115,6 +118,7 @@ class Expected:
         for c in ch.CAMERAS:
             out[ch.image_topic(c)] = len(self.frames[c])
             out[ch.calibration_topic(c)] = 1
+            out[ch.transform_topic(c)] = 1
         out[ch.ROBOT_PADDLE] = len(self.paddle)
         return out
 
@@ -128,7 +132,8 @@ def write_session(path, frame_encoding: str = "raw", seed: int = 0, **open_optio
     """Write the synthetic session; returns what was written."""
     rng = np.random.default_rng(seed)
     exp = Expected()
-    with Recorder.open(path, METADATA, exp.calibration, frame_encoding=frame_encoding, **open_options) as rec:
+    with Recorder.open(path, METADATA, exp.calibration, camera_poses=exp.camera_poses, frame_encoding=frame_encoding,
+                       **open_options) as rec:
         for episode, start, duration, outcome, ttr in EPISODES:
             end = start + duration
             pos0, vel0 = rng.normal(size=3), rng.normal(size=3)
@@ -363,6 +368,12 @@ def check_same(exp: Expected, got: dict, frame_encoding: str = "raw") -> None:
         assert (cal.width, cal.height, cal.distortion_model, cal.frame_id) == (W, H, "plumb_bob", f"camera_{camera}")
         for key in ("D", "K", "R", "P"):
             assert same(list(getattr(cal, key)), want[key]), key
+        (log_time, tf), = got["foxglove"][ch.transform_topic(camera)]
+        assert log_time == 0  # with the calibrations
+        assert (tf.parent_frame_id, tf.child_frame_id) == ("world", f"camera_{camera}")
+        trans, quat = exp.camera_poses[camera]
+        assert [tf.translation.x, tf.translation.y, tf.translation.z] == trans
+        assert [tf.rotation.x, tf.rotation.y, tf.rotation.z, tf.rotation.w] == quat
     poses = got["foxglove"][ch.ROBOT_PADDLE]
     assert len(poses) == len(exp.paddle)
     for (t, q), (log_time, msg) in zip(exp.paddle, poses):
@@ -833,6 +844,10 @@ def test_recorder_rejects_bad_input_with_named_fields(tmp_path):
         rec.paddle_pose(30, [0, 0, 0, 2])
     with pytest.raises(RecordingError, match=r"/truth/impacts.*pos_m and vn_rel_mps"):
         rec.impact(ch.TRUTH_IMPACTS, 4, 40, 1.0)
+    with pytest.raises(RecordingError, match=r"/camera/left/transform: expected a unit quaternion"):
+        rec.write_camera_transform("left", 45, [1, 0, 1], [0, 0, 0, 2])
+    with pytest.raises(RecordingError, match=r"/camera/right/transform: expected translation_m of 3 numbers"):
+        rec.write_camera_transform("right", 45, [1, 0], [0, 0, 0, 1])
     with pytest.raises(RecordingError, match=r"calibration of camera 'left'.*missing.*'P'"):
         rec.write_calibration("left", 50, {"width": 4, "height": 4, "K": [1] * 9})
     with pytest.raises(RecordingError, match=r"RunMetadata.source.*'robot'"):
