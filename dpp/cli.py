@@ -209,8 +209,14 @@ def cmd_fit(args) -> int:
         cfg = FitConfig(target=args.target, confidence=args.confidence, bootstrap=args.bootstrap)
     except FitError as exc:
         raise ConfigError(str(exc)) from None
-    res = fit_dataset(args.dataset, args.out, cfg, near_goal_m=args.near_goal, seed=args.seed,
-                      allow_broken_chain=args.allow_broken_chain)
+    from ingest.fitstage import FIT_STEPS
+
+    bar = _progress(FIT_STEPS, args.quiet or args.json, "fit", "step")
+    try:
+        res = fit_dataset(args.dataset, args.out, cfg, near_goal_m=args.near_goal, seed=args.seed,
+                          allow_broken_chain=args.allow_broken_chain, progress=bar.update)
+    finally:
+        bar.close()
     if args.json:
         _print_json(res)
         return 1 if res["chain_problems"] else 0
@@ -300,13 +306,18 @@ def _print_problems(command: str, problems) -> None:
 
 
 def cmd_report(args) -> int:
-    from reports.html import build_report
+    from reports.html import REPORT_STEPS, build_report
     from reports.source import open_source
 
     with open_source(args.dataset) as src:
         _print_problems("report", src.problems)
-        res = build_report(src, args.out, runs=args.runs, compare=args.compare or (), fit=args.fit,
-                           max_traces=args.traces, max_table_rows=args.max_rows, title=args.title)
+        bar = _progress(REPORT_STEPS, args.quiet or args.json, "report", "step")
+        try:
+            res = build_report(src, args.out, runs=args.runs, compare=args.compare or (), fit=args.fit,
+                               max_traces=args.traces, max_table_rows=args.max_rows, title=args.title,
+                               progress=bar.update)
+        finally:
+            bar.close()
         failed = src.failed
     code = 1 if failed else 0
     if args.json:
@@ -545,6 +556,7 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--allow-broken-chain", action="store_true", help="write thresholds even when they break the "
                    "prepares chain (refused by default; exit status 1)")
     f.add_argument("--json", action="store_true", help="print one JSON object")
+    f.add_argument("--quiet", action="store_true", help="no progress bar")
     f.set_defaults(func=cmd_fit)
 
     i = sub.add_parser("info", help="describe one recording",
@@ -599,6 +611,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--max-rows", type=int, default=1000, help="rows of the per-episode table (default 1000)")
     r.add_argument("--title", help="page title")
     r.add_argument("--json", action="store_true", help="print one JSON object")
+    r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=cmd_report)
 
     v = sub.add_parser("view", help="Rerun recording (.rrd) of one run",

@@ -18,6 +18,7 @@ from __future__ import annotations
 import hashlib
 import os
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import pandas as pd
@@ -57,12 +58,19 @@ def _run_kinds(ds: Dataset) -> dict[str, str]:
     return {r: run_kind(c, s) for r, c, s in zip(runs.run_id, runs.config_json, runs.source)}
 
 
+FIT_STEPS = 3
+"""Steps ``fit_dataset`` reports to ``progress``: tables loaded, thresholds fitted, files written."""
+
+
 def fit_dataset(path: str | os.PathLike, out: str | os.PathLike, cfg: FitConfig = FitConfig(),
-                near_goal_m: float = 0.05, seed: int = 0, allow_broken_chain: bool = False) -> dict:
+                near_goal_m: float = 0.05, seed: int = 0, allow_broken_chain: bool = False,
+                progress: Callable[[int], None] | None = None) -> dict:
     """Fit thresholds from the dataset at ``path`` into the file ``out``; returns a summary.
 
     Thresholds that break the prepares chain (a behaviour is never reached) are refused
-    with FitError naming the broken link, unless ``allow_broken_chain``."""
+    with FitError naming the broken link, unless ``allow_broken_chain``. ``progress(1)`` is
+    called after each of the ``FIT_STEPS`` steps."""
+    tick = progress or (lambda _n: None)
     label = LabelConfig(near_goal_m=near_goal_m)
     ds = Dataset(path)
     if not ds.run_ids:
@@ -73,11 +81,13 @@ def fit_dataset(path: str | os.PathLike, out: str | os.PathLike, cfg: FitConfig 
     states, source = _states(ds)
     if len(states) == 0:
         raise FitError(f"{ds.path}: no usable ball states (table {source} is empty)")
+    tick(1)
     try:
         fit = fit_deployment(modes, states, episodes, cfg, label, dep, phys, np.random.default_rng(seed),
                              _run_kinds(ds))
     except FitError as exc:
         raise FitError(f"{ds.path}: {exc}") from None
+    tick(1)
     th = fit.thresholds
     chain = list(fit.chain.problems)
     if chain and not allow_broken_chain:
@@ -98,9 +108,10 @@ def fit_dataset(path: str | os.PathLike, out: str | os.PathLike, cfg: FitConfig 
     ds.write_derived("invocations", fit.invocations.assign(fitted_k1_jpkg=th.k1_jpkg),
                      {"inputs": {"tables": ["modes", "episodes", source], "dataset_sha256": digest},
                       "parameters": {"near_goal_m": near_goal_m, "k1_for_catch_labels": th.k1_jpkg}})
+    tick(1)
     return {"thresholds": th._asdict(), "intervals": fit.intervals, "evidence": evidence, "path": str(out),
             "dataset_sha256": digest, "chain_problems": chain, "chain": fit.chain.sentences(),
             "route": fit.route, "notes": list(fit.notes)}
 
 
-__all__ = ["fit_dataset", "dataset_sha256"]
+__all__ = ["FIT_STEPS", "fit_dataset", "dataset_sha256"]

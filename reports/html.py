@@ -902,10 +902,18 @@ def _render(title: str, subtitle: str, sections: list[Section], manifest: dict[s
     )
 
 
+REPORT_STEPS = 8
+"""Steps ``build_report`` reports to ``progress``."""
+
+
 def build_report(source: Source, out_dir: str | os.PathLike, *, runs: Sequence[str] | None = None,
                  compare: Sequence[str | os.PathLike] = (), fit: str | os.PathLike | None = None,
-                 max_traces: int = 8, max_table_rows: int = 1000, title: str | None = None) -> ReportResult:
-    """Write the report of ``source`` (see the module docstring); returns what was written."""
+                 max_traces: int = 8, max_table_rows: int = 1000, title: str | None = None,
+                 progress: Callable[[int], None] | None = None) -> ReportResult:
+    """Write the report of ``source`` (see the module docstring); returns what was written.
+    ``progress(1)`` is called after each of the ``REPORT_STEPS`` steps (tables read, each of
+    the six figure sections, the page written)."""
+    tick = progress or (lambda _n: None)
     t_start = time.perf_counter()
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
@@ -972,13 +980,20 @@ def build_report(source: Source, out_dir: str | os.PathLike, *, runs: Sequence[s
             audit_note = "The relabel table is empty."
     else:
         audit_note = "No relabel table: run dpp estimate and dpp relabel to audit the online mode switches."
+    tick(1)
     sections = [_overview_section(source, runs_df, ep, fig, summary)]
+    tick(1)
     tsec, chosen = _traces_section(source, runs, ep, audit, fig, max_traces, max_table_rows, summary, notes)
     sections.append(tsec)
+    tick(1)
     sections.append(_switch_section(source, runs, fig, summary, audit, audit_note))
+    tick(1)
     sections.append(_errors_section(source, runs, runs_df, fig, summary))
+    tick(1)
     sections.append(_fits_section(source, runs, runs_df, fig, fit_doc, fit_label, summary))
+    tick(1)
     sections.append(_compare_section(cmp_docs, fig, summary))
+    tick(1)
     from dpp import __version__
 
     present = [n for n in ("runs", "episodes", "observer", "truth", "modes", "impacts", "truth_impacts", "states",
@@ -1021,8 +1036,9 @@ def build_report(source: Source, out_dir: str | os.PathLike, *, runs: Sequence[s
     stmp.write_text(json.dumps(jsonable(summary), indent=1, allow_nan=False, default=str), encoding="utf-8")
     os.replace(stmp, out / "summary.json")
     size = sum(p.stat().st_size for p in [index, out / "summary.json"] + [out / "assets" / a for a in ASSETS])
+    tick(1)
     return ReportResult(str(index), str(out), size, index.stat().st_size, [s.id for s in sections], missing, figs,
                         chosen, len(ep), time.perf_counter() - t_start, notes)
 
 
-__all__ = ["ReportResult", "build_report", "choose_trace_episodes", "esc", "json_for_script", "write_assets"]
+__all__ = ["REPORT_STEPS", "ReportResult", "build_report", "choose_trace_episodes", "esc", "json_for_script", "write_assets"]

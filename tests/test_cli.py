@@ -79,6 +79,12 @@ def test_every_json_output_is_standard_json(tmp_path, capsys):
     fitted = tmp_path / "th.json"
     fit = run(["fit", str(ds), "--out", str(fitted), "--target", "0.8", "--bootstrap", "10", "--json"])
     assert set(fit["thresholds"]) == {"k1_jpkg", "k2_m", "k3_mps", "k4_jpkg"}
+    from ingest.fitstage import FIT_STEPS, fit_dataset
+    from pipeline.fit import FitConfig
+
+    ticks = []  # what the CLI's progress bar is given: one tick per step, FIT_STEPS in all
+    again = fit_dataset(ds, tmp_path / "th2.json", FitConfig(target=0.8, bootstrap=10), progress=ticks.append)
+    assert ticks == [1] * FIT_STEPS and again["thresholds"] == fit["thresholds"]
     with default_path(HAND_TUNED) as hand:
         ev = run(["evaluate", "--thresholds", str(hand), "--vs", str(hand), "--episodes", "2", "--seed", "5",
                   "--out", str(tmp_path / "ev"), "--no-frames", "--json"])

@@ -11,7 +11,7 @@ import pytest
 
 from dpp.cli import main
 from reports import tables as T
-from reports.html import build_report, json_for_script
+from reports.html import REPORT_STEPS, build_report, json_for_script
 from reports.source import MemorySource, open_source
 from test_report_data import XSS, make_dataset, make_xss_recording
 
@@ -185,7 +185,9 @@ def test_full_report_has_every_section_and_figure(data, tmp_path):
         assert (tmp_path / "rep" / "assets" / a).stat().st_size > 0
     # assets are written once: a second build into the same folder leaves them untouched
     before = (tmp_path / "rep" / "assets" / "plotly-cartesian.min.js").stat().st_mtime_ns
-    build_report(open_source(data["ds"]), tmp_path / "rep")
+    ticks = []  # the CLI's progress bar: one tick per step, REPORT_STEPS in all
+    build_report(open_source(data["ds"]), tmp_path / "rep", progress=ticks.append)
+    assert ticks == [1] * REPORT_STEPS
     assert (tmp_path / "rep" / "assets" / "plotly-cartesian.min.js").stat().st_mtime_ns == before
 
 
