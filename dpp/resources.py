@@ -1,6 +1,7 @@
 """The files dpp ships inside its package (found with importlib.resources, so they are
 there in an installed wheel as in the checkout): the hand-tuned thresholds the live
-controller applies by default and an example simulator configuration. ``fixtures/`` in
+controller applies by default, an example simulator configuration and the example ROS 2
+topic map. ``fixtures/`` in
 the checkout links to these same files."""
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from typing import Iterator
 
 HAND_TUNED = "thresholds_hand_tuned.json"
 SIM_EXAMPLE = "sim_example.toml"
+ROS2_MAP = "ros2_map.toml"  # the topic map of the bags dpp export ros2 writes (dpp ingest --map)
 
 
 def default_file(name: str):
@@ -32,4 +34,4 @@ def default_path(name: str) -> Iterator[Path]:
         yield Path(p)
 
 
-__all__ = ["HAND_TUNED", "SIM_EXAMPLE", "default_file", "default_text", "default_path"]
+__all__ = ["HAND_TUNED", "ROS2_MAP", "SIM_EXAMPLE", "default_file", "default_text", "default_path"]

@@ -530,3 +530,29 @@ def test_a_ros2_bag_without_map_says_to_use_one(exported, tmp_path):
     s = ingest([exported], str(tmp_path / "ds"))
     assert s.exit_code == 1
     assert "ROS 2 bag" in s.failed[0]["error"] and "--map" in s.failed[0]["error"]
+
+
+def test_cli_export_and_ingest_map_errors(sim_run, exported, tmp_path, capsys):
+    from dpp.cli import main
+
+    assert main(["export", "ros2", sim_run, "--out", str(tmp_path / "bag"), "--images", "compressed", "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["messages"]["/camera/left/image_raw/compressed"] > 0 and "/camera/left/image_raw" not in res["messages"]
+    assert main(["export", "ros2", sim_run, "--out", str(tmp_path / "bag")]) == 1  # exists: a run-time error
+    assert "exists already" in capsys.readouterr().err
+    bad = MAP.read_text().replace('names = ["phi", "theta", "psi"]', 'names = ["phi", "phi", "psi"]')
+    (tmp_path / "bad.toml").write_text(bad)
+    assert main(["ingest", "--map", str(tmp_path / "bad.toml"), exported, "--out", str(tmp_path / "ds")]) == 2
+    err = capsys.readouterr().err
+    assert "bad.toml: key 'joints.names': expected a list of 3 distinct joint names" in err and "['phi', 'phi'" in err
+    assert not (tmp_path / "ds").exists()  # a usage error creates no dataset
+    assert main(["ingest", exported, "--thresholds", str(ROOT / "fixtures" / "thresholds_hand_tuned.json"),
+                 "--out", str(tmp_path / "ds")]) == 2
+    assert "go with --map" in capsys.readouterr().err
+    # --images compressed keeps the JPEG bytes: ingested with the example map (image topics renamed)
+    m = MAP.read_text().replace('/image_raw"', '/image_raw/compressed"')
+    (tmp_path / "jpeg.toml").write_text(m)
+    assert main(["ingest", "--map", str(tmp_path / "jpeg.toml"), str(tmp_path / "bag"), "--out",
+                 str(tmp_path / "ds"), "--quiet"]) == 0
+    ds = Dataset(tmp_path / "ds")
+    assert set(ds.load("frames")["encoding"]) == {"ros2:CompressedImage:jpeg"}

@@ -125,6 +125,15 @@ def test_pipeline_runs_from_the_wheel_outside_the_checkout(installed):
     assert rep["n_episodes"] == 2
     view = json.loads(run("view", str(first), "--dataset", "ds", "--out", "v.rrd", "--json").stdout)
     assert (w / "v.rrd").stat().st_size > 100_000 and view["frames"]
+    # ROS 2: the dpp_msgs definitions and the example topic map are package data
+    exp = json.loads(run("export", "ros2", str(first), "--out", "bag", "--json").stdout)
+    assert exp["messages"]["/dpp/observer/state"] > 0
+    code = "from dpp.resources import default_text; print(default_text('ros2_map.toml'), end='')"
+    (w / "map.toml").write_text(_run([str(installed["py"]), "-c", code], w, env).stdout)
+    ing = json.loads(run("ingest", "--map", "map.toml", "bag", "--out", "ros-ds", "--json").stdout)
+    assert ing["ingested"] == 1 and not ing["failed"]
+    est = json.loads(run("estimate", "ros-ds", "--json").stdout)
+    assert est["done"] == 1 and est["frames"] > 0
     # the demo finds its default thresholds in the package too
     demo_help = _run([str(installed["py"]), "-m", "dpp.demo", "--help"], w, env).stdout
     assert "--probes" in demo_help
