@@ -55,6 +55,7 @@ from pipeline.errors import DppError, RecordingError
 
 ENCODING_PREFIX = "ros2:"
 """frames.encoding of a ROS 2 frame: ``ros2:Image:<encoding>`` or ``ros2:CompressedImage:<format>``."""
+WORLD = ch.PADDLE_PARENT_FRAME  # "world": the parent frame of the camera_transforms rows
 IMAGE_ENCODINGS = ("mono8", "8UC1", "bgr8", "rgb8", "bgra8", "rgba8", "mono16", "16UC1")
 
 # roles whose topic must be in the file when the map names it
@@ -67,7 +68,7 @@ _ROLE_TABLE = {"image": "frames", "info": "calibrations", "joints": "joints", "j
                "paddle": "paddle", "mic": "impacts", "estimate": "observer", "mode": "modes",
                "control_input": "control_inputs", "blobs": "blobs", "truth_state": "truth",
                "truth_impacts": "truth_impacts", "truth_pokes": "pokes", "episodes": "episodes",
-               "tf_static": "runs (calibration_json)", "gaps_on": "episodes"}
+               "tf_static": "camera_transforms, runs.calibration_json", "gaps_on": "episodes"}
 
 
 class _MapError(Exception):
@@ -753,6 +754,16 @@ class _Ros2Extractor:
                                    "height_px": [r[4] for r in cal], "distortion_model": [r[5] for r in cal],
                                    "D": [r[6] for r in cal], "K_px": [r[7] for r in cal], "R": [r[8] for r in cal],
                                    "P_px": [r[9] for r in cal]})
+        if stereo:  # the static camera poses (world -> camera_<c>), as a dpp recording holds them at its start
+            from pipeline.camera import StereoCalibration
+
+            sc = StereoCalibration.from_dict(json.loads(stereo))
+            poses = [sc.camera_pose(i) for i in range(2)]
+            write("camera_transforms", {
+                "camera": list(sc.names), "t_ns": [0, 0], "parent_frame_id": [WORLD, WORLD],
+                "child_frame_id": [ch.camera_frame_id(n) for n in sc.names],
+                **{c: [float(p[0][j]) for p in poses] for j, c in enumerate(("tx_m", "ty_m", "tz_m"))},
+                **{c: [float(p[1][j]) for p in poses] for j, c in enumerate(("qx", "qy", "qz", "qw"))}})
         # episodes
         if episodes:
             cols: dict[str, list] = {k: [] for k in tb.columns("episodes") if k != "run_id"}

@@ -445,6 +445,10 @@ def test_rig_bag_mono8_drops_clock_offset_joint_order(sim_run, both, native_trut
     ref = json.loads(native.runs()["calibration_json"][0])
     for k in ("R", "t", "centers", "K", "D"):
         assert np.allclose(cal[k], ref[k], atol=1e-9), k
+    ct, nct = ds.load("camera_transforms"), native.load("camera_transforms")
+    assert list(ct["child_frame_id"]) == list(nct["child_frame_id"]) == ["camera_left", "camera_right"]
+    cols = ["tx_m", "ty_m", "tz_m", "qx", "qy", "qz", "qw"]
+    assert np.allclose(ct[cols].to_numpy(), nct[cols].to_numpy(), atol=1e-9)
     assert not any("backwards" in w["warning"] for w in s.warnings if "camera" in w["warning"])
     assert any("/rig/joint_states: time goes backwards" in w["warning"] for w in s.warnings)  # 5 ms apart, 2-8 ms lag
     # no online topics: the tables stay empty, estimate works from the images
