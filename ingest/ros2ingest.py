@@ -124,9 +124,11 @@ class _Ros2Extractor:
 
     # -- channels --------------------------------------------------------------------------
 
-    def _types(self):
-        if self.ts is None:
-            self.ts = typestore(fresh=True)
+    def _types(self, own: bool = False):
+        """The typestore: the shared one (its compiled deserializers are reused from file to
+        file), or with ``own`` a fresh one of this file, for registering the bag's own types."""
+        if self.ts is None or (own and self.ts is typestore()):
+            self.ts = typestore(fresh=own)
             self.known_types = set(self.ts.types)
         return self.ts
 
@@ -152,6 +154,7 @@ class _Ros2Extractor:
                                 "definition of it")
             from rosbags.typesys import get_types_from_idl, get_types_from_msg
 
+            ts = self._types(own=True)
             text = bytes(schema.data).decode("utf-8", "replace")
             try:
                 types = get_types_from_msg(text, msgtype) if schema.encoding == "ros2msg" else \

@@ -218,7 +218,7 @@ BASE_NS = 1_765_000_000 * 10**9  # a Unix time (Dec 2025) as the bag's clock ori
 def _write_rig_bag(recording: str, bag: pathlib.Path, *, image: str = "mono8", drop: float = 0.0,
                    right_clock_ns: int = 0, latency_ns: tuple[int, int] = (2_000_000, 8_000_000),
                    joint_order=("psi_joint", "wrist_extra", "phi_joint", "theta_joint"), skip=(), tf_chain=True,
-                   seed: int = 0) -> dict:
+                   seed: int = 0, custom_mic: bool = False) -> dict:
     """Write ``recording``'s sensor data as a rig's rosbag2 bag with rosbags' own Writer and
     serialize_cdr (dpp's exporter is not used): images (``image``: mono8 with row padding,
     bgr8, or "jpeg" CompressedImage), CameraInfo, /tf_static world -> rig -> camera optical
@@ -235,6 +235,11 @@ def _write_rig_bag(recording: str, bag: pathlib.Path, *, image: str = "mono8", d
     from ingest.reader import read_info as info_of
 
     ts = get_typestore(Stores.ROS2_HUMBLE)
+    if custom_mic:  # a rig's own message type: the bag carries its definition
+        from rosbags.typesys import get_types_from_msg
+
+        ts.register(get_types_from_msg("std_msgs/Header header\nfloat32 peak  # full scale 1\nuint16 channel\n",
+                                       "rig_msgs/msg/MicPeak"))
     T = ts.types
     Time, Header = T["builtin_interfaces/msg/Time"], T["std_msgs/msg/Header"]
     rng = np.random.default_rng(seed)
@@ -331,8 +336,13 @@ def _write_rig_bag(recording: str, bag: pathlib.Path, *, image: str = "mono8", d
                 put("/rig/joint_states", "sensor_msgs/msg/JointState", ti, msg)
         elif m.topic == ch.MIC_IMPACTS:
             ti = int(m.scalars["t_ns"])
-            msgs.append((ti + BASE_NS, "/rig/mic", "std_msgs/msg/Float64",
-                         T["std_msgs/msg/Float64"](data=float(m.scalars["amplitude"]))))
+            if custom_mic:
+                msgs.append((ti + BASE_NS + 1_000_000, "/rig/mic", "rig_msgs/msg/MicPeak",
+                             T["rig_msgs/msg/MicPeak"](header=Header(stamp=stamp(ti), frame_id="mic"),
+                                                      peak=float(m.scalars["amplitude"]), channel=1)))
+            else:
+                msgs.append((ti + BASE_NS, "/rig/mic", "std_msgs/msg/Float64",
+                             T["std_msgs/msg/Float64"](data=float(m.scalars["amplitude"]))))
         elif m.topic == ch.EPISODE:
             s = m.scalars
             if s["kind"] == ch.EPISODE_MARKER_START:
@@ -560,3 +570,51 @@ def test_cli_export_and_ingest_map_errors(sim_run, exported, tmp_path, capsys):
                  str(tmp_path / "ds"), "--quiet"]) == 0
     ds = Dataset(tmp_path / "ds")
     assert set(ds.load("frames")["encoding"]) == {"ros2:CompressedImage:jpeg"}
+
+
+def test_rig_bag_episodes_from_gaps_and_extrinsics_from_the_map(sim_run, both, tmp_path):
+    native, _ros = both
+    bag = tmp_path / "bag"
+    wrote = _write_rig_bag(sim_run, bag, image="mono8", seed=3, skip=("/tf_static",))
+    stereo = json.loads(native.runs()["calibration_json"][0])
+    text = _rig_map("/rig/left/image", wrote["episodes"]).replace(
+        '[episodes]\nsource = "times"', '[episodes]\nsource = "gaps"\ngaps_on = "/rig/joint_states"\ngap_s = 0.3\n'
+        '# times unused:')
+    text = text.replace("\ntimes = ", "\n# times = ")
+    text += '\n[extrinsics]\nsource = "map"\n'
+    for i, cam in enumerate(("left", "right")):
+        R = np.asarray(stereo["R"][i]).ravel().tolist()
+        text = text.replace(f'info = "/rig/{cam}/camera_info"',
+                            f'info = "/rig/{cam}/camera_info"\nrotation = {R}\ntranslation = {list(stereo["t"][i])}')
+    (tmp_path / "map.toml").write_text(text)
+    s = ingest([str(bag)], str(tmp_path / "ds"), topic_map=load_map(tmp_path / "map.toml"))
+    assert s.exit_code == 0 and s.ingested == 1, s.lines()
+    ds = Dataset(tmp_path / "ds")
+    cal = json.loads(ds.runs()["calibration_json"][0])
+    for k in ("R", "t", "centers"):
+        assert np.allclose(cal[k], stereo[k], atol=1e-12), k
+    eps, neps = ds.episodes(), native.episodes()
+    assert len(eps) == len(neps) == 2
+    # an episode from the gaps spans the joint samples: within one servo sample of the markers
+    assert np.all(np.abs(eps["start_t_ns"].to_numpy() - neps["start_t_ns"].to_numpy()) <= 10_000_000)
+    assert np.all(np.abs(eps["end_t_ns"].to_numpy() - neps["end_t_ns"].to_numpy()) <= 10_000_000)
+    assert estimate_dataset(ds.path).exit_code == 0
+
+
+def test_rig_bag_custom_message_type_from_the_bags_definition(sim_run, both, tmp_path):
+    """The microphone on a rig's own type (rig_msgs/msg/MicPeak, unknown to the typestore):
+    registered from the bag's ros2msg schema, its field 'peak' read at the header stamps."""
+    native, _ros = both
+    bag = tmp_path / "bag"
+    wrote = _write_rig_bag(sim_run, bag, custom_mic=True, seed=4)
+    text = _rig_map("/rig/left/image", wrote["episodes"]).replace('[time.topics."/rig/mic"]\nsource = "log"', "")
+    (tmp_path / "map.toml").write_text(text.replace('field = "data"', 'field = "peak"'))
+    s = ingest([str(bag)], str(tmp_path / "ds"), topic_map=load_map(tmp_path / "map.toml"))
+    assert s.exit_code == 0, s.lines()
+    a, b = native.load("impacts"), Dataset(tmp_path / "ds").load("impacts")
+    assert np.array_equal(a["t_ns"], b["t_ns"])
+    assert np.allclose(a["amplitude"], b["amplitude"], rtol=1e-6, atol=0)  # float32 on the wire
+    # a field that is not a number is refused naming the key
+    (tmp_path / "bad.toml").write_text(text.replace('field = "data"', 'field = "header.frame_id"'))
+    s = ingest([str(bag)], str(tmp_path / "ds2"), topic_map=load_map(tmp_path / "bad.toml"))
+    assert s.exit_code == 1 and "map key microphone.field" in s.failed[0]["error"]
