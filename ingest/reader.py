@@ -535,7 +535,11 @@ def format_info(info: RecordingInfo, max_episodes: int = 50) -> str:
         lines.append("run        " + "  ".join(f"{k}={run[k][:16] if k == 'thresholds_sha256' else run[k]}"
                                              for k in keys if run.get(k)))
     missing = [t for t in ch.REQUIRED_TOPICS if info.channel(t) is None]
-    if missing:
+    ros2 = bool(info.channels) and run is None and all("/msg/" in c.schema_name for c in info.channels)
+    if ros2:  # ROS 2 message types on every channel: a rosbag2 bag, not a dpp recording
+        lines.append("ros2 bag   not a dpp recording: ingest it with a topic map, dpp ingest --map MAP.toml "
+                     "(README, 'ROS 2 bags')")
+    elif missing:
         lines.append(f"missing    {', '.join(missing)}")
     width = max([len(c.topic) for c in info.channels] + [5])
     swidth = max([len(c.schema_name) for c in info.channels] + [6])

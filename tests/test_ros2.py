@@ -544,6 +544,10 @@ def test_a_ros2_bag_without_map_says_to_use_one(exported, tmp_path):
     s = ingest([exported], str(tmp_path / "ds"))
     assert s.exit_code == 1
     assert "ROS 2 bag" in s.failed[0]["error"] and "--map" in s.failed[0]["error"]
+    from ingest.reader import format_info
+
+    text = format_info(read_info(next(pathlib.Path(exported).glob("*.mcap"))))
+    assert "ros2 bag   not a dpp recording: ingest it with a topic map" in text and "missing  " not in text
 
 
 def test_cli_export_and_ingest_map_errors(sim_run, exported, tmp_path, capsys):
