@@ -18,7 +18,7 @@ The bag holds one ROS message per sample (the native recording batches ~1 s of s
 per message), so messages per second are not comparable between the two paths; simulated
 seconds per wall second are.
 
-Usage: python benchmarks/bench_ros2.py [--episodes 3] [--repeat 5]
+Usage: python benchmarks/bench_ros2.py [--episodes 2] [--repeat 5]
 """
 
 from __future__ import annotations
@@ -73,7 +73,7 @@ def bare_read(bag: str) -> int:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--episodes", type=int, default=3)
+    ap.add_argument("--episodes", type=int, default=2)
     ap.add_argument("--repeat", type=int, default=5)
     args = ap.parse_args()
     rec, bags = inputs(ROOT / ".cache" / "bench_ros2" / f"e{args.episodes}", args.episodes)
