@@ -10,11 +10,15 @@ the docstring says so.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import numpy as np
+import pandas as pd
 import pytest
 
+from pipeline import reestimate as rx
+from pipeline import relabel as rl
 from pipeline.camera import default_stereo
 from pipeline.features import CATCH, HOLD, JUGGLE, PALM
 from pipeline.controller import control_law
@@ -158,3 +162,142 @@ def test_badly_thrown_ball_is_juggled_before_it_is_caught(throw):
         if r.result.outcome == "success" and int(r.modes[-1, 1]) == PALM and math.isfinite(t_catch):
             ok.append(seed)
     assert len(ok) >= 4, ok
+
+
+# ------------------------------------------------------------------ 4. Figure 1 traces with their causes
+# Episodes found from seeded batches by their mode sequences (HOLD left out); each switch is
+# explained by relabel (pipeline.relabel) on the offline re-estimate of the same episode
+# (blob channel): ``agree`` (the re-estimated state supports the new mode), ``spurious``
+# and ``cause`` (observer_error, latency, threshold_edge, ...).
+
+K = Thresholds()
+DROP_HIGH = (GX, GY, 1.6, 0.0, 0.0, 0.0)   # eta ~ 15.7 J/kg
+
+
+@functools.lru_cache(maxsize=None)
+def run_relabelled(initial: tuple, seed: int) -> tuple[Run, pd.DataFrame]:
+    """A run as ``run`` and the relabel table of its online modes (hand-tuned thresholds)."""
+    runner = EpisodeRunner(CFG, CALIB, Thresholds(), np.random.default_rng(seed), initial=np.asarray(initial, float))
+    segs = list(runner.segments())
+    cat = lambda name: np.concatenate([getattr(s, name) for s in segs])  # noqa: E731
+    r = Run(runner.result(), cat("truth"), cat("modes"), cat("truth_impacts"), cat("pokes"))
+    b0, b1 = (np.concatenate([s.blobs[c] for s in segs]) for c in (0, 1))
+    joints, mic = cat("joints"), cat("mic")
+    ns = lambda t: np.round(np.asarray(t) * 1e9).astype(np.int64)  # noqa: E731
+    est = rx.reestimate_episode(t_ns=ns(r.truth[:, 0]), found=np.stack([b0[:, 4] > 0, b1[:, 4] > 0], axis=1),
+                                uv=np.stack([b0[:, 1:3], b1[:, 1:3]], axis=1), calib=CALIB,
+                                joints_t_ns=ns(joints[:, 0]), q_rad=joints[:, 4:7], qd_radps=joints[:, 10:13],
+                                mic_t_ns=ns(mic[:, 0]), params=rx.EstimateParams.from_config(CFG))
+    m = r.modes
+    modes = pd.DataFrame({"t_ns": ns(m[:, 0]), "mode": m[:, 1].astype(np.int64), "eta_jpkg": m[:, 2],
+                          "phi_m": m[:, 3], "kappa_mps": m[:, 4], "switched": m[:, 5] > 0,
+                          "k1_jpkg": K.k1_jpkg, "k2_m": K.k2_m, "k3_mps": K.k3_mps, "k4_jpkg": K.k4_jpkg})
+    return r, rl.relabel_episode(modes, est.states, est.impacts, CFG.deployment, CFG.physics).table
+
+
+def switches(table: pd.DataFrame) -> pd.DataFrame:
+    """The behaviour switches (HOLD left out: a switch into or out of hold joins the
+    behaviours on both sides) as relabel rows with a ``from_mode`` column, in time order."""
+    on = table["online_mode"].to_numpy()
+    keep = np.flatnonzero(on != HOLD)
+    rows, prev = [], None
+    for i in keep:
+        if prev is not None and on[i] != prev:
+            rows.append(i)
+        prev = on[i]
+    out = table.iloc[rows].copy()
+    out["from_mode"] = [int(on[keep[np.searchsorted(keep, i) - 1]]) for i in rows]
+    out["t_s"] = out["t_ns"] * 1e-9
+    return out
+
+
+def ends_in_palm_at_rest(r: Run) -> bool:
+    t_rest = r.result.time_to_rest_s
+    after = r.modes[r.modes[:, 0] >= t_rest, 1]
+    return r.result.outcome == "success" and math.isfinite(t_rest) and len(after) > 10 and bool(np.all(after == PALM))
+
+
+MISPREDICTED_DROPS = (44, 49, 57, 68, 89)
+
+
+def test_figure1a_a_mispredicted_bounce_sends_catch_back_to_juggle():
+    """Figure 1(a): dropped 1.6 m above the goal; juggle's first hit drains the energy and
+    catch takes over; then, in the flight after that hit, the observer's estimate of the
+    bounce goes wrong (horizontal speed 0.33-0.88 m/s where the re-estimate has < 0.02 m/s:
+    kappa above K3), and catch falls back to juggle. Relabel marks that switch spurious,
+    cause observer_error; within 50 ms the estimate recovers and catch (or palm) resumes,
+    and the ball still ends in palm at rest. The seeds are those of seeds 40..99 of this
+    drop whose modes go catch -> juggle (the 1.2 m drop above does not show it in seeds
+    0..99): every one of them shows the trace (measured 5 of 5; at least 4 required)."""
+    traces = 0
+    for seed in MISPREDICTED_DROPS:
+        r, table = run_relabelled(DROP_HIGH, seed)
+        assert ends_in_palm_at_rest(r), (seed, r.result)
+        sw = switches(table)
+        back = sw[(sw["from_mode"] == CATCH) & (sw["online_mode"] == JUGGLE)]
+        if not len(back):
+            continue
+        s = back.iloc[0]
+        t = float(s["t_s"])
+        hits = r.impacts[r.impacts[:, 5] == 0, 0]
+        before = hits[hits <= t]
+        assert len(before) >= 1 and r.mode_at(before[0] - 0.005) == JUGGLE, seed  # juggle's hit first
+        assert t - before[-1] > 0.05, seed  # in the flight after a hit (measured 149-367 ms), not at an impact
+        assert bool(s["spurious"]) and s["cause"] == "observer_error", (seed, s.to_dict())
+        assert s["kappa_online_mps"] > K.k3_mps > s["kappa_mps"], (seed, s.to_dict())
+        nxt = sw[sw["t_s"] > t]
+        assert len(nxt) and float(nxt["t_s"].iloc[0]) - t < 0.05 and int(nxt["online_mode"].iloc[0]) in (CATCH, PALM)
+        traces += 1
+    assert traces >= 4, traces
+
+
+POOR_THROWS = (0, 22)
+
+
+def test_figure1b_a_poorly_introduced_throw_switches_several_times():
+    """Figure 1(b): the lateral bad throw (0.12 m off the goal, 0.25 m/s away), seeds 0 and
+    22 of 30 (the two whose mode sequences have a switch to palm right after the first hit):
+    at least 8 behaviour switches before the ball rests (measured 8 and 9). Their causes:
+    the first hit is mispredicted (online eta 0.25-0.30 J/kg where the re-estimate has
+    8.1-8.2: the observer put the bounce at rest), juggle -> palm is spurious with cause
+    observer_error, and juggle resumes within 60 ms; the later catch <-> juggle switches
+    come with the ball's re-estimated distance from the goal within 5 mm of K2 (the catch
+    domain's edge, where the re-estimate supports both modes); every switch that relabel
+    does not support has a cause other than unexplained."""
+    for seed in POOR_THROWS:
+        r, table = run_relabelled(BAD_THROWS["lateral"], seed)
+        assert ends_in_palm_at_rest(r), (seed, r.result)
+        sw = switches(table)
+        assert len(sw) >= 8, (seed, len(sw))
+        first = sw.iloc[0]
+        assert (first["from_mode"], first["online_mode"]) == (JUGGLE, PALM), seed
+        assert bool(first["spurious"]) and first["cause"] == "observer_error", (seed, first.to_dict())
+        assert first["eta_online_jpkg"] < K.k1_jpkg < first["eta_jpkg"], (seed, first.to_dict())
+        second = sw.iloc[1]
+        assert int(second["online_mode"]) == JUGGLE and float(second["t_s"]) - float(first["t_s"]) < 0.06
+        cj = sw[(sw["from_mode"] == CATCH) & (sw["online_mode"] == JUGGLE)]
+        assert len(cj) >= 1 and (np.abs(cj["phi_m"] - K.k2_m) < 0.005).all(), (seed, cj["phi_m"].tolist())
+        assert (sw.loc[~sw["agree"], "cause"] != "unexplained").all() and (sw.loc[~sw["agree"], "cause"] != "").all()
+
+
+FAILED_CATCHES = (17, 18)
+
+
+def test_figure1c_three_catch_attempts_fail_before_success():
+    """Figure 1(c): the lateral bad throw, seeds 17 and 18 of 30 (the two whose mode
+    sequences go catch -> juggle three times before palm): three catch attempts end back in
+    juggle, then the ball is caught and ends in palm at rest. Their cause, from relabel:
+    each failed attempt ends where the ball's re-estimated distance from the goal crosses
+    K2 (within 5 mm of it), and relabel supports the switch (agree): the ball really is on
+    the catch domain's edge, the attempts fail on the ball's state, not on an estimation
+    error. (These attempts are catch stretches in flight, 3-80 ms long; a catch that
+    bounces the ball and loses it is rare here: 4 of 150 default throws have one, none two.)"""
+    for seed in FAILED_CATCHES:
+        r, table = run_relabelled(BAD_THROWS["lateral"], seed)
+        assert ends_in_palm_at_rest(r), (seed, r.result)
+        sw = switches(table)
+        t_palm = float(sw.loc[sw["online_mode"] == PALM, "t_s"].iloc[0])
+        failed = sw[(sw["from_mode"] == CATCH) & (sw["online_mode"] == JUGGLE) & (sw["t_s"] < t_palm)]
+        assert len(failed) >= 3, (seed, len(failed))
+        assert failed["agree"].all(), (seed, failed[["t_s", "cause"]].to_dict("list"))
+        assert (np.abs(failed["phi_m"] - K.k2_m) < 0.005).all(), (seed, failed["phi_m"].tolist())
