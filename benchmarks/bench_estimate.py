@@ -102,8 +102,7 @@ def accuracy(n: int) -> None:
         ep, est = T.simulate(e), T.estimate(e)
         p = T.errors(ep, est)
         pe.append(p[0]), ve.append(p[1]), ope.append(p[2]), ove.append(p[3])
-        idx = np.searchsorted(ep.truth[:, 0], ep.observer[:, 0] - 1e-9)
-        ok = np.isfinite(est.states["x_m"].to_numpy()[idx])
+        idx, ok = T.same_samples(ep, est)  # the samples of T.errors
         con.append(ep.truth[idx, 7][ok] > 0)
     pe, ve, ope, ove, con = map(np.concatenate, (pe, ve, ope, ove, con))
     print(f"  absolute (frames): position {T.rms(pe) * 1e3:.1f} mm (observer {T.rms(ope) * 1e3:.1f}), velocity "

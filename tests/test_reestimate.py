@@ -120,6 +120,15 @@ def estimate(episode: int, cfg: SimConfig = CFG, perfect: bool = False, use_blob
     return rx.reestimate_episode(**estimate_inputs(ep, use_blobs))
 
 
+def same_samples(ep: SimEpisode, est: rx.EpisodeEstimate) -> tuple[np.ndarray, np.ndarray]:
+    """The rows of the truth (and of ``est.states``) at the observer's sample times, and
+    the mask of the samples both estimators have: the observer valid and the re-estimated
+    state supported (measured or bridged)."""
+    idx = np.searchsorted(ep.truth[:, 0], ep.observer[:, 0] - 1e-9)
+    has = np.isfinite(est.states["x_m"].to_numpy()[idx]) & supported_mask(est.states)[idx]
+    return idx, has & (ep.observer[:, 13] > 0)
+
+
 def errors(ep: SimEpisode, est: rx.EpisodeEstimate):
     """Position and velocity errors [m, m/s] of the re-estimate and of the observer on the
     same samples: the observer's valid sample times where the re-estimate has a supported
@@ -127,11 +136,10 @@ def errors(ep: SimEpisode, est: rx.EpisodeEstimate):
     before the first), the velocity jump of that impact [m/s], and the fraction of the
     observer's valid samples with a supported re-estimated state."""
     T, ob = ep.truth, ep.observer
-    idx = np.searchsorted(T[:, 0], ob[:, 0] - 1e-9)
+    idx, ok = same_samples(ep, est)
     E = est.states[["x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps"]].to_numpy()[idx]
     has = np.isfinite(E[:, 0]) & supported_mask(est.states)[idx]
     valid = ob[:, 13] > 0
-    ok = has & valid
     imp = ep.truth_impacts[ep.truth_impacts[:, 5] == 0]
     t = T[idx, 0]
     since = np.full(len(t), np.inf)
