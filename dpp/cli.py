@@ -278,7 +278,7 @@ def cmd_ingest(args) -> int:
     try:
         summary = ingest(args.paths, args.out, workers=args.workers, executor=args.executor,
                          ray_address=args.ray_address, shard_index=args.shard_index, num_shards=args.num_shards,
-                         progress=bar.update, topic_map=topic_map)
+                         progress=bar.update, topic_map=topic_map, compact=args.compact)
     finally:
         bar.close()
     if args.json:
@@ -294,9 +294,24 @@ def cmd_ingest(args) -> int:
           + (f"relocated {s.relocated}, " if s.relocated else "") + f"failed {len(s.failed)} of {s.files} "
           f"file(s): {s.messages} messages, {s.simulated_s:.1f} s of recordings in {s.wall_s:.1f} s "
           f"({s.workers} worker(s), {s.executor})")
+    if s.compaction is not None:
+        from ingest.compact import CompactSummary, describe_summary
+
+        print(describe_summary(CompactSummary(**s.compaction)))
     print(f"dataset: {s.dataset}  (Parquet tables {s.dataset}/<table>/*.parquet; in Python: "
           f"ingest.dataset.Dataset({str(s.dataset)!r}))")
     return summary.exit_code
+
+
+def cmd_compact(args) -> int:
+    from ingest.compact import compact, describe_summary
+
+    s = compact(args.dataset, block=not args.no_wait)
+    if args.json:
+        _print_json(s.to_dict())
+    else:
+        print(describe_summary(s))
+    return 0
 
 
 def _print_problems(command: str, problems) -> None:
@@ -593,7 +608,24 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--json", action="store_true", help="print one JSON object (files, ingested, skipped, "
                    "partial, failed: [{path, error}], ...)")
     g.add_argument("--quiet", action="store_true", help="no progress bar")
+    g.add_argument("--compact", action="store_true", help="compact the dataset afterwards (as dpp compact does; "
+                   "skipped while another ingest session of the dataset still runs)")
     g.set_defaults(func=cmd_ingest)
+
+    c = sub.add_parser("compact", help="merge the per-run Parquet files of a dataset into few large files",
+                       description="Copy the rows of the runs kept in per-run files (<table>/<run_id>.parquet, as "
+                       "dpp ingest writes them) into compacted files <table>/c-*.parquet: sorted by run_id, row "
+                       "groups of whole runs with statistics, one file per table for a batch of 10,000 "
+                       "recordings. Compacted files holding rows of runs that were since re-ingested are "
+                       "rewritten. Safe to interrupt (kill -9 included: re-run it) and idempotent; readers "
+                       "(ingest.dataset.Dataset, dpp report ...) see the same rows before and after. Waits for "
+                       "ingest sessions of the dataset to end.")
+    c.add_argument("dataset", help="dataset folder (made by dpp ingest)")
+    c.add_argument("--no-wait", action="store_true", help="do nothing (exit 0) when an ingest session holds the "
+                   "dataset, instead of waiting for it")
+    c.add_argument("--json", action="store_true", help="print one JSON object (runs, tables, files_before, "
+                   "files_after, bytes_before, bytes_after, wall_s, ...)")
+    c.set_defaults(func=cmd_compact)
 
     r = sub.add_parser("report", help="HTML statistics report of a dataset",
                        description="Write a static HTML report (OUT/index.html, assets beside it, no network "

@@ -106,6 +106,8 @@ class Dataset:
     def refresh(self) -> None:
         """Re-read the manifest (runs committed by an ingest running meanwhile appear)."""
         self._state = mf.load_state(self.path)
+        self._compacted: dict[str, set[str]] | None = None
+        self._rank: dict[str, int] | None = None
         self._frame_cache.clear()
 
     @property
@@ -151,16 +153,38 @@ class Dataset:
 
     def files(self, table: str, runs: str | Iterable[str] | None = None) -> list[str]:
         """Paths of the Parquet files holding the visible rows of an ingest ``table``
-        (optionally of some runs only), in run order."""
+        (optionally of some runs only), in run order, each once. A compacted file
+        (``c-*.parquet``, see ingest.compact) holds rows of many runs, possibly of runs
+        that are no longer visible: read tables with ``load``, which selects the rows."""
+        return [p for p, _runs, _whole in self._file_groups(table, runs)]
+
+    def _file_groups(self, table: str, runs) -> list[tuple[str, list[str], bool]]:
+        """[(path, the chosen runs whose rows it holds, whether those are all the rows it
+        holds)] for an ingest ``table``, in run order. A file missing because a compaction
+        or re-ingest replaced it since this Dataset read the manifest: the manifest is read
+        again once."""
         if table not in tb.TABLES:
             raise DatasetError(f"{self.path}: unknown table {table!r}; ingest tables are {', '.join(tb.TABLES)}"
                                + (f"; derived: {', '.join(self.derived_tables())}" if self.derived_tables() else ""))
-        out = []
+        for attempt in (0, 1):
+            try:
+                return self._groups_once(table, runs)
+            except DatasetError:
+                if attempt:
+                    raise
+                self.refresh()
+        raise AssertionError("unreachable")
+
+    def _groups_once(self, table: str, runs) -> list[tuple[str, list[str], bool]]:
+        groups: dict[str, tuple[str, list[str]]] = {}
         for run_id in self._check_runs(runs):
             e = self._state.ingest_entry[run_id]
             rel = (e.get("files") or {}).get(table)
             if rel is None:
                 continue  # no rows of this table in this run
+            if rel in groups:
+                groups[rel][1].append(run_id)
+                continue
             p = os.path.join(self.path, rel)
             if not os.path.exists(p):  # committed but not yet renamed: read the temporary file
                 tmp = (e.get("temps") or {}).get(table)
@@ -169,8 +193,20 @@ class Dataset:
                 else:
                     raise DatasetError(f"{self.path}: file {rel} of run {run_id} is missing "
                                        "(re-run dpp ingest to repair)")
-            out.append(p)
+            groups[rel] = (p, [run_id])
+        out = []
+        for rel, (p, chosen) in groups.items():
+            whole = not mf.compacted_name(rel) or set(chosen) == self._contents().get(rel, set())
+            out.append((p, chosen, whole))
         return out
+
+    def _contents(self) -> dict[str, set[str]]:
+        """Compacted file -> the runs it holds (from the manifest; cached until refresh)."""
+        if self._compacted is None:
+            from ingest.compact import compacted_contents
+
+            self._compacted = compacted_contents(self._state)
+        return self._compacted
 
     # -- tables -----------------------------------------------------------------------------
 
@@ -197,9 +233,11 @@ class Dataset:
                 pairs.setdefault(item[0], set()).add(int(item[1]))
             runs = sorted(pairs) if runs is None else [r for r in _listify(runs, "runs") if r in pairs]
             eps = None
+        groups = None
         if table in tb.TABLES:
             schema = tb.schema(table)
-            paths = self.files(table, runs)
+            groups = self._file_groups(table, runs)
+            paths = [p for p, _r, _w in groups]
         else:
             schema, paths = self._derived_files(table)
             if runs is not None or pairs is not None:
@@ -243,9 +281,46 @@ class Dataset:
             out = schema.empty_table()
             out = out.select(columns) if columns is not None else out
             return _as(out, as_)
-        data = pads.dataset(paths, schema=schema, format="parquet")
-        out = data.to_table(columns=columns, filter=expr)
-        return _as(out, as_)
+        if groups is None or all(whole and len(chosen) == 1 for _p, chosen, whole in groups):
+            data = pads.dataset(paths, schema=schema, format="parquet")  # one file per run: in run order
+            out = data.to_table(columns=columns, filter=expr)
+            return _as(out, as_)
+        return _as(self._load_compacted(schema, groups, columns, expr), as_)
+
+    def _load_compacted(self, schema: pa.Schema, groups, columns, expr) -> pa.Table:
+        """Rows from files some of which hold many runs (compacted): a file read whole when
+        all its runs are chosen, else with a run_id filter (a range and a set, so pyarrow
+        skips the other runs' row groups by their statistics); then put in run order."""
+        cols = None if columns is None else list(columns) + ([] if "run_id" in columns else ["run_id"])
+        whole = [p for p, _chosen, w in groups if w]
+        pieces = []
+        if whole:
+            pieces.append(pads.dataset(whole, schema=schema, format="parquet").to_table(columns=cols, filter=expr))
+        for p, chosen, w in groups:
+            if w:
+                continue
+            if len(chosen) == 1:
+                sel = pc.field("run_id") == chosen[0]
+            else:
+                sel = ((pc.field("run_id") >= min(chosen)) & (pc.field("run_id") <= max(chosen))
+                       & pc.field("run_id").isin(chosen))
+            pieces.append(pads.dataset([p], schema=schema, format="parquet").to_table(
+                columns=cols, filter=sel if expr is None else expr & sel))
+        out = pa.concat_tables(pieces) if len(pieces) > 1 else pieces[0]
+        order = [r for _p, chosen, _w in groups for r in chosen]
+        if len(order) > 1 and out.num_rows:
+            pos = pc.index_in(out.column("run_id"), value_set=pa.array(sorted(order, key=self._run_rank().__getitem__)))
+            pos = pos.to_numpy(zero_copy_only=False) if isinstance(pos, pa.ChunkedArray) else pos.to_numpy()
+            if np.any(pos[1:] < pos[:-1]):
+                out = out.take(np.argsort(pos, kind="stable"))
+        if columns is not None:
+            out = out.select(list(columns))
+        return out
+
+    def _run_rank(self) -> dict[str, int]:
+        if self._rank is None:
+            self._rank = {r: i for i, r in enumerate(self.run_ids)}
+        return self._rank
 
     # -- frames -----------------------------------------------------------------------------
 

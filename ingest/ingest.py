@@ -33,7 +33,9 @@ temporary file still there), removes files of runs no longer referenced and temp
 files of dead processes on this host, and at the end it rewrites
 ``manifest/manifest.parquet``. A kill -9 at any moment therefore leaves only whole
 files, and no file of an uncommitted run under a visible name; re-running completes
-the job.
+the job. Ingest sessions hold the dataset lock shared (``manifest.DatasetLock``), so
+``dpp compact`` (ingest.compact, which moves runs into compacted files shared by many
+runs) never runs beside one; ingest never removes a compacted file.
 
 Errors: bad inputs never stop the batch; each problem is one line naming the file
 (``IngestSummary.lines()``). Usage errors (no inputs, bad flags) raise ConfigError.
@@ -56,6 +58,7 @@ import uuid
 from typing import Any, Callable
 
 import pyarrow as pa
+import pyarrow.compute  # noqa: F401 (pa.compute)
 import pyarrow.parquet as pq
 
 from dpp import __version__
@@ -171,8 +174,10 @@ def dataset_description(created_by: str | None = None) -> dict[str, Any]:
         "format": "dpp-dataset", "schema_version": tb.SCHEMA_VERSION, "recording_schema_version": ch.SCHEMA_VERSION,
         "created_by": created_by or f"dpp ingest {__version__}",
         "tables": list(tb.TABLES),
-        "files": "<table>/*.parquet: one file per run, named <run_id>.parquet, and " + EMPTY_FILE
-                 + " (no rows, the table's schema); derived tables in derived/<table>/*.parquet",
+        "files": "<table>/*.parquet: one file per run, named <run_id>.parquet, or compacted files c-*.parquet "
+                 "holding many runs sorted by run_id (dpp compact; a run re-ingested since leaves superseded rows in "
+                 "them until the next dpp compact: ingest.dataset.Dataset reads only the visible rows), and "
+                 + EMPTY_FILE + " (no rows, the table's schema); derived tables in derived/<table>/*.parquet",
         "columns": {t: tb.describe(t) for t in tb.TABLES},
         "topics": {t: sorted(topics.get(t, [])) for t in tb.TABLES},
         "units": dict(tb.UNITS),
@@ -266,7 +271,7 @@ def recover(root: str, state: mf.ManifestState) -> dict[str, int]:
             continue
         for rel in (e.get("files") or {}).values():
             p = os.path.join(root, rel)
-            if os.path.exists(p):
+            if mf.own_file(rel, run_id) and os.path.exists(p):  # a compacted file is compaction's to remove
                 os.remove(p)
                 done["removed_files"] += 1
     me = mf.host_token()
@@ -380,6 +385,7 @@ class IngestSummary:
     task_cpu_s: float = 0.0  # CPU seconds of the per-file tasks (their process, all threads)
     recovered: dict[str, int] = dataclasses.field(default_factory=dict)
     shard: str | None = None
+    compaction: dict | None = None  # ingest(..., compact=True): the CompactSummary as a dict
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -443,7 +449,8 @@ class _Committer:
             if run_id and run_id not in self.state.active:
                 e = self.state.ingest_entry.get(run_id)
                 for rel in ((e or {}).get("files") or {}).values():
-                    _remove(os.path.join(self.root, rel))
+                    if mf.own_file(rel, run_id):  # rows in a compacted file stay until dpp compact rewrites it
+                        _remove(os.path.join(self.root, rel))
 
     def _moved_here(self, holder: dict, path: str) -> bool:
         """Whether the run of ``holder`` should move to ``path``: its recording is not where
@@ -472,6 +479,7 @@ class _Committer:
             entry.update(path=path, rel_path=mf.relative_path(path, self.root), size_bytes=res["size_bytes"],
                          mtime_ns=res["mtime_ns"], dpp_version=__version__, dataset_schema_version=tb.SCHEMA_VERSION)
             temps = entry["temps"] = {"runs": self._rewrite_runs(holder, path, entry["rel_path"])}
+            entry["files"]["runs"] = f"runs/{run_id}.parquet"  # (a compacted runs file is never overwritten)
         entry["relocated_from"] = holder["path"]
         entries = [self.log.stamp(entry)]
         if mf.entry_key(holder) != key:
@@ -495,6 +503,8 @@ class _Committer:
         if not os.path.exists(final) and tmp_old and os.path.exists(os.path.join(self.root, tmp_old)):
             final = os.path.join(self.root, tmp_old)  # committed, not yet renamed
         table = pq.read_table(final, schema=tb.schema("runs"))
+        if mf.compacted_name(holder["files"]["runs"]):  # the run's row out of a compacted file
+            table = table.filter(pa.compute.equal(table.column("run_id"), holder["run_id"]))
         for name, value in (("path", path), ("rel_path", rel_path)):
             i = table.schema.get_field_index(name)
             table = table.set_column(i, table.schema.field(i), pa.array([value] * table.num_rows, pa.string()))
@@ -620,7 +630,8 @@ class _Committer:
 
 def ingest(paths: list[str], out: str, *, workers: int = 1, executor: Any = "local", ray_address: str | None = None,
            shard_index: int | None = None, num_shards: int | None = None,
-           progress: Callable[[int], None] | None = None, topic_map: Any = None) -> IngestSummary:
+           progress: Callable[[int], None] | None = None, topic_map: Any = None,
+           compact: bool = False) -> IngestSummary:
     """Ingest the recordings named by ``paths`` into the dataset folder ``out``; see the
     module docstring. ``progress(n)`` is called as inputs finish. Raises ConfigError for
     usage errors; problems of single files are reported in the summary, never raised.
@@ -628,7 +639,9 @@ def ingest(paths: list[str], out: str, *, workers: int = 1, executor: Any = "loc
     as is and not closed (benchmarks keep a warm pool across runs). ``topic_map``: an
     ``ingest.topicmap.TopicMap``: the inputs are ROS 2 bags (MCAP files, bag folders) read
     with it (ingest.ros2ingest) into the same tables; the map's hash joins the run_id and
-    the manifest entry, so a changed map re-ingests the bags."""
+    the manifest entry, so a changed map re-ingests the bags. ``compact``: compact the
+    dataset afterwards (ingest.compact; ``summary.compaction``), unless another ingest
+    session is still running (then it says so and leaves it to ``dpp compact``)."""
     t_start = time.perf_counter()
     if not paths:
         raise ConfigError("no input paths given")
@@ -654,8 +667,16 @@ def ingest(paths: list[str], out: str, *, workers: int = 1, executor: Any = "loc
     summary = IngestSummary(dataset=root, session=session, workers=workers,
                             executor=executor if own_executor else type(executor).__name__,
                             shard=None if num_shards is None else f"{shard_index}/{num_shards}")
-    state = mf.load_state(root)
-    summary.recovered = recover(root, state)
+    lock = mf.DatasetLock(root, exclusive=False)  # shared with other ingest sessions, never beside dpp compact
+    lock.acquire()
+    try:
+        state = mf.load_state(root)
+        summary.recovered = recover(root, state)
+    except BaseException:
+        lock.release()
+        if own_executor:
+            ex.close()
+        raise
     log = mf.LogWriter(root, session)
     committer = _Committer(root, state, log)
     records: list[dict] = [{"path": p, "status": "failed", "errors": ["no such file or directory"],
@@ -715,11 +736,16 @@ def ingest(paths: list[str], out: str, *, workers: int = 1, executor: Any = "loc
         if own_executor:
             ex.close()
         log.close()
+        lock.release()
     if failure:
         raise IngestError(f"{root}: cannot write the dataset ({failure[0]})") from failure[0]
     records += [r for r in committed if r is not None]
     if log.wrote:
         mf.consolidate(root)
+    if compact:  # after this session's lock is released; skipped while another session still ingests
+        from ingest.compact import compact as compact_dataset
+
+        summary.compaction = compact_dataset(root, block=False).to_dict()
     records.sort(key=lambda r: r["path"])
     summary.inputs = records
     summary.files = len(records)

@@ -386,11 +386,63 @@ def consolidate(root: str) -> str:
             fcntl.flock(lock.fileno(), fcntl.LOCK_UN)
 
 
+COMPACT_LOCK = ".compact.lock"
+
+
+def compacted_name(rel: str) -> bool:
+    """Whether the dataset file ``rel`` (``<table>/<name>.parquet``) is a compacted file
+    (``c-*.parquet``, rows of many runs, written only by ``ingest.compact``) rather than the
+    file of one run (``<run_id>.parquet``)."""
+    return rel.rsplit("/", 1)[-1].startswith("c-")
+
+
+def own_file(rel: str, run_id: str) -> bool:
+    """Whether ``rel`` is the per-run file of ``run_id`` (the only kind ingest may remove)."""
+    return rel.rsplit("/", 1)[-1] == f"{run_id}.parquet"
+
+
+class DatasetLock:
+    """The dataset's compaction lock (``manifest/.compact.lock``, an flock): ingest sessions
+    hold it shared (shards run together), ``dpp compact`` holds it exclusive, so a
+    compaction never runs beside an ingest that could commit a new version of a run it is
+    copying. ``acquire(block=False)`` returns False when it is held the other way."""
+
+    def __init__(self, root: str, exclusive: bool) -> None:
+        self.path = os.path.join(root, MANIFEST_DIR, COMPACT_LOCK)
+        self.exclusive = exclusive
+        self._f = None
+
+    def acquire(self, block: bool = True) -> bool:
+        os.makedirs(os.path.dirname(self.path), exist_ok=True)
+        f = open(self.path, "a+")
+        flags = (fcntl.LOCK_EX if self.exclusive else fcntl.LOCK_SH) | (0 if block else fcntl.LOCK_NB)
+        try:
+            fcntl.flock(f.fileno(), flags)
+        except BlockingIOError:
+            f.close()
+            return False
+        self._f = f
+        return True
+
+    def release(self) -> None:
+        if self._f is not None:
+            fcntl.flock(self._f.fileno(), fcntl.LOCK_UN)
+            self._f.close()
+            self._f = None
+
+    def __enter__(self) -> DatasetLock:
+        self.acquire()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.release()
+
+
 def latest_table(state: ManifestState) -> pa.Table:
     """The latest entry of every input, sorted by path (MANIFEST_SCHEMA)."""
     return entries_table(sorted(state.latest.values(), key=lambda e: (e["path"], entry_key(e))))
 
 
-__all__ = ["ManifestState", "LogWriter", "MANIFEST_DIR", "MANIFEST_SCHEMA", "at_key", "consolidate", "entries_table",
+__all__ = ["DatasetLock", "ManifestState", "LogWriter", "compacted_name", "own_file", "MANIFEST_DIR", "MANIFEST_SCHEMA", "at_key", "consolidate", "entries_table",
            "entry_key", "input_key", "key_location", "latest_table", "load_entries", "load_state", "locate",
            "new_session", "host_token", "relative_path"]
