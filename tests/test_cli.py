@@ -73,6 +73,8 @@ def test_every_json_output_is_standard_json(tmp_path, capsys):
     assert info["episodes"]
     ing = run(["ingest", str(rec), str(probes), "--out", str(ds), "--json"])
     assert ing["ingested"] == ing["files"]
+    comp = run(["compact", str(ds), "--json"])  # the stages below read the compacted dataset
+    assert comp["runs"] == ing["ingested"] and comp["files_after"] < comp["files_before"]
     est = run(["estimate", str(ds), "--json"])
     rel = run(["relabel", str(ds), "--json"])
     assert not est["failed"] and not rel["failed"]
