@@ -33,14 +33,39 @@ def _run(cmd, cwd, env, timeout=900):
     return p
 
 
+def _source_snapshot(dst: Path) -> Path:
+    """A copy of the checkout's source files (tracked and untracked-but-not-ignored, as git
+    lists them; outside git every file but the venv, caches and outputs) to build the sdist
+    from: the build stages its release tree in the folder it runs in, and the tests running
+    beside this one (pytest -n) create and remove temporary files in the checkout, which a
+    build there could list and then not find."""
+    try:
+        out = subprocess.run(["git", "ls-files", "-z", "--cached", "--others", "--exclude-standard"], cwd=ROOT,
+                             capture_output=True, check=True).stdout
+        names = [n for n in out.decode().split("\0") if n]
+    except (OSError, subprocess.CalledProcessError):
+        skip = {".venv", ".git", ".cache", "demo-out", "__pycache__", "build", "dist"}
+        names = [str(p.relative_to(ROOT)) for p in ROOT.rglob("*")
+                 if p.is_file() and not skip & set(p.relative_to(ROOT).parts)]
+    for name in names:
+        (dst / name).parent.mkdir(parents=True, exist_ok=True)
+        try:
+            shutil.copy2(ROOT / name, dst / name)
+        except (FileNotFoundError, IsADirectoryError):
+            pass  # a temporary file of a test running beside this one, gone already
+    return dst
+
+
 @pytest.fixture(scope="module")
 def installed(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("wheel")
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "NUMBA_CACHE_DIR", "VIRTUAL_ENV")}
-    # sdist from the checkout, then the wheel from the sdist (the sdist holds what a build needs)
+    # sdist from (a snapshot of) the checkout, then the wheel from the sdist (the sdist holds
+    # what a build needs)
+    src = _source_snapshot(tmp / "src")
     sdist_dir = tmp / "sdist"
     code = f"from setuptools import build_meta as b; print(b.build_sdist({str(sdist_dir)!r}))"
-    sdist = sdist_dir / _run([sys.executable, "-c", code], ROOT, env).stdout.strip().splitlines()[-1]
+    sdist = sdist_dir / _run([sys.executable, "-c", code], src, env).stdout.strip().splitlines()[-1]
     with tarfile.open(sdist) as t:
         names = t.getnames()
     top = names[0].split("/")[0]
