@@ -8,8 +8,8 @@ copies the rows of many runs into *compacted files* ``<table>/c-<compaction>-<k>
   per-run file has them); row groups hold whole runs (``ROW_GROUP_ROWS`` rows or more; a
   longer run is split), so the row-group statistics of ``run_id`` (min/max, written for
   every column) let a reader of some runs skip the others' row groups; the Parquet footer
-  says the file is sorted by ``run_id``; same encodings as ingest (zstd, dictionary for
-  strings, byte-stream-split floats);
+  says the file is sorted by ``run_id``; the encodings of every dataset file
+  (``ingest.tables.parquet_options``);
 - a new file is started after ``FILE_ROWS`` rows, so a batch of 10,000 small recordings
   gives one file per table.
 
@@ -209,16 +209,12 @@ class _Writer:
 
     def __init__(self, root: str, table: str, cid: str, schema: pa.Schema, row_group_rows: int, file_rows: int,
                  after_row_group: Callable[[], None] | None = None) -> None:
-        from ingest.extract import _dictionary_columns, _split_columns
-
         self.root, self.table, self.cid = root, table, cid
         meta = dict(schema.metadata or {})
         meta[b"dpp.compaction"] = cid.encode()
         self.schema = schema.with_metadata(meta)
         self.row_group_rows, self.file_rows = row_group_rows, file_rows
-        self.opts = dict(compression="zstd", use_dictionary=_dictionary_columns(schema),
-                         use_byte_stream_split=_split_columns(schema),
-                         sorting_columns=[pq.SortingColumn(schema.get_field_index("run_id"))])
+        self.opts = dict(tb.parquet_options(schema), sorting_columns=[pq.SortingColumn(schema.get_field_index("run_id"))])
         self.files: list[tuple[str, str]] = []  # (temporary rel, final rel)
         self.run_file: dict[str, str] = {}  # run_id -> final rel
         self.rows = 0

@@ -596,9 +596,7 @@ class _Extractor:
 
     def _open(self, table: _Rows) -> None:
         table.rel, table.path = self._temp(table.name)
-        table.writer = pq.ParquetWriter(table.path, table.schema, compression="zstd",
-                                        use_dictionary=_dictionary_columns(table.schema),
-                                        use_byte_stream_split=_split_columns(table.schema))
+        table.writer = pq.ParquetWriter(table.path, table.schema, **tb.parquet_options(table.schema))
 
     def _flush(self, table: _Rows) -> None:
         if not table.pieces:
@@ -738,8 +736,7 @@ class _Extractor:
         self.res.files[name] = rel
         self.res.rows[name] = arrow.num_rows
         self.pending_writes.append(_WRITERS.submit(
-            pq.write_table, arrow, path, compression="zstd", use_dictionary=_dictionary_columns(arrow.schema),
-            use_byte_stream_split=_split_columns(arrow.schema)))
+            pq.write_table, arrow, path, **tb.parquet_options(arrow.schema)))
 
     def _finish_tables(self) -> None:
         try:

@@ -70,6 +70,8 @@ _COLUMNS: dict[str, list[tuple[str, pa.DataType]]] = {
     ],
     # the control step's input at every servo tick: step time, time of the newest measurement in
     # the estimate, the estimate for the step time, the observer's validity flag
+    # (float64, not float32: a replay through the live controller reproduces the recorded modes
+    # bit for bit from these inputs, tests/test_replay.py)
     "control_inputs": [
         ("run_id", _S), ("episode", _I64), ("t_ns", _I64), ("estimate_t_ns", _I64),
         ("x_m", _F64), ("y_m", _F64), ("z_m", _F64), ("vx_mps", _F64), ("vy_mps", _F64), ("vz_mps", _F64),
@@ -80,12 +82,13 @@ _COLUMNS: dict[str, list[tuple[str, pa.DataType]]] = {
         ("u_px", _F32), ("v_px", _F32), ("mass", _F32), ("found", _B),
         ("window_u_px", _F32), ("window_v_px", _F32), ("window_half_px", _F32),
     ],
+    # (float32: see FLOAT32_COLUMNS)
     "joints": [
         ("run_id", _S), ("episode", _I64), ("t_ns", _I64),
-        ("phi_ref_rad", _F64), ("theta_ref_rad", _F64), ("psi_ref_rad", _F64),
-        ("phi_rad", _F64), ("theta_rad", _F64), ("psi_rad", _F64),
-        ("phi_ref_radps", _F64), ("theta_ref_radps", _F64), ("psi_ref_radps", _F64),
-        ("phi_radps", _F64), ("theta_radps", _F64), ("psi_radps", _F64),
+        ("phi_ref_rad", _F32), ("theta_ref_rad", _F32), ("psi_ref_rad", _F32),
+        ("phi_rad", _F32), ("theta_rad", _F32), ("psi_rad", _F32),
+        ("phi_ref_radps", _F32), ("theta_ref_radps", _F32), ("psi_ref_radps", _F32),
+        ("phi_radps", _F32), ("theta_radps", _F32), ("psi_radps", _F32),
     ],
     # microphone impacts: detection time and peak amplitude (full scale 1)
     "impacts": [("run_id", _S), ("episode", _I64), ("t_ns", _I64), ("amplitude", _F64)],
@@ -158,6 +161,46 @@ COLUMN_UNITS: dict[str, str] = {
 """Units of the columns whose name has no unit suffix (``n_*`` columns are counts)."""
 
 
+FLOAT32_COLUMNS: dict[str, str] = {
+    "joints": "encoder angles and rates and the servo references: float32 resolves 2.4e-7 rad at pi rad (a "
+              "20-bit encoder resolves 6e-6 rad) and 1e-6 rad/s at 10 rad/s",
+    "observer": "var_*: variances, kept to 7 significant digits",
+    "truth": "var_*: variances (zero for the simulator's truth)",
+    "blobs": "image coordinates, masses and windows: float32 in the recording too",
+}
+"""Tables with float32 columns and why their precision suffices (relative rounding at most
+2**-24, so ``dataset == float32(recording)`` exactly). The recordings hold these as float64
+(``double`` in the wire schema) except blobs and variances; a reader sees them rounded to
+float32. What is compared or replayed bit for bit stays float64: ``control_inputs`` (the
+controller's input at every tick: replaying it through ``pipeline.controller`` reproduces
+the recorded modes and features exactly, although cameras resolving ~1 mm would allow
+float32), ball states (observer, truth, re-estimated states), the switching features and
+thresholds (modes), impacts, pokes, paddle poses, calibrations. ``joints`` is ~30 % of the
+bytes of a no-frames dataset; float32 halves it (README, 'Storage')."""
+
+TIME_COLUMNS_DELTA = True
+"""int64 columns (``t_ns``, ``*_t_ns``, offsets, counts) are written with the
+DELTA_BINARY_PACKED encoding: sorted times become small deltas before zstd."""
+
+
+def parquet_options(schema: pa.Schema) -> dict:
+    """The Parquet writer settings of every dataset file written by ingest and compaction
+    (``pyarrow.parquet.ParquetWriter``/``write_table`` keyword arguments): zstd; dictionary
+    encoding for strings and ``episode`` (few distinct values); BYTE_STREAM_SPLIT for floats
+    (measured values: their bytes split into streams compress better than plain);
+    DELTA_BINARY_PACKED for the other int64 columns (sorted ``t_ns`` -> small deltas);
+    column statistics (min/max) for every column, so readers skip row groups."""
+    dictionary = [f.name for f in schema if pa.types.is_string(f.type) or f.name == "episode"]
+    encoding = {}
+    for f in schema:
+        if pa.types.is_floating(f.type):
+            encoding[f.name] = "BYTE_STREAM_SPLIT"
+        elif f.type == pa.int64() and f.name != "episode" and TIME_COLUMNS_DELTA:
+            encoding[f.name] = "DELTA_BINARY_PACKED"
+    return {"compression": "zstd", "use_dictionary": dictionary, "column_encoding": encoding,
+            "write_statistics": True}
+
+
 def column_unit(name: str, dtype: pa.DataType | None = None) -> str | None:
     """The unit of a column named ``name``: from ``COLUMN_UNITS``, then ``n_*`` counts, then
     the longest matching suffix of ``UNITS``; None for text, flags and identifiers."""
@@ -218,5 +261,5 @@ def derived_schema(table: str) -> pa.Schema:
     return pa.schema(cols, metadata={"dpp.table": table, "dpp.schema_version": SCHEMA_VERSION})
 
 
-__all__ = ["COLUMN_UNITS", "DERIVED", "SCHEMA_VERSION", "SIM_ONLY", "TABLES", "UNITS", "column_unit", "columns",
+__all__ = ["COLUMN_UNITS", "DERIVED", "FLOAT32_COLUMNS", "parquet_options", "SCHEMA_VERSION", "SIM_ONLY", "TABLES", "UNITS", "column_unit", "columns",
            "derived_schema", "describe", "schema"]

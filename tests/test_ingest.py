@@ -174,7 +174,11 @@ def _expected_from_reader(path: str) -> dict[str, dict[str, np.ndarray]]:
 
 
 def _same(a: np.ndarray, b: np.ndarray) -> bool:
+    """``a`` (dataset) equals ``b`` (reader, simulator) exactly; a float32 column of the
+    contract (ingest.tables.FLOAT32_COLUMNS) equals the float64 value rounded to nearest."""
     a, b = np.asarray(a), np.asarray(b)
+    if a.dtype == np.float32 and b.dtype == np.float64:
+        b = b.astype(np.float32)
     if a.dtype.kind == "f" or b.dtype.kind == "f":
         return a.shape == b.shape and np.array_equal(a.astype(np.float64), b.astype(np.float64), equal_nan=True)
     if a.dtype == object or b.dtype == object:
@@ -271,8 +275,8 @@ def test_dataset_equals_simulator_segments(dataset, nf_files):
     jt = dataset.load("joints", runs=run, episodes=2)
     j = segs["joints"]
     assert np.array_equal(jt.t_ns, _ns(j[:, 0]))
-    for k, col in enumerate(tb.columns("joints")[3:]):
-        assert np.array_equal(jt[col], j[:, 1 + k]), col
+    for k, col in enumerate(tb.columns("joints")[3:]):  # float32 in the dataset (tables.FLOAT32_COLUMNS)
+        assert jt[col].dtype == np.float32 and np.array_equal(jt[col], j[:, 1 + k].astype(np.float32)), col
     bl = dataset.load("blobs", runs=run, episodes=2)
     for name in ch.CAMERAS:
         b, s = bl[bl.camera == name], segs[name]

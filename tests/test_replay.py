@@ -111,8 +111,12 @@ def test_replay_reproduces_modes_and_joint_references(ds, kind):
         dt_ns = round(cfg.robot.servo_dt_s * 1e9)
         k = np.searchsorted(t, jt["t_ns"].to_numpy(np.int64) - dt_ns)
         assert np.all(t[k] == jt["t_ns"].to_numpy(np.int64) - dt_ns)
-        np.testing.assert_array_equal(q[k], jt[["phi_ref_rad", "theta_ref_rad", "psi_ref_rad"]].to_numpy())
-        np.testing.assert_array_equal(qd[k], jt[["phi_ref_radps", "theta_ref_radps", "psi_ref_radps"]].to_numpy())
+        # (the dataset keeps joints as float32, ingest.tables.FLOAT32_COLUMNS: the replayed reference
+        # rounded to nearest float32 is the stored one, exactly)
+        np.testing.assert_array_equal(q[k].astype(np.float32),
+                                      jt[["phi_ref_rad", "theta_ref_rad", "psi_ref_rad"]].to_numpy())
+        np.testing.assert_array_equal(qd[k].astype(np.float32),
+                                      jt[["phi_ref_radps", "theta_ref_radps", "psi_ref_radps"]].to_numpy())
         n_modes += len(md)
         n_joints += len(jt)
         n_hold += int((md["mode"] == HOLD).sum())
@@ -131,4 +135,4 @@ def test_replay_detects_a_different_controller(ds):
     t, _mode, _feat, q, _qd = _replay(Controller.of(law), inputs)
     jt = ds.load("joints", runs=run_id, episodes=ep)
     k = np.searchsorted(t, jt["t_ns"].to_numpy(np.int64) - 1_000_000)
-    assert not np.array_equal(q[k], jt[["phi_ref_rad", "theta_ref_rad", "psi_ref_rad"]].to_numpy())
+    assert not np.array_equal(q[k].astype(np.float32), jt[["phi_ref_rad", "theta_ref_rad", "psi_ref_rad"]].to_numpy())
