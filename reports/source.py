@@ -127,7 +127,8 @@ class DatasetSource(Source):
         if eps is not None and not eps:
             return pd.DataFrame(columns=cols if cols is not None else self.columns(name))
         if runs is not None:
-            runs = [r for r in runs if r in set(self.ds.run_ids)]
+            known = set(self.ds.run_ids)  # (once: run_ids sorts every run)
+            runs = [r for r in runs if r in known]
             if "run_id" not in self.columns(name):
                 runs = None
         df = self.ds.load(name, runs=runs, episodes=[(str(r), int(e)) for r, e in eps] if eps else None,
