@@ -20,7 +20,7 @@ import numpy as np
 from pipeline.params import SimConfig
 from pipeline.stats import mcnemar_exact, sign_test
 
-from . import strictjson
+from . import atomic, strictjson
 from .executors import make_executor
 from .simulate import SimSummary, simulate_batch
 from .thresholds import ThresholdsFile, read_thresholds
@@ -85,9 +85,7 @@ def evaluate(a: str | os.PathLike | ThresholdsFile, b: str | os.PathLike | Thres
     result = {"seed": seed, "episodes": episodes, "pokes_rate_hz": cfg.pokes.rate_hz, "frames": cfg.frames,
               "throw_preset": cfg.throw_preset, "A": _arm_stats(arms[0]), "B": _arm_stats(arms[1]),
               "paired": compare(arms[0].episodes, arms[1].episodes)}
-    tmp = out / "evaluation.json.partial"
-    tmp.write_text(strictjson.dumps(result, indent=2, sort_keys=True))
-    os.replace(tmp, out / "evaluation.json")
+    atomic.write_text(out / "evaluation.json", strictjson.dumps(result, indent=2, sort_keys=True))
     result["path"] = str(out / "evaluation.json")
     return result
 

@@ -30,6 +30,7 @@ from pipeline.invocations import LabelConfig
 from pipeline.params import Deployment, Physics
 from pipeline.support import supported_states
 
+from . import atomic
 from .dataset import Dataset
 
 STATE_COLS = ["run_id", "episode", "t_ns", "x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps"]
@@ -102,9 +103,7 @@ def fit_dataset(path: str | os.PathLike, out: str | os.PathLike, cfg: FitConfig 
                                 "note": f"fitted by dpp fit from {len(ds.run_ids)} runs"})
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(out.name + ".partial")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, out)
+    atomic.write_text(out, text)
     ds.write_derived("invocations", fit.invocations.assign(fitted_k1_jpkg=th.k1_jpkg),
                      {"inputs": {"tables": ["modes", "episodes", source], "dataset_sha256": digest},
                       "parameters": {"near_goal_m": near_goal_m, "k1_for_catch_labels": th.k1_jpkg}})

@@ -54,7 +54,6 @@ import resource
 import threading
 import time
 import traceback
-import uuid
 from typing import Any, Callable
 
 import pyarrow as pa
@@ -62,6 +61,7 @@ import pyarrow.compute  # noqa: F401 (pa.compute)
 import pyarrow.parquet as pq
 
 from dpp import __version__
+from ingest import atomic
 from ingest import channels as ch
 from ingest import manifest as mf
 from ingest import tables as tb
@@ -191,21 +191,12 @@ def _write_contract(root: str, info: dict | None) -> None:
     every table folder that lacks one: idempotent, so a re-run writes nothing."""
     want = dataset_description(None if info is None else info.get("created_by"))
     if info != want:
-        _atomic_write(os.path.join(root, DATASET_FILE), (json.dumps(want, indent=2, sort_keys=True) + "\n").encode())
+        atomic.write_bytes(os.path.join(root, DATASET_FILE), (json.dumps(want, indent=2, sort_keys=True) + "\n").encode())
     for table in tb.TABLES:
         path = os.path.join(root, table, EMPTY_FILE)
         if not os.path.exists(path):
             os.makedirs(os.path.dirname(path), exist_ok=True)
             mf.write_parquet_atomic(tb.schema(table).empty_table(), path)
-
-
-def _atomic_write(path: str, data: bytes) -> None:
-    tmp = f"{os.path.dirname(path)}/.{os.path.basename(path)}.{mf.host_token()}-{os.getpid()}-{uuid.uuid4().hex[:8]}.tmp"
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 def _fsync(path: str) -> None:
@@ -313,7 +304,7 @@ def ingest_task(spec: dict) -> dict:
     path, root, prior = spec["path"], spec["dataset"], spec.get("prior")
     topic_map = spec.get("map")
     map_sha = topic_map.sha256 if topic_map is not None else None
-    token = f"{mf.host_token()}-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+    token = atomic.unique_token()
     try:
         try:
             st = os.stat(path)
@@ -508,7 +499,7 @@ class _Committer:
         for name, value in (("path", path), ("rel_path", rel_path)):
             i = table.schema.get_field_index(name)
             table = table.set_column(i, table.schema.field(i), pa.array([value] * table.num_rows, pa.string()))
-        rel = f"runs/.runs.{mf.host_token()}-{os.getpid()}-{uuid.uuid4().hex[:8]}.parquet.tmp"
+        rel = f"runs/.runs.{atomic.unique_token()}.parquet.tmp"
         pq.write_table(table.replace_schema_metadata(tb.schema("runs").metadata), os.path.join(self.root, rel),
                        compression="zstd")
         return rel

@@ -44,13 +44,15 @@ import dataclasses
 import fcntl
 import json
 import os
-import socket
 import time
 import uuid
 from typing import Any, Iterable
 
 import pyarrow as pa
 import pyarrow.parquet as pq
+
+from .atomic import host_token
+from .atomic import write_parquet as write_parquet_atomic  # (the name the ingest modules use)
 
 MANIFEST_DIR = "manifest"
 CONSOLIDATED = "manifest.parquet"
@@ -68,11 +70,6 @@ _FLAT = [
     ("session", pa.string()), ("seq", pa.int64()), ("committed_unix_ns", pa.int64()), ("entry_json", pa.string()),
 ]
 MANIFEST_SCHEMA = pa.schema(_FLAT, metadata={"dpp.table": "manifest"})
-
-
-def host_token() -> str:
-    """This machine's name with characters other than letters and digits replaced by '_'."""
-    return "".join(c if c.isalnum() else "_" for c in socket.gethostname()) or "host"
 
 
 def new_session(shard: str = "") -> str:
@@ -344,26 +341,6 @@ def entries_table(entries: Iterable[dict]) -> pa.Table:
     """The manifest entries as an Arrow table (MANIFEST_SCHEMA), nested fields as JSON text."""
     rows = [_flat_row(e) for e in entries]
     return pa.Table.from_pylist(rows, schema=MANIFEST_SCHEMA)
-
-
-def write_parquet_atomic(table: pa.Table, final: str) -> str:
-    """Write ``table`` (zstd) to a hidden temporary name beside ``final``, fsync it and
-    rename it over ``final``: readers see the old file or the new one, never a part."""
-    folder, name = os.path.split(final)
-    tmp = os.path.join(folder, f".{name}.{host_token()}-{os.getpid()}-{uuid.uuid4().hex[:8]}.tmp")
-    try:
-        pq.write_table(table, tmp, compression="zstd")
-        fd = os.open(tmp, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-        os.replace(tmp, final)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
-    return final
 
 
 def consolidate(root: str) -> str:

@@ -51,7 +51,7 @@ from ingest.ros2 import T_COMPRESSED, T_IMAGE, T_INFO, T_JOINTS, T_TF, quaternio
 from ingest.scan import (ChannelRec, ChunkUnit, DataEnd, FooterRec, Header, McapScan, MessageUnit, MetadataRec,
                          ScanError, SchemaRec, StatisticsRec)
 from ingest.topicmap import TopicMap
-from pipeline.errors import DppError, RecordingError
+from pipeline.errors import DppError
 
 ENCODING_PREFIX = "ros2:"
 """frames.encoding of a ROS 2 frame: ``ros2:Image:<encoding>`` or ``ros2:CompressedImage:<format>``."""

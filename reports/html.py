@@ -35,6 +35,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 import pandas as pd
 
+from ingest import atomic
 from ingest.channels import MODE_NAMES
 from ingest.strictjson import jsonable
 from pipeline.errors import ConfigError, DppError
@@ -859,9 +860,7 @@ def write_assets(out_dir: Path) -> list[str]:
         dst = d / name
         if not (dst.is_file() and dst.stat().st_size == len(data)
                 and hashlib.sha256(dst.read_bytes()).digest() == hashlib.sha256(data).digest()):
-            tmp = dst.with_name(dst.name + ".tmp")
-            tmp.write_bytes(data)
-            os.replace(tmp, dst)
+            atomic.write_bytes(dst, data)
             written.append(name)
     return written
 
@@ -1027,14 +1026,10 @@ def build_report(source: Source, out_dir: str | os.PathLike, *, runs: Sequence[s
     out.mkdir(parents=True, exist_ok=True)
     write_assets(out)
     index = out / "index.html"
-    tmp = out / ".index.html.tmp"
-    tmp.write_text(page, encoding="utf-8")
-    os.replace(tmp, index)
+    atomic.write_text(index, page)
     summary["notes"] = notes
     summary["sections"] = manifest
-    stmp = out / ".summary.json.tmp"
-    stmp.write_text(json.dumps(jsonable(summary), indent=1, allow_nan=False, default=str), encoding="utf-8")
-    os.replace(stmp, out / "summary.json")
+    atomic.write_text(out / "summary.json", json.dumps(jsonable(summary), indent=1, allow_nan=False, default=str))
     size = sum(p.stat().st_size for p in [index, out / "summary.json"] + [out / "assets" / a for a in ASSETS])
     tick(1)
     return ReportResult(str(index), str(out), size, index.stat().st_size, [s.id for s in sections], missing, figs,

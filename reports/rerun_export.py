@@ -40,6 +40,7 @@ from typing import Any, Sequence
 import numpy as np
 import pandas as pd
 
+from ingest import atomic
 from ingest.channels import CAMERAS, MODE_NAMES
 from pipeline.errors import ConfigError, DppError
 from pipeline.support import supported_mask
@@ -257,19 +258,14 @@ def export_rrd(data: RunData, out: str | os.PathLike, *, episodes: Sequence[int]
     focus, why = _focus(data, episodes, audit)
     cams_present = [c for c in CAMERAS if c in stereo]
     bp = _blueprint(focus, cams_present, tab["relabel"] is not None)
-    tmp = out + ".partial"
-    rec.save(tmp, default_blueprint=bp)
-    try:
-        rows, nframes, notes = _write(rec, data, tab, eps_df, chosen, episodes, frames, rob, dep, stereo,
-                                      cams_present, audit, focus, why)
-        rec.flush()
-        rec.disconnect()
-        os.replace(tmp, out)
-    except BaseException:
-        rec.disconnect()
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
+    with atomic.replacing(out) as tmp:
+        rec.save(tmp, default_blueprint=bp)
+        try:
+            rows, nframes, notes = _write(rec, data, tab, eps_df, chosen, episodes, frames, rob, dep, stereo,
+                                          cams_present, audit, focus, why)
+            rec.flush()
+        finally:
+            rec.disconnect()
     if spawn:
         import subprocess
         import sys
