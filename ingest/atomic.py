@@ -41,7 +41,8 @@ def temporary_name(path: str | os.PathLike) -> str:
     return os.path.join(folder, f".{name}.{unique_token()}.tmp")
 
 
-def _fsync(path: str) -> None:
+def fsync(path: str | os.PathLike) -> None:
+    """Flush the file at ``path`` to the disk."""
     fd = os.open(path, os.O_RDONLY)
     try:
         os.fsync(fd)
@@ -56,7 +57,7 @@ def replacing(path: str | os.PathLike) -> Iterator[str]:
     tmp = temporary_name(path)
     try:
         yield tmp
-        _fsync(tmp)
+        fsync(tmp)
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
@@ -84,4 +85,4 @@ def write_parquet(table: pa.Table, path: str | os.PathLike) -> str:
     return os.fspath(path)
 
 
-__all__ = ["host_token", "replacing", "temporary_name", "unique_token", "write_bytes", "write_parquet", "write_text"]
+__all__ = ["fsync", "host_token", "replacing", "temporary_name", "unique_token", "write_bytes", "write_parquet", "write_text"]

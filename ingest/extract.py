@@ -1282,14 +1282,6 @@ def _dictionary_columns(schema: pa.Schema) -> list[str]:
     return [f.name for f in schema if f.type == pa.string() or f.name == "episode"]
 
 
-def _fsync_path(path: str) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
 def extract(path: str, out_dir: str, token: str) -> Extraction:
     """Read the recording at ``path`` once and write its tables' rows to temporary files
     under ``out_dir`` (names contain ``token``). Never raises for a bad recording: the

@@ -199,14 +199,6 @@ def _write_contract(root: str, info: dict | None) -> None:
             mf.write_parquet_atomic(tb.schema(table).empty_table(), path)
 
 
-def _fsync(path: str) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
 def _remove(path: str) -> None:
     try:
         os.remove(path)
@@ -525,7 +517,7 @@ class _Committer:
                 to_sync.append(tmp)
                 renames.append((tmp, final))
         if to_sync:
-            list(self.pool.map(_fsync, to_sync))
+            list(self.pool.map(atomic.fsync, to_sync))
         if entries:
             self.log.write(entries)  # the commit point of every run in the group
         for tmp, final in renames:
