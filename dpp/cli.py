@@ -139,6 +139,8 @@ def cmd_simulate(args) -> int:
           f"throws '{d['throw_preset']}', frames {'on' if d['frames'] else 'off'})")
     for name, n in d["outcomes"].items():
         print(f"  {name:<13} {n}")
+    for key, n in d.get("by_obstacle", {}).items():  # with a [workspace]: which box
+        print(f"    {key.replace(':', ' on '):<30} {n}")
     print(f"success rate {d['success_rate']:.3f} (95 % interval {lo:.3f}-{hi:.3f}); "
           f"median time to rest {d['median_time_to_rest_s']:.2f} s")
     kept = f" ({d['resumed_files']} kept from the interrupted run)" if d.get("resumed_files") else ""

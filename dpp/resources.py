@@ -1,7 +1,7 @@
 """The files dpp ships inside its package (found with importlib.resources, so they are
 there in an installed wheel as in the checkout): the hand-tuned thresholds the live
-controller applies by default, an example simulator configuration and the example ROS 2
-topic map. ``fixtures/`` in
+controller applies by default, an example simulator configuration, three example
+workspaces with obstacles (beam, door, window) and the example ROS 2 topic map. ``fixtures/`` in
 the checkout links to these same files."""
 
 from __future__ import annotations
@@ -13,6 +13,7 @@ from typing import Iterator
 
 HAND_TUNED = "thresholds_hand_tuned.json"
 SIM_EXAMPLE = "sim_example.toml"
+WORKSPACES = {name: f"workspace_{name}.toml" for name in ("beam", "door", "window")}  # example obstacles
 ROS2_MAP = "ros2_map.toml"  # the topic map of the bags dpp export ros2 writes (dpp ingest --map)
 
 

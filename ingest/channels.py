@@ -34,6 +34,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 from pipeline.errors import RecordingError
+from pipeline.outcomes import OUTCOMES
 
 SCHEMA_VERSION = "1"
 """Version of the recording contract (channels, schemas, metadata records)."""
@@ -127,7 +128,7 @@ METADATA_CALIBRATION = "dpp.calibration"  # {"stereo_json": StereoCalibration.to
 
 # Enumerations carried as uint32 fields.
 MODE_NAMES = ("juggle", "catch", "palm", "hold")  # hold: no valid estimate, safe hold
-OUTCOME_NAMES = ("none", "success", "dropped", "out_of_reach", "timeout")
+OUTCOME_NAMES = OUTCOMES  # pipeline.outcomes: defined once, codes never change
 IMPACT_KIND_NAMES = ("impact", "contact_begins", "contact_ends")
 EPISODE_MARKER_START = 0
 EPISODE_MARKER_END = 1

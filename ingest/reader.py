@@ -80,7 +80,7 @@ class EpisodeInfo(NamedTuple):
     episode: int
     start_t_ns: int | None  # ns, None if the start marker is missing
     end_t_ns: int | None  # ns, None if the episode never ended (or the file was cut)
-    outcome: str | None  # "none", "success", "dropped", "out_of_reach", "timeout"; None without end
+    outcome: str | None  # a name of pipeline.outcomes.OUTCOMES; None without end
     time_to_rest_s: float  # s, NaN if none
 
 

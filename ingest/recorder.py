@@ -847,7 +847,8 @@ class Recorder:
 
     def episode_end(self, episode: int, t_ns: int, outcome: int | str, time_to_rest_s: float = math.nan) -> None:
         """Mark the end of ``episode``: ``outcome`` (name or number: 1 success, 2 dropped,
-        3 out_of_reach, 4 timeout, 0 none) and ``time_to_rest_s`` (s, NaN if it never came
+        3 out_of_reach, 4 timeout, 5 hit_obstacle, 6 paddle_collision, 0 none;
+        pipeline.outcomes) and ``time_to_rest_s`` (s, NaN if it never came
         to rest). Writes the buffered batches first."""
         topic = ch.EPISODE
         e = _episode(episode, topic)

@@ -70,11 +70,15 @@ class SimSummary:
     probe: str
     resumed_files: int = 0  # recordings kept from an interrupted run (--resume)
     results: list[dict] = dataclasses.field(default_factory=list)  # per episode, sorted
+    # "hit_obstacle:<box>" / "paddle_collision:<box>" -> episodes; only with a workspace
+    by_obstacle: dict[str, int] = dataclasses.field(default_factory=dict)
 
     def to_dict(self) -> dict:
-        """The JSON summary (without the per-episode results)."""
+        """The JSON summary (without the per-episode results; by_obstacle only when there is one)."""
         d = dataclasses.asdict(self)
         d.pop("results")
+        if not d["by_obstacle"]:
+            d.pop("by_obstacle")
         return d
 
 
@@ -268,8 +272,11 @@ def write_segment(rec: Recorder, ep: int, t0_ns: int, seg: Segment, th: Threshol
 
 
 def _result_dict(res: EpisodeResult) -> dict:
-    return {"episode": res.episode, "outcome": res.outcome, "duration_s": res.duration_s,
-            "time_to_rest_s": res.time_to_rest_s, "n_impacts": res.n_impacts, "n_switches": res.n_switches}
+    d = {"episode": res.episode, "outcome": res.outcome, "duration_s": res.duration_s,
+         "time_to_rest_s": res.time_to_rest_s, "n_impacts": res.n_impacts, "n_switches": res.n_switches}
+    if res.obstacle:  # hit_obstacle / paddle_collision: which box
+        d["obstacle"] = res.obstacle
+    return d
 
 
 def _run_job_worker(job: SimJob) -> list[dict]:
@@ -328,8 +335,12 @@ def summarize(out_dir: str, files: list[str], results: list[dict], wall_s: float
     """Outcome counts, success rate with its 95 % Wilson interval, median time to rest."""
     results = sorted(results, key=lambda r: r["episode"])
     outcomes = {name: 0 for name in ("success", "dropped", "out_of_reach", "timeout")}
+    by_obstacle: dict[str, int] = {}
     for r in results:
         outcomes[r["outcome"]] = outcomes.get(r["outcome"], 0) + 1
+        if r.get("obstacle"):
+            key = f'{r["outcome"]}:{r["obstacle"]}'
+            by_obstacle[key] = by_obstacle.get(key, 0) + 1
     n = len(results)
     k = outcomes["success"]
     lo, hi = wilson_interval(k, n)
@@ -339,7 +350,7 @@ def summarize(out_dir: str, files: list[str], results: list[dict], wall_s: float
                       median_time_to_rest_s=float(np.median(rests)) if rests else math.nan,
                       simulated_s=float(sum(r["duration_s"] for r in results)), wall_s=wall_s,
                       throw_preset=cfg.throw_preset, frames=cfg.frames, probe=cfg.probe_behaviour,
-                      results=results)
+                      results=results, by_obstacle=dict(sorted(by_obstacle.items())))
 
 
 __all__ = ["SimJob", "SimSummary", "check_batch_args", "completed_results", "simulate_batch", "run_job", "write_segment", "sim_control_law"]

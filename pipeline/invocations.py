@@ -47,14 +47,13 @@ import pandas as pd
 
 from .errors import ConfigError, DppError
 from .features import CATCH, HOLD, JUGGLE, MODE_NAMES, PALM, features_table
+from .outcomes import LOSS_OUTCOMES  # episode outcomes that lose the ball (defined once)
 from .params import Deployment, Physics, Thresholds
 
 COLUMNS = ("run_id", "episode", "behaviour", "mode", "start_t_ns", "end_t_ns", "duration_s",
            "eta_jpkg", "phi_m", "kappa_mps", "success", "end_reason", "n_states", "ends_in_loss",
            "starts_in_target", "start_dt_s")
 
-#: Episode outcomes that lose the ball.
-LOSS_OUTCOMES = ("dropped", "out_of_reach")
 #: Behaviour name of the rows that count a ball lost during the leading hold (lock-on).
 LOCKON = MODE_NAMES[HOLD]
 

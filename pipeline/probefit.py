@@ -19,6 +19,7 @@ import pandas as pd
 from . import camera as cam
 from .features import HOLD
 from .invocations import LabelConfig, label_invocations
+from .outcomes import LOSS_OUTCOMES
 from .params import Deployment, Physics, Probe, SimConfig, Thresholds, with_probe
 from .simulator import EpisodeRunner, hot_pixels, sim_control_law
 
@@ -106,7 +107,7 @@ def truth_check(behaviour: str, modes: pd.DataFrame, truth: pd.DataFrame, episod
         outcome = ends.get(key)
         if outcome is None:
             continue
-        lost = outcome in ("dropped", "out_of_reach")
+        lost = outcome in LOSS_OUTCOMES
         run = m["t_ns"].to_numpy()[m["mode"].to_numpy() != HOLD]
         if len(run) == 0:
             lock += int(lost)

@@ -40,15 +40,16 @@ from .controller import ControlLaw, control_law, control_step
 from .features import HOLD
 from .observer import (OBSERVER_DTYPE, blade_constraint, impact_reset, predict, predict_into, start_track,
                        update_position, variances)
+from .outcomes import (DROPPED, HIT_OBSTACLE, NONE, OUT_OF_REACH, OUTCOMES, PADDLE_COLLISION,  # noqa: F401
+                       SUCCESS, TIMEOUT)
+from .obstacles import CONTACT_TOL_M, ball_gap, boxes_occlude, first_contact, paddle_hits
 from .params import SimConfig, Thresholds
 from .physics import (contact_step, find_impact, flight_inplace, gap_bound, on_blade, servo_accel_bound,
                       servo_into, servo_state)
 from .robot import (angular_velocity_into, blade_axes, blade_frame_into, blade_normal_xyz, dot3,
                     point_velocity_into)
 
-OUTCOMES = ("none", "success", "dropped", "out_of_reach", "timeout")
 HOT_PIXEL_STREAM = 2**32 - 1  # generator stream of a batch's fixed hot-pixel pattern
-NONE, SUCCESS, DROPPED, OUT_OF_REACH, TIMEOUT = range(5)
 
 JOINT_HISTORY = 32  # servo ticks of joint motion kept for the microphone (>> its 2 ms latency)
 STATE_DTYPE = np.dtype([
@@ -67,6 +68,8 @@ STATE_DTYPE = np.dtype([
     ("outcome", "i8"), ("t_end", "f8"), ("time_to_rest", "f8"),
     ("win", "f8", (2, 2)),     # last window centre per camera [px]
     ("joint_hist", "f8", (JOINT_HISTORY, 13)),  # ring of the last ticks' servo motion (_remember_tick)
+    ("obstacle", "i8"),        # row of the workspace box of a hit_obstacle / paddle_collision end, else -1
+    ("obstacle_t", "f8"), ("obstacle_p", "f8", (3,)),  # time [s] and ball centre [m] of that touch
 ])
 
 # log buffer column layouts (rows = samples)
@@ -123,6 +126,9 @@ class EpisodeResult:
     initial_state: np.ndarray
     n_impacts: int
     n_switches: int
+    obstacle: str = ""  # the workspace box hit (hit_obstacle) or touched (paddle_collision)
+    obstacle_t_s: float = math.nan  # when: the exact touch in flight, else the end of the tick
+    obstacle_pos_m: tuple = ()  # the ball centre then (x, y, z) [m]
 
 
 def sim_control_law(th: Thresholds, cfg: SimConfig) -> ControlLaw:
@@ -221,6 +227,8 @@ class EpisodeRunner:
         s.next_poke = self._exp(cfg.pokes.rate_hz)
         s.next_false = self._exp(cfg.microphone.false_alarm_rate_hz)
         s.win[:, :] = -1.0
+        s.obstacle = -1
+        self.boxes = np.ascontiguousarray(cfg.workspace.array(), dtype=np.float64)
         c = cfg.cameras
         self.frames_on = bool(cfg.frames)
         H, W = int(c.height_px), int(c.width_px)
@@ -265,7 +273,7 @@ class EpisodeRunner:
             _advance(self.st, self.ob, t_stop, law.physics, law.robot, law.deployment, cfg.cameras,
                      cfg.microphone, cfg.observer, cfg.episode, cfg.pokes, self.ctl, law.rule.bounds,
                      law.rule.modes, law.limits, law.max_age_ns, *self.cal, self.hot_idx, self.hot_val, self.rng, self.frames_on,
-                     self.perfect, self.poke_schedule, self.frame_buf, self.counts, *self.bufs)
+                     self.perfect, self.poke_schedule, self.boxes, self.frame_buf, self.counts, *self.bufs)
             seg = self._segment()
             self.n_impacts += int(np.sum(seg.truth_impacts[:, 5] == 0))
             self.n_switches += int(np.sum(seg.modes[:, 5] > 0))
@@ -288,8 +296,12 @@ class EpisodeRunner:
 
     def result(self) -> EpisodeResult:
         s = self.st.view(np.recarray)[0]
+        k = int(s.obstacle)
         return EpisodeResult(self.episode, OUTCOMES[int(s.outcome)], float(s.t_end),
-                             float(s.time_to_rest), self.initial.copy(), self.n_impacts, self.n_switches)
+                             float(s.time_to_rest), self.initial.copy(), self.n_impacts, self.n_switches,
+                             self.cfg.workspace.boxes[k].name if k >= 0 else "",
+                             float(s.obstacle_t) if k >= 0 else math.nan,
+                             tuple(float(x) for x in s.obstacle_p) if k >= 0 else ())
 
 
 @njit(cache=True)
@@ -313,7 +325,8 @@ def _room(counts, bufs_caps):
 # per-tick motion log: rows (tau [s] since the tick start, p (3,), v (3,), motion, contact):
 # each row starts a piece of the tick's motion; motion 0 = ballistic flight from (p, v),
 # 1 = resting contact, interpolated to the next row and kept on the blade surface. The last
-# row is the state at the end of the tick (its motion unused).
+# row is the state at the end of the tick (its motion unused), or, with motion 2, the ball
+# where it touched an obstacle (the episode ends there; later samples of the tick hold it).
 TICK_ROWS = 8
 TR_TAU, TR_P, TR_V, TR_MOTION, TR_CONTACT = 0, 1, 4, 7, 8
 
@@ -337,7 +350,13 @@ def _ball_in_tick(rows, n: int, tau: float, q, g: float, r: float, p, v) -> int:
     """True ball state at tau [s] after the tick start from the tick's motion log rows[:n]
     (every event up to tau applied: impacts, contact starts and ends, pokes). q (3,): the
     joints at tau (a contact state is put on the blade surface there). Writes p, v (3,);
-    returns the contact flag."""
+    returns the contact flag. A last row of motion 2 (the ball stopped on an obstacle)
+    holds from its time on."""
+    if n >= 2 and rows[n - 1, TR_MOTION] == 2 and tau >= rows[n - 1, TR_TAU]:
+        for j in range(3):
+            p[j] = rows[n - 1, TR_P + j]
+            v[j] = rows[n - 1, TR_V + j]
+        return int(rows[n - 1, TR_CONTACT])
     i = 0
     while i + 2 < n and rows[i + 1, TR_TAU] <= tau:
         i += 1
@@ -393,11 +412,12 @@ def _joints_at(hist, tick_now: int, t_m: float, dt: float, wn: float, q, qd) -> 
 
 @njit(cache=True)
 def _capture(s, ob, tk: float, p, v, contact: int, q, phys, robot, cams, obsp, K, D, R, T, C, hot_idx,
-             hot_val, rng, frames_on: bool, perfect: bool, frame_buf, counts, truth_buf, blob0, blob1,
+             hot_val, rng, frames_on: bool, perfect: bool, boxes, frame_buf, counts, truth_buf, blob0, blob1,
              paddle_buf, frame_meta):
     """Capture the stereo frame pair at time tk [s], the true ball (p, v, contact) and the
     joints q at that time given: truth log, render or simulate blobs, window search around
-    the predicted position, queue the measurement."""
+    the predicted position, queue the measurement. The ball is hidden from a camera whose
+    line of sight to its centre crosses the blade or a workspace box."""
     g, r = phys.gravity_mps2, phys.ball_radius_m
     i = _push(truth_buf, counts, C_TRUTH)
     truth_buf[i, 0] = tk
@@ -423,7 +443,7 @@ def _capture(s, ob, tk: float, p, v, contact: int, q, phys, robot, cams, obsp, K
         blob = blob0 if c == 0 else blob1
         u, vv, depth = cam.project_point(K[c], D[c], R[c], T[c], p)
         occluded = cam.blade_occludes(C[c], p, a, lat, n, robot.blade_s_min_m, robot.blade_s_max_m,
-                                      robot.blade_half_width_m)
+                                      robot.blade_half_width_m) or boxes_occlude(C[c], p, boxes)
         dropped = rng.random() < cams.drop_prob
         ju = u + cams.centroid_jitter_px * rng.standard_normal()
         jv = vv + cams.centroid_jitter_px * rng.standard_normal()
@@ -521,7 +541,7 @@ def _deliver(s, ob, t: float, latency: float, phys, obsp, counts, obs_buf):
 @njit(cache=True)
 def _advance(st, obr, t_stop, phys, robot, dep, cams, mic, obsp, ep, pokes, ctl, bounds, modes, limits,
              max_age_ns, K, D, R, T, C, hot_idx, hot_val, rng, frames_on, perfect, poke_schedule,
-             frame_buf, counts, truth_buf, obs_buf, mode_buf, blob0, blob1, joint_buf, timp_buf,
+             boxes, frame_buf, counts, truth_buf, obs_buf, mode_buf, blob0, blob1, joint_buf, timp_buf,
              mic_buf, poke_buf, paddle_buf, frame_meta, ctrl_buf):
     """Run servo ticks until t_stop [s], the end of the episode, or a full log buffer."""
     s = st[0]
@@ -533,6 +553,7 @@ def _advance(st, obr, t_stop, phys, robot, dep, cams, mic, obsp, ep, pokes, ctl,
     smin, smax, hw = robot.blade_s_min_m, robot.blade_s_max_m, robot.blade_half_width_m
     lim = np.array([robot.phi_max_rad, robot.theta_max_rad, robot.psi_max_rad])
     vmax = robot.joint_speed_max_radps
+    n_boxes = boxes.shape[0]
     frame_dt = 1.0 / cams.rate_hz
     paddle_every = 1.0 / PADDLE_RATE_NO_FRAMES_HZ
     W = np.zeros((16, 3))      # scratch rows for the allocation-free kernels
@@ -676,11 +697,22 @@ def _advance(st, obr, t_stop, phys, robot, dep, cams, mic, obsp, ep, pokes, ctl,
                     qi[j] = qr[j] + qdr[j] * t0  # the reference at the start of this sub-step
                 gap, bound = gap_bound(s.p, s.v, qa, qda, rem, g, r, smax,
                                        servo_accel_bound(qa, qda, qi, qdr, wn))
+                tob, kob = -1.0, -1
+                if n_boxes > 0:  # the first touch of a workspace box within this flight piece
+                    tob, kob = first_contact(s.p, s.v, rem, g, r, boxes)
                 if gap > bound or gap < -0.05:
-                    flight_inplace(s.p, s.v, rem, g)
-                    rem = 0.0
+                    tau = -1.0
+                else:
+                    tau = find_impact(s.p, s.v, rem, g, qa, qda, qi, qdr, wn, r, smin, smax, hw)
+                if tob >= 0.0 and (tau < 0.0 or tob <= tau):
+                    flight_inplace(s.p, s.v, tob, g)
+                    t0 += tob
+                    rem -= tob
+                    s.outcome = HIT_OBSTACLE
+                    s.obstacle = kob
+                    s.obstacle_t = t + t0
+                    s.obstacle_p[:] = s.p
                     break
-                tau = find_impact(s.p, s.v, rem, g, qa, qda, qi, qdr, wn, r, smin, smax, hw)
                 if tau < 0.0:
                     flight_inplace(s.p, s.v, rem, g)
                     rem = 0.0
@@ -743,7 +775,7 @@ def _advance(st, obr, t_stop, phys, robot, dep, cams, mic, obsp, ep, pokes, ctl,
                         flight_inplace(s.p, s.v, rem, g)
                 rem = 0.0
                 break
-        n_rows = _tick_row(rows, n_rows, dt - rem, s.p, s.v, 0, s.contact)
+        n_rows = _tick_row(rows, n_rows, dt - rem, s.p, s.v, 2 if s.outcome == HIT_OBSTACLE else 0, s.contact)
         # 5. frames captured inside this tick, on their exact grid, from the state at their time
         while s.frame_k * frame_dt < t + dt - 1e-12:
             tk = s.frame_k * frame_dt
@@ -751,7 +783,7 @@ def _advance(st, obr, t_stop, phys, robot, dep, cams, mic, obsp, ep, pokes, ctl,
             servo_into(q0, qd0, qr, qdr, wn, tau, qs, qds)
             c_k = _ball_in_tick(rows, n_rows, tau, qs, g, r, ps, vs)
             _capture(s, ob, tk, ps, vs, c_k, qs, phys, robot, cams, obsp, K, D, R, T, C, hot_idx, hot_val, rng,
-                     frames_on, perfect, frame_buf, counts, truth_buf, blob0, blob1, paddle_buf, frame_meta)
+                     frames_on, perfect, boxes, frame_buf, counts, truth_buf, blob0, blob1, paddle_buf, frame_meta)
             s.frame_k += 1
         servo_into(q0, qd0, qr, qdr, wn, dt, s.q, s.qd)
         for j in range(3):
@@ -771,13 +803,43 @@ def _advance(st, obr, t_stop, phys, robot, dep, cams, mic, obsp, ep, pokes, ctl,
             joint_buf[ji, 4:7] = s.q
             joint_buf[ji, 7:10] = qdr
             joint_buf[ji, 10:13] = s.qd
+        if n_boxes > 0:
+            if s.outcome == NONE:
+                _check_obstacles(s, boxes, r, smin, smax, hw, W)
+            if s.outcome != NONE:  # the episode ends with this tick, as for every outcome
+                s.t_end = s.t
         _check_outcome(s, phys, robot, dep, ep, W)
     return 0
 
 
 @njit(cache=True)
+def _check_obstacles(s, boxes, r: float, smin: float, smax: float, hw: float, W) -> None:
+    """At the end of a tick: a ball on the blade touching a box (hit_obstacle; a flying ball
+    is caught exactly by first_contact), the blade or the arm link meeting one
+    (paddle_collision)."""
+    if s.contact == 1:
+        gap, k = ball_gap(s.p, r, boxes)
+        if gap <= CONTACT_TOL_M:
+            s.outcome = HIT_OBSTACLE
+            s.obstacle = k
+            s.obstacle_t = s.t
+            s.obstacle_p[:] = s.p
+            return
+    a, lat, _n = blade_axes(s.q[0], s.q[1], s.q[2])
+    k = paddle_hits(a, lat, smin, smax, hw, boxes, W)
+    if k >= 0:
+        s.outcome = PADDLE_COLLISION
+        s.obstacle = k
+        s.obstacle_t = s.t
+        s.obstacle_p[:] = s.p
+
+
+@njit(cache=True)
 def _check_outcome(s, phys, robot, dep, ep, W):
-    """Success, dropped, out of reach or timeout (SCIENCE.md "Episodes and outcomes")."""
+    """Success, dropped, out of reach or timeout (SCIENCE.md "Episodes and outcomes");
+    nothing when the tick already ended the episode (an obstacle)."""
+    if s.outcome != NONE:
+        return
     t = s.t
     r = phys.ball_radius_m
     x, y, z = s.p[0], s.p[1], s.p[2]

@@ -18,6 +18,7 @@ import numpy as np
 import pandas as pd
 
 from ingest.channels import MODE_NAMES, OUTCOME_NAMES
+from pipeline.outcomes import WORKSPACE_OUTCOMES
 from pipeline.stats import wilson_interval
 from pipeline.support import supported_mask
 
@@ -110,7 +111,7 @@ def run_kind(config_json: Any, source: Any = "sim") -> str:
 
 def _outcome_order(values: Iterable[str]) -> list[str]:
     present = set(values)
-    known = [o for o in OUTCOME_NAMES if o in present or o != "none"]
+    known = [o for o in OUTCOME_NAMES if o in present or o not in ("none", *WORKSPACE_OUTCOMES)]
     return known + sorted(present - set(known))
 
 
