@@ -82,6 +82,15 @@ TRUTH_IMPACTS = "/truth/impacts"
 TRUTH_POKES = "/truth/pokes"
 
 WORLD_FRAME = "world"
+
+# The workspace's static obstacles for Foxglove's 3D panel: one foxglove.SceneUpdate at the
+# recording start, an entity per box (id = the box's name, a CubePrimitive in the world
+# frame, its name as a TextPrimitive). Written only with a [workspace]; a visualisation
+# channel outside the data contract (CHANNELS): the boxes themselves are in dpp.run's
+# config_json, which ingest carries into the dataset.
+SCENE_UPDATE = "foxglove.SceneUpdate"
+WORKSPACE_SCENE = "/workspace/scene"
+VISUAL_TOPICS = (WORKSPACE_SCENE,)  # written by dpp for viewers; ingest skips them without a warning
 """The world frame (origin at the robot shoulder, z up, metres), parent of the paddle and
 camera transforms."""
 PADDLE_PARENT_FRAME = WORLD_FRAME
@@ -124,6 +133,7 @@ IMPACT_TOPICS = (MIC_IMPACTS, TRUTH_IMPACTS)
 # Metadata record names.
 METADATA_RUN = "dpp.run"
 METADATA_COUNTS = "dpp.counts"
+METADATA_OBSTACLES = "dpp.obstacles"  # episode -> the box of its hit_obstacle / paddle_collision end
 METADATA_CALIBRATION = "dpp.calibration"  # {"stereo_json": StereoCalibration.to_dict() as JSON}
 
 # Enumerations carried as uint32 fields.

@@ -1166,6 +1166,8 @@ class _Extractor:
             prev, t = pair
             res.warnings.append(f"{topic}: time goes backwards {n} time(s) (first: t_ns {t} after {prev})")
         for topic, n in sorted(self.other.items()):
+            if topic in ch.VISUAL_TOPICS:
+                continue  # dpp's own drawing of data the dataset has otherwise (the workspace scene)
             res.warnings.append(f"{topic}: {n} messages on a channel outside the dpp contract (counted, not ingested)")
         if self.attachments:
             res.warnings.append(f"{self.attachments} attachment(s) (not ingested)")

@@ -47,6 +47,7 @@ from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
 from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
+from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from google.protobuf.descriptor_pb2 import FileDescriptorSet
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, IndexType
 from mcap.writer import Writer as McapWriter
@@ -66,6 +67,7 @@ _FOXGLOVE_CLASSES = {
     ch.COMPRESSED_IMAGE: CompressedImage,
     ch.CAMERA_CALIBRATION: CameraCalibration,
     ch.FRAME_TRANSFORM: FrameTransform,
+    ch.SCENE_UPDATE: SceneUpdate,
 }
 _CALIBRATION_KEYS = {"width", "height", "distortion_model", "D", "K", "R", "P", "frame_id"}
 _CALIBRATION_REQUIRED = ("width", "height", "K", "P")
@@ -267,6 +269,30 @@ def frame_transform_bytes(t_ns: int, x: float, y: float, z: float, w: float) -> 
     return b"\x0a" + bytes((len(ts),)) + ts + _PADDLE_FRAMES + b"\x2a" + bytes((len(rot),)) + rot
 
 
+def scene_update(obstacles: list[tuple]) -> SceneUpdate:
+    """foxglove.SceneUpdate of static boxes (name, min_m (3,), max_m (3,)) in the world frame:
+    one entity per box (id its name, lifetime 0 = until replaced), a translucent grey
+    CubePrimitive at the box centre with its size, and the name above it."""
+    msg = SceneUpdate()
+    for name, lo, hi in obstacles:
+        lo3 = _vec(lo, 3, ch.WORKSPACE_SCENE, f"{name}.min_m")
+        hi3 = _vec(hi, 3, ch.WORKSPACE_SCENE, f"{name}.max_m")
+        if not all(math.isfinite(a) and math.isfinite(b) and a < b for a, b in zip(lo3, hi3)):
+            raise RecordingError(f"{ch.WORKSPACE_SCENE}: box {name!r}: expected finite min_m < max_m, got {lo3}, {hi3}")
+        e = msg.entities.add(frame_id=ch.WORLD_FRAME, id=str(name), frame_locked=False)
+        cube = e.cubes.add()
+        cube.pose.position.x, cube.pose.position.y, cube.pose.position.z = (0.5 * (a + b) for a, b in zip(lo3, hi3))
+        cube.pose.orientation.w = 1.0
+        cube.size.x, cube.size.y, cube.size.z = (b - a for a, b in zip(lo3, hi3))
+        cube.color.r, cube.color.g, cube.color.b, cube.color.a = 0.55, 0.55, 0.6, 0.5
+        text = e.texts.add(billboard=True, font_size=14.0, scale_invariant=True, text=str(name))
+        text.pose.position.x, text.pose.position.y = cube.pose.position.x, cube.pose.position.y
+        text.pose.position.z = hi3[2] + 0.05
+        text.pose.orientation.w = 1.0
+        text.color.r, text.color.g, text.color.b, text.color.a = 1.0, 1.0, 1.0, 1.0
+    return msg
+
+
 def _timestamp(msg, t_ns: int) -> None:
     msg.timestamp.seconds = t_ns // 1_000_000_000
     msg.timestamp.nanos = t_ns % 1_000_000_000
@@ -307,6 +333,7 @@ class Recorder:
         calibration: dict[str, dict] | None = None,
         *,
         camera_poses: dict[str, tuple] | None = None,
+        obstacles: list[tuple] | None = None,
         compression: str = "zstd",
         frame_encoding: str = "raw",
         batch_s: float = 1.0,
@@ -322,7 +349,9 @@ class Recorder:
         ``write_calibration``), written at the log time of the first data added.
         ``camera_poses``: camera name -> (translation_m (3,), quaternion_xyzw (4,)), the
         static world -> camera_<name> transform (see ``write_camera_transform``), written
-        with the calibrations.
+        with the calibrations. ``obstacles``: the workspace's boxes as (name, min_m (3,),
+        max_m (3,)), written with the calibrations as one foxglove.SceneUpdate on
+        /workspace/scene (nothing without obstacles).
         ``compression``: "zstd", "lz4" or "none". ``frame_encoding``: how frames are
         stored: "raw" (foxglove.RawImage mono8), "png" or "jpeg" (foxglove.CompressedImage,
         JPEG at ``jpeg_quality``). ``extra_metadata``: further MCAP metadata records
@@ -359,6 +388,8 @@ class Recorder:
                 raise RecordingError(f"camera pose of {camera!r}: expected (translation_m, quaternion_xyzw), "
                                      f"got {pose!r}")
             pending.append((ch.transform_topic(camera), ch.FRAME_TRANSFORM, cls._camera_transform(camera, 0, *pose)))
+        if obstacles:
+            pending.append((ch.WORKSPACE_SCENE, ch.SCENE_UPDATE, scene_update(obstacles)))
         metadata = dataclasses.replace(metadata, frame_encoding=frame_encoding)
 
         try:
@@ -395,6 +426,7 @@ class Recorder:
         self._last_mode: dict[int, int] = {}
         self._episodes_open: set[int] = set()
         self._episodes_done: set[int] = set()
+        self._obstacle_ends: dict[str, str] = {}
         self._pending_calibration = pending
         self._clock_ns: int | None = None
         self._next_flush_ns: int | None = None
@@ -426,6 +458,8 @@ class Recorder:
                 self._write_pending_calibration(self._clock_ns or 0)
             counts = {topic: str(n) for topic, n in self._samples.items()}
             self._writer.add_metadata(ch.METADATA_COUNTS, counts)
+            if self._obstacle_ends:  # only episodes that ended on an obstacle
+                self._writer.add_metadata(ch.METADATA_OBSTACLES, dict(self._obstacle_ends))
             self._writer.finish()
         finally:
             self._stream.close()
@@ -845,11 +879,14 @@ class Recorder:
         self._event(topic, t, ch.EPISODE_MARKER, wire.encode_batch(ch.EPISODE_MARKER, scalars, {}))
         self._episodes_open.add(e)
 
-    def episode_end(self, episode: int, t_ns: int, outcome: int | str, time_to_rest_s: float = math.nan) -> None:
+    def episode_end(self, episode: int, t_ns: int, outcome: int | str, time_to_rest_s: float = math.nan,
+                    obstacle: str = "") -> None:
         """Mark the end of ``episode``: ``outcome`` (name or number: 1 success, 2 dropped,
         3 out_of_reach, 4 timeout, 5 hit_obstacle, 6 paddle_collision, 0 none;
         pipeline.outcomes) and ``time_to_rest_s`` (s, NaN if it never came
-        to rest). Writes the buffered batches first."""
+        to rest). ``obstacle``: the workspace box of a hit_obstacle / paddle_collision end,
+        kept for the "dpp.obstacles" metadata record written at close (episode -> box).
+        Writes the buffered batches first."""
         topic = ch.EPISODE
         e = _episode(episode, topic)
         t = _t_scalar(t_ns, topic)
@@ -871,6 +908,8 @@ class Recorder:
         self._event(topic, t, ch.EPISODE_MARKER, wire.encode_batch(ch.EPISODE_MARKER, scalars, {}))
         self._episodes_open.discard(e)
         self._episodes_done.add(e)
+        if obstacle:
+            self._obstacle_ends[str(e)] = str(obstacle)
         self._last_mode.pop(e, None)
 
     def paddle_pose(self, t_ns: int, quaternion_xyzw) -> None:
@@ -939,7 +978,8 @@ class Recorder:
         """The calibrations and camera transforms given to ``open``, at the first data's time."""
         pending, self._pending_calibration = self._pending_calibration, []
         for topic, schema_name, msg in pending:
-            _timestamp(msg, t_ns)
+            for target in (msg.entities if schema_name == ch.SCENE_UPDATE else (msg,)):
+                _timestamp(target, t_ns)
             self._write(topic, schema_name, t_ns, msg.SerializeToString(), 1)
 
     def _advance(self, t_ns: int) -> None:

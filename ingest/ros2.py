@@ -318,6 +318,8 @@ def _export_message(m, b: _Builders, put, images: str, sizes: dict, decode_frame
     """Turn one decoded dpp message into ROS messages (``put(topic, type, t_ns, msg)``)."""
     topic = m.topic
     D = b.dpp
+    if topic in ch.VISUAL_TOPICS:
+        return  # the workspace scene: its boxes travel in dpp.run's config_json (the bag's metadata)
     if topic in (ch.LEFT_CALIBRATION, ch.RIGHT_CALIBRATION):
         cam = ch.CAMERAS[0 if topic == ch.LEFT_CALIBRATION else 1]
         c = m.data

@@ -193,7 +193,9 @@ def run_job(job: SimJob, on_episode: Callable[[EpisodeResult], None] | None = No
     calibration = {name: calib.foxglove_fields(i) for i, name in enumerate(calib.names)}
     results = []
     poses = {name: calib.camera_pose(i) for i, name in enumerate(calib.names)}
-    rec = Recorder.open(partial, meta, calibration, camera_poses=poses, frame_encoding=meta.frame_encoding,
+    boxes = [(b.name, b.min_m, b.max_m) for b in cfg.workspace.boxes]
+    rec = Recorder.open(partial, meta, calibration, camera_poses=poses, obstacles=boxes,
+                        frame_encoding=meta.frame_encoding,
                         jpeg_quality=cfg.jpeg_quality,
                         extra_metadata={ch.METADATA_CALIBRATION: {"stereo_json": json.dumps(calib.to_dict(),
                                                                                             sort_keys=True)}})
@@ -208,7 +210,7 @@ def run_job(job: SimJob, on_episode: Callable[[EpisodeResult], None] | None = No
                 write_segment(rec, ep, t0_ns, seg, th, version)
             res = runner.result()
             end_ns = t0_ns + int(round(res.duration_s * 1e9))
-            rec.episode_end(ep, end_ns, res.outcome, res.time_to_rest_s)
+            rec.episode_end(ep, end_ns, res.outcome, res.time_to_rest_s, obstacle=res.obstacle)
             results.append(_result_dict(res))
             if on_episode is not None:
                 on_episode(res)

@@ -291,6 +291,18 @@ def _overview_section(src: Source, runs_df: pd.DataFrame, ep: pd.DataFrame, fig:
     items += [(f"outcome: {k}", f"{v}  ({pct(v / ov.n_episodes if ov.n_episodes else math.nan)})")
               for k, v in ov.outcomes.items()]
     s.blocks.append(kv_html(items))
+    prim = runs_df[runs_df["run_id"].isin(list(primary))] if len(runs_df) else runs_df
+    boxes = T.workspace_boxes(prim)
+    if len(boxes):  # a workspace with obstacles: why episodes failed, per obstacle
+        fails = T.failures_by_cause(prim, ep[ep["run_id"].isin(list(primary))])
+        summary["overview"]["failures_by_cause"] = fails.to_dict("records")
+        summary["overview"]["obstacles"] = boxes.to_dict("records")
+        s.blocks.append("<h3>Failures by cause</h3><p>Episodes that did not succeed, by outcome; an episode that "
+                        "ended on a workspace obstacle (hit_obstacle: the ball touched it; paddle_collision: the "
+                        "blade or the arm did) names the obstacle.</p>"
+                        + table_html(fails, formats={"share": pct}))
+        s.blocks.append("<h3>Workspace obstacles</h3>" + table_html(boxes.drop_duplicates(
+            subset=[c for c in boxes.columns if c != "run_id"]).drop(columns=["run_id"])))
     if len(ov.by_kind) > 1:
         bk = ov.by_kind.copy()
         bk["success_rate"] = [f"{pct(r)} [{pct(a)}, {pct(b)}]" for r, a, b in

@@ -115,6 +115,69 @@ def _outcome_order(values: Iterable[str]) -> list[str]:
     return known + sorted(present - set(known))
 
 
+def workspace_boxes(runs: pd.DataFrame) -> pd.DataFrame:
+    """The workspace obstacles of each run (from runs.config_json, where dpp simulate records
+    its [workspace]): run_id, obstacle, min_x_m .. max_z_m; no rows without obstacles."""
+    import json
+
+    rows = []
+    for run_id, cj in zip(runs["run_id"], runs.get("config_json", pd.Series([""] * len(runs)))):
+        try:
+            ws = (json.loads(str(cj or "{}")) or {}).get("workspace") or {}
+        except (ValueError, AttributeError):
+            ws = {}
+        for b in ws.get("boxes", []) if isinstance(ws, dict) else []:
+            try:
+                lo, hi = [float(x) for x in b["min_m"]], [float(x) for x in b["max_m"]]
+                rows.append({"run_id": run_id, "obstacle": str(b["name"]),
+                             **{f"{k}_{a}_m": v for k, vals in (("min", lo), ("max", hi)) for a, v in zip("xyz", vals)}})
+            except (KeyError, TypeError, ValueError):
+                continue
+    cols = ["run_id", "obstacle"] + [f"{k}_{a}_m" for k in ("min", "max") for a in "xyz"]
+    return pd.DataFrame(rows, columns=cols)
+
+
+def episode_obstacles(runs: pd.DataFrame) -> dict[tuple[str, int], str]:
+    """(run_id, episode) -> the workspace box of an episode that ended on an obstacle (the
+    recording's "dpp.obstacles" metadata record, kept in runs.metadata_json)."""
+    import json
+
+    out: dict[tuple[str, int], str] = {}
+    for run_id, mj in zip(runs["run_id"], runs.get("metadata_json", pd.Series([""] * len(runs)))):
+        try:
+            rec = (json.loads(str(mj or "{}")) or {}).get("dpp.obstacles") or {}
+        except (ValueError, AttributeError):
+            rec = {}
+        if isinstance(rec, dict):
+            for ep, name in rec.items():
+                try:
+                    out[(str(run_id), int(ep))] = str(name)
+                except ValueError:
+                    continue
+    return out
+
+
+def failures_by_cause(runs: pd.DataFrame, episodes: pd.DataFrame) -> pd.DataFrame:
+    """Episodes that did not succeed, by cause: each failure outcome, and hit_obstacle /
+    paddle_collision per obstacle (``cause`` "hit_obstacle: beam"); columns cause, episodes,
+    share (of all episodes)."""
+    n = len(episodes)
+    if not n:
+        return pd.DataFrame(columns=["cause", "episodes", "share"])
+    names = episode_obstacles(runs)
+    causes = []
+    for run_id, e, o in zip(episodes["run_id"], episodes["episode"], episodes["outcome"].astype(str)):
+        if o == "success":
+            continue
+        box = names.get((str(run_id), int(e)), "") if o in WORKSPACE_OUTCOMES else ""
+        causes.append(f"{o}: {box}" if box else o)
+    counts = pd.Series(causes, dtype=str).value_counts()
+    order = {o: i for i, o in enumerate(_outcome_order(set(c.split(":")[0] for c in counts.index)))}
+    keys = sorted(counts.index, key=lambda c: (order.get(c.split(":")[0], len(order)), c))
+    return pd.DataFrame({"cause": keys, "episodes": [int(counts[c]) for c in keys],
+                         "share": [counts[c] / n for c in keys]})
+
+
 def primary_runs(runs: pd.DataFrame) -> tuple[list[str], str]:
     """The runs whose outcomes the headline numbers describe: the ordinary throws when there
     are any (probe experiments are reported apart), else every run; and a label for them."""

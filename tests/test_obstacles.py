@@ -336,3 +336,57 @@ def test_empty_workspace_section_records_the_same_bytes(tmp_path):
     for fa, fb in zip(a.files, b.files):
         assert open(fa, "rb").read() == open(fb, "rb").read()
     assert "by_obstacle" not in a.to_dict()
+
+
+# --- recorded and reported ------------------------------------------------------------
+
+def test_workspace_recorded_drawn_ingested_and_reported(tmp_path):
+    """The window workspace: dpp.run's configuration holds the boxes, /workspace/scene one
+    foxglove.SceneUpdate whose cubes are the boxes, the "dpp.obstacles" record names the
+    box of every episode that ended on one; ingest carries both into the runs table without
+    a warning, and the report's failures by cause count each obstacle as the simulator did."""
+    import json
+
+    from dpp.resources import HAND_TUNED
+    from ingest import channels as ch
+    from ingest.dataset import Dataset
+    from ingest.ingest import ingest
+    from ingest.reader import iter_decoded, read_info
+    from ingest.simulate import simulate_batch
+    from reports.tables import failures_by_cause, workspace_boxes
+
+    cfg = config_from_toml(default_text(WORKSPACES["window"]), "window")
+    summ = simulate_batch(tmp_path / "rec", 8, 3, cfg, default_text(HAND_TUNED))
+    on_box = {r["episode"]: r["obstacle"] for r in summ.results if r.get("obstacle")}
+    assert on_box, "the test needs an episode ending on an obstacle"
+    assert sum(summ.by_obstacle.values()) == len(on_box)
+    path = summ.files[0]
+    info = read_info(path)
+    assert json.loads(info.metadata[ch.METADATA_RUN]["config_json"])["workspace"] == cfg.workspace.to_dict()
+    assert info.metadata[ch.METADATA_OBSTACLES] == {str(k): v for k, v in on_box.items()}
+    scenes = list(iter_decoded(path, [ch.WORKSPACE_SCENE]))
+    assert len(scenes) == 1 and type(scenes[0].data).__name__ == "SceneUpdate"
+    ents = scenes[0].data.entities
+    assert [e.id for e in ents] == ["sill", "lintel"]
+    for e, b in zip(ents, cfg.workspace.boxes):
+        c = e.cubes[0]
+        centre = [c.pose.position.x, c.pose.position.y, c.pose.position.z]
+        size = [c.size.x, c.size.y, c.size.z]
+        np.testing.assert_allclose(centre, 0.5 * (np.array(b.min_m) + b.max_m), atol=1e-12)
+        np.testing.assert_allclose(size, np.array(b.max_m) - b.min_m, atol=1e-12)
+        assert e.frame_id == ch.WORLD_FRAME and c.pose.orientation.w == 1.0
+    s = ingest([str(tmp_path / "rec")], str(tmp_path / "ds"))
+    assert s.ingested == 1 and not s.warnings
+    ds = Dataset(str(tmp_path / "ds"))
+    runs, eps = ds.runs(), ds.episodes()
+    assert list(workspace_boxes(runs)["obstacle"]) == ["sill", "lintel"]
+    fails = failures_by_cause(runs, eps).set_index("cause")["episodes"].to_dict()
+    for key, n in summ.by_obstacle.items():
+        outcome, box = key.split(":")
+        assert fails[f"{outcome}: {box}"] == n
+    assert sum(fails.values()) == sum(v for k, v in summ.outcomes.items() if k != "success")
+    # the ROS 2 export leaves the viewer-only scene out (and does not fail on it)
+    from ingest.ros2 import export_ros2
+
+    out = export_ros2(path, tmp_path / "bag")
+    assert ch.WORKSPACE_SCENE not in out["messages"] and out["messages"]
