@@ -308,6 +308,14 @@ def _write(rec, data: RunData, tab: dict, eps_df, chosen: list[int], episodes, f
             static=True)
     rec.log("/world/paddle/arm", rr.LineStrips3D([[[0, 0, 0], [s0, 0, 0]]], colors=[(90, 90, 90)], radii=0.01),
             static=True)
+    boxes = T.workspace_boxes(pd.DataFrame([{"run_id": data.run.get("run_id", ""),
+                                             "config_json": data.run.get("config_json", "")}]))
+    if len(boxes):  # the workspace's static obstacles (dpp.run's config_json)
+        lo = boxes[["min_x_m", "min_y_m", "min_z_m"]].to_numpy(float)
+        hi = boxes[["max_x_m", "max_y_m", "max_z_m"]].to_numpy(float)
+        rec.log("/world/obstacles", rr.Boxes3D(centers=(lo + hi) / 2, half_sizes=(hi - lo) / 2,
+                                               labels=list(boxes["obstacle"]), colors=[(140, 140, 155)] * len(boxes),
+                                               fill_mode="solid"), static=True)
     rec.log("/world/paddle/normal", rr.Arrows3D(origins=[[(s0 + s1) / 2, 0, 0]], vectors=[[0, 0, 0.1]],
                                                 colors=[(200, 60, 60)]), static=True)
     series = {"/plots/mode/online": ("online mode", (31, 119, 180)),

@@ -385,6 +385,20 @@ def test_workspace_recorded_drawn_ingested_and_reported(tmp_path):
         outcome, box = key.split(":")
         assert fails[f"{outcome}: {box}"] == n
     assert sum(fails.values()) == sum(v for k, v in summ.outcomes.items() if k != "success")
+    # dpp view's Rerun recording draws the boxes (static /world/obstacles)
+    from rerun.chunk import RrdReader
+
+    from reports.rerun_export import export_rrd, load_run_from_file
+
+    export_rrd(load_run_from_file(path), tmp_path / "run.rrd", frames=False)
+    chunks = [c for c in RrdReader(tmp_path / "run.rrd").store().stream() if c.entity_path == "/world/obstacles"]
+    assert chunks and all(c.is_static for c in chunks)
+    batch = chunks[0].to_record_batch()
+    assert sum(c.num_rows for c in chunks) >= 1
+    cols = [n for n in batch.schema.names if "Boxes3D:centers" in n or n.endswith("centers")]
+    assert cols, batch.schema.names
+    centres = np.asarray(batch.column(cols[0]).to_pylist()[0], float)
+    np.testing.assert_allclose(centres, [0.5 * (np.array(b.min_m) + b.max_m) for b in cfg.workspace.boxes], atol=1e-6)
     # the ROS 2 export leaves the viewer-only scene out (and does not fail on it)
     from ingest.ros2 import export_ros2
 
