@@ -114,7 +114,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--episodes", type=int, default=20, help="episodes to simulate (default 20)")
     p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
     p.add_argument("--seed", type=int, default=2026, help="batch seed (default 2026)")
-    p.add_argument("--probes", type=int, default=2000, help="probe episodes for the fit (default 2000)")
+    p.add_argument("--probes", type=int, default=4000, help="probe episodes for the fit (default 4000: with "
+                   "2000, the fit from re-estimated states is refused at 0.90 as well, for want of catch evidence "
+                   "at the box's eta face)")
     a = p.parse_args(argv)
     return run(Path(a.out), a.episodes, a.workers, a.seed, a.probes)
 
