@@ -303,6 +303,14 @@ def _overview_section(src: Source, runs_df: pd.DataFrame, ep: pd.DataFrame, fig:
                         + table_html(fails, formats={"share": pct}))
         s.blocks.append("<h3>Workspace obstacles</h3>" + table_html(boxes.drop_duplicates(
             subset=[c for c in boxes.columns if c != "run_id"]).drop(columns=["run_id"])))
+        cells = T.success_by_cell(ep[ep["run_id"].isin(list(primary))])
+        summary["overview"]["success_by_cell"] = cells.to_dict("records")
+        cells = cells.assign(success_rate=[f"{pct(r)} [{pct(a)}, {pct(b)}]" for r, a, b in
+                                           zip(cells["success_rate"], cells["interval_lo"], cells["interval_hi"])])
+        s.blocks.append("<h3>Success per cell of the workspace</h3><p>Episodes by the throw's start position "
+                        "(10 cm cells, lower corner x, y); on_obstacle: ended by hit_obstacle or "
+                        "paddle_collision.</p>" + table_html(cells.drop(columns=["interval_lo", "interval_hi"]),
+                                                             headers={"success_rate": "success rate [95 %]"}))
     if len(ov.by_kind) > 1:
         bk = ov.by_kind.copy()
         bk["success_rate"] = [f"{pct(r)} [{pct(a)}, {pct(b)}]" for r, a, b in

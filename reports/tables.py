@@ -178,6 +178,28 @@ def failures_by_cause(runs: pd.DataFrame, episodes: pd.DataFrame) -> pd.DataFram
                          "share": [counts[c] / n for c in keys]})
 
 
+def success_by_cell(episodes: pd.DataFrame, cell_m: float = 0.1) -> pd.DataFrame:
+    """Success per cell of the workspace: episodes binned by the throw's start position
+    (x0_m, y0_m) on a grid of cell_m [m]; per cell the episodes, successes, success rate
+    with its 95 % Wilson interval and the episodes that ended on an obstacle
+    (hit_obstacle or paddle_collision)."""
+    cols = ["x_lo_m", "y_lo_m", "episodes", "successes", "success_rate", "interval_lo", "interval_hi",
+            "on_obstacle"]
+    if not len(episodes):
+        return pd.DataFrame(columns=cols)
+    x = np.floor(episodes["x0_m"].to_numpy(float) / cell_m).astype(np.int64)
+    y = np.floor(episodes["y0_m"].to_numpy(float) / cell_m).astype(np.int64)
+    out = episodes["outcome"].astype(str).to_numpy()
+    rows = []
+    for (i, j) in sorted(set(zip(x.tolist(), y.tolist()))):
+        m = (x == i) & (y == j)
+        n, k = int(m.sum()), int((out[m] == "success").sum())
+        lo, hi = wilson_interval(k, n)
+        rows.append([round(i * cell_m, 6), round(j * cell_m, 6), n, k, k / n, lo, hi,
+                     int(np.isin(out[m], WORKSPACE_OUTCOMES).sum())])
+    return pd.DataFrame(rows, columns=cols)
+
+
 def primary_runs(runs: pd.DataFrame) -> tuple[list[str], str]:
     """The runs whose outcomes the headline numbers describe: the ordinary throws when there
     are any (probe experiments are reported apart), else every run; and a label for them."""

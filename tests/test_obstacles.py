@@ -353,7 +353,7 @@ def test_workspace_recorded_drawn_ingested_and_reported(tmp_path):
     from ingest.ingest import ingest
     from ingest.reader import iter_decoded, read_info
     from ingest.simulate import simulate_batch
-    from reports.tables import failures_by_cause, workspace_boxes
+    from reports.tables import failures_by_cause, success_by_cell, workspace_boxes
 
     cfg = config_from_toml(default_text(WORKSPACES["window"]), "window")
     summ = simulate_batch(tmp_path / "rec", 8, 3, cfg, default_text(HAND_TUNED))
@@ -385,6 +385,13 @@ def test_workspace_recorded_drawn_ingested_and_reported(tmp_path):
         outcome, box = key.split(":")
         assert fails[f"{outcome}: {box}"] == n
     assert sum(fails.values()) == sum(v for k, v in summ.outcomes.items() if k != "success")
+    cells = success_by_cell(eps)
+    assert cells["episodes"].sum() == len(eps) and cells["successes"].sum() == summ.outcomes["success"]
+    assert cells["on_obstacle"].sum() == len(on_box)
+    for _, c in cells.iterrows():  # each episode in the cell holding its start position
+        inside = ((eps.x0_m >= c.x_lo_m - 1e-9) & (eps.x0_m < c.x_lo_m + 0.1 - 1e-9)
+                  & (eps.y0_m >= c.y_lo_m - 1e-9) & (eps.y0_m < c.y_lo_m + 0.1 - 1e-9))
+        assert int(inside.sum()) == c.episodes
     # dpp view's Rerun recording draws the boxes (static /world/obstacles)
     from rerun.chunk import RrdReader
 
