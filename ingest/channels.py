@@ -34,6 +34,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 from pipeline.errors import RecordingError
+from pipeline.modes import MODE_NAMES as MODES
 from pipeline.outcomes import OUTCOMES
 
 SCHEMA_VERSION = "1"
@@ -137,7 +138,7 @@ METADATA_OBSTACLES = "dpp.obstacles"  # episode -> the box of its hit_obstacle /
 METADATA_CALIBRATION = "dpp.calibration"  # {"stereo_json": StereoCalibration.to_dict() as JSON}
 
 # Enumerations carried as uint32 fields.
-MODE_NAMES = ("juggle", "catch", "palm", "hold")  # hold: no valid estimate, safe hold
+MODE_NAMES = MODES  # pipeline.modes: juggle, catch, palm, hold (no valid estimate); defined once
 OUTCOME_NAMES = OUTCOMES  # pipeline.outcomes: defined once, codes never change
 IMPACT_KIND_NAMES = ("impact", "contact_begins", "contact_ends")
 EPISODE_MARKER_START = 0

@@ -41,6 +41,7 @@ from pipeline import reestimate as rx
 from pipeline import relabel as rl
 from pipeline.camera import StereoCalibration
 from pipeline.errors import ConfigError, DppError
+from pipeline.modes import BEHAVIOURS
 from pipeline.params import SimConfig
 from pipeline.support import supported_mask
 
@@ -515,7 +516,7 @@ def relabel_run(task: dict) -> dict:
         res["episodes"] = len(tables)
         if rule_only and tables:
             chosen = pd.concat(tables)["relabel_mode"].to_numpy()
-            names = ("juggle", "catch", "palm")
+            names = BEHAVIOURS
             counts = ", ".join(f"{n} {int(np.count_nonzero(chosen == i))}" for i, n in enumerate(names))
             res["note"] += f"; the rule chooses: {counts}, none {int(np.count_nonzero(chosen < 0))} of {chosen.size} states"
         dur = ds.episodes(runs=run_id, columns=["episode", "duration_s"])

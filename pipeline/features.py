@@ -18,8 +18,7 @@ import math
 import numpy as np
 from numba import njit
 
-JUGGLE, CATCH, PALM, HOLD = 0, 1, 2, 3
-MODE_NAMES = ("juggle", "catch", "palm", "hold")
+from .modes import CATCH, HOLD, JUGGLE, MODE_NAMES, PALM  # noqa: F401 (the codes, defined once)
 
 
 @njit(cache=True)
