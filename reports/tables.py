@@ -509,29 +509,44 @@ class ErrorStats:
 
 
 def _align_truth(est: pd.DataFrame, truth: pd.DataFrame) -> pd.DataFrame:
-    """Estimate rows with the truth interpolated at their times (per run and episode)."""
-    out = []
-    tg = {k: g for k, g in truth.groupby(KEYS, sort=False)}
-    for key, g in est.groupby(KEYS, sort=False):
-        tr = tg.get(key)
-        if tr is None or len(tr) < 2:
-            continue
-        tr = tr.sort_values("t_ns")
-        tt = tr["t_ns"].to_numpy(np.int64)
-        te = g["t_ns"].to_numpy(np.int64)
-        inside = (te >= tt[0]) & (te <= tt[-1])
-        if not inside.any():
-            continue
-        g = g.loc[inside]
-        te = te[inside]
-        res = {"run_id": g["run_id"].to_numpy(), "episode": g["episode"].to_numpy(), "t_ns": te}
-        for c in STATE + VEL:
-            res[c] = g[c].to_numpy(float)
-            res["true_" + c] = np.interp(te, tt, tr[c].to_numpy(float))
-        out.append(pd.DataFrame(res))
-    if not out:
+    """Estimate rows with the truth interpolated linearly at their times, within their own
+    run and episode (rows outside the span of their episode's truth, or of an episode with
+    fewer than two truth rows, are left out). Vectorised: both tables get one integer code
+    per (run, episode) and are searched together, in the estimate's row order."""
+    if not len(est) or not len(truth):
         return pd.DataFrame()
-    return pd.concat(out, ignore_index=True)
+    both = pd.concat([est[KEYS], truth[KEYS]], ignore_index=True)
+    code = pd.MultiIndex.from_frame(both).factorize()[0] if len(KEYS) > 1 else pd.factorize(both[KEYS[0]])[0]
+    ge, gt = code[:len(est)].astype(np.int64), code[len(est):].astype(np.int64)
+    te, tt = est["t_ns"].to_numpy(np.int64), truth["t_ns"].to_numpy(np.int64)
+    order = np.lexsort((tt, gt))
+    gt, tt = gt[order], tt[order]
+    n_groups = int(code.max()) + 1
+    first = np.searchsorted(gt, np.arange(n_groups), side="left")
+    last = np.searchsorted(gt, np.arange(n_groups), side="right") - 1
+    lo_g, hi_g = first[ge], last[ge]
+    ok = hi_g > lo_g  # at least two truth rows
+    ok &= (te >= tt[np.minimum(lo_g, len(tt) - 1)]) & (te <= tt[np.maximum(hi_g, 0)])
+    rows = np.flatnonzero(ok)
+    g, t = ge[rows], te[rows]
+    # one sorted key for all groups: each group's times shifted into a range of its own
+    # (offsets in code order, as the truth is sorted), then one search for every row
+    f0 = np.minimum(first, len(tt) - 1)
+    span = np.where(last >= first, tt[np.maximum(last, 0)] - tt[f0], 0)
+    offset = np.concatenate([[0], np.cumsum(span + 1)[:-1]])
+    key_t = tt - tt[f0][gt] + offset[gt]
+    j = np.searchsorted(key_t, t - tt[f0][g] + offset[g], side="left")
+    hi = np.clip(j, first[g] + 1, last[g])
+    lo = hi - 1
+    dt = (tt[hi] - tt[lo]).astype(np.float64)
+    w = np.divide(t - tt[lo], dt, out=np.zeros(len(t)), where=dt > 0)
+    sub = est.iloc[rows]
+    res = {"run_id": sub["run_id"].to_numpy(), "episode": sub["episode"].to_numpy(), "t_ns": t}
+    for c in STATE + VEL:
+        v = truth[c].to_numpy(float)[order]
+        res[c] = sub[c].to_numpy(float)
+        res["true_" + c] = v[lo] + w * (v[hi] - v[lo])
+    return pd.DataFrame(res)
 
 
 def _since_impact(df: pd.DataFrame, impacts: pd.DataFrame) -> np.ndarray:
