@@ -199,8 +199,6 @@ def _key_groups(keys: np.ndarray) -> list[tuple[tuple[float, ...], np.ndarray]]:
         return [(tuple(float(x) for x in keys[0]), np.arange(len(keys)))]
     uniq, inv = np.unique(keys, axis=0, return_inverse=True)
     inv = inv.reshape(-1)
-    if len(uniq) == 1:
-        return [(tuple(float(x) for x in uniq[0]), np.arange(len(keys)))]
     return [(tuple(float(x) for x in u), np.flatnonzero(inv == i)) for i, u in enumerate(uniq)]
 
 
@@ -257,11 +255,10 @@ class ModeSamples:
 
     @classmethod
     def of(cls, modes: pd.DataFrame) -> "ModeSamples":
-        m = cls(modes["t_ns"].to_numpy(dtype=np.int64), modes["mode"].to_numpy(dtype=np.int64),
-                modes[["eta_jpkg", "phi_m", "kappa_mps"]].to_numpy(dtype=np.float64),
-                modes["switched"].to_numpy(dtype=bool),
-                modes[["k1_jpkg", "k2_m", "k3_mps", "k4_jpkg"]].to_numpy(dtype=np.float64))
-        return m
+        return cls(modes["t_ns"].to_numpy(dtype=np.int64), modes["mode"].to_numpy(dtype=np.int64),
+                   modes[["eta_jpkg", "phi_m", "kappa_mps"]].to_numpy(dtype=np.float64),
+                   modes["switched"].to_numpy(dtype=bool),
+                   modes[["k1_jpkg", "k2_m", "k3_mps", "k4_jpkg"]].to_numpy(dtype=np.float64))
 
     def take(self, rows) -> "ModeSamples":
         return ModeSamples(self.t_ns[rows], self.mode[rows], self.features[rows], self.switched[rows],

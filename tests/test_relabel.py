@@ -127,6 +127,29 @@ def test_given_thresholds():
     assert not (c.table["cause"] == "unexplained").any()
 
 
+def test_thresholds_that_change_within_an_episode():
+    """The recorded thresholds change half way through an episode (a redeployment): each
+    sample is replayed with the thresholds in force at it, the same as replaying each part
+    with its own thresholds (the change comes a quarter in, while the ball is juggled)."""
+    ep, est = simulate(4, CFG), estimate(4, CFG)
+    other = Thresholds(k1_jpkg=0.5, k2_m=0.02, k3_mps=0.1, k4_jpkg=8.0)
+    modes = modes_table(ep)
+    half = len(modes) // 4
+    for k, v in zip(("k1_jpkg", "k2_m", "k3_mps", "k4_jpkg"), other):
+        modes.loc[modes.index[half:], k] = v
+    mixed = rl.relabel_episode(modes, est.states, est.impacts, CFG.deployment, CFG.physics).table
+    assert set(mixed["k1_jpkg"]) == {Thresholds().k1_jpkg, 0.5}
+    alone = {}
+    for th, rows in ((Thresholds(), slice(0, half)), (other, slice(half, None))):
+        alone[th] = rl.relabel_episode(modes_table(ep, th), est.states, est.impacts, CFG.deployment,
+                                       CFG.physics).table
+        for c in ("relabel_mode", "support", "agree"):
+            assert (mixed[c].to_numpy()[rows] == alone[th][c].to_numpy()[rows]).all(), c
+    # not vacuous: the two sets of thresholds choose differently in the second half
+    late = slice(half, None)
+    assert (alone[Thresholds()]["relabel_mode"].to_numpy()[late] != mixed["relabel_mode"].to_numpy()[late]).any()
+
+
 def test_spurious_switch_of_an_observer_misprediction():
     """A scripted misprediction: the online mode jumps to juggle for 100 ms in the middle
     of a palm stretch that the re-estimate supports: one spurious switch (to juggle), the
