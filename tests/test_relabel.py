@@ -128,7 +128,7 @@ def test_given_thresholds():
 
 
 def test_thresholds_that_change_within_an_episode():
-    """The recorded thresholds change half way through an episode (a redeployment): each
+    """The recorded thresholds change within an episode (a redeployment): each
     sample is replayed with the thresholds in force at it, the same as replaying each part
     with its own thresholds (the change comes a quarter in, while the ball is juggled)."""
     ep, est = simulate(4, CFG), estimate(4, CFG)
