@@ -342,6 +342,23 @@ def _restore_pre(ob) -> None:
 
 
 @njit(cache=True)
+def _widen_velocity(ob, t: float, accel_sigma: float, vel_sigma: float) -> None:
+    """The covariance propagated to t, its velocity variances widened by vel_sigma^2."""
+    ob.P[:, :] = _propagate_cov(ob.P, t - ob.t_P, accel_sigma)
+    ob.t_P = t
+    for i in range(3, 6):
+        ob.P[i, i] += vel_sigma * vel_sigma
+
+
+@njit(cache=True)
+def _set_state(ob, t: float, p, v) -> None:
+    """The flight state: position p and velocity v at time t."""
+    ob.x[:3] = p
+    ob.x[3:] = v
+    ob.t_f = t
+
+
+@njit(cache=True)
 def _bounce(ob, t_i: float, q, qd, g: float, r: float, alpha: float, contact_speed: float,
             vel_sigma: float, accel_sigma: float) -> None:
     """Move the estimate to an impact at t_i [s] with the paddle at (q, qd): the predicted
@@ -365,13 +382,8 @@ def _bounce(ob, t_i: float, q, qd, g: float, r: float, alpha: float, contact_spe
         v = v - vn * n
         ob.contact = 1
     if vel_sigma > 0.0:
-        ob.P[:, :] = _propagate_cov(ob.P, t_i - ob.t_P, accel_sigma)
-        ob.t_P = t_i
-        for i in range(3, 6):
-            ob.P[i, i] += vel_sigma * vel_sigma
-    ob.x[:3] = p
-    ob.x[3:] = v
-    ob.t_f = t_i
+        _widen_velocity(ob, t_i, accel_sigma, vel_sigma)
+    _set_state(ob, t_i, p, v)
 
 
 @njit(cache=True)
@@ -437,13 +449,8 @@ def _mic_impact(ob, t_m: float, q, qd, g: float, r: float, alpha: float, rest_sp
         return False
     if vn >= 0.0:
         # moving away from the blade: nothing to bounce (keep the estimate, widen its velocity)
-        ob.P[:, :] = _propagate_cov(ob.P, t_m - ob.t_P, accel_sigma)
-        ob.t_P = t_m
-        for i in range(3, 6):
-            ob.P[i, i] += vel_sigma * vel_sigma
-        ob.x[:3] = p
-        ob.x[3:] = v
-        ob.t_f = t_m
+        _widen_velocity(ob, t_m, accel_sigma, vel_sigma)
+        _set_state(ob, t_m, p, v)
         return True
     if ob.contact == 0:
         _save_pre(ob, t_m, q, qd, IMPACT_MIC, r, alpha, rest_speed, vel_sigma, accel_sigma)
