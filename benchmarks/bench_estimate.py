@@ -38,7 +38,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 
 import test_reestimate as T  # noqa: E402  (the simulated-episode helpers of the tests)
-from ingest.frames import decode_frame, encode_frame  # noqa: E402
+from ingest.recording.frames import decode_frame, encode_frame  # noqa: E402
 from pipeline import camera as cam  # noqa: E402
 from pipeline import reestimate as rx  # noqa: E402
 from pipeline.params import SimConfig  # noqa: E402
@@ -50,7 +50,7 @@ def detection_speed(repeats: int) -> dict[str, float]:
     """Frames per second of decode + whole-frame search + (per pair) triangulation."""
     cfg = SimConfig()
     calib = cam.default_stereo(cfg.cameras)
-    from ingest.simulate import hot_pixels
+    from ingest.stages.simulate import hot_pixels
     from pipeline.params import Thresholds
     from pipeline.simulator import EpisodeRunner
 
@@ -182,8 +182,8 @@ def stage(episodes: int) -> None:
     """Whole-stage speed on a fresh dataset of ``episodes`` throws with frames."""
     from ingest.dataset import Dataset
     from ingest.ingest import ingest
-    from ingest.simulate import simulate_batch
-    from ingest.stages import estimate_dataset, relabel_dataset
+    from ingest.stages.simulate import simulate_batch
+    from ingest.stages.offline import estimate_dataset, relabel_dataset
 
     with tempfile.TemporaryDirectory() as tmp:
         rec = Path(tmp) / "runs"
@@ -192,7 +192,7 @@ def stage(episodes: int) -> None:
         ds = str(Path(tmp) / "ds")
         estimate_dataset(ds, Dataset(ds).run_ids[:1], force=True)  # warm-up (JIT cache load)
         from ingest.executors import LocalExecutor
-        from ingest.stages import warm_up
+        from ingest.stages.offline import warm_up
 
         rates = {}
         s = estimate_dataset(ds, force=True)

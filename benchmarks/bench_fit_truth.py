@@ -30,7 +30,7 @@ import pandas as pd
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from ingest.evaluate import evaluate  # noqa: E402
+from ingest.stages.evaluate import evaluate  # noqa: E402
 from pipeline.controller import dump_thresholds  # noqa: E402
 from pipeline.fit import FitConfig, FitError, fit_deployment  # noqa: E402
 from pipeline.invocations import LabelConfig, evidence, label_invocations  # noqa: E402

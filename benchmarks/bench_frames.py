@@ -32,7 +32,7 @@ from mcap_protobuf.writer import register_schema
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), os.pardir))
 
-from ingest.frames import decode_frame, encode_frame  # noqa: E402
+from ingest.recording.frames import decode_frame, encode_frame  # noqa: E402
 from pipeline import camera as cam  # noqa: E402
 from pipeline.params import Cameras, Observer, Physics  # noqa: E402
 

@@ -39,7 +39,7 @@ from mcap.reader import make_reader  # noqa: E402
 
 from ingest.executors import InlineExecutor, LocalExecutor, warm_up  # noqa: E402
 from ingest.ingest import ingest  # noqa: E402
-from ingest.simulate import simulate_batch  # noqa: E402
+from ingest.stages.simulate import simulate_batch  # noqa: E402
 from pipeline.params import SimConfig  # noqa: E402
 
 THRESHOLDS = (ROOT / "fixtures" / "thresholds_hand_tuned.json").read_text()

@@ -1,6 +1,6 @@
 """Recorder benchmarks (prints figures, asserts nothing).
 
-1. Encoding one 1,000-sample JointBatch: ingest.wire.encode_batch vs the generated
+1. Encoding one 1,000-sample JointBatch: ingest.recording.wire.encode_batch vs the generated
    protobuf class (building the message from numpy arrays + SerializeToString, and
    SerializeToString alone), and decode_batch vs FromString. Microseconds, median of 7.
 2. Recorder throughput for 60 s of simulated no-frames data at the simulator's rates
@@ -8,7 +8,7 @@
    10 Hz, ~2 mic + 2 truth impacts/s), added in bulk once per simulated second (the
    simulator's way) and, for comparison, in 10 ms slabs: simulated seconds written per
    wall second and bytes per simulated second, for zstd and lz4.
-3. Reading it back: batch messages/s and samples/s with ingest.reader.iter_decoded.
+3. Reading it back: batch messages/s and samples/s with ingest.recording.reader.iter_decoded.
 
 Usage: python benchmarks/bench_recorder.py
 """
@@ -26,11 +26,11 @@ import numpy as np
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))
 
-from ingest import channels as ch  # noqa: E402
+from ingest.recording import channels as ch  # noqa: E402
 from ingest import wire  # noqa: E402
-from ingest.proto import dpp_pb2  # noqa: E402
-from ingest.reader import iter_decoded  # noqa: E402
-from ingest.recorder import Recorder, RunMetadata  # noqa: E402
+from ingest.recording.proto import dpp_pb2  # noqa: E402
+from ingest.recording.reader import iter_decoded  # noqa: E402
+from ingest.recording.recorder import Recorder, RunMetadata  # noqa: E402
 
 NS = 1_000_000_000
 

@@ -35,9 +35,9 @@ ROOT = pathlib.Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from ingest.ingest import ingest  # noqa: E402
-from ingest.ros2 import export_ros2, typestore  # noqa: E402
-from ingest.simulate import simulate_batch  # noqa: E402
-from ingest.topicmap import load_map  # noqa: E402
+from ingest.ros2.export import export_ros2, typestore  # noqa: E402
+from ingest.stages.simulate import simulate_batch  # noqa: E402
+from ingest.ros2.topicmap import load_map  # noqa: E402
 from pipeline.params import SimConfig  # noqa: E402
 
 THRESHOLDS = (ROOT / "fixtures" / "thresholds_hand_tuned.json").read_text()

@@ -68,7 +68,7 @@ def bases(k: int) -> list[pathlib.Path]:
 
 _SIMULATE = r"""
 import dataclasses, pathlib, sys
-from ingest.simulate import simulate_batch
+from ingest.stages.simulate import simulate_batch
 from pipeline.params import SimConfig
 folder, k, per = pathlib.Path(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3])
 thresholds = pathlib.Path("fixtures/thresholds_hand_tuned.json").read_text()

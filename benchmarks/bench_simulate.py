@@ -22,7 +22,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from ingest.simulate import hot_pixels, simulate_batch  # noqa: E402
+from ingest.stages.simulate import hot_pixels, simulate_batch  # noqa: E402
 from pipeline import camera as cam  # noqa: E402
 from pipeline.params import SimConfig, Thresholds  # noqa: E402
 from pipeline.simulator import EpisodeRunner  # noqa: E402
@@ -73,7 +73,7 @@ MEMORY_CHILD = r"""
 import resource, sys, tempfile, json
 from pathlib import Path
 sys.path.insert(0, sys.argv[1])
-from ingest.simulate import simulate_batch
+from ingest.stages.simulate import simulate_batch
 from pipeline.params import SimConfig
 minutes = float(sys.argv[2])
 text = Path(sys.argv[1], "fixtures", "thresholds_hand_tuned.json").read_text()

@@ -108,7 +108,7 @@ def _read_thresholds(cfg, path: Path | None, text: str | None = None, name: str 
 
 
 def cmd_simulate(args) -> int:
-    from ingest.simulate import check_batch_args, simulate_batch
+    from ingest.stages.simulate import check_batch_args, simulate_batch
 
     check_batch_args(args.episodes, args.seed, args.workers, args.per_file)  # arguments before files
     cfg = _load_config(args.config, not args.no_frames, args.pokes)
@@ -149,8 +149,8 @@ def cmd_simulate(args) -> int:
 
 
 def cmd_evaluate(args) -> int:
-    from ingest.evaluate import evaluate
-    from ingest.simulate import check_batch_args
+    from ingest.stages.evaluate import evaluate
+    from ingest.stages.simulate import check_batch_args
 
     check_batch_args(args.episodes, args.seed, args.workers, args.per_file)  # arguments before files
     cfg = _load_config(args.config, not args.no_frames, args.pokes)
@@ -203,7 +203,7 @@ def _check_fit_args(args) -> None:
 
 
 def cmd_fit(args) -> int:
-    from ingest.fitstage import fit_dataset
+    from ingest.stages.fit import fit_dataset
     from pipeline.fit import FitConfig, FitError
 
     _check_fit_args(args)
@@ -211,7 +211,7 @@ def cmd_fit(args) -> int:
         cfg = FitConfig(target=args.target, confidence=args.confidence, bootstrap=args.bootstrap)
     except FitError as exc:
         raise ConfigError(str(exc)) from None
-    from ingest.fitstage import FIT_STEPS
+    from ingest.stages.fit import FIT_STEPS
 
     bar = _progress(FIT_STEPS, args.quiet or args.json, "fit", "step")
     try:
@@ -249,7 +249,7 @@ def cmd_fit(args) -> int:
 
 
 def cmd_info(args) -> int:
-    from ingest.reader import format_info, info_dict, read_info
+    from ingest.recording.reader import format_info, info_dict, read_info
 
     info = read_info(args.file)
     warning = info.warning()
@@ -267,7 +267,7 @@ def cmd_ingest(args) -> int:
 
     topic_map = None
     if args.map:
-        from ingest.topicmap import load_map, with_run_files
+        from ingest.ros2.topicmap import load_map, with_run_files
 
         topic_map = with_run_files(load_map(args.map), args.config, args.thresholds)
     elif args.config or args.thresholds:
@@ -413,7 +413,7 @@ def _print_stage(name: str, s, as_json: bool) -> int:
 
 def cmd_estimate(args) -> int:
     from ingest.dataset import Dataset
-    from ingest.stages import estimate_dataset
+    from ingest.stages.offline import estimate_dataset
 
     n = len(args.runs) if args.runs else len(Dataset(args.dataset).run_ids)
     bar = _stage_progress(n, args.quiet or args.json, "estimate")
@@ -431,7 +431,7 @@ def cmd_estimate(args) -> int:
 
 def cmd_relabel(args) -> int:
     from ingest.dataset import Dataset
-    from ingest.stages import relabel_dataset
+    from ingest.stages.offline import relabel_dataset
 
     n = len(args.runs) if args.runs else len(Dataset(args.dataset).run_ids)
     bar = _stage_progress(n, args.quiet or args.json, "relabel")
@@ -450,7 +450,7 @@ def cmd_relabel(args) -> int:
 def cmd_export_ros2(args) -> int:
     import os
 
-    from ingest.ros2 import export_ros2
+    from ingest.ros2.export import export_ros2
 
     src = args.run
     if not os.path.isfile(src):
@@ -458,7 +458,7 @@ def cmd_export_ros2(args) -> int:
             raise ConfigError(f"{src}: no such file; to export a run of a dataset give its run id and "
                               "--dataset DATASET")
         from ingest.dataset import Dataset
-        from ingest.stages import _select_runs
+        from ingest.stages.offline import _select_runs
 
         ds = Dataset(args.dataset)
         run_id = _select_runs(ds, [src])[0]
@@ -697,7 +697,7 @@ def build_parser() -> argparse.ArgumentParser:
                        "CompressedImage and CameraInfo per camera, sensor_msgs/JointState (measured on /joint_states, "
                        "reference on /dpp/joint_reference), tf2_msgs/TFMessage (camera extrinsics on /tf_static, the "
                        "paddle on /tf), and the dpp channels as dpp_msgs messages (observer, modes, control inputs, "
-                       "blobs, microphone, episodes, truth) whose .msg definitions ship with dpp (ingest/ros2msg).")
+                       "blobs, microphone, episodes, truth) whose .msg definitions ship with dpp (ingest/ros2/msg).")
     xs = x.add_subparsers(dest="format", required=True, metavar="FORMAT")
     xr = xs.add_parser("ros2", help="a rosbag2 bag (MCAP storage)",
                        description="Write RUN_OR_FILE (a dpp MCAP recording, or a run id of --dataset) as the "

@@ -27,8 +27,8 @@ def warm(quiet: bool = False) -> dict:
             print(f"dpp warmup: {msg}", file=sys.stderr, flush=True)
 
     from ingest.ingest import ingest
-    from ingest.simulate import simulate_batch
-    from ingest.stages import estimate_dataset, relabel_dataset
+    from ingest.stages.simulate import simulate_batch
+    from ingest.stages.offline import estimate_dataset, relabel_dataset
     from pipeline.params import SimConfig, with_probe
 
     from .resources import HAND_TUNED, default_text

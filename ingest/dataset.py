@@ -44,8 +44,8 @@ from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
 from dpp import __version__
 from ingest import manifest as mf
 from ingest import tables as tb
-from ingest.frames import decode_frame
-from ingest.scan import ScanError, read_chunk_data
+from ingest.recording.frames import decode_frame
+from ingest.recording.scan import ScanError, read_chunk_data
 from pipeline.errors import DppError, RecordingError
 
 DATASET_FILE = "dataset.json"
@@ -395,7 +395,7 @@ class Dataset:
     def _decode(self, run_id: str, camera: str, payload: bytes, encoding: str, where: str) -> np.ndarray:
         try:
             if encoding.startswith("ros2:"):  # a frame of a ROS 2 bag (dpp ingest --map): CDR Image/CompressedImage
-                from ingest.ros2 import decode_image_cdr
+                from ingest.ros2.export import decode_image_cdr
 
                 return decode_image_cdr(payload, encoding)
             if encoding == "raw":

@@ -1,7 +1,7 @@
 """One recording -> rows of the dataset tables, in one streaming pass (the per-file task).
 
-``extract(path, out_dir, token)`` scans the MCAP file once with ``ingest.scan.McapScan``
-(hashing it on the way), decodes the dpp batch messages with ``ingest.wire`` into numpy
+``extract(path, out_dir, token)`` scans the MCAP file once with ``ingest.recording.scan.McapScan``
+(hashing it on the way), decodes the dpp batch messages with ``ingest.recording.wire`` into numpy
 columns, indexes the frames (where each payload lives, no pixels) and writes every table
 with rows for this recording to a temporary Parquet file ``<out_dir>/<table>/.<table>.
 <token>.parquet.tmp`` (zstd; names starting with "." are ignored by pyarrow.dataset,
@@ -38,13 +38,13 @@ from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 from google.protobuf.descriptor import FieldDescriptor
 
-from ingest import channels as ch
+from ingest.recording import channels as ch
 from ingest import manifest as mf
 from ingest import tables as tb
-from ingest import wire
-from ingest.proto import dpp_pb2
-from ingest.recorder import RunMetadata
-from ingest.scan import (AttachmentRec, ChannelRec, ChunkUnit, DataEnd, FooterRec, Header, McapScan, MessageUnit,
+from ingest.recording import wire
+from ingest.recording.proto import dpp_pb2
+from ingest.recording.recorder import RunMetadata
+from ingest.recording.scan import (AttachmentRec, ChannelRec, ChunkUnit, DataEnd, FooterRec, Header, McapScan, MessageUnit,
                          MetadataRec, ScanError, SchemaRec, StatisticsRec)
 from pipeline.errors import RecordingError
 
@@ -77,7 +77,7 @@ _CAMERA_OF = {ch.LEFT_BLOBS: 0, ch.RIGHT_BLOBS: 1, ch.LEFT_IMAGE: 0, ch.RIGHT_IM
               ch.LEFT_CALIBRATION: 0, ch.RIGHT_CALIBRATION: 1, ch.LEFT_TRANSFORM: 0, ch.RIGHT_TRANSFORM: 1}
 
 REQUIRED_DPP_TOPICS = ch.REQUIRED_TOPICS
-"""Topics every complete dpp recording has (ingest.channels.REQUIRED_TOPICS)."""
+"""Topics every complete dpp recording has (ingest.recording.channels.REQUIRED_TOPICS)."""
 
 _STATE_COLS = ("x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps")
 _VAR_COLS = ("var_x_m2", "var_y_m2", "var_z_m2", "var_vx_m2ps2", "var_vy_m2ps2", "var_vz_m2ps2")
@@ -133,7 +133,7 @@ _LAYOUTS: dict[str, _Layout] = {}
 
 
 def _fast_decode(msg_name: str, data: bytes):
-    """(scalars, columns) exactly as ``ingest.wire.decode_batch`` returns them (columns as
+    """(scalars, columns) exactly as ``ingest.recording.wire.decode_batch`` returns them (columns as
     read-only arrays over ``data``), for the canonical encoding the recorder writes: each
     field once, one-byte keys, packed columns, one-byte uint32 values. Returns None for
     anything else; the caller then uses wire.decode_batch, which handles every encoding."""

@@ -62,7 +62,7 @@ import pyarrow.parquet as pq
 
 from dpp import __version__
 from ingest import atomic
-from ingest import channels as ch
+from ingest.recording import channels as ch
 from ingest import manifest as mf
 from ingest import tables as tb
 from ingest.executors import make_executor
@@ -320,7 +320,7 @@ def ingest_task(spec: dict) -> dict:
                         "wall_s": time.perf_counter() - t_start, "cpu_s": _cpu_s() - cpu_start,
                         "peak_rss_mb": _peak_rss_mb()}
         if topic_map is not None:
-            from ingest.ros2ingest import extract_ros2
+            from ingest.ros2.extract import extract_ros2
 
             ext = extract_ros2(path, root, token, topic_map)
             ext.map_sha256 = map_sha
@@ -620,8 +620,8 @@ def ingest(paths: list[str], out: str, *, workers: int = 1, executor: Any = "loc
     usage errors; problems of single files are reported in the summary, never raised.
     ``executor`` may also be an executor object (ingest.executors), which is then used
     as is and not closed (benchmarks keep a warm pool across runs). ``topic_map``: an
-    ``ingest.topicmap.TopicMap``: the inputs are ROS 2 bags (MCAP files, bag folders) read
-    with it (ingest.ros2ingest) into the same tables; the map's hash joins the run_id and
+    ``ingest.ros2.topicmap.TopicMap``: the inputs are ROS 2 bags (MCAP files, bag folders) read
+    with it (ingest.ros2.extract) into the same tables; the map's hash joins the run_id and
     the manifest entry, so a changed map re-ingests the bags. ``compact``: compact the
     dataset afterwards (ingest.compact; ``summary.compaction``), unless another ingest
     session is still running (then it says so and leaves it to ``dpp compact``)."""

@@ -51,8 +51,8 @@ from typing import Any, Iterable
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from .atomic import host_token
-from .atomic import write_parquet as write_parquet_atomic  # (the name the ingest modules use)
+from ingest.atomic import host_token
+from ingest.atomic import write_parquet as write_parquet_atomic  # (the name the ingest modules use)
 
 MANIFEST_DIR = "manifest"
 CONSOLIDATED = "manifest.parquet"

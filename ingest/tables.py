@@ -112,7 +112,7 @@ _COLUMNS: dict[str, list[tuple[str, pa.DataType]]] = {
         ("run_id", _S), ("episode", _I64), ("camera", _S), ("t_ns", _I64), ("frame_index", _I64),
         ("encoding", _S), ("chunk_offset", _I64), ("message_offset", _I64), ("size_bytes", _I64),
     ],
-    # static camera poses (foxglove.FrameTransform on /camera/<c>/transform, see ingest.channels):
+    # static camera poses (foxglove.FrameTransform on /camera/<c>/transform, see ingest.recording.channels):
     # parent frame "world", child camera_<c>; translation the camera centre (m), rotation the
     # camera's axes in the world as a quaternion (x, y, z, w). No rows for recordings made
     # before these channels existed (the extrinsics are then in runs.calibration_json only)

@@ -11,7 +11,7 @@ Camera frame (OpenCV): ``x_cam = R @ x_world + t``, the camera looks along ``+z_
 
 Every function the simulator calls per frame is ``@njit(cache=True)`` and takes plain
 numpy arrays, floats, ints, the ``pipeline.params.Cameras`` NamedTuple and a
-``numpy.random.Generator``. The file side (encoding frames) is ``ingest.frames``.
+``numpy.random.Generator``. The file side (encoding frames) is ``ingest.recording.frames``.
 """
 
 from __future__ import annotations

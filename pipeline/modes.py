@@ -1,5 +1,5 @@
 """The controller's modes, defined once: the codes the switching rule returns (numba reads
-them as constants), the recording's uint32 field (ingest.channels.MODE_NAMES is this tuple)
+them as constants), the recording's uint32 field (ingest.recording.channels.MODE_NAMES is this tuple)
 and every table and report that names them. ``hold``: no valid estimate, the paddle holds.
 
 Codes are positions in MODE_NAMES and never change (recordings store the code).

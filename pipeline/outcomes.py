@@ -1,5 +1,5 @@
 """Episode outcomes, defined once: the simulator's codes, the recording's uint32 field
-(ingest.channels.OUTCOME_NAMES is this tuple) and every table and report that lists them.
+(ingest.recording.channels.OUTCOME_NAMES is this tuple) and every table and report that lists them.
 
 Codes are positions in OUTCOMES and never change (a recording stores the code): new
 outcomes are appended. ``hit_obstacle``: the ball touched a workspace obstacle (which one

@@ -15,7 +15,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from ingest.channels import MODE_NAMES
+from ingest.recording.channels import MODE_NAMES
 
 MODE_COLORS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#7f7f7f")
 OUTCOME_COLORS = {"success": "#2ca02c", "dropped": "#d62728", "out_of_reach": "#9467bd", "timeout": "#8c564b",

@@ -36,7 +36,7 @@ import numpy as np
 import pandas as pd
 
 from ingest import atomic
-from ingest.channels import MODE_NAMES
+from ingest.recording.channels import MODE_NAMES
 from ingest.strictjson import jsonable
 from pipeline.errors import ConfigError, DppError
 from pipeline.support import supported_mask

@@ -41,7 +41,7 @@ import numpy as np
 import pandas as pd
 
 from ingest import atomic
-from ingest.channels import CAMERAS, MODE_NAMES
+from ingest.recording.channels import CAMERAS, MODE_NAMES
 from pipeline.errors import ConfigError, DppError
 from pipeline.support import supported_mask
 

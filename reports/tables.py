@@ -17,7 +17,7 @@ from typing import Any, Iterable, Sequence
 import numpy as np
 import pandas as pd
 
-from ingest.channels import MODE_NAMES, OUTCOME_NAMES
+from ingest.recording.channels import MODE_NAMES, OUTCOME_NAMES
 from pipeline.outcomes import WORKSPACE_OUTCOMES
 from pipeline.stats import wilson_interval
 from pipeline.support import supported_mask

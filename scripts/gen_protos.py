@@ -1,4 +1,4 @@
-"""Regenerate ingest/proto/dpp_pb2.py from ingest/schemas/dpp.proto with grpc_tools.protoc.
+"""Regenerate ingest/recording/proto/dpp_pb2.py from ingest/recording/schemas/dpp.proto with grpc_tools.protoc.
 
 Usage: python scripts/gen_protos.py [--check]
 
@@ -15,8 +15,8 @@ import sys
 import tempfile
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
-SCHEMA_DIR = ROOT / "ingest" / "schemas"
-OUT_DIR = ROOT / "ingest" / "proto"
+SCHEMA_DIR = ROOT / "ingest" / "recording" / "schemas"
+OUT_DIR = ROOT / "ingest" / "recording" / "proto"
 PROTOS = ["dpp.proto"]
 
 

@@ -81,7 +81,7 @@ def test_every_json_output_is_standard_json(tmp_path, capsys):
     fitted = tmp_path / "th.json"
     fit = run(["fit", str(ds), "--out", str(fitted), "--target", "0.8", "--bootstrap", "10", "--json"])
     assert set(fit["thresholds"]) == {"k1_jpkg", "k2_m", "k3_mps", "k4_jpkg"}
-    from ingest.fitstage import FIT_STEPS, fit_dataset
+    from ingest.stages.fit import FIT_STEPS, fit_dataset
     from pipeline.fit import FitConfig
 
     ticks = []  # what the CLI's progress bar is given: one tick per step, FIT_STEPS in all

@@ -31,7 +31,7 @@ from ingest import manifest as mf
 from ingest import tables as tb
 from ingest.dataset import Dataset
 from ingest.ingest import ingest
-from ingest.simulate import simulate_batch
+from ingest.stages.simulate import simulate_batch
 from pipeline.params import SimConfig
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent

@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ingest.simulate import config_from_json, config_json
+from ingest.stages.simulate import config_from_json, config_json
 from pipeline import params
 from pipeline.errors import ConfigError
 from pipeline.params import THROW_PRESETS, SimConfig, config_from_dict, config_from_toml

@@ -21,12 +21,12 @@ from mcap.reader import make_reader
 from mcap.writer import CompressionType
 from mcap.writer import Writer as McapWriter
 
-from ingest import channels as ch
+from ingest.recording import channels as ch
 from ingest import tables as tb
 from ingest.dataset import Dataset
 from ingest.ingest import EMPTY_FILE, ingest
-from ingest.reader import iter_decoded
-from ingest.simulate import simulate_batch
+from ingest.recording.reader import iter_decoded
+from ingest.stages.simulate import simulate_batch
 from pipeline.camera import StereoCalibration
 from pipeline.params import SimConfig
 

@@ -4,7 +4,7 @@ import json
 from pathlib import Path
 
 from dpp.cli import main
-from ingest.evaluate import compare
+from ingest.stages.evaluate import compare
 from pipeline.controller import dump_thresholds
 from pipeline.params import Thresholds
 

@@ -1,9 +1,9 @@
-"""Frame payload encoding (ingest.frames): round trips and refusals."""
+"""Frame payload encoding (ingest.recording.frames): round trips and refusals."""
 
 import numpy as np
 import pytest
 
-from ingest.frames import decode_frame, encode_frame
+from ingest.recording.frames import decode_frame, encode_frame
 from pipeline import camera as cam
 from pipeline.errors import RecordingError
 from pipeline.params import Cameras

@@ -1,7 +1,7 @@
 """dpp ingest and ingest.dataset: simulator -> MCAP -> Parquet dataset, value by value.
 
 Simulated batches (mostly --no-frames, one small JPEG and one raw frames recording) are
-ingested and compared field by field with ingest.reader.iter_decoded and with the
+ingested and compared field by field with ingest.recording.reader.iter_decoded and with the
 simulator's own Segment arrays; every kind of bad input gives its one-line error while
 the rest of the batch is ingested; re-runs write nothing; a changed file replaces its
 run; shards merge; the Ray executor gives the same dataset as the local one; a kill -9
@@ -29,16 +29,16 @@ import pytest
 from mcap.writer import Writer as McapWriter
 
 from dpp.cli import main as dpp_main
-from ingest import channels as ch
+from ingest.recording import channels as ch
 from ingest import extract as ex
 from ingest import tables as tb
 from ingest.dataset import Dataset, DatasetError
-from ingest.frames import decode_frame
+from ingest.recording.frames import decode_frame
 from ingest.ingest import ingest
-from ingest.reader import iter_decoded
-from ingest.recorder import Recorder, RunMetadata
-from ingest.scan import ChunkUnit, McapScan
-from ingest.simulate import config_from_json, hot_pixels, simulate_batch
+from ingest.recording.reader import iter_decoded
+from ingest.recording.recorder import Recorder, RunMetadata
+from ingest.recording.scan import ChunkUnit, McapScan
+from ingest.stages.simulate import config_from_json, hot_pixels, simulate_batch
 from pipeline import camera as cam
 from pipeline.controller import load_thresholds
 from pipeline.params import SimConfig
@@ -221,8 +221,8 @@ def test_dataset_equals_reader_field_by_field(dataset, nf_files, frames_files, w
 
 
 def _segments(path: str, episode: int):
-    """Re-run the simulator for ``episode`` exactly as ingest.simulate.run_job does."""
-    from ingest.reader import read_info
+    """Re-run the simulator for ``episode`` exactly as ingest.stages.simulate.run_job does."""
+    from ingest.recording.reader import read_info
 
     info = read_info(path)
     meta = info.metadata[ch.METADATA_RUN]
@@ -772,7 +772,7 @@ def test_cut_and_flipped_files_keep_a_prefix(fuzz_base, tmp_path_factory, data):
 
 
 # ---------------------------------------------------------------------------------------
-# the canonical-encoding fast path decodes exactly like ingest.wire
+# the canonical-encoding fast path decodes exactly like ingest.recording.wire
 
 
 def _wire_items(path: str):
@@ -805,7 +805,7 @@ def _same_decoding(a, b) -> bool:
 
 
 def test_fast_decoding_equals_wire(nf_files, frames_files):
-    from ingest import wire
+    from ingest.recording import wire
 
     n = 0
     for path in nf_files[:1] + [frames_files["raw"]]:

@@ -3,10 +3,10 @@
 import numpy as np
 
 from dpp.cli import main
-from ingest import channels as ch
+from ingest.recording import channels as ch
 from ingest.dataset import Dataset
-from ingest.reader import read_info
-from ingest.recorder import Recorder, RunMetadata
+from ingest.recording.reader import read_info
+from ingest.recording.recorder import Recorder, RunMetadata
 
 
 def test_required_channels_exist_without_messages(tmp_path):

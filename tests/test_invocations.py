@@ -4,7 +4,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from ingest.simulate import hot_pixels
+from ingest.stages.simulate import hot_pixels
 from pipeline import camera as cam
 from pipeline.errors import ConfigError
 from pipeline.features import CATCH, HOLD

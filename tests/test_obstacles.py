@@ -325,7 +325,7 @@ def test_an_unreached_box_changes_nothing():
 
 
 def test_empty_workspace_section_records_the_same_bytes(tmp_path):
-    from ingest.simulate import simulate_batch
+    from ingest.stages.simulate import simulate_batch
     from dpp.resources import HAND_TUNED
 
     th = default_text(HAND_TUNED)
@@ -348,11 +348,11 @@ def test_workspace_recorded_drawn_ingested_and_reported(tmp_path):
     import json
 
     from dpp.resources import HAND_TUNED
-    from ingest import channels as ch
+    from ingest.recording import channels as ch
     from ingest.dataset import Dataset
     from ingest.ingest import ingest
-    from ingest.reader import iter_decoded, read_info
-    from ingest.simulate import simulate_batch
+    from ingest.recording.reader import iter_decoded, read_info
+    from ingest.stages.simulate import simulate_batch
     from reports.tables import failures_by_cause, success_by_cell, workspace_boxes
 
     cfg = config_from_toml(default_text(WORKSPACES["window"]), "window")
@@ -407,7 +407,7 @@ def test_workspace_recorded_drawn_ingested_and_reported(tmp_path):
     centres = np.asarray(batch.column(cols[0]).to_pylist()[0], float)
     np.testing.assert_allclose(centres, [0.5 * (np.array(b.min_m) + b.max_m) for b in cfg.workspace.boxes], atol=1e-6)
     # the ROS 2 export leaves the viewer-only scene out (and does not fail on it)
-    from ingest.ros2 import export_ros2
+    from ingest.ros2.export import export_ros2
 
     out = export_ros2(path, tmp_path / "bag")
     assert ch.WORKSPACE_SCENE not in out["messages"] and out["messages"]

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from dpp.cli import main
-from ingest.reader import iter_decoded, read_info
+from ingest.recording.reader import iter_decoded, read_info
 from pipeline.simulator import sim_control_law
 from pipeline.features import CATCH, JUGGLE, PALM, features
 from pipeline.params import PROBE_PRESETS, SimConfig, Thresholds, config_from_dict, with_probe

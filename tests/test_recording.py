@@ -25,11 +25,11 @@ from mcap.exceptions import EndOfFile, McapError
 from mcap.reader import NonSeekingReader, make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
-from ingest import channels as ch
-from ingest import wire
-from ingest.proto import dpp_pb2
-from ingest.reader import format_info, info_dict, iter_decoded, read_info
-from ingest.recorder import Recorder, RunMetadata
+from ingest.recording import channels as ch
+from ingest.recording import wire
+from ingest.recording.proto import dpp_pb2
+from ingest.recording.reader import format_info, info_dict, iter_decoded, read_info
+from ingest.recording.recorder import Recorder, RunMetadata
 from pipeline.errors import RecordingError
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
@@ -537,7 +537,7 @@ def test_wire_errors_name_message_and_field():
 def test_paddle_transform_bytes_match_protobuf():
     from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 
-    from ingest.recorder import frame_transform_bytes
+    from ingest.recording.recorder import frame_transform_bytes
 
     rng = np.random.default_rng(3)
     cases = [(0, 0.0, 0.0, 0.0, 1.0), (1_000_000_000, -0.0, 0.0, 1.0, 0.0), (7, 0.5, 0.5, 0.5, 0.5)]

@@ -27,8 +27,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from ingest.frames import decode_frame, encode_frame
-from ingest.simulate import hot_pixels
+from ingest.recording.frames import decode_frame, encode_frame
+from ingest.stages.simulate import hot_pixels
 from pipeline import camera as cam
 from pipeline import reestimate as rx
 from pipeline.params import SimConfig, Thresholds, config_from_dict
@@ -422,9 +422,9 @@ def record(path, variant: str, episodes: int = 2, seed: int = 21) -> None:
     import json
 
     from dpp import __version__
-    from ingest import channels as ch
-    from ingest.recorder import Recorder, RunMetadata
-    from ingest.simulate import config_json, write_segment
+    from ingest.recording import channels as ch
+    from ingest.recording.recorder import Recorder, RunMetadata
+    from ingest.stages.simulate import config_json, write_segment
     from pipeline.controller import load_thresholds
     from dpp.resources import HAND_TUNED, default_text
 
@@ -505,7 +505,7 @@ def test_estimate_stage_processes_good_runs_and_names_bad_ones(dataset):
     A second run changes nothing (every good run skipped, no file touched); --force
     recomputes the same content."""
     from ingest.dataset import Dataset
-    from ingest.stages import estimate_dataset
+    from ingest.stages.offline import estimate_dataset
 
     path, ids = dataset
     s = estimate_dataset(path)
@@ -545,7 +545,7 @@ def test_relabel_stage_and_cli(dataset, capsys, tmp_path):
 
     from dpp.cli import main
     from ingest.dataset import Dataset
-    from ingest.stages import estimate_dataset, relabel_dataset
+    from ingest.stages.offline import estimate_dataset, relabel_dataset
 
     path, ids = dataset
     estimate_dataset(path)
@@ -579,7 +579,7 @@ def test_relabel_stage_and_cli(dataset, capsys, tmp_path):
 
 def test_estimate_with_two_workers_is_the_same(dataset):
     from ingest.dataset import Dataset
-    from ingest.stages import estimate_dataset
+    from ingest.stages.offline import estimate_dataset
 
     path, ids = dataset
     estimate_dataset(path)

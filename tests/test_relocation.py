@@ -20,8 +20,8 @@ from ingest import ingest as ingest_mod
 from ingest import manifest as mf
 from ingest.dataset import Dataset, DatasetError
 from ingest.ingest import IngestError, ingest
-from ingest.simulate import simulate_batch
-from ingest.stages import estimate_dataset
+from ingest.stages.simulate import simulate_batch
+from ingest.stages.offline import estimate_dataset
 from pipeline.params import SimConfig
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent

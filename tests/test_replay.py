@@ -18,7 +18,7 @@ import pytest
 
 from ingest.dataset import Dataset
 from ingest.ingest import ingest
-from ingest.simulate import config_from_json, simulate_batch
+from ingest.stages.simulate import config_from_json, simulate_batch
 from pipeline.controller import Controller, load_thresholds
 from pipeline.features import HOLD
 from pipeline.params import SimConfig, with_probe

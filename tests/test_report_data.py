@@ -110,7 +110,7 @@ def fit_file(path: Path) -> Path:
 
 
 def evaluation_file(root: Path) -> Path:
-    from ingest.evaluate import evaluate
+    from ingest.stages.evaluate import evaluate
     from pipeline.params import SimConfig
 
     hand = Path(__file__).resolve().parent.parent / "fixtures" / "thresholds_hand_tuned.json"
@@ -133,7 +133,7 @@ def make_dataset(root: Path, derived: bool = True) -> dict[str, Path]:
 def make_xss_recording(root: Path) -> Path:
     """A short recording made with the Recorder whose file name, metadata, configuration and
     metadata record names carry HTML and script."""
-    from ingest.recorder import Recorder, RunMetadata
+    from ingest.recording.recorder import Recorder, RunMetadata
 
     d = root / "xss"
     d.mkdir(parents=True, exist_ok=True)

@@ -14,11 +14,11 @@ import pathlib
 import numpy as np
 import pytest
 
-from ingest import channels as ch
-from ingest.frames import decode_frame
-from ingest.reader import iter_decoded, read_info
-from ingest.ros2 import JOINT_NAMES, export_ros2, typestore
-from ingest.simulate import simulate_batch
+from ingest.recording import channels as ch
+from ingest.recording.frames import decode_frame
+from ingest.recording.reader import iter_decoded, read_info
+from ingest.ros2.export import JOINT_NAMES, export_ros2, typestore
+from ingest.stages.simulate import simulate_batch
 from pipeline.params import SimConfig
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
@@ -111,8 +111,8 @@ def test_export_refuses_an_existing_folder_and_a_non_dpp_file(sim_run, exported,
 from ingest import tables as tb  # noqa: E402
 from ingest.dataset import Dataset  # noqa: E402
 from ingest.ingest import ingest  # noqa: E402
-from ingest.stages import estimate_dataset, relabel_dataset  # noqa: E402
-from ingest.topicmap import load_map, parse_map  # noqa: E402
+from ingest.stages.offline import estimate_dataset, relabel_dataset  # noqa: E402
+from ingest.ros2.topicmap import load_map, parse_map  # noqa: E402
 
 MAP = ROOT / "fixtures" / "ros2_map.toml"
 _WHERE = ("encoding", "chunk_offset", "message_offset", "size_bytes")  # where a frame lives: differs by design
@@ -178,7 +178,7 @@ def test_round_trip_tables_equal_the_native_path(both):
 def test_round_trip_estimate_accuracy_and_fit_evidence(both):
     """Accuracy against the truth within 5 % of the native run's; the fit's evidence (the
     labelled invocations) identical; dpp fit gives the same result on both."""
-    from ingest.fitstage import fit_dataset
+    from ingest.stages.fit import fit_dataset
     from pipeline.fit import FitConfig, FitError
     from pipeline.invocations import label_invocations
     from pipeline.params import Thresholds
@@ -231,8 +231,8 @@ def _write_rig_bag(recording: str, bag: pathlib.Path, *, image: str = "mono8", d
     from rosbags.rosbag2.enums import StoragePlugin
     from rosbags.typesys import Stores, get_typestore
 
-    from ingest.frames import decode_frame as dec
-    from ingest.reader import read_info as info_of
+    from ingest.recording.frames import decode_frame as dec
+    from ingest.recording.reader import read_info as info_of
 
     ts = get_typestore(Stores.ROS2_HUMBLE)
     if custom_mic:  # a rig's own message type: the bag carries its definition
@@ -544,7 +544,7 @@ def test_a_ros2_bag_without_map_says_to_use_one(exported, tmp_path):
     s = ingest([exported], str(tmp_path / "ds"))
     assert s.exit_code == 1
     assert "ROS 2 bag" in s.failed[0]["error"] and "--map" in s.failed[0]["error"]
-    from ingest.reader import format_info
+    from ingest.recording.reader import format_info
 
     text = format_info(read_info(next(pathlib.Path(exported).glob("*.mcap"))))
     assert "ros2 bag   not a dpp recording: ingest it with a topic map" in text and "missing  " not in text

@@ -21,9 +21,9 @@ from mcap_protobuf.decoder import DecoderFactory
 
 from dpp.cli import main
 from dpp.resources import HAND_TUNED, default_text
-from ingest import channels as ch
-from ingest.reader import iter_decoded, read_info
-from ingest.proto import dpp_pb2
+from ingest.recording import channels as ch
+from ingest.recording.reader import iter_decoded, read_info
+from ingest.recording.proto import dpp_pb2
 
 BIN = pathlib.Path(sys.executable).parent
 RERUN = BIN / "rerun"

@@ -229,8 +229,8 @@ def test_relabel_uses_only_supported_states():
 
 
 def test_fit_stage_reads_only_supported_states():
-    """ingest.fitstage takes the re-estimated states that are measured or bridged."""
-    from ingest import fitstage
+    """ingest.stages.fit takes the re-estimated states that are measured or bridged."""
+    from ingest.stages import fit as fitstage
 
     ep, est = episode("ordinary", 1)
     st = est.states.copy()

@@ -70,7 +70,7 @@ def installed(tmp_path_factory):
         names = t.getnames()
     top = names[0].split("/")[0]
     for need in ("LICENSE", "pyproject.toml", "dpp/defaults/thresholds_hand_tuned.json", "fixtures/sim_example.toml",
-                 "ingest/schemas/dpp.proto", "reports/assets/report.js", "tests/test_wheel.py"):
+                 "ingest/recording/schemas/dpp.proto", "reports/assets/report.js", "tests/test_wheel.py"):
         assert f"{top}/{need}" in names, need
     wheelhouse = tmp / "wheelhouse"
     build = _run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "--no-index",

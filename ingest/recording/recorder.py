@@ -14,7 +14,7 @@ units named in the argument (``_m``, ``_mps``, ``_rad``, ``_radps``, ``_px``, ``
 
 Batching: samples of the high-rate channels (ball states, modes, blobs, joints), added
 in bulk or one at a time, are buffered per channel and written as one columnar message
-(``dpp.*Batch``, see ingest/wire.py) per channel and batch window: windows are aligned
+(``dpp.*Batch``, see ingest/recording/wire.py) per channel and batch window: windows are aligned
 to multiples of ``batch_s`` of log time and never straddle a ``flush_s`` boundary, a
 batch holds one episode and one set of batch scalars (thresholds), and the buffered
 batches are written at episode end and at close. A batch's log time and publish time
@@ -25,7 +25,7 @@ Crash safety: whenever any added sample/event reaches the next multiple of ``flu
 (log time), the batches holding earlier samples are written and the MCAP chunk is
 closed and flushed to the OS, so a crashed process leaves a file whose complete chunks
 (everything up to about ``flush_s`` before the crash) can be salvaged with mcap's
-NonSeekingReader (see ingest/reader.py). The file is written in place, never renamed.
+NonSeekingReader (see ingest/recording/reader.py). The file is written in place, never renamed.
 
 Determinism: identical calls give a byte-identical file; nothing reads the clock.
 At close the recorder writes the metadata record "dpp.counts" (topic -> number of
@@ -52,9 +52,9 @@ from google.protobuf.descriptor_pb2 import FileDescriptorSet
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, IndexType
 from mcap.writer import Writer as McapWriter
 
-from ingest import channels as ch
-from ingest import wire
-from ingest.proto import dpp_pb2
+from ingest.recording import channels as ch
+from ingest.recording import wire
+from ingest.recording.proto import dpp_pb2
 from pipeline.errors import RecordingError
 
 RECORDER_LIBRARY = f"dpp-recorder/{ch.SCHEMA_VERSION} {LIBRARY_IDENTIFIER}"
@@ -598,7 +598,7 @@ class Recorder:
             _timestamp(msg, t)
             self._event(topic, t, ch.RAW_IMAGE, msg.SerializeToString())
             return
-        from .frames import encode_frame
+        from ingest.recording.frames import encode_frame
 
         data = encode_frame(a, self.frame_encoding, self._jpeg_quality)
         msg = CompressedImage(frame_id=frame_id, data=data, format=self.frame_encoding)

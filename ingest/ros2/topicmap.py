@@ -266,7 +266,7 @@ def parse_map(text: str, path: str = "<map>", base: str | None = None) -> TopicM
     if run["config"] is not None:
         from pipeline.params import config_from_toml
 
-        from .simulate import config_json as to_json
+        from ingest.stages.simulate import config_json as to_json
 
         try:
             config_json = to_json(config_from_toml(run["config"], source=f"{path} run.config"))
@@ -276,7 +276,7 @@ def parse_map(text: str, path: str = "<map>", base: str | None = None) -> TopicM
     if run["thresholds"] is not None:
         from pipeline.errors import ThresholdsError
 
-        from .thresholds import ThresholdsFile
+        from ingest.thresholds import ThresholdsFile
 
         try:
             ThresholdsFile.from_text(run["thresholds"], f"{path} run.thresholds")
@@ -397,13 +397,13 @@ def with_run_files(tmap: TopicMap, config: str | None = None, thresholds: str | 
         if flag == "--config":
             from pipeline.params import config_from_toml
 
-            from .simulate import config_json as to_json
+            from ingest.stages.simulate import config_json as to_json
 
             changes["config_json"] = to_json(config_from_toml(text, source=path))
         else:
             from pipeline.errors import ThresholdsError
 
-            from .thresholds import ThresholdsFile
+            from ingest.thresholds import ThresholdsFile
 
             try:
                 ThresholdsFile.from_text(text, path)

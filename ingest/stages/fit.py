@@ -30,8 +30,8 @@ from pipeline.invocations import LabelConfig
 from pipeline.params import Deployment, Physics
 from pipeline.support import supported_states
 
-from . import atomic
-from .dataset import Dataset
+from ingest import atomic
+from ingest.dataset import Dataset
 
 STATE_COLS = ["run_id", "episode", "t_ns", "x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps"]
 

@@ -20,10 +20,11 @@ import numpy as np
 from pipeline.params import SimConfig
 from pipeline.stats import mcnemar_exact, sign_test
 
-from . import atomic, strictjson
-from .executors import make_executor
-from .simulate import SimSummary, simulate_batch
-from .thresholds import ThresholdsFile, read_thresholds
+from ingest import atomic
+from ingest import strictjson
+from ingest.executors import make_executor
+from ingest.stages.simulate import SimSummary, simulate_batch
+from ingest.thresholds import ThresholdsFile, read_thresholds
 
 
 @dataclasses.dataclass(frozen=True)

@@ -45,9 +45,9 @@ from pipeline.modes import BEHAVIOURS
 from pipeline.params import SimConfig
 from pipeline.support import supported_mask
 
-from . import tables as tb
-from .dataset import Dataset, DatasetError
-from .executors import make_executor
+from ingest import tables as tb
+from ingest.dataset import Dataset, DatasetError
+from ingest.executors import make_executor
 
 ESTIMATE_VERSION = "2"  # 2: the support of every state (pipeline.support)
 RELABEL_VERSION = "2"  # 2: supported states only
@@ -116,7 +116,7 @@ def _config(row: dict) -> tuple[SimConfig, str]:
     text = row.get("config_json") or ""
     if not text:
         return SimConfig(), "no recorded configuration: default physics and blade geometry"
-    from ingest.simulate import config_from_json
+    from ingest.stages.simulate import config_from_json
 
     try:
         return config_from_json(text), "recorded configuration"
@@ -583,7 +583,7 @@ def relabel_dataset(path: str | os.PathLike, runs: list[str] | None = None, *, t
         workers = executor.workers
     th, sha = None, None
     if thresholds_path:
-        from .thresholds import read_thresholds
+        from ingest.thresholds import read_thresholds
 
         doc = read_thresholds(thresholds_path)  # read and parsed once; a bad file is a usage error
         th, sha = list(doc.thresholds), doc.sha256

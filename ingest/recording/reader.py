@@ -1,13 +1,13 @@
 """Reading dpp MCAP recordings: a summary (``read_info``) and decoded messages (``iter_decoded``).
 
-``read_info`` reads the file once with the scanner ``dpp ingest`` uses (ingest.scan),
+``read_info`` reads the file once with the scanner ``dpp ingest`` uses (ingest.recording.scan),
 verifying every CRC and record; a file cut off by a crash or damaged is described up to
 its last good chunk, with what was lost (``RecordingInfo.damaged``, ``truncated``,
 ``lost``); it never raises for a damaged file, only for one that is not MCAP.
 
 ``iter_decoded`` yields ``DecodedMessage(topic, log_time_ns, scalars, data)``:
 
-- dpp messages (``dpp.*``), decoded with ingest.wire: ``scalars`` is the dict of
+- dpp messages (``dpp.*``), decoded with ingest.recording.wire: ``scalars`` is the dict of
   non-repeated fields and ``data`` the dict of columns (numpy arrays, one entry per
   sample; ``var_diag`` reshaped to (n, 6)); events have only scalars (``data == {}``);
 - Foxglove messages: ``scalars`` is None and ``data`` the generated protobuf message;
@@ -32,9 +32,9 @@ from mcap.exceptions import EndOfFile, McapError
 from mcap.reader import NonSeekingReader, make_reader
 from mcap.records import Channel, Message, Schema
 
-from ingest import channels as ch
-from ingest import wire
-from ingest.scan import (ChannelRec, ChunkUnit, DataEnd, FooterRec, McapScan, MessageUnit, MetadataRec, ScanError,
+from ingest.recording import channels as ch
+from ingest.recording import wire
+from ingest.recording.scan import (ChannelRec, ChunkUnit, DataEnd, FooterRec, McapScan, MessageUnit, MetadataRec, ScanError,
                          SchemaRec, StatisticsRec)
 from pipeline.errors import RecordingError
 
@@ -353,7 +353,7 @@ def read_info(path: str | os.PathLike) -> RecordingInfo:
     range, metadata records and episodes (with outcome names).
 
     The file is read once, front to back, by the scanner ``dpp ingest`` uses
-    (``ingest.scan.McapScan``): every chunk is decompressed and its CRC checked, as are
+    (``ingest.recording.scan.McapScan``): every chunk is decompressed and its CRC checked, as are
     the data-section and summary CRCs and every record's structure. A chunk counts only
     when all of its messages decode, so a damaged file is described up to its last good
     chunk: ``damaged`` gives the first CRC or structure error (offset and reason),

@@ -6,7 +6,7 @@ fixed-width packed columns (fixed64 times, double, float, bool, small uint32 enu
 a column is one tag, one length and a raw little-endian array: ``encode_batch`` writes
 that directly from numpy arrays and ``decode_batch`` reads it back with
 ``numpy.frombuffer``. Field numbers and types come from the descriptors of the
-generated classes in ``ingest.proto.dpp_pb2`` (looked up once per message type).
+generated classes in ``ingest.recording.proto.dpp_pb2`` (looked up once per message type).
 
 Both functions work for every message of ``dpp.proto`` (batches and events); the
 output parses with ``dpp_pb2.<Msg>.FromString`` and ``decode_batch`` accepts any valid
@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 from google.protobuf.descriptor import FieldDescriptor
 
-from ingest.proto import dpp_pb2
+from ingest.recording.proto import dpp_pb2
 from pipeline.errors import RecordingError
 
 _T = FieldDescriptor
@@ -134,14 +134,14 @@ def _spec(msg_name: str) -> _Spec:
         if fd.type not in _TYPES:
             raise RecordingError(
                 f"field {desc.full_name}.{fd.name} has protobuf type {fd.type}, which "
-                f"ingest.wire does not support (only {sorted(_TYPE_NAMES.values())})"
+                f"ingest.recording.wire does not support (only {sorted(_TYPE_NAMES.values())})"
             )
         wire_type, dtype, default = _TYPES[fd.type]
         repeated = fd.is_repeated
         if repeated and fd.type in (_T.TYPE_STRING, _T.TYPE_UINT64):
             raise RecordingError(
                 f"repeated field {desc.full_name}.{fd.name} of type {_TYPE_NAMES[fd.type]} "
-                "is not supported by ingest.wire"
+                "is not supported by ingest.recording.wire"
             )
         fields.append(
             _Field(

@@ -2,7 +2,7 @@
 
 ``extract_ros2(path, out_dir, token, topic_map)`` reads one MCAP file of a rosbag2 bag
 (profile ``ros2``, CDR messages) in one pass with the scanner dpp ingest uses for its own
-recordings (``ingest.scan.McapScan``: every CRC and record checked, the file hashed on the
+recordings (``ingest.recording.scan.McapScan``: every CRC and record checked, the file hashed on the
 way), decodes the messages of the topics the map names with rosbags' CDR deserializer
 (the bag's own ``ros2msg`` schemas register types the typestore does not know), and
 writes the same tables, with the same columns and units, as ``ingest.extract`` writes for
@@ -43,14 +43,14 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from ingest import channels as ch
+from ingest.recording import channels as ch
 from ingest import manifest as mf
 from ingest import tables as tb
 from ingest.extract import RUN_ID_HEX, Extraction, _dictionary_columns, _split_columns
-from ingest.ros2 import T_COMPRESSED, T_IMAGE, T_INFO, T_JOINTS, T_TF, quaternion_to_rotation, typestore
-from ingest.scan import (ChannelRec, ChunkUnit, DataEnd, FooterRec, Header, McapScan, MessageUnit, MetadataRec,
+from ingest.ros2.export import T_COMPRESSED, T_IMAGE, T_INFO, T_JOINTS, T_TF, quaternion_to_rotation, typestore
+from ingest.recording.scan import (ChannelRec, ChunkUnit, DataEnd, FooterRec, Header, McapScan, MessageUnit, MetadataRec,
                          ScanError, SchemaRec, StatisticsRec)
-from ingest.topicmap import TopicMap
+from ingest.ros2.topicmap import TopicMap
 from pipeline.errors import DppError
 
 ENCODING_PREFIX = "ros2:"

@@ -3,7 +3,7 @@
 Message types. ``typestore()`` is the rosbags typestore of ROS 2 Humble (sensor_msgs,
 geometry_msgs, tf2_msgs, std_msgs, builtin_interfaces) with the dpp-specific messages
 registered: ``dpp_msgs/msg/<Name>`` from the ``.msg`` definitions shipped in
-``ingest/ros2msg/`` (each documented field by field, units in the names or comments):
+``ingest/ros2/msg/`` (each documented field by field, units in the names or comments):
 BallState, ControllerMode, Impact, EpisodeMarker, ControlInput, BlobDetection,
 TruthImpact, Poke.
 
@@ -55,7 +55,7 @@ from typing import Any
 
 import numpy as np
 
-from ingest import channels as ch
+from ingest.recording import channels as ch
 from pipeline.errors import RecordingError
 
 JOINT_NAMES = ("phi", "theta", "psi")
@@ -99,7 +99,7 @@ EXPORT_TOPICS: dict[str, str] = {
 
 def msg_definition(name: str) -> str:
     """The text of the shipped definition ``dpp_msgs/msg/<name>`` (with its comments)."""
-    return resources.files("ingest.ros2msg").joinpath(f"{name}.msg").read_text(encoding="utf-8")
+    return resources.files("ingest.ros2.msg").joinpath(f"{name}.msg").read_text(encoding="utf-8")
 
 
 def typestore(fresh: bool = False):
@@ -230,8 +230,8 @@ def export_ros2(recording: str | os.PathLike, out_dir: str | os.PathLike, *, ima
     from rosbags.rosbag2 import Writer
     from rosbags.rosbag2.enums import CompressionFormat, CompressionMode, StoragePlugin
 
-    from ingest.frames import decode_frame, encode_frame
-    from ingest.reader import iter_decoded, read_info
+    from ingest.recording.frames import decode_frame, encode_frame
+    from ingest.recording.reader import iter_decoded, read_info
 
     recording = os.fspath(recording)
     out_dir = os.path.abspath(os.fspath(out_dir))

@@ -35,10 +35,10 @@ from pipeline.robot import blade_quaternions
 from pipeline.simulator import EpisodeResult, EpisodeRunner, Segment, hot_pixels, sim_control_law
 from pipeline.stats import wilson_interval
 
-from . import channels as ch
-from .executors import make_executor
-from .recorder import Recorder, RunMetadata
-from .thresholds import ThresholdsFile
+from ingest.recording import channels as ch
+from ingest.executors import make_executor
+from ingest.recording.recorder import Recorder, RunMetadata
+from ingest.thresholds import ThresholdsFile
 
 @dataclasses.dataclass(frozen=True)
 class SimJob:
@@ -149,7 +149,7 @@ def _metadata(job: SimJob, cfg: SimConfig) -> RunMetadata:
 def completed_results(job: SimJob) -> list[dict]:
     """The episodes' results of a recording a previous run completed for ``job``;
     ConfigError when it was recorded with other arguments or cannot be read."""
-    from .reader import iter_decoded, read_info
+    from ingest.recording.reader import iter_decoded, read_info
 
     try:
         info = read_info(job.path)
