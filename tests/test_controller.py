@@ -20,18 +20,12 @@ from pipeline.errors import DppError, StateError, ThresholdsError
 from pipeline.features import CATCH, HOLD, JUGGLE, MODE_NAMES, PALM, features
 from pipeline.mirror import mirror_reference
 from pipeline.params import Deployment, Physics, Robot, Thresholds
+from test_composition import literal_rule
 
 FIXTURE = pathlib.Path(__file__).resolve().parents[1] / "fixtures" / "thresholds_hand_tuned.json"
 GOOD = {"format": "dpp.thresholds", "version": 1,
         "thresholds": {"k1_jpkg": 1.5, "k2_m": 0.06, "k3_mps": 0.25, "k4_jpkg": 9.0}}
 
-
-def literal_rule(eta: float, phi: float, kappa: float, th: Thresholds) -> int:
-    if eta < th.k1_jpkg:
-        return PALM
-    if phi < th.k2_m and kappa < th.k3_mps and eta < th.k4_jpkg:
-        return CATCH
-    return JUGGLE
 
 
 def doc(**changes) -> str:

@@ -23,6 +23,7 @@ from ingest.ingest import IngestError, ingest
 from ingest.stages.simulate import simulate_batch
 from ingest.stages.offline import estimate_dataset
 from pipeline.params import SimConfig
+from test_compact import _frames
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 THRESHOLDS = (ROOT / "fixtures" / "thresholds_hand_tuned.json").read_text()
@@ -51,16 +52,6 @@ def _lab(recordings: pathlib.Path, where: pathlib.Path, estimate: bool = False) 
 def _recs(recs: pathlib.Path, prefix: str = "../recs/") -> list[str]:
     """The recordings under ``recs`` as the dataset beside them should name them."""
     return sorted(prefix + str(p.relative_to(recs)) for p in recs.rglob("*.mcap"))
-
-
-def _frames(ds: Dataset) -> dict[tuple[str, str, int], bytes]:
-    out = {}
-    for run_id in ds.run_ids:
-        for cam in ("left", "right"):
-            n = len(ds.frame_index(run_id, cam))
-            for i in sorted({0, n // 2, n - 1} if n else set()):
-                out[run_id, cam, i] = ds.read_frame(run_id, cam, index=i).tobytes()
-    return out
 
 
 def _snapshot(folder: pathlib.Path) -> dict[str, tuple[int, int, int]]:

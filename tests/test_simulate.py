@@ -24,6 +24,7 @@ from dpp.resources import HAND_TUNED, default_text
 from ingest.recording import channels as ch
 from ingest.recording.reader import iter_decoded, read_info
 from ingest.recording.proto import dpp_pb2
+from test_recording import _rerun_images
 
 BIN = pathlib.Path(sys.executable).parent
 RERUN = BIN / "rerun"
@@ -423,21 +424,6 @@ def test_embedded_schemas_alone_decode_every_channel(full_recording):
     # the embedded-schema decode agrees with our own reader
     ours = np.concatenate([m.data["z_m"] for m in iter_decoded(full_recording, [ch.TRUTH_STATE])])
     assert np.array_equal(ours, z)
-
-
-def _rerun_images(rrd: pathlib.Path) -> dict[str, list[bytes]]:
-    """Entity path -> image payloads (raw buffer or encoded blob) found in an .rrd."""
-    import rerun.chunk as rc
-
-    out: dict[str, list[bytes]] = {}
-    for chunk in rc.RrdReader(rrd).stream():
-        batch = chunk.to_record_batch()
-        for field in batch.schema:
-            if field.name in ("Image:buffer", "EncodedImage:blob"):
-                for row in batch.column(field.name).to_pylist():
-                    if row:
-                        out.setdefault(chunk.entity_path, []).append(bytes(row[0]))
-    return out
 
 
 def test_rerun_mcap_convert_shows_both_cameras(full_recording, tmp_path):
