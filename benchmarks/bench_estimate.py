@@ -103,7 +103,7 @@ def accuracy(n: int) -> None:
         p = T.errors(ep, est)
         pe.append(p[0]), ve.append(p[1]), ope.append(p[2]), ove.append(p[3])
         idx, ok = T.same_samples(ep, est)  # the samples of T.errors
-        con.append(ep.truth[idx, 7][ok] > 0)
+        con.append(ep.truth["contact"][idx][ok])
     pe, ve, ope, ove, con = map(np.concatenate, (pe, ve, ope, ove, con))
     print(f"  absolute (frames): position {T.rms(pe) * 1e3:.1f} mm (observer {T.rms(ope) * 1e3:.1f}), velocity "
           f"{T.rms(ve) * 1e3:.0f} mm/s (observer {T.rms(ove) * 1e3:.0f}); in contact: {T.rms(pe[con]) * 1e3:.1f} mm, "
@@ -152,8 +152,8 @@ def impacts(n: int) -> None:
     n_fa = n_rej = 0
     for e in eps:
         ep, est = T.simulate(e, T.HARSH), T.estimate(e, T.HARSH)
-        ti = ep.truth_impacts[:, 0]
-        for tm in ep.mic[:, 0]:
+        ti = ep.truth_impacts["t_s"]
+        for tm in ep.mic["t_s"]:
             if len(ti) and np.min(np.abs(ti - tm)) <= 0.005:
                 continue
             n_fa += 1

@@ -34,6 +34,7 @@ from pipeline import camera as cam  # noqa: E402
 from pipeline.controller import load_thresholds  # noqa: E402
 from pipeline.features import HOLD  # noqa: E402
 from pipeline.params import SimConfig, config_from_dict, with_probe  # noqa: E402
+from pipeline.segments import IMPACT_BOUNCE  # noqa: E402
 from pipeline.simulator import EpisodeRunner, hot_pixels  # noqa: E402
 from pipeline.stats import wilson_interval  # noqa: E402
 
@@ -60,11 +61,11 @@ def _episodes(cfg_dict: dict, probe: str, seed: int, first: int, count: int) -> 
         out["success"] += res.outcome == "success"
         out["sim_s"] += res.duration_s
         md = np.concatenate([s.modes for s in segs])
-        m = md[:, 1].astype(int)
+        m = md["mode"]
         into = (m[1:] == HOLD) & (m[:-1] != HOLD)
         out["holds"] += int(into.sum())
         # time held: from each switch into HOLD to the next mode sample that is not HOLD
-        t = md[:, 0]
+        t = md["t_s"]
         in_hold = m == HOLD
         out["held_s"] += float(np.sum(np.diff(np.append(t, res.duration_s))[in_hold & (t > t[~in_hold][0])])) \
             if (~in_hold).any() else 0.0
@@ -72,16 +73,16 @@ def _episodes(cfg_dict: dict, probe: str, seed: int, first: int, count: int) -> 
             tr = np.concatenate([s.truth for s in segs])
             ob = np.concatenate([s.observer for s in segs])
             ti = np.concatenate([s.truth_impacts for s in segs])
-            hits = ti[ti[:, 5] == 0, 0]
+            hits = ti["t_s"][ti["kind"] == IMPACT_BOUNCE]
             out["n_imp"] += len(hits)
             if not len(hits) or not len(ob):
                 continue
-            idx = np.searchsorted(tr[:, 0], ob[:, 0])
-            ok = (idx < len(tr)) & (tr[np.minimum(idx, len(tr) - 1), 0] == ob[:, 0])
+            idx = np.searchsorted(tr["t_s"], ob["t_s"])
+            ok = (idx < len(tr)) & (tr["t_s"][np.minimum(idx, len(tr) - 1)] == ob["t_s"])
             ob, tv = ob[ok], tr[idx[ok]]
-            k = np.searchsorted(hits, ob[:, 0], side="left") - 1   # last impact strictly before the sample
-            near = (k >= 0) & (ob[:, 0] - hits[np.maximum(k, 0)] <= WINDOW_S)
-            err = ob[near, 4:7] - tv[near, 4:7]
+            k = np.searchsorted(hits, ob["t_s"], side="left") - 1   # last impact strictly before the sample
+            near = (k >= 0) & (ob["t_s"] - hits[np.maximum(k, 0)] <= WINDOW_S)
+            err = ob["vel_mps"][near] - tv["vel_mps"][near]
             out["sq"] += float(np.sum(err * err))
             out["n_v"] += int(near.sum())
     return out

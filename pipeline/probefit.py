@@ -36,13 +36,14 @@ def run_tables(cfg: SimConfig, episodes: range, seed: int, th: Thresholds = Thre
         run = EpisodeRunner(cfg, calib, law, np.random.default_rng([seed, ep]), episode=ep, hot_pixels=hot)
         md, tr = [], []
         for seg in run.segments():
-            md.append(seg.modes[:, :2])
-            tr.append(seg.truth[:, :7])
+            md.append(seg.modes)
+            tr.append(seg.truth)
         md, tr = np.concatenate(md), np.concatenate(tr)
-        M.append(pd.DataFrame({"run_id": run_id, "episode": ep, "t_ns": np.round(md[:, 0] * 1e9).astype(np.int64),
-                               "mode": md[:, 1].astype(np.int64)}))
-        S.append(pd.DataFrame({"run_id": run_id, "episode": ep, "t_ns": np.round(tr[:, 0] * 1e9).astype(np.int64),
-                               **{c: tr[:, i + 1] for i, c in enumerate(STATE_COLS)}}))
+        state = np.hstack((tr["pos_m"], tr["vel_mps"]))
+        M.append(pd.DataFrame({"run_id": run_id, "episode": ep, "t_ns": np.round(md["t_s"] * 1e9).astype(np.int64),
+                               "mode": md["mode"]}))
+        S.append(pd.DataFrame({"run_id": run_id, "episode": ep, "t_ns": np.round(tr["t_s"] * 1e9).astype(np.int64),
+                               **{c: state[:, i] for i, c in enumerate(STATE_COLS)}}))
         r = run.result()
         E.append({"run_id": run_id, "episode": ep, "start_t_ns": 0, "end_t_ns": int(round(r.duration_s * 1e9)),
                   "outcome": r.outcome, "time_to_rest_s": r.time_to_rest_s})

@@ -256,37 +256,40 @@ def test_dataset_equals_simulator_segments(dataset, nf_files):
     segs, result = _segments(path, 2)
     ob = dataset.load("observer", runs=run, episodes=2)
     o = segs["observer"]
-    assert np.array_equal(ob.t_ns, _ns(o[:, 0]))
+    assert np.array_equal(ob.t_ns, _ns(o["t_s"]))
+    state = np.hstack((o["pos_m"], o["vel_mps"]))
     for j, col in enumerate(("x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps")):
-        assert np.array_equal(ob[col], o[:, 1 + j]), col
+        assert np.array_equal(ob[col], state[:, j]), col
     for j, col in enumerate(("var_x_m2", "var_y_m2", "var_z_m2", "var_vx_m2ps2", "var_vy_m2ps2", "var_vz_m2ps2")):
-        assert np.array_equal(ob[col], o[:, 7 + j].astype(np.float32)), col
-    assert np.array_equal(ob.valid, o[:, 13] > 0)
+        assert np.array_equal(ob[col], o["var_diag"][:, j].astype(np.float32)), col
+    assert np.array_equal(ob.valid, o["valid"])
     tr = dataset.load("truth", runs=run, episodes=2)
     t = segs["truth"]
-    assert np.array_equal(tr.t_ns, _ns(t[:, 0])) and np.array_equal(tr.z_m, t[:, 3])
-    assert np.array_equal(tr.vx_mps, t[:, 4]) and np.array_equal(tr.contact, t[:, 7] > 0)
+    assert np.array_equal(tr.t_ns, _ns(t["t_s"])) and np.array_equal(tr.z_m, t["pos_m"][:, 2])
+    assert np.array_equal(tr.vx_mps, t["vel_mps"][:, 0]) and np.array_equal(tr.contact, t["contact"])
     md = dataset.load("modes", runs=run, episodes=2)
     m = segs["modes"]
-    assert np.array_equal(md.t_ns, _ns(m[:, 0])) and np.array_equal(md["mode"], m[:, 1].astype(np.int8))
-    assert np.array_equal(md.eta_jpkg, m[:, 2], equal_nan=True)
-    assert np.array_equal(md.kappa_mps, m[:, 4], equal_nan=True)
-    assert np.array_equal(md.switched, m[:, 5] > 0)
+    assert np.array_equal(md.t_ns, _ns(m["t_s"])) and np.array_equal(md["mode"], m["mode"].astype(np.int8))
+    assert np.array_equal(md.eta_jpkg, m["eta_jpkg"], equal_nan=True)
+    assert np.array_equal(md.kappa_mps, m["kappa_mps"], equal_nan=True)
+    assert np.array_equal(md.switched, m["switched"])
     jt = dataset.load("joints", runs=run, episodes=2)
     j = segs["joints"]
-    assert np.array_equal(jt.t_ns, _ns(j[:, 0]))
+    assert np.array_equal(jt.t_ns, _ns(j["t_s"]))
+    jq = np.hstack([j[f] for f in ("q_ref_rad", "q_rad", "qd_ref_radps", "qd_radps")])
     for k, col in enumerate(tb.columns("joints")[3:]):  # float32 in the dataset (tables.FLOAT32_COLUMNS)
-        assert jt[col].dtype == np.float32 and np.array_equal(jt[col], j[:, 1 + k].astype(np.float32)), col
+        assert jt[col].dtype == np.float32 and np.array_equal(jt[col], jq[:, k].astype(np.float32)), col
     bl = dataset.load("blobs", runs=run, episodes=2)
     for name in ch.CAMERAS:
         b, s = bl[bl.camera == name], segs[name]
-        assert np.array_equal(b.t_ns, _ns(s[:, 0]))
-        assert np.array_equal(b.u_px, s[:, 1].astype(np.float32), equal_nan=True)
-        assert np.array_equal(b.found, s[:, 4] > 0) and np.array_equal(b.window_half_px, s[:, 7].astype(np.float32))
+        assert np.array_equal(b.t_ns, _ns(s["t_s"]))
+        assert np.array_equal(b.u_px, s["uv_px"][:, 0].astype(np.float32), equal_nan=True)
+        assert np.array_equal(b.found, s["found"])
+        assert np.array_equal(b.window_half_px, s["window_half_px"].astype(np.float32))
     mic = dataset.load("impacts", runs=run, episodes=2)
-    s = segs["mic"][np.argsort(segs["mic"][:, 0], kind="stable")]
-    assert np.array_equal(mic.t_ns, _ns(np.maximum(s[:, 0], 0.0)))
-    assert np.array_equal(mic.amplitude, np.clip(s[:, 1], 0.0, None))
+    s = segs["mic"][np.argsort(segs["mic"]["t_s"], kind="stable")]
+    assert np.array_equal(mic.t_ns, _ns(np.maximum(s["t_s"], 0.0)))
+    assert np.array_equal(mic.amplitude, np.clip(s["amplitude"], 0.0, None))
     e = dataset.episodes(runs=run).set_index("episode").loc[2]
     assert e.outcome == result.outcome and e.end_t_ns == int(round(result.duration_s * 1e9))
     assert e.n_switches == result.n_switches

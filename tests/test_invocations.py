@@ -24,11 +24,12 @@ def simulate_tables(cfg, episodes, seed):
         segs = list(run.segments())
         md = np.concatenate([s.modes for s in segs])
         tr = np.concatenate([s.truth for s in segs])
-        M.append(pd.DataFrame({"run_id": "r", "episode": ep, "t_ns": np.round(md[:, 0] * 1e9).astype(np.int64),
-                               "mode": md[:, 1].astype(np.int64)}))
-        S.append(pd.DataFrame({"run_id": "r", "episode": ep, "t_ns": np.round(tr[:, 0] * 1e9).astype(np.int64),
-                               **{c: tr[:, i + 1] for i, c in enumerate(("x_m", "y_m", "z_m", "vx_mps", "vy_mps",
-                                                                          "vz_mps"))}}))
+        M.append(pd.DataFrame({"run_id": "r", "episode": ep, "t_ns": np.round(md["t_s"] * 1e9).astype(np.int64),
+                               "mode": md["mode"]}))
+        state = np.hstack((tr["pos_m"], tr["vel_mps"]))
+        S.append(pd.DataFrame({"run_id": "r", "episode": ep, "t_ns": np.round(tr["t_s"] * 1e9).astype(np.int64),
+                               **{c: state[:, i] for i, c in enumerate(("x_m", "y_m", "z_m", "vx_mps", "vy_mps",
+                                                                         "vz_mps"))}}))
         res = run.result()
         E.append({"run_id": "r", "episode": ep, "start_t_ns": 0, "end_t_ns": int(round(res.duration_s * 1e9)),
                   "outcome": res.outcome, "time_to_rest_s": res.time_to_rest_s})

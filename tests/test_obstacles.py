@@ -177,7 +177,7 @@ def test_episode_ends_with_hit_obstacle_at_the_exact_time_and_point():
     np.testing.assert_allclose(res.obstacle_pos_m, want, atol=2e-9)
     assert res.duration_s == pytest.approx(math.ceil(t_exact / 0.001) * 0.001)  # ends with the tick
     truth = np.concatenate([s.truth for s in segs])
-    assert np.all(_dist(truth[:, 1:4], wall.min_m + wall.max_m) - R > -1e-9)
+    assert np.all(_dist(truth["pos_m"], wall.min_m + wall.max_m) - R > -1e-9)
 
 
 @pytest.mark.parametrize("name", sorted(WORKSPACES))
@@ -196,11 +196,11 @@ def test_no_truth_sample_penetrates_the_example_workspaces(name):
         outcomes.append(res.outcome)
         truth = np.concatenate([s.truth for s in segs])
         n += len(truth)
-        gaps = np.min([_dist(truth[:, 1:4], b) for b in boxes], axis=0) - R
-        flying = truth[:, 7] == 0
+        gaps = np.min([_dist(truth["pos_m"], b) for b in boxes], axis=0) - R
+        flying = ~truth["contact"]
         assert gaps[flying].min() > -1e-9
         if np.any(~flying):
-            speed = np.linalg.norm(truth[~flying, 4:7], axis=1)
+            speed = np.linalg.norm(truth["vel_mps"][~flying], axis=1)
             assert np.all(gaps[~flying] > -speed * 0.001 - 1e-9)
     assert n > 1000
 
@@ -287,20 +287,20 @@ def test_boxes_hide_the_ball_exactly_when_the_line_of_sight_is_blocked(frames):
             tr, bl = sg.truth, sg.blobs[0]
             assert len(tr) == len(bl)
             for i in range(len(tr)):
-                X = tr[i, 1:4]
-                a, lat, n = blade_axes(*tr[i, 8:11])
+                X = tr["pos_m"][i]
+                a, lat, n = blade_axes(*tr["q_rad"][i])
                 by_box = boxes_occlude(cl, X, boxes)
                 by_blade = cam.blade_occludes(cl, X, a, lat, n, 0.35, 1.0, 0.1)
                 if by_box:
                     blocked += 1
-                    assert bl[i, 4] == 0.0
+                    assert not bl["found"][i]
                     if frames:
                         u, v, _d = cam.project_point(calib.K[0], calib.D[0], calib.R[0], calib.t[0], X)
                         fr = sg.frames[i, 0]
                         ui, vi = int(round(u)), int(round(v))
                         if 2 <= ui < fr.shape[1] - 2 and 2 <= vi < fr.shape[0] - 2:
                             assert fr[vi - 2:vi + 3, ui - 2:ui + 3].max() < cfg.observer.threshold_dn
-                elif bl[i, 4] == 1.0:
+                elif bl["found"][i]:
                     seen += 1
                 elif not by_blade:
                     hidden += 1
@@ -321,7 +321,9 @@ def test_an_unreached_box_changes_nothing():
     assert r0.outcome == r1.outcome and r0.duration_s == r1.duration_s and r1.obstacle == ""
     for a, b in zip(s0, s1):
         for f in ("truth", "observer", "modes", "joints", "truth_impacts", "mic", "control"):
-            np.testing.assert_array_equal(getattr(a, f), getattr(b, f))
+            x, y = getattr(a, f), getattr(b, f)
+            for name in x.dtype.names:  # field by field: NaN where the other has NaN is equal
+                np.testing.assert_array_equal(x[name], y[name])
 
 
 def test_empty_workspace_section_records_the_same_bytes(tmp_path):

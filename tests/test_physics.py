@@ -21,6 +21,7 @@ from pipeline.camera import default_stereo
 from pipeline.controller import control_law
 from pipeline.mirror import kappa_gain
 from pipeline.params import Physics, Robot, SimConfig, Thresholds, config_from_dict
+from pipeline.segments import IMPACT_BOUNCE
 from pipeline.simulator import EpisodeRunner
 
 PH = Physics()
@@ -302,13 +303,13 @@ def run_juggle(cfg: SimConfig, initial, seed: int = 0, perfect: bool = True):
 def apexes_after_impacts(truth: np.ndarray, imps: np.ndarray) -> np.ndarray:
     """Apex of the ball's lowest point above z = 0 after each true impact, from the first
     in-flight truth sample that follows it: z - r + vz^2 / (2 g) (exact in flight)."""
-    t_imp = imps[imps[:, 5] == 0, 0]
+    t_imp = imps["t_s"][imps["kind"] == IMPACT_BOUNCE]
     out = []
     for a, b in zip(t_imp, np.append(t_imp[1:], np.inf)):
-        m = (truth[:, 0] > a) & (truth[:, 0] < b) & (truth[:, 7] == 0)
+        m = (truth["t_s"] > a) & (truth["t_s"] < b) & ~truth["contact"]
         if m.any():
             s = truth[m][0]
-            out.append(s[3] - R + s[6] ** 2 / (2 * G))
+            out.append(s["pos_m"][2] - R + s["vel_mps"][2] ** 2 / (2 * G))
     return np.array(out)
 
 
@@ -414,8 +415,8 @@ def test_simulated_apex_does_not_settle_above_the_bound(kappa1):
 def lateral_errors(dx, dy, vx, vy, deployment=None, timeout=11.0):
     cfg = sim_config(episode={"timeout_s": timeout}, **({"deployment": deployment} if deployment else {}))
     runner, truth, imps = run_juggle(cfg, (GOAL[0] + dx, GOAL[1] + dy, APEX + R, vx, vy, 0.0))
-    hit = imps[imps[:, 5] == 0]
-    return runner, np.hypot(hit[:, 1] - GOAL[0], hit[:, 2] - GOAL[1])
+    hit = imps["pos_m"][imps["kind"] == IMPACT_BOUNCE]
+    return runner, np.hypot(hit[:, 0] - GOAL[0], hit[:, 1] - GOAL[1])
 
 
 @settings(max_examples=40, deadline=None, derandomize=True)

@@ -32,6 +32,7 @@ from ingest.stages.simulate import hot_pixels
 from pipeline import camera as cam
 from pipeline import reestimate as rx
 from pipeline.params import SimConfig, Thresholds, config_from_dict
+from pipeline.segments import IMPACT_BOUNCE
 from pipeline.simulator import EpisodeRunner
 from pipeline.support import supported_mask
 
@@ -42,16 +43,16 @@ HARSH = config_from_dict({"microphone": {"miss_prob": 0.05, "false_alarm_rate_hz
 
 @dataclasses.dataclass
 class SimEpisode:
-    """One simulated episode as plain arrays (times in s since its start)."""
+    """One simulated episode's streams (pipeline.segments dtypes; times in s since its start)."""
 
     cfg: SimConfig
     calib: cam.StereoCalibration
-    truth: np.ndarray          # t, x, y, z, vx, vy, vz, contact at the frame times
-    observer: np.ndarray       # t, x..vz, var6, valid
-    modes: np.ndarray          # t, mode, eta, phi, kappa, switched
-    joints: np.ndarray         # t, qr3, q3, qdr3, qd3
-    truth_impacts: np.ndarray  # t, x, y, z, vn_rel, kind, amp
-    mic: np.ndarray            # t, amplitude
+    truth: np.ndarray          # at the frame times
+    observer: np.ndarray
+    modes: np.ndarray
+    joints: np.ndarray
+    truth_impacts: np.ndarray
+    mic: np.ndarray
     blobs: tuple[np.ndarray, np.ndarray]
     detections: np.ndarray | None   # (n, 2, 3): found, u, v from the JPEG frames
     dropped: np.ndarray        # (n, 2)
@@ -102,14 +103,14 @@ def ns(t_s) -> np.ndarray:
 def estimate_inputs(ep: SimEpisode, use_blobs: bool = False) -> dict:
     """Keyword arguments of reestimate_episode for a simulated episode."""
     if use_blobs or ep.detections is None:
-        found = np.stack([ep.blobs[0][:, 4] > 0, ep.blobs[1][:, 4] > 0], axis=1)
-        uv = np.stack([ep.blobs[0][:, 1:3], ep.blobs[1][:, 1:3]], axis=1)
+        found = np.stack([ep.blobs[0]["found"], ep.blobs[1]["found"]], axis=1)
+        uv = np.stack([ep.blobs[0]["uv_px"], ep.blobs[1]["uv_px"]], axis=1)
     else:
         found = (ep.detections[:, :, 0] > 0) & ~ep.dropped
         uv = ep.detections[:, :, 1:3]
     j = ep.joints
-    return dict(t_ns=ns(ep.truth[:, 0]), found=found, uv=uv, calib=ep.calib, joints_t_ns=ns(j[:, 0]),
-                q_rad=j[:, 4:7], qd_radps=j[:, 10:13], mic_t_ns=ns(ep.mic[:, 0]),
+    return dict(t_ns=ns(ep.truth["t_s"]), found=found, uv=uv, calib=ep.calib, joints_t_ns=ns(j["t_s"]),
+                q_rad=j["q_rad"], qd_radps=j["qd_radps"], mic_t_ns=ns(ep.mic["t_s"]),
                 params=rx.EstimateParams.from_config(ep.cfg))
 
 
@@ -124,9 +125,9 @@ def same_samples(ep: SimEpisode, est: rx.EpisodeEstimate) -> tuple[np.ndarray, n
     """The rows of the truth (and of ``est.states``) at the observer's sample times, and
     the mask of the samples both estimators have: the observer valid and the re-estimated
     state supported (measured or bridged)."""
-    idx = np.searchsorted(ep.truth[:, 0], ep.observer[:, 0] - 1e-9)
+    idx = np.searchsorted(ep.truth["t_s"], ep.observer["t_s"] - 1e-9)
     has = np.isfinite(est.states["x_m"].to_numpy()[idx]) & supported_mask(est.states)[idx]
-    return idx, has & (ep.observer[:, 13] > 0)
+    return idx, has & ep.observer["valid"]
 
 
 def errors(ep: SimEpisode, est: rx.EpisodeEstimate):
@@ -139,20 +140,20 @@ def errors(ep: SimEpisode, est: rx.EpisodeEstimate):
     idx, ok = same_samples(ep, est)
     E = est.states[["x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps"]].to_numpy()[idx]
     has = np.isfinite(E[:, 0]) & supported_mask(est.states)[idx]
-    valid = ob[:, 13] > 0
-    imp = ep.truth_impacts[ep.truth_impacts[:, 5] == 0]
-    t = T[idx, 0]
+    valid = ob["valid"]
+    imp = ep.truth_impacts[ep.truth_impacts["kind"] == IMPACT_BOUNCE]
+    t = T["t_s"][idx]
     since = np.full(len(t), np.inf)
     jump = np.zeros(len(t))
     if len(imp):
-        j = np.searchsorted(imp[:, 0], t, side="right") - 1
+        j = np.searchsorted(imp["t_s"], t, side="right") - 1
         seen = j >= 0
-        since[seen] = t[seen] - imp[j[seen], 0]
-        jump[seen] = (1.0 + CFG.physics.restitution) * np.abs(imp[j[seen], 4])
-    pe = np.linalg.norm(E[:, :3] - T[idx, 1:4], axis=1)
-    ve = np.linalg.norm(E[:, 3:] - T[idx, 4:7], axis=1)
-    ope = np.linalg.norm(ob[:, 1:4] - T[idx, 1:4], axis=1)
-    ove = np.linalg.norm(ob[:, 4:7] - T[idx, 4:7], axis=1)
+        since[seen] = t[seen] - imp["t_s"][j[seen]]
+        jump[seen] = (1.0 + CFG.physics.restitution) * np.abs(imp["vn_rel_mps"][j[seen]])
+    pe = np.linalg.norm(E[:, :3] - T["pos_m"][idx], axis=1)
+    ve = np.linalg.norm(E[:, 3:] - T["vel_mps"][idx], axis=1)
+    ope = np.linalg.norm(ob["pos_m"] - T["pos_m"][idx], axis=1)
+    ove = np.linalg.norm(ob["vel_mps"] - T["vel_mps"][idx], axis=1)
     return pe[ok], ve[ok], ope[ok], ove[ok], since[ok], jump[ok], has[valid].mean() if valid.any() else 1.0
 
 
@@ -188,8 +189,9 @@ def impact_matches(episodes, cfg=CFG):
         imp = est.impacts[~est.impacts["rejected"]]
         te = imp["t_ns"].to_numpy() * 1e-9
         ti = ep.truth_impacts
-        events = np.sort(np.concatenate([ti[:, 0], [0.0, ep.duration_s]]))
-        for t, vn in ti[ti[:, 5] == 0][:, [0, 4]]:
+        events = np.sort(np.concatenate([ti["t_s"], [0.0, ep.duration_s]]))
+        bounces = ti[ti["kind"] == IMPACT_BOUNCE]
+        for t, vn in zip(bounces["t_s"], bounces["vn_rel_mps"]):
             err = float(te[np.argmin(np.abs(te - t))] - t) if len(te) else np.inf
             i = int(np.searchsorted(events, t))
             resolvable = min(t - events[i - 1], events[i + 1] - t) >= 0.1 if 0 < i < len(events) - 1 else False
@@ -313,8 +315,8 @@ def test_impacts_found_and_timed_with_a_poor_microphone():
     n_fa = n_rejected = 0
     for e in eps:
         ep, est = simulate(e, HARSH), estimate(e, HARSH)
-        ti = ep.truth_impacts[:, 0]
-        for tm in ep.mic[:, 0]:
+        ti = ep.truth_impacts["t_s"]
+        for tm in ep.mic["t_s"]:
             if len(ti) and np.min(np.abs(ti - tm)) <= 0.005:
                 continue
             n_fa += 1
@@ -450,8 +452,8 @@ def record(path, variant: str, episodes: int = 2, seed: int = 21) -> None:
                 if variant == "empty":
                     blobs = tuple(b.copy() for b in seg.blobs)
                     for b in blobs:
-                        b[:, 4] = 0.0
-                        b[:, 1:3] = np.nan
+                        b["found"] = False
+                        b["uv_px"] = np.nan
                     seg = dataclasses.replace(seg, blobs=blobs)
                 if variant == "bad_frames":
                     times = ns(seg.frame_times) + t0

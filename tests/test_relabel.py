@@ -30,8 +30,8 @@ EPISODES = tuple(range(12))
 def modes_table(ep, th: Thresholds = Thresholds()) -> pd.DataFrame:
     """The episode's online modes as the dataset's ``modes`` table (thresholds in force)."""
     m = ep.modes
-    return pd.DataFrame({"t_ns": ns(m[:, 0]), "mode": m[:, 1].astype(np.int64), "eta_jpkg": m[:, 2],
-                         "phi_m": m[:, 3], "kappa_mps": m[:, 4], "switched": m[:, 5] > 0,
+    return pd.DataFrame({"t_ns": ns(m["t_s"]), "mode": m["mode"], "eta_jpkg": m["eta_jpkg"],
+                         "phi_m": m["phi_m"], "kappa_mps": m["kappa_mps"], "switched": m["switched"],
                          "k1_jpkg": th.k1_jpkg, "k2_m": th.k2_m, "k3_mps": th.k3_mps, "k4_jpkg": th.k4_jpkg})
 
 

@@ -15,6 +15,7 @@ import pytest
 
 from pipeline.camera import default_stereo, project_point
 from pipeline.params import config_from_dict, with_probe
+from pipeline.segments import IMPACT_BOUNCE, IMPACT_LANDING
 from pipeline.simulator import EpisodeRunner
 from pipeline.params import Thresholds
 
@@ -45,28 +46,29 @@ def blade_gap(truth: np.ndarray, r: float = 0.02, margin: float = 0.03):
     """(gap [m] of the ball surface above the blade plane at each truth sample, from the
     joints at the same time (SCIENCE.md's blade frame, written out here independently);
     mask of samples whose centre lies over the blade, margin [m] inside its edges)."""
-    ph, th, ps = truth[:, 8], truth[:, 9], truth[:, 10]
+    ph, th, ps = truth["q_rad"].T
     a = np.stack([np.cos(th) * np.cos(ph), np.cos(th) * np.sin(ph), np.sin(th)], axis=1)
     n0 = np.stack([-np.sin(th) * np.cos(ph), -np.sin(th) * np.sin(ph), np.cos(th)], axis=1)
     n = np.cos(ps)[:, None] * n0 + np.sin(ps)[:, None] * np.cross(a, n0)
-    p = truth[:, 1:4]
+    p = truth["pos_m"]
     gaps = np.sum(n * p, axis=1) - r
     s, w = np.sum(a * p, axis=1), np.sum(np.cross(n, a) * p, axis=1)
     over = (s >= 0.35 + margin) & (s <= 1.0 - margin) & (np.abs(w) <= 0.1 - margin)
     return gaps, over
 
 
-def after_impacts(truth: np.ndarray, impacts: np.ndarray, within_s: float, kinds=(0, 1)) -> np.ndarray:
+def after_impacts(truth: np.ndarray, impacts: np.ndarray, within_s: float,
+                  kinds=(IMPACT_BOUNCE, IMPACT_LANDING)) -> np.ndarray:
     """Mask of truth samples taken less than within_s [s] after an impact of the given kinds."""
-    hits = impacts[np.isin(impacts[:, 5], kinds), 0]
+    hits = impacts["t_s"][np.isin(impacts["kind"], kinds)]
     if not len(hits):
         return np.zeros(len(truth), bool)
-    k = np.searchsorted(hits, truth[:, 0], side="right") - 1
-    return (k >= 0) & (truth[:, 0] - hits[np.maximum(k, 0)] < within_s)
+    k = np.searchsorted(hits, truth["t_s"], side="right") - 1
+    return (k >= 0) & (truth["t_s"] - hits[np.maximum(k, 0)] < within_s)
 
 
 def test_enough_impacts(episodes):
-    n = sum(int(np.sum(e["impacts"][:, 5] == 0)) for e in episodes)
+    n = sum(int(np.sum(e["impacts"]["kind"] == IMPACT_BOUNCE)) for e in episodes)
     assert n >= 10_000, n
 
 
@@ -100,20 +102,20 @@ def test_truth_between_events_is_one_ballistic_arc(episodes):
     worst_p, worst_v, n_arcs, n_short = 0.0, 0.0, 0, 0
     for e in episodes:
         tr = e["truth"]
-        ev = np.sort(np.concatenate([[0.0], e["impacts"][:, 0], e["pokes"][:, 0]]))
+        ev = np.sort(np.concatenate([[0.0], e["impacts"]["t_s"], e["pokes"]["t_s"]]))
         # a poke applied at a tick start acts on a frame at the same instant (1 ulp apart)
-        k = np.searchsorted(ev, tr[:, 0] + 1e-9, side="right") - 1
+        k = np.searchsorted(ev, tr["t_s"] + 1e-9, side="right") - 1
         for j in np.unique(k):
-            rows = tr[(k == j) & (tr[:, 7] == 0)]
+            rows = tr[(k == j) & ~tr["contact"]]
             if len(rows) < 3:
                 continue
-            t = rows[:, 0] - ev[j]
+            t = rows["t_s"] - ev[j]
             A = np.stack([np.ones_like(t), t], axis=1)
-            target = rows[:, 1:4].copy()
+            target = rows["pos_m"].copy()
             target[:, 2] += 0.5 * G * t * t
             coef, *_ = np.linalg.lstsq(A, target, rcond=None)
             worst_p = max(worst_p, float(np.abs(A @ coef - target).max()))
-            vel = rows[:, 4:7].copy()
+            vel = rows["vel_mps"].copy()
             vel[:, 2] += G * t
             worst_v = max(worst_v, float(np.abs(vel - coef[1]).max()))
             n_arcs += 1
@@ -135,10 +137,10 @@ def test_blob_is_the_projection_of_the_truth_at_the_frame_time(episodes):
         pick[::20] = True
         for c in range(2):
             b = e["blobs"][c]
-            assert np.array_equal(b[:, 0], tr[:, 0])
-            for i in np.flatnonzero(pick & (b[:, 4] > 0)):
-                u, v, _d = project_point(cal.K[c], cal.D[c], cal.R[c], cal.t[c], tr[i, 1:4])
-                assert abs(b[i, 1] - u) < 1e-9 and abs(b[i, 2] - v) < 1e-9
+            assert np.array_equal(b["t_s"], tr["t_s"])
+            for i in np.flatnonzero(pick & b["found"]):
+                u, v, _d = project_point(cal.K[c], cal.D[c], cal.R[c], cal.t[c], tr["pos_m"][i])
+                assert abs(b["uv_px"][i, 0] - u) < 1e-9 and abs(b["uv_px"][i, 1] - v) < 1e-9
                 n += 1
     assert n > 10_000
 
@@ -155,12 +157,12 @@ def test_rendered_centroid_follows_the_truth_after_impacts():
         run = EpisodeRunner(cfg, calib, Thresholds(), np.random.default_rng([93, ep]), episode=ep)
         segs = list(run.segments())
         tr = np.concatenate([s.truth for s in segs])
-        after = after_impacts(tr, np.concatenate([s.truth_impacts for s in segs]), 0.002, kinds=(0,))
+        after = after_impacts(tr, np.concatenate([s.truth_impacts for s in segs]), 0.002, kinds=(IMPACT_BOUNCE,))
         for c in range(2):
             b = np.concatenate([s.blobs[c] for s in segs])
-            for i in np.flatnonzero(after & (b[:, 4] > 0)):
-                u, v, _d = project_point(calib.K[c], calib.D[c], calib.R[c], calib.t[c], tr[i, 1:4])
-                errs.append(np.hypot(b[i, 1] - u, b[i, 2] - v))
+            for i in np.flatnonzero(after & b["found"]):
+                u, v, _d = project_point(calib.K[c], calib.D[c], calib.R[c], calib.t[c], tr["pos_m"][i])
+                errs.append(np.hypot(b["uv_px"][i, 0] - u, b["uv_px"][i, 1] - v))
     errs = np.array(errs)
     assert len(errs) >= 10, len(errs)
     assert errs.max() < 0.25, np.sort(errs)[-5:]

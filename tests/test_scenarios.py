@@ -23,6 +23,7 @@ from pipeline.camera import default_stereo
 from pipeline.features import CATCH, HOLD, JUGGLE, PALM
 from pipeline.controller import control_law
 from pipeline.params import SimConfig, Thresholds, config_from_dict
+from pipeline.segments import IMPACT_BOUNCE
 from pipeline.simulator import EpisodeRunner
 
 CFG = config_from_dict({"frames": False})
@@ -41,12 +42,12 @@ class Run:
 
     def mode_at(self, t: float) -> int:
         """Behaviour in force at time t [s] (the mode log has every switch)."""
-        i = int(np.searchsorted(self.modes[:, 0], t, side="right")) - 1
-        return int(self.modes[max(i, 0), 1])
+        i = int(np.searchsorted(self.modes["t_s"], t, side="right")) - 1
+        return int(self.modes["mode"][max(i, 0)])
 
     def first_time(self, mode: int, after: float = -math.inf) -> float:
-        m = (self.modes[:, 1] == mode) & (self.modes[:, 0] > after)
-        return float(self.modes[m, 0][0]) if m.any() else math.inf
+        m = (self.modes["mode"] == mode) & (self.modes["t_s"] > after)
+        return float(self.modes["t_s"][m][0]) if m.any() else math.inf
 
 
 def run(initial, seed: int, pokes=None, cfg: SimConfig = CFG, control=Thresholds(),
@@ -62,7 +63,7 @@ def run(initial, seed: int, pokes=None, cfg: SimConfig = CFG, control=Thresholds
 def first_occurrence_order(modes: np.ndarray) -> list[int]:
     """Behaviours (HOLD excluded) in the order they first appear in the mode log."""
     seen: list[int] = []
-    for m in modes[:, 1].astype(int):
+    for m in modes["mode"]:
         if m != HOLD and m not in seen:
             seen.append(m)
     return seen
@@ -83,11 +84,11 @@ def test_ball_dropped_above_goal_goes_juggle_catch_palm_and_stays(seed):
     assert first_occurrence_order(r.modes) == [JUGGLE, CATCH, PALM]
     t_rest = r.result.time_to_rest_s
     assert math.isfinite(t_rest)
-    after = r.modes[r.modes[:, 0] >= t_rest, 1]
+    after = r.modes["mode"][r.modes["t_s"] >= t_rest]
     assert len(after) > 10 and np.all(after == PALM)
     # the handover to catch is the juggle's first hit draining the excess energy (the estimate
     # may cross the impact plane a millisecond before the true ball does)
-    hits = r.impacts[r.impacts[:, 5] == 0, 0]
+    hits = r.impacts["t_s"][r.impacts["kind"] == IMPACT_BOUNCE]
     assert abs(r.first_time(CATCH) - hits[0]) < 0.02
 
 
@@ -114,14 +115,14 @@ def test_poke_during_palming_sends_back_and_recovers():
     for seed in range(20):
         t_poke = round(settled_time(seed) + 0.5, 3) + 0.0005
         r = run((GX, GY, 1.0, 0.0, 0.0, 0.0), seed, pokes=[[t_poke, *POKE_DV]])
-        assert len(r.pokes) == 1 and tuple(r.pokes[0, 1:]) == POKE_DV
+        assert len(r.pokes) == 1 and tuple(r.pokes["dv_mps"][0]) == POKE_DV
         assert r.mode_at(t_poke - 0.01) == PALM
-        lifted = r.truth[(r.truth[:, 0] > t_poke) & (r.truth[:, 0] < t_poke + 0.4), 3]
+        lifted = r.truth["pos_m"][(r.truth["t_s"] > t_poke) & (r.truth["t_s"] < t_poke + 0.4), 2]
         assert lifted.max() > 0.15, seed                       # knocked off the paddle
         lower = min(r.first_time(JUGGLE, after=t_poke), r.first_time(CATCH, after=t_poke))
         assert lower < t_poke + 0.4, (seed, lower - t_poke)
         if (r.result.outcome == "success" and r.result.time_to_rest_s > t_poke
-                and int(r.modes[-1, 1]) == PALM):
+                and int(r.modes["mode"][-1]) == PALM):
             recovered.append(seed)
     assert len(recovered) >= 16, recovered
 
@@ -135,7 +136,7 @@ def test_scheduled_poke_is_applied_exactly_once(t_poke):
     r = run((GX, GY, 1.0, 0.0, 0.0, 40.0), 0, pokes=[[t_poke, *dv]], cfg=cfg,
             control=control_law(Thresholds(), CFG.deployment, CFG.physics, CFG.robot, probe="juggle"), perfect=True)
     assert len(r.pokes) == 1, r.pokes
-    np.testing.assert_allclose(r.truth[-1, 4:6], dv[:2], atol=1e-12)
+    np.testing.assert_allclose(r.truth["vel_mps"][-1, :2], dv[:2], atol=1e-12)
 
 
 # ------------------------------------------------------------------ 3. badly thrown ball
@@ -156,10 +157,10 @@ def test_badly_thrown_ball_is_juggled_before_it_is_caught(throw):
     for seed in SEEDS:
         r = run(BAD_THROWS[throw], seed)
         t_catch = r.first_time(CATCH)
-        hits = r.impacts[r.impacts[:, 5] == 0, 0]
+        hits = r.impacts["t_s"][r.impacts["kind"] == IMPACT_BOUNCE]
         juggled = [t for t in hits if t < t_catch and r.mode_at(t) == JUGGLE]
         assert len(juggled) >= 2, (seed, len(juggled), r.result)
-        if r.result.outcome == "success" and int(r.modes[-1, 1]) == PALM and math.isfinite(t_catch):
+        if r.result.outcome == "success" and int(r.modes["mode"][-1]) == PALM and math.isfinite(t_catch):
             ok.append(seed)
     assert len(ok) >= 4, ok
 
@@ -184,13 +185,13 @@ def run_relabelled(initial: tuple, seed: int) -> tuple[Run, pd.DataFrame]:
     b0, b1 = (np.concatenate([s.blobs[c] for s in segs]) for c in (0, 1))
     joints, mic = cat("joints"), cat("mic")
     ns = lambda t: np.round(np.asarray(t) * 1e9).astype(np.int64)  # noqa: E731
-    est = rx.reestimate_episode(t_ns=ns(r.truth[:, 0]), found=np.stack([b0[:, 4] > 0, b1[:, 4] > 0], axis=1),
-                                uv=np.stack([b0[:, 1:3], b1[:, 1:3]], axis=1), calib=CALIB,
-                                joints_t_ns=ns(joints[:, 0]), q_rad=joints[:, 4:7], qd_radps=joints[:, 10:13],
-                                mic_t_ns=ns(mic[:, 0]), params=rx.EstimateParams.from_config(CFG))
+    est = rx.reestimate_episode(t_ns=ns(r.truth["t_s"]), found=np.stack([b0["found"], b1["found"]], axis=1),
+                                uv=np.stack([b0["uv_px"], b1["uv_px"]], axis=1), calib=CALIB,
+                                joints_t_ns=ns(joints["t_s"]), q_rad=joints["q_rad"], qd_radps=joints["qd_radps"],
+                                mic_t_ns=ns(mic["t_s"]), params=rx.EstimateParams.from_config(CFG))
     m = r.modes
-    modes = pd.DataFrame({"t_ns": ns(m[:, 0]), "mode": m[:, 1].astype(np.int64), "eta_jpkg": m[:, 2],
-                          "phi_m": m[:, 3], "kappa_mps": m[:, 4], "switched": m[:, 5] > 0,
+    modes = pd.DataFrame({"t_ns": ns(m["t_s"]), "mode": m["mode"], "eta_jpkg": m["eta_jpkg"],
+                          "phi_m": m["phi_m"], "kappa_mps": m["kappa_mps"], "switched": m["switched"],
                           "k1_jpkg": K.k1_jpkg, "k2_m": K.k2_m, "k3_mps": K.k3_mps, "k4_jpkg": K.k4_jpkg})
     return r, rl.relabel_episode(modes, est.states, est.impacts, CFG.deployment, CFG.physics).table
 
@@ -213,7 +214,7 @@ def switches(table: pd.DataFrame) -> pd.DataFrame:
 
 def ends_in_palm_at_rest(r: Run) -> bool:
     t_rest = r.result.time_to_rest_s
-    after = r.modes[r.modes[:, 0] >= t_rest, 1]
+    after = r.modes["mode"][r.modes["t_s"] >= t_rest]
     return r.result.outcome == "success" and math.isfinite(t_rest) and len(after) > 10 and bool(np.all(after == PALM))
 
 
@@ -239,7 +240,7 @@ def test_figure1a_a_mispredicted_bounce_sends_catch_back_to_juggle():
             continue
         s = back.iloc[0]
         t = float(s["t_s"])
-        hits = r.impacts[r.impacts[:, 5] == 0, 0]
+        hits = r.impacts["t_s"][r.impacts["kind"] == IMPACT_BOUNCE]
         before = hits[hits <= t]
         assert len(before) >= 1 and r.mode_at(before[0] - 0.005) == JUGGLE, seed  # juggle's hit first
         assert t - before[-1] > 0.05, seed  # in the flight after a hit (measured 149-367 ms), not at an impact

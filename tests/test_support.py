@@ -21,6 +21,7 @@ import test_reestimate as TR
 from pipeline import reestimate as rx
 from pipeline import support as sup
 from pipeline.params import with_probe
+from pipeline.segments import IMPACT_BOUNCE, IMPACT_LIFTOFF
 
 SEED = 57
 BLOBS = dataclasses.replace(TR.CFG, frames=False)
@@ -74,7 +75,7 @@ def _rms(x) -> float:
 def _first_flight_start(truth_impacts: np.ndarray, t1: float) -> float:
     """Start [s] of the flight that ends at the first impact t1: the episode start, or the
     last take-off (contact ends) before t1 when the ball started at rest on the blade."""
-    off = truth_impacts[(truth_impacts[:, 5] == 2) & (truth_impacts[:, 0] < t1), 0]
+    off = truth_impacts["t_s"][(truth_impacts["kind"] == IMPACT_LIFTOFF) & (truth_impacts["t_s"] < t1)]
     return float(off[-1]) if len(off) else 0.0
 
 
@@ -96,8 +97,8 @@ def batch_figures(batch, seed: int = SEED) -> dict:
     parts: dict[str, list] = {}
     for kind, e in batch:
         ep, est = episode(kind, e, seed)
-        imp = ep.truth_impacts[ep.truth_impacts[:, 5] == 0]
-        t1 = imp[0, 0] if len(imp) else None
+        imp = ep.truth_impacts[ep.truth_impacts["kind"] == IMPACT_BOUNCE]
+        t1 = imp["t_s"][0] if len(imp) else None
         short = t1 is not None and t1 - _first_flight_start(ep.truth_impacts, t1) < 0.15
         if est is None:
             skipped += 1
@@ -106,7 +107,7 @@ def batch_figures(batch, seed: int = SEED) -> dict:
                 rejected[short].append(False)
             continue
         st = est.states
-        err = np.linalg.norm(st[COLS[:3]].to_numpy() - ep.truth[:, 1:4], axis=1)
+        err = np.linalg.norm(st[COLS[:3]].to_numpy() - ep.truth["pos_m"], axis=1)
         for k in sup.SUPPORT_KINDS:
             m = (st["support"] == k).to_numpy()
             rows[k] += int(m.sum())

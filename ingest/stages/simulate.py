@@ -229,42 +229,42 @@ def write_segment(rec: Recorder, ep: int, t0_ns: int, seg: Segment, th: Threshol
     """Stream one simulator segment into the recording (times offset by t0_ns)."""
     tr = seg.truth
     if len(tr):
-        rec.add_ball_states(ch.TRUTH_STATE, ep, _ns(t0_ns, tr[:, 0]), tr[:, 1:4], tr[:, 4:7],
-                            np.zeros((len(tr), 6)), np.ones(len(tr), bool), tr[:, 7] > 0)
+        rec.add_ball_states(ch.TRUTH_STATE, ep, _ns(t0_ns, tr["t_s"]), tr["pos_m"], tr["vel_mps"],
+                            np.zeros((len(tr), 6)), np.ones(len(tr), bool), tr["contact"])
     ob = seg.observer
     if len(ob):
-        rec.add_ball_states(ch.OBSERVER_STATE, ep, _ns(t0_ns, ob[:, 0]), ob[:, 1:4], ob[:, 4:7],
-                            ob[:, 7:13], ob[:, 13] > 0, np.zeros(len(ob), bool))
+        rec.add_ball_states(ch.OBSERVER_STATE, ep, _ns(t0_ns, ob["t_s"]), ob["pos_m"], ob["vel_mps"],
+                            ob["var_diag"], ob["valid"], np.zeros(len(ob), bool))
     md = seg.modes
     if len(md):
-        rec.add_modes(ep, _ns(t0_ns, md[:, 0]), md[:, 1].astype(np.int64), md[:, 2], md[:, 3], md[:, 4],
-                      md[:, 5] > 0, thresholds_version=version, k1_jpkg=th.k1_jpkg, k2_m=th.k2_m,
+        rec.add_modes(ep, _ns(t0_ns, md["t_s"]), md["mode"], md["eta_jpkg"], md["phi_m"], md["kappa_mps"],
+                      md["switched"], thresholds_version=version, k1_jpkg=th.k1_jpkg, k2_m=th.k2_m,
                       k3_mps=th.k3_mps, k4_jpkg=th.k4_jpkg)
     for c, name in enumerate(ch.CAMERAS):
         b = seg.blobs[c]
         if len(b):
-            rec.add_blobs(name, ep, _ns(t0_ns, b[:, 0]), b[:, 1:3], b[:, 3], b[:, 4] > 0, b[:, 5:7], b[:, 7])
+            rec.add_blobs(name, ep, _ns(t0_ns, b["t_s"]), b["uv_px"], b["mass"], b["found"], b["window_uv_px"],
+                          b["window_half_px"])
     c = seg.control
     if len(c):
-        rec.add_control_inputs(ep, t0_ns + c[:, 0].astype(np.int64), t0_ns + c[:, 1].astype(np.int64), c[:, 2:8],
-                               c[:, 8] > 0)
+        rec.add_control_inputs(ep, t0_ns + c["t_ns"], t0_ns + c["estimate_t_ns"], c["state"], c["valid"])
     j = seg.joints
     if len(j):
-        rec.add_joints(ep, _ns(t0_ns, j[:, 0]), j[:, 1:4], j[:, 4:7], j[:, 7:10], j[:, 10:13])
+        rec.add_joints(ep, _ns(t0_ns, j["t_s"]), j["q_ref_rad"], j["q_rad"], j["qd_ref_radps"], j["qd_radps"])
     ti = seg.truth_impacts
     if len(ti):
-        rec.add_impacts(ch.TRUTH_IMPACTS, ep, _ns(t0_ns, ti[:, 0]), ti[:, 6], pos_m=ti[:, 1:4],
-                        vn_rel_mps=ti[:, 4], kind=ti[:, 5].astype(np.int64))
+        rec.add_impacts(ch.TRUTH_IMPACTS, ep, _ns(t0_ns, ti["t_s"]), ti["amplitude"], pos_m=ti["pos_m"],
+                        vn_rel_mps=ti["vn_rel_mps"], kind=ti["kind"])
     mic = seg.mic
     if len(mic):
-        order = np.argsort(mic[:, 0], kind="stable")
-        t = np.maximum(mic[order, 0], 0.0)
-        rec.add_impacts(ch.MIC_IMPACTS, ep, _ns(t0_ns, t), np.clip(mic[order, 1], 0.0, None))
+        order = np.argsort(mic["t_s"], kind="stable")
+        t = np.maximum(mic["t_s"][order], 0.0)
+        rec.add_impacts(ch.MIC_IMPACTS, ep, _ns(t0_ns, t), np.clip(mic["amplitude"][order], 0.0, None))
     for p in seg.pokes:
-        rec.poke(ep, int(_ns(t0_ns, p[0])), p[1:4])
+        rec.poke(ep, int(_ns(t0_ns, p["t_s"])), p["dv_mps"])
     pad = seg.paddle
     if len(pad):
-        rec.add_paddle_poses(_ns(t0_ns, pad[:, 0]), blade_quaternions(pad[:, 1:4]))
+        rec.add_paddle_poses(_ns(t0_ns, pad["t_s"]), blade_quaternions(pad["q_rad"]))
     if seg.frames is not None:
         times = _ns(t0_ns, seg.frame_times)
         for i in range(len(times)):

@@ -1,0 +1,174 @@
+"""What one call of the simulator's loop hands over: a ``Segment`` of typed sample streams.
+
+Each stream is a numpy structured array whose dtype is spelled once, here: the compiled
+loop writes its log buffers by field name (``rec.pos_m[:] = p``), and the recorder, the
+tests and the fits read them by the same names (``seg.truth["pos_m"]``), never by column
+index. Field names carry their units and follow the recorder's argument names
+(``ingest.recorder.Recorder.add_ball_states`` and the rest), so a stream goes to disk
+field for field. Times ``t_s`` are seconds since the episode start; the control input
+keeps the integer nanoseconds the control step saw.
+
+Streams concatenate across segments with ``np.concatenate`` and filter with boolean masks
+like any array; ``concat(segments, name)`` joins one stream of an episode.
+
+The loop's side: ``Logs`` holds one fixed-size buffer per stream and the row counts;
+``push`` hands out the next row, the loop stops before a buffer can overflow (``room``),
+and ``take_segment`` copies the filled rows out, so memory stays bounded whatever the
+episode length.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Iterable, NamedTuple
+
+import numpy as np
+from numba import njit
+
+TRUTH_DTYPE = np.dtype([     # the true ball at every camera frame time
+    ("t_s", "f8"), ("pos_m", "f8", (3,)), ("vel_mps", "f8", (3,)),
+    ("contact", "?"),          # resting on the blade
+    ("q_rad", "f8", (3,)),     # the joints at the same time (not recorded; for the tests)
+])
+OBSERVER_STATE_DTYPE = np.dtype([  # the observer's posterior after each delivered measurement
+    ("t_s", "f8"), ("pos_m", "f8", (3,)), ("vel_mps", "f8", (3,)),
+    ("var_diag", "f8", (6,)),  # variances of x, y, z [m^2] and vx, vy, vz [(m/s)^2]
+    ("valid", "?"),
+])
+MODE_DTYPE = np.dtype([      # the controller's mode and features (every 17th tick and at switches)
+    ("t_s", "f8"), ("mode", "i8"), ("eta_jpkg", "f8"), ("phi_m", "f8"), ("kappa_mps", "f8"),
+    ("switched", "?"),
+])
+BLOB_DTYPE = np.dtype([      # one camera's window-manager detection per frame
+    ("t_s", "f8"), ("uv_px", "f8", (2,)), ("mass", "f8"), ("found", "?"),
+    ("window_uv_px", "f8", (2,)), ("window_half_px", "f8"),
+])
+JOINT_DTYPE = np.dtype([     # commanded and measured joints (every JOINT_EVERY ticks)
+    ("t_s", "f8"), ("q_ref_rad", "f8", (3,)), ("q_rad", "f8", (3,)),
+    ("qd_ref_radps", "f8", (3,)), ("qd_radps", "f8", (3,)),
+])
+IMPACT_DTYPE = np.dtype([    # true ball-blade events
+    ("t_s", "f8"), ("pos_m", "f8", (3,)),
+    ("vn_rel_mps", "f8"),      # normal velocity relative to the blade before the event
+    ("kind", "i8"),            # IMPACT_BOUNCE, IMPACT_LANDING or IMPACT_LIFTOFF
+    ("amplitude", "f8"),       # the microphone amplitude of a bounce, else 0
+])
+IMPACT_BOUNCE, IMPACT_LANDING, IMPACT_LIFTOFF = 0, 1, 2
+MIC_DTYPE = np.dtype([("t_s", "f8"), ("amplitude", "f8")])  # microphone events (impacts, false alarms)
+POKE_DTYPE = np.dtype([("t_s", "f8"), ("dv_mps", "f8", (3,))])  # velocity kicks given to the ball
+PADDLE_DTYPE = np.dtype([("t_s", "f8"), ("q_rad", "f8", (3,))])  # the paddle pose (frame times, or 10 Hz)
+FRAME_DTYPE = np.dtype([     # one stereo frame pair
+    ("t_s", "f8"),
+    ("dropped", "i8"),         # bit 0: the left image dropped, bit 1: the right one
+])
+CONTROL_DTYPE = np.dtype([   # the control step's input at every servo tick
+    ("t_ns", "i8"), ("estimate_t_ns", "i8"),
+    ("state", "f8", (6,)),     # the estimate it acted on: x, y, z [m], vx, vy, vz [m/s]
+    ("valid", "?"),
+])
+
+
+@dataclasses.dataclass
+class Segment:
+    """Samples produced by one call of the loop (dtypes above)."""
+
+    truth: np.ndarray
+    observer: np.ndarray
+    modes: np.ndarray
+    blobs: tuple[np.ndarray, np.ndarray]  # left, right
+    joints: np.ndarray
+    truth_impacts: np.ndarray
+    mic: np.ndarray
+    pokes: np.ndarray
+    paddle: np.ndarray
+    frame_times: np.ndarray        # (n,) s
+    frame_dropped: np.ndarray      # (n, 2) bool
+    frames: np.ndarray | None      # (n, 2, H, W) uint8 view into the runner's buffer
+    control: np.ndarray
+
+
+def concat(segments: Iterable[Segment], name: str, camera: int | None = None) -> np.ndarray:
+    """One stream of consecutive segments joined (``camera`` 0 or 1 for the blobs)."""
+    parts = [getattr(s, name) if camera is None else getattr(s, name)[camera] for s in segments]
+    return np.concatenate(parts)
+
+
+CAP_SAMPLES = 128   # rows per 60 Hz stream per segment
+CAP_MODES = 4096
+CAP_JOINTS = 512
+CAP_EVENTS = 256
+CAP_CONTROL = 1100  # one row per servo tick: a 1 s segment at 1 kHz
+
+# the streams in Logs order (the counts' index), their dtypes and capacities
+C_TRUTH, C_OBS, C_MODE, C_BLOB0, C_BLOB1, C_JOINT, C_TIMP, C_MIC, C_POKE, C_PADDLE, C_FRAME, C_CTRL = range(12)
+_STREAMS = ((TRUTH_DTYPE, CAP_SAMPLES), (OBSERVER_STATE_DTYPE, CAP_SAMPLES), (MODE_DTYPE, CAP_MODES),
+            (BLOB_DTYPE, CAP_SAMPLES), (BLOB_DTYPE, CAP_SAMPLES), (JOINT_DTYPE, CAP_JOINTS),
+            (IMPACT_DTYPE, CAP_EVENTS), (MIC_DTYPE, CAP_EVENTS), (POKE_DTYPE, CAP_EVENTS),
+            (PADDLE_DTYPE, CAP_SAMPLES), (FRAME_DTYPE, CAP_SAMPLES), (CONTROL_DTYPE, CAP_CONTROL))
+
+
+class Logs(NamedTuple):
+    """The loop's log buffers (one per stream, fields as the dtypes above) and row counts."""
+
+    truth: np.ndarray
+    observer: np.ndarray
+    modes: np.ndarray
+    blob0: np.ndarray
+    blob1: np.ndarray
+    joints: np.ndarray
+    impacts: np.ndarray
+    mic: np.ndarray
+    pokes: np.ndarray
+    paddle: np.ndarray
+    frame_meta: np.ndarray
+    control: np.ndarray
+    counts: np.ndarray      # (12,) rows filled per stream, C_* order
+    caps: np.ndarray        # (12,) rows per stream
+    frames: np.ndarray      # (CAP_SAMPLES, 2, H, W) uint8 images (frames on), else (1, 2, 1, 1)
+
+
+def new_logs(frame_shape: tuple[int, int] | None) -> Logs:
+    """Empty buffers; frame_shape (H, W) when frames are rendered, else None."""
+    bufs = [np.zeros(cap, dtype=dt) for dt, cap in _STREAMS]
+    caps = np.array([cap for _dt, cap in _STREAMS], dtype=np.int64)
+    frames = (np.zeros((CAP_SAMPLES, 2) + tuple(frame_shape), dtype=np.uint8) if frame_shape is not None
+              else np.zeros((1, 2, 1, 1), dtype=np.uint8))
+    return Logs(*bufs, counts=np.zeros(len(_STREAMS), dtype=np.int64), caps=caps, frames=frames)
+
+
+def take_segment(logs: Logs, frames_on: bool) -> Segment:
+    """The rows filled since the counts were reset, copied out (the images: a view)."""
+    n = logs.counts
+    nf = int(n[C_FRAME])
+    flags = logs.frame_meta["dropped"][:nf]
+    return Segment(
+        truth=logs.truth[: n[C_TRUTH]].copy(), observer=logs.observer[: n[C_OBS]].copy(),
+        modes=logs.modes[: n[C_MODE]].copy(),
+        blobs=(logs.blob0[: n[C_BLOB0]].copy(), logs.blob1[: n[C_BLOB1]].copy()),
+        joints=logs.joints[: n[C_JOINT]].copy(), truth_impacts=logs.impacts[: n[C_TIMP]].copy(),
+        mic=logs.mic[: n[C_MIC]].copy(), pokes=logs.pokes[: n[C_POKE]].copy(),
+        paddle=logs.paddle[: n[C_PADDLE]].copy(), frame_times=logs.frame_meta["t_s"][:nf].copy(),
+        frame_dropped=np.stack([(flags & 1) > 0, (flags & 2) > 0], axis=1),
+        frames=logs.frames[:nf] if frames_on else None,
+        control=logs.control[: n[C_CTRL]].copy())
+
+
+@njit(cache=True)
+def push(buf, counts, ch: int):
+    """The record for a new sample in stream ch (its row index counted), or the last row
+    again when the buffer is full (``room`` keeps the loop from getting there)."""
+    i = counts[ch]
+    if i >= buf.shape[0]:
+        return buf[buf.shape[0] - 1]
+    counts[ch] = i + 1
+    return buf[i]
+
+
+@njit(cache=True)
+def room(counts, caps) -> bool:
+    """Room for one more servo tick: five rows free in every buffer (a tick writes at most
+    four impacts, and a microphone row for each bounce and a false alarm)."""
+    for ch in range(counts.shape[0]):
+        if counts[ch] >= caps[ch] - 4:
+            return False
+    return True

@@ -1,0 +1,369 @@
+"""The compiled 1 kHz servo loop of the simulated rig (SCIENCE.md "Simulation").
+
+``advance`` runs ticks until a stop time, the end of the episode or a full log buffer.
+Per tick (dt = robot.servo_dt_s), in this order:
+
+1. ``_sense``: deliver due camera measurements and microphone events to the observer;
+   microphone false alarms;
+2. ``_poke``: random and scheduled pokes;
+3. ``_control``: the live controller's own control step (pipeline.controller.control_step:
+   hold rule, switching rule, mirror law, follow-through, clipping) on the observer's
+   predicted estimate (never the truth), logging what it was given (the control-input
+   stream, so that a recording replays through Controller.step);
+4. ``simtick.ball_over_tick``: servo and ball exactly over the tick (impact roots on the
+   moving blade, restitution, resting contact, workspace boxes);
+5. ``simtick.frames_in_tick``: camera frames captured at rate_hz exactly on their own
+   time grid from the tick's motion log;
+6. ``_servo_end``: the joints at the tick's end (rate and range limits), joint log;
+7. ``simend.check_obstacles``, ``simend.check_outcome``: the episode's end.
+
+The loop's arguments are bundles: ``Params`` (the configuration's compiled parts),
+``Law`` (the control law's tables), ``Rig`` (calibration, hot pixels, boxes, the poke
+schedule, the sensing switches) and ``segments.Logs``; ``Scratch`` holds the arrays the
+allocation-free kernels write into.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+from .controller import control_step
+from .observer import blade_constraint, impact_reset, predict, predict_into, start_track, update_position, variances
+from .outcomes import NONE
+from .physics import servo_into, servo_state
+from .robot import blade_normal_xyz
+from .segments import C_CTRL, C_JOINT, C_MIC, C_MODE, C_OBS, C_PADDLE, C_POKE, push, room
+from .simend import check_obstacles, check_outcome
+from .simtick import (MIC_LATENCY_S, MIC_QUEUE, MOTION_DTYPE, PEND_QUEUE, Q_MIC, Q_REF, Q_ROWS, Q_START, QD_MIC,
+                      QD_REF, QD_START, TICK_ROWS, ball_over_tick, frames_in_tick, queue_mic)
+
+JOINT_HISTORY = 32  # servo ticks of joint motion kept for the microphone (>> its 2 ms latency)
+JOINT_EVERY = 5     # joints logged every 5 servo ticks (200 Hz at 1 kHz)
+PADDLE_RATE_NO_FRAMES_HZ = 10.0
+
+STATE_DTYPE = np.dtype([
+    ("t", "f8"),               # time since episode start [s]
+    ("tick", "i8"),
+    ("p", "f8", (3,)), ("v", "f8", (3,)),   # true ball [m], [m/s]
+    ("contact", "i8"),         # true ball in resting contact
+    ("q", "f8", (3,)), ("qd", "f8", (3,)),  # measured joints [rad], [rad/s]
+    ("qr", "f8", (3,)), ("qdr", "f8", (3,)),  # commanded reference
+    ("mode", "i8"),
+    ("frame_k", "i8"),         # index of the next frame to capture
+    ("pend_t", "f8", (PEND_QUEUE,)), ("pend_X", "f8", (PEND_QUEUE, 3)), ("pend_ok", "i8", (PEND_QUEUE,)),
+    ("n_pend", "i8"),          # stereo measurements waiting for their latency
+    ("mic_t", "f8", (MIC_QUEUE,)), ("mic_deliver", "f8", (MIC_QUEUE,)), ("n_mic", "i8"),
+    ("next_poke", "f8"), ("next_false", "f8"), ("poke_i", "i8"),
+    ("hold_start", "f8"),
+    ("outcome", "i8"), ("t_end", "f8"), ("time_to_rest", "f8"),
+    ("win", "f8", (2, 2)),     # last window centre per camera [px]
+    # ring of the last ticks' servo motion (_remember_tick): t, q (3,), qd (3,), qr (3,), qdr (3,)
+    ("joint_hist", "f8", (JOINT_HISTORY, 13)),
+    ("obstacle", "i8"),        # row of the workspace box of a hit_obstacle / paddle_collision end, else -1
+    ("obstacle_t", "f8"), ("obstacle_p", "f8", (3,)),  # time [s] and ball centre [m] of that touch
+])
+
+
+class Params(NamedTuple):
+    """The configuration's parts the loop reads (pipeline.params records)."""
+
+    phys: tuple
+    robot: tuple
+    dep: tuple
+    cams: tuple
+    mic: tuple
+    obsp: tuple
+    ep: tuple
+    pokes: tuple
+
+
+class Law(NamedTuple):
+    """The control law's arguments of control_step (pipeline.controller.ControlLaw)."""
+
+    bounds: np.ndarray
+    modes: np.ndarray
+    limits: tuple
+    max_age_ns: int
+
+
+class Rig(NamedTuple):
+    """What stays fixed over an episode: the stereo calibration (K, D, R, T, camera
+    centres C), the hot pixels, the workspace boxes, the scheduled pokes, and the switches
+    (render frames; perfect sensing: the controller and the measurements get the truth)."""
+
+    K: np.ndarray
+    D: np.ndarray
+    R: np.ndarray
+    T: np.ndarray
+    C: np.ndarray
+    hot_idx: np.ndarray
+    hot_val: np.ndarray
+    boxes: np.ndarray
+    poke_schedule: np.ndarray
+    frames_on: bool
+    perfect: bool
+
+
+class Scratch(NamedTuple):
+    """Arrays the allocation-free kernels write into (simtick names the rows of Q)."""
+
+    W: np.ndarray       # (16, 3)
+    Q: np.ndarray       # (Q_ROWS, 3) joint-space and ball vectors
+    est: np.ndarray     # (6,) the estimate handed to the control step
+    rows: np.ndarray    # the tick's motion log (simtick.MOTION_DTYPE)
+
+
+@njit(cache=True)
+def advance(st, obr, ctl, t_stop: float, par, law, rig, logs, rng) -> None:
+    """Run servo ticks until t_stop [s], the end of the episode, or a full log buffer
+    (st: the loop state, obr: the observer, ctl: the controller state, each a 1-row
+    record array)."""
+    s = st[0]
+    ob = obr[0]
+    sc = Scratch(np.zeros((16, 3)), np.zeros((Q_ROWS, 3)), np.zeros(6), np.zeros(TICK_ROWS, dtype=MOTION_DTYPE))
+    Q = sc.Q
+    while s.t < t_stop - 1e-9 and s.outcome == 0:
+        if not room(logs.counts, logs.caps):
+            break
+        t = s.t
+        _sense(s, ob, t, par, rig.perfect, logs, rng, sc)
+        _poke(s, t, par.pokes, rig.poke_schedule, logs, rng)
+        _control(s, ob, ctl, t, par, law, rig, logs, sc)
+        Q[Q_START][:] = s.q
+        Q[QD_START][:] = s.qd
+        _remember_tick(s.joint_hist, s.tick, t, Q[Q_START], Q[QD_START], Q[Q_REF], Q[QD_REF])
+        n_rows = ball_over_tick(s, t, par, rig.boxes, logs, rng, sc)
+        frames_in_tick(s, ob, t, n_rows, par, rig, logs, rng, sc)
+        _servo_end(s, par.robot, logs, sc)
+        if rig.boxes.shape[0] > 0:
+            if s.outcome == NONE:
+                check_obstacles(s, rig.boxes, par.phys.ball_radius_m, par.robot, sc.W)
+            if s.outcome != NONE:  # the episode ends with this tick, as for every outcome
+                s.t_end = s.t
+        check_outcome(s, par.phys, par.robot, par.dep, par.ep, sc.W)
+
+
+@njit(cache=True)
+def _sense(s, ob, t: float, par, perfect: bool, logs, rng, sc) -> None:
+    """1. The sensing events due at the start of the tick at t [s]: camera measurements
+    whose latency has elapsed, microphone events (an impact reset with the paddle as it
+    was at the event's time), microphone false alarms."""
+    phys, obsp, robot = par.phys, par.obsp, par.robot
+    _deliver(s, ob, t, par.cams.latency_s, phys, obsp, logs)
+    dt, wn = robot.servo_dt_s, 2.0 * math.pi * robot.servo_bandwidth_hz
+    qm, qdm = sc.Q[Q_MIC], sc.Q[QD_MIC]
+    k = 0
+    while k < s.n_mic:
+        if s.mic_deliver[k] <= t + 1e-12:
+            if not perfect:
+                # the paddle as it was at the microphone's impact time (the joint history)
+                qm[:] = s.q
+                qdm[:] = s.qd
+                _joints_at(s.joint_hist, s.tick, s.mic_t[k], dt, wn, qm, qdm)
+                impact_reset(ob, s.mic_t[k], qm, qdm, phys.gravity_mps2, phys.ball_radius_m, phys.restitution,
+                             phys.rest_speed_mps, 0.03, robot.blade_s_min_m, robot.blade_s_max_m,
+                             robot.blade_half_width_m, obsp.impact_vel_sigma_mps, obsp.accel_sigma_mps2)
+            for j in range(k + 1, s.n_mic):
+                s.mic_t[j - 1] = s.mic_t[j]
+                s.mic_deliver[j - 1] = s.mic_deliver[j]
+            s.n_mic -= 1
+        else:
+            k += 1
+    mic = par.mic
+    if t >= s.next_false:
+        me = push(logs.mic, logs.counts, C_MIC)
+        me.t_s = t
+        me.amplitude = 0.1 + 0.4 * rng.random()
+        queue_mic(s, t, t + MIC_LATENCY_S)
+        s.next_false = t + (rng.exponential(1.0 / mic.false_alarm_rate_hz)
+                            if mic.false_alarm_rate_hz > 0 else math.inf)
+
+
+@njit(cache=True)
+def _deliver(s, ob, t: float, latency: float, phys, obsp, logs) -> None:
+    """Apply measurements whose latency [s] has elapsed by time t [s]; log the posterior."""
+    g = phys.gravity_mps2
+    i = 0
+    while i < s.n_pend:
+        tk = s.pend_t[i]
+        if tk + latency > t + 1e-12:
+            break
+        if s.pend_ok[i] == 1:
+            X = s.pend_X[i].copy()
+            if ob.tracking == 0:
+                start_track(ob, tk, X, obsp.meas_sigma_m, 2.0)
+            else:
+                update_position(ob, tk, X, obsp.meas_sigma_m,
+                                obsp.contact_accel_sigma_mps2 if ob.contact == 1 else obsp.accel_sigma_mps2, g, 0.15)
+        else:
+            ob.misses += 1
+            if ob.misses >= obsp.lost_after_frames:
+                ob.tracking = 0
+                ob.valid = 0
+        if ob.tracking == 1:
+            o = push(logs.observer, logs.counts, C_OBS)
+            b = predict(ob, tk, g)
+            o.t_s = tk
+            o.pos_m[:] = b[:3]
+            o.vel_mps[:] = b[3:]
+            o.var_diag[:] = variances(ob, tk, obsp.accel_sigma_mps2)
+            o.valid = ob.valid > 0
+        i += 1
+    # drop delivered entries
+    if i > 0:
+        for j in range(i, s.n_pend):
+            s.pend_t[j - i] = s.pend_t[j]
+            s.pend_X[j - i] = s.pend_X[j]
+            s.pend_ok[j - i] = s.pend_ok[j]
+        s.n_pend -= i
+
+
+@njit(cache=True)
+def _poke(s, t: float, pokes, schedule, logs, rng) -> None:
+    """2. A random poke when its exponential clock is due, a scheduled one at its time: the
+    ball's velocity jumps (a resting ball pushed off the blade leaves it); logged."""
+    poke = False
+    dvx, dvy, dvz = 0.0, 0.0, 0.0
+    if t >= s.next_poke:
+        ang = rng.uniform(0.0, 2.0 * math.pi)
+        el = math.radians(rng.uniform(pokes.elevation_min_deg, pokes.elevation_max_deg))
+        dvx = pokes.speed_mps * math.cos(el) * math.cos(ang)
+        dvy = pokes.speed_mps * math.cos(el) * math.sin(ang)
+        dvz = pokes.speed_mps * math.sin(el)
+        poke = True
+        s.next_poke = t + rng.exponential(1.0 / pokes.rate_hz)
+    if s.poke_i < schedule.shape[0] and schedule[s.poke_i, 0] <= t + 1e-9:
+        pi = s.poke_i
+        dvx, dvy, dvz = schedule[pi, 1], schedule[pi, 2], schedule[pi, 3]
+        poke = True
+        s.poke_i += 1
+    if not poke:
+        return
+    s.v[0] += dvx
+    s.v[1] += dvy
+    s.v[2] += dvz
+    if s.contact == 1:
+        nx, ny, nz = blade_normal_xyz(s.q[0], s.q[1], s.q[2])
+        if dvx * nx + dvy * ny + dvz * nz > 0.0:
+            s.contact = 0
+    pk = push(logs.pokes, logs.counts, C_POKE)
+    pk.t_s = t
+    pk.dv_mps[0] = dvx
+    pk.dv_mps[1] = dvy
+    pk.dv_mps[2] = dvz
+
+
+@njit(cache=True)
+def _control(s, ob, ctl, t: float, par, law, rig, logs, sc) -> None:
+    """3. The control step on the observer's prediction for t [s] (the truth only with
+    perfect sensing); its input, the mode and features are logged, the reference it
+    returns goes to sc.Q[Q_REF], sc.Q[QD_REF] and the loop state."""
+    phys, robot, obsp = par.phys, par.robot, par.obsp
+    est = sc.est
+    if rig.perfect:
+        est[:3] = s.p
+        est[3:] = s.v
+        valid = True
+        est_t = t
+    else:
+        blade_constraint(ob, t, s.q, s.qd, phys.gravity_mps2, phys.ball_radius_m, phys.restitution, 0.3,
+                         obsp.contact_exit_gap_m, robot.blade_s_min_m, robot.blade_s_max_m,
+                         robot.blade_half_width_m, phys.rolling_factor, sc.W)
+        predict_into(ob, t, phys.gravity_mps2, est)
+        valid = ob.valid == 1
+        # the estimate's age is that of its newest measurement (the observer's t_meas,
+        # capture time of the newest frame applied; microphone resets and outliers held
+        # back do not renew it); never after t
+        est_t = min(ob.t_meas, t)
+    t_ns = round(t * 1e9)
+    e_ns = round(est_t * 1e9)
+    control_step(ctl, t_ns, e_ns, est, valid, par.dep, phys, robot, law.bounds, law.modes, law.limits,
+                 law.max_age_ns)
+    ci = push(logs.control, logs.counts, C_CTRL)
+    ci.t_ns = t_ns
+    ci.estimate_t_ns = e_ns
+    ci.state[:] = est
+    ci.valid = valid
+    cs = ctl[0]
+    qr, qdr = sc.Q[Q_REF], sc.Q[QD_REF]
+    mode = cs.mode
+    for j in range(3):
+        qr[j] = cs.qr[j]
+        qdr[j] = cs.qdr[j]
+    switched = mode != s.mode
+    s.mode = mode
+    if switched or s.tick % 17 == 0:
+        mi = push(logs.modes, logs.counts, C_MODE)
+        mi.t_s = t
+        mi.mode = mode
+        mi.eta_jpkg = cs.feat[0]
+        mi.phi_m = cs.feat[1]
+        mi.kappa_mps = cs.feat[2]
+        mi.switched = switched
+    s.qr[:] = qr
+    s.qdr[:] = qdr
+    if not rig.frames_on and (s.tick % int(round((1.0 / PADDLE_RATE_NO_FRAMES_HZ) / robot.servo_dt_s)) == 0):
+        pp = push(logs.paddle, logs.counts, C_PADDLE)
+        pp.t_s = t
+        pp.q_rad[:] = s.q
+
+
+@njit(cache=True)
+def _servo_end(s, robot, logs, sc) -> None:
+    """6. The joints at the tick's end (the servo from the tick start towards the
+    reference, rate and range limits), the clock, the joint log."""
+    Q = sc.Q
+    qr, qdr = Q[Q_REF], Q[QD_REF]
+    dt, wn = robot.servo_dt_s, 2.0 * math.pi * robot.servo_bandwidth_hz
+    lim = (robot.phi_max_rad, robot.theta_max_rad, robot.psi_max_rad)
+    vmax = robot.joint_speed_max_radps
+    servo_into(Q[Q_START], Q[QD_START], qr, qdr, wn, dt, s.q, s.qd)
+    for j in range(3):
+        s.qd[j] = min(max(s.qd[j], -vmax), vmax)
+        if s.q[j] > lim[j]:
+            s.q[j] = lim[j]
+            s.qd[j] = min(s.qd[j], 0.0)
+        elif s.q[j] < -lim[j]:
+            s.q[j] = -lim[j]
+            s.qd[j] = max(s.qd[j], 0.0)
+    s.tick += 1
+    s.t = s.tick * dt
+    if s.tick % JOINT_EVERY == 0:
+        jr = push(logs.joints, logs.counts, C_JOINT)
+        jr.t_s = s.t
+        jr.q_ref_rad[:] = qr
+        jr.q_rad[:] = s.q
+        jr.qd_ref_radps[:] = qdr
+        jr.qd_radps[:] = s.qd
+
+
+@njit(cache=True)
+def _remember_tick(hist, tick: int, t: float, q0, qd0, qr, qdr) -> None:
+    """Keep the servo motion of a tick (start time t [s], joints and reference) in the ring."""
+    row = hist[tick % hist.shape[0]]
+    row[0] = t
+    row[1:4] = q0
+    row[4:7] = qd0
+    row[7:10] = qr
+    row[10:13] = qdr
+
+
+@njit(cache=True)
+def _joints_at(hist, tick_now: int, t_m: float, dt: float, wn: float, q, qd) -> None:
+    """Joints (q, qd) at time t_m [s] from the servo motion of the tick holding it (the
+    newest finished tick for a time not yet reached, the oldest kept one for an older time;
+    q, qd left as they are before the first tick)."""
+    k = int(math.floor(t_m / dt + 1e-9))
+    newest = tick_now - 1
+    oldest = max(tick_now - hist.shape[0], 0)
+    if newest < 0:
+        return
+    k = min(max(k, oldest), newest)
+    row = hist[k % hist.shape[0]]
+    tau = max(t_m - row[0], 0.0)
+    for j in range(3):
+        q[j], qd[j] = servo_state(row[1 + j], row[4 + j], row[7 + j], row[10 + j], wn, tau)
