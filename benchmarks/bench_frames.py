@@ -34,6 +34,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), os.p
 
 from ingest.recording.frames import decode_frame, encode_frame  # noqa: E402
 from pipeline import camera as cam  # noqa: E402
+from pipeline import imaging  # noqa: E402
 from pipeline.params import Cameras, Observer, Physics  # noqa: E402
 
 ENCODINGS = [("raw", None), ("png", None), ("jpeg", 80), ("jpeg", 90), ("jpeg", 95)]
@@ -57,7 +58,7 @@ def render_all(cams: Cameras, pts: np.ndarray, seed: int = 1) -> tuple[list[np.n
     cal = cam.default_stereo(cams)
     rng = np.random.default_rng(seed)
     w, h = cal.width, cal.height
-    hot = [cam.make_hot_pixels(rng, w, h, cams.hot_pixel_fraction) for _ in range(2)]
+    hot = [imaging.make_hot_pixels(rng, w, h, cams.hot_pixel_fraction) for _ in range(2)]
     frames, truth = [], []
     r_m = Physics().ball_radius_m
     for X in pts:
@@ -67,7 +68,7 @@ def render_all(cams: Cameras, pts: np.ndarray, seed: int = 1) -> tuple[list[np.n
             uj = u + cams.centroid_jitter_px * rng.standard_normal()
             vj = v + cams.centroid_jitter_px * rng.standard_normal()
             out = np.empty((h, w), np.uint8)
-            cam.render_frame(out, uj, vj, radius, True, cams, hot[i][0], hot[i][1], rng)
+            imaging.render_frame(out, uj, vj, radius, True, cams, hot[i][0], hot[i][1], rng)
             frames.append(out)
             truth.append((uj, vj))
     return frames, truth
@@ -124,17 +125,17 @@ def main() -> None:
     w, h = frames[0].shape[1], frames[0].shape[0]
     cal = cam.default_stereo(cams)
     rng = np.random.default_rng(2)
-    hot = cam.make_hot_pixels(rng, w, h, cams.hot_pixel_fraction)
+    hot = imaging.make_hot_pixels(rng, w, h, cams.hot_pixel_fraction)
     out = np.empty((h, w), np.uint8)
-    cam.render_frame(out, 100.5, 80.5, 2.5, True, cams, hot[0], hot[1], rng)
+    imaging.render_frame(out, 100.5, 80.5, 2.5, True, cams, hot[0], hot[1], rng)
     reps = 2000
-    render_us = 1e6 * median_time(lambda: [cam.render_frame(out, 100.5, 80.5, 2.5, True, cams, hot[0], hot[1], rng)
+    render_us = 1e6 * median_time(lambda: [imaging.render_frame(out, 100.5, 80.5, 2.5, True, cams, hot[0], hot[1], rng)
                                            for _ in range(reps)], args.repeats) / reps
-    cam.window_centroid(out, 101.0, 80.0, half, thr)
-    win_us = 1e6 * median_time(lambda: [cam.window_centroid(out, 101.0, 80.0, half, thr) for _ in range(reps * 5)],
+    imaging.window_centroid(out, 101.0, 80.0, half, thr)
+    win_us = 1e6 * median_time(lambda: [imaging.window_centroid(out, 101.0, 80.0, half, thr) for _ in range(reps * 5)],
                                args.repeats) / (reps * 5)
-    cam.full_search(out, thr, 3)
-    search_us = 1e6 * median_time(lambda: [cam.full_search(out, thr, 3) for _ in range(reps)], args.repeats) / reps
+    imaging.full_search(out, thr, 3)
+    search_us = 1e6 * median_time(lambda: [imaging.full_search(out, thr, 3) for _ in range(reps)], args.repeats) / reps
     print(f"# {n} frames ({sim_s:.1f} simulated s, 60 Hz stereo, {w}x{h} mono8, f = {cal.K[0][0, 0]:.0f} px), "
           f"rendered in {time.perf_counter() - t0:.2f} s")
     print(f"render_frame: {render_us:.1f} us/call   window_centroid (half {half}): {win_us:.2f} us/call   "
@@ -144,9 +145,9 @@ def main() -> None:
         found = 0
         for data in payloads:
             img = decode_frame(data, encoding, w, h)
-            ok, u, v = cam.full_search(img, thr, 3)
+            ok, u, v = imaging.full_search(img, thr, 3)
             if ok:
-                ok2, u, v, _ = cam.window_centroid(img, u, v, half, thr)
+                ok2, u, v, _ = imaging.window_centroid(img, u, v, half, thr)
                 found += ok2
         return found
 
@@ -164,8 +165,8 @@ def main() -> None:
         errs = []
         for data, (u, v) in zip(payloads, truth):
             img = decode_frame(data, enc, w, h)
-            ok, cu, cv = cam.full_search(img, thr, 3)
-            ok, cu, cv, _ = cam.window_centroid(img, cu, cv, half, thr)
+            ok, cu, cv = imaging.full_search(img, thr, 3)
+            ok, cu, cv, _ = imaging.window_centroid(img, cu, cv, half, thr)
             if ok:
                 errs.append(math.hypot(cu - u, cv - v))
         rows.append((f"{enc}" + (f" q{q}" if q else ""), sum(map(len, payloads)) / n, size / n, size / sim_s / 1e6,

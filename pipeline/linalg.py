@@ -1,7 +1,9 @@
 """Small dense linear algebra for the compiled kernels (numba's np.linalg needs SciPy and
-BLAS calls cost more than these 3x3 cases)."""
+BLAS calls cost more than these 3x3 and 4x4 cases)."""
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 from numba import njit
@@ -31,3 +33,65 @@ def inv3(S):
     out[2, 1] = -(a * h - b * g) / det
     out[2, 2] = (a * e - b * d) / det
     return out
+
+
+@njit(cache=True)
+def matmul(A, B):
+    """A @ B for small dense matrices, each entry summed in index order (explicit, no BLAS)."""
+    n, m = A.shape
+    p = B.shape[1]
+    out = np.empty((n, p))
+    for i in range(n):
+        for j in range(p):
+            acc = 0.0
+            for k in range(m):
+                acc += A[i, k] * B[k, j]
+            out[i, j] = acc
+    return out
+
+
+@njit(cache=True)
+def smallest_eigvec_sym4(M):
+    """Eigenvector of the symmetric 4x4 matrix M (overwritten) with the smallest eigenvalue (cyclic Jacobi)."""
+    V = np.eye(4)
+    for _ in range(40):
+        off = 0.0
+        scale = 0.0
+        for p in range(4):
+            scale += M[p, p] * M[p, p]
+            for q in range(p + 1, 4):
+                off += M[p, q] * M[p, q]
+        if off <= 1e-34 * scale:
+            break
+        for p in range(3):
+            for q in range(p + 1, 4):
+                apq = M[p, q]
+                if apq == 0.0:
+                    continue
+                theta = (M[q, q] - M[p, p]) / (2.0 * apq)
+                if theta >= 0.0:
+                    tt = 1.0 / (theta + math.sqrt(theta * theta + 1.0))
+                else:
+                    tt = -1.0 / (-theta + math.sqrt(theta * theta + 1.0))
+                c = 1.0 / math.sqrt(tt * tt + 1.0)
+                s = tt * c
+                for k in range(4):
+                    mkp = M[k, p]
+                    mkq = M[k, q]
+                    M[k, p] = c * mkp - s * mkq
+                    M[k, q] = s * mkp + c * mkq
+                for k in range(4):
+                    mpk = M[p, k]
+                    mqk = M[q, k]
+                    M[p, k] = c * mpk - s * mqk
+                    M[q, k] = s * mpk + c * mqk
+                for k in range(4):
+                    vkp = V[k, p]
+                    vkq = V[k, q]
+                    V[k, p] = c * vkp - s * vkq
+                    V[k, q] = s * vkp + c * vkq
+    best = 0
+    for k in range(1, 4):
+        if M[k, k] < M[best, best]:
+            best = k
+    return V[:, best].copy()

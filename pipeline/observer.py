@@ -45,7 +45,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .linalg import inv3
+from .linalg import inv3, matmul
 from .physics import flight, on_blade, restitute
 from .robot import (angular_velocity, angular_velocity_into, blade_axes, blade_frame_into, blade_normal_xyz,
                     cross, dot3, point_velocity_into)
@@ -287,13 +287,7 @@ def _apply(ob, t_k: float, X, meas_sigma: float, accel_sigma: float, g: float,
     for i in range(3):
         S[i, i] += r2
     Si = inv3(S)
-    K = np.zeros((6, 3))
-    for i in range(6):
-        for j in range(3):
-            acc = 0.0
-            for m in range(3):
-                acc += Pk[i, m] * Si[m, j]
-            K[i, j] = acc
+    K = matmul(Pk[:, :3], Si)
     for i in range(6):
         ob.x[i] = xk[i] + K[i, 0] * innov[0] + K[i, 1] * innov[1] + K[i, 2] * innov[2]
     for i in range(6):

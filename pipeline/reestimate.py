@@ -65,6 +65,7 @@ import pandas as pd
 from numba import njit
 
 from . import camera as cam
+from . import imaging
 from . import support as sup
 from .errors import DppError
 from .linalg import inv3
@@ -221,7 +222,7 @@ def detect_frames(frames, threshold_dn, min_pixels):
     u = np.full(n, np.nan)
     v = np.full(n, np.nan)
     for i in range(n):
-        ok, cu, cv = cam.full_search(frames[i], threshold_dn, min_pixels)
+        ok, cu, cv = imaging.full_search(frames[i], threshold_dn, min_pixels)
         found[i] = ok
         if ok:
             u[i] = cu

@@ -21,6 +21,7 @@ import numpy as np
 from numba import njit
 
 from . import camera as cam
+from . import imaging
 from .observer import predict
 from .obstacles import boxes_occlude, first_contact
 from .outcomes import HIT_OBSTACLE
@@ -354,12 +355,12 @@ def _camera_blob(c: int, tk: float, p, q, pred_ok: bool, bp, fi: int, par, rig, 
         img = logs.frames[fi, c]
         rad_px = cam.ball_radius_px(K, depth, par.phys.ball_radius_m)
         vis = (not occluded) and depth > 0.0
-        cam.render_frame(img, ju, jv, rad_px, vis, cams, rig.hot_idx[c], rig.hot_val[c], rng)
+        imaging.render_frame(img, ju, jv, rad_px, vis, cams, rig.hot_idx[c], rig.hot_val[c], rng)
         if not dropped:
             if pred_ok:
-                ok, fu, fv, mass = cam.window_centroid(img, wu, wv, int(half), obsp.threshold_dn)
+                ok, fu, fv, mass = imaging.window_centroid(img, wu, wv, int(half), obsp.threshold_dn)
             else:
-                ok, fu, fv = cam.full_search(img, obsp.threshold_dn, 3)
+                ok, fu, fv = imaging.full_search(img, obsp.threshold_dn, 3)
                 mass = 0.0
     else:
         inside = 0.0 <= ju < cams.width_px and 0.0 <= jv < cams.height_px

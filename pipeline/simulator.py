@@ -18,6 +18,7 @@ from typing import Iterator
 import numpy as np
 
 from . import camera as cam
+from . import imaging
 from .controller import ControlLaw, control_law
 from .features import HOLD
 from .observer import OBSERVER_DTYPE
@@ -57,7 +58,7 @@ def hot_pixels(cfg: SimConfig, seed: int):
     """The fixed hot-pixel pattern (idx, values) of both cameras for a batch seed."""
     rng = np.random.default_rng([seed, HOT_PIXEL_STREAM])
     c = cfg.cameras
-    return [cam.make_hot_pixels(rng, int(c.width_px), int(c.height_px), c.hot_pixel_fraction) for _ in range(2)]
+    return [imaging.make_hot_pixels(rng, int(c.width_px), int(c.height_px), c.hot_pixel_fraction) for _ in range(2)]
 
 
 def draw_probe(cfg: SimConfig, rng: np.random.Generator) -> tuple[np.ndarray, bool]:
@@ -148,7 +149,7 @@ class EpisodeRunner:
         self.frames_on = bool(cfg.frames)
         H, W = int(c.height_px), int(c.width_px)
         if hot_pixels is None:
-            hot_pixels = [cam.make_hot_pixels(rng, W, H, c.hot_pixel_fraction) for _ in range(2)]
+            hot_pixels = [imaging.make_hot_pixels(rng, W, H, c.hot_pixel_fraction) for _ in range(2)]
         self.hot = hot_pixels
         n_hot = max(len(hot_pixels[0][0]), len(hot_pixels[1][0]), 1)
         self.hot_idx = np.full((2, n_hot), -1, dtype=np.int64)

@@ -10,6 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from pipeline import camera as cam
+from pipeline import imaging
 from pipeline.errors import RecordingError
 from pipeline.params import Cameras, Robot
 
@@ -187,19 +188,19 @@ def test_calibration_dict_and_foxglove_fields():
 def render(u, v, radius, seed=0, visible=True, cams=CAMS, hot=None):
     rng = np.random.default_rng(seed)
     if hot is None:
-        hot = cam.make_hot_pixels(rng, W, H, cams.hot_pixel_fraction)
+        hot = imaging.make_hot_pixels(rng, W, H, cams.hot_pixel_fraction)
     out = np.empty((H, W), np.uint8)
-    cam.render_frame(out, u, v, radius, visible, cams, hot[0], hot[1], rng)
+    imaging.render_frame(out, u, v, radius, visible, cams, hot[0], hot[1], rng)
     return out
 
 
 def test_hot_pixels_pattern():
     rng = np.random.default_rng(1)
-    idx, val = cam.make_hot_pixels(rng, W, H, 0.001)
+    idx, val = imaging.make_hot_pixels(rng, W, H, 0.001)
     assert idx.size == round(0.001 * W * H) and idx.dtype == np.int64 and val.dtype == np.uint8
     assert len(np.unique(idx)) == idx.size and idx.min() >= 0 and idx.max() < W * H
     assert val.min() >= 60 and val.max() <= 255
-    idx2, val2 = cam.make_hot_pixels(np.random.default_rng(1), W, H, 0.001)
+    idx2, val2 = imaging.make_hot_pixels(np.random.default_rng(1), W, H, 0.001)
     np.testing.assert_array_equal(idx, idx2)
     np.testing.assert_array_equal(val, val2)
 
@@ -209,13 +210,13 @@ def test_background_noise_statistics():
     assert img.mean() == pytest.approx(CAMS.black_level_dn, abs=0.02)
     assert img.std() == pytest.approx(np.sqrt(CAMS.read_noise_dn ** 2 + 1 / 12), rel=0.1)
     assert img.max() < 10
-    lut = cam.noise_lut(4.0, 0.0)
+    lut = imaging.noise_lut(4.0, 0.0)
     assert np.all(lut == 4)
 
 
 def test_hot_pixels_and_ball_appear():
     rng = np.random.default_rng(2)
-    hot = cam.make_hot_pixels(rng, W, H, CAMS.hot_pixel_fraction)
+    hot = imaging.make_hot_pixels(rng, W, H, CAMS.hot_pixel_fraction)
     img = render(100.3, 60.6, 2.5, hot=hot)
     flat = img.reshape(-1)
     far = np.abs(hot[0] % W - 100) + np.abs(hot[0] // W - 60) > 8
@@ -235,14 +236,14 @@ def test_render_deterministic():
 
 def test_window_centroid_unbiased_over_subpixel_positions():
     rng = np.random.default_rng(11)
-    hot = cam.make_hot_pixels(rng, W, H, CAMS.hot_pixel_fraction)
+    hot = imaging.make_hot_pixels(rng, W, H, CAMS.hot_pixel_fraction)
     out = np.empty((H, W), np.uint8)
     for radius in (1.3, 2.0, 3.5):
         errs = []
         for _ in range(400):
             u, v = rng.uniform(20, W - 20), rng.uniform(20, H - 20)
-            cam.render_frame(out, u, v, radius, True, CAMS, hot[0], hot[1], rng)
-            ok, cu, cv, mass = cam.window_centroid(out, u + rng.normal(0, 2), v + rng.normal(0, 2), 12, THRESH)
+            imaging.render_frame(out, u, v, radius, True, CAMS, hot[0], hot[1], rng)
+            ok, cu, cv, mass = imaging.window_centroid(out, u + rng.normal(0, 2), v + rng.normal(0, 2), 12, THRESH)
             assert ok and mass > 0
             errs.append((cu - u, cv - v))
         e = np.array(errs)
@@ -253,34 +254,34 @@ def test_window_centroid_unbiased_over_subpixel_positions():
 def test_window_centroid_ignores_lone_hot_pixel_and_misses():
     img = render(0, 0, 2.0, visible=False, hot=(np.zeros(0, np.int64), np.zeros(0, np.uint8)))
     img[50, 50] = 255  # a lone hot pixel is not a ball
-    ok, u, v, _ = cam.window_centroid(img, 50.0, 50.0, 12, THRESH)
+    ok, u, v, _ = imaging.window_centroid(img, 50.0, 50.0, 12, THRESH)
     assert not ok and np.isnan(u) and np.isnan(v)
     ball = render(80.4, 50.2, 2.0, hot=(np.array([50 * W + 70]), np.array([255], np.uint8)))
-    ok, u, v, _ = cam.window_centroid(ball, 75.0, 50.0, 12, THRESH)  # hot pixel inside the window
+    ok, u, v, _ = imaging.window_centroid(ball, 75.0, 50.0, 12, THRESH)  # hot pixel inside the window
     assert ok and abs(u - 80.4) < 0.15 and abs(v - 50.2) < 0.15
-    ok, *_ = cam.window_centroid(ball, 120.0, 50.0, 12, THRESH)  # ball outside the window
+    ok, *_ = imaging.window_centroid(ball, 120.0, 50.0, 12, THRESH)  # ball outside the window
     assert not ok
-    ok, u, v, _ = cam.window_centroid(ball, np.nan, 50.0, 12, THRESH)
+    ok, u, v, _ = imaging.window_centroid(ball, np.nan, 50.0, 12, THRESH)
     assert not ok
 
 
 def test_window_centroid_clipped_at_border():
     img = render(0.6, 100.3, 2.5)
-    ok, u, v, _ = cam.window_centroid(img, 2.0, 100.0, 12, THRESH)
+    ok, u, v, _ = imaging.window_centroid(img, 2.0, 100.0, 12, THRESH)
     assert ok and 0.7 < u < 1.5 and abs(v - 100.3) < 0.2  # part of the disc is cut off: biased inward
 
 
 def test_full_search_finds_ball_and_ignores_hot_pixels():
     rng = np.random.default_rng(12)
-    hot = cam.make_hot_pixels(rng, W, H, 0.002)  # 4x the default hot pixels
+    hot = imaging.make_hot_pixels(rng, W, H, 0.002)  # 4x the default hot pixels
     for k in range(100):
         u, v = rng.uniform(5, W - 5), rng.uniform(5, H - 5)
         radius = rng.uniform(1.2, 3.6)
         img = render(u, v, radius, seed=k, hot=hot)
-        ok, fu, fv = cam.full_search(img, THRESH, 3)
+        ok, fu, fv = imaging.full_search(img, THRESH, 3)
         assert ok and abs(fu - u) < 0.5 and abs(fv - v) < 0.5, (k, u, v, fu, fv)
         empty = render(u, v, radius, seed=k, hot=hot, visible=False)
-        ok, fu, fv = cam.full_search(empty, THRESH, 3)
+        ok, fu, fv = imaging.full_search(empty, THRESH, 3)
         assert not ok and np.isnan(fu)
 
 

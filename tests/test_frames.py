@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from ingest.recording.frames import decode_frame, encode_frame
-from pipeline import camera as cam
+from pipeline import imaging
 from pipeline.errors import RecordingError
 from pipeline.params import Cameras
 
@@ -14,9 +14,9 @@ W, H = 320, 240
 def frame(seed=0, u=120.3, v=90.8):
     cams = Cameras()
     rng = np.random.default_rng(seed)
-    idx, val = cam.make_hot_pixels(rng, W, H, cams.hot_pixel_fraction)
+    idx, val = imaging.make_hot_pixels(rng, W, H, cams.hot_pixel_fraction)
     out = np.empty((H, W), np.uint8)
-    cam.render_frame(out, u, v, 2.5, True, cams, idx, val, rng)
+    imaging.render_frame(out, u, v, 2.5, True, cams, idx, val, rng)
     return out
 
 
@@ -53,8 +53,8 @@ def test_jpeg_round_trip_within_tolerance(quality, tol):
     diff = np.abs(back.astype(int) - img.astype(int))
     assert np.mean(diff) < 0.8 and np.percentile(diff, 99.9) <= tol and diff.max() < 4 * tol
     # the ball survives: the window centroid moves by well under a pixel
-    a = cam.window_centroid(img, 120.0, 91.0, 12, 40.0)
-    b = cam.window_centroid(back, 120.0, 91.0, 12, 40.0)
+    a = imaging.window_centroid(img, 120.0, 91.0, 12, 40.0)
+    b = imaging.window_centroid(back, 120.0, 91.0, 12, 40.0)
     assert a[0] and b[0] and abs(a[1] - b[1]) < 0.2 and abs(a[2] - b[2]) < 0.2
     # higher quality means more bytes
     assert len(encode_frame(img, "jpeg", jpeg_quality=50)) < len(data)

@@ -30,6 +30,7 @@ import pytest
 from ingest.recording.frames import decode_frame, encode_frame
 from ingest.stages.simulate import hot_pixels
 from pipeline import camera as cam
+from pipeline import imaging
 from pipeline import reestimate as rx
 from pipeline.params import SimConfig, Thresholds, config_from_dict
 from pipeline.segments import IMPACT_BOUNCE
@@ -209,7 +210,7 @@ EPISODES = tuple(range(16))
 def _frame_with_ball(u, v, visible, rng, hot):
     c = CFG.cameras
     img = np.zeros((int(c.height_px), int(c.width_px)), dtype=np.uint8)
-    cam.render_frame(img, u, v, 1.8, visible, c, hot[0], hot[1], rng)
+    imaging.render_frame(img, u, v, 1.8, visible, c, hot[0], hot[1], rng)
     return img
 
 
@@ -219,7 +220,7 @@ def test_whole_frame_search_finds_the_ball_and_never_a_hot_pixel():
     no ball drawn -> nothing found (hot pixels are isolated)."""
     rng = np.random.default_rng(3)
     c = CFG.cameras
-    hot = cam.make_hot_pixels(rng, int(c.width_px), int(c.height_px), 5 * c.hot_pixel_fraction)
+    hot = imaging.make_hot_pixels(rng, int(c.width_px), int(c.height_px), 5 * c.hot_pixel_fraction)
     frames, truth = [], []
     for k in range(200):
         u, v = rng.uniform(10, 310), rng.uniform(10, 230)
