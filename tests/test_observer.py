@@ -235,7 +235,7 @@ def test_prediction_is_the_closed_form_flight_in_flight_and_constant_velocity_in
 def test_the_covariance_propagates_as_F_P_Ft_plus_white_acceleration_noise():
     P = _spd(np.random.default_rng(1))
     for dt in (0.0, 1.0 / 60.0, 0.3):
-        np.testing.assert_allclose(obs._propagate_cov(P, dt, ACC), _F(dt) @ P @ _F(dt).T + _Q(dt, ACC),
+        np.testing.assert_allclose(obs.propagate_cov(P, dt, ACC), _F(dt) @ P @ _F(dt).T + _Q(dt, ACC),
                                    rtol=1e-13, atol=1e-16)
     ob = _with_state(np.zeros(6), P, 1.0)[0]
     np.testing.assert_allclose(obs.variances(ob, 1.1, ACC), np.diag(_F(0.1) @ P @ _F(0.1).T + _Q(0.1, ACC)),
@@ -295,7 +295,7 @@ def test_a_microphone_impact_on_a_moving_tilted_blade_is_the_restitution_law():
     t_m, back, vel_sigma = 5.0, 0.01, 0.05
     arr = _arriving(p, v, t_m, back)
     ob = arr[0]
-    P_at = obs._propagate_cov(ob.P.copy(), back, ACC)
+    P_at = obs.propagate_cov(ob.P.copy(), back, ACC)
     assert obs.impact_reset(ob, t_m, q, qd, G, R, ALPHA, 0.05, 0.03, SMIN, SMAX, HW, vel_sigma, ACC)
     u = np.cross(w, p - R * n)
     vn = (v - u) @ n
