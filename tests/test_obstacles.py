@@ -18,9 +18,10 @@ from pipeline import camera as cam
 from pipeline.errors import ConfigError
 from pipeline.obstacles import (CONTACT_TOL_M, boxes_occlude, first_contact, paddle_hits, rect_hits_box,
                                 segment_hits_box)
-from pipeline.params import Box, SimConfig, Thresholds, Workspace, config_from_dict, config_from_toml
+from pipeline.params import SimConfig, Thresholds, config_from_dict, config_from_toml
 from pipeline.robot import blade_axes
 from pipeline.simulator import EpisodeRunner
+from pipeline.workspace import Box, Workspace
 
 G = 9.81
 R = 0.02
