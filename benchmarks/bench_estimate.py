@@ -183,7 +183,8 @@ def stage(episodes: int) -> None:
     from ingest.dataset import Dataset
     from ingest.ingest import ingest
     from ingest.stages.simulate import simulate_batch
-    from ingest.stages.offline import estimate_dataset, relabel_dataset
+    from ingest.stages.estimate import estimate_dataset
+    from ingest.stages.relabel import relabel_dataset
 
     with tempfile.TemporaryDirectory() as tmp:
         rec = Path(tmp) / "runs"
@@ -192,7 +193,7 @@ def stage(episodes: int) -> None:
         ds = str(Path(tmp) / "ds")
         estimate_dataset(ds, Dataset(ds).run_ids[:1], force=True)  # warm-up (JIT cache load)
         from ingest.executors import LocalExecutor
-        from ingest.stages.offline import warm_up
+        from ingest.stages.estimate import warm_up
 
         rates = {}
         s = estimate_dataset(ds, force=True)

@@ -413,7 +413,7 @@ def _print_stage(name: str, s, as_json: bool) -> int:
 
 def cmd_estimate(args) -> int:
     from ingest.dataset import Dataset
-    from ingest.stages.offline import estimate_dataset
+    from ingest.stages.estimate import estimate_dataset
 
     n = len(args.runs) if args.runs else len(Dataset(args.dataset).run_ids)
     bar = _stage_progress(n, args.quiet or args.json, "estimate")
@@ -431,7 +431,7 @@ def cmd_estimate(args) -> int:
 
 def cmd_relabel(args) -> int:
     from ingest.dataset import Dataset
-    from ingest.stages.offline import relabel_dataset
+    from ingest.stages.relabel import relabel_dataset
 
     n = len(args.runs) if args.runs else len(Dataset(args.dataset).run_ids)
     bar = _stage_progress(n, args.quiet or args.json, "relabel")
@@ -458,10 +458,10 @@ def cmd_export_ros2(args) -> int:
             raise ConfigError(f"{src}: no such file; to export a run of a dataset give its run id and "
                               "--dataset DATASET")
         from ingest.dataset import Dataset
-        from ingest.stages.offline import _select_runs
+        from ingest.stages.runner import select_runs
 
         ds = Dataset(args.dataset)
-        run_id = _select_runs(ds, [src])[0]
+        run_id = select_runs(ds, [src])[0]
         src = ds._run_entry(run_id)["path"]
     res = export_ros2(src, args.out, images=args.images, base_time_ns=args.base_time_ns,
                       compression=args.compression)

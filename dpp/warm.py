@@ -28,7 +28,8 @@ def warm(quiet: bool = False) -> dict:
 
     from ingest.ingest import ingest
     from ingest.stages.simulate import simulate_batch
-    from ingest.stages.offline import estimate_dataset, relabel_dataset
+    from ingest.stages.estimate import estimate_dataset
+    from ingest.stages.relabel import relabel_dataset
     from pipeline.params import SimConfig, with_probe
 
     from .resources import HAND_TUNED, default_text

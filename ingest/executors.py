@@ -18,6 +18,8 @@ function and items and results picklable (paths and dicts, never file contents).
 from __future__ import annotations
 
 import concurrent.futures as cf
+import contextlib
+import itertools
 import multiprocessing
 import os
 from typing import Any, Callable, Iterator, Sequence
@@ -25,6 +27,23 @@ from typing import Any, Callable, Iterator, Sequence
 from pipeline.errors import ConfigError
 
 EXECUTORS = ("local", "ray")
+
+
+def windowed(items: Sequence[Any], window: int, submit: Callable[[Any], Any],
+             finished: Callable[[list[Any]], Iterator[tuple[Any, Any]]]) -> Iterator[tuple[int, Any]]:
+    """Yield ``(index, outcome)`` of every item as it finishes, with at most ``window``
+    submitted and not yet finished: ``submit(item)`` returns a handle (a future, a Ray
+    reference), ``finished(handles)`` waits for at least one and yields ``(handle,
+    outcome)`` of those done (outcome: the result, or the exception of a dead worker)."""
+    pending: dict[Any, int] = {}
+    it = iter(enumerate(items))
+    while True:
+        for i, item in itertools.islice(it, max(window - len(pending), 0)):
+            pending[submit(item)] = i
+        if not pending:
+            return
+        for handle, outcome in finished(list(pending)):
+            yield pending.pop(handle), outcome
 
 
 class InlineExecutor:
@@ -48,24 +67,13 @@ class LocalExecutor:
                                             initializer=worker_init)
 
     def run(self, fn: Callable[[Any], Any], items: Sequence[Any]) -> Iterator[tuple[int, Any]]:
-        pending: dict[cf.Future, int] = {}
-        it = iter(enumerate(items))
-        done_all = False
-        while True:
-            while not done_all and len(pending) < self.window:
-                try:
-                    i, item = next(it)
-                except StopIteration:
-                    done_all = True
-                    break
-                pending[self._pool.submit(fn, item)] = i
-            if not pending:
-                return
-            finished, _ = cf.wait(pending, return_when=cf.FIRST_COMPLETED)
-            for fut in finished:
-                i = pending.pop(fut)
+        def finished(futures: list[cf.Future]) -> Iterator[tuple[cf.Future, Any]]:
+            done, _ = cf.wait(futures, return_when=cf.FIRST_COMPLETED)
+            for fut in done:
                 exc = fut.exception()
-                yield i, (fut.result() if exc is None else exc)
+                yield fut, (fut.result() if exc is None else exc)
+
+        return windowed(items, self.window, lambda item: self._pool.submit(fn, item), finished)
 
     def close(self) -> None:
         self._pool.shutdown(wait=True, cancel_futures=True)
@@ -97,26 +105,17 @@ class RayExecutor:
     def run(self, fn: Callable[[Any], Any], items: Sequence[Any]) -> Iterator[tuple[int, Any]]:
         ray = self._ray
         remote = ray.remote(num_cpus=1, max_retries=0)(fn)
-        pending: dict[Any, int] = {}
-        it = iter(enumerate(items))
-        done_all = False
-        while True:
-            while not done_all and len(pending) < self.window:
-                try:
-                    i, item = next(it)
-                except StopIteration:
-                    done_all = True
-                    break
-                pending[remote.remote(item)] = i
-            if not pending:
-                return
-            ready, _ = ray.wait(list(pending), num_returns=1)
+
+        def finished(refs: list[Any]) -> Iterator[tuple[Any, Any]]:
+            ready, _ = ray.wait(refs, num_returns=1)
             for ref in ready:
-                i = pending.pop(ref)
                 try:
-                    yield i, ray.get(ref)
+                    out = ray.get(ref)
                 except Exception as exc:  # the task's worker died (e.g. out of memory)
-                    yield i, exc
+                    out = exc
+                yield ref, out
+
+        return windowed(items, self.window, remote.remote, finished)
 
     def close(self) -> None:
         if self._owns:
@@ -139,6 +138,20 @@ def warm_up(delay_s: float = 0.3) -> int:
     return os.getpid()
 
 
+@contextlib.contextmanager
+def executor_for(executor: Any, workers: int, address: str | None = None) -> Iterator[Any]:
+    """The executor to run a batch on: for ``--executor`` text a new one (``make_executor``),
+    closed at the end; an executor object is used as it is and left open for its owner."""
+    if not isinstance(executor, str):
+        yield executor
+        return
+    ex = make_executor(executor, workers, address)
+    try:
+        yield ex
+    finally:
+        ex.close()
+
+
 def make_executor(kind: str, workers: int, address: str | None = None):
     """The executor for ``--executor kind`` with ``workers`` workers (ConfigError if unknown)."""
     if kind not in EXECUTORS:
@@ -152,4 +165,5 @@ def make_executor(kind: str, workers: int, address: str | None = None):
     return InlineExecutor() if workers == 1 else LocalExecutor(workers)
 
 
-__all__ = ["EXECUTORS", "InlineExecutor", "LocalExecutor", "RayExecutor", "make_executor", "warm_up"]
+__all__ = ["EXECUTORS", "InlineExecutor", "LocalExecutor", "RayExecutor", "executor_for", "make_executor", "warm_up",
+           "windowed"]

@@ -22,6 +22,7 @@ SCHEMA_VERSION = "1"
 """Version of the dataset contract (tables, columns, layout)."""
 
 _S = pa.string()
+_LS = pa.large_string()
 _I64 = pa.int64()
 _F64 = pa.float64()
 _F32 = pa.float32()
@@ -139,6 +140,46 @@ _DERIVED_COLUMNS: dict[str, list[tuple[str, pa.DataType]]] = {
         ("var_vx_m2ps2", _F64), ("var_vy_m2ps2", _F64), ("var_vz_m2ps2", _F64),
         ("epoch", _I64), ("epoch_kind", _S), ("support", _S), ("support_gap_s", _F64),
         ("residual_m", _F64), ("outlier", _B), ("found_left", _B), ("found_right", _B), ("n_cameras", _I64),
+    ],
+    # re-estimated impacts (pipeline.reestimate.IMPACTS_COLUMNS), one row per impact found; source mic / fit,
+    # kind impact / contact_begin / contact_end; the ball's velocity before and after it, vn the normal part.
+    # (Text columns of the tables below are large_string: pandas' str dtype; states above are string.)
+    "impacts_reestimated": [
+        ("run_id", _LS), ("episode", _I64), ("t_ns", _I64), ("sigma_s", _F64), ("source", _LS), ("kind", _LS),
+        ("rejected", _B), ("mic_t_ns", _I64), ("epoch_before", _I64), ("epoch_after", _I64),
+        ("x_m", _F64), ("y_m", _F64), ("z_m", _F64),
+        ("vx_before_mps", _F64), ("vy_before_mps", _F64), ("vz_before_mps", _F64),
+        ("vx_after_mps", _F64), ("vy_after_mps", _F64), ("vz_after_mps", _F64),
+        ("vn_before_mps", _F64), ("vn_after_mps", _F64),
+    ],
+    # the switching rule replayed at every mode sample (pipeline.relabel.RELABEL_COLUMNS): online and
+    # relabelled mode (-1 none), agreement, the cause of a disagreement, the features online and
+    # re-estimated with their sigmas, support (bit m: mode m possible within the uncertainty box), K1-K4
+    "relabel": [
+        ("run_id", _LS), ("episode", _I64), ("t_ns", _I64), ("online_mode", _I64), ("relabel_mode", _I64),
+        ("agree", _B), ("exact", _B), ("ambiguous", _B), ("cause", _LS), ("online_switch", _B), ("spurious", _B),
+        ("eta_online_jpkg", _F64), ("phi_online_m", _F64), ("kappa_online_mps", _F64),
+        ("eta_jpkg", _F64), ("phi_m", _F64), ("kappa_mps", _F64),
+        ("sigma_eta_jpkg", _F64), ("sigma_phi_m", _F64), ("sigma_kappa_mps", _F64),
+        ("support", _I64), ("k1_jpkg", _F64), ("k2_m", _F64), ("k3_mps", _F64), ("k4_jpkg", _F64),
+    ],
+    # one row per relabelled episode: sample and switch counts, disagreements per cause
+    # (pipeline.relabel.CAUSES); null where a run has no online modes to compare with
+    "relabel_episodes": [
+        ("run_id", _LS), ("episode", _I64), ("samples", _I64), ("agree", _I64), ("exact", _I64),
+        ("online_switches", _I64), ("spurious_switches", _I64), ("hold_switches", _I64), ("relabel_switches", _I64),
+        ("cause_no_estimate", _I64), ("cause_observer_invalid", _I64), ("cause_latency", _I64),
+        ("cause_observer_error", _I64), ("cause_threshold_edge", _I64), ("cause_thresholds_differ", _I64),
+        ("cause_unexplained", _I64),
+    ],
+    # the labelled invocations of dpp fit (pipeline.invocations.COLUMNS), one part for the dataset:
+    # behaviour, its interval and start features, success, why it ended, and the K1 the catch labels used
+    "invocations": [
+        ("run_id", _LS), ("episode", _I64), ("behaviour", _LS), ("mode", _I64),
+        ("start_t_ns", _I64), ("end_t_ns", _I64), ("duration_s", _F64),
+        ("eta_jpkg", _F64), ("phi_m", _F64), ("kappa_mps", _F64), ("success", _B), ("end_reason", _LS),
+        ("n_states", _I64), ("ends_in_loss", _B), ("starts_in_target", _B), ("start_dt_s", _F64),
+        ("fitted_k1_jpkg", _F64),
     ],
 }
 
@@ -261,5 +302,25 @@ def derived_schema(table: str) -> pa.Schema:
     return pa.schema(cols, metadata={"dpp.table": table, "dpp.schema_version": SCHEMA_VERSION})
 
 
+def derived_table(table: str, frames: list) -> pa.Table:
+    """The rows of the pandas DataFrames ``frames`` (concatenated in order; an empty table
+    when none has rows) as an Arrow table of the registered schema of the derived table
+    ``table``. A column missing or not registered is a defect of the stage that made the
+    frames: ValueError naming them."""
+    import pandas as pd
+
+    sch = derived_schema(table)
+    frames = [f for f in frames if len(f)]
+    if not frames:
+        return sch.empty_table()
+    df = frames[0] if len(frames) == 1 else pd.concat(frames, ignore_index=True)
+    missing = [n for n in sch.names if n not in df.columns]
+    extra = [c for c in df.columns if c not in sch.names]
+    if missing or extra:
+        raise ValueError(f"derived table {table}: expected the columns of ingest.tables ({', '.join(sch.names)}); "
+                         f"missing {missing or 'none'}, not registered {extra or 'none'}")
+    return pa.Table.from_pandas(df[list(sch.names)], schema=sch, preserve_index=False)
+
+
 __all__ = ["COLUMN_UNITS", "DERIVED", "FLOAT32_COLUMNS", "parquet_options", "SCHEMA_VERSION", "SIM_ONLY", "TABLES", "UNITS", "column_unit", "columns",
-           "derived_schema", "describe", "schema"]
+           "derived_schema", "derived_table", "describe", "schema"]

@@ -406,8 +406,11 @@ def fit_from_evidence(palm: Mapping[str, np.ndarray], catch_for: Callable[[float
     route bypasses catch: juggle hands the ball to palm directly, said in the notes).
     Otherwise K1 is the largest valid one below juggle's goal. When no valid catch box
     contains juggle's goal, the largest box is returned and the chain report says what is
-    broken."""
-    rng = rng if rng is not None else np.random.default_rng(0)
+    broken. ``rng`` draws the bootstrap resamples: required when ``cfg.bootstrap`` > 0
+    (there is no silent default seed)."""
+    if rng is None and cfg.bootstrap > 0:
+        raise FitError(f"fit: {cfg.bootstrap} bootstrap resamples need a numpy Generator (rng), got None; "
+                       "pass np.random.default_rng(seed), or FitConfig(bootstrap=0)")
     pe, ps = np.asarray(palm["eta_jpkg"], float), np.asarray(palm["success"], bool)
     behs = {b.name: b for b in switching_rule(Thresholds(), dep, phys).order}
     gj = behs["juggle"].goal

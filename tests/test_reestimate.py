@@ -508,12 +508,12 @@ def test_estimate_stage_processes_good_runs_and_names_bad_ones(dataset):
     A second run changes nothing (every good run skipped, no file touched); --force
     recomputes the same content."""
     from ingest.dataset import Dataset
-    from ingest.stages.offline import estimate_dataset
+    from ingest.stages.estimate import estimate_dataset
 
     path, ids = dataset
     s = estimate_dataset(path)
     assert s.exit_code == 1
-    failed = {f["run_id"]: f["error"] for f in s.failed}
+    failed = {f.run_id: f.error for f in s.failed}
     assert set(failed) == {ids[v] for v in ("empty", "no_stereo", "bad_frames")}
     assert "no episode could be re-estimated" in failed[ids["empty"]]
     assert "usable stereo detection" in failed[ids["empty"]]
@@ -548,13 +548,14 @@ def test_relabel_stage_and_cli(dataset, capsys, tmp_path):
 
     from dpp.cli import main
     from ingest.dataset import Dataset
-    from ingest.stages.offline import estimate_dataset, relabel_dataset
+    from ingest.stages.estimate import estimate_dataset
+    from ingest.stages.relabel import relabel_dataset
 
     path, ids = dataset
     estimate_dataset(path)
     s = relabel_dataset(path)
     assert s.done == 2 and s.exit_code == 1
-    assert all("run dpp estimate first" in f["error"] for f in s.failed)
+    assert all("run dpp estimate first" in f.error for f in s.failed)
     ds = Dataset(path)
     rel = ds.load("relabel")
     assert set(rel["run_id"]) == {ids["good"], ids["blobs"]}
@@ -582,7 +583,7 @@ def test_relabel_stage_and_cli(dataset, capsys, tmp_path):
 
 def test_estimate_with_two_workers_is_the_same(dataset):
     from ingest.dataset import Dataset
-    from ingest.stages.offline import estimate_dataset
+    from ingest.stages.estimate import estimate_dataset
 
     path, ids = dataset
     estimate_dataset(path)

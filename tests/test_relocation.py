@@ -21,7 +21,7 @@ from ingest import manifest as mf
 from ingest.dataset import Dataset, DatasetError
 from ingest.ingest import IngestError, ingest
 from ingest.stages.simulate import simulate_batch
-from ingest.stages.offline import estimate_dataset
+from ingest.stages.estimate import estimate_dataset
 from pipeline.params import SimConfig
 from test_compact import _frames
 

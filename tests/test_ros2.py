@@ -111,7 +111,8 @@ def test_export_refuses_an_existing_folder_and_a_non_dpp_file(sim_run, exported,
 from ingest import tables as tb  # noqa: E402
 from ingest.dataset import Dataset  # noqa: E402
 from ingest.ingest import ingest  # noqa: E402
-from ingest.stages.offline import estimate_dataset, relabel_dataset  # noqa: E402
+from ingest.stages.estimate import estimate_dataset  # noqa: E402
+from ingest.stages.relabel import relabel_dataset  # noqa: E402
 from ingest.ros2.topicmap import load_map, parse_map  # noqa: E402
 
 MAP = ROOT / "fixtures" / "ros2_map.toml"

@@ -10,6 +10,7 @@ episodes both arms brought to rest.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
 from pathlib import Path
@@ -22,7 +23,7 @@ from pipeline.stats import mcnemar_exact, sign_test
 
 from ingest import atomic
 from ingest import strictjson
-from ingest.executors import make_executor
+from ingest.executors import executor_for
 from ingest.stages.simulate import SimSummary, simulate_batch
 from ingest.thresholds import ThresholdsFile, read_thresholds
 
@@ -73,16 +74,13 @@ def evaluate(a: str | os.PathLike | ThresholdsFile, b: str | os.PathLike | Thres
     out = Path(out_dir)
     docs = [x if isinstance(x, ThresholdsFile) else read_thresholds(x) for x in (a, b)]
     arms = []
-    owned = isinstance(executor, str) and (executor != "local" or workers > 1)
-    ex = make_executor(executor, workers, ray_address) if owned else executor
-    try:
+    # one pool for both arms; one local worker stays in-process (progress per episode)
+    in_process = isinstance(executor, str) and executor == "local" and workers <= 1
+    with contextlib.nullcontext(executor) if in_process else executor_for(executor, workers, ray_address) as ex:
         for name, doc in zip(("A", "B"), docs):
             summary = simulate_batch(out / name, episodes, seed, cfg, doc, workers=workers, per_file=per_file,
                                      progress=progress, executor=ex)
             arms.append(Arm(name, doc.path, summary, summary_episodes(summary)))
-    finally:
-        if owned:
-            ex.close()
     result = {"seed": seed, "episodes": episodes, "pokes_rate_hz": cfg.pokes.rate_hz, "frames": cfg.frames,
               "throw_preset": cfg.throw_preset, "A": _arm_stats(arms[0]), "B": _arm_stats(arms[1]),
               "paired": compare(arms[0].episodes, arms[1].episodes)}

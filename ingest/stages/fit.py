@@ -31,6 +31,7 @@ from pipeline.params import Deployment, Physics
 from pipeline.support import supported_states
 
 from ingest import atomic
+from ingest import tables as tb
 from ingest.dataset import Dataset
 
 STATE_COLS = ["run_id", "episode", "t_ns", "x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps"]
@@ -104,7 +105,7 @@ def fit_dataset(path: str | os.PathLike, out: str | os.PathLike, cfg: FitConfig 
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     atomic.write_text(out, text)
-    ds.write_derived("invocations", fit.invocations.assign(fitted_k1_jpkg=th.k1_jpkg),
+    ds.write_derived("invocations", tb.derived_table("invocations", [fit.invocations.assign(fitted_k1_jpkg=th.k1_jpkg)]),
                      {"inputs": {"tables": ["modes", "episodes", source], "dataset_sha256": digest},
                       "parameters": {"near_goal_m": near_goal_m, "k1_for_catch_labels": th.k1_jpkg}})
     tick(1)

@@ -36,7 +36,7 @@ from pipeline.simulator import EpisodeResult, EpisodeRunner, Segment, hot_pixels
 from pipeline.stats import wilson_interval
 
 from ingest.recording import channels as ch
-from ingest.executors import make_executor
+from ingest.executors import executor_for
 from ingest.recording.recorder import Recorder, RunMetadata
 from ingest.thresholds import ThresholdsFile
 
@@ -316,18 +316,13 @@ def simulate_batch(out_dir: str | os.PathLike, episodes: int, seed: int, cfg: Si
         for job in jobs:  # in this process, with progress per episode
             results += run_job(job, (lambda _r: progress(1)) if progress else None)
     elif jobs:
-        owned = isinstance(executor, str)
-        ex = make_executor(executor, workers, ray_address) if owned else executor
-        try:
+        with executor_for(executor, workers, ray_address) as ex:
             for _i, out in ex.run(_run_job_worker, jobs):
                 if isinstance(out, BaseException):
                     raise out  # as the task raised it (a worker that died: the pool's error)
                 results += out
                 if progress:
                     progress(len(out))
-        finally:
-            if owned:
-                ex.close()
     wall = time.perf_counter() - t_start
     summary = summarize(str(out_dir), [j.path for j in all_jobs], results, wall, cfg)
     return dataclasses.replace(summary, resumed_files=len(all_jobs) - len(jobs))
