@@ -8,6 +8,7 @@ temporary name carries the host, the pid and a random suffix, so two processes (
 machines sharing the folder) never write the same temporary file.
 
 - ``write_bytes(path, data)``, ``write_text(path, text)``: a whole file at once;
+  ``update_text(path, text)``: the same, unless the file already holds exactly that text;
 - ``write_parquet(table, path)``: a pyarrow Table (zstd);
 - ``replacing(path)``: a context manager giving the temporary path for a writer that makes
   the file itself (e.g. a Rerun recording stream); renamed on success, removed on error.
@@ -76,6 +77,28 @@ def write_bytes(path: str | os.PathLike, data: bytes) -> str:
 def write_text(path: str | os.PathLike, text: str) -> str:
     """Write ``text`` (UTF-8) to ``path`` atomically; returns the path."""
     return write_bytes(path, text.encode("utf-8"))
+
+
+def holds(path: str | os.PathLike, data: bytes) -> bool:
+    """Whether the file at ``path`` holds exactly ``data`` (False when there is none)."""
+    try:
+        if os.path.getsize(path) != len(data):
+            return False
+        with open(path, "rb") as f:
+            return f.read() == data
+    except OSError:
+        return False
+
+
+def update_text(path: str | os.PathLike, text: str) -> bool:
+    """Write ``text`` (UTF-8) to ``path`` atomically unless the file already holds exactly
+    it (then nothing is written, its mtime stays): a re-run that computes the same result
+    writes nothing. Returns whether it wrote."""
+    data = text.encode("utf-8")
+    if holds(path, data):
+        return False
+    write_bytes(path, data)
+    return True
 
 
 def write_parquet(table: pa.Table, path: str | os.PathLike) -> str:

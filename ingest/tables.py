@@ -219,6 +219,36 @@ float32), ball states (observer, truth, re-estimated states), the switching feat
 thresholds (modes), impacts, pokes, paddle poses, calibrations. ``joints`` is ~30 % of the
 bytes of a no-frames dataset; float32 halves it (README, 'Storage')."""
 
+_POSE = ("x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps")
+_VAR = ("var_x_m2", "var_y_m2", "var_z_m2", "var_vx_m2ps2", "var_vy_m2ps2", "var_vz_m2ps2")
+_K = ("k1_jpkg", "k2_m", "k3_mps", "k4_jpkg")
+FINITE: dict[str, tuple[str, ...]] = {
+    "runs": ("duration_s",),
+    "episodes": ("duration_s", "x0_m", "y0_m", "z0_m", "vx0_mps", "vy0_mps", "vz0_mps"),
+    "observer": _POSE + _VAR, "truth": _POSE + _VAR,
+    "modes": _K,
+    "control_inputs": _POSE,
+    "blobs": ("mass", "window_u_px", "window_v_px", "window_half_px"),
+    "joints": tuple(n for n, _ in _COLUMNS["joints"][3:]),
+    "impacts": ("amplitude",),
+    "truth_impacts": ("impulse_mps", "x_m", "y_m", "z_m", "vn_rel_mps"),
+    "pokes": ("dvx_mps", "dvy_mps", "dvz_mps"),
+    "paddle": ("tx_m", "ty_m", "tz_m", "qx", "qy", "qz", "qw"),
+    "camera_transforms": ("tx_m", "ty_m", "tz_m", "qx", "qy", "qz", "qw"),
+    "states": _POSE + _VAR + ("support_gap_s",),
+    "relabel": _K,
+    "invocations": ("duration_s", "fitted_k1_jpkg"),
+}
+"""Float columns whose every value is finite (in ``observer`` and ``truth``: in the rows
+flagged ``finite``, see ``FINITE_WHERE``). The others may hold NaN for what is missing: a
+ball not found (blobs u_px), features not evaluated during a hold (modes), no rest
+(episodes time_to_rest_s), no measurement under a state (states residual_m), no state
+near an invocation's start (invocations eta_jpkg, ...), no re-estimate at a mode sample (relabel
+sigma_*), an impact without both flights."""
+
+FINITE_WHERE: dict[str, str] = {"observer": "finite", "truth": "finite"}
+"""Tables whose ``FINITE`` columns are finite only in the rows where this flag is set."""
+
 TIME_COLUMNS_DELTA = True
 """int64 columns (``t_ns``, ``*_t_ns``, offsets, counts) are written with the
 DELTA_BINARY_PACKED encoding: sorted times become small deltas before zstd."""
@@ -322,5 +352,5 @@ def derived_table(table: str, frames: list) -> pa.Table:
     return pa.Table.from_pandas(df[list(sch.names)], schema=sch, preserve_index=False)
 
 
-__all__ = ["COLUMN_UNITS", "DERIVED", "FLOAT32_COLUMNS", "parquet_options", "SCHEMA_VERSION", "SIM_ONLY", "TABLES", "UNITS", "column_unit", "columns",
+__all__ = ["COLUMN_UNITS", "DERIVED", "FINITE", "FINITE_WHERE", "FLOAT32_COLUMNS", "parquet_options", "SCHEMA_VERSION", "SIM_ONLY", "TABLES", "UNITS", "column_unit", "columns",
            "derived_schema", "derived_table", "describe", "schema"]

@@ -33,6 +33,7 @@ from pipeline.support import supported_states
 from ingest import atomic
 from ingest import tables as tb
 from ingest.dataset import Dataset
+from ingest.stages.runner import part_current
 
 STATE_COLS = ["run_id", "episode", "t_ns", "x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps"]
 
@@ -104,10 +105,14 @@ def fit_dataset(path: str | os.PathLike, out: str | os.PathLike, cfg: FitConfig 
                                 "note": f"fitted by dpp fit from {len(ds.run_ids)} runs"})
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    atomic.write_text(out, text)
-    ds.write_derived("invocations", tb.derived_table("invocations", [fit.invocations.assign(fitted_k1_jpkg=th.k1_jpkg)]),
-                     {"inputs": {"tables": ["modes", "episodes", source], "dataset_sha256": digest},
-                      "parameters": {"near_goal_m": near_goal_m, "k1_for_catch_labels": th.k1_jpkg}})
+    prov = {"inputs": {"tables": ["modes", "episodes", source], "dataset_sha256": digest},
+            "parameters": {"near_goal_m": near_goal_m, "k1_for_catch_labels": th.k1_jpkg}}
+    # idempotent: the same fit again (same thresholds document, invocations of the same
+    # inputs) writes nothing
+    wrote = atomic.update_text(out, text)
+    if wrote or not part_current(ds, "invocations", "all", prov["inputs"], prov["parameters"]):
+        labelled = fit.invocations.assign(fitted_k1_jpkg=th.k1_jpkg)
+        ds.write_derived("invocations", tb.derived_table("invocations", [labelled]), prov)
     tick(1)
     return {"thresholds": th._asdict(), "intervals": fit.intervals, "evidence": evidence, "path": str(out),
             "dataset_sha256": digest, "chain_problems": chain, "chain": fit.chain.sentences(),
