@@ -35,13 +35,14 @@ import dataclasses
 import math
 from statistics import NormalDist
 
-from typing import Callable, Mapping
+from typing import Callable, ClassVar, Mapping
 
 import numpy as np
 import pandas as pd
 
 from .composition import ChainReport, chain_report, switching_rule
 from .errors import DppError
+from .configcheck import Range, at_least, check
 from .invocations import LabelConfig, evidence, label_invocations, lockon_losses
 from .params import Deployment, Physics, Thresholds
 
@@ -62,16 +63,13 @@ class FitConfig:
     refine_rounds: int = 3        # fine search: at most this many re-centred rounds (0: none)
     bootstrap: int = 100          # resamples for the K intervals (0: none)
 
+    RANGES: ClassVar[dict[str, Range]] = {
+        "target": Range(0.0, 1.0, open_lo=True, open_hi=True), "confidence": Range(0.5, 1.0, True, True),
+        "shell": Range(0.0, 1.0, True, True), "min_evidence": at_least(1), "min_shell": at_least(1),
+        "grid": at_least(4), "refine_steps": at_least(1), "refine_rounds": at_least(0), "bootstrap": at_least(0)}
+
     def __post_init__(self) -> None:
-        for name, lo, hi in (("target", 0.0, 1.0), ("confidence", 0.5, 1.0), ("shell", 0.0, 1.0)):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and lo < v < hi):
-                raise FitError(f"fit {name}: expected a number in ({lo}, {hi}), got {v!r}")
-        for name, lo in (("min_evidence", 1), ("min_shell", 1), ("grid", 4), ("refine_steps", 1),
-                         ("refine_rounds", 0), ("bootstrap", 0)):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
-                raise FitError(f"fit {name}: expected an integer >= {lo}, got {v!r}")
+        check(self, "fit", FitError)
 
 
 @dataclasses.dataclass(frozen=True)

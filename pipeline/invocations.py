@@ -41,11 +41,13 @@ samples). Pure computation on pandas tables with the dataset's column names
 from __future__ import annotations
 
 import dataclasses
+from typing import ClassVar
 
 import numpy as np
 import pandas as pd
 
-from .errors import ConfigError, DppError
+from .configcheck import Range, check, positive
+from .errors import DppError
 from .features import CATCH, HOLD, JUGGLE, MODE_NAMES, PALM, features_table
 from .outcomes import LOSS_OUTCOMES  # episode outcomes that lose the ball (defined once)
 from .params import Deployment, Physics, Thresholds
@@ -70,12 +72,12 @@ class LabelConfig:
     rest_speed_mps: float = 0.02    # ... this slow horizontally, and at rest height (eta within rest_eta_jpkg)
     rest_eta_jpkg: float = 0.05
 
+    RANGES: ClassVar[dict[str, Range]] = {
+        "near_goal_m": positive(1.0), "max_start_gap_s": positive(10.0), "rest_radius_m": positive(1.0),
+        "rest_speed_mps": positive(10.0), "rest_eta_jpkg": positive(10.0)}
+
     def __post_init__(self) -> None:
-        for name, hi in (("near_goal_m", 1.0), ("max_start_gap_s", 10.0), ("rest_radius_m", 1.0),
-                         ("rest_speed_mps", 10.0), ("rest_eta_jpkg", 10.0)):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0 < v <= hi):
-                raise ConfigError(f"invocation labels: {name} expected a number in (0, {hi}], got {v!r}")
+        check(self, "invocation labels")
 
 
 def _intervals(t: np.ndarray, mode: np.ndarray, t_end: int) -> list[tuple[int, int, int, int]]:
