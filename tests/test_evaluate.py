@@ -5,6 +5,7 @@ from pathlib import Path
 
 from dpp.cli import main
 from ingest.stages.evaluate import compare
+from ingest.stages.simulate import EpisodeRecord
 from pipeline.controller import dump_thresholds
 from pipeline.params import Thresholds
 
@@ -12,8 +13,8 @@ HAND = str(Path(__file__).resolve().parent.parent / "fixtures" / "thresholds_han
 
 
 def test_compare_counts_discordant_pairs():
-    a = [{"episode": i, "outcome": "success", "time_to_rest_s": 3.0} for i in range(10)]
-    b = [{"episode": i, "outcome": "success" if i < 4 else "timeout", "time_to_rest_s": 4.0} for i in range(10)]
+    a = [EpisodeRecord(i, "success", 5.0, 3.0, 2, 1) for i in range(10)]
+    b = [EpisodeRecord(i, "success" if i < 4 else "timeout", 5.0, 4.0, 2, 1) for i in range(10)]
     r = compare(a, b)
     assert (r["a_only_success"], r["b_only_success"], r["both_success"]) == (6, 0, 4)
     assert abs(r["mcnemar_p"] - 2 / 64) < 1e-12 and r["median_rest_diff_s"] == -1.0

@@ -360,7 +360,7 @@ def test_workspace_recorded_drawn_ingested_and_reported(tmp_path):
 
     cfg = config_from_toml(default_text(WORKSPACES["window"]), "window")
     summ = simulate_batch(tmp_path / "rec", 8, 3, cfg, default_text(HAND_TUNED))
-    on_box = {r["episode"]: r["obstacle"] for r in summ.results if r.get("obstacle")}
+    on_box = {r.episode: r.obstacle for r in summ.results if r.obstacle}
     assert on_box, "the test needs an episode ending on an obstacle"
     assert sum(summ.by_obstacle.values()) == len(on_box)
     path = summ.files[0]

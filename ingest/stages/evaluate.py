@@ -24,7 +24,7 @@ from pipeline.stats import mcnemar_exact, sign_test
 from ingest import atomic
 from ingest import strictjson
 from ingest.executors import executor_for
-from ingest.stages.simulate import SimSummary, simulate_batch
+from ingest.stages.simulate import EpisodeRecord, SimSummary, simulate_batch
 from ingest.thresholds import ThresholdsFile, read_thresholds
 
 
@@ -33,19 +33,19 @@ class Arm:
     name: str
     thresholds_path: str
     summary: SimSummary
-    episodes: list[dict]
+    episodes: list[EpisodeRecord]
 
 
-def compare(a: list[dict], b: list[dict]) -> dict:
+def compare(a: list[EpisodeRecord], b: list[EpisodeRecord]) -> dict:
     """Paired comparison of two arms' episode results (same episode numbers)."""
-    ia = {r["episode"]: r for r in a}
-    ib = {r["episode"]: r for r in b}
+    ia = {r.episode: r for r in a}
+    ib = {r.episode: r for r in b}
     common = sorted(set(ia) & set(ib))
-    sa = np.array([ia[e]["outcome"] == "success" for e in common])
-    sb = np.array([ib[e]["outcome"] == "success" for e in common])
+    sa = np.array([ia[e].outcome == "success" for e in common])
+    sb = np.array([ib[e].outcome == "success" for e in common])
     a_only, b_only = int(np.sum(sa & ~sb)), int(np.sum(~sa & sb))
     both = [e for e, x, y in zip(common, sa, sb) if x and y]
-    diffs = [ia[e]["time_to_rest_s"] - ib[e]["time_to_rest_s"] for e in both]
+    diffs = [ia[e].time_to_rest_s - ib[e].time_to_rest_s for e in both]
     return {"paired_episodes": len(common), "a_only_success": a_only, "b_only_success": b_only,
             "mcnemar_p": mcnemar_exact(a_only, b_only),
             "both_success": len(both), "median_rest_diff_s": float(np.median(diffs)) if diffs else float("nan"),
@@ -54,8 +54,8 @@ def compare(a: list[dict], b: list[dict]) -> dict:
 
 def _arm_stats(arm: Arm) -> dict:
     s = arm.summary
-    rests = [r["time_to_rest_s"] for r in arm.episodes if r["outcome"] == "success"]
-    n_sw = [r.get("n_switches", 0) for r in arm.episodes]
+    rests = [r.time_to_rest_s for r in arm.episodes if r.outcome == "success"]
+    n_sw = [r.n_switches for r in arm.episodes]
     return {"name": arm.name, "thresholds": arm.thresholds_path, "episodes": s.episodes, "outcomes": s.outcomes,
             "success_rate": s.success_rate, "success_interval": s.success_interval,
             "median_time_to_rest_s": s.median_time_to_rest_s,
@@ -89,6 +89,6 @@ def evaluate(a: str | os.PathLike | ThresholdsFile, b: str | os.PathLike | Thres
     return result
 
 
-def summary_episodes(summary: SimSummary) -> list[dict]:
+def summary_episodes(summary: SimSummary) -> list[EpisodeRecord]:
     """Per-episode results of a finished batch (kept by simulate_batch)."""
     return list(summary.results)

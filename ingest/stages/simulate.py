@@ -53,6 +53,25 @@ class SimJob:
 
 
 @dataclasses.dataclass(frozen=True)
+class EpisodeRecord:
+    """What the batch keeps of one simulated episode (the summary counts them; ``dpp
+    evaluate`` pairs them by episode)."""
+
+    episode: int
+    outcome: str  # a name of pipeline.outcomes.OUTCOMES
+    duration_s: float
+    time_to_rest_s: float  # NaN when the ball never came to rest
+    n_impacts: int
+    n_switches: int
+    obstacle: str = ""  # the box of a hit_obstacle / paddle_collision end, else ""
+
+    @classmethod
+    def of(cls, res: EpisodeResult) -> "EpisodeRecord":
+        return cls(res.episode, res.outcome, res.duration_s, res.time_to_rest_s, res.n_impacts, res.n_switches,
+                   res.obstacle or "")
+
+
+@dataclasses.dataclass(frozen=True)
 class SimSummary:
     """What a batch produced (the fields of ``dpp simulate --json``)."""
 
@@ -69,7 +88,7 @@ class SimSummary:
     frames: bool
     probe: str
     resumed_files: int = 0  # recordings kept from an interrupted run (--resume)
-    results: list[dict] = dataclasses.field(default_factory=list)  # per episode, sorted
+    results: list[EpisodeRecord] = dataclasses.field(default_factory=list)  # per episode, sorted
     # "hit_obstacle:<box>" / "paddle_collision:<box>" -> episodes; only with a workspace
     by_obstacle: dict[str, int] = dataclasses.field(default_factory=dict)
 
@@ -146,7 +165,7 @@ def _metadata(job: SimJob, cfg: SimConfig) -> RunMetadata:
                                   f" (episodes {job.first}..{job.first + job.count - 1})")
 
 
-def completed_results(job: SimJob) -> list[dict]:
+def completed_results(job: SimJob) -> list[EpisodeRecord]:
     """The episodes' results of a recording a previous run completed for ``job``;
     ConfigError when it was recorded with other arguments or cannot be read."""
     from ingest.recording.reader import iter_decoded, read_info
@@ -174,13 +193,12 @@ def completed_results(job: SimJob) -> list[dict]:
             switches[m.scalars["episode"]] += int(np.count_nonzero(m.data["switched"]))
         elif m.scalars["kind"] == 0:
             impacts[m.scalars["episode"]] += 1
-    return [{"episode": k, "outcome": e.outcome, "duration_s": (e.end_t_ns - e.start_t_ns) / 1e9,
-             "time_to_rest_s": e.time_to_rest_s, "n_impacts": impacts[k], "n_switches": switches[k]}
-            for k, e in sorted(eps.items())]
+    return [EpisodeRecord(k, e.outcome, (e.end_t_ns - e.start_t_ns) / 1e9, e.time_to_rest_s, impacts[k],
+                          switches[k]) for k, e in sorted(eps.items())]
 
 
-def run_job(job: SimJob, on_episode: Callable[[EpisodeResult], None] | None = None) -> list[dict]:
-    """Simulate and record one file; returns the episodes' results as dicts."""
+def run_job(job: SimJob, on_episode: Callable[[EpisodeResult], None] | None = None) -> list[EpisodeRecord]:
+    """Simulate and record one file; returns the episodes' records."""
     cfg = config_from_json(job.config_json)
     th, version = job.thresholds.thresholds, job.thresholds.version
     law = sim_control_law(th, cfg)
@@ -211,7 +229,7 @@ def run_job(job: SimJob, on_episode: Callable[[EpisodeResult], None] | None = No
             res = runner.result()
             end_ns = t0_ns + int(round(res.duration_s * 1e9))
             rec.episode_end(ep, end_ns, res.outcome, res.time_to_rest_s, obstacle=res.obstacle)
-            results.append(_result_dict(res))
+            results.append(EpisodeRecord.of(res))
             if on_episode is not None:
                 on_episode(res)
             t0_ns = end_ns + int(round(cfg.episode.gap_s * 1e9))
@@ -273,15 +291,7 @@ def write_segment(rec: Recorder, ep: int, t0_ns: int, seg: Segment, th: Threshol
                     rec.write_frame(name, int(times[i]), seg.frames[i, c])
 
 
-def _result_dict(res: EpisodeResult) -> dict:
-    d = {"episode": res.episode, "outcome": res.outcome, "duration_s": res.duration_s,
-         "time_to_rest_s": res.time_to_rest_s, "n_impacts": res.n_impacts, "n_switches": res.n_switches}
-    if res.obstacle:  # hit_obstacle / paddle_collision: which box
-        d["obstacle"] = res.obstacle
-    return d
-
-
-def _run_job_worker(job: SimJob) -> list[dict]:
+def _run_job_worker(job: SimJob) -> list[EpisodeRecord]:
     return run_job(job)
 
 
@@ -302,7 +312,7 @@ def simulate_batch(out_dir: str | os.PathLike, episodes: int, seed: int, cfg: Si
         thresholds = ThresholdsFile.from_text(thresholds)  # fail early, before any file is made
     all_jobs = plan_jobs(Path(out_dir), episodes, seed, per_file, cfg, thresholds, workers, resume)
     t_start = time.perf_counter()
-    results: list[dict] = []
+    results: list[EpisodeRecord] = []
     jobs = []
     for job in all_jobs:
         if resume and os.path.exists(job.path):
@@ -328,26 +338,27 @@ def simulate_batch(out_dir: str | os.PathLike, episodes: int, seed: int, cfg: Si
     return dataclasses.replace(summary, resumed_files=len(all_jobs) - len(jobs))
 
 
-def summarize(out_dir: str, files: list[str], results: list[dict], wall_s: float, cfg: SimConfig) -> SimSummary:
+def summarize(out_dir: str, files: list[str], results: list[EpisodeRecord], wall_s: float,
+              cfg: SimConfig) -> SimSummary:
     """Outcome counts, success rate with its 95 % Wilson interval, median time to rest."""
-    results = sorted(results, key=lambda r: r["episode"])
+    results = sorted(results, key=lambda r: r.episode)
     outcomes = {name: 0 for name in ("success", "dropped", "out_of_reach", "timeout")}
     by_obstacle: dict[str, int] = {}
     for r in results:
-        outcomes[r["outcome"]] = outcomes.get(r["outcome"], 0) + 1
-        if r.get("obstacle"):
-            key = f'{r["outcome"]}:{r["obstacle"]}'
+        outcomes[r.outcome] = outcomes.get(r.outcome, 0) + 1
+        if r.obstacle:
+            key = f"{r.outcome}:{r.obstacle}"
             by_obstacle[key] = by_obstacle.get(key, 0) + 1
     n = len(results)
     k = outcomes["success"]
     lo, hi = wilson_interval(k, n)
-    rests = [r["time_to_rest_s"] for r in results if r["outcome"] == "success"]
+    rests = [r.time_to_rest_s for r in results if r.outcome == "success"]
     return SimSummary(out_dir=out_dir, files=files, episodes=n, outcomes=outcomes,
                       success_rate=k / n if n else math.nan, success_interval=[lo, hi],
                       median_time_to_rest_s=float(np.median(rests)) if rests else math.nan,
-                      simulated_s=float(sum(r["duration_s"] for r in results)), wall_s=wall_s,
+                      simulated_s=float(sum(r.duration_s for r in results)), wall_s=wall_s,
                       throw_preset=cfg.throw_preset, frames=cfg.frames, probe=cfg.probe_behaviour,
                       results=results, by_obstacle=dict(sorted(by_obstacle.items())))
 
 
-__all__ = ["SimJob", "SimSummary", "check_batch_args", "completed_results", "simulate_batch", "run_job", "write_segment", "sim_control_law"]
+__all__ = ["EpisodeRecord", "SimJob", "SimSummary", "check_batch_args", "completed_results", "simulate_batch", "run_job", "write_segment", "sim_control_law"]
