@@ -16,9 +16,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from ingest.recording.runmeta import FRAME_ENCODINGS as ENCODINGS
 from pipeline.errors import RecordingError
-
-ENCODINGS = ("raw", "png", "jpeg")
 
 #: cv2.imwrite flags for PNG: zlib level 1, Huffman coding only, no row filter (the
 #: filter flag exists in OpenCV >= 4.11 only; older builds use their default filter).

@@ -23,28 +23,17 @@ import math
 import os
 from typing import Any, Iterator, NamedTuple
 
-from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
-from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
-from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
-from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
-from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from mcap.exceptions import EndOfFile, McapError
 from mcap.reader import NonSeekingReader, make_reader
 from mcap.records import Channel, Message, Schema
 
 from ingest.recording import channels as ch
 from ingest.recording import wire
+from ingest.recording.foxglove import FOXGLOVE_CLASSES
 from ingest.recording.scan import (ChannelRec, ChunkUnit, DataEnd, FooterRec, McapScan, MessageUnit, MetadataRec, ScanError,
                          SchemaRec, StatisticsRec)
 from pipeline.errors import RecordingError
 
-FOXGLOVE_CLASSES = {
-    ch.RAW_IMAGE: RawImage,
-    ch.COMPRESSED_IMAGE: CompressedImage,
-    ch.CAMERA_CALIBRATION: CameraCalibration,
-    ch.FRAME_TRANSFORM: FrameTransform,
-    ch.SCENE_UPDATE: SceneUpdate,
-}
 _TRUNCATED = (EndOfFile, McapError, EOFError)
 _MAGIC = b"\x89MCAP0\r\n"
 

@@ -1,0 +1,99 @@
+"""The MCAP side of the recorder: one mcap Writer with the dpp channel registry.
+
+``McapOut`` registers each channel once, with its protobuf schema (a FileDescriptorSet,
+ingest.recording.foxglove) and the metadata ``dpp_schema_version`` / ``dpp_kind``,
+numbers the messages of each topic, counts the rows (samples) written per topic for
+the "dpp.counts" record, and checks a channel's schema against the contract
+(``channels.allowed_schemas``). Every chunk carries CRCs, the file a full index and
+statistics, so that the scanner (ingest.recording.scan) can verify all of it.
+"""
+
+from __future__ import annotations
+
+from typing import Any, BinaryIO
+
+from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, IndexType
+from mcap.writer import Writer as McapWriter
+
+from ingest.recording import channels as ch
+from ingest.recording.foxglove import file_descriptor_set, schema_descriptor
+from pipeline.errors import RecordingError
+
+RECORDER_LIBRARY = f"dpp-recorder/{ch.SCHEMA_VERSION} {LIBRARY_IDENTIFIER}"
+COMPRESSIONS = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+
+
+class McapOut:
+    """The writer of one recording on ``stream`` (``compression`` a key of
+    ``COMPRESSIONS``, chunks closed past ``chunk_size`` bytes). ``rows``: topic -> rows
+    written so far (the recorder's "dpp.counts")."""
+
+    def __init__(self, stream: BinaryIO, compression: str, chunk_size: int) -> None:
+        self._writer = McapWriter(
+            stream,
+            chunk_size=int(chunk_size),
+            compression=COMPRESSIONS[compression],
+            index_types=IndexType.ALL,
+            use_statistics=True,
+            use_summary_offsets=True,
+            enable_crcs=True,
+            enable_data_crcs=True,
+        )
+        self._schema_ids: dict[str, int] = {}
+        self._channel_ids: dict[str, int] = {}
+        self._sequence: dict[str, int] = {}
+        self.rows: dict[str, int] = {}
+
+    def start(self, path: str, run: dict[str, str], extra_metadata: dict[str, dict[str, str]] | None) -> None:
+        """The MCAP header, the "dpp.run" record ``run``, the extra metadata records and
+        every channel the contract requires (so that a complete recording with no message
+        on one of them, no impact heard say, is still valid); flushed to the OS."""
+        self._writer.start(profile="", library=RECORDER_LIBRARY)
+        self._writer.add_metadata(ch.METADATA_RUN, run)
+        for name, record in (extra_metadata or {}).items():
+            if not (isinstance(name, str) and isinstance(record, dict)
+                    and all(isinstance(k, str) and isinstance(v, str) for k, v in record.items())):
+                raise RecordingError(f"{path}: extra metadata {name!r}: expected a str -> str mapping")
+            self._writer.add_metadata(name, record)
+        for topic in ch.REQUIRED_TOPICS:
+            self.channel(topic, ch.CHANNELS[topic].schema_name)
+            self.rows.setdefault(topic, 0)
+        self._writer.flush()
+
+    def channel(self, topic: str, schema_name: str) -> int:
+        """The channel id of ``topic``, registered (with its schema) on first use."""
+        cid = self._channel_ids.get(topic)
+        if cid is not None:
+            return cid
+        spec = ch.CHANNELS.get(topic)
+        if spec is not None and schema_name not in ch.allowed_schemas(topic):
+            raise RecordingError(f"{topic}: expected schema {ch.allowed_schemas(topic)}, got {schema_name}")
+        sid = self._schema_ids.get(schema_name)
+        if sid is None:
+            sid = self._writer.register_schema(
+                name=schema_name, encoding="protobuf", data=file_descriptor_set(schema_descriptor(schema_name))
+            )
+            self._schema_ids[schema_name] = sid
+        meta = {"dpp_schema_version": ch.SCHEMA_VERSION, "dpp_kind": spec.kind if spec else ""}
+        cid = self._writer.register_channel(topic=topic, message_encoding="protobuf", schema_id=sid, metadata=meta)
+        self._channel_ids[topic] = cid
+        return cid
+
+    def write(self, topic: str, schema_name: str, t_ns: int, data: bytes, rows: int) -> None:
+        """One message at log and publish time ``t_ns`` holding ``rows`` samples."""
+        cid = self.channel(topic, schema_name)
+        seq = self._sequence.get(topic, 0)
+        self._sequence[topic] = seq + 1
+        self._writer.add_message(channel_id=cid, log_time=t_ns, data=data, publish_time=t_ns, sequence=seq & 0xFFFFFFFF)
+        self.rows[topic] = self.rows.get(topic, 0) + rows
+
+    def metadata(self, name: str, record: dict[str, Any]) -> None:
+        self._writer.add_metadata(name, record)
+
+    def flush(self) -> None:
+        """Close the current chunk and hand the bytes to the OS."""
+        self._writer.flush()
+
+    def finish(self) -> None:
+        """The summary section and footer (the stream stays open)."""
+        self._writer.finish()
