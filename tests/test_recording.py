@@ -26,7 +26,7 @@ from mcap.reader import NonSeekingReader, make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
 from ingest.recording import channels as ch
-from ingest.recording import wire
+from ingest.recording import wire, wirespec
 from ingest.recording.proto import dpp_pb2
 from ingest.recording.reader import format_info, info_dict, iter_decoded, read_info
 from ingest.recording.recorder import Recorder, RunMetadata
@@ -105,7 +105,7 @@ class Expected:
             store.setdefault(k, []).append(np.array([v] * n))
 
     def add_event(self, topic: str, msg_name: str, values: dict) -> None:
-        full = {f.name: f.default for f in wire._spec(msg_name).scalars}
+        full = {f.name: f.default for f in wirespec.message_spec(msg_name).scalars}
         full.update(values)
         self.events.setdefault(topic, []).append(full)
 
@@ -388,7 +388,7 @@ def check_same(exp: Expected, got: dict, frame_encoding: str = "raw") -> None:
 
 
 def _elements(ftype: int):
-    T = wire._T
+    T = wirespec.T
     if ftype == T.TYPE_DOUBLE:
         return st.one_of(st.floats(allow_nan=False), st.just(math.nan)), np.float64
     if ftype == T.TYPE_FLOAT:
@@ -403,7 +403,7 @@ def _elements(ftype: int):
 
 
 def _scalar_strategy(ftype: int):
-    T = wire._T
+    T = wirespec.T
     return {
         T.TYPE_DOUBLE: st.one_of(st.floats(allow_nan=False), st.just(math.nan)),
         T.TYPE_FLOAT: st.floats(width=32, allow_nan=False),
@@ -417,7 +417,7 @@ def _scalar_strategy(ftype: int):
 
 @st.composite
 def dpp_messages(draw, msg_name: str):
-    spec = wire._spec(msg_name)
+    spec = wirespec.message_spec(msg_name)
     n = draw(st.integers(0, 40))
     scalars = {f.name: draw(_scalar_strategy(f.ftype)) for f in spec.scalars if draw(st.booleans())}
     columns = {}
@@ -433,7 +433,7 @@ def _check_against_protobuf(msg_name: str, scalars: dict, columns: dict) -> None
     data = wire.encode_batch(msg_name, scalars, columns)
     parsed = cls.FromString(data)
     p_scalars, p_cols = message_to_columns(parsed)
-    for f in wire._spec(msg_name).scalars:
+    for f in wirespec.message_spec(msg_name).scalars:
         assert same_scalar(p_scalars[f.name], scalars.get(f.name, f.default)), f.name
     for name, arr in columns.items():
         assert same(p_cols[name].astype(arr.dtype) if arr.size else p_cols[name], arr) or arr.size == 0, name
@@ -446,7 +446,7 @@ def _check_against_protobuf(msg_name: str, scalars: dict, columns: dict) -> None
         getattr(reference, k).extend(v.tolist())
     serialized = reference.SerializeToString()
     d_scalars, d_cols = wire.decode_batch(msg_name, serialized)
-    for f in wire._spec(msg_name).scalars:
+    for f in wirespec.message_spec(msg_name).scalars:
         assert same_scalar(d_scalars[f.name], scalars.get(f.name, f.default)), f.name
     for name, arr in columns.items():
         assert same(d_cols[name], arr), name
@@ -470,7 +470,7 @@ def test_wire_events_against_protobuf(msg_name, data):
 
 
 def _key(number: int, wire_type: int) -> bytes:
-    return wire._varint(number << 3 | wire_type)
+    return wirespec.varint(number << 3 | wire_type)
 
 
 def test_wire_decodes_unpacked_out_of_order_and_unknown_fields():
@@ -479,13 +479,13 @@ def test_wire_decodes_unpacked_out_of_order_and_unknown_fields():
     t = [5, 7, 2**40]
     phi = np.array([0.5, -1.25, 3.0])
     parts = [
-        _key(99, 0) + wire._varint(12345),
-        _key(6, 2) + wire._varint(8) + phi[:1].tobytes(),
-        _key(1, 0) + wire._varint(3),
+        _key(99, 0) + wirespec.varint(12345),
+        _key(6, 2) + wirespec.varint(8) + phi[:1].tobytes(),
+        _key(1, 0) + wirespec.varint(3),
         *[_key(2, 1) + np.array([v], "<u8").tobytes() for v in t],
-        _key(6, 2) + wire._varint(16) + phi[1:].tobytes(),
-        _key(100, 2) + wire._varint(3) + b"abc",
-        _key(1, 0) + wire._varint(2**32 + 9),  # last one wins, truncated to uint32
+        _key(6, 2) + wirespec.varint(16) + phi[1:].tobytes(),
+        _key(100, 2) + wirespec.varint(3) + b"abc",
+        _key(1, 0) + wirespec.varint(2**32 + 9),  # last one wins, truncated to uint32
     ]
     data = b"".join(parts)
     reference = dpp_pb2.JointBatch.FromString(data)
@@ -498,12 +498,12 @@ def test_wire_decodes_unpacked_out_of_order_and_unknown_fields():
     # ModeBatch with a non-packed uint32 and bool and multi-byte varints, mixed packed
     mode = [1, 300, 2]
     mparts = [
-        _key(3, 0) + wire._varint(mode[0]),
-        _key(3, 2) + wire._varint(len(wire._varint(300) + wire._varint(2))) + wire._varint(300) + wire._varint(2),
+        _key(3, 0) + wirespec.varint(mode[0]),
+        _key(3, 2) + wirespec.varint(len(wirespec.varint(300) + wirespec.varint(2))) + wirespec.varint(300) + wirespec.varint(2),
         _key(7, 0) + b"\x01",
         _key(7, 0) + b"\x00",
         _key(7, 2) + b"\x01\x01",
-        _key(8, 2) + wire._varint(2) + b"v9",
+        _key(8, 2) + wirespec.varint(2) + b"v9",
     ]
     mdata = b"".join(mparts)
     ref = dpp_pb2.ModeBatch.FromString(mdata)
