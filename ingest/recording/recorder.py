@@ -46,62 +46,13 @@ from ingest.recording.batching import Batches
 from ingest.recording.checks import col, t_array, t_scalar, unit_quaternion
 from ingest.recording.checks import episode as check_episode
 from ingest.recording.foxglove import (calibration_message, camera_transform, file_descriptor_set, frame_message,
-                                       frame_transform_bytes, scene_update, set_timestamp)
+                                       frame_transform_bytes, set_timestamp)
 from ingest.recording.mcapout import COMPRESSIONS, McapOut
+from ingest.recording.opening import check_options, create, static_messages
 from ingest.recording.runmeta import FRAME_ENCODINGS, RunMetadata
 from pipeline.errors import RecordingError
 
 METADATA_ABORTED = "dpp.aborted"
-
-
-def _check_options(path, metadata: RunMetadata, compression: str, frame_encoding: str, batch_s: float,
-                   flush_s: float, jpeg_quality: int) -> None:
-    """Refuse the options of ``Recorder.open`` that cannot make a recording."""
-    if not isinstance(metadata, RunMetadata):
-        raise RecordingError(f"{path}: expected metadata as a RunMetadata, got {type(metadata).__name__}")
-    if compression not in COMPRESSIONS:
-        raise RecordingError(f"{path}: expected compression in {sorted(COMPRESSIONS)}, got {compression!r}")
-    if frame_encoding not in FRAME_ENCODINGS:
-        raise RecordingError(f"{path}: expected frame_encoding in {FRAME_ENCODINGS}, got {frame_encoding!r}")
-    if metadata.frame_encoding and metadata.frame_encoding != frame_encoding:
-        raise RecordingError(
-            f"{path}: RunMetadata.frame_encoding is {metadata.frame_encoding!r} but the recorder "
-            f"was opened with frame_encoding={frame_encoding!r}"
-        )
-    for name, value in (("batch_s", batch_s), ("flush_s", flush_s)):
-        if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-            raise RecordingError(f"{path}: expected {name} > 0 seconds, got {value!r}")
-    if not 1 <= int(jpeg_quality) <= 100:
-        raise RecordingError(f"{path}: expected jpeg_quality in [1, 100], got {jpeg_quality!r}")
-
-
-def _static_messages(calibration: dict[str, dict] | None, camera_poses: dict[str, tuple] | None,
-                     obstacles: list[tuple] | None) -> list[tuple[str, str, Any]]:
-    """(topic, schema name, message) of the calibrations, camera poses and workspace scene
-    given to ``Recorder.open``, checked now and written at the first data's time."""
-    pending = []
-    for camera, fields in (calibration or {}).items():
-        topic = ch.calibration_topic(camera)  # validates the camera name
-        pending.append((topic, ch.CAMERA_CALIBRATION, calibration_message(camera, 0, fields)))
-    for camera, pose in (camera_poses or {}).items():
-        topic = ch.transform_topic(camera)
-        if not (isinstance(pose, (tuple, list)) and len(pose) == 2):
-            raise RecordingError(f"camera pose of {camera!r}: expected (translation_m, quaternion_xyzw), "
-                                 f"got {pose!r}")
-        pending.append((topic, ch.FRAME_TRANSFORM, camera_transform(camera, 0, *pose)))
-    if obstacles:
-        pending.append((ch.WORKSPACE_SCENE, ch.SCENE_UPDATE, scene_update(obstacles)))
-    return pending
-
-
-def _create(path) -> Any:
-    """The new file at ``path``, opened for writing (an existing file is refused)."""
-    try:
-        return open(os.fspath(path), "xb")
-    except FileExistsError:
-        raise RecordingError(f"{path}: refusing to overwrite an existing file") from None
-    except OSError as exc:
-        raise RecordingError(f"{path}: cannot create the recording ({exc.strerror})") from None
 
 
 class Recorder:
@@ -153,10 +104,10 @@ class Recorder:
         ``flush_s`` (s): chunk flush period; ``chunk_size`` (bytes): a chunk is also
         closed when it grows past this.
         """
-        _check_options(path, metadata, compression, frame_encoding, batch_s, flush_s, jpeg_quality)
-        pending = _static_messages(calibration, camera_poses, obstacles)
+        check_options(path, metadata, compression, frame_encoding, batch_s, flush_s, jpeg_quality)
+        pending = static_messages(calibration, camera_poses, obstacles)
         metadata = dataclasses.replace(metadata, frame_encoding=frame_encoding)
-        stream = _create(path)
+        stream = create(path)
         self = object.__new__(cls)
         self.path = os.fspath(path)
         self.metadata = metadata
