@@ -37,6 +37,18 @@ FOOTER = struct.Struct("<QQI")
 STATS = struct.Struct("<QHIIIIQQI")
 
 
+def ends_with_magic(f, size: int) -> bool:
+    """True if the open binary file ``f`` of ``size`` bytes ends with the MCAP magic, i.e.
+    its writer finished (wrote the footer); the file position is kept."""
+    if size < 2 * len(MAGIC):
+        return False
+    here = f.tell()
+    f.seek(size - len(MAGIC))
+    tail = f.read(len(MAGIC))
+    f.seek(here)
+    return tail == MAGIC
+
+
 class ScanError(RecordingError):
     """The file cannot be read further. ``kind``: "truncated" or "corrupt"; ``offset``:
     file offset (bytes) of the problem; ``reason``: what was found (no file name)."""

@@ -30,30 +30,19 @@ from mcap.records import Channel, Message, Schema
 
 from ingest.recording.foxglove import FOXGLOVE_CLASSES
 from ingest.recording.info import ChannelInfo, EpisodeInfo, Problem, RecordingInfo, format_info, info_dict
+from ingest.recording.mcaprecords import ends_with_magic
 from ingest.recording.payload import DecodedMessage, check_schema, decode_payload
 from ingest.recording.readinfo import read_info
 from pipeline.errors import RecordingError
 
 _TRUNCATED = (EndOfFile, McapError, EOFError)
-_MAGIC = b"\x89MCAP0\r\n"
-
-
-def _ends_with_magic(f) -> bool:
-    """True if the stream ends with the MCAP magic, i.e. its writer finished (footer)."""
-    f.seek(0, os.SEEK_END)
-    size = f.tell()
-    if size < 2 * len(_MAGIC):
-        return False
-    f.seek(size - len(_MAGIC))
-    tail = f.read(len(_MAGIC))
-    f.seek(0)
-    return tail == _MAGIC
 
 
 def _summary(reader, f):
     """The summary of a finished file, or None (no footer, or a footer without summary)."""
-    if not _ends_with_magic(f):
+    if not ends_with_magic(f, os.fstat(f.fileno()).st_size):
         return None
+    f.seek(0)
     try:
         return reader.get_summary()
     except _TRUNCATED:

@@ -50,8 +50,8 @@ from ingest.recording.mcaprecords import (CHUNK_HEAD, DATA_OPS, FOOTER, FULL_MSG
                                           OP_MESSAGE, OP_MESSAGE_INDEX, OP_METADATA, OP_SCHEMA, OP_STATISTICS, OPLEN,
                                           SUMMARY_OPS, U32, U64, AttachmentRec, ChannelRec, ChunkUnit, DataEnd, FooterRec,
                                           Header, Malformed, MessageUnit, MetadataRec, ScanError, SchemaRec,
-                                          StatisticsRec, channel_record, parse_string, parse_string_map, schema_record,
-                                          statistics)
+                                          StatisticsRec, channel_record, ends_with_magic, parse_string, parse_string_map,
+                                          schema_record, statistics)
 from ingest.recording.scanhash import Hasher
 
 
@@ -66,19 +66,10 @@ class McapScan:
         self._validate = validate_crcs
         self._zstd = zstandard.ZstdDecompressor()
         self.finished = False  # the footer and trailing magic were read
-        self.ends_with_magic = self._peek_tail()
+        self.ends_with_magic = ends_with_magic(f, size)
         self._hasher = Hasher()  # SHA-256 of the file, CRC of the data section
 
     # -- reading ----------------------------------------------------------------------
-
-    def _peek_tail(self) -> bool:
-        if self.size < 2 * len(MAGIC):
-            return False
-        here = self._f.tell()
-        self._f.seek(self.size - len(MAGIC))
-        tail = self._f.read(len(MAGIC))
-        self._f.seek(here)
-        return tail == MAGIC
 
     def _read(self, n: int) -> bytes:
         """Exactly ``n`` bytes (not yet hashed: the caller feeds them to the hasher)."""
