@@ -9,7 +9,7 @@ chunk, with what went wrong and what was lost (ingest.recording.info).
 from __future__ import annotations
 
 import os
-from typing import Any
+from typing import Any, NamedTuple
 
 from ingest.recording import channels as ch
 from ingest.recording.info import ChannelInfo, Problem, RecordingInfo, episodes_from_markers
@@ -27,6 +27,15 @@ def _counts_from_metadata(metadata: dict[str, dict[str, str]]) -> dict[str, int]
         return {k: int(v) for k, v in counts.items()}
     except ValueError:
         return None
+
+
+class _Read(NamedTuple):
+    """One message read and decoded, not yet accepted (its chunk may still fail)."""
+
+    channel_id: int
+    log_time_ns: int
+    samples: int
+    marker: dict[str, Any] | None  # the scalars of an /episode marker, else None
 
 
 class _Pass:
@@ -65,8 +74,8 @@ class _Pass:
                                  f"{' or '.join(ch.allowed_schemas(rec.topic))}")
         self.channels[rec.id] = (rec.topic, name)
 
-    def decode(self, cid: int, log_time: int, data) -> tuple:
-        """(channel id, log time, samples, episode marker or None); raises RecordingError."""
+    def decode(self, cid: int, log_time: int, data) -> _Read:
+        """One message on channel ``cid``, decoded; raises RecordingError."""
         info = self.channels.get(cid)
         if info is None:
             raise RecordingError(f"a message on channel id {cid} before its channel record")
@@ -77,9 +86,9 @@ class _Pass:
             n = 1
         else:
             n = sample_count(name, data, self.path, topic)
-        return cid, log_time, n, marker
+        return _Read(cid, log_time, n, marker)
 
-    def accept(self, items: list[tuple]) -> None:
+    def accept(self, items: list[_Read]) -> None:
         for cid, t, n, marker in items:
             self.messages[cid] = self.messages.get(cid, 0) + 1
             self.samples[cid] = self.samples.get(cid, 0) + n
