@@ -27,7 +27,7 @@ import numpy as np
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))
 
 from ingest.recording import channels as ch  # noqa: E402
-from ingest import wire  # noqa: E402
+from ingest.recording import wire  # noqa: E402
 from ingest.recording.proto import dpp_pb2  # noqa: E402
 from ingest.recording.reader import iter_decoded  # noqa: E402
 from ingest.recording.recorder import Recorder, RunMetadata  # noqa: E402
