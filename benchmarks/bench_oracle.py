@@ -34,7 +34,7 @@ from pipeline import camera as cam  # noqa: E402
 from pipeline.controller import load_thresholds  # noqa: E402
 from pipeline.features import HOLD  # noqa: E402
 from pipeline.params import SimConfig, config_from_dict, with_probe  # noqa: E402
-from pipeline.segments import IMPACT_BOUNCE  # noqa: E402
+from pipeline.segments import IMPACT_BOUNCE, concat  # noqa: E402
 from pipeline.simulator import EpisodeRunner, hot_pixels  # noqa: E402
 from pipeline.stats import wilson_interval  # noqa: E402
 
@@ -60,7 +60,7 @@ def _episodes(cfg_dict: dict, probe: str, seed: int, first: int, count: int) -> 
         out["n"] += 1
         out["success"] += res.outcome == "success"
         out["sim_s"] += res.duration_s
-        md = np.concatenate([s.modes for s in segs])
+        md = concat(segs, "modes")
         m = md["mode"]
         into = (m[1:] == HOLD) & (m[:-1] != HOLD)
         out["holds"] += int(into.sum())
@@ -70,9 +70,9 @@ def _episodes(cfg_dict: dict, probe: str, seed: int, first: int, count: int) -> 
         out["held_s"] += float(np.sum(np.diff(np.append(t, res.duration_s))[in_hold & (t > t[~in_hold][0])])) \
             if (~in_hold).any() else 0.0
         if probe:
-            tr = np.concatenate([s.truth for s in segs])
-            ob = np.concatenate([s.observer for s in segs])
-            ti = np.concatenate([s.truth_impacts for s in segs])
+            tr = concat(segs, "truth")
+            ob = concat(segs, "observer")
+            ti = concat(segs, "truth_impacts")
             hits = ti["t_s"][ti["kind"] == IMPACT_BOUNCE]
             out["n_imp"] += len(hits)
             if not len(hits) or not len(ob):

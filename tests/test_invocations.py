@@ -11,6 +11,7 @@ from pipeline.features import CATCH, HOLD
 from pipeline.invocations import (COLUMNS, LOCKON, LOSS_OUTCOMES, InvocationError, LabelConfig, evidence,
                                   label_invocations, lockon_losses)
 from pipeline.params import SimConfig, Thresholds, with_probe
+from pipeline.segments import concat
 from pipeline.simulator import EpisodeRunner
 
 
@@ -22,8 +23,8 @@ def simulate_tables(cfg, episodes, seed):
     for ep in range(episodes):
         run = EpisodeRunner(cfg, calib, th, np.random.default_rng([seed, ep]), episode=ep, hot_pixels=hot)
         segs = list(run.segments())
-        md = np.concatenate([s.modes for s in segs])
-        tr = np.concatenate([s.truth for s in segs])
+        md = concat(segs, "modes")
+        tr = concat(segs, "truth")
         M.append(pd.DataFrame({"run_id": "r", "episode": ep, "t_ns": np.round(md["t_s"] * 1e9).astype(np.int64),
                                "mode": md["mode"]}))
         state = np.hstack((tr["pos_m"], tr["vel_mps"]))

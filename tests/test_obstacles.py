@@ -20,6 +20,7 @@ from pipeline.obstacles import (CONTACT_TOL_M, boxes_occlude, first_contact, pad
                                 segment_hits_box)
 from pipeline.params import SimConfig, Thresholds, config_from_dict, config_from_toml
 from pipeline.robot import blade_axes
+from pipeline.segments import concat
 from pipeline.simulator import EpisodeRunner
 from pipeline.workspace import Box, Workspace
 
@@ -177,7 +178,7 @@ def test_episode_ends_with_hit_obstacle_at_the_exact_time_and_point():
     want = _flight(p0, v0, [t_exact])[0]
     np.testing.assert_allclose(res.obstacle_pos_m, want, atol=2e-9)
     assert res.duration_s == pytest.approx(math.ceil(t_exact / 0.001) * 0.001)  # ends with the tick
-    truth = np.concatenate([s.truth for s in segs])
+    truth = concat(segs, "truth")
     assert np.all(_dist(truth["pos_m"], wall.min_m + wall.max_m) - R > -1e-9)
 
 
@@ -195,7 +196,7 @@ def test_no_truth_sample_penetrates_the_example_workspaces(name):
     for seed in range(12):
         res, segs = _run(cfg, seed=seed, perfect=False)
         outcomes.append(res.outcome)
-        truth = np.concatenate([s.truth for s in segs])
+        truth = concat(segs, "truth")
         n += len(truth)
         gaps = np.min([_dist(truth["pos_m"], b) for b in boxes], axis=0) - R
         flying = ~truth["contact"]

@@ -15,7 +15,7 @@ import pytest
 
 from pipeline.camera import default_stereo, project_point
 from pipeline.params import config_from_dict, with_probe
-from pipeline.segments import IMPACT_BOUNCE, IMPACT_LANDING
+from pipeline.segments import IMPACT_BOUNCE, IMPACT_LANDING, concat
 from pipeline.simulator import EpisodeRunner
 from pipeline.params import Thresholds
 
@@ -29,9 +29,8 @@ def run_batch(cfg, seed: int, episodes: int):
     for ep in range(episodes):
         run = EpisodeRunner(cfg, calib, Thresholds(), np.random.default_rng([seed, ep]), episode=ep)
         segs = list(run.segments())
-        cat = lambda name: np.concatenate([getattr(s, name) for s in segs])  # noqa: E731
-        out.append(dict(truth=cat("truth"), impacts=cat("truth_impacts"), pokes=cat("pokes"),
-                        blobs=[np.concatenate([s.blobs[c] for s in segs]) for c in range(2)], calib=calib))
+        out.append(dict(truth=concat(segs, "truth"), impacts=concat(segs, "truth_impacts"), pokes=concat(segs, "pokes"),
+                        blobs=[concat(segs, "blobs", c) for c in range(2)], calib=calib))
     return out
 
 
@@ -156,10 +155,10 @@ def test_rendered_centroid_follows_the_truth_after_impacts():
     for ep in range(6):
         run = EpisodeRunner(cfg, calib, Thresholds(), np.random.default_rng([93, ep]), episode=ep)
         segs = list(run.segments())
-        tr = np.concatenate([s.truth for s in segs])
-        after = after_impacts(tr, np.concatenate([s.truth_impacts for s in segs]), 0.002, kinds=(IMPACT_BOUNCE,))
+        tr = concat(segs, "truth")
+        after = after_impacts(tr, concat(segs, "truth_impacts"), 0.002, kinds=(IMPACT_BOUNCE,))
         for c in range(2):
-            b = np.concatenate([s.blobs[c] for s in segs])
+            b = concat(segs, "blobs", c)
             for i in np.flatnonzero(after & b["found"]):
                 u, v, _d = project_point(calib.K[c], calib.D[c], calib.R[c], calib.t[c], tr["pos_m"][i])
                 errs.append(np.hypot(b["uv_px"][i, 0] - u, b["uv_px"][i, 1] - v))

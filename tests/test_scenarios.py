@@ -23,7 +23,7 @@ from pipeline.camera import default_stereo
 from pipeline.features import CATCH, HOLD, JUGGLE, PALM
 from pipeline.controller import control_law
 from pipeline.params import SimConfig, Thresholds, config_from_dict
-from pipeline.segments import IMPACT_BOUNCE
+from pipeline.segments import IMPACT_BOUNCE, concat
 from pipeline.simulator import EpisodeRunner
 
 CFG = config_from_dict({"frames": False})
@@ -56,8 +56,8 @@ def run(initial, seed: int, pokes=None, cfg: SimConfig = CFG, control=Thresholds
                            initial=np.asarray(initial, float), perfect_sensing=perfect,
                            poke_schedule=None if pokes is None else np.asarray(pokes, float))
     segs = list(runner.segments())
-    cat = lambda name: np.concatenate([getattr(s, name) for s in segs])  # noqa: E731
-    return Run(runner.result(), cat("truth"), cat("modes"), cat("truth_impacts"), cat("pokes"))
+    return Run(runner.result(), concat(segs, "truth"), concat(segs, "modes"), concat(segs, "truth_impacts"),
+               concat(segs, "pokes"))
 
 
 def first_occurrence_order(modes: np.ndarray) -> list[int]:
@@ -180,10 +180,10 @@ def run_relabelled(initial: tuple, seed: int) -> tuple[Run, pd.DataFrame]:
     """A run as ``run`` and the relabel table of its online modes (hand-tuned thresholds)."""
     runner = EpisodeRunner(CFG, CALIB, Thresholds(), np.random.default_rng(seed), initial=np.asarray(initial, float))
     segs = list(runner.segments())
-    cat = lambda name: np.concatenate([getattr(s, name) for s in segs])  # noqa: E731
-    r = Run(runner.result(), cat("truth"), cat("modes"), cat("truth_impacts"), cat("pokes"))
-    b0, b1 = (np.concatenate([s.blobs[c] for s in segs]) for c in (0, 1))
-    joints, mic = cat("joints"), cat("mic")
+    r = Run(runner.result(), concat(segs, "truth"), concat(segs, "modes"), concat(segs, "truth_impacts"),
+            concat(segs, "pokes"))
+    b0, b1 = (concat(segs, "blobs", c) for c in (0, 1))
+    joints, mic = concat(segs, "joints"), concat(segs, "mic")
     ns = lambda t: np.round(np.asarray(t) * 1e9).astype(np.int64)  # noqa: E731
     est = rx.reestimate_episode(t_ns=ns(r.truth["t_s"]), found=np.stack([b0["found"], b1["found"]], axis=1),
                                 uv=np.stack([b0["uv_px"], b1["uv_px"]], axis=1), calib=CALIB,
