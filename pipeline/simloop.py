@@ -1,4 +1,5 @@
-"""The compiled 1 kHz servo loop of the simulated rig (SCIENCE.md "Simulation").
+"""The compiled 1 kHz servo loop of the simulated rig (SCIENCE.md "Ball flight and impacts",
+"Sensing", "Episodes and outcomes").
 
 ``advance`` runs ticks until a stop time, the end of the episode or a full log buffer.
 Per tick (dt = robot.servo_dt_s), in this order:
