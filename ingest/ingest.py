@@ -66,7 +66,8 @@ from ingest.recording import channels as ch
 from ingest import manifest as mf
 from ingest import tables as tb
 from ingest.executors import make_executor
-from ingest.extract import RUN_ID_HEX, extract, file_sha256
+from ingest.extract import extract
+from ingest.recording import identity
 from pipeline.errors import ConfigError, DppError
 
 DATASET_FILE = "dataset.json"
@@ -306,16 +307,16 @@ def ingest_task(spec: dict) -> dict:
         if (prior and prior.get("sha256") and prior.get("size_bytes") == st.st_size
                 and prior.get("mtime_ns") == st.st_mtime_ns and prior.get("dpp_version") == __version__
                 and prior.get("map_sha256") == map_sha):
-            sha = file_sha256(path)
+            sha = identity.file_sha256(path)
             if sha == prior["sha256"]:
                 return {"kind": "cached", "path": path, "sha256": sha, "run_id": prior.get("run_id"),
                         "status": prior.get("status"), "errors": list(prior.get("errors") or []),
                         "size_bytes": st.st_size, "mtime_ns": st.st_mtime_ns,
                         "wall_s": time.perf_counter() - t_start, "peak_rss_mb": _peak_rss_mb()}
         if spec.get("moved") and topic_map is None:  # the size of a run whose recording is missing: hash first
-            sha = file_sha256(path)
+            sha = identity.file_sha256(path)
             if sha in spec["moved"]:
-                return {"kind": "moved", "path": path, "sha256": sha, "run_id": sha[:RUN_ID_HEX],
+                return {"kind": "moved", "path": path, "sha256": sha, "run_id": identity.run_id(sha),
                         "status": "ingested", "errors": [], "size_bytes": st.st_size, "mtime_ns": st.st_mtime_ns,
                         "wall_s": time.perf_counter() - t_start, "cpu_s": _cpu_s() - cpu_start,
                         "peak_rss_mb": _peak_rss_mb()}

@@ -30,7 +30,8 @@ from mcap.writer import Writer as McapWriter
 
 from dpp.cli import main as dpp_main
 from ingest.recording import channels as ch
-from ingest import extract as ex
+from ingest import batches
+from ingest.recording import fastdecode
 from ingest import tables as tb
 from ingest.dataset import Dataset, DatasetError
 from ingest.recording.frames import decode_frame
@@ -373,7 +374,7 @@ def test_dataset_api_filters_frames_and_derived(dataset, frames_files, nf_files,
 
 def test_small_row_groups_give_the_same_tables(dataset, nf_files, frames_files, tmp_path, monkeypatch):
     """Flushing row groups early (long recordings) changes nothing but the file layout."""
-    monkeypatch.setattr(ex, "FLUSH_ROWS", 97)
+    monkeypatch.setattr(batches, "FLUSH_ROWS", 97)
     out = tmp_path / "ds"
     s = ingest(nf_files + list(frames_files.values()), str(out))
     assert s.exit_code == 0
@@ -813,18 +814,18 @@ def test_fast_decoding_equals_wire(nf_files, frames_files):
     n = 0
     for path in nf_files[:1] + [frames_files["raw"]]:
         for name, data in _wire_items(path):
-            fast = ex._fast_decode(name, data)
+            fast = fastdecode.fast_decode_batch(name, data)
             assert fast is not None and _same_decoding(fast, wire.decode_batch(name, data)), name
             n += 1
     assert n > 100
     # anything but the canonical layout falls back to wire.decode_batch
     t = np.arange(3, dtype=np.uint64)
     unpacked = b"".join(b"\x11" + int(v).to_bytes(8, "little") for v in t)  # JointBatch.t_ns unpacked
-    assert ex._fast_decode(ch.JOINT_BATCH, unpacked) is None
+    assert fastdecode.fast_decode_batch(ch.JOINT_BATCH, unpacked) is None
     cols = wire.decode_batch(ch.JOINT_BATCH, unpacked)[1]
     assert np.array_equal(cols["t_ns"], t.astype(np.int64))
     twice = wire.encode_batch(ch.JOINT_BATCH, {}, {"t_ns": t}) * 2  # a repeated field occurring twice
-    assert ex._fast_decode(ch.JOINT_BATCH, twice) is None
+    assert fastdecode.fast_decode_batch(ch.JOINT_BATCH, twice) is None
     big_mode = wire.encode_batch(ch.MODE_BATCH, {}, {"t_ns": t, "mode": np.array([1, 200, 3])})  # 2-byte varint
-    assert ex._fast_decode(ch.MODE_BATCH, big_mode) is None
-    assert ex._fast_decode(ch.MODE_BATCH, b"\x1a\x05\x01") is None  # runs past the end
+    assert fastdecode.fast_decode_batch(ch.MODE_BATCH, big_mode) is None
+    assert fastdecode.fast_decode_batch(ch.MODE_BATCH, b"\x1a\x05\x01") is None  # runs past the end

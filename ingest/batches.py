@@ -1,0 +1,173 @@
+"""The dpp extractor's buffered rows: decoded pieces per table -> Arrow tables -> files.
+
+The extractor (``ingest.extract``) adds the rows of each accepted message as a *piece*
+(a decoded batch's columns, one row tuple, or a chunk's frame or paddle arrays) to the
+``Buffer`` of its table. ``Buffers.add`` flushes a table to a Parquet row group of its
+streamed file whenever it holds ``FLUSH_ROWS`` rows, so memory stays bounded whatever
+the recording length; ``Buffers.finish`` writes what is left (a table that never
+reached ``FLUSH_ROWS`` in one write, one row group). ``build`` turns a buffer's pieces
+into the table's Arrow rows, in the column order of ``ingest.tables``.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+
+from ingest import tables as tb
+from ingest.recording import channels as ch
+from ingest.rows import TableFiles
+
+FLUSH_ROWS = 131072  # rows per table buffered before a row group is written
+
+STATE_COLS = ("x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps")
+VAR_COLS = ("var_x_m2", "var_y_m2", "var_z_m2", "var_vx_m2ps2", "var_vy_m2ps2", "var_vz_m2ps2")
+MODE_COLS = ("mode", "eta_jpkg", "phi_m", "kappa_mps", "switched")
+BLOB_COLS = ("u_px", "v_px", "mass", "found", "window_u_px", "window_v_px", "window_half_px")
+JOINT_COLS = tb.columns("joints")[3:]
+BATCH_TABLES = ("observer", "truth", "modes", "blobs", "joints", "control_inputs")
+"""Tables whose pieces are decoded batches: (episode, rows, columns)."""
+
+
+class Buffer:
+    """Buffered rows of one table."""
+
+    __slots__ = ("name", "schema", "pieces", "n", "written")
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+        self.schema = tb.schema(name)
+        self.pieces: list = []
+        self.n = 0
+        self.written = 0
+
+
+def _const_string(value: str, n: int) -> pa.Array:
+    return pc.take(pa.array([value], pa.string()), pa.array(np.zeros(n, np.int32)))
+
+
+def _cameras(codes) -> pa.Array:
+    return pc.take(pa.array(list(ch.CAMERAS), pa.string()), pa.array(np.asarray(codes, np.int32)))
+
+
+def _batch_arrays(name: str, pieces: list) -> list:
+    """The columns after run_id of a batch table (pieces: (episode, rows, columns))."""
+    ep = np.concatenate([np.full(k, e, np.int64) for e, k, _ in pieces])
+
+    def col(key):
+        return np.concatenate([c[key] for _, _, c in pieces]) if len(pieces) > 1 else pieces[0][2][key]
+
+    if name in ("observer", "truth"):
+        return [ep, col("t_ns")] + [col(c) for c in STATE_COLS + VAR_COLS] + \
+            [col("valid"), col("contact"), col("finite")]
+    if name == "modes":
+        sc = [c["_scalars"] for _, _, c in pieces]
+        lens = [k for _, k, _ in pieces]
+        ver = pa.array([s[0] for s in sc], pa.string())
+        idx = np.repeat(np.arange(len(sc), dtype=np.int32), lens)
+        return [ep, col("t_ns")] + [col(c) for c in MODE_COLS] + [pc.take(ver, pa.array(idx))] + \
+            [np.repeat(np.array([s[j] for s in sc], np.float64), lens) for j in range(1, 5)]
+    if name == "blobs":
+        cams = np.concatenate([np.full(k, c["_camera"], np.int32) for _, k, c in pieces])
+        return [ep, _cameras(cams), col("t_ns")] + [col(c) for c in BLOB_COLS]
+    if name == "control_inputs":
+        return [ep] + [col(c) for c in tb.columns("control_inputs")[2:]]
+    return [ep, col("t_ns")] + [col(c) for c in JOINT_COLS]
+
+
+def _row_arrays(buf: Buffer) -> list:
+    """The columns after run_id of a table whose pieces are row tuples."""
+    cols = list(zip(*buf.pieces))
+    if buf.name == "camera_transforms":
+        cam, t, parent, child, *values = cols
+        return [_cameras(cam), np.asarray(t, np.int64), pa.array(parent, pa.string()),
+                pa.array(child, pa.string())] + [np.asarray(v, np.float64) for v in values]
+    if buf.name == "calibrations":
+        cam, t, fid, w, h, dm, d, k, r, p = cols
+        return [_cameras(cam), np.asarray(t, np.int64), pa.array(fid, pa.string()), np.asarray(w, np.int64),
+                np.asarray(h, np.int64), pa.array(dm, pa.string()), pa.array(d, tb._LIST), pa.array(k, tb._LIST),
+                pa.array(r, tb._LIST), pa.array(p, tb._LIST)]
+    arrays = []
+    for f, values in zip(buf.schema.names[1:], cols):
+        dtype = np.dtype(buf.schema.field(f).type.to_pandas_dtype())
+        wide = np.int64 if dtype.kind in "iu" else dtype
+        arrays.append(pa.array(np.asarray(values, dtype=wide).astype(dtype, copy=False)))
+    return arrays
+
+
+def build(buf: Buffer, run_id: str, encodings: list[str]) -> pa.Table:
+    """The Arrow rows of ``buf``'s pieces; ``encodings``: the frame encodings by code."""
+    name, pieces = buf.name, buf.pieces
+    if name in BATCH_TABLES:
+        arrays = _batch_arrays(name, pieces)
+    elif name in ("paddle", "frames"):
+        def cat(key):
+            return np.concatenate([p[key] for p in pieces])
+        if name == "paddle":
+            pose = cat("pose")
+            arrays = [cat("episode"), cat("t_ns")] + [pose[:, j] for j in range(7)]
+        else:
+            encoding = pc.take(pa.array(encodings, pa.string()), pa.array(cat("encoding")))
+            arrays = [cat("episode"), _cameras(cat("camera")), cat("t_ns"), cat("frame_index"), encoding,
+                      cat("chunk_offset"), cat("message_offset"), cat("size_bytes")]
+    else:
+        arrays = _row_arrays(buf)
+    return pa.Table.from_arrays([_const_string(run_id, buf.n)] + arrays, schema=buf.schema)
+
+
+class Buffers:
+    """The buffers of every table the extractor fills, written through ``files``.
+    ``run_id()`` gives the run_id when rows are built (flushed early, or at the end)."""
+
+    def __init__(self, files: TableFiles, run_id: Callable[[], str]) -> None:
+        self.files = files
+        self.run_id = run_id
+        self.tables = {name: Buffer(name) for name in tb.TABLES if name not in ("runs", "episodes")}
+        self.encoding_codes: dict[str, int] = {}  # frame encoding -> code in the frames pieces
+
+    def encoding_code(self, name: str) -> int:
+        code = self.encoding_codes.get(name)
+        if code is None:
+            code = self.encoding_codes[name] = len(self.encoding_codes)
+        return code
+
+    def _build(self, buf: Buffer) -> pa.Table:
+        return build(buf, self.run_id(), sorted(self.encoding_codes, key=self.encoding_codes.get))
+
+    def add(self, name: str, piece, n: int) -> None:
+        """Add a piece of ``n`` rows to table ``name`` (flushed at FLUSH_ROWS rows)."""
+        buf = self.tables[name]
+        buf.pieces.append(piece)
+        buf.n += n
+        if buf.n >= FLUSH_ROWS:
+            self.flush(buf)
+
+    def flush(self, buf: Buffer) -> None:
+        if not buf.pieces:
+            return
+        arrow = self._build(buf)
+        self.files.append(buf.name, arrow)
+        buf.written += arrow.num_rows
+        buf.pieces = []
+        buf.n = 0
+
+    def finish(self) -> None:
+        """Write every table's remaining rows and close its file (rows counted in the result)."""
+        res = self.files.res
+        for buf in self.tables.values():
+            if not self.files.streaming(buf.name):  # everything still in memory: one write, one row group
+                if buf.pieces:
+                    arrow = self._build(buf)
+                    self.files.write_whole(buf.name, arrow)
+                    buf.written = arrow.num_rows
+                    buf.pieces = []
+                res.rows[buf.name] = buf.written
+                continue
+            self.flush(buf)
+            self.files.close(buf.name)
+
+
+__all__ = ["Buffer", "Buffers", "FLUSH_ROWS", "build"]
