@@ -11,15 +11,21 @@ into the table's Arrow rows, in the column order of ``ingest.tables``.
 
 from __future__ import annotations
 
-from typing import Callable
+import json
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
+from ingest import places
 from ingest import tables as tb
 from ingest.recording import channels as ch
+from ingest.recording.recorder import RunMetadata
 from ingest.rows import TableFiles
+
+if TYPE_CHECKING:
+    from ingest.extraction import Extraction
 
 FLUSH_ROWS = 131072  # rows per table buffered before a row group is written
 
@@ -170,4 +176,27 @@ class Buffers:
             self.files.close(buf.name)
 
 
-__all__ = ["Buffer", "Buffers", "FLUSH_ROWS", "build"]
+def runs_table(res: Extraction, path: str, out_dir: str, metadata: dict[str, dict[str, str]],
+               meta: RunMetadata | None, t0: int | None, n_episodes: int) -> pa.Table:
+    """The runs row of a dpp recording (from its metadata records: dpp.run, dpp.calibration)."""
+    run = metadata.get(ch.METADATA_RUN, {})
+    calib = metadata.get(ch.METADATA_CALIBRATION, {}).get("stereo_json", "")
+    others = {k: v for k, v in metadata.items() if k != ch.METADATA_COUNTS}
+    row = {
+        "run_id": res.run_id, "path": path, "rel_path": places.relative_path(path, out_dir),
+        "size_bytes": res.size_bytes, "sha256": res.sha256, "status": res.status, "complete": res.complete,
+        "source": run.get("source", ""), "seed": run.get("seed", ""),
+        "software_version": run.get("software_version", ""), "schema_version": run.get("schema_version", ""),
+        "frame_encoding": meta.frame_encoding if meta else run.get("frame_encoding", ""),
+        "thresholds_sha256": meta.thresholds_sha256 if meta else run.get("thresholds_sha256", ""),
+        "config_json": run.get("config_json", ""), "thresholds_json": run.get("thresholds_json", ""),
+        "created_by": run.get("created_by", ""), "calibration_json": calib,
+        "metadata_json": json.dumps(others, sort_keys=True),
+        "start_log_time_ns": t0 if t0 is not None else 0,
+        "duration_s": res.simulated_s, "n_episodes": n_episodes,
+        "n_messages": res.messages_kept,
+    }
+    return pa.Table.from_pylist([row], schema=tb.schema("runs"))
+
+
+__all__ = ["Buffer", "Buffers", "FLUSH_ROWS", "build", "runs_table"]

@@ -22,7 +22,7 @@ after that are the files renamed into place and the superseded per-run files rem
 A kill -9 at any moment leaves the dataset showing every run exactly once (the old files
 before the commit, the new ones after); re-running ``dpp compact`` finishes the job
 (rolls renames forward, removes left-over per-run files and unreferenced compacted
-files). Compaction holds the dataset lock exclusively (``manifest.DatasetLock``), ingest
+files). Compaction holds the dataset lock exclusively (``ingest.lock.DatasetLock``), ingest
 sessions hold it shared, so a compaction never runs beside an ingest.
 
 **Visibility.** A run's rows are those in the files of its latest ingesting entry (as
@@ -50,13 +50,13 @@ import heapq
 import os
 import time
 import uuid
-from typing import Any, Callable, Iterator
-
-import pyarrow as pa
-import pyarrow.parquet as pq
+from typing import Any, Callable
 
 from ingest import manifest as mf
+from ingest.lock import DatasetLock
+from ingest import places
 from ingest import tables as tb
+from ingest.compactfiles import CompactWriter, compacted_stream, loose_stream
 from pipeline.errors import DppError
 
 ROW_GROUP_ROWS = 131_072
@@ -67,7 +67,6 @@ FILE_ROWS = 50_000_000
 SMALL_ROWS = 1_000_000
 """A compacted file with fewer live rows is merged into the next compaction's file."""
 _READERS = 8  # threads reading per-run files ahead of the writer
-_WINDOW = 64  # per-run files read ahead
 
 
 class CompactError(DppError):
@@ -126,7 +125,7 @@ def compacted_contents(state: mf.ManifestState) -> dict[str, set[str]]:
     for e in state.entries:
         run_id = e.get("run_id")
         for rel in (e.get("files") or {}).values():
-            if mf.compacted_name(rel):
+            if places.compacted_name(rel):
                 out.setdefault(rel, set()).add(run_id)
     return out
 
@@ -144,148 +143,11 @@ def _sweep(root: str, state: mf.ManifestState) -> int:
             rel = f"{table}/{name}"
             if rel in referenced:
                 continue
-            stale = mf.compacted_name(rel) or (name[:-len(".parquet")] in state.active)
+            stale = places.compacted_name(rel) or (name[:-len(".parquet")] in state.active)
             if stale:
                 os.remove(os.path.join(root, rel))
                 removed += 1
     return removed
-
-
-# ---------------------------------------------------------------------------------------
-# streams of (run_id, rows), each in run_id order
-
-
-def _loose_stream(root: str, table: str, runs: list[str], state: mf.ManifestState, schema: pa.Schema,
-                  pool: cf.ThreadPoolExecutor) -> Iterator[tuple[str, pa.Table]]:
-    """Rows of runs kept in per-run files (sorted run_ids), read ahead on threads."""
-    def read(run_id: str) -> pa.Table:
-        rel = state.ingest_entry[run_id]["files"][table]
-        return pq.read_table(os.path.join(root, rel), schema=schema)
-
-    pending: list[tuple[str, cf.Future]] = []
-    it = iter(runs)
-    for run_id in it:
-        pending.append((run_id, pool.submit(read, run_id)))
-        if len(pending) >= _WINDOW:
-            break
-    while pending:
-        run_id, fut = pending.pop(0)
-        nxt = next(it, None)
-        if nxt is not None:
-            pending.append((nxt, pool.submit(read, nxt)))
-        yield run_id, fut.result()
-
-
-def _compacted_stream(path: str, live: set[str], schema: pa.Schema) -> Iterator[tuple[str, pa.Table]]:
-    """The rows of the ``live`` runs of a compacted file, run by run (the file is in run_id
-    order, runs contiguous), one row group at a time."""
-    pf = pq.ParquetFile(path)
-    current: str | None = None
-    parts: list[pa.Table] = []
-    for i in range(pf.num_row_groups):
-        rg = pf.read_row_group(i).cast(schema)
-        ids = rg.column("run_id").to_numpy(zero_copy_only=False)
-        start = 0
-        n = len(ids)
-        while start < n:
-            rid = ids[start]
-            end = start + 1
-            while end < n and ids[end] == rid:
-                end += 1
-            if rid != current:
-                if current is not None and current in live and parts:
-                    yield current, pa.concat_tables(parts)
-                current, parts = rid, []
-            if rid in live:
-                parts.append(rg.slice(start, end - start))
-            start = end
-    if current is not None and current in live and parts:
-        yield current, pa.concat_tables(parts)
-
-
-class _Writer:
-    """Writes runs into compacted files of one table: row groups of whole runs, a new file
-    after ``file_rows`` rows; every file is written under a temporary name and fsynced."""
-
-    def __init__(self, root: str, table: str, cid: str, schema: pa.Schema, row_group_rows: int, file_rows: int,
-                 after_row_group: Callable[[], None] | None = None) -> None:
-        self.root, self.table, self.cid = root, table, cid
-        meta = dict(schema.metadata or {})
-        meta[b"dpp.compaction"] = cid.encode()
-        self.schema = schema.with_metadata(meta)
-        self.row_group_rows, self.file_rows = row_group_rows, file_rows
-        self.opts = dict(tb.parquet_options(schema), sorting_columns=[pq.SortingColumn(schema.get_field_index("run_id"))])
-        self.files: list[tuple[str, str]] = []  # (temporary rel, final rel)
-        self.run_file: dict[str, str] = {}  # run_id -> final rel
-        self.rows = 0
-        self._writer: pq.ParquetWriter | None = None
-        self._file_rows = 0
-        self._buf: list[pa.Table] = []
-        self._buf_rows = 0
-        self._after = after_row_group
-
-    def _open(self) -> None:
-        token = f"{mf.host_token()}-{os.getpid()}-{uuid.uuid4().hex[:8]}"
-        tmp = f"{self.table}/.{self.table}.{token}.parquet.tmp"
-        final = f"{self.table}/c-{self.cid}-{len(self.files):03d}.parquet"
-        self.files.append((tmp, final))
-        self._writer = pq.ParquetWriter(os.path.join(self.root, tmp), self.schema, **self.opts)
-        self._file_rows = 0
-
-    def add(self, run_id: str, rows: pa.Table) -> None:
-        if self._writer is None or (self._file_rows and self._file_rows + self._buf_rows >= self.file_rows
-                                    and not self._buf):
-            self._close_file()
-            self._open()
-        self.run_file[run_id] = self.files[-1][1]
-        if rows.num_rows:
-            self._buf.append(rows.select(self.schema.names).cast(self.schema))
-            self._buf_rows += rows.num_rows
-        if self._buf_rows >= self.row_group_rows:
-            self._flush()
-            if self._file_rows >= self.file_rows:
-                self._close_file()
-
-    def _flush(self) -> None:
-        if not self._buf:
-            return
-        t = pa.concat_tables(self._buf).combine_chunks()
-        n = t.num_rows
-        self._writer.write_table(t, row_group_size=n if n <= 2 * self.row_group_rows else self.row_group_rows)
-        self._file_rows += n
-        self.rows += n
-        self._buf, self._buf_rows = [], 0
-        if self._after is not None:
-            self._after()
-
-    def _close_file(self) -> None:
-        if self._writer is None:
-            return
-        self._flush()
-        self._writer.close()
-        self._writer = None
-        path = os.path.join(self.root, self.files[-1][0])
-        fd = os.open(path, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-
-    def close(self) -> None:
-        self._close_file()
-
-    def abort(self) -> None:
-        if self._writer is not None:
-            try:
-                self._writer.close()
-            except Exception:
-                pass
-            self._writer = None
-        for tmp, _final in self.files:
-            try:
-                os.remove(os.path.join(self.root, tmp))
-            except FileNotFoundError:
-                pass
 
 
 # ---------------------------------------------------------------------------------------
@@ -303,7 +165,7 @@ def _plan(root: str, table: str, state: mf.ManifestState, movable: set[str], con
         rel = (e.get("files") or {}).get(table)
         if rel is None:
             continue
-        if mf.compacted_name(rel):
+        if places.compacted_name(rel):
             live.setdefault(rel, set()).add(run_id)
             rows[rel] = rows.get(rel, 0) + int((e.get("rows") or {}).get(table) or 0)
         elif run_id in movable:
@@ -324,14 +186,14 @@ def compact(dataset: str, *, block: bool = True, row_group_rows: int = ROW_GROUP
     """Compact the dataset folder ``dataset`` (see the module docstring). ``block=False``:
     return at once (``summary.skipped`` says why) when an ingest session holds the dataset.
     ``progress(n)`` is called as tables finish. Raises CompactError."""
-    from ingest.ingest import DATASET_FILE, recover
+    from ingest.folder import DATASET_FILE, recover
 
     t0 = time.perf_counter()
     root = os.path.abspath(dataset)
     if not os.path.exists(os.path.join(root, DATASET_FILE)):
         raise CompactError(f"{root}: not a dpp dataset (no {DATASET_FILE}; make one with dpp ingest)")
     summary = CompactSummary(dataset=root)
-    lock = mf.DatasetLock(root, exclusive=True)
+    lock = DatasetLock(root, exclusive=True)
     if not lock.acquire(block=block):
         summary.skipped = "another session (an ingest) is using the dataset; run dpp compact when it ends"
         return summary
@@ -352,7 +214,7 @@ def _compact_locked(root, summary, recover, row_group_rows, file_rows, small_row
     summary.files_before, summary.bytes_before = _folder_stats(root)
     # a run moves only if its ingesting entry is the latest entry of its input (a copy of it
     # then takes its place); otherwise that input now names another run and the run stays
-    movable = {r for r in state.active if state.latest.get(mf.entry_key(state.ingest_entry[r])) is state.ingest_entry[r]}
+    movable = {r for r in state.active if state.latest.get(places.entry_key(state.ingest_entry[r])) is state.ingest_entry[r]}
     summary.kept_runs = len(state.active) - len(movable)
     contents = compacted_contents(state)
     plans = {t: _plan(root, t, state, movable, contents, small_rows) for t in tb.TABLES}
@@ -361,17 +223,17 @@ def _compact_locked(root, summary, recover, row_group_rows, file_rows, small_row
         summary.files_after, summary.bytes_after = summary.files_before, summary.bytes_before
         return
     cid = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime()) + "-" + uuid.uuid4().hex[:6]
-    writers: list[_Writer] = []
+    writers: list[CompactWriter] = []
     moved: dict[str, dict[str, tuple[str, str]]] = {}  # run_id -> table -> (final rel, temporary rel)
     old: dict[str, set[str]] = {}  # table -> files superseded
     pool = cf.ThreadPoolExecutor(max_workers=_READERS, thread_name_prefix="dpp-compact")
     try:
         for table, (loose, rewrite) in plans.items():
             schema = tb.schema(table)
-            w = _Writer(root, table, cid, schema, row_group_rows, file_rows, _test_hook)
+            w = CompactWriter(root, table, cid, schema, row_group_rows, file_rows, _test_hook)
             writers.append(w)
-            streams = [_loose_stream(root, table, loose, state, schema, pool)]
-            streams += [_compacted_stream(os.path.join(root, rel), runs, schema) for rel, runs in sorted(rewrite.items())]
+            streams = [loose_stream(root, table, loose, state, schema, pool)]
+            streams += [compacted_stream(os.path.join(root, rel), runs, schema) for rel, runs in sorted(rewrite.items())]
             for run_id, rows in heapq.merge(*streams, key=lambda item: item[0]):
                 w.add(run_id, rows)
             w.close()

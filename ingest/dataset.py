@@ -29,56 +29,27 @@ from __future__ import annotations
 
 import json
 import os
-import re
-import time
-from typing import Any, Iterable, Iterator, Sequence
+from typing import Iterable, Sequence
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.dataset as pads
-import pyarrow.parquet as pq
-from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
-from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
 
-from dpp import __version__
 from ingest import manifest as mf
+from ingest import places
 from ingest import tables as tb
-from ingest.recording.frames import decode_frame
-from ingest.recording.scan import ScanError, read_chunk_data
-from pipeline.errors import DppError, RecordingError
-
-DATASET_FILE = "dataset.json"
-DERIVED_DIR = "derived"
-_NAME = re.compile(r"^[a-z][a-z0-9_]{0,63}$")
+from ingest.derived import DerivedTables
+from ingest.folder import DATASET_FILE
+from ingest.framestore import FrameAccess
+from ingest.readerrors import DatasetError, as_format as _as, listify as _listify
 
 
-class DatasetError(DppError):
-    """A dataset cannot be opened or read as asked."""
-
-
-def _as(table: pa.Table, as_: str):
-    if as_ == "arrow":
-        return table
-    if as_ == "pandas":
-        return table.to_pandas()
-    raise DatasetError(f"as_: expected 'pandas' or 'arrow', got {as_!r}")
-
-
-def _listify(value, what: str) -> list | None:
-    if value is None:
-        return None
-    if isinstance(value, (str, int, np.integer, tuple)):
-        return [value]
-    try:
-        return list(value)
-    except TypeError:
-        raise DatasetError(f"{what}: expected a value or a list of values, got {type(value).__name__}") from None
-
-
-class Dataset:
+class Dataset(FrameAccess, DerivedTables):
     """A dpp dataset folder (made by ``dpp ingest``). Cheap to open: it reads the manifest
-    once; call ``refresh()`` to see runs committed since."""
+    once; call ``refresh()`` to see runs committed since. Frames (``read_frame``,
+    ``iter_frames``, ...) come from ingest.framestore, derived tables (``write_derived``,
+    ``provenance``) from ingest.derived."""
 
     def __init__(self, path: str | os.PathLike) -> None:
         self.path = os.path.abspath(os.fspath(path))
@@ -133,12 +104,6 @@ class Dataset:
     def tables(self) -> list[str]:
         """Names of the ingest tables, then the derived tables present."""
         return list(tb.TABLES) + self.derived_tables()
-
-    def derived_tables(self) -> list[str]:
-        d = os.path.join(self.path, DERIVED_DIR)
-        if not os.path.isdir(d):
-            return []
-        return sorted(n for n in os.listdir(d) if _NAME.match(n) and os.path.isdir(os.path.join(d, n)))
 
     def _check_runs(self, runs) -> list[str]:
         wanted = _listify(runs, "runs")
@@ -196,7 +161,7 @@ class Dataset:
             groups[rel] = (p, [run_id])
         out = []
         for rel, (p, chosen) in groups.items():
-            whole = not mf.compacted_name(rel) or set(chosen) == self._contents().get(rel, set())
+            whole = not places.compacted_name(rel) or set(chosen) == self._contents().get(rel, set())
             out.append((p, chosen, whole))
         return out
 
@@ -321,264 +286,6 @@ class Dataset:
         if self._rank is None:
             self._rank = {r: i for i, r in enumerate(self.run_ids)}
         return self._rank
-
-    # -- frames -----------------------------------------------------------------------------
-
-    def _run_entry(self, run_id: str) -> dict:
-        if run_id not in self._state.active:
-            raise DatasetError(f"{self.path}: unknown run {run_id!r}")
-        return self._state.ingest_entry[run_id]
-
-    def _frames_of(self, run_id: str, camera: str) -> dict[str, np.ndarray]:
-        key = (run_id, camera)
-        idx = self._frame_cache.get(key)
-        if idx is None:
-            t = self.load("frames", runs=run_id, filter=pc.field("camera") == camera, as_="arrow",
-                          columns=["t_ns", "frame_index", "encoding", "chunk_offset", "message_offset", "size_bytes"])
-            idx = {c: t.column(c).to_numpy(zero_copy_only=False) for c in t.column_names}
-            order = np.argsort(idx["frame_index"], kind="stable")
-            idx = {c: v[order] for c, v in idx.items()}
-            if len(self._frame_cache) > 64:
-                self._frame_cache.clear()
-            self._frame_cache[key] = idx
-        return idx
-
-    def frame_index(self, run_id: str, camera: str, as_: str = "pandas"):
-        """The frame index of one camera of one run (t_ns, frame_index, where it lives)."""
-        return self.load("frames", runs=run_id, filter=pc.field("camera") == camera, as_=as_)
-
-    def calibration(self, run_id: str, camera: str) -> dict[str, Any]:
-        """The camera's calibration row as a dict (width_px, height_px, K_px, P_px, ...)."""
-        t = self.load("calibrations", runs=run_id, filter=pc.field("camera") == camera, as_="arrow")
-        if t.num_rows == 0:
-            raise DatasetError(f"{self.path}: run {run_id} has no calibration for camera {camera!r}")
-        return {k: v[0] for k, v in t.slice(0, 1).to_pydict().items()}
-
-    def recording_path(self, run_id: str) -> str:
-        """Where the recording of ``run_id`` is now: its path relative to the dataset folder
-        (the dataset and its recordings moved together), else its absolute path as ingested
-        (the dataset moved alone). Raises DatasetError naming the places looked at."""
-        return self._recording(run_id)
-
-    def _recording(self, run_id: str) -> str:
-        e = self._run_entry(run_id)
-        path, tried = mf.locate(e, self.path)
-        if path is not None:
-            return path
-        notes = []
-        for p in tried:
-            try:
-                notes.append(f"{p} has {os.path.getsize(p)} bytes, ingested {e.get('size_bytes')}")
-            except OSError as exc:
-                notes.append(f"{p}: {exc.strerror}")
-        changed = any("bytes, ingested" in n for n in notes)
-        hint = ("the recording changed since it was ingested; re-run dpp ingest on it" if changed else
-                f"if the recordings moved, run dpp ingest FOLDER --out {self.path} on their new place to "
-                "update the paths")
-        raise DatasetError(f"run {run_id}: cannot open its recording ({'; '.join(notes)}); {hint}")
-
-    def _payload(self, path: str, f, chunk_offset: int, message_offset: int, size: int) -> bytes:
-        if chunk_offset < 0:
-            f.seek(message_offset)
-            return f.read(size)
-        key = (path, chunk_offset)
-        if self._chunk_cache is not None and self._chunk_cache[0] == key:
-            data = self._chunk_cache[1]
-        else:
-            try:
-                data = read_chunk_data(f, chunk_offset)
-            except ScanError as exc:
-                raise DatasetError(f"{path}: cannot read the chunk at byte {chunk_offset}: {exc}") from None
-            self._chunk_cache = (key, data)
-        return data[message_offset:message_offset + size]
-
-    def _decode(self, run_id: str, camera: str, payload: bytes, encoding: str, where: str) -> np.ndarray:
-        try:
-            if encoding.startswith("ros2:"):  # a frame of a ROS 2 bag (dpp ingest --map): CDR Image/CompressedImage
-                from ingest.ros2.export import decode_image_cdr
-
-                return decode_image_cdr(payload, encoding)
-            if encoding == "raw":
-                msg = RawImage.FromString(payload)
-                if msg.encoding != "mono8" or msg.step != msg.width:
-                    raise DatasetError(f"{where}: RawImage encoding {msg.encoding!r} step {msg.step} width "
-                                       f"{msg.width}: only mono8 without padding is supported")
-                return decode_frame(msg.data, "raw", msg.width, msg.height)
-            msg = CompressedImage.FromString(payload)
-            cal = self._calibration_size(run_id, camera)
-            return decode_frame(msg.data, msg.format or encoding, cal[0], cal[1])
-        except RecordingError as exc:
-            raise DatasetError(f"{where}: {exc}") from None
-        except DatasetError:
-            raise
-        except Exception as exc:  # protobuf DecodeError
-            raise DatasetError(f"{where}: cannot parse the image message ({exc})") from None
-
-    def _calibration_size(self, run_id: str, camera: str) -> tuple[int, int]:
-        key = (run_id, "calibration:" + camera)
-        cached = self._frame_cache.get(key)
-        if cached is None:
-            c = self.calibration(run_id, camera)
-            cached = {"wh": np.array([c["width_px"], c["height_px"]])}
-            self._frame_cache[key] = cached
-        return int(cached["wh"][0]), int(cached["wh"][1])
-
-    def read_frame(self, run_id: str, camera: str, t_ns: int | None = None, *, index: int | None = None) -> np.ndarray:
-        """One frame of ``camera`` ("left"/"right") of run ``run_id`` as a (height, width)
-        uint8 array (grey levels), chosen by its exact time ``t_ns`` (ns since the
-        recording start) or by ``index`` (the camera's frame number, from 0). Reads only
-        the chunk that holds it from the recording."""
-        if (t_ns is None) == (index is None):
-            raise DatasetError("read_frame: give exactly one of t_ns and index")
-        idx = self._frames_of(run_id, camera)
-        if index is not None:
-            hits = np.flatnonzero(idx["frame_index"] == int(index))
-            what = f"index {index}"
-        else:
-            hits = np.flatnonzero(idx["t_ns"] == int(t_ns))
-            what = f"t_ns {t_ns}"
-        if hits.size == 0:
-            n = idx["t_ns"].size
-            span = f" (t_ns {idx['t_ns'].min()}..{idx['t_ns'].max()})" if n else ""
-            raise DatasetError(f"run {run_id} camera {camera!r}: no frame at {what}; it has {n} frames{span}")
-        i = int(hits[0])
-        path = self._recording(run_id)
-        with open(path, "rb") as f:
-            payload = self._payload(path, f, int(idx["chunk_offset"][i]), int(idx["message_offset"][i]),
-                                    int(idx["size_bytes"][i]))
-        return self._decode(run_id, camera, payload, str(idx["encoding"][i]),
-                            f"{path} {camera} frame {int(idx['frame_index'][i])}")
-
-    def iter_frames(self, run_id: str, camera: str, *, t_range: tuple[int | None, int | None] | None = None
-                    ) -> Iterator[tuple[int, np.ndarray]]:
-        """Yield (t_ns, image) for every frame of ``camera`` of ``run_id`` in order
-        (optionally within the half-open ``t_range`` in ns); each chunk of the recording
-        is read and decompressed once."""
-        for t, payload, encoding, where in self._iter_payloads(run_id, camera, t_range):
-            yield t, self._decode(run_id, camera, payload, encoding, where)
-
-    def iter_frame_messages(self, run_id: str, camera: str, *,
-                            t_range: tuple[int | None, int | None] | None = None) -> Iterator[tuple[int, Any]]:
-        """Yield (t_ns, message) for every frame of ``camera`` of ``run_id`` in order, the
-        message as recorded (a foxglove ``CompressedImage`` or ``RawImage``, pixels not
-        decoded): what a viewer that decodes images itself needs. Chunks are read, CRC-checked
-        and decompressed once each."""
-        for t, payload, encoding, where in self._iter_payloads(run_id, camera, t_range):
-            if encoding.startswith("ros2:"):  # a ROS 2 frame: decoded to grey and handed over as a mono8 RawImage
-                img = self._decode(run_id, camera, payload, encoding, where)
-                h, w = img.shape
-                yield t, RawImage(width=w, height=h, encoding="mono8", step=w, data=img.tobytes())
-                continue
-            try:
-                msg = (RawImage if encoding == "raw" else CompressedImage).FromString(payload)
-            except Exception as exc:  # protobuf DecodeError
-                raise DatasetError(f"{where}: cannot parse the image message ({exc})") from None
-            yield t, msg
-
-    def _iter_payloads(self, run_id: str, camera: str, t_range) -> Iterator[tuple[int, bytes, str, str]]:
-        idx = self._frames_of(run_id, camera)
-        sel = np.ones(idx["t_ns"].size, bool)
-        if t_range is not None:
-            if t_range[0] is not None:
-                sel &= idx["t_ns"] >= int(t_range[0])
-            if t_range[1] is not None:
-                sel &= idx["t_ns"] < int(t_range[1])
-        rows = np.flatnonzero(sel)
-        if rows.size == 0:
-            return
-        path = self._recording(run_id)
-        with open(path, "rb") as f:
-            for i in rows:
-                payload = self._payload(path, f, int(idx["chunk_offset"][i]), int(idx["message_offset"][i]),
-                                        int(idx["size_bytes"][i]))
-                yield (int(idx["t_ns"][i]), payload, str(idx["encoding"][i]),
-                       f"{path} {camera} frame {int(idx['frame_index'][i])}")
-
-    # -- derived tables ---------------------------------------------------------------------
-
-    def _parts_of(self, paths: list[str], runs: list[str]) -> list[str]:
-        """The part files that may hold rows of ``runs``: a part named after a run of the
-        dataset holds only that run's rows (``write_derived`` checks it), so the parts of
-        other runs are not opened; parts with other names (e.g. "all") may hold any run."""
-        chosen, known = set(runs), set(self._state.active)
-        keep = []
-        for p in paths:
-            part = os.path.basename(p)[:-len(".parquet")]
-            if part in chosen or part not in known:
-                keep.append(p)
-        return keep
-
-    def _derived_files(self, name: str) -> tuple[pa.Schema, list[str]]:
-        if not _NAME.match(name):
-            raise DatasetError(f"{self.path}: unknown table {name!r}")
-        d = os.path.join(self.path, DERIVED_DIR, name)
-        if not os.path.isdir(d):
-            raise DatasetError(f"{self.path}: unknown table {name!r}; ingest tables are {', '.join(tb.TABLES)}"
-                               + (f"; derived: {', '.join(self.derived_tables())}" if self.derived_tables() else ""))
-        paths = sorted(os.path.join(d, n) for n in os.listdir(d) if n.endswith(".parquet") and not n.startswith("."))
-        if not paths:
-            raise DatasetError(f"{self.path}: derived table {name!r} has no parts")
-        schema = pq.read_schema(paths[0])
-        return schema, paths
-
-    def write_derived(self, name: str, table, provenance: dict[str, Any], *, part: str = "all") -> str:
-        """Write (or atomically replace) part ``part`` of the derived table ``name``.
-
-        ``table``: a pyarrow Table or a pandas DataFrame (column names with units, and
-        ``run_id``/``episode`` columns when rows belong to runs). ``provenance``: a JSON-
-        serialisable dict with at least "inputs" (what it was computed from, e.g. run_ids,
-        table names, file hashes) and "parameters"; the dpp version, dataset schema
-        version, table name, part, row count and time (unix ns) are added. Use one part
-        per run (``part=run_id``) for per-run stages, the default "all" for whole-dataset
-        results. Returns the file path."""
-        if not _NAME.match(name) or name in tb.TABLES or name == "manifest":
-            raise DatasetError(f"write_derived: table name {name!r} must match [a-z][a-z0-9_]* and not be an "
-                               f"ingest table ({', '.join(tb.TABLES)})")
-        if not re.match(r"^[A-Za-z0-9_\-]{1,64}$", str(part)):
-            raise DatasetError(f"write_derived: part {part!r} must be 1-64 letters, digits, '_' or '-'")
-        if not isinstance(provenance, dict) or "inputs" not in provenance or "parameters" not in provenance:
-            raise DatasetError("write_derived: provenance must be a dict with 'inputs' and 'parameters'")
-        if not isinstance(table, pa.Table):
-            try:
-                table = pa.Table.from_pandas(table, preserve_index=False)
-            except Exception as exc:
-                raise DatasetError(f"write_derived: expected a pyarrow Table or pandas DataFrame ({exc})") from None
-        if str(part) in self._state.active and "run_id" in table.schema.names and table.num_rows:
-            ids = pc.unique(table.column("run_id").cast(pa.string())).to_pylist()
-            if ids != [str(part)]:
-                raise DatasetError(f"write_derived: part {part!r} is named after a run, so its rows must all have "
-                                   f"run_id {part!r}; got run_id(s) {', '.join(map(str, ids[:5]))}")
-        prov = dict(provenance)
-        prov.update({"dpp_version": __version__, "dataset_schema_version": tb.SCHEMA_VERSION, "table": name,
-                     "part": str(part), "rows": table.num_rows, "created_unix_ns": time.time_ns()})
-        try:
-            text = json.dumps(prov, sort_keys=True, allow_nan=True, default=str)
-        except (TypeError, ValueError) as exc:
-            raise DatasetError(f"write_derived: provenance is not JSON-serialisable ({exc})") from None
-        meta = dict(table.schema.metadata or {})
-        meta.pop(b"pandas", None)
-        meta.update({b"dpp.table": name.encode(), b"dpp.schema_version": tb.SCHEMA_VERSION.encode(),
-                     b"dpp.provenance": text.encode()})
-        table = table.replace_schema_metadata(meta)
-        folder = os.path.join(self.path, DERIVED_DIR, name)
-        os.makedirs(folder, exist_ok=True)
-        return mf.write_parquet_atomic(table, os.path.join(folder, f"{part}.parquet"))
-
-    def provenance(self, name: str, part: str | None = None) -> dict[str, Any] | dict[str, dict[str, Any]]:
-        """The provenance of a derived table: of one part, or {part: provenance} of all."""
-        _schema, paths = self._derived_files(name)
-        if part is not None:
-            own = [p for p in paths if os.path.basename(p) == f"{part}.parquet"]
-            paths = own or paths  # (not found: the error below lists the parts)
-        out = {}
-        for p in paths:
-            meta = pq.read_schema(p).metadata or {}
-            out[os.path.basename(p)[:-len(".parquet")]] = json.loads(meta.get(b"dpp.provenance", b"{}"))
-        if part is not None:
-            if part not in out:
-                raise DatasetError(f"derived table {name!r} has no part {part!r} (parts: {', '.join(sorted(out))})")
-            return out[part]
-        return out
 
 
 __all__ = ["Dataset", "DatasetError"]

@@ -25,27 +25,23 @@ become visible. Returns an ``ingest.extraction.Extraction``.
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
-import pyarrow as pa
 
-from ingest import manifest as mf
 from ingest import reconcile
-from ingest import tables as tb
-from ingest.batches import FLUSH_ROWS, STATE_COLS, VAR_COLS, Buffers
+from ingest.batches import FLUSH_ROWS, STATE_COLS, VAR_COLS, Buffers, runs_table
 from ingest.extraction import Extraction, ScanPass, classify_stop, run_file
+from ingest.indexing import BulkRows, episode_of
 from ingest.recording import channels as ch
 from ingest.recording import identity
 from ingest.recording.decoding import (CAMERA_OF, K_BLOB, K_CALIB, K_CAMERA_TF, K_CONTROL, K_EPISODE, K_FRAME,
                                        K_IMPACT, K_JOINT, K_MODE, K_PADDLE, K_POKE, K_STATE, K_TRUTH_IMPACT, Channel,
                                        ContractError, Decoded, Undecodable, decode, register)
-from ingest.recording.fastdecode import ImageFormats, paddle_poses
+from ingest.recording.fastdecode import paddle_poses
 from ingest.recording.recorder import RunMetadata
-from ingest.rows import TableFiles
 from ingest.recording.scan import (AttachmentRec, ChannelRec, ChunkUnit, DataEnd, FooterRec, MessageUnit, MetadataRec,
-                                   ScanError, SchemaRec)
-from ingest.tally import (C_FRAMES_LEFT, C_JOINTS, C_MIC, C_MODES, C_OBSERVER, C_POKES, C_SWITCHES, C_TRUTH,
+                                   ScanError)
+from ingest.rows import TableFiles
+from ingest.tally import (C_JOINTS, C_MIC, C_MODES, C_OBSERVER, C_POKES, C_SWITCHES, C_TRUTH,
                           C_TRUTH_IMPACTS, Tally, episodes_table)
 from pipeline.errors import RecordingError
 
@@ -64,14 +60,6 @@ _SCALAR_TABLE = {K_IMPACT: ("impacts", C_MIC), K_TRUTH_IMPACT: ("truth_impacts",
                  K_POKE: ("pokes", C_POKES)}
 
 
-def _episodes(marks: list, which: int, n: int) -> np.ndarray:
-    """Episode of each of ``n`` items from the (frames, paddles, episode) change marks."""
-    out = np.empty(n, np.int64)
-    for (start, ep), nxt in zip([(m[which], m[2]) for m in marks], [m[which] for m in marks[1:]] + [n]):
-        out[start:nxt] = ep
-    return out
-
-
 class _Extractor(ScanPass):
     def __init__(self, path: str, out_dir: str, token: str, size: int, mtime_ns: int) -> None:
         super().__init__(path, out_dir, token, size, mtime_ns)
@@ -82,8 +70,7 @@ class _Extractor(ScanPass):
         self.tally = Tally()
         self.files = TableFiles(out_dir, token, self.res)
         self.buffers = Buffers(self.files, self._run_id)
-        self.frame_index = [0, 0]
-        self.image_formats = ImageFormats()
+        self.bulk = BulkRows(self.tally, self.buffers, self.channels)
         self.run_meta: RunMetadata | None = None
         self.attachments = 0
         self.data_crc_ok = True
@@ -129,7 +116,7 @@ class _Extractor(ScanPass):
         """A message outside any chunk (message_offset: its file offset)."""
         info = self.channels.get(unit.channel_id)
         if info is not None and info.kind == K_FRAME:
-            self._frames(-1, [(unit.channel_id, unit.log_time_ns, 0, len(unit.data))],
+            self.bulk.frames(-1, [(unit.channel_id, unit.log_time_ns, 0, len(unit.data))],
                          np.array([self.tally.current_episode], np.int64), unit.data, message_offset=unit.offset)
             return None
         try:
@@ -156,7 +143,7 @@ class _Extractor(ScanPass):
             self._accept_batch(kind, topic, value, cols)
             return
         if kind == K_PADDLE:  # a pose outside any chunk
-            self._paddles([(0, log_time, 0, 0)], np.array([tally.current_episode], np.int64),
+            self.bulk.paddles([(0, log_time, 0, 0)], np.array([tally.current_episode], np.int64),
                           np.array([value], np.float64))
             return
         tally.accepted(topic, 1, 1)
@@ -295,9 +282,9 @@ class _Extractor(ScanPass):
         for item in decoded:
             accept(item)
         if frames:
-            self._frames(unit.offset, frames, _episodes(marks, 0, len(frames)), data)
+            self.bulk.frames(unit.offset, frames, episode_of(marks, 0, len(frames)), data)
         if paddles:
-            self._paddles(paddles, _episodes(marks, 1, len(paddles)), poses[0])
+            self.bulk.paddles(paddles, episode_of(marks, 1, len(paddles)), poses[0])
         return None
 
     def _parse_paddles(self, recs: list, data) -> np.ndarray:
@@ -309,61 +296,6 @@ class _Extractor(ScanPass):
             cid, log_time, off, size = recs[i]
             out[i] = self._decode(cid, log_time, data[off:off + size], "").value
         return out
-
-    def _times(self, times: np.ndarray) -> np.ndarray:
-        """Widen the time range by ``times`` (in arrival order); returns them from t0."""
-        tally = self.tally
-        if tally.t0 is None:
-            tally.time(int(times[0]))
-        tally.time(int(times.min()))
-        tally.time(int(times.max()))
-        return times - tally.t0
-
-    def _paddles(self, recs: list, eps: np.ndarray, poses: np.ndarray) -> None:
-        """Accept the paddle poses of one chunk (``poses`` from ``_parse_paddles``)."""
-        t = self._times(np.fromiter((r[1] for r in recs), np.int64, len(recs)))
-        self.tally.accepted(ch.ROBOT_PADDLE, len(recs), len(recs))
-        self.tally.check_order(ch.ROBOT_PADDLE, t)
-        self.buffers.add("paddle", {"episode": eps, "t_ns": t, "pose": poses}, len(recs))
-
-    def _frames(self, chunk_offset: int, frames: list, eps: np.ndarray, data, message_offset: int | None = None) -> None:
-        """Index the frames of one chunk (vectorised per channel): ``frames`` holds
-        (channel id, log time, payload offset, size), ``eps`` the open episode of each;
-        ``message_offset``: the file offset of a frame outside any chunk."""
-        arr = np.array(frames, dtype=np.int64)
-        cids, times, offs, sizes = arr.T
-        n = len(frames)
-        t = self._times(times)
-        cam = np.empty(n, np.int32)
-        enc = np.empty(n, np.int32)
-        index = np.empty(n, np.int64)
-        code = self.buffers.encoding_code
-        for cid in np.unique(cids).tolist():
-            topic, schema_name, _kind, camera = self.channels[cid]
-            sel = np.flatnonzero(cids == cid)
-            k = sel.size
-            self.tally.accepted(topic, k, k)
-            self.tally.check_order(topic, t[sel])
-            cam[sel] = camera
-            index[sel] = np.arange(self.frame_index[camera], self.frame_index[camera] + k)
-            self.frame_index[camera] += k
-            if schema_name == ch.RAW_IMAGE:
-                enc[sel] = code("raw")
-                continue
-            # the usual case: every payload ends with the channel's known tail (format, frame id)
-            fmt, ok = self.image_formats.known(cid, data, offs[sel], sizes[sel])
-            if fmt is not None:
-                enc[sel[ok]] = code(fmt)
-            for i in sel[~ok].tolist():
-                enc[i] = code(self.image_formats.format(cid, data, int(offs[i]), int(sizes[i])))
-        for e, c in zip(*np.unique(np.stack([eps, cam]), axis=1)):
-            if e >= 0:
-                self.tally.count(int(e), C_FRAMES_LEFT + int(c), int(np.count_nonzero((eps == e) & (cam == c))))
-        self.buffers.add("frames", {
-            "episode": eps, "camera": cam, "t_ns": t, "frame_index": index, "encoding": enc,
-            "chunk_offset": np.full(n, chunk_offset, np.int64),
-            "message_offset": offs if message_offset is None else np.full(n, message_offset, np.int64),
-            "size_bytes": sizes}, n)
 
     # -- concluding ---------------------------------------------------------------------------
 
@@ -425,33 +357,12 @@ class _Extractor(ScanPass):
                     self.res.run_id, [episodes[e] for e in keys], [self.tally.counts_of(e) for e in keys]))
             else:
                 self.res.rows["episodes"] = 0
-            self.files.write_whole("runs", self._runs_table())
+            self.files.write_whole("runs", runs_table(
+                self.res, self.path, self.out_dir, self.metadata, self.run_meta, self.tally.t0, len(self.tally.episodes)))
         except BaseException:
             self.files.wait()  # every write ends before the files are used or removed
             raise
         self.files.finish()
-
-    def _runs_table(self) -> pa.Table:
-        meta = self.run_meta
-        run = self.metadata.get(ch.METADATA_RUN, {})
-        calib = self.metadata.get(ch.METADATA_CALIBRATION, {}).get("stereo_json", "")
-        others = {k: v for k, v in self.metadata.items() if k != ch.METADATA_COUNTS}
-        res = self.res
-        row = {
-            "run_id": res.run_id, "path": self.path, "rel_path": mf.relative_path(self.path, self.out_dir),
-            "size_bytes": res.size_bytes, "sha256": res.sha256, "status": res.status, "complete": res.complete,
-            "source": run.get("source", ""), "seed": run.get("seed", ""),
-            "software_version": run.get("software_version", ""), "schema_version": run.get("schema_version", ""),
-            "frame_encoding": meta.frame_encoding if meta else run.get("frame_encoding", ""),
-            "thresholds_sha256": meta.thresholds_sha256 if meta else run.get("thresholds_sha256", ""),
-            "config_json": run.get("config_json", ""), "thresholds_json": run.get("thresholds_json", ""),
-            "created_by": run.get("created_by", ""), "calibration_json": calib,
-            "metadata_json": json.dumps(others, sort_keys=True),
-            "start_log_time_ns": self.tally.t0 if self.tally.t0 is not None else 0,
-            "duration_s": res.simulated_s, "n_episodes": len(self.tally.episodes),
-            "n_messages": res.messages_kept,
-        }
-        return pa.Table.from_pylist([row], schema=tb.schema("runs"))
 
 
 def extract(path: str, out_dir: str, token: str) -> Extraction:

@@ -18,7 +18,7 @@ kill (no trailing newline) is ignored.
 
 An entry (dict): ``path`` (absolute, as ingested), ``rel_path`` (the same file relative to
 the dataset folder, '/'-separated, or None when no relative path exists: see
-``relative_path``), ``size_bytes``, ``mtime_ns``,
+``ingest.places.relative_path``), ``size_bytes``, ``mtime_ns``,
 ``sha256``, ``run_id``, ``status`` ("ingested", "partial", "skipped" or "failed"),
 ``duplicate_of`` (for "skipped": the path that holds the same content), ``complete``,
 ``messages_kept``, ``simulated_s`` (s of log time), ``channels`` (topic -> schema,
@@ -30,11 +30,11 @@ file ended), ``dpp_version``, ``recording_schema_version``, ``dataset_schema_ver
 and ``relocated_to``.
 
 The state (``ManifestState``): the latest entry of every input, an input being named by its
-*key* (``entry_key``: ``rel_path`` when there is one, else ``path``), so that a dataset moved
+*key* (``ingest.places.entry_key``: ``rel_path`` when there is one, else ``path``), so that a dataset moved
 together with its recordings still knows them; a run is *active* when the latest entry of
 some input references it with status ingested, partial or skipped; its rows are those
 written by its ingesting entry (the last ingested/partial entry with that run_id). Shard
-manifests merge by construction: the state is computed over all logs. ``locate`` finds an
+manifests merge by construction: the state is computed over all logs. ``places.locate`` finds an
 entry's recording (relative path first, then the absolute path as ingested).
 """
 
@@ -52,6 +52,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from ingest.atomic import host_token
+from ingest.places import entry_key
 from ingest.atomic import write_parquet as write_parquet_atomic  # (the name the ingest modules use)
 
 MANIFEST_DIR = "manifest"
@@ -76,67 +77,6 @@ def new_session(shard: str = "") -> str:
     """A unique session name: UTC time, host, pid, shard, random suffix."""
     stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
     return f"{stamp}-{host_token()}-{os.getpid()}{shard}-{uuid.uuid4().hex[:6]}"
-
-
-def relative_path(path: str, root: str) -> str | None:
-    """``path`` relative to the dataset folder ``root`` ('/'-separated, both resolved through
-    symbolic links), or None when no relative path exists: another drive, or the two share
-    no folder but the filesystem root (a relative path through the root would break as soon
-    as either moves, so the absolute path is kept)."""
-    a, r = os.path.realpath(path), os.path.realpath(root)
-    try:
-        common = os.path.commonpath([a, r])
-        rel = os.path.relpath(a, r)
-    except ValueError:  # different drives (Windows)
-        return None
-    if os.path.dirname(common) == common:  # only the filesystem root in common
-        return None
-    return rel.replace(os.sep, "/")
-
-
-def entry_key(e: dict) -> str:
-    """The name of an entry's input in the state: its ``rel_path``, else its ``path``."""
-    return e.get("rel_path") or e["path"]
-
-
-def input_key(path: str, root: str) -> str:
-    """The key an input at ``path`` (absolute) has in the dataset at ``root``."""
-    return relative_path(path, root) or path
-
-
-def key_location(e: dict, root: str) -> str:
-    """The file an entry's key names in the dataset at ``root`` (its current place)."""
-    rel = e.get("rel_path")
-    if rel:
-        return os.path.normpath(os.path.join(os.path.realpath(root), *rel.split("/")))
-    return e["path"]
-
-
-def _holds(path: str, size: Any) -> bool:
-    try:
-        return os.path.getsize(path) == size
-    except OSError:
-        return False
-
-
-def locate(e: dict, root: str) -> tuple[str | None, list[str]]:
-    """(the recording of entry ``e`` of the dataset at ``root``, or None; the places looked
-    at). The relative path is tried first (the dataset and its recordings moved together),
-    then the absolute path as ingested (the dataset moved alone); a place holds the
-    recording when a file of the ingested size is there."""
-    tried = []
-    for p in (key_location(e, root), e["path"]):
-        if p in tried:
-            continue
-        tried.append(p)
-        if _holds(p, e.get("size_bytes")):
-            return p, tried
-    return None, tried
-
-
-def at_key(e: dict, root: str) -> bool:
-    """Whether the recording of ``e`` is where its key says (the key is not stale)."""
-    return _holds(key_location(e, root), e.get("size_bytes"))
 
 
 def _entry_key(e: dict) -> tuple:
@@ -363,63 +303,10 @@ def consolidate(root: str) -> str:
             fcntl.flock(lock.fileno(), fcntl.LOCK_UN)
 
 
-COMPACT_LOCK = ".compact.lock"
-
-
-def compacted_name(rel: str) -> bool:
-    """Whether the dataset file ``rel`` (``<table>/<name>.parquet``) is a compacted file
-    (``c-*.parquet``, rows of many runs, written only by ``ingest.compact``) rather than the
-    file of one run (``<run_id>.parquet``)."""
-    return rel.rsplit("/", 1)[-1].startswith("c-")
-
-
-def own_file(rel: str, run_id: str) -> bool:
-    """Whether ``rel`` is the per-run file of ``run_id`` (the only kind ingest may remove)."""
-    return rel.rsplit("/", 1)[-1] == f"{run_id}.parquet"
-
-
-class DatasetLock:
-    """The dataset's compaction lock (``manifest/.compact.lock``, an flock): ingest sessions
-    hold it shared (shards run together), ``dpp compact`` holds it exclusive, so a
-    compaction never runs beside an ingest that could commit a new version of a run it is
-    copying. ``acquire(block=False)`` returns False when it is held the other way."""
-
-    def __init__(self, root: str, exclusive: bool) -> None:
-        self.path = os.path.join(root, MANIFEST_DIR, COMPACT_LOCK)
-        self.exclusive = exclusive
-        self._f = None
-
-    def acquire(self, block: bool = True) -> bool:
-        os.makedirs(os.path.dirname(self.path), exist_ok=True)
-        f = open(self.path, "a+")
-        flags = (fcntl.LOCK_EX if self.exclusive else fcntl.LOCK_SH) | (0 if block else fcntl.LOCK_NB)
-        try:
-            fcntl.flock(f.fileno(), flags)
-        except BlockingIOError:
-            f.close()
-            return False
-        self._f = f
-        return True
-
-    def release(self) -> None:
-        if self._f is not None:
-            fcntl.flock(self._f.fileno(), fcntl.LOCK_UN)
-            self._f.close()
-            self._f = None
-
-    def __enter__(self) -> DatasetLock:
-        self.acquire()
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.release()
-
-
 def latest_table(state: ManifestState) -> pa.Table:
     """The latest entry of every input, sorted by path (MANIFEST_SCHEMA)."""
     return entries_table(sorted(state.latest.values(), key=lambda e: (e["path"], entry_key(e))))
 
 
-__all__ = ["DatasetLock", "ManifestState", "LogWriter", "compacted_name", "own_file", "MANIFEST_DIR", "MANIFEST_SCHEMA", "at_key", "consolidate", "entries_table",
-           "entry_key", "input_key", "key_location", "latest_table", "load_entries", "load_state", "locate",
-           "new_session", "host_token", "relative_path"]
+__all__ = ["ManifestState", "LogWriter", "MANIFEST_DIR", "MANIFEST_SCHEMA", "consolidate", "entries_table",
+           "latest_table", "load_entries", "load_state", "new_session"]

@@ -14,13 +14,15 @@ from __future__ import annotations
 
 import concurrent.futures
 import os
-from typing import Any, Mapping
+from typing import TYPE_CHECKING, Any, Mapping
 
 import pyarrow as pa
 import pyarrow.parquet as pq
 
 from ingest import tables as tb
-from ingest.extraction import Extraction
+
+if TYPE_CHECKING:
+    from ingest.extraction import Extraction
 
 _WRITERS = concurrent.futures.ThreadPoolExecutor(max_workers=2, thread_name_prefix="dpp-parquet")
 

@@ -27,7 +27,7 @@ import pytest
 
 from dpp.cli import main as dpp_main
 from ingest import compact as cp
-from ingest import manifest as mf
+from ingest.lock import DatasetLock
 from ingest import tables as tb
 from ingest.dataset import Dataset
 from ingest.ingest import ingest
@@ -198,7 +198,6 @@ def test_relocation_after_compaction_rewrites_only_the_run_row(recordings, tmp_p
 _CHILD = r"""
 import os, signal, sys
 from ingest import compact as cp
-from ingest import manifest as mf
 phase = sys.argv[2]
 def die(*_a, **_k):
     os.kill(os.getpid(), signal.SIGKILL)
@@ -258,7 +257,7 @@ def test_cli_ingest_compact_and_the_lock(recordings, tmp_path, capsys):
     s = json.loads(capsys.readouterr().out)
     assert s["compaction"] is None and s["files_before"] == s["files_after"]
     # while an ingest session holds the dataset, compact --no-wait does nothing
-    lock = mf.DatasetLock(str(ds_dir), exclusive=False)
+    lock = DatasetLock(str(ds_dir), exclusive=False)
     assert lock.acquire()
     try:
         assert dpp_main(["compact", str(ds_dir), "--no-wait"]) == 0

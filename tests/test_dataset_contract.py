@@ -24,7 +24,8 @@ from mcap.writer import Writer as McapWriter
 from ingest.recording import channels as ch
 from ingest import tables as tb
 from ingest.dataset import Dataset
-from ingest.ingest import EMPTY_FILE, ingest
+from ingest.folder import EMPTY_FILE
+from ingest.ingest import ingest
 from ingest.recording.reader import iter_decoded
 from ingest.stages.simulate import simulate_batch
 from pipeline.camera import StereoCalibration

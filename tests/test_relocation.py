@@ -17,7 +17,7 @@ import pytest
 
 from dpp.cli import main as dpp_main
 from ingest import ingest as ingest_mod
-from ingest import manifest as mf
+from ingest import places
 from ingest.dataset import Dataset, DatasetError
 from ingest.ingest import IngestError, ingest
 from ingest.stages.simulate import simulate_batch
@@ -67,13 +67,13 @@ def _json_ingest(capsys, *argv) -> tuple[int, dict]:
 
 def test_relative_path_rule(tmp_path):
     root = tmp_path / "lab" / "ds"
-    assert mf.relative_path(str(tmp_path / "lab" / "recs" / "a.mcap"), str(root)) == "../recs/a.mcap"
-    assert mf.relative_path(str(root / "x" / "b.mcap"), str(root)) == "x/b.mcap"
+    assert places.relative_path(str(tmp_path / "lab" / "recs" / "a.mcap"), str(root)) == "../recs/a.mcap"
+    assert places.relative_path(str(root / "x" / "b.mcap"), str(root)) == "x/b.mcap"
     # nothing in common but the filesystem root: no relative path (the absolute one is kept)
     top = os.path.abspath(os.sep)
     assert os.path.commonpath([str(tmp_path), os.path.join(top, "zz-elsewhere")]) == top
-    assert mf.relative_path(os.path.join(top, "zz-elsewhere", "c.mcap"), str(root)) is None
-    assert mf.input_key(os.path.join(top, "zz-elsewhere", "c.mcap"), str(root)) == os.path.join(
+    assert places.relative_path(os.path.join(top, "zz-elsewhere", "c.mcap"), str(root)) is None
+    assert places.input_key(os.path.join(top, "zz-elsewhere", "c.mcap"), str(root)) == os.path.join(
         top, "zz-elsewhere", "c.mcap")
 
 

@@ -14,20 +14,18 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import math
 import os
 from typing import Any, Callable
 
 import numpy as np
 
-from ingest import manifest as mf
-from ingest import tables as tb
+from ingest import places
 from ingest.extraction import Extraction
 from ingest.recording import channels as ch
 from ingest.recording.decoding import ContractError
 from ingest.ros2.topicmap import TopicMap
 from ingest.rows import TableFiles
-from ingest.tally import COUNT_COLUMNS, INIT_COLUMNS, EpisodeMarks, episodes_table
+from ingest.tally import COUNT_COLUMNS, EpisodeMarks, episodes_table
 from pipeline.errors import DppError
 
 WORLD = ch.PADDLE_PARENT_FRAME  # "world": the parent frame of the camera_transforms rows
@@ -372,7 +370,7 @@ def _runs_row(w: _Writer, bag: BagContent, res: Extraction, m: TopicMap, path: s
                      "map_sha256": m.sha256, "custom_data": custom}}
     enc = sorted({r[5] for r in bag.frames})
     duration_s = ((bag.log_max or 0) - (bag.log_min or 0)) / 1e9
-    w.write("runs", {"path": [path], "rel_path": [mf.relative_path(path, out_dir)], "size_bytes": [res.size_bytes],
+    w.write("runs", {"path": [path], "rel_path": [places.relative_path(path, out_dir)], "size_bytes": [res.size_bytes],
                      "sha256": [res.sha256], "status": [res.status], "complete": [res.complete], "source": [source],
                      "seed": [run_meta.get("seed", m.seed) if m.from_bag else m.seed],
                      "software_version": [run_meta.get("software_version", "")],
