@@ -68,7 +68,9 @@ def fast_decode_batch(msg_name: str, data: bytes):
     """(scalars, columns) exactly as ``ingest.recording.wire.decode_batch`` returns them (columns as
     read-only arrays over ``data``), for the canonical encoding the recorder writes: each
     field once, one-byte keys, packed columns, one-byte uint32 values. Returns None for
-    anything else; the caller then uses wire.decode_batch, which handles every encoding."""
+    anything else; the caller then uses wire.decode_batch, which handles every encoding.
+    One loop over the fields, not a function per wire type: this runs for every batch
+    message of every recording, and a call per field would cost more than the decoding."""
     layout = _LAYOUTS.get(msg_name)
     if layout is None:
         layout = _LAYOUTS[msg_name] = _Layout(msg_name)

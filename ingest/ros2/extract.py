@@ -6,7 +6,8 @@ recordings (``ingest.recording.scan.McapScan``: every CRC and record checked, th
 way), decodes the messages of the topics the map names with rosbags' CDR deserializer
 (the bag's own ``ros2msg`` schemas register types the typestore does not know), and
 writes the same tables, with the same columns and units, as ``ingest.extract`` writes for
-a dpp recording. The caller (``ingest.ingest``) commits them as it commits any run.
+a dpp recording (``ingest.ros2.tables``, through the row writer of ``ingest.rows``). The
+caller (``ingest.ingest``) commits them as it commits any run.
 
 Time. Each topic's time is its messages' header stamps or log times (``[time]`` of the
 map) plus its clock offset; ``t_ns`` counts from the earliest such time of the file
@@ -41,7 +42,8 @@ from ingest.extraction import Extraction, ScanPass, classify_stop, run_file
 from ingest.recording.decoding import Undecodable
 from ingest.recording.scan import ChannelRec, ChunkUnit, Header, MessageUnit, MetadataRec, ScanError
 from ingest.ros2.export import T_COMPRESSED, T_IMAGE, T_INFO, T_JOINTS, T_TF, quaternion_to_rotation, typestore
-from ingest.ros2.tables import BagContent, MapError, write_tables
+from ingest.ros2.bag import BagContent, MapError
+from ingest.ros2.tables import write_tables
 from ingest.ros2.topicmap import TopicMap
 from ingest.rows import TableFiles
 from ingest.tally import Tally

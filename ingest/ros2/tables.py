@@ -4,7 +4,7 @@
 takes ``t0`` (the earliest time of the file), finds the episodes (``find_episodes``: from
 a marker topic, the gaps of one topic, or a table of times in the map), gives each row
 the episode whose [start, end] holds its time (-1 outside every episode), builds the
-stereo calibration from the cameras' CameraInfo and extrinsics (``stereo``), and writes
+stereo calibration (``ingest.ros2.calibration.stereo``), and writes
 every table through ``ingest.rows.TableFiles``, with the columns and units a dpp
 recording's tables have. Any disagreement with the map raises ``MapError``.
 """
@@ -22,35 +22,16 @@ import numpy as np
 from ingest import places
 from ingest.extraction import Extraction
 from ingest.recording import channels as ch
-from ingest.recording.decoding import ContractError
 from ingest.ros2.topicmap import TopicMap
+from ingest.ros2.bag import BagContent, MapError
+from ingest.ros2.calibration import stereo
 from ingest.rows import TableFiles
 from ingest.tally import COUNT_COLUMNS, EpisodeMarks, episodes_table
-from pipeline.errors import DppError
 
 WORLD = ch.PADDLE_PARENT_FRAME  # "world": the parent frame of the camera_transforms rows
 _STATE = ("x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps")
 _VAR = ("var_x_m2", "var_y_m2", "var_z_m2", "var_vx_m2ps2", "var_vy_m2ps2", "var_vz_m2ps2")
 _BLOB = ("u_px", "v_px", "mass", "found", "window_u_px", "window_v_px", "window_half_px")
-
-
-class MapError(ContractError):
-    """The bag does not fit the map (the file fails)."""
-
-
-@dataclasses.dataclass
-class BagContent:
-    """What the pass kept of one bag file (times in ns as read, before ``t0``)."""
-
-    rows: dict[str, list]  # role -> row tuples (see ingest.ros2.extract._row)
-    frames: list  # (camera, t, chunk_offset, message_offset, size, encoding)
-    calib: dict[str, list]  # camera -> CameraInfo rows where the calibration changes
-    static_tf: dict[str, tuple[str, np.ndarray, np.ndarray]]  # child frame -> (parent, t, R)
-    metadata: dict[str, dict[str, str]]
-    profile: str | None
-    library: str
-    log_min: int | None
-    log_max: int | None
 
 
 def custom_data(metadata: dict[str, dict[str, str]]) -> dict[str, str]:
@@ -67,71 +48,6 @@ def custom_data(metadata: dict[str, dict[str, str]]) -> dict[str, str]:
         return {str(k): str(v) for k, v in cd.items()}
     except Exception:
         return {}
-
-
-def _world_pose(bag: BagContent, m: TopicMap, frame: str, key: str) -> tuple[np.ndarray, np.ndarray]:
-    """(R, t) of ``frame`` in the world frame (x_world = R x_frame + t) from /tf_static."""
-    world = m.world_frame
-    R, t = np.eye(3), np.zeros(3)
-    f = frame
-    seen = set()
-    while f != world:
-        if f in seen or f not in bag.static_tf:
-            raise MapError(f"extrinsics: no chain of transforms from {world!r} to {frame!r} on "
-                           f"{m.extrinsics_topic} (map keys extrinsics.topic, {key}, time.world_frame); "
-                           f"static frames: {', '.join(sorted(bag.static_tf)) or 'none'}")
-        seen.add(f)
-        parent, tp, Rp = bag.static_tf[f]
-        R, t = Rp @ R, Rp @ t + tp
-        f = parent
-    return R, t
-
-
-def stereo(bag: BagContent, m: TopicMap, custom: dict[str, str], complete: bool) -> str:
-    """The StereoCalibration JSON from the cameras' CameraInfo and extrinsics ("" when a
-    partial file has no CameraInfo of a camera)."""
-    if m.from_bag and custom.get("dpp.calibration"):
-        return custom["dpp.calibration"]
-    K, D, R, T = [], [], [], []
-    size = None
-    for name in ("left", "right"):
-        rows = bag.calib[name]
-        cam = m.cameras[name]
-        if not rows:
-            if complete:
-                raise MapError(f"topic {cam.info} (map key cameras.{name}.info): no CameraInfo message")
-            return ""
-        _c, _t, frame_id, w, h, model, d, k, _r, _p = rows[0]
-        if len(k) != 9 or not any(k):
-            raise MapError(f"topic {cam.info} (map key cameras.{name}.info): K has {len(k)} values / is zero")
-        if model not in ("plumb_bob", "", "none") and any(d[5:]):
-            raise MapError(f"topic {cam.info} (map key cameras.{name}.info): distortion model {model!r} with "
-                           f"{len(d)} coefficients; dpp models plumb_bob (k1, k2, p1, p2, k3)")
-        if size is None:
-            size = (w, h)
-        elif size != (w, h):
-            raise MapError(f"cameras.left and cameras.right: image sizes differ ({size[0]}x{size[1]} vs "
-                           f"{w}x{h}); dpp's stereo model needs one size")
-        K.append(np.asarray(k).reshape(3, 3).tolist())
-        D.append((list(d) + [0.0] * 5)[:5])
-        if m.extrinsics_source == "map":
-            Rm = np.asarray(cam.rotation).reshape(3, 3)
-            tm = np.asarray(cam.translation)
-        else:
-            Rwc, twc = _world_pose(bag, m, cam.frame or frame_id, f"cameras.{name}.frame")
-            Rm, tm = Rwc.T, -Rwc.T @ twc
-        R.append(Rm.tolist())
-        T.append(tm.tolist())
-    centers = [(-np.asarray(R[i]).T @ np.asarray(T[i])).tolist() for i in range(2)]
-    from pipeline.camera import StereoCalibration
-
-    doc = {"names": ["left", "right"], "K": K, "D": D, "R": R, "t": T, "width": size[0], "height": size[1],
-           "centers": centers}
-    try:
-        StereoCalibration.from_dict(doc)
-    except DppError as exc:
-        raise MapError(f"stereo calibration from the bag: {exc}") from None
-    return json.dumps(doc, sort_keys=True)
 
 
 def _gap_episodes(bag: BagContent, m: TopicMap) -> list[EpisodeMarks]:
@@ -428,4 +344,4 @@ def write_tables(bag: BagContent, m: TopicMap, res: Extraction, files: TableFile
     res.recording_schema_version = ch.SCHEMA_VERSION
 
 
-__all__ = ["BagContent", "MapError", "custom_data", "find_episodes", "stereo", "write_tables"]
+__all__ = ["custom_data", "find_episodes", "write_tables"]
