@@ -117,7 +117,7 @@ class _Extractor(ScanPass):
         info = self.channels.get(unit.channel_id)
         if info is not None and info.kind == K_FRAME:
             self.bulk.frames(-1, [(unit.channel_id, unit.log_time_ns, 0, len(unit.data))],
-                         np.array([self.tally.current_episode], np.int64), unit.data, message_offset=unit.offset)
+                             np.array([self.tally.current_episode], np.int64), unit.data, message_offset=unit.offset)
             return None
         try:
             item = self._decode(unit.channel_id, unit.log_time_ns, unit.data, f"file byte {unit.offset}")
@@ -144,7 +144,7 @@ class _Extractor(ScanPass):
             return
         if kind == K_PADDLE:  # a pose outside any chunk
             self.bulk.paddles([(0, log_time, 0, 0)], np.array([tally.current_episode], np.int64),
-                          np.array([value], np.float64))
+                              np.array([value], np.float64))
             return
         tally.accepted(topic, 1, 1)
         t0 = tally.t0 or 0
