@@ -198,6 +198,7 @@ def test_relocation_after_compaction_rewrites_only_the_run_row(recordings, tmp_p
 _CHILD = r"""
 import os, signal, sys
 from ingest import compact as cp
+from ingest import manifest as mf
 phase = sys.argv[2]
 def die(*_a, **_k):
     os.kill(os.getpid(), signal.SIGKILL)
