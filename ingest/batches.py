@@ -21,7 +21,7 @@ import pyarrow.compute as pc
 from ingest import places
 from ingest import tables as tb
 from ingest.recording import channels as ch
-from ingest.recording.recorder import RunMetadata
+from ingest.recording.runmeta import RunMetadata
 from ingest.rows import TableFiles
 
 if TYPE_CHECKING:

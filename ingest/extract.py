@@ -37,7 +37,7 @@ from ingest.recording.decoding import (CAMERA_OF, K_BLOB, K_CALIB, K_CAMERA_TF, 
                                        K_IMPACT, K_JOINT, K_MODE, K_PADDLE, K_POKE, K_STATE, K_TRUTH_IMPACT, Channel,
                                        ContractError, Decoded, Undecodable, decode, register)
 from ingest.recording.fastdecode import paddle_poses
-from ingest.recording.recorder import RunMetadata
+from ingest.recording.runmeta import RunMetadata
 from ingest.recording.scan import (AttachmentRec, ChannelRec, ChunkUnit, DataEnd, FooterRec, MessageUnit, MetadataRec,
                                    ScanError)
 from ingest.rows import TableFiles

@@ -14,6 +14,7 @@ import dataclasses
 import math
 from typing import Any, Iterable, NamedTuple
 
+from ingest.recording import identity
 from ingest.recording import channels as ch
 
 
@@ -72,7 +73,7 @@ class RecordingInfo:
     @property
     def run_id(self) -> str:
         """The run_id ``dpp ingest`` gives this file (first 16 hex digits of its SHA-256)."""
-        return self.sha256[:16]
+        return identity.run_id(self.sha256)
 
     def warning(self) -> str | None:
         """One line saying what is wrong and what was lost, or None for a sound file."""
