@@ -153,7 +153,7 @@ def take_segment(logs: Logs, frames_on: bool) -> Segment:
         control=logs.control[: n[C_CTRL]].copy())
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def push(buf, counts, ch: int):
     """The record for a new sample in stream ch (its row index counted), or the last row
     again when the buffer is full (``room`` keeps the loop from getting there)."""
@@ -164,7 +164,7 @@ def push(buf, counts, ch: int):
     return buf[i]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def room(counts, caps) -> bool:
     """Room for one more servo tick: five rows free in every buffer (a tick writes at most
     four impacts, and a microphone row for each bounce and a false alarm)."""

@@ -125,38 +125,47 @@ def advance(st, obr, ctl, t_stop: float, par, law, rig, logs, rng) -> None:
     record array)."""
     s = st[0]
     ob = obr[0]
-    sc = Scratch(np.zeros((16, 3)), np.zeros((Q_ROWS, 3)), np.zeros(6), np.zeros(TICK_ROWS, dtype=MOTION_DTYPE))
-    Q = sc.Q
+    # the bundles are unpacked once per call: the per-tick steps take the arrays they use
+    # (a tuple of arrays handed to a function costs a reference count per array and call)
+    counts, boxes, perfect = logs.counts, rig.boxes, rig.perfect
+    W, Q, est = np.zeros((16, 3)), np.zeros((Q_ROWS, 3)), np.zeros(6)
+    rows = np.zeros(TICK_ROWS, dtype=MOTION_DTYPE)
+    sc = Scratch(W, Q, est, rows)
+    phys, robot, obsp = par.phys, par.robot, par.obsp
+    dt, frame_dt = robot.servo_dt_s, 1.0 / par.cams.rate_hz
     while s.t < t_stop - 1e-9 and s.outcome == 0:
-        if not room(logs.counts, logs.caps):
+        if not room(counts, logs.caps):
             break
         t = s.t
-        _sense(s, ob, t, par, rig.perfect, logs, rng, sc)
-        _poke(s, t, par.pokes, rig.poke_schedule, logs, rng)
-        _control(s, ob, ctl, t, par, law, rig, logs, sc)
+        _sense(s, ob, t, phys, robot, obsp, par.cams.latency_s, par.mic, perfect, counts, logs.observer, logs.mic,
+               Q, rng)
+        _poke(s, t, par.pokes, rig.poke_schedule, counts, logs.pokes, rng)
+        _control(s, ob, ctl, t, phys, robot, obsp, par.dep, law, perfect, rig.frames_on, counts, logs.control,
+                 logs.modes, logs.paddle, W, Q, est)
         Q[Q_START][:] = s.q
         Q[QD_START][:] = s.qd
         _remember_tick(s.joint_hist, s.tick, t, Q[Q_START], Q[QD_START], Q[Q_REF], Q[QD_REF])
-        n_rows = ball_over_tick(s, t, par, rig.boxes, logs, rng, sc)
-        frames_in_tick(s, ob, t, n_rows, par, rig, logs, rng, sc)
-        _servo_end(s, par.robot, logs, sc)
-        if rig.boxes.shape[0] > 0:
+        n_rows = ball_over_tick(s, t, phys, robot, par.mic, boxes, counts, logs.impacts, logs.mic, rng, W, Q, rows)
+        if s.frame_k * frame_dt < t + dt - 1e-12:  # a frame falls in this tick
+            frames_in_tick(s, ob, t, n_rows, par, rig, logs, rng, sc)
+        _servo_end(s, par.robot, counts, logs.joints, Q)
+        if boxes.shape[0] > 0:
             if s.outcome == NONE:
-                check_obstacles(s, rig.boxes, par.phys.ball_radius_m, par.robot, sc.W)
+                check_obstacles(s, boxes, par.phys.ball_radius_m, par.robot, W)
             if s.outcome != NONE:  # the episode ends with this tick, as for every outcome
                 s.t_end = s.t
-        check_outcome(s, par.phys, par.robot, par.dep, par.ep, sc.W)
+        check_outcome(s, par.phys, par.robot, par.dep, par.ep, W)
 
 
-@njit(cache=True)
-def _sense(s, ob, t: float, par, perfect: bool, logs, rng, sc) -> None:
+@njit(cache=True, inline="always")
+def _sense(s, ob, t: float, phys, robot, obsp, latency: float, mic, perfect: bool, counts, obs_log, mic_log, Q,
+           rng) -> None:
     """1. The sensing events due at the start of the tick at t [s]: camera measurements
     whose latency has elapsed, microphone events (an impact reset with the paddle as it
     was at the event's time), microphone false alarms."""
-    phys, obsp, robot = par.phys, par.obsp, par.robot
-    _deliver(s, ob, t, par.cams.latency_s, phys, obsp, logs)
+    _deliver(s, ob, t, latency, phys, obsp, counts, obs_log)
     dt, wn = robot.servo_dt_s, 2.0 * math.pi * robot.servo_bandwidth_hz
-    qm, qdm = sc.Q[Q_MIC], sc.Q[QD_MIC]
+    qm, qdm = Q[Q_MIC], Q[QD_MIC]
     k = 0
     while k < s.n_mic:
         if s.mic_deliver[k] <= t + 1e-12:
@@ -174,9 +183,8 @@ def _sense(s, ob, t: float, par, perfect: bool, logs, rng, sc) -> None:
             s.n_mic -= 1
         else:
             k += 1
-    mic = par.mic
     if t >= s.next_false:
-        me = push(logs.mic, logs.counts, C_MIC)
+        me = push(mic_log, counts, C_MIC)
         me.t_s = t
         me.amplitude = 0.1 + 0.4 * rng.random()
         queue_mic(s, t, t + MIC_LATENCY_S)
@@ -184,8 +192,8 @@ def _sense(s, ob, t: float, par, perfect: bool, logs, rng, sc) -> None:
                             if mic.false_alarm_rate_hz > 0 else math.inf)
 
 
-@njit(cache=True)
-def _deliver(s, ob, t: float, latency: float, phys, obsp, logs) -> None:
+@njit(cache=True, inline="always")
+def _deliver(s, ob, t: float, latency: float, phys, obsp, counts, obs_log) -> None:
     """Apply measurements whose latency [s] has elapsed by time t [s]; log the posterior."""
     g = phys.gravity_mps2
     i = 0
@@ -206,7 +214,7 @@ def _deliver(s, ob, t: float, latency: float, phys, obsp, logs) -> None:
                 ob.tracking = 0
                 ob.valid = 0
         if ob.tracking == 1:
-            o = push(logs.observer, logs.counts, C_OBS)
+            o = push(obs_log, counts, C_OBS)
             b = predict(ob, tk, g)
             o.t_s = tk
             o.pos_m[:] = b[:3]
@@ -223,8 +231,8 @@ def _deliver(s, ob, t: float, latency: float, phys, obsp, logs) -> None:
         s.n_pend -= i
 
 
-@njit(cache=True)
-def _poke(s, t: float, pokes, schedule, logs, rng) -> None:
+@njit(cache=True, inline="always")
+def _poke(s, t: float, pokes, schedule, counts, poke_log, rng) -> None:
     """2. A random poke when its exponential clock is due, a scheduled one at its time: the
     ball's velocity jumps (a resting ball pushed off the blade leaves it); logged."""
     poke = False
@@ -251,21 +259,20 @@ def _poke(s, t: float, pokes, schedule, logs, rng) -> None:
         nx, ny, nz = blade_normal_xyz(s.q[0], s.q[1], s.q[2])
         if dvx * nx + dvy * ny + dvz * nz > 0.0:
             s.contact = 0
-    pk = push(logs.pokes, logs.counts, C_POKE)
+    pk = push(poke_log, counts, C_POKE)
     pk.t_s = t
     pk.dv_mps[0] = dvx
     pk.dv_mps[1] = dvy
     pk.dv_mps[2] = dvz
 
 
-@njit(cache=True)
-def _control(s, ob, ctl, t: float, par, law, rig, logs, sc) -> None:
+@njit(cache=True, inline="always")
+def _control(s, ob, ctl, t: float, phys, robot, obsp, dep, law, perfect: bool, frames_on: bool, counts,
+             control_log, mode_log, paddle_log, W, Q, est) -> None:
     """3. The control step on the observer's prediction for t [s] (the truth only with
-    perfect sensing); its input, the mode and features are logged, the reference it
-    returns goes to sc.Q[Q_REF], sc.Q[QD_REF] and the loop state."""
-    phys, robot, obsp = par.phys, par.robot, par.obsp
-    est = sc.est
-    if rig.perfect:
+    perfect sensing), est its input; the input, the mode and features are logged, the
+    reference it returns goes to Q[Q_REF], Q[QD_REF] and the loop state."""
+    if perfect:
         est[:3] = s.p
         est[3:] = s.v
         valid = True
@@ -273,7 +280,7 @@ def _control(s, ob, ctl, t: float, par, law, rig, logs, sc) -> None:
     else:
         blade_constraint(ob, t, s.q, s.qd, phys.gravity_mps2, phys.ball_radius_m, phys.restitution, 0.3,
                          obsp.contact_exit_gap_m, robot.blade_s_min_m, robot.blade_s_max_m,
-                         robot.blade_half_width_m, phys.rolling_factor, sc.W)
+                         robot.blade_half_width_m, phys.rolling_factor, W)
         predict_into(ob, t, phys.gravity_mps2, est)
         valid = ob.valid == 1
         # the estimate's age is that of its newest measurement (the observer's t_meas,
@@ -282,15 +289,15 @@ def _control(s, ob, ctl, t: float, par, law, rig, logs, sc) -> None:
         est_t = min(ob.t_meas, t)
     t_ns = round(t * 1e9)
     e_ns = round(est_t * 1e9)
-    control_step(ctl, t_ns, e_ns, est, valid, par.dep, phys, robot, law.bounds, law.modes, law.limits,
+    control_step(ctl, t_ns, e_ns, est, valid, dep, phys, robot, law.bounds, law.modes, law.limits,
                  law.max_age_ns)
-    ci = push(logs.control, logs.counts, C_CTRL)
+    ci = push(control_log, counts, C_CTRL)
     ci.t_ns = t_ns
     ci.estimate_t_ns = e_ns
     ci.state[:] = est
     ci.valid = valid
     cs = ctl[0]
-    qr, qdr = sc.Q[Q_REF], sc.Q[QD_REF]
+    qr, qdr = Q[Q_REF], Q[QD_REF]
     mode = cs.mode
     for j in range(3):
         qr[j] = cs.qr[j]
@@ -298,7 +305,7 @@ def _control(s, ob, ctl, t: float, par, law, rig, logs, sc) -> None:
     switched = mode != s.mode
     s.mode = mode
     if switched or s.tick % 17 == 0:
-        mi = push(logs.modes, logs.counts, C_MODE)
+        mi = push(mode_log, counts, C_MODE)
         mi.t_s = t
         mi.mode = mode
         mi.eta_jpkg = cs.feat[0]
@@ -307,17 +314,16 @@ def _control(s, ob, ctl, t: float, par, law, rig, logs, sc) -> None:
         mi.switched = switched
     s.qr[:] = qr
     s.qdr[:] = qdr
-    if not rig.frames_on and (s.tick % int(round((1.0 / PADDLE_RATE_NO_FRAMES_HZ) / robot.servo_dt_s)) == 0):
-        pp = push(logs.paddle, logs.counts, C_PADDLE)
+    if not frames_on and (s.tick % int(round((1.0 / PADDLE_RATE_NO_FRAMES_HZ) / robot.servo_dt_s)) == 0):
+        pp = push(paddle_log, counts, C_PADDLE)
         pp.t_s = t
         pp.q_rad[:] = s.q
 
 
-@njit(cache=True)
-def _servo_end(s, robot, logs, sc) -> None:
+@njit(cache=True, inline="always")
+def _servo_end(s, robot, counts, joint_log, Q) -> None:
     """6. The joints at the tick's end (the servo from the tick start towards the
     reference, rate and range limits), the clock, the joint log."""
-    Q = sc.Q
     qr, qdr = Q[Q_REF], Q[QD_REF]
     dt, wn = robot.servo_dt_s, 2.0 * math.pi * robot.servo_bandwidth_hz
     lim = (robot.phi_max_rad, robot.theta_max_rad, robot.psi_max_rad)
@@ -334,7 +340,7 @@ def _servo_end(s, robot, logs, sc) -> None:
     s.tick += 1
     s.t = s.tick * dt
     if s.tick % JOINT_EVERY == 0:
-        jr = push(logs.joints, logs.counts, C_JOINT)
+        jr = push(joint_log, counts, C_JOINT)
         jr.t_s = s.t
         jr.q_ref_rad[:] = qr
         jr.q_rad[:] = s.q
@@ -342,7 +348,7 @@ def _servo_end(s, robot, logs, sc) -> None:
         jr.qd_radps[:] = s.qd
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _remember_tick(hist, tick: int, t: float, q0, qd0, qr, qdr) -> None:
     """Keep the servo motion of a tick (start time t [s], joints and reference) in the ring."""
     row = hist[tick % hist.shape[0]]

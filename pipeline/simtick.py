@@ -7,10 +7,13 @@ tick), and the samples taken inside the tick (frames, blobs, truth, the paddle p
 computed from it afterwards, so a frame 0.3 ms after an impact shows the ball leaving the
 blade, not the pre-impact flight carried through it.
 
-Every function takes the loop's bundles: ``s`` the loop state (``simloop.STATE_DTYPE``),
-``par`` the configuration (``simloop.Params``), ``rig`` the fixed arrays
-(``simloop.Rig``), ``logs`` the log buffers (``segments.Logs``), ``sc`` the scratch arrays
-(``simloop.Scratch``; its joint rows named in ``simloop``).
+Arguments: ``s`` the loop state (``simloop.STATE_DTYPE``); the per-tick functions take
+the parameter groups (``phys``, ``robot``, ``mic``), log buffers and scratch arrays they
+use (``counts``, ``impacts``, ``mic_log``; ``W``, ``Q`` with the rows named below,
+``rows`` the motion log), not the bundles: a tuple of arrays handed to a compiled
+function costs a reference count per array and call, and a tuple of all parameter groups
+a copy, which at 1 kHz made the loop 2.5x slower. The frame capture (60 Hz) takes the bundles ``rig`` (``simloop.Rig``),
+``logs`` (``segments.Logs``) and ``sc`` (``simloop.Scratch``).
 """
 
 from __future__ import annotations
@@ -56,7 +59,7 @@ MOTION_FLIGHT, MOTION_CONTACT, MOTION_STOPPED = 0, 1, 2
 TICK_ROWS = 8
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def queue_mic(s, t_m: float, t_deliver: float) -> None:
     """A microphone event at t_m [s] for the observer, delivered at t_deliver [s]."""
     if s.n_mic < MIC_QUEUE:
@@ -65,7 +68,7 @@ def queue_mic(s, t_m: float, t_deliver: float) -> None:
         s.n_mic += 1
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _tick_row(rows, n: int, tau: float, p, v, motion: int, contact: int) -> int:
     """Append a row to the tick's motion log; returns the new row count."""
     if n >= rows.shape[0]:
@@ -79,14 +82,13 @@ def _tick_row(rows, n: int, tau: float, p, v, motion: int, contact: int) -> int:
     return n + 1
 
 
-@njit(cache=True)
-def ball_over_tick(s, t: float, par, boxes, logs, rng, sc) -> int:
+@njit(cache=True, inline="always")
+def ball_over_tick(s, t: float, phys, robot, mic, boxes, counts, impacts, mic_log, rng, W, Q, rows) -> int:
     """Advance the true ball over the tick starting at t [s] against the blade moving from
     the tick-start joints to the reference (impacts on the moving blade, restitution,
-    resting contact, the first touch of a workspace box); returns the motion log's row
-    count (sc.rows)."""
-    Q, rows = sc.Q, sc.rows
-    dt, wn = par.robot.servo_dt_s, 2.0 * math.pi * par.robot.servo_bandwidth_hz
+    resting contact, the first touch of a workspace box); returns the row count of the
+    motion log rows."""
+    dt, wn = robot.servo_dt_s, 2.0 * math.pi * robot.servo_bandwidth_hz
     n_rows = 0
     rem = dt
     t0 = 0.0
@@ -99,26 +101,24 @@ def ball_over_tick(s, t: float, par, boxes, logs, rng, sc) -> int:
             servo_into(Q[Q_START], Q[QD_START], Q[Q_REF], Q[QD_REF], wn, t0, Q[Q_A], Q[QD_A])
         n_rows = _tick_row(rows, n_rows, t0, s.p, s.v, s.contact, s.contact)
         if s.contact == 0:
-            t0, rem, stop = _flight_piece(s, t, t0, rem, par, boxes, logs, rng, sc)
+            t0, rem, stop = _flight_piece(s, t, t0, rem, phys, robot, mic, boxes, counts, impacts, mic_log, rng, W, Q)
             if stop:
                 break
         else:
-            _contact_piece(s, t, t0, rem, n_rows, par, logs, sc)
+            _contact_piece(s, t, t0, rem, n_rows, phys, robot, counts, impacts, W, Q, rows)
             rem = 0.0
             break
     return _tick_row(rows, n_rows, dt - rem, s.p, s.v, MOTION_STOPPED if s.outcome == HIT_OBSTACLE else 0,
                      s.contact)
 
 
-@njit(cache=True)
-def _flight_piece(s, t: float, t0: float, rem: float, par, boxes, logs, rng, sc):
+@njit(cache=True, inline="always")
+def _flight_piece(s, t: float, t0: float, rem: float, phys, robot, mic, boxes, counts, impacts, mic_log, rng, W, Q):
     """Fly the ball from t0 [s] into the tick for at most rem [s]: to the blade (an impact,
     then the caller goes on), to a workspace box (the episode ends) or to the tick's end.
     Returns (t0, rem, stop) after the piece."""
-    phys, robot = par.phys, par.robot
     g, r = phys.gravity_mps2, phys.ball_radius_m
     wn = 2.0 * math.pi * robot.servo_bandwidth_hz
-    Q = sc.Q
     qr, qdr, qa, qda, qi, qdi = Q[Q_REF], Q[QD_REF], Q[Q_A], Q[QD_A], Q[Q_I], Q[QD_I]
     for j in range(3):
         qi[j] = qr[j] + qdr[j] * t0  # the reference at the start of this sub-step
@@ -146,18 +146,16 @@ def _flight_piece(s, t: float, t0: float, rem: float, par, boxes, logs, rng, sc)
         return t0, 0.0, True
     flight_inplace(s.p, s.v, tau, g)
     servo_into(qa, qda, qi, qdr, wn, tau, qi, qdi)
-    _blade_impact(s, t + t0 + tau, par, logs, rng, sc)
+    _blade_impact(s, t + t0 + tau, phys, mic, counts, impacts, mic_log, rng, W, Q)
     return t0 + tau, rem - tau, False
 
 
 @njit(cache=True)
-def _blade_impact(s, t_hit: float, par, logs, rng, sc) -> None:
-    """The ball meets the blade (joints sc.Q[Q_I], rates sc.Q[QD_I]) at t_hit [s]:
+def _blade_impact(s, t_hit: float, phys, mic, counts, impacts, mic_log, rng, W, Q) -> None:
+    """The ball meets the blade (joints Q[Q_I], rates Q[QD_I]) at t_hit [s]:
     restitution, or resting contact below the rest speed; logged with its microphone
     event (unless missed)."""
-    phys, mic = par.phys, par.mic
     r, alpha = phys.ball_radius_m, phys.restitution
-    W, Q = sc.W, sc.Q
     qi, qdi = Q[Q_I], Q[QD_I]
     F = W[8:11]
     wv, u = W[11], W[12]
@@ -166,7 +164,7 @@ def _blade_impact(s, t_hit: float, par, logs, rng, sc) -> None:
     angular_velocity_into(qi, qdi, wv)
     point_velocity_into(wv, s.p, r, n, u)
     vn = dot3(s.v, n) - dot3(u, n)
-    ev = push(logs.impacts, logs.counts, C_TIMP)
+    ev = push(impacts, counts, C_TIMP)
     ev.t_s = t_hit
     ev.pos_m[:] = s.p
     ev.vn_rel_mps = vn
@@ -184,20 +182,19 @@ def _blade_impact(s, t_hit: float, par, logs, rng, sc) -> None:
     ev.amplitude = amp
     if rng.random() >= mic.miss_prob:
         tm = t_hit + mic.jitter_s * rng.standard_normal()
-        me = push(logs.mic, logs.counts, C_MIC)
+        me = push(mic_log, counts, C_MIC)
         me.t_s = tm
         me.amplitude = amp * (1.0 + 0.1 * rng.standard_normal())
         queue_mic(s, tm, t_hit + MIC_LATENCY_S)
 
 
-@njit(cache=True)
-def _contact_piece(s, t: float, t0: float, rem: float, n_rows: int, par, logs, sc) -> None:
+@njit(cache=True, inline="always")
+def _contact_piece(s, t: float, t0: float, rem: float, n_rows: int, phys, robot, counts, impacts, W, Q,
+                   rows) -> None:
     """Roll the resting ball from t0 [s] to the tick's end (rem [s] later) with the blade;
     it lifts off when the blade decelerates away from it, or rolls off the blade's edge."""
-    phys, robot = par.phys, par.robot
     g, r = phys.gravity_mps2, phys.ball_radius_m
     wn = 2.0 * math.pi * robot.servo_bandwidth_hz
-    W, Q = sc.W, sc.Q
     qr, qdr, qa, qda, qi, q1, qd1 = Q[Q_REF], Q[QD_REF], Q[Q_A], Q[QD_A], Q[Q_I], Q[Q_END], Q[QD_END]
     F = W[8:11]
     for j in range(3):
@@ -208,13 +205,13 @@ def _contact_piece(s, t: float, t0: float, rem: float, n_rows: int, par, logs, s
         blade_frame_into(q1[0], q1[1], q1[2], F)
     if sep or not on_blade(s.p, F[0], F[1], robot.blade_s_min_m, robot.blade_s_max_m, robot.blade_half_width_m):
         s.contact = 0
-        ev = push(logs.impacts, logs.counts, C_TIMP)
+        ev = push(impacts, counts, C_TIMP)
         # separation: flight from the sub-step start; off the blade edge: the ball
         # rolled to the end of the sub-step and flies from there
         ev.t_s = t + t0 if sep else t + t0 + rem
         if sep:
-            sc.rows[n_rows - 1].motion = MOTION_FLIGHT
-            sc.rows[n_rows - 1].contact = 0
+            rows[n_rows - 1].motion = MOTION_FLIGHT
+            rows[n_rows - 1].contact = 0
         ev.pos_m[:] = s.p
         ev.vn_rel_mps = 0.0
         ev.kind = IMPACT_LIFTOFF
