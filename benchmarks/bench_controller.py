@@ -93,7 +93,7 @@ def main() -> None:
         clock["t"] += 1
         t_ns = clock["t"] * 1_000_000
         return control_step(kstate, t_ns, t_ns - 20_000_000, b, True, law.deployment, law.physics, law.robot,
-                            bounds, modes, law.limits, law.max_age_ns)
+                            *law.kernel_args())
 
     def feats(b):
         return features(b, gx, gy, gz, g)

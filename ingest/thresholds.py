@@ -9,8 +9,10 @@ whose message starts with the file name.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
+from typing import Iterator
 
 from pipeline.controller import load_thresholds
 from pipeline.errors import ThresholdsError
@@ -32,29 +34,42 @@ class ThresholdsFile:
     @classmethod
     def from_text(cls, text: str, path: str = "") -> "ThresholdsFile":
         """Parse thresholds text (errors name ``path`` when given)."""
-        try:
+        with named(path, ThresholdsError):
             th, version, sha = load_thresholds(text)
-        except ThresholdsError as exc:
-            if not path:
-                raise
-            raise ThresholdsError(f"{path}: {exc}") from None
         return cls(path, text, th, version, sha)
 
 
-def read_thresholds(path: str | os.PathLike) -> ThresholdsFile:
-    """Read and parse the thresholds file at ``path``; ThresholdsError naming the file when
-    it cannot be read, is not UTF-8 or is not a valid thresholds document."""
+@contextlib.contextmanager
+def named(path: str, error: type[Exception]) -> Iterator[None]:
+    """Re-raise an ``error`` from the block with its message prefixed by ``path`` (when given)."""
+    try:
+        yield
+    except error as exc:
+        if not path:
+            raise
+        raise error(f"{path}: {exc}") from None
+
+
+def read_utf8(path: str | os.PathLike, error: type[Exception], what: str) -> tuple[str, str]:
+    """(file name, text) of the UTF-8 file at ``path``; ``error`` naming the file when it
+    cannot be read or is not UTF-8 (``what``: e.g. "thresholds file")."""
     name = os.fspath(path)
     try:
         with open(name, "rb") as f:
             data = f.read()
     except OSError as exc:
-        raise ThresholdsError(f"{name}: cannot read thresholds file: {exc.strerror or exc}") from None
+        raise error(f"{name}: cannot read {what}: {exc.strerror or exc}") from None
     try:
-        text = data.decode("utf-8")
+        return name, data.decode("utf-8")
     except UnicodeDecodeError as exc:
-        raise ThresholdsError(f"{name}: not UTF-8 text at byte {exc.start}") from None
+        raise error(f"{name}: not UTF-8 text at byte {exc.start}") from None
+
+
+def read_thresholds(path: str | os.PathLike) -> ThresholdsFile:
+    """Read and parse the thresholds file at ``path``; ThresholdsError naming the file when
+    it cannot be read, is not UTF-8 or is not a valid thresholds document."""
+    name, text = read_utf8(path, ThresholdsError, "thresholds file")
     return ThresholdsFile.from_text(text, name)
 
 
-__all__ = ["ThresholdsFile", "read_thresholds"]
+__all__ = ["ThresholdsFile", "named", "read_thresholds", "read_utf8"]

@@ -35,13 +35,12 @@ Pure computation, no file I/O.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Iterable, Sequence
 
 import numpy as np
 
 from .errors import DppError, ThresholdsError
-from .features import CATCH, JUGGLE, PALM
 from .params import Deployment, Physics, Thresholds
 
 FEATURES = ("eta", "phi", "kappa")
@@ -77,7 +76,7 @@ class Box:
     eta_min_jpkg: float = -math.inf
     phi_min_m: float = -math.inf
     kappa_min_mps: float = -math.inf
-    labels: tuple[str, str, str] = ("", "", "")
+    labels: tuple[str, str, str] = field(default=("", "", ""), compare=False)  # names in messages only
 
     def __post_init__(self) -> None:
         for name in ("eta_jpkg", "phi_m", "kappa_mps", "eta_min_jpkg", "phi_min_m", "kappa_min_mps"):
@@ -128,15 +127,41 @@ class Box:
 
 
 @dataclass(frozen=True)
+class GoalOrbit:
+    """Where a behaviour's goal lies in the world, so that it can be read in the features
+    of another behaviour with another goal point: the behaviour's feature origin (x_m, y_m,
+    z_m) [m], the height top_z_m [m] of the ball centre at the top of its goal orbit (at
+    rest on the blade: the ball radius), gravity [m/s^2] and the half-widths of the goal box
+    (eta [J/kg], phi [m], kappa [m/s])."""
+
+    x_m: float
+    y_m: float
+    z_m: float
+    top_z_m: float
+    gravity_mps2: float
+    tol: tuple[float, float, float] = GOAL_TOL
+
+    def box_in(self, other: "GoalOrbit") -> Box:
+        """This goal as a box in the features of ``other``'s origin: eta = g (top - z_o),
+        phi = the horizontal distance of the goal points, kappa = 0 (the ball stops moving
+        sideways at a goal)."""
+        return Box.around(self.gravity_mps2 * (self.top_z_m - other.z_m),
+                          math.hypot(self.x_m - other.x_m, self.y_m - other.y_m), 0.0, self.tol)
+
+
+@dataclass(frozen=True)
 class Behaviour:
     """One constituent controller: its mode id (pipeline.features), domain D and goal set G
-    (both Boxes in feature space); ``is_task_goal`` when G is the task goal itself."""
+    (both Boxes in its own feature space); ``is_task_goal`` when G is the task goal itself;
+    ``orbit`` (optional) places the goal in the world, for deployments whose behaviours have
+    different goal points (``goal_in``)."""
 
     name: str
     mode_id: int
     domain: Box
     goal: Box
     is_task_goal: bool = False
+    orbit: GoalOrbit | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
@@ -158,9 +183,16 @@ def _check_names(behaviours: Sequence[Behaviour]) -> None:
         seen.add(b.name)
 
 
+def goal_in(b1: Behaviour, b2: Behaviour) -> Box:
+    """The goal set of b1 in the features of b2 (b1.goal when either has no orbit)."""
+    if b1.orbit is None or b2.orbit is None or b1 is b2:
+        return b1.goal
+    return b1.orbit.box_in(b2.orbit)
+
+
 def prepares(b1: Behaviour, b2: Behaviour) -> bool:
     """True when b1 prepares b2: the goal of b1 lies inside the domain of b2 (G_1 subset D_2)."""
-    return b2.domain.contains_box(b1.goal)
+    return b2.domain.contains_box(goal_in(b1, b2))
 
 
 def prepares_graph(behaviours: Sequence[Behaviour]) -> dict[str, list[str]]:
@@ -263,7 +295,7 @@ def _why_not_inside(goal: Box, domain: Box) -> str:
 
 
 def _why_prepares_none(b: Behaviour, targets: Iterable[Behaviour]) -> str:
-    parts = [f"{'does not prepare' if i == 0 else 'nor'} {c.name}: {_why_not_inside(b.goal, c.domain)}"
+    parts = [f"{'does not prepare' if i == 0 else 'nor'} {c.name}: {_why_not_inside(goal_in(b, c), c.domain)}"
              for i, c in enumerate(targets)]
     return "; ".join(parts) if parts else "there is nothing before it to prepare"
 
@@ -292,8 +324,8 @@ def check_chain(order: Sequence[Behaviour]) -> list[str]:
         if b.is_task_goal or any(prepares(b, order[j]) for j in range(i)):
             continue
         earlier = order[i - 1::-1]
-        first = f"{b.name} does not prepare {earlier[0].name}: {_why_not_inside(b.goal, earlier[0].domain)}"
-        rest = [f"{c.name}: {_why_not_inside(b.goal, c.domain)}" for c in earlier[1:]]
+        first = f"{b.name} does not prepare {earlier[0].name}: {_why_not_inside(goal_in(b, earlier[0]), earlier[0].domain)}"
+        rest = [f"{c.name}: {_why_not_inside(goal_in(b, c), c.domain)}" for c in earlier[1:]]
         problems.append(first + (f" (nor {'; nor '.join(rest)})" if rest else ""))
     if not any(all(h == math.inf for h in b.domain.upper()) for b in order):
         problems.append("no behaviour has a domain unconstrained from above: large features fall in no "
@@ -317,7 +349,8 @@ def validate_thresholds(th: Thresholds) -> Thresholds:
 def default_behaviours(thresholds: Thresholds, dep: Deployment = Deployment(),
                        phys: Physics = Physics(), goal_tol: Sequence[float] = GOAL_TOL) -> list[Behaviour]:
     """Palm, catch and juggle with the SCIENCE.md domains and the goals their mirror laws
-    converge to, in feature coordinates (ball centre relative to the goal point).
+    converge to, in feature coordinates (ball centre relative to the goal point): the
+    behaviours of pipeline.deployment.default_deployment.
 
     D_P = {eta < K1}; D_C = {phi < K2, kappa < K3, eta < K4}; D_J = everything.
     The mirror laws regulate the energy of the ball's lowest point above the impact plane
@@ -328,35 +361,32 @@ def default_behaviours(thresholds: Thresholds, dep: Deployment = Deployment(),
     rest on the blade at the goal point, eta = g (r - z_g); phi = kappa = 0 for all three.
     Each point goal is a box of half-widths goal_tol (eta [J/kg], phi [m], kappa [m/s]).
     """
-    validate_thresholds(thresholds)
-    g, r, zg = phys.gravity_mps2, phys.ball_radius_m, dep.goal_z_m
-    k = thresholds
-    palm = Behaviour("palm", PALM, Box(k.k1_jpkg, labels=("K1", "", "")),
-                     Box.around(g * (r - zg), 0.0, 0.0, goal_tol), is_task_goal=True)
-    catch = Behaviour("catch", CATCH, Box(k.k4_jpkg, k.k2_m, k.k3_mps, labels=("K4", "K2", "K3")),
-                      Box.around(g * (dep.catch_apex_m + r - zg), 0.0, 0.0, goal_tol))
-    juggle = Behaviour("juggle", JUGGLE, Box(),
-                       Box.around(g * (dep.juggle_apex_m + r - zg), 0.0, 0.0, goal_tol))
-    return [palm, catch, juggle]
+    from .deployment import default_deployment
+
+    return default_deployment(thresholds, dep).behaviours_for(phys, goal_tol)
 
 
 @dataclass(frozen=True, eq=False)
 class SwitchingRule:
-    """The switching rule of one set of thresholds (build it with ``switching_rule``).
+    """The switching rule of a deployment (build it with ``switching_rule`` for K1..K4 of
+    palm/catch/juggle, ``deployment_rule`` for any deployment).
 
-    thresholds: K1..K4 it was built from; order: the behaviours in priority order
+    thresholds: K1..K4 it was built from (None for a deployment file's rule); table: the
+    behaviours in priority order as pipeline.behaviours records (what the control step
+    runs; for a probe rule the one probed behaviour without bounds); order: the behaviours in priority order
     (``composite_order``); bounds float64 (n, 3) and modes int64 (n,): the read-only
     priority table that features.choose_mode evaluates; problems: the broken prepares links
     (``check_chain`` of the order; empty when the composition holds; always empty for a
     probe rule, which composes nothing); probe: "" or the behaviour a probe rule runs
     everywhere."""
 
-    thresholds: Thresholds
+    thresholds: Thresholds | None
     order: tuple[Behaviour, ...]
     bounds: np.ndarray
     modes: np.ndarray
     problems: tuple[str, ...]
     probe: str = ""
+    table: np.ndarray | None = None
 
     def mode(self, eta_jpkg: float, phi_m: float, kappa_mps: float) -> int:
         """Mode id the rule gives for features (eta [J/kg], phi [m], kappa [m/s])."""
@@ -371,7 +401,21 @@ def switching_rule(thresholds: Thresholds, dep: Deployment = Deployment(), phys:
     (``default_behaviours``, ordered by ``composite_order``). With ``probe`` (palm, catch or
     juggle) the rule runs that behaviour everywhere (a one-row table with no bounds).
     Raises ThresholdsError for bad thresholds, CompositionError for an unknown probe."""
-    order = tuple(composite_order(default_behaviours(thresholds, dep, phys)))
+    from .deployment import default_deployment
+
+    return deployment_rule(default_deployment(validate_thresholds(thresholds), dep), phys, probe, thresholds)
+
+
+def deployment_rule(spec, phys: Physics = Physics(), probe: str = "",
+                    thresholds: Thresholds | None = None) -> SwitchingRule:
+    """The switching rule of a pipeline.deployment.DeploymentSpec: its behaviours ordered by
+    ``composite_order`` (backchaining; the prepares graph computed from goals and domains),
+    the priority table and the control step's behaviour table. ``probe`` names the one
+    behaviour a probe rule runs everywhere."""
+    from .behaviours import behaviour_table
+
+    order = tuple(composite_order(spec.behaviours_for(phys)))
+    by_name = {b.name: b for b in spec.behaviours}
     if probe:
         b = next((b for b in order if b.name == probe), None)
         if b is None:
@@ -379,12 +423,14 @@ def switching_rule(thresholds: Thresholds, dep: Deployment = Deployment(), phys:
         bounds = np.array([[math.inf, math.inf, math.inf]])
         modes = np.array([b.mode_id], dtype=np.int64)
         problems: tuple[str, ...] = ()
+        table = behaviour_table([by_name[probe]], probe=True)
     else:
         bounds, modes = priority_table(order)
         problems = tuple(check_chain(order))
+        table = behaviour_table([by_name[b.name] for b in order])
     bounds.flags.writeable = False
     modes.flags.writeable = False
-    return SwitchingRule(thresholds, order, bounds, modes, problems, probe)
+    return SwitchingRule(thresholds, order, bounds, modes, problems, probe, table)
 
 
 @dataclass(frozen=True)
@@ -437,7 +483,7 @@ def chain_report(behaviours: Sequence[Behaviour]) -> ChainReport:
     edges = tuple((a, b) for a, targets in graph.items() for b in targets)
     handovers: dict[str, str | None] = {}
     for b in order:
-        to = next((c for c in order if c.domain.contains_box(b.goal)), None)
+        to = next((c for c in order if c.domain.contains_box(goal_in(b, c))), None)
         handovers[b.name] = None if to is None or to is b else to.name
     unreachable = {}
     for i, c in enumerate(order):

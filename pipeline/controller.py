@@ -1,19 +1,7 @@
-"""The thin live controller: thresholds file, mode choice and mirror reference per estimate.
+"""The thin live controller: mode choice and mirror reference per estimate.
 
-Thresholds file (JSON, versioned)::
-
-    {"format": "dpp.thresholds", "version": 1,
-     "thresholds": {"k1_jpkg": 1.5, "k2_m": 0.06, "k3_mps": 0.25, "k4_jpkg": 9.0},
-     ... optional: "intervals" (object), "evidence" (object), "dataset_sha256" (64 hex
-     digits), "dpp_version" (string), "note" (string)}
-
-K1 [J/kg], K2 [m], K3 [m/s], K4 [J/kg] must be finite positive JSON numbers. Unknown or
-missing keys, wrong types, duplicate keys, non-standard constants (NaN, Infinity) or
-overflowing numbers (1e999) anywhere in the document, and invalid JSON are rejected with a
-ThresholdsError naming the key, what was expected and what came (and the file).
-
-``load_thresholds`` parses the text (pipeline/ does no file I/O; ingest.thresholds reads
-files). Everything here is pure.
+The thresholds file lives in pipeline.thresholdsfile (load_thresholds, dump_thresholds,
+re-exported here); the deployment file of N behaviours in pipeline.deployment.
 
 One control path: ``control_step`` (compiled, allocation-free) maps (time, estimate time,
 estimated ball state, validity, the ControlLaw built from the thresholds) to mode, joint
@@ -28,163 +16,24 @@ a recorded run replays bit for bit.
 
 from __future__ import annotations
 
-import hashlib
-import json
+import dataclasses
 import math
-import os
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from numba import njit
 
-from .composition import CompositionError, SwitchingRule, switching_rule, validate_thresholds
-from .errors import StateError, ThresholdsError
-from .features import HOLD, MODE_NAMES, PALM, choose_mode, features
-from .mirror import mirror_reference_into
+from .composition import CompositionError, SwitchingRule, deployment_rule, validate_thresholds
+from .deployment import DeploymentSpec, default_deployment
+from .errors import StateError
+from .behaviours import behaviour_reference_into, choose_behaviour, follow_through_tau, row_mode
+from .features import HOLD, MODE_NAMES, features
 from .params import Deployment, Physics, Robot, Thresholds
+from .thresholdsfile import (FORMAT, OPTIONAL_KEYS, THRESHOLD_KEYS, VERSION, dump_thresholds,  # noqa: F401
+                             load_thresholds)
 
-FORMAT = "dpp.thresholds"
-VERSION = 1
-THRESHOLD_KEYS = Thresholds._fields  # ("k1_jpkg", "k2_m", "k3_mps", "k4_jpkg")
-OPTIONAL_KEYS = ("intervals", "evidence", "dataset_sha256", "dpp_version", "note")
 STATE_COMPONENTS = ("x", "y", "z", "xdot", "ydot", "zdot")
-
-
-# ---------------------------------------------------------------------------- thresholds file
-
-class _Constant:
-    """Marker for a non-standard JSON constant (NaN, Infinity, -Infinity)."""
-
-    def __init__(self, text: str) -> None:
-        self.text = text
-
-    def __repr__(self) -> str:
-        return self.text
-
-
-def _pairs(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for k, v in pairs:
-        if k in out:
-            raise ThresholdsError(f"key {k!r} appears twice in one JSON object; expected unique keys")
-        out[k] = v
-    return out
-
-
-def _scan(value: Any, where: str) -> None:
-    """Reject non-finite numbers and non-standard constants anywhere in the document."""
-    if isinstance(value, _Constant):
-        raise ThresholdsError(f"key {where!r}: expected a finite number, got {value.text} "
-                              "(a non-standard JSON constant)")
-    if isinstance(value, float) and not math.isfinite(value):
-        raise ThresholdsError(f"key {where!r}: expected a finite number, got {value!r} (number overflows float64)")
-    if isinstance(value, dict):
-        for k, v in value.items():
-            _scan(v, f"{where}.{k}")
-    elif isinstance(value, list):
-        for i, v in enumerate(value):
-            _scan(v, f"{where}[{i}]")
-
-
-def _type_name(v: Any) -> str:
-    return {dict: "object", list: "array", str: "string", bool: "boolean", type(None): "null",
-            int: "number", float: "number"}.get(type(v), type(v).__name__)
-
-
-def _parse(text: str) -> Thresholds:
-    try:
-        doc = json.loads(text, object_pairs_hook=_pairs, parse_constant=_Constant)
-    except json.JSONDecodeError as exc:
-        raise ThresholdsError(f"not valid JSON: {exc.msg} at line {exc.lineno} column {exc.colno} "
-                              f"(char {exc.pos})") from None
-    if not isinstance(doc, dict):
-        raise ThresholdsError(f"top level: expected a JSON object, got {_type_name(doc)}")
-    allowed = ("format", "version", "thresholds", *OPTIONAL_KEYS)
-    for key in doc:
-        if key not in allowed:
-            raise ThresholdsError(f"key {key!r} is unknown; expected only {', '.join(allowed)}")
-    for key in ("format", "version", "thresholds"):
-        if key not in doc:
-            raise ThresholdsError(f"key {key!r} is missing; expected keys format, version, thresholds")
-    if doc["format"] != FORMAT or not isinstance(doc["format"], str):
-        raise ThresholdsError(f"key 'format': expected {FORMAT!r}, got {doc['format']!r}")
-    ver = doc["version"]
-    if isinstance(ver, bool) or not isinstance(ver, int) or ver != VERSION:
-        raise ThresholdsError(f"key 'version': expected {VERSION} (integer), got {ver!r}; this dpp reads "
-                              f"thresholds format version {VERSION} only")
-    th = doc["thresholds"]
-    if not isinstance(th, dict):
-        raise ThresholdsError(f"key 'thresholds': expected an object with keys {', '.join(THRESHOLD_KEYS)}, "
-                              f"got {_type_name(th)}")
-    for key in th:
-        if key not in THRESHOLD_KEYS:
-            raise ThresholdsError(f"key 'thresholds.{key}' is unknown; expected only {', '.join(THRESHOLD_KEYS)}")
-    values = {}
-    for key in THRESHOLD_KEYS:
-        where = f"thresholds.{key}"
-        if key not in th:
-            raise ThresholdsError(f"key {where!r} is missing; expected a finite positive number")
-        v = th[key]
-        if isinstance(v, _Constant):
-            raise ThresholdsError(f"key {where!r}: expected a finite positive number, got {v.text} "
-                                  "(a non-standard JSON constant)")
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise ThresholdsError(f"key {where!r}: expected a finite positive number, got {v!r} ({_type_name(v)})")
-        if not math.isfinite(v):
-            raise ThresholdsError(f"key {where!r}: expected a finite positive number, got {v!r} "
-                                  "(number overflows float64)")
-        if not v > 0:
-            raise ThresholdsError(f"key {where!r}: expected a finite positive number, got {v!r}")
-        values[key] = float(v)
-    for key, typ in (("intervals", dict), ("evidence", dict), ("dpp_version", str), ("note", str),
-                     ("dataset_sha256", str)):
-        if key in doc and not isinstance(doc[key], typ):
-            raise ThresholdsError(f"key {key!r}: expected {'an object' if typ is dict else 'a string'}, "
-                                  f"got {doc[key]!r} ({_type_name(doc[key])})")
-    if "dataset_sha256" in doc:
-        s = doc["dataset_sha256"]
-        if len(s) != 64 or any(c not in "0123456789abcdef" for c in s):
-            raise ThresholdsError(f"key 'dataset_sha256': expected 64 lower-case hex digits, got {s!r}")
-    for key in OPTIONAL_KEYS:
-        if key in doc:
-            _scan(doc[key], key)
-    return Thresholds(**values)
-
-
-def load_thresholds(text: str) -> tuple[Thresholds, str, str]:
-    """Parse and validate a thresholds document -> (Thresholds, format version "1", sha256 hex).
-
-    ``text`` is the JSON text itself (pipeline/ does no file I/O: read a file with
-    ``ingest.thresholds.read_thresholds``, which names the file in its errors). The sha256
-    is of the UTF-8 bytes of the text (for a file read as UTF-8: its exact bytes)."""
-    if isinstance(text, os.PathLike):
-        raise ThresholdsError(f"load_thresholds: got a path ({os.fspath(text)}); pipeline/ does no file I/O: "
-                              "read the file with ingest.thresholds.read_thresholds")
-    if not isinstance(text, str):
-        raise ThresholdsError(f"load_thresholds: expected JSON text (str), got {type(text).__name__}")
-    return _parse(text), str(VERSION), hashlib.sha256(text.encode("utf-8")).hexdigest()
-
-
-def dump_thresholds(th: Thresholds, extra: dict[str, Any] | None = None) -> str:
-    """Thresholds document text (sorted keys, 2-space indent, trailing newline: stable output).
-
-    ``extra`` holds optional keys (intervals, evidence, dataset_sha256, dpp_version, note);
-    the result is validated by parsing it back, so only loadable documents are written."""
-    validate_thresholds(th)
-    extra = dict(extra or {})
-    for key in extra:
-        if key not in OPTIONAL_KEYS:
-            raise ThresholdsError(f"dump_thresholds: key {key!r} is unknown; allowed extra keys: "
-                                  f"{', '.join(OPTIONAL_KEYS)}")
-    doc = {"format": FORMAT, "version": VERSION,
-           "thresholds": {k: float(v) for k, v in th._asdict().items()}, **extra}
-    try:
-        text = json.dumps(doc, sort_keys=True, indent=2, allow_nan=False, ensure_ascii=False) + "\n"
-    except (TypeError, ValueError) as exc:
-        raise ThresholdsError(f"dump_thresholds: extra values are not plain finite JSON: {exc}") from None
-    _parse(text)
-    return text
 
 
 # ---------------------------------------------------------------------------- the control step
@@ -195,6 +44,7 @@ CONTROL_STATE_DTYPE = np.dtype([
     ("n_steps", "i8"),        # steps taken since the state was made
     ("t_ns", "i8"),           # time of the previous step [ns]
     ("mode", "i8"),           # mode of the previous step (HOLD before the first)
+    ("behaviour", "i8"),      # its row in the behaviour table (-1: HOLD)
     ("hold", "i8"),           # 1 when the previous step held
     ("feat", "f8", (3,)),     # eta [J/kg], phi [m], kappa [m/s] of the previous step (NaN: not evaluated)
     ("qr", "f8", (3,)),       # commanded joint reference [rad] (the output; what a hold keeps)
@@ -253,16 +103,15 @@ def hold_decision(age_ns: int, valid: bool, max_age_ns: int) -> bool:
 
 
 @njit(cache=True)
-def follow_through(cs, mode: int, dt: float, dep, robot) -> None:
+def follow_through(cs, tau: float, dt: float, robot) -> None:
     """The follow-through generator: qr = mirror output + an offset that absorbs what the
     mirror output did beyond its own smooth motion (a trapezoidal prediction, so curvature
     is not taken for a jump), and that fades at rate offset / tau, at most
     robot.follow_through_rate_max_radps (no jerk after a hold or a switch). After a step
     without a mirror law (have_m == 0) the offset restarts from the last commanded
-    reference, so the reference is continuous. tau: dep.palm_follow_through_tau_s in palm,
-    else robot.follow_through_tau_s. Reads cs.m, cs.md (this step's mirror output); writes
+    reference, so the reference is continuous. tau [s]: the behaviour's time constant
+    (behaviours.follow_through_tau). Reads cs.m, cs.md (this step's mirror output); writes
     cs.qr, cs.qdr (unclipped), cs.off, cs.m_prev, cs.md_prev, cs.have_m."""
-    tau = dep.palm_follow_through_tau_s if mode == PALM else robot.follow_through_tau_s
     rate = robot.follow_through_rate_max_radps
     for j in range(3):
         m, md = cs.m[j], cs.md[j]
@@ -282,31 +131,33 @@ def follow_through(cs, mode: int, dt: float, dep, robot) -> None:
 
 
 @njit(cache=True)
-def control_step(cst, t_ns: int, estimate_t_ns: int, b, valid: bool, dep, phys, robot, bounds, modes,
-                 limits, max_age_ns: int) -> int:
+def control_step(cst, t_ns: int, estimate_t_ns: int, b, valid: bool, dep, phys, robot, table, limits,
+                 max_age_ns: int, boxes) -> int:
     """THE control step, shared by the live Controller and the simulator's 1 kHz loop.
 
     cst: (1,) CONTROL_STATE_DTYPE array (the step's explicit state, updated in place);
     t_ns: time of this step [ns]; estimate_t_ns: time of the newest measurement in the
     estimate [ns]; b (6,): the ball estimate for time t_ns (x, y, z [m], xdot, ydot, zdot
     [m/s]); valid: the observer's validity flag; dep, phys, robot: pipeline.params
-    NamedTuples; bounds (n, 3), modes (n,): the switching rule's priority table
-    (composition.switching_rule); limits (4,): joint limits phi, theta, psi [rad] and the
-    rate limit [rad/s]; max_age_ns: oldest usable estimate [ns].
+    NamedTuples (dep: the task goal, the gain clip); table (n,) BEHAVIOUR_DTYPE: the
+    behaviours in priority order (composition.deployment_rule); limits (4,): joint limits
+    phi, theta, psi [rad] and the rate limit [rad/s]; max_age_ns: oldest usable estimate
+    [ns]; boxes (m, 6): the workspace obstacles the safe-domain rule clears.
 
-    1. hold_decision (invalid or stale estimate) -> mode HOLD; else the features of b pick
-       the mode by choose_mode (HOLD too when no domain contains them);
-    2. HOLD keeps the last commanded reference with zero rate; another mode runs its mirror
+    1. hold_decision (invalid or stale estimate) -> mode HOLD; else the first behaviour
+       whose domain contains b (behaviours.choose_behaviour) runs (HOLD when none does);
+    2. HOLD keeps the last commanded reference with zero rate; a behaviour runs its mirror
        law, smoothed by the follow-through generator;
     3. clip_reference, the one clipping rule.
-    Writes cst[0].mode, .hold, .feat (NaN when b is not valid), .qr, .qdr. Returns STEP_OK,
+    Writes cst[0].mode (the behaviour's law), .behaviour (its row, -1 for HOLD), .hold,
+    .feat (about the task goal; NaN when b is not valid), .qr, .qdr. Returns STEP_OK,
     STEP_FUTURE (estimate time after t_ns; nothing changed) or -1 - i when component i of
     a valid b is not finite (nothing changed). Allocation-free."""
     cs = cst[0]
     age = t_ns - estimate_t_ns
     if age < 0:
         return STEP_FUTURE
-    mode = HOLD
+    row = -1
     if valid:
         bad = first_nonfinite(b)
         if bad >= 0:
@@ -316,20 +167,22 @@ def control_step(cst, t_ns: int, estimate_t_ns: int, b, valid: bool, dep, phys, 
         cs.feat[1] = phi
         cs.feat[2] = kap
         if not hold_decision(age, valid, max_age_ns):
-            mode = choose_mode(eta, phi, kap, bounds, modes)
+            row = choose_behaviour(b, table, phys.gravity_mps2)
     else:
         for j in range(3):
             cs.feat[j] = math.nan
     dt = (t_ns - cs.t_ns) / 1e9 if cs.n_steps > 0 else 0.0
-    if mode == HOLD:
+    mode = row_mode(table, row)
+    if row < 0:
         cs.have_m = 0
         for j in range(3):
             cs.qdr[j] = 0.0
     else:
-        mirror_reference_into(mode, b, dep, phys, cs.m, cs.md)
-        follow_through(cs, mode, dt, dep, robot)
+        behaviour_reference_into(table[row], b, dep, phys, cs.m, cs.md)
+        follow_through(cs, follow_through_tau(table[row], robot), dt, robot)
     clip_reference(cs.qr, cs.qdr, limits)
     cs.mode = mode
+    cs.behaviour = row
     cs.hold = 1 if mode == HOLD else 0
     cs.t_ns = t_ns
     cs.n_steps += 1
@@ -346,7 +199,8 @@ class ControlLaw:
     pipeline.params NamedTuples (floats); limits float64 (4,) read-only: |phi|, |theta|,
     |psi| limits [rad] and the joint rate limit [rad/s]; max_age_ns: the oldest usable
     estimate [ns] (deployment.max_estimate_age_s); home_q_rad (3,) read-only: the reference
-    before the first step (blade level, pointing at the goal)."""
+    before the first step (blade level, pointing at the goal); boxes (m, 6) read-only: the
+    workspace obstacles the safe-domain rule clears (rows min x, y, z, max x, y, z [m])."""
 
     rule: SwitchingRule
     deployment: Deployment
@@ -355,6 +209,16 @@ class ControlLaw:
     limits: np.ndarray
     max_age_ns: int
     home_q_rad: np.ndarray
+    boxes: np.ndarray = dataclasses.field(default_factory=lambda: _frozen(np.zeros((0, 6))))
+
+    @property
+    def behaviour_names(self) -> tuple[str, ...]:
+        """Names of the behaviour table's rows (priority order)."""
+        return tuple(b.name for b in self.rule.order) if not self.rule.probe else (self.rule.probe,)
+
+    def kernel_args(self) -> tuple:
+        """The control step's arguments after the robot: (table, limits, max_age_ns, boxes)."""
+        return (self.rule.table, self.limits, self.max_age_ns, self.boxes)
 
     @property
     def max_age_s(self) -> float:
@@ -368,6 +232,7 @@ class ControlLaw:
         st["mode"][0] = HOLD
         st["hold"][0] = 1
         st["feat"][0] = math.nan
+        st["behaviour"][0] = -1
         return st
 
 
@@ -378,14 +243,27 @@ def _floats(group, cls, what: str):
 
 
 def control_law(thresholds: Thresholds, deployment: Deployment = Deployment(), physics: Physics = Physics(),
-                robot: Robot = Robot(), *, probe: str = "") -> ControlLaw:
+                robot: Robot = Robot(), *, probe: str = "", boxes: np.ndarray | None = None) -> ControlLaw:
     """The control law of thresholds K1..K4 (the Thresholds that load_thresholds returns)
     with the deployment's set points, gains and estimate age limit; ``probe`` (palm, catch,
-    juggle) runs that behaviour everywhere (composition.switching_rule)."""
-    dep = _floats(deployment, Deployment, "deployment")
+    juggle) runs that behaviour everywhere (composition.switching_rule): the palm/catch/
+    juggle deployment pipeline.deployment.default_deployment run by ``deployment_law``."""
+    spec = default_deployment(validate_thresholds(thresholds), _floats(deployment, Deployment, "deployment"))
+    return deployment_law(spec, deployment, physics, robot, probe=probe, boxes=boxes, thresholds=thresholds)
+
+
+def deployment_law(spec: DeploymentSpec, deployment: Deployment = Deployment(), physics: Physics = Physics(),
+                   robot: Robot = Robot(), *, probe: str = "", boxes: np.ndarray | None = None,
+                   thresholds: Thresholds | None = None) -> ControlLaw:
+    """The control law of a deployment of N behaviours (pipeline.deployment.DeploymentSpec,
+    e.g. from load_deployment): the behaviours backchained by composition.deployment_rule;
+    ``deployment`` supplies what the spec does not set (spec.params: the task goal, the gain
+    clip and the estimate age are the spec's); ``boxes`` (m, 6) the workspace obstacles of
+    the safe-domain rule (none by default); ``probe`` runs one behaviour everywhere."""
+    dep = spec.params(_floats(deployment, Deployment, "deployment"))
     phys = _floats(physics, Physics, "physics")
     rob = _floats(robot, Robot, "robot")
-    rule = switching_rule(validate_thresholds(thresholds), dep, phys, probe)
+    rule = deployment_rule(spec, phys, probe, thresholds)
     limits = np.array([rob.phi_max_rad, rob.theta_max_rad, rob.psi_max_rad, rob.joint_speed_max_radps])
     if not (np.all(np.isfinite(limits)) and np.all(limits >= 0)):
         raise ValueError(f"robot joint limits must be finite and >= 0, got {limits.tolist()}")
@@ -393,9 +271,9 @@ def control_law(thresholds: Thresholds, deployment: Deployment = Deployment(), p
     if not (math.isfinite(age) and age >= 0):
         raise ValueError(f"max_estimate_age_s: expected a finite number >= 0 [s], got {age!r}")
     home = np.array([math.atan2(dep.goal_y_m, dep.goal_x_m), 0.0, 0.0])
-    limits.flags.writeable = False
-    home.flags.writeable = False
-    return ControlLaw(rule, dep, phys, rob, limits, int(round(age * 1e9)), home)
+    box_arr = np.ascontiguousarray(np.zeros((0, 6)) if boxes is None else boxes, dtype=np.float64).reshape(-1, 6)
+    return ControlLaw(rule, dep, phys, rob, _frozen(limits), int(round(age * 1e9)), _frozen(home),
+                      _frozen(box_arr.copy()))
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -413,6 +291,7 @@ class ControlOutput:
     phi_m: float
     kappa_mps: float
     hold: bool
+    behaviour: str = ""  # the behaviour that ran ("" for HOLD)
 
 
 def _frozen(a: np.ndarray) -> np.ndarray:
@@ -471,8 +350,8 @@ class Controller:
         self.order = list(law.rule.order)
         self.chain_problems = list(law.rule.problems)
         self.bounds, self.modes, self.limits = law.rule.bounds, law.rule.modes, law.limits
-        self._args = (law.deployment, law.physics, law.robot, law.rule.bounds, law.rule.modes, law.limits,
-                      law.max_age_ns)
+        self.behaviour_names = law.behaviour_names
+        self._args = (law.deployment, law.physics, law.robot, *law.kernel_args())
         self.reset()
 
     def reset(self) -> None:
@@ -480,6 +359,7 @@ class Controller:
         self.state = self.law.new_state()
         st = self.state
         self._mode, self._feat, self._qr, self._qdr = st["mode"], st["feat"][0], st["qr"][0], st["qdr"][0]
+        self._row = st["behaviour"]
 
     def step(self, t_s: float, estimate_t_s: float, b: np.ndarray, valid: bool = True) -> ControlOutput:
         """Output at controller time t_s [s] for the ball estimate b (6,) (x, y, z [m], xdot,
@@ -506,8 +386,9 @@ class Controller:
             raise StateError(f"ball estimate component {STATE_COMPONENTS[i]} is not finite: {float(b[i])!r}")
         mode = int(self._mode[0])
         f = self._feat.tolist()
+        row = int(self._row[0])
         return ControlOutput(mode, MODE_NAMES[mode], _frozen(self._qr.copy()), _frozen(self._qdr.copy()),
-                             f[0], f[1], f[2], mode == HOLD)
+                             f[0], f[1], f[2], mode == HOLD, self.behaviour_names[row] if row >= 0 else "")
 
     @staticmethod
     def _as_state(b: Any) -> np.ndarray:

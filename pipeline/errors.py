@@ -20,3 +20,7 @@ class StateError(DppError):
 
 class RecordingError(DppError):
     """A recording cannot be written or read as the dpp recording contract requires."""
+
+
+class DeploymentError(DppError):
+    """A deployment file is malformed: wrong version, unknown/missing key, bad behaviour."""

@@ -48,38 +48,46 @@ def mirror_reference(mode: int, b, dep, phys):
 
 @njit(cache=True)
 def mirror_reference_into(mode: int, b, dep, phys, q, qd) -> None:
-    """mirror_reference writing q_r into q (3,) and qd_r into qd (3,) (no allocation)."""
+    """mirror_reference writing q_r into q (3,) and qd_r into qd (3,) (no allocation): the
+    law of ``mode`` with the set points and gains of the palm/catch/juggle deployment dep."""
+    if mode == PALM:
+        kp, kd, apex, k1 = dep.palm_kp_radpm, dep.palm_kd_radspm, 0.0, 0.0
+    elif mode == CATCH:
+        kp, kd, apex, k1 = dep.catch_kp_radpm, dep.catch_kd_radspm, dep.catch_apex_m, dep.catch_kappa1_kgpj
+    else:
+        kp, kd, apex, k1 = dep.juggle_kp_radpm, dep.juggle_kd_radspm, dep.juggle_apex_m, dep.juggle_kappa1_kgpj
+    mirror_law_into(mode, b, dep.goal_x_m, dep.goal_y_m, kp, kd, apex, k1, dep.kappa_min, dep.kappa_max, phys,
+                    q, qd)
+
+
+@njit(cache=True)
+def mirror_law_into(law: int, b, goal_x: float, goal_y: float, kp: float, kd: float, apex: float, k1: float,
+                    kappa_min: float, kappa_max: float, phys, q, qd) -> None:
+    """THE mirror law: ``law`` (PALM, CATCH or JUGGLE; catch is the juggle law) regulating
+    the ball b toward the goal (goal_x, goal_y) [m] with radial/lateral gains kp [rad/m],
+    kd [rad s/m] and (juggle, catch) the set-point apex [m], energy gain k1 [kg/J] and the
+    gain clip [kappa_min, kappa_max]; writes q_r into q (3,), qd_r into qd (3,)."""
     g, r = phys.gravity_mps2, phys.ball_radius_m
     x, y, z, vx, vy, vz = b[0], b[1], b[2], b[3], b[4], b[5]
     rho = max(math.hypot(x, y), 1e-6)
     phib = math.atan2(y, x)
     rhod = (x * vx + y * vy) / rho
     phid = (x * vy - y * vx) / (rho * rho)
-    rho_goal = math.hypot(dep.goal_x_m, dep.goal_y_m)
-    phi_goal = math.atan2(dep.goal_y_m, dep.goal_x_m)
+    rho_goal = math.hypot(goal_x, goal_y)
+    phi_goal = math.atan2(goal_y, goal_x)
     dphi = wrap_angle(phib - phi_goal)
-    if mode == PALM:
-        kp, kd = dep.palm_kp_radpm, dep.palm_kd_radspm
-    elif mode == CATCH:
-        kp, kd = dep.catch_kp_radpm, dep.catch_kd_radspm
-    else:
-        kp, kd = dep.juggle_kp_radpm, dep.juggle_kd_radspm
     rhodd = rho * phid * phid  # flight: no horizontal acceleration
     # radial (shoulder) and lateral (roll) regulation; lateral error as arc length rho*dphi
     th = kp * (rho - rho_goal) + kd * rhod
     thd = kp * rhod + kd * rhodd
     ps = kp * rho * dphi + kd * rho * phid
     psd = kp * (rhod * dphi + rho * phid) - kd * rhod * phid
-    if mode != PALM:
+    if law != PALM:
         zr = z - r
         thb = math.atan2(zr, rho)
         thbd = (vz * rho - zr * rhod) / (rho * rho + zr * zr)
         eta = g * zr + 0.5 * vz * vz
-        if mode == CATCH:
-            apex, k1 = dep.catch_apex_m, dep.catch_kappa1_kgpj
-        else:
-            apex, k1 = dep.juggle_apex_m, dep.juggle_kappa1_kgpj
-        kap, _clipped = kappa_gain(eta, apex, k1, phys.restitution, g, dep.kappa_min, dep.kappa_max)
+        kap, _clipped = kappa_gain(eta, apex, k1, phys.restitution, g, kappa_min, kappa_max)
         th += -kap * thb
         thd += -kap * thbd  # eta is constant along the flight model
     q[0], q[1], q[2] = phib, th, ps

@@ -83,12 +83,12 @@ class Params(NamedTuple):
 
 
 class Law(NamedTuple):
-    """The control law's arguments of control_step (pipeline.controller.ControlLaw)."""
+    """The control law's arguments of control_step (pipeline.controller.ControlLaw.kernel_args)."""
 
-    bounds: np.ndarray
-    modes: np.ndarray
+    table: np.ndarray
     limits: tuple
     max_age_ns: int
+    boxes: np.ndarray
 
 
 class Rig(NamedTuple):
@@ -289,8 +289,8 @@ def _control(s, ob, ctl, t: float, phys, robot, obsp, dep, law, perfect: bool, f
         est_t = min(ob.t_meas, t)
     t_ns = round(t * 1e9)
     e_ns = round(est_t * 1e9)
-    control_step(ctl, t_ns, e_ns, est, valid, dep, phys, robot, law.bounds, law.modes, law.limits,
-                 law.max_age_ns)
+    control_step(ctl, t_ns, e_ns, est, valid, dep, phys, robot, law.table, law.limits, law.max_age_ns,
+                 law.boxes)
     ci = push(control_log, counts, C_CTRL)
     ci.t_ns = t_ns
     ci.estimate_t_ns = e_ns

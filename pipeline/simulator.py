@@ -51,7 +51,8 @@ def sim_control_law(th: Thresholds, cfg: SimConfig) -> ControlLaw:
     """The control law the simulated rig deploys: thresholds th (as load_thresholds returns
     them) with the configuration's deployment, physics and robot; for probe runs the rule
     runs the probed behaviour everywhere."""
-    return control_law(th, cfg.deployment, cfg.physics, cfg.robot, probe=cfg.probe_behaviour)
+    return control_law(th, cfg.deployment, cfg.physics, cfg.robot, probe=cfg.probe_behaviour,
+                       boxes=cfg.workspace.array())
 
 
 def hot_pixels(cfg: SimConfig, seed: int):
@@ -168,7 +169,7 @@ class EpisodeRunner:
         law = self.law
         self.params = Params(law.physics, law.robot, law.deployment, cfg.cameras, cfg.microphone, cfg.observer,
                              cfg.episode, cfg.pokes)
-        self.law_args = Law(law.rule.bounds, law.rule.modes, law.limits, law.max_age_ns)
+        self.law_args = Law(*law.kernel_args())
 
     def _exp(self, rate: float) -> float:
         return self.rng.exponential(1.0 / rate) if rate > 0 else math.inf

@@ -258,7 +258,7 @@ def test_wrapper_equals_the_compiled_step():
         valid = bool(rng.random() > 0.05)
         out = c.step_ns(t_ns, max(est_ns, 0), b, valid)
         assert control_step(st_, t_ns, max(est_ns, 0), b, valid, law.deployment, law.physics, law.robot,
-                            law.rule.bounds, law.rule.modes, law.limits, law.max_age_ns) == 0
+                            *law.kernel_args()) == 0
         s0 = st_[0]
         assert out.mode == s0["mode"] and out.hold == bool(s0["hold"])
         np.testing.assert_array_equal(out.q_ref_rad, s0["qr"])

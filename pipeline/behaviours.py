@@ -1,0 +1,89 @@
+"""The compiled form of a deployment: one record per behaviour, in priority order.
+
+``behaviour_table(order)`` turns the backchained behaviours (pipeline.deployment
+BehaviourSpec, highest priority first) into a read-only numpy record array of
+BEHAVIOUR_DTYPE, which the control step reads with numba: the law code (the recorded mode),
+the goal point, set-point apex and gains of the behaviour's mirror law, its follow-through
+time constant (NaN: the robot's) and the strict upper bounds of its domain about its own
+goal point. ``choose_behaviour`` is THE switching rule of a deployment: the first row
+whose domain contains the ball's features about that row's goal wins (with the same goal
+for every row, this is pipeline.features.choose_mode on one feature triple).
+``behaviour_reference_into`` runs the row's mirror law. Pure computation.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import numpy as np
+from numba import njit
+
+from .features import HOLD, features
+from .mirror import mirror_law_into
+
+BEHAVIOUR_DTYPE = np.dtype([
+    ("law", "i8"),             # JUGGLE, CATCH or PALM (pipeline.modes): the mirror law and the recorded mode
+    ("goal_m", "f8", (3,)),    # goal point x, y, z [m]: the law's target and the features' origin
+    ("apex_m", "f8"),          # set-point apex above the impact plane [m] (juggle, catch)
+    ("kappa1_kgpj", "f8"),     # energy gain [kg/J] (juggle, catch)
+    ("kp_radpm", "f8"),        # radial / lateral gain [rad/m]
+    ("kd_radspm", "f8"),       # ... on the rates [rad s/m]
+    ("tau_s", "f8"),           # follow-through time constant [s]; NaN: robot.follow_through_tau_s
+    ("upper", "f8", (3,)),     # domain: strict upper bounds on eta [J/kg], phi [m], kappa [m/s]
+    ("safe", "i8"),            # 1: the safe-domain rule applies (pipeline.safety)
+])
+
+
+def behaviour_table(order: Sequence, probe: bool = False) -> np.ndarray:
+    """Read-only (n,) BEHAVIOUR_DTYPE records of BehaviourSpecs in priority order. A probe
+    table (``probe``) runs its single behaviour everywhere: no bounds, no safe rule."""
+    t = np.zeros(len(order), dtype=BEHAVIOUR_DTYPE)
+    for i, b in enumerate(order):
+        t[i]["law"] = b.law_code
+        t[i]["goal_m"] = b.goal_m
+        t[i]["apex_m"] = b.apex_m
+        t[i]["kappa1_kgpj"] = b.kappa1_kgpj
+        t[i]["kp_radpm"] = b.kp_radpm
+        t[i]["kd_radspm"] = b.kd_radspm
+        t[i]["tau_s"] = math.nan if b.follow_through_tau_s is None else b.follow_through_tau_s
+        t[i]["upper"] = (math.inf,) * 3 if probe else b.domain.upper()
+        t[i]["safe"] = 0 if probe else int(b.safe)
+    t.flags.writeable = False
+    return t
+
+
+@njit(cache=True)
+def in_domain(b, row, g: float) -> bool:
+    """True when the features of ball state b about the row's goal lie in its domain box."""
+    eta, phi, kap = features(b, row.goal_m[0], row.goal_m[1], row.goal_m[2], g)
+    return eta < row.upper[0] and phi < row.upper[1] and kap < row.upper[2]
+
+
+@njit(cache=True)
+def choose_behaviour(b, table, g: float) -> int:
+    """Row of the first behaviour (priority order) whose domain contains b; -1 for none."""
+    for i in range(table.shape[0]):
+        if in_domain(b, table[i], g):
+            return i
+    return -1
+
+
+@njit(cache=True)
+def row_mode(table, i: int) -> int:
+    """The recorded mode of row i (its law), HOLD for -1."""
+    return HOLD if i < 0 else table[i].law
+
+
+@njit(cache=True)
+def behaviour_reference_into(row, b, dep, phys, q, qd) -> None:
+    """The row's mirror law for ball estimate b: q_r into q (3,), qd_r into qd (3,); the
+    gain clip is the deployment's (dep.kappa_min, dep.kappa_max)."""
+    mirror_law_into(row.law, b, row.goal_m[0], row.goal_m[1], row.kp_radpm, row.kd_radspm, row.apex_m,
+                    row.kappa1_kgpj, dep.kappa_min, dep.kappa_max, phys, q, qd)
+
+
+@njit(cache=True)
+def follow_through_tau(row, robot) -> float:
+    """The row's follow-through time constant [s] (the robot's when the row has none)."""
+    return row.tau_s if row.tau_s == row.tau_s else robot.follow_through_tau_s

@@ -1,0 +1,276 @@
+"""Deployments of N behaviours: the deployment file, its validation and the default one.
+
+A deployment lists behaviours, each a mirror law (``law``: juggle, catch or palm; catch is
+the juggle law with its own set point) with its own goal point, set-point apex, gains and
+domain. The composition backchains over them (pipeline.composition: the prepares graph
+and the priority order are computed, never written in the file), and the live controller
+runs the result (pipeline.controller.deployment_law). Deployment file (JSON, versioned)::
+
+    {"format": "dpp.deployment", "version": 1,
+     "behaviours": [
+       {"name": "palm", "law": "palm", "goal_m": [0.6, 0.0, 0.0], "kp_radpm": 0.35,
+        "kd_radspm": 0.25, "follow_through_tau_s": 0.15, "task_goal": true,
+        "domain": {"eta_jpkg": 1.5}},
+       {"name": "juggle_far", "law": "juggle", "goal_m": [0.6, 0.4, 0.0], "apex_m": 0.6,
+        "kappa1_kgpj": 0.05, "kp_radpm": 0.08, "kd_radspm": 0.06, "safe": true,
+        "domain": {"phi_m": 0.2}}, ...],
+     ... optional: "kappa_min" (-0.33), "kappa_max" (1.0), "max_estimate_age_s" (0.1),
+     "note" (string), "evidence" (object), "dpp_version" (string)}
+
+Per behaviour: ``name`` (unique, a-z 0-9 _ -), ``law``, ``goal_m`` (x, y, z [m]: the
+point the law regulates the ball to, and the origin of the behaviour's features eta, phi,
+kappa), ``kp_radpm`` [rad/m], ``kd_radspm`` [rad s/m]; for juggle and catch ``apex_m``
+(set-point apex above the impact plane z = 0 [m]) and ``kappa1_kgpj`` [kg/J]; optional
+``follow_through_tau_s`` (default: the robot's), ``task_goal`` (false; exactly one
+behaviour has it, and its goal point is the task's goal), ``safe`` (false: the safe-domain
+rule of pipeline.behaviours applies), ``domain`` (strict upper bounds ``eta_jpkg``,
+``phi_m``, ``kappa_mps`` about the behaviour's own goal; a missing bound is unbounded).
+Errors are DeploymentErrors naming the key, what was expected and what came.
+
+``default_deployment(thresholds, dep)`` is palm/catch/juggle with K1..K4: exactly the
+controller of a thresholds file. Pure computation, no file I/O (ingest.deployment reads
+files).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import math
+from typing import Any
+
+from .composition import GOAL_TOL, Behaviour, Box, GoalOrbit, validate_thresholds
+from .errors import DeploymentError
+from .jsondoc import check_header, dump_stable, parse_strict, type_name
+from .modes import BEHAVIOURS
+from .params import Deployment, Physics, Thresholds
+
+FORMAT = "dpp.deployment"
+VERSION = 1
+LAWS = BEHAVIOURS  # juggle, catch, palm: a behaviour's law code is its recorded mode code
+DOMAIN_KEYS = ("eta_jpkg", "phi_m", "kappa_mps")
+_REQUIRED = ("name", "law", "goal_m", "kp_radpm", "kd_radspm")
+_FLIGHT = ("apex_m", "kappa1_kgpj")  # required for juggle and catch, refused for palm
+_OPTIONAL = ("follow_through_tau_s", "task_goal", "safe", "domain")
+_TOP = ("format", "version", "behaviours")
+_TOP_OPTIONAL = ("kappa_min", "kappa_max", "max_estimate_age_s", "note", "evidence", "dpp_version")
+_NAME_CHARS = set("abcdefghijklmnopqrstuvwxyz0123456789_-")
+MAX_BEHAVIOURS = 32
+
+
+@dataclasses.dataclass(frozen=True)
+class BehaviourSpec:
+    """One behaviour of a deployment (module docstring). ``follow_through_tau_s`` None: the
+    robot's; ``domain``: a composition.Box of strict upper bounds about goal_m."""
+
+    name: str
+    law: str
+    goal_m: tuple[float, float, float]
+    kp_radpm: float
+    kd_radspm: float
+    apex_m: float = 0.0
+    kappa1_kgpj: float = 0.0
+    follow_through_tau_s: float | None = None
+    domain: Box = Box()
+    task_goal: bool = False
+    safe: bool = False
+
+    @property
+    def law_code(self) -> int:
+        return LAWS.index(self.law)
+
+    def top_z_m(self, phys: Physics) -> float:
+        """Height [m] of the ball centre at the top of the goal orbit: the apex plus the ball
+        radius for juggle and catch (they regulate the ball's lowest point), the radius for
+        palm (the ball at rest on the level blade)."""
+        return self.apex_m + phys.ball_radius_m if self.law != "palm" else phys.ball_radius_m
+
+    def to_dict(self) -> dict[str, Any]:
+        d: dict[str, Any] = {"name": self.name, "law": self.law, "goal_m": list(self.goal_m),
+                             "kp_radpm": self.kp_radpm, "kd_radspm": self.kd_radspm}
+        if self.law != "palm":
+            d.update(apex_m=self.apex_m, kappa1_kgpj=self.kappa1_kgpj)
+        if self.follow_through_tau_s is not None:
+            d["follow_through_tau_s"] = self.follow_through_tau_s
+        if self.task_goal:
+            d["task_goal"] = True
+        if self.safe:
+            d["safe"] = True
+        d["domain"] = {k: v for k, v in zip(DOMAIN_KEYS, self.domain.upper()) if math.isfinite(v)}
+        return d
+
+
+@dataclasses.dataclass(frozen=True)
+class DeploymentSpec:
+    """A deployment: its behaviours (file order), the gain clip of the flight laws and the
+    oldest estimate the controller acts on [s]."""
+
+    behaviours: tuple[BehaviourSpec, ...]
+    kappa_min: float = Deployment().kappa_min
+    kappa_max: float = Deployment().kappa_max
+    max_estimate_age_s: float = Deployment().max_estimate_age_s
+
+    @property
+    def task_goal(self) -> BehaviourSpec:
+        return next(b for b in self.behaviours if b.task_goal)
+
+    def names(self) -> tuple[str, ...]:
+        return tuple(b.name for b in self.behaviours)
+
+    def params(self, base: Deployment = Deployment()) -> Deployment:
+        """``base`` with the task goal point, the gain clip and the estimate age of this
+        deployment (what the simulator's success test, home pose and hold rule read)."""
+        gx, gy, gz = self.task_goal.goal_m
+        return base._replace(goal_x_m=gx, goal_y_m=gy, goal_z_m=gz, kappa_min=self.kappa_min,
+                             kappa_max=self.kappa_max, max_estimate_age_s=self.max_estimate_age_s)
+
+    def behaviours_for(self, phys: Physics, goal_tol=None) -> list[Behaviour]:
+        """The composition's Behaviours: domain, goal box about the own goal, goal orbit."""
+        out = []
+        for b in self.behaviours:
+            orbit = GoalOrbit(*b.goal_m, b.top_z_m(phys), phys.gravity_mps2, tuple(goal_tol or GOAL_TOL))
+            out.append(Behaviour(b.name, b.law_code, b.domain, orbit.box_in(orbit), b.task_goal, orbit))
+        return out
+
+    def with_domains(self, domains: dict[str, Box]) -> "DeploymentSpec":
+        """This deployment with the domains of the named behaviours replaced (a fit's result)."""
+        unknown = set(domains) - set(self.names())
+        if unknown:
+            raise DeploymentError(f"domains for unknown behaviours {sorted(unknown)}; expected some of {list(self.names())}")
+        return dataclasses.replace(self, behaviours=tuple(
+            dataclasses.replace(b, domain=domains.get(b.name, b.domain)) for b in self.behaviours))
+
+
+def default_deployment(thresholds: Thresholds, dep: Deployment = Deployment()) -> DeploymentSpec:
+    """Palm, catch and juggle of the SCIENCE.md composition: D_P = {eta < K1},
+    D_C = {phi < K2, kappa < K3, eta < K4}, D_J = everything, all about dep's goal, with
+    dep's set points and gains (palm's follow-through tau dep.palm_follow_through_tau_s)."""
+    k = validate_thresholds(thresholds)
+    goal = (dep.goal_x_m, dep.goal_y_m, dep.goal_z_m)
+    palm = BehaviourSpec("palm", "palm", goal, dep.palm_kp_radpm, dep.palm_kd_radspm,
+                         follow_through_tau_s=dep.palm_follow_through_tau_s,
+                         domain=Box(k.k1_jpkg, labels=("K1", "", "")), task_goal=True)
+    catch = BehaviourSpec("catch", "catch", goal, dep.catch_kp_radpm, dep.catch_kd_radspm, dep.catch_apex_m,
+                          dep.catch_kappa1_kgpj, domain=Box(k.k4_jpkg, k.k2_m, k.k3_mps, labels=("K4", "K2", "K3")))
+    juggle = BehaviourSpec("juggle", "juggle", goal, dep.juggle_kp_radpm, dep.juggle_kd_radspm, dep.juggle_apex_m,
+                           dep.juggle_kappa1_kgpj)
+    return DeploymentSpec((palm, catch, juggle), dep.kappa_min, dep.kappa_max, dep.max_estimate_age_s)
+
+
+# ---------------------------------------------------------------------------- the file
+
+def _number(v: Any, where: str, lo: float = -math.inf, hi: float = math.inf, positive: bool = False) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise DeploymentError(f"key {where!r}: expected a number, got {v!r} ({type_name(v)})")
+    if positive and not v > 0:
+        raise DeploymentError(f"key {where!r}: expected a positive number, got {v!r}")
+    if not lo <= v <= hi:
+        raise DeploymentError(f"key {where!r}: expected a number in [{lo}, {hi}], got {v!r}")
+    return float(v)
+
+
+def _keys(d: Any, where: str, required: tuple, optional: tuple) -> None:
+    if not isinstance(d, dict):
+        raise DeploymentError(f"{where}: expected an object, got {type_name(d)}")
+    allowed = required + optional
+    for key in d:
+        if key not in allowed:
+            raise DeploymentError(f"key {_at(where, key)!r} is unknown; expected only {', '.join(allowed)}")
+    for key in required:
+        if key not in d:
+            raise DeploymentError(f"key {_at(where, key)!r} is missing; expected keys {', '.join(required)}")
+
+
+def _at(where: str, key: str) -> str:
+    return key if where == "top level" else f"{where}.{key}"
+
+
+def _behaviour(d: Any, where: str) -> BehaviourSpec:
+    _keys(d, where, _REQUIRED, _OPTIONAL + _FLIGHT)
+    name, law = d["name"], d["law"]
+    if not isinstance(name, str) or not name or not set(name) <= _NAME_CHARS or len(name) > 64:
+        raise DeploymentError(f"key '{where}.name': expected 1-64 characters of a-z, 0-9, _ and -, got {name!r}")
+    if law not in LAWS:
+        raise DeploymentError(f"key '{where}.law' ({name}): expected one of {', '.join(LAWS)}, got {law!r}")
+    flight = _FLIGHT if law != "palm" else ()
+    for key in _FLIGHT:
+        if flight and key not in d:
+            raise DeploymentError(f"key '{where}.{key}' ({name}) is missing; a {law} behaviour needs "
+                                  f"{', '.join(_FLIGHT)}")
+        if not flight and key in d:
+            raise DeploymentError(f"key '{where}.{key}' ({name}) is unknown for a palm behaviour (no flight "
+                                  "set point)")
+    g = d["goal_m"]
+    if not isinstance(g, list) or len(g) != 3:
+        raise DeploymentError(f"key '{where}.goal_m' ({name}): expected [x, y, z] (3 numbers, m), got {g!r}")
+    goal = tuple(_number(x, f"{where}.goal_m[{i}]", -10.0, 10.0) for i, x in enumerate(g))
+    kw: dict[str, Any] = {"kp_radpm": _number(d["kp_radpm"], f"{where}.kp_radpm", 0.0, 100.0),
+                          "kd_radspm": _number(d["kd_radspm"], f"{where}.kd_radspm", 0.0, 100.0)}
+    if flight:
+        kw["apex_m"] = _number(d["apex_m"], f"{where}.apex_m", 0.0, 5.0)
+        kw["kappa1_kgpj"] = _number(d["kappa1_kgpj"], f"{where}.kappa1_kgpj", 0.0, 10.0)
+    if "follow_through_tau_s" in d:
+        kw["follow_through_tau_s"] = _number(d["follow_through_tau_s"], f"{where}.follow_through_tau_s", 1e-4, 5.0)
+    for flag in ("task_goal", "safe"):
+        if flag in d:
+            if not isinstance(d[flag], bool):
+                raise DeploymentError(f"key '{where}.{flag}' ({name}): expected true or false, got {d[flag]!r}")
+            kw[flag] = d[flag]
+    dom = d.get("domain", {})
+    _keys(dom, f"{where}.domain", (), DOMAIN_KEYS)
+    up = [_number(dom[k], f"{where}.domain.{k}", positive=True) if k in dom else math.inf for k in DOMAIN_KEYS]
+    kw["domain"] = Box(*up, labels=tuple(f"{name}.{k}" if k in dom else "" for k in DOMAIN_KEYS))
+    return BehaviourSpec(name, law, goal, **kw)
+
+
+def parse_deployment(doc: Any) -> DeploymentSpec:
+    """Validate a parsed deployment document (module docstring) -> DeploymentSpec."""
+    _keys(doc, "top level", _TOP, _TOP_OPTIONAL)
+    check_header(doc, FORMAT, VERSION, DeploymentError, "deployment")
+    bs = doc["behaviours"]
+    if not isinstance(bs, list) or not 1 <= len(bs) <= MAX_BEHAVIOURS:
+        raise DeploymentError(f"key 'behaviours': expected an array of 1 to {MAX_BEHAVIOURS} behaviours, got "
+                              f"{type_name(bs) if not isinstance(bs, list) else f'{len(bs)} entries'}")
+    out = [_behaviour(b, f"behaviours[{i}]") for i, b in enumerate(bs)]
+    names = [b.name for b in out]
+    for i, n in enumerate(names):
+        if n in names[:i]:
+            raise DeploymentError(f"key 'behaviours[{i}].name': expected a unique name, got {n!r} twice")
+    tasks = [b.name for b in out if b.task_goal]
+    if len(tasks) != 1:
+        raise DeploymentError(f"key 'behaviours[*].task_goal': expected exactly one behaviour with the task goal, "
+                              f"got {len(tasks)} ({', '.join(tasks) or 'none'})")
+    kmin = _number(doc.get("kappa_min", Deployment().kappa_min), "kappa_min", -1.0, 0.0)
+    kmax = _number(doc.get("kappa_max", Deployment().kappa_max), "kappa_max", 0.0, 5.0)
+    age = _number(doc.get("max_estimate_age_s", Deployment().max_estimate_age_s), "max_estimate_age_s", 0.0, 10.0)
+    for key, typ in (("note", str), ("dpp_version", str), ("evidence", dict)):
+        if key in doc and not isinstance(doc[key], typ):
+            raise DeploymentError(f"key {key!r}: expected {'an object' if typ is dict else 'a string'}, "
+                                  f"got {type_name(doc[key])}")
+    return DeploymentSpec(tuple(out), kmin, kmax, age)
+
+
+def load_deployment(text: str) -> tuple[DeploymentSpec, str]:
+    """Parse and validate a deployment document -> (DeploymentSpec, sha256 of its UTF-8 text).
+    ``text`` is the JSON text (ingest.deployment.read_deployment reads files)."""
+    if not isinstance(text, str):
+        raise DeploymentError(f"load_deployment: expected JSON text (str), got {type(text).__name__}; "
+                              "read files with ingest.deployment.read_deployment")
+    return parse_deployment(parse_strict(text, DeploymentError)), hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
+def dump_deployment(spec: DeploymentSpec, extra: dict[str, Any] | None = None) -> str:
+    """Deployment document text (sorted keys, 2-space indent, trailing newline), validated
+    by parsing it back. ``extra``: note, evidence, dpp_version."""
+    doc: dict[str, Any] = {"format": FORMAT, "version": VERSION,
+                           "behaviours": [b.to_dict() for b in spec.behaviours],
+                           "kappa_min": spec.kappa_min, "kappa_max": spec.kappa_max,
+                           "max_estimate_age_s": spec.max_estimate_age_s}
+    for key, v in (extra or {}).items():
+        if key not in ("note", "evidence", "dpp_version"):
+            raise DeploymentError(f"dump_deployment: key {key!r} is unknown; allowed extra keys: note, evidence, "
+                                  "dpp_version")
+        doc[key] = v
+    text = dump_stable(doc, DeploymentError, "dump_deployment")
+    load_deployment(text)
+    return text
