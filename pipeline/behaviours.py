@@ -5,9 +5,11 @@ BehaviourSpec, highest priority first) into a read-only numpy record array of
 BEHAVIOUR_DTYPE, which the control step reads with numba: the law code (the recorded mode),
 the goal point, set-point apex and gains of the behaviour's mirror law, its follow-through
 time constant (NaN: the robot's) and the strict upper bounds of its domain about its own
-goal point. ``choose_behaviour`` is THE switching rule of a deployment: the first row
-whose domain contains the ball's features about that row's goal wins (with the same goal
-for every row, this is pipeline.features.choose_mode on one feature triple).
+goal point. The switching rule of a deployment (pipeline.safety.choose_safe_behaviour):
+the first row whose domain contains the ball's features about that row's goal wins
+(``in_domain``; with the same goal for every row and no safe row this is
+pipeline.features.choose_mode on one feature triple); a safe row must also pass the
+safe-domain test.
 ``behaviour_reference_into`` runs the row's mirror law. Pure computation.
 """
 
@@ -32,6 +34,8 @@ BEHAVIOUR_DTYPE = np.dtype([
     ("tau_s", "f8"),           # follow-through time constant [s]; NaN: robot.follow_through_tau_s
     ("upper", "f8", (3,)),     # domain: strict upper bounds on eta [J/kg], phi [m], kappa [m/s]
     ("safe", "i8"),            # 1: the safe-domain rule applies (pipeline.safety)
+    ("contain", "i8"),         # 1: a containing behaviour, whose domain is also "escaping" (pipeline.reach)
+    ("reach_margin_m", "f8"),  # ... this far inside the reach boundary [m]
 ])
 
 
@@ -49,6 +53,8 @@ def behaviour_table(order: Sequence, probe: bool = False) -> np.ndarray:
         t[i]["tau_s"] = math.nan if b.follow_through_tau_s is None else b.follow_through_tau_s
         t[i]["upper"] = (math.inf,) * 3 if probe else b.domain.upper()
         t[i]["safe"] = 0 if probe else int(b.safe)
+        t[i]["contain"] = 0 if probe else int(b.contain)
+        t[i]["reach_margin_m"] = b.reach_margin_m
     t.flags.writeable = False
     return t
 
@@ -58,15 +64,6 @@ def in_domain(b, row, g: float) -> bool:
     """True when the features of ball state b about the row's goal lie in its domain box."""
     eta, phi, kap = features(b, row.goal_m[0], row.goal_m[1], row.goal_m[2], g)
     return eta < row.upper[0] and phi < row.upper[1] and kap < row.upper[2]
-
-
-@njit(cache=True)
-def choose_behaviour(b, table, g: float) -> int:
-    """Row of the first behaviour (priority order) whose domain contains b; -1 for none."""
-    for i in range(table.shape[0]):
-        if in_domain(b, table[i], g):
-            return i
-    return -1
 
 
 @njit(cache=True)

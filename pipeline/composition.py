@@ -410,12 +410,16 @@ def deployment_rule(spec, phys: Physics = Physics(), probe: str = "",
                     thresholds: Thresholds | None = None) -> SwitchingRule:
     """The switching rule of a pipeline.deployment.DeploymentSpec: its behaviours ordered by
     ``composite_order`` (backchaining; the prepares graph computed from goals and domains),
-    the priority table and the control step's behaviour table. ``probe`` names the one
-    behaviour a probe rule runs everywhere."""
+    after the containing behaviours (``contain``, file order: they take over whenever the
+    ball is escaping the reach, whatever the chain), the priority table and the control
+    step's behaviour table; the chain is checked without the containing behaviours.
+    ``probe`` names the one behaviour a probe rule runs everywhere."""
     from .behaviours import behaviour_table
 
-    order = tuple(composite_order(spec.behaviours_for(phys)))
     by_name = {b.name: b for b in spec.behaviours}
+    behaviours = spec.behaviours_for(phys)
+    first = [b for b in behaviours if by_name[b.name].contain]  # containment comes before the chain
+    order = tuple(first + composite_order([b for b in behaviours if not by_name[b.name].contain]))
     if probe:
         b = next((b for b in order if b.name == probe), None)
         if b is None:
@@ -426,7 +430,7 @@ def deployment_rule(spec, phys: Physics = Physics(), probe: str = "",
         table = behaviour_table([by_name[probe]], probe=True)
     else:
         bounds, modes = priority_table(order)
-        problems = tuple(check_chain(order))
+        problems = tuple(check_chain(order[len(first):]))
         table = behaviour_table([by_name[b.name] for b in order])
     bounds.flags.writeable = False
     modes.flags.writeable = False

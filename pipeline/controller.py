@@ -27,9 +27,10 @@ from numba import njit
 from .composition import CompositionError, SwitchingRule, deployment_rule, validate_thresholds
 from .deployment import DeploymentSpec, default_deployment
 from .errors import StateError
-from .behaviours import behaviour_reference_into, choose_behaviour, follow_through_tau, row_mode
+from .behaviours import behaviour_reference_into, follow_through_tau, row_mode
 from .features import HOLD, MODE_NAMES, features
 from .params import Deployment, Physics, Robot, Thresholds
+from .safety import choose_safe_behaviour, safety_boxes
 from .thresholdsfile import (FORMAT, OPTIONAL_KEYS, THRESHOLD_KEYS, VERSION, dump_thresholds,  # noqa: F401
                              load_thresholds)
 
@@ -55,6 +56,10 @@ CONTROL_STATE_DTYPE = np.dtype([
     ("have_m", "i8"),         # 1 when the previous step ran a mirror law (follow-through live)
     ("m", "f8", (3,)),        # scratch: this step's mirror output q [rad] ...
     ("md", "f8", (3,)),       # ... and rate [rad/s]
+    ("sb", "f8", (6,)),       # scratch of the safe-domain test (pipeline.safety): a predicted ball state,
+    ("sq", "f8", (3,)),       # ... a predicted reference [rad] ...
+    ("sqd", "f8", (3,)),      # ... and its rate [rad/s]
+    ("sw", "f8", (16, 3)),    # ... and the obstacle tests' rows
 ])
 
 STEP_OK = 0
@@ -142,10 +147,11 @@ def control_step(cst, t_ns: int, estimate_t_ns: int, b, valid: bool, dep, phys, 
     NamedTuples (dep: the task goal, the gain clip); table (n,) BEHAVIOUR_DTYPE: the
     behaviours in priority order (composition.deployment_rule); limits (4,): joint limits
     phi, theta, psi [rad] and the rate limit [rad/s]; max_age_ns: oldest usable estimate
-    [ns]; boxes (m, 6): the workspace obstacles the safe-domain rule clears.
+    [ns]; boxes (m, 6): the workspace obstacles, inflated, that the safe-domain rule clears.
 
     1. hold_decision (invalid or stale estimate) -> mode HOLD; else the first behaviour
-       whose domain contains b (behaviours.choose_behaviour) runs (HOLD when none does);
+       whose domain contains b and, if it is a safe behaviour, that keeps ball and paddle
+       clear of the boxes (safety.choose_safe_behaviour) runs (HOLD when none does);
     2. HOLD keeps the last commanded reference with zero rate; a behaviour runs its mirror
        law, smoothed by the follow-through generator;
     3. clip_reference, the one clipping rule.
@@ -167,7 +173,7 @@ def control_step(cst, t_ns: int, estimate_t_ns: int, b, valid: bool, dep, phys, 
         cs.feat[1] = phi
         cs.feat[2] = kap
         if not hold_decision(age, valid, max_age_ns):
-            row = choose_behaviour(b, table, phys.gravity_mps2)
+            row = choose_safe_behaviour(b, table, dep, phys, robot, limits, boxes, cs)
     else:
         for j in range(3):
             cs.feat[j] = math.nan
@@ -200,7 +206,8 @@ class ControlLaw:
     |psi| limits [rad] and the joint rate limit [rad/s]; max_age_ns: the oldest usable
     estimate [ns] (deployment.max_estimate_age_s); home_q_rad (3,) read-only: the reference
     before the first step (blade level, pointing at the goal); boxes (m, 6) read-only: the
-    workspace obstacles the safe-domain rule clears (rows min x, y, z, max x, y, z [m])."""
+    workspace obstacles inflated by safety.SAFETY_MARGIN_M, that the safe-domain rule
+    clears (rows min x, y, z, max x, y, z [m])."""
 
     rule: SwitchingRule
     deployment: Deployment
@@ -259,7 +266,8 @@ def deployment_law(spec: DeploymentSpec, deployment: Deployment = Deployment(), 
     e.g. from load_deployment): the behaviours backchained by composition.deployment_rule;
     ``deployment`` supplies what the spec does not set (spec.params: the task goal, the gain
     clip and the estimate age are the spec's); ``boxes`` (m, 6) the workspace obstacles of
-    the safe-domain rule (none by default); ``probe`` runs one behaviour everywhere."""
+    the safe-domain rule (none by default; the law holds them inflated by
+    safety.SAFETY_MARGIN_M); ``probe`` runs one behaviour everywhere."""
     dep = spec.params(_floats(deployment, Deployment, "deployment"))
     phys = _floats(physics, Physics, "physics")
     rob = _floats(robot, Robot, "robot")
@@ -271,9 +279,8 @@ def deployment_law(spec: DeploymentSpec, deployment: Deployment = Deployment(), 
     if not (math.isfinite(age) and age >= 0):
         raise ValueError(f"max_estimate_age_s: expected a finite number >= 0 [s], got {age!r}")
     home = np.array([math.atan2(dep.goal_y_m, dep.goal_x_m), 0.0, 0.0])
-    box_arr = np.ascontiguousarray(np.zeros((0, 6)) if boxes is None else boxes, dtype=np.float64).reshape(-1, 6)
-    return ControlLaw(rule, dep, phys, rob, _frozen(limits), int(round(age * 1e9)), _frozen(home),
-                      _frozen(box_arr.copy()))
+    box_arr = safety_boxes(np.zeros((0, 6)) if boxes is None else boxes)
+    return ControlLaw(rule, dep, phys, rob, _frozen(limits), int(round(age * 1e9)), _frozen(home), _frozen(box_arr))
 
 
 @dataclass(frozen=True, slots=True, eq=False)

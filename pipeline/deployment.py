@@ -22,8 +22,11 @@ point the law regulates the ball to, and the origin of the behaviour's features 
 kappa), ``kp_radpm`` [rad/m], ``kd_radspm`` [rad s/m]; for juggle and catch ``apex_m``
 (set-point apex above the impact plane z = 0 [m]) and ``kappa1_kgpj`` [kg/J]; optional
 ``follow_through_tau_s`` (default: the robot's), ``task_goal`` (false; exactly one
-behaviour has it, and its goal point is the task's goal), ``safe`` (false: the safe-domain
-rule of pipeline.behaviours applies), ``domain`` (strict upper bounds ``eta_jpkg``,
+behaviour has it, and its goal point is the task's goal), ``safe`` (false; true: the
+safe-domain rule of pipeline.safety applies), ``contain`` (false; true for a juggle or
+catch: a containing behaviour, which runs first, before the backchained order, whenever
+the ball is escaping the reach, pipeline.reach; ``reach_margin_m``, default 0.05, how far
+inside the reach boundary it takes over), ``domain`` (strict upper bounds ``eta_jpkg``,
 ``phi_m``, ``kappa_mps`` about the behaviour's own goal; a missing bound is unbounded).
 Errors are DeploymentErrors naming the key, what was expected and what came.
 
@@ -44,6 +47,7 @@ from .errors import DeploymentError
 from .jsondoc import check_header, dump_stable, parse_strict, type_name
 from .modes import BEHAVIOURS
 from .params import Deployment, Physics, Thresholds
+from .reach import REACH_MARGIN_M
 
 FORMAT = "dpp.deployment"
 VERSION = 1
@@ -51,7 +55,7 @@ LAWS = BEHAVIOURS  # juggle, catch, palm: a behaviour's law code is its recorded
 DOMAIN_KEYS = ("eta_jpkg", "phi_m", "kappa_mps")
 _REQUIRED = ("name", "law", "goal_m", "kp_radpm", "kd_radspm")
 _FLIGHT = ("apex_m", "kappa1_kgpj")  # required for juggle and catch, refused for palm
-_OPTIONAL = ("follow_through_tau_s", "task_goal", "safe", "domain")
+_OPTIONAL = ("follow_through_tau_s", "task_goal", "safe", "contain", "reach_margin_m", "domain")
 _TOP = ("format", "version", "behaviours")
 _TOP_OPTIONAL = ("kappa_min", "kappa_max", "max_estimate_age_s", "note", "evidence", "dpp_version")
 _NAME_CHARS = set("abcdefghijklmnopqrstuvwxyz0123456789_-")
@@ -74,6 +78,8 @@ class BehaviourSpec:
     domain: Box = Box()
     task_goal: bool = False
     safe: bool = False
+    contain: bool = False
+    reach_margin_m: float = REACH_MARGIN_M
 
     @property
     def law_code(self) -> int:
@@ -96,6 +102,9 @@ class BehaviourSpec:
             d["task_goal"] = True
         if self.safe:
             d["safe"] = True
+        if self.contain:
+            d["contain"] = True
+            d["reach_margin_m"] = self.reach_margin_m
         d["domain"] = {k: v for k, v in zip(DOMAIN_KEYS, self.domain.upper()) if math.isfinite(v)}
         return d
 
@@ -211,11 +220,16 @@ def _behaviour(d: Any, where: str) -> BehaviourSpec:
         kw["kappa1_kgpj"] = _number(d["kappa1_kgpj"], f"{where}.kappa1_kgpj", 0.0, 10.0)
     if "follow_through_tau_s" in d:
         kw["follow_through_tau_s"] = _number(d["follow_through_tau_s"], f"{where}.follow_through_tau_s", 1e-4, 5.0)
-    for flag in ("task_goal", "safe"):
+    for flag in ("task_goal", "safe", "contain"):
         if flag in d:
             if not isinstance(d[flag], bool):
                 raise DeploymentError(f"key '{where}.{flag}' ({name}): expected true or false, got {d[flag]!r}")
             kw[flag] = d[flag]
+    if "reach_margin_m" in d:
+        if not kw.get("contain"):
+            raise DeploymentError(f"key '{where}.reach_margin_m' ({name}): only a containing behaviour "
+                                  "(contain: true) has a reach margin")
+        kw["reach_margin_m"] = _number(d["reach_margin_m"], f"{where}.reach_margin_m", 0.0, 1.0)
     dom = d.get("domain", {})
     _keys(dom, f"{where}.domain", (), DOMAIN_KEYS)
     up = [_number(dom[k], f"{where}.domain.{k}", positive=True) if k in dom else math.inf for k in DOMAIN_KEYS]
@@ -236,6 +250,10 @@ def parse_deployment(doc: Any) -> DeploymentSpec:
     for i, n in enumerate(names):
         if n in names[:i]:
             raise DeploymentError(f"key 'behaviours[{i}].name': expected a unique name, got {n!r} twice")
+    for i, b in enumerate(out):
+        if b.contain and (b.law == "palm" or b.task_goal):
+            raise DeploymentError(f"key 'behaviours[{i}].contain' ({b.name}): expected a juggle or catch behaviour "
+                                  f"without the task goal, got a {b.law}{' with the task goal' if b.task_goal else ''}")
     tasks = [b.name for b in out if b.task_goal]
     if len(tasks) != 1:
         raise DeploymentError(f"key 'behaviours[*].task_goal': expected exactly one behaviour with the task goal, "

@@ -136,6 +136,9 @@ class Pokes(NamedTuple):
     speed_mps: float = 0.6
     elevation_min_deg: float = 20.0
     elevation_max_deg: float = 70.0
+    # 1: pokes aimed horizontally away from the goal (containment tests), 0: uniform direction.
+    # Left out of the recorded config at 0, so recordings without it are as before
+    outward: float = 0.0
 
 
 class Probe(NamedTuple):
@@ -182,7 +185,7 @@ _RANGES: dict[str, dict[str, tuple[float, float]]] = {
               "vz_min_mps": (-10, 10), "vz_max_mps": (-10, 10)},
     "episode": {"timeout_s": (0.1, 3600), "success_radius_m": (0, 1), "success_speed_mps": (0, 1),
                 "success_hold_s": (0, 60), "gap_s": (0, 60)},
-    "pokes": {"rate_hz": (0, 100), "speed_mps": (0, 10), "elevation_min_deg": (-90, 90),
+    "pokes": {"rate_hz": (0, 100), "speed_mps": (0, 10), "outward": (0, 1), "elevation_min_deg": (-90, 90),
               "elevation_max_deg": (-90, 90)},
     "probe": {"eta_max_jpkg": (0.0, 100), "phi_max_m": (0.0, 1.0), "kappa_max_mps": (0.0, 5.0),
               "timeout_s": (0.1, 600)},
@@ -191,7 +194,8 @@ _RANGES: dict[str, dict[str, tuple[float, float]]] = {
 }
 
 
-_INTEGRAL = {"cameras": ("width_px", "height_px"), "observer": ("window_half_px", "lost_after_frames")}
+_INTEGRAL = {"cameras": ("width_px", "height_px"), "observer": ("window_half_px", "lost_after_frames"),
+             "pokes": ("outward",)}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -225,6 +229,8 @@ class SimConfig:
                     out[f.name] = v.to_dict()
                 continue
             out[f.name] = dict(v._asdict()) if hasattr(v, "_asdict") else v
+            if f.name == "pokes" and not v.outward:  # as before outward pokes existed
+                del out[f.name]["outward"]
         return out
 
 

@@ -139,7 +139,7 @@ def advance(st, obr, ctl, t_stop: float, par, law, rig, logs, rng) -> None:
         t = s.t
         _sense(s, ob, t, phys, robot, obsp, par.cams.latency_s, par.mic, perfect, counts, logs.observer, logs.mic,
                Q, rng)
-        _poke(s, t, par.pokes, rig.poke_schedule, counts, logs.pokes, rng)
+        _poke(s, t, par.pokes, par.dep, rig.poke_schedule, counts, logs.pokes, rng)
         _control(s, ob, ctl, t, phys, robot, obsp, par.dep, law, perfect, rig.frames_on, counts, logs.control,
                  logs.modes, logs.paddle, W, Q, est)
         Q[Q_START][:] = s.q
@@ -232,13 +232,16 @@ def _deliver(s, ob, t: float, latency: float, phys, obsp, counts, obs_log) -> No
 
 
 @njit(cache=True, inline="always")
-def _poke(s, t: float, pokes, schedule, counts, poke_log, rng) -> None:
+def _poke(s, t: float, pokes, dep, schedule, counts, poke_log, rng) -> None:
     """2. A random poke when its exponential clock is due, a scheduled one at its time: the
-    ball's velocity jumps (a resting ball pushed off the blade leaves it); logged."""
+    ball's velocity jumps (a resting ball pushed off the blade leaves it); logged. With
+    pokes.outward the random poke is aimed horizontally away from the goal (dep)."""
     poke = False
     dvx, dvy, dvz = 0.0, 0.0, 0.0
     if t >= s.next_poke:
         ang = rng.uniform(0.0, 2.0 * math.pi)
+        if pokes.outward > 0.0 and (s.p[0] != dep.goal_x_m or s.p[1] != dep.goal_y_m):
+            ang = math.atan2(s.p[1] - dep.goal_y_m, s.p[0] - dep.goal_x_m)  # away from the goal
         el = math.radians(rng.uniform(pokes.elevation_min_deg, pokes.elevation_max_deg))
         dvx = pokes.speed_mps * math.cos(el) * math.cos(ang)
         dvy = pokes.speed_mps * math.cos(el) * math.sin(ang)

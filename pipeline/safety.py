@@ -1,0 +1,115 @@
+"""Safe domains: a behaviour applies only where, under it, ball and paddle stay clear of
+every obstacle (issue 14 item 3).
+
+A behaviour marked ``safe`` in its deployment is chosen only when its domain box contains
+the state (pipeline.behaviours.in_domain) *and* ``behaviour_is_safe``: with the workspace
+boxes inflated by SAFETY_MARGIN_M (``safety_boxes``; the ControlLaw holds them),
+
+1. **the flight to the next impact** — ballistic from the estimate until the ball centre
+   comes down to the impact plane z = r — touches no box (obstacles.first_contact: exact
+   for the ballistic flight of the estimate, to 1 nm, against the inflated boxes);
+2. **the paddle's sweep** under this behaviour over that flight — the behaviour's mirror
+   reference at SWEEP_SAMPLES + 1 evenly spaced times of the predicted flight, clipped to
+   the joint limits — meets no box (obstacles.paddle_hits, exact for each sampled pose:
+   blade rectangle and arm link);
+3. **the next flight after the impact** — from the predicted impact point, the estimate's
+   horizontal velocity, rising to the behaviour's set-point apex — touches no box
+   (first_contact again; juggle and catch only).
+
+What is exact: the contact tests of each predicted flight and each sampled paddle pose.
+What is conservative: the 2 cm margin on every box (a ball or blade passing closer than
+that counts as a collision). What is a model, neither exact nor guaranteed conservative:
+the estimate is taken as the truth (observer error is covered by the margin only), the
+paddle is assumed to follow the mirror reference (follow-through smoothing and servo lag
+ignored), its motion between the sampled poses is not tested, and the flight after the
+impact assumes the law reaches its apex in one bounce with unchanged horizontal velocity.
+When no behaviour's (safe) domain contains the state the controller holds (mode HOLD).
+Pure computation.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from .behaviours import behaviour_reference_into, in_domain
+from .modes import PALM
+from .obstacles import first_contact, paddle_hits
+from .reach import escaping, time_to_plane
+from .robot import blade_frame_into
+
+
+SAFETY_MARGIN_M = 0.02  # every box is inflated by this much for the safe-domain tests
+SWEEP_SAMPLES = 12      # paddle poses tested over the predicted flight (plus its start)
+
+
+def safety_boxes(boxes: np.ndarray, margin_m: float = SAFETY_MARGIN_M) -> np.ndarray:
+    """(m, 6) rows min x, y, z, max x, y, z [m] of the boxes inflated by margin_m."""
+    b = np.array(boxes, dtype=np.float64).reshape(-1, 6)
+    b[:, :3] -= margin_m
+    b[:, 3:] += margin_m
+    return np.ascontiguousarray(b)
+
+
+@njit(cache=True)
+def _ballistic(b, t: float, g: float, out) -> None:
+    out[0] = b[0] + b[3] * t
+    out[1] = b[1] + b[4] * t
+    out[2] = b[2] + b[5] * t - 0.5 * g * t * t
+    out[3] = b[3]
+    out[4] = b[4]
+    out[5] = b[5] - g * t
+
+
+@njit(cache=True)
+def behaviour_is_safe(b, row, dep, phys, robot, limits, boxes, sc) -> bool:
+    """The safe-domain test (module docstring) of behaviour ``row`` for ball estimate b (6,)
+    against the inflated boxes (m, 6); sc: scratch record (CONTROL_STATE_DTYPE fields sb,
+    sq, sqd, sw). True without boxes."""
+    if boxes.shape[0] == 0:
+        return True
+    g, r = phys.gravity_mps2, phys.ball_radius_m
+    T = time_to_plane(b[2], b[5], g, r)
+    if T > 0.0:
+        tob, _k = first_contact(b[:3], b[3:], T, g, r, boxes)
+        if tob >= 0.0:
+            return False
+    F = sc.sw[13:16]
+    for k in range(SWEEP_SAMPLES + 1):
+        _ballistic(b, T * k / SWEEP_SAMPLES, g, sc.sb)
+        behaviour_reference_into(row, sc.sb, dep, phys, sc.sq, sc.sqd)
+        for j in range(3):
+            sc.sq[j] = min(max(sc.sq[j], -limits[j]), limits[j])
+        blade_frame_into(sc.sq[0], sc.sq[1], sc.sq[2], F)
+        if paddle_hits(F[0], F[1], robot.blade_s_min_m, robot.blade_s_max_m, robot.blade_half_width_m,
+                       boxes, sc.sw) >= 0:
+            return False
+    if row.law != PALM:
+        _ballistic(b, T, g, sc.sb)  # the predicted impact point
+        rise = max(row.apex_m + r - sc.sb[2], 0.0)
+        vz = math.sqrt(2.0 * g * rise)
+        sc.sb[5] = vz
+        tob, _k = first_contact(sc.sb[:3], sc.sb[3:], vz / g, g, r, boxes)
+        if tob >= 0.0:
+            return False
+    return True
+
+
+@njit(cache=True)
+def choose_safe_behaviour(b, table, dep, phys, robot, limits, boxes, sc) -> int:
+    """THE switching rule of a deployment: the row of the first behaviour (priority order)
+    whose domain contains b, for a containing behaviour whose test reach.escaping holds
+    (the ball's next impact, or the one after, out of reach), and for a safe behaviour
+    that passes behaviour_is_safe; -1 (HOLD) for none."""
+    g = phys.gravity_mps2
+    for i in range(table.shape[0]):
+        row = table[i]
+        if not in_domain(b, row, g):
+            continue
+        if row.contain == 1 and not escaping(b, row.apex_m, robot, g, phys.ball_radius_m, row.reach_margin_m):
+            continue
+        if row.safe == 0 or behaviour_is_safe(b, row, dep, phys, robot, limits, boxes, sc):
+            return i
+    return -1
