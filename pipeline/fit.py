@@ -40,7 +40,8 @@ from typing import Callable, ClassVar, Mapping
 import numpy as np
 import pandas as pd
 
-from .composition import ChainReport, chain_report, switching_rule
+from .chain import ChainReport, chain_report
+from .composition import switching_rule
 from .errors import DppError
 from .configcheck import Range, at_least, check
 from .invocations import LabelConfig, evidence, label_invocations, lockon_losses

@@ -1,7 +1,8 @@
 """The chain of a fitted composition: every prepares edge, the handovers, bypassed and
 unreachable behaviours (pipeline.composition.chain_report), and the report's drawing of it."""
 
-from pipeline.composition import chain_report, default_behaviours
+from pipeline.chain import chain_report
+from pipeline.composition import default_behaviours
 from pipeline.params import Thresholds
 from reports.html import _prepares_block
 
