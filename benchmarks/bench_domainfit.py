@@ -1,0 +1,82 @@
+"""Per-behaviour domain fits of a deployment from probe runs, and their true success on
+fresh probes (issue 14 item 3; pipeline.domainfit).
+
+    python benchmarks/bench_domainfit.py --deployment fixtures/deployment_default.json \
+        --probes 1500 --seed 1 --target 0.9 [--config fixtures/workspace_beam.toml] [--out FITTED.json]
+
+For every behaviour whose domain is bounded (eta alone, or eta, phi and kappa): ``--probes``
+probe episodes from ``default_rng([seed, i])``, the fitted box with its evidence (inside,
+shell, lower bounds), then as many fresh probes (seed + 1000) and the true success of
+those started inside the fitted box (95 % Wilson interval) against the target. ``--out``
+writes the deployment with the fitted domains (evidence in the file). Behaviours with an
+unbounded domain are not fitted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import sys
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+
+from ingest.atomic import write_text  # noqa: E402
+from ingest.deployment import read_deployment  # noqa: E402
+from pipeline.deployment import dump_deployment  # noqa: E402
+from pipeline.domainfit import check_domain, domain_shape, fit_behaviour, probe_behaviour  # noqa: E402
+from pipeline.errors import DppError  # noqa: E402
+from pipeline.fit import FitConfig  # noqa: E402
+from pipeline.params import SimConfig, config_from_toml  # noqa: E402
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--deployment", default="fixtures/deployment_default.json")
+    p.add_argument("--config", help="simulator TOML (workspace); frames are off here")
+    p.add_argument("--probes", type=int, default=1500)
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--target", type=float, default=0.9)
+    p.add_argument("--out", help="write the deployment with the fitted domains here")
+    args = p.parse_args(argv)
+    cfg = config_from_toml(open(args.config, encoding="utf-8").read(), args.config) if args.config else SimConfig()
+    cfg = dataclasses.replace(cfg, frames=False)
+    spec = read_deployment(args.deployment).spec
+    fcfg = FitConfig(target=args.target)
+    fitted, evidence, met = {}, {}, True
+    for b in spec.behaviours:
+        shape = domain_shape(spec, b.name)
+        if not shape:
+            print(f"{b.name}: unbounded domain, not fitted")
+            continue
+        probes = probe_behaviour(spec, b.name, cfg, args.probes, args.seed)
+        try:
+            box, fit = fit_behaviour(probes, shape, fcfg)
+        except DppError as exc:
+            print(f"{b.name}: no fit from {len(probes.success)} probes ({probes.n_unsafe} unsafe starts): {exc}")
+            met = False
+            continue
+        fresh = probe_behaviour(spec, b.name, cfg, args.probes, args.seed + 1000)
+        k, n, (lo, hi) = check_domain(fresh, box)
+        ok = n > 0 and k / n >= args.target
+        met &= ok
+        bounds = ", ".join(f"{key} < {v:.4g}" for key, v in zip(("eta_jpkg", "phi_m", "kappa_mps"), box.upper())
+                           if v != float("inf"))
+        print(f"{b.name}: {bounds}; probes {len(probes.success)} ({probes.n_unsafe} unsafe starts not run), inside "
+              f"{fit.successes}/{fit.n} (lower bound {fit.lcb:.3f}), shell {fit.successes_shell}/{fit.n_shell} "
+              f"(lower bound {fit.lcb_shell:.3f}); fresh probes inside: {k}/{n} = {100 * k / max(n, 1):.1f} % "
+              f"[{100 * lo:.1f}, {100 * hi:.1f}] {'>=' if ok else '<'} target {args.target}")
+        fitted[b.name] = box
+        evidence[b.name] = {"n": fit.n, "successes": fit.successes, "lcb": fit.lcb, "n_shell": fit.n_shell,
+                            "successes_shell": fit.successes_shell, "lcb_shell": fit.lcb_shell,
+                            "fresh_inside": n, "fresh_successes": k}
+    if args.out:
+        note = (f"domains fitted by benchmarks/bench_domainfit.py from {args.deployment}: {args.probes} probes per "
+                f"behaviour, seed {args.seed}, target {args.target}")
+        write_text(args.out, dump_deployment(spec.with_domains(fitted), {"note": note, "evidence": evidence}))
+    print("every fitted behaviour meets the target on fresh probes" if met else "target NOT met for every behaviour")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
