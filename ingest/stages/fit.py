@@ -33,6 +33,7 @@ from pipeline.support import supported_states
 from ingest import atomic
 from ingest import tables as tb
 from ingest.dataset import Dataset
+from ingest.stages.runner import digest as digest_of
 from ingest.stages.runner import part_current
 
 STATE_COLS = ["run_id", "episode", "t_ns", "x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps"]
@@ -105,8 +106,10 @@ def fit_dataset(path: str | os.PathLike, out: str | os.PathLike, cfg: FitConfig 
                                 "note": f"fitted by dpp fit from {len(ds.run_ids)} runs"})
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    prov = {"inputs": {"tables": ["modes", "episodes", source], "dataset_sha256": digest},
-            "parameters": {"near_goal_m": near_goal_m, "k1_for_catch_labels": th.k1_jpkg}}
+    inputs = {"tables": ["modes", "episodes", source], "dataset_sha256": digest}
+    if source == "states":  # the re-estimate the labels rest on (its parts' provenance)
+        inputs["states"] = digest_of(ds.provenance("states"))
+    prov = {"inputs": inputs, "parameters": {"near_goal_m": near_goal_m, "k1_for_catch_labels": th.k1_jpkg}}
     # idempotent: the same fit again (same thresholds document, invocations of the same
     # inputs) writes nothing
     wrote = atomic.update_text(out, text)
