@@ -46,6 +46,7 @@ from typing import ClassVar
 import numpy as np
 import pandas as pd
 
+from .columns import STATE_COLUMNS
 from .configcheck import Range, check, positive
 from .errors import DppError
 from .features import CATCH, HOLD, JUGGLE, MODE_NAMES, PALM, features_table
@@ -118,8 +119,7 @@ def label_invocations(modes: pd.DataFrame, states: pd.DataFrame, episodes: pd.Da
     Episodes without mode samples are skipped (nothing ran); an episode without any finite
     state still gives its invocations, with NaN features."""
     for name, df, need in (("modes", modes, ("run_id", "episode", "t_ns", "mode")),
-                           ("states", states, ("run_id", "episode", "t_ns", "x_m", "y_m", "z_m",
-                                               "vx_mps", "vy_mps", "vz_mps")),
+                           ("states", states, ("run_id", "episode", "t_ns", *STATE_COLUMNS)),
                            ("episodes", episodes, ("run_id", "episode", "start_t_ns", "end_t_ns", "outcome",
                                                    "time_to_rest_s"))):
         missing = [c for c in need if c not in df.columns]
@@ -133,7 +133,7 @@ def label_invocations(modes: pd.DataFrame, states: pd.DataFrame, episodes: pd.Da
     # one pass over each table: row positions per episode, columns as numpy arrays
     st_pos = states.groupby(["run_id", "episode"], sort=False).indices if len(states) else {}
     st_t = states["t_ns"].to_numpy(np.int64)
-    st_b = states[["x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps"]].to_numpy(np.float64)
+    st_b = states[list(STATE_COLUMNS)].to_numpy(np.float64)
     md_t = modes["t_ns"].to_numpy(np.int64)
     md_m = modes["mode"].to_numpy(np.int64)
     eps = {(r, int(e)): (int(s0), int(s1), str(o), float(tr)) for r, e, s0, s1, o, tr in zip(

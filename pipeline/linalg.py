@@ -95,3 +95,47 @@ def smallest_eigvec_sym4(M):
         if M[k, k] < M[best, best]:
             best = k
     return V[:, best].copy()
+
+
+@njit(cache=True)
+def spd_inv(N):
+    """Inverse of a symmetric positive definite matrix by Cholesky; (inverse, ok).
+
+    ok is False (and the inverse zero) when N is not numerically positive definite."""
+    n = N.shape[0]
+    L = np.zeros((n, n))
+    scale = 0.0
+    for i in range(n):
+        scale = max(scale, abs(N[i, i]))
+    if not scale > 0.0:
+        return np.zeros((n, n)), False
+    for j in range(n):
+        acc = N[j, j]
+        for k in range(j):
+            acc -= L[j, k] * L[j, k]
+        if not acc > 1e-13 * scale:
+            return np.zeros((n, n)), False
+        L[j, j] = math.sqrt(acc)
+        for i in range(j + 1, n):
+            acc = N[i, j]
+            for k in range(j):
+                acc -= L[i, k] * L[j, k]
+            L[i, j] = acc / L[j, j]
+    # inverse of L (lower triangular), then N^-1 = L^-T L^-1
+    Li = np.zeros((n, n))
+    for i in range(n):
+        Li[i, i] = 1.0 / L[i, i]
+        for j in range(i):
+            acc = 0.0
+            for k in range(j, i):
+                acc -= L[i, k] * Li[k, j]
+            Li[i, j] = acc / L[i, i]
+    out = np.zeros((n, n))
+    for i in range(n):
+        for j in range(i + 1):
+            acc = 0.0
+            for k in range(i, n):
+                acc += Li[k, i] * Li[k, j]
+            out[i, j] = acc
+            out[j, i] = acc
+    return out, True

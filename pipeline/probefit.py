@@ -17,14 +17,12 @@ import numpy as np
 import pandas as pd
 
 from . import camera as cam
+from .columns import STATE_COLUMNS
 from .features import HOLD
 from .invocations import LabelConfig, label_invocations
 from .outcomes import LOSS_OUTCOMES
 from .params import Deployment, Physics, Probe, SimConfig, Thresholds, with_probe
 from .simulator import EpisodeRunner, hot_pixels, sim_control_law
-
-STATE_COLS = ("x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps")
-
 
 def run_tables(cfg: SimConfig, episodes: range, seed: int, th: Thresholds = Thresholds(), run_id: str = "mem"):
     """(modes, states from truth, episodes) DataFrames of in-memory simulated episodes."""
@@ -43,7 +41,7 @@ def run_tables(cfg: SimConfig, episodes: range, seed: int, th: Thresholds = Thre
         M.append(pd.DataFrame({"run_id": run_id, "episode": ep, "t_ns": np.round(md["t_s"] * 1e9).astype(np.int64),
                                "mode": md["mode"]}))
         S.append(pd.DataFrame({"run_id": run_id, "episode": ep, "t_ns": np.round(tr["t_s"] * 1e9).astype(np.int64),
-                               **{c: state[:, i] for i, c in enumerate(STATE_COLS)}}))
+                               **{c: state[:, i] for i, c in enumerate(STATE_COLUMNS)}}))
         r = run.result()
         E.append({"run_id": run_id, "episode": ep, "start_t_ns": 0, "end_t_ns": int(round(r.duration_s * 1e9)),
                   "outcome": r.outcome, "time_to_rest_s": r.time_to_rest_s})
@@ -117,7 +115,7 @@ def truth_check(behaviour: str, modes: pd.DataFrame, truth: pd.DataFrame, episod
         t0 = int(run.min())
         tr = tr_groups[key].sort_values("t_ns")
         t = tr["t_ns"].to_numpy(np.int64)
-        cols = [tr[c].to_numpy(float) for c in STATE_COLS]
+        cols = [tr[c].to_numpy(float) for c in STATE_COLUMNS]
         x, y, z, vx, vy, vz = (float(np.interp(t0, t, c)) for c in cols)
         eta = g * (z - dep.goal_z_m) + 0.5 * vz * vz
         phi = math.hypot(x - dep.goal_x_m, y - dep.goal_y_m)

@@ -53,18 +53,18 @@ Definitions (one row per sample of the episode's ``modes`` table, time t):
 from __future__ import annotations
 
 import dataclasses
-import math
 from typing import Any
 
 import numpy as np
 import pandas as pd
-from numba import njit
 
 from . import reestimate as rx
-from .composition import SwitchingRule, switching_rule
+from .columns import RowArrays
+from .composition import SwitchingRule
 from .errors import DppError
-from .features import HOLD, choose_mode, choose_modes
+from .features import HOLD
 from .params import Deployment, Physics, Thresholds
+from .rulebox import RuleTables, popcount, rule_modes, support_masks, window_bits
 from .support import supported_mask
 
 CAUSES = ("", "no_estimate", "observer_invalid", "latency", "observer_error", "threshold_edge",
@@ -118,47 +118,6 @@ class EpisodeRelabel:
     summary: dict[str, Any]
 
 
-@njit(cache=True)
-def _support_mask(lo, hi, bounds, modes):
-    """Bit mask (bit m for mode m) of the modes choose_mode gives inside the boxes
-    [lo, hi] (n, 3) of features; 0 where a box has NaN."""
-    n = lo.shape[0]
-    out = np.zeros(n, dtype=np.int64)
-    cand = np.empty((3, 2 + 2 * bounds.shape[0]))
-    cnt = np.zeros(3, dtype=np.int64)
-    for i in range(n):
-        bad = False
-        for a in range(3):
-            if not (math.isfinite(lo[i, a]) and math.isfinite(hi[i, a])):
-                bad = True
-        if bad:
-            continue
-        for a in range(3):
-            c = 0
-            cand[a, c] = lo[i, a]
-            c += 1
-            cand[a, c] = hi[i, a]
-            c += 1
-            for b in range(bounds.shape[0]):
-                k = bounds[b, a]
-                if math.isfinite(k) and lo[i, a] <= k <= hi[i, a]:
-                    cand[a, c] = k
-                    c += 1
-                    below = np.nextafter(k, -np.inf)
-                    if below >= lo[i, a]:
-                        cand[a, c] = below
-                        c += 1
-            cnt[a] = c
-        mask = 0
-        for x in range(cnt[0]):
-            for y in range(cnt[1]):
-                for z in range(cnt[2]):
-                    m = choose_mode(cand[0, x], cand[1, y], cand[2, z], bounds, modes)
-                    mask |= 1 << m
-        out[i] = mask
-    return out
-
-
 def _features(S: np.ndarray, V: np.ndarray, goal: tuple[float, float, float], g: float):
     """Point features (n, 3) and their standard deviations (n, 3) of states S with
     variances V (n, 6)."""
@@ -173,76 +132,12 @@ def _features(S: np.ndarray, V: np.ndarray, goal: tuple[float, float, float], g:
     return np.stack([eta, phi, kappa], axis=1), np.stack([s_eta, s_phi, s_kap], axis=1)
 
 
-class _Tables:
-    """Priority tables per thresholds (cached), or one fixed table."""
-
-    def __init__(self, dep: Deployment, phys: Physics, rule=None):
-        self.dep, self.phys = dep, phys
-        self.rule = rule
-        self.cache: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
-
-    def get(self, k: tuple[float, float, float, float]):
-        if self.rule is not None:
-            return self.rule
-        if k not in self.cache:
-            th = Thresholds(*[float(x) for x in k])
-            rule = switching_rule(th, self.dep, self.phys)
-            self.cache[k] = (rule.bounds, rule.modes)
-        return self.cache[k]
-
-
-def _key_groups(keys: np.ndarray) -> list[tuple[tuple[float, ...], np.ndarray]]:
-    """The distinct thresholds rows of ``keys`` (n, 4) and the samples of each."""
-    if len(keys) == 0:
-        return []
-    if np.all(keys == keys[0]):  # the usual case: one thresholds file for the whole episode
-        return [(tuple(float(x) for x in keys[0]), np.arange(len(keys)))]
-    uniq, inv = np.unique(keys, axis=0, return_inverse=True)
-    inv = inv.reshape(-1)
-    return [(tuple(float(x) for x in u), np.flatnonzero(inv == i)) for i, u in enumerate(uniq)]
-
-
-def _masks(F_lo, F_hi, keys: np.ndarray, tables: _Tables):
-    out = np.zeros(len(F_lo), dtype=np.int64)
-    for k, sel in _key_groups(keys):
-        b, m = tables.get(k)
-        out[sel] = _support_mask(np.ascontiguousarray(F_lo[sel]), np.ascontiguousarray(F_hi[sel]), b, m)
-    return out
-
-
-def _modes_of(F, keys: np.ndarray, tables: _Tables):
-    out = np.full(len(F), -1, dtype=np.int64)
-    ok = np.all(np.isfinite(F), axis=1)
-    for k, sel in _key_groups(keys):
-        sel = sel[ok[sel]]
-        if len(sel):
-            b, m = tables.get(k)
-            out[sel] = choose_modes(np.ascontiguousarray(F[sel]), b, m)
-    return out
-
-
-def _window_bits(mask: np.ndarray, lo_i: np.ndarray, hi_i: np.ndarray) -> np.ndarray:
-    """The OR of ``mask`` over the samples lo_i[i] .. hi_i[i] - 1 of each sample i (one
-    cumulative count per bit)."""
-    out = np.zeros(len(mask), dtype=np.int64)
-    top = int(mask.max()).bit_length() if len(mask) else 0
-    for b in range(top):
-        c = np.concatenate([[0], np.cumsum((mask >> b) & 1)])
-        out |= ((c[hi_i] - c[lo_i]) > 0).astype(np.int64) << b
-    return out
-
-
-def _popcount(mask: np.ndarray) -> np.ndarray:
-    top = int(mask.max()).bit_length() if len(mask) else 0
-    return sum(((mask >> b) & 1) for b in range(top)) if top else np.zeros(len(mask), dtype=np.int64)
-
-
 REQUIRED_MODES_COLUMNS = ("t_ns", "mode", "eta_jpkg", "phi_m", "kappa_mps", "switched",
                           "k1_jpkg", "k2_m", "k3_mps", "k4_jpkg")
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
-class ModeSamples:
+class ModeSamples(RowArrays):
     """The columns of one episode's ``modes`` table that relabelling reads (it puts them in
     time order): t_ns (n,), mode (n,), features (n, 3) eta, phi, kappa online, switched (n,) and keys
     (n, 4) the thresholds K1..K4 in force."""
@@ -259,10 +154,6 @@ class ModeSamples:
                    modes[["eta_jpkg", "phi_m", "kappa_mps"]].to_numpy(dtype=np.float64),
                    modes["switched"].to_numpy(dtype=bool),
                    modes[["k1_jpkg", "k2_m", "k3_mps", "k4_jpkg"]].to_numpy(dtype=np.float64))
-
-    def take(self, rows) -> "ModeSamples":
-        return ModeSamples(self.t_ns[rows], self.mode[rows], self.features[rows], self.switched[rows],
-                           self.keys[rows])
 
 
 def check_tables(modes: pd.DataFrame, states: pd.DataFrame, impacts: pd.DataFrame) -> None:
@@ -311,11 +202,7 @@ def relabel_arrays(modes: ModeSamples, states: rx.StateArrays, supported: np.nda
     p = params
     if np.any(np.diff(modes.t_ns) < 0):
         modes = modes.take(np.argsort(modes.t_ns, kind="stable"))
-    kept = states.take(np.flatnonzero(supported))
-    gone = np.setdiff1d(states.epoch, kept.epoch)  # epochs none of whose states is supported
-    if len(gone) and len(impacts.t_ns):
-        impacts = impacts.take(np.flatnonzero(~np.isin(impacts.epoch_after, gone)))  # nor carried from their start
-    states = kept
+    states, impacts = _supported_only(states, supported, impacts)
     g = physics.gravity_mps2
     goal = (deployment.goal_x_m, deployment.goal_y_m, deployment.goal_z_m)
     t = modes.t_ns
@@ -329,94 +216,30 @@ def relabel_arrays(modes: ModeSamples, states: rx.StateArrays, supported: np.nda
         keys = rec_keys
     if rule is not None and not isinstance(rule, SwitchingRule):
         raise RelabelError(f"rule: expected a composition.SwitchingRule, got {type(rule).__name__}")
-    tables = _Tables(deployment, physics, None if rule is None else (rule.bounds, rule.modes))
+    tables = RuleTables(deployment, physics, None if rule is None else (rule.bounds, rule.modes))
     online = modes.mode
     F_on = modes.features
 
-    # the re-estimated states and their support
-    if len(states.t_ns) and (states.epoch >= 0).any():
-        spans = rx.epoch_spans(states, impacts)
-        arrays = states
-        # samples just outside the first or last epoch (within extrapolate_s) belong to it
-        ext = int(round(p.extrapolate_s * 1e9))
-        first, last = int(np.argmin(spans.start_ns)), int(np.argmax(spans.end_ns))
-        ep0 = np.full(n, -1, dtype=np.int64)
-        for e, a, b in zip(spans.epoch, spans.start_ns, spans.end_ns):
-            ep0[(t >= a) & (t <= b) & (ep0 < 0)] = e
-        ep0[(ep0 < 0) & (t < spans.start_ns[first]) & (t >= spans.start_ns[first] - ext)] = spans.epoch[first]
-        ep0[(ep0 < 0) & (t > spans.end_ns[last]) & (t <= spans.end_ns[last] + ext)] = spans.epoch[last]
-        S, V, ep = rx.states_at(arrays, spans, t, g, epoch=ep0)
-        # a sample further than extrapolate_s from every used state has none (the fit is
-        # not carried across states the re-estimate marks unsupported)
-        tk = np.sort(arrays.t_ns)
-        j = np.clip(np.searchsorted(tk, t), 1, max(len(tk) - 1, 1))
-        near = np.minimum(np.abs(t - tk[j - 1]), np.abs(tk[np.minimum(j, len(tk) - 1)] - t))
-        far = near > ext
-        S[far], V[far], ep[far] = np.nan, np.nan, -1
-    else:
-        spans = None
-        S, V, ep = np.full((n, 6), np.nan), np.full((n, 6), np.nan), np.full(n, -1, dtype=np.int64)
+    spans, S, V, ep = _states_at_samples(states, impacts, t, g, p)
     F, sF = _features(S, V, goal, g)
     floors = np.array([p.eta_floor_jpkg, p.phi_floor_m, p.kappa_floor_mps])
     half = np.maximum(p.n_sigma * np.nan_to_num(sF, nan=0.0), floors)
-    mask = _masks(F - half, F + half, keys, tables)
+    mask = support_masks(F - half, F + half, keys, tables)
     if spans is not None:
-        # near a boundary the state of the other side counts too (one query for all of them)
-        sels, others = [], []
-        for i_e in range(len(spans.epoch)):
-            for tb, sg, other in ((spans.start_ns[i_e], spans.start_sigma_s[i_e], i_e - 1),
-                                  (spans.end_ns[i_e], spans.end_sigma_s[i_e], i_e + 1)):
-                if other < 0 or other >= len(spans.epoch) or not sg > 0:
-                    continue
-                w = p.n_sigma * sg + p.time_floor_s
-                sel = np.flatnonzero((np.abs(t - tb) * 1e-9 <= w) & (ep == spans.epoch[i_e]))
-                if len(sel):
-                    sels.append(sel)
-                    others.append(np.full(len(sel), spans.epoch[other], dtype=np.int64))
-        if sels:
-            sel, other_ep = np.concatenate(sels), np.concatenate(others)
-            S2, V2, _ = rx.states_at(arrays, spans, t[sel], g, epoch=other_ep)
-            F2, sF2 = _features(S2, V2, goal, g)
-            h2 = np.maximum(p.n_sigma * np.nan_to_num(sF2, nan=0.0), floors)
-            np.bitwise_or.at(mask, sel, _masks(F2 - h2, F2 + h2, keys[sel], tables))
-    relabel = _modes_of(F, keys, tables)
+        _add_other_sides(mask, states, spans, t, ep, keys, tables, goal, g, floors, p)
+    relabel = rule_modes(F, keys, tables)
     has_est = np.all(np.isfinite(F), axis=1)
     agree = has_est & (((mask >> np.clip(online, 0, 62)) & 1) == 1) & (online != HOLD)
     exact = relabel == online
 
-    # latency: the online mode in the support at a sample within +- latency_s
-    L = int(round(p.latency_s * 1e9))
-    lo_i = np.searchsorted(t, t - L, side="left")
-    hi_i = np.searchsorted(t, t + L, side="right")
-    window = _window_bits(mask, lo_i, hi_i)
-    in_window = ((window >> np.clip(online, 0, 62)) & 1 == 1) & ~agree & has_est & (online != HOLD)
-
-    # edge box around the re-estimated features
-    edge = np.array([p.edge_eta_jpkg, p.edge_phi_m, p.edge_kappa_mps])
-    inside_edge = np.all(np.abs(F_on - F) <= edge, axis=1)
-    rec_modes = _modes_of(F_on, rec_keys, tables)
-    given_modes = _modes_of(F_on, keys, tables) if thresholds is not None else rec_modes
-    cause = np.select(
-        [agree, ~has_est, online == HOLD, in_window,
-         (thresholds is not None) & (rec_modes == online) & (given_modes != online),
-         ~inside_edge, rec_modes == online],
-        ["", "no_estimate", "observer_invalid", "latency", "thresholds_differ", "observer_error", "threshold_edge"],
-        default="unexplained").astype(object)
-
-    # online switches and whether the re-estimate supports them
-    switched = modes.switched.copy()
-    prev = np.concatenate([[HOLD], online[:-1]])
-    switched |= online != prev
-    switched[0] = False
-    to_hold = switched & ((online == HOLD) | (prev == HOLD))
-    n_hold_switches = int(to_hold.sum())
-    spurious = switched & ~to_hold & ((window >> np.clip(online, 0, 62)) & 1 == 0)
+    cause, window = _causes(agree, has_est, online, mask, t, F, F_on, keys, rec_keys, tables, thresholds, p)
+    switched, to_hold, spurious = _switches(modes.switched, online, window)
     rel_valid = relabel >= 0
     rel_switches = int(np.sum((relabel[1:] != relabel[:-1]) & rel_valid[1:] & rel_valid[:-1]))
 
     columns = {
         "t_ns": t, "online_mode": online, "relabel_mode": relabel, "agree": agree, "exact": exact,
-        "ambiguous": _popcount(mask) > 1, "cause": cause.astype(str),
+        "ambiguous": popcount(mask) > 1, "cause": cause.astype(str),
         "online_switch": switched, "spurious": spurious,
         "eta_online_jpkg": F_on[:, 0], "phi_online_m": F_on[:, 1], "kappa_online_mps": F_on[:, 2],
         "eta_jpkg": F[:, 0], "phi_m": F[:, 1], "kappa_mps": F[:, 2],
@@ -427,12 +250,112 @@ def relabel_arrays(modes: ModeSamples, states: rx.StateArrays, supported: np.nda
     summary: dict[str, Any] = {
         "samples": n, "agree": int(agree.sum()), "exact": int(exact.sum()),
         "online_switches": int(switched.sum()), "spurious_switches": int(spurious.sum()),
-        "hold_switches": n_hold_switches, "relabel_switches": rel_switches,
+        "hold_switches": int(to_hold.sum()), "relabel_switches": rel_switches,
     }
     for c in CAUSES[1:]:
         summary[f"cause_{c}"] = int(np.sum(cause == c))
     return columns, summary
 
 
+def _supported_only(states: rx.StateArrays, supported: np.ndarray, impacts: rx.EventArrays):
+    """The supported state rows, and the events but those starting an epoch none of whose
+    states is supported (its state is not carried from its start either)."""
+    kept = states.take(np.flatnonzero(supported))
+    gone = np.setdiff1d(states.epoch, kept.epoch)  # epochs none of whose states is supported
+    if len(gone) and len(impacts.t_ns):
+        impacts = impacts.take(np.flatnonzero(~np.isin(impacts.epoch_after, gone)))  # nor carried from their start
+    return kept, impacts
+
+
+def _states_at_samples(states: rx.StateArrays, impacts: rx.EventArrays, t: np.ndarray, g: float,
+                       p: RelabelParams):
+    """The re-estimated state at each sample time t (n,): (epoch spans or None without an
+    epoch, states (n, 6), variances (n, 6), epoch (n,)); NaN and -1 where none."""
+    n = len(t)
+    if not (len(states.t_ns) and (states.epoch >= 0).any()):
+        return None, np.full((n, 6), np.nan), np.full((n, 6), np.nan), np.full(n, -1, dtype=np.int64)
+    spans = rx.epoch_spans(states, impacts)
+    # samples just outside the first or last epoch (within extrapolate_s) belong to it
+    ext = int(round(p.extrapolate_s * 1e9))
+    first, last = int(np.argmin(spans.start_ns)), int(np.argmax(spans.end_ns))
+    ep0 = np.full(n, -1, dtype=np.int64)
+    for e, a, b in zip(spans.epoch, spans.start_ns, spans.end_ns):
+        ep0[(t >= a) & (t <= b) & (ep0 < 0)] = e
+    ep0[(ep0 < 0) & (t < spans.start_ns[first]) & (t >= spans.start_ns[first] - ext)] = spans.epoch[first]
+    ep0[(ep0 < 0) & (t > spans.end_ns[last]) & (t <= spans.end_ns[last] + ext)] = spans.epoch[last]
+    S, V, ep = rx.states_at(states, spans, t, g, epoch=ep0)
+    # a sample further than extrapolate_s from every used state has none (the fit is
+    # not carried across states the re-estimate marks unsupported)
+    tk = np.sort(states.t_ns)
+    j = np.clip(np.searchsorted(tk, t), 1, max(len(tk) - 1, 1))
+    near = np.minimum(np.abs(t - tk[j - 1]), np.abs(tk[np.minimum(j, len(tk) - 1)] - t))
+    far = near > ext
+    S[far], V[far], ep[far] = np.nan, np.nan, -1
+    return spans, S, V, ep
+
+
+def _add_other_sides(mask: np.ndarray, states: rx.StateArrays, spans: rx.EpochSpans, t: np.ndarray,
+                     ep: np.ndarray, keys: np.ndarray, tables: RuleTables, goal, g: float, floors: np.ndarray,
+                     p: RelabelParams) -> None:
+    """Near a boundary the state of the other side counts too: OR its support into mask
+    (in place; one query for all of them)."""
+    sels, others = [], []
+    for i_e in range(len(spans.epoch)):
+        for tb, sg, other in ((spans.start_ns[i_e], spans.start_sigma_s[i_e], i_e - 1),
+                              (spans.end_ns[i_e], spans.end_sigma_s[i_e], i_e + 1)):
+            if other < 0 or other >= len(spans.epoch) or not sg > 0:
+                continue
+            w = p.n_sigma * sg + p.time_floor_s
+            sel = np.flatnonzero((np.abs(t - tb) * 1e-9 <= w) & (ep == spans.epoch[i_e]))
+            if len(sel):
+                sels.append(sel)
+                others.append(np.full(len(sel), spans.epoch[other], dtype=np.int64))
+    if sels:
+        sel, other_ep = np.concatenate(sels), np.concatenate(others)
+        S2, V2, _ = rx.states_at(states, spans, t[sel], g, epoch=other_ep)
+        F2, sF2 = _features(S2, V2, goal, g)
+        h2 = np.maximum(p.n_sigma * np.nan_to_num(sF2, nan=0.0), floors)
+        np.bitwise_or.at(mask, sel, support_masks(F2 - h2, F2 + h2, keys[sel], tables))
+
+
+def _causes(agree, has_est, online, mask, t, F, F_on, keys, rec_keys, tables: RuleTables,
+            thresholds: Thresholds | None, p: RelabelParams):
+    """The cause of each sample's disagreement (CAUSES, "" where it agrees; the module
+    docstring says which applies), and the support OR-ed over each latency window."""
+    # latency: the online mode in the support at a sample within +- latency_s
+    L = int(round(p.latency_s * 1e9))
+    lo_i = np.searchsorted(t, t - L, side="left")
+    hi_i = np.searchsorted(t, t + L, side="right")
+    window = window_bits(mask, lo_i, hi_i)
+    in_window = ((window >> np.clip(online, 0, 62)) & 1 == 1) & ~agree & has_est & (online != HOLD)
+
+    # edge box around the re-estimated features
+    edge = np.array([p.edge_eta_jpkg, p.edge_phi_m, p.edge_kappa_mps])
+    inside_edge = np.all(np.abs(F_on - F) <= edge, axis=1)
+    rec_modes = rule_modes(F_on, rec_keys, tables)
+    given_modes = rule_modes(F_on, keys, tables) if thresholds is not None else rec_modes
+    cause = np.select(
+        [agree, ~has_est, online == HOLD, in_window,
+         (thresholds is not None) & (rec_modes == online) & (given_modes != online),
+         ~inside_edge, rec_modes == online],
+        ["", "no_estimate", "observer_invalid", "latency", "thresholds_differ", "observer_error", "threshold_edge"],
+        default="unexplained").astype(object)
+    return cause, window
+
+
+
+def _switches(recorded: np.ndarray, online: np.ndarray, window: np.ndarray):
+    """Online switches (recorded or a change of mode), those to or from hold, and the
+    spurious ones: to a behaviour in the support at no sample of its latency window."""
+    switched = recorded.copy()
+    prev = np.concatenate([[HOLD], online[:-1]])
+    switched |= online != prev
+    switched[0] = False
+    to_hold = switched & ((online == HOLD) | (prev == HOLD))
+    spurious = switched & ~to_hold & ((window >> np.clip(online, 0, 62)) & 1 == 0)
+    return switched, to_hold, spurious
+
+
 __all__ = ["CAUSES", "RELABEL_COLUMNS", "RelabelError", "RelabelParams", "EpisodeRelabel", "ModeSamples", "check_tables",
            "relabel_arrays", "relabel_episode"]
+

@@ -32,6 +32,7 @@ from ingest.stages.simulate import hot_pixels
 from pipeline import camera as cam
 from pipeline import imaging
 from pipeline import reestimate as rx
+from pipeline.errors import DppError
 from pipeline.params import SimConfig, Thresholds, config_from_dict
 from pipeline.segments import IMPACT_BOUNCE
 from pipeline.simulator import EpisodeRunner
@@ -409,7 +410,7 @@ def test_bad_inputs_raise_a_clear_error():
         rx.reestimate_episode(**dict(kw, t_ns=kw["t_ns"][::-1].copy()))
     with pytest.raises(rx.EstimateError, match="found"):
         rx.reestimate_episode(**dict(kw, found=kw["found"][:, :1]))
-    assert issubclass(rx.EstimateError, rx.DppError)
+    assert issubclass(rx.EstimateError, DppError)
 
 
 # ---------------------------------------------------------------------------------------

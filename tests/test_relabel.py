@@ -18,6 +18,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from pipeline import relabel as rl
+from pipeline import rulebox as rb
 from pipeline.composition import composite_order, default_behaviours, priority_table
 from pipeline.features import choose_mode
 from pipeline.params import Thresholds
@@ -185,7 +186,7 @@ def test_support_mask_is_exact(eta, phi, kappa):
     bounds, modes = priority_table(composite_order(default_behaviours(Thresholds(), CFG.deployment, CFG.physics)))
     lo = np.array([[min(eta), min(phi), min(kappa)]])
     hi = np.array([[max(eta), max(phi), max(kappa)]])
-    mask = int(rl._support_mask(lo, hi, bounds, modes)[0])
+    mask = int(rb.support_mask(lo, hi, bounds, modes)[0])
     axes = []
     for a in range(3):
         vals = list(np.linspace(lo[0, a], hi[0, a], 7))

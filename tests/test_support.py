@@ -3,7 +3,7 @@ and that the later stages use only the supported ones.
 
 The truth is the simulator's state at each frame time (the ``states`` rows are at the frame
 times too); probe episodes start a few frames above the blade, so their first flight is
-often too short to be an epoch of its own (``pipeline.leadflight``). Blob-channel runs
+often too short to be an epoch of its own (``pipeline.reestimate.leadflight``). Blob-channel runs
 (no frames) keep the batch affordable; fresh seeds (not those of test_reestimate).
 The heavy version of these figures is benchmarks/bench_estimate.py.
 """

@@ -1,4 +1,4 @@
-"""The flight before an episode's first resolvable epoch (part of ``pipeline.reestimate``).
+"""The flight before an episode's first resolvable epoch (``pipeline.reestimate``).
 
 A probe episode often starts a few frames above the blade: its first flight ends in an
 impact after one to eight frames, too few for a flight epoch of its own (a seed needs four
@@ -12,7 +12,7 @@ moving blade after the episode's first usable frame, the ball left the blade the
 cannot have flown through it), so an impact at that time starts the epoch. The usable
 frames before it form a short flight epoch; its first fit uses those frames and one knot,
 the impact point of the next arc (several frames or one). The joint fit
-(``reestimate._solve_chains``) then makes the two flights meet on the blade at the impact,
+(``chains.solve_chains``) then makes the two flights meet on the blade at the impact,
 pinned by the microphone event when one was heard within ``mic_match_s``: one frame
 before the impact is then enough to fix the short flight.
 """
@@ -21,7 +21,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import reestimate as rx
+from .blade import gap_along
+from .contact import ContactSmoother
+from .flights import ballistic
+from .hops import fit_with_knots
+from .params import EPOCH_CONTACT, EPOCH_FLIGHT, KIND_CONTACT_BEGINS, KIND_IMPACT
+from .segmentation import MIN_EVENT_SIGMA_S, root_sigma
 
 KNOT_SIGMA_M = 0.005  # the impact point of the next arc, as a pseudo-measurement of the first fit
 
@@ -39,7 +44,7 @@ def lead_flight(tr, epochs: list, bnds: list, spans: list, used: np.ndarray):
     the fit is on the blade (within the contact tolerance) at its time."""
     if not epochs or not len(tr.V):
         return epochs, bnds, spans
-    if epochs[0]["kind"] == rx.EPOCH_CONTACT:
+    if epochs[0]["kind"] == EPOCH_CONTACT:
         dissolved = _contact_on_next_arc(tr, epochs, bnds, spans, used)
         if dissolved is None:
             return _before_contact(tr, epochs, bnds, spans, used)
@@ -69,7 +74,7 @@ def lead_flight(tr, epochs: list, bnds: list, spans: list, used: np.ndarray):
         im = min(cands, key=lambda j: abs(mic[j] - root)) if root >= 0.0 else cands[-1]
         t_imp, sigma = float(mic[im]), p.mic_sigma_s
     elif root >= 0.0:
-        t_imp, sigma = root, rx._root_sigma(tr, fit, root)
+        t_imp, sigma = root, root_sigma(tr, fit, root)
     else:
         return epochs, bnds, spans
     lead = [int(k) for k in tr.V if t[k] < t_imp]
@@ -83,19 +88,19 @@ def lead_flight(tr, epochs: list, bnds: list, spans: list, used: np.ndarray):
             return epochs, bnds, spans
     if im >= 0:
         used[im] = True
-    p_imp, _v = rx._ballistic(fit[1], fit[0], t_imp, tr.g)
+    p_imp, _v = ballistic(fit[1], fit[0], t_imp, tr.g)
     knot = (t_imp, p_imp, np.eye(3) / KNOT_SIGMA_M ** 2)
-    lfit, lw, ok = rx._fit_with_knots(tr, lead, [knot])
+    lfit, lw, ok = fit_with_knots(tr, lead, [knot])
     if not ok:
         return epochs, bnds, spans
-    new_e = {"kind": rx.EPOCH_FLIGHT, "members": lead, "fit": lfit, "weights": lw, "ok": True,
-             "end_kind": rx.KIND_IMPACT}
+    new_e = {"kind": EPOCH_FLIGHT, "members": lead, "fit": lfit, "weights": lw, "ok": True,
+             "end_kind": KIND_IMPACT}
     rest = [k for k in own if t[k] >= t_imp]
     t_ref, theta, cov, wts, fine = tr.fit(rest, robust=True)
     if fine:
         first.update(members=rest, fit=(t_ref, theta, cov), weights=wts)
     shifted = [[b[0], b[1], b[2], b[3], b[4] + 1, b[5] + 1] for b in bnds]
-    new_b = [float(t_imp), max(float(sigma), rx.MIN_EVENT_SIGMA_S), rx.KIND_IMPACT, im, 0, 1]
+    new_b = [float(t_imp), max(float(sigma), MIN_EVENT_SIGMA_S), KIND_IMPACT, im, 0, 1]
     a0 = max(float(t[lead[0]]) - p.edge_extrapolate_s, float(t[0]))
     new_spans = [(a0, float(t_imp)), (float(t_imp), spans[0][1])] + list(spans[1:])
     return [new_e] + list(epochs), [new_b] + shifted, new_spans
@@ -111,7 +116,7 @@ def _contact_on_next_arc(tr, epochs: list, bnds: list, spans: list, used: np.nda
     the first epoch is the flight and ``lead_flight`` looks for the short flight before it.
     Returns the new (epochs, bnds, spans), or None when the contact epoch stays (in place
     for ``used``: a microphone event matched to the dissolved boundary is free again)."""
-    if len(epochs) < 2 or epochs[1]["kind"] != rx.EPOCH_FLIGHT or not epochs[1].get("ok", False):
+    if len(epochs) < 2 or epochs[1]["kind"] != EPOCH_FLIGHT or not epochs[1].get("ok", False):
         return None
     contact, flight = epochs[0], epochs[1]
     members = sorted(int(k) for k in contact["members"])
@@ -137,7 +142,7 @@ def _before_contact(tr, epochs: list, bnds: list, spans: list, used: np.ndarray)
     """A first epoch of contact that begins with a drop onto the blade: the frames before
     its first microphone event (with a frame before it) form a flight into that impact
     when they fit an arc ending on the blade there better, by ``hop_evidence_chi2``, than
-    they lie on the blade (the test of a hop, ``reestimate._split_hops``); the contact
+    they lie on the blade (the test of a hop, ``hops.split_hops``); the contact
     epoch then starts at the impact, and its hops are found as after any landing."""
     t, p, first = tr.t, tr.p, epochs[0]
     a, b = spans[0]
@@ -151,23 +156,23 @@ def _before_contact(tr, epochs: list, bnds: list, spans: list, used: np.ndarray)
     region = [int(k) for k in first["members"] if t[k] >= t_imp]
     if not lead or len(region) < 3:
         return epochs, bnds, spans
-    sm = rx._ContactSmoother(tr, region, t_imp, b)
+    sm = ContactSmoother(tr, region, t_imp, b)
     kp, kw = sm.knot(t_imp)
-    lfit, lw, ok = rx._fit_with_knots(tr, lead, [(t_imp, kp, kw)])
+    lfit, lw, ok = fit_with_knots(tr, lead, [(t_imp, kp, kw)])
     if not ok:
         return epochs, bnds, spans
     mm = np.asarray(lead, dtype=np.int64)
-    h = np.array([rx._gap_along(lfit[1], lfit[0], t[k], tr.g, tr.r, tr.tj, tr.q, tr.qd)[0] for k in mm])
+    h = np.array([gap_along(lfit[1], lfit[0], t[k], tr.g, tr.r, tr.tj, tr.q, tr.qd)[0] for k in mm])
     gk, sk = tr.gap[mm], tr.sig_n[mm]
     c_arc, c_blade = float(np.sum(((gk - h) / sk) ** 2)), float(np.sum((gk / sk) ** 2))
     if not c_arc + p.hop_evidence_chi2 < c_blade:
         return epochs, bnds, spans
     used[j] = True
-    new_e = {"kind": rx.EPOCH_FLIGHT, "members": lead, "fit": lfit, "weights": lw, "ok": True,
-             "end_kind": rx.KIND_CONTACT_BEGINS}
+    new_e = {"kind": EPOCH_FLIGHT, "members": lead, "fit": lfit, "weights": lw, "ok": True,
+             "end_kind": KIND_CONTACT_BEGINS}
     first["members"] = region
     shifted = [[x[0], x[1], x[2], x[3], x[4] + 1, x[5] + 1] for x in bnds]
-    new_b = [t_imp, p.mic_sigma_s, rx.KIND_CONTACT_BEGINS, j, 0, 1]
+    new_b = [t_imp, p.mic_sigma_s, KIND_CONTACT_BEGINS, j, 0, 1]
     a0 = max(float(t[lead[0]]) - p.edge_extrapolate_s, float(t[0]))
     return [new_e] + list(epochs), [new_b] + shifted, [(a0, t_imp), (t_imp, b)] + list(spans[1:])
 

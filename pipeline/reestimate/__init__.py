@@ -1,0 +1,79 @@
+"""Offline re-estimation of the ball states of one episode (DESIGN.md stage 3).
+
+Input: the ball detections of both cameras at the frame times (found again from the
+pixels by a whole-frame search, ``detect_frames``, or the recorded blob channel), the
+stereo calibration, the measured joint angles (the paddle pose) and the microphone
+events. Output (``reestimate_episode``): the ``states`` table, one row per frame time,
+and the ``impacts_reestimated`` table. Pure computation: arrays in, frozen dataclasses
+and pandas DataFrames out, no files, no clock, nothing random.
+
+Units: metres, seconds, m/s, pixels; table times ``t_ns`` are int64 nanoseconds on the
+recording's clock, internal times are float seconds since the episode's first frame.
+
+Method (SCIENCE.md "Ball flight and impacts"):
+
+1. Measurements. Each camera's centroid is undistorted and the pair triangulated
+   (``measurements``, ``pipeline.camera``); a pair whose reprojection error exceeds ``max_reproj_px``
+   is not used. Each point gets the information matrix J^T J / sigma_px^2 of the
+   linearised stereo projection J (4x3, px/m) at the point, so fits weigh the depth
+   direction (poorly seen) less than the image directions.
+2. Segmentation (``track``, ``segmentation``), frame by frame in time order. A flight epoch starts from
+   four consistent points (a robust seed) and grows while each new point agrees with
+   the ballistic fit (Mahalanobis distance^2 below ``gate_chi2``). It ends
+   * at an impact: the fitted trajectory reaches the moving blade (the exact root of the
+     ball-surface-to-blade distance along the fit and the measured paddle motion, inside
+     the blade rectangle) and the next points do not continue the fit;
+   * at a microphone event with the fitted ball within ``mic_gate_m`` of the blade,
+     when the next points do not continue the fit;
+   * at a break found from the track alone (a poke, a missed impact the fit did not
+     foresee): two successive points off the fit. A single point off the fit whose
+     successors agree is an outlier.
+   Flights shorter than ``min_flight_frames`` frames or lying mostly on the blade, and
+   the runs of points on the blade between flights, form contact epochs: the ball rests,
+   rolls or hops lower than the measurement noise can resolve.
+3. First fits (``flights``, ``segmentation``). Each flight epoch is fitted by weighted least squares with known gravity,
+   iteratively reweighted (Tukey biweight on the Mahalanobis distance, ``tukey_c``) so
+   outlier detections lose their weight; the events between epochs are timed by the
+   blade roots of the fits on both sides and the microphone (``match_mic``: an event and
+   a microphone event within ``mic_match_s`` are one impact); frames are reassigned to
+   the epochs by those times until nothing moves.
+4. Hops (``hops``). After a landing, the microphone events within the settling
+   time of the decaying bounces are hops from the blade to the blade, kept where the
+   frames do not contradict them (``hop_evidence_chi2``); each becomes a flight epoch.
+5. Joint fits (``chains``). Every run of consecutive flights is fitted together
+   with the times of the events between and around them: flights meet at their impacts,
+   the ball is on the blade at each impact (not at a break), a heard impact's time is
+   pinned within ``mic_sigma_s``; Gauss-Newton over the fits and the times, Tukey
+   reweighting of the frames.
+6. Contact epochs are smoothed in the blade plane (``contact``): the points in
+   blade coordinates (arm distance s, lateral w), minus the double integral of the
+   rolling acceleration, are fitted by a robust local quadratic in time (half window
+   ``contact_window_s``); the state is s a + w l + r n on the measured blade, its
+   velocity s' a + w' l + omega x p.
+7. Microphone events are ``mic_confirmed`` (an impact of the track, a hop) or
+   ``mic_rejected``; impacts of the track without one are ``track_found``.
+
+The modules of this package, in the order of the steps: ``params`` (constants,
+``EstimateParams``, ``EstimateError``), ``measurements``, ``flights`` (ballistic fits),
+``blade`` (the measured paddle), ``track`` (seeding and growing flights), ``segmentation``,
+``leadflight`` (the short flight before the first epoch), ``hops``, ``contact``,
+``chains``, ``result`` (the tables), ``episode`` (``reestimate_episode``), and
+``readback`` (the state at any time from the tables, for the later stages).
+"""
+
+from __future__ import annotations
+
+from .episode import reestimate_episode
+from .measurements import Measurements, detect_frames, triangulate_detections
+from .params import (EPOCH_CONTACT, EPOCH_FLIGHT, EPOCH_KIND_NAMES, EPOCH_NONE, KIND_BREAK, KIND_CONTACT_BEGINS,
+                     KIND_CONTACT_ENDS, KIND_HOP, KIND_IMPACT, KIND_NAMES, SOURCE_MIC_CONFIRMED, SOURCE_MIC_REJECTED,
+                     SOURCE_TRACK_FOUND, EstimateError, EstimateParams)
+from .readback import EpochSpans, EventArrays, StateArrays, epoch_spans, states_at
+from .result import IMPACTS_COLUMNS, STATES_COLUMNS, Epoch, EpisodeEstimate
+
+__all__ = ["EPOCH_CONTACT", "EPOCH_FLIGHT", "EPOCH_KIND_NAMES", "EPOCH_NONE", "IMPACTS_COLUMNS", "KIND_BREAK",
+           "KIND_CONTACT_BEGINS", "KIND_CONTACT_ENDS", "KIND_HOP", "KIND_IMPACT", "KIND_NAMES", "SOURCE_MIC_CONFIRMED",
+           "SOURCE_MIC_REJECTED", "SOURCE_TRACK_FOUND", "STATES_COLUMNS",
+           "EpisodeEstimate", "Epoch", "EpochSpans", "EstimateError", "EstimateParams", "EventArrays",
+           "Measurements", "StateArrays", "detect_frames", "epoch_spans", "reestimate_episode", "states_at",
+           "triangulate_detections"]

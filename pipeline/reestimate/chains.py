@@ -1,0 +1,303 @@
+"""Step 5, joint fits (``pipeline.reestimate``): every run of consecutive flights fitted
+together with the times of the events between and around them (Gauss-Newton over the fits
+and the times)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from ..linalg import spd_inv
+from .blade import frame_at
+from .flights import d2_point
+from .params import EPOCH_FLIGHT, KIND_BREAK
+from .track import Track
+
+
+def solve_chains(tr: Track, epochs, bnds, spans):
+    """Joint fits (``_chain_solve``) of each run of consecutive flights with the events
+    between and around them; updates the fits, the event times and their sigmas in place.
+
+    Every event but a break (an unexplained velocity change off the blade) puts the ball
+    on the blade at its time; consecutive flights meet at their event; a matched
+    microphone event pins its time within ``mic_sigma_s``. The frames are those of each
+    flight's span (hops also get their in-plane knots from the contact smoother);
+    Tukey reweighting of the frames, three rounds."""
+    i = 0
+    ne = len(epochs)
+    while i < ne:
+        if epochs[i]["kind"] != EPOCH_FLIGHT:
+            i += 1
+            continue
+        j = i
+        while j + 1 < ne and epochs[j + 1]["kind"] == EPOCH_FLIGHT:
+            j += 1
+        _solve_chain(tr, epochs, bnds, spans, i, j)
+        i = j + 1
+
+
+def _chain_points(tr: Track, epochs, spans, chain: list):
+    """The points of the flights ``chain`` (epoch indices): the usable frames of each
+    flight's span (a hop keeps its members) and the knots of a hop, fixed (never
+    down-weighted). Returns (t (N,), X (N, 3), W (N, 3, 3), flight in the chain (N,),
+    fixed (N,)); N may be 0. Updates the flights' members to their span's frames."""
+    t = tr.t
+    ne = len(epochs)
+    pts_t, pts_X, pts_W, pts_e, pts_fixed = [], [], [], [], []
+    for ci, e_i in enumerate(chain):
+        e = epochs[e_i]
+        a, b = spans[e_i]
+        last = e_i == ne - 1
+        mem = [int(k) for k in tr.V if a <= t[k] < b or (last and t[k] == b)] if e.get("hop") is None else \
+            list(e["members"])
+        if e.get("hop") is None and len(mem) >= 2:
+            e["members"] = mem
+        for k in e["members"]:
+            pts_t.append(t[k])
+            pts_X.append(tr.X[k])
+            pts_W.append(tr.W[k])
+            pts_e.append(ci)
+            pts_fixed.append(False)
+        for kt, kp, kw in e.get("knots", []):
+            pts_t.append(kt)
+            pts_X.append(kp)
+            pts_W.append(kw)
+            pts_e.append(ci)
+            pts_fixed.append(True)
+    return (np.array(pts_t, dtype=np.float64), np.array(pts_X, dtype=np.float64).reshape(-1, 3),
+            np.array(pts_W, dtype=np.float64).reshape(-1, 3, 3), np.array(pts_e, dtype=np.int64),
+            np.array(pts_fixed, dtype=bool))
+
+
+def _chain_events(tr: Track, bnds, ev: list, i: int, j: int):
+    """The events ``ev`` (indices into bnds) of the chain of flights i..j as arrays: time,
+    the flight before and after (in the chain, -1 outside it), the microphone time (NaN
+    when none) and its sigma, and whether the ball is on the blade (not a break)."""
+    bt = np.array([bnds[k][0] for k in ev], dtype=np.float64)
+    bl = np.array([bnds[k][4] - i if bnds[k][4] >= i and bnds[k][4] <= j else -1 for k in ev], dtype=np.int64)
+    br = np.array([bnds[k][5] - i if bnds[k][5] >= i and bnds[k][5] <= j else -1 for k in ev], dtype=np.int64)
+    bmic = np.array([tr.t_mic[bnds[k][3]] if bnds[k][3] >= 0 else np.nan for k in ev], dtype=np.float64)
+    bsm = np.full(len(ev), tr.p.mic_sigma_s)
+    bblade = np.array([bnds[k][2] != KIND_BREAK for k in ev], dtype=np.bool_)
+    return bt, bl, br, bmic, bsm, bblade
+
+
+def _solve_chain(tr: Track, epochs, bnds, spans, i: int, j: int) -> None:
+    """The joint fit of the flights i..j (consecutive) and the events around them."""
+    p = tr.p
+    ne = len(epochs)
+    chain = list(range(i, j + 1))
+    ev = []  # indices into bnds
+    if i > 0:
+        ev.append(i - 1)
+    ev += list(range(i, j))
+    if j < ne - 1:
+        ev.append(j)
+    T, Xp, Wp, pe, fixed = _chain_points(tr, epochs, spans, chain)
+    if not len(T):
+        return
+    t_ref = np.array([epochs[e_i]["fit"][0] for e_i in chain], dtype=np.float64)
+    theta0 = np.array([epochs[e_i]["fit"][1] for e_i in chain], dtype=np.float64).reshape(-1, 6)
+    bt, bl, br, bmic, bsm, bblade = _chain_events(tr, bnds, ev, i, j)
+    pw = np.ones(len(T))
+    res = None
+    for _round in range(3):
+        res = _chain_solve(T, Xp, Wp, pe, pw, t_ref, theta0, bt, bl, br, bmic, bsm, bblade, tr.g, tr.r,
+                           tr.tj, tr.q, tr.qd, p.knot_sigma_m, p.knot_sigma_m, 0.02, 12)
+        if not res[4]:
+            break
+        th_all = res[0]
+        for k in range(len(T)):
+            if fixed[k]:
+                continue
+            d = math.sqrt(d2_point(th_all[pe[k]], t_ref[pe[k]], T[k], Xp[k], Wp[k], tr.g) / 3.0)
+            u = d / p.tukey_c
+            pw[k] = (1.0 - u * u) ** 2 if u < 1.0 else 0.0
+    if res is not None and res[4]:
+        theta, covs, bt_new, bsig, _ok = res
+        for ci, e_i in enumerate(chain):
+            e = epochs[e_i]
+            e["fit"] = (float(t_ref[ci]), theta[ci].copy(), covs[ci].copy())
+            sel = (pe == ci) & ~fixed
+            e["weights"] = pw[sel].copy()
+        for q_, k in enumerate(ev):
+            bnds[k][0] = float(bt_new[q_])
+            bnds[k][1] = float(max(bsig[q_], 1e-5))
+
+
+@njit(cache=True)
+def _vel_at(theta, t_ref, e, tt, g, out):
+    """Velocity (3,) of flight e of a chain at time tt [s] into out."""
+    out[0] = theta[e, 3]
+    out[1] = theta[e, 4]
+    out[2] = theta[e, 5] - g * (tt - t_ref[e])
+
+
+@njit(cache=True)
+def _add_row(H, gv, idx, coef, rhs, w):
+    """Add the weighted scalar residual row coef . x[idx] = rhs to the normal equations."""
+    for u in range(idx.shape[0]):
+        gv[idx[u]] += w * coef[u] * rhs
+        for v in range(idx.shape[0]):
+            H[idx[u], idx[v]] += w * coef[u] * coef[v]
+
+
+@njit(cache=True)
+def _add_flight_rows(H, gv, theta0, t, X, W, pe, pw, t_ref, g):
+    """The normal equations of ``_chain_solve``: each flight's weak prior on theta0, and
+    the rows of its points (weighted by W and pw)."""
+    m = t_ref.shape[0]
+    y = np.empty(3)
+    for e in range(m):
+        for a in range(6):
+            wp = 1.0 if a < 3 else 0.01
+            H[6 * e + a, 6 * e + a] += wp
+            gv[6 * e + a] += wp * theta0[e, a]
+    for k in range(t.shape[0]):
+        e = pe[k]
+        w = pw[k]
+        if w <= 0.0 or e < 0:
+            continue
+        tau = t[k] - t_ref[e]
+        y[0] = X[k, 0]
+        y[1] = X[k, 1]
+        y[2] = X[k, 2] + 0.5 * g * tau * tau
+        o = 6 * e
+        for a in range(3):
+            wy = 0.0
+            for c in range(3):
+                wy += w * W[k, a, c] * y[c]
+            gv[o + a] += wy
+            gv[o + a + 3] += tau * wy
+            for c in range(3):
+                wac = w * W[k, a, c]
+                H[o + a, o + c] += wac
+                H[o + a, o + c + 3] += tau * wac
+                H[o + a + 3, o + c] += tau * wac
+                H[o + a + 3, o + c + 3] += tau * tau * wac
+
+
+@njit(cache=True)
+def _add_event_rows(H, gv, theta, t_ref, bt, bt0, bl, br, bmic, bsig_mic, bblade, g, r, tj, q, qd, sig_cont,
+                    sig_blade, sig_dt0):
+    """The normal equations of ``_chain_solve``: the rows of each event (its prior time,
+    the microphone, continuity of the flights on both sides, the ball on the blade),
+    linearised at the current iterate theta, bt."""
+    m = t_ref.shape[0]
+    vl = np.empty(3)
+    vr = np.empty(3)
+    pc = np.empty(3)
+    idx5 = np.zeros(5, dtype=np.int64)
+    coef5 = np.zeros(5)
+    idx7 = np.zeros(7, dtype=np.int64)
+    coef7 = np.zeros(7)
+    for j in range(bt.shape[0]):
+        col = 6 * m + j
+        H[col, col] += 1.0 / (sig_dt0 * sig_dt0)
+        gv[col] += (bt0[j] - bt[j]) / (sig_dt0 * sig_dt0)
+        if math.isfinite(bmic[j]):
+            wm = 1.0 / (bsig_mic[j] * bsig_mic[j])
+            H[col, col] += wm
+            gv[col] += wm * (bmic[j] - bt[j])
+        el, er = bl[j], br[j]
+        if el >= 0 and er >= 0:
+            tl = bt[j] - t_ref[el]
+            tr_ = bt[j] - t_ref[er]
+            _vel_at(theta, t_ref, el, bt[j], g, vl)
+            _vel_at(theta, t_ref, er, bt[j], g, vr)
+            wc = 1.0 / (sig_cont * sig_cont)
+            for a in range(3):
+                # p_l(bt + d) - p_r(bt + d) = 0, linearised in d
+                idx5[0], idx5[1], idx5[2], idx5[3], idx5[4] = 6 * el + a, 6 * el + a + 3, 6 * er + a, \
+                    6 * er + a + 3, col
+                coef5[0], coef5[1], coef5[2], coef5[3], coef5[4] = 1.0, tl, -1.0, -tr_, vl[a] - vr[a]
+                rhs = 0.5 * g * (tl * tl - tr_ * tr_) if a == 2 else 0.0
+                # the d column multiplies the previous iterate's velocities: keep the
+                # linearisation point consistent (d is the step from bt)
+                _add_row(H, gv, idx5, coef5, rhs, wc)
+        if bblade[j]:
+            _a, _l, nrm, om = frame_at(tj, q, qd, bt[j])
+            wb = 1.0 / (sig_blade * sig_blade)
+            for s in range(2):
+                e = el if s == 0 else er
+                if e < 0:
+                    continue
+                te = bt[j] - t_ref[e]
+                for a in range(3):
+                    pc[a] = theta[e, a] + theta[e, a + 3] * te
+                pc[2] -= 0.5 * g * te * te
+                _vel_at(theta, t_ref, e, bt[j], g, vl)
+                u0 = om[1] * (pc[2] - r * nrm[2]) - om[2] * (pc[1] - r * nrm[1])
+                u1 = om[2] * (pc[0] - r * nrm[0]) - om[0] * (pc[2] - r * nrm[2])
+                u2 = om[0] * (pc[1] - r * nrm[1]) - om[1] * (pc[0] - r * nrm[0])
+                vrel = (vl[0] - u0) * nrm[0] + (vl[1] - u1) * nrm[1] + (vl[2] - u2) * nrm[2]
+                for a in range(3):
+                    idx7[a] = 6 * e + a
+                    idx7[a + 3] = 6 * e + a + 3
+                    coef7[a] = nrm[a]
+                    coef7[a + 3] = te * nrm[a]
+                idx7[6] = col
+                coef7[6] = vrel
+                _add_row(H, gv, idx7, coef7, r + nrm[2] * 0.5 * g * te * te, wb)
+
+
+@njit(cache=True)
+def _chain_solve(t, X, W, pe, pw, t_ref, theta0, bt, bl, br, bmic, bsig_mic, bblade, g, r, tj, q, qd,
+                 sig_cont, sig_blade, sig_dt0, iters):
+    """Joint weighted LS of m flights and the times of the nb events between/around them.
+
+    Points: t (N,), X (N, 3), W (N, 3, 3), their flight pe (N,) in 0..m-1 and robust
+    weight pw (N,). Flight e: p(t) = theta_e[:3] + theta_e[3:] (t - t_ref[e]) - g/2
+    (t - t_ref[e])^2 z, started from theta0 (m, 6) (also a very weak prior: 1 m, 10 m/s).
+    Event j at time bt[j] [s] between flights bl[j] and br[j] (-1: none on that side):
+      continuity p_bl(bt) = p_br(bt) when both sides exist (std sig_cont [m]);
+      on the blade n . p_side(bt) = r for each side when bblade[j] (std sig_blade [m]);
+      the microphone time bmic[j] when finite (std bsig_mic[j] [s]);
+      a weak prior keeping bt near its start (std sig_dt0 [s]).
+    The time offsets enter linearly through the velocities of the previous iterate
+    (Gauss-Newton); stops when the times move less than 1 us.
+    Returns (theta (m, 6), cov (m, 6, 6) marginal, bt (nb,), bsig (nb,), ok)."""
+    m = t_ref.shape[0]
+    nb = bt.shape[0]
+    n = 6 * m + nb
+    theta = theta0.copy()
+    covs = np.zeros((m, 6, 6))
+    bsig = np.full(nb, np.nan)
+    bt = bt.copy()
+    bt0 = bt.copy()
+    H = np.zeros((n, n))
+    gv = np.zeros(n)
+    Hi = np.zeros((n, n))
+    ok = False
+    for _it in range(iters):
+        H[:, :] = 0.0
+        gv[:] = 0.0
+        _add_flight_rows(H, gv, theta0, t, X, W, pe, pw, t_ref, g)
+        _add_event_rows(H, gv, theta, t_ref, bt, bt0, bl, br, bmic, bsig_mic, bblade, g, r, tj, q, qd, sig_cont,
+                        sig_blade, sig_dt0)
+        Hi, ok = spd_inv(H)
+        if not ok:
+            return theta, covs, bt, bsig, False
+        maxstep = 0.0
+        for a in range(n):
+            acc = 0.0
+            for c in range(n):
+                acc += Hi[a, c] * gv[c]
+            if a < 6 * m:
+                theta[a // 6, a % 6] = acc
+            else:
+                d = min(max(acc, -0.005), 0.005)
+                bt[a - 6 * m] += d
+                maxstep = max(maxstep, abs(d))
+        if maxstep < 1e-6:
+            break
+    for e in range(m):
+        for a in range(6):
+            for c in range(6):
+                covs[e, a, c] = Hi[6 * e + a, 6 * e + c]
+    for j in range(nb):
+        bsig[j] = math.sqrt(max(Hi[6 * m + j, 6 * m + j], 0.0))
+    return theta, covs, bt, bsig, ok
+

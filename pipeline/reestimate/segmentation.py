@@ -1,0 +1,221 @@
+"""Steps 2-3, segmentation and first fits (``pipeline.reestimate``): the greedy flight
+pieces, the epochs assembled from them, their robust fits, the times of the events
+between epochs and the microphone events matched to them.
+
+An epoch here is a dict (kind, members, fit = (t_ref, theta, cov), weights, ok, and for
+the later steps end_kind, hop, knots, smoother); an event ("boundary") is a list
+[time s, sigma s, kind, microphone index or -1, epoch before, epoch after]."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .blade import frame_at
+from .flights import ballistic, gap_var
+from .params import EPOCH_CONTACT, EPOCH_FLIGHT, KIND_BREAK, KIND_CONTACT_BEGINS, KIND_CONTACT_ENDS, KIND_IMPACT
+from .track import Track
+
+
+def segment(tr: Track):
+    """Greedy segmentation: flights (members, end kind, end time) and leftover frames."""
+    V = tr.V
+    pieces = []   # (kind, members, outliers, end_kind, end_t)
+    pos = 0
+    leftovers = []
+    while pos < len(V):
+        opt = tr.seed(pos)
+        if opt is None:
+            leftovers.append(int(V[pos]))
+            pos += 1
+            continue
+        members, outl, nxt, end_kind, end_t = tr.grow(pos, opt)
+        # the frames skipped inside the seed are outliers of this flight
+        inside = set(int(x) for x in V[pos:int(np.searchsorted(V, members[-1])) + 1])
+        outl = sorted(inside - set(int(x) for x in members))
+        pieces.append(([int(x) for x in members], outl, end_kind, end_t))
+        pos = nxt
+    return pieces, leftovers
+
+
+def relative_normal_speed(tr: Track, fit, t):
+    """Normal speed [m/s] of the fitted ball relative to the blade point under it at t
+    (negative: approaching), and the blade normal."""
+    p, v = ballistic(fit[1], fit[0], t, tr.g)
+    a, lat, n, w = frame_at(tr.tj, tr.q, tr.qd, t)
+    u = np.cross(w, p - tr.r * n)
+    return float((v - u) @ n), n
+
+
+def root_sigma(tr: Track, fit, t):
+    vn, n = relative_normal_speed(tr, fit, t)
+    var = gap_var(fit[2], fit[0], t, n)
+    return math.sqrt(max(var, 1e-12)) / max(abs(vn), 0.05)
+
+
+def _boundary_time(tr: Track, A, B, t_lastA, t_firstB, ta, tb):
+    """Time [s], sigma [s] and kind of the event between flights A and B (fits) whose last
+    and first frames are at t_lastA and t_firstB; blade roots are searched in [ta, tb]."""
+    tA = tr.root(A, ta, tb, 1)
+    tB = tr.root(B, ta, tb, -1)
+    ests = []
+    if tA >= 0.0:
+        ests.append((tA, root_sigma(tr, A, tA)))
+    if tB >= 0.0:
+        ests.append((tB, root_sigma(tr, B, tB)))
+    if ests:
+        w = np.array([1.0 / s ** 2 for _t, s in ests])
+        tt = np.array([t for t, _s in ests])
+        t_hat = float(np.sum(w * tt) / np.sum(w))
+        return t_hat, float(1.0 / math.sqrt(np.sum(w))), KIND_IMPACT
+    # no blade contact: the two trajectories meet (gravity cancels: linear in t)
+    pA, vA = ballistic(A[1], A[0], t_lastA, tr.g)
+    pB, vB = ballistic(B[1], B[0], t_lastA, tr.g)
+    dv = vA - vB
+    dp = pA - pB
+    den = float(dv @ dv)
+    t_hat = t_lastA - float(dp @ dv) / den if den > 1e-12 else 0.5 * (t_lastA + t_firstB)
+    t_hat = min(max(t_hat, t_lastA), t_firstB)
+    return t_hat, (t_firstB - t_lastA) / math.sqrt(12.0), KIND_BREAK
+
+
+def assemble(tr: Track, pieces, leftovers):
+    """Epochs (dicts) from the greedy pieces: long flights stay flights, the rest of the
+    frames form contact epochs where they lie on the blade."""
+    p = tr.p
+    def resolvable(pc):
+        mem = pc[0]
+        if len(mem) < p.min_flight_frames:
+            return False
+        return float(np.mean(tr.on[np.asarray(mem)])) <= p.max_on_blade_fraction
+
+    flights = [pc for pc in pieces if resolvable(pc)]
+    rest = set(leftovers)
+    for pc in pieces:
+        if not resolvable(pc):
+            rest.update(pc[0])
+            rest.update(pc[1])
+    rest = np.array(sorted(rest), dtype=np.int64)
+    t = tr.t
+    epochs = []
+    bounds = [-math.inf] + [t[f[0][-1]] for f in flights]
+    starts = [t[f[0][0]] for f in flights] + [math.inf]
+    for i in range(len(flights) + 1):
+        lo, hi = bounds[i], starts[i]
+        gap_frames = rest[(t[rest] > lo) & (t[rest] < hi)] if len(rest) else rest
+        on = [int(k) for k in gap_frames if tr.on[k]]
+        if len(on) >= 3:
+            epochs.append({"kind": EPOCH_CONTACT, "members": on})
+        if i < len(flights):
+            epochs.append({"kind": EPOCH_FLIGHT, "members": flights[i][0], "end_kind": flights[i][2]})
+    return epochs
+
+
+def fit_epochs(tr: Track, epochs, spans=None):
+    """Robust fits of the flights (all usable frames inside their span when spans are
+    given, else their members). Returns True when some flight's frames changed."""
+    t = tr.t
+    changed = False
+    for i, e in enumerate(epochs):
+        if e["kind"] != EPOCH_FLIGHT:
+            continue
+        if spans is not None:
+            a, b = spans[i]
+            mem = [int(k) for k in tr.V if a <= t[k] < b or (i == len(epochs) - 1 and t[k] == b)]
+            if len(mem) >= 3 and mem != e["members"]:
+                e["members"] = mem
+                changed = True
+            elif "fit" in e:
+                continue
+        t_ref, theta, cov, wts, good = tr.fit(e["members"], robust=True)
+        if not good:
+            t_ref, theta, cov, wts, good = tr.fit(e["members"], robust=False)
+        e["fit"] = (t_ref, theta, cov)
+        e["weights"] = wts
+        e["ok"] = good
+    return changed
+
+
+def spans_between(tr: Track, epochs, bnds):
+    """Time span [start, end] [s] of each epoch: from the event before it to the event after it;
+    at the ends of the episode from its first / last frame, extended by up to
+    ``edge_extrapolate_s`` to the frames without a usable stereo pair beyond them."""
+    t = tr.t
+    ext = tr.p.edge_extrapolate_s
+    out = []
+    for i, e in enumerate(epochs):
+        mem = e["members"]  # a hop heard by the microphone only may hold no frame
+        a = bnds[i - 1][0] if i > 0 else (max(t[mem[0]] - ext, t[0]) if len(mem) else t[0])
+        b = bnds[i][0] if i < len(epochs) - 1 else (min(t[mem[-1]] + ext, t[-1]) if len(mem) else t[-1])
+        out.append((a, b))
+    return out
+
+
+MIN_EVENT_SIGMA_S = 1e-4
+
+
+def boundaries(tr: Track, epochs):
+    """Times of the events between consecutive epochs and the spans of the epochs."""
+    t = tr.t
+    out = []
+    for i in range(len(epochs) - 1):
+        A, B = epochs[i], epochs[i + 1]
+        t_lastA, t_firstB = t[A["members"][-1]], t[B["members"][0]]
+        # roots are searched one frame further on each side: a frame next to the event
+        # may sit on the wrong side of it until the fits settle
+        ta = t[A["members"][-2]] if len(A["members"]) >= 2 else t_lastA
+        tb = t[B["members"][1]] if len(B["members"]) >= 2 else t_firstB
+        if A["kind"] == EPOCH_FLIGHT and B["kind"] == EPOCH_FLIGHT:
+            th, sg, kind = _boundary_time(tr, A["fit"], B["fit"], t_lastA, t_firstB, ta, tb)
+        elif A["kind"] == EPOCH_FLIGHT:  # landing on the blade
+            th = tr.root(A["fit"], ta, tb, 1)
+            kind = KIND_CONTACT_BEGINS
+            if th < 0.0:
+                th, sg = 0.5 * (t_lastA + t_firstB), (t_firstB - t_lastA) / math.sqrt(12.0)
+            else:
+                sg = root_sigma(tr, A["fit"], th)
+        else:  # take-off from the blade
+            th = tr.root(B["fit"], ta, tb, -1) if B["kind"] == EPOCH_FLIGHT else -1.0
+            kind = KIND_CONTACT_ENDS
+            if th < 0.0:
+                th, sg = 0.5 * (t_lastA + t_firstB), (t_firstB - t_lastA) / math.sqrt(12.0)
+            else:
+                sg = root_sigma(tr, B["fit"], th)
+        # two epochs that meet at one frame give a zero-width bracket: never claim more
+        # precision than a tenth of a millisecond
+        out.append([float(th), max(float(sg), MIN_EVENT_SIGMA_S), kind, -1, i, i + 1])
+    spans = []
+    for i, e in enumerate(epochs):
+        a = out[i - 1][0] if i > 0 else t[e["members"][0]]
+        b = out[i][0] if i < len(epochs) - 1 else t[e["members"][-1]]
+        spans.append((a, b))
+    return out, spans
+
+
+def match_mic(tr: Track, bnds):
+    """Attach microphone events to the events of the track (in place).
+
+    An event of the track and the nearest unused microphone event within
+    ``mic_match_s`` (plus twice the event's sigma) are the same impact: the time becomes
+    their inverse-variance mean, a break or a take-off becomes an impact. Returns the
+    boolean mask of the microphone events used."""
+    p = tr.p
+    mic = tr.t_mic
+    used = np.zeros(len(mic), dtype=bool)
+    if len(mic) == 0:
+        return used
+    for b in bnds:
+        d = np.abs(mic - b[0])
+        d[used] = np.inf
+        im = int(np.argmin(d))
+        if d[im] <= p.mic_match_s + 2.0 * b[1]:
+            used[im] = True
+            w1, w2 = 1.0 / b[1] ** 2, 1.0 / p.mic_sigma_s ** 2
+            b[0] = float((w1 * b[0] + w2 * mic[im]) / (w1 + w2))
+            b[1] = float(1.0 / math.sqrt(w1 + w2))
+            b[3] = im
+            if b[2] in (KIND_BREAK, KIND_CONTACT_ENDS):
+                b[2] = KIND_IMPACT
+    return used
+
