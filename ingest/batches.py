@@ -23,14 +23,15 @@ from ingest import tables as tb
 from ingest.recording import channels as ch
 from ingest.recording.runmeta import RunMetadata
 from ingest.rows import TableFiles
+from pipeline.columns import STATE_COLUMNS, VARIANCE_COLUMNS
 
 if TYPE_CHECKING:
     from ingest.extraction import Extraction
 
 FLUSH_ROWS = 131072  # rows per table buffered before a row group is written
 
-STATE_COLS = ("x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps")
-VAR_COLS = ("var_x_m2", "var_y_m2", "var_z_m2", "var_vx_m2ps2", "var_vy_m2ps2", "var_vz_m2ps2")
+STATE_COLS = STATE_COLUMNS    # pipeline.columns: the one spelling
+VAR_COLS = VARIANCE_COLUMNS
 MODE_COLS = ("mode", "eta_jpkg", "phi_m", "kappa_mps", "switched")
 BLOB_COLS = ("u_px", "v_px", "mass", "found", "window_u_px", "window_v_px", "window_half_px")
 JOINT_COLS = tb.columns("joints")[3:]

@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import pyarrow as pa
 
+from pipeline.columns import STATE_COLUMNS, VARIANCE_COLUMNS
+
 SCHEMA_VERSION = "1"
 """Version of the dataset contract (tables, columns, layout)."""
 
@@ -30,12 +32,15 @@ _B = pa.bool_()
 _I8 = pa.int8()
 _LIST = pa.list_(pa.float64())
 
+
+def _each(names: tuple[str, ...], dtype: pa.DataType) -> list[tuple[str, pa.DataType]]:
+    """The columns ``names`` (pipeline.columns), all of one type."""
+    return [(n, dtype) for n in names]
+
+
 _STATE = [
     ("run_id", _S), ("episode", _I64), ("t_ns", _I64),
-    ("x_m", _F64), ("y_m", _F64), ("z_m", _F64),
-    ("vx_mps", _F64), ("vy_mps", _F64), ("vz_mps", _F64),
-    ("var_x_m2", _F32), ("var_y_m2", _F32), ("var_z_m2", _F32),
-    ("var_vx_m2ps2", _F32), ("var_vy_m2ps2", _F32), ("var_vz_m2ps2", _F32),
+    *_each(STATE_COLUMNS, _F64), *_each(VARIANCE_COLUMNS, _F32),
     ("valid", _B), ("contact", _B),
     ("finite", _B),
 ]
@@ -75,8 +80,7 @@ _COLUMNS: dict[str, list[tuple[str, pa.DataType]]] = {
     # bit for bit from these inputs, tests/test_replay.py)
     "control_inputs": [
         ("run_id", _S), ("episode", _I64), ("t_ns", _I64), ("estimate_t_ns", _I64),
-        ("x_m", _F64), ("y_m", _F64), ("z_m", _F64), ("vx_mps", _F64), ("vy_mps", _F64), ("vz_mps", _F64),
-        ("valid", _B),
+        *_each(STATE_COLUMNS, _F64), ("valid", _B),
     ],
     "blobs": [
         ("run_id", _S), ("episode", _I64), ("camera", _S), ("t_ns", _I64),
@@ -135,9 +139,7 @@ _DERIVED_COLUMNS: dict[str, list[tuple[str, pa.DataType]]] = {
     # time to the nearest measurement the state rests on
     "states": [
         ("run_id", _S), ("episode", _I64), ("t_ns", _I64),
-        ("x_m", _F64), ("y_m", _F64), ("z_m", _F64), ("vx_mps", _F64), ("vy_mps", _F64), ("vz_mps", _F64),
-        ("var_x_m2", _F64), ("var_y_m2", _F64), ("var_z_m2", _F64),
-        ("var_vx_m2ps2", _F64), ("var_vy_m2ps2", _F64), ("var_vz_m2ps2", _F64),
+        *_each(STATE_COLUMNS, _F64), *_each(VARIANCE_COLUMNS, _F64),
         ("epoch", _I64), ("epoch_kind", _S), ("support", _S), ("support_gap_s", _F64),
         ("residual_m", _F64), ("outlier", _B), ("found_left", _B), ("found_right", _B), ("n_cameras", _I64),
     ],

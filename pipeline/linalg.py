@@ -98,6 +98,18 @@ def smallest_eigvec_sym4(M):
 
 
 @njit(cache=True)
+def inv3_quad(r, S):
+    """r^T S^-1 r for a 3-vector r and a 3x3 matrix S (a squared Mahalanobis distance;
+    NaN when S is singular)."""
+    Si = inv3(S)
+    acc = 0.0
+    for a in range(3):
+        for c in range(3):
+            acc += r[a] * Si[a, c] * r[c]
+    return acc
+
+
+@njit(cache=True)
 def spd_inv(N):
     """Inverse of a symmetric positive definite matrix by Cholesky; (inverse, ok).
 

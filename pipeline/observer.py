@@ -49,7 +49,7 @@ import math
 
 from numba import njit
 
-from .linalg import inv3, matmul
+from .linalg import inv3, inv3_quad, matmul
 from .observer_impacts import MIC_REPLACES_S, blade_constraint, impact_reset, reapply, restore_pre
 from .observer_state import (IMPACT_BLADE, IMPACT_MIC, OBSERVER_DTYPE, new_observer, predict, predict_into,
                              propagate_cov, variances)
@@ -175,12 +175,7 @@ def _gate_d2(ob, t_k: float, X, meas_sigma: float, accel_sigma: float, g: float)
     S = Pk[:3, :3].copy()
     for i in range(3):
         S[i, i] += meas_sigma * meas_sigma
-    Si = inv3(S)
-    d2 = 0.0
-    for i in range(3):
-        for j in range(3):
-            d2 += innov[i] * Si[i, j] * innov[j]
-    return d2
+    return inv3_quad(innov, S)
 
 
 @njit(cache=True)

@@ -59,7 +59,7 @@ import numpy as np
 import pandas as pd
 
 from . import reestimate as rx
-from .columns import RowArrays
+from .columns import RowArrays, column
 from .composition import SwitchingRule
 from .errors import DppError
 from .features import HOLD
@@ -132,28 +132,20 @@ def _features(S: np.ndarray, V: np.ndarray, goal: tuple[float, float, float], g:
     return np.stack([eta, phi, kappa], axis=1), np.stack([s_eta, s_phi, s_kap], axis=1)
 
 
-REQUIRED_MODES_COLUMNS = ("t_ns", "mode", "eta_jpkg", "phi_m", "kappa_mps", "switched",
-                          "k1_jpkg", "k2_m", "k3_mps", "k4_jpkg")
-
-
 @dataclasses.dataclass(frozen=True, eq=False)
 class ModeSamples(RowArrays):
     """The columns of one episode's ``modes`` table that relabelling reads (it puts them in
     time order): t_ns (n,), mode (n,), features (n, 3) eta, phi, kappa online, switched (n,) and keys
     (n, 4) the thresholds K1..K4 in force."""
 
-    t_ns: np.ndarray
-    mode: np.ndarray
-    features: np.ndarray
-    switched: np.ndarray
-    keys: np.ndarray
+    t_ns: np.ndarray = column("t_ns", np.int64)
+    mode: np.ndarray = column("mode", np.int64)
+    features: np.ndarray = column(("eta_jpkg", "phi_m", "kappa_mps"), np.float64)
+    switched: np.ndarray = column("switched", bool)
+    keys: np.ndarray = column(("k1_jpkg", "k2_m", "k3_mps", "k4_jpkg"), np.float64)
 
-    @classmethod
-    def of(cls, modes: pd.DataFrame) -> "ModeSamples":
-        return cls(modes["t_ns"].to_numpy(dtype=np.int64), modes["mode"].to_numpy(dtype=np.int64),
-                   modes[["eta_jpkg", "phi_m", "kappa_mps"]].to_numpy(dtype=np.float64),
-                   modes["switched"].to_numpy(dtype=bool),
-                   modes[["k1_jpkg", "k2_m", "k3_mps", "k4_jpkg"]].to_numpy(dtype=np.float64))
+
+REQUIRED_MODES_COLUMNS = ModeSamples.columns()
 
 
 def check_tables(modes: pd.DataFrame, states: pd.DataFrame, impacts: pd.DataFrame) -> None:

@@ -18,13 +18,14 @@ import numpy as np
 import pandas as pd
 
 from ingest.recording.channels import MODE_NAMES, OUTCOME_NAMES
+from pipeline.columns import POSITION_COLUMNS, VELOCITY_COLUMNS
 from pipeline.outcomes import WORKSPACE_OUTCOMES
 from pipeline.stats import wilson_interval
 from pipeline.support import supported_mask
 
 KEYS = ["run_id", "episode"]
-STATE = ("x_m", "y_m", "z_m")
-VEL = ("vx_mps", "vy_mps", "vz_mps")
+STATE = POSITION_COLUMNS
+VEL = VELOCITY_COLUMNS
 AFTER_IMPACT_S = 0.1  # "within 100 ms after an impact"
 
 

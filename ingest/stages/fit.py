@@ -24,6 +24,7 @@ import numpy as np
 import pandas as pd
 
 from dpp import __version__
+from pipeline.columns import STATE_COLUMNS
 from pipeline.controller import dump_thresholds
 from pipeline.fit import FitConfig, FitError, fit_deployment
 from pipeline.invocations import LabelConfig
@@ -36,7 +37,7 @@ from ingest.dataset import Dataset
 from ingest.stages.runner import digest as digest_of
 from ingest.stages.runner import part_current
 
-STATE_COLS = ["run_id", "episode", "t_ns", "x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps"]
+STATE_COLS = ["run_id", "episode", "t_ns", *STATE_COLUMNS]
 
 
 def dataset_sha256(ds: Dataset) -> str:

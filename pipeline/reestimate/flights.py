@@ -9,7 +9,7 @@ import math
 import numpy as np
 from numba import njit
 
-from ..linalg import inv3, spd_inv
+from ..linalg import inv3, inv3_quad, spd_inv
 
 
 @njit(cache=True)
@@ -99,15 +99,10 @@ def d2_pred(theta, cov, t_ref, tk, Xk, Wk, g):
     for a in range(3):
         for c in range(3):
             S[a, c] += cov[a, c] + tau * (cov[a, c + 3] + cov[a + 3, c]) + tau * tau * cov[a + 3, c + 3]
-    Si = inv3(S)
     r = np.empty(3)
     for a in range(3):
         r[a] = Xk[a] - p[a]
-    acc = 0.0
-    for a in range(3):
-        for c in range(3):
-            acc += r[a] * Si[a, c] * r[c]
-    return acc
+    return inv3_quad(r, S)
 
 
 @njit(cache=True)

@@ -8,7 +8,7 @@ import dataclasses
 import numpy as np
 import pandas as pd
 
-from ..columns import STATE_COLUMNS, VARIANCE_COLUMNS, RowArrays
+from ..columns import POSITION_COLUMNS, STATE_COLUMNS, VARIANCE_COLUMNS, RowArrays, column
 from .params import EPOCH_CONTACT, EPOCH_FLIGHT, EPOCH_KIND_NAMES
 
 
@@ -74,18 +74,11 @@ class StateArrays(RowArrays):
     through pandas): t_ns (n,), epoch (n,), flight (n,) bool (epoch_kind is flight), S (n,
     6) the state (m, m/s), V (n, 6) its variances. ``take`` gives a subset of the rows."""
 
-    t_ns: np.ndarray
-    epoch: np.ndarray
-    flight: np.ndarray
-    S: np.ndarray
-    V: np.ndarray
-
-    @classmethod
-    def of(cls, states: pd.DataFrame) -> "StateArrays":
-        return cls(states["t_ns"].to_numpy(dtype=np.int64), states["epoch"].to_numpy(dtype=np.int64),
-                   (states["epoch_kind"] == EPOCH_KIND_NAMES[EPOCH_FLIGHT]).to_numpy(dtype=bool),
-                   states[list(STATE_COLUMNS)].to_numpy(dtype=np.float64),
-                   states[list(VARIANCE_COLUMNS)].to_numpy(dtype=np.float64))
+    t_ns: np.ndarray = column("t_ns", np.int64)
+    epoch: np.ndarray = column("epoch", np.int64)
+    flight: np.ndarray = column("epoch_kind", bool, equals=EPOCH_KIND_NAMES[EPOCH_FLIGHT])
+    S: np.ndarray = column(STATE_COLUMNS, np.float64)
+    V: np.ndarray = column(VARIANCE_COLUMNS, np.float64)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -94,20 +87,12 @@ class EventArrays(RowArrays):
     reads: t_ns, sigma_s, rejected, epoch_before, epoch_after (n,) and the state just
     after each event, after_state (n, 6) (its point and velocity after)."""
 
-    t_ns: np.ndarray
-    sigma_s: np.ndarray
-    rejected: np.ndarray
-    epoch_before: np.ndarray
-    epoch_after: np.ndarray
-    after_state: np.ndarray
-
-    @classmethod
-    def of(cls, impacts: pd.DataFrame) -> "EventArrays":
-        cols = ["x_m", "y_m", "z_m", "vx_after_mps", "vy_after_mps", "vz_after_mps"]
-        return cls(impacts["t_ns"].to_numpy(dtype=np.int64), impacts["sigma_s"].to_numpy(dtype=np.float64),
-                   impacts["rejected"].to_numpy(dtype=bool), impacts["epoch_before"].to_numpy(dtype=np.int64),
-                   impacts["epoch_after"].to_numpy(dtype=np.int64),
-                   impacts[cols].to_numpy(dtype=np.float64).reshape(len(impacts), 6))
+    t_ns: np.ndarray = column("t_ns", np.int64)
+    sigma_s: np.ndarray = column("sigma_s", np.float64)
+    rejected: np.ndarray = column("rejected", bool)
+    epoch_before: np.ndarray = column("epoch_before", np.int64)
+    epoch_after: np.ndarray = column("epoch_after", np.int64)
+    after_state: np.ndarray = column(POSITION_COLUMNS + ("vx_after_mps", "vy_after_mps", "vz_after_mps"), np.float64)
 
 
 def states_at(states: "pd.DataFrame | StateArrays", spans: EpochSpans, t_ns: np.ndarray, gravity_mps2: float,
