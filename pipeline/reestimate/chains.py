@@ -28,11 +28,11 @@ def solve_chains(tr: Track, epochs, bnds, spans):
     i = 0
     ne = len(epochs)
     while i < ne:
-        if epochs[i]["kind"] != EPOCH_FLIGHT:
+        if epochs[i].kind != EPOCH_FLIGHT:
             i += 1
             continue
         j = i
-        while j + 1 < ne and epochs[j + 1]["kind"] == EPOCH_FLIGHT:
+        while j + 1 < ne and epochs[j + 1].kind == EPOCH_FLIGHT:
             j += 1
         _solve_chain(tr, epochs, bnds, spans, i, j)
         i = j + 1
@@ -50,17 +50,16 @@ def _chain_points(tr: Track, epochs, spans, chain: list):
         e = epochs[e_i]
         a, b = spans[e_i]
         last = e_i == ne - 1
-        mem = [int(k) for k in tr.V if a <= t[k] < b or (last and t[k] == b)] if e.get("hop") is None else \
-            list(e["members"])
-        if e.get("hop") is None and len(mem) >= 2:
-            e["members"] = mem
-        for k in e["members"]:
+        mem = [int(k) for k in tr.V if a <= t[k] < b or (last and t[k] == b)] if not e.hop else list(e.members)
+        if not e.hop and len(mem) >= 2:
+            e.members = mem
+        for k in e.members:
             pts_t.append(t[k])
             pts_X.append(tr.X[k])
             pts_W.append(tr.W[k])
             pts_e.append(ci)
             pts_fixed.append(False)
-        for kt, kp, kw in e.get("knots", []):
+        for kt, kp, kw in e.knots:
             pts_t.append(kt)
             pts_X.append(kp)
             pts_W.append(kw)
@@ -75,12 +74,13 @@ def _chain_events(tr: Track, bnds, ev: list, i: int, j: int):
     """The events ``ev`` (indices into bnds) of the chain of flights i..j as arrays: time,
     the flight before and after (in the chain, -1 outside it), the microphone time (NaN
     when none) and its sigma, and whether the ball is on the blade (not a break)."""
-    bt = np.array([bnds[k][0] for k in ev], dtype=np.float64)
-    bl = np.array([bnds[k][4] - i if bnds[k][4] >= i and bnds[k][4] <= j else -1 for k in ev], dtype=np.int64)
-    br = np.array([bnds[k][5] - i if bnds[k][5] >= i and bnds[k][5] <= j else -1 for k in ev], dtype=np.int64)
-    bmic = np.array([tr.t_mic[bnds[k][3]] if bnds[k][3] >= 0 else np.nan for k in ev], dtype=np.float64)
+    evs = [bnds[k] for k in ev]
+    bt = np.array([b.t_s for b in evs], dtype=np.float64)
+    bl = np.array([b.before - i if i <= b.before <= j else -1 for b in evs], dtype=np.int64)
+    br = np.array([b.after - i if i <= b.after <= j else -1 for b in evs], dtype=np.int64)
+    bmic = np.array([tr.t_mic[b.mic] if b.mic >= 0 else np.nan for b in evs], dtype=np.float64)
     bsm = np.full(len(ev), tr.p.mic_sigma_s)
-    bblade = np.array([bnds[k][2] != KIND_BREAK for k in ev], dtype=np.bool_)
+    bblade = np.array([b.kind != KIND_BREAK for b in evs], dtype=np.bool_)
     return bt, bl, br, bmic, bsm, bblade
 
 
@@ -98,8 +98,8 @@ def _solve_chain(tr: Track, epochs, bnds, spans, i: int, j: int) -> None:
     T, Xp, Wp, pe, fixed = _chain_points(tr, epochs, spans, chain)
     if not len(T):
         return
-    t_ref = np.array([epochs[e_i]["fit"][0] for e_i in chain], dtype=np.float64)
-    theta0 = np.array([epochs[e_i]["fit"][1] for e_i in chain], dtype=np.float64).reshape(-1, 6)
+    t_ref = np.array([epochs[e_i].fit[0] for e_i in chain], dtype=np.float64)
+    theta0 = np.array([epochs[e_i].fit[1] for e_i in chain], dtype=np.float64).reshape(-1, 6)
     bt, bl, br, bmic, bsm, bblade = _chain_events(tr, bnds, ev, i, j)
     pw = np.ones(len(T))
     res = None
@@ -119,12 +119,12 @@ def _solve_chain(tr: Track, epochs, bnds, spans, i: int, j: int) -> None:
         theta, covs, bt_new, bsig, _ok = res
         for ci, e_i in enumerate(chain):
             e = epochs[e_i]
-            e["fit"] = (float(t_ref[ci]), theta[ci].copy(), covs[ci].copy())
+            e.fit = (float(t_ref[ci]), theta[ci].copy(), covs[ci].copy())
             sel = (pe == ci) & ~fixed
-            e["weights"] = pw[sel].copy()
+            e.weights = pw[sel].copy()
         for q_, k in enumerate(ev):
-            bnds[k][0] = float(bt_new[q_])
-            bnds[k][1] = float(max(bsig[q_], 1e-5))
+            bnds[k].t_s = float(bt_new[q_])
+            bnds[k].sigma_s = float(max(bsig[q_], 1e-5))
 
 
 @njit(cache=True)

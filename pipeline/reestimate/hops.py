@@ -13,6 +13,7 @@ from .blade import frame_at, gap_along
 from .contact import ContactSmoother
 from .flights import d2_point, fit_flight
 from .params import EPOCH_CONTACT, EPOCH_FLIGHT, KIND_CONTACT_BEGINS, KIND_HOP, KIND_IMPACT
+from .records import Event, WorkEpoch
 from .segmentation import relative_normal_speed
 from .track import Track
 
@@ -80,7 +81,7 @@ def _hop_arc(tr: Track, sm: ContactSmoother, t0: float, t1: float) -> _Arc:
 @dataclasses.dataclass
 class _Split:
     """What ``split_hops`` builds: epochs, the events between consecutive ones, the spans
-    and the hop points inside contact epochs (the dict and list forms of ``segmentation``)."""
+    and the hop points inside contact epochs (``records``)."""
 
     epochs: list = dataclasses.field(default_factory=list)
     bounds: list = dataclasses.field(default_factory=list)
@@ -110,21 +111,19 @@ def split_hops(tr: Track, epochs, bnds, spans, used):
     for i, e in enumerate(epochs):
         a, b = spans[i]
         if i > 0:
-            bd = list(bnds[i - 1])
-            bd[4], bd[5] = len(out.epochs) - 1, len(out.epochs)
-            out.bounds.append(bd)
-        if e["kind"] != EPOCH_CONTACT:
+            out.bounds.append(dataclasses.replace(bnds[i - 1], before=len(out.epochs) - 1, after=len(out.epochs)))
+        if e.kind != EPOCH_CONTACT:
             out.epochs.append(e)
             out.spans.append((a, b))
             continue
         region = [int(k) for k in tr.V if a <= tr.t[k] <= b and tr.on[k]]
         if len(region) < 3:
-            region = list(e["members"])
+            region = list(e.members)
         sm = ContactSmoother(tr, region, a, b)
-        landing = epochs[i - 1]["fit"] if i > 0 and epochs[i - 1]["kind"] == EPOCH_FLIGHT else None
+        landing = epochs[i - 1].fit if i > 0 and epochs[i - 1].kind == EPOCH_FLIGHT else None
         # a contact epoch that ends at a heard impact (not a quiet take-off) ended in
         # flight: its last hop reaches that impact
-        ends_heard = i < len(epochs) - 1 and bnds[i][2] == KIND_IMPACT and bnds[i][3] >= 0
+        ends_heard = i < len(epochs) - 1 and bnds[i].kind == KIND_IMPACT and bnds[i].mic >= 0
         cands = _candidates(tr, landing, a, b, used, ends_heard)
         hop_t, hop_m, arcs, rest_from = _accept_hops(tr, sm, cands, a, b)
         if rest_from is not None:
@@ -197,7 +196,7 @@ def _small_hops(tr: Track, landing, a: float, hop_t: list, rest: list, used, poi
     for jm in rest:
         if jm >= 0 and mic[jm] <= limit:
             used[jm] = True
-            points.append([float(mic[jm]), p.mic_sigma_s, KIND_HOP, jm, -1, -1])
+            points.append(Event(float(mic[jm]), p.mic_sigma_s, KIND_HOP, jm, -1, -1))
 
 
 def _emit(tr: Track, out: _Split, region: list, sm: ContactSmoother, b: float, hop_t: list, hop_m: list,
@@ -213,27 +212,26 @@ def _emit(tr: Track, out: _Split, region: list, sm: ContactSmoother, b: float, h
         for kt, kp, kw in arc.knots:
             nk = frame_at(tr.tj, tr.q, tr.qd, kt)[2]
             inplane.append((kt, kp, kw - np.outer(nk, nk) / p.knot_sigma_m ** 2))
-        out.epochs.append({"kind": EPOCH_FLIGHT, "members": arc.members, "fit": arc.fit, "weights": arc.weights,
-                           "ok": arc.ok, "hop": True, "knots": inplane})
+        out.epochs.append(WorkEpoch(EPOCH_FLIGHT, arc.members, fit=arc.fit, weights=arc.weights, ok=arc.ok, hop=True,
+                                    knots=inplane))
         out.spans.append((t0, t1))
         im = hop_m[k_arc + 1]
         if im >= 0:
             used[im] = True
-            out.bounds.append([t1, p.mic_sigma_s, KIND_IMPACT, im, len(out.epochs) - 1, len(out.epochs)])
+            out.bounds.append(Event(t1, p.mic_sigma_s, KIND_IMPACT, im, len(out.epochs) - 1, len(out.epochs)))
     if n_arcs:
         # the landing that began the region was a bounce
-        out.bounds[-n_arcs if closed else -1 - n_arcs][2] = KIND_IMPACT
+        out.bounds[-n_arcs if closed else -1 - n_arcs].kind = KIND_IMPACT
     if closed:
         for pt in out.points:
-            if pt[4] == -1:
-                pt[4] = pt[5] = len(out.epochs) - 1
+            if pt.before == -1:
+                pt.before = pt.after = len(out.epochs) - 1
         return
     if n_arcs:
-        out.bounds[-1][2] = KIND_CONTACT_BEGINS  # the last hop begins the rest
+        out.bounds[-1].kind = KIND_CONTACT_BEGINS  # the last hop begins the rest
     ci = len(out.epochs)
     for pt in out.points:
-        if pt[4] == -1:
-            pt[4] = pt[5] = ci
-    out.epochs.append({"kind": EPOCH_CONTACT, "members": [k for k in region if tr.t[k] >= hop_t[-1]],
-                       "smoother": sm})
+        if pt.before == -1:
+            pt.before = pt.after = ci
+    out.epochs.append(WorkEpoch(EPOCH_CONTACT, [k for k in region if tr.t[k] >= hop_t[-1]], smoother=sm))
     out.spans.append((hop_t[-1], b))

@@ -19,6 +19,8 @@ before the impact is then enough to fix the short flight.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from .blade import gap_along
@@ -26,6 +28,7 @@ from .contact import ContactSmoother
 from .flights import ballistic
 from .hops import fit_with_knots
 from .params import EPOCH_CONTACT, EPOCH_FLIGHT, KIND_CONTACT_BEGINS, KIND_IMPACT
+from .records import Event, WorkEpoch
 from .segmentation import MIN_EVENT_SIGMA_S, root_sigma
 
 KNOT_SIGMA_M = 0.005  # the impact point of the next arc, as a pseudo-measurement of the first fit
@@ -44,16 +47,16 @@ def lead_flight(tr, epochs: list, bnds: list, spans: list, used: np.ndarray):
     the fit is on the blade (within the contact tolerance) at its time."""
     if not epochs or not len(tr.V):
         return epochs, bnds, spans
-    if epochs[0]["kind"] == EPOCH_CONTACT:
+    if epochs[0].kind == EPOCH_CONTACT:
         dissolved = _contact_on_next_arc(tr, epochs, bnds, spans, used)
         if dissolved is None:
             return _before_contact(tr, epochs, bnds, spans, used)
         epochs, bnds, spans = dissolved
-    if not epochs[0].get("ok", False):
+    if not epochs[0].ok:
         return epochs, bnds, spans
     t, p, first = tr.t, tr.p, epochs[0]
-    own = [int(k) for k in first["members"]]
-    w = np.asarray(first.get("weights", np.ones(len(own))), dtype=np.float64)
+    own = [int(k) for k in first.members]
+    w = np.asarray(first.weights if first.weights is not None else np.ones(len(own)), dtype=np.float64)
     good = sorted(k for k, wk in zip(own, w) if wk >= 0.5)
     t0 = float(t[tr.V[0]])
     if len(good) < 3:
@@ -93,14 +96,13 @@ def lead_flight(tr, epochs: list, bnds: list, spans: list, used: np.ndarray):
     lfit, lw, ok = fit_with_knots(tr, lead, [knot])
     if not ok:
         return epochs, bnds, spans
-    new_e = {"kind": EPOCH_FLIGHT, "members": lead, "fit": lfit, "weights": lw, "ok": True,
-             "end_kind": KIND_IMPACT}
+    new_e = WorkEpoch(EPOCH_FLIGHT, lead, fit=lfit, weights=lw, ok=True)
     rest = [k for k in own if t[k] >= t_imp]
     t_ref, theta, cov, wts, fine = tr.fit(rest, robust=True)
     if fine:
-        first.update(members=rest, fit=(t_ref, theta, cov), weights=wts)
-    shifted = [[b[0], b[1], b[2], b[3], b[4] + 1, b[5] + 1] for b in bnds]
-    new_b = [float(t_imp), max(float(sigma), MIN_EVENT_SIGMA_S), KIND_IMPACT, im, 0, 1]
+        first.members, first.fit, first.weights = rest, (t_ref, theta, cov), wts
+    shifted = [b.moved(1) for b in bnds]
+    new_b = Event(float(t_imp), max(float(sigma), MIN_EVENT_SIGMA_S), KIND_IMPACT, im, 0, 1)
     a0 = max(float(t[lead[0]]) - p.edge_extrapolate_s, float(t[0]))
     new_spans = [(a0, float(t_imp)), (float(t_imp), spans[0][1])] + list(spans[1:])
     return [new_e] + list(epochs), [new_b] + shifted, new_spans
@@ -116,25 +118,25 @@ def _contact_on_next_arc(tr, epochs: list, bnds: list, spans: list, used: np.nda
     the first epoch is the flight and ``lead_flight`` looks for the short flight before it.
     Returns the new (epochs, bnds, spans), or None when the contact epoch stays (in place
     for ``used``: a microphone event matched to the dissolved boundary is free again)."""
-    if len(epochs) < 2 or epochs[1]["kind"] != EPOCH_FLIGHT or not epochs[1].get("ok", False):
+    if len(epochs) < 2 or epochs[1].kind != EPOCH_FLIGHT or not epochs[1].ok:
         return None
     contact, flight = epochs[0], epochs[1]
-    members = sorted(int(k) for k in contact["members"])
+    members = sorted(int(k) for k in contact.members)
     keep = len(members)
-    while keep > 0 and tr.d2(flight["fit"], members[keep - 1]) < tr.p.gate_chi2:
+    while keep > 0 and tr.d2(flight.fit, members[keep - 1]) < tr.p.gate_chi2:
         keep -= 1
     moved, left = members[keep:], members[:keep]
     if not moved or sum(bool(tr.on[k]) for k in left) >= 3:
         return None
-    t_ref, theta, cov, wts, fine = tr.fit(moved + [int(k) for k in flight["members"]], robust=True)
+    t_ref, theta, cov, wts, fine = tr.fit(moved + [int(k) for k in flight.members], robust=True)
     if not fine:
         return None
-    new_flight = dict(flight, members=moved + [int(k) for k in flight["members"]], fit=(t_ref, theta, cov),
-                      weights=wts)
+    new_flight = dataclasses.replace(flight, members=moved + [int(k) for k in flight.members],
+                                     fit=(t_ref, theta, cov), weights=wts)
     first_b = bnds[0]
-    if first_b[3] >= 0:
-        used[int(first_b[3])] = False
-    shifted = [[b[0], b[1], b[2], b[3], b[4] - 1, b[5] - 1] for b in bnds[1:]]
+    if first_b.mic >= 0:
+        used[int(first_b.mic)] = False
+    shifted = [b.moved(-1) for b in bnds[1:]]
     return [new_flight] + list(epochs[2:]), shifted, [(spans[0][0], spans[1][1])] + list(spans[2:])
 
 
@@ -153,7 +155,7 @@ def _before_contact(tr, epochs: list, bnds: list, spans: list, used: np.ndarray)
     j = js[0]
     t_imp = float(mic[j])
     lead = [int(k) for k in tr.V if t[k] < t_imp]
-    region = [int(k) for k in first["members"] if t[k] >= t_imp]
+    region = [int(k) for k in first.members if t[k] >= t_imp]
     if not lead or len(region) < 3:
         return epochs, bnds, spans
     sm = ContactSmoother(tr, region, t_imp, b)
@@ -168,11 +170,10 @@ def _before_contact(tr, epochs: list, bnds: list, spans: list, used: np.ndarray)
     if not c_arc + p.hop_evidence_chi2 < c_blade:
         return epochs, bnds, spans
     used[j] = True
-    new_e = {"kind": EPOCH_FLIGHT, "members": lead, "fit": lfit, "weights": lw, "ok": True,
-             "end_kind": KIND_CONTACT_BEGINS}
-    first["members"] = region
-    shifted = [[x[0], x[1], x[2], x[3], x[4] + 1, x[5] + 1] for x in bnds]
-    new_b = [t_imp, p.mic_sigma_s, KIND_CONTACT_BEGINS, j, 0, 1]
+    new_e = WorkEpoch(EPOCH_FLIGHT, lead, fit=lfit, weights=lw, ok=True)
+    first.members = region
+    shifted = [x.moved(1) for x in bnds]
+    new_b = Event(t_imp, p.mic_sigma_s, KIND_CONTACT_BEGINS, j, 0, 1)
     a0 = max(float(t[lead[0]]) - p.edge_extrapolate_s, float(t[0]))
     return [new_e] + list(epochs), [new_b] + shifted, [(a0, t_imp), (t_imp, b)] + list(spans[1:])
 

@@ -61,11 +61,11 @@ class EpisodeEstimate:
 
 
 def _state_at(tr: Track, e, tq):
-    """State (6,) of epoch dict e at time tq [s]."""
-    if e["kind"] == EPOCH_FLIGHT:
-        pp, vv = ballistic(e["fit"][1], e["fit"][0], tq, tr.g)
+    """State (6,) of the epoch e at time tq [s]."""
+    if e.kind == EPOCH_FLIGHT:
+        pp, vv = ballistic(e.fit[1], e.fit[0], tq, tr.g)
         return np.concatenate([pp, vv])
-    out, _v = e["smoother"].states(np.array([tq]))
+    out, _v = e.smoother.states(np.array([tq]))
     return out[0]
 
 
@@ -82,23 +82,23 @@ def episode_tables(tr: Track, epochs, bnds, spans, used, t_ns, t0) -> EpisodeEst
         a, b = spans[i]
         last = i == len(epochs) - 1
         sel = np.flatnonzero((t >= a) & ((t < b) | (last & (t <= b))))
-        if e["kind"] == EPOCH_FLIGHT:
-            t_ref, theta, cov = e["fit"]
+        if e.kind == EPOCH_FLIGHT:
+            t_ref, theta, cov = e.fit
             for k in sel:
                 pp, vv = ballistic(theta, t_ref, t[k], tr.g)
                 st[k, :3], st[k, 3:] = pp, vv
                 var[k] = state_cov(cov, t_ref, t[k])
-            mem = np.asarray(e["members"], dtype=np.int64)
-            wts = np.asarray(e["weights"], dtype=np.float64)
+            mem = np.asarray(e.members, dtype=np.int64)
+            wts = np.asarray(e.weights, dtype=np.float64)
             frozen.append(Epoch(EPOCH_FLIGHT, float(a), float(b), mem, wts, float(t_ref), theta.copy(), cov.copy()))
         else:
-            sm = e["smoother"]
+            sm = e.smoother
             if len(sel):
                 st[sel], var[sel] = sm.states(t[sel])
             mem, wts = sm.mem, sm.rob
             frozen.append(Epoch(EPOCH_CONTACT, float(a), float(b), mem, wts))
         ep_id[sel] = i
-        kind[sel] = e["kind"]
+        kind[sel] = e.kind
         w_of = dict(zip(mem.tolist(), wts.tolist()))
         for k in sel:
             if tr.m.ok[k] and w_of.get(int(k), 0.0) < 0.5:
@@ -124,7 +124,8 @@ def episode_tables(tr: Track, epochs, bnds, spans, used, t_ns, t0) -> EpisodeEst
 def _impacts_table(tr: Track, epochs, bnds, used, t0) -> pd.DataFrame:
     rows = []
     mic = tr.t_mic
-    for th, sg, kind, im, ia, ib in bnds:
+    for ev in bnds:
+        th, sg, kind, im, ia, ib = ev.t_s, ev.sigma_s, ev.kind, ev.mic, ev.before, ev.after
         sa = _state_at(tr, epochs[ia], th)
         sb = _state_at(tr, epochs[ib], th)
         _a, _l, n, om = frame_at(tr.tj, tr.q, tr.qd, th)

@@ -2,26 +2,36 @@
 pieces, the epochs assembled from them, their robust fits, the times of the events
 between epochs and the microphone events matched to them.
 
-An epoch here is a dict (kind, members, fit = (t_ref, theta, cov), weights, ok, and for
-the later steps end_kind, hop, knots, smoother); an event ("boundary") is a list
-[time s, sigma s, kind, microphone index or -1, epoch before, epoch after]."""
+Epochs are ``records.WorkEpoch`` and the events between them ``records.Event``."""
 
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
 from .blade import frame_at
 from .flights import ballistic, gap_var
 from .params import EPOCH_CONTACT, EPOCH_FLIGHT, KIND_BREAK, KIND_CONTACT_BEGINS, KIND_CONTACT_ENDS, KIND_IMPACT
+from .records import Event, WorkEpoch
 from .track import Track
+
+
+class _Piece(NamedTuple):
+    """A flight grown greedily (``Track.grow``): its members, the outliers skipped inside
+    it, how it ended (KIND_IMPACT, KIND_BREAK, -1 at the end of the data) and when."""
+
+    members: list
+    outliers: list
+    end_kind: int
+    end_t: float
 
 
 def segment(tr: Track):
     """Greedy segmentation: flights (members, end kind, end time) and leftover frames."""
     V = tr.V
-    pieces = []   # (kind, members, outliers, end_kind, end_t)
+    pieces = []
     pos = 0
     leftovers = []
     while pos < len(V):
@@ -34,7 +44,7 @@ def segment(tr: Track):
         # the frames skipped inside the seed are outliers of this flight
         inside = set(int(x) for x in V[pos:int(np.searchsorted(V, members[-1])) + 1])
         outl = sorted(inside - set(int(x) for x in members))
-        pieces.append(([int(x) for x in members], outl, end_kind, end_t))
+        pieces.append(_Piece([int(x) for x in members], outl, end_kind, end_t))
         pos = nxt
     return pieces, leftovers
 
@@ -81,11 +91,11 @@ def _boundary_time(tr: Track, A, B, t_lastA, t_firstB, ta, tb):
 
 
 def assemble(tr: Track, pieces, leftovers):
-    """Epochs (dicts) from the greedy pieces: long flights stay flights, the rest of the
+    """Epochs (``WorkEpoch``) from the greedy pieces: long flights stay flights, the rest of the
     frames form contact epochs where they lie on the blade."""
     p = tr.p
     def resolvable(pc):
-        mem = pc[0]
+        mem = pc.members
         if len(mem) < p.min_flight_frames:
             return False
         return float(np.mean(tr.on[np.asarray(mem)])) <= p.max_on_blade_fraction
@@ -94,21 +104,21 @@ def assemble(tr: Track, pieces, leftovers):
     rest = set(leftovers)
     for pc in pieces:
         if not resolvable(pc):
-            rest.update(pc[0])
-            rest.update(pc[1])
+            rest.update(pc.members)
+            rest.update(pc.outliers)
     rest = np.array(sorted(rest), dtype=np.int64)
     t = tr.t
     epochs = []
-    bounds = [-math.inf] + [t[f[0][-1]] for f in flights]
-    starts = [t[f[0][0]] for f in flights] + [math.inf]
+    bounds = [-math.inf] + [t[f.members[-1]] for f in flights]
+    starts = [t[f.members[0]] for f in flights] + [math.inf]
     for i in range(len(flights) + 1):
         lo, hi = bounds[i], starts[i]
         gap_frames = rest[(t[rest] > lo) & (t[rest] < hi)] if len(rest) else rest
         on = [int(k) for k in gap_frames if tr.on[k]]
         if len(on) >= 3:
-            epochs.append({"kind": EPOCH_CONTACT, "members": on})
+            epochs.append(WorkEpoch(EPOCH_CONTACT, on))
         if i < len(flights):
-            epochs.append({"kind": EPOCH_FLIGHT, "members": flights[i][0], "end_kind": flights[i][2]})
+            epochs.append(WorkEpoch(EPOCH_FLIGHT, flights[i].members))
     return epochs
 
 
@@ -118,22 +128,22 @@ def fit_epochs(tr: Track, epochs, spans=None):
     t = tr.t
     changed = False
     for i, e in enumerate(epochs):
-        if e["kind"] != EPOCH_FLIGHT:
+        if e.kind != EPOCH_FLIGHT:
             continue
         if spans is not None:
             a, b = spans[i]
             mem = [int(k) for k in tr.V if a <= t[k] < b or (i == len(epochs) - 1 and t[k] == b)]
-            if len(mem) >= 3 and mem != e["members"]:
-                e["members"] = mem
+            if len(mem) >= 3 and mem != e.members:
+                e.members = mem
                 changed = True
-            elif "fit" in e:
+            elif e.fit is not None:
                 continue
-        t_ref, theta, cov, wts, good = tr.fit(e["members"], robust=True)
+        t_ref, theta, cov, wts, good = tr.fit(e.members, robust=True)
         if not good:
-            t_ref, theta, cov, wts, good = tr.fit(e["members"], robust=False)
-        e["fit"] = (t_ref, theta, cov)
-        e["weights"] = wts
-        e["ok"] = good
+            t_ref, theta, cov, wts, good = tr.fit(e.members, robust=False)
+        e.fit = (t_ref, theta, cov)
+        e.weights = wts
+        e.ok = good
     return changed
 
 
@@ -145,9 +155,9 @@ def spans_between(tr: Track, epochs, bnds):
     ext = tr.p.edge_extrapolate_s
     out = []
     for i, e in enumerate(epochs):
-        mem = e["members"]  # a hop heard by the microphone only may hold no frame
-        a = bnds[i - 1][0] if i > 0 else (max(t[mem[0]] - ext, t[0]) if len(mem) else t[0])
-        b = bnds[i][0] if i < len(epochs) - 1 else (min(t[mem[-1]] + ext, t[-1]) if len(mem) else t[-1])
+        mem = e.members  # a hop heard by the microphone only may hold no frame
+        a = bnds[i - 1].t_s if i > 0 else (max(t[mem[0]] - ext, t[0]) if len(mem) else t[0])
+        b = bnds[i].t_s if i < len(epochs) - 1 else (min(t[mem[-1]] + ext, t[-1]) if len(mem) else t[-1])
         out.append((a, b))
     return out
 
@@ -161,34 +171,34 @@ def boundaries(tr: Track, epochs):
     out = []
     for i in range(len(epochs) - 1):
         A, B = epochs[i], epochs[i + 1]
-        t_lastA, t_firstB = t[A["members"][-1]], t[B["members"][0]]
+        t_lastA, t_firstB = t[A.members[-1]], t[B.members[0]]
         # roots are searched one frame further on each side: a frame next to the event
         # may sit on the wrong side of it until the fits settle
-        ta = t[A["members"][-2]] if len(A["members"]) >= 2 else t_lastA
-        tb = t[B["members"][1]] if len(B["members"]) >= 2 else t_firstB
-        if A["kind"] == EPOCH_FLIGHT and B["kind"] == EPOCH_FLIGHT:
-            th, sg, kind = _boundary_time(tr, A["fit"], B["fit"], t_lastA, t_firstB, ta, tb)
-        elif A["kind"] == EPOCH_FLIGHT:  # landing on the blade
-            th = tr.root(A["fit"], ta, tb, 1)
+        ta = t[A.members[-2]] if len(A.members) >= 2 else t_lastA
+        tb = t[B.members[1]] if len(B.members) >= 2 else t_firstB
+        if A.kind == EPOCH_FLIGHT and B.kind == EPOCH_FLIGHT:
+            th, sg, kind = _boundary_time(tr, A.fit, B.fit, t_lastA, t_firstB, ta, tb)
+        elif A.kind == EPOCH_FLIGHT:  # landing on the blade
+            th = tr.root(A.fit, ta, tb, 1)
             kind = KIND_CONTACT_BEGINS
             if th < 0.0:
                 th, sg = 0.5 * (t_lastA + t_firstB), (t_firstB - t_lastA) / math.sqrt(12.0)
             else:
-                sg = root_sigma(tr, A["fit"], th)
+                sg = root_sigma(tr, A.fit, th)
         else:  # take-off from the blade
-            th = tr.root(B["fit"], ta, tb, -1) if B["kind"] == EPOCH_FLIGHT else -1.0
+            th = tr.root(B.fit, ta, tb, -1) if B.kind == EPOCH_FLIGHT else -1.0
             kind = KIND_CONTACT_ENDS
             if th < 0.0:
                 th, sg = 0.5 * (t_lastA + t_firstB), (t_firstB - t_lastA) / math.sqrt(12.0)
             else:
-                sg = root_sigma(tr, B["fit"], th)
+                sg = root_sigma(tr, B.fit, th)
         # two epochs that meet at one frame give a zero-width bracket: never claim more
         # precision than a tenth of a millisecond
-        out.append([float(th), max(float(sg), MIN_EVENT_SIGMA_S), kind, -1, i, i + 1])
+        out.append(Event(float(th), max(float(sg), MIN_EVENT_SIGMA_S), kind, -1, i, i + 1))
     spans = []
     for i, e in enumerate(epochs):
-        a = out[i - 1][0] if i > 0 else t[e["members"][0]]
-        b = out[i][0] if i < len(epochs) - 1 else t[e["members"][-1]]
+        a = out[i - 1].t_s if i > 0 else t[e.members[0]]
+        b = out[i].t_s if i < len(epochs) - 1 else t[e.members[-1]]
         spans.append((a, b))
     return out, spans
 
@@ -206,16 +216,16 @@ def match_mic(tr: Track, bnds):
     if len(mic) == 0:
         return used
     for b in bnds:
-        d = np.abs(mic - b[0])
+        d = np.abs(mic - b.t_s)
         d[used] = np.inf
         im = int(np.argmin(d))
-        if d[im] <= p.mic_match_s + 2.0 * b[1]:
+        if d[im] <= p.mic_match_s + 2.0 * b.sigma_s:
             used[im] = True
-            w1, w2 = 1.0 / b[1] ** 2, 1.0 / p.mic_sigma_s ** 2
-            b[0] = float((w1 * b[0] + w2 * mic[im]) / (w1 + w2))
-            b[1] = float(1.0 / math.sqrt(w1 + w2))
-            b[3] = im
-            if b[2] in (KIND_BREAK, KIND_CONTACT_ENDS):
-                b[2] = KIND_IMPACT
+            w1, w2 = 1.0 / b.sigma_s ** 2, 1.0 / p.mic_sigma_s ** 2
+            b.t_s = float((w1 * b.t_s + w2 * mic[im]) / (w1 + w2))
+            b.sigma_s = float(1.0 / math.sqrt(w1 + w2))
+            b.mic = im
+            if b.kind in (KIND_BREAK, KIND_CONTACT_ENDS):
+                b.kind = KIND_IMPACT
     return used
 
