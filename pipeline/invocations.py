@@ -41,7 +41,7 @@ samples). Pure computation on pandas tables with the dataset's column names
 from __future__ import annotations
 
 import dataclasses
-from typing import ClassVar
+from typing import ClassVar, NamedTuple
 
 import numpy as np
 import pandas as pd
@@ -108,6 +108,15 @@ def _fill_holds(mode: np.ndarray) -> np.ndarray:
     return out
 
 
+class _Episode(NamedTuple):
+    """The episode facts an invocation's label needs (times ns)."""
+
+    start_t_ns: int
+    end_t_ns: int
+    outcome: str
+    time_to_rest_s: float
+
+
 def label_invocations(modes: pd.DataFrame, states: pd.DataFrame, episodes: pd.DataFrame,
                       thresholds: Thresholds, dep: Deployment = Deployment(), phys: Physics = Physics(),
                       cfg: LabelConfig = LabelConfig()) -> pd.DataFrame:
@@ -129,21 +138,20 @@ def label_invocations(modes: pd.DataFrame, states: pd.DataFrame, episodes: pd.Da
     th = thresholds
     rest_eta = g * (phys.ball_radius_m - dep.goal_z_m) + cfg.rest_eta_jpkg
     gap_ns = int(round(cfg.max_start_gap_s * 1e9))
-    rows = []
+    rows: list[tuple] = []
     # one pass over each table: row positions per episode, columns as numpy arrays
     st_pos = states.groupby(["run_id", "episode"], sort=False).indices if len(states) else {}
     st_t = states["t_ns"].to_numpy(np.int64)
     st_b = states[list(STATE_COLUMNS)].to_numpy(np.float64)
     md_t = modes["t_ns"].to_numpy(np.int64)
     md_m = modes["mode"].to_numpy(np.int64)
-    eps = {(r, int(e)): (int(s0), int(s1), str(o), float(tr)) for r, e, s0, s1, o, tr in zip(
+    eps = {(r, int(e)): _Episode(int(s0), int(s1), str(o), float(tr)) for r, e, s0, s1, o, tr in zip(
         episodes["run_id"], episodes["episode"], episodes["start_t_ns"], episodes["end_t_ns"], episodes["outcome"],
         episodes["time_to_rest_s"])}
     for key, mpos in sorted(modes.groupby(["run_id", "episode"], sort=False).indices.items()):
         key = (key[0], int(key[1]))
         if key not in eps:
             continue
-        ep_start, t_end, outcome, time_to_rest = eps[key]
         pos = st_pos.get(key, np.zeros(0, np.int64))
         order = np.argsort(st_t[pos], kind="stable")
         ts, b = st_t[pos][order], st_b[pos][order]
@@ -155,53 +163,64 @@ def label_invocations(modes: pd.DataFrame, states: pd.DataFrame, episodes: pd.Da
                    CATCH: (eta < th.k1_jpkg) & (phi < cfg.near_goal_m),
                    JUGGLE: (phi < th.k2_m) & (kappa < th.k3_mps) & (eta < th.k4_jpkg)}
         morder = np.argsort(md_t[mpos], kind="stable")
-        mt, mm = md_t[mpos][morder], md_m[mpos][morder]
-        # a hold (no valid estimate) pauses the behaviour that was running; it does not end
-        # it: carry the last behaviour over holds; the leading hold is the observer's lock-on
-        mm = _fill_holds(mm)
-        keep = mm != HOLD
-        lost = outcome in LOSS_OUTCOMES
-        if not keep.any():
-            if lost:  # the ball was lost before any behaviour ran: the observer's failure
-                i0 = 0 if len(ts) else -1
-                rows.append((key[0], int(key[1]), LOCKON, HOLD, int(mt[0]), t_end, (t_end - int(mt[0])) / 1e9,
-                             *(_at(v, i0) for v in (eta, phi, kappa)), False,
-                             f"lost during the leading hold, observer lock-on ({outcome})", len(ts), True, False,
-                             (int(ts[0]) - int(mt[0])) / 1e9 if len(ts) else np.nan))
-            continue
-        mt, mm = mt[keep], mm[keep]
-        rest_ns = (ep_start + int(round(time_to_rest * 1e9))
-                   if outcome == "success" and np.isfinite(time_to_rest) else None)
-        spans = _intervals(mt, mm, t_end)
-        for n_inv, (mode, t0, t1, nxt) in enumerate(spans):
-            last = n_inv == len(spans) - 1
-            in_loss = bool(last and lost)
-            i0 = int(np.searchsorted(ts, t0, side="left"))
-            # states up to one sample past the end: the switch is decided between samples
-            i1 = min(int(np.searchsorted(ts, t1, side="right")) + 1, len(ts))
-            if i0 >= len(ts) or ts[i0] > t1:
-                # no sample inside: the last one before the start, when close enough
-                i0 = i0 - 1 if i0 > 0 and t0 - ts[i0 - 1] <= gap_ns else -1
-            if i0 >= 0:
-                i1 = max(i1, i0 + 1)
-                reached = bool(targets[mode][i0:i1].any())
-                starts_in = bool(targets[mode][i0])
-                dt = (int(ts[i0]) - t0) / 1e9
-            else:
-                reached, starts_in, dt = False, False, np.nan
-            if mode == PALM:
-                ok = rest_ns is not None and t0 <= rest_ns <= t1
-            else:
-                ok = reached and not in_loss
-            reason = f"switch to {MODE_NAMES[nxt]}" if nxt >= 0 else f"episode end ({outcome})"
-            rows.append((key[0], int(key[1]), MODE_NAMES[mode], mode, t0, t1, (t1 - t0) / 1e9,
-                         *(_at(v, i0) for v in (eta, phi, kappa)), ok, reason,
-                         max(i1 - i0, 0) if i0 >= 0 else 0, in_loss, starts_in, dt))
+        rows.extend(_episode_rows(key, eps[key], md_t[mpos][morder], md_m[mpos][morder], ts, (eta, phi, kappa),
+                                  targets, gap_ns))
     out = pd.DataFrame(rows, columns=list(COLUMNS))
     return out.astype({"episode": "int64", "mode": "int64", "start_t_ns": "int64", "end_t_ns": "int64",
                        "eta_jpkg": "float64", "phi_m": "float64", "kappa_mps": "float64",
                        "success": "bool", "n_states": "int64", "ends_in_loss": "bool",
                        "starts_in_target": "bool", "start_dt_s": "float64"})
+
+
+def _episode_rows(key: tuple, ep: _Episode, mt: np.ndarray, mm: np.ndarray, ts: np.ndarray, feats: tuple,
+                  targets: dict, gap_ns: int) -> list[tuple]:
+    """The rows of one episode: its mode samples (mt, mm in time order), its finite states
+    at ts with their features (eta, phi, kappa) and each behaviour's target mask."""
+    t_end, outcome = ep.end_t_ns, ep.outcome
+    # a hold (no valid estimate) pauses the behaviour that was running; it does not end
+    # it: carry the last behaviour over holds; the leading hold is the observer's lock-on
+    mm = _fill_holds(mm)
+    keep = mm != HOLD
+    lost = outcome in LOSS_OUTCOMES
+    if not keep.any():
+        if not lost:
+            return []
+        # the ball was lost before any behaviour ran: the observer's failure
+        i0 = 0 if len(ts) else -1
+        return [(key[0], int(key[1]), LOCKON, HOLD, int(mt[0]), t_end, (t_end - int(mt[0])) / 1e9,
+                 *(_at(v, i0) for v in feats), False,
+                 f"lost during the leading hold, observer lock-on ({outcome})", len(ts), True, False,
+                 (int(ts[0]) - int(mt[0])) / 1e9 if len(ts) else np.nan)]
+    mt, mm = mt[keep], mm[keep]
+    rest_ns = (ep.start_t_ns + int(round(ep.time_to_rest_s * 1e9))
+               if outcome == "success" and np.isfinite(ep.time_to_rest_s) else None)
+    spans = _intervals(mt, mm, t_end)
+    rows = []
+    for n_inv, (mode, t0, t1, nxt) in enumerate(spans):
+        last = n_inv == len(spans) - 1
+        in_loss = bool(last and lost)
+        i0 = int(np.searchsorted(ts, t0, side="left"))
+        # states up to one sample past the end: the switch is decided between samples
+        i1 = min(int(np.searchsorted(ts, t1, side="right")) + 1, len(ts))
+        if i0 >= len(ts) or ts[i0] > t1:
+            # no sample inside: the last one before the start, when close enough
+            i0 = i0 - 1 if i0 > 0 and t0 - ts[i0 - 1] <= gap_ns else -1
+        if i0 >= 0:
+            i1 = max(i1, i0 + 1)
+            reached = bool(targets[mode][i0:i1].any())
+            starts_in = bool(targets[mode][i0])
+            dt = (int(ts[i0]) - t0) / 1e9
+        else:
+            reached, starts_in, dt = False, False, np.nan
+        if mode == PALM:
+            ok = rest_ns is not None and t0 <= rest_ns <= t1
+        else:
+            ok = reached and not in_loss
+        reason = f"switch to {MODE_NAMES[nxt]}" if nxt >= 0 else f"episode end ({outcome})"
+        rows.append((key[0], int(key[1]), MODE_NAMES[mode], mode, t0, t1, (t1 - t0) / 1e9,
+                     *(_at(v, i0) for v in feats), ok, reason,
+                     max(i1 - i0, 0) if i0 >= 0 else 0, in_loss, starts_in, dt))
+    return rows
 
 
 def _at(v: np.ndarray, i: int) -> float:

@@ -13,6 +13,7 @@ from ..linalg import spd_inv
 from .blade import frame_at
 from .flights import d2_point
 from .params import EPOCH_FLIGHT, KIND_BREAK
+from .records import Fit
 from .track import Track
 
 
@@ -98,8 +99,8 @@ def _solve_chain(tr: Track, epochs, bnds, spans, i: int, j: int) -> None:
     T, Xp, Wp, pe, fixed = _chain_points(tr, epochs, spans, chain)
     if not len(T):
         return
-    t_ref = np.array([epochs[e_i].fit[0] for e_i in chain], dtype=np.float64)
-    theta0 = np.array([epochs[e_i].fit[1] for e_i in chain], dtype=np.float64).reshape(-1, 6)
+    t_ref = np.array([epochs[e_i].fit.t_ref for e_i in chain], dtype=np.float64)
+    theta0 = np.array([epochs[e_i].fit.theta for e_i in chain], dtype=np.float64).reshape(-1, 6)
     bt, bl, br, bmic, bsm, bblade = _chain_events(tr, bnds, ev, i, j)
     pw = np.ones(len(T))
     res = None
@@ -119,7 +120,7 @@ def _solve_chain(tr: Track, epochs, bnds, spans, i: int, j: int) -> None:
         theta, covs, bt_new, bsig, _ok = res
         for ci, e_i in enumerate(chain):
             e = epochs[e_i]
-            e.fit = (float(t_ref[ci]), theta[ci].copy(), covs[ci].copy())
+            e.fit = Fit(float(t_ref[ci]), theta[ci].copy(), covs[ci].copy())
             sel = (pe == ci) & ~fixed
             e.weights = pw[sel].copy()
         for q_, k in enumerate(ev):

@@ -13,14 +13,14 @@ from .blade import frame_at, gap_along
 from .contact import ContactSmoother
 from .flights import d2_point, fit_flight
 from .params import EPOCH_CONTACT, EPOCH_FLIGHT, KIND_CONTACT_BEGINS, KIND_HOP, KIND_IMPACT
-from .records import Event, WorkEpoch
+from .records import Event, Fit, WorkEpoch
 from .segmentation import relative_normal_speed
 from .track import Track
 
 
 def fit_with_knots(tr: Track, members, knots):
     """Robust flight fit of the frames ``members`` plus pseudo-points ``knots`` [(t, P, W)]
-    that are never down-weighted. Returns (t_ref, theta, cov), weights of the members, ok."""
+    that are never down-weighted. Returns (``Fit``, weights of the members, ok)."""
     mem = np.asarray(members, dtype=np.int64)
     t = np.concatenate([tr.t[mem], [k[0] for k in knots]])
     X = np.concatenate([tr.X[mem].reshape(-1, 3), np.array([k[1] for k in knots]).reshape(-1, 3)])
@@ -30,7 +30,7 @@ def fit_with_knots(tr: Track, members, knots):
     wts = np.ones(len(t))
     theta, cov, ok = fit_flight(t, X, W, idx, wts, t_ref, tr.g)
     if not ok:
-        return (t_ref, theta, cov), np.zeros(len(mem)), False
+        return Fit(t_ref, theta, cov), np.zeros(len(mem)), False
     for _ in range(10):
         changed = 0.0
         for i in range(len(mem)):
@@ -45,15 +45,15 @@ def fit_with_knots(tr: Track, members, knots):
         theta, cov = th2, cov2
         if changed < 1e-3:
             break
-    return (t_ref, theta, cov), wts[:len(mem)], True
+    return Fit(t_ref, theta, cov), wts[:len(mem)], True
 
 
 class _Arc(NamedTuple):
-    """One hop's fit: fit (t_ref, theta, cov), the members' weights, ok, the members, the
+    """One hop's fit: fit (a ``Fit``), the members' weights, ok, the members, the
     chi^2 of the frames' blade distances about the arc and about the blade, and the two
     knots (t, P, W) at its ends."""
 
-    fit: tuple
+    fit: Fit
     weights: np.ndarray
     ok: bool
     members: list
@@ -71,7 +71,7 @@ def _hop_arc(tr: Track, sm: ContactSmoother, t0: float, t1: float) -> _Arc:
     c_arc = c_blade = 0.0
     if mem and ok:
         mm = np.asarray(mem, dtype=np.int64)
-        h = np.array([gap_along(fit[1], fit[0], tr.t[k], tr.g, tr.r, tr.tj, tr.q, tr.qd)[0] for k in mm])
+        h = np.array([gap_along(fit.theta, fit.t_ref, tr.t[k], tr.g, tr.r, tr.tj, tr.q, tr.qd)[0] for k in mm])
         gk, sk = tr.gap[mm], tr.sig_n[mm]
         c_arc = float(np.sum(((gk - h) / sk) ** 2))
         c_blade = float(np.sum((gk / sk) ** 2))

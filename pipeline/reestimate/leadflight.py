@@ -28,7 +28,7 @@ from .contact import ContactSmoother
 from .flights import ballistic
 from .hops import fit_with_knots
 from .params import EPOCH_CONTACT, EPOCH_FLIGHT, KIND_CONTACT_BEGINS, KIND_IMPACT
-from .records import Event, WorkEpoch
+from .records import Event, Fit, WorkEpoch
 from .segmentation import MIN_EVENT_SIGMA_S, root_sigma
 
 KNOT_SIGMA_M = 0.005  # the impact point of the next arc, as a pseudo-measurement of the first fit
@@ -62,7 +62,7 @@ def lead_flight(tr, epochs: list, bnds: list, spans: list, used: np.ndarray):
     if len(good) < 3:
         return epochs, bnds, spans
     fit = tr.fit(good, robust=True)
-    if not fit[4]:
+    if not fit.ok:
         return epochs, bnds, spans
     t_hi = float(t[good[1]])
     root = tr.root(fit, t0, t_hi, -1)
@@ -91,7 +91,7 @@ def lead_flight(tr, epochs: list, bnds: list, spans: list, used: np.ndarray):
             return epochs, bnds, spans
     if im >= 0:
         used[im] = True
-    p_imp, _v = ballistic(fit[1], fit[0], t_imp, tr.g)
+    p_imp, _v = ballistic(fit.theta, fit.t_ref, t_imp, tr.g)
     knot = (t_imp, p_imp, np.eye(3) / KNOT_SIGMA_M ** 2)
     lfit, lw, ok = fit_with_knots(tr, lead, [knot])
     if not ok:
@@ -100,7 +100,7 @@ def lead_flight(tr, epochs: list, bnds: list, spans: list, used: np.ndarray):
     rest = [k for k in own if t[k] >= t_imp]
     t_ref, theta, cov, wts, fine = tr.fit(rest, robust=True)
     if fine:
-        first.members, first.fit, first.weights = rest, (t_ref, theta, cov), wts
+        first.members, first.fit, first.weights = rest, Fit(t_ref, theta, cov), wts
     shifted = [b.moved(1) for b in bnds]
     new_b = Event(float(t_imp), max(float(sigma), MIN_EVENT_SIGMA_S), KIND_IMPACT, im, 0, 1)
     a0 = max(float(t[lead[0]]) - p.edge_extrapolate_s, float(t[0]))
@@ -132,7 +132,7 @@ def _contact_on_next_arc(tr, epochs: list, bnds: list, spans: list, used: np.nda
     if not fine:
         return None
     new_flight = dataclasses.replace(flight, members=moved + [int(k) for k in flight.members],
-                                     fit=(t_ref, theta, cov), weights=wts)
+                                     fit=Fit(t_ref, theta, cov), weights=wts)
     first_b = bnds[0]
     if first_b.mic >= 0:
         used[int(first_b.mic)] = False
@@ -164,7 +164,7 @@ def _before_contact(tr, epochs: list, bnds: list, spans: list, used: np.ndarray)
     if not ok:
         return epochs, bnds, spans
     mm = np.asarray(lead, dtype=np.int64)
-    h = np.array([gap_along(lfit[1], lfit[0], t[k], tr.g, tr.r, tr.tj, tr.q, tr.qd)[0] for k in mm])
+    h = np.array([gap_along(lfit.theta, lfit.t_ref, t[k], tr.g, tr.r, tr.tj, tr.q, tr.qd)[0] for k in mm])
     gk, sk = tr.gap[mm], tr.sig_n[mm]
     c_arc, c_blade = float(np.sum(((gk - h) / sk) ** 2)), float(np.sum((gk / sk) ** 2))
     if not c_arc + p.hop_evidence_chi2 < c_blade:

@@ -6,9 +6,29 @@ between epochs, refit them and retime the events); ``result`` turns them into th
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
+
+
+class Fit(NamedTuple):
+    """A flight's fit: theta (6,) = position [m] and velocity [m/s] at t_ref [s], and its
+    covariance cov (6, 6)."""
+
+    t_ref: float
+    theta: np.ndarray
+    cov: np.ndarray
+
+
+class TrackFit(NamedTuple):
+    """``Track.fit``: a ``Fit`` (the same first three fields) with the members' robust
+    weights and whether the fit is usable."""
+
+    t_ref: float
+    theta: np.ndarray
+    cov: np.ndarray
+    weights: np.ndarray
+    ok: bool
 
 
 @dataclasses.dataclass(eq=False)
@@ -16,15 +36,14 @@ class WorkEpoch:
     """One epoch of the track while it is refined.
 
     kind: EPOCH_FLIGHT or EPOCH_CONTACT; members: indices of the frames it uses (in time
-    order). A flight: fit (t_ref [s], theta (6,) position [m] and velocity [m/s] at t_ref,
-    cov (6, 6)), None until fitted; weights: the members' robust weights; ok: the fit is
+    order). A flight: fit (a ``Fit``), None until fitted; weights: the members' robust weights; ok: the fit is
     usable; hop: a hop from the blade to the blade (its members stay fixed), with knots
     [(t, P, W)]: the in-plane pseudo-points at its ends. A contact epoch: smoother, its
     ``contact.ContactSmoother`` once the hops are split."""
 
     kind: int
     members: list
-    fit: tuple | None = None
+    fit: Fit | None = None
     weights: np.ndarray | None = None
     ok: bool = False
     hop: bool = False
@@ -51,4 +70,4 @@ class Event:
         return Event(self.t_s, self.sigma_s, self.kind, self.mic, self.before + by, self.after + by)
 
 
-__all__ = ["Event", "WorkEpoch"]
+__all__ = ["Event", "Fit", "TrackFit", "WorkEpoch"]

@@ -63,7 +63,7 @@ class EpisodeEstimate:
 def _state_at(tr: Track, e, tq):
     """State (6,) of the epoch e at time tq [s]."""
     if e.kind == EPOCH_FLIGHT:
-        pp, vv = ballistic(e.fit[1], e.fit[0], tq, tr.g)
+        pp, vv = ballistic(e.fit.theta, e.fit.t_ref, tq, tr.g)
         return np.concatenate([pp, vv])
     out, _v = e.smoother.states(np.array([tq]))
     return out[0]

@@ -14,7 +14,7 @@ import numpy as np
 from .blade import frame_at
 from .flights import ballistic, gap_var
 from .params import EPOCH_CONTACT, EPOCH_FLIGHT, KIND_BREAK, KIND_CONTACT_BEGINS, KIND_CONTACT_ENDS, KIND_IMPACT
-from .records import Event, WorkEpoch
+from .records import Event, Fit, WorkEpoch
 from .track import Track
 
 
@@ -52,7 +52,7 @@ def segment(tr: Track):
 def relative_normal_speed(tr: Track, fit, t):
     """Normal speed [m/s] of the fitted ball relative to the blade point under it at t
     (negative: approaching), and the blade normal."""
-    p, v = ballistic(fit[1], fit[0], t, tr.g)
+    p, v = ballistic(fit.theta, fit.t_ref, t, tr.g)
     a, lat, n, w = frame_at(tr.tj, tr.q, tr.qd, t)
     u = np.cross(w, p - tr.r * n)
     return float((v - u) @ n), n
@@ -60,7 +60,7 @@ def relative_normal_speed(tr: Track, fit, t):
 
 def root_sigma(tr: Track, fit, t):
     vn, n = relative_normal_speed(tr, fit, t)
-    var = gap_var(fit[2], fit[0], t, n)
+    var = gap_var(fit.cov, fit.t_ref, t, n)
     return math.sqrt(max(var, 1e-12)) / max(abs(vn), 0.05)
 
 
@@ -80,8 +80,8 @@ def _boundary_time(tr: Track, A, B, t_lastA, t_firstB, ta, tb):
         t_hat = float(np.sum(w * tt) / np.sum(w))
         return t_hat, float(1.0 / math.sqrt(np.sum(w))), KIND_IMPACT
     # no blade contact: the two trajectories meet (gravity cancels: linear in t)
-    pA, vA = ballistic(A[1], A[0], t_lastA, tr.g)
-    pB, vB = ballistic(B[1], B[0], t_lastA, tr.g)
+    pA, vA = ballistic(A.theta, A.t_ref, t_lastA, tr.g)
+    pB, vB = ballistic(B.theta, B.t_ref, t_lastA, tr.g)
     dv = vA - vB
     dp = pA - pB
     den = float(dv @ dv)
@@ -141,7 +141,7 @@ def fit_epochs(tr: Track, epochs, spans=None):
         t_ref, theta, cov, wts, good = tr.fit(e.members, robust=True)
         if not good:
             t_ref, theta, cov, wts, good = tr.fit(e.members, robust=False)
-        e.fit = (t_ref, theta, cov)
+        e.fit = Fit(t_ref, theta, cov)
         e.weights = wts
         e.ok = good
     return changed

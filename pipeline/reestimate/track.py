@@ -12,6 +12,7 @@ from .blade import blade_root, frame_at, gap_along
 from .flights import d2_point, d2_pred, fit_flight, robust_flight
 from .measurements import Measurements
 from .params import KIND_BREAK, KIND_IMPACT, EstimateParams
+from .records import TrackFit
 
 
 class Track:
@@ -57,10 +58,10 @@ class Track:
         else:
             wts = np.ones(len(idx))
             theta, cov, ok = fit_flight(self.t, self.X, self.W, idx, wts, t_ref, self.g)
-        return t_ref, theta, cov, wts, ok
+        return TrackFit(t_ref, theta, cov, wts, ok)
 
     def d2(self, fit, k):
-        t_ref, theta, cov = fit[0], fit[1], fit[2]
+        t_ref, theta, cov = fit.t_ref, fit.theta, fit.cov
         return d2_pred(theta, cov, t_ref, self.t[k], self.X[k], self.W[k], self.g)
 
     def consistent(self, fit, ks):
@@ -71,11 +72,11 @@ class Track:
         smin, smax, hw = (p.blade_s_min_m, p.blade_s_max_m, p.blade_half_width_m) if strict else self.blade
         if not tb > ta:
             return -1.0
-        return blade_root(fit[1], fit[0], ta, tb, self.g, self.r, self.tj, self.q, self.qd, smin, smax, hw,
+        return blade_root(fit.theta, fit.t_ref, ta, tb, self.g, self.r, self.tj, self.q, self.qd, smin, smax, hw,
                            direction)
 
     def fitted_gap(self, fit, t):
-        gp, s, w = gap_along(fit[1], fit[0], t, self.g, self.r, self.tj, self.q, self.qd)
+        gp, s, w = gap_along(fit.theta, fit.t_ref, t, self.g, self.r, self.tj, self.q, self.qd)
         smin, smax, hw = self.blade
         return gp, (smin <= s <= smax and abs(w) <= hw)
 
@@ -95,9 +96,10 @@ class Track:
             if t[opt[-1]] - t[opt[0]] > span_max:
                 continue
             fit = self.fit(opt)
-            if not fit[4]:
+            if not fit.ok:
                 continue
-            if not all(d2_point(fit[1], fit[0], t[k], self.X[k], self.W[k], self.g) < self.p.gate_chi2 for k in opt):
+            th, t_ref = fit.theta, fit.t_ref
+            if not all(d2_point(th, t_ref, t[k], self.X[k], self.W[k], self.g) < self.p.gate_chi2 for k in opt):
                 continue
             if self.root(fit, t[opt[0]], t[opt[-1]], 1) >= 0.0:
                 continue  # the seed would pass through the blade
