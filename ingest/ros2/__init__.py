@@ -1,2 +1,4 @@
-"""ROS 2 bags: the message types and ``dpp export ros2`` (export), one bag -> dataset
-rows (extract, the per-file task of ``dpp ingest --map``), the topic map."""
+"""ROS 2 bags: ``msgtypes`` and ``msg/`` (the typestore with dpp_msgs), ``export``
+(``dpp export ros2``) over ``convert`` (one converter per dpp topic), ``geometry`` and
+``images``; ``topicmap`` over ``mapspec`` (the map's declared keys); ``extract`` (one bag
+-> dataset rows, the per-file task of ``dpp ingest --map``)."""
