@@ -593,21 +593,29 @@ def test_iter_decoded_round_trip_every_channel(raw_session):
     assert set(only["log_times"]) == {ch.OBSERVER_STATE, ch.EPISODE}
 
 
-def test_embedded_schemas_alone_decode_every_channel(raw_session):
-    """Decode with mcap_protobuf's DecoderFactory: only the FileDescriptorSets in the file."""
-    path, exp = raw_session
-    items = []
+def embedded_schema_messages(path):
+    """(schema, channel, message, decoded) of every message of a recording decoded with
+    mcap_protobuf's DecoderFactory, i.e. with nothing but the FileDescriptorSets in the
+    file; each checked to be decoded from those, not by dpp's generated classes."""
     with open(path, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()], validate_crcs=True)
         for schema, channel, message, decoded in reader.iter_decoded_messages():
             assert schema.encoding == "protobuf" and channel.message_encoding == "protobuf"
             assert schema.name == decoded.DESCRIPTOR.full_name
             assert type(decoded) is not getattr(dpp_pb2, schema.name.removeprefix("dpp."), None)
-            if schema.name.startswith("dpp."):
-                scalars, cols = message_to_columns(decoded)
-                items.append((channel.topic, message.log_time, scalars, cols))
-            else:
-                items.append((channel.topic, message.log_time, None, decoded))
+            yield schema, channel, message, decoded
+
+
+def test_embedded_schemas_alone_decode_every_channel(raw_session):
+    """Decode with mcap_protobuf's DecoderFactory: only the FileDescriptorSets in the file."""
+    path, exp = raw_session
+    items = []
+    for schema, channel, message, decoded in embedded_schema_messages(path):
+        if schema.name.startswith("dpp."):
+            scalars, cols = message_to_columns(decoded)
+            items.append((channel.topic, message.log_time, scalars, cols))
+        else:
+            items.append((channel.topic, message.log_time, None, decoded))
     got = gather(items, path)
     assert set(got["log_times"]) == set(ch.CHANNELS)
     check_same(exp, got, "raw")

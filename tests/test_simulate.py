@@ -16,15 +16,12 @@ import sys
 
 import numpy as np
 import pytest
-from mcap.reader import make_reader
-from mcap_protobuf.decoder import DecoderFactory
 
 from dpp.cli import main
 from dpp.resources import HAND_TUNED, default_text
 from ingest.recording import channels as ch
 from ingest.recording.reader import iter_decoded, read_info
-from ingest.recording.proto import dpp_pb2
-from test_recording import _rerun_images
+from test_recording import _rerun_images, embedded_schema_messages
 
 BIN = pathlib.Path(sys.executable).parent
 RERUN = BIN / "rerun"
@@ -353,15 +350,10 @@ def test_embedded_schemas_alone_decode_every_channel(full_recording):
     assert {c.topic for c in info.channels} == set(ch.CHANNELS)
     msgs: dict[str, list] = {}
     samples: dict[str, int] = {}
-    with open(full_recording, "rb") as f:
-        reader = make_reader(f, decoder_factories=[DecoderFactory()], validate_crcs=True)
-        for schema, channel, message, decoded in reader.iter_decoded_messages():
-            assert schema.encoding == "protobuf" and channel.message_encoding == "protobuf"
-            assert schema.name == decoded.DESCRIPTOR.full_name
-            assert type(decoded) is not getattr(dpp_pb2, schema.name.removeprefix("dpp."), None)
-            msgs.setdefault(channel.topic, []).append((message.log_time, decoded))
-            n = len(decoded.t_ns) if ch.CHANNELS[channel.topic].kind == ch.KIND_BATCH else 1
-            samples[channel.topic] = samples.get(channel.topic, 0) + n
+    for _schema, channel, message, decoded in embedded_schema_messages(full_recording):
+        msgs.setdefault(channel.topic, []).append((message.log_time, decoded))
+        n = len(decoded.t_ns) if ch.CHANNELS[channel.topic].kind == ch.KIND_BATCH else 1
+        samples[channel.topic] = samples.get(channel.topic, 0) + n
     assert set(msgs) == set(ch.CHANNELS)
     for c in info.channels:
         assert len(msgs[c.topic]) == c.message_count, c.topic
