@@ -23,8 +23,9 @@ from ingest.recording import channels as ch
 from ingest.recording import wire
 from pipeline.errors import RecordingError
 
-BatchScalars = tuple  # ((field name, value), ...): the scalars shared by every sample of a batch
-"""The non-repeated fields of a batch message, as (name, value) pairs; equal pairs, same batch."""
+BatchScalars = tuple[tuple[str, Any], ...]
+"""The non-repeated fields of a batch message as (field name, value) pairs, shared by
+every sample of the batch: equal pairs, same batch."""
 
 Write = Callable[[str, str, int, bytes, int], None]  # (topic, schema, log time ns, data, samples)
 
