@@ -11,5 +11,7 @@
 - reading: ``reader`` (``iter_decoded``, ``read_info``) over ``payload`` (one message
   decoded), ``readinfo`` (the verified pass) and ``info`` (what it reports); ``scan``
   (the single-pass scanner ``dpp ingest`` and ``dpp info`` use) over ``mcaprecords`` (the
-  MCAP records) and ``scanhash`` (the hashing thread).
+  MCAP records) and ``scanhash`` (the hashing thread); ``decoding`` and ``fastdecode``
+  (the extractor's one message -> columns, the recorder's layouts read directly);
+  ``identity`` (a file's SHA-256 and the run_id rule).
 """
