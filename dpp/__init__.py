@@ -1,3 +1,5 @@
 """dpp: dynamical pick-and-place toolkit."""
 
-__version__ = "0.1.0"
+from pipeline.version import __version__
+
+__all__ = ["__version__"]

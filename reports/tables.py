@@ -110,7 +110,7 @@ def run_kind(config_json: Any, source: Any = "sim") -> str:
     return kind if str(source) != "rig" else f"rig {kind}"
 
 
-def _outcome_order(values: Iterable[str]) -> list[str]:
+def outcome_order(values: Iterable[str]) -> list[str]:
     present = set(values)
     known = [o for o in OUTCOME_NAMES if o in present or o not in ("none", *WORKSPACE_OUTCOMES)]
     return known + sorted(present - set(known))
@@ -173,7 +173,7 @@ def failures_by_cause(runs: pd.DataFrame, episodes: pd.DataFrame) -> pd.DataFram
         box = names.get((str(run_id), int(e)), "") if o in WORKSPACE_OUTCOMES else ""
         causes.append(f"{o}: {box}" if box else o)
     counts = pd.Series(causes, dtype=str).value_counts()
-    order = {o: i for i, o in enumerate(_outcome_order(set(c.split(":")[0] for c in counts.index)))}
+    order = {o: i for i, o in enumerate(outcome_order(set(c.split(":")[0] for c in counts.index)))}
     keys = sorted(counts.index, key=lambda c: (order.get(c.split(":")[0], len(order)), c))
     return pd.DataFrame({"cause": keys, "episodes": [int(counts[c]) for c in keys],
                          "share": [counts[c] / n for c in keys]})
@@ -222,7 +222,7 @@ def overview(runs: pd.DataFrame, episodes: pd.DataFrame, primary: Sequence[str] 
     n = len(ep)
     outcomes_s = ep["outcome"].astype(str) if n else pd.Series([], dtype=str)
     counts = outcomes_s.value_counts()
-    outcomes = {o: int(counts.get(o, 0)) for o in _outcome_order(counts.index)}
+    outcomes = {o: int(counts.get(o, 0)) for o in outcome_order(counts.index)}
     k = int((outcomes_s == "success").sum())
     ttr = ep.loc[outcomes_s == "success", "time_to_rest_s"].to_numpy(dtype=float) if n else np.zeros(0)
     q = quantiles(ttr, (0.25, 0.5, 0.75))

@@ -4,7 +4,7 @@ unreachable behaviours (pipeline.composition.chain_report), and the report's dra
 from pipeline.chain import chain_report
 from pipeline.composition import default_behaviours
 from pipeline.params import Thresholds
-from reports.html import _prepares_block
+from reports.sections.fits import prepares_block as _prepares_block
 
 
 def test_hand_tuned_chain_goes_through_catch():
