@@ -23,7 +23,7 @@ import pyarrow as pa
 import pyarrow.compute  # noqa: F401 (pa.compute)
 import pyarrow.parquet as pq
 
-from dpp import __version__
+from pipeline.version import __version__
 from ingest import atomic
 from ingest import manifest as mf
 from ingest import places

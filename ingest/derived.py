@@ -19,7 +19,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from dpp import __version__
+from pipeline.version import __version__
 from ingest import manifest as mf
 from ingest import tables as tb
 from ingest.folder import DERIVED_DIR

@@ -15,7 +15,7 @@ import json
 import os
 from typing import Any
 
-from dpp import __version__
+from pipeline.version import __version__
 from ingest import atomic
 from ingest import manifest as mf
 from ingest import places

@@ -55,7 +55,7 @@ import time
 import traceback
 from typing import Any, Callable
 
-from dpp import __version__
+from pipeline.version import __version__
 from ingest import atomic
 from ingest import manifest as mf
 from ingest.lock import DatasetLock

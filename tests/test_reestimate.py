@@ -425,7 +425,7 @@ def record(path, variant: str, episodes: int = 2, seed: int = 21) -> None:
     or without image and blob channels, is refused by dpp ingest already.)"""
     import json
 
-    from dpp import __version__
+    from pipeline.version import __version__
     from ingest.recording import channels as ch
     from ingest.recording.recorder import Recorder, RunMetadata
     from ingest.stages.simulate import config_json, write_segment

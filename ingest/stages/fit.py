@@ -23,7 +23,7 @@ from typing import Callable
 import numpy as np
 import pandas as pd
 
-from dpp import __version__
+from pipeline.version import __version__
 from pipeline.columns import STATE_COLUMNS
 from pipeline.controller import dump_thresholds
 from pipeline.fit import FitConfig, FitError, fit_deployment

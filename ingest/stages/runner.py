@@ -230,7 +230,7 @@ def part_current(ds: Dataset, table: str, run_id: str, inputs: dict, parameters:
         prov = ds.provenance(table, run_id)
     except DatasetError:
         return False
-    from dpp import __version__
+    from pipeline.version import __version__
 
     return prov.get("inputs") == json.loads(json.dumps(inputs, default=str)) and \
         prov.get("parameters") == json.loads(json.dumps(parameters, default=str)) and \

@@ -27,7 +27,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from dpp import __version__
+from pipeline.version import __version__
 from pipeline import camera as cam
 from pipeline.errors import ConfigError, DppError
 from pipeline.params import SimConfig, Thresholds

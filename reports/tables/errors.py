@@ -1,0 +1,178 @@
+"""Estimation error against the simulator's truth: each estimator's states compared with
+the truth interpolated at their times, on the samples every estimator has."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+
+from pipeline.support import supported_mask
+
+from .common import KEYS, STATE, VEL
+
+AFTER_IMPACT_S = 0.1  # "within 100 ms after an impact"
+
+@dataclass
+class ErrorStats:
+    estimators: list[str]
+    summary: pd.DataFrame  # estimator, samples (the common ones), own_samples, RMSE pos/vel overall and after impacts, p95
+    curve_edges_s: list[float]  # bins of time since the last impact
+    curve: dict[str, dict[str, list[float]]]  # estimator -> {"pos": rmse per bin, "vel": ...}
+    ecdf: dict[str, dict[str, list[float]]]  # estimator -> {"pos_m": quantile values, "p": probabilities}
+    n_runs: int
+    impact_source: str
+    breakdown: pd.DataFrame = field(default_factory=pd.DataFrame)  # by, group, estimator, samples, RMSEs
+    own_samples: dict[str, int] = field(default_factory=dict)  # estimator -> usable rows of its own
+
+
+def align_truth(est: pd.DataFrame, truth: pd.DataFrame) -> pd.DataFrame:
+    """Estimate rows with the truth interpolated linearly at their times, within their own
+    run and episode (rows outside the span of their episode's truth, or of an episode with
+    fewer than two truth rows, are left out). Vectorised: both tables get one integer code
+    per (run, episode) and are searched together, in the estimate's row order."""
+    if not len(est) or not len(truth):
+        return pd.DataFrame()
+    both = pd.concat([est[KEYS], truth[KEYS]], ignore_index=True)
+    code = pd.MultiIndex.from_frame(both).factorize()[0] if len(KEYS) > 1 else pd.factorize(both[KEYS[0]])[0]
+    ge, gt = code[:len(est)].astype(np.int64), code[len(est):].astype(np.int64)
+    te, tt = est["t_ns"].to_numpy(np.int64), truth["t_ns"].to_numpy(np.int64)
+    order = np.lexsort((tt, gt))
+    gt, tt = gt[order], tt[order]
+    n_groups = int(code.max()) + 1
+    first = np.searchsorted(gt, np.arange(n_groups), side="left")
+    last = np.searchsorted(gt, np.arange(n_groups), side="right") - 1
+    lo_g, hi_g = first[ge], last[ge]
+    ok = hi_g > lo_g  # at least two truth rows
+    ok &= (te >= tt[np.minimum(lo_g, len(tt) - 1)]) & (te <= tt[np.maximum(hi_g, 0)])
+    rows = np.flatnonzero(ok)
+    g, t = ge[rows], te[rows]
+    # one sorted key for all groups: each group's times shifted into a range of its own
+    # (offsets in code order, as the truth is sorted), then one search for every row
+    f0 = np.minimum(first, len(tt) - 1)
+    span = np.where(last >= first, tt[np.maximum(last, 0)] - tt[f0], 0)
+    offset = np.concatenate([[0], np.cumsum(span + 1)[:-1]])
+    key_t = tt - tt[f0][gt] + offset[gt]
+    j = np.searchsorted(key_t, t - tt[f0][g] + offset[g], side="left")
+    hi = np.clip(j, first[g] + 1, last[g])
+    lo = hi - 1
+    dt = (tt[hi] - tt[lo]).astype(np.float64)
+    w = np.divide(t - tt[lo], dt, out=np.zeros(len(t)), where=dt > 0)
+    sub = est.iloc[rows]
+    res = {"run_id": sub["run_id"].to_numpy(), "episode": sub["episode"].to_numpy(), "t_ns": t}
+    for c in STATE + VEL:
+        v = truth[c].to_numpy(float)[order]
+        res[c] = sub[c].to_numpy(float)
+        res["true_" + c] = v[lo] + w * (v[hi] - v[lo])
+    return pd.DataFrame(res)
+
+
+def _since_impact(df: pd.DataFrame, impacts: pd.DataFrame) -> np.ndarray:
+    """Seconds since the last impact of the same episode (inf before the first)."""
+    out = np.full(len(df), np.inf)
+    if impacts is None or not len(impacts) or not len(df):
+        return out
+    ig = {k: np.sort(g["t_ns"].to_numpy(np.int64)) for k, g in impacts.groupby(KEYS, sort=False)}
+    idx = {k: v for k, v in df.groupby(KEYS, sort=False).indices.items()}
+    t = df["t_ns"].to_numpy(np.int64)
+    for key, rows in idx.items():
+        it = ig.get(key)
+        if it is None or not len(it):
+            continue
+        j = np.searchsorted(it, t[rows], side="right") - 1
+        ok = j >= 0
+        s = np.full(len(rows), np.inf)
+        s[ok] = (t[rows][ok] - it[j[ok]]) / 1e9
+        out[rows] = s
+    return out
+
+
+def _usable(est: pd.DataFrame) -> pd.DataFrame:
+    """The rows of an estimator's table that count: valid (observer), measured or bridged
+    (re-estimated states, ``pipeline.support``), finite."""
+    e = est
+    if "valid" in e.columns:
+        e = e[e["valid"].astype(bool)]
+    if "support" in e.columns:
+        e = e[supported_mask(e)]
+    return e[np.isfinite(e[list(STATE + VEL)].to_numpy(float)).all(axis=1)]
+
+
+def _rmse(x: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(x * x))) if x.size else math.nan
+
+
+def estimate_errors(truth: pd.DataFrame, estimates: dict[str, pd.DataFrame], impacts: pd.DataFrame | None,
+                    impact_source: str = "truth impacts", bin_s: float = 0.01, max_s: float = 0.5,
+                    run_kinds: dict[str, str] | None = None) -> ErrorStats:
+    """Position and velocity error of each estimator (name -> states table) against the
+    truth interpolated at its times, on the same samples for all: the (run, episode, time)
+    keys where every estimator has a usable row (``_usable``). RMSE overall and within
+    100 ms after impacts, the error against the time since the last impact (RMSE per
+    ``bin_s`` bin), quantiles of the errors, and a breakdown of the RMSEs by kind of run
+    (``run_kinds``: run_id -> label, e.g. ``run_kind``) and by epoch kind (the
+    ``epoch_kind`` of the estimator that has one: the re-estimate's flight / contact)."""
+    edges = np.arange(0.0, max_s + bin_s / 2, bin_s)
+    summary, curve, ecdf, rows = [], {}, {}, []
+    probs = np.linspace(0, 1, 101)
+    key_cols = KEYS + ["t_ns"]
+    usable = {name: _usable(est) for name, est in estimates.items() if est is not None and len(est)}
+    usable = {name: e for name, e in usable.items() if len(e)}
+    own = {name: int(len(e)) for name, e in usable.items()}
+    common = None
+    for e in usable.values():
+        k = e[key_cols].drop_duplicates()
+        common = k if common is None else common.merge(k, on=key_cols)
+    n_runs = int(truth["run_id"].nunique()) if len(truth) else 0
+    if common is None or not len(common):
+        return ErrorStats([], pd.DataFrame(summary), [float(x) for x in edges], curve, ecdf, n_runs, impact_source,
+                          pd.DataFrame(rows), own)
+    common = common.sort_values(key_cols, kind="stable").reset_index(drop=True)
+    labels = common[key_cols].copy()
+    labels["run kind"] = [run_kinds.get(str(r), "other") for r in labels["run_id"]] if run_kinds else "all runs"
+    for e in usable.values():
+        if "epoch_kind" in e.columns:
+            labels = labels.merge(e[key_cols + ["epoch_kind"]].drop_duplicates(key_cols), on=key_cols, how="left")
+            labels = labels.rename(columns={"epoch_kind": "epoch kind"})
+            break
+    for name, e in usable.items():
+        al = align_truth(common.merge(e.drop_duplicates(key_cols), on=key_cols, how="left"), truth)
+        if not len(al):
+            continue
+        lab = al[key_cols].merge(labels, on=key_cols, how="left")
+        dp = np.sqrt(sum((al[c] - al["true_" + c]) ** 2 for c in STATE)).to_numpy()
+        dv = np.sqrt(sum((al[c] - al["true_" + c]) ** 2 for c in VEL)).to_numpy()
+        since = _since_impact(al, impacts)
+        after = since <= AFTER_IMPACT_S
+        summary.append({"estimator": name, "samples": int(len(al)), "own_samples": own[name],
+                        "runs": int(al["run_id"].nunique()),
+                        "pos_rmse_m": _rmse(dp), "vel_rmse_mps": _rmse(dv),
+                        "pos_rmse_after_impact_m": _rmse(dp[after]), "vel_rmse_after_impact_mps": _rmse(dv[after]),
+                        "pos_p95_m": float(np.quantile(dp, 0.95)), "vel_p95_mps": float(np.quantile(dv, 0.95))})
+        for by in ("run kind", "epoch kind"):
+            if by not in lab.columns:
+                continue
+            g = lab[by].fillna("none").astype(str).to_numpy()
+            for val in sorted(set(g)):
+                sel = g == val
+                rows.append({"by": by, "group": val, "estimator": name, "samples": int(sel.sum()),
+                             "pos_rmse_m": _rmse(dp[sel]), "vel_rmse_mps": _rmse(dv[sel]),
+                             "pos_rmse_after_impact_m": _rmse(dp[sel & after]),
+                             "vel_rmse_after_impact_mps": _rmse(dv[sel & after])})
+        b = np.digitize(since, edges) - 1
+        ok = (b >= 0) & (b < len(edges) - 1)
+        cnt = np.bincount(b[ok], minlength=len(edges) - 1)
+        sp = np.bincount(b[ok], weights=dp[ok] ** 2, minlength=len(edges) - 1)
+        sv = np.bincount(b[ok], weights=dv[ok] ** 2, minlength=len(edges) - 1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            curve[name] = {"pos": [float(v) for v in np.sqrt(sp / cnt)], "vel": [float(v) for v in np.sqrt(sv / cnt)],
+                           "n": [int(c) for c in cnt]}
+        ecdf[name] = {"pos_m": [float(v) for v in np.quantile(dp, probs)],
+                      "vel_mps": [float(v) for v in np.quantile(dv, probs)], "p": [float(p) for p in probs]}
+    return ErrorStats([s_["estimator"] for s_ in summary], pd.DataFrame(summary), [float(x) for x in edges], curve,
+                      ecdf, n_runs, impact_source, pd.DataFrame(rows), own)
+
+
+__all__ = ["AFTER_IMPACT_S", "ErrorStats", "align_truth", "estimate_errors"]
