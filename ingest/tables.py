@@ -16,6 +16,9 @@ Every Parquet file carries the key-value metadata ``dpp.table`` and ``dpp.schema
 
 from __future__ import annotations
 
+import json
+from typing import Any
+
 import pyarrow as pa
 
 from pipeline.columns import STATE_COLUMNS, VARIANCE_COLUMNS
@@ -354,5 +357,23 @@ def derived_table(table: str, frames: list) -> pa.Table:
     return pa.Table.from_pandas(df[list(sch.names)], schema=sch, preserve_index=False)
 
 
-__all__ = ["COLUMN_UNITS", "DERIVED", "FINITE", "FINITE_WHERE", "FLOAT32_COLUMNS", "parquet_options", "SCHEMA_VERSION", "SIM_ONLY", "TABLES", "UNITS", "column_unit", "columns",
-           "derived_schema", "derived_table", "describe", "schema"]
+def run_kind(config_json: Any, source: Any = "sim") -> str:
+    """The kind of a run from its row of ``runs``: 'throws' for ordinary runs, 'probe
+    <behaviour>' for probe experiments (the recorded configuration's probe_behaviour), with
+    the prefix 'rig ' for rig runs."""
+    try:
+        b = (json.loads(str(config_json or "{}")) or {}).get("probe_behaviour") or ""
+    except (ValueError, AttributeError):
+        b = ""
+    kind = f"probe {b}" if b else "throws"
+    return kind if str(source) != "rig" else f"rig {kind}"
+
+
+def run_kinds(runs: Any) -> dict[str, str]:
+    """run_id -> ``run_kind`` of every row of a runs table (columns run_id, config_json, source)."""
+    return {str(r): run_kind(c, s) for r, c, s in zip(runs["run_id"], runs["config_json"], runs["source"])}
+
+
+__all__ = ["COLUMN_UNITS", "DERIVED", "FINITE", "FINITE_WHERE", "FLOAT32_COLUMNS", "parquet_options", "SCHEMA_VERSION",
+           "SIM_ONLY", "TABLES", "UNITS", "column_unit", "columns", "derived_schema", "derived_table", "describe",
+           "run_kind", "run_kinds", "schema"]

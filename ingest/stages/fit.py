@@ -57,10 +57,9 @@ def _states(ds: Dataset) -> tuple[pd.DataFrame, str]:
 
 
 def _run_kinds(ds: Dataset) -> dict[str, str]:
-    from reports.tables import run_kind
+    from ingest.tables import run_kinds
 
-    runs = ds.runs(columns=["run_id", "config_json", "source"])
-    return {r: run_kind(c, s) for r, c, s in zip(runs.run_id, runs.config_json, runs.source)}
+    return run_kinds(ds.runs(columns=["run_id", "config_json", "source"]))
 
 
 FIT_STEPS = 3

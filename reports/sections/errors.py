@@ -4,6 +4,8 @@ and epoch, against the time since the last impact, and as distributions."""
 
 from __future__ import annotations
 
+from ingest.tables import run_kinds
+
 from .. import figures as F
 from .. import tables as T
 from ..primitives import Section, esc, fmt, table_html
@@ -48,9 +50,7 @@ def errors_section(ctx: ReportContext) -> Section:
         imp = imp[imp["kind"].astype(int) == 0]
     else:
         imp, source = ctx.load("impacts", sim, ["run_id", "episode", "t_ns"]), "microphone impacts"
-    kinds = {str(r): T.run_kind(c, so) for r, c, so in zip(runs_df["run_id"], runs_df["config_json"],
-                                                            runs_df["source"])}
-    es = T.estimate_errors(truth, est, imp, source, run_kinds=kinds)
+    es = T.estimate_errors(truth, est, imp, source, run_kinds=run_kinds(runs_df))
     if not len(es.summary):
         s.available = False
         s.note = "No estimate sample could be aligned with the truth."

@@ -9,6 +9,7 @@ import math
 import numpy as np
 import pandas as pd
 
+from ingest.tables import run_kinds
 from pipeline.support import supported_mask
 
 from .. import figures as F
@@ -100,8 +101,7 @@ def traces_section(ctx: ReportContext, max_traces: int, max_rows: int
     extra = None
     if spurious is not None:
         extra = spurious[["run_id", "episode", "spurious_switches"]]
-    kinds = {r: T.run_kind(c, so) for r, c, so in zip(runs_df["run_id"], runs_df["config_json"], runs_df["source"])}
-    tab, total = T.episode_table(ep.assign(kind=ep["run_id"].map(kinds)), extra, max_rows)
+    tab, total = T.episode_table(ep.assign(kind=ep["run_id"].map(run_kinds(runs_df))), extra, max_rows)
     s.blocks.append("<h3>All episodes</h3>")
     s.blocks.append('<p><label>Filter rows: <input id="episode-filter" type="search" '
                     'placeholder="run id, outcome, ..." autocomplete="off"></label></p>')

@@ -7,12 +7,13 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import dataclass, field
-from typing import Any, Iterable, Sequence
+from typing import Iterable, Sequence
 
 import numpy as np
 import pandas as pd
 
 from ingest.recording.channels import OUTCOME_NAMES
+from ingest.tables import run_kind
 from pipeline.outcomes import WORKSPACE_OUTCOMES
 from pipeline.stats import wilson_interval
 
@@ -33,17 +34,6 @@ class Overview:
     per_run: pd.DataFrame
     time_to_rest_hist: dict[str, list[float]] = field(default_factory=dict)
     by_kind: pd.DataFrame = field(default_factory=pd.DataFrame)
-
-
-def run_kind(config_json: Any, source: Any = "sim") -> str:
-    """'throws' for ordinary runs, 'probe <behaviour>' for probe experiments (from the run's
-    configuration), 'rig' prefix for rig runs."""
-    try:
-        b = (json.loads(str(config_json or "{}")) or {}).get("probe_behaviour") or ""
-    except (ValueError, AttributeError):
-        b = ""
-    kind = f"probe {b}" if b else "throws"
-    return kind if str(source) != "rig" else f"rig {kind}"
 
 
 def outcome_order(values: Iterable[str]) -> list[str]:
