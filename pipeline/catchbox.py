@@ -13,7 +13,8 @@ import math
 from statistics import NormalDist
 
 import numpy as np
-from .fitbase import FitConfig, DomainFit, FitError, check_inputs, why_not, wilson_lower
+
+from .fitbase import DomainFit, FitConfig, FitError, check_inputs, why_not, wilson_lower
 
 
 def _geometric_grid(x: np.ndarray, size: int, shell: float) -> tuple[np.ndarray, int]:

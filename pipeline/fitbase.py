@@ -4,7 +4,6 @@ fitted domain with its evidence, the one-sided Wilson bound and K1, the palm thr
 Pure computation; the rules are in pipeline.fit's docstring.
 """
 
-
 from __future__ import annotations
 
 import dataclasses
