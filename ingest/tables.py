@@ -224,8 +224,7 @@ float32), ball states (observer, truth, re-estimated states), the switching feat
 thresholds (modes), impacts, pokes, paddle poses, calibrations. ``joints`` is ~30 % of the
 bytes of a no-frames dataset; float32 halves it (README, 'Storage')."""
 
-_POSE = ("x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps")
-_VAR = ("var_x_m2", "var_y_m2", "var_z_m2", "var_vx_m2ps2", "var_vy_m2ps2", "var_vz_m2ps2")
+_POSE, _VAR = STATE_COLUMNS, VARIANCE_COLUMNS
 _K = ("k1_jpkg", "k2_m", "k3_mps", "k4_jpkg")
 FINITE: dict[str, tuple[str, ...]] = {
     "runs": ("duration_s",),

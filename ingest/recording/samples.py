@@ -16,10 +16,9 @@ import numpy as np
 from ingest.recording import channels as ch
 from ingest.recording.batching import BatchScalars
 from ingest.recording.checks import col, episode, int_array, t_array
+from pipeline.columns import POSITION_COLUMNS as XYZ_M, VELOCITY_COLUMNS as VXYZ_MPS
 from pipeline.errors import RecordingError
 
-XYZ_M = ("x_m", "y_m", "z_m")
-VXYZ_MPS = ("vx_mps", "vy_mps", "vz_mps")
 JOINTS = ("phi", "theta", "psi")
 
 

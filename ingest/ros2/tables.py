@@ -27,10 +27,10 @@ from ingest.ros2.bag import BagContent, MapError
 from ingest.ros2.calibration import stereo
 from ingest.rows import TableFiles
 from ingest.tally import COUNT_COLUMNS, EpisodeMarks, episodes_table
+from pipeline.columns import STATE_COLUMNS, VARIANCE_COLUMNS
 
 WORLD = ch.PADDLE_PARENT_FRAME  # "world": the parent frame of the camera_transforms rows
-_STATE = ("x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps")
-_VAR = ("var_x_m2", "var_y_m2", "var_z_m2", "var_vx_m2ps2", "var_vy_m2ps2", "var_vz_m2ps2")
+_STATE, _VAR = STATE_COLUMNS, VARIANCE_COLUMNS
 _BLOB = ("u_px", "v_px", "mass", "found", "window_u_px", "window_v_px", "window_half_px")
 
 
