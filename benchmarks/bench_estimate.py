@@ -57,7 +57,7 @@ def detection_speed(repeats: int) -> dict[str, float]:
     run = EpisodeRunner(cfg, calib, Thresholds(), np.random.default_rng([5, 0]), hot_pixels=hot_pixels(cfg, 5))
     frames = np.concatenate([s.frames.copy() for s in run.segments()])[:300]
     n, _, h, w = frames.shape
-    params = rx.EstimateParams.from_config(cfg)
+    params = rx.EstimateConfig.from_config(cfg)
     out = {}
     for enc in ("raw", "png", "jpeg"):
         payloads = [[encode_frame(frames[i, c], enc, 90) for c in range(2)] for i in range(n)]

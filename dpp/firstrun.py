@@ -18,6 +18,8 @@ import threading
 import time
 from typing import Any
 
+from ingest.executors import on_worker_start
+
 ENV = "DPP_COMPILE_NOTICE"
 MESSAGE = "compiling the numba kernels, first run only (a minute or so; cached for later runs)"
 PACKAGES = ("pipeline", "ingest", "reports", "dpp")
@@ -166,9 +168,13 @@ def watch() -> CompileWatch | None:
 
 def worker_init() -> None:
     """Process-pool initializer: announce compilations in a worker when the CLI asked for
-    it (``DPP_COMPILE_NOTICE=1`` in the environment)."""
+    it (``DPP_COMPILE_NOTICE=1`` in the environment). Registered with
+    ``ingest.executors.on_worker_start`` when this module is imported."""
     if os.environ.get(ENV) == "1":
         install(prefix=f"dpp (worker {os.getpid()})")
+
+
+on_worker_start(worker_init)
 
 
 __all__ = ["ENV", "MESSAGE", "CompileWatch", "BarTicker", "install", "progress_bar", "watch", "worker_init"]

@@ -1,7 +1,7 @@
 """Committing extraction results to the dataset, in input order (the driver side of dpp ingest).
 
-``Committer.commit_group(results)`` applies a group of per-file results (see
-``ingest.ingest.ingest_task``) as one group commit: each is decided in order (ingested,
+``Committer.commit_group(results)`` applies a group of per-file results
+(``ingest.filetask.FileResult``) as one group commit: each is decided in order (ingested,
 skipped as already ingested or as a duplicate, relocated, failed: see the ingest.ingest
 docstring), every new run's temporary files are fsynced in parallel, all manifest entries
 are appended with one write and one fsync (**the commit point**), then the files are
@@ -14,10 +14,11 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import copy
+import dataclasses
 import os
 import queue
 import threading
-from typing import Callable
+from typing import TYPE_CHECKING, Any, Callable, Mapping
 
 import pyarrow as pa
 import pyarrow.compute  # noqa: F401 (pa.compute)
@@ -30,6 +31,9 @@ from ingest import places
 from ingest import tables as tb
 from ingest.folder import remove_quietly
 from ingest.rows import temp_name
+
+if TYPE_CHECKING:
+    from ingest.filetask import FileResult
 
 
 
@@ -45,7 +49,8 @@ class Committer:
     def close(self) -> None:
         self.pool.shutdown(wait=True)
 
-    def _entry(self, res: dict, status: str, **extra) -> dict:
+    def _entry(self, res: Mapping[str, Any], status: str, **extra) -> dict:
+        """A manifest entry from the fields of a result (or of an entry)."""
         keys = ("path", "size_bytes", "mtime_ns", "sha256", "run_id", "complete", "messages_kept", "simulated_s",
                 "channels", "rows", "errors", "warnings", "recording_schema_version", "stopped", "map_sha256")
         e = {k: res.get(k) for k in keys}
@@ -61,8 +66,8 @@ class Committer:
         e.update(extra)
         return e
 
-    def _discard(self, res: dict) -> None:
-        for rel in (res.get("files") or {}).values():
+    def _discard(self, res: FileResult) -> None:
+        for rel in res.files.values():
             remove_quietly(os.path.join(self.root, rel))
 
     def _drop_inactive(self, run_ids: set[str]) -> None:
@@ -83,22 +88,22 @@ class Committer:
         except OSError:
             return False
 
-    def _relocate(self, res: dict, rec: dict, holder: dict, key: str
+    def _relocate(self, res: FileResult, rec: dict, holder: dict, key: str
                   ) -> tuple[dict, dict | None, list[tuple[str, str]], set[str]]:
         """Move the run of ``holder`` to the input ``res`` (same content, new place): a new
         entry with the holder's rows and this path; the runs row rewritten (from this
         extraction's files when there are any, else the run's runs file with the new path
         and rel_path); the old place, when it is another input, marked "relocated"."""
-        path, run_id = res["path"], holder["run_id"]
-        if res.get("files"):  # a fresh extraction of the same content: its files replace the run's
-            temps = dict(res["files"])
-            entry = self._entry(res, res["status"], files={t: f"{t}/{run_id}.parquet" for t in temps}, temps=temps)
+        path, run_id = res.path, holder["run_id"]
+        if res.files:  # a fresh extraction of the same content: its files replace the run's
+            temps = dict(res.files)
+            entry = self._entry(dataclasses.asdict(res), res.status, files={t: f"{t}/{run_id}.parquet" for t in temps}, temps=temps)
         else:
             entry = copy.deepcopy(holder)
             for k in ("session", "seq", "committed_unix_ns", "duplicate_of"):
                 entry.pop(k, None)
-            entry.update(path=path, rel_path=places.relative_path(path, self.root), size_bytes=res["size_bytes"],
-                         mtime_ns=res["mtime_ns"], dpp_version=__version__, dataset_schema_version=tb.SCHEMA_VERSION)
+            entry.update(path=path, rel_path=places.relative_path(path, self.root), size_bytes=res.size_bytes,
+                         mtime_ns=res.mtime_ns, dpp_version=__version__, dataset_schema_version=tb.SCHEMA_VERSION)
             temps = entry["temps"] = {"runs": self._rewrite_runs(holder, path, entry["rel_path"])}
             entry["files"]["runs"] = f"runs/{run_id}.parquet"  # (a compacted runs file is never overwritten)
         entry["relocated_from"] = holder["path"]
@@ -134,7 +139,7 @@ class Committer:
                        compression="zstd")
         return rel
 
-    def commit_group(self, results: list[dict]) -> list[dict]:
+    def commit_group(self, results: list[FileResult]) -> list[dict]:
         """Apply results (in input order) as one group commit: decide each in order, fsync
         every new run's temporary files in parallel, append all entries with one write
         and one fsync (the commit point), then rename the files into place and remove the
@@ -167,31 +172,30 @@ class Committer:
         self._drop_inactive(maybe_inactive)
         return records
 
-    def _decide(self, res: dict) -> tuple[dict, dict | None, list[tuple[str, str]], set[str]]:
+    def _decide(self, res: FileResult) -> tuple[dict, dict | None, list[tuple[str, str]], set[str]]:
         """(summary record, manifest entry to append or None, (temp, final) renames, run_ids
         that may lose their last reference) for one result."""
-        state, path = self.state, res["path"]
+        state, path = self.state, res.path
         key = places.input_key(path, self.root)
         prior = state.latest.get(key)
         before = {prior.get("run_id")} if prior and prior.get("run_id") else set()
-        rec = {"path": path, "run_id": res.get("run_id"), "errors": list(res.get("errors") or []),
-               "warnings": [] if res["kind"] == "cached" else list(res.get("warnings") or []),
-               "messages_kept": res.get("messages_kept", 0), "simulated_s": res.get("simulated_s", 0.0),
-               "rows": res.get("rows") or {}, "stopped": res.get("stopped"), "duplicate_of": None,
-               "wall_s": res.get("wall_s", 0.0), "cpu_s": res.get("cpu_s", 0.0),
-               "peak_rss_mb": res.get("peak_rss_mb", 0.0)}
-        if res["kind"] == "cached":
-            rec["status"] = "failed" if res["status"] == "failed" else "skipped"
+        rec = {"path": path, "run_id": res.run_id, "errors": list(res.errors),
+               "warnings": [] if res.kind == "cached" else list(res.warnings),
+               "messages_kept": res.messages_kept, "simulated_s": res.simulated_s,
+               "rows": res.rows, "stopped": res.stopped, "duplicate_of": None,
+               "wall_s": res.wall_s, "cpu_s": res.cpu_s, "peak_rss_mb": res.peak_rss_mb}
+        if res.kind == "cached":
+            rec["status"] = "failed" if res.status == "failed" else "skipped"
             rec["reason"] = "already ingested" if rec["status"] == "skipped" else "unchanged since it failed"
             rec["messages_kept"] = 0
-            holder = state.ingest_entry.get(res.get("run_id"))
+            holder = state.ingest_entry.get(res.run_id)
             if (rec["status"] == "skipped" and prior.get("path") != path and holder is not None
                     and places.entry_key(holder) == key):  # the dataset and its recordings moved together
                 return self._relocate(res, rec, holder, key)
             return rec, None, [], set()
-        status = res["status"]
-        run_id = res.get("run_id")
-        if res["kind"] == "moved":
+        status = res.status
+        run_id = res.run_id
+        if res.kind == "moved":
             holder = state.ingest_entry.get(run_id)
             if holder is None or run_id not in state.active:
                 rec.update(status="failed", errors=[f"run {run_id} left the dataset while this file was being "
@@ -202,19 +206,19 @@ class Committer:
             # another copy took the run over earlier in this session: a duplicate of it
             rec.update(status="skipped", reason=f"duplicate of {holder['path']}", duplicate_of=holder["path"],
                        messages_kept=0)
-            entry = self._entry({**holder, **{k: res[k] for k in ("path", "size_bytes", "mtime_ns")}}, "skipped",
+            entry = self._entry({**holder, "path": res.path, "size_bytes": res.size_bytes, "mtime_ns": res.mtime_ns}, "skipped",
                                 duplicate_of=holder["path"])
             entry.update(rows={}, errors=[], warnings=[], channels=None)
             return rec, self.log.stamp(entry), [], before
         if status == "failed":
             self._discard(res)
             rec["status"] = "failed"
-            same = (prior is not None and prior.get("status") == "failed" and prior.get("sha256") == res.get("sha256")
-                    and prior.get("errors") == rec["errors"] and prior.get("size_bytes") == res.get("size_bytes")
-                    and prior.get("mtime_ns") == res.get("mtime_ns"))
+            same = (prior is not None and prior.get("status") == "failed" and prior.get("sha256") == res.sha256
+                    and prior.get("errors") == rec["errors"] and prior.get("size_bytes") == res.size_bytes
+                    and prior.get("mtime_ns") == res.mtime_ns)
             if same:
                 return rec, None, [], set()
-            return rec, self.log.stamp(self._entry(res, "failed")), [], before
+            return rec, self.log.stamp(self._entry(dataclasses.asdict(res), "failed")), [], before
         if run_id in state.active:
             holder = state.ingest_entry[run_id]
             if (holder["path"] != path if places.entry_key(holder) == key else self._moved_here(holder, path)):
@@ -228,18 +232,18 @@ class Committer:
                 rec["duplicate_of"] = holder["path"]
             unchanged = (prior is not None and prior.get("run_id") == run_id
                          and prior.get("status") in mf.ACTIVE_STATUSES
-                         and prior.get("mtime_ns") == res.get("mtime_ns")
-                         and prior.get("size_bytes") == res.get("size_bytes"))
+                         and prior.get("mtime_ns") == res.mtime_ns
+                         and prior.get("size_bytes") == res.size_bytes)
             if unchanged:
                 return rec, None, [], set()
-            entry = self._entry(res, "skipped", duplicate_of=rec["duplicate_of"])
+            entry = self._entry(dataclasses.asdict(res), "skipped", duplicate_of=rec["duplicate_of"])
             entry["rows"] = {}
             entry["errors"] = []
             entry["warnings"] = []
             return rec, self.log.stamp(entry), [], before
-        temps = dict(res.get("files") or {})
+        temps = dict(res.files)
         files = {table: f"{table}/{run_id}.parquet" for table in temps}
-        entry = self.log.stamp(self._entry(res, status, files=files, temps=temps))
+        entry = self.log.stamp(self._entry(dataclasses.asdict(res), status, files=files, temps=temps))
         rec["status"] = status
         renames = [(os.path.join(self.root, temps[t]), os.path.join(self.root, files[t])) for t in temps]
         return rec, entry, renames, before - {run_id}
@@ -256,12 +260,12 @@ class CommitThread:
         self.work: queue.Queue = queue.Queue()
         self.failure: list[BaseException] = []
         self.committed: list[dict | None] = [None] * n
-        self.buffered: dict[int, dict] = {}
+        self.buffered: dict[int, FileResult] = {}
         self.next_i = 0
         self.thread = threading.Thread(target=self._loop, name="dpp-ingest-commit", daemon=True)
         self.thread.start()
 
-    def put(self, i: int, res: dict) -> None:
+    def put(self, i: int, res: FileResult) -> None:
         """Hand over the result of input ``i`` (committed once every input before it is)."""
         self.buffered[i] = res
         while self.next_i in self.buffered:

@@ -4,7 +4,10 @@ Each executor runs ``fn(item)`` for every item and yields ``(index, result)`` as
 finish (any order), keeping at most ``window`` tasks in flight so that a list of a
 million inputs never becomes a million pending futures. When a task's process dies
 (a crash, out of memory) the result is the exception instead. ``fn`` must be a module-level
-function and items and results picklable (paths and dicts, never file contents).
+function and items and results picklable (paths and records, never file contents).
+``on_worker_start(fn)`` registers a module-level function that every new pool worker runs
+first (the CLI registers its first-run compile notice, ``dpp.firstrun``, this way, so this
+layer imports nothing above it).
 
 - ``InlineExecutor``: runs in the calling process (one worker, no start-up cost).
 - ``LocalExecutor(workers)``: ``concurrent.futures.ProcessPoolExecutor`` with the spawn
@@ -27,6 +30,20 @@ from typing import Any, Callable, Iterator, Sequence
 from pipeline.errors import ConfigError
 
 EXECUTORS = ("local", "ray")
+
+_WORKER_START: list[Callable[[], None]] = []
+
+
+def on_worker_start(fn: Callable[[], None]) -> None:
+    """Have every process-pool worker started from now on run ``fn()`` first (``fn`` must
+    be a module-level function: it is pickled to the worker by reference)."""
+    if fn not in _WORKER_START:
+        _WORKER_START.append(fn)
+
+
+def _start_worker(fns: tuple[Callable[[], None], ...]) -> None:
+    for fn in fns:
+        fn()
 
 
 def windowed(items: Sequence[Any], window: int, submit: Callable[[Any], Any],
@@ -61,10 +78,8 @@ class LocalExecutor:
     def __init__(self, workers: int, window: int | None = None) -> None:
         self.workers = workers
         self.window = window or 4 * workers
-        from dpp.firstrun import worker_init  # announces a first-run compile in the workers too
-
         self._pool = cf.ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
-                                            initializer=worker_init)
+                                            initializer=_start_worker, initargs=(tuple(_WORKER_START),))
 
     def run(self, fn: Callable[[Any], Any], items: Sequence[Any]) -> Iterator[tuple[int, Any]]:
         def finished(futures: list[cf.Future]) -> Iterator[tuple[cf.Future, Any]]:

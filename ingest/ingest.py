@@ -37,8 +37,8 @@ the job. Ingest sessions hold the dataset lock shared (``manifest.DatasetLock``)
 ``dpp compact`` (ingest.compact, which moves runs into compacted files shared by many
 runs) never runs beside one; ingest never removes a compacted file.
 
-The pieces: the per-file task is ``ingest_task`` (extraction: ingest.extract, or
-ingest.ros2.extract with a topic map), the committing ``ingest.commit`` (Committer,
+The pieces: the per-file task is ``ingest.filetask.ingest_task`` (an ``IngestTask`` in, a
+``FileResult`` out; extraction: ingest.extract, or ingest.ros2.extract with a topic map), the committing ``ingest.commit`` (Committer,
 CommitThread), the folder's description and recovery ``ingest.folder``.
 
 Errors: bad inputs never stop the batch; each problem is one line naming the file
@@ -50,21 +50,16 @@ from __future__ import annotations
 import dataclasses
 import glob
 import os
-import resource
 import time
-import traceback
 from typing import Any, Callable
 
-from pipeline.version import __version__
-from ingest import atomic
 from ingest import manifest as mf
 from ingest.lock import DatasetLock
 from ingest import places
 from ingest.commit import Committer, CommitThread
 from ingest.executors import make_executor
-from ingest.extract import extract
+from ingest.filetask import FileResult, IngestTask, PriorEntry, ingest_task
 from ingest.folder import IngestError, open_dataset, recover
-from ingest.recording import identity
 from pipeline.errors import ConfigError
 
 # ---------------------------------------------------------------------------------------
@@ -115,72 +110,6 @@ def shard(files: list[str], shard_index: int | None, num_shards: int | None) -> 
     if num_shards < 1 or not 0 <= shard_index < num_shards:
         raise ConfigError(f"--shard-index/--num-shards: expected 0 <= index < shards, got {shard_index}/{num_shards}")
     return files[shard_index::num_shards]
-
-
-# ---------------------------------------------------------------------------------------
-# the per-file task (runs in a worker)
-
-
-def _cpu_s() -> float:
-    r = resource.getrusage(resource.RUSAGE_SELF)
-    return r.ru_utime + r.ru_stime
-
-
-def _peak_rss_mb() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: KiB
-
-
-def ingest_task(spec: dict) -> dict:
-    """Process one input: ``spec`` = {"path", "dataset", "prior": latest manifest entry or
-    None}. Returns a result dict ("kind": "cached" when the file is unchanged since its
-    prior entry, else "extracted" with the fields of ingest.extract.Extraction). Never
-    raises for a bad file."""
-    t_start = time.perf_counter()
-    cpu_start = _cpu_s()
-    path, root, prior = spec["path"], spec["dataset"], spec.get("prior")
-    topic_map = spec.get("map")
-    map_sha = topic_map.sha256 if topic_map is not None else None
-    token = atomic.unique_token()
-    try:
-        try:
-            st = os.stat(path)
-        except OSError as exc:
-            return {"kind": "extracted", "path": path, "status": "failed", "errors": [f"cannot read the file "
-                    f"({exc.strerror})"], "size_bytes": 0, "mtime_ns": 0, "wall_s": 0.0, "peak_rss_mb": _peak_rss_mb()}
-        if (prior and prior.get("sha256") and prior.get("size_bytes") == st.st_size
-                and prior.get("mtime_ns") == st.st_mtime_ns and prior.get("dpp_version") == __version__
-                and prior.get("map_sha256") == map_sha):
-            sha = identity.file_sha256(path)
-            if sha == prior["sha256"]:
-                return {"kind": "cached", "path": path, "sha256": sha, "run_id": prior.get("run_id"),
-                        "status": prior.get("status"), "errors": list(prior.get("errors") or []),
-                        "size_bytes": st.st_size, "mtime_ns": st.st_mtime_ns,
-                        "wall_s": time.perf_counter() - t_start, "peak_rss_mb": _peak_rss_mb()}
-        if spec.get("moved") and topic_map is None:  # the size of a run whose recording is missing: hash first
-            sha = identity.file_sha256(path)
-            if sha in spec["moved"]:
-                return {"kind": "moved", "path": path, "sha256": sha, "run_id": identity.run_id(sha),
-                        "status": "ingested", "errors": [], "size_bytes": st.st_size, "mtime_ns": st.st_mtime_ns,
-                        "wall_s": time.perf_counter() - t_start, "cpu_s": _cpu_s() - cpu_start,
-                        "peak_rss_mb": _peak_rss_mb()}
-        if topic_map is not None:
-            from ingest.ros2.extract import extract_ros2
-
-            ext = extract_ros2(path, root, token, topic_map)
-            ext.map_sha256 = map_sha
-            res = ext.to_dict()
-        else:
-            res = extract(path, root, token).to_dict()
-    except Exception as exc:  # a bug, or an I/O error of the dataset folder: never stop the batch
-        last = traceback.extract_tb(exc.__traceback__)[-1]
-        res = {"path": path, "status": "failed", "size_bytes": 0, "mtime_ns": 0, "files": {},
-               "errors": [f"internal error {type(exc).__name__}: {exc} ({os.path.basename(last.filename)}:"
-                          f"{last.lineno})"]}
-    res["kind"] = "extracted"
-    res["wall_s"] = time.perf_counter() - t_start
-    res["cpu_s"] = _cpu_s() - cpu_start
-    res["peak_rss_mb"] = _peak_rss_mb()
-    return res
 
 
 # ---------------------------------------------------------------------------------------
@@ -314,18 +243,18 @@ def ingest(paths: list[str], out: str, *, workers: int = 1, executor: Any = "loc
     committer = Committer(root, state, log)
     records: list[dict] = [{"path": p, "status": "failed", "errors": ["no such file or directory"],
                             "warnings": [], "messages_kept": 0} for p in missing]
-    specs = [{"path": p, "dataset": root, "prior": _prior(state.latest.get(places.input_key(p, root))), "map": topic_map}
+    specs = [IngestTask(p, root, PriorEntry.of(state.latest.get(places.input_key(p, root))), topic_map)
              for p in mine]
     if topic_map is None:  # a ROS 2 run's id is not its file's hash: relocation by hash is for dpp recordings
-        _mark_moved(specs, state, root)
+        specs = _mark_moved(specs, state, root)
 
     # results are committed in input order by a committer thread (its fsyncs overlap the work)
     commits = CommitThread(committer, len(specs), progress)
     try:
         for i, res in ex.run(ingest_task, specs):
             if isinstance(res, BaseException):  # the worker process died on this file
-                res = {"kind": "extracted", "path": specs[i]["path"], "status": "failed", "files": {},
-                       "errors": [f"the worker processing this file died ({type(res).__name__}: {res})"]}
+                res = FileResult.failed(specs[i].path, f"the worker processing this file died "
+                                                       f"({type(res).__name__}: {res})")
             commits.put(i, res)
             if commits.failure:
                 break
@@ -366,34 +295,31 @@ def _inputs(paths: list[str], bags: bool, shard_index: int | None, num_shards: i
     return mine, missing
 
 
-def _mark_moved(specs: list[dict], state: mf.ManifestState, root: str) -> None:
-    """Give every new input (no prior entry) whose size is that of a run whose recording is
-    not where the dataset says the hashes of those runs (``spec["moved"]``): its task hashes
-    it first and, when it is one of them, returns at once (a relocation, no extraction)."""
-    new = [s for s in specs if s["prior"] is None]
-    if not new or not state.active:
-        return
+def _mark_moved(specs: list[IngestTask], state: mf.ManifestState, root: str) -> list[IngestTask]:
+    """The tasks, each new input (no prior entry) whose size is that of a run whose recording
+    is not where the dataset says given the hashes of those runs (``IngestTask.moved``): its
+    task hashes it first and, when it is one of them, returns at once (a relocation, no
+    extraction)."""
+    if not state.active or all(s.prior is not None for s in specs):
+        return specs
     missing: dict[int, list[str]] = {}
     for run_id in state.active:
         e = state.ingest_entry[run_id]
         if e.get("sha256") and not places.at_key(e, root):
             missing.setdefault(e.get("size_bytes"), []).append(e["sha256"])
     if not missing:
-        return
-    for spec in new:
-        try:
-            size = os.path.getsize(spec["path"])
-        except OSError:
-            continue
-        if size in missing:
-            spec["moved"] = sorted(missing[size])
+        return specs
+    out = []
+    for spec in specs:
+        size = None
+        if spec.prior is None:
+            try:
+                size = os.path.getsize(spec.path)
+            except OSError:
+                pass
+        out.append(dataclasses.replace(spec, moved=tuple(sorted(missing[size]))) if size in missing else spec)
+    return out
 
 
-def _prior(entry: dict | None) -> dict | None:
-    if entry is None:
-        return None
-    return {k: entry.get(k) for k in ("sha256", "size_bytes", "mtime_ns", "status", "run_id", "errors", "dpp_version",
-                                      "map_sha256")}
-
-
-__all__ = ["IngestError", "IngestSummary", "expand_inputs", "ingest", "ingest_task", "open_dataset", "recover", "shard"]
+__all__ = ["FileResult", "IngestError", "IngestSummary", "IngestTask", "expand_inputs", "ingest", "ingest_task",
+           "open_dataset", "recover", "shard"]

@@ -53,7 +53,7 @@ Definitions (one row per sample of the episode's ``modes`` table, time t):
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import pandas as pd
@@ -61,6 +61,7 @@ import pandas as pd
 from . import reestimate as rx
 from .columns import RowArrays, column
 from .composition import SwitchingRule
+from .configcheck import Range, check, positive
 from .errors import DppError
 from .features import HOLD
 from .params import Deployment, Physics, Thresholds
@@ -82,7 +83,7 @@ class RelabelError(DppError):
 
 
 @dataclasses.dataclass(frozen=True)
-class RelabelParams:
+class RelabelConfig:
     """Tolerances of the relabelling (see the module docstring for their use).
 
     n_sigma: width of the re-estimate's uncertainty box in standard deviations;
@@ -106,6 +107,15 @@ class RelabelParams:
     edge_kappa_mps: float = 0.08
     extrapolate_s: float = 1.0 / 60.0 + 0.001
     extrapolated: bool = False
+
+    RANGES: ClassVar[dict[str, Range]] = {
+        "n_sigma": positive(), "eta_floor_jpkg": Range(0.0), "phi_floor_m": Range(0.0),
+        "kappa_floor_mps": Range(0.0), "time_floor_s": Range(0.0), "latency_s": Range(0.0),
+        "edge_eta_jpkg": Range(0.0), "edge_phi_m": Range(0.0), "edge_kappa_mps": Range(0.0),
+        "extrapolate_s": Range(0.0)}
+
+    def __post_init__(self) -> None:
+        check(self, "relabel", RelabelError)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -161,7 +171,7 @@ def check_tables(modes: pd.DataFrame, states: pd.DataFrame, impacts: pd.DataFram
 def relabel_episode(modes: pd.DataFrame, states: pd.DataFrame, impacts: pd.DataFrame,
                     deployment: Deployment = Deployment(), physics: Physics = Physics(),
                     thresholds: Thresholds | None = None,
-                    params: RelabelParams = RelabelParams(),
+                    params: RelabelConfig = RelabelConfig(),
                     rule: SwitchingRule | None = None) -> EpisodeRelabel:
     """Relabel one episode.
 
@@ -184,7 +194,7 @@ def relabel_episode(modes: pd.DataFrame, states: pd.DataFrame, impacts: pd.DataF
 
 def relabel_arrays(modes: ModeSamples, states: rx.StateArrays, supported: np.ndarray, impacts: rx.EventArrays,
                    deployment: Deployment = Deployment(), physics: Physics = Physics(),
-                   thresholds: Thresholds | None = None, params: RelabelParams = RelabelParams(),
+                   thresholds: Thresholds | None = None, params: RelabelConfig = RelabelConfig(),
                    rule: SwitchingRule | None = None) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     """``relabel_episode`` on arrays: the mode samples, every state row with the mask of
     the supported ones (``support.supported_mask``) and the events of one episode.
@@ -260,7 +270,7 @@ def _supported_only(states: rx.StateArrays, supported: np.ndarray, impacts: rx.E
 
 
 def _states_at_samples(states: rx.StateArrays, impacts: rx.EventArrays, t: np.ndarray, g: float,
-                       p: RelabelParams):
+                       p: RelabelConfig):
     """The re-estimated state at each sample time t (n,): (epoch spans or None without an
     epoch, states (n, 6), variances (n, 6), epoch (n,)); NaN and -1 where none."""
     n = len(t)
@@ -288,7 +298,7 @@ def _states_at_samples(states: rx.StateArrays, impacts: rx.EventArrays, t: np.nd
 
 def _add_other_sides(mask: np.ndarray, states: rx.StateArrays, spans: rx.EpochSpans, t: np.ndarray,
                      ep: np.ndarray, keys: np.ndarray, tables: RuleTables, goal, g: float, floors: np.ndarray,
-                     p: RelabelParams) -> None:
+                     p: RelabelConfig) -> None:
     """Near a boundary the state of the other side counts too: OR its support into mask
     (in place; one query for all of them)."""
     sels, others = [], []
@@ -311,7 +321,7 @@ def _add_other_sides(mask: np.ndarray, states: rx.StateArrays, spans: rx.EpochSp
 
 
 def _causes(agree, has_est, online, mask, t, F, F_on, keys, rec_keys, tables: RuleTables,
-            thresholds: Thresholds | None, p: RelabelParams):
+            thresholds: Thresholds | None, p: RelabelConfig):
     """The cause of each sample's disagreement (CAUSES, "" where it agrees; the module
     docstring says which applies), and the support OR-ed over each latency window."""
     # latency: the online mode in the support at a sample within +- latency_s
@@ -348,6 +358,6 @@ def _switches(recorded: np.ndarray, online: np.ndarray, window: np.ndarray):
     return switched, to_hold, spurious
 
 
-__all__ = ["CAUSES", "RELABEL_COLUMNS", "RelabelError", "RelabelParams", "EpisodeRelabel", "ModeSamples", "check_tables",
+__all__ = ["CAUSES", "RELABEL_COLUMNS", "RelabelError", "RelabelConfig", "EpisodeRelabel", "ModeSamples", "check_tables",
            "relabel_arrays", "relabel_episode"]
 

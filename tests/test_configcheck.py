@@ -10,8 +10,10 @@ from pipeline.configcheck import Range, check
 from pipeline.errors import DppError
 from pipeline.fit import FitConfig
 from pipeline.invocations import LabelConfig
+from pipeline.reestimate import EstimateConfig, EstimateError
+from pipeline.relabel import RelabelConfig
 
-CONFIGS = [FitConfig, LabelConfig]
+CONFIGS = [FitConfig, LabelConfig, EstimateConfig, RelabelConfig]
 
 
 def _outside(r: Range) -> list[float]:
@@ -47,3 +49,10 @@ def test_ranges_name_fields_and_say_what_is_allowed():
         check(C())
     assert Range(0, 1, open_lo=True).text() == "a number in (0, 1]"
     assert Range(3, integer=True).text() == "an integer >= 3"
+
+
+def test_estimate_config_checks_the_fields_that_depend_on_each_other():
+    with pytest.raises(EstimateError, match=r"blade_s_max_m: expected a number > blade_s_min_m \(0.5\), got 0.4"):
+        EstimateConfig(blade_s_min_m=0.5, blade_s_max_m=0.4)
+    with pytest.raises(EstimateError, match="support_bridge_s: expected a number >= support_measured_s"):
+        EstimateConfig(support_measured_s=0.2, support_bridge_s=0.1)

@@ -113,7 +113,7 @@ def estimate_inputs(ep: SimEpisode, use_blobs: bool = False) -> dict:
     j = ep.joints
     return dict(t_ns=ns(ep.truth["t_s"]), found=found, uv=uv, calib=ep.calib, joints_t_ns=ns(j["t_s"]),
                 q_rad=j["q_rad"], qd_radps=j["qd_radps"], mic_t_ns=ns(ep.mic["t_s"]),
-                params=rx.EstimateParams.from_config(ep.cfg))
+                params=rx.EstimateConfig.from_config(ep.cfg))
 
 
 @functools.lru_cache(maxsize=None)
@@ -243,10 +243,10 @@ def test_triangulation_and_information_matrix():
     rng = np.random.default_rng(4)
     X = np.array([0.62, 0.05, 0.4])
     uv = np.array([[cam.project_point(calib.K[c], calib.D[c], calib.R[c], calib.t[c], X)[:2] for c in range(2)]])
-    m = rx.triangulate_detections(np.zeros(1), np.ones((1, 2), bool), uv, calib, rx.EstimateParams())
+    m = rx.triangulate_detections(np.zeros(1), np.ones((1, 2), bool), uv, calib, rx.EstimateConfig())
     assert m.ok[0] and np.allclose(m.X[0], X, atol=1e-9) and m.reproj_px[0] < 1e-6
     noisy = uv + 0.5 * rng.standard_normal((4000, 2, 2))
-    mm = rx.triangulate_detections(np.zeros(4000), np.ones((4000, 2), bool), noisy, calib, rx.EstimateParams())
+    mm = rx.triangulate_detections(np.zeros(4000), np.ones((4000, 2), bool), noisy, calib, rx.EstimateConfig())
     cov = np.cov((mm.X - X).T)
     pred = np.linalg.inv(m.W[0])
     assert np.allclose(np.sqrt(np.diag(cov)), np.sqrt(np.diag(pred)), rtol=0.15)

@@ -89,7 +89,7 @@ def test_cause_definitions_hold_on_every_row():
     the re-estimated ones by more than the edge box in some feature, threshold_edge rows
     within it; latency rows have the online mode in the support within the latency
     window; observer_invalid rows are hold."""
-    p = rl.RelabelParams()
+    p = rl.RelabelConfig()
     edge = np.array([p.edge_eta_jpkg, p.edge_phi_m, p.edge_kappa_mps])
     for e in EPISODES[:6]:
         t = relabel(e).table

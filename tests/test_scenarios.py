@@ -188,7 +188,7 @@ def run_relabelled(initial: tuple, seed: int) -> tuple[Run, pd.DataFrame]:
     est = rx.reestimate_episode(t_ns=ns(r.truth["t_s"]), found=np.stack([b0["found"], b1["found"]], axis=1),
                                 uv=np.stack([b0["uv_px"], b1["uv_px"]], axis=1), calib=CALIB,
                                 joints_t_ns=ns(joints["t_s"]), q_rad=joints["q_rad"], qd_radps=joints["qd_radps"],
-                                mic_t_ns=ns(mic["t_s"]), params=rx.EstimateParams.from_config(CFG))
+                                mic_t_ns=ns(mic["t_s"]), params=rx.EstimateConfig.from_config(CFG))
     m = r.modes
     modes = pd.DataFrame({"t_ns": ns(m["t_s"]), "mode": m["mode"], "eta_jpkg": m["eta_jpkg"],
                           "phi_m": m["phi_m"], "kappa_mps": m["kappa_mps"], "switched": m["switched"],

@@ -225,7 +225,7 @@ def test_relabel_uses_only_supported_states():
     assert (r.table.loc[m, "relabel_mode"] == -1).all() and (r.table.loc[m, "cause"] == "no_estimate").all()
     later = modes["t_ns"].to_numpy() > cut + 50_000_000
     assert (r.table.loc[later, "relabel_mode"] >= 0).mean() > 0.95
-    r2 = rl.relabel_episode(modes, st, est.impacts, params=rl.RelabelParams(extrapolated=True))
+    r2 = rl.relabel_episode(modes, st, est.impacts, params=rl.RelabelConfig(extrapolated=True))
     assert (r2.table.loc[m, "relabel_mode"] >= 0).mean() > 0.95
 
 

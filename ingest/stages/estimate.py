@@ -140,7 +140,7 @@ def _estimate(task: RunTask, res: RunResult) -> None:
     run_id = task.run_id
     row = run_row(ds, run_id)
     cfg, cfg_note = run_config(row)
-    params = rx.EstimateParams.from_config(cfg)
+    params = rx.EstimateConfig.from_config(cfg)
     calib = _calibration(ds, row)
     eps = ds.episodes(runs=run_id, columns=["episode", "duration_s"])
     n_frames = {c: len(ds.frame_index(run_id, c)) for c in CAMERAS}
@@ -188,7 +188,7 @@ def _estimate(task: RunTask, res: RunResult) -> None:
 
 
 def _estimate_episode(det: dict[str, pd.DataFrame], joints: pd.DataFrame, mic: pd.DataFrame, ep: int,
-                      calib: StereoCalibration, params: rx.EstimateParams, res: RunResult):
+                      calib: StereoCalibration, params: rx.EstimateConfig, res: RunResult):
     """The episode's ``EpisodeEstimate``, or None (and a warning in ``res``) when it cannot
     be re-estimated."""
     t, found, uv = _episode_detections(det, ep)

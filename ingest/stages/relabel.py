@@ -75,7 +75,7 @@ def _relabel(task: RelabelTask, res: RunResult) -> None:
     thresholds = task.thresholds.thresholds if task.thresholds is not None else None
     th_sha = task.thresholds.sha256 if task.thresholds is not None else "recorded"
     st_prov = _states_provenance(ds, run_id)
-    params = rl.RelabelParams()
+    params = rl.RelabelConfig()
     rule = None
     if cfg.probe_behaviour:
         # a probe run ran one behaviour everywhere: that is the rule to replay

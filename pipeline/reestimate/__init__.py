@@ -54,7 +54,7 @@ Method (SCIENCE.md "Ball flight and impacts"):
    ``mic_rejected``; impacts of the track without one are ``track_found``.
 
 The modules of this package, in the order of the steps: ``params`` (constants,
-``EstimateParams``, ``EstimateError``), ``measurements``, ``flights`` (ballistic fits),
+``EstimateConfig``, ``EstimateError``), ``measurements``, ``flights`` (ballistic fits),
 ``blade`` (the measured paddle), ``track`` (seeding and growing flights), ``segmentation``,
 ``leadflight`` (the short flight before the first epoch), ``hops``, ``contact``,
 ``chains``, ``result`` (the tables), ``episode`` (``reestimate_episode``), and
@@ -67,13 +67,13 @@ from .episode import reestimate_episode
 from .measurements import Measurements, detect_frames, triangulate_detections
 from .params import (EPOCH_CONTACT, EPOCH_FLIGHT, EPOCH_KIND_NAMES, EPOCH_NONE, KIND_BREAK, KIND_CONTACT_BEGINS,
                      KIND_CONTACT_ENDS, KIND_HOP, KIND_IMPACT, KIND_NAMES, SOURCE_MIC_CONFIRMED, SOURCE_MIC_REJECTED,
-                     SOURCE_TRACK_FOUND, EstimateError, EstimateParams)
+                     SOURCE_TRACK_FOUND, EstimateError, EstimateConfig)
 from .readback import EpochSpans, EventArrays, StateArrays, epoch_spans, states_at
 from .result import IMPACTS_COLUMNS, STATES_COLUMNS, Epoch, EpisodeEstimate
 
 __all__ = ["EPOCH_CONTACT", "EPOCH_FLIGHT", "EPOCH_KIND_NAMES", "EPOCH_NONE", "IMPACTS_COLUMNS", "KIND_BREAK",
            "KIND_CONTACT_BEGINS", "KIND_CONTACT_ENDS", "KIND_HOP", "KIND_IMPACT", "KIND_NAMES", "SOURCE_MIC_CONFIRMED",
            "SOURCE_MIC_REJECTED", "SOURCE_TRACK_FOUND", "STATES_COLUMNS",
-           "EpisodeEstimate", "Epoch", "EpochSpans", "EstimateError", "EstimateParams", "EventArrays",
+           "EpisodeEstimate", "Epoch", "EpochSpans", "EstimateError", "EstimateConfig", "EventArrays",
            "Measurements", "StateArrays", "detect_frames", "epoch_spans", "reestimate_episode", "states_at",
            "triangulate_detections"]

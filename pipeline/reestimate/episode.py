@@ -9,7 +9,7 @@ from .chains import solve_chains
 from .hops import split_hops
 from .leadflight import lead_flight
 from .measurements import triangulate_detections
-from .params import EstimateError, EstimateParams
+from .params import EstimateError, EstimateConfig
 from .result import EpisodeEstimate, episode_tables
 from .segmentation import assemble, boundaries, fit_epochs, match_mic, segment, spans_between
 from .track import Track
@@ -24,7 +24,7 @@ def _check_1d(name, a, dtype):
 
 def reestimate_episode(t_ns: np.ndarray, found: np.ndarray, uv: np.ndarray, calib: cam.StereoCalibration,
                        joints_t_ns: np.ndarray, q_rad: np.ndarray, qd_radps: np.ndarray,
-                       mic_t_ns: np.ndarray, params: EstimateParams = EstimateParams()) -> EpisodeEstimate:
+                       mic_t_ns: np.ndarray, params: EstimateConfig = EstimateConfig()) -> EpisodeEstimate:
     """Re-estimate the ball states of one episode.
 
     t_ns (n,) int64: frame times (ns, strictly increasing); found (n, 2) bool and

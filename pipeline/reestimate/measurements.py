@@ -11,7 +11,7 @@ from numba import njit
 
 from .. import camera as cam
 from .. import imaging
-from .params import EstimateError, EstimateParams
+from .params import EstimateError, EstimateConfig
 
 
 @njit(cache=True)
@@ -100,7 +100,7 @@ class Measurements:
 
 
 def triangulate_detections(t_s: np.ndarray, found: np.ndarray, uv: np.ndarray, calib: cam.StereoCalibration,
-                           params: EstimateParams) -> Measurements:
+                           params: EstimateConfig) -> Measurements:
     """Undistort and triangulate the detections found (n, 2), uv (n, 2, 2) px at t_s (n,) s."""
     if not isinstance(calib, cam.StereoCalibration):
         raise EstimateError(f"calibration: expected a StereoCalibration, got {type(calib).__name__}")

@@ -2,15 +2,17 @@
 
 Epoch kinds (``EPOCH_*``, named in the states table's ``epoch_kind``), event kinds
 (``KIND_*``, named in impacts_reestimated's ``kind``), microphone sources (``SOURCE_*``),
-``EstimateParams`` (physics of the rig and tuning, units in the names) and
+``EstimateConfig`` (physics of the rig and tuning, units in the names, validated by its
+``RANGES`` table) and
 ``EstimateError``.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+from typing import Any, ClassVar
 
+from ..configcheck import Range, at_least, check, positive
 from ..errors import DppError
 
 
@@ -34,7 +36,7 @@ class EstimateError(DppError):
 
 
 @dataclasses.dataclass(frozen=True)
-class EstimateParams:
+class EstimateConfig:
     """Physical constants and tuning of the re-estimation (units in the names).
 
     Physics and blade geometry must be those of the rig (``from_config`` takes them from
@@ -89,8 +91,29 @@ class EstimateParams:
     support_measured_s: float = 1.5 / 60.0
     support_bridge_s: float = 0.1
 
+    RANGES: ClassVar[dict[str, Range]] = {
+        "gravity_mps2": positive(), "ball_radius_m": positive(), "restitution": Range(0.0, 1.0, open_lo=True),
+        "rolling_factor": Range(0.0, 1.0, open_lo=True), "blade_s_min_m": Range(0.0),
+        "blade_s_max_m": positive(), "blade_half_width_m": positive(), "threshold_dn": Range(0.0, 255.0),
+        "min_pixels": at_least(1), "sigma_px": positive(), "max_reproj_px": positive(), "gate_chi2": positive(),
+        "tukey_c": positive(), "min_flight_frames": at_least(2),
+        "max_on_blade_fraction": Range(0.0, 1.0, open_lo=True), "contact_gap_sigmas": positive(),
+        "contact_gap_margin_m": Range(0.0), "blade_margin_m": Range(0.0), "mic_gate_m": positive(),
+        "mic_match_s": positive(), "mic_sigma_s": positive(), "contact_window_s": positive(),
+        "knot_sigma_m": positive(), "hop_evidence_chi2": Range(0.0), "edge_extrapolate_s": Range(0.0),
+        "support_measured_s": positive(), "support_bridge_s": positive()}
+
+    def __post_init__(self) -> None:
+        check(self, "estimate", EstimateError)
+        if self.blade_s_max_m <= self.blade_s_min_m:
+            raise EstimateError(f"estimate blade_s_max_m: expected a number > blade_s_min_m "
+                                f"({self.blade_s_min_m:g}), got {self.blade_s_max_m!r}")
+        if self.support_bridge_s < self.support_measured_s:
+            raise EstimateError(f"estimate support_bridge_s: expected a number >= support_measured_s "
+                                f"({self.support_measured_s:g}), got {self.support_bridge_s!r}")
+
     @classmethod
-    def from_config(cls, cfg: Any, **overrides: Any) -> "EstimateParams":
+    def from_config(cls, cfg: Any, **overrides: Any) -> "EstimateConfig":
         """Parameters for a rig described by a ``pipeline.params.SimConfig``."""
         ph, rb, ob, mic = cfg.physics, cfg.robot, cfg.observer, cfg.microphone
         base = dict(gravity_mps2=ph.gravity_mps2, ball_radius_m=ph.ball_radius_m, restitution=ph.restitution,

@@ -11,14 +11,14 @@ import numpy as np
 from .blade import blade_root, frame_at, gap_along
 from .flights import d2_point, d2_pred, fit_flight, robust_flight
 from .measurements import Measurements
-from .params import KIND_BREAK, KIND_IMPACT, EstimateParams
+from .params import KIND_BREAK, KIND_IMPACT, EstimateConfig
 from .records import TrackFit
 
 
 class Track:
     """Working data of one episode's segmentation (internal)."""
 
-    def __init__(self, meas: Measurements, tj, q, qd, t_mic, p: EstimateParams):
+    def __init__(self, meas: Measurements, tj, q, qd, t_mic, p: EstimateConfig):
         self.m, self.p = meas, p
         self.tj, self.q, self.qd = tj, q, qd
         self.t_mic = t_mic
