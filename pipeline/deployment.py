@@ -44,7 +44,7 @@ from typing import Any
 
 from .composition import GOAL_TOL, Behaviour, Box, GoalOrbit, validate_thresholds
 from .errors import DeploymentError
-from .jsondoc import check_header, dump_stable, parse_strict, type_name
+from .jsondoc import check_header, dump_stable, key_problem, parse_strict, type_name
 from .modes import BEHAVIOURS
 from .params import Deployment, Physics, Thresholds
 from .reach import REACH_MARGIN_M
@@ -182,12 +182,11 @@ def _keys(d: Any, where: str, required: tuple, optional: tuple) -> None:
     if not isinstance(d, dict):
         raise DeploymentError(f"{where}: expected an object, got {type_name(d)}")
     allowed = required + optional
-    for key in d:
-        if key not in allowed:
-            raise DeploymentError(f"key {_at(where, key)!r} is unknown; expected only {', '.join(allowed)}")
-    for key in required:
-        if key not in d:
-            raise DeploymentError(f"key {_at(where, key)!r} is missing; expected keys {', '.join(required)}")
+    problem = key_problem(d, required, allowed)
+    if problem is not None:
+        kind, key = problem
+        expected = f"only {', '.join(allowed)}" if kind == "unknown" else f"keys {', '.join(required)}"
+        raise DeploymentError(f"key {_at(where, key)!r} is {kind}; expected {expected}")
 
 
 def _at(where: str, key: str) -> str:

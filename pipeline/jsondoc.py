@@ -4,7 +4,7 @@
 non-standard constants NaN / Infinity / -Infinity and numbers that overflow float64
 (1e999) anywhere in the document are refused with ``error`` (a DppError subclass) naming
 the key (``scan_finite``); so is invalid JSON (line and column). ``type_name`` names a value's JSON type in
-messages. Pure computation, no file I/O.
+messages; ``key_problem`` finds an object's first unknown or missing key. Pure computation, no file I/O.
 """
 
 from __future__ import annotations
@@ -71,6 +71,19 @@ def is_constant(v: Any) -> bool:
     """True for the marker of a non-standard constant (NaN, Infinity) left by
     ``parse_strict(..., scan=False)``; its text is ``v.text``."""
     return isinstance(v, _Constant)
+
+
+def key_problem(d: dict, required: tuple[str, ...], allowed: tuple[str, ...]) -> tuple[str, str] | None:
+    """The first problem with the keys of the object ``d``: ("unknown", key) for a key not in
+    ``allowed``, else ("missing", key) for a key of ``required`` that ``d`` lacks, else None
+    (each document words its own message)."""
+    for key in d:
+        if key not in allowed:
+            return "unknown", key
+    for key in required:
+        if key not in d:
+            return "missing", key
+    return None
 
 
 def check_header(doc: dict, fmt: str, version: int, error: type[Exception], what: str) -> None:

@@ -13,6 +13,7 @@ import math
 from typing import Any, NamedTuple
 
 from .errors import ConfigError
+from .jsondoc import key_problem
 
 
 class Box(NamedTuple):
@@ -74,12 +75,11 @@ def workspace_from_dict(data: Any) -> Workspace:
     out: list[Box] = []
     for i, b in enumerate(boxes):
         base = f"workspace.boxes[{i}]"
-        for key in b:
-            if key not in _BOX_KEYS:
-                raise ConfigError(f"config key '{base}.{key}' is unknown; allowed keys in a box: {', '.join(_BOX_KEYS)}")
-        for key in _BOX_KEYS:
-            if key not in b:
-                raise ConfigError(f"config key '{base}.{key}' is missing; a box needs {', '.join(_BOX_KEYS)}")
+        problem = key_problem(b, _BOX_KEYS, _BOX_KEYS)
+        if problem is not None:
+            kind, key = problem
+            told = "allowed keys in a box:" if kind == "unknown" else "a box needs"
+            raise ConfigError(f"config key '{base}.{key}' is {kind}; {told} {', '.join(_BOX_KEYS)}")
         name = b["name"]
         if not isinstance(name, str) or not name or not set(name) <= _NAME_CHARS or len(name) > 64:
             raise ConfigError(f"config key '{base}.name': expected 1-64 characters of a-z, 0-9, _ and -, got {name!r}")

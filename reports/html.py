@@ -32,7 +32,8 @@ import pandas as pd
 
 from ingest import atomic
 from ingest.strictjson import jsonable
-from pipeline.errors import ConfigError
+from ingest.thresholds import ThresholdsFile, read_thresholds
+from pipeline.errors import ConfigError, ThresholdsError
 from pipeline.version import __version__
 
 from . import tables as T
@@ -136,9 +137,10 @@ def _read_json(path: str | os.PathLike, what: str) -> tuple[Path, Any]:
 
 
 def _read_inputs(compare: Sequence[str | os.PathLike], fit: str | os.PathLike | None
-                 ) -> tuple[list[tuple[str, Any]], dict | None, str]:
+                 ) -> tuple[list[tuple[str, Any]], ThresholdsFile | None, str]:
     """The comparison documents as (file name, document), each checked, and the fitted
-    thresholds document with its label (None, "" without --fit)."""
+    thresholds file, read strictly (``ingest.thresholds``: ThresholdsError naming the file
+    and the key), with its label (None, "" without --fit)."""
     cmp_docs: list[tuple[str, Any]] = []
     for path in compare:
         p, doc = _read_json(path, "comparison file")
@@ -149,10 +151,10 @@ def _read_inputs(compare: Sequence[str | os.PathLike], fit: str | os.PathLike | 
         cmp_docs.append((p.name, doc))
     if fit is None:
         return cmp_docs, None, ""
-    fp, fit_doc = _read_json(fit, "thresholds file")
-    if not isinstance(fit_doc, dict):
-        raise ConfigError(f"{fp}: expected a JSON object (a thresholds file)")
-    return cmp_docs, fit_doc, fp.name
+    try:
+        return cmp_docs, read_thresholds(fit), Path(fit).name
+    except ThresholdsError as exc:  # a bad input file: a usage error of the command (exit 2)
+        raise ConfigError(str(exc)) from None
 
 
 def _select(source: Source, runs: Sequence[str] | None) -> tuple[list[str] | None, pd.DataFrame, pd.DataFrame]:
@@ -229,7 +231,7 @@ def build_report(source: Source, out_dir: str | os.PathLike, *, runs: Sequence[s
         raise ConfigError(f"{out}: exists and is not a folder")
     if max_traces < 0 or max_table_rows < 1:
         raise ConfigError("max_traces must be >= 0 and max_table_rows >= 1")
-    cmp_docs, fit_doc, fit_label = _read_inputs(compare, fit)
+    cmp_docs, fit_file, fit_label = _read_inputs(compare, fit)
     selected, runs_df, ep = _select(source, runs)
     audit, audit_note = _audit(source, selected)
     ctx = ReportContext(source, selected, runs_df, ep, FigureNumbers(), {"source": source.label, "kind": source.kind},
@@ -244,7 +246,7 @@ def build_report(source: Source, out_dir: str | os.PathLike, *, runs: Sequence[s
     tick(1)
     sections.append(errors_section(ctx))
     tick(1)
-    sections.append(fits_section(ctx, fit_doc, fit_label))
+    sections.append(fits_section(ctx, fit_file, fit_label))
     tick(1)
     sections.append(compare_section(ctx, cmp_docs))
     tick(1)

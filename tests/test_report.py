@@ -281,7 +281,11 @@ def test_cli_report_json_and_errors(data, tmp_path, capsys):
     bad.write_text('{"x": 1}')
     assert main(["report", str(data["ds"]), "--out", str(out), "--compare", str(bad)]) == 2
     assert main(["report", str(data["ds"]), "--out", str(out), "--fit", str(tmp_path / "missing.json")]) == 2
+    lenient = tmp_path / "lenient.json"  # K1-K4 without the document's format: refused by the one strict reader
+    lenient.write_text('{"thresholds": {"K1": 8.0, "K2": 0.1, "K3": 0.5, "K4": 2.0}}')
+    assert main(["report", str(data["ds"]), "--out", str(out), "--fit", str(lenient)]) == 2
     err = capsys.readouterr().err
+    assert f"{lenient}: " in err and "format" in err
     assert "no such file or folder" in err and "not JSON" in err and "not a dpp evaluate or simulate" in err
     assert main(["report", str(data["ds"]), "--out", str(out)]) == 0
     printed = capsys.readouterr().out

@@ -6,28 +6,31 @@ from __future__ import annotations
 
 import json
 import math
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import pandas as pd
 
-from pipeline.errors import DppError
+from pipeline.errors import DppError, ThresholdsError
+from pipeline.thresholdsfile import load_thresholds
 
 from .. import figures as F
 from .. import tables as T
 from ..primitives import Section, esc, flatten, fmt, kv_html, pct, table_html
 from .context import ReportContext
 
+if TYPE_CHECKING:
+    from ingest.thresholds import ThresholdsFile
 
-def thresholds_of(text: str) -> dict[str, float] | None:
-    """K1-K4 of a thresholds document (or of its "thresholds" object), None unless all four
-    are finite and positive."""
+
+def thresholds_of(text: str) -> tuple[dict[str, float] | None, str]:
+    """(K1-K4, "") of a recorded thresholds document, or (None, why not) when it is not a
+    valid one: the one strict parser of thresholds documents
+    (``pipeline.thresholdsfile.load_thresholds``) decides."""
     try:
-        doc = json.loads(text)
-        th = doc.get("thresholds", doc)
-        vals = {k: float(th[k]) for k in T.THRESHOLD_KEYS}
-        return vals if all(math.isfinite(v) and v > 0 for v in vals.values()) else None
-    except (ValueError, TypeError, KeyError, AttributeError):
-        return None
+        th, _version, _sha = load_thresholds(text)
+    except ThresholdsError as exc:
+        return None, str(exc)
+    return {k: float(v) for k, v in th._asdict().items()}, ""
 
 
 def deployment_of(config_json: str):
@@ -134,16 +137,19 @@ def prepares_block(th: dict[str, float], config_json: str, title: str) -> tuple[
     return txt + "</figcaption></figure>", warn
 
 
-def _in_force(runs_df: pd.DataFrame) -> list[tuple[dict[str, float], str, int, str]]:
+def _in_force(runs_df: pd.DataFrame, notes: list[str]) -> list[tuple[dict[str, float], str, int, str]]:
     """The distinct thresholds in force (per thresholds file and deployment): (K1-K4, a
-    run's config_json, number of runs, sha256 prefix)."""
+    run's config_json, number of runs, sha256 prefix). Runs whose recorded thresholds are
+    not a valid document (a rig bag without them) are counted in ``notes``, with the reason."""
     in_force = []
     if len(runs_df):
         dep_key = runs_df["config_json"].astype(str).map(_deployment_key)
         for (text, _dk), g in runs_df.groupby([runs_df["thresholds_json"].astype(str), dep_key], sort=False):
-            th = thresholds_of(text)
+            th, why = thresholds_of(text)
             if th is not None:
                 in_force.append((th, str(g["config_json"].iloc[0]), len(g), str(g["thresholds_sha256"].iloc[0])[:12]))
+            else:
+                notes.append(f"{len(g)} run(s) record no valid thresholds ({why or 'none'})")
     return in_force
 
 
@@ -177,14 +183,15 @@ def _fit_target(fit_doc: dict | None) -> float | None:
     return None
 
 
-def fits_section(ctx: ReportContext, fit_doc: dict | None, fit_label: str) -> Section:
+def fits_section(ctx: ReportContext, fit_file: ThresholdsFile | None, fit_label: str) -> Section:
+    """The section; ``fit_file`` is the fitted thresholds file (``dpp report --fit``), read
+    and validated by ``ingest.thresholds.read_thresholds``."""
     s = Section("fits", "Threshold fits")
-    notes = []
-    in_force = _in_force(ctx.runs_df)
+    notes: list[str] = []
+    in_force = _in_force(ctx.runs_df, notes)
     rows = [{"thresholds": f"in force ({n} run(s), sha256 {sha})", **th} for th, _, n, sha in in_force]
-    fitted = thresholds_of(json.dumps(fit_doc)) if fit_doc is not None else None
-    if fit_doc is not None and fitted is None:
-        notes.append(f"{fit_label}: no valid thresholds in the file")
+    fit_doc = json.loads(fit_file.text) if fit_file is not None else None
+    fitted = ({k: float(v) for k, v in fit_file.thresholds._asdict().items()} if fit_file is not None else None)
     if fitted is not None:
         rows.append({"thresholds": f"fitted ({fit_label})", **fitted})
     if rows:
