@@ -20,7 +20,7 @@ import contextlib
 import os
 import socket
 import uuid
-from typing import Iterator
+from typing import Callable, Iterator
 
 import pyarrow as pa
 import pyarrow.parquet as pq
@@ -52,12 +52,18 @@ def fsync(path: str | os.PathLike) -> None:
 
 
 @contextlib.contextmanager
-def replacing(path: str | os.PathLike) -> Iterator[str]:
+def replacing(path: str | os.PathLike, same: Callable[[str, str], bool] | None = None) -> Iterator[str]:
     """Yield a temporary path beside ``path``; when the block ends normally the file
-    written there is fsynced and renamed over ``path``, otherwise it is removed."""
+    written there is fsynced and renamed over ``path``, otherwise it is removed.
+    ``same(old, new)``: when ``path`` exists and it says the two files hold the same
+    content, the new file is removed instead and ``path`` stays as it was (a re-run that
+    makes the same result writes nothing, for formats whose bytes carry a clock)."""
     tmp = temporary_name(path)
     try:
         yield tmp
+        if same is not None and os.path.isfile(path) and same(os.fspath(path), tmp):
+            os.remove(tmp)
+            return
         fsync(tmp)
         os.replace(tmp, path)
     except BaseException:

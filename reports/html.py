@@ -19,6 +19,7 @@ grow with the data; the per-episode table is capped at ``max_table_rows`` rows.
 
 from __future__ import annotations
 
+import re
 import dataclasses
 import hashlib
 import json
@@ -258,6 +259,19 @@ def build_report(source: Source, out_dir: str | os.PathLike, *, runs: Sequence[s
                         time.perf_counter() - t_start, ctx.notes)
 
 
+MADE_ON = re.compile(r"made by dpp [^<]* on \d{4}-\d\d-\d\d \d\d:\d\d:\d\d")
+"""The page's line that says when it was made (the one part of it that is not a result)."""
+
+
+def _same_page(path: Path, page: str) -> bool:
+    """Whether the page at ``path`` is ``page`` but for the time it was made."""
+    try:
+        old = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError):
+        return False
+    return MADE_ON.sub("", old) == MADE_ON.sub("", page)
+
+
 def _write(ctx: ReportContext, sections: list[Section], out: Path, title: str | None) -> tuple[Path, int]:
     """Write index.html, summary.json and the assets; (the page's path, the folder's size)."""
     notes = ctx.notes
@@ -276,10 +290,11 @@ def _write(ctx: ReportContext, sections: list[Section], out: Path, title: str | 
     out.mkdir(parents=True, exist_ok=True)
     write_assets(out)
     index = out / "index.html"
-    atomic.write_text(index, page)
+    if not _same_page(index, page):  # a re-run that makes the same page writes nothing
+        atomic.write_text(index, page)
     ctx.summary["notes"] = notes
     ctx.summary["sections"] = manifest
-    atomic.write_text(out / "summary.json", json.dumps(jsonable(ctx.summary), indent=1, allow_nan=False, default=str))
+    atomic.update_text(out / "summary.json", json.dumps(jsonable(ctx.summary), indent=1, allow_nan=False, default=str))
     size = sum(p.stat().st_size for p in [index, out / "summary.json"] + [out / "assets" / a for a in ASSETS])
     return index, size
 

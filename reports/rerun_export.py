@@ -249,7 +249,7 @@ def export_rrd(data: RunData, out: str | os.PathLike, *, episodes: Sequence[int]
     focus, why = _focus(data, episodes, audit)
     cams_present = [c for c in CAMERAS if c in stereo]
     bp = _blueprint(focus, cams_present, tab["relabel"] is not None)
-    with atomic.replacing(out) as tmp:
+    with atomic.replacing(out, same=same_recording) as tmp:
         rec.save(tmp, default_blueprint=bp)
         try:
             rows, nframes, notes = _write(rec, data, tab, eps_df, chosen, episodes, frames, rob, dep, stereo,
@@ -265,6 +265,40 @@ def export_rrd(data: RunData, out: str | os.PathLike, *, episodes: Sequence[int]
         subprocess.Popen([exe if os.path.exists(exe) else "rerun", out], start_new_session=True)
     return ExportResult(out, rid, chosen, rows, {k: v for k, v in nframes.items() if v}, time.perf_counter() - t_start,
                         os.path.getsize(out), focus, why, notes)
+
+
+def rrd_content_digest(path: str | os.PathLike) -> str:
+    """The content of a Rerun recording: its chunks (entity, static or not, every column)
+    and its blueprints' count, without the row ids and the recording's start time, which
+    are the wall clock's. Two exports of the same run and options have the same digest."""
+    import hashlib
+
+    import pyarrow as pa
+    from rerun.chunk import RrdReader
+
+    h = hashlib.sha256()
+    reader = RrdReader(os.fspath(path))
+    for chunk in reader.store().stream():
+        batch = chunk.to_record_batch()
+        keep = [i for i, n in enumerate(batch.schema.names)
+                if n != "rerun.controls.RowId" and not n.startswith("RecordingInfo:start_time")]
+        plain = pa.RecordBatch.from_arrays([batch.column(i) for i in keep], names=[batch.schema.names[i] for i in keep])
+        h.update(chunk.entity_path.encode() + (b"S" if chunk.is_static else b"T"))
+        sink = pa.BufferOutputStream()
+        with pa.ipc.new_stream(sink, plain.schema) as w:
+            w.write_batch(plain)
+        h.update(sink.getvalue().to_pybytes())
+    h.update(str(len(reader.blueprints())).encode())
+    return h.hexdigest()
+
+
+def same_recording(old: str, new: str) -> bool:
+    """Whether two .rrd files hold the same content (``rrd_content_digest``); a file that
+    cannot be read as a recording is not the same."""
+    try:
+        return rrd_content_digest(old) == rrd_content_digest(new)
+    except Exception:  # a damaged or foreign file at the output path: replace it
+        return False
 
 
 def _write(rec, data: RunData, tab: dict, eps_df, chosen: list[int], episodes, frames: bool, rob, dep, stereo,

@@ -16,7 +16,9 @@ through the command line on tiny seeded inputs and must keep four promises:
    (``dpp evaluate``), is refused and writes nothing.
 
 What a stage writes that is not a result (the report page's making time, a Rerun
-recording's start time and row ids) is named in its ``Stage`` record with the reason.
+recording's start time and row ids) is left out of the comparison of two runs (promise
+1); a re-run that makes the same content writes nothing at all (promise 4: the report and
+the view compare the content before they replace a file).
 """
 from __future__ import annotations
 
@@ -29,7 +31,6 @@ from pathlib import Path
 from typing import Callable
 
 import numpy as np
-import pyarrow as pa
 import pytest
 
 from dpp.cli import main
@@ -37,6 +38,7 @@ from ingest import tables as tb
 from ingest.dataset import Dataset
 from ingest.recording import channels as ch
 from ingest.thresholds import read_thresholds
+from reports.rerun_export import rrd_content_digest
 from test_golden import table_digest
 
 SEED = 11
@@ -117,28 +119,6 @@ def _files(folder: Path) -> dict[str, tuple[int, int, str]]:
             for p in sorted(folder.rglob("*")) if p.is_file()}
 
 
-def _rrd_digest(path: Path) -> str:
-    """The content of a Rerun recording: its chunks (entity, static or not, every column)
-    without the row ids and the recording's start time, which are the wall clock's."""
-    from rerun.chunk import RrdReader
-
-    h = hashlib.sha256()
-    reader = RrdReader(path)
-    for chunk in reader.store().stream():
-        batch = chunk.to_record_batch()
-        keep = [i for i, n in enumerate(batch.schema.names)
-                if n != "rerun.controls.RowId" and not n.startswith("RecordingInfo:start_time")]
-        plain = pa.RecordBatch.from_arrays([batch.column(i) for i in keep],
-                                           names=[batch.schema.names[i] for i in keep])
-        h.update(chunk.entity_path.encode() + (b"S" if chunk.is_static else b"T"))
-        sink = pa.BufferOutputStream()
-        with pa.ipc.new_stream(sink, plain.schema) as w:
-            w.write_batch(plain)
-        h.update(sink.getvalue().to_pybytes())
-    h.update(str(len(reader.blueprints())).encode())
-    return h.hexdigest()
-
-
 _MADE_ON = re.compile(rb"made by dpp [^<]* on \d{4}-\d\d-\d\d \d\d:\d\d:\d\d")
 
 
@@ -146,7 +126,7 @@ def _file_digest(p: Path) -> str:
     """A file's content: a Rerun recording by its chunks, the report page without the time
     it was made, anything else by its bytes."""
     if p.suffix == ".rrd":
-        return _rrd_digest(p)
+        return rrd_content_digest(p)
     data = p.read_bytes()
     if p.suffix == ".html":
         data = _MADE_ON.sub(b"made by dpp", data)
@@ -190,7 +170,6 @@ class Stage:
     copy: str | None = None
     tables: tuple[str, ...] = ()
     rerun: str = "unchanged"
-    rewrites: dict[str, str] = dataclasses.field(default_factory=dict)
 
 
 def _simulate(i, folder, again):
@@ -229,14 +208,10 @@ STAGES = [
     Stage("fit", _fit, copy="probes", tables=("invocations",)),
     Stage("evaluate", _evaluate, rerun="refused"),
     Stage("report", lambda i, f, again: _dpp(["report", i["relabelled"], "--out", f / "rep", "--quiet"]),
-          inputs=("relabelled",),
-          rewrites={"rep/index.html": "the page says when it was made (compared without that line)",
-                    "rep/summary.json": "written again on every run (the same bytes)"}),
+          inputs=("relabelled",)),
     Stage("view", lambda i, f, again: _dpp(["view", sorted(i["recordings"].glob("*.mcap"))[0], "--dataset",
                                             i["relabelled"], "--out", f / "run.rrd", "--json"]),
-          inputs=("recordings", "relabelled"),
-          rewrites={"run.rrd": "a Rerun recording's row ids and start time are the wall clock's (compared "
-                               "without them)"}),
+          inputs=("recordings", "relabelled")),
 ]
 BY_NAME = {s.name: s for s in STAGES}
 
@@ -333,7 +308,6 @@ def test_running_again_writes_nothing(name, request, root, capsys):
     stage = BY_NAME[name]
     folder, inputs = _produce(stage, request, root / "rerun")
     before = _files(folder)
-    kept = {k: _file_digest(folder / k) for k in stage.rewrites}
     capsys.readouterr()
     rc = stage.run(inputs, folder, True)
     if stage.rerun == "refused":
@@ -343,6 +317,4 @@ def test_running_again_writes_nothing(name, request, root, capsys):
     after = _files(folder)
     assert sorted(after) == sorted(before), f"{name}: a re-run added or removed files"
     changed = sorted(k for k in before if before[k] != after[k])
-    assert set(changed) <= set(stage.rewrites), f"{name}: a re-run wrote {sorted(set(changed) - set(stage.rewrites))}"
-    for k in stage.rewrites:  # what a re-run writes again holds the same content
-        assert _file_digest(folder / k) == kept[k], f"{name}: a re-run changed the content of {k}"
+    assert not changed, f"{name}: a re-run wrote {changed}"
