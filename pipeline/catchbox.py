@@ -89,14 +89,32 @@ def _passes(k: np.ndarray, n: np.ndarray, target: float, z: float) -> np.ndarray
 
 def _best_box(ev: dict[str, np.ndarray], grids: list[np.ndarray], min_bounds) -> tuple[int, int, int] | None:
     """Indices of the valid grid box of largest volume above ``min_bounds``; None if none."""
+    top = _top_boxes(ev, grids, min_bounds, 1, 0)
+    return top[0] if top else None
+
+
+def _top_boxes(ev: dict[str, np.ndarray], grids: list[np.ndarray], min_bounds, count: int,
+               apart: int) -> list[tuple[int, int, int]]:
+    """Indices of up to ``count`` valid grid boxes above ``min_bounds``, largest volume first,
+    each more than ``apart`` grid steps (in some feature) from every box taken before it:
+    the starts of the fine search, in distinct corners of the valid region (its validity is
+    not monotone, so the largest coarse box need not lie near the largest fine one)."""
     above = ((grids[0] > min_bounds[0])[:, None, None] & (grids[1] > min_bounds[1])[None, :, None]
              & (grids[2] > min_bounds[2])[None, None, :])
     ok = ev["ok"] & above
     if not ok.any():
-        return None
+        return []
     vol = grids[0][:, None, None] * grids[1][None, :, None] * grids[2][None, None, :]
-    best = np.unravel_index(int(np.argmax(np.where(ok, vol, -1.0))), vol.shape)
-    return tuple(int(v) for v in best)
+    cand = np.flatnonzero(ok.ravel())
+    cand = cand[np.argsort(-vol.ravel()[cand], kind="stable")]
+    taken: list[tuple[int, int, int]] = []
+    for flat in cand:
+        box = tuple(int(v) for v in np.unravel_index(int(flat), vol.shape))
+        if all(max(abs(a - b) for a, b in zip(box, t)) > apart for t in taken):
+            taken.append(box)
+            if len(taken) == count:
+                break
+    return taken
 
 
 def _local_grid(bound: float, hi: float, shell: float, steps: int, down: float, up: float) -> np.ndarray:
@@ -129,9 +147,11 @@ def fit_catch_box(phi: np.ndarray, kappa: np.ndarray, eta: np.ndarray, success: 
     K3, K4), e.g. K4 above the energy of juggle's goal so that juggle keeps preparing catch.
 
     The search is coarse to fine: every box of a geometric grid over the data (``cfg.grid``
-    bounds per feature), then, around the best box so far, every box of a finer grid
-    (``cfg.refine_steps`` steps per shell factor, bounds from 0.75 to 1.35 times the best),
-    repeated while the best box grows (at most ``cfg.refine_rounds`` times)."""
+    bounds per feature), then, from each of the ``cfg.refine_starts`` largest valid coarse
+    boxes that lie more than a shell factor apart, every box of a finer grid around the
+    best box so far (``cfg.refine_steps`` steps per shell factor, bounds from 0.75 to 1.35
+    times the best), repeated while it grows (at most ``cfg.refine_rounds`` times); the
+    largest box found from any start is the fit."""
     cols = {"phi_m": np.asarray(phi, float), "kappa_mps": np.asarray(kappa, float),
             "eta_jpkg": np.asarray(eta, float)}
     success = np.asarray(success, dtype=bool)
@@ -143,8 +163,8 @@ def fit_catch_box(phi: np.ndarray, kappa: np.ndarray, eta: np.ndarray, success: 
         grids.append(g)
         m.append(mm)
     ev = _grid_boxes(x, success, grids, m, cfg, local=False)
-    best = _best_box(ev, grids, min_bounds)
-    if best is None:
+    starts = _top_boxes(ev, grids, min_bounds, cfg.refine_starts, max(m))
+    if not starts:
         if not ev["ok"].any():
             if ev["shell_ok"].any():
                 vol = grids[0][:, None, None] * grids[1][None, :, None] * grids[2][None, None, :]
@@ -159,9 +179,20 @@ def fit_catch_box(phi: np.ndarray, kappa: np.ndarray, eta: np.ndarray, success: 
                                     cfg))
         raise FitError(f"no valid catch box exceeds the required bounds K2 > {min_bounds[0]:.4g} m, "
                        f"K3 > {min_bounds[1]:.4g} m/s, K4 > {min_bounds[2]:.4g} J/kg")
-    bounds = [float(g[i]) for g, i in zip(grids, best)]
-    stats = {k: ev[k][best] for k in ("C", "K", "n_sh", "k_sh")}
     his = [float(np.max(v)) * (1 + 1e-9) + 1e-12 for v in x]
+    bounds, stats = max((_refine(x, success, [float(g[i]) for g, i in zip(grids, st)],
+                                 {k: ev[k][st] for k in ("C", "K", "n_sh", "k_sh")}, his, cfg, min_bounds)
+                         for st in starts), key=lambda r: float(np.prod(r[0])))
+    n, k, n_sh, k_sh = (int(stats[c]) for c in ("C", "K", "n_sh", "k_sh"))
+    return DomainFit({"k2_m": bounds[0], "k3_mps": bounds[1], "k4_jpkg": bounds[2]}, n, k,
+                     float(wilson_lower(k, n, cfg.confidence)), n_sh, k_sh, float(wilson_lower(k_sh, n_sh, cfg.confidence)))
+
+
+def _refine(x: list[np.ndarray], success: np.ndarray, bounds: list[float], stats: dict, his: list[float],
+            cfg: FitConfig, min_bounds) -> tuple[list[float], dict]:
+    """The fine search from one coarse box: every box of a finer grid around the best so far
+    (``cfg.refine_steps`` steps per shell factor, bounds from 0.75 to 1.35 times it), while
+    it grows (at most ``cfg.refine_rounds`` times). Returns (bounds, counts) of the best."""
     for _ in range(cfg.refine_rounds):
         lg = [_local_grid(b, hi, cfg.shell, cfg.refine_steps, 0.75, 1.35) for b, hi in zip(bounds, his)]
         lev = _grid_boxes(x, success, lg, [cfg.refine_steps] * 3, cfg, local=True)
@@ -173,6 +204,4 @@ def fit_catch_box(phi: np.ndarray, kappa: np.ndarray, eta: np.ndarray, success: 
             break
         bounds = new
         stats = {k: lev[k][lb] for k in ("C", "K", "n_sh", "k_sh")}
-    n, k, n_sh, k_sh = (int(stats[c]) for c in ("C", "K", "n_sh", "k_sh"))
-    return DomainFit({"k2_m": bounds[0], "k3_mps": bounds[1], "k4_jpkg": bounds[2]}, n, k,
-                     float(wilson_lower(k, n, cfg.confidence)), n_sh, k_sh, float(wilson_lower(k_sh, n_sh, cfg.confidence)))
+    return bounds, stats

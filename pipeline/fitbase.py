@@ -31,12 +31,14 @@ class FitConfig:
     grid: int = 48                # candidate bounds per feature (catch box, coarse search)
     refine_steps: int = 8         # fine search: steps per shell factor around the best coarse box
     refine_rounds: int = 3        # fine search: at most this many re-centred rounds (0: none)
+    refine_starts: int = 8        # fine search: from this many distinct large coarse boxes
     bootstrap: int = 100          # resamples for the K intervals (0: none)
 
     RANGES: ClassVar[dict[str, Range]] = {
         "target": Range(0.0, 1.0, open_lo=True, open_hi=True), "confidence": Range(0.5, 1.0, True, True),
         "shell": Range(0.0, 1.0, True, True), "min_evidence": at_least(1), "min_shell": at_least(1),
-        "grid": at_least(4), "refine_steps": at_least(1), "refine_rounds": at_least(0), "bootstrap": at_least(0)}
+        "grid": at_least(4), "refine_steps": at_least(1), "refine_rounds": at_least(0), "refine_starts": at_least(1),
+        "bootstrap": at_least(0)}
 
     def __post_init__(self) -> None:
         check(self, "fit", FitError)

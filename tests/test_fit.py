@@ -1,6 +1,8 @@
 """Threshold fitting against synthetic invocations with a known true domain."""
 
 
+import dataclasses
+
 import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
@@ -209,3 +211,41 @@ def test_any_fitted_domain_passes_its_own_tests(seed, target):
     assert inside.sum() == fit.n >= cfg.min_evidence and shell.sum() == fit.n_shell >= cfg.min_shell
     assert wilson_lower(d["success"][inside].sum(), inside.sum(), cfg.confidence) >= target
     assert wilson_lower(d["success"][shell].sum(), shell.sum(), cfg.confidence) >= target
+
+
+def _exhaustive_box_volume(d, cfg, size=18):
+    """The largest volume of a box on a quantile grid of the data (``size`` bounds per
+    feature) passing the fit's rule (``_box_rule_holds``): an independent sweep."""
+    grids = [np.quantile(d[k], np.linspace(0.05, 1.0, size)) * (1 + 1e-9) for k in ("phi_m", "kappa_mps", "eta_jpkg")]
+    best = 0.0
+    for k2 in grids[0]:
+        for k3 in grids[1]:
+            for k4 in grids[2]:
+                v = k2 * k3 * k4
+                if v > best and _box_rule_holds(d, {"k2_m": k2, "k3_mps": k3, "k4_jpkg": k4}, cfg):
+                    best = v
+    return best
+
+
+def test_fine_search_from_several_starts_matches_an_exhaustive_sweep():
+    """Success is high in the union of two boxes of different shapes (a wide-kappa one and
+    a long-eta one): the valid boxes form two lobes. The fine search refines the largest
+    coarse boxes of both (``refine_starts``): the fitted box passes the rule, is never
+    smaller than the one refined from the single largest coarse box, and is at least 0.95
+    of the largest box an exhaustive quantile-grid sweep finds under the same rule
+    (measured: 1.26 of it; the grid sweep is coarser). On the probes of
+    benchmarks/bench_fit_truth.py the single start stopped in the other lobe, at 0.85 of
+    the volume the eight starts find (0.517 against 0.611)."""
+    rng = np.random.default_rng(11)
+    n = 6000
+    phi, kappa, eta = rng.uniform(0, 0.15, n), rng.uniform(0, 0.6, n), rng.uniform(0, 16.0, n)
+    ins = ((phi < 0.06) & (kappa < 0.45) & (eta < 7.0)) | ((phi < 0.11) & (kappa < 0.18) & (eta < 13.0))
+    d = {"phi_m": phi, "kappa_mps": kappa, "eta_jpkg": eta, "success": rng.uniform(size=n) < np.where(ins, 0.99, 0.3)}
+    cfg = FitConfig(target=0.9)
+    cols = (d["phi_m"], d["kappa_mps"], d["eta_jpkg"], d["success"])
+    fit = fit_catch_box(*cols, cfg).bounds
+    one = fit_catch_box(*cols, dataclasses.replace(cfg, refine_starts=1)).bounds
+    assert _box_rule_holds(d, fit, cfg)
+    vol = np.prod(list(fit.values()))
+    assert vol >= np.prod(list(one.values())) * (1 - 1e-9)
+    assert vol >= 0.95 * _exhaustive_box_volume(d, cfg)
