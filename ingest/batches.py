@@ -35,7 +35,7 @@ VAR_COLS = VARIANCE_COLUMNS
 MODE_COLS = ("mode", "eta_jpkg", "phi_m", "kappa_mps", "switched")
 BLOB_COLS = ("u_px", "v_px", "mass", "found", "window_u_px", "window_v_px", "window_half_px")
 JOINT_COLS = tb.columns("joints")[3:]
-BATCH_TABLES = ("observer", "truth", "modes", "blobs", "joints", "control_inputs")
+BATCH_TABLES = ("observer", "truth", "modes", "blobs", "joints", "control_inputs", "behaviours")
 """Tables whose pieces are decoded batches: (episode, rows, columns)."""
 
 
@@ -77,6 +77,11 @@ def _batch_arrays(name: str, pieces: list) -> list:
         idx = np.repeat(np.arange(len(sc), dtype=np.int32), lens)
         return [ep, col("t_ns")] + [col(c) for c in MODE_COLS] + [pc.take(ver, pa.array(idx))] + \
             [np.repeat(np.array([s[j] for s in sc], np.float64), lens) for j in range(1, 5)]
+    if name == "behaviours":
+        names = pa.array(list(pieces[0][2]["_names"]), pa.string())
+        b = col("behaviour")
+        return [ep, col("t_ns"), b, pc.take(names, pa.array(b.astype(np.int32)))] + \
+            [col(c) for c in ("eta_jpkg", "phi_m", "kappa_mps", "switched")]
     if name == "blobs":
         cams = np.concatenate([np.full(k, c["_camera"], np.int32) for _, k, c in pieces])
         return [ep, _cameras(cams), col("t_ns")] + [col(c) for c in BLOB_COLS]

@@ -25,6 +25,8 @@ become visible. Returns an ``ingest.extraction.Extraction``.
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 
 from ingest import reconcile
@@ -47,7 +49,7 @@ from pipeline.errors import RecordingError
 
 TOPIC_TABLE = {
     ch.OBSERVER_STATE: "observer", ch.TRUTH_STATE: "truth", ch.CONTROLLER_MODE: "modes",
-    ch.CONTROL_INPUT: "control_inputs",
+    ch.CONTROL_INPUT: "control_inputs", ch.CONTROLLER_BEHAVIOUR: "behaviours",
     ch.LEFT_BLOBS: "blobs", ch.RIGHT_BLOBS: "blobs", ch.ROBOT_JOINTS: "joints",
     ch.MIC_IMPACTS: "impacts", ch.TRUTH_IMPACTS: "truth_impacts", ch.TRUTH_POKES: "pokes",
     ch.EPISODE: "episodes", ch.LEFT_IMAGE: "frames", ch.RIGHT_IMAGE: "frames", ch.ROBOT_PADDLE: "paddle",
@@ -72,6 +74,7 @@ class _Extractor(ScanPass):
         self.buffers = Buffers(self.files, self._run_id)
         self.bulk = BulkRows(self.tally, self.buffers, self.channels)
         self.run_meta: RunMetadata | None = None
+        self.behaviour_names: tuple[str, ...] = ()  # dpp.run's, with a /controller/behaviour channel
         self.attachments = 0
         self.data_crc_ok = True
         self.summary_crc_ok = True
@@ -85,6 +88,12 @@ class _Extractor(ScanPass):
         schema = self.schemas.get(rec.schema_id)
         self.channels[rec.id] = register(rec.topic, schema.name if schema is not None else "", rec.message_encoding,
                                          rec.metadata)
+        if rec.topic == ch.CONTROLLER_BEHAVIOUR:  # the behaviour names of the run's deployment, which it indexes
+            text = self.run_meta.behaviour_names if self.run_meta is not None else ""
+            if not text:
+                raise ContractError(f"{ch.CONTROLLER_BEHAVIOUR} in a recording whose {ch.METADATA_RUN} has no "
+                                    "behaviour_names (no deployment)")
+            self.behaviour_names = tuple(json.loads(text))
         self.topic_of[rec.id] = rec.topic
 
     def on_metadata(self, rec: MetadataRec) -> None:
@@ -130,7 +139,12 @@ class _Extractor(ScanPass):
         info = self.channels.get(cid)
         if info is None:
             raise Undecodable(f"message on channel id {cid} before its channel record ({where})")
-        return decode(info, data, log_time)
+        item = decode(info, data, log_time)
+        if info.topic == ch.CONTROLLER_BEHAVIOUR and item.cols["mode"].size \
+                and int(item.cols["mode"].max()) >= len(self.behaviour_names):
+            raise Undecodable(f"{info.topic}: behaviour index {int(item.cols['mode'].max())} beyond the run's "
+                              f"{len(self.behaviour_names)} behaviour_names (dpp.run) ({where})")
+        return item
 
     # -- accepting (phase 2: cannot fail) --------------------------------------------------------
 
@@ -209,6 +223,10 @@ class _Extractor(ScanPass):
             cols["finite"] = finite
             table = "observer" if topic == ch.OBSERVER_STATE else "truth"
             tally.count(e, C_OBSERVER if topic == ch.OBSERVER_STATE else C_TRUTH, n)
+        elif kind == K_MODE and topic == ch.CONTROLLER_BEHAVIOUR:
+            cols["behaviour"] = cols.pop("mode").astype(np.int8)
+            cols["_names"] = self.behaviour_names
+            table = "behaviours"
         elif kind == K_MODE:
             cols["mode"] = cols["mode"].astype(np.int8)
             table = "modes"

@@ -77,6 +77,15 @@ _COLUMNS: dict[str, list[tuple[str, pa.DataType]]] = {
         ("mode", _I8), ("eta_jpkg", _F64), ("phi_m", _F64), ("kappa_mps", _F64), ("switched", _B),
         ("thresholds_version", _S), ("k1_jpkg", _F64), ("k2_m", _F64), ("k3_mps", _F64), ("k4_jpkg", _F64),
     ],
+    # runs of a deployment file (/controller/behaviour): the behaviour that ran at each mode
+    # sample (its index in the run's behaviour names, dpp.run behaviour_names: priority order,
+    # then "hold"; and its name), the features about that behaviour's own goal point (NaN for
+    # hold), switched where the behaviour changed. No rows for runs of a thresholds file,
+    # whose behaviour is the mode (palm, catch, juggle)
+    "behaviours": [
+        ("run_id", _S), ("episode", _I64), ("t_ns", _I64), ("behaviour", _I8), ("behaviour_name", _S),
+        ("eta_jpkg", _F64), ("phi_m", _F64), ("kappa_mps", _F64), ("switched", _B),
+    ],
     # the control step's input at every servo tick: step time, time of the newest measurement in
     # the estimate, the estimate for the step time, the observer's validity flag
     # (float64, not float32: a replay through the live controller reproduces the recorded modes

@@ -38,6 +38,8 @@ OBSERVER_STATE_DTYPE = np.dtype([  # the observer's posterior after each deliver
 MODE_DTYPE = np.dtype([      # the controller's mode and features (every 17th tick and at switches)
     ("t_s", "f8"), ("mode", "i8"), ("eta_jpkg", "f8"), ("phi_m", "f8"), ("kappa_mps", "f8"),
     ("switched", "?"),
+    ("behaviour", "i8"),       # the row of the behaviour table that ran (-1: hold); with the default
+                               # palm/catch/juggle deployment one row per mode
 ])
 BLOB_DTYPE = np.dtype([      # one camera's window-manager detection per frame
     ("t_s", "f8"), ("uv_px", "f8", (2,)), ("mass", "f8"), ("found", "?"),

@@ -54,6 +54,7 @@ STATE_DTYPE = np.dtype([
     ("q", "f8", (3,)), ("qd", "f8", (3,)),  # measured joints [rad], [rad/s]
     ("qr", "f8", (3,)), ("qdr", "f8", (3,)),  # commanded reference
     ("mode", "i8"),
+    ("behaviour", "i8"),       # row of the behaviour table that ran (-1: hold)
     ("frame_k", "i8"),         # index of the next frame to capture
     ("pend_t", "f8", (PEND_QUEUE,)), ("pend_X", "f8", (PEND_QUEUE, 3)), ("pend_ok", "i8", (PEND_QUEUE,)),
     ("n_pend", "i8"),          # stereo measurements waiting for their latency
@@ -306,11 +307,14 @@ def _control(s, ob, ctl, t: float, phys, robot, obsp, dep, law, perfect: bool, f
         qr[j] = cs.qr[j]
         qdr[j] = cs.qdr[j]
     switched = mode != s.mode
+    behaviour_switched = cs.behaviour != s.behaviour  # another row of the same law: a mode sample too
     s.mode = mode
-    if switched or s.tick % 17 == 0:
+    s.behaviour = cs.behaviour
+    if switched or behaviour_switched or s.tick % 17 == 0:
         mi = push(mode_log, counts, C_MODE)
         mi.t_s = t
         mi.mode = mode
+        mi.behaviour = cs.behaviour
         mi.eta_jpkg = cs.feat[0]
         mi.phi_m = cs.feat[1]
         mi.kappa_mps = cs.feat[2]

@@ -139,6 +139,7 @@ class EpisodeRunner:
         s.q[:] = law.home_q_rad
         s.qr[:] = s.q
         s.mode = HOLD
+        s.behaviour = -1
         s.hold_start = -1.0
         s.time_to_rest = math.nan
         s.next_poke = self._exp(cfg.pokes.rate_hz)

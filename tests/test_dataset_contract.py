@@ -165,7 +165,7 @@ def test_dataset_json_gives_dtype_and_unit_of_every_column(made):
         assert [c["dtype"] for c in cols] == [str(f.type) for f in schema]
         for c in cols:
             numeric = c["dtype"] not in ("string", "bool")
-            unitless_ids = {"episode", "seed", "mode", "kind", "outcome_code", "epoch"}
+            unitless_ids = {"episode", "seed", "mode", "behaviour", "kind", "outcome_code", "epoch"}
             if numeric and c["name"] not in unitless_ids:
                 assert c["unit"], (table, c)  # every measured quantity says its unit
             if not numeric:

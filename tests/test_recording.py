@@ -75,6 +75,8 @@ METADATA = RunMetadata(
     config_json=json.dumps({"physics": {"restitution": 0.7}}),
     thresholds_json=json.dumps({"version": 1, "K1_jpkg": 1.0}),
     created_by="tests/test_recording.py",
+    deployment_json=json.dumps({"format": "dpp.deployment"}),  # what the recorder stores, not parsed here
+    behaviour_names=json.dumps(["palm", "juggle", "juggle_far", "hold"]),
 )
 
 
@@ -144,7 +146,7 @@ def write_session(path, frame_encoding: str = "raw", seed: int = 0, **open_optio
             t_obs_all = np.arange(start, end, OBS_DT, dtype=np.int64)
             t_joint_all = np.arange(start, end, JOINT_DT, dtype=np.int64)
             t_paddle_all = np.arange(start, end, PADDLE_DT, dtype=np.int64)
-            last_mode = None
+            last_mode = last_beh = None
             for a in range(start, end, 250 * MS):  # 250 ms slabs, as a simulator loop would
                 b = min(a + 250 * MS, end)
                 t = t_obs_all[(t_obs_all >= a) & (t_obs_all < b)]
@@ -180,6 +182,17 @@ def write_session(path, frame_encoding: str = "raw", seed: int = 0, **open_optio
                     switched = rng.random(n) < 0.1
                     rec.add_modes(episode, t, mode, feats[0], feats[1], feats[2], switched, **kw)
                 last_mode = int(mode[-1]) if n else last_mode
+                # behaviours (a deployment's run): switched computed against the episode's previous sample
+                beh = rng.integers(0, 4, n)
+                bfeats = rng.normal(size=(3, n))
+                rec.add_behaviours(episode, t, beh, bfeats[0], bfeats[1], bfeats[2])
+                bprev = np.concatenate([[beh[0] if last_beh is None else last_beh], beh[:-1]])
+                last_beh = int(beh[-1]) if n else last_beh
+                exp.add_batch(ch.CONTROLLER_BEHAVIOUR, {"episode": episode, "thresholds_version":
+                                                        METADATA.deployment_sha256[:12], "k1_jpkg": 0.0, "k2_m": 0.0,
+                                                        "k3_mps": 0.0, "k4_jpkg": 0.0}, dict(
+                    t_ns=t, mode=beh.astype(np.uint32), eta_jpkg=bfeats[0], phi_m=bfeats[1], kappa_mps=bfeats[2],
+                    switched=beh != bprev))
                 exp.add_batch(ch.CONTROLLER_MODE, {"episode": episode, **kw}, dict(
                     t_ns=t, mode=mode.astype(np.uint32), eta_jpkg=feats[0], phi_m=feats[1], kappa_mps=feats[2],
                     switched=switched))

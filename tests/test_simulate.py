@@ -331,13 +331,14 @@ def test_valid_overrides_take_effect(tmp_path, capsys):
 
 @pytest.fixture(scope="module")
 def full_recording(tmp_path_factory):
-    """One short episode with frames (JPEG) and pokes, so that every channel is present."""
+    """One short episode with frames (JPEG) and pokes, under the default deployment file (so that
+    /controller/behaviour is there too), so that every channel is present."""
     base = tmp_path_factory.mktemp("full")
     cfg = base / "short.toml"
     cfg.write_text("[episode]\ntimeout_s = 3.0\n")
     out = base / "rec"
     rc = main(["simulate", "--episodes", "1", "--seed", "7", "--out", str(out), "--pokes", "3", "--config", str(cfg),
-               "--quiet"])
+               "--deployment", "fixtures/deployment_default.json", "--quiet"])
     assert rc == 0
     (path,) = out.glob("*.mcap")
     return path
@@ -385,6 +386,10 @@ def test_embedded_schemas_alone_decode_every_channel(full_recording):
     assert modes.size and np.all((modes >= 0) & (modes <= 3))
     for _, m in msgs[ch.CONTROLLER_MODE]:
         assert (m.k1_jpkg, m.k2_m, m.k3_mps, m.k4_jpkg) == (1.5, 0.06, 0.25, 9.0)
+    behaviours = col(ch.CONTROLLER_BEHAVIOUR, "mode")  # palm, catch, juggle, hold
+    assert np.array_equal(col(ch.CONTROLLER_BEHAVIOUR, "t_ns"), col(ch.CONTROLLER_MODE, "t_ns"))
+    assert np.array_equal(np.array(["juggle", "catch", "palm", "hold"])[modes],
+                          np.array(["palm", "catch", "juggle", "hold"])[behaviours])
     for cam in ch.CAMERAS:
         found = col(ch.blobs_topic(cam), "found").astype(bool)
         u, v = col(ch.blobs_topic(cam), "u_px")[found], col(ch.blobs_topic(cam), "v_px")[found]

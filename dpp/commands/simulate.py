@@ -34,11 +34,11 @@ def _load_config(path: str | None, frames: bool, pokes: float | None):
     return cfg
 
 
-def _read_thresholds(cfg, path: Path | None, text: str | None = None, name: str = ""):
+def _read_thresholds(cfg, path: Path | None, text: str | None = None, name: str = "", chain: bool = True):
     """The thresholds file at ``path`` (or the packaged ``text`` called ``name``), read and
     parsed once for the whole command (a bad file is a usage error); a warning on stderr for
     every broken link of the prepares chain (the simulated controller still runs that order;
-    probe runs use one behaviour and no chain)."""
+    probe runs use one behaviour and no chain; ``chain`` False: not checked, a deployment runs)."""
     from ingest.thresholds import ThresholdsFile, read_thresholds
     from pipeline.composition import switching_rule
     from pipeline.errors import ThresholdsError
@@ -47,9 +47,28 @@ def _read_thresholds(cfg, path: Path | None, text: str | None = None, name: str 
         doc = read_thresholds(path) if path is not None else ThresholdsFile.from_text(text, name)
     except ThresholdsError as exc:
         raise ConfigError(str(exc)) from None
-    if not cfg.probe_behaviour:
+    if chain and not cfg.probe_behaviour:
         for problem in switching_rule(doc.thresholds, cfg.deployment, cfg.physics).problems:
             print(f"warning: {path or name}: thresholds break the prepares chain: {problem}", file=sys.stderr)
+    return doc
+
+
+def _read_deployment(cfg, path: str | None):
+    """The deployment file at ``path`` (None: none), read and parsed once (a bad file is a
+    usage error); a warning on stderr for every broken link of its backchained chain."""
+    if not path:
+        return None
+    from ingest.deployment import read_deployment
+    from pipeline.controller import deployment_law
+    from pipeline.errors import DeploymentError
+
+    try:
+        doc = read_deployment(path)
+        law = deployment_law(doc.spec, cfg.deployment, cfg.physics, cfg.robot)
+    except DeploymentError as exc:
+        raise ConfigError(str(exc)) from None
+    for problem in law.rule.problems:
+        print(f"warning: {path}: the deployment breaks the prepares chain: {problem}", file=sys.stderr)
     return doc
 
 
@@ -65,17 +84,18 @@ def cmd_simulate(args) -> int:
         from pipeline.params import with_probe
 
         cfg = with_probe(cfg, args.probe)
+    deployment = _read_deployment(cfg, args.deployment)
     if args.thresholds:
-        doc = _read_thresholds(cfg, Path(args.thresholds))
+        doc = _read_thresholds(cfg, Path(args.thresholds), chain=deployment is None)
     else:  # the hand-tuned file shipped in the package
         from dpp.resources import HAND_TUNED, default_text
 
-        doc = _read_thresholds(cfg, None, default_text(HAND_TUNED), HAND_TUNED)
+        doc = _read_thresholds(cfg, None, default_text(HAND_TUNED), HAND_TUNED, chain=deployment is None)
     bar = progress(args.episodes, args.quiet or args.json, "simulate")
     try:
         summary = simulate_batch(args.out, args.episodes, args.seed, cfg, doc, workers=args.workers,
                                  per_file=args.per_file, progress=bar.update, resume=args.resume,
-                                 executor=args.executor, ray_address=args.ray_address)
+                                 executor=args.executor, ray_address=args.ray_address, deployment=deployment)
     finally:
         bar.close()
     d = summary.to_dict()
@@ -84,6 +104,8 @@ def cmd_simulate(args) -> int:
         return 0
     lo, hi = d["success_interval"]
     kind = f"probe episodes of {d['probe']}" if d["probe"] else "episodes"
+    if deployment is not None:
+        kind += f" under the deployment {args.deployment}"
     print(f"simulated {d['episodes']} {kind} ({d['simulated_s']:.1f} s simulated in {d['wall_s']:.1f} s wall, "
           f"throws '{d['throw_preset']}', frames {'on' if d['frames'] else 'off'})")
     for name, n in d["outcomes"].items():
@@ -98,7 +120,8 @@ def cmd_simulate(args) -> int:
 
 
 def cmd_evaluate(args) -> int:
-    """Simulate the same seeded random throws under --thresholds (A) and --vs (B), record both
+    """Simulate the same seeded random throws under --thresholds or --deployment (A) and --vs or
+    --vs-deployment (B), record both
     into --out/A and --out/B, and compare: success rates with 95 % intervals, time to rest,
     switches per episode, exact McNemar test of the paired outcomes and a sign test of the
     paired times to rest. Writes --out/evaluation.json."""
@@ -107,12 +130,22 @@ def cmd_evaluate(args) -> int:
 
     check_batch_args(args.episodes, args.seed, args.workers, args.per_file)  # arguments before files
     cfg = _load_config(args.config, not args.no_frames, args.pokes)
-    docs = [_read_thresholds(cfg, Path(p)) for p in (args.thresholds, args.vs)]
+    for th, dep, flags in ((args.thresholds, args.deployment, "--thresholds or --deployment"),
+                           (args.vs, args.vs_deployment, "--vs or --vs-deployment")):
+        if bool(th) == bool(dep):
+            raise ConfigError(f"{flags}: expected exactly one (the controller of that arm), got "
+                              f"{'both' if th else 'neither'}")
+    deps = (_read_deployment(cfg, args.deployment), _read_deployment(cfg, args.vs_deployment))
+    from dpp.resources import HAND_TUNED, default_text
+
+    docs = [_read_thresholds(cfg, Path(p)) if p else _read_thresholds(cfg, None, default_text(HAND_TUNED), HAND_TUNED,
+                                                                        chain=False)
+            for p in (args.thresholds, args.vs)]
     bar = progress(2 * args.episodes, args.quiet or args.json, "evaluate")
     try:
         res = evaluate(docs[0], docs[1], args.out, args.episodes, args.seed, cfg, workers=args.workers,
                        per_file=args.per_file, progress=bar.update, executor=args.executor,
-                       ray_address=args.ray_address)
+                       ray_address=args.ray_address, deployments=deps)
     finally:
         bar.close()
     if args.json:
@@ -120,7 +153,7 @@ def cmd_evaluate(args) -> int:
         return 0
     print(f"closed loop: {res['episodes']} paired throws (seed {res['seed']}, pokes {res['pokes_rate_hz']}/s, "
           f"throws '{res['throw_preset']}', frames {'on' if res['frames'] else 'off'})")
-    print(f"  {'':3s}{'success rate':>14s}{'95 % interval':>18s}{'median rest s':>15s}{'switches/ep':>13s}  thresholds")
+    print(f"  {'':3s}{'success rate':>14s}{'95 % interval':>18s}{'median rest s':>15s}{'switches/ep':>13s}  controller")
     for k in ("A", "B"):
         a = res[k]
         lo, hi = a["success_interval"]
@@ -157,6 +190,9 @@ def add_simulate(sub) -> None:
                    "same arguments: its complete recordings are kept, the missing ones are simulated")
     s.add_argument("--thresholds", help="thresholds JSON for the controller (default: the hand-tuned "
                    "thresholds shipped with dpp, dpp/defaults/thresholds_hand_tuned.json)")
+    s.add_argument("--deployment", help="deployment JSON of N behaviours the controller runs instead of the "
+                   "thresholds' palm/catch/juggle (e.g. fixtures/deployment_safe.json; recorded in dpp.run, the "
+                   "behaviour that ran on /controller/behaviour)")
     s.add_argument("--probe", choices=("palm", "catch", "juggle"), help="probe experiment: start each episode "
                    "from a state drawn widely over (eta, phi, kappa) and run only this behaviour (the [probe] "
                    "config section sets the ranges and the episode length)")
@@ -164,9 +200,12 @@ def add_simulate(sub) -> None:
 
 
 def add_evaluate(sub) -> None:
-    e = subcommand(sub, "evaluate", cmd_evaluate, "closed loop: the same throws under two thresholds files")
-    e.add_argument("--thresholds", required=True, help="thresholds JSON of arm A (e.g. a fitted file)")
-    e.add_argument("--vs", required=True, help="thresholds JSON of arm B (e.g. the hand-tuned file)")
+    e = subcommand(sub, "evaluate", cmd_evaluate, "closed loop: the same throws under two controllers "
+                   "(thresholds or deployment files)")
+    e.add_argument("--thresholds", help="thresholds JSON of arm A (e.g. a fitted file)")
+    e.add_argument("--vs", help="thresholds JSON of arm B (e.g. the hand-tuned file)")
+    e.add_argument("--deployment", help="deployment JSON of N behaviours for arm A, instead of --thresholds")
+    e.add_argument("--vs-deployment", help="deployment JSON of N behaviours for arm B, instead of --vs")
     e.add_argument("--episodes", type=int, required=True, help="paired throws")
     e.add_argument("--seed", type=int, default=0, help="seed of the throws (default 0)")
     e.add_argument("--out", required=True, help="output folder (must not already hold recordings)")

@@ -74,6 +74,12 @@ RIGHT_BLOBS = "/camera/right/blobs"
 OBSERVER_STATE = "/observer/state"
 CONTROLLER_MODE = "/controller/mode"
 CONTROL_INPUT = "/controller/input"
+# Runs of a deployment file (dpp simulate --deployment): which behaviour ran, so that two
+# juggles with their own goals are told apart. A dpp.ModeBatch whose ``mode`` indexes the
+# run's behaviour_names (dpp.run: the behaviours in priority order, then "hold") and whose
+# features are about that behaviour's own goal point (NaN for hold); its samples are at the
+# times of /controller/mode's. Absent from runs of a thresholds file.
+CONTROLLER_BEHAVIOUR = "/controller/behaviour"
 MIC_IMPACTS = "/mic/impacts"
 ROBOT_JOINTS = "/robot/joints"
 ROBOT_PADDLE = "/robot/paddle"
@@ -123,6 +129,7 @@ CHANNELS: dict[str, ChannelSpec] = {
     TRUTH_STATE: ChannelSpec(BALL_STATE_BATCH, KIND_BATCH, False),
     TRUTH_IMPACTS: ChannelSpec(IMPACT, KIND_EVENT, False),
     TRUTH_POKES: ChannelSpec(POKE, KIND_EVENT, False),
+    CONTROLLER_BEHAVIOUR: ChannelSpec(MODE_BATCH, KIND_BATCH, False),  # deployment runs only; last (batch order)
 }
 
 REQUIRED_TOPICS = tuple(t for t, s in CHANNELS.items() if s.required)

@@ -33,6 +33,7 @@ from __future__ import annotations
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import os
 from typing import Any
@@ -119,6 +120,8 @@ class Recorder:
         self._batches = Batches(self.path, int(round(batch_s * 1e9)), int(round(flush_s * 1e9)),
                                 self._write, self._out.flush, self._write_pending_calibration)
         self._last_mode: dict[int, int] = {}
+        self._last_behaviour: dict[int, int] = {}
+        self._behaviour_names = tuple(json.loads(metadata.behaviour_names)) if metadata.behaviour_names else ()
         self._episodes_open: set[int] = set()
         self._episodes_done: set[int] = set()
         self._obstacle_ends: dict[str, str] = {}
@@ -232,6 +235,27 @@ class Recorder:
         self._add(s)
         if s.t_ns.size:
             self._last_mode[s.scalars[0][1]] = int(s.columns["mode"][-1])
+
+    def add_behaviours(self, episode: int, t_ns: np.ndarray, behaviour: np.ndarray, eta_jpkg: np.ndarray,
+                       phi_m: np.ndarray, kappa_mps: np.ndarray) -> None:
+        """Add n behaviour samples to /controller/behaviour (runs of a deployment file only:
+        the recorder was opened with ``RunMetadata.behaviour_names``).
+
+        ``behaviour`` (n,) ints indexing the run's behaviour names (priority order, the last
+        one "hold"); features ``eta_jpkg`` (J/kg), ``phi_m`` (m), ``kappa_mps`` (m/s) about
+        that behaviour's own goal point (NaN for hold); ``switched`` is set where the behaviour
+        changed against the episode's previous sample (the loop logs a sample at every
+        change; the first of an episode is not a switch). The batch's thresholds_version is the deployment's
+        sha256 prefix; its K1..K4 are not used (0)."""
+        if not self._behaviour_names:
+            raise RecordingError(f"{ch.CONTROLLER_BEHAVIOUR}: the recording has no deployment "
+                                 "(RunMetadata.behaviour_names is empty)")
+        s = samples.modes(episode, t_ns, behaviour, eta_jpkg, phi_m, kappa_mps, None, self._last_behaviour,
+                          thresholds_version=self.metadata.deployment_sha256[:12], k1_jpkg=0.0, k2_m=0.0,
+                          k3_mps=0.0, k4_jpkg=0.0, topic=ch.CONTROLLER_BEHAVIOUR, names=self._behaviour_names)
+        self._add(s)
+        if s.t_ns.size:
+            self._last_behaviour[s.scalars[0][1]] = int(s.columns["mode"][-1])
 
     def add_blobs(self, camera: str, episode: int, t_ns: np.ndarray, uv_px: np.ndarray, mass: np.ndarray,
                   found: np.ndarray, window_uv_px: np.ndarray, window_half_px: np.ndarray) -> None:
@@ -352,6 +376,7 @@ class Recorder:
         if obstacle:
             self._obstacle_ends[str(e)] = str(obstacle)
         self._last_mode.pop(e, None)
+        self._last_behaviour.pop(e, None)
 
     def paddle_pose(self, t_ns: int, quaternion_xyzw) -> None:
         """Write the blade-frame orientation as foxglove.FrameTransform world -> paddle

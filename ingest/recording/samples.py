@@ -56,14 +56,15 @@ def ball_states(topic: str, episode_: int, t_ns, pos_m, vel_mps, var_diag, valid
 
 
 def modes(episode_: int, t_ns, mode, eta_jpkg, phi_m, kappa_mps, switched, last_mode: Mapping[int, int], *,
-          thresholds_version: str, k1_jpkg: float, k2_m: float, k3_mps: float, k4_jpkg: float) -> Samples:
+          thresholds_version: str, k1_jpkg: float, k2_m: float, k3_mps: float, k4_jpkg: float,
+          topic: str = ch.CONTROLLER_MODE, names: tuple[str, ...] = ch.MODE_NAMES) -> Samples:
     """Controller modes (``Recorder.add_modes``); ``last_mode``: episode -> the mode of its
-    latest sample recorded, against which ``switched=None`` is computed."""
-    topic = ch.CONTROLLER_MODE
+    latest sample recorded, against which ``switched=None`` is computed. ``topic`` and
+    ``names``: /controller/behaviour and the run's behaviour names (``Recorder.add_behaviours``)."""
     e, t, n = _start(topic, episode_, t_ns)
     m = int_array(mode, n, topic, "mode")
-    if n and (m.min() < 0 or m.max() >= len(ch.MODE_NAMES)):
-        raise RecordingError(f"{topic}: expected mode in 0..{len(ch.MODE_NAMES) - 1} {ch.MODE_NAMES}, "
+    if n and (m.min() < 0 or m.max() >= len(names)):
+        raise RecordingError(f"{topic}: expected mode in 0..{len(names) - 1} {tuple(names)}, "
                              f"got range [{m.min()}, {m.max()}]")
     m = m.astype(np.uint32)
     if switched is None:

@@ -32,12 +32,15 @@ from pipeline import camera as cam
 from pipeline.errors import ConfigError, DppError
 from pipeline.params import SimConfig, Thresholds
 from pipeline.robot import blade_quaternions
+from pipeline.controller import ControlLaw, deployment_law
+from pipeline.features import features_table
 from pipeline.simulator import EpisodeResult, EpisodeRunner, Segment, hot_pixels, sim_control_law
 from pipeline.stats import wilson_interval
 
 from ingest.recording import channels as ch
 from ingest.executors import executor_for
 from ingest.recording.recorder import Recorder, RunMetadata
+from ingest.deployment import DeploymentFile
 from ingest.thresholds import ThresholdsFile
 
 @dataclasses.dataclass(frozen=True)
@@ -50,6 +53,7 @@ class SimJob:
     count: int
     config_json: str
     thresholds: ThresholdsFile  # parsed once by the command; its text goes into the recording
+    deployment: DeploymentFile | None = None  # --deployment: the controller runs it (its text is recorded too)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -126,7 +130,8 @@ def check_batch_args(episodes: int, seed: int, workers: int, per_file: int) -> N
 
 
 def plan_jobs(out_dir: Path, episodes: int, seed: int, per_file: int, cfg: SimConfig,
-              thresholds: ThresholdsFile, workers: int = 1, resume: bool = False) -> list[SimJob]:
+              thresholds: ThresholdsFile, workers: int = 1, resume: bool = False,
+              deployment: DeploymentFile | None = None) -> list[SimJob]:
     """The recordings of a batch, refusing a folder that already holds recordings (with
     ``resume``: recordings that are not part of this batch)."""
     check_batch_args(episodes, seed, workers, per_file)
@@ -141,7 +146,8 @@ def plan_jobs(out_dir: Path, episodes: int, seed: int, per_file: int, cfg: SimCo
     for first in range(0, episodes, per_file):
         kind = f"probe-{cfg.probe_behaviour}" if cfg.probe_behaviour else "sim"
         name = f"{kind}-s{seed}-e{first:06d}.mcap"
-        jobs.append(SimJob(str(out_dir / name), seed, first, min(per_file, episodes - first), cj, thresholds))
+        jobs.append(SimJob(str(out_dir / name), seed, first, min(per_file, episodes - first), cj, thresholds,
+                           deployment))
     existing = sorted(p.name for p in out_dir.glob("*.mcap"))
     if existing and not resume:
         raise ConfigError(f"{out_dir}: already holds {len(existing)} recording(s) (e.g. {existing[0]}); "
@@ -156,13 +162,26 @@ def plan_jobs(out_dir: Path, episodes: int, seed: int, per_file: int, cfg: SimCo
     return jobs
 
 
+def job_law(job: SimJob, cfg: SimConfig) -> ControlLaw:
+    """The control law of a job: its deployment file's behaviours (with the workspace boxes
+    of the safe rule) when it has one, else the thresholds' palm/catch/juggle."""
+    if job.deployment is None:
+        return sim_control_law(job.thresholds.thresholds, cfg)
+    return deployment_law(job.deployment.spec, cfg.deployment, cfg.physics, cfg.robot, boxes=cfg.workspace.array())
+
+
 def _metadata(job: SimJob, cfg: SimConfig) -> RunMetadata:
+    dep = {}
+    if job.deployment is not None:
+        dep = {"deployment_json": job.deployment.text, "deployment_sha256": job.deployment.sha256,
+               "behaviour_names": json.dumps([*job_law(job, cfg).behaviour_names, "hold"])}
     return RunMetadata(source="sim", software_version=__version__, seed=str(job.seed),
                        config_json=job.config_json, thresholds_json=job.thresholds.text,
                        thresholds_sha256=job.thresholds.sha256,
                        frame_encoding=cfg.frame_encoding if cfg.frames else "raw",
                        created_by=f"dpp simulate{' --probe ' + cfg.probe_behaviour if cfg.probe_behaviour else ''}"
-                                  f" (episodes {job.first}..{job.first + job.count - 1})")
+                                  f"{' --deployment' if job.deployment is not None else ''}"
+                                  f" (episodes {job.first}..{job.first + job.count - 1})", **dep)
 
 
 def completed_results(job: SimJob) -> list[EpisodeRecord]:
@@ -176,8 +195,9 @@ def completed_results(job: SimJob) -> list[EpisodeRecord]:
         raise ConfigError(f"--resume: {exc}; remove it to simulate it again") from None
     want = dataclasses.asdict(_metadata(job, config_from_json(job.config_json)))
     have = info.metadata.get(ch.METADATA_RUN, {})
-    for key in ("software_version", "seed", "config_json", "thresholds_json", "frame_encoding", "created_by"):
-        if have.get(key) != want[key]:
+    for key in ("software_version", "seed", "config_json", "thresholds_json", "frame_encoding", "created_by",
+                "deployment_json"):
+        if have.get(key, "") != want[key]:
             raise ConfigError(f"--resume: {job.path} was recorded with another {key.replace('_json', '')} "
                               f"(metadata dpp.run.{key} differs from this run's); resume with the arguments "
                               "of the interrupted run, or choose an empty --out folder")
@@ -201,7 +221,8 @@ def run_job(job: SimJob, on_episode: Callable[[EpisodeResult], None] | None = No
     """Simulate and record one file; returns the episodes' records."""
     cfg = config_from_json(job.config_json)
     th, version = job.thresholds.thresholds, job.thresholds.version
-    law = sim_control_law(th, cfg)
+    law = job_law(job, cfg)
+    behaviours = None if job.deployment is None else (law.rule.table, cfg.physics.gravity_mps2)
     calib = cam.default_stereo(cfg.cameras)
     hot = hot_pixels(cfg, job.seed)
     meta = _metadata(job, cfg)
@@ -225,7 +246,7 @@ def run_job(job: SimJob, on_episode: Callable[[EpisodeResult], None] | None = No
             init = runner.initial
             rec.episode_start(ep, t0_ns, seed=job.seed, pos_m=init[:3], vel_mps=init[3:])
             for seg in runner.segments():
-                write_segment(rec, ep, t0_ns, seg, th, version)
+                write_segment(rec, ep, t0_ns, seg, th, version, behaviours)
             res = runner.result()
             end_ns = t0_ns + int(round(res.duration_s * 1e9))
             rec.episode_end(ep, end_ns, res.outcome, res.time_to_rest_s, obstacle=res.obstacle)
@@ -243,8 +264,11 @@ def _ns(t0_ns: int, t_s: np.ndarray) -> np.ndarray:
     return t0_ns + np.round(np.asarray(t_s) * 1e9).astype(np.int64)
 
 
-def write_segment(rec: Recorder, ep: int, t0_ns: int, seg: Segment, th: Thresholds, version: str) -> None:
-    """Stream one simulator segment into the recording (times offset by t0_ns)."""
+def write_segment(rec: Recorder, ep: int, t0_ns: int, seg: Segment, th: Thresholds, version: str,
+                  behaviours: tuple | None = None) -> None:
+    """Stream one simulator segment into the recording (times offset by t0_ns).
+    ``behaviours``: (behaviour table, g [m/s^2]) of a deployment run, whose
+    /controller/behaviour samples are written (``behaviour_samples``)."""
     tr = seg.truth
     if len(tr):
         rec.add_ball_states(ch.TRUTH_STATE, ep, _ns(t0_ns, tr["t_s"]), tr["pos_m"], tr["vel_mps"],
@@ -258,6 +282,8 @@ def write_segment(rec: Recorder, ep: int, t0_ns: int, seg: Segment, th: Threshol
         rec.add_modes(ep, _ns(t0_ns, md["t_s"]), md["mode"], md["eta_jpkg"], md["phi_m"], md["kappa_mps"],
                       md["switched"], thresholds_version=version, k1_jpkg=th.k1_jpkg, k2_m=th.k2_m,
                       k3_mps=th.k3_mps, k4_jpkg=th.k4_jpkg)
+        if behaviours is not None:
+            rec.add_behaviours(ep, _ns(t0_ns, md["t_s"]), *behaviour_samples(md, seg.control, *behaviours))
     for c, name in enumerate(ch.CAMERAS):
         b = seg.blobs[c]
         if len(b):
@@ -291,6 +317,26 @@ def write_segment(rec: Recorder, ep: int, t0_ns: int, seg: Segment, th: Threshol
                     rec.write_frame(name, int(times[i]), seg.frames[i, c])
 
 
+def behaviour_samples(md: np.ndarray, control: np.ndarray, table: np.ndarray, g: float) -> tuple:
+    """The /controller/behaviour columns of a segment's mode samples: the behaviour index
+    (its row; hold is the row count, "hold" being last of the run's behaviour names), the
+    features of the estimate the control step acted on (the control input of the same
+    tick) about that behaviour's own goal (NaN for hold)."""
+    n, rows = len(md), len(table)
+    b = md["behaviour"]
+    feat = np.full((n, 3), np.nan)
+    t_ns = np.round(md["t_s"] * 1e9).astype(np.int64)
+    at = np.searchsorted(control["t_ns"], t_ns)
+    for r in range(rows):
+        sel = np.flatnonzero(b == r)
+        if sel.size:
+            if not np.array_equal(control["t_ns"][at[sel]], t_ns[sel]):
+                raise AssertionError("a mode sample without the control input of its tick")
+            gx, gy, gz = (float(v) for v in table[r]["goal_m"])
+            feat[sel] = features_table(control["state"][at[sel]], gx, gy, gz, g)
+    return np.where(b < 0, rows, b), feat[:, 0], feat[:, 1], feat[:, 2]
+
+
 def _run_job_worker(job: SimJob) -> list[EpisodeRecord]:
     return run_job(job)
 
@@ -298,19 +344,26 @@ def _run_job_worker(job: SimJob) -> list[EpisodeRecord]:
 def simulate_batch(out_dir: str | os.PathLike, episodes: int, seed: int, cfg: SimConfig,
                    thresholds: ThresholdsFile | str, *, workers: int = 1, per_file: int = 10,
                    progress: Callable[[int], None] | None = None, resume: bool = False,
-                   executor: Any = "local", ray_address: str | None = None) -> SimSummary:
+                   executor: Any = "local", ray_address: str | None = None,
+                   deployment: DeploymentFile | None = None) -> SimSummary:
     """Simulate ``episodes`` episodes into ``out_dir``; ``progress(n)`` is called with the
     number of newly finished episodes. ``resume``: keep the complete recordings of an
-    interrupted run of the same batch and simulate only the missing ones.
+    interrupted run of the same batch and simulate only the missing ones. ``deployment``:
+    the controller runs this deployment file of N behaviours (recorded in dpp.run, with the
+    behaviour that ran on /controller/behaviour) instead of the thresholds' palm/catch/
+    juggle; the thresholds file is still recorded (the K's of /controller/mode).
 
     executor: "local" (in-process for one worker, else a spawn process pool), "ray" (a
     local Ray, or the cluster at ``ray_address`` / RAY_ADDRESS: every node then needs dpp
     and a shared ``out_dir``), or an executor object of ``ingest.executors``. Each file is
     one task whose content depends only on the batch arguments, so the recordings are
     byte-identical whichever executor ran them."""
+    if deployment is not None and cfg.probe_behaviour:
+        raise ConfigError("--deployment with --probe: a probe runs one behaviour of the thresholds' "
+                          "palm/catch/juggle; probe a deployment's behaviours with benchmarks/bench_domainfit.py")
     if not isinstance(thresholds, ThresholdsFile):
         thresholds = ThresholdsFile.from_text(thresholds)  # fail early, before any file is made
-    all_jobs = plan_jobs(Path(out_dir), episodes, seed, per_file, cfg, thresholds, workers, resume)
+    all_jobs = plan_jobs(Path(out_dir), episodes, seed, per_file, cfg, thresholds, workers, resume, deployment)
     t_start = time.perf_counter()
     results: list[EpisodeRecord] = []
     jobs = []
@@ -361,4 +414,5 @@ def summarize(out_dir: str, files: list[str], results: list[EpisodeRecord], wall
                       results=results, by_obstacle=dict(sorted(by_obstacle.items())))
 
 
-__all__ = ["EpisodeRecord", "SimJob", "SimSummary", "check_batch_args", "completed_results", "simulate_batch", "run_job", "write_segment", "sim_control_law"]
+__all__ = ["EpisodeRecord", "SimJob", "SimSummary", "check_batch_args", "completed_results", "simulate_batch", "run_job", "write_segment", "sim_control_law",
+           "behaviour_samples", "job_law"]
