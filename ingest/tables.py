@@ -382,6 +382,16 @@ def run_kinds(runs: Any) -> dict[str, str]:
     return {str(r): run_kind(c, s) for r, c, s in zip(runs["run_id"], runs["config_json"], runs["source"])}
 
 
+def run_deployment(metadata_json: Any) -> str:
+    """The deployment file a run's controller ran, from its row of ``runs`` (the text
+    recorded in dpp.run, carried in ``metadata_json``); "" for a run of a thresholds file."""
+    try:
+        run = (json.loads(str(metadata_json or "{}")) or {}).get("dpp.run") or {}
+        return str(run.get("deployment_json") or "")
+    except (ValueError, AttributeError):
+        return ""
+
+
 __all__ = ["COLUMN_UNITS", "DERIVED", "FINITE", "FINITE_WHERE", "FLOAT32_COLUMNS", "parquet_options", "SCHEMA_VERSION",
            "SIM_ONLY", "TABLES", "UNITS", "column_unit", "columns", "derived_schema", "derived_table", "describe",
-           "run_kind", "run_kinds", "schema"]
+           "run_deployment", "run_kind", "run_kinds", "schema"]

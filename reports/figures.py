@@ -119,12 +119,25 @@ def rate_with_interval(labels: Sequence[str], rate: Sequence[float], lo: Sequenc
 
 
 def episode_trace(z_lines: dict[str, tuple[np.ndarray, np.ndarray]], mode_lines: dict[str, tuple[np.ndarray,
-                  np.ndarray]], markers: dict[str, tuple[np.ndarray, np.ndarray]], t0_s: float = 0.0) -> Fig:
+                  np.ndarray]], markers: dict[str, tuple[np.ndarray, np.ndarray]], t0_s: float = 0.0,
+                  bands: Sequence[tuple[str, float, float, float, float]] = ()) -> Fig:
     """Ball height against time (top) and the mode trace beneath (bottom), shared time axis.
 
     z_lines: name -> (t_s, z_m); mode_lines: name -> (t_s, mode id); markers: name ->
-    (t_s, z_m) of impacts (z None: drawn on the panel's floor)."""
+    (t_s, z_m) of impacts (z None: drawn on the panel's floor); bands: (obstacle, t start,
+    t end [s], min z, max z [m]) drawn as shaded boxes (the obstacle's height range while
+    the ball is over it)."""
     data: list[dict[str, Any]] = []
+    for k, name in enumerate(dict.fromkeys(b[0] for b in bands)):
+        xs: list[Any] = []
+        ys: list[Any] = []
+        for _n, a, e, lo, hi in (b for b in bands if b[0] == name):
+            xs += [a - t0_s, e - t0_s, e - t0_s, a - t0_s, a - t0_s, None]
+            ys += [lo, lo, hi, hi, lo, None]
+        data.append({"type": "scatter", "mode": "lines", "name": text(f"obstacle {name} (ball over it)"),
+                     "x": [None if v is None else round(v, 3) for v in xs], "y": ys, "fill": "toself",
+                     "line": {"color": PALETTE[(k + 3) % len(PALETTE)], "width": 0.5}, "opacity": 0.25,
+                     "hovertemplate": "obstacle " + text(name) + "<extra></extra>"})
     styles = {"observer (online)": ("#1f77b4", "solid", 1.5), "truth": ("#000000", "dot", 1.2),
               "re-estimated": ("#d62728", "solid", 1.2)}
     zmin = math.inf

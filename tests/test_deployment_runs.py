@@ -159,3 +159,41 @@ def test_behaviour_records_are_checked(tmp_path):
     with Recorder.open(tmp_path / "dep.mcap", meta) as rec:
         with pytest.raises(RecordingError, match=r"expected mode in 0..1"):
             rec.add_behaviours(0, np.array([0]), np.array([2]), np.zeros(1), np.zeros(1), np.zeros(1))
+
+
+# --- reported --------------------------------------------------------------------------
+
+def test_the_report_draws_the_prepares_graph_of_the_deployment_run(ferry_run, tmp_path):
+    _path, _mcap, ds = ferry_run
+    assert main(["report", ds.path, "--out", str(tmp_path / "rep"), "--quiet"]) == 0
+    page = (tmp_path / "rep" / "index.html").read_text()
+    assert "Deployment file in force (1 run(s)" in page
+    assert "4 behaviours, each about its own goal point" in page
+    assert "juggle_far prepares juggle" in page  # the ferry's own edge, computed from the recorded file
+    assert "Thresholds in force" not in page  # the recorded thresholds were not applied
+
+
+def test_obstacle_spans_are_the_stretches_over_each_footprint():
+    import pandas as pd
+
+    from reports.tables import obstacle_spans
+
+    boxes = pd.DataFrame([{"obstacle": "lid", "min_x_m": 0.5, "max_x_m": 0.7, "min_y_m": -0.1, "max_y_m": 0.1,
+                           "min_z_m": 1.4, "max_z_m": 1.45}])
+    t = np.arange(6.0)
+    x = np.array([0.0, 0.6, 0.6, 0.0, 0.71, 0.73])  # 0.71 is within the 2 cm radius, 0.73 is not
+    spans = obstacle_spans(t, x, np.zeros(6), boxes, 0.02)
+    assert spans == [("lid", 1.0, 2.0, 1.4, 1.45), ("lid", 4.0, 4.0, 1.4, 1.45)]
+
+
+def test_the_episode_traces_draw_the_obstacles_the_ball_passes_under(tmp_path):
+    cfg = tmp_path / "lid.toml"
+    cfg.write_text('frames = false\n[[workspace.boxes]]\nname = "lid"\nmin_m = [0.3, -0.3, 1.40]\n'
+                   'max_m = [0.9, 0.3, 1.45]\n')
+    rec, ds = tmp_path / "rec", tmp_path / "ds"
+    assert main(["simulate", "--episodes", "1", "--seed", "2", "--config", str(cfg), "--out", str(rec),
+                 "--quiet"]) == 0
+    assert main(["ingest", str(rec), "--out", str(ds), "--quiet"]) == 0
+    assert main(["report", str(ds), "--out", str(tmp_path / "rep"), "--quiet"]) == 0
+    page = (tmp_path / "rep" / "index.html").read_text()
+    assert "obstacle lid (ball over it)" in page and "Shaded: the height range of each workspace obstacle" in page

@@ -4,12 +4,14 @@ problems), and the success rate of the invocations against each threshold."""
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 from typing import TYPE_CHECKING, Any
 
 import pandas as pd
 
+from ingest.tables import run_deployment
 from pipeline.errors import DppError, ThresholdsError
 from pipeline.thresholdsfile import load_thresholds
 
@@ -109,7 +111,7 @@ def graph_svg(behaviours, graph: dict[str, list[str]], order: list[str], title: 
 def prepares_block(th: dict[str, float], config_json: str, title: str) -> tuple[str, list[str]]:
     """The prepares graph of these thresholds under the run's deployment, as a captioned
     SVG figure, and the warnings of its chain (bypassed or unreachable behaviours, problems)."""
-    from pipeline.composition import backchain_partial, chain_report, default_behaviours, prepares_graph
+    from pipeline.composition import default_behaviours
     from pipeline.params import Thresholds
 
     dep, phys = deployment_of(config_json)
@@ -117,6 +119,30 @@ def prepares_block(th: dict[str, float], config_json: str, title: str) -> tuple[
         behs = default_behaviours(Thresholds(**th), dep, phys)
     except DppError as exc:
         return f'<p class="note">{esc(title)}: cannot build the composition ({esc(exc)})</p>', [str(exc)]
+    return _graph_figure(behs, title, "The prepares graph of palm, catch and juggle with these thresholds", "palm")
+
+
+def deployment_block(text: str, config_json: str, title: str) -> tuple[str, list[str]]:
+    """The prepares graph of a deployment file of N behaviours (its recorded text), as a
+    captioned SVG figure, and the warnings of its chain."""
+    from pipeline.deployment import load_deployment
+
+    _dep, phys = deployment_of(config_json)
+    try:
+        spec = load_deployment(text)[0]
+        behs = spec.behaviours_for(phys)
+    except DppError as exc:
+        return f'<p class="note">{esc(title)}: cannot build the composition ({esc(exc)})</p>', [str(exc)]
+    contain = [b.name for b in spec.behaviours if b.contain]
+    intro = (f"The prepares graph of the deployment's {len(behs)} behaviours, each about its own goal point"
+             + (f" (containing, run first whenever the ball is escaping the reach, not in the chain: "
+                f"{', '.join(contain)})" if contain else ""))
+    return _graph_figure([b for b in behs if b.name not in contain], title, intro, spec.task_goal.name)
+
+
+def _graph_figure(behs, title: str, intro: str, task: str) -> tuple[str, list[str]]:
+    from pipeline.composition import backchain_partial, chain_report, prepares_graph
+
     graph = prepares_graph(behs)
     ordered, _unreached = backchain_partial(behs)
     chain = chain_report(behs)
@@ -125,9 +151,9 @@ def prepares_block(th: dict[str, float], config_json: str, title: str) -> tuple[
     edges = "; ".join(f"{a} prepares {', '.join(t)}" for a, t in graph.items() if t) or "no edges"
     hand = "; ".join(f"{a} hands the ball to {b}" for a, b in chain.handovers.items() if b) or "no handover"
     txt = (f'<figure class="svg"><div class="svgwrap">{svg}</div><figcaption><b>{esc(title)}.</b> '
-           f"The prepares graph of palm, catch and juggle with these thresholds: an arrow b → c when the goal of b "
+           f"{esc(intro)}: an arrow b → c when the goal of b "
            f"lies inside the domain of c ({esc(edges)}). Priority comes from backchaining from the task goal "
-           f"(palm); at each goal the first behaviour in priority whose domain contains it runs ({esc(hand)}).")
+           f"({esc(task)}); at each goal the first behaviour in priority whose domain contains it runs ({esc(hand)}).")
     warn = [line for line in chain.sentences()
             if any(line.startswith(f"{n} is ") for n in status)] + list(chain.problems)
     if warn:
@@ -142,6 +168,7 @@ def _in_force(runs_df: pd.DataFrame, notes: list[str]) -> list[tuple[dict[str, f
     run's config_json, number of runs, sha256 prefix). Runs whose recorded thresholds are
     not a valid document (a rig bag without them) are counted in ``notes``, with the reason."""
     in_force = []
+    runs_df = runs_df[~_deployment_texts(runs_df).astype(bool)] if len(runs_df) else runs_df  # theirs are not applied
     if len(runs_df):
         dep_key = runs_df["config_json"].astype(str).map(_deployment_key)
         for (text, _dk), g in runs_df.groupby([runs_df["thresholds_json"].astype(str), dep_key], sort=False):
@@ -151,6 +178,21 @@ def _in_force(runs_df: pd.DataFrame, notes: list[str]) -> list[tuple[dict[str, f
             else:
                 notes.append(f"{len(g)} run(s) record no valid thresholds ({why or 'none'})")
     return in_force
+
+
+def _deployment_texts(runs_df: pd.DataFrame) -> pd.Series:
+    """Per run, the deployment file its controller ran ("" for a thresholds file's)."""
+    col = runs_df["metadata_json"] if "metadata_json" in runs_df else pd.Series([""] * len(runs_df), runs_df.index)
+    return col.map(run_deployment)
+
+
+def _deployments_in_force(runs_df: pd.DataFrame) -> list[tuple[str, str, int]]:
+    """The distinct deployment files the runs ran: (text, a run's config_json, number of runs)."""
+    if not len(runs_df):
+        return []
+    texts = _deployment_texts(runs_df)
+    return [(text, str(runs_df["config_json"][g.index[0]]), len(g)) for text, g in texts.groupby(texts, sort=False)
+            if text]
 
 
 def _fit_doc_blocks(fit_doc: dict) -> list[str]:
@@ -210,11 +252,14 @@ def fits_section(ctx: ReportContext, fit_file: ThresholdsFile | None, fit_label:
     if fitted is not None:
         cfg = in_force[0][1] if in_force else "{}"
         s.blocks.append(prepares_block(fitted, cfg, f"Fitted thresholds ({fit_label})")[0])
-    if not in_force[:3] and fitted is None:
+    for text, cfg, n in _deployments_in_force(ctx.runs_df)[:3]:
+        sha = hashlib.sha256(text.encode("utf-8")).hexdigest()[:12]
+        s.blocks.append(deployment_block(text, cfg, f"Deployment file in force ({n} run(s), sha256 {sha})")[0])
+    if not in_force[:3] and fitted is None and not _deployments_in_force(ctx.runs_df):
         s.blocks.append('<p class="note">No thresholds known: the runs carry no thresholds file.</p>')
     s.blocks.extend(_curve_blocks(ctx, fitted or (in_force[0][0] if in_force else None), fitted is not None,
                                   _fit_target(fit_doc), notes))
-    s.available = bool(rows)
+    s.available = bool(rows) or bool(_deployments_in_force(ctx.runs_df))
     s.note = "; ".join(notes)
     return s
 
@@ -250,4 +295,4 @@ def _curve_blocks(ctx: ReportContext, chosen: dict[str, float] | None, is_fitted
     return blocks
 
 
-__all__ = ["deployment_of", "fits_section", "graph_svg", "prepares_block", "thresholds_of"]
+__all__ = ["deployment_block", "deployment_of", "fits_section", "graph_svg", "prepares_block", "thresholds_of"]

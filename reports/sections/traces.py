@@ -18,8 +18,8 @@ from ..primitives import Figure, Section, decimate, esc, table_html
 from .context import ReportContext
 
 TRACE_COLUMNS = {
-    "observer": ["run_id", "episode", "t_ns", "z_m", "valid"],
-    "truth": ["run_id", "episode", "t_ns", "z_m"],
+    "observer": ["run_id", "episode", "t_ns", "x_m", "y_m", "z_m", "valid"],
+    "truth": ["run_id", "episode", "t_ns", "x_m", "y_m", "z_m"],
     "states": ["run_id", "episode", "t_ns", "z_m"],  # and "support" when the table has it
     "modes": ["run_id", "episode", "t_ns", "mode"],
     "impacts": ["run_id", "episode", "t_ns"],
@@ -93,10 +93,12 @@ def traces_section(ctx: ReportContext, max_traces: int, max_rows: int
         want["states"] = want["states"] + ["support"]
     data = {n: ctx.load(n, rsel, cols, keys) if keys else None for n, cols in want.items()}
     data["relabel"] = src.table("relabel", runs=rsel, episodes=keys) if src.has("relabel") and keys else None
+    ctx_boxes = T.workspace_boxes(runs_df)
     epi = ep.set_index(["run_id", "episode"])
     for run_id, episode, why in chosen:
         key = (run_id, episode)
-        s.blocks.append(_episode_figure(ctx, data, epi.loc[key] if key in epi.index else None, key, why))
+        boxes = ctx_boxes[ctx_boxes["run_id"] == run_id]
+        s.blocks.append(_episode_figure(ctx, data, epi.loc[key] if key in epi.index else None, key, why, boxes))
     ctx.summary["traced_episodes"] = [{"run_id": r, "episode": e, "why": w} for r, e, w in chosen]
     extra = None
     if spurious is not None:
@@ -178,21 +180,41 @@ def _marks(data: dict[str, pd.DataFrame | None], key: tuple[str, int]) -> dict[s
     return marks
 
 
+def _bands(data: dict[str, pd.DataFrame | None], key: tuple[str, int], boxes: pd.DataFrame) -> list[tuple]:
+    """The obstacles' height ranges while the ball (truth, else the observer's valid
+    estimates) is over their footprint (inflated by the ball radius, 2 cm)."""
+    if not len(boxes):
+        return []
+    src = _rows(data["truth"], key)
+    if src is None:
+        src = _rows(data["observer"], key)
+        if src is not None and "valid" in src:
+            src = src[src["valid"].to_numpy(bool)]
+    if src is None or not len(src):
+        return []
+    return T.obstacle_spans(_secs(src), src["x_m"].to_numpy(float), src["y_m"].to_numpy(float), boxes, 0.02)
+
+
 def _episode_figure(ctx: ReportContext, data: dict[str, pd.DataFrame | None], e: pd.Series | None,
-                    key: tuple[str, int], why: str) -> Figure:
+                    key: tuple[str, int], why: str, boxes: pd.DataFrame) -> Figure:
     run_id, episode = key
     t0 = float(e["start_t_ns"]) / 1e9 if e is not None and pd.notna(e["start_t_ns"]) else 0.0
     z_lines, m_lines = _lines(data, key)
     marks = _marks(data, key)
+    bands = _bands(data, key, boxes)
     outcome = str(e["outcome"]) if e is not None else "?"
     ttr = float(e["time_to_rest_s"]) if e is not None and pd.notna(e["time_to_rest_s"]) else math.nan
     have = ", ".join(list(z_lines) + list(m_lines) + list(marks)) or "no samples"
     cap = (f"Run {run_id}, episode {episode} ({why}); outcome {outcome}"
            + (f", time to rest {ttr:.2f} s" if math.isfinite(ttr) else "")
            + f". Top: ball height z of the ball centre; bottom: controller mode. Shown: {have}. "
-           "Impact markers of the microphone sit on the panel's floor. Zoom with the mouse; "
-           "double-click to reset.")
-    return ctx.figure(f"Episode {episode} of run {run_id}", F.episode_trace(z_lines, m_lines, marks, t0), cap, 440)
+           "Impact markers of the microphone sit on the panel's floor. "
+           + ("Shaded: the height range of each workspace obstacle while the ball (truth, else the observer) is "
+              "over its footprint (within the ball radius): the ball clears it when its height is outside the band "
+              f"({', '.join(sorted({b[0] for b in bands}))}). " if bands else "")
+           + "Zoom with the mouse; double-click to reset.")
+    return ctx.figure(f"Episode {episode} of run {run_id}", F.episode_trace(z_lines, m_lines, marks, t0, bands), cap,
+                      440)
 
 
 __all__ = ["TRACE_COLUMNS", "choose_trace_episodes", "traces_section"]

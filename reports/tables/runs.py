@@ -62,6 +62,22 @@ def workspace_boxes(runs: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=cols)
 
 
+def obstacle_spans(t_s: np.ndarray, x_m: np.ndarray, y_m: np.ndarray, boxes: pd.DataFrame, radius_m: float
+                   ) -> list[tuple[str, float, float, float, float]]:
+    """When the ball was over each box: (obstacle, t start [s], t end [s], min z, max z [m])
+    for every stretch of samples whose horizontal position (x_m, y_m at t_s) lies within the
+    box's footprint inflated by radius_m; boxes: rows of ``workspace_boxes`` (one run's)."""
+    out = []
+    for _, b in boxes.iterrows():
+        over = ((x_m >= b["min_x_m"] - radius_m) & (x_m <= b["max_x_m"] + radius_m)
+                & (y_m >= b["min_y_m"] - radius_m) & (y_m <= b["max_y_m"] + radius_m))
+        edges = np.flatnonzero(np.diff(np.r_[0, over.astype(np.int8), 0]))
+        for a, e in zip(edges[::2], edges[1::2]):
+            out.append((str(b["obstacle"]), float(t_s[a]), float(t_s[e - 1]), float(b["min_z_m"]),
+                        float(b["max_z_m"])))
+    return out
+
+
 def episode_obstacles(runs: pd.DataFrame) -> dict[tuple[str, int], str]:
     """(run_id, episode) -> the workspace box of an episode that ended on an obstacle (the
     recording's "dpp.obstacles" metadata record, kept in runs.metadata_json)."""
