@@ -197,3 +197,15 @@ def test_the_episode_traces_draw_the_obstacles_the_ball_passes_under(tmp_path):
     assert main(["report", str(ds), "--out", str(tmp_path / "rep"), "--quiet"]) == 0
     page = (tmp_path / "rep" / "index.html").read_text()
     assert "obstacle lid (ball over it)" in page and "Shaded: the height range of each workspace obstacle" in page
+
+
+def test_relabel_and_fit_do_not_take_a_deployment_run_for_palm_catch_juggle(ferry_run, tmp_path, capsys):
+    """Not done yet for N behaviours: both say so instead of replaying the recorded thresholds."""
+    _path, _mcap, ds = ferry_run
+    assert main(["estimate", ds.path, "--quiet"]) == 0
+    assert main(["relabel", ds.path, "--quiet"]) == 1
+    err = capsys.readouterr().err
+    assert "ran a deployment file of N behaviours" in err and "not relabelled" in err
+    assert main(["fit", ds.path, "--out", str(tmp_path / "th.json")]) != 0
+    err = capsys.readouterr().err
+    assert "every run ran a deployment file" in err and not (tmp_path / "th.json").exists()

@@ -80,8 +80,15 @@ def fit_dataset(path: str | os.PathLike, out: str | os.PathLike, cfg: FitConfig 
     if not ds.run_ids:
         raise FitError(f"{ds.path}: the dataset holds no runs; ingest recordings first (dpp ingest)")
     dep, phys = Deployment(), Physics()
+    runs = ds.runs(columns=["run_id", "metadata_json"])
+    left_out = {str(r) for r, m in zip(runs["run_id"], runs["metadata_json"]) if tb.run_deployment(m)}
+    if left_out and len(left_out) == len(runs):
+        raise FitError(f"{ds.path}: every run ran a deployment file of N behaviours (dpp simulate --deployment); "
+                       "dpp fit fits the thresholds' palm/catch/juggle from runs of a thresholds file (fit a "
+                       "deployment's domains: benchmarks/bench_domainfit.py)")
     modes = ds.load("modes", columns=["run_id", "episode", "t_ns", "mode"])
     episodes = ds.episodes()
+    modes, episodes = (df[~df["run_id"].isin(left_out)] for df in (modes, episodes))  # their modes are N behaviours'
     states, source = _states(ds)
     if len(states) == 0:
         raise FitError(f"{ds.path}: no usable ball states (table {source} is empty)")
@@ -100,7 +107,9 @@ def fit_dataset(path: str | os.PathLike, out: str | os.PathLike, cfg: FitConfig 
                        f"contains juggle's goal; deploying them would leave the ball juggling. Probe more "
                        f"(catch states near juggle's goal energy) or pass --allow-broken-chain")
     digest = dataset_sha256(ds)
-    evidence = {"states_from": source, **fit.evidence_summary(), "runs": len(ds.run_ids)}
+    evidence = {"states_from": source, **fit.evidence_summary(), "runs": len(ds.run_ids) - len(left_out)}
+    if left_out:
+        evidence["deployment_runs_left_out"] = len(left_out)
     text = dump_thresholds(th, {"intervals": fit.intervals, "evidence": evidence, "dataset_sha256": digest,
                                 "dpp_version": __version__,
                                 "note": f"fitted by dpp fit from {len(ds.run_ids)} runs"})
@@ -119,7 +128,9 @@ def fit_dataset(path: str | os.PathLike, out: str | os.PathLike, cfg: FitConfig 
     tick(1)
     return {"thresholds": th._asdict(), "intervals": fit.intervals, "evidence": evidence, "path": str(out),
             "dataset_sha256": digest, "chain_problems": chain, "chain": fit.chain.sentences(),
-            "route": fit.route, "notes": list(fit.notes)}
+            "route": fit.route, "notes": list(fit.notes) + ([f"{len(left_out)} run(s) of a deployment file left out "
+                                                          "(their modes are a deployment's behaviours)"]
+                                                         if left_out else [])}
 
 
 __all__ = ["FIT_STEPS", "fit_dataset", "dataset_sha256"]

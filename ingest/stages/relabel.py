@@ -71,6 +71,10 @@ def _relabel(task: RelabelTask, res: RunResult) -> None:
     ds = Dataset(task.dataset)
     run_id = task.run_id
     row = run_row(ds, run_id)
+    if tb.run_deployment(row.get("metadata_json")):
+        raise StageError("it ran a deployment file of N behaviours (dpp simulate --deployment); "
+                         "relabel replays the thresholds' palm/catch/juggle only, not a deployment's behaviours "
+                         "(not done yet): the run is not relabelled")
     cfg, cfg_note = run_config(row)
     thresholds = task.thresholds.thresholds if task.thresholds is not None else None
     th_sha = task.thresholds.sha256 if task.thresholds is not None else "recorded"
