@@ -11,7 +11,8 @@ keeps the integer nanoseconds the control step saw.
 Streams concatenate across segments with ``np.concatenate`` and filter with boolean masks
 like any array; ``concat(segments, name)`` joins one stream of an episode.
 
-The loop's side: ``Logs`` holds one fixed-size buffer per stream and the row counts;
+The loop's side: ``Logs`` holds one fixed-size buffer per stream and the row counts (one
+record, ``LOGS_DTYPE``) and the images;
 ``push`` hands out the next row, the loop stops before a buffer can overflow (``room``),
 and ``take_segment`` copies the filled rows out, so memory stays bounded whatever the
 episode length.
@@ -109,50 +110,55 @@ _STREAMS = ((TRUTH_DTYPE, CAP_SAMPLES), (OBSERVER_STATE_DTYPE, CAP_SAMPLES), (MO
             (PADDLE_DTYPE, CAP_SAMPLES), (FRAME_DTYPE, CAP_SAMPLES), (CONTROL_DTYPE, CAP_CONTROL))
 
 
-class Logs(NamedTuple):
-    """The loop's log buffers (one per stream, fields as the dtypes above) and row counts."""
+LOG_STREAMS = ("truth", "observer", "modes", "blob0", "blob1", "joints", "impacts", "mic", "pokes", "paddle",
+               "frame_meta", "control")  # the Logs fields of the streams, C_* order
 
-    truth: np.ndarray
-    observer: np.ndarray
-    modes: np.ndarray
-    blob0: np.ndarray
-    blob1: np.ndarray
-    joints: np.ndarray
-    impacts: np.ndarray
-    mic: np.ndarray
-    pokes: np.ndarray
-    paddle: np.ndarray
-    frame_meta: np.ndarray
-    control: np.ndarray
-    counts: np.ndarray      # (12,) rows filled per stream, C_* order
-    caps: np.ndarray        # (12,) rows per stream
-    frames: np.ndarray      # (CAP_SAMPLES, 2, H, W) uint8 images (frames on), else (1, 2, 1, 1)
+# The loop's log buffers as one record: a field per stream (dtypes and capacities above),
+# the rows filled per stream (counts, C_* order) and the rows per stream (caps). The
+# record's fields are views without a reference count of their own, so the per-tick steps
+# hand them around at no cost (numba NRT: an array of its own costs an atomic increment
+# and decrement at every hand-over).
+LOGS_DTYPE = np.dtype([(name, dt, (cap,)) for name, (dt, cap) in zip(LOG_STREAMS, _STREAMS)]
+                      + [("counts", "i8", (len(_STREAMS),)), ("caps", "i8", (len(_STREAMS),))])
+
+
+class Logs(NamedTuple):
+    """The loop's log buffers: ``buffers`` a 1-row LOGS_DTYPE array (the compiled loop takes
+    its row, ``buffers[0]``) and ``frames`` the images, (CAP_SAMPLES, 2, H, W) uint8 with
+    frames on, else (1, 2, 1, 1)."""
+
+    buffers: np.ndarray
+    frames: np.ndarray
 
 
 def new_logs(frame_shape: tuple[int, int] | None) -> Logs:
     """Empty buffers; frame_shape (H, W) when frames are rendered, else None."""
-    bufs = [np.zeros(cap, dtype=dt) for dt, cap in _STREAMS]
-    caps = np.array([cap for _dt, cap in _STREAMS], dtype=np.int64)
+    bufs = np.zeros(1, dtype=LOGS_DTYPE)
+    bufs["caps"][0] = [cap for _dt, cap in _STREAMS]
     frames = (np.zeros((CAP_SAMPLES, 2) + tuple(frame_shape), dtype=np.uint8) if frame_shape is not None
               else np.zeros((1, 2, 1, 1), dtype=np.uint8))
-    return Logs(*bufs, counts=np.zeros(len(_STREAMS), dtype=np.int64), caps=caps, frames=frames)
+    return Logs(bufs, frames)
 
 
 def take_segment(logs: Logs, frames_on: bool) -> Segment:
     """The rows filled since the counts were reset, copied out (the images: a view)."""
-    n = logs.counts
+    b = logs.buffers
+    n = b["counts"][0]
+
+    def rows(name: str, ch: int) -> np.ndarray:
+        return b[name][0, : n[ch]].copy()
+
     nf = int(n[C_FRAME])
-    flags = logs.frame_meta["dropped"][:nf]
+    flags = b["frame_meta"]["dropped"][0, :nf]
     return Segment(
-        truth=logs.truth[: n[C_TRUTH]].copy(), observer=logs.observer[: n[C_OBS]].copy(),
-        modes=logs.modes[: n[C_MODE]].copy(),
-        blobs=(logs.blob0[: n[C_BLOB0]].copy(), logs.blob1[: n[C_BLOB1]].copy()),
-        joints=logs.joints[: n[C_JOINT]].copy(), truth_impacts=logs.impacts[: n[C_TIMP]].copy(),
-        mic=logs.mic[: n[C_MIC]].copy(), pokes=logs.pokes[: n[C_POKE]].copy(),
-        paddle=logs.paddle[: n[C_PADDLE]].copy(), frame_times=logs.frame_meta["t_s"][:nf].copy(),
+        truth=rows("truth", C_TRUTH), observer=rows("observer", C_OBS), modes=rows("modes", C_MODE),
+        blobs=(rows("blob0", C_BLOB0), rows("blob1", C_BLOB1)),
+        joints=rows("joints", C_JOINT), truth_impacts=rows("impacts", C_TIMP),
+        mic=rows("mic", C_MIC), pokes=rows("pokes", C_POKE),
+        paddle=rows("paddle", C_PADDLE), frame_times=b["frame_meta"]["t_s"][0, :nf].copy(),
         frame_dropped=np.stack([(flags & 1) > 0, (flags & 2) > 0], axis=1),
         frames=logs.frames[:nf] if frames_on else None,
-        control=logs.control[: n[C_CTRL]].copy())
+        control=rows("control", C_CTRL))
 
 
 @njit(cache=True, inline="always")

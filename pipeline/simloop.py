@@ -20,8 +20,9 @@ Per tick (dt = robot.servo_dt_s), in this order:
 
 The loop's arguments are bundles: ``Params`` (the configuration's compiled parts),
 ``Law`` (the control law's tables), ``Rig`` (calibration, hot pixels, boxes, the poke
-schedule, the sensing switches) and ``segments.Logs``; ``Scratch`` holds the arrays the
-allocation-free kernels write into.
+schedule, the sensing switches), the log buffers (a ``segments.LOGS_DTYPE`` record) and
+the images; the scratch record
+(``SCRATCH_DTYPE``) holds the arrays the allocation-free kernels write into.
 """
 
 from __future__ import annotations
@@ -110,28 +111,49 @@ class Rig(NamedTuple):
     perfect: bool
 
 
-class Scratch(NamedTuple):
-    """Arrays the allocation-free kernels write into (simtick names the rows of Q)."""
+# The arrays the allocation-free kernels write into, as one record (simtick names the
+# rows of Q). A record's fields are views without a reference count of their own, so the
+# per-tick steps hand them around at no cost; arrays of their own would cost an atomic
+# increment and decrement of their reference count at every hand-over (numba NRT), which
+# was half the loop's time.
+SCRATCH_DTYPE = np.dtype([
+    ("W", "f8", (16, 3)),
+    ("Q", "f8", (Q_ROWS, 3)),             # joint-space and ball vectors
+    ("est", "f8", (6,)),                  # the estimate handed to the control step
+    ("rows", MOTION_DTYPE, (TICK_ROWS,)),  # the tick's motion log
+])
 
-    W: np.ndarray       # (16, 3)
-    Q: np.ndarray       # (Q_ROWS, 3) joint-space and ball vectors
-    est: np.ndarray     # (6,) the estimate handed to the control step
-    rows: np.ndarray    # the tick's motion log (simtick.MOTION_DTYPE)
+
+def new_scratch() -> np.ndarray:
+    """A zeroed 1-row SCRATCH_DTYPE array for ``advance``."""
+    return np.zeros(1, dtype=SCRATCH_DTYPE)
 
 
 @njit(cache=True)
-def advance(st, obr, ctl, t_stop: float, par, law, rig, logs, rng) -> None:
+def advance(st, obr, ctl, scr, t_stop: float, par, law, rig, lg, frames, rng) -> None:
     """Run servo ticks until t_stop [s], the end of the episode, or a full log buffer
-    (st: the loop state, obr: the observer, ctl: the controller state, each a 1-row
-    record array)."""
+    (st: the loop state, obr: the observer, ctl: the controller state, scr: the scratch
+    (SCRATCH_DTYPE, zeroed here), lg: the log buffers (segments.LOGS_DTYPE), each a 1-row
+    record array owned by the caller, which keeps the records' views alive; frames: the
+    images, segments.Logs.frames)."""
     s = st[0]
     ob = obr[0]
+    logs = lg[0]
     # the bundles are unpacked once per call: the per-tick steps take the arrays they use
     # (a tuple of arrays handed to a function costs a reference count per array and call)
     counts, boxes, perfect = logs.counts, rig.boxes, rig.perfect
-    W, Q, est = np.zeros((16, 3)), np.zeros((Q_ROWS, 3)), np.zeros(6)
-    rows = np.zeros(TICK_ROWS, dtype=MOTION_DTYPE)
-    sc = Scratch(W, Q, est, rows)
+    sc = scr[0]
+    W, Q, est, rows = sc.W, sc.Q, sc.est, sc.rows
+    W[:] = 0.0
+    Q[:] = 0.0
+    est[:] = 0.0
+    for i in range(rows.shape[0]):
+        r = rows[i]
+        r.tau_s = 0.0
+        r.pos_m[:] = 0.0
+        r.vel_mps[:] = 0.0
+        r.motion = 0
+        r.contact = 0
     phys, robot, obsp = par.phys, par.robot, par.obsp
     dt, frame_dt = robot.servo_dt_s, 1.0 / par.cams.rate_hz
     while s.t < t_stop - 1e-9 and s.outcome == 0:
@@ -148,7 +170,7 @@ def advance(st, obr, ctl, t_stop: float, par, law, rig, logs, rng) -> None:
         _remember_tick(s.joint_hist, s.tick, t, Q[Q_START], Q[QD_START], Q[Q_REF], Q[QD_REF])
         n_rows = ball_over_tick(s, t, phys, robot, par.mic, boxes, counts, logs.impacts, logs.mic, rng, W, Q, rows)
         if s.frame_k * frame_dt < t + dt - 1e-12:  # a frame falls in this tick
-            frames_in_tick(s, ob, t, n_rows, par, rig, logs, rng, sc)
+            frames_in_tick(s, ob, t, n_rows, par, rig, logs, frames, rng, sc)
         _servo_end(s, par.robot, counts, logs.joints, Q)
         if boxes.shape[0] > 0:
             if s.outcome == NONE:

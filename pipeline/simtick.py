@@ -10,10 +10,13 @@ blade, not the pre-impact flight carried through it.
 Arguments: ``s`` the loop state (``simloop.STATE_DTYPE``); the per-tick functions take
 the parameter groups (``phys``, ``robot``, ``mic``), log buffers and scratch arrays they
 use (``counts``, ``impacts``, ``mic_log``; ``W``, ``Q`` with the rows named below,
-``rows`` the motion log), not the bundles: a tuple of arrays handed to a compiled
-function costs a reference count per array and call, and a tuple of all parameter groups
-a copy, which at 1 kHz made the loop 2.5x slower. The frame capture (60 Hz) takes the bundles ``rig`` (``simloop.Rig``),
-``logs`` (``segments.Logs``) and ``sc`` (``simloop.Scratch``).
+``rows`` the motion log), not the bundles: a tuple of all parameter groups handed to a
+compiled function is a copy. The buffers and scratch arrays are fields of records
+(``segments.LOGS_DTYPE``, ``simloop.SCRATCH_DTYPE``): views without a reference count of
+their own, where an array of its own costs an atomic increment and decrement at every
+hand-over (numba NRT), which at 1 kHz made the loop 2.5x slower. The frame capture
+(60 Hz) takes the bundles ``rig`` (``simloop.Rig``), ``logs`` (the buffers' record), the
+images ``frames`` and ``sc`` (the scratch record).
 """
 
 from __future__ import annotations
@@ -260,7 +263,7 @@ def ball_in_tick(rows, n: int, tau: float, q, g: float, r: float, p, v) -> int:
 
 
 @njit(cache=True)
-def frames_in_tick(s, ob, t: float, n_rows: int, par, rig, logs, rng, sc) -> None:
+def frames_in_tick(s, ob, t: float, n_rows: int, par, rig, logs, frames, rng, sc) -> None:
     """Capture the frames whose time falls in the tick starting at t [s], on their exact
     grid, from the true state at their time (the motion log, the servo motion)."""
     phys, robot = par.phys, par.robot
@@ -273,12 +276,12 @@ def frames_in_tick(s, ob, t: float, n_rows: int, par, rig, logs, rng, sc) -> Non
         tau = max(tk - t, 0.0)
         servo_into(Q[Q_START], Q[QD_START], Q[Q_REF], Q[QD_REF], wn, tau, qs, qds)
         c_k = ball_in_tick(sc.rows, n_rows, tau, qs, phys.gravity_mps2, phys.ball_radius_m, ps, vs)
-        _capture(s, ob, tk, ps, vs, c_k, qs, par, rig, logs, rng)
+        _capture(s, ob, tk, ps, vs, c_k, qs, par, rig, logs, frames, rng)
         s.frame_k += 1
 
 
 @njit(cache=True)
-def _capture(s, ob, tk: float, p, v, contact: int, q, par, rig, logs, rng) -> None:
+def _capture(s, ob, tk: float, p, v, contact: int, q, par, rig, logs, frames, rng) -> None:
     """Capture the stereo frame pair at time tk [s], the true ball (p, v, contact) and the
     joints q at that time given: truth log, render or simulate blobs, window search around
     the predicted position, queue the measurement."""
@@ -304,7 +307,7 @@ def _capture(s, ob, tk: float, p, v, contact: int, q, par, rig, logs, rng) -> No
     uv = np.zeros((2, 2))
     dropped_flags = 0
     for c in range(2):
-        ok, fu, fv, dropped = _camera_blob(c, tk, p, q, pred_ok, bp, fi, par, rig, logs, rng)
+        ok, fu, fv, dropped = _camera_blob(c, tk, p, q, pred_ok, bp, fi, par, rig, logs, frames, rng)
         if dropped:
             dropped_flags |= (1 << c)
         found[c] = 1 if ok else 0
@@ -329,7 +332,7 @@ def _capture(s, ob, tk: float, p, v, contact: int, q, par, rig, logs, rng) -> No
 
 
 @njit(cache=True)
-def _camera_blob(c: int, tk: float, p, q, pred_ok: bool, bp, fi: int, par, rig, logs, rng):
+def _camera_blob(c: int, tk: float, p, q, pred_ok: bool, bp, fi: int, par, rig, logs, frames, rng):
     """Camera c's blob of the frame at tk [s]: render the image (frames on) or simulate the
     centroid from the projection, search it in the window around the predicted position
     bp[:3] (pred_ok) or the whole image; logged. The ball is hidden when the line of sight
@@ -349,7 +352,7 @@ def _camera_blob(c: int, tk: float, p, q, pred_ok: bool, bp, fi: int, par, rig, 
         pu, pv, _pd = cam.project_point(K, D, R, T, bp[:3])
         wu, wv = pu, pv
     if rig.frames_on:
-        img = logs.frames[fi, c]
+        img = frames[fi, c]
         rad_px = cam.ball_radius_px(K, depth, par.phys.ball_radius_m)
         vis = (not occluded) and depth > 0.0
         imaging.render_frame(img, ju, jv, rad_px, vis, cams, rig.hot_idx[c], rig.hot_val[c], rng)

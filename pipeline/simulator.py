@@ -25,7 +25,7 @@ from .observer import OBSERVER_DTYPE
 from .outcomes import NONE, OUTCOMES
 from .params import SimConfig, Thresholds
 from .segments import IMPACT_BOUNCE, Segment, new_logs, take_segment  # noqa: F401 (Segment: the runner's output type)
-from .simloop import STATE_DTYPE, Law, Params, Rig, advance
+from .simloop import STATE_DTYPE, Law, Params, Rig, advance, new_scratch
 
 HOT_PIXEL_STREAM = 2**32 - 1  # generator stream of a batch's fixed hot-pixel pattern
 
@@ -171,6 +171,7 @@ class EpisodeRunner:
         self.params = Params(law.physics, law.robot, law.deployment, cfg.cameras, cfg.microphone, cfg.observer,
                              cfg.episode, cfg.pokes)
         self.law_args = Law(*law.kernel_args())
+        self.scratch = new_scratch()
 
     def _exp(self, rate: float) -> float:
         return self.rng.exponential(1.0 / rate) if rate > 0 else math.inf
@@ -183,8 +184,9 @@ class EpisodeRunner:
         """Run the episode to its end, yielding the samples of each stretch of segment_s [s]."""
         while not self.done:
             t_stop = (math.floor(self.st["t"][0] / segment_s + 1e-9) + 1) * segment_s
-            self.logs.counts[:] = 0
-            advance(self.st, self.ob, self.ctl, t_stop, self.params, self.law_args, self.rig, self.logs, self.rng)
+            self.logs.buffers["counts"][0] = 0
+            advance(self.st, self.ob, self.ctl, self.scratch, t_stop, self.params, self.law_args, self.rig,
+                    self.logs.buffers, self.logs.frames, self.rng)
             seg = take_segment(self.logs, self.frames_on)
             self.n_impacts += int(np.sum(seg.truth_impacts["kind"] == IMPACT_BOUNCE))
             self.n_switches += int(np.sum(seg.modes["switched"]))
