@@ -14,8 +14,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .robot import (angular_velocity_into, blade_axes, blade_frame_into, blade_normal,
-                    blade_normal_xyz, dot3, point_velocity_into)
+from .robot import angular_velocity_into, blade_axes, blade_frame_into, blade_normal_xyz, dot3, point_velocity_into
 
 
 @njit(cache=True)
@@ -77,11 +76,18 @@ def servo_into(q0, qd0, qr, qdr, w: float, tau: float, q, qd) -> None:
 
 @njit(cache=True)
 def _gap(p0, v0, tau: float, g: float, q0, qd0, qr, qdr, w: float, r: float):
-    """Signed distance [m] of the ball surface from the blade plane at tau into the tick."""
-    p, _ = flight(p0, v0, tau, g)
-    q, _ = servo_joints(q0, qd0, qr, qdr, w, tau)
-    n = blade_normal(q[0], q[1], q[2])
-    return dot3(n, p) - r
+    """Signed distance [m] of the ball surface from the blade plane at tau into the tick:
+    flight, servo_joints and blade_normal in scalars (the same operations in the same
+    order, without their arrays: the impact search calls this up to 62 times)."""
+    px = p0[0] + v0[0] * tau
+    py = p0[1] + v0[1] * tau
+    pz = p0[2] + v0[2] * tau
+    pz -= 0.5 * g * tau * tau
+    phi, _ = servo_state(q0[0], qd0[0], qr[0], qdr[0], w, tau)
+    theta, _ = servo_state(q0[1], qd0[1], qr[1], qdr[1], w, tau)
+    psi, _ = servo_state(q0[2], qd0[2], qr[2], qdr[2], w, tau)
+    nx, ny, nz = blade_normal_xyz(phi, theta, psi)
+    return nx * px + ny * py + nz * pz - r
 
 
 @njit(cache=True)

@@ -33,6 +33,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
+from .borrowed import borrowed
 from .controller import control_step
 from .observer import blade_constraint, impact_reset, predict, predict_into, start_track, update_position, variances
 from .outcomes import NONE
@@ -139,6 +140,11 @@ def advance(st, obr, ctl, scr, t_stop: float, par, law, rig, lg, frames, rng) ->
     s = st[0]
     ob = obr[0]
     logs = lg[0]
+    ctl = borrowed(ctl)
+    law = Law(borrowed(law.table), borrowed(law.limits), law.max_age_ns, borrowed(law.boxes))
+    rig = Rig(borrowed(rig.K), borrowed(rig.D), borrowed(rig.R), borrowed(rig.T), borrowed(rig.C),
+              borrowed(rig.hot_idx), borrowed(rig.hot_val), borrowed(rig.boxes), borrowed(rig.poke_schedule),
+              rig.frames_on, rig.perfect)
     # the bundles are unpacked once per call: the per-tick steps take the arrays they use
     # (a tuple of arrays handed to a function costs a reference count per array and call)
     counts, boxes, perfect = logs.counts, rig.boxes, rig.perfect
