@@ -130,13 +130,14 @@ def new_scratch() -> np.ndarray:
     return np.zeros(1, dtype=SCRATCH_DTYPE)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def advance(st, obr, ctl, scr, t_stop: float, par, law, rig, lg, frames, rng) -> None:
     """Run servo ticks until t_stop [s], the end of the episode, or a full log buffer
     (st: the loop state, obr: the observer, ctl: the controller state, scr: the scratch
     (SCRATCH_DTYPE, zeroed here), lg: the log buffers (segments.LOGS_DTYPE), each a 1-row
     record array owned by the caller, which keeps the records' views alive; frames: the
-    images, segments.Logs.frames)."""
+    images, segments.Logs.frames). Releases the GIL: the recording of the previous
+    segment may go on meanwhile (ingest.stages.writethread)."""
     s = st[0]
     ob = obr[0]
     logs = lg[0]

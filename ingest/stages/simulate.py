@@ -41,6 +41,7 @@ from ingest.recording import channels as ch
 from ingest.executors import executor_for
 from ingest.recording.recorder import Recorder, RunMetadata
 from ingest.deployment import DeploymentFile
+from ingest.stages.writethread import WriteThread
 from ingest.thresholds import ThresholdsFile
 
 @dataclasses.dataclass(frozen=True)
@@ -238,26 +239,39 @@ def run_job(job: SimJob, on_episode: Callable[[EpisodeResult], None] | None = No
                         jpeg_quality=cfg.jpeg_quality,
                         extra_metadata={ch.METADATA_CALIBRATION: {"stereo_json": json.dumps(calib.to_dict(),
                                                                                             sort_keys=True)}})
+    # without frames the recording is written on a thread while the next segment is
+    # simulated; with frames a segment's images are a view into the runner's buffer, which
+    # the next segment overwrites, so each is written before the loop goes on
+    writer = None if cfg.frames else WriteThread()
+    put = writer.submit if writer is not None else _call
     try:
         t0_ns = 0
         for ep in range(job.first, job.first + job.count):
             rng = np.random.default_rng([job.seed, ep])
             runner = EpisodeRunner(cfg, calib, law, rng, episode=ep, hot_pixels=hot)
             init = runner.initial
-            rec.episode_start(ep, t0_ns, seed=job.seed, pos_m=init[:3], vel_mps=init[3:])
+            put(rec.episode_start, ep, t0_ns, seed=job.seed, pos_m=init[:3], vel_mps=init[3:])
             for seg in runner.segments():
-                write_segment(rec, ep, t0_ns, seg, th, version, behaviours)
+                put(write_segment, rec, ep, t0_ns, seg, th, version, behaviours)
             res = runner.result()
             end_ns = t0_ns + int(round(res.duration_s * 1e9))
-            rec.episode_end(ep, end_ns, res.outcome, res.time_to_rest_s, obstacle=res.obstacle)
+            put(rec.episode_end, ep, end_ns, res.outcome, res.time_to_rest_s, obstacle=res.obstacle)
             results.append(EpisodeRecord.of(res))
             if on_episode is not None:
                 on_episode(res)
             t0_ns = end_ns + int(round(cfg.episode.gap_s * 1e9))
     finally:
-        rec.close()
+        try:
+            if writer is not None:
+                writer.close()
+        finally:
+            rec.close()
     os.replace(partial, job.path)
     return results
+
+
+def _call(fn: Callable[..., Any], *args: Any, **kwargs: Any) -> None:
+    fn(*args, **kwargs)
 
 
 def _ns(t0_ns: int, t_s: np.ndarray) -> np.ndarray:
