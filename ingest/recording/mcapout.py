@@ -6,12 +6,26 @@ numbers the messages of each topic, counts the rows (samples) written per topic 
 the "dpp.counts" record, and checks a channel's schema against the contract
 (``channels.allowed_schemas``). Every chunk carries CRCs, the file a full index and
 statistics, so that the scanner (ingest.recording.scan) can verify all of it.
+
+Messages take a short path into the current chunk (``_ChunkFastPath``): the same record,
+index entry and statistics that mcap's ``Writer.add_message`` writes, packed with one
+``struct`` call instead of a record object and five, which was a third of the recorder's
+time for the simulator's many small messages. It reaches into the mcap 1.x writer's chunk
+builder and statistics; with any other writer layout the recorder uses
+``Writer.add_message`` (same bytes either way; tests/test_golden.py pins them).
 """
 
 from __future__ import annotations
 
+import io
+import itertools
+import struct
 from typing import Any, BinaryIO
 
+from mcap._chunk_builder import ChunkBuilder
+from mcap.data_stream import RecordBuilder
+from mcap.opcode import Opcode
+from mcap.records import MessageIndex, Statistics
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, IndexType
 from mcap.writer import Writer as McapWriter
 
@@ -21,6 +35,60 @@ from pipeline.errors import RecordingError
 
 RECORDER_LIBRARY = f"dpp-recorder/{ch.SCHEMA_VERSION} {LIBRARY_IDENTIFIER}"
 COMPRESSIONS = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+
+
+_MESSAGE_HEAD = struct.Struct("<BQHIQQ")  # opcode, record length, channel id, sequence, log and publish time
+_MESSAGE_FIELDS = 2 + 4 + 8 + 8
+
+
+class _MessageIndex(MessageIndex):
+    """mcap's MessageIndex record, its entries packed in one call (same bytes)."""
+
+    def write(self, stream: RecordBuilder) -> None:
+        recs = self.records
+        stream.start_record(Opcode.MESSAGE_INDEX)
+        stream.write(struct.pack("<HI", self.channel_id, len(recs) * 16))
+        stream.write(struct.pack(f"<{2 * len(recs)}Q", *itertools.chain.from_iterable(recs)))
+        stream.finish_record()
+
+
+class _ChunkFastPath:
+    """``Writer.add_message`` of a chunked mcap 1.x writer, on its own chunk builder and
+    statistics (see the module docstring); ``of(writer)`` is None for another layout."""
+
+    def __init__(self, writer: McapWriter, stats: Statistics, chunks: ChunkBuilder) -> None:
+        self._stats, self._chunks = stats, chunks
+        self._maybe_finalize = writer._Writer__maybe_finalize_chunk  # type: ignore[attr-defined]
+
+    @classmethod
+    def of(cls, writer: McapWriter) -> "_ChunkFastPath | None":
+        stats = getattr(writer, "_Writer__statistics", None)
+        chunks = getattr(writer, "_Writer__chunk_builder", None)
+        if (type(writer) is not McapWriter or type(stats) is not Statistics or type(chunks) is not ChunkBuilder
+                or not callable(getattr(writer, "_Writer__maybe_finalize_chunk", None))
+                or not isinstance(getattr(chunks.record_writer, "_buffer", None), io.BytesIO)):
+            return None
+        return cls(writer, stats, chunks)
+
+    def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int) -> None:
+        st = self._stats
+        st.message_start_time = log_time if st.message_count == 0 else min(log_time, st.message_start_time)
+        st.message_end_time = max(log_time, st.message_end_time)
+        st.channel_message_counts[channel_id] += 1
+        st.message_count += 1
+        cb = self._chunks
+        cb.message_start_time = log_time if cb.num_messages == 0 else min(cb.message_start_time, log_time)
+        cb.message_end_time = max(cb.message_end_time, log_time)
+        index = cb.message_indices.get(channel_id)
+        if not index:
+            index = cb.message_indices[channel_id] = _MessageIndex(channel_id=channel_id, records=[])
+        buf = cb.record_writer._buffer
+        index.records.append((log_time, buf.tell()))
+        cb.num_messages += 1
+        buf.write(_MESSAGE_HEAD.pack(Opcode.MESSAGE, _MESSAGE_FIELDS + len(data), channel_id, sequence, log_time,
+                                     publish_time))
+        buf.write(data)
+        self._maybe_finalize()
 
 
 class McapOut:
@@ -39,6 +107,7 @@ class McapOut:
             enable_crcs=True,
             enable_data_crcs=True,
         )
+        self._fast = _ChunkFastPath.of(self._writer)
         self._schema_ids: dict[str, int] = {}
         self._channel_ids: dict[str, int] = {}
         self._sequence: dict[str, int] = {}
@@ -84,7 +153,11 @@ class McapOut:
         cid = self.channel(topic, schema_name)
         seq = self._sequence.get(topic, 0)
         self._sequence[topic] = seq + 1
-        self._writer.add_message(channel_id=cid, log_time=t_ns, data=data, publish_time=t_ns, sequence=seq & 0xFFFFFFFF)
+        if self._fast is not None:
+            self._fast.add_message(cid, t_ns, data, t_ns, seq & 0xFFFFFFFF)
+        else:
+            self._writer.add_message(channel_id=cid, log_time=t_ns, data=data, publish_time=t_ns,
+                                     sequence=seq & 0xFFFFFFFF)
         self.rows[topic] = self.rows.get(topic, 0) + rows
 
     def metadata(self, name: str, record: dict[str, Any]) -> None:
