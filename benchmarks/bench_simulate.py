@@ -3,7 +3,14 @@ simulated second per frame encoding, and peak memory of a 30-minute recording.
 
 Prints figures only (no asserts). Every speed is the median of several runs in this
 process, beside the goal it is measured against. Run: .venv/bin/python benchmarks/bench_simulate.py
-[--quick]. Each figure is simulated seconds per wall second on ONE core.
+[--quick] [--baseline DIR]. Each figure is simulated seconds per wall second of one
+worker (without frames the recording is written on a second thread; the CPU figure counts
+both).
+
+``--baseline DIR`` (a checkout of another commit, e.g. ``git worktree add --detach DIR
+90ef79a``) also measures the loop alone and end to end there, in child processes taking
+turns with children of this checkout, and prints the ratios: this tree over the baseline,
+measured in the same run.
 """
 
 from __future__ import annotations
@@ -88,6 +95,62 @@ print(json.dumps({"simulated_s": s.simulated_s, "wall_s": s.wall_s, "bytes": siz
 """
 
 
+SPEED_CHILD = r"""
+import dataclasses, json, sys, tempfile, time
+from pathlib import Path
+sys.path.insert(0, sys.argv[1])
+import numpy as np
+from ingest.stages.simulate import hot_pixels, simulate_batch
+from pipeline import camera as cam
+from pipeline.params import SimConfig, Thresholds
+from pipeline.simulator import EpisodeRunner
+frames, episodes = sys.argv[2] == "1", int(sys.argv[3])
+cfg = dataclasses.replace(SimConfig(), frames=frames)
+text = Path(sys.argv[1], "fixtures", "thresholds_hand_tuned.json").read_text()
+calib, hot = cam.default_stereo(cfg.cameras), hot_pixels(cfg, 0)
+def loop(first):
+    sim, t0 = 0.0, time.perf_counter()
+    for ep in range(first, first + episodes):
+        run = EpisodeRunner(cfg, calib, Thresholds(), np.random.default_rng([0, ep]), hot_pixels=hot)
+        for _ in run.segments():
+            pass
+        sim += run.result().duration_s
+    return sim / (time.perf_counter() - t0)
+def e2e(seed):
+    with tempfile.TemporaryDirectory() as d:
+        c0 = time.process_time()
+        s = simulate_batch(Path(d) / "r", episodes, seed, cfg, text, workers=1, per_file=episodes)
+        return s.simulated_s / s.wall_s, s.simulated_s / (time.process_time() - c0)
+loop(10_000), e2e(99)  # warm-up (JIT cache load)
+wall, cpu = e2e(100)
+print(json.dumps({"loop": loop(1000), "e2e": wall, "e2e_cpu": cpu}))
+"""
+
+
+def speeds_in_child(root: Path, frames: bool, episodes: int) -> dict:
+    """{loop, e2e, e2e_cpu} simulated s per wall (CPU) s of the checkout at root, one child."""
+    out = subprocess.run([sys.executable, "-c", SPEED_CHILD, str(root), "1" if frames else "0", str(episodes)],
+                         capture_output=True, text=True, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def against_baseline(baseline: Path, repeats: int) -> None:
+    """The loop alone and end to end here and in the baseline checkout, children taking
+    turns, medians and the ratio here / baseline."""
+    print(f"\nthis checkout against the baseline {baseline} (children taking turns, median of {repeats})")
+    print(f"  {'':32s}{'baseline':>10s}{'here':>10s}{'ratio':>8s}")
+    for frames, episodes in ((False, 10), (True, 3)):
+        runs: dict[str, list[dict]] = {"base": [], "here": []}
+        for _ in range(repeats):
+            runs["base"].append(speeds_in_child(baseline, frames, episodes))
+            runs["here"].append(speeds_in_child(ROOT, frames, episodes))
+        label = "frames on" if frames else "--no-frames"
+        for key, what in (("loop", "loop only"), ("e2e", "end to end (wall)"), ("e2e_cpu", "end to end (CPU)")):
+            b = float(np.median([r[key] for r in runs["base"]]))
+            h = float(np.median([r[key] for r in runs["here"]]))
+            print(f"  {label + ', ' + what:32s}{b:10.0f}{h:10.0f}{h / b:8.2f}")
+
+
 def peak_memory(minutes: float) -> dict:
     out = subprocess.run([sys.executable, "-c", MEMORY_CHILD, str(ROOT), str(minutes)], capture_output=True,
                          text=True, check=True)
@@ -97,7 +160,13 @@ def peak_memory(minutes: float) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer episodes and repeats (a smoke run)")
+    ap.add_argument("--baseline", type=Path, help="a checkout of another commit to compare the speeds with")
+    ap.add_argument("--baseline-only", action="store_true", help="print only the comparison with --baseline")
     a = ap.parse_args()
+    if a.baseline is not None:
+        against_baseline(a.baseline, 3 if a.quick else 5)
+        if a.baseline_only:
+            return
     reps = 2 if a.quick else 5
     base = SimConfig()
     nof = dataclasses.replace(base, frames=False)
