@@ -39,6 +39,24 @@ from pipeline.errors import RecordingError
 # encoding
 
 
+_SCALAR_CACHE: dict[tuple[str, type, Any], bytes] = {}
+
+
+def _scalar_bytes(spec: Spec, f: Field, value: Any) -> bytes:
+    """_encode_scalar, memoised for ints and strings (a batch's episode, camera and
+    version repeat in every message; floats are not cached: 0.0 == -0.0)."""
+    kind = type(value)
+    if kind is not int and kind is not str:
+        return _encode_scalar(spec, f, value)
+    key = (f.where, kind, value)
+    raw = _SCALAR_CACHE.get(key)
+    if raw is None:
+        raw = _encode_scalar(spec, f, value)
+        if len(_SCALAR_CACHE) < 65536:
+            _SCALAR_CACHE[key] = raw
+    return raw
+
+
 def _encode_scalar(spec: Spec, f: Field, value: Any) -> bytes:
     t = f.ftype
     where = f"{spec.full_name}.{f.name} ({TYPE_NAMES[t]})"
@@ -98,8 +116,15 @@ _I8 = np.dtype("<i8")
 _U8 = np.dtype("<u8")
 
 
+_FLOATS = {T.TYPE_DOUBLE: np.dtype("<f8"), T.TYPE_FLOAT: np.dtype("<f4")}
+
+
 def _column_payload(spec: Spec, f: Field, value: Any) -> np.ndarray:
     """Raw little-endian packed payload of a column (a contiguous array)."""
+    wire_float = _FLOATS.get(f.ftype)  # (not compared when None: np.dtype("f8") == None is True)
+    if wire_float is not None and type(value) is np.ndarray and value.dtype == wire_float \
+            and value.flags.c_contiguous:
+        return value.reshape(-1)  # already the wire's floats, in order: as it is
     a = np.asarray(value).ravel()
     kind = a.dtype.kind
     t = f.ftype
@@ -188,7 +213,7 @@ def encode_batch(msg_name: str, scalars: dict[str, Any], columns: dict[str, Any]
             value = scalars.get(f.name)
             if value is None:
                 continue
-            raw = _encode_scalar(spec, f, value)
+            raw = _scalar_bytes(spec, f, value)
             if raw:
                 parts.append(raw)
     return b"".join(parts)
