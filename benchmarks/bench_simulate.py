@@ -29,30 +29,17 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from ingest.stages.simulate import hot_pixels, simulate_batch  # noqa: E402
-from pipeline import camera as cam  # noqa: E402
-from pipeline.params import SimConfig, Thresholds  # noqa: E402
-from pipeline.simulator import EpisodeRunner  # noqa: E402
+from benchmarks.simspeeds import loop_speed  # noqa: E402
+from ingest.stages.simulate import simulate_batch  # noqa: E402
+from pipeline.params import SimConfig  # noqa: E402
 
 HAND_TUNED = (ROOT / "fixtures" / "thresholds_hand_tuned.json").read_text()
 
 
 def core_speed(cfg: SimConfig, episodes: int, repeats: int) -> float:
-    """Simulated s per wall s of the compiled loop alone (no recording)."""
-    calib = cam.default_stereo(cfg.cameras)
-    hot = hot_pixels(cfg, 0)
-
-    def once(first: int) -> float:
-        sim, t0 = 0.0, time.perf_counter()
-        for ep in range(first, first + episodes):
-            run = EpisodeRunner(cfg, calib, Thresholds(), np.random.default_rng([0, ep]), hot_pixels=hot)
-            for _ in run.segments():
-                pass
-            sim += run.result().duration_s
-        return sim / (time.perf_counter() - t0)
-
-    once(10_000)  # warm-up (JIT cache load)
-    return float(np.median([once(1000 * (k + 1)) for k in range(repeats)]))
+    """Simulated s per wall s of the compiled loop alone (no recording), median of repeats."""
+    loop_speed(cfg, episodes, 10_000)  # warm-up (JIT cache load)
+    return float(np.median([loop_speed(cfg, episodes, 1000 * (k + 1)) for k in range(repeats)]))
 
 
 def end_to_end(cfg: SimConfig, episodes: int, repeats: int) -> tuple[float, float, dict]:
@@ -95,42 +82,10 @@ print(json.dumps({"simulated_s": s.simulated_s, "wall_s": s.wall_s, "bytes": siz
 """
 
 
-SPEED_CHILD = r"""
-import dataclasses, json, sys, tempfile, time
-from pathlib import Path
-sys.path.insert(0, sys.argv[1])
-import numpy as np
-from ingest.stages.simulate import hot_pixels, simulate_batch
-from pipeline import camera as cam
-from pipeline.params import SimConfig, Thresholds
-from pipeline.simulator import EpisodeRunner
-frames, episodes = sys.argv[2] == "1", int(sys.argv[3])
-cfg = dataclasses.replace(SimConfig(), frames=frames)
-text = Path(sys.argv[1], "fixtures", "thresholds_hand_tuned.json").read_text()
-calib, hot = cam.default_stereo(cfg.cameras), hot_pixels(cfg, 0)
-def loop(first):
-    sim, t0 = 0.0, time.perf_counter()
-    for ep in range(first, first + episodes):
-        run = EpisodeRunner(cfg, calib, Thresholds(), np.random.default_rng([0, ep]), hot_pixels=hot)
-        for _ in run.segments():
-            pass
-        sim += run.result().duration_s
-    return sim / (time.perf_counter() - t0)
-def e2e(seed):
-    with tempfile.TemporaryDirectory() as d:
-        c0 = time.process_time()
-        s = simulate_batch(Path(d) / "r", episodes, seed, cfg, text, workers=1, per_file=episodes)
-        return s.simulated_s / s.wall_s, s.simulated_s / (time.process_time() - c0)
-loop(10_000), e2e(99)  # warm-up (JIT cache load)
-wall, cpu = e2e(100)
-print(json.dumps({"loop": loop(1000), "e2e": wall, "e2e_cpu": cpu}))
-"""
-
-
 def speeds_in_child(root: Path, frames: bool, episodes: int) -> dict:
     """{loop, e2e, e2e_cpu} simulated s per wall (CPU) s of the checkout at root, one child."""
-    out = subprocess.run([sys.executable, "-c", SPEED_CHILD, str(root), "1" if frames else "0", str(episodes)],
-                         capture_output=True, text=True, check=True)
+    out = subprocess.run([sys.executable, str(Path(__file__).with_name("simspeeds.py")), str(root),
+                          "1" if frames else "0", str(episodes)], capture_output=True, text=True, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
