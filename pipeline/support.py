@@ -12,9 +12,13 @@ Every row of the ``states`` table (``pipeline.reestimate``) carries ``support`` 
   impact, a hop too short to hold a frame);
 * ``extrapolated``: beyond the measurements with nothing on the far side (before the first
   or after the last used measurement of the episode), further than ``bridge_s`` from
-  any, or further than ``measured_gap_s`` from one while the row's own stereo measurement
-  is rejected by the fit (the fit carried across frames that contradict it): the fit
-  carried past its data, not a measured state;
+  any, further than ``measured_gap_s`` from one while the row's own stereo measurement
+  is rejected by the fit, or inside a *contradicted stretch* (the fit carried across
+  frames that contradict it): the fit carried past its data, not a measured state. A
+  contradicted stretch is a run of consecutive rows of one epoch, each with its stereo
+  measurement rejected by the fit or without one, holding at least two rejected
+  measurements (as in the segmentation, two successive points off a fit mean the fit is
+  wrong there; a lone rejected point between used ones is an outlier and stays measured);
 * ``none``: no state (outside every epoch).
 
 ``support_gap_s`` is the distance in time [s] to the nearest measurement used by the row's
@@ -43,19 +47,23 @@ class SupportError(DppError):
 
 
 def classify(t_s: np.ndarray, epoch: np.ndarray, used_times: list[np.ndarray], measured_gap_s: float,
-             bridge_s: float, rejected: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+             bridge_s: float, rejected: np.ndarray | None = None,
+             has_measurement: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Support of each row of one episode's states.
 
     t_s (n,) row times [s]; epoch (n,) int the row's epoch index (-1: none), epochs in time
     order and contiguous (epoch i is bounded by events with epochs i-1 and i+1, the first
     and last by the ends of the data); used_times[i]: sorted times [s] of the measurements
     epoch i's fit uses; rejected (n,) bool: the row has a usable stereo measurement that
-    its epoch's fit does not use. Returns (support (n,) object array of SUPPORT_KINDS,
-    gap (n,) s)."""
+    its epoch's fit does not use; has_measurement (n,) bool: the row has a usable stereo
+    measurement (default: every row; rows without one extend a contradicted stretch).
+    Returns (support (n,) object array of SUPPORT_KINDS, gap (n,) s)."""
     t_s = np.asarray(t_s, dtype=np.float64)
     epoch = np.asarray(epoch, dtype=np.int64)
     n = len(t_s)
     rejected = np.zeros(n, dtype=bool) if rejected is None else np.asarray(rejected, dtype=bool)
+    has_measurement = np.ones(n, dtype=bool) if has_measurement is None else np.asarray(has_measurement, dtype=bool)
+    contradicted = _contradicted(epoch, rejected, has_measurement)
     support = np.full(n, NONE, dtype=object)
     gap = np.full(n, np.inf)
     m = len(used_times)
@@ -82,9 +90,31 @@ def classify(t_s: np.ndarray, epoch: np.ndarray, used_times: list[np.ndarray], m
         s = np.full(len(rows), EXTRAPOLATED, dtype=object)
         s[left & right & ~rejected[rows] & (g <= bridge_s)] = BRIDGED
         s[left_own & right_own & (g <= measured_gap_s)] = MEASURED
+        s[contradicted[rows]] = EXTRAPOLATED
         support[rows] = s
         gap[rows] = g
     return support, gap
+
+
+def _contradicted(epoch: np.ndarray, rejected: np.ndarray, has_measurement: np.ndarray) -> np.ndarray:
+    """Rows (n,) bool inside a contradicted stretch (module docstring): runs of consecutive
+    rows of one epoch (rows in time order), each rejected or without a measurement, with
+    at least two rejected rows."""
+    n = len(epoch)
+    out = np.zeros(n, dtype=bool)
+    free = (rejected | ~has_measurement) & (epoch >= 0)
+    k = 0
+    while k < n:
+        if not free[k]:
+            k += 1
+            continue
+        end = k
+        while end + 1 < n and free[end + 1] and epoch[end + 1] == epoch[k]:
+            end += 1
+        if int(rejected[k:end + 1].sum()) >= 2:
+            out[k:end + 1] = True
+        k = end + 1
+    return out
 
 
 def _nearest(sorted_t: np.ndarray, tq: np.ndarray) -> np.ndarray:

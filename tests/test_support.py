@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 
 import numpy as np
 import pandas as pd
@@ -51,6 +52,100 @@ def test_classify_marks_measured_bridged_and_extrapolated_rows():
     assert np.isinf(gap[-1])
 
 
+def test_a_contradicted_stretch_is_extrapolated_and_a_lone_outlier_measured():
+    """One epoch of 20 rows, every row measured and used but: row 5 rejected alone (an
+    outlier: measured), rows 10 and 12 rejected with row 11 between them without a stereo
+    pair (a contradicted stretch: the fit runs across frames off it, extrapolated), row
+    16 without a pair alone (measured: near used ones)."""
+    t = np.arange(20) / 60.0
+    epoch = np.zeros(20, dtype=np.int64)
+    rejected = np.zeros(20, dtype=bool)
+    rejected[[5, 10, 12]] = True
+    has = np.ones(20, dtype=bool)
+    has[[11, 16]] = False
+    used = [t[~rejected & has]]
+    s, _gap = sup.classify(t, epoch, used, 1.5 / 60, 0.1, rejected, has)
+    assert list(s[[10, 11, 12]]) == [sup.EXTRAPOLATED] * 3
+    assert s[5] == s[16] == s[9] == s[13] == sup.MEASURED
+    # without the measurement mask every row counts as measured: 10 and 12 are two lone outliers
+    s2, _ = sup.classify(t, epoch, used, 1.5 / 60, 0.1, rejected)
+    assert s2[10] == s2[12] == sup.MEASURED
+
+
+def test_a_frame_next_to_an_impact_gets_the_mean_over_both_sides():
+    """``sides.blend_sides`` on two flights meeting at an impact at 0.5 s (sigma 1 ms): a
+    row at the impact time gets the mean of the two velocities and a variance holding
+    their spread (jump^2 / 4); a row 0.5 ms after it gets p = Phi(0.5) of the later side;
+    a row 10 ms away keeps its own epoch's state."""
+    from types import SimpleNamespace
+
+    from pipeline.reestimate import sides
+    from pipeline.reestimate.records import Event, Fit, WorkEpoch
+
+    g = 9.81
+    before = WorkEpoch(0, [], fit=Fit(0.5, np.array([0.6, 0.0, 0.02, 0.0, 0.0, -3.0]), np.eye(6) * 1e-6))
+    after = WorkEpoch(0, [], fit=Fit(0.5, np.array([0.6, 0.0, 0.02, 0.0, 0.0, 2.1]), np.eye(6) * 1e-6))
+    tr = SimpleNamespace(g=g)
+    t = np.array([0.49, 0.5, 0.5005, 0.51])
+    ep_id = np.array([0, 1, 1, 1])
+    st = np.zeros((4, 6))
+    var = np.zeros((4, 6))
+    for k in range(4):
+        own = before if ep_id[k] == 0 else after
+        x, v = sides.epoch_states(tr, own, t[k:k + 1])
+        st[k], var[k] = x[0], v[0]
+    own_far = st[[0, 3]].copy()
+    sides.blend_sides(tr, [before, after], [Event(0.5, 0.001, 0, -1, 0, 1)], t, ep_id, st, var)
+    assert np.allclose(st[1, 5], -0.45) and np.isclose(var[1, 5], 1e-6 + 0.25 * 5.1 ** 2)
+    p = 0.5 * (1 + math.erf(0.5 / math.sqrt(2)))
+    vz_b, vz_a = -3.0 - g * 0.0005, 2.1 - g * 0.0005
+    assert np.isclose(st[2, 5], (1 - p) * vz_b + p * vz_a)
+    assert np.allclose(st[[0, 3]], own_far)
+
+
+def test_an_impact_before_the_first_stereo_frame_is_found():
+    """Palm probe 61 of seed 303: the ball hits the blade at 8.1 ms (|v_n| 3.3 m/s), heard
+    at 7.4 ms, and the only frame before it (t = 0) is seen by one camera. The impact is
+    found and its microphone event confirmed, and the state at t = 0 is the impact law
+    run backwards from the next arc, marked extrapolated (5 mm and 0.03 m/s from the
+    truth; the next arc run backwards through the blade gave 3.9 cm and 5.6 m/s)."""
+    ep, est = episode("palm", 61, 303)
+    t1 = float(ep.truth_impacts["t_s"][0])
+    ev = est.impacts[~est.impacts["rejected"]]
+    assert np.min(np.abs(ev["t_ns"].to_numpy() * 1e-9 - t1)) < 0.003
+    assert (est.impacts["source"].iloc[:1] == rx.SOURCE_MIC_CONFIRMED).all()
+    row = est.states.iloc[0]
+    assert row["support"] == sup.EXTRAPOLATED and row["n_cameras"] == 1
+    assert np.linalg.norm(row[COLS[:3]].to_numpy(float) - ep.truth["pos_m"][0]) < 0.02
+    assert np.linalg.norm(row[COLS[3:]].to_numpy(float) - ep.truth["vel_mps"][0]) < 0.5
+
+
+@pytest.mark.parametrize("kind, e, seed, lo, hi", [("catch", 43, 303, 5.45, 5.76), ("catch", 35, 404, 0.0, 0.21),
+                                                   ("catch", 32, 404, 0.0, 0.07), ("catch", 90, 404, 5.88, 5.99)])
+def test_hops_drops_and_last_flights_are_flights(kind, e, seed, lo, hi):
+    """Flights that were not (``kicks``, ``leadflight._drop_into_first_event``, ``tailflight``).
+    A contact epoch that held flights:
+    catch probe 43 of seed 303 pops the resting ball at 5.490 s into hops of ~2 cm landing at
+    5.636 and 5.744 s (heard; both microphone events were rejected, and the states on the
+    moving blade were up to 6.8 cm off); catch 35 of seed 404 is hit at 0.013 s after one
+    frame and flies 0.2 s (up to 6.2 cm off); catch 32 of seed 404 drops 6 cm onto the blade
+    at 0.070 s (6.1 cm off). An episode that ends 85 ms after an impact: catch 90 of seed
+    404 hits the blade at 5.913 s, and the last arc was carried through the blade to the
+    end (the row 3.6 ms after the impact measured with 2.8 m/s of velocity error, the later
+    ones 5-19 cm off). Now every state in [lo, hi] is a flight within 2 cm of the truth,
+    and the impacts there are found."""
+    ep, est = episode(kind, e, seed)
+    st = est.states
+    t = st["t_ns"].to_numpy() * 1e-9
+    m = (t >= lo) & (t <= hi)
+    err = np.linalg.norm(st[COLS[:3]].to_numpy() - ep.truth["pos_m"], axis=1)
+    assert (st.loc[m, "epoch_kind"] == "flight").all()
+    assert err[m].max() < 0.02, err[m].max()
+    ti = ep.truth_impacts["t_s"][(ep.truth_impacts["t_s"] > lo) & (ep.truth_impacts["t_s"] < hi + 0.005)]
+    ev = est.impacts[~est.impacts["rejected"]]["t_ns"].to_numpy() * 1e-9
+    assert len(ti) and all(np.min(np.abs(ev - x)) < 0.003 for x in ti)
+
+
 @functools.lru_cache(maxsize=None)
 def episode(kind: str, e: int, seed: int = SEED):
     """A simulated episode (kind: ordinary, or the probed behaviour; blob channel) and its
@@ -79,6 +174,16 @@ def _first_flight_start(truth_impacts: np.ndarray, t1: float) -> float:
     return float(off[-1]) if len(off) else 0.0
 
 
+def _time_to_next_impact(ep, est, impact_t_s: np.ndarray) -> np.ndarray:
+    """For the samples of ``TR.errors`` (same order): the time [s] to the next true impact
+    (inf after the last)."""
+    idx, ok = TR.same_samples(ep, est)
+    t = ep.truth["t_s"][idx][ok]
+    j = np.searchsorted(impact_t_s, t, side="left")
+    return np.where(j < len(impact_t_s), impact_t_s[np.minimum(j, max(len(impact_t_s) - 1, 0))] - t, np.inf) \
+        if len(impact_t_s) else np.full(len(t), np.inf)
+
+
 def batch_figures(batch, seed: int = SEED) -> dict:
     """Figures of the re-estimate against the truth over ``batch`` [(kind, episode)]:
     rows per support kind and the worst position error of the supported ones; the first
@@ -87,8 +192,8 @@ def batch_figures(batch, seed: int = SEED) -> dict:
     and longer than 150 ms (from the start, or from the take-off of a ball that started at
     rest on the blade, ``_first_flight_start``), and how many of their microphone events were rejected; RMSE
     ratios re-estimate / observer on the same samples (the observer valid, the state
-    supported) overall and 0..100 ms after a true impact, per group (all, ordinary,
-    probes, probe <behaviour>)."""
+    supported) overall, 0..100 ms after a true impact and 0..100 ms before one, per group
+    (all, ordinary, probes, probe <behaviour>)."""
     rows = {k: 0 for k in sup.SUPPORT_KINDS}
     over = {k: 0 for k in sup.SUPPORT_KINDS}
     worst, skipped = 0.0, 0
@@ -121,17 +226,19 @@ def batch_figures(batch, seed: int = SEED) -> dict:
             rejected[short].append(bool(len(rj)) and
                                    float(np.min(np.abs(rj["mic_t_ns"].to_numpy() * 1e-9 - t1))) < 0.01)
         pe, ve, ope, ove, since, _jump, _cov = TR.errors(ep, est)
+        until = _time_to_next_impact(ep, est, imp["t_s"])
         groups = ["all", "ordinary" if kind == "ordinary" else "probes"] + ([] if kind == "ordinary" else
                                                                              [f"probe {kind}"])
         for g in groups:
-            parts.setdefault(g, []).append((pe, ve, ope, ove, since))
+            parts.setdefault(g, []).append((pe, ve, ope, ove, since, until))
     ratios = {}
     for g, ps in parts.items():
-        pe, ve, ope, ove, since = (np.concatenate([p[i] for p in ps]) for i in range(5))
-        a = since < 0.1
+        pe, ve, ope, ove, since, until = (np.concatenate([p[i] for p in ps]) for i in range(6))
+        a, b = since < 0.1, until < 0.1
         ratios[g] = {"n": int(len(pe)), "pos": _rms(pe) / _rms(ope), "vel": _rms(ve) / _rms(ove),
                      "n_after": int(a.sum()), "pos_after": _rms(pe[a]) / _rms(ope[a]),
-                     "vel_after": _rms(ve[a]) / _rms(ove[a])}
+                     "vel_after": _rms(ve[a]) / _rms(ove[a]), "n_before": int(b.sum()),
+                     "pos_before": _rms(pe[b]) / _rms(ope[b]), "vel_before": _rms(ve[b]) / _rms(ove[b])}
     return {"episodes": len(batch), "skipped": skipped, "rows": rows, "over_5cm": over, "worst_supported_m": worst,
             "first_short": (int(np.sum(first[True])), len(first[True])),
             "first_long": (int(np.sum(first[False])), len(first[False])),
@@ -147,11 +254,12 @@ def test_supported_states_are_within_5_cm_of_the_truth():
     """14 palm + 14 catch probes and 6 ordinary throws (blob channel): no measured or
     bridged state more than 5 cm from the truth at its time; the rows whose fits run
     beyond the measurements are marked extrapolated and hold the errors above 5 cm
-    (measured: the worst supported row 4.97 cm, 1 of 10 extrapolated rows above 5 cm; the
-    margin is nil since event-exact sampling (3.4 cm before): the worst rows are catch
-    probe 3 at 4.80-4.92 s, where the blade hits the ball three times within 42 ms (4.797,
-    4.832, 4.839 s), which the re-estimate fits as one impact, and its flight after them
-    is 4-5 cm off);
+    (measured: the worst supported row 4.71 cm, 1 of 16 extrapolated rows above 5 cm; 4.97
+    cm and 10 extrapolated rows before contradicted stretches were marked extrapolated and
+    the frames next to an event got the mean over both sides, 3.4 cm before event-exact
+    sampling: the worst rows are catch probe 3 at 4.80-4.92 s, where the blade hits the
+    ball three times within 42 ms (4.797, 4.832, 4.839 s), which the re-estimate fits as
+    one impact, and its flight after them is 4-5 cm off);
     extrapolated rows are < 1 % of the rows. The rows' own invariants: measured rows
     within 25 ms of a used measurement, none exactly where there is no epoch."""
     for kind, e in BATCH[:6]:

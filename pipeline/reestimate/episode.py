@@ -12,6 +12,7 @@ from .measurements import triangulate_detections
 from .params import EstimateError, EstimateConfig
 from .result import EpisodeEstimate, episode_tables
 from .segmentation import assemble, boundaries, fit_epochs, match_mic, segment, spans_between
+from .tailflight import tail_flight
 from .track import Track
 
 
@@ -78,6 +79,7 @@ def reestimate_episode(t_ns: np.ndarray, found: np.ndarray, uv: np.ndarray, cali
         if not fit_epochs(tr, epochs, spans):
             break
     epochs, bnds, spans = lead_flight(tr, epochs, bnds, spans, used)
+    epochs, bnds, spans = tail_flight(tr, epochs, bnds, spans, used)
     epochs, bnds, spans, points = split_hops(tr, epochs, bnds, spans, used)
     for _ in range(3):
         solve_chains(tr, epochs, bnds, spans)

@@ -12,6 +12,7 @@ import numpy as np
 from .blade import frame_at, gap_along
 from .contact import ContactSmoother
 from .flights import d2_point, fit_flight
+from .kicks import split_kicks
 from .params import EPOCH_CONTACT, EPOCH_FLIGHT, KIND_CONTACT_BEGINS, KIND_HOP, KIND_IMPACT
 from .records import Event, Fit, WorkEpoch
 from .segmentation import relative_normal_speed
@@ -129,6 +130,8 @@ def split_hops(tr: Track, epochs, bnds, spans, used):
         if rest_from is not None:
             _small_hops(tr, landing, a, hop_t, cands[rest_from:], used, out.points)
         _emit(tr, out, region, sm, b, hop_t, hop_m, arcs, used)
+        split_kicks(tr, out, region, sm, hop_t[-1], b, used, ends_heard, _accept_hops, _hop_arc, _emit_hop,
+                    fit_with_knots)
     return out.epochs, out.bounds, out.spans, out.points
 
 
@@ -199,6 +202,18 @@ def _small_hops(tr: Track, landing, a: float, hop_t: list, rest: list, used, poi
             points.append(Event(float(mic[jm]), p.mic_sigma_s, KIND_HOP, jm, -1, -1))
 
 
+def _emit_hop(tr: Track, out: _Split, arc: _Arc, t0: float, t1: float) -> None:
+    """Append one hop from the blade at t0 to the blade at t1 [s]: a flight epoch with its
+    frames and the in-plane parts of its knots (the joint fit puts it on the blade)."""
+    inplane = []
+    for kt, kp, kw in arc.knots:
+        nk = frame_at(tr.tj, tr.q, tr.qd, kt)[2]
+        inplane.append((kt, kp, kw - np.outer(nk, nk) / tr.p.knot_sigma_m ** 2))
+    out.epochs.append(WorkEpoch(EPOCH_FLIGHT, arc.members, fit=arc.fit, weights=arc.weights, ok=arc.ok, hop=True,
+                                knots=inplane))
+    out.spans.append((t0, t1))
+
+
 def _emit(tr: Track, out: _Split, region: list, sm: ContactSmoother, b: float, hop_t: list, hop_m: list,
           arcs: list, used) -> None:
     """Append the hops of one contact epoch (flight epochs with their in-plane knots and
@@ -207,14 +222,8 @@ def _emit(tr: Track, out: _Split, region: list, sm: ContactSmoother, b: float, h
     closed = len(hop_m) > 1 and hop_m[-1] == -1
     n_arcs = len(arcs)
     for k_arc, arc in enumerate(arcs):
-        t0, t1 = hop_t[k_arc], hop_t[k_arc + 1]
-        inplane = []
-        for kt, kp, kw in arc.knots:
-            nk = frame_at(tr.tj, tr.q, tr.qd, kt)[2]
-            inplane.append((kt, kp, kw - np.outer(nk, nk) / p.knot_sigma_m ** 2))
-        out.epochs.append(WorkEpoch(EPOCH_FLIGHT, arc.members, fit=arc.fit, weights=arc.weights, ok=arc.ok, hop=True,
-                                    knots=inplane))
-        out.spans.append((t0, t1))
+        _emit_hop(tr, out, arc, hop_t[k_arc], hop_t[k_arc + 1])
+        t1 = hop_t[k_arc + 1]
         im = hop_m[k_arc + 1]
         if im >= 0:
             used[im] = True

@@ -23,7 +23,7 @@ import dataclasses
 
 import numpy as np
 
-from .blade import gap_along
+from .blade import frame_at, gap_along
 from .contact import ContactSmoother
 from .flights import ballistic
 from .hops import fit_with_knots
@@ -68,7 +68,8 @@ def lead_flight(tr, epochs: list, bnds: list, spans: list, used: np.ndarray):
     root = tr.root(fit, t0, t_hi, -1)
     mic = tr.t_mic
     cands = []
-    for j in np.flatnonzero((mic > t0) & (mic < t_hi) & ~used):
+    # a microphone event may come before the first usable frame, after the first frame
+    for j in np.flatnonzero((mic > float(t[0])) & (mic < t_hi) & ~used):
         gp, inside = tr.fitted_gap(fit, float(mic[j]))
         if inside and abs(gp) < p.mic_gate_m:
             cands.append(int(j))
@@ -82,7 +83,10 @@ def lead_flight(tr, epochs: list, bnds: list, spans: list, used: np.ndarray):
         return epochs, bnds, spans
     lead = [int(k) for k in tr.V if t[k] < t_imp]
     if not lead:
-        return epochs, bnds, spans
+        if im < 0:
+            return epochs, bnds, spans
+        used[im] = True
+        return _unseen_lead(tr, epochs, bnds, spans, fit, t_imp, sigma, im)
     if root < 0.0 and set(lead) <= set(good):
         # a sound heard while the frames before it fly on the same arc: an impact only
         # when the arc is on the blade then (the frames lie a few ms before it)
@@ -105,6 +109,65 @@ def lead_flight(tr, epochs: list, bnds: list, spans: list, used: np.ndarray):
     new_b = Event(float(t_imp), max(float(sigma), MIN_EVENT_SIGMA_S), KIND_IMPACT, im, 0, 1)
     a0 = max(float(t[lead[0]]) - p.edge_extrapolate_s, float(t[0]))
     new_spans = [(a0, float(t_imp)), (float(t_imp), spans[0][1])] + list(spans[1:])
+    return [new_e] + list(epochs), [new_b] + shifted, new_spans
+
+
+def _arc_beats_blade(tr, lead: list, lfit) -> bool:
+    """The frames ``lead`` fit the arc ``lfit`` better, by ``hop_evidence_chi2`` in the chi^2
+    of their distances from the blade, than they lie on the blade (the test of a hop)."""
+    t = tr.t
+    mm = np.asarray(lead, dtype=np.int64)
+    h = np.array([gap_along(lfit.theta, lfit.t_ref, t[k], tr.g, tr.r, tr.tj, tr.q, tr.qd)[0] for k in mm])
+    gk, sk = tr.gap[mm], tr.sig_n[mm]
+    return float(np.sum(((gk - h) / sk) ** 2)) + tr.p.hop_evidence_chi2 < float(np.sum((gk / sk) ** 2))
+
+
+def _drop_into_first_event(tr, epochs: list, bnds: list, spans: list):
+    """A first epoch of contact whose frames all come before the event that ends it, with a
+    flight after that event: when its frames fit an arc ending on the blade at the event
+    (the next flight's point there as a knot) better than they lie on the blade
+    (``_arc_beats_blade``), the ball was dropping onto the blade, not resting on it: the
+    epoch becomes that flight and the event an impact. Unchanged otherwise."""
+    if len(epochs) < 2 or epochs[1].kind != EPOCH_FLIGHT or not epochs[1].ok or not bnds:
+        return epochs, bnds, spans
+    ev, nxt = bnds[0], epochs[1]
+    lead = [int(k) for k in tr.V if tr.t[k] < ev.t_s]
+    if len(lead) < 2 or any(tr.t[k] >= ev.t_s for k in epochs[0].members):
+        return epochs, bnds, spans
+    p_imp, _v = ballistic(nxt.fit.theta, nxt.fit.t_ref, ev.t_s, tr.g)
+    lfit, lw, ok = fit_with_knots(tr, lead, [(ev.t_s, p_imp, np.eye(3) / KNOT_SIGMA_M ** 2)])
+    if not ok or not _arc_beats_blade(tr, lead, lfit):
+        return epochs, bnds, spans
+    ev.kind = KIND_IMPACT
+    return [WorkEpoch(EPOCH_FLIGHT, lead, fit=lfit, weights=lw, ok=True)] + list(epochs[1:]), bnds, spans
+
+
+def _unseen_lead(tr, epochs: list, bnds: list, spans: list, fit, t_imp: float, sigma: float, im: int):
+    """An impact heard (microphone event ``im`` at t_imp, where the first epoch's fit run
+    backwards is on the blade) after the episode's first frame but before its first usable
+    stereo frame: the flight into it has no measurement. Its state is the impact law run
+    backwards from the first epoch's fit at t_imp (the normal part of the velocity
+    relative to the blade divided by -restitution, the tangential part unchanged;
+    ``physics.restitute``), its covariance the fit's with the velocity block widened by
+    (1 + 1/restitution)^2; its rows are extrapolated (no measurement of its own), the
+    impact is found and its microphone event confirmed. The joint fit keeps it a flight
+    that meets the next arc on the blade at the impact."""
+    p = tr.p
+    p_imp, v_after = ballistic(fit.theta, fit.t_ref, t_imp, tr.g)
+    _a, _lat, n, om = frame_at(tr.tj, tr.q, tr.qd, t_imp)
+    u = np.cross(om, p_imp - tr.r * n)
+    vn_after = float((v_after - u) @ n)
+    v_before = v_after - (1.0 + 1.0 / p.restitution) * vn_after * n
+    F = np.eye(6)
+    F[:3, 3:] = (t_imp - fit.t_ref) * np.eye(3)   # the fit's state moved to t_imp
+    cov = F @ np.asarray(fit.cov, dtype=np.float64) @ F.T
+    cov[3:, :] *= 1.0 + 1.0 / p.restitution
+    cov[:, 3:] *= 1.0 + 1.0 / p.restitution
+    new_e = WorkEpoch(EPOCH_FLIGHT, [], fit=Fit(float(t_imp), np.concatenate([p_imp, v_before]), cov),
+                      weights=np.zeros(0), ok=True)
+    shifted = [b.moved(1) for b in bnds]
+    new_b = Event(float(t_imp), max(float(sigma), MIN_EVENT_SIGMA_S), KIND_IMPACT, im, 0, 1)
+    new_spans = [(float(tr.t[0]), float(t_imp)), (float(t_imp), spans[0][1])] + list(spans[1:])
     return [new_e] + list(epochs), [new_b] + shifted, new_spans
 
 
@@ -151,23 +214,19 @@ def _before_contact(tr, epochs: list, bnds: list, spans: list, used: np.ndarray)
     mic = tr.t_mic
     js = [int(j) for j in np.flatnonzero((mic > t[tr.V[0]]) & (mic < b) & ~used)]
     if not js:
-        return epochs, bnds, spans
+        return _drop_into_first_event(tr, epochs, bnds, spans)
     j = js[0]
     t_imp = float(mic[j])
     lead = [int(k) for k in tr.V if t[k] < t_imp]
     region = [int(k) for k in first.members if t[k] >= t_imp]
     if not lead or len(region) < 3:
-        return epochs, bnds, spans
+        return _drop_into_first_event(tr, epochs, bnds, spans)
     sm = ContactSmoother(tr, region, t_imp, b)
     kp, kw = sm.knot(t_imp)
     lfit, lw, ok = fit_with_knots(tr, lead, [(t_imp, kp, kw)])
     if not ok:
         return epochs, bnds, spans
-    mm = np.asarray(lead, dtype=np.int64)
-    h = np.array([gap_along(lfit.theta, lfit.t_ref, t[k], tr.g, tr.r, tr.tj, tr.q, tr.qd)[0] for k in mm])
-    gk, sk = tr.gap[mm], tr.sig_n[mm]
-    c_arc, c_blade = float(np.sum(((gk - h) / sk) ** 2)), float(np.sum((gk / sk) ** 2))
-    if not c_arc + p.hop_evidence_chi2 < c_blade:
+    if not _arc_beats_blade(tr, lead, lfit):
         return epochs, bnds, spans
     used[j] = True
     new_e = WorkEpoch(EPOCH_FLIGHT, lead, fit=lfit, weights=lw, ok=True)

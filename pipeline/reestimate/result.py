@@ -13,6 +13,7 @@ from .. import support as sup
 from ..columns import STATE_COLUMNS, VARIANCE_COLUMNS
 from .blade import frame_at
 from .flights import ballistic, state_cov
+from .sides import blend_sides
 from .params import (EPOCH_CONTACT, EPOCH_FLIGHT, EPOCH_NONE, KIND_NAMES, SOURCE_MIC_CONFIRMED,
                      SOURCE_MIC_REJECTED, SOURCE_TRACK_FOUND)
 from .track import Track
@@ -103,8 +104,10 @@ def episode_tables(tr: Track, epochs, bnds, spans, used, t_ns, t0) -> EpisodeEst
         for k in sel:
             if tr.m.ok[k] and w_of.get(int(k), 0.0) < 0.5:
                 outlier[k] = True
+    blend_sides(tr, epochs, bnds, t, ep_id, st, var)
     used_t = [t[f.members[f.weights >= sup.USED_WEIGHT]] for f in frozen]
-    support, gap = sup.classify(t, ep_id, used_t, tr.p.support_measured_s, tr.p.support_bridge_s, outlier)
+    support, gap = sup.classify(t, ep_id, used_t, tr.p.support_measured_s, tr.p.support_bridge_s, outlier,
+                                tr.m.ok)
     resid = np.linalg.norm(tr.X - st[:, :3], axis=1)
     resid[~tr.m.ok] = np.nan
     found = tr.m.found
