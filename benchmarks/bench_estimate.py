@@ -11,7 +11,7 @@ Prints figures only (no asserts). Run: .venv/bin/python benchmarks/bench_estimat
    re-estimated position and velocity over the online observer's on the same samples
    (observer valid, state supported), overall, 2..100 ms after impacts and 0..100 ms, in
    contact; the same from the blob channel. 2b: 200 probe episodes and 40 ordinary throws
-   (blob channel, fresh seed): support of every states row, the worst supported one
+   (blob channel, fresh seeds 303 and 404): support of every states row, the worst supported one
    (goal: none beyond 5 cm), first impacts found incl. short first flights (goal >= 95 %),
    the same-sample ratios per kind of run (goals <= 1/2 position, <= 1/3 velocity).
 3. impacts with 5 % microphone misses and 0.5 false alarms per second: found, timing,
@@ -233,7 +233,8 @@ def main() -> None:
     print("2. accuracy against the truth:")
     accuracy(n)
     print("2b. support of the states, first impacts, same-sample ratios (probes and ordinary runs):")
-    support_batch(40 if a.quick else 200, 10 if a.quick else 40, 303)
+    for seed in (303,) if a.quick else (303, 404):
+        support_batch(40 if a.quick else 200, 10 if a.quick else 40, seed)
     print("3. impacts:")
     impacts(max(n, 24))
     print("4. relabel:")
