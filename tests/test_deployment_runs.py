@@ -50,6 +50,11 @@ def test_the_deployment_and_its_behaviour_names_are_in_dpp_run(ferry_run):
     # the backchained priority order, then hold: what /controller/behaviour indexes
     assert json.loads(run["behaviour_names"]) == ["palm", "catch", "juggle", "juggle_far", "hold"]
     assert "--deployment" in run["created_by"]
+    from ingest.recording.info import format_info
+
+    text = format_info(read_info(str(mcap)))  # dpp info
+    assert f"deployment_sha256={run['deployment_sha256'][:16]}" in text
+    assert "behaviours palm, catch, juggle, juggle_far (priority order" in text
 
 
 def test_the_recorded_behaviour_is_the_live_controllers_and_tells_the_juggles_apart(ferry_run):

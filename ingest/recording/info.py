@@ -11,6 +11,7 @@ s, sizes in bytes.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 from typing import Any, Iterable, NamedTuple
 
@@ -164,9 +165,13 @@ def _header_lines(info: RecordingInfo) -> list[str]:
         )
     run = info.metadata.get(ch.METADATA_RUN)
     if run:
-        keys = ("source", "seed", "software_version", "schema_version", "frame_encoding", "thresholds_sha256", "created_by")
-        lines.append("run        " + "  ".join(f"{k}={run[k][:16] if k == 'thresholds_sha256' else run[k]}"
+        keys = ("source", "seed", "software_version", "schema_version", "frame_encoding", "thresholds_sha256",
+                "deployment_sha256", "created_by")
+        lines.append("run        " + "  ".join(f"{k}={run[k][:16] if k.endswith('_sha256') else run[k]}"
                                              for k in keys if run.get(k)))
+        if run.get("behaviour_names"):  # a deployment file's run (dpp simulate --deployment)
+            lines.append("behaviours " + ", ".join(json.loads(run["behaviour_names"])[:-1])
+                         + " (priority order; /controller/behaviour says which ran)")
     missing = [t for t in ch.REQUIRED_TOPICS if info.channel(t) is None]
     ros2 = bool(info.channels) and run is None and all("/msg/" in c.schema_name for c in info.channels)
     if ros2:  # ROS 2 message types on every channel: a rosbag2 bag, not a dpp recording
