@@ -9,7 +9,9 @@ Throw i of both arms is the same: its start state from ``default_rng([seed, i, 1
 distribution) and its simulation noise from ``default_rng([seed, i])``, so the arms are
 paired. Prints per arm the success rate (95 % Wilson interval), ball-obstacle and
 paddle-obstacle collisions and the other outcomes, then exact McNemar tests on success,
-on any collision and on out_of_reach (the episodes where exactly one arm had it).
+on any collision and on out_of_reach (the episodes where exactly one arm had it). A ball
+that hits an obstacle before its first blade impact (on the flight it was thrown on: no
+behaviour touched it yet) is counted apart too (``hit_before_impact``).
 ``--outward-pokes RATE`` adds pokes aimed away from the goal (pokes.outward = 1;
 the config option) at RATE per second for the containment figure. No recordings are written.
 """
@@ -49,7 +51,7 @@ def draw_start(cfg: SimConfig, rng: np.random.Generator, centre: tuple[float, fl
                      vh * math.cos(vang), vh * math.sin(vang), vz])
 
 
-def _run(job) -> list[tuple[int, str, str]]:
+def _run(job) -> list[tuple[int, str, str, int]]:
     cfg, spec, seed, episodes, centre, radius = job
     law = deployment_law(spec, cfg.deployment, cfg.physics, cfg.robot, boxes=cfg.workspace.array())
     calib = cam.default_stereo(cfg.cameras)
@@ -60,11 +62,11 @@ def _run(job) -> list[tuple[int, str, str]]:
         for _ in run.segments():
             pass
         r = run.result()
-        out.append((ep, r.outcome, r.obstacle))
+        out.append((ep, r.outcome, r.obstacle, r.n_impacts))
     return out
 
 
-def run_arm(cfg, spec, seed, n, centre, radius, workers) -> dict[int, tuple[str, str]]:
+def run_arm(cfg, spec, seed, n, centre, radius, workers) -> dict[int, tuple[str, str, int]]:
     chunks = [list(range(i, n, workers)) for i in range(workers)]
     jobs = [(cfg, spec, seed, c, centre, radius) for c in chunks]
     if workers == 1:
@@ -72,13 +74,14 @@ def run_arm(cfg, spec, seed, n, centre, radius, workers) -> dict[int, tuple[str,
     else:
         with ProcessPoolExecutor(workers) as ex:
             res = list(ex.map(_run, jobs))
-    return {ep: (o, ob) for part in res for ep, o, ob in part}
+    return {ep: (o, ob, k) for part in res for ep, o, ob, k in part}
 
 
 def arm_row(name: str, res: dict) -> dict:
     n = len(res)
     counts = {o: sum(1 for v in res.values() if v[0] == o) for o in OUTCOMES}
     lo, hi = wilson_interval(counts["success"], n)
+    counts["hit_before_impact"] = sum(1 for v in res.values() if v[0] == "hit_obstacle" and v[2] == 0)
     return {"arm": name, "throws": n, **counts, "success_rate": counts["success"] / n, "success_interval": [lo, hi]}
 
 
@@ -126,11 +129,12 @@ def main(argv=None) -> int:
         return 0
     print(f"{args.throws} paired throws, seed {args.seed}, centre {centre}, radius {radius} m, "
           f"workspace {args.config}, outward pokes {args.outward_pokes}/s")
-    print(f"{'arm':4s}{'success':>10s}{'95 % Wilson':>16s}" + "".join(f"{o:>17s}" for o in OUTCOMES[1:]) + "  deployment")
+    cols = OUTCOMES[1:2] + ("hit_before_impact",) + OUTCOMES[2:]
+    print(f"{'arm':4s}{'success':>10s}{'95 % Wilson':>16s}" + "".join(f"{o:>18s}" for o in cols) + "  deployment")
     for r in out["arms"]:
         lo, hi = r["success_interval"]
         print(f"{r['arm']:4s}{r['success']:>6d}/{r['throws']:<3d}{100 * r['success_rate']:5.1f} % "
-              f"[{100 * lo:4.1f}, {100 * hi:4.1f}]" + "".join(f"{r[o]:>17d}" for o in OUTCOMES[1:]) + f"  {r['deployment']}")
+              f"[{100 * lo:4.1f}, {100 * hi:4.1f}]" + "".join(f"{r[o]:>18d}" for o in cols) + f"  {r['deployment']}")
     for key in ("success", "collision", "out_of_reach"):
         s = out[key]
         print(f"McNemar {key}: A only {s['a_only']}, B only {s['b_only']}, exact p = {s['mcnemar_p']:.3g}")
