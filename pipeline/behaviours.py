@@ -23,6 +23,8 @@ from numba import njit
 
 from .features import HOLD, features
 from .mirror import mirror_law_into
+from .modes import PALM, PLACE, TOSS
+from .toss import toss_reference_into
 
 BEHAVIOUR_DTYPE = np.dtype([
     ("law", "i8"),             # JUGGLE, CATCH or PALM (pipeline.modes): the mirror law and the recorded mode
@@ -36,6 +38,11 @@ BEHAVIOUR_DTYPE = np.dtype([
     ("safe", "i8"),            # 1: the safe-domain rule applies (pipeline.safety)
     ("contain", "i8"),         # 1: a containing behaviour, whose domain is also "escaping" (pipeline.reach)
     ("reach_margin_m", "f8"),  # ... this far inside the reach boundary [m]
+    ("step_m", "f8"),          # place: the lead of its moving goal [m]
+    ("target_m", "f8", (3,)),  # toss: the aim point of its arc [m]
+    ("lead_s", "f8"),          # toss: the lead of its ramp before the strike [s]
+    ("radius_m", "f8"),        # toss: a flight falling this near the aim is let go [m]
+    ("pop_mps", "f8"),         # toss: the blade's normal speed that pops a resting ball [m/s]
 ])
 
 
@@ -55,6 +62,11 @@ def behaviour_table(order: Sequence, probe: bool = False) -> np.ndarray:
         t[i]["safe"] = 0 if probe else int(b.safe)
         t[i]["contain"] = 0 if probe else int(b.contain)
         t[i]["reach_margin_m"] = b.reach_margin_m
+        t[i]["step_m"] = b.step_m
+        t[i]["target_m"] = b.target_m
+        t[i]["lead_s"] = b.lead_s
+        t[i]["radius_m"] = b.radius_m
+        t[i]["pop_mps"] = b.pop_mps
     t.flags.writeable = False
     return t
 
@@ -74,10 +86,23 @@ def row_mode(table, i: int) -> int:
 
 @njit(cache=True)
 def behaviour_reference_into(row, b, dep, phys, q, qd) -> None:
-    """The row's mirror law for ball estimate b: q_r into q (3,), qd_r into qd (3,); the
-    gain clip is the deployment's (dep.kappa_min, dep.kappa_max)."""
-    mirror_law_into(row.law, b, row.goal_m[0], row.goal_m[1], row.kp_radpm, row.kd_radspm, row.apex_m,
-                    row.kappa1_kgpj, dep.kappa_min, dep.kappa_max, phys, q, qd)
+    """The row's law for ball estimate b: q_r into q (3,), qd_r into qd (3,). A mirror law
+    (juggle, catch, palm; the gain clip is the deployment's dep.kappa_min, dep.kappa_max);
+    place: the palm law towards a moving goal, the point row.step_m from the ball towards
+    the row's goal (the goal itself when nearer); toss: pipeline.toss's strike into the cup."""
+    if row.law == TOSS:
+        toss_reference_into(b, row.target_m, row.apex_m, row.lead_s, row.radius_m, row.pop_mps, phys.gravity_mps2,
+                            phys.ball_radius_m, phys.restitution, np.empty(14), q, qd)
+        return
+    gx, gy, law = row.goal_m[0], row.goal_m[1], row.law
+    if law == PLACE:
+        law = PALM
+        dx, dy = gx - b[0], gy - b[1]
+        d = math.hypot(dx, dy)
+        if d > row.step_m:
+            gx, gy = b[0] + dx * row.step_m / d, b[1] + dy * row.step_m / d
+    mirror_law_into(law, b, gx, gy, row.kp_radpm, row.kd_radspm, row.apex_m, row.kappa1_kgpj, dep.kappa_min,
+                    dep.kappa_max, phys, q, qd)
 
 
 @njit(cache=True)

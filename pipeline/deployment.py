@@ -45,17 +45,27 @@ from typing import Any
 from .composition import GOAL_TOL, Behaviour, Box, GoalOrbit, validate_thresholds
 from .errors import DeploymentError
 from .jsondoc import check_header, dump_stable, key_problem, parse_strict, type_name
-from .modes import BEHAVIOURS
+from .modes import LAWS, MODE_NAMES
 from .params import Deployment, Physics, Thresholds
 from .reach import REACH_MARGIN_M
 
 FORMAT = "dpp.deployment"
 VERSION = 1
-LAWS = BEHAVIOURS  # juggle, catch, palm: a behaviour's law code is its recorded mode code
+# LAWS (pipeline.modes): juggle, catch, palm, toss, place; a behaviour's law code is its recorded mode code
 DOMAIN_KEYS = ("eta_jpkg", "phi_m", "kappa_mps")
-_REQUIRED = ("name", "law", "goal_m", "kp_radpm", "kd_radspm")
-_FLIGHT = ("apex_m", "kappa1_kgpj")  # required for juggle and catch, refused for palm
+_REQUIRED = ("name", "law", "goal_m")
+# per law: the keys it requires and the law-specific keys it may have (every other law key is refused)
+_LAW_KEYS = {"juggle": (("kp_radpm", "kd_radspm", "apex_m", "kappa1_kgpj"), ()),
+             "catch": (("kp_radpm", "kd_radspm", "apex_m", "kappa1_kgpj"), ()),
+             "palm": (("kp_radpm", "kd_radspm"), ()),
+             "place": (("kp_radpm", "kd_radspm"), ("step_m",)),
+             "toss": (("apex_m", "target_m"), ("lead_s", "radius_m", "pop_mps"))}
+_LAW_ALL = ("kp_radpm", "kd_radspm", "apex_m", "kappa1_kgpj", "step_m", "target_m", "lead_s", "radius_m", "pop_mps")
 _OPTIONAL = ("follow_through_tau_s", "task_goal", "safe", "contain", "reach_margin_m", "domain")
+PLACE_STEP_M = 0.05  # default lead of the place law's moving goal [m]
+TOSS_LEAD_S = 0.06   # default time the toss law's ramp starts before the strike [s]
+TOSS_RADIUS_M = 0.06  # default let-go radius of the toss law about its aim point [m]
+TOSS_POP_MPS = 2.0    # default blade normal speed with which the toss law pops a resting ball [m/s]
 _TOP = ("format", "version", "behaviours")
 _TOP_OPTIONAL = ("kappa_min", "kappa_max", "max_estimate_age_s", "note", "evidence", "dpp_version")
 _NAME_CHARS = set("abcdefghijklmnopqrstuvwxyz0123456789_-")
@@ -70,8 +80,8 @@ class BehaviourSpec:
     name: str
     law: str
     goal_m: tuple[float, float, float]
-    kp_radpm: float
-    kd_radspm: float
+    kp_radpm: float = 0.0
+    kd_radspm: float = 0.0
     apex_m: float = 0.0
     kappa1_kgpj: float = 0.0
     follow_through_tau_s: float | None = None
@@ -80,22 +90,28 @@ class BehaviourSpec:
     safe: bool = False
     contain: bool = False
     reach_margin_m: float = REACH_MARGIN_M
+    step_m: float = PLACE_STEP_M  # place: how far ahead of the ball its moving goal runs [m]
+    target_m: tuple[float, float, float] = (0.0, 0.0, 0.0)  # toss: the aim point of the arc [m]
+    lead_s: float = TOSS_LEAD_S  # toss: the ramp's lead before the strike [s]
+    radius_m: float = TOSS_RADIUS_M  # toss: a flight falling this near the aim point is let go [m]
+    pop_mps: float = TOSS_POP_MPS  # toss: the blade's normal speed popping a resting ball [m/s]
 
     @property
     def law_code(self) -> int:
-        return LAWS.index(self.law)
+        return MODE_NAMES.index(self.law)
 
     def top_z_m(self, phys: Physics) -> float:
         """Height [m] of the ball centre at the top of the goal orbit: the apex plus the ball
         radius for juggle and catch (they regulate the ball's lowest point), the radius for
         palm (the ball at rest on the level blade)."""
-        return self.apex_m + phys.ball_radius_m if self.law != "palm" else phys.ball_radius_m
+        return self.apex_m + phys.ball_radius_m if self.law in ("juggle", "catch") else phys.ball_radius_m
 
     def to_dict(self) -> dict[str, Any]:
-        d: dict[str, Any] = {"name": self.name, "law": self.law, "goal_m": list(self.goal_m),
-                             "kp_radpm": self.kp_radpm, "kd_radspm": self.kd_radspm}
-        if self.law != "palm":
-            d.update(apex_m=self.apex_m, kappa1_kgpj=self.kappa1_kgpj)
+        d: dict[str, Any] = {"name": self.name, "law": self.law, "goal_m": list(self.goal_m)}
+        required, optional = _LAW_KEYS[self.law]
+        for key in required + optional:
+            v = getattr(self, key)
+            d[key] = list(v) if isinstance(v, tuple) else v
         if self.follow_through_tau_s is not None:
             d["follow_through_tau_s"] = self.follow_through_tau_s
         if self.task_goal:
@@ -189,34 +205,39 @@ def _keys(d: Any, where: str, required: tuple, optional: tuple) -> None:
         raise DeploymentError(f"key {_at(where, key)!r} is {kind}; expected {expected}")
 
 
+def _vec3(g: Any, where: str, name: str) -> tuple[float, float, float]:
+    if not isinstance(g, list) or len(g) != 3:
+        raise DeploymentError(f"key '{where}' ({name}): expected [x, y, z] (3 numbers, m), got {g!r}")
+    return tuple(_number(x, f"{where}[{i}]", -10.0, 10.0) for i, x in enumerate(g))
+
+
 def _at(where: str, key: str) -> str:
     return key if where == "top level" else f"{where}.{key}"
 
 
 def _behaviour(d: Any, where: str) -> BehaviourSpec:
-    _keys(d, where, _REQUIRED, _OPTIONAL + _FLIGHT)
+    _keys(d, where, _REQUIRED, _OPTIONAL + _LAW_ALL)
     name, law = d["name"], d["law"]
     if not isinstance(name, str) or not name or not set(name) <= _NAME_CHARS or len(name) > 64:
         raise DeploymentError(f"key '{where}.name': expected 1-64 characters of a-z, 0-9, _ and -, got {name!r}")
     if law not in LAWS:
         raise DeploymentError(f"key '{where}.law' ({name}): expected one of {', '.join(LAWS)}, got {law!r}")
-    flight = _FLIGHT if law != "palm" else ()
-    for key in _FLIGHT:
-        if flight and key not in d:
+    required, optional = _LAW_KEYS[law]
+    for key in _LAW_ALL:
+        if key in required and key not in d:
             raise DeploymentError(f"key '{where}.{key}' ({name}) is missing; a {law} behaviour needs "
-                                  f"{', '.join(_FLIGHT)}")
-        if not flight and key in d:
-            raise DeploymentError(f"key '{where}.{key}' ({name}) is unknown for a palm behaviour (no flight "
-                                  "set point)")
-    g = d["goal_m"]
-    if not isinstance(g, list) or len(g) != 3:
-        raise DeploymentError(f"key '{where}.goal_m' ({name}): expected [x, y, z] (3 numbers, m), got {g!r}")
-    goal = tuple(_number(x, f"{where}.goal_m[{i}]", -10.0, 10.0) for i, x in enumerate(g))
-    kw: dict[str, Any] = {"kp_radpm": _number(d["kp_radpm"], f"{where}.kp_radpm", 0.0, 100.0),
-                          "kd_radspm": _number(d["kd_radspm"], f"{where}.kd_radspm", 0.0, 100.0)}
-    if flight:
-        kw["apex_m"] = _number(d["apex_m"], f"{where}.apex_m", 0.0, 5.0)
-        kw["kappa1_kgpj"] = _number(d["kappa1_kgpj"], f"{where}.kappa1_kgpj", 0.0, 10.0)
+                                  f"{', '.join(required)}")
+        if key not in required + optional and key in d:
+            raise DeploymentError(f"key '{where}.{key}' ({name}) is unknown for a {law} behaviour; its law keys: "
+                                  f"{', '.join(required + optional)}")
+    goal = _vec3(d["goal_m"], f"{where}.goal_m", name)
+    kw: dict[str, Any] = {}
+    for key, lo, hi in (("kp_radpm", 0.0, 100.0), ("kd_radspm", 0.0, 100.0), ("apex_m", 0.0, 5.0),
+                        ("kappa1_kgpj", 0.0, 10.0), ("step_m", 1e-3, 1.0), ("lead_s", 1e-3, 1.0), ("radius_m", 1e-3, 1.0), ("pop_mps", 0.1, 10.0)):
+        if key in d:
+            kw[key] = _number(d[key], f"{where}.{key}", lo, hi)
+    if "target_m" in d:
+        kw["target_m"] = _vec3(d["target_m"], f"{where}.target_m", name)
     if "follow_through_tau_s" in d:
         kw["follow_through_tau_s"] = _number(d["follow_through_tau_s"], f"{where}.follow_through_tau_s", 1e-4, 5.0)
     for flag in ("task_goal", "safe", "contain"):
@@ -250,7 +271,7 @@ def parse_deployment(doc: Any) -> DeploymentSpec:
         if n in names[:i]:
             raise DeploymentError(f"key 'behaviours[{i}].name': expected a unique name, got {n!r} twice")
     for i, b in enumerate(out):
-        if b.contain and (b.law == "palm" or b.task_goal):
+        if b.contain and (b.law not in ("juggle", "catch") or b.task_goal):
             raise DeploymentError(f"key 'behaviours[{i}].contain' ({b.name}): expected a juggle or catch behaviour "
                                   f"without the task goal, got a {b.law}{' with the task goal' if b.task_goal else ''}")
     tasks = [b.name for b in out if b.task_goal]

@@ -225,7 +225,7 @@ class SimConfig:
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
             if isinstance(v, Workspace):
-                if v.boxes:  # without obstacles the config (and so the recording) is as before workspaces
+                if v.boxes or v.cup is not None:  # without either the config (and the recording) is as before workspaces
                     out[f.name] = v.to_dict()
                 continue
             out[f.name] = dict(v._asdict()) if hasattr(v, "_asdict") else v
@@ -333,6 +333,13 @@ def validate_config(cfg: SimConfig) -> None:
         raise ConfigError(f"throw.height_min_m ({t.height_min_m}) must not exceed throw.height_max_m ({t.height_max_m})")
     if t.vz_min_mps > t.vz_max_mps:
         raise ConfigError(f"throw.vz_min_mps ({t.vz_min_mps}) must not exceed throw.vz_max_mps ({t.vz_max_mps})")
+    if cfg.workspace.cup is not None:
+        from .receptacle import check_cup
+
+        try:
+            check_cup(cfg.workspace.cup.array(), cfg.physics.ball_radius_m)
+        except ConfigError as exc:
+            raise ConfigError(f"config section [workspace.cup]: {exc}") from None
     p = cfg.pokes
     if p.elevation_min_deg > p.elevation_max_deg:
         raise ConfigError(f"pokes.elevation_min_deg ({p.elevation_min_deg}) must not exceed "

@@ -141,6 +141,26 @@ def bounce(p, v, r: float, restitution: float, cup) -> tuple:
 
 
 @njit(cache=True)
+def settle(p, v, r: float, restitution: float, cup) -> tuple:
+    """The ball touching the cup at p with velocity v, in place: bounced (``bounce``) and,
+    when that was a floor bounce inside slower than REST_SPEED_MPS, put at rest on the
+    floor (v = 0); otherwise stepped off the surface by the tolerance, so that the next
+    contact search starts outside the solid. Returns (at_rest, part of the contact)."""
+    vx, vy, vz, part, vn_after = bounce(p, v, r, restitution, cup)
+    v[0], v[1], v[2] = vx, vy, vz
+    if part == FLOOR and vn_after < REST_SPEED_MPS and inside(p, r, cup):
+        p[2] = cup[2] + r
+        v[0], v[1], v[2] = 0.0, 0.0, 0.0
+        return True, part
+    d, nx, ny, nz, _ = cup_distance(p[0], p[1], p[2], cup)
+    lift = 2.0 * CONTACT_TOL_M + max(r - d, 0.0)
+    p[0] += lift * nx
+    p[1] += lift * ny
+    p[2] += lift * nz
+    return False, part
+
+
+@njit(cache=True)
 def fly(p0, v0, T: float, g: float, r: float, restitution: float, cup, max_contacts: int = 1000) -> tuple:
     """The ball's flight among the cup alone (no paddle) for up to T seconds from (p0, v0).
 
@@ -157,26 +177,16 @@ def fly(p0, v0, T: float, g: float, r: float, restitution: float, cup, max_conta
         tau = first_contact(p, v, T - t, g, r, cup)
         if tau < 0.0:
             tau = T - t
-            p[0] += v[0] * tau
-            p[1] += v[1] * tau
-            p[2] += v[2] * tau - 0.5 * g * tau * tau
-            v[2] -= g * tau
-            return T, p[0], p[1], p[2], v[0], v[1], v[2], False, n, first
         p[0] += v[0] * tau
         p[1] += v[1] * tau
         p[2] += v[2] * tau - 0.5 * g * tau * tau
         v[2] -= g * tau
         t += tau
-        vx, vy, vz, part, vn_after = bounce(p, v, r, restitution, cup)
+        if t >= T:
+            return T, p[0], p[1], p[2], v[0], v[1], v[2], False, n, first
+        at_rest, part = settle(p, v, r, restitution, cup)
         if first < 0:
             first = part
-        v[0], v[1], v[2] = vx, vy, vz
-        if part == FLOOR and vn_after < REST_SPEED_MPS and inside(p, r, cup):
-            return t, p[0], p[1], cup[2] + r, 0.0, 0.0, 0.0, True, n + 1, first
-        # step off the surface by the tolerance so the next search starts outside it
-        d, nx, ny, nz, _ = cup_distance(p[0], p[1], p[2], cup)
-        lift = 2.0 * CONTACT_TOL_M + max(r - d, 0.0)
-        p[0] += lift * nx
-        p[1] += lift * ny
-        p[2] += lift * nz
+        if at_rest:
+            return t, p[0], p[1], p[2], 0.0, 0.0, 0.0, True, n + 1, first
     return t, p[0], p[1], p[2], v[0], v[1], v[2], False, max_contacts, first

@@ -13,7 +13,11 @@ from numba import njit
 
 from .obstacles import CONTACT_TOL_M, ball_gap, paddle_hits
 from .outcomes import DROPPED, HIT_OBSTACLE, NONE, OUT_OF_REACH, PADDLE_COLLISION, SUCCESS, TIMEOUT
+from .receptacle import first_contact as cup_first_contact
 from .robot import angular_velocity_into, blade_axes, blade_frame_into, point_velocity_into
+
+
+CUP_LOOKAHEAD_S = 2.0  # how far ahead a flight leaving the reach is followed to the cup [s]
 
 
 @njit(cache=True)
@@ -39,16 +43,19 @@ def check_obstacles(s, boxes, r: float, robot, W) -> None:
 
 
 @njit(cache=True)
-def check_outcome(s, phys, robot, dep, ep, W):
+def check_outcome(s, phys, robot, dep, ep, cup, W):
     """Success, dropped, out of reach or timeout (SCIENCE.md "Episodes and outcomes");
-    nothing when the tick already ended the episode (an obstacle)."""
+    nothing when the tick already ended the episode (an obstacle, placed). With a cup
+    (a (7,) row, ``simtick.cup_bounce``) the task is the cup: the ball at rest on the
+    paddle is not a success, and a ball leaving the reach on a flight that meets the cup
+    within CUP_LOOKAHEAD_S is not out of reach."""
     if s.outcome != NONE:
         return
     t = s.t
     r = phys.ball_radius_m
     x, y, z = s.p[0], s.p[1], s.p[2]
     rho = math.hypot(x, y)
-    if s.contact == 1:
+    if s.contact == 1 and cup.shape[0] == 0:
         err = math.hypot(x - dep.goal_x_m, y - dep.goal_y_m)
         F = W[13:16]
         blade_frame_into(s.q[0], s.q[1], s.q[2], F)
@@ -72,7 +79,8 @@ def check_outcome(s, phys, robot, dep, ep, W):
         s.outcome = DROPPED
     elif s.contact == 0 and s.v[2] < 0.0 and z < r and z > r - 0.05 and (
             rho < robot.blade_s_min_m - r or rho > robot.blade_s_max_m + r
-            or abs(math.atan2(y, x)) > robot.phi_max_rad):
+            or abs(math.atan2(y, x)) > robot.phi_max_rad) and not (
+            cup.shape[0] > 0 and cup_first_contact(s.p, s.v, CUP_LOOKAHEAD_S, phys.gravity_mps2, r, cup) >= 0.0):
         s.outcome = OUT_OF_REACH
     elif t >= ep.timeout_s - 1e-9:
         s.outcome = TIMEOUT

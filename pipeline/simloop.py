@@ -96,7 +96,8 @@ class Law(NamedTuple):
 
 class Rig(NamedTuple):
     """What stays fixed over an episode: the stereo calibration (K, D, R, T, camera
-    centres C), the hot pixels, the workspace boxes, the scheduled pokes, and the switches
+    centres C), the hot pixels, the workspace boxes, the cup (pipeline.workspace.Workspace.cup_array:
+    (7,) or (0,) without one), the scheduled pokes, and the switches
     (render frames; perfect sensing: the controller and the measurements get the truth)."""
 
     K: np.ndarray
@@ -107,6 +108,7 @@ class Rig(NamedTuple):
     hot_idx: np.ndarray
     hot_val: np.ndarray
     boxes: np.ndarray
+    cup: np.ndarray
     poke_schedule: np.ndarray
     frames_on: bool
     perfect: bool
@@ -175,7 +177,8 @@ def advance(st, obr, ctl, scr, t_stop: float, par, law, rig, lg, frames, rng) ->
         Q[Q_START][:] = s.q
         Q[QD_START][:] = s.qd
         _remember_tick(s.joint_hist, s.tick, t, Q[Q_START], Q[QD_START], Q[Q_REF], Q[QD_REF])
-        n_rows = ball_over_tick(s, t, phys, robot, par.mic, boxes, counts, logs.impacts, logs.mic, rng, W, Q, rows)
+        n_rows = ball_over_tick(s, t, phys, robot, par.mic, boxes, rig.cup, counts, logs.impacts, logs.mic, rng, W, Q,
+                                rows)
         if s.frame_k * frame_dt < t + dt - 1e-12:  # a frame falls in this tick
             frames_in_tick(s, ob, t, n_rows, par, rig, logs, frames, rng, sc)
         _servo_end(s, par.robot, counts, logs.joints, Q)
@@ -184,7 +187,7 @@ def advance(st, obr, ctl, scr, t_stop: float, par, law, rig, lg, frames, rng) ->
                 check_obstacles(s, boxes, par.phys.ball_radius_m, par.robot, W)
             if s.outcome != NONE:  # the episode ends with this tick, as for every outcome
                 s.t_end = s.t
-        check_outcome(s, par.phys, par.robot, par.dep, par.ep, W)
+        check_outcome(s, par.phys, par.robot, par.dep, par.ep, rig.cup, W)
 
 
 @njit(cache=True, inline="always")

@@ -30,7 +30,9 @@ from . import camera as cam
 from . import imaging
 from .observer import predict
 from .obstacles import boxes_occlude, first_contact
-from .outcomes import HIT_OBSTACLE
+from .outcomes import HIT_OBSTACLE, PLACED
+from .receptacle import first_contact as cup_first_contact
+from .receptacle import settle
 from .physics import contact_step, find_impact, flight_inplace, gap_bound, on_blade, servo_accel_bound, servo_into
 from .robot import angular_velocity_into, blade_axes, blade_frame_into, blade_normal_xyz, dot3, point_velocity_into
 from .segments import (C_BLOB0, C_FRAME, C_MIC, C_PADDLE, C_TIMP, C_TRUTH, IMPACT_BOUNCE, IMPACT_LANDING,
@@ -86,11 +88,12 @@ def _tick_row(rows, n: int, tau: float, p, v, motion: int, contact: int) -> int:
 
 
 @njit(cache=True, inline="always")
-def ball_over_tick(s, t: float, phys, robot, mic, boxes, counts, impacts, mic_log, rng, W, Q, rows) -> int:
+def ball_over_tick(s, t: float, phys, robot, mic, boxes, cup, counts, impacts, mic_log, rng, W, Q, rows) -> int:
     """Advance the true ball over the tick starting at t [s] against the blade moving from
     the tick-start joints to the reference (impacts on the moving blade, restitution,
-    resting contact, the first touch of a workspace box); returns the row count of the
-    motion log rows."""
+    resting contact, the first touch of a workspace box, bounces on the cup (a (6,)
+    pipeline.receptacle row, or (0,) without one) and the ball coming to rest in it);
+    returns the row count of the motion log rows."""
     dt, wn = robot.servo_dt_s, 2.0 * math.pi * robot.servo_bandwidth_hz
     n_rows = 0
     rem = dt
@@ -98,27 +101,31 @@ def ball_over_tick(s, t: float, phys, robot, mic, boxes, counts, impacts, mic_lo
     Q[Q_A][:] = s.q
     Q[QD_A][:] = s.qd
     guard = 0
-    while rem > 1e-12 and guard < 4:
+    pieces = 4 if cup.shape[0] == 0 else 8  # a cup bounce is a piece of the tick as well
+    while rem > 1e-12 and guard < pieces:
         guard += 1
         if t0 > 0.0:
             servo_into(Q[Q_START], Q[QD_START], Q[Q_REF], Q[QD_REF], wn, t0, Q[Q_A], Q[QD_A])
         n_rows = _tick_row(rows, n_rows, t0, s.p, s.v, s.contact, s.contact)
         if s.contact == 0:
-            t0, rem, stop = _flight_piece(s, t, t0, rem, phys, robot, mic, boxes, counts, impacts, mic_log, rng, W, Q)
+            t0, rem, stop = _flight_piece(s, t, t0, rem, phys, robot, mic, boxes, cup, counts, impacts, mic_log, rng,
+                                          W, Q)
             if stop:
                 break
         else:
             _contact_piece(s, t, t0, rem, n_rows, phys, robot, counts, impacts, W, Q, rows)
             rem = 0.0
             break
-    return _tick_row(rows, n_rows, dt - rem, s.p, s.v, MOTION_STOPPED if s.outcome == HIT_OBSTACLE else 0,
-                     s.contact)
+    stopped = s.outcome == HIT_OBSTACLE or s.outcome == PLACED
+    return _tick_row(rows, n_rows, dt - rem, s.p, s.v, MOTION_STOPPED if stopped else 0, s.contact)
 
 
 @njit(cache=True, inline="always")
-def _flight_piece(s, t: float, t0: float, rem: float, phys, robot, mic, boxes, counts, impacts, mic_log, rng, W, Q):
+def _flight_piece(s, t: float, t0: float, rem: float, phys, robot, mic, boxes, cup, counts, impacts, mic_log, rng,
+                  W, Q):
     """Fly the ball from t0 [s] into the tick for at most rem [s]: to the blade (an impact,
-    then the caller goes on), to a workspace box (the episode ends) or to the tick's end.
+    then the caller goes on), to a workspace box (the episode ends), to the cup (a bounce,
+    then the caller goes on; at rest inside, the episode ends: placed) or to the tick's end.
     Returns (t0, rem, stop) after the piece."""
     g, r = phys.gravity_mps2, phys.ball_radius_m
     wn = 2.0 * math.pi * robot.servo_bandwidth_hz
@@ -135,6 +142,10 @@ def _flight_piece(s, t: float, t0: float, rem: float, phys, robot, mic, boxes, c
     else:
         tau = find_impact(s.p, s.v, rem, g, qa, qda, qi, qdr, wn, r, robot.blade_s_min_m, robot.blade_s_max_m,
                           robot.blade_half_width_m)
+    if cup.shape[0] > 0:  # the cup: a bounce before the blade or a box is taken first
+        tc = cup_first_contact(s.p, s.v, min(tau if tau >= 0.0 else rem, tob if tob >= 0.0 else rem), g, r, cup)
+        if tc >= 0.0:
+            return t0 + tc, rem - tc, cup_bounce(s, t + t0 + tc, tc, g, r, cup)
     if tob >= 0.0 and (tau < 0.0 or tob <= tau):
         flight_inplace(s.p, s.v, tob, g)
         t0 += tob
@@ -151,6 +162,21 @@ def _flight_piece(s, t: float, t0: float, rem: float, phys, robot, mic, boxes, c
     servo_into(qa, qda, qi, qdr, wn, tau, qi, qdi)
     _blade_impact(s, t + t0 + tau, phys, mic, counts, impacts, mic_log, rng, W, Q)
     return t0 + tau, rem - tau, False
+
+
+@njit(cache=True)
+def cup_bounce(s, t_hit: float, tau: float, g: float, r: float, cup) -> bool:
+    """Fly the ball tau [s] to its touch of the cup at t_hit [s] and bounce it there
+    (pipeline.receptacle.settle; cup: the 6 fields of receptacle.CUP_FIELDS, then the
+    restitution); True when it came to rest inside: outcome placed, the episode ends at
+    t_hit."""
+    flight_inplace(s.p, s.v, tau, g)
+    if settle(s.p, s.v, r, cup[6], cup)[0]:
+        s.outcome = PLACED
+        s.t_end = t_hit
+        s.time_to_rest = t_hit
+        return True
+    return False
 
 
 @njit(cache=True)

@@ -147,6 +147,7 @@ class EpisodeRunner:
         s.win[:, :] = -1.0
         s.obstacle = -1
         self.boxes = np.ascontiguousarray(cfg.workspace.array(), dtype=np.float64)
+        self.cup = np.ascontiguousarray(cfg.workspace.cup_array(), dtype=np.float64)
         c = cfg.cameras
         self.frames_on = bool(cfg.frames)
         H, W = int(c.height_px), int(c.width_px)
@@ -165,7 +166,7 @@ class EpisodeRunner:
         self.n_switches = 0
         cal = tuple(np.array(a, dtype=np.float64, order="C", copy=True)
                     for a in (calib.K, calib.D, calib.R, calib.t, calib.centers))
-        self.rig = Rig(*cal, self.hot_idx, self.hot_val, self.boxes, self.poke_schedule, self.frames_on,
+        self.rig = Rig(*cal, self.hot_idx, self.hot_val, self.boxes, self.cup, self.poke_schedule, self.frames_on,
                        bool(self.perfect))
         law = self.law
         self.params = Params(law.physics, law.robot, law.deployment, cfg.cameras, cfg.microphone, cfg.observer,

@@ -1,9 +1,13 @@
-"""The workspace section of the configuration: named static box obstacles.
+"""The workspace section of the configuration: named static box obstacles and a receptacle.
 
 ``[[workspace.boxes]]`` tables in the TOML (``name``, corners ``min_m`` and ``max_m``
-[m], world frame) become a ``Workspace`` of ``Box`` records, validated with messages that
-name the key, the value and what is allowed (pipeline.params holds the rest of the
-configuration; pipeline.obstacles the geometry the simulator uses).
+[m], world frame) become a ``Workspace`` of ``Box`` records; an optional ``[workspace.cup]``
+table (``centre_m`` = [x, y, z of the floor's upper face], ``inner_radius_m``, ``wall_m``,
+``rim_height_m``, ``restitution``) becomes its ``Cup``, the destination of the place task
+(pipeline.receptacle holds its contact geometry). Everything is validated with messages
+that name the key, the value and what is allowed (pipeline.params holds the rest of the
+configuration and checks the cup against the ball radius; pipeline.obstacles the boxes'
+geometry).
 """
 
 from __future__ import annotations
@@ -24,11 +28,30 @@ class Box(NamedTuple):
     max_m: tuple[float, float, float]
 
 
+class Cup(NamedTuple):
+    """The receptacle: floor centre (x, y, z of the floor's upper face) [m], inner radius,
+    wall thickness and rim height above the floor [m], and the restitution of a bounce on it."""
+
+    centre_m: tuple[float, float, float]
+    inner_radius_m: float = 0.08
+    wall_m: float = 0.005
+    rim_height_m: float = 0.10
+    restitution: float = 0.3
+
+    def array(self):
+        """(6,) float64: x, y, z_floor, inner radius, wall, rim height [m] (pipeline.receptacle.CUP_FIELDS)."""
+        import numpy as np
+
+        return np.array([*self.centre_m, self.inner_radius_m, self.wall_m, self.rim_height_m], dtype=np.float64)
+
+
 @dataclasses.dataclass(frozen=True)
 class Workspace:
-    """Static obstacles of the workspace (``[[workspace.boxes]]`` in the config); none by default."""
+    """Static obstacles of the workspace (``[[workspace.boxes]]`` in the config; none by
+    default) and the receptacle (``[workspace.cup]``; None: no cup, no place task)."""
 
     boxes: tuple[Box, ...] = ()
+    cup: Cup | None = None
 
     def names(self) -> tuple[str, ...]:
         return tuple(b.name for b in self.boxes)
@@ -43,12 +66,29 @@ class Workspace:
             out[i, 3:] = b.max_m
         return out
 
+    def cup_array(self):
+        """The compiled loop's form of the cup: pipeline.receptacle's (6,) row then the
+        restitution, (7,); a (0,) array without a cup."""
+        import numpy as np
+
+        return np.append(self.cup.array(), self.cup.restitution) if self.cup is not None else np.zeros(0)
+
     def to_dict(self) -> dict[str, Any]:
-        return {"boxes": [{"name": b.name, "min_m": list(b.min_m), "max_m": list(b.max_m)} for b in self.boxes]}
+        out: dict[str, Any] = {"boxes": [{"name": b.name, "min_m": list(b.min_m), "max_m": list(b.max_m)}
+                                         for b in self.boxes]}
+        if self.cup is not None:
+            c = self.cup
+            out["cup"] = {"centre_m": list(c.centre_m), "inner_radius_m": c.inner_radius_m, "wall_m": c.wall_m,
+                          "rim_height_m": c.rim_height_m, "restitution": c.restitution}
+        return out
 
 
 WORKSPACE_MAX_BOXES = 64
 _BOX_KEYS = ("name", "min_m", "max_m")
+_CUP_KEYS = ("centre_m", "inner_radius_m", "wall_m", "rim_height_m", "restitution")
+# (low, high) of the cup's scalar keys, both exclusive of nothing: low <= value <= high
+_CUP_RANGES = {"inner_radius_m": (0.0, 1.0), "wall_m": (1e-4, 0.2), "rim_height_m": (0.0, 2.0),
+               "restitution": (0.0, 1.0)}
 _NAME_CHARS = set("abcdefghijklmnopqrstuvwxyz0123456789_-")
 
 
@@ -65,8 +105,8 @@ def workspace_from_dict(data: Any) -> Workspace:
     if not isinstance(data, dict):
         raise ConfigError(f"config section [workspace]: expected a table of keys, got {data!r}")
     for key in data:
-        if key != "boxes":
-            raise ConfigError(f"config key 'workspace.{key}' is unknown; allowed keys in [workspace]: boxes")
+        if key not in ("boxes", "cup"):
+            raise ConfigError(f"config key 'workspace.{key}' is unknown; allowed keys in [workspace]: boxes, cup")
     boxes = data.get("boxes", [])
     if not isinstance(boxes, list) or any(not isinstance(b, dict) for b in boxes):
         raise ConfigError(f"config key 'workspace.boxes': expected a list of tables ([[workspace.boxes]]), got {boxes!r}")
@@ -91,4 +131,28 @@ def workspace_from_dict(data: Any) -> Workspace:
                 raise ConfigError(f"config key '{base}.max_m' ({name}): expected max_m.{axis} > min_m.{axis} "
                                   f"({a}), got {c}")
         out.append(Box(name, lo, hi))
-    return Workspace(tuple(out))
+    return Workspace(tuple(out), cup_from_dict(data["cup"]) if "cup" in data else None)
+
+
+def cup_from_dict(c: Any) -> Cup:
+    """Validate ``[workspace.cup]``: ``centre_m`` required, the scalars optional (Cup's
+    defaults) within _CUP_RANGES. The cup against the ball radius (pipeline.receptacle.
+    check_cup) is checked with the physics, in pipeline.params.validate_config."""
+    if not isinstance(c, dict):
+        raise ConfigError(f"config key 'workspace.cup': expected a table ([workspace.cup]), got {c!r}")
+    for key in c:
+        if key not in _CUP_KEYS:
+            raise ConfigError(f"config key 'workspace.cup.{key}' is unknown; allowed keys in the cup: "
+                              f"{', '.join(_CUP_KEYS)}")
+    if "centre_m" not in c:
+        raise ConfigError("config key 'workspace.cup.centre_m' is missing; a cup needs its floor centre [x, y, z] (m)")
+    kw: dict[str, float] = {}
+    for key, (lo, hi) in _CUP_RANGES.items():
+        if key in c:
+            v = c[key]
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ConfigError(f"config key 'workspace.cup.{key}': expected a finite number, got {v!r}")
+            if not lo <= v <= hi:
+                raise ConfigError(f"config key 'workspace.cup.{key}': value {v!r} out of range, allowed [{lo}, {hi}]")
+            kw[key] = float(v)
+    return Cup(_vec3("workspace.cup.centre_m", c["centre_m"]), **kw)

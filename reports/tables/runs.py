@@ -14,7 +14,7 @@ import pandas as pd
 
 from ingest.recording.channels import OUTCOME_NAMES
 from ingest.tables import run_kind
-from pipeline.outcomes import WORKSPACE_OUTCOMES
+from pipeline.outcomes import CUP_OUTCOMES, TASK_SUCCESSES, WORKSPACE_OUTCOMES
 from pipeline.stats import wilson_interval
 
 from .common import KEYS, as_float, histogram, quantiles
@@ -38,7 +38,7 @@ class Overview:
 
 def outcome_order(values: Iterable[str]) -> list[str]:
     present = set(values)
-    known = [o for o in OUTCOME_NAMES if o in present or o not in ("none", *WORKSPACE_OUTCOMES)]
+    known = [o for o in OUTCOME_NAMES if o in present or o not in ("none", *WORKSPACE_OUTCOMES, *CUP_OUTCOMES)]
     return known + sorted(present - set(known))
 
 
@@ -106,7 +106,7 @@ def failures_by_cause(runs: pd.DataFrame, episodes: pd.DataFrame) -> pd.DataFram
     names = episode_obstacles(runs)
     causes = []
     for run_id, e, o in zip(episodes["run_id"], episodes["episode"], episodes["outcome"].astype(str)):
-        if o == "success":
+        if o in TASK_SUCCESSES:
             continue
         box = names.get((str(run_id), int(e)), "") if o in WORKSPACE_OUTCOMES else ""
         causes.append(f"{o}: {box}" if box else o)

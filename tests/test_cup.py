@@ -1,0 +1,155 @@
+"""The cup in the workspace and the simulated rig, and the toss law (issue 15).
+
+Closed forms where there are any: the outcome ``placed`` at the time pipeline.receptacle.fly
+gives for the same flight, the toss plan's strike against the restitution law and the
+ballistic arc, and the simulated landing point of a toss against the law's aim.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from pipeline import receptacle as rc
+from pipeline import toss
+from pipeline.camera import default_stereo
+from pipeline.controller import deployment_law
+from pipeline.deployment import BehaviourSpec, DeploymentSpec, dump_deployment, load_deployment
+from pipeline.errors import ConfigError, DeploymentError
+from pipeline.params import SimConfig, Thresholds, config_from_dict
+from pipeline.segments import IMPACT_BOUNCE, concat
+from pipeline.simulator import EpisodeRunner
+
+G, R_BALL, ALPHA = 9.81, 0.02, 0.7
+CUP = {"centre_m": [1.35, 0.0, -0.35], "inner_radius_m": 0.08, "rim_height_m": 0.12}
+CFG = config_from_dict({"frames": False, "workspace": {"cup": CUP}})
+CALIB = default_stereo(CFG.cameras)
+AIM = toss.aim_point(CFG.workspace.cup.array(), R_BALL)
+LAUNCH = (0.8, 0.0, 0.0)
+
+
+def test_the_cup_is_read_validated_and_round_trips():
+    cup = CFG.workspace.cup
+    assert cup.centre_m == (1.35, 0.0, -0.35) and cup.inner_radius_m == 0.08 and cup.restitution == 0.3
+    assert config_from_dict(CFG.to_dict()) == CFG
+    assert "workspace" not in SimConfig().to_dict()  # no cup, no boxes: the config as before
+    assert CFG.workspace.cup_array().shape == (7,) and SimConfig().workspace.cup_array().shape == (0,)
+    with pytest.raises(ConfigError, match=r"\[workspace.cup\]: receptacle rim_height_m"):
+        config_from_dict({"workspace": {"cup": {**CUP, "rim_height_m": 0.01}}})
+    with pytest.raises(ConfigError, match="workspace.cup.centre_m' is missing"):
+        config_from_dict({"workspace": {"cup": {"inner_radius_m": 0.08}}})
+    with pytest.raises(ConfigError, match="workspace.cup.lid"):
+        config_from_dict({"workspace": {"cup": {**CUP, "lid": True}}})
+    with pytest.raises(ConfigError, match="inner_radius_m: expected more than the ball radius"):
+        config_from_dict({"workspace": {"cup": {**CUP, "inner_radius_m": 0.015}}})
+    with pytest.raises(ConfigError, match="workspace.cup.restitution.*out of range"):
+        config_from_dict({"workspace": {"cup": {**CUP, "restitution": 1.5}}})
+
+
+def _episode(initial, cfg=CFG, control=Thresholds(), seed=0, perfect=False):
+    runner = EpisodeRunner(cfg, CALIB, control, np.random.default_rng(seed), initial=np.asarray(initial, float),
+                           perfect_sensing=perfect)
+    segs = list(runner.segments())
+    return runner.result(), concat(segs, "truth"), concat(segs, "truth_impacts")
+
+
+def test_a_ball_dropped_into_the_cup_is_placed_at_the_receptacles_closed_form_time():
+    # out of the paddle's reach: it falls through the impact plane beside the arm (which
+    # would be out_of_reach without the cup) and comes to rest on the cup floor
+    p0, v0 = np.array([1.37, 0.01, 0.3]), np.array([0.0, 0.0, 0.5])
+    cup = CFG.workspace.cup
+    t_rest, x, y, z, *_v, at_rest, _n, first = rc.fly(p0, v0, 5.0, G, R_BALL, cup.restitution, cup.array())
+    assert at_rest and first == rc.FLOOR
+    res, truth, _imp = _episode([*p0, *v0])
+    assert res.outcome == "placed"
+    assert res.duration_s == pytest.approx(t_rest, abs=1e-6) and res.time_to_rest_s == pytest.approx(t_rest, abs=1e-6)  # contact tolerance 1e-9 m
+    assert truth["pos_m"][-1] == pytest.approx([x, y, z], abs=0.05)  # the last frame before rest
+
+
+def test_a_ball_beside_the_cup_is_not_placed():
+    # 3 cm outside the outer wall: its flight misses the cup, so falling through the
+    # impact plane out of the paddle's reach is out_of_reach, as without a cup
+    p0 = np.array([1.35 + 0.08 + 0.005 + R_BALL + 0.03, 0.0, 0.3])
+    assert rc.first_contact(p0, np.zeros(3), 2.0, G, R_BALL, CFG.workspace.cup.array()) < 0
+    res, _truth, _imp = _episode([*p0, 0.0, 0.0, 0.0])
+    assert res.outcome == "out_of_reach"
+
+
+def test_without_a_cup_nothing_changes_for_the_same_throw():
+    p0 = [1.37, 0.01, 0.3, 0.0, 0.0, 0.5]
+    res, _t, _i = _episode(p0, cfg=config_from_dict({"frames": False}))
+    assert res.outcome == "out_of_reach"
+
+
+@pytest.mark.parametrize("b", [
+    [0.8, 0.0, 0.3, 0.0, 0.0, 0.0],        # dropped from 0.3 m above the launch point
+    [0.78, 0.02, 0.1, 0.1, -0.05, 1.5],    # rising, off the launch point
+    [0.82, -0.01, 0.05, -0.1, 0.0, -2.0],  # falling fast
+])
+def test_the_strike_plan_meets_the_blade_plane_and_restitution_gives_the_arc_to_the_aim(b):
+    b = np.array(b)
+    plan = np.zeros(14)
+    t_c = toss.strike_plan(b, AIM, 0.3, 2.0, G, R_BALL, ALPHA, plan)
+    p_c, v_in, v_out, n, u_n = plan[1:4], plan[4:7], plan[7:10], plan[10:13], plan[13]
+    assert t_c > 0
+    assert p_c == pytest.approx([b[0] + b[3] * t_c, b[1] + b[4] * t_c, b[2] + b[5] * t_c - 0.5 * G * t_c ** 2])
+    assert n @ p_c - R_BALL == pytest.approx(0.0, abs=1e-9)  # the ball touches the plane through the origin
+    assert np.linalg.norm(n) == pytest.approx(1.0)
+    after = v_in - (1 + ALPHA) * (v_in @ n - u_n) * n  # the impact law of pipeline.physics.restitute
+    assert after == pytest.approx(v_out, abs=1e-9)
+    land = np.zeros(2)
+    t_f = toss.landing_point(p_c, v_out, AIM[2], G, land)
+    assert land == pytest.approx(AIM[:2], abs=1e-9)
+    assert t_f > 0 and v_out[2] == pytest.approx(math.sqrt(2 * G * 0.3))
+
+
+def test_the_reference_puts_the_contact_point_on_the_arm_axis_with_the_planned_normal():
+    from pipeline.robot import blade_axes
+
+    b = np.array([0.8, 0.01, 0.3, 0.0, 0.0, 0.0])
+    q, qd, plan = np.zeros(3), np.zeros(3), np.zeros(14)
+    toss.toss_reference_into(b, AIM, 0.3, 0.06, 0.06, 2.0, G, R_BALL, ALPHA, plan, q, qd)
+    assert plan[0] > 0.06  # far from the strike: the cocked pose, at rest
+    assert qd[1] == 0.0
+    phi, theta, psi, thd = toss.strike_pose(plan, R_BALL)
+    assert q == pytest.approx([phi, theta - thd * 0.06, psi])
+    a, _lat, n = blade_axes(phi, theta, psi)  # the pose the ramp reaches at the strike
+    c = plan[1:4] - R_BALL * plan[10:13]
+    assert n == pytest.approx(plan[10:13], abs=1e-9)
+    assert a == pytest.approx(c / np.linalg.norm(c), abs=1e-9)
+
+
+def _toss_only(**kw):
+    spec = DeploymentSpec((BehaviourSpec("toss", "toss", LAUNCH, apex_m=0.3, target_m=tuple(AIM), task_goal=True,
+                                         follow_through_tau_s=0.01, **kw),))
+    return deployment_law(spec, CFG.deployment, CFG.physics, CFG.robot, probe="toss")
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_toss_from_rest_lands_where_the_law_aims_with_perfect_sensing(seed):
+    rng = np.random.default_rng(100 + seed)
+    start = [0.8 + rng.uniform(-0.03, 0.03), rng.uniform(-0.03, 0.03), R_BALL, 0.0, 0.0, 0.0]
+    res, truth, imp = _episode(start, control=_toss_only(), seed=seed, perfect=True)
+    strikes = imp[imp["kind"] == IMPACT_BOUNCE]
+    assert len(strikes) == 1  # popped, struck once, let go
+    k = int(np.searchsorted(truth["t_s"], strikes["t_s"][0] + 1e-9))
+    land = np.zeros(2)
+    toss.landing_point(truth["pos_m"][k], truth["vel_mps"][k], AIM[2], G, land)
+    assert np.hypot(*(land - AIM[:2])) < 0.01  # the simulated landing point against the aim
+    assert res.outcome == "placed"
+
+
+def test_toss_and_place_behaviours_in_a_deployment_file():
+    spec = DeploymentSpec((
+        BehaviourSpec("toss", "toss", LAUNCH, apex_m=0.3, target_m=tuple(AIM), task_goal=True, pop_mps=3.0),
+        BehaviourSpec("place", "place", LAUNCH, 0.2, 0.2, step_m=0.04),
+    ))
+    text = dump_deployment(spec)
+    assert load_deployment(text)[0] == spec
+    bad = text.replace('"target_m"', '"aim_m"')
+    with pytest.raises(DeploymentError, match="target_m.*missing|aim_m.*unknown"):
+        load_deployment(bad)
+    with pytest.raises(DeploymentError, match="kappa1_kgpj.*unknown for a toss"):
+        load_deployment(text.replace('"lead_s"', '"kappa1_kgpj"'))
