@@ -1,8 +1,9 @@
 """Deployments of N behaviours: the deployment file, its validation and the default one.
 
-A deployment lists behaviours, each a mirror law (``law``: juggle, catch or palm; catch is
-the juggle law with its own set point) with its own goal point, set-point apex, gains and
-domain. The composition backchains over them (pipeline.composition: the prepares graph
+A deployment lists behaviours, each a law (``law``: juggle, catch or palm, the mirror
+laws, catch being the juggle law with its own set point; toss and place, the cup task's
+laws: pipeline.toss, and palm towards a moving goal) with its own goal point, set-point
+apex, gains and domain. The composition backchains over them (pipeline.composition: the prepares graph
 and the priority order are computed, never written in the file), and the live controller
 runs the result (pipeline.controller.deployment_law). Deployment file (JSON, versioned)::
 
@@ -19,8 +20,11 @@ runs the result (pipeline.controller.deployment_law). Deployment file (JSON, ver
 
 Per behaviour: ``name`` (unique, a-z 0-9 _ -), ``law``, ``goal_m`` (x, y, z [m]: the
 point the law regulates the ball to, and the origin of the behaviour's features eta, phi,
-kappa), ``kp_radpm`` [rad/m], ``kd_radspm`` [rad s/m]; for juggle and catch ``apex_m``
-(set-point apex above the impact plane z = 0 [m]) and ``kappa1_kgpj`` [kg/J]; optional
+kappa); the law's keys (_LAW_KEYS): ``kp_radpm`` [rad/m], ``kd_radspm`` [rad s/m] for
+juggle, catch, palm and place; for juggle and catch ``apex_m`` (set-point apex above the
+impact plane z = 0 [m]) and ``kappa1_kgpj`` [kg/J]; place: optional ``step_m`` (its
+moving goal's lead [m]); toss: ``apex_m`` (the arc's apex above the strike [m]),
+``target_m`` (its aim [m]), optional ``lead_s``, ``radius_m``, ``pop_mps``; optional
 ``follow_through_tau_s`` (default: the robot's), ``task_goal`` (false; exactly one
 behaviour has it, and its goal point is the task's goal), ``safe`` (false; true: the
 safe-domain rule of pipeline.safety applies), ``contain`` (false; true for a juggle or

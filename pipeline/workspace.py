@@ -101,7 +101,8 @@ def _vec3(where: str, val: Any) -> tuple[float, float, float]:
 
 def workspace_from_dict(data: Any) -> Workspace:
     """Validate the ``[workspace]`` section: ``boxes``, a list of tables with a unique
-    ``name`` (lower-case letters, digits, _ and -) and corners ``min_m`` < ``max_m`` [m]."""
+    ``name`` (lower-case letters, digits, _ and -) and corners ``min_m`` < ``max_m`` [m];
+    ``cup``, the receptacle (``cup_from_dict``)."""
     if not isinstance(data, dict):
         raise ConfigError(f"config section [workspace]: expected a table of keys, got {data!r}")
     for key in data:
@@ -140,12 +141,12 @@ def cup_from_dict(c: Any) -> Cup:
     check_cup) is checked with the physics, in pipeline.params.validate_config."""
     if not isinstance(c, dict):
         raise ConfigError(f"config key 'workspace.cup': expected a table ([workspace.cup]), got {c!r}")
-    for key in c:
-        if key not in _CUP_KEYS:
-            raise ConfigError(f"config key 'workspace.cup.{key}' is unknown; allowed keys in the cup: "
-                              f"{', '.join(_CUP_KEYS)}")
-    if "centre_m" not in c:
-        raise ConfigError("config key 'workspace.cup.centre_m' is missing; a cup needs its floor centre [x, y, z] (m)")
+    problem = key_problem(c, ("centre_m",), _CUP_KEYS)
+    if problem is not None:
+        kind, key = problem
+        told = f"allowed keys in the cup: {', '.join(_CUP_KEYS)}" if kind == "unknown" else \
+            "a cup needs its floor centre [x, y, z] (m)"
+        raise ConfigError(f"config key 'workspace.cup.{key}' is {kind}; {told}")
     kw: dict[str, float] = {}
     for key, (lo, hi) in _CUP_RANGES.items():
         if key in c:

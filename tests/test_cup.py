@@ -8,6 +8,7 @@ ballistic arc, and the simulated landing point of a toss against the law's aim.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,12 +19,12 @@ from pipeline.camera import default_stereo
 from pipeline.controller import deployment_law
 from pipeline.deployment import BehaviourSpec, DeploymentSpec, dump_deployment, load_deployment
 from pipeline.errors import ConfigError, DeploymentError
-from pipeline.params import SimConfig, Thresholds, config_from_dict
+from pipeline.params import SimConfig, Thresholds, config_from_dict, config_from_toml
 from pipeline.segments import IMPACT_BOUNCE, concat
 from pipeline.simulator import EpisodeRunner
 
 G, R_BALL, ALPHA = 9.81, 0.02, 0.7
-CUP = {"centre_m": [1.35, 0.0, -0.35], "inner_radius_m": 0.08, "rim_height_m": 0.12}
+CUP = {"centre_m": [1.35, 0.0, -0.35], "inner_radius_m": 0.08, "wall_m": 0.005, "rim_height_m": 0.12}
 CFG = config_from_dict({"frames": False, "workspace": {"cup": CUP}})
 CALIB = default_stereo(CFG.cameras)
 AIM = toss.aim_point(CFG.workspace.cup.array(), R_BALL)
@@ -36,6 +37,8 @@ def test_the_cup_is_read_validated_and_round_trips():
     assert config_from_dict(CFG.to_dict()) == CFG
     assert "workspace" not in SimConfig().to_dict()  # no cup, no boxes: the config as before
     assert CFG.workspace.cup_array().shape == (7,) and SimConfig().workspace.cup_array().shape == (0,)
+    shipped = Path(__file__).resolve().parent.parent / "fixtures" / "workspace_cup.toml"
+    assert config_from_toml(shipped.read_text(), str(shipped)) == CFG
     with pytest.raises(ConfigError, match=r"\[workspace.cup\]: receptacle rim_height_m"):
         config_from_dict({"workspace": {"cup": {**CUP, "rim_height_m": 0.01}}})
     with pytest.raises(ConfigError, match="workspace.cup.centre_m' is missing"):
