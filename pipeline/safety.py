@@ -35,10 +35,11 @@ import numpy as np
 from numba import njit
 
 from .behaviours import behaviour_reference_into, in_domain
-from .modes import PALM
+from .modes import PALM, TOSS
 from .obstacles import first_contact, paddle_hits
 from .reach import escaping, time_to_plane
 from .robot import blade_frame_into
+from .toss import tossed
 
 
 SAFETY_MARGIN_M = 0.02  # every box is inflated by this much for the safe-domain tests
@@ -100,12 +101,14 @@ def behaviour_is_safe(b, row, dep, phys, robot, limits, boxes, sc) -> bool:
 @njit(cache=True)
 def choose_safe_behaviour(b, table, dep, phys, robot, limits, boxes, sc) -> int:
     """THE switching rule of a deployment: the row of the first behaviour (priority order)
-    whose domain contains b, for a containing behaviour whose test reach.escaping holds
+    that is a toss whose aim b's flight falls into (pipeline.toss.tossed), or whose domain contains b, for a containing behaviour whose test reach.escaping holds
     (the ball's next impact, or the one after, out of reach), and for a safe behaviour
     that passes behaviour_is_safe; -1 (HOLD) for none."""
     g = phys.gravity_mps2
     for i in range(table.shape[0]):
         row = table[i]
+        if row.law == TOSS and tossed(b, row.target_m, row.radius_m, g):
+            return i  # on its way into the cup: the toss lets it go, nothing else may touch it
         if not in_domain(b, row, g):
             continue
         if row.contain == 1 and not escaping(b, row.apex_m, robot, g, phys.ball_radius_m, row.reach_margin_m):

@@ -156,3 +156,50 @@ def test_toss_and_place_behaviours_in_a_deployment_file():
         load_deployment(bad)
     with pytest.raises(DeploymentError, match="kappa1_kgpj.*unknown for a toss"):
         load_deployment(text.replace('"lead_s"', '"kappa1_kgpj"'))
+
+
+FIXTURES = Path(__file__).resolve().parent.parent / "fixtures"
+
+
+def _cup_task_law():
+    from ingest.deployment import read_deployment
+
+    spec = read_deployment(FIXTURES / "deployment_cup.json").spec
+    return spec, deployment_law(spec, CFG.deployment, CFG.physics, CFG.robot)
+
+
+def test_the_cup_deployment_backchains_from_the_toss():
+    spec, law = _cup_task_law()
+    assert [b.name for b in law.rule.order] == ["toss", "place", "palm", "catch", "juggle"]
+    assert spec.task_goal.name == "toss" and tuple(spec.task_goal.target_m) == pytest.approx(tuple(AIM))
+
+
+def test_a_flight_into_the_cup_is_the_tosss_whatever_its_domain():
+    from pipeline.safety import choose_safe_behaviour
+
+    _spec, law = _cup_task_law()
+    table, limits, _age, boxes = law.kernel_args()
+    st = law.new_state()
+    # leaving the launch point towards the aim: far outside the toss domain's kappa bound
+    p = np.array([0.8, 0.0, 0.0])
+    v = np.zeros(3)
+    toss.arc_velocity(p, AIM, 0.4, G, v)
+    b = np.array([*p, *v])
+    assert toss.tossed(b, AIM, 0.06, G)
+    assert choose_safe_behaviour(b, table, law.deployment, law.physics, law.robot, limits, boxes, st[0]) == 0
+    b[3] += 0.3  # 0.3 m/s too fast: it would miss, and the juggle (everything else) has it
+    assert not toss.tossed(b, AIM, 0.06, G)
+    assert law.rule.order[choose_safe_behaviour(b, table, law.deployment, law.physics, law.robot, limits, boxes,
+                                                st[0])].name == "juggle"
+
+
+def test_default_throws_end_in_the_cup():
+    # fixed seeds, noisy sensing: the composite catches, palms, places and tosses
+    _spec, law = _cup_task_law()
+    outcomes = []
+    for ep in range(6):
+        runner = EpisodeRunner(CFG, CALIB, law, np.random.default_rng([15, ep]), episode=ep)
+        for _ in runner.segments():
+            pass
+        outcomes.append(runner.result().outcome)
+    assert outcomes.count("placed") >= 5, outcomes
