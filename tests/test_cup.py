@@ -52,8 +52,9 @@ def test_the_cup_is_read_validated_and_round_trips():
 
 
 def _episode(initial, cfg=CFG, control=Thresholds(), seed=0, perfect=False):
-    runner = EpisodeRunner(cfg, CALIB, control, np.random.default_rng(seed), initial=np.asarray(initial, float),
-                           perfect_sensing=perfect)
+    """(result, truth, truth impacts) of one episode; initial None: a default throw."""
+    runner = EpisodeRunner(cfg, CALIB, control, np.random.default_rng(seed), episode=np.ravel(seed)[-1],
+                           initial=None if initial is None else np.asarray(initial, float), perfect_sensing=perfect)
     segs = list(runner.segments())
     return runner.result(), concat(segs, "truth"), concat(segs, "truth_impacts")
 
@@ -196,10 +197,5 @@ def test_a_flight_into_the_cup_is_the_tosss_whatever_its_domain():
 def test_default_throws_end_in_the_cup():
     # fixed seeds, noisy sensing: the composite catches, palms, places and tosses
     _spec, law = _cup_task_law()
-    outcomes = []
-    for ep in range(6):
-        runner = EpisodeRunner(CFG, CALIB, law, np.random.default_rng([15, ep]), episode=ep)
-        for _ in runner.segments():
-            pass
-        outcomes.append(runner.result().outcome)
+    outcomes = [_episode(None, control=law, seed=[15, ep])[0].outcome for ep in range(6)]
     assert outcomes.count("placed") >= 5, outcomes
