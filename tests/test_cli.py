@@ -97,6 +97,11 @@ def test_every_json_output_is_standard_json(tmp_path, capsys):
     strict_loads((tmp_path / "report" / "summary.json").read_text())
     view = run(["view", str(first), "--dataset", str(ds), "--out", str(tmp_path / "v.rrd"), "--json"])
     assert Path(view["path"]).is_file()
+    fixtures = Path(__file__).resolve().parent.parent / "fixtures"
+    dep = run(["deploy", "--deployment", str(fixtures / "deployment_cup.json"), "--config",
+               str(fixtures / "workspace_cup.toml"), "--trials", "1", "--throws", "1", "--seed", "2", "--out",
+               str(tmp_path / "deploy"), "--json"])
+    assert dep["trials"] == dep["ran"] == 1 and (tmp_path / "deploy" / "deployment.json").is_file()
     warm = run(["warmup", "--json"])
     assert warm["kernels_compiled"] >= 0
     assert seen == with_json, f"subcommands with --json not covered here: {sorted(with_json - seen)}"

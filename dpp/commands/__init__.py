@@ -6,14 +6,14 @@ went; its docstring is the description ``dpp NAME --help`` prints.
   simulate.py  simulate, evaluate     fit.py      fit
   data.py      info, ingest, compact, export ros2
   stages.py    estimate, relabel      report.py   report, view
-  warmup.py    warmup
+  warmup.py    warmup         deploy.py   deploy
 """
 
-from . import data, fit, report, simulate, stages, warmup
+from . import data, deploy, fit, report, simulate, stages, warmup
 
 ADDERS = (simulate.add_simulate, simulate.add_evaluate, fit.add_fit, data.add_info, data.add_ingest,
           data.add_compact, report.add_report, report.add_view, stages.add_estimate, stages.add_relabel,
-          data.add_export, warmup.add_warmup)
+          data.add_export, deploy.add_deploy, warmup.add_warmup)
 """The subcommands in the order ``dpp --help`` lists them."""
 
 __all__ = ["ADDERS"]

@@ -1,0 +1,64 @@
+"""``dpp deploy``: automatic deployment, the set points and gains searched with the simulator in the loop."""
+
+from __future__ import annotations
+
+from pipeline.errors import ConfigError
+
+from .common import json_flag, print_json, progress, quiet_flag, subcommand, workers_flag
+
+DEPLOY_RANGES = {"trials": (1, 100_000), "throws": (1, 1_000_000), "seed": (0, 2**63 - 1), "workers": (1, 256)}
+
+
+def cmd_deploy(args) -> int:
+    """Search the set points and gains of --deployment's behaviours (pipeline.deploy.SEARCH:
+    toss apex, pop speed and lead; place and palm gains and step; catch apex and gains; juggle
+    apex) with optuna's TPE sampler (seeded with --seed), each candidate scored in closed loop
+    on the same --throws default throws of --config (noisy sensing, no frames): the task's
+    success (placed with a cup, else success at rest) first, then the median time to it. The
+    base deployment is the first candidate. A fixed budget of --trials candidates; the study
+    is kept in --out/study.journal, so re-running with the same --out resumes (only the
+    missing trials run). Writes --out/candidates.parquet (every candidate: its parameters and
+    score) and --out/deployment.json (the best). Domains are the base deployment's (not
+    re-fitted per candidate)."""
+    from dpp.commands.simulate import _load_config
+    from ingest.deployment import read_deployment
+    from ingest.stages.deploy import deploy
+
+    for name, (lo, hi) in DEPLOY_RANGES.items():
+        v = getattr(args, name)
+        if not lo <= v <= hi:
+            raise ConfigError(f"--{name}: expected an integer from {lo} to {hi}, got {v}")
+    cfg = _load_config(args.config, False, args.pokes)
+    base = read_deployment(args.deployment).spec
+    bar = progress(args.trials, args.quiet or args.json, "deploy", "trial")
+    try:
+        res = deploy(cfg, base, args.out, args.trials, args.throws, args.seed, args.workers, progress=bar.update)
+    finally:
+        bar.close()
+    if args.json:
+        print_json(res.__dict__)
+        return 0
+    print(f"deploy: {res.trials} candidates in the study ({res.ran} run now, {res.wall_s:.1f} s), "
+          f"{args.throws} throws each, seed {args.seed}")
+    print(f"  best: trial {res.best_trial}, success {100 * res.best_rate:.1f} %, median time to goal "
+          f"{res.best_median_time_s:.2f} s (value {res.best_value:.4f})")
+    print(f"  {res.out}/deployment.json, {res.out}/candidates.parquet, {res.out}/study.journal")
+    return 0
+
+
+def add_deploy(sub) -> None:
+    d = subcommand(sub, "deploy", cmd_deploy, "search a deployment's set points and gains (optuna, closed loop)")
+    d.add_argument("--deployment", required=True, help="the base deployment file (its behaviours, domains and "
+                   "the first candidate)")
+    d.add_argument("--config", help="TOML file of the simulated rig (e.g. fixtures/workspace_cup.toml)")
+    d.add_argument("--trials", type=int, required=True, help="the budget: candidates in the study in all")
+    d.add_argument("--throws", type=int, default=100, help="default throws per candidate (default 100)")
+    d.add_argument("--seed", type=int, default=0, help="seed of the sampler and of the throws (default 0)")
+    d.add_argument("--pokes", type=float, help="random pokes per second (default: the config's)")
+    d.add_argument("--out", required=True, help="output folder (its study.journal is resumed)")
+    workers_flag(d, "worker processes per candidate's throws")
+    json_flag(d)
+    quiet_flag(d)
+
+
+__all__ = ["add_deploy", "cmd_deploy"]

@@ -1,0 +1,124 @@
+"""``dpp deploy``: search a deployment's set points and gains with the simulator in the loop.
+
+optuna (a well-kept optimisation library; TPE sampler seeded with --seed) proposes points
+of pipeline.deploy.search_space(base); each candidate (pipeline.deploy.candidate) is scored
+in closed loop on the same --throws default throws (pipeline.deploy.run_throws, the throws
+split over --workers local processes) and its Score.value is maximised (success first, then
+time to goal). The budget is --trials candidates in all: the study lives in
+OUT/study.journal (optuna's JournalStorage, a plain append-only file), so a killed or
+finished search re-run with the same OUT resumes and only runs the trials still missing.
+Writes OUT/candidates.parquet (one row per finished candidate: trial, its parameters, n,
+successes, rate, median time, value, wall time) and OUT/deployment.json (the best candidate,
+with the search's evidence), both atomically, after every trial.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Callable
+
+import pandas as pd
+import pyarrow as pa
+
+from pipeline.deploy import candidate, run_throws, score, search_space
+from pipeline.deployment import DeploymentSpec, dump_deployment
+from pipeline.params import SimConfig
+from pipeline.version import __version__
+
+from ingest import atomic
+
+STUDY = "study.journal"
+CANDIDATES = "candidates.parquet"
+CHOSEN = "deployment.json"
+
+
+@dataclasses.dataclass(frozen=True)
+class DeployResult:
+    out: str
+    trials: int           # finished candidates in the study
+    ran: int              # ... of them run by this call
+    best_trial: int
+    best_value: float
+    best_rate: float
+    best_median_time_s: float
+    wall_s: float
+
+
+def _evaluate(cfg: SimConfig, spec: DeploymentSpec, seed: int, throws: int, pool) -> list:
+    eps = list(range(throws))
+    if pool is None:
+        return run_throws(cfg, spec, seed, eps)
+    n = pool._max_workers
+    parts = pool.map(run_throws, [cfg] * n, [spec] * n, [seed] * n, [eps[i::n] for i in range(n)])
+    return sorted(r for part in parts for r in part)
+
+
+def _write(out: Path, study, base: DeploymentSpec, seed: int, throws: int) -> None:
+    rows = []
+    for t in study.trials:
+        if t.state.name != "COMPLETE":
+            continue
+        rows.append({"trial": t.number, **{f"param.{k}": v for k, v in sorted(t.params.items())},
+                     "n": t.user_attrs["n"], "successes": t.user_attrs["successes"],
+                     "rate": t.user_attrs["rate"], "median_time_s": t.user_attrs["median_time_s"],
+                     "value": t.value, "wall_s": t.user_attrs["wall_s"]})
+    atomic.write_parquet(pa.Table.from_pandas(pd.DataFrame(rows), preserve_index=False), out / CANDIDATES)
+    best = study.best_trial
+    evidence = {"search": "optuna TPE", "seed": seed, "throws": throws, "trials": len(rows),
+                "best_trial": best.number, "rate": best.user_attrs["rate"],
+                "median_time_s": best.user_attrs["median_time_s"], "value": best.value}
+    text = dump_deployment(candidate(base, best.params),
+                           {"note": "chosen by dpp deploy", "evidence": evidence, "dpp_version": __version__})
+    atomic.write_text(out / CHOSEN, text)
+
+
+def deploy(cfg: SimConfig, base: DeploymentSpec, out_dir: str | os.PathLike, trials: int, throws: int,
+           seed: int, workers: int = 1, progress: Callable[[int], None] | None = None) -> DeployResult:
+    """Run (or resume) the search of the module docstring until the study in out_dir has
+    ``trials`` finished candidates; returns what it did and the best candidate."""
+    import optuna
+    from optuna.storages import JournalStorage
+    from optuna.storages.journal import JournalFileBackend
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    storage = JournalStorage(JournalFileBackend(str(out / STUDY)))
+    study = optuna.create_study(study_name="dpp-deploy", storage=storage, direction="maximize",
+                                sampler=optuna.samplers.TPESampler(seed=seed), load_if_exists=True)
+    space = search_space(base)
+    if not study.trials:  # the base deployment is the first candidate (when its values lie in the ranges)
+        first = {k: getattr(next(b for b in base.behaviours if b.name == k.split(".")[0]), k.split(".")[1])
+                 for k in space}
+        if all(lo <= first[k] <= hi for k, (lo, hi) in space.items()):
+            study.enqueue_trial(first)
+    t0 = time.perf_counter()
+    ran = 0
+    pool = ProcessPoolExecutor(workers) if workers > 1 else None
+    try:
+        while sum(t.state.name == "COMPLETE" for t in study.trials) < trials:
+            trial = study.ask()
+            point = {k: trial.suggest_float(k, lo, hi) for k, (lo, hi) in space.items()}
+            t1 = time.perf_counter()
+            sc = score(cfg, _evaluate(cfg, candidate(base, point), seed, throws, pool))
+            for key, v in (("n", sc.n), ("successes", sc.successes), ("rate", sc.rate),
+                           ("median_time_s", sc.median_time_s), ("wall_s", time.perf_counter() - t1)):
+                trial.set_user_attr(key, v)
+            study.tell(trial, sc.value)
+            ran += 1
+            _write(out, study, base, seed, throws)
+            if progress is not None:
+                progress(1)
+    finally:
+        if pool is not None:
+            pool.shutdown()
+    if ran == 0 and study.trials:
+        _write(out, study, base, seed, throws)
+    best = study.best_trial
+    return DeployResult(str(out), sum(t.state.name == "COMPLETE" for t in study.trials), ran, best.number,
+                        float(best.value), float(best.user_attrs["rate"]), float(best.user_attrs["median_time_s"]),
+                        time.perf_counter() - t0)

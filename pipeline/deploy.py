@@ -1,0 +1,112 @@
+"""Automatic deployment (issue 15, item 3): the search space over a deployment's set points
+and gains, a candidate deployment from a point of it, and the closed-loop score of a
+candidate on fixed throws.
+
+- ``SEARCH``: per law, the behaviour keys searched and their ranges (``search_space(spec)``
+  names them ``<behaviour>.<key>`` for the behaviours of a base deployment; keys a law does
+  not have are never proposed).
+- ``candidate(spec, point)``: the base deployment with those keys replaced, validated by
+  dumping and parsing it back (pipeline.deployment), so every candidate is a valid file.
+- ``score(cfg, spec, seed, episodes)``: the candidate in the simulated rig on default throws
+  ``default_rng([seed, episode])`` (the same throws for every candidate: paired), noisy
+  sensing; the task's success is ``placed`` with a cup in the workspace, else ``success``.
+  ``Score.value`` orders candidates by success first, then time to goal: successes / n plus
+  (1 - median time / timeout) / (n + 1), so no time gain outweighs one more success.
+
+Pure computation (the simulator in the loop, no file I/O); ingest.stages.deploy runs the
+search (optuna) and writes the files.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Iterable
+
+import numpy as np
+
+from .camera import default_stereo
+from .controller import deployment_law
+from .deployment import DeploymentSpec, dump_deployment, load_deployment
+from .errors import DeploymentError
+from .params import SimConfig
+from .simulator import EpisodeRunner
+
+# law -> key -> (low, high): the ranges searched (the deployment file's own ranges are wider)
+SEARCH = {
+    "toss": {"apex_m": (0.2, 0.8), "pop_mps": (2.0, 6.0), "lead_s": (0.03, 0.2)},
+    "place": {"kp_radpm": (0.1, 0.6), "kd_radspm": (0.1, 0.5), "step_m": (0.02, 0.1)},
+    "palm": {"kp_radpm": (0.1, 0.6), "kd_radspm": (0.1, 0.5)},
+    "catch": {"apex_m": (0.05, 0.2), "kp_radpm": (0.1, 0.5), "kd_radspm": (0.1, 0.4)},
+    "juggle": {"apex_m": (0.4, 1.0)},
+}
+
+
+def search_space(spec: DeploymentSpec) -> dict[str, tuple[float, float]]:
+    """``<behaviour>.<key>`` -> (low, high) for every behaviour of spec whose law SEARCH lists."""
+    return {f"{b.name}.{k}": rng for b in spec.behaviours for k, rng in SEARCH.get(b.law, {}).items()}
+
+
+def candidate(spec: DeploymentSpec, point: dict[str, float]) -> DeploymentSpec:
+    """spec with the searched keys of ``point`` (``<behaviour>.<key>`` -> value) replaced;
+    DeploymentError for a key outside search_space(spec) or a value the file refuses."""
+    space = search_space(spec)
+    unknown = sorted(set(point) - set(space))
+    if unknown:
+        raise DeploymentError(f"deploy: keys {unknown} are not searched; expected some of {sorted(space)}")
+    by_name: dict[str, dict[str, float]] = {}
+    for key, v in point.items():
+        name, field = key.split(".", 1)
+        by_name.setdefault(name, {})[field] = float(v)
+    out = dataclasses.replace(spec, behaviours=tuple(
+        dataclasses.replace(b, **by_name.get(b.name, {})) for b in spec.behaviours))
+    return load_deployment(dump_deployment(out))[0]
+
+
+@dataclasses.dataclass(frozen=True)
+class Score:
+    """A candidate's closed-loop result on n throws: successes, the median time to the goal
+    of the successful episodes [s] (NaN without any), the outcome counts and the value
+    that orders candidates (module docstring)."""
+
+    n: int
+    successes: int
+    median_time_s: float
+    outcomes: dict
+    value: float
+
+    @property
+    def rate(self) -> float:
+        return self.successes / self.n if self.n else math.nan
+
+
+def task_success(cfg: SimConfig) -> str:
+    """The outcome that counts as the task done: placed with a cup, else success."""
+    return "placed" if cfg.workspace.cup is not None else "success"
+
+
+def run_throws(cfg: SimConfig, spec: DeploymentSpec, seed: int, episodes: Iterable[int]) -> list[tuple[int, str, float]]:
+    """(episode, outcome, duration [s]) of default throws default_rng([seed, episode]) under spec."""
+    law = deployment_law(spec, cfg.deployment, cfg.physics, cfg.robot, boxes=cfg.workspace.array())
+    calib = default_stereo(cfg.cameras)
+    out = []
+    for ep in episodes:
+        run = EpisodeRunner(cfg, calib, law, np.random.default_rng([seed, ep]), episode=ep)
+        for _ in run.segments():
+            pass
+        res = run.result()
+        out.append((ep, res.outcome, res.duration_s))
+    return out
+
+
+def score(cfg: SimConfig, rows: list[tuple[int, str, float]]) -> Score:
+    """The Score of the rows run_throws returned (module docstring)."""
+    goal = task_success(cfg)
+    times = [d for _e, o, d in rows if o == goal]
+    n, k = len(rows), len(times)
+    med = float(np.median(times)) if times else math.nan
+    counts: dict[str, int] = {}
+    for _e, o, _d in rows:
+        counts[o] = counts.get(o, 0) + 1
+    t_frac = (1.0 - med / cfg.episode.timeout_s) if times else 0.0
+    return Score(n, k, med, dict(sorted(counts.items())), k / n + t_frac / (n + 1) if n else math.nan)

@@ -1,0 +1,69 @@
+"""Automatic deployment (issue 15, item 3): the search space, candidates, the score and
+``dpp deploy`` (a tiny fixed-budget study, resumed)."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from ingest.deployment import read_deployment
+from ingest.stages.deploy import CANDIDATES, CHOSEN, STUDY, deploy
+from pipeline import deploy as dp
+from pipeline.deployment import load_deployment
+from pipeline.errors import DeploymentError
+from pipeline.params import config_from_toml
+
+FIXTURES = Path(__file__).resolve().parent.parent / "fixtures"
+BASE = read_deployment(FIXTURES / "deployment_cup.json").spec
+CFG = config_from_toml((FIXTURES / "workspace_cup.toml").read_text())
+
+
+def test_the_search_space_names_the_keys_of_the_laws_present():
+    space = dp.search_space(BASE)
+    assert {"toss.apex_m", "toss.pop_mps", "place.step_m", "palm.kp_radpm", "catch.apex_m", "juggle.apex_m"} <= set(space)
+    assert "palm.apex_m" not in space and "toss.kp_radpm" not in space  # keys the law does not have
+    assert all(lo < hi for lo, hi in space.values())
+
+
+def test_a_candidate_replaces_the_named_keys_and_is_a_valid_file():
+    c = dp.candidate(BASE, {"toss.apex_m": 0.55, "palm.kp_radpm": 0.2})
+    by = {b.name: b for b in c.behaviours}
+    assert by["toss"].apex_m == 0.55 and by["palm"].kp_radpm == 0.2
+    assert by["catch"] == {b.name: b for b in BASE.behaviours}["catch"]  # the rest untouched
+    with pytest.raises(DeploymentError, match="not searched"):
+        dp.candidate(BASE, {"toss.kappa1_kgpj": 0.1})
+    with pytest.raises(DeploymentError, match="apex_m"):
+        dp.candidate(BASE, {"toss.apex_m": 50.0})
+
+
+def test_the_score_puts_one_more_success_before_any_time_gain():
+    slow = dp.score(CFG, [(0, "placed", 29.0), (1, "placed", 29.0), (2, "dropped", 3.0)])
+    fast = dp.score(CFG, [(0, "placed", 0.5), (1, "dropped", 2.0), (2, "dropped", 3.0)])
+    assert slow.value > fast.value and slow.successes == 2 and slow.median_time_s == 29.0
+    quicker = dp.score(CFG, [(0, "placed", 20.0), (1, "placed", 20.0), (2, "dropped", 3.0)])
+    assert quicker.value > slow.value  # same successes: the shorter median time wins
+    none = dp.score(CFG, [(0, "dropped", 1.0)])
+    assert none.value == 0.0 and math.isnan(none.median_time_s)
+    assert dp.task_success(CFG) == "placed" and dp.task_success(CFG.__class__()) == "success"
+
+
+def test_a_fixed_budget_study_records_every_candidate_and_resumes(tmp_path):
+    out = tmp_path / "deploy"
+    r = deploy(CFG, BASE, out, trials=2, throws=2, seed=3)
+    assert (r.trials, r.ran) == (2, 2)
+    table = pd.read_parquet(out / CANDIDATES)
+    assert list(table["trial"]) == [0, 1] and set(table["n"]) == {2}
+    first = table.iloc[0]
+    assert first["param.toss.apex_m"] == {b.name: b for b in BASE.behaviours}["toss"].apex_m  # the base first
+    chosen, _sha = load_deployment((out / CHOSEN).read_text())
+    assert json.loads((out / CHOSEN).read_text())["evidence"]["trials"] == 2
+    assert [b.name for b in chosen.behaviours] == [b.name for b in BASE.behaviours]
+    again = deploy(CFG, BASE, out, trials=3, throws=2, seed=3)  # resumed: only the missing trial runs
+    assert (again.trials, again.ran) == (3, 1)
+    assert list(pd.read_parquet(out / CANDIDATES)["trial"]) == [0, 1, 2]
+    done = deploy(CFG, BASE, out, trials=3, throws=2, seed=3)
+    assert done.ran == 0 and (out / STUDY).exists()
