@@ -29,6 +29,7 @@ from .camera import default_stereo
 from .controller import deployment_law
 from .deployment import DeploymentSpec, dump_deployment, load_deployment
 from .errors import DeploymentError
+from .outcomes import task_outcome
 from .params import SimConfig
 from .simulator import EpisodeRunner
 
@@ -82,7 +83,7 @@ class Score:
 
 def task_success(cfg: SimConfig) -> str:
     """The outcome that counts as the task done: placed with a cup, else success."""
-    return "placed" if cfg.workspace.cup is not None else "success"
+    return task_outcome(cfg.workspace.cup is not None)
 
 
 def run_throws(cfg: SimConfig, spec: DeploymentSpec, seed: int, episodes: Iterable[int]) -> list[tuple[int, str, float]]:

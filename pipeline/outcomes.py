@@ -21,3 +21,8 @@ WORKSPACE_OUTCOMES = ("hit_obstacle", "paddle_collision")
 # the outcome only a workspace with a cup produces, the place task's success
 CUP_OUTCOMES = ("placed",)
 TASK_SUCCESSES = ("success", "placed")
+
+
+def task_outcome(has_cup: bool) -> str:
+    """The outcome that is the task done: placed with a cup in the workspace, else success."""
+    return "placed" if has_cup else "success"

@@ -7,12 +7,14 @@ ballistic arc, and the simulated landing point of a toss against the law's aim.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from dpp.resources import default_text
 from pipeline import receptacle as rc
 from pipeline import toss
 from pipeline.camera import default_stereo
@@ -199,3 +201,38 @@ def test_default_throws_end_in_the_cup():
     _spec, law = _cup_task_law()
     outcomes = [_episode(None, control=law, seed=[15, ep])[0].outcome for ep in range(6)]
     assert outcomes.count("placed") >= 5, outcomes
+
+
+def test_every_mode_has_its_colour_in_the_report():
+    from pipeline.modes import MODE_NAMES
+    from reports.figures import MODE_COLORS
+
+    assert len(MODE_COLORS) == len(MODE_NAMES) == len(set(MODE_COLORS))
+
+
+def test_the_cup_is_recorded_in_the_run_config_and_drawn_in_the_scene(tmp_path):
+    import json
+
+    from dpp.resources import HAND_TUNED
+    from ingest.recording import channels as ch
+    from ingest.recording.reader import iter_decoded, read_info
+    from ingest.stages.simulate import simulate_batch
+
+    from ingest.deployment import read_deployment
+
+    # the cup task under its deployment file, as dpp simulate --deployment runs it
+    summ = simulate_batch(tmp_path / "rec", 2, 15, CFG, default_text(HAND_TUNED),
+                          deployment=read_deployment(FIXTURES / "deployment_cup.json"))
+    assert summ.outcomes["placed"] == 2 and summ.success_rate == 1.0  # with a cup, placed is the task's success
+    cfg = CFG
+    path = summ.files[0]
+    assert json.loads(read_info(path).metadata[ch.METADATA_RUN]["config_json"])["workspace"]["cup"] == \
+        cfg.workspace.to_dict()["cup"]
+    scenes = list(iter_decoded(path, [ch.WORKSPACE_SCENE]))
+    assert len(scenes) == 1
+    (e,) = scenes[0].data.entities
+    c = e.cylinders[0]
+    cup = cfg.workspace.cup
+    assert e.id == "cup" and c.size.x == pytest.approx(2 * (cup.inner_radius_m + cup.wall_m))
+    assert c.pose.position.z - c.size.z / 2 == pytest.approx(cup.centre_m[2] - cup.wall_m)
+    assert c.pose.position.z + c.size.z / 2 == pytest.approx(cup.centre_m[2] + cup.rim_height_m)

@@ -105,11 +105,16 @@ def frame_transform_bytes(t_ns: int, x: float, y: float, z: float, w: float) -> 
     return b"\x0a" + bytes((len(ts),)) + ts + _PADDLE_FRAMES + b"\x2a" + bytes((len(rot),)) + rot
 
 
-def scene_update(obstacles: list[tuple]) -> SceneUpdate:
+def scene_update(obstacles: list[tuple], cup: tuple | None = None) -> SceneUpdate:
     """foxglove.SceneUpdate of static boxes (name, min_m (3,), max_m (3,)) in the world frame:
     one entity per box (id its name, lifetime 0 = until replaced), a translucent grey
-    CubePrimitive at the box centre with its size, and the name above it."""
+    CubePrimitive at the box centre with its size, and the name above it; and the cup
+    (floor centre (3,) [m], inner radius, wall, rim height [m]; pipeline.workspace.Cup),
+    entity "cup": a translucent CylinderPrimitive of its outer radius from the floor's
+    underside to the rim."""
     msg = SceneUpdate()
+    if cup is not None:
+        _cup_entity(msg, cup)
     for name, lo, hi in obstacles:
         lo3 = vec(lo, 3, ch.WORKSPACE_SCENE, f"{name}.min_m")
         hi3 = vec(hi, 3, ch.WORKSPACE_SCENE, f"{name}.max_m")
@@ -127,6 +132,25 @@ def scene_update(obstacles: list[tuple]) -> SceneUpdate:
         text.pose.orientation.w = 1.0
         text.color.r, text.color.g, text.color.b, text.color.a = 1.0, 1.0, 1.0, 1.0
     return msg
+
+
+def _cup_entity(msg: SceneUpdate, cup: tuple) -> None:
+    centre, inner, wall, rim = cup[0], cup[1], cup[2], cup[3]
+    c3 = vec(centre, 3, ch.WORKSPACE_SCENE, "cup.centre_m")
+    dims = (inner, wall, rim)
+    if not all(isinstance(d, (int, float)) and math.isfinite(d) and d > 0 for d in dims):
+        raise RecordingError(f"{ch.WORKSPACE_SCENE}: cup: expected inner radius, wall and rim height > 0 [m], "
+                             f"got {list(dims)}")
+    e = msg.entities.add(frame_id=ch.WORLD_FRAME, id="cup", frame_locked=False)
+    cyl = e.cylinders.add()
+    height = rim + wall  # the floor plate (wall thick) below the floor's upper face, the wall above it
+    cyl.pose.position.x, cyl.pose.position.y = c3[0], c3[1]
+    cyl.pose.position.z = c3[2] - wall + 0.5 * height
+    cyl.pose.orientation.w = 1.0
+    cyl.size.x = cyl.size.y = 2.0 * (inner + wall)
+    cyl.size.z = height
+    cyl.bottom_scale = cyl.top_scale = 1.0
+    cyl.color.r, cyl.color.g, cyl.color.b, cyl.color.a = 0.85, 0.55, 0.2, 0.5
 
 
 # ---------------------------------------------------------------------------------------

@@ -40,7 +40,7 @@ def check_options(path, metadata: RunMetadata, compression: str, frame_encoding:
 
 
 def static_messages(calibration: dict[str, dict] | None, camera_poses: dict[str, tuple] | None,
-                     obstacles: list[tuple] | None) -> list[tuple[str, str, Any]]:
+                     obstacles: list[tuple] | None, cup: tuple | None = None) -> list[tuple[str, str, Any]]:
     """(topic, schema name, message) of the calibrations, camera poses and workspace scene
     given to ``Recorder.open``, checked now and written at the first data's time."""
     pending = []
@@ -53,8 +53,8 @@ def static_messages(calibration: dict[str, dict] | None, camera_poses: dict[str,
             raise RecordingError(f"camera pose of {camera!r}: expected (translation_m, quaternion_xyzw), "
                                  f"got {pose!r}")
         pending.append((topic, ch.FRAME_TRANSFORM, camera_transform(camera, 0, *pose)))
-    if obstacles:
-        pending.append((ch.WORKSPACE_SCENE, ch.SCENE_UPDATE, scene_update(obstacles)))
+    if obstacles or cup is not None:  # the scene of the boxes and the cup (pipeline.workspace)
+        pending.append((ch.WORKSPACE_SCENE, ch.SCENE_UPDATE, scene_update(obstacles or [], cup)))
     return pending
 
 

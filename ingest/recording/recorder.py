@@ -78,6 +78,7 @@ class Recorder:
         *,
         camera_poses: dict[str, tuple] | None = None,
         obstacles: list[tuple] | None = None,
+        cup: tuple | None = None,
         compression: str = "zstd",
         frame_encoding: str = "raw",
         batch_s: float = 1.0,
@@ -95,7 +96,8 @@ class Recorder:
         static world -> camera_<name> transform (see ``write_camera_transform``), written
         with the calibrations. ``obstacles``: the workspace's boxes as (name, min_m (3,),
         max_m (3,)), written with the calibrations as one foxglove.SceneUpdate on
-        /workspace/scene (nothing without obstacles).
+        /workspace/scene (nothing without obstacles); ``cup``: the workspace's cup as
+        (floor centre (3,), inner radius, wall, rim height) [m], drawn in the same scene.
         ``compression``: "zstd", "lz4" or "none". ``frame_encoding``: how frames are
         stored: "raw" (foxglove.RawImage mono8), "png" or "jpeg" (foxglove.CompressedImage,
         JPEG at ``jpeg_quality``). ``extra_metadata``: further MCAP metadata records
@@ -106,7 +108,7 @@ class Recorder:
         closed when it grows past this.
         """
         check_options(path, metadata, compression, frame_encoding, batch_s, flush_s, jpeg_quality)
-        pending = static_messages(calibration, camera_poses, obstacles)
+        pending = static_messages(calibration, camera_poses, obstacles, cup)
         metadata = dataclasses.replace(metadata, frame_encoding=frame_encoding)
         stream = create(path)
         self = object.__new__(cls)

@@ -34,6 +34,7 @@ from pipeline.params import SimConfig, Thresholds
 from pipeline.robot import blade_quaternions
 from pipeline.controller import ControlLaw, deployment_law
 from pipeline.features import features_table
+from pipeline.outcomes import task_outcome
 from pipeline.simulator import EpisodeResult, EpisodeRunner, Segment, hot_pixels, sim_control_law
 from pipeline.stats import wilson_interval
 
@@ -234,7 +235,9 @@ def run_job(job: SimJob, on_episode: Callable[[EpisodeResult], None] | None = No
     results = []
     poses = {name: calib.camera_pose(i) for i, name in enumerate(calib.names)}
     boxes = [(b.name, b.min_m, b.max_m) for b in cfg.workspace.boxes]
+    c = cfg.workspace.cup
     rec = Recorder.open(partial, meta, calibration, camera_poses=poses, obstacles=boxes,
+                        cup=None if c is None else (c.centre_m, c.inner_radius_m, c.wall_m, c.rim_height_m),
                         frame_encoding=meta.frame_encoding,
                         jpeg_quality=cfg.jpeg_quality,
                         extra_metadata={ch.METADATA_CALIBRATION: {"stereo_json": json.dumps(calib.to_dict(),
@@ -407,8 +410,10 @@ def simulate_batch(out_dir: str | os.PathLike, episodes: int, seed: int, cfg: Si
 
 def summarize(out_dir: str, files: list[str], results: list[EpisodeRecord], wall_s: float,
               cfg: SimConfig) -> SimSummary:
-    """Outcome counts, success rate with its 95 % Wilson interval, median time to rest."""
+    """Outcome counts, success rate with its 95 % Wilson interval, median time to rest; with
+    a cup in the workspace the task's success is placed (pipeline.outcomes.task_outcome)."""
     results = sorted(results, key=lambda r: r.episode)
+    goal = task_outcome(cfg.workspace.cup is not None)
     outcomes = {name: 0 for name in ("success", "dropped", "out_of_reach", "timeout")}
     by_obstacle: dict[str, int] = {}
     for r in results:
@@ -417,9 +422,9 @@ def summarize(out_dir: str, files: list[str], results: list[EpisodeRecord], wall
             key = f"{r.outcome}:{r.obstacle}"
             by_obstacle[key] = by_obstacle.get(key, 0) + 1
     n = len(results)
-    k = outcomes["success"]
+    k = outcomes.get(goal, 0)
     lo, hi = wilson_interval(k, n)
-    rests = [r.time_to_rest_s for r in results if r.outcome == "success"]
+    rests = [r.time_to_rest_s for r in results if r.outcome == goal]
     return SimSummary(out_dir=out_dir, files=files, episodes=n, outcomes=outcomes,
                       success_rate=k / n if n else math.nan, success_interval=[lo, hi],
                       median_time_to_rest_s=float(np.median(rests)) if rests else math.nan,
