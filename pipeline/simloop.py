@@ -146,8 +146,8 @@ def advance(st, obr, ctl, scr, t_stop: float, par, law, rig, lg, frames, rng) ->
     ctl = borrowed(ctl)
     law = Law(borrowed(law.table), borrowed(law.limits), law.max_age_ns, borrowed(law.boxes))
     rig = Rig(borrowed(rig.K), borrowed(rig.D), borrowed(rig.R), borrowed(rig.T), borrowed(rig.C),
-              borrowed(rig.hot_idx), borrowed(rig.hot_val), borrowed(rig.boxes), borrowed(rig.poke_schedule),
-              rig.frames_on, rig.perfect)
+              borrowed(rig.hot_idx), borrowed(rig.hot_val), borrowed(rig.boxes), borrowed(rig.cup),
+              borrowed(rig.poke_schedule), rig.frames_on, rig.perfect)
     # the bundles are unpacked once per call: the per-tick steps take the arrays they use
     # (a tuple of arrays handed to a function costs a reference count per array and call)
     counts, boxes, perfect = logs.counts, rig.boxes, rig.perfect
