@@ -9,7 +9,8 @@ Prints the episodes placed in the cup (rate, 95 % Wilson interval), the median t
 placed [s], and the failures by cause: the episode's outcome, and whether the ball had been
 struck by the toss law before it was lost ("after a toss") or never reached a toss
 ("before a toss"); also the strikes per placed episode. ``--pokes RATE`` sets random pokes
-per second (the config's pokes.rate_hz otherwise). No recordings are written.
+per second (the config's pokes.rate_hz otherwise); ``--perfect`` feeds the controller the
+true state (no observer: what the laws do without estimation error). No recordings are written.
 """
 
 from __future__ import annotations
@@ -52,12 +53,12 @@ def toss_strikes(seg, mode_now: int) -> tuple[int, int]:
 
 
 def _run(job) -> list[tuple[int, str, float, int]]:
-    cfg, spec, seed, episodes = job
+    cfg, spec, seed, episodes, perfect = job
     law = deployment_law(spec, cfg.deployment, cfg.physics, cfg.robot, boxes=cfg.workspace.array())
     calib = cam.default_stereo(cfg.cameras)
     out = []
     for ep in episodes:
-        run = EpisodeRunner(cfg, calib, law, np.random.default_rng([seed, ep]), episode=ep)
+        run = EpisodeRunner(cfg, calib, law, np.random.default_rng([seed, ep]), episode=ep, perfect_sensing=perfect)
         strikes, mode = 0, -1
         for seg in run.segments():
             n, mode = toss_strikes(seg, mode)
@@ -75,6 +76,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=15)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--pokes", type=float, default=None, help="random pokes per second (default: the config's)")
+    ap.add_argument("--perfect", action="store_true", help="perfect sensing: the controller gets the true state")
     ap.add_argument("--json", action="store_true", help="print the figures as one JSON object")
     a = ap.parse_args(argv)
     with open(a.config, encoding="utf-8") as fh:
@@ -86,7 +88,7 @@ def main(argv=None) -> int:
         return 2
     spec = read_deployment(a.deployment).spec
     eps = list(range(a.throws))
-    jobs = [(cfg, spec, a.seed, eps[i::a.workers]) for i in range(a.workers)]
+    jobs = [(cfg, spec, a.seed, eps[i::a.workers], a.perfect) for i in range(a.workers)]
     t0 = time.perf_counter()
     if a.workers > 1:
         with ProcessPoolExecutor(a.workers) as pool:
@@ -105,11 +107,12 @@ def main(argv=None) -> int:
            "failures": dict(sorted(causes.items())), "wall_s": wall,
            "simulated_s_per_wall_s": sum(r[2] for r in rows) / wall,
            "config": a.config, "deployment": a.deployment, "seed": a.seed,
-           "pokes_rate_hz": cfg.pokes.rate_hz}
+           "pokes_rate_hz": cfg.pokes.rate_hz, "perfect_sensing": a.perfect}
     if a.json:
         print(json.dumps(fig, sort_keys=True))
         return 0
-    print(f"cup task: {n} default throws, seed {a.seed}, pokes {cfg.pokes.rate_hz}/s, {a.deployment}")
+    print(f"cup task: {n} default throws, seed {a.seed}, pokes {cfg.pokes.rate_hz}/s, "
+          f"{'perfect sensing' if a.perfect else 'observer'}, {a.deployment}")
     print(f"placed {k} of {n} = {100 * k / n:.1f} % (95 % Wilson [{100 * lo:.1f}, {100 * hi:.1f}] %)")
     if placed:
         print(f"median time to placed {fig['median_time_to_placed_s']:.2f} s; "
