@@ -30,8 +30,6 @@ samples, i.e. rows, written) next to "dpp.run" (RunMetadata, written at open).
 
 from __future__ import annotations
 
-from __future__ import annotations
-
 import dataclasses
 import json
 import math
