@@ -1,0 +1,97 @@
+"""One simulator segment into a recording: the part of ``dpp simulate`` that turns the
+simulator's typed segment arrays (``pipeline.segments``) into the recorder's calls, times
+offset to the episode's start in integer nanoseconds. ``write_segment`` runs on the
+simulate runner's writer thread when there are no frames (``ingest.stages.writethread``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pipeline.features import features_table
+from pipeline.params import Thresholds
+from pipeline.robot import blade_quaternions
+from pipeline.simulator import Segment
+
+from ingest.recording import channels as ch
+from ingest.recording.recorder import Recorder
+
+
+def _ns(t0_ns: int, t_s: np.ndarray) -> np.ndarray:
+    return t0_ns + np.round(np.asarray(t_s) * 1e9).astype(np.int64)
+
+
+def write_segment(rec: Recorder, ep: int, t0_ns: int, seg: Segment, th: Thresholds, version: str,
+                  behaviours: tuple | None = None) -> None:
+    """Stream one simulator segment into the recording (times offset by t0_ns).
+    ``behaviours``: (behaviour table, g [m/s^2]) of a deployment run, whose
+    /controller/behaviour samples are written (``behaviour_samples``)."""
+    tr = seg.truth
+    if len(tr):
+        rec.add_ball_states(ch.TRUTH_STATE, ep, _ns(t0_ns, tr["t_s"]), tr["pos_m"], tr["vel_mps"],
+                            np.zeros((len(tr), 6)), np.ones(len(tr), bool), tr["contact"])
+    ob = seg.observer
+    if len(ob):
+        rec.add_ball_states(ch.OBSERVER_STATE, ep, _ns(t0_ns, ob["t_s"]), ob["pos_m"], ob["vel_mps"],
+                            ob["var_diag"], ob["valid"], np.zeros(len(ob), bool))
+    md = seg.modes
+    if len(md):
+        rec.add_modes(ep, _ns(t0_ns, md["t_s"]), md["mode"], md["eta_jpkg"], md["phi_m"], md["kappa_mps"],
+                      md["switched"], thresholds_version=version, k1_jpkg=th.k1_jpkg, k2_m=th.k2_m,
+                      k3_mps=th.k3_mps, k4_jpkg=th.k4_jpkg)
+        if behaviours is not None:
+            rec.add_behaviours(ep, _ns(t0_ns, md["t_s"]), *behaviour_samples(md, seg.control, *behaviours))
+    for c, name in enumerate(ch.CAMERAS):
+        b = seg.blobs[c]
+        if len(b):
+            rec.add_blobs(name, ep, _ns(t0_ns, b["t_s"]), b["uv_px"], b["mass"], b["found"], b["window_uv_px"],
+                          b["window_half_px"])
+    c = seg.control
+    if len(c):
+        rec.add_control_inputs(ep, t0_ns + c["t_ns"], t0_ns + c["estimate_t_ns"], c["state"], c["valid"])
+    j = seg.joints
+    if len(j):
+        rec.add_joints(ep, _ns(t0_ns, j["t_s"]), j["q_ref_rad"], j["q_rad"], j["qd_ref_radps"], j["qd_radps"])
+    ti = seg.truth_impacts
+    if len(ti):
+        rec.add_impacts(ch.TRUTH_IMPACTS, ep, _ns(t0_ns, ti["t_s"]), ti["amplitude"], pos_m=ti["pos_m"],
+                        vn_rel_mps=ti["vn_rel_mps"], kind=ti["kind"])
+    mic = seg.mic
+    if len(mic):
+        order = np.argsort(mic["t_s"], kind="stable")
+        t = np.maximum(mic["t_s"][order], 0.0)
+        rec.add_impacts(ch.MIC_IMPACTS, ep, _ns(t0_ns, t), np.clip(mic["amplitude"][order], 0.0, None))
+    for p in seg.pokes:
+        rec.poke(ep, int(_ns(t0_ns, p["t_s"])), p["dv_mps"])
+    pad = seg.paddle
+    if len(pad):
+        rec.add_paddle_poses(_ns(t0_ns, pad["t_s"]), blade_quaternions(pad["q_rad"]))
+    if seg.frames is not None:
+        times = _ns(t0_ns, seg.frame_times)
+        for i in range(len(times)):
+            for c, name in enumerate(ch.CAMERAS):
+                if not seg.frame_dropped[i, c]:
+                    rec.write_frame(name, int(times[i]), seg.frames[i, c])
+
+
+def behaviour_samples(md: np.ndarray, control: np.ndarray, table: np.ndarray, g: float) -> tuple:
+    """The /controller/behaviour columns of a segment's mode samples: the behaviour index
+    (its row; hold is the row count, "hold" being last of the run's behaviour names), the
+    features of the estimate the control step acted on (the control input of the same
+    tick) about that behaviour's own goal (NaN for hold)."""
+    n, rows = len(md), len(table)
+    b = md["behaviour"]
+    feat = np.full((n, 3), np.nan)
+    t_ns = np.round(md["t_s"] * 1e9).astype(np.int64)
+    at = np.searchsorted(control["t_ns"], t_ns)
+    for r in range(rows):
+        sel = np.flatnonzero(b == r)
+        if sel.size:
+            if not np.array_equal(control["t_ns"][at[sel]], t_ns[sel]):
+                raise AssertionError("a mode sample without the control input of its tick")
+            gx, gy, gz = (float(v) for v in table[r]["goal_m"])
+            feat[sel] = features_table(control["state"][at[sel]], gx, gy, gz, g)
+    return np.where(b < 0, rows, b), feat[:, 0], feat[:, 1], feat[:, 2]
+
+
+__all__ = ["behaviour_samples", "write_segment"]
