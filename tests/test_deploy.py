@@ -65,5 +65,16 @@ def test_a_fixed_budget_study_records_every_candidate_and_resumes(tmp_path):
     again = deploy(CFG, BASE, out, trials=3, throws=2, seed=3)  # resumed: only the missing trial runs
     assert (again.trials, again.ran) == (3, 1)
     assert list(pd.read_parquet(out / CANDIDATES)["trial"]) == [0, 1, 2]
+    kept = {n: (out / n).stat().st_mtime_ns for n in (CANDIDATES, CHOSEN)}
     done = deploy(CFG, BASE, out, trials=3, throws=2, seed=3)
     assert done.ran == 0 and (out / STUDY).exists()
+    assert {n: (out / n).stat().st_mtime_ns for n in (CANDIDATES, CHOSEN)} == kept  # a finished search writes nothing
+
+
+def test_candidates_score_the_same_on_two_worker_processes(tmp_path):
+    one = deploy(CFG, BASE, tmp_path / "one", trials=1, throws=4, seed=5)
+    two = deploy(CFG, BASE, tmp_path / "two", trials=1, throws=4, seed=5, workers=2)
+    assert (one.best_value, one.best_rate) == (two.best_value, two.best_rate)
+    cols = ["trial", "n", "successes", "rate", "median_time_s", "value"]
+    pd.testing.assert_frame_equal(pd.read_parquet(tmp_path / "one" / CANDIDATES)[cols],
+                                  pd.read_parquet(tmp_path / "two" / CANDIDATES)[cols])

@@ -9,20 +9,22 @@ OUT/study.journal (optuna's JournalStorage, a plain append-only file), so a kill
 finished search re-run with the same OUT resumes and only runs the trials still missing.
 Writes OUT/candidates.parquet (one row per finished candidate: trial, its parameters, n,
 successes, rate, median time, value, wall time) and OUT/deployment.json (the best candidate,
-with the search's evidence), both atomically, after every trial.
+with the search's evidence), both atomically, after every trial; a re-run of a finished
+search writes nothing (the same files are kept).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import filecmp
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Callable
 
 import pandas as pd
 import pyarrow as pa
+import pyarrow.parquet as pq
 
 from pipeline.deploy import candidate, run_throws, score, search_space
 from pipeline.deployment import DeploymentSpec, dump_deployment
@@ -30,6 +32,7 @@ from pipeline.params import SimConfig
 from pipeline.version import __version__
 
 from ingest import atomic
+from ingest.executors import LocalExecutor
 
 STUDY = "study.journal"
 CANDIDATES = "candidates.parquet"
@@ -48,13 +51,26 @@ class DeployResult:
     wall_s: float
 
 
-def _evaluate(cfg: SimConfig, spec: DeploymentSpec, seed: int, throws: int, pool) -> list:
+def _throws_task(item: tuple) -> list:
+    """One worker's share of a candidate's throws: run_throws(cfg, spec, seed, episodes)."""
+    return run_throws(*item)
+
+
+def _evaluate(cfg: SimConfig, spec: DeploymentSpec, seed: int, throws: int, pool: LocalExecutor | None) -> list:
     eps = list(range(throws))
     if pool is None:
         return run_throws(cfg, spec, seed, eps)
-    n = pool._max_workers
-    parts = pool.map(run_throws, [cfg] * n, [spec] * n, [seed] * n, [eps[i::n] for i in range(n)])
+    n = pool.workers
+    parts = []
+    for _i, part in pool.run(_throws_task, [(cfg, spec, seed, eps[i::n]) for i in range(n)]):
+        if isinstance(part, BaseException):  # a worker process died
+            raise part
+        parts.append(part)
     return sorted(r for part in parts for r in part)
+
+
+def _same_file(old: str, new: str) -> bool:
+    return filecmp.cmp(old, new, shallow=False)
 
 
 def _write(out: Path, study, base: DeploymentSpec, seed: int, throws: int) -> None:
@@ -66,14 +82,15 @@ def _write(out: Path, study, base: DeploymentSpec, seed: int, throws: int) -> No
                      "n": t.user_attrs["n"], "successes": t.user_attrs["successes"],
                      "rate": t.user_attrs["rate"], "median_time_s": t.user_attrs["median_time_s"],
                      "value": t.value, "wall_s": t.user_attrs["wall_s"]})
-    atomic.write_parquet(pa.Table.from_pandas(pd.DataFrame(rows), preserve_index=False), out / CANDIDATES)
+    with atomic.replacing(out / CANDIDATES, same=_same_file) as tmp:  # the same candidates: nothing written
+        pq.write_table(pa.Table.from_pandas(pd.DataFrame(rows), preserve_index=False), tmp, compression="zstd")
     best = study.best_trial
     evidence = {"search": "optuna TPE", "seed": seed, "throws": throws, "trials": len(rows),
                 "best_trial": best.number, "rate": best.user_attrs["rate"],
                 "median_time_s": best.user_attrs["median_time_s"], "value": best.value}
     text = dump_deployment(candidate(base, best.params),
                            {"note": "chosen by dpp deploy", "evidence": evidence, "dpp_version": __version__})
-    atomic.write_text(out / CHOSEN, text)
+    atomic.update_text(out / CHOSEN, text)
 
 
 def deploy(cfg: SimConfig, base: DeploymentSpec, out_dir: str | os.PathLike, trials: int, throws: int,
@@ -98,7 +115,7 @@ def deploy(cfg: SimConfig, base: DeploymentSpec, out_dir: str | os.PathLike, tri
             study.enqueue_trial(first)
     t0 = time.perf_counter()
     ran = 0
-    pool = ProcessPoolExecutor(workers) if workers > 1 else None
+    pool = LocalExecutor(workers) if workers > 1 else None  # spawn processes, as every dpp pool
     try:
         while sum(t.state.name == "COMPLETE" for t in study.trials) < trials:
             trial = study.ask()
@@ -115,7 +132,7 @@ def deploy(cfg: SimConfig, base: DeploymentSpec, out_dir: str | os.PathLike, tri
                 progress(1)
     finally:
         if pool is not None:
-            pool.shutdown()
+            pool.close()
     if ran == 0 and study.trials:
         _write(out, study, base, seed, throws)
     best = study.best_trial
