@@ -19,7 +19,7 @@ from ingest.recording.channels import MODE_NAMES
 
 MODE_COLORS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#7f7f7f", "#d62728", "#9467bd")  # MODE_NAMES order (toss, place last)
 OUTCOME_COLORS = {"success": "#2ca02c", "dropped": "#d62728", "out_of_reach": "#9467bd", "timeout": "#8c564b",
-                  "hit_obstacle": "#e377c2", "paddle_collision": "#bcbd22", "none": "#7f7f7f"}
+                  "hit_obstacle": "#e377c2", "paddle_collision": "#bcbd22", "placed": "#17becf", "none": "#7f7f7f"}
 PALETTE = ("#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#17becf")
 
 Fig = dict[str, Any]

@@ -32,6 +32,7 @@ from typing import Any, Callable, Sequence
 import pandas as pd
 
 from ingest import atomic
+from ingest.deploystudy import DeployStudy, read_study
 from ingest.strictjson import jsonable
 from ingest.thresholds import ThresholdsFile, read_thresholds
 from pipeline.errors import ConfigError, ThresholdsError
@@ -40,7 +41,7 @@ from pipeline.version import __version__
 from . import tables as T
 from .primitives import Figure, FigureNumbers, Section, esc, json_for_script, kv_html
 from .sections import (ReportContext, choose_trace_episodes, compare_section, errors_section, fits_section,
-                       overview_section, switch_section, traces_section)
+                       overview_section, place_section, search_section, switch_section, traces_section)
 from .source import Source
 
 PLOTLY_JS = "plotly-cartesian.min.js"
@@ -195,7 +196,8 @@ def _audit(source: Source, runs: list[str] | None) -> tuple[T.RelabelAudit | Non
         return None, f"relabel table not understood: {exc}"
 
 
-def _about_section(ctx: ReportContext, chosen: list, fit_label: str, cmp_docs: list[tuple[str, Any]]) -> Section:
+def _about_section(ctx: ReportContext, chosen: list, fit_label: str, cmp_docs: list[tuple[str, Any]],
+                   studies: Sequence[DeployStudy] = ()) -> Section:
     source = ctx.source
     present = [n for n in TABLES_LISTED if source.has(n)]
     about = Section("about", "About this report")
@@ -208,23 +210,25 @@ def _about_section(ctx: ReportContext, chosen: list, fit_label: str, cmp_docs: l
                                    "first)"),
         ("summarised", "all other figures are histograms, quantiles or binned curves over every episode"),
         ("fitted thresholds", fit_label or "–"), ("comparison files", ", ".join(n for n, _ in cmp_docs) or "–"),
+        ("deployment searches", ", ".join(st.path for st in studies) or "–"),
         ("made by", f"dpp {__version__} report")]))
     about.blocks.append("<p>Machine-readable numbers: <a href=\"summary.json\">summary.json</a>. The page works "
                         "offline: its scripts and styles are in the assets folder beside it.</p>")
     return about
 
 
-REPORT_STEPS = 8
+REPORT_STEPS = 10
 """Steps ``build_report`` reports to ``progress``."""
 
 
 def build_report(source: Source, out_dir: str | os.PathLike, *, runs: Sequence[str] | None = None,
                  compare: Sequence[str | os.PathLike] = (), fit: str | os.PathLike | None = None,
-                 max_traces: int = 8, max_table_rows: int = 1000, title: str | None = None,
+                 search: Sequence[str | os.PathLike] = (), max_traces: int = 8, max_table_rows: int = 1000, title: str | None = None,
                  progress: Callable[[int], None] | None = None) -> ReportResult:
     """Write the report of ``source`` (see the module docstring); returns what was written.
     ``progress(1)`` is called after each of the ``REPORT_STEPS`` steps (tables read, each of
-    the six figure sections, the page written)."""
+    the eight figure sections, the page written). ``search``: dpp deploy output folders
+    drawn in the deployment-search section."""
     tick = progress or (lambda _n: None)
     t_start = time.perf_counter()
     out = Path(out_dir)
@@ -233,12 +237,15 @@ def build_report(source: Source, out_dir: str | os.PathLike, *, runs: Sequence[s
     if max_traces < 0 or max_table_rows < 1:
         raise ConfigError("max_traces must be >= 0 and max_table_rows >= 1")
     cmp_docs, fit_file, fit_label = _read_inputs(compare, fit)
+    studies: list[tuple[str, DeployStudy]] = [(Path(p).name or str(p), read_study(p)) for p in search]
     selected, runs_df, ep = _select(source, runs)
     audit, audit_note = _audit(source, selected)
     ctx = ReportContext(source, selected, runs_df, ep, FigureNumbers(), {"source": source.label, "kind": source.kind},
                         [], audit, audit_note)
     tick(1)
     sections = [overview_section(ctx)]
+    tick(1)
+    sections.extend(x for x in [place_section(ctx)] if x is not None)  # with a cup only
     tick(1)
     tsec, chosen = traces_section(ctx, max_traces, max_table_rows)
     sections.append(tsec)
@@ -251,7 +258,9 @@ def build_report(source: Source, out_dir: str | os.PathLike, *, runs: Sequence[s
     tick(1)
     sections.append(compare_section(ctx, cmp_docs))
     tick(1)
-    sections.append(_about_section(ctx, chosen, fit_label, cmp_docs))
+    sections.extend(x for x in [search_section(ctx, studies)] if x is not None)  # with --search only
+    tick(1)
+    sections.append(_about_section(ctx, chosen, fit_label, cmp_docs, [st for _, st in studies]))
     index, size = _write(ctx, sections, out, title)
     tick(1)
     return ReportResult(str(index), str(out), size, index.stat().st_size, [s.id for s in sections],

@@ -11,6 +11,7 @@ import numpy as np
 import pandas as pd
 
 from ingest.recording.channels import CAMERAS, MODE_NAMES
+from pipeline.outcomes import TASK_SUCCESSES
 from pipeline.support import supported_mask
 
 from . import tables as T
@@ -232,7 +233,7 @@ def log_events(send: Sender, modes: pd.DataFrame | None, episodes: pd.DataFrame 
                 ttr = e["time_to_rest_s"]
                 ev.append((float(e["end_t_ns"]) / 1e9, f"episode {int(e['episode'])} ends: {e['outcome']}"
                            + (f" (time to rest {float(ttr):.2f} s)" if pd.notna(ttr) else ""),
-                           "INFO" if str(e["outcome"]) == "success" else "WARN"))
+                           "INFO" if str(e["outcome"]) in TASK_SUCCESSES else "WARN"))
     if audit is not None:
         for _, r in audit.spurious_at.iterrows():
             ev.append((float(r["t_ns"]) / 1e9, f"episode {int(r['episode'])}: spurious switch "

@@ -122,3 +122,31 @@ def test_script_in_metadata_and_names_does_not_run(browser, reports):
         assert p.attr("data-failed") == "0"
     finally:
         p.page.close()
+
+
+def test_the_place_task_and_deployment_search_draw(browser, tmp_path):
+    from dpp.resources import HAND_TUNED, default_text
+    from ingest.deployment import read_deployment
+    from ingest.stages.deploy import deploy
+    from ingest.stages.simulate import simulate_batch
+    from pipeline.params import config_from_toml
+
+    fixtures = Path(__file__).resolve().parent.parent / "fixtures"
+    cfg = config_from_toml((fixtures / "workspace_cup.toml").read_text())
+    dep = read_deployment(fixtures / "deployment_cup.json")
+    simulate_batch(tmp_path / "rec", 4, 15, cfg, default_text(HAND_TUNED), deployment=dep)
+    deploy(cfg, dep.spec, tmp_path / "study", trials=3, throws=2, seed=4)
+    r = build_report(open_source([str(tmp_path / "rec")]), tmp_path / "rep", search=[tmp_path / "study"])
+    assert {"place", "search"} <= set(r.sections)
+    p = Page(browser, r.index)
+    try:
+        pg = p.page
+        assert p.errors == [] and [m for m in p.console if m[0] in ("error", "warning")] == []
+        assert p.attr("data-failed") == "0" and int(p.attr("data-rendered")) == len(r.figures)
+        for sid in ("place", "search"):
+            figs = pg.locator(f"section#{sid} figure")
+            assert figs.count() >= 2
+            for i in range(figs.count()):
+                assert figs.nth(i).locator("div.plot[data-drawn='1'] svg.main-svg").count() >= 1, (sid, i)
+    finally:
+        p.page.close()

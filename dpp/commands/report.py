@@ -15,7 +15,10 @@ def cmd_report(args) -> int:
     dataset or of MCAP recordings: overview with the success rate and its 95 % interval,
     per-episode traces (ball height and modes, impacts), mode switches and the relabel audit,
     observer and re-estimation error against truth, threshold fits with the prepares graph, and
-    the comparison of deployments. Sections whose tables are missing say so."""
+    the comparison of deployments; with a cup in the workspace the place task (cup, toss arcs,
+    landing points, failures by cause), and with --search the deployment search of dpp deploy
+    (progress, best candidates against the base, parameter slices and importance). Sections
+    whose tables are missing say so."""
     from reports.html import REPORT_STEPS, build_report
     from reports.source import open_source
 
@@ -24,6 +27,7 @@ def cmd_report(args) -> int:
         bar = progress(REPORT_STEPS, args.quiet or args.json, "report", "step")
         try:
             res = build_report(src, args.out, runs=args.runs, compare=args.compare or (), fit=args.fit,
+                               search=args.search or (),
                                max_traces=args.traces, max_table_rows=args.max_rows, title=args.title,
                                progress=bar.update)
         finally:
@@ -89,6 +93,8 @@ def add_report(sub) -> None:
     r.add_argument("--compare", nargs="+", help="closed-loop results to compare (dpp evaluate's evaluation.json, "
                    "or dpp simulate --json summaries)")
     r.add_argument("--fit", help="a fitted thresholds file (dpp fit) for the threshold-fit section")
+    r.add_argument("--search", nargs="+", metavar="OUT", help="dpp deploy output folders (candidates.parquet, "
+                   "deployment.json, importance.json) for the deployment-search section")
     r.add_argument("--traces", type=int, default=8, help="episodes drawn in full (default 8)")
     r.add_argument("--max-rows", type=int, default=1000, help="rows of the per-episode table (default 1000)")
     r.add_argument("--title", help="page title")

@@ -9,14 +9,17 @@ OUT/study.journal (optuna's JournalStorage, a plain append-only file), so a kill
 finished search re-run with the same OUT resumes and only runs the trials still missing.
 Writes OUT/candidates.parquet (one row per finished candidate: trial, its parameters, n,
 successes, rate, median time, value, wall time) and OUT/deployment.json (the best candidate,
-with the search's evidence), both atomically, after every trial; a re-run of a finished
-search writes nothing (the same files are kept).
+with the search's evidence), both atomically, after every trial, and at the end
+OUT/importance.json (each parameter's importance, optuna's PED-ANOVA evaluator); a re-run of
+a finished search writes nothing (the same files are kept). ``dpp report --search OUT`` draws
+them (ingest/deploystudy.py reads the folder).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import filecmp
+import json
 import os
 import time
 from pathlib import Path
@@ -32,11 +35,10 @@ from pipeline.params import SimConfig
 from pipeline.version import __version__
 
 from ingest import atomic
+from ingest.deploystudy import CANDIDATES, CHOSEN, IMPORTANCE, STUDY
 from ingest.executors import LocalExecutor
 
-STUDY = "study.journal"
-CANDIDATES = "candidates.parquet"
-CHOSEN = "deployment.json"
+IMPORTANCE_METHOD = "PED-ANOVA (optuna.importance.PedAnovaImportanceEvaluator)"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -85,12 +87,35 @@ def _write(out: Path, study, base: DeploymentSpec, seed: int, throws: int) -> No
     with atomic.replacing(out / CANDIDATES, same=_same_file) as tmp:  # the same candidates: nothing written
         pq.write_table(pa.Table.from_pandas(pd.DataFrame(rows), preserve_index=False), tmp, compression="zstd")
     best = study.best_trial
-    evidence = {"search": "optuna TPE", "seed": seed, "throws": throws, "trials": len(rows),
+    base_trial = 0 if study.trials and "fixed_params" in study.trials[0].system_attrs else None
+    evidence = {"search": "optuna TPE", "seed": seed, "throws": throws, "trials": len(rows), "base_trial": base_trial,
                 "best_trial": best.number, "rate": best.user_attrs["rate"],
                 "median_time_s": best.user_attrs["median_time_s"], "value": best.value}
     text = dump_deployment(candidate(base, best.params),
                            {"note": "chosen by dpp deploy", "evidence": evidence, "dpp_version": __version__})
     atomic.update_text(out / CHOSEN, text)
+
+
+def _write_importance(out: Path, study) -> None:
+    """OUT/importance.json: the importance of each searched parameter for the value over the
+    finished candidates (optuna's PED-ANOVA, deterministic, no extra dependency; optuna
+    reports them equal when the trials are too few), or why there is none."""
+    import warnings
+
+    import optuna
+
+    done = [t for t in study.trials if t.state.name == "COMPLETE"]
+    doc: dict = {"method": IMPORTANCE_METHOD, "trials": len(done), "importance": {}}
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            imp = optuna.importance.get_param_importances(
+                study, evaluator=optuna.importance.PedAnovaImportanceEvaluator())
+        doc["importance"] = {k: float(v) for k, v in sorted(imp.items())}
+        doc["warnings"] = sorted({str(w.message) for w in caught})
+    except (ValueError, RuntimeError) as exc:  # e.g. a single candidate, or parameters that never varied
+        doc["why_none"] = str(exc)
+    atomic.update_text(out / IMPORTANCE, json.dumps(doc, indent=1, sort_keys=True, allow_nan=False) + "\n")
 
 
 def deploy(cfg: SimConfig, base: DeploymentSpec, out_dir: str | os.PathLike, trials: int, throws: int,
@@ -135,6 +160,7 @@ def deploy(cfg: SimConfig, base: DeploymentSpec, out_dir: str | os.PathLike, tri
             pool.close()
     if ran == 0 and study.trials:
         _write(out, study, base, seed, throws)
+    _write_importance(out, study)
     best = study.best_trial
     return DeployResult(str(out), sum(t.state.name == "COMPLETE" for t in study.trials), ran, best.number,
                         float(best.value), float(best.user_attrs["rate"]), float(best.user_attrs["median_time_s"]),

@@ -48,8 +48,8 @@ def overview_section(ctx: ReportContext) -> Section:
                         + table_html(rate_with_interval(ov.by_kind), headers=RATE_HEADER))
         ctx.summary["overview"]["by_kind"] = ov.by_kind.to_dict("records")
     s.blocks.append(fig("Outcomes", F.outcomes_bar(ov.outcomes),
-                        "Number of episodes by outcome: success (ball brought to rest on the paddle at the goal), "
-                        "dropped, out of reach, timeout.", 300))
+                        "Number of episodes by outcome: success (ball brought to rest on the paddle at the goal; "
+                        "with a cup, placed: at rest in the cup), dropped, out of reach, timeout.", 300))
     s.blocks.append(fig("Time to rest", F.histogram_bar(ov.time_to_rest_hist, "time to rest (s)", unit="s"),
                         f"Distribution of the time from the throw to rest at the goal over the {tt['n']} successful "
                         f"episodes (median {fmt(tt['median_s'], 2)} s).", 300))

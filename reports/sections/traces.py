@@ -55,10 +55,10 @@ def choose_trace_episodes(episodes: pd.DataFrame, spurious: pd.DataFrame | None,
         r = ep.loc[ep["n_switches"].astype(float).idxmax()]
         add(r, f"most online switches ({int(r['n_switches'])})")
     out = ep["outcome"].astype(str)
-    for o in [o for o in T.outcome_order(out.unique()) if o != "success"]:
+    for o in [o for o in T.outcome_order(out.unique()) if not T.task_done([o])[0]]:
         if (out == o).any():
             add(ep[out == o].iloc[0], f"first episode with outcome {o}")
-    succ = ep[out == "success"]
+    succ = ep[T.task_done(out)]
     if len(succ):
         ttr = succ["time_to_rest_s"].astype(float)
         if ttr.notna().any():

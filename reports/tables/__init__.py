@@ -13,9 +13,11 @@ and ``episode_table`` caps it. One module per subject:
   errors.py       estimation error against the truth
   fits.py         success rate against each threshold, invocations per behaviour
   deployments.py  closed-loop results compared
+  place.py        the place task: cups, toss starts, landing points, arcs, time to placed
+  search.py       the deployment search: progress, best candidates
 """
 
-from .common import KEYS, STATE, VEL, histogram, integer_histogram, pick, quantiles
+from .common import KEYS, STATE, VEL, histogram, integer_histogram, pick, quantiles, task_done
 from .deployments import deployments_from_json
 from .errors import AFTER_IMPACT_S, ErrorStats, estimate_errors
 from .fits import THRESHOLD_FEATURE, THRESHOLD_KEYS, fit_curves, invocation_summary, wilson_band
@@ -28,5 +30,5 @@ __all__ = [
     "THRESHOLD_FEATURE", "THRESHOLD_KEYS", "VEL", "deployments_from_json", "episode_obstacles", "episode_table",
     "estimate_errors", "failures_by_cause", "fit_curves", "histogram", "integer_histogram", "invocation_summary",
     "mode_segments", "outcome_order", "overview", "pick", "primary_runs", "quantiles", "relabel_audit", "run_kind",
-    "obstacle_spans", "success_by_cell", "switch_stats", "wilson_band", "workspace_boxes",
+    "obstacle_spans", "success_by_cell", "switch_stats", "task_done", "wilson_band", "workspace_boxes",
 ]

@@ -10,10 +10,18 @@ import numpy as np
 import pandas as pd
 
 from pipeline.columns import POSITION_COLUMNS, VELOCITY_COLUMNS
+from pipeline.outcomes import TASK_SUCCESSES
 
 KEYS = ["run_id", "episode"]
 STATE = POSITION_COLUMNS
 VEL = VELOCITY_COLUMNS
+
+
+def task_done(outcomes: Iterable[str]) -> np.ndarray:
+    """Per episode, whether its outcome is the task done: ``success`` (at rest on the
+    paddle at the goal) or, in a workspace with a cup, ``placed`` (a run with a cup never
+    ends in ``success``, one without never in ``placed``)."""
+    return np.isin(np.asarray(outcomes, dtype=str), TASK_SUCCESSES)
 
 
 def as_float(x: Any) -> float:

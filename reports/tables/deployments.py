@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
+from pipeline.outcomes import TASK_SUCCESSES
 from pipeline.stats import wilson_interval
 
 from .common import as_float
@@ -43,7 +44,8 @@ def _deployment(d: dict[str, Any]) -> dict[str, Any]:
     n = d.get("episodes")
     if not isinstance(n, (int, float)) or isinstance(n, bool):
         n = sum(v for v in outcomes.values() if isinstance(v, (int, float)))
-    k = outcomes.get("success")
+    done = [v for o, v in outcomes.items() if o in TASK_SUCCESSES]  # success, or placed with a cup
+    k = sum(done) if done and all(isinstance(v, (int, float)) for v in done) else None
     rate = as_float(d.get("success_rate"))
     if not math.isfinite(rate) and n and isinstance(k, (int, float)):
         rate = k / n

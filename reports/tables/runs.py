@@ -17,7 +17,7 @@ from ingest.tables import run_kind
 from pipeline.outcomes import CUP_OUTCOMES, TASK_SUCCESSES, WORKSPACE_OUTCOMES
 from pipeline.stats import wilson_interval
 
-from .common import KEYS, as_float, histogram, quantiles
+from .common import KEYS, as_float, histogram, quantiles, task_done
 
 @dataclass
 class Overview:
@@ -132,7 +132,7 @@ def success_by_cell(episodes: pd.DataFrame, cell_m: float = 0.1) -> pd.DataFrame
     rows = []
     for (i, j) in sorted(set(zip(x.tolist(), y.tolist()))):
         m = (x == i) & (y == j)
-        n, k = int(m.sum()), int((out[m] == "success").sum())
+        n, k = int(m.sum()), int(task_done(out[m]).sum())
         lo, hi = wilson_interval(k, n)
         rows.append([round(i * cell_m, 6), round(j * cell_m, 6), n, k, k / n, lo, hi,
                      int(np.isin(out[m], WORKSPACE_OUTCOMES).sum())])
@@ -161,8 +161,9 @@ def overview(runs: pd.DataFrame, episodes: pd.DataFrame, primary: Sequence[str] 
     outcomes_s = ep["outcome"].astype(str) if n else pd.Series([], dtype=str)
     counts = outcomes_s.value_counts()
     outcomes = {o: int(counts.get(o, 0)) for o in outcome_order(counts.index)}
-    k = int((outcomes_s == "success").sum())
-    ttr = ep.loc[outcomes_s == "success", "time_to_rest_s"].to_numpy(dtype=float) if n else np.zeros(0)
+    done = task_done(outcomes_s)
+    k = int(done.sum())
+    ttr = ep.loc[done, "time_to_rest_s"].to_numpy(dtype=float) if n else np.zeros(0)
     q = quantiles(ttr, (0.25, 0.5, 0.75))
     tstats = {"n": int(np.isfinite(ttr).sum()), "q25_s": q[0], "median_s": q[1], "q75_s": q[2],
               "mean_s": float(np.nanmean(ttr)) if np.isfinite(ttr).any() else math.nan,
@@ -174,11 +175,12 @@ def overview(runs: pd.DataFrame, episodes: pd.DataFrame, primary: Sequence[str] 
     for _, r in runs.iterrows():
         g = ep_by_run.get(r["run_id"])
         ne = 0 if g is None else len(g)
-        ks = 0 if g is None else int((g["outcome"].astype(str) == "success").sum())
+        g_done = None if g is None else task_done(g["outcome"].astype(str))
+        ks = 0 if g is None else int(g_done.sum())
         lo, hi = wilson_interval(ks, ne)
         med = math.nan
         if g is not None and ks:
-            med = float(np.nanmedian(g.loc[g["outcome"].astype(str) == "success", "time_to_rest_s"].to_numpy(float)))
+            med = float(np.nanmedian(g.loc[g_done, "time_to_rest_s"].to_numpy(float)))
         rows.append({"run_id": r["run_id"], "path": r.get("path", ""), "source": r.get("source", ""),
                      "kind": run_kind(r.get("config_json", ""), r.get("source", "")),
                      "episodes": ne, "successes": ks, "success_rate": ks / ne if ne else math.nan,
@@ -193,7 +195,7 @@ def overview(runs: pd.DataFrame, episodes: pd.DataFrame, primary: Sequence[str] 
         for kind, g in per_run.groupby("kind", sort=True):
             ne, ks = int(g["episodes"].sum()), int(g["successes"].sum())
             lo, hi = wilson_interval(ks, ne)
-            sel = (all_ep["run_id"].isin(set(g["run_id"])) & (all_ep["outcome"].astype(str) == "success")
+            sel = (all_ep["run_id"].isin(set(g["run_id"])) & task_done(all_ep["outcome"].astype(str))
                    if len(all_ep) else pd.Series([], dtype=bool))
             med = (float(np.nanmedian(all_ep.loc[sel, "time_to_rest_s"].to_numpy(float)))
                    if len(all_ep) and sel.any() else math.nan)
@@ -221,7 +223,7 @@ def episode_table(episodes: pd.DataFrame, extra: pd.DataFrame | None = None, max
     df = episodes[[c for c in cols if c in episodes]].copy()
     if extra is not None and len(extra):
         df = df.merge(extra, on=KEYS, how="left")
-    df["_fail"] = df["outcome"].astype(str) != "success"
+    df["_fail"] = ~task_done(df["outcome"].astype(str))
     df["_probe"] = df["kind"].astype(str).str.contains("probe") if "kind" in df else False
     df = df.sort_values(["_probe", "_fail", "run_id", "episode"], ascending=[True, False, True, True], kind="stable")
     total = len(df)
