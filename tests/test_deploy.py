@@ -78,3 +78,18 @@ def test_candidates_score_the_same_on_two_worker_processes(tmp_path):
     cols = ["trial", "n", "successes", "rate", "median_time_s", "value"]
     pd.testing.assert_frame_equal(pd.read_parquet(tmp_path / "one" / CANDIDATES)[cols],
                                   pd.read_parquet(tmp_path / "two" / CANDIDATES)[cols])
+
+
+@pytest.mark.parametrize("name,base", [("deployment_searched_plain.json", "deployment_default.json"),
+                                       ("deployment_searched_beam.json", None)])
+def test_the_shipped_searched_deployments_are_candidates_of_the_search(name, base):
+    doc = json.loads((FIXTURES / name).read_text())
+    searched = read_deployment(FIXTURES / name).spec
+    space = dp.search_space(searched)
+    values = {k: getattr(next(b for b in searched.behaviours if b.name == k.split(".")[0]), k.split(".")[1])
+              for k in space}
+    assert all(lo <= values[k] <= hi for k, (lo, hi) in space.items())  # inside the searched ranges
+    ev = doc["evidence"]
+    assert ev["search"] == "optuna TPE" and ev["best_trial"] != ev["base_trial"] == 0  # the search beat its base
+    if base is not None:  # the same deployment as the base but for the searched keys
+        assert dp.candidate(read_deployment(FIXTURES / base).spec, values) == searched
