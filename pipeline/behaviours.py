@@ -85,15 +85,17 @@ def row_mode(table, i: int) -> int:
 
 
 @njit(cache=True)
-def behaviour_reference_into(row, b, dep, phys, q, qd) -> None:
+def behaviour_reference_into(row, b, dep, phys, q_now, qd_now, q, qd) -> bool:
     """The row's law for ball estimate b: q_r into q (3,), qd_r into qd (3,). A mirror law
     (juggle, catch, palm; the gain clip is the deployment's dep.kappa_min, dep.kappa_max);
     place: the palm law towards a moving goal, the point row.step_m from the ball towards
-    the row's goal (the goal itself when nearer); toss: pipeline.toss's strike into the cup."""
+    the row's goal (the goal itself when nearer); toss: pipeline.toss's strike into the cup,
+    which reads the current reference q_now, qd_now (3,) [rad, rad/s] and returns True when
+    it coasts (the reference carries on at its rate; pipeline.toss). False for the others."""
     if row.law == TOSS:
-        toss_reference_into(b, row.target_m, row.apex_m, row.lead_s, row.radius_m, row.pop_mps, phys.gravity_mps2,
-                            phys.ball_radius_m, phys.restitution, np.empty(14), q, qd)
-        return
+        return toss_reference_into(b, row.target_m, row.apex_m, row.lead_s, row.radius_m, row.pop_mps,
+                                   phys.gravity_mps2, phys.ball_radius_m, phys.restitution, np.empty(14), q_now,
+                                   qd_now, q, qd)
     gx, gy, law = row.goal_m[0], row.goal_m[1], row.law
     if law == PLACE:
         law = PALM
@@ -103,6 +105,7 @@ def behaviour_reference_into(row, b, dep, phys, q, qd) -> None:
             gx, gy = b[0] + dx * row.step_m / d, b[1] + dy * row.step_m / d
     mirror_law_into(law, b, gx, gy, row.kp_radpm, row.kd_radspm, row.apex_m, row.kappa1_kgpj, dep.kappa_min,
                     dep.kappa_max, phys, q, qd)
+    return False
 
 
 @njit(cache=True)

@@ -153,7 +153,8 @@ def control_step(cst, t_ns: int, estimate_t_ns: int, b, valid: bool, dep, phys, 
        whose domain contains b and, if it is a safe behaviour, that keeps ball and paddle
        clear of the boxes (safety.choose_safe_behaviour) runs (HOLD when none does);
     2. HOLD keeps the last commanded reference with zero rate; a behaviour runs its mirror
-       law, smoothed by the follow-through generator;
+       law, smoothed by the follow-through generator (a toss that coasts carries the last
+       reference on at its rate);
     3. clip_reference, the one clipping rule.
     Writes cst[0].mode (the behaviour's law), .behaviour (its row, -1 for HOLD), .hold,
     .feat (about the task goal; NaN when b is not valid), .qr, .qdr. Returns STEP_OK,
@@ -184,8 +185,12 @@ def control_step(cst, t_ns: int, estimate_t_ns: int, b, valid: bool, dep, phys, 
         for j in range(3):
             cs.qdr[j] = 0.0
     else:
-        behaviour_reference_into(table[row], b, dep, phys, cs.m, cs.md)
-        follow_through(cs, follow_through_tau(table[row], robot), dt, robot)
+        if behaviour_reference_into(table[row], b, dep, phys, cs.qr, cs.qdr, cs.m, cs.md):
+            for j in range(3):  # the law coasts: the reference carries on at its rate
+                cs.qr[j] += cs.qdr[j] * dt
+            cs.have_m = 0  # the next law step restarts its follow-through from here
+        else:
+            follow_through(cs, follow_through_tau(table[row], robot), dt, robot)
     clip_reference(cs.qr, cs.qdr, limits)
     cs.mode = mode
     cs.behaviour = row

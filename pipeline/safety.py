@@ -80,7 +80,7 @@ def behaviour_is_safe(b, row, dep, phys, robot, limits, boxes, sc) -> bool:
     F = sc.sw[13:16]
     for k in range(SWEEP_SAMPLES + 1):
         _ballistic(b, T * k / SWEEP_SAMPLES, g, sc.sb)
-        behaviour_reference_into(row, sc.sb, dep, phys, sc.sq, sc.sqd)
+        behaviour_reference_into(row, sc.sb, dep, phys, sc.qr, sc.qdr, sc.sq, sc.sqd)
         for j in range(3):
             sc.sq[j] = min(max(sc.sq[j], -limits[j]), limits[j])
         blade_frame_into(sc.sq[0], sc.sq[1], sc.sq[2], F)

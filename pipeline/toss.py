@@ -27,7 +27,14 @@ replayed (SCIENCE.md "Mirror laws" for the blade and impact model):
    it, the blade decelerates and the ball flies free, high enough for the observer to have
    its flight well measured before the strike.
    Once the ball's flight falls into the cup's opening (``tossed``) the blade is taken out
-   of its way: the law is memoryless, so this is what keeps it from striking again.
+   of its way: the law is memoryless, so this is what keeps it from striking again. Not
+   before the ball is LET_GO_GAP_M clear of the blade of the current reference (``q_now``):
+   until then the law coasts (the reference keeps its rate, the strike's follow-through).
+   The observer's blade constraint applies an impact when the predicted ball crosses the
+   blade, which is early when the estimate lags (by 1-2 ms on a ball falling at 3-4 m/s):
+   the estimate then says "on its way into the cup" before the true ball has been struck,
+   and a blade let go at that moment was moving away at the true impact (a strike 30 %
+   weak, the ball short of the cup: most of the misses of 500 default throws, seed 15).
 3. ``landing_point``: where the planned arc (or any flight) crosses a height, the law's
    own prediction that tests hold against the simulated flight.
 
@@ -41,11 +48,14 @@ import math
 import numpy as np
 from numba import njit
 
+from .robot import blade_normal_xyz
+
 NEWTON_STEPS = 8
 MAX_STRIKE_S = 2.0  # the strike is planned at most this far ahead [s]
 REST_HEIGHT_M = 0.01  # a ball this near the level plane z = r ...
 REST_SPEED_MPS = 0.3  # ... and slower than this vertically is resting: popped
 LET_GO_RAD = 0.5  # how far below level the blade drops once the ball is on its way [rad] (clipped to the limit)
+LET_GO_GAP_M = 0.03  # ... once the ball is this far above the blade of the current reference [m]
 STRIKE_RESULT = ("t_c_s", "p_c_m", "v_in_mps", "v_out_mps", "n", "u_n_mps")
 
 
@@ -115,15 +125,24 @@ def tossed(b, target, radius_m: float, g: float) -> bool:
 
 @njit(cache=True)
 def toss_reference_into(b, target, apex_m: float, lead_s: float, radius_m: float, pop_mps: float, g: float,
-                        r: float, alpha: float, plan, q, qd) -> None:
+                        r: float, alpha: float, plan, q_now, qd_now, q, qd) -> bool:
     """The toss law's joint reference for ball estimate b: q_r into q (3,) [rad], qd_r into
     qd (3,) [rad/s] (module docstring, step 2); plan (14,) holds the strike (strike_plan).
     A ball already on its way into the cup (``tossed``) is let go: the blade turns level
-    towards it and drops LET_GO_RAD below level, out of its way, and stays there."""
+    towards it and drops LET_GO_RAD below level, out of its way, and stays there; while
+    that ball is less than LET_GO_GAP_M above the blade of the current reference q_now
+    (3,) [rad] (rate qd_now (3,) [rad/s]) the law coasts instead: returns True with q, qd
+    the current reference and rate, which the control step carries on at that rate.
+    Returns False otherwise."""
     if tossed(b, target, radius_m, g):
+        nx, ny, nz = blade_normal_xyz(q_now[0], q_now[1], q_now[2])
+        if nx * b[0] + ny * b[1] + nz * b[2] - r < LET_GO_GAP_M:
+            for j in range(3):
+                q[j], qd[j] = q_now[j], qd_now[j]
+            return True
         q[0], q[1], q[2] = math.atan2(b[1], b[0]), -LET_GO_RAD, 0.0
         qd[0], qd[1], qd[2] = 0.0, 0.0, 0.0
-        return
+        return False
     rho_b = math.hypot(b[0], b[1])
     if b[2] - r < REST_HEIGHT_M and abs(b[5]) < REST_SPEED_MPS:
         # the pop: the blade under the ball (its contact point on the arm axis) pushing it
@@ -131,12 +150,13 @@ def toss_reference_into(b, target, apex_m: float, lead_s: float, radius_m: float
         thd = pop_mps / rho_b
         q[0], q[1], q[2] = math.atan2(b[1], b[0]), math.atan2(b[2] - r, rho_b) + thd * lead_s, 0.0
         qd[0], qd[1], qd[2] = 0.0, thd, 0.0
-        return
+        return False
     t_c = strike_plan(b, target, apex_m, pop_mps, g, r, alpha, plan)
     phi, theta, psi, thd = strike_pose(plan, r)
     lead = min(t_c, lead_s)
     q[0], q[1], q[2] = phi, theta - thd * lead, psi
     qd[0], qd[1], qd[2] = 0.0, thd if 0.0 < t_c <= lead_s else 0.0, 0.0
+    return False
 
 
 @njit(cache=True)

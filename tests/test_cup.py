@@ -116,7 +116,7 @@ def test_the_reference_puts_the_contact_point_on_the_arm_axis_with_the_planned_n
 
     b = np.array([0.8, 0.01, 0.3, 0.0, 0.0, 0.0])
     q, qd, plan = np.zeros(3), np.zeros(3), np.zeros(14)
-    toss.toss_reference_into(b, AIM, 0.3, 0.06, 0.06, 2.0, G, R_BALL, ALPHA, plan, q, qd)
+    toss.toss_reference_into(b, AIM, 0.3, 0.06, 0.06, 2.0, G, R_BALL, ALPHA, plan, np.zeros(3), np.zeros(3), q, qd)
     assert plan[0] > 0.06  # far from the strike: the cocked pose, at rest
     assert qd[1] == 0.0
     phi, theta, psi, thd = toss.strike_pose(plan, R_BALL)
@@ -127,8 +127,8 @@ def test_the_reference_puts_the_contact_point_on_the_arm_axis_with_the_planned_n
     assert a == pytest.approx(c / np.linalg.norm(c), abs=1e-9)
 
 
-def _toss_only(**kw):
-    spec = DeploymentSpec((BehaviourSpec("toss", "toss", LAUNCH, apex_m=0.3, target_m=tuple(AIM), task_goal=True,
+def _toss_only(apex_m=0.3, **kw):
+    spec = DeploymentSpec((BehaviourSpec("toss", "toss", LAUNCH, apex_m=apex_m, target_m=tuple(AIM), task_goal=True,
                                          follow_through_tau_s=0.01, **kw),))
     return deployment_law(spec, CFG.deployment, CFG.physics, CFG.robot, probe="toss")
 
@@ -145,6 +145,60 @@ def test_a_toss_from_rest_lands_where_the_law_aims_with_perfect_sensing(seed):
     toss.landing_point(truth["pos_m"][k], truth["vel_mps"][k], AIM[2], G, land)
     assert np.hypot(*(land - AIM[:2])) < 0.01  # the simulated landing point against the aim
     assert res.outcome == "placed"
+
+
+def test_a_tossed_ball_near_the_blade_coasts_and_is_let_go_once_clear():
+    from pipeline.robot import blade_normal
+
+    # a ball just struck towards the aim: its estimate 1 cm above the blade of the current
+    # reference, then 5 cm above it
+    p = np.array([0.8, 0.0, R_BALL + 0.01])
+    v = np.zeros(3)
+    toss.arc_velocity(p, AIM, 0.3, G, v)
+    b = np.array([*p, *v])
+    assert toss.tossed(b, AIM, 0.06, G)
+    q_now, qd_now = np.array([0.0, 0.0, 0.0]), np.array([0.0, 1.5, 0.0])
+    q, qd, plan = np.zeros(3), np.zeros(3), np.zeros(14)
+    assert blade_normal(*q_now) @ b[:3] - R_BALL == pytest.approx(0.01)
+    assert toss.toss_reference_into(b, AIM, 0.3, 0.06, 0.06, 2.0, G, R_BALL, ALPHA, plan, q_now, qd_now, q, qd)
+    assert list(q) == list(q_now) and list(qd) == list(qd_now)  # coasting: the reference carries on
+    b[2] += 0.04
+    assert not toss.toss_reference_into(b, AIM, 0.3, 0.06, 0.06, 2.0, G, R_BALL, ALPHA, plan, q_now, qd_now, q, qd)
+    assert q == pytest.approx([0.0, -toss.LET_GO_RAD, 0.0]) and list(qd) == [0.0, 0.0, 0.0]  # let go
+
+
+def test_a_coasting_toss_carries_the_reference_on_at_its_rate():
+    from pipeline.controller import Controller
+
+    ctl = Controller.of(_toss_only())
+    b = np.array([0.8, 0.0, 0.1, 0.0, 0.0, -2.0])  # falling onto the launch point: on the ramp
+    ctl.step_ns(0, 0, b)
+    ctl.step_ns(1_000_000, 1_000_000, b)
+    qr, qdr = ctl.state["qr"][0].copy(), ctl.state["qdr"][0].copy()
+    assert abs(qdr[1]) > 1.0  # the shoulder moving (here still the follow-through from the home pose)
+    p = np.array([0.8, 0.0, R_BALL + 0.005])
+    v = np.zeros(3)
+    toss.arc_velocity(p, AIM, 0.3, G, v)  # then seen struck and on its way, 5 mm above the blade
+    ctl.step_ns(2_000_000, 2_000_000, np.array([*p, *v]))
+    assert ctl.state["qr"][0] == pytest.approx(qr + qdr * 1e-3, abs=1e-12)
+    assert ctl.state["qdr"][0] == pytest.approx(qdr, abs=1e-12)
+
+
+@pytest.mark.parametrize("n", [20])
+def test_strikes_of_falling_balls_with_the_observer_give_the_planned_arc(n):
+    # balls dropped from 0.4-0.9 m onto the launch point, noisy sensing: the observer's
+    # blade constraint says "struck" 1-2 ms before the true impact; a blade let go then was
+    # moving away at the strike (5 of these 20 left at 1.4-2.5 m/s instead of 2.8, the
+    # arc's sqrt(2 g apex), before the coast)
+    law, vz = _toss_only(lead_s=0.1, pop_mps=5.0, apex_m=0.4), []
+    for s in range(n):
+        rng = np.random.default_rng([77, s])
+        start = [0.8 + rng.uniform(-0.03, 0.03), rng.uniform(-0.03, 0.03), rng.uniform(0.4, 0.9), 0, 0, 0]
+        _res, truth, imp = _episode(start, control=law, seed=[78, s])
+        t = imp["t_s"][imp["kind"] == IMPACT_BOUNCE][0]
+        k = int(np.searchsorted(truth["t_s"], t))
+        vz.append(truth["vel_mps"][k][2] + G * (truth["t_s"][k] - t))
+    assert np.all(np.abs(np.array(vz) / math.sqrt(2 * G * 0.4) - 1.0) < 0.1), vz
 
 
 def test_toss_and_place_behaviours_in_a_deployment_file():
