@@ -200,9 +200,12 @@ def digest(obj: Any) -> str:
 
 
 def run_row(ds: Dataset, run_id: str) -> dict:
-    """The run's row of the ``runs`` table."""
-    runs = ds.runs()
-    row = runs[runs["run_id"] == run_id]
+    """The run's row of the ``runs`` table (that run's file only, not the whole table:
+    a stage calls it once per run)."""
+    try:
+        row = ds.load("runs", runs=run_id)
+    except DatasetError:
+        raise StageError(f"run {run_id}: not in the dataset") from None
     if len(row) != 1:
         raise StageError(f"run {run_id}: not in the dataset")
     return row.iloc[0].to_dict()
