@@ -13,6 +13,10 @@ candidate on fixed throws.
   ``Score.value`` orders candidates by success first, then time to goal: successes / n plus
   (1 - median time / timeout) / (n + 1), so no time gain outweighs one more success.
 
+- ``fit_domains(spec, cfg, refit)``: the candidate's domains fitted from probe runs of each
+  bounded behaviour (pipeline.domainfit, the same rule as bench_domainfit), so a candidate
+  is scored with domains fitted to its own laws, not the base's.
+
 Pure computation (the simulator in the loop, no file I/O); ingest.stages.deploy runs the
 search (optuna) and writes the files.
 """
@@ -62,6 +66,41 @@ def candidate(spec: DeploymentSpec, point: dict[str, float]) -> DeploymentSpec:
     out = dataclasses.replace(spec, behaviours=tuple(
         dataclasses.replace(b, **by_name.get(b.name, {})) for b in spec.behaviours))
     return load_deployment(dump_deployment(out))[0]
+
+
+@dataclasses.dataclass(frozen=True)
+class DomainRefit:
+    """Per-candidate domain fits: ``probes`` probe episodes per bounded behaviour, episode i
+    from default_rng([seed, i]) (the same probes for every candidate), fitted at ``target``."""
+
+    probes: int
+    seed: int
+    target: float = 0.9
+
+
+def fit_domains(spec: DeploymentSpec, cfg: SimConfig, refit: DomainRefit) -> tuple[DeploymentSpec, dict[str, str]]:
+    """spec with the domain of each bounded behaviour (of a law with a probe preset) fitted
+    from its probes (pipeline.domainfit.fit_behaviour, frames off); a behaviour the
+    evidence gives no box keeps its domain. Returns (the spec, behaviour -> "fitted" or
+    "kept: why")."""
+    from .domainfit import domain_shape, fit_behaviour, probe_behaviour
+    from .errors import DppError
+    from .fit import FitConfig
+    from .params import PROBE_PRESETS
+
+    pcfg = dataclasses.replace(cfg, frames=False)
+    fitted, what = {}, {}
+    for b in spec.behaviours:
+        shape = domain_shape(spec, b.name)
+        if not shape or b.law not in PROBE_PRESETS:
+            continue
+        probes = probe_behaviour(spec, b.name, pcfg, refit.probes, refit.seed)
+        try:
+            fitted[b.name], _fit = fit_behaviour(probes, shape, FitConfig(target=refit.target))
+            what[b.name] = "fitted"
+        except DppError as exc:
+            what[b.name] = f"kept: {exc}"
+    return spec.with_domains(fitted), what
 
 
 @dataclasses.dataclass(frozen=True)

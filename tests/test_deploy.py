@@ -93,3 +93,47 @@ def test_the_shipped_searched_deployments_are_candidates_of_the_search(name, bas
     assert ev["search"] == "optuna TPE" and ev["best_trial"] != ev["base_trial"] == 0  # the search beat its base
     if base is not None:  # the same deployment as the base but for the searched keys
         assert dp.candidate(read_deployment(FIXTURES / base).spec, values) == searched
+
+
+def test_fit_domains_refits_each_bounded_behaviour_from_its_probes():
+    from pipeline.domainfit import fit_behaviour, probe_behaviour
+    from pipeline.fit import FitConfig
+
+    plain = read_deployment(FIXTURES / "deployment_default.json").spec
+    cfg = config_from_toml("frames = false")
+    spec, what = dp.fit_domains(plain, cfg, dp.DomainRefit(probes=400, seed=9, target=0.9))
+    assert set(what) == {"palm", "catch"}  # juggle's domain is unbounded: nothing to fit
+    by = {b.name: b for b in spec.behaviours}
+    for name, how in what.items():  # the same fit done by hand from the same probes
+        probes = probe_behaviour(plain, name, cfg, 400, 9)
+        shape = ("eta_jpkg",) if name == "palm" else ("eta_jpkg", "phi_m", "kappa_mps")
+        if how == "fitted":
+            box, _ = fit_behaviour(probes, shape, FitConfig(target=0.9))
+            assert by[name].domain.upper() == box.upper()
+        else:
+            assert how.startswith("kept: ") and by[name].domain == {b.name: b for b in plain.behaviours}[name].domain
+    assert "fitted" in what.values()
+
+
+def test_a_refit_study_records_fitted_candidates_and_refuses_other_settings(tmp_path):
+    from pipeline.errors import ConfigError
+
+    plain = read_deployment(FIXTURES / "deployment_default.json").spec
+    cfg = config_from_toml("frames = false")
+    refit = dp.DomainRefit(probes=400, seed=9, target=0.9)
+    res = deploy(cfg, plain, tmp_path / "s", trials=2, throws=3, seed=9, refit=refit)
+    cand = pd.read_parquet(tmp_path / "s" / CANDIDATES)
+    assert len(cand) == 2 and (cand["domains_fitted"] >= 1).all()
+    chosen = read_deployment(tmp_path / "s" / CHOSEN).spec
+    # the chosen file carries the best candidate's fitted domains, not the base's
+    expected, _ = dp.fit_domains(dp.candidate(plain, _best_params(tmp_path / "s" / CANDIDATES, res.best_trial)), cfg,
+                                 refit)
+    assert chosen == expected
+    assert "fitted for every candidate" in json.loads((tmp_path / "s" / CHOSEN).read_text())["evidence"]["domains"]
+    with pytest.raises(ConfigError, match="started with refit"):
+        deploy(cfg, plain, tmp_path / "s", trials=3, throws=3, seed=9)  # resumed without the refit
+
+
+def _best_params(path, trial: int) -> dict:
+    row = pd.read_parquet(path).set_index("trial").loc[trial]
+    return {k[len("param."):]: float(v) for k, v in row.items() if k.startswith("param.")}

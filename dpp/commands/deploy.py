@@ -6,7 +6,8 @@ from pipeline.errors import ConfigError
 
 from .common import json_flag, print_json, progress, quiet_flag, subcommand, workers_flag
 
-DEPLOY_RANGES = {"trials": (1, 100_000), "throws": (1, 1_000_000), "seed": (0, 2**63 - 1), "workers": (1, 256)}
+DEPLOY_RANGES = {"trials": (1, 100_000), "throws": (1, 1_000_000), "seed": (0, 2**63 - 1), "workers": (1, 256),
+                 "fit_probes": (0, 1_000_000)}
 
 
 def cmd_deploy(args) -> int:
@@ -17,22 +18,31 @@ def cmd_deploy(args) -> int:
     success (placed with a cup, else success at rest) first, then the median time to it. The
     base deployment is the first candidate. A fixed budget of --trials candidates; the study
     is kept in --out/study.journal, so re-running with the same --out resumes (only the
-    missing trials run). Writes --out/candidates.parquet (every candidate: its parameters and
-    score) and --out/deployment.json (the best). Domains are the base deployment's (not
-    re-fitted per candidate)."""
+    missing trials run; a study resumes only with the settings it began with). Writes
+    --out/candidates.parquet (every candidate: its parameters and score),
+    --out/deployment.json (the best) and --out/importance.json. With --fit-probes N every
+    candidate's bounded domains are first fitted from N probe episodes per behaviour (the
+    same probes for every candidate, target --fit-target; pipeline.deploy.fit_domains), so
+    each is scored with domains fitted to its own laws; without, every candidate keeps the
+    base deployment's domains."""
     from dpp.commands.simulate import _load_config
     from ingest.deployment import read_deployment
     from ingest.stages.deploy import deploy
+    from pipeline.deploy import DomainRefit
 
     for name, (lo, hi) in DEPLOY_RANGES.items():
         v = getattr(args, name)
         if not lo <= v <= hi:
-            raise ConfigError(f"--{name}: expected an integer from {lo} to {hi}, got {v}")
+            raise ConfigError(f"--{name.replace('_', '-')}: expected an integer from {lo} to {hi}, got {v}")
+    if not 0.5 <= args.fit_target < 1.0:  # also refuses nan
+        raise ConfigError(f"--fit-target: expected a success rate from 0.5 to below 1, got {args.fit_target}")
+    refit = DomainRefit(args.fit_probes, args.seed, args.fit_target) if args.fit_probes else None
     cfg = _load_config(args.config, False, args.pokes)
     base = read_deployment(args.deployment).spec
     bar = progress(args.trials, args.quiet or args.json, "deploy", "trial")
     try:
-        res = deploy(cfg, base, args.out, args.trials, args.throws, args.seed, args.workers, progress=bar.update)
+        res = deploy(cfg, base, args.out, args.trials, args.throws, args.seed, args.workers, progress=bar.update,
+                     refit=refit)
     finally:
         bar.close()
     if args.json:
@@ -42,7 +52,8 @@ def cmd_deploy(args) -> int:
           f"{args.throws} throws each, seed {args.seed}")
     print(f"  best: trial {res.best_trial}, success {100 * res.best_rate:.1f} %, median time to goal "
           f"{res.best_median_time_s:.2f} s (value {res.best_value:.4f})")
-    print(f"  {res.out}/deployment.json, {res.out}/candidates.parquet, {res.out}/study.journal")
+    print(f"  {res.out}/deployment.json, {res.out}/candidates.parquet, {res.out}/importance.json, "
+          f"{res.out}/study.journal")
     return 0
 
 
@@ -56,6 +67,9 @@ def add_deploy(sub) -> None:
     d.add_argument("--seed", type=int, default=0, help="seed of the sampler and of the throws (default 0)")
     d.add_argument("--pokes", type=float, help="random pokes per second (default: the config's)")
     d.add_argument("--out", required=True, help="output folder (its study.journal is resumed)")
+    d.add_argument("--fit-probes", type=int, default=0, metavar="N", help="fit every candidate's domains from N "
+                   "probe episodes per bounded behaviour before scoring it (default 0: the base's domains)")
+    d.add_argument("--fit-target", type=float, default=0.9, help="target success of those fits (default 0.9)")
     workers_flag(d, "worker processes per candidate's throws")
     json_flag(d)
     quiet_flag(d)

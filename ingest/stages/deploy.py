@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import filecmp
+import hashlib
 import json
 import os
 import time
@@ -29,8 +30,9 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from pipeline.deploy import candidate, run_throws, score, search_space
-from pipeline.deployment import DeploymentSpec, dump_deployment
+from pipeline.deploy import DomainRefit, candidate, fit_domains, run_throws, score, search_space
+from pipeline.deployment import DeploymentSpec, dump_deployment, load_deployment
+from pipeline.errors import ConfigError
 from pipeline.params import SimConfig
 from pipeline.version import __version__
 
@@ -75,7 +77,7 @@ def _same_file(old: str, new: str) -> bool:
     return filecmp.cmp(old, new, shallow=False)
 
 
-def _write(out: Path, study, base: DeploymentSpec, seed: int, throws: int) -> None:
+def _write(out: Path, study, base: DeploymentSpec, seed: int, throws: int, refit: DomainRefit | None) -> None:
     rows = []
     for t in study.trials:
         if t.state.name != "COMPLETE":
@@ -83,16 +85,21 @@ def _write(out: Path, study, base: DeploymentSpec, seed: int, throws: int) -> No
         rows.append({"trial": t.number, **{f"param.{k}": v for k, v in sorted(t.params.items())},
                      "n": t.user_attrs["n"], "successes": t.user_attrs["successes"],
                      "rate": t.user_attrs["rate"], "median_time_s": t.user_attrs["median_time_s"],
-                     "value": t.value, "wall_s": t.user_attrs["wall_s"]})
+                     "value": t.value, "wall_s": t.user_attrs["wall_s"],
+                     **({"domains_fitted": int(t.user_attrs.get("domains_fitted", 0))} if refit else {})})
     with atomic.replacing(out / CANDIDATES, same=_same_file) as tmp:  # the same candidates: nothing written
         pq.write_table(pa.Table.from_pandas(pd.DataFrame(rows), preserve_index=False), tmp, compression="zstd")
     best = study.best_trial
     base_trial = 0 if study.trials and "fixed_params" in study.trials[0].system_attrs else None
     evidence = {"search": "optuna TPE", "seed": seed, "throws": throws, "trials": len(rows), "base_trial": base_trial,
                 "best_trial": best.number, "rate": best.user_attrs["rate"],
-                "median_time_s": best.user_attrs["median_time_s"], "value": best.value}
-    text = dump_deployment(candidate(base, best.params),
-                           {"note": "chosen by dpp deploy", "evidence": evidence, "dpp_version": __version__})
+                "median_time_s": best.user_attrs["median_time_s"], "value": best.value,
+                "domains": (f"fitted for every candidate from {refit.probes} probes per behaviour (seed "
+                            f"{refit.seed}, target {refit.target}): {best.user_attrs.get('domains', {})}"
+                            if refit else "the base deployment's")}
+    chosen = (load_deployment(best.user_attrs["spec_json"])[0] if "spec_json" in best.user_attrs
+              else candidate(base, best.params))
+    text = dump_deployment(chosen, {"note": "chosen by dpp deploy", "evidence": evidence, "dpp_version": __version__})
     atomic.update_text(out / CHOSEN, text)
 
 
@@ -119,9 +126,14 @@ def _write_importance(out: Path, study) -> None:
 
 
 def deploy(cfg: SimConfig, base: DeploymentSpec, out_dir: str | os.PathLike, trials: int, throws: int,
-           seed: int, workers: int = 1, progress: Callable[[int], None] | None = None) -> DeployResult:
+           seed: int, workers: int = 1, progress: Callable[[int], None] | None = None,
+           refit: DomainRefit | None = None) -> DeployResult:
     """Run (or resume) the search of the module docstring until the study in out_dir has
-    ``trials`` finished candidates; returns what it did and the best candidate."""
+    ``trials`` finished candidates; returns what it did and the best candidate. ``refit``:
+    each candidate's domains fitted from probes before it is scored (pipeline.deploy
+    .fit_domains, in this process), else every candidate keeps the base's domains. A study
+    is resumed only with the base, throws, seed and refit it was started with (ConfigError
+    naming the setting otherwise: its candidates would not be comparable)."""
     import optuna
     from optuna.storages import JournalStorage
     from optuna.storages.journal import JournalFileBackend
@@ -132,6 +144,15 @@ def deploy(cfg: SimConfig, base: DeploymentSpec, out_dir: str | os.PathLike, tri
     storage = JournalStorage(JournalFileBackend(str(out / STUDY)))
     study = optuna.create_study(study_name="dpp-deploy", storage=storage, direction="maximize",
                                 sampler=optuna.samplers.TPESampler(seed=seed), load_if_exists=True)
+    settings = {"base_sha256": hashlib.sha256(dump_deployment(base).encode()).hexdigest(), "throws": throws,
+                "seed": seed, "refit": dataclasses.asdict(refit) if refit is not None else None}
+    kept = study.user_attrs.get("settings")
+    if kept is None and not study.trials:
+        study.set_user_attr("settings", settings)
+    elif kept is not None and kept != settings:
+        key = next(k for k in settings if kept.get(k) != settings[k])
+        raise ConfigError(f"{out / STUDY}: the study was started with {key} = {kept.get(key)!r}, not "
+                          f"{settings[key]!r}; resume it with the same settings or choose a new --out")
     space = search_space(base)
     if not study.trials:  # the base deployment is the first candidate (when its values lie in the ranges)
         first = {k: getattr(next(b for b in base.behaviours if b.name == k.split(".")[0]), k.split(".")[1])
@@ -146,20 +167,26 @@ def deploy(cfg: SimConfig, base: DeploymentSpec, out_dir: str | os.PathLike, tri
             trial = study.ask()
             point = {k: trial.suggest_float(k, lo, hi) for k, (lo, hi) in space.items()}
             t1 = time.perf_counter()
-            sc = score(cfg, _evaluate(cfg, candidate(base, point), seed, throws, pool))
+            spec = candidate(base, point)
+            if refit is not None:
+                spec, what = fit_domains(spec, cfg, refit)
+                trial.set_user_attr("domains", what)
+                trial.set_user_attr("domains_fitted", sum(v == "fitted" for v in what.values()))
+            trial.set_user_attr("spec_json", dump_deployment(spec))
+            sc = score(cfg, _evaluate(cfg, spec, seed, throws, pool))
             for key, v in (("n", sc.n), ("successes", sc.successes), ("rate", sc.rate),
                            ("median_time_s", sc.median_time_s), ("wall_s", time.perf_counter() - t1)):
                 trial.set_user_attr(key, v)
             study.tell(trial, sc.value)
             ran += 1
-            _write(out, study, base, seed, throws)
+            _write(out, study, base, seed, throws, refit)
             if progress is not None:
                 progress(1)
     finally:
         if pool is not None:
             pool.close()
     if ran == 0 and study.trials:
-        _write(out, study, base, seed, throws)
+        _write(out, study, base, seed, throws, refit)
     _write_importance(out, study)
     best = study.best_trial
     return DeployResult(str(out), sum(t.state.name == "COMPLETE" for t in study.trials), ran, best.number,
