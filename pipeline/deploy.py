@@ -71,11 +71,14 @@ def candidate(spec: DeploymentSpec, point: dict[str, float]) -> DeploymentSpec:
 @dataclasses.dataclass(frozen=True)
 class DomainRefit:
     """Per-candidate domain fits: ``probes`` probe episodes per bounded behaviour, episode i
-    from default_rng([seed, i]) (the same probes for every candidate), fitted at ``target``."""
+    from default_rng([seed, i]) (the same probes for every candidate), fitted at ``target``;
+    the probes are poked at ``pokes_hz`` per second (the rig's configured rate, as
+    ``dpp simulate --probe`` runs them, whatever rate the scored throws use)."""
 
     probes: int
     seed: int
     target: float = 0.9
+    pokes_hz: float = 0.0
 
 
 def fit_domains(spec: DeploymentSpec, cfg: SimConfig, refit: DomainRefit) -> tuple[DeploymentSpec, dict[str, str]]:
@@ -88,7 +91,7 @@ def fit_domains(spec: DeploymentSpec, cfg: SimConfig, refit: DomainRefit) -> tup
     from .fit import FitConfig
     from .params import PROBE_PRESETS
 
-    pcfg = dataclasses.replace(cfg, frames=False)
+    pcfg = dataclasses.replace(cfg, frames=False, pokes=cfg.pokes._replace(rate_hz=refit.pokes_hz))
     fitted, what = {}, {}
     for b in spec.behaviours:
         shape = domain_shape(spec, b.name)

@@ -22,7 +22,8 @@ def cmd_deploy(args) -> int:
     --out/candidates.parquet (every candidate: its parameters and score),
     --out/deployment.json (the best) and --out/importance.json. With --fit-probes N every
     candidate's bounded domains are first fitted from N probe episodes per behaviour (the
-    same probes for every candidate, target --fit-target; pipeline.deploy.fit_domains), so
+    same probes for every candidate, poked at the --config file's rate, not --pokes; target
+    --fit-target; pipeline.deploy.fit_domains), so
     each is scored with domains fitted to its own laws; without, every candidate keeps the
     base deployment's domains."""
     from dpp.commands.simulate import _load_config
@@ -36,7 +37,8 @@ def cmd_deploy(args) -> int:
             raise ConfigError(f"--{name.replace('_', '-')}: expected an integer from {lo} to {hi}, got {v}")
     if not 0.5 <= args.fit_target < 1.0:  # also refuses nan
         raise ConfigError(f"--fit-target: expected a success rate from 0.5 to below 1, got {args.fit_target}")
-    refit = DomainRefit(args.fit_probes, args.seed, args.fit_target) if args.fit_probes else None
+    rig = _load_config(args.config, False, None)  # the probes are poked as the rig is configured, not at --pokes
+    refit = DomainRefit(args.fit_probes, args.seed, args.fit_target, rig.pokes.rate_hz) if args.fit_probes else None
     cfg = _load_config(args.config, False, args.pokes)
     base = read_deployment(args.deployment).spec
     bar = progress(args.trials, args.quiet or args.json, "deploy", "trial")
