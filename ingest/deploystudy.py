@@ -25,6 +25,7 @@ STUDY = "study.journal"
 CANDIDATES = "candidates.parquet"
 CHOSEN = "deployment.json"
 IMPORTANCE = "importance.json"
+BASE = "base_deployment.json"
 """The files of a dpp deploy folder (ingest/stages/deploy.py writes them)."""
 SCORE_COLUMNS = ("trial", "n", "successes", "rate", "median_time_s", "value", "wall_s")
 
@@ -89,4 +90,4 @@ def read_study(folder: str | os.PathLike) -> DeployStudy:
                        importance, note)
 
 
-__all__ = ["CANDIDATES", "CHOSEN", "DeployStudy", "IMPORTANCE", "SCORE_COLUMNS", "STUDY", "read_study"]
+__all__ = ["BASE", "CANDIDATES", "CHOSEN", "DeployStudy", "IMPORTANCE", "SCORE_COLUMNS", "STUDY", "read_study"]

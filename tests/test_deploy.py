@@ -130,6 +130,8 @@ def test_a_refit_study_records_fitted_candidates_and_refuses_other_settings(tmp_
                                  refit)
     assert chosen == expected
     assert "fitted for every candidate" in json.loads((tmp_path / "s" / CHOSEN).read_text())["evidence"]["domains"]
+    base_scored, _ = dp.fit_domains(plain, cfg, refit)  # trial 0: the base, refitted by the same rule
+    assert read_deployment(tmp_path / "s" / "base_deployment.json").spec == base_scored
     with pytest.raises(ConfigError, match="started with refit"):
         deploy(cfg, plain, tmp_path / "s", trials=3, throws=3, seed=9)  # resumed without the refit
 

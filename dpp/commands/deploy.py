@@ -54,7 +54,8 @@ def cmd_deploy(args) -> int:
           f"{args.throws} throws each, seed {args.seed}")
     print(f"  best: trial {res.best_trial}, success {100 * res.best_rate:.1f} %, median time to goal "
           f"{res.best_median_time_s:.2f} s (value {res.best_value:.4f})")
-    print(f"  {res.out}/deployment.json, {res.out}/candidates.parquet, {res.out}/importance.json, "
+    print(f"  {res.out}/deployment.json, {res.out}/base_deployment.json, {res.out}/candidates.parquet, "
+          f"{res.out}/importance.json, "
           f"{res.out}/study.journal")
     return 0
 

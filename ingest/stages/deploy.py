@@ -9,7 +9,8 @@ OUT/study.journal (optuna's JournalStorage, a plain append-only file), so a kill
 finished search re-run with the same OUT resumes and only runs the trials still missing.
 Writes OUT/candidates.parquet (one row per finished candidate: trial, its parameters, n,
 successes, rate, median time, value, wall time) and OUT/deployment.json (the best candidate,
-with the search's evidence), both atomically, after every trial, and at the end
+with the search's evidence) and OUT/base_deployment.json (the base, trial 0, as it was
+scored: with its refitted domains under --fit-probes), atomically, after every trial, and at the end
 OUT/importance.json (each parameter's importance, optuna's PED-ANOVA evaluator); a re-run of
 a finished search writes nothing (the same files are kept). ``dpp report --search OUT`` draws
 them (ingest/deploystudy.py reads the folder).
@@ -37,7 +38,7 @@ from pipeline.params import SimConfig
 from pipeline.version import __version__
 
 from ingest import atomic
-from ingest.deploystudy import CANDIDATES, CHOSEN, IMPORTANCE, STUDY
+from ingest.deploystudy import BASE, CANDIDATES, CHOSEN, IMPORTANCE, STUDY
 from ingest.executors import LocalExecutor
 
 IMPORTANCE_METHOD = "PED-ANOVA (optuna.importance.PedAnovaImportanceEvaluator)"
@@ -101,6 +102,13 @@ def _write(out: Path, study, base: DeploymentSpec, seed: int, throws: int, refit
               else candidate(base, best.params))
     text = dump_deployment(chosen, {"note": "chosen by dpp deploy", "evidence": evidence, "dpp_version": __version__})
     atomic.update_text(out / CHOSEN, text)
+    first = study.trials[0] if base_trial == 0 and study.trials[0].state.name == "COMPLETE" else None
+    if first is not None and "spec_json" in first.user_attrs:  # the base as scored (its domains refitted with refit)
+        atomic.update_text(out / BASE, dump_deployment(load_deployment(first.user_attrs["spec_json"])[0], {
+            "note": "the base deployment as dpp deploy scored it (trial 0)", "evidence": {
+                "trial": 0, "rate": first.user_attrs["rate"], "median_time_s": first.user_attrs["median_time_s"],
+                "domains": evidence["domains"].split(":")[0] if refit else "the base deployment's"},
+            "dpp_version": __version__}))
 
 
 def _write_importance(out: Path, study) -> None:
