@@ -34,7 +34,7 @@ SCORE_COLUMNS = ("trial", "n", "successes", "rate", "median_time_s", "value", "w
 class DeployStudy:
     path: str
     candidates: pd.DataFrame       # sorted by trial
-    parameters: tuple[str, ...]    # the searched parameters (candidates' other columns)
+    parameters: tuple[str, ...]    # the searched parameters (the candidates' param.* columns)
     evidence: dict[str, Any]       # deployment.json's "evidence" (search, seed, throws, best trial, ...)
     importance: dict[str, float]   # {} when importance.json is missing or has none
     importance_note: str           # the method, or why there is no importance
@@ -65,7 +65,7 @@ def read_study(folder: str | os.PathLike) -> DeployStudy:
     missing = [c for c in SCORE_COLUMNS if c not in cand.columns]
     if missing:
         raise ConfigError(f"{cpath}: expected the columns {', '.join(SCORE_COLUMNS)}; missing {', '.join(missing)}")
-    params = tuple(c for c in cand.columns if c not in SCORE_COLUMNS)
+    params = tuple(c for c in cand.columns if c.startswith("param."))
     bad = [c for c in (*SCORE_COLUMNS, *params) if not pd.api.types.is_numeric_dtype(cand[c])]
     if bad:
         raise ConfigError(f"{cpath}: column {bad[0]}: expected numbers, got {cand[bad[0]].dtype}")

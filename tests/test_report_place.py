@@ -112,6 +112,18 @@ def test_the_search_section_draws_the_study(cup_runs, tmp_path):
     assert "Search progress" in page and "Parameter slices" in page
 
 
+def test_a_refit_study_reads_with_its_parameters_only(tmp_path):
+    from ingest.deploystudy import read_study
+    from pipeline.deploy import DomainRefit
+
+    plain = read_deployment(FIXTURES / "deployment_default.json").spec
+    deploy(config_from_toml("frames = false"), plain, tmp_path / "s", trials=2, throws=2, seed=9,
+           refit=DomainRefit(probes=200, seed=9))
+    st = read_study(tmp_path / "s")
+    assert "domains_fitted" in st.candidates.columns and "domains_fitted" not in st.parameters
+    assert st.parameters and all(p.startswith("param.") for p in st.parameters)
+
+
 def test_a_bad_search_folder_is_a_usage_error(cup_runs, tmp_path, capsys):
     root, _ = cup_runs
     rec = str(root / "rec")
