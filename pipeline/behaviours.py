@@ -10,7 +10,7 @@ the first row whose domain contains the ball's features about that row's goal wi
 (``in_domain``; with the same goal for every row and no safe row this is
 pipeline.features.choose_mode on one feature triple); a safe row must also pass the
 safe-domain test.
-``behaviour_reference_into`` runs the row's mirror law. Pure computation.
+``behaviour_reference_into`` runs the row's law. Pure computation.
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ import numpy as np
 from numba import njit
 
 from .features import HOLD, features
+from .ferry import ferry_reference_into
 from .mirror import mirror_law_into
 from .modes import PALM, PLACE, TOSS
 from .toss import toss_reference_into
@@ -34,6 +35,7 @@ BEHAVIOUR_DTYPE = np.dtype([
     ("kp_radpm", "f8"),        # radial / lateral gain [rad/m]
     ("kd_radspm", "f8"),       # ... on the rates [rad s/m]
     ("tau_s", "f8"),           # follow-through time constant [s]; NaN: robot.follow_through_tau_s
+    ("ft_rate_radps", "f8"),   # fastest fade of the follow-through offset [rad/s]; NaN: the robot's
     ("upper", "f8", (3,)),     # domain: strict upper bounds on eta [J/kg], phi [m], kappa [m/s]
     ("safe", "i8"),            # 1: the safe-domain rule applies (pipeline.safety)
     ("contain", "i8"),         # 1: a containing behaviour, whose domain is also "escaping" (pipeline.reach)
@@ -43,6 +45,8 @@ BEHAVIOUR_DTYPE = np.dtype([
     ("lead_s", "f8"),          # toss: the lead of its ramp before the strike [s]
     ("radius_m", "f8"),        # toss: a flight falling this near the aim is let go [m]
     ("pop_mps", "f8"),         # toss: the blade's normal speed that pops a resting ball [m/s]
+    ("ferry", "i8"),           # 1: the ferry law (pipeline.ferry; law is then TOSS, its recorded mode)
+    ("lift_rad", "f8"),        # ferry: elevation kept above the boxes' clearance [rad]
 ])
 
 
@@ -58,6 +62,7 @@ def behaviour_table(order: Sequence, probe: bool = False) -> np.ndarray:
         t[i]["kp_radpm"] = b.kp_radpm
         t[i]["kd_radspm"] = b.kd_radspm
         t[i]["tau_s"] = math.nan if b.follow_through_tau_s is None else b.follow_through_tau_s
+        t[i]["ft_rate_radps"] = math.nan if b.follow_through_rate_radps is None else b.follow_through_rate_radps
         t[i]["upper"] = (math.inf,) * 3 if probe else b.domain.upper()
         t[i]["safe"] = 0 if probe else int(b.safe)
         t[i]["contain"] = 0 if probe else int(b.contain)
@@ -67,6 +72,8 @@ def behaviour_table(order: Sequence, probe: bool = False) -> np.ndarray:
         t[i]["lead_s"] = b.lead_s
         t[i]["radius_m"] = b.radius_m
         t[i]["pop_mps"] = b.pop_mps
+        t[i]["ferry"] = int(b.law == "ferry")
+        t[i]["lift_rad"] = b.lift_rad
     t.flags.writeable = False
     return t
 
@@ -85,13 +92,17 @@ def row_mode(table, i: int) -> int:
 
 
 @njit(cache=True)
-def behaviour_reference_into(row, b, dep, phys, q_now, qd_now, q, qd) -> bool:
+def behaviour_reference_into(row, b, dep, phys, robot, limits, boxes, q_now, qd_now, q, qd) -> bool:
     """The row's law for ball estimate b: q_r into q (3,), qd_r into qd (3,). A mirror law
     (juggle, catch, palm; the gain clip is the deployment's dep.kappa_min, dep.kappa_max);
     place: the palm law towards a moving goal, the point row.step_m from the ball towards
     the row's goal (the goal itself when nearer); toss: pipeline.toss's strike into the cup,
     which reads the current reference q_now, qd_now (3,) [rad, rad/s] and returns True when
-    it coasts (the reference carries on at its rate; pipeline.toss). False for the others."""
+    it coasts (the reference carries on at its rate; pipeline.toss); ferry: pipeline.ferry's
+    strikes over the boxes (m, 6) within the joint limits (4,). False for all but the toss."""
+    if row.ferry == 1:
+        ferry_reference_into(b, row, phys, robot, limits, boxes, np.empty(14), np.empty((10, 3)), q, qd)
+        return False
     if row.law == TOSS:
         return toss_reference_into(b, row.target_m, row.apex_m, row.lead_s, row.radius_m, row.pop_mps,
                                    phys.gravity_mps2, phys.ball_radius_m, phys.restitution, np.empty(14), q_now,
@@ -112,3 +123,9 @@ def behaviour_reference_into(row, b, dep, phys, q_now, qd_now, q, qd) -> bool:
 def follow_through_tau(row, robot) -> float:
     """The row's follow-through time constant [s] (the robot's when the row has none)."""
     return row.tau_s if row.tau_s == row.tau_s else robot.follow_through_tau_s
+
+
+@njit(cache=True)
+def follow_through_rate(row, robot) -> float:
+    """The row's fastest follow-through fade [rad/s] (the robot's when the row has none)."""
+    return row.ft_rate_radps if row.ft_rate_radps == row.ft_rate_radps else robot.follow_through_rate_max_radps

@@ -27,8 +27,9 @@ from numba import njit
 from .composition import CompositionError, SwitchingRule, deployment_rule, validate_thresholds
 from .deployment import DeploymentSpec, default_deployment
 from .errors import StateError
-from .behaviours import behaviour_reference_into, follow_through_tau, row_mode
+from .behaviours import behaviour_reference_into, follow_through_rate, follow_through_tau, row_mode
 from .features import HOLD, MODE_NAMES, features
+from .ferry import leaving, lift_clear
 from .params import Deployment, Physics, Robot, Thresholds
 from .safety import choose_safe_behaviour, safety_boxes
 from .thresholdsfile import (FORMAT, OPTIONAL_KEYS, THRESHOLD_KEYS, VERSION, dump_thresholds,  # noqa: F401
@@ -108,16 +109,15 @@ def hold_decision(age_ns: int, valid: bool, max_age_ns: int) -> bool:
 
 
 @njit(cache=True)
-def follow_through(cs, tau: float, dt: float, robot) -> None:
+def follow_through(cs, tau: float, dt: float, rate: float) -> None:
     """The follow-through generator: qr = mirror output + an offset that absorbs what the
     mirror output did beyond its own smooth motion (a trapezoidal prediction, so curvature
-    is not taken for a jump), and that fades at rate offset / tau, at most
-    robot.follow_through_rate_max_radps (no jerk after a hold or a switch). After a step
+    is not taken for a jump), and that fades at rate offset / tau, at most ``rate`` [rad/s]
+    (the behaviour's, behaviours.follow_through_rate; no jerk after a hold or a switch). After a step
     without a mirror law (have_m == 0) the offset restarts from the last commanded
     reference, so the reference is continuous. tau [s]: the behaviour's time constant
     (behaviours.follow_through_tau). Reads cs.m, cs.md (this step's mirror output); writes
     cs.qr, cs.qdr (unclipped), cs.off, cs.m_prev, cs.md_prev, cs.have_m."""
-    rate = robot.follow_through_rate_max_radps
     for j in range(3):
         m, md = cs.m[j], cs.md[j]
         if cs.have_m == 1:
@@ -180,17 +180,19 @@ def control_step(cst, t_ns: int, estimate_t_ns: int, b, valid: bool, dep, phys, 
             cs.feat[j] = math.nan
     dt = (t_ns - cs.t_ns) / 1e9 if cs.n_steps > 0 else 0.0
     mode = row_mode(table, row)
-    if row < 0:
+    if row < 0 or (table[row].ferry == 1 and leaving(b, cs.qr, robot, phys.ball_radius_m, cs.sw)):
         cs.have_m = 0
         for j in range(3):
             cs.qdr[j] = 0.0
     else:
-        if behaviour_reference_into(table[row], b, dep, phys, cs.qr, cs.qdr, cs.m, cs.md):
+        if behaviour_reference_into(table[row], b, dep, phys, robot, limits, boxes, cs.qr, cs.qdr, cs.m, cs.md):
             for j in range(3):  # the law coasts: the reference carries on at its rate
                 cs.qr[j] += cs.qdr[j] * dt
             cs.have_m = 0  # the next law step restarts its follow-through from here
         else:
-            follow_through(cs, follow_through_tau(table[row], robot), dt, robot)
+            follow_through(cs, follow_through_tau(table[row], robot), dt, follow_through_rate(table[row], robot))
+            if table[row].ferry == 1:
+                lift_clear(cs.qr, cs.qdr, table[row].lift_rad, robot, limits, boxes, cs.sw)
     clip_reference(cs.qr, cs.qdr, limits)
     cs.mode = mode
     cs.behaviour = row

@@ -24,8 +24,13 @@ kappa); the law's keys (_LAW_KEYS): ``kp_radpm`` [rad/m], ``kd_radspm`` [rad s/m
 juggle, catch, palm and place; for juggle and catch ``apex_m`` (set-point apex above the
 impact plane z = 0 [m]) and ``kappa1_kgpj`` [kg/J]; place: optional ``step_m`` (its
 moving goal's lead [m]); toss: ``apex_m`` (the arc's apex above the strike [m]),
-``target_m`` (its aim [m]), optional ``lead_s``, ``radius_m``, ``pop_mps``; optional
-``follow_through_tau_s`` (default: the robot's), ``task_goal`` (false; exactly one
+``target_m`` (its aim [m]), optional ``lead_s``, ``radius_m``, ``pop_mps``; ferry
+(pipeline.ferry: bats the ball over the workspace boxes onto ``target_m`` [m] from a raised
+blade, then strikes it on the goal side towards ``goal_m`` on an arc of apex ``apex_m``):
+``apex_m``, ``target_m``, ``lead_s`` (its strikes' ramp [s]), optional ``lift_rad``
+(elevation kept above the boxes' clearance, default 0.05 rad); recorded as mode toss; optional
+``follow_through_tau_s`` (default: the robot's), ``follow_through_rate_radps`` (the
+offset's fastest fade, default: the robot's), ``task_goal`` (false; exactly one
 behaviour has it, and its goal point is the task's goal), ``safe`` (false; true: the
 safe-domain rule of pipeline.safety applies), ``contain`` (false; true for a juggle or
 catch: a containing behaviour, which runs first, before the backchained order, whenever
@@ -49,7 +54,7 @@ from typing import Any
 from .composition import GOAL_TOL, Behaviour, Box, GoalOrbit, validate_thresholds
 from .errors import DeploymentError
 from .jsondoc import check_header, dump_stable, key_problem, parse_strict, type_name
-from .modes import LAWS, MODE_NAMES
+from .modes import LAW_MODES, LAWS
 from .params import Deployment, Physics, Thresholds
 from .reach import REACH_MARGIN_M
 
@@ -63,13 +68,16 @@ _LAW_KEYS = {"juggle": (("kp_radpm", "kd_radspm", "apex_m", "kappa1_kgpj"), ()),
              "catch": (("kp_radpm", "kd_radspm", "apex_m", "kappa1_kgpj"), ()),
              "palm": (("kp_radpm", "kd_radspm"), ()),
              "place": (("kp_radpm", "kd_radspm"), ("step_m",)),
-             "toss": (("apex_m", "target_m"), ("lead_s", "radius_m", "pop_mps"))}
-_LAW_ALL = ("kp_radpm", "kd_radspm", "apex_m", "kappa1_kgpj", "step_m", "target_m", "lead_s", "radius_m", "pop_mps")
-_OPTIONAL = ("follow_through_tau_s", "task_goal", "safe", "contain", "reach_margin_m", "domain")
+             "toss": (("apex_m", "target_m"), ("lead_s", "radius_m", "pop_mps")),
+             "ferry": (("apex_m", "target_m", "lead_s"), ("lift_rad",))}
+_LAW_ALL = ("kp_radpm", "kd_radspm", "apex_m", "kappa1_kgpj", "step_m", "target_m", "lead_s", "radius_m", "pop_mps",
+            "lift_rad")
+_OPTIONAL = ("follow_through_tau_s", "follow_through_rate_radps", "task_goal", "safe", "contain", "reach_margin_m", "domain")
 PLACE_STEP_M = 0.05  # default lead of the place law's moving goal [m]
 TOSS_LEAD_S = 0.06   # default time the toss law's ramp starts before the strike [s]
 TOSS_RADIUS_M = 0.06  # default let-go radius of the toss law about its aim point [m]
 TOSS_POP_MPS = 2.0    # default blade normal speed with which the toss law pops a resting ball [m/s]
+FERRY_LIFT_RAD = 0.05  # default elevation the ferry keeps above the boxes' clearance [rad]
 _TOP = ("format", "version", "behaviours")
 _TOP_OPTIONAL = ("kappa_min", "kappa_max", "max_estimate_age_s", "note", "evidence", "dpp_version")
 _NAME_CHARS = set("abcdefghijklmnopqrstuvwxyz0123456789_-")
@@ -89,6 +97,7 @@ class BehaviourSpec:
     apex_m: float = 0.0
     kappa1_kgpj: float = 0.0
     follow_through_tau_s: float | None = None
+    follow_through_rate_radps: float | None = None
     domain: Box = Box()
     task_goal: bool = False
     safe: bool = False
@@ -99,16 +108,18 @@ class BehaviourSpec:
     lead_s: float = TOSS_LEAD_S  # toss: the ramp's lead before the strike [s]
     radius_m: float = TOSS_RADIUS_M  # toss: a flight falling this near the aim point is let go [m]
     pop_mps: float = TOSS_POP_MPS  # toss: the blade's normal speed popping a resting ball [m/s]
+    lift_rad: float = FERRY_LIFT_RAD  # ferry: elevation kept above the boxes' clearance [rad]
 
     @property
     def law_code(self) -> int:
-        return MODE_NAMES.index(self.law)
+        return LAW_MODES[self.law]
 
     def top_z_m(self, phys: Physics) -> float:
         """Height [m] of the ball centre at the top of the goal orbit: the apex plus the ball
-        radius for juggle and catch (they regulate the ball's lowest point), the radius for
-        palm (the ball at rest on the level blade)."""
-        return self.apex_m + phys.ball_radius_m if self.law in ("juggle", "catch") else phys.ball_radius_m
+        radius for juggle and catch (they regulate the ball's lowest point) and ferry (its
+        receive arc's apex towards its goal), the radius for palm (the ball at rest on the
+        level blade)."""
+        return self.apex_m + phys.ball_radius_m if self.law in ("juggle", "catch", "ferry") else phys.ball_radius_m
 
     def to_dict(self) -> dict[str, Any]:
         d: dict[str, Any] = {"name": self.name, "law": self.law, "goal_m": list(self.goal_m)}
@@ -118,6 +129,8 @@ class BehaviourSpec:
             d[key] = list(v) if isinstance(v, tuple) else v
         if self.follow_through_tau_s is not None:
             d["follow_through_tau_s"] = self.follow_through_tau_s
+        if self.follow_through_rate_radps is not None:
+            d["follow_through_rate_radps"] = self.follow_through_rate_radps
         if self.task_goal:
             d["task_goal"] = True
         if self.safe:
@@ -237,13 +250,17 @@ def _behaviour(d: Any, where: str) -> BehaviourSpec:
     goal = _vec3(d["goal_m"], f"{where}.goal_m", name)
     kw: dict[str, Any] = {}
     for key, lo, hi in (("kp_radpm", 0.0, 100.0), ("kd_radspm", 0.0, 100.0), ("apex_m", 0.0, 5.0),
-                        ("kappa1_kgpj", 0.0, 10.0), ("step_m", 1e-3, 1.0), ("lead_s", 1e-3, 1.0), ("radius_m", 1e-3, 1.0), ("pop_mps", 0.1, 10.0)):
+                        ("kappa1_kgpj", 0.0, 10.0), ("step_m", 1e-3, 1.0), ("lead_s", 1e-3, 1.0), ("radius_m", 1e-3, 1.0), ("pop_mps", 0.1, 10.0),
+                        ("lift_rad", 0.0, 0.5)):
         if key in d:
             kw[key] = _number(d[key], f"{where}.{key}", lo, hi)
     if "target_m" in d:
         kw["target_m"] = _vec3(d["target_m"], f"{where}.target_m", name)
     if "follow_through_tau_s" in d:
         kw["follow_through_tau_s"] = _number(d["follow_through_tau_s"], f"{where}.follow_through_tau_s", 1e-4, 5.0)
+    if "follow_through_rate_radps" in d:
+        kw["follow_through_rate_radps"] = _number(d["follow_through_rate_radps"], f"{where}.follow_through_rate_radps",
+                                                  0.01, 1000.0)
     for flag in ("task_goal", "safe", "contain"):
         if flag in d:
             if not isinstance(d[flag], bool):

@@ -35,6 +35,7 @@ import numpy as np
 from numba import njit
 
 from .behaviours import behaviour_reference_into, in_domain
+from .ferry import ferry_is_safe
 from .modes import PALM, TOSS
 from .obstacles import first_contact, paddle_hits
 from .reach import escaping, time_to_plane
@@ -71,6 +72,8 @@ def behaviour_is_safe(b, row, dep, phys, robot, limits, boxes, sc) -> bool:
     sq, sqd, sw). True without boxes."""
     if boxes.shape[0] == 0:
         return True
+    if row.ferry == 1:
+        return ferry_is_safe(b, row, phys, robot, limits, boxes)
     g, r = phys.gravity_mps2, phys.ball_radius_m
     T = time_to_plane(b[2], b[5], g, r)
     if T > 0.0:
@@ -80,7 +83,7 @@ def behaviour_is_safe(b, row, dep, phys, robot, limits, boxes, sc) -> bool:
     F = sc.sw[13:16]
     for k in range(SWEEP_SAMPLES + 1):
         _ballistic(b, T * k / SWEEP_SAMPLES, g, sc.sb)
-        behaviour_reference_into(row, sc.sb, dep, phys, sc.qr, sc.qdr, sc.sq, sc.sqd)
+        behaviour_reference_into(row, sc.sb, dep, phys, robot, limits, boxes, sc.qr, sc.qdr, sc.sq, sc.sqd)
         for j in range(3):
             sc.sq[j] = min(max(sc.sq[j], -limits[j]), limits[j])
         blade_frame_into(sc.sq[0], sc.sq[1], sc.sq[2], F)
@@ -107,7 +110,7 @@ def choose_safe_behaviour(b, table, dep, phys, robot, limits, boxes, sc) -> int:
     g = phys.gravity_mps2
     for i in range(table.shape[0]):
         row = table[i]
-        if row.law == TOSS and tossed(b, row.target_m, row.radius_m, g):
+        if row.law == TOSS and row.ferry == 0 and tossed(b, row.target_m, row.radius_m, g):
             return i  # on its way into the cup: the toss lets it go, nothing else may touch it
         if not in_domain(b, row, g):
             continue

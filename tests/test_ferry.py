@@ -1,0 +1,140 @@
+"""The ferry law: batting a ball over the beam from a raised blade (issue 14, the beam task).
+
+Closed forms where there are any: the crossing strike against tangential conservation,
+restitution and the ballistic arc to its target; the clearance search against the exact
+paddle-box test; the safe-domain rule against a box put into the planned arc; the
+simulated far-side throw with perfect sensing brought to rest without a collision.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pipeline import ferry
+from pipeline.behaviours import behaviour_table
+from pipeline.camera import default_stereo
+from pipeline.controller import deployment_law
+from pipeline.deployment import load_deployment
+from pipeline.errors import DeploymentError
+from pipeline.modes import TOSS
+from pipeline.params import Physics, Robot, config_from_toml
+from pipeline.safety import safety_boxes
+from pipeline.segments import concat
+from pipeline.simulator import EpisodeRunner
+from pipeline.toss import landing_point, strike_pose
+
+ROOT = Path(__file__).resolve().parents[1]
+PHYS, ROBOT = Physics(), Robot()
+G, R, ALPHA = PHYS.gravity_mps2, PHYS.ball_radius_m, PHYS.restitution
+LIMITS = np.array([ROBOT.phi_max_rad, ROBOT.theta_max_rad, ROBOT.psi_max_rad, ROBOT.joint_speed_max_radps])
+CFG = dataclasses.replace(config_from_toml((ROOT / "fixtures/workspace_beam.toml").read_text(), "beam"), frames=False)
+BOXES = safety_boxes(CFG.workspace.array())
+SPEC = load_deployment((ROOT / "fixtures/deployment_ferry.json").read_text())[0]
+ROW = behaviour_table([b for b in SPEC.behaviours if b.name == "ferry"])[0]
+FAR = [np.array([0.6, 0.42, 0.8, 0.0, 0.0, -0.5]), np.array([0.55, 0.45, 1.1, 0.1, -0.1, 0.3]),
+       np.array([0.66, 0.38, 0.5, -0.2, 0.1, -1.0])]
+
+
+def _arm(phi, theta):
+    return np.array([math.cos(theta) * math.cos(phi), math.cos(theta) * math.sin(phi), math.sin(theta)])
+
+
+@pytest.mark.parametrize("b", FAR)
+def test_the_raised_strike_keeps_the_tangential_velocity_and_lands_on_its_target(b):
+    target, theta_s = np.array([0.5, -0.3, 0.02]), 0.25
+    plan = np.empty(14)
+    t_c = ferry.raised_strike(b, target, theta_s, G, R, ALPHA, plan)
+    p, vi, vo, n, u_n = plan[1:4], plan[4:7], plan[7:10], plan[10:13], plan[13]
+    assert p == pytest.approx(b[:3] + b[3:] * t_c + np.array([0, 0, -0.5 * G * t_c ** 2]), abs=1e-12)
+    phi, theta, psi, _thd = strike_pose(plan, R)
+    a = _arm(phi, theta)
+    assert theta == pytest.approx(theta_s, abs=1e-6)       # the contact point on the arm axis at theta_s
+    assert n @ a == pytest.approx(0.0, abs=1e-9)            # the normal is a blade normal there ...
+    assert vo @ a == pytest.approx(vi @ a, abs=1e-9)        # ... so the velocity along the arm is kept
+    assert np.cross(vo - vi, n) == pytest.approx(np.zeros(3), abs=1e-9)  # the impulse is along n
+    assert vo @ n == pytest.approx((1 + ALPHA) * u_n - ALPHA * (vi @ n), abs=1e-9)  # restitution
+    xy = np.empty(2)
+    landing_point(p, vo, target[2], G, xy)
+    assert xy == pytest.approx(target[:2], abs=1e-9)        # the arc lands on the target
+
+
+def test_the_clearance_search_is_the_lowest_clear_grid_elevation_over_the_beam():
+    W = np.empty((10, 3))
+    phi = math.atan2(0.42, 0.6)  # the far side: the beam lies under the arm
+    th = ferry.clear_elevation(phi, 0.0, 0.0, LIMITS[1], ROBOT, BOXES, W)
+    assert 0.1 < th < LIMITS[1]
+    assert ferry.paddle_clear(phi, th, 0.0, ROBOT, BOXES, W)
+    assert not ferry.paddle_clear(phi, th - ferry.LIFT_STEP_RAD, 0.0, ROBOT, BOXES, W)
+    assert ferry.clear_elevation(0.0, 0.0, 0.0, LIMITS[1], ROBOT, BOXES, W) == 0.0  # the goal side: level is clear
+
+
+def test_lift_clear_raises_a_commanded_pose_in_the_beam_and_leaves_a_clear_one():
+    W = np.empty((10, 3))
+    q, qd = np.array([0.6, 0.0, 0.0]), np.array([0.0, -1.0, 0.0])
+    assert not ferry.paddle_clear(q[0], q[1], q[2], ROBOT, BOXES, W)
+    assert ferry.lift_clear(q, qd, 0.03, ROBOT, LIMITS, BOXES, W)
+    assert ferry.paddle_clear(q[0], q[1], q[2], ROBOT, BOXES, W) and qd[1] == 0.0
+    q2 = np.array([0.0, -0.1, 0.0])
+    assert not ferry.lift_clear(q2, qd, 0.03, ROBOT, LIMITS, BOXES, W) and q2[1] == -0.1
+
+
+@pytest.mark.parametrize("b", FAR)
+def test_a_far_side_ball_gets_the_crossing_strike_whose_arc_clears_the_beam(b):
+    plan, W = np.empty(14), np.empty((10, 3))
+    assert ferry.ferry_plan(b, ROW, PHYS, ROBOT, LIMITS, BOXES, plan, W) == ferry.PHASE_CROSS
+    phi, theta, psi, thd = strike_pose(plan, R)
+    assert abs(psi) <= LIMITS[2] and theta <= LIMITS[1]
+    # the cocked blade (the ramp's start) and the strike pose clear the (inflated) beam
+    assert ferry.paddle_clear(phi, theta, psi, ROBOT, BOXES, W)
+    assert ferry.paddle_clear(phi, theta - thd * ROW["lead_s"], psi, ROBOT, BOXES, W)
+    assert ferry.ferry_is_safe(b, ROW, PHYS, ROBOT, LIMITS, BOXES)
+    # a wall standing in the planned arc makes the ferry unsafe there
+    p, vo = plan[1:4], plan[7:10]
+    t = 0.5 * vo[2] / G
+    mid = p + vo * t + np.array([0, 0, -0.5 * G * t * t])
+    wall = np.vstack([BOXES, safety_boxes(np.array([[mid[0] - 0.3, mid[1] - 0.01, mid[2] - 0.05,
+                                                     mid[0] + 0.3, mid[1] + 0.01, mid[2] + 0.3]]))])
+    assert not ferry.ferry_is_safe(b, ROW, PHYS, ROBOT, LIMITS, wall)
+
+
+def test_a_goal_side_ball_gets_the_receive_strike_towards_the_goal():
+    plan, W = np.empty(14), np.empty((10, 3))
+    b = np.array([0.5, -0.05, 0.6, 0.2, 0.3, 0.0])
+    assert ferry.ferry_plan(b, ROW, PHYS, ROBOT, LIMITS, BOXES, plan, W) == ferry.PHASE_RECEIVE
+    xy = np.empty(2)
+    landing_point(plan[1:4], plan[7:10], SPEC.task_goal.goal_m[2] + R, G, xy)
+    assert xy == pytest.approx(np.array(SPEC.task_goal.goal_m[:2]), abs=1e-6)
+
+
+def test_the_ferry_deployment_is_validated_and_backchained():
+    law = deployment_law(SPEC, CFG.deployment, CFG.physics, CFG.robot, boxes=CFG.workspace.array())
+    assert law.behaviour_names == ("palm", "catch", "juggle", "ferry") and not law.rule.problems
+    assert law.rule.table[3]["law"] == TOSS and law.rule.table[3]["ferry"] == 1  # recorded as toss
+    doc = json.loads((ROOT / "fixtures/deployment_ferry.json").read_text())
+    del doc["behaviours"][3]["lead_s"]
+    with pytest.raises(DeploymentError, match=r"behaviours\[3\]\.lead_s.*missing"):
+        load_deployment(json.dumps(doc))
+    doc["behaviours"][3]["lead_s"] = 0.02
+    doc["behaviours"][3]["kp_radpm"] = 0.1
+    with pytest.raises(DeploymentError, match="unknown for a ferry behaviour"):
+        load_deployment(json.dumps(doc))
+
+
+@pytest.mark.parametrize("b0", [np.array([0.6, 0.42, 0.8, 0.05, 0.0, -0.3]), np.array([0.62, 0.4, 1.0, -0.1, 0.05, 0.2])])
+def test_a_ball_thrown_on_the_far_side_is_ferried_to_rest_at_the_goal_with_perfect_sensing(b0):
+    law = deployment_law(SPEC, CFG.deployment, CFG.physics, CFG.robot, boxes=CFG.workspace.array())
+    run = EpisodeRunner(CFG, default_stereo(CFG.cameras), law, np.random.default_rng(3), initial=b0,
+                        perfect_sensing=True)
+    segs = list(run.segments())
+    res = run.result()
+    assert res.outcome == "success", res
+    used = set(concat(segs, "modes")["behaviour"].tolist())
+    assert {0, 3} <= used  # the ferry took it across, palm brought it to rest
+    imp = concat(segs, "truth_impacts")
+    assert imp["pos_m"][0][1] > 0.3  # the first strike on the far side of the beam
