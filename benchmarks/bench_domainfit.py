@@ -5,11 +5,16 @@ fresh probes (issue 14 item 3; pipeline.domainfit).
         --probes 1500 --seed 1 --target 0.9 [--config fixtures/workspace_beam.toml] [--out FITTED.json]
 
 For every behaviour whose domain is bounded (eta alone, or eta, phi and kappa): ``--probes``
-probe episodes from ``default_rng([seed, i])``, the fitted box with its evidence (inside,
-shell, lower bounds), then as many fresh probes (seed + 1000) and the true success of
-those started inside the fitted box (95 % Wilson interval) against the target. ``--out``
+probe episodes from ``default_rng([seed, i])`` (every one counted: evidence, or started
+unsafe, lost during the lock-on, never ran, started in its target), the fitted box with its
+evidence (inside, shell, lower bounds; above the goals handed to it, pipeline.domainfit.chain_floor),
+then as many fresh probes (seed + 1000) and the true success of those whose first
+invocation lies inside the fitted box (95 % Wilson interval) against the target. ``--out``
 writes the deployment with the fitted domains (evidence in the file). Behaviours with an
-unbounded domain are not fitted.
+unbounded domain are not fitted. The cup task:
+
+    python benchmarks/bench_domainfit.py --deployment fixtures/deployment_cup.json \
+        --config fixtures/workspace_cup.toml --probes 1500 --seed 1 --target 0.9
 """
 
 from __future__ import annotations
@@ -23,11 +28,17 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 from ingest.atomic import write_text  # noqa: E402
 from ingest.deployment import read_deployment  # noqa: E402
+from pipeline.composition import Box  # noqa: E402
 from pipeline.deployment import dump_deployment  # noqa: E402
-from pipeline.domainfit import check_domain, domain_shape, fit_behaviour, probe_behaviour  # noqa: E402
+from pipeline.domainfit import chain_floor, check_domain, domain_shape, fit_behaviour, probe_behaviour  # noqa: E402
 from pipeline.errors import DppError  # noqa: E402
 from pipeline.fit import FitConfig  # noqa: E402
 from pipeline.params import SimConfig, config_from_toml  # noqa: E402
+
+
+def _bounds(box: Box) -> str:
+    return ", ".join(f"{key} < {v:.4g}" for key, v in zip(("eta_jpkg", "phi_m", "kappa_mps"), box.upper())
+                     if v != float("inf"))
 
 
 def main(argv=None) -> int:
@@ -50,25 +61,31 @@ def main(argv=None) -> int:
             print(f"{b.name}: unbounded domain, not fitted")
             continue
         probes = probe_behaviour(spec, b.name, cfg, args.probes, args.seed)
+        drawn = (f"probes {probes.n_drawn}: {len(probes.success)} evidence, {probes.n_unsafe} unsafe starts not run, "
+                 f"{probes.n_lockon_lost} lost in the lock-on, {probes.n_never_ran} never ran, "
+                 f"{probes.n_in_target} started in the target")
+        fresh = probe_behaviour(spec, b.name, cfg, args.probes, args.seed + 1000)
+        k, n, (lo, hi) = check_domain(fresh, Box(*b.domain.upper()))
+        print(f"{b.name}: the deployment's own domain ({_bounds(Box(*b.domain.upper()))}): fresh probes inside "
+              f"{k}/{n} = {100 * k / max(n, 1):.1f} % [{100 * lo:.1f}, {100 * hi:.1f}]")
         try:
-            box, fit = fit_behaviour(probes, shape, fcfg)
+            box, fit = fit_behaviour(probes, shape, fcfg, chain_floor(spec, b.name, cfg))
         except DppError as exc:
-            print(f"{b.name}: no fit from {len(probes.success)} probes ({probes.n_unsafe} unsafe starts): {exc}")
+            print(f"{b.name}: no fit ({drawn}): {exc}")
             met = False
             continue
-        fresh = probe_behaviour(spec, b.name, cfg, args.probes, args.seed + 1000)
         k, n, (lo, hi) = check_domain(fresh, box)
         ok = n > 0 and k / n >= args.target
         met &= ok
-        bounds = ", ".join(f"{key} < {v:.4g}" for key, v in zip(("eta_jpkg", "phi_m", "kappa_mps"), box.upper())
-                           if v != float("inf"))
-        print(f"{b.name}: {bounds}; probes {len(probes.success)} ({probes.n_unsafe} unsafe starts not run), inside "
+        print(f"{b.name}: fitted {_bounds(box)}; {drawn}; inside "
               f"{fit.successes}/{fit.n} (lower bound {fit.lcb:.3f}), shell {fit.successes_shell}/{fit.n_shell} "
               f"(lower bound {fit.lcb_shell:.3f}); fresh probes inside: {k}/{n} = {100 * k / max(n, 1):.1f} % "
               f"[{100 * lo:.1f}, {100 * hi:.1f}] {'>=' if ok else '<'} target {args.target}")
         fitted[b.name] = box
         evidence[b.name] = {"n": fit.n, "successes": fit.successes, "lcb": fit.lcb, "n_shell": fit.n_shell,
                             "successes_shell": fit.successes_shell, "lcb_shell": fit.lcb_shell,
+                            "drawn": probes.n_drawn, "unsafe": probes.n_unsafe, "lockon_lost": probes.n_lockon_lost,
+                            "never_ran": probes.n_never_ran, "in_target": probes.n_in_target,
                             "fresh_inside": n, "fresh_successes": k}
     if args.out:
         note = (f"domains fitted by benchmarks/bench_domainfit.py from {args.deployment}: {args.probes} probes per "

@@ -5,20 +5,30 @@ feature box about its own goal, from probe runs, with the fit's evidence rules.
 behaviour of a deployment alone (the observer in the loop, no frames unless cfg has
 them): start states with features (about the behaviour's own goal) uniform over the probe
 preset of its law (pipeline.params.PROBE_PRESETS), a state outside the behaviour's safe
-set (pipeline.safety, for a safe behaviour) not run but counted. An episode succeeds
-when the TRUE ball reaches the domain of the behaviour it hands over to (its handover in
-pipeline.chain: the first behaviour in priority order whose domain contains its goal;
-features about that behaviour's goal) or, for the task-goal behaviour, when the episode
-succeeds. Its evidence is the true features at the start.
+set (pipeline.safety, for a safe behaviour) not run but counted. Every drawn episode is
+counted once, as evidence or in one count of why not: the evidence of an episode is the
+TRUE state (truth interpolated) at the behaviour's first invocation, the first mode sample
+after the observer's lock-on hold, as dpp fit scores a probe (pipeline.probefit.truth_check);
+a ball lost during the lock-on (``n_lockon_lost``) or never handed to the behaviour
+(``n_never_ran``) is no evidence of it, nor is one whose first invocation starts already
+inside the domain of the behaviour it hands over to (``n_in_target``; dpp fit sets such
+catch invocations apart the same way). An invocation succeeds when the TRUE ball, from its
+start on, reaches that handover's domain (its handover in pipeline.chain: the first
+behaviour in priority order whose domain contains its goal; features about that
+behaviour's goal) or, for the task-goal behaviour, when the episode ends in the task's
+outcome (``placed`` with a cup, else ``success``).
 
-``fit_behaviour(probes, shape, cfg)`` fits the box of the behaviour's domain shape (the
-bounds its deployment sets: eta alone, or eta, phi and kappa) with pipeline.fit's rules:
-the largest box whose invocations and whose outer shell (and each face of it, for a 3-D
-box) reach the target with a one-sided Wilson lower bound, at least min_evidence /
-min_shell invocations, else FitError. ``check_domain`` counts the true success of fresh
-probes started inside a box. What differs from dpp fit: the evidence is the truth at the
-start of each probe episode, not the re-estimated state at the start of each invocation
-(a first step; the dataset path is the honest fit's). Pure computation.
+``fit_behaviour(probes, shape, cfg, above)`` fits the box of the behaviour's domain shape
+(the bounds its deployment sets: eta alone, or eta, phi and kappa) with pipeline.fit's
+rules: the largest box whose invocations and whose outer shell (and each face of it, for
+a 3-D box) reach the target with a one-sided Wilson lower bound, at least min_evidence /
+min_shell invocations, else FitError; its bounds above ``above`` (``chain_floor``: the
+goals of the behaviours that hand over to it stay inside, so the fitted domain keeps the
+prepares chain, as dpp fit keeps K4 above juggle's goal). ``check_domain`` counts the true
+success of fresh probes whose first invocation lies inside a box. What differs from dpp
+fit: the evidence is the truth at each invocation's start, not the re-estimated state
+(the dataset path is the honest fit's; a probe runs one behaviour, so one invocation per
+episode). Pure computation.
 """
 
 from __future__ import annotations
@@ -31,9 +41,12 @@ import numpy as np
 from . import camera as cam
 from .chain import chain_report
 from .composition import Box, deployment_rule
+from .composition import goal_in
 from .controller import CONTROL_STATE_DTYPE, deployment_law
 from .deployment import DOMAIN_KEYS, DeploymentSpec
+from .features import HOLD
 from .fit import DomainFit, FitConfig, FitError, fit_catch_box, fit_palm
+from .outcomes import LOSS_OUTCOMES, task_outcome
 from .params import PROBE_PRESETS, SimConfig
 from .safety import behaviour_is_safe
 from .simulator import EpisodeRunner
@@ -43,13 +56,22 @@ from .stats import wilson_interval
 @dataclasses.dataclass(frozen=True)
 class BehaviourProbes:
     """Probe evidence of one behaviour: features (n, 3) eta [J/kg], phi [m], kappa [m/s]
-    of the true start states about its own goal, success (n,) bool, and the number of start
-    states drawn outside its safe set (not run)."""
+    of the true states at its invocations' starts about its own goal, success (n,) bool;
+    and the drawn episodes that are no evidence (module docstring): started outside its
+    safe set (not run), lost during the lock-on, never ran, started inside the target."""
 
     name: str
     features: np.ndarray
     success: np.ndarray
     n_unsafe: int
+    n_lockon_lost: int = 0
+    n_never_ran: int = 0
+    n_in_target: int = 0
+
+    @property
+    def n_drawn(self) -> int:
+        """Every episode drawn: the evidence and each count of why not."""
+        return len(self.success) + self.n_unsafe + self.n_lockon_lost + self.n_never_ran + self.n_in_target
 
 
 def _features(p, v, goal, g: float) -> np.ndarray:
@@ -75,8 +97,10 @@ def probe_behaviour(spec: DeploymentSpec, name: str, cfg: SimConfig, n: int, see
                                                                   goal_z_m=row.goal_m[2]))
     calib = cam.default_stereo(cfg.cameras)
     g = cfg.physics.gravity_mps2
+    done = task_outcome(cfg.workspace.cup is not None)
     sc = np.zeros(1, CONTROL_STATE_DTYPE)[0]
-    feats, ok, unsafe = [], [], 0
+    feats, ok = [], []
+    unsafe = lost = never = in_target = 0
     for ep in range(n):
         run = EpisodeRunner(pcfg, calib, law, np.random.default_rng([seed, ep]), episode=ep)
         b0 = run.initial
@@ -84,16 +108,44 @@ def probe_behaviour(spec: DeploymentSpec, name: str, cfg: SimConfig, n: int, see
                                               full.boxes, sc):
             unsafe += 1
             continue
-        truth = np.concatenate([s.truth for s in run.segments()])
+        segs = list(run.segments())
+        truth = np.concatenate([s.truth for s in segs])
+        modes = np.concatenate([s.modes for s in segs])
+        outcome = run.result().outcome
+        ran = modes["t_s"][modes["mode"] != HOLD]
+        if len(ran) == 0:
+            lost += int(outcome in LOSS_OUTCOMES)
+            never += int(outcome not in LOSS_OUTCOMES)
+            continue
+        t0 = float(ran[0])
+        x0 = np.array([np.interp(t0, truth["t_s"], c) for c in np.hstack((truth["pos_m"], truth["vel_mps"])).T])
         if target is None:
-            success = run.result().outcome == "success"
+            success = outcome == done
         else:
-            o = target.orbit
-            f = _features(truth["pos_m"], truth["vel_mps"], (o.x_m, o.y_m, o.z_m), g)
+            o = (target.orbit.x_m, target.orbit.y_m, target.orbit.z_m)
+            if target.domain.contains(*_features(x0[None, :3], x0[None, 3:], o, g)[0]):
+                in_target += 1
+                continue
+            after = truth["t_s"] >= t0
+            f = _features(truth["pos_m"][after], truth["vel_mps"][after], o, g)
             success = bool(np.any([target.domain.contains(*x) for x in f]))
-        feats.append(_features(b0[None, :3], b0[None, 3:], row.goal_m, g)[0])
+        feats.append(_features(x0[None, :3], x0[None, 3:], row.goal_m, g)[0])
         ok.append(success)
-    return BehaviourProbes(name, np.array(feats).reshape(-1, 3), np.array(ok, dtype=bool), unsafe)
+    return BehaviourProbes(name, np.array(feats).reshape(-1, 3), np.array(ok, dtype=bool), unsafe, lost, never,
+                           in_target)
+
+
+def chain_floor(spec: DeploymentSpec, name: str, cfg: SimConfig) -> tuple[float, float, float]:
+    """The upper bounds (eta [J/kg], phi [m], kappa [m/s]) of the goals, in the features of
+    behaviour ``name``, of the behaviours that hand over to it in ``spec``'s chain: a fitted
+    domain must lie above them to keep receiving the ball (0 where none does)."""
+    rule = deployment_rule(spec, cfg.physics)
+    order = {b.name: b for b in rule.order}
+    floor = [0.0, 0.0, 0.0]
+    for giver, to in chain_report(list(rule.order)).handovers.items():
+        if to == name:
+            floor = [max(f, u) for f, u in zip(floor, goal_in(order[giver], order[name]).upper())]
+    return floor[0], floor[1], floor[2]
 
 
 def domain_shape(spec: DeploymentSpec, name: str) -> tuple[str, ...]:
@@ -102,15 +154,20 @@ def domain_shape(spec: DeploymentSpec, name: str) -> tuple[str, ...]:
     return tuple(k for k, v in zip(DOMAIN_KEYS, b.domain.upper()) if math.isfinite(v))
 
 
-def fit_behaviour(probes: BehaviourProbes, shape: tuple[str, ...], cfg: FitConfig = FitConfig()) -> tuple[Box, DomainFit]:
+def fit_behaviour(probes: BehaviourProbes, shape: tuple[str, ...], cfg: FitConfig = FitConfig(),
+                  above: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> tuple[Box, DomainFit]:
     """The fitted domain box of ``shape`` (("eta_jpkg",) or all three features) and its
-    evidence; FitError when the evidence does not support one."""
+    evidence, its bounds above ``above`` (eta [J/kg], phi [m], kappa [m/s]; chain_floor);
+    FitError when the evidence does not support one."""
     f, s = probes.features, probes.success
     if shape == ("eta_jpkg",):
         fit = fit_palm(f[:, 0], s, cfg)
+        if not fit.bounds["k1_jpkg"] > above[0]:
+            raise FitError(f"behaviour {probes.name!r}: its largest valid domain eta < {fit.bounds['k1_jpkg']:.4g} "
+                           f"J/kg does not contain the goal handed to it (eta {above[0]:.4g} J/kg)")
         return Box(fit.bounds["k1_jpkg"], labels=(f"{probes.name}.eta_jpkg", "", "")), fit
     if shape == DOMAIN_KEYS:
-        fit = fit_catch_box(f[:, 1], f[:, 2], f[:, 0], s, cfg)
+        fit = fit_catch_box(f[:, 1], f[:, 2], f[:, 0], s, cfg, min_bounds=(above[1], above[2], above[0]))
         b = fit.bounds
         return Box(b["k4_jpkg"], b["k2_m"], b["k3_mps"], labels=tuple(f"{probes.name}.{k}" for k in DOMAIN_KEYS)), fit
     raise FitError(f"behaviour {probes.name!r}: fitting a domain bounded in {', '.join(shape) or 'nothing'} is not "

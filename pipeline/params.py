@@ -156,6 +156,11 @@ PROBE_PRESETS = {
     "palm": Probe(eta_max_jpkg=10.0, phi_max_m=0.12, kappa_max_mps=0.4, timeout_s=8.0),
     "catch": Probe(eta_max_jpkg=14.0, phi_max_m=0.10, kappa_max_mps=0.8, timeout_s=6.0),
     "juggle": Probe(eta_max_jpkg=20.0, phi_max_m=0.3, kappa_max_mps=0.6, timeout_s=8.0),
+    # the cup task's laws (probed by pipeline.domainfit only, about the launch point):
+    # place from near rest anywhere its palm-to-launch carry may start, toss from rest or
+    # a fall onto the launch point
+    "place": Probe(eta_max_jpkg=3.0, phi_max_m=0.35, kappa_max_mps=0.5, timeout_s=8.0),
+    "toss": Probe(eta_max_jpkg=18.0, phi_max_m=0.12, kappa_max_mps=0.6, timeout_s=5.0),
 }
 
 THROW_PRESETS = {
