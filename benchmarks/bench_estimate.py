@@ -2,7 +2,7 @@
 impacts, relabel agreement, and the whole ``dpp estimate`` stage with 1 and 2 workers.
 
 Prints figures only (no asserts). Run: .venv/bin/python benchmarks/bench_estimate.py
-[--quick] [--episodes N]. Speeds are medians of repeated runs on ONE core unless said.
+[--quick] [--episodes N] [--seeds 303,404] [--only 2b,3]. Speeds are medians of repeated runs on ONE core unless said.
 
 1. detection + triangulation: frames (one camera image each) per second, decoding the
    payload (raw / PNG / JPEG q90 as recorded), the whole-frame search and, per stereo
@@ -11,7 +11,7 @@ Prints figures only (no asserts). Run: .venv/bin/python benchmarks/bench_estimat
    re-estimated position and velocity over the online observer's on the same samples
    (observer valid, state supported), overall, 2..100 ms after impacts and 0..100 ms, in
    contact; the same from the blob channel. 2b: 200 probe episodes and 40 ordinary throws
-   (blob channel, fresh seeds 303 and 404): support of every states row, the worst supported one
+   (blob channel, fresh seeds: 303 and 404 unless --seeds): support of every states row, the worst supported one
    (goal: none beyond 5 cm), first impacts found incl. short first flights (goal >= 95 %),
    the same-sample ratios per kind of run (goals <= 1/2 position, <= 1/3 velocity).
 3. impacts with 5 % microphone misses and 0.5 false alarms per second: found, timing,
@@ -217,30 +217,48 @@ def stage(episodes: int) -> None:
               f"{r.simulated_s / max(r.wall_s, 1e-9):.0f} s of recordings per s")
 
 
+SECTIONS = ("1", "2", "2b", "3", "4", "5")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer episodes and repeats")
     ap.add_argument("--episodes", type=int, default=0, help="episodes of the accuracy figures (default 40, quick 12)")
+    ap.add_argument("--seeds", default="", help="seeds of section 2b, comma-separated (default 303,404; quick 303)")
+    ap.add_argument("--only", default="", help=f"run only these sections, comma-separated ({', '.join(SECTIONS)})")
     a = ap.parse_args()
     n = a.episodes or (12 if a.quick else 40)
+    only = set(x for x in a.only.split(",") if x) or set(SECTIONS)
+    if not only <= set(SECTIONS):
+        ap.error(f"--only: expected sections among {', '.join(SECTIONS)}, got {a.only!r}")
+    try:
+        seeds = tuple(int(x) for x in a.seeds.split(",") if x) or ((303,) if a.quick else (303, 404))
+    except ValueError:
+        ap.error(f"--seeds: expected comma-separated integers, got {a.seeds!r}")
     print(f"os.cpu_count() = {os.cpu_count()}")
-    print("1. detection + triangulation, one core (frames = single-camera images):")
-    d = detection_speed(3 if a.quick else 7)
-    for enc in ("raw", "png", "jpeg"):
-        print(f"  {enc:4s}: {d[enc]:7.0f} frames/s  ({d[enc] / 120:.0f}x real time for 60 Hz stereo)"
-              + ("   goal >= 3,000 (default encoding)" if enc == "jpeg" else ""))
-    print(f"  whole-frame search alone: {d['search_only_us']:.0f} us per frame")
-    print("2. accuracy against the truth:")
-    accuracy(n)
-    print("2b. support of the states, first impacts, same-sample ratios (probes and ordinary runs):")
-    for seed in (303,) if a.quick else (303, 404):
-        support_batch(40 if a.quick else 200, 10 if a.quick else 40, seed)
-    print("3. impacts:")
-    impacts(max(n, 24))
-    print("4. relabel:")
-    relabel(min(n, 20))
-    print("5. the stage:")
-    stage(8 if a.quick else 16)
+    if "1" in only:
+        print("1. detection + triangulation, one core (frames = single-camera images):")
+        d = detection_speed(3 if a.quick else 7)
+        for enc in ("raw", "png", "jpeg"):
+            print(f"  {enc:4s}: {d[enc]:7.0f} frames/s  ({d[enc] / 120:.0f}x real time for 60 Hz stereo)"
+                  + ("   goal >= 3,000 (default encoding)" if enc == "jpeg" else ""))
+        print(f"  whole-frame search alone: {d['search_only_us']:.0f} us per frame")
+    if "2" in only:
+        print("2. accuracy against the truth:")
+        accuracy(n)
+    if "2b" in only:
+        print("2b. support of the states, first impacts, same-sample ratios (probes and ordinary runs):")
+        for seed in seeds:
+            support_batch(40 if a.quick else 200, 10 if a.quick else 40, seed)
+    if "3" in only:
+        print("3. impacts:")
+        impacts(max(n, 24))
+    if "4" in only:
+        print("4. relabel:")
+        relabel(min(n, 20))
+    if "5" in only:
+        print("5. the stage:")
+        stage(8 if a.quick else 16)
 
 
 if __name__ == "__main__":

@@ -283,20 +283,23 @@ def test_first_impacts_of_short_first_flights_are_found():
     """The first true impact of each probe episode is found (a re-estimated event within
     10 ms), also when the first flight lasts less than 150 ms, and its microphone event
     is then confirmed rather than rejected (measured on this batch: short first flights
-    13 of 16, longer ones 14 of 14; the issue's goal, >= 95 % of the short ones too, is
-    not met: two of the misses are hops of a few millimetres by a ball that started at
-    rest on the blade, which the frames cannot resolve). A flight of a ball that started
-    at rest begins at its take-off: catch episode 11 takes off at 0.117 s and lands at
-    0.167 s (0.150 s before event-exact sampling), a 50 ms flight, short although its
-    impact is more than 150 ms after the start. Microphone events of those first
-    impacts rejected: 3 of 16 (the two hops, and an impact 9 ms after the start with one
-    frame before it); a short contact epoch that was the start of the next arc no longer
-    takes the impact's event (``leadflight._contact_on_next_arc``: 4 of 16 before)."""
+    15 of 16, longer ones 14 of 14; 13 of 16 before the heard hops of ``liftoff``, whose
+    misses were hops of a few millimetres by a ball that started at rest on the blade,
+    which the frames cannot resolve; the one left, catch 4, is hit at 8.8 ms at 4.8 m/s
+    with one frame before it and taken for a break 12 ms later). A flight of a ball that
+    started at rest begins at its take-off: catch episode 11 takes off at 0.117 s and
+    lands at 0.167 s (0.150 s before event-exact sampling), a 50 ms flight, short although
+    its impact is more than 150 ms after the start. Microphone events of those first
+    impacts rejected: 1 of 16 (3 before ``liftoff``); a short contact epoch that was the
+    start of the next arc no longer takes the impact's event
+    (``leadflight._contact_on_next_arc``: 4 of 16 before). The issue's goal, >= 95 % of
+    the short ones, is checked on 200-episode batches of fresh seeds by
+    benchmarks/bench_estimate.py."""
     f = _figures()
     (ks, ns), (kl, nl) = f["first_short"], f["first_long"]
     assert ns >= 6 and nl >= 6
-    assert ks >= 0.8 * ns and kl >= 0.95 * nl, f
-    assert f["first_short_mic_rejected"][0] <= 0.2 * ns, f
+    assert ks >= 0.9 * ns and kl >= 0.95 * nl, f
+    assert f["first_short_mic_rejected"][0] <= 0.1 * ns, f
 
 
 def test_same_sample_error_ratios_for_probes_and_ordinary_runs():

@@ -57,7 +57,8 @@ The modules of this package, in the order of the steps: ``params`` (constants,
 ``EstimateConfig``, ``EstimateError``), ``measurements``, ``flights`` (ballistic fits),
 ``blade`` (the measured paddle), ``track`` (seeding and growing flights), ``segmentation``,
 ``leadflight`` (the short flight before the first epoch), ``tailflight`` (the short
-flight after the last), ``hops``, ``kicks`` (hops of a resting ball hit again), ``contact``,
+flight after the last), ``hops``, ``kicks`` (hops of a resting ball hit again, or lifted
+off: ``liftoff``), ``contact``,
 ``chains``, ``sides`` (the frames next to an event: the mean over both sides), ``result``
 (the tables), ``episode`` (``reestimate_episode``), and ``readback`` (the state at any
 time from the tables, for the later stages).

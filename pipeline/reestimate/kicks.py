@@ -13,12 +13,24 @@ before the kick, the hops, and the rest after them (unless the last hop reaches 
 epoch's end); each contact piece keeps at least three frames, or the kick is not taken,
 except at the episode's start, where fewer frames before the kick are the flight into it
 (fitted with the kick's point on the blade as a knot, as ``leadflight`` does).
+
+Hops of a few millimetres are heard but within the frames' noise, so the frames cannot
+beat the blade by ``hop_evidence_chi2``. Where other evidence says the ball flew
+(``liftoff``: the measured blade lifted it off into a flight that lands at the heard
+impact, or, at the episode's start before the frames could show it resting, a run of
+heard impacts begins there), the kick is taken when the frames do not contradict its
+first arc (the blade not better by ``hop_evidence_chi2``, the rule of ``split_hops``);
+when they cannot hold an arc at all, the heard impacts become ``KIND_HOP`` points inside
+the contact epoch (the state stays on the blade, within the hop's height of the truth).
 """
 
 from __future__ import annotations
 
+import numpy as np
+
 from .contact import ContactSmoother
-from .params import EPOCH_CONTACT, EPOCH_FLIGHT, KIND_CONTACT_BEGINS, KIND_IMPACT
+from .liftoff import MAX_HOP_S, heard_landing, heard_run
+from .params import EPOCH_CONTACT, EPOCH_FLIGHT, KIND_CONTACT_BEGINS, KIND_HOP, KIND_IMPACT
 from .records import Event, WorkEpoch
 
 
@@ -36,17 +48,26 @@ def split_kicks(tr, out, region: list, sm: ContactSmoother, a: float, b: float, 
     after_points = max([pt.t_s for pt in out.points if pt.before in (-1, ci)] + [a])
     cands = [int(j) for j in range(len(mic)) if not used[j] and after_points < mic[j] < b]
     ends = cands + ([-1] if ends_heard else [])
+    t_lo = after_points
     for k, m in enumerate(cands):
         t_m = float(mic[m])
         before = [j for j in region if t[j] < t_m]
         lead = [int(j) for j in tr.V if t[j] < t_m] if ci == 0 else []
-        if len(before) < 3 and not lead:
-            continue
+        flew = _flew(tr, region, used, m, t_lo, ci == 0 and len(before) < 3)
+        heard = flew is not None
+        t_lo = t_m
         nxt = ends[k + 1] if k + 1 < len(ends) else None
-        if nxt is None:
-            return
-        first = hop_arc(tr, sm, t_m, float(mic[nxt]) if nxt >= 0 else float(b))
-        if not (first.ok and len(first.members) >= 2 and first.chi2_arc + p.hop_evidence_chi2 < first.chi2_blade):
+        first = hop_arc(tr, sm, t_m, float(mic[nxt]) if nxt is not None and nxt >= 0 else float(b)) \
+            if nxt is not None and (len(before) >= 3 or lead) else None
+        strong = first is not None and first.ok and len(first.members) >= 2 and \
+            first.chi2_arc + p.hop_evidence_chi2 < first.chi2_blade
+        weak = heard and first is not None and first.ok and first.chi2_blade + p.hop_evidence_chi2 >= first.chi2_arc
+        if not (strong or weak):
+            if heard:
+                _heard_points(tr, out, used, cands[k:], ci, flew)
+                return
+            if nxt is None:
+                return
             continue
         hop_t, hop_m, arcs, _rest = accept_hops(tr, sm, ends[k + 1:], t_m, b)
         closed = len(hop_m) > 1 and hop_m[-1] == -1
@@ -77,6 +98,51 @@ def split_kicks(tr, out, region: list, sm: ContactSmoother, a: float, b: float, 
             out.epochs.append(WorkEpoch(EPOCH_CONTACT, rest, smoother=ContactSmoother(tr, rest, hop_t[-1], b)))
             out.spans.append((hop_t[-1], b))
         return
+
+
+def _in_plane(tr, region: list, t_m: float) -> tuple[float, float]:
+    """In-plane blade coordinates (s, w) [m] of the resting ball near t_m [s]: the median of
+    the nearest five frames of the contact epoch."""
+    near = sorted(region, key=lambda j: abs(tr.t[j] - t_m))[:5]
+    return float(np.nanmedian(tr.bs[near])), float(np.nanmedian(tr.bw[near]))
+
+
+def _flew(tr, region: list, used, m: int, t_lo: float, unseen_start: bool) -> float | None:
+    """Evidence other than the frames that the ball was in flight next to microphone event
+    m (``liftoff``): at the episode's start, before the frames could show it resting
+    (``unseen_start``), a run of heard impacts beginning at it (returns the event's time);
+    or the blade lifting it off between t_lo (the previous event) and the event into a
+    flight that lands there (``liftoff.heard_landing``; returns the lift-off time). None
+    without such evidence."""
+    t_m = float(tr.t_mic[m])
+    if unseen_start and heard_run(tr.t_mic, used, m):
+        return t_m
+    if not region:
+        return None
+    s_m, w_m = _in_plane(tr, region, t_m)
+    t_off = heard_landing(tr, s_m, w_m, max(t_lo, t_m - MAX_HOP_S), t_m)
+    return t_off if t_off >= 0.0 else None
+
+
+def _heard_points(tr, out, used, cands: list, ci: int, t_flew: float) -> None:
+    """Heard impacts of hops too small for the frames (``KIND_HOP`` points inside the contact
+    epoch ci): the first of ``cands``, its run of heard impacts (``liftoff.heard_run``: each
+    within ``MAX_HOP_S`` of the one before) when the evidence was that run (t_flew is its
+    time), else the later ones within the remaining bounce times of the hop that began at
+    the lift-off t_flew (1.5 alpha / (1 - alpha) times its duration, as
+    ``hops._small_hops``)."""
+    p, mic = tr.p, tr.t_mic
+    t0 = float(mic[cands[0]])
+    run = t_flew >= t0
+    limit = t0 + 1.5 * p.restitution / max(1.0 - p.restitution, 0.05) * (t0 - t_flew) + 0.01
+    t_prev = t0
+    for j in cands:
+        tj = float(mic[j])
+        if (run and tj - t_prev > MAX_HOP_S) or (not run and tj > limit):
+            break
+        used[j] = True
+        out.points.append(Event(tj, p.mic_sigma_s, KIND_HOP, j, ci, ci))
+        t_prev = tj
 
 
 __all__ = ["split_kicks"]

@@ -41,8 +41,9 @@ def lead_flight(tr, epochs: list, bnds: list, spans: list, used: np.ndarray):
 
     The impact is at a microphone event heard while the first epoch's fit (its used
     frames only) is within ``mic_gate_m`` of the blade, before its second used frame (a
-    frame a few ms before an impact lies on the next arc too); without one, at the
-    latest time that fit, run backwards, meets the blade there. A microphone event
+    frame a few ms before an impact lies on the next arc too; it may be heard up to
+    ``mic_match_s`` before the first frame, and the flight into it then holds no row);
+    without one, at the latest time that fit, run backwards, meets the blade there. A microphone event
     without such a root counts only when some frame before it is off the fit, or when
     the fit is on the blade (within the contact tolerance) at its time."""
     if not epochs or not len(tr.V):
@@ -68,8 +69,9 @@ def lead_flight(tr, epochs: list, bnds: list, spans: list, used: np.ndarray):
     root = tr.root(fit, t0, t_hi, -1)
     mic = tr.t_mic
     cands = []
-    # a microphone event may come before the first usable frame, after the first frame
-    for j in np.flatnonzero((mic > float(t[0])) & (mic < t_hi) & ~used):
+    # a microphone event may come before the first usable frame, even (within its
+    # matching tolerance) before the first frame
+    for j in np.flatnonzero((mic > float(t[0]) - p.mic_match_s) & (mic < t_hi) & ~used):
         gp, inside = tr.fitted_gap(fit, float(mic[j]))
         if inside and abs(gp) < p.mic_gate_m:
             cands.append(int(j))
@@ -167,7 +169,9 @@ def _unseen_lead(tr, epochs: list, bnds: list, spans: list, fit, t_imp: float, s
                       weights=np.zeros(0), ok=True)
     shifted = [b.moved(1) for b in bnds]
     new_b = Event(float(t_imp), max(float(sigma), MIN_EVENT_SIGMA_S), KIND_IMPACT, im, 0, 1)
-    new_spans = [(float(tr.t[0]), float(t_imp)), (float(t_imp), spans[0][1])] + list(spans[1:])
+    # an impact heard just before the first frame: the flight into it holds no row
+    t_first = min(float(tr.t[0]), float(t_imp))
+    new_spans = [(t_first, float(t_imp)), (float(t_imp), spans[0][1])] + list(spans[1:])
     return [new_e] + list(epochs), [new_b] + shifted, new_spans
 
 

@@ -57,7 +57,9 @@ class EstimateConfig:
     ``knot_sigma_m`` how far from the blade surface the ball may be at an impact (and the
     continuity tolerance of the joint fits); ``hop_evidence_chi2`` how much better (in
     chi^2 of the frames' distances from the blade) the alternative must fit to drop a
-    heard hop or to end the hops; ``edge_extrapolate_s`` how far the first and last
+    heard hop or to end the hops; ``liftoff_margin_mps2`` how far below zero the normal
+    specific force of the blade under a resting ball must fall to lift it off
+    (``liftoff``); ``edge_extrapolate_s`` how far the first and last
     epochs extend beyond their first and last usable frame (to frames seen by one camera
     only); ``support_measured_s`` / ``support_bridge_s`` how far from a used measurement a
     state is still measured / bridged (``pipeline.support``).
@@ -87,6 +89,7 @@ class EstimateConfig:
     contact_window_s: float = 0.3
     knot_sigma_m: float = 0.001
     hop_evidence_chi2: float = 9.0
+    liftoff_margin_mps2: float = 0.5
     edge_extrapolate_s: float = 0.05
     support_measured_s: float = 1.5 / 60.0
     support_bridge_s: float = 0.1
@@ -100,7 +103,8 @@ class EstimateConfig:
         "max_on_blade_fraction": Range(0.0, 1.0, open_lo=True), "contact_gap_sigmas": positive(),
         "contact_gap_margin_m": Range(0.0), "blade_margin_m": Range(0.0), "mic_gate_m": positive(),
         "mic_match_s": positive(), "mic_sigma_s": positive(), "contact_window_s": positive(),
-        "knot_sigma_m": positive(), "hop_evidence_chi2": Range(0.0), "edge_extrapolate_s": Range(0.0),
+        "knot_sigma_m": positive(), "hop_evidence_chi2": Range(0.0), "liftoff_margin_mps2": Range(0.0),
+        "edge_extrapolate_s": Range(0.0),
         "support_measured_s": positive(), "support_bridge_s": positive()}
 
     def __post_init__(self) -> None:

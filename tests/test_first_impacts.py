@@ -1,0 +1,80 @@
+"""First impacts that the frames cannot resolve (``pipeline.reestimate``: ``liftoff``,
+``kicks``, ``leadflight``), against the
+simulator's truth (blob channel, fresh seeds: the episodes of test_support's batches).
+The batch figures (first impacts found, short first flights apart) are printed by
+benchmarks/bench_estimate.py."""
+
+from __future__ import annotations
+
+import numpy as np
+
+import test_reestimate as TR
+from test_support import COLS, episode
+from pipeline import reestimate as rx
+from pipeline.reestimate.liftoff import heard_landing, heard_run, landing_time, liftoff_time
+from pipeline.reestimate.measurements import triangulate_detections
+from pipeline.reestimate.track import Track
+from pipeline.segments import IMPACT_BOUNCE, IMPACT_LIFTOFF
+
+
+def _track(ep) -> Track:
+    a = TR.estimate_inputs(ep, use_blobs=True)
+    t0 = int(a["t_ns"][0])
+    meas = triangulate_detections((a["t_ns"] - t0) * 1e-9, a["found"], a["uv"], a["calib"], a["params"])
+    return Track(meas, (a["joints_t_ns"] - t0) * 1e-9, a["q_rad"], a["qd_radps"],
+                 np.sort((a["mic_t_ns"] - t0) * 1e-9), a["params"])
+
+
+def _found(est, t_s: float, tol_s: float = 0.003) -> bool:
+    ev = est.impacts[~est.impacts["rejected"]]
+    return bool(len(ev)) and float(np.min(np.abs(ev["t_ns"].to_numpy() * 1e-9 - t_s))) < tol_s
+
+
+def test_a_lift_off_by_the_blade_predicts_the_heard_landing():
+    """Palm probe 20 of seed 404: the ball rests on the blade until the blade decelerates
+    away from it at 0.150 s, flies 16 ms (a fraction of a millimetre above the blade, far
+    inside the frames' noise) and lands at 0.166 s, heard at 0.165 s. The measured joints
+    show the lift-off (``liftoff_time`` within 2 ms of it) and predict the landing within
+    3 ms (``landing_time``); the heard impact is found (a hop inside the contact epoch,
+    rejected before), and the states stay within 1 cm of the truth. Before it the blade
+    holds the ball: no lift-off in the first 0.1 s."""
+    ep, est = episode("palm", 20, 404)
+    tr = _track(ep)
+    ti = ep.truth_impacts
+    t_off = float(ti["t_s"][ti["kind"] == IMPACT_LIFTOFF][0])
+    t1 = float(ti["t_s"][ti["kind"] == IMPACT_BOUNCE][0])
+    rest = [k for k in tr.V if tr.t[k] < 0.12]
+    s, w = float(np.median(tr.bs[rest])), float(np.median(tr.bw[rest]))
+    got = liftoff_time(tr, s, w, 0.1, 0.2)
+    assert abs(got - t_off) < 0.002, (got, t_off)
+    assert abs(landing_time(tr, s, w, got) - t1) < 0.003
+    assert heard_landing(tr, s, w, 0.0, 0.1) < 0.0
+    assert _found(est, t1)
+    err = np.linalg.norm(est.states[COLS[:3]].to_numpy() - ep.truth["pos_m"], axis=1)
+    near = np.abs(ep.truth["t_s"] - t1) < 0.05
+    assert err[near].max() < 0.01
+
+
+def test_a_run_of_heard_impacts_at_the_start_is_a_bouncing_ball():
+    """Palm probe 55 of seed 404 starts 1 cm above the blade, lands at 18 ms after two
+    frames and hops 103, 88, 62 ms (1.3 cm and less): every microphone event was rejected
+    and the whole episode one contact epoch. The run of heard impacts (``heard_run``) is the
+    evidence: the first impact is found, and so are the hops after it."""
+    ep, est = episode("palm", 55, 404)
+    tr = _track(ep)
+    assert heard_run(tr.t_mic, np.zeros(len(tr.t_mic), dtype=bool), 0)
+    bounces = ep.truth_impacts["t_s"][ep.truth_impacts["kind"] == IMPACT_BOUNCE]
+    assert all(_found(est, float(x)) for x in bounces[:4]), est.impacts.head(8)
+
+
+def test_an_impact_heard_just_before_the_first_frame_is_found():
+    """Palm probe 51 of seed 505: the ball hits the blade 0.7 ms after the first frame,
+    heard 0.4 ms before it. The impact is found at the microphone's time (its flight
+    before holds no row) and its event confirmed; the states after it are within 2 cm."""
+    ep, est = episode("palm", 51, 505)
+    t1 = float(ep.truth_impacts["t_s"][ep.truth_impacts["kind"] == IMPACT_BOUNCE][0])
+    assert t1 < 0.001 and _found(est, t1)
+    first = est.impacts.iloc[0]
+    assert first["source"] == rx.SOURCE_MIC_CONFIRMED and first["t_ns"] < est.t0_ns
+    err = np.linalg.norm(est.states[COLS[:3]].to_numpy() - ep.truth["pos_m"], axis=1)
+    assert err[:10].max() < 0.02
