@@ -1,7 +1,7 @@
 """Paired throws in a workspace under two deployments (issue 14's figures).
 
     python benchmarks/bench_workspace.py --config fixtures/workspace_beam.toml \
-        --a fixtures/deployment_beam_safe.json --b fixtures/deployment_default.json \
+        --a fixtures/deployment_ferry.json --b fixtures/deployment_default.json \
         --throws 500 --seed 14 --centre 0.6 0.42 --radius 0.06
 
 Throw i of both arms is the same: its start state from ``default_rng([seed, i, 1])``
@@ -11,7 +11,9 @@ paired. Prints per arm the success rate (95 % Wilson interval), ball-obstacle an
 paddle-obstacle collisions and the other outcomes, then exact McNemar tests on success,
 on any collision and on out_of_reach (the episodes where exactly one arm had it). A ball
 that hits an obstacle before its first blade impact (on the flight it was thrown on: no
-behaviour touched it yet) is counted apart too (``hit_before_impact``).
+behaviour touched it yet) is counted apart too (``hit_before_impact``), and so is a ball
+dropped without any blade impact (``dropped_before_impact``: the paddle never reached it);
+``--json`` lists the first 50 episodes of each arm that ended in a collision.
 ``--outward-pokes RATE`` adds pokes aimed away from the goal (pokes.outward = 1;
 the config option) at RATE per second for the containment figure. No recordings are written.
 """
@@ -82,7 +84,10 @@ def arm_row(name: str, res: dict) -> dict:
     counts = {o: sum(1 for v in res.values() if v[0] == o) for o in OUTCOMES}
     lo, hi = wilson_interval(counts["success"], n)
     counts["hit_before_impact"] = sum(1 for v in res.values() if v[0] == "hit_obstacle" and v[2] == 0)
-    return {"arm": name, "throws": n, **counts, "success_rate": counts["success"] / n, "success_interval": [lo, hi]}
+    counts["dropped_before_impact"] = sum(1 for v in res.values() if v[0] == "dropped" and v[2] == 0)
+    collided = sorted(e for e, v in res.items() if v[0] in ("hit_obstacle", "paddle_collision"))
+    return {"arm": name, "throws": n, **counts, "success_rate": counts["success"] / n, "success_interval": [lo, hi],
+            "collision_episodes": collided[:50]}
 
 
 def paired(a: dict, b: dict, pred) -> dict:
@@ -129,12 +134,12 @@ def main(argv=None) -> int:
         return 0
     print(f"{args.throws} paired throws, seed {args.seed}, centre {centre}, radius {radius} m, "
           f"workspace {args.config}, outward pokes {args.outward_pokes}/s")
-    cols = OUTCOMES[1:2] + ("hit_before_impact",) + OUTCOMES[2:]
-    print(f"{'arm':4s}{'success':>10s}{'95 % Wilson':>16s}" + "".join(f"{o:>18s}" for o in cols) + "  deployment")
+    cols = OUTCOMES[1:2] + ("hit_before_impact",) + OUTCOMES[2:4] + ("dropped_before_impact",) + OUTCOMES[4:]
+    print(f"{'arm':4s}{'success':>10s}{'95 % Wilson':>16s}" + "".join(f"{o:>22s}" for o in cols) + "  deployment")
     for r in out["arms"]:
         lo, hi = r["success_interval"]
         print(f"{r['arm']:4s}{r['success']:>6d}/{r['throws']:<3d}{100 * r['success_rate']:5.1f} % "
-              f"[{100 * lo:4.1f}, {100 * hi:4.1f}]" + "".join(f"{r[o]:>18d}" for o in cols) + f"  {r['deployment']}")
+              f"[{100 * lo:4.1f}, {100 * hi:4.1f}]" + "".join(f"{r[o]:>22d}" for o in cols) + f"  {r['deployment']}")
     for key in ("success", "collision", "out_of_reach"):
         s = out[key]
         print(f"McNemar {key}: A only {s['a_only']}, B only {s['b_only']}, exact p = {s['mcnemar_p']:.3g}")
