@@ -83,10 +83,11 @@ class DomainRefit:
 
 def fit_domains(spec: DeploymentSpec, cfg: SimConfig, refit: DomainRefit) -> tuple[DeploymentSpec, dict[str, str]]:
     """spec with the domain of each bounded behaviour (of a law with a probe preset) fitted
-    from its probes (pipeline.domainfit.fit_behaviour, frames off); a behaviour the
+    from its probes (pipeline.domainfit.fit_behaviour above its chain_floor, frames off: the
+    rule of benchmarks/bench_domainfit.py); a behaviour the
     evidence gives no box keeps its domain. Returns (the spec, behaviour -> "fitted" or
     "kept: why")."""
-    from .domainfit import domain_shape, fit_behaviour, probe_behaviour
+    from .domainfit import chain_floor, domain_shape, fit_behaviour, probe_behaviour
     from .errors import DppError
     from .fit import FitConfig
     from .params import PROBE_PRESETS
@@ -99,7 +100,8 @@ def fit_domains(spec: DeploymentSpec, cfg: SimConfig, refit: DomainRefit) -> tup
             continue
         probes = probe_behaviour(spec, b.name, pcfg, refit.probes, refit.seed)
         try:
-            fitted[b.name], _fit = fit_behaviour(probes, shape, FitConfig(target=refit.target))
+            fitted[b.name], _fit = fit_behaviour(probes, shape, FitConfig(target=refit.target),
+                                                 chain_floor(spec, b.name, pcfg))
             what[b.name] = "fitted"
         except DppError as exc:
             what[b.name] = f"kept: {exc}"

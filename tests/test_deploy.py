@@ -96,7 +96,7 @@ def test_the_shipped_searched_deployments_are_candidates_of_the_search(name, bas
 
 
 def test_fit_domains_refits_each_bounded_behaviour_from_its_probes():
-    from pipeline.domainfit import fit_behaviour, probe_behaviour
+    from pipeline.domainfit import chain_floor, fit_behaviour, probe_behaviour
     from pipeline.fit import FitConfig
 
     plain = read_deployment(FIXTURES / "deployment_default.json").spec
@@ -108,7 +108,7 @@ def test_fit_domains_refits_each_bounded_behaviour_from_its_probes():
         probes = probe_behaviour(plain, name, cfg, 400, 9)
         shape = ("eta_jpkg",) if name == "palm" else ("eta_jpkg", "phi_m", "kappa_mps")
         if how == "fitted":
-            box, _ = fit_behaviour(probes, shape, FitConfig(target=0.9))
+            box, _ = fit_behaviour(probes, shape, FitConfig(target=0.9), chain_floor(plain, name, cfg))
             assert by[name].domain.upper() == box.upper()
         else:
             assert how.startswith("kept: ") and by[name].domain == {b.name: b for b in plain.behaviours}[name].domain
