@@ -140,8 +140,8 @@ def _box_counts(x: list[np.ndarray], success: np.ndarray, bounds, cfg: FitConfig
 
 
 def fit_catch_box(phi: np.ndarray, kappa: np.ndarray, eta: np.ndarray, success: np.ndarray,
-                  cfg: FitConfig = FitConfig(), min_bounds: tuple[float, float, float] = (0.0, 0.0, 0.0)
-                  ) -> DomainFit:
+                  cfg: FitConfig = FitConfig(), min_bounds: tuple[float, float, float] = (0.0, 0.0, 0.0),
+                  name: str = "catch") -> DomainFit:
     """Largest-volume catch box (K2 [m], K3 [m/s], K4 [J/kg]) passing the target inside, in
     its shell and in each face of the shell. ``min_bounds``: the box must exceed these (K2,
     K3, K4), e.g. K4 above the energy of juggle's goal so that juggle keeps preparing catch.
@@ -151,11 +151,12 @@ def fit_catch_box(phi: np.ndarray, kappa: np.ndarray, eta: np.ndarray, success: 
     boxes that lie more than a shell factor apart, every box of a finer grid around the
     best box so far (``cfg.refine_steps`` steps per shell factor, bounds from 0.75 to 1.35
     times the best), repeated while it grows (at most ``cfg.refine_rounds`` times); the
-    largest box found from any start is the fit."""
+    largest box found from any start is the fit. ``name``: the behaviour in the messages
+    (a deployment's behaviour fitted by pipeline.domainfit)."""
     cols = {"phi_m": np.asarray(phi, float), "kappa_mps": np.asarray(kappa, float),
             "eta_jpkg": np.asarray(eta, float)}
     success = np.asarray(success, dtype=bool)
-    check_inputs("catch", cols, success)
+    check_inputs(name, cols, success)
     x = list(cols.values())
     grids, m = [], []
     for v in x:
@@ -169,15 +170,15 @@ def fit_catch_box(phi: np.ndarray, kappa: np.ndarray, eta: np.ndarray, success: 
             if ev["shell_ok"].any():
                 vol = grids[0][:, None, None] * grids[1][None, :, None] * grids[2][None, None, :]
                 cand = np.unravel_index(int(np.argmax(np.where(ev["shell_ok"], vol, -1.0))), vol.shape)
-                raise FitError("the catch boxes that reach the target inside and in their shell as a whole fail in "
+                raise FitError(f"the {name} boxes that reach the target inside and in their shell as a whole fail in "
                                f"one face of it (the outer {1 - cfg.shell:.0%} slab of phi, kappa or eta: fewer than "
                                f"{cfg.min_shell} invocations there or a lower bound below {cfg.target}); the largest "
                                f"of them: {_box_counts(x, success, [g[i] for g, i in zip(grids, cand)], cfg)}. "
                                "Probe more states near the edge, or lower --target")
-            raise FitError(why_not("catch", ev["C"].ravel(), wilson_lower(ev["K"], ev["C"], cfg.confidence).ravel(),
+            raise FitError(why_not(name, ev["C"].ravel(), wilson_lower(ev["K"], ev["C"], cfg.confidence).ravel(),
                                     ev["n_sh"].ravel(), wilson_lower(ev["k_sh"], ev["n_sh"], cfg.confidence).ravel(),
                                     cfg))
-        raise FitError(f"no valid catch box exceeds the required bounds K2 > {min_bounds[0]:.4g} m, "
+        raise FitError(f"no valid {name} box exceeds the required bounds K2 > {min_bounds[0]:.4g} m, "
                        f"K3 > {min_bounds[1]:.4g} m/s, K4 > {min_bounds[2]:.4g} J/kg")
     his = [float(np.max(v)) * (1 + 1e-9) + 1e-12 for v in x]
     bounds, stats = max((_refine(x, success, [float(g[i]) for g, i in zip(grids, st)],

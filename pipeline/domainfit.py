@@ -161,13 +161,14 @@ def fit_behaviour(probes: BehaviourProbes, shape: tuple[str, ...], cfg: FitConfi
     FitError when the evidence does not support one."""
     f, s = probes.features, probes.success
     if shape == ("eta_jpkg",):
-        fit = fit_palm(f[:, 0], s, cfg)
+        fit = fit_palm(f[:, 0], s, cfg, name=probes.name)
         if not fit.bounds["k1_jpkg"] > above[0]:
             raise FitError(f"behaviour {probes.name!r}: its largest valid domain eta < {fit.bounds['k1_jpkg']:.4g} "
                            f"J/kg does not contain the goal handed to it (eta {above[0]:.4g} J/kg)")
         return Box(fit.bounds["k1_jpkg"], labels=(f"{probes.name}.eta_jpkg", "", "")), fit
     if shape == DOMAIN_KEYS:
-        fit = fit_catch_box(f[:, 1], f[:, 2], f[:, 0], s, cfg, min_bounds=(above[1], above[2], above[0]))
+        fit = fit_catch_box(f[:, 1], f[:, 2], f[:, 0], s, cfg, min_bounds=(above[1], above[2], above[0]),
+                            name=probes.name)
         b = fit.bounds
         return Box(b["k4_jpkg"], b["k2_m"], b["k3_mps"], labels=tuple(f"{probes.name}.{k}" for k in DOMAIN_KEYS)), fit
     raise FitError(f"behaviour {probes.name!r}: fitting a domain bounded in {', '.join(shape) or 'nothing'} is not "

@@ -85,12 +85,12 @@ def check_inputs(name: str, cols: dict[str, np.ndarray], success: np.ndarray) ->
 
 
 def fit_palm(eta: np.ndarray, success: np.ndarray, cfg: FitConfig = FitConfig(),
-             max_bound: float = math.inf) -> DomainFit:
+             max_bound: float = math.inf, name: str = "palm") -> DomainFit:
     """Largest K1 [J/kg] <= ``max_bound`` whose palm domain {eta < K1} and its shell pass
-    the target."""
+    the target; ``name``: the behaviour in the messages."""
     eta = np.asarray(eta, dtype=float)
     success = np.asarray(success, dtype=bool)
-    check_inputs("palm", {"eta_jpkg": eta}, success)
+    check_inputs(name, {"eta_jpkg": eta}, success)
     order = np.argsort(eta, kind="stable")
     e, s = eta[order], success[order]
     cs = np.concatenate(([0], np.cumsum(s)))
@@ -105,9 +105,9 @@ def fit_palm(eta: np.ndarray, success: np.ndarray, cfg: FitConfig = FitConfig(),
     lcb_sh = wilson_lower(k_sh, n_sh, cfg.confidence)
     ok = (n >= cfg.min_evidence) & (n_sh >= cfg.min_shell) & (lcb >= cfg.target) & (lcb_sh >= cfg.target)
     if not ok.any():
-        raise FitError(why_not("palm", n, lcb, n_sh, lcb_sh, cfg))
+        raise FitError(why_not(name, n, lcb, n_sh, lcb_sh, cfg))
     if not (ok & (cand <= max_bound)).any():
-        raise FitError(f"no valid palm domain has K1 <= {max_bound:.4g} J/kg (the smallest valid K1 is "
+        raise FitError(f"no valid {name} domain has K1 <= {max_bound:.4g} J/kg (the smallest valid K1 is "
                        f"{float(cand[np.flatnonzero(ok)[0]]):.4g} J/kg)")
     ok &= cand <= max_bound
     i = int(np.flatnonzero(ok)[-1])

@@ -80,5 +80,7 @@ def test_toss_probes_count_every_episode_and_succeed_when_placed():
     assert p.n_drawn == 12 and p.n_in_target == 0  # the task goal has no handover domain
     assert p.success.any() and len(p.success) == 12 - p.n_lockon_lost - p.n_never_ran
     assert np.all(p.features[:, 0] <= 18.0 + 1e-6)  # the toss preset about the launch point
+    with pytest.raises(FitError, match="the toss domain"):  # refused in the behaviour's own name
+        fit_behaviour(p, domain_shape(spec, "toss"), FitConfig(target=0.9))
     q = probe_behaviour(spec, "place", cfg, 12, 2)
     assert q.n_drawn == 12 and q.n_in_target > 0  # starts within toss's domain already: set apart
