@@ -78,6 +78,14 @@ def _same_file(old: str, new: str) -> bool:
     return filecmp.cmp(old, new, shallow=False)
 
 
+def _domains_note(refit: DomainRefit | None, trial) -> str:
+    """How a trial's domains came to be: the base's, or fitted (behaviour -> fitted / kept: why)."""
+    if refit is None:
+        return "the base deployment's"
+    return (f"fitted for every candidate from {refit.probes} probes per behaviour (seed {refit.seed}, target "
+            f"{refit.target}): {trial.user_attrs.get('domains', {})}")
+
+
 def _write(out: Path, study, base: DeploymentSpec, seed: int, throws: int, refit: DomainRefit | None) -> None:
     rows = []
     for t in study.trials:
@@ -95,9 +103,7 @@ def _write(out: Path, study, base: DeploymentSpec, seed: int, throws: int, refit
     evidence = {"search": "optuna TPE", "seed": seed, "throws": throws, "trials": len(rows), "base_trial": base_trial,
                 "best_trial": best.number, "rate": best.user_attrs["rate"],
                 "median_time_s": best.user_attrs["median_time_s"], "value": best.value,
-                "domains": (f"fitted for every candidate from {refit.probes} probes per behaviour (seed "
-                            f"{refit.seed}, target {refit.target}): {best.user_attrs.get('domains', {})}"
-                            if refit else "the base deployment's")}
+                "domains": _domains_note(refit, best)}
     chosen = (load_deployment(best.user_attrs["spec_json"])[0] if "spec_json" in best.user_attrs
               else candidate(base, best.params))
     text = dump_deployment(chosen, {"note": "chosen by dpp deploy", "evidence": evidence, "dpp_version": __version__})
@@ -107,7 +113,7 @@ def _write(out: Path, study, base: DeploymentSpec, seed: int, throws: int, refit
         atomic.update_text(out / BASE, dump_deployment(load_deployment(first.user_attrs["spec_json"])[0], {
             "note": "the base deployment as dpp deploy scored it (trial 0)", "evidence": {
                 "trial": 0, "rate": first.user_attrs["rate"], "median_time_s": first.user_attrs["median_time_s"],
-                "domains": evidence["domains"].split(":")[0] if refit else "the base deployment's"},
+                "domains": _domains_note(refit, first)},
             "dpp_version": __version__}))
 
 
