@@ -19,24 +19,27 @@ import dataclasses
 import os
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 import numpy as np  # noqa: E402
 
 from ingest.deployment import read_deployment  # noqa: E402
-from pipeline.deploy import run_throws, task_success  # noqa: E402
+from ingest.executors import LocalExecutor  # noqa: E402
+from ingest.stages.deploy import evaluate_throws  # noqa: E402
+from pipeline.deploy import task_success  # noqa: E402
 from pipeline.params import SimConfig, config_from_toml  # noqa: E402
 from pipeline.stats import mcnemar_exact, sign_test, wilson_interval  # noqa: E402
 
 
 def _arm(cfg, spec, seed: int, throws: int, workers: int) -> dict[int, tuple[str, float]]:
-    eps = list(range(throws))
-    with ProcessPoolExecutor(workers) as pool:
-        parts = pool.map(run_throws, [cfg] * workers, [spec] * workers, [seed] * workers,
-                         [eps[i::workers] for i in range(workers)])
-        return {e: (o, d) for part in parts for e, o, d in part}
+    """The throws split over ``workers`` processes exactly as dpp deploy scores a candidate."""
+    pool = LocalExecutor(workers) if workers > 1 else None
+    try:
+        return {e: (o, d) for e, o, d in evaluate_throws(cfg, spec, seed, throws, pool)}
+    finally:
+        if pool is not None:
+            pool.close()
 
 
 def main(argv=None) -> int:

@@ -61,7 +61,10 @@ def _throws_task(item: tuple) -> list:
     return run_throws(*item)
 
 
-def _evaluate(cfg: SimConfig, spec: DeploymentSpec, seed: int, throws: int, pool: LocalExecutor | None) -> list:
+def evaluate_throws(cfg: SimConfig, spec: DeploymentSpec, seed: int, throws: int,
+                    pool: LocalExecutor | None) -> list:
+    """(episode, outcome, duration) of throws 0..throws-1 under spec, split over ``pool``'s
+    workers (in this process without one), in episode order."""
     eps = list(range(throws))
     if pool is None:
         return run_throws(cfg, spec, seed, eps)
@@ -187,7 +190,7 @@ def deploy(cfg: SimConfig, base: DeploymentSpec, out_dir: str | os.PathLike, tri
                 trial.set_user_attr("domains", what)
                 trial.set_user_attr("domains_fitted", sum(v == "fitted" for v in what.values()))
             trial.set_user_attr("spec_json", dump_deployment(spec))
-            sc = score(cfg, _evaluate(cfg, spec, seed, throws, pool))
+            sc = score(cfg, evaluate_throws(cfg, spec, seed, throws, pool))
             for key, v in (("n", sc.n), ("successes", sc.successes), ("rate", sc.rate),
                            ("median_time_s", sc.median_time_s), ("wall_s", time.perf_counter() - t1)):
                 trial.set_user_attr(key, v)
