@@ -31,7 +31,7 @@ from .behaviours import behaviour_reference_into, follow_through_rate, follow_th
 from .features import HOLD, MODE_NAMES, features
 from .ferry import leaving, lift_clear
 from .params import Deployment, Physics, Robot, Thresholds
-from .safety import choose_safe_behaviour, safety_boxes
+from .safety import choose_safe_behaviour, ready_pose, safety_boxes
 from .thresholdsfile import (FORMAT, OPTIONAL_KEYS, THRESHOLD_KEYS, VERSION, dump_thresholds,  # noqa: F401
                              load_thresholds)
 
@@ -212,7 +212,8 @@ class ControlLaw:
     pipeline.params NamedTuples (floats); limits float64 (4,) read-only: |phi|, |theta|,
     |psi| limits [rad] and the joint rate limit [rad/s]; max_age_ns: the oldest usable
     estimate [ns] (deployment.max_estimate_age_s); home_q_rad (3,) read-only: the reference
-    before the first step (blade level, pointing at the goal); boxes (m, 6) read-only: the
+    before the first step, where the arm waits (the deployment's ready pose, by default the
+    blade level pointing at the goal: safety.ready_pose); boxes (m, 6) read-only: the
     workspace obstacles inflated by safety.SAFETY_MARGIN_M, that the safe-domain rule
     clears (rows min x, y, z, max x, y, z [m])."""
 
@@ -285,8 +286,8 @@ def deployment_law(spec: DeploymentSpec, deployment: Deployment = Deployment(), 
     age = dep.max_estimate_age_s
     if not (math.isfinite(age) and age >= 0):
         raise ValueError(f"max_estimate_age_s: expected a finite number >= 0 [s], got {age!r}")
-    home = np.array([math.atan2(dep.goal_y_m, dep.goal_x_m), 0.0, 0.0])
     box_arr = safety_boxes(np.zeros((0, 6)) if boxes is None else boxes)
+    home = ready_pose(spec.ready_q_rad, (dep.goal_x_m, dep.goal_y_m), rob, limits, box_arr)
     return ControlLaw(rule, dep, phys, rob, _frozen(limits), int(round(age * 1e9)), _frozen(home), _frozen(box_arr))
 
 

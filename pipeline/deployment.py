@@ -16,7 +16,9 @@ runs the result (pipeline.controller.deployment_law). Deployment file (JSON, ver
         "kappa1_kgpj": 0.05, "kp_radpm": 0.08, "kd_radspm": 0.06, "safe": true,
         "domain": {"phi_m": 0.2}}, ...],
      ... optional: "kappa_min" (-0.33), "kappa_max" (1.0), "max_estimate_age_s" (0.1),
-     "note" (string), "evidence" (object), "dpp_version" (string)}
+     "ready_q_rad" ([phi, theta, psi]: the pose the arm waits at before its first estimate;
+     default the blade level pointing at the task goal), "note" (string), "evidence"
+     (object), "dpp_version" (string)}
 
 Per behaviour: ``name`` (unique, a-z 0-9 _ -), ``law``, ``goal_m`` (x, y, z [m]: the
 point the law regulates the ball to, and the origin of the behaviour's features eta, phi,
@@ -79,7 +81,7 @@ TOSS_RADIUS_M = 0.06  # default let-go radius of the toss law about its aim poin
 TOSS_POP_MPS = 2.0    # default blade normal speed with which the toss law pops a resting ball [m/s]
 FERRY_LIFT_RAD = 0.05  # default elevation the ferry keeps above the boxes' clearance [rad]
 _TOP = ("format", "version", "behaviours")
-_TOP_OPTIONAL = ("kappa_min", "kappa_max", "max_estimate_age_s", "note", "evidence", "dpp_version")
+_TOP_OPTIONAL = ("kappa_min", "kappa_max", "max_estimate_age_s", "ready_q_rad", "note", "evidence", "dpp_version")
 _NAME_CHARS = set("abcdefghijklmnopqrstuvwxyz0123456789_-")
 MAX_BEHAVIOURS = 32
 
@@ -144,13 +146,16 @@ class BehaviourSpec:
 
 @dataclasses.dataclass(frozen=True)
 class DeploymentSpec:
-    """A deployment: its behaviours (file order), the gain clip of the flight laws and the
-    oldest estimate the controller acts on [s]."""
+    """A deployment: its behaviours (file order), the gain clip of the flight laws, the
+    oldest estimate the controller acts on [s] and the ready pose (phi, theta, psi) [rad]
+    the arm waits at before its first estimate (None: level, pointing at the task goal;
+    pipeline.safety.ready_pose checks it against the joint limits and the boxes)."""
 
     behaviours: tuple[BehaviourSpec, ...]
     kappa_min: float = Deployment().kappa_min
     kappa_max: float = Deployment().kappa_max
     max_estimate_age_s: float = Deployment().max_estimate_age_s
+    ready_q_rad: tuple[float, float, float] | None = None
 
     @property
     def task_goal(self) -> BehaviourSpec:
@@ -302,11 +307,16 @@ def parse_deployment(doc: Any) -> DeploymentSpec:
     kmin = _number(doc.get("kappa_min", Deployment().kappa_min), "kappa_min", -1.0, 0.0)
     kmax = _number(doc.get("kappa_max", Deployment().kappa_max), "kappa_max", 0.0, 5.0)
     age = _number(doc.get("max_estimate_age_s", Deployment().max_estimate_age_s), "max_estimate_age_s", 0.0, 10.0)
+    ready = doc.get("ready_q_rad")
+    if ready is not None:
+        if not isinstance(ready, list) or len(ready) != 3:
+            raise DeploymentError(f"key 'ready_q_rad': expected [phi, theta, psi] (3 numbers, rad), got {ready!r}")
+        ready = tuple(_number(x, f"ready_q_rad[{i}]", -math.pi, math.pi) for i, x in enumerate(ready))
     for key, typ in (("note", str), ("dpp_version", str), ("evidence", dict)):
         if key in doc and not isinstance(doc[key], typ):
             raise DeploymentError(f"key {key!r}: expected {'an object' if typ is dict else 'a string'}, "
                                   f"got {type_name(doc[key])}")
-    return DeploymentSpec(tuple(out), kmin, kmax, age)
+    return DeploymentSpec(tuple(out), kmin, kmax, age, ready)
 
 
 def load_deployment(text: str) -> tuple[DeploymentSpec, str]:
@@ -325,6 +335,8 @@ def dump_deployment(spec: DeploymentSpec, extra: dict[str, Any] | None = None) -
                            "behaviours": [b.to_dict() for b in spec.behaviours],
                            "kappa_min": spec.kappa_min, "kappa_max": spec.kappa_max,
                            "max_estimate_age_s": spec.max_estimate_age_s}
+    if spec.ready_q_rad is not None:
+        doc["ready_q_rad"] = list(spec.ready_q_rad)
     for key, v in (extra or {}).items():
         if key not in ("note", "evidence", "dpp_version"):
             raise DeploymentError(f"dump_deployment: key {key!r} is unknown; allowed extra keys: note, evidence, "

@@ -39,6 +39,7 @@ from .ferry import ferry_is_safe
 from .modes import PALM, TOSS
 from .obstacles import first_contact, paddle_hits
 from .reach import escaping, time_to_plane
+from .errors import DeploymentError
 from .robot import blade_frame_into
 from .toss import tossed
 
@@ -119,3 +120,25 @@ def choose_safe_behaviour(b, table, dep, phys, robot, limits, boxes, sc) -> int:
         if row.safe == 0 or behaviour_is_safe(b, row, dep, phys, robot, limits, boxes, sc):
             return i
     return -1
+
+
+def ready_pose(ready_q_rad, goal_m, robot, limits: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    """The pose (3,) [rad] the arm waits at before its first estimate: ``ready_q_rad`` (a
+    deployment's declared ready pose) or, when None, the blade level pointing at goal_m
+    (x, y [m]). A declared pose must lie within the joint limits (limits[:3] [rad]) and its
+    paddle (blade and link) must meet none of ``boxes`` (the law's inflated boxes), else a
+    DeploymentError naming the key."""
+    if ready_q_rad is None:
+        return np.array([math.atan2(goal_m[1], goal_m[0]), 0.0, 0.0])
+    q = np.array(ready_q_rad, dtype=np.float64)
+    for j, joint in enumerate(("phi", "theta", "psi")):
+        if not abs(q[j]) <= limits[j]:
+            raise DeploymentError(f"key 'ready_q_rad[{j}]' ({joint}): expected |{joint}| <= {limits[j]:.6g} rad "
+                                  f"(the robot's limit), got {q[j]!r}")
+    F, W = np.empty((3, 3)), np.empty((5, 3))
+    blade_frame_into(q[0], q[1], q[2], F)
+    k = paddle_hits(F[0], F[1], robot.blade_s_min_m, robot.blade_s_max_m, robot.blade_half_width_m, boxes, W)
+    if k >= 0:
+        raise DeploymentError(f"key 'ready_q_rad': the paddle at {q.tolist()} rad meets workspace box {k} "
+                              f"(inflated by {SAFETY_MARGIN_M} m); expected a pose clear of every box")
+    return q

@@ -20,7 +20,7 @@ from pipeline import ferry
 from pipeline.behaviours import behaviour_table
 from pipeline.camera import default_stereo
 from pipeline.controller import deployment_law
-from pipeline.deployment import load_deployment
+from pipeline.deployment import dump_deployment, load_deployment
 from pipeline.errors import DeploymentError
 from pipeline.modes import TOSS
 from pipeline.params import Physics, Robot, config_from_toml
@@ -138,3 +138,44 @@ def test_a_ball_thrown_on_the_far_side_is_ferried_to_rest_at_the_goal_with_perfe
     assert {0, 3} <= used  # the ferry took it across, palm brought it to rest
     imp = concat(segs, "truth_impacts")
     assert imp["pos_m"][0][1] > 0.3  # the first strike on the far side of the beam
+
+
+FAR_READY = load_deployment((ROOT / "fixtures/deployment_ferry_far.json").read_text())[0]
+
+
+def _law(spec, boxes=CFG.workspace.array()):
+    return deployment_law(spec, CFG.deployment, CFG.physics, CFG.robot, boxes=boxes)
+
+
+def test_a_declared_ready_pose_is_where_the_arm_waits_and_is_checked_against_limits_and_boxes():
+    law = _law(FAR_READY)
+    assert law.home_q_rad.tolist() == list(FAR_READY.ready_q_rad) == [0.61, 0.23, 0.0]
+    assert law.new_state()["qr"][0].tolist() == [0.61, 0.23, 0.0]
+    run = EpisodeRunner(CFG, default_stereo(CFG.cameras), law, np.random.default_rng(3), initial=FAR[0])
+    assert run.st["q"][0].tolist() == [0.61, 0.23, 0.0]
+    assert _law(SPEC).home_q_rad.tolist() == [0.0, 0.0, 0.0]  # none declared: level, pointing at the goal
+    assert load_deployment(dump_deployment(FAR_READY))[0] == FAR_READY
+    low = dataclasses.replace(FAR_READY, ready_q_rad=(0.61, 0.05, 0.0))  # the blade in the beam
+    with pytest.raises(DeploymentError, match=r"'ready_q_rad'.*meets workspace box 0"):
+        _law(low)
+    assert _law(low, boxes=None).home_q_rad.tolist() == [0.61, 0.05, 0.0]  # no workspace: clear
+    with pytest.raises(DeploymentError, match=r"'ready_q_rad\[1\]' \(theta\).*limit"):
+        _law(dataclasses.replace(FAR_READY, ready_q_rad=(0.61, 1.0, 0.0)))
+    doc = json.loads((ROOT / "fixtures/deployment_ferry_far.json").read_text())
+    for bad, match in (([0.6, 0.2], r"'ready_q_rad'.*3 numbers"), ([0.6, 4.0, 0.0], r"'ready_q_rad\[1\]'"),
+                       ([0.6, "x", 0.0], r"'ready_q_rad\[1\]'.*number")):
+        doc["ready_q_rad"] = bad
+        with pytest.raises(DeploymentError, match=match):
+            load_deployment(json.dumps(doc))
+
+
+def test_waiting_over_the_far_side_the_ferry_reaches_a_low_throw_that_it_drops_from_the_level_home():
+    b0 = np.array([0.58, 0.417, 0.38, -0.117, -0.079, -0.183])  # falls to the raised blade ~0.2 s after the throw
+    out = {}
+    for name, spec in (("home", SPEC), ("ready", FAR_READY)):
+        run = EpisodeRunner(CFG, default_stereo(CFG.cameras), _law(spec), np.random.default_rng([7, 2]), initial=b0)
+        for _ in run.segments():
+            pass
+        out[name] = (run.result().outcome, run.result().n_impacts)
+    assert out["home"] == ("dropped", 0)  # the observer's first estimate ~0.1 s, then the swing over the beam
+    assert out["ready"][0] == "success"

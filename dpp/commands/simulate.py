@@ -64,7 +64,7 @@ def _read_deployment(cfg, path: str | None):
 
     try:
         doc = read_deployment(path)
-        law = deployment_law(doc.spec, cfg.deployment, cfg.physics, cfg.robot)
+        law = deployment_law(doc.spec, cfg.deployment, cfg.physics, cfg.robot, boxes=cfg.workspace.array())
     except DeploymentError as exc:
         raise ConfigError(str(exc)) from None
     for problem in law.rule.problems:
