@@ -135,8 +135,11 @@ def support_batch(n_probe: int, n_ordinary: int, seed: int) -> None:
     for g, r in f["ratios"].items():
         print(f"  RMSE re-estimate / observer, same samples, {g:12s} ({r['n']:,} samples): position {r['pos']:.2f} "
               f"(goal <= 0.50), velocity {r['vel']:.2f} (goal <= 0.33); 0..100 ms after impacts ({r['n_after']:,}): "
-              f"{r['pos_after']:.2f} / {r['vel_after']:.2f} (goals the same); 0..100 ms before impacts "
+              f"{r['pos_after']:.2f} / {r['vel_after']:.3f} (goals the same); 0..100 ms before impacts "
               f"({r['n_before']:,}): {r['pos_before']:.2f} / {r['vel_before']:.2f}")
+        print(f"    {'':12s} velocity 0..100 ms after: the {r['n_first_ms']:,} samples 0..1 ms after an impact carry "
+              f"{r['vel_after_first_ms_share']:.0%} of its squared error; they alone give a ratio of "
+              f"{r['vel_after_first_ms_floor']:.3f}")
 
 
 def impacts(n: int) -> None:

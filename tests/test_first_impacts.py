@@ -11,7 +11,9 @@ import numpy as np
 import test_reestimate as TR
 from test_support import COLS, episode
 from pipeline import reestimate as rx
-from pipeline.reestimate.liftoff import heard_landing, heard_run, landing_time, liftoff_time
+from pipeline.reestimate.blade import frame_at
+from pipeline.reestimate.liftoff import bounced_in, heard_landing, heard_run, landing_time, liftoff_time
+from pipeline.reestimate.records import Fit
 from pipeline.reestimate.measurements import triangulate_detections
 from pipeline.reestimate.track import Track
 from pipeline.segments import IMPACT_BOUNCE, IMPACT_LIFTOFF
@@ -37,7 +39,8 @@ def test_a_lift_off_by_the_blade_predicts_the_heard_landing():
     show the lift-off (``liftoff_time`` within 2 ms of it) and predict the landing within
     3 ms (``landing_time``); the heard impact is found (a hop inside the contact epoch,
     rejected before), and the states stay within 1 cm of the truth. Before it the blade
-    holds the ball: no lift-off in the first 0.1 s."""
+    holds the ball: no lift-off in the first 0.1 s. Leaving with the blade point's velocity
+    at the lift-off, it did not bounce (``bounced_in``)."""
     ep, est = episode("palm", 20, 404)
     tr = _track(ep)
     ti = ep.truth_impacts
@@ -48,6 +51,10 @@ def test_a_lift_off_by_the_blade_predicts_the_heard_landing():
     got = liftoff_time(tr, s, w, 0.1, 0.2)
     assert abs(got - t_off) < 0.002, (got, t_off)
     assert abs(landing_time(tr, s, w, got) - t1) < 0.003
+    a, lat, n, om = frame_at(tr.tj, tr.q, tr.qd, got)
+    x = s * a + w * lat + tr.r * n
+    lifted = Fit(got, np.concatenate([x, np.cross(om, x)]), np.zeros((6, 6)))
+    assert not bounced_in(tr, lifted, got, 0.0)  # it leaves with the blade: no bounce
     assert heard_landing(tr, s, w, 0.0, 0.1) < 0.0
     assert _found(est, t1)
     err = np.linalg.norm(est.states[COLS[:3]].to_numpy() - ep.truth["pos_m"], axis=1)
@@ -78,3 +85,27 @@ def test_an_impact_heard_just_before_the_first_frame_is_found():
     assert first["source"] == rx.SOURCE_MIC_CONFIRMED and first["t_ns"] < est.t0_ns
     err = np.linalg.norm(est.states[COLS[:3]].to_numpy() - ep.truth["pos_m"], axis=1)
     assert err[:10].max() < 0.02
+
+
+def test_a_ball_that_leaves_the_blade_bouncing_came_in_flying():
+    """Catch probe 77 of seed 505 starts 4.9 cm above the blade, falling, and hits it at
+    53.8 ms (|v_n| 1.18 m/s) after four frames whose blob points lie 0.8-2.4 cm above the
+    blade (depth errors of up to 4.8 cm): they fit the blade as well as an arc, so the
+    first epoch was a rest on the blade, kicked at the heard impact, and the row at t = 0
+    was 5.8 cm from the truth (the one supported row over 5 cm in seed 505's batch). The
+    arc after the impact leaves the blade at 0.82 m/s relative to it, with no lift-off by
+    the blade before: a resting ball cannot (``liftoff.bounced_in``). The four frames are
+    now the flight into the impact (within 4.5 cm; 4.2 cm measured), the impact is found.
+    (A ball lifted off by the blade is no bounce: ``test_a_lift_off_by_the_blade_...``.)"""
+    ep, est = episode("catch", 77, 505)
+    tr = _track(ep)
+    t1 = float(ep.truth_impacts["t_s"][ep.truth_impacts["kind"] == IMPACT_BOUNCE][0])
+    assert _found(est, t1)
+    after = est.epochs[1]
+    assert after.kind == rx.EPOCH_FLIGHT and abs(after.t_start_s - t1) < 0.003
+    assert bounced_in(tr, Fit(after.t_ref_s, after.theta, after.cov), after.t_start_s, 0.0)
+    st = est.states
+    early = st["t_ns"].to_numpy() * 1e-9 < t1
+    assert early.sum() == 4 and (st.loc[early, "epoch_kind"] == "flight").all()
+    err = np.linalg.norm(st[COLS[:3]].to_numpy() - ep.truth["pos_m"], axis=1)
+    assert err[early].max() < 0.045, err[early]

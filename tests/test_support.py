@@ -193,7 +193,10 @@ def batch_figures(batch, seed: int = SEED) -> dict:
     rest on the blade, ``_first_flight_start``), and how many of their microphone events were rejected; RMSE
     ratios re-estimate / observer on the same samples (the observer valid, the state
     supported) overall, 0..100 ms after a true impact and 0..100 ms before one, per group
-    (all, ordinary, probes, probe <behaviour>)."""
+    (all, ordinary, probes, probe <behaviour>); of the velocity's 0..100 ms after window,
+    the share of its squared error in the samples 0..1 ms after an impact and the ratio
+    those samples alone give (every other sample's error zero: the floor of the window's
+    ratio while the impact times are as good as they are)."""
     rows = {k: 0 for k in sup.SUPPORT_KINDS}
     over = {k: 0 for k in sup.SUPPORT_KINDS}
     worst, skipped = 0.0, 0
@@ -234,10 +237,13 @@ def batch_figures(batch, seed: int = SEED) -> dict:
     ratios = {}
     for g, ps in parts.items():
         pe, ve, ope, ove, since, until = (np.concatenate([p[i] for p in ps]) for i in range(6))
-        a, b = since < 0.1, until < 0.1
+        a, b, first_ms = since < 0.1, until < 0.1, since < 0.001
         ratios[g] = {"n": int(len(pe)), "pos": _rms(pe) / _rms(ope), "vel": _rms(ve) / _rms(ove),
                      "n_after": int(a.sum()), "pos_after": _rms(pe[a]) / _rms(ope[a]),
-                     "vel_after": _rms(ve[a]) / _rms(ove[a]), "n_before": int(b.sum()),
+                     "vel_after": _rms(ve[a]) / _rms(ove[a]), "n_first_ms": int(first_ms.sum()),
+                     "vel_after_first_ms_share": float(np.sum(ve[first_ms] ** 2) / np.sum(ve[a] ** 2)),
+                     "vel_after_first_ms_floor": float(np.sqrt(np.sum(ve[first_ms] ** 2) / np.sum(ove[a] ** 2))),
+                     "n_before": int(b.sum()),
                      "pos_before": _rms(pe[b]) / _rms(ope[b]), "vel_before": _rms(ve[b]) / _rms(ove[b])}
     return {"episodes": len(batch), "skipped": skipped, "rows": rows, "over_5cm": over, "worst_supported_m": worst,
             "first_short": (int(np.sum(first[True])), len(first[True])),

@@ -11,8 +11,9 @@ they lie on the blade: the blade hit the resting ball there. The hops after it f
 rule of ``split_hops`` (``hops._accept_hops``). The contact epoch becomes the contact
 before the kick, the hops, and the rest after them (unless the last hop reaches the
 epoch's end); each contact piece keeps at least three frames, or the kick is not taken,
-except at the episode's start, where fewer frames before the kick are the flight into it
-(fitted with the kick's point on the blade as a knot, as ``leadflight`` does).
+except at the episode's start, where fewer frames before the kick, or frames before a first
+hop that bounced off the blade (``liftoff.bounced_in``), are the flight into it (fitted
+with the kick's point on the blade as a knot, as ``leadflight`` does).
 
 Hops of a few millimetres are heard but within the frames' noise, so the frames cannot
 beat the blade by ``hop_evidence_chi2``. Where other evidence says the ball flew
@@ -29,7 +30,7 @@ from __future__ import annotations
 import numpy as np
 
 from .contact import ContactSmoother
-from .liftoff import MAX_HOP_S, heard_landing, heard_run
+from .liftoff import MAX_HOP_S, bounced_in, heard_landing, heard_run
 from .params import EPOCH_CONTACT, EPOCH_FLIGHT, KIND_CONTACT_BEGINS, KIND_HOP, KIND_IMPACT
 from .records import Event, WorkEpoch
 
@@ -74,10 +75,11 @@ def split_kicks(tr, out, region: list, sm: ContactSmoother, a: float, b: float, 
         rest = [j for j in region if t[j] >= hop_t[-1]]
         if not arcs or (not closed and len(rest) < 3):
             continue
-        if len(before) >= 3:
+        if len(before) >= 3 and not (lead and bounced_in(tr, arcs[0].fit, t_m, float(t[lead[0]]))):
             out.epochs[ci] = WorkEpoch(EPOCH_CONTACT, before, smoother=ContactSmoother(tr, before, a, t_m))
         else:
-            # the episode's first frames, too few to rest on the blade: the flight into the kick
+            # the episode's first frames, too few to rest on the blade, or a first hop that
+            # bounced off the blade (``liftoff.bounced_in``): the flight into the kick
             kp, kw = sm.knot(t_m)
             lfit, lw, ok = fit_with_knots(tr, lead, [(t_m, kp, kw)])
             if not ok:

@@ -2,7 +2,7 @@
 event that the frames cannot resolve (``pipeline.reestimate``, used by ``kicks``).
 
 A hop of a few millimetres is within the frames' noise (about 12 mm per point from the
-blobs), yet heard. Two kinds of evidence other than the frames say the ball flew:
+blobs), yet heard. Three kinds of evidence other than the frames say the ball flew:
 
 * **Lift-off by the blade** (``liftoff_time``). A resting ball stays on the blade while the
   blade pushes it, n . (x'' + g z) >= 0 for the blade point x under the ball (the normal
@@ -14,6 +14,13 @@ blobs), yet heard. Two kinds of evidence other than the frames say the ball flew
   measured blade); a heard impact near that landing (within ``mic_match_s`` plus a
   quarter of the predicted flight time, for the error of the lift-off state) is its
   landing.
+* **A bounce** (``bounced_in``). A resting ball leaves the blade only when the blade pulls
+  away from it, and then with the blade point's velocity. An arc that leaves the blade
+  faster than that (relative normal velocity above ``LEAVE_MARGIN_MPS`` plus
+  ``LEAVE_SIGMAS`` of its sigma) with no lift-off before it came in flying and bounced
+  (the impact law: v_n after = -restitution v_n before): the frames before it were a
+  flight, however near the blade their noise puts them (a falling ball's blob points
+  have depth errors of a few cm).
 * **A run of heard impacts** (``heard_run``): an impact followed by at least two more
   within ``MAX_HOP_S`` of each other is a ball bouncing, not a false alarm (at the
   microphone's false-alarm rate, 0.1-0.5 per second, two within 0.3 s of an event are
@@ -24,11 +31,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from .blade import frame_at
+from .blade import frame_at, gap_along
+from .flights import ballistic, state_cov
 from .records import Fit
 
 LIFTOFF_STEP_S = 0.001
 MAX_HOP_S = 0.3   # the longest hop counted as one of a run of bounces (a 11 cm hop)
+LEAVE_MARGIN_MPS = 0.2
+LEAVE_SIGMAS = 3.0
 
 
 def _point(tr, s_m: float, w_m: float, t: float) -> tuple[np.ndarray, np.ndarray]:
@@ -75,6 +85,21 @@ def heard_landing(tr, s_m: float, w_m: float, t0: float, t_m: float) -> float:
     return -1.0
 
 
+def bounced_in(tr, fit, t_ev: float, t_lo: float) -> bool:
+    """The arc ``fit`` leaves the blade at t_ev [s] with a normal velocity relative to the
+    blade above ``LEAVE_MARGIN_MPS`` plus ``LEAVE_SIGMAS`` of its sigma, and the blade
+    never accelerated away from a ball resting under that point in (t_lo, t_ev)
+    (``liftoff_time``): the ball came in flying (module docstring)."""
+    p_imp, v = ballistic(fit.theta, fit.t_ref, t_ev, tr.g)
+    _a, _lat, n, om = frame_at(tr.tj, tr.q, tr.qd, t_ev)
+    vn = float((v - np.cross(om, p_imp - tr.r * n)) @ n)
+    sig = float(np.sqrt(np.sum(n * n * state_cov(fit.cov, fit.t_ref, t_ev)[3:])))
+    if vn <= LEAVE_MARGIN_MPS + LEAVE_SIGMAS * sig:
+        return False
+    _gap, s_m, w_m = gap_along(fit.theta, fit.t_ref, t_ev, tr.g, tr.r, tr.tj, tr.q, tr.qd)
+    return liftoff_time(tr, s_m, w_m, t_lo, t_ev) < 0.0
+
+
 def heard_run(mic: np.ndarray, used: np.ndarray, j: int) -> bool:
     """Microphone event j is followed by at least two unused events, each within
     ``MAX_HOP_S`` of the one before."""
@@ -90,4 +115,5 @@ def heard_run(mic: np.ndarray, used: np.ndarray, j: int) -> bool:
     return False
 
 
-__all__ = ["LIFTOFF_STEP_S", "MAX_HOP_S", "heard_landing", "heard_run", "landing_time", "liftoff_time"]
+__all__ = ["LEAVE_MARGIN_MPS", "LEAVE_SIGMAS", "LIFTOFF_STEP_S", "MAX_HOP_S", "bounced_in", "heard_landing", "heard_run",
+           "landing_time", "liftoff_time"]
