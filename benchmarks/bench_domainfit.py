@@ -9,7 +9,9 @@ probe episodes from ``default_rng([seed, i])`` (every one counted: evidence, or 
 unsafe, lost during the lock-on, never ran, started in its target), the fitted box with its
 evidence (inside, shell, lower bounds; above the goals handed to it, pipeline.domainfit.chain_floor),
 then as many fresh probes (seed + 1000) and the true success of those whose first
-invocation lies inside the fitted box (95 % Wilson interval) against the target. ``--out``
+invocation lies inside the fitted box (95 % Wilson interval) against the target. Place and
+toss are probed from the composite's own handovers (pipeline.domainfit.HANDOVER_LAWS; a
+throw that never reaches the behaviour is counted as never handed over). ``--out``
 writes the deployment with the fitted domains (evidence in the file). Behaviours with an
 unbounded domain are not fitted. The cup task:
 
@@ -63,7 +65,7 @@ def main(argv=None) -> int:
         probes = probe_behaviour(spec, b.name, cfg, args.probes, args.seed)
         drawn = (f"probes {probes.n_drawn}: {len(probes.success)} evidence, {probes.n_unsafe} unsafe starts not run, "
                  f"{probes.n_lockon_lost} lost in the lock-on, {probes.n_never_ran} never ran, "
-                 f"{probes.n_in_target} started in the target")
+                 f"{probes.n_in_target} started in the target, {probes.n_not_handed} never handed over")
         fresh = probe_behaviour(spec, b.name, cfg, args.probes, args.seed + 1000)
         k, n, (lo, hi) = check_domain(fresh, Box(*b.domain.upper()))
         print(f"{b.name}: the deployment's own domain ({_bounds(Box(*b.domain.upper()))}): fresh probes inside "
@@ -86,6 +88,7 @@ def main(argv=None) -> int:
                             "successes_shell": fit.successes_shell, "lcb_shell": fit.lcb_shell,
                             "drawn": probes.n_drawn, "unsafe": probes.n_unsafe, "lockon_lost": probes.n_lockon_lost,
                             "never_ran": probes.n_never_ran, "in_target": probes.n_in_target,
+                            "not_handed": probes.n_not_handed,
                             "fresh_inside": n, "fresh_successes": k}
     if args.out:
         note = (f"domains fitted by benchmarks/bench_domainfit.py from {args.deployment}: {args.probes} probes per "

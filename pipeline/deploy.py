@@ -10,8 +10,12 @@ candidate on fixed throws.
 - ``score(cfg, spec, seed, episodes)``: the candidate in the simulated rig on default throws
   ``default_rng([seed, episode])`` (the same throws for every candidate: paired), noisy
   sensing; the task's success is ``placed`` with a cup in the workspace, else ``success``.
-  ``Score.value`` orders candidates by success first, then time to goal: successes / n plus
-  (1 - median time / timeout) / (n + 1), so no time gain outweighs one more success.
+  ``Score.value`` orders candidates by success first, then time to goal. Two objectives
+  (``OBJECTIVES``): "success-then-time" (the default) is successes / n plus (1 - median
+  time / timeout) / (n + 1), so no time gain outweighs one more success and time only
+  breaks ties; "time-to-goal" is the mean over the throws of 1 - time to goal / timeout, a
+  failure counted as taking the whole timeout (0), so a failure still costs about as much
+  as a whole timeout of time, but time gains at equal success count in full.
 
 - ``fit_domains(spec, cfg, refit)``: the candidate's domains fitted from probe runs of each
   bounded behaviour (pipeline.domainfit, the same rule as bench_domainfit), so a candidate
@@ -144,8 +148,13 @@ def run_throws(cfg: SimConfig, spec: DeploymentSpec, seed: int, episodes: Iterab
     return out
 
 
-def score(cfg: SimConfig, rows: list[tuple[int, str, float]]) -> Score:
-    """The Score of the rows run_throws returned (module docstring)."""
+OBJECTIVES = ("success-then-time", "time-to-goal")
+
+
+def score(cfg: SimConfig, rows: list[tuple[int, str, float]], objective: str = OBJECTIVES[0]) -> Score:
+    """The Score of the rows run_throws returned, its value by ``objective`` (module docstring)."""
+    if objective not in OBJECTIVES:
+        raise DeploymentError(f"deploy: objective expected one of {', '.join(OBJECTIVES)}, got {objective!r}")
     goal = task_success(cfg)
     times = [d for _e, o, d in rows if o == goal]
     n, k = len(rows), len(times)
@@ -153,5 +162,10 @@ def score(cfg: SimConfig, rows: list[tuple[int, str, float]]) -> Score:
     counts: dict[str, int] = {}
     for _e, o, _d in rows:
         counts[o] = counts.get(o, 0) + 1
-    t_frac = (1.0 - med / cfg.episode.timeout_s) if times else 0.0
-    return Score(n, k, med, dict(sorted(counts.items())), k / n + t_frac / (n + 1) if n else math.nan)
+    timeout = cfg.episode.timeout_s
+    if objective == "time-to-goal":
+        value = sum(1.0 - t / timeout for t in times) / n if n else math.nan
+    else:
+        t_frac = (1.0 - med / timeout) if times else 0.0
+        value = k / n + t_frac / (n + 1) if n else math.nan
+    return Score(n, k, med, dict(sorted(counts.items())), value)

@@ -18,6 +18,17 @@ behaviour in priority order whose domain contains its goal; features about that
 behaviour's goal) or, for the task-goal behaviour, when the episode ends in the task's
 outcome (``placed`` with a cup, else ``success``).
 
+The laws of ``HANDOVER_LAWS`` (place and toss) are probed from the states the composite
+hands them, not from a uniform draw about their goal (their uniform starts put a resting
+ball where no blade holds it, or drop it from heights and speeds the composite never hands
+them): probe episode i runs the deployment itself on the default throw default_rng([seed,
+i]), with that behaviour's domain widened to its law's probe preset box (so that it is
+handed states beyond its present domain), until the behaviour first runs; from there on
+the behaviour runs alone (``hand_over``: the observer, the controller's state, the arm and
+the ball as the composite left them) for at most the preset's timeout. Its evidence is the
+truth at that first invocation, its success judged from then on as for every probe; a
+throw the composite never hands to the behaviour is counted (``n_not_handed``).
+
 ``fit_behaviour(probes, shape, cfg, above)`` fits the box of the behaviour's domain shape
 (the bounds its deployment sets: eta alone, or eta, phi and kappa) with pipeline.fit's
 rules: the largest box whose invocations and whose outer shell (and each face of it, for
@@ -67,11 +78,47 @@ class BehaviourProbes:
     n_lockon_lost: int = 0
     n_never_ran: int = 0
     n_in_target: int = 0
+    n_not_handed: int = 0  # handover probes: the composite's throw never reached the behaviour
 
     @property
     def n_drawn(self) -> int:
         """Every episode drawn: the evidence and each count of why not."""
-        return len(self.success) + self.n_unsafe + self.n_lockon_lost + self.n_never_ran + self.n_in_target
+        return (len(self.success) + self.n_unsafe + self.n_lockon_lost + self.n_never_ran + self.n_in_target
+                + self.n_not_handed)
+
+
+#: laws probed from the composite's own handovers (module docstring)
+HANDOVER_LAWS = frozenset({"place", "toss"})
+HANDOVER_SEGMENT_S = 0.01  # the composite's stretches while it is watched for the hand-over [s]
+
+
+def handover_law(spec: DeploymentSpec, name: str, cfg: SimConfig):
+    """The deployment's own law with behaviour ``name``'s domain widened to its law's probe
+    preset box (the features it bounds), and that behaviour's row in it."""
+    row = next(b for b in spec.behaviours if b.name == name)
+    pre = PROBE_PRESETS[row.law]
+    wide = [v if math.isfinite(u) else math.inf
+            for v, u in zip((pre.eta_max_jpkg, pre.phi_max_m, pre.kappa_max_mps), row.domain.upper())]
+    wspec = spec.with_domains({name: Box(*wide)})
+    law = deployment_law(wspec, cfg.deployment, cfg.physics, cfg.robot, boxes=cfg.workspace.array())
+    return law, [b.name for b in law.rule.order].index(name)
+
+
+def hand_over(run: EpisodeRunner, index: int, law, timeout_s: float) -> tuple[list, float]:
+    """Run the composite episode ``run`` until its row ``index`` first runs, then that
+    behaviour alone (``law``, a probe law: EpisodeRunner.hand_to) for at most ``timeout_s``
+    [s] to the episode's end. Returns (every segment, the time [s] of the hand-over's mode
+    sample), the time NaN when the composite never ran that row (then the episode has
+    ended)."""
+    segs = []
+    for seg in run.segments(HANDOVER_SEGMENT_S):
+        segs.append(seg)
+        mine = seg.modes["t_s"][seg.modes["behaviour"] == index]
+        if len(mine):
+            run.hand_to(law, timeout_s)
+            segs.extend(run.segments())
+            return segs, float(mine[0])
+    return segs, math.nan
 
 
 def _features(p, v, goal, g: float) -> np.ndarray:
@@ -100,24 +147,35 @@ def probe_behaviour(spec: DeploymentSpec, name: str, cfg: SimConfig, n: int, see
     done = task_outcome(cfg.workspace.cup is not None)
     sc = np.zeros(1, CONTROL_STATE_DTYPE)[0]
     feats, ok = [], []
-    unsafe = lost = never = in_target = 0
+    unsafe = lost = never = in_target = not_handed = 0
+    handover = row.law in HANDOVER_LAWS
+    if handover:
+        hlaw, hindex = handover_law(spec, name, cfg)
     for ep in range(n):
-        run = EpisodeRunner(pcfg, calib, law, np.random.default_rng([seed, ep]), episode=ep)
-        b0 = run.initial
-        if row.safe and not behaviour_is_safe(b0, safe_row, full.deployment, full.physics, full.robot, full.limits,
-                                              full.boxes, sc):
-            unsafe += 1
-            continue
-        segs = list(run.segments())
+        rng = np.random.default_rng([seed, ep])
+        if handover:  # the default throw, the composite until it hands the ball over
+            run = EpisodeRunner(cfg, calib, hlaw, rng, episode=ep)
+            segs, t0 = hand_over(run, hindex, law, pcfg.probe.timeout_s)
+            if t0 != t0:
+                not_handed += 1
+                continue
+        else:
+            run = EpisodeRunner(pcfg, calib, law, rng, episode=ep)
+            if row.safe and not behaviour_is_safe(run.initial, safe_row, full.deployment, full.physics, full.robot,
+                                                  full.limits, full.boxes, sc):
+                unsafe += 1
+                continue
+            segs = list(run.segments())
         truth = np.concatenate([s.truth for s in segs])
         modes = np.concatenate([s.modes for s in segs])
         outcome = run.result().outcome
-        ran = modes["t_s"][modes["mode"] != HOLD]
-        if len(ran) == 0:
-            lost += int(outcome in LOSS_OUTCOMES)
-            never += int(outcome not in LOSS_OUTCOMES)
-            continue
-        t0 = float(ran[0])
+        if not handover:
+            ran = modes["t_s"][modes["mode"] != HOLD]
+            if len(ran) == 0:
+                lost += int(outcome in LOSS_OUTCOMES)
+                never += int(outcome not in LOSS_OUTCOMES)
+                continue
+            t0 = float(ran[0])
         x0 = np.array([np.interp(t0, truth["t_s"], c) for c in np.hstack((truth["pos_m"], truth["vel_mps"])).T])
         if target is None:
             success = outcome == done
@@ -132,7 +190,7 @@ def probe_behaviour(spec: DeploymentSpec, name: str, cfg: SimConfig, n: int, see
         feats.append(_features(x0[None, :3], x0[None, 3:], row.goal_m, g)[0])
         ok.append(success)
     return BehaviourProbes(name, np.array(feats).reshape(-1, 3), np.array(ok, dtype=bool), unsafe, lost, never,
-                           in_target)
+                           in_target, not_handed)
 
 
 def chain_floor(spec: DeploymentSpec, name: str, cfg: SimConfig) -> tuple[float, float, float]:

@@ -174,6 +174,17 @@ class EpisodeRunner:
         self.law_args = Law(*law.kernel_args())
         self.scratch = new_scratch()
 
+    def hand_to(self, law: ControlLaw, timeout_s: float) -> None:
+        """From the next segment on, the controller runs ``law`` (its table, limits and
+        obstacles) in place of the episode's, with its state, the observer and the ball as
+        they are; the episode now ends ``timeout_s`` [s] from the present at the latest
+        (pipeline.domainfit's handover probes: a behaviour run alone from where the composite
+        handed it the ball)."""
+        self.law = law
+        self.law_args = Law(*law.kernel_args())
+        ep = self.params.ep._replace(timeout_s=min(self.params.ep.timeout_s, float(self.st["t"][0]) + timeout_s))
+        self.params = self.params._replace(ep=ep)
+
     def _exp(self, rate: float) -> float:
         return self.rng.exponential(1.0 / rate) if rate > 0 else math.inf
 

@@ -51,6 +51,32 @@ def test_the_score_puts_one_more_success_before_any_time_gain():
     assert dp.task_success(CFG) == "placed" and dp.task_success(CFG.__class__()) == "success"
 
 
+def test_the_time_to_goal_objective_counts_time_at_equal_success_and_a_failure_as_the_timeout():
+    t = CFG.episode.timeout_s
+    rows = [(0, "placed", 6.0), (1, "placed", 9.0), (2, "dropped", 3.0)]
+    sc = dp.score(CFG, rows, "time-to-goal")
+    assert sc.value == pytest.approx(((1 - 6.0 / t) + (1 - 9.0 / t) + 0.0) / 3)  # by hand
+    assert (sc.successes, sc.median_time_s) == (2, 7.5)  # the same counts as the default objective
+    faster = dp.score(CFG, [(0, "placed", 5.0), (1, "placed", 6.0), (2, "dropped", 3.0)], "time-to-goal")
+    assert faster.value > sc.value
+    # one more success is worth more than any time gain a failure could hide behind
+    more = dp.score(CFG, [(0, "placed", 6.0), (1, "placed", 9.0), (2, "placed", 0.5 * t)], "time-to-goal")
+    assert more.value > faster.value
+    with pytest.raises(DeploymentError, match="objective"):
+        dp.score(CFG, rows, "fastest")
+
+
+def test_a_study_resumes_only_with_its_objective(tmp_path):
+    from pipeline.errors import ConfigError
+
+    deploy(CFG, BASE, tmp_path / "t", trials=1, throws=2, seed=3, objective="time-to-goal")
+    with pytest.raises(ConfigError, match="started with objective = 'time-to-goal', not None"):
+        deploy(CFG, BASE, tmp_path / "t", trials=2, throws=2, seed=3)
+    deploy(CFG, BASE, tmp_path / "d", trials=1, throws=2, seed=3)
+    with pytest.raises(ConfigError, match="started with objective = None, not 'time-to-goal'"):
+        deploy(CFG, BASE, tmp_path / "d", trials=2, throws=2, seed=3, objective="time-to-goal")
+
+
 def test_a_fixed_budget_study_records_every_candidate_and_resumes(tmp_path):
     out = tmp_path / "deploy"
     r = deploy(CFG, BASE, out, trials=2, throws=2, seed=3)
@@ -78,6 +104,19 @@ def test_candidates_score_the_same_on_two_worker_processes(tmp_path):
     cols = ["trial", "n", "successes", "rate", "median_time_s", "value"]
     pd.testing.assert_frame_equal(pd.read_parquet(tmp_path / "one" / CANDIDATES)[cols],
                                   pd.read_parquet(tmp_path / "two" / CANDIDATES)[cols])
+
+
+def test_the_local_ray_gives_the_same_candidates_as_the_local_pool(tmp_path):
+    """dpp deploy's throws as Ray tasks (a local Ray here; a cluster with ray_address) score
+    every candidate exactly as the local process pool does."""
+    pytest.importorskip("ray")
+    pool = deploy(CFG, BASE, tmp_path / "pool", trials=2, throws=4, seed=5, workers=2)
+    ray = deploy(CFG, BASE, tmp_path / "ray", trials=2, throws=4, seed=5, workers=2, executor="ray")
+    assert (pool.best_trial, pool.best_value) == (ray.best_trial, ray.best_value)
+    a, b = (pd.read_parquet(tmp_path / d / CANDIDATES).drop(columns="wall_s") for d in ("pool", "ray"))
+    assert len(a) == 2
+    pd.testing.assert_frame_equal(a, b)
+    assert (tmp_path / "pool" / CHOSEN).read_text() == (tmp_path / "ray" / CHOSEN).read_text()
 
 
 @pytest.mark.parametrize("name,base", [("deployment_searched_plain.json", "deployment_default.json"),

@@ -78,9 +78,101 @@ def test_toss_probes_count_every_episode_and_succeed_when_placed():
     spec, cfg = _cup()
     p = probe_behaviour(spec, "toss", cfg, 12, 2)
     assert p.n_drawn == 12 and p.n_in_target == 0  # the task goal has no handover domain
-    assert p.success.any() and len(p.success) == 12 - p.n_lockon_lost - p.n_never_ran
-    assert np.all(p.features[:, 0] <= 18.0 + 1e-6)  # the toss preset about the launch point
+    assert p.success.any() and len(p.success) == 12 - p.n_lockon_lost - p.n_never_ran - p.n_not_handed
+    # handed over in the toss preset's box about the launch point by the estimate: the
+    # truth there lies within the estimate's error (a few cm on a falling ball) of it
+    assert np.all((p.features < [18.0, 0.12 + 0.05, 0.6 + 0.1]).all(axis=1))
     with pytest.raises(FitError, match="the toss domain"):  # refused in the behaviour's own name
         fit_behaviour(p, domain_shape(spec, "toss"), FitConfig(target=0.9))
     q = probe_behaviour(spec, "place", cfg, 12, 2)
-    assert q.n_drawn == 12 and q.n_in_target > 0  # starts within toss's domain already: set apart
+    assert q.n_drawn == 12 and len(q.success) >= 6
+    assert q.success.mean() >= 0.9  # place carries what the composite hands it to the launch point
+    assert np.all((q.features < [3.0 + 6.0, 0.35 + 0.05, 0.5 + 0.1]).all(axis=1))  # about place's preset box
+
+
+def test_handover_probes_start_where_the_composite_hands_the_ball_over():
+    """Place's handover probes: the evidence of probe i is the true state where the
+    composite (place's domain widened to its probe preset), on default throw i, first runs
+    place: the same as in that composite episode run on its own, without the hand-over."""
+    from pipeline.camera import default_stereo
+    from pipeline.domainfit import _features, handover_law
+    from pipeline.params import PROBE_PRESETS
+    from pipeline.simulator import EpisodeRunner
+
+    spec, cfg = _cup()
+    law, index = handover_law(spec, "place", cfg)
+    assert law.rule.order[index].name == "place"
+    pre = PROBE_PRESETS["place"]
+    assert law.rule.order[index].domain.upper() == (pre.eta_max_jpkg, pre.phi_max_m, pre.kappa_max_mps)
+    p = probe_behaviour(spec, "place", cfg, 4, 6)
+    assert p.n_drawn == 4 and p.n_lockon_lost == p.n_never_ran == p.n_unsafe == 0
+    calib, g, goal = default_stereo(cfg.cameras), cfg.physics.gravity_mps2, (0.8, 0.0, 0.0)
+    expected = []
+    for ep in range(4):  # each composite episode, run to its end as it is
+        run = EpisodeRunner(cfg, calib, law, np.random.default_rng([6, ep]), episode=ep)
+        segs = list(run.segments())
+        modes = np.concatenate([s.modes for s in segs])
+        truth = np.concatenate([s.truth for s in segs])
+        mine = modes[modes["behaviour"] == index]
+        if len(mine) == 0:
+            continue
+        t0 = mine["t_s"][0]
+        x0 = np.array([np.interp(t0, truth["t_s"], c) for c in np.hstack((truth["pos_m"], truth["vel_mps"])).T])
+        expected.append(_features(x0[None, :3], x0[None, 3:], goal, g)[0])
+        assert mine["eta_jpkg"][0] < pre.eta_max_jpkg and mine["phi_m"][0] < pre.phi_max_m  # handed over in the box
+    assert len(expected) == len(p.success) + p.n_in_target >= 3 and p.n_not_handed == 4 - len(expected)
+    if p.n_in_target == 0:
+        assert np.allclose(p.features, np.array(expected), atol=1e-12)
+
+
+def test_hand_to_runs_the_new_law_alone_until_its_timeout():
+    """EpisodeRunner.hand_to: after the hand-over only the probe law's row runs (a probe
+    table has one), and the episode ends by the given timeout at the latest."""
+    from pipeline.camera import default_stereo
+    from pipeline.controller import deployment_law
+    from pipeline.domainfit import hand_over, handover_law
+    from pipeline.features import HOLD
+    from pipeline.simulator import EpisodeRunner
+
+    spec, cfg = _cup()
+    law, index = handover_law(spec, "place", cfg)
+    alone = deployment_law(spec, cfg.deployment, cfg.physics, cfg.robot, probe="place", boxes=cfg.workspace.array())
+    run = EpisodeRunner(cfg, default_stereo(cfg.cameras), law, np.random.default_rng([6, 0]), episode=0)
+    segs, t0 = hand_over(run, index, alone, 0.5)
+    assert t0 == t0
+    modes = np.concatenate([s.modes for s in segs])
+    later = modes[modes["t_s"] > t0 + 0.011]  # after the stretch in which it was handed over
+    assert len(later) and set(later["behaviour"]) <= {0, -1}
+    assert set(later["mode"]) <= {int(alone.rule.table[0]["law"]), HOLD}
+    assert run.result().duration_s <= t0 + 0.01 + 0.5 + 1e-9
+
+
+def test_the_shipped_fitted_cup_deployment_carries_fits_that_pass_above_the_chain():
+    """dpp/defaults/deployment_cup_fitted.json (bench_domainfit --out): every bounded
+    behaviour fitted, its evidence passing the target inside and in the shell with the
+    one-sided Wilson bound it records, its fresh probes at the target, and each domain above
+    the goals handed to it; the laws and set points are the hand-tuned cup deployment's."""
+    import json
+    from pathlib import Path
+
+    from ingest.deployment import read_deployment
+    from pipeline.fitbase import wilson_lower
+
+    fx = Path(__file__).resolve().parent.parent / "fixtures"
+    doc = json.loads((fx / "deployment_cup_fitted.json").read_text())
+    fitted = read_deployment(fx / "deployment_cup_fitted.json").spec
+    spec, cfg = _cup()
+    ev = doc["evidence"]
+    assert set(ev) == {"toss", "place", "palm", "catch"}  # juggle is unbounded
+    for b in fitted.behaviours:
+        hand = next(h for h in spec.behaviours if h.name == b.name)
+        assert dataclasses.replace(b, domain=hand.domain) == hand  # only the domains differ
+        if b.name not in ev:
+            continue
+        e = ev[b.name]
+        for k, n, lcb in ((e["successes"], e["n"], e["lcb"]), (e["successes_shell"], e["n_shell"], e["lcb_shell"])):
+            assert lcb == pytest.approx(float(wilson_lower(np.array([k]), np.array([n]), 0.95)[0]))
+            assert lcb >= 0.9
+        assert e["fresh_successes"] >= 0.9 * e["fresh_inside"] > 0
+        floor = chain_floor(fitted, b.name, cfg)
+        assert all(u > f for u, f in zip(b.domain.upper(), floor))

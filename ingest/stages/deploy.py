@@ -3,8 +3,8 @@
 optuna (a well-kept optimisation library; TPE sampler seeded with --seed) proposes points
 of pipeline.deploy.search_space(base); each candidate (pipeline.deploy.candidate) is scored
 in closed loop on the same --throws default throws (pipeline.deploy.run_throws, the throws
-split over --workers local processes) and its Score.value is maximised (success first, then
-time to goal). The budget is --trials candidates in all: the study lives in
+split over --workers local processes, or over Ray tasks: a local Ray, or a cluster) and its
+Score.value is maximised (success first, then time to goal: pipeline.deploy.OBJECTIVES). The budget is --trials candidates in all: the study lives in
 OUT/study.journal (optuna's JournalStorage, a plain append-only file), so a killed or
 finished search re-run with the same OUT resumes and only runs the trials still missing.
 Writes OUT/candidates.parquet (one row per finished candidate: trial, its parameters, n,
@@ -31,7 +31,7 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from pipeline.deploy import DomainRefit, candidate, fit_domains, run_throws, score, search_space
+from pipeline.deploy import OBJECTIVES, DomainRefit, candidate, fit_domains, run_throws, score, search_space
 from pipeline.deployment import DeploymentSpec, dump_deployment, load_deployment
 from pipeline.errors import ConfigError
 from pipeline.params import SimConfig
@@ -39,7 +39,7 @@ from pipeline.version import __version__
 
 from ingest import atomic
 from ingest.deploystudy import BASE, CANDIDATES, CHOSEN, IMPORTANCE, STUDY
-from ingest.executors import LocalExecutor
+from ingest.executors import make_executor
 
 IMPORTANCE_METHOD = "PED-ANOVA (optuna.importance.PedAnovaImportanceEvaluator)"
 
@@ -61,10 +61,10 @@ def _throws_task(item: tuple) -> list:
     return run_throws(*item)
 
 
-def evaluate_throws(cfg: SimConfig, spec: DeploymentSpec, seed: int, throws: int,
-                    pool: LocalExecutor | None) -> list:
+def evaluate_throws(cfg: SimConfig, spec: DeploymentSpec, seed: int, throws: int, pool) -> list:
     """(episode, outcome, duration) of throws 0..throws-1 under spec, split over ``pool``'s
-    workers (in this process without one), in episode order."""
+    workers (an executor of ingest.executors: LocalExecutor, RayExecutor; in this process
+    without one), in episode order."""
     eps = list(range(throws))
     if pool is None:
         return run_throws(cfg, spec, seed, eps)
@@ -144,13 +144,18 @@ def _write_importance(out: Path, study) -> None:
 
 def deploy(cfg: SimConfig, base: DeploymentSpec, out_dir: str | os.PathLike, trials: int, throws: int,
            seed: int, workers: int = 1, progress: Callable[[int], None] | None = None,
-           refit: DomainRefit | None = None) -> DeployResult:
+           refit: DomainRefit | None = None, objective: str = OBJECTIVES[0], executor: str = "local",
+           ray_address: str | None = None) -> DeployResult:
     """Run (or resume) the search of the module docstring until the study in out_dir has
     ``trials`` finished candidates; returns what it did and the best candidate. ``refit``:
     each candidate's domains fitted from probes before it is scored (pipeline.deploy
-    .fit_domains, in this process), else every candidate keeps the base's domains. A study
-    is resumed only with the base, throws, seed and refit it was started with (ConfigError
-    naming the setting otherwise: its candidates would not be comparable)."""
+    .fit_domains, in this process), else every candidate keeps the base's domains.
+    ``objective``: the Score.value maximised (pipeline.deploy.OBJECTIVES). ``executor``
+    "local" (in this process for one worker, else a spawn process pool) or "ray" (a local
+    Ray with ``workers`` CPUs, or the cluster at ``ray_address`` / RAY_ADDRESS): the same
+    throws, so the same candidates either way. A study is resumed only with the base,
+    throws, seed, refit and objective it was started with (ConfigError naming the setting
+    otherwise: its candidates would not be comparable)."""
     import optuna
     from optuna.storages import JournalStorage
     from optuna.storages.journal import JournalFileBackend
@@ -163,13 +168,15 @@ def deploy(cfg: SimConfig, base: DeploymentSpec, out_dir: str | os.PathLike, tri
                                 sampler=optuna.samplers.TPESampler(seed=seed), load_if_exists=True)
     settings = {"base_sha256": hashlib.sha256(dump_deployment(base).encode()).hexdigest(), "throws": throws,
                 "seed": seed, "refit": dataclasses.asdict(refit) if refit is not None else None}
+    if objective != OBJECTIVES[0]:  # studies begun before objectives existed resume as they were
+        settings["objective"] = objective
     kept = study.user_attrs.get("settings")
     if kept is None and not study.trials:
         study.set_user_attr("settings", settings)
     elif kept is not None and kept != settings:
-        key = next(k for k in settings if kept.get(k) != settings[k])
+        key = next(k for k in (*settings, *kept) if kept.get(k) != settings.get(k))
         raise ConfigError(f"{out / STUDY}: the study was started with {key} = {kept.get(key)!r}, not "
-                          f"{settings[key]!r}; resume it with the same settings or choose a new --out")
+                          f"{settings.get(key)!r}; resume it with the same settings or choose a new --out")
     space = search_space(base)
     if not study.trials:  # the base deployment is the first candidate (when its values lie in the ranges)
         first = {k: getattr(next(b for b in base.behaviours if b.name == k.split(".")[0]), k.split(".")[1])
@@ -178,7 +185,8 @@ def deploy(cfg: SimConfig, base: DeploymentSpec, out_dir: str | os.PathLike, tri
             study.enqueue_trial(first)
     t0 = time.perf_counter()
     ran = 0
-    pool = LocalExecutor(workers) if workers > 1 else None  # spawn processes, as every dpp pool
+    # spawn processes, as every dpp pool, or Ray tasks; one local worker: this process
+    pool = make_executor(executor, workers, ray_address) if executor != "local" or workers > 1 else None
     try:
         while sum(t.state.name == "COMPLETE" for t in study.trials) < trials:
             trial = study.ask()
@@ -190,7 +198,7 @@ def deploy(cfg: SimConfig, base: DeploymentSpec, out_dir: str | os.PathLike, tri
                 trial.set_user_attr("domains", what)
                 trial.set_user_attr("domains_fitted", sum(v == "fitted" for v in what.values()))
             trial.set_user_attr("spec_json", dump_deployment(spec))
-            sc = score(cfg, evaluate_throws(cfg, spec, seed, throws, pool))
+            sc = score(cfg, evaluate_throws(cfg, spec, seed, throws, pool), objective)
             for key, v in (("n", sc.n), ("successes", sc.successes), ("rate", sc.rate),
                            ("median_time_s", sc.median_time_s), ("wall_s", time.perf_counter() - t1)):
                 trial.set_user_attr(key, v)
