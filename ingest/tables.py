@@ -19,6 +19,7 @@ from __future__ import annotations
 import json
 from typing import Any
 
+import numpy as np
 import pyarrow as pa
 
 from pipeline.columns import STATE_COLUMNS, VARIANCE_COLUMNS
@@ -365,6 +366,29 @@ def derived_table(table: str, frames: list) -> pa.Table:
     return pa.Table.from_pandas(df[list(sch.names)], schema=sch, preserve_index=False)
 
 
+def derived_arrays(table: str, columns: dict, rows: int) -> pa.Table:
+    """``derived_table`` from arrays: ``columns`` maps every column of the registered
+    schema of ``table`` to an array of ``rows`` values or to one value for every row (e.g.
+    the run_id of a per-run part); no pandas in between, the same values (NaN stored as
+    null, as ``derived_table`` does) and the same ValueError for a column missing or not
+    registered."""
+    sch = derived_schema(table)
+    missing = [n for n in sch.names if n not in columns]
+    extra = [c for c in columns if c not in sch.names]
+    if missing or extra:
+        raise ValueError(f"derived table {table}: expected the columns of ingest.tables ({', '.join(sch.names)}); "
+                         f"missing {missing or 'none'}, not registered {extra or 'none'}")
+    arrays = []
+    for f in sch:
+        v = columns[f.name]
+        if np.ndim(v) == 0 and not isinstance(v, (list, np.ndarray)):
+            arrays.append(pa.array([v], type=f.type).take(pa.array(np.zeros(rows, np.int64))) if rows else
+                          pa.array([], type=f.type))
+        else:
+            arrays.append(pa.array(v, type=f.type, from_pandas=True))  # NaN -> null, as from pandas
+    return pa.Table.from_arrays(arrays, schema=sch)
+
+
 def run_kind(config_json: Any, source: Any = "sim") -> str:
     """The kind of a run from its row of ``runs``: 'throws' for ordinary runs, 'probe
     <behaviour>' for probe experiments (the recorded configuration's probe_behaviour), with
@@ -393,5 +417,6 @@ def run_deployment(metadata_json: Any) -> str:
 
 
 __all__ = ["COLUMN_UNITS", "DERIVED", "FINITE", "FINITE_WHERE", "FLOAT32_COLUMNS", "parquet_options", "SCHEMA_VERSION",
-           "SIM_ONLY", "TABLES", "UNITS", "column_unit", "columns", "derived_schema", "derived_table", "describe",
+           "SIM_ONLY", "TABLES", "UNITS", "column_unit", "columns", "derived_arrays", "derived_schema", "derived_table",
+           "describe",
            "run_deployment", "run_kind", "run_kinds", "schema"]

@@ -59,6 +59,7 @@ import numpy as np
 import pandas as pd
 
 from . import reestimate as rx
+from . import relabelstates as rs
 from .columns import RowArrays, column
 from .composition import SwitchingRule
 from .configcheck import Range, check, positive
@@ -159,10 +160,11 @@ REQUIRED_MODES_COLUMNS = ModeSamples.columns()
 
 
 def check_tables(modes: pd.DataFrame, states: pd.DataFrame, impacts: pd.DataFrame) -> None:
-    """RelabelError naming the table and the columns it lacks."""
+    """RelabelError naming the table and the columns it lacks (of those relabelling reads;
+    the states' ``support`` is checked by ``support.supported_mask``)."""
     for name, df, cols in (("modes", modes, REQUIRED_MODES_COLUMNS),
-                           ("states", states, rx.STATES_COLUMNS),
-                           ("impacts_reestimated", impacts, rx.IMPACTS_COLUMNS)):
+                           ("states", states, rx.StateArrays.columns()),
+                           ("impacts_reestimated", impacts, rx.EventArrays.columns())):
         missing = [c for c in cols if c not in df.columns]
         if missing:
             raise RelabelError(f"{name} table: missing column(s) {', '.join(missing)}")
@@ -201,47 +203,91 @@ def relabel_arrays(modes: ModeSamples, states: rx.StateArrays, supported: np.nda
     Returns the columns of the per-sample table (RELABEL_COLUMNS) and the summary."""
     if len(modes.t_ns) == 0:
         raise RelabelError("modes table: no samples to relabel")
+    zero = (np.zeros(len(modes.t_ns), np.int64), np.zeros(len(states.t_ns), np.int64),
+            np.zeros(len(impacts.t_ns), np.int64))
+    columns, summaries = relabel_run(modes, zero[0], states, zero[1], supported, impacts, zero[2], deployment,
+                                     physics, thresholds, params, rule)
+    del columns["episode"]
+    return columns, {k: int(v[0]) for k, v in summaries.items() if k != "episode"}
+
+
+def relabel_run(modes: ModeSamples, mode_episode: np.ndarray, states: rx.StateArrays, state_episode: np.ndarray,
+                supported: np.ndarray, impacts: rx.EventArrays, impact_episode: np.ndarray,
+                deployment: Deployment = Deployment(), physics: Physics = Physics(),
+                thresholds: Thresholds | None = None, params: RelabelConfig = RelabelConfig(),
+                rule: SwitchingRule | None = None) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """``relabel_arrays`` over every episode of a run in one pass (vectorised over the
+    whole tables, ``relabelstates.Packing``): each array comes with the episode of each
+    of its rows (``mode_episode`` (n,) etc.); the episodes relabelled are those with mode
+    samples. Returns the per-sample columns (RELABEL_COLUMNS and ``episode``; by episode,
+    then time) and the summaries (one entry per episode, ``episode`` and the counts of
+    ``relabel_arrays``' summary), identical to relabelling each episode alone."""
     p = params
-    if np.any(np.diff(modes.t_ns) < 0):
-        modes = modes.take(np.argsort(modes.t_ns, kind="stable"))
-    states, impacts = _supported_only(states, supported, impacts)
-    g = physics.gravity_mps2
-    goal = (deployment.goal_x_m, deployment.goal_y_m, deployment.goal_z_m)
-    t = modes.t_ns
-    n = len(t)
-    rec_keys = modes.keys
     if thresholds is not None:
         from .composition import validate_thresholds
         validate_thresholds(thresholds)
+    if rule is not None and not isinstance(rule, SwitchingRule):
+        raise RelabelError(f"rule: expected a composition.SwitchingRule, got {type(rule).__name__}")
+    try:
+        pk = rs.Packing.of([(mode_episode, modes.t_ns), (state_episode, states.t_ns),
+                            (impact_episode, impacts.t_ns)], [states.epoch, impacts.epoch_before, impacts.epoch_after])
+    except rs.TooLong as exc:  # tens of thousands of episodes: in two halves
+        eps = np.unique(mode_episode)
+        if len(eps) < 2:
+            raise RelabelError(f"episode {eps[0] if len(eps) else '?'}: {exc}") from None
+        halves = []
+        for h in (eps[:len(eps) // 2], eps[len(eps) // 2:]):
+            m, s_, i = np.isin(mode_episode, h), np.isin(state_episode, h), np.isin(impact_episode, h)
+            halves.append(relabel_run(modes.take(m), mode_episode[m], states.take(s_), state_episode[s_], supported[s_],
+                                      impacts.take(i), impact_episode[i], deployment, physics, thresholds, params,
+                                      rule))
+        return tuple({k: np.concatenate([h[j][k] for h in halves]) for k in halves[0][j]} for j in (0, 1))
+    t_all = pk.times(mode_episode, modes.t_ns)
+    order = np.argsort(t_all, kind="stable")
+    modes, t = modes.take(order), t_all[order]
+    win = pk.window(t)
+    st, ev = pk.pack(states, state_episode, impacts, impact_episode)
+    st, ev = _supported_only(st, supported, ev)
+    g = physics.gravity_mps2
+    goal = (deployment.goal_x_m, deployment.goal_y_m, deployment.goal_z_m)
+    n = len(t)
+    rec_keys = modes.keys
+    if thresholds is not None:
         keys = np.tile(np.array([float(x) for x in thresholds], dtype=np.float64), (n, 1))
     else:
         keys = rec_keys
-    if rule is not None and not isinstance(rule, SwitchingRule):
-        raise RelabelError(f"rule: expected a composition.SwitchingRule, got {type(rule).__name__}")
     tables = RuleTables(deployment, physics, None if rule is None else (rule.bounds, rule.modes))
     online = modes.mode
     F_on = modes.features
 
-    spans, S, V, ep = _states_at_samples(states, impacts, t, g, p)
+    spans = rs.spans_of(st, ev, pk)
+    S, V, ep = rs.states_at_samples(st, spans, t, g, int(round(p.extrapolate_s * 1e9)), pk)
     F, sF = _features(S, V, goal, g)
     floors = np.array([p.eta_floor_jpkg, p.phi_floor_m, p.kappa_floor_mps])
     half = np.maximum(p.n_sigma * np.nan_to_num(sF, nan=0.0), floors)
     mask = support_masks(F - half, F + half, keys, tables)
     if spans is not None:
-        _add_other_sides(mask, states, spans, t, ep, keys, tables, goal, g, floors, p)
+        sel, other_ep = rs.other_sides(spans, t, ep, p.n_sigma, p.time_floor_s, pk)
+        if len(sel):
+            S2, V2, _ = rx.states_at(st, spans, t[sel], g, epoch=other_ep)
+            F2, sF2 = _features(S2, V2, goal, g)
+            h2 = np.maximum(p.n_sigma * np.nan_to_num(sF2, nan=0.0), floors)
+            np.bitwise_or.at(mask, sel, support_masks(F2 - h2, F2 + h2, keys[sel], tables))
     relabel = rule_modes(F, keys, tables)
     has_est = np.all(np.isfinite(F), axis=1)
     agree = has_est & (((mask >> np.clip(online, 0, 62)) & 1) == 1) & (online != HOLD)
     exact = relabel == online
 
     cause, window = _causes(agree, has_est, online, mask, t, F, F_on, keys, rec_keys, tables, thresholds, p)
-    switched, to_hold, spurious = _switches(modes.switched, online, window)
+    first = np.concatenate([[True], win[1:] != win[:-1]])
+    switched, to_hold, spurious = _switches(modes.switched, online, window, first)
     rel_valid = relabel >= 0
-    rel_switches = int(np.sum((relabel[1:] != relabel[:-1]) & rel_valid[1:] & rel_valid[:-1]))
+    rel_switch = np.concatenate([[False], (relabel[1:] != relabel[:-1]) & rel_valid[1:] & rel_valid[:-1]]) & ~first
 
+    episode = pk.episodes[win]
     columns = {
-        "t_ns": t, "online_mode": online, "relabel_mode": relabel, "agree": agree, "exact": exact,
-        "ambiguous": popcount(mask) > 1, "cause": cause.astype(str),
+        "episode": episode, "t_ns": modes.t_ns, "online_mode": online, "relabel_mode": relabel, "agree": agree,
+        "exact": exact, "ambiguous": popcount(mask) > 1, "cause": cause.astype(str),
         "online_switch": switched, "spurious": spurious,
         "eta_online_jpkg": F_on[:, 0], "phi_online_m": F_on[:, 1], "kappa_online_mps": F_on[:, 2],
         "eta_jpkg": F[:, 0], "phi_m": F[:, 1], "kappa_mps": F[:, 2],
@@ -249,14 +295,20 @@ def relabel_arrays(modes: ModeSamples, states: rx.StateArrays, supported: np.nda
         "support": mask, "k1_jpkg": keys[:, 0], "k2_m": keys[:, 1], "k3_mps": keys[:, 2],
         "k4_jpkg": keys[:, 3],
     }
-    summary: dict[str, Any] = {
-        "samples": n, "agree": int(agree.sum()), "exact": int(exact.sum()),
-        "online_switches": int(switched.sum()), "spurious_switches": int(spurious.sum()),
-        "hold_switches": int(to_hold.sum()), "relabel_switches": rel_switches,
+    ranks, r = np.unique(win, return_inverse=True)
+    k = len(ranks)
+
+    def count(x: np.ndarray) -> np.ndarray:
+        return np.bincount(r, weights=None if x is None else x.astype(np.int64), minlength=k).astype(np.int64)
+
+    summaries: dict[str, np.ndarray] = {
+        "episode": pk.episodes[ranks], "samples": count(None), "agree": count(agree), "exact": count(exact),
+        "online_switches": count(switched), "spurious_switches": count(spurious), "hold_switches": count(to_hold),
+        "relabel_switches": count(rel_switch),
     }
     for c in CAUSES[1:]:
-        summary[f"cause_{c}"] = int(np.sum(cause == c))
-    return columns, summary
+        summaries[f"cause_{c}"] = count(cause == c)
+    return columns, summaries
 
 
 def _supported_only(states: rx.StateArrays, supported: np.ndarray, impacts: rx.EventArrays):
@@ -267,57 +319,6 @@ def _supported_only(states: rx.StateArrays, supported: np.ndarray, impacts: rx.E
     if len(gone) and len(impacts.t_ns):
         impacts = impacts.take(np.flatnonzero(~np.isin(impacts.epoch_after, gone)))  # nor carried from their start
     return kept, impacts
-
-
-def _states_at_samples(states: rx.StateArrays, impacts: rx.EventArrays, t: np.ndarray, g: float,
-                       p: RelabelConfig):
-    """The re-estimated state at each sample time t (n,): (epoch spans or None without an
-    epoch, states (n, 6), variances (n, 6), epoch (n,)); NaN and -1 where none."""
-    n = len(t)
-    if not (len(states.t_ns) and (states.epoch >= 0).any()):
-        return None, np.full((n, 6), np.nan), np.full((n, 6), np.nan), np.full(n, -1, dtype=np.int64)
-    spans = rx.epoch_spans(states, impacts)
-    # samples just outside the first or last epoch (within extrapolate_s) belong to it
-    ext = int(round(p.extrapolate_s * 1e9))
-    first, last = int(np.argmin(spans.start_ns)), int(np.argmax(spans.end_ns))
-    ep0 = np.full(n, -1, dtype=np.int64)
-    for e, a, b in zip(spans.epoch, spans.start_ns, spans.end_ns):
-        ep0[(t >= a) & (t <= b) & (ep0 < 0)] = e
-    ep0[(ep0 < 0) & (t < spans.start_ns[first]) & (t >= spans.start_ns[first] - ext)] = spans.epoch[first]
-    ep0[(ep0 < 0) & (t > spans.end_ns[last]) & (t <= spans.end_ns[last] + ext)] = spans.epoch[last]
-    S, V, ep = rx.states_at(states, spans, t, g, epoch=ep0)
-    # a sample further than extrapolate_s from every used state has none (the fit is
-    # not carried across states the re-estimate marks unsupported)
-    tk = np.sort(states.t_ns)
-    j = np.clip(np.searchsorted(tk, t), 1, max(len(tk) - 1, 1))
-    near = np.minimum(np.abs(t - tk[j - 1]), np.abs(tk[np.minimum(j, len(tk) - 1)] - t))
-    far = near > ext
-    S[far], V[far], ep[far] = np.nan, np.nan, -1
-    return spans, S, V, ep
-
-
-def _add_other_sides(mask: np.ndarray, states: rx.StateArrays, spans: rx.EpochSpans, t: np.ndarray,
-                     ep: np.ndarray, keys: np.ndarray, tables: RuleTables, goal, g: float, floors: np.ndarray,
-                     p: RelabelConfig) -> None:
-    """Near a boundary the state of the other side counts too: OR its support into mask
-    (in place; one query for all of them)."""
-    sels, others = [], []
-    for i_e in range(len(spans.epoch)):
-        for tb, sg, other in ((spans.start_ns[i_e], spans.start_sigma_s[i_e], i_e - 1),
-                              (spans.end_ns[i_e], spans.end_sigma_s[i_e], i_e + 1)):
-            if other < 0 or other >= len(spans.epoch) or not sg > 0:
-                continue
-            w = p.n_sigma * sg + p.time_floor_s
-            sel = np.flatnonzero((np.abs(t - tb) * 1e-9 <= w) & (ep == spans.epoch[i_e]))
-            if len(sel):
-                sels.append(sel)
-                others.append(np.full(len(sel), spans.epoch[other], dtype=np.int64))
-    if sels:
-        sel, other_ep = np.concatenate(sels), np.concatenate(others)
-        S2, V2, _ = rx.states_at(states, spans, t[sel], g, epoch=other_ep)
-        F2, sF2 = _features(S2, V2, goal, g)
-        h2 = np.maximum(p.n_sigma * np.nan_to_num(sF2, nan=0.0), floors)
-        np.bitwise_or.at(mask, sel, support_masks(F2 - h2, F2 + h2, keys[sel], tables))
 
 
 def _causes(agree, has_est, online, mask, t, F, F_on, keys, rec_keys, tables: RuleTables,
@@ -346,18 +347,20 @@ def _causes(agree, has_est, online, mask, t, F, F_on, keys, rec_keys, tables: Ru
 
 
 
-def _switches(recorded: np.ndarray, online: np.ndarray, window: np.ndarray):
+def _switches(recorded: np.ndarray, online: np.ndarray, window: np.ndarray, first: np.ndarray):
     """Online switches (recorded or a change of mode), those to or from hold, and the
-    spurious ones: to a behaviour in the support at no sample of its latency window."""
+    spurious ones: to a behaviour in the support at no sample of its latency window.
+    first (n,): the first sample of each episode (no switch there; hold before it)."""
     switched = recorded.copy()
     prev = np.concatenate([[HOLD], online[:-1]])
+    prev[first] = HOLD
     switched |= online != prev
-    switched[0] = False
+    switched[first] = False
     to_hold = switched & ((online == HOLD) | (prev == HOLD))
     spurious = switched & ~to_hold & ((window >> np.clip(online, 0, 62)) & 1 == 0)
     return switched, to_hold, spurious
 
 
 __all__ = ["CAUSES", "RELABEL_COLUMNS", "RelabelError", "RelabelConfig", "EpisodeRelabel", "ModeSamples", "check_tables",
-           "relabel_arrays", "relabel_episode"]
+           "relabel_arrays", "relabel_episode", "relabel_run"]
 

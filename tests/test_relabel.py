@@ -212,3 +212,48 @@ def test_bad_tables_raise():
     from pipeline.errors import ThresholdsError
     with pytest.raises(ThresholdsError):
         rl.relabel_episode(m, est.states, est.impacts, thresholds=Thresholds(k1_jpkg=-1.0))
+
+
+def test_a_whole_run_in_one_pass_equals_each_episode_alone(monkeypatch):
+    """relabel_run (the packed pass of dpp relabel) over several episodes gives, row for
+    row and count for count, what relabel_arrays gives for each episode alone. The
+    episodes all start at t = 0 here, so their times overlap completely: nothing may
+    reach from one episode into another (epoch spans, nearest states, latency windows,
+    the other side of an impact, the first sample's switch). One episode's states are
+    all unsupported, so it has no estimate; one has mode samples only in the second half
+    of its states. Runs too long for one packed time line are relabelled in halves, with
+    the same result."""
+    from pipeline import reestimate as rx
+    from pipeline.support import supported_mask
+
+    parts, alone = [], []
+    for k, e in enumerate((0, 3, 5, 7)):
+        ep, est = simulate(e, CFG), estimate(e, CFG)
+        m, s, i = modes_table(ep), est.states.copy(), est.impacts
+        if k == 1:
+            s["support"] = "extrapolated"
+        if k == 2:
+            m = m.iloc[len(m) // 2:]
+        parts.append((e, m, s, i))
+        cols, summary = rl.relabel_arrays(rl.ModeSamples.of(m), rx.StateArrays.of(s), supported_mask(s),
+                                          rx.EventArrays.of(i), CFG.deployment, CFG.physics)
+        alone.append((e, pd.DataFrame(cols), summary))
+    cat = [pd.concat([x[j].assign(episode=np.int64(x[0])) for x in parts], ignore_index=True) for j in (1, 2, 3)]
+    M, S, E = cat
+    args = (rl.ModeSamples.of(M), M["episode"].to_numpy(), rx.StateArrays.of(S), S["episode"].to_numpy(),
+            supported_mask(S), rx.EventArrays.of(E), E["episode"].to_numpy(), CFG.deployment, CFG.physics)
+    cols, counts = rl.relabel_run(*args)
+    got = pd.DataFrame(cols)
+    import pipeline.relabelstates as rs
+    monkeypatch.setattr(rs, "_EXACT_NS", 2 * 80_000_000_000)  # two episodes of < 20 s per packing
+    cols2, counts2 = rl.relabel_run(*args)
+    pd.testing.assert_frame_equal(pd.DataFrame(cols2), got)
+    assert all((counts2[k] == counts[k]).all() for k in counts)
+    want = pd.concat([t.assign(episode=np.int64(e)) for e, t, _ in alone], ignore_index=True)[list(got.columns)]
+    pd.testing.assert_frame_equal(got, want)
+    assert list(counts["episode"]) == [e for e, _, _ in alone]
+    for j, (_e, _t, summary) in enumerate(alone):
+        assert {k: int(v[j]) for k, v in counts.items() if k != "episode"} == summary
+    # not vacuous: episodes with estimates, switches and disagreements, and one without any
+    assert (got.loc[got["episode"] == 3, "cause"] == "no_estimate").all()
+    assert (got["relabel_mode"] >= 0).mean() > 0.5 and sum(s["online_switches"] for *_, s in alone) > 4

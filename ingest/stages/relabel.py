@@ -45,13 +45,6 @@ class RelabelTask(RunTask):
     thresholds: ThresholdsFile | None = None
 
 
-def _positions_by_episode(df: pd.DataFrame) -> dict[int, np.ndarray]:
-    """The row positions of each episode of ``df``, grouped once."""
-    if not len(df):
-        return {}
-    return {int(k): v for k, v in df.groupby("episode", sort=True).indices.items()}
-
-
 def relabel_run(task: RelabelTask) -> RunResult:
     """Relabel one run; never raises for a bad run."""
     return guarded(_relabel, task)
@@ -96,47 +89,50 @@ def _relabel(task: RelabelTask, res: RunResult) -> None:
             part_current(ds, "relabel_episodes", run_id, inputs, parameters):
         res.status = SKIPPED
         return
-    states = ds.load("states", runs=run_id)
-    impacts = ds.load("impacts_reestimated", runs=run_id)
-    modes = ds.load("modes", runs=run_id)
+    # only the columns relabelling reads (pipeline.relabel.check_tables names any missing)
+    states = ds.load("states", runs=run_id,
+                     columns=_present("states", ("episode", "support") + rx.StateArrays.columns()))
+    impacts = ds.load("impacts_reestimated", runs=run_id,
+                      columns=_present("impacts_reestimated", ("episode",) + rx.EventArrays.columns()))
+    modes = ds.load("modes", runs=run_id, columns=("episode",) + rl.REQUIRED_MODES_COLUMNS)
     rule_only = len(modes) == 0
     if rule_only:  # no online modes (a ROS 2 rig without a mode topic): the rule's choice only
         modes, res.note = _rule_only_modes(states, thresholds, row)
-    # the columns are taken once per run and sliced per episode (no pandas per episode)
+    # the whole run in one pass (pipeline.relabel.relabel_run): the episodes with both
+    # mode samples and re-estimated states
     rl.check_tables(modes, states, impacts)
-    M, S, E = rl.ModeSamples.of(modes), rx.StateArrays.of(states), rx.EventArrays.of(impacts)
+    m_ep, s_ep, i_ep = (df["episode"].to_numpy(np.int64) for df in (modes, states, impacts))
+    use = np.isin(m_ep, s_ep)
+    M, S, E = rl.ModeSamples.of(modes).take(use), rx.StateArrays.of(states), rx.EventArrays.of(impacts)
     supported = supported_mask(states, params.extrapolated)
-    m_by, s_by, i_by = (_positions_by_episode(df) for df in (modes, states, impacts))
-    none = np.zeros(0, dtype=np.int64)
-    tables, summaries = [], []
-    for ep in sorted(set(m_by) & set(s_by)):
-        rows = s_by[ep]
-        try:
-            cols, summary = rl.relabel_arrays(M.take(m_by[ep]), S.take(rows), supported[rows],
-                                              E.take(i_by.get(ep, none)), cfg.deployment, cfg.physics,
-                                              thresholds, params, rule)
-        except rl.RelabelError as exc:
-            res.skip_episode(ep, str(exc))
-            continue
-        t = pd.DataFrame(cols)
+    cols: dict = {"episode": np.zeros(0, np.int64)}
+    counts: dict = {"episode": np.zeros(0, np.int64)}
+    if use.any():
+        cols, counts = rl.relabel_run(M, m_ep[use], S, s_ep, supported, E, i_ep, cfg.deployment, cfg.physics,
+                                      thresholds, params, rule)
         if rule_only:
-            t, summary = _without_online(t, summary)
-        t.insert(0, "episode", np.int64(ep))
-        t.insert(0, "run_id", run_id)
-        tables.append(t)
-        summaries.append({"run_id": run_id, "episode": ep, **summary})
+            cols, counts = _without_online(cols, counts)
+    done = counts["episode"]
     prov = {"inputs": inputs, "parameters": parameters}
-    ds.write_derived("relabel", tb.derived_table("relabel", tables), prov, part=run_id)
-    ds.write_derived("relabel_episodes", tb.derived_table("relabel_episodes", [pd.DataFrame(summaries)]), prov,
-                     part=run_id)
-    res.episodes = len(tables)
-    if rule_only and tables:
-        chosen = pd.concat(tables)["relabel_mode"].to_numpy()
-        counts = ", ".join(f"{n} {int(np.count_nonzero(chosen == i))}" for i, n in enumerate(BEHAVIOURS))
-        res.note += f"; the rule chooses: {counts}, none {int(np.count_nonzero(chosen < 0))} of {chosen.size} states"
+    for name, c in (("relabel", cols), ("relabel_episodes", counts)):
+        n = len(c["episode"])
+        table = tb.derived_arrays(name, {"run_id": run_id, **c}, n) if n else tb.derived_table(name, [])
+        ds.write_derived(name, table, prov, part=run_id)
+    res.episodes = len(done)
+    if rule_only and len(done):
+        chosen = cols["relabel_mode"]
+        chose = ", ".join(f"{n} {int(np.count_nonzero(chosen == i))}" for i, n in enumerate(BEHAVIOURS))
+        res.note += f"; the rule chooses: {chose}, none {int(np.count_nonzero(chosen < 0))} of {chosen.size} states"
     dur = ds.episodes(runs=run_id, columns=["episode", "duration_s"])
-    res.simulated_s = float(dur[dur["episode"].isin([s_["episode"] for s_ in summaries])]["duration_s"].sum())
+    res.simulated_s = float(dur[dur["episode"].isin(done)]["duration_s"].sum())
     res.status = OK
+
+
+def _present(table: str, wanted: tuple[str, ...]) -> list[str]:
+    """The columns of ``wanted`` that the derived table's registered schema has (the
+    check of the tables names any other that relabelling needs)."""
+    names = set(tb.derived_schema(table).names)
+    return [c for c in wanted if c in names]
 
 
 def _rule_only_modes(states: pd.DataFrame, thresholds: Thresholds | None, row: dict) -> tuple[pd.DataFrame, str]:
@@ -166,18 +162,16 @@ def _rule_only_modes(states: pd.DataFrame, thresholds: Thresholds | None, row: d
     return modes, note
 
 
-def _without_online(t: pd.DataFrame, summary: dict) -> tuple[pd.DataFrame, dict]:
+def _without_online(cols: dict, counts: dict) -> tuple[dict, dict]:
     """A rule-only relabel: the columns that compare with the online mode blanked, the
     counts that do null (not available)."""
-    t = t.copy()
-    t["online_mode"] = -1
-    t["agree"] = False
-    t["exact"] = False
-    t["cause"] = "no_online_mode"
-    t["online_switch"] = False
-    t["spurious"] = False
-    summary = {k: (v if k in ("samples", "relabel_switches") else None) for k, v in summary.items()}
-    return t, summary
+    n = len(cols["episode"])
+    cols = {**cols, "online_mode": np.full(n, -1, np.int64), "agree": np.zeros(n, bool), "exact": np.zeros(n, bool),
+            "cause": "no_online_mode", "online_switch": np.zeros(n, bool), "spurious": np.zeros(n, bool)}
+    k = len(counts["episode"])
+    counts = {c: (v if c in ("episode", "samples", "relabel_switches") else np.full(k, None, dtype=object))
+              for c, v in counts.items()}
+    return cols, counts
 
 
 def relabel_dataset(path: str | os.PathLike, runs: list[str] | None = None, *, thresholds_path: str | None = None,

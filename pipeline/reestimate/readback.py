@@ -117,39 +117,68 @@ def states_at(states: "pd.DataFrame | StateArrays", spans: EpochSpans, t_ns: np.
     epoch = np.asarray(epoch, dtype=np.int64)
     arr = states if isinstance(states, StateArrays) else StateArrays.of(states)
     S, Vv, T, E = arr.S, arr.V, arr.t_ns, arr.epoch
-    where = {int(e): i for i, e in enumerate(spans.epoch)}
     g = gravity_mps2
-    for e in np.unique(epoch[epoch >= 0]):
-        q = np.flatnonzero(epoch == e)
-        rows = np.flatnonzero(E == e)
+    m = len(spans.epoch)
+    i_e = np.full(n, -1, dtype=np.int64)  # each query's span (-1: its epoch has none)
+    if m:
+        pos = np.minimum(np.searchsorted(spans.epoch, epoch), m - 1)
+        i_e = np.where((epoch >= 0) & (spans.epoch[pos] == epoch), pos, -1)
+    # the rows of each query's epoch: r_order[lo:hi] (in index order)
+    r_order = np.argsort(E, kind="stable")
+    T_by, E_by = T[r_order], E[r_order]
+    lo, hi = np.searchsorted(E_by, epoch, "left"), np.searchsorted(E_by, epoch, "right")
+    has_rows = (epoch >= 0) & (hi > lo)
+
+    def ballistic(q: np.ndarray, s0: np.ndarray, dt: np.ndarray) -> None:
+        out[q, :3] = s0[:, :3] + s0[:, 3:] * dt[:, None]
+        out[q, 2] -= 0.5 * g * dt ** 2
+        out[q, 3:] = s0[:, 3:]
+        out[q, 5] -= g * dt
+
+    # an epoch without rows: carried from its start state
+    q = np.flatnonzero((epoch >= 0) & ~has_rows & (i_e >= 0))
+    q = q[np.all(np.isfinite(spans.start_state[i_e[q]]), axis=1)]
+    ballistic(q, spans.start_state[i_e[q]], (t_ns[q] - spans.start_ns[i_e[q]]).astype(np.float64) * 1e-9)
+    var[q] = 0.0
+    # a flight epoch: propagated from its nearest row; with every epoch's rows in time
+    # order one after another (the usual case) one search serves all, else per epoch
+    flight = has_rows.copy()
+    if m:
+        flight &= (i_e < 0) | (spans.kind[np.maximum(i_e, 0)] == EPOCH_FLIGHT)
+    q = np.flatnonzero(flight)
+    if len(q) and not np.all(np.diff(T_by) >= 0):
+        for e in np.unique(epoch[q]):
+            qe = q[epoch[q] == e]
+            k = _nearest_rows(T_by[lo[qe[0]]:hi[qe[0]]], t_ns[qe])
+            _flight_at(out, var, qe, r_order[lo[qe[0]] + k], t_ns, T, S, Vv, ballistic)
+    elif len(q):
+        n_rows = hi[q] - lo[q]
+        j = np.clip(np.searchsorted(T_by, t_ns[q], "left") - lo[q], 0, n_rows - 1)
+        jm = np.clip(j - 1, 0, n_rows - 1)
         tq = t_ns[q]
-        i_e = where.get(int(e), -1)
-        if len(rows) == 0:
-            if i_e < 0 or not np.all(np.isfinite(spans.start_state[i_e])):
-                continue
-            s0 = spans.start_state[i_e]
-            dt = (tq - spans.start_ns[i_e]).astype(np.float64) * 1e-9
-            out[q, :3] = s0[:3] + s0[3:] * dt[:, None]
-            out[q, 2] -= 0.5 * g * dt ** 2
-            out[q, 3:] = s0[3:]
-            out[q, 5] -= g * dt
-            var[q] = 0.0
-            continue
-        tr_ = T[rows]
-        if i_e < 0 or spans.kind[i_e] == EPOCH_FLIGHT:
-            j = np.clip(np.searchsorted(tr_, tq), 0, len(rows) - 1)
-            jm = np.clip(j - 1, 0, len(rows) - 1)
-            near = np.where(np.abs(tr_[jm] - tq) < np.abs(tr_[j] - tq), jm, j)
-            k = rows[near]
-            dt = (tq - T[k]).astype(np.float64) * 1e-9
-            out[q, :3] = S[k, :3] + S[k, 3:] * dt[:, None]
-            out[q, 2] -= 0.5 * g * dt ** 2
-            out[q, 3:] = S[k, 3:]
-            out[q, 5] -= g * dt
-            var[q] = Vv[k]
-        else:
-            for c in range(6):
-                out[q, c] = np.interp(tq, tr_, S[rows, c])
-                var[q, c] = np.interp(tq, tr_, Vv[rows, c])
+        near = np.where(np.abs(T_by[lo[q] + jm] - tq) < np.abs(T_by[lo[q] + j] - tq), jm, j)
+        _flight_at(out, var, q, r_order[lo[q] + near], t_ns, T, S, Vv, ballistic)
+    # a contact epoch: interpolated between its bracketing rows
+    q = np.flatnonzero(has_rows & ~flight)
+    for e in np.unique(epoch[q]):
+        qe = q[epoch[q] == e]
+        rows = r_order[lo[qe[0]]:hi[qe[0]]]
+        tq, tr_ = t_ns[qe], T[rows]
+        for c in range(6):
+            out[qe, c] = np.interp(tq, tr_, S[rows, c])
+            var[qe, c] = np.interp(tq, tr_, Vv[rows, c])
     return out, var, epoch
+
+
+def _nearest_rows(tr_: np.ndarray, tq: np.ndarray) -> np.ndarray:
+    """Index into the sorted times tr_ of the nearest to each tq (the later on a tie)."""
+    j = np.clip(np.searchsorted(tr_, tq), 0, len(tr_) - 1)
+    jm = np.clip(j - 1, 0, len(tr_) - 1)
+    return np.where(np.abs(tr_[jm] - tq) < np.abs(tr_[j] - tq), jm, j)
+
+
+def _flight_at(out, var, q, k, t_ns, T, S, Vv, ballistic) -> None:
+    """The queries q propagated ballistically from the rows k."""
+    ballistic(q, S[k], (t_ns[q] - T[k]).astype(np.float64) * 1e-9)
+    var[q] = Vv[k]
 
