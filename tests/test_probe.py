@@ -82,3 +82,13 @@ def test_probe_low_energy_states_start_resting_on_the_blade():
         else:
             assert b[2] >= cfg.deployment.goal_z_m + r - 1e-12
     assert n_rest > 0
+
+
+def test_a_catch_probe_summary_says_why_its_success_rate_is_zero(tmp_path, capsys):
+    """A catch probe never brings the ball to rest, so its success rate is 0; the summary
+    says so and how dpp fit scores it instead (a palm probe's summary does not)."""
+    for b, said in (("catch", True), ("palm", False)):
+        assert main(["simulate", "--probe", b, "--episodes", "1", "--seed", "9", "--out", str(tmp_path / b),
+                     "--no-frames"]) == 0
+        out = capsys.readouterr().out
+        assert ("which catch alone never does" in out) is said and ("next behaviour's domain" in out) is said

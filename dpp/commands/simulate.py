@@ -114,6 +114,10 @@ def cmd_simulate(args) -> int:
         print(f"    {key.replace(':', ' on '):<30} {n}")
     print(f"success rate {d['success_rate']:.3f} (95 % interval {lo:.3f}-{hi:.3f}); "
           f"median time to rest {d['median_time_to_rest_s']:.2f} s")
+    if d["probe"] and d["probe"] != "palm":
+        # a probe runs one behaviour everywhere: only palm brings a ball to rest
+        print(f"  (success here is the ball at rest at the goal, which {d['probe']} alone never does; "
+              f"dpp fit scores its invocations by reaching the next behaviour's domain)")
     kept = f" ({d['resumed_files']} kept from the interrupted run)" if d.get("resumed_files") else ""
     print(f"recordings: {len(d['files'])} file(s){kept} in {d['out_dir']}  (inspect one: dpp info FILE)")
     return 0
