@@ -29,7 +29,7 @@ from .deployment import DeploymentSpec, default_deployment
 from .errors import StateError
 from .behaviours import behaviour_reference_into, follow_through_rate, follow_through_tau, row_mode
 from .features import HOLD, MODE_NAMES, features
-from .ferry import leaving, lift_clear
+from .ferry import keep_clear, leaving
 from .params import Deployment, Physics, Robot, Thresholds
 from .safety import choose_safe_behaviour, ready_pose, safety_boxes
 from .thresholdsfile import (FORMAT, OPTIONAL_KEYS, THRESHOLD_KEYS, VERSION, dump_thresholds,  # noqa: F401
@@ -154,7 +154,8 @@ def control_step(cst, t_ns: int, estimate_t_ns: int, b, valid: bool, dep, phys, 
        clear of the boxes (safety.choose_safe_behaviour) runs (HOLD when none does);
     2. HOLD keeps the last commanded reference with zero rate; a behaviour runs its mirror
        law, smoothed by the follow-through generator (a toss that coasts carries the last
-       reference on at its rate);
+       reference on at its rate); the reference of a ferry or safe row is then kept clear
+       of the boxes, lifted before it swings (ferry.keep_clear);
     3. clip_reference, the one clipping rule.
     Writes cst[0].mode (the behaviour's law), .behaviour (its row, -1 for HOLD), .hold,
     .feat (about the task goal; NaN when b is not valid), .qr, .qdr. Returns STEP_OK,
@@ -185,14 +186,18 @@ def control_step(cst, t_ns: int, estimate_t_ns: int, b, valid: bool, dep, phys, 
         for j in range(3):
             cs.qdr[j] = 0.0
     else:
+        for j in range(3):
+            cs.sq[j] = cs.qr[j]  # the previous commanded reference (sq: scratch of the safe test, done)
         if behaviour_reference_into(table[row], b, dep, phys, robot, limits, boxes, cs.qr, cs.qdr, cs.m, cs.md):
             for j in range(3):  # the law coasts: the reference carries on at its rate
                 cs.qr[j] += cs.qdr[j] * dt
             cs.have_m = 0  # the next law step restarts its follow-through from here
         else:
             follow_through(cs, follow_through_tau(table[row], robot), dt, follow_through_rate(table[row], robot))
-            if table[row].ferry == 1:
-                lift_clear(cs.qr, cs.qdr, table[row].lift_rad, robot, limits, boxes, cs.sw)
+            if table[row].ferry == 1 or table[row].safe == 1:  # no safe row commands its blade into a box
+                fy = table[row].ferry == 1
+                keep_clear(cs.qr, cs.qdr, cs.sq, table[row].lift_rad if fy else 0.0, dt, fy, robot, limits, boxes,
+                           cs.sw)
     clip_reference(cs.qr, cs.qdr, limits)
     cs.mode = mode
     cs.behaviour = row

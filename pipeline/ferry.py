@@ -35,6 +35,14 @@ ball state b (6,) [m, m/s] and the workspace boxes at every control step (never 
    LAG_S back and forward at its rate, meets no box, plus ``lift_rad``. So while the
    reference swings the blade from the far side to the receive pose, the blade passes over
    the beam and comes down once it is clear.
+   4b. **Lift before the swing** (``keep_clear``, the control step's use of it, for a ferry
+   row and for every safe row, the latter without lift_rad): when the lift was needed, the
+   commanded reference moves from the previous step's by at most the joint rate limit per
+   joint (a safe row's blade is not raised, only kept from sinking into a box: it must not
+   be driven up into its ball), and its yaw and roll wait while the paddle at the new yaw and the rising elevation
+   would meet a box; so a switch (to a ferry from a low blade near the beam, or from a
+   ferry over the beam to a juggle) raises the blade before it swings, and no safe row
+   commands its blade into a box.
 5. **Letting the ball leave** (``leaving``, in the control step): while a ball is over the
    blade, less than SEPARATION_M above its plane and moving away from it, the commanded
    reference of a ferry row holds still (zero rate), so that neither the strike's ramp nor
@@ -197,6 +205,40 @@ def lift_clear(qr, qdr, lift_rad: float, robot, limits, boxes, W) -> bool:
     qr[1] = min(need, th_max)
     if qdr[1] < 0.0:
         qdr[1] = 0.0
+    return True
+
+
+@njit(cache=True)
+def keep_clear(qr, qdr, prev, lift_rad: float, dt: float, rise: bool, robot, limits, boxes, W) -> bool:
+    """Lift before the swing (module docstring, step 4b): ``lift_clear`` of the commanded
+    reference qr, qdr (lift_rad above the clearance); when it had to lift, the elevation is
+    that lifted one when ``rise`` (a ferry), else (a mirror law, whose blade must not be
+    driven up into its ball) the commanded one but not below the lower of the lifted one and
+    prev's (the blade does not sink into a box); then the reference moves from prev (3,),
+    the previous step's commanded reference [rad], by at most the joint rate limit times dt
+    [s] per joint (a path the servo can follow), and the yaw and roll stay at prev's while
+    the paddle at the new yaw, or LAG_S ahead along its rate, and the new elevation would
+    meet a box: the blade rises first. Returns True when lift_clear lifted."""
+    cmd = qr[1]
+    if not lift_clear(qr, qdr, lift_rad, robot, limits, boxes, W):
+        return False
+    if not rise:
+        qr[1] = max(cmd, min(prev[1], qr[1]))
+        if qr[1] != cmd:
+            qdr[1] = 0.0
+    step = limits[3] * dt
+    for j in range(3):
+        d = qr[j] - prev[j]
+        if d > step:
+            qr[j] = prev[j] + step
+            qdr[j] = limits[3]
+        elif d < -step:
+            qr[j] = prev[j] - step
+            qdr[j] = -limits[3]
+    if not (paddle_clear(qr[0], qr[1], qr[2], robot, boxes, W)
+            and paddle_clear(qr[0] + qdr[0] * LAG_S, qr[1], qr[2], robot, boxes, W)):
+        qr[0], qr[2] = prev[0], prev[2]
+        qdr[0], qdr[2] = 0.0, 0.0
     return True
 
 

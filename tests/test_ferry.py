@@ -179,3 +179,34 @@ def test_waiting_over_the_far_side_the_ferry_reaches_a_low_throw_that_it_drops_f
         out[name] = (run.result().outcome, run.result().n_impacts)
     assert out["home"] == ("dropped", 0)  # the observer's first estimate ~0.1 s, then the swing over the beam
     assert out["ready"][0] == "success"
+
+
+def test_keep_clear_lifts_before_it_swings_and_moves_no_faster_than_the_joints():
+    W, dt, vmax = np.empty((16, 3)), 1e-3, LIMITS[3]
+    prev = np.array([0.113, -0.116, 0.004])  # a juggle's low blade beside the beam (clear)
+    assert ferry.paddle_clear(*prev, ROBOT, BOXES, W)
+    qr, qdr = np.array([0.5, -0.1, 0.0]), np.array([10.0, 0.0, 0.0])  # commanded into the beam, far side
+    assert not ferry.paddle_clear(*qr, ROBOT, BOXES, W)
+    assert ferry.keep_clear(qr, qdr, prev, 0.03, dt, True, ROBOT, LIMITS, BOXES, W)
+    assert qr[1] == pytest.approx(prev[1] + vmax * dt)  # the blade rises at the joint limit ...
+    assert qr[0] == prev[0] and qdr[0] == 0.0           # ... and the yaw waits
+    rng = np.random.default_rng(14)
+    moved = 0
+    for _ in range(2000):
+        prev = np.array([rng.uniform(-0.2, 1.0), rng.uniform(-0.2, 0.5), rng.uniform(-0.3, 0.3)])
+        if not ferry.paddle_clear(*prev, ROBOT, BOXES, W):
+            continue
+        qr = prev + rng.normal(0.0, 0.05, 3)
+        qdr = rng.normal(0.0, 5.0, 3)
+        cmd = qr.copy()
+        rise = bool(rng.integers(2))
+        if not ferry.keep_clear(qr, qdr, prev, 0.0, dt, rise, ROBOT, LIMITS, BOXES, W):
+            assert qr.tolist() == cmd.tolist()  # a clear command is left alone
+            continue
+        assert np.all(np.abs(qr - prev) <= vmax * dt + 1e-12)
+        if not rise:
+            assert qr[1] <= max(cmd[1], prev[1]) + 1e-12  # a mirror law's blade is never raised into its ball
+        if qr[0] != prev[0]:
+            moved += 1
+            assert ferry.paddle_clear(qr[0], qr[1], qr[2], ROBOT, BOXES, W)  # it swings only where it is clear
+    assert moved > 10
