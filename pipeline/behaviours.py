@@ -22,6 +22,7 @@ import numpy as np
 from numba import njit
 
 from .features import HOLD, features
+from .bat import bat_reference_into
 from .ferry import ferry_reference_into
 from .mirror import mirror_law_into
 from .modes import PALM, PLACE, TOSS
@@ -47,6 +48,7 @@ BEHAVIOUR_DTYPE = np.dtype([
     ("pop_mps", "f8"),         # toss: the blade's normal speed that pops a resting ball [m/s]
     ("ferry", "i8"),           # 1: the ferry law (pipeline.ferry; law is then TOSS, its recorded mode)
     ("lift_rad", "f8"),        # ferry: elevation kept above the boxes' clearance [rad]
+    ("bat", "i8"),             # 1: the bat law (pipeline.bat; law is then TOSS, its recorded mode)
 ])
 
 
@@ -74,6 +76,7 @@ def behaviour_table(order: Sequence, probe: bool = False) -> np.ndarray:
         t[i]["pop_mps"] = b.pop_mps
         t[i]["ferry"] = int(b.law == "ferry")
         t[i]["lift_rad"] = b.lift_rad
+        t[i]["bat"] = int(b.law == "bat")
     t.flags.writeable = False
     return t
 
@@ -99,7 +102,12 @@ def behaviour_reference_into(row, b, dep, phys, robot, limits, boxes, q_now, qd_
     the row's goal (the goal itself when nearer); toss: pipeline.toss's strike into the cup,
     which reads the current reference q_now, qd_now (3,) [rad, rad/s] and returns True when
     it coasts (the reference carries on at its rate; pipeline.toss); ferry: pipeline.ferry's
-    strikes over the boxes (m, 6) within the joint limits (4,). False for all but the toss."""
+    strikes over the boxes (m, 6) within the joint limits (4,); bat: pipeline.bat's strike back
+    to the row's goal, achievable from q_now. False for all but the toss."""
+    if row.bat == 1:
+        bat_reference_into(b, row, phys, robot, limits, follow_through_rate(row, robot), q_now, qd_now, np.empty(3),
+                           np.empty(14), q, qd)
+        return False
     if row.ferry == 1:
         ferry_reference_into(b, row, phys, robot, limits, boxes, np.empty(14), np.empty((10, 3)), q, qd)
         return False

@@ -30,12 +30,16 @@ moving goal's lead [m]); toss: ``apex_m`` (the arc's apex above the strike [m]),
 (pipeline.ferry: bats the ball over the workspace boxes onto ``target_m`` [m] from a raised
 blade, then strikes it on the goal side towards ``goal_m`` on an arc of apex ``apex_m``):
 ``apex_m``, ``target_m``, ``lead_s`` (its strikes' ramp [s]), optional ``lift_rad``
-(elevation kept above the boxes' clearance, default 0.05 rad); recorded as mode toss; optional
+(elevation kept above the boxes' clearance, default 0.05 rad); recorded as mode toss; bat
+(pipeline.bat: strikes the ball back onto an arc that lands on ``goal_m``, its apex ``apex_m``
+above the strike or the first achievable of the apexes it tries, and braking a ball on the
+blade with the palm law's ``kp_radpm``, ``kd_radspm``): ``apex_m`` (> 0), ``kp_radpm``,
+``kd_radspm``, optional ``lead_s``, ``pop_mps``; recorded as mode toss; optional
 ``follow_through_tau_s`` (default: the robot's), ``follow_through_rate_radps`` (the
 offset's fastest fade, default: the robot's), ``task_goal`` (false; exactly one
 behaviour has it, and its goal point is the task's goal), ``safe`` (false; true: the
-safe-domain rule of pipeline.safety applies), ``contain`` (false; true for a juggle or
-catch: a containing behaviour, which runs first, before the backchained order, whenever
+safe-domain rule of pipeline.safety applies), ``contain`` (false; true for a juggle,
+catch or bat: a containing behaviour, which runs first, before the backchained order, whenever
 the ball is escaping the reach, pipeline.reach; ``reach_margin_m``, default 0.05, how far
 inside the reach boundary it takes over), ``domain`` (strict upper bounds ``eta_jpkg``,
 ``phi_m``, ``kappa_mps`` about the behaviour's own goal; a missing bound is unbounded).
@@ -71,7 +75,8 @@ _LAW_KEYS = {"juggle": (("kp_radpm", "kd_radspm", "apex_m", "kappa1_kgpj"), ()),
              "palm": (("kp_radpm", "kd_radspm"), ()),
              "place": (("kp_radpm", "kd_radspm"), ("step_m",)),
              "toss": (("apex_m", "target_m"), ("lead_s", "radius_m", "pop_mps")),
-             "ferry": (("apex_m", "target_m", "lead_s"), ("lift_rad",))}
+             "ferry": (("apex_m", "target_m", "lead_s"), ("lift_rad",)),
+             "bat": (("apex_m", "kp_radpm", "kd_radspm"), ("lead_s", "pop_mps"))}
 _LAW_ALL = ("kp_radpm", "kd_radspm", "apex_m", "kappa1_kgpj", "step_m", "target_m", "lead_s", "radius_m", "pop_mps",
             "lift_rad")
 _OPTIONAL = ("follow_through_tau_s", "follow_through_rate_radps", "task_goal", "safe", "contain", "reach_margin_m", "domain")
@@ -119,9 +124,9 @@ class BehaviourSpec:
     def top_z_m(self, phys: Physics) -> float:
         """Height [m] of the ball centre at the top of the goal orbit: the apex plus the ball
         radius for juggle and catch (they regulate the ball's lowest point) and ferry (its
-        receive arc's apex towards its goal), the radius for palm (the ball at rest on the
+        receive arc's apex towards its goal) and bat (its arc's nominal apex), the radius for palm (the ball at rest on the
         level blade)."""
-        return self.apex_m + phys.ball_radius_m if self.law in ("juggle", "catch", "ferry") else phys.ball_radius_m
+        return self.apex_m + phys.ball_radius_m if self.law in ("juggle", "catch", "ferry", "bat") else phys.ball_radius_m
 
     def to_dict(self) -> dict[str, Any]:
         d: dict[str, Any] = {"name": self.name, "law": self.law, "goal_m": list(self.goal_m)}
@@ -253,6 +258,8 @@ def _behaviour(d: Any, where: str) -> BehaviourSpec:
             raise DeploymentError(f"key '{where}.{key}' ({name}) is unknown for a {law} behaviour; its law keys: "
                                   f"{', '.join(required + optional)}")
     goal = _vec3(d["goal_m"], f"{where}.goal_m", name)
+    if law == "bat":
+        _number(d["apex_m"], f"{where}.apex_m", positive=True)
     kw: dict[str, Any] = {}
     for key, lo, hi in (("kp_radpm", 0.0, 100.0), ("kd_radspm", 0.0, 100.0), ("apex_m", 0.0, 5.0),
                         ("kappa1_kgpj", 0.0, 10.0), ("step_m", 1e-3, 1.0), ("lead_s", 1e-3, 1.0), ("radius_m", 1e-3, 1.0), ("pop_mps", 0.1, 10.0),
@@ -297,8 +304,8 @@ def parse_deployment(doc: Any) -> DeploymentSpec:
         if n in names[:i]:
             raise DeploymentError(f"key 'behaviours[{i}].name': expected a unique name, got {n!r} twice")
     for i, b in enumerate(out):
-        if b.contain and (b.law not in ("juggle", "catch") or b.task_goal):
-            raise DeploymentError(f"key 'behaviours[{i}].contain' ({b.name}): expected a juggle or catch behaviour "
+        if b.contain and (b.law not in ("juggle", "catch", "bat") or b.task_goal):
+            raise DeploymentError(f"key 'behaviours[{i}].contain' ({b.name}): expected a juggle, catch or bat behaviour "
                                   f"without the task goal, got a {b.law}{' with the task goal' if b.task_goal else ''}")
     tasks = [b.name for b in out if b.task_goal]
     if len(tasks) != 1:

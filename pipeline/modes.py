@@ -15,9 +15,13 @@ Mode.__doc__ = "A controller mode; ``Mode(code)`` of a recorded code, ``Mode.PAL
 JUGGLE, CATCH, PALM, HOLD, TOSS, PLACE = (int(m) for m in Mode)
 BEHAVIOURS = MODE_NAMES[:3]  # the modes that are behaviours of the palm/catch/juggle composition (hold is not)
 # every law a deployment's behaviour can run: those three, tossing into the cup (pipeline.toss)
-# and placing (palm towards a moving goal), ferrying over an obstacle; a law's code is its recorded mode
-LAWS = BEHAVIOURS + MODE_NAMES[4:] + ("ferry",)
-# the recorded mode of each law: its own code, except ferry (pipeline.ferry, a strike law), recorded as toss
-LAW_MODES = {**{name: MODE_NAMES.index(name) for name in LAWS[:-1]}, "ferry": MODE_NAMES.index("toss")}
+# and placing (palm towards a moving goal), ferrying over an obstacle, batting an escaping ball back
+# (pipeline.bat); a law's code is its recorded mode
+STRIKE_LAWS = ("ferry", "bat")
+LAWS = BEHAVIOURS + MODE_NAMES[4:] + STRIKE_LAWS
+# the recorded mode of each law: its own code, except the strike laws ferry (pipeline.ferry) and bat
+# (pipeline.bat), recorded as toss
+LAW_MODES = {**{name: MODE_NAMES.index(name) for name in LAWS if name not in STRIKE_LAWS},
+             **{name: MODE_NAMES.index("toss") for name in STRIKE_LAWS}}
 
-__all__ = ["BEHAVIOURS", "CATCH", "HOLD", "JUGGLE", "LAWS", "LAW_MODES", "MODE_NAMES", "Mode", "PALM", "PLACE", "TOSS"]
+__all__ = ["BEHAVIOURS", "CATCH", "HOLD", "JUGGLE", "LAWS", "LAW_MODES", "MODE_NAMES", "Mode", "PALM", "PLACE", "STRIKE_LAWS", "TOSS"]

@@ -105,17 +105,20 @@ def behaviour_is_safe(b, row, dep, phys, robot, limits, boxes, sc) -> bool:
 @njit(cache=True)
 def choose_safe_behaviour(b, table, dep, phys, robot, limits, boxes, sc) -> int:
     """THE switching rule of a deployment: the row of the first behaviour (priority order)
-    that is a toss whose aim b's flight falls into (pipeline.toss.tossed), or whose domain contains b, for a containing behaviour whose test reach.escaping holds
-    (the ball's next impact, or the one after, out of reach), and for a safe behaviour
-    that passes behaviour_is_safe; -1 (HOLD) for none."""
+    that is a toss whose aim b's flight falls into (pipeline.toss.tossed), or whose domain
+    contains b, for a containing behaviour whose test reach.escaping holds (the ball's next
+    impact, or the one after it, on a flight to the apex of the behaviour the chain would
+    run, ``chain_apex``, out of reach), and for a safe behaviour that passes
+    behaviour_is_safe; -1 (HOLD) for none."""
     g = phys.gravity_mps2
     for i in range(table.shape[0]):
         row = table[i]
-        if row.law == TOSS and row.ferry == 0 and tossed(b, row.target_m, row.radius_m, g):
+        if row.law == TOSS and row.ferry == 0 and row.bat == 0 and tossed(b, row.target_m, row.radius_m, g):
             return i  # on its way into the cup: the toss lets it go, nothing else may touch it
         if not in_domain(b, row, g):
             continue
-        if row.contain == 1 and not escaping(b, row.apex_m, robot, g, phys.ball_radius_m, row.reach_margin_m):
+        if row.contain == 1 and not escaping(b, chain_apex(b, table, row.apex_m, g), robot, g, phys.ball_radius_m,
+                                             row.reach_margin_m):
             continue
         if row.safe == 0 or behaviour_is_safe(b, row, dep, phys, robot, limits, boxes, sc):
             return i
@@ -142,3 +145,17 @@ def ready_pose(ready_q_rad, goal_m, robot, limits: np.ndarray, boxes: np.ndarray
         raise DeploymentError(f"key 'ready_q_rad': the paddle at {q.tolist()} rad meets workspace box {k} "
                               f"(inflated by {SAFETY_MARGIN_M} m); expected a pose clear of every box")
     return q
+
+
+@njit(cache=True)
+def chain_apex(b, table, own_apex_m: float, g: float) -> float:
+    """The apex [m] of the flight after the next impact that the containment test predicts:
+    the set-point apex of the behaviour the chain would run on b (the first row that is not
+    a containing one whose domain contains b), or the containing row's own own_apex_m when
+    that is higher or none does (palm's is 0: a palmed ball is followed for as long as the
+    containing law's flight)."""
+    for i in range(table.shape[0]):
+        row = table[i]
+        if row.contain == 0 and in_domain(b, row, g):
+            return max(row.apex_m, own_apex_m)
+    return own_apex_m

@@ -93,7 +93,7 @@ def test_ferry_brings_the_ball_home_through_every_behaviour():
     (lambda d: d.update(extra=1), "key 'extra' is unknown"),
     (lambda d: d["behaviours"][0].pop("apex_m"), r"key 'behaviours\[0\].apex_m' \(juggle_far\) is missing"),
     (lambda d: d["behaviours"][3].update(apex_m=0.1), r"'behaviours\[3\].apex_m' \(palm\) is unknown"),
-    (lambda d: d["behaviours"][1].update(law="bat"), r"'behaviours\[1\].law' \(juggle\): expected one of"),
+    (lambda d: d["behaviours"][1].update(law="swat"), r"'behaviours\[1\].law' \(juggle\): expected one of"),
     (lambda d: d["behaviours"][1].update(name="palm"), "unique name, got 'palm' twice"),
     (lambda d: d["behaviours"][1].update(task_goal=True), "exactly one behaviour with the task goal, got 2"),
     (lambda d: d["behaviours"][1]["domain"].update(phi_m=-1), r"'behaviours\[1\].domain.phi_m': expected a positive"),

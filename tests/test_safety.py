@@ -128,7 +128,7 @@ def test_containing_behaviour_runs_first_and_only_when_escaping():
 def test_contain_is_refused_on_palm_and_margin_only_with_contain():
     doc = json.loads(open("fixtures/deployment_default.json").read())
     doc["behaviours"][0]["contain"] = True
-    with pytest.raises(DeploymentError, match=r"behaviours\[0\].contain' \(palm\): expected a juggle or catch"):
+    with pytest.raises(DeploymentError, match=r"behaviours\[0\].contain' \(palm\): expected a juggle, catch or bat"):
         load_deployment(json.dumps(doc))
     doc = json.loads(open("fixtures/deployment_default.json").read())
     doc["behaviours"][2]["reach_margin_m"] = 0.1

@@ -1,0 +1,131 @@
+"""The containing law bat (issue 14 item 4): strike an escaping ball back to the goal.
+
+Closed forms: the planned strike's outgoing arc lands on the goal (restitution and the
+ballistic arc, pipeline.toss's plan); the achievability test against the blade's ends and
+the joint rate limit; a ball on the blade is braked by the palm law, not struck; the
+containment test follows the flight of the behaviour the chain would run; a ball poked
+outward off a palm is brought back to rest at the goal with perfect sensing.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pipeline import bat
+from pipeline.behaviours import behaviour_reference_into, behaviour_table
+from pipeline.camera import default_stereo
+from pipeline.controller import Controller, deployment_law
+from pipeline.deployment import load_deployment
+from pipeline.errors import DeploymentError
+from pipeline.modes import PALM, TOSS
+from pipeline.mirror import mirror_law_into
+from pipeline.params import Deployment, Physics, Robot, SimConfig
+from pipeline.safety import chain_apex
+from pipeline.segments import concat
+from pipeline.simulator import EpisodeRunner
+from pipeline.toss import landing_point, strike_plan
+
+ROOT = Path(__file__).resolve().parents[1]
+PHYS, ROBOT, DEP = Physics(), Robot(), Deployment()
+G, R, ALPHA = PHYS.gravity_mps2, PHYS.ball_radius_m, PHYS.restitution
+LIMITS = np.array([ROBOT.phi_max_rad, ROBOT.theta_max_rad, ROBOT.psi_max_rad, ROBOT.joint_speed_max_radps])
+TEXT = (ROOT / "fixtures/deployment_contain.json").read_text()
+SPEC = load_deployment(TEXT)[0]
+ROW = behaviour_table([b for b in SPEC.behaviours if b.name == "contain"])[0]
+HOME = np.array([0.0, 0.0, 0.0])
+ESCAPING = [np.array([0.85, 0.05, 0.5, 0.5, 0.0, 0.0]), np.array([0.5, -0.3, 0.7, -0.1, -0.4, 1.0]),
+            np.array([0.45, 0.05, 0.4, -0.4, 0.1, -1.0])]
+
+
+def test_the_containing_deployment_runs_a_bat_first_recorded_as_toss():
+    law = deployment_law(SPEC)
+    assert law.behaviour_names[0] == "contain" and not law.rule.problems
+    assert law.rule.table[0]["law"] == TOSS and law.rule.table[0]["bat"] == 1 and law.rule.table[0]["contain"] == 1
+    doc = json.loads(TEXT)
+    del doc["behaviours"][0]["kd_radspm"]
+    with pytest.raises(DeploymentError, match=r"kd_radspm' \(contain\) is missing; a bat behaviour needs"):
+        load_deployment(json.dumps(doc))
+    doc = json.loads(TEXT)
+    doc["behaviours"][0]["apex_m"] = 0
+    with pytest.raises(DeploymentError, match="expected a positive number"):
+        load_deployment(json.dumps(doc))
+
+
+@pytest.mark.parametrize("b", ESCAPING)
+def test_the_bat_strike_sends_the_ball_onto_an_arc_that_lands_on_the_goal(b):
+    target, plan = np.empty(3), np.empty(14)
+    apex = bat.bat_plan(b, ROW, PHYS, ROBOT, LIMITS, 10.0, HOME, target_of(target), plan)
+    assert apex in [ROW["apex_m"] * f for f in bat.APEX_FACTORS]
+    strike_plan(b, target, apex, ROW["pop_mps"], G, R, ALPHA, plan)  # the strike the law then makes
+    xy = np.empty(2)
+    landing_point(plan[1:4], plan[7:10], target[2], G, xy)
+    assert xy == pytest.approx(target[:2], abs=1e-6)
+    vo, vi, n = plan[7:10], plan[4:7], plan[10:13]
+    assert np.cross(vo - vi, n) == pytest.approx(np.zeros(3), abs=1e-9)  # the impulse is along the normal
+    assert plan[1:4] @ n == pytest.approx(R, abs=1e-6)  # the ball touches the blade's plane through the base
+    assert vo[2] == pytest.approx(math.sqrt(2 * G * apex))
+
+
+def target_of(target):
+    target[:] = (ROW["goal_m"][0], ROW["goal_m"][1], ROW["goal_m"][2] + R)
+    return target
+
+
+def test_achievable_refuses_a_contact_off_the_blade_and_a_move_faster_than_the_rate():
+    target, plan = target_of(np.empty(3)), np.empty(14)
+    b = np.array([0.7, 0.0, 0.6, 0.0, 0.0, 0.0])
+    strike_plan(b, target, 0.25, 2.0, G, R, ALPHA, plan)
+    q_near = np.array([0.0, -0.05, 0.0])
+    assert bat.achievable(plan, R, 0.06, ROBOT, LIMITS, 10.0, q_near)
+    far = np.array([1.2, 0.0, 0.0])  # 1.2 rad of yaw to go in the ~0.33 s to the strike
+    assert not bat.achievable(plan, R, 0.06, ROBOT, LIMITS, 3.0, far)
+    assert bat.achievable(plan, R, 0.06, ROBOT, LIMITS, 10.0, far)
+    beyond = np.array([1.1, 0.0, 0.3, 0.0, 0.0, 0.0])  # falls beyond the blade's end
+    strike_plan(beyond, target, 0.25, 2.0, G, R, ALPHA, plan)
+    assert not bat.achievable(plan, R, 0.06, ROBOT, LIMITS, 10.0, HOME)
+
+
+def test_a_ball_on_the_blade_is_braked_by_the_palm_law_not_struck():
+    b = np.array([0.8, 0.0, R + 0.005, 0.45, 0.0, 0.1])  # sliding outward on the level blade
+    assert bat.on_blade(b, HOME, R) and not bat.on_blade(b + np.array([0, 0, 0.05, 0, 0, 0]), HOME, R)
+    q, qd, qp, qdp = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
+    behaviour_reference_into(ROW, b, DEP, PHYS, ROBOT, LIMITS, np.zeros((0, 6)), HOME, np.zeros(3), q, qd)
+    mirror_law_into(PALM, b, ROW["goal_m"][0], ROW["goal_m"][1], ROW["kp_radpm"], ROW["kd_radspm"], 0.0, 0.0, 0.0,
+                    0.0, PHYS, qp, qdp)
+    assert q == pytest.approx(qp) and qd == pytest.approx(qdp)
+    assert q[1] > 0.3  # tilted up against the outward slide
+
+
+def test_the_containment_test_follows_the_flight_of_the_behaviour_the_chain_would_run():
+    law = deployment_law(SPEC)
+    table = law.rule.table
+    juggled = np.array([0.6, 0.0, 1.0, 0.0, 0.0, 0.0])
+    assert chain_apex(juggled, table, ROW["apex_m"], G) == pytest.approx(0.8)  # the juggle's set point
+    palmed = np.array([0.6, 0.0, R, 0.0, 0.0, 0.0])
+    assert chain_apex(palmed, table, ROW["apex_m"], G) == pytest.approx(ROW["apex_m"])  # palm's 0 is raised
+    ctl = Controller.of(law)
+    # 0.35 m/s outward from high above the goal: the juggle's 0.8 m flight takes it out, the bat's would not
+    assert ctl.step(0.0, 0.0, np.array([0.6, 0.0, 1.0, 0.35, 0.0, 0.0])).behaviour == "contain"
+    assert ctl.step(0.001, 0.001, np.array([0.6, 0.0, 1.0, 0.0, 0.0, 0.0])).behaviour != "contain"
+
+
+def test_a_palmed_ball_poked_outward_is_brought_back_to_rest_at_the_goal():
+    cfg = dataclasses.replace(SimConfig(), frames=False)
+    poke = np.array([[0.9, 0.5, 0.0, 0.25]])  # outward along the arm, the ball on the palm at the goal
+    out = {}
+    for name in ("contain", "default"):
+        spec = load_deployment((ROOT / f"fixtures/deployment_{name}.json").read_text())[0]
+        law = deployment_law(spec, cfg.deployment, cfg.physics, cfg.robot)
+        run = EpisodeRunner(cfg, default_stereo(cfg.cameras), law, np.random.default_rng(5),
+                            initial=np.array([0.6, 0.0, 0.3, 0.0, 0.0, 0.0]), perfect_sensing=True,
+                            poke_schedule=poke)
+        modes = concat(list(run.segments()), "modes")
+        out[name] = (run.result().outcome, set(modes["behaviour"][modes["t_s"] > 0.9].tolist()))
+    assert out["contain"][0] == "success" and 0 in out["contain"][1]  # the bat took over after the poke
+    assert out["default"][0] != "success"  # palm alone lets it slide off the blade
