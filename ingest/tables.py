@@ -381,9 +381,8 @@ def derived_arrays(table: str, columns: dict, rows: int) -> pa.Table:
     arrays = []
     for f in sch:
         v = columns[f.name]
-        if np.ndim(v) == 0 and not isinstance(v, (list, np.ndarray)):
-            arrays.append(pa.array([v], type=f.type).take(pa.array(np.zeros(rows, np.int64))) if rows else
-                          pa.array([], type=f.type))
+        if np.ndim(v) == 0:
+            arrays.append(pa.repeat(pa.scalar(v, type=f.type), rows))
         else:
             arrays.append(pa.array(v, type=f.type, from_pandas=True))  # NaN -> null, as from pandas
     return pa.Table.from_arrays(arrays, schema=sch)

@@ -158,11 +158,12 @@ def ferry_plan(b, row, phys, robot, limits, boxes, plan, W) -> int:
     th_max = limits[1]
     phi_b = math.atan2(b[1], b[0])
     rho_t = math.hypot(tg[0], tg[1])
+    theta_b = clear_elevation(phi_b, 0.0, 0.0, th_max, robot, boxes, W) + row.lift_rad
     for c in range(TARGET_STEPS):
         # the target, moved inward along its bearing until the strike's roll is within ROLL_USE of the limit
         f = max(rho_t - c * TARGET_STEP_M, robot.blade_s_min_m) / rho_t
         aim[0], aim[1], aim[2] = tg[0] * f, tg[1] * f, tg[2]
-        theta_s = clear_elevation(phi_b, 0.0, 0.0, th_max, robot, boxes, W) + row.lift_rad
+        theta_s = theta_b
         for _ in range(2):
             raised_strike(b, aim, min(theta_s, th_max), g, r, alpha, plan)
             phi, theta, psi, thd = strike_pose(plan, r)

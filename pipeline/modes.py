@@ -22,6 +22,6 @@ LAWS = BEHAVIOURS + MODE_NAMES[4:] + STRIKE_LAWS
 # the recorded mode of each law: its own code, except the strike laws ferry (pipeline.ferry) and bat
 # (pipeline.bat), recorded as toss
 LAW_MODES = {**{name: MODE_NAMES.index(name) for name in LAWS if name not in STRIKE_LAWS},
-             **{name: MODE_NAMES.index("toss") for name in STRIKE_LAWS}}
+             **{name: TOSS for name in STRIKE_LAWS}}
 
 __all__ = ["BEHAVIOURS", "CATCH", "HOLD", "JUGGLE", "LAWS", "LAW_MODES", "MODE_NAMES", "Mode", "PALM", "PLACE", "STRIKE_LAWS", "TOSS"]

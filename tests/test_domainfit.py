@@ -73,7 +73,6 @@ def test_the_chain_floor_is_the_goal_handed_over_in_the_receivers_features():
 
 
 def test_toss_probes_count_every_episode_and_succeed_when_placed():
-    from pipeline.simulator import EpisodeRunner  # noqa: F401 (the runner the probes use)
 
     spec, cfg = _cup()
     p = probe_behaviour(spec, "toss", cfg, 12, 2)
@@ -121,8 +120,8 @@ def test_handover_probes_start_where_the_composite_hands_the_ball_over():
         expected.append(_features(x0[None, :3], x0[None, 3:], goal, g)[0])
         assert mine["eta_jpkg"][0] < pre.eta_max_jpkg and mine["phi_m"][0] < pre.phi_max_m  # handed over in the box
     assert len(expected) == len(p.success) + p.n_in_target >= 3 and p.n_not_handed == 4 - len(expected)
-    if p.n_in_target == 0:
-        assert np.allclose(p.features, np.array(expected), atol=1e-12)
+    assert p.n_in_target == 0  # these four seeds: every handed-over state is evidence, so all are compared
+    assert np.allclose(p.features, np.array(expected), atol=1e-12)
 
 
 def test_hand_to_runs_the_new_law_alone_until_its_timeout():

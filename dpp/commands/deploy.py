@@ -33,7 +33,6 @@ def cmd_deploy(args) -> int:
     from dpp.commands.simulate import _load_config
     from ingest.deployment import read_deployment
     from ingest.stages.deploy import deploy
-    from ingest.executors import EXECUTORS
     from pipeline.deploy import OBJECTIVES, DomainRefit
 
     for name, (lo, hi) in DEPLOY_RANGES.items():
@@ -44,8 +43,6 @@ def cmd_deploy(args) -> int:
         raise ConfigError(f"--fit-target: expected a success rate from 0.5 to below 1, got {args.fit_target}")
     if args.objective not in OBJECTIVES:
         raise ConfigError(f"--objective: expected one of {', '.join(OBJECTIVES)}, got {args.objective!r}")
-    if args.executor not in EXECUTORS:
-        raise ConfigError(f"--executor: expected one of {', '.join(EXECUTORS)}, got {args.executor!r}")
     if args.ray_address and args.executor != "ray":
         raise ConfigError("--ray-address is only used with --executor ray")
     rig = _load_config(args.config, False, None)  # the probes are poked as the rig is configured, not at --pokes

@@ -186,7 +186,7 @@ def deploy(cfg: SimConfig, base: DeploymentSpec, out_dir: str | os.PathLike, tri
     t0 = time.perf_counter()
     ran = 0
     # spawn processes, as every dpp pool, or Ray tasks; one local worker: this process
-    pool = make_executor(executor, workers, ray_address) if executor != "local" or workers > 1 else None
+    pool = make_executor(executor, workers, ray_address)
     try:
         while sum(t.state.name == "COMPLETE" for t in study.trials) < trials:
             trial = study.ask()
@@ -208,8 +208,7 @@ def deploy(cfg: SimConfig, base: DeploymentSpec, out_dir: str | os.PathLike, tri
             if progress is not None:
                 progress(1)
     finally:
-        if pool is not None:
-            pool.close()
+        pool.close()
     if ran == 0 and study.trials:
         _write(out, study, base, seed, throws, refit)
     _write_importance(out, study)
