@@ -89,11 +89,10 @@ _COLUMNS: dict[str, list[tuple[str, pa.DataType]]] = {
     ],
     # the control step's input at every servo tick: step time, time of the newest measurement in
     # the estimate, the estimate for the step time, the observer's validity flag
-    # (float64, not float32: a replay through the live controller reproduces the recorded modes
-    # bit for bit from these inputs, tests/test_replay.py)
+    # (float32: see FLOAT32_COLUMNS; the bit-exact inputs for a replay are in the recording)
     "control_inputs": [
         ("run_id", _S), ("episode", _I64), ("t_ns", _I64), ("estimate_t_ns", _I64),
-        *_each(STATE_COLUMNS, _F64), ("valid", _B),
+        *_each(STATE_COLUMNS, _F32), ("valid", _B),
     ],
     "blobs": [
         ("run_id", _S), ("episode", _I64), ("camera", _S), ("t_ns", _I64),
@@ -223,16 +222,20 @@ FLOAT32_COLUMNS: dict[str, str] = {
     "observer": "var_*: variances, kept to 7 significant digits",
     "truth": "var_*: variances (zero for the simulator's truth)",
     "blobs": "image coordinates, masses and windows: float32 in the recording too",
+    "control_inputs": "the controller's ball estimate at every tick: float32 resolves 2.4e-7 m at 2 m and 1e-6 m/s "
+                      "at 10 m/s, against the observer's ~4 mm position sigma; a bit-exact replay reads the "
+                      "float64 inputs from the recording (ingest.recording.reader.batch_columns)",
 }
 """Tables with float32 columns and why their precision suffices (relative rounding at most
 2**-24, so ``dataset == float32(recording)`` exactly). The recordings hold these as float64
 (``double`` in the wire schema) except blobs and variances; a reader sees them rounded to
-float32. What is compared or replayed bit for bit stays float64: ``control_inputs`` (the
-controller's input at every tick: replaying it through ``pipeline.controller`` reproduces
-the recorded modes and features exactly, although cameras resolving ~1 mm would allow
-float32), ball states (observer, truth, re-estimated states), the switching features and
-thresholds (modes), impacts, pokes, paddle poses, calibrations. ``joints`` is ~30 % of the
-bytes of a no-frames dataset; float32 halves it (README, 'Storage')."""
+float32. What is compared bit for bit stays float64: ball states (observer, truth,
+re-estimated states), the switching features and thresholds (modes), impacts, pokes, paddle
+poses, calibrations. ``control_inputs`` (6 values a 1 kHz tick, ~60 % of the bytes of a
+no-frames dataset at float64) and ``joints`` (~30 %) are float32 (README, 'Storage'); the
+replay of a run through ``pipeline.controller``, which reproduces its modes and joint
+references bit for bit, reads the float64 inputs from the recording itself
+(``tests/test_replay.py``)."""
 
 _POSE, _VAR = STATE_COLUMNS, VARIANCE_COLUMNS
 _K = ("k1_jpkg", "k2_m", "k3_mps", "k4_jpkg")

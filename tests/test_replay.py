@@ -18,8 +18,11 @@ import pytest
 
 from ingest.dataset import Dataset
 from ingest.ingest import ingest
+from ingest.recording import channels as ch
+from ingest.recording.reader import batch_columns
 from ingest.stages.simulate import config_from_json, simulate_batch
 from pipeline.controller import Controller, load_thresholds
+from pipeline.errors import RecordingError
 from pipeline.features import HOLD
 from pipeline.params import SimConfig, with_probe
 from pipeline.simulator import sim_control_law
@@ -69,6 +72,14 @@ def _replay(ctl: Controller, inputs: pd.DataFrame):
     return t, mode, feat, q, qd
 
 
+def _inputs(ds: Dataset, run_id: str, episode: int) -> pd.DataFrame:
+    """The episode's recorded control inputs at the recording's precision (float64: the dataset
+    keeps them as float32, ingest.tables.FLOAT32_COLUMNS), read from the recording itself."""
+    path = ds.runs().set_index("run_id").loc[run_id, "path"]
+    cols = pd.DataFrame(batch_columns(path, ch.CONTROL_INPUT))
+    return cols[cols["episode"] == episode].reset_index(drop=True)
+
+
 def _episodes(ds: Dataset):
     eps = ds.episodes(columns=["run_id", "episode"])
     return list(zip(eps.run_id, eps.episode))
@@ -95,7 +106,7 @@ def test_replay_reproduces_modes_and_joint_references(ds, kind):
     for ep in ds.episodes(runs=run_id)["episode"]:
         law, cfg = _law(ds, run_id)
         assert law.rule.probe == cfg.probe_behaviour == ("catch" if kind == "probe" else "")
-        inputs = ds.load("control_inputs", runs=run_id, episodes=int(ep))
+        inputs = _inputs(ds, run_id, int(ep))
         t, mode, feat, q, qd = _replay(Controller.of(law), inputs)
         n_invalid += int((~inputs["valid"]).sum())
         # every mode sample: same mode, same features (NaN where nothing was evaluated), same switch flag
@@ -131,8 +142,18 @@ def test_replay_detects_a_different_controller(ds):
     """Not vacuous: a controller with another follow-through time constant does not replay."""
     run_id, ep = _episodes(ds)[0]
     law, _cfg = _law(ds, run_id, follow_through_tau_s=0.05)
-    inputs = ds.load("control_inputs", runs=run_id, episodes=ep)
+    inputs = _inputs(ds, run_id, ep)
     t, _mode, _feat, q, _qd = _replay(Controller.of(law), inputs)
     jt = ds.load("joints", runs=run_id, episodes=ep)
     k = np.searchsorted(t, jt["t_ns"].to_numpy(np.int64) - 1_000_000)
     assert not np.array_equal(q[k].astype(np.float32), jt[["phi_ref_rad", "theta_ref_rad", "psi_ref_rad"]].to_numpy())
+
+
+def test_batch_columns_names_the_file_and_topic_of_what_is_not_a_batch(ds):
+    path = ds.runs(columns=["path"])["path"].iloc[0]
+    cols = batch_columns(path, ch.CONTROL_INPUT)
+    assert cols["x_m"].dtype == np.float64 and len(cols["episode"]) == len(cols["t_ns"]) > 1000
+    with pytest.raises(RecordingError, match=f"{ch.EPISODE}: expected a batch of samples with t_ns"):
+        batch_columns(path, ch.EPISODE)
+    with pytest.raises(RecordingError, match="expected samples on /no/such/topic, found none"):
+        batch_columns(path, "/no/such/topic")

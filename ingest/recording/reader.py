@@ -1,4 +1,5 @@
-"""Reading dpp MCAP recordings: a summary (``read_info``) and decoded messages (``iter_decoded``).
+"""Reading dpp MCAP recordings: a summary (``read_info``), decoded messages
+(``iter_decoded``) and one batch topic's samples as columns (``batch_columns``).
 
 ``read_info`` reads the file once with the scanner ``dpp ingest`` uses (ingest.recording.scan),
 verifying every CRC and record; a file cut off by a crash or damaged is described up to
@@ -24,6 +25,7 @@ from __future__ import annotations
 import os
 from typing import Iterator
 
+import numpy as np
 from mcap.exceptions import EndOfFile, McapError
 from mcap.reader import NonSeekingReader, make_reader
 from mcap.records import Channel, Message, Schema
@@ -115,6 +117,26 @@ def iter_decoded(
             raise RecordingError(f"{path}: damaged recording ({type(exc).__name__}: {exc})") from None
 
 
+def batch_columns(path: str | os.PathLike, topic: str) -> dict[str, np.ndarray]:
+    """Every sample of one batch topic of a recording, in log-time order, as columns: the
+    episode of each sample (``episode``) and the topic's sample columns at the precision of
+    the recording (the dataset stores some as float32, ``ingest.tables.FLOAT32_COLUMNS``;
+    the control inputs read here replay the controller bit for bit). Raises RecordingError
+    when the topic is not a batch of samples or is absent."""
+    parts: dict[str, list[np.ndarray]] = {}
+    for m in iter_decoded(path, [topic]):
+        if not isinstance(m.data, dict) or "t_ns" not in m.data:
+            raise RecordingError(f"{os.fspath(path)} {topic}: expected a batch of samples with t_ns, "
+                                 f"got {type(m.data).__name__}")
+        n = m.data["t_ns"].size
+        parts.setdefault("episode", []).append(np.full(n, m.scalars["episode"], np.int64))
+        for name, col in m.data.items():
+            parts.setdefault(name, []).append(col)
+    if not parts:
+        raise RecordingError(f"{os.fspath(path)}: expected samples on {topic}, found none")
+    return {name: np.concatenate(cols) for name, cols in parts.items()}
+
+
 __all__ = [
     "ChannelInfo",
     "DecodedMessage",
@@ -122,6 +144,7 @@ __all__ = [
     "FOXGLOVE_CLASSES",
     "Problem",
     "RecordingInfo",
+    "batch_columns",
     "format_info",
     "info_dict",
     "iter_decoded",
