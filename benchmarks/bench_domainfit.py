@@ -17,6 +17,11 @@ unbounded domain are not fitted. The cup task:
 
     python benchmarks/bench_domainfit.py --deployment fixtures/deployment_cup.json \
         --config fixtures/workspace_cup.toml --probes 1500 --seed 1 --target 0.9
+
+``--handover all`` (or a list of behaviour names) probes those behaviours from the
+composite's handovers too, and ``--centre X Y --radius R`` draws the composite's throws in
+that disc, throw i exactly as benchmarks/bench_workspace.py draws it (the beam's far side:
+``--centre 0.6 0.42 --radius 0.06``). ``--workers`` probes that many behaviours at once.
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ import argparse
 import dataclasses
 import os
 import sys
+from concurrent.futures import ProcessPoolExecutor
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
@@ -43,6 +49,13 @@ def _bounds(box: Box) -> str:
                      if v != float("inf"))
 
 
+def _probe_twice(job):
+    """The probes of one behaviour and its fresh probes (seed + 1000)."""
+    spec, name, cfg, n, seed, handover, throws = job
+    return (probe_behaviour(spec, name, cfg, n, seed, handover, throws),
+            probe_behaviour(spec, name, cfg, n, seed + 1000, handover, throws))
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--deployment", default="fixtures/deployment_default.json")
@@ -51,22 +64,43 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--target", type=float, default=0.9)
     p.add_argument("--out", help="write the deployment with the fitted domains here")
+    p.add_argument("--handover", nargs="+", default=[],
+                   help="behaviours (or 'all') probed from the composite's handovers as place and toss are")
+    p.add_argument("--centre", type=float, nargs=2, default=None,
+                   help="the composite's throw centre x y [m] for handover probes (default: the goal)")
+    p.add_argument("--radius", type=float, default=None, help="its throw disc radius [m] (default: the config's)")
+    p.add_argument("--workers", type=int, default=1, help="behaviours probed at once")
     args = p.parse_args(argv)
     cfg = config_from_toml(open(args.config, encoding="utf-8").read(), args.config) if args.config else SimConfig()
     cfg = dataclasses.replace(cfg, frames=False)
     spec = read_deployment(args.deployment).spec
     fcfg = FitConfig(target=args.target)
+    names = set(spec.names()) if args.handover == ["all"] else set(args.handover)
+    if names - set(spec.names()):
+        print(f"--handover: no behaviour {sorted(names - set(spec.names()))} in {args.deployment}; expected some of "
+              f"{list(spec.names())} or 'all'", file=sys.stderr)
+        return 2
+    throws = None
+    if args.centre is not None or args.radius is not None:
+        centre = tuple(args.centre) if args.centre else (cfg.deployment.goal_x_m, cfg.deployment.goal_y_m)
+        throws = (*centre, cfg.throw.radius_m if args.radius is None else args.radius)
+    bounded = [b for b in spec.behaviours if domain_shape(spec, b.name)]
+    jobs = [(spec, b.name, cfg, args.probes, args.seed, True if b.name in names else None, throws) for b in bounded]
+    if args.workers > 1:
+        with ProcessPoolExecutor(args.workers) as ex:
+            runs = dict(zip([b.name for b in bounded], ex.map(_probe_twice, jobs)))
+    else:
+        runs = {b.name: _probe_twice(j) for b, j in zip(bounded, jobs)}
     fitted, evidence, met = {}, {}, True
     for b in spec.behaviours:
         shape = domain_shape(spec, b.name)
         if not shape:
             print(f"{b.name}: unbounded domain, not fitted")
             continue
-        probes = probe_behaviour(spec, b.name, cfg, args.probes, args.seed)
+        probes, fresh = runs[b.name]
         drawn = (f"probes {probes.n_drawn}: {len(probes.success)} evidence, {probes.n_unsafe} unsafe starts not run, "
                  f"{probes.n_lockon_lost} lost in the lock-on, {probes.n_never_ran} never ran, "
                  f"{probes.n_in_target} started in the target, {probes.n_not_handed} never handed over")
-        fresh = probe_behaviour(spec, b.name, cfg, args.probes, args.seed + 1000)
         k, n, (lo, hi) = check_domain(fresh, Box(*b.domain.upper()))
         print(f"{b.name}: the deployment's own domain ({_bounds(Box(*b.domain.upper()))}): fresh probes inside "
               f"{k}/{n} = {100 * k / max(n, 1):.1f} % [{100 * lo:.1f}, {100 * hi:.1f}]")
@@ -91,8 +125,10 @@ def main(argv=None) -> int:
                             "not_handed": probes.n_not_handed,
                             "fresh_inside": n, "fresh_successes": k}
     if args.out:
+        how = (f"; probed from the composite's handovers: {', '.join(sorted(names))}" if names else "") + \
+            (f"; its throws about ({throws[0]}, {throws[1]}) m, radius {throws[2]} m" if throws else "")
         note = (f"domains fitted by benchmarks/bench_domainfit.py from {args.deployment}: {args.probes} probes per "
-                f"behaviour, seed {args.seed}, target {args.target}")
+                f"behaviour, seed {args.seed}, target {args.target}{how}")
         write_text(args.out, dump_deployment(spec.with_domains(fitted), {"note": note, "evidence": evidence}))
     print("every fitted behaviour meets the target on fresh probes" if met else "target NOT met for every behaviour")
     return 0

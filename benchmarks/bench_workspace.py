@@ -23,7 +23,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import math
 import os
 import sys
 import time
@@ -37,30 +36,27 @@ from ingest.deployment import read_deployment  # noqa: E402
 from pipeline import camera as cam  # noqa: E402
 from pipeline.controller import deployment_law  # noqa: E402
 from pipeline.params import SimConfig, config_from_toml  # noqa: E402
-from pipeline.simulator import EpisodeRunner  # noqa: E402
+from pipeline.simulator import EpisodeRunner, draw_throw  # noqa: E402
 from pipeline.stats import mcnemar_exact, wilson_interval  # noqa: E402
 
 OUTCOMES = ("success", "hit_obstacle", "paddle_collision", "dropped", "out_of_reach", "timeout")
 
 
-def draw_start(cfg: SimConfig, rng: np.random.Generator, centre: tuple[float, float], radius: float) -> np.ndarray:
-    th = cfg.throw
-    ang, rad = rng.uniform(0.0, 2 * math.pi), radius * math.sqrt(rng.uniform())
-    h = rng.uniform(th.height_min_m, th.height_max_m)
-    vang, vh = rng.uniform(0.0, 2 * math.pi), rng.uniform(0.0, th.hspeed_max_mps)
-    vz = rng.uniform(th.vz_min_mps, th.vz_max_mps)
-    return np.array([centre[0] + rad * math.cos(ang), centre[1] + rad * math.sin(ang), h,
-                     vh * math.cos(vang), vh * math.sin(vang), vz])
-
-
-def _run(job) -> list[tuple[int, str, str, int]]:
+def paired_throws(job):
+    """(episode, its EpisodeRunner) of every throw of ``job`` (cfg, spec, seed, episodes,
+    centre, radius) under the deployment ``spec`` in the config's workspace: throw i starts
+    from default_rng([seed, i, 1]) in the disc, its noise from default_rng([seed, i])."""
     cfg, spec, seed, episodes, centre, radius = job
     law = deployment_law(spec, cfg.deployment, cfg.physics, cfg.robot, boxes=cfg.workspace.array())
     calib = cam.default_stereo(cfg.cameras)
-    out = []
     for ep in episodes:
-        init = draw_start(cfg, np.random.default_rng([seed, ep, 1]), centre, radius)
-        run = EpisodeRunner(cfg, calib, law, np.random.default_rng([seed, ep]), episode=ep, initial=init)
+        init = draw_throw(cfg, np.random.default_rng([seed, ep, 1]), centre, radius)
+        yield ep, EpisodeRunner(cfg, calib, law, np.random.default_rng([seed, ep]), episode=ep, initial=init)
+
+
+def _run(job) -> list[tuple[int, str, str, int]]:
+    out = []
+    for ep, run in paired_throws(job):
         for _ in run.segments():
             pass
         r = run.result()

@@ -27,7 +27,13 @@ handed states beyond its present domain), until the behaviour first runs; from t
 the behaviour runs alone (``hand_over``: the observer, the controller's state, the arm and
 the ball as the composite left them) for at most the preset's timeout. Its evidence is the
 truth at that first invocation, its success judged from then on as for every probe; a
-throw the composite never hands to the behaviour is counted (``n_not_handed``).
+throw the composite never hands to the behaviour is counted (``n_not_handed``). Any
+other behaviour is probed the same way with ``handover=True`` (the beam task's ferry and the
+behaviours after it, which receive far-side balls only from the composite), and ``throws``
+(centre x, y [m], radius [m]) moves the composite's throws into a disc about that centre:
+throw i is then drawn from default_rng([seed, i, 1]) (pipeline.simulator.draw_throw) and the
+episode's noise from default_rng([seed, i]), exactly as benchmarks/bench_workspace.py draws
+its throw i, so such a probe starts from the figure's own throw distribution.
 
 ``fit_behaviour(probes, shape, cfg, above)`` fits the box of the behaviour's domain shape
 (the bounds its deployment sets: eta alone, or eta, phi and kappa) with pipeline.fit's
@@ -60,7 +66,7 @@ from .fit import DomainFit, FitConfig, FitError, fit_catch_box, fit_palm
 from .outcomes import LOSS_OUTCOMES, task_outcome
 from .params import PROBE_PRESETS, SimConfig
 from .safety import behaviour_is_safe
-from .simulator import EpisodeRunner
+from .simulator import EpisodeRunner, draw_throw
 from .stats import wilson_interval
 
 
@@ -127,9 +133,13 @@ def _features(p, v, goal, g: float) -> np.ndarray:
     return np.column_stack([eta, np.hypot(p[:, 0] - goal[0], p[:, 1] - goal[1]), np.hypot(v[:, 0], v[:, 1])])
 
 
-def probe_behaviour(spec: DeploymentSpec, name: str, cfg: SimConfig, n: int, seed: int) -> BehaviourProbes:
+def probe_behaviour(spec: DeploymentSpec, name: str, cfg: SimConfig, n: int, seed: int,
+                    handover: bool | None = None,
+                    throws: tuple[float, float, float] | None = None) -> BehaviourProbes:
     """``n`` probe episodes of behaviour ``name`` (module docstring); episode i draws from
-    default_rng([seed, i])."""
+    default_rng([seed, i]). ``handover``: probe from the composite's handovers (default:
+    for the laws of HANDOVER_LAWS); ``throws``: the composite's throw disc (centre x, y,
+    radius [m]) for handover probes, default the config's throw about the goal."""
     rule = deployment_rule(spec, cfg.physics)
     order = {b.name: b for b in rule.order}
     row = next(b for b in spec.behaviours if b.name == name)
@@ -148,13 +158,15 @@ def probe_behaviour(spec: DeploymentSpec, name: str, cfg: SimConfig, n: int, see
     sc = np.zeros(1, CONTROL_STATE_DTYPE)[0]
     feats, ok = [], []
     unsafe = lost = never = in_target = not_handed = 0
-    handover = row.law in HANDOVER_LAWS
+    handover = row.law in HANDOVER_LAWS if handover is None else handover
     if handover:
         hlaw, hindex = handover_law(spec, name, cfg)
     for ep in range(n):
         rng = np.random.default_rng([seed, ep])
         if handover:  # the default throw, the composite until it hands the ball over
-            run = EpisodeRunner(cfg, calib, hlaw, rng, episode=ep)
+            init = None if throws is None else draw_throw(cfg, np.random.default_rng([seed, ep, 1]), throws[:2],
+                                                          throws[2])
+            run = EpisodeRunner(cfg, calib, hlaw, rng, episode=ep, initial=init)
             segs, t0 = hand_over(run, hindex, law, pcfg.probe.timeout_s)
             if t0 != t0:
                 not_handed += 1

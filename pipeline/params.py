@@ -161,6 +161,11 @@ PROBE_PRESETS = {
     # a fall onto the launch point
     "place": Probe(eta_max_jpkg=3.0, phi_max_m=0.35, kappa_max_mps=0.5, timeout_s=8.0),
     "toss": Probe(eta_max_jpkg=18.0, phi_max_m=0.12, kappa_max_mps=0.6, timeout_s=5.0),
+    # the beam task's ferry (probed by pipeline.domainfit from the composite's far-side
+    # throws, about its goal): every throw of that disc (heights to 1.2 m, 0.36-0.48 m
+    # from the goal) and its own crossing arcs (1.5-2.5 m/s), for the time its crossing
+    # and receive strikes take
+    "ferry": Probe(eta_max_jpkg=20.0, phi_max_m=0.6, kappa_max_mps=3.0, timeout_s=4.0),
 }
 
 THROW_PRESETS = {

@@ -85,16 +85,19 @@ def draw_probe(cfg: SimConfig, rng: np.random.Generator) -> tuple[np.ndarray, bo
     return np.array([x, y, dep.goal_z_m + h, vx, vy, vz]), False
 
 
-def draw_throw(cfg: SimConfig, rng: np.random.Generator) -> np.ndarray:
-    """Initial ball state (6,) [m, m/s] from the throw distribution around the goal."""
+def draw_throw(cfg: SimConfig, rng: np.random.Generator, centre_m: tuple[float, float] | None = None,
+               radius_m: float | None = None) -> np.ndarray:
+    """Initial ball state (6,) [m, m/s] from the throw distribution: uniform in a disc of
+    the config's radius (or ``radius_m``) about the goal (or ``centre_m``, x, y [m])."""
     th, dep = cfg.throw, cfg.deployment
+    cx, cy = (dep.goal_x_m, dep.goal_y_m) if centre_m is None else centre_m
     ang = rng.uniform(0.0, 2 * math.pi)
-    rad = th.radius_m * math.sqrt(rng.uniform())
+    rad = (th.radius_m if radius_m is None else radius_m) * math.sqrt(rng.uniform())
     h = rng.uniform(th.height_min_m, th.height_max_m)
     vang = rng.uniform(0.0, 2 * math.pi)
     vh = rng.uniform(0.0, th.hspeed_max_mps)
     vz = rng.uniform(th.vz_min_mps, th.vz_max_mps)
-    return np.array([dep.goal_x_m + rad * math.cos(ang), dep.goal_y_m + rad * math.sin(ang), h,
+    return np.array([cx + rad * math.cos(ang), cy + rad * math.sin(ang), h,
                      vh * math.cos(vang), vh * math.sin(vang), vz])
 
 

@@ -155,7 +155,6 @@ def test_the_shipped_fitted_cup_deployment_carries_fits_that_pass_above_the_chai
     from pathlib import Path
 
     from ingest.deployment import read_deployment
-    from pipeline.fitbase import wilson_lower
 
     fx = Path(__file__).resolve().parent.parent / "fixtures"
     doc = json.loads((fx / "deployment_cup_fitted.json").read_text())
@@ -163,10 +162,20 @@ def test_the_shipped_fitted_cup_deployment_carries_fits_that_pass_above_the_chai
     spec, cfg = _cup()
     ev = doc["evidence"]
     assert set(ev) == {"toss", "place", "palm", "catch"}  # juggle is unbounded
+    _check_fitted(fitted, spec, ev, cfg)
+
+
+def _check_fitted(fitted, spec, ev, cfg):
+    """Only the domains differ from the hand-set file; each fitted one's evidence passes the
+    target inside and in the shell with the one-sided Wilson bound it records, its fresh
+    probes reach the target, and it lies above the goals handed to it in the fitted chain."""
+    from pipeline.fitbase import wilson_lower
+
     for b in fitted.behaviours:
         hand = next(h for h in spec.behaviours if h.name == b.name)
         assert dataclasses.replace(b, domain=hand.domain) == hand  # only the domains differ
         if b.name not in ev:
+            assert b.domain == hand.domain
             continue
         e = ev[b.name]
         for k, n, lcb in ((e["successes"], e["n"], e["lcb"]), (e["successes_shell"], e["n_shell"], e["lcb_shell"])):
@@ -175,3 +184,56 @@ def test_the_shipped_fitted_cup_deployment_carries_fits_that_pass_above_the_chai
         assert e["fresh_successes"] >= 0.9 * e["fresh_inside"] > 0
         floor = chain_floor(fitted, b.name, cfg)
         assert all(u > f for u, f in zip(b.domain.upper(), floor))
+
+
+def _far():
+    from ingest.deployment import read_deployment
+    from pipeline.params import config_from_toml
+    from pathlib import Path
+
+    fx = Path(__file__).resolve().parent.parent / "fixtures"
+    cfg = config_from_toml((fx / "workspace_beam.toml").read_text(), "workspace_beam.toml")
+    return read_deployment(fx / "deployment_ferry_far.json").spec, dataclasses.replace(cfg, frames=False)
+
+
+def test_a_throw_disc_about_a_centre_is_the_goal_disc_moved():
+    """simulator.draw_throw about another centre (bench_workspace's throws): the same draws,
+    moved by the centre's offset; the radius scales the disc."""
+    from pipeline.simulator import draw_throw
+
+    home = draw_throw(CFG, np.random.default_rng([3, 1, 1]))
+    far = draw_throw(CFG, np.random.default_rng([3, 1, 1]), (0.6, 0.42))
+    assert np.allclose(far - home, [0.0, 0.42, 0, 0, 0, 0], atol=1e-15)
+    small = draw_throw(CFG, np.random.default_rng([3, 1, 1]), (0.6, 0.42), 0.06)
+    assert np.allclose(small[2:], home[2:]) and math.hypot(small[0] - 0.6, small[1] - 0.42) <= 0.06
+
+
+def test_the_ferry_is_probed_from_the_far_side_throws_it_is_handed():
+    """handover=True with a throw disc: the ferry (the chain's first behaviour) is handed
+    every far-side throw; its evidence is the truth at its first invocation, about its goal
+    (0.6, 0): 0.42 +- 0.06 m away, moved by at most the throws' 0.3 m/s over the lock-on."""
+    spec, cfg = _far()
+    p = probe_behaviour(spec, "ferry", cfg, 6, 1, True, (0.6, 0.42, 0.06))
+    assert p.n_drawn == 6 and p.n_unsafe == 0 and p.n_not_handed + len(p.success) == 6 and len(p.success) >= 5
+    assert np.all(np.abs(p.features[:, 1] - 0.42) <= 0.06 + 0.3 * 0.2)
+    assert domain_shape(spec, "ferry") == ("eta_jpkg",)
+
+
+def test_the_shipped_fitted_far_side_deployment_carries_fits_that_pass_above_the_chain():
+    """dpp/defaults/deployment_ferry_far_fitted.json (bench_domainfit --handover all --centre
+    0.6 0.42 --radius 0.06 --out): the fitted behaviours' evidence passes the target inside
+    and in the shell with the lower bound it records, their fresh probes reach it, each
+    domain lies above the goals handed to it; the rest of the file is the hand-set one."""
+    import json
+    from pathlib import Path
+
+    from ingest.deployment import read_deployment
+
+    fx = Path(__file__).resolve().parent.parent / "fixtures"
+    doc = json.loads((fx / "deployment_ferry_far_fitted.json").read_text())
+    fitted = read_deployment(fx / "deployment_ferry_far_fitted.json").spec
+    spec, cfg = _far()
+    assert fitted.ready_q_rad == spec.ready_q_rad
+    ev = doc["evidence"]
+    assert set(ev) == {"palm", "ferry"}  # catch and juggle found no valid box (README)
+    _check_fitted(fitted, spec, ev, cfg)
