@@ -237,3 +237,19 @@ def test_the_shipped_fitted_far_side_deployment_carries_fits_that_pass_above_the
     ev = doc["evidence"]
     assert set(ev) == {"palm", "ferry"}  # catch and juggle found no valid box (README)
     _check_fitted(fitted, spec, ev, cfg)
+
+
+def test_the_shipped_fitted_two_behaviour_far_side_deployment_carries_fits_that_pass_above_the_chain():
+    """dpp/defaults/deployment_ferry_palm_fitted.json (the same bench_domainfit command on
+    deployment_ferry_palm.json): both behaviours fitted and passing, palm above the ferry's goal."""
+    import json
+    from pathlib import Path
+
+    from ingest.deployment import read_deployment
+
+    fx = Path(__file__).resolve().parent.parent / "fixtures"
+    doc = json.loads((fx / "deployment_ferry_palm_fitted.json").read_text())
+    fitted = read_deployment(fx / "deployment_ferry_palm_fitted.json").spec
+    spec = read_deployment(fx / "deployment_ferry_palm.json").spec
+    assert set(doc["evidence"]) == {"palm", "ferry"} == set(spec.names())
+    _check_fitted(fitted, spec, doc["evidence"], _far()[1])
