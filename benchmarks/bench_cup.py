@@ -8,9 +8,11 @@ Throw i: the config's default throw distribution drawn by the simulator from
 Prints the episodes placed in the cup (rate, 95 % Wilson interval), the median time to
 placed [s], and the failures by cause: the episode's outcome, and whether the ball had been
 struck by the toss law before it was lost ("after a toss") or never reached a toss
-("before a toss"); also the strikes per placed episode. ``--pokes RATE`` sets random pokes
-per second (the config's pokes.rate_hz otherwise); ``--perfect`` feeds the controller the
-true state (no observer: what the laws do without estimation error). No recordings are written.
+("before a toss"); the same failures by the behaviour last in force (that of the last mode
+sample in which one was; "none" when none ever was); also the strikes per placed episode.
+``--pokes RATE`` sets random pokes per second (the config's pokes.rate_hz otherwise);
+``--perfect`` feeds the controller the true state (no observer: what the laws do without
+estimation error). No recordings are written.
 """
 
 from __future__ import annotations
@@ -52,19 +54,22 @@ def toss_strikes(seg, mode_now: int) -> tuple[int, int]:
     return n, int(modes["mode"][-1]) if len(modes) else mode_now
 
 
-def _run(job) -> list[tuple[int, str, float, int]]:
+def _run(job) -> list[tuple[int, str, float, int, str]]:
     cfg, spec, seed, episodes, perfect = job
     law = deployment_law(spec, cfg.deployment, cfg.physics, cfg.robot, boxes=cfg.workspace.array())
+    names = [b.name for b in law.rule.order]
     calib = cam.default_stereo(cfg.cameras)
     out = []
     for ep in episodes:
         run = EpisodeRunner(cfg, calib, law, np.random.default_rng([seed, ep]), episode=ep, perfect_sensing=perfect)
-        strikes, mode = 0, -1
+        strikes, mode, last = 0, -1, -1
         for seg in run.segments():
             n, mode = toss_strikes(seg, mode)
             strikes += n
+            ran = seg.modes["behaviour"][seg.modes["behaviour"] >= 0]
+            last = int(ran[-1]) if len(ran) else last
         res = run.result()
-        out.append((ep, res.outcome, res.duration_s, strikes))
+        out.append((ep, res.outcome, res.duration_s, strikes, names[last] if last >= 0 else "none"))
     return out
 
 
@@ -101,10 +106,12 @@ def main(argv=None) -> int:
     k, n = len(placed), len(rows)
     lo, hi = wilson_interval(k, n)
     causes = collections.Counter(f"{r[1]} {'after' if r[3] else 'before'} a toss" for r in rows if r[1] != "placed")
+    last = collections.Counter(f"{r[1]}, last {r[4]}" for r in rows if r[1] != "placed")
     fig = {"throws": n, "placed": k, "rate": k / n, "wilson95": [lo, hi],
            "median_time_to_placed_s": float(np.median([r[2] for r in placed])) if placed else None,
            "strikes_per_placed": float(np.mean([r[3] for r in placed])) if placed else None,
-           "failures": dict(sorted(causes.items())), "wall_s": wall,
+           "failures": dict(sorted(causes.items())), "failures_by_last_behaviour": dict(sorted(last.items())),
+           "wall_s": wall,
            "simulated_s_per_wall_s": sum(r[2] for r in rows) / wall,
            "config": a.config, "deployment": a.deployment, "seed": a.seed,
            "pokes_rate_hz": cfg.pokes.rate_hz, "perfect_sensing": a.perfect}
@@ -119,6 +126,8 @@ def main(argv=None) -> int:
               f"toss strikes per placed episode {fig['strikes_per_placed']:.2f}")
     for cause, c in sorted(causes.items(), key=lambda kv: -kv[1]):
         print(f"  failed: {cause:28s} {c}")
+    for cause, c in sorted(last.items(), key=lambda kv: -kv[1]):
+        print(f"  failed: {cause:28s} {c} (the behaviour last in force)")
     print(f"wall {wall:.1f} s ({fig['simulated_s_per_wall_s']:.0f} simulated s per wall s, {a.workers} workers)")
     return 0
 
