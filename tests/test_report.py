@@ -98,6 +98,48 @@ def test_estimate_errors_are_zero_for_a_perfect_estimate_and_grow_with_noise():
     assert es.ecdf["noisy"]["p"][0] == 0 and es.ecdf["noisy"]["p"][-1] == 1
 
 
+def _close(a, b) -> bool:
+    if isinstance(a, float) and isinstance(b, float):
+        return (math.isnan(a) and math.isnan(b)) or math.isclose(a, b, rel_tol=1e-12, abs_tol=1e-15)
+    return a == b
+
+
+def test_errors_added_run_by_run_equal_one_pass_over_all_runs():
+    """The report streams the errors in batches of runs (ErrorAccumulator): the same figures."""
+    rng = np.random.default_rng(4)
+    t = np.arange(120) * 16_666_667
+    truths, obs, imps = [], [], []
+    for r in range(5):
+        for ep in range(2):
+            tr = pd.DataFrame({"run_id": f"r{r}", "episode": ep, "t_ns": t, "x_m": 0.6, "y_m": 0.01 * r,
+                               "z_m": 0.5 - 0.5 * 9.81 * (t / 1e9) ** 2, "vx_mps": 0.0, "vy_mps": 0.0,
+                               "vz_mps": -9.81 * t / 1e9})
+            ob = tr.copy()
+            ob[["x_m", "z_m", "vz_mps"]] += rng.normal(0, 0.004 * (r + 1), (len(t), 3))
+            ob["valid"] = rng.uniform(size=len(t)) > 0.1
+            truths.append(tr)
+            obs.append(ob)
+            imps.append(pd.DataFrame({"run_id": [f"r{r}"], "episode": [ep], "t_ns": [t[10 * (r + 1)]]}))
+    truth, ob, imp = (pd.concat(x, ignore_index=True) for x in (truths, obs, imps))
+    kinds = {f"r{r}": "probe palm" if r % 2 else "throws" for r in range(5)}
+    whole = T.estimate_errors(truth, {"observer": ob, "perfect": truth}, imp, run_kinds=kinds)
+    acc = T.ErrorAccumulator()
+    for r in (3, 0, 4, 1, 2):
+        sel = lambda df: df[df["run_id"] == f"r{r}"]  # noqa: E731
+        acc.add(sel(truth), {"observer": sel(ob), "perfect": sel(truth)}, sel(imp), kinds)
+    part = acc.result()
+    assert whole.n_runs == part.n_runs == 5 and whole.own_samples == part.own_samples
+    for a, b in ((whole.summary, part.summary), (whole.breakdown, part.breakdown)):
+        assert list(a.columns) == list(b.columns) and len(a) == len(b) > 0
+        for ra, rb in zip(a.to_dict("records"), b.to_dict("records")):
+            assert all(_close(ra[k], rb[k]) for k in ra), (ra, rb)
+    assert set(whole.breakdown["group"]) == {"probe palm", "throws"}
+    for name in ("observer", "perfect"):
+        assert whole.curve[name]["n"] == part.curve[name]["n"]
+        assert all(_close(x, y) for x, y in zip(whole.curve[name]["pos"], part.curve[name]["pos"]))
+        assert whole.ecdf[name] == part.ecdf[name]
+
+
 def test_fit_curves_rate_band_and_shell():
     rng = np.random.default_rng(0)
     eta = rng.uniform(0, 4, 4000)
@@ -189,6 +231,24 @@ def test_full_report_has_every_section_and_figure(data, tmp_path):
     build_report(open_source(data["ds"]), tmp_path / "rep", progress=ticks.append)
     assert ticks == [1] * REPORT_STEPS
     assert (tmp_path / "rep" / "assets" / "plotly-cartesian.min.js").stat().st_mtime_ns == before
+
+
+def test_error_section_streamed_one_run_at_a_time_is_the_same(data, tmp_path, monkeypatch):
+    from reports.sections import errors as error_section
+
+    def errors_of(folder):
+        build_report(open_source(data["ds"]), folder)
+        s = json.loads((folder / "summary.json").read_text())
+        return s["errors"], s["errors_breakdown"]
+
+    whole = errors_of(tmp_path / "a")
+    monkeypatch.setattr(error_section, "BATCH_RUNS", 1)
+    part = errors_of(tmp_path / "b")
+    assert len(whole[0]) == 2 and whole[0][0]["runs"] >= 2  # both estimators, several runs
+    for a, b in zip(whole, part):
+        assert len(a) == len(b)
+        for ra, rb in zip(a, b):
+            assert ra.keys() == rb.keys() and all(_close(ra[k], rb[k]) for k in ra), (ra, rb)
 
 
 def test_missing_tables_leave_sections_out_with_a_note(data, tmp_path):

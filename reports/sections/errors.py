@@ -16,12 +16,40 @@ RMSE_HEADERS = {"pos_rmse_m": "position RMSE (mm)", "vel_rmse_mps": "velocity RM
                 "vel_rmse_after_impact_mps": "velocity RMSE after impact (mm/s)"}
 SUMMARY_HEADERS = {**RMSE_HEADERS, "pos_p95_m": "position p95 (mm)", "vel_p95_mps": "velocity p95 (mm/s)",
                    "samples": "common samples", "own_samples": "usable rows of its own"}
+BATCH_RUNS = 256  # simulated runs whose tables are loaded at once
 
 
 def _mm_table(df, headers: dict[str, str]) -> str:
     """The table with its metre and metre-per-second columns written in mm and mm/s."""
     return table_html(df, formats={c: (lambda v: fmt(v * 1000, 2)) for c in df.columns if c.endswith(("_m", "_mps"))},
                       headers=headers)
+
+
+def _stream_errors(ctx: ReportContext, sim: list[str]) -> T.ErrorStats | None:
+    """The errors of the simulated runs, ``BATCH_RUNS`` runs at a time (no table is loaded
+    whole); None when they have no truth rows."""
+    src = ctx.source
+    cols = ["run_id", "episode", "t_ns", *T.STATE, *T.VEL]
+    st_cols = cols + [c for c in ("epoch_kind", "support") if c in src.columns("states")] if src.has("states") else []
+    # impacts are events (a few an episode): loaded once, the true ones where the runs have them
+    imp = ctx.load("truth_impacts", sim, ["run_id", "episode", "t_ns", "kind"])
+    source = "true impacts"
+    if imp is not None and len(imp):
+        imp = imp[imp["kind"].astype(int) == 0]
+    else:
+        imp, source = ctx.load("impacts", sim, ["run_id", "episode", "t_ns"]), "microphone impacts"
+    acc, any_truth, kinds = T.ErrorAccumulator(source), False, run_kinds(ctx.runs_df)
+    for i in range(0, len(sim), BATCH_RUNS):
+        runs = sim[i:i + BATCH_RUNS]
+        truth = src.table("truth", runs=runs, columns=cols)
+        if truth is None or not len(truth):
+            continue
+        any_truth = True
+        est = {"online observer": src.table("observer", runs=runs, columns=cols + ["valid"])}
+        if st_cols:
+            est["re-estimated"] = src.table("states", runs=runs, columns=st_cols)
+        acc.add(truth, est, None if imp is None else imp[imp["run_id"].isin(runs)], kinds)
+    return acc.result() if any_truth else None
 
 
 def errors_section(ctx: ReportContext) -> Section:
@@ -33,24 +61,12 @@ def errors_section(ctx: ReportContext) -> Section:
         s.note = ("No simulated runs with ground truth: errors against truth need simulator runs "
                   "(rig recordings have no truth channel).")
         return s
-    cols = ["run_id", "episode", "t_ns", *T.STATE, *T.VEL]
-    truth = src.table("truth", runs=sim, columns=cols)
-    if truth is None or not len(truth):
+    es = _stream_errors(ctx, sim)
+    if es is None:
         s.available = False
         s.note = "The simulated runs have no truth rows."
         return s
-    est = {"online observer": src.table("observer", runs=sim, columns=cols + ["valid"])}
     has_states = src.has("states")
-    if has_states:
-        st_cols = cols + [c for c in ("epoch_kind", "support") if c in src.columns("states")]
-        est["re-estimated"] = src.table("states", runs=sim, columns=st_cols)
-    imp = ctx.load("truth_impacts", sim, ["run_id", "episode", "t_ns", "kind"])
-    source = "true impacts"
-    if imp is not None and len(imp):
-        imp = imp[imp["kind"].astype(int) == 0]
-    else:
-        imp, source = ctx.load("impacts", sim, ["run_id", "episode", "t_ns"]), "microphone impacts"
-    es = T.estimate_errors(truth, est, imp, source, run_kinds=run_kinds(runs_df))
     if not len(es.summary):
         s.available = False
         s.note = "No estimate sample could be aligned with the truth."

@@ -19,14 +19,14 @@ and ``episode_table`` caps it. One module per subject:
 
 from .common import KEYS, STATE, VEL, histogram, integer_histogram, pick, quantiles, task_done
 from .deployments import deployments_from_json
-from .errors import AFTER_IMPACT_S, ErrorStats, estimate_errors
+from .errors import AFTER_IMPACT_S, ErrorAccumulator, ErrorStats, estimate_errors
 from .fits import THRESHOLD_FEATURE, THRESHOLD_KEYS, fit_curves, invocation_summary, wilson_band
 from .modes import RELABEL_COLS, RelabelAudit, SwitchStats, mode_segments, relabel_audit, switch_stats
 from .runs import (Overview, episode_obstacles, episode_table, failures_by_cause, obstacle_spans, outcome_order, overview,
                    primary_runs, run_kind, success_by_cell, workspace_boxes)
 
 __all__ = [
-    "AFTER_IMPACT_S", "ErrorStats", "KEYS", "Overview", "RELABEL_COLS", "RelabelAudit", "STATE", "SwitchStats",
+    "AFTER_IMPACT_S", "ErrorAccumulator", "ErrorStats", "KEYS", "Overview", "RELABEL_COLS", "RelabelAudit", "STATE", "SwitchStats",
     "THRESHOLD_FEATURE", "THRESHOLD_KEYS", "VEL", "deployments_from_json", "episode_obstacles", "episode_table",
     "estimate_errors", "failures_by_cause", "fit_curves", "histogram", "integer_histogram", "invocation_summary",
     "mode_segments", "outcome_order", "overview", "pick", "primary_runs", "quantiles", "relabel_audit", "run_kind",

@@ -100,8 +100,146 @@ def _usable(est: pd.DataFrame) -> pd.DataFrame:
     return e[np.isfinite(e[list(STATE + VEL)].to_numpy(float)).all(axis=1)]
 
 
-def _rmse(x: np.ndarray) -> float:
-    return float(np.sqrt(np.mean(x * x))) if x.size else math.nan
+def _root_mean(sum_sq: float, n: int) -> float:
+    return float(np.sqrt(sum_sq / n)) if n else math.nan
+
+
+@dataclass
+class _Sums:
+    """Running counts and sums of squared errors (position, velocity; all samples and those
+    within ``AFTER_IMPACT_S`` after an impact)."""
+
+    n: int = 0
+    pos: float = 0.0
+    vel: float = 0.0
+    n_after: int = 0
+    pos_after: float = 0.0
+    vel_after: float = 0.0
+
+    def add(self, dp: np.ndarray, dv: np.ndarray, after: np.ndarray) -> None:
+        self.n += int(dp.size)
+        self.pos += float(np.sum(dp * dp))
+        self.vel += float(np.sum(dv * dv))
+        self.n_after += int(after.sum())
+        self.pos_after += float(np.sum(dp[after] ** 2))
+        self.vel_after += float(np.sum(dv[after] ** 2))
+
+    def rmse(self) -> dict[str, float]:
+        return {"pos_rmse_m": _root_mean(self.pos, self.n), "vel_rmse_mps": _root_mean(self.vel, self.n),
+                "pos_rmse_after_impact_m": _root_mean(self.pos_after, self.n_after),
+                "vel_rmse_after_impact_mps": _root_mean(self.vel_after, self.n_after)}
+
+
+@dataclass
+class _Estimator:
+    """What one estimator has gathered over the batches added so far."""
+
+    own: int = 0
+    runs: int = 0
+    sums: _Sums = field(default_factory=_Sums)
+    groups: dict[tuple[str, str], _Sums] = field(default_factory=dict)  # (by, group) -> sums
+    curve_n: np.ndarray | None = None
+    curve_pos: np.ndarray | None = None
+    curve_vel: np.ndarray | None = None
+    dp: list[np.ndarray] = field(default_factory=list)  # float32 errors, for the quantiles
+    dv: list[np.ndarray] = field(default_factory=list)
+
+
+class ErrorAccumulator:
+    """``estimate_errors`` over a dataset added in batches of whole runs (``add``), so that
+    no table is ever loaded whole: counts and sums of squares are kept per estimator,
+    group and time-since-impact bin, and each sample's position and velocity error as
+    float32 for the quantiles (8 bytes a sample, against the ~100 of the state rows they
+    come from). ``result()`` gives the ``ErrorStats`` of everything added: the same
+    figures as one call over all runs, up to the rounding of sums taken in another order
+    (quantiles of float32 errors: relative rounding 6e-8)."""
+
+    def __init__(self, impact_source: str = "truth impacts", bin_s: float = 0.01, max_s: float = 0.5) -> None:
+        self.edges = np.arange(0.0, max_s + bin_s / 2, bin_s)
+        self.impact_source = impact_source
+        self.n_runs = 0
+        self._est: dict[str, _Estimator] = {}
+
+    def add(self, truth: pd.DataFrame, estimates: dict[str, pd.DataFrame | None], impacts: pd.DataFrame | None,
+            run_kinds: dict[str, str] | None = None) -> None:
+        """One batch: the truth, estimator tables and impacts of the same runs (no run may
+        come again in a later batch)."""
+        key_cols = KEYS + ["t_ns"]
+        self.n_runs += int(truth["run_id"].nunique()) if len(truth) else 0
+        usable = {name: _usable(est) for name, est in estimates.items() if est is not None and len(est)}
+        usable = {name: e for name, e in usable.items() if len(e)}
+        for name, e in usable.items():
+            self._est.setdefault(name, _Estimator()).own += int(len(e))
+        common = None
+        for e in usable.values():
+            k = e[key_cols].drop_duplicates()
+            common = k if common is None else common.merge(k, on=key_cols)
+        if common is None or not len(common):
+            return
+        common = common.sort_values(key_cols, kind="stable").reset_index(drop=True)
+        labels = common[key_cols].copy()
+        labels["run kind"] = [run_kinds.get(str(r), "other") for r in labels["run_id"]] if run_kinds else "all runs"
+        for e in usable.values():
+            if "epoch_kind" in e.columns:
+                labels = labels.merge(e[key_cols + ["epoch_kind"]].drop_duplicates(key_cols), on=key_cols, how="left")
+                labels = labels.rename(columns={"epoch_kind": "epoch kind"})
+                break
+        n_bins = len(self.edges) - 1
+        for name, e in usable.items():
+            al = align_truth(common.merge(e.drop_duplicates(key_cols), on=key_cols, how="left"), truth)
+            if not len(al):
+                continue
+            acc = self._est[name]
+            lab = al[key_cols].merge(labels, on=key_cols, how="left")
+            dp = np.sqrt(sum((al[c] - al["true_" + c]) ** 2 for c in STATE)).to_numpy()
+            dv = np.sqrt(sum((al[c] - al["true_" + c]) ** 2 for c in VEL)).to_numpy()
+            since = _since_impact(al, impacts)
+            after = since <= AFTER_IMPACT_S
+            acc.runs += int(al["run_id"].nunique())
+            acc.sums.add(dp, dv, after)
+            for by in ("run kind", "epoch kind"):
+                if by not in lab.columns:
+                    continue
+                g = lab[by].fillna("none").astype(str).to_numpy()
+                for val in sorted(set(g)):
+                    sel = g == val
+                    acc.groups.setdefault((by, val), _Sums()).add(dp[sel], dv[sel], after[sel])
+            b = np.digitize(since, self.edges) - 1
+            ok = (b >= 0) & (b < n_bins)
+            cnt = np.bincount(b[ok], minlength=n_bins)
+            sp = np.bincount(b[ok], weights=dp[ok] ** 2, minlength=n_bins)
+            sv = np.bincount(b[ok], weights=dv[ok] ** 2, minlength=n_bins)
+            if acc.curve_n is None:
+                acc.curve_n, acc.curve_pos, acc.curve_vel = cnt, sp, sv
+            else:
+                acc.curve_n, acc.curve_pos, acc.curve_vel = acc.curve_n + cnt, acc.curve_pos + sp, acc.curve_vel + sv
+            acc.dp.append(dp.astype(np.float32))
+            acc.dv.append(dv.astype(np.float32))
+
+    def result(self) -> ErrorStats:
+        summary, curve, ecdf, rows = [], {}, {}, []
+        probs = np.linspace(0, 1, 101)
+        own = {name: acc.own for name, acc in self._est.items()}
+        for name, acc in self._est.items():
+            if not acc.sums.n:
+                continue
+            dp, dv = np.concatenate(acc.dp).astype(np.float64), np.concatenate(acc.dv).astype(np.float64)
+            summary.append({"estimator": name, "samples": acc.sums.n, "own_samples": acc.own, "runs": acc.runs,
+                            **acc.sums.rmse(),
+                            "pos_p95_m": float(np.quantile(dp, 0.95)), "vel_p95_mps": float(np.quantile(dv, 0.95))})
+            for by in ("run kind", "epoch kind"):
+                for (b, val), sums in sorted(acc.groups.items()):
+                    if b == by:
+                        rows.append({"by": by, "group": val, "estimator": name, "samples": sums.n, **sums.rmse()})
+            with np.errstate(invalid="ignore", divide="ignore"):
+                curve[name] = {"pos": [float(v) for v in np.sqrt(acc.curve_pos / acc.curve_n)],
+                               "vel": [float(v) for v in np.sqrt(acc.curve_vel / acc.curve_n)],
+                               "n": [int(c) for c in acc.curve_n]}
+            ecdf[name] = {"pos_m": [float(v) for v in np.quantile(dp, probs)],
+                          "vel_mps": [float(v) for v in np.quantile(dv, probs)], "p": [float(p) for p in probs]}
+        return ErrorStats([s_["estimator"] for s_ in summary], pd.DataFrame(summary),
+                          [float(x) for x in self.edges], curve, ecdf, self.n_runs, self.impact_source,
+                          pd.DataFrame(rows), own)
 
 
 def estimate_errors(truth: pd.DataFrame, estimates: dict[str, pd.DataFrame], impacts: pd.DataFrame | None,
@@ -113,66 +251,11 @@ def estimate_errors(truth: pd.DataFrame, estimates: dict[str, pd.DataFrame], imp
     100 ms after impacts, the error against the time since the last impact (RMSE per
     ``bin_s`` bin), quantiles of the errors, and a breakdown of the RMSEs by kind of run
     (``run_kinds``: run_id -> label, e.g. ``run_kind``) and by epoch kind (the
-    ``epoch_kind`` of the estimator that has one: the re-estimate's flight / contact)."""
-    edges = np.arange(0.0, max_s + bin_s / 2, bin_s)
-    summary, curve, ecdf, rows = [], {}, {}, []
-    probs = np.linspace(0, 1, 101)
-    key_cols = KEYS + ["t_ns"]
-    usable = {name: _usable(est) for name, est in estimates.items() if est is not None and len(est)}
-    usable = {name: e for name, e in usable.items() if len(e)}
-    own = {name: int(len(e)) for name, e in usable.items()}
-    common = None
-    for e in usable.values():
-        k = e[key_cols].drop_duplicates()
-        common = k if common is None else common.merge(k, on=key_cols)
-    n_runs = int(truth["run_id"].nunique()) if len(truth) else 0
-    if common is None or not len(common):
-        return ErrorStats([], pd.DataFrame(summary), [float(x) for x in edges], curve, ecdf, n_runs, impact_source,
-                          pd.DataFrame(rows), own)
-    common = common.sort_values(key_cols, kind="stable").reset_index(drop=True)
-    labels = common[key_cols].copy()
-    labels["run kind"] = [run_kinds.get(str(r), "other") for r in labels["run_id"]] if run_kinds else "all runs"
-    for e in usable.values():
-        if "epoch_kind" in e.columns:
-            labels = labels.merge(e[key_cols + ["epoch_kind"]].drop_duplicates(key_cols), on=key_cols, how="left")
-            labels = labels.rename(columns={"epoch_kind": "epoch kind"})
-            break
-    for name, e in usable.items():
-        al = align_truth(common.merge(e.drop_duplicates(key_cols), on=key_cols, how="left"), truth)
-        if not len(al):
-            continue
-        lab = al[key_cols].merge(labels, on=key_cols, how="left")
-        dp = np.sqrt(sum((al[c] - al["true_" + c]) ** 2 for c in STATE)).to_numpy()
-        dv = np.sqrt(sum((al[c] - al["true_" + c]) ** 2 for c in VEL)).to_numpy()
-        since = _since_impact(al, impacts)
-        after = since <= AFTER_IMPACT_S
-        summary.append({"estimator": name, "samples": int(len(al)), "own_samples": own[name],
-                        "runs": int(al["run_id"].nunique()),
-                        "pos_rmse_m": _rmse(dp), "vel_rmse_mps": _rmse(dv),
-                        "pos_rmse_after_impact_m": _rmse(dp[after]), "vel_rmse_after_impact_mps": _rmse(dv[after]),
-                        "pos_p95_m": float(np.quantile(dp, 0.95)), "vel_p95_mps": float(np.quantile(dv, 0.95))})
-        for by in ("run kind", "epoch kind"):
-            if by not in lab.columns:
-                continue
-            g = lab[by].fillna("none").astype(str).to_numpy()
-            for val in sorted(set(g)):
-                sel = g == val
-                rows.append({"by": by, "group": val, "estimator": name, "samples": int(sel.sum()),
-                             "pos_rmse_m": _rmse(dp[sel]), "vel_rmse_mps": _rmse(dv[sel]),
-                             "pos_rmse_after_impact_m": _rmse(dp[sel & after]),
-                             "vel_rmse_after_impact_mps": _rmse(dv[sel & after])})
-        b = np.digitize(since, edges) - 1
-        ok = (b >= 0) & (b < len(edges) - 1)
-        cnt = np.bincount(b[ok], minlength=len(edges) - 1)
-        sp = np.bincount(b[ok], weights=dp[ok] ** 2, minlength=len(edges) - 1)
-        sv = np.bincount(b[ok], weights=dv[ok] ** 2, minlength=len(edges) - 1)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            curve[name] = {"pos": [float(v) for v in np.sqrt(sp / cnt)], "vel": [float(v) for v in np.sqrt(sv / cnt)],
-                           "n": [int(c) for c in cnt]}
-        ecdf[name] = {"pos_m": [float(v) for v in np.quantile(dp, probs)],
-                      "vel_mps": [float(v) for v in np.quantile(dv, probs)], "p": [float(p) for p in probs]}
-    return ErrorStats([s_["estimator"] for s_ in summary], pd.DataFrame(summary), [float(x) for x in edges], curve,
-                      ecdf, n_runs, impact_source, pd.DataFrame(rows), own)
+    ``epoch_kind`` of the estimator that has one: the re-estimate's flight / contact).
+    One batch of ``ErrorAccumulator``, which the report feeds run by run."""
+    acc = ErrorAccumulator(impact_source, bin_s, max_s)
+    acc.add(truth, estimates, impacts, run_kinds)
+    return acc.result()
 
 
-__all__ = ["AFTER_IMPACT_S", "ErrorStats", "align_truth", "estimate_errors"]
+__all__ = ["AFTER_IMPACT_S", "ErrorAccumulator", "ErrorStats", "align_truth", "estimate_errors"]
