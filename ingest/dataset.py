@@ -113,8 +113,7 @@ class Dataset(FrameAccess, DerivedTables):
         if unknown:
             raise DatasetError(f"{self.path}: unknown run(s) {', '.join(map(str, unknown))} "
                                f"({len(self._state.active)} committed runs)")
-        order = {r: i for i, r in enumerate(self.run_ids)}
-        return sorted(dict.fromkeys(wanted), key=order.__getitem__)
+        return sorted(dict.fromkeys(wanted), key=self._run_rank().__getitem__)
 
     def files(self, table: str, runs: str | Iterable[str] | None = None) -> list[str]:
         """Paths of the Parquet files holding the visible rows of an ingest ``table``

@@ -104,6 +104,7 @@ class DatasetSource(Source):
         self.kind = "dataset"
         self._names = set(self.ds.tables())
         self._cols: dict[str, list[str]] = {}
+        self._known: set[str] | None = None
 
     def names(self):
         return [n for n in self.ds.tables()]
@@ -127,8 +128,9 @@ class DatasetSource(Source):
         if eps is not None and not eps:
             return pd.DataFrame(columns=cols if cols is not None else self.columns(name))
         if runs is not None:
-            known = set(self.ds.run_ids)  # (once: run_ids sorts every run)
-            runs = [r for r in runs if r in known]
+            if self._known is None:
+                self._known = set(self.ds.run_ids)  # (once: run_ids sorts every run)
+            runs = [r for r in runs if r in self._known]
             if "run_id" not in self.columns(name):
                 runs = None
         df = self.ds.load(name, runs=runs, episodes=[(str(r), int(e)) for r, e in eps] if eps else None,

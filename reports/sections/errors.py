@@ -39,6 +39,7 @@ def _stream_errors(ctx: ReportContext, sim: list[str]) -> T.ErrorStats | None:
     else:
         imp, source = ctx.load("impacts", sim, ["run_id", "episode", "t_ns"]), "microphone impacts"
     acc, any_truth, kinds = T.ErrorAccumulator(source), False, run_kinds(ctx.runs_df)
+    sim = sorted(sim)  # compacted files are sorted by run_id: a batch reads only its own row groups
     for i in range(0, len(sim), BATCH_RUNS):
         runs = sim[i:i + BATCH_RUNS]
         truth = src.table("truth", runs=runs, columns=cols)

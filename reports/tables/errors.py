@@ -36,7 +36,10 @@ def align_truth(est: pd.DataFrame, truth: pd.DataFrame) -> pd.DataFrame:
     if not len(est) or not len(truth):
         return pd.DataFrame()
     both = pd.concat([est[KEYS], truth[KEYS]], ignore_index=True)
-    code = pd.MultiIndex.from_frame(both).factorize()[0] if len(KEYS) > 1 else pd.factorize(both[KEYS[0]])[0]
+    run_code = pd.factorize(both["run_id"])[0].astype(np.int64)
+    episode = both["episode"].to_numpy(np.int64)
+    episode = episode - episode.min()
+    code = pd.factorize(run_code * (int(episode.max()) + 1) + episode)[0]
     ge, gt = code[:len(est)].astype(np.int64), code[len(est):].astype(np.int64)
     te, tt = est["t_ns"].to_numpy(np.int64), truth["t_ns"].to_numpy(np.int64)
     order = np.lexsort((tt, gt))

@@ -169,18 +169,20 @@ def overview(runs: pd.DataFrame, episodes: pd.DataFrame, primary: Sequence[str] 
               "mean_s": float(np.nanmean(ttr)) if np.isfinite(ttr).any() else math.nan,
               "max_s": float(np.nanmax(ttr)) if np.isfinite(ttr).any() else math.nan}
     src = runs["source"].astype(str).value_counts() if len(runs) else pd.Series([], dtype=int)
-    # per run
+    # per run: episodes, task successes and the median time to rest of the successes (one groupby)
     rows = []
-    ep_by_run = {rid: g for rid, g in all_ep.groupby("run_id", sort=False)} if len(all_ep) else {}
-    for _, r in runs.iterrows():
-        g = ep_by_run.get(r["run_id"])
-        ne = 0 if g is None else len(g)
-        g_done = None if g is None else task_done(g["outcome"].astype(str))
-        ks = 0 if g is None else int(g_done.sum())
+    n_of, ks_of, med_of = {}, {}, {}
+    if len(all_ep):
+        done_all = np.asarray(task_done(all_ep["outcome"].astype(str)), bool)
+        per = pd.DataFrame({"run_id": all_ep["run_id"].astype(str).to_numpy(), "done": done_all,
+                            "ttr": np.where(done_all, all_ep["time_to_rest_s"].to_numpy(float), np.nan)})
+        g = per.groupby("run_id", sort=False)
+        n_of, ks_of, med_of = g.size().to_dict(), g["done"].sum().to_dict(), g["ttr"].median().to_dict()
+    for r in runs.to_dict("records"):
+        rid = str(r["run_id"])
+        ne, ks = int(n_of.get(rid, 0)), int(ks_of.get(rid, 0))
         lo, hi = wilson_interval(ks, ne)
-        med = math.nan
-        if g is not None and ks:
-            med = float(np.nanmedian(g.loc[g_done, "time_to_rest_s"].to_numpy(float)))
+        med = float(med_of[rid]) if ks else math.nan
         rows.append({"run_id": r["run_id"], "path": r.get("path", ""), "source": r.get("source", ""),
                      "kind": run_kind(r.get("config_json", ""), r.get("source", "")),
                      "episodes": ne, "successes": ks, "success_rate": ks / ne if ne else math.nan,
