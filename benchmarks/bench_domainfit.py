@@ -21,7 +21,12 @@ unbounded domain are not fitted. The cup task:
 ``--handover all`` (or a list of behaviour names) probes those behaviours from the
 composite's handovers too, and ``--centre X Y --radius R`` draws the composite's throws in
 that disc, throw i exactly as benchmarks/bench_workspace.py draws it (the beam's far side:
-``--centre 0.6 0.42 --radius 0.06``). ``--workers`` probes that many behaviours at once.
+``--centre 0.6 0.42 --radius 0.06``). ``--workers`` probes that many behaviours at once;
+``--behaviour NAME ...`` fits only those (the others keep their domains in ``--out``). The
+containing bat, probed from its handovers in the rig of outward pokes:
+
+    python benchmarks/bench_domainfit.py --deployment fixtures/deployment_contain.json \
+        --config fixtures/sim_outward_pokes.toml --behaviour contain --probes 1500 --seed 1
 """
 
 from __future__ import annotations
@@ -70,6 +75,7 @@ def main(argv=None) -> int:
                    help="the composite's throw centre x y [m] for handover probes (default: the goal)")
     p.add_argument("--radius", type=float, default=None, help="its throw disc radius [m] (default: the config's)")
     p.add_argument("--workers", type=int, default=1, help="behaviours probed at once")
+    p.add_argument("--behaviour", nargs="+", default=[], help="fit only these behaviours (default: every one)")
     args = p.parse_args(argv)
     cfg = config_from_toml(open(args.config, encoding="utf-8").read(), args.config) if args.config else SimConfig()
     cfg = dataclasses.replace(cfg, frames=False)
@@ -80,11 +86,16 @@ def main(argv=None) -> int:
         print(f"--handover: no behaviour {sorted(names - set(spec.names()))} in {args.deployment}; expected some of "
               f"{list(spec.names())} or 'all'", file=sys.stderr)
         return 2
+    if set(args.behaviour) - set(spec.names()):
+        print(f"--behaviour: no behaviour {sorted(set(args.behaviour) - set(spec.names()))} in {args.deployment}; "
+              f"expected some of {list(spec.names())}", file=sys.stderr)
+        return 2
     throws = None
     if args.centre is not None or args.radius is not None:
         centre = tuple(args.centre) if args.centre else (cfg.deployment.goal_x_m, cfg.deployment.goal_y_m)
         throws = (*centre, cfg.throw.radius_m if args.radius is None else args.radius)
-    bounded = [b for b in spec.behaviours if domain_shape(spec, b.name)]
+    chosen = [b for b in spec.behaviours if not args.behaviour or b.name in args.behaviour]
+    bounded = [b for b in chosen if domain_shape(spec, b.name)]
     jobs = [(spec, b.name, cfg, args.probes, args.seed, True if b.name in names else None, throws) for b in bounded]
     if args.workers > 1:
         with ProcessPoolExecutor(args.workers) as ex:
@@ -92,7 +103,7 @@ def main(argv=None) -> int:
     else:
         runs = {b.name: _probe_twice(j) for b, j in zip(bounded, jobs)}
     fitted, evidence, met = {}, {}, True
-    for b in spec.behaviours:
+    for b in chosen:
         shape = domain_shape(spec, b.name)
         if not shape:
             print(f"{b.name}: unbounded domain, not fitted")
@@ -125,7 +136,9 @@ def main(argv=None) -> int:
                             "not_handed": probes.n_not_handed,
                             "fresh_inside": n, "fresh_successes": k}
     if args.out:
-        how = (f"; probed from the composite's handovers: {', '.join(sorted(names))}" if names else "") + \
+        how = (f"; {', '.join(args.behaviour)} only" if args.behaviour else "") + \
+            (f"; rig {args.config}" if args.config else "") + \
+            (f"; probed from the composite's handovers: {', '.join(sorted(names))}" if names else "") + \
             (f"; its throws about ({throws[0]}, {throws[1]}) m, radius {throws[2]} m" if throws else "")
         note = (f"domains fitted by benchmarks/bench_domainfit.py from {args.deployment}: {args.probes} probes per "
                 f"behaviour, seed {args.seed}, target {args.target}{how}")

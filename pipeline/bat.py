@@ -23,12 +23,15 @@ control step, never replayed:
    control step).
 3. **A ball on the blade** (within ON_BLADE_M of the commanded blade's plane, its speed
    along the normal under ON_BLADE_SPEED_MPS: resting, sliding or hopping low, as a poke
-   leaves a palmed ball) is not struck but braked: the palm law towards the goal with the
+   leaves a palmed ball), and a ball the toss would pop (pipeline.toss.resting: low over
+   the level plane z = r or below it, slow vertically; the pop pushes along the blade's
+   present normal, which on a blade tilted outward sends the ball out of reach), is not
+   struck but braked: the palm law towards the goal with the
    behaviour's ``kp_radpm``, ``kd_radspm`` tilts the blade against its motion (a blade at
    elevation theta decelerates a sliding ball by g sin theta).
 4. **The reference** is the toss's (pipeline.toss.toss_reference_into with its let-go
    disabled): the ramp that reaches the strike pose at the strike with the strike's shoulder
-   rate, cocked before; a ball resting on the blade is popped at ``pop_mps`` first. The
+   rate, cocked before (a bat never pops a resting ball: step 3 brakes it). The
    control step holds a bat's reference while a struck ball leaves the blade (as for the
    ferry, pipeline.ferry.leaving).
 
@@ -45,7 +48,7 @@ from numba import njit
 from .mirror import mirror_law_into
 from .modes import PALM
 from .robot import blade_normal_xyz
-from .toss import strike_plan, strike_pose, toss_reference_into
+from .toss import resting, strike_plan, strike_pose, toss_reference_into
 
 APEX_FACTORS = (1.0, 0.6, 1.6)  # the apexes tried, as multiples of the behaviour's apex_m (a high arc is a long exposure)
 BLADE_MARGIN_M = 0.03  # the planned contact stays this far inside the blade's ends [m]
@@ -97,7 +100,7 @@ def bat_reference_into(b, row, phys, robot, limits, rate: float, q_now, qd_now, 
     qd (3,) [rad/s]; rate [rad/s]: the row's fastest follow-through; q_now, qd_now (3,): the
     commanded reference and rate; target (3,), plan (14,): scratch (module docstring)."""
     r = phys.ball_radius_m
-    if on_blade(b, q_now, r):
+    if on_blade(b, q_now, r) or resting(b, r):
         mirror_law_into(PALM, b, row.goal_m[0], row.goal_m[1], row.kp_radpm, row.kd_radspm, 0.0, 0.0, 0.0, 0.0,
                         phys, q, qd)
         return

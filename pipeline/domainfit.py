@@ -18,12 +18,14 @@ behaviour in priority order whose domain contains its goal; features about that
 behaviour's goal) or, for the task-goal behaviour, when the episode ends in the task's
 outcome (``placed`` with a cup, else ``success``).
 
-The laws of ``HANDOVER_LAWS`` (place and toss) are probed from the states the composite
-hands them, not from a uniform draw about their goal (their uniform starts put a resting
-ball where no blade holds it, or drop it from heights and speeds the composite never hands
-them): probe episode i runs the deployment itself on the default throw default_rng([seed,
-i]), with that behaviour's domain widened to its law's probe preset box (so that it is
-handed states beyond its present domain), until the behaviour first runs; from there on
+The laws of ``HANDOVER_LAWS`` (place, toss and the containing bat) are probed from the
+states the composite hands them, not from a uniform draw about their goal (their uniform
+starts put a resting ball where no blade holds it, or drop it from heights and speeds the
+composite never hands them; a bat is handed only balls escaping the reach, which a uniform
+draw about its goal seldom makes, so probe it in a rig with outward pokes): probe episode i
+runs the deployment itself on the default throw default_rng([seed, i]), with that
+behaviour's domain widened to its law's probe preset box (so that it is handed states
+beyond its present domain), until the behaviour first runs; from there on
 the behaviour runs alone (``hand_over``: the observer, the controller's state, the arm and
 the ball as the composite left them) for at most the preset's timeout. Its evidence is the
 truth at that first invocation, its success judged from then on as for every probe; a
@@ -94,7 +96,7 @@ class BehaviourProbes:
 
 
 #: laws probed from the composite's own handovers (module docstring)
-HANDOVER_LAWS = frozenset({"place", "toss"})
+HANDOVER_LAWS = frozenset({"place", "toss", "bat"})
 HANDOVER_SEGMENT_S = 0.01  # the composite's stretches while it is watched for the hand-over [s]
 
 

@@ -166,6 +166,11 @@ PROBE_PRESETS = {
     # from the goal) and its own crossing arcs (1.5-2.5 m/s), for the time its crossing
     # and receive strikes take
     "ferry": Probe(eta_max_jpkg=20.0, phi_max_m=0.6, kappa_max_mps=3.0, timeout_s=4.0),
+    # the containing bat (pipeline.domainfit only, from the composite's handovers: the box
+    # its domain is widened to): beyond every state it is handed under outward pokes (its
+    # invocations' true starts, seed 7 of benchmarks/contain_causes.py: 99 % quantiles eta
+    # 12.2 J/kg, phi 0.41 m, kappa 1.57 m/s; largest 24.9, 1.35, 1.68)
+    "bat": Probe(eta_max_jpkg=30.0, phi_max_m=1.5, kappa_max_mps=3.0, timeout_s=4.0),
 }
 
 THROW_PRESETS = {

@@ -144,7 +144,7 @@ def toss_reference_into(b, target, apex_m: float, lead_s: float, radius_m: float
         qd[0], qd[1], qd[2] = 0.0, 0.0, 0.0
         return False
     rho_b = math.hypot(b[0], b[1])
-    if b[2] - r < REST_HEIGHT_M and abs(b[5]) < REST_SPEED_MPS:
+    if resting(b, r):
         # the pop: the blade under the ball (its contact point on the arm axis) pushing it
         # along the normal at pop_mps, kept lead_s ahead of the ball as it rises
         thd = pop_mps / rho_b
@@ -157,6 +157,14 @@ def toss_reference_into(b, target, apex_m: float, lead_s: float, radius_m: float
     q[0], q[1], q[2] = phi, theta - thd * lead, psi
     qd[0], qd[1], qd[2] = 0.0, thd if 0.0 < t_c <= lead_s else 0.0, 0.0
     return False
+
+
+@njit(cache=True)
+def resting(b, r: float) -> bool:
+    """True when ball b (6,) is resting for the toss (module docstring, step 2): its centre
+    within REST_HEIGHT_M above the level plane z = r [m] (or below it), slower than
+    REST_SPEED_MPS vertically."""
+    return b[2] - r < REST_HEIGHT_M and abs(b[5]) < REST_SPEED_MPS
 
 
 @njit(cache=True)

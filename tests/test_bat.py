@@ -29,7 +29,7 @@ from pipeline.params import Deployment, Physics, Robot, SimConfig
 from pipeline.safety import chain_apex
 from pipeline.segments import concat
 from pipeline.simulator import EpisodeRunner
-from pipeline.toss import landing_point, strike_plan
+from pipeline.toss import landing_point, resting, strike_plan
 
 ROOT = Path(__file__).resolve().parents[1]
 PHYS, ROBOT, DEP = Physics(), Robot(), Deployment()
@@ -102,6 +102,18 @@ def test_a_ball_on_the_blade_is_braked_by_the_palm_law_not_struck():
     assert q[1] > 0.3  # tilted up against the outward slide
 
 
+def test_a_ball_the_toss_would_pop_is_braked_not_popped():
+    b = np.array([0.8, 0.0, -0.02, 2.0, 0.0, 0.1])  # below the level plane, slow vertically, fast outward
+    q_now = np.array([0.0, -0.3, 0.0])  # the blade tilted outward: its normal has an outward part
+    assert not bat.on_blade(b, q_now, R) and resting(b, R)  # not on the blade by the bat's test, resting by the toss's
+    q, qd, qp, qdp = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
+    mirror_law_into(PALM, b, ROW["goal_m"][0], ROW["goal_m"][1], ROW["kp_radpm"], ROW["kd_radspm"], 0.0, 0.0, 0.0,
+                    0.0, PHYS, qp, qdp)
+    behaviour_reference_into(ROW, b, DEP, PHYS, ROBOT, LIMITS, np.zeros((0, 6)), q_now, np.zeros(3), q, qd)
+    assert q == pytest.approx(qp) and qd == pytest.approx(qdp)  # braked by the palm law
+    assert qd[1] != pytest.approx(ROW["pop_mps"] / 0.8)  # not the pop's shoulder rate
+
+
 def test_the_containment_test_follows_the_flight_of_the_behaviour_the_chain_would_run():
     law = deployment_law(SPEC)
     table = law.rule.table
@@ -129,3 +141,44 @@ def test_a_palmed_ball_poked_outward_is_brought_back_to_rest_at_the_goal():
         out[name] = (run.result().outcome, set(modes["behaviour"][modes["t_s"] > 0.9].tolist()))
     assert out["contain"][0] == "success" and 0 in out["contain"][1]  # the bat took over after the poke
     assert out["default"][0] != "success"  # palm alone lets it slide off the blade
+
+
+def test_the_bat_is_probed_from_the_composites_handovers_and_bat_truth_scores_them_alike():
+    """The bat's domain fit (pipeline.domainfit, HANDOVER_LAWS): under outward pokes the
+    composite hands the bat escaping balls; every drawn episode is counted once. Its
+    hand-set domain is its law's probe preset box, so the fit's probes and
+    benchmarks/bat_truth.py (scoring code of its own) hand over alike: the same true starts
+    and the same successes (reaching catch's domain)."""
+    import sys
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import bat_truth
+    from pipeline.domainfit import HANDOVER_LAWS, probe_behaviour
+    from pipeline.params import PROBE_PRESETS, config_from_toml
+
+    assert "bat" in HANDOVER_LAWS
+    pre = PROBE_PRESETS["bat"]
+    row = next(b for b in SPEC.behaviours if b.name == "contain")
+    assert row.domain.upper() == (pre.eta_max_jpkg, pre.phi_max_m, pre.kappa_max_mps)
+    path = ROOT / "fixtures/sim_outward_pokes.toml"
+    cfg = dataclasses.replace(config_from_toml(path.read_text(), str(path)), frames=False)
+    assert cfg.pokes.outward == 1.0 and cfg.pokes.rate_hz == 0.2
+    n, seed = 6, 4
+    p = probe_behaviour(SPEC, "contain", cfg, n, seed)
+    assert p.n_drawn == n and len(p.success) >= 3 and p.n_in_target == 0
+    law = deployment_law(SPEC, cfg.deployment, cfg.physics, cfg.robot)
+    alone = deployment_law(SPEC, cfg.deployment, cfg.physics, cfg.robot, probe="contain")
+    calib, g = default_stereo(cfg.cameras), cfg.physics.gravity_mps2
+    catch = next(b for b in SPEC.behaviours if b.name == "catch")
+    feats, ok = [], []
+    for ep in range(n):
+        t0, tr = bat_truth.probe(cfg, calib, law, alone, 0, pre.timeout_s, seed, ep)
+        if t0 != t0:
+            continue
+        x0 = np.array([[np.interp(t0, tr["t_s"], tr[f][:, j]) for f in ("pos_m", "vel_mps") for j in range(3)]])
+        feats.append(bat_truth.feats(x0[:, :3], x0[:, 3:], row.goal_m, g)[0])
+        after = tr["t_s"] >= t0
+        ok.append(bool(bat_truth.inside(bat_truth.feats(tr["pos_m"][after], tr["vel_mps"][after], catch.goal_m, g),
+                                        catch.domain.upper()).any()))
+    assert len(feats) == len(p.success) and p.n_not_handed == n - len(feats)
+    assert np.allclose(np.array(feats), p.features, atol=1e-12) and ok == p.success.tolist()
