@@ -40,6 +40,7 @@ from bench_workspace import paired_throws  # noqa: E402
 from ingest.deployment import read_deployment  # noqa: E402
 from pipeline.chain import chain_report  # noqa: E402
 from pipeline.controller import deployment_law  # noqa: E402
+from pipeline.outcomes import TASK_SUCCESSES  # noqa: E402
 from pipeline.params import SimConfig, config_from_toml  # noqa: E402
 from pipeline.stats import wilson_interval  # noqa: E402
 
@@ -93,7 +94,7 @@ def score(episodes, names, goals, uppers, handover, g: float) -> dict[str, list[
             h = handover[b]
             nxt = inv[k + 1] if k + 1 < len(inv) else None
             if h is None:
-                ok = outcome == "success" and nxt is None
+                ok = outcome in TASK_SUCCESSES and nxt is None
             else:
                 t1 = tr[-1, 0] if nxt is None else (nxt[2] if names[nxt[0]] == h else nxt[1])
                 win = (tr[:, 0] >= t0) & (tr[:, 0] <= t1)

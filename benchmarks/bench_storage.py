@@ -48,10 +48,10 @@ from pipeline.params import SimConfig  # noqa: E402
 def _control_inputs_float64(ds: pathlib.Path) -> int:
     """Bytes of the compacted ``control_inputs`` table written with the recordings' float64
     values (read from each recording), in the dataset's row order and writer settings."""
-    runs = Dataset(str(ds)).runs(columns=["run_id", "path"])
+    data = Dataset(str(ds))
     parts = []
-    for run_id, path in zip(runs.run_id, runs.path):
-        cols = batch_columns(path, ch.CONTROL_INPUT)
+    for run_id in data.run_ids:
+        cols = batch_columns(data.recording_path(run_id), ch.CONTROL_INPUT)
         parts.append(pa.table({"run_id": pa.array([run_id] * len(cols["t_ns"]), pa.string()),
                                **{c: cols[c] for c in tb.columns("control_inputs")[1:]}}))
     t = pa.concat_tables(parts).sort_by([("run_id", "ascending"), ("episode", "ascending"), ("t_ns", "ascending")])

@@ -227,15 +227,10 @@ FLOAT32_COLUMNS: dict[str, str] = {
                       "float64 inputs from the recording (ingest.recording.reader.batch_columns)",
 }
 """Tables with float32 columns and why their precision suffices (relative rounding at most
-2**-24, so ``dataset == float32(recording)`` exactly). The recordings hold these as float64
-(``double`` in the wire schema) except blobs and variances; a reader sees them rounded to
-float32. What is compared bit for bit stays float64: ball states (observer, truth,
-re-estimated states), the switching features and thresholds (modes), impacts, pokes, paddle
-poses, calibrations. ``control_inputs`` (6 values a 1 kHz tick, ~60 % of the bytes of a
-no-frames dataset at float64) and ``joints`` (~30 %) are float32 (README, 'Storage'); the
-replay of a run through ``pipeline.controller``, which reproduces its modes and joint
-references bit for bit, reads the float64 inputs from the recording itself
-(``tests/test_replay.py``)."""
+2**-24, so ``dataset == float32(recording)`` exactly; the recordings hold float64 except
+blobs and variances). Ball states, mode features and thresholds, impacts, pokes, paddle
+poses and calibrations stay float64. A bit-exact replay of the controller reads its inputs
+from the recording (README, 'Storage')."""
 
 _POSE, _VAR = STATE_COLUMNS, VARIANCE_COLUMNS
 _K = ("k1_jpkg", "k2_m", "k3_mps", "k4_jpkg")

@@ -75,8 +75,7 @@ def _replay(ctl: Controller, inputs: pd.DataFrame):
 def _inputs(ds: Dataset, run_id: str, episode: int) -> pd.DataFrame:
     """The episode's recorded control inputs at the recording's precision (float64: the dataset
     keeps them as float32, ingest.tables.FLOAT32_COLUMNS), read from the recording itself."""
-    path = ds.runs().set_index("run_id").loc[run_id, "path"]
-    cols = pd.DataFrame(batch_columns(path, ch.CONTROL_INPUT))
+    cols = pd.DataFrame(batch_columns(ds.recording_path(run_id), ch.CONTROL_INPUT))
     return cols[cols["episode"] == episode].reset_index(drop=True)
 
 
@@ -150,7 +149,7 @@ def test_replay_detects_a_different_controller(ds):
 
 
 def test_batch_columns_names_the_file_and_topic_of_what_is_not_a_batch(ds):
-    path = ds.runs(columns=["path"])["path"].iloc[0]
+    path = ds.recording_path(ds.run_ids[0])
     cols = batch_columns(path, ch.CONTROL_INPUT)
     assert cols["x_m"].dtype == np.float64 and len(cols["episode"]) == len(cols["t_ns"]) > 1000
     with pytest.raises(RecordingError, match=f"{ch.EPISODE}: expected a batch of samples with t_ns"):

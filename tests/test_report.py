@@ -140,6 +140,31 @@ def test_errors_added_run_by_run_equal_one_pass_over_all_runs():
         assert whole.ecdf[name] == part.ecdf[name]
 
 
+def test_errors_in_batches_compare_only_samples_every_estimator_has():
+    """Runs without a re-estimate add no compared sample, whichever batch they fall in."""
+    rng = np.random.default_rng(5)
+    t = np.arange(90) * 16_666_667
+    truth = pd.concat([pd.DataFrame({"run_id": f"r{r}", "episode": 0, "t_ns": t, "x_m": 0.6, "y_m": 0.0,
+                                     "z_m": 0.5 - 0.5 * 9.81 * (t / 1e9) ** 2, "vx_mps": 0.0, "vy_mps": 0.0,
+                                     "vz_mps": -9.81 * t / 1e9}) for r in range(4)], ignore_index=True)
+    ob = truth.assign(z_m=truth["z_m"] + rng.normal(0, 0.005, len(truth)), valid=True)
+    st = truth[truth["run_id"].isin(["r0", "r2"])].assign(x_m=lambda d: d["x_m"] + rng.normal(0, 0.002, len(d)))
+    whole = T.estimate_errors(truth, {"observer": ob, "states": st}, None)
+    sel = lambda df, r: df[df["run_id"] == r]  # noqa: E731
+    for required, same in ((["observer", "states"], True), (None, False)):
+        acc = T.ErrorAccumulator(estimators=required)
+        for r in ("r0", "r1", "r2", "r3"):
+            acc.add(sel(truth, r), {"observer": sel(ob, r), "states": sel(st, r)}, None)
+        part = acc.result()
+        a, b = whole.summary.set_index("estimator"), part.summary.set_index("estimator")
+        assert a.loc["states", "samples"] == b.loc["states", "samples"] == 2 * len(t)
+        assert (a.loc["observer", "samples"] == b.loc["observer", "samples"]) == same
+        if same:
+            assert all(_close(float(a.loc[n, c]), float(b.loc[n, c])) for n in a.index for c in a.columns
+                       if c.endswith(("_m", "_mps")))
+        assert part.own_samples == whole.own_samples
+
+
 def test_fit_curves_rate_band_and_shell():
     rng = np.random.default_rng(0)
     eta = rng.uniform(0, 4, 4000)

@@ -124,10 +124,15 @@ def batch_columns(path: str | os.PathLike, topic: str) -> dict[str, np.ndarray]:
     the control inputs read here replay the controller bit for bit). Raises RecordingError
     when the topic is not a batch of samples or is absent."""
     parts: dict[str, list[np.ndarray]] = {}
+    where = f"{os.fspath(path)} {topic}"
     for m in iter_decoded(path, [topic]):
         if not isinstance(m.data, dict) or "t_ns" not in m.data:
-            raise RecordingError(f"{os.fspath(path)} {topic}: expected a batch of samples with t_ns, "
-                                 f"got {type(m.data).__name__}")
+            raise RecordingError(f"{where}: expected a batch of samples with t_ns, got {type(m.data).__name__}")
+        if "episode" not in (m.scalars or {}):
+            raise RecordingError(f"{where}: expected an episode field in every batch, got {sorted(m.scalars or {})}")
+        if parts and set(m.data) != set(parts) - {"episode"}:
+            raise RecordingError(f"{where}: expected the columns {sorted(set(parts) - {'episode'})} in every batch, "
+                                 f"got {sorted(m.data)} at log time {m.log_time_ns} ns")
         n = m.data["t_ns"].size
         parts.setdefault("episode", []).append(np.full(n, m.scalars["episode"], np.int64))
         for name, col in m.data.items():

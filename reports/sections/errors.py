@@ -38,7 +38,14 @@ def _stream_errors(ctx: ReportContext, sim: list[str]) -> T.ErrorStats | None:
         imp = imp[imp["kind"].astype(int) == 0]
     else:
         imp, source = ctx.load("impacts", sim, ["run_id", "episode", "t_ns"]), "microphone impacts"
-    acc, any_truth, kinds = T.ErrorAccumulator(source), False, run_kinds(ctx.runs_df)
+    # the re-estimate is compared where it exists: every compared sample has both estimators
+    # (runs without states add none), unless no simulated run has states at all
+    if st_cols:
+        with_states = src.table("states", runs=sim, columns=["run_id"])
+        if with_states is None or not len(with_states):
+            st_cols = []
+    names = ["online observer"] + (["re-estimated"] if st_cols else [])
+    acc, any_truth, kinds = T.ErrorAccumulator(source, estimators=names), False, run_kinds(ctx.runs_df)
     sim = sorted(sim)  # compacted files are sorted by run_id: a batch reads only its own row groups
     for i in range(0, len(sim), BATCH_RUNS):
         runs = sim[i:i + BATCH_RUNS]

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Sequence
 
 import numpy as np
 import pandas as pd
@@ -153,13 +154,18 @@ class ErrorAccumulator:
     no table is ever loaded whole: counts and sums of squares are kept per estimator,
     group and time-since-impact bin, and each sample's position and velocity error as
     float32 for the quantiles (8 bytes a sample, against the ~100 of the state rows they
-    come from). ``result()`` gives the ``ErrorStats`` of everything added: the same
-    figures as one call over all runs, up to the rounding of sums taken in another order
-    (quantiles of float32 errors: relative rounding 6e-8)."""
+    come from). ``estimators``: the names every compared sample must have a usable row of
+    (a batch whose runs lack one of them adds its own rows but no compared sample, as a
+    single pass over all runs would find no common key there); None: the estimators with
+    usable rows in the batch. ``result()`` gives the ``ErrorStats`` of everything added,
+    whatever the batches, up to the rounding of sums taken in another order (quantiles of
+    float32 errors: relative rounding 6e-8)."""
 
-    def __init__(self, impact_source: str = "truth impacts", bin_s: float = 0.01, max_s: float = 0.5) -> None:
+    def __init__(self, impact_source: str = "truth impacts", bin_s: float = 0.01, max_s: float = 0.5,
+                 estimators: Sequence[str] | None = None) -> None:
         self.edges = np.arange(0.0, max_s + bin_s / 2, bin_s)
         self.impact_source = impact_source
+        self.required = None if estimators is None else list(estimators)
         self.n_runs = 0
         self._est: dict[str, _Estimator] = {}
 
@@ -173,6 +179,8 @@ class ErrorAccumulator:
         usable = {name: e for name, e in usable.items() if len(e)}
         for name, e in usable.items():
             self._est.setdefault(name, _Estimator()).own += int(len(e))
+        if self.required is not None and any(name not in usable for name in self.required):
+            return
         common = None
         for e in usable.values():
             k = e[key_cols].drop_duplicates()
