@@ -276,6 +276,28 @@ def test_error_section_streamed_one_run_at_a_time_is_the_same(data, tmp_path, mo
             assert ra.keys() == rb.keys() and all(_close(ra[k], rb[k]) for k in ra), (ra, rb)
 
 
+def test_error_section_compares_the_observer_alone_when_no_state_is_supported(data, tmp_path, monkeypatch):
+    """A re-estimate with no measured or bridged state anywhere is left out, as one pass did
+    (the test data's states, made without a support column, are marked extrapolated here)."""
+    from reports.source import DatasetSource
+
+    table, columns = DatasetSource.table, DatasetSource.columns
+
+    def extrapolated_only(self, name, runs=None, episodes=None, columns=None):
+        want = [c for c in columns if c != "support"] if columns is not None else None
+        df = table(self, name, runs=runs, episodes=episodes, columns=want)
+        return df.assign(support="extrapolated") if name == "states" and df is not None else df
+
+    def with_support(self, name):
+        return columns(self, name) + (["support"] if name == "states" else [])
+
+    monkeypatch.setattr(DatasetSource, "table", extrapolated_only)
+    monkeypatch.setattr(DatasetSource, "columns", with_support)
+    build_report(open_source(data["ds"]), tmp_path / "rep")
+    errors = json.loads((tmp_path / "rep" / "summary.json").read_text())["errors"]
+    assert [e["estimator"] for e in errors] == ["online observer"] and errors[0]["samples"] > 100
+
+
 def test_missing_tables_leave_sections_out_with_a_note(data, tmp_path):
     # recordings read directly: no derived tables, no fit, nothing to compare
     r = build_report(open_source([data["nf"]]), tmp_path / "rep")

@@ -5,6 +5,7 @@ and epoch, against the time since the last impact, and as distributions."""
 from __future__ import annotations
 
 from ingest.tables import run_kinds
+from pipeline.support import supported_mask
 
 from .. import figures as F
 from .. import tables as T
@@ -39,10 +40,11 @@ def _stream_errors(ctx: ReportContext, sim: list[str]) -> T.ErrorStats | None:
     else:
         imp, source = ctx.load("impacts", sim, ["run_id", "episode", "t_ns"]), "microphone impacts"
     # the re-estimate is compared where it exists: every compared sample has both estimators
-    # (runs without states add none), unless no simulated run has states at all
+    # (runs without states add none), unless no simulated run has a supported state at all
     if st_cols:
-        with_states = src.table("states", runs=sim, columns=["run_id"])
-        if with_states is None or not len(with_states):
+        with_states = src.table("states", runs=sim, columns=["run_id"] + (["support"] if "support" in st_cols else []))
+        if (with_states is None or not len(with_states)
+                or ("support" in with_states.columns and not supported_mask(with_states).any())):
             st_cols = []
     names = ["online observer"] + (["re-estimated"] if st_cols else [])
     acc, any_truth, kinds = T.ErrorAccumulator(source, estimators=names), False, run_kinds(ctx.runs_df)
