@@ -138,13 +138,13 @@ class _Sums:
 class _Estimator:
     """What one estimator has gathered over the batches added so far."""
 
+    curve_n: np.ndarray  # samples per time-since-impact bin
+    curve_pos: np.ndarray  # sums of squared errors per bin
+    curve_vel: np.ndarray
     own: int = 0
     runs: int = 0
     sums: _Sums = field(default_factory=_Sums)
     groups: dict[tuple[str, str], _Sums] = field(default_factory=dict)  # (by, group) -> sums
-    curve_n: np.ndarray | None = None
-    curve_pos: np.ndarray | None = None
-    curve_vel: np.ndarray | None = None
     dp: list[np.ndarray] = field(default_factory=list)  # float32 errors, for the quantiles
     dv: list[np.ndarray] = field(default_factory=list)
 
@@ -178,7 +178,10 @@ class ErrorAccumulator:
         usable = {name: _usable(est) for name, est in estimates.items() if est is not None and len(est)}
         usable = {name: e for name, e in usable.items() if len(e)}
         for name, e in usable.items():
-            self._est.setdefault(name, _Estimator()).own += int(len(e))
+            if name not in self._est:
+                n = len(self.edges) - 1
+                self._est[name] = _Estimator(np.zeros(n, np.int64), np.zeros(n), np.zeros(n))
+            self._est[name].own += int(len(e))
         if self.required is not None and any(name not in usable for name in self.required):
             return
         common = None
@@ -220,10 +223,7 @@ class ErrorAccumulator:
             cnt = np.bincount(b[ok], minlength=n_bins)
             sp = np.bincount(b[ok], weights=dp[ok] ** 2, minlength=n_bins)
             sv = np.bincount(b[ok], weights=dv[ok] ** 2, minlength=n_bins)
-            if acc.curve_n is None:
-                acc.curve_n, acc.curve_pos, acc.curve_vel = cnt, sp, sv
-            else:
-                acc.curve_n, acc.curve_pos, acc.curve_vel = acc.curve_n + cnt, acc.curve_pos + sp, acc.curve_vel + sv
+            acc.curve_n, acc.curve_pos, acc.curve_vel = acc.curve_n + cnt, acc.curve_pos + sp, acc.curve_vel + sv
             acc.dp.append(dp.astype(np.float32))
             acc.dv.append(dv.astype(np.float32))
 
