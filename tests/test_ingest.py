@@ -775,6 +775,61 @@ def test_cut_and_flipped_files_keep_a_prefix(fuzz_base, tmp_path_factory, data):
                                           check_exact=True, obj=f"{table} {k}")
 
 
+def _scan_all(raw: bytes, ahead: int) -> tuple[list, tuple | None]:
+    """Every unit the scanner yields for these bytes, and (kind, offset, message) of the
+    error that ended it (None: it ran to the footer), with ``ahead`` chunks inflated ahead."""
+    import io
+
+    from ingest.recording import scan as scan_mod
+    was = scan_mod.READ_AHEAD_CHUNKS
+    scan_mod.READ_AHEAD_CHUNKS = ahead
+    units, error = [], None
+    scanner = McapScan(io.BytesIO(raw), len(raw))
+    try:
+        for u in scanner:
+            units.append(u)
+    except scan_mod.ScanError as exc:
+        error = (exc.kind, exc.offset, str(exc))
+    finally:
+        scan_mod.READ_AHEAD_CHUNKS = was
+        scanner.drain()
+    return units, error
+
+
+@settings(max_examples=60, deadline=10_000, derandomize=True,
+          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+@given(data=st.data())
+def test_read_ahead_yields_exactly_what_a_sequential_scan_does(fuzz_base, data):
+    """Chunks inflated ahead in the helper thread change nothing the consumer sees: the
+    same units in the same order, and the same error after the same last unit, for cut and
+    flipped files (a damaged chunk after a good one must not cost the good one)."""
+    raw, _ = fuzz_base
+    cut = data.draw(st.integers(0, len(raw)), label="cut")
+    flips = data.draw(st.lists(st.tuples(st.integers(0, max(len(raw) - 1, 0)), st.integers(1, 255)), max_size=2),
+                      label="flips")
+    b = bytearray(raw[:cut])
+    for off, mask in flips:
+        if off < len(b):
+            b[off] ^= mask
+    seq = _scan_all(bytes(b), 0)
+    assert _scan_all(bytes(b), 3) == seq
+
+
+def test_a_bad_chunk_crc_ends_the_scan_after_every_chunk_before_it(fuzz_base):
+    raw, _ = fuzz_base
+    units, error = _scan_all(raw, 2)
+    assert error is None
+    chunks = [u.offset for u in units if isinstance(u, ChunkUnit)]
+    assert len(chunks) > 6
+    bad = chunks[4]
+    b = bytearray(raw)
+    b[bad + 9 + 24] ^= 0xFF  # a byte of the stored CRC (record header 9, then start, end, size: 24)
+    got, error = _scan_all(bytes(b), 2)
+    assert error is not None and error[0] == "corrupt" and error[1] == bad and "CRC" in error[2]
+    assert [u.offset for u in got if isinstance(u, ChunkUnit)] == chunks[:4]
+    assert got == units[:len(got)]
+
+
 # ---------------------------------------------------------------------------------------
 # the canonical-encoding fast path decodes exactly like ingest.recording.wire
 
