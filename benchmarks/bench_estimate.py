@@ -17,8 +17,9 @@ Prints figures only (no asserts). Run: .venv/bin/python benchmarks/bench_estimat
 3. impacts with 5 % microphone misses and 0.5 false alarms per second: found, timing,
    false alarms rejected.
 4. relabel: agreement with a perfect observer and with the default one, causes.
-5. the stage: ``estimate_dataset`` on a freshly ingested dataset (frames, JPEG), simulated
-   seconds per wall second with 1 and 2 workers (spawn processes), and the speed-up.
+5. the stage: ``estimate_dataset`` on a freshly ingested dataset (frames, JPEG; 32 throws in
+   8 recordings), simulated seconds per wall second with 1 worker and 2 (spawn processes),
+   taking turns 3 times, medians, and the speed-up.
 """
 
 from __future__ import annotations
@@ -182,42 +183,46 @@ def relabel(n: int) -> None:
               f"{tot['spurious_switches']}; causes: {causes or 'none'}")
 
 
-def stage(episodes: int) -> None:
-    """Whole-stage speed on a fresh dataset of ``episodes`` throws with frames."""
+def stage(episodes: int, runs: int, repeats: int) -> None:
+    """Whole-stage speed on a fresh dataset of ``episodes`` throws with frames in ``runs``
+    recordings of equal length: 1 worker (in-process) and 2 (a pool started and warmed
+    beforehand) taking turns ``repeats`` times; medians."""
     from ingest.dataset import Dataset
+    from ingest.executors import LocalExecutor
     from ingest.ingest import ingest
-    from ingest.stages.simulate import simulate_batch
-    from ingest.stages.estimate import estimate_dataset
+    from ingest.stages.estimate import estimate_dataset, warm_up
     from ingest.stages.relabel import relabel_dataset
+    from ingest.stages.simulate import simulate_batch
 
     with tempfile.TemporaryDirectory() as tmp:
         rec = Path(tmp) / "runs"
-        simulate_batch(rec, episodes, 9, SimConfig(), HAND_TUNED.read_text(), workers=2, per_file=max(episodes // 4, 1))
+        simulate_batch(rec, episodes, 9, SimConfig(), HAND_TUNED.read_text(), workers=2,
+                       per_file=max(episodes // runs, 1))
         ingest([str(rec)], str(Path(tmp) / "ds"), workers=2)
         ds = str(Path(tmp) / "ds")
         estimate_dataset(ds, Dataset(ds).run_ids[:1], force=True)  # warm-up (JIT cache load)
-        from ingest.executors import LocalExecutor
-        from ingest.stages.estimate import warm_up
-
-        rates = {}
-        s = estimate_dataset(ds, force=True)
-        rates[1] = (s.simulated_s / s.wall_s, s.frames / s.wall_s, s.simulated_s, s.wall_s, s.runs)
         pool = LocalExecutor(2)
+        walls: dict[int, list[float]] = {1: [], 2: []}
         try:
             t0 = time.perf_counter()
             list(pool.run(warm_up, [None, None]))
             start_s = time.perf_counter() - t0
-            s = estimate_dataset(ds, executor=pool, force=True)
-            rates[2] = (s.simulated_s / s.wall_s, s.frames / s.wall_s, s.simulated_s, s.wall_s, s.runs)
+            for _ in range(repeats):
+                s1 = estimate_dataset(ds, force=True)
+                walls[1].append(s1.wall_s)
+                s2 = estimate_dataset(ds, executor=pool, force=True)
+                walls[2].append(s2.wall_s)
         finally:
             pool.close()
         r = relabel_dataset(ds, force=True)
-        for w, (rate, fps, sim, wall, runs) in rates.items():
-            print(f"  dpp estimate, {w} worker(s): {sim:.0f} s of recordings ({runs} runs, JPEG frames) in {wall:.1f} s "
-                  f"= {rate:.1f} simulated s per wall s ({fps:.0f} frames/s)")
-        print(f"  speed-up 1 -> 2 workers: {rates[2][0] / rates[1][0]:.2f}x on {os.cpu_count()} cores (pool started and "
-              f"warmed beforehand: {start_s:.1f} s, paid once per dpp estimate); dpp relabel: "
-              f"{r.simulated_s / max(r.wall_s, 1e-9):.0f} s of recordings per s")
+        med = {w: float(np.median(v)) for w, v in walls.items()}
+        for w in (1, 2):
+            print(f"  dpp estimate, {w} worker(s): {s1.simulated_s:.0f} s of recordings ({s1.runs} runs, JPEG frames) "
+                  f"in {med[w]:.1f} s (median of {repeats}; {min(walls[w]):.1f}-{max(walls[w]):.1f}) = "
+                  f"{s1.simulated_s / med[w]:.1f} simulated s per wall s ({s1.frames / med[w]:.0f} frames/s)")
+        print(f"  speed-up 1 -> 2 workers: {med[1] / med[2]:.2f}x on {os.cpu_count()} cores (goal >= 1.7; pool started "
+              f"and warmed beforehand: {start_s:.1f} s, paid once per dpp estimate; load average "
+              f"{os.getloadavg()[0]:.1f}); dpp relabel: {r.simulated_s / max(r.wall_s, 1e-9):.0f} s of recordings per s")
 
 
 SECTIONS = ("1", "2", "2b", "3", "4", "5")
@@ -261,7 +266,7 @@ def main() -> None:
         relabel(min(n, 20))
     if "5" in only:
         print("5. the stage:")
-        stage(8 if a.quick else 16)
+        stage(8 if a.quick else 32, 4 if a.quick else 8, 1 if a.quick else 3)
 
 
 if __name__ == "__main__":
