@@ -9,7 +9,8 @@ goal point. The switching rule of a deployment (pipeline.safety.choose_safe_beha
 the first row whose domain contains the ball's features about that row's goal wins
 (``in_domain``; with the same goal for every row and no safe row this is
 pipeline.features.choose_mode on one feature triple); a safe row must also pass the
-safe-domain test.
+safe-domain test; a keeping toss or place that ran on the step before keeps the ball from
+the rows after it (``keep``).
 ``behaviour_reference_into`` runs the row's law. Pure computation.
 """
 
@@ -49,6 +50,7 @@ BEHAVIOUR_DTYPE = np.dtype([
     ("ferry", "i8"),           # 1: the ferry law (pipeline.ferry; law is then TOSS, its recorded mode)
     ("lift_rad", "f8"),        # ferry: elevation kept above the boxes' clearance [rad]
     ("bat", "i8"),             # 1: the bat law (pipeline.bat; law is then TOSS, its recorded mode)
+    ("keep", "i8"),            # toss, place: 1 keeps the ball it ran on (pipeline.safety.keeps), 0 not
 ])
 
 
@@ -77,6 +79,7 @@ def behaviour_table(order: Sequence, probe: bool = False) -> np.ndarray:
         t[i]["ferry"] = int(b.law == "ferry")
         t[i]["lift_rad"] = b.lift_rad
         t[i]["bat"] = int(b.law == "bat")
+        t[i]["keep"] = 0 if probe else int(b.keep)
     t.flags.writeable = False
     return t
 

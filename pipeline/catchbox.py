@@ -141,7 +141,8 @@ def _box_counts(x: list[np.ndarray], success: np.ndarray, bounds, cfg: FitConfig
 
 def fit_catch_box(phi: np.ndarray, kappa: np.ndarray, eta: np.ndarray, success: np.ndarray,
                   cfg: FitConfig = FitConfig(), min_bounds: tuple[float, float, float] = (0.0, 0.0, 0.0),
-                  name: str = "catch") -> DomainFit:
+                  name: str = "catch",
+                  max_bounds: tuple[float, float, float] = (math.inf, math.inf, math.inf)) -> DomainFit:
     """Largest-volume catch box (K2 [m], K3 [m/s], K4 [J/kg]) passing the target inside, in
     its shell and in each face of the shell. ``min_bounds``: the box must exceed these (K2,
     K3, K4), e.g. K4 above the energy of juggle's goal so that juggle keeps preparing catch.
@@ -152,16 +153,17 @@ def fit_catch_box(phi: np.ndarray, kappa: np.ndarray, eta: np.ndarray, success: 
     best box so far (``cfg.refine_steps`` steps per shell factor, bounds from 0.75 to 1.35
     times the best), repeated while it grows (at most ``cfg.refine_rounds`` times); the
     largest box found from any start is the fit. ``name``: the behaviour in the messages
-    (a deployment's behaviour fitted by pipeline.domainfit)."""
+    (a deployment's behaviour fitted by pipeline.domainfit); ``max_bounds``: no bound of the
+    box exceeds these (K2, K3, K4; the box the behaviour was probed in)."""
     cols = {"phi_m": np.asarray(phi, float), "kappa_mps": np.asarray(kappa, float),
             "eta_jpkg": np.asarray(eta, float)}
     success = np.asarray(success, dtype=bool)
     check_inputs(name, cols, success)
     x = list(cols.values())
     grids, m = [], []
-    for v in x:
+    for v, cap in zip(x, max_bounds):
         g, mm = _geometric_grid(v, cfg.grid, cfg.shell)
-        grids.append(g)
+        grids.append(g[g <= cap])
         m.append(mm)
     ev = _grid_boxes(x, success, grids, m, cfg, local=False)
     starts = _top_boxes(ev, grids, min_bounds, cfg.refine_starts, max(m))
@@ -180,7 +182,7 @@ def fit_catch_box(phi: np.ndarray, kappa: np.ndarray, eta: np.ndarray, success: 
                                     cfg))
         raise FitError(f"no valid {name} box exceeds the required bounds K2 > {min_bounds[0]:.4g} m, "
                        f"K3 > {min_bounds[1]:.4g} m/s, K4 > {min_bounds[2]:.4g} J/kg")
-    his = [float(np.max(v)) * (1 + 1e-9) + 1e-12 for v in x]
+    his = [min(float(np.max(v)) * (1 + 1e-9) + 1e-12, cap) for v, cap in zip(x, max_bounds)]
     bounds, stats = max((_refine(x, success, [float(g[i]) for g, i in zip(grids, st)],
                                  {k: ev[k][st] for k in ("C", "K", "n_sh", "k_sh")}, his, cfg, min_bounds)
                          for st in starts), key=lambda r: float(np.prod(r[0])))

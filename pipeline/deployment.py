@@ -41,7 +41,9 @@ behaviour has it, and its goal point is the task's goal), ``safe`` (false; true:
 safe-domain rule of pipeline.safety applies), ``contain`` (false; true for a juggle,
 catch or bat: a containing behaviour, which runs first, before the backchained order, whenever
 the ball is escaping the reach, pipeline.reach; ``reach_margin_m``, default 0.05, how far
-inside the reach boundary it takes over), ``domain`` (strict upper bounds ``eta_jpkg``,
+inside the reach boundary it takes over), ``keep`` (false; true for a toss or a place: once
+it has run no behaviour after it takes the ball from it until the controller holds,
+pipeline.safety.keeps), ``domain`` (strict upper bounds ``eta_jpkg``,
 ``phi_m``, ``kappa_mps`` about the behaviour's own goal; a missing bound is unbounded).
 Errors are DeploymentErrors naming the key, what was expected and what came.
 
@@ -79,7 +81,8 @@ _LAW_KEYS = {"juggle": (("kp_radpm", "kd_radspm", "apex_m", "kappa1_kgpj"), ()),
              "bat": (("apex_m", "kp_radpm", "kd_radspm"), ("lead_s", "pop_mps"))}
 _LAW_ALL = ("kp_radpm", "kd_radspm", "apex_m", "kappa1_kgpj", "step_m", "target_m", "lead_s", "radius_m", "pop_mps",
             "lift_rad")
-_OPTIONAL = ("follow_through_tau_s", "follow_through_rate_radps", "task_goal", "safe", "contain", "reach_margin_m", "domain")
+_OPTIONAL = ("follow_through_tau_s", "follow_through_rate_radps", "task_goal", "safe", "contain", "reach_margin_m", "domain",
+             "keep")
 PLACE_STEP_M = 0.05  # default lead of the place law's moving goal [m]
 TOSS_LEAD_S = 0.06   # default time the toss law's ramp starts before the strike [s]
 TOSS_RADIUS_M = 0.06  # default let-go radius of the toss law about its aim point [m]
@@ -116,6 +119,7 @@ class BehaviourSpec:
     radius_m: float = TOSS_RADIUS_M  # toss: a flight falling this near the aim point is let go [m]
     pop_mps: float = TOSS_POP_MPS  # toss: the blade's normal speed popping a resting ball [m/s]
     lift_rad: float = FERRY_LIFT_RAD  # ferry: elevation kept above the boxes' clearance [rad]
+    keep: bool = False  # toss, place: keeps the ball it ran on (pipeline.safety.keeps)
 
     @property
     def law_code(self) -> int:
@@ -145,6 +149,8 @@ class BehaviourSpec:
         if self.contain:
             d["contain"] = True
             d["reach_margin_m"] = self.reach_margin_m
+        if self.keep:
+            d["keep"] = True
         d["domain"] = {k: v for k, v in zip(DOMAIN_KEYS, self.domain.upper()) if math.isfinite(v)}
         return d
 
@@ -273,11 +279,14 @@ def _behaviour(d: Any, where: str) -> BehaviourSpec:
     if "follow_through_rate_radps" in d:
         kw["follow_through_rate_radps"] = _number(d["follow_through_rate_radps"], f"{where}.follow_through_rate_radps",
                                                   0.01, 1000.0)
-    for flag in ("task_goal", "safe", "contain"):
+    for flag in ("task_goal", "safe", "contain", "keep"):
         if flag in d:
             if not isinstance(d[flag], bool):
                 raise DeploymentError(f"key '{where}.{flag}' ({name}): expected true or false, got {d[flag]!r}")
             kw[flag] = d[flag]
+    if kw.get("keep") and law not in ("toss", "place"):
+        raise DeploymentError(f"key '{where}.keep' ({name}): only a toss or a place keeps the ball it ran on, "
+                              f"got a {law}")
     if "reach_margin_m" in d:
         if not kw.get("contain"):
             raise DeploymentError(f"key '{where}.reach_margin_m' ({name}): only a containing behaviour "

@@ -29,7 +29,14 @@ beyond its present domain), until the behaviour first runs; from there on
 the behaviour runs alone (``hand_over``: the observer, the controller's state, the arm and
 the ball as the composite left them) for at most the preset's timeout. Its evidence is the
 truth at that first invocation, its success judged from then on as for every probe; a
-throw the composite never hands to the behaviour is counted (``n_not_handed``). Any
+throw the composite never hands to the behaviour is counted (``n_not_handed``). The fitted
+box of place and toss (``CAPPED_LAWS``) may not exceed the box they were probed in
+(``BehaviourProbes.probed``, ``probed_box``): the composite hands them the ball where its
+*estimate* enters that box, so the truth at the hand-over spills a little beyond it
+(estimate error) and piles up at its edge; a box fitted out there would take balls the
+composite never handed them in the probes (uncapped, toss's box reached phi 0.15 m for a
+probed 0.12 m and place's eta 8.4 J/kg for a probed 3 J/kg, and the cup task placed 77 %:
+README). The other handover probes (the bat, ``handover=True``) are not capped. Any
 other behaviour is probed the same way with ``handover=True`` (the beam task's ferry and the
 behaviours after it, which receive far-side balls only from the composite), and ``throws``
 (centre x, y [m], radius [m]) moves the composite's throws into a disc about that centre:
@@ -87,6 +94,9 @@ class BehaviourProbes:
     n_never_ran: int = 0
     n_in_target: int = 0
     n_not_handed: int = 0  # handover probes: the composite's throw never reached the behaviour
+    #: the box (eta [J/kg], phi [m], kappa [m/s]) a fitted domain may not exceed: the one the
+    #: behaviour was probed in, for the laws of CAPPED_LAWS (module docstring); else unbounded
+    probed: tuple[float, float, float] = (math.inf, math.inf, math.inf)
 
     @property
     def n_drawn(self) -> int:
@@ -97,17 +107,24 @@ class BehaviourProbes:
 
 #: laws probed from the composite's own handovers (module docstring)
 HANDOVER_LAWS = frozenset({"place", "toss", "bat"})
+#: handover-probed laws whose fitted box is capped at the box they were probed in (module docstring)
+CAPPED_LAWS = frozenset({"place", "toss"})
 HANDOVER_SEGMENT_S = 0.01  # the composite's stretches while it is watched for the hand-over [s]
+
+
+def probed_box(spec: DeploymentSpec, name: str) -> tuple[float, float, float]:
+    """The box (eta [J/kg], phi [m], kappa [m/s]) behaviour ``name`` is widened to for its
+    handover probes: its law's probe preset box in the features its domain bounds."""
+    row = next(b for b in spec.behaviours if b.name == name)
+    pre = PROBE_PRESETS[row.law]
+    return tuple(v if math.isfinite(u) else math.inf
+                 for v, u in zip((pre.eta_max_jpkg, pre.phi_max_m, pre.kappa_max_mps), row.domain.upper()))
 
 
 def handover_law(spec: DeploymentSpec, name: str, cfg: SimConfig):
     """The deployment's own law with behaviour ``name``'s domain widened to its law's probe
-    preset box (the features it bounds), and that behaviour's row in it."""
-    row = next(b for b in spec.behaviours if b.name == name)
-    pre = PROBE_PRESETS[row.law]
-    wide = [v if math.isfinite(u) else math.inf
-            for v, u in zip((pre.eta_max_jpkg, pre.phi_max_m, pre.kappa_max_mps), row.domain.upper())]
-    wspec = spec.with_domains({name: Box(*wide)})
+    preset box (the features it bounds, ``probed_box``), and that behaviour's row in it."""
+    wspec = spec.with_domains({name: Box(*probed_box(spec, name))})
     law = deployment_law(wspec, cfg.deployment, cfg.physics, cfg.robot, boxes=cfg.workspace.array())
     return law, [b.name for b in law.rule.order].index(name)
 
@@ -203,8 +220,9 @@ def probe_behaviour(spec: DeploymentSpec, name: str, cfg: SimConfig, n: int, see
             success = bool(np.any([target.domain.contains(*x) for x in f]))
         feats.append(_features(x0[None, :3], x0[None, 3:], row.goal_m, g)[0])
         ok.append(success)
+    cap = probed_box(spec, name) if handover and row.law in CAPPED_LAWS else (math.inf,) * 3
     return BehaviourProbes(name, np.array(feats).reshape(-1, 3), np.array(ok, dtype=bool), unsafe, lost, never,
-                           in_target, not_handed)
+                           in_target, not_handed, cap)
 
 
 def chain_floor(spec: DeploymentSpec, name: str, cfg: SimConfig) -> tuple[float, float, float]:
@@ -229,18 +247,20 @@ def domain_shape(spec: DeploymentSpec, name: str) -> tuple[str, ...]:
 def fit_behaviour(probes: BehaviourProbes, shape: tuple[str, ...], cfg: FitConfig = FitConfig(),
                   above: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> tuple[Box, DomainFit]:
     """The fitted domain box of ``shape`` (("eta_jpkg",) or all three features) and its
-    evidence, its bounds above ``above`` (eta [J/kg], phi [m], kappa [m/s]; chain_floor);
-    FitError when the evidence does not support one."""
+    evidence, its bounds above ``above`` (eta [J/kg], phi [m], kappa [m/s]; chain_floor)
+    and at most ``probes.probed`` (the box it was probed in, for CAPPED_LAWS); FitError when
+    the evidence does not support one."""
     f, s = probes.features, probes.success
+    cap = probes.probed
     if shape == ("eta_jpkg",):
-        fit = fit_palm(f[:, 0], s, cfg, name=probes.name)
+        fit = fit_palm(f[:, 0], s, cfg, max_bound=cap[0], name=probes.name)
         if not fit.bounds["k1_jpkg"] > above[0]:
             raise FitError(f"behaviour {probes.name!r}: its largest valid domain eta < {fit.bounds['k1_jpkg']:.4g} "
                            f"J/kg does not contain the goal handed to it (eta {above[0]:.4g} J/kg)")
         return Box(fit.bounds["k1_jpkg"], labels=(f"{probes.name}.eta_jpkg", "", "")), fit
     if shape == DOMAIN_KEYS:
         fit = fit_catch_box(f[:, 1], f[:, 2], f[:, 0], s, cfg, min_bounds=(above[1], above[2], above[0]),
-                            name=probes.name)
+                            name=probes.name, max_bounds=(cap[1], cap[2], cap[0]))
         b = fit.bounds
         return Box(b["k4_jpkg"], b["k2_m"], b["k3_mps"], labels=tuple(f"{probes.name}.{k}" for k in DOMAIN_KEYS)), fit
     raise FitError(f"behaviour {probes.name!r}: fitting a domain bounded in {', '.join(shape) or 'nothing'} is not "

@@ -158,9 +158,13 @@ PROBE_PRESETS = {
     "juggle": Probe(eta_max_jpkg=20.0, phi_max_m=0.3, kappa_max_mps=0.6, timeout_s=8.0),
     # the cup task's laws (probed by pipeline.domainfit only, about the launch point):
     # place from near rest anywhere its palm-to-launch carry may start, toss from rest or
-    # a fall onto the launch point
+    # a fall onto the launch point: within 0.08 m of it (its hand-set bound), because its
+    # handover probes are handed the ball where the estimate enters this box, a fit of them
+    # is capped at it (pipeline.domainfit.CAPPED_LAWS), and the toss places fewer balls
+    # popped farther out (cup task, seed 17: 97 % of those handed over at 0.06-0.10 m, 92 %
+    # at 0.11-0.13 m with the 0.12 m box of before)
     "place": Probe(eta_max_jpkg=3.0, phi_max_m=0.35, kappa_max_mps=0.5, timeout_s=8.0),
-    "toss": Probe(eta_max_jpkg=18.0, phi_max_m=0.12, kappa_max_mps=0.6, timeout_s=5.0),
+    "toss": Probe(eta_max_jpkg=18.0, phi_max_m=0.08, kappa_max_mps=0.6, timeout_s=5.0),
     # the beam task's ferry (probed by pipeline.domainfit from the composite's far-side
     # throws, about its goal): every throw of that disc (heights to 1.2 m, 0.36-0.48 m
     # from the goal) and its own crossing arcs (1.5-2.5 m/s), for the time its crossing

@@ -109,9 +109,12 @@ def choose_safe_behaviour(b, table, dep, phys, robot, limits, boxes, sc) -> int:
     contains b, for a containing behaviour whose test reach.escaping holds (the ball's next
     impact, or the one after it, on a flight to the apex of the behaviour the chain would
     run, ``chain_apex``, out of reach), and for a safe behaviour that passes
-    behaviour_is_safe; -1 (HOLD) for none."""
+    behaviour_is_safe; -1 (HOLD) for none. When the row of the step before (sc.behaviour) is
+    a keeping one (``keeps``) only the rows before it are asked, and it keeps the ball when
+    none of them takes it."""
     g = phys.gravity_mps2
-    for i in range(table.shape[0]):
+    kept = keeps(table, sc.behaviour)
+    for i in range(sc.behaviour if kept else table.shape[0]):
         row = table[i]
         if row.law == TOSS and row.ferry == 0 and row.bat == 0 and tossed(b, row.target_m, row.radius_m, g):
             return i  # on its way into the cup: the toss lets it go, nothing else may touch it
@@ -122,7 +125,21 @@ def choose_safe_behaviour(b, table, dep, phys, robot, limits, boxes, sc) -> int:
             continue
         if row.safe == 0 or behaviour_is_safe(b, row, dep, phys, robot, limits, boxes, sc):
             return i
-    return -1
+    return sc.behaviour if kept else -1
+
+
+@njit(cache=True)
+def keeps(table, prev: int) -> bool:
+    """True when row ``prev`` (the behaviour of the step before, -1 for HOLD) is a keeping
+    toss or place (``"keep": true``): once it has run, no behaviour after it in priority
+    order takes the ball from it, whatever the estimate's features, until the controller
+    holds; one before it (place's handover, the toss) still takes the ball where its rule
+    says. Its run is then the run its handover probes score (pipeline.domainfit: the
+    behaviour alone from the hand-over on). Without it the composite takes the ball back
+    whenever the estimate of the behaviour's own motion leaves its fitted box (the toss's
+    pop flight, whose estimated kappa wanders past a bound fitted at the hand-over; place's
+    carry, which palm took over above place's kappa bound)."""
+    return 0 <= prev < table.shape[0] and table[prev].keep == 1
 
 
 def ready_pose(ready_q_rad, goal_m, robot, limits: np.ndarray, boxes: np.ndarray) -> np.ndarray:

@@ -75,16 +75,20 @@ def test_the_chain_floor_is_the_goal_handed_over_in_the_receivers_features():
 def test_toss_probes_count_every_episode_and_succeed_when_placed():
 
     spec, cfg = _cup()
+    from pipeline.domainfit import probed_box
+
     p = probe_behaviour(spec, "toss", cfg, 12, 2)
     assert p.n_drawn == 12 and p.n_in_target == 0  # the task goal has no handover domain
+    assert p.probed == probed_box(spec, "toss") == (18.0, 0.08, 0.6)  # a fit of it is capped at that box
     assert p.success.any() and len(p.success) == 12 - p.n_lockon_lost - p.n_never_ran - p.n_not_handed
     # handed over in the toss preset's box about the launch point by the estimate: the
     # truth there lies within the estimate's error (a few cm on a falling ball) of it
-    assert np.all((p.features < [18.0, 0.12 + 0.05, 0.6 + 0.1]).all(axis=1))
+    assert np.all((p.features < [18.0, 0.08 + 0.05, 0.6 + 0.1]).all(axis=1))
     with pytest.raises(FitError, match="the toss domain"):  # refused in the behaviour's own name
         fit_behaviour(p, domain_shape(spec, "toss"), FitConfig(target=0.9))
     q = probe_behaviour(spec, "place", cfg, 12, 2)
     assert q.n_drawn == 12 and len(q.success) >= 6
+    assert q.probed == (3.0, 0.35, 0.5) and probe_behaviour(spec, "palm", cfg, 1, 2).probed == (math.inf,) * 3
     assert q.success.mean() >= 0.9  # place carries what the composite hands it to the launch point
     assert np.all((q.features < [3.0 + 6.0, 0.35 + 0.05, 0.5 + 0.1]).all(axis=1))  # about place's preset box
 
@@ -163,6 +167,11 @@ def test_the_shipped_fitted_cup_deployment_carries_fits_that_pass_above_the_chai
     ev = doc["evidence"]
     assert set(ev) == {"toss", "place", "palm", "catch"}  # juggle is unbounded
     _check_fitted(fitted, spec, ev, cfg)
+    from pipeline.domainfit import probed_box
+
+    for name in ("toss", "place"):  # capped at the box they were probed in (domainfit.CAPPED_LAWS)
+        box = next(b for b in fitted.behaviours if b.name == name).domain
+        assert all(u <= c for u, c in zip(box.upper(), probed_box(spec, name)))
 
 
 def _check_fitted(fitted, spec, ev, cfg):

@@ -227,6 +227,15 @@ def _exhaustive_box_volume(d, cfg, size=18):
     return best
 
 
+def _two_lobes() -> dict:
+    """Probes whose success is high in the union of a wide-kappa box and a long-eta box."""
+    rng = np.random.default_rng(11)
+    n = 6000
+    phi, kappa, eta = rng.uniform(0, 0.15, n), rng.uniform(0, 0.6, n), rng.uniform(0, 16.0, n)
+    ins = ((phi < 0.06) & (kappa < 0.45) & (eta < 7.0)) | ((phi < 0.11) & (kappa < 0.18) & (eta < 13.0))
+    return {"phi_m": phi, "kappa_mps": kappa, "eta_jpkg": eta, "success": rng.uniform(size=n) < np.where(ins, 0.99, 0.3)}
+
+
 def test_fine_search_from_several_starts_matches_an_exhaustive_sweep():
     """Success is high in the union of two boxes of different shapes (a wide-kappa one and
     a long-eta one): the valid boxes form two lobes. The fine search refines the largest
@@ -236,11 +245,7 @@ def test_fine_search_from_several_starts_matches_an_exhaustive_sweep():
     (measured: 1.26 of it; the grid sweep is coarser). On the probes of
     benchmarks/bench_fit_truth.py the single start stopped in the other lobe, at 0.85 of
     the volume the eight starts find (0.517 against 0.611)."""
-    rng = np.random.default_rng(11)
-    n = 6000
-    phi, kappa, eta = rng.uniform(0, 0.15, n), rng.uniform(0, 0.6, n), rng.uniform(0, 16.0, n)
-    ins = ((phi < 0.06) & (kappa < 0.45) & (eta < 7.0)) | ((phi < 0.11) & (kappa < 0.18) & (eta < 13.0))
-    d = {"phi_m": phi, "kappa_mps": kappa, "eta_jpkg": eta, "success": rng.uniform(size=n) < np.where(ins, 0.99, 0.3)}
+    d = _two_lobes()
     cfg = FitConfig(target=0.9)
     cols = (d["phi_m"], d["kappa_mps"], d["eta_jpkg"], d["success"])
     fit = fit_catch_box(*cols, cfg).bounds
@@ -249,3 +254,20 @@ def test_fine_search_from_several_starts_matches_an_exhaustive_sweep():
     vol = np.prod(list(fit.values()))
     assert vol >= np.prod(list(one.values())) * (1 - 1e-9)
     assert vol >= 0.95 * _exhaustive_box_volume(d, cfg)
+
+
+def test_a_capped_catch_box_stays_inside_its_cap_and_passes_the_rule():
+    """``max_bounds`` (the box a handover-probed behaviour was probed in): the same data as
+    the two-lobe test, uncapped the fit reaches past phi 0.09 m and eta 11 J/kg; capped at
+    phi 0.09, kappa 0.5, eta 11 no bound exceeds the cap, the box still passes the rule, and
+    it keeps most of the long-eta lobe inside the cap (over half of 0.09 x 0.18 x 11)."""
+    d = _two_lobes()
+    cfg = FitConfig(target=0.9)
+    cols = (d["phi_m"], d["kappa_mps"], d["eta_jpkg"], d["success"])
+    free = fit_catch_box(*cols, cfg).bounds
+    cap = (0.09, 0.5, 11.0)
+    assert free["k2_m"] > cap[0] and free["k4_jpkg"] > cap[2]  # the cap binds
+    capped = fit_catch_box(*cols, cfg, max_bounds=cap).bounds
+    assert capped["k2_m"] <= cap[0] and capped["k3_mps"] <= cap[1] and capped["k4_jpkg"] <= cap[2]
+    assert _box_rule_holds(d, capped, cfg)
+    assert np.prod(list(capped.values())) > 0.5 * cap[0] * 0.18 * cap[2]  # the long-eta lobe, cut at the cap
