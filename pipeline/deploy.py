@@ -4,7 +4,11 @@ candidate on fixed throws.
 
 - ``SEARCH``: per law, the behaviour keys searched and their ranges (``search_space(spec)``
   names them ``<behaviour>.<key>`` for the behaviours of a base deployment; keys a law does
-  not have are never proposed).
+  not have are never proposed). Palm's follow-through time constant is searched as well as
+  its gains: with fitted domains palm runs nearly all of a plain-workspace episode, and its
+  settling at rest is limited by the estimate's noise in the reference, which that constant
+  filters. ``base_point(spec, robot)`` is the base's own value of every searched key (a
+  follow-through left to the robot's default at that default), the first candidate.
 - ``candidate(spec, point)``: the base deployment with those keys replaced, validated by
   dumping and parsing it back (pipeline.deployment), so every candidate is a valid file.
 - ``score(cfg, spec, seed, episodes)``: the candidate in the simulated rig on default throws
@@ -38,14 +42,14 @@ from .controller import deployment_law
 from .deployment import DeploymentSpec, dump_deployment, load_deployment
 from .errors import DeploymentError
 from .outcomes import task_outcome
-from .params import SimConfig
+from .params import Robot, SimConfig
 from .simulator import EpisodeRunner
 
 # law -> key -> (low, high): the ranges searched (the deployment file's own ranges are wider)
 SEARCH = {
     "toss": {"apex_m": (0.2, 0.8), "pop_mps": (2.0, 6.0), "lead_s": (0.03, 0.2)},
     "place": {"kp_radpm": (0.1, 0.6), "kd_radspm": (0.1, 0.5), "step_m": (0.02, 0.1)},
-    "palm": {"kp_radpm": (0.1, 0.6), "kd_radspm": (0.1, 0.5)},
+    "palm": {"kp_radpm": (0.1, 0.6), "kd_radspm": (0.1, 0.5), "follow_through_tau_s": (0.08, 0.3)},
     "catch": {"apex_m": (0.05, 0.2), "kp_radpm": (0.1, 0.5), "kd_radspm": (0.1, 0.4)},
     "juggle": {"apex_m": (0.4, 1.0)},
 }
@@ -54,6 +58,20 @@ SEARCH = {
 def search_space(spec: DeploymentSpec) -> dict[str, tuple[float, float]]:
     """``<behaviour>.<key>`` -> (low, high) for every behaviour of spec whose law SEARCH lists."""
     return {f"{b.name}.{k}": rng for b in spec.behaviours for k, rng in SEARCH.get(b.law, {}).items()}
+
+
+def base_point(spec: DeploymentSpec, robot: Robot) -> dict[str, float]:
+    """The base's value of every key of search_space(spec): the search's first candidate; a
+    follow-through constant the behaviour leaves to the robot (None) is the robot's."""
+    by = {b.name: b for b in spec.behaviours}
+    defaults = {"follow_through_tau_s": robot.follow_through_tau_s,
+                "follow_through_rate_radps": robot.follow_through_rate_max_radps}
+    out = {}
+    for key in search_space(spec):
+        name, field = key.split(".", 1)
+        v = getattr(by[name], field)
+        out[key] = float(defaults[field] if v is None else v)
+    return out
 
 
 def candidate(spec: DeploymentSpec, point: dict[str, float]) -> DeploymentSpec:

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -13,7 +14,7 @@ import pytest
 from ingest.deployment import read_deployment
 from ingest.stages.deploy import CANDIDATES, CHOSEN, STUDY, deploy
 from pipeline import deploy as dp
-from pipeline.deployment import load_deployment
+from pipeline.deployment import dump_deployment, load_deployment
 from pipeline.errors import DeploymentError
 from pipeline.params import config_from_toml
 
@@ -38,6 +39,31 @@ def test_a_candidate_replaces_the_named_keys_and_is_a_valid_file():
         dp.candidate(BASE, {"toss.kappa1_kgpj": 0.1})
     with pytest.raises(DeploymentError, match="apex_m"):
         dp.candidate(BASE, {"toss.apex_m": 50.0})
+
+
+def test_palms_follow_through_is_searched_and_the_first_point_is_the_base():
+    from pipeline.params import Robot
+
+    assert "palm.follow_through_tau_s" in dp.search_space(BASE) and "catch.follow_through_tau_s" not in dp.search_space(BASE)
+    c = dp.candidate(BASE, {"palm.follow_through_tau_s": 0.22})
+    assert {b.name: b for b in c.behaviours}["palm"].follow_through_tau_s == 0.22
+    assert '"follow_through_tau_s": 0.22' in dump_deployment(c)  # written to the candidate's file
+    first = dp.base_point(BASE, Robot())
+    assert set(first) == set(dp.search_space(BASE))
+    assert dp.candidate(BASE, first) == BASE  # the first candidate is the base itself
+    # a palm that leaves its follow-through to the robot starts the search at the robot's own
+    loose = dataclasses.replace(BASE, behaviours=tuple(
+        dataclasses.replace(b, follow_through_tau_s=None) if b.law == "palm" else b for b in BASE.behaviours))
+    assert dp.base_point(loose, Robot(follow_through_tau_s=0.1))["palm.follow_through_tau_s"] == 0.1
+
+
+def test_a_study_resumes_only_with_its_search_space(tmp_path, monkeypatch):
+    from pipeline.errors import ConfigError
+
+    deploy(CFG, BASE, tmp_path / "s", trials=1, throws=2, seed=3)
+    monkeypatch.setitem(dp.SEARCH, "palm", {"kp_radpm": (0.1, 0.6), "kd_radspm": (0.1, 0.5)})
+    with pytest.raises(ConfigError, match="started with space"):
+        deploy(CFG, BASE, tmp_path / "s", trials=2, throws=2, seed=3)
 
 
 def test_the_score_puts_one_more_success_before_any_time_gain():
@@ -122,11 +148,12 @@ def test_the_local_ray_gives_the_same_candidates_as_the_local_pool(tmp_path):
 @pytest.mark.parametrize("name,base", [("deployment_searched_plain.json", "deployment_default.json"),
                                        ("deployment_searched_beam.json", None)])
 def test_the_shipped_searched_deployments_are_candidates_of_the_search(name, base):
+    from pipeline.params import Robot
+
     doc = json.loads((FIXTURES / name).read_text())
     searched = read_deployment(FIXTURES / name).spec
     space = dp.search_space(searched)
-    values = {k: getattr(next(b for b in searched.behaviours if b.name == k.split(".")[0]), k.split(".")[1])
-              for k in space}
+    values = dp.base_point(searched, Robot())
     assert all(lo <= values[k] <= hi for k, (lo, hi) in space.items())  # inside the searched ranges
     ev = doc["evidence"]
     assert ev["search"] == "optuna TPE" and ev["best_trial"] != ev["base_trial"] == 0  # the search beat its base
@@ -178,3 +205,23 @@ def test_a_refit_study_records_fitted_candidates_and_refuses_other_settings(tmp_
 def _best_params(path, trial: int) -> dict:
     row = pd.read_parquet(path).set_index("trial").loc[trial]
     return {k[len("param."):]: float(v) for k, v in row.items() if k.startswith("param.")}
+
+
+def test_the_shipped_fitted_plain_pair_is_the_search_and_its_base_refitted_by_one_rule():
+    """fixtures/deployment_searched_plain_fitted.json (dpp deploy --fit-probes 1000 --seed 4
+    --objective time-to-goal, its best trial) and fixtures/deployment_default_fitted.json (that
+    search's trial 0): each is the default deployment's laws with the searched keys set,
+    and its domains are exactly the refit of those laws from the same probes (README)."""
+    from pipeline.params import Robot
+
+    plain = read_deployment(FIXTURES / "deployment_default.json").spec
+    cfg = config_from_toml("frames = false")
+    refit = dp.DomainRefit(probes=1000, seed=4, target=0.9)
+    for name, trial in (("deployment_searched_plain_fitted.json", 26), ("deployment_default_fitted.json", 0)):
+        shipped = read_deployment(FIXTURES / name).spec
+        ev = json.loads((FIXTURES / name).read_text())["evidence"]
+        assert ev.get("best_trial", ev.get("trial")) == trial and "seed 4" in ev["domains"]
+        laws = dp.candidate(plain, dp.base_point(shipped, Robot()))
+        assert dp.fit_domains(laws, cfg, refit)[0] == shipped
+    base = read_deployment(FIXTURES / "deployment_default_fitted.json").spec
+    assert dp.base_point(base, Robot()) == dp.base_point(plain, Robot())  # trial 0 is the hand-tuned laws

@@ -12,8 +12,8 @@ DEPLOY_RANGES = {"trials": (1, 100_000), "throws": (1, 1_000_000), "seed": (0, 2
 
 def cmd_deploy(args) -> int:
     """Search the set points and gains of --deployment's behaviours (pipeline.deploy.SEARCH:
-    toss apex, pop speed and lead; place and palm gains and step; catch apex and gains; juggle
-    apex) with optuna's TPE sampler (seeded with --seed), each candidate scored in closed loop
+    toss apex, pop speed and lead; place and palm gains and step, palm's follow-through; catch
+    apex and gains; juggle apex) with optuna's TPE sampler (seeded with --seed), each candidate scored in closed loop
     on the same --throws default throws of --config (noisy sensing, no frames): the task's
     success (placed with a cup, else success at rest) first, then the median time to it. The
     base deployment is the first candidate. A fixed budget of --trials candidates; the study

@@ -31,7 +31,8 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from pipeline.deploy import OBJECTIVES, DomainRefit, candidate, fit_domains, run_throws, score, search_space
+from pipeline.deploy import (OBJECTIVES, DomainRefit, base_point, candidate, fit_domains, run_throws, score,
+                             search_space)
 from pipeline.deployment import DeploymentSpec, dump_deployment, load_deployment
 from pipeline.errors import ConfigError
 from pipeline.params import SimConfig
@@ -154,8 +155,9 @@ def deploy(cfg: SimConfig, base: DeploymentSpec, out_dir: str | os.PathLike, tri
     "local" (in this process for one worker, else a spawn process pool) or "ray" (a local
     Ray with ``workers`` CPUs, or the cluster at ``ray_address`` / RAY_ADDRESS): the same
     throws, so the same candidates either way. A study is resumed only with the base,
-    throws, seed, refit and objective it was started with (ConfigError naming the setting
-    otherwise: its candidates would not be comparable)."""
+    throws, seed, refit, objective and search space (pipeline.deploy.SEARCH) it was
+    started with (ConfigError naming the setting otherwise: its candidates would not be
+    comparable)."""
     import optuna
     from optuna.storages import JournalStorage
     from optuna.storages.journal import JournalFileBackend
@@ -167,7 +169,8 @@ def deploy(cfg: SimConfig, base: DeploymentSpec, out_dir: str | os.PathLike, tri
     study = optuna.create_study(study_name="dpp-deploy", storage=storage, direction="maximize",
                                 sampler=optuna.samplers.TPESampler(seed=seed), load_if_exists=True)
     settings = {"base_sha256": hashlib.sha256(dump_deployment(base).encode()).hexdigest(), "throws": throws,
-                "seed": seed, "refit": dataclasses.asdict(refit) if refit is not None else None}
+                "seed": seed, "refit": dataclasses.asdict(refit) if refit is not None else None,
+                "space": {k: list(v) for k, v in search_space(base).items()}}
     if objective != OBJECTIVES[0]:  # studies begun before objectives existed resume as they were
         settings["objective"] = objective
     kept = study.user_attrs.get("settings")
@@ -179,8 +182,7 @@ def deploy(cfg: SimConfig, base: DeploymentSpec, out_dir: str | os.PathLike, tri
                           f"{settings.get(key)!r}; resume it with the same settings or choose a new --out")
     space = search_space(base)
     if not study.trials:  # the base deployment is the first candidate (when its values lie in the ranges)
-        first = {k: getattr(next(b for b in base.behaviours if b.name == k.split(".")[0]), k.split(".")[1])
-                 for k in space}
+        first = base_point(base, cfg.robot)
         if all(lo <= first[k] <= hi for k, (lo, hi) in space.items()):
             study.enqueue_trial(first)
     t0 = time.perf_counter()
