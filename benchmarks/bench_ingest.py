@@ -8,8 +8,8 @@ each other, never with another run's):
 1. the bare time-ordered mcap read of the batch: ``make_reader(f).iter_messages()`` over
    every file, one process (the yardstick of the issue);
 2. ``dpp ingest`` of the same files into a fresh dataset with one worker (in-process),
-   the same with the scanner's read-ahead off (``READ_AHEAD_CHUNKS = 0``: every chunk
-   inflated when the consumer reaches it, to show what the read-ahead thread gives) and
+   the same with the scanner's read-ahead off (``READ_AHEAD_CHUNKS = 0``: every record
+   handled inline as it is read, no inflating thread, to show what that thread gives) and
    with two workers (a spawn process pool started and warmed before timing, so the
    figure is the steady state; the cold end-to-end wall time is printed too);
 

@@ -287,6 +287,9 @@ def _behaviour(d: Any, where: str) -> BehaviourSpec:
     if kw.get("keep") and law not in ("toss", "place"):
         raise DeploymentError(f"key '{where}.keep' ({name}): only a toss or a place keeps the ball it ran on, "
                               f"got a {law}")
+    if kw.get("keep") and kw.get("safe"):  # a kept ball skips the switching rule, the safe test with it
+        raise DeploymentError(f"key '{where}.keep' ({name}): a keeping behaviour cannot be safe (the ball it keeps "
+                              "is not tested against the safe domain); expected keep or safe, got both")
     if "reach_margin_m" in d:
         if not kw.get("contain"):
             raise DeploymentError(f"key '{where}.reach_margin_m' ({name}): only a containing behaviour "

@@ -286,6 +286,8 @@ def test_a_keeping_toss_keeps_the_ball_it_ran_on():
     assert chosen(placing, "place") == chosen(placing, "palm") == "toss"
     with pytest.raises(DeploymentError, match=r"behaviours\[2\]\.keep' \(palm\): only a toss or a place keeps"):
         load_deployment(dump_deployment(spec).replace('"law": "palm",', '"keep": true, "law": "palm",'))
+    with pytest.raises(DeploymentError, match=r"\.keep' \(toss\): a keeping behaviour cannot be safe"):
+        load_deployment(dump_deployment(spec).replace('"keep": true,', '"keep": true, "safe": true,', 1))
     with pytest.raises(DeploymentError, match="keep' \\(toss\\): expected true or false"):
         load_deployment(dump_deployment(spec).replace('"keep": true', '"keep": 1'))
     assert load_deployment(dump_deployment(spec))[0] == spec

@@ -11,6 +11,7 @@ in the middle of an ingest followed by a re-run gives the complete dataset.
 from __future__ import annotations
 
 import dataclasses
+import io
 import json
 import math
 import os
@@ -743,10 +744,7 @@ def test_cut_and_flipped_files_keep_a_prefix(fuzz_base, tmp_path_factory, data):
     cut = data.draw(st.one_of(st.just(len(raw)), st.integers(0, len(raw))), label="cut")
     flips = data.draw(st.lists(st.tuples(st.integers(0, max(len(raw) - 1, 0)), st.integers(1, 255)), max_size=3),
                       label="flips")
-    b = bytearray(raw[:cut])
-    for off, mask in flips:
-        if off < len(b):
-            b[off] ^= mask
+    b = _damaged(raw, cut, flips)
     d = tmp_path_factory.mktemp("case")
     path = d / "case.mcap"
     path.write_bytes(bytes(b))
@@ -775,11 +773,19 @@ def test_cut_and_flipped_files_keep_a_prefix(fuzz_base, tmp_path_factory, data):
                                           check_exact=True, obj=f"{table} {k}")
 
 
+def _damaged(raw: bytes, cut: int, flips: list[tuple[int, int]]) -> bytes:
+    """The first ``cut`` bytes of ``raw`` with the bits of ``mask`` flipped at each (offset, mask)."""
+    b = bytearray(raw[:cut])
+    for off, mask in flips:
+        if off < len(b):
+            b[off] ^= mask
+    return bytes(b)
+
+
 def _scan_all(raw: bytes, ahead: int) -> tuple[list, tuple | None]:
     """Every unit the scanner yields for these bytes, and (kind, offset, message) of the
-    error that ended it (None: it ran to the footer), with ``ahead`` chunks inflated ahead."""
-    import io
-
+    error that ended it (None: it ran to the footer), with ``ahead`` chunks inflated ahead
+    in the helper thread (0: every record handled inline as it is read, no thread)."""
     from ingest.recording import scan as scan_mod
     was = scan_mod.READ_AHEAD_CHUNKS
     scan_mod.READ_AHEAD_CHUNKS = ahead
@@ -807,12 +813,28 @@ def test_read_ahead_yields_exactly_what_a_sequential_scan_does(fuzz_base, data):
     cut = data.draw(st.integers(0, len(raw)), label="cut")
     flips = data.draw(st.lists(st.tuples(st.integers(0, max(len(raw) - 1, 0)), st.integers(1, 255)), max_size=2),
                       label="flips")
-    b = bytearray(raw[:cut])
-    for off, mask in flips:
-        if off < len(b):
-            b[off] ^= mask
-    seq = _scan_all(bytes(b), 0)
-    assert _scan_all(bytes(b), 3) == seq
+    b = _damaged(raw, cut, flips)
+    seq = _scan_all(b, 0)
+    assert _scan_all(b, 3) == seq
+
+
+def test_a_chunk_first_is_refused_and_an_early_stop_leaves_no_thread(fuzz_base):
+    import threading
+
+    raw, _ = fuzz_base
+    units, _ = _scan_all(raw, 2)
+    first = next(u.offset for u in units if isinstance(u, ChunkUnit))
+    no_header = raw[:8] + raw[first:]  # the magic, then a chunk: no header record
+    for ahead in (0, 2):
+        got, error = _scan_all(no_header, ahead)
+        assert got == [] and error[:2] == ("corrupt", 8) and "header record first" in error[2]
+    scanner = McapScan(io.BytesIO(raw), len(raw))
+    for u in scanner:
+        if isinstance(u, ChunkUnit):
+            break  # the consumer stops with chunks still being inflated
+    scanner.drain()
+    time.sleep(0.2)
+    assert not any(t.name.startswith("dpp-scan-inflate") for t in threading.enumerate())
 
 
 def test_a_bad_chunk_crc_ends_the_scan_after_every_chunk_before_it(fuzz_base):

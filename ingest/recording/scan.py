@@ -31,10 +31,9 @@ consumer that treats each unit atomically keeps an exact prefix of the recording
 The SHA-256 of the whole file and the data-section CRC are computed on the way, in a
 helper thread that is handed every record as it is read (hashlib and zlib release the
 GIL); ``sha256_hex()`` is available once ``drain()`` has read whatever the iteration left
-unread. Chunks are decompressed and CRC-checked in a second helper thread up to
-``READ_AHEAD_CHUNKS`` chunks ahead of the consumer (zstd and lz4 release the GIL too), so
-one scan overlaps inflating with the consumer's decoding; units and errors still come in
-file order. Units are produced as the file is read, so memory holds a few records at a time.
+unread. Chunks are inflated and CRC-checked in a second helper thread, up to
+``READ_AHEAD_CHUNKS`` ahead of the consumer; units and errors still come in file order.
+Units are produced as the file is read, so memory holds a few records at a time.
 
 The record layouts and units are in ingest.recording.mcaprecords (re-exported here), the
 hashing and inflating threads in ingest.recording.scanhash.
@@ -44,7 +43,7 @@ from __future__ import annotations
 
 import zlib
 from collections import deque
-from typing import Any, Iterator, NamedTuple
+from typing import Any, Iterator
 
 import lz4.frame
 import zstandard
@@ -56,16 +55,9 @@ from ingest.recording.mcaprecords import (CHUNK_HEAD, DATA_OPS, FOOTER, FULL_MSG
                                           Header, Malformed, MessageUnit, MetadataRec, ScanError, SchemaRec,
                                           StatisticsRec, channel_record, ends_with_magic, parse_string, parse_string_map,
                                           schema_record, statistics)
-from ingest.recording.scanhash import Hasher, Inflater
+from ingest.recording.scanhash import Hasher, Inflater, Inflating
 
 READ_AHEAD_CHUNKS = 2  # chunks inflated ahead of the consumer (memory: a few chunks)
-
-
-class _Inflating(NamedTuple):
-    """A chunk read but maybe not yet inflated: its file offset and the inflater's future."""
-
-    start: int
-    future: Any
 
 
 class McapScan:
@@ -149,12 +141,14 @@ class McapScan:
 
     def __iter__(self) -> Iterator[Any]:
         self._read_magic()
-        # The data section. Chunks are inflated (and CRC-checked) ahead in a helper thread
-        # while the consumer works on earlier units; units still come out in file order and
-        # an error is raised where it stands in that order, after every unit before it.
-        ahead: deque = deque()  # units, and _Inflating chunks
+        # The data section. Chunks after the header are inflated (and CRC-checked) ahead in
+        # a helper thread while the consumer works on earlier units; units still come out in
+        # file order and an error is raised where it stands in that order, after every unit
+        # before it. READ_AHEAD_CHUNKS = 0: every record handled inline, as it is read.
+        depth = READ_AHEAD_CHUNKS
+        ahead: deque = deque()  # units, and Inflating chunks
         inflating = 0
-        error: ScanError | None = None
+        error: Exception | None = None
         ended = False
         while not ended and error is None:
             try:
@@ -164,19 +158,19 @@ class McapScan:
                     ended = True
                 else:
                     body = self._body(head, length, True, True)
-                    if op == OP_CHUNK:
-                        ahead.append(_Inflating(start, self._inflate.submit(start, *self._chunk_head(start, body))))
+                    if op == OP_CHUNK and depth and start != len(MAGIC):  # (a first record must be the header)
+                        ahead.append(Inflating(start, self._inflate.submit(start, *self._chunk_head(start, body))))
                         inflating += 1
                     else:
                         unit = self._data_unit(start, op, body, length)
                         if unit is not None:
                             ahead.append(unit)
-            except ScanError as exc:
+            except Exception as exc:  # kept until every unit before it is out
                 error = exc
-            while ahead and (ended or error is not None or inflating >= READ_AHEAD_CHUNKS
-                             or type(ahead[0]) is not _Inflating):
+            while ahead and (ended or error is not None or inflating >= depth
+                             or type(ahead[0]) is not Inflating):
                 unit = ahead.popleft()
-                if type(unit) is _Inflating:
+                if type(unit) is Inflating:
                     inflating -= 1
                     data = unit.future.result()  # a ScanError of that chunk is raised here, in order
                     unit = ChunkUnit(unit.start, self._chunk_records(unit.start, data), data)

@@ -13,7 +13,7 @@ import queue
 import threading
 import zlib
 from concurrent.futures import Future, ThreadPoolExecutor
-from typing import Any, Callable
+from typing import Any, Callable, NamedTuple
 
 
 class Hasher:
@@ -83,6 +83,13 @@ class Hasher:
             self._thread.join()
             self._hex = self._sha.hexdigest()
         return self._hex
+
+
+class Inflating(NamedTuple):
+    """A chunk handed to the inflater: its file offset and the future of its content."""
+
+    start: int
+    future: Future
 
 
 class Inflater:
