@@ -7,10 +7,8 @@ each other, never with another run's):
 
 1. the bare time-ordered mcap read of the batch: ``make_reader(f).iter_messages()`` over
    every file, one process (the yardstick of the issue);
-2. ``dpp ingest`` of the same files into a fresh dataset with one worker (in-process),
-   the same with the scanner's read-ahead off (``READ_AHEAD_CHUNKS = 0``: every record
-   handled inline as it is read, no inflating thread, to show what that thread gives) and
-   with two workers (a spawn process pool started and warmed before timing, so the
+2. ``dpp ingest`` of the same files into a fresh dataset with one worker (in-process)
+   and with two workers (a spawn process pool started and warmed before timing, so the
    figure is the steady state; the cold end-to-end wall time is printed too);
 
 in messages per second and simulated seconds per wall second, the ratio ingest / bare
@@ -41,7 +39,6 @@ from mcap.reader import make_reader  # noqa: E402
 
 from ingest.executors import InlineExecutor, LocalExecutor, warm_up  # noqa: E402
 from ingest.ingest import ingest  # noqa: E402
-from ingest.recording import scan  # noqa: E402
 from ingest.stages.simulate import simulate_batch  # noqa: E402
 from pipeline.params import SimConfig  # noqa: E402
 
@@ -106,7 +103,7 @@ def main() -> None:
     inline = InlineExecutor()
     timed_ingest(files[:1], inline)  # warm this process (imports, page cache)
     bare_read(files)
-    t_bare, t1, t0, t2, c_bare, c1, c2 = [], [], [], [], [], [], []
+    t_bare, t1, t2, c_bare, c1, c2 = [], [], [], [], [], []
     s1 = s2 = None
     n_msg = 0
     load = os.getloadavg()[0]
@@ -117,11 +114,6 @@ def main() -> None:
         dt, s1 = timed_ingest(files, inline)
         t1.append(dt)
         c1.append(s1.task_cpu_s)
-        ahead, scan.READ_AHEAD_CHUNKS = scan.READ_AHEAD_CHUNKS, 0
-        try:
-            t0.append(timed_ingest(files, inline)[0])
-        finally:
-            scan.READ_AHEAD_CHUNKS = ahead
         dt, s2 = timed_ingest(files, pool)
         t2.append(dt)
         c2.append(s2.task_cpu_s)
@@ -134,21 +126,19 @@ def main() -> None:
     shutil.rmtree(out, ignore_errors=True)
 
     sim_s = s1.simulated_s
-    mb, m1, m0, m2 = statistics.median(t_bare), statistics.median(t1), statistics.median(t0), statistics.median(t2)
+    mb, m1, m2 = statistics.median(t_bare), statistics.median(t1), statistics.median(t2)
     print(f"messages {n_msg} ({s1.messages} ingested), simulated {sim_s:.0f} s; median of {a.repeat} runs")
-    print(f"{'':38}{'wall s':>8}{'messages/s':>12}{'sim s/s':>10}{'vs bare':>9}")
-    for name, w in (("bare mcap read (time-ordered)", mb), ("dpp ingest, 1 worker", m1),
-                    ("dpp ingest, 1 worker, no read-ahead", m0), ("dpp ingest, 2 workers", m2)):
-        print(f"{name:38}{w:8.2f}{n_msg / w:12,.0f}{sim_s / w:10.0f}{mb / w:9.2f}")
+    print(f"{'':34}{'wall s':>8}{'messages/s':>12}{'sim s/s':>10}{'vs bare':>9}")
+    for name, w in (("bare mcap read (time-ordered)", mb), ("dpp ingest, 1 worker", m1), ("dpp ingest, 2 workers", m2)):
+        print(f"{name:34}{w:8.2f}{n_msg / w:12,.0f}{sim_s / w:10.0f}{mb / w:9.2f}")
     print(f"speed-up 1 -> 2 workers: {m1 / m2:.2f}x (steady state, pool warm); cold start with 2 workers: "
           f"{cold_wall:.2f} s end to end")
-    print(f"ingest / bare read on one worker: {mb / m1:.2f}x (goal >= 1.0; {mb / m0:.2f}x without the read-ahead); "
-          f"per-run min/max 1 worker "
+    print(f"ingest / bare read on one worker: {mb / m1:.2f}x (goal >= 1.0); per-run min/max 1 worker "
           f"{min(t1):.2f}/{max(t1):.2f} s, bare {min(t_bare):.2f}/{max(t_bare):.2f} s")
     cb, cc1, cc2 = statistics.median(c_bare), statistics.median(c1), statistics.median(c2)
     print(f"CPU per file (load-independent): bare read {cb / len(files) * 1e3:.0f} ms, ingest task "
           f"{cc1 / len(files) * 1e3:.0f} ms in-process, {cc2 / len(files) * 1e3:.0f} ms in the pool -> CPU ratio "
-          f"{cb / cc1:.2f} (hashing, CRCs, inflating and Parquet encoding run on helper threads, so one worker uses more "
+          f"{cb / cc1:.2f} (hashing, CRCs and Parquet encoding run on helper threads, so one worker uses more "
           f"than one CPU)")
     print(f"machine load average during the runs: {load:.1f} on {os.cpu_count()} CPUs (other jobs slow the "
           f"2-worker figure most)")

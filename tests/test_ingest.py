@@ -782,71 +782,41 @@ def _damaged(raw: bytes, cut: int, flips: list[tuple[int, int]]) -> bytes:
     return bytes(b)
 
 
-def _scan_all(raw: bytes, ahead: int) -> tuple[list, tuple | None]:
+def _scan_all(raw: bytes) -> tuple[list, tuple | None]:
     """Every unit the scanner yields for these bytes, and (kind, offset, message) of the
-    error that ended it (None: it ran to the footer), with ``ahead`` chunks inflated ahead
-    in the helper thread (0: every record handled inline as it is read, no thread)."""
-    from ingest.recording import scan as scan_mod
-    was = scan_mod.READ_AHEAD_CHUNKS
-    scan_mod.READ_AHEAD_CHUNKS = ahead
+    error that ended it (None: it ran to the footer)."""
+    from ingest.recording.scan import ScanError
+
     units, error = [], None
     scanner = McapScan(io.BytesIO(raw), len(raw))
     try:
         for u in scanner:
             units.append(u)
-    except scan_mod.ScanError as exc:
+    except ScanError as exc:
         error = (exc.kind, exc.offset, str(exc))
     finally:
-        scan_mod.READ_AHEAD_CHUNKS = was
         scanner.drain()
     return units, error
 
 
-@settings(max_examples=60, deadline=10_000, derandomize=True,
-          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
-@given(data=st.data())
-def test_read_ahead_yields_exactly_what_a_sequential_scan_does(fuzz_base, data):
-    """Chunks inflated ahead in the helper thread change nothing the consumer sees: the
-    same units in the same order, and the same error after the same last unit, for cut and
-    flipped files (a damaged chunk after a good one must not cost the good one)."""
+def test_a_chunk_as_the_first_record_is_refused(fuzz_base):
     raw, _ = fuzz_base
-    cut = data.draw(st.integers(0, len(raw)), label="cut")
-    flips = data.draw(st.lists(st.tuples(st.integers(0, max(len(raw) - 1, 0)), st.integers(1, 255)), max_size=2),
-                      label="flips")
-    b = _damaged(raw, cut, flips)
-    seq = _scan_all(b, 0)
-    assert _scan_all(b, 3) == seq
-
-
-def test_a_chunk_first_is_refused_and_an_early_stop_leaves_no_thread(fuzz_base):
-    import threading
-
-    raw, _ = fuzz_base
-    units, _ = _scan_all(raw, 2)
+    units, _ = _scan_all(raw)
     first = next(u.offset for u in units if isinstance(u, ChunkUnit))
-    no_header = raw[:8] + raw[first:]  # the magic, then a chunk: no header record
-    for ahead in (0, 2):
-        got, error = _scan_all(no_header, ahead)
-        assert got == [] and error[:2] == ("corrupt", 8) and "header record first" in error[2]
-    scanner = McapScan(io.BytesIO(raw), len(raw))
-    for u in scanner:
-        if isinstance(u, ChunkUnit):
-            break  # the consumer stops with chunks still being inflated
-    scanner.drain()
-    time.sleep(0.2)
-    assert not any(t.name.startswith("dpp-scan-inflate") for t in threading.enumerate())
+    got, error = _scan_all(raw[:8] + raw[first:])  # the magic, then a chunk: no header record
+    assert got == [] and error[:2] == ("corrupt", 8) and "header record first" in error[2]
 
 
 def test_a_bad_chunk_crc_ends_the_scan_after_every_chunk_before_it(fuzz_base):
     raw, _ = fuzz_base
-    units, error = _scan_all(raw, 2)
+    units, error = _scan_all(raw)
     assert error is None
     chunks = [u.offset for u in units if isinstance(u, ChunkUnit)]
     assert len(chunks) > 6
     bad = chunks[4]
     b = bytearray(raw)
     b[bad + 9 + 24] ^= 0xFF  # a byte of the stored CRC (record header 9, then start, end, size: 24)
-    got, error = _scan_all(bytes(b), 2)
+    got, error = _scan_all(bytes(b))
     assert error is not None and error[0] == "corrupt" and error[1] == bad and "CRC" in error[2]
     assert [u.offset for u in got if isinstance(u, ChunkUnit)] == chunks[:4]
     assert got == units[:len(got)]

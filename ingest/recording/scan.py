@@ -31,18 +31,15 @@ consumer that treats each unit atomically keeps an exact prefix of the recording
 The SHA-256 of the whole file and the data-section CRC are computed on the way, in a
 helper thread that is handed every record as it is read (hashlib and zlib release the
 GIL); ``sha256_hex()`` is available once ``drain()`` has read whatever the iteration left
-unread. Chunks are inflated and CRC-checked in a second helper thread, up to
-``READ_AHEAD_CHUNKS`` ahead of the consumer; units and errors still come in file order.
-Units are produced as the file is read, so memory holds a few records at a time.
+unread. Units are produced as the file is read, so memory holds a few records at a time.
 
 The record layouts and units are in ingest.recording.mcaprecords (re-exported here), the
-hashing and inflating threads in ingest.recording.scanhash.
+hashing thread in ingest.recording.scanhash.
 """
 
 from __future__ import annotations
 
 import zlib
-from collections import deque
 from typing import Any, Iterator
 
 import lz4.frame
@@ -55,9 +52,7 @@ from ingest.recording.mcaprecords import (CHUNK_HEAD, DATA_OPS, FOOTER, FULL_MSG
                                           Header, Malformed, MessageUnit, MetadataRec, ScanError, SchemaRec,
                                           StatisticsRec, channel_record, ends_with_magic, parse_string, parse_string_map,
                                           schema_record, statistics)
-from ingest.recording.scanhash import Hasher, Inflater, Inflating
-
-READ_AHEAD_CHUNKS = 2  # chunks inflated ahead of the consumer (memory: a few chunks)
+from ingest.recording.scanhash import Hasher
 
 
 class McapScan:
@@ -73,7 +68,6 @@ class McapScan:
         self.finished = False  # the footer and trailing magic were read
         self.ends_with_magic = ends_with_magic(f, size)
         self._hasher = Hasher()  # SHA-256 of the file, CRC of the data section
-        self._inflate = Inflater(self._chunk_data)  # chunks decompressed and checked ahead
 
     # -- reading ----------------------------------------------------------------------
 
@@ -103,12 +97,10 @@ class McapScan:
                 break
             self._hasher.feed(b, False)
             self.pos += len(b)
-        self._inflate.close()
         self._hasher.finish()
 
     def close(self) -> None:
-        """Stop the helper threads without reading further (after an unexpected error)."""
-        self._inflate.close()
+        """Stop the hashing thread without reading further (after an unexpected error)."""
         self._hasher.finish()
 
     def sha256_hex(self) -> str:
@@ -141,42 +133,14 @@ class McapScan:
 
     def __iter__(self) -> Iterator[Any]:
         self._read_magic()
-        # The data section. Chunks after the header are inflated (and CRC-checked) ahead in
-        # a helper thread while the consumer works on earlier units; units still come out in
-        # file order and an error is raised where it stands in that order, after every unit
-        # before it. READ_AHEAD_CHUNKS = 0: every record handled inline, as it is read.
-        depth = READ_AHEAD_CHUNKS
-        ahead: deque = deque()  # units, and Inflating chunks
-        inflating = 0
-        error: Exception | None = None
-        ended = False
-        while not ended and error is None:
-            try:
-                start, head, op, length = self._next_record()
-                if op == OP_DATA_END:
-                    ahead.append(self._data_end(start, head, length))
-                    ended = True
-                else:
-                    body = self._body(head, length, True, True)
-                    if op == OP_CHUNK and depth and start != len(MAGIC):  # (a first record must be the header)
-                        ahead.append(Inflating(start, self._inflate.submit(start, *self._chunk_head(start, body))))
-                        inflating += 1
-                    else:
-                        unit = self._data_unit(start, op, body, length)
-                        if unit is not None:
-                            ahead.append(unit)
-            except Exception as exc:  # kept until every unit before it is out
-                error = exc
-            while ahead and (ended or error is not None or inflating >= depth
-                             or type(ahead[0]) is not Inflating):
-                unit = ahead.popleft()
-                if type(unit) is Inflating:
-                    inflating -= 1
-                    data = unit.future.result()  # a ScanError of that chunk is raised here, in order
-                    unit = ChunkUnit(unit.start, self._chunk_records(unit.start, data), data)
+        while True:  # the data section
+            start, head, op, length = self._next_record()
+            if op == OP_DATA_END:
+                yield self._data_end(start, head, length)
+                break
+            unit = self._data_unit(start, op, self._body(head, length, True, True), length)
+            if unit is not None:
                 yield unit
-        if error is not None:
-            raise error
         summary_crc = 0
         while True:  # the summary section
             start, head, op, length = self._next_record()
@@ -270,13 +234,6 @@ class McapScan:
         return FooterRec(ok, start)
 
     def _chunk(self, start: int, body: bytes) -> ChunkUnit:
-        """One chunk record's unit, inflated and checked here (no read-ahead)."""
-        data = self._chunk_data(start, *self._chunk_head(start, body))
-        return ChunkUnit(start, self._chunk_records(start, data), data)
-
-    def _chunk_head(self, start: int, body: bytes) -> tuple[str, bytes, int, int]:
-        """(compression, compressed payload, decompressed size, stored CRC) of a chunk
-        record's body, its fields checked against the record."""
         length = len(body)
         if length < CHUNK_HEAD.size:
             raise ScanError("corrupt", start, "chunk record too short")
@@ -295,17 +252,13 @@ class McapScan:
             raise ScanError("corrupt", start, f"chunk data of {dlen} bytes runs past the record")
         if usize > MAX_CHUNK_BYTES:
             raise ScanError("corrupt", start, f"chunk of {usize} bytes decompressed exceeds the limit of {MAX_CHUNK_BYTES}")
-        return compression, body[p:p + dlen], usize, ucrc
-
-    def _chunk_data(self, start: int, compression: str, payload: bytes, usize: int, ucrc: int) -> bytes:
-        """The chunk's content decompressed and CRC-checked (runs in the inflating thread:
-        zstd, lz4 and zlib release the GIL)."""
+        payload = body[p:p + dlen]
         data = self._decompress(start, compression, payload, usize)
         if self._validate and ucrc != 0:
             got = zlib.crc32(data)
             if got != ucrc:
                 raise ScanError("corrupt", start, f"chunk CRC mismatch (stored 0x{ucrc:08x}, computed 0x{got:08x})")
-        return data
+        return ChunkUnit(start, self._chunk_records(start, data), data)
 
     def _decompress(self, start: int, compression: str, payload: bytes, usize: int) -> bytes:
         try:

@@ -1,9 +1,7 @@
-"""The scanner's helper threads: the hashing thread (SHA-256 of the whole file and CRC32
-of its data section) and the inflating thread (chunks decompressed and CRC-checked ahead).
+"""The scanner's hashing thread: SHA-256 of the whole file and CRC32 of its data section.
 
-hashlib, zlib, zstandard and lz4 release the GIL, so both overlap the parsing; the
-scanner feeds every record's bytes to the hasher as it reads them, and hands each chunk to
-the inflater as soon as its record is read.
+hashlib and zlib release the GIL, so hashing in a helper thread overlaps the parsing;
+the scanner feeds every record's bytes as it reads them.
 """
 
 from __future__ import annotations
@@ -12,8 +10,6 @@ import hashlib
 import queue
 import threading
 import zlib
-from concurrent.futures import Future, ThreadPoolExecutor
-from typing import Any, Callable, NamedTuple
 
 
 class Hasher:
@@ -83,29 +79,3 @@ class Hasher:
             self._thread.join()
             self._hex = self._sha.hexdigest()
         return self._hex
-
-
-class Inflating(NamedTuple):
-    """A chunk handed to the inflater: its file offset and the future of its content."""
-
-    start: int
-    future: Future
-
-
-class Inflater:
-    """Runs ``inflate(*args)`` for each ``submit(*args)`` in one helper thread, in order
-    (the thread starts at the first chunk). ``close()`` drops what has not started."""
-
-    def __init__(self, inflate: Callable[..., Any]) -> None:
-        self._inflate = inflate
-        self._pool: ThreadPoolExecutor | None = None
-
-    def submit(self, *args: Any) -> Future:
-        if self._pool is None:
-            self._pool = ThreadPoolExecutor(1, thread_name_prefix="dpp-scan-inflate")
-        return self._pool.submit(self._inflate, *args)
-
-    def close(self) -> None:
-        if self._pool is not None:
-            self._pool.shutdown(wait=False, cancel_futures=True)
-            self._pool = None
