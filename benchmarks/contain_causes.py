@@ -1,7 +1,7 @@
 """Where a containing deployment's out-of-reach episodes come from, by cause (issue 14).
 
     python benchmarks/contain_causes.py --a fixtures/deployment_contain.json \
-        --throws 200 --seed 7 --outward-pokes 0.2 [--list]
+        --throws 200 --seed 7 --outward-pokes 0.2 [--list] [--strikes]
 
 The same throws as benchmarks/bench_workspace.py (throw i: start from
 ``default_rng([seed, i, 1])``, noise from ``default_rng([seed, i])``), arm A only. Every
@@ -29,6 +29,19 @@ Reachable in time (an optimistic bound, the blade as a line): a true ball centre
 s in [s_min, s_max] from the base, elevation within theta_max, bearing within phi_max,
 whose yaw and pitch move from the measured joints at the start takes no longer than the
 time to it at the joint rate limit. No recordings are written; --list prints each episode.
+
+``--strikes`` also accounts for every blade bounce made while the containing row ran (a
+bat's strikes and the bounces of its brake), by the law's state STRIKE_LOOK_S before it,
+replayed through pipeline.bat from the control log (the estimate that step acted on) and
+the commanded reference interpolated from the joints log (every 5 ms; so the replayed
+achievability can differ from the live one near its threshold): ``braked`` (on the
+blade or resting: the palm-law brake), ``achievable`` (pipeline.bat.achievable for the
+apex it chose) or ``blind`` (none achievable: the nominal apex's strike made anyway;
+``blind, at the plane`` when that strike's planned time was under AT_PLANE_S, the ball
+already at the strike's plane). Each bounce's outcome is the ballistic landing at
+z = r of the first truth sample after it (a clean flight: no poke or other blade event
+before that sample, not in contact; else not scored), its distance from the row's goal;
+``fatal`` counts the bounces that were the last event of an out-of-reach episode.
 """
 
 from __future__ import annotations
@@ -48,11 +61,18 @@ import numpy as np  # noqa: E402
 from ingest.deployment import read_deployment  # noqa: E402
 from pipeline import camera as cam  # noqa: E402
 from pipeline.controller import deployment_law  # noqa: E402
+from pipeline.bat import achievable, bat_plan, on_blade  # noqa: E402
+from pipeline.behaviours import follow_through_rate  # noqa: E402
 from pipeline.params import SimConfig  # noqa: E402
 from pipeline.reach import reachable, time_to_plane  # noqa: E402
 from pipeline.robot import angular_velocity, blade_normal  # noqa: E402
 from pipeline.segments import IMPACT_BOUNCE, IMPACT_LIFTOFF, concat  # noqa: E402
 from pipeline.simulator import EpisodeRunner, draw_throw  # noqa: E402
+from pipeline.toss import landing_point, resting, strike_plan  # noqa: E402
+
+STRIKE_LOOK_S = 0.03  # the law's state is read this long before each bounce [s]
+AT_PLANE_S = 0.01     # a blind strike planned sooner than this: the ball already at its plane [s]
+STRIKE_KINDS = ("braked", "achievable", "blind", "blind, at the plane")
 
 
 def reachable_in_time(truth, joints, t0: float, robot, r: float) -> bool:
@@ -135,27 +155,94 @@ def cause(segs, names, contain: set[int], cfg) -> tuple[str, dict]:
     return "no_time", info
 
 
+def law_state(b, q_now, row, law) -> tuple[str, float]:
+    """The bat's branch for estimate b (6,) and commanded reference q_now (3,) (pipeline.bat:
+    module docstring, steps 2-3) and the planned strike time [s] (NaN when braked)."""
+    phys, robot, r = law.physics, law.robot, law.physics.ball_radius_m
+    if on_blade(b, q_now, r) or resting(b, r):
+        return "braked", math.nan
+    target = np.array([row["goal_m"][0], row["goal_m"][1], row["goal_m"][2] + r])
+    plan = np.empty(14)
+    rate = follow_through_rate(row, robot)
+    apex = bat_plan(b, row, phys, robot, law.limits, rate, q_now, target, plan)
+    strike_plan(b, target, apex, row["pop_mps"], phys.gravity_mps2, r, phys.restitution, plan)
+    if achievable(plan, r, row["lead_s"], robot, law.limits, rate, q_now):
+        return "achievable", float(plan[0])
+    return ("blind, at the plane" if plan[0] < AT_PLANE_S else "blind"), float(plan[0])
+
+
+def clean_landing(t_imp: float, truth, events: np.ndarray, g: float, r: float):
+    """(x, y) [m] where the flight of the first truth sample after t_imp [s] comes down
+    through z = r (from below too: a ball centre under r at a tilted blade), or None when that flight is not clean (an event in events (times [s]) in
+    (t_imp, sample], the ball in contact, or never coming down)."""
+    j = int(np.searchsorted(truth["t_s"], t_imp, side="right"))
+    if j >= len(truth) or truth["contact"][j] or np.any((events > t_imp) & (events <= truth["t_s"][j])):
+        return None
+    xy = np.empty(2)
+    T = landing_point(truth["pos_m"][j], truth["vel_mps"][j], r, g, xy)
+    return None if not math.isfinite(T) else (float(xy[0]), float(xy[1]))
+
+
+def strike_records(segs, ci: int, law, out_of_reach: bool) -> list[tuple[str, float, bool]]:
+    """(kind, landing distance from the row's goal [m] or NaN, fatal) of every blade bounce
+    made while row ci ran (module docstring, --strikes)."""
+    modes, imps, truth = concat(segs, "modes"), concat(segs, "truth_impacts"), concat(segs, "truth")
+    joints, ctl, pokes = concat(segs, "joints"), concat(segs, "control"), concat(segs, "pokes")
+    row, g, r = law.rule.table[ci], law.physics.gravity_mps2, law.physics.ball_radius_m
+    t_ctl = ctl["t_ns"] / 1e9
+    events = np.concatenate([imps["t_s"], pokes["t_s"]])
+    last = max(float(imps["t_s"][-1]) if len(imps) else -1.0, float(pokes["t_s"][-1]) if len(pokes) else -1.0)
+    out = []
+    for imp in imps[imps["kind"] == IMPACT_BOUNCE]:
+        t = float(imp["t_s"])
+        i = int(np.searchsorted(modes["t_s"], t, side="right")) - 1
+        if i < 0 or modes["behaviour"][i] != ci:
+            continue
+        k = min(int(np.searchsorted(t_ctl, t - STRIKE_LOOK_S)), len(ctl) - 1)
+        kind, _t_c = law_state(ctl["state"][k], _interp(joints, t_ctl[k], "q_ref_rad"), row, law)
+        xy = clean_landing(t, truth, events, g, r)
+        d = math.nan if xy is None else math.hypot(xy[0] - row["goal_m"][0], xy[1] - row["goal_m"][1])
+        out.append((kind, d, out_of_reach and t == last))
+    return out
+
+
+def strike_table(records) -> list[str]:
+    """The printed --strikes table: per kind, bounces, clean flights, median landing
+    distance, shares within 0.1 m and beyond 0.3 m, fatal."""
+    lines = [f"  {'state ' + str(STRIKE_LOOK_S) + ' s before':24s}{'bounces':>8s}{'clean':>7s}{'median m':>10s}"
+             f"{'< 0.1 m':>9s}{'> 0.3 m':>9s}{'fatal':>7s}"]
+    for kind in STRIKE_KINDS:
+        mine = [x for x in records if x[0] == kind]
+        d = np.array([x[1] for x in mine if math.isfinite(x[1])])
+        med, near, far = (np.median(d), np.mean(d < 0.1), np.mean(d > 0.3)) if len(d) else (math.nan,) * 3
+        lines.append(f"  {kind:24s}{len(mine):8d}{len(d):7d}{med:10.3f}{near:9.2f}{far:9.2f}"
+                     f"{sum(x[2] for x in mine):7d}")
+    return lines
+
+
 def _run(job):
-    cfg, spec, seed, episodes = job
+    cfg, spec, seed, episodes, strikes = job
     law = deployment_law(spec, cfg.deployment, cfg.physics, cfg.robot, boxes=cfg.workspace.array())
     names = dict(enumerate(law.behaviour_names))
     contain = {i for i, b in enumerate(law.rule.order) if next(x for x in spec.behaviours if x.name == b.name).contain}
     calib = cam.default_stereo(cfg.cameras)
     centre = (cfg.deployment.goal_x_m, cfg.deployment.goal_y_m)
     goal = np.array(next((b.goal_m for b in spec.behaviours if b.contain), spec.behaviours[0].goal_m))
-    out, feats = [], []
+    out, feats, recs = [], [], []
     for ep in episodes:
         init = draw_throw(cfg, np.random.default_rng([seed, ep, 1]), centre, cfg.throw.radius_m)
         run = EpisodeRunner(cfg, calib, law, np.random.default_rng([seed, ep]), episode=ep, initial=init)
         segs = list(run.segments())
         res = run.result()
         feats.extend(invocation_features(segs, contain, goal, cfg.physics.gravity_mps2))
+        if strikes:
+            recs.extend(x for c in contain for x in strike_records(segs, c, law, res.outcome == "out_of_reach"))
         if res.outcome == "out_of_reach":
             c, info = cause(segs, names, contain, cfg)
             out.append((ep, res.outcome, c, info))
         else:
             out.append((ep, res.outcome, "", {}))
-    return out, feats
+    return out, feats, recs
 
 
 def invocation_features(segs, contain: set[int], goal: np.ndarray, g: float) -> list[tuple[float, float, float]]:
@@ -182,19 +269,20 @@ def main(argv=None) -> int:
     p.add_argument("--outward-pokes", type=float, default=0.2, help="rate [1/s] of pokes aimed outward")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--list", action="store_true", help="print every out-of-reach episode")
+    p.add_argument("--strikes", action="store_true", help="account for every blade bounce under the containing row")
     args = p.parse_args(argv)
     cfg = dataclasses.replace(SimConfig(), frames=False)
     cfg = dataclasses.replace(cfg, pokes=cfg.pokes._replace(rate_hz=args.outward_pokes, outward=1.0))
     spec = read_deployment(args.a).spec
     eps = list(range(args.first, args.first + args.throws))
-    jobs = [(cfg, spec, args.seed, eps[i::args.workers]) for i in range(args.workers)]
+    jobs = [(cfg, spec, args.seed, eps[i::args.workers], args.strikes) for i in range(args.workers)]
     if args.workers == 1:
         parts = [_run(j) for j in jobs]
     else:
         with ProcessPoolExecutor(args.workers) as ex:
             parts = list(ex.map(_run, jobs))
-    rows = sorted((x for part, _f in parts for x in part), key=lambda x: x[0])
-    feats = np.array([f for _p, fs in parts for f in fs]).reshape(-1, 3)
+    rows = sorted((x for part, _f, _r in parts for x in part), key=lambda x: x[0])
+    feats = np.array([f for _p, fs, _r in parts for f in fs]).reshape(-1, 3)
     print(f"{args.a}: {len(rows)} throws {eps[0]}-{eps[-1]}, seed {args.seed}, outward pokes {args.outward_pokes}/s")
     print("outcomes:", dict(sorted(Counter(o for _e, o, _c, _i in rows).items())))
     oor = [x for x in rows if x[1] == "out_of_reach"]
@@ -206,6 +294,10 @@ def main(argv=None) -> int:
         print(f"the containing row's runs: {len(feats)}; truth at their starts, quantiles {qs}:")
         for j, name in enumerate(("eta_jpkg", "phi_m", "kappa_mps")):
             print(f"  {name:10s}" + "".join(f"{v:9.3f}" for v in np.quantile(feats[:, j], qs)))
+    if args.strikes:
+        recs = [x for _p, _f, rs in parts for x in rs]
+        print(f"blade bounces under the containing row: {len(recs)}; landing of the clean next flight from its goal:")
+        print("\n".join(strike_table(recs)))
     if args.list:
         for ep, _o, c, info in oor:
             print(ep, c, {k: (round(v, 3) if isinstance(v, float) else v) for k, v in info.items()})

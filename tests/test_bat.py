@@ -182,3 +182,35 @@ def test_the_bat_is_probed_from_the_composites_handovers_and_bat_truth_scores_th
                                         catch.domain.upper()).any()))
     assert len(feats) == len(p.success) and p.n_not_handed == n - len(feats)
     assert np.allclose(np.array(feats), p.features, atol=1e-12) and ok == p.success.tolist()
+
+
+def test_contain_causes_accounts_for_each_strike_by_the_laws_state_and_its_true_landing():
+    """benchmarks/contain_causes.py --strikes: every blade bounce under the containing row,
+    classed by the bat's branch replayed from the control log, scored by the true landing of
+    the clean flight after it. With perfect sensing an escaping ball gets an achievable
+    strike that lands near the goal, classed so."""
+    import sys
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import contain_causes
+
+    cfg = dataclasses.replace(SimConfig(), frames=False)
+    law = deployment_law(SPEC, cfg.deployment, cfg.physics, cfg.robot)
+    run = EpisodeRunner(cfg, default_stereo(cfg.cameras), law, np.random.default_rng(3), initial=ESCAPING[1].copy(),
+                        perfect_sensing=True)
+    segs = list(run.segments())
+    recs = contain_causes.strike_records(segs, 0, law, run.result().outcome == "out_of_reach")
+    assert recs and all(k in contain_causes.STRIKE_KINDS for k, _d, _f in recs)
+    kind, d, fatal = recs[0]
+    assert kind == "achievable" and d < 0.01 and not fatal
+    bounces = concat(segs, "truth_impacts")
+    assert len(recs) <= int((bounces["kind"] == 0).sum())
+    # a clean flight from below the level plane (a ball centre under r at a tilted blade) is scored
+    truth = np.zeros(2, dtype=concat(segs, "truth").dtype)
+    truth["t_s"] = (0.0, 0.01)
+    truth["pos_m"][1] = (0.5, 0.0, R - 0.002)
+    truth["vel_mps"][1] = (0.3, 0.1, 2.0)
+    xy = contain_causes.clean_landing(0.0, truth, np.array([0.0]), G, R)
+    T = (2.0 + math.sqrt(4.0 + 2 * G * -0.002)) / G
+    assert xy == pytest.approx((0.5 + 0.3 * T, 0.1 * T))
+    assert contain_causes.clean_landing(0.0, truth, np.array([0.005]), G, R) is None  # an event before the sample
