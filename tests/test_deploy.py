@@ -66,6 +66,22 @@ def test_a_study_resumes_only_with_its_search_space(tmp_path, monkeypatch):
         deploy(CFG, BASE, tmp_path / "s", trials=2, throws=2, seed=3)
 
 
+def test_a_study_of_some_keys_searches_only_those_and_refuses_unknown_ones(tmp_path):
+    from pipeline.errors import ConfigError
+
+    keys = ("palm.kp_radpm", "palm.follow_through_tau_s")
+    deploy(CFG, BASE, tmp_path / "k", trials=2, throws=2, seed=3, keys=keys)
+    table = pd.read_parquet(tmp_path / "k" / CANDIDATES)
+    assert sorted(c for c in table.columns if c.startswith("param.")) == sorted(f"param.{k}" for k in keys)
+    chosen = read_deployment(tmp_path / "k" / CHOSEN).spec
+    by, base = {b.name: b for b in chosen.behaviours}, {b.name: b for b in BASE.behaviours}
+    assert by["palm"].kd_radspm == base["palm"].kd_radspm and by["toss"] == base["toss"]  # the rest kept
+    with pytest.raises(ConfigError, match="started with space"):
+        deploy(CFG, BASE, tmp_path / "k", trials=3, throws=2, seed=3)  # resumed with every key
+    with pytest.raises(ConfigError, match=r"--keys: \['palm.apex_m'\]"):
+        deploy(CFG, BASE, tmp_path / "u", trials=1, throws=2, seed=3, keys=("palm.apex_m",))
+
+
 def test_the_score_puts_one_more_success_before_any_time_gain():
     slow = dp.score(CFG, [(0, "placed", 29.0), (1, "placed", 29.0), (2, "dropped", 3.0)])
     fast = dp.score(CFG, [(0, "placed", 0.5), (1, "dropped", 2.0), (2, "dropped", 3.0)])

@@ -29,7 +29,7 @@ def cmd_deploy(args) -> int:
     goal / timeout over the throws (a failure counts as the whole timeout) instead of
     success with the median time breaking ties. --executor ray runs each candidate's throws
     as Ray tasks (a local Ray with --workers CPUs, or --ray-address), with the same
-    candidates as the local pool."""
+    candidates as the local pool. --keys searches only the named keys."""
     from dpp.commands.simulate import _load_config
     from ingest.deployment import read_deployment
     from ingest.stages.deploy import deploy
@@ -53,7 +53,8 @@ def cmd_deploy(args) -> int:
     try:
         res = deploy(cfg, base, args.out, args.trials, args.throws, args.seed, args.workers, progress=bar.update,
                      refit=refit, objective=args.objective, executor=args.executor,
-                     ray_address=args.ray_address)
+                     ray_address=args.ray_address,
+                     keys=tuple(k.strip() for k in args.keys.split(",")) if args.keys is not None else None)
     finally:
         bar.close()
     if args.json:
@@ -78,6 +79,8 @@ def add_deploy(sub) -> None:
     d.add_argument("--throws", type=int, default=100, help="default throws per candidate (default 100)")
     d.add_argument("--seed", type=int, default=0, help="seed of the sampler and of the throws (default 0)")
     d.add_argument("--pokes", type=float, help="random pokes per second (default: the config's)")
+    d.add_argument("--keys", help="search only these comma-separated keys (e.g. palm.kp_radpm,palm.kd_radspm); "
+                   "the rest keep the base's values (default: every key of pipeline.deploy.SEARCH)")
     d.add_argument("--out", required=True, help="output folder (its study.journal is resumed)")
     d.add_argument("--fit-probes", type=int, default=0, metavar="N", help="fit every candidate's domains from N "
                    "probe episodes per bounded behaviour before scoring it (default 0: the base's domains)")

@@ -146,7 +146,7 @@ def _write_importance(out: Path, study) -> None:
 def deploy(cfg: SimConfig, base: DeploymentSpec, out_dir: str | os.PathLike, trials: int, throws: int,
            seed: int, workers: int = 1, progress: Callable[[int], None] | None = None,
            refit: DomainRefit | None = None, objective: str = OBJECTIVES[0], executor: str = "local",
-           ray_address: str | None = None) -> DeployResult:
+           ray_address: str | None = None, keys: tuple[str, ...] | None = None) -> DeployResult:
     """Run (or resume) the search of the module docstring until the study in out_dir has
     ``trials`` finished candidates; returns what it did and the best candidate. ``refit``:
     each candidate's domains fitted from probes before it is scored (pipeline.deploy
@@ -157,7 +157,8 @@ def deploy(cfg: SimConfig, base: DeploymentSpec, out_dir: str | os.PathLike, tri
     throws, so the same candidates either way. A study is resumed only with the base,
     throws, seed, refit, objective and search space (pipeline.deploy.SEARCH) it was
     started with (ConfigError naming the setting otherwise: its candidates would not be
-    comparable)."""
+    comparable). ``keys``: search only these keys of search_space(base) (the rest keep the
+    base's values; ConfigError naming any other key)."""
     import optuna
     from optuna.storages import JournalStorage
     from optuna.storages.journal import JournalFileBackend
@@ -168,9 +169,15 @@ def deploy(cfg: SimConfig, base: DeploymentSpec, out_dir: str | os.PathLike, tri
     storage = JournalStorage(JournalFileBackend(str(out / STUDY)))
     study = optuna.create_study(study_name="dpp-deploy", storage=storage, direction="maximize",
                                 sampler=optuna.samplers.TPESampler(seed=seed), load_if_exists=True)
+    space = search_space(base)
+    if keys is not None:
+        unknown = sorted(set(keys) - set(space))
+        if unknown or not keys:
+            raise ConfigError(f"--keys: {unknown or 'none given'}: expected some of {', '.join(sorted(space))}")
+        space = {k: v for k, v in space.items() if k in keys}
     settings = {"base_sha256": hashlib.sha256(dump_deployment(base).encode()).hexdigest(), "throws": throws,
                 "seed": seed, "refit": dataclasses.asdict(refit) if refit is not None else None,
-                "space": {k: list(v) for k, v in search_space(base).items()}}
+                "space": {k: list(v) for k, v in space.items()}}
     if objective != OBJECTIVES[0]:  # studies begun before objectives existed resume as they were
         settings["objective"] = objective
     kept = study.user_attrs.get("settings")
@@ -180,9 +187,8 @@ def deploy(cfg: SimConfig, base: DeploymentSpec, out_dir: str | os.PathLike, tri
         key = next(k for k in (*settings, *kept) if kept.get(k) != settings.get(k))
         raise ConfigError(f"{out / STUDY}: the study was started with {key} = {kept.get(key)!r}, not "
                           f"{settings.get(key)!r}; resume it with the same settings or choose a new --out")
-    space = search_space(base)
     if not study.trials:  # the base deployment is the first candidate (when its values lie in the ranges)
-        first = base_point(base, cfg.robot)
+        first = {k: v for k, v in base_point(base, cfg.robot).items() if k in space}
         if all(lo <= first[k] <= hi for k, (lo, hi) in space.items()):
             study.enqueue_trial(first)
     t0 = time.perf_counter()
