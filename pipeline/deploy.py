@@ -55,9 +55,16 @@ SEARCH = {
 }
 
 
-def search_space(spec: DeploymentSpec) -> dict[str, tuple[float, float]]:
-    """``<behaviour>.<key>`` -> (low, high) for every behaviour of spec whose law SEARCH lists."""
-    return {f"{b.name}.{k}": rng for b in spec.behaviours for k, rng in SEARCH.get(b.law, {}).items()}
+def search_space(spec: DeploymentSpec, robot: Robot | None = None) -> dict[str, tuple[float, float]]:
+    """``<behaviour>.<key>`` -> (low, high) for every behaviour of spec whose law SEARCH lists.
+    With ``robot``, a range that does not hold the base's own value (base_point: e.g. a
+    follow-through left to the robot's 0.03 s) is widened to it, so that the base is always a
+    point of the space, the search's first candidate; every shipped base lies inside SEARCH."""
+    space = {f"{b.name}.{k}": rng for b in spec.behaviours for k, rng in SEARCH.get(b.law, {}).items()}
+    if robot is None:
+        return space
+    first = base_point(spec, robot)
+    return {k: (min(lo, first[k]), max(hi, first[k])) for k, (lo, hi) in space.items()}
 
 
 def base_point(spec: DeploymentSpec, robot: Robot) -> dict[str, float]:

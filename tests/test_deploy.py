@@ -55,6 +55,14 @@ def test_palms_follow_through_is_searched_and_the_first_point_is_the_base():
     loose = dataclasses.replace(BASE, behaviours=tuple(
         dataclasses.replace(b, follow_through_tau_s=None) if b.law == "palm" else b for b in BASE.behaviours))
     assert dp.base_point(loose, Robot(follow_through_tau_s=0.1))["palm.follow_through_tau_s"] == 0.1
+    # the robot's own 0.03 s lies below SEARCH's range: the study's space is widened to hold it
+    lo, hi = dp.SEARCH["palm"]["follow_through_tau_s"]
+    robot = Robot()
+    assert robot.follow_through_tau_s < lo
+    assert dp.search_space(loose, robot)["palm.follow_through_tau_s"] == (robot.follow_through_tau_s, hi)
+    assert dp.search_space(BASE, robot) == dp.search_space(BASE)  # a base inside the ranges: unchanged
+    first = dp.base_point(loose, robot)
+    assert all(a <= first[k] <= b for k, (a, b) in dp.search_space(loose, robot).items())
 
 
 def test_a_study_resumes_only_with_its_search_space(tmp_path, monkeypatch):

@@ -169,7 +169,7 @@ def deploy(cfg: SimConfig, base: DeploymentSpec, out_dir: str | os.PathLike, tri
     storage = JournalStorage(JournalFileBackend(str(out / STUDY)))
     study = optuna.create_study(study_name="dpp-deploy", storage=storage, direction="maximize",
                                 sampler=optuna.samplers.TPESampler(seed=seed), load_if_exists=True)
-    space = search_space(base)
+    space = search_space(base, cfg.robot)  # (holding the base's own values)
     if keys is not None:
         unknown = sorted(set(keys) - set(space))
         if unknown or not keys:
@@ -187,10 +187,8 @@ def deploy(cfg: SimConfig, base: DeploymentSpec, out_dir: str | os.PathLike, tri
         key = next(k for k in (*settings, *kept) if kept.get(k) != settings.get(k))
         raise ConfigError(f"{out / STUDY}: the study was started with {key} = {kept.get(key)!r}, not "
                           f"{settings.get(key)!r}; resume it with the same settings or choose a new --out")
-    if not study.trials:  # the base deployment is the first candidate (when its values lie in the ranges)
-        first = {k: v for k, v in base_point(base, cfg.robot).items() if k in space}
-        if all(lo <= first[k] <= hi for k, (lo, hi) in space.items()):
-            study.enqueue_trial(first)
+    if not study.trials:  # the base deployment is the first candidate (the space holds its values)
+        study.enqueue_trial({k: v for k, v in base_point(base, cfg.robot).items() if k in space})
     t0 = time.perf_counter()
     ran = 0
     # spawn processes, as every dpp pool, or Ray tasks; one local worker: this process
