@@ -11,7 +11,8 @@ evidence (inside, shell, lower bounds; above the goals handed to it, pipeline.do
 then as many fresh probes (seed + 1000) and the true success of those whose first
 invocation lies inside the fitted box (95 % Wilson interval) against the target. Place and
 toss are probed from the composite's own handovers (pipeline.domainfit.HANDOVER_LAWS; a
-throw that never reaches the behaviour is counted as never handed over). ``--out``
+throw that never reaches the behaviour is counted as never handed over); place is probed
+after the toss, in the deployment with the toss's fitted domain (pipeline.domainfit.fitted_first). ``--out``
 writes the deployment with the fitted domains (evidence in the file). Behaviours with an
 unbounded domain are not fitted. The cup task:
 
@@ -43,7 +44,8 @@ from ingest.atomic import write_text  # noqa: E402
 from ingest.deployment import read_deployment  # noqa: E402
 from pipeline.composition import Box  # noqa: E402
 from pipeline.deployment import dump_deployment  # noqa: E402
-from pipeline.domainfit import chain_floor, check_domain, domain_shape, fit_behaviour, probe_behaviour  # noqa: E402
+from pipeline.domainfit import (chain_floor, check_domain, domain_shape, fit_behaviour, fitted_first,  # noqa: E402
+                                probe_behaviour)
 from pipeline.errors import DppError  # noqa: E402
 from pipeline.fit import FitConfig  # noqa: E402
 from pipeline.params import SimConfig, config_from_toml  # noqa: E402
@@ -96,12 +98,35 @@ def main(argv=None) -> int:
         throws = (*centre, cfg.throw.radius_m if args.radius is None else args.radius)
     chosen = [b for b in spec.behaviours if not args.behaviour or b.name in args.behaviour]
     bounded = [b for b in chosen if domain_shape(spec, b.name)]
-    jobs = [(spec, b.name, cfg, args.probes, args.seed, True if b.name in names else None, throws) for b in bounded]
+    after = fitted_first(spec, cfg, {b.name for b in bounded})  # place after the toss, with its fitted box
+    specs = {}  # the deployment each behaviour is probed in
+
+    def job(b, sp):
+        specs[b.name] = sp
+        return (sp, b.name, cfg, args.probes, args.seed, True if b.name in names else None, throws)
+
+    def handed(name, runs):
+        """The deployment with the fitted domain of ``name``'s handover (fitted_first)."""
+        to = after[name]
+        try:
+            box, _fit = fit_behaviour(runs[to][0], domain_shape(spec, to), fcfg, chain_floor(spec, to, cfg))
+        except DppError as exc:
+            print(f"{name}: probed with {to}'s own domain, {to} has no fit: {exc}")
+            return spec
+        return spec.with_domains({to: box})
+
+    first = [b for b in bounded if b.name not in after]
+    then = [b for b in bounded if b.name in after]
     if args.workers > 1:
         with ProcessPoolExecutor(args.workers) as ex:
-            runs = dict(zip([b.name for b in bounded], ex.map(_probe_twice, jobs)))
+            futs = {b.name: ex.submit(_probe_twice, job(b, spec)) for b in first}
+            for b in then:
+                to = after[b.name]
+                futs[b.name] = ex.submit(_probe_twice, job(b, handed(b.name, {to: futs[to].result()})))
+            runs = {name: f.result() for name, f in futs.items()}
     else:
-        runs = {b.name: _probe_twice(j) for b, j in zip(bounded, jobs)}
+        runs = {b.name: _probe_twice(job(b, spec)) for b in first}
+        runs.update({b.name: _probe_twice(job(b, handed(b.name, runs))) for b in then})
     fitted, evidence, met = {}, {}, True
     for b in chosen:
         shape = domain_shape(spec, b.name)
@@ -109,6 +134,9 @@ def main(argv=None) -> int:
             print(f"{b.name}: unbounded domain, not fitted")
             continue
         probes, fresh = runs[b.name]
+        if specs[b.name] is not spec:
+            print(f"{b.name}: probed in the deployment with {after[b.name]}'s fitted domain "
+                  f"({_bounds(next(x for x in specs[b.name].behaviours if x.name == after[b.name]).domain)})")
         drawn = (f"probes {probes.n_drawn}: {len(probes.success)} evidence, {probes.n_unsafe} unsafe starts not run, "
                  f"{probes.n_lockon_lost} lost in the lock-on, {probes.n_never_ran} never ran, "
                  f"{probes.n_in_target} started in the target, {probes.n_not_handed} never handed over")
@@ -139,7 +167,8 @@ def main(argv=None) -> int:
         how = (f"; {', '.join(args.behaviour)} only" if args.behaviour else "") + \
             (f"; rig {args.config}" if args.config else "") + \
             (f"; probed from the composite's handovers: {', '.join(sorted(names))}" if names else "") + \
-            (f"; its throws about ({throws[0]}, {throws[1]}) m, radius {throws[2]} m" if throws else "")
+            (f"; its throws about ({throws[0]}, {throws[1]}) m, radius {throws[2]} m" if throws else "") + \
+            "".join(f"; {b} probed with {to}'s fitted domain" for b, to in after.items() if specs[b] is not spec)
         note = (f"domains fitted by benchmarks/bench_domainfit.py from {args.deployment}: {args.probes} probes per "
                 f"behaviour, seed {args.seed}, target {args.target}{how}")
         write_text(args.out, dump_deployment(spec.with_domains(fitted), {"note": note, "evidence": evidence}))

@@ -36,7 +36,11 @@ box of place and toss (``CAPPED_LAWS``) may not exceed the box they were probed 
 (estimate error) and piles up at its edge; a box fitted out there would take balls the
 composite never handed them in the probes (uncapped, toss's box reached phi 0.15 m for a
 probed 0.12 m and place's eta 8.4 J/kg for a probed 3 J/kg, and the cup task placed 77 %:
-README). The other handover probes (the bat, ``handover=True``) are not capped. Any
+README). A capped behaviour that hands over to another capped one (the cup's place, to the
+toss: ``fitted_first``) is probed after it, in the deployment with that handover's fitted
+domain (``spec.with_domains``): the composite hands it the ball under the domain it will run
+with, and its success is the true ball reaching the box it will really hand over to, not the
+hand-set one. The other handover probes (the bat, ``handover=True``) are not capped. Any
 other behaviour is probed the same way with ``handover=True`` (the beam task's ferry and the
 behaviours after it, which receive far-side balls only from the composite), and ``throws``
 (centre x, y [m], radius [m]) moves the composite's throws into a disc about that centre:
@@ -223,6 +227,17 @@ def probe_behaviour(spec: DeploymentSpec, name: str, cfg: SimConfig, n: int, see
     cap = probed_box(spec, name) if handover and row.law in CAPPED_LAWS else (math.inf,) * 3
     return BehaviourProbes(name, np.array(feats).reshape(-1, 3), np.array(ok, dtype=bool), unsafe, lost, never,
                            in_target, not_handed, cap)
+
+
+def fitted_first(spec: DeploymentSpec, cfg: SimConfig, names) -> dict[str, str]:
+    """{behaviour: its handover} for the behaviours among ``names`` of CAPPED_LAWS whose
+    handover is among ``names`` and of CAPPED_LAWS too: such a behaviour is probed in the
+    deployment with its handover's fitted domain, so that one is fitted first (module
+    docstring)."""
+    rule = deployment_rule(spec, cfg.physics)
+    law = {b.name: b.law for b in spec.behaviours}
+    return {b: to for b, to in chain_report(list(rule.order)).handovers.items()
+            if b in names and to in names and law[b] in CAPPED_LAWS and law[to] in CAPPED_LAWS}
 
 
 def chain_floor(spec: DeploymentSpec, name: str, cfg: SimConfig) -> tuple[float, float, float]:

@@ -251,7 +251,7 @@ def test_a_flight_into_the_cup_is_the_tosss_whatever_its_domain():
 
 
 def test_a_keeping_toss_keeps_the_ball_it_ran_on():
-    """"keep": true (the cup deployment's toss): when the toss ran on the step before, the
+    """"keep": true (the cup deployment's toss and place): when the toss ran on the step before, the
     switching rule leaves the ball with it whatever the estimate's features (here its own
     pop flight read 0.5 m/s sideways, beyond its kappa bound 0.4 m/s; not on its way into
     the cup); after a hold, after another behaviour, or without keep the domains decide (the
@@ -260,10 +260,14 @@ def test_a_keeping_toss_keeps_the_ball_it_ran_on():
     from pipeline.safety import choose_safe_behaviour
 
     spec, law = _cup_task_law()
-    assert spec.task_goal.keep and not any(b.keep for b in spec.behaviours if b.name != "toss")
-    plain = deployment_law(dataclasses.replace(spec, behaviours=tuple(dataclasses.replace(b, keep=False)
-                                                                      for b in spec.behaviours)),
-                           CFG.deployment, CFG.physics, CFG.robot)
+    assert spec.task_goal.keep and {b.name for b in spec.behaviours if b.keep} == {"toss", "place"}
+
+    def keeping(*laws):
+        return deployment_law(dataclasses.replace(spec, behaviours=tuple(dataclasses.replace(b, keep=b.law in laws)
+                                                                         for b in spec.behaviours)),
+                              CFG.deployment, CFG.physics, CFG.robot)
+
+    plain, toss_only = keeping(), keeping("toss")
     b = np.array([0.8, 0.0, 0.1, 0.5, 0.0, 1.5])
     assert not toss.tossed(b, AIM, 0.06, G)
 
@@ -275,15 +279,11 @@ def test_a_keeping_toss_keeps_the_ball_it_ran_on():
         return law.rule.order[row].name
 
     assert chosen(law, "toss") == "toss"
-    assert chosen(law, None) == chosen(law, "place") == chosen(plain, "toss") == "juggle"
-    # a keeping place keeps the ball from those after it (palm, catch, juggle), not from the toss before it
-    placing = deployment_law(dataclasses.replace(spec, behaviours=tuple(dataclasses.replace(b, keep=b.law in
-                                                                                            ("toss", "place"))
-                                                                        for b in spec.behaviours)),
-                             CFG.deployment, CFG.physics, CFG.robot)
-    assert chosen(placing, "place") == "place" and chosen(placing, "palm") == "juggle"
+    assert chosen(law, None) == chosen(toss_only, "place") == chosen(plain, "toss") == "juggle"
+    # the shipped keeping place keeps the ball from those after it (palm, catch, juggle), not from the toss
+    assert chosen(law, "place") == "place" and chosen(law, "palm") == "juggle"
     b[:] = [0.79, 0.0, 0.021, 0.05, 0.0, 0.0]  # at rest by the launch point: the toss's domain
-    assert chosen(placing, "place") == chosen(placing, "palm") == "toss"
+    assert chosen(law, "place") == chosen(law, "palm") == "toss"
     with pytest.raises(DeploymentError, match=r"behaviours\[2\]\.keep' \(palm\): only a toss or a place keeps"):
         load_deployment(dump_deployment(spec).replace('"law": "palm",', '"keep": true, "law": "palm",'))
     with pytest.raises(DeploymentError, match=r"\.keep' \(toss\): a keeping behaviour cannot be safe"):

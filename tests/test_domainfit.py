@@ -262,3 +262,14 @@ def test_the_shipped_fitted_two_behaviour_far_side_deployment_carries_fits_that_
     spec = read_deployment(fx / "deployment_ferry_palm.json").spec
     assert set(doc["evidence"]) == {"palm", "ferry"} == set(spec.names())
     _check_fitted(fitted, spec, doc["evidence"], _far()[1])
+
+
+def test_place_is_fitted_after_the_toss_and_nothing_else_waits():
+    """fitted_first: the cup's place (capped) hands over to the toss (capped), so it is probed
+    in the deployment with the toss's fitted domain; nothing else waits for another's fit."""
+    from pipeline.domainfit import fitted_first
+
+    spec, cfg = _cup()
+    assert fitted_first(spec, cfg, {"toss", "place", "palm", "catch"}) == {"place": "toss"}
+    assert fitted_first(spec, cfg, {"place", "palm", "catch"}) == {}  # the toss is not fitted: its own domain
+    assert fitted_first(SPEC, CFG, set(SPEC.names())) == {}  # the default deployment: no capped law
