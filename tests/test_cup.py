@@ -333,3 +333,19 @@ def test_the_cup_is_recorded_in_the_run_config_and_drawn_in_the_scene(tmp_path):
     assert e.id == "cup" and c.size.x == pytest.approx(2 * (cup.inner_radius_m + cup.wall_m))
     assert c.pose.position.z - c.size.z / 2 == pytest.approx(cup.centre_m[2] - cup.wall_m)
     assert c.pose.position.z + c.size.z / 2 == pytest.approx(cup.centre_m[2] + cup.rim_height_m)
+
+
+def test_probe_tables_run_a_keeping_behaviour_without_its_keep():
+    """A probe runs one behaviour alone from its start state (pipeline.composition): its
+    table carries no keep, whatever the file says, so a probe of the toss or of place is
+    scored by its own law and domain-free bounds, as the fit's evidence rule assumes."""
+    from pipeline.behaviours import behaviour_table
+
+    spec, _ = _cup_task_law()
+    keepers = [b for b in spec.behaviours if b.keep]
+    assert {b.name for b in keepers} == {"toss", "place"}
+    full = behaviour_table(list(spec.behaviours))
+    assert [bool(k) for k in full["keep"]] == [b.keep for b in spec.behaviours]
+    for b in keepers:
+        probe = behaviour_table([b], probe=True)
+        assert probe["keep"][0] == 0 and np.isinf(probe["upper"][0]).all()
