@@ -273,3 +273,26 @@ def test_place_is_fitted_after_the_toss_and_nothing_else_waits():
     assert fitted_first(spec, cfg, {"toss", "place", "palm", "catch"}) == {"place": "toss"}
     assert fitted_first(spec, cfg, {"place", "palm", "catch"}) == {}  # the toss is not fitted: its own domain
     assert fitted_first(SPEC, CFG, set(SPEC.names())) == {}  # the default deployment: no capped law
+
+
+def test_fit_behaviour_caps_a_handover_probed_box_in_every_feature_at_the_box_it_was_probed_in():
+    """fit_behaviour passes ``probes.probed`` (eta, phi, kappa) to the fits in their own
+    orders: probes that succeed everywhere in a wide box fit past the cap when unbounded and
+    stay inside it, feature by feature, when capped. The cap's three values differ in
+    scale, so a cap passed in the wrong order binds the wrong feature and fails here."""
+    from pipeline.domainfit import BehaviourProbes
+
+    rng = np.random.default_rng(15)
+    n = 4000
+    feats = np.column_stack((rng.uniform(0, 20, n), rng.uniform(0, 0.4, n), rng.uniform(0, 2.0, n)))
+    cap = (6.0, 0.15, 0.9)  # eta [J/kg], phi [m], kappa [m/s]
+    free = BehaviourProbes("toss", feats, np.ones(n, dtype=bool), 0)
+    capped = dataclasses.replace(free, probed=cap)
+    cfg = FitConfig(target=0.9)
+    for shape, dims in ((("eta_jpkg", "phi_m", "kappa_mps"), range(3)), (("eta_jpkg",), range(1))):
+        wide, _ = fit_behaviour(free, shape, cfg)
+        box, _ = fit_behaviour(capped, shape, cfg)
+        for i in dims:
+            assert wide.upper()[i] > cap[i], (shape, i, wide.upper())  # the cap binds in every feature
+            assert box.upper()[i] <= cap[i], (shape, i, box.upper())
+            assert box.upper()[i] > 0.5 * cap[i], (shape, i, box.upper())  # and the box still fills it
