@@ -25,7 +25,7 @@ from numba import njit
 from .features import HOLD, features
 from .bat import bat_reference_into
 from .ferry import ferry_reference_into
-from .mirror import mirror_law_into
+from .mirror import absorb_into, mirror_law_into
 from .modes import PALM, PLACE, TOSS
 from .toss import toss_reference_into
 
@@ -51,6 +51,8 @@ BEHAVIOUR_DTYPE = np.dtype([
     ("lift_rad", "f8"),        # ferry: elevation kept above the boxes' clearance [rad]
     ("bat", "i8"),             # 1: the bat law (pipeline.bat; law is then TOSS, its recorded mode)
     ("keep", "i8"),            # toss, place: 1 keeps the ball it ran on (pipeline.safety.keeps), 0 not
+    ("absorb_kappa", "f8"),    # palm: absorption gain (pipeline.mirror.absorb_into); 0: the passive palm
+    ("absorb_window_m", "f8"), # palm: height above the impact plane within which that term acts [m]
 ])
 
 
@@ -80,6 +82,8 @@ def behaviour_table(order: Sequence, probe: bool = False) -> np.ndarray:
         t[i]["lift_rad"] = b.lift_rad
         t[i]["bat"] = int(b.law == "bat")
         t[i]["keep"] = 0 if probe else int(b.keep)
+        t[i]["absorb_kappa"] = b.absorb_kappa
+        t[i]["absorb_window_m"] = b.absorb_window_m
     t.flags.writeable = False
     return t
 
@@ -102,7 +106,8 @@ def behaviour_reference_into(row, b, dep, phys, robot, limits, boxes, q_now, qd_
     """The row's law for ball estimate b: q_r into q (3,), qd_r into qd (3,). A mirror law
     (juggle, catch, palm; the gain clip is the deployment's dep.kappa_min, dep.kappa_max);
     place: the palm law towards a moving goal, the point row.step_m from the ball towards
-    the row's goal (the goal itself when nearer); toss: pipeline.toss's strike into the cup,
+    the row's goal (the goal itself when nearer); a palm with an absorption gain adds its
+    vertical term (pipeline.mirror.absorb_into); toss: pipeline.toss's strike into the cup,
     which reads the current reference q_now, qd_now (3,) [rad, rad/s] and returns True when
     it coasts (the reference carries on at its rate; pipeline.toss); ferry: pipeline.ferry's
     strikes over the boxes (m, 6) within the joint limits (4,); bat: pipeline.bat's strike back
@@ -127,6 +132,8 @@ def behaviour_reference_into(row, b, dep, phys, robot, limits, boxes, q_now, qd_
             gx, gy = b[0] + dx * row.step_m / d, b[1] + dy * row.step_m / d
     mirror_law_into(law, b, gx, gy, row.kp_radpm, row.kd_radspm, row.apex_m, row.kappa1_kgpj, dep.kappa_min,
                     dep.kappa_max, phys, q, qd)
+    if row.law == PALM and row.absorb_kappa > 0.0:  # 0: the passive palm, today's law untouched
+        absorb_into(b, row.absorb_kappa, row.absorb_window_m, phys, q, qd)
     return False
 
 

@@ -7,7 +7,9 @@ candidate on fixed throws.
   not have are never proposed). Palm's follow-through time constant is searched as well as
   its gains: with fitted domains palm runs nearly all of a plain-workspace episode, and its
   settling at rest is limited by the estimate's noise in the reference, which that constant
-  filters. ``base_point(spec, robot)`` is the base's own value of every searched key (a
+  filters. Palm's absorbing term (its gain ``absorb_kappa`` from 0, the passive palm of
+  every hand-tuned file, and its window ``absorb_window_m``; pipeline.mirror.absorb_into)
+  is searched too: it shortens the bounce-down under the blade. ``base_point(spec, robot)`` is the base's own value of every searched key (a
   follow-through left to the robot's default at that default), the first candidate.
 - ``candidate(spec, point)``: the base deployment with those keys replaced, validated by
   dumping and parsing it back (pipeline.deployment), so every candidate is a valid file.
@@ -49,7 +51,8 @@ from .simulator import EpisodeRunner
 SEARCH = {
     "toss": {"apex_m": (0.2, 0.8), "pop_mps": (2.0, 6.0), "lead_s": (0.03, 0.2)},
     "place": {"kp_radpm": (0.1, 0.6), "kd_radspm": (0.1, 0.5), "step_m": (0.02, 0.1)},
-    "palm": {"kp_radpm": (0.1, 0.6), "kd_radspm": (0.1, 0.5), "follow_through_tau_s": (0.08, 0.3)},
+    "palm": {"kp_radpm": (0.1, 0.6), "kd_radspm": (0.1, 0.5), "follow_through_tau_s": (0.08, 0.3),
+             "absorb_kappa": (0.0, 0.45), "absorb_window_m": (0.05, 0.4)},
     "catch": {"apex_m": (0.05, 0.2), "kp_radpm": (0.1, 0.5), "kd_radspm": (0.1, 0.4)},
     "juggle": {"apex_m": (0.4, 1.0)},
 }

@@ -24,7 +24,12 @@ Per behaviour: ``name`` (unique, a-z 0-9 _ -), ``law``, ``goal_m`` (x, y, z [m]:
 point the law regulates the ball to, and the origin of the behaviour's features eta, phi,
 kappa); the law's keys (_LAW_KEYS): ``kp_radpm`` [rad/m], ``kd_radspm`` [rad s/m] for
 juggle, catch, palm and place; for juggle and catch ``apex_m`` (set-point apex above the
-impact plane z = 0 [m]) and ``kappa1_kgpj`` [kg/J]; place: optional ``step_m`` (its
+impact plane z = 0 [m]) and ``kappa1_kgpj`` [kg/J]; palm: optional ``absorb_kappa`` (0 to
+0.9, default 0: the passive palm, whose blade holds the goal height; above 0 the blade comes
+down with a falling ball near the impact, meeting it at that fraction of its speed,
+pipeline.mirror.absorb_into), ``absorb_window_m`` (the height above the impact plane
+within which it does, for balls falling from above it, in full from twice it; default 0.1),
+each written only when not its default; place: optional ``step_m`` (its
 moving goal's lead [m]); toss: ``apex_m`` (the arc's apex above the strike [m]),
 ``target_m`` (its aim [m]), optional ``lead_s``, ``radius_m``, ``pop_mps``; ferry
 (pipeline.ferry: bats the ball over the workspace boxes onto ``target_m`` [m] from a raised
@@ -74,13 +79,13 @@ _REQUIRED = ("name", "law", "goal_m")
 # per law: the keys it requires and the law-specific keys it may have (every other law key is refused)
 _LAW_KEYS = {"juggle": (("kp_radpm", "kd_radspm", "apex_m", "kappa1_kgpj"), ()),
              "catch": (("kp_radpm", "kd_radspm", "apex_m", "kappa1_kgpj"), ()),
-             "palm": (("kp_radpm", "kd_radspm"), ()),
+             "palm": (("kp_radpm", "kd_radspm"), ("absorb_kappa", "absorb_window_m")),
              "place": (("kp_radpm", "kd_radspm"), ("step_m",)),
              "toss": (("apex_m", "target_m"), ("lead_s", "radius_m", "pop_mps")),
              "ferry": (("apex_m", "target_m", "lead_s"), ("lift_rad",)),
              "bat": (("apex_m", "kp_radpm", "kd_radspm"), ("lead_s", "pop_mps"))}
 _LAW_ALL = ("kp_radpm", "kd_radspm", "apex_m", "kappa1_kgpj", "step_m", "target_m", "lead_s", "radius_m", "pop_mps",
-            "lift_rad")
+            "lift_rad", "absorb_kappa", "absorb_window_m")
 _OPTIONAL = ("follow_through_tau_s", "follow_through_rate_radps", "task_goal", "safe", "contain", "reach_margin_m", "domain",
              "keep")
 PLACE_STEP_M = 0.05  # default lead of the place law's moving goal [m]
@@ -88,6 +93,10 @@ TOSS_LEAD_S = 0.06   # default time the toss law's ramp starts before the strike
 TOSS_RADIUS_M = 0.06  # default let-go radius of the toss law about its aim point [m]
 TOSS_POP_MPS = 2.0    # default blade normal speed with which the toss law pops a resting ball [m/s]
 FERRY_LIFT_RAD = 0.05  # default elevation the ferry keeps above the boxes' clearance [rad]
+ABSORB_KAPPA = 0.0  # default absorption gain of palm: 0, the passive palm (no vertical term)
+ABSORB_WINDOW_M = 0.1  # default height above the impact plane within which that term acts [m]
+# law keys written only when they differ from their default (a file without them is today's law)
+_OMITTED_AT = {"absorb_kappa": ABSORB_KAPPA, "absorb_window_m": ABSORB_WINDOW_M}
 _TOP = ("format", "version", "behaviours")
 _TOP_OPTIONAL = ("kappa_min", "kappa_max", "max_estimate_age_s", "ready_q_rad", "note", "evidence", "dpp_version")
 _NAME_CHARS = set("abcdefghijklmnopqrstuvwxyz0123456789_-")
@@ -120,6 +129,8 @@ class BehaviourSpec:
     pop_mps: float = TOSS_POP_MPS  # toss: the blade's normal speed popping a resting ball [m/s]
     lift_rad: float = FERRY_LIFT_RAD  # ferry: elevation kept above the boxes' clearance [rad]
     keep: bool = False  # toss, place: keeps the ball it ran on (pipeline.safety.keeps)
+    absorb_kappa: float = ABSORB_KAPPA  # palm: the blade meets a falling ball at this fraction of its speed (pipeline.mirror)
+    absorb_window_m: float = ABSORB_WINDOW_M  # palm: ... within this height above the impact plane [m]
 
     @property
     def law_code(self) -> int:
@@ -137,6 +148,8 @@ class BehaviourSpec:
         required, optional = _LAW_KEYS[self.law]
         for key in required + optional:
             v = getattr(self, key)
+            if key in _OMITTED_AT and v == _OMITTED_AT[key]:
+                continue
             d[key] = list(v) if isinstance(v, tuple) else v
         if self.follow_through_tau_s is not None:
             d["follow_through_tau_s"] = self.follow_through_tau_s
@@ -269,7 +282,7 @@ def _behaviour(d: Any, where: str) -> BehaviourSpec:
     kw: dict[str, Any] = {}
     for key, lo, hi in (("kp_radpm", 0.0, 100.0), ("kd_radspm", 0.0, 100.0), ("apex_m", 0.0, 5.0),
                         ("kappa1_kgpj", 0.0, 10.0), ("step_m", 1e-3, 1.0), ("lead_s", 1e-3, 1.0), ("radius_m", 1e-3, 1.0), ("pop_mps", 0.1, 10.0),
-                        ("lift_rad", 0.0, 0.5)):
+                        ("lift_rad", 0.0, 0.5), ("absorb_kappa", 0.0, 0.9), ("absorb_window_m", 1e-3, 0.5)):
         if key in d:
             kw[key] = _number(d[key], f"{where}.{key}", lo, hi)
     if "target_m" in d:

@@ -92,3 +92,42 @@ def mirror_law_into(law: int, b, goal_x: float, goal_y: float, kp: float, kd: fl
         thd += -kap * thbd  # eta is constant along the flight model
     q[0], q[1], q[2] = phib, th, ps
     qd[0], qd[1], qd[2] = phid, thd, psd
+
+
+
+
+
+
+@njit(cache=True)
+def absorb_into(b, kappa_a: float, window_m: float, phys, q, qd) -> None:
+    """Palm's absorbing term, added to the palm law's output q (3,), qd (3,) in place.
+
+    The blade's elevation at the ball's radius rho is offset by u = w kappa_a F(zr) [m],
+    theta_r += u / rho [rad], for a falling ball (vz < 0) whose lowest point zr = z - r [m]
+    is within H = window_m above the impact plane: F(zr) = zr (1 - zr / H)^2 (0 outside
+    (0, H) and for a rising ball), with the weight w = clip(eta / (g H) - 1, 0, 1) of the
+    ball's vertical energy above the plane, eta = g zr + vz^2 / 2 [J/kg]: 0 for a ball whose
+    apex is below H (its fall through the window too short for the blade; a resting ball),
+    1 from an apex of 2 H. eta, hence w, is constant in flight, so the rate is the chain rule
+    of F along the flight model. The blade is level and still until the falling ball is H
+    above the plane, rises to meet it by at most (4/27) kappa_a H and comes down with it
+    (u < zr: it never outruns the ball for kappa_a < 1), level at the goal height at the
+    impact and moving down at w kappa_a times the ball's speed: v_out = -(alpha - (1 + alpha)
+    w kappa_a) v_in along the normal, zero rebound at kappa_a = alpha / (1 + alpha). A rising,
+    low or resting ball sees the passive palm's blade, level at the goal height."""
+    vz = b[5]
+    zr = b[2] - phys.ball_radius_m
+    if zr >= window_m or zr <= 0.0 or vz >= 0.0:
+        return
+    g = phys.gravity_mps2
+    w = min((g * zr + 0.5 * vz * vz) / (g * window_m) - 1.0, 1.0)
+    if w <= 0.0:
+        return
+    s = 1.0 - zr / window_m
+    k = kappa_a * w
+    u, ud = k * zr * s * s, k * s * (1.0 - 3.0 * zr / window_m) * vz
+    x, y = b[0], b[1]
+    rho = max(math.hypot(x, y), 1e-6)
+    rhod = (x * b[3] + y * b[4]) / rho
+    q[1] += u / rho
+    qd[1] += ud / rho - u * rhod / (rho * rho)
