@@ -129,7 +129,9 @@ def main(argv=None) -> int:
         print(json.dumps(out, indent=2))
         return 0
     print(f"{args.throws} paired throws, seed {args.seed}, centre {centre}, radius {radius} m, "
-          f"workspace {args.config}, outward pokes {args.outward_pokes}/s")
+          f"config {args.config}, pokes {cfg.pokes.rate_hz}/s{' outward' if cfg.pokes.outward else ''}, "
+          f"observer contact release {cfg.observer.contact_release_sigmas:g} sigmas over "
+          f"{cfg.observer.contact_release_frames:g} frames" + ("" if cfg.observer.contact_release_sigmas else " (off)"))
     cols = OUTCOMES[1:2] + ("hit_before_impact",) + OUTCOMES[2:4] + ("dropped_before_impact",) + OUTCOMES[4:]
     print(f"{'arm':4s}{'success':>10s}{'95 % Wilson':>16s}" + "".join(f"{o:>22s}" for o in cols) + "  deployment")
     for r in out["arms"]:

@@ -11,7 +11,9 @@ estimate by the predicted post-impact state (restitution model) and inflates the
 variance; events far from the blade are rejected as false alarms.
 
 While the estimate says the ball rests on the blade (``contact``), prediction is
-constant-velocity in the blade plane instead of ballistic.
+constant-velocity in the blade plane instead of ballistic. With the contact release on
+(``contact_release``, a setting, off by default) a ball the cameras measure above the blade
+for a few frames is let go of: the estimate shows the hop (``pipeline.observer_release``).
 
 Impacts are revisable until the next measurement confirms them: the record keeps the flight
 posterior from just before the last impact (microphone or blade constraint) with the
@@ -38,7 +40,8 @@ triangulation error (12 mm per axis) turned a ball resting in the palm into one 
 State lives in a numpy record (``OBSERVER_DTYPE``) so the compiled simulator can carry it.
 
 Rooms: ``observer_state`` (the record, prediction, covariance propagation),
-``observer_impacts`` (microphone resets, blade constraint, revisable impacts) and this
+``observer_impacts`` (microphone resets, blade constraint, revisable impacts),
+``observer_release`` (the contact release) and this
 module (track start, Kalman update, gate, late measurements); the observer's interface
 is this module's (``__all__``).
 """
@@ -51,6 +54,7 @@ from numba import njit
 
 from .linalg import inv3, inv3_quad, matmul
 from .observer_impacts import MIC_REPLACES_S, blade_constraint, impact_reset, reapply, restore_pre
+from .observer_release import contact_release
 from .observer_state import (IMPACT_BLADE, IMPACT_MIC, OBSERVER_DTYPE, new_observer, predict, predict_into,
                              propagate_cov, variances)
 
@@ -59,7 +63,7 @@ REINIT_VEL_SIGMA = 1.0   # m/s added to the velocity std when the gate fails
 REINIT_LAG_S = 1.0 / 60.0  # ... as if the unmodelled jump happened one frame earlier
 
 __all__ = ["IMPACT_BLADE", "IMPACT_MIC", "INNOVATION_GATE", "MIC_REPLACES_S", "OBSERVER_DTYPE", "REINIT_LAG_S",
-           "REINIT_VEL_SIGMA", "blade_constraint", "impact_reset", "new_observer", "predict", "predict_into",
+           "REINIT_VEL_SIGMA", "blade_constraint", "contact_release", "impact_reset", "new_observer", "predict", "predict_into",
            "propagate_cov", "start_track", "update_position", "variances"]
 
 
@@ -82,6 +86,7 @@ def start_track(ob, t: float, X, meas_sigma: float, vel_sigma0: float):
     ob.t_meas = t
     ob.imp_kind = 0
     ob.gate_held = 0
+    ob.rel_n = 0
 
 
 @njit(cache=True)

@@ -68,6 +68,9 @@ def _bounce(ob, t_i: float, q, qd, g: float, r: float, alpha: float, contact_spe
         ob.contact = 0
     else:
         v = v - vn * n
+        if ob.contact == 0:
+            ob.contact_t = t_i
+            ob.rel_n = 0
         ob.contact = 1
     if vel_sigma > 0.0:
         widen_velocity(ob, t_i, accel_sigma, vel_sigma)

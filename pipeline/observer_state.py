@@ -45,6 +45,12 @@ OBSERVER_DTYPE = np.dtype([
     ("gate_held", "i8"),    # 1 while one is held
     ("gate_imp", "i8"),     # n_impacts when it was held (an impact since then makes it stale)
     ("n_outliers", "i8"),   # measurements dropped as single outliers
+    # the contact release (pipeline.observer_release; off by default): when the estimate's
+    # contact began, the newest measured heights above the blade and their capture times
+    ("contact_t", "f8"),    # [s]
+    ("rel_h", "f8", (8,)), ("rel_t", "f8", (8,)),  # [m], [s], newest first (RELEASE_RING)
+    ("rel_n", "i8"),        # heights kept
+    ("n_released", "i8"),   # releases made
 ])
 
 IMPACT_MIC, IMPACT_BLADE = 1, 2  # imp_kind: the last impact came from the microphone / the blade constraint

@@ -108,6 +108,12 @@ class Observer(NamedTuple):
     accel_sigma_mps2: float = 0.3
     contact_accel_sigma_mps2: float = 0.3  # while the estimate rests on the blade
     contact_exit_gap_m: float = 0.03
+    # the contact release (pipeline.observer_release): let go of the blade constraint when the
+    # mean measured height of the last contact_release_frames frames above the blade exceeds
+    # contact_release_sigmas x meas_sigma_m / sqrt(frames). 0: off (the observer as before;
+    # left out of the recorded config at 0, so recordings without it are as before)
+    contact_release_sigmas: float = 0.0
+    contact_release_frames: float = 3.0
     impact_vel_sigma_mps: float = 0.05
     lost_after_frames: float = 6.0
 
@@ -199,7 +205,8 @@ _RANGES: dict[str, dict[str, tuple[float, float]]] = {
     "microphone": {"jitter_s": (0, 0.1), "miss_prob": (0, 1), "false_alarm_rate_hz": (0, 100)},
     "observer": {"window_half_px": (2, 200), "threshold_dn": (1, 254), "meas_sigma_m": (1e-5, 1),
                  "accel_sigma_mps2": (0, 100), "contact_accel_sigma_mps2": (0, 100),
-                 "contact_exit_gap_m": (0, 1), "impact_vel_sigma_mps": (0, 10), "lost_after_frames": (1, 1000)},
+                 "contact_exit_gap_m": (0, 1), "contact_release_sigmas": (0, 100),
+                 "contact_release_frames": (2, 8), "impact_vel_sigma_mps": (0, 10), "lost_after_frames": (1, 1000)},
     "throw": {"radius_m": (0, 1), "height_min_m": (0.0, 5), "height_max_m": (0.0, 5), "hspeed_max_mps": (0, 10),
               "vz_min_mps": (-10, 10), "vz_max_mps": (-10, 10)},
     "episode": {"timeout_s": (0.1, 3600), "success_radius_m": (0, 1), "success_speed_mps": (0, 1),
@@ -213,7 +220,7 @@ _RANGES: dict[str, dict[str, tuple[float, float]]] = {
 }
 
 
-_INTEGRAL = {"cameras": ("width_px", "height_px"), "observer": ("window_half_px", "lost_after_frames"),
+_INTEGRAL = {"cameras": ("width_px", "height_px"), "observer": ("window_half_px", "lost_after_frames", "contact_release_frames"),
              "pokes": ("outward",)}
 
 
@@ -250,6 +257,9 @@ class SimConfig:
             out[f.name] = dict(v._asdict()) if hasattr(v, "_asdict") else v
             if f.name == "pokes" and not v.outward:  # as before outward pokes existed
                 del out[f.name]["outward"]
+            if f.name == "observer" and not v.contact_release_sigmas:  # as before the contact release
+                del out[f.name]["contact_release_sigmas"]
+                del out[f.name]["contact_release_frames"]
         return out
 
 

@@ -35,7 +35,7 @@ from numba import njit
 
 from .borrowed import borrowed
 from .controller import control_step
-from .observer import blade_constraint, impact_reset, predict, predict_into, start_track, update_position, variances
+from .observer import blade_constraint, contact_release, impact_reset, predict, predict_into, start_track, update_position, variances
 from .outcomes import NONE
 from .physics import servo_into, servo_state
 from .robot import blade_normal_xyz
@@ -196,9 +196,9 @@ def _sense(s, ob, t: float, phys, robot, obsp, latency: float, mic, perfect: boo
     """1. The sensing events due at the start of the tick at t [s]: camera measurements
     whose latency has elapsed, microphone events (an impact reset with the paddle as it
     was at the event's time), microphone false alarms."""
-    _deliver(s, ob, t, latency, phys, obsp, counts, obs_log)
     dt, wn = robot.servo_dt_s, 2.0 * math.pi * robot.servo_bandwidth_hz
     qm, qdm = Q[Q_MIC], Q[QD_MIC]
+    _deliver(s, ob, t, latency, phys, obsp, counts, obs_log, dt, wn, qm, qdm)
     k = 0
     while k < s.n_mic:
         if s.mic_deliver[k] <= t + 1e-12:
@@ -226,8 +226,12 @@ def _sense(s, ob, t: float, phys, robot, obsp, latency: float, mic, perfect: boo
 
 
 @njit(cache=True, inline="always")
-def _deliver(s, ob, t: float, latency: float, phys, obsp, counts, obs_log) -> None:
-    """Apply measurements whose latency [s] has elapsed by time t [s]; log the posterior."""
+def _deliver(s, ob, t: float, latency: float, phys, obsp, counts, obs_log, dt: float, wn: float, qk, qdk) -> None:
+    """Apply measurements whose latency [s] has elapsed by time t [s]; log the posterior.
+    With the contact release on (obsp.contact_release_sigmas > 0) a measurement delivered
+    while the estimate is in contact is tested first, with the blade as measured at its
+    capture time (the joint history; qk, qdk (3,): scratch, the servo dt [s] and
+    bandwidth wn [rad/s]); a release uses it up."""
     g = phys.gravity_mps2
     i = 0
     while i < s.n_pend:
@@ -238,6 +242,8 @@ def _deliver(s, ob, t: float, latency: float, phys, obsp, counts, obs_log) -> No
             X = s.pend_X[i].copy()
             if ob.tracking == 0:
                 start_track(ob, tk, X, obsp.meas_sigma_m, 2.0)
+            elif obsp.contact_release_sigmas > 0.0 and _released(s, ob, tk, X, phys, obsp, dt, wn, qk, qdk):
+                pass
             else:
                 update_position(ob, tk, X, obsp.meas_sigma_m,
                                 obsp.contact_accel_sigma_mps2 if ob.contact == 1 else obsp.accel_sigma_mps2, g, 0.15)
@@ -262,6 +268,18 @@ def _deliver(s, ob, t: float, latency: float, phys, obsp, counts, obs_log) -> No
             s.pend_X[j - i] = s.pend_X[j]
             s.pend_ok[j - i] = s.pend_ok[j]
         s.n_pend -= i
+
+
+@njit(cache=True)
+def _released(s, ob, tk: float, X, phys, obsp, dt: float, wn: float, qk, qdk) -> bool:
+    """The contact release's test of the measurement X captured at tk [s] (_deliver)."""
+    if ob.contact == 1:
+        qk[:] = s.q
+        qdk[:] = s.qd
+        _joints_at(s.joint_hist, s.tick, tk, dt, wn, qk, qdk)
+    return contact_release(ob, tk, X, qk, phys.ball_radius_m, phys.gravity_mps2, obsp.meas_sigma_m,
+                           obsp.contact_accel_sigma_mps2, obsp.contact_release_sigmas,
+                           int(obsp.contact_release_frames))
 
 
 @njit(cache=True, inline="always")

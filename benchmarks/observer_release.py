@@ -1,0 +1,244 @@
+"""The observer's contact release on its own: the same measurements, two observers (issue 14).
+
+    python benchmarks/observer_release.py --a fixtures/deployment_contain.json \
+        --throws 100 --seed 8 --outward-pokes 0.2 --sigmas 2.5 --frames 2
+
+Each throw (bench_workspace's: start from ``default_rng([seed, i, 1])``, noise from
+``default_rng([seed, i])``) is simulated once under deployment A with the observer of the
+default config in the loop (release off). Its logged camera blobs (triangulated as the loop
+does), microphone events and measured joints (the 200 Hz joint log, a cubic through its samples
+and rates at each 1 kHz tick) are then fed to two fresh observers in the loop's order (per tick: due
+measurements, due microphone events with the joints at the event, the blade constraint
+with the joints at the tick), one with the release off and one with it on
+(``--sigmas``, ``--frames``: pipeline.params.Observer.contact_release_sigmas / _frames), and
+both estimates are compared with the truth at the truth log's own samples (the same samples
+for both; no interpolation of the truth). Samples are classed by the truth: ``in contact``,
+``low over the blade`` (in flight, centre 2-80 mm above the blade as measured, moving along
+its normal slower than 1.25 m/s, so rising no more than 8 cm), ``other flight``. Printed per
+class and observer: samples, RMS height error above the blade [mm], RMS normal velocity error
+[m/s], RMS position error [mm], share of samples whose estimate is held in contact. The
+release-off replay is checked against the observer the loop ran (its logged posterior at
+the measurement times): the largest position difference is printed, so a replay that drifts
+from the loop is seen. No recordings are written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import os
+import sys
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+
+import numpy as np  # noqa: E402
+
+from ingest.deployment import read_deployment  # noqa: E402
+from pipeline import camera as cam  # noqa: E402
+from pipeline.controller import deployment_law  # noqa: E402
+from pipeline.observer import (OBSERVER_DTYPE, blade_constraint, contact_release, impact_reset,  # noqa: E402
+                               predict, start_track, update_position)
+from pipeline.params import SimConfig  # noqa: E402
+from pipeline.robot import blade_normal  # noqa: E402
+from pipeline.segments import IMPACT_BOUNCE, concat  # noqa: E402
+from pipeline.simtick import MIC_LATENCY_S  # noqa: E402
+from pipeline.simulator import EpisodeRunner, draw_throw  # noqa: E402
+
+CLASSES = ("in contact", "low over the blade", "other flight")
+LOW_M = (0.002, 0.08)
+LOW_SPEED_MPS = 1.25
+MIC_MATCH_S = 0.006  # a microphone event this near a true bounce is that bounce's (jitter 1 ms)
+
+
+def measurements(segs, calib) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(capture times [s], positions (n, 3) [m], ok) of the stereo measurements, triangulated
+    from the logged blobs as the loop does (ok: both cameras found the ball)."""
+    b0, b1 = concat(segs, "blobs", 0), concat(segs, "blobs", 1)
+    K, D, R, T = calib.K, calib.D, calib.R, calib.t
+    X = np.full((len(b0), 3), np.nan)
+    ok = b0["found"] & b1["found"]
+    for i in np.where(ok)[0]:
+        x0, y0 = cam.undistort_normalized(K[0], D[0], *b0["uv_px"][i])
+        x1, y1 = cam.undistort_normalized(K[1], D[1], *b1["uv_px"][i])
+        X[i] = cam.triangulate(R[0], T[0], R[1], T[1], x0, y0, x1, y1)
+    return b0["t_s"], X, ok
+
+
+def mic_delivery(t_mic: np.ndarray, impacts) -> np.ndarray:
+    """Delivery times [s] of the logged microphone events, as the loop delivers them: the
+    true bounce's time (the nearest within MIC_MATCH_S of the event's jittered time) plus
+    MIC_LATENCY_S; a false alarm (no bounce near) its own time plus MIC_LATENCY_S. Sorted
+    by delivery, with the events in that order (indices into t_mic)."""
+    hits = impacts["t_s"][impacts["kind"] == IMPACT_BOUNCE]
+    out = t_mic + MIC_LATENCY_S
+    for i, tm in enumerate(t_mic):
+        if len(hits):
+            j = int(np.argmin(np.abs(hits - tm)))
+            if abs(hits[j] - tm) < MIC_MATCH_S:
+                out[i] = hits[j] + MIC_LATENCY_S
+    return out
+
+
+def joints_at(joints, t: float) -> tuple[np.ndarray, np.ndarray]:
+    """Measured joints q, qd (3,) at t [s] from the joint log: the cubic (Hermite) through
+    the two samples about t with their rates, for q and its derivative for qd (the first or
+    last sample outside the log)."""
+    ts = joints["t_s"]
+    i = int(np.searchsorted(ts, t, side="right"))
+    if i == 0 or i >= len(ts):
+        k = 0 if i == 0 else len(ts) - 1
+        return joints["q_rad"][k].copy(), joints["qd_radps"][k].copy()
+    h = ts[i] - ts[i - 1]
+    s = (t - ts[i - 1]) / h
+    q0, q1 = joints["q_rad"][i - 1], joints["q_rad"][i]
+    m0, m1 = joints["qd_radps"][i - 1] * h, joints["qd_radps"][i] * h
+    h00, h10, h01, h11 = 2 * s ** 3 - 3 * s ** 2 + 1, s ** 3 - 2 * s ** 2 + s, -2 * s ** 3 + 3 * s ** 2, s ** 3 - s ** 2
+    d00, d10, d01, d11 = 6 * s ** 2 - 6 * s, 3 * s ** 2 - 4 * s + 1, -6 * s ** 2 + 6 * s, 3 * s ** 2 - 2 * s
+    q = h00 * q0 + h10 * m0 + h01 * q1 + h11 * m1
+    qd = (d00 * q0 + d10 * m0 + d01 * q1 + d11 * m1) / h
+    return q, qd
+
+
+def replay(segs, cfg: SimConfig, calib, sigmas: float, frames: int):
+    """The observer replayed over the episode's logged sensing (module docstring):
+    (estimates (n, 6) at the truth samples, held in contact (n,) bool, posterior (m, 6) at
+    the measurement times it applied)."""
+    phys, robot, obsp = cfg.physics, cfg.robot, cfg.observer
+    g, r = phys.gravity_mps2, phys.ball_radius_m
+    truth, joints, mic = concat(segs, "truth"), concat(segs, "joints"), concat(segs, "mic")
+    t_k, X, ok = measurements(segs, calib)
+    mic_deliver = mic_delivery(mic["t_s"], concat(segs, "truth_impacts"))
+    ob = np.zeros(1, dtype=OBSERVER_DTYPE).view(np.recarray)
+    o = ob[0]
+    W = np.zeros((16, 3))
+    dt = robot.servo_dt_s
+    est = np.full((len(truth), 6), np.nan)
+    held = np.zeros(len(truth), dtype=bool)
+    post = []
+    k = m = j = 0
+    t_end = float(truth["t_s"][-1])
+    for tick in range(int(math.ceil(t_end / dt)) + 1):
+        t = tick * dt
+        while k < len(t_k) and t_k[k] + cfg.cameras.latency_s <= t + 1e-12:
+            if ok[k]:
+                if o.tracking == 0:
+                    start_track(o, t_k[k], X[k], obsp.meas_sigma_m, 2.0)
+                else:
+                    q, _qd = joints_at(joints, t_k[k])
+                    if not (sigmas > 0.0 and contact_release(o, t_k[k], X[k], q, r, g, obsp.meas_sigma_m,
+                                                             obsp.contact_accel_sigma_mps2, sigmas, frames)):
+                        update_position(o, t_k[k], X[k], obsp.meas_sigma_m,
+                                        obsp.contact_accel_sigma_mps2 if o.contact == 1 else obsp.accel_sigma_mps2,
+                                        g, 0.15)
+            else:
+                o.misses += 1
+                if o.misses >= obsp.lost_after_frames:
+                    o.tracking = 0
+                    o.valid = 0
+            if o.tracking == 1:
+                post.append(predict(o, t_k[k], g))
+            else:
+                post.append(np.full(6, np.nan))
+            k += 1
+        while m < len(mic) and mic_deliver[m] <= t + 1e-12:
+            q, qd = joints_at(joints, mic["t_s"][m])
+            impact_reset(o, mic["t_s"][m], q, qd, g, r, phys.restitution, phys.rest_speed_mps, 0.03,
+                         robot.blade_s_min_m, robot.blade_s_max_m, robot.blade_half_width_m,
+                         obsp.impact_vel_sigma_mps, obsp.accel_sigma_mps2)
+            m += 1
+        q, qd = joints_at(joints, t)
+        blade_constraint(o, t, q, qd, g, r, phys.restitution, 0.3, obsp.contact_exit_gap_m, robot.blade_s_min_m,
+                         robot.blade_s_max_m, robot.blade_half_width_m, phys.rolling_factor, W)
+        while j < len(truth) and truth["t_s"][j] < t + dt - 1e-12:
+            if o.tracking == 1 and o.valid == 1 and truth["t_s"][j] >= t - 1e-12:
+                est[j] = predict(o, max(truth["t_s"][j], o.t_f), g)
+                held[j] = o.contact == 1
+            j += 1
+    return est, held, np.array(post).reshape(-1, 6)
+
+
+def classes(truth, r: float) -> np.ndarray:
+    """Class index (CLASSES) of every truth sample (r: the ball radius [m])."""
+    out = np.full(len(truth), 2)
+    for i in range(len(truth)):
+        if truth["contact"][i]:
+            out[i] = 0
+            continue
+        n = blade_normal(*truth["q_rad"][i])
+        h = float(n @ truth["pos_m"][i]) - r
+        if LOW_M[0] < h < LOW_M[1] and abs(float(n @ truth["vel_mps"][i])) < LOW_SPEED_MPS:
+            out[i] = 1
+    return out
+
+
+def errors(truth, est: np.ndarray, r: float) -> np.ndarray:
+    """(n, 3): height error [m], normal velocity error [m/s], position error [m] per sample."""
+    out = np.full((len(truth), 3), np.nan)
+    for i in range(len(truth)):
+        if not np.isfinite(est[i, 0]):
+            continue
+        n = blade_normal(*truth["q_rad"][i])
+        d = est[i] - np.concatenate((truth["pos_m"][i], truth["vel_mps"][i]))
+        out[i] = (n @ d[:3], n @ d[3:], np.linalg.norm(d[:3]))
+    return out
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--a", required=True, help="deployment file run in the loop")
+    p.add_argument("--throws", type=int, default=100)
+    p.add_argument("--seed", type=int, default=8)
+    p.add_argument("--outward-pokes", type=float, default=0.2, help="rate [1/s] of pokes aimed outward")
+    p.add_argument("--sigmas", type=float, default=2.5, help="contact_release_sigmas of the release-on observer")
+    p.add_argument("--frames", type=int, default=2, help="contact_release_frames of the release-on observer")
+    args = p.parse_args(argv)
+    cfg = dataclasses.replace(SimConfig(), frames=False)
+    cfg = dataclasses.replace(cfg, pokes=cfg.pokes._replace(rate_hz=args.outward_pokes, outward=1.0))
+    if cfg.observer.contact_release_sigmas:
+        raise SystemExit("observer_release: the default config must run with the release off")
+    spec = read_deployment(args.a).spec
+    law = deployment_law(spec, cfg.deployment, cfg.physics, cfg.robot, boxes=cfg.workspace.array())
+    calib = cam.default_stereo(cfg.cameras)
+    r = cfg.physics.ball_radius_m
+    cls_all, err_off, err_on, held_off, held_on = [], [], [], [], []
+    drift = []
+    for ep in range(args.throws):
+        init = draw_throw(cfg, np.random.default_rng([args.seed, ep, 1]), (0.6, 0.0), cfg.throw.radius_m)
+        run = EpisodeRunner(cfg, calib, law, np.random.default_rng([args.seed, ep]), episode=ep, initial=init)
+        segs = list(run.segments())
+        truth, logged = concat(segs, "truth"), concat(segs, "observer")
+        e0, h0, post0 = replay(segs, cfg, calib, 0.0, args.frames)
+        e1, h1, _ = replay(segs, cfg, calib, args.sigmas, args.frames)
+        t_k, _X, _ok = measurements(segs, calib)
+        for row in logged:  # the replay against the loop's own observer at its logged times
+            i = int(np.searchsorted(t_k, row["t_s"]))
+            if i < len(post0) and np.isfinite(post0[i, 0]):
+                drift.append(float(np.linalg.norm(post0[i, :3] - row["pos_m"])))
+        cls_all.append(classes(truth, r))
+        err_off.append(errors(truth, e0, r))
+        err_on.append(errors(truth, e1, r))
+        held_off.append(h0)
+        held_on.append(h1)
+    c = np.concatenate(cls_all)
+    print(f"{args.a}: {args.throws} throws, seed {args.seed}, outward pokes {args.outward_pokes}/s; "
+          f"release on: {args.sigmas} sigmas over {args.frames} frames")
+    d = np.array(drift) * 1000
+    print(f"replay (release off) against the loop's observer at {len(d)} posteriors: position difference median "
+          f"{np.median(d):.2f} mm, 99 % {np.quantile(d, 0.99):.2f} mm, largest {d.max():.1f} mm")
+    print(f"  {'truth sample class':22s}{'observer':>10s}{'samples':>9s}{'height mm':>11s}{'v_n m/s':>9s}"
+          f"{'pos mm':>8s}{'held':>7s}")
+    for ci, name in enumerate(CLASSES):
+        for label, err, held in (("off", err_off, held_off), ("release", err_on, held_on)):
+            e = np.concatenate(err)[c == ci]
+            h = np.concatenate(held)[c == ci]
+            both = np.isfinite(np.concatenate(err_off)[c == ci, 0]) & np.isfinite(np.concatenate(err_on)[c == ci, 0])
+            e, h = e[both], h[both]
+            rms = np.sqrt(np.mean(e ** 2, axis=0)) if len(e) else np.full(3, np.nan)
+            print(f"  {name:22s}{label:>10s}{len(e):9d}{rms[0] * 1000:11.1f}{rms[1]:9.3f}{rms[2] * 1000:8.1f}"
+                  f"{np.mean(h) if len(h) else math.nan:7.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
