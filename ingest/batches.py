@@ -12,7 +12,7 @@ into the table's Arrow rows, in the column order of ``ingest.tables``.
 from __future__ import annotations
 
 import json
-from typing import TYPE_CHECKING, Callable
+from typing import TYPE_CHECKING, Callable, NamedTuple
 
 import numpy as np
 import pyarrow as pa
@@ -53,38 +53,64 @@ class Buffer:
 
 
 def _const_string(value: str, n: int) -> pa.Array:
-    return pc.take(pa.array([value], pa.string()), pa.array(np.zeros(n, np.int32)))
+    raw = value.encode("utf-8")
+    offsets = np.arange(n + 1, dtype=np.int32) * len(raw)
+    return pa.Array.from_buffers(pa.string(), n, [None, pa.py_buffer(offsets), pa.py_buffer(raw * n)])
 
 
 def _cameras(codes) -> pa.Array:
     return pc.take(pa.array(list(ch.CAMERAS), pa.string()), pa.array(np.asarray(codes, np.int32)))
 
 
-def _batch_arrays(name: str, pieces: list) -> list:
-    """The columns after run_id of a batch table (pieces: (episode, rows, columns))."""
-    ep = np.concatenate([np.full(k, e, np.int64) for e, k, _ in pieces])
+class BatchPiece(NamedTuple):
+    """The rows of consecutive batch messages of one table: ``lens`` rows of each message,
+    ``ep`` its episode, ``cols`` column -> values (rows of every message, in order),
+    ``per_msg`` values of each message (modes: "version" strings and "k" (m, 4) gains;
+    blobs: "camera" codes), ``names`` the run's behaviour names (behaviours)."""
+
+    lens: np.ndarray
+    ep: np.ndarray
+    cols: dict
+    per_msg: dict
+    names: tuple = ()
+
+    def split(self, k: int) -> tuple["BatchPiece", "BatchPiece"]:
+        """(the first ``k`` messages, the rest)."""
+        r = int(self.lens[:k].sum())
+        return (BatchPiece(self.lens[:k], self.ep[:k], {c: v[:r] for c, v in self.cols.items()},
+                           {c: v[:k] for c, v in self.per_msg.items()}, self.names),
+                BatchPiece(self.lens[k:], self.ep[k:], {c: v[r:] for c, v in self.cols.items()},
+                           {c: v[k:] for c, v in self.per_msg.items()}, self.names))
+
+
+def _batch_arrays(name: str, pieces: list[BatchPiece]) -> list:
+    """The columns after run_id of a batch table."""
+    one = len(pieces) == 1
+    lens = pieces[0].lens if one else np.concatenate([p.lens for p in pieces])
+    ep = np.repeat(pieces[0].ep if one else np.concatenate([p.ep for p in pieces]), lens)
 
     def col(key):
-        return np.concatenate([c[key] for _, _, c in pieces]) if len(pieces) > 1 else pieces[0][2][key]
+        return pieces[0].cols[key] if one else np.concatenate([p.cols[key] for p in pieces])
+
+    def per_msg(key):
+        return np.concatenate([p.per_msg[key] for p in pieces])
 
     if name in ("observer", "truth"):
         return [ep, col("t_ns")] + [col(c) for c in STATE_COLS + VAR_COLS] + \
             [col("valid"), col("contact"), col("finite")]
     if name == "modes":
-        sc = [c["_scalars"] for _, _, c in pieces]
-        lens = [k for _, k, _ in pieces]
-        ver = pa.array([s[0] for s in sc], pa.string())
-        idx = np.repeat(np.arange(len(sc), dtype=np.int32), lens)
+        ver = pa.array([v for p in pieces for v in p.per_msg["version"]], pa.string())
+        idx = np.repeat(np.arange(lens.size, dtype=np.int32), lens)
+        k = per_msg("k")
         return [ep, col("t_ns")] + [col(c) for c in MODE_COLS] + [pc.take(ver, pa.array(idx))] + \
-            [np.repeat(np.array([s[j] for s in sc], np.float64), lens) for j in range(1, 5)]
+            [np.repeat(k[:, j], lens) for j in range(4)]
     if name == "behaviours":
-        names = pa.array(list(pieces[0][2]["_names"]), pa.string())
+        names = pa.array(list(pieces[0].names), pa.string())
         b = col("behaviour")
         return [ep, col("t_ns"), b, pc.take(names, pa.array(b.astype(np.int32)))] + \
             [col(c) for c in ("eta_jpkg", "phi_m", "kappa_mps", "switched")]
     if name == "blobs":
-        cams = np.concatenate([np.full(k, c["_camera"], np.int32) for _, k, c in pieces])
-        return [ep, _cameras(cams), col("t_ns")] + [col(c) for c in BLOB_COLS]
+        return [ep, _cameras(np.repeat(per_msg("camera"), lens)), col("t_ns")] + [col(c) for c in BLOB_COLS]
     if name == "control_inputs":
         return [ep] + [col(c) for c in tb.columns("control_inputs")[2:]]
     return [ep, col("t_ns")] + [col(c) for c in JOINT_COLS]
@@ -157,6 +183,18 @@ class Buffers:
         if buf.n >= FLUSH_ROWS:
             self.flush(buf)
 
+    def add_batch(self, name: str, piece: BatchPiece) -> None:
+        """Add the rows of batch messages to table ``name``, flushed after the message at
+        which the table reaches FLUSH_ROWS rows (as if they were added one by one)."""
+        buf = self.tables[name]
+        while True:
+            full = np.flatnonzero(buf.n + np.cumsum(piece.lens) >= FLUSH_ROWS)
+            if full.size == 0 or full[0] + 1 == piece.lens.size:
+                self.add(name, piece, int(piece.lens.sum()))
+                return
+            head, piece = piece.split(int(full[0]) + 1)
+            self.add(name, head, int(head.lens.sum()))
+
     def flush(self, buf: Buffer) -> None:
         if not buf.pieces:
             return
@@ -205,4 +243,4 @@ def runs_table(res: Extraction, path: str, out_dir: str, metadata: dict[str, dic
     return pa.Table.from_pylist([row], schema=tb.schema("runs"))
 
 
-__all__ = ["Buffer", "Buffers", "FLUSH_ROWS", "build", "runs_table"]
+__all__ = ["BatchPiece", "Buffer", "Buffers", "FLUSH_ROWS", "build", "runs_table"]

@@ -30,21 +30,21 @@ import json
 import numpy as np
 
 from ingest import reconcile
-from ingest.batches import FLUSH_ROWS, STATE_COLS, VAR_COLS, Buffers, runs_table
+from ingest.batchaccept import EVENTS, accept_batches, one_message
+from ingest.batches import FLUSH_ROWS, Buffers, runs_table
+from ingest.chunkpath import ChunkPath
 from ingest.extraction import Extraction, ScanPass, classify_stop, run_file
-from ingest.indexing import BulkRows, episode_of
+from ingest.indexing import BulkRows, episode_of, open_episode
 from ingest.recording import channels as ch
 from ingest.recording import identity
-from ingest.recording.decoding import (CAMERA_OF, K_BLOB, K_CALIB, K_CAMERA_TF, K_CONTROL, K_EPISODE, K_FRAME,
-                                       K_IMPACT, K_JOINT, K_MODE, K_PADDLE, K_POKE, K_STATE, K_TRUTH_IMPACT, Channel,
-                                       ContractError, Decoded, Undecodable, decode, register)
+from ingest.recording.decoding import (CAMERA_OF, K_CALIB, K_CAMERA_TF, K_EPISODE, K_FRAME, K_JOINT, K_PADDLE,
+                                       Channel, ContractError, Decoded, Undecodable, decode, register)
 from ingest.recording.fastdecode import paddle_poses
 from ingest.recording.runmeta import RunMetadata
-from ingest.recording.scan import (AttachmentRec, ChannelRec, ChunkUnit, DataEnd, FooterRec, MessageUnit, MetadataRec,
-                                   ScanError)
+from ingest.recording.scan import (AttachmentRec, ChannelRec, ChunkIndex, ChunkUnit, DataEnd, FooterRec, MessageUnit,
+                                   MetadataRec, ScanError)
 from ingest.rows import TableFiles
-from ingest.tally import (C_JOINTS, C_MIC, C_MODES, C_OBSERVER, C_POKES, C_SWITCHES, C_TRUTH,
-                          C_TRUTH_IMPACTS, Tally, episodes_table)
+from ingest.tally import Tally, episodes_table
 from pipeline.errors import RecordingError
 
 TOPIC_TABLE = {
@@ -58,11 +58,9 @@ TOPIC_TABLE = {
 }
 """The table each contract topic's samples go to."""
 
-_SCALAR_TABLE = {K_IMPACT: ("impacts", C_MIC), K_TRUTH_IMPACT: ("truth_impacts", C_TRUTH_IMPACTS),
-                 K_POKE: ("pokes", C_POKES)}
-
-
 class _Extractor(ScanPass):
+    index_chunks = True  # chunks of message records come as arrays (ingest.chunkpath)
+
     def __init__(self, path: str, out_dir: str, token: str, size: int, mtime_ns: int) -> None:
         super().__init__(path, out_dir, token, size, mtime_ns)
         self._early_sha: str | None = None
@@ -73,6 +71,7 @@ class _Extractor(ScanPass):
         self.files = TableFiles(out_dir, token, self.res)
         self.buffers = Buffers(self.files, self._run_id)
         self.bulk = BulkRows(self.tally, self.buffers, self.channels)
+        self.chunk_path = ChunkPath(self, TOPIC_TABLE)
         self.run_meta: RunMetadata | None = None
         self.behaviour_names: tuple[str, ...] = ()  # dpp.run's, with a /controller/behaviour channel
         self.attachments = 0
@@ -123,10 +122,12 @@ class _Extractor(ScanPass):
 
     def on_message(self, unit: MessageUnit) -> str | None:
         """A message outside any chunk (message_offset: its file offset)."""
+        self.chunk_path.flush()
         info = self.channels.get(unit.channel_id)
         if info is not None and info.kind == K_FRAME:
-            self.bulk.frames(-1, [(unit.channel_id, unit.log_time_ns, 0, len(unit.data))],
-                             np.array([self.tally.current_episode], np.int64), unit.data, message_offset=unit.offset)
+            self.bulk.frames(-1, np.array([unit.channel_id]), np.array([unit.log_time_ns]), np.array([0]),
+                             np.array([len(unit.data)]), np.array([self.tally.current_episode], np.int64), unit.data,
+                             message_offset=unit.offset)
             return None
         try:
             item = self._decode(unit.channel_id, unit.log_time_ns, unit.data, f"file byte {unit.offset}")
@@ -154,10 +155,11 @@ class _Extractor(ScanPass):
         tally = self.tally
         tally.time(log_time)
         if kind <= K_JOINT:
-            self._accept_batch(kind, topic, value, cols)
+            accept_batches(tally, self.buffers, kind, TOPIC_TABLE[topic], [topic], np.zeros(1, np.int64),
+                           np.array([log_time]), one_message(value, cols), self.behaviour_names)
             return
         if kind == K_PADDLE:  # a pose outside any chunk
-            self.bulk.paddles([(0, log_time, 0, 0)], np.array([tally.current_episode], np.int64),
+            self.bulk.paddles(np.array([log_time]), np.array([tally.current_episode], np.int64),
                               np.array([value], np.float64))
             return
         tally.accepted(topic, 1, 1)
@@ -170,16 +172,9 @@ class _Extractor(ScanPass):
                 tally.check_order(topic, t)
                 return
             tally.check_order(topic, t)
-            if kind == K_IMPACT:
-                row = (e, t, value["amplitude"])
-            elif kind == K_TRUTH_IMPACT:
-                row = (e, t, value["amplitude"], value["x_m"], value["y_m"], value["z_m"], value["vn_rel_mps"],
-                       value["kind"])
-            else:
-                row = (e, t, value["dvx_mps"], value["dvy_mps"], value["dvz_mps"])
-            table, slot = _SCALAR_TABLE[kind]
+            slot, fields = EVENTS[kind]
             tally.count(e, slot, 1)
-            self.buffers.add(table, row, 1)
+            self.buffers.add(TOPIC_TABLE[topic], (e, t, *(value[f] for f in fields)), 1)
             return
         t = log_time - t0
         tally.check_order(topic, t)
@@ -197,60 +192,17 @@ class _Extractor(ScanPass):
         else:
             tally.other[topic] = tally.other.get(topic, 0) + 1
 
-    def _accept_batch(self, kind: int, topic: str, scalars: dict, cols: dict) -> None:
-        """Add the samples of a batch message (ball states, modes, blobs, control inputs, joints)."""
-        tally = self.tally
-        t0 = tally.t0
-        e = int(scalars["episode"])
-        t = cols["t_ns"]
-        n = t.size
-        if t0:
-            t = t - t0
-            cols["t_ns"] = t
-        tally.check_order(topic, t)
-        tally.accepted(topic, 1, n)
-        if kind == K_STATE:
-            v = cols.pop("var_diag").reshape(n, 6)
-            finite = np.isfinite(cols["x_m"])
-            for name in STATE_COLS[1:]:
-                finite &= np.isfinite(cols[name])
-            finite &= np.isfinite(v).all(axis=1)
-            bad = n - int(np.count_nonzero(finite))
-            if bad:
-                tally.nonfinite[topic] = tally.nonfinite.get(topic, 0) + bad
-            for j, name in enumerate(VAR_COLS):
-                cols[name] = v[:, j]
-            cols["finite"] = finite
-            table = "observer" if topic == ch.OBSERVER_STATE else "truth"
-            tally.count(e, C_OBSERVER if topic == ch.OBSERVER_STATE else C_TRUTH, n)
-        elif kind == K_MODE and topic == ch.CONTROLLER_BEHAVIOUR:
-            cols["behaviour"] = cols.pop("mode").astype(np.int8)
-            cols["_names"] = self.behaviour_names
-            table = "behaviours"
-        elif kind == K_MODE:
-            cols["mode"] = cols["mode"].astype(np.int8)
-            table = "modes"
-            cols["_scalars"] = (scalars["thresholds_version"], scalars["k1_jpkg"], scalars["k2_m"],
-                                scalars["k3_mps"], scalars["k4_jpkg"])
-            tally.count(e, C_MODES, n)
-            tally.count(e, C_SWITCHES, int(np.count_nonzero(cols["switched"])))
-        elif kind == K_BLOB:
-            cols["_camera"] = CAMERA_OF[topic]
-            table = "blobs"
-        elif kind == K_CONTROL:
-            if t0:
-                cols["estimate_t_ns"] = cols["estimate_t_ns"] - t0
-            table = "control_inputs"
-        else:
-            table = "joints"
-            tally.count(e, C_JOINTS, n)
-        self.buffers.add(table, (e, n, cols), n)
-
     # -- chunks, frames and paddle poses ------------------------------------------------------
 
     def on_chunk(self, unit: ChunkUnit) -> str | None:
         """Decode every message of a chunk, then (only if all decoded) accept their rows.
-        Returns an error line if a message does not decode (nothing of the chunk is kept)."""
+        Returns an error line if a message does not decode (nothing of the chunk is kept).
+        A chunk of message records only (indexed as arrays) takes the fast path if it can."""
+        if type(unit.records) is ChunkIndex:
+            if self.chunk_path.take(unit):
+                return None
+            unit = unit._replace(records=unit.records.tuples())
+        self.chunk_path.flush()  # the batches of earlier chunks first: each table's rows stay in order
         data = unit.data
         decoded = []
         frames = []  # (channel id, log_time, payload offset, size) of frames: indexed, not decoded
@@ -277,17 +229,13 @@ class _Extractor(ScanPass):
             cid, log_time, off, size = rec
             item = self._decode(cid, log_time, data[off:off + size], where)
             if item.kind == K_EPISODE:
-                sc = item.value
-                if sc["kind"] == ch.EPISODE_MARKER_START:
-                    episode = int(sc["episode"])
-                elif sc["kind"] == ch.EPISODE_MARKER_END and episode == int(sc["episode"]):
-                    episode = -1
+                episode = open_episode(episode, item.value)
                 marks.append((len(frames), len(paddles), episode))
             decoded.append(item)
 
         def parse_paddles() -> None:
             if paddles:
-                poses.append(self._parse_paddles(paddles, data))
+                poses.append(self._parse_paddles(*np.array(paddles, np.int64).T, data))
 
         error = self.decode_chunk(unit, message, parse_paddles)
         if error is not None:
@@ -300,19 +248,20 @@ class _Extractor(ScanPass):
         for item in decoded:
             accept(item)
         if frames:
-            self.bulk.frames(unit.offset, frames, episode_of(marks, 0, len(frames)), data)
+            self.bulk.frames(unit.offset, *np.array(frames, np.int64).T.copy(), episode_of(marks, 0, len(frames)), data)
         if paddles:
-            self.bulk.paddles(paddles, episode_of(marks, 1, len(paddles)), poses[0])
+            self.bulk.paddles(np.array([r[1] for r in paddles], np.int64), episode_of(marks, 1, len(paddles)),
+                              poses[0])
         return None
 
-    def _parse_paddles(self, recs: list, data) -> np.ndarray:
+    def _parse_paddles(self, cids: np.ndarray, times: np.ndarray, offs: np.ndarray, sizes: np.ndarray,
+                       data) -> np.ndarray:
         """(n, 7) translation (m) and rotation (x, y, z, w) of paddle-pose payloads; the
         recorder's exact layout is parsed in one vectorised pass, anything else by protobuf."""
-        arr = np.array(recs, dtype=np.int64)
-        out, ok = paddle_poses(data, arr[:, 2], arr[:, 3])
+        out, ok = paddle_poses(data, offs, sizes)
         for i in np.flatnonzero(~ok).tolist():
-            cid, log_time, off, size = recs[i]
-            out[i] = self._decode(cid, log_time, data[off:off + size], "").value
+            off = int(offs[i])
+            out[i] = self._decode(int(cids[i]), int(times[i]), data[off:off + int(sizes[i])], "").value
         return out
 
     # -- concluding ---------------------------------------------------------------------------
@@ -334,6 +283,7 @@ class _Extractor(ScanPass):
         self.files.discard()
 
     def conclude(self, stop: ScanError | None, undecodable: str | None) -> None:
+        self.chunk_path.flush()
         res, tally = self.res, self.tally
         res.messages_kept = sum(tally.msg_count.values())
         if tally.t0 is not None:

@@ -64,6 +64,16 @@ _unpack_q = struct.Struct("<Q").unpack_from
 _LAYOUTS: dict[str, _Layout] = {}
 
 
+def _layout(msg_name: str) -> _Layout:
+    layout = _LAYOUTS[msg_name] = _Layout(msg_name)
+    return layout
+
+
+def layout(msg_name: str) -> _Layout:
+    """The key bytes of a dpp message's fields (the canonical layout this module reads)."""
+    return _LAYOUTS.get(msg_name) or _layout(msg_name)
+
+
 def fast_decode_batch(msg_name: str, data: bytes):
     """(scalars, columns) exactly as ``ingest.recording.wire.decode_batch`` returns them (columns as
     read-only arrays over ``data``), for the canonical encoding the recorder writes: each
@@ -71,9 +81,7 @@ def fast_decode_batch(msg_name: str, data: bytes):
     anything else; the caller then uses wire.decode_batch, which handles every encoding.
     One loop over the fields, not a function per wire type: this runs for every batch
     message of every recording, and a call per field would cost more than the decoding."""
-    layout = _LAYOUTS.get(msg_name)
-    if layout is None:
-        layout = _LAYOUTS[msg_name] = _Layout(msg_name)
+    layout = _LAYOUTS.get(msg_name) or _layout(msg_name)
     by_key = layout.by_key
     scalars = dict(layout.defaults)
     cols: dict[str, np.ndarray] = {}
@@ -238,27 +246,15 @@ def image_format(data, offset: int, size: int) -> tuple[str, int | None]:
 
 def paddle_poses(data, offsets: np.ndarray, sizes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """((n, 7) translation (m) and rotation (x, y, z, w), bool mask) of the paddle-pose
-    payloads ``data[offsets[i]:offsets[i] + sizes[i]]``, parsed in one vectorised pass: the
-    mask says which are in the recorder's layout (see ``paddle_pose``); the others' rows
-    are zero, for the caller to parse with protobuf."""
-    n = len(offsets)
-    out = np.zeros((n, 7))
-    buf = np.frombuffer(data, np.uint8)
-    q = offsets + sizes - 38  # the rotation field: 0x2a 36, then 4 tagged doubles
-    f = q - len(_PADDLE_FRAMES)
-    ok = f - offsets >= 2
-    sel = np.flatnonzero(ok)
-    if sel.size:
-        qs, fs, os_ = q[sel], f[sel], offsets[sel]
-        tail = buf[qs[:, None] + np.arange(38)]
-        good = (tail[:, :3] == (0x2A, 36, 0x09)).all(axis=1) & (tail[:, 11] == 0x11) & (tail[:, 20] == 0x19) \
-            & (tail[:, 29] == 0x21)
-        good &= (buf[os_] == 0x0A) & (buf[os_ + 1] == fs - os_ - 2)
-        good &= (buf[fs[:, None] + np.arange(len(_PADDLE_FRAMES))] == _PADDLE_FRAMES_U8).all(axis=1)
-        for j, start in enumerate((3, 12, 21, 30)):
-            out[sel, 3 + j] = np.ascontiguousarray(tail[:, start:start + 8]).view("<f8")[:, 0]
-        ok[sel] = good
-    return out, ok
+    payloads ``data[offsets[i]:offsets[i] + sizes[i]]`` (int64 arrays), parsed in one
+    compiled pass (``ingest.recording.chunkkernel.paddle_poses``): the mask says which are
+    in the recorder's layout (see ``paddle_pose``); the others' rows are zero, for the
+    caller to parse with protobuf."""
+    from ingest.recording.chunkkernel import paddle_poses as kernel  # numba: only for the readers using it
+
+    raw, ok = kernel(np.frombuffer(data, np.uint8), np.ascontiguousarray(offsets, np.int64),
+                     np.ascontiguousarray(sizes, np.int64), _PADDLE_FRAMES_U8)
+    return raw.view(np.float64), ok
 
 
 class ImageFormats:
@@ -268,21 +264,29 @@ class ImageFormats:
 
     def __init__(self) -> None:
         self.tails: dict[int, tuple[bytes, str]] = {}  # channel id -> (tail bytes, format)
+        self._table: tuple | None = None  # the tails as arrays (``known``), rebuilt when they change
 
-    def known(self, cid: int, data, offsets: np.ndarray, sizes: np.ndarray) -> tuple[str | None, np.ndarray]:
-        """(the channel's known format or None, mask of the payloads that end with its
-        tail), for many payloads of one buffer in one vectorised pass."""
-        known = self.tails.get(cid)
-        if known is None:
-            return None, np.zeros(len(offsets), bool)
-        tail, fmt = known
-        ends = offsets + sizes
-        ok = sizes > len(tail)
-        if ok.all():
-            buf = np.frombuffer(data, np.uint8)
-            got = buf[ends[:, None] - len(tail) + np.arange(len(tail))]
-            ok = (got == np.frombuffer(tail, np.uint8)).all(axis=1)
-        return fmt, ok
+    def known(self, data, cids: np.ndarray, offsets: np.ndarray, sizes: np.ndarray) -> tuple[list, np.ndarray,
+                                                                                          np.ndarray]:
+        """(the known formats, the index into them of each payload's channel (-1: none
+        known), mask of the payloads longer than their channel's tail that end with it),
+        for many payloads of one buffer (int64 arrays) in one compiled pass
+        (``ingest.recording.chunkkernel.ends_with``)."""
+        from ingest.recording.chunkkernel import ends_with  # numba: only for the readers using it
+
+        if self._table is None:
+            width = max((len(t) for t, _ in self.tails.values()), default=1)
+            tails = np.zeros((max(len(self.tails), 1), width), np.uint8)
+            lens = np.zeros(len(tails), np.int64)
+            row_of = np.full(1 << 16, -1, np.int64)
+            for r, (cid, (tail, _fmt)) in enumerate(self.tails.items()):
+                tails[r, :len(tail)] = np.frombuffer(tail, np.uint8)
+                lens[r] = len(tail)
+                row_of[cid] = r
+            self._table = ([fmt for _, fmt in self.tails.values()], row_of, tails, lens)
+        fmts, row_of, tails, lens = self._table
+        row = row_of[cids]
+        return fmts, row, ends_with(np.frombuffer(data, np.uint8), offsets, offsets + sizes, row, tails, lens)
 
     def format(self, cid: int, data, off: int, size: int) -> str:
         """The format of the payload ``data[off:off + size]`` of channel ``cid``."""
@@ -295,6 +299,7 @@ class ImageFormats:
         fmt, tail_start = image_format(data, off, size)
         if tail_start is not None:
             self.tails[cid] = (bytes(data[tail_start:end]), fmt)
+            self._table = None
         return fmt
 
 

@@ -80,9 +80,24 @@ class ChannelRec(NamedTuple):
     metadata: dict[str, str]
 
 
+class ChunkIndex:
+    """The records of a chunk that holds only message records (``McapScan(index_chunks=True)``),
+    as arrays in chunk order: channel id, log time (ns), payload offset and size (bytes
+    into the decompressed chunk); ``u8``: the chunk's bytes as a uint8 array."""
+
+    __slots__ = ("cid", "log_time", "offset", "size", "u8")
+
+    def __init__(self, cid, log_time, offset, size, u8) -> None:
+        self.cid, self.log_time, self.offset, self.size, self.u8 = cid, log_time, offset, size, u8
+
+    def tuples(self) -> list:
+        """The records as ``McapScan`` gives them otherwise: (channel id, log time, offset, size)."""
+        return list(zip(self.cid.tolist(), self.log_time.tolist(), self.offset.tolist(), self.size.tolist()))
+
+
 class ChunkUnit(NamedTuple):
     offset: int
-    records: list
+    records: list | ChunkIndex
     data: bytes
 
 

@@ -11,7 +11,9 @@ per top-level unit of the data section, in file order:
   (bytes); ``records`` a list of ``SchemaRec``, ``ChannelRec`` and message tuples
   ``(channel_id, log_time_ns, data_offset, data_size)`` where the payload is
   ``data[data_offset:data_offset + data_size]`` (byte offsets into the decompressed
-  chunk);
+  chunk); with ``index_chunks=True``, a chunk holding only message records gives them as
+  one ``ChunkIndex`` of arrays instead (read by a compiled kernel,
+  ``ingest.recording.chunkkernel.index_chunk``; any other chunk still gives the list);
 - ``MessageUnit(offset, channel_id, log_time_ns, data)``: a message outside any chunk
   (``offset``: file offset of its payload);
 - ``MetadataRec(name, metadata)``; ``AttachmentRec(name, size)``;
@@ -43,12 +45,13 @@ import zlib
 from typing import Any, Iterator
 
 import lz4.frame
+import numpy as np
 import zstandard
 
 from ingest.recording.mcaprecords import (CHUNK_HEAD, DATA_OPS, FOOTER, FULL_MSG, MAGIC, MAX_CHUNK_BYTES, MAX_RECORD_BYTES,
                                           MSG, OP_ATTACHMENT, OP_CHANNEL, OP_CHUNK, OP_DATA_END, OP_FOOTER, OP_HEADER,
                                           OP_MESSAGE, OP_MESSAGE_INDEX, OP_METADATA, OP_SCHEMA, OP_STATISTICS, OPLEN,
-                                          SUMMARY_OPS, U32, U64, AttachmentRec, ChannelRec, ChunkUnit, DataEnd, FooterRec,
+                                          SUMMARY_OPS, U32, U64, AttachmentRec, ChannelRec, ChunkIndex, ChunkUnit, DataEnd, FooterRec,
                                           Header, Malformed, MessageUnit, MetadataRec, ScanError, SchemaRec,
                                           StatisticsRec, channel_record, ends_with_magic, parse_string, parse_string_map,
                                           schema_record, statistics)
@@ -59,8 +62,13 @@ class McapScan:
     """Iterate the units of an open binary file of ``size`` bytes (see the module docstring).
     Call ``drain()`` when done (it also stops the hashing thread)."""
 
-    def __init__(self, f, size: int, *, validate_crcs: bool = True) -> None:
+    def __init__(self, f, size: int, *, validate_crcs: bool = True, index_chunks: bool = False) -> None:
         self._f = f
+        self._index = None
+        if index_chunks:  # numba loaded only by the readers that use it
+            from ingest.recording.chunkkernel import OK, index_chunk
+
+            self._index, self._index_ok = index_chunk, OK
         self.size = size
         self.pos = 0  # bytes consumed
         self._validate = validate_crcs
@@ -258,6 +266,11 @@ class McapScan:
             got = zlib.crc32(data)
             if got != ucrc:
                 raise ScanError("corrupt", start, f"chunk CRC mismatch (stored 0x{ucrc:08x}, computed 0x{got:08x})")
+        if self._index is not None:
+            u8 = np.frombuffer(data, np.uint8)
+            status, cid, t, off, size = self._index(u8)
+            if status == self._index_ok:
+                return ChunkUnit(start, ChunkIndex(cid, t, off, size, u8), data)
         return ChunkUnit(start, self._chunk_records(start, data), data)
 
     def _decompress(self, start: int, compression: str, payload: bytes, usize: int) -> bytes:
@@ -343,11 +356,12 @@ def read_chunk_data(f, chunk_offset: int, size_limit: int = MAX_CHUNK_BYTES) -> 
         raise ScanError("truncated", chunk_offset, "the file ends inside the chunk")
     scanner = McapScan.__new__(McapScan)
     scanner._validate = True
+    scanner._index = None
     scanner._zstd = zstandard.ZstdDecompressor()
     return scanner._chunk(chunk_offset, body).data
 
 
 __all__ = [
-    "AttachmentRec", "ChannelRec", "ChunkUnit", "DataEnd", "FooterRec", "Header", "McapScan", "MessageUnit",
+    "AttachmentRec", "ChannelRec", "ChunkIndex", "ChunkUnit", "DataEnd", "FooterRec", "Header", "McapScan", "MessageUnit",
     "MetadataRec", "SchemaRec", "ScanError", "StatisticsRec", "read_chunk_data", "MAX_CHUNK_BYTES",
 ]
