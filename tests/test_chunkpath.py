@@ -209,3 +209,39 @@ def test_paddle_kernel_reads_exactly_the_recorders_layout(recordings):
     assert 200 <= int(ok.sum()) < len(cases)
     for i in np.flatnonzero(ok).tolist():
         assert got[i].tolist() == list(want[i])
+
+
+def _scan(raw: bytes, buffered: bool) -> tuple[list, tuple | None, str, bool | None]:
+    """(units, error (kind, offset, message) or None, SHA-256, data-section CRC ok) of a scan
+    of ``raw`` through a buffered reader (runs of message indexes read at once) or not."""
+    import io
+
+    from ingest.recording.scan import DataEnd, McapScan, ScanError
+
+    f = io.BufferedReader(io.BytesIO(raw), 1 << 16) if buffered else io.BytesIO(raw)
+    scanner = McapScan(f, len(raw))
+    units, error = [], None
+    try:
+        for u in scanner:
+            units.append(u)
+    except ScanError as exc:
+        error = (exc.kind, exc.offset, str(exc))
+    scanner.drain()
+    crc = next((u.crc_ok for u in units if isinstance(u, DataEnd)), None)
+    return units, error, scanner.sha256_hex(), crc
+
+
+def test_message_indexes_read_in_runs_change_nothing(recordings):
+    raw = pathlib.Path(recordings[1]).read_bytes()
+    rng = np.random.default_rng(17)
+    cases = [raw] + [raw[: int(rng.integers(0, len(raw)))] for _ in range(12)]
+    for _ in range(12):  # a flipped byte, often inside the message indexes that follow each chunk
+        b = bytearray(raw)
+        b[int(rng.integers(0, len(b)))] ^= int(rng.integers(1, 256))
+        cases.append(bytes(b))
+    errors = set()
+    for case in cases:
+        got = _scan(case, True)
+        assert got == _scan(case, False)
+        errors.add(got[1][0] if got[1] else None)
+    assert None in errors and "truncated" in errors

@@ -76,6 +76,7 @@ class McapScan:
         self.finished = False  # the footer and trailing magic were read
         self.ends_with_magic = ends_with_magic(f, size)
         self._hasher = Hasher()  # SHA-256 of the file, CRC of the data section
+        self._peek = getattr(f, "peek", None)  # buffered files: runs of message indexes read at once
 
     # -- reading ----------------------------------------------------------------------
 
@@ -115,6 +116,21 @@ class McapScan:
         """Hex SHA-256 of the whole file, once the scan has ended and ``drain()`` was called."""
         return self._hasher.finish()
 
+    def _skip_indexes(self) -> None:
+        """Read and hash, in one read, the message-index records that follow whole in the
+        file's read buffer (a chunk is followed by one per channel; a full pass needs none of
+        them). Whatever does not fit, or is not a message index, is left for the loop."""
+        buf = self._peek(1)
+        n, p, room = len(buf), 0, self.size - self.pos
+        unpack = U64.unpack_from
+        while p + 9 <= n and buf[p] == OP_MESSAGE_INDEX:
+            e = p + 9 + unpack(buf, p + 1)[0]
+            if e > n or e > room:
+                break
+            p = e
+        if p:
+            self._hasher.feed(self._read(p), True)
+
     def _truncated_or_corrupt(self, where: int, what: str) -> ScanError:
         # A record that does not fit in the file is what a cut-off file looks like; if the
         # file still ends with the MCAP magic its writer finished, so a length is damaged.
@@ -149,6 +165,8 @@ class McapScan:
             unit = self._data_unit(start, op, self._body(head, length, True, True), length)
             if unit is not None:
                 yield unit
+            elif op == OP_MESSAGE_INDEX and self._peek is not None:
+                self._skip_indexes()
         summary_crc = 0
         while True:  # the summary section
             start, head, op, length = self._next_record()
@@ -357,6 +375,7 @@ def read_chunk_data(f, chunk_offset: int, size_limit: int = MAX_CHUNK_BYTES) -> 
     scanner = McapScan.__new__(McapScan)
     scanner._validate = True
     scanner._index = None
+    scanner._peek = None
     scanner._zstd = zstandard.ZstdDecompressor()
     return scanner._chunk(chunk_offset, body).data
 
