@@ -1,7 +1,9 @@
 """The observer's contact release (pipeline.observer_release), against the simulator's truth:
-it fires on a ball hopping over the blade and the estimate then shows the hop; it does not
-fire on a ball resting on the blade (the estimate is then bit for bit the one without it);
-off by default, and then left out of the recorded config."""
+it fires on a ball hopping over the blade and the estimate then shows the hop; on a ball
+resting on the blade it fires at the false-alarm rate of its test (a per-frame test of the
+mean of the last frames against k sigmas: about 60 Hz x Phi(-k)), and where it has not fired
+the estimate is bit for bit the one without it; off by default, and then left out of the
+recorded config."""
 from __future__ import annotations
 
 import dataclasses
@@ -67,14 +69,41 @@ def test_release_fires_on_a_hop_and_the_estimate_shows_it():
     assert e_on < 0.01                        # with it, the estimate follows the hop
 
 
-def test_no_release_on_a_resting_ball_and_the_estimate_is_unchanged():
-    run_off, truth, est_off = _run(0.0, None)
-    run_on, _truth, est_on = _run(2.5, None)
-    rest = truth["contact"] & (truth["t_s"] > 1.2)
-    assert rest.sum() > 100 and truth["contact"][truth["t_s"] > 1.2].all()   # at rest from 1.2 s to the end
-    assert run_on.ob[0]["n_released"] == 0
-    assert np.array_equal(est_on["pos_m"], est_off["pos_m"])
-    assert np.array_equal(est_on["vel_mps"], est_off["vel_mps"])
+def _rest_runs(sigmas: float, frames: float, seed: int):
+    runs = []
+    for k in (0.0, sigmas):
+        cfg = dataclasses.replace(BASE, observer=BASE.observer._replace(contact_release_sigmas=k,
+                                                                        contact_release_frames=frames))
+        run = EpisodeRunner(cfg, CALIB, Thresholds(), np.random.default_rng(seed), initial=DROP, poke_schedule=None)
+        segs = list(run.segments())
+        runs.append((run, concat(segs, "truth"), concat(segs, "observer")))
+    return runs
+
+
+def test_on_a_resting_ball_it_fires_at_its_tests_false_alarm_rate_and_changes_nothing_where_it_does_not():
+    """A ball palmed by about 1.1 s and at rest (by 1.5 s at the latest) to the 3 s timeout,
+    six noise seeds. At 2.5 sigmas over 2
+    frames the release fires at about its designed false-alarm rate (60 Hz x Phi(-2.5) =
+    0.37/s: it is a price of the setting, README "Contact release"), and a seed's estimate is
+    bit for bit the release-off one exactly when it never fired; at 4 sigmas over 4 frames
+    (designed 0.002/s) it never fires."""
+    from math import erfc, sqrt
+
+    fired, rest_s = 0, 0.0
+    for seed in range(6):
+        (run_off, truth, est_off), (run_on, _t, est_on) = _rest_runs(2.5, 2.0, seed)
+        after = truth["t_s"] > 1.5
+        assert truth["contact"][after].all() and after.sum() > 80   # truly at rest from 1.5 s at the latest (60 Hz truth)
+        rest_s += float(truth["t_s"][-1] - truth["t_s"][0]) * float(np.mean(truth["contact"]))
+        n = int(run_on.ob[0]["n_released"])
+        assert run_off.ob[0]["n_released"] == 0
+        same = np.array_equal(est_on["pos_m"], est_off["pos_m"]) and np.array_equal(est_on["vel_mps"], est_off["vel_mps"])
+        assert same == (n == 0), (seed, n)
+        fired += n
+        (_r, _t, _e), (run4, _t4, _e4) = _rest_runs(4.0, 4.0, seed)
+        assert run4.ob[0]["n_released"] == 0, seed
+    expected = 60.0 * 0.5 * erfc(2.5 / sqrt(2.0)) * rest_s   # ~4 over ~11 s in contact
+    assert 1 <= fired <= 3 * expected, (fired, expected)
 
 
 def _resting_observer():
