@@ -170,7 +170,9 @@ def test_the_local_ray_gives_the_same_candidates_as_the_local_pool(tmp_path):
 
 
 @pytest.mark.parametrize("name,base", [("deployment_searched_plain.json", "deployment_default.json"),
-                                       ("deployment_searched_beam.json", None)])
+                                       ("deployment_searched_beam.json", None),
+                                       ("deployment_searched_plain_absorb.json", None),
+                                       ("deployment_searched_beam_fitted.json", None)])
 def test_the_shipped_searched_deployments_are_candidates_of_the_search(name, base):
     from pipeline.params import Robot
 
@@ -231,21 +233,30 @@ def _best_params(path, trial: int) -> dict:
     return {k[len("param."):]: float(v) for k, v in row.items() if k.startswith("param.")}
 
 
-def test_the_shipped_fitted_plain_pair_is_the_search_and_its_base_refitted_by_one_rule():
-    """fixtures/deployment_searched_plain_fitted.json (dpp deploy --fit-probes 1000 --seed 4
-    --objective time-to-goal, its best trial) and fixtures/deployment_default_fitted.json (that
-    search's trial 0): each is the default deployment's laws with the searched keys set,
-    and its domains are exactly the refit of those laws from the same probes (README)."""
+@pytest.mark.parametrize("source,config,seed,pair", [
+    ("deployment_default.json", None, 4, (("deployment_searched_plain_fitted.json", 26),
+                                          ("deployment_default_fitted.json", 0))),
+    ("deployment_default.json", None, 8, (("deployment_searched_plain_absorb.json", 26),
+                                          ("deployment_default_fitted_seed8.json", 0))),
+    ("deployment_safe.json", "workspace_beam.toml", 10, (("deployment_searched_beam_fitted.json", 29),
+                                                         ("deployment_safe_fitted_seed10.json", 0)))])
+def test_the_shipped_fitted_pairs_are_the_search_and_its_base_refitted_by_one_rule(source, config, seed, pair):
+    """Each shipped searched file with fitted domains (dpp deploy --fit-probes 1000 --seed S
+    --objective time-to-goal, its best trial) and its base (that search's trial 0): each is the
+    source deployment's laws with the searched keys set, and its domains are exactly the refit
+    of those laws from the same probes (README); trial 0 is the hand-tuned laws (the passive
+    palm, absorb_kappa 0)."""
     from pipeline.params import Robot
 
-    plain = read_deployment(FIXTURES / "deployment_default.json").spec
-    cfg = config_from_toml("frames = false")
-    refit = dp.DomainRefit(probes=1000, seed=4, target=0.9)
-    for name, trial in (("deployment_searched_plain_fitted.json", 26), ("deployment_default_fitted.json", 0)):
+    plain = read_deployment(FIXTURES / source).spec
+    cfg = dataclasses.replace(config_from_toml("" if config is None else (FIXTURES / config).read_text()), frames=False)
+    refit = dp.DomainRefit(probes=1000, seed=seed, target=0.9, pokes_hz=cfg.pokes.rate_hz)
+    for name, trial in pair:
         shipped = read_deployment(FIXTURES / name).spec
         ev = json.loads((FIXTURES / name).read_text())["evidence"]
-        assert ev.get("best_trial", ev.get("trial")) == trial and "seed 4" in ev["domains"]
+        assert ev.get("best_trial", ev.get("trial")) == trial and f"seed {seed}," in ev["domains"]
         laws = dp.candidate(plain, dp.base_point(shipped, Robot()))
         assert dp.fit_domains(laws, cfg, refit)[0] == shipped
-    base = read_deployment(FIXTURES / "deployment_default_fitted.json").spec
+    base = read_deployment(FIXTURES / pair[1][0]).spec
     assert dp.base_point(base, Robot()) == dp.base_point(plain, Robot())  # trial 0 is the hand-tuned laws
+    assert base.behaviours[0].absorb_kappa == 0.0
