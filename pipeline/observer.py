@@ -37,6 +37,13 @@ allowed to throw the estimate: with the variance widened on it, one 3.5-sigma
 triangulation error (12 mm per axis) turned a ball resting in the palm into one falling at
 1.3 m/s, the controller switched to juggle and flung the ball off the palm.
 
+Poke detection (a setting, ``poke_gate``, off by default): a poke of 0.6 m/s moves the ball
+10 mm a frame off the prediction, inside the gate for several frames, while the filter
+(accel sigma 0.3 m/s^2) takes in the jump slowly. With it on, in flight, two consecutive
+measurements whose innovations both exceed ``poke_gate`` (chi-square) and point within 60
+degrees of each other are a velocity jump now: the second is applied with the velocity
+widened (as when the gate fails twice), without waiting for the gate to fail.
+
 State lives in a numpy record (``OBSERVER_DTYPE``) so the compiled simulator can carry it.
 
 Rooms: ``observer_state`` (the record, prediction, covariance propagation),
@@ -61,9 +68,11 @@ from .observer_state import (IMPACT_BLADE, IMPACT_MIC, OBSERVER_DTYPE, new_obser
 INNOVATION_GATE = 16.3   # chi-square, 3 dof, 99.9 %: beyond it the flight model broke
 REINIT_VEL_SIGMA = 1.0   # m/s added to the velocity std when the gate fails
 REINIT_LAG_S = 1.0 / 60.0  # ... as if the unmodelled jump happened one frame earlier
+POKE_WINDOW_S = 1.5 / 60.0  # poke detection: the two measurements are consecutive frames
+POKE_COS = 0.5            # ... and their innovations within 60 degrees of each other
 
 __all__ = ["IMPACT_BLADE", "IMPACT_MIC", "INNOVATION_GATE", "MIC_REPLACES_S", "OBSERVER_DTYPE", "REINIT_LAG_S",
-           "REINIT_VEL_SIGMA", "blade_constraint", "contact_release", "impact_reset", "new_observer", "predict", "predict_into",
+           "POKE_COS", "POKE_WINDOW_S", "REINIT_VEL_SIGMA", "blade_constraint", "contact_release", "impact_reset", "new_observer", "predict", "predict_into",
            "propagate_cov", "start_track", "update_position", "variances"]
 
 
@@ -91,21 +100,21 @@ def start_track(ob, t: float, X, meas_sigma: float, vel_sigma0: float):
 
 @njit(cache=True)
 def update_position(ob, t_k: float, X, meas_sigma: float, accel_sigma: float, g: float,
-                    valid_vel_sigma: float) -> bool:
+                    valid_vel_sigma: float, poke_gate: float = 0.0) -> bool:
     """Kalman update with the position X (3,) [m] measured at t_k [s]. A measurement
     older than the filter time that belongs to the flight before the last impact (it was
     captured before the impact and delivered after it) updates that flight and the impact
     is applied again; otherwise, in flight, a measurement older than the filter time is
-    discarded: returns False."""
+    discarded: returns False. poke_gate > 0: poke detection (module docstring)."""
     if t_k < ob.t_f and ob.imp_kind != 0 and ob.pre_t_f <= t_k < ob.imp_t:
         restore_pre(ob)
-        _kalman(ob, t_k, X, meas_sigma, accel_sigma, g, valid_vel_sigma)
+        _kalman(ob, t_k, X, meas_sigma, accel_sigma, g, valid_vel_sigma, poke_gate)
         reapply(ob, g)
         ob.n_revised += 1
         return True
     if t_k < ob.t_f and ob.contact == 0:
         return False
-    ok = _kalman(ob, t_k, X, meas_sigma, accel_sigma, g, valid_vel_sigma)
+    ok = _kalman(ob, t_k, X, meas_sigma, accel_sigma, g, valid_vel_sigma, poke_gate)
     if ok and ob.imp_kind != 0 and t_k >= ob.imp_t:
         ob.imp_kind = 0  # a measurement after the impact: it is part of the track now
     return ok
@@ -113,7 +122,7 @@ def update_position(ob, t_k: float, X, meas_sigma: float, accel_sigma: float, g:
 
 @njit(cache=True)
 def _kalman(ob, t_k: float, X, meas_sigma: float, accel_sigma: float, g: float,
-            valid_vel_sigma: float) -> bool:
+            valid_vel_sigma: float, poke_gate: float) -> bool:
     """The Kalman update of update_position at t_k [s] (t_k >= t_f, or in contact), with
     the innovation gate: a measurement off the prediction (chi-square above
     INNOVATION_GATE) is held back, not applied (returns False), and the next one decides.
@@ -122,7 +131,8 @@ def _kalman(ob, t_k: float, X, meas_sigma: float, accel_sigma: float, g: float,
     widening the velocity on one of them threw the estimate of a resting ball to ~1 m/s
     and the paddle with it). If it fails too, the model broke (an impact the microphone
     missed, a poke): the held one is applied with the velocity widened, then the new one.
-    A held measurement goes stale when an impact is applied after it."""
+    A held measurement goes stale when an impact is applied after it. With poke detection
+    (poke_gate > 0) a measurement confirming a velocity jump is applied widened at once."""
     d2 = _gate_d2(ob, t_k, X, meas_sigma, accel_sigma, g)
     if d2 < 0.0:
         return False
@@ -130,16 +140,28 @@ def _kalman(ob, t_k: float, X, meas_sigma: float, accel_sigma: float, g: float,
         if ob.gate_held == 1:
             ob.n_outliers += 1
         ob.gate_held = 0
-        _apply(ob, t_k, X, meas_sigma, accel_sigma, g, valid_vel_sigma, False)
+        if poke_gate > 0.0:
+            sv, lag = _poked(ob, t_k, X, d2, poke_gate, g)
+            _apply(ob, t_k, X, meas_sigma, accel_sigma, g, valid_vel_sigma, sv, lag)
+        else:
+            _apply(ob, t_k, X, meas_sigma, accel_sigma, g, valid_vel_sigma, 0.0, 0.0)
         return True
+    if poke_gate > 0.0 and ob.gate_held == 0:
+        sv, lag = _poked(ob, t_k, X, d2, poke_gate, g)
+        if sv > 0.0:
+            _apply(ob, t_k, X, meas_sigma, accel_sigma, g, valid_vel_sigma, sv, lag)
+            return True
     if ob.gate_held == 1 and ob.gate_imp == ob.n_impacts and ob.gate_t < t_k:
         ob.gate_held = 0
         if _gate_d2(ob, ob.gate_t, ob.gate_X, meas_sigma, accel_sigma, g) >= 0.0:
-            _apply(ob, ob.gate_t, ob.gate_X.copy(), meas_sigma, accel_sigma, g, valid_vel_sigma, True)
+            _apply(ob, ob.gate_t, ob.gate_X.copy(), meas_sigma, accel_sigma, g, valid_vel_sigma, REINIT_VEL_SIGMA,
+                   REINIT_LAG_S)
         d2 = _gate_d2(ob, t_k, X, meas_sigma, accel_sigma, g)
         if d2 < 0.0:
             return False
-        _apply(ob, t_k, X, meas_sigma, accel_sigma, g, valid_vel_sigma, d2 > INNOVATION_GATE)
+        widen = d2 > INNOVATION_GATE
+        _apply(ob, t_k, X, meas_sigma, accel_sigma, g, valid_vel_sigma, REINIT_VEL_SIGMA if widen else 0.0,
+               REINIT_LAG_S if widen else 0.0)
         return True
     if ob.gate_held == 1:
         ob.n_outliers += 1   # the one held before is superseded (stale or out of order)
@@ -148,6 +170,34 @@ def _kalman(ob, t_k: float, X, meas_sigma: float, accel_sigma: float, g: float,
     ob.gate_X[:] = X
     ob.gate_imp = ob.n_impacts
     return False
+
+
+@njit(cache=True)
+def _poked(ob, t_k: float, X, d2: float, poke_gate: float, g: float) -> tuple[float, float]:
+    """Poke detection for the measurement X at t_k [s] of squared innovation d2: a jump when
+    it and the one before (consecutive frames, no impact between) both exceed poke_gate in
+    flight with innovations within 60 degrees; else this one is remembered when it exceeds.
+    Returns the widening for _apply: (velocity sigma [m/s], lag [s]) of a jump one frame
+    before the first of the two, as large as this innovation demands (|innovation| / lag),
+    or (0, 0): no jump."""
+    if ob.contact == 1 or d2 <= poke_gate:
+        ob.pk_held = 0
+        return 0.0, 0.0
+    innov = X - predict(ob, t_k, g)[:3]
+    if ob.pk_held == 1 and ob.pk_imp == ob.n_impacts and 0.0 < t_k - ob.pk_t <= POKE_WINDOW_S:
+        a = innov[0] * ob.pk_innov[0] + innov[1] * ob.pk_innov[1] + innov[2] * ob.pk_innov[2]
+        na = math.sqrt(innov[0] ** 2 + innov[1] ** 2 + innov[2] ** 2)
+        nb = math.sqrt(ob.pk_innov[0] ** 2 + ob.pk_innov[1] ** 2 + ob.pk_innov[2] ** 2)
+        if a >= POKE_COS * na * nb:
+            ob.pk_held = 0
+            ob.n_pokes += 1
+            lag = t_k - ob.pk_t + REINIT_LAG_S
+            return na / lag, lag
+    ob.pk_held = 1
+    ob.pk_innov[:] = innov
+    ob.pk_t = t_k
+    ob.pk_imp = ob.n_impacts
+    return 0.0, 0.0
 
 
 @njit(cache=True)
@@ -185,17 +235,17 @@ def _gate_d2(ob, t_k: float, X, meas_sigma: float, accel_sigma: float, g: float)
 
 @njit(cache=True)
 def _apply(ob, t_k: float, X, meas_sigma: float, accel_sigma: float, g: float,
-           valid_vel_sigma: float, widen: bool) -> None:
-    """Apply the measurement X at t_k [s] (usable: _prior ok). widen: the model broke (an
-    impact the microphone missed or a false reset): the velocity is not to be trusted any
-    more; widen it and let this measurement pull harder (a velocity jump of
-    REINIT_VEL_SIGMA one frame ago: F D F^T with D on the velocity)."""
+           valid_vel_sigma: float, widen_sv: float, lag: float) -> None:
+    """Apply the measurement X at t_k [s] (usable: _prior ok). widen_sv > 0: the model broke
+    (an impact the microphone missed, a false reset, a poke): the velocity is not to be
+    trusted any more; widen it and let this measurement pull harder (a velocity jump of
+    sigma widen_sv [m/s] lag [s] ago, REINIT_VEL_SIGMA one frame ago when the gate failed
+    twice: F D F^T with D on the velocity)."""
     _ok, xk, Pk, back = _prior(ob, t_k, g, accel_sigma)
     innov = X - xk[:3]
     r2 = meas_sigma * meas_sigma
-    if widen:
-        sv2 = REINIT_VEL_SIGMA * REINIT_VEL_SIGMA
-        lag = REINIT_LAG_S
+    if widen_sv > 0.0:
+        sv2 = widen_sv * widen_sv
         for i in range(3):
             Pk[i, i] += sv2 * lag * lag
             Pk[i, i + 3] += sv2 * lag

@@ -51,6 +51,12 @@ OBSERVER_DTYPE = np.dtype([
     ("rel_h", "f8", (8,)), ("rel_t", "f8", (8,)),  # [m], [s], newest first (RELEASE_RING)
     ("rel_n", "i8"),        # heights kept
     ("n_released", "i8"),   # releases made
+    # poke detection (pipeline.observer; off by default): the last measurement whose
+    # innovation exceeded the poke gate in flight, its time and n_impacts then
+    ("pk_innov", "f8", (3,)), ("pk_t", "f8"),
+    ("pk_held", "i8"),      # 1 while the last measurement exceeded it
+    ("pk_imp", "i8"),
+    ("n_pokes", "i8"),      # velocity jumps detected
 ])
 
 IMPACT_MIC, IMPACT_BLADE = 1, 2  # imp_kind: the last impact came from the microphone / the blade constraint

@@ -246,7 +246,8 @@ def _deliver(s, ob, t: float, latency: float, phys, obsp, counts, obs_log, dt: f
                 pass
             else:
                 update_position(ob, tk, X, obsp.meas_sigma_m,
-                                obsp.contact_accel_sigma_mps2 if ob.contact == 1 else obsp.accel_sigma_mps2, g, 0.15)
+                                obsp.contact_accel_sigma_mps2 if ob.contact == 1 else obsp.accel_sigma_mps2, g, 0.15,
+                                obsp.poke_gate)
         else:
             ob.misses += 1
             if ob.misses >= obsp.lost_after_frames:
