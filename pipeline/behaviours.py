@@ -52,7 +52,7 @@ BEHAVIOUR_DTYPE = np.dtype([
     ("bat", "i8"),             # 1: the bat law (pipeline.bat; law is then TOSS, its recorded mode)
     ("keep", "i8"),            # toss, place: 1 keeps the ball it ran on (pipeline.safety.keeps), 0 not
     ("absorb_kappa", "f8"),    # palm: absorption gain (pipeline.mirror.absorb_into); 0: the passive palm
-    ("absorb_window_m", "f8"), # palm: height above the impact plane within which that term acts [m]
+    ("absorb_window_m", "f8"),  # palm: gap to its commanded blade within which that term acts [m]
 ])
 
 

@@ -9,8 +9,12 @@ candidate on fixed throws.
   settling at rest is limited by the estimate's noise in the reference, which that constant
   filters. Palm's absorbing term (its gain ``absorb_kappa`` from 0, the passive palm of
   every hand-tuned file, and its window ``absorb_window_m``; pipeline.mirror.absorb_into)
-  is searched too: it shortens the bounce-down under the blade. ``base_point(spec, robot)`` is the base's own value of every searched key (a
-  follow-through left to the robot's default at that default), the first candidate.
+  is searched too: it shortens the bounce-down under the blade. Its window from 0.15 m:
+  the 25 Hz servo lags the term's profile by about kappa v^2 / (H omega^2), as large as the
+  whole rise (4/27) kappa H for windows of a few cm, where the blade barely moves (README,
+  "Palm's absorbing term"). ``base_point(spec, robot)`` is the base's own value of every
+  searched key (a follow-through left to the robot's default at that default), the first
+  candidate.
 - ``candidate(spec, point)``: the base deployment with those keys replaced, validated by
   dumping and parsing it back (pipeline.deployment), so every candidate is a valid file.
 - ``score(cfg, spec, seed, episodes)``: the candidate in the simulated rig on default throws
@@ -52,7 +56,7 @@ SEARCH = {
     "toss": {"apex_m": (0.2, 0.8), "pop_mps": (2.0, 6.0), "lead_s": (0.03, 0.2)},
     "place": {"kp_radpm": (0.1, 0.6), "kd_radspm": (0.1, 0.5), "step_m": (0.02, 0.1)},
     "palm": {"kp_radpm": (0.1, 0.6), "kd_radspm": (0.1, 0.5), "follow_through_tau_s": (0.08, 0.3),
-             "absorb_kappa": (0.0, 0.45), "absorb_window_m": (0.05, 0.4)},
+             "absorb_kappa": (0.0, 0.45), "absorb_window_m": (0.15, 0.4)},
     "catch": {"apex_m": (0.05, 0.2), "kp_radpm": (0.1, 0.5), "kd_radspm": (0.1, 0.4)},
     "juggle": {"apex_m": (0.4, 1.0)},
 }

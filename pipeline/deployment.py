@@ -27,8 +27,9 @@ juggle, catch, palm and place; for juggle and catch ``apex_m`` (set-point apex a
 impact plane z = 0 [m]) and ``kappa1_kgpj`` [kg/J]; palm: optional ``absorb_kappa`` (0 to
 0.9, default 0: the passive palm, whose blade holds the goal height; above 0 the blade comes
 down with a falling ball near the impact, meeting it at that fraction of its speed,
-pipeline.mirror.absorb_into), ``absorb_window_m`` (the height above the impact plane
-within which it does, for balls falling from above it, in full from twice it; default 0.1),
+pipeline.mirror.absorb_into), ``absorb_window_m`` (0.001 to 0.5 m, default 0.15: the gap
+to the blade as palm commands it within which it does, for balls falling from above it, in
+full from twice it),
 each written only when not its default; place: optional ``step_m`` (its
 moving goal's lead [m]); toss: ``apex_m`` (the arc's apex above the strike [m]),
 ``target_m`` (its aim [m]), optional ``lead_s``, ``radius_m``, ``pop_mps``; ferry
@@ -94,7 +95,8 @@ TOSS_RADIUS_M = 0.06  # default let-go radius of the toss law about its aim poin
 TOSS_POP_MPS = 2.0    # default blade normal speed with which the toss law pops a resting ball [m/s]
 FERRY_LIFT_RAD = 0.05  # default elevation the ferry keeps above the boxes' clearance [rad]
 ABSORB_KAPPA = 0.0  # default absorption gain of palm: 0, the passive palm (no vertical term)
-ABSORB_WINDOW_M = 0.1  # default height above the impact plane within which that term acts [m]
+ABSORB_WINDOW_M = 0.15  # default gap to palm's commanded blade within which that term acts [m]
+# (SEARCH's lower bound too: for windows of a few cm the 25 Hz servo barely follows the term)
 # law keys written only when they differ from their default (a file without them is today's law)
 _OMITTED_AT = {"absorb_kappa": ABSORB_KAPPA, "absorb_window_m": ABSORB_WINDOW_M}
 _TOP = ("format", "version", "behaviours")
@@ -130,7 +132,7 @@ class BehaviourSpec:
     lift_rad: float = FERRY_LIFT_RAD  # ferry: elevation kept above the boxes' clearance [rad]
     keep: bool = False  # toss, place: keeps the ball it ran on (pipeline.safety.keeps)
     absorb_kappa: float = ABSORB_KAPPA  # palm: the blade meets a falling ball at this fraction of its speed (pipeline.mirror)
-    absorb_window_m: float = ABSORB_WINDOW_M  # palm: ... within this height above the impact plane [m]
+    absorb_window_m: float = ABSORB_WINDOW_M  # palm: ... within this gap to its commanded blade [m]
 
     @property
     def law_code(self) -> int:

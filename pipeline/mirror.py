@@ -17,6 +17,7 @@ import numpy as np
 from numba import njit
 
 from .features import CATCH, PALM
+from .robot import blade_normal_xyz
 
 
 @njit(cache=True)
@@ -94,40 +95,52 @@ def mirror_law_into(law: int, b, goal_x: float, goal_y: float, kp: float, kd: fl
     qd[0], qd[1], qd[2] = phid, thd, psd
 
 
-
-
-
-
 @njit(cache=True)
 def absorb_into(b, kappa_a: float, window_m: float, phys, q, qd) -> None:
     """Palm's absorbing term, added to the palm law's output q (3,), qd (3,) in place.
 
-    The blade's elevation at the ball's radius rho is offset by u = w kappa_a F(zr) [m],
-    theta_r += u / rho [rad], for a falling ball (vz < 0) whose lowest point zr = z - r [m]
-    is within H = window_m above the impact plane: F(zr) = zr (1 - zr / H)^2 (0 outside
-    (0, H) and for a rising ball), with the weight w = clip(eta / (g H) - 1, 0, 1) of the
-    ball's vertical energy above the plane, eta = g zr + vz^2 / 2 [J/kg]: 0 for a ball whose
-    apex is below H (its fall through the window too short for the blade; a resting ball),
-    1 from an apex of 2 H. eta, hence w, is constant in flight, so the rate is the chain rule
-    of F along the flight model. The blade is level and still until the falling ball is H
-    above the plane, rises to meet it by at most (4/27) kappa_a H and comes down with it
-    (u < zr: it never outruns the ball for kappa_a < 1), level at the goal height at the
-    impact and moving down at w kappa_a times the ball's speed: v_out = -(alpha - (1 + alpha)
-    w kappa_a) v_in along the normal, zero rebound at kappa_a = alpha / (1 + alpha). A rising,
-    low or resting ball sees the passive palm's blade, level at the goal height."""
-    vz = b[5]
-    zr = b[2] - phys.ball_radius_m
-    if zr >= window_m or zr <= 0.0 or vz >= 0.0:
+    d [m] is the gap between the ball's surface and the blade as the palm law commands it
+    (q: the plane through the origin with normal n; d = n.p - r) and d' [m/s] its rate along
+    the flight model and the commanded motion (qd: d' = n.(v - omega x p)), so a blade the
+    palm has tilted (radial error: it stands rho theta above or below the impact plane at the
+    ball's radius) is measured where it is. The blade's elevation at the ball's radius rho is
+    offset by u = w kappa_a F(d) [m], theta_r += u / rho [rad], for a ball approaching the
+    blade (d' < 0) within H = window_m of it: F(d) = d (1 - d / H)^2 (0 outside (0, H) and
+    for a ball moving away), with the weight w = clip(eta_n / (g_n H) - 1, 0, 1) of the
+    ball's approach energy eta_n = g_n d + d'^2 / 2 [J/kg], g_n = g n_z: 0 for a ball whose
+    apex above the blade is below H (its fall through the window too short for the blade; a
+    resting ball), 1 from an apex of 2 H. The rate is the chain rule of F along d' (w taken
+    constant: exact for a still blade, where eta_n is constant in flight). The commanded
+    blade is level and still until the falling ball is H above it, rises to meet it by at
+    most (4/27) kappa_a H and comes down with it (u < d: it never outruns the ball for
+    kappa_a < 1), back on the palm's commanded plane at the impact and moving down along the
+    normal at w kappa_a times the ball's approach speed: v_out = -(alpha - (1 + alpha) w
+    kappa_a) v_in along the normal, zero rebound at kappa_a = alpha / (1 + alpha). These are
+    statements about the commanded reference: the servo lags it (README, "Palm's absorbing
+    term"). A ball moving away from the blade, low or resting, sees the passive palm's blade."""
+    x, y, z, vx, vy, vz = b[0], b[1], b[2], b[3], b[4], b[5]
+    nx, ny, nz = blade_normal_xyz(q[0], q[1], q[2])
+    d = nx * x + ny * y + nz * z - phys.ball_radius_m
+    if d >= window_m or d <= 0.0 or nz <= 0.0:
         return
-    g = phys.gravity_mps2
-    w = min((g * zr + 0.5 * vz * vz) / (g * window_m) - 1.0, 1.0)
+    # omega x p of the commanded motion (pipeline.robot.angular_velocity, in scalars)
+    cph, sph = math.cos(q[0]), math.sin(q[0])
+    cth, sth = math.cos(q[1]), math.sin(q[1])
+    wx = qd[1] * sph + qd[2] * cth * cph
+    wy = -qd[1] * cph + qd[2] * cth * sph
+    wz = qd[0] + qd[2] * sth
+    ux, uy, uz = vx - (wy * z - wz * y), vy - (wz * x - wx * z), vz - (wx * y - wy * x)
+    dd = nx * ux + ny * uy + nz * uz
+    if dd >= 0.0:
+        return
+    gn = phys.gravity_mps2 * nz
+    w = min((gn * d + 0.5 * dd * dd) / (gn * window_m) - 1.0, 1.0)
     if w <= 0.0:
         return
-    s = 1.0 - zr / window_m
+    s = 1.0 - d / window_m
     k = kappa_a * w
-    u, ud = k * zr * s * s, k * s * (1.0 - 3.0 * zr / window_m) * vz
-    x, y = b[0], b[1]
+    u, ud = k * d * s * s, k * s * (1.0 - 3.0 * d / window_m) * dd
     rho = max(math.hypot(x, y), 1e-6)
-    rhod = (x * b[3] + y * b[4]) / rho
+    rhod = (x * vx + y * vy) / rho
     q[1] += u / rho
     qd[1] += ud / rho - u * rhod / (rho * rho)

@@ -236,9 +236,9 @@ def _best_params(path, trial: int) -> dict:
 @pytest.mark.parametrize("source,config,seed,pair", [
     ("deployment_default.json", None, 4, (("deployment_searched_plain_fitted.json", 26),
                                           ("deployment_default_fitted.json", 0))),
-    ("deployment_default.json", None, 8, (("deployment_searched_plain_absorb.json", 26),
+    ("deployment_default.json", None, 8, (("deployment_searched_plain_absorb.json", 29),
                                           ("deployment_default_fitted_seed8.json", 0))),
-    ("deployment_safe.json", "workspace_beam.toml", 10, (("deployment_searched_beam_fitted.json", 29),
+    ("deployment_safe.json", "workspace_beam.toml", 10, (("deployment_searched_beam_fitted.json", 13),
                                                          ("deployment_safe_fitted_seed10.json", 0)))])
 def test_the_shipped_fitted_pairs_are_the_search_and_its_base_refitted_by_one_rule(source, config, seed, pair):
     """Each shipped searched file with fitted domains (dpp deploy --fit-probes 1000 --seed S

@@ -35,14 +35,15 @@ G, R, ALPHA, REST = PH.gravity_mps2, PH.ball_radius_m, PH.restitution, PH.rest_s
 GOAL = (0.6, 0.0, 0.0)
 
 
-def drop(h_m: float, **absorb):
-    """A ball dropped from rest, its lowest point h_m above the goal, onto a palm-only
-    deployment, perfect sensing: (outcome, landing time [s], bounce speeds |vn| [m/s], truth)."""
+def drop(h_m: float, x_m: float = GOAL[0], **absorb):
+    """A ball dropped from rest at (x_m, 0), its lowest point h_m above the impact plane, onto
+    a palm-only deployment (goal GOAL), perfect sensing: (outcome, landing time [s], bounce
+    speeds |vn| [m/s], truth)."""
     cfg = config_from_dict({"frames": False, "episode": {"timeout_s": 6.0}})
     palm = BehaviourSpec("palm", "palm", GOAL, 0.35, 0.25, follow_through_tau_s=0.15, task_goal=True, **absorb)
     law = deployment_law(DeploymentSpec((palm,)), cfg.deployment, cfg.physics, cfg.robot)
     run = EpisodeRunner(cfg, default_stereo(cfg.cameras), law, np.random.default_rng(0),
-                        initial=np.array([GOAL[0], GOAL[1], h_m + R, 0.0, 0.0, 0.0]), perfect_sensing=True)
+                        initial=np.array([x_m, GOAL[1], h_m + R, 0.0, 0.0, 0.0]), perfect_sensing=True)
     truth, imps = [], []
     for seg in run.segments():
         truth.append(seg.truth)
@@ -85,6 +86,22 @@ def test_the_absorbing_palm_brings_the_same_ball_to_rest_sooner(h_m):
     # and the blade is back at the passive palm's level pose at the goal height once the ball rests
     end = truth[-1]
     assert abs(end["q_rad"][1]) < 0.005 and abs(end["pos_m"][2] - R) < 0.005
+
+
+@pytest.mark.parametrize("x_m", [0.85, 0.9])
+def test_off_the_goal_radius_the_absorbing_blade_meets_the_ball_coming_down_not_rising(x_m):
+    """A ball dropped 0.25-0.3 m beyond the goal radius: the palm's radial gain has tilted the
+    blade, whose surface under the ball stands several cm above the impact plane. The term
+    measures its window from that blade, so at the first impact the blade moves down with
+    the ball (the impact's relative speed below the free fall's, the rebound below alpha)
+    and the ball is palmed, as by the passive palm. (With the window measured from the
+    level impact plane the blade rose into the ball here at +0.4 m/s and sent it out of
+    reach: the review of 591484c.)"""
+    outcome_p, _t, speeds_p, _tr = drop(1.0, x_m)
+    outcome, _t, speeds, _tr = drop(1.0, x_m, absorb_kappa=0.41, absorb_window_m=0.2)
+    assert outcome_p == "success" and outcome == "success"
+    assert speeds[0] < speeds_p[0] - 0.3, (speeds[:2], speeds_p[:2])   # the blade moving down at the impact
+    assert speeds[1] / speeds[0] < ALPHA - 0.2, speeds[:3]
 
 
 def _flight(b, t):
