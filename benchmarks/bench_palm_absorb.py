@@ -1,6 +1,6 @@
 """Palm's absorbing term on dropped balls: the bounce-down of the passive and the absorbing palm.
 
-    python benchmarks/bench_palm_absorb.py [--kappa 0.41] [--window 0.2] [--seeds 10]
+    python benchmarks/bench_palm_absorb.py [--kappa 0.41] [--window 0.2] [--seeds 10] [--off-radius]
 
 A ball dropped from rest above the goal (its lowest point 0.3 m and 1.0 m above the impact
 plane) onto a palm-only deployment (the default palm: kp 0.35, kd 0.25, follow-through
@@ -9,6 +9,10 @@ plane) onto a palm-only deployment (the default palm: kp 0.35, kd 0.25, follow-t
 the bounces before it, the time to success (at rest within the goal tolerance for the hold
 time) and the largest horizontal excursion of the ball from the goal; and the closed form
 of the passive bounce-down on a fixed level blade, t0 (1 + alpha) / (1 - alpha).
+
+With --off-radius instead: 1 m drops at x0 = 0.6, 0.8, 0.85, 0.9 m (up to 0.3 m beyond the
+goal radius, where palm's radial gain has tilted the blade), the successes of both palms
+with perfect sensing (seed 0) and with noisy sensing (seeds 0 .. N-1).
 """
 
 from __future__ import annotations
@@ -32,12 +36,12 @@ from pipeline.simulator import EpisodeRunner  # noqa: E402
 GOAL = (0.6, 0.0, 0.0)
 
 
-def episode(cfg, law, h_m: float, perfect: bool, seed: int) -> tuple[float, int, float, float]:
+def episode(cfg, law, h_m: float, perfect: bool, seed: int, x_m: float = GOAL[0]) -> tuple[float, int, float, float]:
     """(landing [s] (NaN: none), bounces before it, time to success [s] (NaN: failed), largest
-    horizontal distance from the goal [m]) of one drop."""
+    horizontal distance from the goal [m]) of one drop from rest at (x_m, 0)."""
     r = cfg.physics.ball_radius_m
     run = EpisodeRunner(cfg, default_stereo(cfg.cameras), law, np.random.default_rng(seed),
-                        initial=np.array([GOAL[0], GOAL[1], h_m + r, 0.0, 0.0, 0.0]), perfect_sensing=perfect)
+                        initial=np.array([x_m, GOAL[1], h_m + r, 0.0, 0.0, 0.0]), perfect_sensing=perfect)
     impacts, far = [], 0.0
     for seg in run.segments():
         impacts.append(seg.truth_impacts)
@@ -56,6 +60,7 @@ def main(argv=None) -> int:
     ap.add_argument("--kappa", type=float, default=0.41, help="absorb_kappa of the absorbing palm")
     ap.add_argument("--window", type=float, default=0.2, help="its absorb_window_m [m]")
     ap.add_argument("--seeds", type=int, default=10, help="noisy-sensing drops per case")
+    ap.add_argument("--off-radius", action="store_true", help="1 m drops beyond the goal radius instead")
     a = ap.parse_args(argv)
     cfg = config_from_dict({"frames": False, "episode": {"timeout_s": 8.0}})
     g, alpha = cfg.physics.gravity_mps2, cfg.physics.restitution
@@ -64,6 +69,15 @@ def main(argv=None) -> int:
                                        {"absorb_kappa": a.kappa, "absorb_window_m": a.window})):
         palm = BehaviourSpec("palm", "palm", GOAL, 0.35, 0.25, follow_through_tau_s=0.15, task_goal=True, **kw)
         laws[name] = deployment_law(DeploymentSpec((palm,)), cfg.deployment, cfg.physics, cfg.robot)
+    if a.off_radius:
+        for x0 in (0.6, 0.8, 0.85, 0.9):
+            cells = []
+            for name, law in laws.items():
+                perfect = math.isfinite(episode(cfg, law, 1.0, True, 0, x0)[2])
+                noisy = sum(math.isfinite(episode(cfg, law, 1.0, False, s, x0)[2]) for s in range(a.seeds))
+                cells.append(f"{name}: perfect {'success' if perfect else 'failed'}, noisy {noisy}/{a.seeds}")
+            print(f"1 m drop at x0 = {x0} m (goal radius {GOAL[0]} m): " + "; ".join(cells))
+        return 0
     for h in (0.3, 1.0):
         print(f"drop from {h} m: closed form of the passive bounce-down t0 (1+a)/(1-a) = "
               f"{math.sqrt(2 * h / g) * (1 + alpha) / (1 - alpha):.3f} s")
