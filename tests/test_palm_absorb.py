@@ -182,3 +182,41 @@ def test_the_search_moves_palms_absorption_from_zero():
     assert c.behaviours[0].absorb_kappa == 0.25 and '"absorb_kappa": 0.25' in dump_deployment(c)
     doc = copy.deepcopy(json.loads(_doc()))
     assert load_deployment(json.dumps(doc))[0] == dp.candidate(spec, {"palm.absorb_kappa": 0.0})
+
+
+def _term_on(b, q0, qd0, k=0.33, h=0.2):
+    q, qd = np.array(q0, float), np.array(qd0, float)
+    absorb_into(np.asarray(b, float), k, h, PH, q, qd)
+    return q - q0, qd - qd0
+
+
+def test_on_a_tilted_blade_the_window_is_measured_from_the_blade_and_the_rate_follows_the_gap():
+    """The palm law's output q tilts the blade (radial error) and qd moves it: the term's
+    gap is n.p - r to that blade, not the height over the level impact plane. On a tilted
+    still blade its rate is the derivative of its offset along the flight (exact: the
+    approach energy is constant there); on a tilted moving blade (q advancing at qd) the
+    same within the weight's neglected rate; a ball just above the tilted blade gets no
+    offset and the blade moving down at kappa_a times the ball's approach speed."""
+    from pipeline.robot import blade_normal
+
+    q0, still, moving = np.array([0.02, 0.09, -0.04]), np.zeros(3), np.array([0.1, -0.4, 0.3])
+    dt = 1e-6
+    for b in ([0.85, 0.02, R + 0.16, 0.1, 0.0, -2.5], [0.8, -0.05, R + 0.12, -0.2, 0.1, -3.0]):
+        b = np.array(b)
+        n = blade_normal(*q0)
+        assert 0.0 < n @ b[:3] - R < 0.2 < b[2] - R + 0.2   # inside the window above the tilted blade
+        for qd0, rel in ((still, 1e-5), (moving, 3e-2)):   # moving: an approximate rate (1.2 and 2.3 % on these states)
+            off, rate = _term_on(b, q0, qd0)
+            assert off[1] != 0.0 and off[0] == 0.0 and off[2] == 0.0
+            fd = (_term_on(_flight(b, dt), q0 + qd0 * dt, qd0)[0][1]
+                  - _term_on(_flight(b, -dt), q0 - qd0 * dt, qd0)[0][1]) / (2 * dt)
+            assert rate[1] == pytest.approx(fd, rel=rel), (qd0, rate[1], fd)
+    # a ball 1e-9 m above the tilted blade, well above the level plane: no offset, blade moving down
+    n = blade_normal(*q0)
+    p = np.array([0.85, 0.0, 0.0])
+    p[2] = (R + 1e-9 - n[0] * p[0] - n[1] * p[1]) / n[2]
+    assert p[2] - R > 0.05                                      # the old rule would see it 5+ cm up
+    b = np.concatenate((p, [0.0, 0.0, -3.0]))
+    off, rate = _term_on(b, q0, still)
+    rho = math.hypot(p[0], p[1])
+    assert abs(off[1]) < 1e-8 and rate[1] * rho == pytest.approx(0.33 * (n @ b[3:]), rel=1e-6)
