@@ -11,14 +11,18 @@ batch message itself and when the pass ends, and here once FLUSH_ROWS rows wait.
 each table, and every count, are those of the message-by-message path.
 
 ``ChunkPath.take(unit)`` returns False, having changed nothing, whenever the chunk is not
-one it can take that way: a message on a channel not yet known, a batch message not in the
-canonical layout or with columns of different lengths, a behaviour index beyond the run's
+one it can take that way: a message on a channel not yet known, a message on a topic that
+has more than one channel id (the Python path checks a topic's time order message by
+message and numbers a camera's frames chunk by chunk; over a flushed group this path would
+do both per channel id), a batch message not in the canonical layout (a string field
+twice, for one) or with columns of different lengths, a behaviour index beyond the run's
 behaviour names, a message that does not decode. The extractor then runs the message-by-
 message path on the same chunk, which accepts it or gives the error it always gave.
 """
 
 from __future__ import annotations
 
+from collections import Counter
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -53,7 +57,10 @@ class ChunkPath:
         if len(channels) == self._known:
             return
         self.kind_of[:] = -1
+        ids_of = Counter(info.topic for info in channels.values())
         for cid, info in channels.items():
+            if ids_of[info.topic] > 1:  # a topic on two channel ids: left -1 (see the module docstring)
+                continue
             self.kind_of[cid] = info.kind
             if info.kind < K_EPISODE:  # batches, impacts, pokes: decoded by the kernel
                 table = self.tables[info.topic]
@@ -107,6 +114,7 @@ class ChunkPath:
             events = kind[batch] > K_JOINT  # impacts, pokes: slot 0 is their t_ns scalar
             if events.any() and (part.scal[events, 0] >= np.uint64(1 << 63)).any():
                 return False  # beyond int64 ns: the Python path says what it says
+            rows = int(part.plen[:, 0].sum()) // 8 + int(np.count_nonzero(events))  # slot 0: times, 8 bytes a row
         frames = np.flatnonzero(kind == K_FRAME)
         paddles = np.flatnonzero(kind == K_PADDLE)
         single = np.flatnonzero((kind >= K_EPISODE) & (kind != K_FRAME) & (kind != K_PADDLE))
@@ -135,7 +143,7 @@ class ChunkPath:
             ex._accept(item)
         if part is not None:
             self.pending.append((part, cid[batch], times[batch]))
-            self.pending_rows += int(part.plen[:, 0].sum()) // 8  # slot 0: the times, 8 bytes a row
+            self.pending_rows += rows  # an event is one row
         if frames.size:
             ex.bulk.defer_frames(unit.offset, cid[frames], times[frames], offs[frames], sizes[frames],
                                  episode_of(marks, 0, frames.size), data)

@@ -7,9 +7,13 @@ the Python path that was the only one before). Table files, row counts, errors a
 warnings must be equal, on simulator recordings (frames on and off, pokes, a deployment
 run's behaviours), on damaged ones (cut short, a chunk CRC broken, an undecodable batch
 message), on a batch message in a valid layout other than the recorder's (its chunk goes the
-Python way after chunks taken by the kernels) and with tiny row groups (the flush points
-inside a chunk's batches). The kernel's decoding is also checked against ``fastdecode.fast_decode_batch`` on mutated messages: it
-must refuse exactly what the Python decoder refuses and agree on everything else.
+Python way after chunks taken by the kernels), on batch messages with a string field twice
+(the first copy not UTF-8, or both text), on topics alternating between two channel ids
+(valid MCAP the recorder never writes) and with tiny row groups (the flush points inside a
+chunk's batches). The kernel's decoding is also checked against the Python path's
+(``ingest.recording.decoding.decode``) on byte and structural mutations of every batch and
+event kind: where it takes a message it must agree on every value and type, and it must
+refuse everything the Python path refuses or reads in another layout.
 """
 
 from __future__ import annotations
@@ -28,12 +32,11 @@ from ingest.recording import channels as ch
 from ingest.recording import wire
 from ingest.recording.chunkdecode import ChunkDecoder
 from ingest.recording.decoding import BATCH_COLUMNS
-from ingest.recording.fastdecode import fast_decode_batch
+from ingest.recording.fastdecode import _S_STRING, fast_decode_batch
 from pipeline.params import SimConfig
 from test_deployment import _ferry
-from test_ingest import _chunk_offsets, _sim, _wire_items, synth
+from test_ingest import _chunk_offsets, _sim, synth
 
-EVENTS = {"dpp.Impact", "dpp.Poke"}  # one-sample messages the kernel decodes too
 
 
 @pytest.fixture(scope="module")
@@ -67,7 +70,74 @@ def recordings(tmp_path_factory) -> list[str]:
     rec._write(ch.CONTROLLER_MODE, ch.MODE_BATCH, int(t[0]), odd, 3)  # valid, not the canonical layout
     rec.episode_end(0, 4_000_000_000, "success", 1.0)
     rec.close()
+    _string_twice(bad, t)
+    base = d / "base.mcap"
+    synth(base, seed=7, frames=True, chunk_size=1 << 14)
+    _rewrite(base, bad / "two_ids.mcap", {ch.OBSERVER_STATE, ch.LEFT_IMAGE}, 0)
+    _rewrite(base, bad / "two_ids_late.mcap", {ch.OBSERVER_STATE, ch.LEFT_IMAGE}, 2_000_000_000)
     return files + sorted(str(p) for p in bad.glob("*.mcap"))
+
+
+def _string_key(schema: str, field: str) -> int:
+    from ingest.recording.fastdecode import layout
+
+    return next(k for k, (name, _kind) in layout(schema).by_key.items() if name == field)
+
+
+def _string_twice(bad: pathlib.Path, t: np.ndarray) -> None:
+    """Recordings with one batch message whose string field comes twice, the first copy not
+    UTF-8 (ModeBatch.thresholds_version, BlobBatch.camera: the Python path refuses it, the
+    file is partial) or both UTF-8 (the last copy counts: ingested)."""
+    mode = wire.encode_batch(ch.MODE_BATCH, {"episode": 0, "thresholds_version": "test", "k1_jpkg": 1.0},
+                             {"t_ns": t, "mode": np.array([1, 2, 3]), "eta_jpkg": np.ones(3), "phi_m": np.ones(3),
+                              "kappa_mps": np.ones(3), "switched": np.ones(3, bool)})
+    one = np.ones(3, np.float32)
+    blob = wire.encode_batch(ch.BLOB_BATCH, {"episode": 0, "camera": "left"},
+                             {"t_ns": t, "u_px": one, "v_px": one, "mass": one, "found": np.ones(3, bool),
+                              "window_u_px": one, "window_v_px": one, "window_half_px": one})
+    mk, bk = _string_key(ch.MODE_BATCH, "thresholds_version"), _string_key(ch.BLOB_BATCH, "camera")
+    for name, topic, schema, data in [
+            ("utf8_mode", ch.CONTROLLER_MODE, ch.MODE_BATCH, bytes([mk, 1, 0xFF]) + mode),
+            ("utf8_blob", ch.LEFT_BLOBS, ch.BLOB_BATCH, bytes([bk, 2, 0xC3, 0x28]) + blob),
+            ("string_twice", ch.CONTROLLER_MODE, ch.MODE_BATCH, mode + bytes([mk, 2]) + b"v2")]:
+        rec = synth(bad / f"{name}.mcap", seed=8, chunk_size=1 << 14, close=False)
+        rec._write(topic, schema, int(t[0]), data, 3)
+        rec.episode_end(0, 4_000_000_000, "success", 1.0)
+        rec.close()
+
+
+def _rewrite(src: pathlib.Path, dst: pathlib.Path, topics: set[str], from_ns: int) -> None:
+    """Copy a recording with the mcap writer, each of ``topics`` on two channel ids: from
+    log time ``from_ns`` on (the second id registered then) its messages alternate between
+    them (valid MCAP; the dpp recorder writes one id a topic)."""
+    from mcap.reader import make_reader
+    from mcap.writer import CompressionType, Writer
+
+    with open(src, "rb") as f:
+        r = make_reader(f)
+        header, meta = r.get_header(), list(r.iter_metadata())
+        msgs = list(r.iter_messages(log_time_order=False))
+    with open(dst, "wb") as out:
+        w = Writer(out, chunk_size=1 << 14, compression=CompressionType.ZSTD)
+        w.start(header.profile, header.library)
+        for m in meta:
+            w.add_metadata(m.name, m.metadata)
+        sids, cids, second, k = {}, {}, {}, 0
+        for schema, channel, message in msgs:
+            if schema.id not in sids:
+                sids[schema.id] = w.register_schema(schema.name, schema.encoding, schema.data)
+            if channel.id not in cids:
+                cids[channel.id] = w.register_channel(channel.topic, channel.message_encoding, sids[schema.id],
+                                                      channel.metadata)
+            cid = cids[channel.id]
+            if channel.topic in topics and message.log_time >= from_ns:
+                if channel.id not in second:
+                    second[channel.id] = w.register_channel(channel.topic, channel.message_encoding, sids[schema.id],
+                                                            channel.metadata)
+                k += 1
+                cid = second[channel.id] if k % 2 else cid
+            w.add_message(cid, message.log_time, message.data, message.publish_time, message.sequence)
+        w.finish()
 
 
 def _ingest(files: list[str], out: pathlib.Path, compiled: bool, monkeypatch) -> tuple[dict, dict]:
@@ -115,6 +185,11 @@ def test_compiled_chunks_give_the_same_dataset(recordings, tmp_path, monkeypatch
     assert any("NaN/inf" in w for w in slow_files["nan_backwards.mcap"][3])
     assert status["odd_layout.mcap"] == "ingested" and slow_files["odd_layout.mcap"][1]["modes"] > 3
     assert any(v[1].get("behaviours") for v in slow_files.values())  # the deployment run's behaviours table
+    for name in ("utf8_mode.mcap", "utf8_blob.mcap"):  # a string field twice, the first copy not UTF-8
+        assert status[name] == "partial" and any("UTF-8" in e for e in slow_files[name][2]), slow_files[name]
+    assert status["string_twice.mcap"] == "ingested"
+    for name in ("two_ids.mcap", "two_ids_late.mcap"):  # a topic on two channel ids
+        assert status[name] == "ingested" and slow_files[name][1]["frames"] > 100
     if flush_rows == 97:
         import pyarrow.parquet as pq
 
@@ -122,47 +197,128 @@ def test_compiled_chunks_give_the_same_dataset(recordings, tmp_path, monkeypatch
         assert max(groups) >= 3
 
 
-def _batches(path: str) -> list[tuple[str, bytes]]:
-    return [(name, data) for name, data in _wire_items(path) if name in BATCH_COLUMNS or name in EVENTS]
+_TOPICS = {ch.OBSERVER_STATE: ch.BALL_STATE_BATCH, ch.CONTROLLER_MODE: ch.MODE_BATCH, ch.LEFT_BLOBS: ch.BLOB_BATCH,
+           ch.ROBOT_JOINTS: ch.JOINT_BATCH, ch.CONTROL_INPUT: ch.CONTROL_INPUT_BATCH, ch.MIC_IMPACTS: ch.IMPACT,
+           ch.TRUTH_POKES: ch.POKE, ch.CONTROLLER_BEHAVIOUR: ch.MODE_BATCH}
+_VMAX = 3  # the behaviour index bound of the behaviour messages below (the run's names: 4)
 
 
-def _python(name: str, data: bytes):
-    """fast_decode_batch plus the column-length check of ingest.recording.decoding.decode."""
-    got = fast_decode_batch(name, data)
-    if got is None:
+def _fields(schema: str, data: bytes) -> list[tuple[int, int, int]]:
+    """(key, start, end) of each field of a message ``fast_decode_batch`` accepted (so: one-
+    byte keys, lengths that fit); the test's own walk of the wire format."""
+    from ingest.recording.fastdecode import layout
+
+    out, pos = [], 0
+    keys = layout(schema).by_key
+    while pos < len(data):
+        key, start = data[pos], pos
+        assert key in keys
+        pos += 1
+        wt = key & 7
+        if wt in (0, 2):
+            v, shift = 0, 0
+            while True:
+                v |= (data[pos] & 0x7F) << shift
+                shift += 7
+                pos += 1
+                if data[pos - 1] < 0x80:
+                    break
+            pos += v if wt == 2 else 0
+        else:
+            pos += 8 if wt == 1 else 4
+        out.append((key, start, pos))
+    return out
+
+
+def _python(schema: str, topic: str, data: bytes):
+    """What the Python path makes of one message: ingest.recording.decoding.decode (the
+    canonical decoder, the general one as fallback, the column checks) and the extractor's
+    behaviour-index check; None where it refuses (Undecodable)."""
+    from ingest.recording.decoding import Undecodable, decode, register
+
+    try:
+        item = decode(register(topic, schema, "protobuf", {}), data, 0)
+    except Undecodable:
         return None
-    n = got[1]["t_ns"].size if name in BATCH_COLUMNS else 0
-    if name in BATCH_COLUMNS and any(got[1][c].size != (6 * n if c == "var_diag" else n) for c in BATCH_COLUMNS[name]):
+    cols = item.cols or {}
+    if topic == ch.CONTROLLER_BEHAVIOUR and cols["mode"].size and int(cols["mode"].max()) > _VMAX:
         return None
-    return got
+    return item.value, cols
+
+
+def _canonical(schema: str, data: bytes) -> bool:
+    """In the layout the kernel takes: fast_decode_batch reads it and no string field twice."""
+    from ingest.recording.fastdecode import layout
+
+    if fast_decode_batch(schema, data) is None:
+        return False
+    strings = [k for k, (_name, kind) in layout(schema).by_key.items() if kind == _S_STRING]
+    keys = [k for k, _a, _b in _fields(schema, data)]
+    return all(keys.count(k) <= 1 for k in strings)
+
+
+def _mutate(schema: str, data: bytes, rng) -> bytes:
+    """A structural or byte mutation of a canonical message: bytes replaced, a cut, a slice
+    copied elsewhere, a field copied (a column, scalar or string twice), a field removed, a
+    string field with random bytes (often not UTF-8) put in front."""
+    from ingest.recording.fastdecode import layout
+
+    raw = bytearray(data)
+    fields = _fields(schema, data)
+    op = int(rng.integers(0, 6))
+    if op == 0 or not fields:
+        for _ in range(int(rng.integers(1, 4))):
+            i = int(rng.integers(0, max(len(raw), 1)))
+            if raw:
+                raw[i] = int(rng.integers(0, 256)) if rng.random() < 0.7 else raw[i] ^ 0x80
+    elif op == 1:
+        raw = raw[: int(rng.integers(0, len(raw) + 1))]
+    elif op == 2:
+        a = int(rng.integers(0, len(raw)))
+        b = int(rng.integers(a, min(len(raw), a + 12) + 1))
+        i = int(rng.integers(0, len(raw) + 1))
+        raw[i:i] = raw[a:b]
+    elif op in (3, 4):
+        _k, a, b = fields[int(rng.integers(0, len(fields)))]
+        piece = raw[a:b]
+        if op == 4:
+            del raw[a:b]
+        else:
+            at = [f[1] for f in fields] + [len(raw)]
+            i = at[int(rng.integers(0, len(at)))]
+            raw[i:i] = piece
+    else:
+        strings = [k for k, (_name, kind) in layout(schema).by_key.items() if kind == _S_STRING]
+        if strings:
+            n = int(rng.integers(0, 4))
+            raw[0:0] = bytes([strings[int(rng.integers(0, len(strings)))], n]) + rng.integers(0, 256, n, np.uint8).tobytes()
+    return bytes(raw)
 
 
 def test_kernel_refuses_what_python_refuses_and_agrees_on_the_rest(recordings):
-    found = _batches(recordings[1])
-    msgs = found[:60] + [m for m in found if m[0] in EVENTS][:30] + _batches(recordings[-1])[:20]
-    assert {name for name, _ in msgs} >= {ch.BALL_STATE_BATCH, ch.MODE_BATCH, ch.BLOB_BATCH, ch.JOINT_BATCH} | EVENTS
+    msgs = []
+    for path, topics in [(recordings[1], _TOPICS), (next(r for r in recordings if "ferry" in r), _TOPICS),
+                         (next(r for r in recordings if r.endswith("odd_layout.mcap")), [ch.LEFT_BLOBS])]:
+        for topic in topics:
+            msgs += [(_TOPICS[topic], topic, p) for p in _payloads(path, topic)[:12]]
+    assert {t for _s, t, _p in msgs} == set(_TOPICS)
     rng = np.random.default_rng(13)
     dec = ChunkDecoder()
-    refused = agreed = 0
-    for trial in range(800):
-        name, data = msgs[trial % len(msgs)]
-        raw = bytearray(data)
-        if trial >= len(msgs):  # first every message as recorded, then mutated
-            for _ in range(rng.integers(1, 4)):
-                i = int(rng.integers(0, len(raw)))
-                raw[i] = int(rng.integers(0, 256)) if rng.random() < 0.7 else raw[i] ^ 0x80
-            if rng.random() < 0.2:
-                raw = raw[: int(rng.integers(0, len(raw)))]
-        buf = b"\x00" * 5 + bytes(raw)  # at an offset, as inside a chunk
-        counts = {c: 6 if c == "var_diag" else 1 for c in BATCH_COLUMNS.get(name, ())}
-        g = dec.group((name,), name, counts, {})
+    verdicts = {"refused": 0, "agreed": 0, "not canonical": 0}
+    for trial in range(3000):
+        schema, topic, data = msgs[trial % len(msgs)]
+        raw = data if trial < len(msgs) else _mutate(schema, data, rng)  # first every message as recorded
+        buf = b"\x00" * 5 + raw  # at an offset, as inside a chunk
+        counts = {c: 6 if c == "var_diag" else 1 for c in BATCH_COLUMNS.get(schema, ())}
+        vmax = {"mode": _VMAX} if topic == ch.CONTROLLER_BEHAVIOUR else {}
+        g = dec.group((topic,), schema, counts, vmax)
         part = dec.decode(np.frombuffer(buf, np.uint8), np.array([5]), np.array([len(raw)]), np.array([g]))
-        want = _python(name, bytes(raw))
-        if want is None:
-            assert part is None, (trial, name)
-            refused += 1
+        want = _python(schema, topic, raw)
+        if want is None or not _canonical(schema, raw):
+            assert part is None, (trial, topic, raw)  # refused: the Python path decodes it or says why not
+            verdicts["refused" if want is None else "not canonical"] += 1
             continue
-        assert part is not None, (trial, name)
+        assert part is not None, (trial, topic)
         got = dec.gather([part])[g]
         scalars, cols = want
         for k, v in scalars.items():
@@ -171,8 +327,8 @@ def test_kernel_refuses_what_python_refuses_and_agrees_on_the_rest(recordings):
             assert type(x) is type(v) and (x == v or (x != x and v != v)), (trial, k)
         for k, v in cols.items():
             assert got.columns[k].dtype == v.dtype and np.array_equal(got.columns[k], v, equal_nan=v.dtype.kind == "f")
-        agreed += 1
-    assert refused > 50 and agreed > 100
+        verdicts["agreed"] += 1
+    assert min(verdicts.values()) > 100, verdicts
 
 
 def _payloads(path: str, topic: str) -> list[bytes]:

@@ -9,15 +9,16 @@ gives every result and every error message exactly as before:
   of a chunk holding nothing but message records that fit (status NOT_PLAIN for a chunk
   with any other record, a malformed record or a log time >= 2**63);
 - ``decode_batches(b, offs, sizes, grp, kind_tab, slot_tab, item_tab, count_tab, vmax_tab)``:
-  the messages at
-  ``b[offs[i]:offs[i] + sizes[i]]``, each of the message layout ``grp[i]``, in the
-  canonical encoding ``ingest.recording.fastdecode.fast_decode_batch`` reads (one-byte
-  keys, each packed column once, one-byte uint32 values): raw scalar values, string and
-  column (start, length) in the chunk, and every column of every layout concatenated
-  over its messages in one byte buffer. Status BAD_MESSAGE (with the message's index)
-  where ``fast_decode_batch`` would return None, where a column does not hold
-  ``count_tab[g, slot]`` values per sample (samples: the values of column slot 0, the
-  times), or where a uint32 column holds a value above ``vmax_tab[g, slot]``;
+  the messages at ``b[offs[i]:offs[i] + sizes[i]]``, each of the message layout ``grp[i]``,
+  in the canonical encoding ``ingest.recording.fastdecode.fast_decode_batch`` reads
+  (one-byte keys, each packed column once, one-byte uint32 values) with each string field
+  once: raw scalar values, string and column (start, length) in the chunk, and every
+  column of every layout concatenated over its messages in one byte buffer. Status
+  BAD_MESSAGE (with the message's index) where ``fast_decode_batch`` would return None,
+  where a string field occurs twice (Python checks every copy is UTF-8; the kernel would
+  see only the last), where a column does not hold ``count_tab[g, slot]`` values per
+  sample (samples: the values of column slot 0, the times), or where a uint32 column
+  holds a value above ``vmax_tab[g, slot]``;
 - ``paddle_poses(b, offs, sizes, frames)``: the poses of a chunk's paddle transforms in the
   recorder's layout (for ``ingest.recording.fastdecode.paddle_poses``);
 - ``ends_with(b, offs, ends, row, tails, lens)``: which payloads end with their channel's known
@@ -129,11 +130,13 @@ def decode_batches(b, offs, sizes, grp, kind_tab, slot_tab, item_tab, count_tab,
                 stop = pos + ln
                 if stop > end:
                     return BAD_MESSAGE, i, scal, plen, np.zeros(0, np.uint8), np.zeros(n_g * n_f + 1, np.int64)
+                if (seen >> slot) & 1:  # a column or string twice: Python decodes (and checks) each copy
+                    return BAD_MESSAGE, i, scal, plen, np.zeros(0, np.uint8), np.zeros(n_g * n_f + 1, np.int64)
+                seen |= 1 << slot
                 if kind != S_STRING:
-                    if ln % item_tab[g, slot] != 0 or (seen >> slot) & 1:
+                    if ln % item_tab[g, slot] != 0:
                         return BAD_MESSAGE, i, scal, plen, np.zeros(0, np.uint8), \
                             np.zeros(n_g * n_f + 1, np.int64)
-                    seen |= 1 << slot
                     if kind == P_U32:
                         for k in range(pos, stop):
                             if b[k] >= 0x80 or b[k] > vmax_tab[g, slot]:
