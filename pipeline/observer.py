@@ -42,7 +42,14 @@ Poke detection (a setting, ``poke_gate``, off by default): a poke of 0.6 m/s mov
 (accel sigma 0.3 m/s^2) takes in the jump slowly. With it on, in flight, two consecutive
 measurements whose innovations both exceed ``poke_gate`` (chi-square) and point within 60
 degrees of each other are a velocity jump now: the second is applied with the velocity
-widened (as when the gate fails twice), without waiting for the gate to fail.
+widened (as when the gate fails twice, by at most as much: ``POKE_VEL_CAP_MPS``), without
+waiting for the gate to fail. Both must pass the innovation gate: a measurement off the
+flight model goes to the hold rule above, however large (so a gross misdetection after a
+merely noisy frame is dropped as before). With noise at meas_sigma the pair test fires on
+ordinary noise at about 60 Hz x P(chi2_3 > gate)^2 x P(within 60 degrees) per second of
+flight (the README gives the rate measured per gate, ``benchmarks/poke_false_rate.py``);
+the caller keeps it quiet near a predicted impact and just after a contact release
+(``pipeline.observer_deliver``).
 
 State lives in a numpy record (``OBSERVER_DTYPE``) so the compiled simulator can carry it.
 
@@ -70,9 +77,10 @@ REINIT_VEL_SIGMA = 1.0   # m/s added to the velocity std when the gate fails
 REINIT_LAG_S = 1.0 / 60.0  # ... as if the unmodelled jump happened one frame earlier
 POKE_WINDOW_S = 1.5 / 60.0  # poke detection: the two measurements are consecutive frames
 POKE_COS = 0.5            # ... and their innovations within 60 degrees of each other
+POKE_VEL_CAP_MPS = REINIT_VEL_SIGMA  # the widening of a poke at most that of a doubly failed gate
 
 __all__ = ["IMPACT_BLADE", "IMPACT_MIC", "INNOVATION_GATE", "MIC_REPLACES_S", "OBSERVER_DTYPE", "REINIT_LAG_S",
-           "POKE_COS", "POKE_WINDOW_S", "REINIT_VEL_SIGMA", "blade_constraint", "contact_release", "impact_reset", "new_observer", "predict", "predict_into",
+           "POKE_COS", "POKE_VEL_CAP_MPS", "POKE_WINDOW_S", "REINIT_VEL_SIGMA", "blade_constraint", "contact_release", "impact_reset", "new_observer", "predict", "predict_into",
            "propagate_cov", "start_track", "update_position", "variances"]
 
 
@@ -132,7 +140,8 @@ def _kalman(ob, t_k: float, X, meas_sigma: float, accel_sigma: float, g: float,
     and the paddle with it). If it fails too, the model broke (an impact the microphone
     missed, a poke): the held one is applied with the velocity widened, then the new one.
     A held measurement goes stale when an impact is applied after it. With poke detection
-    (poke_gate > 0) a measurement confirming a velocity jump is applied widened at once."""
+    (poke_gate > 0) a measurement inside the gate confirming a velocity jump is applied
+    widened at once."""
     d2 = _gate_d2(ob, t_k, X, meas_sigma, accel_sigma, g)
     if d2 < 0.0:
         return False
@@ -146,11 +155,7 @@ def _kalman(ob, t_k: float, X, meas_sigma: float, accel_sigma: float, g: float,
         else:
             _apply(ob, t_k, X, meas_sigma, accel_sigma, g, valid_vel_sigma, 0.0, 0.0)
         return True
-    if poke_gate > 0.0 and ob.gate_held == 0:
-        sv, lag = _poked(ob, t_k, X, d2, poke_gate, g)
-        if sv > 0.0:
-            _apply(ob, t_k, X, meas_sigma, accel_sigma, g, valid_vel_sigma, sv, lag)
-            return True
+    ob.pk_held = 0   # a measurement off the flight model is neither half of a poke (the hold rule decides)
     if ob.gate_held == 1 and ob.gate_imp == ob.n_impacts and ob.gate_t < t_k:
         ob.gate_held = 0
         if _gate_d2(ob, ob.gate_t, ob.gate_X, meas_sigma, accel_sigma, g) >= 0.0:
@@ -177,9 +182,11 @@ def _poked(ob, t_k: float, X, d2: float, poke_gate: float, g: float) -> tuple[fl
     """Poke detection for the measurement X at t_k [s] of squared innovation d2: a jump when
     it and the one before (consecutive frames, no impact between) both exceed poke_gate in
     flight with innovations within 60 degrees; else this one is remembered when it exceeds.
-    Returns the widening for _apply: (velocity sigma [m/s], lag [s]) of a jump one frame
-    before the first of the two, as large as this innovation demands (|innovation| / lag),
-    or (0, 0): no jump."""
+    Only measurements inside the innovation gate come here (_kalman): one off the flight
+    model goes to the hold rule and forgets the one remembered. Returns the widening for
+    _apply: (velocity sigma [m/s], lag [s]) of a jump one frame before the first of the two,
+    as large as this innovation demands (|innovation| / lag) up to POKE_VEL_CAP_MPS, or
+    (0, 0): no jump."""
     if ob.contact == 1 or d2 <= poke_gate:
         ob.pk_held = 0
         return 0.0, 0.0
@@ -192,7 +199,7 @@ def _poked(ob, t_k: float, X, d2: float, poke_gate: float, g: float) -> tuple[fl
             ob.pk_held = 0
             ob.n_pokes += 1
             lag = t_k - ob.pk_t + REINIT_LAG_S
-            return na / lag, lag
+            return min(na / lag, POKE_VEL_CAP_MPS), lag
     ob.pk_held = 1
     ob.pk_innov[:] = innov
     ob.pk_t = t_k

@@ -10,12 +10,19 @@ camera position X delivered while in contact, captured at t_k after the contact 
 turned into its height h = n(t_k) . X - r above the blade as measured at t_k (the joints at
 the capture time, so the blade's own motion is not taken for the ball's). When the mean of
 the last ``frames`` heights exceeds ``sigmas`` x meas_sigma / sqrt(frames) (a one-sided test
-of "the ball is on the blade" at ``sigmas`` standard errors of that mean), the estimate is
-released: its height and its speed along the normal at t_k are the least-squares line
+of "the ball is on the blade" at ``sigmas`` standard errors of that mean) and the heights'
+least-squares slope is not negative (a ball measured above the blade but coming down lands again
+before a release helps, and a false release with a falling fit is what crossed the blade at
+once and made a phantom bounce), the estimate is released: its height and its speed along the normal at t_k are the least-squares line
 through those heights after taking out the fall g n_z tau^2 / 2 (a ballistic hop relative
 to a blade that does not accelerate), its in-plane state is the contact estimate's, the
 covariance is widened along the normal by the fit's variances, and it is in flight from
 t_k (the blade constraint puts it back when its prediction comes down through the blade).
+
+The test runs at every frame, so on a ball truly at rest with height noise meas_sigma it
+fires falsely at about 60 Hz x Phi(-sigmas) / 2 (half the false means have a falling slope);
+``frames`` >= 3, because over 2 frames the slope is a difference 1/60 s apart with an
+sd of about 1 m/s (0.5 m/s over 3, 0.32 over 4), which a false release hands to the estimate.
 
 Off (``sigmas`` = 0, the default of ``pipeline.params.Observer.contact_release_sigmas``)
 nothing here runs and the observer is exactly as before. Units: metres, seconds.
@@ -79,6 +86,14 @@ def contact_release(ob, t_k: float, X, q, r: float, g: float, meas_sigma: float,
         stt += (tau - tm) * (tau - tm)
         sty += (tau - tm) * (y - ym)
     b = sty / stt if stt > 0.0 else 0.0
+    # the measured heights' own least-squares slope (the hop's speed at the frames' mean
+    # time): negative, the ball is above the blade but coming down and lands before a
+    # release would help
+    sth = 0.0
+    for i in range(m):
+        sth += (ob.rel_t[i] - t_k - tm) * (ob.rel_h[i] - mean)
+    if sth < 0.0:
+        return False
     a = ym - b * tm
     s2 = meas_sigma * meas_sigma
     var_b = s2 / stt if stt > 0.0 else 0.0
@@ -113,4 +128,5 @@ def contact_release(ob, t_k: float, X, q, r: float, g: float, meas_sigma: float,
     ob.n_updates += 1
     ob.t_meas = max(ob.t_meas, t_k)
     ob.n_released += 1
+    ob.release_t = t_k
     return True

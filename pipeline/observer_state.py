@@ -51,6 +51,7 @@ OBSERVER_DTYPE = np.dtype([
     ("rel_h", "f8", (8,)), ("rel_t", "f8", (8,)),  # [m], [s], newest first (RELEASE_RING)
     ("rel_n", "i8"),        # heights kept
     ("n_released", "i8"),   # releases made
+    ("release_t", "f8"),    # capture time of the measurement that made the last one [s]
     # poke detection (pipeline.observer; off by default): the last measurement whose
     # innovation exceeded the poke gate in flight, its time and n_impacts then
     ("pk_innov", "f8", (3,)), ("pk_t", "f8"),

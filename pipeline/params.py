@@ -110,13 +110,17 @@ class Observer(NamedTuple):
     contact_exit_gap_m: float = 0.03
     # the contact release (pipeline.observer_release): let go of the blade constraint when the
     # mean measured height of the last contact_release_frames frames above the blade exceeds
-    # contact_release_sigmas x meas_sigma_m / sqrt(frames). 0: off (the observer as before;
-    # left out of the recorded config at 0, so recordings without it are as before)
+    # contact_release_sigmas x meas_sigma_m / sqrt(frames) and their fitted slope is not
+    # negative (frames 3-8). 0: off (the observer as before; left out of the recorded config
+    # at 0, so recordings without it are as before)
     contact_release_sigmas: float = 0.0
     contact_release_frames: float = 3.0
     # poke detection (pipeline.observer): in flight, two consecutive measurements whose
-    # innovations both exceed this chi-square (3 dof) and point the same way are a velocity
-    # jump: the second is applied with the velocity widened, as a doubly failed gate is.
+    # innovations both exceed this chi-square (3 dof; both inside the innovation gate) and
+    # point the same way are a velocity jump: the second is applied with the velocity
+    # widened, as a doubly failed gate is (at most as much); quiet near a predicted impact
+    # and after a release (pipeline.observer_deliver). With noise at meas_sigma_m it fires
+    # falsely at about 15 x P(chi2_3 > gate)^2 per second of flight (README "Poke detection").
     # 0: off (the observer as before; left out of the recorded config at 0)
     poke_gate: float = 0.0
     impact_vel_sigma_mps: float = 0.05
@@ -211,7 +215,7 @@ _RANGES: dict[str, dict[str, tuple[float, float]]] = {
     "observer": {"window_half_px": (2, 200), "threshold_dn": (1, 254), "meas_sigma_m": (1e-5, 1),
                  "accel_sigma_mps2": (0, 100), "contact_accel_sigma_mps2": (0, 100),
                  "contact_exit_gap_m": (0, 1), "contact_release_sigmas": (0, 100),
-                 "contact_release_frames": (2, 8), "poke_gate": (0, 16.3), "impact_vel_sigma_mps": (0, 10), "lost_after_frames": (1, 1000)},
+                 "contact_release_frames": (3, 8), "poke_gate": (0, 16.3), "impact_vel_sigma_mps": (0, 10), "lost_after_frames": (1, 1000)},
     "throw": {"radius_m": (0, 1), "height_min_m": (0.0, 5), "height_max_m": (0.0, 5), "hspeed_max_mps": (0, 10),
               "vz_min_mps": (-10, 10), "vz_max_mps": (-10, 10)},
     "episode": {"timeout_s": (0.1, 3600), "success_radius_m": (0, 1), "success_speed_mps": (0, 1),

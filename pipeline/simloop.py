@@ -35,16 +35,16 @@ from numba import njit
 
 from .borrowed import borrowed
 from .controller import control_step
-from .observer import blade_constraint, contact_release, impact_reset, predict, predict_into, start_track, update_position, variances
+from .observer import blade_constraint, predict, predict_into, variances
+from .observer_deliver import JOINT_COLS, JOINT_HISTORY, deliver_measurement, hear_impact, remember_tick
 from .outcomes import NONE
-from .physics import servo_into, servo_state
+from .physics import servo_into
 from .robot import blade_normal_xyz
 from .segments import C_CTRL, C_JOINT, C_MIC, C_MODE, C_OBS, C_PADDLE, C_POKE, push, room
 from .simend import check_obstacles, check_outcome
 from .simtick import (MIC_LATENCY_S, MIC_QUEUE, MOTION_DTYPE, PEND_QUEUE, Q_MIC, Q_REF, Q_ROWS, Q_START, QD_MIC,
                       QD_REF, QD_START, TICK_ROWS, ball_over_tick, frames_in_tick, queue_mic)
 
-JOINT_HISTORY = 32  # servo ticks of joint motion kept for the microphone (>> its 2 ms latency)
 JOINT_EVERY = 5     # joints logged every 5 servo ticks (200 Hz at 1 kHz)
 PADDLE_RATE_NO_FRAMES_HZ = 10.0
 
@@ -65,8 +65,8 @@ STATE_DTYPE = np.dtype([
     ("hold_start", "f8"),
     ("outcome", "i8"), ("t_end", "f8"), ("time_to_rest", "f8"),
     ("win", "f8", (2, 2)),     # last window centre per camera [px]
-    # ring of the last ticks' servo motion (_remember_tick): t, q (3,), qd (3,), qr (3,), qdr (3,)
-    ("joint_hist", "f8", (JOINT_HISTORY, 13)),
+    # ring of the last ticks' servo motion (pipeline.observer_deliver.remember_tick)
+    ("joint_hist", "f8", (JOINT_HISTORY, JOINT_COLS)),
     ("obstacle", "i8"),        # row of the workspace box of a hit_obstacle / paddle_collision end, else -1
     ("obstacle_t", "f8"), ("obstacle_p", "f8", (3,)),  # time [s] and ball centre [m] of that touch
 ])
@@ -176,7 +176,7 @@ def advance(st, obr, ctl, scr, t_stop: float, par, law, rig, lg, frames, rng) ->
                  logs.modes, logs.paddle, W, Q, est)
         Q[Q_START][:] = s.q
         Q[QD_START][:] = s.qd
-        _remember_tick(s.joint_hist, s.tick, t, Q[Q_START], Q[QD_START], Q[Q_REF], Q[QD_REF])
+        remember_tick(s.joint_hist, s.tick, t, Q[Q_START], Q[QD_START], Q[Q_REF], Q[QD_REF])
         n_rows = ball_over_tick(s, t, phys, robot, par.mic, boxes, rig.cup, counts, logs.impacts, logs.mic, rng, W, Q,
                                 rows)
         if s.frame_k * frame_dt < t + dt - 1e-12:  # a frame falls in this tick
@@ -202,14 +202,8 @@ def _sense(s, ob, t: float, phys, robot, obsp, latency: float, mic, perfect: boo
     k = 0
     while k < s.n_mic:
         if s.mic_deliver[k] <= t + 1e-12:
-            if not perfect:
-                # the paddle as it was at the microphone's impact time (the joint history)
-                qm[:] = s.q
-                qdm[:] = s.qd
-                _joints_at(s.joint_hist, s.tick, s.mic_t[k], dt, wn, qm, qdm)
-                impact_reset(ob, s.mic_t[k], qm, qdm, phys.gravity_mps2, phys.ball_radius_m, phys.restitution,
-                             phys.rest_speed_mps, 0.03, robot.blade_s_min_m, robot.blade_s_max_m,
-                             robot.blade_half_width_m, obsp.impact_vel_sigma_mps, obsp.accel_sigma_mps2)
+            if not perfect:  # the paddle as it was at the microphone's impact time (the joint history)
+                hear_impact(ob, s.mic_t[k], s.joint_hist, s.tick, dt, wn, s.q, s.qd, phys, robot, obsp, qm, qdm)
             for j in range(k + 1, s.n_mic):
                 s.mic_t[j - 1] = s.mic_t[j]
                 s.mic_deliver[j - 1] = s.mic_deliver[j]
@@ -227,32 +221,18 @@ def _sense(s, ob, t: float, phys, robot, obsp, latency: float, mic, perfect: boo
 
 @njit(cache=True, inline="always")
 def _deliver(s, ob, t: float, latency: float, phys, obsp, counts, obs_log, dt: float, wn: float, qk, qdk) -> None:
-    """Apply measurements whose latency [s] has elapsed by time t [s]; log the posterior.
-    With the contact release on (obsp.contact_release_sigmas > 0) a measurement delivered
-    while the estimate is in contact is tested first, with the blade as measured at its
-    capture time (the joint history; qk, qdk (3,): scratch, the servo dt [s] and
-    bandwidth wn [rad/s]); a release uses it up."""
+    """Deliver the measurements whose latency [s] has elapsed by time t [s]
+    (pipeline.observer_deliver.deliver_measurement, the joint history for the blade at their
+    capture times; qk, qdk (3,): scratch, dt the servo period [s], wn its bandwidth [rad/s]);
+    log the posterior."""
     g = phys.gravity_mps2
     i = 0
     while i < s.n_pend:
         tk = s.pend_t[i]
         if tk + latency > t + 1e-12:
             break
-        if s.pend_ok[i] == 1:
-            X = s.pend_X[i].copy()
-            if ob.tracking == 0:
-                start_track(ob, tk, X, obsp.meas_sigma_m, 2.0)
-            elif obsp.contact_release_sigmas > 0.0 and _released(s, ob, tk, X, phys, obsp, dt, wn, qk, qdk):
-                pass
-            else:
-                update_position(ob, tk, X, obsp.meas_sigma_m,
-                                obsp.contact_accel_sigma_mps2 if ob.contact == 1 else obsp.accel_sigma_mps2, g, 0.15,
-                                obsp.poke_gate)
-        else:
-            ob.misses += 1
-            if ob.misses >= obsp.lost_after_frames:
-                ob.tracking = 0
-                ob.valid = 0
+        deliver_measurement(ob, tk, s.pend_X[i].copy(), s.pend_ok[i] == 1, s.joint_hist, s.tick, dt, wn, s.q, s.qd,
+                            phys.ball_radius_m, g, obsp, qk, qdk)
         if ob.tracking == 1:
             o = push(obs_log, counts, C_OBS)
             b = predict(ob, tk, g)
@@ -269,18 +249,6 @@ def _deliver(s, ob, t: float, latency: float, phys, obsp, counts, obs_log, dt: f
             s.pend_X[j - i] = s.pend_X[j]
             s.pend_ok[j - i] = s.pend_ok[j]
         s.n_pend -= i
-
-
-@njit(cache=True)
-def _released(s, ob, tk: float, X, phys, obsp, dt: float, wn: float, qk, qdk) -> bool:
-    """The contact release's test of the measurement X captured at tk [s] (_deliver)."""
-    if ob.contact == 1:
-        qk[:] = s.q
-        qdk[:] = s.qd
-        _joints_at(s.joint_hist, s.tick, tk, dt, wn, qk, qdk)
-    return contact_release(ob, tk, X, qk, phys.ball_radius_m, phys.gravity_mps2, obsp.meas_sigma_m,
-                           obsp.contact_accel_sigma_mps2, obsp.contact_release_sigmas,
-                           int(obsp.contact_release_frames))
 
 
 @njit(cache=True, inline="always")
@@ -404,31 +372,3 @@ def _servo_end(s, robot, counts, joint_log, Q) -> None:
         jr.q_rad[:] = s.q
         jr.qd_ref_radps[:] = qdr
         jr.qd_radps[:] = s.qd
-
-
-@njit(cache=True, inline="always")
-def _remember_tick(hist, tick: int, t: float, q0, qd0, qr, qdr) -> None:
-    """Keep the servo motion of a tick (start time t [s], joints and reference) in the ring."""
-    row = hist[tick % hist.shape[0]]
-    row[0] = t
-    row[1:4] = q0
-    row[4:7] = qd0
-    row[7:10] = qr
-    row[10:13] = qdr
-
-
-@njit(cache=True)
-def _joints_at(hist, tick_now: int, t_m: float, dt: float, wn: float, q, qd) -> None:
-    """Joints (q, qd) at time t_m [s] from the servo motion of the tick holding it (the
-    newest finished tick for a time not yet reached, the oldest kept one for an older time;
-    q, qd left as they are before the first tick)."""
-    k = int(math.floor(t_m / dt + 1e-9))
-    newest = tick_now - 1
-    oldest = max(tick_now - hist.shape[0], 0)
-    if newest < 0:
-        return
-    k = min(max(k, oldest), newest)
-    row = hist[k % hist.shape[0]]
-    tau = max(t_m - row[0], 0.0)
-    for j in range(3):
-        q[j], qd[j] = servo_state(row[1 + j], row[4 + j], row[7 + j], row[10 + j], wn, tau)

@@ -3,10 +3,15 @@ it fires on a ball hopping over the blade and the estimate then shows the hop; o
 resting on the blade it fires at the false-alarm rate of its test (a per-frame test of the
 mean of the last frames against k sigmas: about 60 Hz x Phi(-k)), and where it has not fired
 the estimate is bit for bit the one without it; off by default, and then left out of the
-recorded config."""
+recorded config. The fault a review found (7f64acc): at 2.5 sigmas over 2 frames a resting
+ball was falsely released 0.37 times a second with a +-1 m/s slope, which made phantom
+bounces, switched palm to catch and once struck the resting ball 105 mm up; with the rig's
+setting (4 sigmas over 3 frames, a falling fit never released) 12 drops held for 12 s are
+not disturbed."""
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -26,9 +31,13 @@ DROP = np.array([0.6, 0.0, 0.12, 0.0, 0.0, 0.0])   # dropped 10 cm onto the goal
 POKE = np.array([[2.0, 0.0, 0.0, 0.9]])           # straight up at 0.9 m/s at 2 s: a 41 mm hop, 0.18 s
 
 
+RIG = Path(__file__).parent.parent / "fixtures" / "sim_contain.toml"
+RIG_OBS = config_from_toml(RIG.read_text(encoding="utf-8"), str(RIG)).observer
+
+
 def _run(sigmas: float, poke):
     cfg = dataclasses.replace(BASE, observer=BASE.observer._replace(contact_release_sigmas=sigmas,
-                                                                    contact_release_frames=2.0))
+                                                                    contact_release_frames=RIG_OBS.contact_release_frames))
     run = EpisodeRunner(cfg, CALIB, Thresholds(), np.random.default_rng(3), initial=DROP, poke_schedule=poke)
     segs = list(run.segments())
     return run, concat(segs, "truth"), concat(segs, "observer")
@@ -49,7 +58,7 @@ def _heights(truth, est):
 
 def test_release_fires_on_a_hop_and_the_estimate_shows_it():
     run_off, truth_off, est_off = _run(0.0, POKE)
-    run_on, truth_on, est_on = _run(2.5, POKE)
+    run_on, truth_on, est_on = _run(RIG_OBS.contact_release_sigmas, POKE)
     assert run_off.ob[0]["n_released"] == 0
     assert run_on.ob[0]["n_released"] >= 1
     for truth, est in ((truth_off, est_off), (truth_on, est_on)):
@@ -66,7 +75,9 @@ def test_release_fires_on_a_hop_and_the_estimate_shows_it():
     e_on, _ = err(truth_on, est_on)
     assert np.max(h_off[:5, 1]) < 0.01       # without the release the estimate stays on the blade
     assert e_off > 0.02
-    assert e_on < 0.01                        # with it, the estimate follows the hop
+    # with it, the estimate follows the hop (14 mm RMS at the rig's 3.5 sigmas over 3 frames;
+    # 2.5 over 2 followed it within 1 cm, but fired falsely on resting balls 0.37 times a second)
+    assert e_on < 0.015 and e_on < e_off / 2, (e_on, e_off)
 
 
 def _rest_runs(sigmas: float, frames: float, seed: int):
@@ -82,16 +93,15 @@ def _rest_runs(sigmas: float, frames: float, seed: int):
 
 def test_on_a_resting_ball_it_fires_at_its_tests_false_alarm_rate_and_changes_nothing_where_it_does_not():
     """A ball palmed by about 1.1 s and at rest (by 1.5 s at the latest) to the 3 s timeout,
-    six noise seeds. At 2.5 sigmas over 2
-    frames the release fires at about its designed false-alarm rate (60 Hz x Phi(-2.5) =
-    0.37/s: it is a price of the setting, README "Contact release"), and a seed's estimate is
-    bit for bit the release-off one exactly when it never fired; at 4 sigmas over 4 frames
-    (designed 0.002/s) it never fires."""
+    twelve noise seeds. At 2.5 sigmas over 3 frames (looser than the rig's, so that it fires)
+    the release fires at about its designed false-alarm rate, 60 Hz x Phi(-2.5) / 2 = 0.19/s
+    (half the false means have falling heights, which are not released), and a seed's
+    estimate is bit for bit the release-off one exactly when it never fired."""
     from math import erfc, sqrt
 
     fired, rest_s = 0, 0.0
-    for seed in range(6):
-        (run_off, truth, est_off), (run_on, _t, est_on) = _rest_runs(2.5, 2.0, seed)
+    for seed in range(12):
+        (run_off, truth, est_off), (run_on, _t, est_on) = _rest_runs(2.5, 3.0, seed)
         after = truth["t_s"] > 1.5
         assert truth["contact"][after].all() and after.sum() > 80   # truly at rest from 1.5 s at the latest (60 Hz truth)
         rest_s += float(truth["t_s"][-1] - truth["t_s"][0]) * float(np.mean(truth["contact"]))
@@ -100,10 +110,8 @@ def test_on_a_resting_ball_it_fires_at_its_tests_false_alarm_rate_and_changes_no
         same = np.array_equal(est_on["pos_m"], est_off["pos_m"]) and np.array_equal(est_on["vel_mps"], est_off["vel_mps"])
         assert same == (n == 0), (seed, n)
         fired += n
-        (_r, _t, _e), (run4, _t4, _e4) = _rest_runs(4.0, 4.0, seed)
-        assert run4.ob[0]["n_released"] == 0, seed
-    expected = 60.0 * 0.5 * erfc(2.5 / sqrt(2.0)) * rest_s   # ~4 over ~11 s in contact
-    assert 1 <= fired <= 3 * expected, (fired, expected)
+    expected = 60.0 * 0.25 * erfc(2.5 / sqrt(2.0)) * rest_s   # ~4 over ~22 s in contact
+    assert expected / 4 <= fired <= 3 * expected, (fired, expected)
 
 
 def _resting_observer():
@@ -128,6 +136,7 @@ def test_release_counts_only_measurements_after_the_contact_began():
     assert obs.contact_release(ob, 0.6 + 1 / 60, high, q, 0.02, 9.81, 0.012, 0.3, 2.5, 2)
     assert ob.contact == 0 and ob.n_released == 1 and ob.t_f == pytest.approx(0.6 + 1 / 60)
     assert ob.x[2] == pytest.approx(0.07, abs=1e-9)   # the fit's height: both measurements at 5 cm
+    assert ob.release_t == pytest.approx(0.6 + 1 / 60)
     # off: nothing happens, nothing is kept
     arr = _resting_observer()
     assert not obs.contact_release(arr[0], 0.6, high, q, 0.02, 9.81, 0.012, 0.3, 0.0, 2)
@@ -137,9 +146,62 @@ def test_release_counts_only_measurements_after_the_contact_began():
 def test_off_by_default_and_left_out_of_the_recorded_config():
     assert SimConfig().observer.contact_release_sigmas == 0.0
     assert "contact_release_sigmas" not in SimConfig().to_dict()["observer"]
-    cfg = config_from_toml("[observer]\ncontact_release_sigmas = 2.5\ncontact_release_frames = 2\n")
-    assert cfg.to_dict()["observer"]["contact_release_frames"] == 2.0
+    cfg = config_from_toml("[observer]\ncontact_release_sigmas = 2.5\ncontact_release_frames = 3\n")
+    assert cfg.to_dict()["observer"]["contact_release_frames"] == 3.0
     with pytest.raises(ConfigError, match="contact_release_frames"):
         config_from_toml("[observer]\ncontact_release_frames = 2.5\n")
     with pytest.raises(ConfigError, match="contact_release_frames"):
         config_from_toml("[observer]\ncontact_release_frames = 9\n")
+    with pytest.raises(ConfigError, match="contact_release_frames"):   # 2 frames: a slope sd of 1 m/s
+        config_from_toml("[observer]\ncontact_release_frames = 2\n")
+    assert RIG_OBS.contact_release_sigmas == 4.0 and RIG_OBS.contact_release_frames == 3.0
+
+
+def test_a_falling_fit_is_not_released():
+    """Measured above the blade but coming down (60, 45, 30 mm: mean 45 mm, over 4 sigmas
+    of a 3-frame mean) is not released: it lands before a release helps, and a false release
+    with a falling fit crossed the blade at once (a phantom bounce; review of 7f64acc).
+    Rising heights with the same mean are released (before the fix both were)."""
+    q = np.zeros(3)
+    for hs, released in (((0.060, 0.045, 0.030), False), ((0.030, 0.045, 0.060), True)):
+        arr = _resting_observer()
+        ob = arr[0]
+        out = [obs.contact_release(ob, 0.6 + k / 60, np.array([0.6, 0.0, 0.02 + h]), q, 0.02, 9.81, 0.012, 0.3,
+                                   4.0, 3) for k, h in enumerate(hs)]
+        assert out == [False, False, released] and ob.contact == (0 if released else 1)
+
+
+def _held_drops(obsp, seeds, hold_s: float):
+    """Per seed (releases, mode switches after 1.5 s, highest true height above the blade
+    after 1.5 s [m], seconds at rest): a ball dropped 10 cm onto the goal under the default
+    deployment, closed loop, held to hold_s, the observer settings obsp."""
+    cfg = dataclasses.replace(BASE, observer=obsp)
+    cfg = dataclasses.replace(cfg, episode=cfg.episode._replace(success_hold_s=1e3, timeout_s=hold_s))
+    r = cfg.physics.ball_radius_m
+    out = []
+    for seed in seeds:
+        run = EpisodeRunner(cfg, CALIB, Thresholds(), np.random.default_rng(seed), initial=DROP)
+        segs = list(run.segments())
+        tr, md = concat(segs, "truth"), concat(segs, "modes")
+        late = tr["t_s"] > 1.5
+        h = np.array([blade_normal(*q) @ p - r for q, p in zip(tr["q_rad"][late], tr["pos_m"][late])])
+        rest = float(np.mean(tr["contact"][late]) * (tr["t_s"][-1] - 1.5))
+        out.append((int(run.ob[0]["n_released"]), int(np.sum(md["switched"][md["t_s"] > 1.5])), float(h.max()), rest))
+    return out
+
+
+def test_a_ball_held_on_the_palm_is_not_disturbed_by_the_rigs_observer():
+    """Review of 7f64acc, D1, the closed-loop check: 12 drops held for 12 s (rng seeds 0-11)
+    with the rig's observer (fixtures/sim_contain.toml: the release and poke detection on).
+    Before the fix (2.5 sigmas over 2 frames, no slope rule) 46 false releases in 124 s at
+    rest, palm -> catch on 4 of 12, seed 4's ball struck 105 mm up. Now: at most 2 releases
+    (designed 60 Hz x Phi(-4) / 2 = 0.002/s, ~0.2 in 126 s), no mode switch, the ball
+    never more than 5 mm off the blade."""
+    res = _held_drops(RIG_OBS, range(12), 12.0)
+    assert sum(x[3] for x in res) > 120.0                    # truly at rest ~10.5 s of each 12
+    assert sum(x[0] for x in res) <= 2, res
+    assert all(x[1] == 0 for x in res), res
+    assert max(x[2] for x in res) < 0.005, res
+    # the test can fail: the setting before the fix releases falsely again and again
+    old = _held_drops(RIG_OBS._replace(contact_release_sigmas=2.5, contact_release_frames=2.0), range(4), 12.0)
+    assert sum(x[0] for x in old) >= 5, old
