@@ -123,7 +123,9 @@ def support_batch(n_probe: int, n_ordinary: int, seed: int) -> None:
     f = S.batch_figures(batch, seed)
     n = sum(f["rows"].values())
     print(f"  {n_probe} probe episodes (palm, catch) + {n_ordinary} ordinary, blob channel, seed {seed} "
-          f"({time.perf_counter() - t0:.0f} s; {f['skipped']} episodes could not be re-estimated)")
+          f"({time.perf_counter() - t0:.0f} s; {f['skipped']} episodes could not be re-estimated"
+          + (f": {', '.join(f'{k} {e}' for k, e in f['skipped_episodes'])}, their frames counted as rows of support "
+             f"none" if f['skipped'] else "") + ")")
     print("  states rows: " + ", ".join(f"{k} {v:,} ({v / max(n, 1):.2%}; {f['over_5cm'][k]} > 5 cm)"
                                         for k, v in f["rows"].items()))
     bad = f["over_5cm"]["measured"] + f["over_5cm"]["bridged"]

@@ -186,7 +186,9 @@ def _time_to_next_impact(ep, est, impact_t_s: np.ndarray) -> np.ndarray:
 
 def batch_figures(batch, seed: int = SEED) -> dict:
     """Figures of the re-estimate against the truth over ``batch`` [(kind, episode)]:
-    rows per support kind and the worst position error of the supported ones; the first
+    rows per support kind and the worst position error of the supported ones (an episode
+    that cannot be re-estimated counts its frames as rows of support none, and is listed in
+    ``skipped_episodes``); the first
     true impact of each episode (kind impact) found (a re-estimated event within 10 ms;
     an episode that cannot be re-estimated counts as not found) for first flights shorter
     and longer than 150 ms (from the start, or from the take-off of a ball that started at
@@ -199,7 +201,7 @@ def batch_figures(batch, seed: int = SEED) -> dict:
     ratio while the impact times are as good as they are)."""
     rows = {k: 0 for k in sup.SUPPORT_KINDS}
     over = {k: 0 for k in sup.SUPPORT_KINDS}
-    worst, skipped = 0.0, 0
+    worst, skipped, skipped_eps = 0.0, 0, []
     first = {True: [], False: []}
     rejected = {True: [], False: []}
     parts: dict[str, list] = {}
@@ -209,7 +211,10 @@ def batch_figures(batch, seed: int = SEED) -> dict:
         t1 = imp["t_s"][0] if len(imp) else None
         short = t1 is not None and t1 - _first_flight_start(ep.truth_impacts, t1) < 0.15
         if est is None:
+            # every failure counted: its frames are rows without a state (support none)
             skipped += 1
+            skipped_eps.append((kind, e))
+            rows[sup.NONE] += len(ep.truth["t_s"])
             if t1 is not None:
                 first[short].append(False)
                 rejected[short].append(False)
@@ -245,7 +250,7 @@ def batch_figures(batch, seed: int = SEED) -> dict:
                      "vel_after_first_ms_floor": float(np.sqrt(np.sum(ve[first_ms] ** 2) / np.sum(ove[a] ** 2))),
                      "n_before": int(b.sum()),
                      "pos_before": _rms(pe[b]) / _rms(ope[b]), "vel_before": _rms(ve[b]) / _rms(ove[b])}
-    return {"episodes": len(batch), "skipped": skipped, "rows": rows, "over_5cm": over, "worst_supported_m": worst,
+    return {"episodes": len(batch), "skipped": skipped, "skipped_episodes": skipped_eps, "rows": rows, "over_5cm": over, "worst_supported_m": worst,
             "first_short": (int(np.sum(first[True])), len(first[True])),
             "first_long": (int(np.sum(first[False])), len(first[False])),
             "first_short_mic_rejected": (int(np.sum(rejected[True])), len(rejected[True])), "ratios": ratios}

@@ -30,7 +30,9 @@ Method (SCIENCE.md "Ball flight and impacts"):
      successors agree is an outlier.
    Flights shorter than ``min_flight_frames`` frames or lying mostly on the blade, and
    the runs of points on the blade between flights, form contact epochs: the ball rests,
-   rolls or hops lower than the measurement noise can resolve.
+   rolls or hops lower than the measurement noise can resolve. An episode where neither
+   is found, but whose four or more usable frames one arc holds (a ball falling past the
+   blade, seen at the start and the end), is that one flight.
 3. First fits (``flights``, ``segmentation``). Each flight epoch is fitted by weighted least squares with known gravity,
    iteratively reweighted (Tukey biweight on the Mahalanobis distance, ``tukey_c``) so
    outlier detections lose their weight; the events between epochs are timed by the
@@ -40,6 +42,11 @@ Method (SCIENCE.md "Ball flight and impacts"):
 4. Hops (``hops``). After a landing, the microphone events within the settling
    time of the decaying bounces are hops from the blade to the blade, kept where the
    frames do not contradict them (``hop_evidence_chi2``); each becomes a flight epoch.
+   Where the frames refuse the arc to the next heard event, or none is left, a hop whose
+   landing the microphone missed is found from the frames (the arc leaving the blade meets
+   it again), or, at the episode's end, a hop still in flight. Double hits
+   (``doublehits``): a heard event shortly after an impact, unmatched, is a second hit
+   when a hop to it and a new arc from it fit the flight's frames better than one arc.
 5. Joint fits (``chains``). Every run of consecutive flights is fitted together
    with the times of the events between and around them: flights meet at their impacts,
    the ball is on the blade at each impact (not at a break), a heard impact's time is
@@ -59,7 +66,7 @@ The modules of this package, in the order of the steps: ``params`` (constants,
 ``leadflight`` (the short flight before the first epoch), ``tailflight`` (the short
 flight after the last), ``hops``, ``kicks`` (hops of a resting ball hit again, or lifted
 off: ``liftoff``), ``contact``,
-``chains``, ``sides`` (the frames next to an event: the mean over both sides), ``result``
+``doublehits``, ``chains``, ``sides`` (the frames next to an event: the mean over both sides), ``result``
 (the tables), ``episode`` (``reestimate_episode``), and ``readback`` (the state at any
 time from the tables, for the later stages).
 """

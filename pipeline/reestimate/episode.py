@@ -6,6 +6,7 @@ import numpy as np
 
 from .. import camera as cam
 from .chains import solve_chains
+from .doublehits import split_double_hits
 from .hops import split_hops
 from .leadflight import lead_flight
 from .measurements import triangulate_detections
@@ -81,6 +82,7 @@ def reestimate_episode(t_ns: np.ndarray, found: np.ndarray, uv: np.ndarray, cali
     epochs, bnds, spans = lead_flight(tr, epochs, bnds, spans, used)
     epochs, bnds, spans = tail_flight(tr, epochs, bnds, spans, used)
     epochs, bnds, spans, points = split_hops(tr, epochs, bnds, spans, used)
+    epochs, bnds, spans, points = split_double_hits(tr, epochs, bnds, spans, points, used)
     for _ in range(3):
         solve_chains(tr, epochs, bnds, spans)
         new_spans = spans_between(tr, epochs, bnds)

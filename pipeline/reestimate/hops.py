@@ -13,9 +13,9 @@ from .blade import frame_at, gap_along
 from .contact import ContactSmoother
 from .flights import d2_point, fit_flight
 from .kicks import split_kicks
-from .params import EPOCH_CONTACT, EPOCH_FLIGHT, KIND_CONTACT_BEGINS, KIND_HOP, KIND_IMPACT
+from .params import EPOCH_CONTACT, EPOCH_FLIGHT, KIND_CONTACT_BEGINS, KIND_CONTACT_ENDS, KIND_HOP, KIND_IMPACT
 from .records import Event, Fit, WorkEpoch
-from .segmentation import relative_normal_speed
+from .segmentation import MIN_EVENT_SIGMA_S, relative_normal_speed, root_sigma
 from .track import Track
 
 
@@ -63,11 +63,16 @@ class _Arc(NamedTuple):
     knots: list
 
 
-def _hop_arc(tr: Track, sm: ContactSmoother, t0: float, t1: float) -> _Arc:
-    """Fit of the hop from the blade at t0 to the blade at t1 [s] (an ``_Arc``)."""
-    mem = [int(k) for k in tr.V if t0 < tr.t[k] < t1]
-    k0, k1 = sm.knot(t0), sm.knot(t1)
-    knots = [(t0, k0[0], k0[1]), (t1, k1[0], k1[1])]
+def _hop_arc(tr: Track, sm: ContactSmoother, t0: float, t1: float, lands: bool = True) -> _Arc:
+    """Fit of the hop from the blade at t0 to the blade at t1 [s] (an ``_Arc``); with
+    ``lands`` False the ball is still flying at t1 (the episode's end): no knot there and
+    the frame at t1 belongs to the arc."""
+    mem = [int(k) for k in tr.V if t0 < tr.t[k] < t1 or (not lands and tr.t[k] == t1)]
+    k0 = sm.knot(t0)
+    knots = [(t0, k0[0], k0[1])]
+    if lands:
+        k1 = sm.knot(t1)
+        knots.append((t1, k1[0], k1[1]))
     fit, wts, ok = fit_with_knots(tr, mem, knots)
     c_arc = c_blade = 0.0
     if mem and ok:
@@ -107,6 +112,11 @@ def split_hops(tr: Track, epochs, bnds, spans, used):
       1.5 alpha / (1 - alpha) times the last hop's duration (the remaining bounce times)
       are hops too small to resolve (``KIND_HOP`` points inside the contact epoch), the
       rest are rejected.
+    Before the ball is taken to rest there, and after the last candidate, a hop whose
+    landing was not heard is looked for (``_unheard_hop``: the arc from the blade fitted
+    to the frames, landing where it meets the blade again; in the episode's last epoch
+    it may still fly at the end), taken by the same evidence; its landing is an impact
+    found by the track.
     Returns (epochs, boundaries between consecutive epochs, spans, point hops)."""
     out = _Split()
     for i, e in enumerate(epochs):
@@ -126,13 +136,33 @@ def split_hops(tr: Track, epochs, bnds, spans, used):
         # flight: its last hop reaches that impact
         ends_heard = i < len(epochs) - 1 and bnds[i].kind == KIND_IMPACT and bnds[i].mic >= 0
         cands = _candidates(tr, landing, a, b, used, ends_heard)
-        hop_t, hop_m, arcs, rest_from = _accept_hops(tr, sm, cands, a, b)
+        take_off = bnds[i] if i < len(epochs) - 1 and bnds[i].kind == KIND_CONTACT_ENDS and bnds[i].mic < 0 and \
+            epochs[i + 1].kind == EPOCH_FLIGHT else None
+        hop_t, hop_m, arcs, rest_from = _accept_hops(tr, sm, cands, a, b, used if landing is not None else None,
+                                                     last=i == len(epochs) - 1, take_off=take_off)
         if rest_from is not None:
             _small_hops(tr, landing, a, hop_t, cands[rest_from:], used, out.points)
         _emit(tr, out, region, sm, b, hop_t, hop_m, arcs, used)
-        split_kicks(tr, out, region, sm, hop_t[-1], b, used, ends_heard, _accept_hops, _hop_arc, _emit_hop,
-                    fit_with_knots)
+        _kicks(tr, out, region, sm, hop_t[-1], b, used, ends_heard, take_off)
+        if take_off is not None and take_off.kind == KIND_IMPACT:
+            spans[i + 1] = (take_off.t_s, spans[i + 1][1])  # the flight begins at the last hop's landing
     return out.epochs, out.bounds, out.spans, out.points
+
+
+def _kicks(tr: Track, out: _Split, region: list, sm: ContactSmoother, a: float, b: float, used,
+           ends_heard: bool, take_off) -> None:
+    """``kicks.split_kicks`` on the rest [a, b] that ``out`` ends with, again on the rest
+    after each kick's hops or heard points, until the rest holds no more (a behaviour
+    that pops the resting ball keeps doing so: each kick is one of many). ``take_off``:
+    the event ending the epoch into a flight, when it is a take-off (``split_kicks``)."""
+    for _ in range(len(tr.t_mic) + 1):
+        n_e, n_p = len(out.epochs), len(out.points)
+        split_kicks(tr, out, region, sm, a, b, used, ends_heard, _accept_hops, _hop_arc, _emit_hop, fit_with_knots,
+                    take_off)
+        if (len(out.epochs), len(out.points)) == (n_e, n_p) or out.epochs[-1].kind != EPOCH_CONTACT:
+            return
+        if len(out.epochs) > n_e:  # a kick: its hops, then the rest after them
+            region, sm, a = list(out.epochs[-1].members), out.epochs[-1].smoother, out.spans[-1][0]
 
 
 def _ratio(tr: Track) -> float:
@@ -155,20 +185,45 @@ def _candidates(tr: Track, landing, a: float, b: float, used, ends_heard: bool) 
     return cands
 
 
-def _accept_hops(tr: Track, sm: ContactSmoother, cands: list, a: float, b: float):
-    """The candidates taken in time order (see ``split_hops``). Returns (hop times, the
-    landing first; their microphone events, -2 the landing and -1 the epoch's end; the
-    arcs between them, as ``_hop_arc``; the index of the candidate where the ball rests,
-    None when it does not)."""
+def _accept_hops(tr: Track, sm: ContactSmoother, cands: list, a: float, b: float, used=None, last: bool = False,
+                 take_off=None):
+    """The candidates taken in time order (see ``split_hops``). Given ``used`` (the
+    microphone events matched so far), where the frames refuse the arc to the next
+    candidate (or no candidate is left), a hop whose landing was not a candidate is
+    looked for (``_unheard_hop``; with ``last``, the epoch is the episode's last and the
+    hop may still fly at its end, or, with ``take_off``, land at that event). Returns (hop times, the landing first; their
+    microphone events, -2 the landing, -1 the epoch's end and UNHEARD a landing found
+    from the frames alone; the arcs between them, as ``_hop_arc``; the index of the
+    candidate where the ball rests, None when it does not)."""
     p, mic = tr.p, tr.t_mic
     hop_t = [a]
     hop_m = [-2]
     arcs = []
-    for ih, im in enumerate(cands):
+    ih = 0
+    while True:
+        if ih >= len(cands):
+            found = _unheard_hop(tr, sm, hop_t[-1], b, last, used, take_off) \
+                if used is not None and hop_m[-1] != -1 else None
+            if found is None:
+                return hop_t, hop_m, arcs, None
+            arcs.append(found[0])
+            hop_t.append(found[1])
+            hop_m.append(found[2])
+            continue
+        im = cands[ih]
         th = float(mic[im]) if im >= 0 else float(b)
         arc = _hop_arc(tr, sm, hop_t[-1], th)
         if not arc.ok or arc.chi2_blade + p.hop_evidence_chi2 < arc.chi2_arc:
-            return hop_t, hop_m, arcs, ih
+            found = _unheard_hop(tr, sm, hop_t[-1], th, False, used) if used is not None else None
+            if found is None:
+                return hop_t, hop_m, arcs, ih
+            arcs.append(found[0])
+            hop_t.append(found[1])
+            hop_m.append(found[2])
+            while ih < len(cands) and cands[ih] >= 0 and mic[cands[ih]] <= found[1]:
+                ih += 1  # a candidate the hop's landing took or passed
+            continue
+        ih += 1
         if len(arcs) >= 1 and hop_m[-1] >= 0:
             merged = _hop_arc(tr, sm, hop_t[-2], th)
             if merged.ok and merged.chi2_arc + p.hop_evidence_chi2 < arcs[-1].chi2_arc + arc.chi2_arc:
@@ -182,7 +237,76 @@ def _accept_hops(tr: Track, sm: ContactSmoother, cands: list, a: float, b: float
         arcs.append(arc)
         hop_t.append(th)
         hop_m.append(im)
-    return hop_t, hop_m, arcs, None
+
+
+UNHEARD = -3  # ``_accept_hops``: a hop's landing found from the frames alone
+
+
+def _unheard_hop(tr: Track, sm: ContactSmoother, t0: float, t_end: float, open_end: bool, used, take_off=None):
+    """A hop from the blade at t0 [s] whose landing before t_end the microphone missed: the
+    frames after t0 fitted to an arc leaving the blade at t0 (its knot), the landing where
+    that arc meets the blade again, the hop's frames those before it (refitted until they
+    do not change). An arc that has not come down by t_end is, with ``open_end`` (the
+    episode's last epoch), a hop cut by the episode's end; with ``take_off`` (the event
+    ending the epoch, a take-off into a flight), a hop that lands after it but before the
+    next usable frame (or within ``mic_match_s`` plus three of its sigmas): the take-off
+    was that landing, bouncing the ball into the flight, and becomes that impact (in
+    place; ``used`` too). A landing within
+    ``mic_match_s`` (plus twice its sigma) of a microphone event not ``used`` (heard after
+    all, outside the settling time of the candidates) is that event, as in ``match_mic``.
+    Taken when it holds at least two frames and they fit the arc better than the blade by
+    ``hop_evidence_chi2`` (the test of ``split_hops``), or, for a heard landing, when they
+    do not fit the blade better by as much (the rule of the candidates). Returns (the
+    ``_Arc``, its end time, and the index of its microphone event, UNHEARD for a landing
+    found from the frames alone or -1 for the epoch's end) or None."""
+    t, p = tr.t, tr.p
+    reach = t_end
+    if take_off is not None:
+        # the take-off is bracketed by the frames around it: the hop may land up to the
+        # first frame after it (or within the matching tolerance and three sigmas)
+        later = tr.t[tr.V[tr.t[tr.V] > t_end]]
+        reach = max(t_end + p.mic_match_s + 3.0 * take_off.sigma_s, float(later[0]) if len(later) else t_end)
+    frames = [int(k) for k in tr.V if t0 < t[k] < t_end or ((open_end or take_off is not None) and t[k] == t_end)]
+    if len(frames) < 2:
+        return None
+    k0 = sm.knot(t0)
+    mem, root, fit = frames[:3], -1.0, None
+    for _ in range(6):
+        fit, _w, ok = fit_with_knots(tr, mem, [(t0, k0[0], k0[1])])
+        if not ok:
+            return None
+        root = tr.root(fit, t0 + 1e-3, reach, 1)
+        new = [k for k in frames if t[k] < root] if root >= 0.0 else (frames if open_end else [])
+        if len(new) < 2:
+            return None
+        if new == mem:
+            break
+        mem = new
+    at_take_off = take_off is not None and root >= t_end
+    end, im = (root, UNHEARD) if root >= 0.0 else (t_end, -1)
+    if root >= 0.0:
+        tol = p.mic_match_s + 2.0 * root_sigma(tr, fit, root)
+        near = [int(j) for j in np.flatnonzero(~used & (np.abs(tr.t_mic - root) <= tol) & (tr.t_mic > t0))]
+        if near:
+            im = min(near, key=lambda j: abs(tr.t_mic[j] - root))
+            end = float(tr.t_mic[im])
+    arc = _hop_arc(tr, sm, t0, end) if root >= 0.0 else _hop_arc(tr, sm, t0, t_end, lands=False)
+    if not arc.ok or len(arc.members) < 2:
+        return None
+    if im >= 0:  # a heard landing: kept where the frames do not contradict it, as a candidate
+        ok = arc.chi2_blade + p.hop_evidence_chi2 >= arc.chi2_arc
+    else:
+        ok = arc.chi2_arc + p.hop_evidence_chi2 < arc.chi2_blade
+    if not ok:
+        return None
+    if at_take_off:
+        take_off.kind, take_off.t_s = KIND_IMPACT, float(end)
+        take_off.sigma_s = p.mic_sigma_s if im >= 0 else max(root_sigma(tr, arc.fit, end), MIN_EVENT_SIGMA_S)
+        if im >= 0:
+            take_off.mic = im
+            used[im] = True
+        return arc, end, -1
+    return arc, end, im
 
 
 def _small_hops(tr: Track, landing, a: float, hop_t: list, rest: list, used, points: list) -> None:
@@ -228,6 +352,9 @@ def _emit(tr: Track, out: _Split, region: list, sm: ContactSmoother, b: float, h
         if im >= 0:
             used[im] = True
             out.bounds.append(Event(t1, p.mic_sigma_s, KIND_IMPACT, im, len(out.epochs) - 1, len(out.epochs)))
+        elif im == UNHEARD:
+            sig = max(root_sigma(tr, arc.fit, t1), MIN_EVENT_SIGMA_S)
+            out.bounds.append(Event(t1, sig, KIND_IMPACT, -1, len(out.epochs) - 1, len(out.epochs)))
     if n_arcs:
         # the landing that began the region was a bounce
         out.bounds[-n_arcs if closed else -1 - n_arcs].kind = KIND_IMPACT

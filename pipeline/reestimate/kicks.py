@@ -36,12 +36,15 @@ from .records import Event, WorkEpoch
 
 
 def split_kicks(tr, out, region: list, sm: ContactSmoother, a: float, b: float, used, ends_heard: bool,
-                accept_hops, hop_arc, emit_hop, fit_with_knots) -> None:
+                accept_hops, hop_arc, emit_hop, fit_with_knots, end_event=None) -> None:
     """Split the rest contact epoch [a, b] that ``out`` (a ``hops._Split``) ends with at the
     first kick (module docstring), in place for ``out`` and ``used``. ``accept_hops``,
     ``hop_arc``, ``emit_hop`` and ``fit_with_knots`` are ``hops._accept_hops``,
     ``hops._hop_arc``, the emission of one hop epoch and ``hops.fit_with_knots`` (passed in:
-    hops imports this module)."""
+    hops imports this module). ``end_event``: the take-off that ends the epoch into a
+    flight (None when it ends otherwise); when the kick's last hop lands, heard, too close
+    to it for a rest of three frames, the hop bounced into that flight: the take-off
+    becomes that impact (in place)."""
     p, mic, t = tr.p, tr.t_mic, tr.t
     ci = len(out.epochs) - 1
     if ci < 0 or out.epochs[ci].kind != EPOCH_CONTACT:
@@ -73,6 +76,13 @@ def split_kicks(tr, out, region: list, sm: ContactSmoother, a: float, b: float, 
         hop_t, hop_m, arcs, _rest = accept_hops(tr, sm, ends[k + 1:], t_m, b)
         closed = len(hop_m) > 1 and hop_m[-1] == -1
         rest = [j for j in region if t[j] >= hop_t[-1]]
+        if arcs and not closed and len(rest) < 3 and end_event is not None and hop_m[-1] >= 0:
+            # the last hop bounced into the flight after the epoch: its landing is that take-off
+            end_event.t_s, end_event.sigma_s, end_event.kind = hop_t[-1], p.mic_sigma_s, KIND_IMPACT
+            end_event.mic = hop_m[-1]
+            used[hop_m[-1]] = True
+            hop_m[-1] = -1
+            closed = True
         if not arcs or (not closed and len(rest) < 3):
             continue
         if len(before) >= 3 and not (lead and bounced_in(tr, arcs[0].fit, t_m, float(t[lead[0]]))):

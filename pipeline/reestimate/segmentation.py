@@ -119,7 +119,22 @@ def assemble(tr: Track, pieces, leftovers):
             epochs.append(WorkEpoch(EPOCH_CONTACT, on))
         if i < len(flights):
             epochs.append(WorkEpoch(EPOCH_FLIGHT, flights[i].members))
-    return epochs
+    return epochs or _lone_arc(tr)
+
+
+def _lone_arc(tr: Track) -> list:
+    """An episode in which no epoch was found (too few stereo frames for a resolvable
+    flight, none resting on the blade: a ball falling past the blade, seen by both cameras
+    only at the start and the end): one flight epoch of all its usable frames when they
+    are at least four and one arc holds them all (each within ``gate_chi2`` of the robust
+    fit, none down-weighted below 0.5); an impact would have bent the arc. Else none."""
+    V = [int(k) for k in tr.V]
+    if len(V) < 4:
+        return []
+    fit = tr.fit(V, robust=True)
+    if not fit.ok or np.min(fit.weights) < 0.5 or not tr.consistent(fit, V):
+        return []
+    return [WorkEpoch(EPOCH_FLIGHT, V)]
 
 
 def fit_epochs(tr: Track, epochs, spans=None):

@@ -1,0 +1,120 @@
+"""Double hits (``pipeline.reestimate``): the blade hits the ball twice within a few frames.
+
+A ball that leaves the blade slowly after an impact (a hop of a millimetre or two) and is
+hit hard by the rising blade 20-100 ms later looks, to the segmentation, like one impact
+followed by one arc: the one or two frames of the low hop lie within the blob noise of
+the blade, so the arc after the second hit is fitted through them and the second hit's
+microphone event is rejected for want of an event to match. The arc is then bent to
+those frames and runs 5-6 cm off the truth for the first frames after the second hit
+(catch probes 34 and 40 of seed 909).
+
+``split_double_hits`` tries, for each flight that begins at an impact, every unused
+microphone event heard within ``MAX_DOUBLE_S`` after it as a second hit: a hop from the
+blade at the first impact to the blade at the heard time (both ends knots on the blade,
+the ball's in-plane position carried with the blade), and a new arc leaving the blade
+there. The split is taken when it fits the flight's frames better, by
+``hop_evidence_chi2`` in their (robustly capped) Mahalanobis chi^2, than the one arc, and
+the hop stays above the blade. The two models have the same number of free parameters
+(the hop is fixed by its two knots, each arc by its frames and one knot), so the
+threshold is the evidence of ``hops.split_hops``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .blade import frame_at, gap_along
+from .flights import ballistic, d2_point
+from .hops import fit_with_knots
+from .params import EPOCH_FLIGHT, KIND_IMPACT
+from .records import Event, WorkEpoch
+
+MAX_DOUBLE_S = 0.2      # how long after an impact a heard event may be its second hit [s]
+MIN_DOUBLE_S = 0.002    # and how soon (closer, the two are one impact within the mic's jitter)
+INPLANE_SIGMA_M = 0.005  # the in-plane knot: the ball's position on the blade carried over the hop
+BELOW_BLADE_M = 0.005   # how far below the blade the hop may dip between its knots (the knots' tolerance)
+
+
+def split_double_hits(tr, epochs: list, bnds: list, spans: list, points: list, used: np.ndarray):
+    """Epochs, events, spans and hop points with each flight that holds a second hit split
+    into the hop and the arc after it (module docstring); ``used`` in place."""
+    for i in range(len(epochs) - 1, 0, -1):
+        e = epochs[i]
+        if e.kind != EPOCH_FLIGHT or e.hop or not e.ok or e.fit is None or bnds[i - 1].kind != KIND_IMPACT:
+            continue
+        t1 = float(bnds[i - 1].t_s)
+        a, b = spans[i]
+        last = i == len(epochs) - 1
+        frames = [int(k) for k in tr.V if a <= tr.t[k] < b or (last and tr.t[k] == b)]
+        mic = tr.t_mic
+        cands = [int(j) for j in np.flatnonzero(~used & (mic > t1 + MIN_DOUBLE_S) & (mic < min(b, t1 + MAX_DOUBLE_S)))]
+        prev = epochs[i - 1]
+        src = prev.fit if prev.kind == EPOCH_FLIGHT and prev.fit is not None else e.fit
+        p1, _v = ballistic(src.theta, src.t_ref, t1, tr.g)
+        best = None
+        for j in cands:
+            split = _split_at(tr, frames, t1, p1, float(mic[j]))
+            if split is not None and (best is None or split[0] < best[0]):
+                best = split + (j,)
+        if best is None:
+            continue
+        _gain, hop, after, t_m, j = best
+        used[j] = True
+        epochs[i:i + 1] = [hop, after]
+        spans[i:i + 1] = [(a, t_m), (t_m, b)]
+        moved = [ev.moved(1) if k >= i else ev for k, ev in enumerate(bnds)]
+        bnds[:] = moved[:i] + [Event(t_m, tr.p.mic_sigma_s, KIND_IMPACT, j, i, i + 1)] + moved[i:]
+        for pt in points:
+            if pt.before > i:
+                pt.before += 1
+                pt.after += 1
+    return epochs, bnds, spans, points
+
+
+def _knot(tr, t: float, s: float, w: float):
+    """The ball on the blade at t [s] at in-plane coordinates (s, w) [m]: (t, P, W), the
+    normal within ``knot_sigma_m``, in plane within ``INPLANE_SIGMA_M``; and W's in-plane
+    part (the hop's knots in the joint fit, which puts the ball on the blade itself)."""
+    a, lat, n, _w = frame_at(tr.tj, tr.q, tr.qd, t)
+    P = s * a + w * lat + tr.r * n
+    inplane = (np.outer(a, a) + np.outer(lat, lat)) / INPLANE_SIGMA_M ** 2
+    return (t, P, inplane + np.outer(n, n) / tr.p.knot_sigma_m ** 2), (t, P, inplane)
+
+
+def _chi2(tr, fit, members) -> float:
+    """Sum over the frames of their Mahalanobis distance^2 from the arc, each capped where
+    the Tukey weight of the fits reaches zero (an outlier counts the same under both
+    models)."""
+    cap = 3.0 * tr.p.tukey_c ** 2
+    return float(sum(min(d2_point(fit.theta, fit.t_ref, tr.t[k], tr.X[k], tr.W[k], tr.g), cap) for k in members))
+
+
+def _split_at(tr, frames: list, t1: float, p1: np.ndarray, t_m: float):
+    """The split of the flight (its frames, leaving the blade at t1 [s] from p1) at a second
+    hit at t_m: (the single arc's chi^2 minus the split's, negated, the hop epoch, the arc
+    epoch after, t_m) when it is taken, else None."""
+    before = [k for k in frames if tr.t[k] < t_m]
+    after = [k for k in frames if tr.t[k] > t_m]
+    if len(after) < 3:
+        return None
+    a1, l1, _n1, _w1 = frame_at(tr.tj, tr.q, tr.qd, t1)
+    s, w = float(a1 @ p1), float(l1 @ p1)
+    k1, k1_in = _knot(tr, t1, s, w)
+    km, km_in = _knot(tr, t_m, s, w)
+    one, _w1s, ok1 = fit_with_knots(tr, frames, [k1])
+    hop, hw, ok_h = fit_with_knots(tr, before, [k1, km])
+    arc, aw, ok_a = fit_with_knots(tr, after, [km])
+    if not (ok1 and ok_h and ok_a):
+        return None
+    gain = _chi2(tr, one, frames) - _chi2(tr, hop, before) - _chi2(tr, arc, after)
+    if gain <= tr.p.hop_evidence_chi2:
+        return None
+    ts = np.linspace(t1, t_m, 9)[1:-1]
+    if min(gap_along(hop.theta, hop.t_ref, tq, tr.g, tr.r, tr.tj, tr.q, tr.qd)[0] for tq in ts) < -BELOW_BLADE_M:
+        return None
+    hop_e = WorkEpoch(EPOCH_FLIGHT, before, fit=hop, weights=hw, ok=True, hop=True, knots=[k1_in, km_in])
+    arc_e = WorkEpoch(EPOCH_FLIGHT, after, fit=arc, weights=aw, ok=True)
+    return -gain, hop_e, arc_e, t_m
+
+
+__all__ = ["split_double_hits"]
