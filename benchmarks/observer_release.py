@@ -1,25 +1,29 @@
 """The observer's contact release on its own: the same measurements, two observers (issue 14).
 
     python benchmarks/observer_release.py --a fixtures/deployment_contain.json \
-        --throws 100 --seed 8 --outward-pokes 0.2 --sigmas 2.5 --frames 2
+        --throws 100 --seed 8 --outward-pokes 0.2 --sigmas 4 --frames 3
 
 Each throw (bench_workspace's: start from ``default_rng([seed, i, 1])``, noise from
 ``default_rng([seed, i])``) is simulated once under deployment A with the observer of the
-default config in the loop (release off). Its logged camera blobs (triangulated as the loop
-does), microphone events and measured joints (the 200 Hz joint log, a cubic through its samples
-and rates at each 1 kHz tick) are then fed to two fresh observers in the loop's order (per tick: due
-measurements, due microphone events with the joints at the event, the blade constraint
-with the joints at the tick), one with the release off and one with it on
-(``--sigmas``, ``--frames``: pipeline.params.Observer.contact_release_sigmas / _frames), and
-both estimates are compared with the truth at the truth log's own samples (the same samples
-for both; no interpolation of the truth). Samples are classed by the truth: ``in contact``,
-``low over the blade`` (in flight, centre 2-80 mm above the blade as measured, moving along
-its normal slower than 1.25 m/s, so rising no more than 8 cm), ``other flight``. Printed per
-class and observer: samples, RMS height error above the blade [mm], RMS normal velocity error
-[m/s], RMS position error [mm], share of samples whose estimate is held in contact. The
-release-off replay is checked against the observer the loop ran (its logged posterior at
-the measurement times): the largest position difference is printed, so a replay that drifts
-from the loop is seen. No recordings are written.
+default config in the loop (release off), its joints logged at every servo tick. Its logged
+camera blobs (triangulated as the loop does), microphone events and joints are then fed to
+two fresh observers through the loop's own calls in the loop's order
+(pipeline.observer_deliver: per tick, deliver_measurement for the due measurements,
+hear_impact for the due microphone events, constrain with the joints measured at the tick,
+then remember_tick with the tick's joints and reference, so the joint ring is the loop's
+exactly), one with the release off and one with it on (``--sigmas``, ``--frames``:
+pipeline.params.Observer.contact_release_sigmas / _frames), and both estimates are compared
+with the truth at the truth log's own samples (the same samples for both; no interpolation
+of the truth). Samples are classed by the truth: ``in contact``, ``low over the blade`` (in
+flight, centre 2-80 mm above the blade as measured, moving along its normal slower than
+1.25 m/s, so rising no more than 8 cm), ``other flight``. Printed per class and observer:
+samples, RMS height error above the blade [mm], RMS normal velocity error [m/s], RMS position
+error [mm], share of samples whose estimate is held in contact. The release-off replay is
+checked against the observer the loop ran (its logged posterior at the measurement times):
+the median, 99 % and largest position difference are printed, so a replay that drifts from
+the loop is seen. The microphone's delivery times are not logged: an event is delivered at
+the true bounce nearest its (jittered) time plus the latency, as the loop does, or at its
+own time plus the latency when no bounce is near (a false alarm). No recordings are written.
 """
 
 from __future__ import annotations
@@ -37,8 +41,9 @@ import numpy as np  # noqa: E402
 from ingest.deployment import read_deployment  # noqa: E402
 from pipeline import camera as cam  # noqa: E402
 from pipeline.controller import deployment_law  # noqa: E402
-from pipeline.observer import (OBSERVER_DTYPE, blade_constraint, contact_release, impact_reset,  # noqa: E402
-                               predict, start_track, update_position)
+from pipeline.observer import OBSERVER_DTYPE, predict  # noqa: E402
+from pipeline.observer_deliver import (JOINT_COLS, JOINT_HISTORY, constrain, deliver_measurement,  # noqa: E402
+                                       hear_impact, remember_tick)
 from pipeline.params import SimConfig  # noqa: E402
 from pipeline.robot import blade_normal  # noqa: E402
 from pipeline.segments import IMPACT_BOUNCE, concat  # noqa: E402
@@ -80,81 +85,48 @@ def mic_delivery(t_mic: np.ndarray, impacts) -> np.ndarray:
     return out
 
 
-def joints_at(joints, t: float) -> tuple[np.ndarray, np.ndarray]:
-    """Measured joints q, qd (3,) at t [s] from the joint log: the cubic (Hermite) through
-    the two samples about t with their rates, for q and its derivative for qd (the first or
-    last sample outside the log)."""
-    ts = joints["t_s"]
-    i = int(np.searchsorted(ts, t, side="right"))
-    if i == 0 or i >= len(ts):
-        k = 0 if i == 0 else len(ts) - 1
-        return joints["q_rad"][k].copy(), joints["qd_radps"][k].copy()
-    h = ts[i] - ts[i - 1]
-    s = (t - ts[i - 1]) / h
-    q0, q1 = joints["q_rad"][i - 1], joints["q_rad"][i]
-    m0, m1 = joints["qd_radps"][i - 1] * h, joints["qd_radps"][i] * h
-    h00, h10, h01, h11 = 2 * s ** 3 - 3 * s ** 2 + 1, s ** 3 - 2 * s ** 2 + s, -2 * s ** 3 + 3 * s ** 2, s ** 3 - s ** 2
-    d00, d10, d01, d11 = 6 * s ** 2 - 6 * s, 3 * s ** 2 - 4 * s + 1, -6 * s ** 2 + 6 * s, 3 * s ** 2 - 2 * s
-    q = h00 * q0 + h10 * m0 + h01 * q1 + h11 * m1
-    qd = (d00 * q0 + d10 * m0 + d01 * q1 + d11 * m1) / h
-    return q, qd
-
-
-def replay(segs, cfg: SimConfig, calib, sigmas: float, frames: int):
-    """The observer replayed over the episode's logged sensing (module docstring):
-    (estimates (n, 6) at the truth samples, held in contact (n,) bool, posterior (m, 6) at
-    the measurement times it applied)."""
-    phys, robot, obsp = cfg.physics, cfg.robot, cfg.observer
+def replay(segs, cfg: SimConfig, calib, q0: np.ndarray, qd0: np.ndarray, sigmas: float, frames: int):
+    """The observer replayed over the episode's logged sensing (module docstring; the joints
+    logged at every tick, q0, qd0 (3,): the joints at the start): (estimates (n, 6) at the
+    truth samples, held in contact (n,) bool, posterior (m, 6) at the measurement times)."""
+    phys, robot = cfg.physics, cfg.robot
+    obsp = cfg.observer._replace(contact_release_sigmas=sigmas, contact_release_frames=float(frames))
     g, r = phys.gravity_mps2, phys.ball_radius_m
     truth, joints, mic = concat(segs, "truth"), concat(segs, "joints"), concat(segs, "mic")
     t_k, X, ok = measurements(segs, calib)
     mic_deliver = mic_delivery(mic["t_s"], concat(segs, "truth_impacts"))
+    order = np.argsort(mic_deliver, kind="stable")
     ob = np.zeros(1, dtype=OBSERVER_DTYPE).view(np.recarray)
     o = ob[0]
     W = np.zeros((16, 3))
-    dt = robot.servo_dt_s
+    hist = np.zeros((JOINT_HISTORY, JOINT_COLS))
+    qk, qdk = np.zeros(3), np.zeros(3)
+    dt, wn = robot.servo_dt_s, 2.0 * math.pi * robot.servo_bandwidth_hz
+    q, qd = np.array(q0, float), np.array(qd0, float)
     est = np.full((len(truth), 6), np.nan)
     held = np.zeros(len(truth), dtype=bool)
     post = []
     k = m = j = 0
-    t_end = float(truth["t_s"][-1])
-    for tick in range(int(math.ceil(t_end / dt)) + 1):
+    Xz = np.zeros(3)
+    for tick in range(len(joints)):
         t = tick * dt
         while k < len(t_k) and t_k[k] + cfg.cameras.latency_s <= t + 1e-12:
-            if ok[k]:
-                if o.tracking == 0:
-                    start_track(o, t_k[k], X[k], obsp.meas_sigma_m, 2.0)
-                else:
-                    q, _qd = joints_at(joints, t_k[k])
-                    if not (sigmas > 0.0 and contact_release(o, t_k[k], X[k], q, r, g, obsp.meas_sigma_m,
-                                                             obsp.contact_accel_sigma_mps2, sigmas, frames)):
-                        update_position(o, t_k[k], X[k], obsp.meas_sigma_m,
-                                        obsp.contact_accel_sigma_mps2 if o.contact == 1 else obsp.accel_sigma_mps2,
-                                        g, 0.15)
-            else:
-                o.misses += 1
-                if o.misses >= obsp.lost_after_frames:
-                    o.tracking = 0
-                    o.valid = 0
-            if o.tracking == 1:
-                post.append(predict(o, t_k[k], g))
-            else:
-                post.append(np.full(6, np.nan))
+            deliver_measurement(o, t_k[k], X[k] if ok[k] else Xz, bool(ok[k]), hist, tick, dt, wn, q, qd, r, g, obsp,
+                                qk, qdk)
+            post.append(predict(o, t_k[k], g) if o.tracking == 1 else np.full(6, np.nan))
             k += 1
-        while m < len(mic) and mic_deliver[m] <= t + 1e-12:
-            q, qd = joints_at(joints, mic["t_s"][m])
-            impact_reset(o, mic["t_s"][m], q, qd, g, r, phys.restitution, phys.rest_speed_mps, 0.03,
-                         robot.blade_s_min_m, robot.blade_s_max_m, robot.blade_half_width_m,
-                         obsp.impact_vel_sigma_mps, obsp.accel_sigma_mps2)
+        while m < len(order) and mic_deliver[order[m]] <= t + 1e-12:
+            hear_impact(o, mic["t_s"][order[m]], hist, tick, dt, wn, q, qd, phys, robot, obsp, qk, qdk)
             m += 1
-        q, qd = joints_at(joints, t)
-        blade_constraint(o, t, q, qd, g, r, phys.restitution, 0.3, obsp.contact_exit_gap_m, robot.blade_s_min_m,
-                         robot.blade_s_max_m, robot.blade_half_width_m, phys.rolling_factor, W)
+        constrain(o, t, q, qd, phys, robot, obsp, W)
         while j < len(truth) and truth["t_s"][j] < t + dt - 1e-12:
             if o.tracking == 1 and o.valid == 1 and truth["t_s"][j] >= t - 1e-12:
                 est[j] = predict(o, max(truth["t_s"][j], o.t_f), g)
                 held[j] = o.contact == 1
             j += 1
+        jr = joints[tick]   # this tick's reference, and the joints at its end
+        remember_tick(hist, tick, t, q, qd, jr["q_ref_rad"], jr["qd_ref_radps"])
+        q, qd = jr["q_rad"].copy(), jr["qd_radps"].copy()
     return est, held, np.array(post).reshape(-1, 6)
 
 
@@ -190,9 +162,13 @@ def main(argv=None) -> int:
     p.add_argument("--throws", type=int, default=100)
     p.add_argument("--seed", type=int, default=8)
     p.add_argument("--outward-pokes", type=float, default=0.2, help="rate [1/s] of pokes aimed outward")
-    p.add_argument("--sigmas", type=float, default=2.5, help="contact_release_sigmas of the release-on observer")
-    p.add_argument("--frames", type=int, default=2, help="contact_release_frames of the release-on observer")
+    p.add_argument("--sigmas", type=float, default=4.0, help="contact_release_sigmas of the release-on observer")
+    p.add_argument("--frames", type=int, default=3, help="contact_release_frames of the release-on observer (3-8)")
     args = p.parse_args(argv)
+    if not 3 <= args.frames <= 8 or not args.sigmas > 0:
+        print(f"observer_release: --frames must be 3-8 and --sigmas > 0, got {args.frames}, {args.sigmas}",
+              file=sys.stderr)
+        return 2
     cfg = dataclasses.replace(SimConfig(), frames=False)
     cfg = dataclasses.replace(cfg, pokes=cfg.pokes._replace(rate_hz=args.outward_pokes, outward=1.0))
     if cfg.observer.contact_release_sigmas:
@@ -205,11 +181,13 @@ def main(argv=None) -> int:
     drift = []
     for ep in range(args.throws):
         init = draw_throw(cfg, np.random.default_rng([args.seed, ep, 1]), (0.6, 0.0), cfg.throw.radius_m)
-        run = EpisodeRunner(cfg, calib, law, np.random.default_rng([args.seed, ep]), episode=ep, initial=init)
+        run = EpisodeRunner(cfg, calib, law, np.random.default_rng([args.seed, ep]), episode=ep, initial=init,
+                            joint_every=1)
+        q0, qd0 = run.st["q"][0].copy(), run.st["qd"][0].copy()
         segs = list(run.segments())
         truth, logged = concat(segs, "truth"), concat(segs, "observer")
-        e0, h0, post0 = replay(segs, cfg, calib, 0.0, args.frames)
-        e1, h1, _ = replay(segs, cfg, calib, args.sigmas, args.frames)
+        e0, h0, post0 = replay(segs, cfg, calib, q0, qd0, 0.0, args.frames)
+        e1, h1, _ = replay(segs, cfg, calib, q0, qd0, args.sigmas, args.frames)
         t_k, _X, _ok = measurements(segs, calib)
         for row in logged:  # the replay against the loop's own observer at its logged times
             i = int(np.searchsorted(t_k, row["t_s"]))
@@ -224,8 +202,9 @@ def main(argv=None) -> int:
     print(f"{args.a}: {args.throws} throws, seed {args.seed}, outward pokes {args.outward_pokes}/s; "
           f"release on: {args.sigmas} sigmas over {args.frames} frames")
     d = np.array(drift) * 1000
-    print(f"replay (release off) against the loop's observer at {len(d)} posteriors: position difference median "
-          f"{np.median(d):.2f} mm, 99 % {np.quantile(d, 0.99):.2f} mm, largest {d.max():.1f} mm")
+    print(f"replay (release off) against the loop's observer at {len(d)} posteriors: {np.sum(d == 0)} identical, "
+          f"position difference median {np.median(d):.2f} mm, 99 % {np.quantile(d, 0.99):.2f} mm, "
+          f"largest {d.max():.3g} mm")
     print(f"  {'truth sample class':22s}{'observer':>10s}{'samples':>9s}{'height mm':>11s}{'v_n m/s':>9s}"
           f"{'pos mm':>8s}{'held':>7s}")
     for ci, name in enumerate(CLASSES):

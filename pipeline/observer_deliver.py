@@ -9,7 +9,10 @@ the tick start, the reference qr (3,), qdr (3,) the tick followed), written once
 servo model over that tick). A measurement is delivered with ``deliver_measurement``
 (track start, the contact release with the blade as it was at the capture time, poke
 detection unless it is quiet, the Kalman update, or a missed frame); a microphone event with
-``hear_impact`` (the impact reset with the paddle at the event's time).
+``hear_impact`` (the impact reset with the paddle at the event's time); and before each
+control step ``constrain`` keeps the estimate out of the blade as it is now. A tick of the
+simulator's loop (pipeline.simloop) runs them in that order, then ``remember_tick``;
+benchmarks/observer_release.py replays a logged episode through the same calls.
 
 Poke detection is quiet (the measurement is applied as with it off, and a frame remembered
 for pairing is forgotten) while the predicted ball is near an impact with the blade and for
@@ -31,7 +34,7 @@ import math
 
 from numba import njit
 
-from .observer import impact_reset, start_track, update_position
+from .observer import blade_constraint, impact_reset, start_track, update_position
 from .observer_release import contact_release
 from .observer_state import predict
 from .physics import servo_state
@@ -40,6 +43,7 @@ from .robot import angular_velocity, blade_axes, cross, dot3
 JOINT_HISTORY = 32  # servo ticks of joint motion kept (>> the microphone's 2 ms and the cameras' frame latency)
 JOINT_COLS = 13     # t, q (3,), qd (3,), qr (3,), qdr (3,)
 MIC_GATE_M = 0.03   # a microphone event is an impact when the predicted ball is this near the blade
+CONTACT_SPEED_MPS = 0.3  # the blade constraint: slower along the normal is resting contact
 POKE_QUIET_BEFORE_IMPACT_S = 0.1  # six frames at 60 Hz
 POKE_QUIET_AFTER_RELEASE_S = 0.1
 TRACK_VEL_SIGMA_MPS = 2.0   # velocity std of a new track
@@ -150,3 +154,12 @@ def hear_impact(ob, t_m: float, hist, tick_now: int, dt: float, wn: float, q_now
     impact_reset(ob, t_m, qk, qdk, phys.gravity_mps2, phys.ball_radius_m, phys.restitution, phys.rest_speed_mps,
                  MIC_GATE_M, robot.blade_s_min_m, robot.blade_s_max_m, robot.blade_half_width_m,
                  obsp.impact_vel_sigma_mps, obsp.accel_sigma_mps2)
+
+
+@njit(cache=True)
+def constrain(ob, t: float, q, qd, phys, robot, obsp, W) -> None:
+    """The blade constraint at time t [s] with the paddle at the joints (q, qd) measured now
+    (pipeline.observer.blade_constraint; W: (>= 7, 3) scratch)."""
+    blade_constraint(ob, t, q, qd, phys.gravity_mps2, phys.ball_radius_m, phys.restitution, CONTACT_SPEED_MPS,
+                     obsp.contact_exit_gap_m, robot.blade_s_min_m, robot.blade_s_max_m, robot.blade_half_width_m,
+                     phys.rolling_factor, W)

@@ -268,7 +268,8 @@ class SimConfig:
                 del out[f.name]["outward"]
             if f.name == "observer" and not v.contact_release_sigmas:  # as before the contact release
                 del out[f.name]["contact_release_sigmas"]
-                del out[f.name]["contact_release_frames"]
+                if v.contact_release_frames == Observer().contact_release_frames:  # else kept: it round-trips
+                    del out[f.name]["contact_release_frames"]
             if f.name == "observer" and not v.poke_gate:  # as before poke detection
                 del out[f.name]["poke_gate"]
         return out

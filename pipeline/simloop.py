@@ -35,8 +35,8 @@ from numba import njit
 
 from .borrowed import borrowed
 from .controller import control_step
-from .observer import blade_constraint, predict, predict_into, variances
-from .observer_deliver import JOINT_COLS, JOINT_HISTORY, deliver_measurement, hear_impact, remember_tick
+from .observer import predict, predict_into, variances
+from .observer_deliver import JOINT_COLS, JOINT_HISTORY, constrain, deliver_measurement, hear_impact, remember_tick
 from .outcomes import NONE
 from .physics import servo_into
 from .robot import blade_normal_xyz
@@ -98,7 +98,8 @@ class Rig(NamedTuple):
     """What stays fixed over an episode: the stereo calibration (K, D, R, T, camera
     centres C), the hot pixels, the workspace boxes, the cup (pipeline.workspace.Workspace.cup_array:
     (7,) or (0,) without one), the scheduled pokes, and the switches
-    (render frames; perfect sensing: the controller and the measurements get the truth)."""
+    (render frames; perfect sensing: the controller and the measurements get the truth) and
+    the joint log's period in ticks."""
 
     K: np.ndarray
     D: np.ndarray
@@ -112,6 +113,7 @@ class Rig(NamedTuple):
     poke_schedule: np.ndarray
     frames_on: bool
     perfect: bool
+    joint_every: int   # joints logged every joint_every ticks (JOINT_EVERY; 1: every tick, for a replay)
 
 
 # The arrays the allocation-free kernels write into, as one record (simtick names the
@@ -147,7 +149,7 @@ def advance(st, obr, ctl, scr, t_stop: float, par, law, rig, lg, frames, rng) ->
     law = Law(borrowed(law.table), borrowed(law.limits), law.max_age_ns, borrowed(law.boxes))
     rig = Rig(borrowed(rig.K), borrowed(rig.D), borrowed(rig.R), borrowed(rig.T), borrowed(rig.C),
               borrowed(rig.hot_idx), borrowed(rig.hot_val), borrowed(rig.boxes), borrowed(rig.cup),
-              borrowed(rig.poke_schedule), rig.frames_on, rig.perfect)
+              borrowed(rig.poke_schedule), rig.frames_on, rig.perfect, rig.joint_every)
     # the bundles are unpacked once per call: the per-tick steps take the arrays they use
     # (a tuple of arrays handed to a function costs a reference count per array and call)
     counts, boxes, perfect = logs.counts, rig.boxes, rig.perfect
@@ -181,7 +183,7 @@ def advance(st, obr, ctl, scr, t_stop: float, par, law, rig, lg, frames, rng) ->
                                 rows)
         if s.frame_k * frame_dt < t + dt - 1e-12:  # a frame falls in this tick
             frames_in_tick(s, ob, t, n_rows, par, rig, logs, frames, rng, sc)
-        _servo_end(s, par.robot, counts, logs.joints, Q)
+        _servo_end(s, par.robot, rig.joint_every, counts, logs.joints, Q)
         if boxes.shape[0] > 0:
             if s.outcome == NONE:
                 check_obstacles(s, boxes, par.phys.ball_radius_m, par.robot, W)
@@ -301,9 +303,7 @@ def _control(s, ob, ctl, t: float, phys, robot, obsp, dep, law, perfect: bool, f
         valid = True
         est_t = t
     else:
-        blade_constraint(ob, t, s.q, s.qd, phys.gravity_mps2, phys.ball_radius_m, phys.restitution, 0.3,
-                         obsp.contact_exit_gap_m, robot.blade_s_min_m, robot.blade_s_max_m,
-                         robot.blade_half_width_m, phys.rolling_factor, W)
+        constrain(ob, t, s.q, s.qd, phys, robot, obsp, W)
         predict_into(ob, t, phys.gravity_mps2, est)
         valid = ob.valid == 1
         # the estimate's age is that of its newest measurement (the observer's t_meas,
@@ -347,9 +347,9 @@ def _control(s, ob, ctl, t: float, phys, robot, obsp, dep, law, perfect: bool, f
 
 
 @njit(cache=True, inline="always")
-def _servo_end(s, robot, counts, joint_log, Q) -> None:
+def _servo_end(s, robot, joint_every: int, counts, joint_log, Q) -> None:
     """6. The joints at the tick's end (the servo from the tick start towards the
-    reference, rate and range limits), the clock, the joint log."""
+    reference, rate and range limits), the clock, the joint log (every joint_every ticks)."""
     qr, qdr = Q[Q_REF], Q[QD_REF]
     dt, wn = robot.servo_dt_s, 2.0 * math.pi * robot.servo_bandwidth_hz
     lim = (robot.phi_max_rad, robot.theta_max_rad, robot.psi_max_rad)
@@ -365,7 +365,7 @@ def _servo_end(s, robot, counts, joint_log, Q) -> None:
             s.qd[j] = max(s.qd[j], 0.0)
     s.tick += 1
     s.t = s.tick * dt
-    if s.tick % JOINT_EVERY == 0:
+    if s.tick % joint_every == 0:
         jr = push(joint_log, counts, C_JOINT)
         jr.t_s = s.t
         jr.q_ref_rad[:] = qr

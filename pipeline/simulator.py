@@ -25,7 +25,7 @@ from .observer import OBSERVER_DTYPE
 from .outcomes import NONE, OUTCOMES
 from .params import SimConfig, Thresholds
 from .segments import IMPACT_BOUNCE, Segment, new_logs, take_segment  # noqa: F401 (Segment: the runner's output type)
-from .simloop import STATE_DTYPE, Law, Params, Rig, advance, new_scratch
+from .simloop import JOINT_EVERY, STATE_DTYPE, Law, Params, Rig, advance, new_scratch
 
 HOT_PIXEL_STREAM = 2**32 - 1  # generator stream of a batch's fixed hot-pixel pattern
 
@@ -109,12 +109,14 @@ class EpisodeRunner:
     everywhere: ``control_law(..., probe="juggle")``). ``initial`` overrides the thrown state (scenario tests);
     ``perfect_sensing`` feeds the controller the true state (physics tests);
     ``poke_schedule`` adds scheduled pokes (times [s], velocity changes [m/s]) to the
-    random ones."""
+    random ones; ``joint_every`` logs the joints every that many servo ticks (default
+    JOINT_EVERY, 200 Hz; 1 logs every tick, so that a replay can rebuild the loop's joint ring
+    exactly: benchmarks/observer_release.py)."""
 
     def __init__(self, cfg: SimConfig, calib: "cam.StereoCalibration", control: "Thresholds | ControlLaw",
                  rng: np.random.Generator, episode: int = 0,
                  initial: np.ndarray | None = None, perfect_sensing: bool = False,
-                 poke_schedule: np.ndarray | None = None, hot_pixels=None):
+                 poke_schedule: np.ndarray | None = None, hot_pixels=None, joint_every: int = JOINT_EVERY):
         self.cfg, self.calib, self.rng, self.episode = cfg, calib, rng, episode
         law = control if isinstance(control, ControlLaw) else sim_control_law(control, cfg)
         self.law = law
@@ -169,8 +171,10 @@ class EpisodeRunner:
         self.n_switches = 0
         cal = tuple(np.array(a, dtype=np.float64, order="C", copy=True)
                     for a in (calib.K, calib.D, calib.R, calib.t, calib.centers))
+        if int(joint_every) < 1:
+            raise ValueError(f"EpisodeRunner: joint_every must be a whole number >= 1, got {joint_every}")
         self.rig = Rig(*cal, self.hot_idx, self.hot_val, self.boxes, self.cup, self.poke_schedule, self.frames_on,
-                       bool(self.perfect))
+                       bool(self.perfect), int(joint_every))
         law = self.law
         self.params = Params(law.physics, law.robot, law.deployment, cfg.cameras, cfg.microphone, cfg.observer,
                              cfg.episode, cfg.pokes)

@@ -18,6 +18,7 @@ import pytest
 
 from pipeline import observer as obs
 from pipeline.camera import default_stereo
+from ingest.stages.simulate import config_from_json, config_json
 from pipeline.params import ConfigError, SimConfig, config_from_toml
 from pipeline.robot import blade_normal
 from pipeline.segments import concat
@@ -155,6 +156,12 @@ def test_off_by_default_and_left_out_of_the_recorded_config():
     with pytest.raises(ConfigError, match="contact_release_frames"):   # 2 frames: a slope sd of 1 m/s
         config_from_toml("[observer]\ncontact_release_frames = 2\n")
     assert RIG_OBS.contact_release_sigmas == 4.0 and RIG_OBS.contact_release_frames == 3.0
+    # frames set while the release is off is kept in the recorded config, so it round-trips
+    # (it was dropped with the sigmas, and came back as 3)
+    cfg = config_from_toml("[observer]\ncontact_release_frames = 4\n")
+    assert cfg.to_dict()["observer"]["contact_release_frames"] == 4.0
+    assert "contact_release_sigmas" not in cfg.to_dict()["observer"]
+    assert config_from_json(config_json(cfg)) == cfg
 
 
 def test_a_falling_fit_is_not_released():
