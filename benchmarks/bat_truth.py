@@ -7,7 +7,11 @@ of its own (issue 14: the containing bat's fitted domain; not pipeline.domainfit
 
 Probe episode i: the deployment itself, its domains as in the file, on the default throw
 ``default_rng([seed, i])`` in the config's rig (outward pokes for a bat), until the mode
-samples first show the behaviour's row; from there that behaviour alone
+samples first show the behaviour's row (with ``--drawn-invocation``: the episode is run
+to its end first and the invocations of the row it starts are counted, a start being a
+mode sample of the row after one of another; then it is run again until the start of one
+of them drawn uniform by ``default_rng([seed, i, 2])``, the hand-over a containing
+behaviour's fit probes it at); from there that behaviour alone
 (``EpisodeRunner.hand_to`` with its probe law) for at most its law's probe timeout
 (pipeline.params.PROBE_PRESETS). Scored from the truth stream only: the start is that
 first mode sample, the true state interpolated there; the probe counts when the start's
@@ -52,18 +56,39 @@ def inside(f: np.ndarray, upper) -> np.ndarray:
     return np.all(f < np.asarray(upper, dtype=float)[None, :], axis=1)
 
 
-def probe(cfg, calib, law, alone, row: int, timeout_s: float, seed: int, ep: int):
-    """(start time [s] or NaN when never handed over, truth samples) of one probe episode."""
+def invocation_starts(rows, last: int, row: int) -> list[int]:
+    """Indices of the mode samples ``rows`` (behaviour rows) that start an invocation of
+    ``row``: a sample of it after one of another row (``last``: the row before them)."""
+    return [i for i in range(len(rows)) if rows[i] == row and (rows[i - 1] if i else last) != row]
+
+
+def count_starts(cfg, calib, law, row: int, seed: int, ep: int) -> int:
+    """The invocations of ``row`` the composite's episode ``ep`` starts, run to its end."""
     run = EpisodeRunner(cfg, calib, law, np.random.default_rng([seed, ep]), episode=ep)
-    truth, t0 = [], math.nan
+    k, last = 0, -1
+    for seg in run.segments(WATCH_S):
+        rows = seg.modes["behaviour"]
+        k += len(invocation_starts(rows, last, row))
+        last = int(rows[-1]) if len(rows) else last
+    return k
+
+
+def probe(cfg, calib, law, alone, row: int, timeout_s: float, seed: int, ep: int, nth: int = 1):
+    """(start time [s] or NaN when never handed over, truth samples) of one probe episode,
+    handed over at the start of the ``nth`` invocation of the row."""
+    run = EpisodeRunner(cfg, calib, law, np.random.default_rng([seed, ep]), episode=ep)
+    truth, t0, last, seen = [], math.nan, -1, 0
     for seg in run.segments(WATCH_S):
         truth.append(seg.truth)
-        mine = seg.modes["t_s"][seg.modes["behaviour"] == row]
-        if len(mine):
-            t0 = float(mine[0])
+        rows = seg.modes["behaviour"]
+        starts = invocation_starts(rows, last, row)
+        last = int(rows[-1]) if len(rows) else last
+        if seen + len(starts) >= nth:
+            t0 = float(seg.modes["t_s"][starts[nth - seen - 1]])
             run.hand_to(alone, timeout_s)
             truth.extend(s.truth for s in run.segments())
             break
+        seen += len(starts)
     return t0, np.concatenate(truth)
 
 
@@ -76,6 +101,9 @@ def main(argv=None) -> int:
     p.add_argument("--probes", type=int, default=1500)
     p.add_argument("--seed", type=int, default=2001)
     p.add_argument("--target", type=float, default=0.9)
+    p.add_argument("--drawn-invocation", action="store_true",
+                   help="hand over at an invocation drawn uniform among those the composite's episode starts "
+                        "(default_rng([seed, i, 2])), as a containing behaviour's fit probes it; default: the first")
     args = p.parse_args(argv)
     cfg = config_from_toml(open(args.config, encoding="utf-8").read(), args.config) if args.config else SimConfig()
     cfg = dataclasses.replace(cfg, frames=False)
@@ -92,7 +120,12 @@ def main(argv=None) -> int:
     g = cfg.physics.gravity_mps2
     n = k = never = outside = 0
     for ep in range(args.probes):
-        t0, tr = probe(cfg, calib, law, alone, row, PROBE_PRESETS[me.law].timeout_s, args.seed, ep)
+        nth = 1
+        if args.drawn_invocation:
+            count = count_starts(cfg, calib, law, row, args.seed, ep)
+            nth = 1 + int(np.random.default_rng([args.seed, ep, 2]).integers(count)) if count else 0
+        t0, tr = probe(cfg, calib, law, alone, row, PROBE_PRESETS[me.law].timeout_s, args.seed, ep, nth) if nth else \
+            (math.nan, None)
         if t0 != t0:
             never += 1
             continue
@@ -106,7 +139,8 @@ def main(argv=None) -> int:
     lo, hi = wilson_interval(k, n) if n else (math.nan, math.nan)
     rate = k / n if n else math.nan
     print(f"{args.deployment}: {args.behaviour}'s domain {tuple(round(float(u), 4) for u in me.domain.upper())} "
-          f"(eta, phi, kappa), {args.probes} fresh hand-over probes, seed {args.seed}, rig {args.config}")
+          f"(eta, phi, kappa), {args.probes} fresh hand-over probes, seed {args.seed}, rig {args.config}, handed "
+          f"over at {'a drawn invocation' if args.drawn_invocation else 'the first invocation'}")
     print(f"  started inside: {n}; reached {args.to}'s domain: {k} = {100 * rate:.1f} % [{100 * lo:.1f}, "
           f"{100 * hi:.1f}] {'>=' if rate >= args.target else '<'} target {args.target}")
     print(f"  not counted: never handed over {never}, true start outside the domain {outside}")

@@ -22,12 +22,15 @@ unbounded domain are not fitted. The cup task:
 ``--handover all`` (or a list of behaviour names) probes those behaviours from the
 composite's handovers too, and ``--centre X Y --radius R`` draws the composite's throws in
 that disc, throw i exactly as benchmarks/bench_workspace.py draws it (the beam's far side:
-``--centre 0.6 0.42 --radius 0.06``). ``--workers`` probes that many behaviours at once;
-``--behaviour NAME ...`` fits only those (the others keep their domains in ``--out``). The
-containing bat, probed from its handovers in the rig of outward pokes:
+``--centre 0.6 0.42 --radius 0.06``). ``--workers`` runs that many probe jobs at once (a
+behaviour's probes and its fresh probes are two); ``--behaviour NAME ...`` fits only those (the others keep their domains in ``--out``). The
+containing bat, probed from its invocations across the episode and paired with the chain
+from the same hand-overs, fitted where it meets the target and beats the chain
+(pipeline.containfit), in the containment figure's rig:
 
     python benchmarks/bench_domainfit.py --deployment fixtures/deployment_contain.json \
-        --config fixtures/sim_outward_pokes.toml --behaviour contain --probes 1500 --seed 1
+        --config fixtures/sim_contain.toml --behaviour contain --probes 1500 --seed 1 \
+        --out fixtures/deployment_contain_fitted.json
 """
 
 from __future__ import annotations
@@ -43,6 +46,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 from ingest.atomic import write_text  # noqa: E402
 from ingest.deployment import read_deployment  # noqa: E402
 from pipeline.composition import Box  # noqa: E402
+from pipeline.containfit import ContainFit  # noqa: E402
 from pipeline.deployment import dump_deployment  # noqa: E402
 from pipeline.domainfit import (chain_floor, check_domain, domain_shape, fit_behaviour, fitted_first,  # noqa: E402
                                 probe_behaviour)
@@ -56,11 +60,15 @@ def _bounds(box: Box) -> str:
                      if v != float("inf"))
 
 
-def _probe_twice(job):
-    """The probes of one behaviour and its fresh probes (seed + 1000)."""
+def _probe(job, fresh: bool):
+    """The probes of one behaviour, or (``fresh``) its fresh probes (seed + 1000)."""
     spec, name, cfg, n, seed, handover, throws = job
-    return (probe_behaviour(spec, name, cfg, n, seed, handover, throws),
-            probe_behaviour(spec, name, cfg, n, seed + 1000, handover, throws))
+    return probe_behaviour(spec, name, cfg, n, seed + 1000 * fresh, handover, throws)
+
+
+def _probe_twice(job):
+    """The probes of one behaviour and its fresh probes."""
+    return _probe(job, False), _probe(job, True)
 
 
 def main(argv=None) -> int:
@@ -76,7 +84,8 @@ def main(argv=None) -> int:
     p.add_argument("--centre", type=float, nargs=2, default=None,
                    help="the composite's throw centre x y [m] for handover probes (default: the goal)")
     p.add_argument("--radius", type=float, default=None, help="its throw disc radius [m] (default: the config's)")
-    p.add_argument("--workers", type=int, default=1, help="behaviours probed at once")
+    p.add_argument("--workers", type=int, default=1, help="processes probing at once (a behaviour's probes and its "
+                   "fresh probes are two jobs)")
     p.add_argument("--behaviour", nargs="+", default=[], help="fit only these behaviours (default: every one)")
     args = p.parse_args(argv)
     cfg = config_from_toml(open(args.config, encoding="utf-8").read(), args.config) if args.config else SimConfig()
@@ -118,12 +127,14 @@ def main(argv=None) -> int:
     first = [b for b in bounded if b.name not in after]
     then = [b for b in bounded if b.name in after]
     if args.workers > 1:
-        with ProcessPoolExecutor(args.workers) as ex:
-            futs = {b.name: ex.submit(_probe_twice, job(b, spec)) for b in first}
+        with ProcessPoolExecutor(args.workers) as ex:  # probes and fresh probes of each behaviour at once
+            def both(j):
+                return ex.submit(_probe, j, False), ex.submit(_probe, j, True)
+            futs = {b.name: both(job(b, spec)) for b in first}
             for b in then:
                 to = after[b.name]
-                futs[b.name] = ex.submit(_probe_twice, job(b, handed(b.name, {to: futs[to].result()})))
-            runs = {name: f.result() for name, f in futs.items()}
+                futs[b.name] = both(job(b, handed(b.name, {to: tuple(f.result() for f in futs[to])})))
+            runs = {name: tuple(f.result() for f in fs) for name, fs in futs.items()}
     else:
         runs = {b.name: _probe_twice(job(b, spec)) for b in first}
         runs.update({b.name: _probe_twice(job(b, handed(b.name, runs))) for b in then})
@@ -156,6 +167,12 @@ def main(argv=None) -> int:
               f"{fit.successes}/{fit.n} (lower bound {fit.lcb:.3f}), shell {fit.successes_shell}/{fit.n_shell} "
               f"(lower bound {fit.lcb_shell:.3f}); fresh probes inside: {k}/{n} = {100 * k / max(n, 1):.1f} % "
               f"[{100 * lo:.1f}, {100 * hi:.1f}] {'>=' if ok else '<'} target {args.target}")
+        if isinstance(fit, ContainFit):
+            kc, nc, _ = check_domain(dataclasses.replace(fresh, success=fresh.chain_success), box)
+            print(f"{b.name}: paired with the chain (pipeline.containfit): the chain inside {fit.chain_successes}/"
+                  f"{fit.n}; pairs only the bat / only the chain won: shell {fit.wins_shell}/{fit.losses_shell}, "
+                  f"weakest face ({fit.weakest_face}) {fit.wins_face}/{fit.losses_face}; fresh probes inside, the "
+                  f"chain from the same starts: {kc}/{nc} = {100 * kc / max(nc, 1):.1f} %")
         fitted[b.name] = box
         evidence[b.name] = {"n": fit.n, "successes": fit.successes, "lcb": fit.lcb, "n_shell": fit.n_shell,
                             "successes_shell": fit.successes_shell, "lcb_shell": fit.lcb_shell,
@@ -163,6 +180,12 @@ def main(argv=None) -> int:
                             "never_ran": probes.n_never_ran, "in_target": probes.n_in_target,
                             "not_handed": probes.n_not_handed,
                             "fresh_inside": n, "fresh_successes": k}
+        if isinstance(fit, ContainFit):
+            evidence[b.name].update({"rule": "pipeline.containfit (paired with the chain)",
+                                     "chain_successes": fit.chain_successes, "wins_shell": fit.wins_shell,
+                                     "losses_shell": fit.losses_shell, "weakest_face": fit.weakest_face,
+                                     "wins_face": fit.wins_face, "losses_face": fit.losses_face,
+                                     "fresh_chain_successes": kc})
     if args.out:
         how = (f"; {', '.join(args.behaviour)} only" if args.behaviour else "") + \
             (f"; rig {args.config}" if args.config else "") + \

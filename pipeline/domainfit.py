@@ -48,6 +48,23 @@ throw i is then drawn from default_rng([seed, i, 1]) (pipeline.simulator.draw_th
 episode's noise from default_rng([seed, i]), exactly as benchmarks/bench_workspace.py draws
 its throw i, so such a probe starts from the figure's own throw distribution.
 
+A containing behaviour (``contain``, the bat) is probed from its invocations across the
+episode, and in pairs. Its invocations recur (every poke that sends a ball out of reach
+starts one), and the first of an episode is mostly the benign one on the thrown ball: on
+100 deployed throws of the containment rig 87 first invocations against 445 later ones, a
+quarter of the later ones outside the box of the first ones (faster: kappa up to 1.46 m/s
+against 0.49; README). So probe episode i first runs its composite episode to the end and counts the
+invocations it starts (``count_invocations``), then hands over at one of them drawn
+uniform (``drawn_invocation``, from default_rng([seed, i, 2])), the episode run again
+from the same generators to that invocation's start; a throw with none is counted as
+never handed over. Each probe that is evidence is run once more, to the same hand-over,
+and the state is handed to the chain (``chain_law``: the deployment without its
+containing behaviours) for the same timeout; ``BehaviourProbes.chain_success`` is that arm's success,
+scored by the same test (``_reach_index``), and ``BehaviourProbes.path_upper`` the largest
+features of the true ball along the way to its success. Its box is fitted by pipeline.containfit's rule
+(where it meets the target and beats the chain), not by the shell rule below, which is a
+shell about the behaviour's goal and cuts off the far and fast balls a bat exists for.
+
 ``fit_behaviour(probes, shape, cfg, above)`` fits the box of the behaviour's domain shape
 (the bounds its deployment sets: eta alone, or eta, phi and kappa) with pipeline.fit's
 rules: the largest box whose invocations and whose outer shell (and each face of it, for
@@ -72,6 +89,7 @@ from . import camera as cam
 from .chain import chain_report
 from .composition import Box, deployment_rule
 from .composition import goal_in
+from .containfit import fit_contain_box
 from .controller import CONTROL_STATE_DTYPE, deployment_law
 from .deployment import DOMAIN_KEYS, DeploymentSpec
 from .features import HOLD
@@ -98,6 +116,13 @@ class BehaviourProbes:
     n_never_ran: int = 0
     n_in_target: int = 0
     n_not_handed: int = 0  # handover probes: the composite's throw never reached the behaviour
+    #: a containing behaviour's paired probes: (n,) bool, the chain's success from the same
+    #: hand-over (pipeline.containfit); None for every other behaviour
+    chain_success: np.ndarray | None = None
+    #: ... and (n, 3) the largest eta, phi, kappa (about its goal) of the true ball from each
+    #: start until it reached the handover's domain (to the end when it never did): the path
+    #: its domain must hold for the success to be its own in the composite
+    path_upper: np.ndarray | None = None
     #: the box (eta [J/kg], phi [m], kappa [m/s]) a fitted domain may not exceed: the one the
     #: behaviour was probed in, for the laws of CAPPED_LAWS (module docstring); else unbounded
     probed: tuple[float, float, float] = (math.inf, math.inf, math.inf)
@@ -133,21 +158,48 @@ def handover_law(spec: DeploymentSpec, name: str, cfg: SimConfig):
     return law, [b.name for b in law.rule.order].index(name)
 
 
-def hand_over(run: EpisodeRunner, index: int, law, timeout_s: float) -> tuple[list, float]:
-    """Run the composite episode ``run`` until its row ``index`` first runs, then that
-    behaviour alone (``law``, a probe law: EpisodeRunner.hand_to) for at most ``timeout_s``
-    [s] to the episode's end. Returns (every segment, the time [s] of the hand-over's mode
-    sample), the time NaN when the composite never ran that row (then the episode has
-    ended)."""
-    segs = []
+def _starts(seg, index: int, prev: int) -> tuple[np.ndarray, int]:
+    """The times [s] of the mode samples of segment ``seg`` that start an invocation of row
+    ``index`` (its sample after one of another row; ``prev``: the row of the sample before
+    the segment, -1 for none), and the row of its last sample."""
+    b, t = seg.modes["behaviour"], seg.modes["t_s"]
+    mine = t[(b == index) & (np.concatenate(([prev], b[:-1])) != index)]
+    return mine, int(b[-1]) if len(b) else prev
+
+
+def count_invocations(run: EpisodeRunner, index: int) -> int:
+    """Run the composite episode ``run`` to its end; the number of invocations of its row
+    ``index`` that started."""
+    k, prev = 0, -1
+    for seg in run.segments(HANDOVER_SEGMENT_S):
+        mine, prev = _starts(seg, index, prev)
+        k += len(mine)
+    return k
+
+
+def hand_over(run: EpisodeRunner, index: int, law, timeout_s: float, nth: int = 1) -> tuple[list, float]:
+    """Run the composite episode ``run`` until the ``nth`` invocation of its row ``index``
+    starts (1: its first run), then that behaviour alone (``law``, a probe law:
+    EpisodeRunner.hand_to) for at most ``timeout_s`` [s] to the episode's end. Returns
+    (every segment, the time [s] of the hand-over's mode sample), the time NaN when no such
+    invocation started (then the episode has ended)."""
+    segs, prev, seen = [], -1, 0
     for seg in run.segments(HANDOVER_SEGMENT_S):
         segs.append(seg)
-        mine = seg.modes["t_s"][seg.modes["behaviour"] == index]
-        if len(mine):
+        mine, prev = _starts(seg, index, prev)
+        if seen + len(mine) >= nth:
             run.hand_to(law, timeout_s)
             segs.extend(run.segments())
-            return segs, float(mine[0])
+            return segs, float(mine[nth - seen - 1])
+        seen += len(mine)
     return segs, math.nan
+
+
+def drawn_invocation(count: int, seed: int, ep: int) -> int:
+    """The invocation (1 .. count) probe episode ``ep`` of a containing behaviour hands over
+    at: uniform among the ``count`` its composite episode starts, from default_rng([seed,
+    ep, 2]) (module docstring); 0 when there are none."""
+    return 1 + int(np.random.default_rng([seed, ep, 2]).integers(count)) if count > 0 else 0
 
 
 def _features(p, v, goal, g: float) -> np.ndarray:
@@ -162,7 +214,10 @@ def probe_behaviour(spec: DeploymentSpec, name: str, cfg: SimConfig, n: int, see
     """``n`` probe episodes of behaviour ``name`` (module docstring); episode i draws from
     default_rng([seed, i]). ``handover``: probe from the composite's handovers (default:
     for the laws of HANDOVER_LAWS); ``throws``: the composite's throw disc (centre x, y,
-    radius [m]) for handover probes, default the config's throw about the goal."""
+    radius [m]) for handover probes, default the config's throw about the goal. A
+    containing behaviour (``contain``, probed from its handovers) is probed in pairs: each
+    episode of evidence is run again to the same hand-over and given to the chain
+    (``chain_law``), scored alike (``chain_success``; pipeline.containfit)."""
     rule = deployment_rule(spec, cfg.physics)
     order = {b.name: b for b in rule.order}
     row = next(b for b in spec.behaviours if b.name == name)
@@ -182,6 +237,8 @@ def probe_behaviour(spec: DeploymentSpec, name: str, cfg: SimConfig, n: int, see
     feats, ok = [], []
     unsafe = lost = never = in_target = not_handed = 0
     handover = row.law in HANDOVER_LAWS if handover is None else handover
+    paired = handover and row.contain
+    chain, chain_ok, paths = (chain_law(spec, cfg) if paired else None), [], []
     if handover:
         hlaw, hindex = handover_law(spec, name, cfg)
     for ep in range(n):
@@ -189,8 +246,15 @@ def probe_behaviour(spec: DeploymentSpec, name: str, cfg: SimConfig, n: int, see
         if handover:  # the default throw, the composite until it hands the ball over
             init = None if throws is None else draw_throw(cfg, np.random.default_rng([seed, ep, 1]), throws[:2],
                                                           throws[2])
+            if paired:  # the composite's own episode first: how many invocations it starts
+                nth = drawn_invocation(count_invocations(
+                    EpisodeRunner(cfg, calib, hlaw, np.random.default_rng([seed, ep]), episode=ep, initial=init),
+                    hindex), seed, ep)
+                if nth == 0:
+                    not_handed += 1
+                    continue
             run = EpisodeRunner(cfg, calib, hlaw, rng, episode=ep, initial=init)
-            segs, t0 = hand_over(run, hindex, law, pcfg.probe.timeout_s)
+            segs, t0 = hand_over(run, hindex, law, pcfg.probe.timeout_s, nth if paired else 1)
             if t0 != t0:
                 not_handed += 1
                 continue
@@ -219,14 +283,49 @@ def probe_behaviour(spec: DeploymentSpec, name: str, cfg: SimConfig, n: int, see
             if target.domain.contains(*_features(x0[None, :3], x0[None, 3:], o, g)[0]):
                 in_target += 1
                 continue
-            after = truth["t_s"] >= t0
-            f = _features(truth["pos_m"][after], truth["vel_mps"][after], o, g)
-            success = bool(np.any([target.domain.contains(*x) for x in f]))
+            success = _reach_index(truth, t0, target, g) >= 0
+        if paired:  # the same episode to the same hand-over, then the chain (pipeline.containfit)
+            again = EpisodeRunner(cfg, calib, hlaw, np.random.default_rng([seed, ep]), episode=ep, initial=init)
+            csegs, ct0 = hand_over(again, hindex, chain, pcfg.probe.timeout_s, nth)
+            if ct0 != t0:
+                raise RuntimeError(f"{name}: paired probe {ep} reached the hand-over at {ct0} s, not {t0} s")
+            chain_ok.append(again.result().outcome == done if target is None else
+                            _reach_index(np.concatenate([s.truth for s in csegs]), t0, target, g) >= 0)
+            paths.append(_path_upper(truth, t0, x0, row.goal_m, target, g))
         feats.append(_features(x0[None, :3], x0[None, 3:], row.goal_m, g)[0])
         ok.append(success)
     cap = probed_box(spec, name) if handover and row.law in CAPPED_LAWS else (math.inf,) * 3
     return BehaviourProbes(name, np.array(feats).reshape(-1, 3), np.array(ok, dtype=bool), unsafe, lost, never,
-                           in_target, not_handed, cap)
+                           in_target, not_handed, probed=cap,
+                           chain_success=np.array(chain_ok, dtype=bool) if paired else None,
+                           path_upper=np.array(paths).reshape(-1, 3) if paired else None)
+
+
+def _reach_index(truth: np.ndarray, t0: float, target, g: float) -> int:
+    """The index, among the truth samples from t0 [s] on, of the first whose features about
+    the goal of behaviour ``target`` lie inside that behaviour's domain; -1 for none."""
+    after = truth["t_s"] >= t0
+    o = (target.orbit.x_m, target.orbit.y_m, target.orbit.z_m)
+    f = _features(truth["pos_m"][after], truth["vel_mps"][after], o, g)
+    return next((i for i, x in enumerate(f) if target.domain.contains(*x)), -1)
+
+
+def _path_upper(truth: np.ndarray, t0: float, x0: np.ndarray, goal, target, g: float) -> np.ndarray:
+    """(3,) the largest eta, phi, kappa about ``goal`` of the true ball from its state x0 (6,)
+    at t0 [s] to its first sample in ``target``'s domain (to the end without one, or without
+    a target)."""
+    after = truth["t_s"] >= t0
+    f = _features(np.vstack((x0[None, :3], truth["pos_m"][after])), np.vstack((x0[None, 3:], truth["vel_mps"][after])),
+                  goal, g)
+    end = _reach_index(truth, t0, target, g) if target is not None else -1
+    return f[: end + 2 if end >= 0 else len(f)].max(axis=0)
+
+
+def chain_law(spec: DeploymentSpec, cfg: SimConfig):
+    """The law of the deployment without its containing behaviours: the chain a containing
+    behaviour's paired probes hand the same state to."""
+    plain = dataclasses.replace(spec, behaviours=tuple(b for b in spec.behaviours if not b.contain))
+    return deployment_law(plain, cfg.deployment, cfg.physics, cfg.robot, boxes=cfg.workspace.array())
 
 
 def fitted_first(spec: DeploymentSpec, cfg: SimConfig, names) -> dict[str, str]:
@@ -264,9 +363,16 @@ def fit_behaviour(probes: BehaviourProbes, shape: tuple[str, ...], cfg: FitConfi
     """The fitted domain box of ``shape`` (("eta_jpkg",) or all three features) and its
     evidence, its bounds above ``above`` (eta [J/kg], phi [m], kappa [m/s]; chain_floor)
     and at most ``probes.probed`` (the box it was probed in, for CAPPED_LAWS); FitError when
-    the evidence does not support one."""
+    the evidence does not support one. Paired probes (a containing behaviour) are fitted by
+    pipeline.containfit.fit_contain_box (a ContainFit)."""
     f, s = probes.features, probes.success
     cap = probes.probed
+    if probes.chain_success is not None:  # a containing behaviour: where it beats the chain
+        if shape != DOMAIN_KEYS:
+            raise FitError(f"behaviour {probes.name!r}: a containing behaviour's domain is fitted in eta, phi and "
+                           f"kappa (pipeline.containfit); its deployment bounds {', '.join(shape) or 'nothing'}")
+        fit = fit_contain_box(f, s, probes.chain_success, cfg, above, cap, probes.name, probes.path_upper)
+        return Box(*(fit.bounds[k] for k in DOMAIN_KEYS), labels=tuple(f"{probes.name}.{k}" for k in DOMAIN_KEYS)), fit
     if shape == ("eta_jpkg",):
         fit = fit_palm(f[:, 0], s, cfg, max_bound=cap[0], name=probes.name)
         if not fit.bounds["k1_jpkg"] > above[0]:
@@ -283,7 +389,11 @@ def fit_behaviour(probes: BehaviourProbes, shape: tuple[str, ...], cfg: FitConfi
 
 
 def check_domain(probes: BehaviourProbes, box: Box) -> tuple[int, int, tuple[float, float]]:
-    """(successes, n, 95 % Wilson interval) of the probes started inside ``box``."""
+    """(successes, n, 95 % Wilson interval) of the probes started inside ``box``; with paths
+    (a containing behaviour's probes) a success counts when its path stayed inside too."""
     inside = np.array([box.contains(*x) for x in probes.features], dtype=bool)
-    k, n = int(probes.success[inside].sum()), int(inside.sum())
+    ok = probes.success
+    if probes.path_upper is not None:
+        ok = ok & np.all(probes.path_upper < np.array(box.upper())[None, :], axis=1)
+    k, n = int(ok[inside].sum()), int(inside.sum())
     return k, n, wilson_interval(k, n) if n else (math.nan, math.nan)

@@ -147,8 +147,10 @@ def test_the_bat_is_probed_from_the_composites_handovers_and_bat_truth_scores_th
     """The bat's domain fit (pipeline.domainfit, HANDOVER_LAWS): under outward pokes the
     composite hands the bat escaping balls; every drawn episode is counted once. Its
     hand-set domain is its law's probe preset box, so the fit's probes and
-    benchmarks/bat_truth.py (scoring code of its own) hand over alike: the same true starts
-    and the same successes (reaching catch's domain)."""
+    benchmarks/bat_truth.py --drawn-invocation (scoring code of its own) hand over alike, at
+    an invocation drawn among those the composite starts: the same true starts and the same
+    successes (reaching catch's domain). The probes are paired: the chain's success from
+    each start too."""
     import sys
 
     sys.path.insert(0, str(ROOT / "benchmarks"))
@@ -163,18 +165,22 @@ def test_the_bat_is_probed_from_the_composites_handovers_and_bat_truth_scores_th
     path = ROOT / "fixtures/sim_outward_pokes.toml"
     cfg = dataclasses.replace(config_from_toml(path.read_text(), str(path)), frames=False)
     assert cfg.pokes.outward == 1.0 and cfg.pokes.rate_hz == 0.2
-    n, seed = 6, 4
+    n, seed = 10, 4
     p = probe_behaviour(SPEC, "contain", cfg, n, seed)
     assert p.n_drawn == n and len(p.success) >= 3 and p.n_in_target == 0
+    assert p.chain_success is not None and len(p.chain_success) == len(p.success)
     law = deployment_law(SPEC, cfg.deployment, cfg.physics, cfg.robot)
     alone = deployment_law(SPEC, cfg.deployment, cfg.physics, cfg.robot, probe="contain")
     calib, g = default_stereo(cfg.cameras), cfg.physics.gravity_mps2
     catch = next(b for b in SPEC.behaviours if b.name == "catch")
     feats, ok = [], []
     for ep in range(n):
-        t0, tr = bat_truth.probe(cfg, calib, law, alone, 0, pre.timeout_s, seed, ep)
-        if t0 != t0:
+        count = bat_truth.count_starts(cfg, calib, law, 0, seed, ep)
+        if count == 0:
             continue
+        t0, tr = bat_truth.probe(cfg, calib, law, alone, 0, pre.timeout_s, seed, ep,
+                                 1 + int(np.random.default_rng([seed, ep, 2]).integers(count)))
+        assert t0 == t0
         x0 = np.array([[np.interp(t0, tr["t_s"], tr[f][:, j]) for f in ("pos_m", "vel_mps") for j in range(3)]])
         feats.append(bat_truth.feats(x0[:, :3], x0[:, 3:], row.goal_m, g)[0])
         after = tr["t_s"] >= t0

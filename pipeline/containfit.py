@@ -1,0 +1,221 @@
+"""The domain of a containing behaviour (issue 14 items 3 and 4): where it is needed, fitted
+from paired probes with the honest fit's evidence rules.
+
+Why not the shell rule of the other behaviours (pipeline.catchbox, pipeline.fitbase). That
+rule fits the largest box about a behaviour's goal whose invocations reach the target
+inside, in its outer shell and in each face of the shell. Its shell test places the edge
+where the behaviour stops being good enough, which is right for a backchained behaviour:
+outside its domain the behaviour before it in the chain (the juggle, for the catch) takes
+the ball and is good there. A containing behaviour runs first, on the balls whose next
+impact is out of reach or becoming so (pipeline.reach.escaping); outside its box such a
+ball goes to the chain, which was not built for it. An absolute test at the edge moves
+the escaping balls the bat rescues 80 % of the time, and the chain 10 %, away from the bat.
+The escaping balls the bat exists for are far or fast, so the shell rule cuts them off:
+the bat's shell-fitted box (eta < 11.96 J/kg, phi < 0.185 m, kappa < 0.324 m/s) passed its
+truth check (96.8 %) and contained nothing (151 out of reach against the plain chain's
+142, README).
+
+A containing behaviour is also left by its own flights. The composite decides afresh at
+every step, on the estimate, so a bound that the ball crosses while the bat brings it back
+(its strike's return flight is fast: the successful paths of the probes reach kappa
+1.8 m/s from starts whose 97th percentile is 0.8 m/s) hands the ball to the chain in
+mid-rescue. A box fitted on the starts alone (eta < 12.46 J/kg, phi < 0.409 m, kappa <
+0.835 m/s, on seed 1) met its target and doubled the out-of-reach count in the rig against
+the hand-set box (53 against 26 of 300 throws, development seed 8; README). So a probe's
+success counts for a box only when its path, from the start to the first true state in the
+handover's domain, stayed inside the box (``path_upper``): the success the composite with
+that box would owe to the containing behaviour.
+
+The rule (``fit_contain_box``). The evidence is paired: probe episode i hands the ball to
+the containing behaviour where the composite first runs it (pipeline.domainfit.hand_over),
+and the same episode, run again from the same generator, hands the same state to the chain
+(the deployment without its containing behaviours, ``chain_success``). Both arms are scored
+by the same test from the same start: the true ball reaches the domain of the behaviour the
+containing one hands over to (pipeline.domainfit). The fitted domain is the largest box
+{eta < K_eta, phi < K_phi, kappa < K_kappa} (volume; bounds on geometric grids over the
+data whose top holds all of it, ``_top_grid``; at most the box it was probed in, above
+``min_bounds``) such that
+
+1. **inside**, at least ``min_evidence`` invocations started there and the one-sided Wilson
+   lower bound of the containing behaviour's success, its path inside the box, at least
+   ``target`` (the rule of every fitted domain: the goal's "true success >= target");
+2. **over the box, in its outer shell and in each face of the shell** (the outer 1 -
+   ``shell`` slab of one bound), the containing behaviour **beats the chain**: at least
+   ``min_shell`` pairs where exactly one arm succeeded, and the containing behaviour's share
+   of them has a one-sided Wilson lower bound of at least 1/2 (McNemar's paired question
+   asked at the fit's confidence). A bound past the starts (holding paths only) is judged
+   at the starts' extent: its slab is the outer slab of the starts. Over the whole box as
+   well as at its edges, so that a
+   chance run of wins in one small shell, among the many boxes searched, does not carry a
+   box on which the chain does as well.
+
+(a pair's "containing behaviour won" also needs its path inside). So the box grows as far
+as the bat is significantly better than what would run instead, and no further than the
+data (past the largest value of a feature there is no
+evidence); the whole box still meets the target. A containing behaviour the chain does as
+well as, at every edge, gets no box (FitError): it is not needed there.
+
+Pure computation.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from statistics import NormalDist
+
+import numpy as np
+
+from .catchbox import _passes
+from .deployment import DOMAIN_KEYS as FEATURES
+from .fitbase import DomainFit, FitConfig, FitError, check_inputs, wilson_lower
+
+HALF = 0.5  # the containing behaviour's share of the discordant pairs that means "beats the chain"
+
+
+@dataclasses.dataclass(frozen=True)
+class ContainFit(DomainFit):
+    """A containing behaviour's fitted box (bounds ``eta_jpkg``, ``phi_m``, ``kappa_mps``),
+    its inside and shell evidence (DomainFit: the containing behaviour's successes), and the
+    paired evidence: the chain's successes inside and, in the shell and in the weakest face
+    (lowest share), the pairs only the containing behaviour won and only the chain won."""
+
+    chain_successes: int
+    wins_shell: int
+    losses_shell: int
+    weakest_face: str
+    wins_face: int
+    losses_face: int
+
+
+def _top_grid(x: np.ndarray, size: int, shell: float) -> tuple[np.ndarray, int]:
+    """Increasing candidate bounds of one feature, geometric with the shell factor exactly m
+    steps (returns (grid, m)), from the data's 1 % quantile (of its positive values) up to
+    just above its largest value: the top candidate holds all the data (pipeline.catchbox's
+    grid is anchored at the bottom and stops up to one step short of it)."""
+    pos = x[x > 0]
+    hi = float(np.max(x)) * (1 + 1e-9) + 1e-12
+    lo = min(max(float(np.quantile(pos, 0.01)) if pos.size else hi / 100, hi / 1e4), hi / 2)
+    m = max(1, int(round(math.log(1.0 / shell) / math.log((hi / lo) ** (1.0 / (size - 1))))))
+    rho = (1.0 / shell) ** (1.0 / m)
+    return hi * rho ** -np.arange(int(math.ceil(math.log(hi / lo) / math.log(rho))), -1, -1), m
+
+
+def _counts(idx: np.ndarray, weights: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    """For every box (bound indices (a, b, c) on the grids), the weighted count of the points
+    whose grid indices idx (n, 3) are <= (a, b, c): a 3-D cumulative histogram."""
+    cl = np.minimum(idx, np.array(shape) - 1)
+    flat = np.ravel_multi_index(tuple(cl.T), shape)
+    h = np.bincount(flat, weights=weights.astype(float), minlength=int(np.prod(shape))).reshape(shape)
+    for ax in range(3):
+        h = np.cumsum(h, axis=ax)
+    return h[:-1, :-1, :-1]
+
+
+def _regions(si: np.ndarray, pi: np.ndarray, start_w: np.ndarray, path_w: np.ndarray, m: list[int],
+             shape: tuple[int, ...]) -> list[np.ndarray]:
+    """For every box: the weight of the probes started inside (weights ``start_w``; start
+    indices si) and of those whose path stayed inside too (weights ``path_w``; path indices
+    pi), over the box, its outer shell and each face of it: [start inside, path inside, start shell, path shell, start face j, path face
+    j for j = 0, 1, 2]. A probe is in the shell (face j) of a box when it started inside it
+    and not inside the box shrunk on every axis (on axis j) by m grid steps, i.e. when its
+    start index plus m (on that axis) is not <= the box's, a box past the starts' extent
+    on an axis shrunk from that extent; its path inside the box implies its start inside
+    (the path holds the start)."""
+    mm = np.array(m)
+    top = np.minimum(si.max(axis=0), np.array(shape) - 2)  # the box index holding every start
+    out = [_counts(si, start_w, shape), _counts(pi, path_w, shape)]
+    shifts = [mm] + [np.where(np.arange(3) == j, mm, 0) for j in range(3)]
+    for sh in shifts:
+        # shrunk below the starts' extent: a box past it (holding paths only) has the shell
+        # of the box at it, so its edge evidence is of starts, never an empty slab
+        inner = np.where((sh > 0) & (si + sh > top), np.array(shape) - 1, si + sh)
+        out.append(out[0] - _counts(inner, start_w, shape))
+        out.append(out[1] - _counts(np.maximum(inner, pi), path_w, shape))
+    return out
+
+
+def _beats(w: np.ndarray, lo: np.ndarray, cfg: FitConfig, z: float) -> np.ndarray:
+    """The containing behaviour beats the chain on a region whose pairs it alone won w times
+    and lost lo times: at least ``min_shell`` such pairs, its share's lower bound >= 1/2."""
+    return (w + lo >= cfg.min_shell) & _passes(w, w + lo, HALF, z)
+
+
+def fit_contain_box(features: np.ndarray, success: np.ndarray, chain_success: np.ndarray,
+                    cfg: FitConfig = FitConfig(), min_bounds: tuple[float, float, float] = (0.0, 0.0, 0.0),
+                    max_bounds: tuple[float, float, float] = (math.inf, math.inf, math.inf),
+                    name: str = "contain", path_upper: np.ndarray | None = None) -> ContainFit:
+    """The fitted box of a containing behaviour (module docstring) from ``features`` (n, 3)
+    eta [J/kg], phi [m], kappa [m/s] of the true states it was handed, its ``success`` (n,),
+    the chain's ``chain_success`` (n,) from the same states and ``path_upper`` (n, 3) the
+    largest features along each path (None: the start's, a path that never leaves it);
+    bounds above ``min_bounds`` and at most ``max_bounds`` (eta, phi, kappa). FitError,
+    naming what fails, when no box passes."""
+    f = np.asarray(features, dtype=float).reshape(-1, 3)
+    s = np.asarray(success, dtype=bool)
+    c = np.asarray(chain_success, dtype=bool)
+    up = f if path_upper is None else np.maximum(np.asarray(path_upper, dtype=float).reshape(-1, 3), f)
+    if not (len(s) == len(c) == len(f) == len(up)):
+        raise FitError(f"{name}: {len(f)} feature rows, {len(s)} successes, {len(c)} chain successes and {len(up)} "
+                       "paths; expected one of each per paired probe")
+    check_inputs(name, {k: f[:, j] for j, k in enumerate(FEATURES)}, s)
+    check_inputs(name, {f"path {k}": up[:, j] for j, k in enumerate(FEATURES)}, s)
+    grids, m = [], []
+    for j, cap in enumerate(max_bounds):
+        g, mm = _top_grid(np.concatenate((f[:, j], up[:, j])), cfg.grid, cfg.shell)
+        g = g[g <= cap]
+        if g.size == 0:
+            raise FitError(f"{name}: no candidate bound of {FEATURES[j]} is at most {cap:.4g}")
+        grids.append(g)
+        m.append(mm)
+    shape = tuple(len(g) + 1 for g in grids)
+    si = np.column_stack([np.searchsorted(g, f[:, j], side="right") for j, g in enumerate(grids)])
+    pi = np.column_stack([np.searchsorted(g, up[:, j], side="right") for j, g in enumerate(grids)])
+    one = np.ones(len(s), dtype=bool)
+    # per region: probes started inside (n), successes with the path inside (k), pairs only
+    # the containing behaviour won (its success, the chain's failure) and only the chain won
+    # (the chain's success less the pairs both won)
+    n_r = _regions(si, pi, one, s, m, shape)
+    w_r = _regions(si, pi, c, s & ~c, m, shape)
+    both = _regions(si, pi, c, s & c, m, shape)
+    C, K = n_r[0], n_r[1]
+    W = [w_r[2 * r + 1] for r in range(5)]
+    L = [both[2 * r] - both[2 * r + 1] for r in range(5)]
+    z = NormalDist().inv_cdf(cfg.confidence)
+    inside_ok = (C >= cfg.min_evidence) & _passes(K, C, cfg.target, z)
+    ok = inside_ok.copy()
+    for w, lo in zip(W, L):  # over the box, its shell and each face
+        ok &= _beats(w, lo, cfg, z)
+    above = ((grids[0] > min_bounds[0])[:, None, None] & (grids[1] > min_bounds[1])[None, :, None]
+             & (grids[2] > min_bounds[2])[None, None, :])
+    vol = grids[0][:, None, None] * grids[1][None, :, None] * grids[2][None, None, :]
+    if not (ok & above).any():
+        raise FitError(_why_not(name, inside_ok, ok, above, C, K, cfg))
+    i = np.unravel_index(int(np.argmax(np.where(ok & above, vol, -1.0))), vol.shape)
+    n, k = int(C[i]), int(K[i])
+    n_sh, k_sh = int(n_r[2][i]), int(n_r[3][i])
+    shares = [(W[2 + ax][i] / max(W[2 + ax][i] + L[2 + ax][i], 1), ax) for ax in range(3)]
+    worst = min(shares)[1]
+    box = [float(g[j]) for g, j in zip(grids, i)]
+    inside = np.all(f < np.array(box)[None, :], axis=1)
+    return ContainFit(dict(zip(FEATURES, box)), n, k, float(wilson_lower(k, n, cfg.confidence)), n_sh, k_sh,
+                      float(wilson_lower(k_sh, n_sh, cfg.confidence)), int(c[inside].sum()),
+                      int(W[1][i]), int(L[1][i]), FEATURES[worst], int(W[2 + worst][i]), int(L[2 + worst][i]))
+
+
+def _why_not(name: str, inside_ok, ok, above, C, K, cfg: FitConfig) -> str:
+    """The FitError's words: too little evidence, the target missed inside every box, the
+    chain not beaten at the edges, or no valid box above the required bounds."""
+    n_max = int(C.max()) if C.size else 0
+    if n_max < cfg.min_evidence:
+        return f"too little evidence for the {name} domain: {n_max} paired probes, at least {cfg.min_evidence} needed"
+    if not inside_ok.any():
+        best = float(np.max(np.where(C >= cfg.min_evidence, wilson_lower(K, C, cfg.confidence), 0.0)))
+        return (f"no {name} box reaches the target: best lower bound {best:.3f} < target {cfg.target} "
+                f"(confidence {cfg.confidence}, >= {cfg.min_evidence} probes)")
+    if not ok.any():
+        return (f"the {name} boxes that reach the target do not beat the chain over the box, in their outer shell or "
+                f"in one face of it (the {name} behaviour's share of the pairs only one arm won has a lower bound "
+                f"under {HALF}, or fewer than {cfg.min_shell} such pairs there): the chain does as well where it would "
+                "take over")
+    return f"no valid {name} box lies above the bounds the chain requires"

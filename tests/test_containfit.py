@@ -1,0 +1,132 @@
+"""The containing behaviour's domain rule (pipeline.containfit) on synthetic paired evidence
+with a known answer, and the paired probes it is fitted from (pipeline.domainfit)."""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from pipeline.catchbox import fit_catch_box
+from pipeline.containfit import ContainFit, fit_contain_box
+from pipeline.domainfit import BehaviourProbes, fit_behaviour
+from pipeline.fit import FitConfig, FitError
+
+SHAPE = ("eta_jpkg", "phi_m", "kappa_mps")
+CFG = FitConfig(target=0.9)
+
+
+def _evidence(n: int, seed: int, p_bat, p_chain):
+    """n paired probes uniform in eta [0, 20) J/kg, phi [0, 1) m, kappa [0, 2) m/s; each arm
+    succeeds with probability p(features) (callables of the (n, 3) features), independently."""
+    rng = np.random.default_rng(seed)
+    f = np.column_stack((rng.uniform(0, 20, n), rng.uniform(0, 1.0, n), rng.uniform(0, 2.0, n)))
+    return f, rng.random(n) < p_bat(f), rng.random(n) < p_chain(f)
+
+
+def _far_is_harder(f):
+    """The bat: 99 % near (phi < 0.6 m), 85 % far (the far escaping balls are harder)."""
+    return np.where(f[:, 1] < 0.6, 0.99, 0.85)
+
+
+def test_far_hard_balls_stay_in_the_box_where_the_bat_still_beats_the_chain():
+    """Known answer: the bat succeeds 99 % near and 85 % far, the chain 10 % everywhere. The
+    whole box meets the target (0.99 x 0.6 + 0.85 x 0.4 = 93.4 %) and the bat beats the chain
+    at every edge, so the containing rule keeps the whole data box; the shell rule of the
+    other behaviours cuts phi off near 0.6 m (its edge must itself reach the target)."""
+    f, bat, chain = _evidence(6000, 1, _far_is_harder, lambda f: np.full(len(f), 0.10))
+    fit = fit_contain_box(f, bat, chain, CFG)
+    assert isinstance(fit, ContainFit)
+    assert fit.bounds["eta_jpkg"] > 0.97 * 20 and fit.bounds["phi_m"] > 0.97 and fit.bounds["kappa_mps"] > 0.97 * 2
+    assert fit.lcb >= 0.9 and fit.n >= 0.97 ** 3 * 6000 and fit.wins_shell > 5 * fit.losses_shell
+    shell = fit_catch_box(f[:, 1], f[:, 2], f[:, 0], bat, CFG)
+    assert shell.bounds["k2_m"] < 0.7  # the goal-shell rule: the far balls go to the chain
+
+
+def test_the_box_ends_where_the_chain_starts_beating_the_bat():
+    """Known answer: above kappa 1.2 m/s the chain (95 %) beats the bat (60 %); below it the bat
+    (99 %) beats the chain (10 %). The kappa bound lies near 1.2 m/s: the face slab
+    [0.8 K, K) may reach a little past 1.2 while the bat's wins there outweigh its losses,
+    not far; the other bounds keep the whole data."""
+    fast = lambda f: f[:, 2] >= 1.2  # noqa: E731
+    f, bat, chain = _evidence(8000, 2, lambda f: np.where(fast(f), 0.60, 0.99),
+                              lambda f: np.where(fast(f), 0.95, 0.10))
+    fit = fit_contain_box(f, bat, chain, CFG)
+    assert 1.15 < fit.bounds["kappa_mps"] < 1.5, fit.bounds
+    assert fit.bounds["phi_m"] > 0.97 and fit.bounds["eta_jpkg"] > 0.97 * 20
+    assert fit.weakest_face == "kappa_mps" and fit.wins_face > fit.losses_face
+
+
+def test_no_box_when_the_evidence_is_below_target_or_the_chain_does_better():
+    """The rule fails, naming why: the bat's success below the target everywhere (85 %), a
+    chain better than the bat everywhere (99 % against 95 %), or too few probes."""
+    f, bat, chain = _evidence(4000, 3, lambda f: np.full(len(f), 0.85), lambda f: np.full(len(f), 0.1))
+    with pytest.raises(FitError, match="no contain box reaches the target"):
+        fit_contain_box(f, bat, chain, CFG)
+    f, bat, chain = _evidence(4000, 4, lambda f: np.full(len(f), 0.95), lambda f: np.full(len(f), 0.99))
+    with pytest.raises(FitError, match="do not beat the chain"):
+        fit_contain_box(f, bat, chain, CFG)
+    with pytest.raises(FitError, match="too little evidence"):
+        fit_contain_box(f[:20], bat[:20], chain[:20], CFG)
+    with pytest.raises(FitError, match="expected one of each"):
+        fit_contain_box(f, bat, chain[:-1], CFG)
+
+
+def test_a_bat_no_better_than_the_chain_seldom_gets_a_box():
+    """Both arms 97 % everywhere, independently: the bat is not needed, and on 20 evidence
+    sets the rule gives a box on few of them (measured: 2 of 20, chance runs of wins over
+    the many boxes searched; README). Without the test over the whole box (shell and faces
+    only) it gave one on 5 of 6."""
+    boxes = 0
+    for seed in range(4, 24):
+        f, bat, chain = _evidence(4000, seed, lambda f: np.full(len(f), 0.97), lambda f: np.full(len(f), 0.97))
+        try:
+            fit_contain_box(f, bat, chain, CFG)
+            boxes += 1
+        except FitError as exc:
+            assert "do not beat the chain" in str(exc)
+    assert boxes <= 3
+
+
+def test_bounds_respect_the_probe_box_and_the_chain_floor():
+    """max_bounds caps each feature at the box it was probed in (in eta, phi, kappa order);
+    min_bounds refuses a box below the goals handed to it."""
+    f, bat, chain = _evidence(6000, 5, lambda f: np.full(len(f), 0.99), lambda f: np.full(len(f), 0.1))
+    fit = fit_contain_box(f, bat, chain, CFG, max_bounds=(12.0, 0.5, 1.5))
+    assert 0.8 * 12 < fit.bounds["eta_jpkg"] <= 12.0 and 0.4 < fit.bounds["phi_m"] <= 0.5
+    assert 1.2 < fit.bounds["kappa_mps"] <= 1.5
+    with pytest.raises(FitError, match="above the bounds"):
+        fit_contain_box(f, bat, chain, CFG, min_bounds=(25.0, 0.0, 0.0))
+
+
+def test_fit_behaviour_fits_paired_probes_by_the_containing_rule():
+    """BehaviourProbes with chain_success (a containing behaviour's) go to fit_contain_box, in
+    the deployment's (eta, phi, kappa) order; without it the same evidence takes the shell
+    rule, which cuts the far balls off."""
+    f, bat, chain = _evidence(6000, 1, _far_is_harder, lambda f: np.full(len(f), 0.10))
+    probes = BehaviourProbes("contain", f, bat, 0, chain_success=chain)
+    box, fit = fit_behaviour(probes, SHAPE, CFG)
+    assert isinstance(fit, ContainFit) and box.upper() == tuple(fit.bounds[k] for k in SHAPE)
+    assert box.phi_m > 0.97
+    plain, _ = fit_behaviour(dataclasses.replace(probes, chain_success=None), SHAPE, CFG)
+    assert plain.phi_m < 0.7
+    with pytest.raises(FitError, match="fitted in eta, phi and kappa"):
+        fit_behaviour(probes, ("eta_jpkg",), CFG)
+    assert math.isinf(BehaviourProbes("x", f, bat, 0).probed[0])
+
+
+def test_the_box_holds_the_paths_of_the_successes():
+    """Known answer: every success's path reaches kappa 0.5 m/s above its start (the bat's fast
+    return flight). Counted on the starts alone the box ends at the starts' kappa (2 m/s);
+    with the paths it reaches past them (to 2.5 m/s), or the successes whose path would
+    leave it would not be the bat's."""
+    f, bat, chain = _evidence(6000, 6, lambda f: np.full(len(f), 0.97), lambda f: np.full(len(f), 0.1))
+    path = f + np.array([0.0, 0.0, 0.5])
+    starts = fit_contain_box(f, bat, chain, CFG)
+    paths = fit_contain_box(f, bat, chain, CFG, path_upper=path)
+    assert starts.bounds["kappa_mps"] <= 2.0 + 1e-6 < 2.4 < paths.bounds["kappa_mps"] <= 2.5 + 1e-6
+    assert paths.n == len(f) and paths.successes == int(bat.sum())
+    # a path cap below the paths: successes leaving the box count as failures, the target fails
+    with pytest.raises(FitError, match="no contain box reaches the target"):
+        fit_contain_box(f, bat, chain, CFG, max_bounds=(math.inf, math.inf, 1.0), path_upper=f + [0.0, 0.0, 1.5])
