@@ -15,9 +15,11 @@ in messages per second and simulated seconds per wall second, the ratio ingest /
 read and the 1 -> 2 worker speed-up. Peak RSS per worker is ru_maxrss of the worker
 processes, for this batch and for one long recording (--long-episodes episodes in one
 file) ingested by a fresh worker process, to show that memory does not grow with the
-recording length.
+recording length. Last, ``dpp ingest`` as whole commands (fresh processes: imports, a
+cold pool, its shutdown) with ``--workers 1`` and ``--workers 2``, interleaved, median of
+--commands runs, on the batch and on its first two files.
 
-Usage: python benchmarks/bench_ingest.py [--files 8] [--repeat 5] [--long-episodes 60]
+Usage: python benchmarks/bench_ingest.py [--files 8] [--repeat 5] [--long-episodes 60] [--commands 3]
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ import pathlib
 import resource
 import shutil
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -87,11 +90,27 @@ def timed_ingest(files: list[str], executor) -> tuple[float, object]:
     return wall, s
 
 
+def command(files: list[str], workers: int) -> float:
+    """Wall seconds of ``dpp ingest FILES --workers N`` as a fresh process (a new dataset)."""
+    out = tempfile.mkdtemp(prefix="bench_ingest_ds_")
+    try:
+        t = time.perf_counter()
+        r = subprocess.run([sys.executable, "-m", "dpp.cli", "ingest", *files, "--out", out, "--workers",
+                            str(workers), "--quiet"], cwd=ROOT, capture_output=True, text=True)
+        wall = time.perf_counter() - t
+    finally:
+        shutil.rmtree(out, ignore_errors=True)
+    if r.returncode:
+        raise SystemExit(f"dpp ingest failed: {r.stderr}")
+    return wall
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--files", type=int, default=8, help="recordings in the batch (10 episodes each)")
     ap.add_argument("--repeat", type=int, default=5, help="timed runs of each variant (median)")
     ap.add_argument("--long-episodes", type=int, default=60, help="episodes of the long single recording (0: skip)")
+    ap.add_argument("--commands", type=int, default=3, help="runs of each whole-command variant (0: skip)")
     a = ap.parse_args()
     cache = ROOT / ".cache" / "bench_ingest"
     files = recordings(cache / f"default-{a.files}x10", a.files * 10, 10, 2026)
@@ -154,6 +173,16 @@ def main() -> None:
         print(f"long recording: {a.long_episodes} episodes, {s.simulated_s:.0f} s simulated, {size:.0f} MB, "
               f"{s.messages} messages: ingested in {wall:.2f} s, peak worker RSS {s.peak_worker_rss_mb:.0f} MB "
               f"(goal <= 500 MB whatever the length)")
+
+    if a.commands:
+        for batch in (files, files[:2]):
+            walls: dict[int, list[float]] = {1: [], 2: []}
+            for _ in range(a.commands):
+                for w in (1, 2):
+                    walls[w].append(command(batch, w))
+            w1, w2 = statistics.median(walls[1]), statistics.median(walls[2])
+            print(f"whole commands, {len(batch)} files (fresh processes, cold pool), median of {a.commands}: "
+                  f"--workers 1 {w1:.2f} s, --workers 2 {w2:.2f} s -> 1 -> 2 workers {w1 / w2:.2f}x")
 
 
 if __name__ == "__main__":

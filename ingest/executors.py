@@ -11,7 +11,13 @@ layer imports nothing above it).
 
 - ``InlineExecutor``: runs in the calling process (one worker, no start-up cost).
 - ``LocalExecutor(workers)``: ``concurrent.futures.ProcessPoolExecutor`` with the spawn
-  start method (no inherited state: the same task code path as Ray).
+  start method (no inherited state: the same task code path as Ray). With
+  ``starting_help=True`` (``dpp ingest``) the pool's workers are started at once, each
+  running ``warm_up`` (the imports and the compiled kernels' cache: 1.5-2 s of CPU a
+  process on this machine), and until the first of them is warm the calling process runs
+  the tasks itself, in order; from then on every task goes to the workers. A cold batch
+  then starts at once, and a batch shorter than the start-up never waits for it; results
+  are the task's whichever process ran it (the driver commits them in input order).
 - ``RayExecutor(workers, address)``: the same function as a Ray remote task.
   ``address=None`` starts a local Ray with ``num_cpus=workers`` unless RAY_ADDRESS names
   a cluster; otherwise ``ray.init(address=...)`` joins that cluster (the nodes need dpp
@@ -20,6 +26,7 @@ layer imports nothing above it).
 
 from __future__ import annotations
 
+import atexit
 import concurrent.futures as cf
 import contextlib
 import itertools
@@ -42,8 +49,19 @@ def on_worker_start(fn: Callable[[], None]) -> None:
 
 
 def _start_worker(fns: tuple[Callable[[], None], ...]) -> None:
+    atexit.register(_exit_now)  # registered first, so it runs last of the worker's exit handlers
     for fn in fns:
         fn()
+
+
+def _exit_now() -> None:
+    """A pool worker's exit without the interpreter's teardown of its modules (numba,
+    pyarrow: 0.3-1.5 s a worker on this machine, paid at the end of every pooled batch).
+    The exit handlers registered after it (the modules' own) still run before it, and so
+    did multiprocessing's (thread joins, flushing the standard streams); the pool lets a
+    worker exit only after it has sent every result through its pipe, and a task closes
+    every file it wrote before it returns."""
+    os._exit(0)
 
 
 def windowed(items: Sequence[Any], window: int, submit: Callable[[Any], Any],
@@ -75,11 +93,19 @@ class InlineExecutor:
 
 
 class LocalExecutor:
-    def __init__(self, workers: int, window: int | None = None) -> None:
+    def __init__(self, workers: int, window: int | None = None, starting_help: bool = False) -> None:
         self.workers = workers
         self.window = window or 4 * workers
         self._pool = cf.ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
                                             initializer=_start_worker, initargs=(tuple(_WORKER_START),))
+        # one warm-up per worker (submitting them starts every worker now); see the module docstring
+        self._starting = [self._pool.submit(warm_up, 0.0) for _ in range(workers)] if starting_help else []
+        self.ran_here = 0  # tasks this process ran while the workers started
+
+    def _warm(self) -> bool:
+        if self._starting and any(f.done() for f in self._starting):
+            self._starting = []
+        return not self._starting
 
     def run(self, fn: Callable[[Any], Any], items: Sequence[Any]) -> Iterator[tuple[int, Any]]:
         def finished(futures: list[cf.Future]) -> Iterator[tuple[cf.Future, Any]]:
@@ -88,9 +114,23 @@ class LocalExecutor:
                 exc = fut.exception()
                 yield fut, (fut.result() if exc is None else exc)
 
-        return windowed(items, self.window, lambda item: self._pool.submit(fn, item), finished)
+        def run_all() -> Iterator[tuple[int, Any]]:
+            k = 0  # items[:k] ran here, in order, while no worker was warm
+            while k < len(items) and not self._warm():
+                self.ran_here += 1
+                yield k, fn(items[k])
+                k += 1
+            for i, out in windowed(items[k:], self.window, lambda item: self._pool.submit(fn, item), finished):
+                yield k + i, out
+
+        return run_all()
 
     def close(self) -> None:
+        if self._starting and not self._warm():
+            # no worker is warm yet: all they ever ran is their warm-up (imports), so they are
+            # stopped rather than waited for (the pool has no public call for it)
+            for proc in list(self._pool._processes.values()):
+                proc.terminate()
         self._pool.shutdown(wait=True, cancel_futures=True)
 
 
@@ -138,16 +178,19 @@ class RayExecutor:
 
 
 def warm_up(delay_s: float = 0.3) -> int:
-    """A task that imports the ingest code and waits ``delay_s`` seconds: run one per
-    worker to start a pool before timing it. Returns the worker's pid."""
+    """A task that imports the ingest code, loads the compiled chunk kernels' cache and
+    waits ``delay_s`` seconds: run one per worker to start a pool before timing it.
+    Returns the worker's pid."""
     import time
 
     import numpy as np
     import pyarrow as pa
 
-    import ingest.extract  # noqa: F401  (the imports are the point)
+    import ingest.filetask  # noqa: F401  (the imports are the point)
+    from ingest.recording.chunkkernel import index_chunk
 
     pa.array(np.zeros(1))  # pyarrow imports pandas on its first conversion from numpy
+    index_chunk(np.frombuffer(b"", np.uint8))  # numba's first dispatch (the type of a chunk's bytes)
 
     time.sleep(delay_s)
     return os.getpid()
@@ -167,8 +210,9 @@ def executor_for(executor: Any, workers: int, address: str | None = None) -> Ite
         ex.close()
 
 
-def make_executor(kind: str, workers: int, address: str | None = None):
-    """The executor for ``--executor kind`` with ``workers`` workers (ConfigError if unknown)."""
+def make_executor(kind: str, workers: int, address: str | None = None, starting_help: bool = False):
+    """The executor for ``--executor kind`` with ``workers`` workers (ConfigError if unknown);
+    ``starting_help``: a local pool's caller runs tasks while its workers start (LocalExecutor)."""
     if kind not in EXECUTORS:
         raise ConfigError(f"--executor: expected one of {', '.join(EXECUTORS)}, got {kind!r}")
     if workers < 1:
@@ -177,7 +221,7 @@ def make_executor(kind: str, workers: int, address: str | None = None):
         return RayExecutor(workers, address)
     if address:
         raise ConfigError("--ray-address is only used with --executor ray")
-    return InlineExecutor() if workers == 1 else LocalExecutor(workers)
+    return InlineExecutor() if workers == 1 else LocalExecutor(workers, starting_help=starting_help)
 
 
 __all__ = ["EXECUTORS", "InlineExecutor", "LocalExecutor", "RayExecutor", "executor_for", "make_executor", "warm_up",

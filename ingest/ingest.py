@@ -215,7 +215,7 @@ def ingest(paths: list[str], out: str, *, workers: int = 1, executor: Any = "loc
     mine, missing = _inputs(paths, topic_map is not None, shard_index, num_shards)
     own_executor = isinstance(executor, str)
     # the executor first (an unusable one, e.g. Ray not installed, is refused before the dataset is made)
-    ex = make_executor(executor, workers, ray_address) if own_executor else executor
+    ex = make_executor(executor, workers, ray_address, starting_help=True) if own_executor else executor
     try:
         root = open_dataset(out)
     except BaseException:

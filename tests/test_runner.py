@@ -84,3 +84,32 @@ def test_executor_for_closes_what_it_made_and_leaves_a_given_one_open():
     with pytest.raises(ConfigError, match="--executor"):
         with executor_for("nope", 1):
             pass
+
+
+def _where(item: tuple[int, int]) -> tuple[int, int]:
+    """(item, pid of the process that ran it); in the calling process (pid ``item[1]``) it
+    takes 0.2 s, so the pool's workers finish starting while the caller works."""
+    import os
+    import time
+
+    if os.getpid() == item[1]:
+        time.sleep(0.2)
+    return item[0], os.getpid()
+
+
+def test_a_starting_pool_runs_the_first_tasks_in_the_caller_then_only_in_its_workers():
+    import os
+
+    from ingest.executors import LocalExecutor
+
+    me = os.getpid()
+    ex = LocalExecutor(2, starting_help=True)
+    try:
+        got = sorted(ex.run(_where, [(i, me) for i in range(50)]))
+    finally:
+        ex.close()
+    assert [i for i, _ in got] == list(range(50)) and [r[0] for _, r in got] == list(range(50))
+    pids = [r[1] for _, r in got]
+    k = ex.ran_here
+    assert 1 <= k < 50 and pids[:k] == [me] * k and me not in pids[k:]  # a prefix here, the rest in workers
+
