@@ -14,6 +14,7 @@ from pipeline.params import SimConfig
 
 
 def test_short_path_writes_the_bytes_of_mcaps_add_message(tmp_path, monkeypatch):
+    monkeypatch.setattr(sim, "SIM_ZSTD_LEVEL", None)  # mcap's own chunk close for both (tests/test_rowpack.py)
     cfg = dataclasses.replace(SimConfig(), frames=False)
     th = ThresholdsFile.from_text(default_text(HAND_TUNED))
     fast_job, = sim.plan_jobs(tmp_path / "fast", 2, 23, 2, cfg, th)

@@ -21,6 +21,7 @@ import numpy as np
 
 from ingest.recording import channels as ch
 from ingest.recording import wire
+from ingest.recording.rowpack import Rows
 from pipeline.errors import RecordingError
 
 BatchScalars = tuple[tuple[str, Any], ...]
@@ -41,7 +42,7 @@ class _Buffer:
         self.first_t = first_t
         self.last_t = first_t
         self.n = 0
-        self.pieces: list[dict[str, np.ndarray]] = []
+        self.pieces: list[dict[str, np.ndarray] | Rows] = []
 
 
 class Batches:
@@ -80,9 +81,10 @@ class Batches:
             self._flush_chunk()
             self._next_flush_ns = boundary + self.flush_ns
 
-    def add(self, topic: str, scalars: BatchScalars, t: np.ndarray, cols: dict[str, np.ndarray]) -> None:
+    def add(self, topic: str, scalars: BatchScalars, t: np.ndarray, cols: dict[str, np.ndarray] | Rows) -> None:
         """Buffer n samples of a batch channel (``t`` their int64 ns, ``cols`` the wire
-        columns), split at batch windows and flush periods."""
+        columns, or the rows they are packed from: ingest.recording.rowpack), split at
+        batch windows and flush periods."""
         n = t.size
         if n == 0:
             return
@@ -102,7 +104,7 @@ class Batches:
         cuts = np.flatnonzero((w[1:] != w[:-1]) | (p[1:] != p[:-1])) + 1
         bounds = [0, *cuts.tolist(), n]
         for i0, i1 in zip(bounds[:-1], bounds[1:]):
-            seg = {k: v[i0:i1] for k, v in cols.items()}
+            seg = cols[i0:i1] if type(cols) is Rows else {k: v[i0:i1] for k, v in cols.items()}
             self._add_segment(topic, scalars, int(w[i0]), int(t[i0]), int(t[i1 - 1]), i1 - i0, seg)
 
     def _add_segment(self, topic: str, scalars: BatchScalars, window: int, t0: int, t1: int, n: int,
@@ -123,12 +125,21 @@ class Batches:
     def _emit(self, topic: str) -> None:
         buf = self._buffers.pop(topic)
         schema_name = ch.CHANNELS[topic].schema_name
-        if len(buf.pieces) == 1:
-            cols = buf.pieces[0]
-        else:
-            cols = {k: np.concatenate([p[k] for p in buf.pieces]) for k in buf.pieces[0]}
         scalars: dict[str, Any] = dict(buf.scalars)
-        self._write(topic, schema_name, buf.last_t, wire.encode_batch(schema_name, scalars, cols), buf.n)
+        pieces = buf.pieces
+        rows = None
+        if all(type(p) is Rows for p in pieces):
+            rows = pieces[0] if len(pieces) == 1 else Rows.join(pieces)
+        if rows is not None:  # packed in one compiled call
+            data = rows.encode(scalars)
+        else:
+            pieces = [p.columns() if type(p) is Rows else p for p in pieces]
+            if len(pieces) == 1:
+                cols = pieces[0]
+            else:
+                cols = {k: np.concatenate([p[k] for p in pieces]) for k in pieces[0]}
+            data = wire.encode_batch(schema_name, scalars, cols)
+        self._write(topic, schema_name, buf.last_t, data, buf.n)
 
     def emit_all(self) -> None:
         """Write every buffered batch, in the order of ``channels.CHANNELS``."""

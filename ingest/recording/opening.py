@@ -13,13 +13,13 @@ from typing import Any
 
 from ingest.recording import channels as ch
 from ingest.recording.foxglove import calibration_message, camera_transform, scene_update
-from ingest.recording.mcapout import COMPRESSIONS
+from ingest.recording.mcapout import COMPRESSIONS, ZSTD_LEVELS
 from ingest.recording.runmeta import FRAME_ENCODINGS, RunMetadata
 from pipeline.errors import RecordingError
 
 
 def check_options(path, metadata: RunMetadata, compression: str, frame_encoding: str, batch_s: float,
-                   flush_s: float, jpeg_quality: int) -> None:
+                   flush_s: float, jpeg_quality: int, zstd_level: int | None = None) -> None:
     """Refuse the options of ``Recorder.open`` that cannot make a recording."""
     if not isinstance(metadata, RunMetadata):
         raise RecordingError(f"{path}: expected metadata as a RunMetadata, got {type(metadata).__name__}")
@@ -35,6 +35,10 @@ def check_options(path, metadata: RunMetadata, compression: str, frame_encoding:
     for name, value in (("batch_s", batch_s), ("flush_s", flush_s)):
         if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
             raise RecordingError(f"{path}: expected {name} > 0 seconds, got {value!r}")
+    if zstd_level is not None and (isinstance(zstd_level, bool) or not isinstance(zstd_level, int)
+                                   or zstd_level not in ZSTD_LEVELS or compression != "zstd"):
+        raise RecordingError(f"{path}: expected zstd_level None or an integer in [{ZSTD_LEVELS.start}, "
+                             f"{ZSTD_LEVELS.stop - 1}] with zstd compression, got {zstd_level!r} ({compression})")
     if not 1 <= int(jpeg_quality) <= 100:
         raise RecordingError(f"{path}: expected jpeg_quality in [1, 100], got {jpeg_quality!r}")
 

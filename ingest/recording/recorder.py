@@ -41,13 +41,14 @@ import numpy as np
 from ingest.recording import channels as ch
 from ingest.recording import events, samples
 from ingest.recording import wire
-from ingest.recording.batching import Batches
+from ingest.recording.batching import Batches, BatchScalars
 from ingest.recording.checks import col, t_array, t_scalar, unit_quaternion
 from ingest.recording.checks import episode as check_episode
 from ingest.recording.foxglove import (calibration_message, camera_transform, file_descriptor_set, frame_message,
                                        frame_transform_bytes, set_timestamp)
 from ingest.recording.mcapout import COMPRESSIONS, McapOut
 from ingest.recording.opening import check_options, create, static_messages
+from ingest.recording.rowpack import RowLayout
 from ingest.recording.runmeta import FRAME_ENCODINGS, RunMetadata
 from pipeline.errors import RecordingError
 
@@ -78,6 +79,7 @@ class Recorder:
         obstacles: list[tuple] | None = None,
         cup: tuple | None = None,
         compression: str = "zstd",
+        zstd_level: int | None = None,
         frame_encoding: str = "raw",
         batch_s: float = 1.0,
         flush_s: float = 1.0,
@@ -96,7 +98,8 @@ class Recorder:
         max_m (3,)), written with the calibrations as one foxglove.SceneUpdate on
         /workspace/scene (nothing without obstacles); ``cup``: the workspace's cup as
         (floor centre (3,), inner radius, wall, rim height) [m], drawn in the same scene.
-        ``compression``: "zstd", "lz4" or "none". ``frame_encoding``: how frames are
+        ``compression``: "zstd", "lz4" or "none"; ``zstd_level``: the level of zstd chunks
+        (None: zstd's default, 3; ingest.recording.mcapout.ZSTD_LEVELS). ``frame_encoding``: how frames are
         stored: "raw" (foxglove.RawImage mono8), "png" or "jpeg" (foxglove.CompressedImage,
         JPEG at ``jpeg_quality``). ``extra_metadata``: further MCAP metadata records
         (name -> str -> str), e.g. "dpp.calibration" with the cameras' intrinsics AND
@@ -105,7 +108,7 @@ class Recorder:
         ``flush_s`` (s): chunk flush period; ``chunk_size`` (bytes): a chunk is also
         closed when it grows past this.
         """
-        check_options(path, metadata, compression, frame_encoding, batch_s, flush_s, jpeg_quality)
+        check_options(path, metadata, compression, frame_encoding, batch_s, flush_s, jpeg_quality, zstd_level)
         pending = static_messages(calibration, camera_poses, obstacles, cup)
         metadata = dataclasses.replace(metadata, frame_encoding=frame_encoding)
         stream = create(path)
@@ -115,7 +118,7 @@ class Recorder:
         self.frame_encoding = frame_encoding
         self._stream = stream
         self._jpeg_quality = int(jpeg_quality)
-        self._out = McapOut(stream, compression, chunk_size)
+        self._out = McapOut(stream, compression, chunk_size, zstd_level)
         self._samples = self._out.rows  # rows written per topic (the "dpp.counts" record)
         self._batches = Batches(self.path, int(round(batch_s * 1e9)), int(round(flush_s * 1e9)),
                                 self._write, self._out.flush, self._write_pending_calibration)
@@ -286,6 +289,37 @@ class Recorder:
         bool: the observer's validity flag.
         """
         self._add(samples.control_inputs(episode, t_ns, estimate_t_ns, state, valid))
+
+    def add_rows(self, layout: RowLayout, episode: int, t_ns: np.ndarray, rows: np.ndarray, t0_ns: int = 0,
+                 scalars: BatchScalars = ()) -> None:
+        """Add n samples of a batch channel as rows of a structured array (the short path
+        of the simulator's segment streams, ingest.recording.rowpack): ``layout`` maps the
+        rows' fields onto the wire columns of its topic; ``t_ns`` (n,) int64 the samples'
+        log times (non-negative, non-decreasing); ``t0_ns`` the offset of ns fields (the
+        control inputs' estimate times); ``scalars`` the batch scalars after the episode,
+        as (field, value) pairs in field order, as the ``add_*`` method of the topic gives
+        them (modes: thresholds_version, then k1..k4 as floats). The batch holds the same
+        samples, and is written as the same bytes, as the ``add_*`` call with the
+        columns ``Rows.columns()``."""
+        topic = layout.topic
+        spec = ch.CHANNELS.get(topic)
+        if spec is None or spec.schema_name != layout.schema_name:
+            raise RecordingError(f"add_rows: layout of {layout.schema_name} for topic {topic!r}")
+        e = check_episode(episode, topic)
+        t = t_ns if type(t_ns) is np.ndarray and t_ns.dtype == np.int64 else t_array(t_ns, topic)
+        n = t.size
+        if rows.shape != (n,):
+            raise RecordingError(f"{topic}: expected {n} rows for {n} times, got shape {rows.shape}")
+        if n:
+            if t[0] < 0:
+                raise RecordingError(f"{topic}: expected t_ns >= 0, got {t[0]}")
+            if n > 1 and (t[1:] < t[:-1]).any():
+                t_array(t, topic)  # raises, naming the first sample out of order
+        self._check_open(topic)
+        self._batches.add(topic, (("episode", e), *scalars), t, layout.rows(rows, t, t0_ns))
+        if n and layout.mode_field is not None:
+            last = self._last_behaviour if topic == ch.CONTROLLER_BEHAVIOUR else self._last_mode
+            last[e] = int(rows[layout.mode_field][-1])
 
     # -- batch channels (one sample) -------------------------------------------------------
 

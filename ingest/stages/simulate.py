@@ -37,6 +37,7 @@ from pipeline.simulator import EpisodeResult, EpisodeRunner, hot_pixels, sim_con
 from pipeline.stats import wilson_interval
 
 from ingest.recording import channels as ch
+from ingest.recording.mcapout import SIM_ZSTD_LEVEL
 from ingest.executors import executor_for
 from ingest.recording.recorder import Recorder, RunMetadata
 from ingest.deployment import DeploymentFile
@@ -239,6 +240,7 @@ def run_job(job: SimJob, on_episode: Callable[[EpisodeResult], None] | None = No
                         cup=None if c is None else (c.centre_m, c.inner_radius_m, c.wall_m, c.rim_height_m),
                         frame_encoding=meta.frame_encoding,
                         jpeg_quality=cfg.jpeg_quality,
+                        zstd_level=None if cfg.frames else SIM_ZSTD_LEVEL,
                         extra_metadata={ch.METADATA_CALIBRATION: {"stereo_json": json.dumps(calib.to_dict(),
                                                                                             sort_keys=True)}})
     # without frames the recording is written on a thread while the next segment is
