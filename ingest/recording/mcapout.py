@@ -72,6 +72,7 @@ class _ChunkFastPath:
     def __init__(self, writer: McapWriter, stats: Statistics, chunks: ChunkBuilder) -> None:
         self._writer, self._stats, self._chunks = writer, stats, chunks
         self._maybe_finalize = writer._Writer__maybe_finalize_chunk  # type: ignore[attr-defined]
+        self._chunk_size = writer._Writer__chunk_size  # type: ignore[attr-defined]
         self._zstd: Any = None
 
     @classmethod
@@ -80,9 +81,83 @@ class _ChunkFastPath:
         chunks = getattr(writer, "_Writer__chunk_builder", None)
         if (type(writer) is not McapWriter or type(stats) is not Statistics or type(chunks) is not ChunkBuilder
                 or not callable(getattr(writer, "_Writer__maybe_finalize_chunk", None))
+                or not isinstance(getattr(writer, "_Writer__chunk_size", None), int)
                 or not isinstance(getattr(chunks.record_writer, "_buffer", None), io.BytesIO)):
             return None
         return cls(writer, stats, chunks)
+
+    _CLOSE_FIELDS = ("_Writer__record_builder", "_Writer__stream", "_Writer__index_types", "_Writer__chunk_indices",
+                     "_Writer__enable_crcs", "_Writer__compression")
+
+    def take_chunk_close(self, zstd_level: int) -> bool:
+        """Close the writer's chunks here (``finalize_chunk``), zstd at ``zstd_level``; False
+        (mcap closes them) when its writer has not the fields mcap 1.x's chunk close uses."""
+        w = self._writer
+        if not all(hasattr(w, f) for f in self._CLOSE_FIELDS) or not callable(getattr(w, "_Writer__flush", None)) \
+                or getattr(w, "_Writer__compression") != CompressionType.ZSTD:
+            return False
+        self._zstd = zstandard.ZstdCompressor(level=int(zstd_level))
+        # the writer calls self.__finalize_chunk() (flush, finish, a chunk grown past its
+        # size): the instance attribute comes before the class's method
+        w._Writer__finalize_chunk = self.finalize_chunk  # type: ignore[attr-defined]
+        return True
+
+    def finalize_chunk(self) -> None:
+        """mcap.writer.Writer.__finalize_chunk (mcap 1.x), record for record, the chunk
+        compressed by this file's zstd compressor."""
+        w, cb = self._writer, self._chunks
+        if cb.num_messages == 0:
+            return
+        self._stats.chunk_count += 1
+        chunk_data = cb.end()
+        compressed = self._zstd.compress(chunk_data)
+        chunk = Chunk(compression="zstd", data=compressed, message_start_time=cb.message_start_time,
+                      message_end_time=cb.message_end_time,
+                      uncompressed_crc=zlib.crc32(chunk_data) if w._Writer__enable_crcs else 0,  # type: ignore
+                      uncompressed_size=len(chunk_data))
+        flush, stream, records = w._Writer__flush, w._Writer__stream, w._Writer__record_builder  # type: ignore
+        flush()
+        chunk_start_offset = stream.tell()
+        chunk.write(records)
+        chunk_index = ChunkIndex(message_start_time=chunk.message_start_time, message_end_time=chunk.message_end_time,
+                                 chunk_start_offset=chunk_start_offset, chunk_length=records.count,
+                                 message_index_offsets={}, message_index_length=0, compression=chunk.compression,
+                                 compressed_size=len(compressed), uncompressed_size=chunk.uncompressed_size)
+        flush()
+        message_index_start_offset = stream.tell()
+        if w._Writer__index_types & IndexType.MESSAGE:  # type: ignore[attr-defined]
+            for cid, index in cb.message_indices.items():
+                chunk_index.message_index_offsets[cid] = message_index_start_offset + records.count
+                index.write(records)
+        chunk_index.message_index_length = records.count
+        flush()
+        w._Writer__chunk_indices.append(chunk_index)  # type: ignore[attr-defined]
+        cb.reset()
+
+    def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int) -> None:
+        st = self._stats
+        if st.message_count == 0 or log_time < st.message_start_time:
+            st.message_start_time = log_time
+        if log_time > st.message_end_time:
+            st.message_end_time = log_time
+        st.channel_message_counts[channel_id] += 1
+        st.message_count += 1
+        cb = self._chunks
+        if cb.num_messages == 0 or log_time < cb.message_start_time:
+            cb.message_start_time = log_time
+        if log_time > cb.message_end_time:
+            cb.message_end_time = log_time
+        index = cb.message_indices.get(channel_id)
+        if not index:
+            index = cb.message_indices[channel_id] = _MessageIndex(channel_id=channel_id, records=[])
+        buf = cb.record_writer._buffer
+        index.records.append((log_time, buf.tell()))
+        cb.num_messages += 1
+        buf.write(_MESSAGE_HEAD.pack(Opcode.MESSAGE, _MESSAGE_FIELDS + len(data), channel_id, sequence, log_time,
+                                     publish_time))
+        buf.write(data)
+        if buf.tell() > self._chunk_size:
+            self._maybe_finalize()
 
     _CLOSE_FIELDS = ("_Writer__record_builder", "_Writer__stream", "_Writer__index_types", "_Writer__chunk_indices",
                      "_Writer__enable_crcs", "_Writer__compression")
@@ -215,7 +290,9 @@ class McapOut:
 
     def write(self, topic: str, schema_name: str, t_ns: int, data: bytes, rows: int) -> None:
         """One message at log and publish time ``t_ns`` holding ``rows`` samples."""
-        cid = self.channel(topic, schema_name)
+        cid = self._channel_ids.get(topic)
+        if cid is None:
+            cid = self.channel(topic, schema_name)
         seq = self._sequence.get(topic, 0)
         self._sequence[topic] = seq + 1
         if self._fast is not None:

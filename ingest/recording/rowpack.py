@@ -48,91 +48,102 @@ _WIDTH = {OP_TIME: 8, OP_F8: 8, OP_F8_F4: 4, OP_BOOL: 1, OP_NS: 8, OP_ENUM: 1, O
 L_TAG, L_OP, L_K, L_OFF, L_STRIDE, L_PAR = range(6)
 
 
+# The kernel indexes with unsigned integers throughout: numba checks a signed index for a
+# negative value (counted from the end) at every access, which kept LLVM from merging the
+# byte loads and stores of an element (3.7x slower); mixing signed and unsigned integers would
+# make numba compute in floats, so every index below is a uint64.
 @njit(cache=True, nogil=True, inline="always")
 def _load8(b, i, o):
     """The 8 bytes at b[i, o:o + 8] as a little-endian uint64 (one unaligned load once
     LLVM has combined the byte loads)."""
-    return (np.uint64(b[i, o]) | (np.uint64(b[i, o + 1]) << np.uint64(8)) | (np.uint64(b[i, o + 2]) << np.uint64(16))
-            | (np.uint64(b[i, o + 3]) << np.uint64(24)) | (np.uint64(b[i, o + 4]) << np.uint64(32))
-            | (np.uint64(b[i, o + 5]) << np.uint64(40)) | (np.uint64(b[i, o + 6]) << np.uint64(48))
-            | (np.uint64(b[i, o + 7]) << np.uint64(56)))
+    x = np.uint64(0)
+    for k in range(np.uint64(8)):
+        x |= np.uint64(b[i, o + k]) << (k * np.uint64(8))
+    return x
 
 
 @njit(cache=True, nogil=True, inline="always")
 def _store(out, pos, x, width):
     """The low ``width`` bytes of the uint64 x at out[pos:pos + width], little-endian."""
-    for b in range(width):
-        out[pos + b] = np.uint8((x >> np.uint64(8 * b)) & np.uint64(0xFF))
+    for k in range(width):
+        out[pos + k] = np.uint8((x >> (k * np.uint64(8))) & np.uint64(0xFF))
 
 
 @njit(cache=True, nogil=True)
 def _pack(out, rows, t_ns, t0_ns, lay):
     """Write the packed columns of ``lay`` for the rows (uint8 (n, itemsize)) into ``out``;
     returns the bytes written, or -(1 + column) where a value is out of range."""
-    n = rows.shape[0]
-    pos = 0
+    n = np.uint64(rows.shape[0])
+    pos = np.uint64(0)
     f8 = np.empty(1, np.float64)
     f8u = f8.view(np.uint64)
     f4 = np.empty(1, np.float32)
     f4u = f4.view(np.uint32)
+    w8, w4, w1 = np.uint64(8), np.uint64(4), np.uint64(1)
     for c in range(lay.shape[0]):
-        tag, op, k, off, stride, par = lay[c, 0], lay[c, 1], lay[c, 2], lay[c, 3], lay[c, 4], lay[c, 5]
-        width = 1
+        tag, op = lay[c, 0], lay[c, 1]
+        k, off, stride = np.uint64(lay[c, 2]), np.uint64(lay[c, 3]), np.uint64(lay[c, 4])
+        par = lay[c, 5]
+        width = w1
         if op == 0 or op == 1 or op == 4 or op == 6:
-            width = 8
+            width = w8
         elif op == 2 or op == 7:
-            width = 4
+            width = w4
         v = n * k * width
-        out[pos] = tag
-        pos += 1
-        while v >= 0x80:
-            out[pos] = (v & 0x7F) | 0x80
-            v >>= 7
-            pos += 1
-        out[pos] = v
-        pos += 1
+        out[pos] = np.uint8(tag)
+        pos += w1
+        while v >= np.uint64(0x80):
+            out[pos] = np.uint8((v & np.uint64(0x7F)) | np.uint64(0x80))
+            v >>= np.uint64(7)
+            pos += w1
+        out[pos] = np.uint8(v)
+        pos += w1
         if op == 0:  # the log times
             for i in range(n):
                 if t_ns[i] < 0:
                     return -(1 + c)
-                _store(out, pos, np.uint64(t_ns[i]), 8)
-                pos += 8
+                _store(out, pos, np.uint64(t_ns[i]), w8)
+                pos += w8
         elif op == 1:  # float64 as double
             for i in range(n):
+                o = off
                 for e in range(k):
-                    _store(out, pos, _load8(rows, i, off + e * stride), 8)
-                    pos += 8
+                    _store(out, pos, _load8(rows, i, o), w8)
+                    pos += w8
+                    o += stride
         elif op == 2:  # float64 as float
             for i in range(n):
+                o = off
                 for e in range(k):
-                    f8u[0] = _load8(rows, i, off + e * stride)
+                    f8u[0] = _load8(rows, i, o)
                     f4[0] = np.float32(f8[0])
-                    _store(out, pos, np.uint64(f4u[0]), 4)
-                    pos += 4
+                    _store(out, pos, np.uint64(f4u[0]), w4)
+                    pos += w4
+                    o += stride
         elif op == 3:  # bool
             for i in range(n):
-                out[pos] = 1 if rows[i, off] != 0 else 0
-                pos += 1
+                out[pos] = np.uint8(1) if rows[i, off] != 0 else np.uint8(0)
+                pos += w1
         elif op == 4:  # int64 ns + the offset
             for i in range(n):
                 x = np.int64(_load8(rows, i, off)) + t0_ns
                 if x < 0:
                     return -(1 + c)
-                _store(out, pos, np.uint64(x), 8)
-                pos += 8
+                _store(out, pos, np.uint64(x), w8)
+                pos += w8
         elif op == 5:  # small enum as one varint byte
             for i in range(n):
                 x = np.int64(_load8(rows, i, off))
                 if x < 0 or x >= par:
                     return -(1 + c)
-                out[pos] = x
-                pos += 1
+                out[pos] = np.uint8(x)
+                pos += w1
         else:  # constants: par holds the value's bits
             x = np.uint64(par)
             for i in range(n * k):
                 _store(out, pos, x, width)
                 pos += width
-    return pos
+    return np.int64(pos)
 
 
 class RowLayout:
@@ -253,19 +264,26 @@ class Rows:
     def encode(self, scalars: dict[str, Any]) -> bytes:
         """The batch message of these rows and the batch's ``scalars`` (wire bytes)."""
         lay = self.layout
-        rows = np.ascontiguousarray(self.rows)
+        rows = self.rows if self.rows.flags.c_contiguous else np.ascontiguousarray(self.rows)
         n = rows.shape[0]
-        out = np.empty(lay._bound * n + 11 * len(lay.names), dtype=np.uint8)
-        raw = rows.view(np.uint8).reshape(n, lay.dtype.itemsize)
-        t = self.t_ns if self.t_ns.dtype == np.int64 else self.t_ns.astype(np.int64)
-        pos = _pack(out, raw, np.ascontiguousarray(t), self.t0_ns, lay.table)
+        spec = lay.msg
+        head = b"".join([_scalar(spec, f, scalars) for f in lay.before])
+        tail = b"".join([_scalar(spec, f, scalars) for f in lay.after])
+        h = len(head)
+        out = np.empty(h + lay._bound * n + 11 * len(lay.names) + len(tail), dtype=np.uint8)
+        t = self.t_ns if self.t_ns.dtype == np.int64 and self.t_ns.flags.c_contiguous \
+            else np.ascontiguousarray(self.t_ns, dtype=np.int64)
+        pos = _pack(out[h:], rows.view(np.uint8).reshape(n, lay.dtype.itemsize), t, self.t0_ns, lay.table)
         if pos < 0:
             name = lay.names[-pos - 1]
             raise RecordingError(f"{lay.topic}: column {name} out of range: {self.columns()[name]!r}")
-        spec = lay.msg
-        head = b"".join(_scalar(spec, f, scalars) for f in lay.before)
-        tail = b"".join(_scalar(spec, f, scalars) for f in lay.after)
-        return b"".join((head, out[:pos].tobytes(), tail))
+        if h:
+            out[:h] = np.frombuffer(head, np.uint8)
+        end = h + pos
+        if tail:
+            out[end:end + len(tail)] = np.frombuffer(tail, np.uint8)
+            end += len(tail)
+        return out[:end].tobytes()
 
     def columns(self) -> dict[str, np.ndarray]:
         """The wire columns of these rows as arrays (what the general path's
