@@ -146,7 +146,12 @@ def take_segment(logs: Logs, frames_on: bool) -> Segment:
     n = b["counts"][0]
 
     def rows(name: str, ch: int) -> np.ndarray:
-        return b[name][0, : n[ch]].copy()
+        # a copy of the bytes (one memcpy): numpy's copy of a structured array goes field by
+        # field, which for the 1 kHz control stream cost 18 us a segment
+        src = b[name][0, : n[ch]]
+        out = np.empty(src.shape[0], src.dtype)
+        out.view(np.uint8)[:] = src.view(np.uint8)
+        return out
 
     nf = int(n[C_FRAME])
     flags = b["frame_meta"]["dropped"][0, :nf]
