@@ -10,7 +10,8 @@ both).
 ``--baseline DIR`` (a checkout of another commit, e.g. ``git worktree add --detach DIR
 90ef79a``) also measures the loop alone and end to end there, in child processes taking
 turns with children of this checkout, and prints the ratios: this tree over the baseline,
-measured in the same run.
+measured in the same run. "one core" pins each child to one CPU (os.sched_setaffinity), the
+goal's definition of the no-frames figure: the writer thread then shares the loop's core.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from benchmarks.simspeeds import loop_speed  # noqa: E402
+from benchmarks.simspeeds import loop_speed, one_core_speed  # noqa: E402
 from ingest.stages.simulate import simulate_batch  # noqa: E402
 from pipeline.params import SimConfig  # noqa: E402
 
@@ -93,17 +94,19 @@ def against_baseline(baseline: Path, repeats: int) -> None:
     """The loop alone and end to end here and in the baseline checkout, children taking
     turns, medians and the ratio here / baseline."""
     print(f"\nthis checkout against the baseline {baseline} (children taking turns, median of {repeats})")
-    print(f"  {'':32s}{'baseline':>10s}{'here':>10s}{'ratio':>8s}")
+    print(f"  {'':36s}{'baseline':>10s}{'here':>10s}{'ratio':>8s}")
     for frames, episodes in ((False, 10), (True, 3)):
         runs: dict[str, list[dict]] = {"base": [], "here": []}
         for _ in range(repeats):
             runs["base"].append(speeds_in_child(baseline, frames, episodes))
             runs["here"].append(speeds_in_child(ROOT, frames, episodes))
         label = "frames on" if frames else "--no-frames"
-        for key, what in (("loop", "loop only"), ("e2e", "end to end (wall)"), ("e2e_cpu", "end to end (CPU)")):
+        for key, what in (("loop", "loop only"), ("e2e", "end to end (wall)"), ("e2e_cpu", "end to end (CPU)"),
+                          ("e2e_1core", "end to end, one core")):
             b = float(np.median([r[key] for r in runs["base"]]))
             h = float(np.median([r[key] for r in runs["here"]]))
-            print(f"  {label + ', ' + what:32s}{b:10.0f}{h:10.0f}{h / b:8.2f}")
+            runs_h = ", ".join(f"{r[key]:.0f}" for r in runs["here"])
+            print(f"  {label + ', ' + what:36s}{b:10.0f}{h:10.0f}{h / b:8.2f}   (here: {runs_h})")
 
 
 def peak_memory(minutes: float) -> dict:
@@ -133,7 +136,9 @@ def main() -> None:
     e_fr, b_fr, _ = end_to_end(base, 3, reps)
     print(f"  {'':34s}{'loop only':>12s}{'+ recording':>14s}{'goal':>8s}")
     print(f"  {'frames on (JPEG q90, default)':34s}{c_fr:12.0f}{e_fr:14.1f}{'>= 15':>8s}")
-    print(f"  {'--no-frames':34s}{c_nof:12.0f}{e_nof:14.0f}{'>= 2000':>8s}")
+    print(f"  {'--no-frames':34s}{c_nof:12.0f}{e_nof:14.0f}{'':>8s}")
+    one = float(np.median([one_core_speed(nof, 10, 100 + k, HAND_TUNED) for k in range(reps)]))
+    print(f"  {'--no-frames, one core (pinned)':34s}{'':12s}{one:14.0f}{'>= 2000':>8s}")
 
     print("\nbytes per simulated second by frame encoding (goal <= 2 MB/s with the default)")
     for enc in ("raw", "png", "jpeg"):

@@ -1,6 +1,7 @@
 """The simulator's speeds, shared by bench_simulate.py (in process) and its --baseline
 children (``python benchmarks/simspeeds.py ROOT FRAMES EPISODES``: the checkout at ROOT
-measured, one JSON line printed).
+measured, one JSON line printed: the loop alone, end to end in wall and CPU time, and end
+to end with the process pinned to one CPU, ``e2e_1core``).
 
 The functions import the simulator when called, so that a child measures the checkout
 whose root it put first on sys.path, not this one.
@@ -47,6 +48,19 @@ def end_to_end_speed(cfg, episodes: int, seed: int, thresholds_text: str) -> tup
         return s.simulated_s / s.wall_s, s.simulated_s / (time.process_time() - c0)
 
 
+def one_core_speed(cfg, episodes: int, seed: int, thresholds_text: str) -> float:
+    """Simulated s per wall s of simulate_batch as ``end_to_end_speed``, the process pinned
+    to one CPU (the goal's "one core": the writer thread and the loop share it)."""
+    import os
+
+    cpus = os.sched_getaffinity(0)
+    try:
+        os.sched_setaffinity(0, {min(cpus)})
+        return end_to_end_speed(cfg, episodes, seed, thresholds_text)[0]
+    finally:
+        os.sched_setaffinity(0, cpus)
+
+
 def main(root: str, frames: str, episodes: str) -> None:
     sys.path.insert(0, root)
     from pipeline.params import SimConfig
@@ -56,7 +70,8 @@ def main(root: str, frames: str, episodes: str) -> None:
     text = Path(root, "fixtures", "thresholds_hand_tuned.json").read_text()
     loop_speed(cfg, n, 10_000), end_to_end_speed(cfg, n, 99, text)  # warm-up (JIT cache load)
     wall, cpu = end_to_end_speed(cfg, n, 100, text)
-    print(json.dumps({"loop": loop_speed(cfg, n, 1000), "e2e": wall, "e2e_cpu": cpu}))
+    one = one_core_speed(cfg, n, 100, text)
+    print(json.dumps({"loop": loop_speed(cfg, n, 1000), "e2e": wall, "e2e_cpu": cpu, "e2e_1core": one}))
 
 
 if __name__ == "__main__":
