@@ -9,6 +9,10 @@
    simulator's way) and, for comparison, in 10 ms slabs: simulated seconds written per
    wall second and bytes per simulated second, for zstd and lz4.
 3. Reading it back: batch messages/s and samples/s with ingest.recording.reader.iter_decoded.
+4. zstd levels on the chunks of a real no-frames simulator recording (4 default episodes, seed
+   5): compress and decompress time per chunk and bytes, medians of 7, levels 3 (zstd's
+   default, mcap's), 1, -1 (``mcapout.SIM_ZSTD_LEVEL``, what dpp simulate --no-frames writes)
+   and -3.
 
 Usage: python benchmarks/bench_recorder.py
 """
@@ -164,6 +168,49 @@ def bench_reading(path: str) -> None:
               f"{samples / dt:,.0f} samples/s, 60 sim-s in {dt * 1e3:.0f} ms")
 
 
+def bench_zstd_levels() -> None:
+    import dataclasses
+
+    import zstandard
+    from mcap.records import Chunk
+    from mcap.stream_reader import StreamReader
+
+    from ingest.stages.simulate import simulate_batch
+    from pipeline.params import SimConfig
+
+    text = (pathlib.Path(__file__).resolve().parent.parent / "fixtures" / "thresholds_hand_tuned.json").read_text()
+    with tempfile.TemporaryDirectory() as tmp:
+        s = simulate_batch(pathlib.Path(tmp) / "r", 4, 5, dataclasses.replace(SimConfig(), frames=False), text,
+                           per_file=4)
+        with open(s.files[0], "rb") as f:
+            chunks = [r for r in StreamReader(f, emit_chunks=True).records if isinstance(r, Chunk)]
+    raw = [zstandard.ZstdDecompressor().decompress(c.data) for c in chunks]
+    total = sum(map(len, raw))
+    print(f"\nzstd levels on the {len(raw)} chunks of a no-frames recording ({s.simulated_s:.0f} simulated s, "
+          f"{total / len(raw) / 1e3:.0f} kB a chunk uncompressed), us per chunk, median of 7:")
+    sizes, comp, dec = {}, {}, {}
+    levels = (3, 1, -1, -3)
+    runs: dict[int, list[float]] = {lv: [] for lv in levels}
+    cs = {lv: zstandard.ZstdCompressor(level=lv) for lv in levels}
+    for _ in range(7):
+        for lv in levels:
+            t0 = time.perf_counter()
+            out = [cs[lv].compress(r) for r in raw]
+            runs[lv].append((time.perf_counter() - t0) / len(raw) * 1e6)
+            sizes[lv] = sum(map(len, out))
+            comp[lv] = out
+    for lv in levels:
+        d = zstandard.ZstdDecompressor()
+        t0 = time.perf_counter()
+        for _ in range(7):
+            for c in comp[lv]:
+                d.decompress(c)
+        dec[lv] = (time.perf_counter() - t0) / 7 / len(raw) * 1e6
+        print(f"  level {lv:3d}: compress {statistics.median(runs[lv]):6.0f}  decompress {dec[lv]:6.0f}  "
+              f"bytes {sizes[lv] / sizes[3]:.3f} of level 3 ({sizes[lv] / total:.3f} of uncompressed)")
+
+
 if __name__ == "__main__":
     bench_encoding()
     bench_recorder()
+    bench_zstd_levels()
