@@ -233,6 +233,38 @@ def _best_params(path, trial: int) -> dict:
     return {k[len("param."):]: float(v) for k, v in row.items() if k.startswith("param.")}
 
 
+def _spec_differences(got, want, path: str = "") -> list[str]:
+    """Where two deployment specs differ: every field equal, floats within 1e-9 relative (a
+    domain edge is a probe's feature, whose last bits follow the CPU's vector math: the README's
+    determinism note); anything else exactly."""
+    if dataclasses.is_dataclass(want) and type(got) is type(want):
+        return [d for f in dataclasses.fields(want)
+                for d in _spec_differences(getattr(got, f.name), getattr(want, f.name), f"{path}.{f.name}")]
+    if isinstance(want, (tuple, list)) and isinstance(got, (tuple, list)) and len(got) == len(want):
+        return [d for i, (g, w) in enumerate(zip(got, want)) for d in _spec_differences(g, w, f"{path}[{i}]")]
+    if isinstance(want, float) and isinstance(got, float):
+        same = (math.isnan(got) and math.isnan(want)) or math.isclose(got, want, rel_tol=1e-9, abs_tol=1e-12)
+        return [] if same else [f"{path}: {got!r}, shipped {want!r}"]
+    return [] if got == want else [f"{path}: {got!r}, shipped {want!r}"]
+
+
+def assert_same_spec(got, want, name: str) -> None:
+    bad = _spec_differences(got, want)
+    assert not bad, f"the refit differs from {name}: {bad}"
+
+
+def test_the_spec_comparison_passes_last_bits_and_catches_a_moved_edge():
+    spec = read_deployment(FIXTURES / "deployment_default_fitted.json").spec
+    b = spec.behaviours[0]
+    box = b.domain
+    last_bits = dataclasses.replace(box, eta_jpkg=math.nextafter(box.eta_jpkg, math.inf))
+    moved = dataclasses.replace(box, eta_jpkg=box.eta_jpkg * (1 + 1e-6))
+    with_box = lambda d: dataclasses.replace(spec, behaviours=(dataclasses.replace(b, domain=d),) + spec.behaviours[1:])
+    assert _spec_differences(with_box(last_bits), spec) == []
+    assert _spec_differences(with_box(moved), spec) == [f".behaviours[0].domain.eta_jpkg: {moved.eta_jpkg!r}, shipped {box.eta_jpkg!r}"]
+    assert _spec_differences(dataclasses.replace(spec, behaviours=spec.behaviours[1:]), spec) != []
+
+
 @pytest.mark.parametrize("source,config,seed,pair", [
     ("deployment_default.json", None, 4, (("deployment_searched_plain_fitted.json", 26),
                                           ("deployment_default_fitted.json", 0))),
@@ -256,7 +288,7 @@ def test_the_shipped_fitted_pairs_are_the_search_and_its_base_refitted_by_one_ru
         ev = json.loads((FIXTURES / name).read_text())["evidence"]
         assert ev.get("best_trial", ev.get("trial")) == trial and f"seed {seed}," in ev["domains"]
         laws = dp.candidate(plain, dp.base_point(shipped, Robot()))
-        assert dp.fit_domains(laws, cfg, refit)[0] == shipped
+        assert_same_spec(dp.fit_domains(laws, cfg, refit)[0], shipped, name)
     base = read_deployment(FIXTURES / pair[1][0]).spec
     assert dp.base_point(base, Robot()) == dp.base_point(plain, Robot())  # trial 0 is the hand-tuned laws
     assert base.behaviours[0].absorb_kappa == 0.0
