@@ -32,6 +32,8 @@ import contextlib
 import itertools
 import multiprocessing
 import os
+import sys
+from concurrent.futures.process import BrokenProcessPool
 from typing import Any, Callable, Iterator, Sequence
 
 from pipeline.errors import ConfigError
@@ -57,10 +59,21 @@ def _start_worker(fns: tuple[Callable[[], None], ...]) -> None:
 def _exit_now() -> None:
     """A pool worker's exit without the interpreter's teardown of its modules (numba,
     pyarrow: 0.3-1.5 s a worker on this machine, paid at the end of every pooled batch).
-    The exit handlers registered after it (the modules' own) still run before it, and so
-    did multiprocessing's (thread joins, flushing the standard streams); the pool lets a
-    worker exit only after it has sent every result through its pipe, and a task closes
-    every file it wrote before it returns."""
+    Exit handlers run last-registered first, so those registered after this one (pyarrow's,
+    llvmlite's and numba's, weakref.finalize's) still run before it; those registered
+    before it would not run after ``os._exit``: of them ``logging.shutdown`` (logging is
+    imported by concurrent.futures) is called here, and the standard streams are flushed
+    (lines printed by later handlers); multiprocessing's own handler has already run in the
+    worker's bootstrap. The pool lets a worker exit only after it has sent every result
+    through its pipe, and a task closes every file it wrote before it returns."""
+    logging = sys.modules.get("logging")
+    if logging is not None:
+        with contextlib.suppress(Exception):
+            logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):
+            if stream is not None:
+                stream.flush()
     os._exit(0)
 
 
@@ -92,46 +105,147 @@ class InlineExecutor:
         pass
 
 
+class WorkerDied(Exception):
+    """The outcome of an item whose pool worker died while it ran the item alone (killed,
+    out of memory, a crash in compiled code): it was retried in a new pool after a first
+    death, so it is this item's, not a neighbour's."""
+
+
+def _stop_starting_workers(pool: cf.ProcessPoolExecutor) -> None:
+    """Stop a pool's workers that only ever ran their warm-up (imports): ``terminate_workers``
+    (Python 3.14+), else the pool's private ``_processes``, looked up defensively; never raises
+    (at worst ``shutdown`` then waits for the warm-ups)."""
+    try:
+        stop = getattr(pool, "terminate_workers", None)
+        if callable(stop):
+            stop()
+            return
+        procs = getattr(pool, "_processes", None)
+        for proc in list((procs or {}).values()):
+            proc.terminate()
+    except Exception:  # noqa: BLE001 (a private structure that changed: waiting is the fallback)
+        pass
+
+
 class LocalExecutor:
     def __init__(self, workers: int, window: int | None = None, starting_help: bool = False) -> None:
         self.workers = workers
         self.window = window or 4 * workers
-        self._pool = cf.ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
-                                            initializer=_start_worker, initargs=(tuple(_WORKER_START),))
+        self._pool = self._new_pool()
         # one warm-up per worker (submitting them starts every worker now); see the module docstring
         self._starting = [self._pool.submit(warm_up, 0.0) for _ in range(workers)] if starting_help else []
         self.ran_here = 0  # tasks this process ran while the workers started
+        self.retried = 0  # items retried alone in a new pool after a worker died beside them
+        self.pools_replaced = 0
+
+    def _new_pool(self) -> cf.ProcessPoolExecutor:
+        return cf.ProcessPoolExecutor(max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"),
+                                      initializer=_start_worker, initargs=(tuple(_WORKER_START),))
+
+    def _replace_pool(self) -> None:
+        """A new pool for a broken one (the old one's processes are gone when this returns)."""
+        self._starting = []  # the new pool's workers start cold; the caller does not help them
+        with contextlib.suppress(Exception):
+            self._pool.shutdown(wait=True, cancel_futures=True)
+        self._pool = self._new_pool()
+        self.pools_replaced += 1
 
     def _warm(self) -> bool:
         if self._starting and any(f.done() for f in self._starting):
             self._starting = []
         return not self._starting
 
+    def _alone(self, fn: Callable[[Any], Any], item: Any) -> Any:
+        """``fn(item)`` as the only task of the pool: its outcome, or WorkerDied if the worker
+        died running it (the pool is then replaced)."""
+        for _ in range(2):  # a pool found broken at submit died idle: not this item's doing, once more
+            try:
+                fut = self._pool.submit(fn, item)
+            except BrokenProcessPool:
+                self._replace_pool()
+                continue
+            exc = fut.exception()
+            if isinstance(exc, BrokenProcessPool):
+                self._replace_pool()
+                return WorkerDied(f"its worker process died while ingesting it alone, after a first death "
+                                  f"beside it (killed, out of memory, or a crash: {exc})")
+            return fut.result() if exc is None else exc
+        return WorkerDied("no new pool worker could be started for it")
+
     def run(self, fn: Callable[[Any], Any], items: Sequence[Any]) -> Iterator[tuple[int, Any]]:
-        def finished(futures: list[cf.Future]) -> Iterator[tuple[cf.Future, Any]]:
-            done, _ = cf.wait(futures, return_when=cf.FIRST_COMPLETED)
-            for fut in done:
+        """Yield ``(index, outcome)`` of every item (see the module docstring). While no worker
+        is warm the caller runs the next unsubmitted item itself, with ``workers`` items
+        submitted to the pool beside it; then up to ``window`` items are in the pool. When a
+        worker dies the pool is broken: every item then in flight is retried alone in a new
+        pool, so only the item whose worker dies again gets WorkerDied; the rest go on."""
+        n = len(items)
+        pending: dict[cf.Future, int] = {}
+        suspects: list[int] = []  # in flight when the pool broke
+        state = {"next": 0, "broken": False}
+
+        def submit_upto(limit: int) -> None:
+            while not state["broken"] and state["next"] < n and len(pending) < limit:
+                try:
+                    fut = self._pool.submit(fn, items[state["next"]])
+                except BrokenProcessPool:
+                    state["broken"] = True
+                    return
+                pending[fut] = state["next"]
+                state["next"] += 1
+
+        def collect(futures: Any) -> list[tuple[int, Any]]:
+            out = []
+            for fut in futures:
+                i = pending.pop(fut)
                 exc = fut.exception()
-                yield fut, (fut.result() if exc is None else exc)
+                if isinstance(exc, BrokenProcessPool):
+                    suspects.append(i)
+                    state["broken"] = True
+                else:
+                    out.append((i, fut.result() if exc is None else exc))
+            return out
 
         def run_all() -> Iterator[tuple[int, Any]]:
-            k = 0  # items[:k] ran here, in order, while no worker was warm
-            while k < len(items) and not self._warm():
-                self.ran_here += 1
-                yield k, fn(items[k])
-                k += 1
-            for i, out in windowed(items[k:], self.window, lambda item: self._pool.submit(fn, item), finished):
-                yield k + i, out
+            while True:
+                if state["broken"]:
+                    # a broken pool fails its pending futures at once
+                    yield from collect(cf.wait(list(pending)).done)
+                    self._replace_pool()
+                    for i in sorted(suspects):
+                        self.retried += 1
+                        yield i, self._alone(fn, items[i])
+                    suspects.clear()
+                    state["broken"] = False
+                    continue
+                if state["next"] < n and not self._warm():
+                    i = state["next"]  # the caller's, with the next ones in the pool at once
+                    state["next"] += 1
+                    submit_upto(self.workers)
+                    self.ran_here += 1
+                    out = fn(items[i])
+                    yield i, out
+                    yield from collect([f for f in list(pending) if f.done()])
+                    continue
+                submit_upto(self.window)
+                if state["broken"]:
+                    continue
+                if not pending:
+                    return
+                done, _ = cf.wait(list(pending), return_when=cf.FIRST_COMPLETED)
+                yield from collect(done)
 
         return run_all()
 
     def close(self) -> None:
-        if self._starting and not self._warm():
-            # no worker is warm yet: all they ever ran is their warm-up (imports), so they are
-            # stopped rather than waited for (the pool has no public call for it)
-            for proc in list(self._pool._processes.values()):
-                proc.terminate()
-        self._pool.shutdown(wait=True, cancel_futures=True)
+        """Stop the pool; never raises (it runs after the batch's files are committed)."""
+        try:
+            if self._starting and not self._warm():
+                # no worker is warm yet: all they ever ran is their warm-up (imports), so they are
+                # stopped rather than waited for
+                _stop_starting_workers(self._pool)
+            self._pool.shutdown(wait=True, cancel_futures=True)
+        except Exception:  # noqa: BLE001
+            pass
 
 
 class RayExecutor:
@@ -224,5 +338,5 @@ def make_executor(kind: str, workers: int, address: str | None = None, starting_
     return InlineExecutor() if workers == 1 else LocalExecutor(workers, starting_help=starting_help)
 
 
-__all__ = ["EXECUTORS", "InlineExecutor", "LocalExecutor", "RayExecutor", "executor_for", "make_executor", "warm_up",
+__all__ = ["EXECUTORS", "InlineExecutor", "LocalExecutor", "RayExecutor", "WorkerDied", "executor_for", "make_executor", "warm_up",
            "windowed"]

@@ -47,6 +47,7 @@ Errors: bad inputs never stop the batch; each problem is one line naming the fil
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import glob
 import os
@@ -250,6 +251,7 @@ def ingest(paths: list[str], out: str, *, workers: int = 1, executor: Any = "loc
 
     # results are committed in input order by a committer thread (its fsyncs overlap the work)
     commits = CommitThread(committer, len(specs), progress)
+    ran = False  # the loop ended without an exception
     try:
         for i, res in ex.run(ingest_task, specs):
             if isinstance(res, BaseException):  # the worker process died on this file
@@ -258,19 +260,32 @@ def ingest(paths: list[str], out: str, *, workers: int = 1, executor: Any = "loc
             commits.put(i, res)
             if commits.failure:
                 break
+        ran = True
     finally:
-        commits.close()
-        committer.close()
-        if own_executor:
-            ex.close()
-        log.close()
-        lock.release()
+        try:
+            try:
+                commits.close()
+            finally:
+                committer.close()
+        finally:
+            try:
+                if own_executor:
+                    ex.close()
+            finally:
+                try:
+                    log.close()
+                finally:
+                    lock.release()
+                    if log.wrote and not commits.failure:  # the manifest covers what was committed
+                        if ran:
+                            mf.consolidate(root)
+                        else:  # never hiding the exception on its way out
+                            with contextlib.suppress(Exception):
+                                mf.consolidate(root)
     failure = commits.failure
     if failure:
         raise IngestError(f"{root}: cannot write the dataset ({failure[0]})") from failure[0]
     records += [r for r in commits.committed if r is not None]
-    if log.wrote:
-        mf.consolidate(root)
     if compact:  # after this session's lock is released; skipped while another session still ingests
         from ingest.compact import compact as compact_dataset
 

@@ -711,6 +711,72 @@ def test_kill_9_mid_ingest_then_rerun_completes(many_files, tmp_path):
     assert killed_mid
 
 
+def _kill_on(item):
+    """(task, name): the pool worker that gets the file ``name`` SIGKILLs itself; any other
+    file is ingested as usual."""
+    from ingest.filetask import ingest_task
+
+    task, name = item
+    if os.path.basename(task.path) == name:
+        os.kill(os.getpid(), signal.SIGKILL)
+    return ingest_task(task)
+
+
+def _table_files(root: pathlib.Path) -> dict[str, str]:
+    import hashlib
+
+    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(root.rglob("*"))
+            if p.is_file() and p.relative_to(root).parts[0] != "manifest"}
+
+
+def test_a_worker_killed_on_one_file_fails_that_file_only_and_the_batch_goes_on(many_files, tmp_path):
+    from ingest.executors import LocalExecutor
+
+    class Killing(LocalExecutor):
+        def __init__(self, name: str) -> None:
+            super().__init__(2, window=4)  # 16 files, 4 in flight: the pool is refilled after the death
+            self.name = name
+
+        def run(self, fn, items):
+            return super().run(_kill_on, [(item, self.name) for item in items])
+
+    bad = many_files[5]
+    ex = Killing(os.path.basename(bad))
+    try:
+        s = ingest(many_files, str(tmp_path / "ds"), executor=ex)
+    finally:
+        ex.close()
+    assert s.ingested == len(many_files) - 1 and [f["path"] for f in s.failed] == [bad]
+    assert "worker" in s.failed[0]["error"] and "died" in s.failed[0]["error"], s.failed[0]
+    assert ex.retried >= 1 and not list((tmp_path / "ds").rglob("*.tmp"))
+    ref_out = tmp_path / "ref"  # the same files, one process
+    assert ingest(many_files, str(ref_out)).exit_code == 0
+    again = ingest(many_files, str(tmp_path / "ds"), workers=2)  # the re-run takes the one file left
+    assert again.exit_code == 0 and again.ingested == 1 and again.skipped == len(many_files) - 1
+    assert _table_files(tmp_path / "ds") == _table_files(ref_out)  # byte for byte
+
+
+def test_an_executor_that_fails_to_close_still_leaves_the_lock_free_and_the_manifest_written(nf_files, tmp_path,
+                                                                                              monkeypatch):
+    import ingest.ingest as ingest_mod
+    from ingest.executors import InlineExecutor
+    from ingest.lock import DatasetLock
+
+    class BadClose(InlineExecutor):
+        def close(self) -> None:
+            raise RuntimeError("close failed")
+
+    monkeypatch.setattr(ingest_mod, "make_executor", lambda *a, **k: BadClose())
+    out = tmp_path / "ds"
+    with pytest.raises(RuntimeError, match="close failed"):
+        ingest(nf_files, str(out))
+    assert (out / "manifest" / "manifest.parquet").is_file()
+    assert len(pq.read_table(out / "manifest" / "manifest.parquet")) == len(nf_files)
+    lock = DatasetLock(str(out), exclusive=True)
+    assert lock.acquire(block=False)
+    lock.release()
+
+
 # ---------------------------------------------------------------------------------------
 # damaged files: never a crash or a hang, and what is kept is a prefix
 

@@ -86,30 +86,129 @@ def test_executor_for_closes_what_it_made_and_leaves_a_given_one_open():
             pass
 
 
-def _where(item: tuple[int, int]) -> tuple[int, int]:
-    """(item, pid of the process that ran it); in the calling process (pid ``item[1]``) it
-    takes 0.2 s, so the pool's workers finish starting while the caller works."""
+_EX = None  # the executor under test, seen by a task run in this process only
+
+
+def _where(item: tuple[int, int, str]) -> tuple[int, int, bool]:
+    """(item, pid of the process that ran it, whether item 1 had started in a worker by the
+    time this one ended). A worker marks each item it starts (a file in ``item[2]``). In the
+    calling process (pid ``item[1]``) item 0 waits until a pool worker is warm (up to 300 s:
+    a loaded machine) and then up to 20 s for item 1 to start in a worker."""
     import os
     import time
 
-    if os.getpid() == item[1]:
-        time.sleep(0.2)
-    return item[0], os.getpid()
+    i, caller, marks = item
+    if os.getpid() != caller:
+        open(os.path.join(marks, str(i)), "w").close()
+        return i, os.getpid(), False
+    t_end = time.monotonic() + 300
+    while not _EX._warm() and time.monotonic() < t_end:
+        time.sleep(0.01)
+    t_end = time.monotonic() + 20
+    while not os.path.exists(os.path.join(marks, "1")) and time.monotonic() < t_end:
+        time.sleep(0.01)
+    return i, os.getpid(), os.path.exists(os.path.join(marks, "1"))
 
 
-def test_a_starting_pool_runs_the_first_tasks_in_the_caller_then_only_in_its_workers():
+def test_a_starting_pool_runs_the_first_task_in_the_caller_and_the_next_ones_at_once_in_its_workers(tmp_path):
+    import os
+
+    from ingest.executors import LocalExecutor
+
+    global _EX
+    me = os.getpid()
+    ex = _EX = LocalExecutor(2, starting_help=True)
+    try:
+        got = sorted(ex.run(_where, [(i, me, str(tmp_path)) for i in range(50)]))
+    finally:
+        ex.close()
+        _EX = None
+    assert [i for i, _ in got] == list(range(50)) and [r[0] for _, r in got] == list(range(50))
+    pids = [r[1] for _, r in got]
+    assert ex.ran_here == 1 and pids[0] == me and me not in pids[1:]  # item 0 here; warm after it: none more
+    assert got[0][1][2], "item 1 did not start in a worker while the caller ran item 0"
+
+
+def _die_on(item: tuple[int, int, int]) -> int:
+    """Item ``item[1]`` SIGKILLs the pool worker running it; every item takes 20 ms."""
+    import os
+    import signal
+    import time
+
+    i, bad, caller = item
+    if i == bad and os.getpid() != caller:
+        os.kill(os.getpid(), signal.SIGKILL)
+    time.sleep(0.02)
+    return i
+
+
+def test_a_worker_killed_on_one_item_fails_that_item_only_and_the_rest_runs():
     import os
 
     from ingest.executors import LocalExecutor
 
     me = os.getpid()
-    ex = LocalExecutor(2, starting_help=True)
+    ex = LocalExecutor(2, window=4)  # fewer in flight than items: the pool is refilled after the death
     try:
-        got = sorted(ex.run(_where, [(i, me) for i in range(50)]))
+        got = list(ex.run(_die_on, [(i, 5, me) for i in range(20)]))
     finally:
         ex.close()
-    assert [i for i, _ in got] == list(range(50)) and [r[0] for _, r in got] == list(range(50))
-    pids = [r[1] for _, r in got]
-    k = ex.ran_here
-    assert 1 <= k < 50 and pids[:k] == [me] * k and me not in pids[k:]  # a prefix here, the rest in workers
+    assert sorted(i for i, _ in got) == list(range(20))
+    out = dict(got)
+    assert type(out[5]).__name__ == "WorkerDied" and "died" in str(out[5]), out[5]
+    assert [out[i] for i in range(20) if i != 5] == [i for i in range(20) if i != 5]
+    assert ex.pools_replaced == 2  # after the death beside others, after the death alone
 
+
+class _NoPrivateProcesses:
+    """A pool seen without ``_processes`` and ``terminate_workers`` (a Python that changed them)."""
+
+    def __init__(self, pool) -> None:
+        self._inner = pool
+
+    def __getattr__(self, name):
+        if name in ("_processes", "terminate_workers"):
+            raise AttributeError(name)
+        return getattr(self._inner, name)
+
+
+@pytest.mark.parametrize("hidden", [False, True])
+def test_closing_a_starting_pool_stops_its_workers_and_never_raises(hidden):
+    from ingest.executors import LocalExecutor
+
+    ex = LocalExecutor(2, starting_help=True)
+    procs = list(ex._pool._processes.values())
+    assert procs and not ex._warm()
+    if hidden:
+        ex._pool = _NoPrivateProcesses(ex._pool)
+    ex.close()
+    assert all(not p.is_alive() for p in procs)
+
+
+def _log_buffered(folder: str) -> int:
+    """Log one record through a MemoryHandler (flushed only by logging's shutdown) into a
+    file of this process's own."""
+    import logging
+    import logging.handlers
+    import os
+
+    log = logging.getLogger("dpp.test.worker_exit")
+    if not log.handlers:
+        target = logging.FileHandler(os.path.join(folder, f"log.{os.getpid()}"))
+        log.addHandler(logging.handlers.MemoryHandler(1000, target=target, flushOnClose=True))
+        log.setLevel(logging.INFO)
+        log.propagate = False
+    log.info("from %d", os.getpid())
+    return os.getpid()
+
+
+def test_a_pool_workers_fast_exit_still_shuts_logging_down(tmp_path):
+    from ingest.executors import LocalExecutor
+
+    ex = LocalExecutor(2)
+    try:
+        pids = {pid for _, pid in ex.run(_log_buffered, [str(tmp_path)] * 4)}
+    finally:
+        ex.close()
+    for pid in pids:
+        assert (tmp_path / f"log.{pid}").read_text().count(f"from {pid}") >= 1
