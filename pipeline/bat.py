@@ -33,7 +33,12 @@ control step, never replayed:
    disabled): the ramp that reaches the strike pose at the strike with the strike's shoulder
    rate, cocked before (a bat never pops a resting ball: step 3 brakes it). The
    control step holds a bat's reference while a struck ball leaves the blade (as for the
-   ferry, pipeline.ferry.leaving).
+   ferry, pipeline.ferry.leaving), but never while the ball is one step 3 brakes
+   (``held``): the ferry's test holds the blade for any ball over it moving away from its
+   plane, and a ball sliding on the blade, its estimate held on the blade by the
+   observer's constraint, moves away from the plane by a rounding error (n . v = +1e-17):
+   the brake's reference was frozen for as long as the ball slid, and the ball slid off the
+   still, tilted blade (README, "Why the bat fails").
 
 Recorded as mode ``toss`` (a strike law); the behaviour's name is on /controller/behaviour.
 Units: metres, seconds, radians. Pure computation, numba-compiled.
@@ -45,6 +50,7 @@ import math
 
 from numba import njit
 
+from .ferry import leaving
 from .mirror import mirror_law_into
 from .modes import PALM
 from .robot import blade_normal_xyz
@@ -118,3 +124,11 @@ def on_blade(b, q, r: float) -> bool:
     nx, ny, nz = blade_normal_xyz(q[0], q[1], q[2])
     h = nx * b[0] + ny * b[1] + nz * b[2] - r
     return h < ON_BLADE_M and abs(nx * b[3] + ny * b[4] + nz * b[5]) < ON_BLADE_SPEED_MPS
+
+
+@njit(cache=True)
+def held(b, q, robot, r: float, W) -> bool:
+    """True when the control step holds a bat's reference q (3,) [rad] for ball estimate b
+    (module docstring, step 4): a struck ball leaving the blade (pipeline.ferry.leaving; W:
+    its scratch), not one the law brakes (on the blade or resting, step 3)."""
+    return leaving(b, q, robot, r, W) and not (on_blade(b, q, r) or resting(b, r))

@@ -27,6 +27,7 @@ from numba import njit
 from .composition import CompositionError, SwitchingRule, deployment_rule, validate_thresholds
 from .deployment import DeploymentSpec, default_deployment
 from .errors import StateError
+from .bat import held
 from .behaviours import behaviour_reference_into, follow_through_rate, follow_through_tau, row_mode
 from .features import HOLD, MODE_NAMES, features
 from .ferry import keep_clear, leaving
@@ -181,8 +182,8 @@ def control_step(cst, t_ns: int, estimate_t_ns: int, b, valid: bool, dep, phys, 
             cs.feat[j] = math.nan
     dt = (t_ns - cs.t_ns) / 1e9 if cs.n_steps > 0 else 0.0
     mode = row_mode(table, row)
-    if row < 0 or ((table[row].ferry == 1 or table[row].bat == 1)
-                   and leaving(b, cs.qr, robot, phys.ball_radius_m, cs.sw)):
+    if row < 0 or (table[row].ferry == 1 and leaving(b, cs.qr, robot, phys.ball_radius_m, cs.sw)) or (
+            table[row].bat == 1 and held(b, cs.qr, robot, phys.ball_radius_m, cs.sw)):
         cs.have_m = 0
         for j in range(3):
             cs.qdr[j] = 0.0

@@ -114,6 +114,35 @@ def test_a_ball_the_toss_would_pop_is_braked_not_popped():
     assert qd[1] != pytest.approx(ROW["pop_mps"] / 0.8)  # not the pop's shoulder rate
 
 
+def test_the_reference_is_held_for_a_struck_ball_leaving_not_for_one_braked_on_the_blade():
+    """A ball sliding on the blade whose estimate moves away from its plane by a rounding
+    error was held by the ferry's test (pipeline.ferry.leaving) and the brake's reference
+    froze; a struck ball leaving the blade is still held."""
+    from pipeline.ferry import leaving
+    W = np.zeros((16, 3))
+    q = np.array([-0.34, -0.04, -0.14])  # the brake's tilted blade of the README's failure
+    n = np.array(bat.blade_normal_xyz(q[0], q[1], q[2]))
+    a = np.array([np.cos(q[0]), np.sin(q[0]), 0.0])  # along the arm, in the level plane
+    t = np.cross(n, np.cross(a, n))
+    t /= np.linalg.norm(t)
+    p = 0.5 * t + R * n  # resting on the blade 0.5 m out
+    sliding = np.concatenate((p, 0.3 * t + 1e-17 * n))
+    assert leaving(sliding, q, ROBOT, R, W) and bat.on_blade(sliding, q, R)
+    assert not bat.held(sliding, q, ROBOT, R, W)
+    struck = np.concatenate((p + 0.005 * n, 0.2 * t + 2.5 * n))
+    assert leaving(struck, q, ROBOT, R, W) and bat.held(struck, q, ROBOT, R, W)
+    ctl = Controller.of(deployment_law(SPEC, probe="contain"))
+    ctl.state["qr"][0][:] = q  # the brake's blade, the ball sliding on it
+    qr = []
+    for k in range(40):  # the bat braking the sliding ball: the reference moves with it (held: frozen at q)
+        b = sliding.copy()
+        b[:3] += sliding[3:] * k * 0.005
+        st = ctl.step(k * 0.005, k * 0.005, b)
+        assert st.behaviour == "contain"
+        qr.append(ctl.state["qr"][0].copy())
+    assert np.ptp(np.array(qr), axis=0).max() > 0.05
+
+
 def test_the_containment_test_follows_the_flight_of_the_behaviour_the_chain_would_run():
     law = deployment_law(SPEC)
     table = law.rule.table
