@@ -249,3 +249,49 @@ def test_contain_causes_accounts_for_each_strike_by_the_laws_state_and_its_true_
     T = (2.0 + math.sqrt(4.0 + 2 * G * -0.002)) / G
     assert xy == pytest.approx((0.5 + 0.3 * T, 0.1 * T))
     assert contain_causes.clean_landing(0.0, truth, np.array([0.005]), G, R) is None  # an event before the sample
+
+
+def test_bat_failures_scores_the_probes_as_bat_truth_and_gives_every_failure_one_cause():
+    """benchmarks/bat_failures.py runs bat_truth --drawn-invocation's probes (same hand-over,
+    same scoring) and puts each failure in one cause read from the truth."""
+    import sys
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import bat_failures
+    import bat_truth
+    from pipeline.params import PROBE_PRESETS, config_from_toml
+
+    path = ROOT / "fixtures/sim_contain.toml"
+    cfg = dataclasses.replace(config_from_toml(path.read_text(), str(path)), frames=False)
+    seed, eps = 2014, list(range(14))
+    rows = bat_failures._run((cfg, SPEC, "contain", "catch", seed, eps, False))
+    law = deployment_law(SPEC, cfg.deployment, cfg.physics, cfg.robot)
+    alone = deployment_law(SPEC, cfg.deployment, cfg.physics, cfg.robot, probe="contain")
+    calib, g = default_stereo(cfg.cameras), cfg.physics.gravity_mps2
+    catch = next(b for b in SPEC.behaviours if b.name == "catch")
+    row = next(b for b in SPEC.behaviours if b.name == "contain")
+    kinds = []
+    for ep, kind, c, _info in rows:
+        count = bat_truth.count_starts(cfg, calib, law, 0, seed, ep)
+        if count == 0:
+            assert kind == "never"
+            continue
+        t0, tr = bat_truth.probe(cfg, calib, law, alone, 0, PROBE_PRESETS["bat"].timeout_s, seed, ep,
+                                 1 + int(np.random.default_rng([seed, ep, 2]).integers(count)))
+        x0 = np.array([[np.interp(t0, tr["t_s"], tr[f][:, j]) for f in ("pos_m", "vel_mps") for j in range(3)]])
+        if not bat_truth.inside(bat_truth.feats(x0[:, :3], x0[:, 3:], row.goal_m, g), row.domain.upper())[0]:
+            assert kind == "outside"
+            continue
+        after = tr["t_s"] >= t0
+        ok = bool(bat_truth.inside(bat_truth.feats(tr["pos_m"][after], tr["vel_mps"][after], catch.goal_m, g),
+                                   catch.domain.upper()).any())
+        assert kind == ("ok" if ok else "fail")
+        if kind == "fail":
+            head = c.split(":")[0]
+            assert head in {"poked_out", "poked_dropped", "struck_out", "struck_dropped", "slid_out", "slid_dropped",
+                            "landed_out", "landed_dropped", "free_out", "free_dropped"} or \
+                c.startswith(("timeout:", "other:"))
+            if head.startswith("struck"):
+                assert c.split(":")[1] in set(bat_failures.BRANCH.values())
+        kinds.append(kind)
+    assert "ok" in kinds and "fail" in kinds  # probe 12 fails (struck out)
