@@ -84,6 +84,8 @@ class _Extractor(ScanPass):
     def on_channel(self, rec: ChannelRec) -> None:
         if rec.id in self.channels:
             return
+        # the batches held pending were taken under the channels and names known so far: accept them first
+        self.chunk_path.flush()
         schema = self.schemas.get(rec.schema_id)
         self.channels[rec.id] = register(rec.topic, schema.name if schema is not None else "", rec.message_encoding,
                                          rec.metadata)
@@ -96,6 +98,7 @@ class _Extractor(ScanPass):
         self.topic_of[rec.id] = rec.topic
 
     def on_metadata(self, rec: MetadataRec) -> None:
+        self.chunk_path.flush()  # (see on_channel)
         self.metadata[rec.name] = rec.metadata
         if rec.name == ch.METADATA_RUN:
             version = rec.metadata.get("schema_version", "")

@@ -75,6 +75,7 @@ def recordings(tmp_path_factory) -> list[str]:
     synth(base, seed=7, frames=True, chunk_size=1 << 14)
     _rewrite(base, bad / "two_ids.mcap", {ch.OBSERVER_STATE, ch.LEFT_IMAGE}, 0)
     _rewrite(base, bad / "two_ids_late.mcap", {ch.OBSERVER_STATE, ch.LEFT_IMAGE}, 2_000_000_000)
+    _names_change(pathlib.Path(next(p for p in files if "ferry" in p)), bad / "names_change.mcap")
     return files + sorted(str(p) for p in bad.glob("*.mcap"))
 
 
@@ -104,6 +105,56 @@ def _string_twice(bad: pathlib.Path, t: np.ndarray) -> None:
         rec._write(topic, schema, int(t[0]), data, 3)
         rec.episode_end(0, 4_000_000_000, "success", 1.0)
         rec.close()
+
+
+def _names_change(src: pathlib.Path, dst: pathlib.Path) -> None:
+    """Copy a deployment recording with, between two chunks at its middle, a second dpp.run
+    metadata record whose behaviour names differ (the first two swapped) and a channel record
+    registering /controller/behaviour on a new channel id (no messages on it): valid MCAP the
+    recorder never writes. The behaviour rows before it keep the first names; the data
+    section's CRC is written as not stored (0), the splice changed it."""
+    import struct
+
+    from ingest.recording.scan import ChannelRec, ChunkUnit, DataEnd, McapScan, MetadataRec
+
+    raw = src.read_bytes()
+    chunks, run_meta, beh, data_end, max_id = [], None, None, None, 0
+    with open(src, "rb") as f:
+        scanner = McapScan(f, len(raw))
+        for u in scanner:
+            if isinstance(u, ChunkUnit):
+                chunks.append(u.offset)
+            for r in (u.records if isinstance(u, ChunkUnit) else [u]):
+                if isinstance(r, ChannelRec):
+                    max_id = max(max_id, r.id)
+                    beh = r if r.topic == ch.CONTROLLER_BEHAVIOUR else beh
+                elif isinstance(r, MetadataRec) and r.name == ch.METADATA_RUN:
+                    run_meta = dict(r.metadata)
+            if isinstance(u, DataEnd):
+                data_end = u.offset
+        scanner.drain()
+
+    def text(x: str) -> bytes:
+        return struct.pack("<I", len(x.encode())) + x.encode()
+
+    def mapping(d: dict) -> bytes:
+        body = b"".join(text(k) + text(v) for k, v in d.items())
+        return struct.pack("<I", len(body)) + body
+
+    def record(op: int, body: bytes) -> bytes:
+        return struct.pack("<BQ", op, len(body)) + body
+
+    names = json.loads(run_meta["behaviour_names"])
+    names[0], names[1] = names[1], names[0]
+    spliced = record(0x0C, text(ch.METADATA_RUN) + mapping(dict(run_meta, behaviour_names=json.dumps(names)))) + \
+        record(0x04, struct.pack("<HH", max_id + 1, beh.schema_id) + text(beh.topic) + text(beh.message_encoding)
+               + mapping(beh.metadata))
+    at = chunks[len(chunks) // 2]
+    out = bytearray(raw[:at] + spliced + raw[at:])
+    end = data_end + len(spliced)
+    assert out[end] == 0x0F  # the data end record
+    out[end + 9:end + 13] = bytes(4)
+    dst.write_bytes(bytes(out))
 
 
 def _rewrite(src: pathlib.Path, dst: pathlib.Path, topics: set[str], from_ns: int) -> None:
@@ -170,8 +221,13 @@ def _manifest_rows(out: pathlib.Path) -> list[dict]:
     return [json.loads(r["entry_json"]) for r in rows]
 
 
-@pytest.mark.parametrize("flush_rows", [batches.FLUSH_ROWS, 97])
+@pytest.mark.parametrize("flush_rows", [batches.FLUSH_ROWS, 97, "97 in the tables only"])
 def test_compiled_chunks_give_the_same_dataset(recordings, tmp_path, monkeypatch, flush_rows):
+    if flush_rows == "97 in the tables only":  # the compiled path's pending bound as shipped: a
+        import types  # long recording's table buffers fill up inside a group of chunks held pending
+
+        monkeypatch.setattr(chunkpath, "batches", types.SimpleNamespace(FLUSH_ROWS=batches.FLUSH_ROWS))
+        flush_rows = 97
     monkeypatch.setattr(batches, "FLUSH_ROWS", flush_rows)
     fast, fast_files = _ingest(recordings, tmp_path / "fast", True, monkeypatch)
     slow, slow_files = _ingest(recordings, tmp_path / "slow", False, monkeypatch)
@@ -188,6 +244,7 @@ def test_compiled_chunks_give_the_same_dataset(recordings, tmp_path, monkeypatch
     for name in ("utf8_mode.mcap", "utf8_blob.mcap"):  # a string field twice, the first copy not UTF-8
         assert status[name] == "partial" and any("UTF-8" in e for e in slow_files[name][2]), slow_files[name]
     assert status["string_twice.mcap"] == "ingested"
+    assert status["names_change.mcap"] == "ingested" and slow_files["names_change.mcap"][1]["behaviours"] > 97
     for name in ("two_ids.mcap", "two_ids_late.mcap"):  # a topic on two channel ids
         assert status[name] == "ingested" and slow_files[name][1]["frames"] > 100
     if flush_rows == 97:
