@@ -26,7 +26,9 @@ that disc, throw i exactly as benchmarks/bench_workspace.py draws it (the beam's
 behaviour's probes and its fresh probes are two); ``--behaviour NAME ...`` fits only those (the others keep their domains in ``--out``). The
 containing bat, probed from its invocations across the episode and paired with the chain
 from the same hand-overs, fitted where it meets the target and beats the chain
-(pipeline.containfit), in the containment figure's rig:
+(pipeline.containfit: the box searched on half of the probes and certified on the other
+half, which the search never sees; a box that fails its certification is reported and
+never written, ``--out`` then exits 1), in the containment figure's rig:
 
     python benchmarks/bench_domainfit.py --deployment fixtures/deployment_contain.json \
         --config fixtures/sim_contain.toml --behaviour contain --probes 1500 --seed 1 \
@@ -46,7 +48,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 from ingest.atomic import write_text  # noqa: E402
 from ingest.deployment import read_deployment  # noqa: E402
 from pipeline.composition import Box  # noqa: E402
-from pipeline.containfit import ContainFit  # noqa: E402
+from pipeline.containfit import ContainFit, UncertifiedFit  # noqa: E402
 from pipeline.deployment import dump_deployment  # noqa: E402
 from pipeline.domainfit import (chain_floor, check_domain, domain_shape, fit_behaviour, fitted_first,  # noqa: E402
                                 probe_behaviour)
@@ -138,7 +140,7 @@ def main(argv=None) -> int:
     else:
         runs = {b.name: _probe_twice(job(b, spec)) for b in first}
         runs.update({b.name: _probe_twice(job(b, handed(b.name, runs))) for b in then})
-    fitted, evidence, met = {}, {}, True
+    fitted, evidence, met, uncertified = {}, {}, True, []
     for b in chosen:
         shape = domain_shape(spec, b.name)
         if not shape:
@@ -156,6 +158,13 @@ def main(argv=None) -> int:
               f"{k}/{n} = {100 * k / max(n, 1):.1f} % [{100 * lo:.1f}, {100 * hi:.1f}]")
         try:
             box, fit = fit_behaviour(probes, shape, fcfg, chain_floor(spec, b.name, cfg))
+        except UncertifiedFit as exc:  # the search's box, refused by its held-out probes: reported, never written
+            k, n, (lo, hi) = check_domain(fresh, Box(*(exc.fit.bounds[x] for x in shape)))
+            print(f"{b.name}: NOT certified ({drawn}): {exc}; fresh probes inside that box: {k}/{n} = "
+                  f"{100 * k / max(n, 1):.1f} % [{100 * lo:.1f}, {100 * hi:.1f}]")
+            uncertified.append(b.name)
+            met = False
+            continue
         except DppError as exc:
             print(f"{b.name}: no fit ({drawn}): {exc}")
             met = False
@@ -169,10 +178,15 @@ def main(argv=None) -> int:
               f"[{100 * lo:.1f}, {100 * hi:.1f}] {'>=' if ok else '<'} target {args.target}")
         if isinstance(fit, ContainFit):
             kc, nc, _ = check_domain(dataclasses.replace(fresh, success=fresh.chain_success), box)
-            print(f"{b.name}: paired with the chain (pipeline.containfit): the chain inside {fit.chain_successes}/"
-                  f"{fit.n}; pairs only the bat / only the chain won: shell {fit.wins_shell}/{fit.losses_shell}, "
-                  f"weakest face ({fit.weakest_face}) {fit.wins_face}/{fit.losses_face}; fresh probes inside, the "
-                  f"chain from the same starts: {kc}/{nc} = {100 * kc / max(nc, 1):.1f} %")
+            print(f"{b.name}: paired with the chain (pipeline.containfit), certified: the inside figure above is "
+                  f"the {fit.n_certify_probes} held-out probes' (the chain there {fit.chain_successes}/{fit.n}, "
+                  f"pairs only the bat / only the chain won {fit.wins}/{fit.losses}); the search's own figures on "
+                  f"its {fit.n_search_probes} probes (optimistic: the box was chosen on them): inside "
+                  f"{fit.search_successes}/{fit.search_n} (lower bound {fit.search_lcb:.3f}), the chain "
+                  f"{fit.search_chain_successes}; pairs only the bat / only the chain won: shell "
+                  f"{fit.wins_shell}/{fit.losses_shell}, weakest face ({fit.weakest_face}) "
+                  f"{fit.wins_face}/{fit.losses_face}; fresh probes inside, the chain from the same starts: "
+                  f"{kc}/{nc} = {100 * kc / max(nc, 1):.1f} %")
         fitted[b.name] = box
         evidence[b.name] = {"n": fit.n, "successes": fit.successes, "lcb": fit.lcb, "n_shell": fit.n_shell,
                             "successes_shell": fit.successes_shell, "lcb_shell": fit.lcb_shell,
@@ -181,11 +195,21 @@ def main(argv=None) -> int:
                             "not_handed": probes.n_not_handed,
                             "fresh_inside": n, "fresh_successes": k}
         if isinstance(fit, ContainFit):
-            evidence[b.name].update({"rule": "pipeline.containfit (paired with the chain)",
+            evidence[b.name].update({"rule": "pipeline.containfit (paired with the chain; n, successes, lcb "
+                                     "and chain_successes, wins, losses on the held-out probes, the rest on the "
+                                     "search's)", "certified": fit.certified,
+                                     "search_probes": fit.n_search_probes, "certify_probes": fit.n_certify_probes,
+                                     "search_n": fit.search_n, "search_successes": fit.search_successes,
+                                     "search_lcb": fit.search_lcb, "wins": fit.wins, "losses": fit.losses,
                                      "chain_successes": fit.chain_successes, "wins_shell": fit.wins_shell,
                                      "losses_shell": fit.losses_shell, "weakest_face": fit.weakest_face,
                                      "wins_face": fit.wins_face, "losses_face": fit.losses_face,
                                      "fresh_chain_successes": kc})
+    if args.out and uncertified:
+        print(f"--out: not written: the box the search chose for {', '.join(uncertified)} failed its certification "
+              f"on the held-out probes (pipeline.containfit); an uncertified box is never written", file=sys.stderr)
+        print("target NOT met for every behaviour")
+        return 1
     if args.out:
         how = (f"; {', '.join(args.behaviour)} only" if args.behaviour else "") + \
             (f"; rig {args.config}" if args.config else "") + \

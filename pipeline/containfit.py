@@ -55,6 +55,22 @@ data (past the largest value of a feature there is no
 evidence); the whole box still meets the target. A containing behaviour the chain does as
 well as, at every edge, gets no box (FitError): it is not needed there.
 
+**Certified on probes the search never saw.** The bound of 1. holds at its confidence for
+one box fixed in advance, not for the largest of the ~grid^3 boxes that pass it on the same
+probes: on synthetic evidence whose true success is a flat 0.88 the search alone returned a
+box "lower bound >= 0.9" on 29 of 100 evidence sets (review-pipe F3.2; README). So the
+paired probes are split first (``certify_split``: a permutation from the caller's
+Generator, ``certify`` = 1/2 held out): the grids and the search above see only the search
+part; the chosen box is then certified on the held-out part, whose probes started inside
+it must number at least ``min_evidence``, reach the target with the one-sided Wilson bound
+(the box's reported ``n``, ``successes``, ``lcb``) and show the containing behaviour
+beating the chain over the box (the paired test above, once, on the held-out pairs). A box
+that fails raises UncertifiedFit (a FitError holding it, so a caller that only catches
+FitError deploys nothing); the search's own figures are kept as ``search_*`` and are
+optimistic. One box, fixed before the held-out probes are looked at, so its held-out bound
+is at the stated level: flat 0.88 -> a certified box on 0 of 200 evidence sets, flat 0.90
+(the target itself, no false pass possible) on ..., tests/test_containfit.py.
+
 Pure computation.
 """
 
@@ -73,12 +89,33 @@ from .fitbase import DomainFit, FitConfig, FitError, check_inputs, wilson_lower
 HALF = 0.5  # the containing behaviour's share of the discordant pairs that means "beats the chain"
 
 
+#: the share of the paired probes held out for the certification (fit_contain_box)
+CERTIFY_SHARE = 0.5
+#: the stream of the fixed split when no generator is given (certify_split); no other code
+#: draws from default_rng(2**32 - 2)
+CERTIFY_STREAM = 2**32 - 2
+
+
+class UncertifiedFit(FitError):
+    """The search chose a box, and the held-out probes do not certify it; ``fit`` is that
+    box with its evidence (``ContainFit.certified`` False): reported, never deployed."""
+
+    def __init__(self, message: str, fit: "ContainFit"):
+        super().__init__(message)
+        self.fit = fit
+
+
 @dataclasses.dataclass(frozen=True)
 class ContainFit(DomainFit):
-    """A containing behaviour's fitted box (bounds ``eta_jpkg``, ``phi_m``, ``kappa_mps``),
-    its inside and shell evidence (DomainFit: the containing behaviour's successes), and the
-    paired evidence: the chain's successes inside and, in the shell and in the weakest face
-    (lowest share), the pairs only the containing behaviour won and only the chain won."""
+    """A containing behaviour's fitted box (bounds ``eta_jpkg``, ``phi_m``, ``kappa_mps``)
+    and its evidence. ``n``, ``successes``, ``lcb`` (DomainFit) and ``chain_successes``,
+    ``wins``, ``losses`` are the certification's: the held-out probes started inside the box,
+    the containing behaviour's successes (path inside), their one-sided lower bound, the
+    chain's successes there and the pairs only the containing behaviour / only the chain won.
+    The shell and face figures and ``search_*`` are the search part's, on the probes that
+    chose the box: ``search_lcb`` is optimistic (the largest of many boxes that pass is
+    kept), never the box's claim. ``certified``: the held-out bound >= target with at least
+    min_evidence probes inside, and the containing behaviour beats the chain there."""
 
     chain_successes: int
     wins_shell: int
@@ -86,6 +123,15 @@ class ContainFit(DomainFit):
     weakest_face: str
     wins_face: int
     losses_face: int
+    search_n: int = 0
+    search_successes: int = 0
+    search_lcb: float = 0.0
+    search_chain_successes: int = 0
+    wins: int = 0
+    losses: int = 0
+    n_search_probes: int = 0
+    n_certify_probes: int = 0
+    certified: bool = False
 
 
 def _top_grid(x: np.ndarray, size: int, shell: float) -> tuple[np.ndarray, int]:
@@ -141,25 +187,10 @@ def _beats(w: np.ndarray, lo: np.ndarray, cfg: FitConfig, z: float) -> np.ndarra
     return (w + lo >= cfg.min_shell) & _passes(w, w + lo, HALF, z)
 
 
-def fit_contain_box(features: np.ndarray, success: np.ndarray, chain_success: np.ndarray,
-                    cfg: FitConfig = FitConfig(), min_bounds: tuple[float, float, float] = (0.0, 0.0, 0.0),
-                    max_bounds: tuple[float, float, float] = (math.inf, math.inf, math.inf),
-                    name: str = "contain", path_upper: np.ndarray | None = None) -> ContainFit:
-    """The fitted box of a containing behaviour (module docstring) from ``features`` (n, 3)
-    eta [J/kg], phi [m], kappa [m/s] of the true states it was handed, its ``success`` (n,),
-    the chain's ``chain_success`` (n,) from the same states and ``path_upper`` (n, 3) the
-    largest features along each path (None: the start's, a path that never leaves it);
-    bounds above ``min_bounds`` and at most ``max_bounds`` (eta, phi, kappa). FitError,
-    naming what fails, when no box passes."""
-    f = np.asarray(features, dtype=float).reshape(-1, 3)
-    s = np.asarray(success, dtype=bool)
-    c = np.asarray(chain_success, dtype=bool)
-    up = f if path_upper is None else np.maximum(np.asarray(path_upper, dtype=float).reshape(-1, 3), f)
-    if not (len(s) == len(c) == len(f) == len(up)):
-        raise FitError(f"{name}: {len(f)} feature rows, {len(s)} successes, {len(c)} chain successes and {len(up)} "
-                       "paths; expected one of each per paired probe")
-    check_inputs(name, {k: f[:, j] for j, k in enumerate(FEATURES)}, s)
-    check_inputs(name, {f"path {k}": up[:, j] for j, k in enumerate(FEATURES)}, s)
+def _search(f: np.ndarray, s: np.ndarray, c: np.ndarray, up: np.ndarray, cfg: FitConfig,
+            min_bounds: tuple[float, float, float], max_bounds: tuple[float, float, float], name: str, of: str):
+    """The box search of the rule on one set of paired probes (the search part): the chosen
+    box's bounds and its evidence there; FitError (``of``: the part's words) when none passes."""
     grids, m = [], []
     for j, cap in enumerate(max_bounds):
         g, mm = _top_grid(np.concatenate((f[:, j], up[:, j])), cfg.grid, cfg.shell)
@@ -190,32 +221,105 @@ def fit_contain_box(features: np.ndarray, success: np.ndarray, chain_success: np
              & (grids[2] > min_bounds[2])[None, None, :])
     vol = grids[0][:, None, None] * grids[1][None, :, None] * grids[2][None, None, :]
     if not (ok & above).any():
-        raise FitError(_why_not(name, inside_ok, ok, above, C, K, cfg))
+        raise FitError(_why_not(name, inside_ok, ok, above, C, K, cfg, of))
     i = np.unravel_index(int(np.argmax(np.where(ok & above, vol, -1.0))), vol.shape)
-    n, k = int(C[i]), int(K[i])
-    n_sh, k_sh = int(n_r[2][i]), int(n_r[3][i])
     shares = [(W[2 + ax][i] / max(W[2 + ax][i] + L[2 + ax][i], 1), ax) for ax in range(3)]
     worst = min(shares)[1]
     box = [float(g[j]) for g, j in zip(grids, i)]
     inside = np.all(f < np.array(box)[None, :], axis=1)
-    return ContainFit(dict(zip(FEATURES, box)), n, k, float(wilson_lower(k, n, cfg.confidence)), n_sh, k_sh,
-                      float(wilson_lower(k_sh, n_sh, cfg.confidence)), int(c[inside].sum()),
-                      int(W[1][i]), int(L[1][i]), FEATURES[worst], int(W[2 + worst][i]), int(L[2 + worst][i]))
+    return dict(box=box, n=int(C[i]), k=int(K[i]), n_sh=int(n_r[2][i]), k_sh=int(n_r[3][i]),
+                chain=int(c[inside].sum()), w_sh=int(W[1][i]), l_sh=int(L[1][i]), worst=FEATURES[worst],
+                w_face=int(W[2 + worst][i]), l_face=int(L[2 + worst][i]))
 
 
-def _why_not(name: str, inside_ok, ok, above, C, K, cfg: FitConfig) -> str:
+def certify_split(n: int, certify: float, rng: np.random.Generator | None) -> tuple[np.ndarray, np.ndarray]:
+    """(search indices, certification indices) of n paired probes: a permutation from ``rng``
+    (None: default_rng(CERTIFY_STREAM), a fixed split), its first round(certify n) held out
+    for the certification, each part in increasing order. The split depends on n and the
+    generator only, never on the probes' values."""
+    gen = np.random.default_rng(CERTIFY_STREAM) if rng is None else rng
+    perm = gen.permutation(n)
+    n_c = int(round(certify * n))
+    return np.sort(perm[n_c:]), np.sort(perm[:n_c])
+
+
+def fit_contain_box(features: np.ndarray, success: np.ndarray, chain_success: np.ndarray,
+                    cfg: FitConfig = FitConfig(), min_bounds: tuple[float, float, float] = (0.0, 0.0, 0.0),
+                    max_bounds: tuple[float, float, float] = (math.inf, math.inf, math.inf),
+                    name: str = "contain", path_upper: np.ndarray | None = None,
+                    certify: float = CERTIFY_SHARE, rng: np.random.Generator | None = None) -> ContainFit:
+    """The fitted and certified box of a containing behaviour (module docstring) from
+    ``features`` (n, 3) eta [J/kg], phi [m], kappa [m/s] of the true states it was handed, its
+    ``success`` (n,), the chain's ``chain_success`` (n,) from the same states and
+    ``path_upper`` (n, 3) the largest features along each path (None: the start's, a path
+    that never leaves it); bounds above ``min_bounds`` and at most ``max_bounds`` (eta, phi,
+    kappa). The probes are split (``certify_split``: the share ``certify`` held out, by
+    ``rng``; None a fixed split): the box is searched on the rest and certified on the
+    held-out part, which the search never sees. FitError, naming what fails, when no box
+    passes the search; UncertifiedFit (a FitError holding the search's box) when the chosen
+    box fails its certification."""
+    f = np.asarray(features, dtype=float).reshape(-1, 3)
+    s = np.asarray(success, dtype=bool)
+    c = np.asarray(chain_success, dtype=bool)
+    up = f if path_upper is None else np.maximum(np.asarray(path_upper, dtype=float).reshape(-1, 3), f)
+    if not (len(s) == len(c) == len(f) == len(up)):
+        raise FitError(f"{name}: {len(f)} feature rows, {len(s)} successes, {len(c)} chain successes and {len(up)} "
+                       "paths; expected one of each per paired probe")
+    if not 0.0 < certify < 1.0:
+        raise FitError(f"{name}: the held-out share certify must lie in (0, 1), got {certify!r}")
+    check_inputs(name, {k: f[:, j] for j, k in enumerate(FEATURES)}, s)
+    check_inputs(name, {f"path {k}": up[:, j] for j, k in enumerate(FEATURES)}, s)
+    a, b = certify_split(len(s), certify, rng)
+    of = f"search part: {len(a)} of the {len(s)} paired probes, {len(b)} held out"
+    got = _search(f[a], s[a], c[a], up[a], cfg, min_bounds, max_bounds, name, of)
+    box = np.array(got["box"])
+    # the certification: the chosen box on the held-out probes
+    inside = np.all(f[b] < box[None, :], axis=1)
+    path_in = np.all(up[b] < box[None, :], axis=1)
+    won = s[b] & path_in
+    n, k = int(inside.sum()), int((won & inside).sum())
+    wins, losses = int((won & ~c[b] & inside).sum()), int((c[b] & ~won & inside).sum())
+    z = NormalDist().inv_cdf(cfg.confidence)
+    lcb = float(wilson_lower(k, n, cfg.confidence))
+    target_ok = bool(n >= cfg.min_evidence and _passes(k, n, cfg.target, z))
+    chain_ok = bool(_beats(np.array(wins), np.array(losses), cfg, z))
+    fit = ContainFit(dict(zip(FEATURES, got["box"])), n, k, lcb, got["n_sh"], got["k_sh"],
+                     float(wilson_lower(got["k_sh"], got["n_sh"], cfg.confidence)), int((c[b] & inside).sum()),
+                     got["w_sh"], got["l_sh"], got["worst"], got["w_face"], got["l_face"],
+                     got["n"], got["k"], float(wilson_lower(got["k"], got["n"], cfg.confidence)), got["chain"],
+                     wins, losses, len(a), len(b), target_ok and chain_ok)
+    if not fit.certified:
+        bounds = ", ".join(f"{key} < {v:.4g}" for key, v in fit.bounds.items())
+        why = []
+        if not target_ok:
+            why.append(f"{k}/{n} inside, lower bound {lcb:.3f} < target {cfg.target}" if n >= cfg.min_evidence else
+                       f"only {n} held-out probes inside, {cfg.min_evidence} needed")
+        if not chain_ok:
+            why.append(f"it does not beat the chain there ({wins} pairs only it won, {losses} only the chain; "
+                       f"share lower bound < {HALF} or fewer than {cfg.min_shell} such pairs)")
+        raise UncertifiedFit(
+            f"the {name} box the search chose ({bounds}; its own lower bound {fit.search_lcb:.3f} on "
+            f"{fit.search_successes}/{fit.search_n} of the {len(a)} search probes) fails its certification on the "
+            f"{len(b)} held-out probes: {'; '.join(why)}", fit)
+    return fit
+
+
+def _why_not(name: str, inside_ok, ok, above, C, K, cfg: FitConfig, of: str = "") -> str:
     """The FitError's words: too little evidence, the target missed inside every box, the
-    chain not beaten at the edges, or no valid box above the required bounds."""
+    chain not beaten at the edges, or no valid box above the required bounds (``of``: which
+    probes were searched, in brackets)."""
+    of = f" ({of})" if of else ""
     n_max = int(C.max()) if C.size else 0
     if n_max < cfg.min_evidence:
-        return f"too little evidence for the {name} domain: {n_max} paired probes, at least {cfg.min_evidence} needed"
+        return (f"too little evidence for the {name} domain: {n_max} paired probes, at least {cfg.min_evidence} "
+                f"needed{of}")
     if not inside_ok.any():
         best = float(np.max(np.where(C >= cfg.min_evidence, wilson_lower(K, C, cfg.confidence), 0.0)))
         return (f"no {name} box reaches the target: best lower bound {best:.3f} < target {cfg.target} "
-                f"(confidence {cfg.confidence}, >= {cfg.min_evidence} probes)")
+                f"(confidence {cfg.confidence}, >= {cfg.min_evidence} probes{'; ' + of[2:-1] if of else ''})")
     if not ok.any():
         return (f"the {name} boxes that reach the target do not beat the chain over the box, in their outer shell or "
                 f"in one face of it (the {name} behaviour's share of the pairs only one arm won has a lower bound "
                 f"under {HALF}, or fewer than {cfg.min_shell} such pairs there): the chain does as well where it would "
-                "take over")
-    return f"no valid {name} box lies above the bounds the chain requires"
+                f"take over{of}")
+    return f"no valid {name} box lies above the bounds the chain requires{of}"

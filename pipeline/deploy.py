@@ -121,7 +121,9 @@ def fit_domains(spec: DeploymentSpec, cfg: SimConfig, refit: DomainRefit) -> tup
     """spec with the domain of each bounded behaviour (of a law with a probe preset) fitted
     from its probes (pipeline.domainfit.fit_behaviour above its chain_floor, frames off: the
     rule of benchmarks/bench_domainfit.py); a behaviour the
-    evidence gives no box keeps its domain. Returns (the spec, behaviour -> "fitted" or
+    evidence gives no box keeps its domain, and so does a containing behaviour whose chosen box
+    fails its certification on the held-out probes (pipeline.containfit.UncertifiedFit, split
+    by ``refit.seed``): only a certified box is deployed. Returns (the spec, behaviour -> "fitted" or
     "kept: why")."""
     from .domainfit import chain_floor, domain_shape, fit_behaviour, probe_behaviour
     from .errors import DppError

@@ -89,7 +89,7 @@ from . import camera as cam
 from .chain import chain_report
 from .composition import Box, deployment_rule
 from .composition import goal_in
-from .containfit import fit_contain_box
+from .containfit import CERTIFY_STREAM, fit_contain_box
 from .controller import CONTROL_STATE_DTYPE, deployment_law
 from .deployment import DOMAIN_KEYS, DeploymentSpec
 from .features import HOLD
@@ -126,6 +126,10 @@ class BehaviourProbes:
     #: the box (eta [J/kg], phi [m], kappa [m/s]) a fitted domain may not exceed: the one the
     #: behaviour was probed in, for the laws of CAPPED_LAWS (module docstring); else unbounded
     probed: tuple[float, float, float] = (math.inf, math.inf, math.inf)
+    #: the seed the probes were drawn from (episode i from default_rng([seed, i])); a
+    #: containing behaviour's fit splits its probes into search and certification by
+    #: default_rng([seed, CERTIFY_STREAM]) (fit_behaviour); None: the fit's fixed split
+    seed: int | None = None
 
     @property
     def n_drawn(self) -> int:
@@ -296,7 +300,7 @@ def probe_behaviour(spec: DeploymentSpec, name: str, cfg: SimConfig, n: int, see
         ok.append(success)
     cap = probed_box(spec, name) if handover and row.law in CAPPED_LAWS else (math.inf,) * 3
     return BehaviourProbes(name, np.array(feats).reshape(-1, 3), np.array(ok, dtype=bool), unsafe, lost, never,
-                           in_target, not_handed, probed=cap,
+                           in_target, not_handed, probed=cap, seed=seed,
                            chain_success=np.array(chain_ok, dtype=bool) if paired else None,
                            path_upper=np.array(paths).reshape(-1, 3) if paired else None)
 
@@ -364,14 +368,17 @@ def fit_behaviour(probes: BehaviourProbes, shape: tuple[str, ...], cfg: FitConfi
     evidence, its bounds above ``above`` (eta [J/kg], phi [m], kappa [m/s]; chain_floor)
     and at most ``probes.probed`` (the box it was probed in, for CAPPED_LAWS); FitError when
     the evidence does not support one. Paired probes (a containing behaviour) are fitted by
-    pipeline.containfit.fit_contain_box (a ContainFit)."""
+    pipeline.containfit.fit_contain_box (a ContainFit, certified on held-out probes split by
+    default_rng([probes.seed, CERTIFY_STREAM]); containfit.UncertifiedFit, a FitError, when
+    the chosen box fails that certification, so no caller deploys it)."""
     f, s = probes.features, probes.success
     cap = probes.probed
     if probes.chain_success is not None:  # a containing behaviour: where it beats the chain
         if shape != DOMAIN_KEYS:
             raise FitError(f"behaviour {probes.name!r}: a containing behaviour's domain is fitted in eta, phi and "
                            f"kappa (pipeline.containfit); its deployment bounds {', '.join(shape) or 'nothing'}")
-        fit = fit_contain_box(f, s, probes.chain_success, cfg, above, cap, probes.name, probes.path_upper)
+        split = None if probes.seed is None else np.random.default_rng([probes.seed, CERTIFY_STREAM])
+        fit = fit_contain_box(f, s, probes.chain_success, cfg, above, cap, probes.name, probes.path_upper, rng=split)
         return Box(*(fit.bounds[k] for k in DOMAIN_KEYS), labels=tuple(f"{probes.name}.{k}" for k in DOMAIN_KEYS)), fit
     if shape == ("eta_jpkg",):
         fit = fit_palm(f[:, 0], s, cfg, max_bound=cap[0], name=probes.name)

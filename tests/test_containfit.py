@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from pipeline.catchbox import fit_catch_box
-from pipeline.containfit import ContainFit, fit_contain_box
+from pipeline.containfit import ContainFit, UncertifiedFit, certify_split, fit_contain_box
 from pipeline.domainfit import BehaviourProbes, fit_behaviour
 from pipeline.fit import FitConfig, FitError
 
@@ -39,7 +39,10 @@ def test_far_hard_balls_stay_in_the_box_where_the_bat_still_beats_the_chain():
     fit = fit_contain_box(f, bat, chain, CFG)
     assert isinstance(fit, ContainFit)
     assert fit.bounds["eta_jpkg"] > 0.97 * 20 and fit.bounds["phi_m"] > 0.97 and fit.bounds["kappa_mps"] > 0.97 * 2
-    assert fit.lcb >= 0.9 and fit.n >= 0.97 ** 3 * 6000 and fit.wins_shell > 5 * fit.losses_shell
+    # n, successes, lcb: the held-out half's (the certification); the search saw the other half
+    assert fit.certified and fit.n_search_probes == fit.n_certify_probes == 3000
+    assert fit.lcb >= 0.9 and fit.n >= 0.97 ** 3 * 3000 and fit.wins_shell > 5 * fit.losses_shell
+    assert fit.search_n >= 0.97 ** 3 * 3000 and fit.wins > 5 * fit.losses
     shell = fit_catch_box(f[:, 1], f[:, 2], f[:, 0], bat, CFG)
     assert shell.bounds["k2_m"] < 0.7  # the goal-shell rule: the far balls go to the chain
 
@@ -84,6 +87,8 @@ def test_a_bat_no_better_than_the_chain_seldom_gets_a_box():
         try:
             fit_contain_box(f, bat, chain, CFG)
             boxes += 1
+        except UncertifiedFit as exc:  # a chance box of the search, refused by the held-out probes
+            assert "does not beat the chain" in str(exc) and not exc.fit.certified
         except FitError as exc:
             assert "do not beat the chain" in str(exc)
     assert boxes <= 3
@@ -126,7 +131,83 @@ def test_the_box_holds_the_paths_of_the_successes():
     starts = fit_contain_box(f, bat, chain, CFG)
     paths = fit_contain_box(f, bat, chain, CFG, path_upper=path)
     assert starts.bounds["kappa_mps"] <= 2.0 + 1e-6 < 2.4 < paths.bounds["kappa_mps"] <= 2.5 + 1e-6
-    assert paths.n == len(f) and paths.successes == int(bat.sum())
+    # every start inside; a held-out path may reach past the search part's largest one (the grid's top)
+    assert paths.n + paths.search_n == len(f)
+    assert int(bat.sum()) - 5 <= paths.successes + paths.search_successes <= int(bat.sum())
     # a path cap below the paths: successes leaving the box count as failures, the target fails
     with pytest.raises(FitError, match="no contain box reaches the target"):
         fit_contain_box(f, bat, chain, CFG, max_bounds=(math.inf, math.inf, 1.0), path_upper=f + [0.0, 0.0, 1.5])
+
+
+def _rig_like(rng: np.random.Generator, n: int) -> np.ndarray:
+    """(n, 3) features about like the containing bat's probes (review-pipe F3.2): eta U(0, 14)
+    J/kg, phi 0.5 sqrt(U) m, kappa Gamma(2, 0.2) m/s."""
+    return np.column_stack([rng.uniform(0, 14, n), 0.5 * np.sqrt(rng.uniform(0, 1, n)), rng.gamma(2.0, 0.2, n)])
+
+
+def test_a_flat_success_below_the_target_is_seldom_certified():
+    """Review-pipe F3.2's experiment: the bat's true success a flat 0.88 < target 0.9
+    everywhere (so every box returned is a false pass), the chain 65 % independently, 1500
+    paired probes, 200 evidence sets. The search alone, on the same probes that choose the
+    box, returned one on 29 of 100 (its bound is the largest of many); certified on the
+    held-out half, a box may pass on at most 5 % + slack of them (measured: 0 of 200;
+    benchmarks/fit_falsepass.py)."""
+    boxes = 0
+    for j in range(200):
+        rng = np.random.default_rng([7, j])
+        f = _rig_like(rng, 1500)
+        bat, chain = rng.uniform(size=1500) < 0.88, rng.uniform(size=1500) < 0.65
+        try:
+            fit = fit_contain_box(f, bat, chain, CFG)
+        except FitError:
+            continue
+        assert fit.certified and fit.lcb >= 0.9
+        boxes += 1
+    assert boxes <= 16, f"{boxes} of 200 flat-0.88 evidence sets got a certified box"
+
+
+def test_the_split_is_the_generator_s_and_the_search_never_sees_the_held_out_probes():
+    """certify_split: a permutation from the Generator (the same generator seed, the same
+    split; None a fixed split), the held-out share rounded, the parts disjoint and whole.
+    Changing only held-out probes' outcomes leaves the chosen box and the search's figures
+    unchanged and changes only the certification."""
+    a, b = certify_split(101, 0.5, np.random.default_rng(3))
+    a2, b2 = certify_split(101, 0.5, np.random.default_rng(3))
+    assert np.array_equal(a, a2) and np.array_equal(b, b2) and len(b) == 50 and len(a) == 51
+    assert np.array_equal(np.sort(np.concatenate((a, b))), np.arange(101))
+    assert np.array_equal(certify_split(101, 0.5, None)[1], certify_split(101, 0.5, None)[1])
+    assert not np.array_equal(certify_split(101, 0.5, np.random.default_rng(4))[1], b)
+    f, bat, chain = _evidence(4000, 8, lambda f: np.full(len(f), 0.98), lambda f: np.full(len(f), 0.1))
+    fit = fit_contain_box(f, bat, chain, CFG, rng=np.random.default_rng(5))
+    _s, held = certify_split(4000, 0.5, np.random.default_rng(5))
+    worse = bat.copy()
+    worse[held] = False  # every held-out probe a failure: the search's box is not certified
+    with pytest.raises(UncertifiedFit, match="fails its certification") as err:
+        fit_contain_box(f, worse, chain, CFG, rng=np.random.default_rng(5))
+    got = err.value.fit
+    assert got.bounds == fit.bounds and not got.certified and got.successes == 0 and got.lcb < 1e-12
+    assert (got.search_n, got.search_successes, got.search_lcb) == (fit.search_n, fit.search_successes,
+                                                                    fit.search_lcb)
+    with pytest.raises(FitError, match="certify must lie"):
+        fit_contain_box(f, bat, chain, CFG, certify=1.0)
+
+
+def test_fit_behaviour_splits_by_the_probes_seed_and_refuses_an_uncertified_box():
+    """fit_behaviour splits a containing behaviour's probes by their seed (the same seed, the
+    same fit; another seed, another split) and raises (a FitError) for a box that fails its
+    certification, so deploy.fit_domains keeps the behaviour's domain."""
+    from pipeline.containfit import CERTIFY_STREAM
+
+    f, bat, chain = _evidence(4000, 9, lambda f: np.full(len(f), 0.98), lambda f: np.full(len(f), 0.1))
+    probes = BehaviourProbes("contain", f, bat, 0, chain_success=chain, seed=11)
+    _box, fit = fit_behaviour(probes, SHAPE, CFG)
+    direct = fit_contain_box(f, bat, chain, CFG, rng=np.random.default_rng([11, CERTIFY_STREAM]))
+    assert fit == direct
+    _s, held = certify_split(4000, 0.5, np.random.default_rng([11, CERTIFY_STREAM]))
+    worse = bat.copy()
+    worse[held] = False
+    with pytest.raises(FitError, match="fails its certification"):
+        fit_behaviour(dataclasses.replace(probes, success=worse), SHAPE, CFG)
+    # another seed splits differently: the same outcomes are no longer all-failing on its held-out part
+    _b2, other = fit_behaviour(dataclasses.replace(probes, seed=12), SHAPE, CFG)
+    assert other.certified and (other.successes, other.n) != (fit.successes, fit.n) or other.bounds != fit.bounds
