@@ -7,8 +7,9 @@ its own).
 Evidence set j (of ``--cases``) is drawn from default_rng([seed, j]): ``--probes`` probes
 with features eta ~ U(0, 14) J/kg, phi = 0.5 sqrt(U) m, kappa ~ Gamma(2, 0.2) m/s (about the
 containing bat's probes), each a success with the law's probability; for ``contain`` the
-chain's arm succeeds 65 %, independently. The laws: flat 0.88, 0.89, 0.90, and one falling
-with kappa (0.97 - 0.25 kappa, clipped to [0.5, 1]). Each fit at ``--target`` (0.9), the
+chain's arm succeeds 65 %, independently. The laws: flat 0.88, 0.89, 0.90, one falling
+with kappa (0.97 - 0.25 kappa, clipped to [0.5, 1]) and one falling with eta (0.97 - 0.02
+eta: a domain eta < K1 truly meets 0.9 for K1 <= 7 J/kg). Each fit at ``--target`` (0.9), the
 fit's other settings its defaults. A returned box's TRUE success is the law's mean over the
 box on 400,000 fresh draws of the same features (default_rng([seed, j, 1])); a **false
 pass** is a returned box whose true success is below the target. Rules:
@@ -44,6 +45,7 @@ LAWS = {
     "flat 0.89": lambda f: np.full(len(f), 0.89),
     "flat 0.90": lambda f: np.full(len(f), 0.90),
     "0.97 - 0.25 kappa": lambda f: np.clip(0.97 - 0.25 * f[:, 2], 0.5, 1.0),
+    "0.97 - 0.02 eta": lambda f: 0.97 - 0.02 * f[:, 0],
 }
 
 
@@ -118,7 +120,7 @@ def main(argv=None) -> int:
             bad = sum(t < args.target for t in got)
             span = f"{min(got):.3f} / {float(np.median(got)):.3f}" if got else "-"
             print(f"| {name} | {variant} | {len(got)}/{args.cases} | {bad}/{args.cases} = "
-                  f"{100 * bad / args.cases:.1f} % | {span} |")
+                  f"{100 * bad / args.cases:.1f} % | {span} |", flush=True)
     return 0
 
 

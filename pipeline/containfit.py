@@ -68,8 +68,8 @@ beating the chain over the box (the paired test above, once, on the held-out pai
 that fails raises UncertifiedFit (a FitError holding it, so a caller that only catches
 FitError deploys nothing); the search's own figures are kept as ``search_*`` and are
 optimistic. One box, fixed before the held-out probes are looked at, so its held-out bound
-is at the stated level: flat 0.88 -> a certified box on 0 of 200 evidence sets, flat 0.90
-(the target itself, no false pass possible) on ..., tests/test_containfit.py.
+is at the stated level: flat 0.88, 1500 probes, 200 evidence sets -> a certified box on 0
+(the search alone on every probe: 58; tests/test_containfit.py, benchmarks/fit_falsepass.py).
 
 Pure computation.
 """

@@ -1,0 +1,55 @@
+"""benchmarks/bench_domainfit.py writes a containing behaviour's fitted box only when the
+held-out probes certify it (pipeline.containfit): synthetic paired probes in place of the
+simulated ones, the rest of the benchmark as it runs."""
+from __future__ import annotations
+
+import json
+import os
+import sys
+
+import numpy as np
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "benchmarks"))
+
+import bench_domainfit  # noqa: E402
+
+from pipeline.containfit import CERTIFY_STREAM, certify_split  # noqa: E402
+from pipeline.domainfit import BehaviourProbes  # noqa: E402
+
+ROOT = os.path.join(os.path.dirname(__file__), "..")
+ARGS = ["--deployment", os.path.join(ROOT, "fixtures", "deployment_contain.json"), "--behaviour", "contain",
+        "--probes", "3000", "--seed", "3"]
+
+
+def _fake(spoil_held_out: bool):
+    """A probe_behaviour that returns synthetic paired probes (the bat 99 %, the chain 10 %,
+    features inside the hand-set box); with ``spoil_held_out`` every probe the fit holds out
+    (the split of the probes' seed) fails, so the search's box is not certified."""
+    def probe(spec, name, cfg, n, seed, handover=None, throws=None):
+        rng = np.random.default_rng([seed, 99])
+        f = np.column_stack((rng.uniform(0, 20, n), rng.uniform(0, 1.0, n), rng.uniform(0, 2.0, n)))
+        bat, chain = rng.random(n) < 0.99, rng.random(n) < 0.10
+        if spoil_held_out and seed < 1000:  # the fitted probes, not the fresh ones (seed + 1000)
+            bat[certify_split(n, 0.5, np.random.default_rng([seed, CERTIFY_STREAM]))[1]] = False
+        return BehaviourProbes(name, f, bat, 0, chain_success=chain, path_upper=f, seed=seed)
+    return probe
+
+
+def test_out_refuses_an_uncertified_box(monkeypatch, tmp_path, capsys):
+    monkeypatch.setattr(bench_domainfit, "probe_behaviour", _fake(True))
+    out = tmp_path / "fitted.json"
+    assert bench_domainfit.main(ARGS + ["--out", str(out)]) == 1
+    got = capsys.readouterr()
+    assert "NOT certified" in got.out and "fails its certification" in got.out
+    assert "not written" in got.err and "contain" in got.err
+    assert not out.exists()
+
+
+def test_out_writes_a_certified_box_with_both_figures(monkeypatch, tmp_path, capsys):
+    monkeypatch.setattr(bench_domainfit, "probe_behaviour", _fake(False))
+    out = tmp_path / "fitted.json"
+    assert bench_domainfit.main(ARGS + ["--out", str(out)]) == 0
+    ev = json.loads(out.read_text())["evidence"]["contain"]
+    assert ev["certified"] is True and ev["certify_probes"] == ev["search_probes"] == 1500
+    assert ev["lcb"] >= 0.9 and ev["n"] <= 1500 and ev["search_n"] <= 1500
+    assert "certified" in capsys.readouterr().out
