@@ -1,6 +1,5 @@
-"""The simulator's short recording path (ingest.recording.rowpack, Recorder.add_rows, the
-zstd level of ingest.recording.mcapout): the same bytes as the general path where the
-settings are the same, the same samples where only the zstd level differs."""
+"""The simulator's short recording path (ingest.recording.rowpack, Recorder.add_rows): the
+same bytes as the general path; the zstd levels a recording may ask for (mcap's only)."""
 
 from __future__ import annotations
 
@@ -11,7 +10,7 @@ import pytest
 
 from dpp.resources import HAND_TUNED, default_text
 from ingest.recording import channels as ch
-from ingest.recording import mcapout, wire
+from ingest.recording import wire
 from ingest.recording.reader import iter_decoded, read_info
 from ingest.recording.rowpack import Rows
 from ingest.recording.recorder import Recorder, RunMetadata
@@ -110,55 +109,19 @@ def test_packed_segments_write_the_bytes_of_the_add_calls(tmp_path, monkeypatch,
     assert read_info(fast.path).complete
 
 
-def test_the_chunk_close_at_level_3_writes_mcaps_bytes(tmp_path, monkeypatch):
-    ref = _job(tmp_path, "ref", False)
-    monkeypatch.setattr(sim, "SIM_ZSTD_LEVEL", None)  # zstd's default: mcap's own chunk close
-    sim.run_job(ref)
-    taken = []
-    take = mcapout._ChunkFastPath.take_chunk_close
-
-    def spy(self, level):
-        taken.append(take(self, level))
-        return taken[-1]
-
-    monkeypatch.setattr(mcapout._ChunkFastPath, "take_chunk_close", spy)
-    ours = _job(tmp_path, "ours", False)
-    orig_init = mcapout.McapOut.__init__
-
-    def init(self, stream, compression, chunk_size, zstd_level=None):
-        orig_init(self, stream, compression, chunk_size, None)
-        assert self._fast.take_chunk_close(3)
-
-    monkeypatch.setattr(mcapout.McapOut, "__init__", init)
-    sim.run_job(ours)
-    assert taken == [True]
-    assert open(ref.path, "rb").read() == open(ours.path, "rb").read()
-
-
-def test_the_fast_zstd_level_keeps_every_sample(tmp_path, monkeypatch):
-    fast = _job(tmp_path, "fast", False)
-    sim.run_job(fast)  # SIM_ZSTD_LEVEL
-    monkeypatch.setattr(sim, "SIM_ZSTD_LEVEL", None)
-    ref = _job(tmp_path, "ref", False)
-    sim.run_job(ref)
-    a, b = (open(j.path, "rb").read() for j in (fast, ref))
-    assert a != b  # other compressed bytes ...
-    got, want = (list(iter_decoded(j.path)) for j in (fast, ref))
-    assert len(got) == len(want) > 100  # ... the same messages, samples and times
-    for m, w in zip(got, want):
-        assert (m.topic, m.log_time_ns) == (w.topic, w.log_time_ns)
-        assert repr(m.scalars) == repr(w.scalars)  # (NaN time_to_rest_s: repr, not ==)
-        if isinstance(w.data, dict):
-            assert set(m.data) == set(w.data)
-            assert all(np.array_equal(m.data[k], w.data[k], equal_nan=True) for k in w.data)
-        else:
-            assert m.data == w.data
-    ia, ib = read_info(fast.path), read_info(ref.path)
-    assert ia.complete and ib.complete and ia.metadata == ib.metadata and repr(ia.episodes) == repr(ib.episodes)
-
-
 def test_zstd_levels_are_checked(tmp_path):
     meta = RunMetadata(source="sim", seed="1")
-    for level, comp in ((99, "zstd"), (1.5, "zstd"), (True, "zstd"), (-1, "lz4")):
+    for level, comp in ((99, "zstd"), (1.5, "zstd"), (True, "zstd"), (-1, "lz4"), (-1, "zstd"), (1, "zstd")):
         with pytest.raises(RecordingError, match="zstd_level"):
             Recorder.open(tmp_path / f"x{level}{comp}.mcap", meta, compression=comp, zstd_level=level)
+    assert sim.SIM_ZSTD_LEVEL is None  # mcap's own chunk close for the simulator's recordings
+
+
+def test_rows_need_one_log_time_each():
+    """The packing kernel checks no index: a piece with fewer log times than rows is refused
+    before it is packed (it read past the times before; review of e5304a9)."""
+    layout = LAYOUTS[0]
+    rows = _random_rows(layout.dtype, 5, np.random.default_rng(3))
+    with pytest.raises(RecordingError, match="one log time per row"):
+        layout.rows(rows, np.arange(4, dtype=np.int64), 0)
+    assert len(layout.rows(rows, np.arange(5, dtype=np.int64), 0)) == 5

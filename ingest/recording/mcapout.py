@@ -14,10 +14,9 @@ time for the simulator's many small messages. It reaches into the mcap 1.x write
 builder and statistics; with any other writer layout the recorder uses
 ``Writer.add_message`` (same bytes either way; tests/test_golden.py pins them).
 
-``zstd_level``: the zstd level of the chunks (None: mcap's, zstd's default 3). Another level
-is written by the short path's own chunk close (``_ChunkFastPath.finalize_chunk``: mcap's
-``Writer.__finalize_chunk`` record for record, with a compressor of that level kept for the
-file); the simulator's recordings without frames use a fast level (``SIM_ZSTD_LEVEL``).
+``zstd_level``: None or 3, mcap's own (zstd's default) level: the chunks are closed by mcap's
+writer, which takes no other level (a chunk close of our own at zstd's fast level -1 was
+removed: it followed mcap's private close too closely to count as this project's code).
 """
 
 from __future__ import annotations
@@ -25,15 +24,12 @@ from __future__ import annotations
 import io
 import itertools
 import struct
-import zlib
 from typing import Any, BinaryIO
-
-import zstandard
 
 from mcap._chunk_builder import ChunkBuilder
 from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
-from mcap.records import Chunk, ChunkIndex, MessageIndex, Statistics
+from mcap.records import MessageIndex, Statistics
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, IndexType
 from mcap.writer import Writer as McapWriter
 
@@ -43,11 +39,11 @@ from pipeline.errors import RecordingError
 
 RECORDER_LIBRARY = f"dpp-recorder/{ch.SCHEMA_VERSION} {LIBRARY_IDENTIFIER}"
 COMPRESSIONS = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
-ZSTD_LEVELS = range(-7, 23)  # the levels a recording may ask for (zstd's fast levels are negative)
-# dpp simulate without frames: zstd's fast level 1 (-1). On the simulator's ~100 kB chunk of
-# a simulated second it compresses 2.9x and decompresses 2.4x faster than the default 3, for
-# 4.9 % more bytes (benchmarks/bench_recorder.py prints the levels side by side)
-SIM_ZSTD_LEVEL = -1
+ZSTD_LEVELS = range(3, 4)  # the levels a recording may ask for: mcap's writer closes chunks at 3
+# dpp simulate without frames: mcap's level (None). Level -1 would compress the simulator's
+# ~100 kB chunk 2.9x faster for 4.9 % more bytes (benchmarks/bench_recorder.py), but mcap's
+# writer has no level option and the chunk close of our own that set it was removed
+SIM_ZSTD_LEVEL = None
 
 
 _MESSAGE_HEAD = struct.Struct("<BQHIQQ")  # opcode, record length, channel id, sequence, log and publish time
@@ -72,8 +68,6 @@ class _ChunkFastPath:
     def __init__(self, writer: McapWriter, stats: Statistics, chunks: ChunkBuilder) -> None:
         self._writer, self._stats, self._chunks = writer, stats, chunks
         self._maybe_finalize = writer._Writer__maybe_finalize_chunk  # type: ignore[attr-defined]
-        self._chunk_size = writer._Writer__chunk_size  # type: ignore[attr-defined]
-        self._zstd: Any = None
 
     @classmethod
     def of(cls, writer: McapWriter) -> "_ChunkFastPath | None":
@@ -81,131 +75,9 @@ class _ChunkFastPath:
         chunks = getattr(writer, "_Writer__chunk_builder", None)
         if (type(writer) is not McapWriter or type(stats) is not Statistics or type(chunks) is not ChunkBuilder
                 or not callable(getattr(writer, "_Writer__maybe_finalize_chunk", None))
-                or not isinstance(getattr(writer, "_Writer__chunk_size", None), int)
                 or not isinstance(getattr(chunks.record_writer, "_buffer", None), io.BytesIO)):
             return None
         return cls(writer, stats, chunks)
-
-    _CLOSE_FIELDS = ("_Writer__record_builder", "_Writer__stream", "_Writer__index_types", "_Writer__chunk_indices",
-                     "_Writer__enable_crcs", "_Writer__compression")
-
-    def take_chunk_close(self, zstd_level: int) -> bool:
-        """Close the writer's chunks here (``finalize_chunk``), zstd at ``zstd_level``; False
-        (mcap closes them) when its writer has not the fields mcap 1.x's chunk close uses."""
-        w = self._writer
-        if not all(hasattr(w, f) for f in self._CLOSE_FIELDS) or not callable(getattr(w, "_Writer__flush", None)) \
-                or getattr(w, "_Writer__compression") != CompressionType.ZSTD:
-            return False
-        self._zstd = zstandard.ZstdCompressor(level=int(zstd_level))
-        # the writer calls self.__finalize_chunk() (flush, finish, a chunk grown past its
-        # size): the instance attribute comes before the class's method
-        w._Writer__finalize_chunk = self.finalize_chunk  # type: ignore[attr-defined]
-        return True
-
-    def finalize_chunk(self) -> None:
-        """mcap.writer.Writer.__finalize_chunk (mcap 1.x), record for record, the chunk
-        compressed by this file's zstd compressor."""
-        w, cb = self._writer, self._chunks
-        if cb.num_messages == 0:
-            return
-        self._stats.chunk_count += 1
-        chunk_data = cb.end()
-        compressed = self._zstd.compress(chunk_data)
-        chunk = Chunk(compression="zstd", data=compressed, message_start_time=cb.message_start_time,
-                      message_end_time=cb.message_end_time,
-                      uncompressed_crc=zlib.crc32(chunk_data) if w._Writer__enable_crcs else 0,  # type: ignore
-                      uncompressed_size=len(chunk_data))
-        flush, stream, records = w._Writer__flush, w._Writer__stream, w._Writer__record_builder  # type: ignore
-        flush()
-        chunk_start_offset = stream.tell()
-        chunk.write(records)
-        chunk_index = ChunkIndex(message_start_time=chunk.message_start_time, message_end_time=chunk.message_end_time,
-                                 chunk_start_offset=chunk_start_offset, chunk_length=records.count,
-                                 message_index_offsets={}, message_index_length=0, compression=chunk.compression,
-                                 compressed_size=len(compressed), uncompressed_size=chunk.uncompressed_size)
-        flush()
-        message_index_start_offset = stream.tell()
-        if w._Writer__index_types & IndexType.MESSAGE:  # type: ignore[attr-defined]
-            for cid, index in cb.message_indices.items():
-                chunk_index.message_index_offsets[cid] = message_index_start_offset + records.count
-                index.write(records)
-        chunk_index.message_index_length = records.count
-        flush()
-        w._Writer__chunk_indices.append(chunk_index)  # type: ignore[attr-defined]
-        cb.reset()
-
-    def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int) -> None:
-        st = self._stats
-        if st.message_count == 0 or log_time < st.message_start_time:
-            st.message_start_time = log_time
-        if log_time > st.message_end_time:
-            st.message_end_time = log_time
-        st.channel_message_counts[channel_id] += 1
-        st.message_count += 1
-        cb = self._chunks
-        if cb.num_messages == 0 or log_time < cb.message_start_time:
-            cb.message_start_time = log_time
-        if log_time > cb.message_end_time:
-            cb.message_end_time = log_time
-        index = cb.message_indices.get(channel_id)
-        if not index:
-            index = cb.message_indices[channel_id] = _MessageIndex(channel_id=channel_id, records=[])
-        buf = cb.record_writer._buffer
-        index.records.append((log_time, buf.tell()))
-        cb.num_messages += 1
-        buf.write(_MESSAGE_HEAD.pack(Opcode.MESSAGE, _MESSAGE_FIELDS + len(data), channel_id, sequence, log_time,
-                                     publish_time))
-        buf.write(data)
-        if buf.tell() > self._chunk_size:
-            self._maybe_finalize()
-
-    _CLOSE_FIELDS = ("_Writer__record_builder", "_Writer__stream", "_Writer__index_types", "_Writer__chunk_indices",
-                     "_Writer__enable_crcs", "_Writer__compression")
-
-    def take_chunk_close(self, zstd_level: int) -> bool:
-        """Close the writer's chunks here (``finalize_chunk``), zstd at ``zstd_level``; False
-        (mcap closes them) when its writer has not the fields mcap 1.x's chunk close uses."""
-        w = self._writer
-        if not all(hasattr(w, f) for f in self._CLOSE_FIELDS) or not callable(getattr(w, "_Writer__flush", None)) \
-                or getattr(w, "_Writer__compression") != CompressionType.ZSTD:
-            return False
-        self._zstd = zstandard.ZstdCompressor(level=int(zstd_level))
-        # the writer calls self.__finalize_chunk() (flush, finish, a chunk grown past its
-        # size): the instance attribute comes before the class's method
-        w._Writer__finalize_chunk = self.finalize_chunk  # type: ignore[attr-defined]
-        return True
-
-    def finalize_chunk(self) -> None:
-        """mcap.writer.Writer.__finalize_chunk (mcap 1.x), record for record, the chunk
-        compressed by this file's zstd compressor."""
-        w, cb = self._writer, self._chunks
-        if cb.num_messages == 0:
-            return
-        self._stats.chunk_count += 1
-        chunk_data = cb.end()
-        compressed = self._zstd.compress(chunk_data)
-        chunk = Chunk(compression="zstd", data=compressed, message_start_time=cb.message_start_time,
-                      message_end_time=cb.message_end_time,
-                      uncompressed_crc=zlib.crc32(chunk_data) if w._Writer__enable_crcs else 0,  # type: ignore
-                      uncompressed_size=len(chunk_data))
-        flush, stream, records = w._Writer__flush, w._Writer__stream, w._Writer__record_builder  # type: ignore
-        flush()
-        chunk_start_offset = stream.tell()
-        chunk.write(records)
-        chunk_index = ChunkIndex(message_start_time=chunk.message_start_time, message_end_time=chunk.message_end_time,
-                                 chunk_start_offset=chunk_start_offset, chunk_length=records.count,
-                                 message_index_offsets={}, message_index_length=0, compression=chunk.compression,
-                                 compressed_size=len(compressed), uncompressed_size=chunk.uncompressed_size)
-        flush()
-        message_index_start_offset = stream.tell()
-        if w._Writer__index_types & IndexType.MESSAGE:  # type: ignore[attr-defined]
-            for cid, index in cb.message_indices.items():
-                chunk_index.message_index_offsets[cid] = message_index_start_offset + records.count
-                index.write(records)
-        chunk_index.message_index_length = records.count
-        flush()
-        w._Writer__chunk_indices.append(chunk_index)  # type: ignore[attr-defined]
-        cb.reset()
 
     def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int) -> None:
         st = self._stats
@@ -245,9 +117,8 @@ class McapOut:
             enable_data_crcs=True,
         )
         self._fast = _ChunkFastPath.of(self._writer)
-        if zstd_level is not None and compression == "zstd" and zstd_level != 3:
-            if self._fast is None or not self._fast.take_chunk_close(zstd_level):
-                raise RecordingError(f"zstd level {zstd_level}: this mcap writer's chunks cannot take another level")
+        if zstd_level is not None and zstd_level not in ZSTD_LEVELS:
+            raise RecordingError(f"expected zstd level None or 3 (mcap's writer closes the chunks), got {zstd_level!r}")
         self._schema_ids: dict[str, int] = {}
         self._channel_ids: dict[str, int] = {}
         self._sequence: dict[str, int] = {}

@@ -243,6 +243,9 @@ class Rows:
     __slots__ = ("layout", "rows", "t_ns", "t0_ns")
 
     def __init__(self, layout: RowLayout, rows: np.ndarray, t_ns: np.ndarray, t0_ns: int) -> None:
+        if rows.ndim != 1 or t_ns.ndim != 1 or rows.shape[0] != t_ns.shape[0]:  # the kernel checks no index
+            raise RecordingError(f"batch rows: expected one log time per row, got {rows.shape} rows "
+                                 f"and {t_ns.shape} log times")
         self.layout, self.rows, self.t_ns, self.t0_ns = layout, rows, t_ns, t0_ns
 
     def __len__(self) -> int:
