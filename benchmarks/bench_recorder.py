@@ -11,8 +11,8 @@
 3. Reading it back: batch messages/s and samples/s with ingest.recording.reader.iter_decoded.
 4. zstd levels on the chunks of a real no-frames simulator recording (4 default episodes, seed
    5): compress and decompress time per chunk and bytes, medians of 7, levels 3 (zstd's
-   default, mcap's), 1, -1 (``mcapout.SIM_ZSTD_LEVEL``, what dpp simulate --no-frames writes)
-   and -3.
+   default, mcap's, what every recording is written at), 1, -1 and -3 (what a faster level
+   would give; mcap's writer takes no other level, README "The recording contract").
 
 Usage: python benchmarks/bench_recorder.py
 """
