@@ -83,6 +83,23 @@ class BatchPiece(NamedTuple):
                            {c: v[k:] for c, v in self.per_msg.items()}, self.names))
 
 
+def _behaviour_names(pieces: list[BatchPiece], b: np.ndarray) -> pa.Array:
+    """The name of each behaviour row ``b`` (its index) in the names of its own piece: a row
+    group can hold rows read before and after a change of the run's names (a later dpp.run)."""
+    first = pieces[0].names
+    if all(p.names == first for p in pieces):
+        return pc.take(pa.array(list(first), pa.string()), pa.array(b.astype(np.int32)))
+    vocab: list[str] = []
+    start: dict[tuple, int] = {}  # a piece's names -> where they start in vocab
+    for p in pieces:
+        if p.names not in start:
+            start[p.names] = len(vocab)
+            vocab += p.names
+    shift = np.repeat(np.array([start[p.names] for p in pieces], np.int32),
+                      [int(p.lens.sum()) for p in pieces])
+    return pc.take(pa.array(vocab, pa.string()), pa.array(b.astype(np.int32) + shift))
+
+
 def _batch_arrays(name: str, pieces: list[BatchPiece]) -> list:
     """The columns after run_id of a batch table."""
     one = len(pieces) == 1
@@ -105,9 +122,8 @@ def _batch_arrays(name: str, pieces: list[BatchPiece]) -> list:
         return [ep, col("t_ns")] + [col(c) for c in MODE_COLS] + [pc.take(ver, pa.array(idx))] + \
             [np.repeat(k[:, j], lens) for j in range(4)]
     if name == "behaviours":
-        names = pa.array(list(pieces[0].names), pa.string())
         b = col("behaviour")
-        return [ep, col("t_ns"), b, pc.take(names, pa.array(b.astype(np.int32)))] + \
+        return [ep, col("t_ns"), b, _behaviour_names(pieces, b)] + \
             [col(c) for c in ("eta_jpkg", "phi_m", "kappa_mps", "switched")]
     if name == "blobs":
         return [ep, _cameras(np.repeat(per_msg("camera"), lens)), col("t_ns")] + [col(c) for c in BLOB_COLS]

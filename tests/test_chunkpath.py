@@ -10,7 +10,9 @@ message), on a batch message in a valid layout other than the recorder's (its ch
 Python way after chunks taken by the kernels), on batch messages with a string field twice
 (the first copy not UTF-8, or both text), on topics alternating between two channel ids
 (valid MCAP the recorder never writes) and with tiny row groups (the flush points inside a
-chunk's batches). The kernel's decoding is also checked against the Python path's
+chunk's batches). The behaviour rows of a recording whose names change mid-file (a
+second dpp.run record) carry the names in force when they were read, checked against the
+mcap library's own reading, whichever row group they share. The kernel's decoding is also checked against the Python path's
 (``ingest.recording.decoding.decode``) on byte and structural mutations of every batch and
 event kind: where it takes a message it must agree on every value and type, and it must
 refuse everything the Python path refuses or reads in another layout.
@@ -252,6 +254,63 @@ def test_compiled_chunks_give_the_same_dataset(recordings, tmp_path, monkeypatch
 
         groups = [pq.ParquetFile(tmp_path / "fast" / k).num_row_groups for k in fast if k.startswith("control_inputs/")]
         assert max(groups) >= 3
+
+
+
+def _behaviour_labels(path: str) -> list[tuple[int, str]]:
+    """(index, name) of every behaviour sample of a recording in file order, each named by
+    the dpp.run record read last before its message: read with the mcap library's stream
+    reader and its protobuf decoder (not dpp's scanner or decoders)."""
+    from mcap.records import Channel, Message, Metadata, Schema
+    from mcap.stream_reader import StreamReader
+    from mcap_protobuf.decoder import DecoderFactory
+
+    schemas, channels, names, out = {}, {}, None, []
+    decoders = DecoderFactory()
+    with open(path, "rb") as f:
+        for rec in StreamReader(f).records:
+            if isinstance(rec, Schema):
+                schemas[rec.id] = rec
+            elif isinstance(rec, Channel):
+                channels[rec.id] = (rec, decoders.decoder_for(rec.message_encoding, schemas[rec.schema_id]))
+            elif isinstance(rec, Metadata) and rec.name == ch.METADATA_RUN:
+                names = json.loads(rec.metadata["behaviour_names"])
+            elif isinstance(rec, Message) and channels[rec.channel_id][0].topic == ch.CONTROLLER_BEHAVIOUR:
+                out += [(int(m), names[m]) for m in channels[rec.channel_id][1](rec.data).mode]
+    return out
+
+
+@pytest.mark.parametrize("flush_rows", [batches.FLUSH_ROWS, 97, "97 in the tables only"])
+def test_behaviour_names_change_inside_a_row_group(recordings, tmp_path, monkeypatch, flush_rows):
+    """names_change.mcap's behaviour rows after the second dpp.run record carry its names
+    (palm and catch swapped), those before it the first names, whichever row group they are
+    in and on both paths; the behaviours file byte-identical between the paths."""
+    import pyarrow.parquet as pq
+
+    shipped = flush_rows == batches.FLUSH_ROWS
+    if flush_rows == "97 in the tables only":
+        import types
+
+        monkeypatch.setattr(chunkpath, "batches", types.SimpleNamespace(FLUSH_ROWS=batches.FLUSH_ROWS))
+        flush_rows = 97
+    monkeypatch.setattr(batches, "FLUSH_ROWS", flush_rows)
+    path = next(p for p in recordings if p.endswith("names_change.mcap"))
+    truth = _behaviour_labels(path)
+    assert len({n for _, n in truth}) > 1 and len({(i, n) for i, n in truth}) > len({i for i, _ in truth})
+    files = {}
+    for compiled in (True, False):
+        out = tmp_path / ("fast" if compiled else "slow")
+        _ingest([path], out, compiled, monkeypatch)
+        (beh,) = [p for p in (out / "behaviours").glob("*.parquet") if p.name != "empty.parquet"]
+        pf = pq.ParquetFile(beh)
+        if shipped:
+            assert pf.num_row_groups == 1  # one row group holds rows of both names
+        table = pf.read(columns=["behaviour", "behaviour_name"])
+        got = list(zip(table.column("behaviour").to_pylist(), table.column("behaviour_name").to_pylist()))
+        bad = [k for k, (g, t) in enumerate(zip(got, truth)) if g != t]
+        assert len(got) == len(truth) and bad == [], (compiled, len(bad), bad[:3])
+        files[compiled] = beh.read_bytes()
+    assert files[True] == files[False]
 
 
 _TOPICS = {ch.OBSERVER_STATE: ch.BALL_STATE_BATCH, ch.CONTROLLER_MODE: ch.MODE_BATCH, ch.LEFT_BLOBS: ch.BLOB_BATCH,
