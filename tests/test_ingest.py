@@ -661,7 +661,51 @@ def _visible_files_are_whole(out: pathlib.Path) -> None:
             pads.dataset(str(folder), format="parquet").to_table()  # every visible file reads completely
 
 
+_KILL_AT = r"""
+import os, signal, sys
+
+from ingest import commit
+
+k, phase = int(sys.argv[1]), sys.argv[2]
+group = commit.Committer.commit_group
+seen = 0
+
+
+def die(*_):
+    os.killpg(0, signal.SIGKILL)  # the dpp ingest process and its pool workers, as a crash of the machine would
+
+
+def commit_group(self, results):
+    global seen
+    if seen + len(results) < k:
+        seen += len(results)
+        return group(self, results)
+    if k - 1 > seen:  # the files before the k-th: a group of their own (a group is whatever is ready)
+        group(self, results[:k - 1 - seen])
+    if phase == "before the commit point":  # the k-th file's temporary files fsynced, its entry not written
+        self.log.write = die
+    elif phase == "before the renames":  # its entry written (committed), its files not yet renamed into place
+        write = self.log.write
+        self.log.write = lambda entries: (write(entries), die())
+    group(self, results[k - 1 - seen:k - seen])
+    die()  # "after the commit": the k-th file committed and in place
+
+
+commit.Committer.commit_group = commit_group
+from dpp.cli import main
+
+sys.exit(main(sys.argv[3:]))
+"""
+_PHASES = {"before the commit point": 2, "before the renames": 3, "after the commit": 3}  # -> entries in the log
+
+
 def test_kill_9_mid_ingest_then_rerun_completes(many_files, tmp_path):
+    """``dpp ingest --workers 2`` SIGKILLed with its workers (the whole process group) at the
+    3rd file's commit: before its commit point, between the commit point and the renames,
+    after the commit; each time every visible file reads whole, the committed runs are
+    complete, and a re-run completes the dataset (the tables equal to a clean ingest's,
+    no temporary file left). The kill is placed by a hook in the commit thread (_KILL_AT),
+    not by timing."""
     ref_out = tmp_path / "ref"
     assert ingest(many_files, str(ref_out)).exit_code == 0
     ref = Dataset(ref_out)
@@ -670,21 +714,13 @@ def test_kill_9_mid_ingest_then_rerun_completes(many_files, tmp_path):
     for p in many_files:
         os.symlink(p, inputs / os.path.basename(p))
     env = dict(os.environ)  # the same numba cache as this process (see dpp.firstrun)
-    killed_mid = False
-    for attempt in range(3):
+    for attempt, (phase, entries) in enumerate(_PHASES.items()):
         out = tmp_path / f"ds{attempt}"
-        proc = subprocess.Popen([sys.executable, "-m", "dpp.cli", "ingest", str(inputs), "--out", str(out),
+        proc = subprocess.Popen([sys.executable, "-c", _KILL_AT, "3", phase, "ingest", str(inputs), "--out", str(out),
                                  "--quiet", "--workers", "2"], cwd=ROOT, env=env, start_new_session=True,
-                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        t_end = time.time() + 60
-        logs = []
-        while time.time() < t_end and proc.poll() is None:  # wait for a few commits, then kill
-            logs = list((out / "manifest").glob("log-*.jsonl")) if (out / "manifest").is_dir() else []
-            if logs and logs[0].read_bytes().count(b"\n") >= 2 + attempt:
-                break
-            time.sleep(0.005)
-        os.killpg(proc.pid, signal.SIGKILL)
-        proc.wait()
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        _, err = proc.communicate(timeout=600)
+        assert proc.returncode == -signal.SIGKILL, (phase, proc.returncode, err[-2000:])
         # the killed workers may not be reaped yet: wait until the whole process group is
         # gone, as after a real crash, before the re-run judges their temporary files
         deadline = time.time() + 20
@@ -694,21 +730,24 @@ def test_kill_9_mid_ingest_then_rerun_completes(many_files, tmp_path):
             except ProcessLookupError:
                 break
             time.sleep(0.02)
-        committed = logs[0].read_bytes().count(b"\n") if logs else 0
-        killed_mid = killed_mid or 0 < committed < len(many_files)
-        _visible_files_are_whole(out)
-        if (out / "dataset.json").exists():
-            partial = Dataset(out)
-            assert set(partial.run_ids) <= set(ref.run_ids)
-            for run in partial.run_ids:  # committed runs are complete
-                pd.testing.assert_frame_equal(partial.load("joints", runs=run), ref.load("joints", runs=run))
+        (log,) = (out / "manifest").glob("log-*.jsonl")
+        committed = [json.loads(line) for line in log.read_text().splitlines()]
+        assert len(committed) == entries, (phase, [e["rel_path"] for e in committed])  # killed where meant, mid-batch
+        visible = {str(p.relative_to(out)) for p in out.rglob("*.parquet")
+                   if p.relative_to(out).parts[0] != "manifest" and p.name != "empty.parquet"}
+        assert visible and visible <= {rel for e in committed for rel in e["files"].values()}, phase  # no file
+        _visible_files_are_whole(out)  # of an uncommitted run is in place
+        visible = Dataset(out).run_ids if (out / "dataset.json").exists() else []
+        assert set(visible) <= set(ref.run_ids)
+        for run in visible:  # committed runs are complete
+            pd.testing.assert_frame_equal(Dataset(out).load("joints", runs=run), ref.load("joints", runs=run))
         s = ingest([str(inputs)], str(out))
         assert s.exit_code == 0 and s.ingested + s.skipped == len(many_files)
+        assert s.skipped == entries, (phase, s.skipped)  # every committed file is kept, nothing else
         again = Dataset(out)
         _assert_same_tables(again, ref)
         leftovers = [p for p in out.rglob("*.tmp")]
         assert not leftovers, leftovers
-    assert killed_mid
 
 
 def _kill_on(item):
