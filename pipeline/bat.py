@@ -26,9 +26,16 @@ control step, never replayed:
    leaves a palmed ball), and a ball the toss would pop (pipeline.toss.resting: low over
    the level plane z = r or below it, slow vertically; the pop pushes along the blade's
    present normal, which on a blade tilted outward sends the ball out of reach), is not
-   struck but braked: the palm law towards the goal with the
+   struck but braked (``braking``): the palm law towards the goal with the
    behaviour's ``kp_radpm``, ``kd_radspm`` tilts the blade against its motion (a blade at
-   elevation theta decelerates a sliding ball by g sin theta).
+   elevation theta decelerates a sliding ball by g sin theta). The brake's commanded blade
+   moves at the ball no faster than BRAKE_SPEED_MPS along its normal (``cap_brake_speed``,
+   applied by the control step to the follow-through's output): the palm law's angles are
+   k_d times the estimate's velocity, and an estimate that jumps (a late re-lock after a
+   poke: 1.94 m/s estimated against 0.52 true) swung the blade through the ball at up to
+   8.8 rad/s and flung it off at 5.7 m/s (README, "Why the bat fails"). The cap is
+   ON_BLADE_SPEED_MPS: a ball the brake lifts stays one the bat's own test calls on the
+   blade.
 4. **The reference** is the toss's (pipeline.toss.toss_reference_into with its let-go
    disabled): the ramp that reaches the strike pose at the strike with the strike's shoulder
    rate, cocked before (a bat never pops a resting ball: step 3 brakes it). The
@@ -61,6 +68,7 @@ BLADE_MARGIN_M = 0.03  # the planned contact stays this far inside the blade's e
 NO_LET_GO_M = 0.0      # the toss's let-go radius, disabled: a bat never lets the ball go
 ON_BLADE_M = 0.03      # a ball centre less than this above r from the commanded blade's plane ...
 ON_BLADE_SPEED_MPS = 0.6  # ... moving along its normal slower than this is on the blade: braked [m, m/s]
+BRAKE_SPEED_MPS = ON_BLADE_SPEED_MPS  # the brake's commanded blade moves at the ball at most this fast along its normal [m/s]
 
 
 @njit(cache=True)
@@ -106,7 +114,7 @@ def bat_reference_into(b, row, phys, robot, limits, rate: float, q_now, qd_now, 
     qd (3,) [rad/s]; rate [rad/s]: the row's fastest follow-through; q_now, qd_now (3,): the
     commanded reference and rate; target (3,), plan (14,): scratch (module docstring)."""
     r = phys.ball_radius_m
-    if on_blade(b, q_now, r) or resting(b, r):
+    if braking(b, q_now, r):
         mirror_law_into(PALM, b, row.goal_m[0], row.goal_m[1], row.kp_radpm, row.kd_radspm, 0.0, 0.0, 0.0, 0.0,
                         phys, q, qd)
         return
@@ -127,8 +135,52 @@ def on_blade(b, q, r: float) -> bool:
 
 
 @njit(cache=True)
+def braking(b, q, r: float) -> bool:
+    """True when the bat brakes ball b (6,) with the blade at joints q (3,) [rad] rather
+    than striking it (module docstring, step 3): on the blade or resting for the toss."""
+    return on_blade(b, q, r) or resting(b, r)
+
+
+@njit(cache=True)
+def blade_normal_speed(b, q, qd) -> float:
+    """Speed [m/s] along the normal n of the blade at joints q (3,) [rad], moving at rates qd
+    (3,) [rad/s], of its point under ball b (6,): n . (omega x c), c the ball's centre
+    projected on the blade's plane (n . x = 0); positive towards the ball's side."""
+    nx, ny, nz = blade_normal_xyz(q[0], q[1], q[2])
+    h = nx * b[0] + ny * b[1] + nz * b[2]
+    cx, cy, cz = b[0] - h * nx, b[1] - h * ny, b[2] - h * nz
+    cph, sph = math.cos(q[0]), math.sin(q[0])
+    cth, sth = math.cos(q[1]), math.sin(q[1])
+    wx = qd[1] * sph + qd[2] * cth * cph  # pipeline.robot.angular_velocity, in scalars
+    wy = -qd[1] * cph + qd[2] * cth * sph
+    wz = qd[0] + qd[2] * sth
+    return nx * (wy * cz - wz * cy) + ny * (wz * cx - wx * cz) + nz * (wx * cy - wy * cx)
+
+
+@njit(cache=True)
+def cap_brake_speed(b, q_prev, q, qd, dt: float, w) -> None:
+    """Cap the brake's commanded motion (module docstring, step 3), in place: the step from
+    the previous commanded reference q_prev (3,) to q (3,) [rad] over dt [s], and the rate
+    qd (3,) [rad/s], each scaled down (direction kept) until the blade's normal speed at
+    ball b (blade_normal_speed, at q_prev) is at most BRAKE_SPEED_MPS. w (3,): scratch."""
+    if dt > 0.0:
+        for j in range(3):
+            w[j] = (q[j] - q_prev[j]) / dt
+        v = abs(blade_normal_speed(b, q_prev, w))
+        if v > BRAKE_SPEED_MPS:
+            s = BRAKE_SPEED_MPS / v
+            for j in range(3):
+                q[j] = q_prev[j] + s * (q[j] - q_prev[j])
+    v = abs(blade_normal_speed(b, q_prev, qd))
+    if v > BRAKE_SPEED_MPS:
+        s = BRAKE_SPEED_MPS / v
+        for j in range(3):
+            qd[j] *= s
+
+
+@njit(cache=True)
 def held(b, q, robot, r: float, W) -> bool:
     """True when the control step holds a bat's reference q (3,) [rad] for ball estimate b
     (module docstring, step 4): a struck ball leaving the blade (pipeline.ferry.leaving; W:
     its scratch), not one the law brakes (on the blade or resting, step 3)."""
-    return leaving(b, q, robot, r, W) and not (on_blade(b, q, r) or resting(b, r))
+    return leaving(b, q, robot, r, W) and not braking(b, q, r)

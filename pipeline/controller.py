@@ -27,7 +27,7 @@ from numba import njit
 from .composition import CompositionError, SwitchingRule, deployment_rule, validate_thresholds
 from .deployment import DeploymentSpec, default_deployment
 from .errors import StateError
-from .bat import held
+from .bat import braking, cap_brake_speed, held
 from .behaviours import behaviour_reference_into, follow_through_rate, follow_through_tau, row_mode
 from .features import HOLD, MODE_NAMES, features
 from .ferry import keep_clear, leaving
@@ -155,7 +155,8 @@ def control_step(cst, t_ns: int, estimate_t_ns: int, b, valid: bool, dep, phys, 
        clear of the boxes (safety.choose_safe_behaviour) runs (HOLD when none does);
     2. HOLD keeps the last commanded reference with zero rate; a behaviour runs its mirror
        law, smoothed by the follow-through generator (a toss that coasts carries the last
-       reference on at its rate); the reference of a ferry or safe row is then kept clear
+       reference on at its rate); a bat's brake is capped in speed at the ball
+       (bat.cap_brake_speed); the reference of a ferry or safe row is then kept clear
        of the boxes, lifted before it swings (ferry.keep_clear);
     3. clip_reference, the one clipping rule.
     Writes cst[0].mode (the behaviour's law), .behaviour (its row, -1 for HOLD), .hold,
@@ -196,6 +197,10 @@ def control_step(cst, t_ns: int, estimate_t_ns: int, b, valid: bool, dep, phys, 
             cs.have_m = 0  # the next law step restarts its follow-through from here
         else:
             follow_through(cs, follow_through_tau(table[row], robot), dt, follow_through_rate(table[row], robot))
+            if table[row].bat == 1 and braking(b, cs.sq, phys.ball_radius_m):  # the brake's blade: speed capped
+                cap_brake_speed(b, cs.sq, cs.qr, cs.qdr, dt, cs.sw[0])
+                for j in range(3):
+                    cs.off[j] = cs.qr[j] - cs.m[j]  # the follow-through goes on from the capped reference
             if table[row].ferry == 1 or table[row].safe == 1:  # no safe row commands its blade into a box
                 fy = table[row].ferry == 1
                 keep_clear(cs.qr, cs.qdr, cs.sq, table[row].lift_rad if fy else 0.0, dt, fy, robot, limits, boxes,

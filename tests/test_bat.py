@@ -143,6 +143,44 @@ def test_the_reference_is_held_for_a_struck_ball_leaving_not_for_one_braked_on_t
     assert np.ptp(np.array(qr), axis=0).max() > 0.05
 
 
+def normal_speed_at(b, q, qd):
+    """The blade's speed along its normal at its point under ball b, at joints q moving at
+    qd (pipeline.robot's normal and angular velocity; not the bat's own function)."""
+    from pipeline.robot import angular_velocity, blade_normal
+
+    n = np.asarray(blade_normal(*q))
+    c = b[:3] - np.dot(n, b[:3]) * n
+    return float(np.dot(n, np.cross(angular_velocity(*q, *qd), c)))
+
+
+def test_the_brakes_blade_moves_at_the_ball_no_faster_than_the_cap_when_the_estimate_jumps():
+    """README, "Why the bat fails", seed 2014 probe 20: a palmed ball poked at 0.52 m/s, the
+    estimate re-locked from 0.1 to 1.94 m/s; the brake's palm law (k_d 0.8 on that velocity)
+    swung the blade through the ball at ~8 rad/s in pitch (~5 m/s at the ball) and flung it
+    off. The brake's commanded blade (each step's move and its rate) now moves at the ball
+    at most BRAKE_SPEED_MPS along its normal, and still tilts against the ball's motion."""
+    ctl = Controller.of(deployment_law(SPEC, probe="contain"))
+    q0 = np.array([-0.07, 0.01, -0.03])  # probe 20's blade just before the jump
+    ctl.state["qr"][0][:] = q0
+    b = np.array([0.612, -0.064, R + 0.002, 0.02, -0.12, 0.0])
+    prev, speeds = q0.copy(), []
+    for k in range(120):
+        if k == 20:
+            b[3:] = (0.1, -1.94, -0.24)  # the re-lock's jump
+        b[:3] += b[3:] * 0.001
+        b[2] = max(b[2], R)
+        st = ctl.step(k * 0.001, k * 0.001, b)
+        assert st.behaviour == "contain" and bat.braking(b, prev, R)
+        qr, qdr = ctl.state["qr"][0].copy(), ctl.state["qdr"][0].copy()
+        if k > 0:
+            speeds.append(abs(normal_speed_at(b, prev, (qr - prev) / 0.001)))
+            speeds.append(abs(normal_speed_at(b, prev, qdr)))
+        prev = qr
+    assert max(speeds) <= bat.BRAKE_SPEED_MPS * (1 + 1e-9)
+    assert max(speeds) > 0.5 * bat.BRAKE_SPEED_MPS  # it does move: the cap binds
+    assert np.linalg.norm(prev - q0) > 0.05
+
+
 def test_the_containment_test_follows_the_flight_of_the_behaviour_the_chain_would_run():
     law = deployment_law(SPEC)
     table = law.rule.table
