@@ -47,7 +47,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 import numpy as np  # noqa: E402
 
-from bat_truth import WATCH_S, count_starts, feats, inside, invocation_starts  # noqa: E402
+from bat_truth import count_starts, feats, inside, segments_to_nth_invocation  # noqa: E402
 from contain_causes import STRIKE_LOOK_S, _interp, law_state  # noqa: E402
 from ingest.deployment import read_deployment  # noqa: E402
 from pipeline import camera as cam  # noqa: E402
@@ -66,21 +66,13 @@ def probe_segments(cfg, calib, law, alone, row: int, timeout_s: float, seed: int
     """(hand-over time [s] or NaN, every segment) of one probe episode, handed over at the
     start of the ``nth`` invocation of ``row`` (benchmarks/bat_truth.py's probe)."""
     run = EpisodeRunner(cfg, calib, law, np.random.default_rng([seed, ep]), episode=ep)
-    segs, last, seen = [], -1, 0
-    for seg in run.segments(WATCH_S):
-        segs.append(seg)
-        rows = seg.modes["behaviour"]
-        starts = invocation_starts(rows, last, row)
-        last = int(rows[-1]) if len(rows) else last
-        if seen + len(starts) >= nth:
-            t0 = float(seg.modes["t_s"][starts[nth - seen - 1]])
-            run.hand_to(alone, timeout_s)
-            if no_pokes_after:
-                run.st["next_poke"][0] = math.inf
-            segs.extend(run.segments())
-            return t0, segs, run.result().outcome
-        seen += len(starts)
-    return math.nan, segs, run.result().outcome
+    segs, t0 = segments_to_nth_invocation(run, row, nth)
+    if t0 == t0:
+        run.hand_to(alone, timeout_s)
+        if no_pokes_after:
+            run.st["next_poke"][0] = math.inf
+        segs.extend(run.segments())
+    return t0, segs, run.result().outcome
 
 
 def classify(t0: float, segs, outcome: str, row: int, law) -> tuple[str, dict]:

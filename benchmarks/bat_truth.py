@@ -73,22 +73,32 @@ def count_starts(cfg, calib, law, row: int, seed: int, ep: int) -> int:
     return k
 
 
-def probe(cfg, calib, law, alone, row: int, timeout_s: float, seed: int, ep: int, nth: int = 1):
-    """(start time [s] or NaN when never handed over, truth samples) of one probe episode,
-    handed over at the start of the ``nth`` invocation of the row."""
-    run = EpisodeRunner(cfg, calib, law, np.random.default_rng([seed, ep]), episode=ep)
-    truth, t0, last, seen = [], math.nan, -1, 0
+def segments_to_nth_invocation(run, row: int, nth: int):
+    """(segments, start time [s]) of the composite's episode ``run`` (an EpisodeRunner)
+    watched in WATCH_S stretches up to the one in which the ``nth`` invocation of ``row``
+    starts, and that start's mode-sample time; NaN when the episode ends first (every
+    segment then). The runner is left there, for ``hand_to``."""
+    segs, last, seen = [], -1, 0
     for seg in run.segments(WATCH_S):
-        truth.append(seg.truth)
+        segs.append(seg)
         rows = seg.modes["behaviour"]
         starts = invocation_starts(rows, last, row)
         last = int(rows[-1]) if len(rows) else last
         if seen + len(starts) >= nth:
-            t0 = float(seg.modes["t_s"][starts[nth - seen - 1]])
-            run.hand_to(alone, timeout_s)
-            truth.extend(s.truth for s in run.segments())
-            break
+            return segs, float(seg.modes["t_s"][starts[nth - seen - 1]])
         seen += len(starts)
+    return segs, math.nan
+
+
+def probe(cfg, calib, law, alone, row: int, timeout_s: float, seed: int, ep: int, nth: int = 1):
+    """(start time [s] or NaN when never handed over, truth samples) of one probe episode,
+    handed over at the start of the ``nth`` invocation of the row."""
+    run = EpisodeRunner(cfg, calib, law, np.random.default_rng([seed, ep]), episode=ep)
+    segs, t0 = segments_to_nth_invocation(run, row, nth)
+    truth = [seg.truth for seg in segs]
+    if t0 == t0:
+        run.hand_to(alone, timeout_s)
+        truth.extend(s.truth for s in run.segments())
     return t0, np.concatenate(truth)
 
 
