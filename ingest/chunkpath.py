@@ -8,7 +8,9 @@ impacts, pokes, calibrations, camera transforms) are decoded and accepted one by
 before. The decoded batches wait (``pending``) and are accepted a table at a time
 (``ingest.batchaccept``) when ``flush`` is called: by the extractor before it accepts any
 batch message itself and when the pass ends, and here once FLUSH_ROWS rows wait. The rows of
-each table, and every count, are those of the message-by-message path.
+each table, and every count, are those of the message-by-message path. The chunk's CRC is
+computed on the scanner's helper thread while phase 1 (decoding) runs, and verified before
+phase 2 (accepting): a mismatch stops the pass with nothing of the chunk kept, as before.
 
 ``ChunkPath.take(unit)`` returns False, having changed nothing, whenever the chunk is not
 one it can take that way: a message on a channel not yet known, a message on a topic that
@@ -135,6 +137,10 @@ class ChunkPath:
                 if paddles.size else None
         except Undecodable:
             return False
+        except BaseException:  # on a damaged chunk its CRC mismatch is the error
+            ex.scan.verify(unit)
+            raise
+        ex.scan.verify(unit)  # the chunk's CRC (computed meanwhile): a mismatch stops the pass, nothing kept
         # phase 2: accept (cannot fail)
         tally = ex.tally
         if tally.t0 is None:  # the recording starts with this chunk's first message

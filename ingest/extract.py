@@ -60,6 +60,7 @@ TOPIC_TABLE = {
 
 class _Extractor(ScanPass):
     index_chunks = True  # chunks of message records come as arrays (ingest.chunkpath)
+    defer_chunk_crc = True  # a chunk's CRC is computed while it is decoded, verified before it is kept
 
     def __init__(self, path: str, out_dir: str, token: str, size: int, mtime_ns: int) -> None:
         super().__init__(path, out_dir, token, size, mtime_ns)
@@ -205,6 +206,7 @@ class _Extractor(ScanPass):
             if self.chunk_path.take(unit):
                 return None
             unit = unit._replace(records=unit.records.tuples())
+        self.scan.verify(unit)  # a CRC mismatch before anything else of the chunk (a ScanError: the pass stops)
         self.chunk_path.flush()  # the batches of earlier chunks first: each table's rows stay in order
         data = unit.data
         decoded = []

@@ -87,6 +87,7 @@ class ScanPass:
 
     map_sha256: str | None = None
     index_chunks = False  # McapScan(index_chunks=...): chunks of message records as arrays
+    defer_chunk_crc = False  # McapScan(defer_chunk_crc=...): the handler calls scan.verify(unit) before keeping
     failures: tuple[type[BaseException], ...] = (ContractError,)  # exceptions that fail the file
 
     def __init__(self, path: str, out_dir: str, token: str, size: int, mtime_ns: int) -> None:
@@ -145,7 +146,8 @@ class ScanPass:
 
     def run(self, f) -> Extraction:
         res = self.res
-        scan = self.scan = McapScan(f, res.size_bytes, index_chunks=self.index_chunks)
+        scan = self.scan = McapScan(f, res.size_bytes, index_chunks=self.index_chunks,
+                                    defer_chunk_crc=self.defer_chunk_crc)
         handlers = {ChunkUnit: self.on_chunk, MessageUnit: self.on_message, SchemaRec: self.on_schema,
                     ChannelRec: self.on_channel, MetadataRec: self.on_metadata, Header: self.on_header,
                     DataEnd: self.on_data_end, StatisticsRec: self.on_statistics, FooterRec: self.on_footer,

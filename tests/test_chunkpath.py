@@ -313,6 +313,41 @@ def test_behaviour_names_change_inside_a_row_group(recordings, tmp_path, monkeyp
     assert files[True] == files[False]
 
 
+
+def test_a_chunk_crc_checked_while_the_chunk_is_decoded_gives_the_same_results(tmp_path, monkeypatch):
+    """The extractor's chunk CRCs are computed on a helper thread while the chunk is decoded
+    (McapScan(defer_chunk_crc=True)) and verified before anything of it is kept: on a chunk
+    damaged anywhere (a record's opcode, its length, a log time, a payload byte, the last
+    byte) every file is "partial" with the chunk CRC mismatch as its error, and the tables,
+    rows, errors and warnings equal those of the CRC checked at once by the scanner."""
+    src = tmp_path / "src.mcap"
+    synth(src, seed=9, compression="none", frames=True, chunk_size=1 << 14)
+    raw = src.read_bytes()
+    chunk = _chunk_offsets(src)[4]
+    data = chunk + 9 + 8 * 3 + 4 + 4 + 8  # record header, start/end/size, CRC, compression "", data length
+    (length,) = np.frombuffer(raw[chunk + 1:chunk + 9], "<u8")
+    end = chunk + 9 + int(length)
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    for name, at in [("opcode", data), ("length", data + 3), ("log_time", data + 9 + 12), ("payload", data + 40),
+                     ("middle", (data + end) // 2), ("last", end - 1)]:
+        b = bytearray(raw)
+        b[at] ^= 0x5A
+        (bad / f"{name}.mcap").write_bytes(bytes(b))
+    files = sorted(str(p) for p in bad.glob("*.mcap"))
+    runs = {}
+    for defer in (True, False):
+        with monkeypatch.context() as m:
+            m.setattr(_Extractor, "defer_chunk_crc", defer)
+            runs[defer] = _ingest(files, tmp_path / f"defer{defer}", True, monkeypatch)
+    (tables, per_file), (tables_at_once, per_file_at_once) = runs[True], runs[False]
+    assert per_file == per_file_at_once
+    assert tables.keys() == tables_at_once.keys() and [k for k in tables if tables[k] != tables_at_once[k]] == []
+    for name, (status, _rows, errors, _warnings) in per_file.items():
+        assert status == "partial" and any(f"chunk CRC mismatch" in e and f"at byte {chunk}" in e for e in errors), \
+            (name, errors)
+
+
 _TOPICS = {ch.OBSERVER_STATE: ch.BALL_STATE_BATCH, ch.CONTROLLER_MODE: ch.MODE_BATCH, ch.LEFT_BLOBS: ch.BLOB_BATCH,
            ch.ROBOT_JOINTS: ch.JOINT_BATCH, ch.CONTROL_INPUT: ch.CONTROL_INPUT_BATCH, ch.MIC_IMPACTS: ch.IMPACT,
            ch.TRUTH_POKES: ch.POKE, ch.CONTROLLER_BEHAVIOUR: ch.MODE_BATCH}

@@ -10,7 +10,7 @@ record), with the file ``offset`` in bytes.
 from __future__ import annotations
 
 import struct
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 from pipeline.errors import RecordingError
 
@@ -99,6 +99,7 @@ class ChunkUnit(NamedTuple):
     offset: int
     records: list | ChunkIndex
     data: bytes
+    crc: Any = None  # McapScan(defer_chunk_crc=True): the chunk CRC still being checked (McapScan.verify)
 
 
 class MessageUnit(NamedTuple):

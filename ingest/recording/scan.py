@@ -6,7 +6,9 @@ per top-level unit of the data section, in file order:
 - ``Header(profile, library)``
 - ``SchemaRec(id, name, encoding, data)`` and ``ChannelRec(id, schema_id, topic,
   message_encoding, metadata)`` (records outside chunks);
-- ``ChunkUnit(offset, records, data)``: one verified chunk. ``offset`` is the file
+- ``ChunkUnit(offset, records, data)``: one verified chunk (with ``defer_chunk_crc=True``:
+  one whose CRC is being computed on a helper thread while the consumer decodes it, which
+  calls ``verify(unit)`` before it keeps anything of it). ``offset`` is the file
   offset (bytes) of the chunk record's opcode; ``data`` the decompressed chunk content
   (bytes); ``records`` a list of ``SchemaRec``, ``ChannelRec`` and message tuples
   ``(channel_id, log_time_ns, data_offset, data_size)`` where the payload is
@@ -22,8 +24,10 @@ per top-level unit of the data section, in file order:
   message_count)``; finally ``FooterRec(summary_crc_ok, offset)`` (offsets: of the record).
 
 Everything the file holds is checked before it is yielded: record lengths against the
-file size, chunk CRCs (over the decompressed bytes), the data-section CRC and the
-summary CRC; chunk sizes are bounded (``MAX_CHUNK_BYTES``) so a damaged length field
+file size, chunk CRCs (over the decompressed bytes; with ``defer_chunk_crc=True`` a
+chunk's CRC is computed on a helper thread while the consumer decodes the chunk, and the
+consumer calls ``verify(unit)``, which raises the mismatch, before it keeps anything of
+it), the data-section CRC and the summary CRC; chunk sizes are bounded (``MAX_CHUNK_BYTES``) so a damaged length field
 cannot make the scanner allocate without limit. A problem raises ``ScanError`` whose
 ``kind`` is "truncated" (the file ends inside a record or before its footer: what a
 crashed writer leaves) or "corrupt" (a CRC mismatch or a malformed record), with the
@@ -41,6 +45,7 @@ hashing thread in ingest.recording.scanhash.
 
 from __future__ import annotations
 
+import concurrent.futures
 import zlib
 from typing import Any, Iterator
 
@@ -57,13 +62,17 @@ from ingest.recording.mcaprecords import (CHUNK_HEAD, DATA_OPS, FOOTER, FULL_MSG
                                           schema_record, statistics)
 from ingest.recording.scanhash import Hasher
 
+_CRC = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="dpp-chunk-crc")  # zlib releases the GIL
+
 
 class McapScan:
     """Iterate the units of an open binary file of ``size`` bytes (see the module docstring).
     Call ``drain()`` when done (it also stops the hashing thread)."""
 
-    def __init__(self, f, size: int, *, validate_crcs: bool = True, index_chunks: bool = False) -> None:
+    def __init__(self, f, size: int, *, validate_crcs: bool = True, index_chunks: bool = False,
+                 defer_chunk_crc: bool = False) -> None:
         self._f = f
+        self._defer_crc = defer_chunk_crc
         self._index = None
         if index_chunks:  # numba loaded only by the readers that use it
             from ingest.recording.chunkkernel import OK, index_chunk
@@ -280,16 +289,31 @@ class McapScan:
             raise ScanError("corrupt", start, f"chunk of {usize} bytes decompressed exceeds the limit of {MAX_CHUNK_BYTES}")
         payload = body[p:p + dlen]
         data = self._decompress(start, compression, payload, usize)
+        crc = None
         if self._validate and ucrc != 0:
-            got = zlib.crc32(data)
-            if got != ucrc:
-                raise ScanError("corrupt", start, f"chunk CRC mismatch (stored 0x{ucrc:08x}, computed 0x{got:08x})")
+            if getattr(self, "_defer_crc", False):  # computed while the consumer decodes the chunk
+                crc = (_CRC.submit(zlib.crc32, data), ucrc, start)
+            else:
+                _check_crc(zlib.crc32(data), ucrc, start)
         if self._index is not None:
             u8 = np.frombuffer(data, np.uint8)
             status, cid, t, off, size = self._index(u8)
             if status == self._index_ok:
-                return ChunkUnit(start, ChunkIndex(cid, t, off, size, u8), data)
-        return ChunkUnit(start, self._chunk_records(start, data), data)
+                return ChunkUnit(start, ChunkIndex(cid, t, off, size, u8), data, crc)
+        try:
+            records = self._chunk_records(start, data)
+        except ScanError:  # a damaged chunk is a CRC mismatch first, as when the CRC is checked at once
+            self.verify(ChunkUnit(start, None, data, crc))
+            raise
+        return ChunkUnit(start, records, data, crc)
+
+    @staticmethod
+    def verify(unit: ChunkUnit) -> None:
+        """Raise the ScanError of a chunk CRC mismatch for ``unit`` (its CRC computed on the
+        helper thread: ``defer_chunk_crc``); nothing to do for a chunk checked already."""
+        if unit.crc is not None:
+            fut, want, start = unit.crc
+            _check_crc(fut.result(), want, start)
 
     def _decompress(self, start: int, compression: str, payload: bytes, usize: int) -> bytes:
         try:
@@ -355,6 +379,11 @@ class McapScan:
         except Malformed as exc:
             raise ScanError("corrupt", start, f"malformed chunk content at chunk byte {p}: {exc}") from None
         return records
+
+
+def _check_crc(got: int, want: int, start: int) -> None:
+    if got != want:
+        raise ScanError("corrupt", start, f"chunk CRC mismatch (stored 0x{want:08x}, computed 0x{got:08x})")
 
 
 def read_chunk_data(f, chunk_offset: int, size_limit: int = MAX_CHUNK_BYTES) -> bytes:
