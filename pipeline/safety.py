@@ -24,6 +24,18 @@ paddle is assumed to follow the mirror reference (follow-through smoothing and s
 ignored), its motion between the sampled poses is not tested, and the flight after the
 impact assumes the law reaches its apex in one bounce with unchanged horizontal velocity.
 When no behaviour's (safe) domain contains the state the controller holds (mode HOLD).
+
+**The passive bounce** (``meets_held_blade``): in a workspace with boxes, when the step
+before held (before the first estimate: the ready pose) and the estimate's flight meets the
+still blade at the held pose within ``passive_window_s`` (the servo's settling time to 5 %
+of a step, 30 ms at 25 Hz), no safe behaviour starts: a blade set moving then is caught
+half way at the impact (seed 1415, throw 238 of the far-side benchmark: the ferry started
+4 ms before a low throw met the waiting blade, whose weak rebound flew into the beam), so
+the ball is left to bounce off the still blade and the rule decides on the rebound. What is
+exact: the contact time of the estimate's ballistic flight with the still blade
+(readypose.still_blade_contact). What is a model: the estimate taken as the truth, the
+held blade taken as still (after a hold that ends a motion the servo still settles), and
+nothing about where that passive rebound goes (readypose scores a ready pose by it).
 Pure computation.
 """
 
@@ -39,6 +51,7 @@ from .ferry import ferry_is_safe
 from .modes import PALM, TOSS
 from .obstacles import first_contact, paddle_hits
 from .reach import escaping, time_to_plane
+from .readypose import still_blade_contact
 from .errors import DeploymentError
 from .robot import blade_frame_into
 from .toss import tossed
@@ -46,6 +59,27 @@ from .toss import tossed
 
 SAFETY_MARGIN_M = 0.02  # every box is inflated by this much for the safe-domain tests
 SWEEP_SAMPLES = 12      # paddle poses tested over the predicted flight (plus its start)
+SERVO_SETTLE = 4.744    # the critically damped servo's error after a step is 5 % at this many 1/omega
+
+
+@njit(cache=True)
+def passive_window_s(robot) -> float:
+    """The time [s] the servo needs to follow a step of its reference to within 5 % (the
+    critically damped follower of bandwidth f: (1 + w t) exp(-w t) = 0.05, w t = 4.744,
+    w = 2 pi f; 30 ms at 25 Hz): a blade set moving from a hold less than this before the
+    ball meets it is caught half way, and the impact is neither the still blade's nor the
+    one the behaviour planned."""
+    return SERVO_SETTLE / (2.0 * math.pi * robot.servo_bandwidth_hz)
+
+
+@njit(cache=True)
+def meets_held_blade(b, q, phys, robot, sc) -> bool:
+    """True when the ball estimate b (6,) in flight meets the still blade at the held pose
+    q (3,) [rad] (readypose.still_blade_contact, exact for the ballistic flight) within
+    passive_window_s. Uses the scratch rows sc.sw[0:5]."""
+    t = still_blade_contact(q, b, phys.gravity_mps2, phys.ball_radius_m, robot.blade_s_min_m, robot.blade_s_max_m,
+                            robot.blade_half_width_m, sc.sw[0:3], sc.sw[3], sc.sw[4])
+    return 0.0 <= t <= passive_window_s(robot)
 
 
 def safety_boxes(boxes: np.ndarray, margin_m: float = SAFETY_MARGIN_M) -> np.ndarray:
@@ -109,11 +143,15 @@ def choose_safe_behaviour(b, table, dep, phys, robot, limits, boxes, sc) -> int:
     contains b, for a containing behaviour whose test reach.escaping holds (the ball's next
     impact, or the one after it, on a flight to the apex of the behaviour the chain would
     run, ``chain_apex``, out of reach), and for a safe behaviour that passes
-    behaviour_is_safe; -1 (HOLD) for none. When the row of the step before (sc.behaviour) is
+    behaviour_is_safe and the passive bounce does not apply (module docstring: from a hold, with
+    boxes, a ball meeting the held blade sc.qr within passive_window_s is left to bounce off
+    it, so no safe row starts); -1 (HOLD) for none. When the row of the step before (sc.behaviour) is
     a keeping one (``keeps``) only the rows before it are asked, and it keeps the ball when
     none of them takes it."""
     g = phys.gravity_mps2
     kept = keeps(table, sc.behaviour)
+    # the passive bounce: from a hold, a ball about to meet the held blade is left to bounce off it still
+    passive = boxes.shape[0] > 0 and sc.behaviour < 0 and meets_held_blade(b, sc.qr, phys, robot, sc)
     for i in range(sc.behaviour if kept else table.shape[0]):
         row = table[i]
         if row.law == TOSS and row.ferry == 0 and row.bat == 0 and tossed(b, row.target_m, row.radius_m, g):
@@ -123,7 +161,11 @@ def choose_safe_behaviour(b, table, dep, phys, robot, limits, boxes, sc) -> int:
         if row.contain == 1 and not escaping(b, chain_apex(b, table, row.apex_m, g), robot, g, phys.ball_radius_m,
                                              row.reach_margin_m):
             continue
-        if row.safe == 0 or behaviour_is_safe(b, row, dep, phys, robot, limits, boxes, sc):
+        if row.safe == 0:
+            return i
+        if passive:
+            continue
+        if behaviour_is_safe(b, row, dep, phys, robot, limits, boxes, sc):
             return i
     return sc.behaviour if kept else -1
 
