@@ -1,0 +1,149 @@
+"""Where one worker's main thread spends its time in dpp ingest, against the bare read (prints figures, asserts nothing).
+
+bench_ingest.py's batch (8 default recordings, frames on, 10 episodes each; made by it
+and cached in .cache/bench_ingest/) is ingested in-process (``InlineExecutor``, one
+worker) in fresh processes, each doing one untimed warm-up and then --runs timed pairs
+(the bare time-ordered ``make_reader(f).iter_messages()`` of every file, then the ingest
+into a fresh dataset). Printed per tree: the median wall time of each, the median of the
+per-pair ratios bare / ingest, and the main thread's CPU time (``time.thread_time``) per
+file, in all and for each step, found by wrapping the steps' functions:
+
+- reading chunks: ``McapScan._chunk`` (inflate, chunk CRC unless deferred, index kernel);
+- ``ChunkPath.take`` (the compiled path's decoding of a chunk, phase 1 and 2);
+- ``ChunkPath.flush`` (accepting pending batches into the buffers);
+- the end of a file: ``_Extractor._finish_tables`` (building the tables, waiting for the
+  Parquet writers);
+- record reads: ``McapScan._body``; the rest of the pass is the remainder.
+
+With ``--base REV`` the same is done for the tree of REV (extracted as in
+bench_ingest_cold.py), the trees alternated process by process (--rounds of each), so that
+both see the same machine load.
+
+Usage: python benchmarks/profile_ingest.py [--runs 3] [--rounds 3] [--base REV]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pathlib
+import statistics
+import subprocess
+import sys
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+
+CHILD = r'''
+import functools, glob, json, shutil, sys, tempfile, time
+tree, files, runs = sys.argv[1], json.loads(sys.argv[2]), int(sys.argv[3])
+sys.path.insert(0, tree)
+from mcap.reader import make_reader
+from ingest import chunkpath, extract
+from ingest.executors import InlineExecutor
+from ingest.ingest import ingest
+from ingest.recording import scan
+
+steps = {}
+busy = [False]
+
+def wrap(cls, name, label):
+    f = getattr(cls, name)
+    steps[label] = 0.0
+
+    @functools.wraps(f)
+    def timed(*a, **k):
+        if busy[0]:
+            return f(*a, **k)
+        busy[0] = True
+        c = time.thread_time()
+        try:
+            return f(*a, **k)
+        finally:
+            steps[label] += time.thread_time() - c
+            busy[0] = False
+    setattr(cls, name, timed)
+
+wrap(scan.McapScan, "_chunk", "reading chunks")
+wrap(chunkpath.ChunkPath, "take", "ChunkPath.take")
+wrap(chunkpath.ChunkPath, "flush", "ChunkPath.flush")
+wrap(extract._Extractor, "_finish_tables", "end of a file")
+wrap(scan.McapScan, "_body", "record reads")
+
+def bare():
+    t = time.perf_counter()
+    for p in files:
+        with open(p, "rb") as f:
+            for _ in make_reader(f).iter_messages():
+                pass
+    return time.perf_counter() - t
+
+def one():
+    out = tempfile.mkdtemp(prefix="profile_ingest_ds_")
+    try:
+        for k in steps:
+            steps[k] = 0.0
+        t, c = time.perf_counter(), time.thread_time()
+        s = ingest(files, out, executor=InlineExecutor())
+        wall, cpu = time.perf_counter() - t, time.thread_time() - c
+    finally:
+        shutil.rmtree(out, ignore_errors=True)
+    if s.exit_code or s.ingested != len(files):
+        raise SystemExit(f"ingest failed: {s.failed}")
+    return wall, cpu, dict(steps)
+
+bare(); one()
+out = []
+for _ in range(runs):
+    b = bare()
+    w, c, st = one()
+    out.append({"bare": b, "wall": w, "cpu": c, "steps": st})
+print(json.dumps(out))
+'''
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=int, default=3, help="timed pairs in each process")
+    ap.add_argument("--rounds", type=int, default=3, help="fresh processes of each tree")
+    ap.add_argument("--base", default=None, help="also profile this revision's tree, alternated with this one")
+    a = ap.parse_args()
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import bench_ingest
+
+    files = bench_ingest.recordings(ROOT / ".cache" / "bench_ingest" / "default-8x10", 80, 10, 2026)
+    trees = {"this tree": ROOT}
+    if a.base:
+        import bench_ingest_cold
+
+        base, commit = bench_ingest_cold.base_tree(a.base)
+        trees = {f"{a.base} ({commit[:12]})": base, "this tree": ROOT}
+    results: dict[str, list] = {k: [] for k in trees}
+    load = [os.getloadavg()[0]]
+    for _ in range(a.rounds):
+        for name, tree in trees.items():
+            env = dict(os.environ, PYTHONPATH=str(tree))
+            r = subprocess.run([sys.executable, "-c", CHILD, str(tree), json.dumps(files), str(a.runs)], cwd=tree,
+                               env=env, capture_output=True, text=True)
+            if r.returncode:
+                raise SystemExit(f"{name} failed: {r.stderr[-2000:]}")
+            results[name] += json.loads(r.stdout.strip().splitlines()[-1])
+        load.append(os.getloadavg()[0])
+    n = len(files)
+    print(f"{n} files; {a.rounds} processes x {a.runs} runs per tree; load average {min(load):.1f}-{max(load):.1f} "
+          f"on {os.cpu_count()} CPUs")
+    for name, runs in results.items():
+        med = {k: statistics.median(r[k] for r in runs) for k in ("bare", "wall", "cpu")}
+        ratio = statistics.median(r["bare"] / r["wall"] for r in runs)
+        print(f"{name}: bare read {med['bare']:.2f} s, ingest {med['wall']:.2f} s, bare / ingest {ratio:.2f}x "
+              f"(median of the {len(runs)} same-run ratios); main-thread CPU {med['cpu'] * 1e3 / n:.0f} ms a file")
+        named = 0.0
+        for step in runs[0]["steps"]:
+            v = statistics.median(r["steps"][step] for r in runs) * 1e3 / n
+            named += v
+            print(f"  {step:20} {v:6.1f} ms a file")
+        print(f"  {'the rest':20} {med['cpu'] * 1e3 / n - named:6.1f} ms a file")
+
+
+if __name__ == "__main__":
+    main()
