@@ -18,9 +18,12 @@ The batches (simulated once, cached in .cache/bench_ingest_cold/):
 The default base, 7b3a686^, is the tree before the change that lets the pool start on the
 next files while the ``dpp ingest`` process ingests the first (review D3 of issue 13).
 Before timing, each tree runs one untimed command (its numba cache filled, the page cache
-warm). ``--reps 0`` only prepares (recordings, base tree, caches) and times nothing.
+warm). ``--reps 0`` only prepares (recordings, base tree, caches) and times nothing. Where the
+base revision cannot be found (a source export or a shallow clone has no history) only
+this tree is timed, and the first line says so. The defaults are sized for ``make bench``
+(3 repetitions, 100-episode long files); the README's figures give the options they used.
 
-Usage: python benchmarks/bench_ingest_cold.py [--base 7b3a686^] [--reps 5] [--long-episodes 300]
+Usage: python benchmarks/bench_ingest_cold.py [--base 7b3a686^] [--reps 3] [--long-episodes 100]
        [--batches frames,two,long]
 """
 
@@ -61,10 +64,19 @@ def recordings(name: str, episodes: int, per_file: int, seed: int, no_frames: bo
     return sorted(str(p) for p in folder.glob("*.mcap"))
 
 
-def base_tree(rev: str) -> tuple[pathlib.Path, str]:
-    """(folder, commit) of ``rev``'s tree, extracted once."""
-    commit = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--verify", rev + "^{commit}"], check=True,
-                            capture_output=True, text=True).stdout.strip()
+def base_commit(rev: str) -> str | None:
+    """The commit ``rev`` names in this checkout, or None when there is none to find (a
+    source export or a shallow clone has no history; git may be absent)."""
+    try:
+        r = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--verify", "--quiet", rev + "^{commit}"],
+                           capture_output=True, text=True)
+    except OSError:
+        return None
+    return r.stdout.strip() if r.returncode == 0 and r.stdout.strip() else None
+
+
+def base_tree(commit: str) -> pathlib.Path:
+    """The folder of ``commit``'s tree, extracted once."""
     folder = CACHE / f"tree-{commit[:12]}"
     if not (folder / ".complete").exists():
         shutil.rmtree(folder, ignore_errors=True)
@@ -72,7 +84,7 @@ def base_tree(rev: str) -> tuple[pathlib.Path, str]:
         archive = subprocess.run(["git", "-C", str(ROOT), "archive", commit], check=True, capture_output=True).stdout
         subprocess.run(["tar", "-x", "-C", str(folder)], input=archive, check=True)
         (folder / ".complete").write_text(commit + "\n")
-    return folder, commit
+    return folder
 
 
 def command(tree: pathlib.Path, files: list[str], workers: int) -> float:
@@ -92,16 +104,19 @@ def command(tree: pathlib.Path, files: list[str], workers: int) -> float:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--base", default="7b3a686^", help="the revision compared with this tree")
-    ap.add_argument("--reps", type=int, default=5, help="interleaved runs of each variant (median); 0: prepare only")
-    ap.add_argument("--long-episodes", type=int, default=300, help="episodes in each of the 2 long no-frames files")
+    ap.add_argument("--reps", type=int, default=3, help="interleaved runs of each variant (median); 0: prepare only")
+    ap.add_argument("--long-episodes", type=int, default=100, help="episodes in each of the 2 long no-frames files")
     ap.add_argument("--batches", default="frames,two,long",
                     help="which batches to time: frames (the 8 frame files), two (their first 2), long (the 2 long files)")
     a = ap.parse_args()
+    commit = base_commit(a.base)  # before anything is simulated
+    if commit is None:
+        print(f"base {a.base}: not found in this checkout (a source export or a shallow clone has no history); "
+              f"only this tree is timed")
     frames = recordings("frames-16x2-s13", 16, 2, 13, False)
     long = recordings(f"long-{2 * a.long_episodes}x{a.long_episodes}-s16", 2 * a.long_episodes, a.long_episodes,
                       16, True)
-    base, commit = base_tree(a.base)
-    trees = {"base": base, "this": ROOT}
+    trees = {"this": ROOT} if commit is None else {"base": base_tree(commit), "this": ROOT}
     for tree in trees.values():  # which tree each variant imports: checked, not assumed
         r = _run(["-c", "import ingest.ingest as m; print(m.__file__)"], tree)
         where = pathlib.Path(r.stdout.strip()).resolve()
@@ -109,7 +124,7 @@ def main() -> None:
             raise SystemExit(f"the variant of {tree} imports {r.stdout.strip() or r.stderr[-500:]}")
         command(tree, frames[:1] + long[:1], 1)  # untimed: numba cache, page cache
     mb = {name: sum(os.path.getsize(p) for p in fs) / 1e6 for name, fs in (("frames", frames), ("long", long))}
-    print(f"base {a.base} = {commit[:12]}; this tree {ROOT.name}; recordings: {len(frames)} frame files "
+    print(f"base {a.base} = {commit[:12] if commit else 'none'}; this tree {ROOT.name}; recordings: {len(frames)} frame files "
           f"({mb['frames']:.0f} MB), {len(long)} long no-frames files ({mb['long']:.0f} MB)")
     if a.reps <= 0:
         return
@@ -120,16 +135,15 @@ def main() -> None:
     print(f"load average at start: {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs; wall s, median of {a.reps} "
           f"(each run in brackets)")
     for name, files in batches.items():
-        walls: dict[str, list[float]] = {"base w2": [], "this w2": [], "this w1": []}
+        walls: dict[str, list[float]] = {k: [] for k in ("base w2", "this w2", "this w1") if k[:4] in trees}
         for _ in range(a.reps):
-            walls["base w2"].append(command(base, files, 2))
-            walls["this w2"].append(command(ROOT, files, 2))
-            walls["this w1"].append(command(ROOT, files, 1))
+            for k in walls:
+                walls[k].append(command(trees[k[:4]], files, int(k[-1])))
         med = {k: statistics.median(v) for k, v in walls.items()}
+        vs_base = f"--workers 2 this/base {med['this w2'] / med['base w2']:.2f}, " if "base" in trees else ""
         print(f"{name}: " + ", ".join(f"{k} {med[k]:.2f} ({'/'.join(f'{x:.2f}' for x in v)})"
                                       for k, v in walls.items())
-              + f"; --workers 2 this/base {med['this w2'] / med['base w2']:.2f}, "
-              f"1 -> 2 workers (this) {med['this w1'] / med['this w2']:.2f}x")
+              + f"; {vs_base}1 -> 2 workers (this) {med['this w1'] / med['this w2']:.2f}x")
     print(f"load average at end: {os.getloadavg()[0]:.1f}")
 
 

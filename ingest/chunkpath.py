@@ -137,7 +137,7 @@ class ChunkPath:
                 if paddles.size else None
         except Undecodable:
             return False
-        except BaseException:  # on a damaged chunk its CRC mismatch is the error
+        except Exception:  # on a damaged chunk its CRC mismatch is the error
             ex.scan.verify(unit)
             raise
         ex.scan.verify(unit)  # the chunk's CRC (computed meanwhile): a mismatch stops the pass, nothing kept
