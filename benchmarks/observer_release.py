@@ -7,11 +7,10 @@ Each throw (bench_workspace's: start from ``default_rng([seed, i, 1])``, noise f
 ``default_rng([seed, i])``) is simulated once under deployment A with the observer of the
 default config in the loop (release off), its joints logged at every servo tick. Its logged
 camera blobs (triangulated as the loop does), microphone events and joints are then fed to
-two fresh observers through the loop's own calls in the loop's order
-(pipeline.observer_deliver: per tick, deliver_measurement for the due measurements,
-hear_impact for the due microphone events, constrain with the joints measured at the tick,
-then remember_tick with the tick's joints and reference, so the joint ring is the loop's
-exactly), one with the release off and one with it on (``--sigmas``, ``--frames``:
+two fresh observers (pipeline.observer_deliver.LiveObserver: per tick, the due measurements,
+the due microphone events, the blade constraint with the joints measured at the tick, then
+the tick's joints and logged reference into its joint ring, the loop's order and calls, so
+the ring is the loop's exactly), one with the release off and one with it on (``--sigmas``, ``--frames``:
 pipeline.params.Observer.contact_release_sigmas / _frames), and both estimates are compared
 with the truth at the truth log's own samples (the same samples for both; no interpolation
 of the truth). Samples are classed by the truth: ``in contact``, ``low over the blade`` (in
@@ -41,9 +40,8 @@ import numpy as np  # noqa: E402
 from ingest.deployment import read_deployment  # noqa: E402
 from pipeline import camera as cam  # noqa: E402
 from pipeline.controller import deployment_law  # noqa: E402
-from pipeline.observer import OBSERVER_DTYPE, predict  # noqa: E402
-from pipeline.observer_deliver import (JOINT_COLS, JOINT_HISTORY, constrain, deliver_measurement,  # noqa: E402
-                                       hear_impact, remember_tick)
+from pipeline.observer import predict  # noqa: E402
+from pipeline.observer_deliver import LiveObserver  # noqa: E402
 from pipeline.params import SimConfig  # noqa: E402
 from pipeline.robot import blade_normal  # noqa: E402
 from pipeline.segments import IMPACT_BOUNCE, concat  # noqa: E402
@@ -89,45 +87,41 @@ def replay(segs, cfg: SimConfig, calib, q0: np.ndarray, qd0: np.ndarray, sigmas:
     """The observer replayed over the episode's logged sensing (module docstring; the joints
     logged at every tick, q0, qd0 (3,): the joints at the start): (estimates (n, 6) at the
     truth samples, held in contact (n,) bool, posterior (m, 6) at the measurement times)."""
-    phys, robot = cfg.physics, cfg.robot
     obsp = cfg.observer._replace(contact_release_sigmas=sigmas, contact_release_frames=float(frames))
-    g, r = phys.gravity_mps2, phys.ball_radius_m
+    g = cfg.physics.gravity_mps2
     truth, joints, mic = concat(segs, "truth"), concat(segs, "joints"), concat(segs, "mic")
     t_k, X, ok = measurements(segs, calib)
     mic_deliver = mic_delivery(mic["t_s"], concat(segs, "truth_impacts"))
     order = np.argsort(mic_deliver, kind="stable")
-    ob = np.zeros(1, dtype=OBSERVER_DTYPE).view(np.recarray)
-    o = ob[0]
-    W = np.zeros((16, 3))
-    hist = np.zeros((JOINT_HISTORY, JOINT_COLS))
-    qk, qdk = np.zeros(3), np.zeros(3)
-    dt, wn = robot.servo_dt_s, 2.0 * math.pi * robot.servo_bandwidth_hz
+    live = LiveObserver.of(dataclasses.replace(cfg, observer=obsp))
+    o = live.ob
+    dt = cfg.robot.servo_dt_s
     q, qd = np.array(q0, float), np.array(qd0, float)
     est = np.full((len(truth), 6), np.nan)
     held = np.zeros(len(truth), dtype=bool)
-    post = []
+    post = np.full((len(t_k), 6), np.nan)
     k = m = j = 0
-    Xz = np.zeros(3)
     for tick in range(len(joints)):
         t = tick * dt
+        k0 = k
         while k < len(t_k) and t_k[k] + cfg.cameras.latency_s <= t + 1e-12:
-            deliver_measurement(o, t_k[k], X[k] if ok[k] else Xz, bool(ok[k]), hist, tick, dt, wn, q, qd, r, g, obsp,
-                                qk, qdk)
-            post.append(predict(o, t_k[k], g) if o.tracking == 1 else np.full(6, np.nan))
             k += 1
+        m0 = m
         while m < len(order) and mic_deliver[order[m]] <= t + 1e-12:
-            hear_impact(o, mic["t_s"][order[m]], hist, tick, dt, wn, q, qd, phys, robot, obsp, qk, qdk)
             m += 1
-        constrain(o, t, q, qd, phys, robot, obsp, W)
+        e = live.tick(t, q, qd, [(t_k[i], X[i] if ok[i] else None) for i in range(k0, k)],
+                      mic["t_s"][order[m0:m]])
+        for p in e.posteriors:
+            post[int(np.searchsorted(t_k, p.t_s))] = p.state
         while j < len(truth) and truth["t_s"][j] < t + dt - 1e-12:
             if o.tracking == 1 and o.valid == 1 and truth["t_s"][j] >= t - 1e-12:
                 est[j] = predict(o, max(truth["t_s"][j], o.t_f), g)
                 held[j] = o.contact == 1
             j += 1
         jr = joints[tick]   # this tick's reference, and the joints at its end
-        remember_tick(hist, tick, t, q, qd, jr["q_ref_rad"], jr["qd_ref_radps"])
+        live.remember(jr["q_ref_rad"], jr["qd_ref_radps"])
         q, qd = jr["q_rad"].copy(), jr["qd_radps"].copy()
-    return est, held, np.array(post).reshape(-1, 6)
+    return est, held, post
 
 
 def classes(truth, r: float) -> np.ndarray:

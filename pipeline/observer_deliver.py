@@ -10,9 +10,23 @@ servo model over that tick). A measurement is delivered with ``deliver_measureme
 (track start, the contact release with the blade as it was at the capture time, poke
 detection unless it is quiet, the Kalman update, or a missed frame); a microphone event with
 ``hear_impact`` (the impact reset with the paddle at the event's time); and before each
-control step ``constrain`` keeps the estimate out of the blade as it is now. A tick of the
-simulator's loop (pipeline.simloop) runs them in that order, then ``remember_tick``;
-benchmarks/observer_release.py replays a logged episode through the same calls.
+control step ``estimate_now`` keeps the estimate out of the blade as it is now (``constrain``),
+predicts it to now and gives its age (the capture time of its newest measurement, never after
+now).
+
+One tick of a live loop, in this order: the due measurements (``deliver_measurement``), the
+due microphone events (``hear_impact``), ``estimate_now`` with the joints measured now, the
+control step on that estimate (pipeline.controller.control_step), then ``remember_tick`` with
+the tick's start joints and the reference the control step returned. The simulator's loop
+(pipeline.simloop) runs these kernels in that order inside its compiled tick; ``LiveObserver``
+below owns the ring and the order for a loop written in Python (a rig's, a replay's:
+benchmarks/observer_release.py), and tests/test_observer_deliver.py checks that it gives the
+loop's control inputs tick for tick.
+
+The ring holds ``JOINT_HISTORY`` ticks, so the simulated rig's camera latency is refused
+beyond ``latency_limit_s`` (``check_ring``: (JOINT_HISTORY - 2) servo periods, 126 ms at
+1 kHz), and the microphone's jitter beyond a fifth of the rest; a LiveObserver sizes its own
+ring from the oldest capture it is told to take and refuses an older one.
 
 Poke detection is quiet (the measurement is applied as with it off, and a frame remembered
 for pairing is forgotten) while the predicted ball is near an impact with the blade and for
@@ -31,16 +45,25 @@ out of reach, counts as near) and the blade's acceleration is ignored.
 from __future__ import annotations
 
 import math
+from typing import Iterable, NamedTuple
 
+import numpy as np
 from numba import njit
 
 from .observer import blade_constraint, impact_reset, start_track, update_position
 from .observer_release import contact_release
-from .observer_state import predict
+from .observer_state import predict, predict_into, variances
+from .errors import ConfigError, StateError
+from .params import Cameras, Microphone, Observer, Physics, Robot
 from .physics import servo_state
 from .robot import angular_velocity, blade_axes, cross, dot3
 
-JOINT_HISTORY = 32  # servo ticks of joint motion kept (>> the microphone's 2 ms and the cameras' frame latency)
+# servo ticks of joint motion kept by the simulated rig's loop (simloop.STATE_DTYPE): 126 ms at
+# 1 kHz of capture age (latency_limit_s), > a 30 Hz camera with three frames of latency. It was
+# 32 (a capture older than ~31 ms was silently given the oldest tick's blade: a review, F1.3)
+JOINT_HISTORY = 128
+RING_SPARE_TICKS = 2  # a delivery comes up to a tick after its latency, plus a tick for rounding
+MIC_JITTER_SDS = 5.0  # a microphone event's time is kept inside the ring up to this many jitter sds early
 JOINT_COLS = 13     # t, q (3,), qd (3,), qr (3,), qdr (3,)
 MIC_GATE_M = 0.03   # a microphone event is an impact when the predicted ball is this near the blade
 CONTACT_SPEED_MPS = 0.3  # the blade constraint: slower along the normal is resting contact
@@ -163,3 +186,200 @@ def constrain(ob, t: float, q, qd, phys, robot, obsp, W) -> None:
     blade_constraint(ob, t, q, qd, phys.gravity_mps2, phys.ball_radius_m, phys.restitution, CONTACT_SPEED_MPS,
                      obsp.contact_exit_gap_m, robot.blade_s_min_m, robot.blade_s_max_m, robot.blade_half_width_m,
                      phys.rolling_factor, W)
+
+
+@njit(cache=True, inline="always")
+def estimate_now(ob, t: float, q, qd, phys, robot, obsp, W, est) -> tuple:
+    """The estimate the control step is given at time t [s], the paddle at the joints (q, qd)
+    measured now: the blade constraint (``constrain``; W: scratch), then the prediction to t
+    into est (6,). Returns (valid, estimate time [s]): the observer's validity flag, and the
+    estimate's age as the capture time of its newest measurement (the observer's t_meas, the
+    newest frame applied; microphone resets and outliers held back do not renew it), never
+    after t."""
+    constrain(ob, t, q, qd, phys, robot, obsp, W)
+    predict_into(ob, t, phys.gravity_mps2, est)
+    return ob.valid == 1, min(ob.t_meas, t)
+
+
+# ---------------------------------------------------------------------------- the ring's reach
+
+def latency_limit_s(servo_dt_s: float, ticks: int = JOINT_HISTORY) -> float:
+    """The oldest capture age [s] at delivery whose blade a ring of ``ticks`` servo ticks of
+    servo_dt_s [s] gives exactly: (ticks - RING_SPARE_TICKS) servo periods."""
+    return (ticks - RING_SPARE_TICKS) * servo_dt_s
+
+
+def ring_ticks(max_age_s: float, servo_dt_s: float) -> int:
+    """Servo ticks a ring must keep to give the blade of a capture up to max_age_s [s] old."""
+    return int(math.ceil(max_age_s / servo_dt_s - 1e-9)) + RING_SPARE_TICKS
+
+
+def mic_age_s(jitter_s: float) -> float:
+    """The oldest a microphone event's time is when it is delivered [s]: its latency plus
+    MIC_JITTER_SDS jitter sds early (pipeline.simtick: delivered MIC_LATENCY_S after the true
+    impact, its time jittered by jitter_s sd)."""
+    from .simtick import MIC_LATENCY_S
+
+    return MIC_LATENCY_S + MIC_JITTER_SDS * jitter_s
+
+
+def check_ring(cameras: Cameras, microphone: Microphone, robot: Robot, ticks: int = JOINT_HISTORY) -> None:
+    """ConfigError naming the key when the camera latency or the microphone's jitter reach
+    beyond what a joint ring of ``ticks`` servo ticks holds (latency_limit_s): the release
+    test, the quiet rule and the microphone reset would be given the blade at the wrong time."""
+    dt = robot.servo_dt_s
+    limit = latency_limit_s(dt, ticks)
+    where = (f"the observer's joint ring keeps {ticks} servo ticks of the paddle's motion "
+             f"(pipeline.observer_deliver.JOINT_HISTORY) at robot.servo_dt_s = {dt!r} s")
+    if not cameras.latency_s <= limit:
+        raise ConfigError(f"config key 'cameras.latency_s': value {cameras.latency_s!r} out of range, allowed "
+                          f"[0, {limit:.6g}] s: {where}, so an older capture would meet the blade at the wrong time")
+    jmax = max((limit - mic_age_s(0.0)) / MIC_JITTER_SDS, 0.0)
+    if not microphone.jitter_s <= jmax:
+        raise ConfigError(f"config key 'microphone.jitter_s': value {microphone.jitter_s!r} out of range, allowed "
+                          f"[0, {jmax:.6g}] s: {where}, which holds an event {MIC_JITTER_SDS:g} jitter sds early "
+                          f"only up to that")
+
+
+# ---------------------------------------------------------------------------- a live loop's observer
+
+class Posterior(NamedTuple):
+    """The observer's posterior after a delivered measurement, as the simulator's loop logs
+    it (the recording's observer channel): capture time [s], state (6,) at it [m, m/s], the
+    diagonal of its covariance there (6,) [m^2, m^2/s^2], the validity flag."""
+
+    t_s: float
+    state: np.ndarray
+    var_diag: np.ndarray
+    valid: bool
+
+
+class Estimate(NamedTuple):
+    """What the control step is given (LiveObserver.tick): the ball state (6,) at the tick's
+    time [m, m/s], the observer's validity flag, and the estimate's time [s] (its newest
+    measurement's capture time, never after the tick); posteriors: one per measurement of
+    the tick after which a track exists (Posterior, in delivery order)."""
+
+    state: np.ndarray
+    valid: bool
+    t_s: float
+    posteriors: tuple = ()
+
+
+def _floats(group, cls, what: str):
+    if not isinstance(group, cls):
+        raise TypeError(f"{what}: expected a pipeline.params.{cls.__name__}, got {type(group).__name__}")
+    return cls(*(float(v) for v in group))
+
+
+class LiveObserver:
+    """The observer of a servo loop written in Python (a rig's, a replay's): it owns the
+    observer record, the joint ring and the per-tick order of the simulator's loop.
+
+    observer, physics, robot: pipeline.params records (the rig's observer settings, ball and
+    blade); max_age_s [s]: the oldest a capture or microphone event may be when it is handed
+    in (the ring is sized from it and the servo period; default: the default camera latency
+    and microphone, ``LiveObserver.of(cfg)`` takes a configuration's). Ticks come every
+    robot.servo_dt_s on the observer's clock, the first at 0 s, none skipped: tick n is at
+    n * servo_dt_s, and capture and event times are on the same clock.
+
+    Per tick, ``tick`` then ``remember`` (or ``step`` with a controller, both in one):
+    ``tick(t, q, qd, measurements, mic)`` delivers the measurements that arrived since the
+    last tick (capture time [s], position (3,) [m] or None for a frame without a stereo
+    detection), in the order given, then the microphone events (their times [s]), then gives
+    the estimate for the control step with the joints (q, qd) measured at the tick's start;
+    ``remember(qr, qdr)`` ends the tick with the reference the control step returned. A
+    capture or event older than the ring, or a tick off the grid, is a StateError and
+    changes nothing."""
+
+    def __init__(self, observer: Observer = Observer(), physics: Physics = Physics(), robot: Robot = Robot(),
+                 max_age_s: float | None = None) -> None:
+        self.obsp = _floats(observer, Observer, "observer")
+        self.phys = _floats(physics, Physics, "physics")
+        self.robot = _floats(robot, Robot, "robot")
+        if max_age_s is None:
+            max_age_s = max(Cameras().latency_s + self.robot.servo_dt_s, mic_age_s(Microphone().jitter_s))
+        if isinstance(max_age_s, bool) or not isinstance(max_age_s, (int, float)) \
+                or not (math.isfinite(max_age_s) and max_age_s >= 0):
+            raise ValueError(f"max_age_s: expected a finite number >= 0 [s], got {max_age_s!r}")
+        self.dt = self.robot.servo_dt_s
+        self.wn = 2.0 * math.pi * self.robot.servo_bandwidth_hz
+        self.hist = np.zeros((max(ring_ticks(float(max_age_s), self.dt), JOINT_HISTORY), JOINT_COLS))
+        self.max_age_s = latency_limit_s(self.dt, self.hist.shape[0])
+        from .observer_state import new_observer
+
+        self._rec = new_observer().view(np.recarray)
+        self.ob = self._rec[0]          # the observer record (pipeline.observer_state.OBSERVER_DTYPE)
+        self.ticks = 0                  # ticks remembered
+        self._W = np.zeros((16, 3))
+        self._qk, self._qdk = np.zeros(3), np.zeros(3)
+        self._X = np.zeros(3)
+        self._q, self._qd = np.zeros(3), np.zeros(3)
+        self._t = math.nan              # the open tick's time (nan: none open)
+        self.estimate: Estimate | None = None  # the last tick's Estimate
+
+    @classmethod
+    def of(cls, cfg) -> "LiveObserver":
+        """The observer of a configuration (pipeline.params.SimConfig): its observer, physics
+        and robot, the ring sized for its camera latency and microphone jitter."""
+        age = max(cfg.cameras.latency_s + cfg.robot.servo_dt_s, mic_age_s(cfg.microphone.jitter_s))
+        return cls(cfg.observer, cfg.physics, cfg.robot, age)
+
+    def tick(self, t: float, q, qd, measurements: Iterable = (), mic: Iterable = ()) -> Estimate:
+        """Open tick n = self.ticks at t = n * servo_dt_s [s] (class docstring): deliver, then
+        the estimate for the control step."""
+        if not math.isnan(self._t):
+            raise StateError(f"LiveObserver.tick at {t!r} s: the tick at {self._t!r} s was not ended (remember)")
+        n = self.ticks
+        if not abs(float(t) - n * self.dt) <= 1e-9:
+            raise StateError(f"LiveObserver.tick: tick {n} is at {n * self.dt!r} s (every robot.servo_dt_s = "
+                             f"{self.dt!r} s from 0), got t = {t!r} s")
+        t = n * self.dt
+        meas = [(float(tk), None if X is None else np.ascontiguousarray(X, dtype=np.float64)) for tk, X in measurements]
+        events = [float(tm) for tm in mic]
+        for what, tk in [("measurement captured", m[0]) for m in meas] + [("microphone event", e) for e in events]:
+            if not (math.isfinite(tk) and t - tk <= self.max_age_s + 1e-12):
+                raise StateError(f"LiveObserver.tick at {t!r} s: {what} at {tk!r} s is older than the joint ring "
+                                 f"({self.hist.shape[0]} ticks: {self.max_age_s!r} s; LiveObserver max_age_s)")
+        for _tk, X in meas:
+            if X is not None and X.shape != (3,):
+                raise StateError(f"LiveObserver.tick: a measurement is a position (3,) [m] or None, got shape {X.shape}")
+        self._q[:] = q
+        self._qd[:] = qd
+        ob, hist, dt, wn, q, qd = self.ob, self.hist, self.dt, self.wn, self._q, self._qd
+        g, r = self.phys.gravity_mps2, self.phys.ball_radius_m
+        post = []
+        for tk, X in meas:
+            deliver_measurement(ob, tk, self._X if X is None else X, X is not None, hist, n, dt, wn, q, qd, r, g,
+                                self.obsp, self._qk, self._qdk)
+            if ob.tracking == 1:
+                post.append(Posterior(tk, predict(ob, tk, g), variances(ob, tk, self.obsp.accel_sigma_mps2),
+                                      bool(ob.valid > 0)))
+        for tm in events:
+            hear_impact(ob, tm, hist, n, dt, wn, q, qd, self.phys, self.robot, self.obsp, self._qk, self._qdk)
+        est = np.zeros(6)
+        valid, est_t = estimate_now(ob, t, q, qd, self.phys, self.robot, self.obsp, self._W, est)
+        self._t = t
+        self.estimate = Estimate(est, bool(valid), float(est_t), tuple(post))
+        return self.estimate
+
+    def remember(self, qr, qdr) -> None:
+        """End the open tick: its start joints (those given to tick) and the reference qr (3,)
+        [rad], qdr (3,) [rad/s] the control step returned for it go into the ring."""
+        if math.isnan(self._t):
+            raise StateError("LiveObserver.remember: no tick open (tick first)")
+        remember_tick(self.hist, self.ticks, self._t, self._q, self._qd, np.ascontiguousarray(qr, dtype=np.float64),
+                      np.ascontiguousarray(qdr, dtype=np.float64))
+        self.ticks += 1
+        self._t = math.nan
+
+    def step(self, controller, t: float, q, qd, measurements: Iterable = (), mic: Iterable = ()):
+        """One whole tick with a pipeline.controller.Controller: ``tick``, the controller's
+        step on the estimate (times in integer ns, as the loop), ``remember`` with its
+        reference; returns the controller's ControlOutput. When the controller raises (a
+        StateError: its state is then unchanged) the tick stays open: end it with
+        ``remember`` and the reference the servo went on following."""
+        e = self.tick(t, q, qd, measurements, mic)
+        out = controller.step_ns(round(self._t * 1e9), round(e.t_s * 1e9), e.state, e.valid)
+        self.remember(out.q_ref_rad, out.qd_ref_radps)
+        return out

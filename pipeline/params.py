@@ -229,6 +229,16 @@ _RANGES: dict[str, dict[str, tuple[float, float]]] = {
 }
 
 
+# Values a recorded configuration may hold that a new one may not: the ranges as they were
+# when those recordings were made. ``config_from_dict(..., recorded=True)`` (reading a run's
+# recorded config: ingest.stages.runner.run_config) takes these; new configs are held to
+# _RANGES. contact_release_frames 2: fixtures/sim_contain.toml between 7f64acc and aa7a750.
+_RECORDED_RANGES: dict[str, dict[str, tuple[float, float]]] = {
+    "observer": {"contact_release_frames": (2, 8)},
+}
+_NARROWED = {("observer", "contact_release_frames"): "aa7a750: over 2 frames the fitted normal speed has an sd "
+                                                     "of about 1 m/s"}
+
 _INTEGRAL = {"cameras": ("width_px", "height_px"), "observer": ("window_half_px", "lost_after_frames", "contact_release_frames"),
              "pokes": ("outward",)}
 
@@ -281,7 +291,7 @@ _SCALARS = {"throw_preset": (str, tuple(THROW_PRESETS)), "probe_behaviour": (str
             "frame_encoding": (str, ("raw", "png", "jpeg")), "jpeg_quality": (int, (1, 100))}
 
 
-def _check_group(name: str, cls: type, values: dict[str, Any], base: Any) -> Any:
+def _check_group(name: str, cls: type, values: dict[str, Any], base: Any, recorded: bool = False) -> Any:
     if not isinstance(values, dict):
         raise ConfigError(f"config section [{name}]: expected a table of keys, got {values!r}")
     fields = cls._fields
@@ -294,15 +304,25 @@ def _check_group(name: str, cls: type, values: dict[str, Any], base: Any) -> Any
         if not math.isfinite(val):
             raise ConfigError(f"config key {where!r}: expected a finite number, got {val!r}")
         lo, hi = _RANGES.get(name, {}).get(key, (-math.inf, math.inf))
+        old = _RECORDED_RANGES.get(name, {}).get(key)
+        if recorded and old is not None:
+            lo, hi = old
         if not lo <= val <= hi:
-            raise ConfigError(f"config key {where!r}: value {val!r} out of range, allowed [{lo}, {hi}]")
+            note = ""
+            if old is not None and old[0] <= val <= old[1]:
+                note = (f" (narrowed in {_NARROWED[(name, key)]}; a run recorded with {val!r} still reads, "
+                        f"a new config must be in range)")
+            raise ConfigError(f"config key {where!r}: value {val!r} out of range, allowed [{lo}, {hi}]{note}")
         if key in _INTEGRAL.get(name, ()) and isinstance(val, float) and not val.is_integer():
             raise ConfigError(f"config key {where!r}: expected a whole number, got {val!r}")
     return base._replace(**{k: float(v) for k, v in values.items()})
 
 
-def config_from_dict(data: dict[str, Any], base: SimConfig | None = None) -> SimConfig:
-    """Override ``base`` (default config) with the nested dict ``data``; validate everything."""
+def config_from_dict(data: dict[str, Any], base: SimConfig | None = None, *, recorded: bool = False) -> SimConfig:
+    """Override ``base`` (default config) with the nested dict ``data``; validate everything.
+    recorded=True reads a run's recorded configuration: values once allowed are taken
+    (_RECORDED_RANGES) and the checks of what the simulator can run now are left to it
+    (pipeline.simulator.EpisodeRunner refuses what it cannot run)."""
     cfg = base or SimConfig()
     changes: dict[str, Any] = {}
     if not isinstance(data, dict):
@@ -332,7 +352,7 @@ def config_from_dict(data: dict[str, Any], base: SimConfig | None = None) -> Sim
                 base_group = PROBE_PRESETS[probe_b]
             else:
                 base_group = getattr(cfg, key)
-            changes[key] = _check_group(key, _GROUPS[key], val, base_group)
+            changes[key] = _check_group(key, _GROUPS[key], val, base_group, recorded)
         elif key == "workspace":
             changes[key] = workspace_from_dict(val)
         else:
@@ -342,7 +362,7 @@ def config_from_dict(data: dict[str, Any], base: SimConfig | None = None) -> Sim
     if "probe" not in changes and probe_b and probe_b != cfg.probe_behaviour:
         changes["probe"] = PROBE_PRESETS[probe_b]
     out = dataclasses.replace(cfg, **changes)
-    validate_config(out)
+    validate_config(out, runnable=not recorded)
     return out
 
 
@@ -365,8 +385,10 @@ def with_probe(cfg: SimConfig, behaviour: str) -> SimConfig:
     return dataclasses.replace(cfg, probe_behaviour=behaviour, probe=PROBE_PRESETS[behaviour])
 
 
-def validate_config(cfg: SimConfig) -> None:
-    """Cross-field checks that single-key ranges cannot express."""
+def validate_config(cfg: SimConfig, runnable: bool = True) -> None:
+    """Cross-field checks that single-key ranges cannot express; runnable (a new config, not
+    a recorded one read back): also what the simulator can run, the camera latency and the
+    microphone's jitter within the observer's joint ring (pipeline.observer_deliver.check_ring)."""
     r, t = cfg.robot, cfg.throw
     if r.blade_s_min_m >= r.blade_s_max_m:
         raise ConfigError(f"robot.blade_s_min_m ({r.blade_s_min_m}) must be below robot.blade_s_max_m ({r.blade_s_max_m})")
@@ -385,3 +407,7 @@ def validate_config(cfg: SimConfig) -> None:
     if p.elevation_min_deg > p.elevation_max_deg:
         raise ConfigError(f"pokes.elevation_min_deg ({p.elevation_min_deg}) must not exceed "
                           f"pokes.elevation_max_deg ({p.elevation_max_deg})")
+    if runnable:
+        from .observer_deliver import check_ring
+
+        check_ring(cfg.cameras, cfg.microphone, cfg.robot)

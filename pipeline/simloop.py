@@ -9,8 +9,10 @@ Per tick (dt = robot.servo_dt_s), in this order:
 2. ``_poke``: random and scheduled pokes;
 3. ``_control``: the live controller's own control step (pipeline.controller.control_step:
    hold rule, switching rule, mirror law, follow-through, clipping) on the observer's
-   predicted estimate (never the truth), logging what it was given (the control-input
-   stream, so that a recording replays through Controller.step);
+   predicted estimate (never the truth; pipeline.observer_deliver.estimate_now), logging what
+   it was given (the control-input stream, so that a recording replays through
+   Controller.step); the tick's start joints and that reference go into the joint ring
+   (remember_tick: the observer's order of a tick, pipeline.observer_deliver);
 4. ``simtick.ball_over_tick``: servo and ball exactly over the tick (impact roots on the
    moving blade, restitution, resting contact, workspace boxes);
 5. ``simtick.frames_in_tick``: camera frames captured at rate_hz exactly on their own
@@ -35,8 +37,9 @@ from numba import njit
 
 from .borrowed import borrowed
 from .controller import control_step
-from .observer import predict, predict_into, variances
-from .observer_deliver import JOINT_COLS, JOINT_HISTORY, constrain, deliver_measurement, hear_impact, remember_tick
+from .observer import predict, variances
+from .observer_deliver import (JOINT_COLS, JOINT_HISTORY, deliver_measurement, estimate_now, hear_impact,
+                               remember_tick)
 from .outcomes import NONE
 from .physics import servo_into
 from .robot import blade_normal_xyz
@@ -302,14 +305,8 @@ def _control(s, ob, ctl, t: float, phys, robot, obsp, dep, law, perfect: bool, f
         est[3:] = s.v
         valid = True
         est_t = t
-    else:
-        constrain(ob, t, s.q, s.qd, phys, robot, obsp, W)
-        predict_into(ob, t, phys.gravity_mps2, est)
-        valid = ob.valid == 1
-        # the estimate's age is that of its newest measurement (the observer's t_meas,
-        # capture time of the newest frame applied; microphone resets and outliers held
-        # back do not renew it); never after t
-        est_t = min(ob.t_meas, t)
+    else:  # the blade constraint, the prediction to t and the estimate's age (its newest measurement)
+        valid, est_t = estimate_now(ob, t, s.q, s.qd, phys, robot, obsp, W, est)
     t_ns = round(t * 1e9)
     e_ns = round(est_t * 1e9)
     control_step(ctl, t_ns, e_ns, est, valid, dep, phys, robot, law.table, law.limits, law.max_age_ns,

@@ -22,6 +22,7 @@ from . import imaging
 from .controller import ControlLaw, control_law
 from .features import HOLD
 from .observer import OBSERVER_DTYPE
+from .observer_deliver import check_ring
 from .outcomes import NONE, OUTCOMES
 from .params import SimConfig, Thresholds
 from .segments import IMPACT_BOUNCE, Segment, new_logs, take_segment  # noqa: F401 (Segment: the runner's output type)
@@ -117,6 +118,7 @@ class EpisodeRunner:
                  rng: np.random.Generator, episode: int = 0,
                  initial: np.ndarray | None = None, perfect_sensing: bool = False,
                  poke_schedule: np.ndarray | None = None, hot_pixels=None, joint_every: int = JOINT_EVERY):
+        check_ring(cfg.cameras, cfg.microphone, cfg.robot)  # a recorded config read back is not checked for it
         self.cfg, self.calib, self.rng, self.episode = cfg, calib, rng, episode
         law = control if isinstance(control, ControlLaw) else sim_control_law(control, cfg)
         self.law = law

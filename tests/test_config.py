@@ -188,3 +188,30 @@ def test_bad_preset_is_a_config_error_whatever_the_key_order(preset):
     comes before "throw_preset"): a bad preset must be a ConfigError, not a KeyError."""
     with pytest.raises(ConfigError, match="throw_preset"):
         config_from_dict({"throw": {"radius_m": 0.1}, "throw_preset": preset})
+
+
+def test_a_recorded_configuration_with_a_once_valid_value_still_reads():
+    """Review F1.4: aa7a750 narrowed contact_release_frames to 3-8; runs recorded with
+    fixtures/sim_contain.toml between 7f64acc and aa7a750 hold 2, and reading their recorded
+    configuration (ingest.stages.runner.run_config) refused them. A recorded configuration
+    is read with the ranges it was made under; a new one keeps the narrower range, and its
+    error says why and that recordings still read."""
+    from ingest.stages.runner import run_config
+
+    old = '{"observer": {"contact_release_frames": 2.0, "contact_release_sigmas": 2.5}}'
+    cfg = config_from_json(old, recorded=True)
+    assert (cfg.observer.contact_release_frames, cfg.observer.contact_release_sigmas) == (2.0, 2.5)
+    assert config_from_json(config_json(cfg), recorded=True) == cfg
+    got, note = run_config({"run_id": "r0", "config_json": old})
+    assert got == cfg and note == "recorded configuration"
+    with pytest.raises(ConfigError) as exc:
+        config_from_dict({"observer": {"contact_release_sigmas": 2.5, "contact_release_frames": 2}})
+    msg = str(exc.value)
+    assert "observer.contact_release_frames" in msg and "allowed [3, 8]" in msg and "recorded" in msg, msg
+    for bad in (1, 9, 2.5):   # outside what was ever allowed, or not whole: refused on reading too
+        with pytest.raises(ConfigError, match="contact_release_frames"):
+            config_from_dict({"observer": {"contact_release_frames": bad}}, recorded=True)
+    from ingest.stages.runner import StageError
+
+    with pytest.raises(StageError, match="contact_release_frames"):
+        run_config({"run_id": "r1", "config_json": '{"observer": {"contact_release_frames": 1}}'})

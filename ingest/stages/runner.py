@@ -219,7 +219,7 @@ def run_config(row: dict) -> tuple[SimConfig, str]:
     from ingest.stages.simulate import config_from_json
 
     try:
-        return config_from_json(text), "recorded configuration"
+        return config_from_json(text, recorded=True), "recorded configuration"
     except (DppError, ValueError) as exc:
         raise StageError(f"run {row['run_id']}: its recorded configuration is unusable ({exc})") from None
 

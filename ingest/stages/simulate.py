@@ -112,11 +112,12 @@ def config_json(cfg: SimConfig) -> str:
     return json.dumps(cfg.to_dict(), sort_keys=True)
 
 
-def config_from_json(text: str) -> SimConfig:
-    """Inverse of ``config_json``."""
+def config_from_json(text: str, recorded: bool = False) -> SimConfig:
+    """Inverse of ``config_json``; recorded=True for a run's recorded configuration read back
+    (values once allowed are taken: pipeline.params.config_from_dict)."""
     from pipeline.params import config_from_dict
 
-    return config_from_dict(json.loads(text))
+    return config_from_dict(json.loads(text), recorded=recorded)
 
 
 def check_batch_args(episodes: int, seed: int, workers: int, per_file: int) -> None:
