@@ -28,7 +28,10 @@ containing bat, probed from its invocations across the episode and paired with t
 from the same hand-overs, fitted where it meets the target and beats the chain
 (pipeline.containfit: the box searched on half of the probes and certified on the other
 half, which the search never sees; a box that fails its certification is reported and
-never written, ``--out`` then exits 1), in the containment figure's rig:
+never written, ``--out`` then exits 1; so does a containing behaviour with no box at all,
+and a run in which no behaviour got a box: its hand-set domain is not a fit), in the
+containment figure's rig. A behaviour of another kind with no box keeps the file's own
+domain in ``--out``, and the file's note names it:
 
     python benchmarks/bench_domainfit.py --deployment fixtures/deployment_contain.json \
         --config fixtures/sim_contain.toml --behaviour contain --probes 1500 --seed 1 \
@@ -140,7 +143,7 @@ def main(argv=None) -> int:
     else:
         runs = {b.name: _probe_twice(job(b, spec)) for b in first}
         runs.update({b.name: _probe_twice(job(b, handed(b.name, runs))) for b in then})
-    fitted, evidence, met, uncertified = {}, {}, True, []
+    fitted, evidence, met, uncertified, unfitted = {}, {}, True, [], []
     for b in chosen:
         shape = domain_shape(spec, b.name)
         if not shape:
@@ -167,6 +170,7 @@ def main(argv=None) -> int:
             continue
         except DppError as exc:
             print(f"{b.name}: no fit ({drawn}): {exc}")
+            unfitted.append(b.name)
             met = False
             continue
         k, n, (lo, hi) = check_domain(fresh, box)
@@ -210,13 +214,23 @@ def main(argv=None) -> int:
               f"on the held-out probes (pipeline.containfit); an uncertified box is never written", file=sys.stderr)
         print("target NOT met for every behaviour")
         return 1
+    unfit_contain = [b.name for b in chosen if b.name in unfitted and b.contain]
+    if args.out and (unfit_contain or not fitted):
+        why = (f"no box was certified for the containing {', '.join(unfit_contain)} (its hand-set domain is not a fit, "
+               f"and a containing domain is written only certified)" if unfit_contain
+               else "no behaviour got a fitted domain")
+        print(f"--out: not written: {why}", file=sys.stderr)
+        print("target NOT met for every behaviour")
+        return 1
     if args.out:
         how = (f"; {', '.join(args.behaviour)} only" if args.behaviour else "") + \
             (f"; rig {args.config}" if args.config else "") + \
             (f"; probed from the composite's handovers: {', '.join(sorted(names))}" if names else "") + \
             (f"; its throws about ({throws[0]}, {throws[1]}) m, radius {throws[2]} m" if throws else "") + \
-            "".join(f"; {b} probed with {to}'s fitted domain" for b, to in after.items() if specs[b] is not spec)
-        note = (f"domains fitted by benchmarks/bench_domainfit.py from {args.deployment}: {args.probes} probes per "
+            "".join(f"; {b} probed with {to}'s fitted domain" for b, to in after.items() if specs[b] is not spec) + \
+            (f"; NOT fitted (no box; the file's own domain kept): {', '.join(unfitted)}" if unfitted else "")
+        note = (f"domains of {', '.join(fitted)} fitted by benchmarks/bench_domainfit.py from {args.deployment}: "
+                f"{args.probes} probes per "
                 f"behaviour, seed {args.seed}, target {args.target}{how}")
         write_text(args.out, dump_deployment(spec.with_domains(fitted), {"note": note, "evidence": evidence}))
     print("every fitted behaviour meets the target on fresh probes" if met else "target NOT met for every behaviour")

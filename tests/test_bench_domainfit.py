@@ -53,3 +53,23 @@ def test_out_writes_a_certified_box_with_both_figures(monkeypatch, tmp_path, cap
     assert ev["certified"] is True and ev["certify_probes"] == ev["search_probes"] == 1500
     assert ev["lcb"] >= 0.9 and ev["n"] <= 1500 and ev["search_n"] <= 1500
     assert "certified" in capsys.readouterr().out
+
+
+def _no_box(spec, name, cfg, n, seed, handover=None, throws=None):
+    """Synthetic paired probes with which no box can meet the target: the bat 50 %."""
+    rng = np.random.default_rng([seed, 98])
+    f = np.column_stack((rng.uniform(0, 20, n), rng.uniform(0, 1.0, n), rng.uniform(0, 2.0, n)))
+    return BehaviourProbes(name, f, rng.random(n) < 0.5, 0, chain_success=rng.random(n) < 0.10, path_upper=f,
+                           seed=seed)
+
+
+def test_out_refuses_a_containing_behaviour_with_no_box(monkeypatch, tmp_path, capsys):
+    """Session 12: with no box at all the file was written with the hand-set box, empty
+    evidence and a note saying "domains fitted", and the command exited 0."""
+    monkeypatch.setattr(bench_domainfit, "probe_behaviour", _no_box)
+    out = tmp_path / "fitted.json"
+    assert bench_domainfit.main(ARGS + ["--out", str(out)]) == 1
+    got = capsys.readouterr()
+    assert "contain: no fit" in got.out and "target NOT met" in got.out
+    assert "not written" in got.err and "containing contain" in got.err
+    assert not out.exists()
