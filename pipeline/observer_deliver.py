@@ -234,7 +234,13 @@ def check_ring(cameras: Cameras, microphone: Microphone, robot: Robot, ticks: in
     if not cameras.latency_s <= limit:
         raise ConfigError(f"config key 'cameras.latency_s': value {cameras.latency_s!r} out of range, allowed "
                           f"[0, {limit:.6g}] s: {where}, so an older capture would meet the blade at the wrong time")
-    jmax = max((limit - mic_age_s(0.0)) / MIC_JITTER_SDS, 0.0)
+    if not mic_age_s(0.0) <= limit:  # the microphone's fixed latency alone is older than the ring
+        dt_min = mic_age_s(0.0) / (ticks - RING_SPARE_TICKS)
+        raise ConfigError(f"config key 'robot.servo_dt_s': value {dt!r} out of range, allowed [{dt_min:.6g}, ...] s: "
+                          f"{where}, which holds {limit:.6g} s, and every microphone event is delivered "
+                          f"{mic_age_s(0.0):g} s after its impact, so each impact reset would meet the blade at the "
+                          f"wrong time")
+    jmax = (limit - mic_age_s(0.0)) / MIC_JITTER_SDS
     if not microphone.jitter_s <= jmax:
         raise ConfigError(f"config key 'microphone.jitter_s': value {microphone.jitter_s!r} out of range, allowed "
                           f"[0, {jmax:.6g}] s: {where}, which holds an event {MIC_JITTER_SDS:g} jitter sds early "

@@ -229,6 +229,12 @@ def test_a_camera_latency_beyond_the_ring_is_refused_for_a_run():
         config_from_toml("[robot]\nservo_dt_s = 0.0001\n")
     with pytest.raises(ConfigError, match="microphone.jitter_s"):
         config_from_toml("[microphone]\njitter_s = 0.05\n")
+    # review12c 2: at the fastest allowed servo the ring (126 ticks) is shorter than the
+    # microphone's fixed delivery latency, whatever the camera latency and jitter: refused
+    # by the servo period's name (it passed with latency 0 and jitter 0 before)
+    with pytest.raises(ConfigError, match=r"'robot.servo_dt_s': value 1e-05 out of range") as exc:
+        config_from_toml("[robot]\nservo_dt_s = 1e-5\n[cameras]\nlatency_s = 0.0\n[microphone]\njitter_s = 0.0\n")
+    assert "microphone event" in str(exc.value)
     from ingest.stages.simulate import config_from_json
 
     far = config_from_json('{"cameras": {"latency_s": 0.2}}', recorded=True)
