@@ -46,6 +46,7 @@ import math
 import numpy as np
 from numba import njit
 
+from .bat import ON_BLADE_SPEED_MPS
 from .behaviours import behaviour_reference_into, in_domain
 from .ferry import ferry_is_safe
 from .modes import PALM, TOSS
@@ -76,10 +77,17 @@ def passive_window_s(robot) -> float:
 def meets_held_blade(b, q, phys, robot, sc) -> bool:
     """True when the ball estimate b (6,) in flight meets the still blade at the held pose
     q (3,) [rad] (readypose.still_blade_contact, exact for the ballistic flight) within
-    passive_window_s. Uses the scratch rows sc.sw[0:5]."""
+    passive_window_s, closing on it along its normal at ON_BLADE_SPEED_MPS or faster: a ball
+    slower than that at the contact is on the blade (pipeline.bat's test), resting or rolling,
+    not about to bounce, and holding for it would hold for ever (the rule's own HOLD meets
+    its own condition; review12b: a ball 0.5-4 mm over the ready blade at rest was held).
+    Uses the scratch rows sc.sw[0:5]."""
+    F, v = sc.sw[0:3], sc.sw[4]
     t = still_blade_contact(q, b, phys.gravity_mps2, phys.ball_radius_m, robot.blade_s_min_m, robot.blade_s_max_m,
-                            robot.blade_half_width_m, sc.sw[0:3], sc.sw[3], sc.sw[4])
-    return 0.0 <= t <= passive_window_s(robot)
+                            robot.blade_half_width_m, F, sc.sw[3], v)
+    if not 0.0 <= t <= passive_window_s(robot):
+        return False
+    return -(F[2, 0] * v[0] + F[2, 1] * v[1] + F[2, 2] * v[2]) >= ON_BLADE_SPEED_MPS
 
 
 def safety_boxes(boxes: np.ndarray, margin_m: float = SAFETY_MARGIN_M) -> np.ndarray:

@@ -98,6 +98,25 @@ def test_from_a_hold_a_ball_about_to_meet_the_held_blade_is_left_to_bounce_off_i
                                  st[0]) >= 0
 
 
+def test_a_ball_resting_on_the_held_blade_is_not_held_for():
+    """review12b 3: the rule's own HOLD met its own condition for a ball on the blade (an
+    estimate 0.5-4 mm over the held ready blade, at rest: contact in 10-29 ms), so no safe
+    behaviour would ever start; a ball closing slower than bat.ON_BLADE_SPEED_MPS is on the
+    blade, not about to bounce, and the rule is as without the passive bounce."""
+    from pipeline.bat import ON_BLADE_SPEED_MPS
+    from pipeline.robot import blade_frame_into
+
+    F = np.empty((3, 3))
+    blade_frame_into(READY[0], READY[1], READY[2], F)
+    for h in (0.0005, 0.001, 0.003, 0.004):
+        b = np.concatenate((0.5 * F[0] + (R + h) * F[2], np.zeros(3)))
+        t, F2, _p, v = _contact(READY, b)
+        assert 0.0 < t < passive_window_s(ROBOT) and -(F2[2] @ v) < ON_BLADE_SPEED_MPS  # met, slowly
+        held, table = _rule(b, -1)
+        assert held >= 0, h                                   # a behaviour takes it: not held for
+        assert held == _rule(b, held)[0]                      # the same row as when not from a hold
+
+
 def test_throw_238_of_seed_1415_is_brought_to_rest_without_hitting_the_beam():
     # bench_workspace.py's throw 238 (--seed 1415 --centre 0.6 0.42 --radius 0.06): before the passive
     # bounce rule it ended hit_obstacle (the beam's top at 0.345 s) after one blade impact
