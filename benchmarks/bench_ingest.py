@@ -90,18 +90,21 @@ def timed_ingest(files: list[str], executor) -> tuple[float, object]:
     return wall, s
 
 
-def command(files: list[str], workers: int) -> float:
-    """Wall seconds of ``dpp ingest FILES --workers N`` as a fresh process (a new dataset)."""
+def command(files: list[str], workers: int, tree: pathlib.Path | None = None) -> float:
+    """Wall seconds of ``dpp ingest FILES --workers N`` as a fresh process (a new dataset);
+    ``tree``: run that source tree's dpp (PYTHONPATH and cwd set to it; bench_ingest_cold.py)
+    instead of this one's."""
     out = tempfile.mkdtemp(prefix="bench_ingest_ds_")
+    env = None if tree is None else dict(os.environ, PYTHONPATH=str(tree))
     try:
         t = time.perf_counter()
         r = subprocess.run([sys.executable, "-m", "dpp.cli", "ingest", *files, "--out", out, "--workers",
-                            str(workers), "--quiet"], cwd=ROOT, capture_output=True, text=True)
+                            str(workers), "--quiet"], cwd=tree or ROOT, env=env, capture_output=True, text=True)
         wall = time.perf_counter() - t
     finally:
         shutil.rmtree(out, ignore_errors=True)
     if r.returncode:
-        raise SystemExit(f"dpp ingest failed: {r.stderr}")
+        raise SystemExit(f"dpp ingest ({tree or ROOT}) failed: {r.stderr[-2000:]}")
     return wall
 
 

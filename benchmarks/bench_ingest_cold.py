@@ -36,10 +36,12 @@ import shutil
 import statistics
 import subprocess
 import sys
-import tempfile
 import time
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "benchmarks"))
+import bench_ingest  # noqa: E402  (its whole-command timer)
+
 CACHE = ROOT / ".cache" / "bench_ingest_cold"
 
 
@@ -88,17 +90,9 @@ def base_tree(commit: str) -> pathlib.Path:
 
 
 def command(tree: pathlib.Path, files: list[str], workers: int) -> float:
-    """Wall seconds of ``dpp ingest FILES --workers N`` from ``tree`` as a fresh process."""
-    out = tempfile.mkdtemp(prefix="bench_ingest_cold_ds_")
-    try:
-        t = time.perf_counter()
-        r = _run(["-m", "dpp.cli", "ingest", *files, "--out", out, "--workers", str(workers), "--quiet"], tree)
-        wall = time.perf_counter() - t
-    finally:
-        shutil.rmtree(out, ignore_errors=True)
-    if r.returncode:
-        raise SystemExit(f"dpp ingest ({tree}) failed: {r.stderr[-2000:]}")
-    return wall
+    """Wall seconds of ``dpp ingest FILES --workers N`` from ``tree`` as a fresh process
+    (bench_ingest.command, the same timer)."""
+    return bench_ingest.command(files, workers, tree)
 
 
 def main() -> None:
