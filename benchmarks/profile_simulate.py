@@ -18,6 +18,9 @@ from __future__ import annotations
 import argparse
 import collections
 import dataclasses
+import json
+import os
+import subprocess
 import statistics
 import sys
 import tempfile
@@ -26,13 +29,17 @@ from pathlib import Path
 from typing import Any, Callable
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+# --base runs this script in children with DPP_PROFILE_ROOT set to the checkout they measure
+TREE = Path(os.environ.get("DPP_PROFILE_ROOT", ROOT)).resolve()
+sys.path.insert(0, str(TREE))
 
 import mcap.writer  # noqa: E402
+import zstandard  # noqa: E402
 
 import ingest.stages.simulate as simulate  # noqa: E402
 import pipeline.simulator as simulator  # noqa: E402
-from ingest.recording import mcapout, rowpack, wire  # noqa: E402
+from ingest.recording import mcapout, recorder, rowpack, wire  # noqa: E402
+from ingest.stages import segmentwrite  # noqa: E402
 from ingest.thresholds import ThresholdsFile  # noqa: E402
 from pipeline.params import SimConfig  # noqa: E402
 
@@ -45,6 +52,15 @@ PARTS: tuple[tuple[str, Any, str], ...] = (
     ("  other batch encoding (wire.encode_batch)", wire, "encode_batch"),
     ("  messages into the chunk (McapOut.write)", mcapout.McapOut, "write"),
     ("  chunk close (zstd, CRCs, indexes)", mcap.writer.Writer, "_Writer__finalize_chunk"),
+    ("    of it: zstd", zstandard, "compress"),
+    ("  batch streams (Recorder.add_rows, all)", recorder.Recorder, "add_rows"),
+    ("  events (write_segment's _write_events, all)", segmentwrite, "_write_events"),
+    ("    paddle poses (blade_quaternions)", segmentwrite, "blade_quaternions"),
+    ("    paddle poses (Recorder.add_paddle_poses)", recorder.Recorder, "add_paddle_poses"),
+    ("    impacts (Recorder.add_impacts)", recorder.Recorder, "add_impacts"),
+    ("episode setup (EpisodeRunner.__init__)", simulator.EpisodeRunner, "__init__"),
+    ("episode start and end (Recorder.episode_*)", recorder.Recorder, "episode_start"),
+    ("", recorder.Recorder, "episode_end"),
 )
 
 
@@ -76,8 +92,10 @@ def instrument(spent: collections.Counter) -> list[str]:
         fn = getattr(owner, name, None)
         if fn is None:
             continue
+        label = label or found[-1]  # "": timed with the part before
         setattr(owner, name, _timed(fn, label, spent))
-        found.append(label)
+        if label not in found:
+            found.append(label)
     return found
 
 
@@ -85,7 +103,7 @@ def profile(episodes: int, repeats: int) -> tuple[float, float, dict[str, float]
     spent: collections.Counter = collections.Counter()
     labels = instrument(spent)
     cfg = dataclasses.replace(SimConfig(), frames=False)
-    th = ThresholdsFile.from_text((ROOT / "fixtures" / "thresholds_hand_tuned.json").read_text())
+    th = ThresholdsFile.from_text((TREE / "fixtures" / "thresholds_hand_tuned.json").read_text())
     totals, parts, simulated = [], [], 0.0
     for k in range(repeats + 1):
         spent.clear()
@@ -103,23 +121,98 @@ def profile(episodes: int, repeats: int) -> tuple[float, float, dict[str, float]
     return simulated, statistics.median(totals), med, labels
 
 
+def cprofile(episodes: int, top: int) -> int:
+    """One serial no-frames run_job under cProfile (the Python side of the run: compiled
+    code shows as the call that enters it)."""
+    import cProfile
+    import pstats
+
+    simulate.WriteThread = _Serial
+    cfg = dataclasses.replace(SimConfig(), frames=False)
+    th = ThresholdsFile.from_text((TREE / "fixtures" / "thresholds_hand_tuned.json").read_text())
+    prof = cProfile.Profile()
+    for k in range(2):
+        with tempfile.TemporaryDirectory() as d:
+            job = simulate.SimJob(str(Path(d) / "p.mcap"), 100, 0, episodes, simulate.config_json(cfg), th)
+            if k:
+                prof.enable()
+            simulate.run_job(job)
+            prof.disable()
+    st = pstats.Stats(prof)
+    st.sort_stats("tottime").print_stats(top)
+    st.sort_stats("cumulative").print_stats(top)
+    return 0
+
+
+def against_base(base: Path, rounds: int, episodes: int, repeats: int) -> int:
+    """This checkout against the checkout ``base``: children of this script measuring one
+    tree each (DPP_PROFILE_ROOT), taking turns (the order swapped every round), each printing
+    its medians; then per part the median over the rounds in each tree and the ratio
+    here / base (below 1: less CPU here). A part the base lacks is left blank."""
+    runs: dict[str, list[dict]] = {"base": [], "here": []}
+    for r in range(rounds):
+        order = (("base", base), ("here", ROOT)) if r % 2 == 0 else (("here", ROOT), ("base", base))
+        for key, tree in order:
+            env = dict(os.environ, DPP_PROFILE_ROOT=str(tree))
+            out = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--episodes", str(episodes),
+                                  "--repeats", str(repeats), "--json"], env=env, capture_output=True, text=True,
+                                 check=True)
+            runs[key].append(json.loads(out.stdout.strip().splitlines()[-1]))
+        h = runs["here"][-1]["parts"]["whole run_job"]
+        b = runs["base"][-1]["parts"]["whole run_job"]
+        print(f"round {r + 1}: whole run_job base {b:.3f}, here {h:.3f} ms CPU per simulated s", flush=True)
+    labels = list(runs["here"][0]["parts"])
+    print(f"\nno-frames run_job, serial, {episodes} episodes, CPU ms per simulated s: medians of {rounds} rounds "
+          f"(each the median of {repeats} runs)\n  base {base}\n  here {ROOT}")
+    print(f"  {'':50s} {'base':>7s} {'here':>7s} {'ratio':>6s}")
+    for label in labels:
+        h = statistics.median(r["parts"][label] for r in runs["here"])
+        have = [r["parts"][label] for r in runs["base"] if label in r["parts"]]
+        if len(have) == len(runs["base"]):
+            b = statistics.median(have)
+            print(f"  {label:50s} {b:7.3f} {h:7.3f} {h / b if b else float('nan'):6.2f}")
+        else:
+            print(f"  {label:50s} {'':7s} {h:7.3f}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--episodes", type=int, default=10, help="episodes in the recording (default 10)")
     ap.add_argument("--repeats", type=int, default=3, help="counted runs after one warm-up (default 3)")
+    ap.add_argument("--cprofile", type=int, metavar="N", default=0,
+                    help="instead: one serial run_job under cProfile (after a warm-up), its N top functions "
+                         "by own time and by cumulative time")
+    ap.add_argument("--base", type=Path, metavar="DIR",
+                    help="compare with the checkout DIR (e.g. git worktree add --detach DIR main), "
+                         "children taking turns; run it under the CPU lock")
+    ap.add_argument("--rounds", type=int, default=5, help="with --base: children per tree (default 5)")
+    ap.add_argument("--json", action="store_true", help="print the medians as one JSON line")
     args = ap.parse_args(argv)
+    if args.base is not None:
+        return against_base(args.base.resolve(), args.rounds, args.episodes, args.repeats)
+    if args.cprofile:
+        return cprofile(args.episodes, args.cprofile)
     if args.episodes < 1 or args.repeats < 1:
         ap.error(f"--episodes and --repeats must be >= 1 (got {args.episodes}, {args.repeats})")
     simulated, total, med, labels = profile(args.episodes, args.repeats)
+    if args.json:
+        loop = sum(v for k, v in med.items() if k.startswith("loop"))
+        recording = med.get("recording, all (write_segment)", 0.0)
+        outside = sum(v for k, v in med.items() if k.startswith("episode"))
+        parts = {**med, "other (the rest of run_job)": total - loop - recording - outside, "whole run_job": total}
+        print(json.dumps({"simulated_s": simulated, "parts": parts}))
+        return 0
     print(f"no-frames run_job, serial, {args.episodes} episodes ({simulated:.0f} s simulated), "
           f"median of {args.repeats}: CPU ms per simulated s")
     loop = sum(v for k, v in med.items() if k.startswith("loop"))
     recording = med.get("recording, all (write_segment)", 0.0)
+    outside = sum(v for k, v in med.items() if k.startswith("episode"))
     for label in labels:
-        print(f"  {label:46s} {med[label]:7.3f}")
-    print(f"  {'other (the rest of run_job)':46s} {total - loop - recording:7.3f}")
-    print(f"  {'whole run_job':46s} {total:7.3f}   ({1e3 / total:.0f} simulated s per CPU s)")
+        print(f"  {label:50s} {med[label]:7.3f}")
+    print(f"  {'other (the rest of run_job)':50s} {total - loop - recording - outside:7.3f}")
+    print(f"  {'whole run_job':50s} {total:7.3f}   ({1e3 / total:.0f} simulated s per CPU s)")
     return 0
 
 
