@@ -14,7 +14,9 @@ from typing import Any
 import numpy as np
 
 from ingest.recording import channels as ch
+from ingest.recording import wire
 from ingest.recording.checks import episode, t_scalar, vec
+from ingest.recording.wirespec import message_spec
 from pipeline.errors import RecordingError
 
 
@@ -35,6 +37,43 @@ def impact(topic: str, episode_: int, t_ns: int, amplitude: float, pos_m, vn_rel
     elif pos_m is not None or vn_rel_mps is not None or kind != 0:
         raise RecordingError(f"{topic}: microphone impacts carry only time and amplitude; got pos_m/vn_rel_mps/kind")
     return scalars
+
+
+def impact_messages(topic: str, episode_: int, t: np.ndarray, amplitude: np.ndarray, pos_m, vn_rel_mps,
+                    kind) -> list[tuple[int, bytes]]:
+    """(t_ns, wire bytes) of n impacts (``Recorder.add_impacts``: t (n,) int64 ns, checked,
+    amplitude (n,) float64; pos_m (n, 3), vn_rel_mps (n,), kind (n,) or None), the message
+    of each the bytes ``wire.encode_batch`` gives for the fields ``impact`` makes of it: the
+    same checks, made on the arrays, and each field encoded by the same function."""
+    if topic not in ch.IMPACT_TOPICS:
+        raise RecordingError(f"impact: expected topic in {ch.IMPACT_TOPICS}, got {topic!r}")
+    n = t.size
+    spec = message_spec(ch.IMPACT)
+    f = {fd.name: fd for fd in spec.fields}
+    enc = wire._scalar_bytes
+    head = enc(spec, f["episode"], episode(episode_, topic))
+    f_t, f_amp = f["t_ns"], f["amplitude"]
+    times, amps = t.tolist(), [float(a) for a in amplitude.tolist()]
+    if topic == ch.TRUTH_IMPACTS:
+        if pos_m is None or vn_rel_mps is None:
+            raise RecordingError(f"{topic}: expected pos_m and vn_rel_mps for a truth impact, "
+                                 f"got pos_m={pos_m!r} vn_rel_mps={vn_rel_mps!r}")
+        p = np.asarray(pos_m, dtype=float)
+        if p.shape[:1] != (n,) or p[0].size != 3:
+            raise RecordingError(f"{topic}: expected pos_m of 3 numbers, got shape {np.shape(p[0])}")
+        p = p.reshape(n, 3).tolist()
+        vn = [float(x) for x in np.asarray(vn_rel_mps)[:n].tolist()]
+        kinds = [0] * n if kind is None else [int(k) for k in np.asarray(kind)[:n].tolist()]
+        for k in kinds:
+            if k not in (0, 1, 2):
+                raise RecordingError(f"{topic}: expected kind 0/1/2 {ch.IMPACT_KIND_NAMES}, got {k!r}")
+        fx, fy, fz, fv, fk = f["x_m"], f["y_m"], f["z_m"], f["vn_rel_mps"], f["kind"]
+        return [(ti, b"".join((head, enc(spec, f_t, ti), enc(spec, f_amp, a), enc(spec, fx, x), enc(spec, fy, y),
+                               enc(spec, fz, z), enc(spec, fv, v), enc(spec, fk, k))))
+                for ti, a, (x, y, z), v, k in zip(times, amps, p, vn, kinds)]
+    if pos_m is not None or vn_rel_mps is not None or (kind is not None and any(np.asarray(kind)[:n] != 0)):
+        raise RecordingError(f"{topic}: microphone impacts carry only time and amplitude; got pos_m/vn_rel_mps/kind")
+    return [(ti, b"".join((head, enc(spec, f_t, ti), enc(spec, f_amp, a)))) for ti, a in zip(times, amps)]
 
 
 def poke(episode_: int, t_ns: int, dv_mps) -> dict[str, Any]:

@@ -65,29 +65,38 @@ class _ChunkFastPath:
     """``Writer.add_message`` of a chunked mcap 1.x writer, on its own chunk builder and
     statistics (see the module docstring); ``of(writer)`` is None for another layout."""
 
-    def __init__(self, writer: McapWriter, stats: Statistics, chunks: ChunkBuilder) -> None:
+    def __init__(self, writer: McapWriter, stats: Statistics, chunks: ChunkBuilder, chunk_size: int) -> None:
         self._writer, self._stats, self._chunks = writer, stats, chunks
         self._maybe_finalize = writer._Writer__maybe_finalize_chunk  # type: ignore[attr-defined]
+        # mcap closes the chunk once its builder holds more than chunk_size bytes (the
+        # builder's count is its buffer's position); below that its check is not called
+        self._chunk_size = chunk_size
 
     @classmethod
     def of(cls, writer: McapWriter) -> "_ChunkFastPath | None":
         stats = getattr(writer, "_Writer__statistics", None)
         chunks = getattr(writer, "_Writer__chunk_builder", None)
+        chunk_size = getattr(writer, "_Writer__chunk_size", None)
         if (type(writer) is not McapWriter or type(stats) is not Statistics or type(chunks) is not ChunkBuilder
                 or not callable(getattr(writer, "_Writer__maybe_finalize_chunk", None))
+                or type(chunk_size) is not int
                 or not isinstance(getattr(chunks.record_writer, "_buffer", None), io.BytesIO)):
             return None
-        return cls(writer, stats, chunks)
+        return cls(writer, stats, chunks, chunk_size)
 
     def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int) -> None:
         st = self._stats
-        st.message_start_time = log_time if st.message_count == 0 else min(log_time, st.message_start_time)
-        st.message_end_time = max(log_time, st.message_end_time)
+        if st.message_count == 0 or log_time < st.message_start_time:
+            st.message_start_time = log_time
+        if log_time > st.message_end_time:
+            st.message_end_time = log_time
         st.channel_message_counts[channel_id] += 1
         st.message_count += 1
         cb = self._chunks
-        cb.message_start_time = log_time if cb.num_messages == 0 else min(cb.message_start_time, log_time)
-        cb.message_end_time = max(cb.message_end_time, log_time)
+        if cb.num_messages == 0 or log_time < cb.message_start_time:
+            cb.message_start_time = log_time
+        if log_time > cb.message_end_time:
+            cb.message_end_time = log_time
         index = cb.message_indices.get(channel_id)
         if not index:
             index = cb.message_indices[channel_id] = _MessageIndex(channel_id=channel_id, records=[])
@@ -97,7 +106,8 @@ class _ChunkFastPath:
         buf.write(_MESSAGE_HEAD.pack(Opcode.MESSAGE, _MESSAGE_FIELDS + len(data), channel_id, sequence, log_time,
                                      publish_time))
         buf.write(data)
-        self._maybe_finalize()
+        if buf.tell() > self._chunk_size:
+            self._maybe_finalize()
 
 
 class McapOut:
@@ -166,8 +176,9 @@ class McapOut:
             cid = self.channel(topic, schema_name)
         seq = self._sequence.get(topic, 0)
         self._sequence[topic] = seq + 1
-        if self._fast is not None:
-            self._fast.add_message(cid, t_ns, data, t_ns, seq & 0xFFFFFFFF)
+        fast = self._fast
+        if fast is not None:
+            fast.add_message(cid, t_ns, data, t_ns, seq & 0xFFFFFFFF)
         else:
             self._writer.add_message(channel_id=cid, log_time=t_ns, data=data, publish_time=t_ns,
                                      sequence=seq & 0xFFFFFFFF)

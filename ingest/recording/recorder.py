@@ -121,7 +121,7 @@ class Recorder:
         self._out = McapOut(stream, compression, chunk_size, zstd_level)
         self._samples = self._out.rows  # rows written per topic (the "dpp.counts" record)
         self._batches = Batches(self.path, int(round(batch_s * 1e9)), int(round(flush_s * 1e9)),
-                                self._write, self._out.flush, self._write_pending_calibration)
+                                self._out.write, self._out.flush, self._write_pending_calibration)
         self._last_mode: dict[int, int] = {}
         self._last_behaviour: dict[int, int] = {}
         self._behaviour_names = tuple(json.loads(metadata.behaviour_names)) if metadata.behaviour_names else ()
@@ -360,14 +360,16 @@ class Recorder:
         self._event(topic, scalars["t_ns"], ch.IMPACT, wire.encode_batch(ch.IMPACT, scalars, {}))
 
     def add_impacts(self, topic: str, episode: int, t_ns, amplitude, *, pos_m=None, vn_rel_mps=None, kind=None) -> None:
-        """n impacts at once (arrays of the arguments of ``impact``; pos_m (n,3))."""
+        """n impacts at once (arrays of the arguments of ``impact``; pos_m (n,3)): each is
+        written as ``impact`` writes it (the same checks, made once for the arrays, and the
+        same bytes, ``events.impact_messages``)."""
         t = t_array(t_ns, topic)
-        amp = col(amplitude, t.size, None, np.float64, topic, "amplitude")
-        for i in range(t.size):
-            self.impact(topic, episode, int(t[i]), float(amp[i]),
-                        pos_m=None if pos_m is None else np.asarray(pos_m)[i],
-                        vn_rel_mps=None if vn_rel_mps is None else float(np.asarray(vn_rel_mps)[i]),
-                        kind=0 if kind is None else int(np.asarray(kind)[i]))
+        n = t.size
+        amp = col(amplitude, n, None, np.float64, topic, "amplitude")
+        if n == 0:
+            return
+        for ti, data in events.impact_messages(topic, episode, t, amp, pos_m, vn_rel_mps, kind):
+            self._event(topic, ti, ch.IMPACT, data)
 
     def poke(self, episode: int, t_ns: int, dv_mps) -> None:
         """One disturbance on /truth/pokes: velocity change ``dv_mps`` (3,) in m/s."""
@@ -431,9 +433,10 @@ class Recorder:
             i = int(np.flatnonzero(bad)[0])
             raise RecordingError(f"{topic}: expected unit quaternions (x, y, z, w), got norm {norms[i]!r} at index {i}")
         self._check_open(topic)
+        advance, write = self._batches.advance, self._out.write
         for ti, (x, y, z, w) in zip(t.tolist(), q.tolist()):
-            self._batches.advance(ti)
-            self._write(topic, ch.FRAME_TRANSFORM, ti, frame_transform_bytes(ti, x, y, z, w), 1)
+            advance(ti)
+            write(topic, ch.FRAME_TRANSFORM, ti, frame_transform_bytes(ti, x, y, z, w), 1)
 
     # -- internals ----------------------------------------------------------------------
 
@@ -447,7 +450,7 @@ class Recorder:
     def _event(self, topic: str, t_ns: int, schema_name: str, data: bytes) -> None:
         self._check_open(topic)
         self._batches.advance(t_ns)
-        self._write(topic, schema_name, t_ns, data, 1)
+        self._out.write(topic, schema_name, t_ns, data, 1)
 
     def _add(self, s: samples.Samples) -> None:
         self._check_open(s.topic)
