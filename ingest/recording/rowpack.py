@@ -31,6 +31,7 @@ kernel and raised as RecordingError naming the topic and the column.
 
 from __future__ import annotations
 
+import struct
 from typing import Any
 
 import numpy as np
@@ -173,6 +174,7 @@ class RowLayout:
         # the field of the mode / behaviour index (its last value: Recorder's switch tracking)
         mode = spec.get("mode")
         self.mode_field = mode[1] if mode is not None and mode[0] == "enum" else None
+        self._ends: dict[tuple, tuple[bytes, bytes]] = {}  # exact scalars -> (head, tail) bytes
 
     def _row(self, f, src: tuple) -> list[int]:
         tag = f.packed_tag
@@ -269,9 +271,15 @@ class Rows:
         lay = self.layout
         rows = self.rows if self.rows.flags.c_contiguous else np.ascontiguousarray(self.rows)
         n = rows.shape[0]
-        spec = lay.msg
-        head = b"".join([_scalar(spec, f, scalars) for f in lay.before])
-        tail = b"".join([_scalar(spec, f, scalars) for f in lay.after])
+        key = _exact(scalars)
+        ends = lay._ends.get(key) if key is not None else None
+        if ends is None:
+            spec = lay.msg
+            ends = (b"".join([_scalar(spec, f, scalars) for f in lay.before]),
+                    b"".join([_scalar(spec, f, scalars) for f in lay.after]))
+            if key is not None and len(lay._ends) < 4096:
+                lay._ends[key] = ends
+        head, tail = ends
         h = len(head)
         out = np.empty(h + lay._bound * n + 11 * len(lay.names) + len(tail), dtype=np.uint8)
         t = self.t_ns if self.t_ns.dtype == np.int64 and self.t_ns.flags.c_contiguous \
@@ -318,6 +326,25 @@ class Rows:
             elif kind == "enum":
                 out[f.name] = r[src[1]].astype(np.int64)
         return out
+
+
+def _exact(scalars: dict[str, Any]) -> tuple | None:
+    """A key equal for two scalar dicts only when their values encode the same: ints and
+    strings by value, floats by their bits (0.0 == -0.0 and NaN != NaN as numbers, but
+    not as bytes); None (not memoised) for any other type."""
+    key = []
+    for name, value in scalars.items():
+        kind = type(value)
+        if kind is float:
+            key.append((name, _F8(value)))
+        elif kind is int or kind is str:
+            key.append((name, kind, value))
+        else:
+            return None
+    return tuple(key)
+
+
+_F8 = struct.Struct("<d").pack
 
 
 def _scalar(spec, f, scalars: dict[str, Any]) -> bytes:
