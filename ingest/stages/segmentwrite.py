@@ -49,7 +49,14 @@ CONTROL_ROWS = RowLayout(ch.CONTROL_INPUT, "dpp.ControlInputBatch", sg.CONTROL_D
 
 
 def _ns(t0_ns: int, t_s: np.ndarray) -> np.ndarray:
-    return t0_ns + np.round(np.asarray(t_s) * 1e9).astype(np.int64)
+    """t0_ns + round(t_s * 1e9) as int64 (numpy's round to even), with one temporary."""
+    x = np.asarray(t_s) * 1e9
+    if type(x) is not np.ndarray:  # a scalar time (a poke's)
+        return t0_ns + np.round(x).astype(np.int64)
+    np.rint(x, out=x)  # what np.round does for 0 decimals
+    out = x.astype(np.int64)
+    out += t0_ns
+    return out
 
 
 def write_segment(rec: Recorder, ep: int, t0_ns: int, seg: Segment, th: Thresholds, version: str,
