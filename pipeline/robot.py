@@ -101,9 +101,16 @@ def blade_quaternion(phi: float, theta: float, psi: float):
 
 
 def blade_quaternions(q: np.ndarray) -> np.ndarray:
-    """Quaternions (n, 4) xyzw for joint angles q (n, 3) [rad]."""
-    out = np.empty((len(q), 4))
-    for i in range(len(q)):
+    """Quaternions (n, 4) xyzw for joint angles q (n, 3) [rad]: blade_quaternion of each
+    row, in one compiled call (the recorder's paddle poses: one call per segment, not one
+    per pose)."""
+    return _blade_quaternions(np.asarray(q, dtype=np.float64))
+
+
+@njit(cache=True)
+def _blade_quaternions(q):
+    out = np.empty((q.shape[0], 4))
+    for i in range(q.shape[0]):
         out[i] = blade_quaternion(q[i, 0], q[i, 1], q[i, 2])
     return out
 
