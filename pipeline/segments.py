@@ -129,6 +129,7 @@ class Logs(NamedTuple):
 
     buffers: np.ndarray
     frames: np.ndarray
+    streams: tuple = ()  # the buffers' stream fields as views (LOG_STREAMS order), made once
 
 
 def new_logs(frame_shape: tuple[int, int] | None) -> Logs:
@@ -137,33 +138,33 @@ def new_logs(frame_shape: tuple[int, int] | None) -> Logs:
     bufs["caps"][0] = [cap for _dt, cap in _STREAMS]
     frames = (np.zeros((CAP_SAMPLES, 2) + tuple(frame_shape), dtype=np.uint8) if frame_shape is not None
               else np.zeros((1, 2, 1, 1), dtype=np.uint8))
-    return Logs(bufs, frames)
+    return Logs(bufs, frames, tuple(bufs[name][0] for name in LOG_STREAMS))
+
+
+def _copy_rows(src: np.ndarray) -> np.ndarray:
+    # a copy of the bytes (one memcpy): numpy's copy of a structured array goes field by
+    # field, which for the 1 kHz control stream cost 18 us a segment
+    out = np.empty(src.shape[0], src.dtype)
+    out.view(np.uint8)[:] = src.view(np.uint8)
+    return out
 
 
 def take_segment(logs: Logs, frames_on: bool) -> Segment:
     """The rows filled since the counts were reset, copied out (the images: a view)."""
     b = logs.buffers
-    n = b["counts"][0]
-
-    def rows(name: str, ch: int) -> np.ndarray:
-        # a copy of the bytes (one memcpy): numpy's copy of a structured array goes field by
-        # field, which for the 1 kHz control stream cost 18 us a segment
-        src = b[name][0, : n[ch]]
-        out = np.empty(src.shape[0], src.dtype)
-        out.view(np.uint8)[:] = src.view(np.uint8)
-        return out
-
-    nf = int(n[C_FRAME])
-    flags = b["frame_meta"]["dropped"][0, :nf]
+    n = b["counts"][0].tolist()
+    views = logs.streams or tuple(b[name][0] for name in LOG_STREAMS)
+    out = [_copy_rows(v[:k]) if c != C_FRAME else None for c, (v, k) in enumerate(zip(views, n))]
+    nf = n[C_FRAME]
+    meta = views[C_FRAME][:nf]
+    flags = meta["dropped"]
     return Segment(
-        truth=rows("truth", C_TRUTH), observer=rows("observer", C_OBS), modes=rows("modes", C_MODE),
-        blobs=(rows("blob0", C_BLOB0), rows("blob1", C_BLOB1)),
-        joints=rows("joints", C_JOINT), truth_impacts=rows("impacts", C_TIMP),
-        mic=rows("mic", C_MIC), pokes=rows("pokes", C_POKE),
-        paddle=rows("paddle", C_PADDLE), frame_times=b["frame_meta"]["t_s"][0, :nf].copy(),
+        truth=out[C_TRUTH], observer=out[C_OBS], modes=out[C_MODE], blobs=(out[C_BLOB0], out[C_BLOB1]),
+        joints=out[C_JOINT], truth_impacts=out[C_TIMP], mic=out[C_MIC], pokes=out[C_POKE],
+        paddle=out[C_PADDLE], frame_times=meta["t_s"].copy(),
         frame_dropped=np.stack([(flags & 1) > 0, (flags & 2) > 0], axis=1),
         frames=logs.frames[:nf] if frames_on else None,
-        control=rows("control", C_CTRL))
+        control=out[C_CTRL])
 
 
 @njit(cache=True, inline="always")
