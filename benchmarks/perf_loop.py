@@ -50,15 +50,21 @@ def capture_object_code() -> None:
     """Keeps each cached object file numba loads from now on (before any kernel is loaded)."""
     from numba.core import codegen
 
-    hook = codegen.CPUCodeLibrary._object_getbuffer_hook.__func__
+    loaded = codegen.CPUCodeLibrary._object_getbuffer_hook.__func__  # from the cache
+    compiled = codegen.CPUCodeLibrary._object_compiled_hook.__func__  # compiled now
 
-    def keeping(cls, ll_module):
-        buf = hook(cls, ll_module)
+    def keeping_loaded(cls, ll_module):
+        buf = loaded(cls, ll_module)
         if buf is not None:
             _OBJECTS.append(bytes(buf))
         return buf
 
-    codegen.CPUCodeLibrary._object_getbuffer_hook = classmethod(keeping)
+    def keeping_compiled(cls, ll_module, buf):
+        _OBJECTS.append(bytes(buf))
+        return compiled(cls, ll_module, buf)
+
+    codegen.CPUCodeLibrary._object_getbuffer_hook = classmethod(keeping_loaded)
+    codegen.CPUCodeLibrary._object_compiled_hook = classmethod(keeping_compiled)
 
 
 def _nm(path: str) -> list[tuple[str, int, int]]:
@@ -96,6 +102,7 @@ def write_perf_map(dump: Path | None = None) -> int:
             size, name = entries[addr]
             f.write(f"{addr:x} {size:x} {name}\n")
     if dump is not None:
+        dump.mkdir(parents=True, exist_ok=True)
         (dump / "index.json").write_text(json.dumps(index))
     return len(entries)
 
