@@ -121,10 +121,12 @@ def run(args) -> int:
             c.write("enable\n")
             c.flush()
             a.readline()
-    t0 = time.process_time()
+    t0, w0 = time.process_time(), time.perf_counter()
     speed = loop_speed(cfg, args.episodes, 1000)
-    print(f"{n} compiled functions mapped; loop alone {speed:.0f} simulated s per wall s "
-          f"({time.process_time() - t0:.2f} s CPU for {args.episodes} episodes)")
+    cpu, simulated = time.process_time() - t0, speed * (time.perf_counter() - w0)
+    print(f"{n} compiled functions mapped; loop alone {speed:.0f} simulated s per wall s; "
+          f"{cpu:.2f} s CPU for {args.episodes} episodes, ~{simulated:.0f} s simulated: "
+          f"~{1e3 * cpu / simulated:.2f} us CPU per 1 ms servo tick")
     return 0
 
 
