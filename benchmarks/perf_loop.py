@@ -148,7 +148,7 @@ def _short(fn: str) -> str:
 
 def lines(args) -> int:
     index = json.loads((args.dump / "index.json").read_text())
-    spans = sorted((e["address"], e["address"] + e["size"], e) for e in index)
+    spans = sorted(((e["address"], e["address"] + e["size"], e) for e in index), key=lambda s: s[:2])
     out = subprocess.run(["perf", "script", "-i", str(args.data), "-F", "ip"], capture_output=True, text=True,
                          check=True).stdout
     ips = collections.Counter(int(x, 16) for x in out.split())
