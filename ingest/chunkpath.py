@@ -33,6 +33,7 @@ from ingest.batchaccept import accept_batches, accept_events
 from ingest import batches
 from ingest.indexing import episode_of, open_episode
 from ingest.recording.chunkdecode import ChunkDecoder
+from ingest.recording.chunksplit import split_chunk
 from ingest.recording.decoding import BATCH_COLUMNS, K_EPISODE, K_FRAME, K_JOINT, K_PADDLE, Undecodable
 
 if TYPE_CHECKING:
@@ -103,38 +104,35 @@ class ChunkPath:
         if cid.size == 0:
             return False
         self._lookup()
-        kind = self.kind_of[cid]
-        if kind.min() < 0:
+        ok, b_offs, b_sizes, b_grp, b_cid, b_times, b_event, n_events, frames, paddles, single, single_frames, \
+            single_paddles = split_chunk(cid, times, offs, sizes, self.kind_of, self.group_of, K_EPISODE, K_JOINT,
+                                         K_FRAME, K_PADDLE)
+        if not ok:
             return False
         # phase 1: decode everything (nothing of the extraction changes)
-        batch = np.flatnonzero(kind < K_EPISODE)
         part = None
-        if batch.size:
-            part = self.decoder.decode(idx.u8, offs[batch], sizes[batch], self.group_of[cid[batch]])
+        if b_offs.size:
+            part = self.decoder.decode(idx.u8, b_offs, b_sizes, b_grp)
             if part is None:
                 return False
-            events = kind[batch] > K_JOINT  # impacts, pokes: slot 0 is their t_ns scalar
-            if events.any() and (part.scal[events, 0] >= np.uint64(1 << 63)).any():
+            # impacts, pokes: slot 0 is their t_ns scalar
+            if n_events and (part.scal[b_event, 0] >= np.uint64(1 << 63)).any():
                 return False  # beyond int64 ns: the Python path says what it says
-            rows = int(part.plen[:, 0].sum()) // 8 + int(np.count_nonzero(events))  # slot 0: times, 8 bytes a row
-        frames = np.flatnonzero(kind == K_FRAME)
-        paddles = np.flatnonzero(kind == K_PADDLE)
-        single = np.flatnonzero((kind >= K_EPISODE) & (kind != K_FRAME) & (kind != K_PADDLE))
+            rows = int(part.plen[:, 0].sum()) // 8 + n_events  # slot 0: times, 8 bytes a row
         data = unit.data
         where = f"chunk at byte {unit.offset}"
         items = []
         episode = ex.tally.current_episode  # provisional: markers are applied in phase 2
         marks = [(0, 0, episode)]
         try:
-            for i in single.tolist():
+            for j, i in enumerate(single.tolist()):
                 o = int(offs[i])
                 item = ex._decode(int(cid[i]), int(times[i]), data[o:o + int(sizes[i])], where)
                 if item.kind == K_EPISODE:
                     episode = open_episode(episode, item.value)
-                    marks.append((int(np.searchsorted(frames, i)), int(np.searchsorted(paddles, i)), episode))
+                    marks.append((int(single_frames[j]), int(single_paddles[j]), episode))
                 items.append(item)
-            poses = ex._parse_paddles(cid[paddles], times[paddles], offs[paddles], sizes[paddles], data) \
-                if paddles.size else None
+            poses = ex._parse_paddles(*paddles, data) if paddles[0].size else None
         except Undecodable:
             return False
         except Exception:  # on a damaged chunk its CRC mismatch is the error
@@ -148,14 +146,14 @@ class ChunkPath:
         for item in items:
             ex._accept(item)
         if part is not None:
-            self.pending.append((part, cid[batch], times[batch]))
+            self.pending.append((part, b_cid, b_times))
             self.pending_rows += rows  # an event is one row
-        if frames.size:
-            ex.bulk.defer_frames(unit.offset, cid[frames], times[frames], offs[frames], sizes[frames],
-                                 episode_of(marks, 0, frames.size), data)
-        if paddles.size:
-            ex.bulk.defer_paddles(times[paddles], episode_of(marks, 1, paddles.size), poses)
-        self.pending_rows += frames.size + paddles.size
+        n_frames, n_paddles = frames[0].size, paddles[0].size
+        if n_frames:
+            ex.bulk.defer_frames(unit.offset, *frames, episode_of(marks, 0, n_frames), data)
+        if n_paddles:
+            ex.bulk.defer_paddles(paddles[1], episode_of(marks, 1, n_paddles), poses)
+        self.pending_rows += n_frames + n_paddles
         if self.pending_rows >= batches.FLUSH_ROWS:
             self.flush()
         return True

@@ -5,7 +5,9 @@
 skipped as already ingested or as a duplicate, relocated, failed: see the ingest.ingest
 docstring), every new run's temporary files are fsynced in parallel, all manifest entries
 are appended with one write and one fsync (**the commit point**), then the files are
-renamed into place and the files of runs no longer referenced are removed.
+renamed into place and the files of runs no longer referenced are removed. A result whose
+Parquet writes were handed over (``ingest.filetask.settle``) is waited for first, so no file
+is fsynced, and no entry written, before every write of its run has ended.
 ``CommitThread`` runs the commits on a thread in input order while the workers go on
 (its fsyncs overlap their work).
 """
@@ -29,6 +31,7 @@ from ingest import atomic
 from ingest import manifest as mf
 from ingest import places
 from ingest import tables as tb
+from ingest.filetask import settle
 from ingest.folder import remove_quietly
 from ingest.rows import temp_name
 
@@ -150,6 +153,7 @@ class Committer:
         maybe_inactive: set[str] = set()
         records = []
         for res in results:
+            res = settle(res)  # its Parquet writes ended (a task run in this process may hand them over)
             rec, entry, new_files, before = self._decide(res)
             records.append(rec)
             for e in ([] if entry is None else entry if isinstance(entry, list) else [entry]):

@@ -62,8 +62,10 @@ class _Extractor(ScanPass):
     index_chunks = True  # chunks of message records come as arrays (ingest.chunkpath)
     defer_chunk_crc = True  # a chunk's CRC is computed while it is decoded, verified before it is kept
 
-    def __init__(self, path: str, out_dir: str, token: str, size: int, mtime_ns: int) -> None:
+    def __init__(self, path: str, out_dir: str, token: str, size: int, mtime_ns: int,
+                 hand_over_writes: bool = False) -> None:
         super().__init__(path, out_dir, token, size, mtime_ns)
+        self.hand_over_writes = hand_over_writes  # see extract()
         self._early_sha: str | None = None
         self.channels: dict[int, Channel] = {}
         self.topic_of: dict[int, str] = {}
@@ -319,6 +321,8 @@ class _Extractor(ScanPass):
         self._finish_tables()
         reconcile.check_rows(res, tally)
         res.warnings.extend(reconcile.quality_warnings(tally, self.attachments))
+        if self.hand_over_writes and self.files.pending:  # the last step: nothing after it can fail the file
+            res.pending_writes = self.files
 
     def _finish_tables(self) -> None:
         try:
@@ -335,14 +339,21 @@ class _Extractor(ScanPass):
         except BaseException:
             self.files.wait()  # every write ends before the files are used or removed
             raise
-        self.files.finish()
+        if not self.hand_over_writes:
+            self.files.finish()
 
 
-def extract(path: str, out_dir: str, token: str) -> Extraction:
+def extract(path: str, out_dir: str, token: str, hand_over_writes: bool = False) -> Extraction:
     """Read the recording at ``path`` once and write its tables' rows to temporary files
     under ``out_dir`` (names contain ``token``). Never raises for a bad recording: the
-    problem is in ``Extraction.errors`` (and ``status`` is "failed" when nothing is kept)."""
-    return run_file(path, lambda size, mtime_ns: _Extractor(path, out_dir, token, size, mtime_ns))
+    problem is in ``Extraction.errors`` (and ``status`` is "failed" when nothing is kept).
+
+    ``hand_over_writes``: return without waiting for the whole-table Parquet writes still
+    running on the writer threads (``ingest.rows``); they are then the result's
+    ``pending_writes``, and the files are not whole until ``ingest.filetask.settle`` has
+    waited for them (the committer does, before it fsyncs them). Only for a result that stays
+    in this process: ``dpp ingest`` on one worker reads the next file meanwhile."""
+    return run_file(path, lambda size, mtime_ns: _Extractor(path, out_dir, token, size, mtime_ns, hand_over_writes))
 
 
 __all__ = ["Extraction", "FLUSH_ROWS", "TOPIC_TABLE", "extract"]

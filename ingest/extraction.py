@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
-from typing import Any, Callable
+from typing import Any, Callable, ClassVar
 
 from ingest.recording import identity
 from ingest.recording.decoding import ContractError, Undecodable
@@ -50,6 +50,10 @@ class Extraction:
     recording_schema_version: str | None = None
     stopped: str | None = None  # why the pass stopped early (truncation or damage), else None
     map_sha256: str | None = None  # ROS 2 bags (dpp ingest --map): the topic map's hash, part of the run_id
+    # not a field: the ``ingest.rows.TableFiles`` whose writes may still run when the extraction
+    # was asked to hand them over (``extract(..., hand_over_writes=True)``, in-process only);
+    # ``ingest.filetask.settle`` waits for them
+    pending_writes: ClassVar[Any] = None
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

@@ -9,16 +9,27 @@ read but the hash; "moved": the content of a run whose recording went missing, n
 extracted) and the task's wall time, CPU time and peak memory. The committer
 (``ingest.commit``) turns results into manifest entries. All three records are plain
 dataclasses of paths, strings and numbers, so they pickle to a process pool or Ray.
+
+Within ``handing_over_writes()`` a task run on that thread (the driver's own: one worker,
+or a pool's caller while its workers start) returns as soon as its tables are handed to
+the Parquet writer threads, with the writes still running (``FileResult.pending_writes``),
+so the next file is read while they end. The committer calls ``settle(result)`` first: it
+waits for them, and a write that failed makes the result the failed one the task would
+have returned had it waited itself. A task run anywhere else (a pool worker, Ray) waits
+for its writes before it returns, as before. At most two files' writes are outstanding:
+the task waits for the previous file's before it returns.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
 import resource
+import threading
 import time
 import traceback
-from typing import Any, Mapping
+from typing import Any, Iterator, Mapping
 
 from ingest import atomic
 from ingest.extract import extract
@@ -77,6 +88,43 @@ class FileResult(Extraction):
         return cls(path=path, size_bytes=0, mtime_ns=0, errors=[error])
 
 
+_HERE = threading.local()  # .hand_over: tasks run on this thread hand their writes over; .previous
+
+
+@contextlib.contextmanager
+def handing_over_writes() -> Iterator[None]:
+    """Tasks run on this thread within the block hand their Parquet writes over (see the
+    module docstring); every result they return must go through ``settle``."""
+    _HERE.hand_over, _HERE.previous = True, None
+    try:
+        yield
+    finally:
+        _HERE.hand_over, _HERE.previous = False, None
+
+
+def settle(res: FileResult) -> FileResult:
+    """The result once its handed-over writes have ended (see the module docstring): ``res``
+    itself, or, when a write failed, the failed result of that error (its files removed)."""
+    writes = res.pending_writes
+    if writes is None:
+        return res
+    res.pending_writes = None
+    try:
+        writes.finish()
+    except Exception as exc:  # what ingest_task says of an error raised by extract
+        writes.discard()
+        failed = _internal_error(res.path, exc)
+        failed.wall_s, failed.cpu_s, failed.peak_rss_mb = res.wall_s, res.cpu_s, res.peak_rss_mb
+        return failed
+    return res
+
+
+def _internal_error(path: str, exc: BaseException) -> FileResult:
+    last = traceback.extract_tb(exc.__traceback__)[-1]
+    return FileResult.failed(path, f"internal error {type(exc).__name__}: {exc} "
+                                   f"({os.path.basename(last.filename)}:{last.lineno})")
+
+
 def _cpu_s() -> float:
     r = resource.getrusage(resource.RUSAGE_SELF)
     return r.ru_utime + r.ru_stime
@@ -126,16 +174,19 @@ def ingest_task(task: IngestTask) -> FileResult:
             ext = extract_ros2(path, root, token, topic_map)
             ext.map_sha256 = map_sha
         else:
-            ext = extract(path, root, token)
+            ext = extract(path, root, token, hand_over_writes=getattr(_HERE, "hand_over", False))
         res = FileResult(**{f.name: getattr(ext, f.name) for f in dataclasses.fields(Extraction)})
+        if ext.pending_writes is not None:
+            res.pending_writes = ext.pending_writes
+            previous, _HERE.previous = getattr(_HERE, "previous", None), ext.pending_writes
+            if previous is not None:  # at most two files' writes outstanding (their errors stay for settle)
+                previous.wait()
     except Exception as exc:  # a bug, or an I/O error of the dataset folder: never stop the batch
-        last = traceback.extract_tb(exc.__traceback__)[-1]
-        res = FileResult.failed(path, f"internal error {type(exc).__name__}: {exc} "
-                                      f"({os.path.basename(last.filename)}:{last.lineno})")
+        res = _internal_error(path, exc)
     res.wall_s = time.perf_counter() - t_start
     res.cpu_s = _cpu_s() - cpu_start
     res.peak_rss_mb = _peak_rss_mb()
     return res
 
 
-__all__ = ["FileResult", "IngestTask", "PriorEntry", "ingest_task"]
+__all__ = ["FileResult", "IngestTask", "PriorEntry", "handing_over_writes", "ingest_task", "settle"]

@@ -11,6 +11,7 @@ longer referenced and temporary files of dead processes of this host removed.
 
 from __future__ import annotations
 
+import concurrent.futures as cf
 import json
 import os
 from typing import Any
@@ -95,11 +96,16 @@ def _write_contract(root: str, info: dict | None) -> None:
     want = dataset_description(None if info is None else info.get("created_by"))
     if info != want:
         atomic.write_bytes(os.path.join(root, DATASET_FILE), (json.dumps(want, indent=2, sort_keys=True) + "\n").encode())
-    for table in tb.TABLES:
-        path = os.path.join(root, table, EMPTY_FILE)
-        if not os.path.exists(path):
-            os.makedirs(os.path.dirname(path), exist_ok=True)
-            mf.write_parquet_atomic(tb.schema(table).empty_table(), path)
+    missing = [t for t in tb.TABLES if not os.path.exists(os.path.join(root, t, EMPTY_FILE))]
+    if missing:  # written side by side: a new dataset's 16 fsyncs overlap
+        with cf.ThreadPoolExecutor(max_workers=len(missing), thread_name_prefix="dpp-contract") as pool:
+            list(pool.map(lambda table: _write_empty(root, table), missing))
+
+
+def _write_empty(root: str, table: str) -> None:
+    path = os.path.join(root, table, EMPTY_FILE)
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    mf.write_parquet_atomic(tb.schema(table).empty_table(), path)
 
 
 def remove_quietly(path: str) -> None:

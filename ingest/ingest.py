@@ -59,7 +59,7 @@ from ingest.lock import DatasetLock
 from ingest import places
 from ingest.commit import Committer, CommitThread
 from ingest.executors import make_executor
-from ingest.filetask import FileResult, IngestTask, PriorEntry, ingest_task
+from ingest.filetask import FileResult, IngestTask, PriorEntry, handing_over_writes, ingest_task
 from ingest.folder import IngestError, open_dataset, recover
 from pipeline.errors import ConfigError
 
@@ -253,13 +253,14 @@ def ingest(paths: list[str], out: str, *, workers: int = 1, executor: Any = "loc
     commits = CommitThread(committer, len(specs), progress)
     ran = False  # the loop ended without an exception
     try:
-        for i, res in ex.run(ingest_task, specs):
-            if isinstance(res, BaseException):  # the worker process died on this file
-                res = FileResult.failed(specs[i].path, f"the worker processing this file died "
-                                                       f"({type(res).__name__}: {res})")
-            commits.put(i, res)
-            if commits.failure:
-                break
+        with handing_over_writes():  # a task run here returns before its writes end (the committer waits)
+            for i, res in ex.run(ingest_task, specs):
+                if isinstance(res, BaseException):  # the worker process died on this file
+                    res = FileResult.failed(specs[i].path, f"the worker processing this file died "
+                                                           f"({type(res).__name__}: {res})")
+                commits.put(i, res)
+                if commits.failure:
+                    break
         ran = True
     finally:
         try:

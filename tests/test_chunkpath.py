@@ -552,3 +552,44 @@ def test_message_indexes_read_in_runs_change_nothing(recordings):
         assert got == _scan(case, False)
         errors.add(got[1][0] if got[1] else None)
     assert None in errors and "truncated" in errors
+
+
+def test_split_kernel_equals_the_numpy_expressions_it_replaced():
+    """``chunksplit.split_chunk`` against the numpy glue ChunkPath.take used before it (kind
+    masks, np.flatnonzero, fancy indexing, np.searchsorted) on random chunks: every kind,
+    channels of unknown kind (-1), empty classes."""
+    from ingest.recording.chunksplit import split_chunk
+    from ingest.recording.decoding import K_EPISODE, K_FRAME, K_JOINT, K_PADDLE
+
+    rng = np.random.default_rng(1313)
+    kinds = np.arange(-1, max(K_EPISODE, K_FRAME, K_PADDLE, K_JOINT) + 3)
+    for trial in range(400):
+        n_ch = int(rng.integers(1, 12))
+        chans = rng.choice(1 << 16, n_ch, replace=False)
+        kind_of = np.full(1 << 16, -1, np.int16)
+        group_of = np.full(1 << 16, -1, np.int64)
+        pool = kinds if trial % 4 == 0 else kinds[1:]  # a quarter may hold a channel of unknown kind
+        kind_of[chans] = rng.choice(pool, n_ch)
+        group_of[chans] = rng.integers(0, 5, n_ch)
+        n = int(rng.integers(0, 300))
+        cid = rng.choice(chans, n).astype(np.int64)
+        times, offs, sizes = (rng.integers(0, 1 << 40, n) for _ in range(3))
+        got = split_chunk(cid, times, offs, sizes, kind_of, group_of, K_EPISODE, K_JOINT, K_FRAME, K_PADDLE)
+        kind = kind_of[cid]
+        if n and kind.min() < 0:
+            assert got[0] is False or not got[0]
+            continue
+        assert got[0]
+        ok, b_offs, b_sizes, b_grp, b_cid, b_times, b_event, n_events, frames, paddles, single, s_f, s_p = got
+        batch = np.flatnonzero(kind < K_EPISODE)
+        fr = np.flatnonzero(kind == K_FRAME)
+        pa_ = np.flatnonzero(kind == K_PADDLE)
+        sg = np.flatnonzero((kind >= K_EPISODE) & (kind != K_FRAME) & (kind != K_PADDLE))
+        for a, b in ((b_offs, offs[batch]), (b_sizes, sizes[batch]), (b_grp, group_of[cid[batch]]),
+                     (b_cid, cid[batch]), (b_times, times[batch]), (b_event, kind[batch] > K_JOINT),
+                     (single, sg), (s_f, np.searchsorted(fr, sg)), (s_p, np.searchsorted(pa_, sg))):
+            assert a.dtype == b.dtype and np.array_equal(a, b)
+        assert n_events == int(np.count_nonzero(kind[batch] > K_JOINT))
+        for got_arrays, sel in ((frames, fr), (paddles, pa_)):
+            for a, b in zip(got_arrays, (cid[sel], times[sel], offs[sel], sizes[sel])):
+                assert a.dtype == b.dtype and np.array_equal(a, b)
