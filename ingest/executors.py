@@ -302,9 +302,12 @@ def warm_up(delay_s: float = 0.3) -> int:
 
     import ingest.filetask  # noqa: F401  (the imports are the point)
     from ingest.recording.chunkkernel import index_chunk
+    from ingest.recording.chunksplit import split_chunk
 
     pa.array(np.zeros(1))  # pyarrow imports pandas on its first conversion from numpy
     index_chunk(np.frombuffer(b"", np.uint8))  # numba's first dispatch (the type of a chunk's bytes)
+    e = np.zeros(0, np.int64)
+    split_chunk(e, e, e, e, np.zeros(1, np.int16), e, 0, 0, 0, 0)  # (the types ingest.chunkpath gives it)
 
     time.sleep(delay_s)
     return os.getpid()
