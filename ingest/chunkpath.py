@@ -104,19 +104,18 @@ class ChunkPath:
         if cid.size == 0:
             return False
         self._lookup()
-        ok, b_offs, b_sizes, b_grp, b_cid, b_times, b_event, n_events, frames, paddles, single, single_frames, \
-            single_paddles = split_chunk(cid, times, offs, sizes, self.kind_of, self.group_of, K_EPISODE, K_JOINT,
-                                         K_FRAME, K_PADDLE)
+        ok, batch, event, n_events, frames, paddles, single = split_chunk(
+            cid, times, offs, sizes, self.kind_of, self.group_of, K_EPISODE, K_JOINT, K_FRAME, K_PADDLE)
         if not ok:
             return False
         # phase 1: decode everything (nothing of the extraction changes)
         part = None
-        if b_offs.size:
-            part = self.decoder.decode(idx.u8, b_offs, b_sizes, b_grp)
+        if batch.shape[1]:
+            part = self.decoder.decode(idx.u8, batch[0], batch[1], batch[2])
             if part is None:
                 return False
             # impacts, pokes: slot 0 is their t_ns scalar
-            if n_events and (part.scal[b_event, 0] >= np.uint64(1 << 63)).any():
+            if n_events and (part.scal[event, 0] >= np.uint64(1 << 63)).any():
                 return False  # beyond int64 ns: the Python path says what it says
             rows = int(part.plen[:, 0].sum()) // 8 + n_events  # slot 0: times, 8 bytes a row
         data = unit.data
@@ -125,14 +124,14 @@ class ChunkPath:
         episode = ex.tally.current_episode  # provisional: markers are applied in phase 2
         marks = [(0, 0, episode)]
         try:
-            for j, i in enumerate(single.tolist()):
+            for i, frames_before, paddles_before in single.T.tolist():
                 o = int(offs[i])
                 item = ex._decode(int(cid[i]), int(times[i]), data[o:o + int(sizes[i])], where)
                 if item.kind == K_EPISODE:
                     episode = open_episode(episode, item.value)
-                    marks.append((int(single_frames[j]), int(single_paddles[j]), episode))
+                    marks.append((frames_before, paddles_before, episode))
                 items.append(item)
-            poses = ex._parse_paddles(*paddles, data) if paddles[0].size else None
+            poses = ex._parse_paddles(*paddles, data) if paddles.shape[1] else None
         except Undecodable:
             return False
         except Exception:  # on a damaged chunk its CRC mismatch is the error
@@ -146,9 +145,9 @@ class ChunkPath:
         for item in items:
             ex._accept(item)
         if part is not None:
-            self.pending.append((part, b_cid, b_times))
+            self.pending.append((part, batch[3], batch[4]))
             self.pending_rows += rows  # an event is one row
-        n_frames, n_paddles = frames[0].size, paddles[0].size
+        n_frames, n_paddles = frames.shape[1], paddles.shape[1]
         if n_frames:
             ex.bulk.defer_frames(unit.offset, *frames, episode_of(marks, 0, n_frames), data)
         if n_paddles:

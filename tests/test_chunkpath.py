@@ -580,16 +580,18 @@ def test_split_kernel_equals_the_numpy_expressions_it_replaced():
             assert got[0] is False or not got[0]
             continue
         assert got[0]
-        ok, b_offs, b_sizes, b_grp, b_cid, b_times, b_event, n_events, frames, paddles, single, s_f, s_p = got
+        ok, batch_, event, n_events, frames, paddles, single = got
         batch = np.flatnonzero(kind < K_EPISODE)
         fr = np.flatnonzero(kind == K_FRAME)
         pa_ = np.flatnonzero(kind == K_PADDLE)
         sg = np.flatnonzero((kind >= K_EPISODE) & (kind != K_FRAME) & (kind != K_PADDLE))
-        for a, b in ((b_offs, offs[batch]), (b_sizes, sizes[batch]), (b_grp, group_of[cid[batch]]),
-                     (b_cid, cid[batch]), (b_times, times[batch]), (b_event, kind[batch] > K_JOINT),
-                     (single, sg), (s_f, np.searchsorted(fr, sg)), (s_p, np.searchsorted(pa_, sg))):
-            assert a.dtype == b.dtype and np.array_equal(a, b)
+        want = ((batch_, (offs[batch], sizes[batch], group_of[cid[batch]], cid[batch], times[batch])),
+                (frames, (cid[fr], times[fr], offs[fr], sizes[fr])),
+                (paddles, (cid[pa_], times[pa_], offs[pa_], sizes[pa_])),
+                (single, (sg, np.searchsorted(fr, sg), np.searchsorted(pa_, sg))))
+        for rows, columns in want:
+            assert rows.dtype == np.int64 and rows.shape == (len(columns), columns[0].size)
+            for a, b in zip(rows, columns):
+                assert np.array_equal(a, b) and a.flags.c_contiguous
+        assert event.dtype == np.bool_ and np.array_equal(event, kind[batch] > K_JOINT)
         assert n_events == int(np.count_nonzero(kind[batch] > K_JOINT))
-        for got_arrays, sel in ((frames, fr), (paddles, pa_)):
-            for a, b in zip(got_arrays, (cid[sel], times[sel], offs[sel], sizes[sel])):
-                assert a.dtype == b.dtype and np.array_equal(a, b)

@@ -5,25 +5,24 @@ does with them (``ingest.chunkpath``), in place of a score of numpy calls per ch
 takes the chunk's message index (``ingest.recording.mcaprecords.ChunkIndex``: channel ids,
 log times, payload offsets and sizes) and the channel tables (``kind_of[channel id]``: the
 message kind, -1 unknown; ``group_of[channel id]``: the batch decoder's group) and returns
-``(ok, b_offs, b_sizes, b_grp, b_cid, b_times, b_event, n_events, frames, paddles, single,
-single_frames, single_paddles)``, where ``frames`` and ``paddles`` are each (channel ids, log
-times, offsets, sizes):
+``(ok, batch, event, n_events, frames, paddles, single)``:
 
 - ``ok`` False when a message has a kind below 0 (the chunk is not the fast path's; the
   other outputs are then empty);
-- the batch, impact and poke messages (kind < ``k_episode``), in chunk order: their offsets,
-  sizes, groups, channel ids and log times; ``b_event``: which are impacts or pokes (kind >
-  ``k_joint``), ``n_events`` of them;
-- ``frames``, ``paddles``: the frames (kind ``k_frame``) and the paddle poses (``k_paddle``),
-  in chunk order;
-- ``single``: the positions of the other messages (episode markers, calibrations, camera
-  transforms, anything else of kind >= ``k_episode``), and for each how many frames and
-  paddle poses come before it in the chunk (``single_frames``, ``single_paddles``: where an
-  episode marker changes the open episode of the frames and poses).
+- ``batch``: a (5, n) array, the offsets, sizes, groups, channel ids and log times of the
+  batch, impact and poke messages (kind < ``k_episode``), in chunk order; ``event``: which
+  of them are impacts or pokes (kind > ``k_joint``), ``n_events`` of them;
+- ``frames``, ``paddles``: (4, n) arrays, the channel ids, log times, offsets and sizes of the
+  frames (kind ``k_frame``) and of the paddle poses (``k_paddle``), in chunk order;
+- ``single``: a (3, n) array, the positions in the chunk of the other messages (episode
+  markers, calibrations, camera transforms, anything else of kind >= ``k_episode``) and for
+  each how many frames and how many paddle poses come before it (where an episode marker
+  changes the open episode of the frames and poses).
 
 The same as the numpy expressions it replaces (``np.flatnonzero`` of the kind masks, the
 fancy indexing, ``np.searchsorted``), which tests/test_chunkpath.py checks on random
-inputs. It calls nothing outside this file (numba's cache stamp is this file's).
+inputs; few outputs, because each array returned costs a boxing. It calls nothing outside
+this file (numba's cache stamp is this file's).
 """
 
 from __future__ import annotations
@@ -43,8 +42,8 @@ def split_chunk(cid, times, offs, sizes, kind_of, group_of, k_episode, k_joint, 
     for i in range(n):
         k = kind_of[cid[i]]
         if k < 0:
-            e = np.zeros(0, np.int64)
-            return False, e, e, e, e, e, np.zeros(0, np.bool_), 0, (e, e, e, e), (e, e, e, e), e, e, e
+            return False, np.zeros((5, 0), np.int64), np.zeros(0, np.bool_), 0, np.zeros((4, 0), np.int64), \
+                np.zeros((4, 0), np.int64), np.zeros((3, 0), np.int64)
         if k < k_episode:
             nb += 1
         elif k == k_frame:
@@ -53,23 +52,11 @@ def split_chunk(cid, times, offs, sizes, kind_of, group_of, k_episode, k_joint, 
             npad += 1
         else:
             ns += 1
-    b_offs = np.empty(nb, np.int64)
-    b_sizes = np.empty(nb, np.int64)
-    b_grp = np.empty(nb, np.int64)
-    b_cid = np.empty(nb, np.int64)
-    b_times = np.empty(nb, np.int64)
-    b_event = np.zeros(nb, np.bool_)
-    f_cid = np.empty(nf, np.int64)
-    f_times = np.empty(nf, np.int64)
-    f_offs = np.empty(nf, np.int64)
-    f_sizes = np.empty(nf, np.int64)
-    p_cid = np.empty(npad, np.int64)
-    p_times = np.empty(npad, np.int64)
-    p_offs = np.empty(npad, np.int64)
-    p_sizes = np.empty(npad, np.int64)
-    single = np.empty(ns, np.int64)
-    single_frames = np.empty(ns, np.int64)
-    single_paddles = np.empty(ns, np.int64)
+    batch = np.empty((5, nb), np.int64)
+    event = np.zeros(nb, np.bool_)
+    frames = np.empty((4, nf), np.int64)
+    paddles = np.empty((4, npad), np.int64)
+    single = np.empty((3, ns), np.int64)
     nb = 0
     nf = 0
     npad = 0
@@ -79,34 +66,33 @@ def split_chunk(cid, times, offs, sizes, kind_of, group_of, k_episode, k_joint, 
         c = cid[i]
         k = kind_of[c]
         if k < k_episode:
-            b_offs[nb] = offs[i]
-            b_sizes[nb] = sizes[i]
-            b_grp[nb] = group_of[c]
-            b_cid[nb] = c
-            b_times[nb] = times[i]
+            batch[0, nb] = offs[i]
+            batch[1, nb] = sizes[i]
+            batch[2, nb] = group_of[c]
+            batch[3, nb] = c
+            batch[4, nb] = times[i]
             if k > k_joint:
-                b_event[nb] = True
+                event[nb] = True
                 n_events += 1
             nb += 1
         elif k == k_frame:
-            f_cid[nf] = c
-            f_times[nf] = times[i]
-            f_offs[nf] = offs[i]
-            f_sizes[nf] = sizes[i]
+            frames[0, nf] = c
+            frames[1, nf] = times[i]
+            frames[2, nf] = offs[i]
+            frames[3, nf] = sizes[i]
             nf += 1
         elif k == k_paddle:
-            p_cid[npad] = c
-            p_times[npad] = times[i]
-            p_offs[npad] = offs[i]
-            p_sizes[npad] = sizes[i]
+            paddles[0, npad] = c
+            paddles[1, npad] = times[i]
+            paddles[2, npad] = offs[i]
+            paddles[3, npad] = sizes[i]
             npad += 1
         else:
-            single[ns] = i
-            single_frames[ns] = nf
-            single_paddles[ns] = npad
+            single[0, ns] = i
+            single[1, ns] = nf
+            single[2, ns] = npad
             ns += 1
-    return True, b_offs, b_sizes, b_grp, b_cid, b_times, b_event, n_events, (f_cid, f_times, f_offs, f_sizes), \
-        (p_cid, p_times, p_offs, p_sizes), single, single_frames, single_paddles
+    return True, batch, event, n_events, frames, paddles, single
 
 
 __all__ = ["split_chunk"]
