@@ -116,8 +116,10 @@ def main() -> None:
     if a.base:
         import bench_ingest_cold
 
-        base, commit = bench_ingest_cold.base_tree(a.base)
-        trees = {f"{a.base} ({commit[:12]})": base, "this tree": ROOT}
+        commit = bench_ingest_cold.base_commit(a.base)
+        if commit is None:
+            raise SystemExit(f"--base {a.base}: not found in this checkout")
+        trees = {f"{a.base} ({commit[:12]})": bench_ingest_cold.base_tree(commit), "this tree": ROOT}
     results: dict[str, list] = {k: [] for k in trees}
     load = [os.getloadavg()[0]]
     for _ in range(a.rounds):
