@@ -122,14 +122,19 @@ def main() -> None:
         trees = {f"{a.base} ({commit[:12]})": bench_ingest_cold.base_tree(commit), "this tree": ROOT}
     results: dict[str, list] = {k: [] for k in trees}
     load = [os.getloadavg()[0]]
-    for _ in range(a.rounds):
+    for i in range(a.rounds):
         for name, tree in trees.items():
             env = dict(os.environ, PYTHONPATH=str(tree))
             r = subprocess.run([sys.executable, "-c", CHILD, str(tree), json.dumps(files), str(a.runs)], cwd=tree,
                                env=env, capture_output=True, text=True)
             if r.returncode:
                 raise SystemExit(f"{name} failed: {r.stderr[-2000:]}")
-            results[name] += json.loads(r.stdout.strip().splitlines()[-1])
+            got = json.loads(r.stdout.strip().splitlines()[-1])
+            results[name] += got
+            cpu = ", ".join(f"{g['cpu'] * 1e3 / len(files):.0f}" for g in got)
+            take = ", ".join(f"{g['steps']['ChunkPath.take'] * 1e3 / len(files):.1f}" for g in got)
+            print(f"round {i + 1}, {name}: main-thread CPU {cpu} ms a file, take {take}, "
+                  f"load {os.getloadavg()[0]:.1f}", flush=True)  # (what a run cut short still shows)
         load.append(os.getloadavg()[0])
     n = len(files)
     print(f"{n} files; {a.rounds} processes x {a.runs} runs per tree; load average {min(load):.1f}-{max(load):.1f} "
