@@ -8,7 +8,10 @@ and relabel on a fixed seed and compares
 * a content digest of every dataset table (column names, Arrow types and values, in row
   order; independent of the Parquet writer's metadata and of the dpp version string),
 
-with the values pinned in ``fixtures/golden_digests.json``. A failure after a pure
+with the values pinned in ``fixtures/golden_digests.json``. The no-frames recording path
+(its own writer code) and the N-behaviour, workspace and probe runs are pinned apart, as
+the sha256 of each recording of a few small seeded runs, in
+``fixtures/golden_noframes.json``. A failure after a pure
 refactor means behaviour changed. Re-pin (``python tests/test_golden.py --pin``) only
 for an intended change of behaviour, and say so in the commit.
 
@@ -36,6 +39,17 @@ from ingest.dataset import Dataset
 
 PINNED = pathlib.Path(__file__).resolve().parent.parent / "fixtures" / "golden_digests.json"
 PINNED_FLOATS = PINNED.with_name("golden_floats.npz")
+PINNED_NOFRAMES = PINNED.with_name("golden_noframes.json")
+#: small seeded no-frames runs, each into its own folder: pokes; a deployment of N behaviours
+#: in the beam workspace; a probe; the containment rig with its bat and outward pokes
+NOFRAMES_RUNS = {
+    "plain": ["--episodes", "3", "--seed", "7", "--per-file", "2", "--pokes", "0.3"],
+    "beam": ["--episodes", "2", "--seed", "8", "--per-file", "2", "--config", "fixtures/workspace_beam.toml",
+             "--deployment", "fixtures/deployment_ferry_far_fitted.json"],
+    "probe": ["--episodes", "2", "--seed", "9", "--per-file", "2", "--probe", "catch"],
+    "contain": ["--episodes", "2", "--seed", "10", "--per-file", "1", "--config", "fixtures/sim_contain.toml",
+                "--deployment", "fixtures/deployment_contain.json"],
+}
 FLOAT_RTOL, FLOAT_ATOL = 1e-9, 1e-12  # see the module's docstring
 # provenance columns that name this checkout's version or the machine's clock, not results
 _VOLATILE = {"ingested_at", "dpp_version", "software_version", "created_by", "path", "rel_path",
@@ -95,6 +109,20 @@ def produce(work: pathlib.Path, floats: dict[str, np.ndarray] | None = None) -> 
     return out
 
 
+def produce_noframes(work: pathlib.Path) -> dict[str, str]:
+    """The sha256 of every recording of ``NOFRAMES_RUNS``, keyed ``run/file``."""
+    root = PINNED.parent.parent
+    out = {}
+    for name, args in NOFRAMES_RUNS.items():
+        args = [str(root / a) if a.startswith("fixtures/") else a for a in args]
+        rec = work / name
+        rc = main(["simulate", *args, "--no-frames", "--out", str(rec), "--quiet"])
+        assert rc == 0, f"dpp simulate {' '.join(args)} exited {rc}"
+        for f in sorted(rec.glob("*.mcap")):
+            out[f"{name}/{f.name}"] = hashlib.sha256(f.read_bytes()).hexdigest()
+    return out
+
+
 def float_differences(got: dict[str, np.ndarray], want: dict[str, np.ndarray]) -> dict[str, str]:
     """Each pinned float column whose values moved beyond the tolerance, with how far."""
     bad = {}
@@ -125,6 +153,14 @@ def test_seeded_outputs_are_byte_identical_to_the_pinned_digests(tmp_path):
     assert not bad, f"derived float columns differ from fixtures/golden_floats.npz: {bad}"
 
 
+def test_no_frames_recordings_are_byte_identical_to_the_pinned_digests(tmp_path):
+    got = produce_noframes(tmp_path)
+    want = json.loads(PINNED_NOFRAMES.read_text())
+    assert sorted(got) == sorted(want), "the set of no-frames recordings changed"
+    diff = sorted(k for k in want if got[k] != want[k])
+    assert not diff, f"no-frames recordings differ from fixtures/golden_noframes.json: {diff}"
+
+
 def test_the_float_comparison_catches_a_moved_value_and_passes_last_bits():
     w = {"table/states/x_m": np.array([0.5, np.nan, -1.25, 3e-7])}
     ulps = {"table/states/x_m": np.array([np.nextafter(0.5, 1.0), np.nan, -1.25 * (1 + 4e-16), 3e-7 + 1e-18])}
@@ -144,4 +180,6 @@ if __name__ == "__main__":
     with tempfile.TemporaryDirectory() as d:
         PINNED.write_text(json.dumps(produce(pathlib.Path(d), floats), indent=1, sort_keys=True) + "\n")
     np.savez_compressed(PINNED_FLOATS, **floats)
-    print(f"pinned {PINNED.name} and {PINNED_FLOATS.name}")
+    with tempfile.TemporaryDirectory() as d:
+        PINNED_NOFRAMES.write_text(json.dumps(produce_noframes(pathlib.Path(d)), indent=1, sort_keys=True) + "\n")
+    print(f"pinned {PINNED.name}, {PINNED_FLOATS.name} and {PINNED_NOFRAMES.name}")
