@@ -234,13 +234,13 @@ def test_the_bat_is_probed_from_the_composites_handovers_and_bat_truth_scores_th
     assert cfg.pokes.outward == 1.0 and cfg.pokes.rate_hz == 0.2
     n, seed = 10, 4
     p = probe_behaviour(SPEC, "contain", cfg, n, seed)
-    assert p.n_drawn == n and len(p.success) >= 3 and p.n_in_target == 0
+    assert p.n_drawn == n and len(p.success) >= 3
     assert p.chain_success is not None and len(p.chain_success) == len(p.success)
     law = deployment_law(SPEC, cfg.deployment, cfg.physics, cfg.robot)
     alone = deployment_law(SPEC, cfg.deployment, cfg.physics, cfg.robot, probe="contain")
     calib, g = default_stereo(cfg.cameras), cfg.physics.gravity_mps2
     catch = next(b for b in SPEC.behaviours if b.name == "catch")
-    feats, ok = [], []
+    feats, ok, in_target = [], [], 0
     for ep in range(n):
         count = bat_truth.count_starts(cfg, calib, law, 0, seed, ep)
         if count == 0:
@@ -249,11 +249,15 @@ def test_the_bat_is_probed_from_the_composites_handovers_and_bat_truth_scores_th
                                  1 + int(np.random.default_rng([seed, ep, 2]).integers(count)))
         assert t0 == t0
         x0 = np.array([[np.interp(t0, tr["t_s"], tr[f][:, j]) for f in ("pos_m", "vel_mps") for j in range(3)]])
+        if bat_truth.inside(bat_truth.feats(x0[:, :3], x0[:, 3:], catch.goal_m, g), catch.domain.upper())[0]:
+            in_target += 1  # started in catch's domain already: the fit sets it apart (n_in_target)
+            continue
         feats.append(bat_truth.feats(x0[:, :3], x0[:, 3:], row.goal_m, g)[0])
         after = tr["t_s"] >= t0
         ok.append(bool(bat_truth.inside(bat_truth.feats(tr["pos_m"][after], tr["vel_mps"][after], catch.goal_m, g),
                                         catch.domain.upper()).any()))
-    assert len(feats) == len(p.success) and p.n_not_handed == n - len(feats)
+    assert len(feats) == len(p.success) and in_target == p.n_in_target
+    assert p.n_not_handed == n - len(feats) - in_target
     assert np.allclose(np.array(feats), p.features, atol=1e-12) and ok == p.success.tolist()
 
 
