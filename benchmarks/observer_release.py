@@ -20,9 +20,9 @@ samples, RMS height error above the blade [mm], RMS normal velocity error [m/s],
 error [mm], share of samples whose estimate is held in contact. The release-off replay is
 checked against the observer the loop ran (its logged posterior at the measurement times):
 the median, 99 % and largest position difference are printed, so a replay that drifts from
-the loop is seen. The microphone's delivery times are not logged: an event is delivered at
-the true bounce nearest its (jittered) time plus the latency, as the loop does, or at its
-own time plus the latency when no bounce is near (a false alarm). No recordings are written.
+the loop is seen. The microphone events are handed in at the ticks the loop delivered them,
+in its order (the loop's in-memory trace, Segment.mic_delivered; it was inferred from the
+nearest true bounce before). No recordings are written.
 """
 
 from __future__ import annotations
@@ -44,14 +44,12 @@ from pipeline.observer import predict  # noqa: E402
 from pipeline.observer_deliver import LiveObserver  # noqa: E402
 from pipeline.params import SimConfig  # noqa: E402
 from pipeline.robot import blade_normal  # noqa: E402
-from pipeline.segments import IMPACT_BOUNCE, concat  # noqa: E402
-from pipeline.simtick import MIC_LATENCY_S  # noqa: E402
+from pipeline.segments import concat  # noqa: E402
 from pipeline.simulator import EpisodeRunner, draw_throw  # noqa: E402
 
 CLASSES = ("in contact", "low over the blade", "other flight")
 LOW_M = (0.002, 0.08)
 LOW_SPEED_MPS = 1.25
-MIC_MATCH_S = 0.006  # a microphone event this near a true bounce is that bounce's (jitter 1 ms)
 
 
 def measurements(segs, calib) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -68,31 +66,14 @@ def measurements(segs, calib) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return b0["t_s"], X, ok
 
 
-def mic_delivery(t_mic: np.ndarray, impacts) -> np.ndarray:
-    """Delivery times [s] of the logged microphone events, as the loop delivers them: the
-    true bounce's time (the nearest within MIC_MATCH_S of the event's jittered time) plus
-    MIC_LATENCY_S; a false alarm (no bounce near) its own time plus MIC_LATENCY_S. Sorted
-    by delivery, with the events in that order (indices into t_mic)."""
-    hits = impacts["t_s"][impacts["kind"] == IMPACT_BOUNCE]
-    out = t_mic + MIC_LATENCY_S
-    for i, tm in enumerate(t_mic):
-        if len(hits):
-            j = int(np.argmin(np.abs(hits - tm)))
-            if abs(hits[j] - tm) < MIC_MATCH_S:
-                out[i] = hits[j] + MIC_LATENCY_S
-    return out
-
-
 def replay(segs, cfg: SimConfig, calib, q0: np.ndarray, qd0: np.ndarray, sigmas: float, frames: int):
     """The observer replayed over the episode's logged sensing (module docstring; the joints
     logged at every tick, q0, qd0 (3,): the joints at the start): (estimates (n, 6) at the
     truth samples, held in contact (n,) bool, posterior (m, 6) at the measurement times)."""
     obsp = cfg.observer._replace(contact_release_sigmas=sigmas, contact_release_frames=float(frames))
     g = cfg.physics.gravity_mps2
-    truth, joints, mic = concat(segs, "truth"), concat(segs, "joints"), concat(segs, "mic")
+    truth, joints, heard = concat(segs, "truth"), concat(segs, "joints"), concat(segs, "mic_delivered")
     t_k, X, ok = measurements(segs, calib)
-    mic_deliver = mic_delivery(mic["t_s"], concat(segs, "truth_impacts"))
-    order = np.argsort(mic_deliver, kind="stable")
     live = LiveObserver.of(dataclasses.replace(cfg, observer=obsp))
     o = live.ob
     dt = cfg.robot.servo_dt_s
@@ -107,10 +88,10 @@ def replay(segs, cfg: SimConfig, calib, q0: np.ndarray, qd0: np.ndarray, sigmas:
         while k < len(t_k) and t_k[k] + cfg.cameras.latency_s <= t + 1e-12:
             k += 1
         m0 = m
-        while m < len(order) and mic_deliver[order[m]] <= t + 1e-12:
+        while m < len(heard) and heard["t_s"][m] <= t + 1e-12:   # delivered by the loop at this tick
             m += 1
         e = live.tick(t, q, qd, [(t_k[i], X[i] if ok[i] else None) for i in range(k0, k)],
-                      mic["t_s"][order[m0:m]])
+                      heard["event_t_s"][m0:m])
         for p in e.posteriors:
             post[int(np.searchsorted(t_k, p.t_s))] = p.state
         while j < len(truth) and truth["t_s"][j] < t + dt - 1e-12:

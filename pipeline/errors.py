@@ -15,7 +15,10 @@ class ThresholdsError(DppError):
 
 
 class StateError(DppError):
-    """A ball-state estimate is unusable (NaN or infinite components)."""
+    """A ball-state estimate is unusable (NaN or infinite components), or what a live loop
+    is handed cannot be (pipeline.controller.Controller.step, pipeline.observer_deliver.LiveObserver:
+    a non-finite value, a wrong shape, a time in the future or out of order); the object
+    refusing it is unchanged."""
 
 
 class RecordingError(DppError):

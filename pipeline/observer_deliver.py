@@ -65,6 +65,9 @@ JOINT_HISTORY = 128
 RING_SPARE_TICKS = 2  # a delivery comes up to a tick after its latency, plus a tick for rounding
 MIC_JITTER_SDS = 5.0  # a microphone event's time is kept inside the ring up to this many jitter sds early
 JOINT_COLS = 13     # t, q (3,), qd (3,), qr (3,), qdr (3,)
+# the oldest capture a LiveObserver's ring may be sized for [s]: above any configuration's (camera
+# latency <= 1 s, microphone 2 ms + 5 x 0.1 s); at the fastest servo (10 us) a ring of 200 002 rows, 21 MB
+LIVE_MAX_AGE_S = 2.0
 MIC_GATE_M = 0.03   # a microphone event is an impact when the predicted ball is this near the blade
 CONTACT_SPEED_MPS = 0.3  # the blade constraint: slower along the normal is resting contact
 POKE_QUIET_BEFORE_IMPACT_S = 0.1  # six frames at 60 Hz
@@ -223,6 +226,16 @@ def mic_age_s(jitter_s: float) -> float:
     return MIC_LATENCY_S + MIC_JITTER_SDS * jitter_s
 
 
+def mic_max_lead_s(jitter_s: float) -> float:
+    """How far after the tick delivering it a microphone event's time may be [s]: its time is
+    the impact's plus noise of jitter_s sd, and it is delivered MIC_LATENCY_S after the
+    impact (pipeline.simtick), so an event more than MIC_LATENCY_S late is after its delivery
+    (2.3 % of them at the default 1 ms); kept up to MIC_JITTER_SDS jitter sds late."""
+    from .simtick import MIC_LATENCY_S
+
+    return max(MIC_JITTER_SDS * jitter_s - MIC_LATENCY_S, 0.0)
+
+
 def check_ring(cameras: Cameras, microphone: Microphone, robot: Robot, ticks: int = JOINT_HISTORY) -> None:
     """ConfigError naming the key when the camera latency or the microphone's jitter reach
     beyond what a joint ring of ``ticks`` servo ticks holds (latency_limit_s): the release
@@ -278,14 +291,39 @@ def _floats(group, cls, what: str):
     return cls(*(float(v) for v in group))
 
 
+def _number(v, what: str) -> float:
+    """v as a finite float, else a StateError naming ``what``."""
+    if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer, np.floating)):
+        raise StateError(f"{what}: expected a finite number, got {v!r} ({type(v).__name__})")
+    x = float(v)
+    if not math.isfinite(x):
+        raise StateError(f"{what}: expected a finite number, got {x!r}")
+    return x
+
+
+def _vector3(v, what: str) -> np.ndarray:
+    """v as a contiguous float64 (3,) of finite numbers, else a StateError naming ``what``."""
+    try:
+        a = np.array(v, dtype=np.float64)   # a copy: the caller's array may change afterwards
+    except (TypeError, ValueError) as exc:
+        raise StateError(f"{what}: expected 3 finite numbers, got {v!r} ({exc})") from None
+    if a.shape != (3,):
+        raise StateError(f"{what}: expected 3 finite numbers, shape (3,), got shape {a.shape}: {v!r}")
+    if not np.all(np.isfinite(a)):
+        raise StateError(f"{what}: expected 3 finite numbers, got {a.tolist()!r}")
+    return a
+
+
 class LiveObserver:
     """The observer of a servo loop written in Python (a rig's, a replay's): it owns the
     observer record, the joint ring and the per-tick order of the simulator's loop.
 
     observer, physics, robot: pipeline.params records (the rig's observer settings, ball and
     blade); max_age_s [s]: the oldest a capture or microphone event may be when it is handed
-    in (the ring is sized from it and the servo period; default: the default camera latency
-    and microphone, ``LiveObserver.of(cfg)`` takes a configuration's). Ticks come every
+    in (the ring is sized from it and the servo period; at most LIVE_MAX_AGE_S); mic_lead_s
+    [s]: how far after the tick a microphone event's time may be (its time is noisy:
+    ``mic_max_lead_s``); defaults: the default camera latency and microphone,
+    ``LiveObserver.of(cfg)`` takes a configuration's. Ticks come every
     robot.servo_dt_s on the observer's clock, the first at 0 s, none skipped: tick n is at
     n * servo_dt_s, and capture and event times are on the same clock.
 
@@ -294,20 +332,31 @@ class LiveObserver:
     last tick (capture time [s], position (3,) [m] or None for a frame without a stereo
     detection), in the order given, then the microphone events (their times [s]), then gives
     the estimate for the control step with the joints (q, qd) measured at the tick's start;
-    ``remember(qr, qdr)`` ends the tick with the reference the control step returned. A
-    capture or event older than the ring, or a tick off the grid, is a StateError and
-    changes nothing."""
+    ``remember(qr, qdr)`` ends the tick with the reference the control step returned.
+    Measurements come in capture order, each once. A tick off the grid, joints that are not
+    3 finite numbers, a position that is not, a non-finite time, a capture after the tick's
+    time, an event more than mic_lead_s after it, a capture or event older than the ring,
+    or a capture not after the previous one is a
+    StateError naming it, and changes nothing: call ``tick`` again for the same t without
+    the faulty item."""
 
     def __init__(self, observer: Observer = Observer(), physics: Physics = Physics(), robot: Robot = Robot(),
-                 max_age_s: float | None = None) -> None:
+                 max_age_s: float | None = None, mic_lead_s: float | None = None) -> None:
         self.obsp = _floats(observer, Observer, "observer")
         self.phys = _floats(physics, Physics, "physics")
         self.robot = _floats(robot, Robot, "robot")
         if max_age_s is None:
             max_age_s = max(Cameras().latency_s + self.robot.servo_dt_s, mic_age_s(Microphone().jitter_s))
         if isinstance(max_age_s, bool) or not isinstance(max_age_s, (int, float)) \
-                or not (math.isfinite(max_age_s) and max_age_s >= 0):
-            raise ValueError(f"max_age_s: expected a finite number >= 0 [s], got {max_age_s!r}")
+                or not (math.isfinite(max_age_s) and 0 <= max_age_s <= LIVE_MAX_AGE_S):
+            raise ValueError(f"max_age_s: expected a number in [0, {LIVE_MAX_AGE_S}] s (LIVE_MAX_AGE_S), got "
+                             f"{max_age_s!r}")
+        if mic_lead_s is None:
+            mic_lead_s = mic_max_lead_s(Microphone().jitter_s)
+        if isinstance(mic_lead_s, bool) or not isinstance(mic_lead_s, (int, float)) \
+                or not (math.isfinite(mic_lead_s) and 0 <= mic_lead_s <= LIVE_MAX_AGE_S):
+            raise ValueError(f"mic_lead_s: expected a number in [0, {LIVE_MAX_AGE_S}] s, got {mic_lead_s!r}")
+        self.mic_lead_s = float(mic_lead_s)
         self.dt = self.robot.servo_dt_s
         self.wn = 2.0 * math.pi * self.robot.servo_bandwidth_hz
         self.hist = np.zeros((max(ring_ticks(float(max_age_s), self.dt), JOINT_HISTORY), JOINT_COLS))
@@ -322,36 +371,34 @@ class LiveObserver:
         self._X = np.zeros(3)
         self._q, self._qd = np.zeros(3), np.zeros(3)
         self._t = math.nan              # the open tick's time (nan: none open)
+        self._last_capture = -math.inf  # the newest capture time handed in [s]
         self.estimate: Estimate | None = None  # the last tick's Estimate
 
     @classmethod
     def of(cls, cfg) -> "LiveObserver":
         """The observer of a configuration (pipeline.params.SimConfig): its observer, physics
-        and robot, the ring sized for its camera latency and microphone jitter."""
+        and robot, the ring sized for its camera latency and microphone jitter, the microphone
+        event's lead after its tick from that jitter."""
         age = max(cfg.cameras.latency_s + cfg.robot.servo_dt_s, mic_age_s(cfg.microphone.jitter_s))
-        return cls(cfg.observer, cfg.physics, cfg.robot, age)
+        return cls(cfg.observer, cfg.physics, cfg.robot, age, mic_max_lead_s(cfg.microphone.jitter_s))
 
     def tick(self, t: float, q, qd, measurements: Iterable = (), mic: Iterable = ()) -> Estimate:
         """Open tick n = self.ticks at t = n * servo_dt_s [s] (class docstring): deliver, then
-        the estimate for the control step."""
+        the estimate for the control step. Everything handed in is checked first (``_checked``)
+        and a StateError changes nothing."""
         if not math.isnan(self._t):
             raise StateError(f"LiveObserver.tick at {t!r} s: the tick at {self._t!r} s was not ended (remember)")
         n = self.ticks
-        if not abs(float(t) - n * self.dt) <= 1e-9:
+        t_in = _number(t, f"LiveObserver.tick {n}: the tick time t")
+        if not abs(t_in - n * self.dt) <= 1e-9:
             raise StateError(f"LiveObserver.tick: tick {n} is at {n * self.dt!r} s (every robot.servo_dt_s = "
                              f"{self.dt!r} s from 0), got t = {t!r} s")
         t = n * self.dt
-        meas = [(float(tk), None if X is None else np.ascontiguousarray(X, dtype=np.float64)) for tk, X in measurements]
-        events = [float(tm) for tm in mic]
-        for what, tk in [("measurement captured", m[0]) for m in meas] + [("microphone event", e) for e in events]:
-            if not (math.isfinite(tk) and t - tk <= self.max_age_s + 1e-12):
-                raise StateError(f"LiveObserver.tick at {t!r} s: {what} at {tk!r} s is older than the joint ring "
-                                 f"({self.hist.shape[0]} ticks: {self.max_age_s!r} s; LiveObserver max_age_s)")
-        for _tk, X in meas:
-            if X is not None and X.shape != (3,):
-                raise StateError(f"LiveObserver.tick: a measurement is a position (3,) [m] or None, got shape {X.shape}")
+        meas, events, q, qd = self._checked(t, q, qd, measurements, mic)
         self._q[:] = q
         self._qd[:] = qd
+        if meas:
+            self._last_capture = meas[-1][0]
         ob, hist, dt, wn, q, qd = self.ob, self.hist, self.dt, self.wn, self._q, self._qd
         g, r = self.phys.gravity_mps2, self.phys.ball_radius_m
         post = []
@@ -368,6 +415,55 @@ class LiveObserver:
         self._t = t
         self.estimate = Estimate(est, bool(valid), float(est_t), tuple(post))
         return self.estimate
+
+    def _checked(self, t: float, q, qd, measurements: Iterable, mic: Iterable):
+        """What ``tick`` at t [s] is handed, checked before anything changes (a rig's clock or
+        driver fault, which the simulator never makes, would otherwise be taken silently: a
+        review, 12c 3): (measurements [(capture time, position (3,) or None)], microphone
+        event times, q, qd), or a StateError naming the item, what was expected and what
+        came. Joints: 3 finite numbers each. A measurement: a (capture time, position or
+        None) pair; its capture time finite, not after the tick, not older than the ring,
+        after the previous capture handed in (capture order); its position 3 finite numbers
+        [m]. A microphone event: a finite time, at most mic_lead_s after the tick (its time is
+        noisy, the simulated loop's are up to MIC_JITTER_SDS sds late), not older than the ring."""
+        where = f"LiveObserver.tick at {t!r} s"
+        q = _vector3(q, f"{where}: the joints q [rad]")
+        qd = _vector3(qd, f"{where}: the joint rates qd [rad/s]")
+        oldest = t - self.max_age_s - 1e-12
+        ring = f"the joint ring keeps {self.hist.shape[0]} ticks: {self.max_age_s!r} s; LiveObserver max_age_s"
+        meas = []
+        last = self._last_capture
+        for i, item in enumerate(list(measurements)):
+            what = f"{where}: measurements[{i}]"
+            try:
+                tk, X = item
+            except (TypeError, ValueError):
+                raise StateError(f"{what}: expected a (capture time [s], position (3,) [m] or None) pair, "
+                                 f"got {item!r}") from None
+            tk = _number(tk, f"{what}: the capture time")
+            if tk > t + 1e-9:
+                raise StateError(f"{what}: the capture time {tk!r} s is {tk - t:.6g} s after the tick: expected a "
+                                 f"capture at or before the tick's time (the camera's and the loop's clocks disagree)")
+            if tk < oldest:
+                raise StateError(f"{what}: the capture time {tk!r} s is older than the joint ring ({ring})")
+            if not tk > last:
+                raise StateError(f"{what}: the capture time {tk!r} s is not after the previous capture handed in "
+                                 f"({last!r} s): expected the measurements in capture order, each once")
+            last = tk
+            meas.append((tk, None if X is None else _vector3(X, f"{what}: the position [m] (None: no stereo "
+                                                                 f"detection in that frame)")))
+        events = []
+        for i, tm in enumerate(list(mic)):
+            what = f"{where}: mic[{i}]"
+            tm = _number(tm, f"{what}: the microphone event's time")
+            if tm > t + self.mic_lead_s + 1e-9:
+                raise StateError(f"{what}: the microphone event's time {tm!r} s is {tm - t:.6g} s after the tick: "
+                                 f"expected at most {self.mic_lead_s:.6g} s after it (LiveObserver mic_lead_s: its "
+                                 f"jitter; else the microphone's and the loop's clocks disagree)")
+            if tm < oldest:
+                raise StateError(f"{what}: the microphone event's time {tm!r} s is older than the joint ring ({ring})")
+            events.append(tm)
+        return meas, events, q, qd
 
     def remember(self, qr, qdr) -> None:
         """End the open tick: its start joints (those given to tick) and the reference qr (3,)

@@ -318,11 +318,15 @@ def _check_group(name: str, cls: type, values: dict[str, Any], base: Any, record
     return base._replace(**{k: float(v) for k, v in values.items()})
 
 
-def config_from_dict(data: dict[str, Any], base: SimConfig | None = None, *, recorded: bool = False) -> SimConfig:
+def config_from_dict(data: dict[str, Any], base: SimConfig | None = None, *, recorded: bool = False,
+                     runnable: bool = True) -> SimConfig:
     """Override ``base`` (default config) with the nested dict ``data``; validate everything.
     recorded=True reads a run's recorded configuration: values once allowed are taken
     (_RECORDED_RANGES) and the checks of what the simulator can run now are left to it
-    (pipeline.simulator.EpisodeRunner refuses what it cannot run)."""
+    (pipeline.simulator.EpisodeRunner refuses what it cannot run). runnable=False: a new
+    configuration that describes a real rig, not one to simulate (a ROS 2 topic map's
+    run.config): every range and cross-field check, but not what only the simulator's loop
+    needs (validate_config)."""
     cfg = base or SimConfig()
     changes: dict[str, Any] = {}
     if not isinstance(data, dict):
@@ -362,18 +366,19 @@ def config_from_dict(data: dict[str, Any], base: SimConfig | None = None, *, rec
     if "probe" not in changes and probe_b and probe_b != cfg.probe_behaviour:
         changes["probe"] = PROBE_PRESETS[probe_b]
     out = dataclasses.replace(cfg, **changes)
-    validate_config(out, runnable=not recorded)
+    validate_config(out, runnable=runnable and not recorded)
     return out
 
 
-def config_from_toml(text: str, source: str = "<config>") -> SimConfig:
-    """Parse TOML text into a validated SimConfig; ``source`` names the file in errors."""
+def config_from_toml(text: str, source: str = "<config>", *, runnable: bool = True) -> SimConfig:
+    """Parse TOML text into a validated SimConfig; ``source`` names the file in errors;
+    runnable as in config_from_dict."""
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{source}: not valid TOML: {exc}") from None
     try:
-        return config_from_dict(data)
+        return config_from_dict(data, runnable=runnable)
     except ConfigError as exc:
         raise ConfigError(f"{source}: {exc}") from None
 
@@ -386,9 +391,10 @@ def with_probe(cfg: SimConfig, behaviour: str) -> SimConfig:
 
 
 def validate_config(cfg: SimConfig, runnable: bool = True) -> None:
-    """Cross-field checks that single-key ranges cannot express; runnable (a new config, not
-    a recorded one read back): also what the simulator can run, the camera latency and the
-    microphone's jitter within the observer's joint ring (pipeline.observer_deliver.check_ring)."""
+    """Cross-field checks that single-key ranges cannot express; runnable (a new config to
+    simulate, not a recorded one read back nor a real rig's description): also what the
+    simulator can run, the camera latency and the microphone's jitter within its loop's joint
+    ring (pipeline.observer_deliver.check_ring; a rig's LiveObserver.of(cfg) sizes its own)."""
     r, t = cfg.robot, cfg.throw
     if r.blade_s_min_m >= r.blade_s_max_m:
         raise ConfigError(f"robot.blade_s_min_m ({r.blade_s_min_m}) must be below robot.blade_s_max_m ({r.blade_s_max_m})")

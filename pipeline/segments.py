@@ -58,6 +58,11 @@ IMPACT_DTYPE = np.dtype([    # true ball-blade events
 ])
 IMPACT_BOUNCE, IMPACT_LANDING, IMPACT_LIFTOFF = 0, 1, 2
 MIC_DTYPE = np.dtype([("t_s", "f8"), ("amplitude", "f8")])  # microphone events (impacts, false alarms)
+# microphone events as the loop handed them to the observer (pipeline.observer_deliver.hear_impact),
+# in that order: the start time of the tick that delivered it [s] and the event's own time (the mic
+# stream's t_s, jittered) [s]. The loop's in-memory trace for a replay (a LiveObserver fed the loop's
+# sensing); not recorded (the recording's /mic/impacts carries time and amplitude)
+MIC_DELIVERED_DTYPE = np.dtype([("t_s", "f8"), ("event_t_s", "f8")])
 POKE_DTYPE = np.dtype([("t_s", "f8"), ("dv_mps", "f8", (3,))])  # velocity kicks given to the ball
 PADDLE_DTYPE = np.dtype([("t_s", "f8"), ("q_rad", "f8", (3,))])  # the paddle pose (frame times, or 10 Hz)
 FRAME_DTYPE = np.dtype([     # one stereo frame pair
@@ -88,6 +93,7 @@ class Segment:
     frame_dropped: np.ndarray      # (n, 2) bool
     frames: np.ndarray | None      # (n, 2, H, W) uint8 view into the runner's buffer
     control: np.ndarray
+    mic_delivered: np.ndarray      # MIC_DELIVERED_DTYPE: not recorded
 
 
 def concat(segments: Iterable[Segment], name: str, camera: int | None = None) -> np.ndarray:
@@ -101,17 +107,22 @@ CAP_MODES = 4096
 CAP_JOINTS = 512
 CAP_EVENTS = 256
 CAP_CONTROL = 1100  # one row per servo tick: a 1 s segment at 1 kHz
+# a segment delivers the events it logged plus at most the queue (simtick.MIC_QUEUE) carried over from
+# the one before, so this stream is never the one that ends a segment (room): the recording's
+# segments, and so the recordings, are as without it
+CAP_MIC_DELIVERED = CAP_EVENTS + 16
 
 # the streams in Logs order (the counts' index), their dtypes and capacities
-C_TRUTH, C_OBS, C_MODE, C_BLOB0, C_BLOB1, C_JOINT, C_TIMP, C_MIC, C_POKE, C_PADDLE, C_FRAME, C_CTRL = range(12)
+C_TRUTH, C_OBS, C_MODE, C_BLOB0, C_BLOB1, C_JOINT, C_TIMP, C_MIC, C_POKE, C_PADDLE, C_FRAME, C_CTRL, C_MICD = range(13)
 _STREAMS = ((TRUTH_DTYPE, CAP_SAMPLES), (OBSERVER_STATE_DTYPE, CAP_SAMPLES), (MODE_DTYPE, CAP_MODES),
             (BLOB_DTYPE, CAP_SAMPLES), (BLOB_DTYPE, CAP_SAMPLES), (JOINT_DTYPE, CAP_JOINTS),
             (IMPACT_DTYPE, CAP_EVENTS), (MIC_DTYPE, CAP_EVENTS), (POKE_DTYPE, CAP_EVENTS),
-            (PADDLE_DTYPE, CAP_SAMPLES), (FRAME_DTYPE, CAP_SAMPLES), (CONTROL_DTYPE, CAP_CONTROL))
+            (PADDLE_DTYPE, CAP_SAMPLES), (FRAME_DTYPE, CAP_SAMPLES), (CONTROL_DTYPE, CAP_CONTROL),
+            (MIC_DELIVERED_DTYPE, CAP_MIC_DELIVERED))
 
 
 LOG_STREAMS = ("truth", "observer", "modes", "blob0", "blob1", "joints", "impacts", "mic", "pokes", "paddle",
-               "frame_meta", "control")  # the Logs fields of the streams, C_* order
+               "frame_meta", "control", "mic_delivered")  # the Logs fields of the streams, C_* order
 
 # The loop's log buffers as one record: a field per stream (dtypes and capacities above),
 # the rows filled per stream (counts, C_* order) and the rows per stream (caps). The
@@ -164,7 +175,7 @@ def take_segment(logs: Logs, frames_on: bool) -> Segment:
         paddle=out[C_PADDLE], frame_times=meta["t_s"].copy(),
         frame_dropped=np.stack([(flags & 1) > 0, (flags & 2) > 0], axis=1),
         frames=logs.frames[:nf] if frames_on else None,
-        control=out[C_CTRL])
+        control=out[C_CTRL], mic_delivered=out[C_MICD])
 
 
 @njit(cache=True, inline="always")

@@ -43,7 +43,7 @@ from .observer_deliver import (JOINT_COLS, JOINT_HISTORY, deliver_measurement, e
 from .outcomes import NONE
 from .physics import servo_into
 from .robot import blade_normal_xyz
-from .segments import C_CTRL, C_JOINT, C_MIC, C_MODE, C_OBS, C_PADDLE, C_POKE, push, room
+from .segments import C_CTRL, C_JOINT, C_MIC, C_MICD, C_MODE, C_OBS, C_PADDLE, C_POKE, push, room
 from .simend import check_obstacles, check_outcome
 from .simtick import (MIC_LATENCY_S, MIC_QUEUE, MOTION_DTYPE, PEND_QUEUE, Q_MIC, Q_REF, Q_ROWS, Q_START, QD_MIC,
                       QD_REF, QD_START, TICK_ROWS, ball_over_tick, frames_in_tick, queue_mic)
@@ -175,7 +175,7 @@ def advance(st, obr, ctl, scr, t_stop: float, par, law, rig, lg, frames, rng) ->
             break
         t = s.t
         _sense(s, ob, t, phys, robot, obsp, par.cams.latency_s, par.mic, perfect, counts, logs.observer, logs.mic,
-               Q, rng)
+               logs.mic_delivered, Q, rng)
         _poke(s, t, par.pokes, par.dep, rig.poke_schedule, counts, logs.pokes, rng)
         _control(s, ob, ctl, t, phys, robot, obsp, par.dep, law, perfect, rig.frames_on, counts, logs.control,
                  logs.modes, logs.paddle, W, Q, est)
@@ -196,11 +196,12 @@ def advance(st, obr, ctl, scr, t_stop: float, par, law, rig, lg, frames, rng) ->
 
 
 @njit(cache=True, inline="always")
-def _sense(s, ob, t: float, phys, robot, obsp, latency: float, mic, perfect: bool, counts, obs_log, mic_log, Q,
-           rng) -> None:
+def _sense(s, ob, t: float, phys, robot, obsp, latency: float, mic, perfect: bool, counts, obs_log, mic_log,
+           micd_log, Q, rng) -> None:
     """1. The sensing events due at the start of the tick at t [s]: camera measurements
     whose latency has elapsed, microphone events (an impact reset with the paddle as it
-    was at the event's time), microphone false alarms."""
+    was at the event's time; each logged in micd_log as delivered, segments.MIC_DELIVERED_DTYPE),
+    microphone false alarms."""
     dt, wn = robot.servo_dt_s, 2.0 * math.pi * robot.servo_bandwidth_hz
     qm, qdm = Q[Q_MIC], Q[QD_MIC]
     _deliver(s, ob, t, latency, phys, obsp, counts, obs_log, dt, wn, qm, qdm)
@@ -209,6 +210,9 @@ def _sense(s, ob, t: float, phys, robot, obsp, latency: float, mic, perfect: boo
         if s.mic_deliver[k] <= t + 1e-12:
             if not perfect:  # the paddle as it was at the microphone's impact time (the joint history)
                 hear_impact(ob, s.mic_t[k], s.joint_hist, s.tick, dt, wn, s.q, s.qd, phys, robot, obsp, qm, qdm)
+                md = push(micd_log, counts, C_MICD)
+                md.t_s = t
+                md.event_t_s = s.mic_t[k]
             for j in range(k + 1, s.n_mic):
                 s.mic_t[j - 1] = s.mic_t[j]
                 s.mic_deliver[j - 1] = s.mic_deliver[j]

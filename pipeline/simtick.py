@@ -35,11 +35,12 @@ from .receptacle import first_contact as cup_first_contact
 from .receptacle import settle
 from .physics import contact_step, find_impact, flight_inplace, gap_bound, on_blade, servo_accel_bound, servo_into
 from .robot import angular_velocity_into, blade_axes, blade_frame_into, blade_normal_xyz, dot3, point_velocity_into
-from .segments import (C_BLOB0, C_FRAME, C_MIC, C_PADDLE, C_TIMP, C_TRUTH, IMPACT_BOUNCE, IMPACT_LANDING,
-                       IMPACT_LIFTOFF, push)
+from .segments import (C_BLOB0, C_FRAME, C_MIC, C_PADDLE, C_TIMP, C_TRUTH, CAP_EVENTS, CAP_MIC_DELIVERED,
+                       IMPACT_BOUNCE, IMPACT_LANDING, IMPACT_LIFTOFF, push)
 
 MIC_LATENCY_S = 0.002
 MIC_QUEUE = 16      # microphone events waiting for delivery (STATE_DTYPE mic_t, mic_deliver)
+assert MIC_QUEUE <= CAP_MIC_DELIVERED - CAP_EVENTS  # segments.CAP_MIC_DELIVERED: never the stream that ends a segment
 PEND_QUEUE = 8      # stereo measurements waiting for delivery (STATE_DTYPE pend_*)
 
 # rows of the scratch array sc.Q (joint-space vectors (3,))

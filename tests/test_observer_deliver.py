@@ -24,11 +24,11 @@ from ingest.deployment import read_deployment  # noqa: E402
 from pipeline.camera import default_stereo  # noqa: E402
 from pipeline.controller import Controller, deployment_law  # noqa: E402
 from pipeline.errors import ConfigError, StateError  # noqa: E402
-from pipeline.observer_deliver import (JOINT_COLS, JOINT_HISTORY, LiveObserver, joints_at,  # noqa: E402
-                                       latency_limit_s, remember_tick)
+from pipeline.observer_deliver import (JOINT_COLS, JOINT_HISTORY, LIVE_MAX_AGE_S, LiveObserver,  # noqa: E402
+                                       joints_at, latency_limit_s, remember_tick)
 from pipeline.params import SimConfig, config_from_toml  # noqa: E402
 from pipeline.physics import servo_state  # noqa: E402
-from pipeline.segments import concat  # noqa: E402
+from pipeline.segments import IMPACT_BOUNCE, concat  # noqa: E402
 from pipeline.simtick import MIC_LATENCY_S  # noqa: E402
 from pipeline.simulator import EpisodeRunner, draw_throw, sim_control_law  # noqa: E402
 from pipeline.thresholdsfile import Thresholds, load_thresholds  # noqa: E402
@@ -80,32 +80,49 @@ def test_joint_every_is_checked():
 
 # ---------------------------------------------------------------------------- LiveObserver
 
-def _live_agrees(cfg, law, rng_key, initial=None) -> tuple[int, int, int]:
+def _live_agrees(cfg, law, rng_key, initial=None) -> np.ndarray:
     """One episode of the loop (joints logged every tick), then the same sensing handed to a
     LiveObserver and a Controller of the same law, tick by tick in the loop's order: every
     tick's control input (time, estimate time, state, validity), reference and rate, and
-    every posterior are the loop's, bit for bit. The microphone's jitter is 0 in these
-    configurations, so an event's delivery (its true impact + MIC_LATENCY_S) is its logged
-    time + MIC_LATENCY_S exactly. Returns (ticks, posteriors, microphone events)."""
+    every posterior are the loop's, bit for bit. The microphone events are handed in at the
+    ticks the loop delivered them, in its order (its trace, Segment.mic_delivered); that
+    trace is checked on its own against the microphone stream and the true bounces (each
+    bounce's event due MIC_LATENCY_S after the true impact, a false alarm after its own
+    time). Returns (ticks, posteriors, microphone events delivered, ticks with both a
+    measurement and an event, events handed in out of their time order)."""
     calib = default_stereo(cfg.cameras)
     run = EpisodeRunner(cfg, calib, law, np.random.default_rng(rng_key), initial=initial, joint_every=1)
     q, qd = run.st["q"][0].copy(), run.st["qd"][0].copy()
     segs = list(run.segments())
     ctrl, joints, logged = concat(segs, "control"), concat(segs, "joints"), concat(segs, "observer")
-    mic = np.sort(concat(segs, "mic")["t_s"], kind="stable")
+    heard, mic = concat(segs, "mic_delivered"), concat(segs, "mic")
     t_k, X, ok = measurements(segs, calib)
     assert len(ctrl) == len(joints) > 0
-    live, controller = LiveObserver.of(cfg), Controller.of(law)
     dt, lat = cfg.robot.servo_dt_s, cfg.cameras.latency_s
-    k = m = n_post = 0
+    # the trace: every logged event delivered once (none was still queued at the episode's end), at the
+    # first tick at or after it was due
+    bounces = concat(segs, "truth_impacts")
+    bounces = bounces["t_s"][bounces["kind"] == IMPACT_BOUNCE]
+    left = list(mic["t_s"])
+    for t_ev in heard["event_t_s"]:
+        left.remove(t_ev)   # a ValueError: delivered but never logged, or delivered twice
+    assert all(t + 0.02 > len(joints) * dt for t in left), left
+    assert np.all(np.diff(heard["t_s"]) >= 0)
+    for t_del, t_ev in zip(heard["t_s"], heard["event_t_s"]):
+        due = [t_ev] + [b for b in bounces if abs(b - t_ev) <= 6 * cfg.microphone.jitter_s + 1e-12]
+        assert any(d + MIC_LATENCY_S - 1e-12 <= t_del < d + MIC_LATENCY_S + dt - 1e-12 for d in due), (t_del, t_ev)
+    live, controller = LiveObserver.of(cfg), Controller.of(law)
+    k = m = n_post = both = 0
     for tick in range(len(joints)):
         t = tick * dt
         k0, m0 = k, m
         while k < len(t_k) and t_k[k] + lat <= t + 1e-12:
             k += 1
-        while m < len(mic) and mic[m] + MIC_LATENCY_S <= t + 1e-12:
+        while m < len(heard) and heard["t_s"][m] <= t + 1e-12:
             m += 1
-        out = live.step(controller, t, q, qd, [(t_k[i], X[i] if ok[i] else None) for i in range(k0, k)], mic[m0:m])
+        both += k > k0 and m > m0
+        out = live.step(controller, t, q, qd, [(t_k[i], X[i] if ok[i] else None) for i in range(k0, k)],
+                        heard["event_t_s"][m0:m])
         e, c, jr = live.estimate, ctrl[tick], joints[tick]
         assert (c["t_ns"], c["estimate_t_ns"], bool(c["valid"])) == (round(t * 1e9), round(e.t_s * 1e9), e.valid), tick
         assert np.array_equal(c["state"], e.state), tick
@@ -117,12 +134,13 @@ def _live_agrees(cfg, law, rng_key, initial=None) -> tuple[int, int, int]:
             assert np.array_equal(row["var_diag"], p.var_diag)
             n_post += 1
         q, qd = jr["q_rad"].copy(), jr["qd_radps"].copy()
-    assert n_post == len(logged)
-    return len(joints), n_post, m
+    assert n_post == len(logged) and m == len(heard)
+    swapped = int(np.sum(np.diff(heard["event_t_s"]) < 0))
+    return np.array([len(joints), n_post, m, both, swapped])
 
 
-def _no_jitter(cfg, **cams):
-    return dataclasses.replace(cfg, frames=False, microphone=cfg.microphone._replace(jitter_s=0.0),
+def _capped(cfg, mic=None, **cams):
+    return dataclasses.replace(cfg, frames=False, microphone=cfg.microphone._replace(**(mic or {})),
                                cameras=cfg.cameras._replace(**cams), episode=cfg.episode._replace(timeout_s=8.0))
 
 
@@ -131,21 +149,27 @@ def test_a_live_observer_and_controller_give_the_loops_control_inputs_tick_for_t
     constraint, the prediction, the estimate's age, the control step, the joint ring) lives in
     LiveObserver as well as in the compiled loop; they agree on every tick of two throws of
     the containment rig (release and poke detection on, outward pokes), two of the default
-    rig under the hand-tuned thresholds, and one with a 50 ms camera latency (beyond the
-    ring of before, 32 ticks)."""
-    rig = _no_jitter(config_from_toml(RIG.read_text(encoding="utf-8"), str(RIG)))
+    rig under the hand-tuned thresholds, one with a 50 ms camera latency (beyond the ring of
+    before, 32 ticks), and one with 20 false alarms a second and 4 ms of jitter, so that many
+    ticks deliver a measurement and an event together (the order between them matters: a
+    review, 12c 1) and events are delivered out of their time order. F1.5: the microphone's
+    jitter is the configurations' own (1 ms; it was 0, because the loop did not log when it
+    delivered an event)."""
+    rig = _capped(config_from_toml(RIG.read_text(encoding="utf-8"), str(RIG)))
     spec = read_deployment(str(ROOT / "fixtures" / "deployment_contain.json")).spec
     law = deployment_law(spec, rig.deployment, rig.physics, rig.robot, boxes=rig.workspace.array())
     th = load_thresholds((ROOT / "fixtures" / "thresholds_hand_tuned.json").read_text())[0]
-    totals = np.zeros(3, int)
+    assert rig.microphone.jitter_s > 0 and SimConfig().microphone.jitter_s > 0
+    totals = np.zeros(5, int)
     for ep in (0, 1):
         init = draw_throw(rig, np.random.default_rng([8, ep, 1]), (0.6, 0.0), rig.throw.radius_m)
         totals += _live_agrees(rig, law, [8, ep], init)
-    for cfg, key in ((_no_jitter(SimConfig()), [31, 0]), (_no_jitter(SimConfig()), [31, 1]),
-                     (_no_jitter(SimConfig(), latency_s=0.05), [31, 2])):
+    busy = _capped(SimConfig(), mic=dict(false_alarm_rate_hz=20.0, jitter_s=0.004))
+    for cfg, key in ((_capped(SimConfig()), [31, 0]), (_capped(SimConfig()), [31, 1]),
+                     (_capped(SimConfig(), latency_s=0.05), [31, 2]), (busy, [31, 3])):
         totals += _live_agrees(cfg, sim_control_law(th, cfg), key)
-    ticks, posts, events = totals
-    assert ticks > 10_000 and posts > 500 and events >= 10, totals
+    ticks, posts, events, both, swapped = totals
+    assert ticks > 10_000 and posts > 500 and events >= 100 and both >= 10 and swapped >= 1, totals
 
 
 def test_live_observer_refuses_what_it_cannot_do():
@@ -170,6 +194,57 @@ def test_live_observer_refuses_what_it_cannot_do():
     assert live._rec.tobytes() == before
     big = LiveObserver.of(dataclasses.replace(SimConfig(), cameras=SimConfig().cameras._replace(latency_s=0.4)))
     assert big.max_age_s >= 0.401 and big.hist.shape[0] >= 402   # sized from the latency
+
+
+def _at_half_second(cfg=SimConfig()) -> LiveObserver:
+    live = LiveObserver.of(cfg)
+    for n in range(500):   # ticks 0..499 ended, ring filled with a still paddle
+        live.tick(n * 1e-3, np.zeros(3), np.zeros(3))
+        live.remember(np.zeros(3), np.zeros(3))
+    return live
+
+
+@pytest.mark.parametrize("args, names", [
+    # review12c 3: a capture 59 ms after the tick was taken (its age clamped to the tick)
+    (dict(measurements=[(0.559, np.array([0.6, 0.0, 0.5]))]), ["measurements[0]", "0.559", "after the tick"]),
+    (dict(measurements=[(0.45, np.array([0.6, np.nan, 0.5]))]), ["measurements[0]", "position", "nan"]),
+    (dict(measurements=[(np.nan, None)]), ["measurements[0]", "capture time", "finite", "nan"]),
+    (dict(measurements=[(0.45, np.array([0.6, 0.0]))]), ["measurements[0]", "position", "shape (2,)"]),
+    (dict(measurements=[(0.45, "up")]), ["measurements[0]", "position", "'up'"]),
+    (dict(measurements=[0.45]), ["measurements[0]", "pair", "0.45"]),
+    (dict(measurements=[(0.45, None), (0.44, None)]), ["measurements[1]", "0.44", "capture order", "0.45"]),
+    (dict(measurements=[(0.45, None), (0.45, None)]), ["measurements[1]", "capture order"]),
+    (dict(mic=[0.6]), ["mic[0]", "0.6", "after the tick", "at most 0.003 s"]),
+    (dict(mic=[0.5035]), ["mic[0]", "0.5035", "at most 0.003 s"]),   # beyond 5 jitter sds (1 ms) less 2 ms
+    (dict(mic=[np.inf]), ["mic[0]", "finite", "inf"]),
+    (dict(q=np.array([0.0, np.nan, 0.0])), ["joints q", "nan"]),
+    (dict(qd=np.zeros(4)), ["joint rates qd", "shape (4,)"]),
+    (dict(q=0.0), ["joints q", "shape ()"]),
+    (dict(t=np.nan), ["tick time", "finite", "nan"]),
+])
+def test_live_observer_refuses_impossible_input_and_changes_nothing(args, names):
+    """Review12c 3: a rig's clock or driver fault (a capture or event after the tick, a NaN
+    position, time or joint, a wrong shape, captures out of order) was taken silently: the
+    NaN position absorbed, the future capture's age clamped, a scalar joint broadcast. Each
+    is a StateError naming the item, what was expected and what came; nothing changes, and
+    the tick is then taken without the faulty item."""
+    live = _at_half_second()
+    before = (live._rec.tobytes(), live.hist.tobytes(), live.ticks, getattr(live, "_last_capture", None))
+    call = dict(t=0.5, q=np.zeros(3), qd=np.zeros(3), measurements=(), mic=())
+    call.update(args)
+    with pytest.raises(StateError) as exc:
+        live.tick(call["t"], call["q"], call["qd"], call["measurements"], call["mic"])
+    msg = str(exc.value)
+    assert "LiveObserver.tick" in msg and all(n in msg for n in names), msg
+    assert (live._rec.tobytes(), live.hist.tobytes(), live.ticks, getattr(live, "_last_capture", None)) == before
+    e = live.tick(0.5, np.zeros(3), np.zeros(3), [(0.45, np.array([0.6, 0.0, 0.5]))], [0.499])   # then taken
+    assert e.posteriors and e.posteriors[0].t_s == 0.45 and live.ob.tracking == 1
+    live.remember(np.zeros(3), np.zeros(3))
+    # an event up to 5 jitter sds late is after its delivery (delivered 2 ms after the impact): the loop's own
+    live.tick(0.501, np.zeros(3), np.zeros(3), mic=[0.5035])
+    live.remember(np.zeros(3), np.zeros(3))
+    with pytest.raises(StateError, match=r"measurements\[0\].*not after the previous capture handed in \(0.45 s\)"):
+        live.tick(0.502, np.zeros(3), np.zeros(3), [(0.45, None)])
 
 
 # ---------------------------------------------------------------------------- the joint ring's reach
@@ -241,3 +316,57 @@ def test_a_camera_latency_beyond_the_ring_is_refused_for_a_run():
     assert far.cameras.latency_s == 0.2
     with pytest.raises(ConfigError, match="cameras.latency_s"):
         EpisodeRunner(far, default_stereo(far.cameras), Thresholds(), np.random.default_rng(1))
+
+
+_SLOW_RIG_MAP = """
+version = 1
+[run]
+source = "rig"
+config = "slow_rig.toml"
+[cameras.left]
+image = "/rig/left/image"
+info = "/rig/left/camera_info"
+[cameras.right]
+image = "/rig/right/image"
+info = "/rig/right/camera_info"
+[joints]
+topic = "/rig/joint_states"
+names = ["phi_joint", "theta_joint", "psi_joint"]
+[episodes]
+source = "times"
+times = [[0.0, 5.0]]
+"""
+
+
+def test_a_real_rigs_slow_camera_is_described_but_not_simulated(tmp_path):
+    """Review12c 4: a ROS 2 topic map's run.config describes the real rig the bag was recorded
+    on; the simulator's ring limit (126 ms at 1 kHz) refused a rig with a slower camera, so
+    its bag could not be converted, although a LiveObserver of that configuration sizes its
+    ring for it. The map reads now; the same configuration is still refused for a
+    simulation (a new config, and a run of one), and a LiveObserver's ring has a hard bound."""
+    from ingest.ros2.topicmap import load_map, with_run_files
+    from ingest.stages.simulate import config_from_json
+
+    rig = "[cameras]\nlatency_s = 0.2\nrate_hz = 30.0\n[microphone]\njitter_s = 0.03\n"
+    (tmp_path / "slow_rig.toml").write_text(rig)
+    (tmp_path / "map.toml").write_text(_SLOW_RIG_MAP)
+    tmap = load_map(tmp_path / "map.toml")
+    cfg = config_from_json(tmap.config_json, recorded=True)   # as a run's recorded config is read back
+    assert (cfg.cameras.latency_s, cfg.microphone.jitter_s) == (0.2, 0.03)
+    assert with_run_files(tmap, config=str(tmp_path / "slow_rig.toml")).config_json == tmap.config_json
+    live = LiveObserver.of(cfg)
+    assert live.max_age_s >= 0.2 + cfg.robot.servo_dt_s
+    for n in range(300):
+        live.tick(n * 1e-3, np.zeros(3), np.zeros(3), [(n * 1e-3 - 0.2, None)] if n == 250 else ())
+        live.remember(np.zeros(3), np.zeros(3))
+    with pytest.raises(ConfigError, match="cameras.latency_s"):   # a simulation of it
+        config_from_toml(rig, "slow_rig.toml")
+    with pytest.raises(ConfigError, match="cameras.latency_s"):
+        EpisodeRunner(cfg, default_stereo(cfg.cameras), Thresholds(), np.random.default_rng(1))
+    (tmp_path / "bad_rig.toml").write_text("[cameras]\nlatency_s = 1.5\n")   # the ranges still hold
+    (tmp_path / "map.toml").write_text(_SLOW_RIG_MAP.replace("slow_rig", "bad_rig"))
+    with pytest.raises(ConfigError, match=r"cameras.latency_s.*1.5 out of range"):
+        load_map(tmp_path / "map.toml")
+    with pytest.raises(ValueError, match="max_age_s"):
+        LiveObserver(max_age_s=LIVE_MAX_AGE_S + 0.1)
+    assert LiveObserver(max_age_s=LIVE_MAX_AGE_S).hist.shape[0] == 2002

@@ -94,13 +94,17 @@ class TopicMap:
 
 
 def _config_json(text: str, source: str) -> str:
-    """The JSON text of the simulator-format configuration ``text`` (ConfigError naming ``source``)."""
+    """The JSON text of the simulator-format configuration ``text`` (ConfigError naming ``source``).
+    It describes the real rig the bag was recorded on, which is not simulated: read without
+    the simulator's own limits (pipeline.params.config_from_dict runnable=False: a camera
+    latency beyond the simulated loop's joint ring, 126 ms at 1 kHz, is a rig's to have; a
+    rig's LiveObserver.of(cfg) sizes its ring for it, and a simulation of it is refused)."""
     from pipeline.params import config_from_toml
 
     from ingest.stages.simulate import config_json
 
     try:
-        return config_json(config_from_toml(text, source=source))
+        return config_json(config_from_toml(text, source=source, runnable=False))
     except ConfigError as exc:
         raise ConfigError(str(exc)) from None
 
