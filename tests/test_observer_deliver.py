@@ -150,7 +150,7 @@ def test_a_live_observer_and_controller_give_the_loops_control_inputs_tick_for_t
     LiveObserver as well as in the compiled loop; they agree on every tick of two throws of
     the containment rig (release and poke detection on, outward pokes), two of the default
     rig under the hand-tuned thresholds, one with a 50 ms camera latency (beyond the ring of
-    before, 32 ticks), and one with 20 false alarms a second and 4 ms of jitter, so that many
+    before, 32 ticks), and one with 100 false alarms a second and 4 ms of jitter, so that many
     ticks deliver a measurement and an event together (the order between them matters: a
     review, 12c 1) and events are delivered out of their time order. F1.5: the microphone's
     jitter is the configurations' own (1 ms; it was 0, because the loop did not log when it
@@ -164,12 +164,13 @@ def test_a_live_observer_and_controller_give_the_loops_control_inputs_tick_for_t
     for ep in (0, 1):
         init = draw_throw(rig, np.random.default_rng([8, ep, 1]), (0.6, 0.0), rig.throw.radius_m)
         totals += _live_agrees(rig, law, [8, ep], init)
-    busy = _capped(SimConfig(), mic=dict(false_alarm_rate_hz=20.0, jitter_s=0.004))
+    busy = _capped(SimConfig(), mic=dict(false_alarm_rate_hz=100.0, jitter_s=0.004))
     for cfg, key in ((_capped(SimConfig()), [31, 0]), (_capped(SimConfig()), [31, 1]),
                      (_capped(SimConfig(), latency_s=0.05), [31, 2]), (busy, [31, 3])):
         totals += _live_agrees(cfg, sim_control_law(th, cfg), key)
     ticks, posts, events, both, swapped = totals
-    assert ticks > 10_000 and posts > 500 and events >= 100 and both >= 10 and swapped >= 1, totals
+    # session 13: 42,736 ticks, 2,558 posteriors, 845 events, 45 ticks with both, 7 events out of order
+    assert ticks > 10_000 and posts > 500 and events >= 500 and both >= 30 and swapped >= 3, totals
 
 
 def test_live_observer_refuses_what_it_cannot_do():
