@@ -13,7 +13,9 @@ on any collision and on out_of_reach (the episodes where exactly one arm had it)
 that hits an obstacle before its first blade impact (on the flight it was thrown on: no
 behaviour touched it yet) is counted apart too (``hit_before_impact``), and so is a ball
 dropped without any blade impact (``dropped_before_impact``: the paddle never reached it);
-``--json`` lists the first 50 episodes of each arm that ended in a collision.
+``--json`` lists the first 50 episodes of each arm that ended in a collision, and every
+episode's outcome per arm (``outcomes``, in episode order: for a paired test against a run
+of another tree).
 ``--outward-pokes RATE`` adds pokes aimed away from the goal (pokes.outward = 1;
 the config option) at RATE per second for the containment figure. No recordings are written.
 """
@@ -124,7 +126,8 @@ def main(argv=None) -> int:
            "success": paired(a, b, lambda v: v[0] == "success"),
            "collision": paired(a, b, lambda v: v[0] in ("hit_obstacle", "paddle_collision")),
            "out_of_reach": paired(a, b, lambda v: v[0] == "out_of_reach"),
-           "wall_s": time.perf_counter() - t0}
+           "wall_s": time.perf_counter() - t0,
+           "outcomes": {k: [v[1][e][0] for e in sorted(v[1])] for k, v in arms.items()}}
     if args.json:
         print(json.dumps(out, indent=2))
         return 0

@@ -7,8 +7,9 @@ One control path: ``control_step`` (compiled, allocation-free) maps (time, estim
 estimated ball state, validity, the ControlLaw built from the thresholds) to mode, joint
 reference and rate, and hold flag. The simulator's 1 kHz loop calls it directly with a state
 record it owns; ``Controller.step`` is a thin wrapper that owns its state. The mode choice is
-memoryless (SCIENCE.md: the automaton re-decides from every estimate); the reference is not:
-the follow-through generator smooths the mirror output (its offset and the previous mirror
+memoryless (SCIENCE.md: the automaton re-decides from every estimate) but for two held
+states, the keeping rows (safety.keeps) and the passive-hold latch (safety.passive_hold: a
+ball about to bounce off the held blade is left to until the impact is past); the reference is not: the follow-through generator smooths the mirror output (its offset and the previous mirror
 output live in the step's explicit state, CONTROL_STATE_DTYPE), and a hold keeps the last
 commanded reference. Times are integer nanoseconds inside the step, as in the recordings, so
 a recorded run replays bit for bit.
@@ -32,7 +33,7 @@ from .behaviours import behaviour_reference_into, follow_through_rate, follow_th
 from .features import HOLD, MODE_NAMES, features
 from .ferry import keep_clear, leaving
 from .params import Deployment, Physics, Robot, Thresholds
-from .safety import choose_safe_behaviour, ready_pose, safety_boxes
+from .safety import PASSIVE_FREE, PASSIVE_SPENT, choose_safe_behaviour, passive_hold, ready_pose, safety_boxes
 from .thresholdsfile import (FORMAT, OPTIONAL_KEYS, THRESHOLD_KEYS, VERSION, dump_thresholds,  # noqa: F401
                              load_thresholds)
 
@@ -56,6 +57,9 @@ CONTROL_STATE_DTYPE = np.dtype([
     ("m_prev", "f8", (3,)),   # previous mirror output q [rad] ...
     ("md_prev", "f8", (3,)),  # ... and its rate [rad/s]
     ("have_m", "i8"),         # 1 when the previous step ran a mirror law (follow-through live)
+    ("passive", "i8"),        # the passive-hold latch (safety.passive_hold): 0 free, 1 held, 2 spent
+    ("passive_t_ns", "i8"),   # ... the predicted contact with the held blade it holds for [ns]
+    ("passive_end_ns", "i8"), # ... and the latest it holds [ns]
     ("m", "f8", (3,)),        # scratch: this step's mirror output q [rad] ...
     ("md", "f8", (3,)),       # ... and rate [rad/s]
     ("sb", "f8", (6,)),       # scratch of the safe-domain test (pipeline.safety): a predicted ball state,
@@ -150,9 +154,11 @@ def control_step(cst, t_ns: int, estimate_t_ns: int, b, valid: bool, dep, phys, 
     phi, theta, psi [rad] and the rate limit [rad/s]; max_age_ns: oldest usable estimate
     [ns]; boxes (m, 6): the workspace obstacles, inflated, that the safe-domain rule clears.
 
-    1. hold_decision (invalid or stale estimate) -> mode HOLD; else the first behaviour
-       whose domain contains b and, if it is a safe behaviour, that keeps ball and paddle
-       clear of the boxes (safety.choose_safe_behaviour) runs (HOLD when none does);
+    1. hold_decision (invalid or stale estimate) -> mode HOLD; else the passive-hold latch
+       (safety.passive_hold: a ball about to bounce off the held blade is left to, until the
+       impact is past) and the first behaviour whose domain contains b and, if it is a safe
+       behaviour, that keeps ball and paddle clear of the boxes and is not held back by the
+       latch (safety.choose_safe_behaviour) runs (HOLD when none does);
     2. HOLD keeps the last commanded reference with zero rate; a behaviour runs its mirror
        law, smoothed by the follow-through generator (a toss that coasts carries the last
        reference on at its rate); a bat's brake is capped in speed at the ball
@@ -160,7 +166,7 @@ def control_step(cst, t_ns: int, estimate_t_ns: int, b, valid: bool, dep, phys, 
        of the boxes, lifted before it swings (ferry.keep_clear);
     3. clip_reference, the one clipping rule.
     Writes cst[0].mode (the behaviour's law), .behaviour (its row, -1 for HOLD), .hold,
-    .feat (about the task goal; NaN when b is not valid), .qr, .qdr. Returns STEP_OK,
+    .passive, .passive_t_ns, .passive_end_ns (the latch), .feat (about the task goal; NaN when b is not valid), .qr, .qdr. Returns STEP_OK,
     STEP_FUTURE (estimate time after t_ns; nothing changed) or -1 - i when component i of
     a valid b is not finite (nothing changed). Allocation-free."""
     cs = cst[0]
@@ -177,7 +183,10 @@ def control_step(cst, t_ns: int, estimate_t_ns: int, b, valid: bool, dep, phys, 
         cs.feat[1] = phi
         cs.feat[2] = kap
         if not hold_decision(age, valid, max_age_ns):
+            passive_hold(b, t_ns, estimate_t_ns, max_age_ns, phys, robot, boxes, cs)  # the latch, before the rule
             row = choose_safe_behaviour(b, table, dep, phys, robot, limits, boxes, cs)
+            if row >= 0 and cs.passive == PASSIVE_SPENT:
+                cs.passive = PASSIVE_FREE  # a behaviour ran: a later hold may latch again
     else:
         for j in range(3):
             cs.feat[j] = math.nan

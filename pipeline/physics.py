@@ -99,6 +99,35 @@ def on_blade(p, a, lat, s_min: float, s_max: float, half_width: float) -> bool:
 
 
 @njit(cache=True)
+def still_blade_contact(q, b, g: float, r: float, s_min: float, s_max: float, half_width: float, F, p, v) -> float:
+    """The time [s] at which the ball in flight from b (6,) first meets the blade held still at
+    pose q (3,) [rad]: its centre comes down onto the plane n . p = r through the origin with
+    the centre's projection inside the blade rectangle (on_blade: find_impact's rule for a
+    blade that does not move, here the closed-form root of the ballistic flight instead of
+    the bisection); -1.0 when it does not. Exact for the simulator's blade model, with one
+    gap: a ball whose centre starts at or below the blade plane (beside the rectangle, below
+    its extended plane) is "not met" even if it would rise and come down onto the blade
+    later. Writes the blade frame to F (3, 3) (rows a, lat, n) and the ball's centre and
+    velocity at the contact to p (3,), v (3,)."""
+    blade_frame_into(q[0], q[1], q[2], F)
+    n0, n1, n2 = F[2, 0], F[2, 1], F[2, 2]
+    c0 = n0 * b[0] + n1 * b[1] + n2 * b[2] - r   # n . p(t) - r = c0 + c1 t - c2 t^2
+    c1 = n0 * b[3] + n1 * b[4] + n2 * b[5]
+    c2 = 0.5 * g * n2
+    if c0 <= 0.0 or c2 <= 0.0:
+        return -1.0
+    t = (c1 + math.sqrt(c1 * c1 + 4.0 * c2 * c0)) / (2.0 * c2)
+    for j in range(3):
+        p[j] = b[j] + b[3 + j] * t
+        v[j] = b[3 + j]
+    p[2] -= 0.5 * g * t * t
+    v[2] -= g * t
+    if not on_blade(p, F[0], F[1], s_min, s_max, half_width):
+        return -1.0
+    return t
+
+
+@njit(cache=True)
 def servo_accel_bound(q, qd, qr, qdr, w: float) -> float:
     """Upper bound [rad/s^2] on the sum over joints of |joint acceleration| within one tick
     (w tau <= 1) of the servo_state follower from (q, qd) towards qr + qdr tau: the error

@@ -25,17 +25,29 @@ ignored), its motion between the sampled poses is not tested, and the flight aft
 impact assumes the law reaches its apex in one bounce with unchanged horizontal velocity.
 When no behaviour's (safe) domain contains the state the controller holds (mode HOLD).
 
-**The passive bounce** (``meets_held_blade``): in a workspace with boxes, when the step
-before held (before the first estimate: the ready pose) and the estimate's flight meets the
-still blade at the held pose within ``passive_window_s`` (the servo's settling time to 5 %
-of a step, 30 ms at 25 Hz), no safe behaviour starts: a blade set moving then is caught
-half way at the impact (seed 1415, throw 238 of the far-side benchmark: the ferry started
-4 ms before a low throw met the waiting blade, whose weak rebound flew into the beam), so
-the ball is left to bounce off the still blade and the rule decides on the rebound. What is
-exact: the contact time of the estimate's ballistic flight with the still blade
-(readypose.still_blade_contact). What is a model: the estimate taken as the truth, the
-held blade taken as still (after a hold that ends a motion the servo still settles), and
-nothing about where that passive rebound goes (readypose scores a ready pose by it).
+**The passive bounce** (``passive_hold``, a latch in the control state): in a workspace with
+boxes, when the step before held (before the first estimate: the ready pose) and the
+estimate's flight meets the still blade at the held pose within ``passive_window_s`` (the
+servo's settling time to 5 % of a step, 30 ms at 25 Hz), closing on it at
+bat.ON_BLADE_SPEED_MPS or faster, the hold latches and no safe behaviour starts until the
+impact is past: a blade set moving then is caught half way at the impact (seed 1415, throw
+238 of the far-side benchmark: the ferry started 4 ms before a low throw met the waiting
+blade, whose weak rebound flew into the beam), so the ball is left to bounce off the still
+blade and the rule decides on the rebound. The latch lets go when an estimate whose newest
+measurement is after the (latest) predicted contact no longer comes down onto the blade,
+when a still-closing estimate puts the contact beyond the window, or at the first predicted
+contact plus the oldest usable estimate's age (max_estimate_age_s), whichever comes first.
+It does not let go on the observer's own prediction of the bounce (an estimate rising off
+the blade whose newest measurement is from before the contact: review12b found the rule,
+deciding afresh on every estimate, let go 1.8-15 ms before the true impact in 11 of the 24
+throws it held on seed 1416). What is exact: the contact time of the estimate's ballistic
+flight with the still blade (physics.still_blade_contact, for the simulator's blade model:
+the centre's projection inside the rectangle). What is a model: the estimate taken as the
+truth at the latch (its timing error is covered only by the release waiting for a
+measurement after the contact), the held blade taken as still (after a hold that ends a
+motion the servo still settles), the 5 % settling time as "in time" (a convention, not shown
+safe), and nothing about where that passive rebound goes
+(benchmarks/readypose_search.py scores a ready pose by it).
 Pure computation.
 """
 
@@ -51,8 +63,8 @@ from .behaviours import behaviour_reference_into, in_domain
 from .ferry import ferry_is_safe
 from .modes import PALM, TOSS
 from .obstacles import first_contact, paddle_hits
+from .physics import still_blade_contact
 from .reach import escaping, time_to_plane
-from .readypose import still_blade_contact
 from .errors import DeploymentError
 from .robot import blade_frame_into
 from .toss import tossed
@@ -74,20 +86,82 @@ def passive_window_s(robot) -> float:
 
 
 @njit(cache=True)
-def meets_held_blade(b, q, phys, robot, sc) -> bool:
-    """True when the ball estimate b (6,) in flight meets the still blade at the held pose
-    q (3,) [rad] (readypose.still_blade_contact, exact for the ballistic flight) within
-    passive_window_s, closing on it along its normal at ON_BLADE_SPEED_MPS or faster: a ball
-    slower than that at the contact is on the blade (pipeline.bat's test), resting or rolling,
-    not about to bounce, and holding for it would hold for ever (the rule's own HOLD meets
-    its own condition; review12b: a ball 0.5-4 mm over the ready blade at rest was held).
-    Uses the scratch rows sc.sw[0:5]."""
+def held_blade_contact(b, q, phys, robot, sc) -> float:
+    """The time [s] from now at which the ball estimate b (6,) in flight meets the still blade
+    at the held pose q (3,) [rad] (physics.still_blade_contact, exact for the ballistic flight
+    and the simulator's blade model) closing on it along its normal at ON_BLADE_SPEED_MPS or
+    faster; -1.0 when it does not meet it, or closes slower: a ball that slow at the contact is
+    on the blade (pipeline.bat's test), resting or rolling, not about to bounce (review12b: a
+    ball 0.5-4 mm over the ready blade at rest would have been held for for ever). Uses the
+    scratch rows sc.sw[0:5]."""
     F, v = sc.sw[0:3], sc.sw[4]
     t = still_blade_contact(q, b, phys.gravity_mps2, phys.ball_radius_m, robot.blade_s_min_m, robot.blade_s_max_m,
                             robot.blade_half_width_m, F, sc.sw[3], v)
-    if not 0.0 <= t <= passive_window_s(robot):
+    if t < 0.0 or -(F[2, 0] * v[0] + F[2, 1] * v[1] + F[2, 2] * v[2]) < ON_BLADE_SPEED_MPS:
+        return -1.0
+    return t
+
+
+@njit(cache=True)
+def meets_held_blade(b, q, phys, robot, sc) -> bool:
+    """True when held_blade_contact lies within passive_window_s: the condition that starts
+    the passive hold (``passive_hold``). Uses the scratch rows sc.sw[0:5]."""
+    t = held_blade_contact(b, q, phys, robot, sc)
+    return 0.0 <= t <= passive_window_s(robot)
+
+
+PASSIVE_FREE, PASSIVE_HELD, PASSIVE_SPENT = 0, 1, 2  # the control state's ``passive`` latch
+
+
+@njit(cache=True)
+def passive_hold(b, t_ns: int, estimate_t_ns: int, max_age_ns: int, phys, robot, boxes, sc) -> bool:
+    """THE passive-hold latch (module docstring), run by the control step on every valid,
+    fresh estimate b (6,) at t_ns [ns] whose newest measurement is from estimate_t_ns [ns],
+    before the switching rule; True while the hold applies (no behaviour that moves the blade
+    starts). Its state is the control state's (sc.passive, sc.passive_t_ns, sc.passive_end_ns):
+
+    * it latches (PASSIVE_HELD) when, with boxes, the step before held (sc.behaviour < 0) and
+      meets_held_blade at sc.qr: passive_t_ns is the predicted contact, passive_end_ns that
+      plus max_age_ns (the oldest usable estimate: past it an estimate whose newest
+      measurement is not after the contact is stale and held for anyway);
+    * while latched, an estimate still closing on the held blade (held_blade_contact >= 0)
+      moves passive_t_ns to its own predicted contact and keeps the hold, unless that contact
+      is beyond passive_window_s (the blade then has time to settle: the hold ends, FREE);
+      an estimate that no longer comes down onto the blade (rising off it, or beside it) ends
+      the hold only when its newest measurement is after passive_t_ns (a frame taken after the
+      contact: the impact is past); before that the rise is the observer's own prediction of
+      the bounce (its blade constraint), which may come early (review12b: 11 of 24 held throws
+      of seed 1416 let go 1.8-15 ms before the true impact), and the hold stays;
+    * it ends at passive_end_ns whatever the estimate (PASSIVE_SPENT: no new latch until a
+      behaviour has run, so the hold is bounded).
+
+    The control step sets PASSIVE_SPENT back to FREE when a behaviour runs. Pure, allocation
+    free; uses the scratch rows sc.sw[0:5]."""
+    if boxes.shape[0] == 0:
         return False
-    return -(F[2, 0] * v[0] + F[2, 1] * v[1] + F[2, 2] * v[2]) >= ON_BLADE_SPEED_MPS
+    if sc.passive == PASSIVE_HELD:
+        if t_ns >= sc.passive_end_ns:
+            sc.passive = PASSIVE_SPENT
+            return False
+        t = held_blade_contact(b, sc.qr, phys, robot, sc)
+        if t >= 0.0:
+            if t > passive_window_s(robot):
+                sc.passive = PASSIVE_FREE
+                return False
+            sc.passive_t_ns = t_ns + int(round(t * 1e9))
+            return True
+        if estimate_t_ns > sc.passive_t_ns:
+            sc.passive = PASSIVE_FREE
+            return False
+        return True
+    if sc.passive == PASSIVE_FREE and sc.behaviour < 0:
+        t = held_blade_contact(b, sc.qr, phys, robot, sc)
+        if 0.0 <= t <= passive_window_s(robot):
+            sc.passive = PASSIVE_HELD
+            sc.passive_t_ns = t_ns + int(round(t * 1e9))
+            sc.passive_end_ns = sc.passive_t_ns + max_age_ns
+            return True
+    return False
 
 
 def safety_boxes(boxes: np.ndarray, margin_m: float = SAFETY_MARGIN_M) -> np.ndarray:
@@ -151,15 +225,16 @@ def choose_safe_behaviour(b, table, dep, phys, robot, limits, boxes, sc) -> int:
     contains b, for a containing behaviour whose test reach.escaping holds (the ball's next
     impact, or the one after it, on a flight to the apex of the behaviour the chain would
     run, ``chain_apex``, out of reach), and for a safe behaviour that passes
-    behaviour_is_safe and the passive bounce does not apply (module docstring: from a hold, with
-    boxes, a ball meeting the held blade sc.qr within passive_window_s is left to bounce off
-    it, so no safe row starts); -1 (HOLD) for none. When the row of the step before (sc.behaviour) is
+    behaviour_is_safe and the passive hold is not latched (sc.passive, set by passive_hold in
+    the control step: a ball about to meet the held blade is left to bounce off it, so no safe
+    row starts; a row that is not safe still does: the passive bounce is part of the safe
+    rule, and a deployment without safe rows runs as without it); -1 (HOLD) for none. When the row of the step before (sc.behaviour) is
     a keeping one (``keeps``) only the rows before it are asked, and it keeps the ball when
     none of them takes it."""
     g = phys.gravity_mps2
     kept = keeps(table, sc.behaviour)
-    # the passive bounce: from a hold, a ball about to meet the held blade is left to bounce off it still
-    passive = boxes.shape[0] > 0 and sc.behaviour < 0 and meets_held_blade(b, sc.qr, phys, robot, sc)
+    # the passive bounce (passive_hold, run by the control step): the ball is left to bounce off the still blade
+    passive = boxes.shape[0] > 0 and sc.passive == PASSIVE_HELD
     for i in range(sc.behaviour if kept else table.shape[0]):
         row = table[i]
         if row.law == TOSS and row.ferry == 0 and row.bat == 0 and tossed(b, row.target_m, row.radius_m, g):
@@ -170,7 +245,7 @@ def choose_safe_behaviour(b, table, dep, phys, robot, limits, boxes, sc) -> int:
                                              row.reach_margin_m):
             continue
         if row.safe == 0:
-            return i
+            return i  # a row that is not safe is not held back by the passive bounce (review12b 5)
         if passive:
             continue
         if behaviour_is_safe(b, row, dep, phys, robot, limits, boxes, sc):
