@@ -124,10 +124,11 @@ def passive_hold(b, t_ns: int, estimate_t_ns: int, max_age_ns: int, phys, robot,
       meets_held_blade at sc.qr: passive_t_ns is the predicted contact, passive_end_ns that
       plus max_age_ns (the oldest usable estimate: past it an estimate whose newest
       measurement is not after the contact is stale and held for anyway);
-    * while latched, an estimate still closing on the held blade (held_blade_contact >= 0)
-      moves passive_t_ns to its own predicted contact and keeps the hold, unless that contact
-      is beyond passive_window_s (the blade then has time to settle: the hold ends, FREE);
-      an estimate that no longer comes down onto the blade (rising off it, or beside it) ends
+    * while latched, an estimate still coming down onto the held blade (moving towards its
+      plane now, held_blade_contact >= 0) moves passive_t_ns to its own predicted contact and
+      keeps the hold, unless that contact is beyond passive_window_s (the blade then has time
+      to settle: the hold ends, FREE); an estimate that does not (rising off the blade, even
+      if it would come down onto it again later, or passing beside it) ends
       the hold only when its newest measurement is after passive_t_ns (a frame taken after the
       contact: the impact is past); before that the rise is the observer's own prediction of
       the bounce (its blade constraint), which may come early (review12b: 11 of 24 held throws
@@ -144,7 +145,8 @@ def passive_hold(b, t_ns: int, estimate_t_ns: int, max_age_ns: int, phys, robot,
             sc.passive = PASSIVE_SPENT
             return False
         t = held_blade_contact(b, sc.qr, phys, robot, sc)
-        if t >= 0.0:
+        F = sc.sw[0:3]  # the held blade's frame (held_blade_contact wrote it)
+        if t >= 0.0 and F[2, 0] * b[3] + F[2, 1] * b[4] + F[2, 2] * b[5] < 0.0:  # coming down onto it now
             if t > passive_window_s(robot):
                 sc.passive = PASSIVE_FREE
                 return False

@@ -143,6 +143,13 @@ def test_the_hold_is_not_let_go_on_the_observers_own_early_prediction_of_the_bou
     for k in range(1, 25):                                  # every step up to a frame taken after the contact
         e_ms = 100.0 if contact_ms + k < 134.0 else 117.0   # the newest measurements: before the contact
         assert _step(c, contact_ms + k, _still_rebound(B238, k / 1e3), e_ms) == "hold", k
+    # a rebound straight up, which would come down onto the blade again 0.2 s later: not a contact to wait for
+    up = _still_rebound(B238, 0.002)
+    up[3:5] = 0.0
+    up[5] = 1.0
+    t_up, *_ = _contact(READY, up)
+    assert t_up > passive_window_s(ROBOT)
+    assert _step(c, contact_ms + 24.5, up, 117.0) == "hold"
     # a frame taken 1 ms after the predicted contact: the rebound is measured, the rule decides on it
     assert _step(c, contact_ms + 25, _still_rebound(B238, 0.025), contact_ms + 1) == FERRY
     assert c.state["passive"][0] == PASSIVE_FREE
