@@ -100,3 +100,45 @@ def test_open_refuses_bad_options_before_creating_the_file(tmp_path, bad, messag
     with pytest.raises(RecordingError) as err:
         Recorder.open(path, RunMetadata(source="sim"), **bad)
     assert message in str(err.value) and not path.exists()
+
+
+def _impacts_two_ways(tmp_path, topic, t, amp, **truth):
+    """The bytes of n impacts written one by one (``impact``) and at once (``add_impacts``)."""
+    out = []
+    for way in ("one", "all"):
+        path = tmp_path / f"{topic.strip('/').replace('/', '-')}-{way}.mcap"
+        rec = _session(path)
+        if way == "one":
+            for i in range(t.size):
+                rec.impact(topic, 0, int(t[i]), float(amp[i]), **{k: (v[i] if k != "pos_m" else v[i].tolist())
+                                                                   for k, v in truth.items()})
+        else:
+            rec.add_impacts(topic, 0, t, amp, **truth)
+        rec.episode_end(0, int(t[-1]) + MS, "success", 1.0)
+        rec.close()
+        out.append([(m.log_time_ns, m.scalars) for m in iter_decoded(path, topic)])
+    return out
+
+
+def test_add_impacts_writes_what_impact_writes_one_by_one(tmp_path):
+    t = np.array([10, 25, 40]) * MS
+    amp = np.array([0.5, 0.25, 1.0])
+    one, many = _impacts_two_ways(tmp_path, ch.MIC_IMPACTS, t, amp)
+    assert len(one) == 3 and one == many
+    pos = np.array([[0.6, 0.0, 0.0], [0.61, -0.01, 0.002], [0.59, 0.02, -0.0]])
+    one, many = _impacts_two_ways(tmp_path, ch.TRUTH_IMPACTS, t, amp, pos_m=pos,
+                                  vn_rel_mps=np.array([1.5, 0.2, 3.0]), kind=np.array([0, 1, 2]))
+    assert len(one) == 3 and one == many
+    assert [s["kind"] for _, s in many] == [0, 1, 2]
+
+
+@pytest.mark.parametrize("short", ["vn_rel_mps", "kind", "pos_m"])
+def test_add_impacts_refuses_a_column_shorter_than_its_times(tmp_path, short):
+    """Before this check a short vn_rel_mps or kind cut the impacts written with no error (review13a 1)."""
+    t = np.array([10, 25, 40]) * MS
+    cols = dict(pos_m=np.zeros((3, 3)), vn_rel_mps=np.ones(3), kind=np.zeros(3, int))
+    cols[short] = cols[short][:1]
+    rec = _session(tmp_path / "r.mcap")
+    with pytest.raises(RecordingError, match=rf"{short} of shape \(3, 3\)|{short} of shape \(3,\)"):
+        rec.add_impacts(ch.TRUTH_IMPACTS, 0, t, np.ones(3), **cols)
+    rec.close()

@@ -39,6 +39,14 @@ def impact(topic: str, episode_: int, t_ns: int, amplitude: float, pos_m, vn_rel
     return scalars
 
 
+def _column(values, n: int, topic: str, name: str) -> np.ndarray:
+    """``values`` as an array of shape (n,): one entry per impact, or a RecordingError."""
+    a = np.asarray(values)
+    if a.shape != (n,):
+        raise RecordingError(f"{topic}: expected {name} of shape ({n},) for {n} impacts, got shape {a.shape}")
+    return a
+
+
 def impact_messages(topic: str, episode_: int, t: np.ndarray, amplitude: np.ndarray, pos_m, vn_rel_mps,
                     kind) -> list[tuple[int, bytes]]:
     """(t_ns, wire bytes) of n impacts (``Recorder.add_impacts``: t (n,) int64 ns, checked,
@@ -59,11 +67,11 @@ def impact_messages(topic: str, episode_: int, t: np.ndarray, amplitude: np.ndar
             raise RecordingError(f"{topic}: expected pos_m and vn_rel_mps for a truth impact, "
                                  f"got pos_m={pos_m!r} vn_rel_mps={vn_rel_mps!r}")
         p = np.asarray(pos_m, dtype=float)
-        if p.shape[:1] != (n,) or p[0].size != 3:
-            raise RecordingError(f"{topic}: expected pos_m of 3 numbers, got shape {np.shape(p[0])}")
-        p = p.reshape(n, 3).tolist()
-        vn = [float(x) for x in np.asarray(vn_rel_mps)[:n].tolist()]
-        kinds = [0] * n if kind is None else [int(k) for k in np.asarray(kind)[:n].tolist()]
+        if p.shape != (n, 3):
+            raise RecordingError(f"{topic}: expected pos_m of shape ({n}, 3) for {n} impacts, got shape {p.shape}")
+        p = p.tolist()
+        vn = [float(x) for x in _column(vn_rel_mps, n, topic, "vn_rel_mps").tolist()]
+        kinds = [0] * n if kind is None else [int(k) for k in _column(kind, n, topic, "kind").tolist()]
         for k in kinds:
             if k not in (0, 1, 2):
                 raise RecordingError(f"{topic}: expected kind 0/1/2 {ch.IMPACT_KIND_NAMES}, got {k!r}")
@@ -71,7 +79,7 @@ def impact_messages(topic: str, episode_: int, t: np.ndarray, amplitude: np.ndar
         return [(ti, b"".join((head, enc(spec, f_t, ti), enc(spec, f_amp, a), enc(spec, fx, x), enc(spec, fy, y),
                                enc(spec, fz, z), enc(spec, fv, v), enc(spec, fk, k))))
                 for ti, a, (x, y, z), v, k in zip(times, amps, p, vn, kinds)]
-    if pos_m is not None or vn_rel_mps is not None or (kind is not None and any(np.asarray(kind)[:n] != 0)):
+    if pos_m is not None or vn_rel_mps is not None or (kind is not None and any(_column(kind, n, topic, "kind") != 0)):
         raise RecordingError(f"{topic}: microphone impacts carry only time and amplitude; got pos_m/vn_rel_mps/kind")
     return [(ti, b"".join((head, enc(spec, f_t, ti), enc(spec, f_amp, a)))) for ti, a in zip(times, amps)]
 
