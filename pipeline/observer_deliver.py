@@ -228,12 +228,11 @@ def mic_age_s(jitter_s: float) -> float:
 
 def mic_max_lead_s(jitter_s: float) -> float:
     """How far after the tick delivering it a microphone event's time may be [s]: its time is
-    the impact's plus noise of jitter_s sd, and it is delivered MIC_LATENCY_S after the
-    impact (pipeline.simtick), so an event more than MIC_LATENCY_S late is after its delivery
-    (2.3 % of them at the default 1 ms); kept up to MIC_JITTER_SDS jitter sds late."""
-    from .simtick import MIC_LATENCY_S
-
-    return max(MIC_JITTER_SDS * jitter_s - MIC_LATENCY_S, 0.0)
+    the impact's plus noise of jitter_s sd, so an event delivered soon after the impact can
+    carry a time after its delivery (in the simulator, which delivers MIC_LATENCY_S after the
+    impact, 2.3 % of them at the default 1 ms); kept up to MIC_JITTER_SDS jitter sds late. The
+    simulator's latency is not subtracted: a rig's microphone may deliver sooner (review13d 2)."""
+    return MIC_JITTER_SDS * jitter_s
 
 
 def check_ring(cameras: Cameras, microphone: Microphone, robot: Robot, ticks: int = JOINT_HISTORY) -> None:
