@@ -130,7 +130,8 @@ def passive_hold(b, t_ns: int, estimate_t_ns: int, max_age_ns: int, phys, robot,
       to settle: the hold ends, FREE); an estimate that does not (rising off the blade, even
       if it would come down onto it again later, or passing beside it) ends
       the hold only when its newest measurement is after passive_t_ns (a frame taken after the
-      contact: the impact is past); before that the rise is the observer's own prediction of
+      predicted contact; when the prediction is early the true impact can still be ahead, and
+      the release has no margin for that: review13e 1); before that the rise is the observer's own prediction of
       the bounce (its blade constraint), which may come early (review12b: 11 of 24 held throws
       of seed 1416 let go 1.8-15 ms before the true impact), and the hold stays;
     * it ends at passive_end_ns whatever the estimate (PASSIVE_SPENT: no new latch until a
