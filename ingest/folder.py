@@ -175,8 +175,10 @@ def recover(root: str, state: mf.ManifestState) -> dict[str, int]:
         for name in os.listdir(folder):
             if not (name.startswith(".") and name.endswith(".tmp")):
                 continue
-            parts = name.split(".")  # .<table>.<host>-<pid>-<random>.parquet.tmp
-            token = parts[2].rsplit("-", 2) if len(parts) == 5 else []
+            # .<table>.<host>-<pid>-<random>.parquet.tmp (a run's rows) or .<name>.parquet.<host>-<pid>-<random>.tmp
+            # (atomic.temporary_name: the empty files open_dataset writes); a host token has no '-' (atomic.host_token)
+            parts = name.split(".")
+            token = next((p.split("-") for p in parts[2:4] if p.count("-") == 2), []) if len(parts) == 5 else []
             if len(token) == 3 and token[0] == me and token[1].isdigit() and not _pid_alive(int(token[1])):
                 os.remove(os.path.join(folder, name))
                 done["removed_temps"] += 1
