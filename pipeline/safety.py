@@ -102,14 +102,6 @@ def held_blade_contact(b, q, phys, robot, sc) -> float:
     return t
 
 
-@njit(cache=True)
-def meets_held_blade(b, q, phys, robot, sc) -> bool:
-    """True when held_blade_contact lies within passive_window_s: the condition that starts
-    the passive hold (``passive_hold``). Uses the scratch rows sc.sw[0:5]."""
-    t = held_blade_contact(b, q, phys, robot, sc)
-    return 0.0 <= t <= passive_window_s(robot)
-
-
 PASSIVE_FREE, PASSIVE_HELD, PASSIVE_SPENT = 0, 1, 2  # the control state's ``passive`` latch
 
 
@@ -121,7 +113,7 @@ def passive_hold(b, t_ns: int, estimate_t_ns: int, max_age_ns: int, phys, robot,
     starts). Its state is the control state's (sc.passive, sc.passive_t_ns, sc.passive_end_ns):
 
     * it latches (PASSIVE_HELD) when, with boxes, the step before held (sc.behaviour < 0) and
-      meets_held_blade at sc.qr: passive_t_ns is the predicted contact, passive_end_ns that
+      held_blade_contact at sc.qr lies within passive_window_s: passive_t_ns is the predicted contact, passive_end_ns that
       plus max_age_ns (the oldest usable estimate: past it an estimate whose newest
       measurement is not after the contact is stale and held for anyway);
     * while latched, an estimate still coming down onto the held blade (moving towards its
