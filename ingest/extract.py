@@ -36,7 +36,7 @@ from ingest.chunkpath import ChunkPath
 from ingest.extraction import Extraction, ScanPass, classify_stop, run_file
 from ingest.indexing import BulkRows, episode_of, open_episode
 from ingest.recording import channels as ch
-from ingest.recording import identity
+from ingest.recording import crc, identity
 from ingest.recording.decoding import (CAMERA_OF, K_CALIB, K_CAMERA_TF, K_EPISODE, K_FRAME, K_JOINT, K_PADDLE,
                                        Channel, ContractError, Decoded, Undecodable, decode, register)
 from ingest.recording.fastdecode import paddle_poses
@@ -60,7 +60,9 @@ TOPIC_TABLE = {
 
 class _Extractor(ScanPass):
     index_chunks = True  # chunks of message records come as arrays (ingest.chunkpath)
-    defer_chunk_crc = True  # a chunk's CRC is computed while it is decoded, verified before it is kept
+    # a chunk's CRC computed on a helper thread while it is decoded, verified before it is kept: only with zlib's
+    # CRC (~9 ms a file); ISA-L's takes ~2.6 ms, less than the hand-over costs (~5 ms CPU a file, 60 chunks)
+    defer_chunk_crc = not crc.FAST
 
     def __init__(self, path: str, out_dir: str, token: str, size: int, mtime_ns: int,
                  hand_over_writes: bool = False) -> None:

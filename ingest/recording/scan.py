@@ -35,7 +35,7 @@ file ``offset`` (bytes) where it was found. Units already yielded stay valid: a
 consumer that treats each unit atomically keeps an exact prefix of the recording.
 
 The SHA-256 of the whole file and the data-section CRC are computed on the way, in a
-helper thread that is handed every record as it is read (hashlib and zlib release the
+helper thread that is handed every record as it is read (hashlib and ISA-L release the
 GIL); ``sha256_hex()`` is available once ``drain()`` has read whatever the iteration left
 unread. Units are produced as the file is read, so memory holds a few records at a time.
 
@@ -46,13 +46,13 @@ hashing thread in ingest.recording.scanhash.
 from __future__ import annotations
 
 import concurrent.futures
-import zlib
 from typing import Any, Iterator
 
 import lz4.frame
 import numpy as np
 import zstandard
 
+from ingest.recording.crc import crc32
 from ingest.recording.mcaprecords import (CHUNK_HEAD, DATA_OPS, FOOTER, FULL_MSG, MAGIC, MAX_CHUNK_BYTES, MAX_RECORD_BYTES,
                                           MSG, OP_ATTACHMENT, OP_CHANNEL, OP_CHUNK, OP_DATA_END, OP_FOOTER, OP_HEADER,
                                           OP_MESSAGE, OP_MESSAGE_INDEX, OP_METADATA, OP_SCHEMA, OP_STATISTICS, OPLEN,
@@ -62,7 +62,7 @@ from ingest.recording.mcaprecords import (CHUNK_HEAD, DATA_OPS, FOOTER, FULL_MSG
                                           schema_record, statistics)
 from ingest.recording.scanhash import Hasher
 
-_CRC = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="dpp-chunk-crc")  # zlib releases the GIL
+_CRC = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="dpp-chunk-crc")  # crc32 releases the GIL
 
 
 class McapScan:
@@ -185,7 +185,7 @@ class McapScan:
                 return
             if op not in SUMMARY_OPS:
                 raise ScanError("corrupt", start, f"unexpected record opcode 0x{op:02x} in the summary section")
-            summary_crc = zlib.crc32(body, zlib.crc32(head, summary_crc))
+            summary_crc = crc32(body, crc32(head, summary_crc))
             if op == OP_STATISTICS:
                 try:
                     yield statistics(body, length)
@@ -258,7 +258,7 @@ class McapScan:
         if length < 20:
             raise ScanError("corrupt", start, "footer record too short")
         _ss, _sos, want = FOOTER.unpack_from(body, 0)
-        summary_crc = zlib.crc32(head + body[:16], summary_crc)
+        summary_crc = crc32(head + body[:16], summary_crc)
         ok = (not self._validate) or want == 0 or want == summary_crc
         tail = self._f.read(len(MAGIC))
         self._hasher.feed(tail, False)
@@ -287,14 +287,14 @@ class McapScan:
             raise ScanError("corrupt", start, f"chunk data of {dlen} bytes runs past the record")
         if usize > MAX_CHUNK_BYTES:
             raise ScanError("corrupt", start, f"chunk of {usize} bytes decompressed exceeds the limit of {MAX_CHUNK_BYTES}")
-        payload = body[p:p + dlen]
+        payload = memoryview(body)[p:p + dlen]  # (not copied: the decompressors read it in place)
         data = self._decompress(start, compression, payload, usize)
         crc = None
         if self._validate and ucrc != 0:
             if getattr(self, "_defer_crc", False):  # computed while the consumer decodes the chunk
-                crc = (_CRC.submit(zlib.crc32, data), ucrc, start)
+                crc = (_CRC.submit(crc32, data), ucrc, start)
             else:
-                _check_crc(zlib.crc32(data), ucrc, start)
+                _check_crc(crc32(data), ucrc, start)
         if self._index is not None:
             u8 = np.frombuffer(data, np.uint8)
             status, cid, t, off, size = self._index(u8)
@@ -315,10 +315,10 @@ class McapScan:
             fut, want, start = unit.crc
             _check_crc(fut.result(), want, start)
 
-    def _decompress(self, start: int, compression: str, payload: bytes, usize: int) -> bytes:
+    def _decompress(self, start: int, compression: str, payload: memoryview, usize: int) -> bytes:
         try:
             if compression == "":
-                data = payload
+                data = bytes(payload)
             elif compression == "zstd":
                 declared = zstandard.frame_content_size(payload)
                 if declared > usize:

@@ -1,6 +1,6 @@
 """The scanner's hashing thread: SHA-256 of the whole file and CRC32 of its data section.
 
-hashlib and zlib release the GIL, so hashing in a helper thread overlaps the parsing;
+hashlib and ingest.recording.crc release the GIL, so hashing in a helper thread overlaps the parsing;
 the scanner feeds every record's bytes as it reads them.
 """
 
@@ -9,12 +9,13 @@ from __future__ import annotations
 import hashlib
 import queue
 import threading
-import zlib
+
+from ingest.recording.crc import crc32 as _crc32
 
 
 class Hasher:
     """SHA-256 of every byte fed and CRC32 of the bytes fed with ``crc=True``, computed in
-    a helper thread (hashlib and zlib release the GIL, so this overlaps the parsing). At
+    a helper thread (hashlib and the CRC release the GIL, so this overlaps the parsing). At
     most ``depth`` records wait in its queue."""
 
     BATCH_BYTES = 2 << 20  # bytes handed over at a time: few thread switches, a short wait at the end
@@ -30,7 +31,7 @@ class Hasher:
         self._thread.start()
 
     def _run(self) -> None:
-        update, crc32 = self._sha.update, zlib.crc32
+        update, crc32 = self._sha.update, _crc32
         crc = 0
         get = self._queue.get
         while True:
