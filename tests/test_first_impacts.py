@@ -103,3 +103,29 @@ def test_a_ball_that_leaves_the_blade_bouncing_came_in_flying():
     assert early.sum() == 4 and (st.loc[early, "epoch_kind"] == "flight").all()
     err = np.linalg.norm(st[COLS[:3]].to_numpy() - ep.truth["pos_m"], axis=1)
     assert err[early].max() < 0.045, err[early]
+
+
+def test_the_first_epoch_takes_no_frame_of_the_fall_before_it():
+    """Palm probe 77 of seed 3333 falls freely from 0.25 m for 0.10 s, five stereo frames,
+    into its first impact (0.1012 s, heard at 0.1026): too few frames for a flight epoch,
+    so the first epoch is the arc after the impact. Its span reaches ``edge_extrapolate_s``
+    before its first frame, and each refit took the usable frames in that reach: it crept
+    back 50 ms per refit over the whole fall, whose frames dragged the robust fit off the
+    arc's own frames, and ``lead_flight`` then found a phantom impact at 0.020 s in that
+    fit (``track_found``), the true impact taken as a second hit, the fall's frames
+    rejected: a bridged row 17.6 cm off (the seed's worst; a session-12 headline seed,
+    diagnosed after its run). A frame beyond the members at the episode's ends now joins
+    only as a flight grows, while the fit predicts it (``segmentation._edge_members``):
+    the fall is the flight into the heard impact, every row before it within 1.5 cm."""
+    ep, est = episode("palm", 77, 3333)
+    t1 = float(ep.truth_impacts["t_s"][0])
+    assert abs(t1 - 0.1012) < 1e-3
+    assert _found(est, t1)
+    ev = est.impacts[~est.impacts["rejected"]]
+    assert (ev["t_ns"].to_numpy() * 1e-9 > t1 - 0.003).all(), ev
+    st = est.states
+    t = st["t_ns"].to_numpy() * 1e-9
+    err = np.linalg.norm(st[COLS[:3]].to_numpy() - ep.truth["pos_m"], axis=1)
+    m = t < t1
+    assert m.sum() >= 6 and err[m].max() < 0.015, err[m]
+    assert (st.loc[m, "support"] == "measured").all()

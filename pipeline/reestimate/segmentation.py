@@ -148,6 +148,8 @@ def fit_epochs(tr: Track, epochs, spans=None):
         if spans is not None:
             a, b = spans[i]
             mem = [int(k) for k in tr.V if a <= t[k] < b or (i == len(epochs) - 1 and t[k] == b)]
+            if e.fit is not None and len(e.members):
+                mem = _edge_members(tr, e, mem, first=i == 0, last=i == len(epochs) - 1)
             if len(mem) >= 3 and mem != e.members:
                 e.members = mem
                 changed = True
@@ -160,6 +162,40 @@ def fit_epochs(tr: Track, epochs, spans=None):
         e.weights = wts
         e.ok = good
     return changed
+
+
+def _edge_members(tr: Track, e, mem: list, first: bool, last: bool) -> list:
+    """The frames ``mem`` of an epoch's span without those beyond its members at the
+    episode's ends that its fit does not predict. The span of the first (last) epoch
+    reaches ``edge_extrapolate_s`` before (after) its first (last) member, for the frames
+    without a usable stereo pair there; a usable frame in that reach was left out by the
+    segmentation, and joins the epoch only as a flight grows (``Track.grow``): outwards
+    from the members, while each frame is within ``gate_chi2`` of the fit. Without this
+    the reach crept by ``edge_extrapolate_s`` at each refit and pulled in the frames of
+    another arc (the fall into the first impact), whose weight can drag the robust fit
+    off the epoch's own frames."""
+    t = tr.t
+    lo, hi = float(t[e.members[0]]), float(t[e.members[-1]])
+    inner = [k for k in mem if lo <= t[k] <= hi]
+    before = [k for k in mem if t[k] < lo]
+    after = [k for k in mem if t[k] > hi]
+    keep_before, keep_after = [], []
+    if first:
+        for k in reversed(before):
+            if tr.d2(e.fit, k) >= tr.p.gate_chi2:
+                break
+            keep_before.append(k)
+        keep_before.reverse()
+    else:
+        keep_before = before
+    if last:
+        for k in after:
+            if tr.d2(e.fit, k) >= tr.p.gate_chi2:
+                break
+            keep_after.append(k)
+    else:
+        keep_after = after
+    return keep_before + inner + keep_after
 
 
 def spans_between(tr: Track, epochs, bnds):
