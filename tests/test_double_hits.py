@@ -108,3 +108,22 @@ def test_a_ball_falling_past_the_blade_is_one_arc(kind, e, seed):
     _m, err = _window(ep, est, 0.0, 10.0)
     assert err.max() < 0.03, err.max()
     assert not (~est.impacts["rejected"]).any()
+
+
+def test_a_double_hit_heard_first_is_an_arc_and_a_hop():
+    """Catch probe 47 of seed 1515 (found by an independent review, 2026-12-17): the ball
+    falls onto the blade at 1.6034 s (|v_n| 1.24 m/s, heard), hops a centimetre and is hit
+    again 35 ms later at 1.6388 s (2.80 m/s, not heard). The track found the second hit; the
+    first one's microphone event was rejected, and the arc of 0.45 s into the pair, put on
+    the blade at the second hit, was bent 0.11 m/s off and ran 5.1 cm off the truth at its
+    last frame (measured: the only supported row over 5 cm in the seed's 240 episodes; 1.8
+    cm already at 1.30 s). Now the arc ends at the heard hit, a hop from there to the
+    second: both hits found within 3 ms, the first heard, every row from 1.16 s to 1.75 s a
+    flight within 1 cm of the truth (0.2 cm measured)."""
+    ep, est = episode("catch", 47, 1515)
+    m, err = _window(ep, est, 1.16, 1.75)
+    assert (est.states.loc[m, "epoch_kind"] == "flight").all()
+    assert err[m].max() < 0.01, err[m].max()
+    assert all(_impacts_found(ep, est, 1.60, 1.64))
+    heard = est.impacts[est.impacts["source"] == "mic_confirmed"]["t_ns"].to_numpy() * 1e-9
+    assert np.min(np.abs(heard - 1.6034)) < 0.003

@@ -68,6 +68,35 @@ def split_double_hits(tr, epochs: list, bnds: list, spans: list, points: list, u
             if pt.before > i:
                 pt.before += 1
                 pt.after += 1
+    for i in range(len(epochs) - 1, 0, -1):
+        e = epochs[i - 1]
+        if e.kind != EPOCH_FLIGHT or e.hop or not e.ok or e.fit is None or bnds[i - 1].kind != KIND_IMPACT:
+            continue
+        t1 = float(bnds[i - 1].t_s)
+        a, b = spans[i - 1]
+        frames = [int(k) for k in tr.V if a <= tr.t[k] < b]
+        mic = tr.t_mic
+        cands = [int(j) for j in np.flatnonzero(~used & (mic < t1 - MIN_DOUBLE_S) & (mic > max(a, t1 - MAX_DOUBLE_S)))]
+        nxt = epochs[i]
+        src = nxt.fit if nxt.kind == EPOCH_FLIGHT and nxt.fit is not None and nxt.ok else e.fit
+        p1, _v = ballistic(src.theta, src.t_ref, t1, tr.g)
+        best = None
+        for j in cands:
+            split = _split_before(tr, frames, t1, p1, float(mic[j]))
+            if split is not None and (best is None or split[0] < best[0]):
+                best = split + (j,)
+        if best is None:
+            continue
+        _gain, arc, hop, t_m, j = best
+        used[j] = True
+        epochs[i - 1:i] = [arc, hop]
+        spans[i - 1:i] = [(a, t_m), (t_m, b)]
+        moved = [ev.moved(1) if k >= i - 1 else ev for k, ev in enumerate(bnds)]
+        bnds[:] = moved[:i - 1] + [Event(t_m, tr.p.mic_sigma_s, KIND_IMPACT, j, i - 1, i)] + moved[i - 1:]
+        for pt in points:
+            if pt.before > i - 1:
+                pt.before += 1
+                pt.after += 1
     return epochs, bnds, spans, points
 
 
@@ -115,6 +144,36 @@ def _split_at(tr, frames: list, t1: float, p1: np.ndarray, t_m: float):
     hop_e = WorkEpoch(EPOCH_FLIGHT, before, fit=hop, weights=hw, ok=True, hop=True, knots=[k1_in, km_in])
     arc_e = WorkEpoch(EPOCH_FLIGHT, after, fit=arc, weights=aw, ok=True)
     return -gain, hop_e, arc_e, t_m
+
+
+def _split_before(tr, frames: list, t1: float, p1: np.ndarray, t_m: float):
+    """The split of the flight (its frames, meeting the blade at the impact t1 [s] at p1)
+    at a first hit heard at t_m < t1 (module docstring): (the negated gain in chi^2, the
+    arc epoch ending at t_m, the hop epoch from t_m to t1, t_m) when it is taken, else
+    None. The mirror of ``_split_at``: one arc onto the blade at t1 against the arc onto
+    the blade at t_m and the hop from there to t1."""
+    before = [k for k in frames if tr.t[k] < t_m]
+    between = [k for k in frames if tr.t[k] > t_m]
+    if len(before) < 3:
+        return None
+    a1, l1, _n1, _w1 = frame_at(tr.tj, tr.q, tr.qd, t1)
+    s, w = float(a1 @ p1), float(l1 @ p1)
+    k1, k1_in = _knot(tr, t1, s, w)
+    km, km_in = _knot(tr, t_m, s, w)
+    one, _w1s, ok1 = fit_with_knots(tr, frames, [k1])
+    arc, aw, ok_a = fit_with_knots(tr, before, [km])
+    hop, hw, ok_h = fit_with_knots(tr, between, [km, k1])
+    if not (ok1 and ok_h and ok_a):
+        return None
+    gain = _chi2(tr, one, frames) - _chi2(tr, arc, before) - _chi2(tr, hop, between)
+    if gain <= tr.p.hop_evidence_chi2:
+        return None
+    ts = np.linspace(t_m, t1, 9)[1:-1]
+    if min(gap_along(hop.theta, hop.t_ref, tq, tr.g, tr.r, tr.tj, tr.q, tr.qd)[0] for tq in ts) < -BELOW_BLADE_M:
+        return None
+    arc_e = WorkEpoch(EPOCH_FLIGHT, before, fit=arc, weights=aw, ok=True)
+    hop_e = WorkEpoch(EPOCH_FLIGHT, between, fit=hop, weights=hw, ok=True, hop=True, knots=[km_in, k1_in])
+    return -gain, arc_e, hop_e, t_m
 
 
 __all__ = ["split_double_hits"]
