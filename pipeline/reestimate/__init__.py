@@ -46,7 +46,9 @@ Method (SCIENCE.md "Ball flight and impacts"):
    landing the microphone missed is found from the frames (the arc leaving the blade meets
    it again), or, at the episode's end, a hop still in flight. Double hits
    (``doublehits``): a heard event shortly after an impact, unmatched, is a second hit
-   when a hop to it and a new arc from it fit the flight's frames better than one arc.
+   when a hop to it and a new arc from it fit the flight's frames better than one arc;
+   one shortly before an impact that ends a flight is a first hit when the arc onto the
+   blade there and a hop from it to the impact fit better than the arc onto the impact.
 5. Joint fits (``chains``). Every run of consecutive flights is fitted together
    with the times of the events between and around them: flights meet at their impacts,
    the ball is on the blade at each impact (not at a break), a heard impact's time is
