@@ -127,3 +127,21 @@ def test_a_double_hit_heard_first_is_an_arc_and_a_hop():
     assert all(_impacts_found(ep, est, 1.60, 1.64))
     heard = est.impacts[est.impacts["source"] == "mic_confirmed"]["t_ns"].to_numpy() * 1e-9
     assert np.min(np.abs(heard - 1.6034)) < 0.003
+
+
+def test_an_unheard_first_hit_before_heard_ones_ends_the_arc_at_its_own_root():
+    """Catch probe 34 of seed 1111: the ball falls onto the blade at 3.486 s (|v_n| 1.13 m/s,
+    NOT heard: the microphone misses 2 %) and hops on it, hit at 3.5263 (heard), 3.5369
+    (heard) and 3.5421 s (heard), four hits in 56 ms; the track found the last. The rule for a
+    double hit heard first put the 0.45 s arc into them on the blade at the first heard event
+    (3.5246 s), 39 ms after the ball truly met it: the arc ran up to 5.9 cm off, two measured
+    rows over 5 cm (the seed's only ones). The arc's own blade root (the robust arc of the
+    frames before a cut, meeting the blade: ``doublehits._own_roots``) is now a candidate
+    first hit too, taken with more evidence than a heard one: the arc ends at 3.49 s and a
+    hop goes from there to the found hit; every row from 3.30 s to 3.56 s within 2.5 cm (0.7-
+    0.9 cm on the arc), the first hit found within 6 ms (unheard: the frames' root)."""
+    ep, est = episode("catch", 34, 1111)
+    m, err = _window(ep, est, 3.30, 3.56)
+    assert (est.states.loc[m, "epoch_kind"] == "flight").all()
+    assert err[m].max() < 0.025, err[m].max()
+    assert all(_impacts_found(ep, est, 3.485, 3.487, tol_s=0.006))

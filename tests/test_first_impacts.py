@@ -7,6 +7,7 @@ benchmarks/bench_estimate.py."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 import test_reestimate as TR
 from test_support import COLS, episode
@@ -129,3 +130,25 @@ def test_the_first_epoch_takes_no_frame_of_the_fall_before_it():
     m = t < t1
     assert m.sum() >= 6 and err[m].max() < 0.015, err[m]
     assert (st.loc[m, "support"] == "measured").all()
+
+
+@pytest.mark.parametrize("kind, e, seed, t_imp, before_cm", [("palm", 66, 1717, 0.0312, 5.1), ("palm", 64, 505, 0.0023, 4.7),
+                                                              ("catch", 64, 505, 0.0030, 4.9), ("palm", 77, 505, 0.0428, 4.6)])
+def test_a_short_first_flight_takes_its_velocity_from_the_impact_law(kind, e, seed, t_imp, before_cm):
+    """The short flight before an episode's first impact, fitted to its one to three frames
+    and the impact point, followed their depth noise: palm probe 66 of seed 1717 (two frames
+    before an impact at 31 ms, 3.5 m/s: 1.7 m/s off, the first row 5.1 cm, measured: the
+    seed's only supported row over 5 cm), palm 64 and catch 64 of seed 505 (one frame 2-3 ms
+    before the impact, an exactly determined fit: 16-20 m/s off, 4.7 / 4.9 cm), palm 77 of
+    505 (three frames with a common depth error: 1.1 m/s off, 4.6 cm; the flight into a kick,
+    ``kicks``). The joint fit now gives such a flight the velocity the impact law, run
+    backwards from the arc after the impact, says it had (``chains._law_prior``): every
+    row before the impact within 1.5 cm of the truth, the impact found within 3 ms."""
+    ep, est = episode(kind, e, seed)
+    st = est.states
+    t = st["t_ns"].to_numpy() * 1e-9
+    err = np.linalg.norm(st[COLS[:3]].to_numpy() - ep.truth["pos_m"], axis=1)
+    m = t < t_imp
+    assert m.any()
+    assert err[m].max() < 0.015, (err[m].max(), before_cm)
+    assert _found(est, t_imp)

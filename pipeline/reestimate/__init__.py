@@ -48,12 +48,16 @@ Method (SCIENCE.md "Ball flight and impacts"):
    (``doublehits``): a heard event shortly after an impact, unmatched, is a second hit
    when a hop to it and a new arc from it fit the flight's frames better than one arc;
    one shortly before an impact that ends a flight is a first hit when the arc onto the
-   blade there and a hop from it to the impact fit better than the arc onto the impact.
+   blade there and a hop from it to the impact fit better than the arc onto the impact
+   (so is, with more evidence asked, the arc's own blade root: an unheard first hit).
 5. Joint fits (``chains``). Every run of consecutive flights is fitted together
    with the times of the events between and around them: flights meet at their impacts,
    the ball is on the blade at each impact (not at a break), a heard impact's time is
    pinned within ``mic_sigma_s``; Gauss-Newton over the fits and the times, Tukey
-   reweighting of the frames.
+   reweighting of the frames. A short flight (fewer than ``min_flight_frames`` frames)
+   into the episode's first impact or out of its last also gets the velocity the impact
+   law gives it from the arc on the other side (restitution ``restitution``, the
+   tangential part kept), so its few frames do not decide it alone.
 6. Contact epochs are smoothed in the blade plane (``contact``): the points in
    blade coordinates (arm distance s, lateral w), minus the double integral of the
    rolling acceleration, are fitted by a robust local quadratic in time (half window

@@ -12,9 +12,12 @@ from numba import njit
 from ..linalg import spd_inv
 from .blade import frame_at
 from .flights import d2_point
-from .params import EPOCH_FLIGHT, KIND_BREAK
+from .params import EPOCH_FLIGHT, KIND_BREAK, KIND_IMPACT
 from .records import Fit
 from .track import Track
+
+LAW_RESTITUTION_SIGMA = 0.05  # the impact law's restitution as known to the re-estimate (SCIENCE.md: 0.7, est.)
+LAW_FLOOR_MPS = 0.05          # and what the law leaves out (spin, friction), in every direction [m/s]
 
 
 def solve_chains(tr: Track, epochs, bnds, spans):
@@ -25,7 +28,8 @@ def solve_chains(tr: Track, epochs, bnds, spans):
     on the blade at its time; consecutive flights meet at their event; a matched
     microphone event pins its time within ``mic_sigma_s``. The frames are those of each
     flight's span (hops also get their in-plane knots from the contact smoother);
-    Tukey reweighting of the frames, three rounds."""
+    Tukey reweighting of the frames, three rounds. A short flight into the episode's
+    first impact or out of its last also gets the impact law's velocity (``_law_prior``)."""
     i = 0
     ne = len(epochs)
     while i < ne:
@@ -71,6 +75,54 @@ def _chain_points(tr: Track, epochs, spans, chain: list):
             np.array(pts_fixed, dtype=bool))
 
 
+def _law_prior(tr: Track, epochs, bnds, e_i: int):
+    """The impact law's word on the velocity of flight ``e_i`` when it is a short flight at
+    an end of the episode (fewer than ``min_flight_frames`` frames, not a hop: the flight
+    into the first impact, ``leadflight``, ``kicks``, or out of the last, ``tailflight``),
+    whose one to five frames would otherwise decide its velocity alone (one frame 2-3 ms
+    before an impact makes a free fit exactly determined, the frame's depth noise of
+    several cm a velocity error of m/s): the neighbour flight's velocity there, its normal part relative to
+    the blade (SCIENCE.md "Ball flight and impacts": v+.n - u.n = -alpha (v-.n - u.n), the
+    tangential part unchanged) turned into the other side's; as (t, v (3,), information
+    (3, 3)): the neighbour's velocity covariance carried through the law, the
+    restitution's uncertainty ``LAW_RESTITUTION_SIGMA`` along the normal and the floor
+    ``LAW_FLOOR_MPS``. None when the neighbour is not a fitted flight across an impact."""
+    e, ne = epochs[e_i], len(epochs)
+    if e.kind != EPOCH_FLIGHT or e.hop or len(e.members) >= tr.p.min_flight_frames or ne < 2:
+        return None
+    if e_i == 0:
+        side, k = -1, 1
+    elif e_i == ne - 1:
+        side, k = 1, ne - 2
+    else:
+        return None
+    b = next((b for b in bnds if {b.before, b.after} == {e_i, k}), None)
+    nb = epochs[k]
+    if b is None or b.kind != KIND_IMPACT or nb.kind != EPOCH_FLIGHT or nb.fit is None or not nb.ok:
+        return None
+    t = float(b.t_s)
+    f = nb.fit
+    tau = t - f.t_ref
+    th = np.asarray(f.theta, dtype=np.float64)
+    p_n = th[:3] + th[3:] * tau
+    p_n[2] -= 0.5 * tr.g * tau * tau
+    v_n = th[3:].copy()
+    v_n[2] -= tr.g * tau
+    _a, _lat, n, om = frame_at(tr.tj, tr.q, tr.qd, t)
+    u = np.cross(om, p_n - tr.r * n)
+    vn = float((v_n - u) @ n)
+    alpha = tr.p.restitution
+    if side < 0:        # the neighbour is the flight after: the law backwards
+        c, dv_da = 1.0 + 1.0 / alpha, vn / alpha ** 2
+    else:               # the flight before: forwards
+        c, dv_da = 1.0 + alpha, -vn
+    v = v_n - c * vn * n
+    J = np.eye(3) - c * np.outer(n, n)
+    cov = J @ np.asarray(f.cov, dtype=np.float64)[3:, 3:] @ J.T
+    cov += (dv_da * LAW_RESTITUTION_SIGMA) ** 2 * np.outer(n, n) + LAW_FLOOR_MPS ** 2 * np.eye(3)
+    return t, v, np.linalg.inv(cov)
+
+
 def _chain_events(tr: Track, bnds, ev: list, i: int, j: int):
     """The events ``ev`` (indices into bnds) of the chain of flights i..j as arrays: time,
     the flight before and after (in the chain, -1 outside it), the microphone time (NaN
@@ -102,11 +154,17 @@ def _solve_chain(tr: Track, epochs, bnds, spans, i: int, j: int) -> None:
     t_ref = np.array([epochs[e_i].fit.t_ref for e_i in chain], dtype=np.float64)
     theta0 = np.array([epochs[e_i].fit.theta for e_i in chain], dtype=np.float64).reshape(-1, 6)
     bt, bl, br, bmic, bsm, bblade = _chain_events(tr, bnds, ev, i, j)
+    laws = [(ci, _law_prior(tr, epochs, bnds, e_i)) for ci, e_i in enumerate(chain) if e_i in (0, ne - 1)]
+    laws = [(ci, lp) for ci, lp in laws if lp is not None]
+    lp_e = np.array([ci for ci, _lp in laws], dtype=np.int64)
+    lp_t = np.array([lp[0] for _ci, lp in laws], dtype=np.float64)
+    lp_v = np.array([lp[1] for _ci, lp in laws], dtype=np.float64).reshape(-1, 3)
+    lp_W = np.array([lp[2] for _ci, lp in laws], dtype=np.float64).reshape(-1, 3, 3)
     pw = np.ones(len(T))
     res = None
     for _round in range(3):
         res = _chain_solve(T, Xp, Wp, pe, pw, t_ref, theta0, bt, bl, br, bmic, bsm, bblade, tr.g, tr.r,
-                           tr.tj, tr.q, tr.qd, p.knot_sigma_m, p.knot_sigma_m, 0.02, 12)
+                           tr.tj, tr.q, tr.qd, p.knot_sigma_m, p.knot_sigma_m, 0.02, 12, lp_e, lp_t, lp_v, lp_W)
         if not res[4]:
             break
         th_all = res[0]
@@ -181,6 +239,23 @@ def _add_flight_rows(H, gv, theta0, t, X, W, pe, pw, t_ref, g):
 
 
 @njit(cache=True)
+def _add_law_rows(H, gv, lp_e, lp_t, lp_v, lp_W, t_ref, g):
+    """The normal equations of ``_chain_solve``: the impact law's velocity lp_v[k] (3,) at
+    time lp_t[k] of flight lp_e[k], with information lp_W[k] (linear in theta)."""
+    y = np.empty(3)
+    for k in range(lp_e.shape[0]):
+        e = lp_e[k]
+        o = 6 * e + 3
+        y[0] = lp_v[k, 0]
+        y[1] = lp_v[k, 1]
+        y[2] = lp_v[k, 2] + g * (lp_t[k] - t_ref[e])
+        for a in range(3):
+            for c in range(3):
+                H[o + a, o + c] += lp_W[k, a, c]
+                gv[o + a] += lp_W[k, a, c] * y[c]
+
+
+@njit(cache=True)
 def _add_event_rows(H, gv, theta, t_ref, bt, bt0, bl, br, bmic, bsig_mic, bblade, g, r, tj, q, qd, sig_cont,
                     sig_blade, sig_dt0):
     """The normal equations of ``_chain_solve``: the rows of each event (its prior time,
@@ -246,7 +321,7 @@ def _add_event_rows(H, gv, theta, t_ref, bt, bt0, bl, br, bmic, bsig_mic, bblade
 
 @njit(cache=True)
 def _chain_solve(t, X, W, pe, pw, t_ref, theta0, bt, bl, br, bmic, bsig_mic, bblade, g, r, tj, q, qd,
-                 sig_cont, sig_blade, sig_dt0, iters):
+                 sig_cont, sig_blade, sig_dt0, iters, lp_e, lp_t, lp_v, lp_W):
     """Joint weighted LS of m flights and the times of the nb events between/around them.
 
     Points: t (N,), X (N, 3), W (N, 3, 3), their flight pe (N,) in 0..m-1 and robust
@@ -257,6 +332,7 @@ def _chain_solve(t, X, W, pe, pw, t_ref, theta0, bt, bl, br, bmic, bsig_mic, bbl
       on the blade n . p_side(bt) = r for each side when bblade[j] (std sig_blade [m]);
       the microphone time bmic[j] when finite (std bsig_mic[j] [s]);
       a weak prior keeping bt near its start (std sig_dt0 [s]).
+    Impact-law priors: flight lp_e[k] has velocity lp_v[k] at lp_t[k] (information lp_W[k]).
     The time offsets enter linearly through the velocities of the previous iterate
     (Gauss-Newton); stops when the times move less than 1 us.
     Returns (theta (m, 6), cov (m, 6, 6) marginal, bt (nb,), bsig (nb,), ok)."""
@@ -276,6 +352,7 @@ def _chain_solve(t, X, W, pe, pw, t_ref, theta0, bt, bl, br, bmic, bsig_mic, bbl
         H[:, :] = 0.0
         gv[:] = 0.0
         _add_flight_rows(H, gv, theta0, t, X, W, pe, pw, t_ref, g)
+        _add_law_rows(H, gv, lp_e, lp_t, lp_v, lp_W, t_ref, g)
         _add_event_rows(H, gv, theta, t_ref, bt, bt0, bl, br, bmic, bsig_mic, bblade, g, r, tj, q, qd, sig_cont,
                         sig_blade, sig_dt0)
         Hi, ok = spd_inv(H)

@@ -17,6 +17,17 @@ there. The split is taken when it fits the flight's frames better, by
 the hop stays above the blade. The two models have the same number of free parameters
 (the hop is fixed by its two knots, each arc by its frames and one knot), so the
 threshold is the evidence of ``hops.split_hops``.
+
+The mirror (``_split_before``): an unused microphone event heard within ``MAX_DOUBLE_S``
+before an impact that ends a flight is tried as the first hit of a pair, the arc onto the
+blade at the heard time and a hop from there to the impact (catch probe 47 of seed 1515).
+The first hit may also be unheard while later ones are heard (catch probe 34 of seed 1111:
+four hits in 56 ms, the first missed): the arc's own blade root is then a candidate too
+(``_own_roots``: for each cut of the flight's frames in that window, where the robust arc
+of the frames before the cut meets the blade before the first frame after it). Such a
+candidate needs ``UNHEARD_EXTRA_CHI2`` more evidence than a heard one: its time is fitted,
+not measured, and the microphone misses only about one impact in fifty (2 ln 49 = 7.8 in
+chi^2, plus one for the time). The candidate with the largest gain over its threshold wins.
 """
 
 from __future__ import annotations
@@ -28,11 +39,13 @@ from .flights import ballistic, d2_point
 from .hops import fit_with_knots
 from .params import EPOCH_FLIGHT, KIND_IMPACT
 from .records import Event, WorkEpoch
+from .segmentation import MIN_EVENT_SIGMA_S, root_sigma
 
 MAX_DOUBLE_S = 0.2      # how long after an impact a heard event may be its second hit [s]
 MIN_DOUBLE_S = 0.002    # and how soon (closer, the two are one impact within the mic's jitter)
 INPLANE_SIGMA_M = 0.005  # the in-plane knot: the ball's position on the blade carried over the hop
 BELOW_BLADE_M = 0.005   # how far below the blade the hop may dip between its knots (the knots' tolerance)
+UNHEARD_EXTRA_CHI2 = 9.0  # the extra evidence an unheard first hit needs (module docstring)
 
 
 def split_double_hits(tr, epochs: list, bnds: list, spans: list, points: list, used: np.ndarray):
@@ -76,23 +89,27 @@ def split_double_hits(tr, epochs: list, bnds: list, spans: list, points: list, u
         a, b = spans[i - 1]
         frames = [int(k) for k in tr.V if a <= tr.t[k] < b]
         mic = tr.t_mic
-        cands = [int(j) for j in np.flatnonzero(~used & (mic < t1 - MIN_DOUBLE_S) & (mic > max(a, t1 - MAX_DOUBLE_S)))]
+        lo = max(a, t1 - MAX_DOUBLE_S)
+        cands = [(float(mic[j]), tr.p.mic_sigma_s, int(j), tr.p.hop_evidence_chi2)
+                 for j in np.flatnonzero(~used & (mic < t1 - MIN_DOUBLE_S) & (mic > lo))]
+        cands += _own_roots(tr, frames, lo, t1 - MIN_DOUBLE_S)
         nxt = epochs[i]
         src = nxt.fit if nxt.kind == EPOCH_FLIGHT and nxt.fit is not None and nxt.ok else e.fit
         p1, _v = ballistic(src.theta, src.t_ref, t1, tr.g)
         best = None
-        for j in cands:
-            split = _split_before(tr, frames, t1, p1, float(mic[j]))
+        for t_c, sig_c, j, thr in cands:
+            split = _split_before(tr, frames, t1, p1, t_c, thr)
             if split is not None and (best is None or split[0] < best[0]):
-                best = split + (j,)
+                best = split + (sig_c, j)
         if best is None:
             continue
-        _gain, arc, hop, t_m, j = best
-        used[j] = True
+        _gain, arc, hop, t_m, sig_m, j = best
+        if j >= 0:
+            used[j] = True
         epochs[i - 1:i] = [arc, hop]
         spans[i - 1:i] = [(a, t_m), (t_m, b)]
         moved = [ev.moved(1) if k >= i - 1 else ev for k, ev in enumerate(bnds)]
-        bnds[:] = moved[:i - 1] + [Event(t_m, tr.p.mic_sigma_s, KIND_IMPACT, j, i - 1, i)] + moved[i - 1:]
+        bnds[:] = moved[:i - 1] + [Event(t_m, sig_m, KIND_IMPACT, j, i - 1, i)] + moved[i - 1:]
         for pt in points:
             if pt.before > i - 1:
                 pt.before += 1
@@ -146,9 +163,31 @@ def _split_at(tr, frames: list, t1: float, p1: np.ndarray, t_m: float):
     return -gain, hop_e, arc_e, t_m
 
 
-def _split_before(tr, frames: list, t1: float, p1: np.ndarray, t_m: float):
+def _own_roots(tr, frames: list, lo: float, hi: float) -> list:
+    """The unheard first hits the flight's own frames point to: for each cut of its frames
+    with the cut in (lo, hi) [s] and at least ``min_flight_frames`` frames before it, the
+    time the robust arc of the frames before the cut meets the blade between the last of
+    them and the first after, as candidates (t, sigma, -1 (no microphone event), the
+    evidence asked: ``hop_evidence_chi2`` plus ``UNHEARD_EXTRA_CHI2``)."""
+    out = []
+    thr = tr.p.hop_evidence_chi2 + UNHEARD_EXTRA_CHI2
+    for c in range(tr.p.min_flight_frames, len(frames)):
+        ta, tb = float(tr.t[frames[c - 1]]), float(tr.t[frames[c]])
+        if tb <= lo or ta >= hi:
+            continue
+        fit = tr.fit(frames[:c], robust=True)
+        if not fit.ok:
+            continue
+        root = tr.root(fit, ta, min(tb, hi), 1)
+        if root > lo:
+            out.append((float(root), max(root_sigma(tr, fit, root), MIN_EVENT_SIGMA_S), -1, thr))
+    return out
+
+
+def _split_before(tr, frames: list, t1: float, p1: np.ndarray, t_m: float, thr: float):
     """The split of the flight (its frames, meeting the blade at the impact t1 [s] at p1)
-    at a first hit heard at t_m < t1 (module docstring): (the negated gain in chi^2, the
+    at a first hit at t_m < t1 (heard, or the arc's own root) asking a gain of thr in chi^2
+    (module docstring): (the threshold minus the gain, the
     arc epoch ending at t_m, the hop epoch from t_m to t1, t_m) when it is taken, else
     None. The mirror of ``_split_at``: one arc onto the blade at t1 against the arc onto
     the blade at t_m and the hop from there to t1."""
@@ -166,14 +205,14 @@ def _split_before(tr, frames: list, t1: float, p1: np.ndarray, t_m: float):
     if not (ok1 and ok_h and ok_a):
         return None
     gain = _chi2(tr, one, frames) - _chi2(tr, arc, before) - _chi2(tr, hop, between)
-    if gain <= tr.p.hop_evidence_chi2:
+    if gain <= thr:
         return None
     ts = np.linspace(t_m, t1, 9)[1:-1]
     if min(gap_along(hop.theta, hop.t_ref, tq, tr.g, tr.r, tr.tj, tr.q, tr.qd)[0] for tq in ts) < -BELOW_BLADE_M:
         return None
     arc_e = WorkEpoch(EPOCH_FLIGHT, before, fit=arc, weights=aw, ok=True)
     hop_e = WorkEpoch(EPOCH_FLIGHT, between, fit=hop, weights=hw, ok=True, hop=True, knots=[km_in, k1_in])
-    return -gain, arc_e, hop_e, t_m
+    return thr - gain, arc_e, hop_e, t_m
 
 
 __all__ = ["split_double_hits"]

@@ -13,8 +13,10 @@ cannot have flown through it), so an impact at that time starts the epoch. The u
 frames before it form a short flight epoch; its first fit uses those frames and one knot,
 the impact point of the next arc (several frames or one). The joint fit
 (``chains.solve_chains``) then makes the two flights meet on the blade at the impact,
-pinned by the microphone event when one was heard within ``mic_match_s``: one frame
-before the impact is then enough to fix the short flight.
+pinned by the microphone event when one was heard within ``mic_match_s``, and gives the
+short flight the velocity the impact law, run backwards from the next arc, says it had
+(``chains._law_prior``): one frame before the impact is then enough to fix the short
+flight, and its frames' depth noise is not taken for its velocity.
 """
 
 from __future__ import annotations

@@ -13,7 +13,9 @@ epoch's second-to-last used frame, or else where the fit meets the blade there. 
 taken only when some usable frame after it is off the fit (``gate_chi2``) and the frames
 after it are not mostly on the blade (a landing into contact is left to the others). The
 frames after the impact form a short flight whose first fit uses them and one knot, the
-impact point of the arc before; the joint fit (``chains.solve_chains``) ties the two.
+impact point of the arc before; the joint fit (``chains.solve_chains``) ties the two and
+gives the short flight the velocity the impact law, run forwards from the arc before,
+says it has (``chains._law_prior``).
 """
 
 from __future__ import annotations
