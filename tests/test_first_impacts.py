@@ -133,7 +133,8 @@ def test_the_first_epoch_takes_no_frame_of_the_fall_before_it():
 
 
 @pytest.mark.parametrize("kind, e, seed, t_imp, before_cm", [("palm", 66, 1717, 0.0312, 5.1), ("palm", 64, 505, 0.0023, 4.7),
-                                                              ("catch", 64, 505, 0.0030, 4.9), ("palm", 77, 505, 0.0428, 4.6)])
+                                                              ("catch", 64, 505, 0.0030, 4.9), ("palm", 77, 505, 0.0428, 4.6),
+                                                              ("palm", 89, 3131, 0.0890, 6.6)])
 def test_a_short_first_flight_takes_its_velocity_from_the_impact_law(kind, e, seed, t_imp, before_cm):
     """The short flight before an episode's first impact, fitted to its one to three frames
     and the impact point, followed their depth noise: palm probe 66 of seed 1717 (two frames
@@ -143,7 +144,11 @@ def test_a_short_first_flight_takes_its_velocity_from_the_impact_law(kind, e, se
     505 (three frames with a common depth error: 1.1 m/s off, 4.6 cm; the flight into a kick,
     ``kicks``). The joint fit now gives such a flight the velocity the impact law, run
     backwards from the arc after the impact, says it had (``chains._law_prior``): every
-    row before the impact within 1.5 cm of the truth, the impact found within 3 ms."""
+    row before the impact within 1.5 cm of the truth, the impact found within 3 ms. Only
+    from a neighbour its own frames resolve: palm probe 89 of seed 3131 (a headline seed of
+    session 12, after its one run) has a short first flight whose impact lies 0.3 ms from the
+    next event, the neighbour a hop without frames; the law from that hop put its first row
+    6.6 cm off (0.9 cm with the free fit, now again)."""
     ep, est = episode(kind, e, seed)
     st = est.states
     t = st["t_ns"].to_numpy() * 1e-9

@@ -86,7 +86,10 @@ def _law_prior(tr: Track, epochs, bnds, e_i: int):
     tangential part unchanged) turned into the other side's; as (t, v (3,), information
     (3, 3)): the neighbour's velocity covariance carried through the law, the
     restitution's uncertainty ``LAW_RESTITUTION_SIGMA`` along the normal and the floor
-    ``LAW_FLOOR_MPS``. None when the neighbour is not a fitted flight across an impact."""
+    ``LAW_FLOOR_MPS``. None when the neighbour is not a flight its own frames resolve
+    (fewer than ``min_flight_frames`` frames: palm probe 89 of seed 3131, whose short
+    first flight ends 0.3 ms before the next event, so that its neighbour is a hop without
+    frames) across an impact."""
     e, ne = epochs[e_i], len(epochs)
     if e.kind != EPOCH_FLIGHT or e.hop or len(e.members) >= tr.p.min_flight_frames or ne < 2:
         return None
@@ -98,7 +101,8 @@ def _law_prior(tr: Track, epochs, bnds, e_i: int):
         return None
     b = next((b for b in bnds if {b.before, b.after} == {e_i, k}), None)
     nb = epochs[k]
-    if b is None or b.kind != KIND_IMPACT or nb.kind != EPOCH_FLIGHT or nb.fit is None or not nb.ok:
+    if b is None or b.kind != KIND_IMPACT or nb.kind != EPOCH_FLIGHT or nb.fit is None or not nb.ok \
+            or len(nb.members) < tr.p.min_flight_frames:
         return None
     t = float(b.t_s)
     f = nb.fit
