@@ -145,3 +145,42 @@ def test_an_unheard_first_hit_before_heard_ones_ends_the_arc_at_its_own_root():
     assert (est.states.loc[m, "epoch_kind"] == "flight").all()
     assert err[m].max() < 0.025, err[m].max()
     assert all(_impacts_found(ep, est, 3.485, 3.487, tol_s=0.006))
+
+
+def test_a_hop_the_joint_fit_collapses_is_merged_into_one_impact():
+    """The double-hit rules split a flight only at hits ``MIN_DOUBLE_S`` apart, but the
+    joint fit retimes the events afterwards and may put the two less than that apart or out
+    of time order (palm probe 89 of seed 3131 on branch est10-mirror: its first flight
+    ended 0.3 ms after the heard hit that should have followed it, across a hop of negative
+    length). ``merge_collapsed_hops`` turns such a hop and its two events into one impact:
+    the heard one is kept, the other's microphone event freed, the later epochs' indices
+    (events and hop points) moved down; a hop of normal length is left alone."""
+    from pipeline.reestimate.doublehits import MIN_DOUBLE_S, merge_collapsed_hops
+    from pipeline.reestimate.params import EPOCH_CONTACT, EPOCH_FLIGHT, KIND_HOP, KIND_IMPACT
+    from pipeline.reestimate.records import Event, WorkEpoch
+
+    def fl(hop=False):
+        return WorkEpoch(EPOCH_FLIGHT, [], hop=hop, ok=True)
+
+    epochs = [fl(), fl(hop=True), fl(), fl(hop=True), fl(), WorkEpoch(EPOCH_CONTACT, [])]
+    bnds = [Event(0.08966, 2e-4, KIND_IMPACT, -1, 0, 1), Event(0.08932, 8e-4, KIND_IMPACT, 0, 1, 2),
+            Event(0.30, 1e-3, KIND_IMPACT, 1, 2, 3), Event(0.30 + 3 * MIN_DOUBLE_S, 1e-3, KIND_IMPACT, 2, 3, 4),
+            Event(0.60, 1e-3, KIND_IMPACT, 3, 4, 5)]
+    spans = [(0.0, 0.08966), (0.08966, 0.08932), (0.08932, 0.30), (0.30, 0.306), (0.306, 0.60), (0.60, 1.0)]
+    points = [Event(0.8, 1e-3, KIND_HOP, 4, 5, 5)]
+    used = np.array([True, True, True, True, True])
+    assert merge_collapsed_hops(None, epochs, bnds, spans, points, used)
+    assert len(epochs) == 5 and not epochs[1].hop and epochs[2].hop
+    assert [(b.t_s, b.mic, b.before, b.after) for b in bnds] == \
+        [(0.08932, 0, 0, 1), (0.30, 1, 1, 2), (0.30 + 3 * MIN_DOUBLE_S, 2, 2, 3), (0.60, 3, 3, 4)]
+    assert spans == [(0.0, 0.08932), (0.08932, 0.30), (0.30, 0.306), (0.306, 0.60), (0.60, 1.0)]
+    assert (points[0].before, points[0].after) == (4, 4)
+    assert used.all()
+    # two heard events: the better timed one stays, the dropped one frees its sound
+    epochs = [fl(), fl(hop=True), fl()]
+    bnds = [Event(0.2010, 5e-4, KIND_IMPACT, 7, 0, 1), Event(0.2005, 1e-4, KIND_IMPACT, 8, 1, 2)]
+    spans = [(0.0, 0.2010), (0.2010, 0.2005), (0.2005, 0.5)]
+    used = np.ones(9, dtype=bool)
+    assert merge_collapsed_hops(None, epochs, bnds, spans, [], used)
+    assert [(b.t_s, b.mic) for b in bnds] == [(0.2005, 8)] and not used[7] and used[8]
+    assert not merge_collapsed_hops(None, epochs, bnds, spans, [], used)

@@ -215,4 +215,39 @@ def _split_before(tr, frames: list, t1: float, p1: np.ndarray, t_m: float, thr: 
     return thr - gain, arc_e, hop_e, t_m
 
 
-__all__ = ["split_double_hits"]
+def merge_collapsed_hops(tr, epochs: list, bnds: list, spans: list, points: list, used: np.ndarray) -> bool:
+    """After a joint fit: a hop between two flights whose events the fit has put less than
+    ``MIN_DOUBLE_S`` apart, or out of time order, is no hop: the two hits are one impact
+    (the split rules only take hits ``MIN_DOUBLE_S`` apart, but the joint fit retimes them;
+    palm probe 89 of seed 3131 ended its first flight 0.3 ms after the heard hit that
+    should have followed it, across a hop of negative length). The hop epoch is removed and
+    its two events become one impact: the heard one (the other's microphone event, if any,
+    is free again), else the one with the smaller sigma. Lists in place, ``used`` too;
+    returns whether anything was merged."""
+    merged = False
+    i = 1
+    while i < len(epochs) - 1:
+        e, b0, b1 = epochs[i], bnds[i - 1], bnds[i]
+        if not (e.kind == EPOCH_FLIGHT and e.hop and epochs[i - 1].kind == EPOCH_FLIGHT
+                and epochs[i + 1].kind == EPOCH_FLIGHT and b1.t_s - b0.t_s < MIN_DOUBLE_S):
+            i += 1
+            continue
+        if (b0.mic >= 0) != (b1.mic >= 0):
+            keep, drop = (b0, b1) if b0.mic >= 0 else (b1, b0)
+        else:
+            keep, drop = (b0, b1) if b0.sigma_s <= b1.sigma_s else (b1, b0)
+        if drop.mic >= 0:
+            used[drop.mic] = False
+        ev = Event(float(keep.t_s), float(keep.sigma_s), KIND_IMPACT, keep.mic, i - 1, i)
+        del epochs[i]
+        spans[i - 1:i + 2] = [(spans[i - 1][0], ev.t_s), (ev.t_s, spans[i + 1][1])]
+        bnds[i - 1:] = [ev] + [x.moved(-1) for x in bnds[i + 1:]]
+        for pt in points:
+            if pt.before > i:
+                pt.before -= 1
+                pt.after -= 1
+        merged = True
+    return merged
+
+
+__all__ = ["merge_collapsed_hops", "split_double_hits"]

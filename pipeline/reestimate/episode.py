@@ -6,7 +6,7 @@ import numpy as np
 
 from .. import camera as cam
 from .chains import solve_chains
-from .doublehits import split_double_hits
+from .doublehits import merge_collapsed_hops, split_double_hits
 from .hops import split_hops
 from .leadflight import lead_flight
 from .measurements import triangulate_detections
@@ -85,11 +85,15 @@ def reestimate_episode(t_ns: np.ndarray, found: np.ndarray, uv: np.ndarray, cali
     epochs, bnds, spans, points = split_double_hits(tr, epochs, bnds, spans, points, used)
     for _ in range(3):
         solve_chains(tr, epochs, bnds, spans)
+        merged = merge_collapsed_hops(tr, epochs, bnds, spans, points, used)
         new_spans = spans_between(tr, epochs, bnds)
-        moved = any(_frames_in(tr, s0) != _frames_in(tr, s1) for s0, s1 in zip(spans, new_spans))
+        moved = merged or any(_frames_in(tr, s0) != _frames_in(tr, s1) for s0, s1 in zip(spans, new_spans))
         spans = new_spans
         if not moved:
             break
+    if merged:  # a hop merged after the last round: fit the flights across the one impact
+        solve_chains(tr, epochs, bnds, spans)
+        spans = spans_between(tr, epochs, bnds)
     return episode_tables(tr, epochs, bnds + points, spans, used, t_ns, t0)
 
 
