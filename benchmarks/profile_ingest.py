@@ -15,6 +15,14 @@ file, in all and for each step, found by wrapping the steps' functions:
   Parquet writers);
 - record reads: ``McapScan._body``; the rest of the pass is the remainder.
 
+Then the CPU of every thread of the process per file: the live
+threads' from ``/proc/self/task/*/schedstat`` before and after each ingest, the threads that
+ended meanwhile (the hashing thread of each file, the committer, the folder's fsync and
+empty-file pools) from ``time.thread_time`` around their ``run``, grouped by thread name
+(``dpp-parquet_0`` and ``_1`` together), beside the process's own getrusage figure and the bare
+read's CPU (one thread) of the same run. Threads without a Python name (pyarrow's, numba's)
+are "other". Linux only (``/proc``).
+
 With ``--base REV`` the same is done for the tree of REV (extracted as in
 bench_ingest_cold.py), the trees alternated process by process (--rounds of each), so that
 both see the same machine load.
@@ -35,9 +43,49 @@ import sys
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 
 CHILD = r'''
-import functools, glob, json, shutil, sys, tempfile, time
+import functools, glob, json, os, re, resource, shutil, sys, tempfile, threading, time
 tree, files, runs = sys.argv[1], json.loads(sys.argv[2]), int(sys.argv[3])
 sys.path.insert(0, tree)
+
+def group(name):
+    return re.sub(r"_\d+$", "", re.sub(r"^Thread-\d+.*", "Thread-N", name))
+
+ended = {}  # thread name group -> CPU s of the threads that ended
+_run = threading.Thread.run
+
+def counted_run(self):
+    c = time.thread_time()
+    try:
+        _run(self)
+    finally:
+        k = group(self.name)
+        ended[k] = ended.get(k, 0.0) + time.thread_time() - c
+
+threading.Thread.run = counted_run
+
+def threads_now():
+    """(live thread id -> (group, CPU s), ended threads' CPU s by group, process CPU s)"""
+    names = {t.native_id: t.name for t in threading.enumerate()}
+    live = {}
+    for tid in os.listdir("/proc/self/task"):
+        try:
+            with open(f"/proc/self/task/{tid}/schedstat") as f:
+                ns = int(f.read().split()[0])
+        except OSError:
+            continue
+        tid = int(tid)
+        live[tid] = ("main" if tid == os.getpid() else group(names.get(tid, "other")), ns / 1e9)
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return live, dict(ended), r.ru_utime + r.ru_stime
+
+def threads_since(a):
+    b = threads_now()
+    out = {}
+    for tid, (k, v) in b[0].items():
+        out[k] = out.get(k, 0.0) + v - a[0].get(tid, (k, 0.0))[1]
+    for k, v in b[1].items():
+        out[k] = out.get(k, 0.0) + v - a[1].get(k, 0.0)
+    return {k: v for k, v in out.items() if v > 0}, b[2] - a[2]
 from mcap.reader import make_reader
 from ingest import chunkpath, extract
 from ingest.executors import InlineExecutor
@@ -71,11 +119,12 @@ wrap(extract._Extractor, "_finish_tables", "end of a file")
 wrap(scan.McapScan, "_body", "record reads")
 
 def bare():
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.thread_time()
     for p in files:
         with open(p, "rb") as f:
             for _ in make_reader(f).iter_messages():
                 pass
+    bare.cpu = time.thread_time() - c
     return time.perf_counter() - t
 
 def one():
@@ -83,21 +132,23 @@ def one():
     try:
         for k in steps:
             steps[k] = 0.0
+        before = threads_now()
         t, c = time.perf_counter(), time.thread_time()
         s = ingest(files, out, executor=InlineExecutor())
         wall, cpu = time.perf_counter() - t, time.thread_time() - c
+        by_thread, process = threads_since(before)
     finally:
         shutil.rmtree(out, ignore_errors=True)
     if s.exit_code or s.ingested != len(files):
         raise SystemExit(f"ingest failed: {s.failed}")
-    return wall, cpu, dict(steps)
+    return wall, cpu, dict(steps), by_thread, process
 
 bare(); one()
 out = []
 for _ in range(runs):
     b = bare()
-    w, c, st = one()
-    out.append({"bare": b, "wall": w, "cpu": c, "steps": st})
+    w, c, st, th, proc = one()
+    out.append({"bare": b, "bare_cpu": bare.cpu, "wall": w, "cpu": c, "steps": st, "threads": th, "process": proc})
 print(json.dumps(out))
 '''
 
@@ -150,6 +201,17 @@ def main() -> None:
             named += v
             print(f"  {step:20} {v:6.1f} ms a file")
         print(f"  {'the rest':20} {med['cpu'] * 1e3 / n - named:6.1f} ms a file")
+        groups = sorted({k for r in runs for k in r["threads"]}, key=lambda k: (k != "main", k))
+        print(f"  CPU of every thread, ms a file (median of {len(runs)}; the same ingests):")
+        total = 0.0
+        for k in groups:
+            v = statistics.median(r["threads"].get(k, 0.0) for r in runs) * 1e3 / n
+            total += v
+            if v >= 0.05:
+                print(f"    {k:24} {v:6.1f}")
+        print(f"    {'sum of the medians':24} {total:6.1f}  (the process, getrusage: "
+              f"{statistics.median(r['process'] for r in runs) * 1e3 / n:.1f}; the bare read, one thread: "
+              f"{statistics.median(r['bare_cpu'] for r in runs) * 1e3 / n:.1f})")
 
 
 if __name__ == "__main__":
