@@ -42,6 +42,8 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
+import math
 import os
 import sys
 from concurrent.futures import ProcessPoolExecutor
@@ -51,7 +53,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 from ingest.atomic import write_text  # noqa: E402
 from ingest.deployment import read_deployment  # noqa: E402
 from pipeline.composition import Box  # noqa: E402
-from pipeline.containfit import ContainFit, UncertifiedFit  # noqa: E402
+from pipeline.containfit import ContainFit, NoContainBox, Refusal, UncertifiedFit  # noqa: E402
 from pipeline.deployment import dump_deployment  # noqa: E402
 from pipeline.domainfit import (chain_floor, check_domain, domain_shape, fit_behaviour, fitted_first,  # noqa: E402
                                 probe_behaviour)
@@ -63,6 +65,33 @@ from pipeline.params import SimConfig, config_from_toml  # noqa: E402
 def _bounds(box: Box) -> str:
     return ", ".join(f"{key} < {v:.4g}" for key, v in zip(("eta_jpkg", "phi_m", "kappa_mps"), box.upper())
                      if v != float("inf"))
+
+
+def _plain(x):
+    """json.dumps's fallback: numpy scalars and infinities as plain numbers or strings."""
+    if hasattr(x, "item"):
+        return x.item()
+    raise TypeError(f"not JSON: {type(x).__name__}")
+
+
+def _refusal_lines(name: str, r: Refusal) -> list[str]:
+    """A containing behaviour's refusal (pipeline.containfit.Refusal) as indented lines: the
+    stage, the box counts, each candidate box and its paired tests, the held-out figures."""
+    out = [f"{name}: refused at [{r.stage}]: search part {r.search_probes} probes, {r.certify_probes} held out"
+           + ("" if r.stage == "certification" else
+              f"; {r.boxes} candidate boxes, {r.reach_target} reach the target, {r.passing} pass every paired test")]
+    if r.reach_target:
+        out.append(f"{name}:   of the {r.reach_target} reaching the target, failing each paired test: "
+                   + ", ".join(f"{reg} {n}" for reg, n in r.failing))
+    for c in r.candidates:
+        out.append(f"{name}:   {c.why} ({_bounds(Box(*c.bounds.values()))}): inside {c.successes}/{c.n}, lower "
+                   f"bound {c.lcb:.3f} ({'reaches' if c.target_ok else 'misses'} the target), the chain "
+                   f"{c.chain_successes}/{c.n}")
+        out.extend(f"{name}:     {t.describe()}" for t in c.tests)
+    if r.certification:
+        out.append(f"{name}:   held out:")
+        out.extend(f"{name}:     {t.describe()}" for t in r.certification)
+    return out
 
 
 def _probe(job, fresh: bool):
@@ -92,6 +121,8 @@ def main(argv=None) -> int:
     p.add_argument("--workers", type=int, default=1, help="processes probing at once (a behaviour's probes and its "
                    "fresh probes are two jobs)")
     p.add_argument("--behaviour", nargs="+", default=[], help="fit only these behaviours (default: every one)")
+    p.add_argument("--json", help="write every behaviour's result here (its fitted box and evidence, or why it "
+                   "has none: a containing behaviour's refusal with its figures), whether or not --out is written")
     args = p.parse_args(argv)
     cfg = config_from_toml(open(args.config, encoding="utf-8").read(), args.config) if args.config else SimConfig()
     cfg = dataclasses.replace(cfg, frames=False)
@@ -144,10 +175,13 @@ def main(argv=None) -> int:
         runs = {b.name: _probe_twice(job(b, spec)) for b in first}
         runs.update({b.name: _probe_twice(job(b, handed(b.name, runs))) for b in then})
     fitted, evidence, met, uncertified, unfitted = {}, {}, True, [], []
+    results = {}  # --json: per behaviour
+    refused = {}  # a containing behaviour's refusal, for --out's note
     for b in chosen:
         shape = domain_shape(spec, b.name)
         if not shape:
             print(f"{b.name}: unbounded domain, not fitted")
+            results[b.name] = {"status": "unbounded"}
             continue
         probes, fresh = runs[b.name]
         if specs[b.name] is not spec:
@@ -159,17 +193,34 @@ def main(argv=None) -> int:
         k, n, (lo, hi) = check_domain(fresh, Box(*b.domain.upper()))
         print(f"{b.name}: the deployment's own domain ({_bounds(Box(*b.domain.upper()))}): fresh probes inside "
               f"{k}/{n} = {100 * k / max(n, 1):.1f} % [{100 * lo:.1f}, {100 * hi:.1f}]")
+        res = results[b.name] = {"drawn": probes.n_drawn, "evidence": len(probes.success),
+                                 "own_domain": {"bounds": dict(zip(shape, (b.domain.upper()[i] for i in range(3)
+                                                                           if math.isfinite(b.domain.upper()[i])))),
+                                                "fresh_inside": n, "fresh_successes": k}}
         try:
             box, fit = fit_behaviour(probes, shape, fcfg, chain_floor(spec, b.name, cfg))
         except UncertifiedFit as exc:  # the search's box, refused by its held-out probes: reported, never written
             k, n, (lo, hi) = check_domain(fresh, Box(*(exc.fit.bounds[x] for x in shape)))
-            print(f"{b.name}: NOT certified ({drawn}): {exc}; fresh probes inside that box: {k}/{n} = "
+            print(f"{b.name}: NOT certified ({drawn}): {exc.reason}; fresh probes inside that box: {k}/{n} = "
                   f"{100 * k / max(n, 1):.1f} % [{100 * lo:.1f}, {100 * hi:.1f}]")
+            if exc.refusal is not None:
+                print("\n".join(_refusal_lines(b.name, exc.refusal)))
+                refused[b.name] = exc.refusal
+            res.update(status="not certified", message=exc.reason, bounds=dict(exc.fit.bounds),
+                       fresh_inside=n, fresh_successes=k,
+                       refusal=None if exc.refusal is None else dataclasses.asdict(exc.refusal))
             uncertified.append(b.name)
             met = False
             continue
         except DppError as exc:
-            print(f"{b.name}: no fit ({drawn}): {exc}")
+            if isinstance(exc, NoContainBox):
+                print(f"{b.name}: no fit ({drawn}): {exc.reason}")
+                print("\n".join(_refusal_lines(b.name, exc.refusal)))
+                refused[b.name] = exc.refusal
+                res.update(status="no fit", message=exc.reason, refusal=dataclasses.asdict(exc.refusal))
+            else:
+                print(f"{b.name}: no fit ({drawn}): {exc}")
+                res.update(status="no fit", message=str(exc))
             unfitted.append(b.name)
             met = False
             continue
@@ -191,6 +242,10 @@ def main(argv=None) -> int:
                   f"{fit.wins_shell}/{fit.losses_shell}, weakest face ({fit.weakest_face}) "
                   f"{fit.wins_face}/{fit.losses_face}; fresh probes inside, the chain from the same starts: "
                   f"{kc}/{nc} = {100 * kc / max(nc, 1):.1f} %")
+            print(f"{b.name}:   the chosen box's paired tests on the search part:")
+            print("\n".join(f"{b.name}:     {t.describe()}" for t in fit.search_tests))
+            print(f"{b.name}:   held out:")
+            print("\n".join(f"{b.name}:     {t.describe()}" for t in fit.certify_tests))
         fitted[b.name] = box
         evidence[b.name] = {"n": fit.n, "successes": fit.successes, "lcb": fit.lcb, "n_shell": fit.n_shell,
                             "successes_shell": fit.successes_shell, "lcb_shell": fit.lcb_shell,
@@ -208,16 +263,38 @@ def main(argv=None) -> int:
                                      "chain_successes": fit.chain_successes, "wins_shell": fit.wins_shell,
                                      "losses_shell": fit.losses_shell, "weakest_face": fit.weakest_face,
                                      "wins_face": fit.wins_face, "losses_face": fit.losses_face,
-                                     "fresh_chain_successes": kc})
+                                     "fresh_chain_successes": kc,
+                                     "search_tests": [dataclasses.asdict(t) for t in fit.search_tests],
+                                     "certify_tests": [dataclasses.asdict(t) for t in fit.certify_tests]})
+        res.update(status="fitted", bounds=dict(zip(shape, (box.upper()[i] for i in range(3)
+                                                             if math.isfinite(box.upper()[i])))),
+                   met=ok, fit=evidence[b.name])
+    if args.json:
+        write_text(args.json, json.dumps({"deployment": args.deployment, "config": args.config,
+                                          "probes": args.probes, "seed": args.seed, "target": args.target,
+                                          "met": met, "behaviours": results}, indent=1, default=_plain) + "\n")
+    def failing(names):
+        """The refusal's failing test, for --out's note."""
+        words = []
+        for nm in names:
+            r = refused.get(nm)
+            if r is None:
+                continue
+            tests = r.certification if r.stage == "certification" else (r.candidates[0].tests if r.candidates else ())
+            bad = [t.region for t in tests if not t.passed]
+            words.append(f"{nm} refused at [{r.stage}]" + (f", failing {', '.join(bad)}" if bad else ""))
+        return f" ({'; '.join(words)})" if words else ""
+
     if args.out and uncertified:
         print(f"--out: not written: the box the search chose for {', '.join(uncertified)} failed its certification "
-              f"on the held-out probes (pipeline.containfit); an uncertified box is never written", file=sys.stderr)
+              f"on the held-out probes{failing(uncertified)} (pipeline.containfit); an uncertified box is never "
+              f"written", file=sys.stderr)
         print("target NOT met for every behaviour")
         return 1
     unfit_contain = [b.name for b in chosen if b.name in unfitted and b.contain]
     if args.out and (unfit_contain or not fitted):
-        why = (f"no box was certified for the containing {', '.join(unfit_contain)} (its hand-set domain is not a fit, "
-               f"and a containing domain is written only certified)" if unfit_contain
+        why = (f"no box was certified for the containing {', '.join(unfit_contain)}{failing(unfit_contain)} (its "
+               f"hand-set domain is not a fit, and a containing domain is written only certified)" if unfit_contain
                else "no behaviour got a fitted domain")
         print(f"--out: not written: {why}", file=sys.stderr)
         print("target NOT met for every behaviour")

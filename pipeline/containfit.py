@@ -96,13 +96,120 @@ CERTIFY_SHARE = 0.5
 CERTIFY_STREAM = 2**32 - 2
 
 
+#: the regions of a box where the containing behaviour is paired against the chain, in the
+#: order of ``Candidate.tests``: the whole box, its outer shell, each face of the shell
+REGIONS = ("box", "shell") + tuple(f"face {k}" for k in FEATURES)
+
+
+@dataclasses.dataclass(frozen=True)
+class PairedTest:
+    """One paired test of a box against the chain on one region (``REGIONS``, or
+    "held-out box" for the certification): ``n`` probes started there, ``wins`` pairs only
+    the containing behaviour won (its path inside the box), ``losses`` pairs only the chain
+    won, ``lcb`` the one-sided Wilson lower bound of wins / (wins + losses) at the fit's
+    confidence (0 with no such pair), ``passed`` the rule's verdict and ``why`` its reason
+    when it fails ("" when it passes)."""
+
+    region: str
+    n: int
+    wins: int
+    losses: int
+    lcb: float
+    passed: bool
+    why: str = ""
+
+    def describe(self) -> str:
+        verdict = "passes" if self.passed else f"FAILS ({self.why})"
+        return (f"{self.region}: {self.n} probes, only the bat / only the chain won {self.wins}/{self.losses}, "
+                f"share lower bound {self.lcb:.3f}, {verdict}")
+
+
+@dataclasses.dataclass(frozen=True)
+class Candidate:
+    """A box of the search and its evidence there: ``why`` it is shown (the largest box
+    reaching the target, the one failing fewest paired tests, the best lower bound), its
+    ``bounds``, ``n`` probes started inside, ``successes`` (path inside), their one-sided
+    lower bound ``lcb`` against ``target_ok``, the chain's successes inside, and its paired
+    ``tests`` (one per region of ``REGIONS``)."""
+
+    why: str
+    bounds: dict[str, float]
+    n: int
+    successes: int
+    lcb: float
+    target_ok: bool
+    chain_successes: int
+    tests: tuple[PairedTest, ...]
+
+    @property
+    def failed(self) -> tuple[str, ...]:
+        """The regions whose paired test fails."""
+        return tuple(t.region for t in self.tests if not t.passed)
+
+    def describe(self) -> str:
+        bounds = ", ".join(f"{k} < {v:.4g}" for k, v in self.bounds.items())
+        return (f"{self.why} ({bounds}): inside {self.successes}/{self.n}, lower bound {self.lcb:.3f}, the chain "
+                f"{self.chain_successes}; " + "; ".join(t.describe() for t in self.tests))
+
+
+@dataclasses.dataclass(frozen=True)
+class Refusal:
+    """Why a containing behaviour got no certified box, with the figures. ``stage``: the
+    test that refuses ("evidence": too few probes in every box; "target": no box reaches
+    the target; "chain": every box reaching the target fails a paired test against the
+    chain; "bounds": the passing boxes lie below ``min_bounds``; "certification": the held-out
+    probes refuse the search's box). ``boxes`` the candidate boxes above ``min_bounds``,
+    ``reach_target`` how many of them reach the target on the search part, ``failing``
+    (region, count) how many of those fail each paired test, ``passing`` how many pass
+    every test; ``candidates`` the boxes shown (Candidate); ``certification`` the held-out
+    figures of the chosen box (a "held-out target" test whose wins / losses are the
+    successes / failures inside, and the "held-out box" paired test), empty before it.
+    ``search_probes`` / ``certify_probes``: the two parts' sizes."""
+
+    stage: str
+    boxes: int
+    reach_target: int
+    failing: tuple[tuple[str, int], ...]
+    passing: int
+    candidates: tuple[Candidate, ...]
+    search_probes: int
+    certify_probes: int
+    certification: tuple[PairedTest, ...] = ()
+
+    def describe(self) -> str:
+        """The figures in words, one clause per candidate and per test."""
+        head = f"[{self.stage}] search part {self.search_probes} probes, {self.certify_probes} held out"
+        if self.stage != "certification":
+            head += (f"; {self.boxes} candidate boxes, {self.reach_target} reach the target, {self.passing} pass "
+                     f"every paired test")
+        if self.reach_target:
+            head += "; of those reaching the target, failing " + ", ".join(f"{r} {c}" for r, c in self.failing)
+        parts = [head] + [c.describe() for c in self.candidates]
+        if self.certification:
+            parts.append("held out: " + "; ".join(t.describe() for t in self.certification))
+        return " | ".join(parts)
+
+
+class NoContainBox(FitError):
+    """No box passes the search; ``refusal`` holds the figures (Refusal), ``reason`` the
+    refusal's first sentence (the message is it followed by ``refusal.describe()``)."""
+
+    def __init__(self, reason: str, refusal: Refusal):
+        super().__init__(f"{reason}. {refusal.describe()}")
+        self.reason = reason
+        self.refusal = refusal
+
+
 class UncertifiedFit(FitError):
     """The search chose a box, and the held-out probes do not certify it; ``fit`` is that
-    box with its evidence (``ContainFit.certified`` False): reported, never deployed."""
+    box with its evidence (``ContainFit.certified`` False): reported, never deployed;
+    ``refusal`` the figures (Refusal, stage "certification")."""
 
-    def __init__(self, message: str, fit: "ContainFit"):
-        super().__init__(message)
+    def __init__(self, reason: str, fit: "ContainFit", refusal: Refusal | None = None):
+        super().__init__(reason if refusal is None else f"{reason}. {refusal.describe()}")
+        self.reason = reason
         self.fit = fit
+        self.refusal = refusal
 
 
 @dataclasses.dataclass(frozen=True)
@@ -132,6 +239,10 @@ class ContainFit(DomainFit):
     n_search_probes: int = 0
     n_certify_probes: int = 0
     certified: bool = False
+    #: the chosen box's paired tests on the search part (one per region of REGIONS) and
+    #: its held-out figures (Refusal.certification's form)
+    search_tests: tuple[PairedTest, ...] = ()
+    certify_tests: tuple[PairedTest, ...] = ()
 
 
 def _top_grid(x: np.ndarray, size: int, shell: float) -> tuple[np.ndarray, int]:
@@ -187,10 +298,28 @@ def _beats(w: np.ndarray, lo: np.ndarray, cfg: FitConfig, z: float) -> np.ndarra
     return (w + lo >= cfg.min_shell) & _passes(w, w + lo, HALF, z)
 
 
+def _beats_why(w: int, lo: int, cfg: FitConfig, z: float) -> str:
+    """Why ``_beats`` fails on one region ("" when it passes)."""
+    if w + lo < cfg.min_shell:
+        return f"{w + lo} pairs only one arm won, {cfg.min_shell} needed"
+    if not bool(_passes(np.array(w), np.array(w + lo), HALF, z)):
+        return f"share lower bound < {HALF}"
+    return ""
+
+
+def _paired(region: str, n: int, w: int, lo: int, cfg: FitConfig, z: float) -> PairedTest:
+    w, lo = int(round(float(w))), int(round(float(lo)))
+    why = _beats_why(w, lo, cfg, z)
+    return PairedTest(region, int(n), int(w), int(lo), float(wilson_lower(w, w + lo, cfg.confidence)), not why, why)
+
+
 def _search(f: np.ndarray, s: np.ndarray, c: np.ndarray, up: np.ndarray, cfg: FitConfig,
-            min_bounds: tuple[float, float, float], max_bounds: tuple[float, float, float], name: str, of: str):
+            min_bounds: tuple[float, float, float], max_bounds: tuple[float, float, float], name: str, of: str,
+            n_certify: int = 0):
     """The box search of the rule on one set of paired probes (the search part): the chosen
-    box's bounds and its evidence there; FitError (``of``: the part's words) when none passes."""
+    box's bounds and its evidence there (``tests``: its paired tests, one per region);
+    NoContainBox (a FitError holding a Refusal; ``of``: the part's words, ``n_certify`` the
+    held-out part's size) when none passes."""
     grids, m = [], []
     for j, cap in enumerate(max_bounds):
         g, mm = _top_grid(np.concatenate((f[:, j], up[:, j])), cfg.grid, cfg.shell)
@@ -210,18 +339,50 @@ def _search(f: np.ndarray, s: np.ndarray, c: np.ndarray, up: np.ndarray, cfg: Fi
     w_r = _regions(si, pi, c, s & ~c, m, shape)
     both = _regions(si, pi, c, s & c, m, shape)
     C, K = n_r[0], n_r[1]
+    N = [n_r[2 * r] for r in range(5)]
     W = [w_r[2 * r + 1] for r in range(5)]
     L = [both[2 * r] - both[2 * r + 1] for r in range(5)]
     z = NormalDist().inv_cdf(cfg.confidence)
     inside_ok = (C >= cfg.min_evidence) & _passes(K, C, cfg.target, z)
-    ok = inside_ok.copy()
-    for w, lo in zip(W, L):  # over the box, its shell and each face
-        ok &= _beats(w, lo, cfg, z)
+    tests_ok = [_beats(w, lo, cfg, z) for w, lo in zip(W, L)]  # over the box, its shell and each face
+    ok = inside_ok & np.logical_and.reduce(tests_ok)
     above = ((grids[0] > min_bounds[0])[:, None, None] & (grids[1] > min_bounds[1])[None, :, None]
              & (grids[2] > min_bounds[2])[None, None, :])
     vol = grids[0][:, None, None] * grids[1][None, :, None] * grids[2][None, None, :]
+
+    def candidate(i, why: str) -> Candidate:
+        box = [float(g[j]) for g, j in zip(grids, i)]
+        inside = np.all(f < np.array(box)[None, :], axis=1)
+        return Candidate(why, dict(zip(FEATURES, box)), int(C[i]), int(K[i]),
+                         float(wilson_lower(K[i], C[i], cfg.confidence)), bool(inside_ok[i]), int(c[inside].sum()),
+                         tuple(_paired(r, N[j][i], W[j][i], L[j][i], cfg, z) for j, r in enumerate(REGIONS)))
+
     if not (ok & above).any():
-        raise FitError(_why_not(name, inside_ok, ok, above, C, K, cfg, of))
+        reach = inside_ok & above
+        fails = np.sum([~t for t in tests_ok], axis=0)
+        shown = []
+        if reach.any():
+            shown.append(np.unravel_index(int(np.argmax(np.where(reach, vol, -1.0))), vol.shape))
+            # fewest failing tests, then the largest
+            key = np.where(reach, -fails * (vol.max() * 2 + 1) + vol, -np.inf)
+            near = np.unravel_index(int(np.argmax(key)), vol.shape)
+            whys = ["the largest box reaching the target"]
+            if near != shown[0]:
+                shown.append(near)
+                whys.append(f"the box reaching the target with the fewest failing paired tests ({int(fails[near])})")
+        elif (above & (C >= cfg.min_evidence)).any():
+            lcb = np.where(above & (C >= cfg.min_evidence), wilson_lower(K, C, cfg.confidence), -1.0)
+            shown.append(np.unravel_index(int(np.argmax(lcb)), vol.shape))
+            whys = ["the box with the best lower bound"]
+        else:
+            whys = []
+        stage = ("evidence" if int(C.max() if C.size else 0) < cfg.min_evidence else "target" if not inside_ok.any()
+                 else "chain" if not ok.any() else "bounds")
+        refusal = Refusal(stage, int(above.sum()), int(reach.sum()),
+                          tuple((r, int((reach & ~t).sum())) for r, t in zip(REGIONS, tests_ok)),
+                          int((ok & above).sum()), tuple(candidate(i, w) for i, w in zip(shown, whys)),
+                          len(s), n_certify)
+        raise NoContainBox(_why_not(name, inside_ok, ok, above, C, K, cfg, of), refusal)
     i = np.unravel_index(int(np.argmax(np.where(ok & above, vol, -1.0))), vol.shape)
     shares = [(W[2 + ax][i] / max(W[2 + ax][i] + L[2 + ax][i], 1), ax) for ax in range(3)]
     worst = min(shares)[1]
@@ -229,7 +390,7 @@ def _search(f: np.ndarray, s: np.ndarray, c: np.ndarray, up: np.ndarray, cfg: Fi
     inside = np.all(f < np.array(box)[None, :], axis=1)
     return dict(box=box, n=int(C[i]), k=int(K[i]), n_sh=int(n_r[2][i]), k_sh=int(n_r[3][i]),
                 chain=int(c[inside].sum()), w_sh=int(W[1][i]), l_sh=int(L[1][i]), worst=FEATURES[worst],
-                w_face=int(W[2 + worst][i]), l_face=int(L[2 + worst][i]))
+                w_face=int(W[2 + worst][i]), l_face=int(L[2 + worst][i]), tests=candidate(i, "the chosen box").tests)
 
 
 def certify_split(n: int, certify: float, rng: np.random.Generator | None) -> tuple[np.ndarray, np.ndarray]:
@@ -271,7 +432,7 @@ def fit_contain_box(features: np.ndarray, success: np.ndarray, chain_success: np
     check_inputs(name, {f"path {k}": up[:, j] for j, k in enumerate(FEATURES)}, s)
     a, b = certify_split(len(s), certify, rng)
     of = f"search part: {len(a)} of the {len(s)} paired probes, {len(b)} held out"
-    got = _search(f[a], s[a], c[a], up[a], cfg, min_bounds, max_bounds, name, of)
+    got = _search(f[a], s[a], c[a], up[a], cfg, min_bounds, max_bounds, name, of, len(b))
     box = np.array(got["box"])
     # the certification: the chosen box on the held-out probes
     inside = np.all(f[b] < box[None, :], axis=1)
@@ -283,11 +444,15 @@ def fit_contain_box(features: np.ndarray, success: np.ndarray, chain_success: np
     lcb = float(wilson_lower(k, n, cfg.confidence))
     target_ok = bool(n >= cfg.min_evidence and _passes(k, n, cfg.target, z))
     chain_ok = bool(_beats(np.array(wins), np.array(losses), cfg, z))
+    held = (PairedTest("held-out target", n, k, n - k, lcb, target_ok,
+                       "" if target_ok else (f"lower bound < target {cfg.target}" if n >= cfg.min_evidence else
+                                             f"{n} probes inside, {cfg.min_evidence} needed")),
+            _paired("held-out box", n, wins, losses, cfg, z))
     fit = ContainFit(dict(zip(FEATURES, got["box"])), n, k, lcb, got["n_sh"], got["k_sh"],
                      float(wilson_lower(got["k_sh"], got["n_sh"], cfg.confidence)), int((c[b] & inside).sum()),
                      got["w_sh"], got["l_sh"], got["worst"], got["w_face"], got["l_face"],
                      got["n"], got["k"], float(wilson_lower(got["k"], got["n"], cfg.confidence)), got["chain"],
-                     wins, losses, len(a), len(b), target_ok and chain_ok)
+                     wins, losses, len(a), len(b), target_ok and chain_ok, got["tests"], held)
     if not fit.certified:
         bounds = ", ".join(f"{key} < {v:.4g}" for key, v in fit.bounds.items())
         why = []
@@ -297,10 +462,13 @@ def fit_contain_box(features: np.ndarray, success: np.ndarray, chain_success: np
         if not chain_ok:
             why.append(f"it does not beat the chain there ({wins} pairs only it won, {losses} only the chain; "
                        f"share lower bound < {HALF} or fewer than {cfg.min_shell} such pairs)")
+        chosen = Candidate("the box the search chose", dict(fit.bounds), fit.search_n, fit.search_successes,
+                           fit.search_lcb, True, fit.search_chain_successes, fit.search_tests)
+        refusal = Refusal("certification", 0, 0, (), 0, (chosen,), len(a), len(b), held)
         raise UncertifiedFit(
             f"the {name} box the search chose ({bounds}; its own lower bound {fit.search_lcb:.3f} on "
             f"{fit.search_successes}/{fit.search_n} of the {len(a)} search probes) fails its certification on the "
-            f"{len(b)} held-out probes: {'; '.join(why)}", fit)
+            f"{len(b)} held-out probes: {'; '.join(why)}", fit, refusal)
     return fit
 
 

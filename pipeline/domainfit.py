@@ -214,9 +214,10 @@ def _features(p, v, goal, g: float) -> np.ndarray:
 
 def probe_behaviour(spec: DeploymentSpec, name: str, cfg: SimConfig, n: int, seed: int,
                     handover: bool | None = None,
-                    throws: tuple[float, float, float] | None = None) -> BehaviourProbes:
-    """``n`` probe episodes of behaviour ``name`` (module docstring); episode i draws from
-    default_rng([seed, i]). ``handover``: probe from the composite's handovers (default:
+                    throws: tuple[float, float, float] | None = None, first: int = 0) -> BehaviourProbes:
+    """``n`` probe episodes of behaviour ``name`` (module docstring), episodes ``first`` to
+    ``first + n - 1``; episode i draws from default_rng([seed, i]) (so probes split into
+    ranges of episodes and concatenated, ``join_probes``, are the probes of the whole range). ``handover``: probe from the composite's handovers (default:
     for the laws of HANDOVER_LAWS); ``throws``: the composite's throw disc (centre x, y,
     radius [m]) for handover probes, default the config's throw about the goal. A
     containing behaviour (``contain``, probed from its handovers) is probed in pairs: each
@@ -245,7 +246,7 @@ def probe_behaviour(spec: DeploymentSpec, name: str, cfg: SimConfig, n: int, see
     chain, chain_ok, paths = (chain_law(spec, cfg) if paired else None), [], []
     if handover:
         hlaw, hindex = handover_law(spec, name, cfg)
-    for ep in range(n):
+    for ep in range(first, first + n):
         rng = np.random.default_rng([seed, ep])
         if handover:  # the default throw, the composite until it hands the ball over
             init = None if throws is None else draw_throw(cfg, np.random.default_rng([seed, ep, 1]), throws[:2],
@@ -303,6 +304,28 @@ def probe_behaviour(spec: DeploymentSpec, name: str, cfg: SimConfig, n: int, see
                            in_target, not_handed, probed=cap, seed=seed,
                            chain_success=np.array(chain_ok, dtype=bool) if paired else None,
                            path_upper=np.array(paths).reshape(-1, 3) if paired else None)
+
+
+def join_probes(parts: list[BehaviourProbes]) -> BehaviourProbes:
+    """The probes of consecutive episode ranges of one behaviour and seed (probe_behaviour's
+    ``first``), in episode order, as one BehaviourProbes: the evidence concatenated, the
+    counts summed."""
+    if not parts:
+        raise ValueError("join_probes: no parts")
+    a = parts[0]
+    if any(p.name != a.name or p.seed != a.seed or p.probed != a.probed
+           or (p.chain_success is None) != (a.chain_success is None) for p in parts):
+        raise ValueError("join_probes: parts of different behaviours, seeds or kinds")
+
+    def cat(key):
+        return None if getattr(a, key) is None else np.concatenate([getattr(p, key) for p in parts])
+
+    return dataclasses.replace(
+        a, features=np.concatenate([p.features for p in parts]).reshape(-1, 3), success=cat("success"),
+        chain_success=cat("chain_success"),
+        path_upper=None if a.path_upper is None else np.concatenate([p.path_upper for p in parts]).reshape(-1, 3),
+        **{k: sum(getattr(p, k) for p in parts) for k in ("n_unsafe", "n_lockon_lost", "n_never_ran",
+                                                           "n_in_target", "n_not_handed")})
 
 
 def _reach_index(truth: np.ndarray, t0: float, target, g: float) -> int:

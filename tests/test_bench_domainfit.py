@@ -73,3 +73,44 @@ def test_out_refuses_a_containing_behaviour_with_no_box(monkeypatch, tmp_path, c
     assert "contain: no fit" in got.out and "target NOT met" in got.out
     assert "not written" in got.err and "containing contain" in got.err
     assert not out.exists()
+
+
+def _chain_as_good(spec, name, cfg, n, seed, handover=None, throws=None):
+    """Synthetic paired probes on which the bat meets the target (96 %) and the chain does
+    better (99 %): every box reaching the target fails its paired tests."""
+    rng = np.random.default_rng([seed, 97])
+    f = np.column_stack((rng.uniform(0, 20, n), rng.uniform(0, 1.0, n), rng.uniform(0, 2.0, n)))
+    return BehaviourProbes(name, f, rng.random(n) < 0.96, 0, chain_success=rng.random(n) < 0.99, path_upper=f,
+                           seed=seed)
+
+
+def test_a_refusal_is_printed_and_written_with_its_figures(monkeypatch, tmp_path, capsys):
+    """The refusal names the stage, the failing paired tests of the largest box reaching the
+    target with their counts, in the text and in --json (written although --out is not);
+    --out's note names the failing tests."""
+    monkeypatch.setattr(bench_domainfit, "probe_behaviour", _chain_as_good)
+    out, js = tmp_path / "fitted.json", tmp_path / "result.json"
+    assert bench_domainfit.main(ARGS + ["--out", str(out), "--json", str(js)]) == 1
+    got = capsys.readouterr()
+    assert "contain: refused at [chain]" in got.out and "the largest box reaching the target" in got.out
+    assert "face kappa_mps:" in got.out and "FAILS" in got.out and "only the bat / only the chain won" in got.out
+    assert "refused at [chain], failing box" in got.err and not out.exists()
+    res = json.loads(js.read_text())["behaviours"]["contain"]
+    assert res["status"] == "no fit" and res["refusal"]["stage"] == "chain"
+    big = res["refusal"]["candidates"][0]
+    tests = {t["region"]: t for t in big["tests"]}
+    assert set(tests) == {"box", "shell", "face eta_jpkg", "face phi_m", "face kappa_mps"}
+    assert tests["box"]["losses"] > tests["box"]["wins"] and not tests["box"]["passed"]
+    assert big["n"] > 1000 and big["lcb"] >= 0.9
+    assert dict(res["refusal"]["failing"])["box"] == res["refusal"]["reach_target"] > 0
+
+
+def test_json_holds_a_certified_fit_s_tests(monkeypatch, tmp_path, capsys):
+    monkeypatch.setattr(bench_domainfit, "probe_behaviour", _fake(False))
+    js = tmp_path / "result.json"
+    assert bench_domainfit.main(ARGS + ["--json", str(js)]) == 0
+    res = json.loads(js.read_text())["behaviours"]["contain"]
+    assert res["status"] == "fitted" and res["fit"]["certified"] is True
+    assert [t["region"] for t in res["fit"]["certify_tests"]] == ["held-out target", "held-out box"]
+    assert all(t["passed"] for t in res["fit"]["search_tests"])
+    assert "held out:" in capsys.readouterr().out

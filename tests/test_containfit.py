@@ -211,3 +211,101 @@ def test_fit_behaviour_splits_by_the_probes_seed_and_refuses_an_uncertified_box(
     # another seed splits differently: the same outcomes are no longer all-failing on its held-out part
     _b2, other = fit_behaviour(dataclasses.replace(probes, seed=12), SHAPE, CFG)
     assert other.certified and (other.successes, other.n) != (fit.successes, fit.n) or other.bounds != fit.bounds
+
+
+def test_a_refusal_names_the_failing_test_the_boxes_and_the_figures():
+    """Known answer: the bat 96 % everywhere, the chain 10 % below phi 0.7 m and 99 % above it,
+    and the chain requires phi above 0.9 m (min_bounds). Every box the chain allows has its
+    phi face where the chain wins: the refusal names that test (face phi_m) for every box
+    reaching the target, shows the largest such box with each paired test's counts (the
+    whole box and the other faces pass, the bat winning most pairs; the phi face fails,
+    the chain winning most) and is a FitError whose message carries the same figures.
+    Before session 14 the refusal was one sentence without a box or a count."""
+    from pipeline.containfit import REGIONS, NoContainBox
+
+    rng = np.random.default_rng(12)
+    n = 6000
+    f = np.column_stack((rng.uniform(0, 20, n), rng.uniform(0, 1.0, n), rng.uniform(0, 2.0, n)))
+    bat = rng.random(n) < 0.96
+    chain = rng.random(n) < np.where(f[:, 1] >= 0.7, 0.99, 0.10)
+    with pytest.raises(NoContainBox) as err:
+        fit_contain_box(f, bat, chain, CFG, min_bounds=(0.0, 0.9, 0.0))
+    r = err.value.refusal
+    assert r.stage == "bounds" and r.search_probes == r.certify_probes == 3000
+    assert r.reach_target > 0 and r.passing == 0 and r.boxes >= r.reach_target
+    failing = dict(r.failing)
+    assert tuple(failing) == REGIONS and failing["face phi_m"] == r.reach_target and failing["box"] == 0
+    big = r.candidates[0]
+    assert big.why.startswith("the largest box reaching the target") and big.target_ok and big.lcb >= 0.9
+    assert big.bounds["phi_m"] > 0.9 and big.n > 0.9 * 3000
+    tests = {t.region: t for t in big.tests}
+    assert tuple(tests) == REGIONS and big.failed == ("face phi_m",)
+    phi = tests["face phi_m"]
+    assert not phi.passed and phi.losses > 3 * phi.wins and phi.lcb < 0.5 and "share lower bound" in phi.why
+    assert 0.15 * 3000 < phi.n < 0.25 * 3000  # the outer fifth of phi
+    whole = tests["box"]
+    assert whole.passed and whole.wins > 10 * whole.losses and whole.lcb > 0.9 and whole.n == big.n
+    # the message: the stage, the failing test, the box and its counts
+    msg = str(err.value)
+    assert "above the bounds" in msg and "[bounds]" in msg and "face phi_m" in msg and "FAILS" in msg
+    assert f"{phi.wins}/{phi.losses}" in msg and f"{big.successes}/{big.n}" in msg
+    assert isinstance(err.value, FitError)
+
+
+def test_a_refusal_by_the_count_says_so_and_one_of_the_target_names_the_best_box():
+    """Too few discordant pairs in a face is named as such (not as a lost share), and a bat
+    below the target everywhere is refused at [target] with the box of the best lower bound."""
+    from pipeline.containfit import NoContainBox
+
+    f, bat, chain = _evidence(600, 13, lambda f: np.full(len(f), 0.999), lambda f: np.full(len(f), 0.97))
+    with pytest.raises(NoContainBox) as err:
+        fit_contain_box(f, bat, chain, CFG)
+    r = err.value.refusal
+    assert r.stage == "chain" and r.candidates
+    bad = [t for t in r.candidates[0].tests if not t.passed]
+    assert bad and all("needed" in t.why and t.wins + t.losses < CFG.min_shell for t in bad)
+    f, bat, chain = _evidence(4000, 3, lambda f: np.full(len(f), 0.85), lambda f: np.full(len(f), 0.1))
+    with pytest.raises(NoContainBox, match=r"\[target\]") as err:
+        fit_contain_box(f, bat, chain, CFG)
+    r = err.value.refusal
+    assert r.reach_target == 0 and r.candidates[0].why == "the box with the best lower bound"
+    assert not r.candidates[0].target_ok and r.candidates[0].lcb < 0.9
+
+
+def test_an_uncertified_box_s_refusal_shows_the_held_out_figures():
+    """The certification's refusal names the held-out test that fails, with its counts, and
+    the search's figures of the chosen box; a certified fit carries both sets of tests."""
+    f, bat, chain = _evidence(4000, 8, lambda f: np.full(len(f), 0.98), lambda f: np.full(len(f), 0.1))
+    fit = fit_contain_box(f, bat, chain, CFG, rng=np.random.default_rng(5))
+    assert [t.region for t in fit.search_tests][:2] == ["box", "shell"] and all(t.passed for t in fit.search_tests)
+    assert [t.region for t in fit.certify_tests] == ["held-out target", "held-out box"]
+    assert fit.certify_tests[0].wins == fit.successes and fit.certify_tests[1].wins == fit.wins
+    _s, held = certify_split(4000, 0.5, np.random.default_rng(5))
+    worse = bat.copy()
+    worse[held] = False
+    with pytest.raises(UncertifiedFit) as err:
+        fit_contain_box(f, worse, chain, CFG, rng=np.random.default_rng(5))
+    r = err.value.refusal
+    assert r.stage == "certification" and r.candidates[0].bounds == fit.bounds
+    target, paired = r.certification
+    assert not target.passed and target.wins == 0 and target.losses == target.n > 0
+    assert not paired.passed and paired.wins == 0
+    assert "held-out target" in str(err.value) and "FAILS" in str(err.value)
+
+
+def test_join_probes_concatenates_episode_ranges():
+    """join_probes: the parts' evidence in order, their counts summed; parts of another
+    behaviour or seed are refused."""
+    from pipeline.domainfit import join_probes
+
+    f, bat, chain = _evidence(10, 14, lambda f: np.full(len(f), 0.9), lambda f: np.full(len(f), 0.5))
+    a = BehaviourProbes("contain", f[:4], bat[:4], 1, 2, 0, 3, 1, chain_success=chain[:4], path_upper=f[:4] + 1,
+                        seed=5)
+    b = BehaviourProbes("contain", f[4:], bat[4:], 0, 1, 2, 0, 4, chain_success=chain[4:], path_upper=f[4:] + 1,
+                        seed=5)
+    j = join_probes([a, b])
+    assert np.array_equal(j.features, f) and np.array_equal(j.success, bat) and np.array_equal(j.chain_success, chain)
+    assert np.array_equal(j.path_upper, f + 1) and j.n_drawn == a.n_drawn + b.n_drawn
+    assert (j.n_unsafe, j.n_lockon_lost, j.n_never_ran, j.n_in_target, j.n_not_handed) == (1, 3, 2, 3, 5)
+    with pytest.raises(ValueError, match="different"):
+        join_probes([a, dataclasses.replace(b, seed=6)])
