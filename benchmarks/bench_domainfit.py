@@ -53,7 +53,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 from ingest.atomic import write_text  # noqa: E402
 from ingest.deployment import read_deployment  # noqa: E402
 from pipeline.composition import Box  # noqa: E402
-from pipeline.containfit import ContainFit, NoContainBox, Refusal, UncertifiedFit  # noqa: E402
+from pipeline.containfit import EDGE_RULES, ContainFit, NoContainBox, Refusal, UncertifiedFit  # noqa: E402
 from pipeline.deployment import dump_deployment  # noqa: E402
 from pipeline.domainfit import (chain_floor, check_domain, domain_shape, fit_behaviour, fitted_first,  # noqa: E402
                                 probe_behaviour)
@@ -121,6 +121,8 @@ def main(argv=None) -> int:
     p.add_argument("--workers", type=int, default=1, help="processes probing at once (a behaviour's probes and its "
                    "fresh probes are two jobs)")
     p.add_argument("--behaviour", nargs="+", default=[], help="fit only these behaviours (default: every one)")
+    p.add_argument("--edge", choices=EDGE_RULES, default=None,
+                   help="a containing behaviour's edge rule (pipeline.containfit.EDGE_RULES; default: the rule's own)")
     p.add_argument("--json", help="write every behaviour's result here (its fitted box and evidence, or why it "
                    "has none: a containing behaviour's refusal with its figures), whether or not --out is written")
     args = p.parse_args(argv)
@@ -198,7 +200,7 @@ def main(argv=None) -> int:
                                                                            if math.isfinite(b.domain.upper()[i])))),
                                                 "fresh_inside": n, "fresh_successes": k}}
         try:
-            box, fit = fit_behaviour(probes, shape, fcfg, chain_floor(spec, b.name, cfg))
+            box, fit = fit_behaviour(probes, shape, fcfg, chain_floor(spec, b.name, cfg), args.edge)
         except UncertifiedFit as exc:  # the search's box, refused by its held-out probes: reported, never written
             k, n, (lo, hi) = check_domain(fresh, Box(*(exc.fit.bounds[x] for x in shape)))
             print(f"{b.name}: NOT certified ({drawn}): {exc.reason}; fresh probes inside that box: {k}/{n} = "
@@ -257,7 +259,7 @@ def main(argv=None) -> int:
             evidence[b.name].update({"rule": "pipeline.containfit (paired with the chain; n, successes, lcb "
                                      "and chain_successes, wins, losses on the held-out probes, the rest on the "
                                      "search's)", "certified": fit.certified,
-                                     "search_probes": fit.n_search_probes, "certify_probes": fit.n_certify_probes,
+                                     "edge_rule": fit.edge, "search_probes": fit.n_search_probes, "certify_probes": fit.n_certify_probes,
                                      "search_n": fit.search_n, "search_successes": fit.search_successes,
                                      "search_lcb": fit.search_lcb, "wins": fit.wins, "losses": fit.losses,
                                      "chain_successes": fit.chain_successes, "wins_shell": fit.wins_shell,

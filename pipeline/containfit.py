@@ -39,20 +39,30 @@ data whose top holds all of it, ``_top_grid``; at most the box it was probed in,
 1. **inside**, at least ``min_evidence`` invocations started there and the one-sided Wilson
    lower bound of the containing behaviour's success, its path inside the box, at least
    ``target`` (the rule of every fitted domain: the goal's "true success >= target");
-2. **over the box, in its outer shell and in each face of the shell** (the outer 1 -
-   ``shell`` slab of one bound), the containing behaviour **beats the chain**: at least
-   ``min_shell`` pairs where exactly one arm succeeded, and the containing behaviour's share
-   of them has a one-sided Wilson lower bound of at least 1/2 (McNemar's paired question
-   asked at the fit's confidence). A bound past the starts (holding paths only) is judged
-   at the starts' extent: its slab is the outer slab of the starts. Over the whole box as
-   well as at its edges, so that a
-   chance run of wins in one small shell, among the many boxes searched, does not carry a
-   box on which the chain does as well.
+2. **over the box** the containing behaviour **beats the chain**: at least ``min_shell``
+   pairs where exactly one arm succeeded, and the containing behaviour's share of them has a
+   one-sided Wilson lower bound of at least 1/2 (McNemar's paired question asked at the
+   fit's confidence): the behaviour is needed there;
+3. **in its outer shell and in each face of the shell** (the outer 1 - ``shell`` slab of
+   one bound) the edge test of ``edge`` (EDGE_RULES). "not worse" (the default, session
+   14): **the chain does not beat it** there (not: at least ``min_shell`` such pairs and the
+   chain's share's lower bound >= 1/2). "beats" (sessions 10-13): the containing behaviour
+   beats the chain there as over the box. A bound past the starts (holding paths only) is
+   judged at the starts' extent: its slab is the outer slab of the starts.
 
-(a pair's "containing behaviour won" also needs its path inside). So the box grows as far
-as the bat is significantly better than what would run instead, and no further than the
-data (past the largest value of a feature there is no
-evidence); the whole box still meets the target. A containing behaviour the chain does as
+Why "not worse" at the edges (README, "The edge test"). The edge is where handing the ball to
+the containing behaviour stops being at least as good as leaving it to the chain; being
+needed is asked once, over the whole box. "beats" asked for significant superiority in each
+of four slabs, and a slab at the data's extent of a long-tailed feature (kappa; the paths
+reach past the starts, so the box must hold them) holds few probes: on the containing bat's
+probes (development seed 6608) every box holding the paths had 0-1 discordant pairs in a
+face, under the 10 required, so it refused a bat whose whole-box win was 80 to 6. The
+price: an edge slab too sparse to show the chain better does not stop the box either.
+
+(a pair's "containing behaviour won" also needs its path inside). So the box grows while
+the chain is not better than the bat at its edges, and no further than the data (past the
+largest value of a feature there is no evidence); the whole box meets the target and the
+bat beats the chain over it. A containing behaviour the chain does as
 well as, at every edge, gets no box (FitError): it is not needed there.
 
 **Certified on probes the search never saw.** The bound of 1. holds at its confidence for
@@ -87,6 +97,10 @@ from .deployment import DOMAIN_KEYS as FEATURES
 from .fitbase import DomainFit, FitConfig, FitError, check_inputs, wilson_lower
 
 HALF = 0.5  # the containing behaviour's share of the discordant pairs that means "beats the chain"
+#: the paired tests at a box's edges (its shell and each face; the whole box is always
+#: "beats"): "beats", the containing behaviour beats the chain there; "not worse", the
+#: chain does not beat it there
+EDGE_RULES = ("beats", "not worse")
 
 
 #: the share of the paired probes held out for the certification (fit_contain_box)
@@ -239,6 +253,8 @@ class ContainFit(DomainFit):
     n_search_probes: int = 0
     n_certify_probes: int = 0
     certified: bool = False
+    #: the edge rule the box was fitted by (EDGE_RULES)
+    edge: str = "not worse"
     #: the chosen box's paired tests on the search part (one per region of REGIONS) and
     #: its held-out figures (Refusal.certification's form)
     search_tests: tuple[PairedTest, ...] = ()
@@ -298,8 +314,25 @@ def _beats(w: np.ndarray, lo: np.ndarray, cfg: FitConfig, z: float) -> np.ndarra
     return (w + lo >= cfg.min_shell) & _passes(w, w + lo, HALF, z)
 
 
-def _beats_why(w: int, lo: int, cfg: FitConfig, z: float) -> str:
-    """Why ``_beats`` fails on one region ("" when it passes)."""
+def _not_beaten(w: np.ndarray, lo: np.ndarray, cfg: FitConfig, z: float) -> np.ndarray:
+    """The chain does not beat the containing behaviour on a region: not (at least
+    ``min_shell`` pairs only one arm won and the chain's share's lower bound >= 1/2)."""
+    return ~((w + lo >= cfg.min_shell) & _passes(lo, w + lo, HALF, z))
+
+
+def _edge_test(edge: str):
+    """The paired test at the edges (shell and faces) of rule ``edge`` (EDGE_RULES)."""
+    if edge not in EDGE_RULES:
+        raise FitError(f"containfit: no edge rule {edge!r}; expected one of {EDGE_RULES}")
+    return _beats if edge == "beats" else _not_beaten
+
+
+def _beats_why(w: int, lo: int, cfg: FitConfig, z: float, test=None) -> str:
+    """Why the region's test (``_beats``, or ``_not_beaten``) fails ("" when it passes)."""
+    if test is _not_beaten:
+        if bool(_not_beaten(np.array(w), np.array(lo), cfg, z)):
+            return ""
+        return f"the chain's share lower bound >= {HALF}"
     if w + lo < cfg.min_shell:
         return f"{w + lo} pairs only one arm won, {cfg.min_shell} needed"
     if not bool(_passes(np.array(w), np.array(w + lo), HALF, z)):
@@ -307,15 +340,15 @@ def _beats_why(w: int, lo: int, cfg: FitConfig, z: float) -> str:
     return ""
 
 
-def _paired(region: str, n: int, w: int, lo: int, cfg: FitConfig, z: float) -> PairedTest:
+def _paired(region: str, n: int, w: int, lo: int, cfg: FitConfig, z: float, test=None) -> PairedTest:
     w, lo = int(round(float(w))), int(round(float(lo)))
-    why = _beats_why(w, lo, cfg, z)
+    why = _beats_why(w, lo, cfg, z, test)
     return PairedTest(region, int(n), int(w), int(lo), float(wilson_lower(w, w + lo, cfg.confidence)), not why, why)
 
 
 def _search(f: np.ndarray, s: np.ndarray, c: np.ndarray, up: np.ndarray, cfg: FitConfig,
             min_bounds: tuple[float, float, float], max_bounds: tuple[float, float, float], name: str, of: str,
-            n_certify: int = 0):
+            n_certify: int = 0, edge: str = "not worse"):
     """The box search of the rule on one set of paired probes (the search part): the chosen
     box's bounds and its evidence there (``tests``: its paired tests, one per region);
     NoContainBox (a FitError holding a Refusal; ``of``: the part's words, ``n_certify`` the
@@ -344,7 +377,10 @@ def _search(f: np.ndarray, s: np.ndarray, c: np.ndarray, up: np.ndarray, cfg: Fi
     L = [both[2 * r] - both[2 * r + 1] for r in range(5)]
     z = NormalDist().inv_cdf(cfg.confidence)
     inside_ok = (C >= cfg.min_evidence) & _passes(K, C, cfg.target, z)
-    tests_ok = [_beats(w, lo, cfg, z) for w, lo in zip(W, L)]  # over the box, its shell and each face
+    # over the box the containing behaviour beats the chain; at its shell and each face the
+    # rule's edge test (EDGE_RULES)
+    tests = [_beats] + [_edge_test(edge)] * 4
+    tests_ok = [t(w, lo, cfg, z) for t, w, lo in zip(tests, W, L)]
     ok = inside_ok & np.logical_and.reduce(tests_ok)
     above = ((grids[0] > min_bounds[0])[:, None, None] & (grids[1] > min_bounds[1])[None, :, None]
              & (grids[2] > min_bounds[2])[None, None, :])
@@ -355,7 +391,8 @@ def _search(f: np.ndarray, s: np.ndarray, c: np.ndarray, up: np.ndarray, cfg: Fi
         inside = np.all(f < np.array(box)[None, :], axis=1)
         return Candidate(why, dict(zip(FEATURES, box)), int(C[i]), int(K[i]),
                          float(wilson_lower(K[i], C[i], cfg.confidence)), bool(inside_ok[i]), int(c[inside].sum()),
-                         tuple(_paired(r, N[j][i], W[j][i], L[j][i], cfg, z) for j, r in enumerate(REGIONS)))
+                         tuple(_paired(r, N[j][i], W[j][i], L[j][i], cfg, z, tests[j])
+                               for j, r in enumerate(REGIONS)))
 
     if not (ok & above).any():
         reach = inside_ok & above
@@ -408,7 +445,8 @@ def fit_contain_box(features: np.ndarray, success: np.ndarray, chain_success: np
                     cfg: FitConfig = FitConfig(), min_bounds: tuple[float, float, float] = (0.0, 0.0, 0.0),
                     max_bounds: tuple[float, float, float] = (math.inf, math.inf, math.inf),
                     name: str = "contain", path_upper: np.ndarray | None = None,
-                    certify: float = CERTIFY_SHARE, rng: np.random.Generator | None = None) -> ContainFit:
+                    certify: float = CERTIFY_SHARE, rng: np.random.Generator | None = None,
+                    edge: str = "not worse") -> ContainFit:
     """The fitted and certified box of a containing behaviour (module docstring) from
     ``features`` (n, 3) eta [J/kg], phi [m], kappa [m/s] of the true states it was handed, its
     ``success`` (n,), the chain's ``chain_success`` (n,) from the same states and
@@ -432,7 +470,8 @@ def fit_contain_box(features: np.ndarray, success: np.ndarray, chain_success: np
     check_inputs(name, {f"path {k}": up[:, j] for j, k in enumerate(FEATURES)}, s)
     a, b = certify_split(len(s), certify, rng)
     of = f"search part: {len(a)} of the {len(s)} paired probes, {len(b)} held out"
-    got = _search(f[a], s[a], c[a], up[a], cfg, min_bounds, max_bounds, name, of, len(b))
+    _edge_test(edge)
+    got = _search(f[a], s[a], c[a], up[a], cfg, min_bounds, max_bounds, name, of, len(b), edge)
     box = np.array(got["box"])
     # the certification: the chosen box on the held-out probes
     inside = np.all(f[b] < box[None, :], axis=1)
@@ -452,7 +491,7 @@ def fit_contain_box(features: np.ndarray, success: np.ndarray, chain_success: np
                      float(wilson_lower(got["k_sh"], got["n_sh"], cfg.confidence)), int((c[b] & inside).sum()),
                      got["w_sh"], got["l_sh"], got["worst"], got["w_face"], got["l_face"],
                      got["n"], got["k"], float(wilson_lower(got["k"], got["n"], cfg.confidence)), got["chain"],
-                     wins, losses, len(a), len(b), target_ok and chain_ok, got["tests"], held)
+                     wins, losses, len(a), len(b), target_ok and chain_ok, edge, got["tests"], held)
     if not fit.certified:
         bounds = ", ".join(f"{key} < {v:.4g}" for key, v in fit.bounds.items())
         why = []
@@ -486,8 +525,6 @@ def _why_not(name: str, inside_ok, ok, above, C, K, cfg: FitConfig, of: str = ""
         return (f"no {name} box reaches the target: best lower bound {best:.3f} < target {cfg.target} "
                 f"(confidence {cfg.confidence}, >= {cfg.min_evidence} probes{'; ' + of[2:-1] if of else ''})")
     if not ok.any():
-        return (f"the {name} boxes that reach the target do not beat the chain over the box, in their outer shell or "
-                f"in one face of it (the {name} behaviour's share of the pairs only one arm won has a lower bound "
-                f"under {HALF}, or fewer than {cfg.min_shell} such pairs there): the chain does as well where it would "
-                f"take over{of}")
+        return (f"the {name} boxes that reach the target do not beat the chain over the box, or fail the edge test "
+                f"in their outer shell or in one face of it (the paired tests named below){of}")
     return f"no valid {name} box lies above the bounds the chain requires{of}"

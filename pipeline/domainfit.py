@@ -386,14 +386,16 @@ def domain_shape(spec: DeploymentSpec, name: str) -> tuple[str, ...]:
 
 
 def fit_behaviour(probes: BehaviourProbes, shape: tuple[str, ...], cfg: FitConfig = FitConfig(),
-                  above: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> tuple[Box, DomainFit]:
+                  above: tuple[float, float, float] = (0.0, 0.0, 0.0),
+                  edge: str | None = None) -> tuple[Box, DomainFit]:
     """The fitted domain box of ``shape`` (("eta_jpkg",) or all three features) and its
     evidence, its bounds above ``above`` (eta [J/kg], phi [m], kappa [m/s]; chain_floor)
     and at most ``probes.probed`` (the box it was probed in, for CAPPED_LAWS); FitError when
     the evidence does not support one. Paired probes (a containing behaviour) are fitted by
     pipeline.containfit.fit_contain_box (a ContainFit, certified on held-out probes split by
     default_rng([probes.seed, CERTIFY_STREAM]); containfit.UncertifiedFit, a FitError, when
-    the chosen box fails that certification, so no caller deploys it)."""
+    the chosen box fails that certification, so no caller deploys it; ``edge``: its edge rule,
+    containfit.EDGE_RULES, None the rule's default)."""
     f, s = probes.features, probes.success
     cap = probes.probed
     if probes.chain_success is not None:  # a containing behaviour: where it beats the chain
@@ -401,7 +403,8 @@ def fit_behaviour(probes: BehaviourProbes, shape: tuple[str, ...], cfg: FitConfi
             raise FitError(f"behaviour {probes.name!r}: a containing behaviour's domain is fitted in eta, phi and "
                            f"kappa (pipeline.containfit); its deployment bounds {', '.join(shape) or 'nothing'}")
         split = None if probes.seed is None else np.random.default_rng([probes.seed, CERTIFY_STREAM])
-        fit = fit_contain_box(f, s, probes.chain_success, cfg, above, cap, probes.name, probes.path_upper, rng=split)
+        fit = fit_contain_box(f, s, probes.chain_success, cfg, above, cap, probes.name, probes.path_upper, rng=split,
+                              **({} if edge is None else {"edge": edge}))
         return Box(*(fit.bounds[k] for k in DOMAIN_KEYS), labels=tuple(f"{probes.name}.{k}" for k in DOMAIN_KEYS)), fit
     if shape == ("eta_jpkg",):
         fit = fit_palm(f[:, 0], s, cfg, max_bound=cap[0], name=probes.name)

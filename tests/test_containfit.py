@@ -228,8 +228,8 @@ def test_a_refusal_names_the_failing_test_the_boxes_and_the_figures():
     f = np.column_stack((rng.uniform(0, 20, n), rng.uniform(0, 1.0, n), rng.uniform(0, 2.0, n)))
     bat = rng.random(n) < 0.96
     chain = rng.random(n) < np.where(f[:, 1] >= 0.7, 0.99, 0.10)
-    with pytest.raises(NoContainBox) as err:
-        fit_contain_box(f, bat, chain, CFG, min_bounds=(0.0, 0.9, 0.0))
+    with pytest.raises(NoContainBox) as err:  # the session-10 edge rule: the bat beats the chain in each face
+        fit_contain_box(f, bat, chain, CFG, min_bounds=(0.0, 0.9, 0.0), edge="beats")
     r = err.value.refusal
     assert r.stage == "bounds" and r.search_probes == r.certify_probes == 3000
     assert r.reach_target > 0 and r.passing == 0 and r.boxes >= r.reach_target
@@ -309,3 +309,48 @@ def test_join_probes_concatenates_episode_ranges():
     assert (j.n_unsafe, j.n_lockon_lost, j.n_never_ran, j.n_in_target, j.n_not_handed) == (1, 3, 2, 3, 5)
     with pytest.raises(ValueError, match="different"):
         join_probes([a, dataclasses.replace(b, seed=6)])
+
+
+def test_the_edge_rule_not_worse_keeps_a_good_bat_s_sparse_edges():
+    """Session 14's edge rule. Starts like the rig's (long-tailed kappa, _rig_like) and paths
+    that reach past them (every path kappa + 0.4 m/s): the faces of a box holding the paths
+    are judged at the starts' extent, where a long tail leaves few probes. The bat 94 %, the
+    chain 75 %, everywhere: the bat is needed and good. The session-10 rule ("beats" in
+    every face) refuses it by the count (fewer than 10 pairs in a face), at any box that
+    holds the paths; "not worse" (the chain does not beat the bat at an edge, the bat beats
+    it over the whole box) certifies a box holding them."""
+    from pipeline.containfit import NoContainBox
+
+    rng = np.random.default_rng(15)
+    f = _rig_like(rng, 3000)
+    bat, chain = rng.random(3000) < 0.94, rng.random(3000) < 0.75
+    path = f + np.array([0.0, 0.0, 0.4])
+    with pytest.raises(NoContainBox) as err:
+        fit_contain_box(f, bat, chain, CFG, path_upper=path, edge="beats")
+    r = err.value.refusal
+    assert r.stage == "chain" and r.reach_target > 0
+    big = {t.region: t for t in r.candidates[0].tests}
+    assert big["box"].passed and not big["face kappa_mps"].passed and "needed" in big["face kappa_mps"].why
+    fit = fit_contain_box(f, bat, chain, CFG, path_upper=path)
+    assert fit.certified and fit.lcb >= 0.9 and fit.n >= 0.98 * fit.n_certify_probes  # nearly every held-out start
+    assert fit.wins > 3 * fit.losses
+
+
+def test_the_edge_rule_not_worse_still_refuses_a_bat_the_chain_beats_or_equals():
+    """"not worse" keeps the whole-box test: arms equal (the bat not needed) give a box on few
+    evidence sets (the test above with the arms equal), and a chain that beats the bat over
+    a dense region past an edge still ends the box near it."""
+    boxes = 0
+    for seed in range(30, 50):
+        f, bat, chain = _evidence(4000, seed, lambda f: np.full(len(f), 0.97), lambda f: np.full(len(f), 0.97))
+        try:
+            fit_contain_box(f, bat, chain, CFG)
+            boxes += 1
+        except FitError:
+            pass
+    assert boxes <= 3
+    fast = lambda f: f[:, 1] >= 0.7  # noqa: E731
+    f, bat, chain = _evidence(8000, 16, lambda f: np.where(fast(f), 0.93, 0.99),
+                              lambda f: np.where(fast(f), 0.99, 0.10))
+    fit = fit_contain_box(f, bat, chain, CFG)
+    assert 0.65 < fit.bounds["phi_m"] < 0.9, fit.bounds
