@@ -14,7 +14,8 @@ import math
 import numpy as np
 from numba import njit
 
-from .robot import angular_velocity_into, blade_axes, blade_frame_into, blade_normal_xyz, dot3, point_velocity_into
+from .robot import (angular_velocity_cached, angular_velocity_into, blade_axes, blade_frame_cached, blade_frame_into,
+                    blade_normal_cached, blade_normal_xyz, dot3, point_velocity_into)
 
 
 @njit(cache=True)
@@ -145,6 +146,18 @@ def gap_bound(p, v, q, qd, dt: float, g: float, r: float, s_max: float, acc: flo
     point within reach, the joint rates growing by at most acc [rad/s^2] summed over the
     joints, see servo_accel_bound). gap > bound proves that no impact can happen within dt."""
     nx, ny, nz = blade_normal_xyz(q[0], q[1], q[2])
+    return _gap_bound(nx, ny, nz, p, v, qd, dt, g, r, s_max, acc)
+
+
+@njit(cache=True, inline="always")
+def gap_bound_cached(p, v, q, qd, dt: float, g: float, r: float, s_max: float, acc: float, T):
+    """gap_bound with the trig cache T (pipeline.robot.new_trig; bit for bit the same)."""
+    nx, ny, nz = blade_normal_cached(T, q)
+    return _gap_bound(nx, ny, nz, p, v, qd, dt, g, r, s_max, acc)
+
+
+@njit(cache=True, inline="always")
+def _gap_bound(nx: float, ny: float, nz: float, p, v, qd, dt: float, g: float, r: float, s_max: float, acc: float):
     gap = nx * p[0] + ny * p[1] + nz * p[2] - r
     reach = math.sqrt(p[0] * p[0] + p[1] * p[1] + p[2] * p[2]) + s_max
     speed = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]) + g * dt
@@ -188,12 +201,34 @@ def contact_step(p, v, q0, qd0, q1, qd1, dt: float, g: float, r: float, c_roll: 
     static blade tilted by delta this is c g sin(delta) downhill); its normal motion follows
     the blade. W is a (>= 8, 3) scratch array. Returns True when the blade would have to pull
     the ball (normal force < 0): the ball separates and (p, v) are left unchanged."""
-    F0 = W[0:3]
-    w0, w1, acc = W[3], W[4], W[5]
+    F0, F1 = W[0:3], W[8:11]
+    w0, w1 = W[3], W[4]
     blade_frame_into(q0[0], q0[1], q0[2], F0)
-    n0 = F0[2]
     angular_velocity_into(q0, qd0, w0)
     angular_velocity_into(q1, qd1, w1)
+    blade_frame_into(q1[0], q1[1], q1[2], F1)
+    return _contact_step(p, v, dt, g, r, c_roll, W, F0, F1)
+
+
+@njit(cache=True, inline="always")
+def contact_step_cached(p, v, q0, qd0, q1, qd1, dt: float, g: float, r: float, c_roll: float, W, T):
+    """contact_step with the trig cache T (pipeline.robot.new_trig; bit for bit the same);
+    W (>= 11, 3): the blade frame at q1 is left in W[8:11]."""
+    F0, F1 = W[0:3], W[8:11]
+    w0, w1 = W[3], W[4]
+    blade_frame_cached(T, q0, F0)
+    angular_velocity_cached(T, q0, qd0, w0)
+    angular_velocity_cached(T, q1, qd1, w1)
+    blade_frame_cached(T, q1, F1)
+    return _contact_step(p, v, dt, g, r, c_roll, W, F0, F1)
+
+
+@njit(cache=True, inline="always")
+def _contact_step(p, v, dt: float, g: float, r: float, c_roll: float, W, F0, F1):
+    """contact_step's motion: the blade frames F0 at the start and F1 at the end, the
+    angular velocities in W[3], W[4]."""
+    n0 = F0[2]
+    w0, w1, acc = W[3], W[4], W[5]
     ps = W[6]
     for i in range(3):
         ps[i] = p[i] - r * n0[i]
@@ -215,8 +250,6 @@ def contact_step(p, v, q0, qd0, q1, qd1, dt: float, g: float, r: float, c_roll: 
         tang_g = (-g if i == 2 else 0.0) - gn * n0[i]
         v[i] += ((1.0 - c_roll) * tang_s + c_roll * tang_g + an * n0[i]) * dt
         p[i] += v[i] * dt
-    F1 = W[0:3]
-    blade_frame_into(q1[0], q1[1], q1[2], F1)
     n1 = F1[2]
     gap = dot3(n1, p) - r
     for i in range(3):

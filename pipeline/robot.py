@@ -41,10 +41,8 @@ def blade_normal(phi: float, theta: float, psi: float):
 @njit(cache=True)
 def blade_normal_xyz(phi: float, theta: float, psi: float):
     """Blade normal as three floats (no allocation), for hot loops."""
-    cph, sph = math.cos(phi), math.sin(phi)
-    cth, sth = math.cos(theta), math.sin(theta)
-    cps, sps = math.cos(psi), math.sin(psi)
-    return -cps * sth * cph + sps * sph, -cps * sth * sph - sps * cph, cps * cth
+    return normal_of_trig(math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta), math.cos(psi),
+                          math.sin(psi))
 
 
 @njit(cache=True)
@@ -118,11 +116,27 @@ def _blade_quaternions(q):
 # --- allocation-free forms for the simulator's 1 kHz loop (write into caller's arrays) ---
 
 @njit(cache=True)
-def blade_frame_into(phi: float, theta: float, psi: float, F) -> None:
-    """Fill F (3, 3) with the rows a, l, n of the blade frame (see blade_axes)."""
+def blade_axes_into(phi: float, theta: float, psi: float, A) -> None:
+    """blade_axes into the rows of A (3, 3): a, lat, n (bit for bit blade_axes's)."""
     cph, sph = math.cos(phi), math.sin(phi)
     cth, sth = math.cos(theta), math.sin(theta)
     cps, sps = math.cos(psi), math.sin(psi)
+    n0x, n0y, n0z = -sth * cph, -sth * sph, cth
+    tx, ty, tz = sph, -cph, 0.0
+    A[0, 0], A[0, 1], A[0, 2] = cth * cph, cth * sph, sth
+    A[2, 0], A[2, 1], A[2, 2] = cps * n0x + sps * tx, cps * n0y + sps * ty, cps * n0z + sps * tz
+    A[1, 0], A[1, 1], A[1, 2] = cps * tx - sps * n0x, cps * ty - sps * n0y, cps * tz - sps * n0z
+
+
+@njit(cache=True)
+def blade_frame_into(phi: float, theta: float, psi: float, F) -> None:
+    """Fill F (3, 3) with the rows a, l, n of the blade frame (see blade_axes)."""
+    frame_of_trig(math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta), math.cos(psi), math.sin(psi), F)
+
+
+@njit(cache=True, inline="always")
+def frame_of_trig(cph: float, sph: float, cth: float, sth: float, cps: float, sps: float, F) -> None:
+    """blade_frame_into from the cosines and sines of the joint angles (the same operations)."""
     F[0, 0], F[0, 1], F[0, 2] = cth * cph, cth * sph, sth
     n0x, n0y, n0z = -sth * cph, -sth * sph, cth
     F[2, 0], F[2, 1], F[2, 2] = cps * n0x + sps * sph, cps * n0y - sps * cph, cps * n0z
@@ -132,11 +146,83 @@ def blade_frame_into(phi: float, theta: float, psi: float, F) -> None:
 @njit(cache=True)
 def angular_velocity_into(q, qd, w) -> None:
     """Fill w (3,) with the blade angular velocity [rad/s] (see angular_velocity)."""
-    cph, sph = math.cos(q[0]), math.sin(q[0])
-    cth, sth = math.cos(q[1]), math.sin(q[1])
+    angular_velocity_of_trig(math.cos(q[0]), math.sin(q[0]), math.cos(q[1]), math.sin(q[1]), qd, w)
+
+
+@njit(cache=True, inline="always")
+def angular_velocity_of_trig(cph: float, sph: float, cth: float, sth: float, qd, w) -> None:
+    """angular_velocity_into from the cosines and sines of phi, theta (the same operations)."""
     w[0] = qd[1] * sph + qd[2] * cth * cph
     w[1] = -qd[1] * cph + qd[2] * cth * sph
     w[2] = qd[0] + qd[2] * sth
+
+
+@njit(cache=True, inline="always")
+def normal_of_trig(cph: float, sph: float, cth: float, sth: float, cps: float, sps: float):
+    """blade_normal_xyz from the cosines and sines of the joint angles (the same operations)."""
+    return -cps * sth * cph + sps * sph, -cps * sth * sph - sps * cph, cps * cth
+
+
+# --- the cosines and sines of recent joint angles, kept for the simulator's tick ---
+# A servo tick takes the sines and cosines of the same joints several times (the contact
+# step at its start and end, the outcome check at its end, which is the next tick's
+# start). TRIG_ROWS rows of (phi, theta, psi, their 3 cosines, their 3 sines); trig_row
+# gives the row of q, filling the oldest one when q is not kept (row TRIG_ROWS, column 0:
+# the row filled next). The values are math.cos / math.sin of the same angles: the
+# kinematics of a kept row are bit for bit those computed afresh.
+TRIG_ROWS = 2
+
+
+def new_trig() -> np.ndarray:
+    """An empty (TRIG_ROWS + 1, 9) trig cache (no angles kept: NaN never matches)."""
+    t = np.full((TRIG_ROWS + 1, 9), np.nan)
+    t[TRIG_ROWS, 0] = 0.0
+    return t
+
+
+@njit(cache=True, inline="always")
+def _same(a: float, b: float) -> bool:
+    """a and b the same float (a zero's sign counts: sin(-0.0) is -0.0)."""
+    return a == b and (a != 0.0 or math.copysign(1.0, a) == math.copysign(1.0, b))
+
+
+@njit(cache=True, inline="always")
+def trig_row(T, q):
+    """The row of T (new_trig) holding the cosines and sines of the joints q (3,)."""
+    for k in range(TRIG_ROWS):
+        row = T[k]
+        if _same(row[0], q[0]) and _same(row[1], q[1]) and _same(row[2], q[2]):
+            return row
+    k = int(T[TRIG_ROWS, 0])
+    T[TRIG_ROWS, 0] = float((k + 1) % TRIG_ROWS)
+    row = T[k]
+    for j in range(3):
+        x = q[j]
+        row[j] = x
+        row[3 + j] = math.cos(x)
+        row[6 + j] = math.sin(x)
+    return row
+
+
+@njit(cache=True, inline="always")
+def blade_frame_cached(T, q, F) -> None:
+    """blade_frame_into(q[0], q[1], q[2], F) with the trig cache T (bit for bit the same)."""
+    r = trig_row(T, q)
+    frame_of_trig(r[3], r[6], r[4], r[7], r[5], r[8], F)
+
+
+@njit(cache=True, inline="always")
+def angular_velocity_cached(T, q, qd, w) -> None:
+    """angular_velocity_into(q, qd, w) with the trig cache T (bit for bit the same)."""
+    r = trig_row(T, q)
+    angular_velocity_of_trig(r[3], r[6], r[4], r[7], qd, w)
+
+
+@njit(cache=True, inline="always")
+def blade_normal_cached(T, q):
+    """blade_normal_xyz(q[0], q[1], q[2]) with the trig cache T (bit for bit the same)."""
+    r = trig_row(T, q)
+    return normal_of_trig(r[3], r[6], r[4], r[7], r[5], r[8])
 
 
 @njit(cache=True)

@@ -37,12 +37,13 @@ from numba import njit
 
 from .borrowed import borrowed
 from .controller import control_step
-from .observer import predict, variances
+from .observer import variances
+from .observer_state import predict_into
 from .observer_deliver import (JOINT_COLS, JOINT_HISTORY, deliver_measurement, estimate_now, hear_impact,
                                remember_tick)
 from .outcomes import NONE
 from .physics import servo_into
-from .robot import blade_normal_xyz
+from .robot import TRIG_ROWS, blade_normal_xyz, new_trig
 from .segments import C_CTRL, C_JOINT, C_MIC, C_MICD, C_MODE, C_OBS, C_PADDLE, C_POKE, push, room
 from .simend import check_obstacles, check_outcome
 from .simtick import (MIC_LATENCY_S, MIC_QUEUE, MOTION_DTYPE, PEND_QUEUE, Q_MIC, Q_REF, Q_ROWS, Q_START, QD_MIC,
@@ -129,12 +130,18 @@ SCRATCH_DTYPE = np.dtype([
     ("Q", "f8", (Q_ROWS, 3)),             # joint-space and ball vectors
     ("est", "f8", (6,)),                  # the estimate handed to the control step
     ("rows", MOTION_DTYPE, (TICK_ROWS,)),  # the tick's motion log
+    ("T", "f8", (TRIG_ROWS + 1, 9)),      # the trig cache of recent joints (pipeline.robot.new_trig)
+    ("bp", "f8", (6,)),                   # a predicted ball state (a frame's window, a posterior's log)
+    ("ax", "f8", (3, 3)),                 # the blade's axes at a frame's time
+    ("X", "f8", (3,)),                    # the measurement being delivered
 ])
 
 
 def new_scratch() -> np.ndarray:
-    """A zeroed 1-row SCRATCH_DTYPE array for ``advance``."""
-    return np.zeros(1, dtype=SCRATCH_DTYPE)
+    """A 1-row SCRATCH_DTYPE array for ``advance`` (zeroed; an empty trig cache)."""
+    sc = np.zeros(1, dtype=SCRATCH_DTYPE)
+    sc["T"][0] = new_trig()
+    return sc
 
 
 @njit(cache=True, nogil=True)
@@ -157,7 +164,9 @@ def advance(st, obr, ctl, scr, t_stop: float, par, law, rig, lg, frames, rng) ->
     # (a tuple of arrays handed to a function costs a reference count per array and call)
     counts, boxes, perfect = logs.counts, rig.boxes, rig.perfect
     sc = scr[0]
-    W, Q, est, rows = sc.W, sc.Q, sc.est, sc.rows
+    W, Q, est, rows, T = sc.W, sc.Q, sc.est, sc.rows, sc.T
+    T[:TRIG_ROWS] = math.nan  # the trig cache: nothing kept (kept rows would be right all the same)
+    T[TRIG_ROWS, 0] = 0.0
     W[:] = 0.0
     Q[:] = 0.0
     est[:] = 0.0
@@ -170,20 +179,21 @@ def advance(st, obr, ctl, scr, t_stop: float, par, law, rig, lg, frames, rng) ->
         r.contact = 0
     phys, robot, obsp = par.phys, par.robot, par.obsp
     dt, frame_dt = robot.servo_dt_s, 1.0 / par.cams.rate_hz
+    paddle_every = int(round((1.0 / PADDLE_RATE_NO_FRAMES_HZ) / robot.servo_dt_s))  # ticks per no-frames pose
     while s.t < t_stop - 1e-9 and s.outcome == 0:
         if not room(counts, logs.caps):
             break
         t = s.t
         _sense(s, ob, t, phys, robot, obsp, par.cams.latency_s, par.mic, perfect, counts, logs.observer, logs.mic,
-               logs.mic_delivered, Q, rng)
+               logs.mic_delivered, Q, sc.X, sc.bp, rng)
         _poke(s, t, par.pokes, par.dep, rig.poke_schedule, counts, logs.pokes, rng)
-        _control(s, ob, ctl, t, phys, robot, obsp, par.dep, law, perfect, rig.frames_on, counts, logs.control,
-                 logs.modes, logs.paddle, W, Q, est)
+        _control(s, ob, ctl, t, phys, robot, obsp, par.dep, law, perfect, rig.frames_on, paddle_every, counts,
+                 logs.control, logs.modes, logs.paddle, W, Q, est)
         Q[Q_START][:] = s.q
         Q[QD_START][:] = s.qd
         remember_tick(s.joint_hist, s.tick, t, Q[Q_START], Q[QD_START], Q[Q_REF], Q[QD_REF])
         n_rows = ball_over_tick(s, t, phys, robot, par.mic, boxes, rig.cup, counts, logs.impacts, logs.mic, rng, W, Q,
-                                rows)
+                                rows, T)
         if s.frame_k * frame_dt < t + dt - 1e-12:  # a frame falls in this tick
             frames_in_tick(s, ob, t, n_rows, par, rig, logs, frames, rng, sc)
         _servo_end(s, par.robot, rig.joint_every, counts, logs.joints, Q)
@@ -192,19 +202,19 @@ def advance(st, obr, ctl, scr, t_stop: float, par, law, rig, lg, frames, rng) ->
                 check_obstacles(s, boxes, par.phys.ball_radius_m, par.robot, W)
             if s.outcome != NONE:  # the episode ends with this tick, as for every outcome
                 s.t_end = s.t
-        check_outcome(s, par.phys, par.robot, par.dep, par.ep, rig.cup, W)
+        check_outcome(s, par.phys, par.robot, par.dep, par.ep, rig.cup, W, T)
 
 
 @njit(cache=True, inline="always")
 def _sense(s, ob, t: float, phys, robot, obsp, latency: float, mic, perfect: bool, counts, obs_log, mic_log,
-           micd_log, Q, rng) -> None:
+           micd_log, Q, X, bp, rng) -> None:
     """1. The sensing events due at the start of the tick at t [s]: camera measurements
     whose latency has elapsed, microphone events (an impact reset with the paddle as it
     was at the event's time; each logged in micd_log as delivered, segments.MIC_DELIVERED_DTYPE),
-    microphone false alarms."""
+    microphone false alarms. X (3,), bp (6,): scratch."""
     dt, wn = robot.servo_dt_s, 2.0 * math.pi * robot.servo_bandwidth_hz
     qm, qdm = Q[Q_MIC], Q[QD_MIC]
-    _deliver(s, ob, t, latency, phys, obsp, counts, obs_log, dt, wn, qm, qdm)
+    _deliver(s, ob, t, latency, phys, obsp, counts, obs_log, dt, wn, qm, qdm, X, bp)
     k = 0
     while k < s.n_mic:
         if s.mic_deliver[k] <= t + 1e-12:
@@ -229,25 +239,27 @@ def _sense(s, ob, t: float, phys, robot, obsp, latency: float, mic, perfect: boo
 
 
 @njit(cache=True, inline="always")
-def _deliver(s, ob, t: float, latency: float, phys, obsp, counts, obs_log, dt: float, wn: float, qk, qdk) -> None:
+def _deliver(s, ob, t: float, latency: float, phys, obsp, counts, obs_log, dt: float, wn: float, qk, qdk, X,
+             bp) -> None:
     """Deliver the measurements whose latency [s] has elapsed by time t [s]
     (pipeline.observer_deliver.deliver_measurement, the joint history for the blade at their
-    capture times; qk, qdk (3,): scratch, dt the servo period [s], wn its bandwidth [rad/s]);
-    log the posterior."""
+    capture times; qk, qdk, X (3,), bp (6,): scratch, dt the servo period [s], wn its
+    bandwidth [rad/s]); log the posterior."""
     g = phys.gravity_mps2
     i = 0
     while i < s.n_pend:
         tk = s.pend_t[i]
         if tk + latency > t + 1e-12:
             break
-        deliver_measurement(ob, tk, s.pend_X[i].copy(), s.pend_ok[i] == 1, s.joint_hist, s.tick, dt, wn, s.q, s.qd,
+        X[:] = s.pend_X[i]
+        deliver_measurement(ob, tk, X, s.pend_ok[i] == 1, s.joint_hist, s.tick, dt, wn, s.q, s.qd,
                             phys.ball_radius_m, g, obsp, qk, qdk)
         if ob.tracking == 1:
             o = push(obs_log, counts, C_OBS)
-            b = predict(ob, tk, g)
+            predict_into(ob, tk, g, bp)
             o.t_s = tk
-            o.pos_m[:] = b[:3]
-            o.vel_mps[:] = b[3:]
+            o.pos_m[:] = bp[:3]
+            o.vel_mps[:] = bp[3:]
             o.var_diag[:] = variances(ob, tk, obsp.accel_sigma_mps2)
             o.valid = ob.valid > 0
         i += 1
@@ -299,8 +311,8 @@ def _poke(s, t: float, pokes, dep, schedule, counts, poke_log, rng) -> None:
 
 
 @njit(cache=True, inline="always")
-def _control(s, ob, ctl, t: float, phys, robot, obsp, dep, law, perfect: bool, frames_on: bool, counts,
-             control_log, mode_log, paddle_log, W, Q, est) -> None:
+def _control(s, ob, ctl, t: float, phys, robot, obsp, dep, law, perfect: bool, frames_on: bool, paddle_every: int,
+             counts, control_log, mode_log, paddle_log, W, Q, est) -> None:
     """3. The control step on the observer's prediction for t [s] (the truth only with
     perfect sensing), est its input; the input, the mode and features are logged, the
     reference it returns goes to Q[Q_REF], Q[QD_REF] and the loop state."""
@@ -341,7 +353,7 @@ def _control(s, ob, ctl, t: float, phys, robot, obsp, dep, law, perfect: bool, f
         mi.switched = switched
     s.qr[:] = qr
     s.qdr[:] = qdr
-    if not frames_on and (s.tick % int(round((1.0 / PADDLE_RATE_NO_FRAMES_HZ) / robot.servo_dt_s)) == 0):
+    if not frames_on and s.tick % paddle_every == 0:
         pp = push(paddle_log, counts, C_PADDLE)
         pp.t_s = t
         pp.q_rad[:] = s.q

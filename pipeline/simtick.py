@@ -28,13 +28,15 @@ from numba import njit
 
 from . import camera as cam
 from . import imaging
-from .observer import predict
+from .observer_state import predict_into
 from .obstacles import boxes_occlude, first_contact
 from .outcomes import HIT_OBSTACLE, PLACED
 from .receptacle import first_contact as cup_first_contact
 from .receptacle import settle
-from .physics import contact_step, find_impact, flight_inplace, gap_bound, on_blade, servo_accel_bound, servo_into
-from .robot import angular_velocity_into, blade_axes, blade_frame_into, blade_normal_xyz, dot3, point_velocity_into
+from .physics import (contact_step_cached, find_impact, flight_inplace, gap_bound_cached, on_blade, servo_accel_bound,
+                      servo_into)
+from .robot import (angular_velocity_into, blade_axes_into, blade_frame_into, blade_normal_xyz, dot3,
+                    point_velocity_into)
 from .segments import (C_BLOB0, C_FRAME, C_MIC, C_PADDLE, C_TIMP, C_TRUTH, CAP_EVENTS, CAP_MIC_DELIVERED,
                        IMPACT_BOUNCE, IMPACT_LANDING, IMPACT_LIFTOFF, push)
 
@@ -89,12 +91,12 @@ def _tick_row(rows, n: int, tau: float, p, v, motion: int, contact: int) -> int:
 
 
 @njit(cache=True, inline="always")
-def ball_over_tick(s, t: float, phys, robot, mic, boxes, cup, counts, impacts, mic_log, rng, W, Q, rows) -> int:
+def ball_over_tick(s, t: float, phys, robot, mic, boxes, cup, counts, impacts, mic_log, rng, W, Q, rows, T) -> int:
     """Advance the true ball over the tick starting at t [s] against the blade moving from
     the tick-start joints to the reference (impacts on the moving blade, restitution,
     resting contact, the first touch of a workspace box, bounces on the cup (a (6,)
     pipeline.receptacle row, or (0,) without one) and the ball coming to rest in it);
-    returns the row count of the motion log rows."""
+    returns the row count of the motion log rows. T: the trig cache (pipeline.robot.new_trig)."""
     dt, wn = robot.servo_dt_s, 2.0 * math.pi * robot.servo_bandwidth_hz
     n_rows = 0
     rem = dt
@@ -110,11 +112,11 @@ def ball_over_tick(s, t: float, phys, robot, mic, boxes, cup, counts, impacts, m
         n_rows = _tick_row(rows, n_rows, t0, s.p, s.v, s.contact, s.contact)
         if s.contact == 0:
             t0, rem, stop = _flight_piece(s, t, t0, rem, phys, robot, mic, boxes, cup, counts, impacts, mic_log, rng,
-                                          W, Q)
+                                          W, Q, T)
             if stop:
                 break
         else:
-            _contact_piece(s, t, t0, rem, n_rows, phys, robot, counts, impacts, W, Q, rows)
+            _contact_piece(s, t, t0, rem, n_rows, phys, robot, counts, impacts, W, Q, rows, T)
             rem = 0.0
             break
     stopped = s.outcome == HIT_OBSTACLE or s.outcome == PLACED
@@ -123,7 +125,7 @@ def ball_over_tick(s, t: float, phys, robot, mic, boxes, cup, counts, impacts, m
 
 @njit(cache=True, inline="always")
 def _flight_piece(s, t: float, t0: float, rem: float, phys, robot, mic, boxes, cup, counts, impacts, mic_log, rng,
-                  W, Q):
+                  W, Q, T):
     """Fly the ball from t0 [s] into the tick for at most rem [s]: to the blade (an impact,
     then the caller goes on), to a workspace box (the episode ends), to the cup (a bounce,
     then the caller goes on; at rest inside, the episode ends: placed) or to the tick's end.
@@ -133,8 +135,8 @@ def _flight_piece(s, t: float, t0: float, rem: float, phys, robot, mic, boxes, c
     qr, qdr, qa, qda, qi, qdi = Q[Q_REF], Q[QD_REF], Q[Q_A], Q[QD_A], Q[Q_I], Q[QD_I]
     for j in range(3):
         qi[j] = qr[j] + qdr[j] * t0  # the reference at the start of this sub-step
-    gap, bound = gap_bound(s.p, s.v, qa, qda, rem, g, r, robot.blade_s_max_m,
-                           servo_accel_bound(qa, qda, qi, qdr, wn))
+    gap, bound = gap_bound_cached(s.p, s.v, qa, qda, rem, g, r, robot.blade_s_max_m,
+                                  servo_accel_bound(qa, qda, qi, qdr, wn), T)
     tob, kob = -1.0, -1
     if boxes.shape[0] > 0:  # the first touch of a workspace box within this flight piece
         tob, kob = first_contact(s.p, s.v, rem, g, r, boxes)
@@ -220,7 +222,7 @@ def _blade_impact(s, t_hit: float, phys, mic, counts, impacts, mic_log, rng, W, 
 
 @njit(cache=True, inline="always")
 def _contact_piece(s, t: float, t0: float, rem: float, n_rows: int, phys, robot, counts, impacts, W, Q,
-                   rows) -> None:
+                   rows, T) -> None:
     """Roll the resting ball from t0 [s] to the tick's end (rem [s] later) with the blade;
     it lifts off when the blade decelerates away from it, or rolls off the blade's edge."""
     g, r = phys.gravity_mps2, phys.ball_radius_m
@@ -230,9 +232,8 @@ def _contact_piece(s, t: float, t0: float, rem: float, n_rows: int, phys, robot,
     for j in range(3):
         qi[j] = qr[j] + qdr[j] * t0
     servo_into(qa, qda, qi, qdr, wn, rem, q1, qd1)
-    sep = contact_step(s.p, s.v, qa, qda, q1, qd1, rem, g, r, phys.rolling_factor, W)
-    if not sep:
-        blade_frame_into(q1[0], q1[1], q1[2], F)
+    sep = contact_step_cached(s.p, s.v, qa, qda, q1, qd1, rem, g, r, phys.rolling_factor, W, T)
+    # (not sep: F = W[8:11] holds the blade frame at q1, contact_step_cached's)
     if sep or not on_blade(s.p, F[0], F[1], robot.blade_s_min_m, robot.blade_s_max_m, robot.blade_half_width_m):
         s.contact = 0
         ev = push(impacts, counts, C_TIMP)
@@ -303,15 +304,16 @@ def frames_in_tick(s, ob, t: float, n_rows: int, par, rig, logs, frames, rng, sc
         tau = max(tk - t, 0.0)
         servo_into(Q[Q_START], Q[QD_START], Q[Q_REF], Q[QD_REF], wn, tau, qs, qds)
         c_k = ball_in_tick(sc.rows, n_rows, tau, qs, phys.gravity_mps2, phys.ball_radius_m, ps, vs)
-        _capture(s, ob, tk, ps, vs, c_k, qs, par, rig, logs, frames, rng)
+        _capture(s, ob, tk, ps, vs, c_k, qs, par, rig, logs, frames, rng, sc)
         s.frame_k += 1
 
 
 @njit(cache=True)
-def _capture(s, ob, tk: float, p, v, contact: int, q, par, rig, logs, frames, rng) -> None:
+def _capture(s, ob, tk: float, p, v, contact: int, q, par, rig, logs, frames, rng, sc) -> None:
     """Capture the stereo frame pair at time tk [s], the true ball (p, v, contact) and the
     joints q at that time given: truth log, render or simulate blobs, window search around
-    the predicted position, queue the measurement."""
+    the predicted position, queue the measurement. sc: the scratch record (the prediction
+    sc.bp, the blade's axes sc.ax: no allocation)."""
     tr = push(logs.truth, logs.counts, C_TRUTH)
     tr.t_s = tk
     tr.pos_m[:] = p
@@ -329,16 +331,17 @@ def _capture(s, ob, tk: float, p, v, contact: int, q, par, rig, logs, frames, rn
         fm.t_s = tk
         fm.dropped = 0
     pred_ok = ob.tracking == 1
-    bp = predict(ob, tk, par.phys.gravity_mps2) if pred_ok else np.zeros(6)
-    found = np.zeros(2, dtype=np.int64)
-    uv = np.zeros((2, 2))
-    dropped_flags = 0
-    for c in range(2):
-        ok, fu, fv, dropped = _camera_blob(c, tk, p, q, pred_ok, bp, fi, par, rig, logs, frames, rng)
-        if dropped:
-            dropped_flags |= (1 << c)
-        found[c] = 1 if ok else 0
-        uv[c, 0], uv[c, 1] = fu, fv
+    bp = sc.bp
+    if pred_ok:
+        predict_into(ob, tk, par.phys.gravity_mps2, bp)
+    else:
+        bp[:] = 0.0
+    blade_axes_into(q[0], q[1], q[2], sc.ax)  # the same for both cameras
+    ok0, u0, v0, dropped = _camera_blob(0, tk, p, pred_ok, bp, fi, par, rig, logs, frames, rng, sc.ax)
+    dropped_flags = 1 if dropped else 0
+    ok1, u1, v1, dropped = _camera_blob(1, tk, p, pred_ok, bp, fi, par, rig, logs, frames, rng, sc.ax)
+    if dropped:
+        dropped_flags |= 2
     if rig.frames_on:
         logs.frame_meta[fi].dropped = dropped_flags
     # queue the measurement for delivery after the latency
@@ -349,24 +352,25 @@ def _capture(s, ob, tk: float, p, v, contact: int, q, par, rig, logs, frames, rn
         if rig.perfect:
             s.pend_X[m] = p
             s.pend_ok[m] = 1
-        elif found[0] == 1 and found[1] == 1:
+        elif ok0 and ok1:
             K, D, R, T = rig.K, rig.D, rig.R, rig.T
-            x0, y0 = cam.undistort_normalized(K[0], D[0], uv[0, 0], uv[0, 1])
-            x1, y1 = cam.undistort_normalized(K[1], D[1], uv[1, 0], uv[1, 1])
+            x0, y0 = cam.undistort_normalized(K[0], D[0], u0, v0)
+            x1, y1 = cam.undistort_normalized(K[1], D[1], u1, v1)
             s.pend_X[m] = cam.triangulate(R[0], T[0], R[1], T[1], x0, y0, x1, y1)
             s.pend_ok[m] = 1
         s.n_pend = m + 1
 
 
 @njit(cache=True)
-def _camera_blob(c: int, tk: float, p, q, pred_ok: bool, bp, fi: int, par, rig, logs, frames, rng):
+def _camera_blob(c: int, tk: float, p, pred_ok: bool, bp, fi: int, par, rig, logs, frames, rng, ax):
     """Camera c's blob of the frame at tk [s]: render the image (frames on) or simulate the
     centroid from the projection, search it in the window around the predicted position
     bp[:3] (pred_ok) or the whole image; logged. The ball is hidden when the line of sight
-    to its centre crosses the blade or a workspace box. Returns (found, u, v, dropped)."""
+    to its centre crosses the blade (axes ax (3, 3): rows a, lat, n, robot.blade_axes_into)
+    or a workspace box. Returns (found, u, v, dropped)."""
     cams, obsp, robot = par.cams, par.obsp, par.robot
     K, D, R, T = rig.K[c], rig.D[c], rig.R[c], rig.T[c]
-    a, lat, n = blade_axes(q[0], q[1], q[2])
+    a, lat, n = ax[0], ax[1], ax[2]
     u, vv, depth = cam.project_point(K, D, R, T, p)
     occluded = cam.blade_occludes(rig.C[c], p, a, lat, n, robot.blade_s_min_m, robot.blade_s_max_m,
                                   robot.blade_half_width_m) or boxes_occlude(rig.C[c], p, rig.boxes)
