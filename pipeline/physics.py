@@ -49,10 +49,15 @@ def servo_state(q0: float, qd0: float, qr: float, qdr: float, w: float, tau: flo
     """Joint angle and rate after tau [s] of a critically damped follower (bandwidth w [rad/s])
     of the reference qr + qdr * tau, starting from (q0, qd0). Exact (the error e = q - q_ref
     obeys e'' = -w^2 e - 2 w e')."""
+    return _servo_state_ex(q0, qd0, qr, qdr, w, tau, math.exp(-w * tau))
+
+
+@njit(cache=True, inline="always")
+def _servo_state_ex(q0: float, qd0: float, qr: float, qdr: float, w: float, tau: float, ex: float):
+    """servo_state with its decay ex = exp(-w tau) given (the same for every joint)."""
     e0 = q0 - qr
     ed0 = qd0 - qdr
     b = ed0 + w * e0
-    ex = math.exp(-w * tau)
     e = (e0 + b * tau) * ex
     ed = (b - w * (e0 + b * tau)) * ex
     return qr + qdr * tau + e, qdr + ed
@@ -70,9 +75,11 @@ def servo_joints(q0, qd0, qr, qdr, w: float, tau: float):
 
 @njit(cache=True)
 def servo_into(q0, qd0, qr, qdr, w: float, tau: float, q, qd) -> None:
-    """servo_joints writing into q, qd (3,); the reference is qr + qdr * tau."""
+    """servo_joints writing into q, qd (3,); the reference is qr + qdr * tau (q, qd may be
+    qr, qdr: each joint is read before it is written)."""
+    ex = math.exp(-w * tau)  # servo_state's decay, one for the three joints
     for j in range(3):
-        q[j], qd[j] = servo_state(q0[j], qd0[j], qr[j], qdr[j], w, tau)
+        q[j], qd[j] = _servo_state_ex(q0[j], qd0[j], qr[j], qdr[j], w, tau, ex)
 
 
 @njit(cache=True)
@@ -84,9 +91,10 @@ def _gap(p0, v0, tau: float, g: float, q0, qd0, qr, qdr, w: float, r: float):
     py = p0[1] + v0[1] * tau
     pz = p0[2] + v0[2] * tau
     pz -= 0.5 * g * tau * tau
-    phi, _ = servo_state(q0[0], qd0[0], qr[0], qdr[0], w, tau)
-    theta, _ = servo_state(q0[1], qd0[1], qr[1], qdr[1], w, tau)
-    psi, _ = servo_state(q0[2], qd0[2], qr[2], qdr[2], w, tau)
+    ex = math.exp(-w * tau)  # servo_state's decay, one for the three joints
+    phi, _ = _servo_state_ex(q0[0], qd0[0], qr[0], qdr[0], w, tau, ex)
+    theta, _ = _servo_state_ex(q0[1], qd0[1], qr[1], qdr[1], w, tau, ex)
+    psi, _ = _servo_state_ex(q0[2], qd0[2], qr[2], qdr[2], w, tau, ex)
     nx, ny, nz = blade_normal_xyz(phi, theta, psi)
     return nx * px + ny * py + nz * pz - r
 
