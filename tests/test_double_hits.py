@@ -16,6 +16,8 @@ all; against the simulator's truth (blob channel).
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
@@ -169,7 +171,8 @@ def test_a_hop_the_joint_fit_collapses_is_merged_into_one_impact():
     spans = [(0.0, 0.08966), (0.08966, 0.08932), (0.08932, 0.30), (0.30, 0.306), (0.306, 0.60), (0.60, 1.0)]
     points = [Event(0.8, 1e-3, KIND_HOP, 4, 5, 5)]
     used = np.array([True, True, True, True, True])
-    assert merge_collapsed_hops(None, epochs, bnds, spans, points, used)
+    tr = SimpleNamespace(t_mic=np.array([0.0894, 0.2995, 0.3055, 0.5995, 0.0, 0.0, 0.0, 0.2008, 0.2004, 0.4003, 0.4052]))
+    assert merge_collapsed_hops(tr, epochs, bnds, spans, points, used)
     assert len(epochs) == 5 and not epochs[1].hop and epochs[2].hop
     assert [(b.t_s, b.mic, b.before, b.after) for b in bnds] == \
         [(0.08932, 0, 0, 1), (0.30, 1, 1, 2), (0.30 + 3 * MIN_DOUBLE_S, 2, 2, 3), (0.60, 3, 3, 4)]
@@ -180,7 +183,25 @@ def test_a_hop_the_joint_fit_collapses_is_merged_into_one_impact():
     epochs = [fl(), fl(hop=True), fl()]
     bnds = [Event(0.2010, 5e-4, KIND_IMPACT, 7, 0, 1), Event(0.2005, 1e-4, KIND_IMPACT, 8, 1, 2)]
     spans = [(0.0, 0.2010), (0.2010, 0.2005), (0.2005, 0.5)]
-    used = np.ones(9, dtype=bool)
-    assert merge_collapsed_hops(None, epochs, bnds, spans, [], used)
+    used = np.ones(11, dtype=bool)
+    assert merge_collapsed_hops(tr, epochs, bnds, spans, [], used)
     assert [(b.t_s, b.mic) for b in bnds] == [(0.2005, 8)] and not used[7] and used[8]
-    assert not merge_collapsed_hops(None, epochs, bnds, spans, [], used)
+    assert not merge_collapsed_hops(tr, epochs, bnds, spans, [], used)
+    # two heard events the microphone put 4.9 ms apart are two hits, however close the fit puts them
+    epochs = [fl(), fl(hop=True), fl()]
+    bnds = [Event(0.4012, 5e-4, KIND_IMPACT, 9, 0, 1), Event(0.4031, 1e-4, KIND_IMPACT, 10, 1, 2)]
+    spans = [(0.0, 0.4012), (0.4012, 0.4031), (0.4031, 0.7)]
+    assert not merge_collapsed_hops(tr, epochs, bnds, spans, [], used)
+    assert len(epochs) == 3 and len(bnds) == 2 and used[9] and used[10]
+
+
+def test_a_double_hit_the_joint_fit_squeezes_stays_two_impacts():
+    """Catch probe 51 of seed 4747 (a headline seed of session 14, found by review14a after
+    its one run): the ball hits the blade at 0.1269 and 0.1319 s, both heard (4.9 ms
+    apart); the joint fit put the two 1.98 ms apart, and ``merge_collapsed_hops`` made them
+    one impact, the second heard hit rejected. Both are impacts now, each within 3 ms of
+    the truth, with its microphone event confirmed."""
+    ep, est = episode("catch", 51, 4747)
+    assert all(_impacts_found(ep, est, 0.12, 0.14)), est.impacts
+    heard = est.impacts[est.impacts["source"] == "mic_confirmed"]["t_ns"].to_numpy() * 1e-9
+    assert all(np.min(np.abs(heard - h)) < 0.003 for h in (0.1269, 0.1319))

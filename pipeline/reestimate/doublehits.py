@@ -222,14 +222,18 @@ def merge_collapsed_hops(tr, epochs: list, bnds: list, spans: list, points: list
     palm probe 89 of seed 3131 ended its first flight 0.3 ms after the heard hit that
     should have followed it, across a hop of negative length). The hop epoch is removed and
     its two events become one impact: the heard one (the other's microphone event, if any,
-    is free again), else the one with the smaller sigma. Lists in place, ``used`` too;
-    returns whether anything was merged."""
+    is free again), else the one with the smaller sigma. Two heard events the microphone
+    put ``MIN_DOUBLE_S`` or more apart are two hits whatever the fit says, and stay (catch
+    probe 51 of seed 4747: true bounces 5.0 ms apart, heard 4.9 ms apart, which the joint
+    fit squeezed to 1.98 ms; review14a). Lists in place, ``used`` too; returns whether
+    anything was merged."""
     merged = False
     i = 1
     while i < len(epochs) - 1:
         e, b0, b1 = epochs[i], bnds[i - 1], bnds[i]
         if not (e.kind == EPOCH_FLIGHT and e.hop and epochs[i - 1].kind == EPOCH_FLIGHT
-                and epochs[i + 1].kind == EPOCH_FLIGHT and b1.t_s - b0.t_s < MIN_DOUBLE_S):
+                and epochs[i + 1].kind == EPOCH_FLIGHT and b1.t_s - b0.t_s < MIN_DOUBLE_S) \
+                or (b0.mic >= 0 and b1.mic >= 0 and abs(tr.t_mic[b1.mic] - tr.t_mic[b0.mic]) >= MIN_DOUBLE_S):
             i += 1
             continue
         if (b0.mic >= 0) != (b1.mic >= 0):
