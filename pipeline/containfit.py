@@ -44,26 +44,33 @@ data whose top holds all of it, ``_top_grid``; at most the box it was probed in,
    one-sided Wilson lower bound of at least 1/2 (McNemar's paired question asked at the
    fit's confidence): the behaviour is needed there;
 3. **in its outer shell and in each face of the shell** (the outer 1 - ``shell`` slab of
-   one bound) the edge test of ``edge`` (EDGE_RULES). "not worse" (the default, session
-   14): **the chain does not beat it** there (not: at least ``min_shell`` such pairs and the
-   chain's share's lower bound >= 1/2). "beats" (sessions 10-13): the containing behaviour
-   beats the chain there as over the box. A bound past the starts (holding paths only) is
-   judged at the starts' extent: its slab is the outer slab of the starts.
+   one bound) the edge test of ``edge`` (EDGE_RULES). "beats" (the default: sessions 10-13,
+   and again after review14b): the containing behaviour beats the chain there as over the
+   box. "not worse" (tried in session 14; NOT a certified rule): the chain does not beat it
+   there (not: at least ``min_shell`` such pairs and the chain's share's lower bound >=
+   1/2). A bound past the starts (holding paths only) is judged at the starts' extent: its
+   slab is the outer slab of the starts.
 
-Why "not worse" at the edges (README, "The edge test"). The edge is where handing the ball to
-the containing behaviour stops being at least as good as leaving it to the chain; being
-needed is asked once, over the whole box. "beats" asked for significant superiority in each
-of four slabs, and a slab at the data's extent of a long-tailed feature (kappa; the paths
-reach past the starts, so the box must hold them) holds few probes: on the containing bat's
-probes (development seed 6608) every box holding the paths had 0-1 discordant pairs in a
-face, under the 10 required, so it refused a bat whose whole-box win was 80 to 6. The
-price: an edge slab too sparse to show the chain better does not stop the box either.
+(a pair's "containing behaviour won" also needs its path inside). So the box grows as far
+as the bat is significantly better than what would run instead, and no further than the
+data (past the largest value of a feature there is no evidence); the whole box meets the
+target. A containing behaviour the chain does as well as, at every edge, gets no box
+(FitError): it is not needed there.
 
-(a pair's "containing behaviour won" also needs its path inside). So the box grows while
-the chain is not better than the bat at its edges, and no further than the data (past the
-largest value of a feature there is no evidence); the whole box meets the target and the
-bat beats the chain over it. A containing behaviour the chain does as
-well as, at every edge, gets no box (FitError): it is not needed there.
+Why "not worse" was tried, and why it is not the default (README, "The edge test"). "beats"
+asks for significant superiority in each of four slabs, and a slab at the data's extent of a
+long-tailed feature (kappa; the paths reach past the starts, so the box must hold them)
+holds few probes: on the containing bat's probes (development seed 6608) every box holding
+the paths had 0-1 discordant pairs in a face, under the 10 required, so it refused a bat
+whose whole-box win was 80 to 6. "not worse" passes such a face, and with it any face too
+sparse to show the chain better: review14b gave the chain every probe in the top 5 % of a
+long-tailed kappa (bat 0 %, chain 100 % there), and "not worse" took 96-150 of those 150
+probes into a certified box (its faces holding just under ``min_shell`` pairs, which the
+search then aims for), where "beats" took 0-27. A face without power passes by absence of
+evidence, so "beats" is the default and "not worse" only a comparison
+(tests/test_containfit.py). A sound edge test for sparse faces (faces by a share of the
+box's probes, a non-inferiority margin fixed in advance, the edges checked on the held-out
+half too) is not built.
 
 **Certified on probes the search never saw.** The bound of 1. holds at its confidence for
 one box fixed in advance, not for the largest of the ~grid^3 boxes that pass it on the same
@@ -254,7 +261,7 @@ class ContainFit(DomainFit):
     n_certify_probes: int = 0
     certified: bool = False
     #: the edge rule the box was fitted by (EDGE_RULES)
-    edge: str = "not worse"
+    edge: str = "beats"
     #: the chosen box's paired tests on the search part (one per region of REGIONS) and
     #: its held-out figures (Refusal.certification's form)
     search_tests: tuple[PairedTest, ...] = ()
@@ -348,7 +355,7 @@ def _paired(region: str, n: int, w: int, lo: int, cfg: FitConfig, z: float, test
 
 def _search(f: np.ndarray, s: np.ndarray, c: np.ndarray, up: np.ndarray, cfg: FitConfig,
             min_bounds: tuple[float, float, float], max_bounds: tuple[float, float, float], name: str, of: str,
-            n_certify: int = 0, edge: str = "not worse"):
+            n_certify: int = 0, edge: str = "beats"):
     """The box search of the rule on one set of paired probes (the search part): the chosen
     box's bounds and its evidence there (``tests``: its paired tests, one per region);
     NoContainBox (a FitError holding a Refusal; ``of``: the part's words, ``n_certify`` the
@@ -446,7 +453,7 @@ def fit_contain_box(features: np.ndarray, success: np.ndarray, chain_success: np
                     max_bounds: tuple[float, float, float] = (math.inf, math.inf, math.inf),
                     name: str = "contain", path_upper: np.ndarray | None = None,
                     certify: float = CERTIFY_SHARE, rng: np.random.Generator | None = None,
-                    edge: str = "not worse") -> ContainFit:
+                    edge: str = "beats") -> ContainFit:
     """The fitted and certified box of a containing behaviour (module docstring) from
     ``features`` (n, 3) eta [J/kg], phi [m], kappa [m/s] of the true states it was handed, its
     ``success`` (n,), the chain's ``chain_success`` (n,) from the same states and

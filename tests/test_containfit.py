@@ -85,7 +85,7 @@ def test_a_bat_no_better_than_the_chain_seldom_gets_a_box():
     for seed in range(4, 24):
         f, bat, chain = _evidence(4000, seed, lambda f: np.full(len(f), 0.97), lambda f: np.full(len(f), 0.97))
         try:
-            fit_contain_box(f, bat, chain, CFG)
+            fit_contain_box(f, bat, chain, CFG, edge="not worse")
             boxes += 1
         except UncertifiedFit as exc:  # a chance box of the search, refused by the held-out probes
             assert "does not beat the chain" in str(exc) and not exc.fit.certified
@@ -312,7 +312,7 @@ def test_join_probes_concatenates_episode_ranges():
 
 
 def test_the_edge_rule_not_worse_keeps_a_good_bat_s_sparse_edges():
-    """Session 14's edge rule. Starts like the rig's (long-tailed kappa, _rig_like) and paths
+    """Session 14's edge rule "not worse" (not the default: see the test after the next). Starts like the rig's (long-tailed kappa, _rig_like) and paths
     that reach past them (every path kappa + 0.4 m/s): the faces of a box holding the paths
     are judged at the starts' extent, where a long tail leaves few probes. The bat 94 %, the
     chain 75 %, everywhere: the bat is needed and good. The session-10 rule ("beats" in
@@ -331,7 +331,7 @@ def test_the_edge_rule_not_worse_keeps_a_good_bat_s_sparse_edges():
     assert r.stage == "chain" and r.reach_target > 0
     big = {t.region: t for t in r.candidates[0].tests}
     assert big["box"].passed and not big["face kappa_mps"].passed and "needed" in big["face kappa_mps"].why
-    fit = fit_contain_box(f, bat, chain, CFG, path_upper=path)
+    fit = fit_contain_box(f, bat, chain, CFG, path_upper=path, edge="not worse")
     assert fit.certified and fit.lcb >= 0.9 and fit.n >= 0.98 * fit.n_certify_probes  # nearly every held-out start
     assert fit.wins > 3 * fit.losses
 
@@ -344,7 +344,7 @@ def test_the_edge_rule_not_worse_still_refuses_a_bat_the_chain_beats_or_equals()
     for seed in range(30, 50):
         f, bat, chain = _evidence(4000, seed, lambda f: np.full(len(f), 0.97), lambda f: np.full(len(f), 0.97))
         try:
-            fit_contain_box(f, bat, chain, CFG)
+            fit_contain_box(f, bat, chain, CFG, edge="not worse")
             boxes += 1
         except FitError:
             pass
@@ -352,5 +352,25 @@ def test_the_edge_rule_not_worse_still_refuses_a_bat_the_chain_beats_or_equals()
     fast = lambda f: f[:, 1] >= 0.7  # noqa: E731
     f, bat, chain = _evidence(8000, 16, lambda f: np.where(fast(f), 0.93, 0.99),
                               lambda f: np.where(fast(f), 0.99, 0.10))
-    fit = fit_contain_box(f, bat, chain, CFG)
+    fit = fit_contain_box(f, bat, chain, CFG, edge="not worse")
     assert 0.65 < fit.bounds["phi_m"] < 0.9, fit.bounds
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_the_default_edge_rule_keeps_a_sparse_tail_the_chain_wins_out_of_the_box(seed):
+    """review14b's case: a long-tailed kappa whose top 5 % the chain wins every time (the bat
+    0 %, the chain 100 % there; below it the bat 99 %, the chain 30 %). The bat is needed
+    and good below the tail, so a box exists; its kappa face at the tail holds few pairs.
+    "not worse" passes that face for want of power and took 96-150 of the 150 tail probes
+    into a certified box; the default ("beats" at every edge) keeps the box's kappa bound
+    near the tail's start and at most a fifth of the tail inside."""
+    n = 3000
+    rng = np.random.default_rng([4242, seed])
+    f = np.column_stack((rng.uniform(0, 20, n), rng.uniform(0, 1.0, n), rng.exponential(0.2, n)))
+    tail = f[:, 2] >= np.quantile(f[:, 2], 0.95)
+    bat = np.where(tail, False, rng.random(n) < 0.99)
+    chain = np.where(tail, True, rng.random(n) < 0.30)
+    fit = fit_contain_box(f, bat, chain, CFG, rng=np.random.default_rng([seed, 9]))
+    assert fit.edge == "beats" and fit.certified
+    inside = np.all(f < np.array([fit.bounds[k] for k in ("eta_jpkg", "phi_m", "kappa_mps")]), axis=1)
+    assert (inside & tail).sum() <= 0.2 * tail.sum(), ((inside & tail).sum(), fit.bounds)
