@@ -26,6 +26,7 @@ from .features import HOLD, features
 from .bat import bat_reference_into
 from .ferry import ferry_reference_into
 from .mirror import absorb_into, mirror_law_into
+from .palmshape import palm_shaped_target_into
 from .modes import PALM, PLACE, TOSS
 from .toss import toss_reference_into
 
@@ -53,6 +54,15 @@ BEHAVIOUR_DTYPE = np.dtype([
     ("keep", "i8"),            # toss, place: 1 keeps the ball it ran on (pipeline.safety.keeps), 0 not
     ("absorb_kappa", "f8"),    # palm: absorption gain (pipeline.mirror.absorb_into); 0: the passive palm
     ("absorb_window_m", "f8"),  # palm: gap to its commanded blade within which that term acts [m]
+    ("shaped", "i8"),          # palm: 1 for the shaped profile (pipeline.palmshape), 0 the PD's own tilts
+    ("blade_accel_mps2", "f8"),  # shaped palm: the blade's normal acceleration at the ball, bound [m/s^2]
+    ("blade_speed_mps", "f8"),   # ... its normal speed there, bound [m/s]
+    ("tilt_max_rad", "f8"),      # ... the elevation's and roll's bound [rad]
+    ("kp_far_radpm", "f8"),      # ... its gains far from rest at the goal [rad/m] ...
+    ("kd_far_radspm", "f8"),     # ... [rad s/m]
+    ("near_m", "f8"),            # ... in full from this far from the goal [m] ...
+    ("near_mps", "f8"),          # ... or this fast [m/s]
+    ("lateral_gain", "f8"),      # ... the roll's gains over the elevation's
 ])
 
 
@@ -84,6 +94,15 @@ def behaviour_table(order: Sequence, probe: bool = False) -> np.ndarray:
         t[i]["keep"] = 0 if probe else int(b.keep)
         t[i]["absorb_kappa"] = b.absorb_kappa
         t[i]["absorb_window_m"] = b.absorb_window_m
+        t[i]["shaped"] = int(b.profile == "shaped")
+        t[i]["blade_accel_mps2"] = b.blade_accel_mps2
+        t[i]["blade_speed_mps"] = b.blade_speed_mps
+        t[i]["tilt_max_rad"] = b.tilt_max_rad
+        t[i]["kp_far_radpm"] = b.kp_radpm if b.kp_far_radpm is None else b.kp_far_radpm
+        t[i]["kd_far_radspm"] = b.kd_radspm if b.kd_far_radspm is None else b.kd_far_radspm
+        t[i]["near_m"] = b.near_m
+        t[i]["near_mps"] = b.near_mps
+        t[i]["lateral_gain"] = b.lateral_gain
     t.flags.writeable = False
     return t
 
@@ -107,7 +126,8 @@ def behaviour_reference_into(row, b, dep, phys, robot, limits, boxes, q_now, qd_
     (juggle, catch, palm; the gain clip is the deployment's dep.kappa_min, dep.kappa_max);
     place: the palm law towards a moving goal, the point row.step_m from the ball towards
     the row's goal (the goal itself when nearer); a palm with an absorption gain adds its
-    vertical term (pipeline.mirror.absorb_into); toss: pipeline.toss's strike into the cup,
+    vertical term (pipeline.mirror.absorb_into); a shaped palm's gains are scheduled on the ball's
+    distance from rest at the goal and its tilts are bounded (pipeline.palmshape.palm_shaped_target_into); toss: pipeline.toss's strike into the cup,
     which reads the current reference q_now, qd_now (3,) [rad, rad/s] and returns True when
     it coasts (the reference carries on at its rate; pipeline.toss); ferry: pipeline.ferry's
     strikes over the boxes (m, 6) within the joint limits (4,); bat: pipeline.bat's strike back
@@ -134,6 +154,9 @@ def behaviour_reference_into(row, b, dep, phys, robot, limits, boxes, q_now, qd_
                     dep.kappa_max, phys, q, qd)
     if row.law == PALM and row.absorb_kappa > 0.0:  # 0: the passive palm, today's law untouched
         absorb_into(b, row.absorb_kappa, row.absorb_window_m, phys, q, qd)
+    if row.shaped == 1:  # the shaped palm's target (its profile is the control step's: pipeline.palmshape)
+        palm_shaped_target_into(b, gx, gy, row.kp_radpm, row.kd_radspm, row.kp_far_radpm, row.kd_far_radspm,
+                                row.near_m, row.near_mps, row.lateral_gain, row.tilt_max_rad, q, qd)
     return False
 
 

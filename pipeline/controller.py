@@ -32,6 +32,7 @@ from .bat import braking, cap_brake_speed, held
 from .behaviours import behaviour_reference_into, follow_through_rate, follow_through_tau, row_mode
 from .features import HOLD, MODE_NAMES, features
 from .ferry import keep_clear, leaving
+from .palmshape import shape_tilt
 from .params import Deployment, Physics, Robot, Thresholds
 from .safety import PASSIVE_FREE, PASSIVE_SPENT, choose_safe_behaviour, passive_hold, ready_pose, safety_boxes
 from .thresholdsfile import (FORMAT, OPTIONAL_KEYS, THRESHOLD_KEYS, VERSION, dump_thresholds,  # noqa: F401
@@ -162,7 +163,8 @@ def control_step(cst, t_ns: int, estimate_t_ns: int, b, valid: bool, dep, phys, 
     2. HOLD keeps the last commanded reference with zero rate; a behaviour runs its mirror
        law, smoothed by the follow-through generator (a toss that coasts carries the last
        reference on at its rate); a bat's brake is capped in speed at the ball
-       (bat.cap_brake_speed); the reference of a ferry or safe row is then kept clear
+       (bat.cap_brake_speed); a shaped palm's elevation and roll move along its profile
+       (palmshape.shape_tilt); the reference of a ferry or safe row is then kept clear
        of the boxes, lifted before it swings (ferry.keep_clear);
     3. clip_reference, the one clipping rule.
     Writes cst[0].mode (the behaviour's law), .behaviour (its row, -1 for HOLD), .hold,
@@ -200,12 +202,20 @@ def control_step(cst, t_ns: int, estimate_t_ns: int, b, valid: bool, dep, phys, 
     else:
         for j in range(3):
             cs.sq[j] = cs.qr[j]  # the previous commanded reference (sq: scratch of the safe test, done)
+        if table[row].shaped == 1:
+            for j in range(3):
+                cs.sqd[j] = cs.qdr[j]  # ... and its rate (sqd: likewise), where the shaped palm's profile starts
         if behaviour_reference_into(table[row], b, dep, phys, robot, limits, boxes, cs.qr, cs.qdr, cs.m, cs.md):
             for j in range(3):  # the law coasts: the reference carries on at its rate
                 cs.qr[j] += cs.qdr[j] * dt
             cs.have_m = 0  # the next law step restarts its follow-through from here
         else:
             follow_through(cs, follow_through_tau(table[row], robot), dt, follow_through_rate(table[row], robot))
+            if table[row].shaped == 1:  # the shaped palm: its tilts along a profile the ball can follow
+                shape_tilt(b, cs.sq, cs.sqd, cs.qr, cs.qdr, dt, table[row].blade_accel_mps2,
+                           table[row].blade_speed_mps, robot.blade_s_min_m)
+                for j in range(3):
+                    cs.off[j] = cs.qr[j] - cs.m[j]  # the follow-through goes on from the shaped reference
             if table[row].bat == 1 and braking(b, cs.sq, phys.ball_radius_m):  # the brake's blade: speed capped
                 cap_brake_speed(b, cs.sq, cs.qr, cs.qdr, dt, cs.sw[0])
                 for j in range(3):

@@ -29,7 +29,17 @@ impact plane z = 0 [m]) and ``kappa1_kgpj`` [kg/J]; palm: optional ``absorb_kapp
 down with a falling ball near the impact, meeting it at that fraction of its speed,
 pipeline.mirror.absorb_into), ``absorb_window_m`` (0.001 to 0.5 m, default 0.15: the gap
 to the blade as palm commands it within which it does, for balls falling from above it, in
-full from twice it),
+full from twice it), ``profile`` ("pd", default: the law's own tilts; "shaped": its tilts
+bounded and moved along a profile a ball in contact can follow, pipeline.palmshape) and, for
+the shaped profile only, ``blade_accel_mps2`` (0.1 to 9 m/s^2, default 4: the blade's
+normal acceleration at the ball), ``blade_speed_mps`` (0.01 to 2 m/s, default 0.3: its
+normal speed there), ``tilt_max_rad`` (0.01 to 0.5 rad, default 0.2: the elevation's and
+roll's bound), ``kp_far_radpm``, ``kd_far_radspm`` (its gains far from rest at the goal,
+default kp_radpm and kd_radspm, which are then its gains at rest near it), ``near_m`` (0.001
+to 0.5 m, default 0.03) and ``near_mps`` (0.001 to 2 m/s, default 0.05: the far gains act in
+full from this far from the goal or this fast, blended linearly below), ``lateral_gain`` (0
+to 2, default 5/7: the roll's gains over the elevation's; the yaw that follows the ball
+carries it, so a level blade's roll accelerates it by g sin(psi), not c g sin(psi)),
 each written only when not its default; place: optional ``step_m`` (its
 moving goal's lead [m]); toss: ``apex_m`` (the arc's apex above the strike [m]),
 ``target_m`` (its aim [m]), optional ``lead_s``, ``radius_m``, ``pop_mps``; ferry
@@ -80,13 +90,19 @@ _REQUIRED = ("name", "law", "goal_m")
 # per law: the keys it requires and the law-specific keys it may have (every other law key is refused)
 _LAW_KEYS = {"juggle": (("kp_radpm", "kd_radspm", "apex_m", "kappa1_kgpj"), ()),
              "catch": (("kp_radpm", "kd_radspm", "apex_m", "kappa1_kgpj"), ()),
-             "palm": (("kp_radpm", "kd_radspm"), ("absorb_kappa", "absorb_window_m")),
+             "palm": (("kp_radpm", "kd_radspm"), ("absorb_kappa", "absorb_window_m", "profile", "blade_accel_mps2",
+                                                  "blade_speed_mps", "tilt_max_rad", "kp_far_radpm", "kd_far_radspm", "near_m",
+                                                  "near_mps", "lateral_gain")),
              "place": (("kp_radpm", "kd_radspm"), ("step_m",)),
              "toss": (("apex_m", "target_m"), ("lead_s", "radius_m", "pop_mps")),
              "ferry": (("apex_m", "target_m", "lead_s"), ("lift_rad",)),
              "bat": (("apex_m", "kp_radpm", "kd_radspm"), ("lead_s", "pop_mps"))}
 _LAW_ALL = ("kp_radpm", "kd_radspm", "apex_m", "kappa1_kgpj", "step_m", "target_m", "lead_s", "radius_m", "pop_mps",
-            "lift_rad", "absorb_kappa", "absorb_window_m")
+            "lift_rad", "absorb_kappa", "absorb_window_m", "profile", "blade_accel_mps2", "blade_speed_mps",
+            "tilt_max_rad", "kp_far_radpm", "kd_far_radspm", "near_m", "near_mps", "lateral_gain")
+PALM_PROFILES = ("pd", "shaped")  # palm's tilt profile: the PD's own (today's), or shaped (pipeline.palmshape)
+SHAPED_KEYS = ("blade_accel_mps2", "blade_speed_mps", "tilt_max_rad", "kp_far_radpm", "kd_far_radspm", "near_m",
+               "near_mps", "lateral_gain")
 _OPTIONAL = ("follow_through_tau_s", "follow_through_rate_radps", "task_goal", "safe", "contain", "reach_margin_m", "domain",
              "keep")
 PLACE_STEP_M = 0.05  # default lead of the place law's moving goal [m]
@@ -97,8 +113,16 @@ FERRY_LIFT_RAD = 0.05  # default elevation the ferry keeps above the boxes' clea
 ABSORB_KAPPA = 0.0  # default absorption gain of palm: 0, the passive palm (no vertical term)
 ABSORB_WINDOW_M = 0.15  # default gap to palm's commanded blade within which that term acts [m]
 # (SEARCH's lower bound too: for windows of a few cm the 25 Hz servo barely follows the term)
+BLADE_ACCEL_MPS2 = 4.0  # default bound of the shaped palm's blade normal acceleration at the ball [m/s^2]
+BLADE_SPEED_MPS = 0.3  # ... and of its normal speed there [m/s]
+TILT_MAX_RAD = 0.2  # ... and of its elevation and roll [rad]
+NEAR_M = 0.03  # the shaped palm's far gains act in full from this far from the goal [m] ...
+NEAR_MPS = 0.05  # ... or this fast [m/s]
+LATERAL_GAIN = 5.0 / 7.0  # the shaped palm's roll gains over its elevation's: the rolling factor (pipeline.palmshape)
 # law keys written only when they differ from their default (a file without them is today's law)
-_OMITTED_AT = {"absorb_kappa": ABSORB_KAPPA, "absorb_window_m": ABSORB_WINDOW_M}
+_OMITTED_AT = {"absorb_kappa": ABSORB_KAPPA, "absorb_window_m": ABSORB_WINDOW_M, "profile": "pd",
+               "blade_accel_mps2": BLADE_ACCEL_MPS2, "blade_speed_mps": BLADE_SPEED_MPS, "tilt_max_rad": TILT_MAX_RAD,
+               "near_m": NEAR_M, "near_mps": NEAR_MPS, "lateral_gain": LATERAL_GAIN}
 _TOP = ("format", "version", "behaviours")
 _TOP_OPTIONAL = ("kappa_min", "kappa_max", "max_estimate_age_s", "ready_q_rad", "note", "evidence", "dpp_version")
 _NAME_CHARS = set("abcdefghijklmnopqrstuvwxyz0123456789_-")
@@ -133,6 +157,15 @@ class BehaviourSpec:
     keep: bool = False  # toss, place: keeps the ball it ran on (pipeline.safety.keeps)
     absorb_kappa: float = ABSORB_KAPPA  # palm: the blade meets a falling ball at this fraction of its speed (pipeline.mirror)
     absorb_window_m: float = ABSORB_WINDOW_M  # palm: ... within this gap to its commanded blade [m]
+    profile: str = "pd"  # palm: its tilts' profile, "pd" (the law's own) or "shaped" (pipeline.palmshape)
+    blade_accel_mps2: float = BLADE_ACCEL_MPS2  # shaped palm: the blade's normal acceleration at the ball [m/s^2]
+    blade_speed_mps: float = BLADE_SPEED_MPS  # ... and speed there [m/s], bounds
+    tilt_max_rad: float = TILT_MAX_RAD  # ... the bound of its elevation and roll [rad]
+    kp_far_radpm: float | None = None  # ... its gains far from rest at the goal (None: kp_radpm, kd_radspm) ...
+    kd_far_radspm: float | None = None
+    near_m: float = NEAR_M  # ... in full from this far from the goal [m] ...
+    near_mps: float = NEAR_MPS  # ... or this fast [m/s]
+    lateral_gain: float = LATERAL_GAIN  # ... the roll's gains over the elevation's
 
     @property
     def law_code(self) -> int:
@@ -150,7 +183,7 @@ class BehaviourSpec:
         required, optional = _LAW_KEYS[self.law]
         for key in required + optional:
             v = getattr(self, key)
-            if key in _OMITTED_AT and v == _OMITTED_AT[key]:
+            if (key in _OMITTED_AT and v == _OMITTED_AT[key]) or v is None:
                 continue
             d[key] = list(v) if isinstance(v, tuple) else v
         if self.follow_through_tau_s is not None:
@@ -284,9 +317,21 @@ def _behaviour(d: Any, where: str) -> BehaviourSpec:
     kw: dict[str, Any] = {}
     for key, lo, hi in (("kp_radpm", 0.0, 100.0), ("kd_radspm", 0.0, 100.0), ("apex_m", 0.0, 5.0),
                         ("kappa1_kgpj", 0.0, 10.0), ("step_m", 1e-3, 1.0), ("lead_s", 1e-3, 1.0), ("radius_m", 1e-3, 1.0), ("pop_mps", 0.1, 10.0),
-                        ("lift_rad", 0.0, 0.5), ("absorb_kappa", 0.0, 0.9), ("absorb_window_m", 1e-3, 0.5)):
+                        ("lift_rad", 0.0, 0.5), ("absorb_kappa", 0.0, 0.9), ("absorb_window_m", 1e-3, 0.5),
+                        ("blade_accel_mps2", 0.1, 9.0), ("blade_speed_mps", 0.01, 2.0), ("tilt_max_rad", 0.01, 0.5),
+                        ("kp_far_radpm", 0.0, 100.0), ("kd_far_radspm", 0.0, 100.0), ("near_m", 1e-3, 0.5),
+                        ("near_mps", 1e-3, 2.0), ("lateral_gain", 0.0, 2.0)):
         if key in d:
             kw[key] = _number(d[key], f"{where}.{key}", lo, hi)
+    if "profile" in d:
+        if d["profile"] not in PALM_PROFILES:
+            raise DeploymentError(f"key '{where}.profile' ({name}): expected one of {', '.join(PALM_PROFILES)}, "
+                                  f"got {d['profile']!r}")
+        kw["profile"] = d["profile"]
+    for key in SHAPED_KEYS:
+        if key in d and kw.get("profile") != "shaped":
+            raise DeploymentError(f"key '{where}.{key}' ({name}): only a palm with the shaped profile "
+                                  f"(profile: \"shaped\") has it, got profile {kw.get('profile', 'pd')!r}")
     if "target_m" in d:
         kw["target_m"] = _vec3(d["target_m"], f"{where}.target_m", name)
     if "follow_through_tau_s" in d:
