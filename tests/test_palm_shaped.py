@@ -88,15 +88,19 @@ def test_the_shaped_profile_keeps_a_ball_in_contact_that_the_same_gains_launch()
     """kp 1.3, kd 0.7 (about omega 3 rad/s, zeta 0.8 on c g sin(theta)): with the passive
     palm's tilts the estimate's errors move the blade under the ball faster than it can
     follow and it leaves the blade in every one of 8 episodes (session 14: 49-66 liftoffs
-    each, 3 out of reach); the shaped profile, same gains, same episodes: never."""
+    in the five that run to the timeout; the other three end out of reach after 1-2); the
+    shaped profile, same gains, same episodes: never."""
     plain = BehaviourSpec("palm", "palm", GOAL, 1.3, 0.7, follow_through_tau_s=0.1, task_goal=True)
     shaped = dataclasses.replace(plain, profile="shaped")
+    lifts = []
     for seed in range(8):
         _o, lift_plain, _z = rest_off_goal(plain, seed)
         _o, lift_shaped, z_shaped = rest_off_goal(shaped, seed)
-        assert lift_plain >= 10, seed
+        lifts.append(lift_plain)
+        assert lift_plain >= 1, seed
         assert lift_shaped == 0, seed  # the blade never had to pull it: in contact throughout
         assert z_shaped < (GOAL[0] + 0.12) * math.sin(0.2) + R / math.cos(0.2) + 1e-3  # within the tilt bound's lift
+    assert sum(lifts) >= 200  # the passive palm's tilts: a ball hopping, not one slip
 
 
 PALM = {"name": "palm", "law": "palm", "goal_m": list(GOAL), "kp_radpm": 0.28, "kd_radspm": 0.33,
