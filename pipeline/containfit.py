@@ -141,6 +141,9 @@ class PairedTest:
 
     def describe(self) -> str:
         verdict = "passes" if self.passed else f"FAILS ({self.why})"
+        if self.region.endswith("target"):  # wins / losses: the successes / failures inside
+            return (f"{self.region}: {self.n} probes, successes / failures {self.wins}/{self.losses}, "
+                    f"lower bound {self.lcb:.3f}, {verdict}")
         return (f"{self.region}: {self.n} probes, only the bat / only the chain won {self.wins}/{self.losses}, "
                 f"share lower bound {self.lcb:.3f}, {verdict}")
 
