@@ -80,8 +80,6 @@ class _Extractor(ScanPass):
         self.run_meta: RunMetadata | None = None
         self.behaviour_names: tuple[str, ...] = ()  # dpp.run's, with a /controller/behaviour channel
         self.attachments = 0
-        self.data_crc_ok = True
-        self.summary_crc_ok = True
         self.footer = False
 
     # -- records ------------------------------------------------------------------------------
@@ -119,11 +117,10 @@ class _Extractor(ScanPass):
     def on_data_end(self, rec: DataEnd) -> None:
         super().on_data_end(rec)
         self.res.complete = True
-        self.data_crc_ok = rec.crc_ok
 
     def on_footer(self, rec: FooterRec) -> None:
+        super().on_footer(rec)
         self.footer = True
-        self.summary_crc_ok = rec.summary_crc_ok
 
     def on_attachment(self, rec: AttachmentRec) -> None:
         self.attachments += 1
@@ -307,11 +304,7 @@ class _Extractor(ScanPass):
         reconcile.check_contract(res, set(self.topic_of.values()), self.metadata, self.profile)
         if damaged is not None:
             res.errors.append(f"{damaged}; kept the {res.messages_kept} messages before it")
-        if not self.data_crc_ok:
-            res.errors.append("data section CRC mismatch (every chunk's own CRC verified: the damage is in a "
-                              "record outside the chunks, e.g. a message index or a metadata record)")
-        if not self.summary_crc_ok:
-            res.errors.append("summary section CRC mismatch (the data section verified)")
+        res.errors.extend(self.section_crc_errors())
         if res.complete and not self.footer and stop is None:
             res.warnings.append("no footer after the data section")
         schema_of: dict[str, str] = {}

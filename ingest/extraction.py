@@ -103,6 +103,8 @@ class ScanPass:
         self.stats: StatisticsRec | None = None
         self.profile: str | None = None
         self.data_ended = False  # the data section ended (DataEnd record read)
+        self.data_crc_ok = True  # the data section's CRC matched (or was 0, not computed)
+        self.summary_crc_ok = True  # the summary section's CRC matched (or was 0)
 
     # -- handlers (overridden where a subclass uses the record) ---------------------------
 
@@ -126,12 +128,25 @@ class ScanPass:
 
     def on_data_end(self, rec: DataEnd) -> None:
         self.data_ended = True
+        self.data_crc_ok = rec.crc_ok
 
     def on_statistics(self, rec: StatisticsRec) -> None:
         self.stats = rec
 
     def on_footer(self, rec: FooterRec) -> None:
-        return None
+        self.summary_crc_ok = rec.summary_crc_ok
+
+    def section_crc_errors(self) -> list[str]:
+        """The error lines of the data and summary sections' CRCs (empty when both match or
+        were not computed): the rows are kept, the file reports them (every extractor)."""
+        out = []
+        if not self.data_crc_ok:
+            out.append("data section CRC mismatch (every chunk with a CRC of its own verified: the damage is in a "
+                       "record outside the chunks, e.g. a message index or a metadata record, or in a chunk "
+                       "written without a CRC)")
+        if not self.summary_crc_ok:
+            out.append("summary section CRC mismatch (the data section verified)")
+        return out
 
     def on_attachment(self, rec: AttachmentRec) -> None:
         return None

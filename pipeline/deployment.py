@@ -332,6 +332,12 @@ def _behaviour(d: Any, where: str) -> BehaviourSpec:
         if key in d and kw.get("profile") != "shaped":
             raise DeploymentError(f"key '{where}.{key}' ({name}): only a palm with the shaped profile "
                                   f"(profile: \"shaped\") has it, got profile {kw.get('profile', 'pd')!r}")
+    if kw.get("profile") == "shaped":
+        for key in ("absorb_kappa", "absorb_window_m"):
+            if key in d:  # the shaped target sets the tilts itself: the absorbing term would be dropped
+                raise DeploymentError(f"key '{where}.{key}' ({name}): a palm with the shaped profile has no "
+                                      f"absorbing term (it sets the tilts itself); expected no {key} with "
+                                      f"profile \"shaped\", got {d[key]!r}")
     if "target_m" in d:
         kw["target_m"] = _vec3(d["target_m"], f"{where}.target_m", name)
     if "follow_through_tau_s" in d:

@@ -207,8 +207,9 @@ def contact_step(p, v, q0, qd0, q1, qd1, dt: float, g: float, r: float, c_roll: 
     The ball rolls without slipping: its tangential acceleration is (1 - c) of the blade
     point's tangential acceleration plus c times gravity's (c = 5/7 for a solid ball; on a
     static blade tilted by delta this is c g sin(delta) downhill); its normal motion follows
-    the blade. W is a (>= 8, 3) scratch array. Returns True when the blade would have to pull
-    the ball (normal force < 0): the ball separates and (p, v) are left unchanged."""
+    the blade. W is a (>= 11, 3) scratch array (rows 8-10 hold the end frame). Returns True
+    when the blade would have to pull the ball (normal force < 0): the ball separates and
+    (p, v) are left unchanged."""
     F0, F1 = W[0:3], W[8:11]
     w0, w1 = W[3], W[4]
     blade_frame_into(q0[0], q0[1], q0[2], F0)

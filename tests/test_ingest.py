@@ -982,3 +982,36 @@ def test_fast_decoding_equals_wire(nf_files, frames_files):
     big_mode = wire.encode_batch(ch.MODE_BATCH, {}, {"t_ns": t, "mode": np.array([1, 200, 3])})  # 2-byte varint
     assert fastdecode.fast_decode_batch(ch.MODE_BATCH, big_mode) is None
     assert fastdecode.fast_decode_batch(ch.MODE_BATCH, b"\x1a\x05\x01") is None  # runs past the end
+
+
+def flip_section_crc(path, section: str) -> None:
+    """Change the stored CRC of an MCAP file's data section (``section`` "data": the
+    DataEnd record's) or summary section ("summary": the footer's) and nothing else, so
+    that only that CRC mismatches (a stored 0, "not computed", becomes 1)."""
+    b = bytearray(pathlib.Path(path).read_bytes())
+    footer = len(b) - 8 - 29  # opcode, length, summary_start, summary_offset_start, summary_crc; magic
+    assert b[footer] == 0x02, "no footer record"
+    if section == "summary":
+        at = len(b) - 8 - 4
+    else:
+        start = int.from_bytes(b[footer + 9:footer + 17], "little") or footer
+        assert b[start - 13] == 0x0F, "no data-end record before the summary"
+        at = start - 4
+    old = int.from_bytes(b[at:at + 4], "little")
+    b[at:at + 4] = (old ^ 1 if old else 1).to_bytes(4, "little")
+    pathlib.Path(path).write_bytes(bytes(b))
+
+
+@pytest.mark.parametrize("section", ["data", "summary"])
+def test_a_section_crc_mismatch_is_reported_and_the_rows_kept(tmp_path, section):
+    """Only the data section's (or the summary's) stored CRC differs: every chunk's own CRC
+    matches, so the rows are kept, and the file's record says which section's CRC failed
+    (review14c: no test failed when ingest ignored the data section's CRC)."""
+    path = tmp_path / "rec.mcap"
+    synth(path, seconds=1.0, seed=4)
+    flip_section_crc(path, section)
+    s = ingest([str(path)], str(tmp_path / "ds"))
+    rec = s.inputs[0]
+    assert rec["status"] == "ingested", rec
+    assert any(f"{section} section CRC mismatch" in e for e in rec["errors"]), rec["errors"]
+    assert len(Dataset(tmp_path / "ds").run_ids) == 1

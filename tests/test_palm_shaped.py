@@ -142,7 +142,10 @@ def test_the_profile_and_its_keys_are_palms_validated_and_left_out_of_a_file_at_
                          ({"profile": "shaped", "tilt_max_rad": 0.6}, "tilt_max_rad"),
                          ({"profile": "shaped", "kp_far_radpm": -1.0}, "kp_far_radpm"),
                          ({"profile": "shaped", "near_mps": "slow"}, "near_mps': expected a number"),
-                         ({"profile": "shaped", "lateral_gain": 2.5}, "lateral_gain")):
+                         ({"profile": "shaped", "lateral_gain": 2.5}, "lateral_gain"),
+                         ({"profile": "shaped", "absorb_kappa": 0.5}, r"absorb_kappa' \(palm\): a palm with the "
+                                                                      r"shaped profile has no absorbing term"),
+                         ({"profile": "shaped", "absorb_window_m": 0.05}, "absorb_window_m")):
         with pytest.raises(DeploymentError, match=match):
             load_deployment(_doc(extra))
     for key, v in (("profile", "shaped"), ("kp_far_radpm", 1.0)):

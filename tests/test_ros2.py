@@ -149,6 +149,23 @@ def both(sim_run, exported, tmp_path_factory):
     return Dataset(native), Dataset(ros)
 
 
+def test_a_bags_data_section_crc_mismatch_is_reported(exported, tmp_path):
+    """The ROS 2 path reports a data-section CRC mismatch as the native path does
+    (review14c: a bag whose data-end CRC was changed was committed without an error). The
+    exported bag's CRCs are 0 ("not computed"), so the stored 0 becomes 1."""
+    import shutil
+
+    from test_ingest import flip_section_crc
+
+    bag = tmp_path / "bag"
+    shutil.copytree(exported, bag)
+    (mcap_file,) = bag.glob("*.mcap")
+    flip_section_crc(mcap_file, "data")
+    s = ingest([str(bag)], str(tmp_path / "ds"), topic_map=load_map(MAP))
+    rec = s.inputs[0]
+    assert any("data section CRC mismatch" in e for e in rec["errors"]), rec["errors"]
+
+
 def test_round_trip_tables_equal_the_native_path(both):
     import pandas as pd
 

@@ -60,3 +60,24 @@ def test_cached_contact_step_and_gap_bound_are_bit_for_bit_the_fresh_ones():
         assert sa == sb and _bits(pa) == _bits(pb) and _bits(va) == _bits(vb)
         assert _bits(physics.gap_bound(p, v, q0, qd0, 1e-3, g, r, 1.0, 0.5)) == \
             _bits(physics.gap_bound_cached(p, v, q0, qd0, 1e-3, g, r, 1.0, 0.5, T))
+
+
+def test_a_pose_matching_in_some_joints_only_is_not_a_hit():
+    """review14d: a cache keyed on some of the joints only passed the tests above. Here the
+    kept rows match the query in one or two joints (one joint at rest while the others move,
+    common in the simulator): each query gets its own cosines and sines, against math's;
+    and a hit does not refill the cache (its round-robin slot stays)."""
+    import math
+
+    T = robot.new_trig()
+    base = (0.3, -0.4, 0.5)
+    robot.trig_row(T, np.array(base))
+    for q in [(0.3, -0.4, 0.7), (0.3, 0.2, 0.5), (0.9, -0.4, 0.5), (0.3, 0.2, 0.7), (0.9, -0.4, 0.7), (0.9, 0.2, 0.5)]:
+        robot.trig_row(T, np.array(base))  # the base kept in one row, the last query in the other
+        row = robot.trig_row(T, np.array(q))
+        assert _bits(row[0:3]) == _bits(q)
+        assert _bits(row[3:6]) == _bits([math.cos(x) for x in q])
+        assert _bits(row[6:9]) == _bits([math.sin(x) for x in q])
+    slot = T[-1, 0]
+    row = robot.trig_row(T, np.array(q))
+    assert T[-1, 0] == slot and _bits(row[6:9]) == _bits([math.sin(x) for x in q])
