@@ -15,7 +15,9 @@ noise, so that the ball comes to rest) to larger ones far from it (``kp_far_radp
 ``lateral_gain`` (the yaw that follows the ball carries it: see palm_shaped_target_into), bounded to
 ``tilt_max_rad``, and moves the commanded elevation and roll towards it with
 the blade's normal acceleration at the ball bounded by ``blade_accel_mps2`` (below g, so
-the blade never has to pull the ball: theta'' bounded by that over rho) and its normal
+the commanded reference never has to pull the ball: theta'' bounded by that over rho; the
+ball's own motion along the blade, its Coriolis term, the servo's lag and a switch out of
+the shaped palm are not bounded, so a ball can still leave the blade, review14e) and its normal
 speed by ``blade_speed_mps`` (theta' by that over rho): a time-optimal approach, linear
 near the target (SHAPE_GAIN_PS), decelerating at the bound farther out. The roll is
 bounded the same way (the ball sits near the arm axis, so this is conservative there).
