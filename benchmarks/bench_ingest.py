@@ -42,6 +42,7 @@ from mcap.reader import make_reader  # noqa: E402
 
 from ingest.executors import InlineExecutor, LocalExecutor, warm_up  # noqa: E402
 from ingest.ingest import ingest  # noqa: E402
+from ingest.recording import crc  # noqa: E402
 from ingest.stages.simulate import simulate_batch  # noqa: E402
 from pipeline.params import SimConfig  # noqa: E402
 
@@ -119,6 +120,7 @@ def main() -> None:
     files = recordings(cache / f"default-{a.files}x10", a.files * 10, 10, 2026)
     size_mb = sum(os.path.getsize(p) for p in files) / 1e6
     print(f"batch: {len(files)} default recordings (frames on, JPEG, 10 episodes each), {size_mb:.0f} MB")
+    print(f"CRC-32: {crc.implementation()}")
 
     pool = LocalExecutor(2)
     list(pool.run(warm_up, [0.5, 0.5]))  # both workers started and warm

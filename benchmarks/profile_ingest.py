@@ -161,6 +161,7 @@ def main() -> None:
     a = ap.parse_args()
     sys.path.insert(0, str(ROOT / "benchmarks"))
     import bench_ingest
+    from ingest.recording import crc  # (importable once bench_ingest put this tree on the path)
 
     files = bench_ingest.recordings(ROOT / ".cache" / "bench_ingest" / "default-8x10", 80, 10, 2026)
     trees = {"this tree": ROOT}
@@ -189,7 +190,7 @@ def main() -> None:
         load.append(os.getloadavg()[0])
     n = len(files)
     print(f"{n} files; {a.rounds} processes x {a.runs} runs per tree; load average {min(load):.1f}-{max(load):.1f} "
-          f"on {os.cpu_count()} CPUs")
+          f"on {os.cpu_count()} CPUs; CRC-32: {crc.implementation()} (this process)")
     for name, runs in results.items():
         med = {k: statistics.median(r[k] for r in runs) for k in ("bare", "wall", "cpu")}
         ratio = statistics.median(r["bare"] / r["wall"] for r in runs)

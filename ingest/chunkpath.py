@@ -9,8 +9,9 @@ before. The decoded batches wait (``pending``) and are accepted a table at a tim
 (``ingest.batchaccept``) when ``flush`` is called: by the extractor before it accepts any
 batch message itself and when the pass ends, and here once FLUSH_ROWS rows wait. The rows of
 each table, and every count, are those of the message-by-message path. The chunk's CRC is
-computed on the scanner's helper thread while phase 1 (decoding) runs, and verified before
-phase 2 (accepting): a mismatch stops the pass with nothing of the chunk kept, as before.
+verified before phase 2 (accepting): with ISA-L's CRC (``isal``, ``crc.FAST``) by the scanner
+at once, with zlib's (no ``isal``) on the scanner's helper thread while phase 1 (decoding)
+runs. A mismatch stops the pass with nothing of the chunk kept, as before.
 
 ``ChunkPath.take(unit)`` returns False, having changed nothing, whenever the chunk is not
 one it can take that way: a message on a channel not yet known, a message on a topic that

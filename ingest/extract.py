@@ -305,6 +305,7 @@ class _Extractor(ScanPass):
         if damaged is not None:
             res.errors.append(f"{damaged}; kept the {res.messages_kept} messages before it")
         res.errors.extend(self.section_crc_errors())
+        res.warnings.extend(self.section_crc_warnings())
         if res.complete and not self.footer and stop is None:
             res.warnings.append("no footer after the data section")
         schema_of: dict[str, str] = {}

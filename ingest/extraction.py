@@ -23,7 +23,8 @@ from typing import Any, Callable, ClassVar
 from ingest.recording import identity
 from ingest.recording.decoding import ContractError, Undecodable
 from ingest.recording.scan import (AttachmentRec, ChannelRec, ChunkUnit, DataEnd, FooterRec, Header, McapScan,
-                                   MessageUnit, MetadataRec, ScanError, SchemaRec, StatisticsRec)
+                                   MessageUnit, MetadataRec, ScanError, SchemaRec, StatisticsRec, data_crc_problem,
+                                   summary_crc_problem, unverified_warning)
 
 
 @dataclasses.dataclass
@@ -103,7 +104,8 @@ class ScanPass:
         self.stats: StatisticsRec | None = None
         self.profile: str | None = None
         self.data_ended = False  # the data section ended (DataEnd record read)
-        self.data_crc_ok = True  # the data section's CRC matched (or was 0, not computed)
+        self.data_end: DataEnd | None = None  # the data-end record (its CRC verdict)
+        self.footer_rec: FooterRec | None = None  # the footer (the summary CRC's verdict)
         self.summary_crc_ok = True  # the summary section's CRC matched (or was 0)
 
     # -- handlers (overridden where a subclass uses the record) ---------------------------
@@ -128,25 +130,26 @@ class ScanPass:
 
     def on_data_end(self, rec: DataEnd) -> None:
         self.data_ended = True
-        self.data_crc_ok = rec.crc_ok
+        self.data_end = rec
 
     def on_statistics(self, rec: StatisticsRec) -> None:
         self.stats = rec
 
     def on_footer(self, rec: FooterRec) -> None:
+        self.footer_rec = rec
         self.summary_crc_ok = rec.summary_crc_ok
 
     def section_crc_errors(self) -> list[str]:
         """The error lines of the data and summary sections' CRCs (empty when both match or
         were not computed): the rows are kept, the file reports them (every extractor)."""
-        out = []
-        if not self.data_crc_ok:
-            out.append("data section CRC mismatch (every chunk with a CRC of its own verified: the damage is in a "
-                       "record outside the chunks, e.g. a message index or a metadata record, or in a chunk "
-                       "written without a CRC)")
-        if not self.summary_crc_ok:
-            out.append("summary section CRC mismatch (the data section verified)")
-        return out
+        found = [data_crc_problem(self.data_end) if self.data_end is not None else None,
+                 summary_crc_problem(self.footer_rec) if self.footer_rec is not None else None]
+        return [line for line in found if line is not None]
+
+    def section_crc_warnings(self) -> list[str]:
+        """A warning line when nothing in the data section carried a CRC (every extractor)."""
+        line = unverified_warning(self.data_end) if self.data_end is not None else None
+        return [] if line is None else [line]
 
     def on_attachment(self, rec: AttachmentRec) -> None:
         return None

@@ -3,6 +3,7 @@ zlib's function, whichever implementation computes it."""
 
 from __future__ import annotations
 
+import importlib.metadata
 import zlib
 
 import numpy as np
@@ -43,5 +44,11 @@ def test_one_flipped_bit_changes_it():
 
 
 def test_the_fast_implementation_is_used_where_it_is_installed():
-    isal_zlib = pytest.importorskip("isal.isal_zlib")
+    """Skipped only where the isal distribution is absent: an installed isal that does not
+    import (a broken wheel) fails here instead of falling back unnoticed (review14c 8)."""
+    try:
+        importlib.metadata.version("isal")
+    except importlib.metadata.PackageNotFoundError:
+        pytest.skip("isal is not installed: zlib's CRC is used (same values, slower)")
+    from isal import isal_zlib
     assert crc.FAST and crc.crc32 is isal_zlib.crc32

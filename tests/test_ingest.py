@@ -16,6 +16,7 @@ import json
 import math
 import os
 import pathlib
+import re
 import shutil
 import signal
 import subprocess
@@ -37,7 +38,7 @@ from ingest import tables as tb
 from ingest.dataset import Dataset, DatasetError
 from ingest.recording.frames import decode_frame
 from ingest.ingest import ingest
-from ingest.recording.reader import iter_decoded
+from ingest.recording.reader import iter_decoded, read_info
 from ingest.recording.recorder import Recorder, RunMetadata
 from ingest.recording.scan import ChunkUnit, McapScan
 from ingest.stages.simulate import config_from_json, hot_pixels, simulate_batch
@@ -1013,5 +1014,55 @@ def test_a_section_crc_mismatch_is_reported_and_the_rows_kept(tmp_path, section)
     s = ingest([str(path)], str(tmp_path / "ds"))
     rec = s.inputs[0]
     assert rec["status"] == "ingested", rec
-    assert any(f"{section} section CRC mismatch" in e for e in rec["errors"]), rec["errors"]
+    line = next(e for e in rec["errors"] if f"{section} section CRC mismatch" in e)
+    stored, computed = (int(x, 16) for x in re.findall(r"(?:stored|computed) 0x([0-9a-f]{8})", line))
+    assert stored == computed ^ 1 if computed else stored == 1, line  # flip_section_crc's change, both values
+    if section == "data":
+        assert "every chunk's own CRC verified" in line, line
     assert len(Dataset(tmp_path / "ds").run_ids) == 1
+
+
+def zero_chunk_crcs(path, data_crc: bool) -> int:
+    """Write 0 ("not computed", allowed by MCAP) into the CRC of every chunk of an MCAP file,
+    and (``data_crc``) into its data-end record's; returns the number of chunks. The data
+    section's bytes change, so a data CRC left in place no longer matches them."""
+    b = bytearray(pathlib.Path(path).read_bytes())
+    p, chunks = 8, 0
+    while True:
+        op, length = b[p], int.from_bytes(b[p + 1:p + 9], "little")
+        if op == 0x06:  # chunk: start u64, end u64, uncompressed size u64, uncompressed CRC u32, ...
+            b[p + 9 + 24:p + 9 + 28] = bytes(4)
+            chunks += 1
+        if op == 0x0F:  # data end: its CRC u32
+            if data_crc:
+                b[p + 9:p + 13] = bytes(4)
+            break
+        p += 9 + length
+    pathlib.Path(path).write_bytes(bytes(b))
+    return chunks
+
+
+def test_chunks_without_crcs_are_named_when_the_data_crc_fails(tmp_path):
+    """Chunks written without a CRC are not verified by their own; when the data section's
+    CRC then fails, the error says the damage may be in them (review14c 5: it said every
+    chunk was verified)."""
+    path = tmp_path / "rec.mcap"
+    synth(path, seconds=1.0, seed=4)
+    n = zero_chunk_crcs(path, data_crc=False)
+    rec = ingest([str(path)], str(tmp_path / "ds")).inputs[0]
+    line = next(e for e in rec["errors"] if "data section CRC mismatch" in e)
+    assert f"{n} of the {n} chunks were written without a CRC" in line, line
+    assert "every chunk's own CRC verified" not in line
+
+
+def test_a_recording_without_any_crc_is_ingested_with_a_warning(tmp_path):
+    """No CRC in the chunks nor in the data section (allowed by MCAP): ingested, and the
+    file's warnings say nothing in it was verified (review14c 5)."""
+    path = tmp_path / "rec.mcap"
+    synth(path, seconds=1.0, seed=4)
+    n = zero_chunk_crcs(path, data_crc=True)
+    rec = ingest([str(path)], str(tmp_path / "ds")).inputs[0]
+    assert rec["status"] == "ingested" and not rec["errors"], rec
+    assert any(f"nor in any of its {n} chunks: nothing in it was verified" in w for w in rec["warnings"]), rec
+    info = read_info(path)  # dpp info says so too, instead of "every CRC verified"
+    assert info.complete and "nothing in it was verified" in (info.unverified or ""), info.unverified

@@ -19,4 +19,14 @@ except ImportError:  # an environment installed before isal was a dependency: th
     crc32 = zlib.crc32
     FAST = False
 
-__all__ = ["FAST", "crc32"]
+
+def implementation() -> str:
+    """Which CRC-32 runs, for a benchmark's header (a figure from an environment without
+    ``isal`` is then told apart)."""
+    if not FAST:
+        return f"zlib {zlib.ZLIB_RUNTIME_VERSION} (isal not installed)"
+    import importlib.metadata
+    return f"ISA-L (isal {importlib.metadata.version('isal')})"
+
+
+__all__ = ["FAST", "crc32", "implementation"]

@@ -47,7 +47,8 @@ class RecordingInfo:
     """What a recording holds. Times in ns of log time, ``duration_s`` in s, sizes in bytes.
 
     ``complete``: read to its footer with every CRC and record verified and the counts
-    matching the file's statistics. ``damaged``: the first CRC or structure error, else
+    matching the file's statistics (``unverified`` says so when the file carries no CRC at
+    all, which MCAP allows). ``damaged``: the first CRC or structure error, else
     None; ``truncated``: where a file cut off by a crash ends, else None; ``lost``: one
     line naming what was not read (None when nothing was lost). The counts, times and
     episodes are those of the chunks before the first problem. ``metadata``: MCAP
@@ -70,6 +71,7 @@ class RecordingInfo:
     lost: str | None = None
     sha256: str = ""
     problems: list[str] = dataclasses.field(default_factory=list)
+    unverified: str | None = None  # a file without any CRC (allowed by MCAP): what could not be verified
 
     @property
     def run_id(self) -> str:
@@ -130,6 +132,7 @@ def info_dict(info: RecordingInfo) -> dict[str, Any]:
         "truncated": None if info.truncated is None else info.truncated._asdict(),
         "lost": info.lost,
         "problems": list(info.problems),
+        "unverified": info.unverified,
         "start_time_ns": info.start_time_ns,
         "end_time_ns": info.end_time_ns,
         "duration_s": info.duration_s,
@@ -143,7 +146,7 @@ def info_dict(info: RecordingInfo) -> dict[str, Any]:
 
 def _status(info: RecordingInfo) -> str:
     if info.complete:
-        return "complete (every CRC verified)"
+        return "complete (every CRC verified)" if info.unverified is None else f"complete, but {info.unverified}"
     if info.damaged is not None:
         return f"DAMAGED at byte {info.damaged.offset}" if info.damaged.offset is not None else "DAMAGED"
     return "INCOMPLETE (salvaged up to the last complete chunk)"

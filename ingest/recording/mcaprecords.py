@@ -122,6 +122,10 @@ class AttachmentRec(NamedTuple):
 class DataEnd(NamedTuple):
     crc_ok: bool
     offset: int = -1  # file offset (bytes) of the data-end record
+    stored_crc: int = 0  # the CRC the record holds (0: the writer computed none)
+    computed_crc: int = 0  # the data section's CRC as read (0 when CRCs are not validated)
+    chunks: int = 0  # chunk records in the data section
+    unchecked_chunks: int = 0  # of them written without a CRC of their own (0): not verified
 
 
 class StatisticsRec(NamedTuple):
@@ -132,6 +136,8 @@ class StatisticsRec(NamedTuple):
 class FooterRec(NamedTuple):
     summary_crc_ok: bool
     offset: int = -1  # file offset (bytes) of the footer record
+    stored_crc: int = 0  # the summary CRC the footer holds (0: the writer computed none)
+    computed_crc: int = 0  # the summary section's CRC as read
 
 
 class Malformed(Exception):

@@ -15,7 +15,8 @@ from ingest.recording import channels as ch
 from ingest.recording.info import ChannelInfo, Problem, RecordingInfo, episodes_from_markers
 from ingest.recording.payload import decode_payload, sample_count
 from ingest.recording.scan import (ChannelRec, ChunkUnit, DataEnd, FooterRec, McapScan, MessageUnit, MetadataRec, ScanError,
-                                   SchemaRec, StatisticsRec)
+                                   SchemaRec, StatisticsRec, data_crc_problem, summary_crc_problem,
+                                   unverified_warning)
 from pipeline.errors import RecordingError
 
 
@@ -58,6 +59,7 @@ class _Pass:
         self.truncated: Problem | None = None
         self.stop_offset: int | None = None  # file offset where reading stopped, None if it did not
         self.data_ended = False
+        self.unverified: str | None = None  # the data section carried no CRC anywhere
         self.footer = False
         self.stats: StatisticsRec | None = None
 
@@ -140,15 +142,17 @@ class _Pass:
             self.metadata[unit.name] = dict(unit.metadata)
         elif t is DataEnd:
             self.data_ended = True
-            if not unit.crc_ok:
-                self.damaged = Problem(unit.offset, "data section CRC mismatch (every chunk's own "
-                                       "CRC matched: a record outside the chunks is damaged)")
+            self.unverified = unverified_warning(unit)
+            problem = data_crc_problem(unit)
+            if problem is not None:
+                self.damaged = Problem(unit.offset, problem)
         elif t is StatisticsRec:
             self.stats = unit
         elif t is FooterRec:
             self.footer = True
-            if not unit.summary_crc_ok and self.damaged is None:
-                self.damaged = Problem(unit.offset, "summary section CRC mismatch")
+            problem = summary_crc_problem(unit)
+            if problem is not None and self.damaged is None:
+                self.damaged = Problem(unit.offset, problem)
         return True
 
     def scan_error(self, exc: ScanError) -> None:
@@ -199,6 +203,7 @@ class _Pass:
             lost=self.lost(size),
             sha256=sha256,
             problems=self.contract,
+            unverified=self.unverified,
         )
 
 

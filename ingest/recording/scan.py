@@ -19,9 +19,13 @@ per top-level unit of the data section, in file order:
 - ``MessageUnit(offset, channel_id, log_time_ns, data)``: a message outside any chunk
   (``offset``: file offset of its payload);
 - ``MetadataRec(name, metadata)``; ``AttachmentRec(name, size)``;
-- ``DataEnd(crc_ok, offset)`` when the data section ends (``crc_ok``: its CRC matched, or
-  the file carries none); then, from the summary section, ``StatisticsRec(channel_message_counts,
-  message_count)``; finally ``FooterRec(summary_crc_ok, offset)`` (offsets: of the record).
+- ``DataEnd(crc_ok, offset, stored_crc, computed_crc, chunks, unchecked_chunks)`` when the data
+  section ends (``crc_ok``: its CRC matched, or the file carries none; ``unchecked_chunks``: the
+  chunks written without a CRC of their own, which nothing verified); then, from the summary
+  section, ``StatisticsRec(channel_message_counts, message_count)``; finally
+  ``FooterRec(summary_crc_ok, offset, stored_crc, computed_crc)`` (offsets: of the record).
+  ``data_crc_problem``, ``summary_crc_problem`` and ``unverified_warning`` word them for a
+  report (one wording for every reader).
 
 Everything the file holds is checked before it is yielded: record lengths against the
 file size, chunk CRCs (over the decompressed bytes; with ``defer_chunk_crc=True`` a
@@ -83,6 +87,8 @@ class McapScan:
         self._validate = validate_crcs
         self._zstd = zstandard.ZstdDecompressor()
         self.finished = False  # the footer and trailing magic were read
+        self.chunks = 0  # chunk records read
+        self.unchecked_chunks = 0  # of them stored with CRC 0 (allowed by MCAP: nothing to verify)
         self.ends_with_magic = ends_with_magic(f, size)
         self._hasher = Hasher()  # SHA-256 of the file, CRC of the data section
         self._peek = getattr(f, "peek", None)  # buffered files: runs of message indexes read at once
@@ -210,7 +216,8 @@ class McapScan:
         if length < 4:
             raise ScanError("corrupt", start, "data-end record too short")
         (want,) = U32.unpack_from(body, 0)
-        return DataEnd((not self._validate) or want == 0 or want == crc_before, start)
+        return DataEnd((not self._validate) or want == 0 or want == crc_before, start, want, crc_before,
+                       self.chunks, self.unchecked_chunks)
 
     def _data_unit(self, start: int, op: int, body: bytes, length: int) -> Any:
         """The unit of one record of the data section, None for a message index."""
@@ -266,7 +273,7 @@ class McapScan:
         if tail != MAGIC:
             raise ScanError("corrupt", self.pos, "the footer is not followed by the MCAP magic")
         self.finished = True
-        return FooterRec(ok, start)
+        return FooterRec(ok, start, want, summary_crc)
 
     def _chunk(self, start: int, body: bytes) -> ChunkUnit:
         length = len(body)
@@ -290,6 +297,8 @@ class McapScan:
         payload = memoryview(body)[p:p + dlen]  # (not copied: the decompressors read it in place)
         data = self._decompress(start, compression, payload, usize)
         crc = None
+        self.chunks += 1
+        self.unchecked_chunks += ucrc == 0
         if self._validate and ucrc != 0:
             if getattr(self, "_defer_crc", False):  # computed while the consumer decodes the chunk
                 crc = (_CRC.submit(crc32, data), ucrc, start)
@@ -381,6 +390,34 @@ class McapScan:
         return records
 
 
+def data_crc_problem(rec: DataEnd) -> str | None:
+    """What a data-section CRC mismatch means, with both values (None when it matched)."""
+    if rec.crc_ok:
+        return None
+    head = f"data section CRC mismatch (stored 0x{rec.stored_crc:08x}, computed 0x{rec.computed_crc:08x})"
+    if rec.unchecked_chunks:
+        return (f"{head}: {rec.unchecked_chunks} of the {rec.chunks} chunks were written without a CRC of their "
+                "own, so the damage may be in their rows, or in a record outside the chunks")
+    return (f"{head}: every chunk's own CRC verified, so the damage is in a record outside the chunks "
+            "(e.g. a message index or a metadata record)")
+
+
+def summary_crc_problem(rec: FooterRec) -> str | None:
+    """What a summary CRC mismatch means, with both values (None when it matched)."""
+    if rec.summary_crc_ok:
+        return None
+    return (f"summary section CRC mismatch (stored 0x{rec.stored_crc:08x}, computed 0x{rec.computed_crc:08x}): "
+            "the rows come from the data section, not from the summary")
+
+
+def unverified_warning(rec: DataEnd) -> str | None:
+    """A warning for a data section nothing of which could be verified: no CRC of its own and
+    none in any of its chunks (allowed by MCAP). None otherwise."""
+    if rec.stored_crc == 0 and rec.chunks and rec.unchecked_chunks == rec.chunks:
+        return f"no CRCs in the data section nor in any of its {rec.chunks} chunks: nothing in it was verified"
+    return None
+
+
 def _check_crc(got: int, want: int, start: int) -> None:
     if got != want:
         raise ScanError("corrupt", start, f"chunk CRC mismatch (stored 0x{want:08x}, computed 0x{got:08x})")
@@ -406,10 +443,12 @@ def read_chunk_data(f, chunk_offset: int, size_limit: int = MAX_CHUNK_BYTES) -> 
     scanner._index = None
     scanner._peek = None
     scanner._zstd = zstandard.ZstdDecompressor()
+    scanner.chunks = scanner.unchecked_chunks = 0
     return scanner._chunk(chunk_offset, body).data
 
 
 __all__ = [
     "AttachmentRec", "ChannelRec", "ChunkIndex", "ChunkUnit", "DataEnd", "FooterRec", "Header", "McapScan", "MessageUnit",
     "MetadataRec", "SchemaRec", "ScanError", "StatisticsRec", "read_chunk_data", "MAX_CHUNK_BYTES",
+    "data_crc_problem", "summary_crc_problem", "unverified_warning",
 ]

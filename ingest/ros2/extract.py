@@ -367,6 +367,7 @@ class _Ros2Extractor(ScanPass):
         if damaged is not None:
             res.errors.append(f"{damaged}; kept the {kept} messages before it")
         res.errors.extend(self.section_crc_errors())
+        res.warnings.extend(self.section_crc_warnings())
         res.messages_kept = kept
         res.status = "ingested" if res.complete else "partial"
         bag = BagContent(rows=self.rows, frames=self.frames, calib=self.calib, static_tf=self.static_tf,
