@@ -26,6 +26,7 @@ from .features import HOLD, features
 from .bat import bat_reference_into
 from .ferry import ferry_reference_into
 from .mirror import absorb_into, mirror_law_into
+from .palmrest import palm_yaw_band_into
 from .palmshape import palm_shaped_target_into
 from .modes import PALM, PLACE, TOSS
 from .toss import toss_reference_into
@@ -63,6 +64,11 @@ BEHAVIOUR_DTYPE = np.dtype([
     ("near_m", "f8"),            # ... in full from this far from the goal [m] ...
     ("near_mps", "f8"),          # ... or this fast [m/s]
     ("lateral_gain", "f8"),      # ... the roll's gains over the elevation's
+    ("rest_m", "f8"),            # palm: its blade goes level and still within this of the goal [m] (0: never) ...
+    ("rest_mps", "f8"),          # ... for a ball slower than this [m/s] (pipeline.palmrest) ...
+    ("rest_exit_m", "f8"),       # ... until it is this far [m] ...
+    ("rest_exit_mps", "f8"),     # ... or this fast [m/s]
+    ("yaw_band_m", "f8"),        # palm: its yaw holds the goal's azimuth within this of it sideways [m] (0: follows)
 ])
 
 
@@ -71,6 +77,10 @@ def behaviour_table(order: Sequence, probe: bool = False) -> np.ndarray:
     table (``probe``) runs its single behaviour everywhere: no bounds, no safe rule."""
     t = np.zeros(len(order), dtype=BEHAVIOUR_DTYPE)
     for i, b in enumerate(order):
+        if b.law == "palm" and b.rest_m > 0.0 and (b.profile != "pd" or b.absorb_kappa > 0.0):
+            raise ValueError(f"behaviour {b.name!r}: a palm with a still blade near rest (rest_m {b.rest_m!r}) runs "
+                             f"the pd profile without the absorbing term, got profile {b.profile!r}, absorb_kappa "
+                             f"{b.absorb_kappa!r} (pipeline.palmrest)")
         t[i]["law"] = b.law_code
         t[i]["goal_m"] = b.goal_m
         t[i]["apex_m"] = b.apex_m
@@ -103,6 +113,11 @@ def behaviour_table(order: Sequence, probe: bool = False) -> np.ndarray:
         t[i]["near_m"] = b.near_m
         t[i]["near_mps"] = b.near_mps
         t[i]["lateral_gain"] = b.lateral_gain
+        t[i]["rest_m"] = b.rest_m if b.law == "palm" else 0.0
+        t[i]["rest_mps"] = b.rest_mps
+        t[i]["rest_exit_m"] = b.rest_exit_m
+        t[i]["rest_exit_mps"] = b.rest_exit_mps
+        t[i]["yaw_band_m"] = b.yaw_band_m if b.law == "palm" else 0.0
     t.flags.writeable = False
     return t
 
@@ -127,7 +142,9 @@ def behaviour_reference_into(row, b, dep, phys, robot, limits, boxes, q_now, qd_
     place: the palm law towards a moving goal, the point row.step_m from the ball towards
     the row's goal (the goal itself when nearer); a palm with an absorption gain adds its
     vertical term (pipeline.mirror.absorb_into); a shaped palm's gains are scheduled on the ball's
-    distance from rest at the goal and its tilts are bounded (pipeline.palmshape.palm_shaped_target_into); toss: pipeline.toss's strike into the cup,
+    distance from rest at the goal and its tilts are bounded (pipeline.palmshape.palm_shaped_target_into); a palm's
+    still blade near rest is the control step's (it keeps a latch: pipeline.palmrest), its yaw band holds the
+    yaw at the goal's azimuth for a ball near it sideways (pipeline.palmrest.palm_yaw_band_into); toss: pipeline.toss's strike into the cup,
     which reads the current reference q_now, qd_now (3,) [rad, rad/s] and returns True when
     it coasts (the reference carries on at its rate; pipeline.toss); ferry: pipeline.ferry's
     strikes over the boxes (m, 6) within the joint limits (4,); bat: pipeline.bat's strike back
@@ -152,6 +169,8 @@ def behaviour_reference_into(row, b, dep, phys, robot, limits, boxes, q_now, qd_
             gx, gy = b[0] + dx * row.step_m / d, b[1] + dy * row.step_m / d
     mirror_law_into(law, b, gx, gy, row.kp_radpm, row.kd_radspm, row.apex_m, row.kappa1_kgpj, dep.kappa_min,
                     dep.kappa_max, phys, q, qd)
+    if row.law == PALM and row.yaw_band_m > 0.0:  # palm's yaw band (pipeline.palmrest); 0: the yaw follows the ball
+        palm_yaw_band_into(b, gx, gy, row.yaw_band_m, q, qd)
     if row.law == PALM and row.absorb_kappa > 0.0:  # 0: the passive palm, today's law untouched
         absorb_into(b, row.absorb_kappa, row.absorb_window_m, phys, q, qd)
     if row.shaped == 1:  # the shaped palm's target (its profile is the control step's: pipeline.palmshape)

@@ -32,6 +32,7 @@ from .bat import braking, cap_brake_speed, held
 from .behaviours import behaviour_reference_into, follow_through_rate, follow_through_tau, row_mode
 from .features import HOLD, MODE_NAMES, features
 from .ferry import keep_clear, leaving
+from .palmrest import palm_rest_into
 from .palmshape import shape_tilt
 from .params import Deployment, Physics, Robot, Thresholds
 from .safety import PASSIVE_FREE, PASSIVE_SPENT, choose_safe_behaviour, passive_hold, ready_pose, safety_boxes
@@ -67,6 +68,8 @@ CONTROL_STATE_DTYPE = np.dtype([
     ("sq", "f8", (3,)),       # ... a predicted reference [rad] ...
     ("sqd", "f8", (3,)),      # ... and its rate [rad/s]
     ("sw", "f8", (16, 3)),    # ... and the obstacle tests' rows
+    ("rest", "i8"),           # palm's still blade near rest (pipeline.palmrest): the latched row + 1, 0 free
+    ("rest_yaw", "f8"),       # ... the yaw it holds [rad]
 ])
 
 STEP_OK = 0
@@ -162,12 +165,13 @@ def control_step(cst, t_ns: int, estimate_t_ns: int, b, valid: bool, dep, phys, 
        latch (safety.choose_safe_behaviour) runs (HOLD when none does);
     2. HOLD keeps the last commanded reference with zero rate; a behaviour runs its mirror
        law, smoothed by the follow-through generator (a toss that coasts carries the last
-       reference on at its rate); a bat's brake is capped in speed at the ball
+       reference on at its rate; a palm with a still blade near rest has its mirror output
+       level and still while its latch holds, palmrest.palm_rest_into); a bat's brake is capped in speed at the ball
        (bat.cap_brake_speed); a shaped palm's elevation and roll move along its profile
        (palmshape.shape_tilt); the reference of a ferry or safe row is then kept clear
        of the boxes, lifted before it swings (ferry.keep_clear);
     3. clip_reference, the one clipping rule.
-    Writes cst[0].mode (the behaviour's law), .behaviour (its row, -1 for HOLD), .hold,
+    Writes cst[0].mode (the behaviour's law), .behaviour (its row, -1 for HOLD), .hold, .rest, .rest_yaw (the latch),
     .passive, .passive_t_ns, .passive_end_ns (the latch), .feat (about the task goal; NaN when b is not valid), .qr, .qdr. Returns STEP_OK,
     STEP_FUTURE (estimate time after t_ns; nothing changed) or -1 - i when component i of
     a valid b is not finite (nothing changed). Allocation-free."""
@@ -194,6 +198,8 @@ def control_step(cst, t_ns: int, estimate_t_ns: int, b, valid: bool, dep, phys, 
             cs.feat[j] = math.nan
     dt = (t_ns - cs.t_ns) / 1e9 if cs.n_steps > 0 else 0.0
     mode = row_mode(table, row)
+    if row >= 0 and cs.rest != 0 and cs.rest != row + 1:
+        cs.rest = 0  # another row runs: palm's still-blade latch lets go (a hold keeps it)
     if row < 0 or (table[row].ferry == 1 and leaving(b, cs.qr, robot, phys.ball_radius_m, cs.sw)) or (
             table[row].bat == 1 and held(b, cs.qr, robot, phys.ball_radius_m, cs.sw)):
         cs.have_m = 0
@@ -210,6 +216,8 @@ def control_step(cst, t_ns: int, estimate_t_ns: int, b, valid: bool, dep, phys, 
                 cs.qr[j] += cs.qdr[j] * dt
             cs.have_m = 0  # the next law step restarts its follow-through from here
         else:
+            if table[row].rest_m > 0.0:  # palm near rest: a level, still blade (pipeline.palmrest)
+                palm_rest_into(cs, row, table[row], b, cs.m, cs.md)
             follow_through(cs, follow_through_tau(table[row], robot), dt, follow_through_rate(table[row], robot))
             if table[row].shaped == 1:  # the shaped palm: its tilts along a profile the ball can follow
                 shape_tilt(b, cs.sq, cs.sqd, cs.qr, cs.qdr, dt, table[row].blade_accel_mps2,

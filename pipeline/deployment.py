@@ -40,7 +40,15 @@ to 0.5 m, default 0.03) and ``near_mps`` (0.001 to 2 m/s, default 0.05: the far 
 full from this far from the goal or this fast, blended linearly below), ``lateral_gain`` (0
 to 2, default 5/7: the roll's gains over the elevation's; the yaw that follows the ball
 carries it, so a level blade's roll accelerates it by g sin(psi), not c g sin(psi)),
-each written only when not its default; place: optional ``step_m`` (its
+``rest_m`` (0 to 0.1 m, default 0: off; above 0 the blade goes level and still, its yaw held,
+once the ball is estimated within rest_m of the goal and slower than ``rest_mps``, 0.001 to
+0.5 m/s, default 0.01, until it is ``rest_exit_m`` (0.001 to 0.5 m, default 0.025, at least
+rest_m) or farther or ``rest_exit_mps`` (0.001 to 2 m/s, default 0.05, at least rest_mps) or
+faster, pipeline.palmrest; the pd profile only, no absorbing term; the other rest keys only
+with rest_m > 0), ``yaw_band_m`` (0 to 0.08 m, default 0: the yaw follows the ball's azimuth;
+above 0 it holds the goal's azimuth while the ball is within yaw_band_m of it sideways and
+follows the ball at that offset beyond, pipeline.palmrest.palm_yaw_band_into), each written
+only when not its default; place: optional ``step_m`` (its
 moving goal's lead [m]); toss: ``apex_m`` (the arc's apex above the strike [m]),
 ``target_m`` (its aim [m]), optional ``lead_s``, ``radius_m``, ``pop_mps``; ferry
 (pipeline.ferry: bats the ball over the workspace boxes onto ``target_m`` [m] from a raised
@@ -92,14 +100,16 @@ _LAW_KEYS = {"juggle": (("kp_radpm", "kd_radspm", "apex_m", "kappa1_kgpj"), ()),
              "catch": (("kp_radpm", "kd_radspm", "apex_m", "kappa1_kgpj"), ()),
              "palm": (("kp_radpm", "kd_radspm"), ("absorb_kappa", "absorb_window_m", "profile", "blade_accel_mps2",
                                                   "blade_speed_mps", "tilt_max_rad", "kp_far_radpm", "kd_far_radspm", "near_m",
-                                                  "near_mps", "lateral_gain")),
+                                                  "near_mps", "lateral_gain", "rest_m", "rest_mps", "rest_exit_m",
+                                                  "rest_exit_mps", "yaw_band_m")),
              "place": (("kp_radpm", "kd_radspm"), ("step_m",)),
              "toss": (("apex_m", "target_m"), ("lead_s", "radius_m", "pop_mps")),
              "ferry": (("apex_m", "target_m", "lead_s"), ("lift_rad",)),
              "bat": (("apex_m", "kp_radpm", "kd_radspm"), ("lead_s", "pop_mps"))}
 _LAW_ALL = ("kp_radpm", "kd_radspm", "apex_m", "kappa1_kgpj", "step_m", "target_m", "lead_s", "radius_m", "pop_mps",
             "lift_rad", "absorb_kappa", "absorb_window_m", "profile", "blade_accel_mps2", "blade_speed_mps",
-            "tilt_max_rad", "kp_far_radpm", "kd_far_radspm", "near_m", "near_mps", "lateral_gain")
+            "tilt_max_rad", "kp_far_radpm", "kd_far_radspm", "near_m", "near_mps", "lateral_gain", "rest_m", "rest_mps",
+            "rest_exit_m", "rest_exit_mps", "yaw_band_m")
 PALM_PROFILES = ("pd", "shaped")  # palm's tilt profile: the PD's own (today's), or shaped (pipeline.palmshape)
 SHAPED_KEYS = ("blade_accel_mps2", "blade_speed_mps", "tilt_max_rad", "kp_far_radpm", "kd_far_radspm", "near_m",
                "near_mps", "lateral_gain")
@@ -119,10 +129,18 @@ TILT_MAX_RAD = 0.2  # ... and of its elevation and roll [rad]
 NEAR_M = 0.03  # the shaped palm's far gains act in full from this far from the goal [m] ...
 NEAR_MPS = 0.05  # ... or this fast [m/s]
 LATERAL_GAIN = 5.0 / 7.0  # the shaped palm's roll gains over its elevation's: the rolling factor (pipeline.palmshape)
+REST_M = 0.0  # default of palm's still blade near rest: off (pipeline.palmrest); on, it latches within rest_m ...
+REST_MPS = 0.01  # ... of the goal for a ball slower than this [m/s] ...
+REST_EXIT_M = 0.025  # ... and lets go this far from it [m] ...
+REST_EXIT_MPS = 0.05  # ... or this fast [m/s]
+REST_KEYS = ("rest_mps", "rest_exit_m", "rest_exit_mps")  # only with rest_m > 0
+YAW_BAND_M = 0.0  # default of palm's yaw band: 0, the yaw follows the ball (pipeline.palmrest.palm_yaw_band_into)
 # law keys written only when they differ from their default (a file without them is today's law)
 _OMITTED_AT = {"absorb_kappa": ABSORB_KAPPA, "absorb_window_m": ABSORB_WINDOW_M, "profile": "pd",
                "blade_accel_mps2": BLADE_ACCEL_MPS2, "blade_speed_mps": BLADE_SPEED_MPS, "tilt_max_rad": TILT_MAX_RAD,
-               "near_m": NEAR_M, "near_mps": NEAR_MPS, "lateral_gain": LATERAL_GAIN}
+               "near_m": NEAR_M, "near_mps": NEAR_MPS, "lateral_gain": LATERAL_GAIN,
+               "rest_m": REST_M, "rest_mps": REST_MPS, "rest_exit_m": REST_EXIT_M, "rest_exit_mps": REST_EXIT_MPS,
+               "yaw_band_m": YAW_BAND_M}
 _TOP = ("format", "version", "behaviours")
 _TOP_OPTIONAL = ("kappa_min", "kappa_max", "max_estimate_age_s", "ready_q_rad", "note", "evidence", "dpp_version")
 _NAME_CHARS = set("abcdefghijklmnopqrstuvwxyz0123456789_-")
@@ -166,6 +184,11 @@ class BehaviourSpec:
     near_m: float = NEAR_M  # ... in full from this far from the goal [m] ...
     near_mps: float = NEAR_MPS  # ... or this fast [m/s]
     lateral_gain: float = LATERAL_GAIN  # ... the roll's gains over the elevation's
+    rest_m: float = REST_M  # palm: a level, still blade within this of the goal [m] (0: never; pipeline.palmrest) ...
+    rest_mps: float = REST_MPS  # ... for a ball slower than this [m/s] ...
+    rest_exit_m: float = REST_EXIT_M  # ... until it is this far [m] ...
+    rest_exit_mps: float = REST_EXIT_MPS  # ... or this fast [m/s]
+    yaw_band_m: float = YAW_BAND_M  # palm: its yaw holds the goal's azimuth within this of it sideways [m] (0: follows)
 
     @property
     def law_code(self) -> int:
@@ -320,7 +343,8 @@ def _behaviour(d: Any, where: str) -> BehaviourSpec:
                         ("lift_rad", 0.0, 0.5), ("absorb_kappa", 0.0, 0.9), ("absorb_window_m", 1e-3, 0.5),
                         ("blade_accel_mps2", 0.1, 9.0), ("blade_speed_mps", 0.01, 2.0), ("tilt_max_rad", 0.01, 0.5),
                         ("kp_far_radpm", 0.0, 100.0), ("kd_far_radspm", 0.0, 100.0), ("near_m", 1e-3, 0.5),
-                        ("near_mps", 1e-3, 2.0), ("lateral_gain", 0.0, 2.0)):
+                        ("near_mps", 1e-3, 2.0), ("lateral_gain", 0.0, 2.0), ("rest_m", 0.0, 0.1),
+                        ("rest_mps", 1e-3, 0.5), ("rest_exit_m", 1e-3, 0.5), ("rest_exit_mps", 1e-3, 2.0), ("yaw_band_m", 0.0, 0.08)):
         if key in d:
             kw[key] = _number(d[key], f"{where}.{key}", lo, hi)
     if "profile" in d:
@@ -338,6 +362,22 @@ def _behaviour(d: Any, where: str) -> BehaviourSpec:
                 raise DeploymentError(f"key '{where}.{key}' ({name}): a palm with the shaped profile has no "
                                       f"absorbing term (it sets the tilts itself); expected no {key} with "
                                       f"profile \"shaped\", got {d[key]!r}")
+    if kw.get("rest_m", REST_M) > 0.0:
+        for key in ("absorb_kappa", "absorb_window_m", "profile"):
+            if key in d and d[key] != _OMITTED_AT[key]:  # the still blade replaces the tilts and the vertical term
+                raise DeploymentError(f"key '{where}.{key}' ({name}): a palm with a still blade near rest (rest_m > 0) "
+                                      f"runs the pd profile without the absorbing term; expected {key} {_OMITTED_AT[key]!r} "
+                                      f"or none with rest_m {kw['rest_m']!r}, got {d[key]!r}")
+        got = {k: kw.get(k, _OMITTED_AT[k]) for k in ("rest_m", "rest_mps", "rest_exit_m", "rest_exit_mps")}
+        for key, low in (("rest_exit_m", "rest_m"), ("rest_exit_mps", "rest_mps")):
+            if got[key] < got[low]:
+                raise DeploymentError(f"key '{where}.{key}' ({name}): expected at least {low} ({got[low]!r}: the latch "
+                                      f"lets go no nearer and no slower than it takes hold), got {got[key]!r}")
+    else:
+        for key in REST_KEYS:
+            if key in d:
+                raise DeploymentError(f"key '{where}.{key}' ({name}): only a palm with a still blade near rest "
+                                      f"(rest_m > 0) has it, got rest_m {kw.get('rest_m', REST_M)!r}")
     if "target_m" in d:
         kw["target_m"] = _vec3(d["target_m"], f"{where}.target_m", name)
     if "follow_through_tau_s" in d:

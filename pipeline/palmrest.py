@@ -1,0 +1,95 @@
+"""Palm's still blade near rest (deployment keys ``rest_m``, ``rest_mps``, ``rest_exit_m``,
+``rest_exit_mps``; README "Palm's still blade near rest").
+
+Why (measured in the containment rig, README "Palm near rest"): near the goal the passive
+palm's PD keeps the ball rolling. Its tilts answer the estimate's noise (about 1 cm/s in the
+horizontal velocity, 3 mm in position near rest) and its yaw follows the ball's estimated
+azimuth, so the blade moves under a ball that is nearly at rest; the episode's rest test (in
+contact, within success_radius_m of the goal, slower than success_speed_mps relative to the
+blade, for success_hold_s) breaks again and again on the speed. A level blade that does not
+move feeds nothing into the ball: on it the ball rolls on at its speed (no rolling
+resistance in the model), so a ball within rest_m of the goal and slower than rest_mps stays
+within rest_m + rest_mps t of it.
+
+The law: a palm row with rest_m > 0 latches "still" when the estimate is within ``rest_m``
+[m] of the row's goal (horizontally) and slower than ``rest_mps`` [m/s] (horizontal speed);
+while latched its mirror output is the level blade (elevation and roll 0) at the yaw the law
+had when it latched, all rates 0; the latch lets go when the estimate is ``rest_exit_m`` or
+farther from the goal, or ``rest_exit_mps`` or faster (a hysteresis: rest_exit_m >= rest_m,
+rest_exit_mps >= rest_mps, so the estimate's noise does not switch it back and forth), and
+the palm law's PD runs again. The follow-through generator smooths both switches (its
+offset absorbs the jump of the mirror output and fades it at the row's tau and rate), so the
+commanded blade goes level and comes back continuously. The latch lives in the control
+step's state (pipeline.controller CONTROL_STATE_DTYPE ``rest``: the latched row + 1, 0 when
+free; ``rest_yaw``: the yaw held), is kept through a hold and cleared when another row runs.
+The live controller and the simulator run it alike: it is called from the one control step.
+
+Palm's yaw band (deployment key ``yaw_band_m``): the palm law's yaw follows the ball's
+azimuth, so the blade turns under a ball moving sideways and, lagging it (the estimate's
+and the follow-through's lag), drags it: a ball in rolling contact takes (1 - c) of the
+blade point's acceleration (pipeline.physics.contact_step). Measured near the goal the
+sideways motion is the larger part of a failing ball's speed (README "Palm near rest").
+With yaw_band_m > 0 the yaw holds the goal's azimuth while the ball is within yaw_band_m
+[m] of it sideways (the arc length rho dphi about the goal's azimuth) and beyond that
+follows the ball at that sideways offset, so the ball stays within yaw_band_m of the
+blade's axis and the roll alone moves it sideways on a blade that does not turn.
+
+Pure computation, compiled (the control step's, pipeline.controller; the yaw band is the
+palm law's, pipeline.behaviours).
+"""
+
+from __future__ import annotations
+
+import math
+
+from numba import njit
+
+from .mirror import wrap_angle
+
+
+@njit(cache=True)
+def palm_rest_into(cs, i: int, row, b, m, md) -> None:
+    """The still blade near rest of row i (a palm with row.rest_m > 0) for ball estimate b
+    (6,): updates the latch in the control state cs (fields rest, rest_yaw) and, while it
+    holds, overwrites the row's mirror output m (3,) [rad] with (held yaw, 0, 0) and md (3,)
+    [rad/s] with zeros (module docstring). The goal is the row's goal_m; distance and speed
+    are horizontal (the features phi and kappa about it)."""
+    d = math.hypot(b[0] - row.goal_m[0], b[1] - row.goal_m[1])
+    v = math.hypot(b[3], b[4])
+    if cs.rest == i + 1:
+        if d >= row.rest_exit_m or v >= row.rest_exit_mps:
+            cs.rest = 0
+    elif d < row.rest_m and v < row.rest_mps:
+        cs.rest = i + 1
+        cs.rest_yaw = m[0]  # the law's yaw this step (the ball's azimuth): the blade does not turn under it
+    if cs.rest == i + 1:
+        m[0] = cs.rest_yaw
+        m[1] = 0.0
+        m[2] = 0.0
+        for j in range(3):
+            md[j] = 0.0
+
+
+@njit(cache=True)
+def palm_yaw_band_into(b, goal_x: float, goal_y: float, band_m: float, q, qd) -> None:
+    """Palm's yaw band (module docstring), in place on the palm law's yaw q[0] [rad] and its
+    rate qd[0] [rad/s] for ball estimate b (6,): the goal's azimuth while the ball's
+    sideways distance rho |dphi| from it is within band_m [m], else the ball's azimuth less
+    band_m / rho towards the goal (continuous at the band's edge; the rate by the chain rule
+    along the estimate's motion)."""
+    x, y, vx, vy = b[0], b[1], b[3], b[4]
+    rho = max(math.hypot(x, y), 1e-6)
+    rhod = (x * vx + y * vy) / rho
+    phid = (x * vy - y * vx) / (rho * rho)
+    phi_goal = math.atan2(goal_y, goal_x)
+    dphi = wrap_angle(math.atan2(y, x) - phi_goal)
+    half = band_m / rho
+    if abs(dphi) <= half:
+        q[0] = phi_goal
+        qd[0] = 0.0
+    elif dphi > 0.0:
+        q[0] = phi_goal + dphi - half
+        qd[0] = phid + band_m * rhod / (rho * rho)
+    else:
+        q[0] = phi_goal + dphi + half
+        qd[0] = phid - band_m * rhod / (rho * rho)
