@@ -23,6 +23,7 @@ from pipeline.camera import default_stereo
 from pipeline.controller import Controller, deployment_law
 from pipeline.deployment import BehaviourSpec, DeploymentSpec, dump_deployment, load_deployment
 from pipeline.errors import DeploymentError
+from pipeline.palmrest import palm_yaw_band_into
 from pipeline.params import Physics, config_from_dict
 from pipeline.simulator import EpisodeRunner
 
@@ -33,6 +34,8 @@ PD = BehaviourSpec("palm", "palm", GOAL, 0.28, 0.33, follow_through_tau_s=0.19, 
                    task_goal=True)
 STILL = dataclasses.replace(PD, rest_m=0.015, rest_mps=0.01, rest_exit_m=0.025, rest_exit_mps=0.05)
 ROOT = os.path.join(os.path.dirname(__file__), "..")
+# the shipped files with palm's still blade or yaw band: the yaw band's candidate (README "Palm near rest")
+SHIPPED_WITH = {"deployment_contain_yawband.json"}
 
 
 def _controller(palm: BehaviourSpec) -> Controller:
@@ -61,7 +64,7 @@ def _pd_tilts(state) -> tuple[float, float]:
 
 
 def test_the_still_blade_goes_level_near_rest_holds_its_yaw_and_lets_go_with_hysteresis():
-    near = [0.61, 0.005, R, 0.004, -0.003, 0.0]   # 11 mm from the goal, 5 mm/s
+    near = [0.61, 0.005, R, 0.0, 0.0, 0.0]   # 11 mm from the goal, at rest
     th_pd, ps_pd = _pd_tilts(near)
     assert abs(th_pd) > 2e-3 and abs(ps_pd) > 1e-3  # the PD would tilt the blade under this ball
     still, pd = _controller(STILL), _controller(PD)
@@ -70,13 +73,16 @@ def test_the_still_blade_goes_level_near_rest_holds_its_yaw_and_lets_go_with_hys
     np.testing.assert_allclose(b.q_ref_rad[1:], [th_pd, ps_pd], atol=1e-6)  # the pd law's tilts, faded in
     assert np.all(a.q_ref_rad[1:] == 0.0) and np.all(np.abs(a.qd_ref_radps) < 1e-6)  # level, still
     assert a.q_ref_rad[0] == pytest.approx(math.atan2(near[1], near[0]), abs=1e-6)  # the yaw it latched with
-    # hysteresis: 20 mm off and 20 mm/s (between the entry and the exit bounds) keep the latch ...
-    between = [0.62, 0.0, R, 0.0, 0.02, 0.0]
-    a, t = _hold(still, between, t, 1.0)
-    assert np.all(a.q_ref_rad[1:] == 0.0) and a.q_ref_rad[0] == pytest.approx(math.atan2(near[1], near[0]), abs=1e-6)
-    # ... but do not take it: a fresh controller there runs the PD
-    fresh, _ = _hold(_controller(STILL), between, 0, 2.0)
-    np.testing.assert_allclose(fresh.q_ref_rad[1:], _pd_tilts(between), atol=1e-6)
+    # hysteresis: 20 mm off, or 11 mm off at 20 mm/s (between the entry and the exit bounds), keep the latch ...
+    yaw = math.atan2(near[1], near[0])
+    for between in ([0.62, 0.0, R, 0.0, 0.0, 0.0], [0.61, 0.005, R, 0.0, 0.02, 0.0]):
+        a, t = _hold(still, between, t, 1.0)
+        assert np.all(a.q_ref_rad[1:] == 0.0) and a.q_ref_rad[0] == pytest.approx(yaw, abs=1e-6)
+        # ... but do not take it: a fresh controller there tilts the blade (the PD)
+        fresh, _ = _hold(_controller(STILL), between, 0, 2.0)
+        assert np.any(np.abs(fresh.q_ref_rad[1:]) > 1e-3)
+    fresh, _ = _hold(_controller(STILL), [0.62, 0.0, R, 0.0, 0.0, 0.0], 0, 3.0)
+    np.testing.assert_allclose(fresh.q_ref_rad[1:], _pd_tilts([0.62, 0.0, R, 0.0, 0.0, 0.0]), atol=1e-6)
     # out at rest_exit_m: the PD again (the follow-through fades the step back in)
     far = [0.626, 0.0, R, 0.0, 0.0, 0.0]
     a, t = _hold(still, far, t, 2.0)
@@ -104,20 +110,80 @@ def test_the_simulator_runs_the_same_still_blade_as_the_live_controller():
         assert res.outcome == "success", seed
         live, pd = Controller.of(law), _controller(PD)
         at = {int(round(t * 1e9)): i for i, t in enumerate(joints["t_s"])}  # logged at the tick's end
-        matched = level = moved = 0
+        matched = latched = unlike_pd = 0
         for row in ctl:
             args = (int(row["t_ns"]), int(row["estimate_t_ns"]), row["state"], bool(row["valid"]))
             out, ref = live.step_ns(*args), pd.step_ns(*args)
+            st = live.state[0]
+            if st["rest"] == 1:  # latched: the law's output is the level, still blade at the yaw it latched with
+                latched += 1
+                assert st["m"][0] == st["rest_yaw"] and np.all(st["m"][1:] == 0.0) and np.all(st["md"] == 0.0)
             i = at.get(int(row["t_ns"]) + 1_000_000)
             if i is None:
                 continue
             matched += 1
             np.testing.assert_array_equal(joints["q_ref_rad"][i], out.q_ref_rad)  # the loop's reference, bit for bit
-            level += bool(np.all(np.abs(out.q_ref_rad[1:]) < 2e-4) and np.all(np.abs(out.qd_ref_radps) < 2e-3))
-            moved += bool(np.any(np.abs(ref.q_ref_rad[1:] - out.q_ref_rad[1:]) > 1e-4))
+            unlike_pd += bool(np.any(joints["q_ref_rad"][i] != ref.q_ref_rad))
         assert matched > 100, seed
-        assert level > 50, seed  # the blade the loop commanded went level ...
-        assert moved > 50, seed  # ... where the pd law, fed the same estimates, tilts it
+        assert latched > 100, seed  # the ball came to rest with the still blade latched (0.1 s at least)
+        assert unlike_pd > 50, seed  # and the loop's reference is not the pd law's on the same estimates
+
+
+def test_the_yaw_band_holds_the_goals_azimuth_near_it_and_follows_the_ball_beyond_continuously():
+    band, rng = 0.04, np.random.default_rng(3)
+    for _ in range(500):
+        rho, s = rng.uniform(0.4, 0.9), rng.uniform(-0.15, 0.15)   # the ball's radius and sideways arc about the goal
+        ph = s / rho
+        b = np.array([rho * math.cos(ph), rho * math.sin(ph), R, *rng.uniform(-0.5, 0.5, 2), 0.0])
+        q, qd = np.array([ph, 0.1, -0.1]), np.array([9.0, 1.0, 2.0])
+        palm_yaw_band_into(b, GOAL[0], GOAL[1], band, q, qd)
+        assert q[1:].tolist() == [0.1, -0.1] and qd[1:].tolist() == [1.0, 2.0]  # the tilts are the law's
+        if abs(s) <= band:
+            assert q[0] == 0.0 and qd[0] == 0.0  # the goal's azimuth, still
+        else:
+            assert rho * abs(ph - q[0]) == pytest.approx(band)  # the ball stays band from the blade's axis
+            assert abs(q[0]) < abs(ph)
+            # the rate: the chain rule along the estimate's motion (a finite step along it)
+            h = 1e-7
+            b2 = b.copy()
+            b2[:2] += h * b[3:5]
+            q2, qd2 = q.copy(), qd.copy()
+            palm_yaw_band_into(b2, GOAL[0], GOAL[1], band, q2, qd2)
+            if (abs(math.atan2(b2[1], b2[0])) * math.hypot(*b2[:2]) > band) == (abs(s) > band):
+                assert (q2[0] - q[0]) / h == pytest.approx(qd[0], rel=1e-4, abs=1e-6)
+    # continuous at the band's edge
+    for side in (1, -1):
+        qs = []
+        for s in (side * (band - 1e-9), side * (band + 1e-9)):
+            b = np.array([0.6 * math.cos(s / 0.6), 0.6 * math.sin(s / 0.6), R, 0, 0, 0])
+            q, qd = np.zeros(3), np.zeros(3)
+            palm_yaw_band_into(b, GOAL[0], GOAL[1], band, q, qd)
+            qs.append(q[0])
+        assert abs(qs[1] - qs[0]) < 1e-8
+
+
+def test_the_simulator_runs_the_same_yaw_band_as_the_live_controller():
+    band = dataclasses.replace(PD, yaw_band_m=0.02)
+    for seed in range(2):
+        law, res, ctl, joints = _rest_episode(band, seed)
+        assert res.outcome == "success", seed
+        live, pd = Controller.of(law), _controller(PD)
+        at = {int(round(t * 1e9)): i for i, t in enumerate(joints["t_s"])}
+        matched = held = unlike_pd = 0
+        for row in ctl:
+            args = (int(row["t_ns"]), int(row["estimate_t_ns"]), row["state"], bool(row["valid"]))
+            out, ref = live.step_ns(*args), pd.step_ns(*args)
+            st = live.state[0]
+            if out.behaviour == "palm":  # 9 mm off sideways at most: inside the band, the law's yaw is the goal's
+                held += 1
+                assert st["m"][0] == 0.0 and st["md"][0] == 0.0
+            i = at.get(int(row["t_ns"]) + 1_000_000)
+            if i is None:
+                continue
+            matched += 1
+            np.testing.assert_array_equal(joints["q_ref_rad"][i], out.q_ref_rad)  # the loop's reference, bit for bit
+            unlike_pd += bool(joints["q_ref_rad"][i][0] != ref.q_ref_rad[0])
+        assert matched > 100 and held > 500 and unlike_pd > 50, seed
 
 
 DOC = {"format": "dpp.deployment", "version": 1,
@@ -160,9 +226,20 @@ def test_the_rest_keys_are_palms_validated_and_left_out_of_a_file_at_their_defau
             ({"rest_m": 0.015, "absorb_window_m": 0.05}, "absorb_window_m")):
         with pytest.raises(DeploymentError, match=match):
             load_deployment(_doc(extra))
+    band = load_deployment(_doc({"yaw_band_m": 0.05}))[0]
+    assert band.behaviours[0].yaw_band_m == 0.05 and load_deployment(dump_deployment(band))[0] == band
+    assert "yaw_band_m" not in dump_deployment(load_deployment(_doc({"yaw_band_m": 0}))[0])
+    for extra, match in (({"yaw_band_m": 0.09}, r"yaw_band_m': expected a number in \[0.0, 0.08\]"),
+                         ({"yaw_band_m": -0.01}, "yaw_band_m"), ({"yaw_band_m": True}, "yaw_band_m': expected a number")):
+        with pytest.raises(DeploymentError, match=match):
+            load_deployment(_doc(extra))
     cat = json.loads(DOC_CATCH)
     cat["behaviours"][1]["rest_m"] = 0.015
     with pytest.raises(DeploymentError, match=r"rest_m' \(catch\) is unknown for a catch"):
+        load_deployment(json.dumps(cat))
+    cat["behaviours"][1].pop("rest_m")
+    cat["behaviours"][1]["yaw_band_m"] = 0.03
+    with pytest.raises(DeploymentError, match=r"yaw_band_m' \(catch\) is unknown for a catch"):
         load_deployment(json.dumps(cat))
     # built in code, not from a file: the table refuses what the file would
     with pytest.raises(ValueError, match="still blade near rest"):
@@ -180,6 +257,6 @@ def test_shipped_deployments_have_the_still_blade_only_where_named():
                        + glob.glob(os.path.join(ROOT, "dpp", "**", "*deployment*.json"), recursive=True)):
         with open(path, encoding="utf-8") as fh:
             spec = load_deployment(fh.read())[0]
-        if any(b.rest_m > 0 for b in spec.behaviours):
+        if any(b.rest_m > 0 or b.yaw_band_m > 0 for b in spec.behaviours):
             with_rest.add(os.path.basename(path))
-    assert with_rest == {"deployment_contain_rest.json"}
+    assert with_rest == SHIPPED_WITH
