@@ -57,6 +57,8 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 from ingest.atomic import write_text  # noqa: E402
 from ingest.deployment import read_deployment  # noqa: E402
+from ingest.probefile import load_probes, save_probes  # noqa: E402
+from ingest.strictjson import dumps as strict_dumps  # noqa: E402
 from pipeline.composition import Box  # noqa: E402
 from pipeline.containfit import EDGE_RULES, ContainFit, NoContainBox, Refusal, UncertifiedFit  # noqa: E402
 from pipeline.deployment import dump_deployment  # noqa: E402
@@ -72,11 +74,17 @@ def _bounds(box: Box) -> str:
                      if v != float("inf"))
 
 
-def _plain(x):
-    """json.dumps's fallback: numpy scalars and infinities as plain numbers or strings."""
-    if hasattr(x, "item"):
-        return x.item()
-    raise TypeError(f"not JSON: {type(x).__name__}")
+def _code_version() -> str:
+    """The repository's commit (and '+changes' when its tracked files differ), for a probe file's meta."""
+    import subprocess
+    here = os.path.dirname(os.path.abspath(__file__))
+    try:
+        head = subprocess.run(["git", "-C", here, "rev-parse", "HEAD"], capture_output=True, text=True,
+                              check=True).stdout.strip()
+        dirty = subprocess.run(["git", "-C", here, "diff", "--quiet", "HEAD", "--", "pipeline"]).returncode != 0
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return head + ("+changes in pipeline/" if dirty else "")
 
 
 def _refusal_lines(name: str, r: Refusal) -> list[str]:
@@ -128,6 +136,13 @@ def main(argv=None) -> int:
     p.add_argument("--behaviour", nargs="+", default=[], help="fit only these behaviours (default: every one)")
     p.add_argument("--edge", choices=EDGE_RULES, default=None,
                    help="a containing behaviour's edge rule (pipeline.containfit.EDGE_RULES; default: the rule's own)")
+    p.add_argument("--save-probes", metavar="FILE", help="write the probes and fresh probes drawn here "
+                   "(ingest.probefile, .npz) for a later --load-probes")
+    p.add_argument("--load-probes", metavar="FILE", help="fit from the probes --save-probes wrote (with the same "
+                   "--deployment, --config, --probes, --seed, --behaviour, --handover, --centre, --radius) "
+                   "instead of simulating them")
+    p.add_argument("--probes-only", action="store_true", help="simulate and save (--save-probes) only: no fit, "
+                   "and nothing of the probes' outcomes printed")
     p.add_argument("--json", help="write every behaviour's result here (its fitted box and evidence, or why it "
                    "has none: a containing behaviour's refusal with its figures), whether or not --out is written")
     args = p.parse_args(argv)
@@ -169,7 +184,25 @@ def main(argv=None) -> int:
 
     first = [b for b in bounded if b.name not in after]
     then = [b for b in bounded if b.name in after]
-    if args.workers > 1:
+    meta = {"deployment": args.deployment, "config": args.config, "probes": args.probes, "seed": args.seed,
+            "behaviours": [b.name for b in bounded], "handover": sorted(names), "throws": throws}
+    if args.probes_only and (not args.save_probes or then):
+        print("--probes-only: needs --save-probes, and no behaviour probed after another's fit "
+              f"({', '.join(b.name for b in then)})" if then else "--probes-only: needs --save-probes",
+              file=sys.stderr)
+        return 2
+    if args.load_probes:
+        runs, saved = load_probes(args.load_probes)
+        if {k: v for k, v in saved.items() if k != "code"} != json.loads(json.dumps(meta)):
+            print(f"--load-probes: {args.load_probes} holds the probes of {saved}, not of these arguments {meta}",
+                  file=sys.stderr)
+            return 2
+        print(f"probes loaded from {args.load_probes} (drawn by {saved.get('code', 'an unnamed tree')})")
+        for b in first:
+            specs[b.name] = spec
+        for b in then:
+            specs[b.name] = handed(b.name, runs)
+    elif args.workers > 1:
         with ProcessPoolExecutor(args.workers) as ex:  # probes and fresh probes of each behaviour at once
             def both(j):
                 return ex.submit(_probe, j, False), ex.submit(_probe, j, True)
@@ -181,6 +214,11 @@ def main(argv=None) -> int:
     else:
         runs = {b.name: _probe_twice(job(b, spec)) for b in first}
         runs.update({b.name: _probe_twice(job(b, handed(b.name, runs))) for b in then})
+    if args.save_probes and not args.load_probes:
+        save_probes(args.save_probes, runs, dict(meta, code=_code_version()))
+        print(f"probes and fresh probes of {', '.join(runs)} saved to {args.save_probes}")
+    if args.probes_only:
+        return 0
     fitted, evidence, met, uncertified, unfitted = {}, {}, True, [], []
     results = {}  # --json: per behaviour
     refused = {}  # a containing behaviour's refusal, for --out's note
@@ -277,9 +315,10 @@ def main(argv=None) -> int:
                                                              if math.isfinite(box.upper()[i])))),
                    met=ok, fit=evidence[b.name])
     if args.json:
-        write_text(args.json, json.dumps({"deployment": args.deployment, "config": args.config,
-                                          "probes": args.probes, "seed": args.seed, "target": args.target,
-                                          "met": met, "behaviours": results}, indent=1, default=_plain) + "\n")
+        write_text(args.json, strict_dumps({"deployment": args.deployment, "config": args.config,
+                                            "probes": args.probes, "seed": args.seed, "target": args.target,
+                                            "edge": args.edge, "loaded_from": args.load_probes,
+                                            "met": met, "behaviours": results}, indent=1) + "\n")
     def failing(names):
         """The refusal's failing test, for --out's note."""
         words = []
