@@ -60,7 +60,7 @@ from ingest.deployment import read_deployment  # noqa: E402
 from ingest.probefile import load_probes, save_probes  # noqa: E402
 from ingest.strictjson import dumps as strict_dumps  # noqa: E402
 from pipeline.composition import Box  # noqa: E402
-from pipeline.containfit import EDGE_RULES, ContainFit, NoContainBox, Refusal, UncertifiedFit  # noqa: E402
+from pipeline.containfit import DEFAULT_EDGE, EDGE_RULES, ContainFit, NoContainBox, Refusal, UncertifiedFit  # noqa: E402
 from pipeline.deployment import dump_deployment  # noqa: E402
 from pipeline.domainfit import (chain_floor, check_domain, domain_shape, fit_behaviour, fitted_first,  # noqa: E402
                                 probe_behaviour)
@@ -135,7 +135,8 @@ def main(argv=None) -> int:
                    "fresh probes are two jobs)")
     p.add_argument("--behaviour", nargs="+", default=[], help="fit only these behaviours (default: every one)")
     p.add_argument("--edge", choices=EDGE_RULES, default=None,
-                   help="a containing behaviour's edge rule (pipeline.containfit.EDGE_RULES; default: the rule's own)")
+                   help="a containing behaviour's edge rule (pipeline.containfit.EDGE_RULES; default: "
+                   "containfit.DEFAULT_EDGE)")
     p.add_argument("--save-probes", metavar="FILE", help="write the probes and fresh probes drawn here "
                    "(ingest.probefile, .npz) for a later --load-probes")
     p.add_argument("--load-probes", metavar="FILE", help="fit from the probes --save-probes wrote (with the same "
@@ -317,7 +318,7 @@ def main(argv=None) -> int:
     if args.json:
         write_text(args.json, strict_dumps({"deployment": args.deployment, "config": args.config,
                                             "probes": args.probes, "seed": args.seed, "target": args.target,
-                                            "edge": args.edge, "loaded_from": args.load_probes,
+                                            "edge": args.edge or DEFAULT_EDGE, "loaded_from": args.load_probes,
                                             "met": met, "behaviours": results}, indent=1) + "\n")
     def failing(names):
         """The refusal's failing test, for --out's note."""

@@ -2,7 +2,7 @@
 synthetic evidence whose true success is known (review-pipe F3.2's experiment, by code of
 its own).
 
-    python benchmarks/fit_falsepass.py --rule contain --cases 200 --seed 7
+    python benchmarks/fit_falsepass.py --rule contain --cases 200 --seed 7 [--edge non-inferior]
 
 Evidence set j (of ``--cases``) is drawn from default_rng([seed, j]): ``--probes`` probes
 with features eta ~ U(0, 14) J/kg, phi = 0.5 sqrt(U) m, kappa ~ Gamma(2, 0.2) m/s (about the
@@ -14,8 +14,9 @@ fit's other settings its defaults. A returned box's TRUE success is the law's me
 box on 400,000 fresh draws of the same features (default_rng([seed, j, 1])); a **false
 pass** is a returned box whose true success is below the target. Rules:
 
-- ``contain``: pipeline.containfit.fit_contain_box as it is (the search on half of the
-  probes, certified on the other half; a box that fails its certification counts as none),
+- ``contain``: pipeline.containfit.fit_contain_box as it is, with the edge rule ``--edge``
+  (default "beats"; the search on half of the probes, certified on the other half; a box
+  that fails its certification counts as none),
   and, for comparison, the search alone on every probe (the rule before the certification;
   ``containfit._search``);
 - ``palm``: pipeline.fitbase.fit_palm on eta alone (the largest K1 whose domain and shell
@@ -37,7 +38,7 @@ import numpy as np
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 from pipeline.catchbox import fit_catch_box  # noqa: E402
-from pipeline.containfit import _search, fit_contain_box  # noqa: E402
+from pipeline.containfit import EDGE_RULES, _search, fit_contain_box  # noqa: E402
 from pipeline.fitbase import FitConfig, FitError, fit_palm  # noqa: E402
 
 LAWS = {
@@ -54,7 +55,7 @@ def draw(rng: np.random.Generator, n: int) -> np.ndarray:
     return np.column_stack([rng.uniform(0, 14, n), 0.5 * np.sqrt(rng.uniform(0, 1, n)), rng.gamma(2.0, 0.2, n)])
 
 
-def one(rule: str, law, seed: int, j: int, n: int, cfg: FitConfig) -> dict[str, float | None]:
+def one(rule: str, law, seed: int, j: int, n: int, cfg: FitConfig, edge: str = "beats") -> dict[str, float | None]:
     """{variant: the returned box's true success (None: no box)} for evidence set j."""
     rng = np.random.default_rng([seed, j])
     f = draw(rng, n)
@@ -70,13 +71,13 @@ def one(rule: str, law, seed: int, j: int, n: int, cfg: FitConfig) -> dict[str, 
     out: dict[str, float | None] = {}
     if rule == "contain":
         try:
-            fit = fit_contain_box(f, s, c, cfg)
+            fit = fit_contain_box(f, s, c, cfg, edge=edge)
             out["certified"] = truth([fit.bounds[k] for k in ("eta_jpkg", "phi_m", "kappa_mps")])
         except FitError:
             out["certified"] = None
         inf = (np.inf,) * 3
         try:
-            got = _search(f, s, c, f, cfg, (0.0, 0.0, 0.0), inf, "contain", "")
+            got = _search(f, s, c, f, cfg, (0.0, 0.0, 0.0), inf, "contain", "", edge=edge)
             out["search alone (before)"] = truth(got["box"])
         except FitError:
             out["search alone (before)"] = None
@@ -103,17 +104,19 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--target", type=float, default=0.9)
     ap.add_argument("--laws", nargs="+", default=list(LAWS), choices=list(LAWS))
+    ap.add_argument("--edge", choices=EDGE_RULES, default="beats", help="the contain rule's edge test "
+                    "(pipeline.containfit.EDGE_RULES)")
     args = ap.parse_args(argv)
     cfg = FitConfig(target=args.target)
-    print(f"rule {args.rule}, {args.cases} evidence sets of {args.probes} probes, seed {args.seed}, "
-          f"target {args.target}")
+    print(f"rule {args.rule}" + (f" (edge rule {args.edge!r})" if args.rule == "contain" else "")
+          + f", {args.cases} evidence sets of {args.probes} probes, seed {args.seed}, target {args.target}")
     print("| true success | variant | box returned | false pass (true success of the box < target) "
           "| true success of the returned boxes (min / median) |")
     print("|---|---|---|---|---|")
     for name in args.laws:
         rows: dict[str, list] = {}
         for j in range(args.cases):
-            for variant, t in one(args.rule, LAWS[name], args.seed, j, args.probes, cfg).items():
+            for variant, t in one(args.rule, LAWS[name], args.seed, j, args.probes, cfg, args.edge).items():
                 rows.setdefault(variant, []).append(t)
         for variant, ts in rows.items():
             got = [t for t in ts if t is not None]

@@ -43,26 +43,45 @@ data whose top holds all of it, ``_top_grid``; at most the box it was probed in,
    pairs where exactly one arm succeeded, and the containing behaviour's share of them has a
    one-sided Wilson lower bound of at least 1/2 (McNemar's paired question asked at the
    fit's confidence): the behaviour is needed there;
-3. **in its outer shell and in each face of the shell** (the outer 1 - ``shell`` slab of
-   one bound) the edge test of ``edge`` (EDGE_RULES). "beats" (the default: sessions 10-13,
-   and again after review14b): the containing behaviour beats the chain there as over the
-   box. "not worse" (tried in session 14; NOT a certified rule): the chain does not beat it
-   there (not: at least ``min_shell`` such pairs and the chain's share's lower bound >=
-   1/2). A bound past the starts (holding paths only) is judged at the starts' extent: its
-   slab is the outer slab of the starts.
+3. **at its edges** the edge test of ``edge`` (EDGE_RULES; a pair's "containing behaviour
+   won" also needs its path inside the box):
+   - "beats" (the default, DEFAULT_EDGE: sessions 10-13, and again after review14b): in its
+     outer shell and in each face of the shell (the outer 1 - ``shell`` slab of one bound)
+     the containing behaviour beats the chain as over the box. A bound past the starts
+     (holding paths only) is judged at the starts' extent: its slab is the outer slab of
+     the starts. So the box grows only as far as the bat is significantly better at its
+     edges, and a sparse edge (fewer than ``min_shell`` discordant pairs) stops it.
+   - "not worse" (tried in session 14; NOT sound, kept for comparison): in the same slabs
+     the chain is not shown better (not: at least ``min_shell`` discordant pairs and the
+     chain's share's lower bound >= 1/2). A face with fewer pairs passes whatever they
+     say, and the search aims for such faces (review14b).
+   - "non-inferior" (session 15): each face's slab is grown inward from the face, in grid
+     steps, until it holds at least max(``edge_share`` x the box's probes, ``edge_min``)
+     probes (``_slabs``; the whole box when it holds fewer), so a face never passes for
+     want of probes: a face at the data's extent of a long-tailed feature, or past it
+     (paths only), takes the outermost starts inside the box. On that slab the paired
+     score test of non-inferiority (Tango 1998, ``noninferiority_z``) must reject
+     "the containing behaviour's success is ``edge_margin`` or more below the chain's" at the
+     fit's one-sided z, and the three face tests are run again on the held-out half at
+     the certification (the slabs grown the same way on the held-out probes, on the
+     search's grids). No shell test: the face slabs are the edge. Its price is the margin:
+     a deficit under ``edge_margin`` on a slab is accepted (the session-13 known answer,
+     the chain 3 points better past phi 0.7 m, is certified to phi's extent), and a slab
+     mixes what lies in it (a sharp tail the chain wins is diluted by the states inward
+     of it, up to about a third of the slab in review14b's case).
 
-(a pair's "containing behaviour won" also needs its path inside). So the box grows as far
-as the bat is significantly better than what would run instead, and no further than the
-data (past the largest value of a feature there is no evidence); the whole box meets the
-target. A containing behaviour the chain does as well as, at every edge, gets no box
-(FitError): it is not needed there.
+So the box grows as far as its edge test allows, and no further than the data (past the
+largest value of a feature there is no evidence); the whole box meets the target, and over
+the whole box the bat beats the chain: a containing behaviour the chain does as well as
+gets no box (FitError): it is not needed there.
 
 Why "not worse" was tried, and why it is not the default (README, "The edge test"). "beats"
 asks for significant superiority in each of four slabs, and a slab at the data's extent of a
 long-tailed feature (kappa; the paths reach past the starts, so the box must hold them)
 holds few probes: on the containing bat's probes (development seed 6608) every box holding
-the paths had 0-1 discordant pairs in a face, under the 10 required, so it refused a bat
-whose whole-box win was 80 to 6. "not worse" passes such a face, and with it any face too
+the paths had 0-1 discordant pairs in a face, under the 10 required, against 80 to 6 over
+the whole box (those 1000 episodes were refused at [target] first, under every rule; the
+count is what refuses at 3000 probes, README). "not worse" passes such a face, and with it any face too
 sparse to show the chain better: review14b gave the chain every probe in the top 5 % of a
 long-tailed kappa (bat 0 %, chain 100 % there), and "not worse" took 96-150 of those 150
 probes into a certified box (its faces holding just under ``min_shell`` pairs, which the
@@ -70,7 +89,8 @@ search then aims for), where "beats" took 0-27. A face without power passes by a
 evidence, so "beats" is the default and "not worse" only a comparison
 (tests/test_containfit.py). A sound edge test for sparse faces (faces by a share of the
 box's probes, a non-inferiority margin fixed in advance, the edges checked on the held-out
-half too) is not built.
+half too) is "non-inferior" (session 15, above; not the default until it is shown on the
+rig, README "The edge test").
 
 **Certified on probes the search never saw.** The bound of 1. holds at its confidence for
 one box fixed in advance, not for the largest of the ~grid^3 boxes that pass it on the same
@@ -106,8 +126,12 @@ from .fitbase import DomainFit, FitConfig, FitError, check_inputs, wilson_lower
 HALF = 0.5  # the containing behaviour's share of the discordant pairs that means "beats the chain"
 #: the paired tests at a box's edges (its shell and each face; the whole box is always
 #: "beats"): "beats", the containing behaviour beats the chain there; "not worse", the
-#: chain does not beat it there
-EDGE_RULES = ("beats", "not worse")
+#: chain does not beat it there (not sound: a sparse face passes); "non-inferior", on a slab
+#: grown inward until it holds a fixed share of the box's probes, the containing
+#: behaviour's success is at most a margin below the chain's (module docstring)
+EDGE_RULES = ("beats", "not worse", "non-inferior")
+#: the edge rule of a fit that names none (fit_contain_box, domainfit.fit_behaviour)
+DEFAULT_EDGE = "beats"
 
 
 #: the share of the paired probes held out for the certification (fit_contain_box)
@@ -120,6 +144,12 @@ CERTIFY_STREAM = 2**32 - 2
 #: the regions of a box where the containing behaviour is paired against the chain, in the
 #: order of ``Candidate.tests``: the whole box, its outer shell, each face of the shell
 REGIONS = ("box", "shell") + tuple(f"face {k}" for k in FEATURES)
+
+
+def rule_regions(edge: str) -> tuple[int, ...]:
+    """The indices into REGIONS that rule ``edge`` tests: every region, or for "non-inferior"
+    the whole box and the three faces (its face slabs are the edge; no shell)."""
+    return (0, 2, 3, 4) if edge == "non-inferior" else (0, 1, 2, 3, 4)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -138,14 +168,25 @@ class PairedTest:
     lcb: float
     passed: bool
     why: str = ""
+    #: the figure the rule decided on when it is not ``lcb`` ("not worse": the chain's share
+    #: lower bound; "non-inferior": the lower bound of the bat's success minus the chain's
+    #: on the slab), ``bound_what`` its words ("" : the rule used ``lcb``)
+    bound: float | None = None
+    bound_what: str = ""
+    #: "non-inferior": where the region's slab starts (e.g. "kappa_mps >= 1.21")
+    slab: str = ""
+    #: the edge rule of the test ("" for the whole box and the held-out target)
+    rule: str = ""
 
     def describe(self) -> str:
         verdict = "passes" if self.passed else f"FAILS ({self.why})"
         if self.region.endswith("target"):  # wins / losses: the successes / failures inside
             return (f"{self.region}: {self.n} probes, successes / failures {self.wins}/{self.losses}, "
                     f"lower bound {self.lcb:.3f}, {verdict}")
-        return (f"{self.region}: {self.n} probes, only the bat / only the chain won {self.wins}/{self.losses}, "
-                f"share lower bound {self.lcb:.3f}, {verdict}")
+        where = f" (slab {self.slab})" if self.slab else ""
+        extra = f", {self.bound_what} {self.bound:+.3f}" if self.bound is not None else ""
+        return (f"{self.region}{where}: {self.n} probes, only the bat / only the chain won {self.wins}/{self.losses}, "
+                f"the bat's share lower bound {self.lcb:.3f}{extra}, {verdict}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -199,10 +240,13 @@ class Refusal:
     search_probes: int
     certify_probes: int
     certification: tuple[PairedTest, ...] = ()
+    #: the edge rule of the fit (EDGE_RULES)
+    edge: str = "beats"
 
     def describe(self) -> str:
         """The figures in words, one clause per candidate and per test."""
-        head = f"[{self.stage}] search part {self.search_probes} probes, {self.certify_probes} held out"
+        head = (f"[{self.stage}] edge rule \"{self.edge}\"; search part {self.search_probes} probes, "
+                f"{self.certify_probes} held out")
         if self.stage != "certification":
             head += (f"; {self.boxes} candidate boxes, {self.reach_target} reach the target, {self.passing} pass "
                      f"every paired test")
@@ -318,31 +362,93 @@ def _regions(si: np.ndarray, pi: np.ndarray, start_w: np.ndarray, path_w: np.nda
     return out
 
 
-def _beats(w: np.ndarray, lo: np.ndarray, cfg: FitConfig, z: float) -> np.ndarray:
+def _beats(w: np.ndarray, lo: np.ndarray, cfg: FitConfig, z: float, n=None) -> np.ndarray:
     """The containing behaviour beats the chain on a region whose pairs it alone won w times
     and lost lo times: at least ``min_shell`` such pairs, its share's lower bound >= 1/2."""
     return (w + lo >= cfg.min_shell) & _passes(w, w + lo, HALF, z)
 
 
-def _not_beaten(w: np.ndarray, lo: np.ndarray, cfg: FitConfig, z: float) -> np.ndarray:
+def _not_beaten(w: np.ndarray, lo: np.ndarray, cfg: FitConfig, z: float, n=None) -> np.ndarray:
     """The chain does not beat the containing behaviour on a region: not (at least
     ``min_shell`` pairs only one arm won and the chain's share's lower bound >= 1/2)."""
     return ~((w + lo >= cfg.min_shell) & _passes(lo, w + lo, HALF, z))
+
+
+def noninferiority_z(n, w, lo, margin: float) -> np.ndarray:
+    """The score statistic of the paired non-inferiority test (Tango 1998) of H0: p_w - p_l
+    <= -margin against p_w - p_l > -margin, from n pairs of which w only the containing
+    behaviour won and lo only the chain (p_w, p_l their probabilities: the bat's success
+    minus the chain's is p_w - p_l): (w - lo + n margin) / sqrt(n (2 q - margin - margin^2)),
+    q the maximum-likelihood p_l under p_w = p_l - margin (the positive root of
+    2n q^2 + (margin (2n - w + lo) - (w + lo)) q - lo margin (1 + margin) = 0 written with
+    the signs of H0's boundary). Reject H0 (non-inferior) when it is >= z. Vectorised."""
+    n = np.asarray(n, dtype=float)
+    w = np.asarray(w, dtype=float)
+    lo = np.asarray(lo, dtype=float)
+    d = float(margin)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        a = 2.0 * n
+        b = -(w + lo) - d * (2.0 * n - w + lo)
+        c = lo * d * (1.0 + d)
+        q = (-b + np.sqrt(np.maximum(b * b - 4.0 * a * c, 0.0))) / (2.0 * a)
+        var = n * (2.0 * q - d - d * d)
+        out = (w - lo + n * d) / np.sqrt(np.maximum(var, 1e-300))
+    return np.where(n > 0, out, -np.inf)
+
+
+def noninferiority_lower(n: int, w: int, lo: int, confidence: float) -> float:
+    """The one-sided lower confidence bound of the bat's success minus the chain's on n pairs
+    (w only the bat won, lo only the chain) by inverting noninferiority_z: the smallest
+    margin the test at ``confidence`` passes, negated (-1 when none in (0, 1) passes, and
+    the bound may be positive: the bat shown better). For the printout; the rule tests its
+    fixed margin directly."""
+    z = NormalDist().inv_cdf(confidence)
+    if n <= 0:
+        return -1.0
+    # the statistic grows with the margin d (the tested difference -d falls): bisect on
+    # d in (-1, 1) for noninferiority_z(d) = z; d < 0 would mean a bound above 0
+    lo_d, hi_d = -0.999999, 0.999999
+    if float(noninferiority_z(n, w, lo, hi_d)) < z:
+        return -1.0
+    if float(noninferiority_z(n, w, lo, lo_d)) >= z:
+        return 1.0
+    for _ in range(60):
+        mid = 0.5 * (lo_d + hi_d)
+        if float(noninferiority_z(n, w, lo, mid)) >= z:
+            hi_d = mid
+        else:
+            lo_d = mid
+    return -hi_d
+
+
+def _noninferior(w: np.ndarray, lo: np.ndarray, cfg: FitConfig, z: float, n=None) -> np.ndarray:
+    """The containing behaviour is non-inferior to the chain on a slab of n probes whose
+    pairs it alone won w times and lost lo times: at least ``edge_min`` probes and the paired
+    score test (noninferiority_z) of its success minus the chain's > -``edge_margin``
+    rejects at the fit's z."""
+    return (np.asarray(n) >= cfg.edge_min) & (noninferiority_z(n, w, lo, cfg.edge_margin) >= z)
 
 
 def _edge_test(edge: str):
     """The paired test at the edges (shell and faces) of rule ``edge`` (EDGE_RULES)."""
     if edge not in EDGE_RULES:
         raise FitError(f"containfit: no edge rule {edge!r}; expected one of {EDGE_RULES}")
-    return _beats if edge == "beats" else _not_beaten
+    return {"beats": _beats, "not worse": _not_beaten, "non-inferior": _noninferior}[edge]
 
 
-def _beats_why(w: int, lo: int, cfg: FitConfig, z: float, test=None) -> str:
-    """Why the region's test (``_beats``, or ``_not_beaten``) fails ("" when it passes)."""
+def _beats_why(w: int, lo: int, cfg: FitConfig, z: float, test=None, n: int = 0) -> str:
+    """Why the region's test (``_beats``, ``_not_beaten`` or ``_noninferior``) fails (""
+    when it passes)."""
     if test is _not_beaten:
         if bool(_not_beaten(np.array(w), np.array(lo), cfg, z)):
             return ""
         return f"the chain's share lower bound >= {HALF}"
+    if test is _noninferior:
+        if n < cfg.edge_min:
+            return f"{n} probes in the slab, {cfg.edge_min} needed"
+        if not bool(_noninferior(np.array(w), np.array(lo), cfg, z, n)):
+            return f"not shown within {cfg.edge_margin} of the chain (score {float(noninferiority_z(n, w, lo, cfg.edge_margin)):.2f} < {z:.3f})"
+        return ""
     if w + lo < cfg.min_shell:
         return f"{w + lo} pairs only one arm won, {cfg.min_shell} needed"
     if not bool(_passes(np.array(w), np.array(w + lo), HALF, z)):
@@ -350,10 +456,104 @@ def _beats_why(w: int, lo: int, cfg: FitConfig, z: float, test=None) -> str:
     return ""
 
 
-def _paired(region: str, n: int, w: int, lo: int, cfg: FitConfig, z: float, test=None) -> PairedTest:
-    w, lo = int(round(float(w))), int(round(float(lo)))
-    why = _beats_why(w, lo, cfg, z, test)
-    return PairedTest(region, int(n), int(w), int(lo), float(wilson_lower(w, w + lo, cfg.confidence)), not why, why)
+def _paired(region: str, n: int, w: int, lo: int, cfg: FitConfig, z: float, test=None, slab: str = "",
+            rule: str = "") -> PairedTest:
+    w, lo, n = int(round(float(w))), int(round(float(lo))), int(round(float(n)))
+    why = _beats_why(w, lo, cfg, z, test, n)
+    bound, what = None, ""
+    if test is _not_beaten:
+        bound = float(wilson_lower(lo, w + lo, cfg.confidence))
+        what = (f"the chain's share lower bound (it beats the bat with >= {HALF} and >= {cfg.min_shell} pairs; "
+                f"{w + lo} pairs{'' if w + lo >= cfg.min_shell else ': passes by the count'})")
+    elif test is _noninferior:
+        bound = noninferiority_lower(n, w, lo, cfg.confidence)
+        what = f"the bat's success minus the chain's, lower bound (>= -{cfg.edge_margin} needed)"
+    return PairedTest(region, n, w, lo, float(wilson_lower(w, w + lo, cfg.confidence)), not why, why, bound, what,
+                      slab, rule)
+
+
+def _slabs(si: np.ndarray, pi: np.ndarray, s: np.ndarray, c: np.ndarray, shape: tuple[int, ...],
+           cfg: FitConfig, where: np.ndarray | None = None) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
+    """The face slabs of rule "non-inferior" for every box: for face j, the smallest number t
+    of grid steps such that the probes started inside the box and not inside it shrunk by t
+    steps on axis j number at least max(edge_share x the box's probes, edge_min) (the whole
+    box when it holds fewer; t 0). Returns per face (n, w, lo, t): the probes started in the
+    slab, the pairs only the containing behaviour won (its path inside the box), only the
+    chain won, and t. A probe is in the slab when its start index on axis j plus t is not <=
+    the box's (pipeline.containfit._regions' convention), so a box past the starts' extent
+    grows its slab through the empty cells down to the starts: a slab always holds probes,
+    never the absence of them. ``where``: the boxes to compute (the others' figures are
+    meaningless); None every box."""
+    if len(s) >= 2**15:
+        raise FitError(f"containfit: {len(s)} paired probes, the non-inferior edge rule counts at most {2**15 - 1}")
+    one = np.ones(len(s), dtype=bool)
+    n_box = _counts(si, one, shape)
+    c_box = _counts(si, c, shape)
+    w_box = _counts(pi, s & ~c, shape)
+    b_box = _counts(pi, s & c, shape)
+    need = np.maximum(np.ceil(cfg.edge_share * n_box - 1e-9), cfg.edge_min)
+    if where is None:
+        where = np.ones(n_box.shape, dtype=bool)
+    out = []
+    for j in range(3):
+        nb = n_box.shape[j]
+
+        def shifted(h: np.ndarray, t: int) -> np.ndarray:
+            """h at the box shrunk by t steps on axis j (0 below the grid)."""
+            res = np.zeros_like(h)
+            if t < nb:
+                src = [slice(None)] * 3
+                dst = [slice(None)] * 3
+                src[j], dst[j] = slice(0, nb - t), slice(t, nb)
+                res[tuple(dst)] = h[tuple(src)]
+            return res
+
+        T = np.zeros(n_box.shape, dtype=int)
+        found = (n_box < need) | ~where  # too few probes for any slab: the whole box (t 0)
+        for t in range(1, nb + 1):
+            hit = ~found & (n_box - shifted(n_box, t) >= need)
+            T[hit] = t
+            found |= hit
+            if found.all():
+                break
+        # the pairs whose path lies inside the box and whose start lies inside it shrunk by T
+        # steps on axis j: for each slab depth t in use, the points max(path, start + t e_j)
+        # (both weights, bat only and both won, in one int32 count: both x 2^16 + bat only)
+        T = np.where(where, T, 0)
+        packed = (s & ~c).astype(np.int64) + (s & c).astype(np.int64) * 65536
+        got = np.zeros(n_box.shape, dtype=np.int64)
+        for t in np.unique(T[T > 0]):
+            deep = np.maximum(pi, si + np.eye(3, dtype=int)[j] * int(t))
+            h = _counts(deep, packed, shape).astype(np.int64)
+            sel = T == t
+            got[sel] = h[sel]
+        w_in, b_in = got % 65536, got // 65536
+        idx = np.indices(n_box.shape)
+        u = idx[j] - T
+        valid = (T > 0) & (u >= 0)
+        uu = np.clip(u, 0, None)
+        n_in = np.where(valid, _take(n_box, j, uu), 0.0)
+        c_in = np.where(valid, _take(c_box, j, uu), 0.0)
+        w_in, b_in = np.where(valid, w_in, 0), np.where(valid, b_in, 0)
+        out.append((n_box - n_in, w_box - w_in, (c_box - c_in) - (b_box - b_in), T))
+    return out
+
+
+def _take(h: np.ndarray, j: int, u: np.ndarray) -> np.ndarray:
+    """h with index j of every box replaced by u (same shape as h)."""
+    return np.take_along_axis(h, u, axis=j)
+
+
+def _slab_words(grids: list[np.ndarray], i: tuple[int, ...], region: int, t: int) -> str:
+    """Where region ``region`` (1 the shell, 2 + j face j) of box index i starts, t steps in."""
+    if t <= 0:
+        return "the whole box"
+    axes = range(3) if region == 1 else (region - 2,)
+    parts = []
+    for j in axes:
+        k = i[j] - t
+        parts.append(f"{FEATURES[j]} >= {float(grids[j][k]):.4g}" if k >= 0 else f"{FEATURES[j]} >= 0")
+    return " or ".join(parts)
 
 
 def _search(f: np.ndarray, s: np.ndarray, c: np.ndarray, up: np.ndarray, cfg: FitConfig,
@@ -388,12 +588,18 @@ def _search(f: np.ndarray, s: np.ndarray, c: np.ndarray, up: np.ndarray, cfg: Fi
     z = NormalDist().inv_cdf(cfg.confidence)
     inside_ok = (C >= cfg.min_evidence) & _passes(K, C, cfg.target, z)
     # over the box the containing behaviour beats the chain; at its shell and each face the
-    # rule's edge test (EDGE_RULES)
+    # rule's edge test (EDGE_RULES); "non-inferior" on slabs of a share of the box's probes
+    # (and no shell: its faces' slabs are the edge, ``use`` the regions of the rule)
     tests = [_beats] + [_edge_test(edge)] * 4
-    tests_ok = [t(w, lo, cfg, z) for t, w, lo in zip(tests, W, L)]
-    ok = inside_ok & np.logical_and.reduce(tests_ok)
+    T = [np.zeros(C.shape, dtype=int)] * 5
+    use = rule_regions(edge)
     above = ((grids[0] > min_bounds[0])[:, None, None] & (grids[1] > min_bounds[1])[None, :, None]
              & (grids[2] > min_bounds[2])[None, None, :])
+    if edge == "non-inferior":  # the slabs of the boxes that can pass (the others fail inside)
+        for r, (n_s, w_s, l_s, t_s) in enumerate(_slabs(si, pi, s, c, shape, cfg, inside_ok & above), start=2):
+            N[r], W[r], L[r], T[r] = n_s, w_s, l_s, t_s
+    tests_ok = [tests[r](W[r], L[r], cfg, z, N[r]) for r in use]
+    ok = inside_ok & np.logical_and.reduce(tests_ok)
     vol = grids[0][:, None, None] * grids[1][None, :, None] * grids[2][None, None, :]
 
     def candidate(i, why: str) -> Candidate:
@@ -401,8 +607,10 @@ def _search(f: np.ndarray, s: np.ndarray, c: np.ndarray, up: np.ndarray, cfg: Fi
         inside = np.all(f < np.array(box)[None, :], axis=1)
         return Candidate(why, dict(zip(FEATURES, box)), int(C[i]), int(K[i]),
                          float(wilson_lower(K[i], C[i], cfg.confidence)), bool(inside_ok[i]), int(c[inside].sum()),
-                         tuple(_paired(r, N[j][i], W[j][i], L[j][i], cfg, z, tests[j])
-                               for j, r in enumerate(REGIONS)))
+                         tuple(_paired(REGIONS[j], N[j][i], W[j][i], L[j][i], cfg, z, tests[j],
+                                       _slab_words(grids, i, j, int(T[j][i])) if edge == "non-inferior" and j
+                                       else "", edge if j else "")
+                               for j in use))
 
     if not (ok & above).any():
         reach = inside_ok & above
@@ -423,13 +631,16 @@ def _search(f: np.ndarray, s: np.ndarray, c: np.ndarray, up: np.ndarray, cfg: Fi
             whys = ["the box with the best lower bound"]
         else:
             whys = []
-        stage = ("evidence" if int(C.max() if C.size else 0) < cfg.min_evidence else "target" if not inside_ok.any()
-                 else "chain" if not ok.any() else "bounds")
+        # the stage among the boxes above min_bounds (review14b 8): "bounds" when boxes pass, or
+        # reach the target, only below it
+        stage = ("evidence" if int(C.max() if C.size else 0) < cfg.min_evidence else
+                 "bounds" if ok.any() or (inside_ok.any() and not reach.any()) else
+                 "target" if not reach.any() else "chain")
         refusal = Refusal(stage, int(above.sum()), int(reach.sum()),
-                          tuple((r, int((reach & ~t).sum())) for r, t in zip(REGIONS, tests_ok)),
+                          tuple((REGIONS[r], int((reach & ~t).sum())) for r, t in zip(use, tests_ok)),
                           int((ok & above).sum()), tuple(candidate(i, w) for i, w in zip(shown, whys)),
-                          len(s), n_certify)
-        raise NoContainBox(_why_not(name, inside_ok, ok, above, C, K, cfg, of), refusal)
+                          len(s), n_certify, edge=edge)
+        raise NoContainBox(_why_not(name, stage, C, K, cfg, of), refusal)
     i = np.unravel_index(int(np.argmax(np.where(ok & above, vol, -1.0))), vol.shape)
     shares = [(W[2 + ax][i] / max(W[2 + ax][i] + L[2 + ax][i], 1), ax) for ax in range(3)]
     worst = min(shares)[1]
@@ -437,7 +648,8 @@ def _search(f: np.ndarray, s: np.ndarray, c: np.ndarray, up: np.ndarray, cfg: Fi
     inside = np.all(f < np.array(box)[None, :], axis=1)
     return dict(box=box, n=int(C[i]), k=int(K[i]), n_sh=int(n_r[2][i]), k_sh=int(n_r[3][i]),
                 chain=int(c[inside].sum()), w_sh=int(W[1][i]), l_sh=int(L[1][i]), worst=FEATURES[worst],
-                w_face=int(W[2 + worst][i]), l_face=int(L[2 + worst][i]), tests=candidate(i, "the chosen box").tests)
+                w_face=int(W[2 + worst][i]), l_face=int(L[2 + worst][i]), tests=candidate(i, "the chosen box").tests,
+                grids=grids, index=i)
 
 
 def certify_split(n: int, certify: float, rng: np.random.Generator | None) -> tuple[np.ndarray, np.ndarray]:
@@ -456,7 +668,7 @@ def fit_contain_box(features: np.ndarray, success: np.ndarray, chain_success: np
                     max_bounds: tuple[float, float, float] = (math.inf, math.inf, math.inf),
                     name: str = "contain", path_upper: np.ndarray | None = None,
                     certify: float = CERTIFY_SHARE, rng: np.random.Generator | None = None,
-                    edge: str = "beats") -> ContainFit:
+                    edge: str = DEFAULT_EDGE) -> ContainFit:
     """The fitted and certified box of a containing behaviour (module docstring) from
     ``features`` (n, 3) eta [J/kg], phi [m], kappa [m/s] of the true states it was handed, its
     ``success`` (n,), the chain's ``chain_success`` (n,) from the same states and
@@ -497,11 +709,25 @@ def fit_contain_box(features: np.ndarray, success: np.ndarray, chain_success: np
                        "" if target_ok else (f"lower bound < target {cfg.target}" if n >= cfg.min_evidence else
                                              f"{n} probes inside, {cfg.min_evidence} needed")),
             _paired("held-out box", n, wins, losses, cfg, z))
+    edges_ok = True
+    if edge == "non-inferior":  # the edge tests again, on the held-out probes (the search's grids)
+        grids, i = got["grids"], got["index"]
+        shape = tuple(len(g) + 1 for g in grids)
+        hs = np.column_stack([np.searchsorted(g, f[b][:, j], side="right") for j, g in enumerate(grids)])
+        hp = np.column_stack([np.searchsorted(g, up[b][:, j], side="right") for j, g in enumerate(grids)])
+        only = np.zeros(tuple(len(g) for g in grids), dtype=bool)
+        only[i] = True
+        edge_tests = tuple(
+            _paired(f"held-out {REGIONS[r]}", n_s[i], w_s[i], l_s[i], cfg, z, _noninferior,
+                    _slab_words(grids, i, r, int(t_s[i])), edge)
+            for r, (n_s, w_s, l_s, t_s) in enumerate(_slabs(hs, hp, s[b], c[b], shape, cfg, only), start=2))
+        held = held + edge_tests
+        edges_ok = all(t.passed for t in edge_tests)
     fit = ContainFit(dict(zip(FEATURES, got["box"])), n, k, lcb, got["n_sh"], got["k_sh"],
                      float(wilson_lower(got["k_sh"], got["n_sh"], cfg.confidence)), int((c[b] & inside).sum()),
                      got["w_sh"], got["l_sh"], got["worst"], got["w_face"], got["l_face"],
                      got["n"], got["k"], float(wilson_lower(got["k"], got["n"], cfg.confidence)), got["chain"],
-                     wins, losses, len(a), len(b), target_ok and chain_ok, edge, got["tests"], held)
+                     wins, losses, len(a), len(b), target_ok and chain_ok and edges_ok, edge, got["tests"], held)
     if not fit.certified:
         bounds = ", ".join(f"{key} < {v:.4g}" for key, v in fit.bounds.items())
         why = []
@@ -511,9 +737,12 @@ def fit_contain_box(features: np.ndarray, success: np.ndarray, chain_success: np
         if not chain_ok:
             why.append(f"it does not beat the chain there ({wins} pairs only it won, {losses} only the chain; "
                        f"share lower bound < {HALF} or fewer than {cfg.min_shell} such pairs)")
+        if not edges_ok:
+            why.append("it is not shown non-inferior to the chain at an edge (" + "; ".join(
+                f"{t.region}: {t.why}" for t in held[2:] if not t.passed) + ")")
         chosen = Candidate("the box the search chose", dict(fit.bounds), fit.search_n, fit.search_successes,
                            fit.search_lcb, True, fit.search_chain_successes, fit.search_tests)
-        refusal = Refusal("certification", 0, 0, (), 0, (chosen,), len(a), len(b), held)
+        refusal = Refusal("certification", 0, 0, (), 0, (chosen,), len(a), len(b), held, edge=edge)
         raise UncertifiedFit(
             f"the {name} box the search chose ({bounds}; its own lower bound {fit.search_lcb:.3f} on "
             f"{fit.search_successes}/{fit.search_n} of the {len(a)} search probes) fails its certification on the "
@@ -521,20 +750,20 @@ def fit_contain_box(features: np.ndarray, success: np.ndarray, chain_success: np
     return fit
 
 
-def _why_not(name: str, inside_ok, ok, above, C, K, cfg: FitConfig, of: str = "") -> str:
-    """The FitError's words: too little evidence, the target missed inside every box, the
-    chain not beaten at the edges, or no valid box above the required bounds (``of``: which
-    probes were searched, in brackets)."""
+def _why_not(name: str, stage: str, C, K, cfg: FitConfig, of: str = "") -> str:
+    """The FitError's words for the refusal's ``stage``: too little evidence, the target missed
+    inside every box, the chain not beaten at the edges, or no valid box above the required
+    bounds (``of``: which probes were searched, in brackets)."""
     of = f" ({of})" if of else ""
     n_max = int(C.max()) if C.size else 0
-    if n_max < cfg.min_evidence:
+    if stage == "evidence":
         return (f"too little evidence for the {name} domain: {n_max} paired probes, at least {cfg.min_evidence} "
                 f"needed{of}")
-    if not inside_ok.any():
+    if stage == "target":
         best = float(np.max(np.where(C >= cfg.min_evidence, wilson_lower(K, C, cfg.confidence), 0.0)))
         return (f"no {name} box reaches the target: best lower bound {best:.3f} < target {cfg.target} "
                 f"(confidence {cfg.confidence}, >= {cfg.min_evidence} probes{'; ' + of[2:-1] if of else ''})")
-    if not ok.any():
+    if stage == "chain":
         return (f"the {name} boxes that reach the target do not beat the chain over the box, or fail the edge test "
                 f"in their outer shell or in one face of it (the paired tests named below){of}")
     return f"no valid {name} box lies above the bounds the chain requires{of}"

@@ -33,12 +33,21 @@ class FitConfig:
     refine_rounds: int = 3        # fine search: at most this many re-centred rounds (0: none)
     refine_starts: int = 8        # fine search: from this many distinct large coarse boxes
     bootstrap: int = 100          # resamples for the K intervals (0: none)
+    # the containing behaviour's edge rule "non-inferior" (pipeline.containfit): each edge
+    # slab is grown inward until it holds at least max(edge_share x the box's probes,
+    # edge_min) probes, and there the bat's success may be at most edge_margin below the
+    # chain's (a one-sided paired non-inferiority test at ``confidence``)
+    edge_share: float = 0.02      # a slab's share of the box's probes
+    edge_min: int = 40            # ... and at least this many probes
+    edge_margin: float = 0.1      # the non-inferiority margin delta (success, bat minus chain)
 
     RANGES: ClassVar[dict[str, Range]] = {
         "target": Range(0.0, 1.0, open_lo=True, open_hi=True), "confidence": Range(0.5, 1.0, True, True),
         "shell": Range(0.0, 1.0, True, True), "min_evidence": at_least(1), "min_shell": at_least(1),
         "grid": at_least(4), "refine_steps": at_least(1), "refine_rounds": at_least(0), "refine_starts": at_least(1),
-        "bootstrap": at_least(0)}
+        "bootstrap": at_least(0),
+        "edge_share": Range(0.0, 1.0, open_lo=True, open_hi=True), "edge_min": at_least(1),
+        "edge_margin": Range(0.0, 1.0, open_lo=True, open_hi=True)}
 
     def __post_init__(self) -> None:
         check(self, "fit", FitError)

@@ -114,3 +114,45 @@ def test_json_holds_a_certified_fit_s_tests(monkeypatch, tmp_path, capsys):
     assert [t["region"] for t in res["fit"]["certify_tests"]] == ["held-out target", "held-out box"]
     assert all(t["passed"] for t in res["fit"]["search_tests"])
     assert "held out:" in capsys.readouterr().out
+
+
+def _strict(text: str):
+    """json.loads that refuses NaN and infinities (RFC 8259)."""
+    def bad(c):
+        raise ValueError(f"not strict JSON: {c}")
+    return json.loads(text, parse_constant=bad)
+
+
+def test_probes_saved_then_loaded_give_the_same_fit_and_probes_only_shows_no_outcome(monkeypatch, tmp_path, capsys):
+    """--probes-only --save-probes simulates and saves and prints nothing of the outcomes (no
+    fit, no count); --load-probes then fits exactly as a run that simulates (same printout
+    after the loaded line, same --json but for the file's name); a file drawn with other
+    arguments is refused. --json is strict and records the edge rule."""
+    monkeypatch.setattr(bench_domainfit, "probe_behaviour", _fake(False))
+    saved, js1, js2 = tmp_path / "p.npz", tmp_path / "a.json", tmp_path / "b.json"
+    assert bench_domainfit.main(ARGS + ["--save-probes", str(saved), "--probes-only"]) == 0
+    out = capsys.readouterr().out
+    assert saved.exists() and out.strip() == f"probes and fresh probes of contain saved to {saved}"
+    assert bench_domainfit.main(ARGS + ["--json", str(js1), "--edge", "non-inferior"]) == 0
+    direct = capsys.readouterr().out
+    monkeypatch.setattr(bench_domainfit, "probe_behaviour", None)  # never called when loading
+    assert bench_domainfit.main(ARGS + ["--json", str(js2), "--edge", "non-inferior", "--load-probes",
+                                        str(saved)]) == 0
+    loaded = capsys.readouterr().out
+    assert loaded.splitlines()[0].startswith("probes loaded from") and loaded.splitlines()[1:] == direct.splitlines()
+    a, b = _strict(js1.read_text()), _strict(js2.read_text())
+    assert a["edge"] == b["edge"] == "non-inferior" and b["loaded_from"] == str(saved) and a["loaded_from"] is None
+    a.pop("loaded_from"), b.pop("loaded_from")
+    assert a == b
+    other = [x if x != "3" else "4" for x in ARGS]  # another seed
+    assert bench_domainfit.main(other + ["--load-probes", str(saved)]) == 2
+    assert "not of these arguments" in capsys.readouterr().err
+
+
+def test_json_is_strict_and_a_refusal_records_its_edge_rule(monkeypatch, tmp_path):
+    """review14b 7, 10: an infinite bound or a NaN becomes null, and the refusal names its rule."""
+    monkeypatch.setattr(bench_domainfit, "probe_behaviour", _chain_as_good)
+    js = tmp_path / "result.json"
+    bench_domainfit.main(ARGS + ["--json", str(js)])
+    res = _strict(js.read_text())
+    assert res["edge"] == "beats" and res["behaviours"]["contain"]["refusal"]["edge"] == "beats"

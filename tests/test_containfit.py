@@ -374,3 +374,202 @@ def test_the_default_edge_rule_keeps_a_sparse_tail_the_chain_wins_out_of_the_box
     assert fit.edge == "beats" and fit.certified
     inside = np.all(f < np.array([fit.bounds[k] for k in ("eta_jpkg", "phi_m", "kappa_mps")]), axis=1)
     assert (inside & tail).sum() <= 0.2 * tail.sum(), ((inside & tail).sum(), fit.bounds)
+
+
+# --- the edge rule "non-inferior" (session 15): face slabs of a share of the box's probes,
+# a paired non-inferiority test with a margin fixed in FitConfig, re-run on the held-out half
+
+NI = "non-inferior"
+
+
+def test_the_non_inferiority_score_test_holds_its_level_at_the_margin():
+    """noninferiority_z (Tango's paired score test): pairs drawn at the margin's boundary (the
+    bat's success exactly edge_margin below the chain's) are declared non-inferior at most
+    about 5 % of the time, whatever the discordance; with no discordant pair edge_min probes
+    suffice at the default margin, and a chain ahead by twice the margin is refused."""
+    from statistics import NormalDist
+
+    from pipeline.containfit import noninferiority_lower, noninferiority_z
+
+    z = NormalDist().inv_cdf(CFG.confidence)
+    d = CFG.edge_margin
+    rng = np.random.default_rng(151)
+    for n in (40, 100):
+        for p_l in (d, d + 0.05, d + 0.3):
+            m = rng.multinomial(n, [p_l - d, p_l, 1 - 2 * p_l + d], size=40000)
+            rate = float(np.mean(noninferiority_z(n, m[:, 0], m[:, 1], d) >= z))
+            assert rate <= 0.065, (n, p_l, rate)
+    assert float(noninferiority_z(CFG.edge_min, 0, 0, d)) >= z
+    assert float(noninferiority_z(200, 10, 50, d)) < z  # the chain 20 points ahead
+    # the printed bound inverts the test: a margin just above it passes, just below it fails
+    lb = noninferiority_lower(80, 6, 2, CFG.confidence)
+    assert float(noninferiority_z(80, 6, 2, -lb + 1e-6)) >= z > float(noninferiority_z(80, 6, 2, -lb - 1e-3))
+
+
+def _long_tail_chain_wins(seed: int):
+    """review14b's case2 (the test above): kappa exponential, its top 5 % won by the chain
+    every time (the bat 0 %, the chain 100 %), below it the bat 99 %, the chain 30 %."""
+    n = 3000
+    rng = np.random.default_rng([4242, seed])
+    f = np.column_stack((rng.uniform(0, 20, n), rng.uniform(0, 1.0, n), rng.exponential(0.2, n)))
+    tail = f[:, 2] >= np.quantile(f[:, 2], 0.95)
+    bat = np.where(tail, False, rng.random(n) < 0.99)
+    chain = np.where(tail, True, rng.random(n) < 0.30)
+    return f, bat, chain, tail
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_the_non_inferior_rule_keeps_a_sparse_tail_the_chain_wins_out_of_the_box(seed):
+    """review14b's long tail under "non-inferior": the kappa face's slab holds at least
+    edge_min probes whatever the box, so a box reaching into the tail has the tail's probes
+    in its slab, where the chain is 100 points ahead, and fails. The certified box ends where
+    "beats" ends it (measured on seeds 0-5: the same kappa bound, 0-32 of the 150 tail
+    probes inside); "not worse" took 96-150."""
+    f, bat, chain, tail = _long_tail_chain_wins(seed)
+    fit = fit_contain_box(f, bat, chain, CFG, rng=np.random.default_rng([seed, 9]), edge=NI)
+    beats = fit_contain_box(f, bat, chain, CFG, rng=np.random.default_rng([seed, 9]), edge="beats")
+    assert fit.edge == NI and fit.certified
+    inside = np.all(f < np.array([fit.bounds[k] for k in SHAPE]), axis=1)
+    assert (inside & tail).sum() <= 0.25 * tail.sum(), ((inside & tail).sum(), fit.bounds)
+    assert fit.bounds["kappa_mps"] <= beats.bounds["kappa_mps"] * 1.1
+    assert [t.region for t in fit.certify_tests] == ["held-out target", "held-out box", "held-out face eta_jpkg",
+                                                     "held-out face phi_m", "held-out face kappa_mps"]
+    kappa = fit.search_tests[-1]
+    assert kappa.region == "face kappa_mps" and kappa.n >= CFG.edge_min and kappa.slab.startswith("kappa_mps >= ")
+    assert kappa.bound is not None and kappa.bound >= -CFG.edge_margin and kappa.rule == NI
+
+
+def _as_good_to_the_extent(seed: int):
+    """Rig-like starts (_rig_like) with paths past them (path kappa = start + 0.3 m/s); above
+    kappa's 80 % quantile the bat and the chain are equally good (99 % each: few discordant
+    pairs), below it the bat 97 %, the chain 40 %: the bat is needed below and as good as
+    the chain up to the data's extent."""
+    rng = np.random.default_rng([16, seed])
+    f = _rig_like(rng, 3000)
+    hi = f[:, 2] >= np.quantile(f[:, 2], 0.8)
+    bat = rng.random(3000) < np.where(hi, 0.99, 0.97)
+    chain = rng.random(3000) < np.where(hi, 0.99, 0.40)
+    return f, bat, chain, f + np.array([0.0, 0.0, 0.3])
+
+
+def test_the_non_inferior_rule_certifies_a_bat_as_good_as_the_chain_to_the_data_s_extent():
+    """Where the bat is as good as the chain at the data's extent, "beats" refuses by the face
+    count (fewer than 10 discordant pairs: it cannot show superiority where both succeed),
+    and "non-inferior" certifies a box holding the paths, on most evidence sets (measured:
+    seeds 1-5 certified, seed 0 refused by its held-out kappa face, 0 of 1 pairs with 41
+    probes: the price of the margin test's power)."""
+    from pipeline.containfit import NoContainBox
+
+    certified = 0
+    for seed in (1, 2, 3):
+        f, bat, chain, path = _as_good_to_the_extent(seed)
+        with pytest.raises(NoContainBox) as err:
+            fit_contain_box(f, bat, chain, CFG, path_upper=path, edge="beats")
+        assert err.value.refusal.stage == "chain" and err.value.refusal.edge == "beats"
+        try:
+            fit = fit_contain_box(f, bat, chain, CFG, path_upper=path, edge=NI)
+        except UncertifiedFit:
+            continue
+        assert fit.lcb >= 0.9 and fit.n >= 0.99 * fit.n_certify_probes  # nearly every held-out start
+        assert fit.bounds["kappa_mps"] > f[:, 2].max()  # the paths past the starts are held
+        certified += 1
+    assert certified >= 2
+
+
+def test_the_non_inferior_rule_re_runs_the_edge_tests_on_the_held_out_half():
+    """The held-out half is tested at the edges too: the chain made to win every held-out
+    probe in the top of kappa refuses the search's box at [certification], naming the
+    held-out kappa face; the search's figures are unchanged."""
+    f, bat, chain, path = _as_good_to_the_extent(1)
+    fit = fit_contain_box(f, bat, chain, CFG, path_upper=path, edge=NI, rng=np.random.default_rng(5))
+    assert fit.certified
+    _s, held = certify_split(len(f), 0.5, np.random.default_rng(5))
+    top = np.zeros(len(f), dtype=bool)
+    top[held[f[held, 2] >= np.quantile(f[held, 2], 0.9)]] = True
+    worse_bat, better_chain = np.where(top, False, bat), np.where(top, True, chain)
+    with pytest.raises(UncertifiedFit) as err:
+        fit_contain_box(f, worse_bat, better_chain, CFG, path_upper=path, edge=NI, rng=np.random.default_rng(5))
+    r = err.value.refusal
+    assert r.stage == "certification" and r.edge == NI and err.value.fit.bounds == fit.bounds
+    bad = [t.region for t in r.certification if not t.passed]
+    assert "held-out face kappa_mps" in bad and "non-inferior" in str(err.value)
+
+
+def test_the_non_inferior_rule_accepts_a_deficit_under_its_margin_and_refuses_one_over_it():
+    """Session 13's known answer (the refusal test above: past phi 0.7 m the chain 99 %, the bat
+    96 %): a deficit of 3 points is under the margin (edge_margin 0.1), so "non-inferior"
+    certifies the box to phi's extent, which "beats" refuses (review14b case3b; the price
+    of a margin, README). A deficit of 12 points past phi 0.7 m (the bat 87 %) ends the box
+    near 0.7 m, and with the chain requiring phi > 0.9 m no box is certified. With the arms
+    equal (97 % each) a certified box on at most 2 of 20 evidence sets."""
+    def case(p_far):
+        rng = np.random.default_rng(12)
+        n = 6000
+        f = np.column_stack((rng.uniform(0, 20, n), rng.uniform(0, 1.0, n), rng.uniform(0, 2.0, n)))
+        bat = rng.random(n) < np.where(f[:, 1] >= 0.7, p_far, 0.96)
+        chain = rng.random(n) < np.where(f[:, 1] >= 0.7, 0.99, 0.10)
+        return f, bat, chain
+
+    f, bat, chain = case(0.96)
+    assert fit_contain_box(f, bat, chain, CFG, min_bounds=(0.0, 0.9, 0.0), edge=NI).bounds["phi_m"] > 0.99
+    f, bat, chain = case(0.87)
+    assert 0.7 < fit_contain_box(f, bat, chain, CFG, edge=NI).bounds["phi_m"] < 0.8
+    with pytest.raises(FitError) as err:
+        fit_contain_box(f, bat, chain, CFG, min_bounds=(0.0, 0.9, 0.0), edge=NI)
+    assert err.value.refusal.edge == NI
+    boxes = 0
+    for seed in range(4, 24):
+        f, bat, chain = _evidence(4000, seed, lambda f: np.full(len(f), 0.97), lambda f: np.full(len(f), 0.97))
+        try:
+            fit_contain_box(f, bat, chain, CFG, edge=NI)
+            boxes += 1
+        except FitError:
+            pass
+    assert boxes <= 2
+
+
+def test_a_not_worse_face_shows_the_chain_s_share_and_a_pass_by_count():
+    """review14b 6: a "not worse" face's printout carries the chain's share lower bound (the
+    figure the rule decides on) beside the bat's, and says when it passed by the count."""
+    from pipeline.containfit import NoContainBox
+
+    f, bat, chain = _evidence(600, 13, lambda f: np.full(len(f), 0.999), lambda f: np.full(len(f), 0.97))
+    try:
+        fit = fit_contain_box(f, bat, chain, CFG, edge="not worse")
+        tests = fit.search_tests
+    except (NoContainBox, UncertifiedFit) as exc:
+        tests = exc.refusal.candidates[0].tests
+    face = [t for t in tests if t.region.startswith("face")][0]
+    assert face.bound is not None and "the chain's share lower bound" in face.describe()
+    assert face.rule == "not worse"
+    if face.wins + face.losses < CFG.min_shell:
+        assert "passes by the count" in face.describe()
+
+
+def test_the_face_slabs_match_a_direct_count():
+    """containfit._slabs (cumulative histograms over every box) against a direct count on the
+    probes for random boxes: the slab of face j is the fewest grid steps inward from the face
+    holding max(edge_share x the box's probes, edge_min) of the box's starts; in it the pairs
+    only the bat won (its path inside the box) and only the chain won."""
+    from pipeline.containfit import _slabs
+
+    rng = np.random.default_rng(152)
+    n = 900
+    si = np.column_stack([rng.integers(0, 13, n), rng.integers(0, 11, n), (rng.exponential(3, n)).astype(int)])
+    si = np.minimum(si, [12, 10, 14])
+    pi = np.minimum(si + rng.integers(0, 3, (n, 3)) * (rng.random((n, 1)) < 0.3), [12, 10, 14])
+    s, c = rng.random(n) < 0.9, rng.random(n) < 0.6
+    shape = (14, 12, 16)
+    cfg = FitConfig(target=0.9, edge_share=0.05, edge_min=25)
+    got = _slabs(si, pi, s, c, shape, cfg)
+    for _ in range(300):
+        i = tuple(int(rng.integers(0, m - 1)) for m in shape)
+        inside = np.all(si <= np.array(i), axis=1)
+        path_in = np.all(pi <= np.array(i), axis=1)
+        need = max(math.ceil(cfg.edge_share * inside.sum() - 1e-9), cfg.edge_min)
+        for j in range(3):
+            n_s, w_s, l_s, t_s = (x[i] for x in got[j])
+            t = next((t for t in range(1, shape[j] + 1) if (inside & (si[:, j] > i[j] - t)).sum() >= need), 0)
+            slab = inside & (si[:, j] > i[j] - t) if t else inside
+            assert t_s == t and n_s == slab.sum(), (i, j)
+            assert w_s == (slab & s & ~c & path_in).sum() and l_s == (slab & c & ~(s & path_in)).sum(), (i, j)
