@@ -364,12 +364,7 @@ def test_the_default_edge_rule_keeps_a_sparse_tail_the_chain_wins_out_of_the_box
     "not worse" passes that face for want of power and took 96-150 of the 150 tail probes
     into a certified box; the default ("beats" at every edge) keeps the box's kappa bound
     near the tail's start and at most a fifth of the tail inside."""
-    n = 3000
-    rng = np.random.default_rng([4242, seed])
-    f = np.column_stack((rng.uniform(0, 20, n), rng.uniform(0, 1.0, n), rng.exponential(0.2, n)))
-    tail = f[:, 2] >= np.quantile(f[:, 2], 0.95)
-    bat = np.where(tail, False, rng.random(n) < 0.99)
-    chain = np.where(tail, True, rng.random(n) < 0.30)
+    f, bat, chain, tail = _long_tail_chain_wins(seed)
     fit = fit_contain_box(f, bat, chain, CFG, rng=np.random.default_rng([seed, 9]))
     assert fit.edge == "beats" and fit.certified
     inside = np.all(f < np.array([fit.bounds[k] for k in ("eta_jpkg", "phi_m", "kappa_mps")]), axis=1)
@@ -407,7 +402,7 @@ def test_the_non_inferiority_score_test_holds_its_level_at_the_margin():
 
 
 def _long_tail_chain_wins(seed: int):
-    """review14b's case2 (the test above): kappa exponential, its top 5 % won by the chain
+    """review14b's case2: kappa exponential, its top 5 % won by the chain
     every time (the bat 0 %, the chain 100 %), below it the bat 99 %, the chain 30 %."""
     n = 3000
     rng = np.random.default_rng([4242, seed])
