@@ -605,10 +605,16 @@ def _search(f: np.ndarray, s: np.ndarray, c: np.ndarray, up: np.ndarray, cfg: Fi
     def candidate(i, why: str) -> Candidate:
         box = [float(g[j]) for g, j in zip(grids, i)]
         inside = np.all(f < np.array(box)[None, :], axis=1)
+        n_, w_, l_, t_ = ([x[i] for x in N], [x[i] for x in W], [x[i] for x in L], [int(x[i]) for x in T])
+        if edge == "non-inferior":  # this box's own slabs (the search computed those of the boxes that can pass)
+            only = np.zeros(C.shape, dtype=bool)
+            only[i] = True
+            for r, (n_s, w_s, l_s, t_s) in enumerate(_slabs(si, pi, s, c, shape, cfg, only), start=2):
+                n_[r], w_[r], l_[r], t_[r] = n_s[i], w_s[i], l_s[i], int(t_s[i])
         return Candidate(why, dict(zip(FEATURES, box)), int(C[i]), int(K[i]),
                          float(wilson_lower(K[i], C[i], cfg.confidence)), bool(inside_ok[i]), int(c[inside].sum()),
-                         tuple(_paired(REGIONS[j], N[j][i], W[j][i], L[j][i], cfg, z, tests[j],
-                                       _slab_words(grids, i, j, int(T[j][i])) if edge == "non-inferior" and j
+                         tuple(_paired(REGIONS[j], n_[j], w_[j], l_[j], cfg, z, tests[j],
+                                       _slab_words(grids, i, j, t_[j]) if edge == "non-inferior" and j
                                        else "", edge if j else "")
                                for j in use))
 

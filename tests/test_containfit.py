@@ -568,3 +568,20 @@ def test_the_face_slabs_match_a_direct_count():
             slab = inside & (si[:, j] > i[j] - t) if t else inside
             assert t_s == t and n_s == slab.sum(), (i, j)
             assert w_s == (slab & s & ~c & path_in).sum() and l_s == (slab & c & ~(s & path_in)).sum(), (i, j)
+
+
+def test_a_non_inferior_refusal_at_the_target_shows_the_best_box_s_own_slabs():
+    """A bat below the target everywhere (85 %) is refused at [target] under "non-inferior"
+    too; the box of the best lower bound is shown with its own face slabs (edge_min or more
+    probes each, grown from its faces; before, the slabs of a box that could not pass were
+    not computed and it showed the whole box)."""
+    from pipeline.containfit import NoContainBox
+
+    f, bat, chain = _evidence(4000, 3, lambda f: np.full(len(f), 0.85), lambda f: np.full(len(f), 0.1))
+    with pytest.raises(NoContainBox, match=r"\[target\]") as err:
+        fit_contain_box(f, bat, chain, CFG, edge=NI)
+    r = err.value.refusal
+    assert r.edge == NI and r.reach_target == 0
+    faces = [t for t in r.candidates[0].tests if t.region.startswith("face")]
+    assert len(faces) == 3 and all(CFG.edge_min <= t.n <= r.candidates[0].n for t in faces)
+    assert all(t.slab and t.slab != "the whole box" for t in faces), [t.slab for t in faces]
