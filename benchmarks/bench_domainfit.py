@@ -74,6 +74,16 @@ def _bounds(box: Box) -> str:
                      if v != float("inf"))
 
 
+def _digest(path: str | None) -> str | None:
+    """sha256 of a file's bytes (None for no file): a probe file records its deployment's and
+    config's, and --load-probes refuses other contents under the same names."""
+    if path is None:
+        return None
+    import hashlib
+    with open(path, "rb") as fh:
+        return hashlib.sha256(fh.read()).hexdigest()
+
+
 def _code_version() -> str:
     """The repository's commit (and '+changes' when its tracked files differ), for a probe file's meta."""
     import subprocess
@@ -192,13 +202,22 @@ def main(argv=None) -> int:
               f"({', '.join(b.name for b in then)})" if then else "--probes-only: needs --save-probes",
               file=sys.stderr)
         return 2
+    digests = {"deployment_sha256": _digest(args.deployment), "config_sha256": _digest(args.config)}
     if args.load_probes:
         runs, saved = load_probes(args.load_probes)
-        if {k: v for k, v in saved.items() if k != "code"} != json.loads(json.dumps(meta)):
+        if {k: v for k, v in saved.items() if k in meta} != json.loads(json.dumps(meta)) or set(meta) - set(saved):
             print(f"--load-probes: {args.load_probes} holds the probes of {saved}, not of these arguments {meta}",
                   file=sys.stderr)
             return 2
-        print(f"probes loaded from {args.load_probes} (drawn by {saved.get('code', 'an unnamed tree')})")
+        changed = [k.split("_")[0] for k, v in digests.items() if k in saved and saved[k] != v]
+        if changed:
+            print(f"--load-probes: the {' and '.join(changed)} file's content differs from the one the probes of "
+                  f"{args.load_probes} were drawn with", file=sys.stderr)
+            return 2
+        unchecked = [k.split("_")[0] for k in digests if k not in saved]
+        print(f"probes loaded from {args.load_probes} (drawn by {saved.get('code', 'an unnamed tree')})"
+              + (f"; the file records no digest of the {' and '.join(unchecked)}: their content is not checked"
+                 if unchecked else ""))
         for b in first:
             specs[b.name] = spec
         for b in then:
@@ -216,7 +235,7 @@ def main(argv=None) -> int:
         runs = {b.name: _probe_twice(job(b, spec)) for b in first}
         runs.update({b.name: _probe_twice(job(b, handed(b.name, runs))) for b in then})
     if args.save_probes and not args.load_probes:
-        save_probes(args.save_probes, runs, dict(meta, code=_code_version()))
+        save_probes(args.save_probes, runs, dict(meta, code=_code_version(), **digests))
         print(f"probes and fresh probes of {', '.join(runs)} saved to {args.save_probes}")
     if args.probes_only:
         return 0

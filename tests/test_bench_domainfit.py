@@ -147,6 +147,12 @@ def test_probes_saved_then_loaded_give_the_same_fit_and_probes_only_shows_no_out
     other = [x if x != "3" else "4" for x in ARGS]  # another seed
     assert bench_domainfit.main(other + ["--load-probes", str(saved)]) == 2
     assert "not of these arguments" in capsys.readouterr().err
+    # the same name, another content: refused
+    from ingest.probefile import load_probes, save_probes
+    runs, meta = load_probes(saved)
+    save_probes(saved, runs, dict(meta, deployment_sha256="0" * 64))
+    assert bench_domainfit.main(ARGS + ["--load-probes", str(saved)]) == 2
+    assert "deployment file's content differs" in capsys.readouterr().err
 
 
 def test_json_is_strict_and_a_refusal_records_its_edge_rule(monkeypatch, tmp_path):
