@@ -104,28 +104,39 @@ def _rest_episode(palm: BehaviourSpec, seed: int):
     return (law, run.result(), np.concatenate([s.control for s in segs]), np.concatenate([s.joints for s in segs]))
 
 
-def test_the_simulator_runs_the_same_still_blade_as_the_live_controller():
-    for seed in range(3):
-        law, res, ctl, joints = _rest_episode(STILL, seed)
-        assert res.outcome == "success", seed
-        live, pd = Controller.of(law), _controller(PD)
-        at = {int(round(t * 1e9)): i for i, t in enumerate(joints["t_s"])}  # logged at the tick's end
-        matched = latched = unlike_pd = 0
-        for row in ctl:
-            args = (int(row["t_ns"]), int(row["estimate_t_ns"]), row["state"], bool(row["valid"]))
-            out, ref = live.step_ns(*args), pd.step_ns(*args)
-            st = live.state[0]
-            if st["rest"] == 1:  # latched: the law's output is the level, still blade at the yaw it latched with
-                latched += 1
-                assert st["m"][0] == st["rest_yaw"] and np.all(st["m"][1:] == 0.0) and np.all(st["md"] == 0.0)
-            i = at.get(int(row["t_ns"]) + 1_000_000)
-            if i is None:
-                continue
+def _replay(palm: BehaviourSpec, seed: int, check) -> tuple[int, int, int]:
+    """_rest_episode's loop (it must end in success), its control stream replayed through a live
+    Controller of the same law and one of the PD palm. At every step ``check(output, state)``
+    (the live controller's) returns whether that step counts; where the loop logged its joints
+    the loop's commanded reference must equal the live controller's bit for bit.
+    (counted steps, matched joint rows, matched rows whose reference is not the PD palm's)."""
+    law, res, ctl, joints = _rest_episode(palm, seed)
+    assert res.outcome == "success", seed
+    live, pd = Controller.of(law), _controller(PD)
+    at = {int(round(t * 1e9)): i for i, t in enumerate(joints["t_s"])}  # logged at the tick's end
+    counted = matched = unlike_pd = 0
+    for row in ctl:
+        args = (int(row["t_ns"]), int(row["estimate_t_ns"]), row["state"], bool(row["valid"]))
+        out, ref = live.step_ns(*args), pd.step_ns(*args)
+        counted += bool(check(out, live.state[0]))
+        i = at.get(int(row["t_ns"]) + 1_000_000)
+        if i is not None:
             matched += 1
             np.testing.assert_array_equal(joints["q_ref_rad"][i], out.q_ref_rad)  # the loop's reference, bit for bit
             unlike_pd += bool(np.any(joints["q_ref_rad"][i] != ref.q_ref_rad))
+    return counted, matched, unlike_pd
+
+
+def test_the_simulator_runs_the_same_still_blade_as_the_live_controller():
+    def latched(_out, st):
+        if st["rest"] != 1:
+            return False  # latched: the law's output is the level, still blade at the yaw it latched with
+        assert st["m"][0] == st["rest_yaw"] and np.all(st["m"][1:] == 0.0) and np.all(st["md"] == 0.0)
+        return True
+    for seed in range(3):
+        n_latched, matched, unlike_pd = _replay(STILL, seed, latched)
         assert matched > 100, seed
-        assert latched > 100, seed  # the ball came to rest with the still blade latched (0.1 s at least)
+        assert n_latched > 100, seed  # the ball came to rest with the still blade latched (0.1 s at least)
         assert unlike_pd > 50, seed  # and the loop's reference is not the pd law's on the same estimates
 
 
@@ -163,27 +174,14 @@ def test_the_yaw_band_holds_the_goals_azimuth_near_it_and_follows_the_ball_beyon
 
 
 def test_the_simulator_runs_the_same_yaw_band_as_the_live_controller():
-    band = dataclasses.replace(PD, yaw_band_m=0.02)
+    def held(out, st):
+        if out.behaviour != "palm":
+            return False
+        assert st["m"][0] == 0.0 and st["md"][0] == 0.0  # 9 mm off sideways at most: in the band, the goal's yaw
+        return True
     for seed in range(2):
-        law, res, ctl, joints = _rest_episode(band, seed)
-        assert res.outcome == "success", seed
-        live, pd = Controller.of(law), _controller(PD)
-        at = {int(round(t * 1e9)): i for i, t in enumerate(joints["t_s"])}
-        matched = held = unlike_pd = 0
-        for row in ctl:
-            args = (int(row["t_ns"]), int(row["estimate_t_ns"]), row["state"], bool(row["valid"]))
-            out, ref = live.step_ns(*args), pd.step_ns(*args)
-            st = live.state[0]
-            if out.behaviour == "palm":  # 9 mm off sideways at most: inside the band, the law's yaw is the goal's
-                held += 1
-                assert st["m"][0] == 0.0 and st["md"][0] == 0.0
-            i = at.get(int(row["t_ns"]) + 1_000_000)
-            if i is None:
-                continue
-            matched += 1
-            np.testing.assert_array_equal(joints["q_ref_rad"][i], out.q_ref_rad)  # the loop's reference, bit for bit
-            unlike_pd += bool(joints["q_ref_rad"][i][0] != ref.q_ref_rad[0])
-        assert matched > 100 and held > 500 and unlike_pd > 50, seed
+        n_held, matched, unlike_pd = _replay(dataclasses.replace(PD, yaw_band_m=0.02), seed, held)
+        assert matched > 100 and n_held > 500 and unlike_pd > 50, seed
 
 
 DOC = {"format": "dpp.deployment", "version": 1,
