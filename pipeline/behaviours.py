@@ -25,7 +25,7 @@ from numba import njit
 from .features import HOLD, features
 from .bat import bat_reference_into
 from .ferry import ferry_reference_into
-from .mirror import absorb_into, mirror_law_into
+from .mirror import absorb_into, goal_polar, mirror_law_polar_into
 from .palmrest import palm_yaw_band_into
 from .palmshape import palm_shaped_target_into
 from .modes import PALM, PLACE, TOSS
@@ -34,6 +34,8 @@ from .toss import toss_reference_into
 BEHAVIOUR_DTYPE = np.dtype([
     ("law", "i8"),             # JUGGLE, CATCH or PALM (pipeline.modes): the mirror law and the recorded mode
     ("goal_m", "f8", (3,)),    # goal point x, y, z [m]: the law's target and the features' origin
+    ("goal_rho_m", "f8"),      # its radius |(x, y)| [m] and ...
+    ("goal_phi_rad", "f8"),    # ... its angle atan2(y, x) [rad] (pipeline.mirror.goal_polar: the mirror law's)
     ("apex_m", "f8"),          # set-point apex above the impact plane [m] (juggle, catch)
     ("kappa1_kgpj", "f8"),     # energy gain [kg/J] (juggle, catch)
     ("kp_radpm", "f8"),        # radial / lateral gain [rad/m]
@@ -83,6 +85,7 @@ def behaviour_table(order: Sequence, probe: bool = False) -> np.ndarray:
                              f"{b.absorb_kappa!r} (pipeline.palmrest)")
         t[i]["law"] = b.law_code
         t[i]["goal_m"] = b.goal_m
+        t[i]["goal_rho_m"], t[i]["goal_phi_rad"] = goal_polar(float(t[i]["goal_m"][0]), float(t[i]["goal_m"][1]))
         t[i]["apex_m"] = b.apex_m
         t[i]["kappa1_kgpj"] = b.kappa1_kgpj
         t[i]["kp_radpm"] = b.kp_radpm
@@ -129,6 +132,14 @@ def in_domain(b, row, g: float) -> bool:
     return eta < row.upper[0] and phi < row.upper[1] and kap < row.upper[2]
 
 
+@njit(cache=True, inline="always")
+def in_domain_of(b, row, g: float, phi: float, kap: float) -> bool:
+    """in_domain given the ball's phi [m] about the row's goal and its kappa [m/s]
+    (pipeline.features.features' values; eta is taken here, as features takes it)."""
+    eta = g * (b[2] - row.goal_m[2]) + 0.5 * b[5] * b[5]
+    return eta < row.upper[0] and phi < row.upper[1] and kap < row.upper[2]
+
+
 @njit(cache=True)
 def row_mode(table, i: int) -> int:
     """The recorded mode of row i (its law), HOLD for -1."""
@@ -161,14 +172,16 @@ def behaviour_reference_into(row, b, dep, phys, robot, limits, boxes, q_now, qd_
                                    phys.gravity_mps2, phys.ball_radius_m, phys.restitution, np.empty(14), q_now,
                                    qd_now, q, qd)
     gx, gy, law = row.goal_m[0], row.goal_m[1], row.law
+    rho_g, phi_g = row.goal_rho_m, row.goal_phi_rad  # the row's goal in polar form (goal_polar, once per table)
     if law == PLACE:
         law = PALM
         dx, dy = gx - b[0], gy - b[1]
         d = math.hypot(dx, dy)
         if d > row.step_m:
             gx, gy = b[0] + dx * row.step_m / d, b[1] + dy * row.step_m / d
-    mirror_law_into(law, b, gx, gy, row.kp_radpm, row.kd_radspm, row.apex_m, row.kappa1_kgpj, dep.kappa_min,
-                    dep.kappa_max, phys, q, qd)
+            rho_g, phi_g = goal_polar(gx, gy)
+    mirror_law_polar_into(law, b, rho_g, phi_g, row.kp_radpm, row.kd_radspm, row.apex_m, row.kappa1_kgpj,
+                          dep.kappa_min, dep.kappa_max, phys, q, qd)
     if row.law == PALM and row.yaw_band_m > 0.0:  # palm's yaw band (pipeline.palmrest); 0: the yaw follows the ball
         palm_yaw_band_into(b, gx, gy, row.yaw_band_m, q, qd)
     if row.law == PALM and row.absorb_kappa > 0.0:  # 0: the passive palm, today's law untouched

@@ -35,7 +35,8 @@ from .ferry import keep_clear, leaving
 from .palmrest import palm_rest_into
 from .palmshape import shape_tilt
 from .params import Deployment, Physics, Robot, Thresholds
-from .safety import PASSIVE_FREE, PASSIVE_SPENT, choose_safe_behaviour, passive_hold, ready_pose, safety_boxes
+from .safety import (PASSIVE_FREE, PASSIVE_SPENT, choose_safe_behaviour_of, passive_hold, ready_pose,
+                     safety_boxes)
 from .thresholdsfile import (FORMAT, OPTIONAL_KEYS, THRESHOLD_KEYS, VERSION, dump_thresholds,  # noqa: F401
                              load_thresholds)
 
@@ -190,7 +191,9 @@ def control_step(cst, t_ns: int, estimate_t_ns: int, b, valid: bool, dep, phys, 
         cs.feat[2] = kap
         if not hold_decision(age, valid, max_age_ns):
             passive_hold(b, t_ns, estimate_t_ns, max_age_ns, phys, robot, boxes, cs)  # the latch, before the rule
-            row = choose_safe_behaviour(b, table, dep, phys, robot, limits, boxes, cs)
+            # the rule, given the features just taken (kappa is every row's; phi every row's with the task goal)
+            row = choose_safe_behaviour_of(b, table, dep.goal_x_m, dep.goal_y_m, phi, kap, dep, phys, robot, limits,
+                                           boxes, cs)
             if row >= 0 and cs.passive == PASSIVE_SPENT:
                 cs.passive = PASSIVE_FREE  # a behaviour ran: a later hold may latch again
     else:

@@ -62,20 +62,38 @@ def mirror_reference_into(mode: int, b, dep, phys, q, qd) -> None:
 
 
 @njit(cache=True)
+def goal_polar(goal_x: float, goal_y: float):
+    """(rho_goal [m], phi_goal [rad]) = (hypot(goal_x, goal_y), atan2(goal_y, goal_x)): the
+    goal's radius and angle as the mirror law takes them (compiled: libm's hypot and atan2,
+    the functions mirror_law_into calls; CPython's math.hypot is not the same function). The
+    behaviour table holds them per row (pipeline.behaviours: goal_rho_m, goal_phi_rad)."""
+    return math.hypot(goal_x, goal_y), math.atan2(goal_y, goal_x)
+
+
+@njit(cache=True)
 def mirror_law_into(law: int, b, goal_x: float, goal_y: float, kp: float, kd: float, apex: float, k1: float,
                     kappa_min: float, kappa_max: float, phys, q, qd) -> None:
     """THE mirror law: ``law`` (PALM, CATCH or JUGGLE; catch is the juggle law) regulating
     the ball b toward the goal (goal_x, goal_y) [m] with radial/lateral gains kp [rad/m],
     kd [rad s/m] and (juggle, catch) the set-point apex [m], energy gain k1 [kg/J] and the
-    gain clip [kappa_min, kappa_max]; writes q_r into q (3,), qd_r into qd (3,)."""
+    gain clip [kappa_min, kappa_max]; writes q_r into q (3,), qd_r into qd (3,). (The goal
+    taken to polar form by goal_polar, then mirror_law_polar_into.)"""
+    rho_goal, phi_goal = goal_polar(goal_x, goal_y)
+    mirror_law_polar_into(law, b, rho_goal, phi_goal, kp, kd, apex, k1, kappa_min, kappa_max, phys, q, qd)
+
+
+@njit(cache=True)
+def mirror_law_polar_into(law: int, b, rho_goal: float, phi_goal: float, kp: float, kd: float, apex: float,
+                          k1: float, kappa_min: float, kappa_max: float, phys, q, qd) -> None:
+    """mirror_law_into with the goal given as its radius rho_goal [m] and angle phi_goal [rad]
+    (goal_polar of the goal point: a behaviour's fixed goal is taken to polar form once, in
+    its table row)."""
     g, r = phys.gravity_mps2, phys.ball_radius_m
     x, y, z, vx, vy, vz = b[0], b[1], b[2], b[3], b[4], b[5]
     rho = max(math.hypot(x, y), 1e-6)
     phib = math.atan2(y, x)
     rhod = (x * vx + y * vy) / rho
     phid = (x * vy - y * vx) / (rho * rho)
-    rho_goal = math.hypot(goal_x, goal_y)
-    phi_goal = math.atan2(goal_y, goal_x)
     dphi = wrap_angle(phib - phi_goal)
     rhodd = rho * phid * phid  # flight: no horizontal acceleration
     # radial (shoulder) and lateral (roll) regulation; lateral error as arc length rho*dphi

@@ -67,7 +67,8 @@ import math
 from numba import njit
 
 from .linalg import inv3, inv3_quad, matmul
-from .observer_impacts import MIC_REPLACES_S, blade_constraint, impact_reset, reapply, restore_pre
+from .observer_impacts import (MIC_REPLACES_S, blade_constraint, blade_constraint_trig, impact_reset, reapply,
+                               restore_pre)
 from .observer_release import contact_release
 from .observer_state import (IMPACT_BLADE, IMPACT_MIC, OBSERVER_DTYPE, new_observer, predict, predict_into,
                              propagate_cov, variances)
@@ -80,7 +81,7 @@ POKE_COS = 0.5            # ... and their innovations within 60 degrees of each 
 POKE_VEL_CAP_MPS = REINIT_VEL_SIGMA  # the widening of a poke at most that of a doubly failed gate
 
 __all__ = ["IMPACT_BLADE", "IMPACT_MIC", "INNOVATION_GATE", "MIC_REPLACES_S", "OBSERVER_DTYPE", "REINIT_LAG_S",
-           "POKE_COS", "POKE_VEL_CAP_MPS", "POKE_WINDOW_S", "REINIT_VEL_SIGMA", "blade_constraint", "contact_release", "impact_reset", "new_observer", "predict", "predict_into",
+           "POKE_COS", "POKE_VEL_CAP_MPS", "POKE_WINDOW_S", "REINIT_VEL_SIGMA", "blade_constraint", "blade_constraint_trig", "contact_release", "impact_reset", "new_observer", "predict", "predict_into",
            "propagate_cov", "start_track", "update_position", "variances"]
 
 

@@ -50,13 +50,13 @@ from typing import Iterable, NamedTuple
 import numpy as np
 from numba import njit
 
-from .observer import blade_constraint, impact_reset, start_track, update_position
+from .observer import blade_constraint_trig, impact_reset, start_track, update_position
 from .observer_release import contact_release
 from .observer_state import predict, predict_into, variances
 from .errors import ConfigError, StateError
 from .params import Cameras, Microphone, Observer, Physics, Robot
 from .physics import servo_state
-from .robot import angular_velocity, blade_axes, cross, dot3
+from .robot import TRIG_COS, TRIG_SIN, angular_velocity, blade_axes, cross, dot3, new_trig, trig_row
 
 # servo ticks of joint motion kept by the simulated rig's loop (simloop.STATE_DTYPE): 126 ms at
 # 1 kHz of capture age (latency_limit_s), > a 30 Hz camera with three frames of latency. It was
@@ -182,24 +182,27 @@ def hear_impact(ob, t_m: float, hist, tick_now: int, dt: float, wn: float, q_now
                  obsp.impact_vel_sigma_mps, obsp.accel_sigma_mps2)
 
 
-@njit(cache=True)
-def constrain(ob, t: float, q, qd, phys, robot, obsp, W) -> None:
+@njit(cache=True, inline="always")
+def constrain(ob, t: float, q, qd, phys, robot, obsp, W, trig) -> None:
     """The blade constraint at time t [s] with the paddle at the joints (q, qd) measured now
-    (pipeline.observer.blade_constraint; W: (>= 7, 3) scratch)."""
-    blade_constraint(ob, t, q, qd, phys.gravity_mps2, phys.ball_radius_m, phys.restitution, CONTACT_SPEED_MPS,
-                     obsp.contact_exit_gap_m, robot.blade_s_min_m, robot.blade_s_max_m, robot.blade_half_width_m,
-                     phys.rolling_factor, W)
+    (pipeline.observer.blade_constraint; W: (>= 7, 3) scratch; trig: a trig cache,
+    pipeline.robot.new_trig, whose row for q gives the joints' cosines and sines)."""
+    tr = trig_row(trig, q)
+    blade_constraint_trig(ob, t, q, qd, tr[TRIG_COS], tr[TRIG_SIN], tr[TRIG_COS + 1], tr[TRIG_SIN + 1],
+                          tr[TRIG_COS + 2], tr[TRIG_SIN + 2], phys.gravity_mps2, phys.ball_radius_m,
+                          phys.restitution, CONTACT_SPEED_MPS, obsp.contact_exit_gap_m, robot.blade_s_min_m,
+                          robot.blade_s_max_m, robot.blade_half_width_m, phys.rolling_factor, W)
 
 
 @njit(cache=True, inline="always")
-def estimate_now(ob, t: float, q, qd, phys, robot, obsp, W, est) -> tuple:
+def estimate_now(ob, t: float, q, qd, phys, robot, obsp, W, trig, est) -> tuple:
     """The estimate the control step is given at time t [s], the paddle at the joints (q, qd)
-    measured now: the blade constraint (``constrain``; W: scratch), then the prediction to t
-    into est (6,). Returns (valid, estimate time [s]): the observer's validity flag, and the
-    estimate's age as the capture time of its newest measurement (the observer's t_meas, the
-    newest frame applied; microphone resets and outliers held back do not renew it), never
-    after t."""
-    constrain(ob, t, q, qd, phys, robot, obsp, W)
+    measured now: the blade constraint (``constrain``; W: scratch, trig: a trig cache), then
+    the prediction to t into est (6,). Returns (valid, estimate time [s]): the observer's
+    validity flag, and the estimate's age as the capture time of its newest measurement (the
+    observer's t_meas, the newest frame applied; microphone resets and outliers held back do
+    not renew it), never after t."""
+    constrain(ob, t, q, qd, phys, robot, obsp, W, trig)
     predict_into(ob, t, phys.gravity_mps2, est)
     return ob.valid == 1, min(ob.t_meas, t)
 
@@ -366,6 +369,7 @@ class LiveObserver:
         self.ob = self._rec[0]          # the observer record (pipeline.observer_state.OBSERVER_DTYPE)
         self.ticks = 0                  # ticks remembered
         self._W = np.zeros((16, 3))
+        self._trig = new_trig()         # the cosines and sines of the joints (pipeline.robot.trig_row)
         self._qk, self._qdk = np.zeros(3), np.zeros(3)
         self._X = np.zeros(3)
         self._q, self._qd = np.zeros(3), np.zeros(3)
@@ -410,7 +414,7 @@ class LiveObserver:
         for tm in events:
             hear_impact(ob, tm, hist, n, dt, wn, q, qd, self.phys, self.robot, self.obsp, self._qk, self._qdk)
         est = np.zeros(6)
-        valid, est_t = estimate_now(ob, t, q, qd, self.phys, self.robot, self.obsp, self._W, est)
+        valid, est_t = estimate_now(ob, t, q, qd, self.phys, self.robot, self.obsp, self._W, self._trig, est)
         self._t = t
         self.estimate = Estimate(est, bool(valid), float(est_t), tuple(post))
         return self.estimate

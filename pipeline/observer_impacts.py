@@ -7,12 +7,14 @@ revise it). See the docstring of ``pipeline.observer``.
 
 from __future__ import annotations
 
+import math
+
 from numba import njit
 
 from .observer_state import IMPACT_BLADE, IMPACT_MIC, predict, set_state, widen_velocity
 from .physics import on_blade, restitute
-from .robot import (angular_velocity, angular_velocity_into, blade_axes, blade_frame_into, blade_normal_xyz,
-                    cross, dot3, point_velocity_into)
+from .robot import (angular_velocity, angular_velocity_of_trig, blade_axes, cross, dot3, frame_of_trig,
+                    normal_of_trig, point_velocity_into)
 
 MIC_REPLACES_S = 0.03    # a microphone event this close to a blade-constraint impact replaces it
 
@@ -161,13 +163,29 @@ def blade_constraint(ob, t: float, q, qd, g: float, r: float, alpha: float, cont
     means resting contact; faster means an impact the microphone missed (restitution).
     In contact the estimate is held on the blade surface, rolling with the acceleration
     c_roll * (gravity along the blade), until it is measured more than exit_gap [m] above
-    it or off the blade. W: (>= 6, 3) scratch array."""
+    it or off the blade. W: (>= 7, 3) scratch array. (blade_constraint_trig with the
+    cosines and sines of q computed here.)"""
+    if ob.tracking == 0:
+        return
+    blade_constraint_trig(ob, t, q, qd, math.cos(q[0]), math.sin(q[0]), math.cos(q[1]), math.sin(q[1]),
+                          math.cos(q[2]), math.sin(q[2]), g, r, alpha, contact_speed, exit_gap, s_min, s_max,
+                          half_width, c_roll, W)
+
+
+@njit(cache=True)
+def blade_constraint_trig(ob, t: float, q, qd, cph: float, sph: float, cth: float, sth: float, cps: float,
+                          sps: float, g: float, r: float, alpha: float, contact_speed: float, exit_gap: float,
+                          s_min: float, s_max: float, half_width: float, c_roll: float, W) -> None:
+    """blade_constraint given the cosines and sines of the joints q (cph = cos q[0], sph =
+    sin q[0], cth, sth of q[1], cps, sps of q[2]; math.cos / math.sin: the simulator's trig
+    cache, pipeline.robot.trig_row, holds them), so that the blade's frame, normal and
+    angular velocity are the same operations on the same values, none taken again."""
     if ob.tracking == 0:
         return
     if ob.contact == 0:
         # cheap test first: is the predicted ball above the blade plane?
         dt = t - ob.t_f
-        nx, ny, nz = blade_normal_xyz(q[0], q[1], q[2])
+        nx, ny, nz = normal_of_trig(cph, sph, cth, sth, cps, sps)
         pz = ob.x[2] + ob.x[5] * dt - 0.5 * g * dt * dt
         if nx * (ob.x[0] + ob.x[3] * dt) + ny * (ob.x[1] + ob.x[4] * dt) + nz * pz - r >= 0.0:
             return
@@ -180,7 +198,7 @@ def blade_constraint(ob, t: float, q, qd, g: float, r: float, alpha: float, cont
     if ob.contact == 0:
         p[2] -= 0.5 * g * dt * dt
         v[2] -= g * dt
-    blade_frame_into(q[0], q[1], q[2], F)
+    frame_of_trig(cph, sph, cth, sth, cps, sps, F)
     n = F[2]
     gap = dot3(n, p) - r
     inside = on_blade(p, F[0], F[1], s_min, s_max, half_width)
@@ -208,7 +226,7 @@ def blade_constraint(ob, t: float, q, qd, g: float, r: float, alpha: float, cont
         _bounce(ob, t, q, qd, g, r, alpha, contact_speed, 0.0, 0.0)
         ob.n_impacts += 1
         return
-    angular_velocity_into(q, qd, w)
+    angular_velocity_of_trig(cph, sph, cth, sth, qd, w)
     point_velocity_into(w, p, r, n, u)
     vn = dot3(v, n) - dot3(u, n)
     for i in range(3):

@@ -158,9 +158,9 @@ def gap_bound(p, v, q, qd, dt: float, g: float, r: float, s_max: float, acc: flo
 
 
 @njit(cache=True, inline="always")
-def gap_bound_cached(p, v, q, qd, dt: float, g: float, r: float, s_max: float, acc: float, T):
-    """gap_bound with the trig cache T (pipeline.robot.new_trig; bit for bit the same)."""
-    nx, ny, nz = blade_normal_cached(T, q)
+def gap_bound_cached(p, v, q, qd, dt: float, g: float, r: float, s_max: float, acc: float, trig):
+    """gap_bound with the trig cache (pipeline.robot.new_trig; bit for bit the same)."""
+    nx, ny, nz = blade_normal_cached(trig, q)
     return _gap_bound(nx, ny, nz, p, v, qd, dt, g, r, s_max, acc)
 
 
@@ -220,15 +220,15 @@ def contact_step(p, v, q0, qd0, q1, qd1, dt: float, g: float, r: float, c_roll: 
 
 
 @njit(cache=True, inline="always")
-def contact_step_cached(p, v, q0, qd0, q1, qd1, dt: float, g: float, r: float, c_roll: float, W, T):
-    """contact_step with the trig cache T (pipeline.robot.new_trig; bit for bit the same);
+def contact_step_cached(p, v, q0, qd0, q1, qd1, dt: float, g: float, r: float, c_roll: float, W, trig):
+    """contact_step with the trig cache (pipeline.robot.new_trig; bit for bit the same);
     W (>= 11, 3): the blade frame at q1 is left in W[8:11]."""
     F0, F1 = W[0:3], W[8:11]
     w0, w1 = W[3], W[4]
-    blade_frame_cached(T, q0, F0)
-    angular_velocity_cached(T, q0, qd0, w0)
-    angular_velocity_cached(T, q1, qd1, w1)
-    blade_frame_cached(T, q1, F1)
+    blade_frame_cached(trig, q0, F0)
+    angular_velocity_cached(trig, q0, qd0, w0)
+    angular_velocity_cached(trig, q1, qd1, w1)
+    blade_frame_cached(trig, q1, F1)
     return _contact_step(p, v, dt, g, r, c_roll, W, F0, F1)
 
 

@@ -19,16 +19,11 @@ from numba import njit
 
 @njit(cache=True)
 def blade_axes(phi: float, theta: float, psi: float):
-    """Blade frame for joint angles [rad]: arm axis a, in-plane lateral l, normal n."""
-    cph, sph = math.cos(phi), math.sin(phi)
-    cth, sth = math.cos(theta), math.sin(theta)
-    cps, sps = math.cos(psi), math.sin(psi)
-    a = np.array([cth * cph, cth * sph, sth])
-    n0 = np.array([-sth * cph, -sth * sph, cth])
-    t = np.array([sph, -cph, 0.0])
-    n = cps * n0 + sps * t
-    lat = cps * t - sps * n0
-    return a, lat, n
+    """Blade frame for joint angles [rad]: arm axis a, in-plane lateral l, normal n (the
+    rows of one (3, 3) array, blade_axes_into's)."""
+    A = np.empty((3, 3))
+    blade_axes_into(phi, theta, psi, A)
+    return A[0], A[1], A[2]
 
 
 @njit(cache=True)
@@ -117,7 +112,8 @@ def _blade_quaternions(q):
 
 @njit(cache=True)
 def blade_axes_into(phi: float, theta: float, psi: float, A) -> None:
-    """blade_axes into the rows of A (3, 3): a, lat, n (bit for bit blade_axes's)."""
+    """The blade frame's rows a (arm axis), lat (in-plane lateral), n (normal) into A (3, 3)
+    (blade_axes's body; frame_of_trig is the same frame up to the sign of a zero)."""
     cph, sph = math.cos(phi), math.sin(phi)
     cth, sth = math.cos(theta), math.sin(theta)
     cps, sps = math.cos(psi), math.sin(psi)
@@ -168,9 +164,12 @@ def normal_of_trig(cph: float, sph: float, cth: float, sth: float, cps: float, s
 # step at its start and end, the outcome check at its end, which is the next tick's
 # start). TRIG_ROWS rows of (phi, theta, psi, their 3 cosines, their 3 sines); trig_row
 # gives the row of q, filling the oldest one when q is not kept (row TRIG_ROWS, column 0:
-# the row filled next). The values are math.cos / math.sin of the same angles: the
-# kinematics of a kept row are bit for bit those computed afresh.
+# the row filled next; the other cells of that row are unused). A row's columns: the angles
+# at TRIG_Q, their cosines at TRIG_COS, their sines at TRIG_SIN (joint j at + j). The
+# values are math.cos / math.sin of the same angles: the kinematics of a kept row are bit
+# for bit those computed afresh.
 TRIG_ROWS = 2
+TRIG_Q, TRIG_COS, TRIG_SIN = 0, 3, 6  # the columns of a row: angles, cosines, sines (3 each)
 
 
 def new_trig() -> np.ndarray:
@@ -181,48 +180,49 @@ def new_trig() -> np.ndarray:
 
 
 @njit(cache=True, inline="always")
-def _same(a: float, b: float) -> bool:
+def same_float(a: float, b: float) -> bool:
     """a and b the same float (a zero's sign counts: sin(-0.0) is -0.0)."""
     return a == b and (a != 0.0 or math.copysign(1.0, a) == math.copysign(1.0, b))
 
 
 @njit(cache=True, inline="always")
-def trig_row(T, q):
-    """The row of T (new_trig) holding the cosines and sines of the joints q (3,)."""
+def trig_row(trig, q):
+    """The row of trig (new_trig) holding the cosines and sines of the joints q (3,)."""
     for k in range(TRIG_ROWS):
-        row = T[k]
-        if _same(row[0], q[0]) and _same(row[1], q[1]) and _same(row[2], q[2]):
+        row = trig[k]
+        if same_float(row[TRIG_Q], q[0]) and same_float(row[TRIG_Q + 1], q[1]) and same_float(row[TRIG_Q + 2], q[2]):
             return row
-    k = int(T[TRIG_ROWS, 0])
-    T[TRIG_ROWS, 0] = float((k + 1) % TRIG_ROWS)
-    row = T[k]
+    k = int(trig[TRIG_ROWS, 0])
+    trig[TRIG_ROWS, 0] = float((k + 1) % TRIG_ROWS)
+    row = trig[k]
     for j in range(3):
         x = q[j]
-        row[j] = x
-        row[3 + j] = math.cos(x)
-        row[6 + j] = math.sin(x)
+        row[TRIG_Q + j] = x
+        row[TRIG_COS + j] = math.cos(x)
+        row[TRIG_SIN + j] = math.sin(x)
     return row
 
 
 @njit(cache=True, inline="always")
-def blade_frame_cached(T, q, F) -> None:
-    """blade_frame_into(q[0], q[1], q[2], F) with the trig cache T (bit for bit the same)."""
-    r = trig_row(T, q)
-    frame_of_trig(r[3], r[6], r[4], r[7], r[5], r[8], F)
+def blade_frame_cached(trig, q, F) -> None:
+    """blade_frame_into(q[0], q[1], q[2], F) with the trig cache (bit for bit the same)."""
+    r = trig_row(trig, q)
+    frame_of_trig(r[TRIG_COS], r[TRIG_SIN], r[TRIG_COS + 1], r[TRIG_SIN + 1], r[TRIG_COS + 2], r[TRIG_SIN + 2], F)
 
 
 @njit(cache=True, inline="always")
-def angular_velocity_cached(T, q, qd, w) -> None:
-    """angular_velocity_into(q, qd, w) with the trig cache T (bit for bit the same)."""
-    r = trig_row(T, q)
-    angular_velocity_of_trig(r[3], r[6], r[4], r[7], qd, w)
+def angular_velocity_cached(trig, q, qd, w) -> None:
+    """angular_velocity_into(q, qd, w) with the trig cache (bit for bit the same)."""
+    r = trig_row(trig, q)
+    angular_velocity_of_trig(r[TRIG_COS], r[TRIG_SIN], r[TRIG_COS + 1], r[TRIG_SIN + 1], qd, w)
 
 
 @njit(cache=True, inline="always")
-def blade_normal_cached(T, q):
-    """blade_normal_xyz(q[0], q[1], q[2]) with the trig cache T (bit for bit the same)."""
-    r = trig_row(T, q)
-    return normal_of_trig(r[3], r[6], r[4], r[7], r[5], r[8])
+def blade_normal_cached(trig, q):
+    """blade_normal_xyz(q[0], q[1], q[2]) with the trig cache (bit for bit the same)."""
+    r = trig_row(trig, q)
+    return normal_of_trig(r[TRIG_COS], r[TRIG_SIN], r[TRIG_COS + 1], r[TRIG_SIN + 1], r[TRIG_COS + 2],
+                          r[TRIG_SIN + 2])
 
 
 @njit(cache=True)

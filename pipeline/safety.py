@@ -59,14 +59,14 @@ import numpy as np
 from numba import njit
 
 from .bat import ON_BLADE_SPEED_MPS
-from .behaviours import behaviour_reference_into, in_domain
+from .behaviours import behaviour_reference_into, in_domain, in_domain_of
 from .ferry import ferry_is_safe
 from .modes import PALM, TOSS
 from .obstacles import first_contact, paddle_hits
 from .physics import still_blade_contact
 from .reach import escaping, time_to_plane
 from .errors import DeploymentError
-from .robot import blade_frame_into
+from .robot import blade_frame_into, same_float
 from .toss import tossed
 
 
@@ -225,7 +225,19 @@ def choose_safe_behaviour(b, table, dep, phys, robot, limits, boxes, sc) -> int:
     row starts; a row that is not safe still does: the passive bounce is part of the safe
     rule, and a deployment without safe rows runs as without it); -1 (HOLD) for none. When the row of the step before (sc.behaviour) is
     a keeping one (``keeps``) only the rows before it are asked, and it keeps the ball when
-    none of them takes it."""
+    none of them takes it. (choose_safe_behaviour_of with b's features about the task goal.)"""
+    gx, gy = dep.goal_x_m, dep.goal_y_m
+    return choose_safe_behaviour_of(b, table, gx, gy, math.hypot(b[0] - gx, b[1] - gy), math.hypot(b[3], b[4]),
+                                    dep, phys, robot, limits, boxes, sc)
+
+
+@njit(cache=True, inline="always")
+def choose_safe_behaviour_of(b, table, gx: float, gy: float, phi: float, kap: float, dep, phys, robot, limits, boxes,
+                             sc) -> int:
+    """choose_safe_behaviour given b's phi [m] about the point (gx, gy) [m] and its kappa
+    [m/s] (the features the control step took about the task goal; pipeline.features): each
+    row's domain test (behaviours.in_domain_of) takes phi again only for a row whose goal is
+    not the last one it was taken about, with the same operations (the same values)."""
     g = phys.gravity_mps2
     kept = keeps(table, sc.behaviour)
     # the passive bounce (passive_hold, run by the control step): the ball is left to bounce off the still blade
@@ -234,7 +246,10 @@ def choose_safe_behaviour(b, table, dep, phys, robot, limits, boxes, sc) -> int:
         row = table[i]
         if row.law == TOSS and row.ferry == 0 and row.bat == 0 and tossed(b, row.target_m, row.radius_m, g):
             return i  # on its way into the cup: the toss lets it go, nothing else may touch it
-        if not in_domain(b, row, g):
+        if not (same_float(row.goal_m[0], gx) and same_float(row.goal_m[1], gy)):
+            gx, gy = row.goal_m[0], row.goal_m[1]
+            phi = math.hypot(b[0] - gx, b[1] - gy)  # features' phi about this row's goal
+        if not in_domain_of(b, row, g, phi, kap):
             continue
         if row.contain == 1 and not escaping(b, chain_apex(b, table, row.apex_m, g), robot, g, phys.ball_radius_m,
                                              row.reach_margin_m):

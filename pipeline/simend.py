@@ -43,12 +43,12 @@ def check_obstacles(s, boxes, r: float, robot, W) -> None:
 
 
 @njit(cache=True, inline="always")
-def check_outcome(s, phys, robot, dep, ep, cup, W, T):
+def check_outcome(s, phys, robot, dep, ep, cup, W, trig):
     """Success, dropped, out of reach or timeout (SCIENCE.md "Episodes and outcomes");
     nothing when the tick already ended the episode (an obstacle, placed). With a cup
     (a (7,) row, ``simtick.cup_bounce``) the task is the cup: the ball at rest on the
     paddle is not a success, and a ball leaving the reach on a flight that meets the cup
-    within CUP_LOOKAHEAD_S is not out of reach. T: the trig cache (pipeline.robot.new_trig)."""
+    within CUP_LOOKAHEAD_S is not out of reach. trig: the trig cache (pipeline.robot.new_trig)."""
     if s.outcome != NONE:
         return
     t = s.t
@@ -57,9 +57,9 @@ def check_outcome(s, phys, robot, dep, ep, cup, W, T):
     if s.contact == 1 and cup.shape[0] == 0:
         err = math.hypot(x - dep.goal_x_m, y - dep.goal_y_m)
         F = W[13:16]
-        blade_frame_cached(T, s.q, F)
+        blade_frame_cached(trig, s.q, F)
         w, u = W[11], W[12]
-        angular_velocity_cached(T, s.q, s.qd, w)
+        angular_velocity_cached(trig, s.q, s.qd, w)
         point_velocity_into(w, s.p, r, F[2], u)
         speed = math.sqrt((s.v[0] - u[0]) ** 2 + (s.v[1] - u[1]) ** 2 + (s.v[2] - u[2]) ** 2)  # ON the paddle
         if err < ep.success_radius_m and speed < ep.success_speed_mps:

@@ -130,7 +130,7 @@ SCRATCH_DTYPE = np.dtype([
     ("Q", "f8", (Q_ROWS, 3)),             # joint-space and ball vectors
     ("est", "f8", (6,)),                  # the estimate handed to the control step
     ("rows", MOTION_DTYPE, (TICK_ROWS,)),  # the tick's motion log
-    ("T", "f8", (TRIG_ROWS + 1, 9)),      # the trig cache of recent joints (pipeline.robot.new_trig)
+    ("trig", "f8", (TRIG_ROWS + 1, 9)),   # the trig cache of recent joints (pipeline.robot.new_trig)
     ("bp", "f8", (6,)),                   # a predicted ball state (a frame's window, a posterior's log)
     ("ax", "f8", (3, 3)),                 # the blade's axes at a frame's time
     ("X", "f8", (3,)),                    # the measurement being delivered
@@ -140,7 +140,7 @@ SCRATCH_DTYPE = np.dtype([
 def new_scratch() -> np.ndarray:
     """A 1-row SCRATCH_DTYPE array for ``advance`` (zeroed; an empty trig cache)."""
     sc = np.zeros(1, dtype=SCRATCH_DTYPE)
-    sc["T"][0] = new_trig()
+    sc["trig"][0] = new_trig()
     return sc
 
 
@@ -164,9 +164,9 @@ def advance(st, obr, ctl, scr, t_stop: float, par, law, rig, lg, frames, rng) ->
     # (a tuple of arrays handed to a function costs a reference count per array and call)
     counts, boxes, perfect = logs.counts, rig.boxes, rig.perfect
     sc = scr[0]
-    W, Q, est, rows, T = sc.W, sc.Q, sc.est, sc.rows, sc.T
-    T[:TRIG_ROWS] = math.nan  # the trig cache: nothing kept (kept rows would be right all the same)
-    T[TRIG_ROWS, 0] = 0.0
+    W, Q, est, rows, trig = sc.W, sc.Q, sc.est, sc.rows, sc.trig
+    trig[:TRIG_ROWS] = math.nan  # the trig cache: nothing kept (kept rows would be right all the same)
+    trig[TRIG_ROWS, 0] = 0.0
     W[:] = 0.0
     Q[:] = 0.0
     est[:] = 0.0
@@ -188,12 +188,12 @@ def advance(st, obr, ctl, scr, t_stop: float, par, law, rig, lg, frames, rng) ->
                logs.mic_delivered, Q, sc.X, sc.bp, rng)
         _poke(s, t, par.pokes, par.dep, rig.poke_schedule, counts, logs.pokes, rng)
         _control(s, ob, ctl, t, phys, robot, obsp, par.dep, law, perfect, rig.frames_on, paddle_every, counts,
-                 logs.control, logs.modes, logs.paddle, W, Q, est)
+                 logs.control, logs.modes, logs.paddle, W, Q, est, trig)
         Q[Q_START][:] = s.q
         Q[QD_START][:] = s.qd
         remember_tick(s.joint_hist, s.tick, t, Q[Q_START], Q[QD_START], Q[Q_REF], Q[QD_REF])
         n_rows = ball_over_tick(s, t, phys, robot, par.mic, boxes, rig.cup, counts, logs.impacts, logs.mic, rng, W, Q,
-                                rows, T)
+                                rows, trig)
         if s.frame_k * frame_dt < t + dt - 1e-12:  # a frame falls in this tick
             frames_in_tick(s, ob, t, n_rows, par, rig, logs, frames, rng, sc)
         _servo_end(s, par.robot, rig.joint_every, counts, logs.joints, Q)
@@ -202,7 +202,7 @@ def advance(st, obr, ctl, scr, t_stop: float, par, law, rig, lg, frames, rng) ->
                 check_obstacles(s, boxes, par.phys.ball_radius_m, par.robot, W)
             if s.outcome != NONE:  # the episode ends with this tick, as for every outcome
                 s.t_end = s.t
-        check_outcome(s, par.phys, par.robot, par.dep, par.ep, rig.cup, W, T)
+        check_outcome(s, par.phys, par.robot, par.dep, par.ep, rig.cup, W, trig)
 
 
 @njit(cache=True, inline="always")
@@ -312,17 +312,18 @@ def _poke(s, t: float, pokes, dep, schedule, counts, poke_log, rng) -> None:
 
 @njit(cache=True, inline="always")
 def _control(s, ob, ctl, t: float, phys, robot, obsp, dep, law, perfect: bool, frames_on: bool, paddle_every: int,
-             counts, control_log, mode_log, paddle_log, W, Q, est) -> None:
+             counts, control_log, mode_log, paddle_log, W, Q, est, trig) -> None:
     """3. The control step on the observer's prediction for t [s] (the truth only with
     perfect sensing), est its input; the input, the mode and features are logged, the
-    reference it returns goes to Q[Q_REF], Q[QD_REF] and the loop state."""
+    reference it returns goes to Q[Q_REF], Q[QD_REF] and the loop state. trig: the trig cache
+    (the blade constraint's cosines and sines of the joints, pipeline.robot.trig_row)."""
     if perfect:
         est[:3] = s.p
         est[3:] = s.v
         valid = True
         est_t = t
     else:  # the blade constraint, the prediction to t and the estimate's age (its newest measurement)
-        valid, est_t = estimate_now(ob, t, s.q, s.qd, phys, robot, obsp, W, est)
+        valid, est_t = estimate_now(ob, t, s.q, s.qd, phys, robot, obsp, W, trig, est)
     t_ns = round(t * 1e9)
     e_ns = round(est_t * 1e9)
     control_step(ctl, t_ns, e_ns, est, valid, dep, phys, robot, law.table, law.limits, law.max_age_ns,

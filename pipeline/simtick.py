@@ -91,12 +91,12 @@ def _tick_row(rows, n: int, tau: float, p, v, motion: int, contact: int) -> int:
 
 
 @njit(cache=True, inline="always")
-def ball_over_tick(s, t: float, phys, robot, mic, boxes, cup, counts, impacts, mic_log, rng, W, Q, rows, T) -> int:
+def ball_over_tick(s, t: float, phys, robot, mic, boxes, cup, counts, impacts, mic_log, rng, W, Q, rows, trig) -> int:
     """Advance the true ball over the tick starting at t [s] against the blade moving from
     the tick-start joints to the reference (impacts on the moving blade, restitution,
     resting contact, the first touch of a workspace box, bounces on the cup (a (6,)
     pipeline.receptacle row, or (0,) without one) and the ball coming to rest in it);
-    returns the row count of the motion log rows. T: the trig cache (pipeline.robot.new_trig)."""
+    returns the row count of the motion log rows. trig: the trig cache (pipeline.robot.new_trig)."""
     dt, wn = robot.servo_dt_s, 2.0 * math.pi * robot.servo_bandwidth_hz
     n_rows = 0
     rem = dt
@@ -112,11 +112,11 @@ def ball_over_tick(s, t: float, phys, robot, mic, boxes, cup, counts, impacts, m
         n_rows = _tick_row(rows, n_rows, t0, s.p, s.v, s.contact, s.contact)
         if s.contact == 0:
             t0, rem, stop = _flight_piece(s, t, t0, rem, phys, robot, mic, boxes, cup, counts, impacts, mic_log, rng,
-                                          W, Q, T)
+                                          W, Q, trig)
             if stop:
                 break
         else:
-            _contact_piece(s, t, t0, rem, n_rows, phys, robot, counts, impacts, W, Q, rows, T)
+            _contact_piece(s, t, t0, rem, n_rows, phys, robot, counts, impacts, W, Q, rows, trig)
             rem = 0.0
             break
     stopped = s.outcome == HIT_OBSTACLE or s.outcome == PLACED
@@ -125,7 +125,7 @@ def ball_over_tick(s, t: float, phys, robot, mic, boxes, cup, counts, impacts, m
 
 @njit(cache=True, inline="always")
 def _flight_piece(s, t: float, t0: float, rem: float, phys, robot, mic, boxes, cup, counts, impacts, mic_log, rng,
-                  W, Q, T):
+                  W, Q, trig):
     """Fly the ball from t0 [s] into the tick for at most rem [s]: to the blade (an impact,
     then the caller goes on), to a workspace box (the episode ends), to the cup (a bounce,
     then the caller goes on; at rest inside, the episode ends: placed) or to the tick's end.
@@ -136,7 +136,7 @@ def _flight_piece(s, t: float, t0: float, rem: float, phys, robot, mic, boxes, c
     for j in range(3):
         qi[j] = qr[j] + qdr[j] * t0  # the reference at the start of this sub-step
     gap, bound = gap_bound_cached(s.p, s.v, qa, qda, rem, g, r, robot.blade_s_max_m,
-                                  servo_accel_bound(qa, qda, qi, qdr, wn), T)
+                                  servo_accel_bound(qa, qda, qi, qdr, wn), trig)
     tob, kob = -1.0, -1
     if boxes.shape[0] > 0:  # the first touch of a workspace box within this flight piece
         tob, kob = first_contact(s.p, s.v, rem, g, r, boxes)
@@ -222,7 +222,7 @@ def _blade_impact(s, t_hit: float, phys, mic, counts, impacts, mic_log, rng, W, 
 
 @njit(cache=True, inline="always")
 def _contact_piece(s, t: float, t0: float, rem: float, n_rows: int, phys, robot, counts, impacts, W, Q,
-                   rows, T) -> None:
+                   rows, trig) -> None:
     """Roll the resting ball from t0 [s] to the tick's end (rem [s] later) with the blade;
     it lifts off when the blade decelerates away from it, or rolls off the blade's edge."""
     g, r = phys.gravity_mps2, phys.ball_radius_m
@@ -232,7 +232,7 @@ def _contact_piece(s, t: float, t0: float, rem: float, n_rows: int, phys, robot,
     for j in range(3):
         qi[j] = qr[j] + qdr[j] * t0
     servo_into(qa, qda, qi, qdr, wn, rem, q1, qd1)
-    sep = contact_step_cached(s.p, s.v, qa, qda, q1, qd1, rem, g, r, phys.rolling_factor, W, T)
+    sep = contact_step_cached(s.p, s.v, qa, qda, q1, qd1, rem, g, r, phys.rolling_factor, W, trig)
     # (not sep: F = W[8:11] holds the blade frame at q1, contact_step_cached's)
     if sep or not on_blade(s.p, F[0], F[1], robot.blade_s_min_m, robot.blade_s_max_m, robot.blade_half_width_m):
         s.contact = 0

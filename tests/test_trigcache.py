@@ -1,5 +1,9 @@
 """The simulator tick's trig cache (pipeline.robot.trig_row) and the kinematics and
-physics taken through it give bit for bit what the functions computing afresh give."""
+physics taken through it give bit for bit what the functions computing afresh give; so do
+the control step's features taken once per step (pipeline.safety.choose_safe_behaviour_of)
+and the behaviour table's goals in polar form. These compare the cached with the uncached
+functions, which share their formulas: that the formulas are the ones before the caches is
+tests/test_golden.py's to show (recordings byte for byte)."""
 
 from __future__ import annotations
 
@@ -30,6 +34,7 @@ def test_cached_kinematics_are_bit_for_bit_the_fresh_ones():
         A = np.zeros((3, 3))
         robot.blade_axes_into(q[0], q[1], q[2], A)
         assert _bits(np.array(robot.blade_axes(q[0], q[1], q[2]))) == _bits(A)
+        assert np.array_equal(A, F0)  # the frame's other body (frame_of_trig): equal up to the sign of a zero
 
 
 def test_a_kept_row_is_given_only_for_the_same_angles():
@@ -81,3 +86,91 @@ def test_a_pose_matching_in_some_joints_only_is_not_a_hit():
     slot = T[-1, 0]
     row = robot.trig_row(T, np.array(q))
     assert T[-1, 0] == slot and _bits(row[6:9]) == _bits([math.sin(x) for x in q])
+
+
+def _rule_table():
+    """The default deployment's rows (palm, catch, juggle) as palm at goal A, catch at goal B,
+    catch at goal A, juggle at goal A: the rule's phi must be taken again at the second row
+    and again at the third."""
+    from pipeline.controller import control_law
+    from pipeline.params import Thresholds
+
+    law = control_law(Thresholds())
+    t = law.rule.table
+    assert list(t["law"]) == [2, 1, 0]  # palm, catch, juggle (pipeline.modes)
+    table = np.concatenate([t[0:1], t[1:2], t[1:2], t[2:3]]).copy()
+    table[1]["goal_m"] = (0.45, 0.12, 0.0)
+    return law, table
+
+
+def test_the_rule_given_the_steps_features_is_the_rule_of_each_rows_own():
+    """choose_safe_behaviour_of (the control step's: phi about the task goal and kappa as the
+    step took them, phi again only where a row's goal differs) picks the row that the first
+    in_domain (each row's features afresh, pipeline.features) picks, for balls about both goals."""
+    from pipeline.behaviours import in_domain
+    from pipeline.features import features
+    from pipeline.safety import choose_safe_behaviour, choose_safe_behaviour_of
+
+    law, table = _rule_table()
+    dep, phys = law.deployment, law.physics
+    g = phys.gravity_mps2
+    rng = np.random.default_rng(11)
+    st = law.new_state()
+    seen = set()
+    for k in range(400):
+        goal = table[k % 2]["goal_m"] if k % 4 else table[1]["goal_m"]
+        b = np.array([goal[0] + rng.normal(scale=0.04), goal[1] + rng.normal(scale=0.04), rng.uniform(0.0, 1.2),
+                      rng.normal(scale=0.2), rng.normal(scale=0.2), rng.normal(scale=2.0)])
+        want = next(i for i in range(table.shape[0]) if in_domain(b, table[i], g))
+        gx, gy = dep.goal_x_m, dep.goal_y_m
+        _eta, phi, kap = features(b, gx, gy, dep.goal_z_m, g)  # as the control step takes them
+        assert choose_safe_behaviour_of(b, table, gx, gy, phi, kap, dep, phys, law.robot, law.limits, law.boxes,
+                                        st[0]) == want
+        assert choose_safe_behaviour(b, table, dep, phys, law.robot, law.limits, law.boxes, st[0]) == want
+        seen.add(want)
+    assert seen == {0, 1, 2, 3}  # every row chosen, the one of the other goal included
+
+
+def test_the_tables_polar_goal_is_the_mirror_laws_own():
+    """A row's goal_rho_m, goal_phi_rad are the goal's radius and angle as mirror_law_into
+    takes them (bit for bit), so behaviour_reference_into of a palm, catch and juggle row, and
+    of a place row (its moving goal: taken afresh when the step moves it), gives what the
+    mirror law of the goal point gives."""
+    import dataclasses
+    import math
+
+    from pipeline.behaviours import behaviour_reference_into, behaviour_table
+    from pipeline.deployment import default_deployment
+    from pipeline.mirror import goal_polar, mirror_law_into
+    from pipeline.modes import PALM, PLACE
+    from pipeline.params import Deployment, Physics, Robot, Thresholds
+
+    spec = default_deployment(Thresholds(), Deployment())
+    palm = next(b for b in spec.behaviours if b.law == "palm")
+    place = dataclasses.replace(palm, name="place", law="place", step_m=0.05)
+    table = behaviour_table(list(spec.behaviours) + [place])
+    assert table[-1]["law"] == PLACE
+    dep, phys, rob = Deployment(), Physics(), Robot()
+    limits, boxes = np.array([3.0, 1.5, 1.5, 20.0]), np.zeros((0, 6))
+    rng = np.random.default_rng(12)
+    for row in table:
+        rho, ang = goal_polar(row["goal_m"][0], row["goal_m"][1])
+        assert _bits([row["goal_rho_m"], row["goal_phi_rad"]]) == _bits([rho, ang])
+        assert abs(row["goal_rho_m"] - math.hypot(row["goal_m"][0], row["goal_m"][1])) < 1e-15
+        for k in range(20):
+            near = k % 2 == 0  # a place row's goal: the row's own (near) or a step towards it (far)
+            b = np.array([row["goal_m"][0] + rng.normal(scale=0.02 if near else 0.3), rng.normal(scale=0.3),
+                          rng.uniform(0.05, 1.0), *rng.normal(size=3)])
+            q0, qd0, q1, qd1 = np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3)
+            behaviour_reference_into(row, b, dep, phys, rob, limits, boxes, q0, qd0, q1, qd1)
+            gx, gy, law = row["goal_m"][0], row["goal_m"][1], row["law"]
+            if law == PLACE:
+                law = PALM
+                dx, dy = gx - b[0], gy - b[1]
+                d = math.hypot(dx, dy)
+                if d > row["step_m"]:
+                    gx, gy = b[0] + dx * row["step_m"] / d, b[1] + dy * row["step_m"] / d
+            q2, qd2 = np.zeros(3), np.zeros(3)
+            mirror_law_into(law, b, gx, gy, row["kp_radpm"], row["kd_radspm"], row["apex_m"], row["kappa1_kgpj"],
+                            dep.kappa_min, dep.kappa_max, phys, q2, qd2)
+            assert _bits(q1) == _bits(q2) and _bits(qd1) == _bits(qd2)
