@@ -140,13 +140,13 @@ def in_domain_of(b, row, g: float, phi: float, kap: float) -> bool:
     return eta < row.upper[0] and phi < row.upper[1] and kap < row.upper[2]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def row_mode(table, i: int) -> int:
     """The recorded mode of row i (its law), HOLD for -1."""
     return HOLD if i < 0 else table[i].law
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def behaviour_reference_into(row, b, dep, phys, robot, limits, boxes, q_now, qd_now, q, qd) -> bool:
     """The row's law for ball estimate b: q_r into q (3,), qd_r into qd (3,). A mirror law
     (juggle, catch, palm; the gain clip is the deployment's dep.kappa_min, dep.kappa_max);
@@ -192,13 +192,13 @@ def behaviour_reference_into(row, b, dep, phys, robot, limits, boxes, q_now, qd_
     return False
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def follow_through_tau(row, robot) -> float:
     """The row's follow-through time constant [s] (the robot's when the row has none)."""
     return row.tau_s if row.tau_s == row.tau_s else robot.follow_through_tau_s
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def follow_through_rate(row, robot) -> float:
     """The row's fastest follow-through fade [rad/s] (the robot's when the row has none)."""
     return row.ft_rate_radps if row.ft_rate_radps == row.ft_rate_radps else robot.follow_through_rate_max_radps

@@ -78,7 +78,7 @@ STEP_FUTURE = 1  # the estimate's time is after the step's time (negative age)
 # a non-finite component i of the estimate is reported as -1 - i
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def first_nonfinite(b) -> int:
     """Index of the first NaN/inf component of b, or -1."""
     for i in range(b.shape[0]):
@@ -87,7 +87,7 @@ def first_nonfinite(b) -> int:
     return -1
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def clip_reference(q, qd, limits) -> None:
     """THE clipping rule of the commanded reference (live controller and simulator alike).
 
@@ -111,14 +111,14 @@ def clip_reference(q, qd, limits) -> None:
             qd[i] = -vmax
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def hold_decision(age_ns: int, valid: bool, max_age_ns: int) -> bool:
     """THE hold rule: the paddle holds still when the estimate is not valid (the observer
     says so) or older than max_age_ns (age = step time - estimate time, ns)."""
     return (not valid) or age_ns > max_age_ns
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def follow_through(cs, tau: float, dt: float, rate: float) -> None:
     """The follow-through generator: qr = mirror output + an offset that absorbs what the
     mirror output did beyond its own smooth motion (a trapezoidal prediction, so curvature
@@ -145,7 +145,7 @@ def follow_through(cs, tau: float, dt: float, rate: float) -> None:
     cs.have_m = 1
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def control_step(cst, t_ns: int, estimate_t_ns: int, b, valid: bool, dep, phys, robot, table, limits,
                  max_age_ns: int, boxes) -> int:
     """THE control step, shared by the live Controller and the simulator's 1 kHz loop.
@@ -190,7 +190,8 @@ def control_step(cst, t_ns: int, estimate_t_ns: int, b, valid: bool, dep, phys, 
         cs.feat[1] = phi
         cs.feat[2] = kap
         if not hold_decision(age, valid, max_age_ns):
-            passive_hold(b, t_ns, estimate_t_ns, max_age_ns, phys, robot, boxes, cs)  # the latch, before the rule
+            if boxes.shape[0] > 0:  # the latch, before the rule (without boxes it never latches: passive_hold)
+                passive_hold(b, t_ns, estimate_t_ns, max_age_ns, phys, robot, boxes, cs)
             # the rule, given the features just taken (kappa is every row's; phi every row's with the task goal)
             row = choose_safe_behaviour_of(b, table, dep.goal_x_m, dep.goal_y_m, phi, kap, dep, phys, robot, limits,
                                            boxes, cs)

@@ -21,7 +21,7 @@ from numba import njit
 from .modes import CATCH, HOLD, JUGGLE, MODE_NAMES, PALM  # noqa: F401 (the codes, defined once)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def features(b, goal_x: float, goal_y: float, goal_z: float, g: float):
     """(eta [J/kg], phi [m], kappa [m/s]) of ball state b relative to the goal point [m]."""
     eta = g * (b[2] - goal_z) + 0.5 * b[5] * b[5]

@@ -82,7 +82,7 @@ def mirror_law_into(law: int, b, goal_x: float, goal_y: float, kp: float, kd: fl
     mirror_law_polar_into(law, b, rho_goal, phi_goal, kp, kd, apex, k1, kappa_min, kappa_max, phys, q, qd)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def mirror_law_polar_into(law: int, b, rho_goal: float, phi_goal: float, kp: float, kd: float, apex: float,
                           k1: float, kappa_min: float, kappa_max: float, phys, q, qd) -> None:
     """mirror_law_into with the goal given as its radius rho_goal [m] and angle phi_goal [rad]

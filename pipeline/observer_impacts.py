@@ -172,7 +172,7 @@ def blade_constraint(ob, t: float, q, qd, g: float, r: float, alpha: float, cont
                           half_width, c_roll, W)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def blade_constraint_trig(ob, t: float, q, qd, cph: float, sph: float, cth: float, sth: float, cps: float,
                           sps: float, g: float, r: float, alpha: float, contact_speed: float, exit_gap: float,
                           s_min: float, s_max: float, half_width: float, c_roll: float, W) -> None:

@@ -73,7 +73,7 @@ def servo_joints(q0, qd0, qr, qdr, w: float, tau: float):
     return q, qd
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def servo_into(q0, qd0, qr, qdr, w: float, tau: float, q, qd) -> None:
     """servo_joints writing into q, qd (3,); the reference is qr + qdr * tau (q, qd may be
     qr, qdr: each joint is read before it is written)."""
@@ -99,7 +99,7 @@ def _gap(p0, v0, tau: float, g: float, q0, qd0, qr, qdr, w: float, r: float):
     return nx * px + ny * py + nz * pz - r
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def on_blade(p, a, lat, s_min: float, s_max: float, half_width: float) -> bool:
     """True when the projection of p onto the blade plane lies inside the blade rectangle."""
     s = dot3(a, p)

@@ -52,7 +52,7 @@ def angular_velocity(phi: float, theta: float, psi: float, dphi: float, dtheta: 
                      dphi + dpsi * sth])
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def dot3(u, v) -> float:
     """Dot product of two (3,) arrays (no BLAS call)."""
     return u[0] * v[0] + u[1] * v[1] + u[2] * v[2]

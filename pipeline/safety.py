@@ -263,7 +263,7 @@ def choose_safe_behaviour_of(b, table, gx: float, gy: float, phi: float, kap: fl
     return sc.behaviour if kept else -1
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def keeps(table, prev: int) -> bool:
     """True when row ``prev`` (the behaviour of the step before, -1 for HOLD) is a keeping
     toss or place (``"keep": true``): once it has run, no behaviour after it in priority
