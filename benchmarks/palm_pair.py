@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import math
 import os
 import sys
 from concurrent.futures import ProcessPoolExecutor
@@ -33,16 +32,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 from ingest.deployment import read_deployment  # noqa: E402
 from pipeline.domainfit import probe_behaviour  # noqa: E402
 from pipeline.params import SimConfig, config_from_toml  # noqa: E402
-from pipeline.stats import wilson_interval  # noqa: E402
-
-
-def exact_mcnemar(b: int, c: int) -> float:
-    """Two-sided exact McNemar p of b and c discordant pairs (a binomial test at 1/2)."""
-    n = b + c
-    if n == 0:
-        return 1.0
-    k = min(b, c)
-    return min(1.0, 2.0 * sum(math.comb(n, i) for i in range(k + 1)) / 2.0 ** n)
+from pipeline.stats import mcnemar_exact, wilson_interval  # noqa: E402
 
 
 def _probe(job):
@@ -89,7 +79,7 @@ def main(argv=None) -> int:
         print(f"{label}: inside the box {k}/{n} = {100 * k / max(n, 1):.1f} % [{100 * lo:.1f}, {100 * hi:.1f}]")
     only_a, only_b = int((sa & ~sb).sum()), int((sb & ~sa).sum())
     print(f"paired inside the box: only A won {only_a}, only B won {only_b}, exact McNemar p = "
-          f"{exact_mcnemar(only_a, only_b):.3g}")
+          f"{mcnemar_exact(only_a, only_b):.3g}")
     return 0
 
 

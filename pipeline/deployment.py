@@ -47,7 +47,8 @@ rest_m) or farther or ``rest_exit_mps`` (0.001 to 2 m/s, default 0.05, at least 
 faster, pipeline.palmrest; the pd profile only, no absorbing term; the other rest keys only
 with rest_m > 0), ``yaw_band_m`` (0 to 0.08 m, default 0: the yaw follows the ball's azimuth;
 above 0 it holds the goal's azimuth while the ball is within yaw_band_m of it sideways and
-follows the ball at that offset beyond, pipeline.palmrest.palm_yaw_band_into), each written
+follows the ball at that offset beyond, pipeline.palmrest.palm_yaw_band_into; not with the
+shaped profile, whose lateral_gain assumes a yaw that follows the ball), each written
 only when not its default; place: optional ``step_m`` (its
 moving goal's lead [m]); toss: ``apex_m`` (the arc's apex above the strike [m]),
 ``target_m`` (its aim [m]), optional ``lead_s``, ``radius_m``, ``pop_mps``; ferry
@@ -357,6 +358,10 @@ def _behaviour(d: Any, where: str) -> BehaviourSpec:
             raise DeploymentError(f"key '{where}.{key}' ({name}): only a palm with the shaped profile "
                                   f"(profile: \"shaped\") has it, got profile {kw.get('profile', 'pd')!r}")
     if kw.get("profile") == "shaped":
+        if kw.get("yaw_band_m", YAW_BAND_M) > 0.0:  # its lateral_gain (5/7) assumes a yaw that follows the ball
+            raise DeploymentError(f"key '{where}.yaw_band_m' ({name}): a palm with the shaped profile has its yaw "
+                                  f"follow the ball (its lateral_gain assumes it); expected yaw_band_m 0 or none with "
+                                  f"profile \"shaped\", got {d['yaw_band_m']!r}")
         for key in ("absorb_kappa", "absorb_window_m"):
             if key in d:  # the shaped target sets the tilts itself: the absorbing term would be dropped
                 raise DeploymentError(f"key '{where}.{key}' ({name}): a palm with the shaped profile has no "

@@ -1,4 +1,5 @@
-"""benchmarks/palm_pair.py: the exact McNemar test and a file paired with itself."""
+"""benchmarks/palm_pair.py: the README's p-value from the shared exact McNemar test
+(pipeline.stats, tested in tests/test_stats.py), and a file paired with itself."""
 
 from __future__ import annotations
 
@@ -11,14 +12,13 @@ ROOT = os.path.join(os.path.dirname(__file__), "..")
 sys.path.insert(0, os.path.join(ROOT, "benchmarks"))
 
 import palm_pair  # noqa: E402
+from pipeline.stats import mcnemar_exact  # noqa: E402
 
 
-def test_exact_mcnemar_is_the_two_sided_binomial_at_one_half():
-    assert palm_pair.exact_mcnemar(0, 0) == 1.0
-    assert palm_pair.exact_mcnemar(5, 5) == 1.0
-    assert palm_pair.exact_mcnemar(0, 6) == pytest.approx(2 / 64)
-    assert palm_pair.exact_mcnemar(26, 11) == pytest.approx(0.0201, abs=5e-5)  # README "Palm near rest"
-    assert palm_pair.exact_mcnemar(11, 26) == palm_pair.exact_mcnemar(26, 11)
+def test_the_readme_p_value_is_the_shared_exact_mcnemar():
+    assert palm_pair.mcnemar_exact is mcnemar_exact  # one implementation (review15a: it had its own)
+    assert mcnemar_exact(26, 11) == pytest.approx(0.0201, abs=5e-5)  # README "Palm near rest"
+    assert mcnemar_exact(11, 26) == mcnemar_exact(26, 11)
 
 
 def test_a_file_paired_with_itself_has_no_discordant_probe(capsys):

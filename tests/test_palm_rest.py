@@ -140,37 +140,43 @@ def test_the_simulator_runs_the_same_still_blade_as_the_live_controller():
         assert unlike_pd > 50, seed  # and the loop's reference is not the pd law's on the same estimates
 
 
-def test_the_yaw_band_holds_the_goals_azimuth_near_it_and_follows_the_ball_beyond_continuously():
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@pytest.mark.parametrize("goal_az", [0.0, 1.2, -2.0, 3.1])  # off the x axis too, and across +-pi (review15a)
+def test_the_yaw_band_holds_the_goals_azimuth_near_it_and_follows_the_ball_beyond_continuously(goal_az):
     band, rng = 0.04, np.random.default_rng(3)
+    gx, gy = 0.6 * math.cos(goal_az), 0.6 * math.sin(goal_az)
     for _ in range(500):
         rho, s = rng.uniform(0.4, 0.9), rng.uniform(-0.15, 0.15)   # the ball's radius and sideways arc about the goal
-        ph = s / rho
+        ph = goal_az + s / rho
         b = np.array([rho * math.cos(ph), rho * math.sin(ph), R, *rng.uniform(-0.5, 0.5, 2), 0.0])
         q, qd = np.array([ph, 0.1, -0.1]), np.array([9.0, 1.0, 2.0])
-        palm_yaw_band_into(b, GOAL[0], GOAL[1], band, q, qd)
+        palm_yaw_band_into(b, gx, gy, band, q, qd)
         assert q[1:].tolist() == [0.1, -0.1] and qd[1:].tolist() == [1.0, 2.0]  # the tilts are the law's
         if abs(s) <= band:
-            assert q[0] == 0.0 and qd[0] == 0.0  # the goal's azimuth, still
+            assert abs(_wrap(q[0] - goal_az)) < 1e-12 and qd[0] == 0.0  # the goal's azimuth, still
         else:
-            assert rho * abs(ph - q[0]) == pytest.approx(band)  # the ball stays band from the blade's axis
-            assert abs(q[0]) < abs(ph)
+            assert rho * abs(_wrap(ph - q[0])) == pytest.approx(band)  # the ball stays band from the blade's axis
+            assert abs(_wrap(q[0] - goal_az)) < abs(s / rho)  # between the goal's azimuth and the ball's
             # the rate: the chain rule along the estimate's motion (a finite step along it)
             h = 1e-7
             b2 = b.copy()
             b2[:2] += h * b[3:5]
             q2, qd2 = q.copy(), qd.copy()
-            palm_yaw_band_into(b2, GOAL[0], GOAL[1], band, q2, qd2)
-            if (abs(math.atan2(b2[1], b2[0])) * math.hypot(*b2[:2]) > band) == (abs(s) > band):
-                assert (q2[0] - q[0]) / h == pytest.approx(qd[0], rel=1e-4, abs=1e-6)
+            palm_yaw_band_into(b2, gx, gy, band, q2, qd2)
+            if (abs(_wrap(math.atan2(b2[1], b2[0]) - goal_az)) * math.hypot(*b2[:2]) > band) == (abs(s) > band):
+                assert _wrap(q2[0] - q[0]) / h == pytest.approx(qd[0], rel=1e-4, abs=1e-6)
     # continuous at the band's edge
     for side in (1, -1):
         qs = []
         for s in (side * (band - 1e-9), side * (band + 1e-9)):
-            b = np.array([0.6 * math.cos(s / 0.6), 0.6 * math.sin(s / 0.6), R, 0, 0, 0])
+            b = np.array([0.6 * math.cos(goal_az + s / 0.6), 0.6 * math.sin(goal_az + s / 0.6), R, 0, 0, 0])
             q, qd = np.zeros(3), np.zeros(3)
-            palm_yaw_band_into(b, GOAL[0], GOAL[1], band, q, qd)
+            palm_yaw_band_into(b, gx, gy, band, q, qd)
             qs.append(q[0])
-        assert abs(qs[1] - qs[0]) < 1e-8
+        assert abs(_wrap(qs[1] - qs[0])) < 1e-8
 
 
 def test_the_simulator_runs_the_same_yaw_band_as_the_live_controller():

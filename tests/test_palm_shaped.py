@@ -145,7 +145,9 @@ def test_the_profile_and_its_keys_are_palms_validated_and_left_out_of_a_file_at_
                          ({"profile": "shaped", "lateral_gain": 2.5}, "lateral_gain"),
                          ({"profile": "shaped", "absorb_kappa": 0.5}, r"absorb_kappa' \(palm\): a palm with the "
                                                                       r"shaped profile has no absorbing term"),
-                         ({"profile": "shaped", "absorb_window_m": 0.05}, "absorb_window_m")):
+                         ({"profile": "shaped", "absorb_window_m": 0.05}, "absorb_window_m"),
+                         ({"profile": "shaped", "yaw_band_m": 0.02}, r"yaw_band_m' \(palm\): a palm with the "
+                                                                    r"shaped profile has its yaw follow the ball")):
         with pytest.raises(DeploymentError, match=match):
             load_deployment(_doc(extra))
     for key, v in (("profile", "shaped"), ("kp_far_radpm", 1.0)):
