@@ -12,7 +12,7 @@ from numba import njit
 from ..linalg import spd_inv
 from .blade import frame_at
 from .flights import d2_point
-from .params import EPOCH_FLIGHT, KIND_BREAK, KIND_IMPACT
+from .params import EPOCH_FLIGHT, KIND_BREAK, KIND_HOP, KIND_IMPACT
 from .records import Fit
 from .track import Track
 
@@ -141,8 +141,47 @@ def _chain_events(tr: Track, bnds, ev: list, i: int, j: int):
     return bt, bl, br, bmic, bsm, bblade
 
 
+def _law_candidates(bnds, ev: list, bl: np.ndarray, br: np.ndarray) -> np.ndarray:
+    """Which events ``ev`` of a chain the impact law may tie (``_add_law_rows``): an impact or
+    a hop landing between two flights of the chain (not a break, not a contact's begin or
+    end)."""
+    return np.array([bnds[k].kind in (KIND_IMPACT, KIND_HOP) and bl[q] >= 0 and br[q] >= 0 for q, k in enumerate(ev)],
+                    dtype=np.bool_)
+
+
+def _robust_rounds(tr: Track, T, Xp, Wp, pe, fixed, t_ref, theta0, bt, bl, br, bmic, bsm, bblade, blaw, priors):
+    """Three rounds of ``_chain_solve`` with Tukey reweighting of the (not fixed) points;
+    returns its result and the points' weights (theta, covs, bt, bsig, ok, pw), or None."""
+    p = tr.p
+    pw = np.ones(len(T))
+    res = None
+    for _round in range(3):
+        res = _chain_solve(T, Xp, Wp, pe, pw, t_ref, theta0, bt, bl, br, bmic, bsm, bblade, blaw, tr.g, tr.r,
+                           tr.tj, tr.q, tr.qd, p.knot_sigma_m, p.knot_sigma_m, 0.02, 12, p.restitution,
+                           p.law_alpha_sigma, p.law_floor_mps, *priors)
+        if not res[4]:
+            break
+        th_all = res[0]
+        for k in range(len(T)):
+            if fixed[k]:
+                continue
+            d = math.sqrt(d2_point(th_all[pe[k]], t_ref[pe[k]], T[k], Xp[k], Wp[k], tr.g) / 3.0)
+            u = d / p.tukey_c
+            pw[k] = (1.0 - u * u) ** 2 if u < 1.0 else 0.0
+    return None if res is None else (*res, pw)
+
+
 def _solve_chain(tr: Track, epochs, bnds, spans, i: int, j: int) -> None:
-    """The joint fit of the flights i..j (consecutive) and the events around them."""
+    """The joint fit of the flights i..j (consecutive) and the events around them.
+
+    First without the impact law (``_robust_rounds``); then again with the law at every
+    impact or hop between two flights of the chain (``_law_candidates``; not next to a
+    short end flight, which has ``_law_prior``) whose free fit does not contradict it
+    (``_law_chi2`` below ``gate_chi2``), dropping it again where it moves the event's
+    time by more than ``law_move_sigmas`` sigmas of the free fit (a time the law found
+    alone, e.g. from the blade's acceleration, is not trusted). Palm and short hops: a
+    flight of one to three frames after an impact has a velocity its frames barely
+    determine (11 mm frame noise), the law gives it from the arc before."""
     p = tr.p
     ne = len(epochs)
     chain = list(range(i, j + 1))
@@ -161,25 +200,34 @@ def _solve_chain(tr: Track, epochs, bnds, spans, i: int, j: int) -> None:
     laws = [(ci, _law_prior(tr, epochs, bnds, e_i)) for ci, e_i in enumerate(chain) if e_i in (0, ne - 1)]
     laws = [(ci, lp) for ci, lp in laws if lp is not None]
     lp_e = np.array([ci for ci, _lp in laws], dtype=np.int64)
-    lp_t = np.array([lp[0] for _ci, lp in laws], dtype=np.float64)
-    lp_v = np.array([lp[1] for _ci, lp in laws], dtype=np.float64).reshape(-1, 3)
-    lp_W = np.array([lp[2] for _ci, lp in laws], dtype=np.float64).reshape(-1, 3, 3)
-    pw = np.ones(len(T))
-    res = None
-    for _round in range(3):
-        res = _chain_solve(T, Xp, Wp, pe, pw, t_ref, theta0, bt, bl, br, bmic, bsm, bblade, tr.g, tr.r,
-                           tr.tj, tr.q, tr.qd, p.knot_sigma_m, p.knot_sigma_m, 0.02, 12, lp_e, lp_t, lp_v, lp_W)
-        if not res[4]:
-            break
-        th_all = res[0]
-        for k in range(len(T)):
-            if fixed[k]:
-                continue
-            d = math.sqrt(d2_point(th_all[pe[k]], t_ref[pe[k]], T[k], Xp[k], Wp[k], tr.g) / 3.0)
-            u = d / p.tukey_c
-            pw[k] = (1.0 - u * u) ** 2 if u < 1.0 else 0.0
+    priors = (lp_e, np.array([lp[0] for _ci, lp in laws], dtype=np.float64),
+              np.array([lp[1] for _ci, lp in laws], dtype=np.float64).reshape(-1, 3),
+              np.array([lp[2] for _ci, lp in laws], dtype=np.float64).reshape(-1, 3, 3))
+    cand = _law_candidates(bnds, ev, bl, br) if p.law_alpha_sigma > 0.0 else np.zeros(len(ev), dtype=np.bool_)
+    # a flight with the prior above (a short end flight) has the law from it already
+    cand &= ~(np.isin(bl, lp_e) | np.isin(br, lp_e))
+    blaw = np.zeros(len(ev), dtype=np.bool_)
+    res = _robust_rounds(tr, T, Xp, Wp, pe, fixed, t_ref, theta0, bt, bl, br, bmic, bsm, bblade, blaw, priors)
+    if res is not None and res[4] and cand.any():
+        # the impact law ties the flights at each impact the free joint fit does not contradict
+        theta_f, covs_f, bt_f = res[0], res[1], res[2]
+        for q_ in np.flatnonzero(cand):
+            blaw[q_] = _law_chi2(theta_f, covs_f, t_ref, bt_f[q_], bl[q_], br[q_], tr.g, tr.r, p.restitution,
+                                 p.law_alpha_sigma, p.law_floor_mps, tr.tj, tr.q, tr.qd) < p.gate_chi2
+        if blaw.any():
+            res_l = _robust_rounds(tr, T, Xp, Wp, pe, fixed, t_ref, theta0, bt, bl, br, bmic, bsm, bblade, blaw, priors)
+            if res_l is not None and res_l[4] and p.law_move_sigmas > 0:
+                # an event the law moves beyond law_move_sigmas of the free fit's sigma: the law is not for it
+                moved = blaw & (np.abs(res_l[2] - bt_f) > p.law_move_sigmas * np.maximum(res[3], 1e-4))
+                if moved.any():
+                    blaw &= ~moved
+                    res_l = _robust_rounds(tr, T, Xp, Wp, pe, fixed, t_ref, theta0, bt, bl, br, bmic, bsm, bblade,
+                                           blaw, priors) if blaw.any() else None
+            if res_l is not None and res_l[4]:
+                res = res_l
     if res is not None and res[4]:
-        theta, covs, bt_new, bsig, _ok = res
+        pw = res[5]
+        theta, covs, bt_new, bsig, _ok = res[:5]
         for ci, e_i in enumerate(chain):
             e = epochs[e_i]
             e.fit = Fit(float(t_ref[ci]), theta[ci].copy(), covs[ci].copy())
@@ -243,7 +291,7 @@ def _add_flight_rows(H, gv, theta0, t, X, W, pe, pw, t_ref, g):
 
 
 @njit(cache=True)
-def _add_law_rows(H, gv, lp_e, lp_t, lp_v, lp_W, t_ref, g):
+def _add_prior_rows(H, gv, lp_e, lp_t, lp_v, lp_W, t_ref, g):
     """The normal equations of ``_chain_solve``: the impact law's velocity lp_v[k] (3,) at
     time lp_t[k] of flight lp_e[k], with information lp_W[k] (linear in theta)."""
     y = np.empty(3)
@@ -324,8 +372,132 @@ def _add_event_rows(H, gv, theta, t_ref, bt, bt0, bl, br, bmic, bsig_mic, bblade
 
 
 @njit(cache=True)
-def _chain_solve(t, X, W, pe, pw, t_ref, theta0, bt, bl, br, bmic, bsig_mic, bblade, g, r, tj, q, qd,
-                 sig_cont, sig_blade, sig_dt0, iters, lp_e, lp_t, lp_v, lp_W):
+def _law_residual(theta, t_ref, el, er, tt, g, r, alpha, tj, q, qd, out):
+    """The impact law's residual at time tt [s] between flight el (before) and er (after)
+    of a chain, in the blade frame: out[0] = n . (v_er - law(v_el)), out[1], out[2] the
+    same along the blade's axis a and lateral l (the tangential velocity is kept); the law
+    (SCIENCE.md): n . v+ = n . u - alpha n . (v- - u), u the blade point's velocity under
+    the ball. Returns the relative normal speed n . (v_el - u) before the impact."""
+    a, lat, n, om = frame_at(tj, q, qd, tt)
+    te = tt - t_ref[el]
+    px = theta[el, 0] + theta[el, 3] * te
+    py = theta[el, 1] + theta[el, 4] * te
+    pz = theta[el, 2] + theta[el, 5] * te - 0.5 * g * te * te
+    cx, cy, cz = px - r * n[0], py - r * n[1], pz - r * n[2]
+    u0 = om[1] * cz - om[2] * cy
+    u1 = om[2] * cx - om[0] * cz
+    u2 = om[0] * cy - om[1] * cx
+    vl0, vl1, vl2 = theta[el, 3], theta[el, 4], theta[el, 5] - g * te
+    vr0, vr1, vr2 = theta[er, 3], theta[er, 4], theta[er, 5] - g * (tt - t_ref[er])
+    un = u0 * n[0] + u1 * n[1] + u2 * n[2]
+    vln = vl0 * n[0] + vl1 * n[1] + vl2 * n[2]
+    vrn = vr0 * n[0] + vr1 * n[1] + vr2 * n[2]
+    out[0] = vrn - un + alpha * (vln - un)
+    out[1] = (vr0 - vl0) * a[0] + (vr1 - vl1) * a[1] + (vr2 - vl2) * a[2]
+    out[2] = (vr0 - vl0) * lat[0] + (vr1 - vl1) * lat[1] + (vr2 - vl2) * lat[2]
+    return vln - un
+
+
+@njit(cache=True)
+def _law_component(theta, t_ref, el, er, tt, g, r, alpha, tj, q, qd, x):
+    """Component x of ``_law_residual`` at tt."""
+    out = np.empty(3)
+    _law_residual(theta, t_ref, el, er, tt, g, r, alpha, tj, q, qd, out)
+    return out[x]
+
+
+@njit(cache=True)
+def _law_weights(vn_rel, sig_alpha, sig_floor, out):
+    """Inverse variances of the law's three residual rows: along the normal the restitution's
+    uncertainty sig_alpha times the normal speed, plus sig_floor [m/s] on every row (the
+    blade's velocity from the interpolated joints, unmodelled effects)."""
+    out[0] = 1.0 / (sig_alpha * sig_alpha * vn_rel * vn_rel + sig_floor * sig_floor)
+    out[1] = 1.0 / (sig_floor * sig_floor)
+    out[2] = 1.0 / (sig_floor * sig_floor)
+
+
+@njit(cache=True)
+def _law_chi2(theta, covs, t_ref, tt, el, er, g, r, alpha, sig_alpha, sig_floor, tj, q, qd):
+    """chi^2 (3 dof) of the impact law at an event of a free joint fit: the residual
+    (``_law_residual``) against its variance from the two flights' velocity covariances
+    (the cross-covariance ignored) and the law's own (``_law_weights``)."""
+    res = np.empty(3)
+    vn = _law_residual(theta, t_ref, el, er, tt, g, r, alpha, tj, q, qd, res)
+    a, lat, n, _om = frame_at(tj, q, qd, tt)
+    wl = np.empty(3)
+    _law_weights(vn, sig_alpha, sig_floor, wl)
+    # residual = B (v_er - M v_el) with B the rows (n, a, l), M = I - (1 + alpha) n n^T
+    B = np.empty((3, 3))
+    for c in range(3):
+        B[0, c] = n[c]
+        B[1, c] = a[c]
+        B[2, c] = lat[c]
+    Ml = np.empty((3, 3))
+    for x in range(3):
+        for c in range(3):
+            Ml[x, c] = B[x, c] - ((1.0 + alpha) * n[c] if x == 0 else 0.0)
+    # velocity covariance of a flight at tt: vz = theta5 - g (tt - t_ref): the marginal 3x3 block
+    S = np.zeros((3, 3))
+    for x in range(3):
+        S[x, x] += 1.0 / wl[x]
+        for y in range(3):
+            acc = 0.0
+            for c in range(3):
+                for d in range(3):
+                    acc += B[x, c] * covs[er, 3 + c, 3 + d] * B[y, d] + Ml[x, c] * covs[el, 3 + c, 3 + d] * Ml[y, d]
+            S[x, y] += acc
+    Si, ok = spd_inv(S)
+    if not ok:
+        return np.inf
+    chi2 = 0.0
+    for x in range(3):
+        for y in range(3):
+            chi2 += res[x] * Si[x, y] * res[y]
+    return chi2
+
+
+@njit(cache=True)
+def _add_law_rows(H, gv, theta, t_ref, bt, bl, br, blaw, g, r, alpha, sig_alpha, sig_floor, tj, q, qd):
+    """The normal equations of ``_chain_solve``: for each event with blaw, the impact law
+    between the flights on its two sides (``_law_residual``, three rows weighted by
+    ``_law_weights``), linearised at the current iterate: linear in the velocities, the
+    time step through the residual's numeric time derivative."""
+    m = t_ref.shape[0]
+    res = np.empty(3)
+    wl = np.empty(3)
+    idx = np.zeros(7, dtype=np.int64)
+    coef = np.zeros(7)
+    h = 1e-5
+    for j in range(bt.shape[0]):
+        if not blaw[j]:
+            continue
+        el, er = bl[j], br[j]
+        if el < 0 or er < 0:
+            continue
+        col = 6 * m + j
+        vn = _law_residual(theta, t_ref, el, er, bt[j], g, r, alpha, tj, q, qd, res)
+        _law_weights(vn, sig_alpha, sig_floor, wl)
+        a, lat, n, _om = frame_at(tj, q, qd, bt[j])
+        for x in range(3):
+            b = n if x == 0 else (a if x == 1 else lat)
+            kl = alpha if x == 0 else -1.0  # d res_x / d v_el = kl b (the blade velocity's part is constant)
+            lin = 0.0
+            for c in range(3):
+                idx[c] = 6 * el + 3 + c
+                coef[c] = kl * b[c]
+                idx[3 + c] = 6 * er + 3 + c
+                coef[3 + c] = b[c]
+                lin += coef[c] * theta[el, 3 + c] + coef[3 + c] * theta[er, 3 + c]
+            idx[6] = col
+            coef[6] = (_law_component(theta, t_ref, el, er, bt[j] + h, g, r, alpha, tj, q, qd, x) -
+                       _law_component(theta, t_ref, el, er, bt[j] - h, g, r, alpha, tj, q, qd, x)) / (2.0 * h)
+            # res(theta', bt + d) ~ res(theta, bt) + coef . (theta' - theta) + coef[6] d = 0
+            _add_row(H, gv, idx, coef, lin - res[x], wl[x])
+
+
+@njit(cache=True)
+def _chain_solve(t, X, W, pe, pw, t_ref, theta0, bt, bl, br, bmic, bsig_mic, bblade, blaw, g, r, tj, q, qd,
+                 sig_cont, sig_blade, sig_dt0, iters, alpha, sig_alpha, sig_floor, lp_e, lp_t, lp_v, lp_W):
     """Joint weighted LS of m flights and the times of the nb events between/around them.
 
     Points: t (N,), X (N, 3), W (N, 3, 3), their flight pe (N,) in 0..m-1 and robust
@@ -335,7 +507,10 @@ def _chain_solve(t, X, W, pe, pw, t_ref, theta0, bt, bl, br, bmic, bsig_mic, bbl
       continuity p_bl(bt) = p_br(bt) when both sides exist (std sig_cont [m]);
       on the blade n . p_side(bt) = r for each side when bblade[j] (std sig_blade [m]);
       the microphone time bmic[j] when finite (std bsig_mic[j] [s]);
-      a weak prior keeping bt near its start (std sig_dt0 [s]).
+      a weak prior keeping bt near its start (std sig_dt0 [s]);
+      when blaw[j], the impact law between the two flights (restitution alpha along the
+      blade normal, the tangential velocity kept; ``_add_law_rows``, stds sig_alpha times
+      the normal speed and sig_floor [m/s]).
     Impact-law priors: flight lp_e[k] has velocity lp_v[k] at lp_t[k] (information lp_W[k]).
     The time offsets enter linearly through the velocities of the previous iterate
     (Gauss-Newton); stops when the times move less than 1 us.
@@ -356,9 +531,10 @@ def _chain_solve(t, X, W, pe, pw, t_ref, theta0, bt, bl, br, bmic, bsig_mic, bbl
         H[:, :] = 0.0
         gv[:] = 0.0
         _add_flight_rows(H, gv, theta0, t, X, W, pe, pw, t_ref, g)
-        _add_law_rows(H, gv, lp_e, lp_t, lp_v, lp_W, t_ref, g)
+        _add_prior_rows(H, gv, lp_e, lp_t, lp_v, lp_W, t_ref, g)
         _add_event_rows(H, gv, theta, t_ref, bt, bt0, bl, br, bmic, bsig_mic, bblade, g, r, tj, q, qd, sig_cont,
                         sig_blade, sig_dt0)
+        _add_law_rows(H, gv, theta, t_ref, bt, bl, br, blaw, g, r, alpha, sig_alpha, sig_floor, tj, q, qd)
         Hi, ok = spd_inv(H)
         if not ok:
             return theta, covs, bt, bsig, False

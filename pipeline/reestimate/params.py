@@ -62,7 +62,12 @@ class EstimateConfig:
     (``liftoff``); ``edge_extrapolate_s`` how far the first and last
     epochs extend beyond their first and last usable frame (to frames seen by one camera
     only); ``support_measured_s`` / ``support_bridge_s`` how far from a used measurement a
-    state is still measured / bridged (``pipeline.support``).
+    state is still measured / bridged (``pipeline.support``); ``law_alpha_sigma`` and
+    ``law_floor_mps`` the uncertainty of the impact law in the joint fits (``chains``): the
+    restitution's (times the normal speed, along the normal) and a floor on every component
+    [m/s]; ``law_alpha_sigma`` 0 leaves the law out; ``law_move_sigmas``: the law is left
+    out again at an event whose time it moves by more than this many sigmas of the fit
+    without it (0: never).
     """
 
     gravity_mps2: float = 9.81
@@ -93,6 +98,9 @@ class EstimateConfig:
     edge_extrapolate_s: float = 0.05
     support_measured_s: float = 1.5 / 60.0
     support_bridge_s: float = 0.1
+    law_alpha_sigma: float = 0.03
+    law_floor_mps: float = 0.03
+    law_move_sigmas: float = 3.0
 
     RANGES: ClassVar[dict[str, Range]] = {
         "gravity_mps2": positive(), "ball_radius_m": positive(), "restitution": Range(0.0, 1.0, open_lo=True),
@@ -105,7 +113,8 @@ class EstimateConfig:
         "mic_match_s": positive(), "mic_sigma_s": positive(), "contact_window_s": positive(),
         "knot_sigma_m": positive(), "hop_evidence_chi2": Range(0.0), "liftoff_margin_mps2": Range(0.0),
         "edge_extrapolate_s": Range(0.0),
-        "support_measured_s": positive(), "support_bridge_s": positive()}
+        "support_measured_s": positive(), "support_bridge_s": positive(), "law_alpha_sigma": Range(0.0),
+        "law_floor_mps": positive(), "law_move_sigmas": Range(0.0)}
 
     def __post_init__(self) -> None:
         check(self, "estimate", EstimateError)
