@@ -13,7 +13,8 @@ Prints figures only (no asserts). Run: .venv/bin/python benchmarks/bench_estimat
    contact; the same from the blob channel. 2b: 200 probe episodes and 40 ordinary throws
    (blob channel, fresh seeds: 303 and 404 unless --seeds): support of every states row, the worst supported one
    (goal: none beyond 5 cm), first impacts found incl. short first flights (goal >= 95 %),
-   the same-sample ratios per kind of run (goals <= 1/2 position, <= 1/3 velocity).
+   the same-sample ratios per kind of run (goals <= 1/2 position, <= 1/3 velocity), the velocity
+   window 0..100 ms after impacts by time since the true impact.
 3. impacts with 5 % microphone misses and 0.5 false alarms per second: found, timing,
    false alarms rejected.
 4. relabel: agreement with a perfect observer and with the default one, causes.
@@ -143,6 +144,9 @@ def support_batch(n_probe: int, n_ordinary: int, seed: int) -> None:
         print(f"    {'':12s} velocity 0..100 ms after: the {r['n_first_ms']:,} samples 0..1 ms after an impact carry "
               f"{r['vel_after_first_ms_share']:.0%} of its squared error; they alone give a ratio of "
               f"{r['vel_after_first_ms_floor']:.3f}")
+        print(f"    {'':12s} by time since the true impact (samples, RMSE re-estimate / observer m/s, share of the "
+              "re-estimate's squared error): " + "; ".join(f"{lo}-{hi} ms {n:,} {e:.3f} / {o:.3f} ({sh:.0%})"
+                                                            for lo, hi, n, e, o, sh in r["vel_after_bins"]))
 
 
 def impacts(n: int) -> None:

@@ -184,6 +184,9 @@ def _time_to_next_impact(ep, est, impact_t_s: np.ndarray) -> np.ndarray:
         if len(impact_t_s) else np.full(len(t), np.inf)
 
 
+AFTER_BINS_MS = ((0, 1), (1, 2), (2, 5), (5, 20), (20, 100))  # time since the true impact, batch_figures
+
+
 def batch_figures(batch, seed: int = SEED) -> dict:
     """Figures of the re-estimate against the truth over ``batch`` [(kind, episode)]:
     rows per support kind and the worst position error of the supported ones (an episode
@@ -198,7 +201,9 @@ def batch_figures(batch, seed: int = SEED) -> dict:
     (all, ordinary, probes, probe <behaviour>); of the velocity's 0..100 ms after window,
     the share of its squared error in the samples 0..1 ms after an impact and the ratio
     those samples alone give (every other sample's error zero: the floor of the window's
-    ratio while the impact times are as good as they are)."""
+    ratio while the impact times are as good as they are); and the same window by the time since
+    the true impact (``AFTER_BINS_MS``): per bin (lo, hi [ms], samples, re-estimate and observer
+    velocity RMSE [m/s], the bin's share of the window's re-estimate squared error)."""
     rows = {k: 0 for k in sup.SUPPORT_KINDS}
     over = {k: 0 for k in sup.SUPPORT_KINDS}
     worst, skipped, skipped_eps = 0.0, 0, []
@@ -248,6 +253,10 @@ def batch_figures(batch, seed: int = SEED) -> dict:
                      "vel_after": _rms(ve[a]) / _rms(ove[a]), "n_first_ms": int(first_ms.sum()),
                      "vel_after_first_ms_share": float(np.sum(ve[first_ms] ** 2) / np.sum(ve[a] ** 2)),
                      "vel_after_first_ms_floor": float(np.sqrt(np.sum(ve[first_ms] ** 2) / np.sum(ove[a] ** 2))),
+                     "vel_after_bins": [(lo, hi, int(m.sum()), _rms(ve[m]), _rms(ove[m]),
+                                         float(np.sum(ve[m] ** 2) / np.sum(ve[a] ** 2)))
+                                        for lo, hi in AFTER_BINS_MS
+                                        for m in [(since >= lo * 1e-3) & (since < hi * 1e-3)]],
                      "n_before": int(b.sum()),
                      "pos_before": _rms(pe[b]) / _rms(ope[b]), "vel_before": _rms(ve[b]) / _rms(ove[b])}
     return {"episodes": len(batch), "skipped": skipped, "skipped_episodes": skipped_eps, "rows": rows, "over_5cm": over, "worst_supported_m": worst,
