@@ -61,8 +61,9 @@ Method (SCIENCE.md "Ball flight and impacts"):
    or hop between two flights of a run is fitted again with that law between them
    (uncertainty ``law_alpha_sigma`` times the normal speed, ``law_floor_mps``) where the
    fit without it does not contradict it and it does not move the event's time by more
-   than ``law_move_sigmas`` sigmas: a flight of a few frames after an impact (a low hop)
-   then takes its velocity from the arc before.
+   than ``law_move_sigmas`` sigmas, and not at an event without a microphone event: a
+   flight of a few frames after an impact (a low hop) then takes its velocity from the
+   arc before.
 6. Contact epochs are smoothed in the blade plane (``contact``): the points in
    blade coordinates (arm distance s, lateral w), minus the double integral of the
    rolling acceleration, are fitted by a robust local quadratic in time (half window

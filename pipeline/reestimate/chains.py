@@ -179,7 +179,9 @@ def _solve_chain(tr: Track, epochs, bnds, spans, i: int, j: int) -> None:
     short end flight, which has ``_law_prior``) whose free fit does not contradict it
     (``_law_chi2`` below ``gate_chi2``), dropping it again where it moves the event's
     time by more than ``law_move_sigmas`` sigmas of the free fit (a time the law found
-    alone, e.g. from the blade's acceleration, is not trusted). Palm and short hops: a
+    alone, e.g. from the blade's acceleration, is not trusted); never at an event without
+    a microphone event (catch probe 28 of seed 1010: an unheard hop landing the law's time
+    derivative alone moved 7.3 ms late; catch 38 of 2424, 12 ms). Palm and short hops: a
     flight of one to three frames after an impact has a velocity its frames barely
     determine (11 mm frame noise), the law gives it from the arc before."""
     p = tr.p
@@ -206,6 +208,8 @@ def _solve_chain(tr: Track, epochs, bnds, spans, i: int, j: int) -> None:
     cand = _law_candidates(bnds, ev, bl, br) if p.law_alpha_sigma > 0.0 else np.zeros(len(ev), dtype=np.bool_)
     # a flight with the prior above (a short end flight) has the law from it already
     cand &= ~(np.isin(bl, lp_e) | np.isin(br, lp_e))
+    # not at an event without a microphone event: the law's time derivative would time it alone
+    cand &= np.isfinite(bmic)
     blaw = np.zeros(len(ev), dtype=np.bool_)
     res = _robust_rounds(tr, T, Xp, Wp, pe, fixed, t_ref, theta0, bt, bl, br, bmic, bsm, bblade, blaw, priors)
     if res is not None and res[4] and cand.any():

@@ -67,7 +67,7 @@ class EstimateConfig:
     restitution's (times the normal speed, along the normal) and a floor on every component
     [m/s]; ``law_alpha_sigma`` 0 leaves the law out; ``law_move_sigmas``: the law is left
     out again at an event whose time it moves by more than this many sigmas of the fit
-    without it (0: never).
+    without it (0: never); never applied at an event without a microphone event.
     """
 
     gravity_mps2: float = 9.81
