@@ -135,32 +135,46 @@ def _chi2(tr, fit, members) -> float:
     return float(sum(min(d2_point(fit.theta, fit.t_ref, tr.t[k], tr.X[k], tr.W[k], tr.g), cap) for k in members))
 
 
-def _split_at(tr, frames: list, t1: float, p1: np.ndarray, t_m: float):
-    """The split of the flight (its frames, leaving the blade at t1 [s] from p1) at a second
-    hit at t_m: (the single arc's chi^2 minus the split's, negated, the hop epoch, the arc
-    epoch after, t_m) when it is taken, else None."""
+def _split_two(tr, frames: list, t1: float, p1: np.ndarray, t_m: float, thr: float, hop_first: bool):
+    """The split of a flight (its frames, on the blade at t1 [s] at p1) at a second blade
+    contact at t_m, shared by ``_split_at`` (hop_first: t_m after t1, the hop t1..t_m then the
+    arc) and ``_split_before`` (t_m before t1, the arc onto the blade at t_m then the hop
+    t_m..t1): one arc through the knot at t1 against the two through the knots at t1 and t_m
+    (the hop) and at t_m (the arc), the hop above the blade. Returns (gain in chi^2, the
+    epoch before t_m, the epoch after it) when the gain exceeds thr, else None."""
     before = [k for k in frames if tr.t[k] < t_m]
     after = [k for k in frames if tr.t[k] > t_m]
-    if len(after) < 3:
+    if len(after if hop_first else before) < 3:
         return None
     a1, l1, _n1, _w1 = frame_at(tr.tj, tr.q, tr.qd, t1)
     s, w = float(a1 @ p1), float(l1 @ p1)
     k1, k1_in = _knot(tr, t1, s, w)
     km, km_in = _knot(tr, t_m, s, w)
     one, _w1s, ok1 = fit_with_knots(tr, frames, [k1])
-    hop, hw, ok_h = fit_with_knots(tr, before, [k1, km])
-    arc, aw, ok_a = fit_with_knots(tr, after, [km])
-    if not (ok1 and ok_h and ok_a):
+    fb, wb, ok_b = fit_with_knots(tr, before, [k1, km] if hop_first else [km])
+    fa, wa, ok_a = fit_with_knots(tr, after, [km] if hop_first else [km, k1])
+    if not (ok1 and ok_b and ok_a):
         return None
-    gain = _chi2(tr, one, frames) - _chi2(tr, hop, before) - _chi2(tr, arc, after)
-    if gain <= tr.p.hop_evidence_chi2:
+    gain = _chi2(tr, one, frames) - _chi2(tr, fb, before) - _chi2(tr, fa, after)
+    if gain <= thr:
         return None
-    ts = np.linspace(t1, t_m, 9)[1:-1]
+    hop = fb if hop_first else fa
+    ts = np.linspace(min(t1, t_m), max(t1, t_m), 9)[1:-1]
     if min(gap_along(hop.theta, hop.t_ref, tq, tr.g, tr.r, tr.tj, tr.q, tr.qd)[0] for tq in ts) < -BELOW_BLADE_M:
         return None
-    hop_e = WorkEpoch(EPOCH_FLIGHT, before, fit=hop, weights=hw, ok=True, hop=True, knots=[k1_in, km_in])
-    arc_e = WorkEpoch(EPOCH_FLIGHT, after, fit=arc, weights=aw, ok=True)
-    return -gain, hop_e, arc_e, t_m
+    if hop_first:
+        return gain, WorkEpoch(EPOCH_FLIGHT, before, fit=fb, weights=wb, ok=True, hop=True, knots=[k1_in, km_in]), \
+            WorkEpoch(EPOCH_FLIGHT, after, fit=fa, weights=wa, ok=True)
+    return gain, WorkEpoch(EPOCH_FLIGHT, before, fit=fb, weights=wb, ok=True), \
+        WorkEpoch(EPOCH_FLIGHT, after, fit=fa, weights=wa, ok=True, hop=True, knots=[km_in, k1_in])
+
+
+def _split_at(tr, frames: list, t1: float, p1: np.ndarray, t_m: float):
+    """The split of the flight (its frames, leaving the blade at t1 [s] from p1) at a second
+    hit at t_m: (the single arc's chi^2 minus the split's, negated, the hop epoch, the arc
+    epoch after, t_m) when it is taken, else None (``_split_two``)."""
+    sp = _split_two(tr, frames, t1, p1, t_m, tr.p.hop_evidence_chi2, True)
+    return None if sp is None else (-sp[0], sp[1], sp[2], t_m)
 
 
 def _own_roots(tr, frames: list, lo: float, hi: float) -> list:
@@ -190,29 +204,9 @@ def _split_before(tr, frames: list, t1: float, p1: np.ndarray, t_m: float, thr: 
     (module docstring): (the threshold minus the gain, the
     arc epoch ending at t_m, the hop epoch from t_m to t1, t_m) when it is taken, else
     None. The mirror of ``_split_at``: one arc onto the blade at t1 against the arc onto
-    the blade at t_m and the hop from there to t1."""
-    before = [k for k in frames if tr.t[k] < t_m]
-    between = [k for k in frames if tr.t[k] > t_m]
-    if len(before) < 3:
-        return None
-    a1, l1, _n1, _w1 = frame_at(tr.tj, tr.q, tr.qd, t1)
-    s, w = float(a1 @ p1), float(l1 @ p1)
-    k1, k1_in = _knot(tr, t1, s, w)
-    km, km_in = _knot(tr, t_m, s, w)
-    one, _w1s, ok1 = fit_with_knots(tr, frames, [k1])
-    arc, aw, ok_a = fit_with_knots(tr, before, [km])
-    hop, hw, ok_h = fit_with_knots(tr, between, [km, k1])
-    if not (ok1 and ok_h and ok_a):
-        return None
-    gain = _chi2(tr, one, frames) - _chi2(tr, arc, before) - _chi2(tr, hop, between)
-    if gain <= thr:
-        return None
-    ts = np.linspace(t_m, t1, 9)[1:-1]
-    if min(gap_along(hop.theta, hop.t_ref, tq, tr.g, tr.r, tr.tj, tr.q, tr.qd)[0] for tq in ts) < -BELOW_BLADE_M:
-        return None
-    arc_e = WorkEpoch(EPOCH_FLIGHT, before, fit=arc, weights=aw, ok=True)
-    hop_e = WorkEpoch(EPOCH_FLIGHT, between, fit=hop, weights=hw, ok=True, hop=True, knots=[km_in, k1_in])
-    return thr - gain, arc_e, hop_e, t_m
+    the blade at t_m and the hop from there to t1 (``_split_two``)."""
+    sp = _split_two(tr, frames, t1, p1, t_m, thr, False)
+    return None if sp is None else (thr - sp[0], sp[1], sp[2], t_m)
 
 
 def merge_collapsed_hops(tr, epochs: list, bnds: list, spans: list, points: list, used: np.ndarray) -> bool:
