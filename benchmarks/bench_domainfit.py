@@ -57,7 +57,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 from ingest.atomic import write_text  # noqa: E402
 from ingest.deployment import read_deployment  # noqa: E402
-from ingest.probefile import load_probes, save_probes  # noqa: E402
+from ingest.probefile import ProbeFileError, load_probes, save_probes  # noqa: E402
 from ingest.strictjson import dumps as strict_dumps  # noqa: E402
 from pipeline.composition import Box  # noqa: E402
 from pipeline.containfit import DEFAULT_EDGE, EDGE_RULES, ContainFit, NoContainBox, Refusal, UncertifiedFit  # noqa: E402
@@ -204,7 +204,11 @@ def main(argv=None) -> int:
         return 2
     digests = {"deployment_sha256": _digest(args.deployment), "config_sha256": _digest(args.config)}
     if args.load_probes:
-        runs, saved = load_probes(args.load_probes)
+        try:
+            runs, saved = load_probes(args.load_probes)
+        except ProbeFileError as exc:
+            print(f"--load-probes: {exc}", file=sys.stderr)
+            return 2
         if {k: v for k, v in saved.items() if k in meta} != json.loads(json.dumps(meta)) or set(meta) - set(saved):
             print(f"--load-probes: {args.load_probes} holds the probes of {saved}, not of these arguments {meta}",
                   file=sys.stderr)

@@ -6,13 +6,15 @@ counts of drawn episodes that are no evidence, a containing behaviour's chain su
 paths, the probed box, the seed) and a ``meta`` dict of the run that drew them (deployment,
 config, probe count, seed, ...), stored as JSON text. Loading checks the file's format
 version; the caller compares ``meta`` with its own arguments. Written atomically
-(ingest.atomic).
+(ingest.atomic). A file that is missing, damaged or not a probe file raises
+``ProbeFileError`` naming the file and what was found.
 """
 
 from __future__ import annotations
 
 import io
 import json
+import zipfile
 
 import numpy as np
 
@@ -20,6 +22,11 @@ from pipeline.domainfit import BehaviourProbes
 
 FORMAT = "dpp.probes/1"
 _COUNTS = ("n_unsafe", "n_lockon_lost", "n_never_ran", "n_in_target", "n_not_handed")
+
+
+class ProbeFileError(ValueError):
+    """A probe file that cannot be read: the message names the file, what was expected and
+    what was found."""
 
 
 def _arrays(prefix: str, p: BehaviourProbes) -> dict[str, np.ndarray]:
@@ -64,14 +71,26 @@ def save_probes(path, runs: dict[str, tuple[BehaviourProbes, BehaviourProbes]], 
 
 
 def load_probes(path) -> tuple[dict[str, tuple[BehaviourProbes, BehaviourProbes]], dict]:
-    """(runs, meta) as save_probes wrote them; ValueError for a file of another format."""
-    with np.load(path, allow_pickle=False) as z:
-        if "format" not in z or str(z["format"]) != FORMAT:
-            raise ValueError(f"{path}: not a probe file of format {FORMAT}")
-        meta = json.loads(str(z["meta"]))
-        names = [str(n) for n in z["names"]]
-        runs = {n: (_probes(n, f"{i}.probes", z), _probes(n, f"{i}.fresh", z)) for i, n in enumerate(names)}
+    """(runs, meta) as save_probes wrote them; ProbeFileError for a file that is missing,
+    damaged or of another format."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            if not hasattr(z, "files"):  # a bare .npy array, not an .npz archive
+                raise ProbeFileError(f"{path}: expected a probe file ({FORMAT}, an .npz archive), got a single array")
+            if "format" not in z or str(z["format"]) != FORMAT:
+                got = str(z["format"]) if "format" in z else "no format entry"
+                raise ProbeFileError(f"{path}: expected a probe file of format {FORMAT}, got {got}")
+            meta = json.loads(str(z["meta"]))
+            names = [str(n) for n in z["names"]]
+            runs = {n: (_probes(n, f"{i}.probes", z), _probes(n, f"{i}.fresh", z)) for i, n in enumerate(names)}
+    except ProbeFileError:
+        raise
+    except FileNotFoundError:
+        raise ProbeFileError(f"{path}: no such probe file") from None
+    except (OSError, EOFError, zipfile.BadZipFile, KeyError, IndexError, TypeError, ValueError) as exc:
+        raise ProbeFileError(f"{path}: expected a probe file ({FORMAT}, an .npz archive), could not read it: "
+                             f"{type(exc).__name__}: {exc}") from None
     return runs, meta
 
 
-__all__ = ["FORMAT", "load_probes", "probes_bytes", "save_probes"]
+__all__ = ["FORMAT", "ProbeFileError", "load_probes", "probes_bytes", "save_probes"]

@@ -155,6 +155,27 @@ def test_probes_saved_then_loaded_give_the_same_fit_and_probes_only_shows_no_out
     assert "deployment file's content differs" in capsys.readouterr().err
 
 
+def test_a_missing_or_damaged_probe_file_is_a_clear_error(tmp_path, capsys):
+    """--load-probes of a missing file, a text file, a cut-off archive or an .npz of other
+    arrays: exit 2 and one line naming the file and what was expected (review15b 3: a
+    traceback)."""
+    good = tmp_path / "good.npz"
+    from ingest.probefile import probes_bytes
+    blob = probes_bytes({"contain": (BehaviourProbes("contain", np.zeros((2, 3)), np.zeros(2, bool), 0, seed=3),
+                                     BehaviourProbes("contain", np.zeros((2, 3)), np.zeros(2, bool), 0, seed=1003))},
+                        {"seed": 3})
+    good.write_bytes(blob)
+    cut, text, other = tmp_path / "cut.npz", tmp_path / "text.npz", tmp_path / "other.npz"
+    cut.write_bytes(blob[: len(blob) // 2])
+    text.write_text("not a probe file\n")
+    np.savez(other, x=np.arange(3))
+    for path, what in ((tmp_path / "missing.npz", "no such probe file"), (cut, "could not read it"),
+                       (text, "could not read it"), (other, "got no format entry")):
+        assert bench_domainfit.main(ARGS + ["--load-probes", str(path)]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith(f"--load-probes: {path}: ") and what in err and "Traceback" not in err, err
+
+
 def test_json_is_strict_and_a_refusal_records_its_edge_rule(monkeypatch, tmp_path):
     """review14b 7, 10: an infinite bound or a NaN becomes null, and the refusal names its rule."""
     monkeypatch.setattr(bench_domainfit, "probe_behaviour", _chain_as_good)
