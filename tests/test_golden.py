@@ -49,6 +49,9 @@ NOFRAMES_RUNS = {
     "probe": ["--episodes", "2", "--seed", "9", "--per-file", "2", "--probe", "catch"],
     "contain": ["--episodes", "2", "--seed", "10", "--per-file", "1", "--config", "fixtures/sim_contain.toml",
                 "--deployment", "fixtures/deployment_contain.json"],
+    # the cup: rows with other goals than the task goal, place's moving goal and the toss (review15c 1)
+    "cup": ["--episodes", "3", "--seed", "11", "--per-file", "1", "--config", "fixtures/workspace_cup.toml",
+            "--deployment", "fixtures/deployment_cup.json"],
 }
 FLOAT_RTOL, FLOAT_ATOL = 1e-9, 1e-12  # see the module's docstring
 # provenance columns that name this checkout's version or the machine's clock, not results

@@ -149,7 +149,8 @@ def test_a_live_observer_and_controller_give_the_loops_control_inputs_tick_for_t
     constraint, the prediction, the estimate's age, the control step, the joint ring) lives in
     LiveObserver as well as in the compiled loop; they agree on every tick of two throws of
     the containment rig (release and poke detection on, outward pokes), two of the default
-    rig under the hand-tuned thresholds, one with a 50 ms camera latency (beyond the ring of
+    rig under the hand-tuned thresholds, two of the cup (goals other than the task goal, place,
+    the toss), one with a 50 ms camera latency (beyond the ring of
     before, 32 ticks), and one with 100 false alarms a second and 4 ms of jitter, so that many
     ticks deliver a measurement and an event together (the order between them matters: a
     review, 12c 1) and events are delivered out of their time order. F1.5: the microphone's
@@ -168,6 +169,13 @@ def test_a_live_observer_and_controller_give_the_loops_control_inputs_tick_for_t
     for cfg, key in ((_capped(SimConfig()), [31, 0]), (_capped(SimConfig()), [31, 1]),
                      (_capped(SimConfig(), latency_s=0.05), [31, 2]), (busy, [31, 3])):
         totals += _live_agrees(cfg, sim_control_law(th, cfg), key)
+    # the cup (review15c 1): rows whose goals differ from the task goal, place's moving goal, the toss
+    cup_path = ROOT / "fixtures" / "workspace_cup.toml"
+    cup = _capped(config_from_toml(cup_path.read_text(encoding="utf-8"), str(cup_path)))
+    cup_spec = read_deployment(str(ROOT / "fixtures" / "deployment_cup.json")).spec
+    cup_law = deployment_law(cup_spec, cup.deployment, cup.physics, cup.robot, boxes=cup.workspace.array())
+    for ep in (0, 1):
+        totals += _live_agrees(cup, cup_law, [44, ep])
     ticks, posts, events, both, swapped = totals
     # session 13: 42,736 ticks, 2,558 posteriors, 845 events, 45 ticks with both, 7 events out of order
     assert ticks > 10_000 and posts > 500 and events >= 500 and both >= 30 and swapped >= 3, totals

@@ -94,6 +94,7 @@ def _rule_table():
     catch at goal A, juggle at goal A: the rule's phi must be taken again at the second row
     and again at the third."""
     from pipeline.controller import control_law
+    from pipeline.mirror import goal_polar
     from pipeline.params import Thresholds
 
     law = control_law(Thresholds())
@@ -101,6 +102,8 @@ def _rule_table():
     assert list(t["law"]) == [2, 1, 0]  # palm, catch, juggle (pipeline.modes)
     table = np.concatenate([t[0:1], t[1:2], t[1:2], t[2:3]]).copy()
     table[1]["goal_m"] = (0.45, 0.12, 0.0)
+    # the row's goal in polar form goes with it (behaviour_table fills both; review15c 2)
+    table[1]["goal_rho_m"], table[1]["goal_phi_rad"] = goal_polar(0.45, 0.12)
     return law, table
 
 
@@ -167,7 +170,7 @@ def test_the_tables_polar_goal_is_the_mirror_laws_own():
             if law == PLACE:
                 law = PALM
                 dx, dy = gx - b[0], gy - b[1]
-                d = math.hypot(dx, dy)
+                d = goal_polar(dx, dy)[0]  # the compiled hypot (libm's), as behaviours.py's (review15c 3)
                 if d > row["step_m"]:
                     gx, gy = b[0] + dx * row["step_m"] / d, b[1] + dy * row["step_m"] / d
             q2, qd2 = np.zeros(3), np.zeros(3)
