@@ -377,6 +377,23 @@ def test_the_default_edge_rule_keeps_a_sparse_tail_the_chain_wins_out_of_the_box
 NI = "non-inferior"
 
 
+def test_a_non_inferior_face_needs_edge_min_probes_whatever_its_pairs():
+    """The slab guard (review15b 9): without discordant pairs the score test alone would pass
+    a face from about 25 probes; the rule refuses any slab under edge_min (40) probes, and
+    passes one of edge_min with the same (empty) pair counts."""
+    from statistics import NormalDist
+
+    from pipeline.containfit import _noninferior, noninferiority_z
+
+    z = NormalDist().inv_cdf(CFG.confidence)
+    n = np.arange(20, 61)
+    w = lo = np.zeros(n.size, int)
+    score_alone = noninferiority_z(n, w, lo, CFG.edge_margin) >= z
+    assert score_alone[n < CFG.edge_min].any()  # the guard is what refuses these
+    got = _noninferior(w, lo, CFG, z, n)
+    assert not got[n < CFG.edge_min].any() and got[n >= CFG.edge_min].all()
+
+
 def test_the_non_inferiority_score_test_holds_its_level_at_the_margin():
     """noninferiority_z (Tango's paired score test): pairs drawn at the margin's boundary (the
     bat's success exactly edge_margin below the chain's) are declared non-inferior at most
