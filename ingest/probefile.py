@@ -75,8 +75,6 @@ def load_probes(path) -> tuple[dict[str, tuple[BehaviourProbes, BehaviourProbes]
     damaged or of another format."""
     try:
         with np.load(path, allow_pickle=False) as z:
-            if not hasattr(z, "files"):  # a bare .npy array, not an .npz archive
-                raise ProbeFileError(f"{path}: expected a probe file ({FORMAT}, an .npz archive), got a single array")
             if "format" not in z or str(z["format"]) != FORMAT:
                 got = str(z["format"]) if "format" in z else "no format entry"
                 raise ProbeFileError(f"{path}: expected a probe file of format {FORMAT}, got {got}")
@@ -88,6 +86,7 @@ def load_probes(path) -> tuple[dict[str, tuple[BehaviourProbes, BehaviourProbes]
     except FileNotFoundError:
         raise ProbeFileError(f"{path}: no such probe file") from None
     except (OSError, EOFError, zipfile.BadZipFile, KeyError, IndexError, TypeError, ValueError) as exc:
+        # (a bare .npy gives an array, no context manager: a TypeError here)
         raise ProbeFileError(f"{path}: expected a probe file ({FORMAT}, an .npz archive), could not read it: "
                              f"{type(exc).__name__}: {exc}") from None
     return runs, meta

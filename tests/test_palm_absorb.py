@@ -30,6 +30,8 @@ from pipeline.params import Physics, config_from_dict
 from pipeline.segments import IMPACT_BOUNCE, IMPACT_LANDING
 from pipeline.simulator import EpisodeRunner
 
+from palm_catch_doc import palm_catch_doc  # tests/palm_catch_doc.py
+
 PH = Physics()
 G, R, ALPHA, REST = PH.gravity_mps2, PH.ball_radius_m, PH.restitution, PH.rest_speed_mps
 GOAL = (0.6, 0.0, 0.0)
@@ -140,15 +142,8 @@ def test_the_term_rate_is_its_derivative_along_the_flight_and_it_acts_only_on_a_
         assert 0.6 * _term([0.6, 0.0, R + zr, 0.0, 0.0, -3.0], k=0.9)[0][1] < zr
 
 
-PALM = {"name": "palm", "law": "palm", "goal_m": list(GOAL), "kp_radpm": 0.35, "kd_radspm": 0.25,
-        "task_goal": True}
-CATCH = {"name": "catch", "law": "catch", "goal_m": list(GOAL), "apex_m": 0.1, "kappa1_kgpj": 0.3,
-         "kp_radpm": 0.3, "kd_radspm": 0.2}
-
-
 def _doc(palm_extra=None, catch_extra=None) -> str:
-    return json.dumps({"format": "dpp.deployment", "version": 1,
-                       "behaviours": [{**PALM, **(palm_extra or {})}, {**CATCH, **(catch_extra or {})}]})
+    return palm_catch_doc(0.35, 0.25, palm_extra, catch_extra)
 
 
 def test_the_absorb_keys_are_palms_validated_and_left_out_of_a_file_at_their_defaults():

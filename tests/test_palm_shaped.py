@@ -12,7 +12,6 @@ ball stays in contact.
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 
 import numpy as np
@@ -26,6 +25,8 @@ from pipeline.palmshape import SHAPE_GAIN_PS, shape_tilt
 from pipeline.params import Physics, config_from_dict
 from pipeline.segments import IMPACT_LIFTOFF
 from pipeline.simulator import EpisodeRunner
+
+from palm_catch_doc import palm_catch_doc  # tests/palm_catch_doc.py
 
 PH = Physics()
 R = PH.ball_radius_m
@@ -103,15 +104,8 @@ def test_the_shaped_profile_keeps_a_ball_in_contact_that_the_same_gains_launch()
     assert sum(lifts) >= 200  # the passive palm's tilts: a ball hopping, not one slip
 
 
-PALM = {"name": "palm", "law": "palm", "goal_m": list(GOAL), "kp_radpm": 0.28, "kd_radspm": 0.33,
-        "task_goal": True}
-CATCH = {"name": "catch", "law": "catch", "goal_m": list(GOAL), "apex_m": 0.1, "kappa1_kgpj": 0.3,
-         "kp_radpm": 0.3, "kd_radspm": 0.2}
-
-
 def _doc(palm_extra=None, catch_extra=None) -> str:
-    return json.dumps({"format": "dpp.deployment", "version": 1,
-                       "behaviours": [{**PALM, **(palm_extra or {})}, {**CATCH, **(catch_extra or {})}]})
+    return palm_catch_doc(0.28, 0.33, palm_extra, catch_extra)
 
 
 def test_the_profile_and_its_keys_are_palms_validated_and_left_out_of_a_file_at_their_defaults():
