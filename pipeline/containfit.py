@@ -45,7 +45,7 @@ data whose top holds all of it, ``_top_grid``; at most the box it was probed in,
    fit's confidence): the behaviour is needed there;
 3. **at its edges** the edge test of ``edge`` (EDGE_RULES; a pair's "containing behaviour
    won" also needs its path inside the box):
-   - "beats" (the default, DEFAULT_EDGE: sessions 10-13, and again after review14b): in its
+   - "beats" (the default in sessions 10-13 and 14-15, after review14b): in its
      outer shell and in each face of the shell (the outer 1 - ``shell`` slab of one bound)
      the containing behaviour beats the chain as over the box. A bound past the starts
      (holding paths only) is judged at the starts' extent: its slab is the outer slab of
@@ -55,9 +55,10 @@ data whose top holds all of it, ``_top_grid``; at most the box it was probed in,
      the chain is not shown better (not: at least ``min_shell`` discordant pairs and the
      chain's share's lower bound >= 1/2). A face with fewer pairs passes whatever they
      say, and the search aims for such faces (review14b).
-   - "non-inferior" (session 15): each face's slab is grown inward from the face, in grid
-     steps, until it holds at least max(``edge_share`` x the box's probes, ``edge_min``)
-     probes (``_slabs``; the whole box when it holds fewer), so a face never passes for
+   - "non-inferior" (session 15; the default, DEFAULT_EDGE, since session 16): each
+     face's slab is grown inward from the face, in grid steps, until it holds at least
+     max(``edge_share`` x the box's probes, ``edge_min``) probes (``_slabs``; the whole
+     box when it holds fewer), so a face never passes for
      want of probes: a face at the data's extent of a long-tailed feature, or past it
      (paths only), takes the outermost starts inside the box. On that slab the paired
      score test of non-inferiority (Tango 1998, ``noninferiority_z``) must reject
@@ -86,11 +87,14 @@ sparse to show the chain better: review14b gave the chain every probe in the top
 long-tailed kappa (bat 0 %, chain 100 % there), and "not worse" took 96-150 of those 150
 probes into a certified box (its faces holding just under ``min_shell`` pairs, which the
 search then aims for), where "beats" took 0-27. A face without power passes by absence of
-evidence, so "beats" is the default and "not worse" only a comparison
-(tests/test_containfit.py). A sound edge test for sparse faces (faces by a share of the
-box's probes, a non-inferiority margin fixed in advance, the edges checked on the held-out
-half too) is "non-inferior" (session 15, above; not the default until it is shown on the
-rig, README "The edge test").
+evidence, so "not worse" is only a comparison (tests/test_containfit.py). A sound edge
+test for sparse faces (faces by a share of the box's probes, a non-inferiority margin fixed
+in advance, the edges checked on the held-out half too) is "non-inferior" (session 15,
+above). It is the default since session 16: on the containment rig "beats" gave no box at
+3000 probes (every face short of discordant pairs, with either palm), "non-inferior"
+certified a box with either palm whose fresh-probe truth met the target, and the
+containment goal was met with it (README, "The edge test" and "The bat's refit on the
+deployed file"). "beats" stays for a user who wants superiority shown at every edge.
 
 **Certified on probes the search never saw.** The bound of 1. holds at its confidence for
 one box fixed in advance, not for the largest of the ~grid^3 boxes that pass it on the same
@@ -131,7 +135,7 @@ HALF = 0.5  # the containing behaviour's share of the discordant pairs that mean
 #: behaviour's success is at most a margin below the chain's (module docstring)
 EDGE_RULES = ("beats", "not worse", "non-inferior")
 #: the edge rule of a fit that names none (fit_contain_box, domainfit.fit_behaviour)
-DEFAULT_EDGE = "beats"
+DEFAULT_EDGE = "non-inferior"
 
 
 #: the share of the paired probes held out for the certification (fit_contain_box)
@@ -241,7 +245,7 @@ class Refusal:
     certify_probes: int
     certification: tuple[PairedTest, ...] = ()
     #: the edge rule of the fit (EDGE_RULES)
-    edge: str = "beats"
+    edge: str = DEFAULT_EDGE
 
     def describe(self) -> str:
         """The figures in words, one clause per candidate and per test."""
@@ -308,7 +312,7 @@ class ContainFit(DomainFit):
     n_certify_probes: int = 0
     certified: bool = False
     #: the edge rule the box was fitted by (EDGE_RULES)
-    edge: str = "beats"
+    edge: str = DEFAULT_EDGE
     #: the chosen box's paired tests on the search part (one per region of REGIONS) and
     #: its held-out figures (Refusal.certification's form)
     search_tests: tuple[PairedTest, ...] = ()

@@ -8,6 +8,7 @@ import os
 import sys
 
 import numpy as np
+import pytest
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "benchmarks"))
 
@@ -87,10 +88,10 @@ def _chain_as_good(spec, name, cfg, n, seed, handover=None, throws=None):
 def test_a_refusal_is_printed_and_written_with_its_figures(monkeypatch, tmp_path, capsys):
     """The refusal names the stage, the failing paired tests of the largest box reaching the
     target with their counts, in the text and in --json (written although --out is not);
-    --out's note names the failing tests."""
+    --out's note names the failing tests (rule "beats", whose tests have a shell)."""
     monkeypatch.setattr(bench_domainfit, "probe_behaviour", _chain_as_good)
     out, js = tmp_path / "fitted.json", tmp_path / "result.json"
-    assert bench_domainfit.main(ARGS + ["--out", str(out), "--json", str(js)]) == 1
+    assert bench_domainfit.main(ARGS + ["--edge", "beats", "--out", str(out), "--json", str(js)]) == 1
     got = capsys.readouterr()
     assert "contain: refused at [chain]" in got.out and "the largest box reaching the target" in got.out
     assert "face kappa_mps:" in got.out and "FAILS" in got.out and "only the bat / only the chain won" in got.out
@@ -105,13 +106,19 @@ def test_a_refusal_is_printed_and_written_with_its_figures(monkeypatch, tmp_path
     assert dict(res["refusal"]["failing"])["box"] == res["refusal"]["reach_target"] > 0
 
 
-def test_json_holds_a_certified_fit_s_tests(monkeypatch, tmp_path, capsys):
+@pytest.mark.parametrize("edge, held_out", [
+    ([], ["held-out target", "held-out box", "held-out face eta_jpkg", "held-out face phi_m",
+          "held-out face kappa_mps"]),  # the default since session 16: "non-inferior"
+    (["--edge", "beats"], ["held-out target", "held-out box"])])
+def test_json_holds_a_certified_fit_s_tests(monkeypatch, tmp_path, capsys, edge, held_out):
     monkeypatch.setattr(bench_domainfit, "probe_behaviour", _fake(False))
     js = tmp_path / "result.json"
-    assert bench_domainfit.main(ARGS + ["--json", str(js)]) == 0
-    res = json.loads(js.read_text())["behaviours"]["contain"]
+    assert bench_domainfit.main(ARGS + edge + ["--json", str(js)]) == 0
+    doc = json.loads(js.read_text())
+    res = doc["behaviours"]["contain"]
     assert res["status"] == "fitted" and res["fit"]["certified"] is True
-    assert [t["region"] for t in res["fit"]["certify_tests"]] == ["held-out target", "held-out box"]
+    assert doc["edge"] == (edge[1] if edge else "non-inferior")
+    assert [t["region"] for t in res["fit"]["certify_tests"]] == held_out
     assert all(t["passed"] for t in res["fit"]["search_tests"])
     assert "held out:" in capsys.readouterr().out
 
@@ -182,4 +189,4 @@ def test_json_is_strict_and_a_refusal_records_its_edge_rule(monkeypatch, tmp_pat
     js = tmp_path / "result.json"
     bench_domainfit.main(ARGS + ["--json", str(js)])
     res = _strict(js.read_text())
-    assert res["edge"] == "beats" and res["behaviours"]["contain"]["refusal"]["edge"] == "beats"
+    assert res["edge"] == "non-inferior" and res["behaviours"]["contain"]["refusal"]["edge"] == "non-inferior"

@@ -274,9 +274,10 @@ def test_a_refusal_by_the_count_says_so_and_one_of_the_target_names_the_best_box
 
 def test_an_uncertified_box_s_refusal_shows_the_held_out_figures():
     """The certification's refusal names the held-out test that fails, with its counts, and
-    the search's figures of the chosen box; a certified fit carries both sets of tests."""
+    the search's figures of the chosen box; a certified fit carries both sets of tests (rule
+    "beats": a shell and two held-out tests)."""
     f, bat, chain = _evidence(4000, 8, lambda f: np.full(len(f), 0.98), lambda f: np.full(len(f), 0.1))
-    fit = fit_contain_box(f, bat, chain, CFG, rng=np.random.default_rng(5))
+    fit = fit_contain_box(f, bat, chain, CFG, rng=np.random.default_rng(5), edge="beats")
     assert [t.region for t in fit.search_tests][:2] == ["box", "shell"] and all(t.passed for t in fit.search_tests)
     assert [t.region for t in fit.certify_tests] == ["held-out target", "held-out box"]
     assert fit.certify_tests[0].wins == fit.successes and fit.certify_tests[1].wins == fit.wins
@@ -284,7 +285,7 @@ def test_an_uncertified_box_s_refusal_shows_the_held_out_figures():
     worse = bat.copy()
     worse[held] = False
     with pytest.raises(UncertifiedFit) as err:
-        fit_contain_box(f, worse, chain, CFG, rng=np.random.default_rng(5))
+        fit_contain_box(f, worse, chain, CFG, rng=np.random.default_rng(5), edge="beats")
     r = err.value.refusal
     assert r.stage == "certification" and r.candidates[0].bounds == fit.bounds
     target, paired = r.certification
@@ -357,15 +358,15 @@ def test_the_edge_rule_not_worse_still_refuses_a_bat_the_chain_beats_or_equals()
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_the_default_edge_rule_keeps_a_sparse_tail_the_chain_wins_out_of_the_box(seed):
+def test_the_beats_edge_rule_keeps_a_sparse_tail_the_chain_wins_out_of_the_box(seed):
     """review14b's case: a long-tailed kappa whose top 5 % the chain wins every time (the bat
     0 %, the chain 100 % there; below it the bat 99 %, the chain 30 %). The bat is needed
     and good below the tail, so a box exists; its kappa face at the tail holds few pairs.
     "not worse" passes that face for want of power and took 96-150 of the 150 tail probes
-    into a certified box; the default ("beats" at every edge) keeps the box's kappa bound
+    into a certified box; "beats" (the default until session 15) keeps the box's kappa bound
     near the tail's start and at most a fifth of the tail inside."""
     f, bat, chain, tail = _long_tail_chain_wins(seed)
-    fit = fit_contain_box(f, bat, chain, CFG, rng=np.random.default_rng([seed, 9]))
+    fit = fit_contain_box(f, bat, chain, CFG, rng=np.random.default_rng([seed, 9]), edge="beats")
     assert fit.edge == "beats" and fit.certified
     inside = np.all(f < np.array([fit.bounds[k] for k in ("eta_jpkg", "phi_m", "kappa_mps")]), axis=1)
     assert (inside & tail).sum() <= 0.2 * tail.sum(), ((inside & tail).sum(), fit.bounds)
@@ -436,9 +437,12 @@ def test_the_non_inferior_rule_keeps_a_sparse_tail_the_chain_wins_out_of_the_box
     edge_min probes whatever the box, so a box reaching into the tail has the tail's probes
     in its slab, where the chain is 100 points ahead, and fails. The certified box ends where
     "beats" ends it (measured on seeds 0-5: the same kappa bound, 0-32 of the 150 tail
-    probes inside); "not worse" took 96-150."""
+    probes inside); "not worse" took 96-150. It is the default rule since session 16: a fit
+    that names none gives the same box."""
     f, bat, chain, tail = _long_tail_chain_wins(seed)
     fit = fit_contain_box(f, bat, chain, CFG, rng=np.random.default_rng([seed, 9]), edge=NI)
+    default = fit_contain_box(f, bat, chain, CFG, rng=np.random.default_rng([seed, 9]))
+    assert default.edge == NI and default.bounds == fit.bounds and default.lcb == fit.lcb
     beats = fit_contain_box(f, bat, chain, CFG, rng=np.random.default_rng([seed, 9]), edge="beats")
     assert fit.edge == NI and fit.certified
     inside = np.all(f < np.array([fit.bounds[k] for k in SHAPE]), axis=1)
