@@ -93,6 +93,34 @@ def test_the_still_blade_goes_level_near_rest_holds_its_yaw_and_lets_go_with_hys
     assert abs(a.qd_ref_radps[1]) > 0.0  # the first step after the exit moves the blade again
 
 
+def test_another_row_running_clears_the_latch_and_a_hold_keeps_it():
+    """review15a: the latch is the palm row's; when another row runs it lets go, so palm,
+    taking the ball back between the entry and the exit bounds, runs its PD again instead of
+    the level blade it had latched before (a hold, no row, keeps the latch)."""
+    doc = json.loads(DOC_CATCH)
+    doc["behaviours"][0].update({"rest_m": 0.015, "rest_mps": 0.01, "rest_exit_m": 0.025, "rest_exit_mps": 0.05,
+                                 "domain": {"eta_jpkg": 1.0}})
+    cfg = config_from_dict({"frames": False})
+    spec = load_deployment(json.dumps(doc))[0]
+    law = deployment_law(spec, cfg.deployment, cfg.physics, cfg.robot)
+    ctl = Controller.of(law)
+    near, between = [0.61, 0.005, R, 0.0, 0.0, 0.0], [0.62, 0.0, R, 0.0, 0.0, 0.0]
+    high = [0.6, 0.0, 0.3, 0.0, 0.0, 0.0]  # eta 2.9 J/kg above the goal: outside palm's box, catch's ball
+    _o, t = _hold(ctl, near, 0, 3.0)
+    palm_row = int(ctl.state[0]["behaviour"])
+    assert palm_row >= 0 and int(ctl.state[0]["rest"]) == palm_row + 1  # latched
+    _o, t = _hold(ctl, high, t, 0.05)
+    assert int(ctl.state[0]["behaviour"]) not in (-1, palm_row) and int(ctl.state[0]["rest"]) == 0
+    a, t = _hold(ctl, between, t, 3.0)
+    assert int(ctl.state[0]["behaviour"]) == palm_row and int(ctl.state[0]["rest"]) == 0
+    np.testing.assert_allclose(a.q_ref_rad[1:], _pd_tilts(between), atol=1e-6)  # the PD, not the level blade
+    # while latched, a between-state keeps the level blade (the hysteresis): the clearing above is the row's doing
+    kept = Controller.of(law)
+    _o, t = _hold(kept, near, 0, 3.0)
+    b, _ = _hold(kept, between, t, 3.0)
+    assert int(kept.state[0]["rest"]) == palm_row + 1 and np.all(b.q_ref_rad[1:] == 0.0)
+
+
 def _rest_episode(palm: BehaviourSpec, seed: int):
     """A ball set down at rest 8 mm beyond the goal and 4 mm aside, the default rig's cameras
     and observer, no pokes, a palm-only deployment: (law, result, control stream, joints)."""
