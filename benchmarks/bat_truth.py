@@ -2,8 +2,8 @@
 of its own (issue 14: the containing bat's fitted domain; not pipeline.domainfit's labels).
 
     python benchmarks/bat_truth.py --deployment fixtures/deployment_contain_fitted.json \
-        --config fixtures/sim_outward_pokes.toml --behaviour contain --to catch \
-        --probes 1500 --seed 2001
+        --config fixtures/sim_contain.toml --behaviour contain --to catch \
+        --probes 1500 --seed S --drawn-invocation
 
 Probe episode i: the deployment itself, its domains as in the file, on the default throw
 ``default_rng([seed, i])`` in the config's rig (outward pokes for a bat), until the mode

@@ -35,7 +35,7 @@ domain in ``--out``, and the file's note names it:
 
     python benchmarks/bench_domainfit.py --deployment fixtures/deployment_contain.json \
         --config fixtures/sim_contain.toml --behaviour contain --probes 1500 --seed 1 \
-        --out fixtures/deployment_contain_fitted.json
+        --out fitted.json
 
 A containing behaviour's refusal is printed with its figures (pipeline.containfit.Refusal:
 the stage, the failing paired tests of the boxes shown, their counts and bounds); ``--json

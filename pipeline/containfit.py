@@ -91,7 +91,8 @@ evidence, so "not worse" is only a comparison (tests/test_containfit.py). A soun
 test for sparse faces (faces by a share of the box's probes, a non-inferiority margin fixed
 in advance, the edges checked on the held-out half too) is "non-inferior" (session 15,
 above). It is the default since session 16: on the containment rig "beats" gave no box at
-3000 probes (every face short of discordant pairs, with either palm), "non-inferior"
+3000 probes with either palm (in every box reaching the target a face at the data's extent
+held fewer discordant pairs than it needs), "non-inferior"
 certified a box with either palm whose fresh-probe truth met the target, and the
 containment goal was met with it (README, "The edge test" and "The bat's refit on the
 deployed file"). "beats" stays for a user who wants superiority shown at every edge.

@@ -49,9 +49,10 @@ def test_far_hard_balls_stay_in_the_box_where_the_bat_still_beats_the_chain():
 
 def test_the_box_ends_where_the_chain_starts_beating_the_bat():
     """Known answer: above kappa 1.2 m/s the chain (95 %) beats the bat (60 %); below it the bat
-    (99 %) beats the chain (10 %). The kappa bound lies near 1.2 m/s: the face slab
-    [0.8 K, K) may reach a little past 1.2 while the bat's wins there outweigh its losses,
-    not far; the other bounds keep the whole data."""
+    (99 %) beats the chain (10 %). The kappa bound lies near 1.2 m/s: the face slab (under
+    the default "non-inferior", grown inward until it holds its share of the box's probes)
+    may reach a little past 1.2 while the bat is not shown 10 points worse there, not far;
+    the other bounds keep the whole data."""
     fast = lambda f: f[:, 2] >= 1.2  # noqa: E731
     f, bat, chain = _evidence(8000, 2, lambda f: np.where(fast(f), 0.60, 0.99),
                               lambda f: np.where(fast(f), 0.95, 0.10))
@@ -150,8 +151,8 @@ def test_a_flat_success_below_the_target_is_seldom_certified():
     everywhere (so every box returned is a false pass), the chain 65 % independently, 1500
     paired probes, 200 evidence sets. The search alone, on the same probes that choose the
     box, returned one on 29 of 100 (its bound is the largest of many); certified on the
-    held-out half, a box may pass on at most 5 % + slack of them (measured: 0 of 200;
-    benchmarks/fit_falsepass.py)."""
+    held-out half, a box may pass on at most 5 % + slack of them (measured: 0 of 200 under
+    "beats", 1 of 200 under the default "non-inferior"; benchmarks/fit_falsepass.py)."""
     boxes = 0
     for j in range(200):
         rng = np.random.default_rng([7, j])
@@ -259,7 +260,7 @@ def test_a_refusal_by_the_count_says_so_and_one_of_the_target_names_the_best_box
 
     f, bat, chain = _evidence(600, 13, lambda f: np.full(len(f), 0.999), lambda f: np.full(len(f), 0.97))
     with pytest.raises(NoContainBox) as err:
-        fit_contain_box(f, bat, chain, CFG)
+        fit_contain_box(f, bat, chain, CFG, edge="beats")  # beats' faces count discordant pairs
     r = err.value.refusal
     assert r.stage == "chain" and r.candidates
     bad = [t for t in r.candidates[0].tests if not t.passed]
