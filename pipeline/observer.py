@@ -51,6 +51,16 @@ flight (the README gives the rate measured per gate, ``benchmarks/poke_false_rat
 the caller keeps it quiet near a predicted impact and just after a contact release
 (``pipeline.observer_deliver``).
 
+Poke detection in contact (a setting, ``poke_contact_gate``, off by default): the same pair
+test while the estimate rests on the blade, with its own chi-square gate. Without it a poke
+of a resting ball waits for the innovation gate: the rig's 0.6 m/s poke at 20-70 degrees lifts
+the ball 2-16 mm, below the contact release's threshold, so the estimate stays on the blade
+with the contact filter's accel sigma (small, as it must be near rest), follows the ball
+slowly and keeps the innovation inside the gate; measured in the containment rig its
+horizontal velocity error is still 0.92 of the poke's jump 0.1 s after it and 0.52 after
+0.3 s (README "Palm's recovery after a poke"). The contact filter has taken in part of the
+jump before the pair fires, so there the jump is taken as ``POKE_CONTACT_LAG_S`` ago.
+
 State lives in a numpy record (``OBSERVER_DTYPE``) so the compiled simulator can carry it.
 
 Rooms: ``observer_state`` (the record, prediction, covariance propagation),
@@ -79,6 +89,10 @@ REINIT_LAG_S = 1.0 / 60.0  # ... as if the unmodelled jump happened one frame ea
 POKE_WINDOW_S = 1.5 / 60.0  # poke detection: the two measurements are consecutive frames
 POKE_COS = 0.5            # ... and their innovations within 60 degrees of each other
 POKE_VEL_CAP_MPS = REINIT_VEL_SIGMA  # the widening of a poke at most that of a doubly failed gate
+# in contact (poke_contact_gate) the sluggish contact filter has taken in part of the jump before the pair
+# fires (at an innovation of about sqrt(gate) x 13 mm, 70-190 ms after a 0.2-0.56 m/s poke): the jump is
+# taken as this long ago, so the velocity it gives is about the innovation over this time, not over a frame
+POKE_CONTACT_LAG_S = 0.1
 
 __all__ = ["IMPACT_BLADE", "IMPACT_MIC", "INNOVATION_GATE", "MIC_REPLACES_S", "OBSERVER_DTYPE", "REINIT_LAG_S",
            "POKE_COS", "POKE_VEL_CAP_MPS", "POKE_WINDOW_S", "REINIT_VEL_SIGMA", "blade_constraint", "blade_constraint_trig", "contact_release", "impact_reset", "new_observer", "predict", "predict_into",
@@ -109,21 +123,22 @@ def start_track(ob, t: float, X, meas_sigma: float, vel_sigma0: float):
 
 @njit(cache=True)
 def update_position(ob, t_k: float, X, meas_sigma: float, accel_sigma: float, g: float,
-                    valid_vel_sigma: float, poke_gate: float = 0.0) -> bool:
+                    valid_vel_sigma: float, poke_gate: float = 0.0, contact_gate: float = 0.0) -> bool:
     """Kalman update with the position X (3,) [m] measured at t_k [s]. A measurement
     older than the filter time that belongs to the flight before the last impact (it was
     captured before the impact and delivered after it) updates that flight and the impact
     is applied again; otherwise, in flight, a measurement older than the filter time is
-    discarded: returns False. poke_gate > 0: poke detection (module docstring)."""
+    discarded: returns False. poke_gate > 0: poke detection in flight, contact_gate > 0: in
+    contact (module docstring)."""
     if t_k < ob.t_f and ob.imp_kind != 0 and ob.pre_t_f <= t_k < ob.imp_t:
         restore_pre(ob)
-        _kalman(ob, t_k, X, meas_sigma, accel_sigma, g, valid_vel_sigma, poke_gate)
+        _kalman(ob, t_k, X, meas_sigma, accel_sigma, g, valid_vel_sigma, poke_gate, contact_gate)
         reapply(ob, g)
         ob.n_revised += 1
         return True
     if t_k < ob.t_f and ob.contact == 0:
         return False
-    ok = _kalman(ob, t_k, X, meas_sigma, accel_sigma, g, valid_vel_sigma, poke_gate)
+    ok = _kalman(ob, t_k, X, meas_sigma, accel_sigma, g, valid_vel_sigma, poke_gate, contact_gate)
     if ok and ob.imp_kind != 0 and t_k >= ob.imp_t:
         ob.imp_kind = 0  # a measurement after the impact: it is part of the track now
     return ok
@@ -131,7 +146,7 @@ def update_position(ob, t_k: float, X, meas_sigma: float, accel_sigma: float, g:
 
 @njit(cache=True)
 def _kalman(ob, t_k: float, X, meas_sigma: float, accel_sigma: float, g: float,
-            valid_vel_sigma: float, poke_gate: float) -> bool:
+            valid_vel_sigma: float, poke_gate: float, contact_gate: float = 0.0) -> bool:
     """The Kalman update of update_position at t_k [s] (t_k >= t_f, or in contact), with
     the innovation gate: a measurement off the prediction (chi-square above
     INNOVATION_GATE) is held back, not applied (returns False), and the next one decides.
@@ -150,8 +165,8 @@ def _kalman(ob, t_k: float, X, meas_sigma: float, accel_sigma: float, g: float,
         if ob.gate_held == 1:
             ob.n_outliers += 1
         ob.gate_held = 0
-        if poke_gate > 0.0:
-            sv, lag = _poked(ob, t_k, X, d2, poke_gate, g)
+        if poke_gate > 0.0 or contact_gate > 0.0:
+            sv, lag = _poked(ob, t_k, X, d2, poke_gate, g, contact_gate)
             _apply(ob, t_k, X, meas_sigma, accel_sigma, g, valid_vel_sigma, sv, lag)
         else:
             _apply(ob, t_k, X, meas_sigma, accel_sigma, g, valid_vel_sigma, 0.0, 0.0)
@@ -179,7 +194,7 @@ def _kalman(ob, t_k: float, X, meas_sigma: float, accel_sigma: float, g: float,
 
 
 @njit(cache=True)
-def _poked(ob, t_k: float, X, d2: float, poke_gate: float, g: float) -> tuple[float, float]:
+def _poked(ob, t_k: float, X, d2: float, poke_gate: float, g: float, contact_gate: float = 0.0) -> tuple[float, float]:
     """Poke detection for the measurement X at t_k [s] of squared innovation d2: a jump when
     it and the one before (consecutive frames, no impact between) both exceed poke_gate in
     flight with innovations within 60 degrees; else this one is remembered when it exceeds.
@@ -187,8 +202,10 @@ def _poked(ob, t_k: float, X, d2: float, poke_gate: float, g: float) -> tuple[fl
     model goes to the hold rule and forgets the one remembered. Returns the widening for
     _apply: (velocity sigma [m/s], lag [s]) of a jump one frame before the first of the two,
     as large as this innovation demands (|innovation| / lag) up to POKE_VEL_CAP_MPS, or
-    (0, 0): no jump."""
-    if ob.contact == 1 or d2 <= poke_gate:
+    (0, 0): no jump. In contact the gate is contact_gate (0: no detection there, as before
+    it existed) and the lag POKE_CONTACT_LAG_S (module docstring)."""
+    gate = contact_gate if ob.contact == 1 else poke_gate
+    if gate <= 0.0 or d2 <= gate:
         ob.pk_held = 0
         return 0.0, 0.0
     innov = X - predict(ob, t_k, g)[:3]
@@ -199,7 +216,7 @@ def _poked(ob, t_k: float, X, d2: float, poke_gate: float, g: float) -> tuple[fl
         if a >= POKE_COS * na * nb:
             ob.pk_held = 0
             ob.n_pokes += 1
-            lag = t_k - ob.pk_t + REINIT_LAG_S
+            lag = POKE_CONTACT_LAG_S if ob.contact == 1 else t_k - ob.pk_t + REINIT_LAG_S
             return min(na / lag, POKE_VEL_CAP_MPS), lag
     ob.pk_held = 1
     ob.pk_innov[:] = innov

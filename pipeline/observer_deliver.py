@@ -159,7 +159,7 @@ def deliver_measurement(ob, t_k: float, X, ok: bool, hist, tick_now: int, dt: fl
             gate = 0.0
     update_position(ob, t_k, X, obsp.meas_sigma_m,
                     obsp.contact_accel_sigma_mps2 if ob.contact == 1 else obsp.accel_sigma_mps2, g,
-                    VALID_VEL_SIGMA_MPS, gate)
+                    VALID_VEL_SIGMA_MPS, gate, obsp.poke_contact_gate)
 
 
 @njit(cache=True, inline="always")
