@@ -135,7 +135,8 @@ def main(argv=None) -> int:
           f"config {args.config}, pokes {cfg.pokes.rate_hz}/s{' outward' if cfg.pokes.outward else ''}, "
           f"observer contact release {cfg.observer.contact_release_sigmas:g} sigmas over "
           f"{cfg.observer.contact_release_frames:g} frames" + ("" if cfg.observer.contact_release_sigmas else " (off)")
-          + f", poke gate {cfg.observer.poke_gate:g}" + ("" if cfg.observer.poke_gate else " (off)"))
+          + f", poke gate {cfg.observer.poke_gate:g}" + ("" if cfg.observer.poke_gate else " (off)")
+          + (f", in contact {cfg.observer.poke_contact_gate:g}" if cfg.observer.poke_contact_gate else ""))
     cols = OUTCOMES[1:2] + ("hit_before_impact",) + OUTCOMES[2:4] + ("dropped_before_impact",) + OUTCOMES[4:]
     print(f"{'arm':4s}{'success':>10s}{'95 % Wilson':>16s}" + "".join(f"{o:>22s}" for o in cols) + "  deployment")
     for r in out["arms"]:
