@@ -4,6 +4,9 @@ exact McNemar test of the probes only one of them won (issue 14; README "Palm ne
     python benchmarks/palm_pair.py --a fixtures/deployment_contain.json \
         --b fixtures/deployment_contain_pd.json --config fixtures/sim_contain.toml --seed 9809
 
+``--config-b`` runs B in another rig (default: ``--config``): the same file in two rigs, paired
+on the same draws (README "Palm's recovery after a poke").
+
 The probes are ``pipeline.domainfit.probe_behaviour``'s for the behaviour (default palm) of
 each file, ``--probes`` draws from ``--seed`` (bench_domainfit's fresh probes of a headline
 seed S are seed S + 1000), frames off. Every draw is run under both files; a draw is paired
@@ -45,6 +48,7 @@ def main(argv=None) -> int:
     p.add_argument("--a", required=True, help="deployment file A")
     p.add_argument("--b", required=True, help="deployment file B")
     p.add_argument("--config", help="simulator TOML (frames are off here)")
+    p.add_argument("--config-b", help="B's simulator TOML (default: --config)")
     p.add_argument("--behaviour", default="palm")
     p.add_argument("--probes", type=int, default=1000)
     p.add_argument("--seed", type=int, required=True)
@@ -52,17 +56,18 @@ def main(argv=None) -> int:
                    help="strict upper bounds (inf for none); default the behaviour's domain in A")
     p.add_argument("--workers", type=int, default=2)
     args = p.parse_args(argv)
-    cfg = config_from_toml(open(args.config, encoding="utf-8").read(), args.config) if args.config else SimConfig()
-    cfg = dataclasses.replace(cfg, frames=False)
+    cfg, cfg_b = (dataclasses.replace(config_from_toml(open(c, encoding="utf-8").read(), c) if c else SimConfig(),
+                                      frames=False) for c in (args.config, args.config_b or args.config))
     row = next((b for b in read_deployment(args.a).spec.behaviours if b.name == args.behaviour), None)
     if row is None:
         print(f"--behaviour: no {args.behaviour!r} in {args.a}", file=sys.stderr)
         return 2
     box = np.array(args.box if args.box else row.domain.upper(), dtype=float)
-    jobs = [(path, args.behaviour, cfg, args.probes, args.seed) for path in (args.a, args.b)]
+    jobs = [(path, args.behaviour, c, args.probes, args.seed) for path, c in ((args.a, cfg), (args.b, cfg_b))]
     with ProcessPoolExecutor(max(1, min(2, args.workers))) as ex:
         a, b = ex.map(_probe, jobs)
-    print(f"{args.behaviour}, {args.probes} probes of seed {args.seed}: A {args.a}: {len(a.success)} evidence, "
+    rigs = f" (A in {args.config}, B in {args.config_b})" if args.config_b else ""
+    print(f"{args.behaviour}, {args.probes} probes of seed {args.seed}{rigs}: A {args.a}: {len(a.success)} evidence, "
           f"{a.n_lockon_lost} lost in the lock-on; B {args.b}: {len(b.success)} evidence, {b.n_lockon_lost} lost")
     if a.features.shape != b.features.shape:
         print("the two files kept different draws as evidence: not paired here (a draw's index is not recorded)")

@@ -28,3 +28,17 @@ def test_a_file_paired_with_itself_has_no_discordant_probe(capsys):
     out = capsys.readouterr().out
     assert "differing by more than 0.01: 0 of" in out
     assert "only A won 0, only B won 0, exact McNemar p = 1" in out
+
+
+def test_config_b_runs_b_in_its_own_rig(capsys):
+    """The same file in the rig and in the rig without pokes (--config-b), the same 40 draws:
+    B's run is the other rig's (it differs from A's somewhere: without pokes B wins probes A
+    loses), and the header names both rigs."""
+    path = os.path.join(ROOT, "fixtures", "deployment_contain.json")
+    rig, nopokes = (os.path.join(ROOT, "fixtures", f) for f in ("sim_contain.toml", "sim_contain_nopokes.toml"))
+    assert palm_pair.main(["--a", path, "--b", path, "--config", rig, "--config-b", nopokes, "--probes", "40",
+                           "--seed", "3", "--box", "inf", "inf", "inf", "--workers", "1"]) == 0
+    out = capsys.readouterr().out
+    assert f"(A in {rig}, B in {nopokes})" in out
+    won_b = int(out.split("only B won ")[1].split(",")[0])
+    assert won_b > 0
