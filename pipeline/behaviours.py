@@ -26,7 +26,7 @@ from .features import HOLD, features
 from .bat import bat_reference_into
 from .ferry import ferry_reference_into
 from .mirror import absorb_into, goal_polar, mirror_law_polar_into
-from .palmrest import palm_yaw_band_into
+from .palmrest import palm_roll_into, palm_yaw_band_into
 from .palmshape import palm_shaped_target_into
 from .modes import PALM, PLACE, TOSS
 from .toss import toss_reference_into
@@ -71,6 +71,9 @@ BEHAVIOUR_DTYPE = np.dtype([
     ("rest_exit_m", "f8"),       # ... until it is this far [m] ...
     ("rest_exit_mps", "f8"),     # ... or this fast [m/s]
     ("yaw_band_m", "f8"),        # palm: its yaw holds the goal's azimuth within this of it sideways [m] (0: follows)
+    ("roll", "i8"),              # palm: 1 when the roll has its own gains (pipeline.palmrest.palm_roll_into), 0 the elevation's
+    ("roll_kp_radpm", "f8"),     # ... [rad/m]
+    ("roll_kd_radspm", "f8"),    # ... [rad s/m]
 ])
 
 
@@ -121,6 +124,10 @@ def behaviour_table(order: Sequence, probe: bool = False) -> np.ndarray:
         t[i]["rest_exit_m"] = b.rest_exit_m
         t[i]["rest_exit_mps"] = b.rest_exit_mps
         t[i]["yaw_band_m"] = b.yaw_band_m if b.law == "palm" else 0.0
+        own_roll = b.law == "palm" and (b.roll_kp_radpm is not None or b.roll_kd_radspm is not None)
+        t[i]["roll"] = int(own_roll)
+        t[i]["roll_kp_radpm"] = b.roll_kp_radpm if b.roll_kp_radpm is not None else b.kp_radpm
+        t[i]["roll_kd_radspm"] = b.roll_kd_radspm if b.roll_kd_radspm is not None else b.kd_radspm
     t.flags.writeable = False
     return t
 
@@ -184,6 +191,8 @@ def behaviour_reference_into(row, b, dep, phys, robot, limits, boxes, q_now, qd_
                           dep.kappa_min, dep.kappa_max, phys, q, qd)
     if row.law == PALM and row.yaw_band_m > 0.0:  # palm's yaw band (pipeline.palmrest); 0: the yaw follows the ball
         palm_yaw_band_into(b, gx, gy, row.yaw_band_m, q, qd)
+    if row.law == PALM and row.roll == 1:  # palm's roll with its own gains (pipeline.palmrest); 0: the elevation's
+        palm_roll_into(b, phi_g, row.roll_kp_radpm, row.roll_kd_radspm, q, qd)
     if row.law == PALM and row.absorb_kappa > 0.0:  # 0: the passive palm, today's law untouched
         absorb_into(b, row.absorb_kappa, row.absorb_window_m, phys, q, qd)
     if row.shaped == 1:  # the shaped palm's target (its profile is the control step's: pipeline.palmshape)

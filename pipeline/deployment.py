@@ -48,7 +48,9 @@ faster, pipeline.palmrest; the pd profile only, no absorbing term; the other res
 with rest_m > 0), ``yaw_band_m`` (0 to 0.08 m, default 0: the yaw follows the ball's azimuth;
 above 0 it holds the goal's azimuth while the ball is within yaw_band_m of it sideways and
 follows the ball at that offset beyond, pipeline.palmrest.palm_yaw_band_into; not with the
-shaped profile, whose lateral_gain assumes a yaw that follows the ball), each written
+shaped profile, whose lateral_gain assumes a yaw that follows the ball), ``roll_kp_radpm``,
+``roll_kd_radspm`` (0 to 100, default the elevation's kp_radpm, kd_radspm: the roll's own
+gains, pipeline.palmrest.palm_roll_into; not with the shaped profile), each written
 only when not its default; place: optional ``step_m`` (its
 moving goal's lead [m]); toss: ``apex_m`` (the arc's apex above the strike [m]),
 ``target_m`` (its aim [m]), optional ``lead_s``, ``radius_m``, ``pop_mps``; ferry
@@ -102,7 +104,7 @@ _LAW_KEYS = {"juggle": (("kp_radpm", "kd_radspm", "apex_m", "kappa1_kgpj"), ()),
              "palm": (("kp_radpm", "kd_radspm"), ("absorb_kappa", "absorb_window_m", "profile", "blade_accel_mps2",
                                                   "blade_speed_mps", "tilt_max_rad", "kp_far_radpm", "kd_far_radspm", "near_m",
                                                   "near_mps", "lateral_gain", "rest_m", "rest_mps", "rest_exit_m",
-                                                  "rest_exit_mps", "yaw_band_m")),
+                                                  "rest_exit_mps", "yaw_band_m", "roll_kp_radpm", "roll_kd_radspm")),
              "place": (("kp_radpm", "kd_radspm"), ("step_m",)),
              "toss": (("apex_m", "target_m"), ("lead_s", "radius_m", "pop_mps")),
              "ferry": (("apex_m", "target_m", "lead_s"), ("lift_rad",)),
@@ -110,7 +112,7 @@ _LAW_KEYS = {"juggle": (("kp_radpm", "kd_radspm", "apex_m", "kappa1_kgpj"), ()),
 _LAW_ALL = ("kp_radpm", "kd_radspm", "apex_m", "kappa1_kgpj", "step_m", "target_m", "lead_s", "radius_m", "pop_mps",
             "lift_rad", "absorb_kappa", "absorb_window_m", "profile", "blade_accel_mps2", "blade_speed_mps",
             "tilt_max_rad", "kp_far_radpm", "kd_far_radspm", "near_m", "near_mps", "lateral_gain", "rest_m", "rest_mps",
-            "rest_exit_m", "rest_exit_mps", "yaw_band_m")
+            "rest_exit_m", "rest_exit_mps", "yaw_band_m", "roll_kp_radpm", "roll_kd_radspm")
 PALM_PROFILES = ("pd", "shaped")  # palm's tilt profile: the PD's own (today's), or shaped (pipeline.palmshape)
 SHAPED_KEYS = ("blade_accel_mps2", "blade_speed_mps", "tilt_max_rad", "kp_far_radpm", "kd_far_radspm", "near_m",
                "near_mps", "lateral_gain")
@@ -190,6 +192,8 @@ class BehaviourSpec:
     rest_exit_m: float = REST_EXIT_M  # ... until it is this far [m] ...
     rest_exit_mps: float = REST_EXIT_MPS  # ... or this fast [m/s]
     yaw_band_m: float = YAW_BAND_M  # palm: its yaw holds the goal's azimuth within this of it sideways [m] (0: follows)
+    roll_kp_radpm: float | None = None  # palm: the roll's own gains [rad/m] (None: the elevation's kp_radpm) ...
+    roll_kd_radspm: float | None = None  # ... [rad s/m] (None: kd_radspm; pipeline.palmrest.palm_roll_into)
 
     @property
     def law_code(self) -> int:
@@ -345,7 +349,8 @@ def _behaviour(d: Any, where: str) -> BehaviourSpec:
                         ("blade_accel_mps2", 0.1, 9.0), ("blade_speed_mps", 0.01, 2.0), ("tilt_max_rad", 0.01, 0.5),
                         ("kp_far_radpm", 0.0, 100.0), ("kd_far_radspm", 0.0, 100.0), ("near_m", 1e-3, 0.5),
                         ("near_mps", 1e-3, 2.0), ("lateral_gain", 0.0, 2.0), ("rest_m", 0.0, 0.1),
-                        ("rest_mps", 1e-3, 0.5), ("rest_exit_m", 1e-3, 0.5), ("rest_exit_mps", 1e-3, 2.0), ("yaw_band_m", 0.0, 0.08)):
+                        ("rest_mps", 1e-3, 0.5), ("rest_exit_m", 1e-3, 0.5), ("rest_exit_mps", 1e-3, 2.0), ("yaw_band_m", 0.0, 0.08),
+                        ("roll_kp_radpm", 0.0, 100.0), ("roll_kd_radspm", 0.0, 100.0)):
         if key in d:
             kw[key] = _number(d[key], f"{where}.{key}", lo, hi)
     if "profile" in d:
@@ -362,6 +367,10 @@ def _behaviour(d: Any, where: str) -> BehaviourSpec:
             raise DeploymentError(f"key '{where}.yaw_band_m' ({name}): a palm with the shaped profile has its yaw "
                                   f"follow the ball (its lateral_gain assumes it); expected yaw_band_m 0 or none with "
                                   f"profile \"shaped\", got {d['yaw_band_m']!r}")
+        for key in ("roll_kp_radpm", "roll_kd_radspm"):
+            if key in d:  # the shaped target sets the roll itself (its lateral_gain)
+                raise DeploymentError(f"key '{where}.{key}' ({name}): a palm with the shaped profile scales its "
+                                      f"roll by lateral_gain; expected no {key} with profile \"shaped\", got {d[key]!r}")
         for key in ("absorb_kappa", "absorb_window_m"):
             if key in d:  # the shaped target sets the tilts itself: the absorbing term would be dropped
                 raise DeploymentError(f"key '{where}.{key}' ({name}): a palm with the shaped profile has no "

@@ -93,3 +93,23 @@ def palm_yaw_band_into(b, goal_x: float, goal_y: float, band_m: float, q, qd) ->
     else:
         q[0] = phi_goal + dphi + half
         qd[0] = phid - band_m * rhod / (rho * rho)
+
+
+@njit(cache=True)
+def palm_roll_into(b, phi_goal: float, kp: float, kd: float, q, qd) -> None:
+    """Palm's roll with its own gains (deployment keys ``roll_kp_radpm``, ``roll_kd_radspm``),
+    in place on the palm law's roll q[2] [rad] and its rate qd[2] [rad/s] for ball estimate b
+    (6,): the palm law's lateral PD (pipeline.mirror.mirror_law_polar_into: the arc length
+    rho dphi about the goal's azimuth phi_goal [rad] and its rate) with kp [rad/m] and kd
+    [rad s/m] in place of the elevation's. Why (README "Palm's recovery after a poke"): with
+    the yaw band the ball sits within the band of the blade's axis, so a roll moves the blade
+    under it along the normal by only that offset times the roll's rate (the elevation, at
+    the ball's arm distance rho, by rho times its rate), and the roll can be stiffer than the
+    elevation without lifting the ball."""
+    x, y, vx, vy = b[0], b[1], b[3], b[4]
+    rho = max(math.hypot(x, y), 1e-6)
+    rhod = (x * vx + y * vy) / rho
+    phid = (x * vy - y * vx) / (rho * rho)
+    dphi = wrap_angle(math.atan2(y, x) - phi_goal)
+    q[2] = kp * rho * dphi + kd * rho * phid
+    qd[2] = kp * (rhod * dphi + rho * phid) - kd * rhod * phid
