@@ -51,14 +51,15 @@ _MESSAGE_FIELDS = 2 + 4 + 8 + 8
 
 
 class _MessageIndex(MessageIndex):
-    """mcap's MessageIndex record, its entries packed in one call (same bytes)."""
+    """mcap's MessageIndex record, packed whole in one call (same bytes; the MCAP
+    specification's layout: opcode, record length, channel id, the entries' byte length,
+    then (log time, offset) pairs)."""
 
     def write(self, stream: RecordBuilder) -> None:
         recs = self.records
-        stream.start_record(Opcode.MESSAGE_INDEX)
-        stream.write(struct.pack("<HI", self.channel_id, len(recs) * 16))
-        stream.write(struct.pack(f"<{2 * len(recs)}Q", *itertools.chain.from_iterable(recs)))
-        stream.finish_record()
+        n = 16 * len(recs)
+        stream.write(struct.pack(f"<BQHI{2 * len(recs)}Q", Opcode.MESSAGE_INDEX, 6 + n, self.channel_id, n,
+                                 *itertools.chain.from_iterable(recs)))
 
 
 class _ChunkFastPath:
@@ -107,6 +108,43 @@ class _ChunkFastPath:
                                      publish_time))
         buf.write(data)
         if buf.tell() > self._chunk_size:
+            self._maybe_finalize()
+
+    def add_records(self, data: memoryview, msgs: list, cids: list) -> None:
+        """Message records already laid out (ingest.recording.segmentchunk), one run of
+        them into the chunk in one write: ``msgs`` rows (slot, log time, start and end in
+        ``data``, rows), ``cids[slot]`` the channel id; the statistics and the message index
+        as ``add_message`` keeps them, message by message. mcap's chunk check is the
+        caller's (it knows where the chunk fills: ``finalize_full``)."""
+        st = self._stats
+        cb = self._chunks
+        buf = cb.record_writer._buffer
+        p0 = msgs[0][2]
+        base = buf.tell() - p0
+        buf.write(data[p0:msgs[-1][3]])
+        counts = st.channel_message_counts
+        indices = cb.message_indices
+        for slot, t, a, _b, _r in msgs:
+            cid = cids[slot]
+            if st.message_count == 0 or t < st.message_start_time:
+                st.message_start_time = t
+            if t > st.message_end_time:
+                st.message_end_time = t
+            counts[cid] += 1
+            st.message_count += 1
+            if cb.num_messages == 0 or t < cb.message_start_time:
+                cb.message_start_time = t
+            if t > cb.message_end_time:
+                cb.message_end_time = t
+            index = indices.get(cid)
+            if not index:
+                index = indices[cid] = _MessageIndex(channel_id=cid, records=[])
+            index.records.append((t, base + a))
+            cb.num_messages += 1
+
+    def finalize_full(self) -> None:
+        """mcap's chunk check after a message (the chunk is closed past chunk_size)."""
+        if self._chunks.record_writer._buffer.tell() > self._chunk_size:
             self._maybe_finalize()
 
 

@@ -34,7 +34,7 @@ import dataclasses
 import json
 import math
 import os
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -130,6 +130,7 @@ class Recorder:
         self._obstacle_ends: dict[str, str] = {}
         self._pending_calibration = pending
         self._closed = False
+        self._helpers: dict[str, Any] = {}
         self._out.start(self.path, metadata.to_dict(), extra_metadata)
         return self
 
@@ -320,6 +321,23 @@ class Recorder:
         if n and layout.mode_field is not None:
             last = self._last_behaviour if topic == ch.CONTROLLER_BEHAVIOUR else self._last_mode
             last[e] = int(rows[layout.mode_field][-1])
+
+    @property
+    def behaviour_names(self) -> tuple[str, ...]:
+        """The run's behaviour names (RunMetadata.behaviour_names; empty without a deployment)."""
+        return self._behaviour_names
+
+    def last_behaviour(self, episode: int) -> int | None:
+        """The behaviour of the episode's latest /controller/behaviour sample, None before the first."""
+        return self._last_behaviour.get(episode)
+
+    def helper(self, name: str, make: Callable[["Recorder"], Any]) -> Any:
+        """A helper object of this recording, made by ``make(self)`` at the first call with
+        ``name`` (the simulator's ``segmentchunk.SegmentChunker``)."""
+        got = self._helpers.get(name)
+        if got is None:
+            got = self._helpers[name] = make(self)
+        return got
 
     # -- batch channels (one sample) -------------------------------------------------------
 

@@ -70,80 +70,103 @@ def _store(out, pos, x, width):
         out[pos + k] = np.uint8((x >> (k * np.uint64(8))) & np.uint64(0xFF))
 
 
+@njit(cache=True, nogil=True, inline="always")
+def col_width(op):
+    """Bytes of one value of a column op."""
+    if op == 0 or op == 1 or op == 4 or op == 6:
+        return np.uint64(8)
+    if op == 2 or op == 7:
+        return np.uint64(4)
+    return np.uint64(1)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def put_varint(out, pos, v):
+    """The varint of the uint64 v at out[pos:]; returns the position after it."""
+    while v >= np.uint64(0x80):
+        out[pos] = np.uint8((v & np.uint64(0x7F)) | np.uint64(0x80))
+        v >>= np.uint64(7)
+        pos += np.uint64(1)
+    out[pos] = np.uint8(v)
+    return pos + np.uint64(1)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def col_values(out, pos, rows, t_ns, t0_ns, lay, c, i0, i1):
+    """The values of column ``c`` of ``lay`` for rows[i0:i1] (uint8 (n, itemsize), their log
+    times t_ns) at out[pos:]; returns the position after them, or 2**64 - 1 where a value is
+    out of range."""
+    bad = np.uint64(0xFFFFFFFFFFFFFFFF)
+    op = lay[c, 1]
+    k, off, stride = np.uint64(lay[c, 2]), np.uint64(lay[c, 3]), np.uint64(lay[c, 4])
+    par = lay[c, 5]
+    w8, w4, w1 = np.uint64(8), np.uint64(4), np.uint64(1)
+    if op == 0:  # the log times
+        for i in range(i0, i1):
+            if t_ns[i] < 0:
+                return bad
+            _store(out, pos, np.uint64(t_ns[i]), w8)
+            pos += w8
+    elif op == 1:  # float64 as double
+        for i in range(i0, i1):
+            o = off
+            for e in range(k):
+                _store(out, pos, _load8(rows, i, o), w8)
+                pos += w8
+                o += stride
+    elif op == 2:  # float64 as float
+        f8 = np.empty(1, np.float64)
+        f8u = f8.view(np.uint64)
+        f4 = np.empty(1, np.float32)
+        f4u = f4.view(np.uint32)
+        for i in range(i0, i1):
+            o = off
+            for e in range(k):
+                f8u[0] = _load8(rows, i, o)
+                f4[0] = np.float32(f8[0])
+                _store(out, pos, np.uint64(f4u[0]), w4)
+                pos += w4
+                o += stride
+    elif op == 3:  # bool
+        for i in range(i0, i1):
+            out[pos] = np.uint8(1) if rows[i, off] != 0 else np.uint8(0)
+            pos += w1
+    elif op == 4:  # int64 ns + the offset
+        for i in range(i0, i1):
+            x = np.int64(_load8(rows, i, off)) + t0_ns
+            if x < 0:
+                return bad
+            _store(out, pos, np.uint64(x), w8)
+            pos += w8
+    elif op == 5:  # small enum as one varint byte
+        for i in range(i0, i1):
+            x = np.int64(_load8(rows, i, off))
+            if x < 0 or x >= par:
+                return bad
+            out[pos] = np.uint8(x)
+            pos += w1
+    else:  # constants: par holds the value's bits
+        x = np.uint64(par)
+        width = col_width(op)
+        for i in range((i1 - i0) * k):
+            _store(out, pos, x, width)
+            pos += width
+    return pos
+
+
 @njit(cache=True, nogil=True)
 def _pack(out, rows, t_ns, t0_ns, lay):
     """Write the packed columns of ``lay`` for the rows (uint8 (n, itemsize)) into ``out``;
     returns the bytes written, or -(1 + column) where a value is out of range."""
     n = np.uint64(rows.shape[0])
     pos = np.uint64(0)
-    f8 = np.empty(1, np.float64)
-    f8u = f8.view(np.uint64)
-    f4 = np.empty(1, np.float32)
-    f4u = f4.view(np.uint32)
-    w8, w4, w1 = np.uint64(8), np.uint64(4), np.uint64(1)
+    zero = np.uint64(0)
     for c in range(lay.shape[0]):
-        tag, op = lay[c, 0], lay[c, 1]
-        k, off, stride = np.uint64(lay[c, 2]), np.uint64(lay[c, 3]), np.uint64(lay[c, 4])
-        par = lay[c, 5]
-        width = w1
-        if op == 0 or op == 1 or op == 4 or op == 6:
-            width = w8
-        elif op == 2 or op == 7:
-            width = w4
-        v = n * k * width
-        out[pos] = np.uint8(tag)
-        pos += w1
-        while v >= np.uint64(0x80):
-            out[pos] = np.uint8((v & np.uint64(0x7F)) | np.uint64(0x80))
-            v >>= np.uint64(7)
-            pos += w1
-        out[pos] = np.uint8(v)
-        pos += w1
-        if op == 0:  # the log times
-            for i in range(n):
-                if t_ns[i] < 0:
-                    return -(1 + c)
-                _store(out, pos, np.uint64(t_ns[i]), w8)
-                pos += w8
-        elif op == 1:  # float64 as double
-            for i in range(n):
-                o = off
-                for e in range(k):
-                    _store(out, pos, _load8(rows, i, o), w8)
-                    pos += w8
-                    o += stride
-        elif op == 2:  # float64 as float
-            for i in range(n):
-                o = off
-                for e in range(k):
-                    f8u[0] = _load8(rows, i, o)
-                    f4[0] = np.float32(f8[0])
-                    _store(out, pos, np.uint64(f4u[0]), w4)
-                    pos += w4
-                    o += stride
-        elif op == 3:  # bool
-            for i in range(n):
-                out[pos] = np.uint8(1) if rows[i, off] != 0 else np.uint8(0)
-                pos += w1
-        elif op == 4:  # int64 ns + the offset
-            for i in range(n):
-                x = np.int64(_load8(rows, i, off)) + t0_ns
-                if x < 0:
-                    return -(1 + c)
-                _store(out, pos, np.uint64(x), w8)
-                pos += w8
-        elif op == 5:  # small enum as one varint byte
-            for i in range(n):
-                x = np.int64(_load8(rows, i, off))
-                if x < 0 or x >= par:
-                    return -(1 + c)
-                out[pos] = np.uint8(x)
-                pos += w1
-        else:  # constants: par holds the value's bits
-            x = np.uint64(par)
-            for i in range(n * k):
-                _store(out, pos, x, width)
-                pos += width
+        pos = put_varint(out, pos, np.uint64(lay[c, 0]))
+        pos = put_varint(out, pos, n * np.uint64(lay[c, 2]) * col_width(lay[c, 1]))
+        pos = col_values(out, pos, rows, t_ns, t0_ns, lay, c, zero, n)
+        if pos == np.uint64(0xFFFFFFFFFFFFFFFF):
+            return -(1 + c)
     return np.int64(pos)
 
 
@@ -231,6 +254,18 @@ class RowLayout:
             return [tag[0], OP_ENUM, 1, off, 8, limit]
         raise bad
 
+    def ends(self, scalars: dict[str, Any]) -> tuple[bytes, bytes]:
+        """The bytes of a message's scalar fields before and after its columns."""
+        key = _exact(scalars)
+        ends = self._ends.get(key) if key is not None else None
+        if ends is None:
+            spec = self.msg
+            ends = (b"".join([_scalar(spec, f, scalars) for f in self.before]),
+                    b"".join([_scalar(spec, f, scalars) for f in self.after]))
+            if key is not None and len(self._ends) < 4096:
+                self._ends[key] = ends
+        return ends
+
     def rows(self, rows: np.ndarray, t_ns: np.ndarray, t0_ns: int = 0) -> "Rows":
         """The rows (an array of ``dtype``) with their log times (int64 ns)."""
         if rows.dtype != self.dtype:
@@ -271,15 +306,7 @@ class Rows:
         lay = self.layout
         rows = self.rows if self.rows.flags.c_contiguous else np.ascontiguousarray(self.rows)
         n = rows.shape[0]
-        key = _exact(scalars)
-        ends = lay._ends.get(key) if key is not None else None
-        if ends is None:
-            spec = lay.msg
-            ends = (b"".join([_scalar(spec, f, scalars) for f in lay.before]),
-                    b"".join([_scalar(spec, f, scalars) for f in lay.after]))
-            if key is not None and len(lay._ends) < 4096:
-                lay._ends[key] = ends
-        head, tail = ends
+        head, tail = lay.ends(scalars)
         h = len(head)
         out = np.empty(h + lay._bound * n + 11 * len(lay.names) + len(tail), dtype=np.uint8)
         t = self.t_ns if self.t_ns.dtype == np.int64 and self.t_ns.flags.c_contiguous \

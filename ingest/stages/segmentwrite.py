@@ -6,6 +6,8 @@ simulate runner's writer thread when there are no frames (``ingest.stages.writet
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from pipeline import segments as sg
@@ -17,6 +19,7 @@ from pipeline.simulator import Segment
 from ingest.recording import channels as ch
 from ingest.recording.recorder import Recorder
 from ingest.recording.rowpack import RowLayout
+from ingest.recording.segmentchunk import EventSlot, SegmentChunker
 
 _XYZ = {"x_m": ("f8", "pos_m", 0), "y_m": ("f8", "pos_m", 1), "z_m": ("f8", "pos_m", 2),
         "vx_mps": ("f8", "vel_mps", 0), "vy_mps": ("f8", "vel_mps", 1), "vz_mps": ("f8", "vel_mps", 2)}
@@ -60,14 +63,16 @@ def _ns(t0_ns: int, t_s: np.ndarray) -> np.ndarray:
 
 
 def write_segment(rec: Recorder, ep: int, t0_ns: int, seg: Segment, th: Thresholds, version: str,
-                  behaviours: tuple | None = None, packed: bool = True) -> None:
+                  behaviours: tuple | None = None, packed: bool = True, chunked: bool = True) -> None:
     """Stream one simulator segment into the recording (times offset by t0_ns).
     ``behaviours``: (behaviour table, g [m/s^2]) of a deployment run, whose
     /controller/behaviour samples are written (``behaviour_samples``). ``packed``: the batch
     streams go in as rows (``Recorder.add_rows``, the layouts above), else through the
-    ``add_*`` calls; the same calls in the same order, so the same bytes."""
+    ``add_*`` calls; the same calls in the same order, so the same bytes. ``chunked`` (with
+    ``packed``): the whole segment in one compiled call where the recorder's state allows
+    (ingest.recording.segmentchunk), the same bytes again."""
     if packed:
-        _write_packed(rec, ep, t0_ns, seg, th, version, behaviours)
+        _write_packed(rec, ep, t0_ns, seg, th, version, behaviours, chunked)
         return
     tr = seg.truth
     if len(tr):
@@ -98,9 +103,112 @@ def write_segment(rec: Recorder, ep: int, t0_ns: int, seg: Segment, th: Threshol
     _write_events(rec, ep, t0_ns, seg)
 
 
+BEHAVIOUR_DTYPE = np.dtype([("t_s", "f8"), ("mode", "i8"), ("eta_jpkg", "f8"), ("phi_m", "f8"),
+                            ("kappa_mps", "f8"), ("switched", "?")])
+
+
+@functools.lru_cache(maxsize=None)
+def behaviour_rows_layout(names: int) -> RowLayout:
+    """The /controller/behaviour rows (BEHAVIOUR_DTYPE) of a run of ``names`` behaviours (<= 128)."""
+    return RowLayout(ch.CONTROLLER_BEHAVIOUR, "dpp.ModeBatch", BEHAVIOUR_DTYPE, {
+        "t_ns": ("time",), "mode": ("enum", "mode", names), "eta_jpkg": ("f8", "eta_jpkg"), "phi_m": ("f8", "phi_m"),
+        "kappa_mps": ("f8", "kappa_mps"), "switched": ("bool", "switched")})
+
+
+def _behaviour_rows(rec: Recorder, ep: int, md: np.ndarray, control: np.ndarray, behaviours: tuple) -> np.ndarray:
+    """The segment's /controller/behaviour samples as rows: ``behaviour_samples`` and the
+    switches against the episode's previous sample, as ``Recorder.add_behaviours`` takes them."""
+    b, eta, phi, kappa = behaviour_samples(md, control, *behaviours)
+    rows = np.empty(len(md), BEHAVIOUR_DTYPE)
+    rows["t_s"], rows["mode"], rows["eta_jpkg"], rows["phi_m"], rows["kappa_mps"] = md["t_s"], b, eta, phi, kappa
+    if len(rows):
+        last = rec.last_behaviour(ep)
+        prev = np.empty(len(rows), np.int64)
+        prev[0] = b[0] if last is None else last
+        prev[1:] = b[:-1]
+        rows["switched"] = b != prev
+    return rows
+
+
+def _behaviour_scalars(rec: Recorder) -> tuple:
+    return (("thresholds_version", rec.metadata.deployment_sha256[:12]), ("k1_jpkg", 0.0), ("k2_m", 0.0),
+            ("k3_mps", 0.0), ("k4_jpkg", 0.0))
+
+
+def _chunker(rec: Recorder) -> SegmentChunker:
+    names = len(rec.behaviour_names)
+    return SegmentChunker(rec, (TRUTH_ROWS, OBSERVER_ROWS, MODE_ROWS, behaviour_rows_layout(min(max(names, 1), 128)),
+                                *BLOB_ROWS, CONTROL_ROWS, JOINT_ROWS), EVENT_SLOTS)
+
+
+EVENT_SLOTS = (
+    EventSlot(ch.TRUTH_IMPACTS, ch.IMPACT, sg.IMPACT_DTYPE, {
+        "episode": "episode", "t_ns": "time", "amplitude": ("f8", "amplitude"), "x_m": ("f8", "pos_m", 0),
+        "y_m": ("f8", "pos_m", 1), "z_m": ("f8", "pos_m", 2), "vn_rel_mps": ("f8", "vn_rel_mps"),
+        "kind": ("i8", "kind", 3)}, ordered=True),
+    EventSlot(ch.MIC_IMPACTS, ch.IMPACT, sg.MIC_DTYPE, {
+        "episode": "episode", "t_ns": "time", "amplitude": ("f8", "amplitude"), "x_m": None, "y_m": None,
+        "z_m": None, "vn_rel_mps": None, "kind": None}, ordered=True),
+    EventSlot(ch.TRUTH_POKES, ch.POKE, sg.POKE_DTYPE, {
+        "episode": "episode", "t_ns": "time", "dvx_mps": ("f8", "dv_mps", 0), "dvy_mps": ("f8", "dv_mps", 1),
+        "dvz_mps": ("f8", "dv_mps", 2)}, ordered=False),
+    EventSlot(ch.ROBOT_PADDLE, ch.FRAME_TRANSFORM, sg.PADDLE_DTYPE, None, ordered=True),
+)
+
+
+def _mic_rows(mic: np.ndarray) -> np.ndarray:
+    """The microphone's events as written: in time order, times and amplitudes clipped at 0."""
+    order = np.argsort(mic["t_s"], kind="stable")
+    out = np.empty(len(mic), sg.MIC_DTYPE)
+    out["t_s"] = np.maximum(mic["t_s"][order], 0.0)
+    out["amplitude"] = np.clip(mic["amplitude"][order], 0.0, None)
+    return out
+
+
+def _write_chunked(rec: Recorder, ep: int, t0_ns: int, seg: Segment, th: Thresholds, version: str,
+                   behaviours: tuple | None) -> bool:
+    """write_segment's calls in one compiled call (ingest.recording.segmentchunk); False
+    (nothing written) where the general calls must run."""
+    if not isinstance(version, str) or type(ep) is not int or not 0 <= ep <= 0xFFFFFFFF \
+            or type(t0_ns) is not int:
+        return False
+    beh = None
+    md = seg.modes
+    if behaviours is not None and len(md):
+        if not 0 < len(rec.behaviour_names) <= 128:
+            return False
+        beh = (_behaviour_rows(rec, ep, md, seg.control, behaviours), 0, 0, _behaviour_scalars(rec))
+    tr, ob, c, j = seg.truth, seg.observer, seg.control, seg.joints
+    b0, b1 = seg.blobs
+    batch = [
+        (tr, 0, 0, ()) if len(tr) else None,
+        (ob, 0, 0, ()) if len(ob) else None,
+        (md, 0, 0, (("thresholds_version", version), ("k1_jpkg", float(th.k1_jpkg)), ("k2_m", float(th.k2_m)),
+                    ("k3_mps", float(th.k3_mps)), ("k4_jpkg", float(th.k4_jpkg)))) if len(md) else None,
+        beh,
+        (b0, 0, 0, (("camera", ch.CAMERAS[0]),)) if len(b0) else None,
+        (b1, 0, 0, (("camera", ch.CAMERAS[1]),)) if len(b1) else None,
+        (c, 1, t0_ns, ()) if len(c) else None,
+        (j, 0, 0, ()) if len(j) else None,
+    ]
+    pad = seg.paddle
+    events = [seg.truth_impacts if len(seg.truth_impacts) else None,
+              _mic_rows(seg.mic) if len(seg.mic) else None,
+              seg.pokes if len(seg.pokes) else None,
+              pad if len(pad) else None,
+              blade_quaternions(pad["q_rad"]) if len(pad) else None]
+    if not rec.helper("segmentchunk", _chunker).write(ep, t0_ns, batch, events):
+        return False
+    _write_frames(rec, t0_ns, seg)
+    return True
+
+
 def _write_packed(rec: Recorder, ep: int, t0_ns: int, seg: Segment, th: Thresholds, version: str,
-                  behaviours: tuple | None) -> None:
-    """write_segment with the batch streams as rows (the calls and their order as there)."""
+                  behaviours: tuple | None, chunked: bool = True) -> None:
+    """write_segment with the batch streams as rows (the calls and their order as there);
+    ``chunked``: all of it in one compiled call where it can (``_write_chunked``)."""
+    if chunked and _write_chunked(rec, ep, t0_ns, seg, th, version, behaviours):
+        return
     tr = seg.truth
     if len(tr):
         rec.add_rows(TRUTH_ROWS, ep, _ns(t0_ns, tr["t_s"]), tr)
@@ -116,7 +224,11 @@ def _write_packed(rec: Recorder, ep: int, t0_ns: int, seg: Segment, th: Threshol
             ("thresholds_version", version), ("k1_jpkg", float(th.k1_jpkg)), ("k2_m", float(th.k2_m)),
             ("k3_mps", float(th.k3_mps)), ("k4_jpkg", float(th.k4_jpkg))))
         if behaviours is not None:
-            rec.add_behaviours(ep, t_md, *behaviour_samples(md, seg.control, *behaviours))
+            if 0 < len(rec.behaviour_names) <= 128:
+                rec.add_rows(behaviour_rows_layout(len(rec.behaviour_names)), ep, t_md,
+                             _behaviour_rows(rec, ep, md, seg.control, behaviours), scalars=_behaviour_scalars(rec))
+            else:
+                rec.add_behaviours(ep, t_md, *behaviour_samples(md, seg.control, *behaviours))
     for c in range(len(ch.CAMERAS)):
         b = seg.blobs[c]
         if len(b):
@@ -147,6 +259,11 @@ def _write_events(rec: Recorder, ep: int, t0_ns: int, seg: Segment) -> None:
     pad = seg.paddle
     if len(pad):
         rec.add_paddle_poses(_ns(t0_ns, pad["t_s"]), blade_quaternions(pad["q_rad"]))
+    _write_frames(rec, t0_ns, seg)
+
+
+def _write_frames(rec: Recorder, t0_ns: int, seg: Segment) -> None:
+    """The segment's camera frames (last of write_segment's calls)."""
     if seg.frames is not None:
         times = _ns(t0_ns, seg.frame_times)
         for i in range(len(times)):
