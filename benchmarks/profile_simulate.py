@@ -40,6 +40,11 @@ import ingest.stages.simulate as simulate  # noqa: E402
 import pipeline.simulator as simulator  # noqa: E402
 from ingest.recording import mcapout, recorder, rowpack, wire  # noqa: E402
 from ingest.stages import segmentwrite  # noqa: E402
+
+try:  # the one-call segment path (a tree before it has none)
+    from ingest.recording import segmentchunk  # noqa: E402
+except ImportError:
+    segmentchunk = None
 from ingest.thresholds import ThresholdsFile  # noqa: E402
 from pipeline.params import SimConfig  # noqa: E402
 
@@ -53,6 +58,9 @@ PARTS: tuple[tuple[str, Any, str], ...] = (
     ("  messages into the chunk (McapOut.write)", mcapout.McapOut, "write"),
     ("  chunk close (zstd, CRCs, indexes)", mcap.writer.Writer, "_Writer__finalize_chunk"),
     ("    of it: zstd", zstandard, "compress"),
+    ("  one-call segments (SegmentChunker.write, all)", getattr(segmentchunk, "SegmentChunker", None), "write"),
+    ("    of it: the kernel (_segment)", segmentchunk, "_segment"),
+    ("    of it: records into the chunk (add_records)", mcapout._ChunkFastPath, "add_records"),
     ("  batch streams (Recorder.add_rows, all)", recorder.Recorder, "add_rows"),
     ("  events (write_segment's _write_events, all)", segmentwrite, "_write_events"),
     ("    paddle poses (blade_quaternions)", segmentwrite, "blade_quaternions"),

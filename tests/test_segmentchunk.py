@@ -7,14 +7,17 @@ path refuses. Each case also checks that the short path really ran (it may decli
 from __future__ import annotations
 
 import dataclasses
+import pathlib
 
 import numpy as np
 import pytest
 
 from dpp.resources import HAND_TUNED, default_text
+from ingest.deployment import read_deployment
+from ingest.recording import channels as ch
 from ingest.recording import mcapout
 from ingest.recording import segmentchunk as sc
-from ingest.recording.reader import read_info
+from ingest.recording.reader import iter_decoded, read_info
 from ingest.recording.recorder import Recorder, RunMetadata
 from ingest.stages import segmentwrite as sw
 from ingest.stages import simulate as sim
@@ -216,10 +219,10 @@ def test_refused_values_raise_the_general_error(tmp_path, taken):
     assert taken == {True: 0, False: 6}
 
 
-def _job(tmp_path, name, episodes, deployment=None):
+def _job(tmp_path, name, episodes, deployment=None, seed=77):
     cfg = dataclasses.replace(SimConfig(), frames=False, pokes=SimConfig().pokes._replace(rate_hz=0.7))
     th = ThresholdsFile.from_text(default_text(HAND_TUNED))
-    job, = sim.plan_jobs(tmp_path / name, episodes, 77, episodes, cfg, th)
+    job, = sim.plan_jobs(tmp_path / name, episodes, seed, episodes, cfg, th, deployment=deployment)
     return job
 
 
@@ -234,3 +237,20 @@ def test_simulated_runs_give_the_general_files(tmp_path, taken, monkeypatch):
     sim.run_job(slow)
     a, b = (open(j.path, "rb").read() for j in (fast, slow))
     assert len(a) > 100_000 and a == b
+
+
+def test_deployment_runs_give_the_general_files(tmp_path, taken, monkeypatch):
+    """A deployment run: /controller/behaviour as rows, each segment's first sample a switch or
+    not against the last one of the segment before (the short path keeps it for the next)."""
+    dep = read_deployment(pathlib.Path(__file__).resolve().parent.parent / "fixtures" / "deployment_default.json")
+    fast = _job(tmp_path, "fast", 4, dep, seed=78)
+    sim.run_job(fast)
+    assert taken[True] > 10
+    general = sw.write_segment
+    monkeypatch.setattr(sim, "write_segment", lambda *a, **k: general(*a, packed=False, **k))
+    slow = _job(tmp_path, "slow", 4, dep, seed=78)
+    sim.run_job(slow)
+    a, b = (open(j.path, "rb").read() for j in (fast, slow))
+    assert a == b
+    switched = [m.data["switched"] for m in iter_decoded(fast.path, [ch.CONTROLLER_BEHAVIOUR])]
+    assert len(switched) > 10 and sum(int(s.sum()) for s in switched) > 0
