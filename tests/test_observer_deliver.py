@@ -176,6 +176,16 @@ def test_a_live_observer_and_controller_give_the_loops_control_inputs_tick_for_t
     cup_law = deployment_law(cup_spec, cup.deployment, cup.physics, cup.robot, boxes=cup.workspace.array())
     for ep in (0, 1):
         totals += _live_agrees(cup, cup_law, [44, ep])
+    # session 16 (review16b 3): the containment rig with poke detection in contact, and palm's roll on its own gains
+    gate_path = ROOT / "fixtures" / "sim_contain_pokecontact.toml"
+    gate = _capped(config_from_toml(gate_path.read_text(encoding="utf-8"), str(gate_path)))
+    assert gate.observer.poke_contact_gate > 0
+    roll_spec = read_deployment(str(ROOT / "fixtures" / "deployment_contain_roll.json")).spec
+    assert any(b.roll_kp_radpm is not None for b in roll_spec.behaviours if b.law == "palm")
+    roll_law = deployment_law(roll_spec, gate.deployment, gate.physics, gate.robot, boxes=gate.workspace.array())
+    for ep in (0, 1):
+        init = draw_throw(gate, np.random.default_rng([8, ep, 1]), (0.6, 0.0), gate.throw.radius_m)
+        totals += _live_agrees(gate, roll_law, [8, ep], init)
     ticks, posts, events, both, swapped = totals
     # session 13: 42,736 ticks, 2,558 posteriors, 845 events, 45 ticks with both, 7 events out of order
     assert ticks > 10_000 and posts > 500 and events >= 500 and both >= 30 and swapped >= 3, totals
