@@ -2,7 +2,7 @@
 impacts, relabel agreement, and the whole ``dpp estimate`` stage with 1 and 2 workers.
 
 Prints figures only (no asserts). Run: .venv/bin/python benchmarks/bench_estimate.py
-[--quick] [--episodes N] [--seeds 303,404] [--only 2b,3]. Speeds are medians of repeated runs on ONE core unless said.
+[--quick] [--episodes N] [--seeds 303,404] [--only 2b,3] [--estimator-restitution E]. Speeds are medians of repeated runs on ONE core unless said.
 
 1. detection + triangulation: frames (one camera image each) per second, decoding the
    payload (raw / PNG / JPEG q90 as recorded), the whole-frame search and, per stereo
@@ -123,7 +123,10 @@ def support_batch(n_probe: int, n_ordinary: int, seed: int) -> None:
     t0 = time.perf_counter()
     f = S.batch_figures(batch, seed)
     n = sum(f["rows"].values())
-    print(f"  {n_probe} probe episodes (palm, catch) + {n_ordinary} ordinary, blob channel, seed {seed} "
+    told = S.ESTIMATE_OVERRIDES.get("restitution")
+    print(f"  {n_probe} probe episodes (palm, catch) + {n_ordinary} ordinary, blob channel, seed {seed}"
+          + (f", the estimator told restitution {told:g} (the simulator's {S.BLOBS.physics.restitution:g})"
+             if told is not None else "") + " "
           f"({time.perf_counter() - t0:.0f} s; {f['skipped']} episodes could not be re-estimated"
           + (f": {', '.join(f'{k} {e}' for k, e in f['skipped_episodes'])}, their frames counted as rows of support "
              f"none" if f['skipped'] else "") + ")")
@@ -239,6 +242,8 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="fewer episodes and repeats")
     ap.add_argument("--episodes", type=int, default=0, help="episodes of the accuracy figures (default 40, quick 12)")
     ap.add_argument("--seeds", default="", help="seeds of section 2b, comma-separated (default 303,404; quick 303)")
+    ap.add_argument("--estimator-restitution", type=float, default=None, metavar="E",
+                    help="section 2b: tell the estimator restitution E (the simulator keeps its own, 0.7)")
     ap.add_argument("--only", default="", help=f"run only these sections, comma-separated ({', '.join(SECTIONS)})")
     a = ap.parse_args()
     n = a.episodes or (12 if a.quick else 40)
@@ -249,6 +254,11 @@ def main() -> None:
         seeds = tuple(int(x) for x in a.seeds.split(",") if x) or ((303,) if a.quick else (303, 404))
     except ValueError:
         ap.error(f"--seeds: expected comma-separated integers, got {a.seeds!r}")
+    if a.estimator_restitution is not None:
+        if not 0.0 < a.estimator_restitution <= 1.0:
+            ap.error(f"--estimator-restitution: expected a number in (0, 1], got {a.estimator_restitution!r}")
+        import test_support as S
+        S.ESTIMATE_OVERRIDES["restitution"] = a.estimator_restitution
     print(f"os.cpu_count() = {os.cpu_count()}")
     if "1" in only:
         print("1. detection + triangulation, one core (frames = single-camera images):")

@@ -102,8 +102,10 @@ def ns(t_s) -> np.ndarray:
     return np.round(np.asarray(t_s) * 1e9).astype(np.int64)
 
 
-def estimate_inputs(ep: SimEpisode, use_blobs: bool = False) -> dict:
-    """Keyword arguments of reestimate_episode for a simulated episode."""
+def estimate_inputs(ep: SimEpisode, use_blobs: bool = False, **overrides) -> dict:
+    """Keyword arguments of reestimate_episode for a simulated episode; ``overrides``
+    replace fields of the estimator's EstimateConfig (e.g. a restitution other than the
+    simulator's: the simulation is unchanged)."""
     if use_blobs or ep.detections is None:
         found = np.stack([ep.blobs[0]["found"], ep.blobs[1]["found"]], axis=1)
         uv = np.stack([ep.blobs[0]["uv_px"], ep.blobs[1]["uv_px"]], axis=1)
@@ -113,7 +115,7 @@ def estimate_inputs(ep: SimEpisode, use_blobs: bool = False) -> dict:
     j = ep.joints
     return dict(t_ns=ns(ep.truth["t_s"]), found=found, uv=uv, calib=ep.calib, joints_t_ns=ns(j["t_s"]),
                 q_rad=j["q_rad"], qd_radps=j["qd_radps"], mic_t_ns=ns(ep.mic["t_s"]),
-                params=rx.EstimateConfig.from_config(ep.cfg))
+                params=rx.EstimateConfig.from_config(ep.cfg, **overrides))
 
 
 @functools.lru_cache(maxsize=None)

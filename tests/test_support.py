@@ -27,6 +27,7 @@ from pipeline.segments import IMPACT_BOUNCE, IMPACT_LIFTOFF
 SEED = 57
 BLOBS = dataclasses.replace(TR.CFG, frames=False)
 COLS = ["x_m", "y_m", "z_m", "vx_mps", "vy_mps", "vz_mps"]
+ESTIMATE_OVERRIDES: dict = {}  # EstimateConfig fields the estimator of ``episode`` is told (benchmarks set it)
 
 
 def test_classify_marks_measured_bridged_and_extrapolated_rows():
@@ -149,11 +150,12 @@ def test_hops_drops_and_last_flights_are_flights(kind, e, seed, lo, hi):
 @functools.lru_cache(maxsize=None)
 def episode(kind: str, e: int, seed: int = SEED):
     """A simulated episode (kind: ordinary, or the probed behaviour; blob channel) and its
-    re-estimate (None when it cannot be re-estimated)."""
+    re-estimate (None when it cannot be re-estimated), the estimator's config changed by
+    ``ESTIMATE_OVERRIDES`` (set before the first call: the results are cached)."""
     cfg = BLOBS if kind == "ordinary" else with_probe(BLOBS, kind)
     ep = TR.simulate(e, cfg, seed=seed)
     try:
-        est = rx.reestimate_episode(**TR.estimate_inputs(ep, use_blobs=True))
+        est = rx.reestimate_episode(**TR.estimate_inputs(ep, use_blobs=True, **ESTIMATE_OVERRIDES))
     except rx.EstimateError:
         est = None
     return ep, est
