@@ -577,8 +577,11 @@ def test_relabel_stage_and_cli(dataset, capsys, tmp_path):
     assert rc == 0 and out["done"] == 1
     assert (Dataset(path).load("relabel", runs=ids["good"])["k1_jpkg"] == 1.2).all()
     rc = main(["estimate", path])
-    err = capsys.readouterr().err
+    cap = capsys.readouterr()
+    err = cap.err
     assert rc == 1
+    # the restitution the impact law used, summed up (up-to-date runs included: read from the table)
+    assert "restitution of the impact law: estimated from their own impacts in " in cap.out
     for v in ("empty", "no_stereo", "bad_frames"):
         assert f"run {ids[v]}: error:" in err
     assert main(["relabel", path, "--runs", "nosuchrun"]) == 2

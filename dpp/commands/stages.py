@@ -54,6 +54,19 @@ def cmd_estimate(args) -> int:
         bar.close()
     code = _print_stage("estimate", s, args.json)
     if not args.json:
+        from ingest.stages.estimate import restitution_summary
+
+        r = restitution_summary(args.dataset, args.runs)
+        if r is not None:
+            line = (f"restitution of the impact law: estimated from their own impacts in {r['estimated']} of "
+                    f"{r['episodes']} episode(s) ({r['kept']} of {r['samples']} measured impacts kept)")
+            if r["estimated"]:
+                line += (f", median {r['median']:.3f} (10-90 %: {r['p10']:.3f}-{r['p90']:.3f}; median sigma "
+                         f"{r['sigma_median']:.3f})")
+            if "prior_only" in r:
+                line += ("; the others use the configured " + ", ".join(f"{x:g}" for x in r["prior_only"]) +
+                         " (no impact measured it)")
+            print(line + "  (impacts_reestimated: restitution, restitution_sigma, restitution_sample*)")
         print(f"tables: states, impacts_reestimated in {args.dataset}/derived  (in Python: "
               f"ingest.dataset.Dataset({args.dataset!r}).load('states'))")
     return code

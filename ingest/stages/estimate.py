@@ -39,7 +39,7 @@ from ingest.dataset import Dataset, DatasetError
 from ingest.stages.runner import (OK, SKIPPED, RunResult, RunTask, StageError, StageSummary, guarded,
                                   part_current, run_config, run_row, run_stage)
 
-ESTIMATE_VERSION = "2"  # 2: the support of every state (pipeline.support)
+ESTIMATE_VERSION = "3"  # 2: the support of every state (pipeline.support); 3: the restitution estimate (its columns)
 BATCH = 256  # frames decoded before one call of the whole-frame search
 CAMERAS = ("left", "right")
 JOINT_COLUMNS = ["episode", "t_ns", "phi_rad", "theta_rad", "psi_rad", "phi_radps", "theta_radps", "psi_radps"]
@@ -238,3 +238,37 @@ def estimate_dataset(path: str | os.PathLike, runs: list[str] | None = None, *, 
 
 
 __all__ = ["ESTIMATE_VERSION", "estimate_dataset", "estimate_run", "warm_up"]
+
+
+def restitution_summary(path: str | os.PathLike, runs: list[str] | None = None) -> dict[str, Any] | None:
+    """The restitution the impact law used, over the episodes of ``runs`` (default every run) in
+    the derived impacts_reestimated table (``pipeline.reestimate.restitution``): the configured
+    prior (the runs' ``physics.restitution``; per episode the same unless the runs' configs differ),
+    how many episodes estimated it from their own impacts (at least one sample kept) and the median
+    and the 10th-90th percentiles of those estimates and of their sigmas, the impacts measured and
+    kept. None when the table has no such rows."""
+    ds = Dataset(path)
+    try:
+        im = ds.load("impacts_reestimated", runs=runs, columns=["run_id", "episode", "restitution",
+                                                                "restitution_sigma", "restitution_sample",
+                                                                "restitution_sample_weight"])
+    except (DatasetError, KeyError):
+        return None
+    im = im[np.isfinite(im["restitution"].to_numpy(np.float64))]
+    if not len(im):
+        return None
+    per = im.groupby(["run_id", "episode"], sort=False).agg(
+        value=("restitution", "first"), sigma=("restitution_sigma", "first"),
+        samples=("restitution_sample", lambda x: int(np.isfinite(x.to_numpy(np.float64)).sum())),
+        kept=("restitution_sample_weight", lambda x: int((x.to_numpy(np.float64) >= 0.5).sum())))
+    est = per[per["kept"] > 0]
+    out: dict[str, Any] = {"episodes": int(len(per)), "estimated": int(len(est)),
+                           "samples": int(per["samples"].sum()), "kept": int(per["kept"].sum())}
+    if len(est):
+        v, s = est["value"].to_numpy(np.float64), est["sigma"].to_numpy(np.float64)
+        out.update(median=float(np.median(v)), p10=float(np.percentile(v, 10)), p90=float(np.percentile(v, 90)),
+                   sigma_median=float(np.median(s)))
+    prior = per[per["kept"] == 0]
+    if len(prior):
+        out["prior_only"] = sorted({round(float(x), 6) for x in prior["value"]})
+    return out

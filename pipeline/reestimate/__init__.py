@@ -56,8 +56,11 @@ Method (SCIENCE.md "Ball flight and impacts"):
    pinned within ``mic_sigma_s``; Gauss-Newton over the fits and the times, Tukey
    reweighting of the frames. A short flight (fewer than ``min_flight_frames`` frames)
    into the episode's first impact or out of its last also gets the velocity the impact
-   law gives it from the arc on the other side (restitution ``restitution``, the
-   tangential part kept), so its few frames do not decide it alone. Every other impact
+   law gives it from the arc on the other side (the tangential part kept), so its few
+   frames do not decide it alone; the law's restitution is the episode's estimate
+   (``restitution``: from its heard impacts between resolved flights, fitted jointly
+   without the law first, the configured ``restitution`` its prior of sigma
+   ``restitution_sigma``), its sigma added to the law's uncertainty. Every other impact
    or hop between two flights of a run is fitted again with that law between them
    (uncertainty ``law_alpha_sigma`` times the normal speed, ``law_floor_mps``) where the
    fit without it does not contradict it and it does not move the event's time by more
@@ -78,7 +81,7 @@ The modules of this package, in the order of the steps: ``params`` (constants,
 ``leadflight`` (the short flight before the first epoch), ``tailflight`` (the short
 flight after the last), ``hops``, ``kicks`` (hops of a resting ball hit again, or lifted
 off: ``liftoff``), ``contact``,
-``doublehits``, ``chains``, ``sides`` (the frames next to an event: the mean over both sides), ``result``
+``doublehits``, ``restitution`` (the restitution the law uses), ``chains``, ``sides`` (the frames next to an event: the mean over both sides), ``result``
 (the tables), ``episode`` (``reestimate_episode``), and ``readback`` (the state at any
 time from the tables, for the later stages).
 """

@@ -14,15 +14,20 @@ from .blade import frame_at
 from .flights import d2_point
 from .params import EPOCH_FLIGHT, KIND_BREAK, KIND_HOP, KIND_IMPACT
 from .records import Fit
+from .restitution import Restitution
 from .track import Track
 
-LAW_RESTITUTION_SIGMA = 0.05  # the impact law's restitution as known to the re-estimate (SCIENCE.md: 0.7, est.)
+LAW_RESTITUTION_SIGMA = 0.05  # the restitution's impact-to-impact uncertainty in _law_prior (plus the estimate's)
 LAW_FLOOR_MPS = 0.05          # and what the law leaves out (spin, friction), in every direction [m/s]
 
 
-def solve_chains(tr: Track, epochs, bnds, spans):
+def solve_chains(tr: Track, epochs, bnds, spans, rest: Restitution | None):
     """Joint fits (``_chain_solve``) of each run of consecutive flights with the events
     between and around them; updates the fits, the event times and their sigmas in place.
+    The impact law uses the episode's estimated restitution ``rest`` (``restitution``): its
+    value, and its sigma added in quadrature to the law's own restitution uncertainty;
+    ``rest`` None: no impact law at all (neither the prior of short end flights nor the law
+    between flights: the fits the restitution is estimated from).
 
     Every event but a break (an unexplained velocity change off the blade) puts the ball
     on the blade at its time; consecutive flights meet at their event; a matched
@@ -39,7 +44,7 @@ def solve_chains(tr: Track, epochs, bnds, spans):
         j = i
         while j + 1 < ne and epochs[j + 1].kind == EPOCH_FLIGHT:
             j += 1
-        _solve_chain(tr, epochs, bnds, spans, i, j)
+        _solve_chain(tr, epochs, bnds, spans, i, j, rest)
         i = j + 1
 
 
@@ -75,7 +80,7 @@ def _chain_points(tr: Track, epochs, spans, chain: list):
             np.array(pts_fixed, dtype=bool))
 
 
-def _law_prior(tr: Track, epochs, bnds, e_i: int):
+def _law_prior(tr: Track, epochs, bnds, e_i: int, rest: Restitution):
     """The impact law's word on the velocity of flight ``e_i`` when it is a short flight at
     an end of the episode (fewer than ``min_flight_frames`` frames, not a hop: the flight
     into the first impact, ``leadflight``, ``kicks``, or out of the last, ``tailflight``),
@@ -83,13 +88,24 @@ def _law_prior(tr: Track, epochs, bnds, e_i: int):
     before an impact makes a free fit exactly determined, the frame's depth noise of
     several cm a velocity error of m/s): the neighbour flight's velocity there, its normal part relative to
     the blade (SCIENCE.md "Ball flight and impacts": v+.n - u.n = -alpha (v-.n - u.n), the
-    tangential part unchanged) turned into the other side's; as (t, v (3,), information
+    tangential part unchanged) turned into the other side's, alpha the episode's estimate
+    ``rest``; as (t, v (3,), information
     (3, 3)): the neighbour's velocity covariance carried through the law, the
-    restitution's uncertainty ``LAW_RESTITUTION_SIGMA`` along the normal and the floor
+    restitution's uncertainty (``LAW_RESTITUTION_SIGMA`` and the estimate's sigma in
+    quadrature) along the normal and the floor
     ``LAW_FLOOR_MPS``. None when the neighbour is not a flight its own frames resolve
     (fewer than ``min_flight_frames`` frames: palm probe 89 of seed 3131, whose short
     first flight ends 0.3 ms before the next event, so that its neighbour is a hop without
-    frames) across an impact."""
+    frames) across an impact, and when the neighbour's normal speed relative to the blade
+    has the wrong sign for its side (the flight after not leaving the blade, the flight
+    before not approaching it: no impact the law describes).
+
+    Approximations (review14a 6): the neighbour's fit before the joint fit enters as a
+    fixed pseudo-measurement while the neighbour's own frames are in the same joint fit
+    (its information counted twice, the correlation ignored); the Jacobian I - c n n^T
+    leaves out how u depends on the ball's position and the event's time; the prior's
+    time is the event's before the joint fit retimes it (only gravity enters the velocity:
+    about 1 cm/s per ms)."""
     e, ne = epochs[e_i], len(epochs)
     if e.kind != EPOCH_FLIGHT or e.hop or len(e.members) >= tr.p.min_flight_frames or ne < 2:
         return None
@@ -115,7 +131,10 @@ def _law_prior(tr: Track, epochs, bnds, e_i: int):
     _a, _lat, n, om = frame_at(tr.tj, tr.q, tr.qd, t)
     u = np.cross(om, p_n - tr.r * n)
     vn = float((v_n - u) @ n)
-    alpha = tr.p.restitution
+    if vn * side >= 0.0:  # after: leaving the blade (vn > 0); before: approaching it (vn < 0)
+        return None
+    alpha = rest.value
+    sig_alpha = math.hypot(LAW_RESTITUTION_SIGMA, rest.sigma)
     if side < 0:        # the neighbour is the flight after: the law backwards
         c, dv_da = 1.0 + 1.0 / alpha, vn / alpha ** 2
     else:               # the flight before: forwards
@@ -123,7 +142,7 @@ def _law_prior(tr: Track, epochs, bnds, e_i: int):
     v = v_n - c * vn * n
     J = np.eye(3) - c * np.outer(n, n)
     cov = J @ np.asarray(f.cov, dtype=np.float64)[3:, 3:] @ J.T
-    cov += (dv_da * LAW_RESTITUTION_SIGMA) ** 2 * np.outer(n, n) + LAW_FLOOR_MPS ** 2 * np.eye(3)
+    cov += (dv_da * sig_alpha) ** 2 * np.outer(n, n) + LAW_FLOOR_MPS ** 2 * np.eye(3)
     return t, v, np.linalg.inv(cov)
 
 
@@ -149,16 +168,18 @@ def _law_candidates(bnds, ev: list, bl: np.ndarray, br: np.ndarray) -> np.ndarra
                     dtype=np.bool_)
 
 
-def _robust_rounds(tr: Track, T, Xp, Wp, pe, fixed, t_ref, theta0, bt, bl, br, bmic, bsm, bblade, blaw, priors):
-    """Three rounds of ``_chain_solve`` with Tukey reweighting of the (not fixed) points;
-    returns its result and the points' weights (theta, covs, bt, bsig, ok, pw), or None."""
+def _robust_rounds(tr: Track, T, Xp, Wp, pe, fixed, t_ref, theta0, bt, bl, br, bmic, bsm, bblade, blaw, priors,
+                   law):
+    """Three rounds of ``_chain_solve`` with Tukey reweighting of the (not fixed) points,
+    the impact law with law = (restitution, its sigma); returns its result and the points'
+    weights (theta, covs, bt, bsig, ok, pw), or None."""
     p = tr.p
     pw = np.ones(len(T))
     res = None
     for _round in range(3):
         res = _chain_solve(T, Xp, Wp, pe, pw, t_ref, theta0, bt, bl, br, bmic, bsm, bblade, blaw, tr.g, tr.r,
-                           tr.tj, tr.q, tr.qd, p.knot_sigma_m, p.knot_sigma_m, 0.02, 12, p.restitution,
-                           p.law_alpha_sigma, p.law_floor_mps, *priors)
+                           tr.tj, tr.q, tr.qd, p.knot_sigma_m, p.knot_sigma_m, 0.02, 12, law[0], law[1],
+                           p.law_floor_mps, *priors)
         if not res[4]:
             break
         th_all = res[0]
@@ -171,7 +192,7 @@ def _robust_rounds(tr: Track, T, Xp, Wp, pe, fixed, t_ref, theta0, bt, bl, br, b
     return None if res is None else (*res, pw)
 
 
-def _solve_chain(tr: Track, epochs, bnds, spans, i: int, j: int) -> None:
+def _solve_chain(tr: Track, epochs, bnds, spans, i: int, j: int, rest: Restitution | None) -> None:
     """The joint fit of the flights i..j (consecutive) and the events around them.
 
     First without the impact law (``_robust_rounds``); then again with the law at every
@@ -183,7 +204,9 @@ def _solve_chain(tr: Track, epochs, bnds, spans, i: int, j: int) -> None:
     a microphone event (catch probe 28 of seed 1010: an unheard hop landing the law's time
     derivative alone moved 7.3 ms late; catch 38 of 2424, 12 ms). Palm and short hops: a
     flight of one to three frames after an impact has a velocity its frames barely
-    determine (11 mm frame noise), the law gives it from the arc before."""
+    determine (11 mm frame noise), the law gives it from the arc before. The law's
+    restitution is the episode's estimate ``rest``, its uncertainty ``law_alpha_sigma``
+    and the estimate's sigma in quadrature (in the gate too)."""
     p = tr.p
     ne = len(epochs)
     chain = list(range(i, j + 1))
@@ -199,34 +222,38 @@ def _solve_chain(tr: Track, epochs, bnds, spans, i: int, j: int) -> None:
     t_ref = np.array([epochs[e_i].fit.t_ref for e_i in chain], dtype=np.float64)
     theta0 = np.array([epochs[e_i].fit.theta for e_i in chain], dtype=np.float64).reshape(-1, 6)
     bt, bl, br, bmic, bsm, bblade = _chain_events(tr, bnds, ev, i, j)
-    laws = [(ci, _law_prior(tr, epochs, bnds, e_i)) for ci, e_i in enumerate(chain) if e_i in (0, ne - 1)]
+    laws = [(ci, _law_prior(tr, epochs, bnds, e_i, rest)) for ci, e_i in enumerate(chain)
+            if e_i in (0, ne - 1) and rest is not None]
     laws = [(ci, lp) for ci, lp in laws if lp is not None]
     lp_e = np.array([ci for ci, _lp in laws], dtype=np.int64)
     priors = (lp_e, np.array([lp[0] for _ci, lp in laws], dtype=np.float64),
               np.array([lp[1] for _ci, lp in laws], dtype=np.float64).reshape(-1, 3),
               np.array([lp[2] for _ci, lp in laws], dtype=np.float64).reshape(-1, 3, 3))
-    cand = _law_candidates(bnds, ev, bl, br) if p.law_alpha_sigma > 0.0 else np.zeros(len(ev), dtype=np.bool_)
+    cand = _law_candidates(bnds, ev, bl, br) if p.law_alpha_sigma > 0.0 and rest is not None \
+        else np.zeros(len(ev), dtype=np.bool_)
     # a flight with the prior above (a short end flight) has the law from it already
     cand &= ~(np.isin(bl, lp_e) | np.isin(br, lp_e))
     # not at an event without a microphone event: the law's time derivative would time it alone
     cand &= np.isfinite(bmic)
     blaw = np.zeros(len(ev), dtype=np.bool_)
-    res = _robust_rounds(tr, T, Xp, Wp, pe, fixed, t_ref, theta0, bt, bl, br, bmic, bsm, bblade, blaw, priors)
+    law = (rest.value, math.hypot(p.law_alpha_sigma, rest.sigma)) if rest is not None else (p.restitution, 0.0)
+    res = _robust_rounds(tr, T, Xp, Wp, pe, fixed, t_ref, theta0, bt, bl, br, bmic, bsm, bblade, blaw, priors, law)
     if res is not None and res[4] and cand.any():
         # the impact law ties the flights at each impact the free joint fit does not contradict
         theta_f, covs_f, bt_f = res[0], res[1], res[2]
         for q_ in np.flatnonzero(cand):
-            blaw[q_] = _law_chi2(theta_f, covs_f, t_ref, bt_f[q_], bl[q_], br[q_], tr.g, tr.r, p.restitution,
-                                 p.law_alpha_sigma, p.law_floor_mps, tr.tj, tr.q, tr.qd) < p.gate_chi2
+            blaw[q_] = _law_chi2(theta_f, covs_f, t_ref, bt_f[q_], bl[q_], br[q_], tr.g, tr.r, law[0], law[1],
+                                 p.law_floor_mps, tr.tj, tr.q, tr.qd) < p.gate_chi2
         if blaw.any():
-            res_l = _robust_rounds(tr, T, Xp, Wp, pe, fixed, t_ref, theta0, bt, bl, br, bmic, bsm, bblade, blaw, priors)
+            res_l = _robust_rounds(tr, T, Xp, Wp, pe, fixed, t_ref, theta0, bt, bl, br, bmic, bsm, bblade, blaw, priors,
+                                   law)
             if res_l is not None and res_l[4] and p.law_move_sigmas > 0:
                 # an event the law moves beyond law_move_sigmas of the free fit's sigma: the law is not for it
                 moved = blaw & (np.abs(res_l[2] - bt_f) > p.law_move_sigmas * np.maximum(res[3], 1e-4))
                 if moved.any():
                     blaw &= ~moved
                     res_l = _robust_rounds(tr, T, Xp, Wp, pe, fixed, t_ref, theta0, bt, bl, br, bmic, bsm, bblade,
-                                           blaw, priors) if blaw.any() else None
+                                           blaw, priors, law) if blaw.any() else None
             if res_l is not None and res_l[4]:
                 res = res_l
     if res is not None and res[4]:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 
 from .. import camera as cam
@@ -11,6 +13,7 @@ from .hops import split_hops
 from .leadflight import lead_flight
 from .measurements import triangulate_detections
 from .params import EstimateError, EstimateConfig
+from .restitution import estimate_restitution
 from .result import EpisodeEstimate, episode_tables
 from .segmentation import assemble, boundaries, fit_epochs, match_mic, segment, spans_between
 from .tailflight import tail_flight
@@ -83,8 +86,13 @@ def reestimate_episode(t_ns: np.ndarray, found: np.ndarray, uv: np.ndarray, cali
     epochs, bnds, spans = tail_flight(tr, epochs, bnds, spans, used)
     epochs, bnds, spans, points = split_hops(tr, epochs, bnds, spans, used)
     epochs, bnds, spans, points = split_double_hits(tr, epochs, bnds, spans, points, used)
+    # the rig's restitution from the episode's own impacts: the joint fits without any impact law (on copies,
+    # which the fits replace fields of; the law must not feed its own value back)
+    free_epochs, free_bnds = [copy.copy(e) for e in epochs], [copy.copy(b) for b in bnds]
+    solve_chains(tr, free_epochs, free_bnds, spans, None)
+    rest = estimate_restitution(tr, free_epochs, free_bnds)
     for _ in range(3):
-        solve_chains(tr, epochs, bnds, spans)
+        solve_chains(tr, epochs, bnds, spans, rest)
         merged = merge_collapsed_hops(tr, epochs, bnds, spans, points, used)
         new_spans = spans_between(tr, epochs, bnds)
         moved = merged or any(_frames_in(tr, s0) != _frames_in(tr, s1) for s0, s1 in zip(spans, new_spans))
@@ -92,9 +100,9 @@ def reestimate_episode(t_ns: np.ndarray, found: np.ndarray, uv: np.ndarray, cali
         if not moved:
             break
     if merged:  # a hop merged after the last round: fit the flights across the one impact
-        solve_chains(tr, epochs, bnds, spans)
+        solve_chains(tr, epochs, bnds, spans, rest)
         spans = spans_between(tr, epochs, bnds)
-    return episode_tables(tr, epochs, bnds + points, spans, used, t_ns, t0)
+    return episode_tables(tr, epochs, bnds + points, spans, used, t_ns, t0, rest)
 
 
 def _frames_in(tr: Track, span):

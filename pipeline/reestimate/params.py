@@ -40,7 +40,11 @@ class EstimateConfig:
     """Physical constants and tuning of the re-estimation (units in the names).
 
     Physics and blade geometry must be those of the rig (``from_config`` takes them from
-    a ``pipeline.params.SimConfig``). Tuning: ``threshold_dn``/``min_pixels`` of the
+    a ``pipeline.params.SimConfig``); ``restitution`` is the prior of the impact law's
+    restitution, which each episode estimates from its own impacts
+    (``pipeline.reestimate.restitution``), ``restitution_sigma`` how well the configured
+    value is known (the estimate's prior standard deviation: a tiny value trusts the
+    configuration alone). Tuning: ``threshold_dn``/``min_pixels`` of the
     whole-frame search; ``sigma_px`` the centroid noise per image axis; ``max_reproj_px``
     the largest stereo reprojection error of a usable pair; ``gate_chi2`` the squared
     Mahalanobis distance (3 dof) beyond which a point is off a fit; ``tukey_c`` the
@@ -73,6 +77,7 @@ class EstimateConfig:
     gravity_mps2: float = 9.81
     ball_radius_m: float = 0.02
     restitution: float = 0.7
+    restitution_sigma: float = 0.1
     rolling_factor: float = 5.0 / 7.0
     blade_s_min_m: float = 0.35
     blade_s_max_m: float = 1.0
@@ -104,7 +109,7 @@ class EstimateConfig:
 
     RANGES: ClassVar[dict[str, Range]] = {
         "gravity_mps2": positive(), "ball_radius_m": positive(), "restitution": Range(0.0, 1.0, open_lo=True),
-        "rolling_factor": Range(0.0, 1.0, open_lo=True), "blade_s_min_m": Range(0.0),
+        "restitution_sigma": positive(), "rolling_factor": Range(0.0, 1.0, open_lo=True), "blade_s_min_m": Range(0.0),
         "blade_s_max_m": positive(), "blade_half_width_m": positive(), "threshold_dn": Range(0.0, 255.0),
         "min_pixels": at_least(1), "sigma_px": positive(), "max_reproj_px": positive(), "gate_chi2": positive(),
         "tukey_c": positive(), "min_flight_frames": at_least(2),

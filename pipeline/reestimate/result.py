@@ -14,8 +14,9 @@ from ..columns import STATE_COLUMNS, VARIANCE_COLUMNS
 from .blade import frame_at
 from .flights import ballistic, state_cov
 from .sides import blend_sides
-from .params import (EPOCH_CONTACT, EPOCH_FLIGHT, EPOCH_NONE, KIND_NAMES, SOURCE_MIC_CONFIRMED,
+from .params import (EPOCH_CONTACT, EPOCH_FLIGHT, EPOCH_NONE, KIND_IMPACT, KIND_NAMES, SOURCE_MIC_CONFIRMED,
                      SOURCE_MIC_REJECTED, SOURCE_TRACK_FOUND)
+from .restitution import Restitution
 from .track import Track
 
 
@@ -24,7 +25,9 @@ STATES_COLUMNS = ("t_ns", *STATE_COLUMNS, *VARIANCE_COLUMNS,
                   "found_right", "n_cameras")
 IMPACTS_COLUMNS = ("t_ns", "sigma_s", "source", "kind", "rejected", "mic_t_ns", "epoch_before", "epoch_after",
                    "x_m", "y_m", "z_m", "vx_before_mps", "vy_before_mps", "vz_before_mps",
-                   "vx_after_mps", "vy_after_mps", "vz_after_mps", "vn_before_mps", "vn_after_mps")
+                   "vx_after_mps", "vy_after_mps", "vz_after_mps", "vn_before_mps", "vn_after_mps",
+                   "restitution", "restitution_sigma", "restitution_sample", "restitution_sample_sigma",
+                   "restitution_sample_weight")
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -70,7 +73,7 @@ def _state_at(tr: Track, e, tq):
     return out[0]
 
 
-def episode_tables(tr: Track, epochs, bnds, spans, used, t_ns, t0) -> EpisodeEstimate:
+def episode_tables(tr: Track, epochs, bnds, spans, used, t_ns, t0, rest: Restitution) -> EpisodeEstimate:
     n = len(t_ns)
     t = tr.t
     st = np.full((n, 6), np.nan)
@@ -120,11 +123,11 @@ def episode_tables(tr: Track, epochs, bnds, spans, used, t_ns, t0) -> EpisodeEst
         "found_left": found[:, 0], "found_right": found[:, 1],
         "n_cameras": found.sum(axis=1).astype(np.int64),
     })
-    impacts = _impacts_table(tr, epochs, bnds, used, t0)
+    impacts = _impacts_table(tr, epochs, bnds, used, t0, rest)
     return EpisodeEstimate(states, impacts, tuple(frozen), t0)
 
 
-def _impacts_table(tr: Track, epochs, bnds, used, t0) -> pd.DataFrame:
+def _impacts_table(tr: Track, epochs, bnds, used, t0, rest: Restitution) -> pd.DataFrame:
     rows = []
     mic = tr.t_mic
     for ev in bnds:
@@ -144,6 +147,9 @@ def _impacts_table(tr: Track, epochs, bnds, used, t0) -> pd.DataFrame:
             "vx_before_mps": sa[3], "vy_before_mps": sa[4], "vz_before_mps": sa[5],
             "vx_after_mps": sb[3], "vy_after_mps": sb[4], "vz_after_mps": sb[5],
             "vn_before_mps": float((sa[3:] - u) @ n), "vn_after_mps": float((sb[3:] - u) @ n),
+            "restitution": rest.value, "restitution_sigma": rest.sigma,
+            **dict(zip(("restitution_sample", "restitution_sample_sigma", "restitution_sample_weight"),
+                       rest.sample_of(im) if kind == KIND_IMPACT else (math.nan,) * 3)),
         })
     for im in np.flatnonzero(~used):
         tm = t0 + int(round(float(mic[im]) * 1e9))
