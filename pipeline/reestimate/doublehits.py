@@ -28,6 +28,9 @@ of the frames before the cut meets the blade before the first frame after it). S
 candidate needs ``UNHEARD_EXTRA_CHI2`` more evidence than a heard one: its time is fitted,
 not measured, and the microphone misses only about one impact in fifty (2 ln 49 = 7.8 in
 chi^2, plus one for the time). The candidate with the largest gain over its threshold wins.
+The 9 is approximate (review14a 8): it is argued for one hypothesis, while ``_own_roots``
+offers one candidate per cut of the frames in the window (up to about 12 at 60 Hz) and the
+best one wins; that search is not counted (it would add about 2 ln 12 = 5).
 """
 
 from __future__ import annotations

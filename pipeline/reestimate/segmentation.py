@@ -169,8 +169,15 @@ def _edge_members(tr: Track, e, mem: list, first: bool, last: bool) -> list:
     episode's ends that its fit does not predict. The span of the first (last) epoch
     reaches ``edge_extrapolate_s`` before (after) its first (last) member, for the frames
     without a usable stereo pair there; a usable frame in that reach was left out by the
-    segmentation, and joins the epoch only as a flight grows (``Track.grow``): outwards
-    from the members, while each frame is within ``gate_chi2`` of the fit. Without this
+    segmentation, and joins the epoch only as a flight grows: outwards from the members,
+    while each frame is within ``gate_chi2`` of the fit. This is a simplified
+    ``Track.grow`` (review14a 5): the fit is not refitted as frames join, the walk does
+    not stop at a blade root or a heard event between two frames, and one outlier ends
+    it (grow skips a frame whose two successors fit), so a single bad triangulation at
+    the edge cuts off the rest of a legitimate reach. Also (review14a 4) the joint fits
+    (``chains._chain_points``) give a flight every usable frame of its span again, this
+    reach included (seen in 5 of 480 episodes of session 14, 1-2 frames at the last
+    epoch's end, no row harmed). Without this
     the reach crept by ``edge_extrapolate_s`` at each refit and pulled in the frames of
     another arc (the fall into the first impact), whose weight can drag the robust fit
     off the epoch's own frames."""
