@@ -108,14 +108,16 @@ def segment(a, b, rng, *, streams=True, events=True, rates=None):
         mic_delivered=np.zeros(0, sg.MIC_DELIVERED_DTYPE))
 
 
-def record(path, plan, how, **opts):
+def record(path, plan, how, ths=None, **opts):
     """A recording of ``plan`` (episodes: (episode, t0_ns, [segments], end_offset_s)) written
-    the way ``how`` (a PATHS key); returns its bytes."""
+    the way ``how`` (a PATHS key), every segment under TH or under the next of ``ths``;
+    returns its bytes."""
+    ths = iter(ths) if ths is not None else None
     with Recorder.open(path, RunMetadata(source="sim", seed="5"), **opts) as rec:
         for ep, t0_ns, segs, end_s in plan:
             rec.episode_start(ep, t0_ns, seed=5, pos_m=[0.0, 0.1, 1.0], vel_mps=[0.0, 0.0, 0.5])
             for seg in segs:
-                sw.write_segment(rec, ep, t0_ns, seg, TH, "v7", **PATHS[how])
+                sw.write_segment(rec, ep, t0_ns, seg, TH if ths is None else next(ths), "v7", **PATHS[how])
             rec.episode_end(ep, t0_ns + int(round(end_s * 1e9)), "success", time_to_rest_s=1.25)
     return path.read_bytes()
 
@@ -172,6 +174,19 @@ def test_buffers_carried_over_several_segments(tmp_path, taken):
     segs = warm(rng) + [segment(1.2 + 0.3 * k, 1.5 + 0.3 * k, rng, events=k % 3 == 0) for k in range(20)]
     plan = [(0, 700_000_000, segs, 6.5), (1, 8_100_000_000, [segment(0.0, 0.3, rng), segment(0.3, 4.0, rng)], 4.0)]
     same_files(tmp_path, plan, taken, batch_s=2.5, flush_s=1.5)
+
+
+@pytest.mark.parametrize("which", [[0, 0, 1, 1, 1], [0, 0, 1, 0, 0]])
+def test_thresholds_equal_but_for_a_zeros_sign_give_the_general_files(tmp_path, taken, which):
+    """review16c 2: k3 -0.0 and then 0.0 inside one batch window are equal as numbers, so
+    the general path keeps the buffer and writes its first scalars; the short path wrote the
+    new ones (one /controller/mode message of other bytes). Now it declines such a segment."""
+    rng = np.random.default_rng(12)
+    segs = [*warm(rng), segment(1.2, 1.25, rng), segment(1.25, 1.3, rng), segment(1.3, 2.2, rng)]
+    ths = [(TH, Thresholds(k1_jpkg=1.5, k2_m=0.25, k3_mps=0.0, k4_jpkg=2.0))[w] for w in which]
+    got = {how: record(tmp_path / f"{how}.mcap", [(0, 0, segs, 2.2)], how, ths=ths, batch_s=1.0) for how in PATHS}
+    assert got["chunked"] == got["packed"] == got["general"]
+    assert taken[False] >= 3  # the two warm-up segments and the first under the other sign
 
 
 def test_chunks_closed_past_chunk_size(tmp_path, taken):

@@ -346,6 +346,14 @@ _EMPTY_ROWS = np.empty((0, 1), np.uint8)
 _EMPTY_T = np.empty(0, np.int64)
 _NO_QUAT = np.empty((0, 4), np.float64)
 _F8S = struct.pack
+
+
+def _exact_key(scalars: tuple) -> tuple:
+    """A key equal for two tuples of slots' scalars (each a tuple of (field, value) pairs)
+    only when they encode the same bytes: the values, with every float's bits beside them
+    (0.0 == -0.0 as numbers, not as bytes)."""
+    floats = [v for sc in scalars for _k, v in sc if type(v) is float]
+    return scalars, _F8S(f"<{len(floats)}d", *floats)
 _FT_MID = np.frombuffer(_PADDLE_FRAMES, np.uint8).copy()
 assert [t[0] for t in _QUATERNION_TAGS] == [9 + 8 * j for j in range(4)]  # the kernel's tags
 
@@ -436,8 +444,7 @@ class SegmentChunker:
     def _scalar_ends(self, scalars: tuple) -> tuple[np.ndarray, list]:
         """The head and tail bytes of every batch slot's messages for their scalars (a tuple
         of (field, value) pairs per slot), memoised by exact value (floats by their bits)."""
-        floats = [v for sc in scalars for _k, v in sc if type(v) is float]
-        key = (scalars, _F8S(f"<{len(floats)}d", *floats))
+        key = _exact_key(scalars)
         got = self._ends.get(key)
         if got is not None:
             return got
@@ -500,8 +507,9 @@ class SegmentChunker:
                     if type(p) is not Rows or p.layout is not lay:
                         return False
                 c = pieces[0] if len(pieces) == 1 else Rows.join(pieces)
-                if c is None or len(c) != buf.n or n and (buf.scalars != sc or c.t0_ns != t0):
-                    return False
+                if c is None or len(c) != buf.n or n and (c.t0_ns != t0 or buf.scalars != sc
+                                                          or _exact_key((buf.scalars,)) != _exact_key((sc,))):
+                    return False  # equal but for a float's bits (0.0, -0.0; review16c 2): the general path
                 if not n:
                     sc, t0 = buf.scalars, c.t0_ns
                 cr = _u8(c.rows)
