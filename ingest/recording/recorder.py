@@ -255,8 +255,8 @@ class Recorder:
             raise RecordingError(f"{ch.CONTROLLER_BEHAVIOUR}: the recording has no deployment "
                                  "(RunMetadata.behaviour_names is empty)")
         s = samples.modes(episode, t_ns, behaviour, eta_jpkg, phi_m, kappa_mps, None, self._last_behaviour,
-                          thresholds_version=self.metadata.deployment_sha256[:12], k1_jpkg=0.0, k2_m=0.0,
-                          k3_mps=0.0, k4_jpkg=0.0, topic=ch.CONTROLLER_BEHAVIOUR, names=self._behaviour_names)
+                          **dict(self.behaviour_scalars()), topic=ch.CONTROLLER_BEHAVIOUR,
+                          names=self._behaviour_names)
         self._add(s)
         if s.t_ns.size:
             self._last_behaviour[s.scalars[0][1]] = int(s.columns["mode"][-1])
@@ -330,6 +330,12 @@ class Recorder:
     def last_behaviour(self, episode: int) -> int | None:
         """The behaviour of the episode's latest /controller/behaviour sample, None before the first."""
         return self._last_behaviour.get(episode)
+
+    def behaviour_scalars(self) -> tuple:
+        """The /controller/behaviour batch's scalars, (field, value) pairs: the deployment's sha256
+        prefix as its thresholds_version, K1..K4 unused (0)."""
+        return (("thresholds_version", self.metadata.deployment_sha256[:12]), ("k1_jpkg", 0.0), ("k2_m", 0.0),
+                ("k3_mps", 0.0), ("k4_jpkg", 0.0))
 
     def helper(self, name: str, make: Callable[["Recorder"], Any]) -> Any:
         """A helper object of this recording, made by ``make(self)`` at the first call with

@@ -55,6 +55,16 @@ def ball_states(topic: str, episode_: int, t_ns, pos_m, vel_mps, var_diag, valid
     return Samples(topic, (("episode", e),), t, cols)
 
 
+def switches(mode: np.ndarray, last: int | None) -> np.ndarray:
+    """Where ``mode`` changes against the sample before it (the first against ``last``, the
+    episode's latest recorded mode; not a switch when there is none)."""
+    prev = np.empty(len(mode), dtype=np.int64)
+    if len(mode):
+        prev[0] = int(mode[0]) if last is None else last
+        prev[1:] = mode[:-1]
+    return mode != prev
+
+
 def modes(episode_: int, t_ns, mode, eta_jpkg, phi_m, kappa_mps, switched, last_mode: Mapping[int, int], *,
           thresholds_version: str, k1_jpkg: float, k2_m: float, k3_mps: float, k4_jpkg: float,
           topic: str = ch.CONTROLLER_MODE, names: tuple[str, ...] = ch.MODE_NAMES) -> Samples:
@@ -68,11 +78,7 @@ def modes(episode_: int, t_ns, mode, eta_jpkg, phi_m, kappa_mps, switched, last_
                              f"got range [{m.min()}, {m.max()}]")
     m = m.astype(np.uint32)
     if switched is None:
-        prev = np.empty(n, dtype=np.int64)
-        if n:
-            prev[0] = last_mode.get(e, int(m[0]))
-            prev[1:] = m[:-1]
-        sw = m != prev
+        sw = switches(m, last_mode.get(e))
     else:
         sw = col(switched, n, None, bool, topic, "switched")
     if not isinstance(thresholds_version, str):

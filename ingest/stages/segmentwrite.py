@@ -19,6 +19,7 @@ from pipeline.simulator import Segment
 from ingest.recording import channels as ch
 from ingest.recording.recorder import Recorder
 from ingest.recording.rowpack import RowLayout
+from ingest.recording.samples import switches
 from ingest.recording.segmentchunk import EventSlot, SegmentChunker
 
 _XYZ = {"x_m": ("f8", "pos_m", 0), "y_m": ("f8", "pos_m", 1), "z_m": ("f8", "pos_m", 2),
@@ -121,18 +122,8 @@ def _behaviour_rows(rec: Recorder, ep: int, md: np.ndarray, control: np.ndarray,
     b, eta, phi, kappa = behaviour_samples(md, control, *behaviours)
     rows = np.empty(len(md), BEHAVIOUR_DTYPE)
     rows["t_s"], rows["mode"], rows["eta_jpkg"], rows["phi_m"], rows["kappa_mps"] = md["t_s"], b, eta, phi, kappa
-    if len(rows):
-        last = rec.last_behaviour(ep)
-        prev = np.empty(len(rows), np.int64)
-        prev[0] = b[0] if last is None else last
-        prev[1:] = b[:-1]
-        rows["switched"] = b != prev
+    rows["switched"] = switches(b, rec.last_behaviour(ep))
     return rows
-
-
-def _behaviour_scalars(rec: Recorder) -> tuple:
-    return (("thresholds_version", rec.metadata.deployment_sha256[:12]), ("k1_jpkg", 0.0), ("k2_m", 0.0),
-            ("k3_mps", 0.0), ("k4_jpkg", 0.0))
 
 
 def _chunker(rec: Recorder) -> SegmentChunker:
@@ -177,7 +168,7 @@ def _write_chunked(rec: Recorder, ep: int, t0_ns: int, seg: Segment, th: Thresho
     if behaviours is not None and len(md):
         if not 0 < len(rec.behaviour_names) <= 128:
             return False
-        beh = (_behaviour_rows(rec, ep, md, seg.control, behaviours), 0, 0, _behaviour_scalars(rec))
+        beh = (_behaviour_rows(rec, ep, md, seg.control, behaviours), 0, 0, rec.behaviour_scalars())
     tr, ob, c, j = seg.truth, seg.observer, seg.control, seg.joints
     b0, b1 = seg.blobs
     batch = [
@@ -226,7 +217,7 @@ def _write_packed(rec: Recorder, ep: int, t0_ns: int, seg: Segment, th: Threshol
         if behaviours is not None:
             if 0 < len(rec.behaviour_names) <= 128:
                 rec.add_rows(behaviour_rows_layout(len(rec.behaviour_names)), ep, t_md,
-                             _behaviour_rows(rec, ep, md, seg.control, behaviours), scalars=_behaviour_scalars(rec))
+                             _behaviour_rows(rec, ep, md, seg.control, behaviours), scalars=rec.behaviour_scalars())
             else:
                 rec.add_behaviours(ep, t_md, *behaviour_samples(md, seg.control, *behaviours))
     for c in range(len(ch.CAMERAS)):
@@ -249,11 +240,9 @@ def _write_events(rec: Recorder, ep: int, t0_ns: int, seg: Segment) -> None:
     if len(ti):
         rec.add_impacts(ch.TRUTH_IMPACTS, ep, _ns(t0_ns, ti["t_s"]), ti["amplitude"], pos_m=ti["pos_m"],
                         vn_rel_mps=ti["vn_rel_mps"], kind=ti["kind"])
-    mic = seg.mic
-    if len(mic):
-        order = np.argsort(mic["t_s"], kind="stable")
-        t = np.maximum(mic["t_s"][order], 0.0)
-        rec.add_impacts(ch.MIC_IMPACTS, ep, _ns(t0_ns, t), np.clip(mic["amplitude"][order], 0.0, None))
+    if len(seg.mic):
+        mic = _mic_rows(seg.mic)
+        rec.add_impacts(ch.MIC_IMPACTS, ep, _ns(t0_ns, mic["t_s"]), mic["amplitude"])
     for p in seg.pokes:
         rec.poke(ep, int(_ns(t0_ns, p["t_s"])), p["dv_mps"])
     pad = seg.paddle
