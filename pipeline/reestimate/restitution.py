@@ -15,7 +15,9 @@ The episode's estimate combines them with the configured ``restitution`` as a pr
 standard deviation ``restitution_sigma``: a Tukey-weighted mean (``tukey_c``, started
 from the weighted median) on the samples' deviations over their sigma and a scatter
 ``RESTITUTION_SCATTER`` (the rig's restitution varies from impact to impact), so that
-double hits merged into one impact and mistimed events lose their weight; its sigma
+double hits merged into one impact and mistimed events lose their weight, from three
+samples on (with one or two the median is one of them and the prior is not in the start,
+so a wrong sample keeps its weight: review16d 4, README); its sigma
 from the information of the kept samples and the prior, widened by their scatter when
 it exceeds what their sigmas explain. Samples slower than ``RESTITUTION_MIN_SPEED_MPS``
 along the normal, or not approaching and leaving the blade, are not used (the rest
