@@ -62,6 +62,26 @@ class _MessageIndex(MessageIndex):
                                  *itertools.chain.from_iterable(recs)))
 
 
+
+def _book(st: Statistics, cb: ChunkBuilder, channel_id: int, log_time: int, offset: int) -> None:
+    """One message's statistics and its message index entry (at ``offset`` in the chunk),
+    as mcap's own add_message keeps them."""
+    if st.message_count == 0 or log_time < st.message_start_time:
+        st.message_start_time = log_time
+    if log_time > st.message_end_time:
+        st.message_end_time = log_time
+    st.channel_message_counts[channel_id] += 1
+    st.message_count += 1
+    if cb.num_messages == 0 or log_time < cb.message_start_time:
+        cb.message_start_time = log_time
+    if log_time > cb.message_end_time:
+        cb.message_end_time = log_time
+    index = cb.message_indices.get(channel_id)
+    if not index:
+        index = cb.message_indices[channel_id] = _MessageIndex(channel_id=channel_id, records=[])
+    index.records.append((log_time, offset))
+    cb.num_messages += 1
+
 class _ChunkFastPath:
     """``Writer.add_message`` of a chunked mcap 1.x writer, on its own chunk builder and
     statistics (see the module docstring); ``of(writer)`` is None for another layout."""
@@ -86,24 +106,9 @@ class _ChunkFastPath:
         return cls(writer, stats, chunks, chunk_size)
 
     def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int) -> None:
-        st = self._stats
-        if st.message_count == 0 or log_time < st.message_start_time:
-            st.message_start_time = log_time
-        if log_time > st.message_end_time:
-            st.message_end_time = log_time
-        st.channel_message_counts[channel_id] += 1
-        st.message_count += 1
         cb = self._chunks
-        if cb.num_messages == 0 or log_time < cb.message_start_time:
-            cb.message_start_time = log_time
-        if log_time > cb.message_end_time:
-            cb.message_end_time = log_time
-        index = cb.message_indices.get(channel_id)
-        if not index:
-            index = cb.message_indices[channel_id] = _MessageIndex(channel_id=channel_id, records=[])
         buf = cb.record_writer._buffer
-        index.records.append((log_time, buf.tell()))
-        cb.num_messages += 1
+        _book(self._stats, cb, channel_id, log_time, buf.tell())
         buf.write(_MESSAGE_HEAD.pack(Opcode.MESSAGE, _MESSAGE_FIELDS + len(data), channel_id, sequence, log_time,
                                      publish_time))
         buf.write(data)
@@ -122,25 +127,8 @@ class _ChunkFastPath:
         p0 = msgs[0][2]
         base = buf.tell() - p0
         buf.write(data[p0:msgs[-1][3]])
-        counts = st.channel_message_counts
-        indices = cb.message_indices
         for slot, t, a, _b, _r in msgs:
-            cid = cids[slot]
-            if st.message_count == 0 or t < st.message_start_time:
-                st.message_start_time = t
-            if t > st.message_end_time:
-                st.message_end_time = t
-            counts[cid] += 1
-            st.message_count += 1
-            if cb.num_messages == 0 or t < cb.message_start_time:
-                cb.message_start_time = t
-            if t > cb.message_end_time:
-                cb.message_end_time = t
-            index = indices.get(cid)
-            if not index:
-                index = indices[cid] = _MessageIndex(channel_id=cid, records=[])
-            index.records.append((t, base + a))
-            cb.num_messages += 1
+            _book(st, cb, cids[slot], t, base + a)
 
     def finalize_full(self) -> None:
         """mcap's chunk check after a message (the chunk is closed past chunk_size)."""

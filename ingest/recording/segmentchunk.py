@@ -36,6 +36,7 @@ from numba import njit
 from ingest.recording import channels as ch
 from ingest.recording.batching import _Buffer
 from ingest.recording.foxglove import _PADDLE_FRAMES, _QUATERNION_TAGS
+from ingest.recording.mcapout import _MESSAGE_HEAD as _MCAP_MESSAGE_HEAD
 from ingest.recording.rowpack import OP_ENUM, OP_NS, RowLayout, Rows, _load8, _store, col_values, col_width, put_varint
 from ingest.recording.wirespec import T, message_spec
 
@@ -63,15 +64,17 @@ C_CLOCK, C_NEXT, C_BN, C_FN, C_FILL, C_CMSGS, C_CSIZE, C_EP, C_RANK, C_T0 = rang
 M_SLOT, M_T, M_POS0, M_POS1, M_ROWS = range(5)
 MARK_FLUSH, MARK_FULL = 0, 1
 
-_U0, _U1, _U8, _U9, _U31 = np.uint64(0), np.uint64(1), np.uint64(8), np.uint64(9), np.uint64(31)
+_MESSAGE_HEAD = _MCAP_MESSAGE_HEAD.size  # opcode 1, length 8, channel 2, sequence 4, log time 8, publish time 8
+assert _MCAP_MESSAGE_HEAD.format.lstrip("<") == "BQHIQQ"  # the offsets _head writes (1, 9, 11, 15, 23)
+_U0, _U1, _U8, _U9, _UHEAD = np.uint64(0), np.uint64(1), np.uint64(8), np.uint64(9), np.uint64(_MESSAGE_HEAD)
 _BAD = np.uint64(0xFFFFFFFFFFFFFFFF)
 _OPCODE_MESSAGE = 0x05  # MCAP Message record
-_MESSAGE_HEAD = 31  # opcode 1, length 8, channel 2, sequence 4, log time 8, publish time 8
 
 
 @njit(cache=True, nogil=True, inline="always")
 def _head(out, pos0, pos1, cid, seq, t):
-    """The MCAP Message record header at out[pos0:pos0 + 31] for data ending at pos1."""
+    """The MCAP Message record header (mcapout's _MESSAGE_HEAD) at out[pos0:pos0 + 31] for data
+    ending at pos1."""
     out[pos0] = np.uint8(_OPCODE_MESSAGE)
     _store(out, pos0 + _U1, pos1 - pos0 - _U9, _U8)
     _store(out, pos0 + _U9, np.uint64(cid), np.uint64(2))
@@ -120,7 +123,7 @@ def _emit(s, rows, carry, carry_t, tcur, binfo, bstate, lays, ends, clk, out, ms
     tc = tcur[to:to + n]
     t0 = binfo[s, I_T0]
     pos0 = np.uint64(cur[2])
-    pos = _copy(out, pos0 + _U31, ends, binfo[s, I_HEAD0], binfo[s, I_HEAD1])
+    pos = _copy(out, pos0 + _UHEAD, ends, binfo[s, I_HEAD0], binfo[s, I_HEAD1])
     a, b = start, start + cnt
     for c in range(binfo[s, I_LAY0], binfo[s, I_LAY1]):
         pos = put_varint(out, pos, np.uint64(lays[c, 0]))
@@ -171,7 +174,7 @@ def _advance(t, rows, carry, carry_t, tcur, binfo, bstate, lays, ends, clk, out,
 def _event(e, i, t, ev_rows, ev_info, ev_state, flds, quat, ft_mid, out, cur, ep, f8):
     """Event i of event slot e at out[cur[2]:] (its record); returns the end position."""
     pos0 = np.uint64(cur[2])
-    pos = pos0 + _U31
+    pos = pos0 + _UHEAD
     if ev_info[e, E_KIND] == 1:  # foxglove.FrameTransform world -> paddle (foxglove.frame_transform_bytes)
         sec, nsec = t // 1_000_000_000, t % 1_000_000_000
         ts = 0
@@ -434,7 +437,7 @@ class SegmentChunker:
         self._flds = np.ascontiguousarray(np.concatenate(fl), dtype=np.int64).reshape(-1, 5)
         self._slot_of = {lay.topic: s for s, lay in enumerate(batch)}
         self._bound = [lay._bound for lay in batch]
-        self._over = [31 + 11 * len(lay.names) for lay in batch]
+        self._over = [_MESSAGE_HEAD + 11 * len(lay.names) for lay in batch]
         self._ends: dict[tuple, tuple[np.ndarray, list]] = {}  # (scalars, their floats' bits) -> ends
         self._out = np.empty(1 << 16, np.uint8)
         self._msgs = np.empty((64, 5), np.int64)
@@ -553,7 +556,7 @@ class SegmentChunker:
             ev_info.append([chans.get(ev.topic, 0), f0, f1, ev.kind, nev, ev.ordered])
             ev_state.append([seqs.get(ev.topic, 0), 0])
             nev += r.shape[0]
-            size += r.shape[0] * (31 + 128)
+            size += r.shape[0] * (_MESSAGE_HEAD + 128)
         if quat.dtype != np.float64 or not quat.flags.c_contiguous:
             quat = np.ascontiguousarray(quat, dtype=np.float64)
         cb = fast._chunks
