@@ -156,7 +156,10 @@ def test_a_live_observer_and_controller_give_the_loops_control_inputs_tick_for_t
     review, 12c 1) and events are delivered out of their time order. F1.5: the microphone's
     jitter is the configurations' own (1 ms; it was 0, because the loop did not log when it
     delivered an event)."""
-    rig = _capped(config_from_toml(RIG.read_text(encoding="utf-8"), str(RIG)))
+    # the containment rig without poke detection in contact (sim_contain.toml until session 17); with it, below
+    nogate_path = ROOT / "fixtures" / "sim_contain_nogate.toml"
+    rig = _capped(config_from_toml(nogate_path.read_text(encoding="utf-8"), str(nogate_path)))
+    assert rig.observer.poke_contact_gate == 0 and rig.observer.poke_gate > 0
     spec = read_deployment(str(ROOT / "fixtures" / "deployment_contain.json")).spec
     law = deployment_law(spec, rig.deployment, rig.physics, rig.robot, boxes=rig.workspace.array())
     th = load_thresholds((ROOT / "fixtures" / "thresholds_hand_tuned.json").read_text())[0]
@@ -176,8 +179,8 @@ def test_a_live_observer_and_controller_give_the_loops_control_inputs_tick_for_t
     cup_law = deployment_law(cup_spec, cup.deployment, cup.physics, cup.robot, boxes=cup.workspace.array())
     for ep in (0, 1):
         totals += _live_agrees(cup, cup_law, [44, ep])
-    # session 16 (review16b 3): the containment rig with poke detection in contact, and palm's roll on its own gains
-    gate_path = ROOT / "fixtures" / "sim_contain_pokecontact.toml"
+    # session 16 (review16b 3): the containment rig with poke detection in contact (sim_contain.toml since session 17), and palm's roll on its own gains
+    gate_path = ROOT / "fixtures" / "sim_contain.toml"
     gate = _capped(config_from_toml(gate_path.read_text(encoding="utf-8"), str(gate_path)))
     assert gate.observer.poke_contact_gate > 0
     roll_spec = read_deployment(str(ROOT / "fixtures" / "deployment_contain_roll.json")).spec
