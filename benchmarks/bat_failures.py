@@ -2,7 +2,7 @@
 (issue 14: the containing bat's true success over drawn invocations).
 
     python benchmarks/bat_failures.py --deployment fixtures/deployment_contain.json \
-        --config fixtures/sim_contain.toml --behaviour contain --to catch \
+        --config fixtures/sim_contain_nogate.toml --behaviour contain --to catch \
         --probes 1500 --seed 2014 --workers 2 [--no-pokes-after] [--list]
 
 The probes of ``benchmarks/bat_truth.py --drawn-invocation`` (the same episodes, the

@@ -1,7 +1,7 @@
 """A ball held on the palm, closed loop, with a rig's observer settings (issue 14): does the
 observer disturb a ball truly at rest?
 
-    python benchmarks/observer_hold.py --config fixtures/sim_contain.toml --seeds 12 --hold-s 12
+    python benchmarks/observer_hold.py --config fixtures/sim_contain_nogate.toml --seeds 12 --hold-s 12
 
 A review's check of the contact release (7f64acc): the ball dropped 10 cm onto the goal
 (0.6, 0, 0.12 m, at rest), the default deployment (Thresholds: palm, catch, juggle), no

@@ -1,7 +1,7 @@
 """Palm's probe failures by cause, from the truth (issue 14; README "Palm's recovery after a poke").
 
     python benchmarks/palm_causes.py --deployment fixtures/deployment_contain.json \\
-        --config fixtures/sim_contain.toml --probes 400 --seed 8810 --workers 2
+        --config fixtures/sim_contain_nogate.toml --probes 400 --seed 8810 --workers 2
 
 The probes are drawn as ``pipeline.domainfit.probe_behaviour`` draws the behaviour's (default
 palm): episode i from default_rng([seed, i]), the behaviour alone (a one-row table, so no ball

@@ -2,7 +2,7 @@
 exact McNemar test of the probes only one of them won (issue 14; README "Palm near rest").
 
     python benchmarks/palm_pair.py --a fixtures/deployment_contain.json \
-        --b fixtures/deployment_contain_pd.json --config fixtures/sim_contain.toml --seed 9809
+        --b fixtures/deployment_contain_pd.json --config fixtures/sim_contain_nogate.toml --seed 9809
 
 ``--config-b`` runs B in another rig (default: ``--config``): the same file in two rigs, paired
 on the same draws (README "Palm's recovery after a poke").

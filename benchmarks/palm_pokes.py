@@ -3,7 +3,7 @@ without pokes, its recovery from one poke, and what the two predict under the ri
 process, against palm's probes with the pokes on.
 
     python benchmarks/palm_pokes.py --deployment fixtures/deployment_contain.json \
-        --config fixtures/sim_contain.toml --episodes 200 --seed 8803 --workers 2
+        --config fixtures/sim_contain_nogate.toml --episodes 200 --seed 8803 --workers 2
 
 Behaviour ``--behaviour`` (default palm) alone, as pipeline.domainfit probes it (its probe
 law, the probe preset of its law with the drawn eta at most ``--eta-max`` J/kg, default its

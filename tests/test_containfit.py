@@ -607,3 +607,36 @@ def test_a_non_inferior_refusal_at_the_target_shows_the_best_box_s_own_slabs():
     faces = [t for t in r.candidates[0].tests if t.region.startswith("face")]
     assert len(faces) == 3 and all(CFG.edge_min <= t.n <= r.candidates[0].n for t in faces)
     assert all(t.slab and t.slab != "the whole box" for t in faces), [t.slab for t in faces]
+
+
+def test_the_packaged_fitted_containment_deployment_carries_a_certified_bat_box():
+    """dpp/defaults/deployment_contain_fitted.json (bench_domainfit --behaviour contain --out on
+    the containment rig, review17a): only the bat's domain differs from deployment_contain.json;
+    its held-out evidence is certified by the containing rule with the one-sided Wilson bound it
+    records at or above the target, the bat beat the chain there, its fresh probes reach the
+    target, and the note names the fit's seed and rig. The session-16 file kept beside it
+    (fixtures/deployment_contain_band_fitted.json) passes the same checks."""
+    import json
+    from pathlib import Path
+
+    from ingest.deployment import read_deployment
+    from pipeline.fitbase import wilson_lower
+
+    fx = Path(__file__).resolve().parent.parent / "fixtures"
+    hand = read_deployment(fx / "deployment_contain.json").spec
+    for name, seed, rig in (("deployment_contain_fitted.json", 6637, "fixtures/sim_contain.toml"),
+                            ("deployment_contain_band_fitted.json", 6651, "fixtures/sim_contain_nogate.toml")):
+        doc = json.loads((fx / name).read_text())
+        fitted = read_deployment(fx / name).spec
+        assert set(doc["evidence"]) == {"contain"}
+        for b in fitted.behaviours:
+            h = next(x for x in hand.behaviours if x.name == b.name)
+            assert dataclasses.replace(b, domain=h.domain) == h, (name, b.name)
+            assert (b.domain == h.domain) == (b.name != "contain"), (name, b.name)
+        e = doc["evidence"]["contain"]
+        assert e["certified"] is True and e["edge_rule"] == "non-inferior"
+        lcb = float(wilson_lower(np.array([e["successes"]]), np.array([e["n"]]), 0.95)[0])
+        assert e["lcb"] == pytest.approx(lcb) and lcb >= 0.9, name
+        assert e["wins"] > e["losses"], name
+        assert e["fresh_successes"] >= 0.9 * e["fresh_inside"] > 0, name
+        assert f"seed {seed}" in doc["note"] and f"rig {rig}" in doc["note"], name

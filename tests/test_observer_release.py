@@ -199,7 +199,7 @@ def _held_drops(obsp, seeds, hold_s: float):
 
 def test_a_ball_held_on_the_palm_is_not_disturbed_by_the_rigs_observer():
     """Review of 7f64acc, D1, the closed-loop check: 12 drops held for 12 s (rng seeds 0-11)
-    with the rig's observer (fixtures/sim_contain.toml: the release and poke detection on).
+    with the rig's observer (fixtures/sim_contain.toml: the release and poke detection on, in contact too since session 17).
     Before the fix (2.5 sigmas over 2 frames, no slope rule) 46 false releases in 124 s at
     rest, palm -> catch on 4 of 12, seed 4's ball struck 105 mm up. Now: at most 2 releases
     (designed 60 Hz x Phi(-4) / 2 = 0.002/s, ~0.2 in 126 s), no mode switch, the ball

@@ -31,7 +31,8 @@ def test_a_file_paired_with_itself_has_no_discordant_probe(capsys):
 
 
 def test_config_b_runs_b_in_its_own_rig(capsys):
-    """The same file in the rig and in the rig without pokes (--config-b), the same 40 draws:
+    """The same file in the rig and in the rig without pokes (--config-b; since session 17 the rig also
+    has poke detection in contact, which sim_contain_nopokes.toml has not), the same 40 draws:
     B's run is the other rig's (it differs from A's somewhere: without pokes B wins probes A
     loses), and the header names both rigs."""
     path = os.path.join(ROOT, "fixtures", "deployment_contain.json")
