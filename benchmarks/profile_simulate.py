@@ -8,8 +8,9 @@ Each part is timed with ``time.thread_time`` around the function that does it, s
 figures hold on a loaded machine better than wall time does (run it under the CPU lock all
 the same). Parts nest: the recording's total contains its sub-parts, and "other" is the
 rest of ``run_job`` (the runner's Python, episode starts and ends, closing the file). The
-chunk close is mcap's own writer method; it is timed by its (private) name and skipped if a
-future mcap renames it. The first run warms the caches and is not counted; the figures are
+chunk close is ingest.recording.chunkclose's (the project's, since session 17) and, where
+the writer closes a chunk itself (or in a tree before it), mcap's own writer method, timed
+by its (private) name and skipped if a future mcap renames it. The first run warms the caches and is not counted; the figures are
 medians over the repeats.
 """
 
@@ -45,6 +46,10 @@ try:  # the one-call segment path (a tree before it has none)
     from ingest.recording import segmentchunk  # noqa: E402
 except ImportError:
     segmentchunk = None
+try:  # the chunk close of the project's own (a tree before it has none: mcap's close only)
+    from ingest.recording import chunkclose  # noqa: E402
+except ImportError:
+    chunkclose = None
 from ingest.thresholds import ThresholdsFile  # noqa: E402
 from pipeline.params import SimConfig  # noqa: E402
 
@@ -57,7 +62,10 @@ PARTS: tuple[tuple[str, Any, str], ...] = (
     ("  other batch encoding (wire.encode_batch)", wire, "encode_batch"),
     ("  messages into the chunk (McapOut.write)", mcapout.McapOut, "write"),
     ("  chunk close (zstd, CRCs, indexes)", mcap.writer.Writer, "_Writer__finalize_chunk"),
+    ("", getattr(chunkclose, "ChunkClose", None), "close"),
     ("    of it: zstd", zstandard, "compress"),
+    ("", chunkclose, "zstd_frame"),
+    ("    of it: CRC-32 (the project's close)", chunkclose, "crc32"),
     ("  one-call segments (SegmentChunker.write, all)", getattr(segmentchunk, "SegmentChunker", None), "write"),
     ("    of it: the kernel (_segment)", segmentchunk, "_segment"),
     ("    of it: records into the chunk (add_records)", mcapout._ChunkFastPath, "add_records"),

@@ -14,9 +14,15 @@ time for the simulator's many small messages. It reaches into the mcap 1.x write
 builder and statistics; with any other writer layout the recorder uses
 ``Writer.add_message`` (same bytes either way; tests/test_golden.py pins them).
 
-``zstd_level``: None or 3, mcap's own (zstd's default) level: the chunks are closed by mcap's
-writer, which takes no other level (a chunk close of our own at zstd's fast level -1 was
-removed: it followed mcap's private close too closely to count as this project's code).
+The chunks are closed by ``ingest.recording.chunkclose`` (written from the MCAP
+specification: one zstd context per recording, ISA-L's CRC-32, the Chunk and Message Index
+records laid out in one pass), with the same bytes as the mcap writer's own close, which
+runs instead where that module does not know the writer's layout or settings (lz4, say).
+
+``zstd_level``: None or 3, zstd's default level and the mcap writer's (an earlier chunk
+close of this project's at zstd's fast level -1 was removed: it followed mcap's private
+close too closely to count as this project's code; the close now is written from the
+specification and keeps level 3, so the recordings keep their bytes).
 """
 
 from __future__ import annotations
@@ -34,6 +40,7 @@ from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, IndexType
 from mcap.writer import Writer as McapWriter
 
 from ingest.recording import channels as ch
+from ingest.recording.chunkclose import ChunkClose
 from ingest.recording.foxglove import file_descriptor_set, schema_descriptor
 from pipeline.errors import RecordingError
 
@@ -88,7 +95,8 @@ class _ChunkFastPath:
 
     def __init__(self, writer: McapWriter, stats: Statistics, chunks: ChunkBuilder, chunk_size: int) -> None:
         self._writer, self._stats, self._chunks = writer, stats, chunks
-        self._maybe_finalize = writer._Writer__maybe_finalize_chunk  # type: ignore[attr-defined]
+        self._mcap_check = writer._Writer__maybe_finalize_chunk  # type: ignore[attr-defined]
+        self.close: ChunkClose | None = None  # the close of our own (McapOut sets it)
         # mcap closes the chunk once its builder holds more than chunk_size bytes (the
         # builder's count is its buffer's position); below that its check is not called
         self._chunk_size = chunk_size
@@ -114,6 +122,12 @@ class _ChunkFastPath:
         buf.write(data)
         if buf.tell() > self._chunk_size:
             self._maybe_finalize()
+
+    def _maybe_finalize(self) -> None:
+        """The chunk is past chunk_size: closed (by our close, else by mcap's check)."""
+        close = self.close
+        if close is None or not close.close():
+            self._mcap_check()
 
     def add_records(self, data: memoryview, msgs: list, cids: list) -> None:
         """Message records already laid out (ingest.recording.segmentchunk), one run of
@@ -153,6 +167,9 @@ class McapOut:
             enable_data_crcs=True,
         )
         self._fast = _ChunkFastPath.of(self._writer)
+        self._close = ChunkClose.of(self._writer)
+        if self._fast is not None:
+            self._fast.close = self._close
         if zstd_level is not None and zstd_level not in ZSTD_LEVELS:
             raise RecordingError(f"expected zstd level None or 3 (mcap's writer closes the chunks), got {zstd_level!r}")
         self._schema_ids: dict[str, int] = {}
@@ -215,8 +232,12 @@ class McapOut:
 
     def flush(self) -> None:
         """Close the current chunk and hand the bytes to the OS."""
+        if self._close is not None:
+            self._close.close()
         self._writer.flush()
 
     def finish(self) -> None:
         """The summary section and footer (the stream stays open)."""
+        if self._close is not None:
+            self._close.close()
         self._writer.finish()

@@ -1,0 +1,144 @@
+"""The recorder's chunk close: the open chunk compressed, written as an MCAP Chunk record
+followed by its Message Index records, and entered into the file's summary.
+
+Written from the MCAP format specification (https://mcap.dev/spec), not from a library's
+writer. What the specification fixes, and this module writes:
+
+* a record is ``opcode (uint8) | content length (uint64) | content``, little-endian;
+* Chunk (opcode 0x06): ``message_start_time uint64 | message_end_time uint64 |
+  uncompressed_size uint64 | uncompressed_crc uint32 | compression String | records
+  uint64-length-prefixed Bytes``, a String being ``uint32 length | UTF-8``; the CRC is the
+  CRC-32 (ISO-HDLC, zlib's) of the uncompressed records, ``compression`` "zstd" or ""
+  (none) here;
+* Message Index (opcode 0x07), one per channel with messages in the chunk, after it:
+  ``channel_id uint16 | records Array<Tuple<log_time uint64, offset uint64>>``, an Array
+  being ``uint32 byte length | items``, offset the message record's position in the
+  uncompressed chunk;
+* the Chunk Index (summary section, written by the writer at the end from the entry made
+  here): the chunk's times, its record's start offset in the file and whole length
+  (opcode and length prefix included), each Message Index record's file offset by
+  channel, their total length, the compression and both sizes;
+* the data-section CRC (the Data End record's, written at the end) is the CRC-32 of every
+  byte of the file before the Data End record: the running value is carried on over the
+  bytes written here.
+
+What is the writer's own and taken as it is: the order of the Message Index records (the
+order the channels first had a message in the chunk) and of their entries (the order the
+messages were written), the statistics' chunk count, and the zstd frame (zstandard's
+level 3, zstd's default, with the content size in the frame header: a compressor context
+is made once per recording and reused, which gives the same frame as a fresh one and
+saves a context's set-up per chunk). The recordings are byte for byte those of the mcap
+writer's own close (tests/test_chunkclose.py compares them for several chunk sizes and
+both compressions; tests/test_golden.py pins them).
+
+It runs on the mcap 1.x Python writer's state (its stream, open chunk builder, chunk index
+list, statistics and data CRC), which ``ChunkClose.of`` checks by type; for a writer of
+another layout, another compression (lz4), indexes not all written, or CRCs off it gives
+None and the writer closes its chunks itself (same bytes, slower).
+"""
+
+from __future__ import annotations
+
+import io
+import itertools
+import struct
+
+import zstandard
+from mcap._chunk_builder import ChunkBuilder
+from mcap.records import ChunkIndex, Statistics
+from mcap.writer import CompressionType, IndexType
+from mcap.writer import Writer as McapWriter
+
+from ingest.recording.crc import crc32
+
+OP_CHUNK, OP_MESSAGE_INDEX = 0x06, 0x07
+ZSTD_LEVEL = 3  # zstd's default level, the one the mcap writer's own close gives
+# Chunk: opcode, length, start and end time, uncompressed size, CRC, the compression's length
+_CHUNK_HEAD = struct.Struct("<BQQQQII")
+_CHUNK_FIXED = 8 + 8 + 8 + 4 + 4 + 8  # the content's fields besides the compression's and the records' bytes
+_INDEX_HEAD = struct.Struct("<BQHI")  # Message Index: opcode, length, channel id, the entries' byte length
+_NAMES = {CompressionType.ZSTD: b"zstd", CompressionType.NONE: b""}
+
+
+def zstd_frame(ctx: zstandard.ZstdCompressor, data) -> bytes:
+    """``data`` compressed by the recording's zstd context (a function of its own, so that
+    benchmarks/profile_simulate.py can time it)."""
+    return ctx.compress(data)
+
+
+def message_index(channel_id: int, entries: list) -> bytes:
+    """The Message Index record of ``channel_id``: ``entries`` (log time, offset) pairs."""
+    n = 16 * len(entries)
+    return _INDEX_HEAD.pack(OP_MESSAGE_INDEX, 6 + n, channel_id, n) + struct.pack(
+        f"<{2 * len(entries)}Q", *itertools.chain.from_iterable(entries))
+
+
+class ChunkClose:
+    """Closes the open chunk of ``writer`` (see the module docstring); ``of(writer)`` is
+    None where it does not know the writer's layout or settings."""
+
+    def __init__(self, writer: McapWriter, chunks: ChunkBuilder, stats: Statistics, indexes: list,
+                 compression: CompressionType) -> None:
+        self._writer, self._chunks, self._stats, self._indexes = writer, chunks, stats, indexes
+        self._stream = writer._Writer__stream  # type: ignore[attr-defined]
+        self._records = writer._Writer__record_builder  # type: ignore[attr-defined]  (its buffer is renewed)
+        self._name = _NAMES[compression]
+        self._label = self._name.decode()
+        self._zstd = zstandard.ZstdCompressor(level=ZSTD_LEVEL) if compression is CompressionType.ZSTD else None
+        self.closed = 0  # chunks closed here (tests check the close ran)
+
+    @classmethod
+    def of(cls, writer: McapWriter) -> "ChunkClose | None":
+        g = writer.__dict__.get
+        chunks, stats, indexes = g("_Writer__chunk_builder"), g("_Writer__statistics"), g("_Writer__chunk_indices")
+        compression, kinds, crc = g("_Writer__compression"), g("_Writer__index_types"), g("_Writer__data_section_crc")
+        pending = getattr(g("_Writer__record_builder"), "_buffer", None)
+        need = IndexType.CHUNK | IndexType.MESSAGE
+        if (type(writer) is not McapWriter or type(chunks) is not ChunkBuilder or type(stats) is not Statistics
+                or type(indexes) is not list or compression not in _NAMES or type(crc) is not int
+                or not isinstance(kinds, IndexType) or kinds & need != need
+                or g("_Writer__enable_crcs") is not True or g("_Writer__enable_data_crcs") is not True
+                or not isinstance(pending, io.BytesIO) or g("_Writer__stream") is None
+                or not isinstance(getattr(chunks.record_writer, "_buffer", None), io.BytesIO)):
+            return None
+        return cls(writer, chunks, stats, indexes, compression)
+
+    def close(self) -> bool:
+        """The open chunk into the file; False (nothing done) where the writer must close
+        it itself: no message in it, or records of the writer's own not yet in the stream."""
+        cb = self._chunks
+        if cb.num_messages == 0 or self._records._buffer.tell():
+            return False
+        raw = cb.record_writer._buffer.getbuffer()
+        try:
+            size = raw.nbytes
+            body = zstd_frame(self._zstd, raw) if self._zstd is not None else bytes(raw)
+            head = _CHUNK_HEAD.pack(OP_CHUNK, _CHUNK_FIXED + len(self._name) + len(body), cb.message_start_time,
+                                    cb.message_end_time, size, crc32(raw), len(self._name)) + self._name
+        finally:
+            raw.release()
+        head += struct.pack("<Q", len(body))
+        stream = self._stream
+        at = stream.tell()
+        chunk_length = len(head) + len(body)
+        offsets, parts, pos = {}, [], at + chunk_length
+        for cid, index in cb.message_indices.items():
+            rec = message_index(cid, index.records)
+            offsets[cid] = pos
+            pos += len(rec)
+            parts.append(rec)
+        tail = b"".join(parts)
+        w = self._writer
+        value = crc32(tail, crc32(body, crc32(head, w._Writer__data_section_crc)))
+        stream.write(head)
+        stream.write(body)
+        stream.write(tail)
+        w._Writer__data_section_crc = value
+        self._indexes.append(ChunkIndex(
+            message_start_time=cb.message_start_time, message_end_time=cb.message_end_time, chunk_start_offset=at,
+            chunk_length=chunk_length, message_index_offsets=offsets, message_index_length=len(tail),
+            compression=self._label, compressed_size=len(body), uncompressed_size=size))
+        self._stats.chunk_count += 1
+        cb.reset()
+        self.closed += 1
+        return True
