@@ -269,3 +269,27 @@ def test_deployment_runs_give_the_general_files(tmp_path, taken, monkeypatch):
     assert a == b
     switched = [m.data["switched"] for m in iter_decoded(fast.path, [ch.CONTROLLER_BEHAVIOUR])]
     assert len(switched) > 10 and sum(int(s.sum()) for s in switched) > 0
+
+
+@pytest.mark.parametrize("deployment", [False, True])
+def test_scalars_known_by_identity_in_a_run(tmp_path, taken, monkeypatch, deployment):
+    """In a run the batches' scalars are the same tuple objects from segment to segment
+    (SegmentChunker.stable / _episode_scalars), so the exact comparison of a carried
+    buffer's scalars and the ends' key are made only when they are new (an episode's first
+    segments), not for every slot of every segment; the files stay the general path's."""
+    dep = None
+    if deployment:
+        dep = read_deployment(pathlib.Path(__file__).resolve().parent.parent / "fixtures" / "deployment_default.json")
+    keys = []
+    exact = sc._exact_key
+    monkeypatch.setattr(sc, "_exact_key", lambda s: keys.append(1) or exact(s))
+    fast = _job(tmp_path, "fast", 4, dep, seed=79)
+    sim.run_job(fast)
+    assert taken[True] > 10
+    assert len(keys) <= 3 * 4  # a few per episode; it was ~11 per segment before
+    monkeypatch.setattr(sc, "_exact_key", exact)
+    general = sw.write_segment
+    monkeypatch.setattr(sim, "write_segment", lambda *a, **k: general(*a, packed=False, **k))
+    slow = _job(tmp_path, "slow", 4, dep, seed=79)
+    sim.run_job(slow)
+    assert open(fast.path, "rb").read() == open(slow.path, "rb").read()

@@ -56,7 +56,6 @@ ZSTD_LEVEL = 3  # zstd's default level, the one the mcap writer's own close give
 # Chunk: opcode, length, start and end time, uncompressed size, CRC, the compression's length
 _CHUNK_HEAD = struct.Struct("<BQQQQII")
 _CHUNK_FIXED = 8 + 8 + 8 + 4 + 4 + 8  # the content's fields besides the compression's and the records' bytes
-_INDEX_HEAD = struct.Struct("<BQHI")  # Message Index: opcode, length, channel id, the entries' byte length
 _NAMES = {CompressionType.ZSTD: b"zstd", CompressionType.NONE: b""}
 
 
@@ -66,11 +65,20 @@ def zstd_frame(ctx: zstandard.ZstdCompressor, data) -> bytes:
     return ctx.compress(data)
 
 
-def message_index(channel_id: int, entries: list) -> bytes:
-    """The Message Index record of ``channel_id``: ``entries`` (log time, offset) pairs."""
-    n = 16 * len(entries)
-    return _INDEX_HEAD.pack(OP_MESSAGE_INDEX, 6 + n, channel_id, n) + struct.pack(
-        f"<{2 * len(entries)}Q", *itertools.chain.from_iterable(entries))
+def message_indexes(indices: dict, at: int) -> tuple[bytes, dict[int, int]]:
+    """The Message Index records of a chunk's ``indices`` (channel id -> an object whose
+    ``records`` are its (log time, offset) pairs), in one pack, and each record's file
+    offset by channel, the first written at byte ``at`` of the file."""
+    fmt, args, offsets = ["<"], [], {}
+    for cid, index in indices.items():
+        entries = index.records
+        n = 16 * len(entries)
+        offsets[cid] = at
+        at += 15 + n  # opcode 1, length 8, channel id 2, the entries' byte length 4, the entries
+        fmt.append(f"BQHI{2 * len(entries)}Q")
+        args += (OP_MESSAGE_INDEX, 6 + n, cid, n)
+        args += itertools.chain.from_iterable(entries)
+    return struct.pack("".join(fmt), *args), offsets
 
 
 class ChunkClose:
@@ -121,18 +129,11 @@ class ChunkClose:
         stream = self._stream
         at = stream.tell()
         chunk_length = len(head) + len(body)
-        offsets, parts, pos = {}, [], at + chunk_length
-        for cid, index in cb.message_indices.items():
-            rec = message_index(cid, index.records)
-            offsets[cid] = pos
-            pos += len(rec)
-            parts.append(rec)
-        tail = b"".join(parts)
+        tail, offsets = message_indexes(cb.message_indices, at + chunk_length)
         w = self._writer
-        value = crc32(tail, crc32(body, crc32(head, w._Writer__data_section_crc)))
-        stream.write(head)
-        stream.write(body)
-        stream.write(tail)
+        data = b"".join((head, body, tail))
+        value = crc32(data, w._Writer__data_section_crc)
+        stream.write(data)  # one write: one system call for the whole
         w._Writer__data_section_crc = value
         self._indexes.append(ChunkIndex(
             message_start_time=cb.message_start_time, message_end_time=cb.message_end_time, chunk_start_offset=at,

@@ -439,10 +439,51 @@ class SegmentChunker:
         self._bound = [lay._bound for lay in batch]
         self._over = [_MESSAGE_HEAD + 11 * len(lay.names) for lay in batch]
         self._ends: dict[tuple, tuple[np.ndarray, list]] = {}  # (scalars, their floats' bits) -> ends
+        # the same memo by the scalars' identity (ids -> (the scalars, ends)): the tuples are made
+        # once (stable, _episode_scalars) and are immutable, so the same objects have the same bytes
+        self._ends_by_id: dict[tuple, tuple[tuple, tuple[np.ndarray, list]]] = {}
+        self._ep_sc: dict[tuple, tuple[tuple, tuple]] = {}  # (episode, id(extra)) -> (extra, scalars)
+        self._stable: dict[str, tuple[tuple, object]] = {}
         self._out = np.empty(1 << 16, np.uint8)
         self._msgs = np.empty((64, 5), np.int64)
         self._marks = np.empty((16, 2), np.int64)
         self._tev = np.empty(256, np.int64)
+
+    def stable(self, name: str, keys: tuple, make):
+        """``make()``, made again only when ``keys`` are not the objects of the last call of
+        ``name``: for values made from immutable objects (a str, a NamedTuple, a frozen
+        dataclass), whose identity then stands for their value bit for bit."""
+        hit = self._stable.get(name)
+        if hit is not None and len(hit[0]) == len(keys) and all(a is b for a, b in zip(hit[0], keys)):
+            return hit[1]
+        value = make()
+        self._stable[name] = (keys, value)
+        return value
+
+    def _episode_scalars(self, episode: int, extra: tuple) -> tuple:
+        """(("episode", episode),) + extra, the same tuple object for the same ``extra``
+        object (see ``stable``), so that a carried buffer's scalars are known by identity."""
+        key = (episode, id(extra))
+        hit = self._ep_sc.get(key)
+        if hit is not None and hit[0] is extra:
+            return hit[1]
+        if len(self._ep_sc) >= 64:
+            self._ep_sc.clear()
+        sc = (("episode", episode),) + extra
+        self._ep_sc[key] = (extra, sc)
+        return sc
+
+    def _ends_of(self, used: list) -> tuple[np.ndarray, list]:
+        """``_scalar_ends`` of the slots' scalars ``used``, memoised by their identity."""
+        ids = tuple(map(id, used))
+        hit = self._ends_by_id.get(ids)
+        if hit is not None and all(a is b for a, b in zip(hit[0], used)):
+            return hit[1]
+        got = self._scalar_ends(tuple(used))
+        if len(self._ends_by_id) >= 64:
+            self._ends_by_id.clear()
+        self._ends_by_id[ids] = (tuple(used), got)
+        return got
 
     def _scalar_ends(self, scalars: tuple) -> tuple[np.ndarray, list]:
         """The head and tail bytes of every batch slot's messages for their scalars (a tuple
@@ -484,7 +525,7 @@ class SegmentChunker:
         binfo, bstate = [], []
         rows, carry, carry_t, used, ncs = [], [], [], [], []
         total = size = 0
-        ep_sc = (("episode", episode),)
+        ep_sc = self._episode_scalars(episode, ())
         for s, lay in enumerate(self.batch):
             b = batch[s]
             topic = lay.topic
@@ -493,7 +534,7 @@ class SegmentChunker:
                 if a.dtype != lay.dtype or a.ndim != 1 or topic not in chans:
                     return False
                 r = _u8(a)
-                n, tsrc, t0, sc = r.shape[0], b[1], b[2], ep_sc + b[3]
+                n, tsrc, t0, sc = r.shape[0], b[1], b[2], self._episode_scalars(episode, b[3])
             else:
                 r, n, tsrc, t0, sc = _EMPTY_ROWS, 0, 0, 0, ep_sc
             buf = buffers.get(topic)
@@ -510,8 +551,8 @@ class SegmentChunker:
                     if type(p) is not Rows or p.layout is not lay:
                         return False
                 c = pieces[0] if len(pieces) == 1 else Rows.join(pieces)
-                if c is None or len(c) != buf.n or n and (c.t0_ns != t0 or buf.scalars != sc
-                                                          or _exact_key((buf.scalars,)) != _exact_key((sc,))):
+                if c is None or len(c) != buf.n or n and (c.t0_ns != t0 or buf.scalars is not sc and (
+                        buf.scalars != sc or _exact_key((buf.scalars,)) != _exact_key((sc,)))):
                     return False  # equal but for a float's bits (0.0, -0.0; review16c 2): the general path
                 if not n:
                     sc, t0 = buf.scalars, c.t0_ns
@@ -534,7 +575,7 @@ class SegmentChunker:
             size += (nc + n) * self._bound[s] + (n + 2) * self._over[s] + 8 * max(n, nc)
         for rank, tp in enumerate(buffers):
             bstate[slot_of[tp]][S_RANK] = rank
-        ends, spans = self._scalar_ends(tuple(used))
+        ends, spans = self._ends_of(used)
         for s in range(len(self.batch)):
             binfo[s][I_HEAD0:I_TAIL1 + 1] = spans[s]
             size += (spans[s][3] - spans[s][0]) * (rows[s].shape[0] + 2)

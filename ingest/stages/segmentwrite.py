@@ -156,6 +156,15 @@ def _mic_rows(mic: np.ndarray) -> np.ndarray:
     return out
 
 
+_CAMERA_SCALARS = tuple((("camera", name),) for name in ch.CAMERAS)
+
+
+def _mode_scalars(version: str, th: Thresholds) -> tuple:
+    """The /controller/mode batch's scalars, (field, value) pairs, as both paths write them."""
+    return (("thresholds_version", version), ("k1_jpkg", float(th.k1_jpkg)), ("k2_m", float(th.k2_m)),
+            ("k3_mps", float(th.k3_mps)), ("k4_jpkg", float(th.k4_jpkg)))
+
+
 def _write_chunked(rec: Recorder, ep: int, t0_ns: int, seg: Segment, th: Thresholds, version: str,
                    behaviours: tuple | None) -> bool:
     """write_segment's calls in one compiled call (ingest.recording.segmentchunk); False
@@ -165,20 +174,21 @@ def _write_chunked(rec: Recorder, ep: int, t0_ns: int, seg: Segment, th: Thresho
         return False
     beh = None
     md = seg.modes
+    ck = rec.helper("segmentchunk", _chunker)
     if behaviours is not None and len(md):
         if not 0 < len(rec.behaviour_names) <= 128:
             return False
-        beh = (_behaviour_rows(rec, ep, md, seg.control, behaviours), 0, 0, rec.behaviour_scalars())
+        beh = (_behaviour_rows(rec, ep, md, seg.control, behaviours), 0, 0,
+               ck.stable("behaviour", (rec.metadata,), rec.behaviour_scalars))
     tr, ob, c, j = seg.truth, seg.observer, seg.control, seg.joints
     b0, b1 = seg.blobs
     batch = [
         (tr, 0, 0, ()) if len(tr) else None,
         (ob, 0, 0, ()) if len(ob) else None,
-        (md, 0, 0, (("thresholds_version", version), ("k1_jpkg", float(th.k1_jpkg)), ("k2_m", float(th.k2_m)),
-                    ("k3_mps", float(th.k3_mps)), ("k4_jpkg", float(th.k4_jpkg)))) if len(md) else None,
+        (md, 0, 0, ck.stable("mode", (version, th), lambda: _mode_scalars(version, th))) if len(md) else None,
         beh,
-        (b0, 0, 0, (("camera", ch.CAMERAS[0]),)) if len(b0) else None,
-        (b1, 0, 0, (("camera", ch.CAMERAS[1]),)) if len(b1) else None,
+        (b0, 0, 0, _CAMERA_SCALARS[0]) if len(b0) else None,
+        (b1, 0, 0, _CAMERA_SCALARS[1]) if len(b1) else None,
         (c, 1, t0_ns, ()) if len(c) else None,
         (j, 0, 0, ()) if len(j) else None,
     ]
@@ -188,7 +198,7 @@ def _write_chunked(rec: Recorder, ep: int, t0_ns: int, seg: Segment, th: Thresho
               seg.pokes if len(seg.pokes) else None,
               pad if len(pad) else None,
               blade_quaternions(pad["q_rad"]) if len(pad) else None]
-    if not rec.helper("segmentchunk", _chunker).write(ep, t0_ns, batch, events):
+    if not ck.write(ep, t0_ns, batch, events):
         return False
     _write_frames(rec, t0_ns, seg)
     return True
@@ -211,9 +221,7 @@ def _write_packed(rec: Recorder, ep: int, t0_ns: int, seg: Segment, th: Threshol
         if not isinstance(version, str):
             raise TypeError(f"thresholds version: expected a str, got {version!r}")
         t_md = _ns(t0_ns, md["t_s"])
-        rec.add_rows(MODE_ROWS, ep, t_md, md, scalars=(
-            ("thresholds_version", version), ("k1_jpkg", float(th.k1_jpkg)), ("k2_m", float(th.k2_m)),
-            ("k3_mps", float(th.k3_mps)), ("k4_jpkg", float(th.k4_jpkg))))
+        rec.add_rows(MODE_ROWS, ep, t_md, md, scalars=_mode_scalars(version, th))
         if behaviours is not None:
             if 0 < len(rec.behaviour_names) <= 128:
                 rec.add_rows(behaviour_rows_layout(len(rec.behaviour_names)), ep, t_md,
@@ -224,7 +232,7 @@ def _write_packed(rec: Recorder, ep: int, t0_ns: int, seg: Segment, th: Threshol
         b = seg.blobs[c]
         if len(b):
             lay = BLOB_ROWS[c]
-            rec.add_rows(lay, ep, _ns(t0_ns, b["t_s"]), b, scalars=(("camera", ch.CAMERAS[c]),))
+            rec.add_rows(lay, ep, _ns(t0_ns, b["t_s"]), b, scalars=_CAMERA_SCALARS[c])
     c = seg.control
     if len(c):
         rec.add_rows(CONTROL_ROWS, ep, t0_ns + c["t_ns"], c, t0_ns)
