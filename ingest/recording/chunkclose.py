@@ -14,10 +14,11 @@ writer. What the specification fixes, and this module writes:
   ``channel_id uint16 | records Array<Tuple<log_time uint64, offset uint64>>``, an Array
   being ``uint32 byte length | items``, offset the message record's position in the
   uncompressed chunk;
-* the Chunk Index (summary section, written by the writer at the end from the entry made
-  here): the chunk's times, its record's start offset in the file and whole length
-  (opcode and length prefix included), each Message Index record's file offset by
-  channel, their total length, the compression and both sizes;
+* the Chunk Index (opcode 0x08, summary section; the writer writes it at the end from the
+  entry made here, which packs itself in one call): the chunk's times, its record's start
+  offset in the file and whole length (opcode and length prefix included), each Message
+  Index record's file offset by channel (a Map<uint16, uint64>: uint32 byte length, then
+  the pairs), their total length, the compression and both sizes;
 * the data-section CRC (the Data End record's, written at the end) is the CRC-32 of every
   byte of the file before the Data End record: the running value is carried on over the
   bytes written here.
@@ -51,7 +52,7 @@ from mcap.writer import Writer as McapWriter
 
 from ingest.recording.crc import crc32
 
-OP_CHUNK, OP_MESSAGE_INDEX = 0x06, 0x07
+OP_CHUNK, OP_MESSAGE_INDEX, OP_CHUNK_INDEX = 0x06, 0x07, 0x08
 ZSTD_LEVEL = 3  # zstd's default level, the one the mcap writer's own close gives
 # Chunk: opcode, length, start and end time, uncompressed size, CRC, the compression's length
 _CHUNK_HEAD = struct.Struct("<BQQQQII")
@@ -79,6 +80,24 @@ def message_indexes(indices: dict, at: int) -> tuple[bytes, dict[int, int]]:
         args += (OP_MESSAGE_INDEX, 6 + n, cid, n)
         args += itertools.chain.from_iterable(entries)
     return struct.pack("".join(fmt), *args), offsets
+
+
+class _ChunkIndex(ChunkIndex):
+    """The Chunk Index record (opcode 0x08), packed whole in one call when the writer writes
+    the summary: message start and end time, the chunk's start offset and length, the
+    Message Index offsets (a Map<uint16, uint64>: uint32 byte length, then (channel id,
+    offset) pairs), their total length, the compression (String), compressed and
+    uncompressed size."""
+
+    def write(self, stream) -> None:
+        offsets = self.message_index_offsets
+        name = self.compression.encode()
+        k = len(offsets)
+        content = struct.pack(f"<QQQQI{'HQ' * k}QI{len(name)}sQQ", self.message_start_time, self.message_end_time,
+                              self.chunk_start_offset, self.chunk_length, 10 * k,
+                              *itertools.chain.from_iterable(offsets.items()), self.message_index_length,
+                              len(name), name, self.compressed_size, self.uncompressed_size)
+        stream.write(struct.pack("<BQ", OP_CHUNK_INDEX, len(content)) + content)
 
 
 class ChunkClose:
@@ -135,7 +154,7 @@ class ChunkClose:
         value = crc32(data, w._Writer__data_section_crc)
         stream.write(data)  # one write: one system call for the whole
         w._Writer__data_section_crc = value
-        self._indexes.append(ChunkIndex(
+        self._indexes.append(_ChunkIndex(
             message_start_time=cb.message_start_time, message_end_time=cb.message_end_time, chunk_start_offset=at,
             chunk_length=chunk_length, message_index_offsets=offsets, message_index_length=len(tail),
             compression=self._label, compressed_size=len(body), uncompressed_size=size))
