@@ -164,7 +164,8 @@ def against_base(base: Path, rounds: int, episodes: int, repeats: int) -> int:
     """This checkout against the checkout ``base``: children of this script measuring one
     tree each (DPP_PROFILE_ROOT), taking turns (the order swapped every round), each printing
     its medians; then per part the median over the rounds in each tree and the ratio
-    here / base (below 1: less CPU here). A part the base lacks is left blank."""
+    here / base (below 1: less CPU here), and the paired ratio: the median over the rounds of
+    here / base within a round. A part the base lacks is left blank."""
     runs: dict[str, list[dict]] = {"base": [], "here": []}
     for r in range(rounds):
         order = (("base", base), ("here", ROOT)) if r % 2 == 0 else (("here", ROOT), ("base", base))
@@ -180,13 +181,18 @@ def against_base(base: Path, rounds: int, episodes: int, repeats: int) -> int:
     labels = list(runs["here"][0]["parts"])
     print(f"\nno-frames run_job, serial, {episodes} episodes, CPU ms per simulated s: medians of {rounds} rounds "
           f"(each the median of {repeats} runs)\n  base {base}\n  here {ROOT}")
-    print(f"  {'':50s} {'base':>7s} {'here':>7s} {'ratio':>6s}")
+    print(f"  {'':50s} {'base':>7s} {'here':>7s} {'ratio':>6s} {'paired':>7s}")
     for label in labels:
         h = statistics.median(r["parts"][label] for r in runs["here"])
         have = [r["parts"][label] for r in runs["base"] if label in r["parts"]]
         if len(have) == len(runs["base"]):
             b = statistics.median(have)
-            print(f"  {label:50s} {b:7.3f} {h:7.3f} {h / b if b else float('nan'):6.2f}")
+            # paired: the median over the rounds of here / base within a round (the two children
+            # of a round ran back to back, so a load that drifts over the run cancels better)
+            pairs = [rh["parts"][label] / rb["parts"][label] for rh, rb in zip(runs["here"], runs["base"])
+                     if rb["parts"][label]]
+            paired = f"{statistics.median(pairs):7.2f}" if pairs else ""
+            print(f"  {label:50s} {b:7.3f} {h:7.3f} {h / b if b else float('nan'):6.2f} {paired}")
         else:
             print(f"  {label:50s} {'':7s} {h:7.3f}")
     return 0
