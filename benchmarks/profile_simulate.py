@@ -76,7 +76,9 @@ PARTS: tuple[tuple[str, Any, str], ...] = (
     ("    impacts (Recorder.add_impacts)", recorder.Recorder, "add_impacts"),
     ("episode setup (EpisodeRunner.__init__)", simulator.EpisodeRunner, "__init__"),
     ("episode start and end (Recorder.episode_*)", recorder.Recorder, "episode_start"),
-    ("", recorder.Recorder, "episode_end"),
+    # the end: run_job's end_episode (since session 17: the pending batches in the one-call
+    # path's kernel, whose time the kernel's row above then includes too), else episode_end
+    ("", simulate, "end_episode") if hasattr(simulate, "end_episode") else ("", recorder.Recorder, "episode_end"),
 )
 
 

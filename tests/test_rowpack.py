@@ -102,6 +102,7 @@ def test_packed_segments_write_the_bytes_of_the_add_calls(tmp_path, monkeypatch,
     sim.run_job(fast)
     general = sw.write_segment
     monkeypatch.setattr(sim, "write_segment", lambda *a, **k: general(*a, packed=False, **k))
+    monkeypatch.setattr(sim, "end_episode", lambda *a, **k: sw.end_episode(*a, chunked=False, **k))
     slow = _job(tmp_path, "slow", frames)
     sim.run_job(slow)
     a, b = (open(j.path, "rb").read() for j in (fast, slow))

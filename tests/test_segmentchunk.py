@@ -110,15 +110,18 @@ def segment(a, b, rng, *, streams=True, events=True, rates=None):
 
 def record(path, plan, how, ths=None, **opts):
     """A recording of ``plan`` (episodes: (episode, t0_ns, [segments], end_offset_s)) written
-    the way ``how`` (a PATHS key), every segment under TH or under the next of ``ths``;
-    returns its bytes."""
+    the way ``how`` (a PATHS key), every segment under TH or under the next of ``ths``, each
+    episode ended by ``end_episode`` (its pending batches in one compiled call for
+    "chunked"); returns its bytes."""
     ths = iter(ths) if ths is not None else None
+    ends = []
     with Recorder.open(path, RunMetadata(source="sim", seed="5"), **opts) as rec:
         for ep, t0_ns, segs, end_s in plan:
             rec.episode_start(ep, t0_ns, seed=5, pos_m=[0.0, 0.1, 1.0], vel_mps=[0.0, 0.0, 0.5])
             for seg in segs:
                 sw.write_segment(rec, ep, t0_ns, seg, TH if ths is None else next(ths), "v7", **PATHS[how])
-            rec.episode_end(ep, t0_ns + int(round(end_s * 1e9)), "success", time_to_rest_s=1.25)
+            ends.append(sw.end_episode(rec, ep, t0_ns + int(round(end_s * 1e9)), "success", time_to_rest_s=1.25,
+                                       chunked=how == "chunked"))
     return path.read_bytes()
 
 
@@ -248,6 +251,7 @@ def test_simulated_runs_give_the_general_files(tmp_path, taken, monkeypatch):
     assert taken[True] > 10 and taken[False] <= 4  # it declines only where a channel is new
     general = sw.write_segment
     monkeypatch.setattr(sim, "write_segment", lambda *a, **k: general(*a, packed=False, **k))
+    monkeypatch.setattr(sim, "end_episode", lambda *a, **k: sw.end_episode(*a, chunked=False, **k))
     slow = _job(tmp_path, "slow", 4)
     sim.run_job(slow)
     a, b = (open(j.path, "rb").read() for j in (fast, slow))
@@ -263,6 +267,7 @@ def test_deployment_runs_give_the_general_files(tmp_path, taken, monkeypatch):
     assert taken[True] > 10
     general = sw.write_segment
     monkeypatch.setattr(sim, "write_segment", lambda *a, **k: general(*a, packed=False, **k))
+    monkeypatch.setattr(sim, "end_episode", lambda *a, **k: sw.end_episode(*a, chunked=False, **k))
     slow = _job(tmp_path, "slow", 4, dep, seed=78)
     sim.run_job(slow)
     a, b = (open(j.path, "rb").read() for j in (fast, slow))
@@ -290,6 +295,61 @@ def test_scalars_known_by_identity_in_a_run(tmp_path, taken, monkeypatch, deploy
     monkeypatch.setattr(sc, "_exact_key", exact)
     general = sw.write_segment
     monkeypatch.setattr(sim, "write_segment", lambda *a, **k: general(*a, packed=False, **k))
+    monkeypatch.setattr(sim, "end_episode", lambda *a, **k: sw.end_episode(*a, chunked=False, **k))
     slow = _job(tmp_path, "slow", 4, dep, seed=79)
     sim.run_job(slow)
     assert open(fast.path, "rb").read() == open(slow.path, "rb").read()
+
+
+@pytest.fixture
+def ended(monkeypatch):
+    """Counts the episode ends the short path wrote (True) and declined (False)."""
+    got = {True: 0, False: 0}
+    end = sc.SegmentChunker.end
+
+    def counted(self, *a, **k):
+        ok = end(self, *a, **k)
+        got[ok] += 1
+        return ok
+
+    monkeypatch.setattr(sc.SegmentChunker, "end", counted)
+    return got
+
+
+def test_episode_ends_write_the_pending_batches_as_the_general_call(tmp_path, taken, ended):
+    """SegmentChunker.end (Recorder.episode_end's advance and emit_all in the kernel): an end
+    in the flush period of the last samples, one past a flush boundary (the earlier buffers
+    first, the chunk closed, then the rest in CHANNELS order), and one many periods later;
+    small chunks closed past chunk_size among the end's messages."""
+    rng = np.random.default_rng(21)
+    plan = [(0, 0, [*warm(rng), segment(1.2, 2.0, rng)], 2.1),
+            (1, 2_300_000_000, [segment(0.0, 0.6, rng), segment(0.6, 1.6, rng)], 1.9),
+            (2, 5_000_000_000, [segment(0.0, 0.4, rng)], 7.5)]
+    for k, opts in enumerate(({}, {"chunk_size": 5000}, {"batch_s": 0.7, "flush_s": 1.3})):
+        before = ended[True]
+        (tmp_path / str(k)).mkdir()
+        same_files(tmp_path / str(k), plan, taken, **opts)
+        assert ended[True] - before == 3 and ended[False] == 0
+
+
+def test_a_refused_episode_end_writes_nothing_first(tmp_path):
+    """A bad outcome is refused before any pending batch is written, on both paths, and the
+    files written on (the batches by the recorder's close) are the same."""
+    rng = np.random.default_rng(22)
+    segs = [*warm(rng), segment(1.2, 1.9, rng)]
+    got = {}
+    for how in ("chunked", "general"):
+        path = tmp_path / f"{how}.mcap"
+        with Recorder.open(path, RunMetadata(source="sim", seed="5")) as rec:
+            rec.episode_start(0, 0, seed=5, pos_m=[0.0, 0.1, 1.0], vel_mps=[0.0, 0.0, 0.5])
+            for seg in segs:
+                sw.write_segment(rec, 0, 0, seg, TH, "v7", **PATHS[how])
+            pending = len(rec._batches._buffers)
+            with pytest.raises(RecordingError, match="expected outcome"):
+                sw.end_episode(rec, 0, 2_000_000_000, "bogus", chunked=how == "chunked")
+            assert pending and len(rec._batches._buffers) == pending
+            with pytest.raises(RecordingError, match="never started"):
+                sw.end_episode(rec, 3, 2_000_000_000, "success", chunked=how == "chunked")
+            sw.end_episode(rec, 0, 2_000_000_000, "success", chunked=how == "chunked")
+        got[how] = path.read_bytes()
+    assert got["chunked"] == got["general"]

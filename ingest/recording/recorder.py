@@ -438,6 +438,10 @@ class Recorder:
         self._last_mode.pop(e, None)
         self._last_behaviour.pop(e, None)
 
+    def episodes_open(self) -> frozenset:
+        """The episodes started and not yet ended."""
+        return frozenset(self._episodes_open)
+
     def paddle_pose(self, t_ns: int, quaternion_xyzw) -> None:
         """Write the blade-frame orientation as foxglove.FrameTransform world -> paddle
         (translation zero, rotation the unit quaternion (x, y, z, w), |q| = 1 within 1e-5)."""

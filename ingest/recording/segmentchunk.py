@@ -42,8 +42,9 @@ from ingest.recording.wirespec import T, message_spec
 
 # batch slot info (int64 columns): time source (0: float s at byte 0 of the row, 1: int64 ns
 # at byte 0; either plus the episode's t0), the offset of the rows' ns fields (Rows.t0_ns), the slot's rows of the layout table, head and tail bytes in
-# ``ends``, channel id, first entry in ``tcur``
-I_TSRC, I_T0, I_LAY0, I_LAY1, I_HEAD0, I_HEAD1, I_TAIL0, I_TAIL1, I_CID, I_TOFF = range(10)
+# ``ends``, channel id, first entry in ``tcur``; and in row k the slot k-th in
+# ``channels.CHANNELS`` order (the order Batches.emit_all writes the buffers in)
+I_TSRC, I_T0, I_LAY0, I_LAY1, I_HEAD0, I_HEAD1, I_TAIL0, I_TAIL1, I_CID, I_TOFF, I_EMIT = range(11)
 # batch slot state (int64, in and out): a buffer pending, its window, first and last log time,
 # rows, order among the buffers, its first row (of carry + current rows); the topic's last
 # time given (and whether one was), the next sequence number; messages and rows written
@@ -56,8 +57,10 @@ E_CID, E_F0, E_F1, E_KIND, E_TOFF, E_ORDERED = range(6)
 # time, 2 float64 at byte off, 3 int64 at byte off), byte offset, limit (varints from int64: [0, limit))
 F_TAG, F_TYPE, F_SRC, F_OFF, F_LIMIT = range(5)
 # the clock (in and out): clock, next flush time, batch and flush period [ns], the chunk's
-# bytes and messages, chunk_size, episode, next buffer rank, the episode's time offset t0 [ns]
-C_CLOCK, C_NEXT, C_BN, C_FN, C_FILL, C_CMSGS, C_CSIZE, C_EP, C_RANK, C_T0 = range(10)
+# bytes and messages, chunk_size, episode, next buffer rank, the episode's time offset t0 [ns];
+# the end of an episode [ns] or -1: after the segment the clock is moved there and every
+# buffer written (Recorder.episode_end's Batches.advance and Batches.emit_all)
+C_CLOCK, C_NEXT, C_BN, C_FN, C_FILL, C_CMSGS, C_CSIZE, C_EP, C_RANK, C_T0, C_END = range(11)
 # message table: slot (batch slots, then event slots), log time, record start and end in
 # ``out``, rows; marks: messages before it, kind (0 the flush of a flush period, 1 the chunk
 # past chunk_size)
@@ -342,6 +345,12 @@ def _segment(rows, carry, carry_t, tcur, binfo, bstate, lays, ends, ev_rows, ev_
             ev_state[e, 0] = seq + 1
             ev_state[e, 1] += 1
             _written(nb + e, t, pos0, pos, 1, clk, msgs, marks, cur)
+    if clk[C_END] >= 0:
+        _advance(clk[C_END], rows, carry, carry_t, tcur, binfo, bstate, lays, ends, clk, out, msgs, marks, cur)
+        for k in range(nb):
+            s = binfo[k, I_EMIT]
+            if bstate[s, S_HAS]:
+                _emit(s, rows, carry, carry_t, tcur, binfo, bstate, lays, ends, clk, out, msgs, marks, cur)
     return cur[0], cur[1]
 
 
@@ -436,6 +445,8 @@ class SegmentChunker:
             at += len(ev.fields)
         self._flds = np.ascontiguousarray(np.concatenate(fl), dtype=np.int64).reshape(-1, 5)
         self._slot_of = {lay.topic: s for s, lay in enumerate(batch)}
+        order = {topic: i for i, topic in enumerate(ch.CHANNELS)}
+        self._emit_order = sorted(range(len(batch)), key=lambda s: order.get(batch[s].topic, len(order)))
         self._bound = [lay._bound for lay in batch]
         self._over = [_MESSAGE_HEAD + 11 * len(lay.names) for lay in batch]
         self._ends: dict[tuple, tuple[np.ndarray, list]] = {}  # (scalars, their floats' bits) -> ends
@@ -508,6 +519,23 @@ class SegmentChunker:
         fields, the scalars after the episode) or None; ``events`` per event slot its rows
         (or None), and last the paddle's quaternions (n, 4). False (nothing written) where
         the general path must run."""
+        return self._write(episode, t0_ns, batch, events, -1)
+
+    def end(self, episode: int, t_ns: int) -> bool:
+        """What ``Recorder.episode_end(episode, t_ns, ...)`` writes before the episode's end
+        marker: the clock moved to ``t_ns`` (a flush crossed writes the earlier buffers and
+        closes the chunk) and every pending batch written, in ``channels.CHANNELS`` order;
+        the marker itself is the caller's (the general call, which then finds nothing
+        pending). False (nothing written) where the general path must run: the recorder
+        would refuse the call, or its state is not one ``write`` models."""
+        rec = self._rec
+        if (type(episode) is not int or type(t_ns) is not int or t_ns < 0 or episode not in rec._episodes_open
+                or not 0 <= episode <= 0xFFFFFFFF):
+            return False
+        n = len(self.batch)
+        return self._write(episode, 0, [None] * n, [None] * (len(self.events) + 1), t_ns)
+
+    def _write(self, episode: int, t0_ns: int, batch: list, events: list, end_ns: int) -> bool:
         rec = self._rec
         out_ = rec._out
         fast = out_._fast
@@ -567,7 +595,7 @@ class SegmentChunker:
             st += (seqs.get(topic, 0), 0, 0)
             bstate.append(st)
             l0, l1 = self._lay[s]
-            binfo.append([tsrc, t0, l0, l1, 0, 0, 0, 0, chans.get(topic, 0), total])
+            binfo.append([tsrc, t0, l0, l1, 0, 0, 0, 0, chans.get(topic, 0), total, self._emit_order[s]])
             rows.append(r)
             used.append(sc)
             ncs.append(nc)
@@ -602,7 +630,7 @@ class SegmentChunker:
             quat = np.ascontiguousarray(quat, dtype=np.float64)
         cb = fast._chunks
         clk = np.array([bt.clock_ns, bt._next_flush_ns, bt.batch_ns, bt.flush_ns, cb.record_writer._buffer.tell(),
-                        cb.num_messages, fast._chunk_size, episode, len(buffers), t0_ns], np.int64)
+                        cb.num_messages, fast._chunk_size, episode, len(buffers), t0_ns, end_ns], np.int64)
         if self._out.shape[0] < size:
             self._out = np.empty(max(size, 2 * self._out.shape[0]), np.uint8)
         nmsg = total + 2 * len(self.batch) + nev + 2

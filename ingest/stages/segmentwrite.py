@@ -7,6 +7,7 @@ simulate runner's writer thread when there are no frames (``ingest.stages.writet
 from __future__ import annotations
 
 import functools
+import math
 
 import numpy as np
 
@@ -17,6 +18,7 @@ from pipeline.robot import blade_quaternions
 from pipeline.simulator import Segment
 
 from ingest.recording import channels as ch
+from ingest.recording import events
 from ingest.recording.recorder import Recorder
 from ingest.recording.rowpack import RowLayout
 from ingest.recording.samples import switches
@@ -204,6 +206,19 @@ def _write_chunked(rec: Recorder, ep: int, t0_ns: int, seg: Segment, th: Thresho
     return True
 
 
+def end_episode(rec: Recorder, ep: int, end_ns: int, outcome, time_to_rest_s: float = math.nan,
+                obstacle: str = "", chunked: bool = True) -> None:
+    """``Recorder.episode_end`` with the pending batches it writes first written in one
+    compiled call where the recorder's state allows (``SegmentChunker.end``; the same
+    bytes), then the general call for the marker. The outcome is checked first, as the
+    general call checks it before it writes anything."""
+    if chunked and type(ep) is int and 0 <= ep <= 0xFFFFFFFF and type(end_ns) is int and end_ns >= 0 \
+            and ep in rec.episodes_open():
+        events.outcome_code(outcome)
+        rec.helper("segmentchunk", _chunker).end(ep, end_ns)
+    rec.episode_end(ep, end_ns, outcome, time_to_rest_s, obstacle=obstacle)
+
+
 def _write_packed(rec: Recorder, ep: int, t0_ns: int, seg: Segment, th: Thresholds, version: str,
                   behaviours: tuple | None, chunked: bool = True) -> None:
     """write_segment with the batch streams as rows (the calls and their order as there);
@@ -289,4 +304,4 @@ def behaviour_samples(md: np.ndarray, control: np.ndarray, table: np.ndarray, g:
     return np.where(b < 0, rows, b), feat[:, 0], feat[:, 1], feat[:, 2]
 
 
-__all__ = ["behaviour_samples", "write_segment"]
+__all__ = ["behaviour_samples", "end_episode", "write_segment"]

@@ -41,7 +41,7 @@ from ingest.recording.mcapout import SIM_ZSTD_LEVEL
 from ingest.executors import executor_for
 from ingest.recording.recorder import Recorder, RunMetadata
 from ingest.deployment import DeploymentFile
-from ingest.stages.segmentwrite import write_segment
+from ingest.stages.segmentwrite import end_episode, write_segment
 from ingest.stages.writethread import WriteThread
 from ingest.thresholds import ThresholdsFile
 
@@ -260,7 +260,7 @@ def run_job(job: SimJob, on_episode: Callable[[EpisodeResult], None] | None = No
                 put(write_segment, rec, ep, t0_ns, seg, th, version, behaviours)
             res = runner.result()
             end_ns = t0_ns + int(round(res.duration_s * 1e9))
-            put(rec.episode_end, ep, end_ns, res.outcome, res.time_to_rest_s, obstacle=res.obstacle)
+            put(end_episode, rec, ep, end_ns, res.outcome, res.time_to_rest_s, obstacle=res.obstacle)
             results.append(EpisodeRecord.of(res))
             if on_episode is not None:
                 on_episode(res)
