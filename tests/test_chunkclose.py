@@ -158,3 +158,23 @@ def test_damaged_chunk_content_is_found_by_its_crc(tmp_path, recording):
     new_head = struct.pack("<BQQQQII", 0x06, head_len - 9 + len(body), t0, t1, size, crc, nlen) + b"zstd" + struct.pack(
         "<Q", len(body))
     _check_damaged(tmp_path, recording[:third] + new_head + body + recording[third + c.chunk_length:], third)
+
+
+class _Pipe(io.RawIOBase):
+    """A write-only stream that cannot seek (a pipe, say)."""
+
+    def __init__(self) -> None:
+        self.data = bytearray()
+
+    def writable(self) -> bool:
+        return True
+
+    def write(self, b) -> int:
+        self.data += bytes(b)
+        return len(b)
+
+
+def test_a_stream_that_cannot_seek_is_left_to_the_writer():
+    out = McapOut(_Pipe(), "zstd", 1000)
+    assert out._close is None
+    assert McapOut(io.BytesIO(), "zstd", 1000)._close is not None

@@ -82,6 +82,14 @@ def message_indexes(indices: dict, at: int) -> tuple[bytes, dict[int, int]]:
     return struct.pack("".join(fmt), *args), offsets
 
 
+def _seekable(stream) -> bool:
+    """A stream whose ``tell`` gives the file offsets the indexes hold."""
+    try:
+        return bool(stream is not None and stream.seekable())
+    except (AttributeError, ValueError, OSError):
+        return False
+
+
 class _ChunkIndex(ChunkIndex):
     """The Chunk Index record (opcode 0x08), packed whole in one call when the writer writes
     the summary: message start and end time, the chunk's start offset and length, the
@@ -108,7 +116,6 @@ class ChunkClose:
                  compression: CompressionType) -> None:
         self._writer, self._chunks, self._stats, self._indexes = writer, chunks, stats, indexes
         self._stream = writer._Writer__stream  # type: ignore[attr-defined]
-        self._records = writer._Writer__record_builder  # type: ignore[attr-defined]  (its buffer is renewed)
         self._name = _NAMES[compression]
         self._label = self._name.decode()
         self._zstd = zstandard.ZstdCompressor(level=ZSTD_LEVEL) if compression is CompressionType.ZSTD else None
@@ -125,7 +132,7 @@ class ChunkClose:
                 or type(indexes) is not list or compression not in _NAMES or type(crc) is not int
                 or not isinstance(kinds, IndexType) or kinds & need != need
                 or g("_Writer__enable_crcs") is not True or g("_Writer__enable_data_crcs") is not True
-                or not isinstance(pending, io.BytesIO) or g("_Writer__stream") is None
+                or not isinstance(pending, io.BytesIO) or not _seekable(g("_Writer__stream"))
                 or not isinstance(getattr(chunks.record_writer, "_buffer", None), io.BytesIO)):
             return None
         return cls(writer, chunks, stats, indexes, compression)
@@ -134,7 +141,8 @@ class ChunkClose:
         """The open chunk into the file; False (nothing done) where the writer must close
         it itself: no message in it, or records of the writer's own not yet in the stream."""
         cb = self._chunks
-        if cb.num_messages == 0 or self._records._buffer.tell():
+        w = self._writer
+        if cb.num_messages == 0 or w._Writer__record_builder._buffer.tell():  # (the builder's buffer is renewed)
             return False
         raw = cb.record_writer._buffer.getbuffer()
         try:
@@ -149,7 +157,6 @@ class ChunkClose:
         at = stream.tell()
         chunk_length = len(head) + len(body)
         tail, offsets = message_indexes(cb.message_indices, at + chunk_length)
-        w = self._writer
         data = b"".join((head, body, tail))
         value = crc32(data, w._Writer__data_section_crc)
         stream.write(data)  # one write: one system call for the whole
