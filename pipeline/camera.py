@@ -26,7 +26,7 @@ import numpy as np
 from numba import njit
 
 from .errors import RecordingError
-from .linalg import matmul, smallest_eigvec_sym4
+from .linalg import jacobi_sym4_into, matmul_into
 from .robot import blade_axes  # noqa: F401  (re-exported: the one blade convention)
 from .params import Cameras
 
@@ -293,17 +293,24 @@ def triangulate(R0, t0, R1, t1, x0n, y0n, x1n, y1n):
     matrix A with the smallest singular value (smallest eigenvector of A^T A). Returns X
     (3,) in metres (NaN if the point is at infinity).
     """
-    A = np.empty((4, 4))
+    out = np.empty(3)
+    triangulate_into(R0, t0, R1, t1, x0n, y0n, x1n, y1n, np.empty((4, 4)), np.empty((4, 4)), np.empty((4, 4)), out)
+    return out
+
+
+@njit(cache=True, inline="always")
+def triangulate_into(R0, t0, R1, t1, x0n, y0n, x1n, y1n, A, M, V, out) -> None:
+    """triangulate writing X into out (3,) (no allocation; A, M, V: (4, 4) scratch, the DLT
+    matrix, A^T A and the Jacobi rotations)."""
     _dlt_rows(A, 0, R0, t0, x0n, y0n)
     _dlt_rows(A, 2, R1, t1, x1n, y1n)
-    h = smallest_eigvec_sym4(matmul(A.T, A))
-    out = np.empty(3)
-    if h[3] == 0.0:
+    matmul_into(A.T, A, M)
+    best = jacobi_sym4_into(M, V)
+    if V[3, best] == 0.0:
         out[:] = np.nan
-        return out
+        return
     for k in range(3):
-        out[k] = h[k] / h[3]
-    return out
+        out[k] = V[k, best] / V[3, best]
 
 
 @njit(cache=True)

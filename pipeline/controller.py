@@ -30,7 +30,7 @@ from .deployment import DeploymentSpec, default_deployment
 from .errors import StateError
 from .bat import braking, cap_brake_speed, held
 from .behaviours import behaviour_reference_into, follow_through_rate, follow_through_tau, row_mode
-from .features import HOLD, MODE_NAMES, features
+from .features import HOLD, MODE_NAMES, eta_phi, features, kappa_kept  # noqa: F401 (features: the definition)
 from .ferry import keep_clear, leaving
 from .palmrest import palm_rest_into
 from .palmshape import shape_tilt
@@ -71,6 +71,7 @@ CONTROL_STATE_DTYPE = np.dtype([
     ("sw", "f8", (16, 3)),    # ... and the obstacle tests' rows
     ("rest", "i8"),           # palm's still blade near rest (pipeline.palmrest): the latched row + 1, 0 free
     ("rest_yaw", "f8"),       # ... the yaw it holds [rad]
+    ("kap_memo", "f8", (3,)), # scratch: the last (xdot, ydot) whose kappa was taken, and that kappa (features.kappa_kept)
 ])
 
 STEP_OK = 0
@@ -185,7 +186,8 @@ def control_step(cst, t_ns: int, estimate_t_ns: int, b, valid: bool, dep, phys, 
         bad = first_nonfinite(b)
         if bad >= 0:
             return -1 - bad
-        eta, phi, kap = features(b, dep.goal_x_m, dep.goal_y_m, dep.goal_z_m, phys.gravity_mps2)
+        eta, phi = eta_phi(b, dep.goal_x_m, dep.goal_y_m, dep.goal_z_m, phys.gravity_mps2)
+        kap = kappa_kept(b, cs.kap_memo)  # features' kappa (the same value; kept while xdot, ydot are)
         cs.feat[0] = eta
         cs.feat[1] = phi
         cs.feat[2] = kap

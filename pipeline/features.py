@@ -24,10 +24,33 @@ from .modes import CATCH, HOLD, JUGGLE, MODE_NAMES, PALM  # noqa: F401 (the code
 @njit(cache=True, inline="always")
 def features(b, goal_x: float, goal_y: float, goal_z: float, g: float):
     """(eta [J/kg], phi [m], kappa [m/s]) of ball state b relative to the goal point [m]."""
-    eta = g * (b[2] - goal_z) + 0.5 * b[5] * b[5]
-    phi = math.hypot(b[0] - goal_x, b[1] - goal_y)
+    eta, phi = eta_phi(b, goal_x, goal_y, goal_z, g)
     kappa = math.hypot(b[3], b[4])
     return eta, phi, kappa
+
+
+@njit(cache=True, inline="always")
+def eta_phi(b, goal_x: float, goal_y: float, goal_z: float, g: float):
+    """features' (eta [J/kg], phi [m])."""
+    eta = g * (b[2] - goal_z) + 0.5 * b[5] * b[5]
+    phi = math.hypot(b[0] - goal_x, b[1] - goal_y)
+    return eta, phi
+
+
+@njit(cache=True, inline="always")
+def kappa_kept(b, memo) -> float:
+    """features' kappa = hypot(b[3], b[4]) [m/s], kept in memo (3,): the (xdot, ydot) it was
+    last taken of and its value (zeros: hypot(0, 0) = 0). The control step's estimate keeps
+    its horizontal velocity between measurements in flight, so at 1 kHz most steps find it
+    kept. The same value bit for bit: libm's hypot depends on |xdot|, |ydot| only, and == is
+    true only for the same magnitudes (NaN never: taken afresh)."""
+    if b[3] == memo[0] and b[4] == memo[1]:
+        return memo[2]
+    kappa = math.hypot(b[3], b[4])
+    memo[0] = b[3]
+    memo[1] = b[4]
+    memo[2] = kappa
+    return kappa
 
 
 @njit(cache=True)

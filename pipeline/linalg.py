@@ -12,6 +12,14 @@ from numba import njit
 @njit(cache=True)
 def inv3(S):
     """Inverse of a 3x3 matrix by cofactors (NaN when singular)."""
+    out = np.empty((3, 3))
+    inv3_into(S, out)
+    return out
+
+
+@njit(cache=True, inline="always")
+def inv3_into(S, out) -> None:
+    """inv3 writing into out (3, 3) (no allocation; out must not be S)."""
     a, b, c = S[0, 0], S[0, 1], S[0, 2]
     d, e, f = S[1, 0], S[1, 1], S[1, 2]
     g, h, k = S[2, 0], S[2, 1], S[2, 2]
@@ -19,10 +27,9 @@ def inv3(S):
     B = -(d * k - f * g)
     C = d * h - e * g
     det = a * A + b * B + c * C
-    out = np.empty((3, 3))
     if det == 0.0:
         out[:, :] = np.nan
-        return out
+        return
     out[0, 0] = A / det
     out[0, 1] = -(b * k - c * h) / det
     out[0, 2] = (b * f - c * e) / det
@@ -32,28 +39,45 @@ def inv3(S):
     out[2, 0] = C / det
     out[2, 1] = -(a * h - b * g) / det
     out[2, 2] = (a * e - b * d) / det
-    return out
 
 
 @njit(cache=True)
 def matmul(A, B):
     """A @ B for small dense matrices, each entry summed in index order (explicit, no BLAS)."""
+    out = np.empty((A.shape[0], B.shape[1]))
+    matmul_into(A, B, out)
+    return out
+
+
+@njit(cache=True, inline="always")
+def matmul_into(A, B, out) -> None:
+    """matmul writing into out (n, p) (no allocation; out must be neither A nor B)."""
     n, m = A.shape
     p = B.shape[1]
-    out = np.empty((n, p))
     for i in range(n):
         for j in range(p):
             acc = 0.0
             for k in range(m):
                 acc += A[i, k] * B[k, j]
             out[i, j] = acc
-    return out
 
 
 @njit(cache=True)
 def smallest_eigvec_sym4(M):
     """Eigenvector of the symmetric 4x4 matrix M (overwritten) with the smallest eigenvalue (cyclic Jacobi)."""
-    V = np.eye(4)
+    V = np.empty((4, 4))
+    best = jacobi_sym4_into(M, V)
+    return V[:, best].copy()
+
+
+@njit(cache=True, inline="always")
+def jacobi_sym4_into(M, V) -> int:
+    """smallest_eigvec_sym4 without allocation: the cyclic Jacobi of M (overwritten) with its
+    rotations accumulated into V (4, 4; set to the identity here); returns the column of V
+    that holds the eigenvector of the smallest eigenvalue."""
+    for i in range(4):
+        for j in range(4):
+            V[i, j] = 1.0 if i == j else 0.0
     for _ in range(40):
         off = 0.0
         scale = 0.0
@@ -94,14 +118,20 @@ def smallest_eigvec_sym4(M):
     for k in range(1, 4):
         if M[k, k] < M[best, best]:
             best = k
-    return V[:, best].copy()
+    return best
 
 
 @njit(cache=True)
 def inv3_quad(r, S):
     """r^T S^-1 r for a 3-vector r and a 3x3 matrix S (a squared Mahalanobis distance;
     NaN when S is singular)."""
-    Si = inv3(S)
+    return inv3_quad_into(r, S, np.empty((3, 3)))
+
+
+@njit(cache=True, inline="always")
+def inv3_quad_into(r, S, Si) -> float:
+    """inv3_quad with S's inverse written into Si (3, 3) (no allocation)."""
+    inv3_into(S, Si)
     acc = 0.0
     for a in range(3):
         for c in range(3):

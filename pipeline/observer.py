@@ -76,12 +76,12 @@ import math
 
 from numba import njit
 
-from .linalg import inv3, inv3_quad, matmul
+from .linalg import inv3_into, inv3_quad_into, matmul_into
 from .observer_impacts import (MIC_REPLACES_S, blade_constraint, blade_constraint_trig, impact_reset, reapply,
                                restore_pre)
 from .observer_release import contact_release
 from .observer_state import (IMPACT_BLADE, IMPACT_MIC, OBSERVER_DTYPE, new_observer, predict, predict_into,
-                             propagate_cov, variances)
+                             propagate_cov, propagate_cov_into, variances)
 
 INNOVATION_GATE = 16.3   # chi-square, 3 dof, 99.9 %: beyond it the flight model broke
 REINIT_VEL_SIGMA = 1.0   # m/s added to the velocity std when the gate fails
@@ -244,18 +244,47 @@ def _prior(ob, t_k: float, g: float, accel_sigma: float):
     return True, xk, Pk, back
 
 
+@njit(cache=True, inline="always")
+def _prior_into(ob, t_k: float, g: float, accel_sigma: float):
+    """_prior writing the predicted state into the record's scratch ob.sx (6,) and the
+    covariance into ob.sP (6, 6), with the same operations (no allocation); returns (ok,
+    back [s])."""
+    xk, Pk = ob.sx, ob.sP
+    back = 0.0
+    if t_k < ob.t_f:
+        if ob.contact == 0:
+            for i in range(6):
+                xk[i] = ob.x[i]
+                for j in range(6):
+                    Pk[i, j] = ob.P[i, j]
+            return False, 0.0
+        back = ob.t_f - t_k
+        for i in range(6):
+            xk[i] = ob.x[i]
+        for i in range(3):
+            xk[i] -= xk[i + 3] * back
+    else:
+        predict_into(ob, t_k, g, xk)
+    propagate_cov_into(ob.P, max(t_k - ob.t_P, 0.0), accel_sigma, Pk)
+    return True, back
+
+
 @njit(cache=True)
 def _gate_d2(ob, t_k: float, X, meas_sigma: float, accel_sigma: float, g: float) -> float:
     """Squared Mahalanobis distance of the measurement X at t_k [s] from the prediction
-    (-1 when it cannot be used, see _prior)."""
-    ok, xk, Pk, _back = _prior(ob, t_k, g, accel_sigma)
+    (-1 when it cannot be used, see _prior). Allocation-free: the prior, the innovation,
+    S and its inverse go into the record's scratch (ob.sx, ob.sP, ob.sv, ob.sS, ob.sSi)."""
+    ok, _back = _prior_into(ob, t_k, g, accel_sigma)
     if not ok:
         return -1.0
-    innov = X - xk[:3]
-    S = Pk[:3, :3].copy()
+    xk, Pk, innov, S = ob.sx, ob.sP, ob.sv, ob.sS
+    for i in range(3):
+        innov[i] = X[i] - xk[i]
+        for j in range(3):
+            S[i, j] = Pk[i, j]
     for i in range(3):
         S[i, i] += meas_sigma * meas_sigma
-    return inv3_quad(innov, S)
+    return inv3_quad_into(innov, S, ob.sSi)
 
 
 @njit(cache=True)
@@ -266,8 +295,10 @@ def _apply(ob, t_k: float, X, meas_sigma: float, accel_sigma: float, g: float,
     trusted any more; widen it and let this measurement pull harder (a velocity jump of
     sigma widen_sv [m/s] lag [s] ago, REINIT_VEL_SIGMA one frame ago when the gate failed
     twice: F D F^T with D on the velocity)."""
-    _ok, xk, Pk, back = _prior(ob, t_k, g, accel_sigma)
-    innov = X - xk[:3]
+    _ok, back = _prior_into(ob, t_k, g, accel_sigma)  # allocation-free: the record's scratch
+    xk, Pk, innov = ob.sx, ob.sP, ob.sv
+    for i in range(3):
+        innov[i] = X[i] - xk[i]
     r2 = meas_sigma * meas_sigma
     if widen_sv > 0.0:
         sv2 = widen_sv * widen_sv
@@ -277,11 +308,14 @@ def _apply(ob, t_k: float, X, meas_sigma: float, accel_sigma: float, g: float,
             Pk[i + 3, i] += sv2 * lag
             Pk[i + 3, i + 3] += sv2
         ob.n_resets += 1
-    S = Pk[:3, :3].copy()
+    S, Si, K = ob.sS, ob.sSi, ob.sK
+    for i in range(3):
+        for j in range(3):
+            S[i, j] = Pk[i, j]
     for i in range(3):
         S[i, i] += r2
-    Si = inv3(S)
-    K = matmul(Pk[:, :3], Si)
+    inv3_into(S, Si)
+    matmul_into(Pk[:, :3], Si, K)
     for i in range(6):
         ob.x[i] = xk[i] + K[i, 0] * innov[0] + K[i, 1] * innov[1] + K[i, 2] * innov[2]
     for i in range(6):

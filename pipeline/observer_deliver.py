@@ -81,10 +81,11 @@ def remember_tick(hist, tick: int, t: float, q0, qd0, qr, qdr) -> None:
     """Keep the servo motion of a tick (start time t [s], joints and reference) in the ring."""
     row = hist[tick % hist.shape[0]]
     row[0] = t
-    row[1:4] = q0
-    row[4:7] = qd0
-    row[7:10] = qr
-    row[10:13] = qdr
+    for j in range(3):
+        row[1 + j] = q0[j]
+        row[4 + j] = qd0[j]
+        row[7 + j] = qr[j]
+        row[10 + j] = qdr[j]
 
 
 @njit(cache=True)

@@ -58,6 +58,11 @@ OBSERVER_DTYPE = np.dtype([
     ("pk_held", "i8"),      # 1 while the last measurement exceeded it
     ("pk_imp", "i8"),
     ("n_pokes", "i8"),      # velocity jumps detected
+    # scratch of the Kalman update (pipeline.observer._prior_into, _gate_d2, _apply) and of
+    # variances_into, so that a delivered measurement allocates nothing: the prior state and
+    # covariance, the innovation, S and its inverse, the gain. Not state: written before read
+    ("sx", "f8", (6,)), ("sP", "f8", (6, 6)), ("sv", "f8", (3,)), ("sS", "f8", (3, 3)), ("sSi", "f8", (3, 3)),
+    ("sK", "f8", (6, 3)),
 ])
 
 IMPACT_MIC, IMPACT_BLADE = 1, 2  # imp_kind: the last impact came from the microphone / the blade constraint
@@ -98,6 +103,13 @@ def propagate_cov(P, dt: float, accel_sigma: float):
     """Covariance after dt [s] of ballistic motion with white acceleration noise
     accel_sigma [m/s^2]: F P F^T + Q with F = [[I, dt I], [0, I]] (explicit, no BLAS)."""
     out = np.empty((6, 6))
+    propagate_cov_into(P, dt, accel_sigma, out)
+    return out
+
+
+@njit(cache=True)
+def propagate_cov_into(P, dt: float, accel_sigma: float, out) -> None:
+    """propagate_cov writing into out (6, 6) (no allocation; out must not be P)."""
     for i in range(6):
         for j in range(6):
             v = P[i, j]
@@ -114,17 +126,23 @@ def propagate_cov(P, dt: float, accel_sigma: float):
         out[i, i + 3] += q * dt ** 3 / 2.0
         out[i + 3, i] += q * dt ** 3 / 2.0
         out[i + 3, i + 3] += q * dt * dt
-    return out
 
 
 @njit(cache=True)
 def variances(ob, t: float, accel_sigma: float):
     """Diagonal of the covariance (6,) propagated to t [s]."""
-    P = propagate_cov(ob.P, t - ob.t_P, accel_sigma)
     out = np.empty(6)
-    for i in range(6):
-        out[i] = P[i, i]
+    variances_into(ob, t, accel_sigma, out)
     return out
+
+
+@njit(cache=True)
+def variances_into(ob, t: float, accel_sigma: float, out) -> None:
+    """variances writing into out (6,) (no allocation: the propagated covariance goes
+    into the record's scratch ob.sP)."""
+    propagate_cov_into(ob.P, t - ob.t_P, accel_sigma, ob.sP)
+    for i in range(6):
+        out[i] = ob.sP[i, i]
 
 
 @njit(cache=True)

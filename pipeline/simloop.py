@@ -37,7 +37,7 @@ from numba import njit
 
 from .borrowed import borrowed
 from .controller import control_step
-from .observer import variances
+from .observer_state import variances_into
 from .observer_state import predict_into
 from .observer_deliver import (JOINT_COLS, JOINT_HISTORY, deliver_measurement, estimate_now, hear_impact,
                                remember_tick)
@@ -134,6 +134,7 @@ SCRATCH_DTYPE = np.dtype([
     ("bp", "f8", (6,)),                   # a predicted ball state (a frame's window, a posterior's log)
     ("ax", "f8", (3, 3)),                 # the blade's axes at a frame's time
     ("X", "f8", (3,)),                    # the measurement being delivered
+    ("A4", "f8", (4, 4)), ("M4", "f8", (4, 4)), ("V4", "f8", (4, 4)),  # the triangulation's (camera.triangulate_into)
 ])
 
 
@@ -180,6 +181,10 @@ def advance(st, obr, ctl, scr, t_stop: float, par, law, rig, lg, frames, rng) ->
     phys, robot, obsp = par.phys, par.robot, par.obsp
     dt, frame_dt = robot.servo_dt_s, 1.0 / par.cams.rate_hz
     paddle_every = int(round((1.0 / PADDLE_RATE_NO_FRAMES_HZ) / robot.servo_dt_s))  # ticks per no-frames pose
+    # s.tick % paddle_every and s.tick % joint_every kept as counters (an integer division per tick each, else)
+    joint_every = rig.joint_every
+    pad_k, joint_k = s.tick % paddle_every, s.tick % joint_every
+    q_start, qd_start = Q[Q_START], Q[QD_START]
     while s.t < t_stop - 1e-9 and s.outcome == 0:
         if not room(counts, logs.caps):
             break
@@ -187,16 +192,23 @@ def advance(st, obr, ctl, scr, t_stop: float, par, law, rig, lg, frames, rng) ->
         _sense(s, ob, t, phys, robot, obsp, par.cams.latency_s, par.mic, perfect, counts, logs.observer, logs.mic,
                logs.mic_delivered, Q, sc.X, sc.bp, rng)
         _poke(s, t, par.pokes, par.dep, rig.poke_schedule, counts, logs.pokes, rng)
-        _control(s, ob, ctl, t, phys, robot, obsp, par.dep, law, perfect, rig.frames_on, paddle_every, counts,
+        _control(s, ob, ctl, t, phys, robot, obsp, par.dep, law, perfect, rig.frames_on, pad_k == 0, counts,
                  logs.control, logs.modes, logs.paddle, W, Q, est, trig)
-        Q[Q_START][:] = s.q
-        Q[QD_START][:] = s.qd
-        remember_tick(s.joint_hist, s.tick, t, Q[Q_START], Q[QD_START], Q[Q_REF], Q[QD_REF])
+        pad_k += 1
+        if pad_k == paddle_every:
+            pad_k = 0
+        for j in range(3):
+            q_start[j] = s.q[j]
+            qd_start[j] = s.qd[j]
+        remember_tick(s.joint_hist, s.tick, t, q_start, qd_start, Q[Q_REF], Q[QD_REF])
         n_rows = ball_over_tick(s, t, phys, robot, par.mic, boxes, rig.cup, counts, logs.impacts, logs.mic, rng, W, Q,
                                 rows, trig)
         if s.frame_k * frame_dt < t + dt - 1e-12:  # a frame falls in this tick
             frames_in_tick(s, ob, t, n_rows, par, rig, logs, frames, rng, sc)
-        _servo_end(s, par.robot, rig.joint_every, counts, logs.joints, Q)
+        joint_k += 1
+        if joint_k == joint_every:
+            joint_k = 0
+        _servo_end(s, par.robot, joint_k == 0, counts, logs.joints, Q)
         if boxes.shape[0] > 0:
             if s.outcome == NONE:
                 check_obstacles(s, boxes, par.phys.ball_radius_m, par.robot, W)
@@ -251,16 +263,18 @@ def _deliver(s, ob, t: float, latency: float, phys, obsp, counts, obs_log, dt: f
         tk = s.pend_t[i]
         if tk + latency > t + 1e-12:
             break
-        X[:] = s.pend_X[i]
+        for j in range(3):
+            X[j] = s.pend_X[i, j]
         deliver_measurement(ob, tk, X, s.pend_ok[i] == 1, s.joint_hist, s.tick, dt, wn, s.q, s.qd,
                             phys.ball_radius_m, g, obsp, qk, qdk)
         if ob.tracking == 1:
             o = push(obs_log, counts, C_OBS)
             predict_into(ob, tk, g, bp)
             o.t_s = tk
-            o.pos_m[:] = bp[:3]
-            o.vel_mps[:] = bp[3:]
-            o.var_diag[:] = variances(ob, tk, obsp.accel_sigma_mps2)
+            for j in range(3):
+                o.pos_m[j] = bp[j]
+                o.vel_mps[j] = bp[3 + j]
+            variances_into(ob, tk, obsp.accel_sigma_mps2, o.var_diag)
             o.valid = ob.valid > 0
         i += 1
     # drop delivered entries
@@ -311,15 +325,17 @@ def _poke(s, t: float, pokes, dep, schedule, counts, poke_log, rng) -> None:
 
 
 @njit(cache=True, inline="always")
-def _control(s, ob, ctl, t: float, phys, robot, obsp, dep, law, perfect: bool, frames_on: bool, paddle_every: int,
+def _control(s, ob, ctl, t: float, phys, robot, obsp, dep, law, perfect: bool, frames_on: bool, paddle_tick: bool,
              counts, control_log, mode_log, paddle_log, W, Q, est, trig) -> None:
     """3. The control step on the observer's prediction for t [s] (the truth only with
     perfect sensing), est its input; the input, the mode and features are logged, the
     reference it returns goes to Q[Q_REF], Q[QD_REF] and the loop state. trig: the trig cache
-    (the blade constraint's cosines and sines of the joints, pipeline.robot.trig_row)."""
+    (the blade constraint's cosines and sines of the joints, pipeline.robot.trig_row);
+    paddle_tick: the tick's number is a multiple of the no-frames paddle period."""
     if perfect:
-        est[:3] = s.p
-        est[3:] = s.v
+        for j in range(3):
+            est[j] = s.p[j]
+            est[3 + j] = s.v[j]
         valid = True
         est_t = t
     else:  # the blade constraint, the prediction to t and the estimate's age (its newest measurement)
@@ -331,7 +347,8 @@ def _control(s, ob, ctl, t: float, phys, robot, obsp, dep, law, perfect: bool, f
     ci = push(control_log, counts, C_CTRL)
     ci.t_ns = t_ns
     ci.estimate_t_ns = e_ns
-    ci.state[:] = est
+    for j in range(6):
+        ci.state[j] = est[j]
     ci.valid = valid
     cs = ctl[0]
     qr, qdr = Q[Q_REF], Q[QD_REF]
@@ -339,6 +356,8 @@ def _control(s, ob, ctl, t: float, phys, robot, obsp, dep, law, perfect: bool, f
     for j in range(3):
         qr[j] = cs.qr[j]
         qdr[j] = cs.qdr[j]
+        s.qr[j] = qr[j]
+        s.qdr[j] = qdr[j]
     switched = mode != s.mode
     behaviour_switched = cs.behaviour != s.behaviour  # another row of the same law: a mode sample too
     s.mode = mode
@@ -352,18 +371,18 @@ def _control(s, ob, ctl, t: float, phys, robot, obsp, dep, law, perfect: bool, f
         mi.phi_m = cs.feat[1]
         mi.kappa_mps = cs.feat[2]
         mi.switched = switched
-    s.qr[:] = qr
-    s.qdr[:] = qdr
-    if not frames_on and s.tick % paddle_every == 0:
+    if not frames_on and paddle_tick:
         pp = push(paddle_log, counts, C_PADDLE)
         pp.t_s = t
-        pp.q_rad[:] = s.q
+        for j in range(3):
+            pp.q_rad[j] = s.q[j]
 
 
 @njit(cache=True, inline="always")
-def _servo_end(s, robot, joint_every: int, counts, joint_log, Q) -> None:
+def _servo_end(s, robot, joint_tick: bool, counts, joint_log, Q) -> None:
     """6. The joints at the tick's end (the servo from the tick start towards the
-    reference, rate and range limits), the clock, the joint log (every joint_every ticks)."""
+    reference, rate and range limits), the clock, the joint log (joint_tick: the new tick
+    number is a multiple of the joint log's period, Rig.joint_every)."""
     qr, qdr = Q[Q_REF], Q[QD_REF]
     dt, wn = robot.servo_dt_s, 2.0 * math.pi * robot.servo_bandwidth_hz
     lim = (robot.phi_max_rad, robot.theta_max_rad, robot.psi_max_rad)
@@ -379,10 +398,11 @@ def _servo_end(s, robot, joint_every: int, counts, joint_log, Q) -> None:
             s.qd[j] = max(s.qd[j], 0.0)
     s.tick += 1
     s.t = s.tick * dt
-    if s.tick % joint_every == 0:
+    if joint_tick:
         jr = push(joint_log, counts, C_JOINT)
         jr.t_s = s.t
-        jr.q_ref_rad[:] = qr
-        jr.q_rad[:] = s.q
-        jr.qd_ref_radps[:] = qdr
-        jr.qd_radps[:] = s.qd
+        for j in range(3):
+            jr.q_ref_rad[j] = qr[j]
+            jr.q_rad[j] = s.q[j]
+            jr.qd_ref_radps[j] = qdr[j]
+            jr.qd_radps[j] = s.qd[j]

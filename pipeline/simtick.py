@@ -83,8 +83,9 @@ def _tick_row(rows, n: int, tau: float, p, v, motion: int, contact: int) -> int:
         n = rows.shape[0] - 1
     row = rows[n]
     row.tau_s = tau
-    row.pos_m[:] = p
-    row.vel_mps[:] = v
+    for j in range(3):
+        row.pos_m[j] = p[j]
+        row.vel_mps[j] = v[j]
     row.motion = motion
     row.contact = contact
     return n + 1
@@ -101,8 +102,10 @@ def ball_over_tick(s, t: float, phys, robot, mic, boxes, cup, counts, impacts, m
     n_rows = 0
     rem = dt
     t0 = 0.0
-    Q[Q_A][:] = s.q
-    Q[QD_A][:] = s.qd
+    qa, qda = Q[Q_A], Q[QD_A]
+    for j in range(3):
+        qa[j] = s.q[j]
+        qda[j] = s.qd[j]
     guard = 0
     pieces = 4 if cup.shape[0] == 0 else 8  # a cup bounce is a piece of the tick as well
     while rem > 1e-12 and guard < pieces:
@@ -356,7 +359,7 @@ def _capture(s, ob, tk: float, p, v, contact: int, q, par, rig, logs, frames, rn
             K, D, R, T = rig.K, rig.D, rig.R, rig.T
             x0, y0 = cam.undistort_normalized(K[0], D[0], u0, v0)
             x1, y1 = cam.undistort_normalized(K[1], D[1], u1, v1)
-            s.pend_X[m] = cam.triangulate(R[0], T[0], R[1], T[1], x0, y0, x1, y1)
+            cam.triangulate_into(R[0], T[0], R[1], T[1], x0, y0, x1, y1, sc.A4, sc.M4, sc.V4, s.pend_X[m])
             s.pend_ok[m] = 1
         s.n_pend = m + 1
 

@@ -177,3 +177,29 @@ def test_the_tables_polar_goal_is_the_mirror_laws_own():
             mirror_law_into(law, b, gx, gy, row["kp_radpm"], row["kd_radspm"], row["apex_m"], row["kappa1_kgpj"],
                             dep.kappa_min, dep.kappa_max, phys, q2, qd2)
             assert _bits(q1) == _bits(q2) and _bits(qd1) == _bits(qd2)
+
+
+def test_kept_kappa_is_bit_for_bit_the_fresh_one():
+    """features.kappa_kept (the control step's kappa, kept while xdot, ydot are) against
+    features' own kappa taken afresh: runs of equal velocities, the other signs of the same
+    magnitudes (libm's hypot depends on |xdot|, |ydot| only), signed zeros, NaN and inf, and
+    magnitudes one ulp apart (a stale value for them would show here)."""
+    from pipeline.features import features, kappa_kept
+
+    rng = np.random.default_rng(17)
+    memo = np.zeros(3)
+    vs = []
+    for _ in range(60):
+        vx, vy = rng.normal(scale=2.0, size=2)
+        vs += [(vx, vy)] * 3 + [(-vx, vy), (vx, -vy), (np.nextafter(vx, np.inf), vy), (vx, np.nextafter(vy, -np.inf))]
+    vs += [(0.0, 0.0), (-0.0, 0.0), (0.0, -0.0), (math.nan, 1.0), (math.nan, 1.0), (1.0, math.nan), (math.inf, 2.0),
+           (-math.inf, 2.0), (3.0, 4.0), (3.0, 4.0), (1e-310, 0.0), (1e-310, 0.0), (5e-324, -0.0)]
+    seen_kept = 0
+    for vx, vy in vs:
+        b = np.array([0.1, 0.2, 0.3, vx, vy, -1.0])
+        kept_before = memo[0] == vx and memo[1] == vy
+        got = kappa_kept(b, memo)
+        want = features(b, 0.0, 0.0, 0.0, 9.81)[2]
+        assert _bits(got) == _bits(want), (vx, vy, got, want)
+        seen_kept += kept_before
+    assert seen_kept >= 120  # the memo was used (runs of equal and sign-flipped velocities), not only refilled
