@@ -2,7 +2,7 @@
 impacts, relabel agreement, and the whole ``dpp estimate`` stage with 1 and 2 workers.
 
 Prints figures only (no asserts). Run: .venv/bin/python benchmarks/bench_estimate.py
-[--quick] [--episodes N] [--seeds 303,404] [--only 2b,3] [--estimator-restitution E]. Speeds are medians of repeated runs on ONE core unless said.
+[--quick] [--episodes N] [--seeds 303,404] [--only 2b,3] [--estimator-restitution E] [--no-pool]. Speeds are medians of repeated runs on ONE core unless said.
 
 1. detection + triangulation: frames (one camera image each) per second, decoding the
    payload (raw / PNG / JPEG q90 as recorded), the whole-frame search and, per stereo
@@ -14,7 +14,9 @@ Prints figures only (no asserts). Run: .venv/bin/python benchmarks/bench_estimat
    (blob channel, fresh seeds: 303 and 404 unless --seeds): support of every states row, the worst supported one
    (goal: none beyond 5 cm), first impacts found incl. short first flights (goal >= 95 %),
    the same-sample ratios per kind of run (goals <= 1/2 position, <= 1/3 velocity), the velocity
-   window 0..100 ms after impacts by time since the true impact.
+   window 0..100 ms after impacts by time since the true impact. The restitution is pooled over
+   each run (the palm probes, the catch probes, the ordinary throws: rx.RunRestitution, as
+   dpp estimate pools a run's episodes) in episode order; --no-pool: per episode.
 3. impacts with 5 % microphone misses and 0.5 false alarms per second: found, timing,
    false alarms rejected.
 4. relabel: agreement with a perfect observer and with the default one, causes.
@@ -126,7 +128,9 @@ def support_batch(n_probe: int, n_ordinary: int, seed: int) -> None:
     told = S.ESTIMATE_OVERRIDES.get("restitution")
     print(f"  {n_probe} probe episodes (palm, catch) + {n_ordinary} ordinary, blob channel, seed {seed}"
           + (f", the estimator told restitution {told:g} (the simulator's {S.BLOBS.physics.restitution:g})"
-             if told is not None else "") + " "
+             if told is not None else "")
+          + ("; the restitution pooled over each run (palm, catch, ordinary) in episode order" if S.RUN_POOL
+             else "; the restitution per episode (not pooled)") + " "
           f"({time.perf_counter() - t0:.0f} s; {f['skipped']} episodes could not be re-estimated"
           + (f": {', '.join(f'{k} {e}' for k, e in f['skipped_episodes'])}, their frames counted as rows of support "
              f"none" if f['skipped'] else "") + ")")
@@ -244,6 +248,9 @@ def main() -> None:
     ap.add_argument("--seeds", default="", help="seeds of section 2b, comma-separated (default 303,404; quick 303)")
     ap.add_argument("--estimator-restitution", type=float, default=None, metavar="E",
                     help="section 2b: tell the estimator restitution E (the simulator keeps its own, 0.7)")
+    ap.add_argument("--no-pool", action="store_true",
+                    help="section 2b: each episode's restitution from its own impacts and the configured prior only "
+                         "(default: pooled over each run, palm / catch / ordinary, in episode order, as dpp estimate does)")
     ap.add_argument("--only", default="", help=f"run only these sections, comma-separated ({', '.join(SECTIONS)})")
     a = ap.parse_args()
     n = a.episodes or (12 if a.quick else 40)
@@ -254,10 +261,11 @@ def main() -> None:
         seeds = tuple(int(x) for x in a.seeds.split(",") if x) or ((303,) if a.quick else (303, 404))
     except ValueError:
         ap.error(f"--seeds: expected comma-separated integers, got {a.seeds!r}")
+    import test_support as S
+    S.RUN_POOL = not a.no_pool
     if a.estimator_restitution is not None:
         if not 0.0 < a.estimator_restitution <= 1.0:
             ap.error(f"--estimator-restitution: expected a number in (0, 1], got {a.estimator_restitution!r}")
-        import test_support as S
         S.ESTIMATE_OVERRIDES["restitution"] = a.estimator_restitution
     print(f"os.cpu_count() = {os.cpu_count()}")
     if "1" in only:

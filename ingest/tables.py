@@ -158,7 +158,9 @@ _DERIVED_COLUMNS: dict[str, list[tuple[str, pa.DataType]]] = {
     # re-estimated impacts (pipeline.reestimate.IMPACTS_COLUMNS), one row per impact found; source mic / fit,
     # kind impact / contact_begin / contact_end; the ball's velocity before and after it, vn the normal part;
     # the episode's restitution estimate the impact law used (with its sigma) and the one this impact measured
-    # (pipeline.reestimate.restitution; NaN where it gave none; weight 0: an outlier of the robust estimate).
+    # (pipeline.reestimate.restitution; NaN where it gave none; weight 0: an outlier of the robust estimate);
+    # the prior the episode's estimate started from (the configured value for a run's first episode, else the
+    # run's pooled estimate of its earlier episodes: RunRestitution).
     # (Text columns of the tables below are large_string: pandas' str dtype; states above are string.)
     "impacts_reestimated": [
         ("run_id", _LS), ("episode", _I64), ("t_ns", _I64), ("sigma_s", _F64), ("source", _LS), ("kind", _LS),
@@ -169,6 +171,7 @@ _DERIVED_COLUMNS: dict[str, list[tuple[str, pa.DataType]]] = {
         ("vn_before_mps", _F64), ("vn_after_mps", _F64),
         ("restitution", _F64), ("restitution_sigma", _F64), ("restitution_sample", _F64),
         ("restitution_sample_sigma", _F64), ("restitution_sample_weight", _F64),
+        ("restitution_prior", _F64), ("restitution_prior_sigma", _F64),
     ],
     # the switching rule replayed at every mode sample (pipeline.relabel.RELABEL_COLUMNS): online and
     # relabelled mode (-1 none), agreement, the cause of a disagreement, the features online and

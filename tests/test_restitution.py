@@ -108,3 +108,125 @@ def test_a_wrong_configured_restitution_is_estimated_and_the_law_stays_no_worse_
     assert len(est_vals) >= 10
     assert abs(float(np.median(est_vals)) - TRUE) < 0.01, est_vals
     assert np.mean(np.abs(est_vals - TRUE) < 0.03) >= 0.8, est_vals
+
+
+def test_one_or_two_samples_do_not_outvote_the_prior():
+    """review16d 4: with one or two samples the weighted median is one of them, and a start there left a
+    wrong one (a double hit merged into one impact, 0.35) its weight: one sample at 0.35 gave 0.396 and
+    samples 0.35 and 0.70 gave 0.396 with the right one's weight 0 (prior 0.7, sigma 0.1). The robust mean is
+    also iterated from the prior and the lower objective taken: the prior (one sample) or the right sample
+    (two) wins, the wrong one weight 0; a right single sample still moves the estimate by its weight."""
+    c = 4.685
+    one = combine(np.array([[0.0, 0.35, 0.036]]), 0.7, 0.1, c)
+    assert one.value == pytest.approx(0.7, abs=1e-6) and one.samples[0, 3] == 0.0 and one.n_used == 0
+    two = combine(np.array([[0.0, 0.35, 0.036], [1.0, 0.70, 0.036]]), 0.7, 0.1, c)
+    assert abs(two.value - 0.70) < 0.005 and two.samples[0, 3] == 0.0 and two.samples[1, 3] > 0.9
+    right = combine(np.array([[0.0, 0.70, 0.036]]), 0.6, 0.1, c)
+    assert 0.67 < right.value < 0.70 and right.samples[0, 3] > 0.9
+
+
+def test_a_sample_counts_the_blade_velocity_once():
+    """review16d 5: the blade point's velocity u under the ball is the same on both sides of the impact, so
+    its error enters e = -n.(v+ - u) / n.(v- - u) as (de/du_n)^2 = ((1 + e) / vn-)^2 times its variance,
+    not (1 + e^2) / vn-^2 as if the two sides had independent blade points. Checked by a finite difference:
+    both flights' velocities shifted by d along the normal (= the blade's normal velocity by -d), on the
+    synthetic chain of test_impact_law (a still blade, e 0.7), the sample's variance beyond the fits' own
+    is (de/dd)^2 law_floor_mps^2."""
+    import dataclasses
+
+    import test_impact_law as TI
+    from pipeline.reestimate.params import KIND_IMPACT
+    from pipeline.reestimate.records import Fit
+    from pipeline.reestimate.restitution import impact_samples
+    from pipeline.reestimate.segmentation import relative_normal_speed
+
+    tr, epochs, bnds, _spans, _truth = TI._chain(0.7, 17, KIND_IMPACT)
+    tr.p = dataclasses.replace(tr.p, law_floor_mps=0.2)
+    s0 = impact_samples(tr, epochs, bnds)
+    assert s0.shape == (1, 3)
+    t = float(bnds[0].t_s)
+    vn_a, n = relative_normal_speed(tr, epochs[0].fit, t)
+    d = 1e-4
+
+    def shifted(dd):
+        out = []
+        for e in epochs:
+            th = np.array(e.fit.theta, dtype=np.float64)
+            th[3:] += dd * n
+            out.append(dataclasses.replace(e, fit=Fit(e.fit.t_ref, th, e.fit.cov)))
+        return impact_samples(tr, out, bnds)[0, 1]
+
+    de = (shifted(d) - shifted(-d)) / (2 * d)
+    e = s0[0, 1]
+    var_a = float(n @ np.asarray(epochs[0].fit.cov)[3:, 3:] @ n)
+    var_b = float(n @ np.asarray(epochs[1].fit.cov)[3:, 3:] @ n)
+    floor_part = s0[0, 2] ** 2 - (var_b + e * e * var_a) / vn_a ** 2
+    assert de == pytest.approx((1.0 + e) / abs(vn_a), rel=1e-3)
+    assert floor_part == pytest.approx(de * de * tr.p.law_floor_mps ** 2, rel=1e-3)
+
+
+def test_the_run_pools_its_episodes_and_the_episode_uses_the_pool():
+    """``RunRestitution``: a run's first episode starts from the configured prior; after episodes whose
+    samples measure 0.70 +- 0.01 (and one double hit at 0.35) the next episode's prior is within 0.005 of
+    0.70 with a sigma below 0.01 though the configured value is 0.6; an episode that could not be
+    re-estimated adds nothing. ``reestimate_episode(prior=...)`` starts the episode's estimate from that prior
+    (its audit columns say so) and the segmentation takes its value (the hops' settling ratio sees it)."""
+    from pipeline.reestimate import hops
+    from pipeline.reestimate.restitution import Restitution, RunRestitution
+
+    pool = RunRestitution(0.6, 0.1, 4.685)
+    assert pool.prior() == (0.6, 0.1)
+    rng = np.random.default_rng(11)
+    for k in range(5):
+        e = 0.70 + rng.normal(0.0, 0.01, 3)
+        if k == 2:
+            e[0] = 0.35
+        smp = np.column_stack([np.arange(3.0), e, np.full(3, 0.02), np.ones(3)])
+        pool.add(Restitution(0.6, 0.1, 0.6, 0.1, smp, 3))
+    pool.add(None)
+    v, s = pool.prior()
+    assert abs(v - 0.70) < 0.005 and s < 0.01, (v, s)
+    assert pool.pooled().n_used == 14
+
+    seen = []
+    orig = hops._ratio
+
+    def spy(tr):
+        seen.append(tr.p.restitution)
+        return orig(tr)
+
+    ep = TR.simulate(0, with_probe(S.BLOBS, "catch"), seed=SEED)
+    kw = TR.estimate_inputs(ep, use_blobs=True)
+    hops._ratio = spy
+    try:
+        est = rx.reestimate_episode(**kw, prior=(0.74, 0.004))
+    finally:
+        hops._ratio = orig
+    assert seen and set(seen) == {0.74}
+    im = est.impacts[np.isfinite(est.impacts["restitution"].to_numpy(np.float64))]
+    assert len(im) and (im["restitution_prior"] == 0.74).all() and (im["restitution_prior_sigma"] == 0.004).all()
+    assert abs(float(im["restitution"].iloc[0]) - 0.74) < 0.004
+    assert est.restitution is not None and est.restitution.prior == 0.74
+
+
+def test_the_settling_window_covers_driven_hops():
+    """The microphone events after a landing that may be hops (``hops._candidates``) lie within 1.5 times
+    the settling time of the bounces that follow it. On a still blade that is 2 |vn| / g times the sum
+    alpha + alpha^2 + ... = alpha / (1 - alpha) (2.33 at 0.7); the catch behaviour drives the resting ball,
+    and its hops do not decay so (development seed 2424: successive true hop durations' ratio median 0.96 in
+    catch probes, 0.71 palm, 0.70 ordinary), which made the estimator told 0.8 (ratio 4.0) beat it told the
+    truth (review16d 9). The ratio is at least ``hops.SETTLE_RATIO_MIN`` (4.0): a landing at 2 m/s onto the
+    still blade of test_impact_law's chain takes events 1.0 s and 2.0 s after it (the latter beyond 2.33's
+    1.48 s window) and not one at 3.0 s."""
+    import test_impact_law as TI
+    from pipeline.reestimate import hops
+    from pipeline.reestimate.params import KIND_IMPACT
+    from pipeline.reestimate.segmentation import relative_normal_speed
+
+    tr, epochs, bnds, _spans, _truth = TI._chain(0.7, 17, KIND_IMPACT)
+    a = float(bnds[0].t_s)
+    vn, _n = relative_normal_speed(tr, epochs[0].fit, a)
+    assert 1.9 < -vn < 2.1
+    tr.t_mic = a + np.array([1.0, 2.0, 3.0])
+    cands = hops._candidates(tr, epochs[0].fit, a, a + 10.0, np.zeros(3, dtype=bool), False)
+    assert cands == [0, 1], cands

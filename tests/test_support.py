@@ -147,18 +147,38 @@ def test_hops_drops_and_last_flights_are_flights(kind, e, seed, lo, hi):
     assert len(ti) and all(np.min(np.abs(ev - x)) < 0.003 for x in ti)
 
 
+RUN_POOL = False  # ``episode``: the restitution pooled over the run, as the estimate stage does (benchmarks set it)
+
+
 @functools.lru_cache(maxsize=None)
 def episode(kind: str, e: int, seed: int = SEED):
     """A simulated episode (kind: ordinary, or the probed behaviour; blob channel) and its
     re-estimate (None when it cannot be re-estimated), the estimator's config changed by
-    ``ESTIMATE_OVERRIDES`` (set before the first call: the results are cached)."""
+    ``ESTIMATE_OVERRIDES`` (set before the first call: the results are cached). The
+    episodes of one kind and seed are one run, as a ``dpp simulate`` run of them would be:
+    with ``RUN_POOL`` the restitution's prior is the run's pooled estimate of its episodes
+    0 .. e-1 in order (``rx.RunRestitution``, as ``ingest.stages.estimate`` does), so an
+    episode's re-estimate does not depend on which were asked for before it."""
     cfg = BLOBS if kind == "ordinary" else with_probe(BLOBS, kind)
     ep = TR.simulate(e, cfg, seed=seed)
+    kw = TR.estimate_inputs(ep, use_blobs=True, **ESTIMATE_OVERRIDES)
+    if RUN_POOL:
+        kw["prior"] = run_prior(kind, e, seed)
     try:
-        est = rx.reestimate_episode(**TR.estimate_inputs(ep, use_blobs=True, **ESTIMATE_OVERRIDES))
+        est = rx.reestimate_episode(**kw)
     except rx.EstimateError:
         est = None
     return ep, est
+
+
+def run_prior(kind: str, e: int, seed: int = SEED) -> tuple[float, float]:
+    """The restitution prior of episode e of the run ``kind``: pooled over its episodes
+    0 .. e-1 (``episode``)."""
+    cfg = BLOBS if kind == "ordinary" else with_probe(BLOBS, kind)
+    pool = rx.RunRestitution.from_params(rx.EstimateConfig.from_config(cfg, **ESTIMATE_OVERRIDES))
+    for j in range(e):
+        pool.add(getattr(episode(kind, j, seed)[1], "restitution", None))
+    return pool.prior()
 
 
 BATCH = [("palm", e) for e in range(14)] + [("catch", e) for e in range(14)] + [("ordinary", e) for e in range(6)]

@@ -64,9 +64,12 @@ def cmd_estimate(args) -> int:
                 line += (f", median {r['median']:.3f} (10-90 %: {r['p10']:.3f}-{r['p90']:.3f}; median sigma "
                          f"{r['sigma_median']:.3f})")
             if "prior_only" in r:
-                line += ("; the others use the configured " + ", ".join(f"{x:g}" for x in r["prior_only"]) +
-                         " (no impact measured it)")
-            print(line + "  (impacts_reestimated: restitution, restitution_sigma, restitution_sample*)")
+                line += ("; the others keep their prior (no impact of theirs measured it: the run's estimate "
+                         "pooled over its earlier episodes, the configured value in a run's first), "
+                         + ", ".join(f"{x:.3f}" for x in r["prior_only"][:6])
+                         + (f" ... ({len(r['prior_only'])} values)" if len(r["prior_only"]) > 6 else ""))
+            print(line + "  (impacts_reestimated: restitution, restitution_sigma, restitution_sample*, "
+                         "restitution_prior*)")
         print(f"tables: states, impacts_reestimated in {args.dataset}/derived  (in Python: "
               f"ingest.dataset.Dataset({args.dataset!r}).load('states'))")
     return code

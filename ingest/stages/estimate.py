@@ -39,7 +39,8 @@ from ingest.dataset import Dataset, DatasetError
 from ingest.stages.runner import (OK, SKIPPED, RunResult, RunTask, StageError, StageSummary, guarded,
                                   part_current, run_config, run_row, run_stage)
 
-ESTIMATE_VERSION = "3"  # 2: the support of every state (pipeline.support); 3: the restitution estimate (its columns)
+ESTIMATE_VERSION = "4"  # 2: the support of every state (pipeline.support); 3: the restitution estimate (its columns);
+# 4: the restitution pooled over a run (its prior columns)
 BATCH = 256  # frames decoded before one call of the whole-frame search
 CAMERAS = ("left", "right")
 JOINT_COLUMNS = ["episode", "t_ns", "phi_rad", "theta_rad", "psi_rad", "phi_radps", "theta_radps", "psi_radps"]
@@ -166,10 +167,14 @@ def _estimate(task: RunTask, res: RunResult) -> None:
         raise StageError(f"run {run_id}: no joint samples: the paddle pose is unknown")
     mic = ds.load("impacts", runs=run_id, columns=["episode", "t_ns"])
     states, impacts = [], []
+    # the run's episodes share the ball and the blade: the restitution is pooled over them in episode order,
+    # each episode's prior the estimate from the earlier ones (pipeline.reestimate.RunRestitution)
+    pool = rx.RunRestitution.from_params(params)
     for ep in eps["episode"].to_numpy(np.int64):
-        est = _estimate_episode(det, joints, mic, int(ep), calib, params, res)
+        est = _estimate_episode(det, joints, mic, int(ep), calib, params, res, pool.prior())
         if est is None:
             continue
+        pool.add(est.restitution)
         for df, acc in ((est.states, states), (est.impacts, impacts)):
             df = df.copy()
             df.insert(0, "episode", np.int64(ep))
@@ -188,7 +193,8 @@ def _estimate(task: RunTask, res: RunResult) -> None:
 
 
 def _estimate_episode(det: dict[str, pd.DataFrame], joints: pd.DataFrame, mic: pd.DataFrame, ep: int,
-                      calib: StereoCalibration, params: rx.EstimateConfig, res: RunResult):
+                      calib: StereoCalibration, params: rx.EstimateConfig, res: RunResult,
+                      prior: tuple[float, float] | None = None):
     """The episode's ``EpisodeEstimate``, or None (and a warning in ``res``) when it cannot
     be re-estimated."""
     t, found, uv = _episode_detections(det, ep)
@@ -199,7 +205,7 @@ def _estimate_episode(det: dict[str, pd.DataFrame], joints: pd.DataFrame, mic: p
             t, found, uv, calib, j["t_ns"].to_numpy(np.int64),
             j[["phi_rad", "theta_rad", "psi_rad"]].to_numpy(np.float64),
             j[["phi_radps", "theta_radps", "psi_radps"]].to_numpy(np.float64),
-            m["t_ns"].to_numpy(np.int64), params)
+            m["t_ns"].to_numpy(np.int64), params, prior)
     except rx.EstimateError as exc:
         res.skip_episode(ep, str(exc))
     except (ArithmeticError, IndexError, ValueError) as exc:  # a defect on odd data: say so, go on
@@ -246,7 +252,9 @@ def restitution_summary(path: str | os.PathLike, runs: list[str] | None = None) 
     prior (the runs' ``physics.restitution``; per episode the same unless the runs' configs differ),
     how many episodes estimated it from their own impacts (at least one sample kept) and the median
     and the 10th-90th percentiles of those estimates and of their sigmas, the impacts measured and
-    kept. None when the table has no such rows."""
+    kept; ``prior_only``: the values of the other episodes, their prior (the run's estimate pooled
+    over its earlier episodes, or the configured value in a run's first: ``RunRestitution``). None
+    when the table has no such rows."""
     ds = Dataset(path)
     try:
         im = ds.load("impacts_reestimated", runs=runs, columns=["run_id", "episode", "restitution",

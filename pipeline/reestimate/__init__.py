@@ -94,11 +94,12 @@ from .params import (EPOCH_CONTACT, EPOCH_FLIGHT, EPOCH_KIND_NAMES, EPOCH_NONE, 
                      KIND_CONTACT_ENDS, KIND_HOP, KIND_IMPACT, KIND_NAMES, SOURCE_MIC_CONFIRMED, SOURCE_MIC_REJECTED,
                      SOURCE_TRACK_FOUND, EstimateError, EstimateConfig)
 from .readback import EpochSpans, EventArrays, StateArrays, epoch_spans, states_at
+from .restitution import RunRestitution
 from .result import IMPACTS_COLUMNS, STATES_COLUMNS, Epoch, EpisodeEstimate
 
 __all__ = ["EPOCH_CONTACT", "EPOCH_FLIGHT", "EPOCH_KIND_NAMES", "EPOCH_NONE", "IMPACTS_COLUMNS", "KIND_BREAK",
            "KIND_CONTACT_BEGINS", "KIND_CONTACT_ENDS", "KIND_HOP", "KIND_IMPACT", "KIND_NAMES", "SOURCE_MIC_CONFIRMED",
            "SOURCE_MIC_REJECTED", "SOURCE_TRACK_FOUND", "STATES_COLUMNS",
            "EpisodeEstimate", "Epoch", "EpochSpans", "EstimateError", "EstimateConfig", "EventArrays",
-           "Measurements", "StateArrays", "detect_frames", "epoch_spans", "reestimate_episode", "states_at",
+           "Measurements", "RunRestitution", "StateArrays", "detect_frames", "epoch_spans", "reestimate_episode", "states_at",
            "triangulate_detections"]

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
+import math
 
 import numpy as np
 
@@ -29,7 +31,8 @@ def _check_1d(name, a, dtype):
 
 def reestimate_episode(t_ns: np.ndarray, found: np.ndarray, uv: np.ndarray, calib: cam.StereoCalibration,
                        joints_t_ns: np.ndarray, q_rad: np.ndarray, qd_radps: np.ndarray,
-                       mic_t_ns: np.ndarray, params: EstimateConfig = EstimateConfig()) -> EpisodeEstimate:
+                       mic_t_ns: np.ndarray, params: EstimateConfig = EstimateConfig(),
+                       prior: tuple[float, float] | None = None) -> EpisodeEstimate:
     """Re-estimate the ball states of one episode.
 
     t_ns (n,) int64: frame times (ns, strictly increasing); found (n, 2) bool and
@@ -37,7 +40,11 @@ def reestimate_episode(t_ns: np.ndarray, found: np.ndarray, uv: np.ndarray, cali
     ``detect_frames`` or the blob channel; found False where a camera has no frame);
     calib: the recorded stereo calibration; joints_t_ns (m,), q_rad (m, 3),
     qd_radps (m, 3): the measured joint angles [rad] and rates [rad/s]; mic_t_ns (k,):
-    microphone event times. Raises EstimateError when the inputs are malformed, the
+    microphone event times. prior (value, sigma): the restitution's prior, the run's pooled
+    estimate of its earlier episodes (``restitution.RunRestitution``); default the
+    configured ``restitution`` and ``restitution_sigma``. Its value is also the restitution
+    the segmentation uses (hop settling times, kicks, the leading flight's impact run
+    backwards). Raises EstimateError when the inputs are malformed, the
     paddle pose is unknown or fewer than 4 frames hold a usable stereo detection.
     """
     t_ns = _check_1d("frame times", t_ns, np.int64)
@@ -63,6 +70,12 @@ def reestimate_episode(t_ns: np.ndarray, found: np.ndarray, uv: np.ndarray, cali
     q_rad, qd_radps = np.ascontiguousarray(q_rad[keep]), np.ascontiguousarray(qd_radps[keep])
     t0 = int(t_ns[0])
     t_s = (t_ns - t0).astype(np.float64) * 1e-9
+    if prior is not None:
+        pv, ps = float(prior[0]), float(prior[1])
+        if not (0.0 < pv <= 1.0 and math.isfinite(ps) and ps > 0.0):
+            raise EstimateError(f"restitution prior: expected a value in (0, 1] and a positive sigma, got {prior!r}")
+        prior = (pv, ps)
+        params = dataclasses.replace(params, restitution=pv)  # the segmentation's restitution
     meas = triangulate_detections(t_s, found, uv, calib, params)
     if int(meas.ok.sum()) < 4:
         raise EstimateError(f"only {int(meas.ok.sum())} of {n} frames hold a usable stereo detection "
@@ -90,7 +103,7 @@ def reestimate_episode(t_ns: np.ndarray, found: np.ndarray, uv: np.ndarray, cali
     # which the fits replace fields of; the law must not feed its own value back)
     free_epochs, free_bnds = [copy.copy(e) for e in epochs], [copy.copy(b) for b in bnds]
     solve_chains(tr, free_epochs, free_bnds, spans, None)
-    rest = estimate_restitution(tr, free_epochs, free_bnds)
+    rest = estimate_restitution(tr, free_epochs, free_bnds, prior)
     for _ in range(3):
         solve_chains(tr, epochs, bnds, spans, rest)
         merged = merge_collapsed_hops(tr, epochs, bnds, spans, points, used)

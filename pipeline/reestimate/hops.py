@@ -165,10 +165,21 @@ def _kicks(tr: Track, out: _Split, region: list, sm: ContactSmoother, a: float, 
             region, sm, a = list(out.epochs[-1].members), out.epochs[-1].smoother, out.spans[-1][0]
 
 
+# The least settling ratio (``_ratio``): alpha / (1 - alpha) is a still blade's (2.33 at 0.7), but a behaviour
+# that drives the resting ball keeps its hops up (development seed 2424: successive true hop durations' ratio
+# median 0.96 in catch probes against 0.71 palm and 0.70 ordinary), so a window from it is too short there
+# (review16d 9: told 0.8, ratio 4.0, did better than told the truth). 4.0 chosen on dev seed 2424 over none
+# (velocity 0..100 ms after impacts, all runs, 0.2673 -> 0.2562; catch 0.232 -> 0.217; rows and first impacts
+# the same); 6.0 not tried.
+SETTLE_RATIO_MIN = 4.0
+
+
 def _ratio(tr: Track) -> float:
-    """alpha / (1 - alpha): the sum of the remaining bounce times over the last one."""
+    """alpha / (1 - alpha): the sum of the remaining bounce times over the last one, on a
+    still blade (alpha the segmentation's restitution, the run's pooled estimate); at least
+    ``SETTLE_RATIO_MIN`` (driven hops)."""
     alpha = tr.p.restitution
-    return alpha / max(1.0 - alpha, 0.05)
+    return max(alpha / max(1.0 - alpha, 0.05), SETTLE_RATIO_MIN)
 
 
 def _candidates(tr: Track, landing, a: float, b: float, used, ends_heard: bool) -> list:

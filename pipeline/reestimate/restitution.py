@@ -10,16 +10,19 @@ v- and v+ at the impact's time (from the joint fits without any impact law, whic
 ``episode`` runs on copies of the epochs first, so that the law cannot feed its own
 value back) and the blade normal n, e = -n.(v+ - u) / n.(v- - u)
 (SCIENCE.md "Ball flight and impacts"), with the variance the two fits' velocity
-covariances and ``law_floor_mps`` (the blade's velocity from interpolated joints) give it.
-The episode's estimate combines them with the configured ``restitution`` as a prior of
-standard deviation ``restitution_sigma``: a Tukey-weighted mean (``tukey_c``, started
-from the weighted median) on the samples' deviations over their sigma and a scatter
-``RESTITUTION_SCATTER`` (the rig's restitution varies from impact to impact), so that
-double hits merged into one impact and mistimed events lose their weight, from three
-samples on (with one or two the median is one of them and the prior is not in the start,
-so a wrong sample keeps its weight: review16d 4, README); its sigma
+covariances and ``law_floor_mps`` (the blade's velocity from interpolated joints; one
+blade point under the ball on both sides, so its error enters as (1 + e)^2) give it.
+The episode's estimate combines them with a prior: the configured ``restitution`` of
+standard deviation ``restitution_sigma`` in a run's first episode, else the run's estimate
+pooled over its earlier episodes (``RunRestitution``: the episodes of a run share the ball
+and the blade). It is a Tukey-weighted mean (``tukey_c``) on the samples' deviations over
+their sigma and a scatter ``RESTITUTION_SCATTER`` (the rig's restitution varies from
+impact to impact), iterated from the samples' weighted median and from the prior, the
+start of the lower objective kept, so that double hits merged into one impact and
+mistimed events lose their weight, with one or two samples too (review16d 4); its sigma
 from the information of the kept samples and the prior, widened by their scatter when
-it exceeds what their sigmas explain. Samples slower than ``RESTITUTION_MIN_SPEED_MPS``
+it exceeds what their sigmas explain. The impact time's own error is not in a sample's
+sigma (small beside the scatter). Samples slower than ``RESTITUTION_MIN_SPEED_MPS``
 along the normal, or not approaching and leaving the blade, are not used (the rest
 regime and wrong events)."""
 
@@ -84,23 +87,23 @@ def impact_samples(tr: Track, epochs, bnds) -> np.ndarray:
         e = -vn_b / vn_a
         var_a = float(n @ np.asarray(ea.fit.cov)[3:, 3:] @ n)
         var_b = float(n @ np.asarray(eb.fit.cov)[3:, 3:] @ n)
-        var = (var_b + e * e * var_a + (1.0 + e * e) * p.law_floor_mps ** 2) / (vn_a * vn_a)
+        # the blade point's velocity u is the same on both sides: its error moves vn_b + e vn_a by (1 + e) times
+        # it (one blade point, not two independent ones: review16d 5)
+        var = (var_b + e * e * var_a + (1.0 + e) ** 2 * p.law_floor_mps ** 2) / (vn_a * vn_a)
         out.append((float(b.mic), e, math.sqrt(max(var, 0.0))))
     return np.array(out, dtype=np.float64).reshape(-1, 3)
 
 
-def combine(samples: np.ndarray, prior: float, prior_sigma: float, c: float) -> Restitution:
-    """The robust estimate (module docstring) from ``impact_samples``' rows."""
-    if not len(samples):
-        return Restitution(prior, prior_sigma, prior, prior_sigma, np.zeros((0, 4)), 0)
-    e = samples[:, 1]
-    s = np.sqrt(samples[:, 2] ** 2 + RESTITUTION_SCATTER ** 2)
-    iw = 1.0 / (s * s)
-    order = np.argsort(e, kind="stable")
-    cum = np.cumsum(iw[order])
-    mu = float(e[order][np.searchsorted(cum, 0.5 * cum[-1])])  # weighted median
-    ip = 1.0 / (prior_sigma * prior_sigma)
-    w = np.ones(len(e))
+def _tukey_cost(u: np.ndarray) -> float:
+    """Tukey's biweight loss of the scaled residuals u = r / c, in units of c^2 (its
+    derivative gives the weights (1 - u^2)^2 of ``combine``'s iteration); 1/6 beyond |u| 1."""
+    a = np.minimum(u * u, 1.0)
+    return float(np.sum((1.0 - (1.0 - a) ** 3) / 6.0))
+
+
+def _irls(e, s, iw, prior: float, ip: float, c: float, mu: float) -> tuple[float, float]:
+    """The Tukey-weighted mean with the prior, iterated from ``mu``; returns (mean, its
+    objective: the prior's (mu - prior)^2 ip / 2 plus the samples' biweight loss)."""
     for _ in range(50):
         u = (e - mu) / (c * s)
         w = np.where(np.abs(u) < 1.0, (1.0 - u * u) ** 2, 0.0)
@@ -109,6 +112,28 @@ def combine(samples: np.ndarray, prior: float, prior_sigma: float, c: float) -> 
         mu = mu_new
         if done:
             break
+    return mu, 0.5 * ip * (mu - prior) ** 2 + c * c * _tukey_cost((e - mu) / (c * s))
+
+
+def combine(samples: np.ndarray, prior: float, prior_sigma: float, c: float) -> Restitution:
+    """The robust estimate (module docstring) from ``impact_samples``' rows: the
+    Tukey-weighted mean with the prior, iterated from the samples' weighted median and from
+    the prior; of the two, the one of the lower objective (``_irls``), so that with one or
+    two samples a wrong one does not win over the prior and a right one beside it (review16d
+    4: the median alone is one of them)."""
+    if not len(samples):
+        return Restitution(prior, prior_sigma, prior, prior_sigma, np.zeros((0, 4)), 0)
+    e = samples[:, 1]
+    s = np.sqrt(samples[:, 2] ** 2 + RESTITUTION_SCATTER ** 2)
+    iw = 1.0 / (s * s)
+    order = np.argsort(e, kind="stable")
+    cum = np.cumsum(iw[order])
+    med = float(e[order][np.searchsorted(cum, 0.5 * cum[-1])])  # weighted median
+    ip = 1.0 / (prior_sigma * prior_sigma)
+    mu, cost = _irls(e, s, iw, prior, ip, c, med)
+    mu_p, cost_p = _irls(e, s, iw, prior, ip, c, prior)
+    if cost_p < cost - 1e-12:
+        mu = mu_p
     u = (e - mu) / (c * s)
     w = np.where(np.abs(u) < 1.0, (1.0 - u * u) ** 2, 0.0)
     info = ip + float(np.sum(w * iw))
@@ -121,11 +146,51 @@ def combine(samples: np.ndarray, prior: float, prior_sigma: float, c: float) -> 
     return Restitution(mu, sigma, prior, prior_sigma, np.column_stack([samples, w]), int(kept.sum()))
 
 
-def estimate_restitution(tr: Track, epochs, bnds) -> Restitution:
-    """The episode's restitution for the impact law (module docstring)."""
+def estimate_restitution(tr: Track, epochs, bnds, prior: tuple[float, float] | None = None) -> Restitution:
+    """The episode's restitution for the impact law (module docstring); ``prior`` (value,
+    sigma): the run's pooled estimate of its earlier episodes (``RunRestitution``), default
+    the configured ``restitution`` and ``restitution_sigma``."""
     p = tr.p
-    return combine(impact_samples(tr, epochs, bnds), p.restitution, p.restitution_sigma, p.tukey_c)
+    pv, ps = prior if prior is not None else (p.restitution, p.restitution_sigma)
+    return combine(impact_samples(tr, epochs, bnds), pv, ps, p.tukey_c)
 
 
-__all__ = ["RESTITUTION_MIN_SPEED_MPS", "RESTITUTION_SCATTER", "Restitution", "combine", "estimate_restitution",
-           "impact_samples"]
+class RunRestitution:
+    """The restitution pooled over the episodes of one run (they share the ball and the
+    blade): the samples of every episode added so far, combined (``combine``) with the
+    configured prior; ``prior()`` is the next episode's prior (value, sigma), so that an
+    episode without a measurable impact, and the segmentation's uses of the restitution
+    (``hops``, ``kicks``, ``leadflight``), take the run's estimate, not the configured
+    value. The episodes are taken in the order they are added (one pass over the run)."""
+
+    def __init__(self, restitution: float, restitution_sigma: float, tukey_c: float):
+        self.configured = (float(restitution), float(restitution_sigma))
+        self.c = float(tukey_c)
+        self._samples: list[np.ndarray] = []
+        self._pooled: Restitution | None = None
+
+    @classmethod
+    def from_params(cls, p) -> "RunRestitution":
+        return cls(p.restitution, p.restitution_sigma, p.tukey_c)
+
+    def add(self, rest: Restitution | None) -> None:
+        """Add an episode's samples (its ``Restitution``; None: an episode that could not
+        be re-estimated)."""
+        if rest is not None and len(rest.samples):
+            self._samples.append(np.asarray(rest.samples[:, :3], dtype=np.float64))
+            self._pooled = None
+
+    def pooled(self) -> Restitution:
+        """The run's estimate from every sample added so far."""
+        if self._pooled is None:
+            smp = np.concatenate(self._samples) if self._samples else np.zeros((0, 3))
+            self._pooled = combine(smp, *self.configured, self.c)
+        return self._pooled
+
+    def prior(self) -> tuple[float, float]:
+        r = self.pooled()
+        return r.value, r.sigma
+
+
+__all__ = ["RESTITUTION_MIN_SPEED_MPS", "RESTITUTION_SCATTER", "Restitution", "RunRestitution", "combine",
+           "estimate_restitution", "impact_samples"]

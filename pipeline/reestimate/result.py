@@ -27,7 +27,7 @@ IMPACTS_COLUMNS = ("t_ns", "sigma_s", "source", "kind", "rejected", "mic_t_ns", 
                    "x_m", "y_m", "z_m", "vx_before_mps", "vy_before_mps", "vz_before_mps",
                    "vx_after_mps", "vy_after_mps", "vz_after_mps", "vn_before_mps", "vn_after_mps",
                    "restitution", "restitution_sigma", "restitution_sample", "restitution_sample_sigma",
-                   "restitution_sample_weight")
+                   "restitution_sample_weight", "restitution_prior", "restitution_prior_sigma")
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -56,12 +56,14 @@ class EpisodeEstimate:
 
     states: DataFrame with STATES_COLUMNS, one row per frame time; impacts: DataFrame
     with IMPACTS_COLUMNS; epochs: the fitted epochs (times in s since t0_ns); t0_ns: the
-    time origin (the first frame time)."""
+    time origin (the first frame time); restitution: the ``Restitution`` the impact law
+    used (its samples: ``RunRestitution.add``)."""
 
     states: pd.DataFrame
     impacts: pd.DataFrame
     epochs: tuple[Epoch, ...]
     t0_ns: int
+    restitution: Restitution | None = None
 
 
 def _state_at(tr: Track, e, tq):
@@ -124,7 +126,7 @@ def episode_tables(tr: Track, epochs, bnds, spans, used, t_ns, t0, rest: Restitu
         "n_cameras": found.sum(axis=1).astype(np.int64),
     })
     impacts = _impacts_table(tr, epochs, bnds, used, t0, rest)
-    return EpisodeEstimate(states, impacts, tuple(frozen), t0)
+    return EpisodeEstimate(states, impacts, tuple(frozen), t0, rest)
 
 
 def _impacts_table(tr: Track, epochs, bnds, used, t0, rest: Restitution) -> pd.DataFrame:
@@ -150,6 +152,7 @@ def _impacts_table(tr: Track, epochs, bnds, used, t0, rest: Restitution) -> pd.D
             "restitution": rest.value, "restitution_sigma": rest.sigma,
             **dict(zip(("restitution_sample", "restitution_sample_sigma", "restitution_sample_weight"),
                        rest.sample_of(im) if kind == KIND_IMPACT else (math.nan,) * 3)),
+            "restitution_prior": rest.prior, "restitution_prior_sigma": rest.prior_sigma,
         })
     for im in np.flatnonzero(~used):
         tm = t0 + int(round(float(mic[im]) * 1e9))
