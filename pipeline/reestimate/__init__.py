@@ -59,8 +59,10 @@ Method (SCIENCE.md "Ball flight and impacts"):
    law gives it from the arc on the other side (the tangential part kept), so its few
    frames do not decide it alone; the law's restitution is the episode's estimate
    (``restitution``: from its heard impacts between resolved flights, fitted jointly
-   without the law first, the configured ``restitution`` its prior of sigma
-   ``restitution_sigma``), its sigma added to the law's uncertainty. Every other impact
+   without the law first; its prior the configured ``restitution`` of sigma
+   ``restitution_sigma`` in a run's first episode, else the run's estimate pooled over its
+   earlier episodes, ``RunRestitution``, passed as ``reestimate_episode(prior=...)``), its
+   sigma added to the law's uncertainty. Every other impact
    or hop between two flights of a run is fitted again with that law between them
    (uncertainty ``law_alpha_sigma`` times the normal speed, ``law_floor_mps``) where the
    fit without it does not contradict it and it does not move the event's time by more

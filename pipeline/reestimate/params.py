@@ -42,7 +42,8 @@ class EstimateConfig:
     Physics and blade geometry must be those of the rig (``from_config`` takes them from
     a ``pipeline.params.SimConfig``); ``restitution`` is the prior of the impact law's
     restitution, which each episode estimates from its own impacts
-    (``pipeline.reestimate.restitution``), ``restitution_sigma`` how well the configured
+    (``pipeline.reestimate.restitution``; a run's first episode: later ones start from the
+    run's pooled estimate), ``restitution_sigma`` how well the configured
     value is known (the estimate's prior standard deviation: a tiny value trusts the
     configuration alone). Tuning: ``threshold_dn``/``min_pixels`` of the
     whole-frame search; ``sigma_px`` the centroid noise per image axis; ``max_reproj_px``
