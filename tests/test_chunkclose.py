@@ -75,6 +75,22 @@ def test_lz4_is_closed_by_the_writer():
     assert closed == 0 and data == _file(False, 1000, "lz4")[0]
 
 
+def test_an_untested_mcap_release_is_closed_by_the_writer(monkeypatch):
+    """review17b 3: the close feeds the mcap writer's private state, so on a release it was not
+    tested against it declines and the writer closes every chunk itself (the same bytes)."""
+    ours, closed = _file(True, 1000, "zstd")
+    assert closed > 0 and chunkclose.MCAP_VERSION in chunkclose.TESTED_MCAP
+    monkeypatch.setattr(chunkclose, "MCAP_VERSION", "1.99.0")
+    s = io.BytesIO()
+    out = McapOut(s, "zstd", 1000)
+    assert out._close is None
+    out.start("x", {"run": "1"}, None)
+    _writes(out, 400)
+    out.metadata("dpp.counts", {"/truth/state": "400"})
+    out.finish()
+    assert s.getvalue() == ours
+
+
 def test_a_simulated_recording_is_the_same_with_either_close(tmp_path, monkeypatch):
     cfg = dataclasses.replace(SimConfig(), frames=False)
     th = ThresholdsFile.from_text(default_text(HAND_TUNED))

@@ -35,7 +35,10 @@ both compressions; tests/test_golden.py pins them).
 It runs on the mcap 1.x Python writer's state (its stream, open chunk builder, chunk index
 list, statistics and data CRC), which ``ChunkClose.of`` checks by type; for a writer of
 another layout, another compression (lz4), indexes not all written, or CRCs off it gives
-None and the writer closes its chunks itself (same bytes, slower).
+None and the writer closes its chunks itself (same bytes, slower). It also gives None for an
+mcap release it was not tested against (``TESTED_MCAP``; review17b): a later 1.x that kept the
+attribute names but changed what they mean could otherwise write a wrong file without a word.
+Add a release there only after tests/test_chunkclose.py and tests/test_golden.py pass on it.
 """
 
 from __future__ import annotations
@@ -43,6 +46,8 @@ from __future__ import annotations
 import io
 import itertools
 import struct
+
+from importlib.metadata import version as _version
 
 import zstandard
 from mcap._chunk_builder import ChunkBuilder
@@ -58,6 +63,8 @@ ZSTD_LEVEL = 3  # zstd's default level, the one the mcap writer's own close give
 _CHUNK_HEAD = struct.Struct("<BQQQQII")
 _CHUNK_FIXED = 8 + 8 + 8 + 4 + 4 + 8  # the content's fields besides the compression's and the records' bytes
 _NAMES = {CompressionType.ZSTD: b"zstd", CompressionType.NONE: b""}
+TESTED_MCAP = frozenset({"1.6.0"})  # the mcap releases whose writer state this close was tested on
+MCAP_VERSION = _version("mcap")
 
 
 def zstd_frame(ctx: zstandard.ZstdCompressor, data) -> bytes:
@@ -123,6 +130,8 @@ class ChunkClose:
 
     @classmethod
     def of(cls, writer: McapWriter) -> "ChunkClose | None":
+        if MCAP_VERSION not in TESTED_MCAP:
+            return None
         g = writer.__dict__.get
         chunks, stats, indexes = g("_Writer__chunk_builder"), g("_Writer__statistics"), g("_Writer__chunk_indices")
         compression, kinds, crc = g("_Writer__compression"), g("_Writer__index_types"), g("_Writer__data_section_crc")
