@@ -1,0 +1,158 @@
+"""The observer's re-initialisation in contact (pipeline.observer_refit): when the estimate of a
+ball resting on the blade loses it (the innovation gate fails twice, or the in-contact pair test
+of ``poke_contact_gate`` fires), the velocity comes from a fit of the contact's newest
+measurements, not from one innovation over a guessed lag. Unit level, an observer held in
+contact of a ball at rest that starts rolling sideways (a poke of a resting ball, low enough to
+stay on the blade): the velocity it reports after the jump is bounded by the roll's; before the
+fix the one-frame widening read a 0.4 m/s roll as 1.7-2.3 m/s, and the pair test's 0.1 s lag
+overshot when it fired late."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pipeline import observer as obs
+from pipeline import observer_refit as refit
+
+FRAME = 1.0 / 60.0
+G = 9.81
+SIGMA = 0.012          # the filter's measurement sigma (the rig's meas_sigma_m)
+T_JUMP = 0.5 + FRAME / 3.0   # the roll starts between two frames
+
+
+def _roll(v: float, contact_gate: float, noise: float = 0.0, seed: int = 0, t_end: float = 1.3):
+    """(times [s], the estimate's velocity along the roll [m/s], re-initialisations, pair fires) per frame:
+    the ball at rest at (0.6, 0, 0.02) rolls along +y at v [m/s] from T_JUMP; measurements with
+    noise [m] per axis; the in-flight poke gate 8 (the rig's), contact_gate in contact."""
+    ob = obs.new_observer().view(np.recarray)[0]
+    obs.start_track(ob, 0.0, np.array([0.6, 0.0, 0.02]), SIGMA, 2.0)
+    ob.x[3:] = 0.0
+    ob.contact = 1
+    rng = np.random.default_rng(seed)
+    rows = []
+    for k in range(1, int(t_end / FRAME)):
+        t = k * FRAME
+        y = 0.0 if t < T_JUMP else v * (t - T_JUMP)
+        X = np.array([0.6, y, 0.02])
+        if noise > 0.0:
+            X = X + rng.normal(0.0, noise, 3)
+        r0, p0 = int(ob.n_resets), int(ob.n_pokes)
+        obs.update_position(ob, t, X, SIGMA, 0.3, G, 0.15, 8.0, contact_gate)
+        rows.append((t, float(ob.x[4]), int(ob.n_resets) - r0, int(ob.n_pokes) - p0))
+    return np.array(rows)
+
+
+def _first_jump(rows, column: int):
+    """(time after T_JUMP of the first frame after it with an event in column (2 resets, 3 pair
+    fires) [s], the largest velocity over the 0.3 s from that frame on [m/s]), or None."""
+    ev = np.nonzero((rows[:, column] > 0) & (rows[:, 0] >= T_JUMP))[0]
+    if not len(ev):
+        return None
+    t0 = rows[ev[0], 0]
+    win = (rows[:, 0] >= t0) & (rows[:, 0] <= t0 + 0.3)
+    return t0 - T_JUMP, float(rows[win, 1].max())
+
+
+@pytest.mark.parametrize("v", [0.6, 0.8, 1.0])
+def test_a_roll_after_a_poke_is_not_overshot_when_the_gate_fails(v):
+    """No contact gate (the default observer): a clean roll the contact filter lags until the
+    innovation gate fails twice (0.1-0.2 s after it starts). The velocity after the widening
+    is within 10 % of the roll's (the one-frame widening read 2.3-3.2 times it)."""
+    rows = _roll(v, 0.0)
+    got = _first_jump(rows, 2)
+    assert got is not None, "the gate never failed"
+    assert got[1] <= 1.1 * v, got
+
+
+def test_a_roll_after_a_poke_with_measurement_noise():
+    """The same with the filter's own noise (12 mm per axis), 0.4 m/s, 30 seeds: in the seeds where
+    the gate fails (at least 15), the largest velocity in the 0.3 s after it is at most 1.25 times
+    the roll's in the median and twice it in every seed (the one-frame widening: 4.4 times in
+    the median)."""
+    v = 0.4
+    peaks = []
+    for seed in range(1, 31):
+        got = _first_jump(_roll(v, 0.0, SIGMA, seed), 2)
+        if got is not None:
+            peaks.append(got[1])
+    assert len(peaks) >= 15
+    assert np.median(peaks) <= 1.25 * v, peaks
+    assert max(peaks) <= 2.0 * v, peaks
+
+
+@pytest.mark.parametrize("v", [0.4, 0.42])
+def test_a_late_firing_contact_jump_is_not_overshot(v):
+    """The contact gate (8, the rig's): a clean roll slow enough that the pair test fires late
+    (more than 0.15 s after it starts, the contact filter having taken in part of it): the
+    velocity after is within 5 % of the roll's (the 0.1 s lag: 1.09-1.18 times it, the more the later it fires)."""
+    rows = _roll(v, 8.0)
+    got = _first_jump(rows, 3)
+    assert got is not None, "the pair test never fired"
+    assert got[0] > 0.15, got
+    assert got[1] <= 1.05 * v, got
+
+
+def test_a_late_firing_contact_jump_with_measurement_noise():
+    """The contact gate, 0.3 m/s, 8 mm noise, 40 seeds: where the pair test fires late (> 0.15 s,
+    at least 8 seeds) the largest velocity in the 0.3 s after is at most 1.3 times the roll's in
+    the median (the 0.1 s lag: 1.5)."""
+    v = 0.3
+    late = []
+    for seed in range(1, 41):
+        got = _first_jump(_roll(v, 8.0, 0.008, seed), 3)
+        if got is not None and got[0] > 0.15:
+            late.append(got[1])
+    assert len(late) >= 8
+    assert np.median(late) <= 1.3 * v, late
+
+
+def test_the_fit_takes_the_hinge_and_the_ring_forgets_an_outlier():
+    """The fit itself: measurements at rest, then moving at (0, 0.5, 0) m/s from between two frames
+    (seven frames after), 2 mm noise assumed: the re-initialised state is the motion after the hinge; a measurement
+    forgotten leaves the ring; fewer than REFIT_MIN_FRAMES in the contact: no re-initialisation."""
+    ob = obs.new_observer().view(np.recarray)[0]
+    ob.contact = 1
+    ob.contact_t = 0.0
+    tj = 0.2 + FRAME / 2.0
+    for k in range(1, 20):
+        t = k * FRAME
+        refit.push(ob, t, np.array([0.6, 0.5 * max(t - tj, 0.0), 0.02]))
+    assert ob.ms_n == refit.RING
+    t_k = 19 * FRAME
+    assert refit.refit_contact(ob, t_k, 0.002, 0.3)   # 2 mm: a hinge of this size is significant
+    assert ob.x[4] == pytest.approx(0.5, abs=1e-9)
+    assert ob.x[1] == pytest.approx(0.5 * (t_k - tj), abs=1e-9)
+    assert ob.x[3] == pytest.approx(0.0, abs=1e-9) and ob.x[5] == pytest.approx(0.0, abs=1e-9)
+    assert ob.P[4, 4] >= refit.REFIT_VEL_FLOOR_MPS ** 2 - 1e-15
+    refit.forget(ob, 18 * FRAME)
+    assert ob.ms_n == refit.RING - 1 and 18 * FRAME not in list(ob.ms_t[:ob.ms_n])
+    ob.contact_t = 16.5 * FRAME   # the contact began three frames ago
+    x0 = ob.x.copy()
+    assert not refit.refit_contact(ob, t_k, 0.002, 0.3)
+    assert np.array_equal(ob.x, x0)
+
+
+def test_a_false_fire_at_rest_does_not_throw_the_estimate():
+    """A ball at rest, the filter's own noise (12 mm), the contact gate 8, 10 seeds of 59 s: the pair
+    test fires falsely (about once a minute); the estimate's horizontal speed in the 0.2 s after each
+    fire stays below 0.25 m/s (the 0.1 s lag: up to 0.44; a hinge taken at 10 sigma^2: 0.84, which
+    lifted a palmed ball 23 mm in the closed loop of tests/test_observer_release.py). The blade
+    constraint's projection is played by holding the height (a level blade)."""
+    peaks = []
+    for seed in range(1, 11):
+        ob = obs.new_observer().view(np.recarray)[0]
+        obs.start_track(ob, 0.0, np.array([0.6, 0.0, 0.02]), SIGMA, 2.0)
+        ob.x[3:] = 0.0
+        ob.contact = 1
+        rng = np.random.default_rng(seed)
+        speed, fired = [], []
+        for k in range(1, int(59.0 / FRAME)):
+            n0 = int(ob.n_resets) + int(ob.n_pokes)
+            obs.update_position(ob, k * FRAME, np.array([0.6, 0.0, 0.02]) + rng.normal(0.0, SIGMA, 3), SIGMA, 0.3,
+                                G, 0.15, 8.0, 8.0)
+            ob.x[2], ob.x[5] = 0.02, 0.0
+            speed.append(float(np.hypot(ob.x[3], ob.x[4])))
+            fired.append(k * FRAME > 1.0 and int(ob.n_resets) + int(ob.n_pokes) > n0)
+        peaks += [max(speed[i:i + 12]) for i in np.nonzero(fired)[0]]
+    assert len(peaks) >= 5
+    assert max(peaks) < 0.25, peaks
