@@ -594,6 +594,42 @@ def test_estimate_with_two_workers_is_the_same(dataset):
     path, ids = dataset
     estimate_dataset(path)
     one = Dataset(path).load("states")
+    im_one = Dataset(path).load("impacts_reestimated")
     s = estimate_dataset(path, [ids["good"], ids["blobs"]], workers=2, force=True)
     assert s.done == 2 and s.workers == 2
     pd.testing.assert_frame_equal(Dataset(path).load("states"), one)
+    # the restitution pooled over a run's episodes (review17c): the same whichever worker count
+    pd.testing.assert_frame_equal(Dataset(path).load("impacts_reestimated"), im_one)
+
+
+def test_the_estimate_stage_pools_the_restitution_over_a_run_in_episode_order(dataset):
+    """review17c: each run's first episode starts from the configured prior; each later one from the
+    robust estimate of every sample the run's earlier episodes kept in impacts_reestimated (their
+    restitution_sample / _sigma columns), with that configured prior."""
+    from ingest.dataset import Dataset
+    from ingest.stages.estimate import estimate_dataset
+    from pipeline.reestimate.params import EstimateConfig
+    from pipeline.reestimate.restitution import combine
+
+    path, ids = dataset
+    estimate_dataset(path)
+    im = Dataset(path).load("impacts_reestimated")
+    p = EstimateConfig()
+    pooled_somewhere = False
+    for run in (ids["good"], ids["blobs"]):
+        rows = im[im["run_id"] == run]
+        eps = sorted(rows["episode"].unique())
+        assert len(eps) >= 2, run
+        seen = np.zeros((0, 3))
+        for ep in eps:
+            r = rows[rows["episode"] == ep]
+            want = combine(seen, p.restitution, p.restitution_sigma, p.tukey_c)
+            has = np.isfinite(r["restitution_prior"].to_numpy(np.float64))  # (rows of no impact law: NaN)
+            assert has.any(), (run, ep)
+            assert np.allclose(r["restitution_prior"][has], want.value, rtol=0, atol=1e-12), (run, ep)
+            assert np.allclose(r["restitution_prior_sigma"][has], want.sigma, rtol=0, atol=1e-12), (run, ep)
+            pooled_somewhere |= len(seen) > 0
+            ok = np.isfinite(r["restitution_sample"].to_numpy(np.float64))
+            smp = np.column_stack([np.zeros(int(ok.sum())), r["restitution_sample"][ok], r["restitution_sample_sigma"][ok]])
+            seen = np.concatenate([seen, smp])
+    assert pooled_somewhere  # some later episode's prior came from samples, not the configured value alone

@@ -209,6 +209,24 @@ def test_the_run_pools_its_episodes_and_the_episode_uses_the_pool():
     assert est.restitution is not None and est.restitution.prior == 0.74
 
 
+def test_the_pool_hands_on_a_value_inside_the_physical_range():
+    """review17c: samples that pool above 1 hand the next episode a prior inside (0, 1], the range
+    physics.restitution is validated to (the pooled estimate itself is kept as it is); a pool inside
+    the range is handed on unchanged."""
+    from pipeline.reestimate.restitution import Restitution, RunRestitution
+
+    for e in (1.3, 0.8):
+        pool = RunRestitution(0.7, 0.1, 4.685)
+        smp = np.column_stack([np.arange(6.0), np.full(6, e), np.full(6, 0.01), np.ones(6)])
+        pool.add(Restitution(0.7, 0.1, 0.7, 0.1, smp, 6))
+        v, s = pool.prior()
+        assert s == pool.pooled().sigma
+        if e > 1:
+            assert pool.pooled().value > 1.0 and v == 1.0
+        else:
+            assert v == pool.pooled().value and abs(v - 0.8) < 0.01
+
+
 def test_the_settling_window_covers_driven_hops():
     """The microphone events after a landing that may be hops (``hops._candidates``) lie within 1.5 times
     the settling time of the bounces that follow it. On a still blade that is 2 |vn| / g times the sum

@@ -12,7 +12,7 @@ import numpy as np
 from .blade import frame_at, gap_along
 from .contact import ContactSmoother
 from .flights import d2_point, fit_flight
-from .kicks import split_kicks
+from .kicks import split_kicks, still_blade_ratio
 from .params import EPOCH_CONTACT, EPOCH_FLIGHT, KIND_CONTACT_BEGINS, KIND_CONTACT_ENDS, KIND_HOP, KIND_IMPACT
 from .records import Event, Fit, WorkEpoch
 from .segmentation import MIN_EVENT_SIGMA_S, relative_normal_speed, root_sigma
@@ -175,11 +175,9 @@ SETTLE_RATIO_MIN = 4.0
 
 
 def _ratio(tr: Track) -> float:
-    """alpha / (1 - alpha): the sum of the remaining bounce times over the last one, on a
-    still blade (alpha the segmentation's restitution, the run's pooled estimate); at least
-    ``SETTLE_RATIO_MIN`` (driven hops)."""
-    alpha = tr.p.restitution
-    return max(alpha / max(1.0 - alpha, 0.05), SETTLE_RATIO_MIN)
+    """``still_blade_ratio`` of the segmentation's restitution (the run's pooled estimate), at
+    least ``SETTLE_RATIO_MIN`` (driven hops)."""
+    return max(still_blade_ratio(tr.p.restitution), SETTLE_RATIO_MIN)
 
 
 def _candidates(tr: Track, landing, a: float, b: float, used, ends_heard: bool) -> list:

@@ -35,6 +35,12 @@ from .params import EPOCH_CONTACT, EPOCH_FLIGHT, KIND_CONTACT_BEGINS, KIND_HOP, 
 from .records import Event, WorkEpoch
 
 
+def still_blade_ratio(alpha: float) -> float:
+    """alpha / (1 - alpha): the sum of the remaining bounce times over the last one, on a
+    still blade (alpha the restitution; 1 - alpha floored at 0.05)."""
+    return alpha / max(1.0 - alpha, 0.05)
+
+
 def split_kicks(tr, out, region: list, sm: ContactSmoother, a: float, b: float, used, ends_heard: bool,
                 accept_hops, hop_arc, emit_hop, fit_with_knots, end_event=None) -> None:
     """Split the rest contact epoch [a, b] that ``out`` (a ``hops._Split``) ends with at the
@@ -146,7 +152,7 @@ def _heard_points(tr, out, used, cands: list, ci: int, t_flew: float) -> None:
     p, mic = tr.p, tr.t_mic
     t0 = float(mic[cands[0]])
     run = t_flew >= t0
-    limit = t0 + 1.5 * p.restitution / max(1.0 - p.restitution, 0.05) * (t0 - t_flew) + 0.01
+    limit = t0 + 1.5 * still_blade_ratio(p.restitution) * (t0 - t_flew) + 0.01  # not SETTLE_RATIO_MIN's floor
     t_prev = t0
     for j in cands:
         tj = float(mic[j])
@@ -157,4 +163,4 @@ def _heard_points(tr, out, used, cands: list, ci: int, t_flew: float) -> None:
         t_prev = tj
 
 
-__all__ = ["split_kicks"]
+__all__ = ["split_kicks", "still_blade_ratio"]

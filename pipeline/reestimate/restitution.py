@@ -155,6 +155,9 @@ def estimate_restitution(tr: Track, epochs, bnds, prior: tuple[float, float] | N
     return combine(impact_samples(tr, epochs, bnds), pv, ps, p.tukey_c)
 
 
+POOL_MIN = 1e-3  # the least pooled value handed on (physics.restitution's range is open at 0)
+
+
 class RunRestitution:
     """The restitution pooled over the episodes of one run (they share the ball and the
     blade): the samples of every episode added so far, combined (``combine``) with the
@@ -188,9 +191,12 @@ class RunRestitution:
         return self._pooled
 
     def prior(self) -> tuple[float, float]:
+        """The next episode's prior (value, sigma): the pooled estimate, its value kept inside
+        (0, 1], the range ``physics.restitution`` is validated to (a pool above 1 would make
+        every later episode's law refuse; review17c)."""
         r = self.pooled()
-        return r.value, r.sigma
+        return min(max(r.value, POOL_MIN), 1.0), r.sigma
 
 
-__all__ = ["RESTITUTION_MIN_SPEED_MPS", "RESTITUTION_SCATTER", "Restitution", "RunRestitution", "combine",
+__all__ = ["POOL_MIN", "RESTITUTION_MIN_SPEED_MPS", "RESTITUTION_SCATTER", "Restitution", "RunRestitution", "combine",
            "estimate_restitution", "impact_samples"]
