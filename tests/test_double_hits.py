@@ -42,21 +42,15 @@ def _impacts_found(ep, est, lo: float, hi: float, tol_s: float = 0.003) -> list:
     return [bool(len(ev)) and float(np.min(np.abs(ev - x))) < tol_s for x in ti]
 
 
-@pytest.mark.parametrize("e, lo, hi, hits", [(40, 3.46, 3.62, (3.4669, 3.5086)), (4, 2.86, 3.00, (2.8680, 2.8957))])
+@pytest.mark.parametrize("e, lo, hi, hits", [(40, 3.46, 3.62, (3.4669, 3.5086)), (34, 3.46, 3.60, (3.4729, 3.5061))])
 def test_a_double_hit_is_a_hop_and_a_new_arc(e, lo, hi, hits):
-    """Catch probe 40 of seed 909: an impact at 3.4669 s (|v_n| 0.62 m/s, the ball leaves at
-    0.27 m/s: a hop of 1-4 mm) and 42 ms later at 3.5086 s (1.19 m/s: the blade throws it at
-    1.9 m/s), both heard. The second microphone event was rejected and the arc after the hit
-    fitted through the hop's two frames: rows up to 6.3 cm off, measured (the worst supported
-    rows of the batch). Now both hits are impacts with their microphone events confirmed and
-    every row of the window is a flight within 2 cm of the truth (0.2-0.3 cm measured).
-    The second case was probe 34 (3.4729 / 3.5061 s, rows up to 5.4 cm off) until the
-    observer's in-contact re-initialisation (session 17, 5338c34) changed the simulated
-    episodes. Besides 40, probes 4 and 16 are the ones of probes 0-79 of that seed with the
-    same pattern in the new simulations (an impact at |v_n| 0.3-0.8 m/s, a second one 25-50 ms
-    later above 1 m/s, then a flight of more than 0.2 s); probe 4 is taken: 2.8680 s at 0.67 m/s,
-    2.8957 s at 1.17 m/s; now within 0.5 cm (how the estimator before the double-hit fix did
-    on it was not measured)."""
+    """Catch probes 40 and 34 of seed 909: impacts at 3.4669 / 3.4729 s (|v_n| 0.62 / 0.48
+    m/s, the ball leaves at 0.27 / 0.15 m/s: a hop of 1-4 mm) and 42 / 33 ms later at
+    3.5086 / 3.5061 s (1.19 m/s: the blade throws it at 1.9 m/s), both heard. The second
+    microphone event was rejected and the arc after the hit fitted through the hop's two
+    frames: rows up to 6.3 / 5.4 cm off, measured (the worst supported rows of the batch).
+    Now both hits are impacts with their microphone events confirmed and every row of the
+    window is a flight within 2 cm of the truth (0.2-0.3 cm measured)."""
     ep, est = episode("catch", e, 909)
     m, err = _window(ep, est, lo, hi)
     assert (est.states.loc[m, "epoch_kind"] == "flight").all()
