@@ -225,30 +225,13 @@ def _poked(ob, t_k: float, X, d2: float, poke_gate: float, g: float, contact_gat
     return 0.0, 0.0
 
 
-@njit(cache=True)
-def _prior(ob, t_k: float, g: float, accel_sigma: float):
-    """(ok, predicted state (6,), covariance (6, 6), back [s]) for a measurement at t_k [s].
-    In contact the mean sits at t_f (the contact constraint moves it), so an older
-    measurement is carried over by the in-plane constant-velocity model (back > 0); in
-    flight an older one cannot be used (ok False)."""
-    back = 0.0
-    if t_k < ob.t_f:
-        if ob.contact == 0:
-            return False, ob.x.copy(), ob.P.copy(), 0.0
-        back = ob.t_f - t_k
-        xk = ob.x.copy()
-        xk[:3] -= xk[3:] * back
-    else:
-        xk = predict(ob, t_k, g)
-    Pk = propagate_cov(ob.P, max(t_k - ob.t_P, 0.0), accel_sigma)
-    return True, xk, Pk, back
-
-
 @njit(cache=True, inline="always")
 def _prior_into(ob, t_k: float, g: float, accel_sigma: float):
-    """_prior writing the predicted state into the record's scratch ob.sx (6,) and the
-    covariance into ob.sP (6, 6), with the same operations (no allocation); returns (ok,
-    back [s])."""
+    """The prior for a measurement at t_k [s], written into the record's scratch: the
+    predicted state into ob.sx (6,), its covariance into ob.sP (6, 6) (no allocation);
+    returns (ok, back [s]). In contact the mean sits at t_f (the contact constraint moves
+    it), so an older measurement is carried over by the in-plane constant-velocity model
+    (back > 0); in flight an older one cannot be used (ok False)."""
     xk, Pk = ob.sx, ob.sP
     back = 0.0
     if t_k < ob.t_f:
@@ -272,7 +255,7 @@ def _prior_into(ob, t_k: float, g: float, accel_sigma: float):
 @njit(cache=True)
 def _gate_d2(ob, t_k: float, X, meas_sigma: float, accel_sigma: float, g: float) -> float:
     """Squared Mahalanobis distance of the measurement X at t_k [s] from the prediction
-    (-1 when it cannot be used, see _prior). Allocation-free: the prior, the innovation,
+    (-1 when it cannot be used, see _prior_into). Allocation-free: the prior, the innovation,
     S and its inverse go into the record's scratch (ob.sx, ob.sP, ob.sv, ob.sS, ob.sSi)."""
     ok, _back = _prior_into(ob, t_k, g, accel_sigma)
     if not ok:
@@ -290,7 +273,7 @@ def _gate_d2(ob, t_k: float, X, meas_sigma: float, accel_sigma: float, g: float)
 @njit(cache=True)
 def _apply(ob, t_k: float, X, meas_sigma: float, accel_sigma: float, g: float,
            valid_vel_sigma: float, widen_sv: float, lag: float) -> None:
-    """Apply the measurement X at t_k [s] (usable: _prior ok). widen_sv > 0: the model broke
+    """Apply the measurement X at t_k [s] (usable: _prior_into ok). widen_sv > 0: the model broke
     (an impact the microphone missed, a false reset, a poke): the velocity is not to be
     trusted any more; widen it and let this measurement pull harder (a velocity jump of
     sigma widen_sv [m/s] lag [s] ago, REINIT_VEL_SIGMA one frame ago when the gate failed
