@@ -328,3 +328,18 @@ def test_blade_occludes_constructed_geometry():
 def test_ball_radius_px():
     assert cam.ball_radius_px(CAL.K[0], 2.0, 0.02) == pytest.approx(CAMS.focal_px * 0.01)
     assert cam.ball_radius_px(CAL.K[0], -1.0, 0.02) == 0.0
+
+
+def test_triangulate_into_ignores_what_its_scratch_held():
+    """triangulate_into writes its DLT matrix, A^T A and the Jacobi rotations before it
+    reads them: scratch filled with NaN, 1e300 and -3 gives triangulate's result bit for bit."""
+    rng = np.random.default_rng(5)
+    for _ in range(300):
+        R0, R1 = (np.linalg.qr(rng.normal(size=(3, 3)))[0] for _ in range(2))
+        t0, t1 = rng.normal(size=3), rng.normal(size=3)
+        x = rng.normal(0.0, 0.3, 4)
+        want = cam.triangulate(R0, t0, R1, t1, *x)
+        out = np.full(3, 7.0)
+        cam.triangulate_into(R0, t0, R1, t1, *x, np.full((4, 4), np.nan), np.full((4, 4), 1e300),
+                             np.full((4, 4), -3.0), out)
+        assert out.tobytes() == want.tobytes()

@@ -227,6 +227,35 @@ def test_resume_after_sigkill_is_byte_identical(tmp_path, capsys):
     assert res["simulated_s"] == pytest.approx(full["simulated_s"], abs=1e-6)
 
 
+@pytest.mark.parametrize("rig", [["--config", "fixtures/workspace_window.toml", "--pokes", "1.0"],
+                                 ["--config", "fixtures/sim_contain.toml", "--deployment",
+                                  "dpp/defaults/deployment_contain_fitted.json"]],
+                         ids=["window-pokes", "contain-fitted"])
+def test_an_episode_resumed_on_its_own_gives_the_same_bytes(tmp_path, capsys, rig):
+    """No-frames runs of rigs other than the default (obstacles and pokes; the containment
+    rig with its fitted deployment, the writer thread on): an episode resumed on its own
+    (its file deleted, the others kept), and one resumed without the episode before it,
+    gives the file of the uninterrupted run, so no state (scratch, caches, the writer)
+    carries from one episode to the next."""
+    root = Path(__file__).resolve().parent.parent
+    rig = [str(root / a) if a.startswith(("fixtures/", "dpp/")) else a for a in rig]
+    args = ["--episodes", "4", "--seed", "1711", "--per-file", "1", "--no-frames", "--quiet", *rig]
+    ref = tmp_path / "ref"
+    assert main(["simulate", *args, "--out", str(ref)]) == 0
+    files = sorted(p.name for p in ref.glob("*.mcap"))
+    assert len(files) == 4
+    for cut, drop in (("second", [1]), ("last-alone", [0, 1, 3])):
+        out = tmp_path / cut
+        out.mkdir()
+        for k, name in enumerate(files):
+            if k not in drop:
+                (out / name).write_bytes((ref / name).read_bytes())
+        assert main(["simulate", *args, "--out", str(out), "--resume"]) == 0
+        for name in files:
+            assert (out / name).read_bytes() == (ref / name).read_bytes(), (cut, name)
+    capsys.readouterr()
+
+
 def test_resume_refuses_a_file_recorded_with_other_thresholds(tmp_path, capsys):
     out = tmp_path / "r"
     assert main(["simulate", "--episodes", "2", "--seed", "1", "--per-file", "1", "--out", str(out),

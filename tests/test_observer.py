@@ -423,3 +423,57 @@ def test_a_held_outlier_goes_stale_when_an_impact_comes_between():
     t2 = t_i + 0.004
     assert not obs.update_position(ob, t2, np.array([0.6, 0.0, 0.5]), SIG, ACC, G, 0.15)
     assert ob.gate_held == 1 and ob.gate_t == t2 and ob.n_resets == 0 and ob.n_outliers == 1
+
+
+SCRATCH = ("sx", "sP", "sv", "sS", "sSi", "sK")
+
+
+def test_the_update_scratch_is_written_before_it_is_read():
+    """The Kalman update's scratch fields (OBSERVER_DTYPE: "written before read") carry
+    nothing from one call to the next: an observer whose scratch is filled with NaN, inf,
+    1e300 and -7 before every call gives the same state, bit for bit, and the same returns
+    and variances as one left clean. The calls mix in-order and late measurements, outliers,
+    velocity jumps, resting contact, and the poke gates in flight and in contact."""
+    bad = np.array([np.nan, np.inf, -np.inf, 1e300, -7.0, 0.0])
+    keep = [n for n in obs.OBSERVER_DTYPE.names if n not in SCRATCH]
+    assert set(SCRATCH) <= set(obs.OBSERVER_DTYPE.names)
+    steps = 0
+    for trial in range(12):
+        rng = np.random.default_rng([1717, trial])
+        junk = np.random.default_rng([99, trial])
+        clean, poisoned = new()[0], new()[0]
+        p0 = np.array([0.1, 0.0, 1.0]) + rng.normal(0.0, 0.1, 3)
+        v = rng.normal(0.0, 1.0, 3)
+        v[2] = 3.0
+        for ob in (clean, poisoned):
+            obs.start_track(ob, 0.0, p0, SIG, 2.0)
+        gates = ((0.0, 0.0), (9.0, 0.0), (9.0, 6.0))[trial % 3]
+        t = 0.0
+        for _ in range(150):
+            late = rng.random() < 0.1
+            t = max(t - rng.random() / 30.0, 0.0) if late else t + FRAME
+            X = p0 + v * t
+            X[2] -= 0.5 * G * t * t
+            X = X + rng.normal(0.0, SIG, 3)
+            if rng.random() < 0.05:
+                X = X + rng.normal(0.0, 0.3, 3)        # an outlier
+            if rng.random() < 0.03:
+                v = v + rng.normal(0.0, 1.5, 3)        # a velocity jump (a poke)
+            if rng.random() < 0.05:
+                contact = int(rng.random() < 0.5)
+                clean.contact = contact
+                poisoned.contact = contact
+            for name in SCRATCH:
+                poisoned[name][...] = junk.choice(bad, size=poisoned[name].shape)
+            ra = obs.update_position(clean, t, X, SIG, ACC, G, 0.15, *gates)
+            rb = obs.update_position(poisoned, t, X, SIG, ACC, G, 0.15, *gates)
+            assert ra == rb
+            for name in keep:
+                assert np.array_equal(clean[name], poisoned[name], equal_nan=True), (trial, name)
+            for name in SCRATCH:
+                poisoned[name][...] = junk.choice(bad, size=poisoned[name].shape)
+            va = obs.variances(clean, t + 0.01, ACC)
+            vb = obs.variances(poisoned, t + 0.01, ACC)
+            assert va.tobytes() == vb.tobytes()
+            steps += 1
+    assert steps == 12 * 150

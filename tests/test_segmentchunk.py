@@ -353,3 +353,21 @@ def test_a_refused_episode_end_writes_nothing_first(tmp_path):
             sw.end_episode(rec, 0, 2_000_000_000, "success", chunked=how == "chunked")
         got[how] = path.read_bytes()
     assert got["chunked"] == got["general"]
+
+
+@pytest.mark.parametrize("opts", [{}, {"chunk_size": 5000}, {"batch_s": 0.7, "flush_s": 1.3}])
+def test_episode_ends_on_a_flush_boundary_and_without_samples(tmp_path, taken, ended, opts):
+    """The ends the other test leaves out: exactly on a flush boundary (and on the next one
+    again), an episode with no segment at all, one whose only segment has no stream sample
+    and no event, and one that ends at its start with samples after it. Every end takes the
+    short path and the files are the general call's."""
+    rng = np.random.default_rng(31)
+    flush = opts.get("flush_s", 1.0)
+    plan = [(0, 0, [*warm(rng), segment(1.2, 2 * flush, rng)], 2 * flush),
+            (1, int(round((2 * flush + 0.1) * 1e9)), [], 0.3),
+            (2, int(round(3 * flush * 1e9)) - 50_000_000, [segment(0.0, 0.2, rng, streams=False, events=False)], 0.05),
+            (3, int(round(4 * flush * 1e9)), [segment(0.0, 0.8, rng)], 0.0),
+            (4, int(round(5 * flush * 1e9)), [segment(0.0, flush, rng)], flush)]
+    before = ended[True]
+    same_files(tmp_path, plan, taken, **opts)
+    assert ended[True] - before == len(plan) and ended[False] == 0
