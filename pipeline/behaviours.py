@@ -26,7 +26,7 @@ from .features import HOLD, features
 from .bat import bat_reference_into
 from .ferry import ferry_reference_into
 from .mirror import absorb_into, goal_polar, mirror_law_polar_into
-from .palmrest import palm_roll_into, palm_yaw_band_into
+from .palmrest import palm_brake_into, palm_roll_into, palm_yaw_band_into
 from .palmshape import palm_shaped_target_into
 from .modes import PALM, PLACE, TOSS
 from .toss import toss_reference_into
@@ -74,6 +74,10 @@ BEHAVIOUR_DTYPE = np.dtype([
     ("roll", "i8"),              # palm: 1 when the roll has its own gains (pipeline.palmrest.palm_roll_into), 0 the elevation's
     ("roll_kp_radpm", "f8"),     # ... [rad/m]
     ("roll_kd_radspm", "f8"),    # ... [rad s/m]
+    ("brake_kd_radspm", "f8"),   # palm: extra damping while the ball moves away from the goal [rad s/m] (0: none) ...
+    ("brake_ramp_m", "f8"),      # ... in full from this far from it [m] ...
+    ("brake_max_rad", "f8"),     # ... each extra tilt at most this [rad] ...
+    ("brake_gap_m", "f8"),       # ... for a ball on or near the blade [m] (pipeline.palmrest.palm_brake_into)
 ])
 
 
@@ -128,6 +132,10 @@ def behaviour_table(order: Sequence, probe: bool = False) -> np.ndarray:
         t[i]["roll"] = int(own_roll)
         t[i]["roll_kp_radpm"] = b.roll_kp_radpm if b.roll_kp_radpm is not None else b.kp_radpm
         t[i]["roll_kd_radspm"] = b.roll_kd_radspm if b.roll_kd_radspm is not None else b.kd_radspm
+        t[i]["brake_kd_radspm"] = b.brake_kd_radspm if b.law == "palm" else 0.0
+        t[i]["brake_ramp_m"] = b.brake_ramp_m
+        t[i]["brake_max_rad"] = b.brake_max_rad
+        t[i]["brake_gap_m"] = b.brake_gap_m
     t.flags.writeable = False
     return t
 
@@ -162,7 +170,8 @@ def behaviour_reference_into(row, b, dep, phys, robot, limits, boxes, q_now, qd_
     vertical term (pipeline.mirror.absorb_into); a shaped palm's gains are scheduled on the ball's
     distance from rest at the goal and its tilts are bounded (pipeline.palmshape.palm_shaped_target_into); a palm's
     still blade near rest is the control step's (it keeps a latch: pipeline.palmrest), its yaw band holds the
-    yaw at the goal's azimuth for a ball near it sideways (pipeline.palmrest.palm_yaw_band_into); toss: pipeline.toss's strike into the cup,
+    yaw at the goal's azimuth for a ball near it sideways (pipeline.palmrest.palm_yaw_band_into), its braking adds
+    damping while the ball on the blade moves away from the goal (pipeline.palmrest.palm_brake_into); toss: pipeline.toss's strike into the cup,
     which reads the current reference q_now, qd_now (3,) [rad, rad/s] and returns True when
     it coasts (the reference carries on at its rate; pipeline.toss); ferry: pipeline.ferry's
     strikes over the boxes (m, 6) within the joint limits (4,); bat: pipeline.bat's strike back
@@ -193,6 +202,9 @@ def behaviour_reference_into(row, b, dep, phys, robot, limits, boxes, q_now, qd_
         palm_yaw_band_into(b, gx, gy, row.yaw_band_m, q, qd)
     if row.law == PALM and row.roll == 1:  # palm's roll with its own gains (pipeline.palmrest); 0: the elevation's
         palm_roll_into(b, phi_g, row.roll_kp_radpm, row.roll_kd_radspm, q, qd)
+    if row.law == PALM and row.brake_kd_radspm > 0.0:  # palm's braking on the way out (pipeline.palmrest); 0: none
+        palm_brake_into(b, rho_g, phi_g, row.brake_kd_radspm, row.brake_ramp_m, row.brake_max_rad, row.brake_gap_m,
+                        phys, q, qd)
     if row.law == PALM and row.absorb_kappa > 0.0:  # 0: the passive palm, today's law untouched
         absorb_into(b, row.absorb_kappa, row.absorb_window_m, phys, q, qd)
     if row.shaped == 1:  # the shaped palm's target (its profile is the control step's: pipeline.palmshape)

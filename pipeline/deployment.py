@@ -50,7 +50,14 @@ above 0 it holds the goal's azimuth while the ball is within yaw_band_m of it si
 follows the ball at that offset beyond, pipeline.palmrest.palm_yaw_band_into; not with the
 shaped profile, whose lateral_gain assumes a yaw that follows the ball), ``roll_kp_radpm``,
 ``roll_kd_radspm`` (0 to 100, default the elevation's kp_radpm, kd_radspm: the roll's own
-gains, pipeline.palmrest.palm_roll_into; not with the shaped profile), each written
+gains, pipeline.palmrest.palm_roll_into; not with the shaped profile), ``brake_kd_radspm``
+(0 to 2, default 0: off; above 0 the extra damping of palm's braking on the way out, added to
+the law's rate terms while the ball moves away from the goal, radially and sideways,
+pipeline.palmrest.palm_brake_into; not with the shaped profile) with, only when it is above 0,
+``brake_ramp_m`` (0.001 to 0.5 m, default 0.05: it acts in full from this far from the goal,
+growing linearly from 0 at it), ``brake_max_rad`` (0.001 to 0.3 rad, default 0.05: each extra
+tilt's bound) and ``brake_gap_m`` (0.001 to 0.2 m, default 0.02: only for a ball whose energy
+above the commanded blade along its normal is below that of a fall from this gap), each written
 only when not its default; place: optional ``step_m`` (its
 moving goal's lead [m]); toss: ``apex_m`` (the arc's apex above the strike [m]),
 ``target_m`` (its aim [m]), optional ``lead_s``, ``radius_m``, ``pop_mps``; ferry
@@ -104,7 +111,8 @@ _LAW_KEYS = {"juggle": (("kp_radpm", "kd_radspm", "apex_m", "kappa1_kgpj"), ()),
              "palm": (("kp_radpm", "kd_radspm"), ("absorb_kappa", "absorb_window_m", "profile", "blade_accel_mps2",
                                                   "blade_speed_mps", "tilt_max_rad", "kp_far_radpm", "kd_far_radspm", "near_m",
                                                   "near_mps", "lateral_gain", "rest_m", "rest_mps", "rest_exit_m",
-                                                  "rest_exit_mps", "yaw_band_m", "roll_kp_radpm", "roll_kd_radspm")),
+                                                  "rest_exit_mps", "yaw_band_m", "roll_kp_radpm", "roll_kd_radspm",
+                                                  "brake_kd_radspm", "brake_ramp_m", "brake_max_rad", "brake_gap_m")),
              "place": (("kp_radpm", "kd_radspm"), ("step_m",)),
              "toss": (("apex_m", "target_m"), ("lead_s", "radius_m", "pop_mps")),
              "ferry": (("apex_m", "target_m", "lead_s"), ("lift_rad",)),
@@ -112,7 +120,8 @@ _LAW_KEYS = {"juggle": (("kp_radpm", "kd_radspm", "apex_m", "kappa1_kgpj"), ()),
 _LAW_ALL = ("kp_radpm", "kd_radspm", "apex_m", "kappa1_kgpj", "step_m", "target_m", "lead_s", "radius_m", "pop_mps",
             "lift_rad", "absorb_kappa", "absorb_window_m", "profile", "blade_accel_mps2", "blade_speed_mps",
             "tilt_max_rad", "kp_far_radpm", "kd_far_radspm", "near_m", "near_mps", "lateral_gain", "rest_m", "rest_mps",
-            "rest_exit_m", "rest_exit_mps", "yaw_band_m", "roll_kp_radpm", "roll_kd_radspm")
+            "rest_exit_m", "rest_exit_mps", "yaw_band_m", "roll_kp_radpm", "roll_kd_radspm", "brake_kd_radspm",
+            "brake_ramp_m", "brake_max_rad", "brake_gap_m")
 PALM_PROFILES = ("pd", "shaped")  # palm's tilt profile: the PD's own (today's), or shaped (pipeline.palmshape)
 SHAPED_KEYS = ("blade_accel_mps2", "blade_speed_mps", "tilt_max_rad", "kp_far_radpm", "kd_far_radspm", "near_m",
                "near_mps", "lateral_gain")
@@ -138,12 +147,18 @@ REST_EXIT_M = 0.025  # ... and lets go this far from it [m] ...
 REST_EXIT_MPS = 0.05  # ... or this fast [m/s]
 REST_KEYS = ("rest_mps", "rest_exit_m", "rest_exit_mps")  # only with rest_m > 0
 YAW_BAND_M = 0.0  # default of palm's yaw band: 0, the yaw follows the ball (pipeline.palmrest.palm_yaw_band_into)
+BRAKE_KD_RADSPM = 0.0  # default of palm's braking on the way out: off (pipeline.palmrest.palm_brake_into); on, ...
+BRAKE_RAMP_M = 0.05  # ... in full from this far from the goal [m] ...
+BRAKE_MAX_RAD = 0.05  # ... each extra tilt at most this [rad] ...
+BRAKE_GAP_M = 0.02  # ... for a ball whose energy above the blade is below a fall from this gap [m]
+BRAKE_KEYS = ("brake_ramp_m", "brake_max_rad", "brake_gap_m")  # only with brake_kd_radspm > 0
 # law keys written only when they differ from their default (a file without them is today's law)
 _OMITTED_AT = {"absorb_kappa": ABSORB_KAPPA, "absorb_window_m": ABSORB_WINDOW_M, "profile": "pd",
                "blade_accel_mps2": BLADE_ACCEL_MPS2, "blade_speed_mps": BLADE_SPEED_MPS, "tilt_max_rad": TILT_MAX_RAD,
                "near_m": NEAR_M, "near_mps": NEAR_MPS, "lateral_gain": LATERAL_GAIN,
                "rest_m": REST_M, "rest_mps": REST_MPS, "rest_exit_m": REST_EXIT_M, "rest_exit_mps": REST_EXIT_MPS,
-               "yaw_band_m": YAW_BAND_M}
+               "yaw_band_m": YAW_BAND_M, "brake_kd_radspm": BRAKE_KD_RADSPM, "brake_ramp_m": BRAKE_RAMP_M,
+               "brake_max_rad": BRAKE_MAX_RAD, "brake_gap_m": BRAKE_GAP_M}
 _TOP = ("format", "version", "behaviours")
 _TOP_OPTIONAL = ("kappa_min", "kappa_max", "max_estimate_age_s", "ready_q_rad", "note", "evidence", "dpp_version")
 _NAME_CHARS = set("abcdefghijklmnopqrstuvwxyz0123456789_-")
@@ -194,6 +209,10 @@ class BehaviourSpec:
     yaw_band_m: float = YAW_BAND_M  # palm: its yaw holds the goal's azimuth within this of it sideways [m] (0: follows)
     roll_kp_radpm: float | None = None  # palm: the roll's own gains [rad/m] (None: the elevation's kp_radpm) ...
     roll_kd_radspm: float | None = None  # ... [rad s/m] (None: kd_radspm; pipeline.palmrest.palm_roll_into)
+    brake_kd_radspm: float = BRAKE_KD_RADSPM  # palm: extra damping while the ball moves away from the goal [rad s/m] ...
+    brake_ramp_m: float = BRAKE_RAMP_M  # ... in full from this far from it [m] ...
+    brake_max_rad: float = BRAKE_MAX_RAD  # ... each extra tilt bounded by this [rad] ...
+    brake_gap_m: float = BRAKE_GAP_M  # ... for a ball on or near the blade (pipeline.palmrest.palm_brake_into) [m]
 
     @property
     def law_code(self) -> int:
@@ -350,7 +369,8 @@ def _behaviour(d: Any, where: str) -> BehaviourSpec:
                         ("kp_far_radpm", 0.0, 100.0), ("kd_far_radspm", 0.0, 100.0), ("near_m", 1e-3, 0.5),
                         ("near_mps", 1e-3, 2.0), ("lateral_gain", 0.0, 2.0), ("rest_m", 0.0, 0.1),
                         ("rest_mps", 1e-3, 0.5), ("rest_exit_m", 1e-3, 0.5), ("rest_exit_mps", 1e-3, 2.0), ("yaw_band_m", 0.0, 0.08),
-                        ("roll_kp_radpm", 0.0, 100.0), ("roll_kd_radspm", 0.0, 100.0)):
+                        ("roll_kp_radpm", 0.0, 100.0), ("roll_kd_radspm", 0.0, 100.0), ("brake_kd_radspm", 0.0, 2.0),
+                        ("brake_ramp_m", 1e-3, 0.5), ("brake_max_rad", 1e-3, 0.3), ("brake_gap_m", 1e-3, 0.2)):
         if key in d:
             kw[key] = _number(d[key], f"{where}.{key}", lo, hi)
     if "profile" in d:
@@ -371,6 +391,10 @@ def _behaviour(d: Any, where: str) -> BehaviourSpec:
             if key in d:  # the shaped target sets the roll itself (its lateral_gain)
                 raise DeploymentError(f"key '{where}.{key}' ({name}): a palm with the shaped profile scales its "
                                       f"roll by lateral_gain; expected no {key} with profile \"shaped\", got {d[key]!r}")
+        for key in ("brake_kd_radspm",) + BRAKE_KEYS:
+            if key in d:  # the shaped target sets the tilts itself (its own gains far from rest)
+                raise DeploymentError(f"key '{where}.{key}' ({name}): a palm with the shaped profile sets its tilts "
+                                      f"itself; expected no {key} with profile \"shaped\", got {d[key]!r}")
         for key in ("absorb_kappa", "absorb_window_m"):
             if key in d:  # the shaped target sets the tilts itself: the absorbing term would be dropped
                 raise DeploymentError(f"key '{where}.{key}' ({name}): a palm with the shaped profile has no "
@@ -392,6 +416,12 @@ def _behaviour(d: Any, where: str) -> BehaviourSpec:
             if key in d:
                 raise DeploymentError(f"key '{where}.{key}' ({name}): only a palm with a still blade near rest "
                                       f"(rest_m > 0) has it, got rest_m {kw.get('rest_m', REST_M)!r}")
+    if kw.get("brake_kd_radspm", BRAKE_KD_RADSPM) == 0.0:
+        for key in BRAKE_KEYS:
+            if key in d:
+                raise DeploymentError(f"key '{where}.{key}' ({name}): only a palm braking on the way out "
+                                      f"(brake_kd_radspm > 0) has it, got brake_kd_radspm "
+                                      f"{kw.get('brake_kd_radspm', BRAKE_KD_RADSPM)!r}")
     if "target_m" in d:
         kw["target_m"] = _vec3(d["target_m"], f"{where}.target_m", name)
     if "follow_through_tau_s" in d:

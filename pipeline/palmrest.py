@@ -45,6 +45,7 @@ import math
 from numba import njit
 
 from .mirror import wrap_angle
+from .robot import blade_normal_xyz
 
 
 @njit(cache=True)
@@ -113,3 +114,68 @@ def palm_roll_into(b, phi_goal: float, kp: float, kd: float, q, qd) -> None:
     dphi = wrap_angle(math.atan2(y, x) - phi_goal)
     q[2] = kp * rho * dphi + kd * rho * phid
     qd[2] = kp * (rhod * dphi + rho * phid) - kd * rhod * phid
+
+
+@njit(cache=True)
+def palm_brake_into(b, rho_goal: float, phi_goal: float, kb: float, ramp_m: float, max_rad: float, gap_m: float,
+                    phys, q, qd) -> None:
+    """Palm's braking on the way out (deployment keys ``brake_kd_radspm``, ``brake_ramp_m``,
+    ``brake_max_rad``, ``brake_gap_m``), added in place to the palm law's elevation q[1] and
+    roll q[2] [rad] and their rates qd[1], qd[2] [rad/s] for ball estimate b (6,).
+
+    Why (README "Palm's braking on the way out"): after an outward poke the palm's PD lets
+    the ball run out a median 0.27 m before it brings it back, and the return from there is
+    most of its ~3 s recovery. A larger kd throughout brakes the run-out but also slows the
+    return (an over-damped approach) and, on a ball the estimate reads fast, launches it.
+    Here the extra damping acts only while the ball moves AWAY from the goal, so the return
+    keeps the PD's own damping; and it is bounded so that it cannot launch a ball:
+
+    - radially (elevation) while (rho - rho_goal) rhod > 0, sideways (roll) while
+      dphi phid > 0: the extra tilt kb w v, v the law's own rate term (rhod; rho phid), w =
+      min(|e| / ramp_m, 1) of the error e (rho - rho_goal; rho dphi): it grows from 0 at the
+      goal, so a ball near rest whose estimate jitters about it sees none of it;
+    - each extra tilt clipped to +-max_rad (its rate 0 while clipped);
+    - only for a ball on or near the blade: its energy above the commanded blade along the
+      normal, g n_z d + vn^2 / 2 (d the gap of its surface above the plane, vn = n.v), below
+      g n_z gap_m (a ball falling onto the blade, or popped off it, from higher than gap_m
+      sees the passive palm: an extra tilt at an impact deflects it by (1 + e) vn sin(tilt)).
+
+    The rates are the chain rule along the flight model (no horizontal acceleration), the
+    gate's weight taken as constant (it is 0 or 1). The switches are continuous except the
+    gate's (the follow-through smooths the reference's jump). kb = 0: nothing (today's law)."""
+    x, y, z, vx, vy, vz = b[0], b[1], b[2], b[3], b[4], b[5]
+    nx, ny, nz = blade_normal_xyz(q[0], q[1], q[2])
+    if nz <= 0.0:
+        return
+    d = nx * x + ny * y + nz * z - phys.ball_radius_m
+    vn = nx * vx + ny * vy + nz * vz
+    gn = phys.gravity_mps2 * nz
+    if gn * max(d, 0.0) + 0.5 * vn * vn >= gn * gap_m:
+        return
+    rho = max(math.hypot(x, y), 1e-6)
+    rhod = (x * vx + y * vy) / rho
+    phid = (x * vy - y * vx) / (rho * rho)
+    e = rho - rho_goal
+    if e * rhod > 0.0:  # radially away from the goal
+        w, wd = 1.0, 0.0
+        if abs(e) < ramp_m:
+            w, wd = abs(e) / ramp_m, math.copysign(1.0, e) * rhod / ramp_m
+        u = kb * w * rhod
+        if abs(u) > max_rad:
+            q[1] += math.copysign(max_rad, u)
+        else:
+            q[1] += u
+            qd[1] += kb * (wd * rhod + w * rho * phid * phid)  # rhodd = rho phid^2 in flight
+    dphi = wrap_angle(math.atan2(y, x) - phi_goal)
+    if dphi * phid > 0.0:  # sideways away from the goal's azimuth
+        a, ad = rho * dphi, rhod * dphi + rho * phid  # the arc length and its rate
+        w, wd = 1.0, 0.0
+        if abs(a) < ramp_m:
+            w, wd = abs(a) / ramp_m, math.copysign(1.0, a) * ad / ramp_m
+        v = rho * phid
+        u = kb * w * v
+        if abs(u) > max_rad:
+            q[2] += math.copysign(max_rad, u)
+        else:
+            q[2] += u
+            qd[2] += kb * (wd * v - w * rhod * phid)  # d(rho phid)/dt = -rhod phid in flight
