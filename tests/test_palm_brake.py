@@ -16,12 +16,15 @@ import numpy as np
 import pytest
 
 from pipeline.behaviours import behaviour_reference_into, behaviour_table
-from pipeline.deployment import BehaviourSpec, load_deployment, parse_deployment
+from pipeline.camera import default_stereo
+from pipeline.controller import Controller, deployment_law
+from pipeline.deployment import BehaviourSpec, DeploymentSpec, load_deployment, parse_deployment
 from pipeline.errors import DeploymentError
 from pipeline.mirror import PALM, goal_polar, mirror_law_polar_into
 from pipeline.palmrest import palm_brake_into
-from pipeline.params import Deployment, Physics, Robot
+from pipeline.params import Deployment, Physics, Robot, config_from_dict
 from pipeline.robot import blade_normal_xyz
+from pipeline.simulator import EpisodeRunner
 
 PH = Physics()
 GOAL = (0.6, 0.0, 0.0)
@@ -185,3 +188,39 @@ def test_shipped_deployments_brake_only_where_named():
         if any(b.brake_kd_radspm > 0 for b in spec.behaviours):
             braking.add(os.path.basename(path))
     assert braking == {"deployment_contain_brake.json"}
+
+
+BRAKE = dataclasses.replace(PALM_ROW, brake_kd_radspm=0.5, brake_ramp_m=0.1, brake_max_rad=0.1, brake_gap_m=0.03)
+
+
+def _outward_roll(palm: BehaviourSpec, seed: int):
+    """A ball set down on the blade 1 cm beyond the goal rolling outward (0.35 m/s) and a little
+    aside, the default rig's cameras and observer, no pokes, a palm-only deployment: (law, the
+    truth's largest horizontal distance from the goal, control stream, joints)."""
+    cfg = config_from_dict({"frames": False, "episode": {"timeout_s": 3.0}})
+    law = deployment_law(DeploymentSpec((palm,)), cfg.deployment, cfg.physics, cfg.robot)
+    run = EpisodeRunner(cfg, default_stereo(cfg.cameras), law, np.random.default_rng(seed),
+                        initial=np.array([GOAL[0] + 0.01, 0.0, R + 0.0005, 0.35, 0.08, 0.0]))
+    segs = list(run.segments())
+    pos = np.concatenate([s.truth["pos_m"] for s in segs])
+    far = float(np.hypot(pos[:, 0] - GOAL[0], pos[:, 1] - GOAL[1]).max())
+    return law, far, np.concatenate([s.control for s in segs]), np.concatenate([s.joints for s in segs])
+
+
+def test_in_the_loop_it_brakes_the_run_out_and_the_simulator_runs_the_live_controllers_law():
+    for seed in range(2):
+        _law0, far0, _c, _j = _outward_roll(PALM_ROW, seed)
+        law, far, ctl, joints = _outward_roll(BRAKE, seed)
+        assert far < far0 - 0.005, (seed, far, far0)  # the ball runs out less far (truth: 17 -> 14, 15 -> 14 cm)
+        live, plain = Controller.of(law), Controller.of(_law0)
+        at = {int(round(t * 1e9)): i for i, t in enumerate(joints["t_s"])}
+        matched = unlike = 0
+        for row in ctl:
+            args = (int(row["t_ns"]), int(row["estimate_t_ns"]), row["state"], bool(row["valid"]))
+            out, ref = live.step_ns(*args), plain.step_ns(*args)
+            i = at.get(int(row["t_ns"]) + 1_000_000)
+            if i is not None:
+                matched += 1
+                np.testing.assert_array_equal(joints["q_ref_rad"][i], out.q_ref_rad)  # bit for bit
+                unlike += bool(np.any(joints["q_ref_rad"][i] != ref.q_ref_rad))
+        assert matched > 100 and unlike > 50, (seed, matched, unlike)
