@@ -2,7 +2,7 @@
 impacts, relabel agreement, and the whole ``dpp estimate`` stage with 1 and 2 workers.
 
 Prints figures only (no asserts). Run: .venv/bin/python benchmarks/bench_estimate.py
-[--quick] [--episodes N] [--seeds 303,404] [--only 2b,3] [--estimator-restitution E] [--no-pool]. Speeds are medians of repeated runs on ONE core unless said.
+[--quick] [--episodes N] [--seeds 303,404] [--only 2b,3] [--estimator-restitution E] [--no-pool] [--side-oracle]. Speeds are medians of repeated runs on ONE core unless said.
 
 1. detection + triangulation: frames (one camera image each) per second, decoding the
    payload (raw / PNG / JPEG q90 as recorded), the whole-frame search and, per stereo
@@ -114,7 +114,7 @@ def accuracy(n: int) -> None:
           f"{T.rms(ve[con]) * 1e3:.0f} mm/s (observer {T.rms(ope[con]) * 1e3:.1f} mm, {T.rms(ove[con]) * 1e3:.0f} mm/s)")
 
 
-def support_batch(n_probe: int, n_ordinary: int, seed: int) -> None:
+def support_batch(n_probe: int, n_ordinary: int, seed: int, oracle: bool = False) -> None:
     """Probe episodes (half palm, half catch) and ordinary throws, blob channel, fresh seed:
     how every states row is supported, the worst supported one, the first impacts (short
     first flights apart) and the RMSE ratios on the same samples, each with its goal."""
@@ -154,6 +154,77 @@ def support_batch(n_probe: int, n_ordinary: int, seed: int) -> None:
         print(f"    {'':12s} by time since the true impact (samples, RMSE re-estimate / observer m/s, share of the "
               "re-estimate's squared error): " + "; ".join(f"{lo}-{hi} ms {n:,} {e:.3f} / {o:.3f} ({sh:.0%})"
                                                             for lo, hi, n, e, o, sh in r["vel_after_bins"]))
+    if oracle:
+        side_oracle(batch, seed)
+
+
+def side_oracle(batch, seed: int) -> None:
+    """What limits the velocity window 0..100 ms after impacts (``--side-oracle``; diagnostics of section 2b's
+    batch, from the re-estimate's output tables and the truth only). At each re-estimated impact between two
+    flights matched to a true bounce (within 10 ms), the rows of its two epochs within 4 sigma of it get the
+    velocity of one side's arc (the impacts table's velocity before or after, carried by gravity): the side of
+    the TRUE impact time ("oracle": every arc as fitted, the impact time exact), or the side mixture of the
+    estimated time and sigma as the estimator makes it ("rebuilt": a check of the reconstruction). Prints, per
+    group, the window's ratio as measured, rebuilt and with the oracle side, and at the samples 0..1 ms after a
+    matched impact the RMS velocity error of the state against that of the after arc."""
+    import math
+
+    import test_support as S
+    from pipeline.segments import IMPACT_BOUNCE
+
+    g_vec = np.array([0.0, 0.0, -S.BLOBS.physics.gravity_mps2])
+    acc: dict[str, np.ndarray] = {}
+    for kind, e in batch:
+        ep, est = S.episode(kind, e, seed)
+        if est is None:
+            continue
+        idx, ok = T.same_samples(ep, est)
+        rows = idx[ok]
+        t = ep.truth["t_s"][rows]
+        vt = ep.truth["vel_mps"][rows]
+        vo = ep.observer["vel_mps"][ok]
+        st = est.states
+        v_now = st[["vx_mps", "vy_mps", "vz_mps"]].to_numpy()[rows]
+        epoch = st["epoch"].to_numpy()[rows]
+        t0_s = st["t_ns"].to_numpy()[0] * 1e-9 - ep.truth["t_s"][0]  # the states' clock against the truth's
+        bo = ep.truth_impacts["t_s"][ep.truth_impacts["kind"] == IMPACT_BOUNCE]
+        j = np.searchsorted(bo, t, side="right") - 1
+        since = np.where(j >= 0, t - bo[np.maximum(j, 0)], np.inf) if len(bo) else np.full(len(t), np.inf)
+        v_reb, v_orc = v_now.copy(), v_now.copy()
+        arc_err = np.full(len(t), np.nan)
+        im = est.impacts
+        ev = im[~im["rejected"].to_numpy(bool) & (im["kind"] == "impact").to_numpy() &
+                np.isfinite(im["sigma_s"].to_numpy(np.float64))]
+        for _, r in ev.iterrows():
+            te, sg = r["t_ns"] * 1e-9 - t0_s, float(r["sigma_s"])
+            vb = r[["vx_before_mps", "vy_before_mps", "vz_before_mps"]].to_numpy(np.float64)
+            va = r[["vx_after_mps", "vy_after_mps", "vz_after_mps"]].to_numpy(np.float64)
+            if not (np.all(np.isfinite(vb)) and np.all(np.isfinite(va))) or not len(bo):
+                continue
+            tb = bo[int(np.argmin(np.abs(bo - te)))]
+            if abs(tb - te) >= 0.01:
+                continue
+            near = (np.abs(t - te) < 4.0 * sg) & ((epoch == r["epoch_before"]) | (epoch == r["epoch_after"]))
+            dt = (t[near] - te)[:, None]
+            before, after = vb + g_vec * dt, va + g_vec * dt
+            p = np.array([0.5 * math.erfc(-float(z) / math.sqrt(2.0)) for z in (t[near] - te) / sg])[:, None]
+            v_reb[near] = (1.0 - p) * before + p * after
+            v_orc[near] = np.where((t[near] >= tb)[:, None], after, before)
+            first = (t >= tb) & (t - tb < 0.001)
+            arc_err[first] = np.linalg.norm(va + g_vec * (t[first] - te)[:, None] - vt[first], axis=1)
+        err = [np.sum((v - vt) ** 2, axis=1) for v in (v_now, v_reb, v_orc)] + [np.sum((vo - vt) ** 2, axis=1)]
+        first_ms = (since < 0.001) & np.isfinite(arc_err)
+        win = since < 0.1
+        row = np.array([*(x[win].sum() for x in err), first_ms.sum(), err[0][first_ms].sum(),
+                        np.nansum(arc_err[first_ms] ** 2)])
+        for grp in ("all", "ordinary" if kind == "ordinary" else "probes") + (() if kind == "ordinary" else
+                                                                               (f"probe {kind}",)):
+            acc[grp] = acc.get(grp, 0.0) + row
+    for grp, a in acc.items():
+        print(f"    side oracle, {grp:12s}: velocity 0..100 ms after impacts, ratio as measured {math.sqrt(a[0] / a[3]):.3f}, "
+              f"rebuilt {math.sqrt(a[1] / a[3]):.3f}, side of the TRUE impact time {math.sqrt(a[2] / a[3]):.3f}; at the "
+              f"{int(a[4]):,} samples 0..1 ms after a matched impact: state {math.sqrt(a[5] / max(a[4], 1)):.3f} m/s RMS, "
+              f"after arc {math.sqrt(a[6] / max(a[4], 1)):.3f}")
 
 
 def impacts(n: int) -> None:
@@ -251,6 +322,9 @@ def main() -> None:
     ap.add_argument("--no-pool", action="store_true",
                     help="section 2b: each episode's restitution from its own impacts and the configured prior only "
                          "(default: pooled over each run, palm / catch / ordinary, in episode order, as dpp estimate does)")
+    ap.add_argument("--side-oracle", action="store_true",
+                    help="section 2b: also the window with each impact's side taken at the true impact time "
+                         "(diagnostics: what the impact times cost; side_oracle)")
     ap.add_argument("--only", default="", help=f"run only these sections, comma-separated ({', '.join(SECTIONS)})")
     a = ap.parse_args()
     n = a.episodes or (12 if a.quick else 40)
@@ -281,7 +355,7 @@ def main() -> None:
     if "2b" in only:
         print("2b. support of the states, first impacts, same-sample ratios (probes and ordinary runs):")
         for seed in seeds:
-            support_batch(40 if a.quick else 200, 10 if a.quick else 40, seed)
+            support_batch(40 if a.quick else 200, 10 if a.quick else 40, seed, a.side_oracle)
     if "3" in only:
         print("3. impacts:")
         impacts(max(n, 24))
