@@ -5,9 +5,11 @@ fresh process (imports, a cold pool, its shutdown), median of --reps runs, the v
 interleaved within each repetition so that they see the same machine load:
 
 - ``base w2``: the tree of ``--base REV`` (``git archive`` into .cache/bench_ingest_cold/,
-  run with the same interpreter and packages, ``PYTHONPATH`` set to that tree) with
+  run with the same interpreter and packages, ``PYTHONPATH`` set to that tree; or ``--base
+  FOLDER``, a checkout such as ``git worktree add --detach /tmp/base main``) with
   ``--workers 2``;
-- ``this w2`` and ``this w1``: this tree with ``--workers 2`` and ``--workers 1``.
+- ``this w2`` and ``this w1``: this tree with ``--workers 2`` and ``--workers 1`` (and ``base w1``,
+  so that each tree's 1 -> 2 worker ratio is printed).
 
 The batches (simulated once, cached in .cache/bench_ingest_cold/):
 - 8 default recordings (frames on, JPEG, 2 episodes each, seed 13) and their first 2:
@@ -103,14 +105,16 @@ def main() -> None:
     ap.add_argument("--batches", default="frames,two,long",
                     help="which batches to time: frames (the 8 frame files), two (their first 2), long (the 2 long files)")
     a = ap.parse_args()
-    commit = base_commit(a.base)  # before anything is simulated
-    if commit is None:
+    base_dir = pathlib.Path(a.base) if pathlib.Path(a.base).is_dir() else None  # a checkout given as a folder
+    commit = None if base_dir else base_commit(a.base)  # before anything is simulated
+    if commit is None and base_dir is None:
         print(f"base {a.base}: not found in this checkout (a source export or a shallow clone has no history); "
               f"only this tree is timed")
     frames = recordings("frames-16x2-s13", 16, 2, 13, False)
     long = recordings(f"long-{2 * a.long_episodes}x{a.long_episodes}-s16", 2 * a.long_episodes, a.long_episodes,
                       16, True)
-    trees = {"this": ROOT} if commit is None else {"base": base_tree(commit), "this": ROOT}
+    trees = {"base": base_dir.resolve(), "this": ROOT} if base_dir else \
+        {"this": ROOT} if commit is None else {"base": base_tree(commit), "this": ROOT}
     for tree in trees.values():  # which tree each variant imports: checked, not assumed
         r = _run(["-c", "import ingest.ingest as m; print(m.__file__)"], tree)
         where = pathlib.Path(r.stdout.strip()).resolve()
@@ -118,7 +122,7 @@ def main() -> None:
             raise SystemExit(f"the variant of {tree} imports {r.stdout.strip() or r.stderr[-500:]}")
         command(tree, frames[:1] + long[:1], 1)  # untimed: numba cache, page cache
     mb = {name: sum(os.path.getsize(p) for p in fs) / 1e6 for name, fs in (("frames", frames), ("long", long))}
-    print(f"base {a.base} = {commit[:12] if commit else 'none'}; this tree {ROOT.name}; recordings: {len(frames)} frame files "
+    print(f"base {a.base} = {commit[:12] if commit else 'a folder' if base_dir else 'none'}; this tree {ROOT.name}; recordings: {len(frames)} frame files "
           f"({mb['frames']:.0f} MB), {len(long)} long no-frames files ({mb['long']:.0f} MB)")
     if a.reps <= 0:
         return
@@ -129,7 +133,7 @@ def main() -> None:
     print(f"load average at start: {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs; wall s, median of {a.reps} "
           f"(each run in brackets)")
     for name, files in batches.items():
-        walls: dict[str, list[float]] = {k: [] for k in ("base w2", "this w2", "this w1") if k[:4] in trees}
+        walls: dict[str, list[float]] = {k: [] for k in ("base w1", "base w2", "this w2", "this w1") if k[:4] in trees}
         for _ in range(a.reps):
             for k in walls:
                 walls[k].append(command(trees[k[:4]], files, int(k[-1])))
@@ -137,7 +141,8 @@ def main() -> None:
         vs_base = f"--workers 2 this/base {med['this w2'] / med['base w2']:.2f}, " if "base" in trees else ""
         print(f"{name}: " + ", ".join(f"{k} {med[k]:.2f} ({'/'.join(f'{x:.2f}' for x in v)})"
                                       for k, v in walls.items())
-              + f"; {vs_base}1 -> 2 workers (this) {med['this w1'] / med['this w2']:.2f}x")
+              + f"; {vs_base}1 -> 2 workers (this) {med['this w1'] / med['this w2']:.2f}x"
+              + (f", (base) {med['base w1'] / med['base w2']:.2f}x" if "base" in trees else ""))
     print(f"load average at end: {os.getloadavg()[0]:.1f}")
 
 

@@ -12,6 +12,14 @@ layer imports nothing above it).
 - ``InlineExecutor``: runs in the calling process (one worker, no start-up cost).
 - ``LocalExecutor(workers)``: ``concurrent.futures.ProcessPoolExecutor`` with the spawn
   start method (no inherited state: the same task code path as Ray). With
+  ``preload=(module, ...)`` (``dpp ingest``, ``dpp estimate``, ``dpp relabel``) the workers are
+  forked instead from a forkserver (a fresh interpreter, started once per process, that
+  imports those modules first: ``ingest.preload.*``, which import the stage's code and load
+  its compiled kernels' cache), so that start-up (1.1-1.8 s of CPU a worker here) is paid once
+  for all workers instead of once in each, and a worker is warm the moment it is forked; the
+  forkserver has no inherited state either (it is not a fork of the caller) and runs no Python
+  thread (the idle thread pools its imports create, OpenBLAS's and jemalloc's, have fork
+  handlers), and a task's code path is the spawn pool's. With
   ``starting_help=True`` (``dpp ingest``) the pool's workers are started at once, each
   running ``warm_up`` (the imports and the compiled kernels' cache: 1.5-2 s of CPU a
   process on this machine), and until the first of them is warm the calling process runs
@@ -31,8 +39,10 @@ import concurrent.futures as cf
 import contextlib
 import itertools
 import multiprocessing
+import multiprocessing.util
 import os
 import sys
+import threading
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any, Callable, Iterator, Sequence
 
@@ -50,10 +60,56 @@ def on_worker_start(fn: Callable[[], None]) -> None:
         _WORKER_START.append(fn)
 
 
-def _start_worker(fns: tuple[Callable[[], None], ...]) -> None:
-    atexit.register(_exit_now)  # registered first, so it runs last of the worker's exit handlers
+def _start_worker(fns: tuple[Callable[[], None], ...], forked: bool = False) -> None:
+    if forked:
+        # a forkserver's child never runs the exit handlers (it leaves by os._exit after its bootstrap,
+        # which runs multiprocessing's finalizers): the same last words through a finalizer
+        multiprocessing.util.Finalize(None, _last_words, exitpriority=-100)
+    else:
+        atexit.register(_exit_now)  # registered first, so it runs last of the worker's exit handlers
     for fn in fns:
         fn()
+
+
+def _last_words() -> None:
+    """``logging.shutdown`` and the standard streams flushed (a worker's exit; never raises)."""
+    logging = sys.modules.get("logging")
+    if logging is not None:
+        with contextlib.suppress(Exception):
+            logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):
+            if stream is not None:
+                stream.flush()
+
+
+def _context(preload: Sequence[str] | None) -> Any:
+    """The multiprocessing context of a pool: spawn, or with ``preload`` a forkserver that imports
+    those modules before it forks any worker (where the platform has one; else spawn). The forkserver
+    is one per process, started by the first pool that uses it: its preload list is that pool's (a
+    later pool with other modules gets workers that import the rest themselves, the same code)."""
+    if preload is None or "forkserver" not in multiprocessing.get_all_start_methods():
+        return multiprocessing.get_context("spawn")
+    ctx = multiprocessing.get_context("forkserver")
+    from multiprocessing import forkserver
+
+    if getattr(forkserver._forkserver, "_forkserver_pid", None) is None:  # not started yet
+        ctx.set_forkserver_preload(list(preload))
+    return ctx
+
+
+def prestart(preload: Sequence[str]) -> None:
+    """Start this process's forkserver now with ``preload`` (``_context``), so that its imports run
+    beside the caller's own (a ``dpp`` command calls it before it imports its stage); a no-op where
+    there is no forkserver or one is already running. Never raises (the pool starts it otherwise)."""
+    try:
+        if "forkserver" in multiprocessing.get_all_start_methods():
+            _context(preload)
+            from multiprocessing import forkserver
+
+            forkserver.ensure_running()
+    except Exception:  # noqa: BLE001
+        pass
 
 
 def _exit_now() -> None:
@@ -66,14 +122,7 @@ def _exit_now() -> None:
     (lines printed by later handlers); multiprocessing's own handler has already run in the
     worker's bootstrap. The pool lets a worker exit only after it has sent every result
     through its pipe, and a task closes every file it wrote before it returns."""
-    logging = sys.modules.get("logging")
-    if logging is not None:
-        with contextlib.suppress(Exception):
-            logging.shutdown()
-    for stream in (sys.stdout, sys.stderr):
-        with contextlib.suppress(Exception):
-            if stream is not None:
-                stream.flush()
+    _last_words()
     os._exit(0)
 
 
@@ -128,19 +177,53 @@ def _stop_starting_workers(pool: cf.ProcessPoolExecutor) -> None:
 
 
 class LocalExecutor:
-    def __init__(self, workers: int, window: int | None = None, starting_help: bool = False) -> None:
+    def __init__(self, workers: int, window: int | None = None, starting_help: bool = False,
+                 preload: Sequence[str] | None = None) -> None:
         self.workers = workers
         self.window = window or 4 * workers
-        self._pool = self._new_pool()
-        # one warm-up per worker (submitting them starts every worker now); see the module docstring
-        self._starting = [self._pool.submit(warm_up, 0.0) for _ in range(workers)] if starting_help else []
+        self._ctx = _context(preload)
+        self.forked = self._ctx.get_start_method() == "forkserver"
         self.ran_here = 0  # tasks this process ran while the workers started
         self.retried = 0  # items retried alone in a new pool after a worker died beside them
         self.pools_replaced = 0
+        self._starting: list[cf.Future] = []
+        self._started = threading.Event()  # the pool exists and its first workers are forked
+        self._starter: threading.Thread | None = None
+        if starting_help and self.forked:
+            # a forkserver pool's first submits wait for the forkserver's imports (its preload): made on a
+            # thread, so that the caller runs tasks meanwhile; see the module docstring
+            self._pool: Any = None
+            self._starter = threading.Thread(target=self._start, name="dpp-pool-start", daemon=True)
+            self._starter.start()
+        else:
+            self._pool = self._new_pool()
+            # one warm-up per worker (submitting them starts every worker now); see the module docstring
+            self._starting = [self._pool.submit(warm_up, 0.0) for _ in range(workers)] if starting_help else []
+            self._started.set()
+
+    def _start(self) -> None:
+        """The starter thread: the pool and one readiness task per worker (a forked worker is warm
+        at once: the task only says it is there); the started event is set whatever happens."""
+        pool, starting = None, []
+        try:
+            pool = self._new_pool()
+            starting = [pool.submit(os.getpid) for _ in range(self.workers)]
+        except BrokenProcessPool:
+            pass  # the run loop finds the pool broken and replaces it
+        except Exception:  # noqa: BLE001 (the forkserver could not fork a worker: a spawn pool, the same tasks)
+            if pool is not None:
+                with contextlib.suppress(Exception):
+                    pool.shutdown(wait=False, cancel_futures=True)
+            self._ctx, self.forked = multiprocessing.get_context("spawn"), False
+            pool = self._new_pool()
+            starting = [pool.submit(warm_up, 0.0) for _ in range(self.workers)]
+        finally:
+            self._pool, self._starting = pool if pool is not None else self._new_pool(), starting
+            self._started.set()
 
     def _new_pool(self) -> cf.ProcessPoolExecutor:
-        return cf.ProcessPoolExecutor(max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"),
-                                      initializer=_start_worker, initargs=(tuple(_WORKER_START),))
+        return cf.ProcessPoolExecutor(max_workers=self.workers, mp_context=self._ctx,
+                                      initializer=_start_worker, initargs=(tuple(_WORKER_START), self.forked))
 
     def _replace_pool(self) -> None:
         """A new pool for a broken one (the old one's processes are gone when this returns)."""
@@ -151,6 +234,8 @@ class LocalExecutor:
         self.pools_replaced += 1
 
     def _warm(self) -> bool:
+        if not self._started.is_set():
+            return False
         if self._starting and any(f.done() for f in self._starting):
             self._starting = []
         return not self._starting
@@ -175,15 +260,17 @@ class LocalExecutor:
     def run(self, fn: Callable[[Any], Any], items: Sequence[Any]) -> Iterator[tuple[int, Any]]:
         """Yield ``(index, outcome)`` of every item (see the module docstring). While no worker
         is warm the caller runs the next unsubmitted item itself, with ``workers`` items
-        submitted to the pool beside it; then up to ``window`` items are in the pool. When a
+        submitted to the pool beside it (a forkserver pool still starting: submitted by a thread
+        the moment its workers are forked); then up to ``window`` items are in the pool. When a
         worker dies the pool is broken: every item then in flight is retried alone in a new
         pool, so only the item whose worker dies again gets WorkerDied; the rest go on."""
         n = len(items)
         pending: dict[cf.Future, int] = {}
         suspects: list[int] = []  # in flight when the pool broke
         state = {"next": 0, "broken": False}
+        lock = threading.Lock()  # state and pending, shared with the feeder thread below
 
-        def submit_upto(limit: int) -> None:
+        def submit_upto(limit: int) -> None:  # with the lock held, the pool started
             while not state["broken"] and state["next"] < n and len(pending) < limit:
                 try:
                     fut = self._pool.submit(fn, items[state["next"]])
@@ -196,7 +283,8 @@ class LocalExecutor:
         def collect(futures: Any) -> list[tuple[int, Any]]:
             out = []
             for fut in futures:
-                i = pending.pop(fut)
+                with lock:
+                    i = pending.pop(fut)
                 exc = fut.exception()
                 if isinstance(exc, BrokenProcessPool):
                     suspects.append(i)
@@ -205,11 +293,23 @@ class LocalExecutor:
                     out.append((i, fut.result() if exc is None else exc))
             return out
 
+        def snapshot() -> list[cf.Future]:
+            with lock:
+                return list(pending)
+
+        def feed_when_started() -> None:
+            self._started.wait()
+            with lock:
+                submit_upto(self.workers)
+
+        if not self._started.is_set():
+            threading.Thread(target=feed_when_started, name="dpp-pool-feed", daemon=True).start()
+
         def run_all() -> Iterator[tuple[int, Any]]:
             while True:
                 if state["broken"]:
                     # a broken pool fails its pending futures at once
-                    yield from collect(cf.wait(list(pending)).done)
+                    yield from collect(cf.wait(snapshot()).done)
                     self._replace_pool()
                     for i in sorted(suspects):
                         self.retried += 1
@@ -218,20 +318,28 @@ class LocalExecutor:
                     state["broken"] = False
                     continue
                 if state["next"] < n and not self._warm():
-                    i = state["next"]  # the caller's, with the next ones in the pool at once
-                    state["next"] += 1
-                    submit_upto(self.workers)
+                    with lock:
+                        i = state["next"]  # the caller's, with the next ones in the pool at once
+                        if i >= n:
+                            continue
+                        state["next"] += 1
+                        if self._started.is_set():
+                            submit_upto(self.workers)
                     self.ran_here += 1
                     out = fn(items[i])
                     yield i, out
-                    yield from collect([f for f in list(pending) if f.done()])
+                    yield from collect([f for f in snapshot() if f.done()])
                     continue
-                submit_upto(self.window)
+                if not self._started.is_set():  # every item taken, the pool still starting: wait for it
+                    self._started.wait()
+                with lock:
+                    submit_upto(self.window)
                 if state["broken"]:
                     continue
-                if not pending:
+                futures = snapshot()
+                if not futures:
                     return
-                done, _ = cf.wait(list(pending), return_when=cf.FIRST_COMPLETED)
+                done, _ = cf.wait(futures, return_when=cf.FIRST_COMPLETED)
                 yield from collect(done)
 
         return run_all()
@@ -239,6 +347,8 @@ class LocalExecutor:
     def close(self) -> None:
         """Stop the pool; never raises (it runs after the batch's files are committed)."""
         try:
+            if self._starter is not None:
+                self._starter.join()  # (it returns once the workers are forked)
             if self._starting and not self._warm():
                 # no worker is warm yet: all they ever ran is their warm-up (imports), so they are
                 # stopped rather than waited for
@@ -314,22 +424,25 @@ def warm_up(delay_s: float = 0.3) -> int:
 
 
 @contextlib.contextmanager
-def executor_for(executor: Any, workers: int, address: str | None = None) -> Iterator[Any]:
+def executor_for(executor: Any, workers: int, address: str | None = None, starting_help: bool = False,
+                 preload: Sequence[str] | None = None) -> Iterator[Any]:
     """The executor to run a batch on: for ``--executor`` text a new one (``make_executor``),
     closed at the end; an executor object is used as it is and left open for its owner."""
     if not isinstance(executor, str):
         yield executor
         return
-    ex = make_executor(executor, workers, address)
+    ex = make_executor(executor, workers, address, starting_help, preload)
     try:
         yield ex
     finally:
         ex.close()
 
 
-def make_executor(kind: str, workers: int, address: str | None = None, starting_help: bool = False):
+def make_executor(kind: str, workers: int, address: str | None = None, starting_help: bool = False,
+                  preload: Sequence[str] | None = None):
     """The executor for ``--executor kind`` with ``workers`` workers (ConfigError if unknown);
-    ``starting_help``: a local pool's caller runs tasks while its workers start (LocalExecutor)."""
+    ``starting_help``: a local pool's caller runs tasks while its workers start; ``preload``: a local
+    pool's workers forked from a forkserver that imported these modules (LocalExecutor)."""
     if kind not in EXECUTORS:
         raise ConfigError(f"--executor: expected one of {', '.join(EXECUTORS)}, got {kind!r}")
     if workers < 1:
@@ -338,8 +451,9 @@ def make_executor(kind: str, workers: int, address: str | None = None, starting_
         return RayExecutor(workers, address)
     if address:
         raise ConfigError("--ray-address is only used with --executor ray")
-    return InlineExecutor() if workers == 1 else LocalExecutor(workers, starting_help=starting_help)
+    return InlineExecutor() if workers == 1 else LocalExecutor(workers, starting_help=starting_help, preload=preload)
 
 
-__all__ = ["EXECUTORS", "InlineExecutor", "LocalExecutor", "RayExecutor", "WorkerDied", "executor_for", "make_executor", "warm_up",
+__all__ = ["EXECUTORS", "InlineExecutor", "LocalExecutor", "RayExecutor", "WorkerDied", "executor_for", "make_executor",
+           "prestart", "warm_up",
            "windowed"]

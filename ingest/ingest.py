@@ -59,6 +59,7 @@ from ingest.lock import DatasetLock
 from ingest import places
 from ingest.commit import Committer, CommitThread
 from ingest.executors import make_executor
+from ingest.preload import INGEST as INGEST_PRELOAD
 from ingest.filetask import FileResult, IngestTask, PriorEntry, handing_over_writes, ingest_task
 from ingest.folder import IngestError, open_dataset, recover
 from pipeline.errors import ConfigError
@@ -198,6 +199,11 @@ class IngestSummary:
 # the batch
 
 
+# the local pool's workers are forked from a forkserver that loaded the task's code and kernels once
+# (ingest.executors.LocalExecutor, ingest.preload)
+PRELOAD = INGEST_PRELOAD
+
+
 def ingest(paths: list[str], out: str, *, workers: int = 1, executor: Any = "local", ray_address: str | None = None,
            shard_index: int | None = None, num_shards: int | None = None,
            progress: Callable[[int], None] | None = None, topic_map: Any = None,
@@ -216,7 +222,7 @@ def ingest(paths: list[str], out: str, *, workers: int = 1, executor: Any = "loc
     mine, missing = _inputs(paths, topic_map is not None, shard_index, num_shards)
     own_executor = isinstance(executor, str)
     # the executor first (an unusable one, e.g. Ray not installed, is refused before the dataset is made)
-    ex = make_executor(executor, workers, ray_address, starting_help=True) if own_executor else executor
+    ex = make_executor(executor, workers, ray_address, starting_help=True, preload=PRELOAD) if own_executor else executor
     try:
         root = open_dataset(out)
     except BaseException:

@@ -63,8 +63,17 @@ def test_handed_over_writes_give_the_same_dataset_bytes(three_files, tmp_path, m
         assert ingest(three_files, str(tmp_path / "waited"), workers=1).ingested == 3
     assert len(handed) == 3  # none handed over
     assert ingest(three_files, str(tmp_path / "pool"), workers=2).ingested == 3
+    # every file in a worker forked from a forkserver (no help from the caller), and in a spawned one
+    from ingest.executors import LocalExecutor
+
+    for name, pool in (("forked", LocalExecutor(2, preload=ingest_module.PRELOAD)), ("spawned", LocalExecutor(2))):
+        try:
+            assert ingest(three_files, str(tmp_path / name), executor=pool).ingested == 3
+        finally:
+            pool.close()
     ref = _bytes(tmp_path / "waited")
-    assert _bytes(tmp_path / "handed") == ref and _bytes(tmp_path / "pool") == ref
+    for name in ("handed", "pool", "forked", "spawned"):
+        assert _bytes(tmp_path / name) == ref, name
     assert not list(tmp_path.rglob("*.tmp"))
 
 
@@ -100,7 +109,7 @@ def test_a_write_failing_after_the_hand_over_fails_its_file_only(three_files, tm
     assert s.ingested == 2 and [f["path"] for f in s.failed] == [victim]
     (error,) = [r["errors"] for r in s.inputs if r["path"] == victim]
     assert error == ["internal error OSError: [Errno 28] No space left on device (test) "
-                     "(test_ingest_handover.py:84)"], error  # the same line either way
+                     "(test_ingest_handover.py:93)"], error  # the same line either way
     assert not list(out.rglob("*.tmp"))  # the failed run's temporary files were removed
     ds = Dataset(out)
     assert len(ds.run_ids) == 2

@@ -600,6 +600,19 @@ def test_estimate_with_two_workers_is_the_same(dataset):
     pd.testing.assert_frame_equal(Dataset(path).load("states"), one)
     # the restitution pooled over a run's episodes (review17c): the same whichever worker count
     pd.testing.assert_frame_equal(Dataset(path).load("impacts_reestimated"), im_one)
+    # every run in a worker forked from the stages' forkserver (dpp estimate's own pool starts so, the
+    # caller helping while it starts), and in a spawned one
+    from ingest.executors import LocalExecutor
+    from ingest.stages.runner import PRELOAD
+
+    for pool in (LocalExecutor(2, preload=PRELOAD), LocalExecutor(2)):
+        try:
+            s = estimate_dataset(path, [ids["good"], ids["blobs"]], executor=pool, force=True)
+        finally:
+            pool.close()
+        assert s.done == 2 and pool.ran_here == 0
+        pd.testing.assert_frame_equal(Dataset(path).load("states"), one)
+        pd.testing.assert_frame_equal(Dataset(path).load("impacts_reestimated"), im_one)
 
 
 def test_the_estimate_stage_pools_the_restitution_over_a_run_in_episode_order(dataset):

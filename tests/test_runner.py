@@ -212,3 +212,57 @@ def test_a_pool_workers_fast_exit_still_shuts_logging_down(tmp_path):
         ex.close()
     for pid in pids:
         assert (tmp_path / f"log.{pid}").read_text().count(f"from {pid}") >= 1
+
+
+def test_a_pool_workers_fast_exit_still_shuts_logging_down_when_forked_from_a_forkserver(tmp_path):
+    """The forkserver's children leave by os._exit (no exit handlers): their last words are a
+    multiprocessing finalizer (ingest.executors._start_worker)."""
+    from ingest.executors import LocalExecutor
+
+    ex = LocalExecutor(2, preload=("ingest.preload.ingest",))
+    assert ex.forked
+    try:
+        pids = {pid for _, pid in ex.run(_log_buffered, [str(tmp_path)] * 4)}
+    finally:
+        ex.close()
+    for pid in pids:
+        assert (tmp_path / f"log.{pid}").read_text().count(f"from {pid}") >= 1
+
+
+def _whose(item: tuple[int, int, float]) -> tuple[int, int, int]:
+    """(item, pid, parent pid) after ``item[2]`` seconds of sleep."""
+    import os
+    import time
+
+    time.sleep(item[2])
+    return item[0], os.getpid(), os.getppid()
+
+
+@pytest.mark.parametrize("help_", [False, True])
+def test_a_forkserver_pool_runs_every_item_once_in_forked_workers_or_the_caller(help_):
+    """A pool with a preload forks its workers from the forkserver (their parent is not the caller);
+    with starting_help the caller runs items while the forkserver starts (its first submits wait for
+    the preload, on a thread), and every item is yielded exactly once whichever process ran it."""
+    import os
+
+    from ingest.executors import LocalExecutor
+
+    me = os.getpid()
+    ex = LocalExecutor(2, starting_help=help_, preload=("ingest.preload.estimate",))
+    try:
+        got = sorted(ex.run(_whose, [(i, me, 0.05) for i in range(24)]))
+    finally:
+        ex.close()
+    assert [i for i, _ in got] == list(range(24)) and [r[0] for _, r in got] == list(range(24))
+    workers = {r[1] for _, r in got if r[1] != me}
+    assert workers and all(r[2] != me for _, r in got if r[1] != me)  # forked by the forkserver
+    here = sum(r[1] == me for _, r in got)
+    assert here == ex.ran_here and (help_ or here == 0)
+
+
+def test_closing_a_forkserver_pool_while_it_starts_never_raises():
+    from ingest.executors import LocalExecutor
+
+    ex = LocalExecutor(2, starting_help=True, preload=("ingest.preload.estimate",))
+    ex.close()
+    assert ex._pool is not None  # the start was waited for, then the pool stopped

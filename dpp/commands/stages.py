@@ -44,6 +44,7 @@ def cmd_estimate(args) -> int:
     and smooth contact epochs on the blade. Writes the derived tables states (one row per frame
     time) and impacts_reestimated, one part per run, with their provenance. Runs already up to
     date are skipped. A bad run gets one error line; the others are processed (exit status 1)."""
+    _prestart(args)
     from ingest.stages.estimate import estimate_dataset
 
     bar = progress(_run_count(args), args.quiet or args.json, "estimate", "run")
@@ -82,6 +83,7 @@ def cmd_relabel(args) -> int:
     the cause of each disagreement: latency, observer_error, threshold_edge, observer_invalid,
     no_estimate) and relabel_episodes (per episode: agreement, causes, online and spurious
     switches)."""
+    _prestart(args)
     from ingest.stages.relabel import relabel_dataset
 
     bar = progress(_run_count(args), args.quiet or args.json, "relabel", "run")
@@ -120,3 +122,13 @@ def add_relabel(sub) -> None:
 
 
 __all__ = ["add_estimate", "add_relabel", "cmd_estimate", "cmd_relabel"]
+
+
+def _prestart(args) -> None:
+    """A local pool's forkserver started before this process imports the stage (its imports and
+    kernels then load beside ours: ingest.executors.prestart)."""
+    if args.executor == "local" and args.workers > 1:
+        from ingest.executors import prestart
+        from ingest.preload import STAGES
+
+        prestart(STAGES)

@@ -33,6 +33,7 @@ from pipeline.params import SimConfig
 
 from ingest.dataset import Dataset, DatasetError
 from ingest.executors import executor_for
+from ingest.preload import STAGES as STAGES_PRELOAD
 
 OK, SKIPPED, FAILED = "ok", "skipped", "failed"
 
@@ -152,13 +153,18 @@ class StageSummary:
         self.frames += r.frames
 
 
+# a stage's own local pool: its workers forked from a forkserver that loaded the stages' kernels once, and
+# this process running runs itself while it starts (ingest.executors.LocalExecutor)
+PRELOAD = STAGES_PRELOAD
+
+
 def run_tasks(fn: Callable[[RunTask], RunResult], tasks: Sequence[RunTask], workers: int, executor: Any,
               ray_address: str | None, progress: Callable[[int], None] | None) -> list[RunResult]:
     """``fn`` over ``tasks`` on ``executor`` ("local", "ray", or an executor object of
     ingest.executors, which is then left open for its owner), results in task order; a
     task whose worker died is a failed result saying so."""
     results: list[RunResult | None] = [None] * len(tasks)
-    with executor_for(executor, workers, ray_address) as ex:
+    with executor_for(executor, workers, ray_address, starting_help=True, preload=PRELOAD) as ex:
         for i, r in ex.run(fn, tasks):
             if isinstance(r, BaseException):
                 r = RunResult(tasks[i].run_id, error=f"run {tasks[i].run_id}: the worker failed "
