@@ -83,10 +83,11 @@ def servo_into(q0, qd0, qr, qdr, w: float, tau: float, q, qd) -> None:
 
 
 @njit(cache=True)
-def _gap(p0, v0, tau: float, g: float, q0, qd0, qr, qdr, w: float, r: float):
+def free_gap(p0, v0, tau: float, g: float, q0, qd0, qr, qdr, w: float, r: float):
     """Signed distance [m] of the ball surface from the blade plane at tau into the tick:
     flight, servo_joints and blade_normal in scalars (the same operations in the same
-    order, without their arrays: the impact search calls this up to 62 times)."""
+    order, without their arrays: the impact search calls this up to 62 times; the contact
+    piece asks it whether a ball leaving the blade would meet it again within the piece)."""
     px = p0[0] + v0[0] * tau
     py = p0[1] + v0[1] * tau
     pz = p0[2] + v0[2] * tau
@@ -178,14 +179,14 @@ def find_impact(p0, v0, dt: float, g: float, q0, qd0, qr, qdr, w: float, r: floa
                 s_min: float, s_max: float, half_width: float):
     """First time tau in (0, dt] [s] at which the falling ball surface meets the moving blade
     inside its rectangle, or -1.0. The ball must start on the +n side (gap >= -1e-9)."""
-    d0 = _gap(p0, v0, 0.0, g, q0, qd0, qr, qdr, w, r)
-    d1 = _gap(p0, v0, dt, g, q0, qd0, qr, qdr, w, r)
+    d0 = free_gap(p0, v0, 0.0, g, q0, qd0, qr, qdr, w, r)
+    d1 = free_gap(p0, v0, dt, g, q0, qd0, qr, qdr, w, r)
     if d0 < -1e-9 or d1 > 0.0:
         return -1.0
     lo, hi = 0.0, dt
     for _ in range(60):
         mid = 0.5 * (lo + hi)
-        if _gap(p0, v0, mid, g, q0, qd0, qr, qdr, w, r) > 0.0:
+        if free_gap(p0, v0, mid, g, q0, qd0, qr, qdr, w, r) > 0.0:
             lo = mid
         else:
             hi = mid
@@ -201,7 +202,7 @@ def find_impact(p0, v0, dt: float, g: float, q0, qd0, qr, qdr, w: float, r: floa
 
 
 @njit(cache=True)
-def contact_step(p, v, q0, qd0, q1, qd1, dt: float, g: float, r: float, c_roll: float, W):
+def contact_step(p, v, q0, qd0, q1, qd1, dt: float, g: float, r: float, c_roll: float, W, may_leave=True):
     """Advance a ball in resting contact with the blade over one tick [s], in place.
 
     The ball rolls without slipping: its tangential acceleration is (1 - c) of the blade
@@ -209,18 +210,20 @@ def contact_step(p, v, q0, qd0, q1, qd1, dt: float, g: float, r: float, c_roll: 
     static blade tilted by delta this is c g sin(delta) downhill); its normal motion follows
     the blade. W is a (>= 11, 3) scratch array (rows 8-10 hold the end frame). Returns True
     when the blade would have to pull the ball (normal force < 0): the ball separates and
-    (p, v) are left unchanged."""
+    (p, v) are left unchanged; with may_leave False the ball follows the blade whatever the
+    normal force (the caller found that the free ball would meet the blade again within dt)."""
     F0, F1 = W[0:3], W[8:11]
     w0, w1 = W[3], W[4]
     blade_frame_into(q0[0], q0[1], q0[2], F0)
     angular_velocity_into(q0, qd0, w0)
     angular_velocity_into(q1, qd1, w1)
     blade_frame_into(q1[0], q1[1], q1[2], F1)
-    return _contact_step(p, v, dt, g, r, c_roll, W, F0, F1)
+    return _contact_step(p, v, dt, g, r, c_roll, W, F0, F1, may_leave)
 
 
 @njit(cache=True, inline="always")
-def contact_step_cached(p, v, q0, qd0, q1, qd1, dt: float, g: float, r: float, c_roll: float, W, trig):
+def contact_step_cached(p, v, q0, qd0, q1, qd1, dt: float, g: float, r: float, c_roll: float, W, trig,
+                        may_leave=True):
     """contact_step with the trig cache (pipeline.robot.new_trig; bit for bit the same);
     W (>= 11, 3): the blade frame at q1 is left in W[8:11]."""
     F0, F1 = W[0:3], W[8:11]
@@ -229,11 +232,11 @@ def contact_step_cached(p, v, q0, qd0, q1, qd1, dt: float, g: float, r: float, c
     angular_velocity_cached(trig, q0, qd0, w0)
     angular_velocity_cached(trig, q1, qd1, w1)
     blade_frame_cached(trig, q1, F1)
-    return _contact_step(p, v, dt, g, r, c_roll, W, F0, F1)
+    return _contact_step(p, v, dt, g, r, c_roll, W, F0, F1, may_leave)
 
 
 @njit(cache=True, inline="always")
-def _contact_step(p, v, dt: float, g: float, r: float, c_roll: float, W, F0, F1):
+def _contact_step(p, v, dt: float, g: float, r: float, c_roll: float, W, F0, F1, may_leave):
     """contact_step's motion: the blade frames F0 at the start and F1 at the end, the
     angular velocities in W[3], W[4]."""
     n0 = F0[2]
@@ -251,7 +254,7 @@ def _contact_step(p, v, dt: float, g: float, r: float, c_roll: float, W, F0, F1)
     acc[2] = ax * ps[1] - ay * ps[0] + w0[0] * cy - w0[1] * cx
     an = dot3(acc, n0)
     normal_force = an + g * n0[2]
-    if normal_force < 0.0:
+    if normal_force < 0.0 and may_leave:
         return True
     gn = -g * n0[2]
     for i in range(3):

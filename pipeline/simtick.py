@@ -33,8 +33,8 @@ from .obstacles import boxes_occlude, first_contact
 from .outcomes import HIT_OBSTACLE, PLACED
 from .receptacle import first_contact as cup_first_contact
 from .receptacle import settle
-from .physics import (contact_step_cached, find_impact, flight_inplace, gap_bound_cached, on_blade, servo_accel_bound,
-                      servo_into)
+from .physics import (contact_step_cached, find_impact, flight_inplace, free_gap, gap_bound_cached, on_blade,
+                      servo_accel_bound, servo_into)
 from .robot import (angular_velocity_into, blade_axes_into, blade_frame_into, blade_normal_xyz, dot3,
                     point_velocity_into)
 from .segments import (C_BLOB0, C_FRAME, C_MIC, C_PADDLE, C_TIMP, C_TRUTH, CAP_EVENTS, CAP_MIC_DELIVERED,
@@ -227,7 +227,8 @@ def _blade_impact(s, t_hit: float, phys, mic, counts, impacts, mic_log, rng, W, 
 def _contact_piece(s, t: float, t0: float, rem: float, n_rows: int, phys, robot, counts, impacts, W, Q,
                    rows, trig) -> None:
     """Roll the resting ball from t0 [s] to the tick's end (rem [s] later) with the blade;
-    it lifts off when the blade decelerates away from it, or rolls off the blade's edge."""
+    it lifts off when the blade decelerates away from it (the normal force negative at t0)
+    and the free ball is above the blade at the tick's end, or rolls off the blade's edge."""
     g, r = phys.gravity_mps2, phys.ball_radius_m
     wn = 2.0 * math.pi * robot.servo_bandwidth_hz
     qr, qdr, qa, qda, qi, q1, qd1 = Q[Q_REF], Q[QD_REF], Q[Q_A], Q[QD_A], Q[Q_I], Q[Q_END], Q[QD_END]
@@ -236,6 +237,13 @@ def _contact_piece(s, t: float, t0: float, rem: float, n_rows: int, phys, robot,
         qi[j] = qr[j] + qdr[j] * t0
     servo_into(qa, qda, qi, qdr, wn, rem, q1, qd1)
     sep = contact_step_cached(s.p, s.v, qa, qda, q1, qd1, rem, g, r, phys.rolling_factor, W, trig)
+    if sep and free_gap(s.p, s.v, rem, g, qa, qda, qi, qdr, wn, r) <= 0.0:
+        # the normal force is negative at the piece start, but the free ball would be at or
+        # below the blade at the piece end (the blade's motion within the piece catches it up):
+        # it stays on the blade for this piece. Flown free, it sank into the blade (to 1e-7 m
+        # within the tick), the impact search (a ball starting on the +n side) never found it
+        # again, and it fell through the blade (tests/test_liftoff.py)
+        sep = contact_step_cached(s.p, s.v, qa, qda, q1, qd1, rem, g, r, phys.rolling_factor, W, trig, False)
     # (not sep: F = W[8:11] holds the blade frame at q1, contact_step_cached's)
     if sep or not on_blade(s.p, F[0], F[1], robot.blade_s_min_m, robot.blade_s_max_m, robot.blade_half_width_m):
         s.contact = 0
