@@ -88,7 +88,7 @@ def _context(preload: Sequence[str] | None) -> Any:
     those modules before it forks any worker (where the platform has one; else spawn). The forkserver
     is one per process, started by the first pool that uses it: its preload list is that pool's (a
     later pool with other modules gets workers that import the rest themselves, the same code)."""
-    if preload is None or "forkserver" not in multiprocessing.get_all_start_methods():
+    if preload is None or not _forkserver_here():
         return multiprocessing.get_context("spawn")
     ctx = multiprocessing.get_context("forkserver")
     from multiprocessing import forkserver
@@ -98,12 +98,26 @@ def _context(preload: Sequence[str] | None) -> Any:
     return ctx
 
 
+def _forkserver_here() -> bool:
+    """A forkserver is used on Linux only: elsewhere it may be missing (Windows), and on macOS a
+    child forked from a process that has imported numpy, numba and pyarrow (whose native threads
+    run) can crash, which is why CPython's default there is spawn."""
+    return sys.platform.startswith("linux") and "forkserver" in multiprocessing.get_all_start_methods()
+
+
+def prestart_for(workers: int, executor: str, preload: Sequence[str]) -> None:
+    """``prestart(preload)`` when the command will run a local pool (``executor`` "local" and
+    ``workers`` > 1): the one check the CLI's commands share."""
+    if executor == "local" and workers > 1:
+        prestart(preload)
+
+
 def prestart(preload: Sequence[str]) -> None:
     """Start this process's forkserver now with ``preload`` (``_context``), so that its imports run
     beside the caller's own (a ``dpp`` command calls it before it imports its stage); a no-op where
     there is no forkserver or one is already running. Never raises (the pool starts it otherwise)."""
     try:
-        if "forkserver" in multiprocessing.get_all_start_methods():
+        if _forkserver_here():
             _context(preload)
             from multiprocessing import forkserver
 

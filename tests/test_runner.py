@@ -266,3 +266,30 @@ def test_closing_a_forkserver_pool_while_it_starts_never_raises():
     ex = LocalExecutor(2, starting_help=True, preload=("ingest.preload.estimate",))
     ex.close()
     assert ex._pool is not None  # the start was waited for, then the pool stopped
+
+
+@pytest.mark.parametrize("platform", ["darwin", "win32"])
+def test_a_pool_with_a_preload_spawns_its_workers_off_linux(monkeypatch, platform):
+    """The forkserver is Linux's only (ingest.executors._forkserver_here): on macOS a fork of a
+    process whose native libraries run threads can crash, and Windows has none; there a pool
+    with a preload is a spawn pool, prestart does nothing, and every item runs once."""
+    import os
+    import sys
+
+    from ingest import executors
+
+    monkeypatch.setattr(sys, "platform", platform)
+    assert not executors._forkserver_here()
+    assert executors._context(("ingest.preload.estimate",)).get_start_method() == "spawn"
+    executors.prestart_for(2, "local", ("ingest.preload.estimate",))  # a no-op, never raises
+    if platform != "darwin":
+        return  # multiprocessing's own spawn differs on Windows: not run under a faked platform
+    me = os.getpid()
+    ex = executors.LocalExecutor(2, preload=("ingest.preload.estimate",))
+    try:
+        got = sorted(ex.run(_whose, [(i, me, 0.0) for i in range(6)]))
+    finally:
+        ex.close()
+    assert not ex.forked
+    assert [r[0] for _, r in got] == list(range(6))
+    assert all(r[2] == me for _, r in got if r[1] != me)  # spawned by this process itself

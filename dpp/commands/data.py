@@ -39,11 +39,10 @@ def cmd_ingest(args) -> int:
     frames; ingesting recordings already in the dataset from a new place relocates their runs
     (path updated, nothing re-extracted). Exit status 0 when every file was fine, 1 when any
     file had an error, 2 for usage errors."""
-    if args.executor == "local" and args.workers > 1:  # its imports beside ours (ingest.executors.prestart)
-        from ingest.executors import prestart
-        from ingest.preload import INGEST
+    from ingest.executors import prestart_for  # the pool's imports beside ours (ingest.executors.prestart)
+    from ingest.preload import INGEST
 
-        prestart(INGEST)
+    prestart_for(args.workers, args.executor, INGEST)
     from ingest.ingest import expand_inputs, ingest
 
     topic_map = None

@@ -127,8 +127,7 @@ __all__ = ["add_estimate", "add_relabel", "cmd_estimate", "cmd_relabel"]
 def _prestart(args) -> None:
     """A local pool's forkserver started before this process imports the stage (its imports and
     kernels then load beside ours: ingest.executors.prestart)."""
-    if args.executor == "local" and args.workers > 1:
-        from ingest.executors import prestart
-        from ingest.preload import STAGES
+    from ingest.executors import prestart_for
+    from ingest.preload import STAGES
 
-        prestart(STAGES)
+    prestart_for(args.workers, args.executor, STAGES)
