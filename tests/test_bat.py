@@ -195,8 +195,13 @@ def test_the_containment_test_follows_the_flight_of_the_behaviour_the_chain_woul
 
 
 def test_a_palmed_ball_poked_outward_is_brought_back_to_rest_at_the_goal():
+    """A ball resting on the palm at the goal, poked outward along the arm and up: the
+    containing deployment's bat brings it back to rest; palm alone loses it out of reach. (The
+    poke was 0.5 / 0.25 m/s until session 18; with the liftoff from contact exact (6147a98)
+    palm alone recovers that one, and this one, 0.8 / 0.4 m/s, shows the difference: at
+    0.7 / 0.35 the same, at 1.0 / 0.5 both arms lose the ball.)"""
     cfg = dataclasses.replace(SimConfig(), frames=False)
-    poke = np.array([[0.9, 0.5, 0.0, 0.25]])  # outward along the arm, the ball on the palm at the goal
+    poke = np.array([[0.9, 0.8, 0.0, 0.4]])  # outward along the arm, the ball on the palm at the goal
     out = {}
     for name in ("contain", "default"):
         spec = load_deployment((ROOT / f"fixtures/deployment_{name}.json").read_text())[0]
@@ -207,7 +212,7 @@ def test_a_palmed_ball_poked_outward_is_brought_back_to_rest_at_the_goal():
         modes = concat(list(run.segments()), "modes")
         out[name] = (run.result().outcome, set(modes["behaviour"][modes["t_s"] > 0.9].tolist()))
     assert out["contain"][0] == "success" and 0 in out["contain"][1]  # the bat took over after the poke
-    assert out["default"][0] != "success"  # palm alone lets it slide off the blade
+    assert out["default"][0] == "out_of_reach"  # palm alone lets it go out of reach
 
 
 def test_the_bat_is_probed_from_the_composites_handovers_and_bat_truth_scores_them_alike():
