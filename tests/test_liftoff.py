@@ -10,7 +10,7 @@ truth samples are.
 
 The marginal case is a state of session 17's sampling failure (tests/test_sampling.py, a
 throw with pokes: the blade lifting a rolling ball and slowing down, the normal force at
-the tick start -0.45 m/s^2 by the contact step's estimate and -0.015 with the Coriolis term,
+the tick start -0.45 m/s^2 by the contact step's estimate and about -0.023 with the Coriolis term,
 the servo's jerk pressing the blade back up within the tick). Before the fix the ball was
 flown free from that tick start, sank 1.2e-7 m into the blade by the tick's end, and the
 impact search (which needs the ball on the +n side at its start) never found it again: it
