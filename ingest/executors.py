@@ -13,7 +13,7 @@ layer imports nothing above it).
 - ``LocalExecutor(workers)``: ``concurrent.futures.ProcessPoolExecutor`` with the spawn
   start method (no inherited state: the same task code path as Ray). With
   ``preload=(module, ...)`` (``dpp ingest``, ``dpp estimate``, ``dpp relabel``) the workers are
-  forked instead from a forkserver (a fresh interpreter, started once per process, that
+  forked instead, on Linux (``_forkserver_here``; elsewhere a spawn pool), from a forkserver (a fresh interpreter, started once per process, that
   imports those modules first: ``ingest.preload.*``, which import the stage's code and load
   its compiled kernels' cache), so that start-up (1.1-1.8 s of CPU a worker here) is paid once
   for all workers instead of once in each, and a worker is warm the moment it is forked; the
