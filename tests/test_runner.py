@@ -202,25 +202,15 @@ def _log_buffered(folder: str) -> int:
     return os.getpid()
 
 
-def test_a_pool_workers_fast_exit_still_shuts_logging_down(tmp_path):
+@pytest.mark.parametrize("preload", [None, ("ingest.preload.ingest",)], ids=["spawned", "forked"])
+def test_a_pool_workers_fast_exit_still_shuts_logging_down(tmp_path, preload):
+    """A spawned worker's last words run from its exit handlers; a forkserver's child leaves by
+    os._exit (no exit handlers), so its last words are a multiprocessing finalizer
+    (ingest.executors._start_worker). Either way every worker's log is flushed."""
     from ingest.executors import LocalExecutor
 
-    ex = LocalExecutor(2)
-    try:
-        pids = {pid for _, pid in ex.run(_log_buffered, [str(tmp_path)] * 4)}
-    finally:
-        ex.close()
-    for pid in pids:
-        assert (tmp_path / f"log.{pid}").read_text().count(f"from {pid}") >= 1
-
-
-def test_a_pool_workers_fast_exit_still_shuts_logging_down_when_forked_from_a_forkserver(tmp_path):
-    """The forkserver's children leave by os._exit (no exit handlers): their last words are a
-    multiprocessing finalizer (ingest.executors._start_worker)."""
-    from ingest.executors import LocalExecutor
-
-    ex = LocalExecutor(2, preload=("ingest.preload.ingest",))
-    assert ex.forked
+    ex = LocalExecutor(2, preload=preload)
+    assert ex.forked == (preload is not None)
     try:
         pids = {pid for _, pid in ex.run(_log_buffered, [str(tmp_path)] * 4)}
     finally:
