@@ -59,13 +59,20 @@ with the contact filter's accel sigma (small, as it must be near rest), follows 
 slowly and keeps the innovation inside the gate; measured in the containment rig its
 horizontal velocity error is still 0.92 of the poke's jump 0.1 s after it and 0.52 after
 0.3 s (README "Palm's recovery after a poke"). The contact filter has taken in part of the
-jump before the pair fires, so there the jump is taken as ``POKE_CONTACT_LAG_S`` ago.
+jump before the pair fires, so there the jump was taken as ``POKE_CONTACT_LAG_S`` ago.
+
+In contact, a jump (the gate failed twice, or the contact pair test fired) re-initialises the
+estimate's horizontal position and velocity from a fit of the contact's newest measurements
+(``pipeline.observer_refit``; the widening above only when the contact has too few frames):
+the one-frame widening read a 0.4 m/s roll-off after a poke as 1.7-2.3 m/s, and the 0.1 s lag
+overshot when the pair fired late.
 
 State lives in a numpy record (``OBSERVER_DTYPE``) so the compiled simulator can carry it.
 
 Rooms: ``observer_state`` (the record, prediction, covariance propagation),
 ``observer_impacts`` (microphone resets, blade constraint, revisable impacts),
-``observer_release`` (the contact release) and this
+``observer_release`` (the contact release), ``observer_refit`` (the in-contact
+re-initialisation) and this
 module (track start, Kalman update, gate, late measurements); the observer's interface
 is this module's (``__all__``).
 """
@@ -79,6 +86,7 @@ from numba import njit
 from .linalg import inv3_into, inv3_quad_into, matmul_into
 from .observer_impacts import (MIC_REPLACES_S, blade_constraint, blade_constraint_trig, impact_reset, reapply,
                                restore_pre)
+from .observer_refit import forget, push, refit_contact
 from .observer_release import contact_release
 from .observer_state import (IMPACT_BLADE, IMPACT_MIC, OBSERVER_DTYPE, new_observer, predict, predict_into,
                              propagate_cov, propagate_cov_into, variances)
@@ -119,6 +127,8 @@ def start_track(ob, t: float, X, meas_sigma: float, vel_sigma0: float):
     ob.imp_kind = 0
     ob.gate_held = 0
     ob.rel_n = 0
+    ob.ms_n = 0
+    push(ob, t, X)
 
 
 @njit(cache=True)
@@ -138,6 +148,7 @@ def update_position(ob, t_k: float, X, meas_sigma: float, accel_sigma: float, g:
         return True
     if t_k < ob.t_f and ob.contact == 0:
         return False
+    push(ob, t_k, X)
     ok = _kalman(ob, t_k, X, meas_sigma, accel_sigma, g, valid_vel_sigma, poke_gate, contact_gate)
     if ok and ob.imp_kind != 0 and t_k >= ob.imp_t:
         ob.imp_kind = 0  # a measurement after the impact: it is part of the track now
@@ -164,9 +175,12 @@ def _kalman(ob, t_k: float, X, meas_sigma: float, accel_sigma: float, g: float,
     if d2 <= INNOVATION_GATE:
         if ob.gate_held == 1:
             ob.n_outliers += 1
+            forget(ob, ob.gate_t)
         ob.gate_held = 0
         if poke_gate > 0.0 or contact_gate > 0.0:
             sv, lag = _poked(ob, t_k, X, d2, poke_gate, g, contact_gate)
+            if sv > 0.0 and ob.contact == 1 and _refit(ob, t_k, meas_sigma, accel_sigma, valid_vel_sigma):
+                return True
             _apply(ob, t_k, X, meas_sigma, accel_sigma, g, valid_vel_sigma, sv, lag)
         else:
             _apply(ob, t_k, X, meas_sigma, accel_sigma, g, valid_vel_sigma, 0.0, 0.0)
@@ -174,6 +188,8 @@ def _kalman(ob, t_k: float, X, meas_sigma: float, accel_sigma: float, g: float,
     ob.pk_held = 0   # a measurement off the flight model is neither half of a poke (the hold rule decides)
     if ob.gate_held == 1 and ob.gate_imp == ob.n_impacts and ob.gate_t < t_k:
         ob.gate_held = 0
+        if ob.contact == 1 and _refit(ob, t_k, meas_sigma, accel_sigma, valid_vel_sigma):
+            return True
         if _gate_d2(ob, ob.gate_t, ob.gate_X, meas_sigma, accel_sigma, g) >= 0.0:
             _apply(ob, ob.gate_t, ob.gate_X.copy(), meas_sigma, accel_sigma, g, valid_vel_sigma, REINIT_VEL_SIGMA,
                    REINIT_LAG_S)
@@ -186,6 +202,7 @@ def _kalman(ob, t_k: float, X, meas_sigma: float, accel_sigma: float, g: float,
         return True
     if ob.gate_held == 1:
         ob.n_outliers += 1   # the one held before is superseded (stale or out of order)
+        forget(ob, ob.gate_t)
     ob.gate_held = 1
     ob.gate_t = t_k
     ob.gate_X[:] = X
@@ -223,6 +240,24 @@ def _poked(ob, t_k: float, X, d2: float, poke_gate: float, g: float, contact_gat
     ob.pk_t = t_k
     ob.pk_imp = ob.n_impacts
     return 0.0, 0.0
+
+
+@njit(cache=True)
+def _refit(ob, t_k: float, meas_sigma: float, accel_sigma: float, valid_vel_sigma: float) -> bool:
+    """In contact, a jump (the gate failed twice, or the pair test fired): the estimate
+    re-initialised from the contact's newest measurements, this one included
+    (pipeline.observer_refit); False when too few (the caller widens as in flight)."""
+    if not refit_contact(ob, t_k, meas_sigma, accel_sigma):
+        return False
+    ob.n_resets += 1
+    ob.n_refits += 1
+    ob.misses = 0
+    ob.n_updates += 1
+    ob.t_meas = max(ob.t_meas, t_k)
+    if ob.valid == 0:
+        vs = math.sqrt(max(ob.P[3, 3], ob.P[4, 4], ob.P[5, 5]))
+        ob.valid = 1 if (vs < valid_vel_sigma and ob.n_updates >= 3) else 0
+    return True
 
 
 @njit(cache=True, inline="always")

@@ -63,6 +63,10 @@ OBSERVER_DTYPE = np.dtype([
     # covariance, the innovation, S and its inverse, the gain. Not state: written before read
     ("sx", "f8", (6,)), ("sP", "f8", (6, 6)), ("sv", "f8", (3,)), ("sS", "f8", (3, 3)), ("sSi", "f8", (3, 3)),
     ("sK", "f8", (6, 3)),
+    # the newest measurements, newest first (pipeline.observer_refit: the in-contact re-initialisation)
+    ("ms_X", "f8", (12, 3)), ("ms_t", "f8", (12,)),  # [m], [s] (RING)
+    ("ms_n", "i8"),         # measurements kept
+    ("n_refits", "i8"),     # in-contact re-initialisations from them
 ])
 
 IMPACT_MIC, IMPACT_BLADE = 1, 2  # imp_kind: the last impact came from the microphone / the blade constraint
