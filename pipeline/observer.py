@@ -63,7 +63,8 @@ jump before the pair fires, so there the jump was taken as ``POKE_CONTACT_LAG_S`
 
 In contact, a jump (the gate failed twice, or the contact pair test fired) re-initialises the
 estimate's horizontal position and velocity from a fit of the contact's newest measurements
-(``pipeline.observer_refit``; the widening above only when the contact has too few frames):
+(``pipeline.observer_refit``; the widening above only when the contact has too few frames, or
+when the newest measurements say the ball is leaving the blade upwards, ``observer_refit.rising``):
 the one-frame widening read a 0.4 m/s roll-off after a poke as 1.7-2.3 m/s, and the 0.1 s lag
 overshot when the pair fired late.
 
