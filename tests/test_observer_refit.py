@@ -215,3 +215,12 @@ def test_a_ball_poked_up_off_the_blade_with_measurement_noise(vz, gates):
     re-initialisation existed)."""
     got = [_pop(vz, *gates, SIGMA, seed) for seed in range(1, 21)]
     assert all(g is not None and 0.0 <= g <= 0.15 for g in got), got
+
+
+def test_the_observers_measurement_ring_is_as_long_as_the_refit_reads():
+    """The ring's length is written twice: the state's fields (pipeline.observer_state, a literal in
+    the dtype) and ``observer_refit.RING``, which the compiled code indexes with and without bounds
+    checks. They must agree (review19b)."""
+    from pipeline.observer_state import OBSERVER_DTYPE
+    assert OBSERVER_DTYPE["ms_X"].shape == (refit.RING, 3)
+    assert OBSERVER_DTYPE["ms_t"].shape == (refit.RING,)
