@@ -64,7 +64,7 @@ def test_a_run_of_heard_impacts_at_the_start_is_a_bouncing_ball():
     evidence: the first impact is found, and so are the hops after it."""
     ep, est = episode("palm", 55, 404)
     tr = _track(ep)
-    assert heard_run(tr.t_mic, np.zeros(len(tr.t_mic), dtype=bool), 0)
+    assert heard_run(tr.t_mic, 0)
     bounces = ep.truth_impacts["t_s"][ep.truth_impacts["kind"] == IMPACT_BOUNCE]
     assert all(_found(est, float(x)) for x in bounces[:4]), est.impacts.head(8)
 

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .blade import gap_along
 from .contact import ContactSmoother
 from .liftoff import MAX_HOP_S, bounced_in, heard_landing, heard_run
 from .params import EPOCH_CONTACT, EPOCH_FLIGHT, KIND_CONTACT_BEGINS, KIND_HOP, KIND_IMPACT
@@ -63,7 +64,8 @@ def split_kicks(tr, out, region: list, sm: ContactSmoother, a: float, b: float, 
         t_m = float(mic[m])
         before = [j for j in region if t[j] < t_m]
         lead = [int(j) for j in tr.V if t[j] < t_m] if ci == 0 else []
-        flew = _flew(tr, region, used, m, t_lo, ci == 0 and len(before) < 3)
+        unseen = ci == 0 and (len(before) < 3 or not _rest_shown(tr, lead, sm, t_m, fit_with_knots))
+        flew = _flew(tr, region, m, t_lo, unseen)
         heard = flew is not None
         t_lo = t_m
         nxt = ends[k + 1] if k + 1 < len(ends) else None
@@ -118,6 +120,30 @@ def split_kicks(tr, out, region: list, sm: ContactSmoother, a: float, b: float, 
         return
 
 
+def _rest_shown(tr, lead: list, sm: ContactSmoother, t_m: float, fit_with_knots) -> bool:
+    """The episode's first frames ``lead`` (every usable one before the microphone event
+    at t_m [s]) show the ball resting on the blade: they lie on the blade better, by
+    ``hop_evidence_chi2`` in the chi^2 of their distances from it, than on the arc that
+    ends on the blade at t_m (fitted to them with the contact smoother's point there as a
+    knot, as ``leadflight`` does), or no such arc fits them. The test by which
+    ``hops.split_hops`` ends a landing's hops (the ball rests), here asked of the frames
+    before a heard event at the episode's start: a ball resting there for a few frames
+    and one dropped a centimetre onto the blade give the same frames (palm probe 25 of
+    seed 8282: three frames, chi^2 0.7 about the arc, 3.9 about the blade; a drop of
+    1.6 cm heard at 47.4 ms, then a run of heard hops), while a long rest refuses every
+    arc from its first frame to the event."""
+    if not lead:
+        return False
+    kp, kw = sm.knot(t_m)
+    fit, _w, ok = fit_with_knots(tr, lead, [(t_m, kp, kw)])
+    if not ok:
+        return True
+    mm = np.asarray(lead, dtype=np.int64)
+    h = np.array([gap_along(fit.theta, fit.t_ref, tr.t[k], tr.g, tr.r, tr.tj, tr.q, tr.qd)[0] for k in mm])
+    gk, sk = tr.gap[mm], tr.sig_n[mm]
+    return float(np.sum((gk / sk) ** 2)) + tr.p.hop_evidence_chi2 < float(np.sum(((gk - h) / sk) ** 2))
+
+
 def _in_plane(tr, region: list, t_m: float) -> tuple[float, float]:
     """In-plane blade coordinates (s, w) [m] of the resting ball near t_m [s]: the median of
     the nearest five frames of the contact epoch."""
@@ -125,7 +151,7 @@ def _in_plane(tr, region: list, t_m: float) -> tuple[float, float]:
     return float(np.nanmedian(tr.bs[near])), float(np.nanmedian(tr.bw[near]))
 
 
-def _flew(tr, region: list, used, m: int, t_lo: float, unseen_start: bool) -> float | None:
+def _flew(tr, region: list, m: int, t_lo: float, unseen_start: bool) -> float | None:
     """Evidence other than the frames that the ball was in flight next to microphone event
     m (``liftoff``): at the episode's start, before the frames could show it resting
     (``unseen_start``), a run of heard impacts beginning at it (returns the event's time);
@@ -133,7 +159,7 @@ def _flew(tr, region: list, used, m: int, t_lo: float, unseen_start: bool) -> fl
     flight that lands there (``liftoff.heard_landing``; returns the lift-off time). None
     without such evidence."""
     t_m = float(tr.t_mic[m])
-    if unseen_start and heard_run(tr.t_mic, used, m):
+    if unseen_start and heard_run(tr.t_mic, m):
         return t_m
     if not region:
         return None

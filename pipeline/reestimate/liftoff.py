@@ -100,13 +100,15 @@ def bounced_in(tr, fit, t_ev: float, t_lo: float) -> bool:
     return liftoff_time(tr, s_m, w_m, t_lo, t_ev) < 0.0
 
 
-def heard_run(mic: np.ndarray, used: np.ndarray, j: int) -> bool:
-    """Microphone event j is followed by at least two unused events, each within
-    ``MAX_HOP_S`` of the one before."""
+def heard_run(mic: np.ndarray, j: int) -> bool:
+    """Microphone event j (of the sorted times ``mic``) is followed by at least two more
+    events, each within ``MAX_HOP_S`` of the one before. Events already matched to impacts
+    of the track count too: they were heard all the same, and a matched one is, if anything,
+    the surer impact (catch probe 34 of seed 8282: heard at 9.8, 101.6 and 120.5 ms, the last
+    the impact that ends the first contact epoch; skipping it left no run, the first impact
+    rejected)."""
     t_prev, n = float(mic[j]), 0
     for k in range(j + 1, len(mic)):
-        if used[k]:
-            continue
         if float(mic[k]) - t_prev > MAX_HOP_S:
             break
         t_prev, n = float(mic[k]), n + 1
