@@ -12,7 +12,7 @@ from .. import camera as cam
 from .chains import solve_chains
 from .doublehits import merge_collapsed_hops, split_double_hits
 from .hops import split_hops
-from .leadflight import lead_flight
+from .leadflight import impact_before_first_frame, lead_flight
 from .measurements import triangulate_detections
 from .params import EstimateError, EstimateConfig
 from .restitution import estimate_restitution
@@ -99,6 +99,7 @@ def reestimate_episode(t_ns: np.ndarray, found: np.ndarray, uv: np.ndarray, cali
     epochs, bnds, spans = tail_flight(tr, epochs, bnds, spans, used)
     epochs, bnds, spans, points = split_hops(tr, epochs, bnds, spans, used)
     epochs, bnds, spans, points = split_double_hits(tr, epochs, bnds, spans, points, used)
+    epochs, bnds, spans, points = impact_before_first_frame(tr, epochs, bnds, spans, points, used)
     # the rig's restitution from the episode's own impacts: the joint fits without any impact law (on copies,
     # which the fits replace fields of; the law must not feed its own value back)
     free_epochs, free_bnds = [copy.copy(e) for e in epochs], [copy.copy(b) for b in bnds]

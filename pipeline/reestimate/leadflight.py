@@ -116,6 +116,64 @@ def lead_flight(tr, epochs: list, bnds: list, spans: list, used: np.ndarray):
     return [new_e] + list(epochs), [new_b] + shifted, new_spans
 
 
+# ``impact_before_first_frame``: how many sigmas of its blade root (``root_sigma``) the first arc may leave
+# the blade before the episode's first usable frame and still be taken to have left it at an impact the
+# frames cannot place on either side of that frame. Two, a two-sided 95 % gate, fixed by that reading; on the
+# development seeds 8282 and 2424 (main's first epochs, before the rule) the arcs that run back into the
+# blade before their first frame did so 0.1-1.2 sigmas before it where a true impact was within 8 ms of the
+# frame (catch 42, 61, palm 35, 61 of 8282; palm 69, catch 61, 69 of 2424) and 4.8-78 sigmas before it
+# where none was (a probe started on a rising arc, as if it had just left the blade: 20 episodes).
+ROOT_BEFORE_SIGMAS = 2.0
+
+
+def impact_before_first_frame(tr, epochs: list, bnds: list, spans: list, points: list, used: np.ndarray):
+    """Epochs, events, spans and hop points with an impact prepended where the first epoch
+    is a flight that leaves the blade, run backwards, just before the episode's first
+    usable frame t0: a resolvable arc (``min_flight_frames`` frames or more) holding that
+    frame, whose blade root (the latest time it meets the blade, searched up to
+    ``edge_extrapolate_s`` before t0) lies within ``ROOT_BEFORE_SIGMAS`` of the root's
+    sigma before t0. The ball cannot have flown through the blade, so it left the blade
+    there; and a frame 2 ms before an impact lies within its noise of the arc after it
+    (catch probe 42 of seed 8282: hit at 2.4 ms, unheard, the one frame before it on the
+    arc, whose root is at -5.5 +- 7.2 ms), so the frames cannot say on which side of t0.
+    ``lead_flight`` only looks after t0, and later steps may make the first epoch such an
+    arc (palm probe 42 of seed 8282: a low hop taken out of a first contact epoch by
+    ``kicks``, its first frame 2 ms before the unheard bounce that began it). The impact
+    is the root (``track_found``), or the nearest unused microphone event within
+    ``mic_match_s`` plus twice the root's sigma (the fused time, as ``match_mic``); the
+    flight into it holds no row and takes its state from the impact law run backwards
+    (``_unseen_lead``). An arc that leaves the blade well before its first frame (a probe
+    started on a rising arc) is left alone: the ball left the blade before the episode.
+    ``used`` and ``points`` in place."""
+    if not epochs or not len(tr.V):
+        return epochs, bnds, spans, points
+    first, p = epochs[0], tr.p
+    t0 = float(tr.t[tr.V[0]])
+    if first.kind != EPOCH_FLIGHT or first.hop or not first.ok or first.fit is None or \
+            len(first.members) < p.min_flight_frames or float(tr.t[first.members[0]]) != t0:
+        return epochs, bnds, spans, points
+    root = tr.root(first.fit, t0 - p.edge_extrapolate_s, t0, -1)
+    if root <= t0 - p.edge_extrapolate_s - 1e-9:  # none (-1.0)
+        return epochs, bnds, spans, points
+    sigma = max(root_sigma(tr, first.fit, root), MIN_EVENT_SIGMA_S)
+    if t0 - root > ROOT_BEFORE_SIGMAS * sigma:
+        return epochs, bnds, spans, points
+    t_imp, im = root, -1
+    mic = tr.t_mic
+    if len(mic):
+        d = np.where(used, np.inf, np.abs(mic - root))
+        j = int(np.argmin(d))
+        if d[j] <= p.mic_match_s + 2.0 * sigma:
+            w1, w2 = 1.0 / sigma ** 2, 1.0 / p.mic_sigma_s ** 2
+            t_imp, sigma, im = float((w1 * root + w2 * mic[j]) / (w1 + w2)), float(1.0 / np.sqrt(w1 + w2)), j
+            used[j] = True
+    epochs, bnds, spans = _unseen_lead(tr, epochs, bnds, spans, first.fit, t_imp, sigma, im)
+    for pt in points:
+        pt.before += 1
+        pt.after += 1
+    return epochs, bnds, spans, points
+
+
 def _arc_beats_blade(tr, lead: list, lfit) -> bool:
     """The frames ``lead`` fit the arc ``lfit`` better, by ``hop_evidence_chi2`` in the chi^2
     of their distances from the blade, than they lie on the blade (the test of a hop)."""
@@ -243,4 +301,4 @@ def _before_contact(tr, epochs: list, bnds: list, spans: list, used: np.ndarray)
     return [new_e] + list(epochs), [new_b] + shifted, [(a0, t_imp), (t_imp, b)] + list(spans[1:])
 
 
-__all__ = ["lead_flight"]
+__all__ = ["impact_before_first_frame", "lead_flight"]
