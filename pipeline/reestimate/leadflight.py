@@ -28,7 +28,7 @@ import numpy as np
 from .blade import frame_at, gap_along
 from .contact import ContactSmoother
 from .flights import ballistic
-from .hops import fit_with_knots
+from .hops import _hop_arc, fit_with_knots
 from .params import EPOCH_CONTACT, EPOCH_FLIGHT, KIND_CONTACT_BEGINS, KIND_IMPACT
 from .records import Event, Fit, WorkEpoch
 from .segmentation import MIN_EVENT_SIGMA_S, root_sigma
@@ -272,33 +272,71 @@ def _before_contact(tr, epochs: list, bnds: list, spans: list, used: np.ndarray)
     its first microphone event (with a frame before it) form a flight into that impact
     when they fit an arc ending on the blade there better, by ``hop_evidence_chi2``, than
     they lie on the blade (the test of a hop, ``hops.split_hops``); the contact
-    epoch then starts at the impact, and its hops are found as after any landing."""
+    epoch then starts at the impact, and its hops are found as after any landing.
+
+    An event the frames fly over is no drop: when one arc from the first frame to the
+    next heard event inside the epoch fits the frames' distances from the blade better, by
+    ``hop_evidence_chi2``, than the arc into the event and a hop from it to that next one
+    (``_flown_over``; the test by which ``split_hops`` drops a heard hop), the event stays
+    unused and the next one is tried in its place (palm probe 76 of seed 8181: a false
+    alarm at 101 ms while the ball flew 4-5 cm above the blade from the first frame to its
+    first impact at 198 ms, heard at 197.8; taken as the drop, the arc was put on the blade
+    at 101 ms, a measured row 5.5 cm from the truth)."""
     t, p, first = tr.t, tr.p, epochs[0]
     a, b = spans[0]
     mic = tr.t_mic
     js = [int(j) for j in np.flatnonzero((mic > t[tr.V[0]]) & (mic < b) & ~used)]
     if not js:
         return _drop_into_first_event(tr, epochs, bnds, spans)
-    j = js[0]
-    t_imp = float(mic[j])
-    lead = [int(k) for k in tr.V if t[k] < t_imp]
-    region = [int(k) for k in first.members if t[k] >= t_imp]
-    if not lead or len(region) < 3:
-        return _drop_into_first_event(tr, epochs, bnds, spans)
-    sm = ContactSmoother(tr, region, t_imp, b)
-    kp, kw = sm.knot(t_imp)
-    lfit, lw, ok = fit_with_knots(tr, lead, [(t_imp, kp, kw)])
+    for n_j, j in enumerate(js):
+        t_imp = float(mic[j])
+        lead = [int(k) for k in tr.V if t[k] < t_imp]
+        region = [int(k) for k in first.members if t[k] >= t_imp]
+        if not lead or len(region) < 3:
+            return _drop_into_first_event(tr, epochs, bnds, spans)
+        sm = ContactSmoother(tr, region, t_imp, b)
+        kp, kw = sm.knot(t_imp)
+        lfit, lw, ok = fit_with_knots(tr, lead, [(t_imp, kp, kw)])
+        if not ok:
+            return epochs, bnds, spans
+        if not _arc_beats_blade(tr, lead, lfit):
+            return epochs, bnds, spans
+        if n_j + 1 < len(js) and _flown_over(tr, sm, lead, lfit, t_imp, float(mic[js[n_j + 1]])):
+            continue
+        used[j] = True
+        new_e = WorkEpoch(EPOCH_FLIGHT, lead, fit=lfit, weights=lw, ok=True)
+        first.members = region
+        shifted = [x.moved(1) for x in bnds]
+        new_b = Event(t_imp, p.mic_sigma_s, KIND_CONTACT_BEGINS, j, 0, 1)
+        a0 = max(float(t[lead[0]]) - p.edge_extrapolate_s, float(t[0]))
+        return [new_e] + list(epochs), [new_b] + shifted, [(a0, t_imp), (t_imp, b)] + list(spans[1:])
+    return epochs, bnds, spans
+
+
+def _blade_chi2(tr, members: list, fit) -> float:
+    """chi^2 of the frames' distances from the blade about those of the arc ``fit``."""
+    mm = np.asarray(members, dtype=np.int64)
+    if not len(mm):
+        return 0.0
+    h = np.array([gap_along(fit.theta, fit.t_ref, tr.t[k], tr.g, tr.r, tr.tj, tr.q, tr.qd)[0] for k in mm])
+    return float(np.sum(((tr.gap[mm] - h) / tr.sig_n[mm]) ** 2))
+
+
+def _flown_over(tr, sm: ContactSmoother, lead: list, lfit, t_imp: float, t_next: float) -> bool:
+    """One arc from the frames ``lead`` (before the heard event at t_imp [s]) over t_imp to
+    the blade at the next heard event t_next (the contact smoother's point there as a
+    knot) fits the frames' distances from the blade better, by ``hop_evidence_chi2``, than
+    the arc ``lfit`` into t_imp and a hop from t_imp to t_next (``hops._hop_arc``)."""
+    hop = _hop_arc(tr, sm, t_imp, t_next)
+    if not hop.ok:
+        return False
+    mid = [int(k) for k in tr.V if t_imp < tr.t[k] < t_next]
+    kn, kwn = sm.knot(t_next)
+    mfit, _w, ok = fit_with_knots(tr, lead + mid, [(t_next, kn, kwn)])
     if not ok:
-        return epochs, bnds, spans
-    if not _arc_beats_blade(tr, lead, lfit):
-        return epochs, bnds, spans
-    used[j] = True
-    new_e = WorkEpoch(EPOCH_FLIGHT, lead, fit=lfit, weights=lw, ok=True)
-    first.members = region
-    shifted = [x.moved(1) for x in bnds]
-    new_b = Event(t_imp, p.mic_sigma_s, KIND_CONTACT_BEGINS, j, 0, 1)
-    a0 = max(float(t[lead[0]]) - p.edge_extrapolate_s, float(t[0]))
-    return [new_e] + list(epochs), [new_b] + shifted, [(a0, t_imp), (t_imp, b)] + list(spans[1:])
+        return False
+    split = _blade_chi2(tr, lead, lfit) + hop.chi2_arc
+    return _blade_chi2(tr, lead + mid, mfit) + tr.p.hop_evidence_chi2 < split
 
 
 __all__ = ["impact_before_first_frame", "lead_flight"]
