@@ -157,3 +157,120 @@ def test_a_short_first_flight_takes_its_velocity_from_the_impact_law(kind, e, se
     assert m.any()
     assert err[m].max() < 0.015, (err[m].max(), before_cm)
     assert _found(est, t_imp)
+
+
+def _first_bounce(ep) -> float:
+    return float(ep.truth_impacts["t_s"][ep.truth_impacts["kind"] == IMPACT_BOUNCE][0])
+
+
+def test_a_run_of_heard_impacts_counts_the_impacts_the_track_found():
+    """Catch probe 34 of seed 8282 (a development seed of issue 10) hits the blade at 9.7 ms
+    after one frame, heard at 9.8 ms, and hops: heard at 101.6 and 120.5 ms, the last the
+    impact that ends the first contact epoch (matched to it by the track). The run of heard
+    impacts (``heard_run``) counted only unmatched events, so it had none and the first
+    impact was rejected; a matched event was heard all the same: the run holds, the first
+    impact is found, and the states before it stay within 1 cm."""
+    ep, est = episode("catch", 34, 8282)
+    tr = _track(ep)
+    t1 = _first_bounce(ep)
+    assert _found(est, t1), est.impacts.head(4)
+    j = int(np.argmin(np.abs(tr.t_mic - t1)))
+    assert abs(tr.t_mic[j] - t1) < 0.002 and heard_run(tr.t_mic, j)
+    err = np.linalg.norm(est.states[COLS[:3]].to_numpy() - ep.truth["pos_m"], axis=1)
+    assert err[ep.truth["t_s"] < 0.1].max() < 0.01
+
+
+def test_three_frames_before_a_heard_run_need_not_show_a_rest():
+    """Palm probe 25 of seed 8282 starts 1.6 cm above the blade and lands at 46.6 ms (heard
+    at 47.4) after three frames, then hops 8 mm and less, each heard: the whole episode is
+    one contact epoch. Three frames were taken to show the ball resting, so the run of heard
+    impacts at the start did not count, and the first two were rejected. The frames fit the
+    arc into the heard event (chi^2 0.7) about as well as the blade (3.9): they do not show a
+    rest (``kicks._rest_shown``), the first impact and the hop after it are found, and the
+    states of the first 0.2 s stay within 1 cm (1.8 cm before)."""
+    ep, est = episode("palm", 25, 8282)
+    tr = _track(ep)
+    t1 = _first_bounce(ep)
+    bounces = ep.truth_impacts["t_s"][ep.truth_impacts["kind"] == IMPACT_BOUNCE]
+    assert all(_found(est, float(x)) for x in bounces[:2]), est.impacts.head(6)
+    from pipeline.reestimate.contact import ContactSmoother
+    from pipeline.reestimate.hops import fit_with_knots
+    from pipeline.reestimate.kicks import _rest_shown
+
+    t_m = float(tr.t_mic[0])
+    lead = [int(k) for k in tr.V if tr.t[k] < t_m]
+    region = [int(k) for k in tr.V if tr.t[k] >= t_m and tr.on[k]]
+    assert len(lead) == 3 and abs(t_m - t1) < 0.002
+    assert not _rest_shown(tr, lead, ContactSmoother(tr, region, t_m, float(tr.t[-1])), t_m, fit_with_knots)
+    err = np.linalg.norm(est.states[COLS[:3]].to_numpy() - ep.truth["pos_m"], axis=1)
+    assert err[ep.truth["t_s"] < 0.2].max() < 0.01
+
+
+def test_a_long_rest_shows_the_ball_resting():
+    """The other side of ``kicks._rest_shown``: a ball resting on the blade for 0.5 s before a
+    heard event refuses every arc from its first frame onto the blade at the event (it
+    would rise about 30 cm), so those frames show the rest. Catch probe 51 of seed 8282,
+    whose ball lies within a centimetre of the blade throughout (hops of 8 mm and less),
+    frames 0..0.5 s and a pretended event at 0.5 s."""
+    from pipeline.reestimate.contact import ContactSmoother
+    from pipeline.reestimate.hops import fit_with_knots
+    from pipeline.reestimate.kicks import _rest_shown
+
+    ep, _est = episode("catch", 51, 8282)
+    tr = _track(ep)
+    lead = [int(k) for k in tr.V if tr.t[k] < 0.5]
+    region = [int(k) for k in tr.V if tr.t[k] >= 0.5 and tr.on[k]]
+    assert len(lead) >= 25
+    assert _rest_shown(tr, lead, ContactSmoother(tr, region, 0.5, float(tr.t[-1])), 0.5, fit_with_knots)
+
+
+@pytest.mark.parametrize("kind, e", [("catch", 42), ("palm", 42)])
+def test_an_unheard_impact_just_after_the_first_frame_is_found(kind, e):
+    """Seed 8282: catch probe 42 hits the blade at 2.4 ms, palm probe 42 at 2.0 ms, both
+    unheard, and the one frame before it lies within its noise on the arc after it (a frame
+    2 ms before an impact is 5 mm from that arc). That arc, run backwards, meets the blade
+    a few ms before the first frame, within two sigmas of its root
+    (``leadflight.impact_before_first_frame``; palm 42's arc is the low hop that ``kicks``
+    takes out of a first contact epoch): the ball left the blade there, at an impact the
+    frames cannot place on either side of the first frame. It is found (``track_found``,
+    within 10 ms: the figure's test), and the rows stay within 1.1 cm."""
+    ep, est = episode(kind, e, 8282)
+    t1 = _first_bounce(ep)
+    assert t1 < 0.003
+    assert _found(est, t1, 0.01), est.impacts.head(3)
+    first = est.impacts.iloc[0]
+    assert first["source"] == rx.SOURCE_TRACK_FOUND and not first["rejected"]
+    err = np.linalg.norm(est.states[COLS[:3]].to_numpy() - ep.truth["pos_m"], axis=1)
+    assert err[:20].max() < 0.011
+
+
+@pytest.mark.parametrize("kind, e", [("palm", 22), ("catch", 49)])
+def test_a_probe_started_on_a_rising_arc_gets_no_impact_before_it(kind, e):
+    """Seed 8282: palm probe 22 and catch probe 49 start on arcs rising from the blade, whose
+    roots lie 9 and 16 ms before the first frame, many sigmas of the root (the simulator
+    starts a probe as if the ball had just left the blade; no impact in the episode until
+    0.65 s and 1.01 s). ``impact_before_first_frame`` leaves them alone: no event before the
+    first true impact."""
+    ep, est = episode(kind, e, 8282)
+    t1 = _first_bounce(ep)
+    ev = est.impacts[~est.impacts["rejected"]]["t_ns"].to_numpy() * 1e-9
+    assert t1 > 0.5 and ev.min() > t1 - 0.003, ev[:3]
+
+
+def test_a_false_alarm_the_frames_fly_over_is_no_drop():
+    """Palm probe 76 of seed 8181 starts on an arc 4-7 cm above the blade that lands at 198 ms
+    (heard at 197.8); a false alarm at 101 ms, and the frames lie within the blade
+    tolerance, so the first epoch was contact, and ``_before_contact`` took the false alarm
+    for the drop onto the blade: the arc was put on the blade at 101 ms, the measured row
+    at 0.1 s 5.5 cm from the truth (the one supported row over 5 cm of seed 8181's batch).
+    One arc over 101 ms to 197.8 fits the frames better than the arc into it and a hop
+    (``leadflight._flown_over``): the false alarm is rejected, the heard impact at 197.8 is
+    the drop, every row of the first 0.2 s within 1 cm."""
+    ep, est = episode("palm", 76, 8181)
+    t1 = _first_bounce(ep)
+    im = est.impacts
+    fa = im[np.abs(im["mic_t_ns"].to_numpy() * 1e-9 - 0.101) < 0.001]
+    assert len(fa) == 1 and bool(fa["rejected"].iloc[0])
+    assert _found(est, t1)
+    err = np.linalg.norm(est.states[COLS[:3]].to_numpy() - ep.truth["pos_m"], axis=1)
+    assert err[ep.truth["t_s"] < 0.2].max() < 0.01
