@@ -80,7 +80,7 @@ Method (SCIENCE.md "Ball flight and impacts"):
 The modules of this package, in the order of the steps: ``params`` (constants,
 ``EstimateConfig``, ``EstimateError``), ``measurements``, ``flights`` (ballistic fits),
 ``blade`` (the measured paddle), ``track`` (seeding and growing flights), ``segmentation``,
-``leadflight`` (the short flight before the first epoch), ``tailflight`` (the short
+``leadflight`` (the short flight before the first epoch; an unheard impact just before the first frame), ``tailflight`` (the short
 flight after the last), ``hops``, ``kicks`` (hops of a resting ball hit again, or lifted
 off: ``liftoff``), ``contact``,
 ``doublehits``, ``restitution`` (the restitution the law uses), ``chains``, ``sides`` (the frames next to an event: the mean over both sides), ``result``

@@ -18,8 +18,9 @@ with the kick's point on the blade as a knot, as ``leadflight`` does).
 Hops of a few millimetres are heard but within the frames' noise, so the frames cannot
 beat the blade by ``hop_evidence_chi2``. Where other evidence says the ball flew
 (``liftoff``: the measured blade lifted it off into a flight that lands at the heard
-impact, or, at the episode's start before the frames could show it resting, a run of
-heard impacts begins there), the kick is taken when the frames do not contradict its
+impact, or, at the episode's start where the frames before the event do not show it
+resting (fewer than three, or as near an arc into the event as the blade: ``_rest_shown``),
+a run of heard impacts begins there, matched ones counted), the kick is taken when the frames do not contradict its
 first arc (the blade not better by ``hop_evidence_chi2``, the rule of ``split_hops``);
 when they cannot hold an arc at all, the heard impacts become ``KIND_HOP`` points inside
 the contact epoch (the state stays on the blade, within the hop's height of the truth).
