@@ -119,10 +119,11 @@ def lead_flight(tr, epochs: list, bnds: list, spans: list, used: np.ndarray):
 # ``impact_before_first_frame``: how many sigmas of its blade root (``root_sigma``) the first arc may leave
 # the blade before the episode's first usable frame and still be taken to have left it at an impact the
 # frames cannot place on either side of that frame. Two, a two-sided 95 % gate, fixed by that reading; on the
-# development seeds 8282 and 2424 (main's first epochs, before the rule) the arcs that run back into the
-# blade before their first frame did so 0.1-1.2 sigmas before it where a true impact was within 8 ms of the
-# frame (catch 42, 61, palm 35, 61 of 8282; palm 69, catch 61, 69 of 2424) and 4.8-78 sigmas before it
-# where none was (a probe started on a rising arc, as if it had just left the blade: 20 episodes).
+# development seeds 8282 and 2424 (main's first epochs before lead_flight, each refitted robustly) the arcs
+# that run back into the blade before their first frame did so 0.1-1.2 sigmas before it where the first true
+# impact came 0.8-7.5 ms after the frame (catch 42, 61, palm 35, 61 of 8282; palm 69, catch 61, 69 of 2424)
+# and 4.8-78 sigmas before it where none came (a probe started on a rising arc, as if it had just left the
+# blade: 19 episodes).
 ROOT_BEFORE_SIGMAS = 2.0
 
 
