@@ -65,10 +65,39 @@ def _start_worker(fns: tuple[Callable[[], None], ...], forked: bool = False) -> 
         # a forkserver's child never runs the exit handlers (it leaves by os._exit after its bootstrap,
         # which runs multiprocessing's finalizers): the same last words through a finalizer
         multiprocessing.util.Finalize(None, _last_words, exitpriority=-100)
+        # the forkserver ignores Ctrl-C from its preload on (ingest.preload.driver, then multiprocessing),
+        # and its children inherit that: a worker takes it as a spawned one does
+        with contextlib.suppress(Exception):
+            import signal
+
+            signal.signal(signal.SIGINT, signal.default_int_handler)
     else:
         atexit.register(_exit_now)  # registered first, so it runs last of the worker's exit handlers
+    _watch_driver()
     for fn in fns:
         fn()
+
+
+def _watch_driver() -> None:
+    """A pool worker leaves the moment the process that started its pool (the driver) dies, killed
+    -9 say: a daemon thread waits on multiprocessing's sentinel of the parent (a pipe whose only
+    write end the driver holds, for a forked worker as for a spawned one: it reads as closed when
+    the driver is gone) and then ends the process. Without it a worker waits for its next task
+    forever (its task queue's write end is its own too), and a forked worker keeps the forkserver
+    alive (every worker holds the forkserver's alive pipe). What the worker was doing is the
+    driver's uncommitted work, as after a kill -9 of the process group. Never raises."""
+    try:
+        parent = multiprocessing.parent_process()
+        if parent is None:
+            return
+        threading.Thread(target=_exit_with, args=(parent,), name="dpp-driver-watch", daemon=True).start()
+    except Exception:  # noqa: BLE001 (a worker without the watch is a worker as before)
+        pass
+
+
+def _exit_with(parent: Any) -> None:
+    parent.join()  # returns when the sentinel's pipe is closed: the driver has exited
+    os._exit(1)
 
 
 def _last_words() -> None:
@@ -94,8 +123,87 @@ def _context(preload: Sequence[str] | None) -> Any:
     from multiprocessing import forkserver
 
     if getattr(forkserver._forkserver, "_forkserver_pid", None) is None:  # not started yet
-        ctx.set_forkserver_preload(list(preload))
+        ctx.set_forkserver_preload([DRIVER_PRELOAD, *(m for m in preload if m != DRIVER_PRELOAD)])
     return ctx
+
+
+DRIVER_PRELOAD = "ingest.preload.driver"  # a forkserver's first import: it ignores Ctrl-C, dies with its driver
+_DRIVER_ENV = "DPP_FORKSERVER_DRIVER"  # read (and removed) by ingest.preload.driver
+_SPAWN_LOCK = threading.Lock()
+
+
+def _ensure_forkserver() -> int | None:
+    """Start this process's forkserver now unless it runs (``multiprocessing.forkserver.ensure_running``,
+    from this thread); its pid. Started from the main thread, the forkserver is told this process's pid
+    (an environment variable set only around the start) and has the kernel kill it when this process
+    dies (``PR_SET_PDEATHSIG``, ingest.preload.driver): that signal follows the thread that started the
+    child, and only the main thread lives as long as the process. Started from another thread it is not
+    told, and it leaves as multiprocessing's does: when the driver and every worker are gone, once its
+    preload is done."""
+    from multiprocessing import forkserver
+
+    with _SPAWN_LOCK:
+        main = threading.current_thread() is threading.main_thread()
+        if main:
+            os.environ[_DRIVER_ENV] = str(os.getpid())
+        try:
+            forkserver.ensure_running()
+        finally:
+            if main:
+                os.environ.pop(_DRIVER_ENV, None)
+        return getattr(forkserver._forkserver, "_forkserver_pid", None)
+
+
+def _forkserver_pid() -> int | None:
+    from multiprocessing import forkserver
+
+    return getattr(forkserver._forkserver, "_forkserver_pid", None)
+
+
+def _has_children(pid: int) -> bool:
+    """Whether process ``pid`` has a child (Linux's /proc; True when it cannot be told)."""
+    try:
+        with open(f"/proc/{pid}/task/{pid}/children") as f:
+            return bool(f.read().split())
+    except OSError:
+        pass
+    try:
+        for name in os.listdir("/proc"):
+            if name.isdigit():
+                with contextlib.suppress(OSError, IndexError, ValueError):
+                    with open(f"/proc/{name}/stat") as f:
+                        if int(f.read().rsplit(")", 1)[1].split()[1]) == pid:
+                            return True
+        return False
+    except OSError:
+        return True
+
+
+def _stop_forkserver() -> None:
+    """Kill this process's forkserver (in its preload, say: multiprocessing's own stop waits for the
+    preload) and reap it, leaving multiprocessing's record of it as before its start, so that a later
+    pool starts a new one; never raises (with a Python whose private fields differ, nothing is done and
+    the forkserver leaves when this process does)."""
+    try:
+        import signal
+        from multiprocessing import forkserver
+
+        fs = forkserver._forkserver
+        with fs._lock:
+            pid = fs._forkserver_pid
+            if pid is None:
+                return
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+            with contextlib.suppress(ChildProcessError):
+                os.waitpid(pid, 0)
+            alive = fs._forkserver_alive_fd
+            fs._forkserver_pid = fs._forkserver_alive_fd = fs._forkserver_address = None
+            if alive is not None:
+                with contextlib.suppress(OSError):
+                    os.close(alive)
+    except Exception:  # noqa: BLE001
+        pass
 
 
 def _forkserver_here() -> bool:
@@ -119,9 +227,7 @@ def prestart(preload: Sequence[str]) -> None:
     try:
         if _forkserver_here():
             _context(preload)
-            from multiprocessing import forkserver
-
-            forkserver.ensure_running()
+            _ensure_forkserver()
     except Exception:  # noqa: BLE001
         pass
 
@@ -202,7 +308,11 @@ class LocalExecutor:
         self.pools_replaced = 0
         self._starting: list[cf.Future] = []
         self._started = threading.Event()  # the pool exists and its first workers are forked
+        self._cancel = threading.Event()  # close() came before the start ended: the starter gives up
         self._starter: threading.Thread | None = None
+        if self.forked:
+            with contextlib.suppress(Exception):  # (else the pool's first submit starts it)
+                _ensure_forkserver()  # from this thread (the main one: it dies with this process)
         if starting_help and self.forked:
             # a forkserver pool's first submits wait for the forkserver's imports (its preload): made on a
             # thread, so that the caller runs tasks meanwhile; see the module docstring
@@ -217,22 +327,30 @@ class LocalExecutor:
 
     def _start(self) -> None:
         """The starter thread: the pool and one readiness task per worker (a forked worker is warm
-        at once: the task only says it is there); the started event is set whatever happens."""
+        at once: the task only says it is there); the started event is set whatever happens. When
+        close() cancels the start (the forkserver killed in its preload: the submit waiting for it
+        fails), it ends with what it has, and no spawn pool."""
         pool, starting = None, []
         try:
             pool = self._new_pool()
-            starting = [pool.submit(os.getpid) for _ in range(self.workers)]
+            for _ in range(self.workers):
+                if self._cancel.is_set():
+                    break
+                starting.append(pool.submit(os.getpid))
         except BrokenProcessPool:
             pass  # the run loop finds the pool broken and replaces it
         except Exception:  # noqa: BLE001 (the forkserver could not fork a worker: a spawn pool, the same tasks)
-            if pool is not None:
-                with contextlib.suppress(Exception):
-                    pool.shutdown(wait=False, cancel_futures=True)
-            self._ctx, self.forked = multiprocessing.get_context("spawn"), False
-            pool = self._new_pool()
-            starting = [pool.submit(warm_up, 0.0) for _ in range(self.workers)]
+            if not self._cancel.is_set():
+                if pool is not None:
+                    with contextlib.suppress(Exception):
+                        pool.shutdown(wait=False, cancel_futures=True)
+                self._ctx, self.forked = multiprocessing.get_context("spawn"), False
+                pool = self._new_pool()
+                starting = [pool.submit(warm_up, 0.0) for _ in range(self.workers)]
         finally:
-            self._pool, self._starting = pool if pool is not None else self._new_pool(), starting
+            if pool is None and not self._cancel.is_set():
+                pool = self._new_pool()
+            self._pool, self._starting = pool, starting
             self._started.set()
 
     def _new_pool(self) -> cf.ProcessPoolExecutor:
@@ -286,10 +404,14 @@ class LocalExecutor:
 
         def submit_upto(limit: int) -> None:  # with the lock held, the pool started
             while not state["broken"] and state["next"] < n and len(pending) < limit:
+                if self._cancel.is_set():  # closed (the feeder thread of a run the caller left)
+                    return
                 try:
                     fut = self._pool.submit(fn, items[state["next"]])
                 except BrokenProcessPool:
                     state["broken"] = True
+                    return
+                except RuntimeError:  # shut down meanwhile (the same)
                     return
                 pending[fut] = state["next"]
                 state["next"] += 1
@@ -344,7 +466,12 @@ class LocalExecutor:
                     yield i, out
                     yield from collect([f for f in snapshot() if f.done()])
                     continue
-                if not self._started.is_set():  # every item taken, the pool still starting: wait for it
+                if not self._started.is_set():
+                    # every item taken, the pool still starting: nothing is in the pool (only a started pool
+                    # is given items), so the batch is done without it; close() cancels its start
+                    with lock:
+                        if state["next"] >= n and not pending:
+                            return
                     self._started.wait()
                 with lock:
                     submit_upto(self.window)
@@ -359,10 +486,15 @@ class LocalExecutor:
         return run_all()
 
     def close(self) -> None:
-        """Stop the pool; never raises (it runs after the batch's files are committed)."""
+        """Stop the pool; never raises (it runs after the batch's files are committed). A forkserver pool
+        whose start has not ended (the caller ran every item, or there were none) does not wait for the
+        forkserver's preload: the start is cancelled and the forkserver, which has then forked no
+        worker, killed (a later pool starts a new one); see ``_cancel_start``."""
         try:
             if self._starter is not None:
-                self._starter.join()  # (it returns once the workers are forked)
+                self._cancel_start()
+            if self._pool is None:
+                return
             if self._starting and not self._warm():
                 # no worker is warm yet: all they ever ran is their warm-up (imports), so they are
                 # stopped rather than waited for
@@ -370,6 +502,20 @@ class LocalExecutor:
             self._pool.shutdown(wait=True, cancel_futures=True)
         except Exception:  # noqa: BLE001
             pass
+
+    def _cancel_start(self) -> None:
+        """End the starter thread: at once when it is done; else, while the pool is not started, the
+        forkserver is killed (its preload is what the starter waits for: the submit fails and the thread
+        ends), every 50 ms while the thread lives (a forkserver it started anew meanwhile goes the same
+        way). A forkserver that has forked any worker (of another pool of this process) is past its
+        preload and is kept: the start then ends in a moment and the pool is stopped as a started one."""
+        self._cancel.set()
+        while self._starter is not None and self._starter.is_alive():
+            if not self._started.is_set():
+                pid = _forkserver_pid()
+                if pid is not None and not _has_children(pid):
+                    _stop_forkserver()
+            self._starter.join(0.05)
 
 
 class RayExecutor:

@@ -1,0 +1,274 @@
+"""The forkserver pool's start and its processes' lives (ingest.executors, ingest.preload.driver; issue 13,
+session 19): a batch the caller finishes before the pool has started (or an empty one) ends without waiting
+for the forkserver's preload, and leaves no process; a kill -9 of the driver alone (not its process group)
+takes its forkserver and workers with it, also in the preload; a Ctrl-C in the preload gives the CLI's
+"interrupted" (exit 130) and no traceback. The slow preload used here (a module that sleeps 30 s after
+the real one) makes "did not wait" and "left at once" exact: the bounds are a third of it.
+
+Linux only (the forkserver is used there only). Processes are found in /proc (parent pids), a zombie
+counting as gone."""
+
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+SLOW_S = 30.0
+pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the forkserver pool is Linux's only")
+
+
+def _stat(pid: int) -> tuple[str, int] | None:
+    """(state, parent pid) of a process, None when it does not exist."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        return fields[0], int(fields[1])
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+def _alive(pid: int) -> bool:
+    s = _stat(pid)
+    return s is not None and s[0] not in ("Z", "X")
+
+
+def _descendants(pid: int) -> set[int]:
+    parent = {}
+    for name in os.listdir("/proc"):
+        if name.isdigit():
+            s = _stat(int(name))
+            if s is not None:
+                parent[int(name)] = s[1]
+    out, todo = set(), [pid]
+    while todo:
+        p = todo.pop()
+        kids = [c for c, pp in parent.items() if pp == p and c not in out]
+        out.update(kids)
+        todo += kids
+    return out
+
+
+def _cmdline(pid: int) -> str:
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as f:
+            return f.read().replace(b"\0", b" ").decode(errors="replace")
+    except OSError:
+        return ""
+
+
+def _wait_gone(pids: set[int], timeout: float) -> set[int]:
+    """The pids still alive after up to ``timeout`` seconds."""
+    deadline = time.monotonic() + timeout
+    left = {p for p in pids if _alive(p)}
+    while left and time.monotonic() < deadline:
+        time.sleep(0.05)
+        left = {p for p in left if _alive(p)}
+    return left
+
+
+def _kill_all(pids: set[int]) -> None:
+    for p in pids:
+        try:
+            os.kill(p, signal.SIGKILL)
+        except OSError:
+            pass
+
+
+@pytest.fixture
+def slow_preload(tmp_path, monkeypatch) -> str:
+    """The name of a preload module (importable here and in a forkserver started from here) that
+    imports dpp ingest's preload and then sleeps SLOW_S seconds; this process's forkserver, if any,
+    is stopped before and after (a forkserver is one per process: its preload is the first pool's)."""
+    from multiprocessing import forkserver
+
+    name = f"dpp_test_slow_preload_{os.getpid()}"
+    (tmp_path / f"{name}.py").write_text(f"import time\n\nimport ingest.preload.ingest  # noqa: F401\n\n"
+                                         f"time.sleep({SLOW_S})\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+
+    def stop() -> None:
+        fs = forkserver._forkserver
+        pid = fs._forkserver_pid
+        if pid is not None:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except OSError:
+                pass
+            fs._stop()  # (reaps it and clears multiprocessing's record of it)
+
+    stop()
+    yield name
+    stop()
+
+
+def _square(x: int) -> int:
+    return x * x
+
+
+@pytest.mark.parametrize("n", [0, 3], ids=["no-items", "caller-ran-all"])
+def test_a_starting_forkserver_pool_that_no_item_needs_ends_at_once_and_leaves_no_process(slow_preload, n, capfd):
+    """The caller runs every item (or there is none) before the forkserver's preload ends: run and close
+    return without waiting for it (main waited for all of it: here 30 s), the forkserver is gone after
+    close, with no worker, no other process and no thread of the pool left, and nothing printed."""
+    from multiprocessing import forkserver
+
+    from ingest.executors import LocalExecutor
+
+    me = os.getpid()
+    before = _descendants(me)
+    t0 = time.monotonic()
+    ex = LocalExecutor(2, starting_help=True, preload=(slow_preload,))
+    deadline = time.monotonic() + 10
+    while forkserver._forkserver._forkserver_pid is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    fs = forkserver._forkserver._forkserver_pid
+    assert fs is not None and _alive(fs)
+    try:
+        got = sorted(ex.run(_square, list(range(n))))
+    finally:
+        ex.close()
+    took = time.monotonic() - t0
+    assert got == [(i, i * i) for i in range(n)] and ex.ran_here == n
+    assert took < SLOW_S / 3, f"run + close took {took:.1f} s: they waited for the forkserver's preload"
+    assert not _alive(fs), "the forkserver is still running after close"
+    left = {p for p in _descendants(me) - before if _alive(p) and "resource_tracker" not in _cmdline(p)}
+    assert not left, [(p, _cmdline(p)) for p in left]
+    threads = [t for t in threading.enumerate() if t.name.startswith("dpp-pool") and t.is_alive()]
+    for t in threads:
+        t.join(5)
+    assert not [t.name for t in threads if t.is_alive()]
+    assert "Traceback" not in capfd.readouterr().err
+
+
+def test_a_pool_started_after_a_cancelled_start_forks_warm_workers(slow_preload):
+    """The forkserver killed by a cancelled start is forgotten: the next pool of the process starts a new
+    one (with its own preload) and runs its items in forked workers."""
+    from ingest.executors import LocalExecutor
+
+    ex = LocalExecutor(2, starting_help=True, preload=(slow_preload,))
+    ex.close()
+    me = os.getpid()
+    ex = LocalExecutor(2, preload=("ingest.preload.estimate",))
+    try:
+        pids = {pid for _, pid in ex.run(_pid_after, [0.05] * 6)}
+    finally:
+        ex.close()
+    assert pids and me not in pids
+
+
+def _pid_after(delay_s: float) -> int:
+    time.sleep(delay_s)
+    return os.getpid()
+
+
+_DRIVER = r"""
+import json, os, sys, time
+
+from multiprocessing import forkserver
+from ingest import executors
+
+case = sys.argv[1]
+if case == "workers":  # a pool whose forked workers have run tasks and wait for more
+    ex = executors.LocalExecutor(2, preload=("ingest.preload.ingest",))
+    pids = sorted({pid for _, pid in ex.run(executors.warm_up, [0.2] * 4)})
+elif case == "prestart":  # dpp's prestart: the forkserver in its preload
+    executors.prestart((sys.argv[2],))
+    pids = []
+else:  # "starting": a pool with the caller's help, the forkserver in its preload
+    ex = executors.LocalExecutor(2, starting_help=True, preload=(sys.argv[2],))
+    pids = []
+while forkserver._forkserver._forkserver_pid is None:
+    time.sleep(0.01)
+print(json.dumps({"forkserver": forkserver._forkserver._forkserver_pid, "workers": pids}), flush=True)
+time.sleep(600)
+"""
+
+
+@pytest.mark.parametrize("case", ["workers", "prestart", "starting"])
+def test_a_kill_9_of_the_driver_alone_takes_its_forkserver_and_workers_with_it(slow_preload, tmp_path, case):
+    """SIGKILL to the driver process only (not its group): its forkserver and every worker forked from
+    it are gone within 10 s: with workers that have run tasks (they left their task queue's wait; main's
+    waited forever and kept the forkserver), and with the forkserver in a 30 s preload (main's finished
+    it first)."""
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), str(tmp_path), os.environ.get("PYTHONPATH", "")]))
+    proc = subprocess.Popen([sys.executable, "-c", _DRIVER, case, slow_preload], cwd=ROOT, env=env,
+                            start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    family: set[int] = set()
+    try:
+        line = proc.stdout.readline()
+        assert line, proc.stderr.read()[-3000:]
+        seen = json.loads(line)
+        family = _descendants(proc.pid)
+        assert seen["forkserver"] in family and set(seen["workers"]) <= family
+        assert len(seen["workers"]) == (2 if case == "workers" else 0)
+        assert all(_alive(p) for p in [seen["forkserver"], *seen["workers"]])
+        time.sleep(0.3)  # (the prestart case: the preload under way)
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(10)
+        left = _wait_gone(family, 10)
+        assert not left, [(p, _cmdline(p)) for p in left]
+    finally:
+        _kill_all(family)
+        proc.kill()
+        proc.wait()
+        proc.stdout.close()
+        proc.stderr.close()
+
+
+_INTERRUPTED = r"""
+import sys
+
+from ingest import executors
+
+executors.prestart(("ingest.preload.ingest", sys.argv[1]))  # the forkserver's preload: 30 s more (dpp's own no-ops)
+from dpp.cli import main
+
+sys.exit(main(sys.argv[2:]))
+"""
+
+
+@pytest.fixture(scope="module")
+def recordings(tmp_path_factory) -> list[str]:
+    from test_ingest import _sim
+
+    return _sim(tmp_path_factory.mktemp("pool_start"), 6, 61, 1, frames=False)
+
+
+def test_ctrl_c_in_the_forkserver_preload_is_interrupted_without_a_traceback(slow_preload, recordings, tmp_path):
+    """SIGINT to the whole process group (a terminal's Ctrl-C) while the forkserver preloads and
+    `dpp ingest --workers 2` ingests: "dpp ingest: interrupted", exit status 130, no traceback (main's
+    forkserver printed its KeyboardInterrupt's), and no process of the group left."""
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), str(tmp_path), os.environ.get("PYTHONPATH", "")]))
+    proc = subprocess.Popen([sys.executable, "-c", _INTERRUPTED, slow_preload, "ingest", *recordings, "--out",
+                             str(tmp_path / "ds"), "--workers", "2"], cwd=ROOT, env=env, start_new_session=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    family: set[int] = set()
+    try:
+        deadline = time.monotonic() + 60
+        fs = None
+        while fs is None and time.monotonic() < deadline:  # the forkserver, its preload's imports under way
+            family = _descendants(proc.pid)
+            fs = next((p for p in family if "forkserver" in _cmdline(p)), None)
+            time.sleep(0.02)
+        assert fs is not None
+        time.sleep(1.0)
+        assert proc.poll() is None and _alive(fs)
+        os.killpg(proc.pid, signal.SIGINT)
+        out, err = proc.communicate(timeout=60)
+        assert proc.returncode == 130, (proc.returncode, err[-3000:])
+        assert "dpp ingest: interrupted" in err and "Traceback" not in err, err[-3000:]
+        left = _wait_gone(family | _descendants(proc.pid), 10)
+        assert not left, [(p, _cmdline(p)) for p in left]
+    finally:
+        _kill_all(family)
+        proc.kill()
+        proc.wait()
