@@ -25,7 +25,13 @@ layer imports nothing above it).
   process on this machine), and until the first of them is warm the calling process runs
   the tasks itself, in order; from then on every task goes to the workers. A cold batch
   then starts at once, and a batch shorter than the start-up never waits for it; results
-  are the task's whichever process ran it (the driver commits them in input order).
+  are the task's whichever process ran it (the driver commits them in input order). When the
+  caller has run every task (or there was none) before a forkserver pool has forked a worker,
+  ``run`` and ``close`` do not wait for the forkserver's preload either: the start is cancelled
+  and the forkserver killed (``LocalExecutor._cancel_start``). A pool worker leaves when the
+  process that started its pool dies (``_watch_driver``), and the forkserver, started from the
+  main thread, dies with it too, also in its preload (``ingest.preload.driver``: ``PR_SET_PDEATHSIG``),
+  which ignores Ctrl-C (the caller's to handle: ``dpp`` prints "interrupted").
 - ``RayExecutor(workers, address)``: the same function as a Ray remote task.
   ``address=None`` starts a local Ray with ``num_cpus=workers`` unless RAY_ADDRESS names
   a cluster; otherwise ``ray.init(address=...)`` joins that cluster (the nodes need dpp

@@ -87,13 +87,17 @@ def _kill_all(pids: set[int]) -> None:
 def slow_preload(tmp_path, monkeypatch) -> str:
     """The name of a preload module (importable here and in a forkserver started from here) that
     imports dpp ingest's preload and then sleeps SLOW_S seconds; this process's forkserver, if any,
-    is stopped before and after (a forkserver is one per process: its preload is the first pool's)."""
+    is stopped before and after (a forkserver is one per process: its preload is the first pool's).
+    The tests check that the forkserver is in that preload when they act (its sleep has begun)."""
     from multiprocessing import forkserver
 
     name = f"dpp_test_slow_preload_{os.getpid()}"
-    (tmp_path / f"{name}.py").write_text(f"import time\n\nimport ingest.preload.ingest  # noqa: F401\n\n"
+    (tmp_path / f"{name}.py").write_text(f"import os\nimport time\n\nimport ingest.preload.ingest  # noqa: F401\n\n"
+                                         f"open(os.path.join({str(tmp_path)!r}, f'sleeping.{{os.getpid()}}'), 'w').close()\n"
                                          f"time.sleep({SLOW_S})\n")
     monkeypatch.syspath_prepend(str(tmp_path))
+    # (and for a forkserver: Python 3.11's imports its preload with its own sys.path, not the caller's)
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(tmp_path), os.environ.get("PYTHONPATH", "")]))
 
     def stop() -> None:
         fs = forkserver._forkserver
@@ -110,28 +114,39 @@ def slow_preload(tmp_path, monkeypatch) -> str:
     stop()
 
 
+def _wait_sleeping(folder: pathlib.Path, forkserver: int, timeout: float = 120) -> None:
+    """Until the forkserver ``forkserver`` is in the slow preload's sleep (its marker file exists)."""
+    deadline = time.monotonic() + timeout
+    while not (folder / f"sleeping.{forkserver}").exists():
+        assert time.monotonic() < deadline and _alive(forkserver), "the forkserver never reached its preload's sleep"
+        time.sleep(0.02)
+
+
 def _square(x: int) -> int:
     return x * x
 
 
 @pytest.mark.parametrize("n", [0, 3], ids=["no-items", "caller-ran-all"])
-def test_a_starting_forkserver_pool_that_no_item_needs_ends_at_once_and_leaves_no_process(slow_preload, n, capfd):
-    """The caller runs every item (or there is none) before the forkserver's preload ends: run and close
-    return without waiting for it (main waited for all of it: here 30 s), the forkserver is gone after
-    close, with no worker, no other process and no thread of the pool left, and nothing printed."""
+def test_a_starting_forkserver_pool_that_no_item_needs_ends_at_once_and_leaves_no_process(slow_preload, tmp_path,
+                                                                                            n, capfd):
+    """The caller runs every item (or there is none) while the forkserver is in its preload: run and
+    close return without waiting for it (main waited for all of it: here 30 s more), the forkserver is
+    gone after close, with no worker, no other process and no thread of the pool left, and nothing
+    printed."""
     from multiprocessing import forkserver
 
     from ingest.executors import LocalExecutor
 
     me = os.getpid()
     before = _descendants(me)
-    t0 = time.monotonic()
     ex = LocalExecutor(2, starting_help=True, preload=(slow_preload,))
     deadline = time.monotonic() + 10
     while forkserver._forkserver._forkserver_pid is None and time.monotonic() < deadline:
         time.sleep(0.01)
     fs = forkserver._forkserver._forkserver_pid
-    assert fs is not None and _alive(fs)
+    assert fs is not None
+    _wait_sleeping(tmp_path, fs)
+    t0 = time.monotonic()
     try:
         got = sorted(ex.run(_square, list(range(n))))
     finally:
@@ -211,7 +226,8 @@ def test_a_kill_9_of_the_driver_alone_takes_its_forkserver_and_workers_with_it(s
         assert seen["forkserver"] in family and set(seen["workers"]) <= family
         assert len(seen["workers"]) == (2 if case == "workers" else 0)
         assert all(_alive(p) for p in [seen["forkserver"], *seen["workers"]])
-        time.sleep(0.3)  # (the prestart case: the preload under way)
+        if case != "workers":
+            _wait_sleeping(tmp_path, seen["forkserver"])
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(10)
         left = _wait_gone(family, 10)
@@ -226,10 +242,22 @@ def test_a_kill_9_of_the_driver_alone_takes_its_forkserver_and_workers_with_it(s
 
 _INTERRUPTED = r"""
 import sys
+import time
 
 from ingest import executors
 
 executors.prestart(("ingest.preload.ingest", sys.argv[1]))  # the forkserver's preload: 30 s more (dpp's own no-ops)
+import ingest.ingest
+
+task = ingest.ingest.ingest_task
+
+
+def slow_task(item):  # every file takes a second more (run here only: the pool never starts)
+    time.sleep(1.0)
+    return task(item)
+
+
+ingest.ingest.ingest_task = slow_task
 from dpp.cli import main
 
 sys.exit(main(sys.argv[2:]))
@@ -240,13 +268,14 @@ sys.exit(main(sys.argv[2:]))
 def recordings(tmp_path_factory) -> list[str]:
     from test_ingest import _sim
 
-    return _sim(tmp_path_factory.mktemp("pool_start"), 6, 61, 1, frames=False)
+    return _sim(tmp_path_factory.mktemp("pool_start"), 4, 61, 1, frames=False)
 
 
 def test_ctrl_c_in_the_forkserver_preload_is_interrupted_without_a_traceback(slow_preload, recordings, tmp_path):
     """SIGINT to the whole process group (a terminal's Ctrl-C) while the forkserver preloads and
-    `dpp ingest --workers 2` ingests: "dpp ingest: interrupted", exit status 130, no traceback (main's
-    forkserver printed its KeyboardInterrupt's), and no process of the group left."""
+    `dpp ingest --workers 2` ingests its first files itself (a second each, _INTERRUPTED): "dpp ingest:
+    interrupted", exit status 130, no traceback (main's forkserver printed its KeyboardInterrupt's), and
+    no process of the group left."""
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), str(tmp_path), os.environ.get("PYTHONPATH", "")]))
     proc = subprocess.Popen([sys.executable, "-c", _INTERRUPTED, slow_preload, "ingest", *recordings, "--out",
                              str(tmp_path / "ds"), "--workers", "2"], cwd=ROOT, env=env, start_new_session=True,
@@ -260,8 +289,8 @@ def test_ctrl_c_in_the_forkserver_preload_is_interrupted_without_a_traceback(slo
             fs = next((p for p in family if "forkserver" in _cmdline(p)), None)
             time.sleep(0.02)
         assert fs is not None
-        time.sleep(1.0)
-        assert proc.poll() is None and _alive(fs)
+        _wait_sleeping(tmp_path, fs)
+        assert proc.poll() is None  # (its imports take about 1 s, then each file 1 s more)
         os.killpg(proc.pid, signal.SIGINT)
         out, err = proc.communicate(timeout=60)
         assert proc.returncode == 130, (proc.returncode, err[-3000:])

@@ -254,8 +254,8 @@ def test_closing_a_forkserver_pool_while_it_starts_never_raises():
     from ingest.executors import LocalExecutor
 
     ex = LocalExecutor(2, starting_help=True, preload=("ingest.preload.estimate",))
-    ex.close()
-    assert ex._pool is not None  # the start was waited for, then the pool stopped
+    ex.close()  # the start cancelled (tests/test_pool_start.py: without waiting for the preload)
+    assert ex._started.is_set() and not ex._starter.is_alive()
 
 
 @pytest.mark.parametrize("platform", ["darwin", "win32"])
