@@ -12,13 +12,16 @@ it ended (none expected in either tree: main's forkserver leaves when the comman
 - ``estimate``: ``dpp estimate DS --workers 2 --force --quiet`` on a dataset of one run (one recording
   of --episodes episodes with frames, seed 19, made by this tree's ``dpp simulate`` and ``dpp ingest``;
   each tree gets its own copy of the dataset);
-- ``ingest``: ``dpp ingest REC --out NEW --workers 2 --quiet`` of that recording into a new dataset.
+- ``ingest``: ``dpp ingest REC --out NEW --workers 2 --quiet`` of that recording into a new dataset;
+- ``uptodate``: ``dpp estimate DS --workers 2 --quiet`` on that dataset once estimated (the run is
+  skipped: nothing to do, the forkserver started all the same).
 
 The trees alternate within each repetition (the base first in odd repetitions, this tree first in even
 ones), after one untimed command of each (its numba cache filled, the page cache warm). Both trees run
 with this interpreter and its packages (``PYTHONPATH`` and the working folder set to the tree).
 
-Usage: python benchmarks/bench_pool_tail.py --base FOLDER [--reps 5] [--episodes 2] [--only estimate,ingest]
+Usage: python benchmarks/bench_pool_tail.py --base FOLDER [--reps 5] [--episodes 2]
+       [--only estimate,ingest,uptodate]
 (``FOLDER``: a checkout of the base revision, e.g. ``git worktree add --detach /tmp/base main``.)
 """
 
@@ -87,7 +90,7 @@ def main() -> None:
     ap.add_argument("--base", required=True, help="a checkout of the base revision")
     ap.add_argument("--reps", type=int, default=5)
     ap.add_argument("--episodes", type=int, default=2)
-    ap.add_argument("--only", default="estimate,ingest")
+    ap.add_argument("--only", default="estimate,ingest,uptodate")
     a = ap.parse_args()
     trees = {"base": pathlib.Path(a.base).resolve(), "this": ROOT}
     rec = prepare(a.episodes)
@@ -103,6 +106,8 @@ def main() -> None:
     def command(kind: str, name: str, i: int) -> list[str]:
         if kind == "estimate":
             return ["estimate", str(datasets[name]), "--workers", "2", "--force", "--quiet"]
+        if kind == "uptodate":
+            return ["estimate", str(datasets[name]), "--workers", "2", "--quiet"]
         out = work / f"ingest-{name}-{i}"
         shutil.rmtree(out, ignore_errors=True)
         return ["ingest", str(rec), "--out", str(out), "--workers", "2", "--quiet"]
@@ -125,7 +130,8 @@ def main() -> None:
                 lefts[name].append(left)
         t0 = time.strftime("%H:%M UTC", time.gmtime())
         mb, mt = statistics.median(walls["base"]), statistics.median(walls["this"])
-        print(f"{kind} --workers 2 (one {'run' if kind == 'estimate' else 'file'}), wall s, median of {a.reps} "
+        what = {"estimate": "one run", "ingest": "one file", "uptodate": "one run, up to date"}[kind]
+        print(f"{kind} --workers 2 ({what}), wall s, median of {a.reps} "
               f"(ended {t0}, load {os.getloadavg()[0]:.1f}):")
         for name in trees:
             print(f"  {name:5s} median {statistics.median(walls[name]):.2f}  runs "

@@ -241,9 +241,12 @@ def test_a_kill_9_of_the_driver_alone_takes_its_forkserver_and_workers_with_it(s
 
 
 _INTERRUPTED = r"""
+import signal
 import sys
 import time
 
+# Ctrl-C as in a terminal's shell (a pytest-xdist worker ignores SIGINT, and its children inherit that)
+signal.signal(signal.SIGINT, signal.default_int_handler)
 from ingest import executors
 
 executors.prestart(("ingest.preload.ingest", sys.argv[1]))  # the forkserver's preload: 30 s more (dpp's own no-ops)
