@@ -134,30 +134,29 @@ def _context(preload: Sequence[str] | None) -> Any:
 
 
 DRIVER_PRELOAD = "ingest.preload.driver"  # a forkserver's first import: it ignores Ctrl-C, dies with its driver
-_DRIVER_ENV = "DPP_FORKSERVER_DRIVER"  # read (and removed) by ingest.preload.driver
-_SPAWN_LOCK = threading.Lock()
+# the forkservers of this process known to be past their preload: each has forked a worker (recorded when a
+# forked pool's submit returned: it returns once the worker is forked); _cancel_start keeps them
+_PAST_PRELOAD: set[int] = set()
 
 
 def _ensure_forkserver() -> int | None:
     """Start this process's forkserver now unless it runs (``multiprocessing.forkserver.ensure_running``,
-    from this thread); its pid. Started from the main thread, the forkserver is told this process's pid
-    (an environment variable set only around the start) and has the kernel kill it when this process
-    dies (``PR_SET_PDEATHSIG``, ingest.preload.driver): that signal follows the thread that started the
-    child, and only the main thread lives as long as the process. Started from another thread it is not
-    told, and it leaves as multiprocessing's does: when the driver and every worker are gone, once its
-    preload is done."""
+    from this thread); its pid. Started from the main thread, the forkserver has the kernel kill it when
+    this process dies (``PR_SET_PDEATHSIG``, ingest.preload.driver, which sets it only when the driver's
+    main thread is its parent: that signal follows the thread that started the child, and only the main
+    thread lives as long as the process). Started from another thread it leaves as multiprocessing's
+    does: when the driver and every worker are gone, once its preload is done."""
     from multiprocessing import forkserver
 
-    with _SPAWN_LOCK:
-        main = threading.current_thread() is threading.main_thread()
-        if main:
-            os.environ[_DRIVER_ENV] = str(os.getpid())
-        try:
-            forkserver.ensure_running()
-        finally:
-            if main:
-                os.environ.pop(_DRIVER_ENV, None)
-        return getattr(forkserver._forkserver, "_forkserver_pid", None)
+    forkserver.ensure_running()
+    return getattr(forkserver._forkserver, "_forkserver_pid", None)
+
+
+def _mark_past_preload() -> None:
+    """Record this process's forkserver as past its preload (call it after a forked pool's submit returned)."""
+    pid = _forkserver_pid()
+    if pid is not None:
+        _PAST_PRELOAD.add(pid)
 
 
 def _forkserver_pid() -> int | None:
@@ -199,15 +198,51 @@ def _stop_forkserver() -> None:
             pid = fs._forkserver_pid
             if pid is None:
                 return
+            alive, _ = fs._forkserver_alive_fd, fs._forkserver_address  # (read first: fields that differ, nothing done)
             with contextlib.suppress(ProcessLookupError):
                 os.kill(pid, signal.SIGKILL)
             with contextlib.suppress(ChildProcessError):
                 os.waitpid(pid, 0)
-            alive = fs._forkserver_alive_fd
-            fs._forkserver_pid = fs._forkserver_alive_fd = fs._forkserver_address = None
-            if alive is not None:
-                with contextlib.suppress(OSError):
-                    os.close(alive)
+            _forget_forkserver(fs, pid, alive)
+    except Exception:  # noqa: BLE001
+        pass
+
+
+def _forget_forkserver(fs: Any, pid: int, alive: int | None) -> None:
+    """multiprocessing's record of a forkserver that is gone (reaped) reset as before its start."""
+    _PAST_PRELOAD.discard(pid)
+    fs._forkserver_pid = fs._forkserver_alive_fd = fs._forkserver_address = None
+    if alive is not None:
+        with contextlib.suppress(OSError):
+            os.close(alive)
+
+
+def _reap_dead_forkserver(timeout: float = 1.0) -> None:
+    """This process's forkserver, if it has died (a preload that raised, say), reaped within ``timeout``
+    seconds and multiprocessing's record of it reset (else it stays a zombie until the next pool's
+    start); a live one is left alone. Never raises."""
+    try:
+        import time
+        from multiprocessing import forkserver
+
+        fs = forkserver._forkserver
+        deadline = time.monotonic() + timeout
+        while True:
+            with fs._lock:
+                pid = fs._forkserver_pid
+                if pid is None:
+                    return
+                alive = fs._forkserver_alive_fd
+                try:
+                    gone = os.waitpid(pid, os.WNOHANG)[0] == pid
+                except ChildProcessError:
+                    gone = True
+                if gone:
+                    _forget_forkserver(fs, pid, alive)
+                    return
+            if time.monotonic() >= deadline:
+                return
+            time.sleep(0.02)
     except Exception:  # noqa: BLE001
         pass
 
@@ -343,6 +378,7 @@ class LocalExecutor:
                 if self._cancel.is_set():
                     break
                 starting.append(pool.submit(os.getpid))
+                _mark_past_preload()
         except BrokenProcessPool:
             pass  # the run loop finds the pool broken and replaces it
         except Exception:  # noqa: BLE001 (the forkserver could not fork a worker: a spawn pool, the same tasks)
@@ -350,6 +386,7 @@ class LocalExecutor:
                 if pool is not None:
                     with contextlib.suppress(Exception):
                         pool.shutdown(wait=False, cancel_futures=True)
+                _reap_dead_forkserver()  # (one whose preload raised died: no zombie left)
                 self._ctx, self.forked = multiprocessing.get_context("spawn"), False
                 pool = self._new_pool()
                 starting = [pool.submit(warm_up, 0.0) for _ in range(self.workers)]
@@ -417,8 +454,12 @@ class LocalExecutor:
                 except BrokenProcessPool:
                     state["broken"] = True
                     return
-                except RuntimeError:  # shut down meanwhile (the same)
-                    return
+                except RuntimeError:
+                    if self._cancel.is_set():  # shut down by close() meanwhile (the same)
+                        return
+                    raise  # anything else ("can't start new thread"): the caller's error, never items dropped
+                if self.forked:
+                    _mark_past_preload()
                 pending[fut] = state["next"]
                 state["next"] += 1
 
@@ -441,7 +482,9 @@ class LocalExecutor:
 
         def feed_when_started() -> None:
             self._started.wait()
-            with lock:
+            with lock, contextlib.suppress(Exception):
+                # (a submit that fails here takes no item: the caller then runs the next items or submits
+                # them itself, and meets the error there)
                 submit_upto(self.workers)
 
         if not self._started.is_set():
@@ -513,13 +556,14 @@ class LocalExecutor:
         """End the starter thread: at once when it is done; else, while the pool is not started, the
         forkserver is killed (its preload is what the starter waits for: the submit fails and the thread
         ends), every 50 ms while the thread lives (a forkserver it started anew meanwhile goes the same
-        way). A forkserver that has forked any worker (of another pool of this process) is past its
-        preload and is kept: the start then ends in a moment and the pool is stopped as a started one."""
+        way). A forkserver that has forked any worker (of any pool of this process: ``_PAST_PRELOAD``, or
+        it has a child now) is past its preload and is kept, warm for a later pool: the start then ends
+        in a moment and the pool is stopped as a started one."""
         self._cancel.set()
         while self._starter is not None and self._starter.is_alive():
             if not self._started.is_set():
                 pid = _forkserver_pid()
-                if pid is not None and not _has_children(pid):
+                if pid is not None and pid not in _PAST_PRELOAD and not _has_children(pid):
                     _stop_forkserver()
             self._starter.join(0.05)
 

@@ -83,35 +83,49 @@ def _kill_all(pids: set[int]) -> None:
             pass
 
 
-@pytest.fixture
-def slow_preload(tmp_path, monkeypatch) -> str:
-    """The name of a preload module (importable here and in a forkserver started from here) that
-    imports dpp ingest's preload and then sleeps SLOW_S seconds; this process's forkserver, if any,
-    is stopped before and after (a forkserver is one per process: its preload is the first pool's).
-    The tests check that the forkserver is in that preload when they act (its sleep has begun)."""
+def _stop_forkserver() -> None:
+    """This process's forkserver, if any, killed, reaped and forgotten (multiprocessing's own _stop)."""
     from multiprocessing import forkserver
 
+    fs = forkserver._forkserver
+    pid = fs._forkserver_pid
+    if pid is not None:
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except OSError:
+            pass
+        fs._stop()  # (reaps it and clears multiprocessing's record of it)
+
+
+@pytest.fixture
+def fresh_forkserver():
+    """This process's forkserver, if any, stopped before and after the test (a forkserver is one per
+    process: its preload is the first pool's)."""
+    _stop_forkserver()
+    yield
+    _stop_forkserver()
+
+
+def _fs_pid() -> int | None:
+    from multiprocessing import forkserver
+
+    return forkserver._forkserver._forkserver_pid
+
+
+@pytest.fixture
+def slow_preload(tmp_path, monkeypatch, fresh_forkserver) -> str:
+    """The name of a preload module (importable here and in a forkserver started from here) that
+    imports dpp ingest's preload and then sleeps SLOW_S seconds (or DPP_TEST_SLOW_S's, read by the
+    forkserver); this process's forkserver, if any, is stopped before and after. The tests check that
+    the forkserver is in that preload when they act (its sleep has begun)."""
     name = f"dpp_test_slow_preload_{os.getpid()}"
     (tmp_path / f"{name}.py").write_text(f"import os\nimport time\n\nimport ingest.preload.ingest  # noqa: F401\n\n"
                                          f"open(os.path.join({str(tmp_path)!r}, f'sleeping.{{os.getpid()}}'), 'w').close()\n"
-                                         f"time.sleep({SLOW_S})\n")
+                                         f"time.sleep(float(os.environ.get('DPP_TEST_SLOW_S', {SLOW_S})))\n")
     monkeypatch.syspath_prepend(str(tmp_path))
     # (and for a forkserver: Python 3.11's imports its preload with its own sys.path, not the caller's)
     monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(tmp_path), os.environ.get("PYTHONPATH", "")]))
-
-    def stop() -> None:
-        fs = forkserver._forkserver
-        pid = fs._forkserver_pid
-        if pid is not None:
-            try:
-                os.kill(pid, signal.SIGKILL)
-            except OSError:
-                pass
-            fs._stop()  # (reaps it and clears multiprocessing's record of it)
-
-    stop()
     yield name
-    stop()
 
 
 def _wait_sleeping(folder: pathlib.Path, forkserver: int, timeout: float = 120) -> None:
@@ -164,25 +178,168 @@ def test_a_starting_forkserver_pool_that_no_item_needs_ends_at_once_and_leaves_n
     assert "Traceback" not in capfd.readouterr().err
 
 
-def test_a_pool_started_after_a_cancelled_start_forks_warm_workers(slow_preload):
+def test_a_pool_started_after_a_cancelled_start_forks_warm_workers(slow_preload, tmp_path):
     """The forkserver killed by a cancelled start is forgotten: the next pool of the process starts a new
-    one (with its own preload) and runs its items in forked workers."""
+    one (with its own preload) and runs its items in workers forked from it (not a spawn pool's)."""
     from ingest.executors import LocalExecutor
 
     ex = LocalExecutor(2, starting_help=True, preload=(slow_preload,))
+    old = _fs_pid()
+    assert old is not None
+    _wait_sleeping(tmp_path, old)
     ex.close()
+    assert not _alive(old) and _fs_pid() is None
     me = os.getpid()
     ex = LocalExecutor(2, preload=("ingest.preload.estimate",))
     try:
-        pids = {pid for _, pid in ex.run(_pid_after, [0.05] * 6)}
+        got = [out for _, out in ex.run(_pid_and_parent, [0.05] * 6)]
     finally:
         ex.close()
-    assert pids and me not in pids
+    new = _fs_pid()
+    assert ex.forked and new is not None and new != old
+    assert got and me not in {pid for pid, _ in got}
+    assert {parent for _, parent in got} == {new}, (got, new)
 
 
-def _pid_after(delay_s: float) -> int:
+def _pid_and_parent(delay_s: float) -> tuple[int, int]:
     time.sleep(delay_s)
-    return os.getpid()
+    return os.getpid(), os.getppid()
+
+
+def _children(pid: int) -> set[int]:
+    return {c for c in _descendants(pid) if (_stat(c) or ("", 0))[1] == pid}
+
+
+def test_a_warm_idle_forkserver_is_kept_by_a_later_pools_cancelled_start(fresh_forkserver, monkeypatch):
+    """Pool A forks workers from the forkserver and closes: the forkserver is past its preload, with no
+    child left. Pool B (the caller's help, no item) is closed before its start has forked a worker: the
+    forkserver is kept, as _cancel_start's docstring says (session 19's code killed it, and the next pool
+    paid the preload again), and pool C forks from that same forkserver. B's start is held before its
+    first submit until close() has cancelled it (which order a real start takes is a race of
+    milliseconds: review19a's probe saw both)."""
+    from ingest.executors import LocalExecutor
+
+    a = LocalExecutor(2, preload=("ingest.preload.estimate",))
+    try:
+        assert [p for _, (_, p) in a.run(_pid_and_parent, [0.05] * 4)]
+    finally:
+        a.close()
+    fs = _fs_pid()
+    assert a.forked and fs is not None and _alive(fs)
+    deadline = time.monotonic() + 20
+    while _children(fs) and time.monotonic() < deadline:  # (A's workers leave and are reaped)
+        time.sleep(0.05)
+    assert not _children(fs)
+
+    new_pool = LocalExecutor._new_pool
+
+    def held(self):
+        if threading.current_thread().name == "dpp-pool-start":
+            self._cancel.wait(20)
+            time.sleep(0.3)  # (several of _cancel_start's 50 ms passes)
+        return new_pool(self)
+
+    monkeypatch.setattr(LocalExecutor, "_new_pool", held)
+    b = LocalExecutor(2, starting_help=True, preload=("ingest.preload.estimate",))
+    try:
+        assert list(b.run(_square, [])) == []
+    finally:
+        b.close()
+    monkeypatch.setattr(LocalExecutor, "_new_pool", new_pool)
+    assert _alive(fs) and _fs_pid() == fs, "the warm forkserver was killed by a pool whose start was cancelled"
+    c = LocalExecutor(2, preload=("ingest.preload.estimate",))
+    try:
+        got = [out for _, out in c.run(_pid_and_parent, [0.05] * 4)]
+    finally:
+        c.close()
+    assert c.forked and {parent for _, parent in got} == {fs}
+
+
+class _FailingSubmits:
+    """A pool whose ``submit`` raises RuntimeError from its ``k``-th call on, as CPython's does when a
+    thread of the pool cannot start ("can't start new thread"); the rest is the real pool's."""
+
+    def __init__(self, pool, k: int) -> None:
+        self.pool, self.k, self.calls = pool, k, 0
+
+    def submit(self, *args, **kwargs):
+        self.calls += 1
+        if self.calls >= self.k:
+            raise RuntimeError("can't start new thread")
+        return self.pool.submit(*args, **kwargs)
+
+    def __getattr__(self, name):
+        return getattr(self.pool, name)
+
+
+@pytest.mark.parametrize("k", [1, 3])
+def test_a_runtime_error_of_a_submit_is_raised_by_run_not_the_items_dropped(k):
+    """A RuntimeError of the pool's submit that close() did not cause comes out of run (session 19's run
+    took it for "closed meanwhile" and ended: 0 or 2 of 6 items, no error; review19a's D1)."""
+    from ingest.executors import LocalExecutor
+
+    ex = LocalExecutor(2)  # (a spawn pool: no start to cancel)
+    ex._pool = _FailingSubmits(ex._pool, k)
+    got = []
+    try:
+        with pytest.raises(RuntimeError, match="can't start new thread"):
+            for r in ex.run(abs, [-i for i in range(6)]):
+                got.append(r)
+    finally:
+        ex.close()
+    assert len(got) <= k - 1
+
+
+def test_a_forkserver_started_by_another_thread_does_not_die_with_that_thread(slow_preload, tmp_path, monkeypatch):
+    """The kernel's death signal (PR_SET_PDEATHSIG) follows the thread that forked a child: a forkserver
+    that a short-lived thread started must not have it, even while the main thread is starting one
+    (session 19 told the forkserver by a process-wide environment variable, set by the main thread around
+    its start: a forkserver another thread started then got the signal and was killed when that thread
+    ended; review19a's G4). Here the variable is set as the main thread set it, a thread starts the
+    forkserver and ends once the forkserver is in its preload (past ingest.preload.driver), and the
+    forkserver is alive 2 s later."""
+    from multiprocessing import forkserver
+
+    from ingest import executors
+
+    monkeypatch.setenv("DPP_FORKSERVER_DRIVER", str(os.getpid()))  # (session 19's flag; read by nothing now)
+    executors._context((slow_preload,))
+    pid: list[int] = []
+
+    def start() -> None:
+        forkserver.ensure_running()
+        pid.append(_fs_pid())
+        _wait_sleeping(tmp_path, pid[0])
+
+    t = threading.Thread(target=start)
+    t.start()
+    t.join(150)
+    assert not t.is_alive() and pid
+    assert _wait_gone({pid[0]}, 2.0) == {pid[0]}, "the forkserver died with the thread that started it"
+
+
+def test_a_forkserver_whose_preload_raised_is_reaped(fresh_forkserver, tmp_path, monkeypatch, capfd):
+    """A preload that raises (not an ImportError) kills the forkserver: the pool falls back to spawned
+    workers with every item run, and the dead forkserver is reaped and forgotten, not left a zombie for the
+    rest of the driver's life (review19a's G5; main and session 19 left it)."""
+    from ingest.executors import LocalExecutor
+
+    name = f"dpp_test_bad_preload_{os.getpid()}"
+    (tmp_path / f"{name}.py").write_text("raise ValueError('a preload that fails')\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(tmp_path), os.environ.get("PYTHONPATH", "")]))
+    ex = LocalExecutor(2, starting_help=True, preload=(name,))
+    fs = _fs_pid()
+    assert fs is not None
+    try:
+        assert ex._started.wait(120)  # (the start fell back to a spawn pool)
+        got = sorted(ex.run(_square, list(range(6))))
+    finally:
+        ex.close()
+    assert got == [(i, i * i) for i in range(6)] and not ex.forked
+    assert _stat(fs) is None, f"the dead forkserver is {_stat(fs)}"
+    assert _fs_pid() is None
+    assert "a preload that fails" in capfd.readouterr().err  # (its traceback: the forkserver's own)
 
 
 _DRIVER = r"""
@@ -224,7 +381,8 @@ def test_a_kill_9_of_the_driver_alone_takes_its_forkserver_and_workers_with_it(s
         seen = json.loads(line)
         family = _descendants(proc.pid)
         assert seen["forkserver"] in family and set(seen["workers"]) <= family
-        assert len(seen["workers"]) == (2 if case == "workers" else 0)
+        # (the workers that ran a task: one at least; a second may have been forked and taken none)
+        assert (len(seen["workers"]) >= 1) if case == "workers" else not seen["workers"]
         assert all(_alive(p) for p in [seen["forkserver"], *seen["workers"]])
         if case != "workers":
             _wait_sleeping(tmp_path, seen["forkserver"])
@@ -241,6 +399,7 @@ def test_a_kill_9_of_the_driver_alone_takes_its_forkserver_and_workers_with_it(s
 
 
 _INTERRUPTED = r"""
+import os
 import signal
 import sys
 import time
@@ -249,21 +408,21 @@ import time
 signal.signal(signal.SIGINT, signal.default_int_handler)
 from ingest import executors
 
-executors.prestart(("ingest.preload.ingest", sys.argv[1]))  # the forkserver's preload: 30 s more (dpp's own no-ops)
+executors.prestart(("ingest.preload.ingest", sys.argv[1]))  # the forkserver's preload: DPP_TEST_SLOW_S more
 import ingest.ingest
 
-task = ingest.ingest.ingest_task
+marker = sys.argv[2]
 
 
-def slow_task(item):  # every file takes a second more (run here only: the pool never starts)
-    time.sleep(1.0)
-    return task(item)
+def slow_task(item):  # the caller's first file: marked, then until the Ctrl-C (the pool never starts)
+    open(marker, "w").close()
+    time.sleep(600)
 
 
 ingest.ingest.ingest_task = slow_task
 from dpp.cli import main
 
-sys.exit(main(sys.argv[2:]))
+sys.exit(main(sys.argv[3:]))
 """
 
 
@@ -275,14 +434,18 @@ def recordings(tmp_path_factory) -> list[str]:
 
 
 def test_ctrl_c_in_the_forkserver_preload_is_interrupted_without_a_traceback(slow_preload, recordings, tmp_path):
-    """SIGINT to the whole process group (a terminal's Ctrl-C) while the forkserver preloads and
-    `dpp ingest --workers 2` ingests its first files itself (a second each, _INTERRUPTED): "dpp ingest:
-    interrupted", exit status 130, no traceback (main's forkserver printed its KeyboardInterrupt's), and
-    no process of the group left."""
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), str(tmp_path), os.environ.get("PYTHONPATH", "")]))
-    proc = subprocess.Popen([sys.executable, "-c", _INTERRUPTED, slow_preload, "ingest", *recordings, "--out",
-                             str(tmp_path / "ds"), "--workers", "2"], cwd=ROOT, env=env, start_new_session=True,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    """SIGINT to the whole process group (a terminal's Ctrl-C) while the forkserver is in its preload and
+    `dpp ingest --workers 2` ingests its first file itself (_INTERRUPTED): "dpp ingest: interrupted", exit
+    status 130, no traceback (main's forkserver printed its KeyboardInterrupt's), and no process of the
+    group left. The signal is sent once both are marked: the forkserver in its preload's sleep (600 s
+    here) and the caller in its first file's task (which waits for the signal), so no window of time
+    is assumed."""
+    marker = tmp_path / "task-started"
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), str(tmp_path), os.environ.get("PYTHONPATH", "")]),
+               DPP_TEST_SLOW_S="600")
+    proc = subprocess.Popen([sys.executable, "-c", _INTERRUPTED, slow_preload, str(marker), "ingest", *recordings,
+                             "--out", str(tmp_path / "ds"), "--workers", "2"], cwd=ROOT, env=env,
+                            start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     family: set[int] = set()
     try:
         deadline = time.monotonic() + 60
@@ -293,7 +456,12 @@ def test_ctrl_c_in_the_forkserver_preload_is_interrupted_without_a_traceback(slo
             time.sleep(0.02)
         assert fs is not None
         _wait_sleeping(tmp_path, fs)
-        assert proc.poll() is None  # (its imports take about 1 s, then each file 1 s more)
+        deadline = time.monotonic() + 120
+        while not marker.exists():
+            assert time.monotonic() < deadline and proc.poll() is None, "the caller never started its first file"
+            time.sleep(0.02)
+        assert _alive(fs) and not _children(fs)  # (still in its preload: 600 s of it)
+        family = _descendants(proc.pid)
         os.killpg(proc.pid, signal.SIGINT)
         out, err = proc.communicate(timeout=60)
         assert proc.returncode == 130, (proc.returncode, err[-3000:])
