@@ -28,7 +28,8 @@ layer imports nothing above it).
   are the task's whichever process ran it (the driver commits them in input order). When the
   caller has run every task (or there was none) before a forkserver pool has forked a worker,
   ``run`` and ``close`` do not wait for the forkserver's preload either: the start is cancelled
-  and the forkserver killed (``LocalExecutor._cancel_start``). A pool worker leaves when the
+  and the forkserver killed while it is in its preload (one that forked a worker for any pool of the
+  process is kept: ``LocalExecutor._cancel_start``). A pool worker leaves when the
   process that started its pool dies (``_watch_driver``), and the forkserver, started from the
   main thread, dies with it too, also in its preload (``ingest.preload.driver``: ``PR_SET_PDEATHSIG``),
   which ignores Ctrl-C (the caller's to handle: ``dpp`` prints "interrupted").
