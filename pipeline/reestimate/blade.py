@@ -66,6 +66,19 @@ def gap_along(theta, t_ref, t, g, r, tj, q, qd):
             lat[0] * p[0] + lat[1] * p[1] + lat[2] * p[2])
 
 
+def gap_chi2(tr, members, fit) -> tuple[float, float]:
+    """chi^2 of the measured distances from the blade of the frames ``members`` (indices
+    into the track ``tr``) about those of the arc ``fit``, and about the blade itself
+    (distance 0): (about the arc, about the blade). (0, 0) without members. The evidence
+    by which a hop, a drop or a rest is told from the frames (``hop_evidence_chi2``)."""
+    mm = np.asarray(members, dtype=np.int64)
+    if not len(mm):
+        return 0.0, 0.0
+    h = np.array([gap_along(fit.theta, fit.t_ref, tr.t[k], tr.g, tr.r, tr.tj, tr.q, tr.qd)[0] for k in mm])
+    gk, sk = tr.gap[mm], tr.sig_n[mm]
+    return float(np.sum(((gk - h) / sk) ** 2)), float(np.sum((gk / sk) ** 2))
+
+
 @njit(cache=True)
 def _bisect_on(theta, t_ref, t_off, t_on, g, r, tj, q, qd):
     """Bisect [t_off, t_on] (either order; the gap > 0 at t_off, <= 0 at t_on) to 1 us;

@@ -9,7 +9,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .blade import frame_at, gap_along
+from .blade import frame_at, gap_chi2
 from .contact import ContactSmoother
 from .flights import d2_point, fit_flight
 from .kicks import split_kicks, still_blade_ratio
@@ -74,13 +74,7 @@ def _hop_arc(tr: Track, sm: ContactSmoother, t0: float, t1: float, lands: bool =
         k1 = sm.knot(t1)
         knots.append((t1, k1[0], k1[1]))
     fit, wts, ok = fit_with_knots(tr, mem, knots)
-    c_arc = c_blade = 0.0
-    if mem and ok:
-        mm = np.asarray(mem, dtype=np.int64)
-        h = np.array([gap_along(fit.theta, fit.t_ref, tr.t[k], tr.g, tr.r, tr.tj, tr.q, tr.qd)[0] for k in mm])
-        gk, sk = tr.gap[mm], tr.sig_n[mm]
-        c_arc = float(np.sum(((gk - h) / sk) ** 2))
-        c_blade = float(np.sum((gk / sk) ** 2))
+    c_arc, c_blade = gap_chi2(tr, mem, fit) if ok else (0.0, 0.0)
     return _Arc(fit, wts, ok, mem, c_arc, c_blade, knots)
 
 

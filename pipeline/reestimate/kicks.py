@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .blade import gap_along
+from .blade import gap_chi2
 from .contact import ContactSmoother
 from .liftoff import MAX_HOP_S, bounced_in, heard_landing, heard_run
 from .params import EPOCH_CONTACT, EPOCH_FLIGHT, KIND_CONTACT_BEGINS, KIND_HOP, KIND_IMPACT
@@ -139,10 +139,8 @@ def _rest_shown(tr, lead: list, sm: ContactSmoother, t_m: float, fit_with_knots)
     fit, _w, ok = fit_with_knots(tr, lead, [(t_m, kp, kw)])
     if not ok:
         return True
-    mm = np.asarray(lead, dtype=np.int64)
-    h = np.array([gap_along(fit.theta, fit.t_ref, tr.t[k], tr.g, tr.r, tr.tj, tr.q, tr.qd)[0] for k in mm])
-    gk, sk = tr.gap[mm], tr.sig_n[mm]
-    return float(np.sum((gk / sk) ** 2)) + tr.p.hop_evidence_chi2 < float(np.sum(((gk - h) / sk) ** 2))
+    c_arc, c_blade = gap_chi2(tr, lead, fit)
+    return c_blade + tr.p.hop_evidence_chi2 < c_arc
 
 
 def _in_plane(tr, region: list, t_m: float) -> tuple[float, float]:

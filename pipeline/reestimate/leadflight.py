@@ -25,7 +25,7 @@ import dataclasses
 
 import numpy as np
 
-from .blade import frame_at, gap_along
+from .blade import frame_at, gap_chi2
 from .contact import ContactSmoother
 from .flights import ballistic
 from .hops import _hop_arc, fit_with_knots
@@ -178,11 +178,8 @@ def impact_before_first_frame(tr, epochs: list, bnds: list, spans: list, points:
 def _arc_beats_blade(tr, lead: list, lfit) -> bool:
     """The frames ``lead`` fit the arc ``lfit`` better, by ``hop_evidence_chi2`` in the chi^2
     of their distances from the blade, than they lie on the blade (the test of a hop)."""
-    t = tr.t
-    mm = np.asarray(lead, dtype=np.int64)
-    h = np.array([gap_along(lfit.theta, lfit.t_ref, t[k], tr.g, tr.r, tr.tj, tr.q, tr.qd)[0] for k in mm])
-    gk, sk = tr.gap[mm], tr.sig_n[mm]
-    return float(np.sum(((gk - h) / sk) ** 2)) + tr.p.hop_evidence_chi2 < float(np.sum((gk / sk) ** 2))
+    c_arc, c_blade = gap_chi2(tr, lead, lfit)
+    return c_arc + tr.p.hop_evidence_chi2 < c_blade
 
 
 def _drop_into_first_event(tr, epochs: list, bnds: list, spans: list):
@@ -314,15 +311,6 @@ def _before_contact(tr, epochs: list, bnds: list, spans: list, used: np.ndarray)
     return epochs, bnds, spans
 
 
-def _blade_chi2(tr, members: list, fit) -> float:
-    """chi^2 of the frames' distances from the blade about those of the arc ``fit``."""
-    mm = np.asarray(members, dtype=np.int64)
-    if not len(mm):
-        return 0.0
-    h = np.array([gap_along(fit.theta, fit.t_ref, tr.t[k], tr.g, tr.r, tr.tj, tr.q, tr.qd)[0] for k in mm])
-    return float(np.sum(((tr.gap[mm] - h) / tr.sig_n[mm]) ** 2))
-
-
 def _flown_over(tr, sm: ContactSmoother, lead: list, lfit, t_imp: float, t_next: float) -> bool:
     """One arc from the frames ``lead`` (before the heard event at t_imp [s]) over t_imp to
     the blade at the next heard event t_next (the contact smoother's point there as a
@@ -336,8 +324,8 @@ def _flown_over(tr, sm: ContactSmoother, lead: list, lfit, t_imp: float, t_next:
     mfit, _w, ok = fit_with_knots(tr, lead + mid, [(t_next, kn, kwn)])
     if not ok:
         return False
-    split = _blade_chi2(tr, lead, lfit) + hop.chi2_arc
-    return _blade_chi2(tr, lead + mid, mfit) + tr.p.hop_evidence_chi2 < split
+    split = gap_chi2(tr, lead, lfit)[0] + hop.chi2_arc
+    return gap_chi2(tr, lead + mid, mfit)[0] + tr.p.hop_evidence_chi2 < split
 
 
 __all__ = ["impact_before_first_frame", "lead_flight"]
