@@ -440,15 +440,25 @@ class LocalExecutor:
         the moment its workers are forked); then up to ``window`` items are in the pool. When a
         worker dies the pool is broken: every item then in flight is retried alone in a new
         pool, so only the item whose worker dies again gets WorkerDied; the rest go on."""
+        if self._cancel.is_set():
+            raise RuntimeError("LocalExecutor.run after close(): the executor runs no more items")
         n = len(items)
         pending: dict[cf.Future, int] = {}
         suspects: list[int] = []  # in flight when the pool broke
         state = {"next": 0, "broken": False}
         lock = threading.Lock()  # state and pending, shared with the feeder thread below
 
-        def submit_upto(limit: int) -> None:  # with the lock held, the pool started
+        def closed_meanwhile(feeder: bool) -> None:
+            # the feeder thread of a run the caller left just stops; the caller's own thread must not
+            # end its run with items neither run nor reported
+            if not feeder:
+                raise RuntimeError(f"LocalExecutor.run: the executor was closed during the run, with "
+                                   f"{n - state['next']} of {n} items not submitted")
+
+        def submit_upto(limit: int, feeder: bool = False) -> None:  # with the lock held, the pool started
             while not state["broken"] and state["next"] < n and len(pending) < limit:
-                if self._cancel.is_set():  # closed (the feeder thread of a run the caller left)
+                if self._cancel.is_set():  # closed
+                    closed_meanwhile(feeder)
                     return
                 try:
                     fut = self._pool.submit(fn, items[state["next"]])
@@ -457,6 +467,7 @@ class LocalExecutor:
                     return
                 except RuntimeError:
                     if self._cancel.is_set():  # shut down by close() meanwhile (the same)
+                        closed_meanwhile(feeder)
                         return
                     raise  # anything else ("can't start new thread"): the caller's error, never items dropped
                 if self.forked:
@@ -486,7 +497,7 @@ class LocalExecutor:
             with lock, contextlib.suppress(Exception):
                 # (a submit that fails here takes no item: the caller then runs the next items or submits
                 # them itself, and meets the error there)
-                submit_upto(self.workers)
+                submit_upto(self.workers, feeder=True)
 
         if not self._started.is_set():
             threading.Thread(target=feed_when_started, name="dpp-pool-feed", daemon=True).start()
@@ -540,6 +551,7 @@ class LocalExecutor:
         whose start has not ended (the caller ran every item, or there were none) does not wait for the
         forkserver's preload: the start is cancelled and the forkserver, which has then forked no
         worker, killed (a later pool starts a new one); see ``_cancel_start``."""
+        self._cancel.set()  # (closed: a later run raises)
         try:
             if self._starter is not None:
                 self._cancel_start()

@@ -255,6 +255,19 @@ def test_a_warm_idle_forkserver_is_kept_by_a_later_pools_cancelled_start(fresh_f
     assert c.forked and {parent for _, parent in got} == {fs}
 
 
+@pytest.mark.parametrize("starting_help", [True, False])
+def test_run_after_close_raises_not_returns_nothing(starting_help):
+    """A closed executor's run raises (review20a's S1: a closed forkserver executor that helped its
+    start returned no outcome and no error for three items, where main's caller ran them; a pool
+    without that help raised the pool's own "cannot schedule new futures after shutdown")."""
+    from ingest.executors import LocalExecutor
+
+    ex = LocalExecutor(2, starting_help=starting_help, preload=("json",))
+    ex.close()
+    with pytest.raises(RuntimeError, match="after close"):
+        list(ex.run(abs, [-1, -2, -3]))
+
+
 class _FailingSubmits:
     """A pool whose ``submit`` raises RuntimeError from its ``k``-th call on, as CPython's does when a
     thread of the pool cannot start ("can't start new thread"); the rest is the real pool's."""
