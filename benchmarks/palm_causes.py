@@ -20,6 +20,14 @@ Independent of the fit's labels, each probe is read from the simulator's truth:
   the inner end, the outer end or a side) or more than 1 cm below its plane; ``never
   touched`` when it never touched the blade; ``in flight`` when it rose more than 1 cm above
   the blade on the way; and the time from the last poke to the last touch.
+
+``--perfect`` feeds the controller the true state instead of the observer's estimate
+(``EpisodeRunner(perfect_sensing=True)``: no cameras, no lock-on; the behaviour runs from the
+first step): what the same law would do with perfect sensing. The draws' start states are
+the same; the pokes are the same Poisson process but not the same times (the sensing's
+random numbers are not drawn, so the pokes' are drawn from another point of the stream).
+``--set KEY=VALUE`` (repeatable) overrides a key of the behaviour's row in the deployment
+(a number, JSON), e.g. ``--set kp_radpm=0.5``, to read a variant without writing a file.
 """
 
 from __future__ import annotations
@@ -62,15 +70,35 @@ def where_off(t, s, lat, h, t_last: float, robot) -> tuple[str, float]:
     return "not off", float(h[k0:].max())
 
 
+def _spec(path, name, over):
+    """The deployment at path, the row ``name``'s keys overridden by ``over`` (dict)."""
+    if not over:
+        return read_deployment(path).spec
+    import json
+    import tempfile
+    with open(path, encoding="utf-8") as fh:
+        doc = json.load(fh)
+    for b in doc["behaviours"]:
+        if b["name"] == name:
+            b.update(over)
+    with tempfile.NamedTemporaryFile("w", suffix=".json", delete=False) as fh:
+        json.dump(doc, fh)
+    try:
+        return read_deployment(fh.name).spec
+    finally:
+        os.unlink(fh.name)
+
+
 def _one(job):
-    path, name, cfg, seed, ep = job
-    spec = read_deployment(path).spec
+    path, name, cfg, seed, ep, over, perfect = job
+    spec = _spec(path, name, over)
     row = next(b for b in spec.behaviours if b.name == name)
     law = deployment_law(spec, cfg.deployment, cfg.physics, cfg.robot, probe=name, boxes=cfg.workspace.array())
     pcfg = dataclasses.replace(cfg, probe_behaviour=row.law, probe=PROBE_PRESETS[row.law],
                                deployment=cfg.deployment._replace(goal_x_m=row.goal_m[0], goal_y_m=row.goal_m[1],
                                                                   goal_z_m=row.goal_m[2]))
-    run = EpisodeRunner(pcfg, cam.default_stereo(cfg.cameras), law, np.random.default_rng([seed, ep]), episode=ep)
+    run = EpisodeRunner(pcfg, cam.default_stereo(cfg.cameras), law, np.random.default_rng([seed, ep]), episode=ep,
+                        perfect_sensing=perfect)
     segs = list(run.segments())
     res = run.result()
     tr, md, pk, im = (concat(segs, k) for k in ("truth", "modes", "pokes", "truth_impacts"))
@@ -117,14 +145,28 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, required=True)
     ap.add_argument("--near", type=float, nargs=2, default=(0.06, 0.2), metavar=("PHI", "KAPPA"))
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--perfect", action="store_true", help="the true state in the controller (module docstring)")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a key of the behaviour's row (JSON value), repeatable")
     args = ap.parse_args(argv)
+    import json
+    over = {}
+    for kv in args.set:
+        k, _, v = kv.partition("=")
+        if not k or not v:
+            ap.error(f"--set expects KEY=VALUE, got {kv!r}")
+        try:
+            over[k] = json.loads(v)
+        except ValueError:
+            ap.error(f"--set {k}: expected a JSON value, got {v!r}")
     cfg = config_from_toml(open(args.config, encoding="utf-8").read(), args.config) if args.config else SimConfig()
     cfg = dataclasses.replace(cfg, frames=False)
-    jobs = [(args.deployment, args.behaviour, cfg, args.seed, ep) for ep in range(args.probes)]
+    jobs = [(args.deployment, args.behaviour, cfg, args.seed, ep, over, args.perfect) for ep in range(args.probes)]
     with ProcessPoolExecutor(max(1, args.workers)) as ex:
         res = list(ex.map(_one, jobs, chunksize=4))
     inv = [r for r in res if r is not None]
-    print(f"{args.behaviour} in {args.config} ({args.deployment}), {args.probes} probes of seed {args.seed}: "
+    print(f"{args.behaviour} in {args.config} ({args.deployment}{', ' + ' '.join(args.set) if args.set else ''}"
+          f"{', perfect sensing' if args.perfect else ''}), {args.probes} probes of seed {args.seed}: "
           f"{len(res) - len(inv)} lost in the lock-on, {len(inv)} invoked")
     groups = (("all invoked", inv), ("its own domain", [r for r in inv if r["inbox"]]),
               (f"phi < {args.near[0]:g}, kappa < {args.near[1]:g}",
