@@ -44,6 +44,8 @@ import numpy as np
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 from ingest.deployment import read_deployment  # noqa: E402
+from pipeline.deployment import parse_deployment  # noqa: E402
+from pipeline.errors import DeploymentError, DppError  # noqa: E402
 from pipeline import camera as cam  # noqa: E402
 from pipeline.controller import deployment_law  # noqa: E402
 from pipeline.domainfit import _features  # noqa: E402
@@ -71,22 +73,22 @@ def where_off(t, s, lat, h, t_last: float, robot) -> tuple[str, float]:
 
 
 def _spec(path, name, over):
-    """The deployment at path, the row ``name``'s keys overridden by ``over`` (dict)."""
+    """The deployment at path, the row ``name``'s keys overridden by ``over`` (dict), validated as
+    a deployment file is (``pipeline.deployment.parse_deployment``)."""
     if not over:
         return read_deployment(path).spec
     import json
-    import tempfile
     with open(path, encoding="utf-8") as fh:
         doc = json.load(fh)
-    for b in doc["behaviours"]:
-        if b["name"] == name:
-            b.update(over)
-    with tempfile.NamedTemporaryFile("w", suffix=".json", delete=False) as fh:
-        json.dump(doc, fh)
+    rows = [b for b in doc.get("behaviours", []) if isinstance(b, dict) and b.get("name") == name]
+    if not rows:
+        raise DeploymentError(f"{path}: no behaviour named {name!r} for --set")
+    for b in rows:
+        b.update(over)
     try:
-        return read_deployment(fh.name).spec
-    finally:
-        os.unlink(fh.name)
+        return parse_deployment(doc)
+    except DeploymentError as e:
+        raise DeploymentError(f"{path} with --set {' '.join(f'{k}={v}' for k, v in over.items())}: {e}") from None
 
 
 def _one(job):
@@ -159,6 +161,11 @@ def main(argv=None) -> int:
             over[k] = json.loads(v)
         except ValueError:
             ap.error(f"--set {k}: expected a JSON value, got {v!r}")
+    try:
+        _spec(args.deployment, args.behaviour, over)  # (bad input is told here, not by a worker's traceback)
+    except (DppError, OSError, ValueError) as e:
+        print(f"palm_causes: {e}", file=sys.stderr)
+        return 2
     cfg = config_from_toml(open(args.config, encoding="utf-8").read(), args.config) if args.config else SimConfig()
     cfg = dataclasses.replace(cfg, frames=False)
     jobs = [(args.deployment, args.behaviour, cfg, args.seed, ep, over, args.perfect) for ep in range(args.probes)]
