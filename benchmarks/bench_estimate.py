@@ -164,16 +164,25 @@ def side_oracle(batch, seed: int) -> None:
     flights matched to a true bounce (within 10 ms), the rows of its two epochs within 4 sigma of it get the
     velocity of one side's arc (the impacts table's velocity before or after, carried by gravity): the side of
     the TRUE impact time ("oracle": every arc as fitted, the impact time exact), or the side mixture of the
-    estimated time and sigma as the estimator makes it ("rebuilt": a check of the reconstruction). Prints, per
-    group, the window's ratio as measured, rebuilt and with the oracle side, and at the samples 0..1 ms after a
-    matched impact the RMS velocity error of the state against that of the after arc."""
+    estimated time and sigma as the estimator makes it ("rebuilt": a check of the reconstruction), or the side of
+    the estimated time alone ("hard": no mixture), or the arc after the impact whatever the time ("after": every
+    row within 4 sigma given the velocity after; the side the observer takes, below). Prints, per group, the
+    window's ratio for each and the same for the window 0..100 ms BEFORE impacts (the samples whose next true
+    impact is at most 100 ms away), which the side convention trades against the window after; at the samples
+    0..1 ms after a matched impact the RMS velocity error of the state against that of the after arc; and the
+    observer's side near impacts: of its samples within 5 ms of a true bounce whose velocity jumps by more than
+    1 m/s, the share whose velocity is nearer the true velocity after the bounce (carried by gravity) than the
+    one before, in bins of the time from the bounce (the observer logs a frame's state when the frame is
+    delivered, a camera latency later, by when a heard impact has moved its estimate past the impact)."""
     import math
 
     import test_support as S
     from pipeline.segments import IMPACT_BOUNCE
 
     g_vec = np.array([0.0, 0.0, -S.BLOBS.physics.gravity_mps2])
+    side_bins = ((-5, -2), (-2, -1), (-1, 0), (0, 1), (1, 2), (2, 5))  # ms from the true bounce
     acc: dict[str, np.ndarray] = {}
+    obs_side: dict[str, np.ndarray] = {}
     for kind, e in batch:
         ep, est = S.episode(kind, e, seed)
         if est is None:
@@ -190,7 +199,10 @@ def side_oracle(batch, seed: int) -> None:
         bo = ep.truth_impacts["t_s"][ep.truth_impacts["kind"] == IMPACT_BOUNCE]
         j = np.searchsorted(bo, t, side="right") - 1
         since = np.where(j >= 0, t - bo[np.maximum(j, 0)], np.inf) if len(bo) else np.full(len(t), np.inf)
-        v_reb, v_orc = v_now.copy(), v_now.copy()
+        jn = np.searchsorted(bo, t, side="left")
+        until = np.where(jn < len(bo), bo[np.minimum(jn, max(len(bo) - 1, 0))] - t, np.inf) if len(bo) \
+            else np.full(len(t), np.inf)
+        v_reb, v_orc, v_hard, v_aft = v_now.copy(), v_now.copy(), v_now.copy(), v_now.copy()
         arc_err = np.full(len(t), np.nan)
         im = est.impacts
         ev = im[~im["rejected"].to_numpy(bool) & (im["kind"] == "impact").to_numpy() &
@@ -210,21 +222,58 @@ def side_oracle(batch, seed: int) -> None:
             p = np.array([0.5 * math.erfc(-float(z) / math.sqrt(2.0)) for z in (t[near] - te) / sg])[:, None]
             v_reb[near] = (1.0 - p) * before + p * after
             v_orc[near] = np.where((t[near] >= tb)[:, None], after, before)
+            v_hard[near] = np.where((t[near] >= te)[:, None], after, before)
+            v_aft[near] = after
             first = (t >= tb) & (t - tb < 0.001)
             arc_err[first] = np.linalg.norm(va + g_vec * (t[first] - te)[:, None] - vt[first], axis=1)
-        err = [np.sum((v - vt) ** 2, axis=1) for v in (v_now, v_reb, v_orc)] + [np.sum((vo - vt) ** 2, axis=1)]
+        est_v = (v_now, v_reb, v_orc, v_hard, v_aft)
+        err = [np.sum((v - vt) ** 2, axis=1) for v in est_v] + [np.sum((vo - vt) ** 2, axis=1)]
         first_ms = (since < 0.001) & np.isfinite(arc_err)
-        win = since < 0.1
+        win, bwin = since < 0.1, until < 0.1
         row = np.array([*(x[win].sum() for x in err), first_ms.sum(), err[0][first_ms].sum(),
-                        np.nansum(arc_err[first_ms] ** 2)])
+                        np.nansum(arc_err[first_ms] ** 2), *(x[bwin].sum() for x in err)])
+        # the observer's side: every valid observer sample within 5 ms of a true bounce jumping > 1 m/s
+        side = np.zeros((len(side_bins), 2))
+        tt, tv = ep.truth["t_s"], ep.truth["vel_mps"]
+        o_ok = ep.observer["valid"]
+        ot, ov = ep.observer["t_s"][o_ok], ep.observer["vel_mps"][o_ok]
+        for tb in bo:
+            ka = int(np.searchsorted(tt, tb))  # the first truth row after the bounce
+            if ka < 1 or ka >= len(tt):
+                continue
+            kb = ka - 1
+            if np.linalg.norm(tv[ka] - (tv[kb] + g_vec * (tt[ka] - tt[kb]))) <= 1.0:
+                continue
+            for k in np.flatnonzero(np.abs(ot - tb) < 0.005):
+                kt = int(np.searchsorted(tt, ot[k] - 1e-9))
+                if kt >= len(tt) or abs(tt[kt] - ot[k]) > 1e-6 or kt not in (ka, kb):
+                    continue  # another event between (or no truth row at the sample)
+                v_b = tv[kb] + g_vec * (tt[kt] - tt[kb])
+                v_a = tv[ka] + g_vec * (tt[kt] - tt[ka])
+                ms = (ot[k] - tb) * 1e3
+                for q, (lo, hi) in enumerate(side_bins):
+                    if lo <= ms < hi:
+                        side[q] += (1.0, float(np.linalg.norm(ov[k] - v_a) < np.linalg.norm(ov[k] - v_b)))
         for grp in ("all", "ordinary" if kind == "ordinary" else "probes") + (() if kind == "ordinary" else
                                                                                (f"probe {kind}",)):
             acc[grp] = acc.get(grp, 0.0) + row
+            obs_side[grp] = obs_side.get(grp, 0.0) + side
+    names = ("as measured", "rebuilt", "side of the TRUE impact time", "hard side at the estimated time",
+             "after side")
     for grp, a in acc.items():
-        print(f"    side oracle, {grp:12s}: velocity 0..100 ms after impacts, ratio as measured {math.sqrt(a[0] / a[3]):.3f}, "
-              f"rebuilt {math.sqrt(a[1] / a[3]):.3f}, side of the TRUE impact time {math.sqrt(a[2] / a[3]):.3f}; at the "
-              f"{int(a[4]):,} samples 0..1 ms after a matched impact: state {math.sqrt(a[5] / max(a[4], 1)):.3f} m/s RMS, "
-              f"after arc {math.sqrt(a[6] / max(a[4], 1)):.3f}")
+        n_e = len(names)
+        print(f"    side oracle, {grp:12s}: velocity 0..100 ms after impacts, ratio "
+              + ", ".join(f"{nm} {math.sqrt(a[i] / a[n_e]):.3f}" for i, nm in enumerate(names))
+              + f"; at the {int(a[n_e + 1]):,} samples 0..1 ms after a matched impact: state "
+              f"{math.sqrt(a[n_e + 2] / max(a[n_e + 1], 1)):.3f} m/s RMS, after arc "
+              f"{math.sqrt(a[n_e + 3] / max(a[n_e + 1], 1)):.3f}")
+        b = a[n_e + 4:]
+        print(f"    {'':12s}  {'':12s} 0..100 ms BEFORE impacts, ratio "
+              + ", ".join(f"{nm} {math.sqrt(b[i] / b[n_e]):.3f}" for i, nm in enumerate(names)))
+        sd = obs_side[grp]
+        print(f"    {'':12s}  {'':12s} the observer on the after side of bounces jumping > 1 m/s: "
+              + "; ".join(f"{lo}..{hi} ms {sd[q, 1] / max(sd[q, 0], 1):.0%} of {int(sd[q, 0])}"
+                          for q, (lo, hi) in enumerate(side_bins)))
 
 
 def impacts(n: int) -> None:
