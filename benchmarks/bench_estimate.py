@@ -183,6 +183,7 @@ def side_oracle(batch, seed: int) -> None:
     side_bins = ((-5, -2), (-2, -1), (-1, 0), (0, 1), (1, 2), (2, 5))  # ms from the true bounce
     acc: dict[str, np.ndarray] = {}
     obs_side: dict[str, np.ndarray] = {}
+    top: dict[str, list] = {}  # the window's largest per-sample squared errors of the re-estimate
     for kind, e in batch:
         ep, est = S.episode(kind, e, seed)
         if est is None:
@@ -258,6 +259,7 @@ def side_oracle(batch, seed: int) -> None:
                                                                                (f"probe {kind}",)):
             acc[grp] = acc.get(grp, 0.0) + row
             obs_side[grp] = obs_side.get(grp, 0.0) + side
+            top[grp] = sorted(top.get(grp, []) + sorted(err[0][win].tolist())[-3:])[-3:]
     names = ("as measured", "rebuilt", "side of the TRUE impact time", "hard side at the estimated time",
              "after side")
     for grp, a in acc.items():
@@ -270,6 +272,11 @@ def side_oracle(batch, seed: int) -> None:
         b = a[n_e + 4:]
         print(f"    {'':12s}  {'':12s} 0..100 ms BEFORE impacts, ratio "
               + ", ".join(f"{nm} {math.sqrt(b[i] / b[n_e]):.3f}" for i, nm in enumerate(names)))
+        tp = top[grp][::-1]
+        print(f"    {'':12s}  {'':12s} the window's largest samples: the first carries {tp[0] / a[0]:.0%} of its "
+              f"squared error, the three {sum(tp) / a[0]:.0%}; the ratio without the first "
+              f"{math.sqrt(max(a[0] - tp[0], 0.0) / a[n_e]):.3f}, without the three "
+              f"{math.sqrt(max(a[0] - sum(tp), 0.0) / a[n_e]):.3f} (how much one frame decides it)")
         sd = obs_side[grp]
         print(f"    {'':12s}  {'':12s} the observer on the after side of bounces jumping > 1 m/s: "
               + "; ".join(f"{lo}..{hi} ms {sd[q, 1] / max(sd[q, 0], 1):.0%} of {int(sd[q, 0])}"
