@@ -3,7 +3,7 @@
 
 With ``--workers 2`` the command starts a forkserver that imports the stage's code and loads its
 kernels (ingest.preload), and runs items itself while it starts; a batch of one run or one file is
-done by the command before the forkserver has forked a worker. Before session 19 the command then
+done by the command before the forkserver has forked a worker. Before session 20 the command then
 waited for the rest of the forkserver's preload before it ended; now it kills it and ends. Each figure
 is the wall time of the command as a fresh process (imports, the pool's start, its end), from this
 script's start of the process to its exit, and the processes of its session still alive 0.5 s after
