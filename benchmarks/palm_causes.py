@@ -75,8 +75,9 @@ def where_off(t, s, lat, h, t_last: float, robot) -> tuple[str, float]:
 def _spec(path, name, over):
     """The deployment at path, the row ``name``'s keys overridden by ``over`` (dict), validated as
     a deployment file is (``pipeline.deployment.parse_deployment``)."""
+    spec = read_deployment(path).spec  # (a file that cannot be read or is not a deployment: named here)
     if not over:
-        return read_deployment(path).spec
+        return spec
     import json
     with open(path, encoding="utf-8") as fh:
         doc = json.load(fh)
