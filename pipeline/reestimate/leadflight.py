@@ -31,7 +31,7 @@ from .flights import ballistic
 from .hops import _hop_arc, fit_with_knots
 from .params import EPOCH_CONTACT, EPOCH_FLIGHT, KIND_CONTACT_BEGINS, KIND_IMPACT
 from .records import Event, Fit, WorkEpoch
-from .segmentation import MIN_EVENT_SIGMA_S, root_sigma
+from .segmentation import MIN_EVENT_SIGMA_S, nearest_mic, root_sigma
 
 KNOT_SIGMA_M = 0.005  # the impact point of the next arc, as a pseudo-measurement of the first fit
 
@@ -141,7 +141,7 @@ def impact_before_first_frame(tr, epochs: list, bnds: list, spans: list, points:
     arc (palm probe 42 of seed 8282: a low hop taken out of a first contact epoch by
     ``kicks``, its first frame 2 ms before the unheard bounce that began it). The impact
     is the root (``track_found``), or the nearest unused microphone event within
-    ``mic_match_s`` plus twice the root's sigma (the fused time, as ``match_mic``); the
+    ``mic_match_s`` plus twice the root's sigma (the fused time: ``segmentation.nearest_mic``, as ``match_mic``); the
     flight into it holds no row and takes its state from the impact law run backwards
     (``_unseen_lead``). An arc that leaves the blade well before its first frame (a probe
     started on a rising arc) is left alone: the ball left the blade before the episode.
@@ -160,14 +160,10 @@ def impact_before_first_frame(tr, epochs: list, bnds: list, spans: list, points:
     if t0 - root > ROOT_BEFORE_SIGMAS * sigma:
         return epochs, bnds, spans, points
     t_imp, im = root, -1
-    mic = tr.t_mic
-    if len(mic):
-        d = np.where(used, np.inf, np.abs(mic - root))
-        j = int(np.argmin(d))
-        if d[j] <= p.mic_match_s + 2.0 * sigma:
-            w1, w2 = 1.0 / sigma ** 2, 1.0 / p.mic_sigma_s ** 2
-            t_imp, sigma, im = float((w1 * root + w2 * mic[j]) / (w1 + w2)), float(1.0 / np.sqrt(w1 + w2)), j
-            used[j] = True
+    m = nearest_mic(tr, root, sigma, used)
+    if m is not None:
+        im, t_imp, sigma = m
+        used[im] = True
     epochs, bnds, spans = _unseen_lead(tr, epochs, bnds, spans, first.fit, t_imp, sigma, im)
     for pt in points:
         pt.before += 1

@@ -268,22 +268,29 @@ def match_mic(tr: Track, bnds):
     ``mic_match_s`` (plus twice the event's sigma) are the same impact: the time becomes
     their inverse-variance mean, a break or a take-off becomes an impact. Returns the
     boolean mask of the microphone events used."""
-    p = tr.p
-    mic = tr.t_mic
-    used = np.zeros(len(mic), dtype=bool)
-    if len(mic) == 0:
-        return used
+    used = np.zeros(len(tr.t_mic), dtype=bool)
     for b in bnds:
-        d = np.abs(mic - b.t_s)
-        d[used] = np.inf
-        im = int(np.argmin(d))
-        if d[im] <= p.mic_match_s + 2.0 * b.sigma_s:
-            used[im] = True
-            w1, w2 = 1.0 / b.sigma_s ** 2, 1.0 / p.mic_sigma_s ** 2
-            b.t_s = float((w1 * b.t_s + w2 * mic[im]) / (w1 + w2))
-            b.sigma_s = float(1.0 / math.sqrt(w1 + w2))
-            b.mic = im
+        m = nearest_mic(tr, b.t_s, b.sigma_s, used)
+        if m is not None:
+            b.mic, b.t_s, b.sigma_s = m
+            used[b.mic] = True
             if b.kind in (KIND_BREAK, KIND_CONTACT_ENDS):
                 b.kind = KIND_IMPACT
     return used
+
+
+def nearest_mic(tr: Track, t_s: float, sigma_s: float, used: np.ndarray):
+    """The nearest unused microphone event to a track's event at t_s +- sigma_s [s], when
+    within ``mic_match_s`` plus twice that sigma (the same impact): (its index, the fused
+    time, the fused sigma), the time the inverse-variance mean of both; None otherwise."""
+    mic, p = tr.t_mic, tr.p
+    if len(mic) == 0:
+        return None
+    d = np.abs(mic - t_s)
+    d[used] = np.inf
+    im = int(np.argmin(d))
+    if d[im] > p.mic_match_s + 2.0 * sigma_s:
+        return None
+    w1, w2 = 1.0 / sigma_s ** 2, 1.0 / p.mic_sigma_s ** 2
+    return im, float((w1 * t_s + w2 * mic[im]) / (w1 + w2)), float(1.0 / math.sqrt(w1 + w2))
 
