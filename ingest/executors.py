@@ -127,9 +127,7 @@ def _context(preload: Sequence[str] | None) -> Any:
     if preload is None or not _forkserver_here():
         return multiprocessing.get_context("spawn")
     ctx = multiprocessing.get_context("forkserver")
-    from multiprocessing import forkserver
-
-    if getattr(forkserver._forkserver, "_forkserver_pid", None) is None:  # not started yet
+    if _forkserver_pid() is None:  # not started yet
         ctx.set_forkserver_preload([DRIVER_PRELOAD, *(m for m in preload if m != DRIVER_PRELOAD)])
     return ctx
 
@@ -140,9 +138,9 @@ DRIVER_PRELOAD = "ingest.preload.driver"  # a forkserver's first import: it igno
 _PAST_PRELOAD: set[int] = set()
 
 
-def _ensure_forkserver() -> int | None:
+def _ensure_forkserver() -> None:
     """Start this process's forkserver now unless it runs (``multiprocessing.forkserver.ensure_running``,
-    from this thread); its pid. Started from the main thread, the forkserver has the kernel kill it when
+    from this thread). Started from the main thread, the forkserver has the kernel kill it when
     this process dies (``PR_SET_PDEATHSIG``, ingest.preload.driver, which sets it only when the driver's
     main thread is its parent: that signal follows the thread that started the child, and only the main
     thread lives as long as the process). Started from another thread it leaves as multiprocessing's
@@ -150,7 +148,6 @@ def _ensure_forkserver() -> int | None:
     from multiprocessing import forkserver
 
     forkserver.ensure_running()
-    return getattr(forkserver._forkserver, "_forkserver_pid", None)
 
 
 def _mark_past_preload() -> None:
@@ -161,6 +158,7 @@ def _mark_past_preload() -> None:
 
 
 def _forkserver_pid() -> int | None:
+    """This process's forkserver's pid (multiprocessing's record), None before it is started."""
     from multiprocessing import forkserver
 
     return getattr(forkserver._forkserver, "_forkserver_pid", None)
