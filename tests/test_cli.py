@@ -58,8 +58,11 @@ def test_every_json_output_is_standard_json(tmp_path, capsys):
         seen.add(argv[0])
         return _json_of(capsys, argv, ok)
 
-    rec, probes, ds = tmp_path / "rec", tmp_path / "probes", tmp_path / "ds"
-    throws = run(["simulate", "--episodes", "2", "--seed", "3", "--per-file", "2", "--out", str(rec), "--json"])
+    # the throws (with frames) are ingested, compacted, re-estimated and relabelled; the probes go
+    # into a dataset of their own, fitted from their observer states: re-estimating 480 probe
+    # episodes took 200-450 s of this test and printed nothing the throws' estimate does not
+    rec, probes, ds, pds = tmp_path / "rec", tmp_path / "probes", tmp_path / "ds", tmp_path / "pds"
+    throws = run(["simulate", "--episodes", "2", "--seed", "3", "--per-file", "1", "--out", str(rec), "--json"])
     assert throws["episodes"] == 2
     # juggle probes never come to rest: the median time to rest is missing -> null, not NaN
     jug = run(["simulate", "--probe", "juggle", "--episodes", "2", "--seed", "1", "--out", str(probes / "juggle"),
@@ -71,21 +74,23 @@ def test_every_json_output_is_standard_json(tmp_path, capsys):
     first = sorted(rec.glob("*.mcap"))[0]
     info = run(["info", str(first), "--json"])
     assert info["episodes"]
-    ing = run(["ingest", str(rec), str(probes), "--out", str(ds), "--json"])
-    assert ing["ingested"] == ing["files"]
+    ing = run(["ingest", str(rec), "--out", str(ds), "--json"])
+    assert ing["ingested"] == ing["files"] == 2
     comp = run(["compact", str(ds), "--json"])  # the stages below read the compacted dataset
     assert comp["runs"] == ing["ingested"] and comp["files_after"] < comp["files_before"]
     est = run(["estimate", str(ds), "--json"])
     rel = run(["relabel", str(ds), "--json"])
-    assert not est["failed"] and not rel["failed"]
+    assert est["done"] == rel["done"] == 2 and not est["failed"] and not rel["failed"]
+    ping = run(["ingest", str(probes), "--out", str(pds), "--json"])
+    assert ping["ingested"] == ping["files"] == 7
     fitted = tmp_path / "th.json"
-    fit = run(["fit", str(ds), "--out", str(fitted), "--target", "0.8", "--bootstrap", "10", "--json"])
+    fit = run(["fit", str(pds), "--out", str(fitted), "--target", "0.8", "--bootstrap", "10", "--json"])
     assert set(fit["thresholds"]) == {"k1_jpkg", "k2_m", "k3_mps", "k4_jpkg"}
     from ingest.stages.fit import FIT_STEPS, fit_dataset
     from pipeline.fit import FitConfig
 
     ticks = []  # what the CLI's progress bar is given: one tick per step, FIT_STEPS in all
-    again = fit_dataset(ds, tmp_path / "th2.json", FitConfig(target=0.8, bootstrap=10), progress=ticks.append)
+    again = fit_dataset(pds, tmp_path / "th2.json", FitConfig(target=0.8, bootstrap=10), progress=ticks.append)
     assert ticks == [1] * FIT_STEPS and again["thresholds"] == fit["thresholds"]
     with default_path(HAND_TUNED) as hand:
         ev = run(["evaluate", "--thresholds", str(hand), "--vs", str(hand), "--episodes", "2", "--seed", "5",
