@@ -85,11 +85,14 @@ def installed(tmp_path_factory):
                      env).stdout.strip())
     (site / "zz-checkout-deps.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
     _run([sys.executable, "-m", "pip", "--python", str(py), "install", "--no-deps", "--no-index", str(wheel)], tmp, env)
-    # reuse the kernels the checkout compiled (see the module docstring)
+    # reuse the kernels the checkout compiled (see the module docstring), from every __pycache__
+    # of the packages: when only the top folders' were copied, pipeline/reestimate's and
+    # ingest/recording's kernels compiled afresh in the new install (~100 s of this test)
     for pkg in PACKAGES:
-        src = ROOT / pkg / "__pycache__"
-        if src.is_dir():
-            dst = site / pkg / "__pycache__"
+        for src in sorted((ROOT / pkg).rglob("__pycache__")):
+            dst = site / src.relative_to(ROOT)
+            if not dst.parent.is_dir():
+                continue  # a folder the wheel does not install
             dst.mkdir(exist_ok=True)
             for f in src.iterdir():
                 if f.suffix in (".nbi", ".nbc"):
