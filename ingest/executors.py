@@ -32,7 +32,9 @@ layer imports nothing above it).
   process is kept: ``LocalExecutor._cancel_start``). A pool worker leaves when the
   process that started its pool dies (``_watch_driver``), and the forkserver, started from the
   main thread, dies with it too, also in its preload (``ingest.preload.driver``: ``PR_SET_PDEATHSIG``),
-  which ignores Ctrl-C (the caller's to handle: ``dpp`` prints "interrupted").
+  which ignores Ctrl-C (the caller's to handle: ``dpp`` prints "interrupted"). So does every pool
+  worker (``_ignore_ctrl_c``): a ``close`` during the caller's KeyboardInterrupt stops the workers rather
+  than waiting for their tasks (uncommitted work, as after a kill -9), and no worker prints a traceback.
 - ``RayExecutor(workers, address)``: the same function as a Ray remote task.
   ``address=None`` starts a local Ray with ``num_cpus=workers`` unless RAY_ADDRESS names
   a cluster; otherwise ``ray.init(address=...)`` joins that cluster (the nodes need dpp
@@ -72,17 +74,23 @@ def _start_worker(fns: tuple[Callable[[], None], ...], forked: bool = False) -> 
         # a forkserver's child never runs the exit handlers (it leaves by os._exit after its bootstrap,
         # which runs multiprocessing's finalizers): the same last words through a finalizer
         multiprocessing.util.Finalize(None, _last_words, exitpriority=-100)
-        # the forkserver ignores Ctrl-C from its preload on (ingest.preload.driver, then multiprocessing),
-        # and its children inherit that: a worker takes it as a spawned one does
-        with contextlib.suppress(Exception):
-            import signal
-
-            signal.signal(signal.SIGINT, signal.default_int_handler)
     else:
         atexit.register(_exit_now)  # registered first, so it runs last of the worker's exit handlers
+    _ignore_ctrl_c()  # (a forked one inherits that from its forkserver already: ingest.preload.driver)
     _watch_driver()
     for fn in fns:
         fn()
+
+
+def _ignore_ctrl_c() -> None:
+    """A pool worker ignores SIGINT: a terminal's Ctrl-C reaches every process of the group, and it is the
+    driver's to handle (``dpp`` prints "interrupted"). A worker that took it raised KeyboardInterrupt in its
+    task or, idle, printed its traceback; the driver's ``LocalExecutor.close`` during a KeyboardInterrupt
+    stops the workers instead of waiting for their tasks. Never raises."""
+    with contextlib.suppress(Exception):
+        import signal
+
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def _watch_driver() -> None:
@@ -320,10 +328,9 @@ class WorkerDied(Exception):
     death, so it is this item's, not a neighbour's."""
 
 
-def _stop_starting_workers(pool: cf.ProcessPoolExecutor) -> None:
-    """Stop a pool's workers that only ever ran their warm-up (imports): ``terminate_workers``
-    (Python 3.14+), else the pool's private ``_processes``, looked up defensively; never raises
-    (at worst ``shutdown`` then waits for the warm-ups)."""
+def _stop_workers(pool: cf.ProcessPoolExecutor) -> None:
+    """Stop a pool's workers now (SIGTERM): ``terminate_workers`` (Python 3.14+), else the pool's private
+    ``_processes``, looked up defensively; never raises (at worst ``shutdown`` then waits for them)."""
     try:
         stop = getattr(pool, "terminate_workers", None)
         if callable(stop):
@@ -548,20 +555,33 @@ class LocalExecutor:
         """Stop the pool; never raises (it runs after the batch's files are committed). A forkserver pool
         whose start has not ended (the caller ran every item, or there were none) does not wait for the
         forkserver's preload: the start is cancelled and the forkserver, which has then forked no
-        worker, killed (a later pool starts a new one); see ``_cancel_start``."""
+        worker, killed (a later pool starts a new one); see ``_cancel_start``.
+
+        Called while a KeyboardInterrupt is on its way out (a Ctrl-C: in a ``finally`` or an ``except``
+        block, ``sys.exc_info``), or interrupted itself, it stops the workers (they ignore Ctrl-C,
+        ``_ignore_ctrl_c``) instead of waiting for their tasks: what they were doing is uncommitted work,
+        as after a kill -9 (every write is atomic), and the interrupt goes on."""
+        interrupted = isinstance(sys.exc_info()[1], KeyboardInterrupt)
         self._cancel.set()  # (closed: a later run raises)
         try:
-            if self._starter is not None:
-                self._cancel_start()
-            if self._pool is None:
-                return
-            if self._starting and not self._warm():
-                # no worker is warm yet: all they ever ran is their warm-up (imports), so they are
-                # stopped rather than waited for
-                _stop_starting_workers(self._pool)
-            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._close(interrupted)
+        except KeyboardInterrupt:  # a Ctrl-C during the close: the workers stopped all the same
+            with contextlib.suppress(BaseException):
+                self._close(True)
+            raise
         except Exception:  # noqa: BLE001
             pass
+
+    def _close(self, interrupted: bool) -> None:
+        if self._starter is not None:
+            self._cancel_start()
+        if self._pool is None:
+            return
+        if interrupted or (self._starting and not self._warm()):
+            # interrupted, or no worker is warm yet (all they ever ran is their warm-up, the imports): the
+            # workers are stopped rather than waited for
+            _stop_workers(self._pool)
+        self._pool.shutdown(wait=True, cancel_futures=True)
 
     def _cancel_start(self) -> None:
         """End the starter thread: at once when it is done; else, while the pool is not started, the

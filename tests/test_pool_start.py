@@ -485,3 +485,97 @@ def test_ctrl_c_in_the_forkserver_preload_is_interrupted_without_a_traceback(slo
         _kill_all(family)
         proc.kill()
         proc.wait()
+
+
+_SLOW_TASK = """import os
+import time
+
+
+def slow_task(item):  # every item: marked with the pid of the process running it, then until the Ctrl-C
+    open(os.path.join(os.environ["DPP_TEST_MARKS"], f"task.{os.getpid()}"), "w").close()
+    time.sleep(600)
+"""
+
+_INTERRUPTED_TASKS = r"""
+import signal
+import sys
+
+signal.signal(signal.SIGINT, signal.default_int_handler)  # (a terminal's shell: see _INTERRUPTED)
+import ingest.ingest
+import ingest.stages.estimate
+from dpp_test_slow_task import slow_task  # (pickled by reference: the workers import the same module)
+
+ingest.ingest.ingest_task = slow_task
+ingest.stages.estimate.estimate_run = slow_task
+from dpp.cli import main
+
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def _visible_files(folder: pathlib.Path) -> set[str]:
+    """The files under ``folder`` that are not hidden (an atomic write's temporary is: ingest.atomic)."""
+    return {str(p.relative_to(folder)) for p in folder.rglob("*") if p.is_file()
+            and not any(part.startswith(".") for part in p.relative_to(folder).parts)}
+
+
+@pytest.mark.parametrize("command", ["ingest", "estimate"])
+def test_ctrl_c_while_forked_workers_run_tasks_is_interrupted_without_a_traceback(fresh_forkserver, recordings,
+                                                                                  tmp_path, command):
+    """SIGINT to the whole process group (a terminal's Ctrl-C) while `dpp ingest --workers 2` (or `dpp
+    estimate --workers 2`) of two items runs the first item itself and a forked worker the second, the
+    pool's other worker idle (_INTERRUPTED_TASKS: every task waits for the signal): "dpp COMMAND:
+    interrupted", exit status 130, no traceback (main's workers took the Ctrl-C: the idle one printed its
+    KeyboardInterrupt's traceback), no process of the group left, nothing committed (no run ingested; no
+    part of a derived table written). The signal is sent once the caller and a worker are marked in their
+    tasks and the forkserver has forked both workers, so no window of time is assumed."""
+    (tmp_path / "dpp_test_slow_task.py").write_text(_SLOW_TASK)
+    marks = tmp_path / "marks"
+    marks.mkdir()
+    ds = tmp_path / "ds"
+    if command == "ingest":
+        args = ["ingest", *recordings[:2], "--out", str(ds), "--workers", "2"]
+    else:
+        from ingest.ingest import ingest
+
+        ingest(recordings[:2], ds)  # (in this process: two runs)
+        args = ["estimate", str(ds), "--workers", "2"]
+    before = _visible_files(ds) if ds.exists() else set()
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), str(tmp_path), os.environ.get("PYTHONPATH", "")]),
+               DPP_TEST_MARKS=str(marks))
+    proc = subprocess.Popen([sys.executable, "-c", _INTERRUPTED_TASKS, *args], cwd=ROOT, env=env,
+                            start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    family: set[int] = set()
+    try:
+        deadline = time.monotonic() + 240
+        while True:
+            family = _descendants(proc.pid)
+            # (the driver's child: a worker forked from it has its command line too)
+            fs = next((p for p in _children(proc.pid) if "forkserver" in _cmdline(p)), None)
+            workers = _children(fs) if fs is not None else set()
+            marked = {int(p.name.split(".")[1]) for p in marks.glob("task.*")}
+            if proc.pid in marked and marked & workers and len(workers) == 2:
+                break
+            assert time.monotonic() < deadline and proc.poll() is None, \
+                ("the caller and a forked worker never both ran a task beside a second worker", marked, workers)
+            time.sleep(0.02)
+        assert len(marked & workers) == 1  # (two items: the caller's and one worker's; the other worker idle)
+        family = _descendants(proc.pid)
+        os.killpg(proc.pid, signal.SIGINT)
+        out, err = proc.communicate(timeout=60)
+        assert proc.returncode == 130, (proc.returncode, err[-3000:])
+        assert f"dpp {command}: interrupted" in err and "Traceback" not in err, err[-3000:]
+        left = _wait_gone(family | _descendants(proc.pid), 10)
+        assert not left, [(p, _cmdline(p)) for p in left]
+        from ingest.dataset import Dataset
+
+        if command == "ingest":
+            assert Dataset(ds).run_ids == [] and len(Dataset(ds).manifest()) == 0
+        else:
+            assert _visible_files(ds) == before and len(Dataset(ds).run_ids) == 2
+    finally:
+        _kill_all(family)
+        proc.kill()
+        proc.wait()
+        proc.stdout.close()
+        proc.stderr.close()
