@@ -78,7 +78,7 @@ def main() -> None:
             sys.exit(f"relabel failed: {first.failed}")
         pool = LocalExecutor(2)
         try:
-            list(pool.run(relabel_run, [RelabelTask(ds, Dataset(ds).run_ids[0], True)] * 2))  # warm the workers
+            list(pool.run(relabel_run, [RelabelTask(ds, Dataset(ds).run_ids[0], force=True)] * 2))  # warm the workers
             walls: dict[str, list[float]] = {"bare read": [], "1 worker": [], "2 workers": []}
             for _ in range(a.repeat):
                 walls["bare read"].append(bare_read(ds))

@@ -141,9 +141,11 @@ def _context(preload: Sequence[str] | None) -> Any:
 
 
 DRIVER_PRELOAD = "ingest.preload.driver"  # a forkserver's first import: it ignores Ctrl-C, dies with its driver
-# the forkservers of this process known to be past their preload: each has forked a worker (recorded when a
-# forked pool's submit returned: it returns once the worker is forked); _cancel_start keeps them
-_PAST_PRELOAD: set[int] = set()
+# this process's forkserver known to be past its preload, (pid, listener address), or None: it has forked a
+# worker (recorded when a forked pool's submit returned: it returns once the worker is forked); _cancel_start
+# keeps it. One record, as a process has one forkserver at a time: a later one replaces it, and the address
+# (a new temporary name for every forkserver started) tells a forkserver that got a dead one's pid from it
+_PAST_PRELOAD: tuple[int, Any] | None = None
 
 
 def _ensure_forkserver() -> None:
@@ -160,9 +162,24 @@ def _ensure_forkserver() -> None:
 
 def _mark_past_preload() -> None:
     """Record this process's forkserver as past its preload (call it after a forked pool's submit returned)."""
+    global _PAST_PRELOAD
+    key = _forkserver_key()
+    if key is not None:
+        _PAST_PRELOAD = key
+
+
+def _past_preload() -> bool:
+    """Whether this process's forkserver (the one running now) is the one recorded past its preload."""
+    key = _forkserver_key()
+    return key is not None and key == _PAST_PRELOAD
+
+
+def _forkserver_key() -> tuple[int, Any] | None:
+    """(pid, listener address) of this process's forkserver, None before it is started."""
+    from multiprocessing import forkserver
+
     pid = _forkserver_pid()
-    if pid is not None:
-        _PAST_PRELOAD.add(pid)
+    return None if pid is None else (pid, getattr(forkserver._forkserver, "_forkserver_address", None))
 
 
 def _forkserver_pid() -> int | None:
@@ -205,23 +222,31 @@ def _stop_forkserver() -> None:
             pid = fs._forkserver_pid
             if pid is None:
                 return
-            alive, _ = fs._forkserver_alive_fd, fs._forkserver_address  # (read first: fields that differ, nothing done)
+            alive, address = fs._forkserver_alive_fd, fs._forkserver_address  # (read first: fields that differ,
+            # nothing done)
             with contextlib.suppress(ProcessLookupError):
                 os.kill(pid, signal.SIGKILL)
             with contextlib.suppress(ChildProcessError):
                 os.waitpid(pid, 0)
-            _forget_forkserver(fs, pid, alive)
+            _forget_forkserver(fs, pid, alive, address)
     except Exception:  # noqa: BLE001
         pass
 
 
-def _forget_forkserver(fs: Any, pid: int, alive: int | None) -> None:
-    """multiprocessing's record of a forkserver that is gone (reaped) reset as before its start."""
-    _PAST_PRELOAD.discard(pid)
+def _forget_forkserver(fs: Any, pid: int, alive: int | None, address: Any) -> None:
+    """multiprocessing's record of a forkserver that is gone (reaped) reset as before its start, and its
+    listener's socket file removed, as multiprocessing's own stop does (else one is left in the process's
+    temporary folder, until its exit, for every forkserver killed in its preload)."""
+    global _PAST_PRELOAD
+    if _PAST_PRELOAD is not None and _PAST_PRELOAD[0] == pid:
+        _PAST_PRELOAD = None
     fs._forkserver_pid = fs._forkserver_alive_fd = fs._forkserver_address = None
     if alive is not None:
         with contextlib.suppress(OSError):
             os.close(alive)
+    if isinstance(address, str) and address and not multiprocessing.util.is_abstract_socket_namespace(address):
+        with contextlib.suppress(OSError):
+            os.unlink(address)
 
 
 def _reap_dead_forkserver(timeout: float = 1.0) -> None:
@@ -239,13 +264,13 @@ def _reap_dead_forkserver(timeout: float = 1.0) -> None:
                 pid = fs._forkserver_pid
                 if pid is None:
                     return
-                alive = fs._forkserver_alive_fd
+                alive, address = fs._forkserver_alive_fd, fs._forkserver_address
                 try:
                     gone = os.waitpid(pid, os.WNOHANG)[0] == pid
                 except ChildProcessError:
                     gone = True
                 if gone:
-                    _forget_forkserver(fs, pid, alive)
+                    _forget_forkserver(fs, pid, alive, address)
                     return
             if time.monotonic() >= deadline:
                 return
@@ -587,14 +612,14 @@ class LocalExecutor:
         """End the starter thread: at once when it is done; else, while the pool is not started, the
         forkserver is killed (its preload is what the starter waits for: the submit fails and the thread
         ends), every 50 ms while the thread lives (a forkserver it started anew meanwhile goes the same
-        way). A forkserver that has forked any worker (of any pool of this process: ``_PAST_PRELOAD``, or
+        way). A forkserver that has forked any worker (of any pool of this process: ``_past_preload``, or
         it has a child now) is past its preload and is kept, warm for a later pool: the start then ends
         in a moment and the pool is stopped as a started one."""
         self._cancel.set()
         while self._starter is not None and self._starter.is_alive():
             if not self._started.is_set():
                 pid = _forkserver_pid()
-                if pid is not None and pid not in _PAST_PRELOAD and not _has_children(pid):
+                if pid is not None and not _past_preload() and not _has_children(pid):
                     _stop_forkserver()
             self._starter.join(0.05)
 

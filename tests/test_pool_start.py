@@ -384,6 +384,10 @@ def test_a_kill_9_of_the_driver_alone_takes_its_forkserver_and_workers_with_it(s
     it are gone within 10 s: with workers that have run tasks (they left their task queue's wait; main's
     waited forever and kept the forkserver), and with the forkserver in a 30 s preload (main's finished
     it first)."""
+    if case != "workers" and not os.path.exists(f"/proc/self/task/{os.getpid()}/children"):
+        # (review20a's N6: the kernel lacks CONFIG_PROC_CHILDREN, a gVisor sandbox say: ingest.preload.driver then
+        # sets no PDEATHSIG, main's behaviour, and a forkserver in its preload outlives a kill -9 of its driver)
+        pytest.skip("no /proc/PID/task/PID/children here: the forkserver cannot be told to die with its driver")
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), str(tmp_path), os.environ.get("PYTHONPATH", "")]))
     proc = subprocess.Popen([sys.executable, "-c", _DRIVER, case, slow_preload], cwd=ROOT, env=env,
                             start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -579,3 +583,108 @@ def test_ctrl_c_while_forked_workers_run_tasks_is_interrupted_without_a_tracebac
         proc.wait()
         proc.stdout.close()
         proc.stderr.close()
+
+
+def test_a_stage_whose_every_run_is_up_to_date_starts_no_pool(fresh_forkserver, recordings, tmp_path, monkeypatch,
+                                                               capsys):
+    """`dpp estimate DS --workers 2` and `dpp relabel DS --workers 2` of a dataset whose runs are up to date
+    start no forkserver and make no pool (main's prestart started the forkserver and killed it; the runs were
+    tested in the pool); the same commands with --force do start them (the counts below see a start)."""
+    import multiprocessing.forkserver
+
+    from dpp.cli import main
+    from dpp.commands.stages import OUTPUTS
+    from ingest import executors
+    from ingest.dataset import Dataset
+    from ingest.ingest import ingest
+    from ingest.stages.estimate import estimate_dataset
+    from ingest.stages.relabel import relabel_dataset
+
+    ds = tmp_path / "ds"
+    ingest(recordings[:2], ds)
+    assert estimate_dataset(ds).done == 2 and relabel_dataset(ds).done == 2  # (in this process: no pool)
+    assert set(OUTPUTS["estimate"] + OUTPUTS["relabel"]) <= set(Dataset(ds).derived_tables())
+    started = {"forkserver": 0, "pool": 0}
+    ensure_running, init = multiprocessing.forkserver.ensure_running, executors.LocalExecutor.__init__
+
+    def counted_ensure_running():
+        started["forkserver"] += 1
+        return ensure_running()
+
+    def counted_init(self, *a, **k):
+        started["pool"] += 1
+        init(self, *a, **k)
+
+    monkeypatch.setattr(multiprocessing.forkserver, "ensure_running", counted_ensure_running)
+    monkeypatch.setattr(executors.LocalExecutor, "__init__", counted_init)
+    for stage in ("estimate", "relabel"):
+        capsys.readouterr()
+        assert main([stage, str(ds), "--workers", "2", "--json"]) == 0
+        s = json.loads(capsys.readouterr().out)
+        assert (s["runs"], s["skipped"], s["done"]) == (2, 2, 0)
+        assert started == {"forkserver": 0, "pool": 0}, (stage, started)
+        assert _fs_pid() is None
+    assert main(["estimate", str(ds), "--workers", "2", "--force", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["done"] == 2
+    assert started["forkserver"] >= 1 and started["pool"] == 1
+
+
+def test_a_cancelled_start_leaves_no_listener_socket_file(slow_preload, tmp_path):
+    """The forkserver killed in its preload by a cancelled start has its listener's socket file removed, as
+    multiprocessing's own stop does (review20a's N4: main left one in the process's temporary folder for
+    every cancelled start, until the process's exit)."""
+    import multiprocessing.util
+    from multiprocessing import forkserver
+
+    from ingest.executors import LocalExecutor
+
+    ex = LocalExecutor(2, starting_help=True, preload=(slow_preload,))
+    fs, address = _fs_pid(), forkserver._forkserver._forkserver_address
+    assert fs is not None
+    if multiprocessing.util.is_abstract_socket_namespace(address):
+        ex.close()
+        pytest.skip("this Python's forkserver listens on an abstract socket: there is no file")
+    _wait_sleeping(tmp_path, fs)
+    assert os.path.exists(address)
+    ex.close()
+    assert not _alive(fs) and _fs_pid() is None
+    assert not os.path.exists(address), f"the listener's socket file {address} was left"
+
+
+def test_the_past_preload_record_is_one_forkserver_named_by_pid_and_address(fresh_forkserver, monkeypatch):
+    """The record of the forkserver past its preload (what a cancelled start keeps) is one value, the
+    forkserver's (pid, listener address), not a set of pids (review20a's N5): after the forkserver that
+    forked pool A's workers died some other way (a SIGKILL from outside: multiprocessing then starts a new
+    one for the next pool), pool B's forks make the record B's forkserver only (main's set kept A's pid for
+    good: with that pid reused, a later forkserver would be taken for past its preload); a forkserver with
+    the recorded pid but another address is not the recorded one; stopping it clears the record."""
+    from multiprocessing import forkserver
+
+    from ingest import executors
+
+    a = executors.LocalExecutor(2, preload=("ingest.preload.estimate",))
+    try:
+        assert [p for _, (_, p) in a.run(_pid_and_parent, [0.05] * 2)]
+    finally:
+        a.close()
+    fs_a = _fs_pid()
+    key_a = (fs_a, forkserver._forkserver._forkserver_address)
+    assert a.forked and executors._PAST_PRELOAD == key_a and executors._past_preload()
+    os.kill(fs_a, signal.SIGKILL)
+    deadline = time.monotonic() + 20
+    while (_stat(fs_a) or ("Z",))[0] != "Z" and time.monotonic() < deadline:
+        time.sleep(0.02)
+    b = executors.LocalExecutor(2, preload=("ingest.preload.estimate",))
+    try:
+        assert [p for _, (_, p) in b.run(_pid_and_parent, [0.05] * 2)]
+    finally:
+        b.close()
+    fs_b = _fs_pid()
+    key_b = (fs_b, forkserver._forkserver._forkserver_address)
+    assert b.forked and fs_b != fs_a and key_b[1] != key_a[1]
+    assert executors._PAST_PRELOAD == key_b and executors._past_preload()
+    monkeypatch.setattr(forkserver._forkserver, "_forkserver_address", key_a[1])  # (B's pid, another forkserver's)
+    assert not executors._past_preload()
+    monkeypatch.undo()
+    executors._stop_forkserver()
+    assert executors._PAST_PRELOAD is None and _fs_pid() is None and not _alive(fs_b)

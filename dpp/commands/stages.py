@@ -44,7 +44,7 @@ def cmd_estimate(args) -> int:
     and smooth contact epochs on the blade. Writes the derived tables states (one row per frame
     time) and impacts_reestimated, one part per run, with their provenance. Runs already up to
     date are skipped. A bad run gets one error line; the others are processed (exit status 1)."""
-    _prestart(args)
+    _prestart(args, "estimate")
     from ingest.stages.estimate import estimate_dataset
 
     bar = progress(_run_count(args), args.quiet or args.json, "estimate", "run")
@@ -83,7 +83,7 @@ def cmd_relabel(args) -> int:
     the cause of each disagreement: latency, observer_error, threshold_edge, observer_invalid,
     no_estimate) and relabel_episodes (per episode: agreement, causes, online and spurious
     switches)."""
-    _prestart(args)
+    _prestart(args, "relabel")
     from ingest.stages.relabel import relabel_dataset
 
     bar = progress(_run_count(args), args.quiet or args.json, "relabel", "run")
@@ -124,10 +124,32 @@ def add_relabel(sub) -> None:
 __all__ = ["add_estimate", "add_relabel", "cmd_estimate", "cmd_relabel"]
 
 
-def _prestart(args) -> None:
+# the derived tables each stage writes (ingest.stages.estimate, ingest.stages.relabel), under the dataset's
+# ingest.folder.DERIVED_DIR: named here so that _prestart needs no import of them
+OUTPUTS = {"estimate": ("states", "impacts_reestimated"), "relabel": ("relabel", "relabel_episodes")}
+DERIVED_DIR = "derived"
+
+
+def _prestart(args, stage: str) -> None:
     """A local pool's forkserver started before this process imports the stage (its imports and
-    kernels then load beside ours: ingest.executors.prestart)."""
+    kernels then load beside ours: ingest.executors.prestart), unless the runs may all be up to date:
+    without --force, when each of the stage's derived tables has a part already (a listing, nothing
+    read), no forkserver is started here; the stage then tests the runs itself and starts a pool only
+    for one that is not up to date (ingest.stages.runner.run_stage)."""
+    if not args.force and _has_parts(args.dataset, OUTPUTS[stage]):
+        return
     from ingest.executors import prestart_for
     from ingest.preload import STAGES
 
     prestart_for(args.workers, args.executor, STAGES)
+
+
+def _has_parts(dataset: str, tables: tuple[str, ...]) -> bool:
+    """Whether every one of these derived tables of the dataset has a part file (False when it cannot be told)."""
+    import os
+
+    try:
+        return all(any(n.endswith(".parquet") and not n.startswith(".")
+                       for n in os.listdir(os.path.join(dataset, DERIVED_DIR, t))) for t in tables)
+    except OSError:
+        return False

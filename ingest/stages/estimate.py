@@ -155,6 +155,8 @@ def _estimate(task: RunTask, res: RunResult) -> None:
             part_current(ds, "impacts_reestimated", run_id, inputs, parameters):
         res.status, res.episodes = SKIPPED, len(eps)
         return
+    if task.check_only:  # not up to date (ingest.stages.runner.up_to_date)
+        return
     if source == "frames":
         det = {c: _detect_camera(ds, run_id, c, params.threshold_dn, params.min_pixels) for c in CAMERAS}
         res.frames = int(sum(len(d) for d in det.values()))

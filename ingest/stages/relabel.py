@@ -89,6 +89,8 @@ def _relabel(task: RelabelTask, res: RunResult) -> None:
             part_current(ds, "relabel_episodes", run_id, inputs, parameters):
         res.status = SKIPPED
         return
+    if task.check_only:  # not up to date (ingest.stages.runner.up_to_date)
+        return
     # only the columns relabelling reads (pipeline.relabel.check_tables names any missing)
     states = ds.load("states", runs=run_id,
                      columns=_present("states", ("episode", "support") + rx.StateArrays.columns()))
@@ -181,7 +183,7 @@ def relabel_dataset(path: str | os.PathLike, runs: list[str] | None = None, *, t
     executor as for ``estimate_dataset``. ``thresholds_path``: replay these thresholds
     instead of the recorded ones (read and parsed once; a bad file is a usage error)."""
     doc = read_thresholds(thresholds_path) if thresholds_path else None
-    return run_stage("relabel", relabel_run, path, runs, lambda ds, r: RelabelTask(ds, r, force, doc),
+    return run_stage("relabel", relabel_run, path, runs, lambda ds, r: RelabelTask(ds, r, force, thresholds=doc),
                      workers=workers, executor=executor, ray_address=ray_address, progress=progress)
 
 

@@ -49,6 +49,8 @@ class RunTask:
     dataset: str
     run_id: str
     force: bool = False  # recompute even when the run's parts are up to date
+    check_only: bool = False  # only say whether the run is up to date (status skipped) or not (the stage
+    # returns right after its up-to-date test: ``up_to_date``)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -175,19 +177,42 @@ def run_tasks(fn: Callable[[RunTask], RunResult], tasks: Sequence[RunTask], work
     return [r for r in results if r is not None]
 
 
+def up_to_date(fn: Callable[[RunTask], RunResult], task: RunTask) -> RunResult | None:
+    """The stage's skipped result of ``task`` when its run is up to date (``fn`` run with ``check_only``:
+    the same test as the task's, the same result), else None (to be run; also for a run whose test
+    failed: the task meets the error itself)."""
+    if task.force:
+        return None
+    r = fn(dataclasses.replace(task, check_only=True))
+    return r if r.status == SKIPPED else None
+
+
 def run_stage(stage: str, fn: Callable[[RunTask], RunResult], path: str | os.PathLike, runs: list[str] | None,
               make_task: Callable[[str, str], RunTask], *, workers: int, executor: Any, ray_address: str | None,
               progress: Callable[[int], None] | None) -> StageSummary:
     """Put the runs (default: all) of the dataset at ``path`` through ``fn``:
     ``make_task(dataset, run_id)`` makes each task. executor: "local" (in-process for one
     worker, else a spawn process pool), "ray", or an executor object (ingest.executors) to
-    reuse a pool that is already started."""
+    reuse a pool that is already started.
+
+    Without ``force`` the runs are first tested here, in order, until the first that is not up to date
+    (``up_to_date``): those are skipped, and the executor gets the rest, so a stage whose every run is
+    up to date makes no executor (no pool, forkserver or Ray is started for nothing)."""
     ds = Dataset(path)
     if not isinstance(executor, str):
         workers = executor.workers
     tasks = [make_task(ds.path, r) for r in select_runs(ds, runs)]
     t0 = time.perf_counter()
-    results = run_tasks(fn, tasks, workers, executor, ray_address, progress)
+    results: list[RunResult] = []
+    for task in tasks:
+        r = up_to_date(fn, task)
+        if r is None:
+            break
+        results.append(r)
+        if progress:
+            progress(1)
+    if len(results) < len(tasks):
+        results += run_tasks(fn, tasks[len(results):], workers, executor, ray_address, progress)
     s = StageSummary(stage, ds.path, workers=workers,
                      executor=executor if isinstance(executor, str) else type(executor).__name__)
     for r in results:
@@ -261,4 +286,4 @@ def select_runs(ds: Dataset, runs: list[str] | None) -> list[str]:
 
 
 __all__ = ["EpisodeError", "RunFailure", "RunResult", "RunTask", "StageError", "StageSummary", "digest", "guarded",
-           "part_current", "run_config", "run_row", "run_stage", "run_tasks", "select_runs"]
+           "part_current", "run_config", "run_row", "run_stage", "run_tasks", "select_runs", "up_to_date"]
