@@ -593,7 +593,6 @@ def test_a_stage_whose_every_run_is_up_to_date_starts_no_pool(fresh_forkserver, 
     import multiprocessing.forkserver
 
     from dpp.cli import main
-    from dpp.commands.stages import OUTPUTS
     from ingest import executors
     from ingest.dataset import Dataset
     from ingest.ingest import ingest
@@ -603,7 +602,7 @@ def test_a_stage_whose_every_run_is_up_to_date_starts_no_pool(fresh_forkserver, 
     ds = tmp_path / "ds"
     ingest(recordings[:2], ds)
     assert estimate_dataset(ds).done == 2 and relabel_dataset(ds).done == 2  # (in this process: no pool)
-    assert set(OUTPUTS["estimate"] + OUTPUTS["relabel"]) <= set(Dataset(ds).derived_tables())
+    assert len(Dataset(ds).derived_tables()) == 4
     started = {"forkserver": 0, "pool": 0}
     ensure_running, init = multiprocessing.forkserver.ensure_running, executors.LocalExecutor.__init__
 
@@ -627,6 +626,26 @@ def test_a_stage_whose_every_run_is_up_to_date_starts_no_pool(fresh_forkserver, 
     assert main(["estimate", str(ds), "--workers", "2", "--force", "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["done"] == 2
     assert started["forkserver"] >= 1 and started["pool"] == 1
+
+
+def test_the_cli_names_the_derived_tables_each_stage_writes(recordings, tmp_path):
+    """dpp.commands.stages.OUTPUTS (what `dpp estimate`/`dpp relabel` list to tell, before importing the
+    stage, whether every run may be up to date) are the tables the stages write, under ingest.folder's
+    DERIVED_DIR."""
+    from dpp.commands.stages import DERIVED_DIR, OUTPUTS
+    from ingest import folder
+    from ingest.dataset import Dataset
+    from ingest.ingest import ingest
+    from ingest.stages.estimate import estimate_dataset
+    from ingest.stages.relabel import relabel_dataset
+
+    ds = tmp_path / "ds"
+    ingest(recordings[:1], ds)
+    assert DERIVED_DIR == folder.DERIVED_DIR
+    estimate_dataset(ds)
+    assert tuple(Dataset(ds).derived_tables()) == tuple(sorted(OUTPUTS["estimate"]))
+    relabel_dataset(ds)
+    assert tuple(Dataset(ds).derived_tables()) == tuple(sorted(OUTPUTS["estimate"] + OUTPUTS["relabel"]))
 
 
 def test_a_cancelled_start_leaves_no_listener_socket_file(slow_preload, tmp_path):
