@@ -496,6 +496,10 @@ import time
 
 
 def slow_task(item):  # every item: marked with the pid of the process running it, then until the Ctrl-C
+    if getattr(item, "check_only", False):  # (dpp estimate's up-to-date test, run here first: not up to date)
+        from ingest.stages.runner import RunResult
+
+        return RunResult(item.run_id)
     open(os.path.join(os.environ["DPP_TEST_MARKS"], f"task.{os.getpid()}"), "w").close()
     time.sleep(600)
 """
@@ -691,7 +695,10 @@ def test_the_past_preload_record_is_one_forkserver_named_by_pid_and_address(fres
     assert a.forked and executors._PAST_PRELOAD == key_a and executors._past_preload()
     os.kill(fs_a, signal.SIGKILL)
     deadline = time.monotonic() + 20
-    while (_stat(fs_a) or ("Z",))[0] != "Z" and time.monotonic() < deadline:
+    # until it can be reaped (left for multiprocessing to reap: WNOWAIT); a zombie's state shows before its
+    # native threads have all exited, and multiprocessing would then take it for alive and connect to it
+    while os.waitid(os.P_PID, fs_a, os.WEXITED | os.WNOHANG | os.WNOWAIT) is None:
+        assert time.monotonic() < deadline, "the killed forkserver never ended"
         time.sleep(0.02)
     b = executors.LocalExecutor(2, preload=("ingest.preload.estimate",))
     try:
