@@ -19,7 +19,8 @@ kernel that refuses it, the CPU time of processes that outlived the command is m
   each tree gets its own copy of the dataset);
 - ``ingest``: ``dpp ingest REC --out NEW --workers 2 --quiet`` of that recording into a new dataset;
 - ``uptodate``: ``dpp estimate DS --workers 2 --quiet`` on that dataset once estimated (the run is
-  skipped: nothing to do, the forkserver started all the same).
+  skipped: nothing to do; before session 21 the forkserver was started all the same, since then no
+  forkserver or pool is started: ingest.stages.runner.run_stage).
 
 The trees alternate within each repetition (the base first in odd repetitions, this tree first in even
 ones), after one untimed command of each (its numba cache filled, the page cache warm). Both trees run
