@@ -704,22 +704,30 @@ def executor_for(executor: Any, workers: int, address: str | None = None, starti
         ex.close()
 
 
+def check_executor_args(kind: str, workers: int, address: str | None = None) -> None:
+    """ConfigError for an ``--executor``, ``--workers`` and ``--ray-address`` that ``make_executor``
+    refuses: checked by a stage before it knows whether it needs an executor at all (the same command
+    line is refused whatever the dataset holds)."""
+    if kind not in EXECUTORS:
+        raise ConfigError(f"--executor: expected one of {', '.join(EXECUTORS)}, got {kind!r}")
+    if workers < 1:
+        raise ConfigError(f"--workers: expected at least 1, got {workers}")
+    if kind != "ray" and address:
+        raise ConfigError("--ray-address is only used with --executor ray")
+
+
 def make_executor(kind: str, workers: int, address: str | None = None, starting_help: bool = False,
                   preload: Sequence[str] | None = None):
     """The executor for ``--executor kind`` with ``workers`` workers (ConfigError if unknown);
     ``starting_help``: a local pool's caller runs tasks while its workers start; ``preload``: a local
     pool's workers forked from a forkserver that imported these modules (LocalExecutor)."""
-    if kind not in EXECUTORS:
-        raise ConfigError(f"--executor: expected one of {', '.join(EXECUTORS)}, got {kind!r}")
-    if workers < 1:
-        raise ConfigError(f"--workers: expected at least 1, got {workers}")
+    check_executor_args(kind, workers, address)
     if kind == "ray":
         return RayExecutor(workers, address)
-    if address:
-        raise ConfigError("--ray-address is only used with --executor ray")
     return InlineExecutor() if workers == 1 else LocalExecutor(workers, starting_help=starting_help, preload=preload)
 
 
-__all__ = ["EXECUTORS", "InlineExecutor", "LocalExecutor", "RayExecutor", "WorkerDied", "executor_for", "make_executor",
+__all__ = ["EXECUTORS", "InlineExecutor", "LocalExecutor", "RayExecutor", "WorkerDied", "check_executor_args",
+           "executor_for", "make_executor",
            "prestart", "warm_up",
            "windowed"]

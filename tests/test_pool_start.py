@@ -593,7 +593,8 @@ def test_a_stage_whose_every_run_is_up_to_date_starts_no_pool(fresh_forkserver, 
                                                                capsys):
     """`dpp estimate DS --workers 2` and `dpp relabel DS --workers 2` of a dataset whose runs are up to date
     start no forkserver and make no pool (main's prestart started the forkserver and killed it; the runs were
-    tested in the pool); the same commands with --force do start them (the counts below see a start)."""
+    tested in the pool), and refuse a bad --workers or --ray-address all the same; the same commands with
+    --force do start them (the counts below see a start)."""
     import multiprocessing.forkserver
 
     from dpp.cli import main
@@ -627,6 +628,13 @@ def test_a_stage_whose_every_run_is_up_to_date_starts_no_pool(fresh_forkserver, 
         assert (s["runs"], s["skipped"], s["done"]) == (2, 2, 0)
         assert started == {"forkserver": 0, "pool": 0}, (stage, started)
         assert _fs_pid() is None
+        # the executor's arguments are refused all the same (review21 S2: they were checked only when an
+        # executor was made, so an up-to-date dataset let --workers 0 through with exit status 0)
+        for bad, why in ((["--workers", "0"], "--workers: expected at least 1, got 0"),
+                         (["--ray-address", "127.0.0.1:1"], "--ray-address is only used with --executor ray")):
+            assert main([stage, str(ds), *bad, "--json"]) == 2, (stage, bad)
+            captured = capsys.readouterr()
+            assert why in captured.err and not captured.out, (stage, bad, captured)
     assert main(["estimate", str(ds), "--workers", "2", "--force", "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["done"] == 2
     assert started["forkserver"] >= 1 and started["pool"] == 1

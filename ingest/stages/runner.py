@@ -32,7 +32,7 @@ from pipeline.errors import ConfigError, DppError
 from pipeline.params import SimConfig
 
 from ingest.dataset import Dataset, DatasetError
-from ingest.executors import executor_for
+from ingest.executors import check_executor_args, executor_for
 from ingest.preload import STAGES as STAGES_PRELOAD
 
 OK, SKIPPED, FAILED = "ok", "skipped", "failed"
@@ -198,9 +198,11 @@ def run_stage(stage: str, fn: Callable[[RunTask], RunResult], path: str | os.Pat
     Without ``force`` the runs are first tested here, in order, until the first that is not up to date
     (``up_to_date``): those are skipped, and the executor gets the rest, so a stage whose every run is
     up to date makes no executor (no pool, forkserver or Ray is started for nothing)."""
-    ds = Dataset(path)
-    if not isinstance(executor, str):
+    if isinstance(executor, str):  # refused whether or not a run needs the executor (review21 S2)
+        check_executor_args(executor, workers, ray_address)
+    else:
         workers = executor.workers
+    ds = Dataset(path)
     tasks = [make_task(ds.path, r) for r in select_runs(ds, runs)]
     t0 = time.perf_counter()
     results: list[RunResult] = []
