@@ -12,6 +12,7 @@ longer referenced and temporary files of dead processes of this host removed.
 from __future__ import annotations
 
 import concurrent.futures as cf
+import contextlib
 import json
 import os
 from typing import Any
@@ -167,23 +168,42 @@ def recover(root: str, state: mf.ManifestState) -> dict[str, int]:
             if places.own_file(rel, run_id) and os.path.exists(p):  # a compacted file is compaction's to remove
                 os.remove(p)
                 done["removed_files"] += 1
-    me = mf.host_token()
     for table in tb.TABLES:
-        folder = os.path.join(root, table)
-        if not os.path.isdir(folder):
-            continue
-        for name in os.listdir(folder):
-            if not (name.startswith(".") and name.endswith(".tmp")):
-                continue
-            # .<table>.<host>-<pid>-<random>.parquet.tmp (a run's rows) or .<name>.parquet.<host>-<pid>-<random>.tmp
-            # (atomic.temporary_name: the empty files open_dataset writes); a host token has no '-' (atomic.host_token)
-            parts = name.split(".")
-            token = next((p.split("-") for p in parts[2:4] if p.count("-") == 2), []) if len(parts) == 5 else []
-            if len(token) == 3 and token[0] == me and token[1].isdigit() and not _pid_alive(int(token[1])):
-                os.remove(os.path.join(folder, name))
-                done["removed_temps"] += 1
+        done["removed_temps"] += remove_dead_temporaries(os.path.join(root, table))
     return done
 
 
+def remove_dead_temporaries(folder: str) -> int:
+    """Remove the hidden temporary files in ``folder`` (none when it does not exist) that processes of this
+    host left when they died mid-write (a kill -9, a pool worker stopped at a Ctrl-C); another host's and a
+    live process's are kept. Returns how many were removed."""
+    if not os.path.isdir(folder):
+        return 0
+    me, removed = mf.host_token(), 0
+    for name in os.listdir(folder):
+        if not (name.startswith(".") and name.endswith(".tmp")):
+            continue
+        # .<table>.<host>-<pid>-<random>.parquet.tmp (a run's rows) or .<name>.parquet.<host>-<pid>-<random>.tmp
+        # (atomic.temporary_name: the empty files open_dataset writes, a derived part); a host token has no '-'
+        # (atomic.host_token)
+        parts = name.split(".")
+        token = next((p.split("-") for p in parts[2:4] if p.count("-") == 2), []) if len(parts) == 5 else []
+        if len(token) == 3 and token[0] == me and token[1].isdigit() and not _pid_alive(int(token[1])):
+            with contextlib.suppress(FileNotFoundError):  # (another sweep took it)
+                os.remove(os.path.join(folder, name))
+                removed += 1
+    return removed
+
+
+def remove_dead_derived_temporaries(root: str) -> int:
+    """``remove_dead_temporaries`` in every derived table's folder of the dataset at ``root``."""
+    base = os.path.join(root, DERIVED_DIR)
+    try:
+        names = sorted(os.listdir(base))
+    except OSError:
+        return 0
+    return sum(remove_dead_temporaries(os.path.join(base, n)) for n in names)
+
+
 __all__ = ["DATASET_FILE", "DERIVED_DIR", "EMPTY_FILE", "IngestError", "dataset_description", "open_dataset",
-           "recover", "remove_quietly"]
+           "recover", "remove_dead_derived_temporaries", "remove_dead_temporaries", "remove_quietly"]

@@ -640,6 +640,36 @@ def test_a_stage_whose_every_run_is_up_to_date_starts_no_pool(fresh_forkserver, 
     assert started["forkserver"] >= 1 and started["pool"] == 1
 
 
+def test_a_stage_removes_the_temporaries_dead_writers_left_in_derived_tables(recordings, tmp_path):
+    """A pool worker stopped at a Ctrl-C (SIGTERM: ingest.executors) or killed -9 in the middle of a part's
+    atomic write leaves its hidden temporary file (review21 S3); the next estimate or relabel removes those
+    of dead processes of this host, in every derived table, and keeps a live process's and another host's."""
+    from ingest import atomic
+    from ingest.ingest import ingest
+    from ingest.stages.estimate import estimate_dataset
+    from ingest.stages.relabel import relabel_dataset
+
+    ds = tmp_path / "ds"
+    ingest(recordings[:1], ds)
+    assert estimate_dataset(ds).done == 1
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    dead_pid, me = int(dead.stdout), atomic.host_token()
+    folders = [ds / "derived" / t for t in ("states", "impacts_reestimated")]
+    for n, stage in enumerate((estimate_dataset, relabel_dataset)):  # planted afresh before each stage
+        planted = {}
+        for k, folder in enumerate(folders):
+            part = next(folder.glob("*.parquet")).name
+            for who, token in (("dead", f"{me}-{dead_pid}-{n}000000{k}"), ("live", f"{me}-{os.getpid()}-{n}000000{k}"),
+                               ("other host", f"elsewhere-{dead_pid}-{n}000000{k}")):
+                path = folder / f".{part}.{token}.tmp"
+                path.write_bytes(b"half a part")
+                planted[path] = who
+        stage(ds)
+        for path, who in planted.items():
+            assert path.exists() == (who != "dead"), (stage.__name__, path.name, who)
+    assert len(list((ds / "derived").glob("*/.*.tmp"))) == 8
+
+
 def test_the_cli_names_the_derived_tables_each_stage_writes(recordings, tmp_path):
     """dpp.commands.stages.OUTPUTS (what `dpp estimate`/`dpp relabel` list to tell, before importing the
     stage, whether every run may be up to date) are the tables the stages write, under ingest.folder's

@@ -33,6 +33,7 @@ from pipeline.params import SimConfig
 
 from ingest.dataset import Dataset, DatasetError
 from ingest.executors import check_executor_args, executor_for
+from ingest.folder import remove_dead_derived_temporaries
 from ingest.preload import STAGES as STAGES_PRELOAD
 
 OK, SKIPPED, FAILED = "ok", "skipped", "failed"
@@ -197,12 +198,17 @@ def run_stage(stage: str, fn: Callable[[RunTask], RunResult], path: str | os.Pat
 
     Without ``force`` the runs are first tested here, in order, until the first that is not up to date
     (``up_to_date``): those are skipped, and the executor gets the rest, so a stage whose every run is
-    up to date makes no executor (no pool, forkserver or Ray is started for nothing)."""
+    up to date makes no executor (no pool, forkserver or Ray is started for nothing). First of all the
+    temporary files that dead writers of this host left in the derived tables' folders are removed
+    (ingest.folder.remove_dead_derived_temporaries)."""
     if isinstance(executor, str):  # refused whether or not a run needs the executor (review21 S2)
         check_executor_args(executor, workers, ray_address)
     else:
         workers = executor.workers
     ds = Dataset(path)
+    # what a writer of this host left when it died mid-write (a kill -9, a pool worker stopped at a Ctrl-C:
+    # ingest.executors) is removed before the stage writes (review21 S3)
+    remove_dead_derived_temporaries(ds.path)
     tasks = [make_task(ds.path, r) for r in select_runs(ds, runs)]
     t0 = time.perf_counter()
     results: list[RunResult] = []
