@@ -670,6 +670,25 @@ def test_a_stage_removes_the_temporaries_dead_writers_left_in_derived_tables(rec
     assert len(list((ds / "derived").glob("*/.*.tmp"))) == 8
 
 
+def test_a_stage_with_some_runs_up_to_date_skips_those_and_runs_the_others_once_in_order(recordings, tmp_path):
+    """run_stage's tests in the caller stop at the first run not up to date; from there the executor tests
+    and runs the rest: each run once, the results in the dataset's run order, one progress tick a run
+    (review21 S1's mixed case: the first and third of four runs up to date)."""
+    from ingest.dataset import Dataset
+    from ingest.ingest import ingest
+    from ingest.stages.estimate import estimate_dataset
+
+    ds = tmp_path / "ds"
+    ingest(recordings[:4], ds)
+    order = Dataset(ds).run_ids
+    assert estimate_dataset(ds, runs=[order[0], order[2]]).done == 2
+    ticks = []
+    s = estimate_dataset(ds, workers=2, progress=ticks.append)
+    assert [r.run_id for r in s.results] == order and len(ticks) == 4
+    assert [r.status for r in s.results] == ["skipped", "ok", "skipped", "ok"], s.results
+    assert estimate_dataset(ds).skipped == 4
+
+
 def test_the_cli_names_the_derived_tables_each_stage_writes(recordings, tmp_path):
     """dpp.commands.stages.OUTPUTS (what `dpp estimate`/`dpp relabel` list to tell, before importing the
     stage, whether every run may be up to date) are the tables the stages write, under ingest.folder's

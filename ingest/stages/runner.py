@@ -197,7 +197,9 @@ def run_stage(stage: str, fn: Callable[[RunTask], RunResult], path: str | os.Pat
     reuse a pool that is already started.
 
     Without ``force`` the runs are first tested here, in order, until the first that is not up to date
-    (``up_to_date``): those are skipped, and the executor gets the rest, so a stage whose every run is
+    (``up_to_date``; ``fn`` must return right after its up-to-date test when ``task.check_only``, its
+    skipped result or any other, without doing the run's work: else that work is done here and again
+    by the executor): those are skipped, and the executor gets the rest, so a stage whose every run is
     up to date makes no executor (no pool, forkserver or Ray is started for nothing). First of all the
     temporary files that dead writers of this host left in the derived tables' folders are removed
     (ingest.folder.remove_dead_derived_temporaries)."""
