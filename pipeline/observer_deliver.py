@@ -192,7 +192,8 @@ def constrain(ob, t: float, q, qd, phys, robot, obsp, W, trig) -> None:
     blade_constraint_trig(ob, t, q, qd, tr[TRIG_COS], tr[TRIG_SIN], tr[TRIG_COS + 1], tr[TRIG_SIN + 1],
                           tr[TRIG_COS + 2], tr[TRIG_SIN + 2], phys.gravity_mps2, phys.ball_radius_m,
                           phys.restitution, CONTACT_SPEED_MPS, obsp.contact_exit_gap_m, robot.blade_s_min_m,
-                          robot.blade_s_max_m, robot.blade_half_width_m, phys.rolling_factor, W)
+                          robot.blade_s_max_m, robot.blade_half_width_m, phys.rolling_factor, W,
+                          obsp.contact_blade_accel)
 
 
 @njit(cache=True, inline="always")

@@ -17,6 +17,9 @@ from .robot import (angular_velocity, angular_velocity_of_trig, blade_axes, cros
                     normal_of_trig, point_velocity_into)
 
 MIC_REPLACES_S = 0.03    # a microphone event this close to a blade-constraint impact replaces it
+# the blade's angular acceleration in contact (contact_blade_accel) is the difference of its angular velocity at
+# two constraint steps at most this far apart (the servo ticks, 1 ms at 1 kHz; a loop that skipped more gets none)
+BLADE_ACCEL_MAX_GAP_S = 0.005
 
 
 @njit(cache=True)
@@ -157,25 +160,30 @@ def _mic_impact(ob, t_m: float, q, qd, g: float, r: float, alpha: float, rest_sp
 @njit(cache=True)
 def blade_constraint(ob, t: float, q, qd, g: float, r: float, alpha: float, contact_speed: float,
                      exit_gap: float, s_min: float, s_max: float, half_width: float,
-                     c_roll: float, W) -> None:
+                     c_roll: float, W, blade_accel: float = 0.0) -> None:
     """Keep the estimate out of the blade at time t [s]: a predicted ball that has passed
     through the blade surface is put back on it. Slow relative normal motion (< contact_speed)
     means resting contact; faster means an impact the microphone missed (restitution).
     In contact the estimate is held on the blade surface, rolling with the acceleration
     c_roll * (gravity along the blade), until it is measured more than exit_gap [m] above
-    it or off the blade. W: (>= 7, 3) scratch array. (blade_constraint_trig with the
-    cosines and sines of q computed here.)"""
+    it or off the blade. blade_accel > 0 (``Observer.contact_blade_accel``): plus blade_accel
+    x (1 - c_roll) x the blade point's tangential acceleration under the ball, the rolling
+    ball's other term (pipeline.physics.contact_step), from the blade's angular velocity now
+    and at the previous step in the same contact (qd measured; none at a contact's first
+    step or after a gap of more than BLADE_ACCEL_MAX_GAP_S). W: (>= 8, 3) scratch array.
+    (blade_constraint_trig with the cosines and sines of q computed here.)"""
     if ob.tracking == 0:
         return
     blade_constraint_trig(ob, t, q, qd, math.cos(q[0]), math.sin(q[0]), math.cos(q[1]), math.sin(q[1]),
                           math.cos(q[2]), math.sin(q[2]), g, r, alpha, contact_speed, exit_gap, s_min, s_max,
-                          half_width, c_roll, W)
+                          half_width, c_roll, W, blade_accel)
 
 
 @njit(cache=True, inline="always")
 def blade_constraint_trig(ob, t: float, q, qd, cph: float, sph: float, cth: float, sth: float, cps: float,
                           sps: float, g: float, r: float, alpha: float, contact_speed: float, exit_gap: float,
-                          s_min: float, s_max: float, half_width: float, c_roll: float, W) -> None:
+                          s_min: float, s_max: float, half_width: float, c_roll: float, W,
+                          blade_accel: float = 0.0) -> None:
     """blade_constraint given the cosines and sines of the joints q (cph = cos q[0], sph =
     sin q[0], cth, sth of q[1], cps, sps of q[2]; math.cos / math.sin: the simulator's trig
     cache, pipeline.robot.trig_row, holds them), so that the blade's frame, normal and
@@ -216,6 +224,8 @@ def blade_constraint_trig(ob, t: float, q, qd, cph: float, sph: float, cth: floa
             gt = c_roll * ((-g if i == 2 else 0.0) - gn * n[i])
             v[i] += gt * dt
             p[i] += 0.5 * gt * dt * dt
+        if blade_accel > 0.0:
+            _blade_accel(ob, t, dt, qd, cph, sph, cth, sth, n, p, v, r, (1.0 - c_roll) * blade_accel, W)
         gap = dot3(n, p) - r
     elif gap >= 0.0 or gap < -0.05 or not inside:
         return
@@ -235,3 +245,36 @@ def blade_constraint_trig(ob, t: float, q, qd, cph: float, sph: float, cth: floa
     ob.x[:3] = p
     ob.x[3:] = v
     ob.t_f = t
+
+
+@njit(cache=True, inline="always")
+def _blade_accel(ob, t: float, dt: float, qd, cph: float, sph: float, cth: float, sth: float, n, p, v, r: float,
+                 k: float, W) -> None:
+    """The in-contact estimate (p, v at t [s], moved over dt [s] from the filter time) takes k times the blade
+    point's tangential acceleration under the ball: (dw/dt) x ps + w x (w x ps), ps = p - r n, dw/dt the
+    difference of the blade's angular velocity w (from qd, the trig of q) with the one kept from the previous
+    step of this contact (ob.bw at ob.bw_t: none when it is from before the contact began or more than
+    BLADE_ACCEL_MAX_GAP_S old). Keeps w for the next step. W[7]: scratch."""
+    w = W[7]
+    angular_velocity_of_trig(cph, sph, cth, sth, qd, w)
+    h = t - ob.bw_t
+    if ob.bw_t >= ob.contact_t and 0.0 < h <= BLADE_ACCEL_MAX_GAP_S:
+        ax, ay, az = (w[0] - ob.bw[0]) / h, (w[1] - ob.bw[1]) / h, (w[2] - ob.bw[2]) / h
+        sx, sy, sz = p[0] - r * n[0], p[1] - r * n[1], p[2] - r * n[2]
+        cx = w[1] * sz - w[2] * sy
+        cy = w[2] * sx - w[0] * sz
+        cz = w[0] * sy - w[1] * sx
+        a0 = ay * sz - az * sy + w[1] * cz - w[2] * cy
+        a1 = az * sx - ax * sz + w[2] * cx - w[0] * cz
+        a2 = ax * sy - ay * sx + w[0] * cy - w[1] * cx
+        an = a0 * n[0] + a1 * n[1] + a2 * n[2]
+        a0, a1, a2 = k * (a0 - an * n[0]), k * (a1 - an * n[1]), k * (a2 - an * n[2])
+        v[0] += a0 * dt
+        v[1] += a1 * dt
+        v[2] += a2 * dt
+        p[0] += 0.5 * a0 * dt * dt
+        p[1] += 0.5 * a1 * dt * dt
+        p[2] += 0.5 * a2 * dt * dt
+    if h != 0.0:
+        ob.bw[0], ob.bw[1], ob.bw[2] = w[0], w[1], w[2]
+        ob.bw_t = t

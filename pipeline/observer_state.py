@@ -67,6 +67,9 @@ OBSERVER_DTYPE = np.dtype([
     ("ms_X", "f8", (12, 3)), ("ms_t", "f8", (12,)),  # [m], [s] (RING)
     ("ms_n", "i8"),         # measurements kept
     ("n_refits", "i8"),     # in-contact re-initialisations from them
+    # the blade's motion in contact (pipeline.observer_impacts.blade_constraint_trig, contact_blade_accel > 0): the
+    # blade's angular velocity at the last constraint step in contact and its time (bw_t < 0: none)
+    ("bw", "f8", (3,)), ("bw_t", "f8"),
 ])
 
 IMPACT_MIC, IMPACT_BLADE = 1, 2  # imp_kind: the last impact came from the microphone / the blade constraint

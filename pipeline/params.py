@@ -126,6 +126,12 @@ class Observer(NamedTuple):
     # poke detection in contact (pipeline.observer._poked): the same pair test while the estimate rests
     # on the blade, with this chi-square gate; 0: off (in contact a poke waits for the innovation gate)
     poke_contact_gate: float = 0.0
+    # the blade's own motion in the estimate of a ball in contact (pipeline.observer_impacts.blade_constraint):
+    # this share of the (1 - rolling_factor) part of the blade point's tangential acceleration under the ball (from
+    # the measured joint rates, differenced tick to tick) is added to the rolling model's c g sin(tilt), as the
+    # simulator's rolling ball takes it (pipeline.physics.contact_step). 0: off (gravity only, as before; left out of
+    # the recorded config at 0), 1: the rolling ball's
+    contact_blade_accel: float = 0.0
     impact_vel_sigma_mps: float = 0.05
     lost_after_frames: float = 6.0
 
@@ -218,7 +224,8 @@ _RANGES: dict[str, dict[str, tuple[float, float]]] = {
     "observer": {"window_half_px": (2, 200), "threshold_dn": (1, 254), "meas_sigma_m": (1e-5, 1),
                  "accel_sigma_mps2": (0, 100), "contact_accel_sigma_mps2": (0, 100),
                  "contact_exit_gap_m": (0, 1), "contact_release_sigmas": (0, 100),
-                 "contact_release_frames": (3, 8), "poke_gate": (0, 16.3), "poke_contact_gate": (0, 16.3), "impact_vel_sigma_mps": (0, 10), "lost_after_frames": (1, 1000)},
+                 "contact_release_frames": (3, 8), "poke_gate": (0, 16.3), "poke_contact_gate": (0, 16.3),
+                 "contact_blade_accel": (0, 1), "impact_vel_sigma_mps": (0, 10), "lost_after_frames": (1, 1000)},
     "throw": {"radius_m": (0, 1), "height_min_m": (0.0, 5), "height_max_m": (0.0, 5), "hspeed_max_mps": (0, 10),
               "vz_min_mps": (-10, 10), "vz_max_mps": (-10, 10)},
     "episode": {"timeout_s": (0.1, 3600), "success_radius_m": (0, 1), "success_speed_mps": (0, 1),
@@ -287,6 +294,8 @@ class SimConfig:
                 del out[f.name]["poke_gate"]
             if f.name == "observer" and not v.poke_contact_gate:  # as before poke detection in contact
                 del out[f.name]["poke_contact_gate"]
+            if f.name == "observer" and not v.contact_blade_accel:  # as before the blade's motion in contact
+                del out[f.name]["contact_blade_accel"]
         return out
 
 
