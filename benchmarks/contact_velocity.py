@@ -16,7 +16,8 @@ tick's time between the two truth frames (60 Hz) around it. A tick counts as *in
 both truth frames are in contact, no poke and no true blade impact lies between them; the error is
 the 3-D velocity difference (the estimate's normal velocity is the blade's, so it is in effect
 the in-plane error). Groups: *near rest* (true speed below 5 cm/s), *after a poke* (0-0.1, 0.1-0.3,
-0.3-1 s after the latest poke), and *settled* (more than 1 s after any poke or none). Also: the
+0.3-1 s after the latest poke; the same after the latest true blade impact, a bounce, landing or
+lift-off, for ticks more than 1 s after a poke), and *settled* (more than 1 s after both). Also: the
 share of in-contact ticks at which the estimate's speed passes palm's rest test (2 cm/s) while the
 truth's does not, and vice versa; and palm's outcome inside its own domain (the hand-set box).
 The linear interpolation of the truth's velocity between frames 16.7 ms apart is exact to
@@ -81,14 +82,18 @@ def _one(job):
     pokes = np.asarray(pk["t_s"], dtype=float)
     for ev in np.concatenate((pokes, np.asarray(im["t_s"], dtype=float))):
         ok &= ~((tt[a] <= ev) & (ev <= tt[b]))
-    since = np.full(len(tc), np.inf)
+    since, landed = np.full(len(tc), np.inf), np.full(len(tc), np.inf)
     for tp in pokes:
         d = tc - tp
         since = np.where((d >= 0.0) & (d < since), d, since)
+    for ti in np.asarray(im["t_s"], dtype=float):
+        d = tc - ti
+        landed = np.where((d >= 0.0) & (d < landed), d, landed)
     err = est[:, 3:] - vt
     return {"outcome": res.outcome, "inbox": bool(row.domain.contains(*f)),
             "e2": (err[ok] ** 2).sum(axis=1), "speed": np.linalg.norm(vt[ok], axis=1),
-            "espeed": np.linalg.norm(est[ok, 3:], axis=1), "since": since[ok]}
+            "espeed": np.linalg.norm(est[ok, 3:], axis=1), "since": since[ok],
+            "landed": landed[ok]}
 
 
 def _rms(e2) -> str:
@@ -136,14 +141,19 @@ def main(argv=None) -> int:
     sp = np.concatenate([r["speed"] for r in res])
     es = np.concatenate([r["espeed"] for r in res])
     si = np.concatenate([r["since"] for r in res])
+    la = np.concatenate([r["landed"] for r in res])
     print(f"{args.behaviour} in {args.config}{' ' + ' '.join(args.obs) if args.obs else ''} ({args.deployment}), "
           f"{args.probes} probes of seed {args.seed}: {len(res)} invoked")
     print(f"  in contact, all:            {_rms(e2)}")
     print(f"  near rest (|v| < {100 * REST_MPS:g} cm/s):    {_rms(e2[sp < REST_MPS])}")
     for lo, hi in BINS:
         print(f"  {lo:g}-{hi:g} s after a poke:      {_rms(e2[(si >= lo) & (si < hi)])}")
-    print(f"  settled (> 1 s after a poke): {_rms(e2[si >= 1.0])}")
-    print(f"  settled and near rest:        {_rms(e2[(si >= 1.0) & (sp < REST_MPS)])}")
+    for lo, hi in BINS:
+        print(f"  {lo:g}-{hi:g} s after a true blade impact (> 1 s after a poke): "
+              f"{_rms(e2[(la >= lo) & (la < hi) & (si >= 1.0)])}")
+    settled = (si >= 1.0) & (la >= 1.0)
+    print(f"  settled (> 1 s after a poke and an impact): {_rms(e2[settled])}")
+    print(f"  settled and near rest:        {_rms(e2[settled & (sp < REST_MPS)])}")
     rest = sp < TEST_MPS
     print(f"  rest test (2 cm/s): truth passes {rest.mean():.3f} of ticks; estimate passes where truth does "
           f"{(es[rest] < TEST_MPS).mean() if rest.any() else float('nan'):.3f}, where truth does not "
