@@ -36,7 +36,8 @@ STILL = dataclasses.replace(PD, rest_m=0.015, rest_mps=0.01, rest_exit_m=0.025, 
 ROOT = os.path.join(os.path.dirname(__file__), "..")
 # the shipped files with palm's still blade or yaw band: the containment rig's palm has the yaw band (README "Palm near rest")
 SHIPPED_WITH = {"deployment_contain.json", "deployment_contain_nobat.json", "deployment_contain_fitted.json",
-                "deployment_contain_roll.json", "deployment_contain_band_fitted.json", "deployment_contain_brake.json"}
+                "deployment_contain_roll.json", "deployment_contain_band_fitted.json", "deployment_contain_brake.json",
+                "deployment_contain_rolling.json"}
 
 
 def _controller(palm: BehaviourSpec) -> Controller:
