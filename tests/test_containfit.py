@@ -146,15 +146,18 @@ def _rig_like(rng: np.random.Generator, n: int) -> np.ndarray:
     return np.column_stack([rng.uniform(0, 14, n), 0.5 * np.sqrt(rng.uniform(0, 1, n)), rng.gamma(2.0, 0.2, n)])
 
 
-def test_a_flat_success_below_the_target_is_seldom_certified():
+@pytest.mark.parametrize("quarter", range(4))
+def test_a_flat_success_below_the_target_is_seldom_certified(quarter):
     """Review-pipe F3.2's experiment: the bat's true success a flat 0.88 < target 0.9
     everywhere (so every box returned is a false pass), the chain 65 % independently, 1500
     paired probes, 200 evidence sets. The search alone, on the same probes that choose the
     box, returned one on 29 of 100 (its bound is the largest of many); certified on the
     held-out half, a box may pass on at most 5 % + slack of them (measured: 0 of 200 under
-    "beats", 1 of 200 under the default "non-inferior"; benchmarks/fit_falsepass.py)."""
+    "beats", 1 of 200 under the default "non-inferior"; benchmarks/fit_falsepass.py). The 200
+    sets in four quarters of 50 (so that the suite's workers share them: 85-130 s in one test),
+    each held to the same 8 % (at most 4 of its 50; the whole, 16 of 200, was the bound before)."""
     boxes = 0
-    for j in range(200):
+    for j in range(50 * quarter, 50 * (quarter + 1)):
         rng = np.random.default_rng([7, j])
         f = _rig_like(rng, 1500)
         bat, chain = rng.uniform(size=1500) < 0.88, rng.uniform(size=1500) < 0.65
@@ -164,7 +167,7 @@ def test_a_flat_success_below_the_target_is_seldom_certified():
             continue
         assert fit.certified and fit.lcb >= 0.9
         boxes += 1
-    assert boxes <= 16, f"{boxes} of 200 flat-0.88 evidence sets got a certified box"
+    assert boxes <= 4, f"{boxes} of sets {50 * quarter}-{50 * quarter + 49} (flat 0.88) got a certified box"
 
 
 def test_the_split_is_the_generator_s_and_the_search_never_sees_the_held_out_probes():
