@@ -189,6 +189,17 @@ def test_a_live_observer_and_controller_give_the_loops_control_inputs_tick_for_t
     for ep in (0, 1):
         init = draw_throw(gate, np.random.default_rng([8, ep, 1]), (0.6, 0.0), gate.throw.radius_m)
         totals += _live_agrees(gate, roll_law, [8, ep], init)
+    # session 21: the rig whose in-contact estimate takes the blade's own motion (contact_blade_accel: the blade's
+    # angular velocity kept from one constraint step to the next, in the observer's state) and its palm gains
+    rolling_path = ROOT / "fixtures" / "sim_contain_rolling.toml"
+    rolling = _capped(config_from_toml(rolling_path.read_text(encoding="utf-8"), str(rolling_path)))
+    assert rolling.observer.contact_blade_accel > 0
+    rolling_spec = read_deployment(str(ROOT / "fixtures" / "deployment_contain_rolling.json")).spec
+    rolling_law = deployment_law(rolling_spec, rolling.deployment, rolling.physics, rolling.robot,
+                                 boxes=rolling.workspace.array())
+    for ep in (0, 1):
+        init = draw_throw(rolling, np.random.default_rng([8, ep, 1]), (0.6, 0.0), rolling.throw.radius_m)
+        totals += _live_agrees(rolling, rolling_law, [8, ep], init)
     ticks, posts, events, both, swapped = totals
     # session 13: 42,736 ticks, 2,558 posteriors, 845 events, 45 ticks with both, 7 events out of order
     assert ticks > 10_000 and posts > 500 and events >= 500 and both >= 30 and swapped >= 3, totals
