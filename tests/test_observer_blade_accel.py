@@ -97,8 +97,7 @@ def test_no_acceleration_is_taken_from_an_angular_velocity_of_before_the_contact
     assert ob.bw_t == 1.001 and ob.bw[2] == 0.5   # kept for the next step
 
 
-@pytest.mark.parametrize("dummy", [0])
-def test_in_the_containment_rig_the_key_lowers_the_in_contact_velocity_error(dummy):
+def test_in_the_containment_rig_the_key_lowers_the_in_contact_velocity_error():
     """Palm's probes in the containment rig (the draws of benchmarks/palm_causes.py, seed 8820,
     episodes 0-7), the estimate the control step acted on against the truth interpolated at the
     same ticks (benchmarks/contact_velocity.py): with the blade's motion in the contact model the
