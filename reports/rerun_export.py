@@ -244,7 +244,10 @@ def export_rrd(data: RunData, out: str | os.PathLike, *, episodes: Sequence[int]
     rob, dep = _robot(str(data.run.get("config_json", "")))
     stereo = _stereo(str(data.run.get("calibration_json", "")))
 
-    rec = rr.RecordingStream(application_id, recording_id=f"dpp-{rid}")
+    # chunks cut only where this code cuts them (every send_columns, and one flush at the end), never by the
+    # batcher's clock (its default flushes every 200 ms): else a slow export splits an entity's logged rows
+    # into other chunks and the same run gives another content digest (rrd_content_digest hashes chunks)
+    rec = rr.RecordingStream(application_id, recording_id=f"dpp-{rid}", batcher_config=rr.ChunkBatcherConfig.NEVER())
     audit = _audit(data, episodes)
     focus, why = _focus(data, episodes, audit)
     cams_present = [c for c in CAMERAS if c in stereo]

@@ -51,6 +51,33 @@ def verify(path: Path) -> None:
     assert p.returncode == 0, p.stderr[-2000:]
 
 
+
+def test_a_slow_export_has_the_content_of_a_fast_one(runs, tmp_path, monkeypatch):
+    """The recording's chunks are cut by the export's own calls, not by Rerun's batcher clock (its default
+    flushes every 200 ms): an export whose every ``log`` call returns 0.25 s late (a loaded machine, a cold
+    start) has the same content digest as a fast one (with the default batcher an entity's rows then fell
+    into other chunks: another digest, so "the same inputs give the same outputs" and "a re-run writes
+    nothing" failed now and then for ``dpp view``)."""
+    import time
+
+    import rerun as rr
+
+    from reports.rerun_export import rrd_content_digest
+
+    rec = str(sorted((runs / "raw").glob("*.mcap"))[0])
+    fast = export_rrd(load_run_from_file(rec), tmp_path / "fast.rrd", frames=False)
+    log = rr.RecordingStream.log
+
+    def late(self, *a, **k):
+        out = log(self, *a, **k)
+        time.sleep(0.25)
+        return out
+
+    monkeypatch.setattr(rr.RecordingStream, "log", late)
+    slow = export_rrd(load_run_from_file(rec), tmp_path / "slow.rrd", frames=False)
+    assert slow.seconds > 1.0, slow.seconds  # (the late calls did happen)
+    assert rrd_content_digest(fast.path) == rrd_content_digest(slow.path)
+
 def test_view_of_a_dataset_run_has_every_stream(runs, tmp_path):
     ds = Dataset(runs / "ds")
     src = DatasetSource(runs / "ds")
